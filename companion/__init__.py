@@ -1,0 +1,1 @@
+"""MorphoGear companion: the program that runs on the robot's computer."""

@@ -1,0 +1,1 @@
+"""Subcommands of the ``morphogear`` CLI, one module each."""
