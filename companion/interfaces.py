@@ -1,0 +1,59 @@
+"""Small interfaces the controllers are written against; each runner supplies implementations.
+
+* :class:`ServoBus`: the 16 Dynamixel servos (the real driver over dynamixel-sdk implements it,
+  on a USB adapter or on the emulator's pty; the lockstep runner has an in-process one).
+* :class:`Clock`: time for fixed-rate loops (wall clock in real time, simulated in lockstep).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class JointFeedback:
+    """Measured joint angles (radians, joint convention, after direction/zero offset)."""
+
+    time_s: float
+    legs_rad: np.ndarray        # (4, 3) hip yaw, hip pitch, knee; params leg order
+    grippers_rad: np.ndarray    # (4,)
+
+
+@dataclass(frozen=True)
+class ServoHealth:
+    """Slow-rate servo telemetry."""
+
+    servo_id: int
+    voltage_v: float
+    temperature_c: float
+    load_fraction: float        # signed, -1..1 of the servo's max
+    hardware_error: int         # P2 Hardware Error Status bits (0 = fine)
+
+
+@runtime_checkable
+class ServoBus(Protocol):
+    def write_goals(self, legs_rad: np.ndarray, grippers_rad: np.ndarray) -> None:
+        """Send all goals in one SyncWrite. Raises a typed fault; refuses out-of-limit goals."""
+
+    def read_feedback(self) -> JointFeedback:
+        """Present positions of all joints (one SyncRead / bulk read). Raises a typed fault."""
+
+    def read_health(self) -> list[ServoHealth]:
+        """Voltage, temperature, load, error status of every servo (slow rate)."""
+
+    def set_torque(self, enabled: bool) -> None:
+        """Torque on/off for every servo."""
+
+    def close(self) -> None:
+        """Apply the configured shutdown torque policy and release the port."""
+
+
+class Clock(Protocol):
+    def now_s(self) -> float:
+        """Monotonic time in seconds."""
+
+    def sleep_until(self, t_s: float) -> None:
+        """Block until now_s() >= t_s (real time) or advance to it (lockstep)."""
