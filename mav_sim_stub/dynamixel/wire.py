@@ -1,0 +1,236 @@
+"""Dynamixel packet framing on the servo side: checksums, CRC, byte stuffing, a resyncing parser.
+
+Protocol 1.0: ``FF FF ID LEN INST/ERR params CHK`` with CHK = ~(ID + LEN + ... ) & 0xFF.
+Protocol 2.0: ``FF FF FD 00 ID LEN_L LEN_H INST/ERR params CRC_L CRC_H`` with CRC-16 (poly
+0x8005, init 0, not reflected) over everything before the CRC, and byte stuffing
+``FF FF FD -> FF FF FD FD`` after the header (LEN counts the stuffed bytes).
+
+Masters do not always stuff (dynamixel-sdk 4.1 never does), so the parser frames instruction
+packets by LEN and checks the CRC over the bytes as received, then removes any stuffing it
+finds. The builders always stuff status packets, as a real servo does.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+HEADER_P1 = b"\xff\xff"
+HEADER_P2 = b"\xff\xff\xfd\x00"
+BROADCAST_ID = 0xFE
+STATUS = 0x55
+MAX_P2_LENGTH = 1024          # bytes after LEN; longer is treated as a corrupt header
+INCOMPLETE_TIMEOUT_S = 0.1    # an unfinished packet older than this is dropped (resync)
+
+
+def _crc_table() -> tuple[int, ...]:
+    table = []
+    for i in range(256):
+        crc = i << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x8005) if crc & 0x8000 else (crc << 1)
+        table.append(crc & 0xFFFF)
+    return tuple(table)
+
+
+_CRC_TABLE = _crc_table()
+
+
+def crc16(data: bytes | bytearray) -> int:
+    """Protocol 2.0 CRC-16 (poly 0x8005, init 0, unreflected)."""
+    crc = 0
+    table = _CRC_TABLE
+    for b in data:
+        crc = ((crc << 8) ^ table[((crc >> 8) ^ b) & 0xFF]) & 0xFFFF
+    return crc
+
+
+def checksum_p1(body: bytes | bytearray) -> int:
+    """Protocol 1.0 checksum of ID, LEN, INST/ERR and params (everything after FF FF)."""
+    return (~sum(body)) & 0xFF
+
+
+def stuff(payload: bytes | bytearray) -> bytes:
+    """Insert FD after every FF FF FD in ``payload`` (instruction/error byte onwards)."""
+    out = bytearray()
+    for b in payload:
+        out.append(b)
+        if b == 0xFD and len(out) >= 3 and out[-2] == 0xFF and out[-3] == 0xFF:
+            out.append(0xFD)
+    return bytes(out)
+
+
+def unstuff(payload: bytes | bytearray) -> bytes:
+    """Remove the FD inserted after each FF FF FD (inverse of :func:`stuff`)."""
+    out = bytearray()
+    i = 0
+    n = len(payload)
+    while i < n:
+        b = payload[i]
+        out.append(b)
+        if b == 0xFD and len(out) >= 3 and out[-2] == 0xFF and out[-3] == 0xFF \
+                and i + 1 < n and payload[i + 1] == 0xFD:
+            i += 1
+        i += 1
+    return bytes(out)
+
+
+def packet_p2(dxl_id: int, inst_or_error: int, params: bytes | bytearray = b"", *,
+              status: bool = False, do_stuff: bool = True) -> bytes:
+    """A complete Protocol 2.0 packet. ``status`` packets get instruction 0x55 + error byte.
+
+    With ``status`` the first argument after the id is the error byte. Stuffing applies to the
+    instruction and parameters (and error).
+    """
+    body = (bytes([STATUS, inst_or_error]) if status else bytes([inst_or_error])) + bytes(params)
+    if do_stuff:
+        body = stuff(body)
+    length = len(body) + 2
+    head = HEADER_P2 + bytes([dxl_id, length & 0xFF, length >> 8])
+    pkt = head + body
+    crc = crc16(pkt)
+    return pkt + bytes([crc & 0xFF, crc >> 8])
+
+
+def packet_p1(dxl_id: int, inst_or_error: int, params: bytes | bytearray = b"") -> bytes:
+    """A complete Protocol 1.0 packet (instruction or status; the format is the same)."""
+    body = bytes([dxl_id, len(params) + 2, inst_or_error]) + bytes(params)
+    return HEADER_P1 + body + bytes([checksum_p1(body)])
+
+
+def wire_bytes_p2_status(n_params: int) -> int:
+    """Length of an unstuffed P2 status packet with ``n_params`` parameter bytes."""
+    return 11 + n_params
+
+
+@dataclass(frozen=True)
+class Instruction:
+    """One instruction packet as the servo received it (params unstuffed)."""
+
+    protocol: int
+    dxl_id: int
+    instruction: int
+    params: bytes
+    raw: bytes
+
+
+@dataclass(frozen=True)
+class Corrupt:
+    """A framed packet whose checksum/CRC did not match (the servo answers with an error)."""
+
+    protocol: int
+    dxl_id: int
+    instruction: int
+    raw: bytes
+
+
+class InstructionParser:
+    """Stream parser for instruction packets, resynchronising on the next header.
+
+    Bytes that are not a header are skipped; a framed packet with a bad checksum/CRC is reported
+    as :class:`Corrupt` and only its first header byte is consumed, so a corrupted LEN cannot
+    swallow the packet that follows; an unfinished packet older than ``incomplete_timeout_s``
+    is dropped the same way.
+    """
+
+    def __init__(self, protocol: int, incomplete_timeout_s: float = INCOMPLETE_TIMEOUT_S):
+        if protocol not in (1, 2):
+            raise ValueError(f"protocol must be 1 or 2, got {protocol!r}")
+        self.protocol = protocol
+        self.incomplete_timeout_s = incomplete_timeout_s
+        self._buf = bytearray()
+        self._pending_since: float | None = None
+        self.skipped_bytes = 0
+
+    def reset(self) -> None:
+        self._buf.clear()
+        self._pending_since = None
+
+    def feed(self, data: bytes, now_s: float | None = None) -> list[Instruction | Corrupt]:
+        """Add received bytes; return the packets completed by them, in order."""
+        now = time.monotonic() if now_s is None else now_s
+        self._buf += data
+        out: list[Instruction | Corrupt] = []
+        while True:
+            ev = self._next(now)
+            if ev is None:
+                break
+            out.append(ev)
+        return out
+
+    def _drop(self, n: int) -> None:
+        del self._buf[:n]
+        self.skipped_bytes += n
+        self._pending_since = None
+
+    def _next(self, now: float):
+        buf = self._buf
+        header = HEADER_P2 if self.protocol == 2 else HEADER_P1
+        while True:
+            idx = buf.find(header[:2])
+            if idx < 0:
+                # keep a trailing FF: it may start the next header
+                keep = 1 if buf.endswith(b"\xff") else 0
+                self._drop(len(buf) - keep)
+                return None
+            if idx:
+                self._drop(idx)
+            if self.protocol == 1:
+                return self._next_p1(now)
+            if len(buf) < 4:
+                return self._wait(now)
+            if buf[2] != 0xFD or buf[3] != 0x00:
+                self._drop(1)
+                continue
+            return self._next_p2(now)
+
+    def _wait(self, now: float):
+        if self._pending_since is None:
+            self._pending_since = now
+        elif now - self._pending_since > self.incomplete_timeout_s:
+            self._drop(1)
+            return self._next(now)
+        return None
+
+    def _next_p1(self, now: float):
+        buf = self._buf
+        if len(buf) < 4:
+            return self._wait(now)
+        if buf[2] == 0xFF:          # FF FF FF ...: the header starts one byte later
+            self._drop(1)
+            return self._next(now)
+        length = buf[3]
+        if length < 2:
+            self._drop(1)
+            return self._next(now)
+        total = 4 + length
+        if len(buf) < total:
+            return self._wait(now)
+        raw = bytes(buf[:total])
+        self._pending_since = None
+        if checksum_p1(raw[2:-1]) != raw[-1]:
+            self._drop(1)
+            return Corrupt(1, raw[2], raw[4], raw)
+        del buf[:total]
+        return Instruction(1, raw[2], raw[4], raw[5:-1], raw)
+
+    def _next_p2(self, now: float):
+        buf = self._buf
+        if len(buf) < 7:
+            return self._wait(now)
+        length = buf[5] | (buf[6] << 8)
+        if length < 3 or length > MAX_P2_LENGTH:
+            self._drop(1)
+            return self._next(now)
+        total = 7 + length
+        if len(buf) < total:
+            return self._wait(now)
+        raw = bytes(buf[:total])
+        self._pending_since = None
+        crc = raw[-2] | (raw[-1] << 8)
+        if crc16(raw[:-2]) != crc:
+            self._drop(1)
+            return Corrupt(2, raw[4], raw[7], raw)
+        del buf[:total]
+        body = unstuff(raw[7:-2])
+        return Instruction(2, raw[4], body[0], body[1:], raw)
