@@ -1,0 +1,519 @@
+"""The companion's Dynamixel driver: the 16 MX servos of the legs behind ``ServoBus``.
+
+Built on the official ``dynamixel-sdk`` (packet handlers for Protocol 1.0 and 2.0). One
+:class:`DynamixelBus` owns the port for the robot's servo map (``companion.params``):
+
+* start-up (:meth:`DynamixelBus.open`, or ``with DynamixelBus(...)``): open the port, ping every
+  servo of the map and check its model number against the params, switch torque off, write
+  return delay, status return level, operating mode (P2) and position limits from the joint
+  limits, set every goal to the present position, then enable torque;
+* every control tick: :meth:`write_goals` (one SyncWrite of all goal positions, radians in,
+  ticks on the wire; goals outside the joint limits are refused before anything is sent) and
+  :meth:`read_feedback` (one SyncRead in P2; in P1 one bulk read, issued through the packet
+  handler directly because the SDK's P1 ``GroupBulkRead.txPacket`` raises TypeError);
+* at a lower rate :meth:`read_health`: voltage, temperature, load/current and hardware errors;
+* shutdown: the configured torque policy (``"hold"`` or ``"release"``), separately for a clean
+  exit and for an exit by exception, then the port closes.
+
+Faults are typed (:mod:`companion.servo.faults`) and name the servo: timeouts and corrupt
+replies are retried where that is safe (reads, acknowledged writes), then raised; hardware
+error bits are raised from :meth:`read_feedback` (with the feedback attached) and reported by
+:meth:`read_health`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from dynamixel_sdk import (
+    COMM_RX_CORRUPT,
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    GroupSyncWrite,
+    PacketHandler,
+)
+
+from companion.interfaces import JointFeedback, ServoHealth
+from companion.params import RobotParams
+from companion.servo import control_table as ct
+from companion.servo.faults import (
+    ServoCorruptReply,
+    ServoFault,
+    ServoHardwareError,
+    ServoLimitError,
+    ServoMissing,
+    ServoModelMismatch,
+    ServoPortError,
+    ServoRejected,
+    ServoTimeout,
+)
+from companion.servo.joint_map import JointServo, build_joint_map
+from companion.servo.port import WaitingPortHandler, open_port
+
+TORQUE_POLICIES = ("hold", "release")
+
+
+@dataclass(frozen=True)
+class BusRates:
+    """Declared rates of the bus loop; the health rate must divide the control rate.
+
+    Raises:
+        ValueError: if a rate is not positive or the health rate does not divide the control rate.
+    """
+
+    control_rate_hz: float = 200.0
+    health_rate_hz: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.control_rate_hz <= 0 or self.health_rate_hz <= 0:
+            raise ValueError(f"rates must be positive, got {self.control_rate_hz}, {self.health_rate_hz}")
+        ratio = self.control_rate_hz / self.health_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"health rate {self.health_rate_hz} Hz does not divide the control rate "
+                             f"{self.control_rate_hz} Hz")
+
+    @property
+    def health_every_n_ticks(self) -> int:
+        return int(round(self.control_rate_hz / self.health_rate_hz))
+
+
+def _raise_comm(result: int, servo_id: int | None, what: str, ph) -> None:
+    if result == COMM_SUCCESS:
+        return
+    if result == COMM_RX_TIMEOUT:
+        raise ServoTimeout(servo_id, f"no status packet for {what}")
+    if result == COMM_RX_CORRUPT:
+        raise ServoCorruptReply(servo_id, f"corrupt status packet for {what}")
+    raise ServoFault(servo_id, "port", f"{what}: {ph.getTxRxResult(result)} ({result})")
+
+
+class DynamixelBus:
+    """``ServoBus`` over dynamixel-sdk for the servo map of ``robot``.
+
+    Args:
+        robot: loaded params (servo map, bus protocol/baud/return delay, joint limits).
+        port: serial device path (USB adapter, or the emulator's pty).
+        protocol, baud, return_delay_us: override ``robot.bus``.
+        status_return_level: 2 (every instruction acknowledged) or 1 (reads only).
+        torque_on_close / torque_on_error: ``"hold"`` or ``"release"``.
+        latency_timer_ms: adapter latency the SDK's packet timeout allows for (16 ms default;
+            1 ms on a pty or a tuned FTDI adapter).
+        retries: extra attempts for reads and acknowledged writes after a timeout/corruption.
+        rates: declared control and health rates (checked to divide).
+        clock: ``now_s()`` for feedback time stamps (default ``time.monotonic``).
+
+    Raises:
+        ValueError: for a bad option.
+    """
+
+    def __init__(self, robot: RobotParams, port: str, *, protocol: int | None = None,
+                 baud: int | None = None, return_delay_us: int | None = None,
+                 status_return_level: int = 2, torque_on_close: str = "hold",
+                 torque_on_error: str = "hold", latency_timer_ms: float = 16.0, retries: int = 2,
+                 rates: BusRates | None = None, clock: Callable[[], float] | None = None):
+        self.protocol = robot.bus.protocol if protocol is None else protocol
+        if self.protocol not in (1, 2):
+            raise ValueError(f"protocol must be 1 or 2, got {self.protocol!r}")
+        self.baud = robot.bus.baud if baud is None else baud
+        ct.register_from_baud(self.protocol, self.baud)
+        self.return_delay_us = robot.bus.return_delay_us if return_delay_us is None else return_delay_us
+        if not 0 <= self.return_delay_us <= 508:
+            raise ValueError(f"return_delay_us must be in 0..508, got {self.return_delay_us}")
+        if status_return_level not in (1, 2):
+            raise ValueError("status_return_level must be 1 or 2 (0 would leave reads unanswered)")
+        for name, pol in (("torque_on_close", torque_on_close), ("torque_on_error", torque_on_error)):
+            if pol not in TORQUE_POLICIES:
+                raise ValueError(f"{name} must be one of {TORQUE_POLICIES}, got {pol!r}")
+        if retries < 0:
+            raise ValueError(f"retries must be >= 0, got {retries}")
+        self.robot = robot
+        self.port_path = port
+        self.status_return_level = status_return_level
+        self.torque_on_close = torque_on_close
+        self.torque_on_error = torque_on_error
+        self.latency_timer_ms = latency_timer_ms
+        self.retries = retries
+        self.rates = rates or BusRates()
+        self._clock = clock or time.monotonic
+        self.joints: tuple[JointServo, ...] = build_joint_map(robot, self.protocol)
+        self.ids = [j.servo_id for j in self.joints]
+        self._by_id = {j.servo_id: j for j in self.joints}
+        self.tables = {j.servo_id: ct.table(j.model, self.protocol) for j in self.joints}
+        self._ph = PacketHandler(float(self.protocol))
+        self._port: WaitingPortHandler | None = None
+        self._goal = self._addr("goal_position")
+        self._present = self._addr("present_position")
+        self._sync_write: GroupSyncWrite | None = None
+        self._current_limit: dict[int, int] = {}
+        self.last_goals_ticks: dict[int, int] = {}
+        self.stats = {"retries": 0, "cycles": 0}
+
+    # ------------------------------------------------------------------ helpers
+
+    def _addr(self, name: str) -> tuple[int, int]:
+        """(address, size) of an item, the same for every servo of the map (checked)."""
+        spots = {(t[name].address, t[name].size) for t in self.tables.values()}
+        if len(spots) != 1:
+            raise ValueError(f"{name} is at different addresses on this bus's models: {spots}")
+        return spots.pop()
+
+    @property
+    def is_open(self) -> bool:
+        return self._port is not None
+
+    def _need_port(self) -> WaitingPortHandler:
+        if self._port is None:
+            raise ServoPortError("the bus is not open (use open() or a with-block)")
+        return self._port
+
+    def _check_error(self, servo_id: int, error: int, what: str) -> None:
+        """Raise for an instruction-level error in a status packet (hardware bits excepted)."""
+        if self.protocol == 2:
+            code = error & 0x7F
+            if code == ct.P2_ERR_CRC:
+                raise ServoCorruptReply(servo_id, f"servo reports a CRC error in {what}")
+            if code:
+                raise ServoRejected(servo_id, error, f"{what}: {self._ph.getRxPacketError(code)}")
+        else:
+            bad = error & ~ct.P1_HARDWARE_BITS & 0x7F
+            if bad & ct.P1_ERR_CHECKSUM:
+                raise ServoCorruptReply(servo_id, f"servo reports a checksum error in {what}")
+            if bad:
+                raise ServoRejected(servo_id, error, f"{what}: {self._ph.getRxPacketError(bad)}")
+
+    def _hardware_bits(self, servo_id: int, error: int) -> int:
+        """Hardware error bits behind a status error byte (P2: reads Hardware Error Status)."""
+        if self.protocol == 1:
+            return error & ct.P1_HARDWARE_BITS
+        if not error & ct.P2_ERR_ALERT:
+            return 0
+        item = self.tables[servo_id]["hardware_error_status"]
+        value = self._read(servo_id, item.address, 1, "read hardware error status")
+        return value[0]
+
+    def _retrying(self, fn, what: str):
+        last: ServoFault | None = None
+        for attempt in range(self.retries + 1):
+            try:
+                return fn()
+            except (ServoTimeout, ServoCorruptReply) as exc:
+                last = exc
+                if attempt < self.retries:
+                    self.stats["retries"] += 1
+                    self._need_port().drain()
+        assert last is not None
+        raise last
+
+    def _write(self, servo_id: int, name: str, value: int) -> None:
+        """Acknowledged write of one item (retried); raises on any error, hardware ones too."""
+        item = self.tables[servo_id][name]
+        data = int(value).to_bytes(item.size, "little", signed=item.signed)
+        what = f"write {name}={value}"
+
+        def once():
+            result, error = self._ph.writeTxRx(self._need_port(), servo_id, item.address, item.size,
+                                               list(data))
+            _raise_comm(result, servo_id, what, self._ph)
+            self._check_error(servo_id, error, what)
+            return error
+
+        error = self._retrying(once, what)
+        if self.protocol == 1 and error & ct.P1_HARDWARE_BITS and name == "torque_enable" and value:
+            raise ServoHardwareError(servo_id, error & ct.P1_HARDWARE_BITS)
+
+    def _read(self, servo_id: int, address: int, size: int, what: str) -> bytes:
+        def once():
+            data, result, error = self._ph.readTxRx(self._need_port(), servo_id, address, size)
+            _raise_comm(result, servo_id, what, self._ph)
+            self._check_error(servo_id, error, what)
+            return bytes(data)
+
+        return self._retrying(once, what)
+
+    def _read_item(self, servo_id: int, name: str) -> int:
+        item = self.tables[servo_id][name]
+        raw = self._read(servo_id, item.address, item.size, f"read {name}")
+        return int.from_bytes(raw, "little", signed=item.signed)
+
+    def _group_read(self, address: int, size: int, what: str) -> dict[int, tuple[bytes, int]]:
+        """One SyncRead (P2) or bulk read (P1) of the same block from every servo, retried.
+
+        Returns servo id -> (data, status error byte). Raises the fault of the first servo that
+        did not answer properly on the last attempt.
+        """
+        port = self._need_port()
+        ph = self._ph
+
+        def once():
+            if self.protocol == 2:
+                result = ph.syncReadTx(port, address, size, self.ids, len(self.ids), False)
+            else:
+                param = []
+                for sid in self.ids:
+                    param += [size, sid, address]
+                result = ph.bulkReadTx(port, param, len(param))
+            _raise_comm(result, None, what, ph)
+            out = {}
+            for sid in self.ids:
+                data, result, error = ph.readRx(port, sid, size)
+                if result != COMM_SUCCESS:
+                    port.is_using = False
+                    _raise_comm(result, sid, what, ph)
+                self._check_error(sid, error, what)
+                out[sid] = (bytes(data), error)
+            return out
+
+        return self._retrying(once, what)
+
+    # ------------------------------------------------------------------ life cycle
+
+    def open(self) -> DynamixelBus:
+        """Start-up sequence (module docstring). Returns self.
+
+        Raises:
+            ServoPortError: the port cannot be opened at the rate.
+            ServoMissing: a servo of the map does not answer.
+            ServoModelMismatch: naming id, expected and found model.
+            ServoFault: any other fault while configuring (the port is closed again).
+        """
+        if self._port is not None:
+            raise ServoPortError("bus already open")
+        self._port = open_port(self.port_path, self.baud, self.latency_timer_ms)
+        try:
+            self._configure()
+        except BaseException:
+            self._port.closePort()
+            self._port = None
+            raise
+        return self
+
+    def _configure(self) -> None:
+        for js in self.joints:
+            self._ping_and_check(js)
+        p2 = self.protocol == 2
+        for js in self.joints:
+            sid = js.servo_id
+            self._write(sid, "torque_enable", 0)
+            self._write(sid, "return_delay_time", self.return_delay_us // 2)
+            self._write(sid, "status_return_level", self.status_return_level)
+            lo, hi = js.tick_limits()
+            if p2:
+                self._write(sid, "operating_mode", 3)
+                self._write(sid, "min_position_limit", lo)
+                self._write(sid, "max_position_limit", hi)
+                if "current_limit" in self.tables[sid]:
+                    self._current_limit[sid] = max(1, self._read_item(sid, "current_limit"))
+            else:
+                self._write(sid, "cw_angle_limit", lo)
+                self._write(sid, "ccw_angle_limit", hi)
+        # hold where the legs are: goal := present, refused if a joint sits outside its limits
+        present = self._read_present_ticks()
+        for js in self.joints:
+            ticks = present[js.servo_id]
+            lo, hi = js.tick_limits()
+            if not lo <= ticks <= hi:
+                q = js.to_joint_rad(ticks)
+                raise ServoLimitError(js.servo_id, f"{js.leg}.{js.joint} (present position)", q,
+                                      js.lower_rad, js.upper_rad)
+            self._write(js.servo_id, "goal_position", ticks)
+            self.last_goals_ticks[js.servo_id] = ticks
+        self._sync_write = GroupSyncWrite(self._port, self._ph, self._goal[0], self._goal[1])
+        for js in self.joints:
+            self._sync_write.addParam(js.servo_id, self._tick_bytes(self.last_goals_ticks[js.servo_id]))
+        self.set_torque(True)
+
+    def _ping_and_check(self, js: JointServo) -> None:
+        sid = js.servo_id
+
+        def once():
+            model_number, result, error = self._ph.ping(self._need_port(), sid)
+            _raise_comm(result, sid, "ping", self._ph)
+            return model_number
+
+        try:
+            number = self._retrying(once, "ping")
+        except ServoTimeout:
+            raise ServoMissing(sid, f"does not answer ping at {self.baud} bit/s, protocol "
+                               f"{self.protocol} ({js.leg}.{js.joint}, expected {js.model})") from None
+        if number != js.expected_model_number:
+            found = ct.model_by_number(self.protocol, number) or f"unknown model number {number}"
+            raise ServoModelMismatch(sid, f"{js.model} (model number {js.expected_model_number})",
+                                     f"{found}" + ("" if found.startswith("unknown") else f" (model number {number})"))
+
+    def close(self) -> None:
+        """Apply the clean-exit torque policy and release the port (idempotent)."""
+        self._shutdown(self.torque_on_close)
+
+    def _shutdown(self, policy: str) -> None:
+        if self._port is None:
+            return
+        try:
+            if policy == "release":
+                self.set_torque(False)
+        finally:
+            self._port.closePort()
+            self._port = None
+
+    def __enter__(self) -> DynamixelBus:
+        return self.open()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self._shutdown(self.torque_on_close)
+            return
+        try:
+            self._shutdown(self.torque_on_error)
+        except ServoFault:
+            pass    # keep the original error; the port is closed either way
+
+    # ------------------------------------------------------------------ ServoBus
+
+    def _tick_bytes(self, ticks: int) -> list[int]:
+        size = self._goal[1]
+        return list(int(ticks).to_bytes(size, "little", signed=self.protocol == 2))
+
+    def goals_to_ticks(self, legs_rad, grippers_rad) -> dict[int, int]:
+        """Check goals against the joint limits and convert them; nothing is sent.
+
+        Raises:
+            ValueError: wrong shapes or non-finite values.
+            ServoLimitError: the first goal outside its joint's limits.
+        """
+        legs = np.asarray(legs_rad, dtype=float)
+        grips = np.asarray(grippers_rad, dtype=float)
+        if legs.shape != (4, 3) or grips.shape != (4,):
+            raise ValueError(f"expected legs (4, 3) and grippers (4,), got {legs.shape} and {grips.shape}")
+        if not (np.all(np.isfinite(legs)) and np.all(np.isfinite(grips))):
+            raise ValueError("goals must be finite")
+        out = {}
+        for js in self.joints:
+            q = float(grips[js.leg_index]) if js.joint_index == 3 else float(legs[js.leg_index, js.joint_index])
+            if not js.within(q):
+                raise ServoLimitError(js.servo_id, f"{js.leg}.{js.joint}", q, js.lower_rad, js.upper_rad)
+            q = min(max(q, js.lower_rad), js.upper_rad)    # only float noise is left to absorb
+            out[js.servo_id] = js.to_ticks(q)
+        return out
+
+    def write_goals(self, legs_rad, grippers_rad) -> None:
+        """One SyncWrite of every goal (rad, joint convention).
+
+        Raises:
+            ValueError, ServoLimitError: see :meth:`goals_to_ticks` (nothing is sent).
+            ServoFault: the port failed to transmit.
+        """
+        ticks = self.goals_to_ticks(legs_rad, grippers_rad)
+        port = self._need_port()
+        sw = self._sync_write
+        for sid, t in ticks.items():
+            sw.changeParam(sid, self._tick_bytes(t))
+        result = sw.txPacket()
+        port.is_using = False
+        _raise_comm(result, None, "SyncWrite goal positions", self._ph)
+        self.last_goals_ticks = ticks
+        self.stats["cycles"] += 1
+
+    def _read_present_ticks(self) -> dict[int, int]:
+        addr, size = self._present
+        replies = self._group_read(addr, size, "read present positions")
+        return {sid: int.from_bytes(data, "little", signed=self.protocol == 2)
+                for sid, (data, _err) in replies.items()}
+
+    def read_feedback(self) -> JointFeedback:
+        """Present positions of every joint (rad), one SyncRead (P2) / bulk read (P1).
+
+        Raises:
+            ServoTimeout, ServoCorruptReply: after the retries, naming the servo.
+            ServoHardwareError: a servo flags a hardware error; ``exc.feedback`` has the angles.
+        """
+        addr, size = self._present
+        replies = self._group_read(addr, size, "read present positions")
+        t = self._clock()
+        legs = np.zeros((4, 3))
+        grips = np.zeros(4)
+        flagged = []
+        for js in self.joints:
+            data, error = replies[js.servo_id]
+            q = js.to_joint_rad(int.from_bytes(data, "little", signed=self.protocol == 2))
+            if js.joint_index == 3:
+                grips[js.leg_index] = q
+            else:
+                legs[js.leg_index, js.joint_index] = q
+            if (error & ct.P2_ERR_ALERT) if self.protocol == 2 else (error & ct.P1_HARDWARE_BITS):
+                flagged.append((js.servo_id, error))
+        fb = JointFeedback(time_s=t, legs_rad=legs, grippers_rad=grips)
+        if flagged:
+            sid, error = flagged[0]
+            exc = ServoHardwareError(sid, self._hardware_bits(sid, error))
+            exc.feedback = fb
+            exc.flagged_ids = [s for s, _ in flagged]
+            raise exc
+        return fb
+
+    def read_health(self) -> list[ServoHealth]:
+        """Voltage (V), temperature (C), load (fraction) and hardware error bits, map order.
+
+        Hardware errors are reported in the values, not raised (this is the slow report).
+
+        Raises:
+            ServoTimeout, ServoCorruptReply: after the retries, naming the servo.
+        """
+        if self.protocol == 2:
+            start, size = 126, 146 - 126 + 1
+        else:
+            start, size = 40, 4
+        replies = self._group_read(start, size, "read health")
+        out = []
+        for js in self.joints:
+            data, error = replies[js.servo_id]
+            if self.protocol == 2:
+                raw_load = int.from_bytes(data[0:2], "little", signed=True)
+                if js.servo_id in self._current_limit:
+                    load = raw_load / self._current_limit[js.servo_id]
+                else:
+                    load = raw_load / 1000.0
+                volt = int.from_bytes(data[144 - start:146 - start], "little") / 10.0
+                temp = float(data[146 - start])
+            else:
+                raw = int.from_bytes(data[0:2], "little")
+                load = (raw & 1023) / 1023.0 * (-1.0 if raw & 1024 else 1.0)
+                volt = data[2] / 10.0
+                temp = float(data[3])
+            bits = self._hardware_bits(js.servo_id, error)
+            out.append(ServoHealth(servo_id=js.servo_id, voltage_v=volt, temperature_c=temp,
+                                   load_fraction=max(-1.0, min(1.0, load)), hardware_error=bits))
+        return out
+
+    def set_torque(self, enabled: bool) -> None:
+        """Torque on/off for every servo, each write acknowledged.
+
+        Raises:
+            ServoHardwareError: enabling torque on a servo with a latched hardware error.
+            ServoFault: a servo did not acknowledge.
+        """
+        for sid in self.ids:
+            try:
+                self._write(sid, "torque_enable", 1 if enabled else 0)
+            except ServoRejected as exc:
+                if enabled and self.protocol == 2 and (exc.error & 0x7F) == ct.P2_ERR_RESULT_FAIL:
+                    bits = self._read_item(sid, "hardware_error_status")
+                    raise ServoHardwareError(sid, bits) from exc
+                raise
+
+    def torque_enabled(self) -> dict[int, bool]:
+        """Torque Enable register of every servo (read back from the servos)."""
+        return {sid: bool(self._read_item(sid, "torque_enable")) for sid in self.ids}
+
+    def reboot(self, servo_id: int) -> None:
+        """Reboot one servo (P2 only) to clear a latched hardware error; torque stays off.
+
+        Raises:
+            ServoFault: in P1 (no reboot instruction) or if the servo does not acknowledge.
+        """
+        if self.protocol != 2:
+            raise ServoFault(servo_id, "rejected", "Protocol 1.0 has no reboot instruction")
+        result, error = self._ph.reboot(self._need_port(), servo_id)
+        _raise_comm(result, servo_id, "reboot", self._ph)
+        self._check_error(servo_id, error, "reboot")

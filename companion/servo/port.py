@@ -1,0 +1,81 @@
+"""The serial port under dynamixel-sdk, without its busy-wait.
+
+The SDK's ``PortHandler`` reads with a zero timeout and spins until its packet timeout; on a
+2-core robot computer (or with the bus emulator in the same process) that burns a core and
+starves other threads. :class:`WaitingPortHandler` keeps the SDK's logic and timeout formula
+but, when no byte is waiting, blocks in ``select`` until one arrives or the packet timeout
+ends. The SDK's timeout adds twice the USB adapter's latency timer (16 ms by default); it is a
+parameter here (set 1 ms on a pty or an adapter whose latency timer was lowered).
+"""
+
+from __future__ import annotations
+
+import select
+
+import serial
+from dynamixel_sdk import PortHandler
+
+from companion.servo.faults import ServoPortError
+
+MAX_WAIT_S = 0.05
+
+
+class WaitingPortHandler(PortHandler):
+    """``dynamixel_sdk.PortHandler`` that waits in ``select`` instead of spinning.
+
+    Args:
+        port_name: a path (``/dev/ttyUSB0``, a pty slave such as ``/dev/pts/5``).
+        latency_timer_ms: the adapter latency the packet timeout allows for (SDK: 16 ms).
+    """
+
+    def __init__(self, port_name: str, latency_timer_ms: float = 16.0):
+        if not 0.0 <= latency_timer_ms <= 100.0:
+            raise ValueError(f"latency_timer_ms must be in 0..100, got {latency_timer_ms!r}")
+        super().__init__(port_name)
+        self.latency_timer_ms = latency_timer_ms
+
+    def setPacketTimeout(self, packet_length):  # noqa: N802 (SDK name)
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = self.tx_time_per_byte * packet_length + self.latency_timer_ms * 2.0 + 2.0
+
+    def readPort(self, length):  # noqa: N802 (SDK name)
+        data = self.ser.read(length)
+        if data:
+            return data
+        remaining_ms = self.packet_timeout - self.getTimeSinceStart()
+        if remaining_ms > 0:
+            select.select([self.ser.fileno()], [], [], min(remaining_ms / 1000.0, MAX_WAIT_S))
+            return self.ser.read(length)
+        return data
+
+    def drain(self, quiet_s: float = 0.002, max_s: float = 0.1) -> int:
+        """Read and discard until the line has been quiet for ``quiet_s``; returns bytes dropped."""
+        import time
+
+        dropped = 0
+        end = time.monotonic() + max_s
+        while time.monotonic() < end:
+            ready, _, _ = select.select([self.ser.fileno()], [], [], quiet_s)
+            if not ready:
+                break
+            dropped += len(self.ser.read(4096))
+        return dropped
+
+
+def open_port(path: str, baud: int, latency_timer_ms: float = 16.0) -> WaitingPortHandler:
+    """Open ``path`` at ``baud`` for the SDK.
+
+    Raises:
+        ServoPortError: if the port cannot be opened or the SDK refuses the rate.
+    """
+    port = WaitingPortHandler(path, latency_timer_ms)
+    port.baudrate = baud
+    if port.getCFlagBaud(baud) <= 0:
+        raise ServoPortError(f"dynamixel-sdk cannot set {baud} bit/s on {path}")
+    try:
+        ok = port.setBaudRate(baud)
+    except (serial.SerialException, OSError, ValueError) as exc:
+        raise ServoPortError(f"cannot open {path}: {exc}") from exc
+    if not ok:
+        raise ServoPortError(f"cannot open {path} at {baud} bit/s")
+    return port
