@@ -1,0 +1,276 @@
+"""The companion's command protocol: what a MAVLink sender can ask of component 1/191.
+
+This module is the single definition that the companion (decoding, :mod:`companion.component`)
+and mission scripts (encoding, :mod:`companion.client`) share. The README section
+"Companion commands" documents the same table for people.
+
+Commands are ``COMMAND_LONG`` (or ``COMMAND_INT``) addressed to target 1/191:
+
+=====  ===============  ==================================================================
+id     name             params
+=====  ===============  ==================================================================
+31010  WALK             p1 distance_m (>0), p2 direction_deg, p3 gait (0 trot, 1 canter,
+                        2 gallop), p4 speed fraction (0/NaN = 1.0), p5 frame (0/NaN body,
+                        1 local NED: direction is a NED bearing)
+31011  STOP_AND_STAND   p1 0 = stand in place, 1 = prepare takeoff (stance, grippers open)
+31012  TURN             p1 yaw_deg (positive clockwise from above), p2 speed fraction
+31013  ROTOR_ASSIST     p1 weight fraction carried by the rotors, p2 enable (0/1)
+31014  LIMB_MOVE        p1 leg 1..4, p2 x_m, p3 y_m, p4 z_m (body frame FRD, foot target),
+                        p5 0 = return the leg to stance (p2..p4 ignored), 1 = move
+211    DO_GRIPPER       p1 gripper instance 1..4 (= leg), p2 action 0 release, 1 grab
+=====  ===============  ==================================================================
+
+Legs are numbered in params order: 1 right_front, 2 right_hind, 3 left_hind, 4 left_front.
+
+MAVSDK's gripper plugin sends ``DO_GRIPPER`` to target component 0 (all components of system
+1, checked against MAVSDK 4.1): the router intercepts it before it reaches the FC and the
+companion answers it as 1/191, which MAVSDK accepts for a component-0 command.
+
+Motion commands (WALK, STOP_AND_STAND, TURN, LIMB_MOVE) follow MAVLink's long-running command
+protocol: ``IN_PROGRESS`` acks with a progress percentage (at least every 0.5 s, which keeps
+MAVSDK waiting), then one final ``ACCEPTED`` (done), ``FAILED`` (aborted, with a STATUSTEXT
+reason) or ``CANCELLED`` (superseded or stopped). ROTOR_ASSIST and DO_GRIPPER are answered at
+once. Bad parameters get ``DENIED``, unknown ids ``UNSUPPORTED``; each refusal comes with a
+STATUSTEXT giving the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+
+from companion.errors import MorphoGearError
+
+COMPANION_SYSID = 1
+COMPANION_COMPID = 191
+
+CMD_WALK = 31010          # MAV_CMD_USER_1
+CMD_STOP_AND_STAND = 31011
+CMD_TURN = 31012
+CMD_ROTOR_ASSIST = 31013
+CMD_LIMB_MOVE = 31014     # MAV_CMD_USER_5
+CMD_DO_GRIPPER = 211      # MAV_CMD_DO_GRIPPER
+COMPANION_COMMANDS = (CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_ROTOR_ASSIST, CMD_LIMB_MOVE,
+                      CMD_DO_GRIPPER)
+COMMAND_NAMES = {CMD_WALK: "WALK", CMD_STOP_AND_STAND: "STOP_AND_STAND", CMD_TURN: "TURN",
+                 CMD_ROTOR_ASSIST: "ROTOR_ASSIST", CMD_LIMB_MOVE: "LIMB_MOVE",
+                 CMD_DO_GRIPPER: "DO_GRIPPER"}
+LONG_RUNNING = frozenset({CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_LIMB_MOVE})
+
+GAITS = ("trot", "canter", "gallop")
+FRAME_BODY = 0
+FRAME_LOCAL_NED = 1
+LEG_NAMES = ("right_front", "right_hind", "left_hind", "left_front")
+
+MAX_WALK_DISTANCE_M = 50.0
+MAX_SPEED_FRACTION = 2.0
+MAX_LIMB_REACH_M = 1.0       # coarse box check here; the grasp mode checks real reachability
+PROGRESS_PERIOD_S = 0.5      # IN_PROGRESS keep-alive period (MAVSDK waits ~1.5 s per update)
+DUPLICATE_WINDOW_S = 2.0     # same command from the same sender within this window: re-ack
+
+# NAMED_VALUE_FLOAT names published by the companion (at most 10 characters each)
+NV_STATE = "mg_state"        # SupervisorState number
+NV_FAULTS = "mg_faults"      # Faults bit mask
+NV_PHASE = "mg_phase"        # gait phase 0..1
+NV_WALKED = "mg_walked"      # m walked in the current/last command
+NV_PROGRESS = "mg_prog"      # % of the active long-running command
+NV_COMMAND = "mg_cmd"        # command id of the active long-running command (0 = none)
+
+
+class MavResult(IntEnum):
+    """MAV_RESULT values used in COMMAND_ACK."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+    CANCELLED = 6
+
+
+class SupervisorState(IntEnum):
+    """The mode state machine's states; the number travels in the heartbeat's custom_mode."""
+
+    ON_GROUND = 1          # idle, standing, motors disarmed
+    ARMING = 2             # motors armed on the ground (before takeoff)
+    IN_FLIGHT = 3          # in the air, legs in the landing-gear pose
+    LANDING = 4            # descending to land, legs pre-shaped
+    LANDED = 5             # touched down, motors may still be armed
+    WALKING = 6            # a gait (or a turn) is running
+    GRASPING = 7           # one limb handed to manipulation
+    ROTOR_WALKING = 8      # walking with the rotors carrying part of the weight
+    PREPARING_TAKEOFF = 9  # legs returning to the landing pose, grippers opening
+
+
+class Faults(IntFlag):
+    """Active fault flags (published as ``mg_faults``)."""
+
+    NONE = 0
+    FC_LINK_LOST = 1
+    GCS_LINK_LOST = 2
+    SERVO_FAULT = 4
+    BATTERY_LOW = 8
+
+
+class ProtocolError(MorphoGearError):
+    """A companion command with bad parameters (``result`` DENIED) or an unknown id (UNSUPPORTED)."""
+
+    def __init__(self, result: MavResult, reason: str):
+        self.result = result
+        self.reason = reason
+        super().__init__(reason)
+
+
+# ---------------------------------------------------------------------------------------------
+# Requests (decoded commands)
+
+
+@dataclass(frozen=True)
+class WalkRequest:
+    distance_m: float
+    direction_rad: float        # in ``frame``: body (0 forward, +pi/2 right) or NED bearing
+    gait: str
+    speed_fraction: float
+    frame: int = FRAME_BODY
+
+
+@dataclass(frozen=True)
+class StopAndStandRequest:
+    takeoff_pose: bool = False
+
+
+@dataclass(frozen=True)
+class TurnRequest:
+    yaw_rad: float              # positive clockwise seen from above (NED yaw)
+    speed_fraction: float = 1.0
+
+
+@dataclass(frozen=True)
+class RotorAssistRequest:
+    weight_fraction: float
+    enabled: bool
+
+
+@dataclass(frozen=True)
+class LimbMoveRequest:
+    leg_index: int                                    # 0..3, params leg order
+    target_body_m: tuple[float, float, float] | None  # None: return the leg to stance
+
+
+@dataclass(frozen=True)
+class GripperRequest:
+    leg_index: int              # 0..3
+    grab: bool
+
+
+Request = (WalkRequest | StopAndStandRequest | TurnRequest | RotorAssistRequest
+           | LimbMoveRequest | GripperRequest)
+
+
+def _finite(name: str, value: float) -> float:
+    if not math.isfinite(value):
+        raise ProtocolError(MavResult.DENIED, f"{name} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _flag(name: str, value: float) -> bool:
+    if value not in (0.0, 1.0):
+        raise ProtocolError(MavResult.DENIED, f"{name} must be 0 or 1, got {value:g}")
+    return value == 1.0
+
+
+def _leg(value: float) -> int:
+    if value not in (1.0, 2.0, 3.0, 4.0):
+        raise ProtocolError(MavResult.DENIED, f"leg/gripper must be 1..4, got {value:g}")
+    return int(value) - 1
+
+
+def _speed(value: float) -> float:
+    if math.isnan(value) or value == 0.0:     # MAVLink convention: NaN/0 = use the default
+        return 1.0
+    value = _finite("speed fraction", value)
+    if value == 0.0:
+        return 1.0
+    if not 0.0 < value <= MAX_SPEED_FRACTION:
+        raise ProtocolError(MavResult.DENIED,
+                            f"speed fraction {value:g} outside (0, {MAX_SPEED_FRACTION:g}]")
+    return value
+
+
+def decode_command(command: int, params: tuple[float, ...]) -> Request:
+    """Turn a command id and its 7 params into a typed request.
+
+    Raises:
+        ProtocolError: UNSUPPORTED for an id the companion does not know, DENIED (with the
+            reason) for a parameter out of range, NaN where a value is required, or a wrong
+            enum value. Nothing is clipped.
+    """
+    if len(params) != 7:
+        raise ProtocolError(MavResult.DENIED, f"expected 7 params, got {len(params)}")
+    p1, p2, p3, p4, p5, _p6, _p7 = (float(p) for p in params)
+    if command == CMD_WALK:
+        dist = _finite("distance", p1)
+        if not 0.0 < dist <= MAX_WALK_DISTANCE_M:
+            raise ProtocolError(MavResult.DENIED,
+                                f"walk distance {dist:g} m outside (0, {MAX_WALK_DISTANCE_M:g}]")
+        direction = _finite("direction", p2)
+        if not -360.0 <= direction <= 360.0:
+            raise ProtocolError(MavResult.DENIED, f"direction {direction:g} deg outside -360..360")
+        if p3 not in (0.0, 1.0, 2.0):
+            raise ProtocolError(MavResult.DENIED, f"gait must be 0 trot, 1 canter, 2 gallop; got {p3:g}")
+        p5 = FRAME_BODY if math.isnan(p5) else p5
+        if p5 not in (FRAME_BODY, FRAME_LOCAL_NED):
+            raise ProtocolError(MavResult.DENIED, f"frame must be 0 body or 1 local NED; got {p5:g}")
+        return WalkRequest(distance_m=dist, direction_rad=math.radians(direction),
+                           gait=GAITS[int(p3)], speed_fraction=_speed(p4), frame=int(p5))
+    if command == CMD_STOP_AND_STAND:
+        return StopAndStandRequest(takeoff_pose=_flag("takeoff pose (param1)", p1))
+    if command == CMD_TURN:
+        yaw = _finite("yaw", p1)
+        if yaw == 0.0 or not -360.0 <= yaw <= 360.0:
+            raise ProtocolError(MavResult.DENIED, f"turn {yaw:g} deg: must be nonzero, within -360..360")
+        return TurnRequest(yaw_rad=math.radians(yaw), speed_fraction=_speed(p2))
+    if command == CMD_ROTOR_ASSIST:
+        frac = _finite("weight fraction", p1)
+        if not 0.0 <= frac < 1.0:
+            raise ProtocolError(MavResult.DENIED, f"weight fraction {frac:g} outside [0, 1)")
+        return RotorAssistRequest(weight_fraction=frac, enabled=_flag("enable (param2)", p2))
+    if command == CMD_LIMB_MOVE:
+        leg = _leg(p1)
+        if not _flag("move (param5)", p5):
+            return LimbMoveRequest(leg_index=leg, target_body_m=None)
+        xyz = tuple(_finite(n, v) for n, v in (("x", p2), ("y", p3), ("z", p4)))
+        if any(abs(v) > MAX_LIMB_REACH_M for v in xyz):
+            raise ProtocolError(MavResult.DENIED,
+                                f"limb target {xyz} m outside the +-{MAX_LIMB_REACH_M:g} m box")
+        return LimbMoveRequest(leg_index=leg, target_body_m=xyz)
+    if command == CMD_DO_GRIPPER:
+        leg = _leg(p1)
+        if p2 not in (0.0, 1.0):
+            raise ProtocolError(MavResult.DENIED, f"gripper action must be 0 release or 1 grab; got {p2:g}")
+        return GripperRequest(leg_index=leg, grab=p2 == 1.0)
+    raise ProtocolError(MavResult.UNSUPPORTED, f"command {command} is not a companion command")
+
+
+def encode_request(req: Request) -> tuple[int, tuple[float, ...]]:
+    """The command id and 7 params that :func:`decode_command` turns back into ``req``."""
+    nan = 0.0
+    if isinstance(req, WalkRequest):
+        return CMD_WALK, (req.distance_m, math.degrees(req.direction_rad), float(GAITS.index(req.gait)),
+                          req.speed_fraction, float(req.frame), nan, nan)
+    if isinstance(req, StopAndStandRequest):
+        return CMD_STOP_AND_STAND, (1.0 if req.takeoff_pose else 0.0, 0, 0, 0, 0, 0, 0)
+    if isinstance(req, TurnRequest):
+        return CMD_TURN, (math.degrees(req.yaw_rad), req.speed_fraction, 0, 0, 0, 0, 0)
+    if isinstance(req, RotorAssistRequest):
+        return CMD_ROTOR_ASSIST, (req.weight_fraction, 1.0 if req.enabled else 0.0, 0, 0, 0, 0, 0)
+    if isinstance(req, LimbMoveRequest):
+        if req.target_body_m is None:
+            return CMD_LIMB_MOVE, (req.leg_index + 1.0, 0, 0, 0, 0.0, 0, 0)
+        x, y, z = req.target_body_m
+        return CMD_LIMB_MOVE, (req.leg_index + 1.0, x, y, z, 1.0, 0, 0)
+    if isinstance(req, GripperRequest):
+        return CMD_DO_GRIPPER, (req.leg_index + 1.0, 1.0 if req.grab else 0.0, 0, 0, 0, 0, 0)
+    raise TypeError(f"not a companion request: {req!r}")

@@ -1,0 +1,683 @@
+"""The supervisor: the companion's mode state machine, as pure logic.
+
+:func:`step` takes the current :class:`SupervisorStatus` and one event (FC telemetry, a link
+change, a servo fault, a finished motion, a companion command, a guarded flight command) and
+returns a :class:`Decision`: the new status and the actions to carry out (start or stop the
+gait, move the legs to a pose, open a gripper, forward a command to the FC, acknowledge or deny
+with a reason, report). It does no I/O and keeps no hidden state, so every guard and failsafe
+is tested by feeding events and reading actions.
+
+States (numbers in :class:`companion.protocol.SupervisorState`) along a mission::
+
+    ON_GROUND -arm-> ARMING -liftoff-> IN_FLIGHT -descent-> LANDING -touchdown-> LANDED
+        ^  |                                                                     | disarm
+        |  +-- WALK/TURN --> WALKING (ROTOR_WALKING with rotor assist) ---done---+---> ON_GROUND
+        |  +-- LIMB_MOVE --> GRASPING -- LIMB_MOVE p5=0 / STOP_AND_STAND --------+
+        |  +-- STOP_AND_STAND p1=1 --> PREPARING_TAKEOFF -- legs in stance, grippers open
+
+Guards (each refusal is a DENIED ack whose reason the companion sends as STATUSTEXT):
+no walking, turning or limb moves in the air or without FC telemetry; no walking with the
+motors armed unless rotor assist is set (and no rotor assist with the motors disarmed); no
+arming or takeoff with legs in a gait or a limb in manipulation, a gripper closed, the legs out
+of the stance pose, a servo fault, or a low battery; no gripper action while walking (the
+grippers are the feet). A new WALK or TURN while walking is handed to the gait engine, which
+starts it only at its next safe hand-over point (all feet down); the old command ends
+CANCELLED.
+
+Failsafes: FC link lost on the ground -> stop the gait, stand, report; script/GCS link lost ->
+``SupervisorConfig.on_gcs_loss`` ("continue" or "stand"); servo fault on the ground -> halt and
+return to the safe stance leg by leg, refuse motion until cleared; low battery -> refuse
+takeoff, and land (NAV_LAND to the FC) if flying.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from enum import Enum
+
+from companion.protocol import (
+    FRAME_LOCAL_NED,
+    LEG_NAMES,
+    Faults,
+    GripperRequest,
+    LimbMoveRequest,
+    MavResult,
+    Request,
+    RotorAssistRequest,
+    StopAndStandRequest,
+    TurnRequest,
+    WalkRequest,
+)
+from companion.protocol import (
+    SupervisorState as S,
+)
+
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_NAV_LAND = 21
+GUARDED_FLIGHT_COMMANDS = frozenset({MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF})
+
+LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
+COPTER_MODE_LAND = 9
+
+GROUND_IDLE = frozenset({S.ON_GROUND, S.ARMING, S.LANDED})
+IN_AIR = frozenset({S.IN_FLIGHT, S.LANDING})
+GAIT_STATES = frozenset({S.WALKING, S.ROTOR_WALKING})
+
+
+class Pose(Enum):
+    """Where the legs are, as far as the supervisor knows."""
+
+    STANCE = "stance"            # standing / landing-gear pose (tibias vertical)
+    PRESHAPED = "preshaped"      # pre-shaped for touchdown
+    GAIT = "gait"                # a gait or turn is running
+    LIMB = "limb"                # one limb is away in manipulation
+    MOVING = "moving"            # returning to stance after a stop or a fault
+
+
+# ---------------------------------------------------------------------------------------------
+# Configuration and status
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    low_battery_pct: float = 25.0       # at or below: no takeoff; land if flying
+    max_rotor_assist: float = 0.5       # largest weight fraction the rotors may carry
+    on_gcs_loss: str = "continue"       # "continue" or "stand"
+    touchdown_feet: int = 3             # feet loaded (servo feedback) that confirm touchdown
+
+    def __post_init__(self):
+        if self.on_gcs_loss not in ("continue", "stand"):
+            raise ValueError(f"on_gcs_loss must be 'continue' or 'stand', got {self.on_gcs_loss!r}")
+        if not 0.0 <= self.max_rotor_assist < 1.0:
+            raise ValueError(f"max_rotor_assist must be in [0, 1), got {self.max_rotor_assist!r}")
+        if not 1 <= self.touchdown_feet <= 4:
+            raise ValueError(f"touchdown_feet must be 1..4, got {self.touchdown_feet!r}")
+
+
+@dataclass(frozen=True)
+class FcTelemetry:
+    """What the supervisor needs from the FC (HEARTBEAT, EXTENDED_SYS_STATE, BATTERY, ATTITUDE)."""
+
+    armed: bool
+    custom_mode: int = 0
+    landed_state: int = LANDED_UNDEFINED
+    battery_remaining_pct: float | None = None
+    yaw_rad: float | None = None
+
+
+@dataclass(frozen=True)
+class Motion:
+    """The motion the executor is carrying out; it reports ``MotionDone(token)`` at its end."""
+
+    token: int
+    kind: str                    # walk | turn | stop | pose | limb | limb_return | halt
+    command_token: int | None = None   # the companion command awaiting its final ack, if any
+    then_takeoff_pose: bool = False
+
+
+@dataclass(frozen=True)
+class SupervisorStatus:
+    state: S = S.ON_GROUND
+    faults: Faults = Faults.NONE
+    fc: FcTelemetry | None = None
+    legs_pose: Pose = Pose.STANCE
+    grippers_closed: tuple[bool, bool, bool, bool] = (False, False, False, False)
+    rotor_assist: float = 0.0
+    manip_leg: int | None = None
+    manip_away: bool = False
+    motion: Motion | None = None
+    landing_commanded: bool = False
+    next_internal_token: int = -1
+    config: SupervisorConfig = field(default_factory=SupervisorConfig)
+
+
+# ---------------------------------------------------------------------------------------------
+# Events
+
+
+@dataclass(frozen=True)
+class FcUpdate:
+    telemetry: FcTelemetry
+
+
+@dataclass(frozen=True)
+class LinkChanged:
+    link: str        # "fc" or "gcs" (any script or ground station endpoint)
+    up: bool
+
+
+@dataclass(frozen=True)
+class ServoFault:
+    reason: str
+
+
+@dataclass(frozen=True)
+class ServoFaultCleared:
+    pass
+
+
+@dataclass(frozen=True)
+class FeetLoaded:
+    count: int       # feet whose servo load says they carry weight
+
+
+@dataclass(frozen=True)
+class MotionDone:
+    token: int
+    ok: bool = True
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class CommandReceived:
+    token: int
+    request: Request
+
+
+@dataclass(frozen=True)
+class FlightCommand:
+    """A command addressed to the FC that the supervisor must allow first (arm, takeoff)."""
+
+    token: int
+    command: int
+    params: tuple[float, ...]
+
+
+Event = (FcUpdate | LinkChanged | ServoFault | ServoFaultCleared | FeetLoaded | MotionDone
+         | CommandReceived | FlightCommand)
+
+
+# ---------------------------------------------------------------------------------------------
+# Actions
+
+
+@dataclass(frozen=True)
+class Ack:
+    token: int
+    result: MavResult
+    reason: str = ""
+    progress: int = 0
+
+
+@dataclass(frozen=True)
+class Report:
+    text: str
+    severity: int = 6            # MAV_SEVERITY: 2 critical, 4 warning, 5 notice, 6 info
+
+
+@dataclass(frozen=True)
+class StartGait:
+    token: int
+    gait: str
+    direction_rad: float         # body frame
+    distance_m: float
+    speed_fraction: float
+
+
+@dataclass(frozen=True)
+class StartTurn:
+    token: int
+    yaw_rad: float
+    speed_fraction: float
+
+
+@dataclass(frozen=True)
+class StopGait:
+    """Finish at the next safe hand-over point and stand; report MotionDone(token)."""
+
+    token: int
+
+
+@dataclass(frozen=True)
+class HaltAndStand:
+    """Freeze the joints, then return to stance leg by leg from the measured pose."""
+
+    token: int
+
+
+@dataclass(frozen=True)
+class MoveToPose:
+    token: int | None            # None: no MotionDone expected
+    pose: Pose
+
+
+@dataclass(frozen=True)
+class SetGripper:
+    leg_index: int
+    grab: bool
+
+
+@dataclass(frozen=True)
+class MoveLimb:
+    token: int
+    leg_index: int
+    target_body_m: tuple[float, float, float] | None   # None: back to stance
+
+
+@dataclass(frozen=True)
+class SetRotorAssist:
+    weight_fraction: float       # 0 = off
+
+
+@dataclass(frozen=True)
+class ForwardToFc:
+    token: int
+
+
+@dataclass(frozen=True)
+class CommandFc:
+    command: int
+    params: tuple[float, ...] = (0, 0, 0, 0, 0, 0, 0)
+
+
+Action = (Ack | Report | StartGait | StartTurn | StopGait | HaltAndStand | MoveToPose
+          | SetGripper | MoveLimb | SetRotorAssist | ForwardToFc | CommandFc)
+
+
+@dataclass(frozen=True)
+class Decision:
+    status: SupervisorStatus
+    actions: tuple[Action, ...] = ()
+
+    @property
+    def denied(self) -> Ack | None:
+        for a in self.actions:
+            if isinstance(a, Ack) and a.result == MavResult.DENIED:
+                return a
+        return None
+
+
+# ---------------------------------------------------------------------------------------------
+# The transition function
+
+
+def step(s: SupervisorStatus, event: Event) -> Decision:
+    """One transition: status and event in, new status and actions out. Never raises for a
+    well-typed event; refusals are DENIED acks with a reason.
+
+    Raises:
+        TypeError: ``event`` is not one of the event types.
+    """
+    if isinstance(event, CommandReceived):
+        return _command(s, event.token, event.request)
+    if isinstance(event, FlightCommand):
+        return _flight_command(s, event)
+    if isinstance(event, FcUpdate):
+        return _fc_update(s, event.telemetry)
+    if isinstance(event, LinkChanged):
+        return _link(s, event)
+    if isinstance(event, ServoFault):
+        return _servo_fault(s, event.reason)
+    if isinstance(event, ServoFaultCleared):
+        if not s.faults & Faults.SERVO_FAULT:
+            return Decision(s)
+        return Decision(replace(s, faults=s.faults & ~Faults.SERVO_FAULT),
+                        (Report("servo fault cleared", 5),))
+    if isinstance(event, FeetLoaded):
+        if s.state == S.LANDING and event.count >= s.config.touchdown_feet:
+            return _touchdown(s, f"touchdown: {event.count} feet loaded")
+        return Decision(s)
+    if isinstance(event, MotionDone):
+        return _motion_done(s, event)
+    raise TypeError(f"not a supervisor event: {event!r}")
+
+
+def _deny(s: SupervisorStatus, token: int, reason: str) -> Decision:
+    return Decision(s, (Ack(token, MavResult.DENIED, reason), Report(reason, 4)))
+
+
+def _ground_state(s: SupervisorStatus) -> S:
+    return S.ARMING if s.fc is not None and s.fc.armed else S.ON_GROUND
+
+
+def _new_token(s: SupervisorStatus) -> tuple[int, SupervisorStatus]:
+    return s.next_internal_token, replace(s, next_internal_token=s.next_internal_token - 1)
+
+
+def _cancel_active(s: SupervisorStatus, result: MavResult, reason: str) -> tuple[Action, ...]:
+    m = s.motion
+    if m is not None and m.command_token is not None:
+        return (Ack(m.command_token, result, reason),)
+    return ()
+
+
+def _motion_guard(s: SupervisorStatus, what: str) -> str | None:
+    """Why a ground motion (walk, turn, limb move) may not start now, or None."""
+    if s.faults & Faults.SERVO_FAULT:
+        return f"{what} refused: servo fault (clear it first)"
+    if s.faults & Faults.FC_LINK_LOST:
+        return f"{what} refused: FC link lost, cannot confirm the robot is on the ground"
+    if s.fc is None:
+        return f"{what} refused: no FC telemetry yet"
+    if s.state in IN_AIR or s.fc.landed_state in (LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING):
+        return f"{what} refused: in the air"
+    if s.state == S.PREPARING_TAKEOFF:
+        return f"{what} refused: preparing takeoff"
+    return None
+
+
+def _command(s: SupervisorStatus, token: int, req: Request) -> Decision:
+    if isinstance(req, (WalkRequest, TurnRequest)):
+        return _walk_or_turn(s, token, req)
+    if isinstance(req, StopAndStandRequest):
+        return _stop_and_stand(s, token, req)
+    if isinstance(req, RotorAssistRequest):
+        return _rotor_assist(s, token, req)
+    if isinstance(req, LimbMoveRequest):
+        return _limb_move(s, token, req)
+    if isinstance(req, GripperRequest):
+        return _gripper(s, token, req)
+    raise TypeError(f"not a companion request: {req!r}")
+
+
+def _walk_or_turn(s: SupervisorStatus, token: int, req: WalkRequest | TurnRequest) -> Decision:
+    walk = isinstance(req, WalkRequest)
+    what = "walk" if walk else "turn"
+    reason = _motion_guard(s, what)
+    if reason is None and s.state == S.GRASPING:
+        reason = (f"{what} refused: leg {s.manip_leg + 1} is in manipulation "
+                  "(LIMB_MOVE with param5=0 first)")
+    if reason is None and any(s.grippers_closed):
+        closed = [i + 1 for i, c in enumerate(s.grippers_closed) if c]
+        reason = f"{what} refused: gripper {closed} closed (the grippers are the feet)"
+    if reason is None and s.rotor_assist > 0 and not s.fc.armed:
+        reason = f"{what} refused: rotor assist set but motors disarmed (arm, or disable assist)"
+    if reason is None and s.fc.armed and s.rotor_assist == 0:
+        reason = f"{what} refused: motors armed without rotor assist (disarm, or set ROTOR_ASSIST)"
+    direction = 0.0
+    if reason is None and walk:
+        direction = req.direction_rad
+        if req.frame == FRAME_LOCAL_NED:
+            if s.fc.yaw_rad is None:
+                reason = "walk refused: local frame needs the heading (no ATTITUDE yet)"
+            else:
+                direction = math.remainder(req.direction_rad - s.fc.yaw_rad, 2 * math.pi)
+    if reason is not None:
+        return _deny(s, token, reason)
+    actions: list[Action] = list(_cancel_active(s, MavResult.CANCELLED, f"superseded by a new {what}"))
+    if walk:
+        actions.append(StartGait(token, req.gait, direction, req.distance_m, req.speed_fraction))
+        text = (f"walk {req.gait} {req.distance_m:.2f} m at {math.degrees(direction):.0f} deg body")
+    else:
+        actions.append(StartTurn(token, req.yaw_rad, req.speed_fraction))
+        text = f"turn {math.degrees(req.yaw_rad):.0f} deg"
+    if s.state in GAIT_STATES:
+        text += " (after the safe hand-over)"
+    state = S.ROTOR_WALKING if s.rotor_assist > 0 else S.WALKING
+    actions.insert(0, Ack(token, MavResult.IN_PROGRESS))
+    actions.append(Report(text))
+    return Decision(replace(s, state=state, legs_pose=Pose.GAIT,
+                            motion=Motion(token, "walk" if walk else "turn", token)), tuple(actions))
+
+
+def _stop_and_stand(s: SupervisorStatus, token: int, req: StopAndStandRequest) -> Decision:
+    if s.state in IN_AIR:
+        return _deny(s, token, "stop and stand refused: in the air (legs stay in landing-gear pose)")
+    if s.faults & Faults.SERVO_FAULT:
+        return _deny(s, token, "stop and stand refused: servo fault (already holding safe stance)")
+    if req.takeoff_pose and s.faults & Faults.BATTERY_LOW:
+        return _deny(s, token, "prepare takeoff refused: battery low")
+    motion = Motion(token, "stop", token, then_takeoff_pose=req.takeoff_pose)
+    if s.state in GAIT_STATES:
+        acts = (*_cancel_active(s, MavResult.CANCELLED, "stopped by STOP_AND_STAND"),
+                Ack(token, MavResult.IN_PROGRESS), StopGait(token), Report("stopping: stand"))
+        return Decision(replace(s, motion=motion), acts)
+    if s.state == S.GRASPING:
+        acts = (*_cancel_active(s, MavResult.CANCELLED, "stopped by STOP_AND_STAND"),
+                Ack(token, MavResult.IN_PROGRESS), MoveLimb(token, s.manip_leg, None),
+                Report(f"returning leg {s.manip_leg + 1} to stance"))
+        return Decision(replace(s, motion=motion), acts)
+    if s.motion is not None and s.motion.kind in ("stop", "pose", "halt", "limb_return"):
+        # already on its way to stance: answer when that ends
+        acts = (*_cancel_active(s, MavResult.CANCELLED, "replaced by a new STOP_AND_STAND"),
+                Ack(token, MavResult.IN_PROGRESS))
+        takeoff = req.takeoff_pose or s.motion.then_takeoff_pose
+        return Decision(replace(s, motion=replace(s.motion, command_token=token,
+                                                  then_takeoff_pose=takeoff)), acts)
+    if req.takeoff_pose:
+        return _prepare_takeoff(s, token, token)
+    if s.legs_pose == Pose.STANCE:
+        return Decision(s, (Ack(token, MavResult.ACCEPTED), Report("standing")))
+    acts = (Ack(token, MavResult.IN_PROGRESS), MoveToPose(token, Pose.STANCE))
+    return Decision(replace(s, motion=Motion(token, "pose", token)), acts)
+
+
+def _prepare_takeoff(s: SupervisorStatus, token: int, command_token: int | None) -> Decision:
+    acts: list[Action] = [Ack(command_token, MavResult.IN_PROGRESS)] if command_token is not None else []
+    acts += [SetGripper(i, False) for i, c in enumerate(s.grippers_closed) if c]
+    acts += [MoveToPose(token, Pose.STANCE), Report("preparing takeoff: stance, grippers open")]
+    return Decision(replace(s, state=S.PREPARING_TAKEOFF, legs_pose=Pose.MOVING,
+                            grippers_closed=(False, False, False, False),
+                            motion=Motion(token, "pose", command_token)), tuple(acts))
+
+
+def _rotor_assist(s: SupervisorStatus, token: int, req: RotorAssistRequest) -> Decision:
+    frac = req.weight_fraction if req.enabled else 0.0
+    if s.state in IN_AIR:
+        return _deny(s, token, "rotor assist refused: in the air")
+    if frac > s.config.max_rotor_assist:
+        return _deny(s, token, f"rotor assist {frac:.2f} above the limit {s.config.max_rotor_assist:.2f}")
+    if frac > 0 and s.state in GAIT_STATES and (s.fc is None or not s.fc.armed):
+        return _deny(s, token, "rotor assist refused while walking: motors disarmed")
+    state = s.state
+    if s.state in GAIT_STATES:
+        state = S.ROTOR_WALKING if frac > 0 else S.WALKING
+    text = f"rotor assist {frac:.2f} of weight" if frac > 0 else "rotor assist off"
+    return Decision(replace(s, rotor_assist=frac, state=state),
+                    (Ack(token, MavResult.ACCEPTED), SetRotorAssist(frac), Report(text)))
+
+
+def _limb_move(s: SupervisorStatus, token: int, req: LimbMoveRequest) -> Decision:
+    leg = req.leg_index
+    if req.target_body_m is None:
+        if s.state == S.GRASPING and s.manip_leg == leg:
+            acts = (*_cancel_active(s, MavResult.CANCELLED, "limb returned to stance"),
+                    Ack(token, MavResult.IN_PROGRESS), MoveLimb(token, leg, None))
+            return Decision(replace(s, motion=Motion(token, "limb_return", token)), acts)
+        if s.state == S.GRASPING:
+            return _deny(s, token, f"leg {leg + 1} is not in manipulation (leg {s.manip_leg + 1} is)")
+        return Decision(s, (Ack(token, MavResult.ACCEPTED), Report(f"leg {leg + 1} already in stance")))
+    reason = _motion_guard(s, "limb move")
+    if reason is None and s.state in GAIT_STATES:
+        reason = "limb move refused: walking (STOP_AND_STAND first)"
+    if reason is None and s.state == S.GRASPING and s.manip_leg != leg:
+        reason = f"limb move refused: leg {s.manip_leg + 1} is already in manipulation"
+    if reason is None and s.fc.armed:
+        reason = "limb move refused: motors armed"
+    if reason is not None:
+        return _deny(s, token, reason)
+    x, y, z = req.target_body_m
+    acts = (*_cancel_active(s, MavResult.CANCELLED, "superseded by a new limb move"),
+            Ack(token, MavResult.IN_PROGRESS), MoveLimb(token, leg, req.target_body_m),
+            Report(f"leg {leg + 1} ({LEG_NAMES[leg]}) to ({x:.3f}, {y:.3f}, {z:.3f}) m body"))
+    return Decision(replace(s, state=S.GRASPING, manip_leg=leg, legs_pose=Pose.LIMB,
+                            motion=Motion(token, "limb", token)), acts)
+
+
+def _gripper(s: SupervisorStatus, token: int, req: GripperRequest) -> Decision:
+    if s.state in GAIT_STATES:
+        return _deny(s, token, "gripper refused: walking (the grippers are the feet)")
+    if s.state == S.PREPARING_TAKEOFF and req.grab:
+        return _deny(s, token, "gripper grab refused: preparing takeoff")
+    if s.faults & Faults.SERVO_FAULT:
+        return _deny(s, token, "gripper refused: servo fault")
+    closed = list(s.grippers_closed)
+    closed[req.leg_index] = req.grab
+    text = f"gripper {req.leg_index + 1} {'grab' if req.grab else 'release'}"
+    return Decision(replace(s, grippers_closed=tuple(closed)),
+                    (Ack(token, MavResult.ACCEPTED), SetGripper(req.leg_index, req.grab), Report(text)))
+
+
+def _flight_command(s: SupervisorStatus, ev: FlightCommand) -> Decision:
+    arming = ev.command == MAV_CMD_COMPONENT_ARM_DISARM and ev.params[0] == 1.0
+    takeoff = ev.command == MAV_CMD_NAV_TAKEOFF
+    if not (arming or takeoff):               # disarm and everything else: straight through
+        return Decision(s, (ForwardToFc(ev.token),))
+    what = "arm" if arming else "takeoff"
+    reason = None
+    if s.state in GAIT_STATES and not (arming and s.rotor_assist > 0 and s.state == S.ROTOR_WALKING):
+        reason = f"{what} refused: legs in a gait (STOP_AND_STAND with param1=1 first)"
+    elif s.state == S.GRASPING:
+        reason = f"{what} refused: leg {s.manip_leg + 1} is in manipulation"
+    elif s.state == S.PREPARING_TAKEOFF:
+        reason = f"{what} refused: still preparing takeoff"
+    elif s.faults & Faults.SERVO_FAULT:
+        reason = f"{what} refused: servo fault"
+    elif s.faults & Faults.BATTERY_LOW:
+        pct = s.fc.battery_remaining_pct if s.fc else None
+        reason = f"{what} refused: battery low ({pct:.0f}%)" if pct is not None else f"{what} refused: battery low"
+    elif s.state in GROUND_IDLE and any(s.grippers_closed):
+        closed = [i + 1 for i, c in enumerate(s.grippers_closed) if c]
+        reason = f"{what} refused: gripper {closed} closed on the ground (release it first)"
+    elif takeoff and s.state in GROUND_IDLE and s.legs_pose != Pose.STANCE:
+        reason = "takeoff refused: legs not in the stance pose (STOP_AND_STAND with param1=1)"
+    if reason is not None:
+        return _deny(s, ev.token, reason)
+    return Decision(s, (ForwardToFc(ev.token),))
+
+
+def _fc_update(s: SupervisorStatus, fc: FcTelemetry) -> Decision:
+    acts: list[Action] = []
+    faults = s.faults
+    pct = fc.battery_remaining_pct
+    low = pct is not None and pct <= s.config.low_battery_pct
+    if low and not faults & Faults.BATTERY_LOW:
+        faults |= Faults.BATTERY_LOW
+        acts.append(Report(f"battery low ({pct:.0f}%): no takeoff", 4))
+    elif not low and faults & Faults.BATTERY_LOW:
+        faults &= ~Faults.BATTERY_LOW
+        acts.append(Report("battery ok", 5))
+    s = replace(s, fc=fc, faults=faults)
+    in_air = fc.landed_state in (LANDED_IN_AIR, LANDED_TAKEOFF)
+    state = s.state
+
+    if state in (S.ON_GROUND, S.ARMING, S.LANDED, S.PREPARING_TAKEOFF) and in_air:
+        s = replace(s, state=S.IN_FLIGHT, legs_pose=Pose.STANCE)
+        acts.append(Report("in flight"))
+    elif state in (S.WALKING, S.ROTOR_WALKING, S.GRASPING) and in_air:
+        acts += [*_cancel_active(s, MavResult.FAILED, "lifted off"), MoveToPose(None, Pose.STANCE),
+                 Report("lifted off while on the legs: gait stopped, landing-gear pose", 2)]
+        s = replace(s, state=S.IN_FLIGHT, legs_pose=Pose.STANCE, motion=None, manip_leg=None)
+    elif state == S.IN_FLIGHT and (fc.landed_state == LANDED_LANDING or fc.custom_mode == COPTER_MODE_LAND):
+        s = replace(s, state=S.LANDING, legs_pose=Pose.PRESHAPED)
+        acts += [MoveToPose(None, Pose.PRESHAPED), Report("landing: legs pre-shaped")]
+    elif state in IN_AIR and fc.landed_state == LANDED_ON_GROUND:
+        d = _touchdown(s, "touchdown")
+        s, acts = d.status, acts + list(d.actions)
+    elif state == S.ON_GROUND and fc.armed:
+        s = replace(s, state=S.ARMING)
+        acts.append(Report("armed"))
+    elif state in (S.ARMING, S.LANDED) and not fc.armed:
+        s = replace(s, state=S.ON_GROUND)
+        acts.append(Report("disarmed: on ground"))
+
+    if low and s.state in IN_AIR and not s.landing_commanded and fc.custom_mode != COPTER_MODE_LAND:
+        s = replace(s, landing_commanded=True)
+        acts += [CommandFc(MAV_CMD_NAV_LAND), Report("battery low in flight: landing", 2)]
+    if s.state not in IN_AIR and s.landing_commanded:
+        s = replace(s, landing_commanded=False)
+    return Decision(s, tuple(acts))
+
+
+def _touchdown(s: SupervisorStatus, text: str) -> Decision:
+    return Decision(replace(s, state=S.LANDED, legs_pose=Pose.MOVING),
+                    (MoveToPose(None, Pose.STANCE), Report(text)))
+
+
+def _failsafe_stop(s: SupervisorStatus, why: str, halt: bool) -> tuple[SupervisorStatus, list[Action]]:
+    """On the ground: stop what the legs do and return to stance. Cancels the active command."""
+    acts: list[Action] = list(_cancel_active(s, MavResult.FAILED, why))
+    if s.state in GAIT_STATES or s.state in (S.GRASPING, S.PREPARING_TAKEOFF) or halt:
+        tok, s = _new_token(s)
+        acts.append(HaltAndStand(tok) if halt else StopGait(tok))
+        s = replace(s, motion=Motion(tok, "halt" if halt else "stop"))
+        if s.state in (S.GRASPING, S.PREPARING_TAKEOFF):
+            s = replace(s, state=_ground_state(s), manip_leg=None, legs_pose=Pose.MOVING)
+    return s, acts
+
+
+def _link(s: SupervisorStatus, ev: LinkChanged) -> Decision:
+    flag = Faults.FC_LINK_LOST if ev.link == "fc" else Faults.GCS_LINK_LOST
+    if ev.up:
+        if not s.faults & flag:
+            return Decision(s)
+        return Decision(replace(s, faults=s.faults & ~flag), (Report(f"{ev.link} link back", 5),))
+    if s.faults & flag:
+        return Decision(s)
+    s = replace(s, faults=s.faults | flag)
+    if ev.link == "fc":
+        if s.state in IN_AIR:
+            return Decision(s, (Report("FC link lost in flight", 2),))
+        s, acts = _failsafe_stop(s, "FC link lost", halt=False)
+        return Decision(s, (*acts, Report("FC link lost: gait stopped, holding stance", 2)))
+    if s.config.on_gcs_loss == "stand" and s.state not in IN_AIR:
+        s, acts = _failsafe_stop(s, "GCS link lost", halt=False)
+        return Decision(s, (*acts, Report("GCS link lost: gait stopped, holding stance", 2)))
+    return Decision(s, (Report("GCS link lost: continuing", 4),))
+
+
+def _servo_fault(s: SupervisorStatus, reason: str) -> Decision:
+    first = not s.faults & Faults.SERVO_FAULT
+    s = replace(s, faults=s.faults | Faults.SERVO_FAULT)
+    if s.state in IN_AIR:
+        return Decision(s, (Report(f"servo fault in flight: {reason}", 2),))
+    if not first and (s.motion is None or s.motion.kind == "halt"):
+        return Decision(s, (Report(f"servo fault: {reason}", 2),))
+    s, acts = _failsafe_stop(s, f"servo fault: {reason}", halt=True)
+    s = replace(s, state=_ground_state(s), legs_pose=Pose.MOVING, manip_leg=None)
+    return Decision(s, (*acts, Report(f"servo fault: {reason}; safe stance", 2)))
+
+
+def _motion_done(s: SupervisorStatus, ev: MotionDone) -> Decision:
+    m = s.motion
+    if m is None or m.token != ev.token:
+        return Decision(s)          # a superseded or cancelled motion finishing: nothing owed
+    acts: list[Action] = []
+    if not ev.ok:
+        if m.command_token is not None:
+            acts.append(Ack(m.command_token, MavResult.FAILED, ev.reason))
+        acts.append(Report(f"{m.kind} failed: {ev.reason}", 4))
+        if m.kind == "limb":
+            # the grasp mode refuses before moving: the leg is where it was
+            back = s.manip_away
+            return Decision(replace(s, motion=None, state=S.GRASPING if back else _ground_state(s),
+                                    manip_leg=s.manip_leg if back else None,
+                                    legs_pose=Pose.LIMB if back else Pose.STANCE), tuple(acts))
+        return Decision(replace(s, motion=None, state=_ground_state(s), legs_pose=Pose.MOVING,
+                                manip_leg=None), tuple(acts))
+    if m.kind == "limb":
+        acts.append(Ack(m.command_token, MavResult.ACCEPTED))
+        acts.append(Report(f"leg {s.manip_leg + 1} at target"))
+        return Decision(replace(s, motion=None, manip_away=True), tuple(acts))
+    # walk, turn, stop, pose, limb_return, halt: the legs are now in stance
+    s = replace(s, motion=None, legs_pose=Pose.STANCE, manip_leg=None, manip_away=False)
+    if m.then_takeoff_pose:
+        d = _prepare_takeoff(replace(s, state=_ground_state(s)), m.token, None)
+        return Decision(replace(d.status, motion=replace(d.status.motion, command_token=m.command_token)),
+                        d.actions)
+    if m.command_token is not None:
+        acts.append(Ack(m.command_token, MavResult.ACCEPTED))
+    done = {"walk": "walk done", "turn": "turn done", "stop": "stopped: standing",
+            "pose": "ready for takeoff" if s.state == S.PREPARING_TAKEOFF else "standing",
+            "limb_return": "leg back in stance", "halt": "safe stance reached"}[m.kind]
+    acts.append(Report(done))
+    return Decision(replace(s, state=_ground_state(s) if s.state not in IN_AIR else s.state),
+                    tuple(acts))
+
+
+class Supervisor:
+    """A holder for :class:`SupervisorStatus` around :func:`step` (for the companion's loop)."""
+
+    def __init__(self, config: SupervisorConfig | None = None):
+        self.status = SupervisorStatus(config=config or SupervisorConfig())
+
+    @property
+    def state(self) -> S:
+        return self.status.state
+
+    def handle(self, event: Event) -> tuple[Action, ...]:
+        decision = step(self.status, event)
+        self.status = decision.status
+        return decision.actions

@@ -1,0 +1,357 @@
+"""Supervisor tests: feed events, read the actions. Every guard refuses with a reason; every
+failsafe fires on a cut link or an injected servo fault."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.protocol import (
+    Faults,
+    GripperRequest,
+    LimbMoveRequest,
+    MavResult,
+    RotorAssistRequest,
+    StopAndStandRequest,
+    TurnRequest,
+    WalkRequest,
+)
+from companion.protocol import SupervisorState as S
+from companion.supervisor import (
+    Ack,
+    CommandFc,
+    CommandReceived,
+    FcTelemetry,
+    FcUpdate,
+    FeetLoaded,
+    FlightCommand,
+    ForwardToFc,
+    HaltAndStand,
+    LinkChanged,
+    MotionDone,
+    MoveLimb,
+    MoveToPose,
+    Pose,
+    ServoFault,
+    ServoFaultCleared,
+    SetGripper,
+    StartGait,
+    StartTurn,
+    StopGait,
+    SupervisorConfig,
+    SupervisorStatus,
+    step,
+)
+
+GROUND = FcTelemetry(armed=False, custom_mode=0, landed_state=1, battery_remaining_pct=90, yaw_rad=0.0)
+ARMED = FcTelemetry(armed=True, custom_mode=4, landed_state=1, battery_remaining_pct=90, yaw_rad=0.0)
+AIR = FcTelemetry(armed=True, custom_mode=4, landed_state=2, battery_remaining_pct=90, yaw_rad=0.0)
+WALK = WalkRequest(distance_m=1.0, direction_rad=0.0, gait="trot", speed_fraction=1.0)
+ARM = (1.0, 0, 0, 0, 0, 0, 0)
+
+
+def run(s, *events):
+    acts = []
+    for e in events:
+        d = step(s, e)
+        s = d.status
+        acts.extend(d.actions)
+    return s, acts
+
+
+def on_ground(config=None):
+    s, _ = run(SupervisorStatus(config=config or SupervisorConfig()), FcUpdate(GROUND))
+    return s
+
+
+def acks(acts, token=None):
+    return [a for a in acts if isinstance(a, Ack) and (token is None or a.token == token)]
+
+
+def denied(acts, token):
+    a = acks(acts, token)
+    assert len(a) == 1 and a[0].result == MavResult.DENIED, acts
+    return a[0].reason
+
+
+def walking():
+    s, acts = run(on_ground(), CommandReceived(1, WALK))
+    assert s.state == S.WALKING
+    return s
+
+
+# ---- guards ---------------------------------------------------------------------------------
+
+
+def test_walk_starts_gait_and_finishes_with_final_ack():
+    s, acts = run(on_ground(), CommandReceived(1, WALK))
+    assert acks(acts, 1)[0].result == MavResult.IN_PROGRESS
+    gait = [a for a in acts if isinstance(a, StartGait)]
+    assert gait == [StartGait(1, "trot", 0.0, 1.0, 1.0)]
+    s, acts = run(s, MotionDone(1))
+    assert s.state == S.ON_GROUND and s.legs_pose == Pose.STANCE
+    assert acks(acts, 1) == [Ack(1, MavResult.ACCEPTED)]
+
+
+def test_no_walking_in_the_air():
+    s, _ = run(on_ground(), FcUpdate(ARMED), FcUpdate(AIR))
+    assert s.state == S.IN_FLIGHT
+    for req in (WALK, TurnRequest(math.radians(90)), LimbMoveRequest(0, (0.3, 0.3, 0.3))):
+        _, acts = run(s, CommandReceived(7, req))
+        assert "in the air" in denied(acts, 7)
+        assert not any(isinstance(a, (StartGait, StartTurn, MoveLimb)) for a in acts)
+
+
+def test_walk_refused_without_fc_telemetry():
+    _, acts = run(SupervisorStatus(), CommandReceived(1, WALK))
+    assert "no FC telemetry" in denied(acts, 1)
+
+
+def test_walk_refused_when_armed_without_rotor_assist_and_allowed_with_it():
+    s, _ = run(on_ground(), FcUpdate(ARMED))
+    _, acts = run(s, CommandReceived(2, WALK))
+    assert "armed without rotor assist" in denied(acts, 2)
+    s, acts = run(s, CommandReceived(3, RotorAssistRequest(0.3, True)), CommandReceived(4, WALK))
+    assert acks(acts, 3)[0].result == MavResult.ACCEPTED
+    assert s.state == S.ROTOR_WALKING
+
+
+def test_rotor_assist_needs_armed_motors_to_walk_and_is_limited():
+    s, _ = run(on_ground(), CommandReceived(1, RotorAssistRequest(0.3, True)))
+    _, acts = run(s, CommandReceived(2, WALK))
+    assert "motors disarmed" in denied(acts, 2)
+    _, acts = run(on_ground(), CommandReceived(3, RotorAssistRequest(0.9, True)))
+    assert "above the limit" in denied(acts, 3)
+
+
+def test_grippers_are_feet_while_walking():
+    _, acts = run(walking(), CommandReceived(2, GripperRequest(0, True)))
+    assert "walking" in denied(acts, 2)
+    s, acts = run(on_ground(), CommandReceived(3, GripperRequest(1, True)))
+    assert SetGripper(1, True) in acts and s.grippers_closed == (False, True, False, False)
+    _, acts = run(s, CommandReceived(4, WALK))
+    assert "closed" in denied(acts, 4)
+
+
+def test_no_takeoff_with_legs_in_a_gait():
+    s = walking()
+    for cmd, params in ((400, ARM), (22, (0, 0, 0, 0, 0, 0, 5.0))):
+        _, acts = run(s, FlightCommand(9, cmd, params))
+        assert "gait" in denied(acts, 9)
+        assert not any(isinstance(a, ForwardToFc) for a in acts)
+
+
+def test_no_takeoff_with_a_gripper_closed_on_the_ground():
+    s, _ = run(on_ground(), CommandReceived(1, GripperRequest(2, True)))
+    _, acts = run(s, FlightCommand(9, 400, ARM))
+    assert "gripper [3] closed" in denied(acts, 9)
+    s, acts = run(s, CommandReceived(2, GripperRequest(2, False)), FlightCommand(10, 400, ARM))
+    assert ForwardToFc(10) in acts
+
+
+def test_disarm_and_other_flight_commands_pass_through_even_when_walking():
+    s = walking()
+    _, acts = run(s, FlightCommand(5, 400, (0, 0, 0, 0, 0, 0, 0)))
+    assert acts == [ForwardToFc(5)]
+    _, acts = run(s, FlightCommand(6, 176, (1, 4, 0, 0, 0, 0, 0)))
+    assert acts == [ForwardToFc(6)]
+
+
+def test_low_battery_refuses_takeoff_and_lands_when_flying():
+    low = FcTelemetry(armed=False, landed_state=1, battery_remaining_pct=12)
+    s, acts = run(on_ground(), FcUpdate(low))
+    assert s.faults & Faults.BATTERY_LOW
+    _, acts = run(s, FlightCommand(9, 400, ARM))
+    assert "battery low (12%)" in denied(acts, 9)
+    s, _ = run(on_ground(), FcUpdate(ARMED), FcUpdate(AIR))
+    low_air = FcTelemetry(armed=True, custom_mode=4, landed_state=2, battery_remaining_pct=10)
+    s, acts = run(s, FcUpdate(low_air), FcUpdate(low_air))
+    assert [a for a in acts if isinstance(a, CommandFc)] == [CommandFc(21)]   # once
+
+
+def test_gait_change_mid_walk_goes_through_the_handover_and_cancels_the_old_command():
+    s, acts = run(walking(), CommandReceived(2, WalkRequest(0.5, 0.0, "canter", 1.0)))
+    assert Ack(1, MavResult.CANCELLED, "superseded by a new walk") in acts
+    assert StartGait(2, "canter", 0.0, 0.5, 1.0) in acts
+    assert s.state == S.WALKING and s.motion.token == 2
+    s, acts = run(s, MotionDone(1))                 # stale token: nothing owed
+    assert acts == [] and s.state == S.WALKING
+
+
+def test_walk_in_local_frame_uses_the_heading():
+    s, _ = run(on_ground(), FcUpdate(FcTelemetry(armed=False, landed_state=1, yaw_rad=math.radians(90))))
+    _, acts = run(s, CommandReceived(1, WalkRequest(1.0, math.radians(90), "trot", 1.0, frame=1)))
+    (g,) = [a for a in acts if isinstance(a, StartGait)]
+    assert g.direction_rad == pytest.approx(0.0)
+    s, _ = run(s, FcUpdate(FcTelemetry(armed=False, landed_state=1)))
+    _, acts = run(s, CommandReceived(2, WalkRequest(1.0, 0.0, "trot", 1.0, frame=1)))
+    assert "heading" in denied(acts, 2)
+
+
+def test_prepare_takeoff_from_walking_then_takeoff_is_allowed():
+    s, _ = run(walking(), CommandReceived(2, GripperRequest(0, False)))
+    s, acts = run(s, CommandReceived(3, StopAndStandRequest(takeoff_pose=True)))
+    assert StopGait(3) in acts and Ack(1, MavResult.CANCELLED, "stopped by STOP_AND_STAND") in acts
+    _, acts_t = run(s, FlightCommand(9, 22, (0, 0, 0, 0, 0, 0, 5)))
+    assert "gait" in denied(acts_t, 9)
+    s, acts = run(s, MotionDone(3))
+    assert s.state == S.PREPARING_TAKEOFF
+    (pose,) = [a for a in acts if isinstance(a, MoveToPose)]
+    s, acts = run(s, MotionDone(pose.token))
+    assert s.state == S.ON_GROUND and acks(acts, 3) == [Ack(3, MavResult.ACCEPTED)]
+    _, acts = run(s, FlightCommand(10, 22, (0, 0, 0, 0, 0, 0, 5)))
+    assert acts == [ForwardToFc(10)]
+
+
+def test_limb_manipulation_guards():
+    s, acts = run(on_ground(), CommandReceived(1, LimbMoveRequest(0, (0.35, 0.2, 0.2))))
+    assert s.state == S.GRASPING and MoveLimb(1, 0, (0.35, 0.2, 0.2)) in acts
+    s, acts = run(s, MotionDone(1))
+    assert acks(acts, 1) == [Ack(1, MavResult.ACCEPTED)]
+    for token, req in ((2, WALK), (3, LimbMoveRequest(1, (0.3, 0.1, 0.2)))):
+        _, acts = run(s, CommandReceived(token, req))
+        assert "leg 1" in denied(acts, token)
+    _, acts = run(s, FlightCommand(4, 400, ARM))
+    assert "manipulation" in denied(acts, 4)
+    s, acts = run(s, CommandReceived(5, LimbMoveRequest(0, None)), MotionDone(5))
+    assert s.state == S.ON_GROUND and Ack(5, MavResult.ACCEPTED) in acts
+
+
+def test_unreachable_limb_target_fails_and_returns_to_ground():
+    s, _ = run(on_ground(), CommandReceived(1, LimbMoveRequest(2, (0.9, 0.9, 0.9))))
+    s, acts = run(s, MotionDone(1, ok=False, reason="target out of reach"))
+    assert Ack(1, MavResult.FAILED, "target out of reach") in acts
+    assert s.state == S.ON_GROUND and s.manip_leg is None
+
+
+# ---- flight sequence ------------------------------------------------------------------------
+
+
+def test_flight_sequence_with_touchdown_from_feet():
+    s, acts = run(on_ground(), FlightCommand(1, 400, ARM))
+    assert acts == [ForwardToFc(1)]
+    s, _ = run(s, FcUpdate(ARMED))
+    assert s.state == S.ARMING
+    s, _ = run(s, FcUpdate(AIR))
+    assert s.state == S.IN_FLIGHT
+    s, acts = run(s, FcUpdate(FcTelemetry(armed=True, custom_mode=9, landed_state=4)))
+    assert s.state == S.LANDING and MoveToPose(None, Pose.PRESHAPED) in acts
+    s, _ = run(s, FeetLoaded(2))
+    assert s.state == S.LANDING
+    s, acts = run(s, FeetLoaded(3))
+    assert s.state == S.LANDED and MoveToPose(None, Pose.STANCE) in acts
+    s, _ = run(s, FcUpdate(FcTelemetry(armed=False, custom_mode=9, landed_state=1)))
+    assert s.state == S.ON_GROUND
+
+
+def test_touchdown_from_extended_sys_state():
+    s, _ = run(on_ground(), FcUpdate(ARMED), FcUpdate(AIR),
+               FcUpdate(FcTelemetry(armed=True, custom_mode=9, landed_state=4)),
+               FcUpdate(FcTelemetry(armed=True, custom_mode=9, landed_state=1)))
+    assert s.state == S.LANDED
+
+
+# ---- failsafes ------------------------------------------------------------------------------
+
+
+def test_fc_link_lost_stops_gait_and_refuses_motion_until_back():
+    s, acts = run(walking(), LinkChanged("fc", False))
+    assert any(isinstance(a, StopGait) for a in acts)
+    assert Ack(1, MavResult.FAILED, "FC link lost") in acts
+    assert s.faults & Faults.FC_LINK_LOST
+    (stop,) = [a for a in acts if isinstance(a, StopGait)]
+    s, _ = run(s, MotionDone(stop.token))
+    assert s.state == S.ON_GROUND
+    _, acts = run(s, CommandReceived(2, WALK))
+    assert "FC link lost" in denied(acts, 2)
+    s, _ = run(s, LinkChanged("fc", True))
+    _, acts = run(s, CommandReceived(3, WALK))
+    assert acks(acts, 3)[0].result == MavResult.IN_PROGRESS
+
+
+@pytest.mark.parametrize("policy, stops", [("continue", False), ("stand", True)])
+def test_gcs_link_loss_is_configurable(policy, stops):
+    s, _ = run(on_ground(SupervisorConfig(on_gcs_loss=policy)), CommandReceived(1, WALK))
+    s, acts = run(s, LinkChanged("gcs", False))
+    assert any(isinstance(a, StopGait) for a in acts) == stops
+    assert s.faults & Faults.GCS_LINK_LOST
+
+
+def test_servo_fault_halts_to_safe_stance_and_blocks_motion_until_cleared():
+    s, acts = run(walking(), ServoFault("servo 7 overload"))
+    assert any(isinstance(a, HaltAndStand) for a in acts)
+    assert Ack(1, MavResult.FAILED, "servo fault: servo 7 overload") in acts
+    assert s.state == S.ON_GROUND
+    for token, req in ((2, WALK), (3, GripperRequest(0, True))):
+        _, acts = run(s, CommandReceived(token, req))
+        assert "servo fault" in denied(acts, token)
+    _, acts = run(s, FlightCommand(4, 400, ARM))
+    assert "servo fault" in denied(acts, 4)
+    s, _ = run(s, ServoFaultCleared(), CommandReceived(5, WALK))
+    assert s.state == S.WALKING
+
+
+def test_liftoff_while_walking_stops_the_gait():
+    s, acts = run(on_ground(), FcUpdate(ARMED), CommandReceived(1, RotorAssistRequest(0.4, True)),
+                  CommandReceived(2, WALK), FcUpdate(AIR))
+    assert s.state == S.IN_FLIGHT
+    assert Ack(2, MavResult.FAILED, "lifted off") in acts
+
+
+def test_bad_config_is_refused():
+    with pytest.raises(ValueError):
+        SupervisorConfig(on_gcs_loss="panic")
+    with pytest.raises(TypeError):
+        step(SupervisorStatus(), "walk please")
+
+
+# ---- invariants over random event sequences -------------------------------------------------
+
+_fc = st.builds(FcTelemetry, armed=st.booleans(), custom_mode=st.sampled_from([0, 4, 9]),
+                landed_state=st.integers(0, 4), battery_remaining_pct=st.sampled_from([None, 10.0, 80.0]),
+                yaw_rad=st.sampled_from([None, 0.5]))
+_req = st.one_of(
+    st.just(WALK), st.just(TurnRequest(1.0)), st.builds(StopAndStandRequest, st.booleans()),
+    st.builds(RotorAssistRequest, st.sampled_from([0.0, 0.3, 0.7]), st.booleans()),
+    st.builds(LimbMoveRequest, st.integers(0, 3), st.sampled_from([None, (0.3, 0.2, 0.2)])),
+    st.builds(GripperRequest, st.integers(0, 3), st.booleans()))
+_event = st.one_of(
+    st.builds(FcUpdate, _fc), st.builds(LinkChanged, st.sampled_from(["fc", "gcs"]), st.booleans()),
+    st.builds(ServoFault, st.just("x")), st.just(ServoFaultCleared()),
+    st.builds(FeetLoaded, st.integers(0, 4)),
+    st.builds(MotionDone, st.integers(-5, 30), st.booleans()),
+    st.builds(CommandReceived, st.integers(1, 30), _req),
+    st.builds(FlightCommand, st.integers(1, 30), st.sampled_from([400, 22]), st.just(ARM)))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(_event, max_size=40))
+def test_guards_hold_for_any_event_sequence(events):
+    s = SupervisorStatus()
+    for e in events:
+        before = s
+        d = step(s, e)
+        s = d.status
+        for a in d.actions:
+            if isinstance(a, (StartGait, StartTurn, MoveLimb)) and not (isinstance(a, MoveLimb) and a.target_body_m is None):
+                assert before.fc is not None and before.fc.landed_state not in (2, 3, 4)
+                assert before.state not in (S.IN_FLIGHT, S.LANDING)
+                assert not before.faults & (Faults.SERVO_FAULT | Faults.FC_LINK_LOST)
+            if isinstance(a, ForwardToFc) and isinstance(e, FlightCommand):
+                assert before.state not in (S.WALKING, S.GRASPING, S.PREPARING_TAKEOFF)
+                assert not any(before.grippers_closed) or before.state not in (S.ON_GROUND, S.ARMING, S.LANDED)
+                assert not before.faults & (Faults.SERVO_FAULT | Faults.BATTERY_LOW)
+            if isinstance(a, Ack) and a.result == MavResult.DENIED:
+                assert a.reason
+        if s.state in (S.WALKING, S.ROTOR_WALKING):
+            assert s.motion is not None
+
+
+def test_walk_refused_when_the_fc_says_not_on_the_ground():
+    s, _ = run(on_ground(), FcUpdate(FcTelemetry(armed=False, landed_state=4)))
+    assert s.state == S.ON_GROUND          # the supervisor never saw a flight
+    _, acts = run(s, CommandReceived(1, WALK))
+    assert "in the air" in denied(acts, 1)
