@@ -412,13 +412,16 @@ class DynamixelBusEmulator:
         out = []
         broadcast = did == wire.BROADCAST_ID
         for s in sorted(targets, key=lambda x: x.dxl_id):
+            # the status return level in force when the instruction arrived decides the reply
+            # (so the write that lowers it is still acknowledged)
+            level_allows = self._replies_to(s, inst)
             reply = self._single(s, inst, params, broadcast=broadcast)
             if reply is None:
                 continue
             err, data, after = reply
             # broadcast: only a P2 ping is answered (P1 has no broadcast ping: replies collide)
             answer = not broadcast or (inst == INST_PING and self.protocol == 2)
-            if answer and self._replies_to(s, inst):
+            if answer and level_allows:
                 out.append(self._status(s, err, data))
             if after is not None:
                 after()

@@ -1,0 +1,363 @@
+"""The bus emulator driven by the unmodified dynamixel-sdk through its pty."""
+
+import os
+import select
+import time
+
+import pytest
+from dynamixel_sdk import (
+    COMM_RX_CORRUPT,
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    GroupBulkRead,
+    GroupBulkWrite,
+    GroupSyncRead,
+    GroupSyncWrite,
+    PacketHandler,
+    PortHandler,
+)
+
+from mav_sim_stub.dynamixel import DynamixelBusEmulator, JointStateBackend, wire
+
+pytestmark = pytest.mark.timeout(30)
+
+MODELS = {1: "MX-28", 2: "MX-106", 3: "MX-64"}
+
+
+@pytest.fixture
+def make_bus():
+    """Factory: (emulator, port, packet handler) for models/protocol/baud; all closed after."""
+    opened = []
+
+    def make(models=MODELS, protocol=2, baud=1_000_000, port_baud=None, **kw):
+        kw.setdefault("wire_time", False)
+        emu = DynamixelBusEmulator(models, protocol=protocol, baud=baud, **kw)
+        path = emu.start()
+        port = PortHandler(path)
+        opened.append((emu, port))
+        port.baudrate = port_baud or baud
+        assert port.openPort()
+        return emu, port, PacketHandler(float(protocol))
+
+    try:
+        yield make
+    finally:
+        for emu, port in opened:
+            if port.is_open:
+                port.closePort()
+            emu.stop()
+
+
+@pytest.mark.parametrize("protocol", [1, 2])
+def test_ping_reports_each_models_number(make_bus, protocol):
+    emu, port, ph = make_bus(protocol=protocol)
+    numbers = {1: {1: 29, 2: 30}, 2: {1: 320, 2: 321}, 3: {1: 310, 2: 311}}
+    for sid in MODELS:
+        model, result, error = ph.ping(port, sid)
+        assert (result, error) == (COMM_SUCCESS, 0)
+        assert model == numbers[sid][protocol]
+    _, result, _ = ph.ping(port, 9)
+    assert result == COMM_RX_TIMEOUT
+
+
+def test_broadcast_ping_answers_every_servo_in_id_order(make_bus):
+    emu, port, ph = make_bus()
+    found, result = ph.broadcastPing(port)
+    assert result == COMM_SUCCESS
+    assert found == {1: [30, 41], 2: [321, 41], 3: [311, 41]}
+
+
+def test_read_write_round_trip_and_read_only_refused(make_bus):
+    emu, port, ph = make_bus()
+    assert ph.write1ByteTxRx(port, 2, 65, 1) == (COMM_SUCCESS, 0)       # LED
+    assert ph.read1ByteTxRx(port, 2, 65) == (1, COMM_SUCCESS, 0)
+    result, error = ph.write2ByteTxRx(port, 2, 0, 99)                   # model number: read-only
+    assert (result, error) == (COMM_SUCCESS, 7)                          # access error
+    assert ph.read2ByteTxRx(port, 2, 0)[0] == 321
+
+
+def test_p2_eeprom_locked_while_torque_on(make_bus):
+    emu, port, ph = make_bus()
+    assert ph.write1ByteTxRx(port, 1, 64, 1) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 1, 9, 0) == (COMM_SUCCESS, 7)
+    assert ph.read1ByteTxRx(port, 1, 9)[0] == 250                        # unchanged, factory value
+    assert ph.write1ByteTxRx(port, 1, 64, 0) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 1, 9, 0) == (COMM_SUCCESS, 0)
+    assert ph.read1ByteTxRx(port, 1, 9)[0] == 0
+
+
+def test_p2_goal_outside_position_limits_gets_data_limit_error(make_bus):
+    emu, port, ph = make_bus()
+    assert ph.write4ByteTxRx(port, 3, 52, 1000) == (COMM_SUCCESS, 0)   # min position limit
+    assert ph.write4ByteTxRx(port, 3, 116, 900) == (COMM_SUCCESS, 6)
+    assert emu.goal_ticks(3) == 2048
+    assert ph.write4ByteTxRx(port, 3, 116, 1500) == (COMM_SUCCESS, 0)
+    assert emu.goal_ticks(3) == 1500
+
+
+def test_p2_range_and_partial_item_errors(make_bus):
+    emu, port, ph = make_bus()
+    assert ph.write1ByteTxRx(port, 1, 68, 3) == (COMM_SUCCESS, 4)       # status return level 0..2
+    assert ph.write2ByteTxRx(port, 1, 116, 100) == (COMM_SUCCESS, 5)    # half of goal position
+    assert emu.goal_ticks(1) == 2048
+
+
+def test_p1_errors_are_bits_and_angle_limit_refuses_goal(make_bus):
+    emu, port, ph = make_bus(protocol=1)
+    assert ph.write2ByteTxRx(port, 1, 6, 1000) == (COMM_SUCCESS, 0)     # CW angle limit
+    result, error = ph.write2ByteTxRx(port, 1, 30, 500)
+    assert (result, error) == (COMM_SUCCESS, 0x02)                       # angle limit error bit
+    assert emu.goal_ticks(1) == 2048
+    result, error = ph.write1ByteTxRx(port, 1, 36, 5)                   # present position: read-only
+    assert error == 0x08                                                 # range error bit
+
+
+def test_status_return_level_one_answers_reads_only(make_bus):
+    emu, port, ph = make_bus()
+    assert ph.write1ByteTxRx(port, 2, 68, 1) == (COMM_SUCCESS, 0)
+    result, _ = ph.write1ByteTxRx(port, 2, 65, 1)
+    assert result == COMM_RX_TIMEOUT                     # no status packet, but it was written
+    assert ph.read1ByteTxRx(port, 2, 65) == (1, COMM_SUCCESS, 0)
+    assert ph.ping(port, 2)[1] == COMM_SUCCESS
+
+
+def _pending_bytes(port, wait_s=0.02):
+    select.select([port.ser.fileno()], [], [], wait_s)
+    return port.ser.read(4096)
+
+
+def test_broadcast_write_gets_no_reply_but_acts(make_bus):
+    emu, port, ph = make_bus()
+    assert ph.write1ByteTxOnly(port, 0xFE, 65, 1) == COMM_SUCCESS
+    assert _pending_bytes(port) == b""
+    assert all(emu.read_register(i, "led") == 1 for i in MODELS)
+
+
+def test_reg_write_waits_for_action(make_bus):
+    emu, port, ph = make_bus()
+    assert ph.regWriteTxRx(port, 1, 116, 4, [0xD0, 0x07, 0, 0]) == (COMM_SUCCESS, 0)
+    assert emu.goal_ticks(1) == 2048
+    assert emu.read_register(1, "registered_instruction") == 1
+    assert ph.action(port, 0xFE) == COMM_SUCCESS
+    time.sleep(0.02)
+    assert emu.goal_ticks(1) == 2000
+    assert emu.read_register(1, "registered_instruction") == 0
+
+
+def test_sync_write_sync_read_bulk_read_bulk_write(make_bus):
+    emu, port, ph = make_bus()
+    sw = GroupSyncWrite(port, ph, 116, 4)
+    for sid, goal in ((1, 1000), (2, 2000), (3, 3000)):
+        sw.addParam(sid, list(goal.to_bytes(4, "little")))
+    assert sw.txPacket() == COMM_SUCCESS
+    time.sleep(0.02)
+    assert [emu.goal_ticks(i) for i in (1, 2, 3)] == [1000, 2000, 3000]
+
+    sr = GroupSyncRead(port, ph, 116, 4)
+    for sid in (3, 1, 2):
+        sr.addParam(sid)
+    assert sr.txRxPacket() == COMM_SUCCESS
+    assert [sr.getData(i, 116, 4) for i in (1, 2, 3)] == [1000, 2000, 3000]
+
+    bw = GroupBulkWrite(port, ph)
+    bw.addParam(1, 65, 1, [1])
+    bw.addParam(3, 116, 4, list((2500).to_bytes(4, "little")))
+    assert bw.txPacket() == COMM_SUCCESS
+    br = GroupBulkRead(port, ph)
+    br.addParam(1, 65, 1)
+    br.addParam(3, 116, 4)
+    br.addParam(2, 0, 2)
+    assert br.txRxPacket() == COMM_SUCCESS
+    assert br.getData(1, 65, 1) == 1
+    assert br.getData(3, 116, 4) == 2500
+    assert br.getData(2, 0, 2) == 321
+
+
+def test_p1_bulk_read_through_packet_handler(make_bus):
+    emu, port, ph = make_bus(protocol=1)
+    br = GroupBulkRead(port, ph)
+    br.addParam(1, 36, 2)
+    with pytest.raises(TypeError):            # the SDK's own P1 bug the driver works around
+        br.txPacket()
+    param = [2, 3, 0, 1, 2, 3]                # (len, id, addr): model number of 3, ID of 2
+    assert ph.bulkReadTx(port, param, len(param)) == COMM_SUCCESS
+    data3, r3, _ = ph.readRx(port, 3, 2)
+    data2, r2, _ = ph.readRx(port, 2, 1)
+    assert (r3, r2) == (COMM_SUCCESS, COMM_SUCCESS)
+    assert data3[0] | (data3[1] << 8) == 310
+    assert data2 == [2]
+
+
+def test_stuffed_status_is_destuffed_by_sdk(make_bus):
+    emu, port, ph = make_bus()
+    value = int.from_bytes(b"\xff\xff\xfd\xff", "little", signed=True)   # homing offset
+    assert ph.write4ByteTxRx(port, 1, 20, value & 0xFFFFFFFF) == (COMM_SUCCESS, 0)
+    assert emu.read_register(1, "homing_offset") == value
+    data, result, error = ph.readTxRx(port, 1, 20, 4)
+    assert (result, error) == (COMM_SUCCESS, 0)
+    assert bytes(data) == b"\xff\xff\xfd\xff"
+
+
+def test_stuffed_status_bytes_on_the_wire(make_bus):
+    emu, port, ph = make_bus()
+    value = int.from_bytes(b"\xff\xff\xfd\xff", "little", signed=True)
+    ph.write4ByteTxRx(port, 1, 20, value & 0xFFFFFFFF)
+    port.ser.write(wire.packet_p2(1, 0x02, bytes([20, 0, 4, 0])))
+    raw = _pending_bytes(port)
+    assert raw == wire.packet_p2(1, 0x00, b"\xff\xff\xfd\xff", status=True)
+    assert b"\xff\xff\xfd\xfd\xff" in raw and raw[5] == 9       # 55 err 4 data +1 stuffed, CRC
+
+
+@pytest.mark.parametrize("protocol,crc_error", [(2, 3), (1, 0x10)])
+def test_corrupt_instruction_gets_crc_or_checksum_error(make_bus, protocol, crc_error):
+    emu, port, ph = make_bus(protocol=protocol)
+    emu.corrupt_next_instruction()
+    result, error = ph.write1ByteTxRx(port, 1, 25 if protocol == 1 else 65, 1)
+    assert (result, error) == (COMM_SUCCESS, crc_error)
+    assert emu.read_register(1, "led") == 0
+
+
+def test_corrupt_reply_is_seen_as_corrupt_and_bus_recovers(make_bus):
+    emu, port, ph = make_bus()
+    emu.corrupt_next_reply()
+    _, result, _ = ph.ping(port, 1)
+    assert result == COMM_RX_CORRUPT
+    assert ph.ping(port, 1)[1] == COMM_SUCCESS
+
+
+def test_garbage_before_a_packet_is_skipped(make_bus):
+    emu, port, ph = make_bus()
+    port.ser.write(bytes([0x00, 0xFF, 0x12, 0xFF, 0xFF, 0xFD, 0x55]))
+    time.sleep(0.01)
+    assert ph.ping(port, 3)[:2] == (311, COMM_SUCCESS)
+    assert emu.stats["skipped_bytes"] >= 4
+
+
+def test_servo_at_another_baud_does_not_hear(make_bus):
+    emu, port, ph = make_bus(baud=1_000_000, port_baud=57600)
+    assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT
+    port.setBaudRate(1_000_000)
+    assert ph.ping(port, 1)[1] == COMM_SUCCESS
+
+
+def test_baud_change_applies_after_the_status(make_bus):
+    emu, port, ph = make_bus()
+    assert ph.write1ByteTxRx(port, 2, 8, 1) == (COMM_SUCCESS, 0)        # -> 57600, answered at 1M
+    assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT
+    port.setBaudRate(57600)
+    assert ph.ping(port, 2)[1] == COMM_SUCCESS
+
+
+def test_reboot_clears_latched_error_and_factory_reset(make_bus):
+    emu, port, ph = make_bus()
+    assert ph.write1ByteTxRx(port, 2, 64, 1) == (COMM_SUCCESS, 0)
+    emu.set_overload(2)
+    data, result, error = ph.read1ByteTxRx(port, 2, 70)
+    assert result == COMM_SUCCESS and error & 0x80 and data == 0x20
+    assert not emu.torque_enabled(2)                  # overload is in the Shutdown mask
+    assert ph.write1ByteTxRx(port, 2, 64, 1)[1] == 0x81  # alert + result fail while latched
+    emu.set_overload(2, False)
+    assert ph.reboot(port, 2) == (COMM_SUCCESS, 0x80)  # status still flags the alert
+    assert ph.read1ByteTxRx(port, 2, 70) == (0, COMM_SUCCESS, 0)
+
+    assert ph.write1ByteTxRx(port, 3, 7, 9) == (COMM_SUCCESS, 0)       # id 3 -> 9
+    assert ph.ping(port, 9)[1] == COMM_SUCCESS
+    assert ph.factoryReset(port, 9, 0x02) == (COMM_SUCCESS, 0)        # keeps id and baud
+    assert ph.read1ByteTxRx(port, 9, 9)[0] == 250
+    assert ph.factoryReset(port, 9, 0xFF) == (COMM_SUCCESS, 0)        # back to id 1 at 57600
+    assert ph.ping(port, 9)[1] == COMM_RX_TIMEOUT
+
+
+def test_injected_faults(make_bus):
+    emu, port, ph = make_bus()
+    emu.silence(3)
+    assert ph.ping(port, 3)[1] == COMM_RX_TIMEOUT
+    emu.silence(3, False)
+    emu.set_voltage(1, 9.0)                                          # below min 9.5 V
+    data, result, error = ph.read2ByteTxRx(port, 1, 144)
+    assert (data, result) == (90, COMM_SUCCESS) and error == 0x80
+    assert ph.read1ByteTxRx(port, 1, 70)[0] == 0x01
+    emu.set_overheat(2)
+    assert ph.read1ByteTxRx(port, 2, 146)[0] == 85
+    assert ph.read1ByteTxRx(port, 2, 70)[0] == 0x04
+
+
+def test_p1_hardware_bits_in_every_status(make_bus):
+    emu, port, ph = make_bus(protocol=1)
+    emu.set_overload(1)
+    _, result, error = ph.read2ByteTxRx(port, 1, 36)
+    assert result == COMM_SUCCESS and error == 0x20
+    emu.set_overload(1, False)
+    assert ph.read2ByteTxRx(port, 1, 36)[2] == 0
+
+
+def test_motion_model_follows_goal_with_torque_only(make_bus):
+    emu, port, ph = make_bus()
+    ph.write4ByteTxRx(port, 3, 116, 2548)
+    time.sleep(0.05)
+    assert ph.read4ByteTxRx(port, 3, 132)[0] == 2048                 # torque off: stays
+    ph.write1ByteTxRx(port, 3, 64, 1)
+    first = ph.read4ByteTxRx(port, 3, 132)[0]
+    time.sleep(0.05)
+    mid = ph.read4ByteTxRx(port, 3, 132)[0]
+    time.sleep(0.3)
+    final = ph.read4ByteTxRx(port, 3, 132)[0]
+    assert 2048 <= first < mid < 2548 and final == 2548
+    # MX-64 no-load speed 63 rpm = 4300 ticks/s: 0.05 s cannot cover more than ~220 ticks
+    assert mid - first < 400
+
+
+def test_joint_state_backend_is_the_physics_seam(make_bus):
+    backend = JointStateBackend(MODELS)
+    emu, port, ph = make_bus(backend=backend)
+    ph.write4ByteTxRx(port, 1, 116, 1234)
+    assert emu.goal_ticks(1) == 1234
+    emu.set_present_ticks(1, 3210, 0.5, -0.25)
+    assert ph.read4ByteTxRx(port, 1, 132)[0] == 3210
+    load = ph.read2ByteTxRx(port, 1, 126)[0]
+    assert load == (-250) & 0xFFFF                                   # MX-28: 0.1 % units
+
+
+def test_wire_time_is_emulated(make_bus):
+    ids = {i: "MX-64" for i in range(1, 17)}
+    emu, port, ph = make_bus(models=ids, wire_time=True, return_delay_us=0)
+    sr = GroupSyncRead(port, ph, 132, 4)
+    for i in ids:
+        sr.addParam(i)
+    t0 = time.perf_counter()
+    assert sr.txRxPacket() == COMM_SUCCESS
+    elapsed = time.perf_counter() - t0
+    wire_s = (30 + 16 * 15) * 10 / 1_000_000
+    assert elapsed >= wire_s                                         # never faster than the wire
+    ph.write1ByteTxOnly(port, 0xFE, 64, 0)
+    for i in ids:                                                    # 500 us return delay each
+        assert ph.write1ByteTxRx(port, i, 9, 250) == (COMM_SUCCESS, 0)
+    t0 = time.perf_counter()
+    assert sr.txRxPacket() == COMM_SUCCESS
+    assert time.perf_counter() - t0 >= wire_s + 16 * 500e-6
+
+
+def test_emulator_from_robot_params_serves_the_map(robot):
+    emu = DynamixelBusEmulator.from_robot(robot, wire_time=False)
+    assert {s.dxl_id: s.model for s in emu.servos} == {s.id: s.model for s in robot.servos}
+    assert emu.protocol == robot.bus.protocol and emu.default_baud == robot.bus.baud
+
+
+def test_constructor_refuses_bad_configuration():
+    with pytest.raises(ValueError):
+        DynamixelBusEmulator({1: "MX-12"})
+    with pytest.raises(ValueError):
+        DynamixelBusEmulator({1: "MX-28"}, protocol=3)
+    with pytest.raises(ValueError):
+        DynamixelBusEmulator({1: "MX-28"}, baud=1_500_000)
+    with pytest.raises(ValueError):
+        DynamixelBusEmulator({300: "MX-28"})
+
+
+def test_stop_closes_the_pty():
+    emu = DynamixelBusEmulator({1: "MX-28"}, wire_time=False)
+    path = emu.start()
+    assert os.path.exists(path)
+    emu.stop()
+    emu.stop()
+    assert emu._thread is None
