@@ -1,0 +1,51 @@
+"""Frame conversions at the MuJoCo seam.
+
+MuJoCo is z-up. The world frame of the MuJoCo model is NWU (x north, y west, z up) and the
+robot's base body frame is FLU (x forward, y left, z up); both are the project's NED / FRD
+turned half a revolution about x, so a vector converts by negating y and z, and a rotation
+quaternion (w, x, y, z) converts to (w, x, -y, -z). Nothing outside ``mav_sim_stub.physics``
+sees a z-up quantity.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_FLIP = np.array([1.0, -1.0, -1.0])
+
+
+def flip_vec(v) -> np.ndarray:
+    """NED <-> NWU, FRD <-> FLU (the map is its own inverse). Works on (..., 3)."""
+    return np.asarray(v, dtype=float) * _FLIP
+
+
+def flip_quat(q_wxyz) -> np.ndarray:
+    """Quaternion R(NWU <- FLU) <-> R(NED <- FRD)."""
+    q = np.asarray(q_wxyz, dtype=float)
+    return q * np.array([1.0, 1.0, -1.0, -1.0])
+
+
+def quat_to_mat(q_wxyz) -> np.ndarray:
+    """Rotation matrix (3, 3) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = np.asarray(q_wxyz, dtype=float)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def yaw_quat_nwu(yaw_ned_rad: float) -> np.ndarray:
+    """MuJoCo base quaternion for a level body with NED yaw ``yaw_ned_rad`` (clockwise from above)."""
+    # A positive NED yaw is a negative rotation about NWU's +z.
+    h = -0.5 * yaw_ned_rad
+    return np.array([np.cos(h), 0.0, 0.0, np.sin(h)])
+
+
+def euler_frd(q_ned_frd_wxyz) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) radians, aerospace ZYX, of a body FRD -> NED quaternion."""
+    w, x, y, z = np.asarray(q_ned_frd_wxyz, dtype=float)
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return float(roll), float(pitch), float(yaw)

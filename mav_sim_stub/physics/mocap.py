@@ -1,0 +1,83 @@
+"""A Vicon-like motion-capture source: the body pose at 100 Hz with sub-millimetre noise.
+
+The paper tracked the robot with Vicon; its published figures are the body's path in the
+floor plane. :class:`MocapSource` samples the MuJoCo body's truth pose (NED, FRD -> NED
+quaternion) and adds white Gaussian noise: 0.3 mm per axis in position and 0.05 deg per axis in
+attitude by default (a calibrated Vicon volume of a lab's size does better than 1 mm). It is
+seeded, so a run is repeatable.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mav_sim_stub.rates import MOCAP_HZ
+
+from .frames import euler_frd
+
+
+@dataclass(frozen=True)
+class MocapPose:
+    """One mocap sample: body origin NED (m), quaternion FRD -> NED, yaw (rad)."""
+
+    time_s: float
+    position_ned_m: np.ndarray
+    quaternion_wxyz: np.ndarray
+
+    @property
+    def yaw_rad(self) -> float:
+        return euler_frd(self.quaternion_wxyz)[2]
+
+
+class MocapSource:
+    """Samples a vehicle's pose with noise. Call :meth:`sample` at ``rate_hz``."""
+
+    def __init__(self, pose_fn, *, rate_hz: float = MOCAP_HZ, position_sigma_m: float = 0.0003,
+                 attitude_sigma_rad: float = math.radians(0.05), seed: int = 0):
+        """
+        Args:
+            pose_fn: callable returning (time_s, position_ned_m (3,), quaternion_wxyz (4,)).
+            rate_hz: sample rate (the runner checks it divides physics).
+            position_sigma_m / attitude_sigma_rad: per-axis noise, >= 0.
+
+        Raises:
+            ValueError: a negative or non-finite noise level or rate.
+        """
+        for name, v in (("rate_hz", rate_hz), ("position_sigma_m", position_sigma_m),
+                        ("attitude_sigma_rad", attitude_sigma_rad)):
+            if not math.isfinite(v) or v < 0 or (name == "rate_hz" and v == 0):
+                raise ValueError(f"mocap {name} must be finite and positive, got {v!r}")
+        self._pose_fn = pose_fn
+        self.rate_hz = float(rate_hz)
+        self.position_sigma_m = float(position_sigma_m)
+        self.attitude_sigma_rad = float(attitude_sigma_rad)
+        self._rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x71C0]))
+
+    def sample(self) -> MocapPose:
+        t, p, q = self._pose_fn()
+        p = np.asarray(p, dtype=float) + self._rng.normal(0.0, self.position_sigma_m, 3)
+        half = 0.5 * self._rng.normal(0.0, self.attitude_sigma_rad, 3)
+        dq = np.array([1.0, *half])
+        dq /= np.linalg.norm(dq)
+        q = _qmul(np.asarray(q, dtype=float), dq)
+        return MocapPose(time_s=float(t), position_ned_m=p, quaternion_wxyz=q / np.linalg.norm(q))
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def vehicle_pose_fn(vehicle):
+    """Adapter: a pose function for :class:`MocapSource` from a MujocoVehicle."""
+    def fn():
+        p, q = vehicle.pose_ned()
+        return vehicle.time_s, p, q
+    return fn

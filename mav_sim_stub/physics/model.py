@@ -1,0 +1,200 @@
+"""MJCF of the MorphoGear, generated from ``params/`` at load time.
+
+Change a link length, a mount angle, a rotor position or a mass in ``params/robot.toml`` and
+the model follows. The tree (MuJoCo is z-up: world NWU, base FLU; see ``frames``)::
+
+    base (free joint; plate, battery, 6 arms + motors, IMU site, 6 rotor sites)
+      <leg>_hip      hinge <leg>_hip_yaw   (axis -z: positive = clockwise seen from above)
+        <leg>_femur  hinge <leg>_hip_pitch (axis -y: positive raises the femur)
+          <leg>_tibia hinge <leg>_knee     (axis -y, relative to the femur)
+            foot sphere + <leg>_foot site at the tibia's end (= the kinematics' foot point)
+            <leg>_finger_a / _b            the two-finger gripper (hinges about the tibia's z)
+
+With backlash on, every leg joint gets a passive twin hinge ``<joint>_play`` on the same axis
+in the same body, limited to +-play/2 (see ``servo``). Mass: the legs carry the masses in
+``leg_geometry``; the rest of ``body.mass_kg`` is split over the frame as listed in
+:data:`FRAME_MASS_SHARE` (motors with props and ESCs, arms, the 8000 mAh battery below the
+plate, the plate with electronics), so the total is exactly ``body.mass_kg``.
+
+Collision bits: the robot's geoms have contype 1 / conaffinity 0 and the ground contype 0 /
+conaffinity 1, so the robot touches the ground but not itself; fingers have contype 2 so they
+only touch objects that other code adds with conaffinity 2 (a grasp target).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.params import LEG_JOINTS, RobotParams
+
+from .frames import flip_vec
+from .servo import JointErrors, ServoGains, servo_gains
+from .terrain import Terrain
+
+FRAME_MASS_SHARE = {"motors": 0.25, "arms": 0.07, "battery": 0.17}   # plate gets the rest
+FOOT_MASS_KG = 0.02
+FINGER_LENGTH_M = 0.05
+PLAY_DAMPING_NM_S_RAD = 0.05     # viscous friction in a bracket's play (damping is implicit: free)
+PLAY_ARMATURE_KG_M2 = 2e-4
+PLAY_SOLREF = "0.004 1"           # stiff stops at the ends of the play
+# Elliptic friction cones with a high impedance ratio: MuJoCo's soft contacts otherwise let a
+# splayed foot creep outward under sustained side load (0.6 mm/s standing, measured); at
+# 50 it drops to 0.06 mm/s at no extra cost per step.
+IMPRATIO = 50.0
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """What the MJCF was built from: the XML and the physics timestep."""
+
+    xml: str
+    timestep_s: float
+    backlash: bool
+
+
+def _f(v) -> str:
+    return " ".join(f"{x:.9g}" for x in np.atleast_1d(v))
+
+
+def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None = None,
+               errors: JointErrors | None = None, gains: ServoGains | None = None) -> ModelSpec:
+    """Generate the MorphoGear MJCF.
+
+    Args:
+        robot: validated robot params (``companion.params.load_robot()``).
+        timestep_s: physics step (``1 / rates.PHYSICS_HZ``).
+        terrain: ground (default a plane).
+        errors: calibration / backlash per joint; only ``play_rad`` matters here (the zero
+            offsets act on the servo goals at run time). None or all-zero play = no play joints.
+        gains: servo constants (default from the servo map).
+
+    Raises:
+        ValueError: a non-positive timestep or play.
+    """
+    if not (math.isfinite(timestep_s) and timestep_s > 0):
+        raise ValueError(f"timestep must be positive, got {timestep_s!r}")
+    terrain = terrain or Terrain()
+    gains = gains or servo_gains(robot)
+    play = None if errors is None else np.asarray(errors.play_rad, dtype=float)
+    if play is not None and np.any(play < 0):
+        raise ValueError("backlash play must be >= 0")
+    if play is not None and not np.any(play > 0):
+        play = None
+    g = robot.leg_geometry
+    gr = robot.gripper
+    b = robot.body
+    rot = robot.rotors
+
+    frame_kg = robot.frame_mass_kg
+    motor_kg = frame_kg * FRAME_MASS_SHARE["motors"] / rot.count
+    arm_kg = frame_kg * FRAME_MASS_SHARE["arms"] / rot.count
+    battery_kg = frame_kg * FRAME_MASS_SHARE["battery"]
+    plate_kg = frame_kg - rot.count * (motor_kg + arm_kg) - battery_kg
+
+    out: list[str] = []
+    w = out.append
+    w('<mujoco model="morphogear">')
+    w('<compiler angle="radian" autolimits="true"/>')
+    w(f'<option timestep="{timestep_s:.9g}" integrator="implicitfast" cone="elliptic" impratio="{IMPRATIO:g}"/>')
+    w('<visual><global offwidth="640" offheight="480"/><quality shadowsize="1024"/></visual>')
+    w('<asset>')
+    w('<texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.82 0.80" rgb2="0.68 0.70 0.72" width="256" height="256"/>')
+    w('<material name="ground" texture="grid" texrepeat="12 12" texuniform="true"/>')
+    w('<material name="carbon" rgba="0.15 0.15 0.17 1"/>')
+    w('<material name="pla" rgba="0.95 0.55 0.10 1"/>')
+    w('<material name="servo" rgba="0.25 0.25 0.28 1"/>')
+    w(terrain.mjcf_asset())
+    w('</asset>')
+    w('<default>')
+    w('<geom contype="1" conaffinity="0" condim="3" friction="0.8 0.005 0.0001"/>')
+    w('</default>')
+    w('<worldbody>')
+    w('<light name="sun" pos="0 0 5" dir="0 0 -1" directional="true"/>')
+    w(terrain.mjcf_geom())
+    w('<body name="base" pos="0 0 1">')
+    w('<freejoint name="root"/>')
+    w('<camera name="track" mode="trackcom" pos="1.6 -1.6 1.2" xyaxes="0.707 0.707 0 -0.35 0.35 0.87"/>')
+    w(f'<site name="imu" pos="{_f(flip_vec(b.imu_position_m))}" size="0.01"/>')
+    w(f'<geom name="plate" type="cylinder" size="{b.frame_radius_m:.6g} {b.frame_thickness_m / 2:.6g}" '
+      f'mass="{plate_kg:.9g}" material="carbon"/>')
+    w(f'<geom name="battery" type="box" pos="0 0 {-(b.frame_thickness_m / 2 + 0.03):.6g}" '
+      f'size="0.08 0.05 0.03" mass="{battery_kg:.9g}" rgba="0.2 0.3 0.6 1"/>')
+    for i, p in enumerate(rot.positions_m()):
+        pf = flip_vec(p)
+        prop_r = rot.prop_diameter_in * 0.0254 / 2
+        w(f'<geom name="arm{i + 1}" type="capsule" fromto="0 0 {pf[2]:.6g} {_f(pf)}" size="0.012" '
+          f'mass="{arm_kg:.9g}" material="carbon"/>')
+        w(f'<geom name="motor{i + 1}" type="cylinder" pos="{_f(pf)}" size="0.025 0.02" '
+          f'mass="{motor_kg:.9g}" material="servo"/>')
+        w(f'<geom name="prop{i + 1}" type="cylinder" pos="{_f(pf + np.array([0, 0, 0.025]))}" '
+          f'size="{prop_r:.6g} 0.002" contype="0" conaffinity="0" mass="0" rgba="0.6 0.6 0.6 0.25"/>')
+        w(f'<site name="rotor{i + 1}" pos="{_f(pf)}" size="0.01"/>')
+    for li, leg in enumerate(robot.legs):
+        n = leg.name
+        hip = flip_vec(leg.hip_position_m)
+        yaw_mj = -leg.mount_angle_rad        # clockwise mount angle -> rotation about +z up
+        w(f'<body name="{n}_hip" pos="{_f(hip)}" euler="0 0 {yaw_mj:.12g}">')
+        _joints(w, robot, n, li, 0, "0 0 -1", gains, play)
+        w(f'<geom name="{n}_hip_link" type="box" pos="{g.hip_offset_m / 2:.6g} 0 0" '
+          f'size="{g.hip_offset_m / 2:.6g} 0.02 0.025" mass="{g.hip_mass_kg:.9g}" material="servo"/>')
+        w(f'<body name="{n}_femur" pos="{g.hip_offset_m:.9g} 0 0">')
+        _joints(w, robot, n, li, 1, "0 -1 0", gains, play)
+        w(f'<geom name="{n}_femur_link" type="capsule" fromto="0 0 0 {g.femur_m:.9g} 0 0" size="0.014" '
+          f'mass="{g.femur_mass_kg:.9g}" material="carbon"/>')
+        w(f'<body name="{n}_tibia" pos="{g.femur_m:.9g} 0 0">')
+        _joints(w, robot, n, li, 2, "0 -1 0", gains, play)
+        r = g.foot_radius_m
+        w(f'<geom name="{n}_tibia_link" type="capsule" fromto="0 0 0 {g.tibia_m - 2 * r:.9g} 0 0" '
+          f'size="0.011" mass="{max(g.tibia_mass_kg - FOOT_MASS_KG, 1e-4):.9g}" material="carbon"/>')
+        w(f'<geom name="{n}_foot" type="sphere" pos="{g.tibia_m - r:.9g} 0 0" size="{r:.6g}" '
+          f'mass="{FOOT_MASS_KG:.9g}" material="pla"/>')
+        w(f'<site name="{n}_foot" pos="{g.tibia_m:.9g} 0 0" size="0.005"/>')
+        half_rest = 0.5 * (gr.closed_rad - gr.open_rad)
+        for side, sgn in (("a", 1.0), ("b", -1.0)):
+            w(f'<body name="{n}_finger_{side}" pos="{g.tibia_m - FINGER_LENGTH_M - r:.6g} {sgn * 0.012:.6g} 0" '
+              f'euler="0 0 {sgn * half_rest:.9g}">')
+            w(f'<joint name="{n}_finger_{side}" type="hinge" axis="0 0 {-sgn:g}" '
+              f'damping="{gains.gripper_back_emf_nm_s_rad[li] / 2:.6g}" '
+              f'armature="{gains.gripper_armature_kg_m2[li] / 2:.6g}"/>')
+            w(f'<geom name="{n}_finger_{side}" type="box" pos="{FINGER_LENGTH_M / 2:.6g} 0 0" '
+              f'size="{FINGER_LENGTH_M / 2:.6g} 0.004 0.008" contype="2" conaffinity="0" '
+              f'mass="{gr.finger_mass_kg:.9g}" material="pla"/>')
+            w('</body>')
+        w('</body></body></body>')
+    w('</body>')
+    w('</worldbody>')
+    w('<actuator>')
+    for i, spin in enumerate(rot.spin):
+        k = -spin * rot.yaw_torque_per_thrust_m     # CCW prop (+1) yaws the body clockwise: -z up
+        w(f'<general name="rotor{i + 1}" site="rotor{i + 1}" gear="0 0 1 0 0 {k:.9g}" dyntype="filter" '
+          f'dynprm="{rot.motor_time_constant_s:.9g}" gainprm="{rot.max_thrust_n:.9g}" '
+          f'ctrlrange="0 1" actrange="0 1"/>')
+    for li, leg in enumerate(robot.legs):
+        for j, joint in enumerate(LEG_JOINTS):
+            s = gains.stall_nm[li, j]
+            w(f'<position name="{leg.name}_{joint}" joint="{leg.name}_{joint}" '
+              f'kp="{gains.kp_nm_rad[li, j]:.9g}" kv="{gains.kv_nm_s_rad[li, j]:.9g}" '
+              f'forcerange="{-s:.9g} {s:.9g}"/>')
+        for side in ("a", "b"):
+            s = gains.gripper_stall_nm[li] / 2
+            w(f'<position name="{leg.name}_finger_{side}" joint="{leg.name}_finger_{side}" '
+              f'kp="{gains.gripper_kp_nm_rad[li] / 2:.9g}" kv="{gains.gripper_kv_nm_s_rad[li] / 2:.9g}" '
+              f'forcerange="{-s:.9g} {s:.9g}"/>')
+    w('</actuator>')
+    w('</mujoco>')
+    return ModelSpec(xml="\n".join(x for x in out if x), timestep_s=timestep_s, backlash=play is not None)
+
+
+def _joints(w, robot: RobotParams, leg: str, li: int, j: int, axis: str, gains: ServoGains,
+            play: np.ndarray | None) -> None:
+    name = f"{leg}_{LEG_JOINTS[j]}"
+    w(f'<joint name="{name}" type="hinge" axis="{axis}" damping="{gains.back_emf_nm_s_rad[li, j]:.9g}" '
+      f'armature="{gains.armature_kg_m2[li, j]:.9g}"/>')
+    if play is not None:
+        h = 0.5 * float(play[li, j])
+        w(f'<joint name="{name}_play" type="hinge" axis="{axis}" range="{-h:.9g} {h:.9g}" '
+          f'damping="{PLAY_DAMPING_NM_S_RAD:.6g}" armature="{PLAY_ARMATURE_KG_M2:.6g}" '
+          f'solreflimit="{PLAY_SOLREF}"/>')

@@ -1,0 +1,129 @@
+"""Dynamixel MX position-servo model, and the seeded calibration-error and backlash draws.
+
+The servo is expressed with MuJoCo's own actuators so that the physics can run many steps per
+control tick without Python in the loop (that is what makes the lockstep runner fast):
+
+* a position actuator with stiffness ``kp`` and damping ``kv``, its force clamped to the
+  datasheet stall torque (``forcerange = +-stall``): the servo's PD loop saturating;
+* joint damping ``stall / no_load_speed`` outside the clamp: the motor's back-EMF. Together
+  they give the linear torque-speed curve of a DC servo: driving at full effort at speed w the
+  joint gets ``stall * (1 - w / w_no_load)``, so no-load speed is the datasheet's;
+* joint armature = rotor inertia reflected through the gear train (ratio^2 * J_rotor).
+
+Gains. An MX(2.0) servo with its factory Position P gain reaches full PWM at an error of a
+few degrees and has no I term, so a loaded leg sags a little; ``kp`` is set so that the clamp
+is reached at :data:`SATURATION_ERROR_RAD` (4 deg), ``kv`` gives a damping ratio near 0.7 with
+the armature alone.
+
+Calibration error: each joint's zero sits ``offset`` away from where the kinematics think it
+is; the physical joint settles at commanded + offset while the servo's encoder still reports
+the commanded angle. Backlash: play between the servo horn and the link (after the encoder),
+modelled as a second hinge in series, limited to +-play/2 with a little viscous friction; the servo
+cannot see or correct it.
+
+Magnitudes (defaults, justified in the README):
+  * hip-yaw zero error sigma 1.0 deg, hip pitch / knee 0.5 deg: a horn on a 25-tooth spline
+    can only be seated in 14.4 deg steps, so zeros are set by eye against printed brackets;
+    1 deg at the hip yaw is a 4 mm foot error at the MorphoGear's 0.26 m reach;
+  * play 0.5 deg total per joint: the MX datasheets' gear backlash is 20 arcmin (0.33 deg),
+    plus a fraction of a degree in the printed-PLA bracket and horn screws.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.params import LEG_JOINTS, RobotParams
+
+SATURATION_ERROR_RAD = math.radians(4.0)
+DAMPING_RATIO = 0.7
+
+# Gear ratio (ROBOTIS e-manual) and rotor inertia of the Maxon coreless motor inside (kg m^2).
+GEAR_RATIO = {"MX-28": 193.0, "MX-64": 200.0, "MX-106": 225.0}
+ROTOR_INERTIA_KG_M2 = {"MX-28": 1.0e-7, "MX-64": 3.0e-7, "MX-106": 4.5e-7}
+
+
+@dataclass(frozen=True)
+class ServoGains:
+    """Per-joint servo constants, arrays (4, 3) for the legs and (4,) for the grippers."""
+
+    kp_nm_rad: np.ndarray
+    kv_nm_s_rad: np.ndarray
+    stall_nm: np.ndarray
+    back_emf_nm_s_rad: np.ndarray
+    armature_kg_m2: np.ndarray
+    gripper_kp_nm_rad: np.ndarray
+    gripper_kv_nm_s_rad: np.ndarray
+    gripper_stall_nm: np.ndarray
+    gripper_back_emf_nm_s_rad: np.ndarray
+    gripper_armature_kg_m2: np.ndarray
+
+
+def _constants(model_name: str, robot: RobotParams) -> tuple[float, float, float, float, float]:
+    m = robot.servo_models[model_name]
+    if model_name not in GEAR_RATIO:
+        raise ValueError(f"no gear ratio / rotor inertia known for servo model {model_name!r}")
+    stall = m.stall_torque_nm
+    back_emf = stall / m.max_speed_rad_s
+    armature = GEAR_RATIO[model_name] ** 2 * ROTOR_INERTIA_KG_M2[model_name]
+    kp = stall / SATURATION_ERROR_RAD
+    kv = max(0.0, 2.0 * DAMPING_RATIO * math.sqrt(kp * armature) - back_emf)
+    return kp, kv, stall, back_emf, armature
+
+
+def servo_gains(robot: RobotParams) -> ServoGains:
+    """Gains and limits for every joint from the servo map and ``servo_models.toml``.
+
+    Raises:
+        ValueError: a servo model without gear data.
+    """
+    legs = np.zeros((5, len(robot.legs), 3))
+    grip = np.zeros((5, len(robot.legs)))
+    for i, leg in enumerate(robot.legs):
+        for j, joint in enumerate(LEG_JOINTS):
+            legs[:, i, j] = _constants(robot.servo(leg.name, joint).model, robot)
+        grip[:, i] = _constants(robot.servo(leg.name, "gripper").model, robot)
+    for a in (*legs, *grip):
+        a.setflags(write=False)
+    return ServoGains(*legs, *grip)
+
+
+@dataclass(frozen=True)
+class JointErrors:
+    """Per-joint imperfections of one physical robot (radians, (4, 3) arrays, legs order)."""
+
+    zero_offset_rad: np.ndarray   # physical joint = commanded + offset
+    play_rad: np.ndarray          # total backlash (the link moves +-play/2 about the horn)
+
+    @classmethod
+    def none(cls, n_legs: int = 4) -> JointErrors:
+        return cls(np.zeros((n_legs, 3)), np.zeros((n_legs, 3)))
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """Magnitudes of the seeded calibration / backlash draws (radians)."""
+
+    zero_sigma_rad: tuple[float, float, float] = (math.radians(1.0), math.radians(0.5), math.radians(0.5))
+    play_rad: float = math.radians(0.5)
+    play_spread: float = 0.4      # each joint's play uniform in play * [1 - s, 1 + s]
+
+    def __post_init__(self):
+        for name, v in (("zero_sigma_rad", self.zero_sigma_rad), ("play_rad", (self.play_rad,))):
+            if any((not math.isfinite(x)) or x < 0 for x in v):
+                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+        if not (0.0 <= self.play_spread < 1.0):
+            raise ValueError(f"play_spread must be in [0, 1), got {self.play_spread}")
+
+    def draw(self, seed: int, n_legs: int = 4) -> JointErrors:
+        """One robot's joint errors, deterministic for ``seed``."""
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xCA11B]))
+        offset = rng.normal(0.0, 1.0, (n_legs, 3)) * np.asarray(self.zero_sigma_rad)
+        play = self.play_rad * rng.uniform(1.0 - self.play_spread, 1.0 + self.play_spread, (n_legs, 3))
+        return JointErrors(offset, play)
+
+
+NO_ERRORS = ErrorModel(zero_sigma_rad=(0.0, 0.0, 0.0), play_rad=0.0, play_spread=0.0)

@@ -1,0 +1,396 @@
+"""The MuJoCo MorphoGear behind the :class:`mav_sim_stub.vehicle.Vehicle` seam.
+
+:class:`MujocoVehicle` owns one ``MjModel``/``MjData`` built from params, applies rotor
+throttles and servo goals, steps in whole physics steps and reports truth state in NED/FRD.
+It starts from a :class:`StartPose`: standing on the ground (walking), legs in the landing-gear
+pose on the ground, or airborne at a height (flight tests).
+
+Faults are typed: a bad goal or throttle raises :class:`VehicleInputError` with the reason; a
+NaN or a blown-up state raises :class:`SimulationDiverged` (the caller ends its trial with that
+reason). Nothing is clipped.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from companion.errors import MorphoGearError
+from companion.params import LEG_JOINTS, RobotParams
+from mav_sim_stub.rates import Rates, ratio
+from mav_sim_stub.vehicle import VehicleState
+from modes.walk.kinematics import LegKinematics
+
+from .frames import flip_quat, flip_vec, quat_to_mat, yaw_quat_nwu
+from .model import build_mjcf
+from .servo import JointErrors, servo_gains
+from .terrain import Terrain
+
+MAX_SPEED_M_S = 50.0          # anything faster than this is a blown-up simulation
+MAX_RATE_RAD_S = 200.0
+GROUND_CLEARANCE_M = 0.0005   # spawn gap under the lowest foot
+_FATAL_WARNINGS = ((mujoco.mjtWarning.mjWARN_BADQPOS, "position"),
+                   (mujoco.mjtWarning.mjWARN_BADQVEL, "velocity"),
+                   (mujoco.mjtWarning.mjWARN_BADQACC, "acceleration"))
+
+
+class VehicleInputError(MorphoGearError, ValueError):
+    """A goal or throttle the vehicle refuses (wrong shape, not finite, out of range)."""
+
+
+class SimulationDiverged(MorphoGearError, RuntimeError):
+    """The physics produced NaN, infinite or absurd values; ``reason`` says which."""
+
+    def __init__(self, reason: str):
+        self.reason = reason
+        super().__init__(reason)
+
+
+@dataclass(frozen=True)
+class StartPose:
+    """Where the world starts. Angles in radians (kinematic convention), positions NED."""
+
+    legs_rad: np.ndarray
+    grippers_rad: np.ndarray
+    north_m: float = 0.0
+    east_m: float = 0.0
+    yaw_rad: float = 0.0
+    on_ground: bool = True
+    altitude_m: float = 0.0           # body origin above ground when not on_ground
+    label: str = "custom"
+
+    @classmethod
+    def standing(cls, robot: RobotParams, theta1_init_rad: float, **kw) -> StartPose:
+        """On the ground in the gait's standing pose (tibias vertical)."""
+        q = LegKinematics.from_params(robot).standing_joints(theta1_init_rad)
+        return cls(legs_rad=q, grippers_rad=np.full(4, robot.gripper.closed_rad), label="standing", **kw)
+
+    @classmethod
+    def landing_gear(cls, robot: RobotParams, on_ground: bool = True, **kw) -> StartPose:
+        """Landing-gear pose: femurs level, tibias vertical (the widest stance), grippers open."""
+        q = LegKinematics.from_params(robot).standing_joints(0.0)
+        return cls(legs_rad=q, grippers_rad=np.full(4, robot.gripper.open_rad), on_ground=on_ground,
+                   label="landing_gear", **kw)
+
+
+@dataclass
+class _Index:
+    servo_q: np.ndarray = field(default_factory=lambda: np.zeros((4, 3), int))
+    servo_v: np.ndarray = field(default_factory=lambda: np.zeros((4, 3), int))
+    play_q: np.ndarray | None = None
+    finger_q: np.ndarray = field(default_factory=lambda: np.zeros((4, 2), int))
+    servo_act: np.ndarray = field(default_factory=lambda: np.zeros((4, 3), int))
+    finger_act: np.ndarray = field(default_factory=lambda: np.zeros((4, 2), int))
+    rotor_act: np.ndarray = field(default_factory=lambda: np.zeros(6, int))
+    rotor_state: np.ndarray = field(default_factory=lambda: np.zeros(6, int))
+    foot_geom: np.ndarray = field(default_factory=lambda: np.zeros(4, int))
+    foot_site: np.ndarray = field(default_factory=lambda: np.zeros(4, int))
+    base_geoms: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    ground_geom: int = 0
+    base_body: int = 1
+
+
+class MujocoVehicle:
+    """MuJoCo world implementing the Vehicle protocol (NED world, FRD body at the seam)."""
+
+    def __init__(self, robot: RobotParams, start: StartPose, *, rates: Rates | None = None,
+                 terrain: Terrain | None = None, errors: JointErrors | None = None,
+                 play_seed: int | None = None):
+        """Build the model from params and place the robot.
+
+        Args:
+            robot: validated params.
+            start: initial pose (see :class:`StartPose`).
+            rates: declared rates (physics step = 1 / physics_hz).
+            terrain: ground, plane by default.
+            errors: calibration zero offsets and backlash play (None = a perfect robot).
+            play_seed: where in its play each link starts (uniform, seeded); None = centred.
+
+        Raises:
+            VehicleInputError: a start pose with bad shapes or joint angles.
+        """
+        self.robot = robot
+        self.rates = rates or Rates.checked()
+        self.terrain = terrain or Terrain()
+        self.errors = errors or JointErrors.none(len(robot.legs))
+        self.kin = LegKinematics.from_params(robot)
+        self.gains = servo_gains(robot)
+        self.rotor_count = robot.rotors.count
+        self.spec = build_mjcf(robot, timestep_s=self.rates.physics_dt_s, terrain=self.terrain,
+                               errors=self.errors, gains=self.gains)
+        self.model = mujoco.MjModel.from_xml_string(self.spec.xml)
+        self.terrain.fill_model(self.model)
+        self.data = mujoco.MjData(self.model)
+        self._ix = self._index()
+        self._offset = np.asarray(self.errors.zero_offset_rad, dtype=float).copy()
+        self._grip_lo = min(robot.gripper.open_rad, robot.gripper.closed_rad)
+        self._grip_hi = max(robot.gripper.open_rad, robot.gripper.closed_rad)
+        self._torque_on = True
+        self._last_time = 0.0
+        self._place(start, play_seed)
+
+    # ---- construction -----------------------------------------------------------------------
+
+    def _index(self) -> _Index:
+        m = self.model
+        ix = _Index()
+        has_play = self.spec.backlash
+        if has_play:
+            ix.play_q = np.zeros((4, 3), int)
+        for li, leg in enumerate(self.robot.legs):
+            for j, joint in enumerate(LEG_JOINTS):
+                jn = m.joint(f"{leg.name}_{joint}")
+                ix.servo_q[li, j] = jn.qposadr[0]
+                ix.servo_v[li, j] = jn.dofadr[0]
+                ix.servo_act[li, j] = m.actuator(f"{leg.name}_{joint}").id
+                if has_play:
+                    ix.play_q[li, j] = m.joint(f"{leg.name}_{joint}_play").qposadr[0]
+            for k, side in enumerate(("a", "b")):
+                ix.finger_q[li, k] = m.joint(f"{leg.name}_finger_{side}").qposadr[0]
+                ix.finger_act[li, k] = m.actuator(f"{leg.name}_finger_{side}").id
+            ix.foot_geom[li] = m.geom(f"{leg.name}_foot").id
+            ix.foot_site[li] = m.site(f"{leg.name}_foot").id
+        ix.rotor_act = np.array([m.actuator(f"rotor{i + 1}").id for i in range(self.rotor_count)])
+        ix.rotor_state = m.actuator_actadr[ix.rotor_act]
+        ix.base_body = m.body("base").id
+        ix.base_geoms = np.flatnonzero(m.geom_bodyid == ix.base_body)
+        ix.ground_geom = m.geom("ground").id
+        self._imu_flu = flip_vec(self.robot.body.imu_position_m)
+        self._gravity = np.asarray(m.opt.gravity, dtype=float).copy()
+        self._is_foot = np.zeros(m.ngeom, bool)
+        self._is_foot[ix.foot_geom] = True
+        self._foot_leg = np.full(m.ngeom, -1)
+        self._foot_leg[ix.foot_geom] = np.arange(4)
+        self._is_base = np.zeros(m.ngeom, bool)
+        self._is_base[ix.base_geoms] = True
+        return ix
+
+    def _place(self, start: StartPose, play_seed: int | None) -> None:
+        legs, grips = self._check_goals(start.legs_rad, start.grippers_rad)
+        m, d, ix = self.model, self.data, self._ix
+        mujoco.mj_resetData(m, d)
+        phys = legs + self._offset
+        d.qpos[ix.servo_q] = phys
+        if ix.play_q is not None:
+            half = 0.5 * np.asarray(self.errors.play_rad)
+            if play_seed is None:
+                d.qpos[ix.play_q] = 0.0
+            else:
+                rng = np.random.default_rng(np.random.SeedSequence([int(play_seed), 0xB1A5]))
+                d.qpos[ix.play_q] = rng.uniform(-half, half)
+            phys = phys + d.qpos[ix.play_q]
+        d.qpos[ix.finger_q] = self._finger_angles(grips)
+        d.qpos[3:7] = yaw_quat_nwu(start.yaw_rad)
+        feet_frd = self.kin.fk(phys)
+        if start.on_ground:
+            nwu = np.array([start.north_m, -start.east_m])
+            ground = self._ground_under(nwu, start.yaw_rad, feet_frd)
+            height = float(np.max(feet_frd[:, 2])) + ground + GROUND_CLEARANCE_M
+        else:
+            if not (math.isfinite(start.altitude_m) and start.altitude_m > np.max(feet_frd[:, 2])):
+                raise VehicleInputError(f"airborne start at {start.altitude_m} m would put the feet "
+                                        f"below ground (they hang {np.max(feet_frd[:, 2]):.3f} m below the body)")
+            height = start.altitude_m + self._ground_under(np.array([start.north_m, -start.east_m]),
+                                                           start.yaw_rad, feet_frd)
+        d.qpos[0:3] = [start.north_m, -start.east_m, height]
+        d.ctrl[ix.servo_act] = legs + self._offset
+        d.ctrl[ix.finger_act] = self._finger_angles(grips)
+        d.ctrl[ix.rotor_act] = 0.0
+        mujoco.mj_forward(m, d)
+
+    def _ground_under(self, xy_nwu: np.ndarray, yaw_rad: float, feet_frd: np.ndarray) -> float:
+        if self.terrain.kind == "plane":
+            return 0.0
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        hs = []
+        for f in feet_frd:
+            n = xy_nwu[0] + c * f[0] - s * f[1]
+            e = -xy_nwu[1] + s * f[0] + c * f[1]
+            hs.append(self.terrain.height_at_m(n, -e))
+        return max(hs)
+
+    def _finger_angles(self, grips: np.ndarray) -> np.ndarray:
+        # Each finger turns by half the gripper angle from the open pose.
+        half = 0.5 * (grips - self.robot.gripper.open_rad)
+        return np.stack([half, half], axis=-1)
+
+    # ---- Vehicle protocol -------------------------------------------------------------------
+
+    def set_motor_throttle(self, throttle: np.ndarray) -> None:
+        """Per-rotor demand 0..1 (rotor order of params). Raises VehicleInputError otherwise."""
+        t = np.asarray(throttle, dtype=float)
+        if t.shape != (self.rotor_count,):
+            raise VehicleInputError(f"expected {self.rotor_count} throttles, got shape {t.shape}")
+        if not np.all(np.isfinite(t)) or np.any(t < 0) or np.any(t > 1):
+            raise VehicleInputError(f"throttles must be finite and within 0..1, got {t.tolist()}")
+        self.data.ctrl[self._ix.rotor_act] = t
+
+    def rotor_thrust_n(self) -> np.ndarray:
+        """Thrust of each rotor after the motor lag (N)."""
+        return self.data.act[self._ix.rotor_state] * self.robot.rotors.max_thrust_n
+
+    def _check_goals(self, legs_rad, grippers_rad) -> tuple[np.ndarray, np.ndarray]:
+        legs = np.asarray(legs_rad, dtype=float)
+        grips = np.asarray(grippers_rad, dtype=float)
+        if legs.shape != (4, 3) or grips.shape != (4,):
+            raise VehicleInputError(f"expected legs (4, 3) and grippers (4,), got {legs.shape} and {grips.shape}")
+        if not (np.all(np.isfinite(legs)) and np.all(np.isfinite(grips))):
+            raise VehicleInputError("joint goals must be finite")
+        lo, hi = self.kin.lower_rad, self.kin.upper_rad
+        over = (legs < lo - 1e-9) | (legs > hi + 1e-9)
+        if np.any(over):
+            li, j = (int(v) for v in np.argwhere(over)[0])
+            raise VehicleInputError(
+                f"{self.robot.legs[li].name}.{LEG_JOINTS[j]} goal {math.degrees(legs[li, j]):.2f} deg is "
+                f"outside [{math.degrees(lo[j]):.1f}, {math.degrees(hi[j]):.1f}] deg")
+        lo_g, hi_g = getattr(self, "_grip_lo", None), getattr(self, "_grip_hi", None)
+        if lo_g is None:
+            lo_g = min(self.robot.gripper.open_rad, self.robot.gripper.closed_rad)
+            hi_g = max(self.robot.gripper.open_rad, self.robot.gripper.closed_rad)
+        if np.any(grips < lo_g - 1e-9) or np.any(grips > hi_g + 1e-9):
+            raise VehicleInputError(f"gripper goals {np.degrees(grips).round(2).tolist()} deg outside "
+                                    f"[{math.degrees(lo_g):.1f}, {math.degrees(hi_g):.1f}] deg")
+        return legs, grips
+
+    def set_joint_targets(self, legs_rad: np.ndarray, grippers_rad: np.ndarray) -> None:
+        """Servo goals (kinematic convention). The physical joint settles at goal + zero offset.
+
+        Raises:
+            VehicleInputError: wrong shape, not finite, or outside the joint / gripper limits.
+        """
+        legs, grips = self._check_goals(legs_rad, grippers_rad)
+        self.data.ctrl[self._ix.servo_act] = legs + self._offset
+        self.data.ctrl[self._ix.finger_act] = self._finger_angles(grips)
+
+    def joint_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the servos' encoders report, in the (miscalibrated) joint convention (rad)."""
+        d, ix = self.data, self._ix
+        legs = d.qpos[ix.servo_q] - self._offset
+        grips = self.robot.gripper.open_rad + d.qpos[ix.finger_q].sum(axis=1)
+        return legs, grips
+
+    def set_torque(self, enabled: bool) -> None:
+        """Servo torque on or off for all 16 servos (off: the joints are only back-driven gears)."""
+        m, ix = self.model, self._ix
+        acts = np.concatenate([ix.servo_act.ravel(), ix.finger_act.ravel()])
+        if not hasattr(self, "_forcerange_on"):
+            self._forcerange_on = m.actuator_forcerange[acts].copy()
+        m.actuator_forcerange[acts] = self._forcerange_on if enabled else 0.0
+        self._torque_on = bool(enabled)
+
+    @property
+    def torque_enabled(self) -> bool:
+        return self._torque_on
+
+    def step(self, dt_s: float) -> None:
+        """Advance by dt_s, a whole number of physics steps.
+
+        Raises:
+            ValueError: dt_s is not a whole number of physics steps.
+            SimulationDiverged: NaN / infinite state or absurd speeds after the step.
+        """
+        n = ratio(self.rates.physics_hz, 1.0 / dt_s, "physics", "step") if dt_s > 0 else 0
+        if n < 1:
+            raise ValueError(f"step dt must be positive, got {dt_s!r}")
+        mujoco.mj_step(self.model, self.data, n)
+        self._check_health()
+
+    def _check_health(self) -> None:
+        d = self.data
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            raise SimulationDiverged(f"non-finite state at t = {d.time:.4f} s")
+        # MuJoCo resets the data (and warns) when it meets a NaN / huge value: treat as fatal.
+        for warn, what in _FATAL_WARNINGS:
+            if d.warning[warn].number:
+                raise SimulationDiverged(f"non-finite or huge {what} (MuJoCo reset the simulation; "
+                                         f"physics unstable) near t = {self._last_time:.4f} s")
+        self._last_time = float(d.time)
+        v = float(np.linalg.norm(d.qvel[0:3]))
+        w = float(np.linalg.norm(d.qvel[3:6]))
+        if v > MAX_SPEED_M_S or w > MAX_RATE_RAD_S:
+            raise SimulationDiverged(f"body speed {v:.1f} m/s, rate {w:.1f} rad/s at t = {d.time:.4f} s: blown up")
+
+    def state(self) -> VehicleState:
+        """Truth state in NED / FRD (see :class:`mav_sim_stub.vehicle.VehicleState`)."""
+        d = self.data
+        feet, body = self.contacts()
+        return VehicleState(
+            time_s=float(d.time),
+            position_ned_m=flip_vec(d.qpos[0:3]),
+            velocity_ned_m_s=flip_vec(d.qvel[0:3]),
+            quaternion_wxyz=flip_quat(d.qpos[3:7]),
+            angular_velocity_frd_rad_s=flip_vec(d.qvel[3:6]),
+            specific_force_frd_m_s2=flip_vec(self._specific_force_flu()),
+            feet_in_contact=tuple(bool(x) for x in feet),
+            body_in_contact=body,
+        )
+
+    def _specific_force_flu(self) -> np.ndarray:
+        # Accelerometer truth at the IMU site from the free joint's accelerations (no MuJoCo
+        # sensor, which would cost an extra pass every step): world linear acceleration of the
+        # origin rotated into the body, plus the lever-arm terms, minus gravity.
+        d = self.data
+        R = quat_to_mat(d.qpos[3:7])
+        w, alpha, r = d.qvel[3:6], d.qacc[3:6], self._imu_flu
+        a = R.T @ (d.qacc[0:3] - self._gravity) + np.cross(alpha, r) + np.cross(w, np.cross(w, r))
+        return a
+
+    # ---- extras for tests, runners and the experiment ---------------------------------------
+
+    @property
+    def time_s(self) -> float:
+        return float(self.data.time)
+
+    def contacts(self) -> tuple[np.ndarray, bool]:
+        """(feet touching the ground (4,), anything else touching the ground)."""
+        d = self.data
+        feet = np.zeros(4, bool)
+        other = False
+        if d.ncon:
+            g = d.contact.geom[: d.ncon]
+            ground = self._ix.ground_geom
+            with_ground = (g[:, 0] == ground) | (g[:, 1] == ground)
+            other_geom = np.where(g[:, 0] == ground, g[:, 1], g[:, 0])[with_ground]
+            legs = self._foot_leg[other_geom]
+            feet[legs[legs >= 0]] = True
+            other = bool(np.any(legs < 0))
+        return feet, other
+
+    def base_in_contact(self) -> bool:
+        """True when the frame itself (plate, battery, arms, motors) touches the ground."""
+        d = self.data
+        if not d.ncon:
+            return False
+        g = d.contact.geom[: d.ncon]
+        ground = self._ix.ground_geom
+        hit = ((g[:, 0] == ground) & self._is_base[g[:, 1]]) | ((g[:, 1] == ground) & self._is_base[g[:, 0]])
+        return bool(np.any(hit))
+
+    def pose_ned(self) -> tuple[np.ndarray, np.ndarray]:
+        """Body origin (NED, m) and quaternion FRD -> NED, without the contact scan."""
+        return flip_vec(self.data.qpos[0:3]), flip_quat(self.data.qpos[3:7])
+
+    def tilt_rad(self) -> float:
+        """Angle between the body's down axis and the world's down axis."""
+        R = quat_to_mat(self.data.qpos[3:7])
+        return float(math.acos(max(-1.0, min(1.0, R[2, 2]))))
+
+    def foot_positions_body_frd(self) -> np.ndarray:
+        """MuJoCo foot sites (4, 3) in the body frame (FRD), m."""
+        d, ix = self.data, self._ix
+        R = quat_to_mat(d.qpos[3:7])
+        rel = (d.site_xpos[ix.foot_site] - d.qpos[0:3]) @ R
+        return flip_vec(rel)
+
+    def foot_positions_ned(self) -> np.ndarray:
+        """MuJoCo foot sites (4, 3) in the world (NED), m."""
+        return flip_vec(self.data.site_xpos[self._ix.foot_site])
+
+    def set_joint_state(self, legs_rad: np.ndarray) -> None:
+        """Put the servo joints exactly at legs_rad + zero offset (kinematics only; no stepping)."""
+        legs, _ = self._check_goals(legs_rad, np.full(4, self.robot.gripper.open_rad))
+        self.data.qpos[self._ix.servo_q] = legs + self._offset
+        mujoco.mj_kinematics(self.model, self.data)
