@@ -495,7 +495,6 @@ class TrotParams:
 @dataclass(frozen=True)
 class CanterParams:
     cycle_s: float
-    swing_height_m: float
     spiral_squash: float
 
 
@@ -523,7 +522,8 @@ _COMMON = {
     "max_joint_speed_margin": _Num(0.05, 1.0),
 }
 _TROT = {"cycle_s": _Num(0.2, 30.0), "swing_height_m": _Num(0.0, 0.3), "lift_height_m": _Num(0.0, 0.3)}
-_CANTER = {"cycle_s": _Num(0.2, 30.0), "swing_height_m": _Num(0.0, 0.3), "spiral_squash": _Num(0.05, 1.0)}
+_CANTER = {"cycle_s": _Num(0.2, 30.0), "spiral_squash": _Num(0.05, 1.0)}
+_GALLOP = {"cycle_s": _Num(0.2, 30.0), "swing_height_m": _Num(0.0, 0.3), "spiral_squash": _Num(0.05, 1.0)}
 
 
 def load_gait(path: str | os.PathLike[str] | None = None) -> GaitParams:
@@ -540,7 +540,7 @@ def load_gait(path: str | os.PathLike[str] | None = None) -> GaitParams:
         common=GaitCommon(**_section(path, "common", data["common"], _COMMON)),
         trot=TrotParams(**_section(path, "trot", data["trot"], _TROT)),
         canter=CanterParams(**_section(path, "canter", data["canter"], _CANTER)),
-        gallop=GallopParams(**_section(path, "gallop", data["gallop"], _CANTER)),
+        gallop=GallopParams(**_section(path, "gallop", data["gallop"], _GALLOP)),
     )
 
 

@@ -175,6 +175,20 @@ class LegKinematics:
             raise JointLimitError(self.names[leg], LEG_JOINTS[j], float(q[leg, j]),
                                   float(self.lower_rad[j]), float(self.upper_rad[j]))
 
+    def max_lift_m(self, leg: int, foot_xy_body: np.ndarray, stance_z_body: float,
+                   knee_margin_rad: float = math.radians(3.0)) -> float:
+        """Highest a foot above (x, y) can be lifted from the stance plane before the knee
+        reaches its fold limit less a margin (a foot near the hip cannot be lifted far)."""
+        fold = min(-self.lower_rad[2], self.upper_rad[2]) - knee_margin_rad
+        lf, lt = self.femur_m, self.tibia_m
+        d_min2 = lf * lf + lt * lt + 2.0 * lf * lt * math.cos(fold)
+        dx = foot_xy_body[0] - self.hip_body_m[leg, 0]
+        dy = foot_xy_body[1] - self.hip_body_m[leg, 1]
+        rho = math.hypot(dx, dy) - self.hip_offset_m
+        depth = stance_z_body - self.hip_body_m[leg, 2]
+        rest = d_min2 - rho * rho
+        return depth - math.sqrt(rest) if rest > 0.0 else depth
+
     # ---- poses ------------------------------------------------------------------------------
 
     def standing_joints(self, theta1_init_rad: float) -> np.ndarray:

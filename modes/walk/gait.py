@@ -1,0 +1,433 @@
+"""The gait engine: walking commands in, joint targets for all four legs out, once per tick.
+
+One engine runs every gait of :mod:`modes.walk.gaits` at the control rate (200 Hz by default,
+the paper's 5 ms). It is a pure controller: it owns no clock and no I/O; the caller ticks it.
+
+Life of a command::
+
+    standing --command()--> starting --> walking (N cycles) --> stopping --> standing
+
+* ``starting`` / ``stopping`` move the feet between the standing pose and the gait's phase-0
+  pose one leg at a time (three feet stay down), on a low arc.
+* a command is checked whole before anything moves: every foot target of the start, one cycle
+  and the stop must be reachable inside the joint limits, and no joint may need to turn faster
+  than its servo can follow (a fraction ``max_joint_speed_margin`` of its no-load speed);
+  otherwise a typed error says which leg, joint and limit. Nothing is clipped.
+* ``stop()`` finishes at the next hand-over point (all feet down, phase 0 or 0.5) and stands;
+  a new command while walking is queued and starts after the same safe hand-over.
+* ``halt()`` freezes the joints where they are (a fault); ``stand()`` then returns to the
+  standing pose leg by leg.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.params import LEG_JOINTS, GaitParams, RobotParams
+from modes.walk.gaits import GAITS, TURN, CyclePlan, SwingShape
+from modes.walk.kinematics import KinematicsError, LegKinematics
+
+
+class GaitError(ValueError):
+    """A walking command the engine refuses."""
+
+
+class GaitBusyError(GaitError):
+    """The engine cannot take this command in its present state."""
+
+
+class GaitSpeedError(GaitError):
+    """The command needs a joint to turn faster than its servo can follow."""
+
+    def __init__(self, leg: str, joint: str, needed_rad_s: float, allowed_rad_s: float, what: str):
+        self.leg, self.joint = leg, joint
+        self.needed_rad_s, self.allowed_rad_s = needed_rad_s, allowed_rad_s
+        super().__init__(
+            f"{what}: leg {leg} {joint} would need {needed_rad_s:.2f} rad/s, its servo allows "
+            f"{allowed_rad_s:.2f} rad/s; use a longer cycle (lower speed) or a shorter step")
+
+
+class GaitReachError(GaitError):
+    """A foot target of the command is unreachable or outside a joint limit."""
+
+    def __init__(self, what: str, cause: KinematicsError):
+        self.cause = cause
+        self.leg = cause.leg
+        super().__init__(f"{what}: {cause}")
+
+
+@dataclass(frozen=True)
+class WalkCommand:
+    """Walk ``distance_m`` along ``direction_rad`` (body frame, 0 = forward, +pi/2 = right)
+    without turning the body. ``speed_fraction`` scales the gait's cadence (1 = default cycle);
+    ``step_length_m`` overrides the default step (the last steps are equal and no longer)."""
+
+    gait: str = "trot"
+    direction_rad: float = 0.0
+    distance_m: float = 1.0
+    speed_fraction: float = 1.0
+    step_length_m: float | None = None
+
+
+@dataclass(frozen=True)
+class TurnCommand:
+    """Turn the body in place by ``yaw_rad`` (positive = clockwise seen from above, as NED yaw)."""
+
+    yaw_rad: float
+    speed_fraction: float = 1.0
+    max_step_rad: float = math.radians(15.0)
+
+
+@dataclass(frozen=True)
+class GaitOutput:
+    """What one tick produces."""
+
+    tick: int
+    joints_rad: np.ndarray          # (4, 3) targets: hip yaw, hip pitch, knee
+    feet_body_m: np.ndarray         # (4, 3) where those joints put the feet, body frame
+    contacts: np.ndarray            # (4,) planned stance
+    state: str                      # standing | starting | walking | stopping | moving | halted
+    gait: str | None
+    phase: float                    # gait phase in [0, 1) while walking, else 0
+    cycle: int                      # cycles completed of this command
+    cycles_total: int
+    body_displacement_m: np.ndarray  # (2,) planned, since the command started, start body frame
+    body_yaw_rad: float             # planned, since the command started
+    distance_total_m: float
+
+    @property
+    def distance_done_m(self) -> float:
+        return float(np.linalg.norm(self.body_displacement_m))
+
+
+@dataclass
+class _Segment:
+    """A stretch of ticks with a foot generator; ``on_tick`` may end it early at a hand-over."""
+
+    state: str
+    n_ticks: int
+    # k -> (foot targets (4, 3) or None, joint targets (4, 3) or None, contacts (4,))
+    fn: Callable[[int], tuple[np.ndarray | None, np.ndarray | None, np.ndarray]]
+    gait: str | None = None
+    plan: CyclePlan | None = None
+    cycles: int = 0
+    cycle_ticks: int = 0
+    k: int = 0
+    base_disp: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    base_yaw: float = 0.0
+
+
+class GaitEngine:
+    """Runs walking commands at the control rate.
+
+    Args:
+        robot: validated robot params (geometry, limits, servo map for speed limits).
+        gait: validated gait params; ``gait.common.theta1_init_rad`` sets the standing pose.
+        kinematics: optional prebuilt kinematics (else built from ``robot``).
+    """
+
+    def __init__(self, robot: RobotParams, gait: GaitParams, kinematics: LegKinematics | None = None):
+        self.robot = robot
+        self.params = gait
+        self.kin = kinematics or LegKinematics.from_params(robot)
+        c = gait.common
+        self.dt_s = 1.0 / c.control_rate_hz
+        self.theta1_init_rad = c.theta1_init_rad
+        self._q_stand = self.kin.standing_joints(c.theta1_init_rad)
+        self.kin.check_limits(self._q_stand)
+        self._feet_stand = self.kin.fk(self._q_stand)
+        self.max_speed_rad_s = np.array(robot.joint_max_speed_rad_s()) * c.max_joint_speed_margin
+        self._reach_m = self.kin.hip_offset_m + self.kin.femur_m * math.cos(c.theta1_init_rad)
+        self._tick = 0
+        self._segments: list[_Segment] = []
+        self._pending: WalkCommand | TurnCommand | None = None
+        self._stop_requested = False
+        self._halted = False
+        self._q = self._q_stand.copy()
+        self._feet = self._feet_stand.copy()
+        self._contacts = np.ones(4, dtype=bool)
+        self._cmd_disp = np.zeros(2)
+        self._cmd_yaw = 0.0
+        self._cmd_distance = 0.0
+        self._cycles_total = 0
+        self._last: GaitOutput = self._output("standing", None, 0.0, 0)
+
+    # ---- queries ----------------------------------------------------------------------------
+
+    def standing_joints(self) -> np.ndarray:
+        return self._q_stand.copy()
+
+    def standing_feet(self) -> np.ndarray:
+        return self._feet_stand.copy()
+
+    @property
+    def status(self) -> GaitOutput:
+        return self._last
+
+    @property
+    def state(self) -> str:
+        return self._last.state
+
+    @property
+    def is_standing(self) -> bool:
+        return self.state == "standing"
+
+    # ---- commands ---------------------------------------------------------------------------
+
+    def command(self, cmd: WalkCommand | TurnCommand) -> dict:
+        """Accept a walk or turn command; returns a summary of the plan.
+
+        From standing it starts at once; while walking it is queued and starts after the next
+        safe hand-over. Raises GaitError (bad values), GaitReachError, GaitSpeedError, or
+        GaitBusyError when halted.
+        """
+        if self._halted:
+            raise GaitBusyError("halted after a fault: stand() first")
+        plan, cycles, ticks, summary = self._plan(cmd)
+        what = summary["what"]
+        start = self._transition(self._feet_stand, plan.feet(0.0)[0], what)
+        stop = self._transition(plan.feet(0.0)[0], self._feet_stand, what)
+        self._validate(plan, ticks, start, stop, summary["what"])
+        if self.state != "standing":
+            self._pending = cmd
+            self._stop_requested = True
+            summary["queued"] = True
+            return summary
+        self._begin(plan, cycles, ticks, start, stop, summary)
+        return summary
+
+    def stop(self) -> None:
+        """Stop walking at the next hand-over point and stand. Harmless when standing."""
+        self._pending = None
+        if self.state in ("walking", "starting"):
+            self._stop_requested = True
+
+    def halt(self) -> None:
+        """Freeze all joints where they are now (after a fault)."""
+        self._halted = True
+        self._segments.clear()
+        self._pending = None
+
+    def stand(self, from_joints: np.ndarray | None = None) -> None:
+        """Return to the standing pose leg by leg, from now or from measured joints (4, 3).
+
+        Raises:
+            GaitReachError: if the measured pose cannot be solved (e.g. a joint out of limits).
+        """
+        if from_joints is not None:
+            q = np.asarray(from_joints, dtype=float).reshape(4, 3)
+            self._q = q.copy()
+            self._feet = self.kin.fk(q)
+        self._halted = False
+        self._segments.clear()
+        self._pending = None
+        self._stop_requested = False
+        moves = self._transition(self._feet, self._feet_stand, "stand")
+        moves.state = "moving"
+        if moves.n_ticks:
+            self._segments.append(moves)
+
+    # ---- tick -------------------------------------------------------------------------------
+
+    def tick(self) -> GaitOutput:
+        """Advance one control period and return the joint targets.
+
+        Raises:
+            GaitReachError: only if a target computed online fails IK (cannot happen for a
+                validated plan; kept as a guard, never clipped).
+        """
+        self._tick += 1
+        if self._halted:
+            self._last = self._output("halted", None, 0.0, self._last.cycle)
+            return self._last
+        while self._segments and self._segments[0].k >= self._segments[0].n_ticks:
+            self._segments.pop(0)
+        if not self._segments:
+            if self._pending is not None:
+                cmd, self._pending = self._pending, None
+                self._stop_requested = False
+                self._last = self._output("standing", None, 0.0, self._last.cycle)
+                self.command(cmd)
+                self._tick -= 1
+                return self.tick()
+            self._q, self._feet = self._q_stand.copy(), self._feet_stand.copy()
+            self._contacts = np.ones(4, dtype=bool)
+            self._last = self._output("standing", None, 0.0, self._last.cycle)
+            return self._last
+        seg = self._segments[0]
+        feet, q, contacts = seg.fn(seg.k)
+        if q is None:
+            try:
+                q = self.kin.ik(feet)
+            except KinematicsError as exc:
+                self.halt()
+                raise GaitReachError(f"tick {self._tick}", exc) from exc
+        else:
+            feet = self.kin.fk(q)
+        phase = 0.0
+        cycle = self._last.cycle
+        if seg.state == "walking":
+            cycle, kk = divmod(seg.k, seg.cycle_ticks)
+            phase = kk / seg.cycle_ticks
+            d, psi = seg.plan.body_pose(seg.k / seg.cycle_ticks)
+            self._cmd_disp = seg.base_disp + d
+            self._cmd_yaw = seg.base_yaw + psi
+        self._q, self._feet, self._contacts = q, feet, contacts
+        self._last = self._output(seg.state, seg.gait, phase, cycle)
+        if (seg.state == "walking" and self._stop_requested and seg.k > 0
+                and seg.k % (seg.cycle_ticks // 2) == 0 and seg.k < seg.n_ticks - 1):
+            self._handover(seg, feet)   # this tick's pose has every foot down
+        seg.k += 1
+        return self._last
+
+    # ---- internals --------------------------------------------------------------------------
+
+    def _output(self, state: str, gait: str | None, phase: float, cycle: int) -> GaitOutput:
+        return GaitOutput(tick=self._tick, joints_rad=self._q.copy(), feet_body_m=self._feet.copy(),
+                          contacts=self._contacts.copy(), state=state, gait=gait, phase=phase,
+                          cycle=cycle, cycles_total=self._cycles_total,
+                          body_displacement_m=self._cmd_disp.copy(), body_yaw_rad=self._cmd_yaw,
+                          distance_total_m=self._cmd_distance)
+
+    def _plan(self, cmd) -> tuple[CyclePlan, int, int, dict]:
+        c = self.params.common
+        if isinstance(cmd, TurnCommand):
+            if not math.isfinite(cmd.yaw_rad) or cmd.yaw_rad == 0.0:
+                raise GaitError(f"turn: yaw {cmd.yaw_rad!r} rad must be finite and non-zero")
+            if not 0.0 < cmd.max_step_rad <= math.radians(30.0):
+                raise GaitError("turn: max_step_rad must be in (0, 30 deg]")
+            spec, name, gp = TURN, "turn", self.params.trot
+            cycles = max(1, math.ceil(abs(cmd.yaw_rad) / cmd.max_step_rad - 1e-9))
+            step, turn = np.zeros(2), cmd.yaw_rad / cycles
+            what = f"turn {math.degrees(cmd.yaw_rad):.1f} deg"
+            swing_p = SwingShape("lift", gp.lift_height_m, 0.0)
+            swing_q = SwingShape("arc", gp.swing_height_m, 0.0)
+            distance = 0.0
+        elif isinstance(cmd, WalkCommand):
+            if cmd.gait not in GAITS:
+                raise GaitError(f"unknown gait {cmd.gait!r} (one of {', '.join(GAITS)})")
+            if not (math.isfinite(cmd.distance_m) and cmd.distance_m > 0.0):
+                raise GaitError(f"walk: distance {cmd.distance_m!r} m must be finite and positive")
+            if not math.isfinite(cmd.direction_rad):
+                raise GaitError("walk: direction must be finite")
+            step_len = c.step_length_m if cmd.step_length_m is None else cmd.step_length_m
+            if not (math.isfinite(step_len) and 0.0 < step_len <= 0.5):
+                raise GaitError(f"walk: step length {step_len!r} m must be in (0, 0.5]")
+            spec, name = GAITS[cmd.gait], cmd.gait
+            gp = getattr(self.params, name)
+            cycles = max(1, math.ceil(cmd.distance_m / step_len - 1e-9))
+            u = np.array([math.cos(cmd.direction_rad), math.sin(cmd.direction_rad)])
+            step, turn = u * (cmd.distance_m / cycles), 0.0
+            what = f"{name} {cmd.distance_m:.3f} m at {math.degrees(cmd.direction_rad):.1f} deg"
+            squash = getattr(gp, "spiral_squash", 0.0)
+            if name == "trot":
+                swing_p = SwingShape("lift", gp.lift_height_m, 0.0)
+                swing_q = SwingShape("arc", gp.swing_height_m, 0.0)
+            elif name == "canter":
+                swing_p = swing_q = SwingShape("spiral", 0.0, squash)
+            else:
+                swing_p = SwingShape("spiral", 0.0, squash)
+                swing_q = SwingShape("arc", gp.swing_height_m, 0.0)
+            distance = cmd.distance_m
+        else:
+            raise GaitError(f"not a gait command: {cmd!r}")
+        sf = cmd.speed_fraction
+        if not (math.isfinite(sf) and 0.05 <= sf <= 1.5):
+            raise GaitError(f"speed fraction {sf!r} must be in [0.05, 1.5]")
+        ticks = 2 * max(10, round(gp.cycle_s * c.control_rate_hz / sf / 2))
+        plan = CyclePlan(spec, self._feet_stand, self.kin.mount_rad, step, turn, swing_p, swing_q,
+                         self.kin.femur_m, self.theta1_init_rad, self._reach_m,
+                         lift_cap=self.kin.max_lift_m)
+        summary = {"what": what, "gait": name, "cycles": cycles, "cycle_s": ticks * self.dt_s,
+                   "step_m": float(np.linalg.norm(step)), "turn_rad": turn, "distance_m": distance,
+                   "duration_s": cycles * ticks * self.dt_s, "queued": False, "_spec": spec}
+        return plan, cycles, ticks, summary
+
+    def _transition(self, frm: np.ndarray, to: np.ndarray, what: str) -> _Segment:
+        """Move the feet that differ between frm and to, one leg at a time (three stay down).
+
+        Each moving leg blends in joint space (cosine profile, so every joint starts and stops
+        at rest) with the femur raised on the way to lift the foot clear.
+
+        Raises:
+            GaitReachError: if either end pose cannot be solved.
+        """
+        c = self.params.common
+        leg_ticks = max(4, round(c.transition_s * c.control_rate_hz / 2))
+        try:
+            q_from, q_to = self.kin.ik(frm), self.kin.ik(to)
+        except KinematicsError as exc:
+            raise GaitReachError(what, exc) from None
+        lift_rad = self.params.trot.swing_height_m / self.kin.femur_m
+        movers = [i for i in range(4) if np.linalg.norm(np.asarray(to[i]) - np.asarray(frm[i])) > 5e-4]
+
+        def fn(k: int):
+            q = q_from.copy()
+            contact = np.ones(4, dtype=bool)
+            j, kk = divmod(k, leg_ticks)
+            for m in movers[:j]:
+                q[m] = q_to[m]
+            if j < len(movers):
+                m = movers[j]
+                s = (kk + 1) / leg_ticks
+                w = 0.5 - 0.5 * math.cos(math.pi * s)
+                q[m] = q_from[m] + (q_to[m] - q_from[m]) * w
+                q[m, 1] += lift_rad * math.sin(math.pi * s)
+                contact[m] = s >= 1.0
+            return None, q, contact
+
+        return _Segment("transition", leg_ticks * len(movers), fn)
+
+    def _validate(self, plan: CyclePlan, ticks: int, start: _Segment, stop: _Segment, what: str) -> None:
+        cycle = []
+        for k in range(ticks):
+            try:
+                cycle.append(self.kin.ik(plan.feet(k / ticks)[0]))
+            except KinematicsError as exc:
+                raise GaitReachError(what, exc) from None
+        seq = [self._q_stand] + [start.fn(k)[1] for k in range(start.n_ticks)]
+        seq += cycle + cycle[:1]      # one whole cycle and the wrap into the next
+        seq += [stop.fn(k)[1] for k in range(stop.n_ticks)]
+        q = np.array(seq)
+        for qq in (q.min(axis=0), q.max(axis=0)):
+            try:
+                self.kin.check_limits(qq)
+            except KinematicsError as exc:
+                raise GaitReachError(what, exc) from None
+        speed = np.abs(np.diff(q, axis=0)) / self.dt_s
+        over = speed > self.max_speed_rad_s[None]
+        if np.any(over):
+            worst = np.unravel_index(np.argmax(speed / self.max_speed_rad_s[None]), speed.shape)
+            _, leg, j = (int(v) for v in worst)
+            raise GaitSpeedError(self.kin.names[leg], LEG_JOINTS[j], float(speed[worst]),
+                                 float(self.max_speed_rad_s[leg, j]), what)
+
+    def _begin(self, plan, cycles, ticks, start, stop, summary) -> None:
+        self._cmd_disp, self._cmd_yaw = np.zeros(2), 0.0
+        self._cmd_distance = summary["distance_m"]
+        self._cycles_total = cycles
+        self._stop_requested = False
+        start.state = "starting"
+        stop.state = "stopping"
+        # cycles * ticks + 1 ticks: the last one is phase 1 (= 0), every foot down again.
+        def walk_fn(k: int):
+            feet, contacts = plan.feet((k % ticks) / ticks)
+            return feet, None, contacts
+
+        walk = _Segment("walking", cycles * ticks + 1, walk_fn,
+                        gait=summary["gait"], plan=plan, cycles=cycles, cycle_ticks=ticks)
+        self._segments = [s for s in (start, walk, stop) if s.n_ticks > 0]
+        self._last = self._output("starting", summary["gait"], 0.0, 0)
+
+    def _handover(self, seg: _Segment, feet: np.ndarray) -> None:
+        """Leave the walking segment at a hand-over point and stand from where the feet are."""
+        self._segments.clear()
+        stop = self._transition(feet, self._feet_stand, "stop")
+        stop.state = "stopping"
+        if stop.n_ticks:
+            self._segments.append(stop)
+        self._stop_requested = False

@@ -1,0 +1,15 @@
+"""Shared fixtures: the validated default params."""
+
+import pytest
+
+from companion.params import load_gait, load_robot
+
+
+@pytest.fixture(scope="session")
+def robot():
+    return load_robot()
+
+
+@pytest.fixture(scope="session")
+def gait_params():
+    return load_gait()

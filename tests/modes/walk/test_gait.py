@@ -1,0 +1,242 @@
+"""The gait engine: the paper's equations, no-slip stance, limits, speeds, transitions, commands."""
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.params import with_overrides
+from modes.walk.gait import (
+    GaitBusyError,
+    GaitEngine,
+    GaitError,
+    GaitReachError,
+    GaitSpeedError,
+    TurnCommand,
+    WalkCommand,
+)
+from modes.walk.gaits import trot_base_compression_m, trot_lift_angle_rad
+
+GAITS = ("trot", "canter", "gallop")
+
+
+def run(engine, cmd, max_ticks=20000):
+    """Tick from standing through a whole command back to standing; return the outputs."""
+    engine.command(cmd)
+    outs = []
+    for _ in range(max_ticks):
+        o = engine.tick()
+        outs.append(o)
+        if o.state == "standing":
+            return outs
+    raise AssertionError("command never finished")
+
+
+def paper_gait(gait_params, theta_deg=30.0):
+    return with_overrides(gait_params, common=with_overrides(gait_params.common, theta1_init_rad=math.radians(theta_deg)))
+
+
+# ---- paper equations ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("theta0_deg", [1, 5, 10, 15, 20, 25, 30])
+@pytest.mark.parametrize("theta1_deg", [20, 25, 30, 40])
+def test_xi_solves_eq3_and_matches_eq4(theta0_deg, theta1_deg):
+    t0, t1 = math.radians(theta0_deg), math.radians(theta1_deg)
+    lf = 0.155
+    xi = trot_lift_angle_rad(t0, t1)
+    assert math.isclose(xi, math.acos((2 * math.cos(t0) - 1) * math.cos(t1)) - t1)   # eq. 4
+    reach = lf * math.cos(t1)
+    lhs = trot_base_compression_m(t0, reach)                                              # eq. 1
+    rhs = (math.cos(t1) - math.cos(t1 + xi)) * lf                                      # eq. 2
+    assert math.isclose(lhs, rhs, rel_tol=1e-9, abs_tol=1e-12)                        # eq. 3
+    assert xi > 0
+
+
+# ---- trot: support feet fixed --------------------------------------------------------------
+
+def _world_feet(outs, kin):
+    """Feet in a world frame, integrating the planned body displacement (no turning)."""
+    out = []
+    for o in outs:
+        feet = kin.fk(o.joints_rad)             # from the joint targets, not the planner's feet
+        feet[:, :2] += o.body_displacement_m
+        out.append(feet)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("direction_deg", [0, 45, 90, 200])
+def test_trot_support_feet_stay_put_and_apart(robot, gait_params, direction_deg):
+    eng = GaitEngine(robot, paper_gait(gait_params))
+    outs = run(eng, WalkCommand("trot", math.radians(direction_deg), 0.42))
+    world = _world_feet(outs, eng.kin)
+    walking = [i for i, o in enumerate(outs) if o.state == "walking"]
+    # the support pair carries the body in the second half of each cycle
+    sweep = [i for i in walking if outs[i].phase >= 0.5 and outs[i].contacts.sum() == 2]
+    assert len(sweep) > 100
+    pair = np.flatnonzero(outs[sweep[0]].contacts)
+    assert len(pair) == 2
+    # one cycle's sweep
+    first = [i for i in sweep if outs[i].cycle == outs[sweep[0]].cycle]
+    dist = np.linalg.norm(world[first, pair[0], :2] - world[first, pair[1], :2], axis=1)
+    assert dist.max() - dist.min() < 1e-3                       # support feet keep their distance
+    drift = np.linalg.norm(world[first][:, pair, :2] - world[first[0]][pair, :2], axis=2)
+    assert drift.max() < 1e-3                                   # and do not slide
+    # while the body rises by the eq. 4 lift and comes back down
+    z = np.array([eng.kin.fk(outs[i].joints_rad)[pair[0], 2] for i in first])
+    assert z.max() - z[0] > 0.005 and abs(z[-1] - z[0]) < 1e-3
+
+
+# ---- every gait ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("gait", GAITS)
+@pytest.mark.parametrize("direction_deg", [0, 30, 45, 90, 135, 180, 250, 315])
+def test_whole_command_inside_limits_speeds_and_no_slip(robot, gait_params, gait, direction_deg):
+    eng = GaitEngine(robot, paper_gait(gait_params))
+    cmd = WalkCommand(gait, math.radians(direction_deg), 0.42)
+    outs = run(eng, cmd)
+    q = np.array([o.joints_rad for o in outs])
+    for qq in q:
+        eng.kin.check_limits(qq)
+    # no joint moves faster than its servo allows, start and stop included
+    speed = np.abs(np.diff(np.concatenate([eng.standing_joints()[None], q]), axis=0)) / eng.dt_s
+    assert np.all(speed <= eng.max_speed_rad_s[None] + 1e-9)
+    # stance feet fixed in the world: body motion seen by every stance leg agrees
+    world = _world_feet(outs, eng.kin)
+    for k in range(1, len(outs)):
+        both = outs[k].contacts & outs[k - 1].contacts
+        if both.any():
+            slip = np.linalg.norm(world[k, both, :2] - world[k - 1, both, :2], axis=1)
+            assert slip.max() < 1e-4, (k, outs[k].state, slip)
+    # the body went where it was told
+    u = np.array([math.cos(cmd.direction_rad), math.sin(cmd.direction_rad)])
+    assert np.allclose(outs[-1].body_displacement_m, 0.42 * u, atol=1e-9)
+    assert np.allclose(q[-1], eng.standing_joints())
+
+
+@pytest.mark.parametrize("gait", GAITS)
+def test_displacement_per_cycle_is_the_step_measured_from_feet(robot, gait_params, gait):
+    """Integrate body motion from the stance feet (fixed in the world) over one cycle."""
+    eng = GaitEngine(robot, paper_gait(gait_params))
+    cmd = WalkCommand(gait, math.radians(20), 0.63)
+    outs = run(eng, cmd)
+    walking = [i for i, o in enumerate(outs) if o.state == "walking"]
+    body = np.zeros(2)
+    per_cycle = {}
+    for a, b in zip(walking, walking[1:], strict=False):
+        fa, fb = eng.kin.fk(outs[a].joints_rad), eng.kin.fk(outs[b].joints_rad)
+        both = outs[a].contacts & outs[b].contacts
+        assert both.any()
+        body -= np.mean(fb[both, :2] - fa[both, :2], axis=0)
+        per_cycle[outs[b].cycle] = body.copy()
+    cycles = sorted(per_cycle)
+    assert len(cycles) >= 3
+    step = per_cycle[cycles[0]]   # displacement at the end of the first cycle
+    u = np.array([math.cos(cmd.direction_rad), math.sin(cmd.direction_rad)])
+    assert np.linalg.norm(step - 0.21 * u) < 1e-3
+    assert np.linalg.norm(body - 0.63 * u) < 1e-3
+
+
+def test_canter_feet_on_ground_line_in_stance_above_in_swing(robot, gait_params):
+    eng = GaitEngine(robot, paper_gait(gait_params))
+    outs = run(eng, WalkCommand("canter", 0.0, 0.42))
+    ground = eng.standing_feet()[0, 2]
+    for o in outs:
+        if o.state != "walking":
+            continue
+        z = eng.kin.fk(o.joints_rad)[:, 2]
+        assert np.allclose(z[o.contacts], ground, atol=1e-9)
+        assert np.all(z[~o.contacts] < ground)
+    # half the cycle apart: the two pairs never swing at the same time
+    swings = np.array([~o.contacts for o in outs if o.state == "walking"])
+    assert swings.sum(axis=1).max() == 2
+
+
+@pytest.mark.parametrize("gait", GAITS)
+def test_default_step_is_the_papers_210_mm(robot, gait_params, gait):
+    s = GaitEngine(robot, gait_params).command(WalkCommand(gait, 0.0, 2.1))
+    assert s["cycles"] == 10 and math.isclose(s["step_m"], 0.21)
+
+
+def test_turn_in_place(robot, gait_params):
+    eng = GaitEngine(robot, gait_params)
+    outs = run(eng, TurnCommand(math.radians(-40)))
+    assert math.isclose(outs[-1].body_yaw_rad, math.radians(-40))
+    assert np.allclose(outs[-1].body_displacement_m, 0.0)
+
+
+# ---- commands and states -------------------------------------------------------------------
+
+def test_stop_hands_over_at_an_all_feet_down_point(robot, gait_params):
+    eng = GaitEngine(robot, gait_params)
+    eng.command(WalkCommand("gallop", 0.0, 5.0))
+    while eng.tick().state != "walking":
+        pass
+    for _ in range(50):
+        eng.tick()
+    eng.stop()
+    seen = []
+    while True:
+        o = eng.tick()
+        seen.append(o)
+        if o.state == "standing":
+            break
+    last_walk = [o for o in seen if o.state == "walking"][-1]
+    assert last_walk.contacts.all() and last_walk.phase in (0.0, 0.5)
+    assert last_walk.distance_done_m < 0.3
+
+
+def test_command_while_walking_is_queued_until_a_safe_handover(robot, gait_params):
+    eng = GaitEngine(robot, gait_params)
+    eng.command(WalkCommand("trot", 0.0, 2.0))
+    for _ in range(400):
+        eng.tick()
+    s = eng.command(WalkCommand("canter", math.pi / 2, 0.21))
+    assert s["queued"]
+    states = []
+    for _ in range(6000):
+        o = eng.tick()
+        states.append((o.state, o.gait))
+        if o.state == "standing" and ("walking", "canter") in states:
+            break
+    assert ("stopping", "trot") in [(a, b) for a, b in states] or ("stopping", None) in states
+    i_stop = next(i for i, s in enumerate(states) if s[0] == "stopping")
+    i_canter = next(i for i, s in enumerate(states) if s == ("walking", "canter"))
+    assert i_stop < i_canter
+
+
+@pytest.mark.parametrize("cmd,err,words", [
+    (WalkCommand("moonwalk"), GaitError, "unknown gait"),
+    (WalkCommand("trot", distance_m=-1.0), GaitError, "finite and positive"),
+    (WalkCommand("trot", distance_m=float("nan")), GaitError, "finite and positive"),
+    (WalkCommand("trot", speed_fraction=3.0), GaitError, "speed fraction"),
+    (WalkCommand("trot", step_length_m=0.45), GaitReachError, "leg "),
+    (WalkCommand("canter", speed_fraction=1.5, step_length_m=0.25), GaitSpeedError, "rad/s"),
+])
+def test_bad_commands_refused_before_anything_moves(robot, gait_params, cmd, err, words):
+    eng = GaitEngine(robot, gait_params)
+    with pytest.raises(err, match=words):
+        eng.command(cmd)
+    o = eng.tick()
+    assert o.state == "standing" and np.allclose(o.joints_rad, eng.standing_joints())
+
+
+def test_halt_freezes_then_stand_returns_leg_by_leg(robot, gait_params):
+    eng = GaitEngine(robot, gait_params)
+    eng.command(WalkCommand("trot", 0.0, 1.0))
+    for _ in range(300):
+        o = eng.tick()
+    eng.halt()
+    frozen = [eng.tick().joints_rad for _ in range(5)]
+    assert all(np.array_equal(f, o.joints_rad) for f in frozen)
+    with pytest.raises(GaitBusyError):
+        eng.command(WalkCommand("trot"))
+    eng.stand()
+    prev = frozen[-1]
+    while True:
+        o = eng.tick()
+        assert np.all(np.abs(o.joints_rad - prev) / eng.dt_s <= eng.max_speed_rad_s + 1e-9)
+        assert o.contacts.sum() >= 3
+        prev = o.joints_rad
+        if o.state == "standing":
+            break
+    assert np.allclose(o.joints_rad, eng.standing_joints())
