@@ -1,0 +1,81 @@
+"""A LiPo pack that drains with rotor thrust: the input of the BATT_* monitor and failsafes.
+
+Electrical current follows momentum theory (rotor power grows as thrust^1.5), scaled so that
+hovering draws ``SIM_BATT_HOVER_A``; with 34 A from 8000 mAh the robot hovers for about 12
+minutes, as the paper reports. Terminal voltage is the open-circuit voltage of the state of
+charge (a typical LiPo discharge curve per cell) minus the internal-resistance sag.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# Open-circuit voltage of one LiPo cell against state of charge (0..1)
+_SOC = np.array([0.0, 0.05, 0.10, 0.20, 0.50, 0.80, 1.00])
+_CELL_V = np.array([3.27, 3.50, 3.60, 3.70, 3.80, 3.95, 4.20])
+
+
+@dataclass(frozen=True)
+class BatteryReading:
+    voltage_v: float
+    current_a: float
+    consumed_mah: float
+    remaining_pct: float    # of the true capacity
+
+
+class BatteryModel:
+    """Pack state, stepped with the rotors' thrust.
+
+    Args:
+        capacity_ah: true capacity.
+        full_voltage_v: voltage at 100 % with no load.
+        cells: series cells.
+        start_pct: charge at boot, 0..100.
+        resistance_ohm: internal resistance.
+        hover_current_a: current at hover (every rotor at ``hover_thrust_n``).
+        idle_current_a: avionics and servos.
+        hover_thrust_n: per-rotor thrust at hover.
+        rotor_count: rotors sharing the hover load.
+
+    Raises:
+        ValueError: a non-positive capacity, thrust or cell count, or start_pct outside 0..100.
+    """
+
+    def __init__(self, capacity_ah: float, full_voltage_v: float, cells: int, start_pct: float,
+                 resistance_ohm: float, hover_current_a: float, idle_current_a: float,
+                 hover_thrust_n: float, rotor_count: int):
+        if capacity_ah <= 0 or hover_thrust_n <= 0 or cells < 1 or rotor_count < 1:
+            raise ValueError("capacity, hover thrust, cells and rotor count must be positive")
+        if not 0.0 <= start_pct <= 100.0:
+            raise ValueError(f"start_pct {start_pct} outside 0..100")
+        self.capacity_ah = capacity_ah
+        self.cells = cells
+        self._cell_scale = full_voltage_v / cells / _CELL_V[-1]
+        self.resistance_ohm = resistance_ohm
+        self.idle_current_a = idle_current_a
+        motor_hover_a = max(hover_current_a - idle_current_a, 0.0)
+        self._k = motor_hover_a / (rotor_count * hover_thrust_n ** 1.5)
+        self._soc = start_pct / 100.0
+        self._consumed_ah = 0.0
+        self._current_a = idle_current_a
+
+    def current_for(self, thrust_n: np.ndarray) -> float:
+        """Current drawn (A) for these per-rotor thrusts (N)."""
+        t = np.clip(np.asarray(thrust_n, dtype=float), 0.0, None)
+        return float(self.idle_current_a + self._k * np.sum(t ** 1.5))
+
+    def step(self, dt_s: float, thrust_n: np.ndarray) -> None:
+        """Drain the pack for dt_s at the current these thrusts draw."""
+        self._current_a = self.current_for(thrust_n)
+        used = self._current_a * dt_s / 3600.0
+        self._consumed_ah += used
+        self._soc = max(self._soc - used / self.capacity_ah, 0.0)
+
+    def reading(self) -> BatteryReading:
+        ocv = float(np.interp(self._soc, _SOC, _CELL_V)) * self._cell_scale * self.cells
+        v = max(ocv - self._current_a * self.resistance_ohm, 0.0)
+        return BatteryReading(voltage_v=v, current_a=self._current_a,
+                              consumed_mah=self._consumed_ah * 1000.0,
+                              remaining_pct=100.0 * self._soc)
