@@ -150,6 +150,7 @@ class DynamixelBus:
         self._current_limit: dict[int, int] = {}
         self.last_goals_ticks: dict[int, int] = {}
         self.stats = {"retries": 0, "cycles": 0}
+        self._write_acks = True
 
     # ------------------------------------------------------------------ helpers
 
@@ -220,7 +221,17 @@ class DynamixelBus:
             self._check_error(servo_id, error, what)
             return error
 
-        error = self._retrying(once, what)
+        def unacked():
+            # status return level 1: writes get no status packet, so read the value back
+            result = self._ph.writeTxOnly(self._need_port(), servo_id, item.address, item.size,
+                                          list(data))
+            _raise_comm(result, servo_id, what, self._ph)
+            back = self._read(servo_id, item.address, item.size, f"read back {name}")
+            if back != data:
+                raise ServoRejected(servo_id, 0, f"{what}: read back {back.hex()} instead of {data.hex()}")
+            return 0
+
+        error = self._retrying(once if self._write_acks else unacked, what)
         if self.protocol == 1 and error & ct.P1_HARDWARE_BITS and name == "torque_enable" and value:
             raise ServoHardwareError(servo_id, error & ct.P1_HARDWARE_BITS)
 
@@ -294,11 +305,17 @@ class DynamixelBus:
         for js in self.joints:
             self._ping_and_check(js)
         p2 = self.protocol == 2
+        # a servo left at status return level 1 would not acknowledge the set-up writes:
+        # bring every servo to level 2 for the set-up (checked by reading back)
+        self._write_acks = False
+        for js in self.joints:
+            if self._read_item(js.servo_id, "status_return_level") != 2:
+                self._write(js.servo_id, "status_return_level", 2)
+        self._write_acks = True
         for js in self.joints:
             sid = js.servo_id
             self._write(sid, "torque_enable", 0)
             self._write(sid, "return_delay_time", self.return_delay_us // 2)
-            self._write(sid, "status_return_level", self.status_return_level)
             lo, hi = js.tick_limits()
             if p2:
                 self._write(sid, "operating_mode", 3)
@@ -320,6 +337,9 @@ class DynamixelBus:
                                       js.lower_rad, js.upper_rad)
             self._write(js.servo_id, "goal_position", ticks)
             self.last_goals_ticks[js.servo_id] = ticks
+        for js in self.joints:
+            self._write(js.servo_id, "status_return_level", self.status_return_level)
+        self._write_acks = self.status_return_level == 2
         self._sync_write = GroupSyncWrite(self._port, self._ph, self._goal[0], self._goal[1])
         for js in self.joints:
             self._sync_write.addParam(js.servo_id, self._tick_bytes(self.last_goals_ticks[js.servo_id]))

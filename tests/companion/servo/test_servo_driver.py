@@ -1,0 +1,280 @@
+"""The driver end to end: dynamixel-sdk through the emulator's pty, robot params as shipped."""
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.interfaces import ServoBus
+from companion.params import with_overrides
+from companion.servo.driver import BusRates, DynamixelBus
+from companion.servo.faults import (
+    ServoCorruptReply,
+    ServoFault,
+    ServoHardwareError,
+    ServoLimitError,
+    ServoMissing,
+    ServoModelMismatch,
+    ServoPortError,
+    ServoTimeout,
+)
+from mav_sim_stub.dynamixel import DynamixelBusEmulator, JointStateBackend
+
+pytestmark = pytest.mark.timeout(60)
+
+STAND_LEGS = np.array([[0.0, math.radians(-30), math.radians(-60)]] * 4)
+GRIPS = np.full(4, math.radians(40))
+
+
+@pytest.fixture
+def emulator_factory(robot):
+    emus = []
+
+    def make(protocol=2, models=None, **kw):
+        kw.setdefault("wire_time", False)
+        if models is None:
+            emu = DynamixelBusEmulator.from_robot(robot, protocol=protocol, **kw)
+        else:
+            emu = DynamixelBusEmulator(models, protocol=protocol, baud=robot.bus.baud, **kw)
+        emu.start()
+        emus.append(emu)
+        return emu
+
+    try:
+        yield make
+    finally:
+        for emu in emus:
+            emu.stop()
+
+
+def _bus(robot, emu, **kw):
+    kw.setdefault("latency_timer_ms", 1.0)
+    return DynamixelBus(robot, emu.path, protocol=emu.protocol, **kw)
+
+
+@pytest.mark.parametrize("protocol", [1, 2])
+def test_startup_configures_every_servo(robot, emulator_factory, protocol):
+    emu = emulator_factory(protocol)
+    with _bus(robot, emu) as bus:
+        assert isinstance(bus, ServoBus)
+        for s in robot.servos:
+            assert emu.read_register(s.id, "return_delay_time") == 0
+            assert emu.read_register(s.id, "status_return_level") == 2
+            assert emu.torque_enabled(s.id)
+            assert emu.goal_ticks(s.id) == 2048           # held where it stood
+        lo_name, hi_name = (("min_position_limit", "max_position_limit") if protocol == 2
+                            else ("cw_angle_limit", "ccw_angle_limit"))
+        # hip yaw +-30 deg, hip pitch -90..30, knee +-90, gripper 0..80 deg -> ticks
+        assert (emu.read_register(1, lo_name), emu.read_register(1, hi_name)) == (1706, 2390)
+        assert (emu.read_register(2, lo_name), emu.read_register(2, hi_name)) == (1024, 2390)
+        assert (emu.read_register(3, lo_name), emu.read_register(3, hi_name)) == (1024, 3072)
+        assert (emu.read_register(4, lo_name), emu.read_register(4, hi_name)) == (2048, 2959)
+
+
+def test_model_mismatch_names_id_expected_and_found(robot, emulator_factory):
+    models = {s.id: s.model for s in robot.servos}
+    models[6] = "MX-64"
+    emu = emulator_factory(models=models)
+    with pytest.raises(ServoModelMismatch) as info:
+        _bus(robot, emu).open()
+    assert info.value.servo_id == 6
+    assert "MX-106" in info.value.expected and "MX-64" in info.value.found
+
+
+def test_missing_servo_is_named_and_port_released(robot, emulator_factory):
+    emu = emulator_factory()
+    emu.silence(11)
+    bus = _bus(robot, emu, retries=0)
+    with pytest.raises(ServoMissing) as info:
+        bus.open()
+    assert info.value.servo_id == 11 and info.value.kind == "missing"
+    assert not bus.is_open
+
+
+def test_bad_port_is_a_port_fault(robot, tmp_path):
+    with pytest.raises(ServoPortError):
+        DynamixelBus(robot, str(tmp_path / "no-such-tty")).open()
+
+
+def test_goals_reach_the_wire_as_ticks_with_direction_and_offset(robot, emulator_factory):
+    knee = with_overrides(robot.servos[2], direction=-1, zero_offset_rad=math.radians(5.0))
+    r2 = with_overrides(robot, servos=robot.servos[:2] + (knee,) + robot.servos[3:])
+    emu = emulator_factory()
+    with _bus(r2, emu) as bus:
+        bus.write_goals(STAND_LEGS, GRIPS)
+        bus.read_feedback()          # the SyncWrite has no reply: a read fences it
+        assert emu.goal_ticks(1) == 2048
+        assert emu.goal_ticks(2) == round(2048 - 30 / 360 * 4096)
+        assert emu.goal_ticks(3) == round(2048 + (60 + 5) / 360 * 4096)     # flipped, offset
+        assert emu.goal_ticks(4) == round(2048 + 40 / 360 * 4096)
+
+
+@pytest.mark.parametrize("protocol", [1, 2])
+def test_feedback_reads_present_positions_from_the_servos(robot, emulator_factory, protocol):
+    backend = JointStateBackend([s.id for s in robot.servos])
+    emu = emulator_factory(protocol, backend=backend)
+    with _bus(robot, emu) as bus:
+        emu.set_present_ticks(6, 2048 - 512)           # right_hind hip pitch at -45 deg
+        emu.set_present_ticks(8, 2048 + 256)           # right_hind gripper at 22.5 deg
+        fb = bus.read_feedback()
+        assert fb.legs_rad.shape == (4, 3) and fb.grippers_rad.shape == (4,)
+        assert fb.legs_rad[1, 1] == pytest.approx(math.radians(-45.0))
+        assert fb.grippers_rad[1] == pytest.approx(math.radians(22.5))
+        assert fb.legs_rad[0, 0] == 0.0
+
+
+def test_motion_model_tracks_goals_through_the_driver(robot, emulator_factory):
+    emu = emulator_factory()
+    with _bus(robot, emu) as bus:
+        for _ in range(200):
+            bus.write_goals(STAND_LEGS, GRIPS)
+            fb = bus.read_feedback()
+            if np.allclose(fb.legs_rad, STAND_LEGS, atol=2e-3):
+                break
+        np.testing.assert_allclose(fb.legs_rad, STAND_LEGS, atol=2e-3)
+        np.testing.assert_allclose(fb.grippers_rad, GRIPS, atol=2e-3)
+
+
+def test_goal_outside_limits_is_refused_before_the_wire(robot, emulator_factory):
+    emu = emulator_factory()
+    with _bus(robot, emu) as bus:
+        bus.write_goals(STAND_LEGS, GRIPS)
+        bus.read_feedback()                             # fence: the servos have the goals
+        before = emu.stats["instructions"]
+        bad = STAND_LEGS.copy()
+        bad[2, 2] = math.radians(95.0)                  # left_hind knee beyond +90
+        with pytest.raises(ServoLimitError) as info:
+            bus.write_goals(bad, GRIPS)
+        assert info.value.servo_id == 11 and info.value.kind == "limit"
+        with pytest.raises(ServoLimitError):
+            bus.write_goals(STAND_LEGS, np.full(4, math.radians(-5)))     # gripper below open
+        with pytest.raises(ValueError):
+            bus.write_goals(np.full((4, 3), np.nan), GRIPS)
+        with pytest.raises(ValueError):
+            bus.write_goals(STAND_LEGS[:3], GRIPS)
+        bus.read_feedback()
+        assert emu.stats["instructions"] == before + 1  # only the fencing SyncRead went out
+        assert emu.goal_ticks(11) == round(2048 - 60 / 360 * 4096)
+
+
+def test_servo_that_stops_answering_is_a_timeout_naming_it(robot, emulator_factory):
+    emu = emulator_factory()
+    with _bus(robot, emu, retries=1) as bus:
+        bus.read_feedback()
+        emu.silence(9)
+        with pytest.raises(ServoTimeout) as info:
+            bus.read_feedback()
+        assert info.value.servo_id == 9
+        assert bus.stats["retries"] == 1
+        emu.silence(9, False)
+        bus.read_feedback()
+
+
+def test_corrupt_reply_is_retried_then_raised(robot, emulator_factory):
+    emu = emulator_factory()
+    with _bus(robot, emu, retries=2) as bus:
+        emu.corrupt_next_reply()
+        fb = bus.read_feedback()                         # one corruption: the retry recovers
+        assert bus.stats["retries"] == 1 and fb.legs_rad.shape == (4, 3)
+        emu.set_corruption(reply_probability=1.0, seed=3)
+        with pytest.raises(ServoCorruptReply) as info:
+            bus.read_feedback()
+        assert info.value.servo_id == 1 and info.value.kind == "crc"
+        emu.set_corruption(0.0)
+
+
+@pytest.mark.parametrize("protocol", [1, 2])
+def test_hardware_error_is_a_typed_fault_with_feedback(robot, emulator_factory, protocol):
+    emu = emulator_factory(protocol)
+    with _bus(robot, emu) as bus:
+        emu.set_overload(7)
+        with pytest.raises(ServoHardwareError) as info:
+            bus.read_feedback()
+        assert info.value.servo_id == 7 and info.value.bits & 0x20
+        assert "overload" in str(info.value)
+        assert info.value.feedback.legs_rad.shape == (4, 3)
+        assert not emu.torque_enabled(7)                 # the servo's own shutdown
+        if protocol == 2:
+            with pytest.raises(ServoHardwareError) as again:
+                bus.set_torque(True)                      # latched until reboot
+            assert again.value.servo_id == 7
+            emu.set_overload(7, False)
+            bus.reboot(7)
+            bus.set_torque(True)
+            assert emu.torque_enabled(7)
+
+
+@pytest.mark.parametrize("protocol", [1, 2])
+def test_health_reports_voltage_temperature_load_and_errors(robot, emulator_factory, protocol):
+    emu = emulator_factory(protocol)
+    with _bus(robot, emu) as bus:
+        emu.set_voltage(5, 11.1)
+        emu.set_overheat(10)
+        health = {h.servo_id: h for h in bus.read_health()}
+        assert sorted(health) == list(range(1, 17))
+        assert health[5].voltage_v == pytest.approx(11.1)
+        assert health[1].voltage_v == pytest.approx(12.0) and health[1].hardware_error == 0
+        assert health[10].temperature_c == 85.0 and health[10].hardware_error & 0x04
+        assert health[1].temperature_c == 35.0
+
+
+def test_torque_policy_on_close_and_on_error(robot, emulator_factory):
+    emu = emulator_factory()
+    with _bus(robot, emu, torque_on_close="hold"):
+        pass
+    assert all(emu.torque_enabled(s.id) for s in robot.servos)
+    with _bus(robot, emu, torque_on_close="release"):
+        pass
+    assert not any(emu.torque_enabled(s.id) for s in robot.servos)
+    with pytest.raises(RuntimeError):
+        with _bus(robot, emu, torque_on_close="hold", torque_on_error="release"):
+            assert emu.torque_enabled(1)
+            raise RuntimeError("controller crashed")
+    assert not any(emu.torque_enabled(s.id) for s in robot.servos)
+
+
+def test_start_refused_when_a_joint_sits_outside_its_limits(robot, emulator_factory):
+    backend = JointStateBackend([s.id for s in robot.servos])
+    emu = emulator_factory(backend=backend)
+    emu.set_present_ticks(13, 2048 + 600)               # left_front hip yaw at +52.7 deg
+    with pytest.raises(ServoLimitError) as info:
+        _bus(robot, emu).open()
+    assert info.value.servo_id == 13
+    assert not emu.torque_enabled(13)
+
+
+def test_status_return_level_one_still_configures(robot, emulator_factory):
+    emu = emulator_factory()
+    with _bus(robot, emu, status_return_level=1, torque_on_close="release") as bus:
+        assert emu.read_register(1, "status_return_level") == 1
+        bus.write_goals(STAND_LEGS, GRIPS)
+        bus.read_feedback()
+    assert not emu.torque_enabled(1)
+    with _bus(robot, emu) as bus:                         # found at level 1, brought back to 2
+        assert emu.read_register(1, "status_return_level") == 2
+
+
+def test_wire_time_run_at_the_robots_rate(robot, emulator_factory):
+    emu = emulator_factory(wire_time=True)
+    with _bus(robot, emu) as bus:
+        for _ in range(20):
+            bus.write_goals(STAND_LEGS, GRIPS)
+            bus.read_feedback()
+        assert bus.stats["cycles"] == 20 and bus.stats["retries"] == 0
+
+
+def test_rates_must_divide():
+    assert BusRates(200.0, 10.0).health_every_n_ticks == 20
+    with pytest.raises(ValueError):
+        BusRates(200.0, 30.0)
+
+
+def test_bad_options_are_refused(robot):
+    with pytest.raises(ValueError):
+        DynamixelBus(robot, "/dev/null", torque_on_close="drop")
+    with pytest.raises(ValueError):
+        DynamixelBus(robot, "/dev/null", protocol=3)
+    with pytest.raises(ValueError):
+        DynamixelBus(robot, "/dev/null", baud=1_500_000)
+    with pytest.raises(ServoFault):
+        DynamixelBus(robot, "/dev/null").read_feedback()     # not open
