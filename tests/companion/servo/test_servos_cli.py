@@ -1,0 +1,97 @@
+"""``morphogear servos`` scan / set-id / set-baud against the emulator; ``emulate`` as a process."""
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
+
+from companion.commands.servos_cmd import main
+from mav_sim_stub.dynamixel import DynamixelBusEmulator
+
+pytestmark = pytest.mark.timeout(60)
+REPO = Path(__file__).resolve().parents[3]
+
+
+@pytest.fixture
+def robot_bus(robot):
+    emu = DynamixelBusEmulator.from_robot(robot, wire_time=False)
+    emu.start()
+    try:
+        yield emu
+    finally:
+        emu.stop()
+
+
+def test_scan_lists_every_servo_with_model_and_state(robot_bus, capsys):
+    robot_bus.set_voltage(6, 11.6)
+    assert main(["scan", "--port", robot_bus.path, "--latency-ms", "1"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("16 servo(s)")
+    rows = {int(line.split()[0]): line.split() for line in out[2:]}
+    assert sorted(rows) == list(range(1, 17))
+    assert rows[2][1:3] == ["MX-106", "321"] and rows[3][1:3] == ["MX-64", "311"]
+    assert rows[6][4] == "11.6" and rows[1][4] == "12.0"
+
+
+def test_scan_p1_by_id_range(robot):
+    emu = DynamixelBusEmulator({4: "MX-28", 7: "MX-64"}, protocol=1, wire_time=False)
+    emu.start()
+    try:
+        import io
+        from contextlib import redirect_stdout
+
+        buf = io.StringIO()
+        with redirect_stdout(buf):
+            assert main(["scan", "--port", emu.path, "--protocol", "1", "--baud", "1000000",
+                         "--ids", "1-10", "--latency-ms", "1"]) == 0
+        rows = [line.split() for line in buf.getvalue().splitlines()[2:]]
+        assert [(r[0], r[1], r[2]) for r in rows] == [("4", "MX-28", "29"), ("7", "MX-64", "310")]
+    finally:
+        emu.stop()
+
+
+def test_set_id_moves_the_servo_and_refuses_a_taken_id(robot_bus, capsys):
+    assert main(["set-id", "--port", robot_bus.path, "--id", "3", "--new-id", "40", "--latency-ms", "1"]) == 0
+    assert robot_bus.servo(40).model == "MX-64"
+    with pytest.raises(KeyError):
+        robot_bus.servo(3)
+    assert main(["set-id", "--port", robot_bus.path, "--id", "4", "--new-id", "40", "--latency-ms", "1"]) == 2
+    assert "already taken" in capsys.readouterr().err
+    assert robot_bus.servo(4).dxl_id == 4
+
+
+def test_set_baud_switches_the_servo(robot_bus):
+    assert main(["set-baud", "--port", robot_bus.path, "--id", "5", "--new-baud", "3000000",
+                 "--latency-ms", "1"]) == 0
+    assert robot_bus.read_register(5, "baud_rate") == 5          # P2 index 5 = 3 Mbps
+    assert main(["set-baud", "--port", robot_bus.path, "--id", "6", "--new-baud", "1500000",
+                 "--latency-ms", "1"]) == 2
+    assert robot_bus.read_register(6, "baud_rate") == 3
+
+
+def test_emulate_serves_a_pty_until_sigterm():
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-m", "companion.commands.servos_cmd", "emulate",
+                             "--no-wire-time", "--models", "1:MX-28,2:MX-106"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
+    try:
+        path = proc.stdout.readline().strip()
+        assert path.startswith("/dev/")
+        port = PortHandler(path)
+        port.baudrate = 1_000_000
+        assert port.openPort()
+        ph = PacketHandler(2.0)
+        try:
+            assert ph.ping(port, 2)[:2] == (321, COMM_SUCCESS)
+        finally:
+            port.closePort()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
