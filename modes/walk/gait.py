@@ -287,10 +287,11 @@ class GaitEngine:
     # ---- internals --------------------------------------------------------------------------
 
     def _output(self, state: str, gait: str | None, phase: float, cycle: int) -> GaitOutput:
-        return GaitOutput(tick=self._tick, joints_rad=self._q.copy(), feet_body_m=self._feet.copy(),
-                          contacts=self._contacts.copy(), state=state, gait=gait, phase=phase,
+        # the arrays are replaced, never mutated, after each tick: no copies needed
+        return GaitOutput(tick=self._tick, joints_rad=self._q, feet_body_m=self._feet,
+                          contacts=self._contacts, state=state, gait=gait, phase=phase,
                           cycle=cycle, cycles_total=self._cycles_total,
-                          body_displacement_m=self._cmd_disp.copy(), body_yaw_rad=self._cmd_yaw,
+                          body_displacement_m=self._cmd_disp, body_yaw_rad=self._cmd_yaw,
                           distance_total_m=self._cmd_distance)
 
     def _plan(self, cmd) -> tuple[CyclePlan, int, int, dict]:
@@ -383,12 +384,10 @@ class GaitEngine:
         return _Segment("transition", leg_ticks * len(movers), fn)
 
     def _validate(self, plan: CyclePlan, ticks: int, start: _Segment, stop: _Segment, what: str) -> None:
-        cycle = []
-        for k in range(ticks):
-            try:
-                cycle.append(self.kin.ik(plan.feet(k / ticks)[0]))
-            except KinematicsError as exc:
-                raise GaitReachError(what, exc) from None
+        try:
+            cycle = list(self.kin.ik(np.array([plan.feet(k / ticks)[0] for k in range(ticks)])))
+        except KinematicsError as exc:
+            raise GaitReachError(what, exc) from None
         seq = [self._q_stand] + [start.fn(k)[1] for k in range(start.n_ticks)]
         seq += cycle + cycle[:1]      # one whole cycle and the wrap into the next
         seq += [stop.fn(k)[1] for k in range(stop.n_ticks)]

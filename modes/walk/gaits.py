@@ -138,11 +138,11 @@ GAITS: dict[str, GaitSpec] = {g.name: g for g in (TROT, CANTER, GALLOP)}
 # A gait applied to a walking direction: the cycle's body motion and the feet
 
 
-def _profile(u: np.ndarray | float, kind: str):
-    u = np.clip(u, 0.0, 1.0)
+def _profile(u: float, kind: str) -> float:
+    u = 0.0 if u < 0.0 else 1.0 if u > 1.0 else u
     if kind == "linear":
         return u
-    return 0.5 - 0.5 * np.cos(np.pi * u)
+    return 0.5 - 0.5 * math.cos(math.pi * u)
 
 
 def _rot2(psi: float) -> np.ndarray:
@@ -230,6 +230,10 @@ class CyclePlan:
         for i in range(n):
             w_next = _rot2(self.turn) @ self._w[i] + self.step      # the next cycle's stance point
             self._travel[i] = float(np.linalg.norm(w_next - self._w[i]))
+        # Where each swing starts and ends, body frame (periodic: the same every cycle).
+        self._lo = [self._stance_xy(i, r.stance_start + r.duty) for i, r in enumerate(self.roles)]
+        self._td = [self._stance_xy(i, r.stance_start) for i, r in enumerate(self.roles)]
+        self._neutral_z = [float(z) for z in self.neutral[:, 2]]
 
     # ---- body ------------------------------------------------------------------------------
 
@@ -237,14 +241,14 @@ class CyclePlan:
         """Body displacement (2,) and yaw relative to the pose at phase 0; phase may exceed 1."""
         k = math.floor(phase)
         f = phase - k
-        d = self.step * k
+        dx, dy = self.step[0] * k, self.step[1] * k
         psi = self.turn * k
         for seg, vec, rot in self._segs:
-            u = (f - seg.start) / (seg.end - seg.start)
-            w = float(_profile(u, seg.profile))
-            d = d + vec * w
+            w = _profile((f - seg.start) / (seg.end - seg.start), seg.profile)
+            dx += vec[0] * w
+            dy += vec[1] * w
             psi += rot * w
-        return d, psi
+        return np.array([dx, dy]), psi
 
     def body_lift_m(self, phase: float) -> float:
         """Eq. 4 body lift (up positive): the sweep's yaw grows to its peak and back, the body
@@ -271,18 +275,19 @@ class CyclePlan:
         out = np.empty_like(self.neutral)
         contact = np.zeros(len(self.neutral), dtype=bool)
         lift = self.body_lift_m(phase)
+        d_now, psi_now = self.body_pose(phase)
         for i, role in enumerate(self.roles):
             tau = (phase - role.stance_start) % 1.0
-            z0 = self.neutral[i, 2] + lift
+            z0 = self._neutral_z[i] + lift
             if tau < role.duty:
-                out[i, :2] = self._stance_xy(i, role.stance_start + tau)
+                k = math.floor(role.stance_start + tau + 1e-12)   # stance began last cycle: k = 1
+                d, psi = d_now + k * self.step, psi_now + k * self.turn
+                out[i, :2] = _rot2(-psi) @ (self._w[i] - d) if psi else self._w[i] - d
                 out[i, 2] = z0
                 contact[i] = True
                 continue
             sigma = (tau - role.duty) / (1.0 - role.duty)
-            lo = self._stance_xy(i, role.stance_start + role.duty)
-            td = self._stance_xy(i, role.stance_start)   # periodic: next touchdown, body frame
-            xy, up = _swing(self.shapes[i], lo, td, sigma, self._travel[i])
+            xy, up = _swing(self.shapes[i], self._lo[i], self._td[i], sigma, self._travel[i])
             if self.lift_cap is not None:
                 up = min(up, self.lift_cap(i, xy, z0))
             out[i, :2] = xy
@@ -298,7 +303,7 @@ def _swing(shape: SwingShape, lo: np.ndarray, td: np.ndarray, sigma: float,
     ``travel_m`` is how far the foot moves over the ground during the swing (the body moves
     under it too); a foot that travels is always lifted, even if it stays put in the body frame.
     """
-    s = float(_profile(sigma, "smooth"))
+    s = _profile(sigma, "smooth")
     chord = float(np.linalg.norm(td - lo))
     if shape.kind in ("arc", "lift") or chord < 1e-3:
         height = shape.height_m if shape.kind != "spiral" else 0.5 * shape.squash * travel_m

@@ -93,12 +93,12 @@ class LegKinematics:
     # ---- frames -----------------------------------------------------------------------------
 
     def leg_to_body(self, p_leg: np.ndarray) -> np.ndarray:
-        """Points (4, 3) in each leg's frame -> body frame."""
-        return np.einsum("lij,lj->li", self.rot, p_leg) + self.hip_body_m
+        """Points (..., 4, 3) in each leg's frame -> body frame."""
+        return np.einsum("lij,...lj->...li", self.rot, p_leg) + self.hip_body_m
 
     def body_to_leg(self, p_body: np.ndarray) -> np.ndarray:
-        """Points (4, 3) in the body frame -> each leg's frame."""
-        return np.einsum("lji,lj->li", self.rot, p_body - self.hip_body_m)
+        """Points (..., 4, 3) in the body frame -> each leg's frame."""
+        return np.einsum("lji,...lj->...li", self.rot, p_body - self.hip_body_m)
 
     # ---- forward ----------------------------------------------------------------------------
 
@@ -111,7 +111,7 @@ class LegKinematics:
         return np.stack([reach * np.cos(q0), reach * np.sin(q0), -up], axis=-1)
 
     def fk(self, q: np.ndarray) -> np.ndarray:
-        """Foot positions (4, 3) in the body frame for joint angles q (4, 3)."""
+        """Foot positions (..., 4, 3) in the body frame for joint angles q (..., 4, 3)."""
         return self.leg_to_body(self.fk_leg_frame(q))
 
     def knee_leg_frame(self, q: np.ndarray) -> np.ndarray:
@@ -124,55 +124,66 @@ class LegKinematics:
     # ---- inverse ----------------------------------------------------------------------------
 
     def ik_leg_frame(self, p_leg: np.ndarray, check_limits: bool = True) -> np.ndarray:
-        """Joint angles (4, 3) that put each foot at p_leg (4, 3), leg frames.
+        """Joint angles (..., 4, 3) that put each foot at p_leg (..., 4, 3), leg frames.
 
         Raises:
             UnreachableError: a target out of the leg's annulus or on the hip-yaw axis.
             JointLimitError: a solution outside the joint limits (first offending leg/joint).
         """
         p = np.asarray(p_leg, dtype=float)
-        if p.shape != (len(self.names), 3):
-            raise ValueError(f"expected foot targets of shape ({len(self.names)}, 3), got {p.shape}")
-        if not np.all(np.isfinite(p)):
-            bad = int(np.flatnonzero(~np.all(np.isfinite(p), axis=1))[0])
-            raise UnreachableError(self.names[bad], f"target {p[bad].tolist()} is not finite")
-        horiz = np.hypot(p[:, 0], p[:, 1])
-        q0 = np.arctan2(p[:, 1], p[:, 0])
+        if p.shape[-2:] != (len(self.names), 3):
+            raise ValueError(f"expected foot targets of shape (..., {len(self.names)}, 3), got {p.shape}")
+        x, y, z = p[..., 0], p[..., 1], p[..., 2]
+        horiz = np.hypot(x, y)
         rho = horiz - self.hip_offset_m
-        up = -p[:, 2]
         lf, lt = self.femur_m, self.tibia_m
-        d2 = rho * rho + up * up
-        c2 = (d2 - lf * lf - lt * lt) / (2.0 * lf * lt)
-        bad = (horiz < _EPS) | (c2 > 1.0 + 1e-12) | (c2 < -1.0 - 1e-12)
-        if np.any(bad):
-            i = int(np.flatnonzero(bad)[0])
-            d = math.sqrt(d2[i])
-            if horiz[i] < _EPS:
-                why = "target lies on the hip-yaw axis"
-            elif c2[i] > 1.0:
-                why = f"target {d * 1000:.1f} mm from the hip-pitch axis is beyond the stretched leg ({(lf + lt) * 1000:.1f} mm)"
-            else:
-                why = f"target {d * 1000:.1f} mm from the hip-pitch axis is inside the folded leg ({abs(lf - lt) * 1000:.1f} mm)"
-            raise UnreachableError(self.names[i], f"{why} (target {np.round(p[i], 4).tolist()} m, leg frame)")
-        q2 = self.knee_sign * np.arccos(np.clip(c2, -1.0, 1.0))   # clip only rounding, checked above
-        q1 = np.arctan2(up, rho) - np.arctan2(lt * np.sin(q2), lf + lt * np.cos(q2))
-        q1 = (q1 + np.pi) % (2 * np.pi) - np.pi
-        q = np.stack([q0, q1, q2], axis=-1)
+        d2 = rho * rho + z * z
+        c2 = (d2 - (lf * lf + lt * lt)) * (1.0 / (2.0 * lf * lt))
+        ok = (np.abs(c2) <= 1.0 + 1e-12) & (horiz >= _EPS)     # False for NaN too
+        if not ok.all():
+            self._raise_unreachable(p, horiz, d2, c2, ok)
+        q = np.empty(p.shape)
+        q[..., 0] = np.arctan2(y, x)
+        q2 = np.arccos(np.minimum(np.maximum(c2, -1.0), 1.0))  # only rounding is bounded here
+        if self.knee_sign < 0:
+            q2 = -q2
+        q1 = np.arctan2(-z, rho) - np.arctan2(lt * np.sin(q2), lf + lt * np.cos(q2))
+        q[..., 1] = np.where(q1 > np.pi, q1 - 2.0 * np.pi, q1)
+        q[..., 2] = q2
         if check_limits:
             self.check_limits(q)
         return q
 
+    def _raise_unreachable(self, p, horiz, d2, c2, ok) -> None:
+        idx = tuple(int(v) for v in np.argwhere(~ok)[0])
+        i = idx[-1]
+        lf, lt = self.femur_m, self.tibia_m
+        target = np.round(p[idx], 4).tolist()
+        if not np.all(np.isfinite(p[idx])):
+            raise UnreachableError(self.names[i], f"target {target} is not finite")
+        d = math.sqrt(d2[idx])
+        if horiz[idx] < _EPS:
+            why = "target lies on the hip-yaw axis"
+        elif c2[idx] > 1.0:
+            why = f"target {d * 1000:.1f} mm from the hip-pitch axis is beyond the stretched leg ({(lf + lt) * 1000:.1f} mm)"
+        else:
+            why = f"target {d * 1000:.1f} mm from the hip-pitch axis is inside the folded leg ({abs(lf - lt) * 1000:.1f} mm)"
+        raise UnreachableError(self.names[i], f"{why} (target {target} m, leg frame)")
+
     def ik(self, feet_body: np.ndarray, check_limits: bool = True) -> np.ndarray:
-        """Joint angles (4, 3) that put the feet at feet_body (4, 3), body frame. Raises as ik_leg_frame."""
+        """Joint angles (..., 4, 3) that put the feet at feet_body (..., 4, 3), body frame.
+
+        Raises as ik_leg_frame."""
         return self.ik_leg_frame(self.body_to_leg(np.asarray(feet_body, dtype=float)), check_limits)
 
     def check_limits(self, q: np.ndarray, tol_rad: float = 1e-9) -> None:
-        """Raise JointLimitError for the first joint of q (4, 3) outside its limits."""
+        """Raise JointLimitError for the first joint of q (..., 4, 3) outside its limits."""
         q = np.asarray(q)
         over = (q < self.lower_rad - tol_rad) | (q > self.upper_rad + tol_rad)
-        if np.any(over):
-            leg, j = (int(v) for v in np.argwhere(over)[0])
-            raise JointLimitError(self.names[leg], LEG_JOINTS[j], float(q[leg, j]),
+        if over.any():
+            idx = tuple(int(v) for v in np.argwhere(over)[0])
+            leg, j = idx[-2], idx[-1]
+            raise JointLimitError(self.names[leg], LEG_JOINTS[j], float(q[idx]),
                                   float(self.lower_rad[j]), float(self.upper_rad[j]))
 
     def max_lift_m(self, leg: int, foot_xy_body: np.ndarray, stance_z_body: float,
