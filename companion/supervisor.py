@@ -325,7 +325,8 @@ def step(s: SupervisorStatus, event: Event) -> Decision:
 
 
 def _deny(s: SupervisorStatus, token: int, reason: str) -> Decision:
-    return Decision(s, (Ack(token, MavResult.DENIED, reason), Report(reason, 4)))
+    """Refuse; the companion sends the reason as STATUSTEXT with the DENIED ack."""
+    return Decision(s, (Ack(token, MavResult.DENIED, reason),))
 
 
 def _ground_state(s: SupervisorStatus) -> S:

@@ -1,0 +1,453 @@
+"""The companion's own MAVLink component (1/191): commands in, acks and telemetry out.
+
+:class:`CompanionComponent` is the router's local endpoint (:class:`companion.router.Router`).
+It
+
+* answers the companion commands of :mod:`companion.protocol` (addressed to 1/191) and
+  ``MAV_CMD_DO_GRIPPER`` (MAVSDK's gripper plugin sends it to component 0; the router hands it
+  here instead of to the FC): decodes them, asks the :class:`companion.supervisor.Supervisor`,
+  carries out the actions through an :class:`Executor`, and acknowledges -- ``IN_PROGRESS``
+  with progress every 0.4 s for motion commands, one final ``ACCEPTED`` / ``FAILED`` /
+  ``CANCELLED``, ``DENIED`` / ``UNSUPPORTED`` for refusals, each refusal with a STATUSTEXT
+  reason. A retried command (same sender, id and params within 2 s, or while it is still
+  running) is re-acknowledged, never started twice.
+* guards the flight commands that need the legs' consent (arm, NAV_TAKEOFF): allowed ones are
+  forwarded to the FC byte for byte; refused ones are answered DENIED *on the FC's behalf*
+  (source 1/1, since MAVSDK matches an ack to the component it addressed) with a STATUSTEXT
+  reason from 1/191. All other flight commands pass straight through.
+* feeds the supervisor FC telemetry (:class:`companion.fc_link.FcMonitor`), FC and GCS link
+  changes (heartbeat timeouts and transport drops), servo faults, touchdown from the feet, and
+  motion completions reported by the executor.
+* publishes a 1 Hz HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, custom_mode = supervisor state
+  number, system_status CRITICAL while a fault is active), a STATUSTEXT on every state change and
+  report, and NAMED_VALUE_FLOATs at ``telemetry_rate_hz``: ``mg_state``, ``mg_faults``,
+  ``mg_phase``, ``mg_walked`` (m), ``mg_prog`` (%), ``mg_cmd``, and the joint angles
+  ``mg_q<leg><y|p|k>`` (rad) when the executor supplies them.
+
+Threading: everything here runs in the router's loop thread. The executor's callbacks
+(:meth:`motion_done`, :meth:`progress`, :meth:`servo_fault`, :meth:`feet_loaded`,
+:meth:`set_gait_status`, :meth:`set_joints`) are safe from any thread.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion import protocol as P
+from companion.fc_link import FcMonitor, HeartbeatWatch, command_long
+from companion.protocol import MavResult, ProtocolError
+from companion.router import Router
+from companion.supervisor import (
+    GUARDED_FLIGHT_COMMANDS,
+    Ack,
+    Action,
+    CommandFc,
+    CommandReceived,
+    Event,
+    FcUpdate,
+    FeetLoaded,
+    FlightCommand,
+    ForwardToFc,
+    LinkChanged,
+    MotionDone,
+    Report,
+    ServoFault,
+    ServoFaultCleared,
+    Supervisor,
+)
+
+log = logging.getLogger(__name__)
+
+MSG_COMMAND_LONG = mavlink.MAVLINK_MSG_ID_COMMAND_LONG
+MSG_COMMAND_INT = mavlink.MAVLINK_MSG_ID_COMMAND_INT
+STATUSTEXT_CHUNK = 50
+_FINAL = frozenset(MavResult) - {MavResult.IN_PROGRESS}
+_JOINT_LETTERS = ("y", "p", "k")
+
+
+def _command_name(command: int, params: tuple[float, ...] = ()) -> str:
+    if command == 400:
+        return "ARM" if params and params[0] == 1.0 else "DISARM"
+    if command == 22:
+        return "TAKEOFF"
+    if command in P.COMMAND_NAMES:
+        return P.COMMAND_NAMES[command]
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name.removeprefix("MAV_CMD_") if entry is not None else str(command)
+
+
+class Executor(Protocol):
+    """Carries out the supervisor's motion actions (the gait engine, servo bus, FC setpoints).
+
+    ``execute`` gets StartGait, StartTurn, StopGait, HaltAndStand, MoveToPose, SetGripper,
+    MoveLimb and SetRotorAssist actions; it must return quickly (hand the work to the control
+    loop) and report the end of every action with a token through
+    :meth:`CompanionComponent.motion_done`. Raising (a typed error with a reason) fails the
+    action: a token's command ends FAILED, a tokenless one is treated as a servo fault.
+    """
+
+    def execute(self, action: Action) -> None: ...
+
+
+@dataclass
+class _Pending:
+    """A command the component owes acks for."""
+
+    command: int
+    requester: tuple[int, int]
+    params: tuple[float, ...]
+    received_s: float
+    as_fc: bool = False               # ack on the FC's behalf (guarded flight command)
+    last_result: MavResult | None = None
+    progress: int = 0
+    final_s: float | None = None
+
+
+class CompanionComponent:
+    """MAVLink component 1/191; attach to a router with :meth:`attach`.
+
+    Args:
+        supervisor: the state machine (its config decides the GCS-loss policy etc.).
+        executor: carries out motions; None refuses nothing but does nothing (tests, dry runs).
+        fc_endpoint: the router endpoint name of the FC link.
+        telemetry_rate_hz, heartbeat_rate_hz: publication rates.
+        fc_timeout_s, gcs_timeout_s: heartbeat timeouts of the FC and script/GCS links.
+        clock: monotonic seconds.
+    """
+
+    intercept_ids = frozenset({MSG_COMMAND_LONG, MSG_COMMAND_INT})
+
+    def __init__(self, supervisor: Supervisor | None = None, executor: Executor | None = None, *,
+                 fc_endpoint: str = "fc", telemetry_rate_hz: float = 4.0,
+                 heartbeat_rate_hz: float = 1.0, fc_timeout_s: float = 3.0,
+                 gcs_timeout_s: float = 5.0, sysid: int = P.COMPANION_SYSID,
+                 compid: int = P.COMPANION_COMPID, clock: Callable[[], float] = time.monotonic):
+        for name, rate in (("telemetry_rate_hz", telemetry_rate_hz), ("heartbeat_rate_hz", heartbeat_rate_hz)):
+            if not rate > 0:
+                raise ValueError(f"{name} must be positive, got {rate!r}")
+        self.supervisor = supervisor or Supervisor()
+        self.executor = executor
+        self.fc_endpoint = fc_endpoint
+        self.telemetry_rate_hz = telemetry_rate_hz
+        self.heartbeat_rate_hz = heartbeat_rate_hz
+        self.clock = clock
+        self.fc = FcMonitor(timeout_s=fc_timeout_s)
+        self.gcs = HeartbeatWatch(timeout_s=gcs_timeout_s)
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._fc_proxy = mavlink.MAVLink(None, srcSystem=self.fc.fc_sysid, srcComponent=self.fc.fc_compid)
+        self.router: Router | None = None
+        self._pending: dict[int, _Pending] = {}
+        self._next_token = 1
+        self._statustext_id = 0
+        self._queue: list[Event] = []
+        self._busy = False
+        self._forward_token: int | None = None
+        self.gait_phase = 0.0
+        self.walked_m = 0.0
+        self.joints_rad = None
+        self.sent_statustexts: list[str] = []     # last few, for diagnostics
+        self.events_handled = 0
+
+    # -----------------------------------------------------------------------------------------
+    # Wiring
+
+    def attach(self, router: Router) -> CompanionComponent:
+        """Become ``router``'s local component and start the periodic publications."""
+        self.router = router
+        router.attach(self)
+        router.call_every(1.0 / self.heartbeat_rate_hz, self._send_heartbeat, first_s=0.0)
+        router.call_every(1.0 / self.telemetry_rate_hz, self._send_telemetry)
+        router.call_every(P.PROGRESS_PERIOD_S * 0.8, self._keepalive)
+        router.call_every(0.1, self._watch_links)
+        return self
+
+    # -----------------------------------------------------------------------------------------
+    # Executor callbacks (any thread)
+
+    def motion_done(self, token: int, ok: bool = True, reason: str = "") -> None:
+        """The executor finished (or failed) the action that carried ``token``."""
+        self._soon(MotionDone(token, ok, reason))
+
+    def progress(self, token: int, fraction: float) -> None:
+        """Progress 0..1 of the motion with ``token`` (sent in the next IN_PROGRESS ack)."""
+        def set_progress():
+            p = self._pending.get(token)
+            if p is not None and p.final_s is None:
+                p.progress = max(0, min(99, int(fraction * 100)))
+        self._call(set_progress)
+
+    def servo_fault(self, reason: str) -> None:
+        self._soon(ServoFault(reason))
+
+    def servo_fault_cleared(self) -> None:
+        self._soon(ServoFaultCleared())
+
+    def feet_loaded(self, count: int) -> None:
+        self._soon(FeetLoaded(count))
+
+    def set_gait_status(self, phase: float, walked_m: float) -> None:
+        """Latest gait phase (0..1) and distance walked (m) for the telemetry."""
+        self.gait_phase, self.walked_m = float(phase), float(walked_m)
+
+    def set_joints(self, legs_rad) -> None:
+        """Latest measured joint angles, (4, 3) rad, for the telemetry."""
+        self.joints_rad = [[float(v) for v in row] for row in legs_rad]
+
+    def _soon(self, event: Event) -> None:
+        self._call(lambda: self._dispatch(event))
+
+    def _call(self, fn) -> None:
+        if self.router is None:
+            fn()
+        else:
+            self.router.call_soon(fn)
+
+    # -----------------------------------------------------------------------------------------
+    # Router interface (loop thread)
+
+    def intercept(self, msg, source: str) -> bool:
+        ts = msg.target_system
+        tc = msg.target_component
+        cmd = msg.command
+        if ts == self.mav.srcSystem and tc == self.mav.srcComponent:
+            self._companion_command(msg, source)
+            return True
+        if cmd == P.CMD_DO_GRIPPER and ts in (0, self.mav.srcSystem) and tc == 0:
+            self._companion_command(msg, source)
+            return True
+        if cmd in GUARDED_FLIGHT_COMMANDS and ts == self.fc.fc_sysid and tc in (0, self.fc.fc_compid) \
+                and source != self.fc_endpoint:
+            return not self._flight_command(msg)
+        return False
+
+    def handle_message(self, msg, source: str) -> None:
+        now = self.clock()
+        mtype = msg.get_type()
+        if source == self.fc_endpoint:
+            if self.fc.update(msg, now):
+                self._dispatch(FcUpdate(self.fc.telemetry))
+        elif mtype == "HEARTBEAT":
+            self.gcs.heartbeat(msg.get_srcSystem(), msg.get_srcComponent(), now)
+
+    def link_event(self, source: str, up: bool) -> None:
+        if source == self.fc_endpoint and not up:
+            self.fc.disconnected()
+            self._watch_links()
+
+    # -----------------------------------------------------------------------------------------
+    # Commands
+
+    @staticmethod
+    def _params(msg) -> tuple[float, ...]:
+        if msg.get_msgId() == MSG_COMMAND_INT:
+            return (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        return (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+
+    def _duplicate(self, cmd: int, requester, params, now: float) -> _Pending | None:
+        for p in self._pending.values():
+            if p.command != cmd or p.requester != requester:
+                continue
+            same = all((a == b) or (math.isnan(a) and math.isnan(b)) for a, b in zip(p.params, params, strict=True))
+            if not same:
+                continue
+            if p.final_s is None or now - p.final_s <= P.DUPLICATE_WINDOW_S:
+                return p
+        return None
+
+    def _companion_command(self, msg, source: str) -> None:
+        now = self.clock()
+        requester = (msg.get_srcSystem(), msg.get_srcComponent())
+        cmd = int(msg.command)
+        params = self._params(msg)
+        self._expire(now)
+        dup = self._duplicate(cmd, requester, params, now)
+        if dup is not None:
+            if dup.last_result is not None:
+                self._send_ack(dup, dup.last_result, dup.progress)
+            return
+        token = self._new_token()
+        pending = _Pending(cmd, requester, params, now)
+        self._pending[token] = pending
+        try:
+            request = P.decode_command(cmd, params)
+        except ProtocolError as exc:
+            self._ack(Ack(token, exc.result, exc.reason))
+            return
+        self._dispatch(CommandReceived(token, request))
+
+    def _flight_command(self, msg) -> bool:
+        """Ask the supervisor about an arm/takeoff; True if it may go to the FC."""
+        token = self._new_token()
+        self._pending[token] = _Pending(int(msg.command), (msg.get_srcSystem(), msg.get_srcComponent()),
+                                        self._params(msg), self.clock(), as_fc=True)
+        self._forward_token = None
+        self._dispatch(FlightCommand(token, int(msg.command), self._params(msg)))
+        allowed = self._forward_token == token
+        if allowed:
+            del self._pending[token]       # the FC answers it
+        return allowed
+
+    def _new_token(self) -> int:
+        token = self._next_token
+        self._next_token += 1
+        return token
+
+    def _expire(self, now: float) -> None:
+        for token in [t for t, p in self._pending.items()
+                      if p.final_s is not None and now - p.final_s > P.DUPLICATE_WINDOW_S]:
+            del self._pending[token]
+
+    # -----------------------------------------------------------------------------------------
+    # Supervisor events and actions
+
+    def _dispatch(self, event: Event) -> None:
+        """Run one event through the supervisor (and any events the actions raise)."""
+        self._queue.append(event)
+        if self._busy:
+            return
+        self._busy = True
+        try:
+            while self._queue:
+                ev = self._queue.pop(0)
+                if isinstance(ev, CommandReceived) and self.fc.telemetry is not None \
+                        and self.fc.telemetry != self.supervisor.status.fc:
+                    self._run(FcUpdate(self.fc.telemetry))   # freshest yaw for local-frame walks
+                self._run(ev)
+        finally:
+            self._busy = False
+
+    def _run(self, event: Event) -> None:
+        before = self.supervisor.state
+        actions = self.supervisor.handle(event)
+        self.events_handled += 1
+        acks: list[Ack] = []
+        for action in actions:
+            if isinstance(action, Ack):
+                acks.append(action)
+            elif isinstance(action, Report):
+                self.statustext(action.text, action.severity)
+            elif isinstance(action, ForwardToFc):
+                self._forward_token = action.token
+            elif isinstance(action, CommandFc):
+                frame, msg = command_long(self.mav, action.command, action.params,
+                                          self.fc.fc_sysid, self.fc.fc_compid)
+                self._send(frame, msg)
+            else:
+                self._execute(action, acks)
+        after = self.supervisor.state
+        if after != before:
+            self.statustext(f"state {after.name}", 6)
+        for ack in acks:
+            self._ack(ack)
+
+    def _execute(self, action: Action, acks: list[Ack]) -> None:
+        if self.executor is None:
+            return
+        try:
+            self.executor.execute(action)
+        except Exception as exc:  # the executor's typed errors carry the reason
+            reason = str(exc) or type(exc).__name__
+            token = getattr(action, "token", None)
+            log.warning("executor refused %r: %s", action, reason)
+            if token is not None:
+                self._queue.append(MotionDone(token, False, reason))
+            else:
+                # e.g. a gripper write failed: the bus is at fault; the command did not happen
+                for i, a in enumerate(acks):
+                    if a.result == MavResult.ACCEPTED:
+                        acks[i] = Ack(a.token, MavResult.FAILED, reason)
+                self._queue.append(ServoFault(reason))
+
+    def _ack(self, ack: Ack) -> None:
+        p = self._pending.get(ack.token)
+        if p is None:
+            return
+        if p.final_s is not None:
+            return              # a final ack was already sent: nothing after it
+        if ack.result == MavResult.IN_PROGRESS:
+            p.progress = max(p.progress, ack.progress)
+        p.last_result = ack.result
+        if ack.result in _FINAL:
+            p.final_s = self.clock()
+            p.progress = 100 if ack.result == MavResult.ACCEPTED else p.progress
+            if ack.reason and ack.result != MavResult.ACCEPTED:
+                self.statustext(f"{_command_name(p.command, p.params)} {ack.result.name}: {ack.reason}", 4)
+        self._send_ack(p, ack.result, p.progress)
+
+    def _send_ack(self, p: _Pending, result: MavResult, progress: int) -> None:
+        enc = self._fc_proxy if p.as_fc else self.mav
+        msg = enc.command_ack_encode(p.command, int(result), progress, 0, p.requester[0], p.requester[1])
+        self._send(msg.pack(enc), msg)
+
+    # -----------------------------------------------------------------------------------------
+    # Publication
+
+    def _send(self, frame: bytes, msg) -> None:
+        if self.router is not None:
+            self.router.send_local(frame, msg)
+
+    def statustext(self, text: str, severity: int = 6) -> None:
+        """Send ``text`` as STATUSTEXT; longer than 50 characters goes in chunks (MAVLink 2 id)."""
+        self.sent_statustexts = (self.sent_statustexts + [text])[-20:]
+        raw = text.encode("utf-8")
+        if len(raw) <= STATUSTEXT_CHUNK:
+            msg = self.mav.statustext_encode(severity, raw, 0, 0)
+            self._send(msg.pack(self.mav), msg)
+            return
+        self._statustext_id = self._statustext_id % 65535 + 1
+        chunks = [raw[i:i + STATUSTEXT_CHUNK] for i in range(0, len(raw), STATUSTEXT_CHUNK)]
+        if len(chunks[-1]) == STATUSTEXT_CHUNK:
+            chunks.append(b"")     # a short final chunk marks the end
+        for seq, chunk in enumerate(chunks):
+            msg = self.mav.statustext_encode(severity, chunk, self._statustext_id, seq)
+            self._send(msg.pack(self.mav), msg)
+
+    def _send_heartbeat(self) -> None:
+        st = self.supervisor.status
+        status = mavlink.MAV_STATE_CRITICAL if st.faults & (P.Faults.SERVO_FAULT | P.Faults.FC_LINK_LOST) \
+            else mavlink.MAV_STATE_ACTIVE
+        msg = self.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(st.state), status)
+        self._send(msg.pack(self.mav), msg)
+
+    def _named(self, name: str, value: float, boot_ms: int) -> None:
+        msg = self.mav.named_value_float_encode(boot_ms, name.encode(), float(value))
+        self._send(msg.pack(self.mav), msg)
+
+    def _send_telemetry(self) -> None:
+        st = self.supervisor.status
+        boot_ms = int(self.clock() * 1000) & 0xFFFFFFFF
+        active = [p for p in self._pending.values() if p.final_s is None and p.command in P.LONG_RUNNING]
+        self._named(P.NV_STATE, int(st.state), boot_ms)
+        self._named(P.NV_FAULTS, int(st.faults), boot_ms)
+        self._named(P.NV_PHASE, self.gait_phase, boot_ms)
+        self._named(P.NV_WALKED, self.walked_m, boot_ms)
+        self._named(P.NV_PROGRESS, active[0].progress if active else 0, boot_ms)
+        self._named(P.NV_COMMAND, active[0].command if active else 0, boot_ms)
+        if self.joints_rad is not None:
+            for leg, row in enumerate(self.joints_rad):
+                for j, q in enumerate(row):
+                    self._named(f"mg_q{leg + 1}{_JOINT_LETTERS[j]}", q, boot_ms)
+
+    def _keepalive(self) -> None:
+        """Re-send IN_PROGRESS for running motion commands (keeps MAVSDK waiting)."""
+        for p in list(self._pending.values()):
+            if p.final_s is None and p.last_result == MavResult.IN_PROGRESS:
+                self._send_ack(p, MavResult.IN_PROGRESS, p.progress)
+        self._expire(self.clock())
+
+    def _watch_links(self) -> None:
+        now = self.clock()
+        fc = self.fc.check_link(now)
+        if fc is not None:
+            self._dispatch(LinkChanged("fc", fc))
+        gcs = self.gcs.check_link(now)
+        if gcs is not None:
+            self._dispatch(LinkChanged("gcs", gcs))

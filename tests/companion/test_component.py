@@ -1,0 +1,355 @@
+"""Companion component tests on real loopback sockets.
+
+Rig: a fake FC (TCP server sending 1/1 heartbeats and EXTENDED_SYS_STATE), the router with the
+companion component attached, and a pymavlink "script" peer on UDP. The tests check the frames
+that come back: acks (result, progress, source id), STATUSTEXT reasons, heartbeats, what the FC
+receives, and what the executor was asked to do.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion import protocol as P
+from companion.component import CompanionComponent
+from companion.protocol import MavResult
+from companion.router import Router
+from companion.supervisor import (
+    HaltAndStand,
+    SetGripper,
+    StartGait,
+    StopGait,
+    Supervisor,
+    SupervisorConfig,
+)
+from companion.tlog import JointCsvLogger, TlogWriter, read_tlog
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def parse_all(parser, data):
+    return [m for m in (parser.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+
+
+class FakeFc:
+    """TCP server as SITL; streams heartbeats (armed flag, landed state) from a thread."""
+
+    def __init__(self):
+        self.server = socket.socket()
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", 0))
+        self.server.listen(1)
+        self.port = self.server.getsockname()[1]
+        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.armed = False
+        self.landed_state = 1
+        self.custom_mode = 0
+        self.beating = True
+        self.received: list = []
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.conn = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self):
+        self._thread.start()
+
+    def _run(self):
+        self.server.settimeout(5)
+        self.conn, _ = self.server.accept()
+        self.conn.settimeout(0.05)
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        next_beat = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self.beating and now >= next_beat:
+                next_beat = now + 0.1
+                base = 1 | (128 if self.armed else 0)
+                out = self.mav.heartbeat_encode(13, 3, base, self.custom_mode, 4).pack(self.mav)
+                out += self.mav.extended_sys_state_encode(0, self.landed_state).pack(self.mav)
+                try:
+                    self.conn.sendall(out)
+                except OSError:
+                    return
+            try:
+                data = self.conn.recv(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if not data:
+                return
+            with self._lock:
+                self.received += parse_all(parser, data)
+
+    def commands(self):
+        with self._lock:
+            return [m for m in self.received if m.get_type() == "COMMAND_LONG"]
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(3)
+        if self.conn:
+            self.conn.close()
+        self.server.close()
+
+
+class Script:
+    """A pymavlink peer on UDP as 245/190, the router's udpout endpoint talks to it."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.router_addr = None
+        self.inbox: list = []
+        self.chunks: dict[int, list] = {}
+        self.chunked_ids: set[int] = set()
+
+    def pump(self, wait_s=0.1):
+        end = time.monotonic() + wait_s
+        while time.monotonic() < end:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            self.router_addr = addr
+            for m in parse_all(self.parser, data):
+                if m.get_type() == "STATUSTEXT" and m.id != 0:   # reassemble chunked text
+                    self.chunked_ids.add(m.id)
+                    parts = self.chunks.setdefault(m.id, [])
+                    parts.append(m.text)
+                    if len(m.text) < 50:
+                        m.text = "".join(self.chunks.pop(m.id))
+                        self.inbox.append(m)
+                    continue
+                self.inbox.append(m)
+
+    def send(self, msg):
+        self.sock.sendto(msg.pack(self.mav), self.router_addr)
+
+    def command(self, cmd, *params, target=(1, 191)):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(self.mav.command_long_encode(target[0], target[1], cmd, 0, *p))
+
+    def wait_for(self, pred, timeout_s=3.0):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for i, m in enumerate(self.inbox):
+                if pred(m):
+                    del self.inbox[i]
+                    return m
+            self.pump(0.05)
+        raise AssertionError("expected message did not arrive")
+
+    def ack(self, cmd, result=None, src=(1, 191), timeout_s=3.0):
+        return self.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd
+                             and (result is None or m.result == result)
+                             and (m.get_srcSystem(), m.get_srcComponent()) == src, timeout_s)
+
+    def text(self, fragment, timeout_s=3.0):
+        return self.wait_for(lambda m: m.get_type() == "STATUSTEXT" and fragment in m.text, timeout_s)
+
+    def close(self):
+        self.sock.close()
+
+
+class RecordingExecutor:
+    def __init__(self):
+        self.actions = []
+        self.fail_with: Exception | None = None
+
+    def execute(self, action):
+        if self.fail_with is not None:
+            raise self.fail_with
+        self.actions.append(action)
+
+    def of(self, kind):
+        return [a for a in self.actions if isinstance(a, kind)]
+
+
+@pytest.fixture
+def rig(tmp_path):
+    fc, script = FakeFc(), Script()
+    executor = RecordingExecutor()
+    router = Router()
+    tlog = TlogWriter(tmp_path / "session.tlog", flush_every=1)
+    comp = CompanionComponent(Supervisor(SupervisorConfig()), executor, fc_timeout_s=0.5,
+                              telemetry_rate_hz=10)
+    try:
+        fc.start()
+        router.add_endpoint("fc", f"tcp:127.0.0.1:{fc.port}")
+        router.add_endpoint("script", f"udpout:127.0.0.1:{script.port}")
+        router.frame_hooks.append(tlog.write)
+        comp.attach(router)
+        router.start()
+        script.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191)
+        script.send(script.mav.heartbeat_encode(6, 8, 0, 0, 4))
+        script.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1)
+        yield fc, script, comp, executor, router, tmp_path
+    finally:
+        router.stop()
+        fc.close()
+        script.close()
+        tlog.close()
+
+
+def wait_until(pred, timeout_s=3.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_heartbeat_carries_the_supervisor_state(rig):
+    fc, script, comp, *_ = rig
+    hb = script.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191)
+    assert hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+    assert hb.custom_mode == P.SupervisorState.ON_GROUND
+    nv = script.wait_for(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and m.name == P.NV_STATE)
+    assert nv.value == P.SupervisorState.ON_GROUND
+
+
+def test_walk_acks_in_progress_then_accepted_and_retries_are_harmless(rig):
+    fc, script, comp, executor, *_ = rig
+    script.command(P.CMD_WALK, 1.0, 90.0, 1, 0, 0)
+    ack = script.ack(P.CMD_WALK, MavResult.IN_PROGRESS)
+    assert (ack.target_system, ack.target_component) == (245, 190)
+    script.text("state WALKING")
+    script.command(P.CMD_WALK, 1.0, 90.0, 1, 0, 0)          # MAVSDK-style retry
+    script.ack(P.CMD_WALK, MavResult.IN_PROGRESS)
+    assert wait_until(lambda: len(executor.of(StartGait)) == 1)
+    time.sleep(0.2)
+    (gait,) = executor.of(StartGait)
+    assert gait.gait == "canter" and gait.direction_rad == pytest.approx(1.5708, abs=1e-4)
+    comp.progress(gait.token, 0.5)
+    script.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.result == MavResult.IN_PROGRESS
+                    and m.progress == 50)                   # in the keep-alive
+    comp.motion_done(gait.token)
+    final = script.ack(P.CMD_WALK, MavResult.ACCEPTED)
+    assert final.progress == 100
+    script.command(P.CMD_WALK, 1.0, 90.0, 1, 0, 0)          # a late retry: re-acked, not rerun
+    script.ack(P.CMD_WALK, MavResult.ACCEPTED)
+    time.sleep(0.1)
+    assert len(executor.of(StartGait)) == 1
+
+
+def test_bad_parameters_are_denied_with_a_reason(rig):
+    fc, script, comp, executor, *_ = rig
+    script.command(P.CMD_WALK, -1.0, 0, 0, 0, 0)
+    script.ack(P.CMD_WALK, MavResult.DENIED)
+    assert "distance" in script.text("WALK DENIED").text
+    script.command(31019)
+    script.ack(31019, MavResult.UNSUPPORTED)
+    assert executor.actions == []
+
+
+def test_walk_in_the_air_is_denied(rig):
+    fc, script, comp, executor, *_ = rig
+    fc.armed, fc.landed_state = True, 2
+    script.text("state IN_FLIGHT")
+    script.command(P.CMD_WALK, 1.0, 0, 0, 0, 0)
+    script.ack(P.CMD_WALK, MavResult.DENIED)
+    assert "in the air" in script.text("WALK DENIED").text
+    assert executor.of(StartGait) == []
+
+
+def test_gripper_command_for_component_zero_is_answered_by_the_companion(rig):
+    fc, script, comp, executor, *_ = rig
+    script.command(P.CMD_DO_GRIPPER, 2, 1, target=(1, 0))
+    script.ack(P.CMD_DO_GRIPPER, MavResult.ACCEPTED)
+    assert wait_until(lambda: executor.of(SetGripper) == [SetGripper(1, True)])
+    time.sleep(0.2)
+    assert all(c.command != P.CMD_DO_GRIPPER for c in fc.commands())
+
+
+def test_arm_while_walking_is_denied_on_the_fcs_behalf(rig):
+    fc, script, comp, executor, *_ = rig
+    script.command(400, 1, target=(1, 1))            # idle: goes to the FC unchanged
+    assert wait_until(lambda: any(c.command == 400 for c in fc.commands()))
+    script.command(P.CMD_WALK, 1.0, 0, 0, 0, 0)
+    script.ack(P.CMD_WALK, MavResult.IN_PROGRESS)
+    script.command(400, 1, 0, 0, 0, 0, 0, 1.0, target=(1, 1))
+    ack = script.ack(400, MavResult.DENIED, src=(1, 1))
+    assert (ack.target_system, ack.target_component) == (245, 190)
+    assert "gait" in script.text("DENIED").text
+    time.sleep(0.2)
+    assert sum(c.command == 400 for c in fc.commands()) == 1
+
+
+def test_fc_link_loss_stops_the_gait_and_fails_the_walk(rig):
+    fc, script, comp, executor, *_ = rig
+    script.command(P.CMD_WALK, 2.0, 0, 2, 0, 0)
+    script.ack(P.CMD_WALK, MavResult.IN_PROGRESS)
+    fc.beating = False
+    script.text("FC link lost", timeout_s=3)
+    assert wait_until(lambda: executor.of(StopGait))
+    script.ack(P.CMD_WALK, MavResult.FAILED)
+    hb = script.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191)
+    assert hb.system_status == mavlink.MAV_STATE_CRITICAL
+
+
+def test_servo_fault_halts_and_reports(rig):
+    fc, script, comp, executor, *_ = rig
+    script.command(P.CMD_WALK, 1.0, 0, 0, 0, 0)
+    script.ack(P.CMD_WALK, MavResult.IN_PROGRESS)
+    comp.servo_fault("servo 6 overload")
+    script.text("servo 6 overload")
+    assert wait_until(lambda: executor.of(HaltAndStand))
+    assert "servo fault" in script.text("WALK FAILED").text
+
+
+def test_executor_refusal_fails_the_command_with_its_reason(rig):
+    fc, script, comp, executor, *_ = rig
+    executor.fail_with = ValueError("leg right_front knee needs 9.1 rad/s, servo allows 5.3")
+    script.command(P.CMD_WALK, 1.0, 0, 2, 2.0, 0)
+    script.ack(P.CMD_WALK, MavResult.FAILED)
+    assert "knee" in script.text("WALK FAILED").text
+
+
+def test_long_statustext_is_sent_in_chunks(rig):
+    fc, script, comp, executor, router, _ = rig
+    text = "x" * 60 + " end of a long reason"
+    router.call_soon(lambda: comp.statustext(text, 4))
+    got = script.wait_for(lambda m: m.get_type() == "STATUSTEXT" and m.text.endswith("long reason"))
+    assert got.text == text and got.id in script.chunked_ids and got.chunk_seq == 1
+
+
+def test_session_tlog_reads_back_with_pymavlink(rig):
+    fc, script, comp, executor, router, tmp_path = rig
+    script.pump(0.3)
+    ours = list(read_tlog(tmp_path / "session.tlog"))
+    assert any(m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191 for _, m in ours)
+    assert any(m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 for _, m in ours)
+    stamps = [t for t, _ in ours]
+    assert stamps == sorted(stamps) and abs(stamps[-1] - time.time()) < 60
+    mlog = mavutil.mavlink_connection(str(tmp_path / "session.tlog"))
+    n = 0
+    while mlog.recv_match(type="HEARTBEAT") is not None:
+        n += 1
+    mlog.close()
+    assert n >= 2
+
+
+def test_joint_csv_logger(tmp_path):
+    path = tmp_path / "joints.csv"
+    with JointCsvLogger(path, ("rf", "rh", "lh", "lf")) as log:
+        log.row(0.005, "WALKING", [[0.1, -0.4, -1.1]] * 4, [0.0] * 4, (1.0, 2.0, -0.3), 0.2)
+        with pytest.raises(ValueError):
+            log.row(0.01, "WALKING", [[0.1, 0.2]] * 4, [0.0] * 4)
+    lines = path.read_text().splitlines()
+    assert lines[0].startswith("time_s,state,rf_hip_yaw_rad")
+    assert len(lines) == 2 and lines[1].split(",")[3] == "-0.400000"
