@@ -21,6 +21,7 @@ Life of a command::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -83,6 +84,18 @@ class TurnCommand:
 
 
 @dataclass(frozen=True)
+class LimbCommand:
+    """Hand one limb to manipulation: move its foot/gripper to ``target_body_m`` (body frame),
+    or back to stance with ``None``. Before the first lift the body shifts ``shift_m`` away from
+    the limb so its centre of mass sits inside the other three feet's triangle."""
+
+    leg_index: int
+    target_body_m: tuple[float, float, float] | None
+    speed_fraction: float = 0.5
+    shift_m: float = 0.05
+
+
+@dataclass(frozen=True)
 class GaitOutput:
     """What one tick produces."""
 
@@ -90,7 +103,7 @@ class GaitOutput:
     joints_rad: np.ndarray          # (4, 3) targets: hip yaw, hip pitch, knee
     feet_body_m: np.ndarray         # (4, 3) where those joints put the feet, body frame
     contacts: np.ndarray            # (4,) planned stance
-    state: str                      # standing | starting | walking | stopping | moving | halted
+    state: str                      # standing | starting | walking | stopping | moving | halted | limb_moving | limb
     gait: str | None
     phase: float                    # gait phase in [0, 1) while walking, else 0
     cycle: int                      # cycles completed of this command
@@ -102,6 +115,18 @@ class GaitOutput:
     @property
     def distance_done_m(self) -> float:
         return float(np.linalg.norm(self.body_displacement_m))
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A checked command, ready to start (see :meth:`GaitEngine.prepare`)."""
+
+    plan: CyclePlan
+    cycles: int
+    ticks: int
+    start: _Segment
+    stop: _Segment
+    summary: dict
 
 
 @dataclass
@@ -119,6 +144,10 @@ class _Segment:
     k: int = 0
     base_disp: np.ndarray = field(default_factory=lambda: np.zeros(2))
     base_yaw: float = 0.0
+
+    def fresh(self) -> _Segment:
+        """A copy at its first tick (a prepared segment may be started more than once)."""
+        return dataclasses.replace(self, k=0)
 
 
 class GaitEngine:
@@ -144,7 +173,7 @@ class GaitEngine:
         self._reach_m = self.kin.hip_offset_m + self.kin.femur_m * math.cos(c.theta1_init_rad)
         self._tick = 0
         self._segments: list[_Segment] = []
-        self._pending: WalkCommand | TurnCommand | None = None
+        self._pending: Prepared | None = None
         self._stop_requested = False
         self._halted = False
         self._q = self._q_stand.copy()
@@ -154,6 +183,8 @@ class GaitEngine:
         self._cmd_yaw = 0.0
         self._cmd_distance = 0.0
         self._cycles_total = 0
+        self._limb: tuple[int, np.ndarray] | None = None   # (leg, body shift) while a limb is away
+        self._hold_q: np.ndarray | None = None
         self._last: GaitOutput = self._output("standing", None, 0.0, 0)
 
     # ---- queries ----------------------------------------------------------------------------
@@ -182,22 +213,42 @@ class GaitEngine:
         """Accept a walk or turn command; returns a summary of the plan.
 
         From standing it starts at once; while walking it is queued and starts after the next
-        safe hand-over. Raises GaitError (bad values), GaitReachError, GaitSpeedError, or
-        GaitBusyError when halted.
+        safe hand-over. ``command(cmd)`` is ``start(prepare(cmd))``. Raises GaitError (bad
+        values), GaitReachError, GaitSpeedError, or GaitBusyError when halted.
         """
-        if self._halted:
-            raise GaitBusyError("halted after a fault: stand() first")
+        return self.start(self.prepare(cmd))
+
+    def prepare(self, cmd: WalkCommand | TurnCommand) -> Prepared:
+        """Plan and check a command without touching the engine's state (safe from another
+        thread while the control loop ticks; planning takes milliseconds, ticking microseconds).
+
+        Raises GaitError, GaitReachError or GaitSpeedError.
+        """
         plan, cycles, ticks, summary = self._plan(cmd)
         what = summary["what"]
         start = self._transition(self._feet_stand, plan.feet(0.0)[0], what)
         stop = self._transition(plan.feet(0.0)[0], self._feet_stand, what)
-        self._validate(plan, ticks, start, stop, summary["what"])
+        self._validate(plan, ticks, start, stop, what)
+        return Prepared(plan, cycles, ticks, start, stop, summary)
+
+    def start(self, prepared: Prepared) -> dict:
+        """Start a prepared command now (standing) or after the next safe hand-over (walking).
+
+        Raises:
+            GaitBusyError: halted, or a limb is away in manipulation.
+        """
+        if self._halted:
+            raise GaitBusyError("halted after a fault: stand() first")
+        if self.state in ("limb", "limb_moving"):
+            raise GaitBusyError("a limb is in manipulation: return it to stance first")
+        summary = dict(prepared.summary)
         if self.state != "standing":
-            self._pending = cmd
+            self._pending = prepared
             self._stop_requested = True
             summary["queued"] = True
             return summary
-        self._begin(plan, cycles, ticks, start, stop, summary)
+        p = prepared
+        self._begin(p.plan, p.cycles, p.ticks, p.start.fresh(), p.stop.fresh(), summary)
         return summary
 
     def stop(self) -> None:
@@ -226,10 +277,113 @@ class GaitEngine:
         self._segments.clear()
         self._pending = None
         self._stop_requested = False
+        self._limb, self._hold_q = None, None
         moves = self._transition(self._feet, self._feet_stand, "stand")
         moves.state = "moving"
         if moves.n_ticks:
             self._segments.append(moves)
+
+    def limb(self, cmd: LimbCommand) -> dict:
+        """Move one limb as a manipulator (or back to stance); see :class:`LimbCommand`.
+
+        Raises:
+            GaitBusyError: walking, halted, or another limb is away.
+            GaitError: a bad leg index or target; GaitReachError: the target (or the shifted
+            stance of the other legs) is unreachable or outside a joint limit.
+        """
+        if self._halted:
+            raise GaitBusyError("halted after a fault: stand() first")
+        if not 0 <= cmd.leg_index < 4:
+            raise GaitError(f"limb: leg index {cmd.leg_index!r} must be 0..3")
+        if not (math.isfinite(cmd.speed_fraction) and 0.05 <= cmd.speed_fraction <= 1.0):
+            raise GaitError(f"limb: speed fraction {cmd.speed_fraction!r} must be in [0.05, 1]")
+        if not (math.isfinite(cmd.shift_m) and 0.0 <= cmd.shift_m <= 0.1):
+            raise GaitError(f"limb: shift {cmd.shift_m!r} m must be in [0, 0.1]")
+        leg, name = cmd.leg_index, self.kin.names[cmd.leg_index]
+        idle = self.state in ("standing", "limb") and not self._segments
+        if not idle:
+            raise GaitBusyError(f"limb: the legs are busy ({self.state}); stop and stand first")
+        if self._limb is not None and self._limb[0] != leg:
+            raise GaitBusyError(f"limb: leg {self.kin.names[self._limb[0]]} is away; return it first")
+        if cmd.target_body_m is None:
+            if self._limb is None:
+                return {"what": f"limb {name} to stance", "already": True}
+            shift = self._limb[1]
+            shifted = self._feet_stand.copy()
+            shifted[:, :2] += shift
+            q_down = self._solve(shifted, f"limb {name} to stance")
+            lower = self._blend_leg(self._hold_q, q_down, leg, cmd.speed_fraction, lift_end=True)
+            unshift = self._feet_blend(shifted, self._feet_stand, f"limb {name} to stance")
+            self._segments = [lower, unshift]
+            self._limb, self._hold_q = None, None
+            for sgm in self._segments:
+                sgm.state = "limb_moving"
+            return {"what": f"limb {name} to stance", "duration_s": self._ticks_s(self._segments)}
+        target = np.asarray(cmd.target_body_m, dtype=float)
+        if target.shape != (3,) or not np.all(np.isfinite(target)):
+            raise GaitError(f"limb: target {cmd.target_body_m!r} must be three finite numbers (m)")
+        what = f"limb {name} to {np.round(target, 3).tolist()} m"
+        segs = []
+        if self._limb is None:
+            m = np.array([math.cos(self.kin.mount_rad[leg]), math.sin(self.kin.mount_rad[leg])])
+            shift = m * cmd.shift_m        # feet move toward the limb = body away from it
+            shifted = self._feet_stand.copy()
+            shifted[:, :2] += shift
+            q_from = self._solve(shifted, what)
+            segs.append(self._feet_blend(self._feet_stand, shifted, what))
+        else:
+            shift = self._limb[1]
+            q_from = self._hold_q
+        goal_feet = self.kin.fk(q_from)
+        goal_feet[leg] = target
+        q_to = self._solve(goal_feet, what)
+        segs.append(self._blend_leg(q_from, q_to, leg, cmd.speed_fraction, lift_start=self._limb is None))
+        for sgm in segs:
+            sgm.state = "limb_moving"
+        self._segments = segs
+        self._limb, self._hold_q = (leg, shift), q_to
+        return {"what": what, "duration_s": self._ticks_s(segs)}
+
+    def _solve(self, feet: np.ndarray, what: str) -> np.ndarray:
+        try:
+            return self.kin.ik(feet)
+        except KinematicsError as exc:
+            raise GaitReachError(what, exc) from None
+
+    def _ticks_s(self, segs) -> float:
+        return sum(sg.n_ticks for sg in segs) * self.dt_s
+
+    def _blend_leg(self, q_from: np.ndarray, q_to: np.ndarray, leg: int, speed_fraction: float,
+                   lift_start: bool = False, lift_end: bool = False) -> _Segment:
+        """Move one leg in joint space (cosine profile) within its servos' speeds."""
+        delta = np.abs(q_to[leg] - q_from[leg])
+        lift = self.params.trot.swing_height_m / self.kin.femur_m if (lift_start or lift_end) else 0.0
+        need_s = float(np.max((delta + lift) * (math.pi / 2) / self.max_speed_rad_s[leg]))
+        n = max(4, math.ceil(need_s / speed_fraction / self.dt_s))
+        others = np.arange(4) != leg
+
+        def fn(k: int):
+            s = (k + 1) / n
+            w = 0.5 - 0.5 * math.cos(math.pi * s)
+            q = q_from.copy()
+            q[leg] = q_from[leg] + (q_to[leg] - q_from[leg]) * w
+            q[leg, 1] += lift * math.sin(math.pi * s)      # femur raised: the foot clears the ground
+            contact = others.copy()
+            contact[leg] = lift_end and s >= 1.0
+            return None, q, contact
+
+        return _Segment("limb_moving", n, fn)
+
+    def _feet_blend(self, frm: np.ndarray, to: np.ndarray, what: str) -> _Segment:
+        """All feet on the ground, moving together (the body shifts over them)."""
+        n = max(4, round(self.params.common.transition_s * self.params.common.control_rate_hz))
+        self._solve(to, what)
+
+        def fn(k: int):
+            w = 0.5 - 0.5 * math.cos(math.pi * (k + 1) / n)
+            return frm + (to - frm) * w, None, np.ones(4, dtype=bool)
+
+        return _Segment("limb_moving", n, fn)
 
     # ---- tick -------------------------------------------------------------------------------
 
@@ -248,12 +402,17 @@ class GaitEngine:
             self._segments.pop(0)
         if not self._segments:
             if self._pending is not None:
-                cmd, self._pending = self._pending, None
+                prepared, self._pending = self._pending, None
                 self._stop_requested = False
                 self._last = self._output("standing", None, 0.0, self._last.cycle)
-                self.command(cmd)
+                self.start(prepared)
                 self._tick -= 1
                 return self.tick()
+            if self._hold_q is not None:          # a limb is away: hold its pose
+                self._q, self._feet = self._hold_q, self.kin.fk(self._hold_q)
+                self._contacts = np.arange(4) != self._limb[0]
+                self._last = self._output("limb", None, 0.0, self._last.cycle)
+                return self._last
             self._q, self._feet = self._q_stand.copy(), self._feet_stand.copy()
             self._contacts = np.ones(4, dtype=bool)
             self._last = self._output("standing", None, 0.0, self._last.cycle)

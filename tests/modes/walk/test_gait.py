@@ -240,3 +240,55 @@ def test_halt_freezes_then_stand_returns_leg_by_leg(robot, gait_params):
         if o.state == "standing":
             break
     assert np.allclose(o.joints_rad, eng.standing_joints())
+
+
+# ---- limb manipulation ---------------------------------------------------------------------
+
+def _until(eng, state, limit=5000):
+    outs = []
+    for _ in range(limit):
+        o = eng.tick()
+        outs.append(o)
+        if o.state == state:
+            return outs
+    raise AssertionError(f"never reached {state}")
+
+
+def test_limb_goes_to_target_with_body_shifted_and_comes_back(robot, gait_params):
+    eng = GaitEngine(robot, gait_params)
+    from modes.walk.gait import LimbCommand
+
+    target = (0.36, 0.36, 0.28)
+    eng.limb(LimbCommand(0, target))
+    outs = _until(eng, "limb")
+    feet = eng.kin.fk(outs[-1].joints_rad)
+    assert np.allclose(feet[0], target, atol=1e-9)
+    assert list(outs[-1].contacts) == [False, True, True, True]
+    # the body moved away from the lifted leg: the centre (origin) is inside the other feet's
+    # triangle by at least 4 cm
+    a, b, c = feet[1, :2], feet[2, :2], feet[3, :2]
+    def side(p, q):
+        n = np.array([q[1] - p[1], p[0] - q[0]])
+        return float(-p @ n) / np.linalg.norm(n)
+    margins = [side(a, b), side(b, c), side(c, a)]
+    assert min(abs(m) for m in margins) > 0.04 and (all(m > 0 for m in margins) or all(m < 0 for m in margins))
+    with pytest.raises(GaitBusyError):
+        eng.command(WalkCommand("trot"))
+    with pytest.raises(GaitBusyError):
+        eng.limb(LimbCommand(1, target))
+    eng.limb(LimbCommand(0, None))
+    back = _until(eng, "standing")
+    q = np.array([o.joints_rad for o in outs + back])
+    assert np.all(np.abs(np.diff(q, axis=0)) / eng.dt_s <= eng.max_speed_rad_s + 1e-9)
+    assert np.allclose(back[-1].joints_rad, eng.standing_joints())
+
+
+def test_unreachable_limb_target_refused(robot, gait_params):
+    from modes.walk.gait import LimbCommand
+
+    eng = GaitEngine(robot, gait_params)
+    with pytest.raises(GaitReachError, match="right_front: hip_pitch"):
+        eng.limb(LimbCommand(0, (0.30, 0.30, 0.15)))
+    with pytest.raises(GaitError, match="three finite"):
+        eng.limb(LimbCommand(0, (0.3, float("inf"), 0.3)))
+    assert eng.tick().state == "standing"
