@@ -301,10 +301,14 @@ class FlightController:
         if landed:
             self._was_airborne = False
             self._idle_timer = 0.0
-            if self.armed and self.mode in (Mode.LAND,) or (self.mode == Mode.RTL and self._rtl_phase == "land") \
-                    or (self.mode == Mode.AUTO and self._auto_phase == "land"):
+            if self.mode == Mode.AUTO and self._auto_phase == "land":
+                self._queue(self._enc.mission_item_reached_encode(self._auto_seq))
+                self._auto_seq += 1
+                self._auto_phase = "landed"
                 if self.armed:
                     self.disarm("Land complete")
+            elif self.armed and (self.mode == Mode.LAND or (self.mode == Mode.RTL and self._rtl_phase == "land")):
+                self.disarm("Land complete")
         else:
             self._was_airborne = True
             self.touchdown_speed_m_s = None
@@ -1059,12 +1063,13 @@ class FlightController:
 
     def _position_target(self, msg, global_: bool) -> None:
         m = mavlink
-        what = "SET_POSITION_TARGET"
+        what = "SET_POS_TARGET"
         if self.mode != Mode.GUIDED:
-            return self._ignored(what, f"mode {self.mode.name}, needs GUIDED")
+            return self._ignored(what, f"not in GUIDED ({self.mode.name})")
         if not self.armed or (self.land_complete and self._takeoff_z is None):
             return self._ignored(what, "not flying")
         tm = msg.type_mask
+        frame_ = msg.coordinate_frame
         pos_ignore = tm & 0b111 == 0b111
         vel_ignore = tm & 0b111000 == 0b111000
         acc_ignore = tm & 0b111000000 == 0b111000000
@@ -1080,12 +1085,12 @@ class FlightController:
         pos = None
         if not pos_ignore:
             if global_:
-                if msg.frame not in (m.MAV_FRAME_GLOBAL, m.MAV_FRAME_GLOBAL_INT, m.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                if frame_ not in (m.MAV_FRAME_GLOBAL, m.MAV_FRAME_GLOBAL_INT, m.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                                      m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-                    return self._ignored(what, f"frame {msg.frame} not supported")
+                    return self._ignored(what, f"frame {frame_} not supported")
                 if not math.isfinite(msg.alt):
                     return self._stop(what)
-                alt_amsl = msg.alt if msg.frame in (m.MAV_FRAME_GLOBAL, m.MAV_FRAME_GLOBAL_INT) \
+                alt_amsl = msg.alt if frame_ in (m.MAV_FRAME_GLOBAL, m.MAV_FRAME_GLOBAL_INT) \
                     else self.origin.alt_amsl_m - self.home_ned[2] + msg.alt
                 try:
                     pos = np.array(self.origin.to_ned(msg.lat_int / 1e7, msg.lon_int / 1e7, alt_amsl))
@@ -1095,9 +1100,9 @@ class FlightController:
                 raw = np.array([msg.x, msg.y, msg.z], dtype=float)
                 if not np.all(np.isfinite(raw)):
                     return self._stop(what)
-                pos = self._local_to_ned(raw, msg.frame, offset=True)
+                pos = self._local_to_ned(raw, frame_, offset=True)
                 if pos is None:
-                    return self._ignored(what, f"frame {msg.frame} not supported")
+                    return self._ignored(what, f"frame {frame_} not supported")
         used = []
         if not vel_ignore:
             used += vals[0:3]
@@ -1109,7 +1114,7 @@ class FlightController:
             used.append(vals[7])
         if not all(math.isfinite(v) for v in used):
             return self._stop(what)
-        frame = getattr(msg, "frame", m.MAV_FRAME_LOCAL_NED)
+        frame = frame_
         vel = None if vel_ignore else self._local_to_ned(np.array(vals[0:3]), frame if not global_ else 1, offset=False)
         acc = None if acc_ignore else self._local_to_ned(np.array(vals[3:6]), frame if not global_ else 1, offset=False)
         if (not vel_ignore and vel is None) or (not acc_ignore and acc is None):
@@ -1148,9 +1153,9 @@ class FlightController:
         self._set_guided(_GuidedTarget(kind="stop"))
 
     def _on_set_attitude_target(self, msg):
-        what = "SET_ATTITUDE_TARGET"
+        what = "SET_ATT_TARGET"
         if self.mode not in (Mode.GUIDED, Mode.GUIDED_NOGPS):
-            self._ignored(what, f"mode {self.mode.name}, needs GUIDED or GUIDED_NOGPS")
+            self._ignored(what, f"not in GUIDED* ({self.mode.name})")
             return []
         if not self.armed:
             self._ignored(what, "not armed")
