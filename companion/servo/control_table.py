@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from types import MappingProxyType
 
 MODELS = ("MX-28", "MX-64", "MX-106")
@@ -158,21 +159,41 @@ class ControlTable:
                 raise ValueError(f"{self.model} P{self.protocol}: item {it.name} overlaps or overruns")
             taken |= span
 
-    def __getitem__(self, name: str) -> Item:
+    @cached_property
+    def _by_name(self) -> dict[str, Item]:
+        return {it.name: it for it in self.items}
+
+    @cached_property
+    def _by_address(self) -> tuple[Item | None, ...]:
+        spots: list[Item | None] = [None] * self.size_bytes
         for it in self.items:
-            if it.name == name:
-                return it
-        raise KeyError(f"{self.model} P{self.protocol} has no item {name!r}")
+            for a in range(it.address, it.end):
+                spots[a] = it
+        return tuple(spots)
+
+    def __getitem__(self, name: str) -> Item:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise KeyError(f"{self.model} P{self.protocol} has no item {name!r}") from None
 
     def __contains__(self, name: object) -> bool:
-        return any(it.name == name for it in self.items)
+        return name in self._by_name
 
     def item_at(self, address: int) -> Item | None:
-        """The item that covers ``address`` (None for reserved bytes)."""
-        for it in self.items:
-            if it.address <= address < it.end:
-                return it
+        """The item that covers ``address`` (None for reserved bytes or outside the table)."""
+        if 0 <= address < self.size_bytes:
+            return self._by_address[address]
         return None
+
+    def items_in(self, address: int, length: int) -> list[Item]:
+        """Items that overlap ``address .. address + length - 1``, in address order."""
+        out: list[Item] = []
+        for a in range(max(0, address), min(self.size_bytes, address + length)):
+            it = self._by_address[a]
+            if it is not None and (not out or out[-1] is not it):
+                out.append(it)
+        return out
 
 
 def _p1_items(model: str) -> list[Item]:

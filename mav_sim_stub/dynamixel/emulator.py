@@ -33,6 +33,7 @@ a client in the same process must not busy-poll (the companion driver waits in `
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import pty
 import random
@@ -330,6 +331,9 @@ class DynamixelBusEmulator:
                 replies = self._execute(ev, baud)
             t = end
             for servo, packet in replies:
+                if callable(packet):        # group reads: each servo samples as it answers
+                    with self._lock:
+                        packet = packet()
                 packet = self._maybe_corrupt_reply(packet)
                 if self.wire_time:
                     t += servo.return_delay_s + len(packet) * byte_s
@@ -390,7 +394,7 @@ class DynamixelBusEmulator:
     def _execute(self, ev, baud: int) -> list[tuple[EmulatedServo, bytes]]:
         now = time.monotonic()
         listeners = self._listeners(baud)
-        for s in listeners:
+        for s in self._addressed(ev, listeners):
             s.refresh(now)
         if isinstance(ev, wire.Corrupt):
             self.stats["corrupt"] += 1
@@ -426,6 +430,19 @@ class DynamixelBusEmulator:
             if after is not None:
                 after()
         return out
+
+    def _addressed(self, ev, listeners: list[EmulatedServo]) -> list[EmulatedServo]:
+        """The servos an instruction concerns (so only they refresh their present state)."""
+        if ev.dxl_id != wire.BROADCAST_ID:
+            return [s for s in listeners if s.dxl_id == ev.dxl_id]
+        if isinstance(ev, wire.Corrupt):
+            return []
+        inst = ev.instruction
+        if inst in (INST_SYNC_READ, INST_BULK_READ, INST_SYNC_WRITE, INST_BULK_WRITE):
+            # group reads refresh each servo as it answers; group writes check against the
+            # state of the last refresh
+            return []
+        return listeners
 
     def _single(self, s: EmulatedServo, inst: int, params: bytes, broadcast: bool):
         """(error, reply params, action to run after the reply) or None for no reaction."""
@@ -494,6 +511,11 @@ class DynamixelBusEmulator:
         s.apply_write(addr, data)
         return None
 
+    def _read_status(self, s: EmulatedServo, addr: int, n: int) -> bytes:
+        s.refresh(time.monotonic())
+        err, data = s.read(addr, n)
+        return self._status(s, err, data)[1]
+
     def _group(self, inst: int, params: bytes, listeners: list[EmulatedServo]):
         p2 = self.protocol == 2
         by_id = {}
@@ -525,8 +547,7 @@ class DynamixelBusEmulator:
             for sid in params[4:]:
                 s = by_id.get(sid)
                 if s is not None and s.status_return_level >= 1:
-                    err, data = s.read(addr, n)
-                    out.append(self._status(s, err, data))
+                    out.append((s, functools.partial(self._read_status, s, addr, n)))
             return out
         if inst == INST_BULK_READ:
             if p2:
@@ -542,8 +563,7 @@ class DynamixelBusEmulator:
             for sid, addr, n in entries:
                 s = by_id.get(sid)
                 if s is not None and s.status_return_level >= 1:
-                    err, data = s.read(addr, n)
-                    out.append(self._status(s, err, data))
+                    out.append((s, functools.partial(self._read_status, s, addr, n)))
             return out
         if inst == INST_BULK_WRITE and p2:
             i = 0

@@ -12,6 +12,7 @@ leaves the memory unchanged.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -42,6 +43,10 @@ class EmulatedServo:
 
     def __init__(self, dxl_id: int, model: str, protocol: int, baud: int, backend: ServoBackend):
         self.table = ct.table(model, protocol)
+        self._spec = {it.name: (it.address, it.address + it.size, it.signed, it.size)
+                      for it in self.table.items}
+        self._id_addr = self.table["id"].address
+        self._baud_addr = self.table["baud_rate"].address
         self.model = model
         self.protocol = protocol
         self.backend = backend
@@ -57,20 +62,20 @@ class EmulatedServo:
     # ------------------------------------------------------------------ raw memory
 
     def get_raw(self, name: str) -> int:
-        it = self.table[name]
-        return int.from_bytes(self.mem[it.address:it.end], "little", signed=it.signed)
+        a, e, signed, _ = self._spec[name]
+        return int.from_bytes(self.mem[a:e], "little", signed=signed)
 
     def set_raw(self, name: str, value: int) -> None:
-        it = self.table[name]
-        self.mem[it.address:it.end] = int(value).to_bytes(it.size, "little", signed=it.signed)
+        a, e, signed, size = self._spec[name]
+        self.mem[a:e] = int(value).to_bytes(size, "little", signed=signed)
 
     @property
     def dxl_id(self) -> int:
-        return self.get_raw("id")
+        return self.mem[self._id_addr]
 
     @property
     def baud(self) -> int:
-        return ct.baud_from_register(self.protocol, self.get_raw("baud_rate"))
+        return _baud(self.protocol, self.mem[self._baud_addr])
 
     @property
     def return_delay_s(self) -> float:
@@ -189,11 +194,7 @@ class EmulatedServo:
         end = address + len(data)
         if not data or address < 0 or end > self.table.size_bytes or self.table.item_at(address) is None:
             return ct.P2_ERR_ACCESS if p2 else ct.P1_ERR_RANGE
-        new = bytearray(self.mem)
-        new[address:end] = data
-        for it in self.table.items:
-            if it.end <= address or it.address >= end:
-                continue
+        for it in self.table.items_in(address, len(data)):
             covered = it.address >= address and it.end <= end
             if p2 and not covered:
                 return ct.P2_ERR_DATA_LENGTH
@@ -203,7 +204,10 @@ class EmulatedServo:
                 return ct.P2_ERR_ACCESS
             if it.eeprom and not p2 and self.get_raw("lock"):
                 return ct.P1_ERR_RANGE
-            value = int.from_bytes(new[it.address:it.end], "little", signed=it.signed)
+            raw = bytearray(self.mem[it.address:it.end])
+            for a in range(max(it.address, address), min(it.end, end)):
+                raw[a - it.address] = data[a - address]
+            value = int.from_bytes(raw, "little", signed=it.signed)
             if not it.lo <= value <= it.hi:
                 return ct.P2_ERR_DATA_RANGE if p2 else ct.P1_ERR_RANGE
             if it.name == "torque_enable" and value == 1 and p2 and \
@@ -228,10 +232,12 @@ class EmulatedServo:
 
     def apply_write(self, address: int, data: bytes) -> None:
         """Write accepted bytes (call :meth:`check_write` first); reserved bytes stay zero."""
+        item_at = self.table.item_at
         for i, b in enumerate(data):
-            if self.table.item_at(address + i) is not None:
+            if item_at(address + i) is not None:
                 self.mem[address + i] = b
-        if self.protocol == 2 and address <= self.table["profile_velocity"].address < address + len(data):
+        pv = self.table["profile_velocity"].address if self.protocol == 2 else -1
+        if address <= pv < address + len(data):
             rev_min = self.get_raw("profile_velocity") * 0.229
             setter = getattr(self.backend, "set_speed_limit", None)
             if setter is not None:
@@ -243,6 +249,14 @@ class EmulatedServo:
         if not err:
             self.apply_write(address, data)
         return err
+
+
+@functools.lru_cache(maxsize=512)
+def _baud(protocol: int, value: int) -> int:
+    try:
+        return ct.baud_from_register(protocol, value)
+    except ValueError:
+        return 0
 
 
 def _clamp(v: int, lo: int, hi: int) -> int:

@@ -1,0 +1,177 @@
+"""Benchmark: sustained servo-bus control cycle through dynamixel-sdk against the emulator.
+
+One cycle = SyncWrite of 16 goal positions + SyncRead of 16 present positions (Protocol 2.0,
+4-byte items), with the emulator (a separate process, as in deployment) emulating wire time at
+the bit rate and zero return delay. For each rate it prints the cycle rate achieved
+
+* through the plain SDK (stock ``PortHandler``, ``GroupSyncWrite``/``GroupSyncRead``), and
+* through the companion driver (``DynamixelBus.write_goals`` + ``read_feedback``),
+
+next to the wire-time limit computed from the packet sizes (10 bits per byte, plus return
+delays), and the ratio. It also times what a missing servo costs: the SDK's packet timeout
+with its stock 16 ms latency allowance and with the driver's 1 ms setting.
+
+Usage: ``python bench/servo_bus.py [--seconds 3] [--bauds 1000000,3000000]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+from dynamixel_sdk import (  # noqa: E402
+    COMM_SUCCESS,
+    GroupSyncRead,
+    GroupSyncWrite,
+    PacketHandler,
+    PortHandler,
+)
+
+from companion.params import load_robot  # noqa: E402
+from companion.servo.driver import DynamixelBus  # noqa: E402
+from companion.servo.port import open_port  # noqa: E402
+from mav_sim_stub.dynamixel import wire  # noqa: E402
+
+GOAL, PRESENT = 116, 132
+
+
+def wire_limit_s(n_servos: int, baud: int, return_delay_us: float = 0.0) -> tuple[float, int]:
+    """Bus time of one cycle from the packet sizes: (seconds, bytes)."""
+    ids = list(range(1, n_servos + 1))
+    sync_write = wire.packet_p2(0xFE, 0x83, bytes([GOAL, 0, 4, 0]) + bytes(5 * n_servos))
+    sync_read = wire.packet_p2(0xFE, 0x82, bytes([PRESENT, 0, 4, 0]) + bytes(ids))
+    status = wire.packet_p2(1, 0, bytes(4), status=True)
+    n_bytes = len(sync_write) + len(sync_read) + n_servos * len(status)
+    return n_bytes * 10 / baud + n_servos * return_delay_us * 1e-6, n_bytes
+
+
+def start_emulator(baud: int) -> tuple[subprocess.Popen, str]:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-m", "companion.commands.servos_cmd", "emulate",
+                             "--baud", str(baud), "--protocol", "2", "--return-delay-us", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=REPO)
+    path = proc.stdout.readline().strip()
+    if not path.startswith("/dev/"):
+        proc.kill()
+        raise RuntimeError("emulator did not print a pty path")
+    return proc, path
+
+
+def stop_emulator(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def bench_sdk(path: str, baud: int, ids: list[int], seconds: float) -> tuple[float, int]:
+    port = PortHandler(path)
+    port.baudrate = baud
+    assert port.openPort()
+    ph = PacketHandler(2.0)
+    sw = GroupSyncWrite(port, ph, GOAL, 4)
+    sr = GroupSyncRead(port, ph, PRESENT, 4)
+    for sid in ids:
+        sw.addParam(sid, [0, 8, 0, 0])
+        sr.addParam(sid)
+    try:
+        for _ in range(20):
+            sw.txPacket()
+            assert sr.txRxPacket() == COMM_SUCCESS
+        n = 0
+        t0 = time.perf_counter()
+        end = t0 + seconds
+        while time.perf_counter() < end:
+            goal = 2048 + (n % 64)
+            for sid in ids:
+                sw.changeParam(sid, list(goal.to_bytes(4, "little")))
+            sw.txPacket()
+            if sr.txRxPacket() != COMM_SUCCESS:
+                raise RuntimeError("SyncRead failed during the benchmark")
+            n += 1
+        return n / (time.perf_counter() - t0), n
+    finally:
+        port.closePort()
+
+
+def bench_driver(path: str, baud: int, seconds: float) -> tuple[float, int]:
+    robot = load_robot()
+    legs = np.array([[0.0, -0.5, -1.1]] * 4)
+    grips = np.full(4, 0.3)
+    with DynamixelBus(robot, path, baud=baud, latency_timer_ms=1.0) as bus:
+        for _ in range(20):
+            bus.write_goals(legs, grips)
+            bus.read_feedback()
+        n = 0
+        t0 = time.perf_counter()
+        end = t0 + seconds
+        while time.perf_counter() < end:
+            bus.write_goals(legs + 0.001 * (n % 32), grips)
+            bus.read_feedback()
+            n += 1
+        return n / (time.perf_counter() - t0), n
+
+
+def missing_servo_cost_ms(path: str, baud: int) -> tuple[float, float]:
+    ph = PacketHandler(2.0)
+    stock = PortHandler(path)
+    stock.baudrate = baud
+    assert stock.openPort()
+    try:
+        t0 = time.perf_counter()
+        ph.ping(stock, 200)
+        stock_ms = (time.perf_counter() - t0) * 1e3
+    finally:
+        stock.closePort()
+    tuned = open_port(path, baud, latency_timer_ms=1.0)
+    try:
+        t0 = time.perf_counter()
+        ph.ping(tuned, 200)
+        tuned_ms = (time.perf_counter() - t0) * 1e3
+    finally:
+        tuned.closePort()
+    return stock_ms, tuned_ms
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=3.0, help="measuring time per case")
+    ap.add_argument("--bauds", default="1000000,3000000")
+    args = ap.parse_args()
+    ids = [s.id for s in load_robot().servos]
+    print(f"servo bus benchmark: {len(ids)} servos, P2 SyncWrite 4-byte goals + SyncRead 4-byte "
+          f"positions, emulator with wire time, return delay 0, {args.seconds:.1f} s per case")
+    print(f"{'baud':>9}  {'path':<7} {'cycles':>7} {'rate_hz':>8} {'cycle_ms':>8}  "
+          f"{'wire_limit_hz':>13} {'of_limit':>8}")
+    for baud in (int(b) for b in args.bauds.split(",")):
+        limit_s, n_bytes = wire_limit_s(len(ids), baud)
+        proc, path = start_emulator(baud)
+        try:
+            for name in ("sdk", "driver"):
+                if name == "sdk":
+                    hz, n = bench_sdk(path, baud, ids, args.seconds)
+                else:
+                    hz, n = bench_driver(path, baud, args.seconds)
+                print(f"{baud:>9}  {name:<7} {n:>7} {hz:>8.1f} {1e3 / hz:>8.3f}  "
+                      f"{1 / limit_s:>13.1f} {hz * limit_s:>8.1%}", flush=True)
+            stock_ms, tuned_ms = missing_servo_cost_ms(path, baud)
+        finally:
+            stop_emulator(proc)
+        print(f"{baud:>9}  wire limit from packet sizes: {n_bytes} bytes/cycle = {limit_s * 1e3:.3f} ms; "
+              f"missing servo costs {stock_ms:.1f} ms (SDK stock timeout) / {tuned_ms:.1f} ms "
+              f"(driver, 1 ms latency)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
