@@ -13,6 +13,7 @@ import sys
 COMMAND_MODULES = (
     "companion.commands.params_cmd",
     "companion.commands.gait_cmd",
+    "companion.commands.experiment_cmd",
     "companion.commands.servos_cmd",
 )
 

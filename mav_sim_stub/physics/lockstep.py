@@ -26,6 +26,8 @@ from mav_sim_stub.rates import Rates, ratio
 from .mocap import MocapSource, vehicle_pose_fn
 from .world import MujocoVehicle, SimulationDiverged, VehicleInputError
 
+_FLIP = np.array([1.0, -1.0, -1.0])     # NWU <-> NED (see frames)
+
 
 @dataclass(frozen=True)
 class ControlOutput:
@@ -113,7 +115,7 @@ class LockstepRunner:
         dt = self.rates.control_dt_s
         n_ticks = int(math.ceil(max_time_s / dt))
         start_h = -v.pose_ned()[0][2]
-        ts, ps, yaws, truths = [], [], [], []
+        ts, ps, quats, truths = [], [], [], []
         status, reason = "timeout", f"controller not done after {max_time_s:.1f} s simulated"
         max_tilt = 0.0
         t0 = time.perf_counter()
@@ -123,8 +125,8 @@ class LockstepRunner:
                 s = self.mocap.sample()
                 ts.append(s.time_s)
                 ps.append(s.position_ned_m)
-                yaws.append(s.yaw_rad)
-                truths.append(v.pose_ned()[0])
+                quats.append(s.quaternion_wxyz)
+                truths.append(v.data.qpos[0:3] * _FLIP)
             try:
                 out = controller.tick(v.time_s)
                 v.set_joint_targets(out.legs_rad, out.grippers_rad)
@@ -140,8 +142,10 @@ class LockstepRunner:
                 status, reason = "diverged", exc.reason
                 break
             tilt = v.tilt_rad()
-            max_tilt = max(max_tilt, tilt)
-            fell = self._fallen(v, tilt, start_h)
+            if tilt > max_tilt:
+                max_tilt = tilt
+            # Tilt every tick; height and frame contact at the mocap rate (a fall takes longer).
+            fell = self._fallen(v, tilt, start_h, full=(k % self._mocap_every == 0))
             if fell:
                 status, reason = "fell", fell
                 break
@@ -151,17 +155,21 @@ class LockstepRunner:
         s = self.mocap.sample()
         ts.append(s.time_s)
         ps.append(s.position_ned_m)
-        yaws.append(s.yaw_rad)
-        truths.append(v.pose_ned()[0])
+        quats.append(s.quaternion_wxyz)
+        truths.append(v.data.qpos[0:3] * _FLIP)
+        q = np.array(quats)
+        yaw = np.arctan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
         return RunLog(status=status, reason=reason, sim_time_s=v.time_s, wall_time_s=wall,
-                      mocap_time_s=np.array(ts), mocap_ned_m=np.array(ps), mocap_yaw_rad=np.array(yaws),
+                      mocap_time_s=np.array(ts), mocap_ned_m=np.array(ps), mocap_yaw_rad=yaw,
                       truth_ned_m=np.array(truths), max_tilt_rad=max_tilt, control_ticks=k + 1)
 
-    def _fallen(self, v: MujocoVehicle, tilt: float, start_h: float) -> str:
+    def _fallen(self, v: MujocoVehicle, tilt: float, start_h: float, full: bool = True) -> str:
         f = self.fall
         if tilt > f.max_tilt_rad:
             return f"fell: body tilted {math.degrees(tilt):.1f} deg (limit {math.degrees(f.max_tilt_rad):.0f}) at t = {v.time_s:.2f} s"
-        h = -v.pose_ned()[0][2]
+        if not full:
+            return ""
+        h = float(v.data.qpos[2])
         if h < f.min_height_fraction * start_h:
             return f"fell: body down to {h * 100:.1f} cm (started at {start_h * 100:.1f} cm) at t = {v.time_s:.2f} s"
         if f.frame_contact and v.base_in_contact():

@@ -55,15 +55,28 @@ class MocapSource:
         self.position_sigma_m = float(position_sigma_m)
         self.attitude_sigma_rad = float(attitude_sigma_rad)
         self._rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x71C0]))
+        self._noise = np.zeros((0, 6))
+        self._next = 0
+
+    def _draw(self) -> np.ndarray:
+        # Noise is drawn in blocks (one generator call per 512 samples), deterministic for the
+        # seed, at a fraction of the per-sample cost.
+        if self._next >= len(self._noise):
+            self._noise = self._rng.normal(0.0, 1.0, (512, 6))
+            self._noise[:, :3] *= self.position_sigma_m
+            self._noise[:, 3:] *= 0.5 * self.attitude_sigma_rad
+            self._next = 0
+        n = self._noise[self._next]
+        self._next += 1
+        return n
 
     def sample(self) -> MocapPose:
         t, p, q = self._pose_fn()
-        p = np.asarray(p, dtype=float) + self._rng.normal(0.0, self.position_sigma_m, 3)
-        half = 0.5 * self._rng.normal(0.0, self.attitude_sigma_rad, 3)
-        dq = np.array([1.0, *half])
-        dq /= np.linalg.norm(dq)
+        n = self._draw()
+        p = np.asarray(p, dtype=float) + n[:3]
+        dq = np.array([1.0, n[3], n[4], n[5]])
         q = _qmul(np.asarray(q, dtype=float), dq)
-        return MocapPose(time_s=float(t), position_ned_m=p, quaternion_wxyz=q / np.linalg.norm(q))
+        return MocapPose(time_s=float(t), position_ned_m=p, quaternion_wxyz=q / math.sqrt(q @ q))
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

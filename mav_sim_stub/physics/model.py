@@ -193,7 +193,7 @@ def _joints(w, robot: RobotParams, leg: str, li: int, j: int, axis: str, gains: 
     name = f"{leg}_{LEG_JOINTS[j]}"
     w(f'<joint name="{name}" type="hinge" axis="{axis}" damping="{gains.back_emf_nm_s_rad[li, j]:.9g}" '
       f'armature="{gains.armature_kg_m2[li, j]:.9g}"/>')
-    if play is not None:
+    if play is not None and play[li, j] > 0:
         h = 0.5 * float(play[li, j])
         w(f'<joint name="{name}_play" type="hinge" axis="{axis}" range="{-h:.9g} {h:.9g}" '
           f'damping="{PLAY_DAMPING_NM_S_RAD:.6g}" armature="{PLAY_ARMATURE_KG_M2:.6g}" '

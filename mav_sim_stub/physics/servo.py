@@ -27,6 +27,11 @@ Magnitudes (defaults, justified in the README):
     1 deg at the hip yaw is a 4 mm foot error at the MorphoGear's 0.26 m reach;
   * play 0.5 deg total per joint: the MX datasheets' gear backlash is 20 arcmin (0.33 deg),
     plus a fraction of a degree in the printed-PLA bracket and horn screws.
+  * by default the play is a live joint on the hip yaw only (``play_joints``): the yaw's load
+    reverses within every stroke and the yaw steers the path, while hip pitch and knee carry
+    the body's weight one way through the stance, so their play sits against one stop and is
+    a 0.25 deg sag next to the servos' 2-4 deg of proportional sag. All twelve cost 25 % more
+    physics time per step (measured by bench/sim_rtf.py); ``play_joints=LEG_JOINTS`` has them.
 """
 
 from __future__ import annotations
@@ -110,6 +115,7 @@ class ErrorModel:
     zero_sigma_rad: tuple[float, float, float] = (math.radians(1.0), math.radians(0.5), math.radians(0.5))
     play_rad: float = math.radians(0.5)
     play_spread: float = 0.4      # each joint's play uniform in play * [1 - s, 1 + s]
+    play_joints: tuple[str, ...] = ("hip_yaw",)
 
     def __post_init__(self):
         for name, v in (("zero_sigma_rad", self.zero_sigma_rad), ("play_rad", (self.play_rad,))):
@@ -117,12 +123,16 @@ class ErrorModel:
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
         if not (0.0 <= self.play_spread < 1.0):
             raise ValueError(f"play_spread must be in [0, 1), got {self.play_spread}")
+        bad = [j for j in self.play_joints if j not in LEG_JOINTS]
+        if bad:
+            raise ValueError(f"play_joints {bad} are not leg joints {LEG_JOINTS}")
 
     def draw(self, seed: int, n_legs: int = 4) -> JointErrors:
         """One robot's joint errors, deterministic for ``seed``."""
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xCA11B]))
         offset = rng.normal(0.0, 1.0, (n_legs, 3)) * np.asarray(self.zero_sigma_rad)
         play = self.play_rad * rng.uniform(1.0 - self.play_spread, 1.0 + self.play_spread, (n_legs, 3))
+        play[:, [j not in self.play_joints for j in LEG_JOINTS]] = 0.0
         return JointErrors(offset, play)
 
 

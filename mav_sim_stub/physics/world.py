@@ -32,9 +32,9 @@ from .terrain import Terrain
 MAX_SPEED_M_S = 50.0          # anything faster than this is a blown-up simulation
 MAX_RATE_RAD_S = 200.0
 GROUND_CLEARANCE_M = 0.0005   # spawn gap under the lowest foot
-_FATAL_WARNINGS = ((mujoco.mjtWarning.mjWARN_BADQPOS, "position"),
-                   (mujoco.mjtWarning.mjWARN_BADQVEL, "velocity"),
-                   (mujoco.mjtWarning.mjWARN_BADQACC, "acceleration"))
+_WARN_POS = int(mujoco.mjtWarning.mjWARN_BADQPOS)
+_WARN_VEL = int(mujoco.mjtWarning.mjWARN_BADQVEL)
+_WARN_ACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
 
 class VehicleInputError(MorphoGearError, ValueError):
@@ -128,6 +128,8 @@ class MujocoVehicle:
         self._offset = np.asarray(self.errors.zero_offset_rad, dtype=float).copy()
         self._grip_lo = min(robot.gripper.open_rad, robot.gripper.closed_rad)
         self._grip_hi = max(robot.gripper.open_rad, robot.gripper.closed_rad)
+        self._servo_act_flat = self._ix.servo_act.ravel()
+        self._finger_act_flat = self._ix.finger_act.ravel()
         self._torque_on = True
         self._last_time = 0.0
         self._place(start, play_seed)
@@ -139,14 +141,14 @@ class MujocoVehicle:
         ix = _Index()
         has_play = self.spec.backlash
         if has_play:
-            ix.play_q = np.zeros((4, 3), int)
+            ix.play_q = np.full((4, 3), -1)
         for li, leg in enumerate(self.robot.legs):
             for j, joint in enumerate(LEG_JOINTS):
                 jn = m.joint(f"{leg.name}_{joint}")
                 ix.servo_q[li, j] = jn.qposadr[0]
                 ix.servo_v[li, j] = jn.dofadr[0]
                 ix.servo_act[li, j] = m.actuator(f"{leg.name}_{joint}").id
-                if has_play:
+                if has_play and self.errors.play_rad[li, j] > 0:
                     ix.play_q[li, j] = m.joint(f"{leg.name}_{joint}_play").qposadr[0]
             for k, side in enumerate(("a", "b")):
                 ix.finger_q[li, k] = m.joint(f"{leg.name}_finger_{side}").qposadr[0]
@@ -176,12 +178,13 @@ class MujocoVehicle:
         d.qpos[ix.servo_q] = phys
         if ix.play_q is not None:
             half = 0.5 * np.asarray(self.errors.play_rad)
-            if play_seed is None:
-                d.qpos[ix.play_q] = 0.0
-            else:
+            play0 = np.zeros((4, 3))
+            if play_seed is not None:
                 rng = np.random.default_rng(np.random.SeedSequence([int(play_seed), 0xB1A5]))
-                d.qpos[ix.play_q] = rng.uniform(-half, half)
-            phys = phys + d.qpos[ix.play_q]
+                play0 = rng.uniform(-half, half)
+            has = ix.play_q >= 0
+            d.qpos[ix.play_q[has]] = play0[has]
+            phys = phys + np.where(has, play0, 0.0)
         d.qpos[ix.finger_q] = self._finger_angles(grips)
         d.qpos[3:7] = yaw_quat_nwu(start.yaw_rad)
         feet_frd = self.kin.fk(phys)
@@ -237,23 +240,21 @@ class MujocoVehicle:
         grips = np.asarray(grippers_rad, dtype=float)
         if legs.shape != (4, 3) or grips.shape != (4,):
             raise VehicleInputError(f"expected legs (4, 3) and grippers (4,), got {legs.shape} and {grips.shape}")
+        lo, hi = self.kin.lower_rad, self.kin.upper_rad
+        # One pass: NaN fails both comparisons, so it lands in the slow path below.
+        if ((legs >= lo - 1e-9) & (legs <= hi + 1e-9)).all() and \
+                ((grips >= self._grip_lo - 1e-9) & (grips <= self._grip_hi + 1e-9)).all():
+            return legs, grips
         if not (np.all(np.isfinite(legs)) and np.all(np.isfinite(grips))):
             raise VehicleInputError("joint goals must be finite")
-        lo, hi = self.kin.lower_rad, self.kin.upper_rad
         over = (legs < lo - 1e-9) | (legs > hi + 1e-9)
         if np.any(over):
             li, j = (int(v) for v in np.argwhere(over)[0])
             raise VehicleInputError(
                 f"{self.robot.legs[li].name}.{LEG_JOINTS[j]} goal {math.degrees(legs[li, j]):.2f} deg is "
                 f"outside [{math.degrees(lo[j]):.1f}, {math.degrees(hi[j]):.1f}] deg")
-        lo_g, hi_g = getattr(self, "_grip_lo", None), getattr(self, "_grip_hi", None)
-        if lo_g is None:
-            lo_g = min(self.robot.gripper.open_rad, self.robot.gripper.closed_rad)
-            hi_g = max(self.robot.gripper.open_rad, self.robot.gripper.closed_rad)
-        if np.any(grips < lo_g - 1e-9) or np.any(grips > hi_g + 1e-9):
-            raise VehicleInputError(f"gripper goals {np.degrees(grips).round(2).tolist()} deg outside "
-                                    f"[{math.degrees(lo_g):.1f}, {math.degrees(hi_g):.1f}] deg")
-        return legs, grips
+        raise VehicleInputError(f"gripper goals {np.degrees(grips).round(2).tolist()} deg outside "
+                                f"[{math.degrees(self._grip_lo):.1f}, {math.degrees(self._grip_hi):.1f}] deg")
 
     def set_joint_targets(self, legs_rad: np.ndarray, grippers_rad: np.ndarray) -> None:
         """Servo goals (kinematic convention). The physical joint settles at goal + zero offset.
@@ -262,8 +263,10 @@ class MujocoVehicle:
             VehicleInputError: wrong shape, not finite, or outside the joint / gripper limits.
         """
         legs, grips = self._check_goals(legs_rad, grippers_rad)
-        self.data.ctrl[self._ix.servo_act] = legs + self._offset
-        self.data.ctrl[self._ix.finger_act] = self._finger_angles(grips)
+        ctrl = self.data.ctrl
+        ctrl[self._servo_act_flat] = (legs + self._offset).ravel()
+        half = 0.5 * (grips - self.robot.gripper.open_rad)
+        ctrl[self._finger_act_flat] = np.repeat(half, 2)
 
     def joint_positions(self) -> tuple[np.ndarray, np.ndarray]:
         """What the servos' encoders report, in the (miscalibrated) joint convention (rad)."""
@@ -300,18 +303,21 @@ class MujocoVehicle:
 
     def _check_health(self) -> None:
         d = self.data
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-            raise SimulationDiverged(f"non-finite state at t = {d.time:.4f} s")
         # MuJoCo resets the data (and warns) when it meets a NaN / huge value: treat as fatal.
-        for warn, what in _FATAL_WARNINGS:
-            if d.warning[warn].number:
-                raise SimulationDiverged(f"non-finite or huge {what} (MuJoCo reset the simulation; "
-                                         f"physics unstable) near t = {self._last_time:.4f} s")
+        counts = d.warning.number
+        if counts[_WARN_POS] or counts[_WARN_VEL] or counts[_WARN_ACC]:
+            what = ("position" if counts[_WARN_POS] else "velocity" if counts[_WARN_VEL] else "acceleration")
+            raise SimulationDiverged(f"non-finite or huge {what} (MuJoCo reset the simulation; "
+                                     f"physics unstable) near t = {self._last_time:.4f} s")
+        qv = d.qvel
+        v2 = qv[0] * qv[0] + qv[1] * qv[1] + qv[2] * qv[2]
+        w2 = qv[3] * qv[3] + qv[4] * qv[4] + qv[5] * qv[5]
+        if not (v2 <= MAX_SPEED_M_S ** 2 and w2 <= MAX_RATE_RAD_S ** 2):   # also catches NaN
+            if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+                raise SimulationDiverged(f"non-finite state at t = {d.time:.4f} s")
+            raise SimulationDiverged(f"body speed {math.sqrt(v2):.1f} m/s, rate {math.sqrt(w2):.1f} rad/s "
+                                     f"at t = {d.time:.4f} s: blown up")
         self._last_time = float(d.time)
-        v = float(np.linalg.norm(d.qvel[0:3]))
-        w = float(np.linalg.norm(d.qvel[3:6]))
-        if v > MAX_SPEED_M_S or w > MAX_RATE_RAD_S:
-            raise SimulationDiverged(f"body speed {v:.1f} m/s, rate {w:.1f} rad/s at t = {d.time:.4f} s: blown up")
 
     def state(self) -> VehicleState:
         """Truth state in NED / FRD (see :class:`mav_sim_stub.vehicle.VehicleState`)."""
@@ -375,8 +381,9 @@ class MujocoVehicle:
 
     def tilt_rad(self) -> float:
         """Angle between the body's down axis and the world's down axis."""
-        R = quat_to_mat(self.data.qpos[3:7])
-        return float(math.acos(max(-1.0, min(1.0, R[2, 2]))))
+        q = self.data.qpos
+        c = 1.0 - 2.0 * (q[4] * q[4] + q[5] * q[5])          # R[2, 2] of the base quaternion
+        return math.acos(max(-1.0, min(1.0, c)))
 
     def foot_positions_body_frd(self) -> np.ndarray:
         """MuJoCo foot sites (4, 3) in the body frame (FRD), m."""

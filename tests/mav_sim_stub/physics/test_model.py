@@ -147,7 +147,8 @@ def test_bad_goals_raise_with_a_reason(robot):
         v.step(0.0013)
 
 
-def test_nan_ends_in_simulation_diverged(robot):
+def test_nan_ends_in_simulation_diverged(robot, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)          # MuJoCo writes MUJOCO_LOG.TXT into the working folder
     from mav_sim_stub.physics.world import SimulationDiverged
 
     v = MujocoVehicle(robot, StartPose.standing(robot, THETA1))

@@ -1,0 +1,59 @@
+"""``morphogear experiment``: the paper's walking experiments in the lockstep simulator.
+
+Writes ``results.json``, ``results.md`` (tables laid out like the paper's Tables I-IV with the
+paper's figures beside ours) and PNG trajectory plots to ``--out``; ``--video`` adds a GIF of
+the first trial of each gait when offscreen rendering (OSMesa) is available.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "experiment", help="run the paper's walking experiments in simulation",
+        description="Walk the simulated MorphoGear open loop with the paper's protocol (1 m straight "
+        "line, or 4 trot steps forward then 4 to the right) and report the cross-track errors.")
+    p.add_argument("--gait", default="all", choices=("trot", "canter", "gallop", "all"))
+    p.add_argument("--path", default="straight", choices=("straight", "right-angle"))
+    p.add_argument("--trials", type=int, default=7, help="trials per gait (paper: 7)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the robot's errors and of the trials")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--distance", type=float, default=1.0, help="straight-line length, m (paper: 1)")
+    p.add_argument("--steps", type=int, default=4, help="right-angle: steps per leg (paper: 4)")
+    p.add_argument("--theta1-init-deg", type=float, default=30.0, help="standing femur angle (paper: 30)")
+    p.add_argument("--hip-yaw-zero-sigma-deg", type=float, default=1.0, help="calibration error, hip yaw")
+    p.add_argument("--zero-sigma-deg", type=float, default=0.5, help="calibration error, hip pitch and knee")
+    p.add_argument("--backlash-deg", type=float, default=0.5, help="backlash per joint (0 = none)")
+    p.add_argument("--backlash-joints", default="hip_yaw", choices=("hip_yaw", "all"),
+                   help="joints with live backlash (all = 12 joints, ~25%% slower physics)")
+    p.add_argument("--video", action="store_true", help="render trial 1 of each gait to a GIF (needs libosmesa6)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if args.video:
+        from mav_sim_stub.physics.video import prepare_gl, video_unavailable_reason
+
+        prepare_gl()
+        why = video_unavailable_reason()
+        if why:
+            print(f"morphogear experiment: --video unavailable: {why}; running without video",
+                  file=sys.stderr)
+            args.video = False
+    from mav_sim_stub.experiment import GAITS, ExperimentConfig, run_experiment
+
+    gaits = GAITS if args.gait == "all" else (args.gait,)
+    if args.path == "right-angle" and args.gait == "all":
+        gaits = ("trot",)
+    cfg = ExperimentConfig(gaits=gaits, path=args.path, trials=args.trials, seed=args.seed,
+                           distance_m=args.distance, right_angle_steps=args.steps,
+                           theta1_init_deg=args.theta1_init_deg,
+                           hip_yaw_zero_sigma_deg=args.hip_yaw_zero_sigma_deg,
+                           pitch_knee_zero_sigma_deg=args.zero_sigma_deg,
+                           backlash_deg=args.backlash_deg,
+                           backlash_joints=("hip_yaw", "hip_pitch", "knee") if args.backlash_joints == "all" else ("hip_yaw",),
+                           video=args.video)
+    run_experiment(cfg, args.out, log=lambda s: print(s, flush=True))
+    return 0

@@ -1,0 +1,469 @@
+"""The paper's walking experiments (MorphoGear, section V), run in the lockstep simulator.
+
+Protocol (as the paper): the robot stands with theta1_init = 30 deg, walks open loop, and a
+100 Hz mocap records the body's path; the error is the cross-track distance from the reference
+line. ``straight``: 1 m forward. ``right-angle``: 4 trot steps forward, then 4 to the right
+without turning (a step = ``step_length_m`` of body travel, 0.21 m in the paper). Seven trials
+per gait.
+
+Metrics, as the paper computes them: per trial the RMSE of the cross-track error over all
+mocap samples of the trial and its maximum; overall, the RMSE over the pooled samples of all
+trials and the maximum over all. A trial that falls, refuses or blows up has no metrics: it is
+listed with its reason and left out of the overall figures (and counted).
+
+What varies between trials, and why: the robot is the same one in every trial (its joint zero
+errors and backlash are drawn once from ``seed``, as one physical robot has one calibration);
+each trial draws its placement on the floor (position sigma 3 mm, heading sigma 0.5 deg, the
+paper reports <= 0.48 cm initial spread), where in its play each joint starts, the floor's
+friction under the feet (0.7-0.9) and the mocap noise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from companion.errors import MorphoGearError
+from companion.params import GaitParams, RobotParams, load_gait, load_robot, with_overrides
+
+GAITS = ("trot", "canter", "gallop")
+PATHS = ("straight", "right-angle")
+
+# The paper's Tables I-IV: per-trial (RMSE cm, max cm) and overall.
+PAPER = {
+    ("straight", "trot"): {"table": "I", "trials": [(1.9, 6.7), (1.9, 8.2), (1.4, 4.3), (2.6, 5.5), (1.8, 4.0), (2.1, 4.4), (1.8, 5.4)], "overall": (1.9, 8.2)},
+    ("straight", "canter"): {"table": "II", "trials": [(5.1, 11.3), (5.9, 15.7), (8.2, 21.1), (7.2, 18.6), (6.9, 17.9), (5.1, 11.2), (4.9, 10.9)], "overall": (6.2, 21.1)},
+    ("straight", "gallop"): {"table": "III", "trials": [(1.6, 5.1), (2.7, 6.0), (1.0, 3.1), (3.5, 11.1), (2.9, 6.9), (2.3, 6.3), (2.3, 9.7)], "overall": (2.3, 11.1)},
+    ("right-angle", "trot"): {"table": "IV", "trials": [(5.0, 11.3), (6.9, 14.6), (10.2, 19.6), (8.0, 16.8), (6.8, 20.7), (6.7, 14.8), (5.4, 11.9)], "overall": (7.0, 20.7)},
+}
+
+
+class ExperimentError(MorphoGearError, ValueError):
+    """A bad experiment configuration (unknown gait or path, non-positive counts)."""
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """One experiment: which gaits on which path, how many trials, the seed and the models."""
+
+    gaits: tuple[str, ...] = GAITS
+    path: str = "straight"
+    trials: int = 7
+    seed: int = 0
+    distance_m: float = 1.0                 # straight line length
+    right_angle_steps: int = 4              # per leg of the right angle
+    theta1_init_deg: float = 30.0
+    hip_yaw_zero_sigma_deg: float = 1.0
+    pitch_knee_zero_sigma_deg: float = 0.5
+    backlash_deg: float = 0.5
+    backlash_joints: tuple[str, ...] = ("hip_yaw",)
+    placement_sigma_m: float = 0.003
+    placement_yaw_sigma_deg: float = 0.5
+    friction_range: tuple[float, float] = (0.7, 0.9)
+    settle_s: float = 0.5
+    video: bool = False
+
+    def __post_init__(self):
+        for g in self.gaits:
+            if g not in GAITS:
+                raise ExperimentError(f"unknown gait {g!r} (choose from {', '.join(GAITS)})")
+        if not self.gaits:
+            raise ExperimentError("no gait chosen")
+        if self.path not in PATHS:
+            raise ExperimentError(f"unknown path {self.path!r} (choose from {', '.join(PATHS)})")
+        if self.path == "right-angle" and self.gaits != ("trot",):
+            raise ExperimentError("the paper's right-angle path is walked with the trot only (--gait trot)")
+        if not (isinstance(self.trials, int) and self.trials >= 1):
+            raise ExperimentError(f"trials must be a whole number >= 1, got {self.trials!r}")
+        if not (math.isfinite(self.distance_m) and self.distance_m > 0):
+            raise ExperimentError(f"distance must be positive, got {self.distance_m!r}")
+        if self.right_angle_steps < 1:
+            raise ExperimentError(f"right_angle_steps must be >= 1, got {self.right_angle_steps}")
+        for name in ("hip_yaw_zero_sigma_deg", "pitch_knee_zero_sigma_deg", "backlash_deg",
+                     "placement_sigma_m", "placement_yaw_sigma_deg", "settle_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ExperimentError(f"{name} must be >= 0, got {v!r}")
+        lo, hi = self.friction_range
+        if not (0 < lo <= hi):
+            raise ExperimentError(f"friction range must satisfy 0 < lo <= hi, got {self.friction_range}")
+
+    def error_model(self):
+        from mav_sim_stub.physics.servo import ErrorModel
+
+        return ErrorModel(zero_sigma_rad=(math.radians(self.hip_yaw_zero_sigma_deg),
+                                          math.radians(self.pitch_knee_zero_sigma_deg),
+                                          math.radians(self.pitch_knee_zero_sigma_deg)),
+                          play_rad=math.radians(self.backlash_deg), play_joints=tuple(self.backlash_joints))
+
+
+# ---------------------------------------------------------------------------------------------
+# Metrics
+
+
+def reference_path(path: str, distance_m: float, leg_m: float) -> np.ndarray:
+    """Reference polyline (K, 2) in (north, east) metres from the nominal start."""
+    if path == "straight":
+        return np.array([[0.0, 0.0], [distance_m, 0.0]])
+    if path == "right-angle":
+        return np.array([[0.0, 0.0], [leg_m, 0.0], [leg_m, leg_m]])
+    raise ExperimentError(f"unknown path {path!r}")
+
+
+def cross_track_m(points_ne: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Distance (N,) of each point from the nearest segment of the polyline (m, >= 0)."""
+    p = np.asarray(points_ne, dtype=float)[:, None, :]
+    a = polyline[:-1][None]
+    b = polyline[1:][None]
+    ab = b - a
+    t = np.clip(np.sum((p - a) * ab, axis=-1) / np.sum(ab * ab, axis=-1), 0.0, 1.0)
+    nearest = a + t[..., None] * ab
+    return np.min(np.linalg.norm(p - nearest, axis=-1), axis=1)
+
+
+def signed_lateral_m(points_ne: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Signed offset from the nearest segment: positive to the right of the direction of travel."""
+    p = np.asarray(points_ne, dtype=float)
+    d = cross_track_m(p, polyline)
+    a, b = polyline[:-1], polyline[1:]
+    best = np.zeros(len(p))
+    dist = np.full(len(p), np.inf)
+    for i in range(len(a)):
+        ab = b[i] - a[i]
+        t = np.clip(((p - a[i]) @ ab) / (ab @ ab), 0.0, 1.0)
+        rel = p - (a[i] + t[:, None] * ab)
+        di = np.linalg.norm(rel, axis=1)
+        cross = ab[0] * rel[:, 1] - ab[1] * rel[:, 0]     # (north, east): + = right of travel
+        take = di < dist
+        dist[take] = di[take]
+        best[take] = np.sign(cross[take]) * di[take]
+    del d
+    return best
+
+
+# ---------------------------------------------------------------------------------------------
+# One trial
+
+
+@dataclass
+class TrialResult:
+    path: str
+    gait: str
+    trial: int
+    status: str
+    reason: str
+    fell: bool
+    rmse_cm: float | None
+    max_error_cm: float | None
+    mean_lateral_cm: float | None
+    end_north_m: float
+    end_east_m: float
+    progress_m: float
+    sim_time_s: float
+    wall_time_s: float
+    real_time_factor: float
+    samples: int
+    max_tilt_deg: float
+    friction: float
+    start_ne_m: tuple[float, float]
+    start_yaw_deg: float
+    swing_foot_contact_fraction: float = 0.0
+    max_tracking_error_deg: dict = field(default_factory=dict)
+    trajectory_ne_m: list = field(default_factory=list, repr=False)
+    cross_track_m: list = field(default_factory=list, repr=False)
+
+
+def experiment_gait_params(theta1_init_deg: float, base: GaitParams | None = None) -> GaitParams:
+    gp = base or load_gait()
+    return with_overrides(gp, common=with_overrides(gp.common, theta1_init_rad=math.radians(theta1_init_deg)))
+
+
+def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParams | None = None,
+              gait_params: GaitParams | None = None, video_path: Path | None = None,
+              log: Callable[[str], None] | None = None) -> TrialResult:
+    """Run one trial of ``gait`` on ``cfg.path``; never raises for what happens in the world."""
+    from mav_sim_stub.physics import LockstepRunner, MujocoVehicle, StartPose, Terrain
+    from mav_sim_stub.physics.gait_driver import GaitDriver
+    from modes.walk.gait import GaitEngine, WalkCommand
+
+    robot = robot or load_robot()
+    gp = experiment_gait_params(cfg.theta1_init_deg, gait_params)
+    errors = cfg.error_model().draw(cfg.seed)          # one robot for the whole experiment
+    ss = np.random.SeedSequence([int(cfg.seed), GAITS.index(gait), PATHS.index(cfg.path), int(trial)])
+    rng = np.random.default_rng(ss)
+    n0, e0 = rng.normal(0.0, cfg.placement_sigma_m, 2)
+    yaw0 = math.radians(rng.normal(0.0, cfg.placement_yaw_sigma_deg))
+    friction = float(rng.uniform(*cfg.friction_range))
+    play_seed, mocap_seed = (int(x) for x in rng.integers(0, 2**31, 2))
+
+    step_m = gp.common.step_length_m
+    leg_m = cfg.right_angle_steps * step_m
+    if cfg.path == "straight":
+        commands = [WalkCommand(gait=gait, direction_rad=0.0, distance_m=cfg.distance_m)]
+    else:
+        commands = [WalkCommand(gait=gait, direction_rad=0.0, distance_m=leg_m),
+                    WalkCommand(gait=gait, direction_rad=math.pi / 2, distance_m=leg_m)]
+    ref = reference_path(cfg.path, cfg.distance_m, leg_m)
+
+    vehicle = MujocoVehicle(robot, StartPose.standing(robot, gp.common.theta1_init_rad, north_m=n0,
+                                                      east_m=e0, yaw_rad=yaw0),
+                            terrain=Terrain(friction=friction), errors=errors, play_seed=play_seed)
+    engine = GaitEngine(robot, gp)
+    # Budget of simulated time: the plans' own durations, twice over, plus transitions.
+    budget = cfg.settle_s + 10.0
+    for c in commands:
+        budget += 2.0 * GaitEngine(robot, gp).command(c).get("duration_s", 30.0) + 5.0
+    driver = GaitDriver(engine, commands, np.full(4, robot.gripper.closed_rad), settle_s=cfg.settle_s)
+    runner = LockstepRunner(vehicle, mocap_seed=mocap_seed)
+    recorder = None
+    if video_path is not None:
+        from mav_sim_stub.physics.video import VideoRecorder
+
+        try:
+            recorder = VideoRecorder(vehicle, video_path, control_hz=vehicle.rates.control_hz)
+        except RuntimeError as exc:
+            if log:
+                log(f"  video skipped: {exc}")
+    diag = _Diagnostics(driver)
+
+    def on_tick(k, v):
+        diag.on_tick(k, v)
+        if recorder is not None:
+            recorder.on_tick(k, v)
+
+    runlog = runner.run(driver, budget, on_tick=on_tick)
+    if recorder is not None:
+        written = recorder.close()
+        if log:
+            log(f"  video written: {written}")
+
+    t = runlog.mocap_time_s
+    keep = t >= cfg.settle_s - 1e-9          # the walk, from the first command on
+    ne = runlog.mocap_ned_m[keep][:, :2]
+    xt = cross_track_m(ne, ref) if len(ne) else np.zeros(0)
+    lat = signed_lateral_m(ne, ref) if len(ne) else np.zeros(0)
+    ok = runlog.ok and len(ne) > 1
+    end = runlog.mocap_ned_m[-1]
+    if cfg.path == "straight":
+        progress = float(end[0])
+    else:
+        progress = float(end[0] + end[1])       # along the two legs, if it got round the corner
+    res = TrialResult(
+        path=cfg.path, gait=gait, trial=trial, status=runlog.status, reason=runlog.reason,
+        fell=runlog.status == "fell",
+        rmse_cm=float(np.sqrt(np.mean(xt ** 2)) * 100) if ok else None,
+        max_error_cm=float(np.max(xt) * 100) if ok else None,
+        mean_lateral_cm=float(np.mean(lat) * 100) if ok else None,
+        end_north_m=float(end[0]), end_east_m=float(end[1]), progress_m=progress,
+        sim_time_s=runlog.sim_time_s, wall_time_s=runlog.wall_time_s,
+        real_time_factor=runlog.real_time_factor, samples=int(len(ne)),
+        max_tilt_deg=math.degrees(runlog.max_tilt_rad), friction=friction,
+        start_ne_m=(float(n0), float(e0)), start_yaw_deg=math.degrees(yaw0),
+        swing_foot_contact_fraction=diag.swing_contact_fraction(),
+        max_tracking_error_deg=diag.max_error_deg(),
+        trajectory_ne_m=ne.tolist(), cross_track_m=xt.tolist())
+    return res
+
+
+class _Diagnostics:
+    """Where open-loop walking loses its way: feet planned in the air that touch the ground,
+    and how far each joint type lags its goal (servo saturation)."""
+
+    def __init__(self, driver):
+        self.driver = driver
+        self.swing_ticks = 0
+        self.swing_touching = 0
+        self.max_err = np.zeros(3)
+
+    def on_tick(self, k, v) -> None:
+        out = self.driver.last_output
+        if k % 2 or out is None or out.state == "standing":      # sampled at 100 Hz
+            return
+        planned_swing = ~np.asarray(out.contacts, bool)
+        if planned_swing.any():
+            feet, _ = v.contacts()
+            self.swing_ticks += int(planned_swing.sum())
+            self.swing_touching += int((feet & planned_swing).sum())
+        legs, _ = v.joint_positions()
+        self.max_err = np.maximum(self.max_err, np.max(np.abs(legs - out.joints_rad), axis=0))
+
+    def swing_contact_fraction(self) -> float:
+        return self.swing_touching / self.swing_ticks if self.swing_ticks else 0.0
+
+    def max_error_deg(self) -> dict:
+        return {j: round(float(np.degrees(e)), 2) for j, e in zip(("hip_yaw", "hip_pitch", "knee"), self.max_err, strict=True)}
+
+
+# ---------------------------------------------------------------------------------------------
+# A whole experiment
+
+
+def overall(trials: list[TrialResult]) -> dict:
+    """Pooled RMSE and max over the completed trials, as the paper reports 'Overall'."""
+    done = [t for t in trials if t.rmse_cm is not None]
+    if not done:
+        return {"rmse_cm": None, "max_error_cm": None, "completed": 0, "fell": sum(t.fell for t in trials),
+                "failed": len(trials)}
+    xt = np.concatenate([np.asarray(t.cross_track_m) for t in done])
+    return {"rmse_cm": float(np.sqrt(np.mean(xt ** 2)) * 100), "max_error_cm": float(np.max(xt) * 100),
+            "mean_lateral_cm": float(np.mean([t.mean_lateral_cm for t in done])),
+            "mean_progress_m": float(np.mean([t.progress_m for t in done])),
+            "completed": len(done), "fell": sum(t.fell for t in trials), "failed": len(trials) - len(done)}
+
+
+def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[[str], None] = print,
+                   robot: RobotParams | None = None) -> dict:
+    """Run every trial, write results.json, results.md and the PNG plots; return the results."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    robot = robot or load_robot()
+    gp = experiment_gait_params(cfg.theta1_init_deg)
+    errors = cfg.error_model().draw(cfg.seed)
+    results: dict = {"config": _config_json(cfg), "robot_errors_deg": {
+        "legs": list(robot.leg_names),
+        "zero_offset": np.degrees(errors.zero_offset_rad).round(3).tolist(),
+        "backlash": np.degrees(errors.play_rad).round(3).tolist()}, "runs": []}
+    t_all = time.perf_counter()
+    sim_all = 0.0
+    for gait in cfg.gaits:
+        trials = []
+        for k in range(1, cfg.trials + 1):
+            video = out / f"video_{cfg.path}_{gait}.gif" if (cfg.video and k == 1) else None
+            r = run_trial(cfg, gait, k, robot=robot, gait_params=gp, video_path=video, log=log)
+            trials.append(r)
+            sim_all += r.sim_time_s
+            m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, progress {r.progress_m:5.2f} m"
+                 if r.rmse_cm is not None else f"NO METRICS: {r.reason}")
+            log(f"[{cfg.path} {gait}] trial {k}/{cfg.trials}: {m}  "
+                f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s, {r.real_time_factor:.0f}x)")
+        ov = overall(trials)
+        log(f"[{cfg.path} {gait}] overall: " + (f"RMSE {ov['rmse_cm']:.1f} cm, max {ov['max_error_cm']:.1f} cm"
+                                                 if ov["rmse_cm"] is not None else "no completed trial")
+            + f"; {ov['completed']}/{len(trials)} completed, {ov['fell']} fell")
+        plot = _plot(out, cfg, gait, trials, gp)
+        results["runs"].append({"path": cfg.path, "gait": gait, "overall": ov,
+                                "paper": PAPER.get((cfg.path, gait)),
+                                "trials": [_trial_json(t) for t in trials], "plot": plot.name if plot else None})
+    wall = time.perf_counter() - t_all
+    results["timing"] = {"wall_s": wall, "simulated_s": sim_all, "real_time_factor": sim_all / wall if wall else None}
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    (out / "results.md").write_text(results_markdown(results))
+    log(f"wrote {out / 'results.json'} and {out / 'results.md'} ({sim_all:.0f} s simulated in {wall:.1f} s)")
+    return results
+
+
+def _config_json(cfg: ExperimentConfig) -> dict:
+    d = asdict(cfg)
+    d["gaits"] = list(cfg.gaits)
+    d["friction_range"] = list(cfg.friction_range)
+    d["backlash_joints"] = list(cfg.backlash_joints)
+    return d
+
+
+def _trial_json(t: TrialResult) -> dict:
+    d = asdict(t)
+    d.pop("cross_track_m")
+    d["trajectory_ne_m"] = [[round(a, 5), round(b, 5)] for a, b in t.trajectory_ne_m[::5]]
+    return d
+
+
+def _plot(out: Path, cfg: ExperimentConfig, gait: str, trials: list[TrialResult], gp: GaitParams) -> Path | None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ref = reference_path(cfg.path, cfg.distance_m, cfg.right_angle_steps * gp.common.step_length_m)
+    fig, ax = plt.subplots(figsize=(7, 4.5) if cfg.path == "straight" else (6, 6))
+    ax.plot(ref[:, 1] * 100 if cfg.path != "straight" else ref[:, 0] * 100,
+            ref[:, 0] * 100 if cfg.path != "straight" else ref[:, 1] * 100,
+            color="#7fd3ff", lw=4, label="reference")
+    for t in trials:
+        p = np.asarray(t.trajectory_ne_m)
+        if not len(p):
+            continue
+        lbl = f"trial {t.trial}" + ("" if t.status == "completed" else f" ({t.status})")
+        if cfg.path == "straight":
+            ax.plot(p[:, 0] * 100, p[:, 1] * 100, lw=1.2, label=lbl)
+        else:
+            ax.plot(p[:, 1] * 100, p[:, 0] * 100, lw=1.2, label=lbl)
+    if cfg.path == "straight":
+        ax.set_xlabel("forward (north), cm")
+        ax.set_ylabel("sideways (east, + = right), cm")
+    else:
+        ax.set_xlabel("east (right), cm")
+        ax.set_ylabel("north (forward), cm")
+        ax.set_aspect("equal")
+    ax.set_title(f"{gait}, {cfg.path} path: simulated MorphoGear, open loop (seed {cfg.seed})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    path = out / f"trajectories_{cfg.path}_{gait}.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _fmt(x) -> str:
+    return "-" if x is None else f"{x:.1f}"
+
+
+def results_markdown(results: dict) -> str:
+    """The results as tables laid out like the paper's Tables I-IV, the paper's figures beside."""
+    cfg = results["config"]
+    lines = ["# MorphoGear walking experiments (simulated)", "",
+             f"Seed {cfg['seed']}, {cfg['trials']} trials per gait, theta1_init = {cfg['theta1_init_deg']:g} deg, "
+             f"path `{cfg['path']}`"
+             + (f" ({cfg['distance_m']:g} m)" if cfg["path"] == "straight" else f" ({cfg['right_angle_steps']} steps per leg)")
+             + ". Open loop: the gait engine never sees the mocap.", "",
+             "Model imperfections (one robot for all trials, drawn from the seed): hip-yaw zero error "
+             f"sigma {cfg['hip_yaw_zero_sigma_deg']:g} deg, hip-pitch/knee {cfg['pitch_knee_zero_sigma_deg']:g} deg; "
+             f"backlash {cfg['backlash_deg']:g} deg (+-40 %) on {', '.join(cfg['backlash_joints'])}. Why these magnitudes: the MX "
+             "datasheets give 20 arcmin (0.33 deg) gear backlash, and the printed-PLA brackets and horn "
+             "screws add a fraction of a degree; a horn on its spline can only be seated in 14.4 deg "
+             "steps, so joint zeros are set by eye against the brackets, 1 deg being a careful job. "
+             "Per trial: placement (3 mm, 0.5 deg), start within the play, floor friction "
+             f"{cfg['friction_range'][0]:g}-{cfg['friction_range'][1]:g}, mocap noise 0.3 mm.", "",
+             "Drawn zero offsets, deg (rows: " + ", ".join(results["robot_errors_deg"]["legs"])
+             + "; columns hip yaw, hip pitch, knee): `" + json.dumps(results["robot_errors_deg"]["zero_offset"]) + "`", ""]
+    for run in results["runs"]:
+        paper = run["paper"]
+        title = {"straight": "Straight line", "right-angle": "Right angle"}[run["path"]]
+        tab = f" (paper's Table {paper['table']})" if paper else ""
+        lines += [f"## {title}, {run['gait']}{tab}", "",
+                  "| | RMSE, cm (sim) | Max error, cm (sim) | RMSE, cm (paper) | Max error, cm (paper) | outcome |",
+                  "|---|---|---|---|---|---|"]
+        for t in run["trials"]:
+            p = paper["trials"][t["trial"] - 1] if paper and t["trial"] <= len(paper["trials"]) else (None, None)
+            outcome = "completed" if t["status"] == "completed" else f"{t['status']}: {t['reason']}"
+            lines.append(f"| Trial {t['trial']} | {_fmt(t['rmse_cm'])} | {_fmt(t['max_error_cm'])} | "
+                         f"{_fmt(p[0])} | {_fmt(p[1])} | {outcome} |")
+        ov = run["overall"]
+        po = paper["overall"] if paper else (None, None)
+        lines.append(f"| Overall | {_fmt(ov['rmse_cm'])} | {_fmt(ov['max_error_cm'])} | {_fmt(po[0])} | {_fmt(po[1])} | "
+                     f"{ov['completed']}/{len(run['trials'])} completed, {ov['fell']} fell |")
+        lines.append("")
+        if ov.get("mean_progress_m") is not None:
+            lines.append(f"Mean distance covered {ov['mean_progress_m']:.2f} m; mean sideways offset "
+                         f"{ov['mean_lateral_cm']:+.1f} cm (+ = right of the line).")
+        sw = [t["swing_foot_contact_fraction"] for t in run["trials"]]
+        errs = [t["max_tracking_error_deg"] for t in run["trials"] if t["max_tracking_error_deg"]]
+        if errs:
+            worst = {j: max(e[j] for e in errs) for j in errs[0]}
+            lines.append(f"Diagnostics: feet planned in swing were on the ground {100 * float(np.mean(sw)):.0f} % "
+                         "of their swing time; worst servo tracking error, deg: "
+                         + ", ".join(f"{j} {v:.1f}" for j, v in worst.items()) + ".")
+        if run.get("plot"):
+            lines += ["", f"![{run['gait']} trajectories]({run['plot']})"]
+        lines.append("")
+    tm = results.get("timing", {})
+    if tm.get("real_time_factor"):
+        lines.append(f"Simulated {tm['simulated_s']:.0f} s in {tm['wall_s']:.1f} s of wall time "
+                     f"({tm['real_time_factor']:.1f}x real time).")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,60 @@
+"""Drives the gait engine (``modes.walk.gait``) as a lockstep controller.
+
+:class:`GaitDriver` holds the standing pose for ``settle_s`` (the robot settles on its feet, as
+it would after being put down), then gives the engine its walking commands one after another,
+each when the engine is standing again, and reports ``done`` once the last one has finished and
+the robot stands. The engine is open loop here (it never sees the mocap), which is what the
+paper's experiments did.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .lockstep import ControlOutput
+
+
+class GaitDriver:
+    """Lockstep controller around a ``GaitEngine`` and a list of ``WalkCommand``s."""
+
+    def __init__(self, engine, commands, grippers_rad: np.ndarray, settle_s: float = 0.5):
+        """
+        Args:
+            engine: a ``modes.walk.gait.GaitEngine`` (standing).
+            commands: walking commands, run in order.
+            grippers_rad: gripper goals held throughout (4,).
+            settle_s: time to stand still before the first command (s, >= 0).
+
+        Raises:
+            ValueError: no commands or a negative settle time.
+        """
+        if not commands:
+            raise ValueError("GaitDriver needs at least one command")
+        if settle_s < 0:
+            raise ValueError(f"settle_s must be >= 0, got {settle_s}")
+        self.engine = engine
+        self._pending = list(commands)
+        self._grips = np.asarray(grippers_rad, dtype=float)
+        self._settle_s = float(settle_s)
+        self._stand = engine.standing_joints()
+        self._active = False
+        self.summaries: list[dict] = []
+        self.walk_start_s: float | None = None
+        self.last_output = None
+
+    def tick(self, time_s: float) -> ControlOutput:
+        if time_s < self._settle_s - 1e-9:
+            return ControlOutput(self._stand, self._grips)
+        if not self._active:
+            if not self._pending:
+                return ControlOutput(self._stand, self._grips, done=True)
+            cmd = self._pending.pop(0)
+            self.summaries.append(self.engine.command(cmd))    # GaitError -> run ends as refused
+            if self.walk_start_s is None:
+                self.walk_start_s = time_s
+            self._active = True
+        out = self.engine.tick()
+        self.last_output = out
+        if out.state == "standing":
+            self._active = False
+        return ControlOutput(out.joints_rad, self._grips, done=not self._active and not self._pending)

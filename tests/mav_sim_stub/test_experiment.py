@@ -1,0 +1,103 @@
+"""The paper's protocol in the lockstep simulator: metrics, result files, determinism."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+
+from mav_sim_stub.experiment import (
+    ExperimentConfig,
+    ExperimentError,
+    cross_track_m,
+    overall,
+    reference_path,
+    run_experiment,
+    signed_lateral_m,
+)
+
+
+def test_cross_track_of_points_near_a_right_angle():
+    ref = reference_path("right-angle", 1.0, 0.84)
+    pts = np.array([[0.5, 0.03], [0.5, -0.02], [0.9, 0.5], [0.80, 0.4], [1.0, 0.0]])
+    np.testing.assert_allclose(cross_track_m(pts, ref), [0.03, 0.02, 0.06, 0.04, 0.16], atol=1e-12)
+    # + = right of the direction of travel: east on the first leg, south on the second
+    lat = signed_lateral_m(pts[:4], ref)
+    np.testing.assert_allclose(lat, [0.03, -0.02, -0.06, 0.04], atol=1e-12)
+
+
+def test_overall_pools_samples_like_the_paper():
+    from mav_sim_stub.experiment import TrialResult
+
+    def tr(xt, ok=True):
+        xt = np.asarray(xt)
+        return TrialResult(path="straight", gait="trot", trial=1, status="completed" if ok else "fell",
+                           reason="", fell=not ok, rmse_cm=float(np.sqrt(np.mean(xt ** 2)) * 100) if ok else None,
+                           max_error_cm=float(xt.max() * 100) if ok else None, mean_lateral_cm=0.0 if ok else None,
+                           end_north_m=1, end_east_m=0, progress_m=1, sim_time_s=1, wall_time_s=1,
+                           real_time_factor=1, samples=len(xt), max_tilt_deg=0, friction=0.8,
+                           start_ne_m=(0, 0), start_yaw_deg=0, cross_track_m=xt.tolist())
+    ov = overall([tr([0.01, 0.01]), tr([0.03, 0.03, 0.03, 0.03]), tr([0.5], ok=False)])
+    assert ov["rmse_cm"] == pytest.approx(math.sqrt((2 * 1 + 4 * 9) / 6), rel=1e-9)
+    assert ov["max_error_cm"] == pytest.approx(3.0)
+    assert (ov["completed"], ov["fell"]) == (2, 1)
+
+
+def test_bad_configs_raise():
+    with pytest.raises(ExperimentError, match="unknown gait"):
+        ExperimentConfig(gaits=("amble",))
+    with pytest.raises(ExperimentError, match="trot only"):
+        ExperimentConfig(gaits=("canter",), path="right-angle")
+    with pytest.raises(ExperimentError, match="trials"):
+        ExperimentConfig(trials=0)
+
+
+@pytest.fixture(scope="module")
+def short_canter(tmp_path_factory):
+    out = tmp_path_factory.mktemp("exp")
+    cfg = ExperimentConfig(gaits=("canter",), trials=1, seed=3, distance_m=0.42)
+    return cfg, out, run_experiment(cfg, out, log=lambda s: None)
+
+
+def test_short_run_writes_results_and_walks_forward(short_canter):
+    cfg, out, res = short_canter
+    data = json.loads((out / "results.json").read_text())
+    run = data["runs"][0]
+    t = run["trials"][0]
+    for key in ("rmse_cm", "max_error_cm", "fell", "status", "reason", "progress_m", "trajectory_ne_m"):
+        assert key in t
+    assert t["status"] == "completed" and not t["fell"], t["reason"]
+    assert 0.5 * cfg.distance_m < t["progress_m"] < 1.5 * cfg.distance_m
+    assert 0 < t["rmse_cm"] <= t["max_error_cm"] < 50
+    assert run["overall"]["rmse_cm"] == pytest.approx(t["rmse_cm"])
+    assert run["paper"]["overall"] == [6.2, 21.1]
+    md = (out / "results.md").read_text()
+    assert "paper's Table II" in md and "| Trial 1 |" in md and "| Overall |" in md
+    assert (out / "trajectories_straight_canter.png").stat().st_size > 10_000
+
+
+def test_same_seed_same_numbers(short_canter, tmp_path):
+    cfg, _, res = short_canter
+    again = run_experiment(cfg, tmp_path, log=lambda s: None)
+    a, b = res["runs"][0]["trials"][0], again["runs"][0]["trials"][0]
+    assert a["rmse_cm"] == b["rmse_cm"] and a["trajectory_ne_m"] == b["trajectory_ne_m"]
+
+
+def test_command_line_runs_the_protocol(tmp_path, capsys):
+    from companion import cli
+    from companion.commands import experiment_cmd
+
+    assert "companion.commands.experiment_cmd" in cli.COMMAND_MODULES
+    p = argparse.ArgumentParser()
+    experiment_cmd.register(p.add_subparsers())
+    args = p.parse_args(["experiment", "--gait", "trot", "--path", "right-angle", "--trials", "1",
+                         "--steps", "1", "--seed", "5", "--out", str(tmp_path)])
+    assert args.func(args) == 0
+    printed = capsys.readouterr().out
+    assert "[right-angle trot] trial 1/1" in printed
+    t = json.loads((tmp_path / "results.json").read_text())["runs"][0]["trials"][0]
+    assert t["status"] in ("completed", "fell", "diverged", "refused", "timeout")
+    assert (t["rmse_cm"] is None) == (t["status"] != "completed")
