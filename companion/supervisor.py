@@ -551,6 +551,22 @@ def _fc_update(s: SupervisorStatus, fc: FcTelemetry) -> Decision:
         faults &= ~Faults.BATTERY_LOW
         acts.append(Report("battery ok", 5))
     s = replace(s, fc=fc, faults=faults)
+    for _ in range(4):          # settle: one telemetry change may pass several states
+        before = s.state
+        s, more = _fc_transition(s, fc)
+        acts += more
+        if s.state == before:
+            break
+    if low and s.state in IN_AIR and not s.landing_commanded and fc.custom_mode != COPTER_MODE_LAND:
+        s = replace(s, landing_commanded=True)
+        acts += [CommandFc(MAV_CMD_NAV_LAND), Report("battery low in flight: landing", 2)]
+    if s.state not in IN_AIR and s.landing_commanded:
+        s = replace(s, landing_commanded=False)
+    return Decision(s, tuple(acts))
+
+
+def _fc_transition(s: SupervisorStatus, fc: FcTelemetry) -> tuple[SupervisorStatus, list[Action]]:
+    acts: list[Action] = []
     in_air = fc.landed_state in (LANDED_IN_AIR, LANDED_TAKEOFF)
     state = s.state
 
@@ -573,17 +589,12 @@ def _fc_update(s: SupervisorStatus, fc: FcTelemetry) -> Decision:
     elif state in (S.ARMING, S.LANDED) and not fc.armed:
         s = replace(s, state=S.ON_GROUND)
         acts.append(Report("disarmed: on ground"))
-
-    if low and s.state in IN_AIR and not s.landing_commanded and fc.custom_mode != COPTER_MODE_LAND:
-        s = replace(s, landing_commanded=True)
-        acts += [CommandFc(MAV_CMD_NAV_LAND), Report("battery low in flight: landing", 2)]
-    if s.state not in IN_AIR and s.landing_commanded:
-        s = replace(s, landing_commanded=False)
-    return Decision(s, tuple(acts))
+    return s, acts
 
 
 def _touchdown(s: SupervisorStatus, text: str) -> Decision:
-    return Decision(replace(s, state=S.LANDED, legs_pose=Pose.MOVING),
+    # the legs go from the pre-shape to stance under load; no completion is awaited
+    return Decision(replace(s, state=S.LANDED, legs_pose=Pose.STANCE),
                     (MoveToPose(None, Pose.STANCE), Report(text)))
 
 

@@ -355,3 +355,11 @@ def test_walk_refused_when_the_fc_says_not_on_the_ground():
     assert s.state == S.ON_GROUND          # the supervisor never saw a flight
     _, acts = run(s, CommandReceived(1, WALK))
     assert "in the air" in denied(acts, 1)
+
+
+def test_touchdown_and_disarm_in_one_update_end_on_ground():
+    s, _ = run(on_ground(), FcUpdate(ARMED), FcUpdate(AIR))
+    s, acts = run(s, FcUpdate(GROUND))
+    assert s.state == S.ON_GROUND and MoveToPose(None, Pose.STANCE) in acts
+    _, acts = run(s, FlightCommand(3, 22, (0, 0, 0, 0, 0, 0, 5)))
+    assert acts == [ForwardToFc(3)]

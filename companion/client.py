@@ -1,0 +1,251 @@
+"""Client helper for MAVSDK mission scripts: the companion's commands as awaitable calls.
+
+Built on MAVSDK 4.x's own ``mavlink_direct`` plugin (``send_command`` retries, waits through
+``IN_PROGRESS`` acks for the final one; ``subscribe_message`` streams the companion's
+STATUSTEXT and NAMED_VALUE_FLOAT)::
+
+    from mavsdk.asyncio import Mavsdk, Configuration, ComponentType
+    from companion.client import MorphoGearClient
+
+    async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as m:
+        await m.add_any_connection("udpin://0.0.0.0:14540")
+        system = await m.first_autopilot(10.0)
+        async with MorphoGearClient(system) as mg:
+            await mg.walk(1.0, direction_deg=0, gait="trot")     # returns when the walk is done
+            await mg.prepare_takeoff()
+
+Every call sends one command to the companion (1/191) and returns when its final ack came
+back ACCEPTED. Otherwise it raises :class:`CommandDenied` (refused: a guard or bad
+parameters), :class:`CommandFailed` (started but aborted), :class:`CommandCancelled`
+(superseded or stopped) or :class:`CommandUnsupported`, each carrying the companion's
+STATUSTEXT reason, or :class:`CompanionTimeout` when no final ack arrived.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkDirectResult, MavlinkMessage
+
+from companion import protocol as P
+from companion.errors import MorphoGearError
+from companion.protocol import MavResult, SupervisorState
+
+REASON_WAIT_S = 0.5      # how long to wait for the STATUSTEXT reason after a refusal
+
+
+class CompanionCommandError(MorphoGearError):
+    """A companion command did not end ACCEPTED. ``result`` (MavResult), ``reason`` (text)."""
+
+    def __init__(self, command: int, result: MavResult | None, reason: str):
+        self.command = command
+        self.result = result
+        self.reason = reason
+        name = P.COMMAND_NAMES.get(command, str(command))
+        what = result.name if result is not None else "no final ack"
+        super().__init__(f"{name} {what}: {reason}" if reason else f"{name} {what}")
+
+
+class CommandDenied(CompanionCommandError):
+    """Refused before anything moved (a guard, or bad parameters)."""
+
+
+class CommandFailed(CompanionCommandError):
+    """Started but aborted (a fault, a lost link, an unreachable target)."""
+
+
+class CommandCancelled(CompanionCommandError):
+    """Superseded by a newer command or stopped by STOP_AND_STAND."""
+
+
+class CommandUnsupported(CompanionCommandError):
+    """The companion does not know the command."""
+
+
+class CompanionTimeout(CompanionCommandError):
+    """No final ack arrived (the companion is not there, or stopped answering)."""
+
+
+_ERRORS = {MavResult.DENIED: CommandDenied, MavResult.TEMPORARILY_REJECTED: CommandDenied,
+           MavResult.FAILED: CommandFailed, MavResult.CANCELLED: CommandCancelled,
+           MavResult.UNSUPPORTED: CommandUnsupported}
+
+
+class MorphoGearClient:
+    """Async client of the companion component, for one MAVSDK ``System``.
+
+    Args:
+        system: a ``mavsdk.asyncio`` System (e.g. from ``first_autopilot``).
+        sysid, compid: the companion's MAVLink id (1/191).
+    """
+
+    def __init__(self, system, sysid: int = P.COMPANION_SYSID, compid: int = P.COMPANION_COMPID):
+        self._system = system
+        self.sysid = sysid
+        self.compid = compid
+        self._direct: MavlinkDirectAsync | None = None
+        self._tasks: list[asyncio.Task] = []
+        self.values: dict[str, float] = {}        # latest NAMED_VALUE_FLOAT of the companion
+        self.texts: list[str] = []                # STATUSTEXTs of the companion, reassembled
+        self._chunks: dict[int, list[str]] = {}
+        self._changed: asyncio.Condition | None = None
+
+    async def __aenter__(self) -> MorphoGearClient:
+        self._direct = MavlinkDirectAsync(self._system)
+        self._changed = asyncio.Condition()
+        for name in ("STATUSTEXT", "NAMED_VALUE_FLOAT"):
+            self._tasks.append(asyncio.create_task(self._listen(name)))
+        await asyncio.sleep(0)
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        self._tasks.clear()
+
+    # -----------------------------------------------------------------------------------------
+    # Telemetry
+
+    async def _listen(self, name: str) -> None:
+        async for msg in self._direct.subscribe_message(name):
+            if msg.system_id != self.sysid or msg.component_id != self.compid:
+                continue
+            fields = json.loads(msg.fields_json)
+            if name == "STATUSTEXT":
+                text = self._assemble(fields)
+                if text is None:
+                    continue
+                self.texts.append(text)
+                del self.texts[:-200]
+            else:
+                self.values[fields["name"].rstrip("\0")] = float(fields["value"])
+            async with self._changed:
+                self._changed.notify_all()
+
+    def _assemble(self, fields: dict) -> str | None:
+        text = fields.get("text", "").rstrip("\0")
+        chunk_id = int(fields.get("id", 0))
+        if chunk_id == 0:
+            return text
+        parts = self._chunks.setdefault(chunk_id, [])
+        parts.append(text)
+        if len(text.encode()) < 50:
+            return "".join(self._chunks.pop(chunk_id))
+        return None
+
+    @property
+    def state(self) -> SupervisorState | None:
+        """The companion's supervisor state from its latest ``mg_state`` (None before one)."""
+        v = self.values.get(P.NV_STATE)
+        return SupervisorState(int(v)) if v is not None else None
+
+    async def wait_for_state(self, state: SupervisorState, timeout_s: float = 10.0) -> None:
+        """Wait until the companion reports ``state``. Raises TimeoutError."""
+        async def reached():
+            async with self._changed:
+                await self._changed.wait_for(lambda: self.state == state)
+        await asyncio.wait_for(reached(), timeout_s)
+
+    # -----------------------------------------------------------------------------------------
+    # Commands
+
+    async def walk(self, distance_m: float, direction_deg: float = 0.0, gait: str = "trot",
+                   speed_fraction: float = 1.0, frame: str = "body") -> None:
+        """Walk ``distance_m`` along ``direction_deg`` (body: 0 forward, 90 right; or a NED
+        bearing with ``frame="local"``) with ``gait`` (trot, canter, gallop). Returns when the
+        walk is done. Raises ValueError for a gait or frame name, a CompanionCommandError."""
+        if gait not in P.GAITS:
+            raise ValueError(f"gait must be one of {P.GAITS}, got {gait!r}")
+        if frame not in ("body", "local"):
+            raise ValueError(f"frame must be 'body' or 'local', got {frame!r}")
+        req = P.WalkRequest(distance_m, math.radians(direction_deg), gait, speed_fraction,
+                            P.FRAME_BODY if frame == "body" else P.FRAME_LOCAL_NED)
+        await self.send(req)
+
+    async def stop_and_stand(self) -> None:
+        """Stop any gait or limb motion at the next safe point and stand."""
+        await self.send(P.StopAndStandRequest(takeoff_pose=False))
+
+    async def prepare_takeoff(self) -> None:
+        """Stop, return the legs to the stance (landing-gear) pose and open every gripper."""
+        await self.send(P.StopAndStandRequest(takeoff_pose=True))
+
+    async def turn(self, yaw_deg: float, speed_fraction: float = 1.0) -> None:
+        """Turn in place by ``yaw_deg`` (positive clockwise from above)."""
+        await self.send(P.TurnRequest(math.radians(yaw_deg), speed_fraction))
+
+    async def rotor_assist(self, weight_fraction: float, enabled: bool = True) -> None:
+        """Let the rotors carry ``weight_fraction`` of the weight while walking (or switch off)."""
+        await self.send(P.RotorAssistRequest(weight_fraction, enabled))
+
+    async def limb_move(self, leg: int, x_m: float, y_m: float, z_m: float) -> None:
+        """Hand leg 1..4 to manipulation and move its foot to (x, y, z) m, body frame FRD."""
+        await self.send(P.LimbMoveRequest(self._leg(leg), (x_m, y_m, z_m)))
+
+    async def limb_return(self, leg: int) -> None:
+        """Bring leg 1..4 back from manipulation to the stance."""
+        await self.send(P.LimbMoveRequest(self._leg(leg), None))
+
+    async def gripper(self, leg: int, grab: bool) -> None:
+        """Close (``grab=True``) or open the gripper of leg 1..4 (MAV_CMD_DO_GRIPPER)."""
+        await self.send(P.GripperRequest(self._leg(leg), grab))
+
+    @staticmethod
+    def _leg(leg: int) -> int:
+        if leg not in (1, 2, 3, 4):
+            raise ValueError(f"leg must be 1..4, got {leg!r}")
+        return leg - 1
+
+    async def send(self, request: P.Request) -> None:
+        """Send any companion request and wait for its final ack (see the module docstring)."""
+        command, params = P.encode_request(request)
+        await self.command(command, params)
+
+    async def command(self, command: int, params: tuple[float, ...]) -> int:
+        """Send COMMAND_LONG ``command`` to the companion; return the final ack's progress.
+
+        Raises:
+            CompanionCommandError subclasses, with the companion's STATUSTEXT reason.
+        """
+        if self._direct is None:
+            raise RuntimeError("use 'async with MorphoGearClient(system) as mg:'")
+        fields = {"target_system": self.sysid, "target_component": self.compid, "command": command,
+                  "confirmation": 0}
+        fields.update({f"param{i + 1}": float(p) for i, p in enumerate(params)})
+        msg = MavlinkMessage("COMMAND_LONG", 0, 0, self.sysid, self.compid, json.dumps(fields))
+        seen_texts = len(self.texts)
+        try:
+            ack = await self._direct.send_command(msg)
+        except MavlinkDirectError as exc:
+            if exc.result == MavlinkDirectResult.TIMEOUT:
+                raise CompanionTimeout(command, None, "no final COMMAND_ACK (companion not answering?)") from exc
+            raise CompanionTimeout(command, None, f"MAVSDK: {exc.result.name}") from exc
+        data = json.loads(ack.fields_json)
+        result = MavResult(int(data["result"]))
+        if result == MavResult.ACCEPTED:
+            return int(data.get("progress", 0))
+        reason = await self._reason(command, result, params, seen_texts)
+        raise _ERRORS.get(result, CommandFailed)(command, result, reason)
+
+    async def _reason(self, command: int, result: MavResult, params, seen: int) -> str:
+        """The STATUSTEXT the companion sent with a refusal (it may trail the ack a little)."""
+        prefix = f"{P.COMMAND_NAMES.get(command, str(command))} {result.name}: "
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + REASON_WAIT_S
+        while True:
+            for text in reversed(self.texts[seen:]):
+                if text.startswith(prefix):
+                    return text[len(prefix):]
+            left = deadline - loop.time()
+            if left <= 0:
+                return ""
+            with contextlib.suppress(TimeoutError):
+                async with self._changed:
+                    await asyncio.wait_for(self._changed.wait(), left)

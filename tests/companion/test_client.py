@@ -1,0 +1,244 @@
+"""MorphoGearClient with real MAVSDK against the companion on loopback sockets.
+
+Harness: a fake FC (TCP server, 1/1 heartbeats + EXTENDED_SYS_STATE), the router with the
+companion component, and an executor that finishes motions after a while; MAVSDK connects
+through the router's UDP endpoint exactly as a mission script does on 14540 (a free port here).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import threading
+import time
+
+import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+from mavsdk.asyncio.plugins.gripper import GripperAsync, GripperError
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.client import CommandDenied, CommandFailed, MorphoGearClient
+from companion.component import CompanionComponent
+from companion.protocol import MavResult, SupervisorState
+from companion.router import Router
+from companion.supervisor import MoveLimb, SetGripper, StartGait, StartTurn, Supervisor
+
+pytestmark = pytest.mark.timeout(90)
+
+
+class FakeFc:
+    """TCP server as SITL: 1/1 heartbeats (armed flag) and EXTENDED_SYS_STATE at 10 Hz."""
+
+    def __init__(self):
+        self.server = socket.socket()
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", 0))
+        self.server.listen(1)
+        self.port = self.server.getsockname()[1]
+        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.armed, self.landed_state = False, 1
+        self.commands: list[int] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self.conn = None
+
+    def _run(self):
+        self.server.settimeout(5)
+        self.conn, _ = self.server.accept()
+        self.conn.settimeout(0.05)
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        nxt = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() >= nxt:
+                nxt = time.monotonic() + 0.1
+                out = self.mav.heartbeat_encode(13, 3, 1 | (128 if self.armed else 0), 4, 4).pack(self.mav)
+                out += self.mav.extended_sys_state_encode(0, self.landed_state).pack(self.mav)
+                try:
+                    self.conn.sendall(out)
+                except OSError:
+                    return
+            try:
+                data = self.conn.recv(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if not data:
+                return
+            for m in parser.parse_buffer(data) or []:
+                if m.get_type() == "COMMAND_LONG":
+                    self.commands.append(m.command)
+                    if m.target_component in (0, 1):   # the FC accepts what reaches it
+                        ack = self.mav.command_ack_encode(m.command, 0, 0, 0, m.get_srcSystem(),
+                                                          m.get_srcComponent())
+                        self.conn.sendall(ack.pack(self.mav))
+
+    def start(self):
+        self._thread.start()
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(3)
+        if self.conn:
+            self.conn.close()
+        self.server.close()
+
+
+class AutoExecutor:
+    """Finishes each motion after ``0.3 s + distance`` (progress at half-time); refuses limb
+    targets beyond 0.6 m as the grasp mode would."""
+
+    def __init__(self):
+        self.comp: CompanionComponent | None = None
+        self.actions = []
+        self._timers: list[threading.Timer] = []
+
+    def execute(self, action):
+        self.actions.append(action)
+        if isinstance(action, MoveLimb) and action.target_body_m and max(map(abs, action.target_body_m)) > 0.6:
+            raise ValueError("foot target out of reach")
+        token = getattr(action, "token", None)
+        if token is None:
+            return
+        duration = 0.3 + getattr(action, "distance_m", 0.0)
+        for delay, fn in ((duration / 2, lambda: self.comp.progress(token, 0.5)),
+                          (duration, lambda: self.comp.motion_done(token))):
+            t = threading.Timer(delay, fn)
+            t.daemon = True
+            self._timers.append(t)
+            t.start()
+
+    def close(self):
+        for t in self._timers:
+            t.cancel()
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.fixture
+def vehicle():
+    fc, executor, router = FakeFc(), AutoExecutor(), Router()
+    comp = CompanionComponent(Supervisor(), executor, telemetry_rate_hz=10)
+    executor.comp = comp
+    port = free_udp_port()
+    try:
+        fc.start()
+        router.add_endpoint("fc", f"tcp:127.0.0.1:{fc.port}")
+        router.add_endpoint("script", f"udpout:127.0.0.1:{port}")
+        comp.attach(router)
+        router.start()
+        yield fc, executor, comp, port
+    finally:
+        executor.close()
+        router.stop()
+        fc.close()
+
+
+def run_script(port, body):
+    async def main():
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mavsdk.first_autopilot(10.0)
+            assert system is not None, "no autopilot seen through the router"
+            async with MorphoGearClient(system) as mg:
+                await mg.wait_for_state(SupervisorState.ON_GROUND, 5.0)
+                return await body(system, mg)
+    return asyncio.run(asyncio.wait_for(main(), 60))
+
+
+def test_walk_returns_when_done_and_keeps_mavsdk_waiting_through_progress(vehicle):
+    fc, executor, comp, port = vehicle
+
+    async def body(system, mg):
+        t0 = time.monotonic()
+        await mg.walk(2.0, direction_deg=90, gait="canter")     # 2.3 s: several keep-alives
+        return time.monotonic() - t0, list(mg.texts)
+
+    elapsed, texts = run_script(port, body)
+    (gait,) = [a for a in executor.actions if isinstance(a, StartGait)]
+    assert gait.gait == "canter" and gait.distance_m == 2.0
+    assert elapsed >= 2.2                       # returned at the final ack, not the first one
+    assert "state WALKING" in texts and "walk done" in texts
+
+
+def test_refusals_raise_typed_errors_with_the_reason(vehicle):
+    fc, executor, comp, port = vehicle
+
+    async def body(system, mg):
+        fc.armed, fc.landed_state = True, 2
+        await mg.wait_for_state(SupervisorState.IN_FLIGHT, 5.0)
+        with pytest.raises(CommandDenied) as denied:
+            await mg.walk(1.0)
+        fc.armed, fc.landed_state = False, 1
+        await mg.wait_for_state(SupervisorState.ON_GROUND, 5.0)
+        with pytest.raises(CommandFailed) as failed:
+            await mg.limb_move(1, 0.9, 0.0, 0.3)
+        with pytest.raises(ValueError):
+            await mg.walk(1.0, gait="moonwalk")
+        return denied.value, failed.value
+
+    denied, failed = run_script(port, body)
+    assert denied.result == MavResult.DENIED and "in the air" in denied.reason
+    assert failed.result == MavResult.FAILED and "out of reach" in failed.reason
+    assert not any(isinstance(a, StartGait) for a in executor.actions)
+
+
+def test_mavsdk_gripper_plugin_drives_the_leg_grippers_and_guards_walking(vehicle):
+    fc, executor, comp, port = vehicle
+
+    async def body(system, mg):
+        await GripperAsync(system).grab(3)
+        with pytest.raises(CommandDenied) as closed:
+            await mg.walk(0.5)
+        await mg.gripper(3, grab=False)
+        await mg.turn(45.0)
+        return closed.value
+
+    closed = run_script(port, body)
+    grips = [a for a in executor.actions if isinstance(a, SetGripper)]
+    assert grips == [SetGripper(2, True), SetGripper(2, False)]
+    assert "closed" in closed.reason
+    assert any(isinstance(a, StartTurn) for a in executor.actions)
+    assert 211 not in fc.commands                     # never reached the FC
+
+
+def test_mavsdk_arm_is_refused_while_walking_and_allowed_after(vehicle):
+    fc, executor, comp, port = vehicle
+
+    async def body(system, mg):
+        action = ActionAsync(system)
+        walk = asyncio.create_task(mg.walk(1.5))
+        await mg.wait_for_state(SupervisorState.WALKING, 5.0)
+        with pytest.raises(ActionError) as denied:
+            await action.arm()
+        await walk
+        await action.arm()                            # forwarded: the FC answered
+        return denied.value
+
+    denied = run_script(port, body)
+    assert denied.result.name == "COMMAND_DENIED"     # our ack, on the FC's behalf
+    assert fc.commands.count(400) >= 1
+
+
+def test_gripper_while_walking_fails_in_mavsdk(vehicle):
+    fc, executor, comp, port = vehicle
+
+    async def body(system, mg):
+        walk = asyncio.create_task(mg.walk(1.0))
+        await mg.wait_for_state(SupervisorState.WALKING, 5.0)
+        with pytest.raises(GripperError):
+            await GripperAsync(system).grab(1)
+        await walk
+        return [t for t in mg.texts if "DO_GRIPPER DENIED" in t]
+
+    texts = run_script(port, body)
+    assert texts and "walking" in texts[0]
