@@ -168,6 +168,7 @@ class DynamixelBusEmulator:
         tty.setraw(master)
         tty.setraw(slave)
         self._master, self._slave = master, slave
+        os.set_blocking(master, False)
         self.path = os.ttyname(slave)
         self._wake_r, self._wake_w = os.pipe()
         self._stop.clear()
@@ -310,6 +311,8 @@ class DynamixelBusEmulator:
                 continue
             try:
                 data = os.read(master, 4096)
+            except BlockingIOError:
+                continue
             except OSError:     # EIO while no client has the slave open: wait and retry
                 time.sleep(0.01)
                 continue
@@ -340,12 +343,26 @@ class DynamixelBusEmulator:
                     delay = t - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
-                try:
-                    os.write(self._master, packet)
-                except OSError:
+                if not self._send(packet):
                     return
                 self.stats["replies"] += 1
             self._bus_free_s = t if self.wire_time else 0.0
+
+    def _send(self, packet: bytes) -> bool:
+        """Put a status packet on the bus; False if the pty is gone.
+
+        The master is non-blocking: if no client drains the slave and its queue fills up, the
+        stale bytes are flushed (a real bus keeps nothing for a master that is not listening).
+        """
+        for _ in range(2):
+            try:
+                os.write(self._master, packet)
+                return True
+            except BlockingIOError:
+                termios.tcflush(self._slave, termios.TCIFLUSH)
+            except OSError:
+                return False
+        return False
 
     def _should_corrupt_instruction(self) -> bool:
         with self._lock:

@@ -354,6 +354,18 @@ def test_constructor_refuses_bad_configuration():
         DynamixelBusEmulator({300: "MX-28"})
 
 
+def test_client_that_never_reads_cannot_block_the_bus(make_bus):
+    emu, port, ph = make_bus()
+    ping = wire.packet_p2(1, 0x01)
+    for _ in range(50):                    # ~700 bytes of replies per round, never read
+        port.ser.write(ping * 50)
+    deadline = time.monotonic() + 10
+    while emu.stats["instructions"] < 2500 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert emu.stats["instructions"] == 2500
+    assert ph.ping(port, 2)[:2] == (321, COMM_SUCCESS)
+
+
 def test_stop_closes_the_pty():
     emu = DynamixelBusEmulator({1: "MX-28"}, wire_time=False)
     path = emu.start()
