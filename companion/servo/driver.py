@@ -309,7 +309,11 @@ class DynamixelBus:
         # bring every servo to level 2 for the set-up (checked by reading back)
         self._write_acks = False
         for js in self.joints:
-            if self._read_item(js.servo_id, "status_return_level") != 2:
+            try:
+                level = self._read_item(js.servo_id, "status_return_level")
+            except ServoTimeout:
+                level = 0           # it answered the ping but not the read: level 0
+            if level != 2:
                 self._write(js.servo_id, "status_return_level", 2)
         self._write_acks = True
         for js in self.joints:

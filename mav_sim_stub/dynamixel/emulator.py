@@ -32,6 +32,7 @@ a client in the same process must not busy-poll (the companion driver waits in `
 
 from __future__ import annotations
 
+import collections
 import ctypes
 import functools
 import os
@@ -142,6 +143,8 @@ class DynamixelBusEmulator:
         self._bus_free_s = 0.0
         self.path: str | None = None
         self.stats = {"instructions": 0, "corrupt": 0, "replies": 0, "skipped_bytes": 0}
+        # the last packets on the wire: ("rx", instruction bytes) / ("tx", status bytes)
+        self.wire_log: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=256)
 
     @classmethod
     def from_robot(cls, robot, **kwargs) -> DynamixelBusEmulator:
@@ -326,6 +329,7 @@ class DynamixelBusEmulator:
             self.stats["skipped_bytes"] = self._parser.skipped_bytes
         for ev in events:
             raw_len = len(ev.raw)
+            self.wire_log.append(("rx", ev.raw))
             if isinstance(ev, wire.Instruction) and self._should_corrupt_instruction():
                 ev = wire.Corrupt(ev.protocol, ev.dxl_id, ev.instruction, ev.raw)
             start = max(arrival_s, self._bus_free_s) if self.wire_time else arrival_s
@@ -343,6 +347,7 @@ class DynamixelBusEmulator:
                     delay = t - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
+                self.wire_log.append(("tx", packet))
                 if not self._send(packet):
                     return
                 self.stats["replies"] += 1

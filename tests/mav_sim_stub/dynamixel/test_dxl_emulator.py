@@ -60,6 +60,26 @@ def test_ping_reports_each_models_number(make_bus, protocol):
     assert result == COMM_RX_TIMEOUT
 
 
+def test_sdk_bytes_on_the_wire_match_the_emanual(make_bus):
+    emu, port, ph = make_bus()
+    assert ph.read4ByteTxRx(port, 1, 132) == (2048, COMM_SUCCESS, 0)
+    rx, tx = list(emu.wire_log)[-2:]
+    assert rx == ("rx", bytes.fromhex("FF FF FD 00 01 07 00 02 84 00 04 00 1D 15"))
+    status = bytes.fromhex("FF FF FD 00 01 08 00 55 00 00 08 00 00")
+    assert tx[0] == "tx" and tx[1][:-2] == status
+    assert wire.crc16(tx[1][:-2]) == tx[1][-2] | (tx[1][-1] << 8)
+
+
+def test_p1_sdk_bytes_on_the_wire_match_the_emanual(make_bus):
+    emu, port, ph = make_bus(protocol=1)
+    assert ph.ping(port, 1)[:2] == (29, COMM_SUCCESS)     # P1 ping = PING + READ model number
+    log = list(emu.wire_log)
+    assert log[0] == ("rx", bytes.fromhex("FF FF 01 02 01 FB"))
+    assert log[1] == ("tx", bytes.fromhex("FF FF 01 02 00 FC"))
+    assert log[2] == ("rx", bytes.fromhex("FF FF 01 04 02 00 02 F6"))
+    assert log[3] == ("tx", bytes.fromhex("FF FF 01 04 00 1D 00 DD"))
+
+
 def test_broadcast_ping_answers_every_servo_in_id_order(make_bus):
     emu, port, ph = make_bus()
     found, result = ph.broadcastPing(port)
