@@ -204,6 +204,11 @@ class GaitEngine:
         return self._last.state
 
     @property
+    def limb_leg(self) -> int | None:
+        """The leg away in manipulation, if any."""
+        return None if self._limb is None else self._limb[0]
+
+    @property
     def is_standing(self) -> bool:
         return self.state == "standing"
 
@@ -282,6 +287,7 @@ class GaitEngine:
         moves.state = "moving"
         if moves.n_ticks:
             self._segments.append(moves)
+            self._last = self._output("moving", None, 0.0, self._last.cycle)
 
     def limb(self, cmd: LimbCommand) -> dict:
         """Move one limb as a manipulator (or back to stance); see :class:`LimbCommand`.
@@ -318,6 +324,7 @@ class GaitEngine:
             self._limb, self._hold_q = None, None
             for sgm in self._segments:
                 sgm.state = "limb_moving"
+            self._last = self._output("limb_moving", None, 0.0, self._last.cycle)
             return {"what": f"limb {name} to stance", "duration_s": self._ticks_s(self._segments)}
         target = np.asarray(cmd.target_body_m, dtype=float)
         if target.shape != (3,) or not np.all(np.isfinite(target)):
@@ -342,6 +349,7 @@ class GaitEngine:
             sgm.state = "limb_moving"
         self._segments = segs
         self._limb, self._hold_q = (leg, shift), q_to
+        self._last = self._output("limb_moving", None, 0.0, self._last.cycle)
         return {"what": what, "duration_s": self._ticks_s(segs)}
 
     def _solve(self, feet: np.ndarray, what: str) -> np.ndarray:

@@ -1,0 +1,345 @@
+"""The robot's body at the control rate: the supervisor's executor and the 200 Hz leg loop.
+
+:class:`Body` carries out the supervisor's motion actions (start or stop a gait, turn, halt
+and stand, move a limb, open or close a gripper) with the gait engine
+(:mod:`modes.walk.gait`) and the servo bus (:class:`companion.interfaces.ServoBus`, the
+Dynamixel driver on the robot or on the emulator's pty). Each tick it
+
+1. reads the servos' present positions (one SyncRead / bulk read),
+2. applies the actions queued since the last tick,
+3. ticks the gait engine for the legs' goals and slews the grippers toward theirs,
+4. writes all goals in one SyncWrite,
+5. every ``health_every`` ticks reads voltage, temperature, load and error bits,
+
+and reports back through the component's thread-safe callbacks: progress, the end of every
+motion (``motion_done``), servo faults, feet that carry load, joints and gait phase.
+
+Actions arrive from the router's thread (:meth:`execute`); planning a walk takes milliseconds,
+so it happens there (``GaitEngine.prepare``), and only the ready plan crosses to the control
+thread. A plan the engine refuses raises at once, so the command ends FAILED with the reason.
+
+:meth:`run` is a fixed-rate loop with an absolute deadline per tick (one sleep to the next
+deadline, never a chain of relative sleeps); it counts deadline misses and records each tick's
+start lateness, which ``bench/companion_loop.py`` reports. :meth:`tick` is the same cycle
+without timing, for a lockstep runner.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from companion.errors import MorphoGearError
+from companion.interfaces import JointFeedback, ServoBus
+from companion.params import GaitParams, RobotParams
+from companion.supervisor import (
+    Action,
+    HaltAndStand,
+    MoveLimb,
+    MoveToPose,
+    SetGripper,
+    SetRotorAssist,
+    StartGait,
+    StartTurn,
+    StopGait,
+)
+from companion.tlog import JointCsvLogger
+from modes.walk.gait import GaitEngine, LimbCommand, TurnCommand, WalkCommand
+
+log = logging.getLogger(__name__)
+
+HW_ERROR_NAMES = {0: "input voltage", 2: "overheating", 3: "motor encoder", 4: "electrical shock",
+                  5: "overload"}
+
+
+class BodyError(MorphoGearError):
+    """An action the body cannot carry out (the reason goes back in the FAILED ack)."""
+
+
+@dataclass
+class LoopStats:
+    ticks: int = 0
+    deadline_misses: int = 0
+    servo_errors: int = 0
+    lateness_s: list[float] = field(default_factory=list)   # tick start minus its deadline
+
+    def summary(self) -> dict:
+        late = np.array(self.lateness_s) if self.lateness_s else np.zeros(1)
+        return {"ticks": self.ticks, "deadline_misses": self.deadline_misses,
+                "servo_errors": self.servo_errors,
+                "lateness_p50_ms": float(np.percentile(late, 50) * 1e3),
+                "lateness_p99_ms": float(np.percentile(late, 99) * 1e3),
+                "lateness_max_ms": float(late.max() * 1e3)}
+
+
+class Body:
+    """Executor of the supervisor's motions and owner of the leg control loop.
+
+    Args:
+        robot, gait: validated params.
+        bus: the servo bus (opened by the caller; the body never closes it).
+        health_every: ticks between health reads (default: 10 Hz at 200 Hz control).
+        load_threshold: |load| fraction of a knee servo above which its foot counts as loaded.
+        log_path: CSV of measured joint data every ``log_every`` ticks, or None.
+        clock, sleep: monotonic seconds and a sleep (real time by default).
+    """
+
+    def __init__(self, robot: RobotParams, gait: GaitParams, bus: ServoBus, *,
+                 health_every: int | None = None, load_threshold: float = 0.08,
+                 log_path: str | Path | None = None, log_every: int = 4,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep):
+        self.robot = robot
+        self.engine = GaitEngine(robot, gait)
+        self.bus = bus
+        self.rate_hz = gait.common.control_rate_hz
+        self.period_s = 1.0 / self.rate_hz
+        self.health_every = health_every or max(1, round(self.rate_hz / 10.0))
+        self.load_threshold = load_threshold
+        self.clock, self.sleep = clock, sleep
+        self.component = None
+        self.stats = LoopStats()
+        self._actions: queue.SimpleQueue = queue.SimpleQueue()
+        self._token: int | None = None
+        self._kind: str | None = None
+        self._started = False
+        self._g_open, self._g_closed = robot.gripper.open_rad, robot.gripper.closed_rad
+        self._grip_goal = np.full(4, self._g_open)
+        self._grip_cmd = np.full(4, self._g_open)
+        gripper_model = robot.servo_models[robot.servo(robot.leg_names[0], "gripper").model]
+        self._grip_step = gripper_model.max_speed_rad_s * gait.common.max_joint_speed_margin * self.period_s
+        self.feedback: JointFeedback | None = None
+        self._fault: str | None = None
+        self._loaded = -1
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._log_every = log_every
+        self._csv = JointCsvLogger(log_path, robot.leg_names) if log_path is not None else None
+
+    def attach(self, component) -> Body:
+        """Report to ``component`` (a :class:`companion.component.CompanionComponent`)."""
+        self.component = component
+        component.executor = self
+        return self
+
+    # ---- executor (router thread) ---------------------------------------------------------
+
+    def execute(self, action: Action) -> None:
+        """Queue an action for the control loop. Raises BodyError / GaitError with a reason."""
+        if isinstance(action, StartGait):
+            prepared = self.engine.prepare(WalkCommand(action.gait, action.direction_rad, action.distance_m,
+                                                       speed_fraction=action.speed_fraction))
+            self._actions.put(("plan", action.token, "walk", prepared))
+        elif isinstance(action, StartTurn):
+            prepared = self.engine.prepare(TurnCommand(action.yaw_rad, speed_fraction=action.speed_fraction))
+            self._actions.put(("plan", action.token, "turn", prepared))
+        elif isinstance(action, StopGait):
+            self._actions.put(("stop", action.token))
+        elif isinstance(action, HaltAndStand):
+            self._actions.put(("halt", action.token))
+        elif isinstance(action, MoveToPose):
+            self._actions.put(("stand", action.token))
+        elif isinstance(action, MoveLimb):
+            self._actions.put(("limb", action.token, action.leg_index, action.target_body_m))
+        elif isinstance(action, SetGripper):
+            if not 0 <= action.leg_index < 4:
+                raise BodyError(f"no gripper {action.leg_index + 1}")
+            self._grip_goal[action.leg_index] = self._g_closed if action.grab else self._g_open
+        elif isinstance(action, SetRotorAssist):
+            if action.weight_fraction > 0.0:
+                raise BodyError("rotor assist is not wired to the flight controller in this build")
+        else:
+            raise BodyError(f"unsupported action {type(action).__name__}")
+
+    # ---- control loop (control thread) ----------------------------------------------------
+
+    def _apply(self, item) -> None:
+        kind = item[0]
+        try:
+            if kind == "plan":
+                _, token, what, prepared = item
+                self.engine.start(prepared)
+                self._begin(token, what)
+            elif kind == "stop":
+                if self.engine.limb_leg is not None:      # a limb is out: bring it back first
+                    self.engine.limb(LimbCommand(self.engine.limb_leg, None))
+                else:
+                    self.engine.stop()
+                self._begin(item[1], "stop")
+            elif kind == "halt":
+                self.engine.halt()
+                measured = self.feedback.legs_rad if self.feedback is not None else None
+                self.engine.stand(from_joints=measured)
+                self._begin(item[1], "halt")
+            elif kind == "stand":
+                if self.engine.state in ("standing",):
+                    self._done(item[1], True, "")
+                    return
+                self.engine.stand()
+                self._begin(item[1], "stand")
+            elif kind == "limb":
+                _, token, leg, target = item
+                self.engine.limb(LimbCommand(leg, target))
+                self._begin(token, "limb")
+        except Exception as exc:   # typed gait errors: the command fails with the reason
+            token = item[1] if len(item) > 1 else None
+            self._done(token, False, str(exc))
+
+    def _begin(self, token: int | None, kind: str) -> None:
+        if self._token is not None and self._token != token and kind in ("halt",):
+            self._done(self._token, False, "halted")
+        if token is not None:
+            self._token, self._kind, self._started = token, kind, False
+
+    def _done(self, token: int | None, ok: bool, reason: str) -> None:
+        if token is None:
+            return
+        if token == self._token:
+            self._token, self._kind = None, None
+        if self.component is not None:
+            self.component.motion_done(token, ok, reason)
+
+    def tick(self) -> None:
+        """One control cycle: read, apply actions, tick the engine, write, report."""
+        self.stats.ticks += 1
+        try:
+            self.feedback = self.bus.read_feedback()
+            if self._fault is not None and not self._fault.startswith("hardware"):
+                self._fault = None
+                if self.component is not None:
+                    self.component.servo_fault_cleared()
+        except MorphoGearError as exc:
+            self.stats.servo_errors += 1
+            self._report_fault(str(exc))
+        while True:
+            try:
+                self._apply(self._actions.get_nowait())
+            except queue.Empty:
+                break
+        out = self.engine.tick()
+        step = np.clip(self._grip_goal - self._grip_cmd, -self._grip_step, self._grip_step)
+        self._grip_cmd = self._grip_cmd + step
+        try:
+            self.bus.write_goals(out.joints_rad, self._grip_cmd)
+        except MorphoGearError as exc:
+            self.stats.servo_errors += 1
+            self._report_fault(str(exc))
+        if self.stats.ticks % self.health_every == 0:
+            self._health()
+        self._progress(out)
+        if self._csv is not None and self.stats.ticks % self._log_every == 0:
+            self._log_row(out)
+
+    def _progress(self, out) -> None:
+        c = self.component
+        if c is not None:
+            c.set_gait_status(out.phase, out.distance_done_m)
+            if self.feedback is not None and self.stats.ticks % 20 == 0:
+                c.set_joints(self.feedback.legs_rad)
+        if self._token is None:
+            return
+        if out.state not in ("standing", "limb"):
+            self._started = True
+        if c is not None and out.distance_total_m > 0 and self._kind == "walk":
+            c.progress(self._token, min(out.distance_done_m / out.distance_total_m, 0.99))
+        idle = out.state == "standing" or (out.state == "limb" and self._kind == "limb")
+        if idle and (self._started or self._kind in ("stop", "stand")):
+            self._done(self._token, True, "")
+
+    def _health(self) -> None:
+        try:
+            health = self.bus.read_health()
+        except MorphoGearError as exc:
+            self.stats.servo_errors += 1
+            self._report_fault(str(exc))
+            return
+        for h in health:
+            if h.hardware_error:
+                bits = [name for b, name in HW_ERROR_NAMES.items() if h.hardware_error >> b & 1]
+                self._report_fault(f"hardware error on servo {h.servo_id}: {', '.join(bits) or h.hardware_error}")
+                return
+        knees = {self.robot.servo(leg, "knee").id for leg in self.robot.leg_names}
+        loaded = sum(1 for h in health if h.servo_id in knees and abs(h.load_fraction) > self.load_threshold)
+        if loaded != self._loaded:
+            self._loaded = loaded
+            if self.component is not None:
+                self.component.feet_loaded(loaded)
+
+    def _report_fault(self, reason: str) -> None:
+        if reason == self._fault:
+            return
+        self._fault = reason
+        log.warning("servo fault: %s", reason)
+        if self.component is not None:
+            self.component.servo_fault(reason)
+
+    def _log_row(self, out) -> None:
+        fb = self.feedback
+        if fb is not None:
+            self._csv.row(self.clock(), out.state, fb.legs_rad, fb.grippers_rad)
+
+    def startup(self, tolerance_rad: float = 0.02) -> str:
+        """Read where the legs are and, unless they already stand, return them to the standing
+        pose leg by leg from there (never a jump from an assumed pose). Returns what it did.
+
+        Raises:
+            ServoFault: the bus cannot be read; GaitReachError: the measured pose is unsolvable.
+        """
+        fb = self.bus.read_feedback()
+        self.feedback = fb
+        self._grip_cmd = np.array(fb.grippers_rad, dtype=float)
+        lo, hi = self._g_open, self._g_closed
+        self._grip_goal = np.full(4, lo) if lo <= hi else np.full(4, hi)
+        if np.max(np.abs(fb.legs_rad - self.engine.standing_joints())) <= tolerance_rad:
+            return "standing"
+        self.engine.stand(from_joints=fb.legs_rad)
+        return "returning to stance from the measured pose"
+
+    # ---- real-time loop --------------------------------------------------------------------
+
+    def run(self) -> None:
+        """Tick at ``rate_hz`` until :meth:`stop_loop`, one absolute deadline per tick."""
+        deadline = self.clock()
+        while not self._stop.is_set():
+            now = self.clock()
+            self.stats.lateness_s.append(now - deadline)
+            if len(self.stats.lateness_s) > 200_000:
+                del self.stats.lateness_s[:100_000]
+            try:
+                self.tick()
+            except Exception as exc:   # a bug must not kill the loop: report, keep the goals
+                log.exception("control tick failed")
+                self._report_fault(f"control loop error: {exc}")
+            deadline += self.period_s
+            now = self.clock()
+            if now > deadline:
+                self.stats.deadline_misses += 1
+                if now - deadline > self.period_s:       # far behind: skip, don't burst
+                    deadline = now
+                continue
+            self.sleep(deadline - now)
+
+    def start(self) -> Body:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self.run, name="body-200Hz", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop_loop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+
+    def close(self) -> None:
+        self.stop_loop()
+        if self._csv is not None:
+            self._csv.close()
+            self._csv = None

@@ -1,0 +1,166 @@
+"""The body: supervisor actions -> gait engine -> the real Dynamixel driver -> emulator on a pty."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from companion.body import Body, BodyError
+from companion.servo.driver import DynamixelBus
+from companion.supervisor import (
+    HaltAndStand,
+    MoveLimb,
+    SetGripper,
+    SetRotorAssist,
+    StartGait,
+    StopGait,
+)
+from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
+from modes.walk.gait import GaitError
+
+
+class Recorder:
+    """Stands in for the companion component: records the body's callbacks."""
+
+    executor = None
+
+    def __init__(self):
+        self.done, self.faults, self.loaded = [], [], []
+
+    def motion_done(self, token, ok=True, reason=""):
+        self.done.append((token, ok, reason))
+
+    def progress(self, token, fraction):
+        self.progress_calls = getattr(self, "progress_calls", 0) + 1
+
+    def servo_fault(self, reason):
+        self.faults.append(reason)
+
+    def servo_fault_cleared(self):
+        self.faults.append("cleared")
+
+    def feet_loaded(self, count):
+        self.loaded.append(count)
+
+    def set_gait_status(self, phase, walked_m):
+        self.walked_m = walked_m
+
+    def set_joints(self, legs_rad):
+        self.joints = legs_rad
+
+
+@pytest.fixture
+def rig(robot, gait_params, tmp_path):
+    emu = DynamixelBusEmulator.from_robot(robot, wire_time=False)
+    path = emu.start()
+    bus = DynamixelBus(robot, path, latency_timer_ms=1.0)
+    try:
+        bus.open()
+        body = Body(robot, gait_params, bus, log_path=tmp_path / "joints.csv")
+        rec = Recorder()
+        body.attach(rec)
+        yield emu, bus, body, rec
+        body.close()
+    finally:
+        bus.close()
+        emu.stop()
+
+
+def ticks_until(body, pred, limit):
+    """Let the body's real 200 Hz loop run until pred() (the emulator's servos move in real
+    time, so the loop must too); ``limit`` is in ticks."""
+    started = body._thread is not None
+    if not started:
+        body.start()
+    try:
+        deadline = time.monotonic() + limit * body.period_s + 2.0
+        while time.monotonic() < deadline:
+            if pred():
+                return
+            time.sleep(0.01)
+        raise AssertionError("condition not reached")
+    finally:
+        if not started:
+            body.stop_loop()
+
+
+def test_startup_moves_leg_by_leg_from_the_measured_pose(rig, robot):
+    emu, bus, body, rec = rig
+    what = body.startup()
+    assert what.startswith("returning")          # the emulator's servos start at 2048 ticks
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    time.sleep(0.5)       # the servos catch up with the last goals
+    fb = bus.read_feedback()
+    assert np.allclose(fb.legs_rad, body.engine.standing_joints(), atol=math.radians(0.5))
+
+
+def test_walk_goes_on_the_wire_and_completes(rig, robot):
+    emu, bus, body, rec = rig
+    body.startup()
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    knee = robot.servo("right_front", "knee").id
+    before = emu.goal_ticks(knee)
+    body.execute(StartGait(token=7, gait="trot", direction_rad=0.0, distance_m=0.21, speed_fraction=1.0))
+    ticks_until(body, lambda: (7, True, "") in rec.done, 4000)
+    assert body.engine.state == "standing" and rec.walked_m == pytest.approx(0.21)
+    assert getattr(rec, "progress_calls", 0) > 10
+    # the knee's goal went over the wire while walking (it bends and comes back)
+    assert emu.read_register(knee, "goal_position") == pytest.approx(before, abs=3)
+    assert body.stats.servo_errors == 0
+
+
+def test_bad_walk_fails_at_once_with_the_reason(rig):
+    _, _, body, _ = rig
+    with pytest.raises(GaitError, match="speed fraction"):
+        body.execute(StartGait(3, "trot", 0.0, 1.0, 3.0))
+    with pytest.raises(BodyError, match="rotor assist"):
+        body.execute(SetRotorAssist(0.3))
+    body.tick()
+    assert body.engine.state == "standing"
+
+
+def test_gripper_goal_reaches_the_servo(rig, robot):
+    emu, bus, body, rec = rig
+    body.startup()
+    grip = robot.servo("left_front", "gripper").id
+    body.execute(SetGripper(3, True))
+    ticks_until(body, lambda: False if body.stats.ticks < 300 else True, 400)
+    time.sleep(0.3)
+    closed_ticks = round(2048 + robot.gripper.closed_rad * 4096 / (2 * math.pi))
+    assert emu.goal_ticks(grip) == pytest.approx(closed_ticks, abs=2)
+    fb = bus.read_feedback()
+    assert fb.grippers_rad[3] == pytest.approx(robot.gripper.closed_rad, abs=math.radians(1))
+
+
+def test_limb_move_and_stop(rig, robot):
+    emu, bus, body, rec = rig
+    body.startup()
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    body.execute(MoveLimb(11, 0, (0.36, 0.36, 0.28)))
+    ticks_until(body, lambda: (11, True, "") in rec.done, 2000)
+    time.sleep(0.5)
+    fb = bus.read_feedback()
+    foot = body.engine.kin.fk(fb.legs_rad)[0]
+    assert np.linalg.norm(foot - np.array([0.36, 0.36, 0.28])) < 0.01
+    body.execute(StopGait(12))
+    ticks_until(body, lambda: any(d[0] == 12 for d in rec.done), 50)
+
+
+def test_silent_servo_is_a_fault_then_halt_and_stand(rig, robot):
+    emu, bus, body, rec = rig
+    body.startup()
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    body.execute(StartGait(5, "gallop", 0.0, 1.0, 1.0))
+    ticks_until(body, lambda: body.engine.state == "walking", 2000)
+    sid = robot.servo("left_hind", "knee").id
+    emu.silence(sid)
+    t0 = time.monotonic()
+    ticks_until(body, lambda: bool(rec.faults), 20)
+    assert str(sid) in rec.faults[0]
+    body.execute(HaltAndStand(6))
+    emu.silence(sid, False)
+    ticks_until(body, lambda: (6, True, "") in rec.done, 4000)
+    assert (5, False, "halted") in rec.done
+    assert time.monotonic() - t0 < 30
+    assert "cleared" in rec.faults
