@@ -114,6 +114,21 @@ class WireClient:
 
 
 @pytest.fixture
+def client_factory():
+    made = []
+
+    def _make(port: int, sysid: int = 255, compid: int = 190) -> WireClient:
+        c = WireClient(port, sysid, compid)
+        made.append(c)
+        return c
+    try:
+        yield _make
+    finally:
+        for c in made:
+            c.close()
+
+
+@pytest.fixture
 def client(stub):
     c = WireClient(stub.port)
     try:

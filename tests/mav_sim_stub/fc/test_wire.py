@@ -1,0 +1,132 @@
+"""The stub on a real TCP socket: framing, streams, bad input, several clients, UDP endpoints."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mav_sim_stub.fc.server import Endpoint, EndpointError, RealTimeServer
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def test_heartbeat_bytes_are_mavlink2_from_1_1(client):
+    hb = client.recv_match("HEARTBEAT", 3.0)
+    assert hb is not None
+    assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+    assert client.raw[0] == 0xFD                     # MAVLink 2 start byte
+    assert (hb.type, hb.autopilot) == (13, 3)
+
+
+def test_streams_arrive_unprompted_at_their_rates(client):
+    t0 = time.monotonic()
+    since = client.mark()
+    while time.monotonic() - t0 < 2.0:
+        client.pump()
+    kinds = [m.get_type() for m in client.received[since:]]
+    for name in ("SYS_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "GPS_RAW_INT",
+                 "EXTENDED_SYS_STATE", "BATTERY_STATUS", "VFR_HUD", "HOME_POSITION", "HEARTBEAT"):
+        assert name in kinds, name
+    assert 30 <= kinds.count("ATTITUDE") <= 45          # 20 Hz for 2 s
+    assert 15 <= kinds.count("GLOBAL_POSITION_INT") <= 24
+    ss = [m for m in client.received[since:] if m.get_type() == "SYS_STATUS"][-1]
+    need = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+    assert ss.onboard_control_sensors_health & need == need
+
+
+def test_garbage_bad_crc_and_unknown_ids_are_counted_and_survived(stub, client):
+    client.recv_match("HEARTBEAT", 3.0)
+    good = client.mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                          mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+    frame = bytearray(good.pack(client.mav))
+    frame[-1] ^= 0xFF                                  # break the CRC
+    client.send_raw(bytes(frame))
+    client.send_raw(b"\x00garbage\xfd\x01\x02" * 20)
+    # a well-formed MAVLink 2 frame with a message id nobody knows (0xABCDE)
+    unk = bytes([0xFD, 1, 0, 0, 7, 255, 190, 0xDE, 0xBC, 0x0A, 0x42, 0x00, 0x00])
+    client.send_raw(unk)
+    time.sleep(0.3)
+    assert stub.server.bad_frames >= 2
+    # the stub still answers
+    ack = client.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert client.recv_match("AUTOPILOT_VERSION", 2.0) is not None
+
+
+def test_unhandled_messages_are_dropped_and_counted(stub, client):
+    client.send(client.mav.rc_channels_override_encode(1, 1, *([1500] * 8)))
+    time.sleep(0.3)
+    assert stub.fc.dropped.get("unhandled:RC_CHANNELS_OVERRIDE") == 1
+
+
+def test_arm_over_the_wire_and_second_client_sees_it(stub, client, client_factory):
+    other = client_factory(stub.port, sysid=254)
+    try:
+        ack = client.command_long(mavlink.MAV_CMD_DO_SET_MODE, 1, 4)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        ack = client.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        assert ack.target_system == 255 and ack.target_component == 190
+        hb = other.recv_match("HEARTBEAT", 3.0, lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert hb is not None and hb.custom_mode == 4
+        # the other client never saw the ack meant for 255/190
+        assert other.recv_match("COMMAND_ACK", 0.3) is None
+    finally:
+        other.close()
+
+
+def test_refused_arm_carries_prearm_statustext(stub, client):
+    stub.server.call(lambda: stub.fc.params.set("BATT_ARM_VOLT", 40.0))
+    time.sleep(0.1)
+    since = client.mark()
+    ack = client.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    st = client.recv_match("STATUSTEXT", 2.0, lambda m: m.text.startswith("PreArm"), since)
+    assert st is not None and "arming voltage" in st.text
+
+
+def test_udp_endpoints_send_and_answer(make_fc):
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(3.0)
+    fc, veh, loop = make_fc()
+    server = RealTimeServer(loop, ["tcp:127.0.0.1:0", f"udpout:127.0.0.1:{rx.getsockname()[1]}", "udpin:127.0.0.1:0"])
+    server.start()
+    try:
+        parser = mavlink.MAVLink(None)
+        data, addr = rx.recvfrom(65535)
+        msgs = parser.parse_buffer(data)
+        assert msgs and msgs[0].get_srcSystem() == 1
+        # ask over the udpin endpoint; the reply comes back to our socket
+        gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        udpin = server.endpoints[2]
+        q = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        q.settimeout(0.5)
+        q.sendto(gcs.param_request_read_encode(1, 1, b"SYSID_MYGCS", -1).pack(gcs), ("127.0.0.1", udpin.port))
+        found = None
+        deadline = time.monotonic() + 3.0
+        p2 = mavlink.MAVLink(None)
+        while found is None and time.monotonic() < deadline:
+            try:
+                d, _ = q.recvfrom(65535)
+            except TimeoutError:
+                continue
+            for m in p2.parse_buffer(d) or []:
+                if m.get_type() == "PARAM_VALUE":
+                    found = m
+        q.close()
+        assert found is not None and found.param_id == "SYSID_MYGCS" and found.param_value == 255.0
+    finally:
+        server.stop()
+        rx.close()
+
+
+def test_endpoint_addresses_are_checked():
+    assert Endpoint.parse("tcp:127.0.0.1:5760") == Endpoint("tcp", "127.0.0.1", 5760)
+    for bad in ("tcp:127.0.0.1", "serial:/dev/x:1", "udpin:h:notaport", "tcp:h:70000"):
+        with pytest.raises(EndpointError):
+            Endpoint.parse(bad)
