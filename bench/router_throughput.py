@@ -1,0 +1,229 @@
+"""Benchmark: MAVLink routing throughput and added latency, the companion vs MAVProxy.
+
+The same stream goes through each router: a fake FC (TCP server, as SITL's 5760) sends
+SYSTEM_TIME frames stamped with the monotonic clock; the router under test connects to it and
+forwards to a UDP sink (as to 14540/14550, on free ports here). The sink measures
+
+* latency: frames sent at a fixed rate, time from write to arrival (median, p99, max);
+* throughput: frames written as fast as TCP takes them, frames/s arriving, and frames lost.
+
+Each router runs in its own process: ours is ``companion.router.Router`` with the
+``CompanionComponent`` attached (as the companion runs it: heartbeat, telemetry, FC monitor);
+MAVProxy is ``mavproxy.py --master tcp:... --out udp:...`` (``pip install mavproxy``).
+
+    /tmp/venv/bin/python bench/router_throughput.py [--frames 20000] [--latency-frames 1000]
+
+Prints one table; nothing is asserted. Figures depend on the machine and its load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class Sink:
+    """UDP socket that timestamps every SYSTEM_TIME frame it receives."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.arrivals: list[tuple[int, int]] = []     # (stamp_us, arrival_us)
+        self.other = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        parser = mavlink.MAVLink(None)
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            now_us = time.monotonic_ns() // 1000
+            for m in parser.parse_buffer(data) or []:
+                if m.get_type() == "SYSTEM_TIME" and m.get_srcSystem() == 1:
+                    self.arrivals.append((m.time_unix_usec, now_us))
+                else:
+                    self.other += 1
+
+    def reset(self):
+        self.arrivals = []
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2)
+        self.sock.close()
+
+
+def router_command(kind: str, fc_port: int, sink_port: int, workdir: str) -> list[str]:
+    if kind == "companion":
+        return [sys.executable, str(Path(__file__).resolve()), "--run-companion",
+                f"tcp:127.0.0.1:{fc_port}", f"udpout:127.0.0.1:{sink_port}"]
+    exe = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
+    if exe is None:
+        raise SystemExit("mavproxy.py not found: pip install mavproxy")
+    return [sys.executable, exe, f"--master=tcp:127.0.0.1:{fc_port}", f"--out=udp:127.0.0.1:{sink_port}",
+            "--daemon", "--non-interactive", "--no-state", "--nowait",
+            f"--state-basedir={workdir}"]
+
+
+def run_one(kind: str, frames: int, latency_frames: int, rate_hz: float) -> dict:
+    server = socket.socket()
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    fc_port = server.getsockname()[1]
+    sink = Sink()
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    workdir = tempfile.mkdtemp(prefix=f"bench-{kind}-")
+    proc = subprocess.Popen(router_command(kind, fc_port, sink.port, workdir), cwd=workdir,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    conn = None
+    try:
+        server.settimeout(30)
+        conn, _ = server.accept()
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+        def stamp():
+            msg = mav.system_time_encode(time.monotonic_ns() // 1000, 1)
+            return msg.pack(mav)
+
+        # warm up: heartbeats until the sink hears the router forward them
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not sink.arrivals:
+            conn.sendall(mav.heartbeat_encode(13, 3, 1, 4, 4).pack(mav) + stamp())
+            time.sleep(0.1)
+        if not sink.arrivals:
+            raise RuntimeError(f"{kind}: nothing came through in 30 s")
+        time.sleep(1.0)
+        sink.reset()
+
+        # latency at a fixed rate
+        period = 1.0 / rate_hz
+        t_next = time.monotonic()
+        for i in range(latency_frames):
+            if i % int(rate_hz) == 0:
+                conn.sendall(mav.heartbeat_encode(13, 3, 1, 4, 4).pack(mav))
+            conn.sendall(stamp())
+            t_next += period
+            time.sleep(max(0.0, t_next - time.monotonic()))
+        time.sleep(0.5)
+        lat = sorted(a - s for s, a in sink.arrivals)
+        lat_received = len(lat)
+        sink.reset()
+
+        # throughput: as fast as the TCP socket takes them, 100 frames per write
+        t0_us = time.monotonic_ns() // 1000
+        batch = 100
+        for _ in range(frames // batch):
+            conn.sendall(b"".join(stamp() for _ in range(batch)))
+        t_sent_us = time.monotonic_ns() // 1000
+        quiet_since = time.monotonic()
+        last_n = -1
+        while time.monotonic() - quiet_since < 1.0:
+            n = len(sink.arrivals)
+            if n != last_n:
+                last_n, quiet_since = n, time.monotonic()
+            time.sleep(0.05)
+        arr = sink.arrivals
+        sent = (frames // batch) * batch
+        t_last_us = max(a for _, a in arr) if arr else t_sent_us
+        duration_s = (t_last_us - t0_us) / 1e6
+        return {
+            "router": kind,
+            "lat_n": lat_received, "lat_sent": latency_frames,
+            "lat_median_ms": statistics.median(lat) / 1000 if lat else float("nan"),
+            "lat_p99_ms": lat[int(0.99 * (len(lat) - 1))] / 1000 if lat else float("nan"),
+            "lat_max_ms": lat[-1] / 1000 if lat else float("nan"),
+            "tp_sent": sent, "tp_received": len(arr),
+            "tp_fps": len(arr) / duration_s if duration_s > 0 else float("nan"),
+        }
+    finally:
+        if conn:
+            conn.close()
+        server.close()
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        sink.close()
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def run_companion(fc: str, out: str) -> None:
+    """The router under test: Router + CompanionComponent until SIGTERM."""
+    from companion.component import CompanionComponent
+    from companion.router import Router
+
+    router = Router()
+    router.add_endpoint("fc", fc)
+    router.add_endpoint("gcs", out)
+    CompanionComponent().attach(router)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    router.start()
+    try:
+        stop.wait()
+    finally:
+        router.stop()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=20000, help="throughput phase frames")
+    ap.add_argument("--latency-frames", type=int, default=1000, help="latency phase frames")
+    ap.add_argument("--rate-hz", type=float, default=200.0, help="latency phase send rate")
+    ap.add_argument("--only", choices=("companion", "mavproxy"))
+    ap.add_argument("--run-companion", nargs=2, metavar=("FC", "OUT"), help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.run_companion:
+        run_companion(*args.run_companion)
+        return 0
+    kinds = [args.only] if args.only else ["companion", "mavproxy"]
+    rows = [run_one(k, args.frames, args.latency_frames, args.rate_hz) for k in kinds]
+    print(f"MAVLink routing, TCP FC -> UDP sink, SYSTEM_TIME frames ({os.cpu_count()} CPUs)")
+    print(f"latency: {args.latency_frames} frames at {args.rate_hz:g} Hz; "
+          f"throughput: {args.frames} frames as fast as TCP takes them")
+    print(f"{'router':<10} {'lat median ms':>13} {'p99 ms':>8} {'max ms':>8} {'lat recv':>9} "
+          f"{'frames/s':>10} {'received':>9} {'lost':>6}")
+    for r in rows:
+        print(f"{r['router']:<10} {r['lat_median_ms']:>13.3f} {r['lat_p99_ms']:>8.3f} {r['lat_max_ms']:>8.3f} "
+              f"{r['lat_n']:>4}/{r['lat_sent']:<4} {r['tp_fps']:>10.0f} {r['tp_received']:>9} "
+              f"{r['tp_sent'] - r['tp_received']:>6}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
