@@ -104,11 +104,30 @@ def bench_sdk(path: str, baud: int, ids: list[int], seconds: float) -> tuple[flo
         port.closePort()
 
 
-def bench_driver(path: str, baud: int, seconds: float) -> tuple[float, int]:
+def syncread_ms(path: str, baud: int, ids: list[int], seconds: float) -> float:
+    """Mean time of one 16-servo SyncRead of present positions (plain SDK), ms."""
+    port = open_port(path, baud, latency_timer_ms=5.0)
+    ph = PacketHandler(2.0)
+    sr = GroupSyncRead(port, ph, PRESENT, 4)
+    for sid in ids:
+        sr.addParam(sid)
+    try:
+        n = 0
+        t0 = time.perf_counter()
+        while time.perf_counter() < t0 + seconds:
+            if sr.txRxPacket() != COMM_SUCCESS:
+                port.drain()        # a late reply on a loaded machine: count it, go on
+            n += 1
+        return (time.perf_counter() - t0) / n * 1e3
+    finally:
+        port.closePort()
+
+
+def bench_driver(path: str, baud: int, seconds: float) -> tuple[float, int, int]:
     robot = load_robot()
     legs = np.array([[0.0, -0.5, -1.1]] * 4)
     grips = np.full(4, 0.3)
-    with DynamixelBus(robot, path, baud=baud, latency_timer_ms=1.0) as bus:
+    with DynamixelBus(robot, path, baud=baud, latency_timer_ms=5.0) as bus:
         for _ in range(20):
             bus.write_goals(legs, grips)
             bus.read_feedback()
@@ -119,7 +138,7 @@ def bench_driver(path: str, baud: int, seconds: float) -> tuple[float, int]:
             bus.write_goals(legs + 0.001 * (n % 32), grips)
             bus.read_feedback()
             n += 1
-        return n / (time.perf_counter() - t0), n
+        return n / (time.perf_counter() - t0), n, bus.stats["retries"]
 
 
 def missing_servo_cost_ms(path: str, baud: int) -> tuple[float, float]:
@@ -158,18 +177,22 @@ def main() -> int:
         proc, path = start_emulator(baud)
         try:
             for name in ("sdk", "driver"):
+                note = ""
                 if name == "sdk":
                     hz, n = bench_sdk(path, baud, ids, args.seconds)
                 else:
-                    hz, n = bench_driver(path, baud, args.seconds)
+                    hz, n, retries = bench_driver(path, baud, args.seconds)
+                    note = f"  ({retries} retries)"
                 print(f"{baud:>9}  {name:<7} {n:>7} {hz:>8.1f} {1e3 / hz:>8.3f}  "
-                      f"{1 / limit_s:>13.1f} {hz * limit_s:>8.1%}", flush=True)
+                      f"{1 / limit_s:>13.1f} {hz * limit_s:>8.1%}{note}", flush=True)
             stock_ms, tuned_ms = missing_servo_cost_ms(path, baud)
+            read_ms = syncread_ms(path, baud, ids, min(1.0, args.seconds))
         finally:
             stop_emulator(proc)
+        read_wire_ms = (30 + len(ids) * 15) * 10 / baud * 1e3
         print(f"{baud:>9}  wire limit from packet sizes: {n_bytes} bytes/cycle = {limit_s * 1e3:.3f} ms; "
-              f"missing servo costs {stock_ms:.1f} ms (SDK stock timeout) / {tuned_ms:.1f} ms "
-              f"(driver, 1 ms latency)")
+              f"SyncRead alone {read_ms:.3f} ms (wire {read_wire_ms:.3f} ms); missing servo costs "
+              f"{stock_ms:.1f} ms (SDK stock timeout) / {tuned_ms:.1f} ms (1 ms latency)")
     return 0
 
 
