@@ -1232,7 +1232,7 @@ class FlightController:
     def _sys_status(self):
         m = mavlink
         present = self.SENSORS
-        health = present
+        health = present | m.MAV_SYS_STATUS_GEOFENCE     # no fence, so never breached (as ArduPilot)
         if self.sensors.gps_fix_type < 3:
             health &= ~m.MAV_SYS_STATUS_SENSOR_GPS
         if self.failsafe_batt:
