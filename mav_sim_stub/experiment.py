@@ -67,6 +67,7 @@ class ExperimentConfig:
     placement_yaw_sigma_deg: float = 0.5
     friction_range: tuple[float, float] = (0.7, 0.9)
     settle_s: float = 0.5
+    hip_yaw_servo: str | None = None        # what-if: another MX model on the hip yaws
     video: bool = False
 
     def __post_init__(self):
@@ -90,9 +91,22 @@ class ExperimentConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ExperimentError(f"{name} must be >= 0, got {v!r}")
+        if self.hip_yaw_servo not in (None, "MX-28", "MX-64", "MX-106"):
+            raise ExperimentError(f"hip_yaw_servo must be MX-28, MX-64 or MX-106, got {self.hip_yaw_servo!r}")
         lo, hi = self.friction_range
         if not (0 < lo <= hi):
             raise ExperimentError(f"friction range must satisfy 0 < lo <= hi, got {self.friction_range}")
+
+    def robot(self, base: RobotParams | None = None) -> RobotParams:
+        """The robot of the experiment: params as loaded, with the hip-yaw servo swapped if asked."""
+        import dataclasses
+
+        robot = base or load_robot()
+        if self.hip_yaw_servo is None:
+            return robot
+        servos = tuple(dataclasses.replace(s, model=self.hip_yaw_servo) if s.joint == "hip_yaw" else s
+                       for s in robot.servos)
+        return dataclasses.replace(robot, servos=servos)
 
     def error_model(self):
         from mav_sim_stub.physics.servo import ErrorModel
@@ -192,7 +206,7 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     from mav_sim_stub.physics.gait_driver import GaitDriver
     from modes.walk.gait import GaitEngine, WalkCommand
 
-    robot = robot or load_robot()
+    robot = cfg.robot(robot)
     gp = experiment_gait_params(cfg.theta1_init_deg, gait_params)
     errors = cfg.error_model().draw(cfg.seed)          # one robot for the whole experiment
     ss = np.random.SeedSequence([int(cfg.seed), GAITS.index(gait), PATHS.index(cfg.path), int(trial)])
@@ -322,10 +336,13 @@ def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[
     """Run every trial, write results.json, results.md and the PNG plots; return the results."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    robot = robot or load_robot()
+    robot = cfg.robot(robot)
     gp = experiment_gait_params(cfg.theta1_init_deg)
     errors = cfg.error_model().draw(cfg.seed)
-    results: dict = {"config": _config_json(cfg), "robot_errors_deg": {
+    servo_map = {j: robot.servo(robot.legs[0].name, j).model for j in ("hip_yaw", "hip_pitch", "knee")}
+    log(f"servos: {servo_map}; errors: hip-yaw zero sigma {cfg.hip_yaw_zero_sigma_deg:g} deg, "
+        f"pitch/knee {cfg.pitch_knee_zero_sigma_deg:g} deg, backlash {cfg.backlash_deg:g} deg on {', '.join(cfg.backlash_joints)}")
+    results: dict = {"servos": servo_map, "config": _config_json(cfg), "robot_errors_deg": {
         "legs": list(robot.leg_names),
         "zero_offset": np.degrees(errors.zero_offset_rad).round(3).tolist(),
         "backlash": np.degrees(errors.play_rad).round(3).tolist()}, "runs": []}
@@ -422,6 +439,8 @@ def results_markdown(results: dict) -> str:
              f"path `{cfg['path']}`"
              + (f" ({cfg['distance_m']:g} m)" if cfg["path"] == "straight" else f" ({cfg['right_angle_steps']} steps per leg)")
              + ". Open loop: the gait engine never sees the mocap.", "",
+             "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
+             + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params/robot.toml)") + ".", "",
              "Model imperfections (one robot for all trials, drawn from the seed): hip-yaw zero error "
              f"sigma {cfg['hip_yaw_zero_sigma_deg']:g} deg, hip-pitch/knee {cfg['pitch_knee_zero_sigma_deg']:g} deg; "
              f"backlash {cfg['backlash_deg']:g} deg (+-40 %) on {', '.join(cfg['backlash_joints'])}. Why these magnitudes: the MX "

@@ -28,15 +28,27 @@ def register(sub) -> None:
     p.add_argument("--backlash-deg", type=float, default=0.5, help="backlash per joint (0 = none)")
     p.add_argument("--backlash-joints", default="hip_yaw", choices=("hip_yaw", "all"),
                    help="joints with live backlash (all = 12 joints, ~25%% slower physics)")
+    p.add_argument("--hip-yaw-servo", choices=("MX-28", "MX-64", "MX-106"), default=None,
+                   help="what-if: put this MX model on every hip yaw (default: the servo map in params)")
     p.add_argument("--video", action="store_true", help="render trial 1 of each gait to a GIF (needs libosmesa6)")
     p.set_defaults(func=run)
 
 
+def _prepare_gl() -> None:
+    # Must run before anything imports mujoco (importing mav_sim_stub.physics does): MuJoCo and
+    # PyOpenGL pick their GL platform at import time.
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+    if os.environ["MUJOCO_GL"] == "osmesa":
+        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+
 def run(args) -> int:
     if args.video:
-        from mav_sim_stub.physics.video import prepare_gl, video_unavailable_reason
+        _prepare_gl()
+        from mav_sim_stub.physics.video import video_unavailable_reason
 
-        prepare_gl()
         why = video_unavailable_reason()
         if why:
             print(f"morphogear experiment: --video unavailable: {why}; running without video",
@@ -54,6 +66,6 @@ def run(args) -> int:
                            pitch_knee_zero_sigma_deg=args.zero_sigma_deg,
                            backlash_deg=args.backlash_deg,
                            backlash_joints=("hip_yaw", "hip_pitch", "knee") if args.backlash_joints == "all" else ("hip_yaw",),
-                           video=args.video)
+                           hip_yaw_servo=args.hip_yaw_servo, video=args.video)
     run_experiment(cfg, args.out, log=lambda s: print(s, flush=True))
     return 0

@@ -1,7 +1,8 @@
 """Offscreen rendering of a run to a GIF (Pillow) or an MP4 (imageio-ffmpeg, if installed).
 
 Needs an OpenGL backend without a display: OSMesa (Debian: ``apt-get install libosmesa6``)
-selected with ``MUJOCO_GL=osmesa`` before MuJoCo is imported. :func:`video_unavailable_reason`
+selected with ``MUJOCO_GL=osmesa`` (and ``PYOPENGL_PLATFORM=osmesa``) before MuJoCo is imported;
+``morphogear experiment --video`` sets both itself. :func:`video_unavailable_reason`
 says, in one line, why a video cannot be made here, so ``--video`` degrades with a clear
 message instead of a traceback.
 """
@@ -10,19 +11,11 @@ from __future__ import annotations
 
 import ctypes.util
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 
-FPS = 25
-
-
-def prepare_gl() -> None:
-    """Select OSMesa for MuJoCo if nothing else was chosen (call before importing mujoco)."""
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
-    if os.environ["MUJOCO_GL"] == "osmesa":
-        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+FPS = 15
 
 
 def video_unavailable_reason() -> str:
@@ -30,9 +23,9 @@ def video_unavailable_reason() -> str:
     backend = os.environ.get("MUJOCO_GL", "")
     if backend == "osmesa" and ctypes.util.find_library("OSMesa") is None:
         return "OSMesa is not installed (Debian: apt-get install -y libosmesa6)"
-    if backend not in ("osmesa", "egl") and "mujoco" in sys.modules and not os.environ.get("DISPLAY"):
-        return ("MuJoCo was imported without an offscreen GL backend and there is no display; "
-                "set MUJOCO_GL=osmesa (and apt-get install -y libosmesa6)")
+    if backend not in ("osmesa", "egl") and not os.environ.get("DISPLAY"):
+        return ("no offscreen GL backend selected and no display; run with MUJOCO_GL=osmesa "
+                "(and apt-get install -y libosmesa6)")
     return ""
 
 
@@ -43,7 +36,7 @@ class VideoRecorder:
         RuntimeError: the renderer cannot be created (with the reason).
     """
 
-    def __init__(self, vehicle, path: str | Path, *, fps: int = FPS, width: int = 640, height: int = 480,
+    def __init__(self, vehicle, path: str | Path, *, fps: int = FPS, width: int = 400, height: int = 300,
                  control_hz: float = 200.0):
         import mujoco
 
@@ -80,6 +73,6 @@ class VideoRecorder:
                 self.path = self.path.with_suffix(".gif")
         from PIL import Image
 
-        imgs = [Image.fromarray(f).convert("P", palette=Image.Palette.ADAPTIVE, colors=128) for f in self._frames]
+        imgs = [Image.fromarray(f).convert("P", palette=Image.Palette.ADAPTIVE, colors=64) for f in self._frames]
         imgs[0].save(self.path, save_all=True, append_images=imgs[1:], duration=int(1000 / self.fps), loop=0)
         return self.path
