@@ -1,1 +1,24 @@
-"""The servo bus: a Dynamixel driver on dynamixel-sdk (P1 and P2), its control tables and faults."""
+"""The servo bus: a Dynamixel driver on dynamixel-sdk (P1 and P2), its control tables and faults.
+
+``DynamixelBus`` (in :mod:`companion.servo.driver`) implements ``companion.interfaces.ServoBus``
+for the params' servo map; :mod:`companion.servo.faults` holds the typed faults;
+:mod:`companion.servo.control_table` the MX control tables; :mod:`companion.servo.tools` the
+scan / set-id / set-baud bench tools.
+"""
+
+from companion.servo.driver import BusRates, DynamixelBus
+from companion.servo.faults import (
+    ServoCorruptReply,
+    ServoFault,
+    ServoHardwareError,
+    ServoLimitError,
+    ServoMissing,
+    ServoModelMismatch,
+    ServoPortError,
+    ServoRejected,
+    ServoTimeout,
+)
+
+__all__ = ["BusRates", "DynamixelBus", "ServoCorruptReply", "ServoFault", "ServoHardwareError",
+           "ServoLimitError", "ServoMissing", "ServoModelMismatch", "ServoPortError", "ServoRejected",
+           "ServoTimeout"]

@@ -202,9 +202,10 @@ class DynamixelBus:
                 return fn()
             except (ServoTimeout, ServoCorruptReply) as exc:
                 last = exc
+                # replies still on the way must not be taken for the next transaction's
+                self._need_port().drain()
                 if attempt < self.retries:
                     self.stats["retries"] += 1
-                    self._need_port().drain()
         assert last is not None
         raise last
 
