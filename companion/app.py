@@ -1,0 +1,109 @@
+"""The companion process: FC link + router + component 1/191 + body (gait engine on the servos).
+
+The addresses decide the transports (``tcp:127.0.0.1:5760`` or ``serial:/dev/ttyAMA0:921600``
+for the FC; a pty path or ``/dev/ttyUSB0`` for the servos); nothing here knows whether the
+vehicle is simulated. :class:`CompanionApp` opens everything in order and closes it in reverse
+(a context manager): the servo bus first (ping, model check, limits, torque), the body's
+start-up from the measured pose, the router with its endpoints, then the loops.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from companion.body import Body
+from companion.component import CompanionComponent
+from companion.params import default_params_dir, load_gait, load_robot
+from companion.router import Router
+from companion.servo.driver import DynamixelBus
+from companion.supervisor import Supervisor, SupervisorConfig
+from companion.tlog import TlogWriter
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    """Where the companion connects and what it logs."""
+
+    fc: str = "tcp:127.0.0.1:5760"
+    servos: str = "/dev/ttyUSB0"
+    scripts: str | None = "udpout:127.0.0.1:14540"
+    gcs: str | None = "udpout:127.0.0.1:14550"
+    params_dir: Path | None = None
+    log_dir: Path | None = None
+    servo_latency_ms: float = 16.0       # USB adapter latency timer; 1 on a pty or tuned FTDI
+    on_gcs_loss: str = "continue"
+    torque_on_exit: str = "hold"
+
+
+class CompanionApp:
+    """Everything the companion runs, opened and closed in order.
+
+    Raises (on enter): ParamsError, ServoFault (missing servo, model mismatch, port), LinkError.
+    """
+
+    def __init__(self, config: CompanionConfig):
+        self.config = config
+        d = config.params_dir or default_params_dir()
+        self.robot = load_robot(d / "robot.toml")
+        self.gait = load_gait(d / "gait.toml")
+        self.bus: DynamixelBus | None = None
+        self.body: Body | None = None
+        self.router: Router | None = None
+        self.component: CompanionComponent | None = None
+        self.tlog: TlogWriter | None = None
+        self.startup_note = ""
+
+    def __enter__(self) -> CompanionApp:
+        try:
+            self.open()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def open(self) -> None:
+        c = self.config
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        if c.log_dir is not None:
+            Path(c.log_dir).mkdir(parents=True, exist_ok=True)
+        self.bus = DynamixelBus(self.robot, c.servos, latency_timer_ms=c.servo_latency_ms,
+                                torque_on_close=c.torque_on_exit, torque_on_error=c.torque_on_exit)
+        self.bus.open()
+        csv_path = Path(c.log_dir) / f"joints-{stamp}.csv" if c.log_dir is not None else None
+        self.body = Body(self.robot, self.gait, self.bus, log_path=csv_path)
+        self.startup_note = self.body.startup()
+        self.router = Router()
+        self.router.add_endpoint("fc", c.fc)
+        if c.scripts:
+            self.router.add_endpoint("scripts", c.scripts)
+        if c.gcs:
+            self.router.add_endpoint("gcs", c.gcs)
+        if c.log_dir is not None:
+            self.tlog = TlogWriter(Path(c.log_dir) / f"session-{stamp}.tlog")
+            self.router.frame_hooks.append(self.tlog.write)
+        self.component = CompanionComponent(Supervisor(SupervisorConfig(on_gcs_loss=c.on_gcs_loss)))
+        self.body.attach(self.component)
+        self.component.attach(self.router)
+        self.body.start()
+        self.router.start()
+
+    def close(self) -> None:
+        if self.router is not None:
+            self.router.stop()
+            self.router = None
+        if self.body is not None:
+            self.body.close()
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+        if self.tlog is not None:
+            self.tlog.close()
+            self.tlog = None

@@ -1,0 +1,68 @@
+"""``morphogear companion``: run the companion on the robot (or against the simulated vehicle)."""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "companion", help="run the companion (FC link, router, supervisor, gait engine, servos)",
+        description="Connect to the flight controller and the servo bus, route MAVLink between the "
+        "FC and the script/ground-station endpoints, and serve the companion's own component 1/191 "
+        "(walk, turn, stop, limb and gripper commands; see the README's command table). Runs until "
+        "Ctrl-C. The addresses decide the transports: the same command drives the real robot "
+        "(--fc serial:/dev/ttyAMA0:921600 --servos /dev/ttyUSB0) and the simulated vehicle "
+        "(--fc tcp:127.0.0.1:5760 --servos /dev/pts/N as printed by 'morphogear sim').")
+    p.add_argument("--fc", default="tcp:127.0.0.1:5760",
+                   help="flight controller: tcp:HOST:PORT, serial:DEVICE:BAUD, udpin:/udpout:HOST:PORT (default tcp:127.0.0.1:5760)")
+    p.add_argument("--servos", required=True, help="servo bus port: a USB adapter (/dev/ttyUSB0) or a pty path")
+    p.add_argument("--scripts", default="udpout:127.0.0.1:14540",
+                   help="endpoint for MAVSDK scripts (default udpout:127.0.0.1:14540; 'none' to disable)")
+    p.add_argument("--gcs", default="udpout:127.0.0.1:14550",
+                   help="endpoint for a ground station (default udpout:127.0.0.1:14550; 'none' to disable)")
+    p.add_argument("--log-dir", default="logs", help="where the session tlog and joint CSV go (default ./logs; 'none' to disable)")
+    p.add_argument("--params", help="params folder (default: $MORPHOGEAR_PARAMS or the repo's params/)")
+    p.add_argument("--servo-latency-ms", type=float, default=None,
+                   help="adapter latency timer the servo timeouts allow for (default 1 for a pty, else 16)")
+    p.add_argument("--on-gcs-loss", choices=("continue", "stand"), default="continue",
+                   help="what to do when scripts/ground station stop sending heartbeats (default continue)")
+    p.add_argument("--torque-on-exit", choices=("hold", "release"), default="hold",
+                   help="servo torque when the companion exits (default hold: the robot keeps standing)")
+    p.set_defaults(func=run)
+
+
+def _opt(v: str | None) -> str | None:
+    return None if v is None or v.lower() == "none" else v
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from companion.app import CompanionApp, CompanionConfig
+
+    latency = args.servo_latency_ms
+    if latency is None:
+        latency = 1.0 if "/pts/" in args.servos else 16.0
+    cfg = CompanionConfig(fc=args.fc, servos=args.servos, scripts=_opt(args.scripts), gcs=_opt(args.gcs),
+                          params_dir=Path(args.params) if args.params else None,
+                          log_dir=Path(args.log_dir) if _opt(args.log_dir) else None,
+                          servo_latency_ms=latency, on_gcs_loss=args.on_gcs_loss,
+                          torque_on_exit=args.torque_on_exit)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with CompanionApp(cfg) as app:
+        print(f"companion 1/191 up: FC {cfg.fc}, servos {cfg.servos} ({app.startup_note})", flush=True)
+        for name in ("scripts", "gcs"):
+            if getattr(cfg, name):
+                print(f"  {name} endpoint {getattr(cfg, name)}", flush=True)
+        if cfg.log_dir:
+            print(f"  logs in {cfg.log_dir}/", flush=True)
+        try:
+            while not stop.wait(0.5):
+                pass
+        except KeyboardInterrupt:
+            pass
+        print("companion: shutting down", flush=True)
+    return 0

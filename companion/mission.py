@@ -1,0 +1,330 @@
+"""Missions as steps: fly, land, walk, grasp, with MAVSDK's own plugins and the companion client.
+
+A mission is a list of :class:`Step` (from Python, or from a TOML file with
+:func:`load_mission`); :func:`run_mission` connects MAVSDK, runs the steps in order with
+progress output, records the vehicle's NED track, and returns a :class:`MissionReport` (each
+step: ok or the error, and its time; where the robot ended). Flight steps use MAVSDK's
+``action``/``telemetry`` plugins against the autopilot; walking, limb and stop steps use
+:class:`companion.client.MorphoGearClient`; grasp and release use MAVSDK's ``gripper`` plugin.
+
+Step kinds (TOML ``[[step]]`` tables, ``kind = "..."`` plus the keys shown)::
+
+    wait_healthy  timeout_s=30            arm                      takeoff  altitude_m=3
+    fly           north_m=5 east_m=0       land                     rtl
+    walk          distance_m=1 direction_deg=0 gait="trot"          turn     yaw_deg=90
+    limb          leg=1 x_m y_m z_m        limb_return  leg=1       grasp / release  leg=1
+    prepare_takeoff                        disarm                   sleep    seconds=1
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from companion.errors import MorphoGearError
+
+M_PER_DEG_LAT = 111_320.0
+
+
+class MissionError(MorphoGearError):
+    """A mission file or step that cannot be run; names the file, line and key where known."""
+
+
+@dataclass(frozen=True)
+class Step:
+    kind: str
+    args: dict[str, Any] = field(default_factory=dict)
+
+    def describe(self) -> str:
+        if not self.args:
+            return self.kind
+        return self.kind + " " + " ".join(f"{k}={v}" for k, v in self.args.items())
+
+
+# kind -> {key: (type, required, low, high)}
+STEP_SCHEMA: dict[str, dict[str, tuple[type, bool, float | None, float | None]]] = {
+    "wait_healthy": {"timeout_s": (float, False, 1.0, 600.0)},
+    "arm": {},
+    "disarm": {},
+    "takeoff": {"altitude_m": (float, True, 0.5, 100.0)},
+    "fly": {"north_m": (float, False, -1000.0, 1000.0), "east_m": (float, False, -1000.0, 1000.0)},
+    "land": {},
+    "rtl": {},
+    "walk": {"distance_m": (float, True, 0.01, 50.0), "direction_deg": (float, False, -360.0, 360.0),
+             "gait": (str, False, None, None), "speed_fraction": (float, False, 0.05, 1.5)},
+    "turn": {"yaw_deg": (float, True, -360.0, 360.0)},
+    "limb": {"leg": (int, True, 1, 4), "x_m": (float, True, -1.0, 1.0), "y_m": (float, True, -1.0, 1.0),
+             "z_m": (float, True, -1.0, 1.0)},
+    "limb_return": {"leg": (int, True, 1, 4)},
+    "grasp": {"leg": (int, True, 1, 4)},
+    "release": {"leg": (int, True, 1, 4)},
+    "prepare_takeoff": {},
+    "sleep": {"seconds": (float, True, 0.0, 600.0)},
+}
+
+
+def check_step(step: Step, where: str = "") -> Step:
+    """Validate a step's kind and arguments. Raises MissionError naming the key."""
+    at = f"{where}: " if where else ""
+    if step.kind not in STEP_SCHEMA:
+        raise MissionError(f"{at}unknown step kind {step.kind!r} (one of {', '.join(STEP_SCHEMA)})")
+    schema = STEP_SCHEMA[step.kind]
+    for key in step.args:
+        if key not in schema:
+            raise MissionError(f"{at}{step.kind}: unknown key {key!r} (allowed: {', '.join(schema) or 'none'})")
+    out = {}
+    for key, (typ, required, lo, hi) in schema.items():
+        if key not in step.args:
+            if required:
+                raise MissionError(f"{at}{step.kind}: missing key {key!r}")
+            continue
+        v = step.args[key]
+        if typ is str:
+            if not isinstance(v, str):
+                raise MissionError(f"{at}{step.kind}.{key}: expected a string, got {v!r}")
+            if key == "gait" and v not in ("trot", "canter", "gallop"):
+                raise MissionError(f"{at}{step.kind}.gait: {v!r} is not trot, canter or gallop")
+        else:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or (typ is int and float(v) != int(v)):
+                raise MissionError(f"{at}{step.kind}.{key}: expected a {'whole ' if typ is int else ''}number, got {v!r}")
+            if not (lo <= v <= hi):
+                raise MissionError(f"{at}{step.kind}.{key}: {v} is outside [{lo}, {hi}]")
+            v = typ(v)
+        out[key] = v
+    return Step(step.kind, out)
+
+
+def load_mission(path: str | Path) -> list[Step]:
+    """Read a mission TOML file: ``version = 1`` and ``[[step]]`` tables.
+
+    Raises:
+        MissionError: with the file, the line (TOML syntax errors) or the step number and key.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise MissionError(f"{path}: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionError(f"{path}: {exc}") from None
+    for key in data:
+        if key not in ("version", "step", "name"):
+            raise MissionError(f"{path}: unknown key {key!r} (allowed: version, name, step)")
+    if data.get("version") != 1:
+        raise MissionError(f"{path}: version must be 1, got {data.get('version')!r}")
+    raw = data.get("step")
+    if not isinstance(raw, list) or not raw:
+        raise MissionError(f"{path}: no [[step]] tables")
+    lines = [n for n, line in enumerate(text.splitlines(), 1) if line.strip().startswith("[[step]]")]
+    steps = []
+    for i, table in enumerate(raw):
+        where = f"{path}:{lines[i] if i < len(lines) else '?'} (step {i + 1})"
+        if "kind" not in table:
+            raise MissionError(f"{where}: missing key 'kind'")
+        args = {k: v for k, v in table.items() if k != "kind"}
+        steps.append(check_step(Step(str(table["kind"]), args), where))
+    return steps
+
+
+LAND_AND_WALK = [
+    Step("wait_healthy", {"timeout_s": 60.0}),
+    Step("arm"),
+    Step("takeoff", {"altitude_m": 3.0}),
+    Step("fly", {"north_m": 5.0, "east_m": 0.0}),
+    Step("land"),
+    Step("walk", {"distance_m": 1.0, "direction_deg": 0.0, "gait": "trot"}),
+    Step("limb", {"leg": 1, "x_m": 0.36, "y_m": 0.36, "z_m": 0.30}),
+    Step("grasp", {"leg": 1}),
+    Step("release", {"leg": 1}),
+    Step("limb_return", {"leg": 1}),
+    Step("prepare_takeoff"),
+    Step("arm"),
+    Step("takeoff", {"altitude_m": 3.0}),
+    Step("rtl"),
+]
+
+
+# ---------------------------------------------------------------------------------------------
+# Running
+
+
+@dataclass
+class StepResult:
+    step: Step
+    ok: bool
+    seconds: float
+    error: str = ""
+
+
+@dataclass
+class MissionReport:
+    results: list[StepResult] = field(default_factory=list)
+    track_ned_m: list[tuple[float, float, float, float]] = field(default_factory=list)   # t, n, e, d
+    walk_segments: list[tuple[int, int]] = field(default_factory=list)  # track index ranges walked
+    final_ned_m: tuple[float, float, float] | None = None
+    final_armed: bool | None = None
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.results) and all(r.ok for r in self.results)
+
+
+async def wait_for(pred, timeout_s: float, period_s: float = 0.1) -> bool:
+    """Poll an async predicate until true or timeout; returns whether it became true."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if await pred():
+            return True
+        await asyncio.sleep(period_s)
+    return False
+
+
+class MissionContext:
+    """MAVSDK plugins and the companion client for one connected system."""
+
+    def __init__(self, system):
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.gripper import GripperAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        from companion.client import MorphoGearClient
+
+        self.system = system
+        self.action = ActionAsync(system)
+        self.telemetry = TelemetryAsync(system)
+        self.gripper = GripperAsync(system)
+        self.mg = MorphoGearClient(system)
+
+    async def ned(self) -> tuple[float, float, float]:
+        pv = await self.telemetry.position_velocity_ned()
+        return pv.position.north_m, pv.position.east_m, pv.position.down_m
+
+    async def landed_and_disarmed(self) -> bool:
+        return not await self.telemetry.armed() and not await self.telemetry.in_air()
+
+    async def run_step(self, step: Step) -> None:
+        a, t = step.args, self.telemetry
+        k = step.kind
+        if k == "wait_healthy":
+            if not await wait_for(t.health_all_ok, a.get("timeout_s", 30.0)):
+                raise MissionError(f"vehicle not healthy: {await t.health()}")
+        elif k == "arm":
+            await self.action.arm()
+            if not await wait_for(t.armed, 5.0):
+                raise MissionError("not armed 5 s after the ack")
+        elif k == "disarm":
+            await self.action.disarm()
+        elif k == "takeoff":
+            alt = a["altitude_m"]
+            await self.action.set_takeoff_altitude(alt)
+            await self.action.takeoff()
+
+            async def at_alt():
+                return abs((await t.position()).relative_altitude_m - alt) < 0.3
+            if not await wait_for(at_alt, 30.0):
+                raise MissionError(f"did not reach {alt} m")
+            await asyncio.sleep(1.0)
+        elif k == "fly":
+            pos = await t.position()
+            n, e = a.get("north_m", 0.0), a.get("east_m", 0.0)
+            lat = pos.latitude_deg + n / M_PER_DEG_LAT
+            lon = pos.longitude_deg + e / (M_PER_DEG_LAT * math.cos(math.radians(pos.latitude_deg)))
+            start = await self.ned()
+            await self.action.goto_location(lat, lon, pos.absolute_altitude_m, 0.0)
+
+            async def arrived():
+                now = await self.ned()
+                return math.hypot(now[0] - start[0] - n, now[1] - start[1] - e) < 0.5
+            if not await wait_for(arrived, 60.0):
+                raise MissionError(f"did not arrive {n} m north, {e} m east")
+            await asyncio.sleep(1.5)
+        elif k == "land":
+            await self.action.land()
+            if not await wait_for(self.landed_and_disarmed, 60.0):
+                raise MissionError("not landed and disarmed 60 s after LAND")
+        elif k == "rtl":
+            await self.action.return_to_launch()
+            if not await wait_for(self.landed_and_disarmed, 120.0):
+                raise MissionError("not landed and disarmed 120 s after RTL")
+        elif k == "walk":
+            await self.mg.walk(a["distance_m"], a.get("direction_deg", 0.0), a.get("gait", "trot"),
+                               a.get("speed_fraction", 1.0))
+        elif k == "turn":
+            await self.mg.turn(a["yaw_deg"])
+        elif k == "limb":
+            await self.mg.limb_move(a["leg"], a["x_m"], a["y_m"], a["z_m"])
+        elif k == "limb_return":
+            await self.mg.limb_return(a["leg"])
+        elif k == "grasp":
+            await self.gripper.grab(a["leg"])
+            await asyncio.sleep(1.0)      # the fingers close (the ack comes at once)
+        elif k == "release":
+            await self.gripper.release(a["leg"])
+            await asyncio.sleep(1.0)
+        elif k == "prepare_takeoff":
+            await self.mg.prepare_takeoff()
+        elif k == "sleep":
+            await asyncio.sleep(a["seconds"])
+        else:   # check_step keeps this unreachable
+            raise MissionError(f"unknown step {k!r}")
+
+
+async def run_mission(steps: list[Step], connection: str = "udpin://0.0.0.0:14540",
+                      discover_timeout_s: float = 30.0, stop_on_failure: bool = True,
+                      log=print) -> MissionReport:
+    """Connect MAVSDK, run ``steps`` in order, return the report (never raises for a step)."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+    steps = [check_step(s) for s in steps]
+    report = MissionReport()
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        await m.add_any_connection(connection)
+        system = await m.first_autopilot(timeout_s=discover_timeout_s)
+        if system is None:
+            raise MissionError(f"no autopilot on {connection} within {discover_timeout_s} s")
+        ctx = MissionContext(system)
+        t0 = time.monotonic()
+        recording = True
+
+        async def record():
+            while recording:
+                try:
+                    n, e, d = await ctx.ned()
+                    report.track_ned_m.append((time.monotonic() - t0, n, e, d))
+                except Exception:  # telemetry not there yet
+                    pass
+                await asyncio.sleep(0.2)
+
+        rec = asyncio.create_task(record())
+        async with ctx.mg:
+            for i, step in enumerate(steps, 1):
+                log(f"[{i:2}/{len(steps)}] {step.describe()} ...", flush=True)
+                s0 = time.monotonic()
+                first = len(report.track_ned_m)
+                try:
+                    await ctx.run_step(step)
+                    res = StepResult(step, True, time.monotonic() - s0)
+                except Exception as exc:   # report every failure with its reason
+                    res = StepResult(step, False, time.monotonic() - s0, f"{type(exc).__name__}: {exc}")
+                report.results.append(res)
+                if step.kind == "walk":
+                    report.walk_segments.append((first, len(report.track_ned_m)))
+                log(f"        {'ok' if res.ok else 'FAILED'} in {res.seconds:.1f} s"
+                    + ("" if res.ok else f": {res.error}"), flush=True)
+                if not res.ok and stop_on_failure:
+                    break
+            report.final_ned_m = await ctx.ned()
+            report.final_armed = await ctx.telemetry.armed()
+        recording = False
+        await rec
+    finally:
+        m.destroy()
+    return report
