@@ -13,7 +13,6 @@ import sys
 COMMAND_MODULES = (
     "companion.commands.params_cmd",
     "companion.commands.gait_cmd",
-    "companion.commands.companion_cmd",
     "companion.commands.experiment_cmd",
     "companion.commands.servos_cmd",
     "companion.commands.sim_cmd",

@@ -1,0 +1,97 @@
+"""``morphogear sim``: start the simulated vehicle (FC stub + physics) in real time.
+
+Serves MAVLink like ArduPilot SITL (TCP 5760 by default, more endpoints with ``--out``) and
+prints the endpoints it listens on, then runs until interrupted (or for ``--duration`` seconds).
+The physics is the MuJoCo world by default (``--vehicle mujoco``); ``--vehicle rigid`` flies
+the plain rigid body the FC's controllers were first built against.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sim", help="run the simulated vehicle (FC stub + physics) in real time",
+                       description="Start the ArduCopter-compatible FC stub on the simulated MorphoGear "
+                                   "and serve MAVLink on its endpoints until Ctrl-C.")
+    p.add_argument("--master", default="tcp:127.0.0.1:5760",
+                   help="first endpoint, tcp|udpin|udpout:HOST:PORT (default tcp:127.0.0.1:5760, as SITL)")
+    p.add_argument("--out", action="append", default=[], metavar="ENDPOINT",
+                   help="additional endpoint, e.g. udpout:127.0.0.1:14550 (repeatable)")
+    p.add_argument("--vehicle", choices=("mujoco", "rigid"), default="mujoco",
+                   help="physics behind the FC (default: the MuJoCo world)")
+    p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
+    p.add_argument("--defaults", help="FC defaults .parm file (default params/fc_defaults.parm)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="override one FC parameter (repeatable)")
+    p.add_argument("--dir", help="params folder (default: $MORPHOGEAR_PARAMS or the repo's params/)")
+    p.set_defaults(func=run)
+
+
+def _overrides(items: list[str]) -> dict[str, float]:
+    from companion.params import ParamsError
+
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise ParamsError("--param", item, "expected NAME=VALUE")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise ParamsError("--param", name, f"{value!r} is not a number") from None
+    return out
+
+
+def build_vehicle(kind: str, robot, physics_hz: float):
+    """The Vehicle the FC flies: the MuJoCo world on its landing gear, or the rigid body."""
+    if kind == "rigid":
+        from mav_sim_stub.rigid_body import RigidBodyVehicle
+
+        return RigidBodyVehicle(robot)
+    from mav_sim_stub.physics.world import MujocoVehicle, StartPose
+    from mav_sim_stub.rates import Rates
+
+    return MujocoVehicle(robot, StartPose.landing_gear(robot), rates=Rates.checked(physics_hz=physics_hz))
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from companion.params import ParamsError, default_params_dir, load_robot
+    from mav_sim_stub.fc.firmware import FlightController
+    from mav_sim_stub.fc.params_store import SPECS, FcParams
+    from mav_sim_stub.fc.runner import PHYSICS_HZ, SimLoop
+    from mav_sim_stub.fc.server import RealTimeServer
+
+    d = Path(args.dir) if args.dir else default_params_dir()
+    robot = load_robot(d / "robot.toml")
+    overrides = _overrides(args.param)
+    for name in overrides:
+        if name not in SPECS:
+            raise ParamsError("--param", name, "unknown FC parameter")
+    params = FcParams.load(args.defaults or d / "fc_defaults.parm", **overrides)
+    vehicle = build_vehicle(args.vehicle, robot, PHYSICS_HZ)
+    fc = FlightController(vehicle, params, robot=robot)
+    loop = SimLoop(fc, vehicle, physics_hz=PHYSICS_HZ)
+    server = RealTimeServer(loop, [args.master, *args.out], speed=args.speed)
+    with server:
+        print(f"morphogear sim: {args.vehicle} vehicle, physics {loop.physics_hz:g} Hz, FC {loop.fc_hz:g} Hz, "
+              f"speed x{args.speed:g}; sysid {fc.sysid} compid {fc.compid}")
+        lat, lon, alt = fc.origin.to_global(*fc.home_ned)
+        print(f"home {lat:.7f} {lon:.7f} {alt:.2f} m AMSL")
+        for ep in server.endpoints:
+            print(f"MAVLink endpoint: {ep}")
+        print("ready (Ctrl-C to stop)", flush=True)
+        t0 = time.monotonic()
+        try:
+            while args.duration <= 0 or time.monotonic() - t0 < args.duration:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+    print(f"morphogear sim: stopped after {loop.time_s:.1f} s simulated; "
+          f"dropped frames {server.bad_frames}, unhandled {sum(fc.dropped.values())}", file=sys.stderr)
+    return 0

@@ -1,0 +1,53 @@
+"""``morphogear sim`` as a user runs it: a subprocess that prints its endpoints and serves them."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+pytestmark = pytest.mark.timeout(60)
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def test_sim_prints_endpoints_and_serves_the_mujoco_vehicle(client_factory):
+    proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "sim", "--master", "tcp:127.0.0.1:0",
+                             "--duration", "8"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        port = None
+        deadline = time.monotonic() + 30.0
+        lines = []
+        while port is None and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            m = re.match(r"MAVLink endpoint: tcp:127\.0\.0\.1:(\d+)", line)
+            if m:
+                port = int(m.group(1))
+        assert port is not None, lines
+        assert lines[0].startswith("morphogear sim: mujoco vehicle, physics 1200 Hz, FC 400 Hz")
+        c = client_factory(port)
+        hb = c.recv_match("HEARTBEAT", 5.0)
+        assert hb is not None and (hb.type, hb.autopilot) == (13, 3)
+        ext = c.recv_match("EXTENDED_SYS_STATE", 3.0)
+        assert ext.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND   # standing on its legs
+        gpi = c.recv_match("GLOBAL_POSITION_INT", 3.0)
+        assert abs(gpi.lat / 1e7 - 55.6981) < 1e-4 and abs(gpi.relative_alt) < 100   # mm
+        c.close()
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+
+
+def test_sim_rejects_an_unknown_param_with_exit_2():
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "sim", "--param", "NOPE_PARAM=1", "--duration", "1"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "unknown FC parameter" in r.stderr
