@@ -108,9 +108,20 @@ def register_from_baud(protocol: int, baud: int) -> int:
     for value, rate in P1_SPECIAL_BAUD.items():
         if rate == baud:
             return value
-    if baud > 0 and 2_000_000 % baud == 0 and 0 <= 2_000_000 // baud - 1 <= 249:
-        return 2_000_000 // baud - 1
-    raise ValueError(f"P1 servos cannot run at exactly {baud} bit/s (2 Mbps/(n+1), 2.25M, 2.5M, 3M)")
+    if baud > 0:
+        n = max(0, min(249, round(2_000_000 / baud) - 1))
+        if bauds_compatible(baud_from_register(1, n), baud):
+            return n
+    raise ValueError(f"P1 servos cannot run at {baud} bit/s within {BAUD_TOLERANCE:.0%} "
+                     "(2 Mbps/(n+1), 2.25M, 2.5M, 3M)")
+
+
+BAUD_TOLERANCE = 0.03   # e-manual: a bit-rate error below 3 % does not disturb the UART
+
+
+def bauds_compatible(a: int, b: int) -> bool:
+    """Whether a servo at rate ``a`` understands a master at rate ``b`` (within 3 %)."""
+    return a > 0 and b > 0 and abs(a - b) <= BAUD_TOLERANCE * max(a, b)
 
 
 @dataclass(frozen=True)

@@ -397,7 +397,7 @@ class DynamixelBusEmulator:
     # ------------------------------------------------------------------ instruction semantics
 
     def _listeners(self, baud: int) -> list[EmulatedServo]:
-        return [s for s in self.servos if not s.faults.silent and s.baud == baud]
+        return [s for s in self.servos if not s.faults.silent and ct.bauds_compatible(s.baud, baud)]
 
     def _status(self, servo: EmulatedServo, error: int, params: bytes = b"") -> tuple[EmulatedServo, bytes]:
         err = servo.status_error(error)

@@ -393,3 +393,9 @@ def test_stop_closes_the_pty():
     emu.stop()
     emu.stop()
     assert emu._thread is None
+
+
+def test_p1_servo_at_57142_hears_a_57600_master(make_bus):
+    emu, port, ph = make_bus(protocol=1, baud=57600)
+    assert emu.read_register(1, "baud_rate") == 34          # 2 Mbps / 35 = 57142 bit/s
+    assert ph.ping(port, 1)[:2] == (29, COMM_SUCCESS)
