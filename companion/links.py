@@ -143,12 +143,13 @@ class Link:
 class TcpClientLink(Link):
     """TCP client; ``reopen()`` reconnects after the server closed the connection."""
 
-    def __init__(self, address: LinkAddress, connect_timeout_s: float = 2.0):
+    def __init__(self, address: LinkAddress, connect_timeout_s: float = 2.0, connect: bool = True):
         self.address = address
         self._timeout_s = connect_timeout_s
         self._sock: socket.socket | None = None
         self._out = bytearray()
-        self.reopen()
+        if connect:
+            self.reopen()
 
     def reopen(self) -> None:
         self.close()
@@ -294,10 +295,11 @@ class UdpLink(Link):
 class SerialLink(Link):
     """A serial port or pty, opened raw and non-blocking with pyserial."""
 
-    def __init__(self, address: LinkAddress):
+    def __init__(self, address: LinkAddress, connect: bool = True):
         self.address = address
         self._port = None
-        self.reopen()
+        if connect:
+            self.reopen()
 
     def reopen(self) -> None:
         import serial
@@ -345,15 +347,16 @@ class SerialLink(Link):
                 self._port = None
 
 
-def open_link(address: str | LinkAddress) -> Link:
-    """Open the transport an address names.
+def open_link(address: str | LinkAddress, connect: bool = True) -> Link:
+    """Open the transport an address names (``connect=False``: TCP and serial links are created
+    closed, for a caller that calls ``reopen()`` later; UDP sockets are always bound).
 
     Raises:
         LinkError: malformed address, or the transport cannot be opened.
     """
     addr = parse_address(address) if isinstance(address, str) else address
     if addr.kind == "tcp":
-        return TcpClientLink(addr)
+        return TcpClientLink(addr, connect=connect)
     if addr.kind in ("udpin", "udpout"):
         return UdpLink(addr)
-    return SerialLink(addr)
+    return SerialLink(addr, connect=connect)

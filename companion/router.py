@@ -39,7 +39,7 @@ from typing import Protocol
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.errors import MorphoGearError
-from companion.links import Link, LinkClosed, LinkError, open_link
+from companion.links import Link, LinkClosed, LinkError, open_link, parse_address
 
 log = logging.getLogger(__name__)
 
@@ -148,18 +148,37 @@ class Router:
     # -----------------------------------------------------------------------------------------
     # Setup
 
-    def add_endpoint(self, name: str, link: Link | str) -> Endpoint:
-        """Add a link (or an address to open) under a unique name. Raises RouterError/LinkError."""
+    def add_endpoint(self, name: str, link: Link | str, wait: bool = False) -> Endpoint:
+        """Add a link (or an address to open) under a unique name.
+
+        With ``wait=True`` an address whose TCP server or serial device is not there yet is
+        added down and retried every second (the local component gets ``link_event(name,
+        True)`` once it connects) instead of raising.
+
+        Raises:
+            RouterError: the name is taken. LinkError: bad address, or it cannot be opened
+            (unless ``wait``).
+        """
         if name in self.endpoints or name == "local":
             raise RouterError(f"endpoint name {name!r} already in use")
+        down = False
         if isinstance(link, str):
-            address, link = link, open_link(link)
+            address = link
+            try:
+                link = open_link(address)
+            except LinkError:
+                if not wait or parse_address(address).kind not in ("tcp", "serial"):
+                    raise
+                link, down = open_link(address, connect=False), True
         else:
             address = str(link.address)
-        ep = Endpoint(name=name, link=link, address=address)
+        ep = Endpoint(name=name, link=link, address=address, up=not down)
         ep.last_rx_s = self.clock()
         self.endpoints[name] = ep
-        self._register(ep)
+        if down:
+            self._down[name] = self.clock() + RECONNECT_PERIOD_S
+        else:
+            self._register(ep)
         return ep
 
     def attach(self, local: LocalComponent) -> None:

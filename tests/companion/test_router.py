@@ -348,3 +348,35 @@ def test_connect_refused_raises_link_error():
     s.close()                                   # nothing listens there now
     with pytest.raises(LinkError):
         Router().add_endpoint("fc", f"tcp:127.0.0.1:{port}")
+
+
+def test_endpoint_can_wait_for_its_server():
+    server = socket.socket()
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    server.bind(("127.0.0.1", 0))                     # bound, not listening: refused
+    port = server.getsockname()[1]
+    router = Router()
+    local = RecordingLocal()
+    router.attach(local)
+    conn = None
+    try:
+        with pytest.raises(LinkError):
+            router.add_endpoint("fc", f"tcp:127.0.0.1:{port}")
+        ep = router.add_endpoint("fc", f"tcp:127.0.0.1:{port}", wait=True)
+        assert not ep.up
+        router.start()
+        time.sleep(0.3)
+        server.listen(1)
+        server.settimeout(5)
+        conn, _ = server.accept()
+        deadline = time.monotonic() + 3
+        while ("fc", True) not in local.events and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert local.events == [("fc", True)] and ep.up
+        with pytest.raises(LinkError):
+            router.add_endpoint("bad", "tcp:nowhere", wait=True)
+    finally:
+        router.stop()
+        if conn:
+            conn.close()
+        server.close()
