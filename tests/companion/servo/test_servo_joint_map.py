@@ -3,6 +3,8 @@
 import math
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from companion.params import with_overrides
 from companion.servo.joint_map import build_joint_map
@@ -42,3 +44,14 @@ def test_offset_pushing_limits_off_the_dial_is_refused(robot):
     r2 = with_overrides(robot, servos=(robot.servos[:2] + (spec,) + robot.servos[3:]))
     with pytest.raises(ValueError, match="servo 3"):
         build_joint_map(r2, 2)
+
+
+@given(st.sampled_from([1, -1]), st.floats(-20.0, 20.0), st.integers(0, 15), st.floats(0.0, 1.0))
+def test_round_trip_within_one_tick_and_limits_contain_goals(robot, direction, offset_deg, k, frac):
+    spec = with_overrides(robot.servos[k], direction=direction, zero_offset_rad=math.radians(offset_deg))
+    r2 = with_overrides(robot, servos=robot.servos[:k] + (spec,) + robot.servos[k + 1:])
+    js = build_joint_map(r2, 2)[k]
+    q = js.lower_rad + frac * (js.upper_rad - js.lower_rad)
+    assert abs(js.to_joint_rad(js.to_ticks(q)) - q) <= math.pi / 4096 + 1e-12
+    lo, hi = js.tick_limits()
+    assert lo <= js.to_ticks(q) <= hi

@@ -88,3 +88,16 @@ def test_p1_corrupt_checksum_is_reported():
     bad[-1] ^= 0xFF
     [ev] = wire.InstructionParser(1).feed(bytes(bad), now_s=0.0)
     assert isinstance(ev, wire.Corrupt) and ev.dxl_id == 4
+
+
+@given(st.binary(max_size=80), st.sampled_from([1, 2]))
+def test_parser_survives_any_garbage_and_finds_the_next_packet(garbage, protocol):
+    pkt = wire.packet_p2(9, 0x01) if protocol == 2 else wire.packet_p1(9, 0x01)
+    p = wire.InstructionParser(protocol, incomplete_timeout_s=0.1)
+    events = p.feed(garbage + pkt, now_s=0.0)
+    # a bogus header in the garbage may hold the buffer until it goes stale
+    for t in (0.2, 0.4, 0.6, 0.8, 1.0, 1.2):
+        if any(isinstance(e, wire.Instruction) and e.raw == pkt for e in events):
+            break
+        events += p.feed(b"", now_s=t)
+    assert [e for e in events if isinstance(e, wire.Instruction)][-1].raw == pkt
