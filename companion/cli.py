@@ -13,6 +13,8 @@ import sys
 COMMAND_MODULES = (
     "companion.commands.params_cmd",
     "companion.commands.gait_cmd",
+    "companion.commands.companion_cmd",
+    "companion.commands.mission_cmd",
     "companion.commands.experiment_cmd",
     "companion.commands.servos_cmd",
     "companion.commands.sim_cmd",

@@ -133,24 +133,6 @@ def load_mission(path: str | Path) -> list[Step]:
     return steps
 
 
-LAND_AND_WALK = [
-    Step("wait_healthy", {"timeout_s": 60.0}),
-    Step("arm"),
-    Step("takeoff", {"altitude_m": 3.0}),
-    Step("fly", {"north_m": 5.0, "east_m": 0.0}),
-    Step("land"),
-    Step("walk", {"distance_m": 1.0, "direction_deg": 0.0, "gait": "trot"}),
-    Step("limb", {"leg": 1, "x_m": 0.36, "y_m": 0.36, "z_m": 0.30}),
-    Step("grasp", {"leg": 1}),
-    Step("release", {"leg": 1}),
-    Step("limb_return", {"leg": 1}),
-    Step("prepare_takeoff"),
-    Step("arm"),
-    Step("takeoff", {"altitude_m": 3.0}),
-    Step("rtl"),
-]
-
-
 # ---------------------------------------------------------------------------------------------
 # Running
 

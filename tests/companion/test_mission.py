@@ -1,0 +1,57 @@
+"""Mission files: the example loads; bad files name the line, the step and the key."""
+
+from pathlib import Path
+
+import pytest
+
+from companion.mission import MissionError, Step, check_step, load_mission
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "land_and_walk.toml"
+
+
+def test_example_mission_loads():
+    steps = load_mission(EXAMPLE)
+    kinds = [s.kind for s in steps]
+    assert kinds[:5] == ["wait_healthy", "arm", "takeoff", "fly", "land"]
+    assert "walk" in kinds and "grasp" in kinds and kinds[-1] == "rtl"
+    walk = steps[kinds.index("walk")]
+    assert walk.args == {"distance_m": 1.0, "direction_deg": 0.0, "gait": "trot"}
+
+
+@pytest.mark.parametrize("body,words", [
+    ('[[step]]\nkind = "moonwalk"\n', "unknown step kind 'moonwalk'"),
+    ('[[step]]\nkind = "walk"\n', "walk: missing key 'distance_m'"),
+    ('[[step]]\nkind = "walk"\ndistance_m = 1\nspeed = 2\n', "unknown key 'speed'"),
+    ('[[step]]\nkind = "walk"\ndistance_m = "far"\n', "walk.distance_m: expected a number"),
+    ('[[step]]\nkind = "walk"\ndistance_m = 1\ngait = "pace"\n', "'pace' is not trot"),
+    ('[[step]]\nkind = "grasp"\nleg = 5\n', "grasp.leg: 5 is outside [1, 4]"),
+    ('[[step]]\nkind = "grasp"\nleg = 1.5\n', "expected a whole number"),
+    ('[[step\nkind = "arm"\n', "line 2"),
+])
+def test_bad_mission_file(tmp_path, body, words):
+    p = tmp_path / "m.toml"
+    p.write_text("version = 1\n" + body)
+    with pytest.raises(MissionError) as info:
+        load_mission(p)
+    assert str(p) in str(info.value) and words in str(info.value)
+
+
+def test_step_errors_name_the_line(tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text('version = 1\n\n[[step]]\nkind = "arm"\n\n[[step]]\nkind = "takeoff"\naltitude_m = 0\n')
+    with pytest.raises(MissionError, match=r"m.toml:6 \(step 2\): takeoff.altitude_m: 0 is outside"):
+        load_mission(p)
+
+
+def test_version_and_unknown_top_level(tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text('version = 2\n[[step]]\nkind = "arm"\n')
+    with pytest.raises(MissionError, match="version must be 1"):
+        load_mission(p)
+    p.write_text('version = 1\nspeed = 3\n[[step]]\nkind = "arm"\n')
+    with pytest.raises(MissionError, match="unknown key 'speed'"):
+        load_mission(p)
+
+
+def test_check_step_converts_types():
+    assert check_step(Step("takeoff", {"altitude_m": 3})).args == {"altitude_m": 3.0}
