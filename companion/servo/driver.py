@@ -532,13 +532,18 @@ class DynamixelBus:
         return {sid: bool(self._read_item(sid, "torque_enable")) for sid in self.ids}
 
     def reboot(self, servo_id: int) -> None:
-        """Reboot one servo (P2 only) to clear a latched hardware error; torque stays off.
+        """Reboot one servo to clear a latched hardware error; torque is off afterwards.
+
+        In P1 the SDK's ``reboot`` returns "not available", so the REBOOT (0x08) instruction is
+        sent through the packet handler's raw ``txRxPacket``.
 
         Raises:
-            ServoFault: in P1 (no reboot instruction) or if the servo does not acknowledge.
+            ServoFault: if the servo does not acknowledge.
         """
-        if self.protocol != 2:
-            raise ServoFault(servo_id, "rejected", "Protocol 1.0 has no reboot instruction")
-        result, error = self._ph.reboot(self._need_port(), servo_id)
+        if self.protocol == 2:
+            result, error = self._ph.reboot(self._need_port(), servo_id)
+        else:
+            packet = [0, 0, servo_id, 2, 0x08, 0]
+            _, result, error = self._ph.txRxPacket(self._need_port(), packet)
         _raise_comm(result, servo_id, "reboot", self._ph)
         self._check_error(servo_id, error, "reboot")

@@ -7,8 +7,8 @@ packets back in the order the bus would carry them.
 
 Bus behaviour it reproduces:
   * instructions PING, READ, WRITE, REG_WRITE, ACTION, FACTORY_RESET, REBOOT, SYNC_WRITE,
-    BULK_READ in both protocols and SYNC_READ, BULK_WRITE in P2; others get an instruction
-    error; broadcast gets no reply except PING (P2, every servo in id order);
+    BULK_READ in both protocols and SYNC_READ, BULK_WRITE in P2; others (CLEAR, fast sync
+    read) get an instruction error; broadcast gets no reply except PING (P2, every servo in id order);
   * status return level, return delay time, byte stuffing of P2 status packets; packets with a
     bad checksum/CRC are answered with the checksum error bit (P1) or CRC error (P2) by the
     servo they name; garbage is skipped up to the next header;
@@ -521,7 +521,9 @@ class DynamixelBusEmulator:
             if broadcast and option == 0xFF:
                 return None
             return 0, b"", lambda: s.factory_reset(option)
-        if inst == INST_REBOOT and p2:
+        if inst == INST_REBOOT:
+            if params:
+                return len_err, b"", None
             return 0, b"", s.reboot
         return inst_err, b"", None
 

@@ -198,14 +198,14 @@ def test_hardware_error_is_a_typed_fault_with_feedback(robot, emulator_factory, 
         assert "overload" in str(info.value)
         assert info.value.feedback.legs_rad.shape == (4, 3)
         assert not emu.torque_enabled(7)                 # the servo's own shutdown
-        if protocol == 2:
-            with pytest.raises(ServoHardwareError) as again:
-                bus.set_torque(True)                      # latched until reboot
-            assert again.value.servo_id == 7
-            emu.set_overload(7, False)
-            bus.reboot(7)
-            bus.set_torque(True)
-            assert emu.torque_enabled(7)
+        with pytest.raises(ServoHardwareError) as again:
+            bus.set_torque(True)                          # P2: latched; P1: still overloaded
+        assert again.value.servo_id == 7
+        emu.set_overload(7, False)
+        bus.reboot(7)
+        bus.set_torque(True)
+        assert emu.torque_enabled(7)
+        bus.read_feedback()
 
 
 @pytest.mark.parametrize("protocol", [1, 2])

@@ -399,3 +399,14 @@ def test_p1_servo_at_57142_hears_a_57600_master(make_bus):
     emu, port, ph = make_bus(protocol=1, baud=57600)
     assert emu.read_register(1, "baud_rate") == 34          # 2 Mbps / 35 = 57142 bit/s
     assert ph.ping(port, 1)[:2] == (29, COMM_SUCCESS)
+
+
+def test_p1_reboot_restores_ram_defaults(make_bus):
+    emu, port, ph = make_bus(protocol=1)
+    assert ph.write1ByteTxRx(port, 2, 24, 1) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 2, 5, 0) == (COMM_SUCCESS, 0)       # EEPROM: survives
+    assert ph.reboot(port, 2)[0] != COMM_SUCCESS                        # the SDK refuses P1
+    _, result, error = ph.txRxPacket(port, [0, 0, 2, 2, 0x08, 0])
+    assert (result, error) == (COMM_SUCCESS, 0)
+    assert not emu.torque_enabled(2)
+    assert emu.read_register(2, "return_delay_time") == 0
