@@ -242,3 +242,58 @@ def test_gripper_while_walking_fails_in_mavsdk(vehicle):
 
     texts = run_script(port, body)
     assert texts and "walking" in texts[0]
+
+
+def test_flight_through_the_companion_with_the_fc_stub():
+    """End to end, no fakes: the FC stub on TCP, the companion's router and component, and a
+    MAVSDK script on UDP. MAVSDK flies through the router as it would directly, and the
+    companion follows the flight in its state."""
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    from companion.params import load_robot
+    from mav_sim_stub.fc.firmware import FlightController
+    from mav_sim_stub.fc.params_store import FcParams
+    from mav_sim_stub.fc.runner import SimLoop
+    from mav_sim_stub.fc.server import RealTimeServer
+    from mav_sim_stub.rigid_body import RigidBodyVehicle
+
+    robot = load_robot()
+    veh = RigidBodyVehicle(robot)
+    server = RealTimeServer(SimLoop(FlightController(veh, FcParams.load(), robot=robot), veh),
+                            ["tcp:127.0.0.1:0"])
+    router = Router()
+    comp = CompanionComponent(Supervisor(), telemetry_rate_hz=10)
+    port = free_udp_port()
+    try:
+        server.start()
+        router.add_endpoint("fc", f"tcp:127.0.0.1:{server.endpoints[0].port}")
+        router.add_endpoint("scripts", f"udpout:127.0.0.1:{port}")
+        comp.attach(router)
+        router.start()
+
+        async def body(system, mg):
+            tel, act = TelemetryAsync(system), ActionAsync(system)
+            for _ in range(100):
+                if await tel.health_all_ok():
+                    break
+                await asyncio.sleep(0.1)
+            await act.arm()
+            await act.set_takeoff_altitude(2.0)
+            await act.takeoff()
+            await mg.wait_for_state(SupervisorState.IN_FLIGHT, 10.0)
+            with pytest.raises(CommandDenied) as in_air:
+                await mg.walk(1.0)
+            await asyncio.sleep(3.0)
+            alt = (await tel.position()).relative_altitude_m
+            await act.land()
+            await mg.wait_for_state(SupervisorState.ON_GROUND, 30.0)   # touchdown, auto-disarm
+            return alt, in_air.value, list(mg.texts)
+
+        alt, in_air, texts = run_script(port, body)
+    finally:
+        router.stop()
+        server.stop()
+    assert 1.5 < alt < 2.5
+    assert "in the air" in in_air.reason
+    for expected in ("state ARMING", "state IN_FLIGHT", "state LANDING", "touchdown", "state ON_GROUND"):
+        assert expected in texts, (expected, texts)
