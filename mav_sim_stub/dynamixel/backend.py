@@ -4,8 +4,9 @@ A :class:`ServoBackend` is asked, whenever a read touches the present-state item
 servo's shaft is doing now given its goal and torque state. Two implementations:
 
 * :class:`MotionModelBackend` (the default): a servo-like motion model of its own: the shaft
-  moves toward the goal at the model's no-load speed (or the profile velocity), with a
-  proportional load; with torque off it stays where it is.
+  moves toward the goal at the model's no-load speed (or the profile velocity) and slows down
+  proportionally near it (25 ms time constant), with a proportional load; with torque off it
+  stays where it is.
 * :class:`JointStateBackend`: present positions are written from outside
   (``set_present_ticks``), e.g. by the real-time runner that steps MuJoCo; the runner reads the
   goals from the emulator (``DynamixelBusEmulator.goal_ticks``) and writes joint states here.
@@ -50,7 +51,7 @@ class ServoBackend(Protocol):
 
 
 class MotionModelBackend:
-    """Rate-limited tracking of the goal: the motion of an unloaded position servo.
+    """Speed-limited proportional tracking of the goal: an unloaded position servo.
 
     Args:
         models_by_id: servo id -> model name, to pick each servo's no-load speed.
@@ -59,6 +60,7 @@ class MotionModelBackend:
     """
 
     LOAD_GAIN_PER_TICK = 1.0 / 200.0    # 200 ticks of error ~ full load
+    APPROACH_GAIN_1_S = 40.0            # within ~vmax/40 of the goal the shaft slows down
 
     def __init__(self, models_by_id: Mapping[int, str], speed_scale: float = 1.0,
                  initial_ticks: int = 2048):
@@ -96,9 +98,18 @@ class MotionModelBackend:
             if not torque_on:
                 return PresentState(int(round(pos)), 0.0, 0.0)
             vmax = min(self._max_ticks_s[servo_id], self.profile_ticks_s.get(servo_id, math.inf))
-            err = goal_ticks - pos
-            step = max(-vmax * dt, min(vmax * dt, err))
-            self._pos[servo_id] = pos + step
+            # proportional approach saturated at the speed limit, integrated in <= 1 ms steps
+            new = pos
+            remaining = min(dt, 1.0)
+            while remaining > 0:
+                h = min(remaining, 1e-3)
+                v = max(-vmax, min(vmax, (goal_ticks - new) * self.APPROACH_GAIN_1_S))
+                new += v * h
+                remaining -= h
+            if abs(goal_ticks - new) < 0.5:
+                new = float(goal_ticks)
+            self._pos[servo_id] = new
+            step = new - pos
             vel = (step / dt) / TICKS_PER_RAD if dt > 0 else 0.0
             load = max(-1.0, min(1.0, (goal_ticks - self._pos[servo_id]) * self.LOAD_GAIN_PER_TICK))
             return PresentState(int(round(self._pos[servo_id])), vel, load)
