@@ -123,7 +123,7 @@ def syncread_ms(path: str, baud: int, ids: list[int], seconds: float) -> float:
         port.closePort()
 
 
-def bench_driver(path: str, baud: int, seconds: float) -> tuple[float, int, int]:
+def bench_driver(path: str, baud: int, seconds: float) -> tuple[float, int, int, float]:
     robot = load_robot()
     legs = np.array([[0.0, -0.5, -1.1]] * 4)
     grips = np.full(4, 0.3)
@@ -138,7 +138,12 @@ def bench_driver(path: str, baud: int, seconds: float) -> tuple[float, int, int]
             bus.write_goals(legs + 0.001 * (n % 32), grips)
             bus.read_feedback()
             n += 1
-        return n / (time.perf_counter() - t0), n, bus.stats["retries"]
+        rate = n / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for _ in range(20):
+            bus.read_health()
+        health_ms = (time.perf_counter() - t0) / 20 * 1e3
+        return rate, n, bus.stats["retries"], health_ms
 
 
 def missing_servo_cost_ms(path: str, baud: int) -> tuple[float, float]:
@@ -170,6 +175,7 @@ def main() -> int:
     ids = [s.id for s in load_robot().servos]
     print(f"servo bus benchmark: {len(ids)} servos, P2 SyncWrite 4-byte goals + SyncRead 4-byte "
           f"positions, emulator with wire time, return delay 0, {args.seconds:.1f} s per case")
+    print("load average before: {:.2f} {:.2f} {:.2f} (2 cores; both processes need one)".format(*os.getloadavg()))
     print(f"{'baud':>9}  {'path':<7} {'cycles':>7} {'rate_hz':>8} {'cycle_ms':>8}  "
           f"{'wire_limit_hz':>13} {'of_limit':>8}")
     for baud in (int(b) for b in args.bauds.split(",")):
@@ -181,7 +187,7 @@ def main() -> int:
                 if name == "sdk":
                     hz, n = bench_sdk(path, baud, ids, args.seconds)
                 else:
-                    hz, n, retries = bench_driver(path, baud, args.seconds)
+                    hz, n, retries, health_ms = bench_driver(path, baud, args.seconds)
                     note = f"  ({retries} retries)"
                 print(f"{baud:>9}  {name:<7} {n:>7} {hz:>8.1f} {1e3 / hz:>8.3f}  "
                       f"{1 / limit_s:>13.1f} {hz * limit_s:>8.1%}{note}", flush=True)
@@ -191,8 +197,10 @@ def main() -> int:
             stop_emulator(proc)
         read_wire_ms = (30 + len(ids) * 15) * 10 / baud * 1e3
         print(f"{baud:>9}  wire limit from packet sizes: {n_bytes} bytes/cycle = {limit_s * 1e3:.3f} ms; "
-              f"SyncRead alone {read_ms:.3f} ms (wire {read_wire_ms:.3f} ms); missing servo costs "
+              f"SyncRead alone {read_ms:.3f} ms (wire {read_wire_ms:.3f} ms); read_health {health_ms:.2f} ms "
+              f"(wire {542 * 10 / baud * 1e3:.2f} ms); missing servo costs "
               f"{stock_ms:.1f} ms (SDK stock timeout) / {tuned_ms:.1f} ms (1 ms latency)")
+    print("load average after: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     return 0
 
 

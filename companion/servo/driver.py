@@ -250,26 +250,28 @@ class DynamixelBus:
         raw = self._read(servo_id, item.address, item.size, f"read {name}")
         return int.from_bytes(raw, "little", signed=item.signed)
 
-    def _group_read(self, address: int, size: int, what: str) -> dict[int, tuple[bytes, int]]:
-        """One SyncRead (P2) or bulk read (P1) of the same block from every servo, retried.
+    def _group_read(self, address: int, size: int, what: str,
+                    ids: list[int] | None = None) -> dict[int, tuple[bytes, int]]:
+        """One SyncRead (P2) or bulk read (P1) of the same block from servos (all by default).
 
         Returns servo id -> (data, status error byte). Raises the fault of the first servo that
         did not answer properly on the last attempt.
         """
         port = self._need_port()
         ph = self._ph
+        ids = self.ids if ids is None else ids
 
         def once():
             if self.protocol == 2:
-                result = ph.syncReadTx(port, address, size, self.ids, len(self.ids), False)
+                result = ph.syncReadTx(port, address, size, ids, len(ids), False)
             else:
                 param = []
-                for sid in self.ids:
+                for sid in ids:
                     param += [size, sid, address]
                 result = ph.bulkReadTx(port, param, len(param))
             _raise_comm(result, None, what, ph)
             out = {}
-            for sid in self.ids:
+            for sid in ids:
                 data, result, error = ph.readRx(port, sid, size)
                 if result != COMM_SUCCESS:
                     port.is_using = False
@@ -477,21 +479,29 @@ class DynamixelBus:
             raise exc
         return fb
 
-    def read_health(self) -> list[ServoHealth]:
+    def read_health(self, servo_ids: list[int] | None = None) -> list[ServoHealth]:
         """Voltage (V), temperature (C), load (fraction) and hardware error bits, map order.
 
-        Hardware errors are reported in the values, not raised (this is the slow report).
+        Hardware errors are reported in the values, not raised (this is the slow report). In P2
+        it is one SyncRead of addresses 126..146 (542 bytes, 5.4 ms at 1 Mbps for 16 servos),
+        so a loop with a 5 ms period may spread it over ticks with ``servo_ids`` (a subset).
 
         Raises:
+            ValueError: for an id that is not in the map.
             ServoTimeout, ServoCorruptReply: after the retries, naming the servo.
         """
+        if servo_ids is not None:
+            unknown = [i for i in servo_ids if i not in self._by_id]
+            if unknown or not servo_ids:
+                raise ValueError(f"servo ids {unknown or servo_ids} are not in the servo map")
+        wanted = [js for js in self.joints if servo_ids is None or js.servo_id in servo_ids]
         if self.protocol == 2:
             start, size = 126, 146 - 126 + 1
         else:
             start, size = 40, 4
-        replies = self._group_read(start, size, "read health")
+        replies = self._group_read(start, size, "read health", [js.servo_id for js in wanted])
         out = []
-        for js in self.joints:
+        for js in wanted:
             data, error = replies[js.servo_id]
             if self.protocol == 2:
                 raw_load = int.from_bytes(data[0:2], "little", signed=True)

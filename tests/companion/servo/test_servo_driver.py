@@ -220,6 +220,10 @@ def test_health_reports_voltage_temperature_load_and_errors(robot, emulator_fact
         assert health[1].voltage_v == pytest.approx(12.0) and health[1].hardware_error == 0
         assert health[10].temperature_c == 85.0 and health[10].hardware_error & 0x04
         assert health[1].temperature_c == 35.0
+        part = bus.read_health([10, 5])
+        assert [h.servo_id for h in part] == [5, 10] and part[1].temperature_c == 85.0
+        with pytest.raises(ValueError):
+            bus.read_health([99])
 
 
 def test_torque_policy_on_close_and_on_error(robot, emulator_factory):
