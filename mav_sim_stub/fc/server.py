@@ -149,7 +149,8 @@ class RealTimeServer:
         self._calls: deque = deque()
         self._thread: threading.Thread | None = None
         self._running = False
-        self.tick_times: deque[float] = deque(maxlen=stats_window)
+        self.tick_times: deque[float] = deque(maxlen=stats_window)      # wall time each tick started
+        self.tick_lateness: deque[float] = deque(maxlen=stats_window)   # start minus its deadline, s
         self.overruns = 0
         self.cpu_s = 0.0
         self.wall_s = 0.0
@@ -275,6 +276,7 @@ class RealTimeServer:
             now = time.monotonic()
             if now >= next_t:
                 self.tick_times.append(now)
+                self.tick_lateness.append(now - next_t)
                 with self._lock:
                     calls = list(self._calls)
                     self._calls.clear()
