@@ -68,6 +68,7 @@ class ExperimentConfig:
     friction_range: tuple[float, float] = (0.7, 0.9)
     settle_s: float = 0.5
     hip_yaw_servo: str | None = None        # what-if: another MX model on the hip yaws
+    closed_loop: bool = False               # re-aim every step from the mocap (PathFollower)
     video: bool = False
 
     def __post_init__(self):
@@ -162,6 +163,82 @@ def signed_lateral_m(points_ne: np.ndarray, polyline: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
+# Closed loop: re-aim every step from the mocap (what the paper's open-loop runs lacked)
+
+
+def _arc_position(p: np.ndarray, polyline: np.ndarray) -> tuple[float, float]:
+    """(arc length of the nearest point of the polyline to p, total length), metres."""
+    best_d, best_s, s0 = np.inf, 0.0, 0.0
+    for a, b in zip(polyline[:-1], polyline[1:], strict=True):
+        ab = b - a
+        n2 = float(ab @ ab)
+        t = min(1.0, max(0.0, float((p - a) @ ab) / n2))
+        d = float(np.linalg.norm(p - (a + t * ab)))
+        if d < best_d:
+            best_d, best_s = d, s0 + t * math.sqrt(n2)
+        s0 += math.sqrt(n2)
+    return best_s, s0
+
+
+def _point_at(polyline: np.ndarray, s: float) -> np.ndarray:
+    for a, b in zip(polyline[:-1], polyline[1:], strict=True):
+        n = float(np.linalg.norm(b - a))
+        if s <= n:
+            return a + (b - a) * (s / n)
+        s -= n
+    return polyline[-1].copy()
+
+
+@dataclass
+class PathFollower:
+    """Closed-loop walking along a reference polyline: one gait cycle per command, each aimed
+    from the latest mocap pose at a point one step ahead on the line; a heading error beyond
+    ``max_yaw_error_rad`` is turned out first (the body walks without turning otherwise).
+
+    ``__call__`` returns the next command or None when the end of the line is less than half a
+    step away (shorter steps barely move the body: the feet slide instead) or after
+    ``max_commands``. The paper's authors ran a step-length MPC on Vicon poses in a
+    separate node; this is the simplest member of that family.
+    """
+
+    gait: str
+    polyline: np.ndarray
+    step_m: float
+    pose_fn: Callable
+    max_yaw_error_rad: float = math.radians(3.0)
+    max_commands: int = 15
+    issued: int = 0
+    gave_up: str = ""
+
+    def __call__(self):
+        from modes.walk.gait import TurnCommand, WalkCommand
+
+        pose = self.pose_fn()
+        if pose is None:
+            self.gave_up = "no mocap pose"
+            return None
+        if self.issued >= self.max_commands:
+            s, total = _arc_position(np.asarray(pose.position_ned_m[:2], dtype=float), self.polyline)
+            self.gave_up = (f"gave up after {self.issued} commands {total - s:.2f} m short of the end "
+                            "(the steps do not move the body far enough)")
+            return None
+        p = np.asarray(pose.position_ned_m[:2], dtype=float)
+        yaw = pose.yaw_rad
+        self.issued += 1
+        if abs(yaw) > self.max_yaw_error_rad:
+            return TurnCommand(yaw_rad=-yaw)
+        s, total = _arc_position(p, self.polyline)
+        if total - s < 0.5 * self.step_m:
+            return None
+        target = _point_at(self.polyline, min(total, s + self.step_m))
+        d = target - p
+        dist = float(np.linalg.norm(d))
+        direction_world = math.atan2(d[1], d[0])          # from north, clockwise (NED)
+        return WalkCommand(gait=self.gait, direction_rad=direction_world - yaw,
+                           distance_m=min(dist, self.step_m))
+
+
+# ---------------------------------------------------------------------------------------------
 # One trial
 
 
@@ -233,8 +310,19 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     budget = cfg.settle_s + 10.0
     for c in commands:
         budget += 2.0 * GaitEngine(robot, gp).command(c).get("duration_s", 30.0) + 5.0
-    driver = GaitDriver(engine, commands, np.full(4, robot.gripper.closed_rad), settle_s=cfg.settle_s)
     runner = LockstepRunner(vehicle, mocap_seed=mocap_seed)
+    follower = None
+    if cfg.closed_loop:
+        n_cmd = int(math.ceil(float(np.sum(np.linalg.norm(np.diff(ref, axis=0), axis=1))) / step_m))
+        follower = PathFollower(gait=gait, polyline=ref, step_m=step_m, pose_fn=lambda: runner.last_mocap,
+                                max_commands=3 * n_cmd + 2)
+        cycle_s = getattr(gp, gait).cycle_s
+        # every step starts and stops from standing: budget each command generously
+        budget = cfg.settle_s + 10.0 + follower.max_commands * (3.0 * cycle_s + 6.0)
+        source = follower
+    else:
+        source = commands
+    driver = GaitDriver(engine, source, np.full(4, robot.gripper.closed_rad), settle_s=cfg.settle_s)
     recorder = None
     if video_path is not None:
         from mav_sim_stub.physics.video import VideoRecorder
@@ -252,6 +340,9 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
             recorder.on_tick(k, v)
 
     runlog = runner.run(driver, budget, on_tick=on_tick)
+    status, reason = runlog.status, runlog.reason
+    if follower is not None and follower.gave_up and status == "completed":
+        status, reason = "incomplete", follower.gave_up
     if recorder is not None:
         written = recorder.close()
         if log:
@@ -262,14 +353,14 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     ne = runlog.mocap_ned_m[keep][:, :2]
     xt = cross_track_m(ne, ref) if len(ne) else np.zeros(0)
     lat = signed_lateral_m(ne, ref) if len(ne) else np.zeros(0)
-    ok = runlog.ok and len(ne) > 1
+    ok = status == "completed" and len(ne) > 1
     end = runlog.mocap_ned_m[-1]
     if cfg.path == "straight":
         progress = float(end[0])
     else:
         progress = float(end[0] + end[1])       # along the two legs, if it got round the corner
     res = TrialResult(
-        path=cfg.path, gait=gait, trial=trial, status=runlog.status, reason=runlog.reason,
+        path=cfg.path, gait=gait, trial=trial, status=status, reason=reason,
         fell=runlog.status == "fell",
         rmse_cm=float(np.sqrt(np.mean(xt ** 2)) * 100) if ok else None,
         max_error_cm=float(np.max(xt) * 100) if ok else None,
@@ -438,7 +529,8 @@ def results_markdown(results: dict) -> str:
              f"Seed {cfg['seed']}, {cfg['trials']} trials per gait, theta1_init = {cfg['theta1_init_deg']:g} deg, "
              f"path `{cfg['path']}`"
              + (f" ({cfg['distance_m']:g} m)" if cfg["path"] == "straight" else f" ({cfg['right_angle_steps']} steps per leg)")
-             + ". Open loop: the gait engine never sees the mocap.", "",
+             + (". Closed loop: every step is re-aimed from the mocap (PathFollower)." if cfg.get("closed_loop")
+                else ". Open loop: the gait engine never sees the mocap."), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
              + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params/robot.toml)") + ".", "",
              "Model imperfections (one robot for all trials, drawn from the seed): hip-yaw zero error "
@@ -456,17 +548,18 @@ def results_markdown(results: dict) -> str:
         title = {"straight": "Straight line", "right-angle": "Right angle"}[run["path"]]
         tab = f" (paper's Table {paper['table']})" if paper else ""
         lines += [f"## {title}, {run['gait']}{tab}", "",
-                  "| | RMSE, cm (sim) | Max error, cm (sim) | RMSE, cm (paper) | Max error, cm (paper) | outcome |",
-                  "|---|---|---|---|---|---|"]
+                  "| | RMSE, cm (sim) | Max error, cm (sim) | RMSE, cm (paper) | Max error, cm (paper) | distance covered, m (sim) | outcome |",
+                  "|---|---|---|---|---|---|---|"]
         for t in run["trials"]:
             p = paper["trials"][t["trial"] - 1] if paper and t["trial"] <= len(paper["trials"]) else (None, None)
             outcome = "completed" if t["status"] == "completed" else f"{t['status']}: {t['reason']}"
             lines.append(f"| Trial {t['trial']} | {_fmt(t['rmse_cm'])} | {_fmt(t['max_error_cm'])} | "
-                         f"{_fmt(p[0])} | {_fmt(p[1])} | {outcome} |")
+                         f"{_fmt(p[0])} | {_fmt(p[1])} | {t['progress_m']:.2f} | {outcome} |")
         ov = run["overall"]
         po = paper["overall"] if paper else (None, None)
+        dist = "-" if ov.get("mean_progress_m") is None else f"{ov['mean_progress_m']:.2f} (mean)"
         lines.append(f"| Overall | {_fmt(ov['rmse_cm'])} | {_fmt(ov['max_error_cm'])} | {_fmt(po[0])} | {_fmt(po[1])} | "
-                     f"{ov['completed']}/{len(run['trials'])} completed, {ov['fell']} fell |")
+                     f"{dist} | {ov['completed']}/{len(run['trials'])} completed, {ov['fell']} fell |")
         lines.append("")
         if ov.get("mean_progress_m") is not None:
             lines.append(f"Mean distance covered {ov['mean_progress_m']:.2f} m; mean sideways offset "

@@ -30,6 +30,8 @@ def register(sub) -> None:
                    help="joints with live backlash (all = 12 joints, ~25%% slower physics)")
     p.add_argument("--hip-yaw-servo", choices=("MX-28", "MX-64", "MX-106"), default=None,
                    help="what-if: put this MX model on every hip yaw (default: the servo map in params)")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="re-aim every step from the mocap instead of walking open loop (beyond the paper)")
     p.add_argument("--video", action="store_true", help="render trial 1 of each gait to a GIF (needs libosmesa6)")
     p.set_defaults(func=run)
 
@@ -66,6 +68,7 @@ def run(args) -> int:
                            pitch_knee_zero_sigma_deg=args.zero_sigma_deg,
                            backlash_deg=args.backlash_deg,
                            backlash_joints=("hip_yaw", "hip_pitch", "knee") if args.backlash_joints == "all" else ("hip_yaw",),
-                           hip_yaw_servo=args.hip_yaw_servo, video=args.video)
+                           hip_yaw_servo=args.hip_yaw_servo, closed_loop=args.closed_loop,
+                           video=args.video)
     run_experiment(cfg, args.out, log=lambda s: print(s, flush=True))
     return 0

@@ -15,25 +15,31 @@ from .lockstep import ControlOutput
 
 
 class GaitDriver:
-    """Lockstep controller around a ``GaitEngine`` and a list of ``WalkCommand``s."""
+    """Lockstep controller around a ``GaitEngine`` and its walking commands.
+
+    ``commands`` is either a list (open loop: run in order) or a callable returning the next
+    command or None when done (closed loop: it is asked each time the engine stands again, so
+    it can look at the latest mocap pose first).
+    """
 
     def __init__(self, engine, commands, grippers_rad: np.ndarray, settle_s: float = 0.5):
         """
         Args:
             engine: a ``modes.walk.gait.GaitEngine`` (standing).
-            commands: walking commands, run in order.
+            commands: walking commands run in order, or a callable () -> command | None.
             grippers_rad: gripper goals held throughout (4,).
             settle_s: time to stand still before the first command (s, >= 0).
 
         Raises:
             ValueError: no commands or a negative settle time.
         """
-        if not commands:
+        if not callable(commands) and not commands:
             raise ValueError("GaitDriver needs at least one command")
         if settle_s < 0:
             raise ValueError(f"settle_s must be >= 0, got {settle_s}")
         self.engine = engine
-        self._pending = list(commands)
+        self._next = commands if callable(commands) else _ListSource(commands)
+        self._finished = False
         self._grips = np.asarray(grippers_rad, dtype=float)
         self._settle_s = float(settle_s)
         self._stand = engine.standing_joints()
@@ -46,9 +52,10 @@ class GaitDriver:
         if time_s < self._settle_s - 1e-9:
             return ControlOutput(self._stand, self._grips)
         if not self._active:
-            if not self._pending:
+            cmd = None if self._finished else self._next()
+            if cmd is None:
+                self._finished = True
                 return ControlOutput(self._stand, self._grips, done=True)
-            cmd = self._pending.pop(0)
             self.summaries.append(self.engine.command(cmd))    # GaitError -> run ends as refused
             if self.walk_start_s is None:
                 self.walk_start_s = time_s
@@ -57,4 +64,12 @@ class GaitDriver:
         self.last_output = out
         if out.state == "standing":
             self._active = False
-        return ControlOutput(out.joints_rad, self._grips, done=not self._active and not self._pending)
+        return ControlOutput(out.joints_rad, self._grips)
+
+
+class _ListSource:
+    def __init__(self, commands):
+        self._items = list(commands)
+
+    def __call__(self):
+        return self._items.pop(0) if self._items else None

@@ -96,6 +96,7 @@ class LockstepRunner:
         ratio(self.rates.physics_hz, self.rates.control_hz, "physics", "control")
         self._mocap_every = ratio(self.rates.control_hz, self.mocap.rate_hz, "control", "mocap")
         self.fall = fall or FallCriteria()
+        self.last_mocap = None          # the latest mocap sample (closed-loop controllers read it)
 
     def run(self, controller: Controller, max_time_s: float,
             on_tick: Callable[[int, MujocoVehicle], None] | None = None) -> RunLog:
@@ -123,6 +124,7 @@ class LockstepRunner:
         for k in range(n_ticks):
             if k % self._mocap_every == 0:
                 s = self.mocap.sample()
+                self.last_mocap = s
                 ts.append(s.time_s)
                 ps.append(s.position_ned_m)
                 quats.append(s.quaternion_wxyz)

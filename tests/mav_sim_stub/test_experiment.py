@@ -101,3 +101,29 @@ def test_command_line_runs_the_protocol(tmp_path, capsys):
     t = json.loads((tmp_path / "results.json").read_text())["runs"][0]["trials"][0]
     assert t["status"] in ("completed", "fell", "diverged", "refused", "timeout")
     assert (t["rmse_cm"] is None) == (t["status"] != "completed")
+
+
+def test_path_follower_aims_back_at_the_line_and_stops_near_the_end():
+    from types import SimpleNamespace
+
+    from mav_sim_stub.experiment import PathFollower
+    from modes.walk.gait import TurnCommand, WalkCommand
+
+    pose = SimpleNamespace(position_ned_m=np.array([0.5, 0.05, -0.38]), yaw_rad=0.0)
+    f = PathFollower(gait="trot", polyline=reference_path("straight", 1.0, 0.84), step_m=0.2,
+                     pose_fn=lambda: pose)
+    c = f()
+    assert isinstance(c, WalkCommand)
+    assert c.direction_rad == pytest.approx(math.atan2(-0.05, 0.2))     # 5 cm right: aim left
+    assert c.distance_m == pytest.approx(0.2)                             # one step at a time
+    pose.yaw_rad = math.radians(5.0)
+    t = f()
+    assert isinstance(t, TurnCommand) and t.yaw_rad == pytest.approx(-math.radians(5.0))
+    pose.yaw_rad = 0.0
+    pose.position_ned_m = np.array([0.95, 0.0, -0.38])
+    assert f() is None and not f.gave_up
+    f2 = PathFollower(gait="trot", polyline=reference_path("straight", 1.0, 0.84), step_m=0.2,
+                      pose_fn=lambda: SimpleNamespace(position_ned_m=np.zeros(3), yaw_rad=0.0),
+                      max_commands=2)
+    assert f2() is not None and f2() is not None and f2() is None
+    assert "gave up after 2 commands" in f2.gave_up
