@@ -353,3 +353,87 @@ def test_joint_csv_logger(tmp_path):
     lines = path.read_text().splitlines()
     assert lines[0].startswith("time_s,state,rf_hip_yaw_rad")
     assert len(lines) == 2 and lines[1].split(",")[3] == "-0.400000"
+
+
+def test_mavproxy_sees_the_vehicle_through_the_companion_and_gets_its_refusals(tmp_path):
+    """MAVProxy (the real ground station, a subprocess) on the companion's GCS endpoint, the
+    FC stub behind it: MAVProxy detects 1:1 and 1:191, changes mode, is refused arming while a
+    script's walk runs, and arms once the walk is done."""
+    import shutil
+    import subprocess
+    import sys
+
+    from companion.params import load_robot
+    from mav_sim_stub.fc.firmware import FlightController
+    from mav_sim_stub.fc.params_store import FcParams
+    from mav_sim_stub.fc.runner import SimLoop
+    from mav_sim_stub.fc.server import RealTimeServer
+    from mav_sim_stub.rigid_body import RigidBodyVehicle
+
+    exe = shutil.which("mavproxy.py", path=str(sys.executable.rsplit("/", 1)[0])) or shutil.which("mavproxy.py")
+    assert exe, "mavproxy.py not installed (it is in the test extra)"
+    robot = load_robot()
+    veh = RigidBodyVehicle(robot)
+    server = RealTimeServer(SimLoop(FlightController(veh, FcParams.load(), robot=robot), veh),
+                            ["tcp:127.0.0.1:0"])
+    gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs_sock.bind(("127.0.0.1", 0))
+    gcs_port = gcs_sock.getsockname()[1]
+    gcs_sock.close()
+    script, executor, router = Script(), RecordingExecutor(), Router()
+    comp = CompanionComponent(Supervisor(), executor)
+    lines: list[str] = []
+    proc = None
+
+    def expect(fragment, timeout_s=20.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if any(fragment in line for line in lines):
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"MAVProxy never printed {fragment!r}:\n{''.join(lines)}")
+
+    def say(cmd):
+        proc.stdin.write(cmd + "\n")
+        proc.stdin.flush()
+
+    try:
+        server.start()
+        router.add_endpoint("fc", f"tcp:127.0.0.1:{server.endpoints[0].port}")
+        router.add_endpoint("scripts", f"udpout:127.0.0.1:{script.port}")
+        router.add_endpoint("gcs", f"udpout:127.0.0.1:{gcs_port}")
+        comp.attach(router)
+        router.start()
+        proc = subprocess.Popen([sys.executable, exe, f"--master=udpin:127.0.0.1:{gcs_port}", "--nowait",
+                                 "--source-system=255", "--state-basedir", str(tmp_path)],
+                                cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+        reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+        reader.start()
+        expect("Detected vehicle 1:1 ")
+        expect("Detected vehicle 1:191 ")
+        expect("Mode STABILIZE")
+        say("mode GUIDED")
+        expect("DO_SET_MODE: ACCEPTED")
+        script.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1)
+        script.command(P.CMD_WALK, 1.0, 0, 0, 0, 0)
+        script.ack(P.CMD_WALK, MavResult.IN_PROGRESS)
+        say("arm throttle")
+        expect("COMPONENT_ARM_DISARM: DENIED")
+        (gait,) = executor.of(StartGait)
+        comp.motion_done(gait.token)
+        script.ack(P.CMD_WALK, MavResult.ACCEPTED)
+        say("arm throttle")
+        expect("COMPONENT_ARM_DISARM: ACCEPTED")
+        expect("ARMED")
+    finally:
+        if proc is not None:
+            proc.terminate()
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        router.stop()
+        server.stop()
+        script.close()
