@@ -122,4 +122,4 @@ def test_rigid_body_hovers_at_hover_throttle_and_rejects_bad_throttle(robot):
     assert abs((v.state().velocity_ned_m_s[2] - vz) - drag_dv) < 0.05
     q = v.state().quaternion_wxyz
     assert abs(q[0]) == pytest.approx(1.0, abs=1e-9)       # symmetric thrust: no rotation
-    assert math.isclose(float(np.sum(v.rotor_thrust_n())), 10.4 * 9.80665, rel=1e-3)
+    assert math.isclose(float(np.sum(v.rotor_thrust_n())), 10.4 * 9.80665, rel_tol=1e-3)
