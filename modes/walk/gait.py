@@ -144,6 +144,8 @@ class _Segment:
     k: int = 0
     base_disp: np.ndarray = field(default_factory=lambda: np.zeros(2))
     base_yaw: float = 0.0
+    nominal_step: np.ndarray | None = None
+    corrected: bool = False
 
     def fresh(self) -> _Segment:
         """A copy at its first tick (a prepared segment may be started more than once)."""
@@ -184,6 +186,9 @@ class GaitEngine:
         self._cmd_distance = 0.0
         self._cycles_total = 0
         self._limb: tuple[int, np.ndarray] | None = None   # (leg, body shift) while a limb is away
+        self._correction: tuple[float, float] | None = None  # (lateral_m, heading_rad), next cycle
+        self.max_lateral_m = 0.03
+        self.max_heading_rad = math.radians(3.0)
         self._hold_q: np.ndarray | None = None
         self._last: GaitOutput = self._output("standing", None, 0.0, 0)
 
@@ -261,6 +266,20 @@ class GaitEngine:
         self._pending = None
         if self.state in ("walking", "starting"):
             self._stop_requested = True
+
+    def correct(self, lateral_m: float = 0.0, heading_rad: float = 0.0) -> None:
+        """Correct the next gait cycle: shift its step ``lateral_m`` to the right of the walking
+        direction and turn the body by ``heading_rad`` over it (path following). Applied at the
+        next cycle boundary, where every foot is down; the last correction given wins.
+
+        Raises:
+            GaitError: a value beyond +-max_lateral_m / +-max_heading_rad (the bounds the
+                command was checked for), or not finite.
+        """
+        for name, v, lim in (("lateral", lateral_m, self.max_lateral_m), ("heading", heading_rad, self.max_heading_rad)):
+            if not math.isfinite(v) or abs(v) > lim + 1e-12:
+                raise GaitError(f"correction: {name} {v!r} is outside +-{lim:.4f}")
+        self._correction = (float(lateral_m), float(heading_rad))
 
     def halt(self) -> None:
         """Freeze all joints where they are now (after a fault)."""
@@ -407,7 +426,15 @@ class GaitEngine:
             self._last = self._output("halted", None, 0.0, self._last.cycle)
             return self._last
         while self._segments and self._segments[0].k >= self._segments[0].n_ticks:
-            self._segments.pop(0)
+            done = self._segments.pop(0)
+            if done.corrected:
+                # corrected cycles left the feet elsewhere than planned: stop from there
+                stop = self._transition(done.plan.end_feet(), self._feet_stand, "stop")
+                stop.state = "stopping"
+                if self._segments and self._segments[0].state == "stopping":
+                    self._segments.pop(0)
+                if stop.n_ticks:
+                    self._segments.insert(0, stop)
         if not self._segments:
             if self._pending is not None:
                 prepared, self._pending = self._pending, None
@@ -426,6 +453,8 @@ class GaitEngine:
             self._last = self._output("standing", None, 0.0, self._last.cycle)
             return self._last
         seg = self._segments[0]
+        if seg.state == "walking" and seg.k > 0 and seg.k % seg.cycle_ticks == 0:
+            self._next_cycle(seg)
         feet, q, contacts = seg.fn(seg.k)
         if q is None:
             try:
@@ -440,8 +469,9 @@ class GaitEngine:
         if seg.state == "walking":
             cycle, kk = divmod(seg.k, seg.cycle_ticks)
             phase = kk / seg.cycle_ticks
-            d, psi = seg.plan.body_pose(seg.k / seg.cycle_ticks)
-            self._cmd_disp = seg.base_disp + d
+            d, psi = seg.plan.body_pose(phase)
+            c, sn = math.cos(seg.base_yaw), math.sin(seg.base_yaw)
+            self._cmd_disp = seg.base_disp + np.array([c * d[0] - sn * d[1], sn * d[0] + c * d[1]])
             self._cmd_yaw = seg.base_yaw + psi
         self._q, self._feet, self._contacts = q, feet, contacts
         self._last = self._output(seg.state, seg.gait, phase, cycle)
@@ -580,14 +610,44 @@ class GaitEngine:
         start.state = "starting"
         stop.state = "stopping"
         # cycles * ticks + 1 ticks: the last one is phase 1 (= 0), every foot down again.
+        walk = _Segment("walking", cycles * ticks + 1, None, gait=summary["gait"], plan=plan,
+                        cycles=cycles, cycle_ticks=ticks, nominal_step=plan.step.copy())
+
         def walk_fn(k: int):
-            feet, contacts = plan.feet((k % ticks) / ticks)
+            if k == walk.n_ticks - 1:       # the last tick: phase 1, where the cycle ends
+                return walk.plan.end_feet(), None, np.ones(4, dtype=bool)
+            feet, contacts = walk.plan.feet((k % ticks) / ticks)
             return feet, None, contacts
 
-        walk = _Segment("walking", cycles * ticks + 1, walk_fn,
-                        gait=summary["gait"], plan=plan, cycles=cycles, cycle_ticks=ticks)
+        walk.fn = walk_fn
+        self._correction = None
         self._segments = [s for s in (start, walk, stop) if s.n_ticks > 0]
         self._last = self._output("starting", summary["gait"], 0.0, 0)
+
+    def _next_cycle(self, seg: _Segment) -> None:
+        """At a cycle boundary: book the finished cycle's motion, apply a pending correction."""
+        plan = seg.plan
+        c, sn = math.cos(seg.base_yaw), math.sin(seg.base_yaw)
+        seg.base_disp = seg.base_disp + np.array([c * plan.step[0] - sn * plan.step[1],
+                                                  sn * plan.step[0] + c * plan.step[1]])
+        seg.base_yaw += plan.turn
+        if seg.k >= seg.n_ticks - 1 or (self._correction is None and not seg.corrected):
+            return
+        # a corrected plan does not repeat (it started where the last cycle left the feet):
+        # every cycle after a correction gets its own plan, from where this one ends
+        lateral, heading = self._correction or (0.0, 0.0)
+        self._correction = None
+        nominal = seg.nominal_step
+        u = nominal / max(float(np.linalg.norm(nominal)), 1e-12)
+        step = nominal + lateral * np.array([-u[1], u[0]])
+        start_xy = plan.end_feet()[:, :2]
+        seg.plan = CyclePlan(plan.spec, self._feet_stand, self.kin.mount_rad, step, heading,
+                             plan.shapes[int(np.flatnonzero(plan.is_p)[0])],
+                             plan.shapes[int(np.flatnonzero(~plan.is_p)[0])],
+                             self.kin.femur_m, self.theta1_init_rad, self._reach_m,
+                             p_axis_leg=plan.p_axis_leg, lift_cap=self.kin.max_lift_m,
+                             start_feet_xy=start_xy)
+        seg.corrected = True
 
     def _handover(self, seg: _Segment, feet: np.ndarray) -> None:
         """Leave the walking segment at a hand-over point and stand from where the feet are."""

@@ -164,6 +164,10 @@ class CyclePlan:
         spec: the gait.
         lift_cap: optional (leg, foot xy, stance z) -> highest lift the leg can reach there;
             a swing never lifts a foot beyond it (the knee's fold limit near the hip).
+        start_feet_xy: optional (4, 2) where the feet are at phase 0 (a cycle that follows a
+            different one, e.g. after a correction): a leg touching down at phase 0 keeps that
+            point for its stance, a leg lifting off at phase 0 swings from it; the others (and
+            every later touchdown) are centred on the neutral stance as usual.
         neutral_feet_m: (4, 3) standing foot positions, body frame.
         mount_rad: (4,) leg mount angles (which legs share an axis follows from them).
         step_m: (2,) body displacement per cycle, body frame (x, y); or zero with ``turn_rad``.
@@ -176,7 +180,8 @@ class CyclePlan:
                  step_m: np.ndarray, turn_rad: float, swing_p: SwingShape, swing_q: SwingShape,
                  femur_m: float, theta1_init_rad: float, reach_m: float,
                  p_axis_leg: int | None = None,
-                 lift_cap: Callable[[int, np.ndarray, float], float] | None = None):
+                 lift_cap: Callable[[int, np.ndarray, float], float] | None = None,
+                 start_feet_xy: np.ndarray | None = None):
         self.spec = spec
         self.lift_cap = lift_cap
         self.neutral = np.asarray(neutral_feet_m, dtype=float)
@@ -192,6 +197,7 @@ class CyclePlan:
             else:
                 p_axis_leg = 0
         pa = dirs[p_axis_leg]
+        self.p_axis_leg = p_axis_leg
         self.is_p = np.abs(dirs @ pa) > math.cos(math.radians(45.0))
         self.p_axis = pa
         self.q_axis = np.array([-pa[1], pa[0]])
@@ -202,12 +208,13 @@ class CyclePlan:
         for seg in spec.body:
             if seg.component == "all":
                 vec, rot = self.step * seg.fraction, self.turn * seg.fraction
-            else:
+            else:   # the step's projection on one axis; the turn shared out by duration
                 ax = self.p_axis if seg.component == "P" else self.q_axis
-                vec, rot = ax * float(ax @ self.step) * seg.fraction, self.turn * seg.fraction
+                vec = ax * float(ax @ self.step) * seg.fraction
+                rot = self.turn * (seg.end - seg.start)
             self._segs.append((seg, vec, rot))
         total = sum((v for _, v, _ in self._segs), np.zeros(2))
-        if np.linalg.norm(total - self.step) > 1e-9:
+        if np.linalg.norm(total - self.step) > 1e-9 or abs(sum(r for *_, r in self._segs) - self.turn) > 1e-12:
             raise ValueError(f"{spec.name}: body segments do not add up to the step")
         # Eq. 4 lift: the support pair sweeps +-half the segment's step about its fixed feet; the
         # hip-yaw deviation at the ends of the sweep is the component across the support axis.
@@ -225,6 +232,8 @@ class CyclePlan:
             d_e, psi_e = self.body_pose(e)
             d_h, psi_h = 0.5 * (d_s + d_e), 0.5 * (psi_s + psi_e)
             self._w[i] = _rot2(psi_h) @ self.neutral[i, :2] + d_h
+            if start_feet_xy is not None and abs(role.stance_start) < 1e-12:
+                self._w[i] = np.asarray(start_feet_xy[i], dtype=float)   # landed there at phase 0
         # How far each foot travels over the ground while it swings (world frame).
         self._travel = np.zeros(n)
         for i in range(n):
@@ -232,6 +241,10 @@ class CyclePlan:
             self._travel[i] = float(np.linalg.norm(w_next - self._w[i]))
         # Where each swing starts and ends, body frame (periodic: the same every cycle).
         self._lo = [self._stance_xy(i, r.stance_start + r.duty) for i, r in enumerate(self.roles)]
+        if start_feet_xy is not None:
+            for i, r in enumerate(self.roles):
+                if abs((r.stance_start + r.duty) % 1.0) < 1e-12:        # lifts off at phase 0
+                    self._lo[i] = np.asarray(start_feet_xy[i], dtype=float)
         self._td = [self._stance_xy(i, r.stance_start) for i, r in enumerate(self.roles)]
         self._neutral_z = [float(z) for z in self.neutral[:, 2]]
 
@@ -264,6 +277,19 @@ class CyclePlan:
         return trot_body_lift_m(theta0, self.theta1_init_rad, self.femur_m)
 
     # ---- feet ------------------------------------------------------------------------------
+
+    def end_feet(self) -> np.ndarray:
+        """Foot positions (4, 3) at the end of the cycle (phase 1), body frame. Equal to
+        ``feet(0)`` for a periodic plan; differs after a correction (``start_feet_xy``)."""
+        out = self.neutral.copy()
+        for i, role in enumerate(self.roles):
+            if abs((role.stance_start + role.duty) % 1.0) < 1e-12:     # stance ends at phase 1
+                out[i, :2] = self._stance_xy(i, role.stance_start + role.duty)
+            elif abs(role.stance_start % 1.0) < 1e-12:                  # swing lands at phase 1
+                out[i, :2] = self._td[i]
+            else:
+                raise ValueError(f"{self.spec.name}: leg {i} is mid-stride at the cycle boundary")
+        return out
 
     def _stance_xy(self, i: int, phase_unwrapped: float) -> np.ndarray:
         d, psi = self.body_pose(phase_unwrapped)

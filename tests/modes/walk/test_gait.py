@@ -292,3 +292,53 @@ def test_unreachable_limb_target_refused(robot, gait_params):
     with pytest.raises(GaitError, match="three finite"):
         eng.limb(LimbCommand(0, (0.3, float("inf"), 0.3)))
     assert eng.tick().state == "standing"
+
+
+# ---- per-step corrections (path following) -------------------------------------------------
+
+@pytest.mark.parametrize("gait", GAITS)
+def test_corrections_each_cycle_keep_feet_fixed_and_joints_smooth(robot, gait_params, gait):
+    rng = np.random.default_rng(3)
+    eng = GaitEngine(robot, paper_gait(gait_params))
+    eng.command(WalkCommand(gait, 0.0, 1.05))
+    outs, headings, laterals = [], [], []
+    last_cycle = -1
+    while True:
+        o = eng.tick()
+        outs.append(o)
+        if o.state == "walking" and o.cycle != last_cycle:
+            last_cycle = o.cycle
+            lat = float(rng.uniform(-eng.max_lateral_m, eng.max_lateral_m))
+            hd = float(rng.uniform(-eng.max_heading_rad, eng.max_heading_rad))
+            eng.correct(lat, hd)
+            if o.cycle < o.cycles_total - 1:      # the last one is never applied
+                headings.append(hd)
+                laterals.append(lat)
+        if o.state == "standing" and len(outs) > 10:
+            break
+    q = np.array([o.joints_rad for o in outs])
+    speed = np.abs(np.diff(np.concatenate([eng.standing_joints()[None], q]), axis=0)) / eng.dt_s
+    assert np.all(speed <= eng.max_speed_rad_s[None] * 1.05)
+    for qq in q:
+        eng.kin.check_limits(qq)
+    # stance feet fixed in the world, with the body turning: world = R(yaw) body + disp
+    world = []
+    for o in outs:
+        f = eng.kin.fk(o.joints_rad)[:, :2]
+        c, s = math.cos(o.body_yaw_rad), math.sin(o.body_yaw_rad)
+        world.append(f @ np.array([[c, s], [-s, c]]) + o.body_displacement_m)
+    world = np.array(world)
+    for k in range(1, len(outs)):
+        both = outs[k].contacts & outs[k - 1].contacts
+        if both.any():
+            assert np.linalg.norm(world[k, both] - world[k - 1, both], axis=1).max() < 2e-4
+    assert outs[-1].body_yaw_rad == pytest.approx(sum(headings), abs=1e-9)
+    assert np.allclose(q[-1], eng.standing_joints())
+
+
+def test_correction_out_of_bounds_is_refused(robot, gait_params):
+    eng = GaitEngine(robot, gait_params)
+    with pytest.raises(GaitError, match="lateral"):
+        eng.correct(lateral_m=0.2)
+    with pytest.raises(GaitError, match="heading"):
+        eng.correct(heading_rad=float("nan"))
