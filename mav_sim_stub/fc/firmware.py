@@ -761,8 +761,10 @@ class FlightController:
             self._count_drop("bad_data")
             return []
         tsys = getattr(msg, "target_system", None)
-        if tsys not in (None, 0, self.sysid):
-            return []     # for another system
+        tcomp = getattr(msg, "target_component", None)
+        if tsys not in (None, 0, self.sysid) or tcomp not in (None, 0, self.compid):
+            self._count_drop("for_other_component")   # e.g. the companion's own commands
+            return []
         handler = getattr(self, f"_on_{t.lower()}", None)
         if handler is None:
             if t.startswith("MISSION_"):

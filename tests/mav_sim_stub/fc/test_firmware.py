@@ -386,3 +386,35 @@ def test_landed_idle_auto_disarms_after_disarm_delay(make_fc):
     assert fc.armed and math.isclose(float(fc.throttle[0]), fc.params["MOT_SPIN_ARM"])
     run_lockstep(loop, 1.0)
     assert not fc.armed
+
+
+def test_messages_for_other_components_are_left_alone(make_fc):
+    fc, veh, loop = make_fc()
+    r = fc.handle(wire(_gcs.command_long_encode(1, 191, 31000, 0, 0, 0, 0, 0, 0, 0, 0)))
+    assert r == [] and fc.dropped["for_other_component"] == 1
+    r = fc.handle(wire(_gcs.command_long_encode(2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)))
+    assert r == [] and not fc.armed
+
+
+def test_stalled_upload_is_re_requested_then_cancelled_and_set_current(make_fc):
+    fc, veh, loop = make_fc()
+    r = fc.handle(wire(_gcs.mission_count_encode(1, 1, 3, 0)))
+    assert r[0].seq == 0
+    fc.handle(wire(_item(0, mavlink.MAV_CMD_NAV_WAYPOINT, 1, 1)))
+    fc.outgoing()
+    run_lockstep(loop, 1.1)
+    req = [m for m, _ in fc.outgoing() if m.get_type() == "MISSION_REQUEST_INT"]
+    assert [m.seq for m in req] == [1]                    # asked again for the missing item
+    run_lockstep(loop, 6.0)
+    acks = [m for m, _ in fc.outgoing() if m.get_type() == "MISSION_ACK"]
+    assert acks and acks[-1].type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert fc.mission.items == [] and not fc.mission.uploading
+    # a complete upload, then MISSION_SET_CURRENT
+    fc.handle(wire(_gcs.mission_count_encode(1, 1, 3, 0)))
+    for i in range(3):
+        r = fc.handle(wire(_item(i, mavlink.MAV_CMD_NAV_WAYPOINT, 10 + i, 10 + i, 3.0)))
+    assert r[0].type == mavlink.MAV_MISSION_ACCEPTED
+    r = fc.handle(wire(_gcs.mission_set_current_encode(1, 1, 2)))
+    assert r[0].get_type() == "MISSION_CURRENT" and r[0].seq == 2 and r[0].total == 3
+    assert fc.handle(wire(_gcs.mission_set_current_encode(1, 1, 7))) == []
+    assert any("no item 7" in t for t in texts(fc))
