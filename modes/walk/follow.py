@@ -1,0 +1,121 @@
+"""Path following on the ground: per-cycle corrections that keep the body on a commanded path.
+
+:class:`PathFollower` is a pure controller. Once per gait cycle it takes the estimated planar
+pose of the body (world frame, NED: north, east, yaw) and the path (a polyline of waypoints in
+the same frame), and returns the correction for the next cycle, as
+:meth:`modes.walk.gait.GaitEngine.correct` takes it: a lateral shift of the step (right of the
+walking direction, m) and a heading change (rad, clockwise from above).
+
+The law: the cross-track error ``e`` (right of the path, m) and the heading error ``h`` (body
+yaw minus the path's bearing offset by the walking direction) are driven to zero with
+``lateral = -k_e e`` and ``heading = -k_h h``, each limited to what the engine allows per cycle
+(the limit is a property of the actuator, like a servo's speed; the follower reports when it
+saturates). A waypoint is passed when the along-track distance comes within ``reach_tolerance_m`` of its
+segment's length.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@dataclass(frozen=True)
+class PathErrors:
+    segment: int
+    along_m: float            # along the current segment from its start
+    cross_m: float            # right of the path (positive = right of the direction of travel)
+    heading_rad: float        # body yaw minus the yaw that keeps the walking direction on the path
+    remaining_m: float        # to the end of the path
+
+
+@dataclass(frozen=True)
+class Correction:
+    lateral_m: float
+    heading_rad: float
+    saturated: bool
+
+
+class PathFollower:
+    """Keeps the body on a polyline path.
+
+    Args:
+        waypoints_ne_m: (N, 2) north/east points, N >= 2; consecutive points distinct.
+        walk_direction_rad: the walking direction in the body frame (0 forward); the body keeps
+            the yaw at which that direction points along the path (no turning for corners: the
+            robot is symmetric, it changes its walking direction instead).
+        k_cross, k_heading: gains per cycle (fraction of the error removed per cycle).
+        max_lateral_m, max_heading_rad: the engine's per-cycle limits.
+        reach_tolerance_m: a waypoint counts as reached this close before it (the body moves
+            in whole steps, so it rarely lands on a corner exactly).
+
+    Raises:
+        ValueError: fewer than two waypoints, repeated points, non-finite values or gains.
+    """
+
+    def __init__(self, waypoints_ne_m, walk_direction_rad: float = 0.0, k_cross: float = 0.8,
+                 k_heading: float = 0.8, max_lateral_m: float = 0.03,
+                 max_heading_rad: float = math.radians(3.0), reach_tolerance_m: float = 0.05):
+        pts = np.asarray(waypoints_ne_m, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+            raise ValueError(f"a path needs at least two (north, east) points, got shape {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("waypoints must be finite")
+        seg = np.diff(pts, axis=0)
+        lengths = np.linalg.norm(seg, axis=1)
+        if np.any(lengths < 1e-6):
+            raise ValueError("consecutive waypoints must differ")
+        for name, v in (("k_cross", k_cross), ("k_heading", k_heading)):
+            if not (math.isfinite(v) and 0.0 <= v <= 2.0):
+                raise ValueError(f"{name} must be in [0, 2], got {v!r}")
+        self.points = pts
+        self.lengths = lengths
+        self.units = seg / lengths[:, None]
+        self.walk_direction_rad = float(walk_direction_rad)
+        self.k_cross, self.k_heading = float(k_cross), float(k_heading)
+        self.max_lateral_m, self.max_heading_rad = float(max_lateral_m), float(max_heading_rad)
+        self.reach_tolerance_m = float(reach_tolerance_m)
+        self.segment = 0
+        self.saturations = 0
+
+    def bearing_rad(self, segment: int | None = None) -> float:
+        u = self.units[self.segment if segment is None else segment]
+        return math.atan2(u[1], u[0])
+
+    def errors(self, north_m: float, east_m: float, yaw_rad: float) -> PathErrors:
+        """Errors against the current segment (advancing past reached waypoints)."""
+        p = np.array([north_m, east_m])
+        while True:
+            rel = p - self.points[self.segment]
+            u = self.units[self.segment]
+            along = float(rel @ u)
+            if along < self.lengths[self.segment] - self.reach_tolerance_m or self.segment == len(self.units) - 1:
+                break
+            self.segment += 1
+        cross = float(u[0] * rel[1] - u[1] * rel[0])     # right of travel in NED
+        want_yaw = self.bearing_rad() - self.walk_direction_rad
+        remaining = float(self.lengths[self.segment] - along + self.lengths[self.segment + 1:].sum())
+        return PathErrors(self.segment, along, cross, wrap_angle(yaw_rad - want_yaw), remaining)
+
+    def walk_direction_for_segment(self, yaw_rad: float) -> float:
+        """Body-frame direction that points along the current segment at body yaw ``yaw_rad``."""
+        return wrap_angle(self.bearing_rad() - yaw_rad)
+
+    def correction(self, north_m: float, east_m: float, yaw_rad: float) -> Correction:
+        """The correction for the next cycle from the estimated pose."""
+        e = self.errors(north_m, east_m, yaw_rad)
+        lat = -self.k_cross * e.cross_m
+        hd = -self.k_heading * e.heading_rad
+        sat = abs(lat) > self.max_lateral_m or abs(hd) > self.max_heading_rad
+        if sat:
+            self.saturations += 1
+        lat = max(-self.max_lateral_m, min(self.max_lateral_m, lat))
+        hd = max(-self.max_heading_rad, min(self.max_heading_rad, hd))
+        return Correction(lat, hd, sat)
