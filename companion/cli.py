@@ -15,6 +15,7 @@ COMMAND_MODULES = (
     "companion.commands.gait_cmd",
     "companion.commands.companion_cmd",
     "companion.commands.mission_cmd",
+    "companion.commands.demo_cmd",
     "companion.commands.experiment_cmd",
     "companion.commands.servos_cmd",
     "companion.commands.sim_cmd",

@@ -1,0 +1,138 @@
+"""``morphogear demo``: the simulated vehicle, the companion and the land-and-walk mission.
+
+Starts ``morphogear sim`` (FC stub + MuJoCo world + Dynamixel bus on a pty) and
+``morphogear companion`` as real processes on free loopback ports, runs the land-and-walk
+mission (``examples/land_and_walk.toml``) through MAVSDK in real time with progress output,
+and ends with a summary (each step, pass/fail, time, where the robot ended) and a PNG of the
+path: the flight from the side, the walk from above.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="run the land-and-walk mission on the simulated vehicle",
+                       description=__doc__.split("\n\n")[1].replace("\n", " "))
+    p.add_argument("--mission", default=str(REPO / "examples" / "land_and_walk.toml"),
+                   help="mission file (default examples/land_and_walk.toml)")
+    p.add_argument("--out", default=None, help="output folder (default runs/demo-<time>)")
+    p.set_defaults(func=run)
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_line(proc: subprocess.Popen, log_path: Path, pattern: str, timeout_s: float) -> re.Match:
+    """Wait until the process's log shows a line matching pattern. Raises RuntimeError."""
+    deadline = time.monotonic() + timeout_s
+    rx = re.compile(pattern)
+    while time.monotonic() < deadline:
+        text = log_path.read_text(errors="replace") if log_path.exists() else ""
+        m = rx.search(text)
+        if m:
+            return m
+        if proc.poll() is not None:
+            raise RuntimeError(f"{proc.args[3]} exited with {proc.returncode}:\n{text[-2000:]}")
+        time.sleep(0.1)
+    raise RuntimeError(f"{proc.args[3]} did not print {pattern!r} within {timeout_s} s (see {log_path})")
+
+
+def start_vehicle(out: Path, fc_port: int, scripts_port: int) -> tuple[list, str]:
+    """Start sim + companion; return the processes and the MAVSDK connection string."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    py = [sys.executable, "-m", "companion.cli"]
+    sim_log = out / "sim.log"
+    sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}"],
+                           stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
+    procs = [sim]
+    m = _wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0)
+    servos = m.group(1)
+    comp_log = out / "companion.log"
+    comp = subprocess.Popen(py + ["companion", "--fc", f"tcp:127.0.0.1:{fc_port}", "--servos", servos,
+                                  "--scripts", f"udpout:127.0.0.1:{scripts_port}", "--gcs", "none",
+                                  "--log-dir", str(out / "logs")],
+                            stdout=comp_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
+    procs.append(comp)
+    _wait_line(comp, comp_log, r"companion 1/191 up", 60.0)
+    return procs, f"udpin://127.0.0.1:{scripts_port}"
+
+
+def stop_all(procs) -> None:
+    for p in reversed(procs):
+        if p.poll() is None:
+            p.terminate()
+    for p in reversed(procs):
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def plot_path(report, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    tr = np.array(report.track_ned_m) if report.track_ned_m else np.zeros((0, 4))
+    fig, (side, top) = plt.subplots(1, 2, figsize=(12, 5))
+    if len(tr):
+        side.plot(tr[:, 1], -tr[:, 3], color="tab:blue")
+        side.set_xlabel("north, m")
+        side.set_ylabel("height, m")
+        side.set_title("flight, side view")
+        side.grid(True, alpha=0.3)
+        for a, b in report.walk_segments:
+            seg = tr[a:b]
+            if len(seg):
+                top.plot(seg[:, 2] * 100 - seg[0, 2] * 100, seg[:, 1] * 100 - seg[0, 1] * 100, color="tab:green")
+                top.plot([0], [0], "ko")
+        top.axvline(0, color="0.6", lw=0.8)
+        top.set_xlabel("east from the walk's start, cm")
+        top.set_ylabel("north from the walk's start, cm")
+        top.set_title("walk, top view")
+        top.set_aspect("equal", adjustable="datalim")
+        top.grid(True, alpha=0.3)
+    fig.suptitle("MorphoGear demo: land and walk" + ("" if report.ok else " (FAILED)"))
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def run(args) -> int:
+    import asyncio
+
+    from companion.commands.mission_cmd import print_summary
+    from companion.mission import load_mission, run_mission
+
+    steps = load_mission(args.mission)
+    out = Path(args.out or REPO / "runs" / time.strftime("demo-%Y%m%d-%H%M%S"))
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"morphogear demo: starting the simulated vehicle and the companion (logs in {out}/)", flush=True)
+    procs = []
+    try:
+        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM))
+        print(f"running {len(steps)} steps of {args.mission}", flush=True)
+        report = asyncio.run(run_mission(steps, connection))
+    finally:
+        stop_all(procs)
+    print_summary(report)
+    png = out / "path.png"
+    plot_path(report, png)
+    print(f"path plot: {png}")
+    print("demo " + ("PASSED" if report.ok else "FAILED"))
+    return 0 if report.ok else 1
