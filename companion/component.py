@@ -342,7 +342,8 @@ class CompanionComponent:
             else:
                 self._execute(action, acks)
         after = self.supervisor.state
-        if after != before:
+        if after != before and not any(isinstance(a, Report) and a.text == f"state {after.name}"
+                                       for a in actions):
             self.statustext(f"state {after.name}", 6)
         for ack in acks:
             self._ack(ack)

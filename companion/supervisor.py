@@ -557,6 +557,7 @@ def _fc_update(s: SupervisorStatus, fc: FcTelemetry) -> Decision:
         acts += more
         if s.state == before:
             break
+        acts.append(Report(f"state {s.state.name}"))   # every state passed, not only the last
     if low and s.state in IN_AIR and not s.landing_commanded and fc.custom_mode != COPTER_MODE_LAND:
         s = replace(s, landing_commanded=True)
         acts += [CommandFc(MAV_CMD_NAV_LAND), Report("battery low in flight: landing", 2)]

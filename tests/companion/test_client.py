@@ -295,5 +295,6 @@ def test_flight_through_the_companion_with_the_fc_stub():
         server.stop()
     assert 1.5 < alt < 2.5
     assert "in the air" in in_air.reason
-    for expected in ("state ARMING", "state IN_FLIGHT", "state LANDING", "touchdown", "state ON_GROUND"):
+    for expected in ("state ARMING", "state IN_FLIGHT", "state LANDING", "touchdown", "state LANDED",
+                     "state ON_GROUND"):
         assert expected in texts, (expected, texts)
