@@ -60,21 +60,23 @@ def main() -> int:
         eng.tick()
         n += 1
     tick_us = (time.perf_counter() - t0) / n * 1e6
-    v = MujocoVehicle(robot, StartPose.standing(robot, math.radians(30)),
-                      errors=ExperimentConfig().error_model().draw(0))
     steps = rates.Rates().steps_per(rates.CONTROL_HZ)
-    q = v.kin.standing_joints(math.radians(30))
-    t0 = time.perf_counter()
-    for k in range(1000):
-        q2 = q.copy()
-        q2[:, 0] = 0.2 * math.sin(k * 0.02)
-        v.set_joint_targets(q2, np.full(4, robot.gripper.closed_rad))
-        mujoco.mj_step(v.model, v.data, steps)
-    phys_us = (time.perf_counter() - t0) / 1000 * 1e6
     period_us = 1e6 / rates.CONTROL_HZ
-    print(f"per control period ({period_us:.0f} us simulated): gait engine tick {tick_us:.0f} us, "
-          f"physics {steps} steps {phys_us:.0f} us ({phys_us / steps:.1f} us/step); "
-          f"ceiling without the engine {period_us / phys_us:.1f}x, with it {period_us / (phys_us + tick_us):.1f}x")
+    for live in (False, True):
+        v = MujocoVehicle(robot, StartPose.standing(robot, math.radians(30)),
+                          errors=ExperimentConfig().error_model().draw(0), live_grippers=live)
+        q = v.kin.standing_joints(math.radians(30))
+        t0 = time.perf_counter()
+        for k in range(1000):
+            q2 = q.copy()
+            q2[:, 0] = 0.2 * math.sin(k * 0.02)
+            v.set_joint_targets(q2, np.full(4, robot.gripper.closed_rad))
+            mujoco.mj_step(v.model, v.data, steps)
+        phys_us = (time.perf_counter() - t0) / 1000 * 1e6
+        what = "live grippers (FC / emulator worlds)" if live else "welded grippers (experiments)"
+        print(f"per control period ({period_us:.0f} us simulated), {what}: gait engine tick {tick_us:.0f} us, "
+              f"physics {steps} steps {phys_us:.0f} us ({phys_us / steps:.1f} us/step, nv {v.model.nv}); "
+              f"ceiling without the engine {period_us / phys_us:.1f}x, with it {period_us / (phys_us + tick_us):.1f}x")
     print(f"28-trial protocol estimate: {28 * tot_wall / 3:.0f} s wall")
     return 0
 

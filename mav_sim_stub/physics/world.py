@@ -98,7 +98,7 @@ class MujocoVehicle:
 
     def __init__(self, robot: RobotParams, start: StartPose, *, rates: Rates | None = None,
                  terrain: Terrain | None = None, errors: JointErrors | None = None,
-                 play_seed: int | None = None):
+                 play_seed: int | None = None, live_grippers: bool = True):
         """Build the model from params and place the robot.
 
         Args:
@@ -108,6 +108,9 @@ class MujocoVehicle:
             terrain: ground, plane by default.
             errors: calibration zero offsets and backlash play (None = a perfect robot).
             play_seed: where in its play each link starts (uniform, seeded); None = centred.
+            live_grippers: False welds the fingers at the start pose's gripper angles (8 DoF
+                fewer, ~25 % faster physics; for walking runs). A goal that would move a welded
+                gripper then raises VehicleInputError.
 
         Raises:
             VehicleInputError: a start pose with bad shapes or joint angles.
@@ -119,8 +122,9 @@ class MujocoVehicle:
         self.kin = LegKinematics.from_params(robot)
         self.gains = servo_gains(robot)
         self.rotor_count = robot.rotors.count
+        self._welded = None if live_grippers else np.asarray(start.grippers_rad, dtype=float).copy()
         self.spec = build_mjcf(robot, timestep_s=self.rates.physics_dt_s, terrain=self.terrain,
-                               errors=self.errors, gains=self.gains)
+                               errors=self.errors, gains=self.gains, welded_grippers_rad=self._welded)
         self.model = mujoco.MjModel.from_xml_string(self.spec.xml)
         self.terrain.fill_model(self.model)
         self.data = mujoco.MjData(self.model)
@@ -129,7 +133,7 @@ class MujocoVehicle:
         self._grip_lo = min(robot.gripper.open_rad, robot.gripper.closed_rad)
         self._grip_hi = max(robot.gripper.open_rad, robot.gripper.closed_rad)
         self._servo_act_flat = self._ix.servo_act.ravel()
-        self._finger_act_flat = self._ix.finger_act.ravel()
+        self._finger_act_flat = self._ix.finger_act.ravel() if self.spec.live_grippers else None
         self._torque_on = True
         self._last_time = 0.0
         self._place(start, play_seed)
@@ -150,7 +154,7 @@ class MujocoVehicle:
                 ix.servo_act[li, j] = m.actuator(f"{leg.name}_{joint}").id
                 if has_play and self.errors.play_rad[li, j] > 0:
                     ix.play_q[li, j] = m.joint(f"{leg.name}_{joint}_play").qposadr[0]
-            for k, side in enumerate(("a", "b")):
+            for k, side in enumerate(("a", "b") if self.spec.live_grippers else ()):
                 ix.finger_q[li, k] = m.joint(f"{leg.name}_finger_{side}").qposadr[0]
                 ix.finger_act[li, k] = m.actuator(f"{leg.name}_finger_{side}").id
             ix.foot_geom[li] = m.geom(f"{leg.name}_foot").id
@@ -200,7 +204,8 @@ class MujocoVehicle:
                                                            start.yaw_rad, feet_frd)
         d.qpos[0:3] = [start.north_m, -start.east_m, height]
         d.ctrl[ix.servo_act] = legs + self._offset
-        d.ctrl[ix.finger_act] = self._finger_angles(grips)
+        if self.spec.live_grippers:
+            d.ctrl[ix.finger_act] = self._finger_angles(grips)
         d.ctrl[ix.rotor_act] = 0.0
         mujoco.mj_forward(m, d)
 
@@ -264,21 +269,30 @@ class MujocoVehicle:
         """
         legs, grips = self._check_goals(legs_rad, grippers_rad)
         ctrl = self.data.ctrl
+        if self._finger_act_flat is None:
+            if np.any(np.abs(grips - self._welded) > 1e-9):
+                raise VehicleInputError(f"grippers are welded at {np.degrees(self._welded).round(1).tolist()} deg "
+                                        "in this world (live_grippers=False); cannot move them")
+        else:
+            half = 0.5 * (grips - self.robot.gripper.open_rad)
+            ctrl[self._finger_act_flat] = np.repeat(half, 2)
         ctrl[self._servo_act_flat] = (legs + self._offset).ravel()
-        half = 0.5 * (grips - self.robot.gripper.open_rad)
-        ctrl[self._finger_act_flat] = np.repeat(half, 2)
 
     def joint_positions(self) -> tuple[np.ndarray, np.ndarray]:
         """What the servos' encoders report, in the (miscalibrated) joint convention (rad)."""
         d, ix = self.data, self._ix
         legs = d.qpos[ix.servo_q] - self._offset
+        if not self.spec.live_grippers:
+            return legs, self._welded.copy()
         grips = self.robot.gripper.open_rad + d.qpos[ix.finger_q].sum(axis=1)
         return legs, grips
 
     def set_torque(self, enabled: bool) -> None:
         """Servo torque on or off for all 16 servos (off: the joints are only back-driven gears)."""
         m, ix = self.model, self._ix
-        acts = np.concatenate([ix.servo_act.ravel(), ix.finger_act.ravel()])
+        acts = ix.servo_act.ravel()
+        if self.spec.live_grippers:
+            acts = np.concatenate([acts, ix.finger_act.ravel()])
         if not hasattr(self, "_forcerange_on"):
             self._forcerange_on = m.actuator_forcerange[acts].copy()
         m.actuator_forcerange[acts] = self._forcerange_on if enabled else 0.0

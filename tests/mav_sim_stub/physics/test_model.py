@@ -185,3 +185,22 @@ def test_physics_is_deterministic(robot):
 
 def test_params_dir_exists():
     assert (Path(default_params_dir()) / "robot.toml").exists()
+
+
+def test_grippers_close_when_live_and_refuse_to_move_when_welded(robot):
+    from mav_sim_stub.physics.world import VehicleInputError
+
+    start = StartPose.landing_gear(robot)                    # grippers open
+    live = MujocoVehicle(robot, start)
+    q = live.kin.standing_joints(0.0)
+    closed = np.full(4, robot.gripper.closed_rad)
+    for _ in range(200):
+        live.set_joint_targets(q, closed)
+        live.step(0.005)
+    _, grips = live.joint_positions()
+    np.testing.assert_allclose(grips, closed, atol=np.radians(3.0))
+    welded = MujocoVehicle(robot, start, live_grippers=False)
+    assert welded.model.nv == live.model.nv - 8
+    np.testing.assert_allclose(welded.joint_positions()[1], start.grippers_rad)
+    with pytest.raises(VehicleInputError, match="welded"):
+        welded.set_joint_targets(q, closed)
