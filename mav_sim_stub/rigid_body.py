@@ -20,6 +20,13 @@ from mav_sim_stub.vehicle import VehicleState
 GRAVITY_M_S2 = 9.80665
 
 
+def _cross(a, b) -> np.ndarray:
+    """3-vector cross product (np.cross is ~40 us a call: too slow at 1200 Hz)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _quat_mul(a, b):
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
@@ -128,7 +135,7 @@ class RigidBodyVehicle:
             p = self.pos + R @ foot
             pen = p[2]
             if pen > 0.0:
-                v = self.vel + R @ np.cross(self.omega, foot)
+                v = self.vel + R @ _cross(self.omega, foot)
                 fn = max(self._k * pen + self._c * v[2], 0.0)
                 ft = -self._c * 2.0 * v[:2]
                 nt = float(np.linalg.norm(ft))
@@ -136,7 +143,7 @@ class RigidBodyVehicle:
                     ft *= self._mu * fn / max(nt, 1e-9)
                 fw = np.array([ft[0], ft[1], -fn])
                 f_world += fw
-                tau += np.cross(foot, R.T @ fw)
+                tau += _cross(foot, R.T @ fw)
                 contacts.append(True)
             else:
                 contacts.append(False)
@@ -144,7 +151,7 @@ class RigidBodyVehicle:
         acc = f_world / self.mass_kg + np.array([0.0, 0.0, GRAVITY_M_S2])
         self._specific_force = R.T @ (acc - np.array([0.0, 0.0, GRAVITY_M_S2]))
         J = self.inertia
-        domega = (tau - np.cross(self.omega, J * self.omega)) / J
+        domega = (tau - _cross(self.omega, J * self.omega)) / J
         self.vel = self.vel + acc * dt_s
         self.pos = self.pos + self.vel * dt_s
         self.omega = self.omega + domega * dt_s

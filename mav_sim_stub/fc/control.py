@@ -24,6 +24,13 @@ from mav_sim_stub.fc.sensors import Estimate, quat_multiply, quat_to_euler, quat
 GRAVITY_M_S2 = 9.80665
 
 
+def _cross(a, b) -> np.ndarray:
+    """3-vector cross product (np.cross is ~40 us a call: too slow at 1200 Hz)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 @dataclass(frozen=True)
 class Airframe:
     """What the controllers assume about the vehicle (from params/robot.toml)."""
@@ -263,9 +270,9 @@ class CascadeController:
             z_b /= np.linalg.norm(z_b)   # body z (down) in world: opposite the thrust demand
             yaw_t = yaw_now if sp.yaw_rad is None else sp.yaw_rad
             x_c = np.array([math.cos(yaw_t), math.sin(yaw_t), 0.0])
-            y_b = np.cross(z_b, x_c)
+            y_b = _cross(z_b, x_c)
             y_b /= np.linalg.norm(y_b)
-            x_b = np.cross(y_b, z_b)
+            x_b = _cross(y_b, z_b)
             q_t = _rotmat_to_quat(np.column_stack([x_b, y_b, z_b]))
 
         # ---- collective
@@ -297,7 +304,7 @@ class CascadeController:
         m.rate_d_filt += (dw - m.rate_d_filt) * min(1.0, dt_s * 2 * math.pi * 20.0)
         alpha = np.array(g.rate_p) * er + m.rate_i - np.array(g.rate_d) * m.rate_d_filt
         J = np.array(af.inertia_kg_m2)
-        torque = J * alpha + np.cross(w, J * w)
+        torque = J * alpha + _cross(w, J * w)
 
         min_t = g.spin_min * af.max_thrust_n
         thrust, sat = self.mixer.mix(collective, torque, min_t)
