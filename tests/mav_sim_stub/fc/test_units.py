@@ -123,3 +123,15 @@ def test_rigid_body_hovers_at_hover_throttle_and_rejects_bad_throttle(robot):
     q = v.state().quaternion_wxyz
     assert abs(q[0]) == pytest.approx(1.0, abs=1e-9)       # symmetric thrust: no rotation
     assert math.isclose(float(np.sum(v.rotor_thrust_n())), 10.4 * 9.80665, rel_tol=1e-3)
+
+
+def test_simloop_runs_hooks_every_physics_step_and_fc_every_third(make_fc):
+    fc, veh, loop = make_fc()
+    seen = []
+    loop.add_hook(lambda t, dt: seen.append((t, dt, fc.ticks)))
+    for _ in range(4):
+        loop.tick()
+    assert len(seen) == 12 and loop.substeps == 3
+    assert [s[2] for s in seen] == [0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3]   # FC steps after its 3 physics steps
+    assert seen[-1][0] == pytest.approx(4 * 3 / 1200.0) and seen[0][1] == pytest.approx(1 / 1200.0)
+    assert fc.time_s == pytest.approx(loop.time_s)
