@@ -305,7 +305,7 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     vehicle = MujocoVehicle(robot, StartPose.standing(robot, gp.common.theta1_init_rad, north_m=n0,
                                                       east_m=e0, yaw_rad=yaw0),
                             terrain=Terrain(friction=friction), errors=errors, play_seed=play_seed,
-                            live_grippers=False)     # closed throughout: welded, 25 % faster
+                            live_grippers=False)     # closed throughout: welded, ~17 % faster
     engine = GaitEngine(robot, gp)
     # Budget of simulated time: the plans' own durations, twice over, plus transitions.
     budget = cfg.settle_s + 10.0

@@ -74,7 +74,7 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
         gains: servo constants (default from the servo map).
         welded_grippers_rad: None = live fingers (two hinges and two position actuators per
             gripper); else (4,) gripper angles at which the fingers are welded to the tibia:
-            8 DoF fewer, ~25 % less physics time per step, for runs that never grip (walking).
+            8 DoF fewer, ~17 % less physics time per step, for runs that never grip (walking).
 
     Raises:
         ValueError: a non-positive timestep or play.

@@ -109,7 +109,7 @@ class MujocoVehicle:
             errors: calibration zero offsets and backlash play (None = a perfect robot).
             play_seed: where in its play each link starts (uniform, seeded); None = centred.
             live_grippers: False welds the fingers at the start pose's gripper angles (8 DoF
-                fewer, ~25 % faster physics; for walking runs). A goal that would move a welded
+                fewer, ~17 % faster physics; for walking runs). A goal that would move a welded
                 gripper then raises VehicleInputError.
 
         Raises:
