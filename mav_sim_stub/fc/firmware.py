@@ -1144,9 +1144,8 @@ class FlightController:
         if frame == m.MAV_FRAME_LOCAL_OFFSET_NED:
             return v + self.est.position_ned_m if offset else v.copy()
         if frame in (m.MAV_FRAME_BODY_NED, m.MAV_FRAME_BODY_OFFSET_NED, m.MAV_FRAME_BODY_FRD):
+            # as ArduPilot: x forward / y right of the heading, positions relative to the vehicle
             r = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
-            if frame == m.MAV_FRAME_BODY_NED and offset:
-                return v + self.est.position_ned_m
             return r + self.est.position_ned_m if offset else r
         return None
 

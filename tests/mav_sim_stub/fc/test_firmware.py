@@ -418,3 +418,30 @@ def test_stalled_upload_is_re_requested_then_cancelled_and_set_current(make_fc):
     assert r[0].get_type() == "MISSION_CURRENT" and r[0].seq == 2 and r[0].total == 3
     assert fc.handle(wire(_gcs.mission_set_current_encode(1, 1, 7))) == []
     assert any("no item 7" in t for t in texts(fc))
+
+
+def test_body_offset_target_is_relative_to_heading(make_fc):
+    fc, veh, loop = _airborne(make_fc)
+    fc.set_mode(Mode.GUIDED)
+    fc.handle(wire(_gcs.set_position_target_local_ned_encode(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x9F8,
+                                                             *veh.pos, 0, 0, 0, 0, 0, 0, math.pi / 2, 0)))
+    run_lockstep(loop, 6.0)                       # turn to face east
+    assert abs(fc.yaw_rad - math.pi / 2) < 0.1
+    here = veh.pos.copy()
+    _local_target(fc, 0xDF8, 3.0, 0.0, 0.0, frame=mavlink.MAV_FRAME_BODY_OFFSET_NED)   # 3 m ahead
+    run_lockstep(loop, 6.0)
+    assert np.linalg.norm(veh.pos - (here + [0.0, 3.0, 0.0])) < 0.4
+
+
+def test_manual_control_sticks_climb_in_alt_hold(make_fc):
+    fc, veh, loop = _airborne(make_fc)
+    fc.set_mode(Mode.ALT_HOLD)
+    z0 = fc.relative_alt_m()
+    for _ in range(20):                           # throttle stick 90 %: climb
+        fc.handle(wire(_gcs.manual_control_encode(1, 0, 0, 900, 0, 0)))
+        run_lockstep(loop, 0.1)
+    assert fc.relative_alt_m() - z0 > 1.0
+    run_lockstep(loop, 3.0)                       # sticks lapse after 1 s: hold again
+    z1 = fc.relative_alt_m()
+    run_lockstep(loop, 2.0)
+    assert abs(fc.relative_alt_m() - z1) < 0.15
