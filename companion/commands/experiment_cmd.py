@@ -60,6 +60,8 @@ def run(args) -> int:
 
     gaits = GAITS if args.gait == "all" else (args.gait,)
     if args.path == "right-angle" and args.gait == "all":
+        print("morphogear experiment: the paper walks the right angle with the trot only; running trot",
+              file=sys.stderr)
         gaits = ("trot",)
     cfg = ExperimentConfig(gaits=gaits, path=args.path, trials=args.trials, seed=args.seed,
                            distance_m=args.distance, right_angle_steps=args.steps,

@@ -136,6 +136,7 @@ class MujocoVehicle:
         self._finger_act_flat = self._ix.finger_act.ravel() if self.spec.live_grippers else None
         self._torque_on = True
         self._last_time = 0.0
+        self._nsteps: dict[float, int] = {}
         self._place(start, play_seed)
 
     # ---- construction -----------------------------------------------------------------------
@@ -309,9 +310,12 @@ class MujocoVehicle:
             ValueError: dt_s is not a whole number of physics steps.
             SimulationDiverged: NaN / infinite state or absurd speeds after the step.
         """
-        n = ratio(self.rates.physics_hz, 1.0 / dt_s, "physics", "step") if dt_s > 0 else 0
-        if n < 1:
-            raise ValueError(f"step dt must be positive, got {dt_s!r}")
+        n = self._nsteps.get(dt_s)
+        if n is None:
+            if not (isinstance(dt_s, (int, float)) and dt_s > 0):
+                raise ValueError(f"step dt must be positive, got {dt_s!r}")
+            n = ratio(self.rates.physics_hz, 1.0 / dt_s, "physics", "step")
+            self._nsteps[dt_s] = n
         mujoco.mj_step(self.model, self.data, n)
         self._check_health()
 
