@@ -69,6 +69,7 @@ class ExperimentConfig:
     settle_s: float = 0.5
     hip_yaw_servo: str | None = None        # what-if: another MX model on the hip yaws
     closed_loop: bool = False               # re-aim every step from the mocap (PathFollower)
+    terrain: str = "plane"                  # or "bumps": seeded heightfield, flat start pad
     video: bool = False
 
     def __post_init__(self):
@@ -92,6 +93,8 @@ class ExperimentConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ExperimentError(f"{name} must be >= 0, got {v!r}")
+        if self.terrain not in ("plane", "bumps"):
+            raise ExperimentError(f"terrain must be 'plane' or 'bumps', got {self.terrain!r}")
         if self.hip_yaw_servo not in (None, "MX-28", "MX-64", "MX-106"):
             raise ExperimentError(f"hip_yaw_servo must be MX-28, MX-64 or MX-106, got {self.hip_yaw_servo!r}")
         lo, hi = self.friction_range
@@ -304,7 +307,9 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
 
     vehicle = MujocoVehicle(robot, StartPose.standing(robot, gp.common.theta1_init_rad, north_m=n0,
                                                       east_m=e0, yaw_rad=yaw0),
-                            terrain=Terrain(friction=friction), errors=errors, play_seed=play_seed,
+                            terrain=Terrain(kind=cfg.terrain, friction=friction, seed=cfg.seed, size_m=2.5,
+                                            clear_radius_m=0.45),
+                            errors=errors, play_seed=play_seed,
                             live_grippers=False)     # closed throughout: welded, ~17 % faster
     engine = GaitEngine(robot, gp)
     # Budget of simulated time: the plans' own durations, twice over, plus transitions.
@@ -530,6 +535,7 @@ def results_markdown(results: dict) -> str:
              f"Seed {cfg['seed']}, {cfg['trials']} trials per gait, theta1_init = {cfg['theta1_init_deg']:g} deg, "
              f"path `{cfg['path']}`"
              + (f" ({cfg['distance_m']:g} m)" if cfg["path"] == "straight" else f" ({cfg['right_angle_steps']} steps per leg)")
+             + (" on bumpy ground (seeded heightfield, 2-4 cm bumps beyond a flat start pad)" if cfg.get("terrain") == "bumps" else "")
              + (". Closed loop: every step is re-aimed from the mocap (PathFollower)." if cfg.get("closed_loop")
                 else ". Open loop: the gait engine never sees the mocap."), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())

@@ -32,6 +32,8 @@ def register(sub) -> None:
                    help="what-if: put this MX model on every hip yaw (default: the servo map in params)")
     p.add_argument("--closed-loop", action="store_true",
                    help="re-aim every step from the mocap instead of walking open loop (beyond the paper)")
+    p.add_argument("--terrain", choices=("plane", "bumps"), default="plane",
+                   help="floor: flat (the paper's lab) or a seeded heightfield with bumps")
     p.add_argument("--video", action="store_true", help="render trial 1 of each gait to a GIF (needs libosmesa6)")
     p.set_defaults(func=run)
 
@@ -71,6 +73,7 @@ def run(args) -> int:
                            backlash_deg=args.backlash_deg,
                            backlash_joints=("hip_yaw", "hip_pitch", "knee") if args.backlash_joints == "all" else ("hip_yaw",),
                            hip_yaw_servo=args.hip_yaw_servo, closed_loop=args.closed_loop,
+                           terrain=args.terrain,
                            video=args.video)
     run_experiment(cfg, args.out, log=lambda s: print(s, flush=True))
     return 0

@@ -53,6 +53,10 @@ def test_bad_configs_raise():
         ExperimentConfig(gaits=("canter",), path="right-angle")
     with pytest.raises(ExperimentError, match="trials"):
         ExperimentConfig(trials=0)
+    with pytest.raises(ExperimentError, match="terrain"):
+        ExperimentConfig(terrain="mud")
+    with pytest.raises(ExperimentError, match="hip_yaw_servo"):
+        ExperimentConfig(hip_yaw_servo="XM-430")
 
 
 @pytest.fixture(scope="module")
