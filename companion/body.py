@@ -87,12 +87,15 @@ class Body:
         bus: the servo bus (opened by the caller; the body never closes it).
         health_every: ticks between health reads (default: 10 Hz at 200 Hz control).
         load_threshold: |load| fraction of a knee servo above which its foot counts as loaded.
+        fault_after_ticks: consecutive ticks whose feedback read failed before a servo fault is
+            reported (one lost reply, already retried by the driver, is not a fault).
         log_path: CSV of measured joint data every ``log_every`` ticks, or None.
         clock, sleep: monotonic seconds and a sleep (real time by default).
     """
 
     def __init__(self, robot: RobotParams, gait: GaitParams, bus: ServoBus, *,
                  health_every: int | None = None, load_threshold: float = 0.08,
+                 fault_after_ticks: int = 3,
                  log_path: str | Path | None = None, log_every: int = 4,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep):
@@ -103,6 +106,10 @@ class Body:
         self.period_s = 1.0 / self.rate_hz
         self.health_every = health_every or max(1, round(self.rate_hz / 10.0))
         self.load_threshold = load_threshold
+        if fault_after_ticks < 1:
+            raise ValueError(f"fault_after_ticks must be >= 1, got {fault_after_ticks}")
+        self.fault_after_ticks = fault_after_ticks
+        self._read_failures = 0
         self.clock, self.sleep = clock, sleep
         self.component = None
         self.stats = LoopStats()
@@ -211,13 +218,18 @@ class Body:
         self.stats.ticks += 1
         try:
             self.feedback = self.bus.read_feedback()
+            self._read_failures = 0
             if self._fault is not None and not self._fault.startswith("hardware"):
                 self._fault = None
                 if self.component is not None:
                     self.component.servo_fault_cleared()
         except MorphoGearError as exc:
+            # a lost status packet now and then is bus life (the driver has retried already);
+            # a servo that stays silent for fault_after_ticks ticks is a fault
             self.stats.servo_errors += 1
-            self._report_fault(str(exc))
+            self._read_failures += 1
+            if self._read_failures >= self.fault_after_ticks:
+                self._report_fault(str(exc))
         while True:
             try:
                 self._apply(self._actions.get_nowait())

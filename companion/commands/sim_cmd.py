@@ -11,6 +11,8 @@ from __future__ import annotations
 import sys
 import time
 
+import numpy as np
+
 
 def register(sub) -> None:
     p = sub.add_parser("sim", help="run the simulated vehicle (FC stub + physics) in real time",
@@ -28,6 +30,10 @@ def register(sub) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override one FC parameter (repeatable)")
     p.add_argument("--dir", help="params folder (default: $MORPHOGEAR_PARAMS or the repo's params/)")
+    p.add_argument("--no-servos", action="store_true",
+                   help="do not serve the Dynamixel bus (the legs hold their start pose)")
+    p.add_argument("--limp-torque-off", action="store_true",
+                   help="joints go limp while no servo has torque on (default: they hold the start pose)")
     p.set_defaults(func=run)
 
 
@@ -52,10 +58,16 @@ def build_vehicle(kind: str, robot, physics_hz: float):
         from mav_sim_stub.rigid_body import RigidBodyVehicle
 
         return RigidBodyVehicle(robot)
+    # on the ground in the companion's stance (its landing-gear pose: the gait's standing pose),
+    # so the companion finds every joint inside its limits when it attaches
+    from companion.params import load_gait
     from mav_sim_stub.physics.world import MujocoVehicle, StartPose
     from mav_sim_stub.rates import Rates
 
-    return MujocoVehicle(robot, StartPose.landing_gear(robot), rates=Rates.checked(physics_hz=physics_hz))
+    stance = StartPose.standing(robot, load_gait().common.theta1_init_rad)
+    stance = StartPose(legs_rad=stance.legs_rad, grippers_rad=np.full(4, robot.gripper.open_rad),
+                       label="stance")
+    return MujocoVehicle(robot, stance, rates=Rates.checked(physics_hz=physics_hz))
 
 
 def run(args) -> int:
@@ -77,8 +89,18 @@ def run(args) -> int:
     vehicle = build_vehicle(args.vehicle, robot, PHYSICS_HZ)
     fc = FlightController(vehicle, params, robot=robot)
     loop = SimLoop(fc, vehicle, physics_hz=PHYSICS_HZ)
+    link = None
+    if not args.no_servos and args.vehicle == "mujoco":
+        from mav_sim_stub.servo_link import ServoPhysicsLink
+
+        link = ServoPhysicsLink(robot, vehicle, PHYSICS_HZ, limp_when_off=args.limp_torque_off)
+        loop.add_hook(link)
+        servo_path = link.start()
     server = RealTimeServer(loop, [args.master, *args.out], speed=args.speed)
     with server:
+        if link is not None:
+            print(f"servo bus: {servo_path} ({len(robot.servos)} Dynamixel servos, protocol "
+                  f"{robot.bus.protocol}, {robot.bus.baud} baud)")
         print(f"morphogear sim: {args.vehicle} vehicle, physics {loop.physics_hz:g} Hz, FC {loop.fc_hz:g} Hz, "
               f"speed x{args.speed:g}; sysid {fc.sysid} compid {fc.compid}")
         lat, lon, alt = fc.origin.to_global(*fc.home_ned)
@@ -92,6 +114,8 @@ def run(args) -> int:
                 time.sleep(0.2)
         except KeyboardInterrupt:
             pass
+    if link is not None:
+        link.stop()
     print(f"morphogear sim: stopped after {loop.time_s:.1f} s simulated; "
           f"dropped frames {server.bad_frames}, unhandled {sum(fc.dropped.values())}", file=sys.stderr)
     return 0

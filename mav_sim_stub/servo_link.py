@@ -1,0 +1,85 @@
+"""The emulated servo bus coupled to the simulated body, as a physics-step hook.
+
+``morphogear sim`` serves the 16 Dynamixel servos on a pty (the real driver talks to it) and
+couples them to the MuJoCo world every ``1 / coupling_hz`` of simulated time: the goal registers
+the companion wrote become the world's servo targets, and the world's joint angles (and the
+knees' load) become what the servos report.
+
+Torque off: the world has one torque switch for all joints (``Vehicle.set_torque``). While no
+servo has torque on (before a companion has configured the bus), the world keeps its servos on
+the start pose's targets by default -- as if the gear trains were braked -- so the robot stands
+while it waits; ``limp_when_off=True`` lets the joints go limp instead, as the real servos do.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.params import RobotParams
+from mav_sim_stub.dynamixel.backend import JointStateBackend
+from mav_sim_stub.dynamixel.coupling import JointCoupling
+from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
+
+
+class ServoPhysicsLink:
+    """Physics hook ``(time_s, dt_s) -> None`` coupling an emulated bus to a vehicle.
+
+    Args:
+        robot: params (servo map).
+        vehicle: the world (``set_joint_targets``, ``joint_positions``, ``set_torque``).
+        physics_hz, coupling_hz: coupling every physics_hz / coupling_hz steps (must divide).
+        wire_time: emulate the bus's bit rate (as real hardware).
+        limp_when_off: see the module docstring.
+
+    Raises:
+        ValueError: rates that do not divide.
+    """
+
+    def __init__(self, robot: RobotParams, vehicle, physics_hz: float, coupling_hz: float = 200.0,
+                 wire_time: bool = True, limp_when_off: bool = False):
+        n = physics_hz / coupling_hz
+        if abs(n - round(n)) > 1e-9 or n < 1:
+            raise ValueError(f"servo coupling at {coupling_hz} Hz does not divide physics at {physics_hz} Hz")
+        self.every = int(round(n))
+        self.robot, self.vehicle, self.limp_when_off = robot, vehicle, limp_when_off
+        ids = [s.id for s in robot.servos]
+        self.emulator = DynamixelBusEmulator.from_robot(robot, backend=JointStateBackend(ids),
+                                                        wire_time=wire_time)
+        self.coupling = JointCoupling(robot, self.emulator)
+        self._held = vehicle.joint_positions()      # the start pose's targets
+        self._knee_ids = [robot.servo(leg, "knee").id for leg in robot.leg_names]
+        self._k = 0
+        self.rejected_goals = 0     # goal sets the world refused (outside its joint limits)
+        self.coupling.set_joint_states(*vehicle.joint_positions())
+
+    def start(self) -> str:
+        """Start serving the pty; returns its path."""
+        return self.emulator.start()
+
+    def stop(self) -> None:
+        self.emulator.stop()
+
+    def __call__(self, time_s: float, dt_s: float) -> None:
+        self._k += 1
+        if self._k % self.every:
+            return
+        legs_on, grips_on = self.coupling.torque_mask()
+        goals_legs, goals_grips = self.coupling.goals_rad()
+        if not legs_on.any() and not grips_on.any():
+            if self.limp_when_off:
+                self.vehicle.set_torque(False)
+            else:
+                self.vehicle.set_joint_targets(*self._held)
+        else:
+            self.vehicle.set_torque(True)
+            held_legs, held_grips = self._held
+            legs = np.where(legs_on, goals_legs, held_legs)
+            grips = np.where(grips_on, goals_grips, held_grips)
+            try:
+                self.vehicle.set_joint_targets(legs, grips)
+                self._held = (legs, grips)
+            except ValueError:
+                # a goal outside the joints' range (e.g. before the companion wrote the
+                # position limits): the servos stay where they were; counted, not hidden
+                self.rejected_goals += 1
+        self.coupling.set_joint_states(*self.vehicle.joint_positions())
