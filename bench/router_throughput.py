@@ -11,19 +11,22 @@ Each router runs in its own process: ours is ``companion.router.Router`` with th
 ``CompanionComponent`` attached (as the companion runs it: heartbeat, telemetry, FC monitor);
 MAVProxy is ``mavproxy.py --master tcp:... --out udp:...`` (``pip install mavproxy``).
 
-    /tmp/venv/bin/python bench/router_throughput.py [--frames 20000] [--latency-frames 1000]
+    /tmp/venv/bin/python bench/router_throughput.py [--frames 20000] [--latency-frames 1000] [--rounds 3]
 
-Prints one table; nothing is asserted. Figures depend on the machine and its load.
+Prints one row per run and the median over rounds; nothing is asserted. Figures depend on the machine and its load.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
+import selectors
 import shutil
 import signal
 import socket
 import statistics
+import struct
 import subprocess
 import sys
 import tempfile
@@ -44,44 +47,72 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
     return port
 
 
+def _sink_main(conn) -> None:
+    """The sink process: receive datagrams, keep (stamp, arrival) of SYSTEM_TIME frames from
+    system 1; answer "reset", "get" and "stop" on the pipe."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    conn.send(sock.getsockname()[1])
+    stamps, arrivals = [], []
+    unpack = struct.Struct("<Q").unpack_from
+    sel = selectors.DefaultSelector()
+    sel.register(sock, selectors.EVENT_READ, "sock")
+    sel.register(conn, selectors.EVENT_READ, "ctrl")
+    while True:
+        for key, _ in sel.select(1.0):
+            if key.data == "ctrl":
+                cmd = conn.recv()
+                if cmd == "reset":
+                    stamps, arrivals = [], []
+                    conn.send("ok")
+                elif cmd == "get":
+                    conn.send((stamps, arrivals))
+                else:
+                    conn.send("bye")
+                    return
+                continue
+            while True:
+                try:
+                    data = sock.recv(65536)
+                except BlockingIOError:
+                    break
+                now_us = time.monotonic_ns() // 1000
+                # MAVLink 2 SYSTEM_TIME (id 2) from system 1: time_unix_usec is payload[0:8]
+                if len(data) >= 18 and data[0] == 0xFD and data[5] == 1 and data[7:10] == b"\x02\x00\x00":
+                    stamps.append(unpack(data, 10)[0])
+                    arrivals.append(now_us)
+
+
 class Sink:
-    """UDP socket that timestamps every SYSTEM_TIME frame it receives."""
+    """A UDP sink in its own process (so it keeps up with the router), on a free port."""
 
     def __init__(self):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.2)
-        self.port = self.sock.getsockname()[1]
-        self.arrivals: list[tuple[int, int]] = []     # (stamp_us, arrival_us)
-        self.other = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_sink_main, args=(child,), daemon=True)
+        self._proc.start()
+        self.port = self._conn.recv()
 
-    def _run(self):
-        parser = mavlink.MAVLink(None)
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(65536)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            now_us = time.monotonic_ns() // 1000
-            for m in parser.parse_buffer(data) or []:
-                if m.get_type() == "SYSTEM_TIME" and m.get_srcSystem() == 1:
-                    self.arrivals.append((m.time_unix_usec, now_us))
-                else:
-                    self.other += 1
+    def arrivals(self) -> list[tuple[int, int]]:
+        self._conn.send("get")
+        stamps, arrivals = self._conn.recv()
+        return list(zip(stamps, arrivals, strict=True))
 
-    def reset(self):
-        self.arrivals = []
+    def reset(self) -> None:
+        self._conn.send("reset")
+        self._conn.recv()
 
-    def close(self):
-        self._stop.set()
-        self._thread.join(2)
-        self.sock.close()
+    def close(self) -> None:
+        try:
+            self._conn.send("stop")
+            self._conn.recv()
+        except (OSError, EOFError):
+            pass
+        self._proc.join(3)
+        if self._proc.is_alive():
+            self._proc.kill()
 
 
 def router_command(kind: str, fc_port: int, sink_port: int, workdir: str) -> list[str]:
@@ -120,10 +151,10 @@ def run_one(kind: str, frames: int, latency_frames: int, rate_hz: float) -> dict
 
         # warm up: heartbeats until the sink hears the router forward them
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not sink.arrivals:
+        while time.monotonic() < deadline and not sink.arrivals():
             conn.sendall(mav.heartbeat_encode(13, 3, 1, 4, 4).pack(mav) + stamp())
             time.sleep(0.1)
-        if not sink.arrivals:
+        if not sink.arrivals():
             raise RuntimeError(f"{kind}: nothing came through in 30 s")
         time.sleep(1.0)
         sink.reset()
@@ -138,7 +169,7 @@ def run_one(kind: str, frames: int, latency_frames: int, rate_hz: float) -> dict
             t_next += period
             time.sleep(max(0.0, t_next - time.monotonic()))
         time.sleep(0.5)
-        lat = sorted(a - s for s, a in sink.arrivals)
+        lat = sorted(a - s for s, a in sink.arrivals())
         lat_received = len(lat)
         sink.reset()
 
@@ -151,11 +182,10 @@ def run_one(kind: str, frames: int, latency_frames: int, rate_hz: float) -> dict
         quiet_since = time.monotonic()
         last_n = -1
         while time.monotonic() - quiet_since < 1.0:
-            n = len(sink.arrivals)
-            if n != last_n:
-                last_n, quiet_since = n, time.monotonic()
-            time.sleep(0.05)
-        arr = sink.arrivals
+            arr = sink.arrivals()
+            if len(arr) != last_n:
+                last_n, quiet_since = len(arr), time.monotonic()
+            time.sleep(0.1)
         sent = (frames // batch) * batch
         t_last_us = max(a for _, a in arr) if arr else t_sent_us
         duration_s = (t_last_us - t0_us) / 1e6
@@ -200,28 +230,44 @@ def run_companion(fc: str, out: str) -> None:
         router.stop()
 
 
+def _print_row(r: dict) -> None:
+    print(f"{r['router']:<10} {r['lat_median_ms']:>13.3f} {r['lat_p99_ms']:>8.3f} {r['lat_max_ms']:>8.3f} "
+          f"{r['lat_n']:>4}/{r['lat_sent']:<4} {r['tp_fps']:>10.0f} {r['tp_received']:>9} "
+          f"{r['tp_sent'] - r['tp_received']:>6}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=20000, help="throughput phase frames")
     ap.add_argument("--latency-frames", type=int, default=1000, help="latency phase frames")
     ap.add_argument("--rate-hz", type=float, default=200.0, help="latency phase send rate")
     ap.add_argument("--only", choices=("companion", "mavproxy"))
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved runs of each router")
     ap.add_argument("--run-companion", nargs=2, metavar=("FC", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.run_companion:
         run_companion(*args.run_companion)
         return 0
     kinds = [args.only] if args.only else ["companion", "mavproxy"]
-    rows = [run_one(k, args.frames, args.latency_frames, args.rate_hz) for k in kinds]
-    print(f"MAVLink routing, TCP FC -> UDP sink, SYSTEM_TIME frames ({os.cpu_count()} CPUs)")
+    rows = [run_one(k, args.frames, args.latency_frames, args.rate_hz)
+            for _ in range(args.rounds) for k in kinds]          # interleaved rounds
+    print(f"MAVLink routing, TCP FC -> UDP sink, SYSTEM_TIME frames ({os.cpu_count()} CPUs, "
+          f"load average {os.getloadavg()[0]:.2f})")
     print(f"latency: {args.latency_frames} frames at {args.rate_hz:g} Hz; "
-          f"throughput: {args.frames} frames as fast as TCP takes them")
-    print(f"{'router':<10} {'lat median ms':>13} {'p99 ms':>8} {'max ms':>8} {'lat recv':>9} "
-          f"{'frames/s':>10} {'received':>9} {'lost':>6}")
+          f"throughput: {args.frames} frames as fast as TCP takes them; {args.rounds} rounds")
+    header = (f"{'router':<10} {'lat median ms':>13} {'p99 ms':>8} {'max ms':>8} {'lat recv':>9} "
+              f"{'frames/s':>10} {'received':>9} {'lost':>6}")
+    print(header)
     for r in rows:
-        print(f"{r['router']:<10} {r['lat_median_ms']:>13.3f} {r['lat_p99_ms']:>8.3f} {r['lat_max_ms']:>8.3f} "
-              f"{r['lat_n']:>4}/{r['lat_sent']:<4} {r['tp_fps']:>10.0f} {r['tp_received']:>9} "
-              f"{r['tp_sent'] - r['tp_received']:>6}")
+        _print_row(r)
+    if args.rounds > 1:
+        print("median over rounds:")
+        print(header)
+        for k in kinds:
+            mine = [r for r in rows if r["router"] == k]
+            med = {key: statistics.median(r[key] for r in mine) for key in mine[0] if key != "router"}
+            _print_row({"router": k, **{key: (int(v) if key in ("lat_n", "lat_sent", "tp_sent", "tp_received")
+                                               else v) for key, v in med.items()}})
     return 0
 
 
