@@ -204,3 +204,37 @@ def test_grippers_close_when_live_and_refuse_to_move_when_welded(robot):
     np.testing.assert_allclose(welded.joint_positions()[1], start.grippers_rad)
     with pytest.raises(VehicleInputError, match="welded"):
         welded.set_joint_targets(q, closed)
+
+
+def test_servo_speed_is_limited_to_the_no_load_speed(robot):
+    v = MujocoVehicle(robot, StartPose.landing_gear(robot, on_ground=False, altitude_m=2.0))
+    v.model.opt.gravity[:] = 0.0
+    q = v.kin.standing_joints(0.0)
+    q[:, 0] = robot.leg_geometry.hip_yaw_max_rad          # a 30 deg step on every hip yaw
+    dof = v._ix.servo_v[0, 0]
+    peak = 0.0
+    for _ in range(60):
+        v.set_joint_targets(q, np.full(4, robot.gripper.open_rad))
+        v.step(0.005)
+        peak = max(peak, abs(v.data.qvel[dof]))
+    w0 = robot.servo_models["MX-28"].max_speed_rad_s           # 55 rpm = 5.76 rad/s
+    assert 0.85 * w0 < peak < 1.05 * w0
+    assert abs(v.joint_positions()[0][0, 0] - q[0, 0]) < math.radians(1.0)   # and it gets there
+
+
+@pytest.mark.parametrize("load_fraction, holds", [(0.8, True), (1.2, False)])
+def test_servo_holds_below_stall_torque_and_gives_way_above(robot, load_fraction, holds):
+    v = MujocoVehicle(robot, StartPose.landing_gear(robot, on_ground=False, altitude_m=2.0))
+    v.model.opt.gravity[:] = 0.0
+    q = v.kin.standing_joints(0.0)
+    stall = robot.servo_models["MX-28"].stall_torque_nm
+    dof = v._ix.servo_v[0, 0]
+    for _ in range(100):
+        v.data.qfrc_applied[dof] = load_fraction * stall
+        v.set_joint_targets(q, np.full(4, robot.gripper.open_rad))
+        v.step(0.005)
+    err = abs(v.joint_positions()[0][0, 0] - q[0, 0])
+    if holds:
+        assert err < math.radians(4.0)
+    else:
+        assert err > math.radians(20.0)
