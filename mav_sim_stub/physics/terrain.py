@@ -97,7 +97,9 @@ class Terrain:
                 f'size="{self.size_m} {self.size_m} {top} 0.05"/>')
 
     def mjcf_geom(self) -> str:
-        common = (f'contype="0" conaffinity="1" condim="3" friction="{self.friction} 0.005 0.0001" '
+        # priority 1: the ground's friction decides every contact with it (MuJoCo would otherwise
+        # take the larger of the two geoms' frictions, and the robot's defaults would win).
+        common = (f'contype="0" conaffinity="1" condim="3" priority="1" friction="{self.friction} 0.005 0.0001" '
                   'material="ground"')
         if self.kind == "plane":
             return f'<geom name="ground" type="plane" size="0 0 0.05" {common}/>'
