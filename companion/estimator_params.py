@@ -4,8 +4,8 @@ Same rules as :mod:`companion.params` (whose validation helpers it reuses): the 
 ``version``, every key is checked against a schema with its unit and range, and an unknown key,
 a missing key or an out-of-range value raises :class:`companion.params.ParamsError` naming the
 file and the key. Angles are degrees in the file and radians in the loaded value (``*_deg`` ->
-``*_rad``, ``*_deg_s`` -> ``*_rad_s``, ``*_deg_s2`` -> ``*_rad_s2``, ``*_deg_per_m`` ->
-``*_rad_per_m``); everything else is SI as written.
+``*_rad``, ``*_deg_s`` -> ``*_rad_s``, ``*_deg_s2_per_rt_hz`` -> ``*_rad_s2_per_rt_hz``,
+``*_deg_per_m`` -> ``*_rad_per_m``); everything else is SI as written.
 """
 
 from __future__ import annotations
@@ -23,10 +23,11 @@ __all__ = ["AttitudeNoise", "EstimatorParams", "ExternalNoise", "GatingParams", 
 
 @dataclass(frozen=True)
 class ProcessNoise:
-    """White-acceleration noise of the constant-velocity model."""
+    """Continuous white acceleration driving the constant-velocity model: square roots of the
+    spectral densities (the velocity's sigma grows by this much per square root of a second)."""
 
-    accel_sigma_m_s2: float
-    yaw_accel_sigma_rad_s2: float
+    accel_noise_m_s2_per_rt_hz: float
+    yaw_accel_noise_rad_s2_per_rt_hz: float
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,8 @@ class EstimatorParams:
     gating: GatingParams
 
 
-_PROCESS = {"accel_sigma_m_s2": _Num(1e-4, 100.0), "yaw_accel_sigma_deg_s2": _Num(1e-3, 10000.0)}
+_PROCESS = {"accel_noise_m_s2_per_rt_hz": _Num(1e-4, 100.0),
+            "yaw_accel_noise_deg_s2_per_rt_hz": _Num(1e-3, 10000.0)}
 _INITIAL = {
     "xy_sigma_m": _Num(1e-4, 1000.0),
     "yaw_sigma_deg": _Num(1e-3, 360.0),
@@ -117,7 +119,7 @@ _GATING = {
     "max_lag_s": _Num(0.0, 10.0),
 }
 
-_DEG_SUFFIXES = (("_deg_s2", "_rad_s2"), ("_deg_s", "_rad_s"), ("_deg_per_m", "_rad_per_m"))
+_DEG_SUFFIXES = (("_deg_s2_per_rt_hz", "_rad_s2_per_rt_hz"), ("_deg_s2", "_rad_s2"), ("_deg_s", "_rad_s"), ("_deg_per_m", "_rad_per_m"))
 
 
 def _radians(vals: dict) -> dict:

@@ -15,9 +15,10 @@ least-squares fit the two are exact inverses).
 Noise model (tuning in ``params/estimator.toml``, section ``[odometry]``):
 
 * each foot position carries white noise ``foot_sigma_m`` per horizontal axis and sample, so a
-  foot's old-to-new difference has ``2 foot_sigma_m^2``; to that the fit adds its own residual
-  variance (sum of squared residuals over ``2n - 3`` degrees of freedom), so a fit whose feet
-  disagree (a slip, a late touchdown, backlash) reports a larger covariance;
+  foot's old-to-new difference has variance ``2 foot_sigma_m^2`` per axis; when the fit's own
+  residual variance (sum of squared residuals over ``2n - 3`` degrees of freedom) is larger,
+  that is used instead, so a fit whose feet disagree (a slip, a late touchdown, backlash)
+  reports a larger covariance;
 * the linearised least-squares covariance ``sigma^2 (J^T J)^-1`` of (dx, dy, dyaw) follows, plus
   a scale error that grows with the distance walked (``xy_sigma_m_per_m``,
   ``yaw_sigma_deg_per_m``: hip-yaw calibration and backlash, the paper's sideways drift);
@@ -177,7 +178,7 @@ def fit_stance_motion(feet_prev_m: np.ndarray, feet_now_m: np.ndarray, stance: n
         break
     dof = 2 * n - 3
     res_var = float(np.sum(res * res)) / dof
-    sigma2 = diff_var + res_var
+    sigma2 = max(diff_var, res_var)
     g = src[:, ::-1] * np.array([-1.0, 1.0]) @ R.T          # d(R src)/d theta = R [-y, x]
     JtJ = np.zeros((3, 3))
     JtJ[0, 0] = JtJ[1, 1] = n

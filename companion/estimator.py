@@ -1,0 +1,595 @@
+"""The ground-pose estimator: where the robot is on the floor while it stands and walks.
+
+An extended Kalman filter (``filterpy.kalman.ExtendedKalmanFilter``) over the body's planar
+pose and velocity in the world frame (NED, see :mod:`companion.params`)::
+
+    x = [north_m, east_m, yaw_rad, v_north_m_s, v_east_m_s, yaw_rate_rad_s]
+
+yaw wrapped to (-pi, pi] after every step, angle innovations wrapped too. It fuses
+
+* leg odometry (:mod:`companion.odometry`): each increment is turned into the body-frame twist
+  it implies over its interval and used as a **measurement** of the state's velocity and yaw
+  rate (``h(x) = [R(yaw)^T v, yaw_rate]``), not as the prediction's input. Why: (1) an
+  increment can then be gated like any other measurement, so one bad servo read or a slipping
+  foot is rejected and counted instead of being absorbed into the pose; (2) the prediction is
+  the same time-driven constant-velocity model whichever sources are present, so odometry
+  gaps (fewer than two stance feet, a servo fault) need no special case; (3) the velocity the
+  FC gets in ODOMETRY is a filtered state, not a raw difference. The price: the filter treats
+  successive increments as independent, while the foot noise of one stance phase actually
+  telescopes, so the pose covariance from odometry alone is conservative;
+* the flight controller's yaw (ATTITUDE.yaw, NED) and yaw rate (the Euler yaw rate from the
+  body rates of ATTITUDE), each a scalar measurement;
+* external pose (north, east, yaw) from motion capture or vision (ATT_POS_MOCAP,
+  VISION_POSITION_ESTIMATE, ODOMETRY), each source with its own noise.
+
+The process model is a constant velocity driven by continuous white acceleration (the
+discretisation of ``filterpy.common.Q_continuous_white_noise``), so a prediction split into several intervals
+gives the same covariance as one (measurements arrive asynchronously: odometry at 50 Hz,
+mocap at 100 Hz, FC attitude at its stream rate).
+
+Bad input and outliers (every one counted per measurement type, see :attr:`counters`):
+
+* a non-finite value is rejected as ``invalid``; a measurement older than the filter by more
+  than ``max_lag_s`` is rejected as ``late`` (newer ones predict the filter forward; slightly
+  older ones are applied at the filter's time); a wrong shape or a negative or non-finite
+  noise level raises :class:`EstimatorError` (a programming error, not data);
+* **gating**: the innovation's squared Mahalanobis distance ``y^T S^-1 y`` is compared with the
+  chi-square quantile ``gate_probability`` for the measurement's dimension; beyond it the
+  measurement is ``rejected`` and the state is untouched;
+* **re-acquisition** (so that a source coming back after a long dropout, during which the
+  filter drifted further than its covariance admits, is not locked out forever): after
+  ``reacquire_after`` consecutive rejections of one type that agree with each other (each
+  rejected innovation within the gate of the newest, under the two measurement noises plus the
+  growth of the filter's own uncertainty between them), the filter concludes that it, not the
+  source, is wrong: it inflates its covariance by ``dx dx^T`` with ``dx = H^+ y`` (so the
+  innovation covariance grows by ``y y^T`` and the distance drops below 1), applies the
+  newest measurement, and bumps :attr:`reset_counter` (forwarded in VISION_POSITION_ESTIMATE
+  and ODOMETRY so the FC knows the estimate jumped). Wild values that disagree with each other
+  never build such a run, so they stay rejected; a source that is consistently and persistently
+  offset is, by design, eventually believed.
+
+While the external source is away the filter runs on odometry and FC yaw; its position
+covariance grows (odometry scale error and white foot noise), which the tests check.
+
+:func:`to_vision_position_estimate` and :func:`to_odometry` turn an estimate into the pymavlink
+fields of the messages that forward it to the FC (``encode_*`` build the message with a
+pymavlink ``MAVLink`` object); :func:`external_pose_from_mavlink` and
+:func:`attitude_from_mavlink` read the incoming messages.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from scipy.stats import chi2
+
+from companion.errors import MorphoGearError
+from companion.estimator_params import EstimatorParams
+from companion.odometry import OdometryIncrement
+
+__all__ = ["KINDS", "EstimatorError", "GroundEstimator", "PoseEstimate", "SourceCounters",
+           "UpdateResult", "attitude_from_mavlink", "encode_odometry",
+           "encode_vision_position_estimate", "external_pose_from_mavlink", "to_odometry",
+           "to_vision_position_estimate", "wrap_angle_rad"]
+
+STATE = ("north_m", "east_m", "yaw_rad", "v_north_m_s", "v_east_m_s", "yaw_rate_rad_s")
+KINDS = ("odometry", "yaw", "yaw_rate", "mocap", "vision", "external_odometry")
+_EXTERNAL = ("mocap", "vision", "external_odometry")
+
+# MAVLink enums used here (common.xml), spelled out so this module does not import pymavlink
+MAV_FRAME_BODY_FRD = 12
+MAV_FRAME_LOCAL_FRD = 20
+MAV_FRAME_LOCAL_NED = 1
+MAV_ESTIMATOR_TYPE_VIO = 3
+
+
+class EstimatorError(MorphoGearError, ValueError):
+    """A call the estimator refuses: wrong shape, negative or non-finite noise, unknown source."""
+
+
+def wrap_angle_rad(a):
+    """Wrap an angle (or array of angles) to (-pi, pi]."""
+    if isinstance(a, float | int):
+        return math.pi - (math.pi - a) % (2.0 * math.pi)
+    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """The filter's state at ``time_s``: NED position (m), yaw (rad, (-pi, pi]), NED velocity
+    (m/s), yaw rate (rad/s) and the (6, 6) covariance in that order (:data:`STATE`)."""
+
+    time_s: float
+    north_m: float
+    east_m: float
+    yaw_rad: float
+    v_north_m_s: float
+    v_east_m_s: float
+    yaw_rate_rad_s: float
+    covariance: np.ndarray = field(repr=False)
+    reset_counter: int = 0
+
+    @property
+    def state(self) -> np.ndarray:
+        return np.array([self.north_m, self.east_m, self.yaw_rad, self.v_north_m_s,
+                         self.v_east_m_s, self.yaw_rate_rad_s])
+
+    @property
+    def xy_sigma_m(self) -> float:
+        """Square root of the larger eigenvalue of the horizontal position covariance."""
+        return math.sqrt(float(np.linalg.eigvalsh(self.covariance[:2, :2])[-1]))
+
+    @property
+    def yaw_sigma_rad(self) -> float:
+        return math.sqrt(float(self.covariance[2, 2]))
+
+    def body_velocity_m_s(self) -> tuple[float, float]:
+        """Velocity in the body frame: (forward, right), m/s."""
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        return (c * self.v_north_m_s + s * self.v_east_m_s,
+                -s * self.v_north_m_s + c * self.v_east_m_s)
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """What one measurement did: ``status`` is accepted | rejected | reacquired | invalid | late;
+    ``nis`` the squared Mahalanobis distance of its innovation (NaN when not computed) and
+    ``gate`` the chi-square threshold it was compared with."""
+
+    kind: str
+    status: str
+    nis: float = math.nan
+    gate: float = math.nan
+
+    @property
+    def accepted(self) -> bool:
+        return self.status in ("accepted", "reacquired")
+
+
+@dataclass(frozen=True)
+class SourceCounters:
+    """Per measurement type: how many were accepted, gated out, re-admitted, invalid, late."""
+
+    accepted: int = 0
+    rejected: int = 0
+    reacquired: int = 0
+    invalid: int = 0
+    late: int = 0
+
+    @property
+    def total(self) -> int:
+        return self.accepted + self.rejected + self.reacquired + self.invalid + self.late
+
+    @property
+    def rejection_rate(self) -> float:
+        seen = self.accepted + self.rejected + self.reacquired
+        return self.rejected / seen if seen else 0.0
+
+
+@dataclass
+class _Rejected:
+    y: np.ndarray
+    R: np.ndarray
+    H: np.ndarray
+    P: np.ndarray
+
+
+def _positive(name: str, v: float) -> float:
+    v = float(v)
+    if not (math.isfinite(v) and v > 0.0):
+        raise EstimatorError(f"{name} must be finite and positive, got {v!r}")
+    return v
+
+
+def _psd_part(m: np.ndarray) -> np.ndarray:
+    w, v = np.linalg.eigh(0.5 * (m + m.T))
+    return (v * np.maximum(w, 0.0)) @ v.T
+
+
+class GroundEstimator:
+    """The planar EKF. All times are seconds on one monotonic clock (the companion's).
+
+    Args:
+        params: the tuning (:func:`companion.estimator_params.load_estimator`).
+        time_s: time of the initial pose.
+        north_m, east_m, yaw_rad: the initial pose (e.g. the FC's local position at touchdown,
+            or the first external pose).
+        xy_sigma_m, yaw_sigma_rad: its uncertainty (default: ``params.initial``); the velocity
+            starts at zero with ``params.initial`` uncertainties.
+
+    Raises:
+        EstimatorError: non-finite pose or time, non-positive sigma.
+    """
+
+    def __init__(self, params: EstimatorParams, time_s: float, north_m: float = 0.0,
+                 east_m: float = 0.0, yaw_rad: float = 0.0, *, xy_sigma_m: float | None = None,
+                 yaw_sigma_rad: float | None = None):
+        self.params = params
+        self._q_xy = params.process.accel_noise_m_s2_per_rt_hz ** 2
+        self._q_yaw = params.process.yaw_accel_noise_rad_s2_per_rt_hz ** 2
+        self._gate = {m: float(chi2.ppf(params.gating.gate_probability, m)) for m in (1, 2, 3)}
+        self._ekf = ExtendedKalmanFilter(dim_x=6, dim_z=3)
+        self._counts = {k: SourceCounters() for k in KINDS}
+        self._rejected: dict[str, list[_Rejected]] = {k: [] for k in KINDS}
+        self.reset_counter = 0
+        self.reset(time_s, north_m, east_m, yaw_rad, xy_sigma_m=xy_sigma_m,
+                   yaw_sigma_rad=yaw_sigma_rad, count=False)
+
+    # ---- state -------------------------------------------------------------------------------
+
+    def reset(self, time_s: float, north_m: float, east_m: float, yaw_rad: float, *,
+              xy_sigma_m: float | None = None, yaw_sigma_rad: float | None = None,
+              count: bool = True) -> None:
+        """Restart from a pose (velocity zero); bumps :attr:`reset_counter` unless ``count`` is
+        False. Counters are kept.
+
+        Raises:
+            EstimatorError: non-finite pose or time, non-positive sigma.
+        """
+        vals = (time_s, north_m, east_m, yaw_rad)
+        if not all(math.isfinite(float(v)) for v in vals):
+            raise EstimatorError(f"initial pose and time must be finite, got {vals!r}")
+        ini = self.params.initial
+        sxy = _positive("xy_sigma_m", ini.xy_sigma_m if xy_sigma_m is None else xy_sigma_m)
+        syaw = _positive("yaw_sigma_rad", ini.yaw_sigma_rad if yaw_sigma_rad is None else yaw_sigma_rad)
+        self._ekf.x = np.array([[north_m], [east_m], [wrap_angle_rad(yaw_rad)], [0.0], [0.0], [0.0]],
+                               dtype=float)
+        self._ekf.P = np.diag([sxy ** 2, sxy ** 2, syaw ** 2, ini.velocity_sigma_m_s ** 2,
+                               ini.velocity_sigma_m_s ** 2, ini.yaw_rate_sigma_rad_s ** 2])
+        self.time_s = float(time_s)
+        for k in KINDS:
+            self._rejected[k].clear()
+        if count:
+            self.reset_counter += 1
+
+    @property
+    def estimate(self) -> PoseEstimate:
+        """The current state (at :attr:`time_s`; call :meth:`predict_to` for a later time)."""
+        x = self._ekf.x[:, 0]
+        cov = self._ekf.P.copy()
+        cov.setflags(write=False)
+        return PoseEstimate(self.time_s, float(x[0]), float(x[1]), float(x[2]), float(x[3]),
+                            float(x[4]), float(x[5]), cov, self.reset_counter)
+
+    @property
+    def counters(self) -> dict[str, SourceCounters]:
+        """Per measurement type (:data:`KINDS`), a snapshot of the counters."""
+        return dict(self._counts)
+
+    def _count(self, kind: str, status: str) -> None:
+        c = self._counts[kind]
+        self._counts[kind] = SourceCounters(**{**c.__dict__, status: getattr(c, status) + 1})
+
+    # ---- prediction ----------------------------------------------------------------------------
+
+    def predict_to(self, time_s: float) -> None:
+        """Advance the state to ``time_s`` with the constant-velocity model (no-op if not later).
+
+        Raises:
+            EstimatorError: a non-finite time.
+        """
+        t = float(time_s)
+        if not math.isfinite(t):
+            raise EstimatorError(f"time must be finite, got {time_s!r}")
+        dt = t - self.time_s
+        if dt <= 0.0:
+            return
+        F = np.eye(6)
+        F[0, 3] = F[1, 4] = F[2, 5] = dt
+        # the per-axis block of filterpy.common.Q_continuous_white_noise(2, dt, q), written out
+        # (it is the same matrix; building it through block_diag costs more than the update)
+        q3, q2, q1 = dt ** 3 / 3.0, dt ** 2 / 2.0, dt
+        Q = np.zeros((6, 6))
+        for i, q in ((0, self._q_xy), (1, self._q_xy), (2, self._q_yaw)):
+            Q[i, i], Q[i, i + 3], Q[i + 3, i], Q[i + 3, i + 3] = q3 * q, q2 * q, q2 * q, q1 * q
+        self._ekf.F, self._ekf.Q = F, Q
+        self._ekf.predict()
+        self._ekf.x[2, 0] = wrap_angle_rad(float(self._ekf.x[2, 0]))
+        self.time_s = t
+
+    # ---- generic update ----------------------------------------------------------------------
+
+    def _update(self, kind: str, time_s: float, z: np.ndarray, R: np.ndarray, hx, H_fn,
+                angle_rows: tuple[int, ...]) -> UpdateResult:
+        if not (np.all(np.isfinite(z)) and math.isfinite(float(time_s))):
+            self._count(kind, "invalid")
+            return UpdateResult(kind, "invalid")
+        if time_s < self.time_s - self.params.gating.max_lag_s:
+            self._count(kind, "late")
+            return UpdateResult(kind, "late")
+        self.predict_to(time_s)
+        ekf = self._ekf
+        zc = z.reshape(-1, 1)
+
+        def residual(a, b):
+            y = a - b
+            for r in angle_rows:
+                y[r, 0] = wrap_angle_rad(float(y[r, 0]))
+            return y
+
+        H = H_fn(ekf.x)
+        y = residual(zc, hx(ekf.x))
+        S = H @ ekf.P @ H.T + R
+        nis = float(y[:, 0] @ np.linalg.solve(S, y[:, 0]))
+        gate = self._gate[len(z)]
+        status = "accepted"
+        if nis > gate:
+            window = self._rejected[kind]
+            window.append(_Rejected(y[:, 0].copy(), R, H, ekf.P.copy()))
+            if not self._consistent(window, gate):
+                window[:] = window[-1:]
+            if len(window) < self.params.gating.reacquire_after:
+                self._count(kind, "rejected")
+                return UpdateResult(kind, "rejected", nis, gate)
+            dx = np.linalg.pinv(H) @ y
+            ekf.P = ekf.P + dx @ dx.T
+            status = "reacquired"
+            self.reset_counter += 1
+        self._rejected[kind].clear()
+        ekf.update(zc, H_fn, hx, R=R, residual=residual)
+        ekf.x[2, 0] = wrap_angle_rad(float(ekf.x[2, 0]))
+        ekf.P = 0.5 * (ekf.P + ekf.P.T)
+        self._count(kind, status)
+        return UpdateResult(kind, status, nis, gate)
+
+    @staticmethod
+    def _consistent(window: list[_Rejected], gate: float) -> bool:
+        """Does every rejected innovation agree with the newest one (see the module doc)?"""
+        last = window[-1]
+        for r in window[:-1]:
+            growth = _psd_part(last.H @ (last.P - r.P) @ last.H.T)
+            C = r.R + last.R + growth
+            d = r.y - last.y
+            if float(d @ np.linalg.solve(C, d)) > gate:
+                return False
+        return True
+
+    # ---- measurements ------------------------------------------------------------------------
+
+    def update_odometry(self, inc: OdometryIncrement) -> UpdateResult:
+        """Fuse one leg-odometry increment as a body-frame velocity and yaw-rate measurement
+        at ``inc.t1_s`` (see the module doc for why it is a measurement).
+
+        Raises:
+            EstimatorError: a non-positive interval or a covariance that is not (3, 3),
+                symmetric and positive semi-definite.
+        """
+        if not inc.duration_s > 0.0:
+            raise EstimatorError(f"odometry increment over a non-positive interval ({inc.duration_s!r} s)")
+        cov = np.asarray(inc.covariance, dtype=float)
+        if (cov.shape != (3, 3) or not np.isfinite(cov).all()
+                or np.abs(cov - cov.T).max() > 1e-9 * (np.abs(cov).max() + 1e-300)):
+            raise EstimatorError(f"odometry covariance must be a finite symmetric (3, 3), got {cov!r}")
+        if (np.diag(cov) < 0.0).any():
+            raise EstimatorError(f"odometry covariance has a negative variance: {np.diag(cov)!r}")
+        z, R = inc.body_twist()
+
+        def hx(x):
+            c, s = math.cos(x[2, 0]), math.sin(x[2, 0])
+            vn, ve = x[3, 0], x[4, 0]
+            return np.array([[c * vn + s * ve], [-s * vn + c * ve], [x[5, 0]]])
+
+        def H_fn(x):
+            c, s = math.cos(x[2, 0]), math.sin(x[2, 0])
+            vn, ve = x[3, 0], x[4, 0]
+            H = np.zeros((3, 6))
+            H[0, 2], H[0, 3], H[0, 4] = -s * vn + c * ve, c, s
+            H[1, 2], H[1, 3], H[1, 4] = -c * vn - s * ve, -s, c
+            H[2, 5] = 1.0
+            return H
+
+        return self._update("odometry", inc.t1_s, z, R, hx, H_fn, ())
+
+    def update_yaw(self, time_s: float, yaw_rad: float, sigma_rad: float | None = None) -> UpdateResult:
+        """Fuse the FC's yaw (ATTITUDE.yaw, NED, rad); noise ``params.attitude`` unless given.
+
+        Raises:
+            EstimatorError: a non-positive or non-finite sigma.
+        """
+        s = _positive("sigma_rad", self.params.attitude.yaw_sigma_rad if sigma_rad is None else sigma_rad)
+        H = np.zeros((1, 6))
+        H[0, 2] = 1.0
+        return self._update("yaw", time_s, np.array([float(yaw_rad)]), np.array([[s * s]]),
+                            lambda x: x[2:3], lambda x: H, (0,))
+
+    def update_yaw_rate(self, time_s: float, yaw_rate_rad_s: float,
+                        sigma_rad_s: float | None = None) -> UpdateResult:
+        """Fuse a yaw rate (rad/s, NED, the Euler yaw rate); noise ``params.attitude`` unless given.
+
+        Raises:
+            EstimatorError: a non-positive or non-finite sigma.
+        """
+        s = _positive("sigma_rad_s", self.params.attitude.yaw_rate_sigma_rad_s
+                      if sigma_rad_s is None else sigma_rad_s)
+        H = np.zeros((1, 6))
+        H[0, 5] = 1.0
+        return self._update("yaw_rate", time_s, np.array([float(yaw_rate_rad_s)]),
+                            np.array([[s * s]]), lambda x: x[5:6], lambda x: H, ())
+
+    def update_attitude(self, time_s: float, roll_rad: float, pitch_rad: float, yaw_rad: float,
+                        rollspeed_rad_s: float, pitchspeed_rad_s: float, yawspeed_rad_s: float
+                        ) -> tuple[UpdateResult, UpdateResult]:
+        """Fuse one ATTITUDE message: its yaw and the Euler yaw rate of its body rates,
+        ``(q sin(roll) + r cos(roll)) / cos(pitch)``."""
+        rate = euler_yaw_rate(roll_rad, pitch_rad, pitchspeed_rad_s, yawspeed_rad_s)
+        del rollspeed_rad_s     # does not enter the yaw rate
+        return self.update_yaw(time_s, yaw_rad), self.update_yaw_rate(time_s, rate)
+
+    def update_external_pose(self, time_s: float, north_m: float, east_m: float, yaw_rad: float,
+                             source: str = "mocap", xy_sigma_m: float | None = None,
+                             yaw_sigma_rad: float | None = None) -> UpdateResult:
+        """Fuse an external pose (NED position, yaw) from ``source`` (mocap | vision |
+        external_odometry); noise from ``params.external`` unless given (external_odometry
+        uses the vision noise).
+
+        Raises:
+            EstimatorError: an unknown source, a non-positive or non-finite sigma.
+        """
+        if source not in _EXTERNAL:
+            raise EstimatorError(f"unknown external source {source!r} (one of {', '.join(_EXTERNAL)})")
+        ext = self.params.external
+        base_xy, base_yaw = ((ext.mocap_xy_sigma_m, ext.mocap_yaw_sigma_rad) if source == "mocap"
+                             else (ext.vision_xy_sigma_m, ext.vision_yaw_sigma_rad))
+        sxy = _positive("xy_sigma_m", base_xy if xy_sigma_m is None else xy_sigma_m)
+        syaw = _positive("yaw_sigma_rad", base_yaw if yaw_sigma_rad is None else yaw_sigma_rad)
+        H = np.zeros((3, 6))
+        H[0, 0] = H[1, 1] = H[2, 2] = 1.0
+        R = np.diag([sxy * sxy, sxy * sxy, syaw * syaw])
+        z = np.array([float(north_m), float(east_m), float(yaw_rad)])
+        return self._update(source, time_s, z, R, lambda x: x[0:3], lambda x: H, (2,))
+
+
+def euler_yaw_rate(roll_rad: float, pitch_rad: float, pitchspeed_rad_s: float,
+                   yawspeed_rad_s: float) -> float:
+    """Rate of the NED Euler yaw from body rates q, r (rad/s): (q sin(roll) + r cos(roll)) / cos(pitch)."""
+    return ((pitchspeed_rad_s * math.sin(roll_rad) + yawspeed_rad_s * math.cos(roll_rad))
+            / math.cos(pitch_rad))
+
+
+# -------------------------------------------------------------------------------------------------
+# MAVLink in and out
+
+
+def _quat_wxyz(roll: float, pitch: float, yaw: float) -> list[float]:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+
+
+def _yaw_of_quat(q) -> float:
+    w, x, y, z = (float(v) for v in q)
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _upper_triangle(m: np.ndarray) -> list[float]:
+    return [float(m[i, j]) for i in range(6) for j in range(i, 6)]
+
+
+def _pose_cov6(est: PoseEstimate, down_var_m2: float, attitude_var_rad2: float) -> np.ndarray:
+    """(6, 6) covariance of (x, y, z, roll, pitch, yaw) from the planar one."""
+    c = np.zeros((6, 6))
+    ix = [0, 1, 5]
+    c[np.ix_(ix, ix)] = est.covariance[np.ix_([0, 1, 2], [0, 1, 2])]
+    c[2, 2] = down_var_m2
+    c[3, 3] = c[4, 4] = attitude_var_rad2
+    return c
+
+
+def to_vision_position_estimate(est: PoseEstimate, usec: int, *, down_m: float = 0.0,
+                                roll_rad: float = 0.0, pitch_rad: float = 0.0,
+                                down_var_m2: float = 1.0, attitude_var_rad2: float = 1.0
+                                ) -> dict[str, Any]:
+    """Fields of VISION_POSITION_ESTIMATE (pymavlink names) carrying ``est`` to the FC.
+
+    Position NED (m) and Euler angles (rad); ``covariance`` is the upper-right triangle of the
+    (x, y, z, roll, pitch, yaw) covariance, row-major (21 floats). The planar filter knows x, y
+    and yaw; height, roll and pitch come from the caller (e.g. the FC's own attitude and the
+    standing height) with the given variances. ``reset_counter`` is the estimator's (mod 256).
+
+    Raises:
+        EstimatorError: a negative usec or variance, or non-finite values.
+    """
+    _check_out(usec, down_m, roll_rad, pitch_rad, down_var_m2, attitude_var_rad2)
+    return {"usec": int(usec), "x": est.north_m, "y": est.east_m, "z": float(down_m),
+            "roll": float(roll_rad), "pitch": float(pitch_rad), "yaw": est.yaw_rad,
+            "covariance": _upper_triangle(_pose_cov6(est, down_var_m2, attitude_var_rad2)),
+            "reset_counter": est.reset_counter % 256}
+
+
+def to_odometry(est: PoseEstimate, usec: int, *, down_m: float = 0.0, roll_rad: float = 0.0,
+                pitch_rad: float = 0.0, down_var_m2: float = 1.0, attitude_var_rad2: float = 1.0,
+                estimator_type: int = MAV_ESTIMATOR_TYPE_VIO, quality: int = 0) -> dict[str, Any]:
+    """Fields of ODOMETRY (pymavlink names) carrying ``est`` to the FC.
+
+    ``frame_id`` MAV_FRAME_LOCAL_FRD with zero heading offset (our world frame is NED-aligned,
+    and LOCAL_FRD is the pose frame ArduPilot reads ODOMETRY in), ``child_frame_id``
+    MAV_FRAME_BODY_FRD: the velocity is in the body frame (forward, right, down = 0), the
+    yaw rate in yawspeed. Covariances as in :func:`to_vision_position_estimate`; the velocity
+    one is (vx, vy, vz, rollspeed, pitchspeed, yawspeed), with vz and the roll/pitch rates
+    given the same variances as height and attitude. ``quality`` 0 = unknown (MAVLink).
+
+    Raises:
+        EstimatorError: as :func:`to_vision_position_estimate`, or a quality outside -1..100.
+    """
+    _check_out(usec, down_m, roll_rad, pitch_rad, down_var_m2, attitude_var_rad2)
+    if not -1 <= int(quality) <= 100:
+        raise EstimatorError(f"quality must be -1..100, got {quality!r}")
+    vx, vy = est.body_velocity_m_s()
+    c, s = math.cos(est.yaw_rad), math.sin(est.yaw_rad)
+    # body velocity = B v_ned; its covariance through the rotation (yaw uncertainty ignored)
+    B = np.array([[c, s], [-s, c]])
+    cv = np.zeros((6, 6))
+    cv[:2, :2] = B @ est.covariance[3:5, 3:5] @ B.T
+    cv[:2, 5] = B @ est.covariance[3:5, 5]
+    cv[5, :2] = cv[:2, 5]
+    cv[5, 5] = est.covariance[5, 5]
+    cv[2, 2] = down_var_m2
+    cv[3, 3] = cv[4, 4] = attitude_var_rad2
+    return {"time_usec": int(usec), "frame_id": MAV_FRAME_LOCAL_FRD,
+            "child_frame_id": MAV_FRAME_BODY_FRD, "x": est.north_m, "y": est.east_m,
+            "z": float(down_m), "q": _quat_wxyz(roll_rad, pitch_rad, est.yaw_rad),
+            "vx": vx, "vy": vy, "vz": 0.0, "rollspeed": 0.0, "pitchspeed": 0.0,
+            "yawspeed": est.yaw_rate_rad_s,
+            "pose_covariance": _upper_triangle(_pose_cov6(est, down_var_m2, attitude_var_rad2)),
+            "velocity_covariance": _upper_triangle(cv),
+            "reset_counter": est.reset_counter % 256, "estimator_type": int(estimator_type),
+            "quality": int(quality)}
+
+
+def _check_out(usec, *vals) -> None:
+    if int(usec) < 0:
+        raise EstimatorError(f"usec must be >= 0, got {usec!r}")
+    if not all(math.isfinite(float(v)) for v in vals):
+        raise EstimatorError(f"non-finite value in {vals!r}")
+    if vals[-1] < 0 or vals[-2] < 0:
+        raise EstimatorError("variances must be >= 0")
+
+
+def encode_vision_position_estimate(mav, est: PoseEstimate, usec: int, **kw):
+    """The VISION_POSITION_ESTIMATE message built by a pymavlink ``MAVLink`` object ``mav``
+    (``mav.send(msg)`` sends it); keyword arguments as :func:`to_vision_position_estimate`."""
+    return mav.vision_position_estimate_encode(**to_vision_position_estimate(est, usec, **kw))
+
+
+def encode_odometry(mav, est: PoseEstimate, usec: int, **kw):
+    """The ODOMETRY message built by a pymavlink ``MAVLink`` object; keywords as :func:`to_odometry`."""
+    return mav.odometry_encode(**to_odometry(est, usec, **kw))
+
+
+def external_pose_from_mavlink(msg) -> tuple[str, float, float, float]:
+    """Read an external pose message: ``(source, north_m, east_m, yaw_rad)``.
+
+    ATT_POS_MOCAP -> ``mocap``; VISION_POSITION_ESTIMATE -> ``vision``; ODOMETRY (pose frame
+    LOCAL_NED or LOCAL_FRD, taken as NED-aligned) -> ``external_odometry``.
+
+    Raises:
+        EstimatorError: another message type, or ODOMETRY in another frame.
+    """
+    kind = msg.get_type()
+    if kind == "ATT_POS_MOCAP":
+        return "mocap", float(msg.x), float(msg.y), _yaw_of_quat(msg.q)
+    if kind == "VISION_POSITION_ESTIMATE":
+        return "vision", float(msg.x), float(msg.y), float(msg.yaw)
+    if kind == "ODOMETRY":
+        if msg.frame_id not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD):
+            raise EstimatorError(f"ODOMETRY in frame {msg.frame_id}: only LOCAL_NED (1) or LOCAL_FRD (20)")
+        return "external_odometry", float(msg.x), float(msg.y), _yaw_of_quat(msg.q)
+    raise EstimatorError(f"not an external pose message: {kind}")
+
+
+def attitude_from_mavlink(msg) -> tuple[float, float]:
+    """``(yaw_rad, yaw_rate_rad_s)`` from an ATTITUDE message (Euler yaw rate of its body rates).
+
+    Raises:
+        EstimatorError: another message type.
+    """
+    if msg.get_type() != "ATTITUDE":
+        raise EstimatorError(f"not ATTITUDE: {msg.get_type()}")
+    return float(msg.yaw), euler_yaw_rate(msg.roll, msg.pitch, msg.pitchspeed, msg.yawspeed)
