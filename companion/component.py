@@ -9,8 +9,8 @@ It
   carries out the actions through an :class:`Executor`, and acknowledges -- ``IN_PROGRESS``
   with progress every 0.4 s for motion commands, one final ``ACCEPTED`` / ``FAILED`` /
   ``CANCELLED``, ``DENIED`` / ``UNSUPPORTED`` for refusals, each refusal with a STATUSTEXT
-  reason. A retried command (same sender, id and params within 2 s, or while it is still
-  running) is re-acknowledged, never started twice.
+  reason. A retried command (the sender's latest command of that id, same params, still
+  running or received under 1.6 s ago) is re-acknowledged, never started twice.
 * guards the flight commands that need the legs' consent (arm, NAV_TAKEOFF): allowed ones are
   forwarded to the FC byte for byte; refused ones are answered DENIED *on the FC's behalf*
   (source 1/1, since MAVSDK matches an ack to the component it addressed) with a STATUSTEXT
@@ -144,6 +144,7 @@ class CompanionComponent:
         self._fc_proxy = mavlink.MAVLink(None, srcSystem=self.fc.fc_sysid, srcComponent=self.fc.fc_compid)
         self.router: Router | None = None
         self._pending: dict[int, _Pending] = {}
+        self._latest: dict[tuple[tuple[int, int], int], int] = {}   # (sender, command) -> token
         self._next_token = 1
         self._statustext_id = 0
         self._queue: list[Event] = []
@@ -251,14 +252,20 @@ class CompanionComponent:
         return (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
 
     def _duplicate(self, cmd: int, requester, params, now: float) -> _Pending | None:
-        for p in self._pending.values():
-            if p.command != cmd or p.requester != requester:
-                continue
-            same = all((a == b) or (math.isnan(a) and math.isnan(b)) for a, b in zip(p.params, params, strict=True))
-            if not same:
-                continue
-            if p.final_s is None or now - p.final_s <= P.DUPLICATE_WINDOW_S:
-                return p
+        """The command this one retransmits, if any.
+
+        MAVSDK retries a command every 0.5 s, three times, until an ack reaches it, always with
+        ``confirmation`` 0. So a command is a retry when the latest command of the same id from
+        the same sender has the same params and is still running, or came in less than
+        ``DUPLICATE_WINDOW_S`` ago. Anything else in between (grab, release, grab) makes it new.
+        """
+        token = self._latest.get((requester, cmd))
+        p = self._pending.get(token) if token is not None else None
+        if p is None:
+            return None
+        same = all((a == b) or (math.isnan(a) and math.isnan(b)) for a, b in zip(p.params, params, strict=True))
+        if same and (p.final_s is None or now - p.received_s <= P.DUPLICATE_WINDOW_S):
+            return p
         return None
 
     def _companion_command(self, msg, source: str) -> None:
@@ -275,6 +282,7 @@ class CompanionComponent:
         token = self._new_token()
         pending = _Pending(cmd, requester, params, now)
         self._pending[token] = pending
+        self._latest[(requester, cmd)] = token
         try:
             request = P.decode_command(cmd, params)
         except ProtocolError as exc:
@@ -301,8 +309,10 @@ class CompanionComponent:
 
     def _expire(self, now: float) -> None:
         for token in [t for t, p in self._pending.items()
-                      if p.final_s is not None and now - p.final_s > P.DUPLICATE_WINDOW_S]:
+                      if p.final_s is not None and now - p.received_s > P.DUPLICATE_WINDOW_S]:
             del self._pending[token]
+        for key in [k for k, t in self._latest.items() if t not in self._pending]:
+            del self._latest[key]
 
     # -----------------------------------------------------------------------------------------
     # Supervisor events and actions

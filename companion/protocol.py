@@ -67,7 +67,7 @@ MAX_WALK_DISTANCE_M = 50.0
 MAX_SPEED_FRACTION = 2.0
 MAX_LIMB_REACH_M = 1.0       # coarse box check here; the grasp mode checks real reachability
 PROGRESS_PERIOD_S = 0.5      # IN_PROGRESS keep-alive period (MAVSDK waits ~1.5 s per update)
-DUPLICATE_WINDOW_S = 2.0     # same command from the same sender within this window: re-ack
+DUPLICATE_WINDOW_S = 1.6     # MAVSDK retries 3 x 0.5 s: an identical latest command within this re-acks
 
 # NAMED_VALUE_FLOAT names published by the companion (at most 10 characters each)
 NV_STATE = "mg_state"        # SupervisorState number

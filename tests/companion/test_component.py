@@ -437,3 +437,14 @@ def test_mavproxy_sees_the_vehicle_through_the_companion_and_gets_its_refusals(t
         router.stop()
         server.stop()
         script.close()
+
+
+def test_grab_release_grab_runs_three_times_but_a_retry_once(rig):
+    fc, script, comp, executor, *_ = rig
+    for action in (1, 0, 1):
+        script.command(P.CMD_DO_GRIPPER, 4, action, target=(1, 0))
+        script.ack(P.CMD_DO_GRIPPER, MavResult.ACCEPTED)
+    script.command(P.CMD_DO_GRIPPER, 4, 1, target=(1, 0))   # a retry of the last grab
+    script.ack(P.CMD_DO_GRIPPER, MavResult.ACCEPTED)
+    time.sleep(0.1)
+    assert executor.of(SetGripper) == [SetGripper(3, True), SetGripper(3, False), SetGripper(3, True)]
