@@ -96,26 +96,28 @@ def run(args) -> int:
         link = ServoPhysicsLink(robot, vehicle, PHYSICS_HZ, limp_when_off=args.limp_torque_off)
         loop.add_hook(link)
         servo_path = link.start()
-    server = RealTimeServer(loop, [args.master, *args.out], speed=args.speed)
-    with server:
+    try:
+        server = RealTimeServer(loop, [args.master, *args.out], speed=args.speed)
+        with server:
+            if link is not None:
+                print(f"servo bus: {servo_path} ({len(robot.servos)} Dynamixel servos, protocol "
+                      f"{robot.bus.protocol}, {robot.bus.baud} baud)")
+            print(f"morphogear sim: {args.vehicle} vehicle, physics {loop.physics_hz:g} Hz, "
+                  f"FC {loop.fc_hz:g} Hz, speed x{args.speed:g}; sysid {fc.sysid} compid {fc.compid}")
+            lat, lon, alt = fc.origin.to_global(*fc.home_ned)
+            print(f"home {lat:.7f} {lon:.7f} {alt:.2f} m AMSL")
+            for ep in server.endpoints:
+                print(f"MAVLink endpoint: {ep}")
+            print("ready (Ctrl-C to stop)", flush=True)
+            t0 = time.monotonic()
+            try:
+                while args.duration <= 0 or time.monotonic() - t0 < args.duration:
+                    time.sleep(0.2)
+            except KeyboardInterrupt:
+                pass
+    finally:            # the FC loop (which calls the servo hook) has stopped before the bus goes
         if link is not None:
-            print(f"servo bus: {servo_path} ({len(robot.servos)} Dynamixel servos, protocol "
-                  f"{robot.bus.protocol}, {robot.bus.baud} baud)")
-        print(f"morphogear sim: {args.vehicle} vehicle, physics {loop.physics_hz:g} Hz, FC {loop.fc_hz:g} Hz, "
-              f"speed x{args.speed:g}; sysid {fc.sysid} compid {fc.compid}")
-        lat, lon, alt = fc.origin.to_global(*fc.home_ned)
-        print(f"home {lat:.7f} {lon:.7f} {alt:.2f} m AMSL")
-        for ep in server.endpoints:
-            print(f"MAVLink endpoint: {ep}")
-        print("ready (Ctrl-C to stop)", flush=True)
-        t0 = time.monotonic()
-        try:
-            while args.duration <= 0 or time.monotonic() - t0 < args.duration:
-                time.sleep(0.2)
-        except KeyboardInterrupt:
-            pass
-    if link is not None:
-        link.stop()
+            link.stop()
     print(f"morphogear sim: stopped after {loop.time_s:.1f} s simulated; "
           f"dropped frames {server.bad_frames}, unhandled {sum(fc.dropped.values())}", file=sys.stderr)
     return 0

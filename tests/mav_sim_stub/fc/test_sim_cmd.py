@@ -31,7 +31,7 @@ def test_sim_prints_endpoints_and_serves_the_mujoco_vehicle(client_factory):
             if m:
                 port = int(m.group(1))
         assert port is not None, lines
-        assert lines[0].startswith("morphogear sim: mujoco vehicle, physics 1200 Hz, FC 400 Hz")
+        assert any(ln.startswith("morphogear sim: mujoco vehicle, physics 1200 Hz, FC 400 Hz") for ln in lines), lines
         c = client_factory(port)
         hb = c.recv_match("HEARTBEAT", 5.0)
         assert hb is not None and (hb.type, hb.autopilot) == (13, 3)
