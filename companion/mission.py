@@ -258,6 +258,21 @@ class MissionContext:
             raise MissionError(f"unknown step {k!r}")
 
 
+def route_mavsdk_log(log=print) -> None:
+    """Show MAVSDK's warnings and the vehicle's STATUSTEXTs (as ``> text``); drop its debug
+    chatter. MAVSDK logs from its C++ core, so this goes through ``mavsdk.logging``."""
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    def handler(level, message, file, line):
+        if message.startswith("MAVLink: "):
+            log(f"        > {message.removeprefix('MAVLink: ')}", flush=True)
+        elif level >= LogLevel.WARN:
+            log(f"        mavsdk {level.name.lower()}: {message}", flush=True)
+        return True
+
+    log_subscribe(handler)
+
+
 async def run_mission(steps: list[Step], connection: str = "udpin://0.0.0.0:14540",
                       discover_timeout_s: float = 30.0, stop_on_failure: bool = True,
                       log=print) -> MissionReport:
@@ -265,6 +280,7 @@ async def run_mission(steps: list[Step], connection: str = "udpin://0.0.0.0:1454
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
     steps = [check_step(s) for s in steps]
+    route_mavsdk_log(log)
     report = MissionReport()
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
