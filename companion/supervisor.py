@@ -420,6 +420,13 @@ def _stop_and_stand(s: SupervisorStatus, token: int, req: StopAndStandRequest) -
         return _deny(s, token, "stop and stand refused: servo fault (already holding safe stance)")
     if req.takeoff_pose and s.faults & Faults.BATTERY_LOW:
         return _deny(s, token, "prepare takeoff refused: battery low")
+    if s.motion is not None and s.motion.kind in ("stop", "pose", "halt", "limb_return"):
+        # already on its way to stance: answer when that ends
+        acts = (*_cancel_active(s, MavResult.CANCELLED, "replaced by a new STOP_AND_STAND"),
+                Ack(token, MavResult.IN_PROGRESS))
+        takeoff = req.takeoff_pose or s.motion.then_takeoff_pose
+        return Decision(replace(s, motion=replace(s.motion, command_token=token,
+                                                  then_takeoff_pose=takeoff)), acts)
     motion = Motion(token, "stop", token, then_takeoff_pose=req.takeoff_pose)
     if s.state in GAIT_STATES:
         acts = (*_cancel_active(s, MavResult.CANCELLED, "stopped by STOP_AND_STAND"),
@@ -430,13 +437,6 @@ def _stop_and_stand(s: SupervisorStatus, token: int, req: StopAndStandRequest) -
                 Ack(token, MavResult.IN_PROGRESS), MoveLimb(token, s.manip_leg, None),
                 Report(f"returning leg {s.manip_leg + 1} to stance"))
         return Decision(replace(s, motion=motion), acts)
-    if s.motion is not None and s.motion.kind in ("stop", "pose", "halt", "limb_return"):
-        # already on its way to stance: answer when that ends
-        acts = (*_cancel_active(s, MavResult.CANCELLED, "replaced by a new STOP_AND_STAND"),
-                Ack(token, MavResult.IN_PROGRESS))
-        takeoff = req.takeoff_pose or s.motion.then_takeoff_pose
-        return Decision(replace(s, motion=replace(s.motion, command_token=token,
-                                                  then_takeoff_pose=takeoff)), acts)
     if req.takeoff_pose:
         return _prepare_takeoff(s, token, token)
     if s.legs_pose == Pose.STANCE:

@@ -448,3 +448,63 @@ def test_grab_release_grab_runs_three_times_but_a_retry_once(rig):
     script.ack(P.CMD_DO_GRIPPER, MavResult.ACCEPTED)
     time.sleep(0.1)
     assert executor.of(SetGripper) == [SetGripper(3, True), SetGripper(3, False), SetGripper(3, True)]
+
+
+# ---- the protocol's decoding (pure) ----------------------------------------------------------
+
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_requests = st.one_of(
+    st.builds(P.WalkRequest, st.floats(0.01, 50.0), st.floats(-6.2, 6.2), st.sampled_from(P.GAITS),
+              st.floats(0.05, 2.0), st.sampled_from([P.FRAME_BODY, P.FRAME_LOCAL_NED])),
+    st.builds(P.StopAndStandRequest, st.booleans()),
+    st.builds(P.TurnRequest, st.floats(0.01, 6.2), st.floats(0.05, 2.0)),
+    st.builds(P.RotorAssistRequest, st.floats(0.0, 0.99), st.booleans()),
+    st.builds(P.LimbMoveRequest, st.integers(0, 3),
+              st.one_of(st.none(), st.tuples(*[st.floats(-1.0, 1.0)] * 3))),
+    st.builds(P.GripperRequest, st.integers(0, 3), st.booleans()))
+
+
+@given(_requests)
+def test_every_request_survives_encode_and_decode(req):
+    """Through the wire: COMMAND_LONG params are float32."""
+    command, params = P.encode_request(req)
+    mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    (msg,) = mavlink.MAVLink(None).parse_buffer(mav.command_long_encode(1, 191, command, 0, *params).pack(mav))
+    back = P.decode_command(msg.command, CompanionComponent._params(msg))
+    assert type(back) is type(req)
+    for field in req.__dataclass_fields__:
+        a, b = getattr(req, field), getattr(back, field)
+        if isinstance(a, float):
+            assert b == pytest.approx(a, rel=1e-5, abs=1e-6)
+        elif isinstance(a, tuple):
+            assert b == pytest.approx(a, rel=1e-5, abs=1e-6)
+        else:
+            assert a == b
+
+
+@pytest.mark.parametrize("command, params, result, fragment", [
+    (P.CMD_WALK, (0, 0, 0, 0, 0, 0, 0), MavResult.DENIED, "distance"),
+    (P.CMD_WALK, (float("nan"), 0, 0, 0, 0, 0, 0), MavResult.DENIED, "finite"),
+    (P.CMD_WALK, (1, 0, 3, 0, 0, 0, 0), MavResult.DENIED, "gait"),
+    (P.CMD_WALK, (1, 0, 0, 5, 0, 0, 0), MavResult.DENIED, "speed"),
+    (P.CMD_WALK, (1, 0, 0, 0, 2, 0, 0), MavResult.DENIED, "frame"),
+    (P.CMD_WALK, (1, 400, 0, 0, 0, 0, 0), MavResult.DENIED, "direction"),
+    (P.CMD_STOP_AND_STAND, (0.5, 0, 0, 0, 0, 0, 0), MavResult.DENIED, "0 or 1"),
+    (P.CMD_TURN, (0, 0, 0, 0, 0, 0, 0), MavResult.DENIED, "nonzero"),
+    (P.CMD_ROTOR_ASSIST, (1.2, 1, 0, 0, 0, 0, 0), MavResult.DENIED, "weight fraction"),
+    (P.CMD_LIMB_MOVE, (5, 0, 0, 0, 1, 0, 0), MavResult.DENIED, "1..4"),
+    (P.CMD_LIMB_MOVE, (1, 2.0, 0, 0, 1, 0, 0), MavResult.DENIED, "box"),
+    (P.CMD_DO_GRIPPER, (1, 2, 0, 0, 0, 0, 0), MavResult.DENIED, "release"),
+    (31015, (0,) * 7, MavResult.UNSUPPORTED, "not a companion command"),
+])
+def test_bad_commands_are_refused_not_clipped(command, params, result, fragment):
+    with pytest.raises(P.ProtocolError) as err:
+        P.decode_command(command, params)
+    assert err.value.result == result and fragment in err.value.reason
+
+
+def test_nan_means_default_for_optional_params():
+    req = P.decode_command(P.CMD_WALK, (1.0, 0.0, 0.0, float("nan"), float("nan"), 0, 0))
+    assert req.speed_fraction == 1.0 and req.frame == P.FRAME_BODY

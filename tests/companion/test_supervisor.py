@@ -363,3 +363,40 @@ def test_touchdown_and_disarm_in_one_update_end_on_ground():
     assert s.state == S.ON_GROUND and MoveToPose(None, Pose.STANCE) in acts
     _, acts = run(s, FlightCommand(3, 22, (0, 0, 0, 0, 0, 0, 5)))
     assert acts == [ForwardToFc(3)]
+
+
+def test_stop_and_stand_paths():
+    # already standing: done at once
+    _, acts = run(on_ground(), CommandReceived(1, StopAndStandRequest()))
+    assert acks(acts, 1) == [Ack(1, MavResult.ACCEPTED)]
+    # grasping: the limb comes back, then the command ends
+    s, _ = run(on_ground(), CommandReceived(2, LimbMoveRequest(3, (0.3, -0.2, 0.2))), MotionDone(2))
+    s, acts = run(s, CommandReceived(3, StopAndStandRequest()))
+    assert MoveLimb(3, 3, None) in acts
+    s, acts = run(s, MotionDone(3))
+    assert s.state == S.ON_GROUND and Ack(3, MavResult.ACCEPTED) in acts
+    # in the air: refused
+    s, _ = run(on_ground(), FcUpdate(ARMED), FcUpdate(AIR))
+    _, acts = run(s, CommandReceived(4, StopAndStandRequest()))
+    assert "in the air" in denied(acts, 4)
+
+
+def test_second_stop_while_stopping_takes_over_the_ack():
+    s, acts = run(walking(), CommandReceived(2, StopAndStandRequest()))
+    s, acts = run(s, CommandReceived(3, StopAndStandRequest(takeoff_pose=True)))
+    assert Ack(2, MavResult.CANCELLED, "replaced by a new STOP_AND_STAND") in acts
+    s, acts = run(s, MotionDone(2))                 # the executor's stop (token 2) ends
+    assert s.state == S.PREPARING_TAKEOFF
+    (pose,) = [a for a in acts if isinstance(a, MoveToPose)]
+    s, acts = run(s, MotionDone(pose.token))
+    assert acks(acts, 3) == [Ack(3, MavResult.ACCEPTED)] and s.state == S.ON_GROUND
+
+
+def test_rotor_assist_switches_between_walking_states():
+    s, _ = run(on_ground(), FcUpdate(ARMED), CommandReceived(1, RotorAssistRequest(0.3, True)),
+               CommandReceived(2, WALK))
+    assert s.state == S.ROTOR_WALKING
+    s, acts = run(s, CommandReceived(3, RotorAssistRequest(0.0, False)))
+    assert s.state == S.WALKING and any(getattr(a, "weight_fraction", None) == 0.0 for a in acts)
+    _, acts = run(s, FcUpdate(AIR), CommandReceived(4, RotorAssistRequest(0.2, True)))
+    assert "in the air" in denied(acts, 4)
