@@ -897,6 +897,10 @@ class FlightController:
             if not exc.reason.startswith("PreArm"):     # prearm reasons were sent by arm()
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, exc.reason)
             extra = []
+        except (ValueError, OverflowError):              # NaN/inf where a whole number belongs
+            result = mavlink.MAV_RESULT_DENIED
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Command {msg.command}: bad parameter")
+            extra = []
         self._retry_cache[key] = (result, now)
         ack = self._enc.command_ack_encode(msg.command, result, 0, 0, src[0], src[1])
         return [ack] + (extra or [])
