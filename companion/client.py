@@ -105,9 +105,9 @@ class MorphoGearClient:
     async def __aexit__(self, *exc) -> None:
         for task in self._tasks:
             task.cancel()
-        for task in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        # a listener that ended with an error (e.g. the system went away) must not mask the
+        # exception leaving the ``async with`` block
+        await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks.clear()
 
     # -----------------------------------------------------------------------------------------

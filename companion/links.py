@@ -129,7 +129,7 @@ class Link:
     def flush(self) -> None:
         """Send what the backlog holds, as far as the socket takes it. Raises :class:`LinkClosed`."""
 
-    def reopen(self) -> None:
+    def reopen(self, timeout_s: float | None = None) -> None:
         """Re-establish a dropped connection (TCP, serial). Raises :class:`LinkError`."""
         raise LinkError(f"{self.address}: cannot be reopened")
 
@@ -151,11 +151,12 @@ class TcpClientLink(Link):
         if connect:
             self.reopen()
 
-    def reopen(self) -> None:
+    def reopen(self, timeout_s: float | None = None) -> None:
+        """(Re)connect, waiting at most ``timeout_s`` (default: the constructor's). Raises LinkError."""
         self.close()
         try:
             sock = socket.create_connection((self.address.host, self.address.port),
-                                            timeout=self._timeout_s)
+                                            timeout=self._timeout_s if timeout_s is None else timeout_s)
         except OSError as exc:
             raise LinkError(f"{self.address}: cannot connect: {exc}") from exc
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -301,7 +302,7 @@ class SerialLink(Link):
         if connect:
             self.reopen()
 
-    def reopen(self) -> None:
+    def reopen(self, timeout_s: float | None = None) -> None:
         import serial
 
         self.close()

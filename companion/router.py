@@ -46,6 +46,7 @@ log = logging.getLogger(__name__)
 COMPANION_SYSID = 1
 COMPANION_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 RECONNECT_PERIOD_S = 1.0
+RECONNECT_TIMEOUT_S = 0.2     # a reconnect attempt blocks the loop at most this long
 
 
 class RouterError(MorphoGearError):
@@ -437,7 +438,7 @@ class Router:
                 continue
             ep = self.endpoints[name]
             try:
-                ep.link.reopen()
+                ep.link.reopen(RECONNECT_TIMEOUT_S)   # short: the loop waits for it
             except LinkError:
                 self._down[name] = now + RECONNECT_PERIOD_S
                 continue
