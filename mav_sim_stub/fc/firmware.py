@@ -812,7 +812,8 @@ class FlightController:
     def _on_set_mode(self, msg):
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, "SET_MODE without custom mode ignored")
-            return [self._enc.command_ack_encode(11, mavlink.MAV_RESULT_DENIED)]
+            return [self._enc.command_ack_encode(11, mavlink.MAV_RESULT_DENIED, 0, 0, msg.get_srcSystem(),
+                                                 msg.get_srcComponent())]
         try:
             self.set_mode(msg.custom_mode)
             result = mavlink.MAV_RESULT_ACCEPTED

@@ -58,6 +58,13 @@ class MissionItem:
             self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x, self.y,
             self.z, mavlink.MAV_MISSION_TYPE_MISSION)
 
+    def to_float_msg(self, target_system: int, target_component: int):
+        """The legacy MISSION_ITEM form (lat/lon in float degrees)."""
+        return mavlink.MAVLink_mission_item_message(
+            target_system, target_component, self.seq, self.frame, self.command, self.current,
+            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x / 1e7,
+            self.y / 1e7, self.z, mavlink.MAV_MISSION_TYPE_MISSION)
+
 
 def check_item(item: MissionItem) -> str | None:
     """Why AUTO could not fly this item, or None. Seq 0 (home) is not checked."""
@@ -150,6 +157,8 @@ class MissionProtocol:
             if not 0 <= msg.seq < len(self.items):
                 return [self._ack(src, mavlink.MAV_MISSION_INVALID_SEQUENCE)]
             item = replace(self.items[msg.seq], current=int(msg.seq == self.current_seq))
+            if t == "MISSION_REQUEST":        # the legacy float form gets the float item back
+                return [item.to_float_msg(src[0], src[1])]
             return [item.to_msg(src[0], src[1])]
         if t == "MISSION_CLEAR_ALL":
             self.items = []

@@ -81,6 +81,7 @@ class Link:
         self.mav.robust_parsing = True
         self.out = bytearray()
         self.bad_frames = 0
+        self.tx_errors = 0
         self.rx_messages = 0
         self.tx_messages = 0
         self.closed = False
@@ -91,7 +92,7 @@ class Link:
                 try:
                     self.sock.sendto(data, self.udp_peer)
                 except OSError:
-                    pass   # nobody listening yet (ICMP refused): UDP is lossy by contract
+                    self.tx_errors += 1   # nobody listening yet (ICMP refused): UDP is lossy
             return
         self.out += data
 

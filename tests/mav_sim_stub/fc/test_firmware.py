@@ -445,3 +445,12 @@ def test_manual_control_sticks_climb_in_alt_hold(make_fc):
     z1 = fc.relative_alt_m()
     run_lockstep(loop, 2.0)
     assert abs(fc.relative_alt_m() - z1) < 0.15
+
+
+def test_legacy_mission_request_gets_a_float_item(make_fc):
+    fc, veh, loop = make_fc()
+    fc.handle(wire(_gcs.mission_count_encode(1, 1, 2, 0)))
+    fc.handle(wire(_item(0, mavlink.MAV_CMD_NAV_WAYPOINT, 556981000, 373593000)))
+    fc.handle(wire(_item(1, mavlink.MAV_CMD_NAV_TAKEOFF, z=2.5)))
+    r = fc.handle(wire(_gcs.mission_request_encode(1, 1, 0, 0)))
+    assert r[0].get_type() == "MISSION_ITEM" and abs(r[0].x - 55.6981) < 1e-6
