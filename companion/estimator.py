@@ -38,15 +38,19 @@ Bad input and outliers (every one counted per measurement type, see :attr:`count
   measurement is ``rejected`` and the state is untouched;
 * **re-acquisition** (so that a source coming back after a long dropout, during which the
   filter drifted further than its covariance admits, is not locked out forever): after
-  ``reacquire_after`` consecutive rejections of one type that agree with each other (each
-  rejected innovation within the gate of the newest, under the two measurement noises plus the
-  growth of the filter's own uncertainty between them), the filter concludes that it, not the
-  source, is wrong: it inflates its covariance by ``dx dx^T`` with ``dx = H^+ y`` (so the
-  innovation covariance grows by ``y y^T`` and the distance drops below 1), applies the
-  newest measurement, and bumps :attr:`reset_counter` (forwarded in VISION_POSITION_ESTIMATE
-  and ODOMETRY so the FC knows the estimate jumped). Wild values that disagree with each other
-  never build such a run, so they stay rejected; a source that is consistently and persistently
-  offset is, by design, eventually believed.
+  ``reacquire_after`` consecutive rejections of one type that agree with each other, the filter
+  concludes that it, not the source, is wrong: it inflates its covariance by ``dx dx^T`` with
+  ``dx = H^+ y`` (so the innovation covariance grows by ``y y^T`` and the distance drops below
+  1), applies the newest measurement, and bumps :attr:`reset_counter` (forwarded in
+  VISION_POSITION_ESTIMATE and ODOMETRY so the FC knows the estimate jumped). "Agree" means:
+  the run's innovations follow a straight line in time within the measurement noise (a
+  weighted least-squares line per component, its whitened residual inside the chi-square gate
+  for its degrees of freedom). A line, not a constant, because a filter that has drifted keeps
+  drifting (a biased odometry) while the run builds up, so its innovations ramp; comparing them
+  with a constant would lock the source out exactly when it is needed. Wild values that
+  scatter never build such a run, so they stay rejected; a source that is consistently offset
+  (or drifting smoothly) is, by design, eventually believed. Any accepted measurement of the
+  type ends the run.
 
 While the external source is away the filter runs on odometry and FC yaw; its position
 covariance grows (odometry scale error and white foot noise), which the tests check.
@@ -173,10 +177,9 @@ class SourceCounters:
 
 @dataclass
 class _Rejected:
+    time_s: float
     y: np.ndarray
     R: np.ndarray
-    H: np.ndarray
-    P: np.ndarray
 
 
 def _positive(name: str, v: float) -> float:
@@ -184,11 +187,6 @@ def _positive(name: str, v: float) -> float:
     if not (math.isfinite(v) and v > 0.0):
         raise EstimatorError(f"{name} must be finite and positive, got {v!r}")
     return v
-
-
-def _psd_part(m: np.ndarray) -> np.ndarray:
-    w, v = np.linalg.eigh(0.5 * (m + m.T))
-    return (v * np.maximum(w, 0.0)) @ v.T
 
 
 class GroundEstimator:
@@ -320,8 +318,8 @@ class GroundEstimator:
         status = "accepted"
         if nis > gate:
             window = self._rejected[kind]
-            window.append(_Rejected(y[:, 0].copy(), R, H, ekf.P.copy()))
-            if not self._consistent(window, gate):
+            window.append(_Rejected(self.time_s, y[:, 0].copy(), R))
+            if not self._consistent(window):
                 window[:] = window[-1:]
             if len(window) < self.params.gating.reacquire_after:
                 self._count(kind, "rejected")
@@ -337,17 +335,22 @@ class GroundEstimator:
         self._count(kind, status)
         return UpdateResult(kind, status, nis, gate)
 
-    @staticmethod
-    def _consistent(window: list[_Rejected], gate: float) -> bool:
-        """Does every rejected innovation agree with the newest one (see the module doc)?"""
-        last = window[-1]
-        for r in window[:-1]:
-            growth = _psd_part(last.H @ (last.P - r.P) @ last.H.T)
-            C = r.R + last.R + growth
-            d = r.y - last.y
-            if float(d @ np.linalg.solve(C, d)) > gate:
-                return False
-        return True
+    def _consistent(self, window: list[_Rejected]) -> bool:
+        """Do the run's innovations follow a straight line in time within their noise?"""
+        n, m = len(window), len(window[0].y)
+        if n < 3:
+            return True
+        t_mean = sum(r.time_s for r in window) / n
+        rows, rhs = [], []
+        for r in window:
+            W = np.linalg.inv(np.linalg.cholesky(r.R))      # whitening: W R W^T = I
+            rows.append(np.hstack([W, (r.time_s - t_mean) * W]))
+            rhs.append(W @ r.y)
+        A, b = np.vstack(rows), np.concatenate(rhs)
+        coef, *_ = np.linalg.lstsq(A, b, rcond=None)
+        res = b - A @ coef
+        dof = (n - 2) * m
+        return float(res @ res) <= float(chi2.ppf(self.params.gating.gate_probability, dof))
 
     # ---- measurements ------------------------------------------------------------------------
 

@@ -115,7 +115,7 @@ _EXTERNAL = {
 }
 _GATING = {
     "gate_probability": _Num(0.5, 0.999999),
-    "reacquire_after": _Num(2, 10000, integer=True),
+    "reacquire_after": _Num(3, 10000, integer=True),
     "max_lag_s": _Num(0.0, 10.0),
 }
 
