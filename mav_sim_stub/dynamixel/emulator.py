@@ -337,20 +337,28 @@ class DynamixelBusEmulator:
             with self._lock:
                 replies = self._execute(ev, baud)
             t = end
+            # Replies go out when their last byte would have crossed the wire, never earlier.
+            # Replies already due (the emulator ran late) leave together in one write, so a
+            # loaded machine costs fewer wake-ups, not a growing backlog.
+            due = bytearray()
             for servo, packet in replies:
                 if callable(packet):        # group reads: each servo samples as it answers
                     with self._lock:
                         packet = packet()
                 packet = self._maybe_corrupt_reply(packet)
+                self.wire_log.append(("tx", packet))
+                self.stats["replies"] += 1
                 if self.wire_time:
                     t += servo.return_delay_s + len(packet) * byte_s
                     delay = t - time.monotonic()
                     if delay > 0:
+                        if due and not self._send(bytes(due)):
+                            return
+                        due.clear()
                         time.sleep(delay)
-                self.wire_log.append(("tx", packet))
-                if not self._send(packet):
-                    return
-                self.stats["replies"] += 1
+                due += packet
+            if due and not self._send(bytes(due)):
+                return
             self._bus_free_s = t if self.wire_time else 0.0
 
     def _send(self, packet: bytes) -> bool:
