@@ -1,0 +1,89 @@
+"""End to end, real processes, real time: ``morphogear sim`` + ``morphogear companion`` + the
+MAVSDK example ``examples/land_and_walk.py``.
+
+What is asserted comes from what the processes wrote, not from their own verdicts: the
+companion's session tlog (every frame it routed: the FC's positions and heartbeats, the
+companion's STATUSTEXTs) and its joint CSV (the servos' measured angles).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from companion.commands.demo_cmd import REPO, free_port, start_vehicle, stop_all
+from companion.params import load_robot
+
+pytestmark = pytest.mark.timeout(420)
+
+
+@pytest.fixture(scope="module")
+def mission_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("land_and_walk")
+    procs = []
+    try:
+        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM))
+        script = subprocess.run([sys.executable, str(REPO / "examples" / "land_and_walk.py"),
+                                 "--connection", connection],
+                                capture_output=True, text=True, timeout=360, cwd=REPO)
+    finally:
+        stop_all(procs)
+    return out, script
+
+
+def _tlog(out: Path):
+    path = next((out / "logs").glob("session-*.tlog"))
+    mlog = mavutil.mavlink_connection(str(path), robust_parsing=True)
+    msgs = []
+    while True:
+        m = mlog.recv_match()
+        if m is None:
+            return msgs
+        msgs.append(m)
+
+
+def test_example_mission_completes(mission_run):
+    out, script = mission_run
+    assert script.returncode == 0, script.stdout[-3000:] + script.stderr[-3000:]
+    assert "mission complete: landed and disarmed" in script.stdout
+
+
+def test_walked_the_commanded_metre_within_10_cm(mission_run):
+    out, _ = mission_run
+    msgs = _tlog(out)
+    texts = [(i, m.text) for i, m in enumerate(msgs)
+             if m.get_type() == "STATUSTEXT" and m.get_srcComponent() == 191]
+    start = next(i for i, t in texts if t.startswith("walk trot 1.00 m"))
+    done = next(i for i, t in texts if i > start and t == "walk done")
+    pos = [(i, m.x, m.y) for i, m in enumerate(msgs)
+           if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 1 and m.get_srcComponent() == 1]
+    before = np.array([(x, y) for i, x, y in pos if start - 200 < i < start][-10:])
+    after = np.array([(x, y) for i, x, y in pos if done < i < done + 400][:10])
+    assert len(before) >= 5 and len(after) >= 5
+    walked = np.linalg.norm(after.mean(axis=0) - before.mean(axis=0))
+    assert abs(walked - 1.0) < 0.10, walked
+
+
+def test_gripper_servo_moved_and_landing_disarmed(mission_run):
+    out, _ = mission_run
+    robot = load_robot()
+    path = next((out / "logs").glob("joints-*.csv"))
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    grip = np.array([float(r["right_front_gripper_rad"]) for r in rows])
+    assert grip.max() > 0.8 * robot.gripper.closed_rad      # it closed (measured, not commanded)
+    assert abs(grip[-1] - robot.gripper.open_rad) < math.radians(3)   # and opened again
+    msgs = _tlog(out)
+    hb = [m for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m.get_srcComponent() == 1]
+    armed = [bool(m.base_mode & 128) for m in hb]
+    assert any(armed)                     # it flew
+    assert not armed[-1]                  # and the last landing ended disarmed
+    assert sum(1 for a, b in zip(armed, armed[1:], strict=False) if a and not b) >= 2   # two landings
