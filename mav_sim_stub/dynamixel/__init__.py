@@ -6,7 +6,8 @@ from mav_sim_stub.dynamixel.backend import (
     PresentState,
     ServoBackend,
 )
+from mav_sim_stub.dynamixel.coupling import JointCoupling
 from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
 
-__all__ = ["DynamixelBusEmulator", "JointStateBackend", "MotionModelBackend", "PresentState",
-           "ServoBackend"]
+__all__ = ["DynamixelBusEmulator", "JointCoupling", "JointStateBackend", "MotionModelBackend",
+           "PresentState", "ServoBackend"]

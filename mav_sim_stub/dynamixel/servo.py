@@ -151,6 +151,7 @@ class EmulatedServo:
             self.set_raw("torque_enable", 0)
         st: PresentState = self.backend.present(self.backend_id, self.get_raw("goal_position"),
                                                 self.torque_on, now_s)
+        self.set_raw("realtime_tick", int(now_s * 1000.0) % 32768)     # ms, wraps at 32767
         load = 1.0 if f.overload else st.load_fraction
         rpm = st.velocity_rad_s * _RPM_PER_RAD_S
         if self.protocol == 2:
