@@ -389,8 +389,12 @@ def test_client_that_never_reads_cannot_block_the_bus(make_bus):
 def test_stop_closes_the_pty():
     emu = DynamixelBusEmulator({1: "MX-28"}, wire_time=False)
     path = emu.start()
-    assert os.path.exists(path)
-    emu.stop()
+    try:
+        assert os.path.exists(path)
+        with pytest.raises(RuntimeError):
+            emu.start()
+    finally:
+        emu.stop()
     emu.stop()
     assert emu._thread is None
 
