@@ -59,11 +59,35 @@ covariance grows (odometry scale error and white foot noise), which the tests ch
 fields of the messages that forward it to the FC (``encode_*`` build the message with a
 pymavlink ``MAVLink`` object); :func:`external_pose_from_mavlink` and
 :func:`attitude_from_mavlink` read the incoming messages.
+
+Use (one clock for every time; the methods take a lock, so the leg loop and the MAVLink thread
+may call them concurrently)::
+
+    params = load_estimator()
+    est = GroundEstimator(params, now_s, north_m, east_m, yaw_rad)   # e.g. at touchdown
+    odo = LegOdometry(kinematics, params.odometry)
+    # leg loop, every tick: measured joints + the gait engine's planned contacts
+    for inc in odo.update(now_s, feedback.legs_rad, out.contacts):
+        est.update_odometry(inc)
+    # MAVLink thread
+    est.update_attitude(now_s, m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
+    source, n, e, yaw = external_pose_from_mavlink(m)      # ATT_POS_MOCAP, VISION_..., ODOMETRY
+    est.update_external_pose(now_s, n, e, yaw, source)
+    # lockstep runner with mav_sim_stub.physics.mocap: p = mocap.sample()
+    est.update_external_pose(p.time_s, p.position_ned_m[0], p.position_ned_m[1], p.yaw_rad)
+    # forward to the FC at its rate
+    est.predict_to(now_s)
+    mav.send(encode_vision_position_estimate(mav, est.estimate, usec, down_m=fc_down_m))
+
+The estimate is only meaningful on the ground: reset it (:meth:`GroundEstimator.reset`, which
+also bumps the reset counter the FC sees) at touchdown from the FC's position.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -189,6 +213,15 @@ def _positive(name: str, v: float) -> float:
     return v
 
 
+def _locked(method):
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
 class GroundEstimator:
     """The planar EKF. All times are seconds on one monotonic clock (the companion's).
 
@@ -208,6 +241,7 @@ class GroundEstimator:
                  east_m: float = 0.0, yaw_rad: float = 0.0, *, xy_sigma_m: float | None = None,
                  yaw_sigma_rad: float | None = None):
         self.params = params
+        self._lock = threading.RLock()
         self._q_xy = params.process.accel_noise_m_s2_per_rt_hz ** 2
         self._q_yaw = params.process.yaw_accel_noise_rad_s2_per_rt_hz ** 2
         self._gate = {m: float(chi2.ppf(params.gating.gate_probability, m)) for m in (1, 2, 3)}
@@ -220,6 +254,7 @@ class GroundEstimator:
 
     # ---- state -------------------------------------------------------------------------------
 
+    @_locked
     def reset(self, time_s: float, north_m: float, east_m: float, yaw_rad: float, *,
               xy_sigma_m: float | None = None, yaw_sigma_rad: float | None = None,
               count: bool = True) -> None:
@@ -246,6 +281,7 @@ class GroundEstimator:
             self.reset_counter += 1
 
     @property
+    @_locked
     def estimate(self) -> PoseEstimate:
         """The current state (at :attr:`time_s`; call :meth:`predict_to` for a later time)."""
         x = self._ekf.x[:, 0]
@@ -255,6 +291,7 @@ class GroundEstimator:
                             float(x[4]), float(x[5]), cov, self.reset_counter)
 
     @property
+    @_locked
     def counters(self) -> dict[str, SourceCounters]:
         """Per measurement type (:data:`KINDS`), a snapshot of the counters."""
         return dict(self._counts)
@@ -265,6 +302,7 @@ class GroundEstimator:
 
     # ---- prediction ----------------------------------------------------------------------------
 
+    @_locked
     def predict_to(self, time_s: float) -> None:
         """Advance the state to ``time_s`` with the constant-velocity model (no-op if not later).
 
@@ -354,6 +392,7 @@ class GroundEstimator:
 
     # ---- measurements ------------------------------------------------------------------------
 
+    @_locked
     def update_odometry(self, inc: OdometryIncrement) -> UpdateResult:
         """Fuse one leg-odometry increment as a body-frame velocity and yaw-rate measurement
         at ``inc.t1_s`` (see the module doc for why it is a measurement).
@@ -388,6 +427,7 @@ class GroundEstimator:
 
         return self._update("odometry", inc.t1_s, z, R, hx, H_fn, ())
 
+    @_locked
     def update_yaw(self, time_s: float, yaw_rad: float, sigma_rad: float | None = None) -> UpdateResult:
         """Fuse the FC's yaw (ATTITUDE.yaw, NED, rad); noise ``params.attitude`` unless given.
 
@@ -400,6 +440,7 @@ class GroundEstimator:
         return self._update("yaw", time_s, np.array([float(yaw_rad)]), np.array([[s * s]]),
                             lambda x: x[2:3], lambda x: H, (0,))
 
+    @_locked
     def update_yaw_rate(self, time_s: float, yaw_rate_rad_s: float,
                         sigma_rad_s: float | None = None) -> UpdateResult:
         """Fuse a yaw rate (rad/s, NED, the Euler yaw rate); noise ``params.attitude`` unless given.
@@ -414,6 +455,7 @@ class GroundEstimator:
         return self._update("yaw_rate", time_s, np.array([float(yaw_rate_rad_s)]),
                             np.array([[s * s]]), lambda x: x[5:6], lambda x: H, ())
 
+    @_locked
     def update_attitude(self, time_s: float, roll_rad: float, pitch_rad: float, yaw_rad: float,
                         rollspeed_rad_s: float, pitchspeed_rad_s: float, yawspeed_rad_s: float
                         ) -> tuple[UpdateResult, UpdateResult]:
@@ -423,6 +465,7 @@ class GroundEstimator:
         del rollspeed_rad_s     # does not enter the yaw rate
         return self.update_yaw(time_s, yaw_rad), self.update_yaw_rate(time_s, rate)
 
+    @_locked
     def update_external_pose(self, time_s: float, north_m: float, east_m: float, yaw_rad: float,
                              source: str = "mocap", xy_sigma_m: float | None = None,
                              yaw_sigma_rad: float | None = None) -> UpdateResult:

@@ -489,3 +489,29 @@ def test_incoming_mocap_and_attitude_messages_are_read():
         external_pose_from_mavlink(att)
     with pytest.raises(EstimatorError, match="not ATTITUDE"):
         attitude_from_mavlink(mocap)
+
+
+def test_concurrent_callers_are_serialised():
+    """The leg loop and the MAVLink thread may call at once: nothing is lost or torn."""
+    import threading
+
+    est = GroundEstimator(PARAMS, 0.0, 0.0, 0.0, 0.0)
+    cov = World.ODO_COV
+
+    def legs():
+        for k in range(300):
+            est.update_odometry(_increment(k * 0.005, (k + 1) * 0.005, np.zeros(3), cov))
+
+    def fc():
+        for k in range(300):
+            est.update_yaw(k * 0.005, 0.0)
+            assert est.estimate.time_s >= 0.0
+
+    threads = [threading.Thread(target=legs), threading.Thread(target=fc)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    c = est.counters
+    assert c["odometry"].total == 300 and c["yaw"].total == 300
+    assert np.all(np.isfinite(est.estimate.covariance))

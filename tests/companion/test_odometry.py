@@ -13,6 +13,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.estimator_params import load_estimator
 from companion.odometry import LegOdometry, OdometryError, fit_stance_motion
@@ -255,3 +257,15 @@ def test_leg_odometry_cuts_a_window_when_the_stance_set_changes():
     assert len(out) == 1 and (out[0].t0_s, out[0].t1_s) == (0.0, 0.1)
     assert out[0].stance == (True, False, True, False)
     assert out[0].dx_m == pytest.approx(0.0, abs=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(dx=st.floats(-0.05, 0.05), dy=st.floats(-0.05, 0.05), dyaw=st.floats(-0.3, 0.3),
+       legs=st.lists(st.booleans(), min_size=4, max_size=4).filter(lambda v: sum(v) >= 2))
+def test_any_rigid_motion_of_any_stance_set_is_recovered_exactly(dx, dy, dyaw, legs):
+    noise = _setup()[3]
+    f0 = _feet_square()
+    inc = fit_stance_motion(f0, _moved(f0, dx, dy, dyaw), np.array(legs), noise)
+    assert np.allclose([inc.dx_m, inc.dy_m, inc.dyaw_rad], [dx, dy, dyaw], atol=1e-12)
+    assert inc.slipped_feet == () and inc.stance == tuple(legs)
+    assert np.all(np.linalg.eigvalsh(inc.covariance) > 0.0)
