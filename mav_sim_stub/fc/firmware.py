@@ -591,16 +591,17 @@ class FlightController:
                 self._takeoff_z = None
                 self._hold_pos = target
             return self._position_sp(target, dt_s)
+        timeout = self.params["GUID_TIMEOUT"]
         if self.land_complete:
-            if g is not None and g.kind == "att" and self.mode == Mode.GUIDED_NOGPS and (g.thrust or 0) > 0:
-                pass   # attitude+thrust on the ground: let it try
-            else:
+            # on the ground only an attitude target with thrust (rotor-assisted walking, GUID_OPTIONS
+            # bit 3) or a climb demand spins the rotors up; the landed state stays the detector's
+            live = g is not None and g.kind == "att" and self.time_s - g.time_s <= timeout
+            if not (live and ((g.thrust or 0.0) > 0.0 or (g.climb_rate_m_s or 0.0) > 0.0)):
                 return None
         if g is None:
             if self.mode == Mode.GUIDED_NOGPS:
                 return Setpoint(attitude_wxyz=euler_to_quat(0.0, 0.0, self._hold_yaw), climb_rate_m_s=0.0)
             return self._position_sp(self._hold_pos, dt_s)
-        timeout = self.params["GUID_TIMEOUT"]
         if g.kind in ("vel", "accel", "att") and self.time_s - g.time_s > timeout:
             # lapsed: stop (velocity 0 / level attitude holding altitude)
             if g.kind == "att":
@@ -619,8 +620,8 @@ class FlightController:
             return Setpoint(velocity_ned_m_s=est.velocity_ned_m_s.copy(), accel_ned_m_s2=g.accel,
                             yaw_rad=g.yaw_rad, yaw_rate_rad_s=g.yaw_rate_rad_s)
         if g.kind == "att":
-            if self.land_complete:
-                self._set_landed(False)
+            if self.land_complete and g.thrust is None:
+                self._set_landed(False)          # a climb demand from the ground: take off
             return Setpoint(attitude_wxyz=g.q, thrust_fraction=g.thrust, climb_rate_m_s=g.climb_rate_m_s,
                             yaw_rate_rad_s=0.0)
         return None

@@ -454,3 +454,23 @@ def test_legacy_mission_request_gets_a_float_item(make_fc):
     fc.handle(wire(_item(1, mavlink.MAV_CMD_NAV_TAKEOFF, z=2.5)))
     r = fc.handle(wire(_gcs.mission_request_encode(1, 1, 0, 0)))
     assert r[0].get_type() == "MISSION_ITEM" and abs(r[0].x - 55.6981) < 1e-6
+
+
+def test_partial_thrust_on_the_ground_for_rotor_assisted_walking(make_fc):
+    fc, veh, loop = make_fc(GUID_OPTIONS=8, DISARM_DELAY=2)
+    settle(loop)
+    fc.set_mode(Mode.GUIDED_NOGPS)
+    fc.arm()
+    weight = fc.airframe.mass_kg * 9.80665
+    frac = 0.5 * fc.airframe.hover_throttle              # half the weight carried by the rotors
+    for _ in range(30):                                   # 3 s, longer than DISARM_DELAY
+        fc.handle(wire(_gcs.set_attitude_target_encode(0, 1, 1, 0b111, [1, 0, 0, 0], 0, 0, 0, frac)))
+        run_lockstep(loop, 0.1)
+    assert fc.armed and fc.land_complete and all(veh.state().feet_in_contact)
+    assert fc.landed_state() == mavlink.MAV_LANDED_STATE_ON_GROUND
+    assert float(np.sum(veh.rotor_thrust_n())) == pytest.approx(0.5 * weight, rel=0.1)
+    # the target lapses after GUID_TIMEOUT: rotors back to idle, then the landed auto-disarm
+    run_lockstep(loop, 3.5)
+    np.testing.assert_allclose(fc.throttle, fc.params["MOT_SPIN_ARM"])   # idle
+    run_lockstep(loop, 2.5)
+    assert not fc.armed
