@@ -47,6 +47,7 @@ COMPANION_SYSID = 1
 COMPANION_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 RECONNECT_PERIOD_S = 1.0
 RECONNECT_TIMEOUT_S = 0.2     # a reconnect attempt blocks the loop at most this long
+READ_BATCH = 64               # reads per endpoint per wake-up (UDP: datagrams)
 
 
 class RouterError(MorphoGearError):
@@ -321,23 +322,24 @@ class Router:
     # Receiving and routing
 
     def _read(self, ep: Endpoint) -> None:
-        try:
-            data = ep.link.read()
-        except LinkClosed as exc:
-            self._link_down(ep, exc)
-            return
-        except LinkError as exc:
-            log.warning("%s: %s", ep.name, exc)
-            return
-        if not data:
-            return
-        ep.stats.rx_bytes += len(data)
-        ep.last_rx_s = self.clock()
-        msgs = ep.parser.parse_buffer(data)
-        if not msgs:
-            return
-        for msg in msgs:
-            self._from_endpoint(ep, msg)
+        # a datagram link returns one datagram per read: drain a bounded batch per wake-up
+        for _ in range(READ_BATCH):
+            try:
+                data = ep.link.read()
+            except LinkClosed as exc:
+                self._link_down(ep, exc)
+                return
+            except LinkError as exc:
+                log.warning("%s: %s", ep.name, exc)
+                return
+            if not data:
+                return
+            ep.stats.rx_bytes += len(data)
+            ep.last_rx_s = self.clock()
+            for msg in ep.parser.parse_buffer(data) or ():
+                self._from_endpoint(ep, msg)
+            if not ep.up:
+                return
 
     def _from_endpoint(self, ep: Endpoint, msg) -> None:
         mtype = msg.get_type()
