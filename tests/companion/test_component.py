@@ -50,6 +50,7 @@ class FakeFc:
         self.armed = False
         self.landed_state = 1
         self.custom_mode = 0
+        self.battery_pct = 80
         self.beating = True
         self.received: list = []
         self._stop = threading.Event()
@@ -74,6 +75,8 @@ class FakeFc:
                 base = 1 | (128 if self.armed else 0)
                 out = self.mav.heartbeat_encode(13, 3, base, self.custom_mode, 4).pack(self.mav)
                 out += self.mav.extended_sys_state_encode(0, self.landed_state).pack(self.mav)
+                out += self.mav.battery_status_encode(0, 0, 0, 2500, [65535] * 10, -1, -1, -1,
+                                                      self.battery_pct).pack(self.mav)
                 try:
                     self.conn.sendall(out)
                 except OSError:
@@ -310,6 +313,29 @@ def test_servo_fault_halts_and_reports(rig):
     script.text("servo 6 overload")
     assert wait_until(lambda: executor.of(HaltAndStand))
     assert "servo fault" in script.text("WALK FAILED").text
+
+
+def test_low_battery_refuses_arming_with_the_reason(rig):
+    fc, script, comp, executor, *_ = rig
+    fc.battery_pct = 15
+    script.text("battery low (15%)")
+    script.command(400, 1, target=(1, 1))
+    script.ack(400, MavResult.DENIED, src=(1, 1))
+    assert "battery low (15%)" in script.text("ARM DENIED").text
+    time.sleep(0.2)
+    assert all(c.command != 400 for c in fc.commands())
+
+
+def test_script_link_loss_is_reported_and_its_return_too(rig):
+    fc, script, comp, executor, *_ = rig
+    comp.gcs.timeout_s = 0.4                    # default 5 s (FS_GCS_TIMEOUT)
+    script.text("GCS link lost: continuing")
+    assert comp.supervisor.status.faults & P.Faults.GCS_LINK_LOST
+    script.send(script.mav.heartbeat_encode(6, 8, 0, 0, 4))
+    script.text("gcs link back")
+    nv = script.wait_for(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and m.name == P.NV_FAULTS
+                         and m.value == 0)
+    assert nv.value == 0
 
 
 def test_executor_refusal_fails_the_command_with_its_reason(rig):
