@@ -66,8 +66,9 @@ may call them concurrently)::
     params = load_estimator()
     est = GroundEstimator(params, now_s, north_m, east_m, yaw_rad)   # e.g. at touchdown
     odo = LegOdometry(kinematics, params.odometry)
-    # leg loop, every tick: measured joints + the gait engine's planned contacts
-    for inc in odo.update(now_s, feedback.legs_rad, out.contacts):
+    # leg loop, every tick: measured joints, the gait engine's planned contacts and the
+    # latest FC roll/pitch (levels the feet; see LegOdometry.update)
+    for inc in odo.update(now_s, feedback.legs_rad, out.contacts, roll_rad, pitch_rad):
         est.update_odometry(inc)
     # MAVLink thread
     est.update_attitude(now_s, m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)

@@ -43,7 +43,7 @@ from companion.estimator_params import OdometryNoise
 from modes.walk.kinematics import LegKinematics
 
 __all__ = ["LegOdometry", "OdometryCounters", "OdometryError", "OdometryIncrement",
-           "fit_stance_motion"]
+           "fit_stance_motion", "level_rotation"]
 
 _MIN_SPREAD_M = 0.01      # stance feet closer than this together cannot fix a rotation
 
@@ -199,6 +199,14 @@ def fit_stance_motion(feet_prev_m: np.ndarray, feet_now_m: np.ndarray, stance: n
                              slipped_feet=tuple(slipped))
 
 
+def level_rotation(roll_rad: float, pitch_rad: float) -> np.ndarray:
+    """(3, 3) rotation from the body frame (FRD) to the level heading frame: ``Ry(pitch) Rx(roll)``
+    of the aerospace ZYX Euler angles (the body-to-NED rotation without its yaw)."""
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    return np.array([[cp, sp * sr, sp * cr], [0.0, cr, -sr], [-sp, cp * sr, cp * cr]])
+
+
 @dataclass(frozen=True)
 class OdometryCounters:
     """What :class:`LegOdometry` has seen: samples fed, increments out, and why none."""
@@ -260,9 +268,16 @@ class LegOdometry:
             self._count(increments=1, slipped_feet=len(inc.slipped_feet))
         return inc
 
-    def update(self, time_s: float, legs_rad: np.ndarray, contacts: np.ndarray
-               ) -> list[OdometryIncrement]:
-        """Feed one sample: measured joints (4, 3) in radians and planned contacts (4,) bool.
+    def update(self, time_s: float, legs_rad: np.ndarray, contacts: np.ndarray,
+               roll_rad: float = 0.0, pitch_rad: float = 0.0) -> list[OdometryIncrement]:
+        """Feed one sample: measured joints (4, 3) in radians and planned contacts (4,) bool,
+        optionally the body's roll and pitch (rad, the FC's ATTITUDE).
+
+        With roll and pitch the feet are first turned into the level heading frame (body frame
+        with the tilt removed, yaw kept), so a body that rocks on its feet (a trot tilts a
+        degree or two) does not read as horizontal motion: at 0.4 m below the hips one degree
+        of tilt moves a foot 7 mm in the body frame. The increments are then in the level
+        heading frame, which is what the planar filter's "body frame" means.
 
         Returns the increments completed by this sample (usually none or one; two when a
         window is cut and the next one completes at once).
@@ -282,11 +297,15 @@ class LegOdometry:
         self._count(samples=1)
         t = float(time_s)
         if (not np.all(np.isfinite(q)) or not math.isfinite(t)
+                or not (math.isfinite(roll_rad) and math.isfinite(pitch_rad))
                 or (self._prev is not None and t <= self._prev.time_s)):
             self._count(invalid_samples=1)
             self.reset()
             return []
-        cur = _Sample(t, self.kin.fk(q), c.copy())
+        feet = self.kin.fk(q)
+        if roll_rad or pitch_rad:
+            feet = feet @ level_rotation(roll_rad, pitch_rad).T
+        cur = _Sample(t, feet, c.copy())
         out: list[OdometryIncrement] = []
         if self._anchor is None:
             self._anchor, self._prev, self._common = cur, cur, c.copy()

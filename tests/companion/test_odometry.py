@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.estimator_params import load_estimator
-from companion.odometry import LegOdometry, OdometryError, fit_stance_motion
+from companion.odometry import LegOdometry, OdometryError, fit_stance_motion, level_rotation
 from companion.params import load_gait, load_robot
 from modes.walk.gait import GaitEngine, TurnCommand, WalkCommand
 from modes.walk.kinematics import LegKinematics
@@ -269,3 +269,23 @@ def test_any_rigid_motion_of_any_stance_set_is_recovered_exactly(dx, dy, dyaw, l
     assert np.allclose([inc.dx_m, inc.dy_m, inc.dyaw_rad], [dx, dy, dyaw], atol=1e-12)
     assert inc.slipped_feet == () and inc.stance == tuple(legs)
     assert np.all(np.linalg.eigvalsh(inc.covariance) > 0.0)
+
+
+def test_levelling_by_roll_and_pitch_removes_the_rocking_of_the_body():
+    """The body pitches 2 degrees and rolls 1 over its fixed feet without moving: in the body
+    frame the feet slide about 1.4 cm, in the level frame they do not move."""
+    _, _, kin, noise = _setup()
+    level_feet = kin.fk(kin.standing_joints(math.radians(25.0)))
+    tilts = [(0.0, 0.0), (math.radians(1.0), math.radians(2.0))]
+    joints = [kin.ik(level_feet @ level_rotation(r, p)) for r, p in tilts]   # R^T, row-wise
+    stance = np.ones(4, bool)
+    plain = LegOdometry(kin, dataclasses.replace(noise, interval_s=0.0))
+    level = LegOdometry(kin, dataclasses.replace(noise, interval_s=0.0))
+    for k, ((r, p), q) in enumerate(zip(tilts, joints, strict=True)):
+        moved = plain.update(k * DT_S, q, stance)
+        still = level.update(k * DT_S, q, stance, roll_rad=r, pitch_rad=p)
+    assert math.hypot(moved[0].dx_m, moved[0].dy_m) > 0.01
+    assert math.hypot(still[0].dx_m, still[0].dy_m) < 1e-9
+    assert abs(still[0].dyaw_rad) < 1e-9
+    R = level_rotation(0.3, -0.2)
+    assert np.allclose(R @ R.T, np.eye(3)) and np.linalg.det(R) == pytest.approx(1.0)
