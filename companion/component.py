@@ -388,7 +388,11 @@ class CompanionComponent:
         if ack.result in _FINAL:
             p.final_s = self.clock()
             p.progress = 100 if ack.result == MavResult.ACCEPTED else p.progress
-            if ack.reason and ack.result != MavResult.ACCEPTED:
+            # a standard command a GCS probes every component with (REQUEST_MESSAGE, ...) gets
+            # its UNSUPPORTED ack without a STATUSTEXT, so probes do not flood the consoles
+            probe = ack.result == MavResult.UNSUPPORTED and p.command in mavlink.enums["MAV_CMD"] \
+                and p.command not in P.COMPANION_COMMANDS
+            if ack.reason and ack.result != MavResult.ACCEPTED and not probe:
                 self.statustext(f"{_command_name(p.command, p.params)} {ack.result.name}: {ack.reason}", 4)
         self._send_ack(p, ack.result, p.progress)
 

@@ -257,6 +257,11 @@ def test_bad_parameters_are_denied_with_a_reason(rig):
     assert "distance" in script.text("WALK DENIED").text
     script.command(31019)
     script.ack(31019, MavResult.UNSUPPORTED)
+    script.text("31019 UNSUPPORTED")
+    script.command(512, 397)                    # a GCS probing for component metadata
+    script.ack(512, MavResult.UNSUPPORTED)
+    script.pump(0.3)
+    assert not [m for m in script.inbox if m.get_type() == "STATUSTEXT" and "512" in m.text]
     assert executor.actions == []
 
 
