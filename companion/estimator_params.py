@@ -5,7 +5,7 @@ Same rules as :mod:`companion.params` (whose validation helpers it reuses): the 
 a missing key or an out-of-range value raises :class:`companion.params.ParamsError` naming the
 file and the key. Angles are degrees in the file and radians in the loaded value (``*_deg`` ->
 ``*_rad``, ``*_deg_s`` -> ``*_rad_s``, ``*_deg_s2_per_rt_hz`` -> ``*_rad_s2_per_rt_hz``,
-``*_deg_per_m`` -> ``*_rad_per_m``); everything else is SI as written.
+``*_deg_per_rt_m`` -> ``*_rad_per_rt_m``); everything else is SI as written.
 """
 
 from __future__ import annotations
@@ -45,8 +45,8 @@ class OdometryNoise:
     """Leg-odometry noise model and fit settings (see :mod:`companion.odometry`)."""
 
     foot_sigma_m: float
-    xy_sigma_m_per_m: float
-    yaw_sigma_rad_per_m: float
+    xy_sigma_m_per_rt_m: float       # random walk in distance walked: sigma after 1 m
+    yaw_sigma_rad_per_rt_m: float
     min_stance_feet: int
     interval_s: float
     slip_gate_sigma: float
@@ -100,8 +100,8 @@ _INITIAL = {
 }
 _ODOMETRY = {
     "foot_sigma_m": _Num(1e-6, 0.1),
-    "xy_sigma_m_per_m": _Num(0.0, 1.0),
-    "yaw_sigma_deg_per_m": _Num(0.0, 90.0),
+    "xy_sigma_m_per_rt_m": _Num(0.0, 1.0),
+    "yaw_sigma_deg_per_rt_m": _Num(0.0, 90.0),
     "min_stance_feet": _Num(2, 4, integer=True),
     "interval_s": _Num(0.0, 1.0),
     "slip_gate_sigma": _Num(1.0, 100.0),
@@ -119,7 +119,8 @@ _GATING = {
     "max_lag_s": _Num(0.0, 10.0),
 }
 
-_DEG_SUFFIXES = (("_deg_s2_per_rt_hz", "_rad_s2_per_rt_hz"), ("_deg_s2", "_rad_s2"), ("_deg_s", "_rad_s"), ("_deg_per_m", "_rad_per_m"))
+_DEG_SUFFIXES = (("_deg_s2_per_rt_hz", "_rad_s2_per_rt_hz"), ("_deg_s2", "_rad_s2"), ("_deg_s", "_rad_s"),
+                 ("_deg_per_rt_m", "_rad_per_rt_m"))
 
 
 def _radians(vals: dict) -> dict:

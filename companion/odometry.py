@@ -20,8 +20,10 @@ Noise model (tuning in ``params/estimator.toml``, section ``[odometry]``):
   that is used instead, so a fit whose feet disagree (a slip, a late touchdown, backlash)
   reports a larger covariance;
 * the linearised least-squares covariance ``sigma^2 (J^T J)^-1`` of (dx, dy, dyaw) follows, plus
-  a scale error that grows with the distance walked (``xy_sigma_m_per_m``,
-  ``yaw_sigma_deg_per_m``: hip-yaw calibration and backlash, the paper's sideways drift);
+  errors that grow with the distance walked (hip-yaw calibration, backlash, slip: the paper's
+  sideways drift) modelled as a random walk in distance: ``xy_sigma_m_per_rt_m^2 * |d|`` and
+  ``yaw_sigma_deg_per_rt_m^2 * |d|`` per increment of length ``|d|``, so that the variance
+  summed over a walk grows with its length however finely it is cut into increments;
 * with three or more stance feet, a foot whose residual exceeds ``slip_gate_sigma`` times its
   expected spread is dropped as slipping and the fit is repeated (counted in ``slipped_feet``).
 
@@ -187,9 +189,9 @@ def fit_stance_motion(feet_prev_m: np.ndarray, feet_now_m: np.ndarray, stance: n
     JtJ[2, 2] = float(np.sum(g * g))
     cov = sigma2 * np.linalg.inv(JtJ)
     dist = math.hypot(float(t[0]), float(t[1]))
-    cov[0, 0] += (noise.xy_sigma_m_per_m * dist) ** 2
-    cov[1, 1] += (noise.xy_sigma_m_per_m * dist) ** 2
-    cov[2, 2] += (noise.yaw_sigma_rad_per_m * dist) ** 2
+    cov[0, 0] += noise.xy_sigma_m_per_rt_m ** 2 * dist
+    cov[1, 1] += noise.xy_sigma_m_per_rt_m ** 2 * dist
+    cov[2, 2] += noise.yaw_sigma_rad_per_rt_m ** 2 * dist
     cov = 0.5 * (cov + cov.T)
     cov.setflags(write=False)
     return OdometryIncrement(t0_s=float(t0_s), t1_s=float(t1_s), dx_m=float(t[0]),

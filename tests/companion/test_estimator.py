@@ -394,7 +394,7 @@ def test_default_tuning_loads_in_si_units():
     p = load_estimator()
     assert p.attitude.yaw_sigma_rad == pytest.approx(math.radians(2.0))
     assert p.process.yaw_accel_noise_rad_s2_per_rt_hz == pytest.approx(math.radians(60.0))
-    assert p.odometry.yaw_sigma_rad_per_m == pytest.approx(math.radians(2.0))
+    assert p.odometry.yaw_sigma_rad_per_rt_m == pytest.approx(math.radians(3.0))
     assert p.gating.reacquire_after == 10
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.gating.reacquire_after = 3

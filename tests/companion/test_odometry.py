@@ -150,7 +150,7 @@ def _moved(feet, dx, dy, dyaw):
 
 
 def test_fit_recovers_a_known_motion_and_its_covariance_is_consistent():
-    noise = dataclasses.replace(_setup()[3], xy_sigma_m_per_m=0.0, yaw_sigma_rad_per_m=0.0,
+    noise = dataclasses.replace(_setup()[3], xy_sigma_m_per_rt_m=0.0, yaw_sigma_rad_per_rt_m=0.0,
                                 slip_gate_sigma=100.0)
     rng = np.random.default_rng(3)
     f0 = _feet_square()
@@ -174,14 +174,18 @@ def test_covariance_grows_with_the_residual_and_the_distance():
     noise = dataclasses.replace(_setup()[3], slip_gate_sigma=100.0)
     f0 = _feet_square()
     f1 = _moved(f0, 0.01, 0.0, 0.0)
-    clean = fit_stance_motion(f0, f1, np.ones(4, bool), noise)
+    feet_only = dataclasses.replace(noise, xy_sigma_m_per_rt_m=0.0, yaw_sigma_rad_per_rt_m=0.0)
     bent = f1.copy()
     bent[0, 1] += 0.01                # the feet disagree by 1 cm
-    messy = fit_stance_motion(f0, bent, np.ones(4, bool), noise)
-    assert messy.residual_rms_m > 3e-3 > clean.residual_rms_m
-    assert np.trace(messy.covariance) > 2.0 * np.trace(clean.covariance)
+    tidy = fit_stance_motion(f0, f1, np.ones(4, bool), feet_only)
+    messy = fit_stance_motion(f0, bent, np.ones(4, bool), feet_only)
+    assert messy.residual_rms_m > 3e-3 > tidy.residual_rms_m
+    assert np.trace(messy.covariance) > 2.0 * np.trace(tidy.covariance)
+    clean = fit_stance_motion(f0, f1, np.ones(4, bool), noise)
     far = fit_stance_motion(f0, _moved(f0, 0.1, 0.0, 0.0), np.ones(4, bool), noise)
-    assert far.covariance[0, 0] > clean.covariance[0, 0] + (0.9 * 0.1 * noise.xy_sigma_m_per_m) ** 2
+    # the distance term: a random walk, variance linear in the distance (0.1 m vs 0.01 m)
+    grown = far.covariance[0, 0] - clean.covariance[0, 0]
+    assert grown == pytest.approx(noise.xy_sigma_m_per_rt_m ** 2 * (0.1 - 0.01), rel=0.01)
 
 
 def test_a_slipping_foot_is_dropped_when_three_others_agree():
