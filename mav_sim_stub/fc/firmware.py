@@ -432,10 +432,9 @@ class FlightController:
             if self.armed and self.land_complete and self.mission.items[self.mission.current_seq].command != mavlink.MAV_CMD_NAV_TAKEOFF:
                 raise CommandError(mavlink.MAV_RESULT_DENIED, "Auto: Missing Takeoff Cmd")
         est = self.est
-        prev = self.mode
         self.mode = mode
         self._guided = None
-        self._takeoff_z = None if mode != Mode.GUIDED or prev != Mode.GUIDED else self._takeoff_z
+        self._takeoff_z = None
         here = est.position_ned_m.copy()
         self._shaper.reset(here, est.velocity_ned_m_s)
         self._hold_pos = here
@@ -501,7 +500,7 @@ class FlightController:
             roll = 0.0 if pilot is None else pilot[1] * math.radians(self.params["ANGLE_MAX"] / 100.0)
             pitch = 0.0 if pilot is None else -pilot[0] * math.radians(self.params["ANGLE_MAX"] / 100.0)
             return Setpoint(attitude_wxyz=euler_to_quat(roll, pitch, self._hold_yaw),
-                            thrust_fraction=thr * 0.8 + 0.0)
+                            thrust_fraction=thr)
         if mode in (Mode.ALT_HOLD, Mode.LOITER):
             climb = 0.0
             if pilot is not None:
