@@ -310,44 +310,70 @@ def test_bad_config_is_refused():
 
 # ---- invariants over random event sequences -------------------------------------------------
 
-_fc = st.builds(FcTelemetry, armed=st.booleans(), custom_mode=st.sampled_from([0, 4, 9]),
-                landed_state=st.integers(0, 4), battery_remaining_pct=st.sampled_from([None, 10.0, 80.0]),
-                yaw_rad=st.sampled_from([None, 0.5]))
-_req = st.one_of(
-    st.just(WALK), st.just(TurnRequest(1.0)), st.builds(StopAndStandRequest, st.booleans()),
-    st.builds(RotorAssistRequest, st.sampled_from([0.0, 0.3, 0.7]), st.booleans()),
-    st.builds(LimbMoveRequest, st.integers(0, 3), st.sampled_from([None, (0.3, 0.2, 0.2)])),
-    st.builds(GripperRequest, st.integers(0, 3), st.booleans()))
-_event = st.one_of(
-    st.builds(FcUpdate, _fc), st.builds(LinkChanged, st.sampled_from(["fc", "gcs"]), st.booleans()),
-    st.builds(ServoFault, st.just("x")), st.just(ServoFaultCleared()),
-    st.builds(FeetLoaded, st.integers(0, 4)),
-    st.builds(MotionDone, st.integers(-5, 30), st.booleans()),
-    st.builds(CommandReceived, st.integers(1, 30), _req),
-    st.builds(FlightCommand, st.integers(1, 30), st.sampled_from([400, 22]), st.just(ARM)))
+LOW = FcTelemetry(armed=False, landed_state=1, battery_remaining_pct=10.0)
+LANDING = FcTelemetry(armed=True, custom_mode=9, landed_state=4)
+# a vocabulary of events; "finish"/"fail" end whatever motion is running, commands get fresh tokens
+_VOCAB = [
+    FcUpdate(GROUND), FcUpdate(GROUND), FcUpdate(ARMED), FcUpdate(AIR), FcUpdate(LANDING), FcUpdate(LOW),
+    FcUpdate(FcTelemetry(armed=False, landed_state=0)), FcUpdate(FcTelemetry(armed=False, landed_state=4)),
+    WALK, WALK, TurnRequest(1.0), StopAndStandRequest(False), StopAndStandRequest(True),
+    RotorAssistRequest(0.3, True), RotorAssistRequest(0.0, False), RotorAssistRequest(0.7, True),
+    LimbMoveRequest(1, (0.3, 0.2, 0.2)), LimbMoveRequest(1, None), LimbMoveRequest(2, (0.3, 0.2, 0.2)),
+    GripperRequest(0, True), GripperRequest(0, False), GripperRequest(3, True),
+    ("flight", 400), ("flight", 22), ("flight", 400), "finish", "finish", "fail",
+    LinkChanged("fc", False), LinkChanged("fc", True), LinkChanged("gcs", False), LinkChanged("gcs", True),
+    ServoFault("x"), ServoFaultCleared(), FeetLoaded(3),
+]
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.lists(_event, max_size=40))
-def test_guards_hold_for_any_event_sequence(events):
+def _materialize(item, s, token):
+    if item == "finish" or item == "fail":
+        return MotionDone(s.motion.token, ok=item == "finish", reason="x") if s.motion else None
+    if isinstance(item, tuple):
+        return FlightCommand(token, item[1], ARM if item[1] == 400 else (0, 0, 0, 0, 0, 0, 5.0))
+    if isinstance(item, (WalkRequest, TurnRequest, StopAndStandRequest, RotorAssistRequest,
+                         LimbMoveRequest, GripperRequest)):
+        return CommandReceived(token, item)
+    return item
+
+
+@settings(max_examples=600, deadline=None)
+@given(st.lists(st.sampled_from(_VOCAB), max_size=40))
+def test_guards_hold_for_any_event_sequence(items):
     s = SupervisorStatus()
-    for e in events:
+    final_acks: set[int] = set()
+    for token, item in enumerate([FcUpdate(GROUND), *items], start=1):
+        e = _materialize(item, s, token)
+        if e is None:
+            continue
         before = s
         d = step(s, e)
         s = d.status
         for a in d.actions:
-            if isinstance(a, (StartGait, StartTurn, MoveLimb)) and not (isinstance(a, MoveLimb) and a.target_body_m is None):
+            if isinstance(a, (StartGait, StartTurn)) or (isinstance(a, MoveLimb) and a.target_body_m):
                 assert before.fc is not None and before.fc.landed_state not in (2, 3, 4)
-                assert before.state not in (S.IN_FLIGHT, S.LANDING)
+                assert before.state not in (S.IN_FLIGHT, S.LANDING, S.PREPARING_TAKEOFF)
                 assert not before.faults & (Faults.SERVO_FAULT | Faults.FC_LINK_LOST)
+                assert not any(before.grippers_closed) or isinstance(a, MoveLimb)
+                if not isinstance(a, MoveLimb):          # motors armed exactly when rotors assist
+                    assert before.fc.armed == (before.rotor_assist > 0)
             if isinstance(a, ForwardToFc) and isinstance(e, FlightCommand):
                 assert before.state not in (S.WALKING, S.GRASPING, S.PREPARING_TAKEOFF)
                 assert not any(before.grippers_closed) or before.state not in (S.ON_GROUND, S.ARMING, S.LANDED)
                 assert not before.faults & (Faults.SERVO_FAULT | Faults.BATTERY_LOW)
-            if isinstance(a, Ack) and a.result == MavResult.DENIED:
-                assert a.reason
+                if e.command == 22 and before.state in (S.ON_GROUND, S.ARMING, S.LANDED):
+                    assert before.legs_pose == Pose.STANCE      # in the air it is the FC's business
+            if isinstance(a, SetGripper):
+                assert before.state not in (S.WALKING, S.ROTOR_WALKING)
+            if isinstance(a, Ack):
+                assert a.result != MavResult.DENIED or a.reason      # every refusal says why
+                assert a.token not in final_acks                     # nothing after a final ack
+                if a.result != MavResult.IN_PROGRESS:
+                    final_acks.add(a.token)
         if s.state in (S.WALKING, S.ROTOR_WALKING):
             assert s.motion is not None
+        if s.state == S.ROTOR_WALKING:
+            assert s.rotor_assist > 0
 
 
 def test_walk_refused_when_the_fc_says_not_on_the_ground():
