@@ -515,3 +515,63 @@ def test_concurrent_callers_are_serialised():
     c = est.counters
     assert c["odometry"].total == 300 and c["yaw"].total == 300
     assert np.all(np.isfinite(est.estimate.covariance))
+
+
+def test_mujoco_walk_with_a_mocap_dropout_stays_inside_its_covariance_and_recovers():
+    """The lockstep MuJoCo robot trots 0.42 m; the estimator gets the servos' encoder angles
+    (levelled by the FC's roll and pitch), the planned contacts, the FC's yaw at 20 Hz and the
+    runner's 100 Hz mocap, which is gone from 1.5 s to 6 s. The simulated feet slip (about
+    10 % of the distance), which odometry cannot see: the error must stay inside three sigmas
+    of the filter's covariance, and the returning mocap must pull the estimate back."""
+    pytest.importorskip("mujoco")
+    from mav_sim_stub.physics import LockstepRunner, MujocoVehicle, StartPose
+    from mav_sim_stub.physics.frames import euler_frd
+    from mav_sim_stub.physics.gait_driver import GaitDriver
+
+    robot, gait = load_robot(), load_gait()
+    vehicle = MujocoVehicle(robot, StartPose.standing(robot, gait.common.theta1_init_rad),
+                            live_grippers=False)
+    engine = GaitEngine(robot, gait)
+    driver = GaitDriver(engine, [WalkCommand("trot", 0.0, 0.42)], np.full(4, robot.gripper.closed_rad))
+    runner = LockstepRunner(vehicle, mocap_seed=3)
+    odo = LegOdometry(engine.kin, PARAMS.odometry)
+    p0, q0 = vehicle.pose_ned()
+    est = GroundEstimator(PARAMS, vehicle.time_s, p0[0], p0[1], euler_frd(q0)[2],
+                          xy_sigma_m=0.001, yaw_sigma_rad=0.002)
+    rng = np.random.default_rng(8)
+    worst = {"ratio": 0.0, "err_m": 0.0}
+    last_mocap = [-1.0]
+
+    def on_tick(k, v):
+        t = v.time_s
+        p, q = v.pose_ned()
+        roll, pitch, yaw = euler_frd(q)
+        legs, _ = v.joint_positions()
+        for inc in odo.update(t, legs, engine.status.contacts, roll, pitch):
+            est.update_odometry(inc)
+        if k % 10 == 0:
+            est.update_yaw(t, yaw + rng.normal() * PARAMS.attitude.yaw_sigma_rad)
+        m = runner.last_mocap
+        if m is not None and m.time_s > last_mocap[0] and not 1.5 <= m.time_s < 6.0:
+            last_mocap[0] = m.time_s
+            est.update_external_pose(m.time_s, m.position_ned_m[0], m.position_ned_m[1], m.yaw_rad)
+        est.predict_to(t)                   # compare at the truth's time (0.2 m/s x 5 ms = 1 mm)
+        e = est.estimate
+        err = np.array([e.north_m - p[0], e.east_m - p[1]])
+        if 1.5 <= t < 6.0:
+            worst["err_m"] = max(worst["err_m"], float(np.linalg.norm(err)))
+            worst["ratio"] = max(worst["ratio"], float(np.linalg.norm(err)) / e.xy_sigma_m)
+
+    log = runner.run(driver, 20.0, on_tick=on_tick)
+    assert log.ok, log.reason
+    assert log.sim_time_s > 6.5                       # the mocap did come back before the end
+    walked = np.linalg.norm(log.truth_ned_m[-1, :2] - log.truth_ned_m[0, :2])
+    assert walked > 0.3
+    assert 0.005 < worst["err_m"] < 0.2 * walked      # odometry alone: some drift, bounded
+    assert worst["ratio"] < 3.0
+    p, _ = vehicle.pose_ned()
+    e = est.estimate
+    assert math.hypot(e.north_m - p[0], e.east_m - p[1]) < 0.005
+    c = est.counters
+    assert c["odometry"].rejection_rate < 0.05
+    assert c["mocap"].accepted > 100
