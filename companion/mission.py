@@ -168,6 +168,23 @@ async def wait_for(pred, timeout_s: float, period_s: float = 0.1) -> bool:
     return False
 
 
+async def arm_from_ground(action, telemetry) -> None:
+    """Arm; on ArduPilot a landed vehicle sits in LAND (or RTL), which is not armable: MAVSDK
+    normally switches to hold first, but if its view of the mode lags the arm is refused, so
+    switch to hold and arm again once. Raises ActionError if that fails too."""
+    from mavsdk.asyncio.plugins.action import ActionError
+    from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+    try:
+        await action.arm()
+    except ActionError:
+        if await telemetry.flight_mode() not in (FlightMode.LAND, FlightMode.RETURN_TO_LAUNCH):
+            raise
+        await action.hold()
+        await asyncio.sleep(0.5)
+        await action.arm()
+
+
 class MissionContext:
     """MAVSDK plugins and the companion client for one connected system."""
 
@@ -198,7 +215,7 @@ class MissionContext:
             if not await wait_for(t.health_all_ok, a.get("timeout_s", 30.0)):
                 raise MissionError(f"vehicle not healthy: {await t.health()}")
         elif k == "arm":
-            await self.action.arm()
+            await arm_from_ground(self.action, t)
             if not await wait_for(t.armed, 5.0):
                 raise MissionError("not armed 5 s after the ack")
         elif k == "disarm":

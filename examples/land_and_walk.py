@@ -26,7 +26,7 @@ from mavsdk.asyncio.plugins.gripper import GripperAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from companion.client import MorphoGearClient
-from companion.mission import M_PER_DEG_LAT, wait_for
+from companion.mission import M_PER_DEG_LAT, arm_from_ground, wait_for
 
 
 def say(text: str) -> None:
@@ -90,7 +90,7 @@ async def mission(connection: str) -> int:
 
             say("legs to the landing-gear pose, take off, return to launch")
             await legs.prepare_takeoff()
-            await action.arm()
+            await arm_from_ground(action, telemetry)       # from LAND: hold first, as MAVSDK does
             await action.takeoff()
             await wait_for(lambda: altitude_is(3.0), 30.0)
             await action.return_to_launch()
