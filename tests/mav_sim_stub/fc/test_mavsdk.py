@@ -175,3 +175,36 @@ def test_params_get_set_and_refused_arm_surfaces_as_command_denied(stub):
     assert not armed and not fc.armed
     assert any(t.startswith("PreArm: Battery 1 below minimum arming voltage") for t in texts), texts
     np.testing.assert_array_equal(stub.server.loop.vehicle.rotor_thrust_n(), 0.0)
+
+
+def test_offboard_velocity_then_stop_brakes(stub):
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
+
+    fc = stub.fc
+    veh = stub.server.loop.vehicle
+
+    async def main():
+        m, system = await _connect(stub.port)
+        try:
+            act, off, tel = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
+            assert await _wait(tel.health_all_ok, 10.0)
+            await act.arm()
+            await act.set_takeoff_altitude(3.0)
+            await act.takeoff()
+            await asyncio.sleep(6.0)
+            await off.set_velocity_ned(VelocityNedYaw(0.0, 1.5, 0.0, 90.0))   # east at 1.5 m/s
+            await off.start()
+            await asyncio.sleep(3.0)
+            moving = veh.state().velocity_ned_m_s.copy()
+            mode_offboard = fc.mode
+            await off.stop()
+            await asyncio.sleep(3.0)
+            return moving, mode_offboard, veh.state().velocity_ned_m_s.copy()
+        finally:
+            m.destroy()
+
+    moving, mode_offboard, after = _run(main())
+    assert mode_offboard == 4                              # MAVSDK's Offboard is ArduPilot GUIDED
+    assert abs(moving[1] - 1.5) < 0.2 and abs(moving[0]) < 0.2
+    assert np.linalg.norm(after) < 0.15 and fc.armed     # stopped and holding in the air
+    assert abs(fc.yaw_rad - math.pi / 2) < 0.15
