@@ -217,7 +217,7 @@ def test_servo_speed_is_limited_to_the_no_load_speed(robot):
         v.set_joint_targets(q, np.full(4, robot.gripper.open_rad))
         v.step(0.005)
         peak = max(peak, abs(v.data.qvel[dof]))
-    w0 = robot.servo_models["MX-28"].max_speed_rad_s           # 55 rpm = 5.76 rad/s
+    w0 = robot.servo_models[robot.servo(robot.legs[0].name, "hip_yaw").model].max_speed_rad_s
     assert 0.85 * w0 < peak < 1.05 * w0
     assert abs(v.joint_positions()[0][0, 0] - q[0, 0]) < math.radians(1.0)   # and it gets there
 
@@ -227,7 +227,7 @@ def test_servo_holds_below_stall_torque_and_gives_way_above(robot, load_fraction
     v = MujocoVehicle(robot, StartPose.landing_gear(robot, on_ground=False, altitude_m=2.0))
     v.model.opt.gravity[:] = 0.0
     q = v.kin.standing_joints(0.0)
-    stall = robot.servo_models["MX-28"].stall_torque_nm
+    stall = robot.servo_models[robot.servo(robot.legs[0].name, "hip_yaw").model].stall_torque_nm
     dof = v._ix.servo_v[0, 0]
     for _ in range(100):
         v.data.qfrc_applied[dof] = load_fraction * stall
