@@ -216,6 +216,9 @@ class CyclePlan:
         total = sum((v for _, v, _ in self._segs), np.zeros(2))
         if np.linalg.norm(total - self.step) > 1e-9 or abs(sum(r for *_, r in self._segs) - self.turn) > 1e-12:
             raise ValueError(f"{spec.name}: body segments do not add up to the step")
+        self._step_f = (float(self.step[0]), float(self.step[1]))
+        self._segs_f = [(sg.start, sg.end - sg.start, sg.profile, float(v[0]), float(v[1]), float(r))
+                        for sg, v, r in self._segs]
         # Eq. 4 lift: the support pair sweeps +-half the segment's step about its fixed feet; the
         # hip-yaw deviation at the ends of the sweep is the component across the support axis.
         self.femur_m, self.theta1_init_rad = femur_m, theta1_init_rad
@@ -247,21 +250,29 @@ class CyclePlan:
                     self._lo[i] = np.asarray(start_feet_xy[i], dtype=float)
         self._td = [self._stance_xy(i, r.stance_start) for i, r in enumerate(self.roles)]
         self._neutral_z = [float(z) for z in self.neutral[:, 2]]
+        # plain floats for the per-tick path (numpy's per-call cost dominates on 2-vectors)
+        self._w_f = [(float(w[0]), float(w[1])) for w in self._w]
+        self._lo_f = [(float(v[0]), float(v[1])) for v in self._lo]
+        self._td_f = [(float(v[0]), float(v[1])) for v in self._td]
 
     # ---- body ------------------------------------------------------------------------------
 
     def body_pose(self, phase: float) -> tuple[np.ndarray, float]:
         """Body displacement (2,) and yaw relative to the pose at phase 0; phase may exceed 1."""
+        dx, dy, psi = self._pose(phase)
+        return np.array([dx, dy]), psi
+
+    def _pose(self, phase: float) -> tuple[float, float, float]:
         k = math.floor(phase)
         f = phase - k
-        dx, dy = self.step[0] * k, self.step[1] * k
-        psi = self.turn * k
-        for seg, vec, rot in self._segs:
-            w = _profile((f - seg.start) / (seg.end - seg.start), seg.profile)
-            dx += vec[0] * w
-            dy += vec[1] * w
+        sx, sy = self._step_f
+        dx, dy, psi = sx * k, sy * k, self.turn * k
+        for start, span, profile, vx, vy, rot in self._segs_f:
+            w = _profile((f - start) / span, profile)
+            dx += vx * w
+            dy += vy * w
             psi += rot * w
-        return np.array([dx, dy]), psi
+        return dx, dy, psi
 
     def body_lift_m(self, phase: float) -> float:
         """Eq. 4 body lift (up positive): the sweep's yaw grows to its peak and back, the body
@@ -298,53 +309,56 @@ class CyclePlan:
     def feet(self, phase: float) -> tuple[np.ndarray, np.ndarray]:
         """Foot positions (4, 3) in the body frame and planned contacts (4,) at phase in [0, 1)."""
         phase = phase % 1.0
-        out = np.empty_like(self.neutral)
-        contact = np.zeros(len(self.neutral), dtype=bool)
+        rows = []
+        contact = []
         lift = self.body_lift_m(phase)
-        d_now, psi_now = self.body_pose(phase)
+        dx0, dy0, psi0 = self._pose(phase)
+        sx, sy = self._step_f
         for i, role in enumerate(self.roles):
             tau = (phase - role.stance_start) % 1.0
             z0 = self._neutral_z[i] + lift
             if tau < role.duty:
                 k = math.floor(role.stance_start + tau + 1e-12)   # stance began last cycle: k = 1
-                d, psi = d_now + k * self.step, psi_now + k * self.turn
-                out[i, :2] = _rot2(-psi) @ (self._w[i] - d) if psi else self._w[i] - d
-                out[i, 2] = z0
-                contact[i] = True
+                wx, wy = self._w_f[i]
+                rx, ry = wx - (dx0 + k * sx), wy - (dy0 + k * sy)
+                psi = psi0 + k * self.turn
+                if psi:
+                    c, s = math.cos(psi), math.sin(psi)
+                    rx, ry = c * rx + s * ry, -s * rx + c * ry
+                rows.append((rx, ry, z0))
+                contact.append(True)
                 continue
             sigma = (tau - role.duty) / (1.0 - role.duty)
-            xy, up = _swing(self.shapes[i], self._lo[i], self._td[i], sigma, self._travel[i])
+            (x, y), up = _swing(self.shapes[i], self._lo_f[i], self._td_f[i], sigma, self._travel[i])
             if self.lift_cap is not None:
-                up = min(up, self.lift_cap(i, xy, z0))
-            out[i, :2] = xy
-            out[i, 2] = z0 - up
-            contact[i] = up <= 0.0
-        return out, contact
+                up = min(up, self.lift_cap(i, (x, y), z0))
+            rows.append((x, y, z0 - up))
+            contact.append(up <= 0.0)
+        return np.array(rows), np.array(contact)
 
 
-def _swing(shape: SwingShape, lo: np.ndarray, td: np.ndarray, sigma: float,
-           travel_m: float) -> tuple[np.ndarray, float]:
-    """Horizontal position (2,) and height above the stance plane of a swing foot at sigma in [0, 1).
+def _swing(shape: SwingShape, lo: tuple[float, float], td: tuple[float, float], sigma: float,
+           travel_m: float) -> tuple[tuple[float, float], float]:
+    """Horizontal position (x, y) and height above the stance plane of a swing foot at sigma.
 
     ``travel_m`` is how far the foot moves over the ground during the swing (the body moves
     under it too); a foot that travels is always lifted, even if it stays put in the body frame.
     """
     s = _profile(sigma, "smooth")
-    chord = float(np.linalg.norm(td - lo))
+    cx, cy = td[0] - lo[0], td[1] - lo[1]
+    chord = math.hypot(cx, cy)
     if shape.kind in ("arc", "lift") or chord < 1e-3:
         height = shape.height_m if shape.kind != "spiral" else 0.5 * shape.squash * travel_m
         if travel_m < 1e-6 and chord < 1e-6:
             height = 0.0
-        return lo + (td - lo) * s, height * math.sin(math.pi * sigma)
+        return (lo[0] + cx * s, lo[1] + cy * s), height * math.sin(math.pi * sigma)
     # Archimedes spiral r = r0 + (r1 - r0) theta / pi from lo (theta = 0) to td (theta = pi),
     # centred on the segment, squashed vertically (the paper's upper part of the loop).
-    length = chord
-    e = (td - lo) / length
-    half = 0.5 * length
+    ex, ey = cx / chord, cy / chord
+    half = 0.5 * chord
     k = 0.3
     r0, r1 = half * (1.0 - k), half * (1.0 + k)
-    centre = lo + e * (half - k * half)
+    ox, oy = lo[0] + ex * (half - k * half), lo[1] + ey * (half - k * half)
     theta = math.pi * s
     r = r0 + (r1 - r0) * theta / math.pi
-    xy = centre - e * (r * math.cos(theta))
-    return xy, shape.squash * r * math.sin(theta)
+    return (ox - ex * r * math.cos(theta), oy - ey * r * math.cos(theta)), shape.squash * r * math.sin(theta)
