@@ -131,9 +131,8 @@ class RigidBodyVehicle:
         f_world = R @ f_body - self._drag * self.vel
         # feet
         contacts = []
-        for foot in self._feet:
-            p = self.pos + R @ foot
-            pen = p[2]
+        depth = self.pos[2] + self._feet @ R[2, :]          # world z of every foot (down +)
+        for foot, pen in zip(self._feet, depth, strict=True):
             if pen > 0.0:
                 v = self.vel + R @ _cross(self.omega, foot)
                 fn = max(self._k * pen + self._c * v[2], 0.0)
