@@ -150,6 +150,7 @@ def test_broadcast_write_gets_no_reply_but_acts(make_bus):
     emu, port, ph = make_bus()
     assert ph.write1ByteTxOnly(port, 0xFE, 65, 1) == COMM_SUCCESS
     assert _pending_bytes(port) == b""
+    assert ph.ping(port, 1)[1] == COMM_SUCCESS          # fence
     assert all(emu.read_register(i, "led") == 1 for i in MODELS)
 
 
@@ -159,7 +160,7 @@ def test_reg_write_waits_for_action(make_bus):
     assert emu.goal_ticks(1) == 2048
     assert emu.read_register(1, "registered_instruction") == 1
     assert ph.action(port, 0xFE) == COMM_SUCCESS
-    time.sleep(0.02)
+    assert ph.ping(port, 1)[1] == COMM_SUCCESS          # fence: the bus handles packets in order
     assert emu.goal_ticks(1) == 2000
     assert emu.read_register(1, "registered_instruction") == 0
 
@@ -170,7 +171,7 @@ def test_sync_write_sync_read_bulk_read_bulk_write(make_bus):
     for sid, goal in ((1, 1000), (2, 2000), (3, 3000)):
         sw.addParam(sid, list(goal.to_bytes(4, "little")))
     assert sw.txPacket() == COMM_SUCCESS
-    time.sleep(0.02)
+    assert ph.ping(port, 1)[1] == COMM_SUCCESS          # fence
     assert [emu.goal_ticks(i) for i in (1, 2, 3)] == [1000, 2000, 3000]
 
     sr = GroupSyncRead(port, ph, 116, 4)
@@ -316,15 +317,23 @@ def test_motion_model_follows_goal_with_torque_only(make_bus):
     ph.write4ByteTxRx(port, 3, 116, 2548)
     time.sleep(0.05)
     assert ph.read4ByteTxRx(port, 3, 132)[0] == 2048                 # torque off: stays
+    # profile velocity 50 x 0.229 rpm = 11.45 rpm = 781 ticks/s: 500 ticks take 0.64 s
+    assert ph.write4ByteTxRx(port, 3, 112, 50) == (COMM_SUCCESS, 0)
+    t0 = time.monotonic()
     ph.write1ByteTxRx(port, 3, 64, 1)
     first = ph.read4ByteTxRx(port, 3, 132)[0]
     time.sleep(0.05)
     mid = ph.read4ByteTxRx(port, 3, 132)[0]
-    time.sleep(0.3)
-    final = ph.read4ByteTxRx(port, 3, 132)[0]
-    assert 2048 <= first < mid < 2548 and final == 2548
-    # MX-64 no-load speed 63 rpm = 4300 ticks/s: 0.05 s cannot cover more than ~220 ticks
-    assert mid - first < 400
+    t1 = time.monotonic()
+    assert 2048 <= first < mid < 2548
+    assert mid - 2048 <= 781 * (t1 - t0) * 1.05 + 2             # never faster than the profile
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        final = ph.read4ByteTxRx(port, 3, 132)[0]
+        if final == 2548:
+            break
+        time.sleep(0.02)
+    assert final == 2548                                              # settles on the goal
 
 
 def test_joint_state_backend_is_the_physics_seam(make_bus):
