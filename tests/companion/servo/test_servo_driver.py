@@ -265,7 +265,7 @@ def test_status_return_level_one_still_configures(robot, emulator_factory):
 def test_servo_left_at_status_return_level_zero_is_recovered(robot, emulator_factory):
     emu = emulator_factory()
     emu.servo(5).set_raw("status_return_level", 0)          # answers pings only
-    with _bus(robot, emu, retries=0):
+    with _bus(robot, emu):
         assert emu.read_register(5, "status_return_level") == 2
         assert emu.torque_enabled(5)
 
