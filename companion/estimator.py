@@ -333,7 +333,7 @@ class GroundEstimator:
 
     def _update(self, kind: str, time_s: float, z: np.ndarray, R: np.ndarray, hx, H_fn,
                 angle_rows: tuple[int, ...]) -> UpdateResult:
-        if not (np.all(np.isfinite(z)) and math.isfinite(float(time_s))):
+        if not (np.isfinite(z).all() and np.isfinite(R).all() and math.isfinite(float(time_s))):
             self._count(kind, "invalid")
             return UpdateResult(kind, "invalid")
         if time_s < self.time_s - self.params.gating.max_lag_s:
@@ -410,7 +410,8 @@ class GroundEstimator:
             raise EstimatorError(f"odometry covariance must be a finite symmetric (3, 3), got {cov!r}")
         if (np.diag(cov) < 0.0).any():
             raise EstimatorError(f"odometry covariance has a negative variance: {np.diag(cov)!r}")
-        z, R = inc.body_twist()
+        with np.errstate(over="ignore", invalid="ignore"):
+            z, R = inc.body_twist()      # a microsecond interval can overflow: counted invalid
 
         def hx(x):
             c, s = math.cos(x[2, 0]), math.sin(x[2, 0])

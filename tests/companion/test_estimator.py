@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from scipy.stats import chi2
 
@@ -304,6 +306,10 @@ def test_non_finite_and_late_measurements_are_rejected_and_counted():
     assert np.array_equal(before.state, after.state) and after.time_s == before.time_s
     assert est.counters["mocap"].invalid == 1 and est.counters["mocap"].late == 1
     assert est.counters["yaw"].invalid == 1 and est.counters["yaw_rate"].invalid == 1
+    # an increment over a vanishing interval implies an infinite velocity noise: invalid
+    tiny = OdometryIncrement(w.t, w.t + 1e-300, 0.001, 0.0, 0.0, World.ODO_COV, (True,) * 4, 0.0)
+    assert est.update_odometry(tiny).status == "invalid"
+    assert est.counters["odometry"].invalid == 1
     # slightly late (inside max_lag_s) is applied at the filter's time
     r = est.update_external_pose(w.t - 0.5 * PARAMS.gating.max_lag_s, *w.mocap())
     assert r.status == "accepted" and est.time_s == w.t
@@ -575,3 +581,42 @@ def test_mujoco_walk_with_a_mocap_dropout_stays_inside_its_covariance_and_recove
     c = est.counters
     assert c["odometry"].rejection_rate < 0.05
     assert c["mocap"].accepted > 100
+
+
+_MEASUREMENT = st.tuples(
+    st.sampled_from(["odometry", "yaw", "yaw_rate", "mocap", "vision"]),
+    st.floats(0.0, 0.2),                                       # time step, s
+    st.lists(st.floats(-50.0, 50.0), min_size=3, max_size=3),   # values (wild ones too)
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(_MEASUREMENT, min_size=1, max_size=40))
+def test_any_sequence_of_measurements_keeps_the_filter_well_formed(seq):
+    """Whatever arrives (in range or wild, in any order and spacing), the covariance stays
+    symmetric positive definite, the yaw wrapped, the state finite, and every measurement is
+    counted exactly once."""
+    est = GroundEstimator(PARAMS, 0.0, 0.0, 0.0, 0.0)
+    t = 0.0
+    for kind, dt, (a, b, c) in seq:
+        t0, t = t, t + dt
+        if kind == "odometry":
+            if t > t0:
+                est.update_odometry(OdometryIncrement(t0, t, a * 0.01, b * 0.01, c * 0.01,
+                                                      World.ODO_COV, (True,) * 4, 0.0))
+        elif kind == "yaw":
+            est.update_yaw(t, a)
+        elif kind == "yaw_rate":
+            est.update_yaw_rate(t, b)
+        else:
+            est.update_external_pose(t, a, b, c, source=kind)
+        e = est.estimate
+        assert np.all(np.isfinite(e.state))
+        assert -math.pi < e.yaw_rad <= math.pi
+        assert np.allclose(e.covariance, e.covariance.T)
+        assert np.linalg.eigvalsh(e.covariance)[0] > 0.0
+    times = np.cumsum([dt for _, dt, _ in seq])
+    before = np.concatenate([[0.0], times[:-1]])
+    sent = sum(1 for (kind, _, _), t1, t0 in zip(seq, times, before, strict=True)
+               if kind != "odometry" or t1 > t0)
+    assert sum(c.total for c in est.counters.values()) == sent
