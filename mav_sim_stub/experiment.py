@@ -514,7 +514,8 @@ def _plot(out: Path, cfg: ExperimentConfig, gait: str, trials: list[TrialResult]
         ax.set_xlabel("east (right), cm")
         ax.set_ylabel("north (forward), cm")
         ax.set_aspect("equal")
-    ax.set_title(f"{gait}, {cfg.path} path: simulated MorphoGear, open loop (seed {cfg.seed})")
+    loop = "closed loop (re-aimed each step)" if cfg.closed_loop else "open loop"
+    ax.set_title(f"{gait}, {cfg.path} path: simulated MorphoGear, {loop} (seed {cfg.seed})")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
     path = out / f"trajectories_{cfg.path}_{gait}.png"
