@@ -307,7 +307,7 @@ def test_non_finite_and_late_measurements_are_rejected_and_counted():
     assert est.counters["mocap"].invalid == 1 and est.counters["mocap"].late == 1
     assert est.counters["yaw"].invalid == 1 and est.counters["yaw_rate"].invalid == 1
     # an increment over a vanishing interval implies an infinite velocity noise: invalid
-    tiny = OdometryIncrement(w.t, w.t + 1e-300, 0.001, 0.0, 0.0, World.ODO_COV, (True,) * 4, 0.0)
+    tiny = OdometryIncrement(0.0, 1e-160, 0.001, 0.0, 0.0, World.ODO_COV, (True,) * 4, 0.0)
     assert est.update_odometry(tiny).status == "invalid"
     assert est.counters["odometry"].invalid == 1
     # slightly late (inside max_lag_s) is applied at the filter's time
