@@ -4,7 +4,10 @@ The same stream goes through each router: a fake FC (TCP server, as SITL's 5760)
 SYSTEM_TIME frames stamped with the monotonic clock; the router under test connects to it and
 forwards to a UDP sink (as to 14540/14550, on free ports here). The sink measures
 
-* latency: frames sent at a fixed rate, time from write to arrival (median, p99, max);
+* latency FC -> GCS: frames sent at a fixed rate, time from write to arrival (median, p99, max);
+* latency GCS -> FC: the sink sends stamped COMMAND_LONGs (to 1/1, an id nobody acts on) back
+  through the router to the fake FC, which timestamps their arrival (the companion looks at
+  every command on this path: gripper interception, arm/takeoff guard);
 * throughput: frames written as fast as TCP takes them, frames/s arriving, and frames lost.
 
 Each router runs in its own process: ours is ``companion.router.Router`` with the
@@ -37,6 +40,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 ROOT = Path(__file__).resolve().parent.parent
+UP_COMMAND = 31999           # a COMMAND_LONG id nobody acts on, routed like any command to 1/1
 
 
 def free_port(kind=socket.SOCK_STREAM) -> int:
@@ -56,6 +60,8 @@ def _sink_main(conn) -> None:
     sock.setblocking(False)
     conn.send(sock.getsockname()[1])
     stamps, arrivals = [], []
+    peer = None
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     unpack = struct.Struct("<Q").unpack_from
     sel = selectors.DefaultSelector()
     sel.register(sock, selectors.EVENT_READ, "sock")
@@ -69,13 +75,25 @@ def _sink_main(conn) -> None:
                     conn.send("ok")
                 elif cmd == "get":
                     conn.send((stamps, arrivals))
+                elif isinstance(cmd, tuple) and cmd[0] == "up":
+                    # the GCS direction: COMMAND_LONGs to the FC, stamped (monotonic us mod 1e9)
+                    _, n, rate_hz = cmd
+                    t_next = time.monotonic()
+                    for _ in range(n):
+                        us = time.monotonic_ns() // 1000
+                        msg = gcs.command_long_encode(1, 1, UP_COMMAND, 0, (us // 1_000_000) % 1000,
+                                                      us % 1_000_000, 0, 0, 0, 0, 0)
+                        sock.sendto(msg.pack(gcs), peer)
+                        t_next += 1.0 / rate_hz
+                        time.sleep(max(0.0, t_next - time.monotonic()))
+                    conn.send("sent")
                 else:
                     conn.send("bye")
                     return
                 continue
             while True:
                 try:
-                    data = sock.recv(65536)
+                    data, peer = sock.recvfrom(65536)
                 except BlockingIOError:
                     break
                 now_us = time.monotonic_ns() // 1000
@@ -99,6 +117,11 @@ class Sink:
         self._conn.send("get")
         stamps, arrivals = self._conn.recv()
         return list(zip(stamps, arrivals, strict=True))
+
+    def send_up(self, n: int, rate_hz: float) -> None:
+        """Send ``n`` stamped COMMAND_LONGs towards the FC through the router; returns when sent."""
+        self._conn.send(("up", n, rate_hz))
+        self._conn.recv()
 
     def reset(self) -> None:
         self._conn.send("reset")
@@ -127,7 +150,7 @@ def router_command(kind: str, fc_port: int, sink_port: int, workdir: str) -> lis
             f"--state-basedir={workdir}"]
 
 
-def run_one(kind: str, frames: int, latency_frames: int, rate_hz: float) -> dict:
+def run_one(kind: str, frames: int, latency_frames: int, rate_hz: float, up_frames: int = 200) -> dict:
     server = socket.socket()
     server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     server.bind(("127.0.0.1", 0))
@@ -173,6 +196,34 @@ def run_one(kind: str, frames: int, latency_frames: int, rate_hz: float) -> dict
         lat_received = len(lat)
         sink.reset()
 
+        # the other way: a GCS's commands to the FC (the companion inspects every one)
+        up = []
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        conn.settimeout(0.05)
+        stop = threading.Event()
+
+        def read_fc():
+            while not stop.is_set():
+                try:
+                    data = conn.recv(65536)
+                except TimeoutError:
+                    continue
+                now_us = time.monotonic_ns() // 1000
+                for m in parser.parse_buffer(data) or []:
+                    if m.get_type() == "COMMAND_LONG" and m.command == UP_COMMAND:
+                        sent = int(m.param1) * 1_000_000 + int(m.param2)
+                        up.append((now_us - sent) % 1_000_000_000)
+
+        reader = threading.Thread(target=read_fc, daemon=True)
+        reader.start()
+        sink.send_up(up_frames, rate_hz)
+        time.sleep(0.5)
+        stop.set()
+        reader.join(2)
+        conn.settimeout(None)
+        up.sort()
+
         # throughput: as fast as the TCP socket takes them, 100 frames per write
         t0_us = time.monotonic_ns() // 1000
         batch = 100
@@ -195,6 +246,9 @@ def run_one(kind: str, frames: int, latency_frames: int, rate_hz: float) -> dict
             "lat_median_ms": statistics.median(lat) / 1000 if lat else float("nan"),
             "lat_p99_ms": lat[int(0.99 * (len(lat) - 1))] / 1000 if lat else float("nan"),
             "lat_max_ms": lat[-1] / 1000 if lat else float("nan"),
+            "up_n": len(up), "up_sent": up_frames,
+            "up_median_ms": statistics.median(up) / 1000 if up else float("nan"),
+            "up_p99_ms": up[int(0.99 * (len(up) - 1))] / 1000 if up else float("nan"),
             "tp_sent": sent, "tp_received": len(arr),
             "tp_fps": len(arr) / duration_s if duration_s > 0 else float("nan"),
         }
@@ -231,9 +285,10 @@ def run_companion(fc: str, out: str) -> None:
 
 
 def _print_row(r: dict) -> None:
-    print(f"{r['router']:<10} {r['lat_median_ms']:>13.3f} {r['lat_p99_ms']:>8.3f} {r['lat_max_ms']:>8.3f} "
-          f"{r['lat_n']:>4}/{r['lat_sent']:<4} {r['tp_fps']:>10.0f} {r['tp_received']:>9} "
-          f"{r['tp_sent'] - r['tp_received']:>6}")
+    print(f"{r['router']:<10} {r['lat_median_ms']:>17.3f} {r['lat_p99_ms']:>7.3f} {r['lat_max_ms']:>7.3f} "
+          f"{r['lat_n']:>4}/{r['lat_sent']:<4} {r['up_median_ms']:>17.3f} {r['up_p99_ms']:>7.3f} "
+          f"{r['up_n']:>3}/{r['up_sent']:<3} {r['tp_fps']:>9.0f} {r['tp_received']:>9} "
+          f"{r['tp_sent'] - r['tp_received']:>5}")
 
 
 def main(argv=None) -> int:
@@ -241,6 +296,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=20000, help="throughput phase frames")
     ap.add_argument("--latency-frames", type=int, default=1000, help="latency phase frames")
     ap.add_argument("--rate-hz", type=float, default=200.0, help="latency phase send rate")
+    ap.add_argument("--up-frames", type=int, default=200, help="GCS->FC latency phase commands")
     ap.add_argument("--only", choices=("companion", "mavproxy"))
     ap.add_argument("--rounds", type=int, default=3, help="interleaved runs of each router")
     ap.add_argument("--run-companion", nargs=2, metavar=("FC", "OUT"), help=argparse.SUPPRESS)
@@ -249,14 +305,15 @@ def main(argv=None) -> int:
         run_companion(*args.run_companion)
         return 0
     kinds = [args.only] if args.only else ["companion", "mavproxy"]
-    rows = [run_one(k, args.frames, args.latency_frames, args.rate_hz)
+    rows = [run_one(k, args.frames, args.latency_frames, args.rate_hz, args.up_frames)
             for _ in range(args.rounds) for k in kinds]          # interleaved rounds
     print(f"MAVLink routing, TCP FC -> UDP sink, SYSTEM_TIME frames ({os.cpu_count()} CPUs, "
           f"load average {os.getloadavg()[0]:.2f})")
-    print(f"latency: {args.latency_frames} frames at {args.rate_hz:g} Hz; "
-          f"throughput: {args.frames} frames as fast as TCP takes them; {args.rounds} rounds")
-    header = (f"{'router':<10} {'lat median ms':>13} {'p99 ms':>8} {'max ms':>8} {'lat recv':>9} "
-              f"{'frames/s':>10} {'received':>9} {'lost':>6}")
+    print(f"latency: {args.latency_frames} SYSTEM_TIME FC->GCS and {args.up_frames} COMMAND_LONG GCS->FC "
+          f"at {args.rate_hz:g} Hz; throughput (FC->GCS): {args.frames} frames as fast as TCP takes them; "
+          f"{args.rounds} rounds")
+    header = (f"{'router':<10} {'FC->GCS median ms':>17} {'p99 ms':>7} {'max ms':>7} {'recv':>9} "
+              f"{'GCS->FC median ms':>17} {'p99 ms':>7} {'recv':>7} {'frames/s':>9} {'received':>9} {'lost':>5}")
     print(header)
     for r in rows:
         _print_row(r)
@@ -266,7 +323,8 @@ def main(argv=None) -> int:
         for k in kinds:
             mine = [r for r in rows if r["router"] == k]
             med = {key: statistics.median(r[key] for r in mine) for key in mine[0] if key != "router"}
-            _print_row({"router": k, **{key: (int(v) if key in ("lat_n", "lat_sent", "tp_sent", "tp_received")
+            _print_row({"router": k, **{key: (int(v) if key in ("lat_n", "lat_sent", "up_n", "up_sent",
+                                                                 "tp_sent", "tp_received")
                                                else v) for key, v in med.items()}})
     return 0
 
