@@ -18,11 +18,11 @@ from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.gripper import GripperAsync, GripperError
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.client import CommandDenied, CommandFailed, MorphoGearClient
+from companion.client import CommandCancelled, CommandDenied, CommandFailed, MorphoGearClient
 from companion.component import CompanionComponent
 from companion.protocol import MavResult, SupervisorState
 from companion.router import Router
-from companion.supervisor import MoveLimb, SetGripper, StartGait, StartTurn, Supervisor
+from companion.supervisor import MoveLimb, SetGripper, StartGait, StartTurn, StopGait, Supervisor
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -298,3 +298,20 @@ def test_flight_through_the_companion_with_the_fc_stub():
     for expected in ("state ARMING", "state IN_FLIGHT", "state LANDING", "touchdown", "state LANDED",
                      "state ON_GROUND"):
         assert expected in texts, (expected, texts)
+
+
+def test_stop_and_stand_cancels_a_running_walk(vehicle):
+    fc, executor, comp, port = vehicle
+
+    async def body(system, mg):
+        walk = asyncio.create_task(mg.walk(3.0, gait="gallop"))
+        await mg.wait_for_state(SupervisorState.WALKING, 5.0)
+        await mg.stop_and_stand()                      # two commands to 1/191 at once
+        with pytest.raises(CommandCancelled) as cancelled:
+            await walk
+        await mg.wait_for_state(SupervisorState.ON_GROUND, 2.0)   # mg_state comes at 10 Hz
+        return cancelled.value
+
+    cancelled = run_script(port, body)
+    assert cancelled.result == MavResult.CANCELLED and "STOP_AND_STAND" in cancelled.reason
+    assert any(isinstance(a, StopGait) for a in executor.actions)
