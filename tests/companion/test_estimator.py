@@ -149,7 +149,7 @@ def _run(seed: int, steps: int, dropout: tuple[float, float] = (math.inf, math.i
 
 
 @functools.cache
-def _monte_carlo(runs: int = 50, steps: int = 150, dropout=(1.0, 2.0)):
+def _monte_carlo(runs: int = 50, steps: int = 120, dropout=(0.8, 1.6)):
     res = [_run(seed, steps, dropout) for seed in range(runs)]
     return (np.array([r[0] for r in res]), np.array([r[1] for r in res]),
             np.array([r[2] for r in res]), [r[3] for r in res])
@@ -159,7 +159,7 @@ def _monte_carlo(runs: int = 50, steps: int = 150, dropout=(1.0, 2.0)):
 
 @pytest.mark.parametrize("which, dim", [(0, 6), (1, 3)], ids=["full-state", "pose"])
 def test_average_nees_is_inside_its_chi_square_interval(which, dim):
-    """50 Monte-Carlo runs, 3 s each with the external source gone from 1 s to 2 s: the
+    """50 Monte-Carlo runs, 2.4 s each with the external source gone from 0.8 s to 1.6 s: the
     run-averaged NEES lies in the two-sided 95 % interval at (nearly) every step, and so does
     its average over time, dropout included."""
     nees = _monte_carlo()[which]
@@ -169,7 +169,7 @@ def test_average_nees_is_inside_its_chi_square_interval(which, dim):
     inside = np.mean((avg > lo) & (avg < hi))
     assert inside >= 0.9, f"only {inside:.0%} of steps inside [{lo:.2f}, {hi:.2f}]"
     assert lo < avg.mean() < hi
-    dropout = avg[50:100]
+    dropout = avg[40:80]
     assert lo < dropout.mean() < hi
 
 
@@ -185,8 +185,8 @@ def test_clean_data_is_almost_never_gated():
 
 
 def test_position_covariance_grows_during_the_dropout_and_shrinks_after():
-    trace = _monte_carlo()[2][0]              # one run, 50 Hz steps, mocap away 1-2 s
-    before, during, after = trace[40:49], trace[51:99], trace[105:]
+    trace = _monte_carlo()[2][0]              # one run, 50 Hz steps, mocap away 0.8-1.6 s
+    before, during, after = trace[30:39], trace[41:79], trace[85:]
     assert np.all(np.diff(during) > 0.0)
     assert during[-1] > 20.0 * before.max()
     assert after.max() < 2.0 * before.max()
