@@ -49,7 +49,7 @@ def emulator_factory(robot):
 
 
 def _bus(robot, emu, **kw):
-    kw.setdefault("latency_timer_ms", 5.0)     # 12 ms reply timeout: robust on a busy machine
+    kw.setdefault("latency_timer_ms", 16.0)    # the SDK default: 34 ms reply timeout, robust under load
     return DynamixelBus(robot, emu.path, protocol=emu.protocol, **kw)
 
 

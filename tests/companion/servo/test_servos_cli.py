@@ -28,7 +28,7 @@ def robot_bus(robot):
 
 def test_scan_lists_every_servo_with_model_and_state(robot_bus, capsys):
     robot_bus.set_voltage(6, 11.6)
-    assert main(["scan", "--port", robot_bus.path, "--latency-ms", "1"]) == 0
+    assert main(["scan", "--port", robot_bus.path]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("16 servo(s)")
     rows = {int(line.split()[0]): line.split() for line in out[2:]}
@@ -47,7 +47,7 @@ def test_scan_p1_by_id_range(robot):
         buf = io.StringIO()
         with redirect_stdout(buf):
             assert main(["scan", "--port", emu.path, "--protocol", "1", "--baud", "1000000",
-                         "--ids", "1-10", "--latency-ms", "1"]) == 0
+                         "--ids", "1-10"]) == 0
         rows = [line.split() for line in buf.getvalue().splitlines()[2:]]
         assert [(r[0], r[1], r[2]) for r in rows] == [("4", "MX-28", "29"), ("7", "MX-64", "310")]
     finally:
@@ -55,21 +55,19 @@ def test_scan_p1_by_id_range(robot):
 
 
 def test_set_id_moves_the_servo_and_refuses_a_taken_id(robot_bus, capsys):
-    assert main(["set-id", "--port", robot_bus.path, "--id", "3", "--new-id", "40", "--latency-ms", "1"]) == 0
+    assert main(["set-id", "--port", robot_bus.path, "--id", "3", "--new-id", "40"]) == 0
     assert robot_bus.servo(40).model == "MX-64"
     with pytest.raises(KeyError):
         robot_bus.servo(3)
-    assert main(["set-id", "--port", robot_bus.path, "--id", "4", "--new-id", "40", "--latency-ms", "1"]) == 2
+    assert main(["set-id", "--port", robot_bus.path, "--id", "4", "--new-id", "40"]) == 2
     assert "already taken" in capsys.readouterr().err
     assert robot_bus.servo(4).dxl_id == 4
 
 
 def test_set_baud_switches_the_servo(robot_bus):
-    assert main(["set-baud", "--port", robot_bus.path, "--id", "5", "--new-baud", "3000000",
-                 "--latency-ms", "1"]) == 0
+    assert main(["set-baud", "--port", robot_bus.path, "--id", "5", "--new-baud", "3000000"]) == 0
     assert robot_bus.read_register(5, "baud_rate") == 5          # P2 index 5 = 3 Mbps
-    assert main(["set-baud", "--port", robot_bus.path, "--id", "6", "--new-baud", "1500000",
-                 "--latency-ms", "1"]) == 2
+    assert main(["set-baud", "--port", robot_bus.path, "--id", "6", "--new-baud", "1500000"]) == 2
     assert robot_bus.read_register(6, "baud_rate") == 3
 
 

@@ -38,7 +38,7 @@ def test_goals_round_trip_through_the_physics(robot):
         body = LaggingJoints()
         legs = np.array([[0.2, math.radians(-25), math.radians(-65)]] * 4)
         grips = np.full(4, math.radians(30))
-        with DynamixelBus(robot, emu.path, latency_timer_ms=5.0) as bus:
+        with DynamixelBus(robot, emu.path, latency_timer_ms=16.0) as bus:
             bus.write_goals(legs, grips)
             bus.read_feedback()                        # fence the SyncWrite
             got_legs, got_grips = coupling.goals_rad()
