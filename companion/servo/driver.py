@@ -227,6 +227,7 @@ class DynamixelBus:
             result = self._ph.writeTxOnly(self._need_port(), servo_id, item.address, item.size,
                                           list(data))
             _raise_comm(result, servo_id, what, self._ph)
+            self._need_port().drain()       # a status packet may come anyway: not the read's
             back = self._read(servo_id, item.address, item.size, f"read back {name}")
             if back != data:
                 raise ServoRejected(servo_id, 0, f"{what}: read back {back.hex()} instead of {data.hex()}")
@@ -344,9 +345,11 @@ class DynamixelBus:
                                       js.lower_rad, js.upper_rad)
             self._write(js.servo_id, "goal_position", ticks)
             self.last_goals_ticks[js.servo_id] = ticks
+        # lowering the level: whether that very write is answered differs between firmwares,
+        # so it is sent unacknowledged and read back
+        self._write_acks = self.status_return_level == 2
         for js in self.joints:
             self._write(js.servo_id, "status_return_level", self.status_return_level)
-        self._write_acks = self.status_return_level == 2
         self._sync_write = GroupSyncWrite(self._port, self._ph, self._goal[0], self._goal[1])
         for js in self.joints:
             self._sync_write.addParam(js.servo_id, self._tick_bytes(self.last_goals_ticks[js.servo_id]))
