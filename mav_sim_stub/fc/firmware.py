@@ -276,7 +276,8 @@ class FlightController:
         speed = float(np.linalg.norm(est.velocity_ned_m_s))
         weight = self.airframe.mass_kg * GRAVITY_M_S2
         thrust_low = (not self.armed) or self._collective_n < 0.95 * weight
-        if est.feet_in_contact >= 1 and self._prev_contacts == 0 and self.armed:
+        if est.feet_in_contact >= 1 and self._prev_contacts == 0 and self.armed \
+                and self.touchdown_speed_m_s is None:   # the first touch, not a later bounce
             self.touchdown_speed_m_s = float(est.velocity_ned_m_s[2])   # down-positive
         self._prev_contacts = est.feet_in_contact
         if not self.land_complete:

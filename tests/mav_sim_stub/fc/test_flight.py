@@ -51,7 +51,7 @@ def test_mujoco_world_takeoff_reposition_land(robot):
     assert np.max(np.abs(settled - 3.0)) < 0.3
     assert arrive_err < 0.5
     assert not fc.armed and fc.land_complete
-    assert fc.touchdown_speed_m_s is not None and fc.touchdown_speed_m_s < 0.5
+    assert fc.touchdown_speed_m_s is not None and 0.1 < fc.touchdown_speed_m_s < 0.5
     assert sum(veh.state().feet_in_contact) >= 3
 
 
