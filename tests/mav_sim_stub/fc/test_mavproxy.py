@@ -37,7 +37,9 @@ def test_mavproxy_shows_mode_names_and_armed(stub, client, tmp_path):
         assert ack.result == mavlink.MAV_RESULT_ACCEPTED
         ack = client.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-        time.sleep(2.5)                  # two heartbeats
+        end = stub.fc.time_s + 2.5       # two heartbeats of the vehicle's time
+        while stub.fc.time_s < end and time.monotonic() < deadline + 30.0:
+            time.sleep(0.1)
     finally:
         proc.terminate()
         try:

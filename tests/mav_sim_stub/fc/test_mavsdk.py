@@ -41,6 +41,16 @@ async def _wait(pred, timeout_s: float, period_s: float = 0.1):
     return False
 
 
+async def _sim_sleep(fc, seconds: float) -> None:
+    """Wait for this much *simulated* time (the real-time loop may lag the wall clock on a busy
+    machine; flight figures are about the vehicle's time)."""
+    end = fc.time_s + seconds
+    deadline = time.monotonic() + 4.0 * seconds + 5.0
+    while fc.time_s < end:
+        assert time.monotonic() < deadline, "the stub's loop is not advancing"
+        await asyncio.sleep(0.05)
+
+
 def _run(coro):
     return asyncio.run(asyncio.wait_for(coro, 140.0))
 
@@ -59,17 +69,17 @@ def test_discover_arm_takeoff_goto_land_autodisarm(stub):
             assert await _wait(tel.armed, 3.0)
             await act.set_takeoff_altitude(3.0)
             await act.takeoff()
-            await asyncio.sleep(7.0)
+            await _sim_sleep(fc, 7.0)
             alts = []
             for _ in range(10):                          # 1 s of samples after settling
                 alts.append((await tel.position()).relative_altitude_m)
-                await asyncio.sleep(0.1)
+                await _sim_sleep(fc, 0.1)
             assert max(abs(a - 3.0) for a in alts) < 0.3, alts
             assert await tel.in_air()
             pos = await tel.position()
             target_lat = pos.latitude_deg + 10.0 / M_PER_DEG_LAT
             await act.goto_location(target_lat, pos.longitude_deg, pos.absolute_altitude_m, 0.0)
-            await asyncio.sleep(9.0)
+            await _sim_sleep(fc, 9.0)
             p2 = await tel.position()
             north_err = (p2.latitude_deg - target_lat) * M_PER_DEG_LAT
             east_err = (p2.longitude_deg - pos.longitude_deg) * M_PER_DEG_LAT * math.cos(math.radians(pos.latitude_deg))
@@ -191,14 +201,14 @@ def test_offboard_velocity_then_stop_brakes(stub):
             await act.arm()
             await act.set_takeoff_altitude(3.0)
             await act.takeoff()
-            await asyncio.sleep(6.0)
+            await _sim_sleep(fc, 6.0)
             await off.set_velocity_ned(VelocityNedYaw(0.0, 1.5, 0.0, 90.0))   # east at 1.5 m/s
             await off.start()
-            await asyncio.sleep(3.0)
+            await _sim_sleep(fc, 3.0)
             moving = veh.state().velocity_ned_m_s.copy()
             mode_offboard = fc.mode
             await off.stop()
-            await asyncio.sleep(3.0)
+            await _sim_sleep(fc, 3.0)
             return moving, mode_offboard, veh.state().velocity_ned_m_s.copy()
         finally:
             m.destroy()

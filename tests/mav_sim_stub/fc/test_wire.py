@@ -24,14 +24,21 @@ def test_heartbeat_bytes_are_mavlink2_from_1_1(client):
 def test_streams_arrive_unprompted_at_their_rates(client):
     t0 = time.monotonic()
     since = client.mark()
-    while time.monotonic() - t0 < 2.0:
+    while time.monotonic() - t0 < 2.5:
         client.pump()
-    kinds = [m.get_type() for m in client.received[since:]]
+    got = client.received[since:]
+    kinds = [m.get_type() for m in got]
     for name in ("SYS_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "GPS_RAW_INT",
                  "EXTENDED_SYS_STATE", "BATTERY_STATUS", "VFR_HUD", "HOME_POSITION", "HEARTBEAT"):
         assert name in kinds, name
-    assert 30 <= kinds.count("ATTITUDE") <= 45          # 20 Hz for 2 s
-    assert 15 <= kinds.count("GLOBAL_POSITION_INT") <= 24
+
+    def rate_hz(name):   # from the messages' own boot-time stamps: independent of machine load
+        t = [m.time_boot_ms for m in got if m.get_type() == name]
+        return (len(t) - 1) / ((t[-1] - t[0]) / 1000.0)
+
+    assert rate_hz("ATTITUDE") == pytest.approx(20.0, rel=0.02)
+    assert rate_hz("GLOBAL_POSITION_INT") == pytest.approx(10.0, rel=0.02)
+    assert rate_hz("LOCAL_POSITION_NED") == pytest.approx(10.0, rel=0.02)
     ss = [m for m in client.received[since:] if m.get_type() == "SYS_STATUS"][-1]
     need = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
