@@ -68,7 +68,8 @@ class ExperimentConfig:
     friction_range: tuple[float, float] = (0.7, 0.9)
     settle_s: float = 0.5
     hip_yaw_servo: str | None = None        # what-if: another MX model on the hip yaws
-    closed_loop: bool = False               # re-aim every step from the mocap (PathFollower)
+    closed_loop: bool = False               # per-cycle corrections from the mocap (CycleCorrector)
+    closed_loop_mode: str = "cycles"        # "cycles" (engine.correct) or "steps" (PathFollower)
     terrain: str = "plane"                  # or "bumps": seeded heightfield, flat start pad
     video: bool = False
 
@@ -93,6 +94,8 @@ class ExperimentConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ExperimentError(f"{name} must be >= 0, got {v!r}")
+        if self.closed_loop_mode not in ("cycles", "steps"):
+            raise ExperimentError(f"closed_loop_mode must be 'cycles' or 'steps', got {self.closed_loop_mode!r}")
         if self.terrain not in ("plane", "bumps"):
             raise ExperimentError(f"terrain must be 'plane' or 'bumps', got {self.terrain!r}")
         if self.hip_yaw_servo not in (None, "MX-28", "MX-64", "MX-106"):
@@ -241,6 +244,51 @@ class PathFollower:
                            distance_m=min(dist, self.step_m))
 
 
+@dataclass
+class CycleCorrector:
+    """Closed loop through the gait engine's per-cycle corrections (``GaitEngine.correct``):
+    while walking, it averages the mocap's signed cross-track offset and heading over each gait
+    cycle (the body sways within a cycle; the average is where the cycle put it) and, late in
+    the cycle, asks the engine to shift the next step back across by that offset and to turn
+    the heading error out. Corrections saturate at the engine's declared bounds (3 cm, 3 deg
+    per cycle), as any actuator does; ``saturated`` counts how often.
+    """
+
+    polyline: np.ndarray
+    pose_fn: Callable
+    gain: float = 1.0
+    correct_at_phase: float = 0.8
+    corrections: int = 0
+    saturated: int = 0
+    _cycle: int = -1
+    _done: bool = False
+    _lat: list = field(default_factory=list)
+    _yaw: list = field(default_factory=list)
+    _last_t: float = -1.0
+
+    def __call__(self, engine, out) -> None:
+        if out.state != "walking":
+            self._cycle, self._lat, self._yaw = -1, [], []
+            return
+        if out.cycle != self._cycle:
+            self._cycle, self._done, self._lat, self._yaw = out.cycle, False, [], []
+        pose = self.pose_fn()
+        if pose is not None and pose.time_s != self._last_t:
+            self._last_t = pose.time_s
+            self._lat.append(float(signed_lateral_m(np.asarray(pose.position_ned_m[None, :2]), self.polyline)[0]))
+            self._yaw.append(pose.yaw_rad)
+        if self._done or out.phase < self.correct_at_phase or not self._lat:
+            return
+        lat = -self.gain * float(np.mean(self._lat))
+        head = -self.gain * float(np.mean(self._yaw))
+        lim_l, lim_h = engine.max_lateral_m, engine.max_heading_rad
+        if abs(lat) > lim_l or abs(head) > lim_h:
+            self.saturated += 1
+        engine.correct(lateral_m=max(-lim_l, min(lim_l, lat)), heading_rad=max(-lim_h, min(lim_h, head)))
+        self.corrections += 1
+        self._done = True
+
+
 # ---------------------------------------------------------------------------------------------
 # One trial
 
@@ -269,6 +317,8 @@ class TrialResult:
     start_yaw_deg: float
     swing_foot_contact_fraction: float = 0.0
     max_tracking_error_deg: dict = field(default_factory=dict)
+    corrections: int = 0                    # closed loop: cycle corrections / re-aimed commands
+    corrections_saturated: int = 0
     trajectory_ne_m: list = field(default_factory=list, repr=False)
     cross_track_m: list = field(default_factory=list, repr=False)
 
@@ -318,7 +368,11 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         budget += 2.0 * GaitEngine(robot, gp).command(c).get("duration_s", 30.0) + 5.0
     runner = LockstepRunner(vehicle, mocap_seed=mocap_seed)
     follower = None
-    if cfg.closed_loop:
+    corrector = None
+    if cfg.closed_loop and cfg.closed_loop_mode == "cycles":
+        corrector = CycleCorrector(polyline=ref, pose_fn=lambda: runner.last_mocap)
+        source = commands
+    elif cfg.closed_loop:
         n_cmd = int(math.ceil(float(np.sum(np.linalg.norm(np.diff(ref, axis=0), axis=1))) / step_m))
         follower = PathFollower(gait=gait, polyline=ref, step_m=step_m, pose_fn=lambda: runner.last_mocap,
                                 max_commands=3 * n_cmd + 2)
@@ -328,7 +382,8 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         source = follower
     else:
         source = commands
-    driver = GaitDriver(engine, source, np.full(4, robot.gripper.closed_rad), settle_s=cfg.settle_s)
+    driver = GaitDriver(engine, source, np.full(4, robot.gripper.closed_rad), settle_s=cfg.settle_s,
+                        after_tick=corrector)
     recorder = None
     if video_path is not None:
         from mav_sim_stub.physics.video import VideoRecorder
@@ -377,6 +432,8 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         max_tilt_deg=math.degrees(runlog.max_tilt_rad), friction=friction,
         start_ne_m=(float(n0), float(e0)), start_yaw_deg=math.degrees(yaw0),
         swing_foot_contact_fraction=diag.swing_contact_fraction(),
+        corrections=(corrector.corrections if corrector else follower.issued if follower else 0),
+        corrections_saturated=corrector.saturated if corrector else 0,
         max_tracking_error_deg=diag.max_error_deg(),
         trajectory_ne_m=ne.tolist(), cross_track_m=xt.tolist())
     return res
@@ -514,7 +571,8 @@ def _plot(out: Path, cfg: ExperimentConfig, gait: str, trials: list[TrialResult]
         ax.set_xlabel("east (right), cm")
         ax.set_ylabel("north (forward), cm")
         ax.set_aspect("equal")
-    loop = "closed loop (re-aimed each step)" if cfg.closed_loop else "open loop"
+    loop = (("closed loop (per-cycle corrections)" if cfg.closed_loop_mode == "cycles" else
+             "closed loop (re-aimed each step)") if cfg.closed_loop else "open loop")
     ax.set_title(f"{gait}, {cfg.path} path: simulated MorphoGear, {loop} (seed {cfg.seed})")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
@@ -537,7 +595,9 @@ def results_markdown(results: dict) -> str:
              f"path `{cfg['path']}`"
              + (f" ({cfg['distance_m']:g} m)" if cfg["path"] == "straight" else f" ({cfg['right_angle_steps']} steps per leg)")
              + (" on bumpy ground (seeded heightfield, 2-4 cm bumps beyond a flat start pad)" if cfg.get("terrain") == "bumps" else "")
-             + (". Closed loop: every step is re-aimed from the mocap (PathFollower)." if cfg.get("closed_loop")
+             + ((". Closed loop: each gait cycle corrected from the mocap (CycleCorrector, GaitEngine.correct)."
+                 if cfg.get("closed_loop_mode", "cycles") == "cycles" else
+                 ". Closed loop: every step re-aimed from the mocap (PathFollower).") if cfg.get("closed_loop")
                 else ". Open loop: the gait engine never sees the mocap."), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
              + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params/robot.toml)") + ".", "",

@@ -30,8 +30,9 @@ def register(sub) -> None:
                    help="joints with live backlash (all = 12 joints, ~25%% slower physics)")
     p.add_argument("--hip-yaw-servo", choices=("MX-28", "MX-64", "MX-106"), default=None,
                    help="what-if: put this MX model on every hip yaw (default: the servo map in params)")
-    p.add_argument("--closed-loop", action="store_true",
-                   help="re-aim every step from the mocap instead of walking open loop (beyond the paper)")
+    p.add_argument("--closed-loop", nargs="?", const="cycles", choices=("cycles", "steps"), default=None,
+                   help="beyond the paper: correct each gait cycle from the mocap (cycles, default) "
+                   "or re-aim every single step (steps)")
     p.add_argument("--terrain", choices=("plane", "bumps"), default="plane",
                    help="floor: flat (the paper's lab) or a seeded heightfield with bumps")
     p.add_argument("--video", action="store_true", help="render trial 1 of each gait to a GIF (needs libosmesa6)")
@@ -72,7 +73,8 @@ def run(args) -> int:
                            pitch_knee_zero_sigma_deg=args.zero_sigma_deg,
                            backlash_deg=args.backlash_deg,
                            backlash_joints=("hip_yaw", "hip_pitch", "knee") if args.backlash_joints == "all" else ("hip_yaw",),
-                           hip_yaw_servo=args.hip_yaw_servo, closed_loop=args.closed_loop,
+                           hip_yaw_servo=args.hip_yaw_servo, closed_loop=args.closed_loop is not None,
+                           closed_loop_mode=args.closed_loop or "cycles",
                            terrain=args.terrain,
                            video=args.video)
     run_experiment(cfg, args.out, log=lambda s: print(s, flush=True))

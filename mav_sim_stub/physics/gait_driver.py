@@ -22,13 +22,16 @@ class GaitDriver:
     it can look at the latest mocap pose first).
     """
 
-    def __init__(self, engine, commands, grippers_rad: np.ndarray, settle_s: float = 0.5):
+    def __init__(self, engine, commands, grippers_rad: np.ndarray, settle_s: float = 0.5,
+                 after_tick=None):
         """
         Args:
             engine: a ``modes.walk.gait.GaitEngine`` (standing).
             commands: walking commands run in order, or a callable () -> command | None.
             grippers_rad: gripper goals held throughout (4,).
             settle_s: time to stand still before the first command (s, >= 0).
+            after_tick: optional callable (engine, output) run after every engine tick (a
+                path follower calls ``engine.correct`` from it).
 
         Raises:
             ValueError: no commands or a negative settle time.
@@ -47,6 +50,7 @@ class GaitDriver:
         self.summaries: list[dict] = []
         self.walk_start_s: float | None = None
         self.last_output = None
+        self._after_tick = after_tick
 
     def tick(self, time_s: float) -> ControlOutput:
         if time_s < self._settle_s - 1e-9:
@@ -62,6 +66,8 @@ class GaitDriver:
             self._active = True
         out = self.engine.tick()
         self.last_output = out
+        if self._after_tick is not None:
+            self._after_tick(self.engine, out)
         if out.state == "standing":
             self._active = False
         return ControlOutput(out.joints_rad, self._grips)

@@ -131,3 +131,13 @@ def test_path_follower_aims_back_at_the_line_and_stops_near_the_end():
                       max_commands=2)
     assert f2() is not None and f2() is not None and f2() is None
     assert "gave up after 2 commands" in f2.gave_up
+
+
+def test_closed_loop_corrects_every_cycle_and_stays_nearer_the_line(tmp_path):
+    open_cfg = ExperimentConfig(gaits=("gallop",), trials=1, seed=4, distance_m=0.63)
+    closed_cfg = ExperimentConfig(gaits=("gallop",), trials=1, seed=4, distance_m=0.63, closed_loop=True)
+    a = run_experiment(open_cfg, tmp_path / "open", log=lambda s: None)["runs"][0]["trials"][0]
+    b = run_experiment(closed_cfg, tmp_path / "closed", log=lambda s: None)["runs"][0]["trials"][0]
+    assert a["status"] == b["status"] == "completed"
+    assert b["corrections"] >= 2 and a["corrections"] == 0
+    assert abs(b["end_east_m"]) < abs(a["end_east_m"])          # ends nearer the line
