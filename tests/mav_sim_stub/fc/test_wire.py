@@ -137,3 +137,23 @@ def test_endpoint_addresses_are_checked():
     for bad in ("tcp:127.0.0.1", "serial:/dev/x:1", "udpin:h:notaport", "tcp:h:70000"):
         with pytest.raises(EndpointError):
             Endpoint.parse(bad)
+
+
+def test_speed_factor_runs_the_vehicle_clock_faster(make_fc, client_factory):
+    fc, veh, loop = make_fc()
+    server = RealTimeServer(loop, ["tcp:127.0.0.1:0"], speed=3.0)
+    server.start()
+    try:
+        c = client_factory(server.endpoints[0].port)
+        first = c.recv_match("SYSTEM_TIME", 3.0)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 2.0:
+            c.pump()
+        last = [m for m in c.received if m.get_type() == "SYSTEM_TIME"][-1]
+        wall = time.monotonic() - t0
+        sim = (last.time_boot_ms - first.time_boot_ms) / 1000.0
+        assert 2.0 * wall < sim <= 3.0 * wall + 1.0      # ~3x (a loaded machine may lag a little)
+    finally:
+        server.stop()
+    with pytest.raises(ValueError):
+        RealTimeServer(loop, ["tcp:127.0.0.1:0"], speed=0.0)
