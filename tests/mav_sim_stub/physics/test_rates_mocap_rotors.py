@@ -83,3 +83,13 @@ def test_full_throttle_lifts_the_robot_and_spin_makes_yaw(robot):
         v2.step(0.005)
     assert v2.state().angular_velocity_frd_rad_s[2] > 0.05
     assert euler_frd(v2.state().quaternion_wxyz)[2] > 0.0
+
+
+def test_imu_truth_in_free_fall_and_at_rest(robot):
+    v = MujocoVehicle(robot, StartPose.landing_gear(robot, on_ground=False, altitude_m=5.0))
+    for _ in range(20):                       # 0.1 s of free fall
+        v.step(0.005)
+    s = v.state()
+    np.testing.assert_allclose(s.specific_force_frd_m_s2, 0.0, atol=0.05)   # accelerometer reads ~0
+    assert s.velocity_ned_m_s[2] == pytest.approx(9.81 * 0.1, rel=0.02)     # falling = +down
+    assert not any(s.feet_in_contact)
