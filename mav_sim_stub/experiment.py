@@ -365,7 +365,10 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     # Budget of simulated time: the plans' own durations, twice over, plus transitions.
     budget = cfg.settle_s + 10.0
     for c in commands:
-        budget += 2.0 * GaitEngine(robot, gp).command(c).get("duration_s", 30.0) + 5.0
+        try:
+            budget += 2.0 * GaitEngine(robot, gp).command(c).get("duration_s", 30.0) + 5.0
+        except ValueError:      # the engine refuses it: the trial will end 'refused' with its reason
+            budget += 5.0
     runner = LockstepRunner(vehicle, mocap_seed=mocap_seed)
     follower = None
     corrector = None

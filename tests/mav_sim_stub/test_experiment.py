@@ -141,3 +141,10 @@ def test_closed_loop_corrects_every_cycle_and_stays_nearer_the_line(tmp_path):
     assert a["status"] == b["status"] == "completed"
     assert b["corrections"] >= 2 and a["corrections"] == 0
     assert abs(b["end_east_m"]) < abs(a["end_east_m"])          # ends nearer the line
+
+
+def test_a_command_the_engine_refuses_ends_the_trial_with_its_reason(tmp_path):
+    cfg = ExperimentConfig(gaits=("trot",), trials=1, seed=0, theta1_init_deg=75.0)
+    t = run_experiment(cfg, tmp_path, log=lambda s: None)["runs"][0]["trials"][0]
+    assert t["status"] == "refused" and "stretched leg" in t["reason"]
+    assert t["rmse_cm"] is None and t["max_error_cm"] is None
