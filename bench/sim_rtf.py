@@ -5,7 +5,10 @@ through one straight-line walk per gait with the real gait engine, and prints, p
 simulated time, the wall time and their ratio; then the split of one control period between
 the gait engine's tick and the physics, so the bottleneck is visible. Best of ``--repeat`` runs.
 
-    /tmp/venv/bin/python bench/sim_rtf.py [--distance 1.0] [--repeat 2]
+    /tmp/venv/bin/python bench/sim_rtf.py [--distance 1.0] [--repeat 2] [--protocol]
+
+``--protocol`` also times the whole 28-trial protocol (3 gaits x 7 straight + 7 right-angle
+trials, result files and plots included) instead of estimating it.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--distance", type=float, default=1.0)
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--protocol", action="store_true", help="time the full 28-trial protocol too")
     args = ap.parse_args()
     robot = load_robot()
     print(f"physics {rates.PHYSICS_HZ:g} Hz, control {rates.CONTROL_HZ:g} Hz, mocap {rates.MOCAP_HZ:g} Hz")
@@ -78,6 +82,20 @@ def main() -> int:
               f"physics {steps} steps {phys_us:.0f} us ({phys_us / steps:.1f} us/step, nv {v.model.nv}); "
               f"ceiling without the engine {period_us / phys_us:.1f}x, with it {period_us / (phys_us + tick_us):.1f}x")
     print(f"28-trial protocol estimate: {28 * tot_wall / 3:.0f} s wall")
+    if args.protocol:
+        import tempfile
+
+        from mav_sim_stub.experiment import run_experiment
+
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            a = run_experiment(ExperimentConfig(path="straight", seed=0), Path(tmp) / "s", log=lambda s: None)
+            b = run_experiment(ExperimentConfig(gaits=("trot",), path="right-angle", seed=0), Path(tmp) / "r",
+                               log=lambda s: None)
+            wall = time.perf_counter() - t0
+        sim = a["timing"]["simulated_s"] + b["timing"]["simulated_s"]
+        print(f"28-trial protocol measured: {sim:.0f} s simulated in {wall:.1f} s wall "
+              f"({sim / wall:.1f}x, result files and plots included)")
     return 0
 
 
