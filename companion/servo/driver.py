@@ -278,6 +278,10 @@ class DynamixelBus:
                     port.is_using = False
                     _raise_comm(result, sid, what, ph)
                 self._check_error(sid, error, what)
+                if len(data) != size:
+                    # a late status packet of an earlier read, matched by id: not this reply
+                    port.is_using = False
+                    raise ServoCorruptReply(sid, f"{what}: {len(data)} bytes where {size} were asked")
                 out[sid] = (bytes(data), error)
             return out
 

@@ -3,8 +3,8 @@
 The SDK's ``PortHandler`` reads with a zero timeout and spins until its packet timeout; on a
 2-core robot computer (or with the bus emulator in the same process) that burns a core and
 starves other threads. :class:`WaitingPortHandler` keeps the SDK's logic and timeout formula
-but, when no byte is waiting, blocks in ``select`` until one arrives or the packet timeout
-ends. The SDK's timeout adds twice the USB adapter's latency timer (16 ms by default); it is a
+but blocks in ``select`` until the bytes the SDK asked for have arrived or the packet
+timeout ends. The SDK's timeout adds twice the USB adapter's latency timer (16 ms by default); it is a
 parameter here (set 1 ms on a pty or an adapter whose latency timer was lowered).
 """
 
@@ -39,13 +39,17 @@ class WaitingPortHandler(PortHandler):
         self.packet_timeout = self.tx_time_per_byte * packet_length + self.latency_timer_ms * 2.0 + 2.0
 
     def readPort(self, length):  # noqa: N802 (SDK name)
+        # The SDK asks for exactly the bytes it still needs; wait for all of them (or the end
+        # of the packet timeout) so that one reply costs one wake-up, not one per chunk.
         data = self.ser.read(length)
-        if data:
-            return data
-        remaining_ms = self.packet_timeout - self.getTimeSinceStart()
-        if remaining_ms > 0:
-            select.select([self.ser.fileno()], [], [], min(remaining_ms / 1000.0, MAX_WAIT_S))
-            return self.ser.read(length)
+        fd = self.ser.fileno()
+        while len(data) < length:
+            remaining_ms = self.packet_timeout - self.getTimeSinceStart()
+            if remaining_ms <= 0:
+                break
+            ready, _, _ = select.select([fd], [], [], min(remaining_ms / 1000.0, MAX_WAIT_S))
+            if ready:
+                data += self.ser.read(length - len(data))
         return data
 
     def drain(self, quiet_s: float = 0.002, max_s: float = 0.1) -> int:
