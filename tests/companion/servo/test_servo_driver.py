@@ -209,6 +209,18 @@ def test_hardware_error_is_a_typed_fault_with_feedback(robot, emulator_factory, 
 
 
 @pytest.mark.parametrize("protocol", [1, 2])
+def test_low_voltage_is_a_hardware_fault_but_torque_stays(robot, emulator_factory, protocol):
+    emu = emulator_factory(protocol)
+    with _bus(robot, emu) as bus:
+        emu.set_voltage(4, 5.5 if protocol == 1 else 9.0)      # below the min voltage limit
+        with pytest.raises(ServoHardwareError) as info:
+            bus.read_feedback()
+        assert info.value.servo_id == 4 and info.value.bits == 0x01
+        assert "input voltage" in str(info.value)
+        assert emu.torque_enabled(4)                             # not in the Shutdown mask
+
+
+@pytest.mark.parametrize("protocol", [1, 2])
 def test_health_reports_voltage_temperature_load_and_errors(robot, emulator_factory, protocol):
     emu = emulator_factory(protocol)
     with _bus(robot, emu) as bus:
