@@ -10,6 +10,7 @@ start-up from the measured pose, the router with its endpoints, then the loops.
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +37,7 @@ class CompanionConfig:
     params_dir: Path | None = None
     log_dir: Path | None = None
     servo_latency_ms: float = 16.0       # USB adapter latency timer; 1 on a pty or tuned FTDI
+    servo_fault_ticks: int = 3           # ticks without feedback before a servo fault
     on_gcs_loss: str = "continue"
     torque_on_exit: str = "hold"
 
@@ -71,6 +73,9 @@ class CompanionApp:
 
     def open(self) -> None:
         c = self.config
+        # the 200 Hz loop shares the interpreter with the router thread: with CPython's default
+        # 5 ms GIL switch interval a servo reply could wait a whole tick for the GIL
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         stamp = time.strftime("%Y%m%d-%H%M%S")
         if c.log_dir is not None:
             Path(c.log_dir).mkdir(parents=True, exist_ok=True)
@@ -78,7 +83,8 @@ class CompanionApp:
                                 torque_on_close=c.torque_on_exit, torque_on_error=c.torque_on_exit)
         self.bus.open()
         csv_path = Path(c.log_dir) / f"joints-{stamp}.csv" if c.log_dir is not None else None
-        self.body = Body(self.robot, self.gait, self.bus, log_path=csv_path)
+        self.body = Body(self.robot, self.gait, self.bus, log_path=csv_path,
+                         fault_after_ticks=c.servo_fault_ticks)
         self.startup_note = self.body.startup()
         self.router = Router()
         self.router.add_endpoint("fc", c.fc)

@@ -110,6 +110,7 @@ class Body:
             raise ValueError(f"fault_after_ticks must be >= 1, got {fault_after_ticks}")
         self.fault_after_ticks = fault_after_ticks
         self._read_failures = 0
+        self._health_failures = 0
         self.clock, self.sleep = clock, sleep
         self.component = None
         self.stats = LoopStats()
@@ -268,9 +269,12 @@ class Body:
     def _health(self) -> None:
         try:
             health = self.bus.read_health()
+            self._health_failures = 0
         except MorphoGearError as exc:
             self.stats.servo_errors += 1
-            self._report_fault(str(exc))
+            self._health_failures += 1
+            if self._health_failures >= self.fault_after_ticks:
+                self._report_fault(str(exc))
             return
         for h in health:
             if h.hardware_error:

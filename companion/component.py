@@ -18,8 +18,9 @@ It
 * feeds the supervisor FC telemetry (:class:`companion.fc_link.FcMonitor`), FC and GCS link
   changes (heartbeat timeouts and transport drops), servo faults, touchdown from the feet, and
   motion completions reported by the executor.
-* publishes a 1 Hz HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, custom_mode = supervisor state
-  number, system_status CRITICAL while a fault is active), a STATUSTEXT on every state change and
+* publishes a 1 Hz HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER; base and custom mode 0, as they are
+  the autopilot's; system_status STANDBY idle on the ground, ACTIVE otherwise, CRITICAL while a
+  fault is active), a STATUSTEXT on every state change and
   report, and NAMED_VALUE_FLOATs at ``telemetry_rate_hz``: ``mg_state``, ``mg_faults``,
   ``mg_phase``, ``mg_walked`` (m), ``mg_prog`` (%), ``mg_cmd``, and the joint angles
   ``mg_q<leg><y|p|k>`` (rad) when the executor supplies them.
@@ -425,11 +426,20 @@ class CompanionComponent:
             self._send(msg.pack(self.mav), msg)
 
     def _send_heartbeat(self) -> None:
+        # base_mode and custom_mode belong to the autopilot: MAVSDK reads a vehicle's flight mode
+        # from any heartbeat of the system, so a companion custom_mode made it report UNKNOWN or
+        # RTL and skip its switch to hold before re-arming from LAND (seen in the e2e run). They
+        # stay 0, as MAVSDK's own non-autopilot components send them; the state travels in
+        # system_status (coarse) and in the mg_state NAMED_VALUE_FLOAT (exact).
         st = self.supervisor.status
-        status = mavlink.MAV_STATE_CRITICAL if st.faults & (P.Faults.SERVO_FAULT | P.Faults.FC_LINK_LOST) \
-            else mavlink.MAV_STATE_ACTIVE
+        if st.faults & (P.Faults.SERVO_FAULT | P.Faults.FC_LINK_LOST):
+            status = mavlink.MAV_STATE_CRITICAL
+        elif st.state in (P.SupervisorState.ON_GROUND, P.SupervisorState.LANDED):
+            status = mavlink.MAV_STATE_STANDBY
+        else:
+            status = mavlink.MAV_STATE_ACTIVE
         msg = self.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
-                                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(st.state), status)
+                                        0, 0, status)
         self._send(msg.pack(self.mav), msg)
 
     def _named(self, name: str, value: float, boot_ms: int) -> None:

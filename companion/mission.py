@@ -177,9 +177,10 @@ async def arm_from_ground(action, telemetry) -> None:
 
     try:
         await action.arm()
-    except ActionError:
-        if await telemetry.flight_mode() not in (FlightMode.LAND, FlightMode.RETURN_TO_LAUNCH):
-            raise
+    except ActionError as exc:
+        mode = await telemetry.flight_mode()
+        if mode not in (FlightMode.LAND, FlightMode.RETURN_TO_LAUNCH):
+            raise MissionError(f"arm refused ({exc}) in flight mode {FlightMode(mode).name}") from exc
         await action.hold()
         await asyncio.sleep(0.5)
         await action.arm()

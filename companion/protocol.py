@@ -91,7 +91,7 @@ class MavResult(IntEnum):
 
 
 class SupervisorState(IntEnum):
-    """The mode state machine's states; the number travels in the heartbeat's custom_mode."""
+    """The mode state machine's states; the number travels in the ``mg_state`` NAMED_VALUE_FLOAT."""
 
     ON_GROUND = 1          # idle, standing, motors disarmed
     ARMING = 2             # motors armed on the ground (before takeoff)

@@ -13,6 +13,8 @@ while it waits; ``limp_when_off=True`` lets the joints go limp instead, as the r
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from companion.params import RobotParams
@@ -53,7 +55,13 @@ class ServoPhysicsLink:
         self.coupling.set_joint_states(*vehicle.joint_positions())
 
     def start(self) -> str:
-        """Start serving the pty; returns its path."""
+        """Start serving the pty; returns its path.
+
+        The emulator answers from its own thread while the physics loop keeps the interpreter
+        busy; with CPython's default 5 ms GIL switch interval a status packet could wait that
+        long, which a real servo never does. The interval is lowered to 0.2 ms for this process.
+        """
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0002))
         return self.emulator.start()
 
     def stop(self) -> None:

@@ -25,7 +25,10 @@ def register(sub) -> None:
     p.add_argument("--log-dir", default="logs", help="where the session tlog and joint CSV go (default ./logs; 'none' to disable)")
     p.add_argument("--params", help="params folder (default: $MORPHOGEAR_PARAMS or the repo's params/)")
     p.add_argument("--servo-latency-ms", type=float, default=None,
-                   help="adapter latency the servo timeouts allow for (default 4 for a pty, which shares the CPU with the simulator; 16 for a USB adapter at its factory latency timer)")
+                   help="adapter latency the servo timeouts allow for (default 8 for a pty, which shares the CPU with the simulator; 16 for a USB adapter at its factory latency timer)")
+    p.add_argument("--servo-fault-ticks", type=int, default=None,
+                   help="consecutive control ticks without servo feedback before it is a servo fault "
+                        "(default 10 on a pty, which shares the CPU with the simulator; 3 on a USB adapter)")
     p.add_argument("--on-gcs-loss", choices=("continue", "stand"), default="continue",
                    help="what to do when scripts/ground station stop sending heartbeats (default continue)")
     p.add_argument("--torque-on-exit", choices=("hold", "release"), default="hold",
@@ -44,11 +47,15 @@ def run(args) -> int:
 
     latency = args.servo_latency_ms
     if latency is None:
-        latency = 4.0 if "/pts/" in args.servos else 16.0
+        latency = 8.0 if "/pts/" in args.servos else 16.0
+    fault_ticks = args.servo_fault_ticks
+    if fault_ticks is None:
+        fault_ticks = 10 if "/pts/" in args.servos else 3
     cfg = CompanionConfig(fc=args.fc, servos=args.servos, scripts=_opt(args.scripts), gcs=_opt(args.gcs),
                           params_dir=Path(args.params) if args.params else None,
                           log_dir=Path(args.log_dir) if _opt(args.log_dir) else None,
-                          servo_latency_ms=latency, on_gcs_loss=args.on_gcs_loss,
+                          servo_latency_ms=latency, servo_fault_ticks=fault_ticks,
+                          on_gcs_loss=args.on_gcs_loss,
                           torque_on_exit=args.torque_on_exit)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -221,7 +221,8 @@ def test_heartbeat_carries_the_supervisor_state(rig):
     fc, script, comp, *_ = rig
     hb = script.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191)
     assert hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
-    assert hb.custom_mode == P.SupervisorState.ON_GROUND
+    assert hb.base_mode == 0 and hb.custom_mode == 0       # the autopilot's fields: left alone
+    assert hb.system_status == mavlink.MAV_STATE_STANDBY    # idle on the ground
     nv = script.wait_for(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and m.name == P.NV_STATE)
     assert nv.value == P.SupervisorState.ON_GROUND
 
