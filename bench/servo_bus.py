@@ -11,7 +11,7 @@ next to the wire-time limit computed from the packet sizes (10 bits per byte, pl
 delays), and the ratio. It also times what a missing servo costs: the SDK's packet timeout
 with its stock 16 ms latency allowance and with the driver's 1 ms setting.
 
-Usage: ``python bench/servo_bus.py [--seconds 3] [--bauds 1000000,3000000]``
+Usage: ``python bench/servo_bus.py [--seconds 3] [--bauds 1000000,3000000] [--p1]``
 """
 
 from __future__ import annotations
@@ -53,10 +53,19 @@ def wire_limit_s(n_servos: int, baud: int, return_delay_us: float = 0.0) -> tupl
     return n_bytes * 10 / baud + n_servos * return_delay_us * 1e-6, n_bytes
 
 
-def start_emulator(baud: int) -> tuple[subprocess.Popen, str]:
+def wire_limit_p1_s(n_servos: int, baud: int) -> tuple[float, int]:
+    """P1 cycle from the packet sizes: SyncWrite of 2-byte goals + bulk read of 2-byte positions."""
+    sync_write = wire.packet_p1(0xFE, 0x83, bytes([30, 2]) + bytes(3 * n_servos))
+    bulk_read = wire.packet_p1(0xFE, 0x92, bytes([0]) + bytes(3 * n_servos))
+    status = wire.packet_p1(1, 0, bytes(2))
+    n_bytes = len(sync_write) + len(bulk_read) + n_servos * len(status)
+    return n_bytes * 10 / baud, n_bytes
+
+
+def start_emulator(baud: int, protocol: int = 2) -> tuple[subprocess.Popen, str]:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.Popen([sys.executable, "-m", "companion.commands.servos_cmd", "emulate",
-                             "--baud", str(baud), "--protocol", "2", "--return-delay-us", "0"],
+                             "--baud", str(baud), "--protocol", str(protocol), "--return-delay-us", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=REPO)
     path = proc.stdout.readline().strip()
     if not path.startswith("/dev/"):
@@ -123,11 +132,11 @@ def syncread_ms(path: str, baud: int, ids: list[int], seconds: float) -> float:
         port.closePort()
 
 
-def bench_driver(path: str, baud: int, seconds: float) -> tuple[float, int, int, float]:
+def bench_driver(path: str, baud: int, seconds: float, protocol: int = 2) -> tuple[float, int, int, float]:
     robot = load_robot()
     legs = np.array([[0.0, -0.5, -1.1]] * 4)
     grips = np.full(4, 0.3)
-    with DynamixelBus(robot, path, baud=baud, latency_timer_ms=5.0) as bus:
+    with DynamixelBus(robot, path, protocol=protocol, baud=baud, latency_timer_ms=5.0) as bus:
         for _ in range(20):
             bus.write_goals(legs, grips)
             bus.read_feedback()
@@ -171,6 +180,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="measuring time per case")
     ap.add_argument("--bauds", default="1000000,3000000")
+    ap.add_argument("--p1", action="store_true",
+                    help="also time the driver in Protocol 1.0 (SyncWrite + bulk read, 2-byte items)")
     args = ap.parse_args()
     ids = [s.id for s in load_robot().servos]
     print(f"servo bus benchmark: {len(ids)} servos, P2 SyncWrite 4-byte goals + SyncRead 4-byte "
@@ -200,6 +211,15 @@ def main() -> int:
               f"SyncRead alone {read_ms:.3f} ms (wire {read_wire_ms:.3f} ms); read_health {health_ms:.2f} ms "
               f"(wire {542 * 10 / baud * 1e3:.2f} ms); missing servo costs "
               f"{stock_ms:.1f} ms (SDK stock timeout) / {tuned_ms:.1f} ms (1 ms latency)")
+        if args.p1:
+            limit1_s, _ = wire_limit_p1_s(len(ids), baud)
+            proc, path = start_emulator(baud, protocol=1)
+            try:
+                hz, n, retries, _ = bench_driver(path, baud, args.seconds, protocol=1)
+            finally:
+                stop_emulator(proc)
+            print(f"{baud:>9}  {'P1 drv':<7} {n:>7} {hz:>8.1f} {1e3 / hz:>8.3f}  "
+                  f"{1 / limit1_s:>13.1f} {hz * limit1_s:>8.1%}  ({retries} retries)", flush=True)
     print("load average after: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     return 0
 
