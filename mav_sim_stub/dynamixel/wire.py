@@ -98,11 +98,6 @@ def packet_p1(dxl_id: int, inst_or_error: int, params: bytes | bytearray = b"") 
     return HEADER_P1 + body + bytes([checksum_p1(body)])
 
 
-def wire_bytes_p2_status(n_params: int) -> int:
-    """Length of an unstuffed P2 status packet with ``n_params`` parameter bytes."""
-    return 11 + n_params
-
-
 @dataclass(frozen=True)
 class Instruction:
     """One instruction packet as the servo received it (params unstuffed)."""
