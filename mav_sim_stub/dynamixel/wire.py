@@ -7,7 +7,9 @@ Protocol 2.0: ``FF FF FD 00 ID LEN_L LEN_H INST/ERR params CRC_L CRC_H`` with CR
 
 Masters do not always stuff (dynamixel-sdk 4.1 never does), so the parser frames instruction
 packets by LEN and checks the CRC over the bytes as received, then removes any stuffing it
-finds. The builders always stuff status packets, as a real servo does.
+finds. (Ambiguity: an unstuffing master that really sends FF FF FD FD in its data loses one
+FD; no goal, limit or id the driver writes contains that sequence.) The builders always stuff
+status packets, as a real servo does.
 """
 
 from __future__ import annotations
