@@ -20,6 +20,7 @@ from companion.component import CompanionComponent
 from companion.params import default_params_dir, load_gait, load_robot
 from companion.router import Router
 from companion.servo.driver import DynamixelBus
+from companion.signing import EndpointSigning, load_key
 from companion.supervisor import Supervisor, SupervisorConfig
 from companion.tlog import TlogWriter
 
@@ -40,12 +41,16 @@ class CompanionConfig:
     servo_fault_ticks: int = 3           # ticks without feedback before a servo fault
     on_gcs_loss: str = "continue"
     torque_on_exit: str = "hold"
+    gcs_signing_key: Path | None = None  # key file (mode 0600): GCS endpoint requires signing
+    fc_signing_key: Path | None = None   # key file: FC link signed both ways (ArduPilot SETUP_SIGNING)
+    scripts_allow_remote: bool = False   # scripts endpoint: accept UDP peers outside 127.0.0.0/8
 
 
 class CompanionApp:
     """Everything the companion runs, opened and closed in order.
 
-    Raises (on enter): ParamsError, ServoFault (missing servo, model mismatch, port), LinkError.
+    Raises: ParamsError, SigningError (bad key file) before anything is opened; on enter:
+    ServoFault (missing servo, model mismatch, port), LinkError.
     """
 
     def __init__(self, config: CompanionConfig):
@@ -53,6 +58,9 @@ class CompanionApp:
         d = config.params_dir or default_params_dir()
         self.robot = load_robot(d / "robot.toml")
         self.gait = load_gait(d / "gait.toml")
+        # key files are checked here, like the params: a bad one stops before anything opens
+        self.gcs_key = load_key(config.gcs_signing_key) if config.gcs_signing_key else None
+        self.fc_key = load_key(config.fc_signing_key) if config.fc_signing_key else None
         self.bus: DynamixelBus | None = None
         self.body: Body | None = None
         self.router: Router | None = None
@@ -87,11 +95,13 @@ class CompanionApp:
                          fault_after_ticks=c.servo_fault_ticks)
         self.startup_note = self.body.startup()
         self.router = Router()
-        self.router.add_endpoint("fc", c.fc)
+        self.router.add_endpoint("fc", c.fc, signing=EndpointSigning(self.fc_key, link_id=1)
+                                 if self.fc_key else None)
         if c.scripts:
-            self.router.add_endpoint("scripts", c.scripts)
+            self.router.add_endpoint("scripts", c.scripts, loopback_only=not c.scripts_allow_remote)
         if c.gcs:
-            self.router.add_endpoint("gcs", c.gcs)
+            self.router.add_endpoint("gcs", c.gcs, signing=EndpointSigning(self.gcs_key, link_id=2)
+                                     if self.gcs_key else None)
         if c.log_dir is not None:
             self.tlog = TlogWriter(Path(c.log_dir) / f"session-{stamp}.tlog")
             self.router.frame_hooks.append(self.tlog.write)

@@ -45,6 +45,7 @@ from companion import protocol as P
 from companion.fc_link import FcMonitor, HeartbeatWatch, command_long
 from companion.protocol import MavResult, ProtocolError
 from companion.router import Router
+from companion.signing import COMMAND_IDS as SIGNED_COMMAND_IDS
 from companion.supervisor import (
     GUARDED_FLIGHT_COMMANDS,
     Ack,
@@ -69,6 +70,7 @@ log = logging.getLogger(__name__)
 MSG_COMMAND_LONG = mavlink.MAVLINK_MSG_ID_COMMAND_LONG
 MSG_COMMAND_INT = mavlink.MAVLINK_MSG_ID_COMMAND_INT
 STATUSTEXT_CHUNK = 50
+REFUSAL_TEXT_PERIOD_S = 1.0    # signing refusals: at most one STATUSTEXT per endpoint and reason
 _FINAL = frozenset(MavResult) - {MavResult.IN_PROGRESS}
 _JOINT_LETTERS = ("y", "p", "k")
 
@@ -155,6 +157,8 @@ class CompanionComponent:
         self.walked_m = 0.0
         self.joints_rad = None
         self.sent_statustexts: list[str] = []     # last few, for diagnostics
+        self._refusal_text_s: dict[tuple[str, str], float] = {}
+        self.refusals_unreported = 0
         self.events_handled = 0
 
     # -----------------------------------------------------------------------------------------
@@ -237,6 +241,21 @@ class CompanionComponent:
                 self._dispatch(FcUpdate(self.fc.telemetry))
         elif mtype == "HEARTBEAT":
             self.gcs.heartbeat(msg.get_srcSystem(), msg.get_srcComponent(), now)
+
+    def frame_refused(self, msg, source: str, reason: str) -> None:
+        """A frame the router dropped on ``source`` for failing signing: a command among them
+        gets a STATUSTEXT with the reason, at most one per endpoint and reason per
+        :data:`REFUSAL_TEXT_PERIOD_S` (the rest are counted in ``refusals_unreported``)."""
+        if msg.get_msgId() not in SIGNED_COMMAND_IDS:
+            return
+        now = self.clock()
+        key = (source, reason)
+        if now - self._refusal_text_s.get(key, -math.inf) < REFUSAL_TEXT_PERIOD_S:
+            self.refusals_unreported += 1
+            return
+        self._refusal_text_s[key] = now
+        self.statustext(f"{source}: {reason.replace('_', ' ')}, {msg.get_type()} "
+                        f"{msg.get_srcSystem()}/{msg.get_srcComponent()} refused", 4)
 
     def link_event(self, source: str, up: bool) -> None:
         if source == self.fc_endpoint and not up:

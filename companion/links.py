@@ -18,11 +18,15 @@ sends one whole frame or raises :class:`LinkError`.
 from __future__ import annotations
 
 import errno
+import ipaddress
+import logging
 import os
 import socket
 from dataclasses import dataclass
 
 from companion.errors import MorphoGearError
+
+log = logging.getLogger(__name__)
 
 DEFAULT_SERIAL_BAUD = 57600
 _READ_SIZE = 65536
@@ -234,10 +238,19 @@ class UdpLink(Link):
 
     Both reply to the last peer heard from (mavlink-router's behaviour for a UDP server), so a
     ``udpout`` link also works when the peer answers from another port.
+
+    With ``loopback_only=True`` datagrams from peers outside 127.0.0.0/8 are dropped and
+    counted (:attr:`refused_datagrams`); they never become the reply peer. A ``udpout`` address
+    that is not loopback is then refused at once (LinkError).
     """
 
-    def __init__(self, address: LinkAddress):
+    def __init__(self, address: LinkAddress, loopback_only: bool = False):
         self.address = address
+        self.loopback_only = loopback_only
+        self.refused_datagrams = 0
+        if loopback_only and address.kind == "udpout" and not _is_loopback(address.host):
+            raise LinkError(f"{address}: not a loopback address, and this endpoint accepts "
+                            "loopback peers only")
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             if address.kind == "udpin":
@@ -266,17 +279,23 @@ class UdpLink(Link):
         return self.peer is not None
 
     def read(self) -> bytes:
-        try:
-            data, addr = self._sock.recvfrom(_READ_SIZE)
-        except (BlockingIOError, InterruptedError):
-            return b""
-        except ConnectionRefusedError:
-            # ICMP port unreachable from an earlier send: nobody listens yet; not fatal.
-            return b""
-        except OSError as exc:
-            raise LinkError(f"{self.address}: {exc}") from exc
-        self.peer = addr
-        return data
+        while True:
+            try:
+                data, addr = self._sock.recvfrom(_READ_SIZE)
+            except (BlockingIOError, InterruptedError):
+                return b""
+            except ConnectionRefusedError:
+                # ICMP port unreachable from an earlier send: nobody listens yet; not fatal.
+                return b""
+            except OSError as exc:
+                raise LinkError(f"{self.address}: {exc}") from exc
+            if not self.loopback_only or _is_loopback(addr[0]):
+                self.peer = addr
+                return data
+            self.refused_datagrams += 1      # and read the next datagram, if any
+            if self.refused_datagrams == 1 or self.refused_datagrams % 1000 == 0:
+                log.warning("%s: refused %d datagram(s) from non-loopback peer(s), last %s:%d",
+                            self.address, self.refused_datagrams, addr[0], addr[1])
 
     def write(self, data: bytes) -> None:
         if self.peer is None:
@@ -348,9 +367,19 @@ class SerialLink(Link):
                 self._port = None
 
 
-def open_link(address: str | LinkAddress, connect: bool = True) -> Link:
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def open_link(address: str | LinkAddress, connect: bool = True, loopback_only: bool = False) -> Link:
     """Open the transport an address names (``connect=False``: TCP and serial links are created
     closed, for a caller that calls ``reopen()`` later; UDP sockets are always bound).
+    ``loopback_only``: a UDP link accepts loopback peers only (see :class:`UdpLink`).
 
     Raises:
         LinkError: malformed address, or the transport cannot be opened.
@@ -359,5 +388,5 @@ def open_link(address: str | LinkAddress, connect: bool = True) -> Link:
     if addr.kind == "tcp":
         return TcpClientLink(addr, connect=connect)
     if addr.kind in ("udpin", "udpout"):
-        return UdpLink(addr)
+        return UdpLink(addr, loopback_only=loopback_only)
     return SerialLink(addr, connect=connect)

@@ -10,7 +10,15 @@ stations see the vehicle through the companion exactly as without it:
 * nothing goes back to the endpoint it came from;
 * frames are forwarded as the raw bytes received (never re-packed: sequence numbers and
   signatures survive); malformed frames (bad CRC) are counted and dropped; frames of message
-  ids this build cannot decode are forwarded as broadcasts and counted.
+  ids this build cannot decode are forwarded as broadcasts and counted. The parser resyncs
+  after a false start (:class:`companion.mavparse.ResyncParser`), so the next valid frame after
+  garbage is understood;
+* an endpoint may carry MAVLink 2 signing (:class:`companion.signing.EndpointSigning`): with
+  ``require_inbound`` every frame it receives must be signed with its key (RADIO_STATUS
+  excepted); unsigned, badly signed and replayed frames are dropped before anything learns
+  from them, counted per reason, and reported to the local component (which answers refused
+  commands with a STATUSTEXT); with ``sign_outbound`` what is sent there is signed, so
+  telemetry keeps flowing to a ground station that rejects unsigned frames.
 
 The companion's own component (1/191 by default) is a local endpoint: it receives broadcasts
 and messages addressed to it, may *intercept* commands before they are forwarded (the gripper
@@ -40,6 +48,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.errors import MorphoGearError
 from companion.links import Link, LinkClosed, LinkError, open_link, parse_address
+from companion.mavparse import ResyncParser
+from companion.signing import EndpointSigning
 
 log = logging.getLogger(__name__)
 
@@ -63,8 +73,10 @@ class EndpointStats:
     tx_frames: int = 0
     tx_bytes: int = 0
     malformed: int = 0          # bad CRC / unparsable: dropped
+    signing_rejected: int = 0   # failed signature verification: dropped (reasons in Endpoint.signing)
     unknown_id: int = 0         # undecodable message id: forwarded as broadcast
     tx_errors: int = 0          # a frame the link could not send (lost)
+    refused_remote: int = 0     # UDP datagrams from non-loopback peers on a loopback-only link
     disconnects: int = 0
 
 
@@ -78,6 +90,9 @@ class LocalComponent(Protocol):
 
     def handle_message(self, msg, source: str) -> None:
         """A broadcast or a message addressed to the companion, heard on endpoint ``source``."""
+
+    def frame_refused(self, msg, source: str, reason: str) -> None:
+        """A frame dropped on ``source`` because it failed signing (``reason``). Optional."""
 
     def link_event(self, source: str, up: bool) -> None:
         """An endpoint's link dropped (``up=False``) or was re-established."""
@@ -96,6 +111,7 @@ class Endpoint:
     last_rx_s: float = 0.0
     stats: EndpointStats = field(default_factory=EndpointStats)
     parser: mavlink.MAVLink = field(default=None, repr=False)
+    signing: EndpointSigning | None = None
 
     def __post_init__(self):
         if self.parser is None:
@@ -111,9 +127,7 @@ class Endpoint:
 
 
 def _new_parser() -> mavlink.MAVLink:
-    parser = mavlink.MAVLink(None)
-    parser.robust_parsing = True
-    return parser
+    return ResyncParser()
 
 
 class Router:
@@ -150,8 +164,13 @@ class Router:
     # -----------------------------------------------------------------------------------------
     # Setup
 
-    def add_endpoint(self, name: str, link: Link | str, wait: bool = False) -> Endpoint:
+    def add_endpoint(self, name: str, link: Link | str, wait: bool = False,
+                     signing: EndpointSigning | None = None, loopback_only: bool = False) -> Endpoint:
         """Add a link (or an address to open) under a unique name.
+
+        ``signing``: verify inbound and/or sign outbound frames on this endpoint (module doc).
+        ``loopback_only``: a UDP address accepts datagrams from 127.0.0.0/8 only (the others
+        are counted in ``stats.refused_remote``); a non-loopback ``udpout`` address is refused.
 
         With ``wait=True`` an address whose TCP server or serial device is not there yet is
         added down and retried every second (the local component gets ``link_event(name,
@@ -167,14 +186,14 @@ class Router:
         if isinstance(link, str):
             address = link
             try:
-                link = open_link(address)
+                link = open_link(address, loopback_only=loopback_only)
             except LinkError:
                 if not wait or parse_address(address).kind not in ("tcp", "serial"):
                     raise
                 link, down = open_link(address, connect=False), True
         else:
             address = str(link.address)
-        ep = Endpoint(name=name, link=link, address=address, up=not down)
+        ep = Endpoint(name=name, link=link, address=address, up=not down, signing=signing)
         ep.last_rx_s = self.clock()
         self.endpoints[name] = ep
         if down:
@@ -332,12 +351,19 @@ class Router:
             except LinkError as exc:
                 log.warning("%s: %s", ep.name, exc)
                 return
+            ep.stats.refused_remote = getattr(ep.link, "refused_datagrams", 0)
             if not data:
                 return
             ep.stats.rx_bytes += len(data)
             ep.last_rx_s = self.clock()
-            for msg in ep.parser.parse_buffer(data) or ():
-                self._from_endpoint(ep, msg)
+            self.feed(ep, data)
+            if not ep.up:
+                return
+
+    def feed(self, ep: Endpoint, data: bytes) -> None:
+        """Handle bytes received on ``ep`` (the read path after the link; loop thread only)."""
+        for msg in ep.parser.parse_buffer(data) or ():
+            self._from_endpoint(ep, msg)
             if not ep.up:
                 return
 
@@ -346,12 +372,20 @@ class Router:
         if mtype == "BAD_DATA":
             ep.stats.malformed += 1
             return
+        raw = msg.get_msgbuf()
+        if ep.signing is not None and ep.signing.require_inbound:
+            reason = ep.signing.verify(raw)
+            if reason is not None:
+                ep.stats.signing_rejected += 1
+                refused = getattr(self.local, "frame_refused", None)
+                if refused is not None:
+                    refused(msg, ep.name, reason)
+                return
         ep.stats.rx_frames += 1
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if src not in ep.seen:
             ep.seen.add(src)
             ep.seen_sys.add(src[0])
-        raw = msg.get_msgbuf()
         for hook in self.frame_hooks:
             hook(raw)
         if mtype.startswith("UNKNOWN_"):
@@ -382,8 +416,9 @@ class Router:
             sent = True
             if not ep.link.can_send:
                 continue
+            data = raw if ep.signing is None or not ep.signing.sign_outbound else ep.signing.sign(raw)
             try:
-                ep.link.write(raw)
+                ep.link.write(data)
             except LinkClosed as exc:
                 ep.stats.tx_errors += 1
                 self._link_down(ep, exc)
@@ -392,7 +427,7 @@ class Router:
                 ep.stats.tx_errors += 1
                 continue
             ep.stats.tx_frames += 1
-            ep.stats.tx_bytes += len(raw)
+            ep.stats.tx_bytes += len(data)
             if ep.link.wants_write:
                 self._update_write_interest(ep)
         return sent

@@ -22,6 +22,16 @@ def register(sub) -> None:
                    help="endpoint for MAVSDK scripts (default udpout:127.0.0.1:14540; 'none' to disable)")
     p.add_argument("--gcs", default="udpout:127.0.0.1:14550",
                    help="endpoint for a ground station (default udpout:127.0.0.1:14550; 'none' to disable)")
+    p.add_argument("--gcs-signing-key", metavar="FILE",
+                   help="MAVLink 2 signing on the ground-station endpoint: every frame it receives must "
+                        "be signed with this key (unsigned, wrongly signed and replayed ones are dropped "
+                        "and counted, commands get a STATUSTEXT), and what it sends is signed. FILE holds "
+                        "32 raw bytes, 64 hex digits or a MAVProxy passphrase; mode 0600 or stricter")
+    p.add_argument("--fc-signing-key", metavar="FILE",
+                   help="sign the FC link both ways with this key (the one ArduPilot got via SETUP_SIGNING)")
+    p.add_argument("--scripts-allow-remote", action="store_true",
+                   help="accept script (MAVSDK, unsigned) datagrams from any host; by default only "
+                        "loopback peers (127.0.0.0/8) are accepted and others are counted and dropped")
     p.add_argument("--log-dir", default="logs", help="where the session tlog and joint CSV go (default ./logs; 'none' to disable)")
     p.add_argument("--params", help="params folder (default: $MORPHOGEAR_PARAMS or the repo's params/)")
     p.add_argument("--servo-latency-ms", type=float, default=None,
@@ -56,14 +66,19 @@ def run(args) -> int:
                           log_dir=Path(args.log_dir) if _opt(args.log_dir) else None,
                           servo_latency_ms=latency, servo_fault_ticks=fault_ticks,
                           on_gcs_loss=args.on_gcs_loss,
-                          torque_on_exit=args.torque_on_exit)
+                          torque_on_exit=args.torque_on_exit,
+                          gcs_signing_key=Path(args.gcs_signing_key) if args.gcs_signing_key else None,
+                          fc_signing_key=Path(args.fc_signing_key) if args.fc_signing_key else None,
+                          scripts_allow_remote=args.scripts_allow_remote)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with CompanionApp(cfg) as app:
         print(f"companion 1/191 up: FC {cfg.fc}, servos {cfg.servos} ({app.startup_note})", flush=True)
         for name in ("scripts", "gcs"):
             if getattr(cfg, name):
-                print(f"  {name} endpoint {getattr(cfg, name)}", flush=True)
+                note = {"scripts": " (loopback peers only)" if not cfg.scripts_allow_remote else
+                        " (any peer)", "gcs": " (signing required)" if cfg.gcs_signing_key else ""}[name]
+                print(f"  {name} endpoint {getattr(cfg, name)}{note}", flush=True)
         if cfg.log_dir:
             print(f"  logs in {cfg.log_dir}/", flush=True)
         try:
