@@ -72,6 +72,20 @@ class ExperimentConfig:
     closed_loop_mode: str = "cycles"        # "cycles" (engine.correct) or "steps" (PathFollower)
     terrain: str = "plane"                  # or "bumps": seeded heightfield, flat start pad
     video: bool = False
+    assist: tuple[float, ...] = ()          # rotor-assist weight fractions to sweep (0 = FC on, rotors off)
+
+    @property
+    def assist_params(self):
+        """params/assist.toml (validated), for rotor-assisted trials."""
+        from companion.assist_params import load_assist
+
+        return load_assist()
+
+    def fc_params(self):
+        """The FC stub's params for an assist trial: defaults plus assist.toml's [fc] table."""
+        from mav_sim_stub.fc.params_store import FcParams
+
+        return FcParams.load(**self.assist_params.fc_params)
 
     def __post_init__(self):
         for g in self.gaits:
@@ -100,6 +114,15 @@ class ExperimentConfig:
             raise ExperimentError(f"terrain must be 'plane' or 'bumps', got {self.terrain!r}")
         if self.hip_yaw_servo not in (None, "MX-28", "MX-64", "MX-106"):
             raise ExperimentError(f"hip_yaw_servo must be MX-28, MX-64 or MX-106, got {self.hip_yaw_servo!r}")
+        if self.assist:
+            if self.path != "straight":
+                raise ExperimentError("rotor assist runs the straight path only")
+            if self.closed_loop:
+                raise ExperimentError("rotor assist runs open loop (the paper's protocol); drop --closed-loop")
+            cap = self.assist_params.max_weight_fraction
+            for a in self.assist:
+                if not (isinstance(a, (int, float)) and math.isfinite(a) and 0.0 <= a <= cap):
+                    raise ExperimentError(f"assist fraction {a!r} outside [0, {cap:g}] (params/assist.toml max_weight_fraction)")
         lo, hi = self.friction_range
         if not (0 < lo <= hi):
             raise ExperimentError(f"friction range must satisfy 0 < lo <= hi, got {self.friction_range}")
@@ -319,6 +342,9 @@ class TrialResult:
     max_tracking_error_deg: dict = field(default_factory=dict)
     corrections: int = 0                    # closed loop: cycle corrections / re-aimed commands
     corrections_saturated: int = 0
+    assist_fraction: float | None = None     # rotor assist runs: weight share carried by the rotors
+    sway: dict = field(default_factory=dict)
+    energy: dict = field(default_factory=dict)
     trajectory_ne_m: list = field(default_factory=list, repr=False)
     cross_track_m: list = field(default_factory=list, repr=False)
 
@@ -330,8 +356,15 @@ def experiment_gait_params(theta1_init_deg: float, base: GaitParams | None = Non
 
 def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParams | None = None,
               gait_params: GaitParams | None = None, video_path: Path | None = None,
-              log: Callable[[str], None] | None = None) -> TrialResult:
-    """Run one trial of ``gait`` on ``cfg.path``; never raises for what happens in the world."""
+              log: Callable[[str], None] | None = None, assist: float | None = None) -> TrialResult:
+    """Run one trial of ``gait`` on ``cfg.path``; never raises for what happens in the world.
+
+    ``assist``: None runs the paper's protocol (no FC at all). A number (0 included) runs the
+    FC stub on the same world (:mod:`mav_sim_stub.assist`): with a fraction > 0 the rotors
+    carry that share of the weight during the walk while the FC holds the body level; the
+    trial then also reports body sway and battery energy. The seeds, the robot's errors, the
+    placement and the friction are the same as without assist.
+    """
     from mav_sim_stub.physics import LockstepRunner, MujocoVehicle, StartPose, Terrain
     from mav_sim_stub.physics.gait_driver import GaitDriver
     from modes.walk.gait import GaitEngine, WalkCommand
@@ -369,7 +402,14 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
             budget += 2.0 * GaitEngine(robot, gp).command(c).get("duration_s", 30.0) + 5.0
         except ValueError:      # the engine refuses it: the trial will end 'refused' with its reason
             budget += 5.0
-    runner = LockstepRunner(vehicle, mocap_seed=mocap_seed)
+    fc = meter = None
+    if assist is not None:
+        from mav_sim_stub.assist import EnergyMeter
+        from mav_sim_stub.fc.firmware import FlightController
+
+        fc = FlightController(vehicle, cfg.fc_params(), robot=robot, telemetry_hz={})
+        meter = EnergyMeter(lambda: assist_box[0] is not None and assist_box[0].walking)
+    runner = LockstepRunner(vehicle, mocap_seed=mocap_seed, fc=fc, fc_hooks=[meter] if meter else None)
     follower = None
     corrector = None
     if cfg.closed_loop and cfg.closed_loop_mode == "cycles":
@@ -387,6 +427,17 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         source = commands
     driver = GaitDriver(engine, source, np.full(4, robot.gripper.closed_rad), settle_s=cfg.settle_s,
                         after_tick=corrector)
+    assist_box: list = [None]
+    controller = driver
+    if assist is not None:
+        from mav_sim_stub.assist import AssistDriver
+
+        a = cfg.assist_params
+        controller = AssistDriver(driver, fc, assist, max_weight_fraction=a.max_weight_fraction,
+                                  spin_up_s=a.spin_up_s, spin_down_s=a.spin_down_s,
+                                  stream_rate_hz=a.stream_rate_hz)
+        assist_box[0] = controller
+        budget += a.spin_up_s + a.spin_down_s + 2.0
     recorder = None
     if video_path is not None:
         from mav_sim_stub.physics.video import VideoRecorder
@@ -397,13 +448,16 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
             if log:
                 log(f"  video skipped: {exc}")
     diag = _Diagnostics(driver)
+    sway = _Sway(controller) if assist is not None else None
 
     def on_tick(k, v):
         diag.on_tick(k, v)
+        if sway is not None:
+            sway.on_tick(k, v)
         if recorder is not None:
             recorder.on_tick(k, v)
 
-    runlog = runner.run(driver, budget, on_tick=on_tick)
+    runlog = runner.run(controller, budget, on_tick=on_tick)
     status, reason = runlog.status, runlog.reason
     if follower is not None and follower.gave_up and status == "completed":
         status, reason = "incomplete", follower.gave_up
@@ -414,11 +468,17 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
 
     t = runlog.mocap_time_s
     keep = t >= cfg.settle_s - 1e-9          # the walk, from the first command on
+    if assist is not None:
+        # the walk window: first gait command (after the spin-up) to standing again (before
+        # the spin-down), the same span the unassisted metrics cover
+        t0 = controller.walk_start_s if controller.walk_start_s is not None else cfg.settle_s
+        t1 = controller.walk_end_s if controller.walk_end_s is not None else np.inf
+        keep = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
     ne = runlog.mocap_ned_m[keep][:, :2]
     xt = cross_track_m(ne, ref) if len(ne) else np.zeros(0)
     lat = signed_lateral_m(ne, ref) if len(ne) else np.zeros(0)
     ok = status == "completed" and len(ne) > 1
-    end = runlog.mocap_ned_m[-1]
+    end = runlog.mocap_ned_m[keep][-1] if (assist is not None and keep.any()) else runlog.mocap_ned_m[-1]
     if cfg.path == "straight":
         progress = float(end[0])
     else:
@@ -439,7 +499,51 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         corrections_saturated=corrector.saturated if corrector else 0,
         max_tracking_error_deg=diag.max_error_deg(),
         trajectory_ne_m=ne.tolist(), cross_track_m=xt.tolist())
+    if assist is not None:
+        res.assist_fraction = float(assist)
+        sw = sway.summary()
+        res.sway = sw
+        walked = max(progress, 1e-6)
+        res.energy = {"walk_wh": meter.walk_wh, "total_wh": meter.total_wh, "walk_s": meter.walk_s,
+                      "wh_per_m": meter.walk_wh / walked if ok else None,
+                      "mean_power_w": meter.walk_wh * 3600.0 / meter.walk_s if meter.walk_s else None,
+                      "peak_thrust_weight_fraction": meter.peak_thrust_n / (robot.body.mass_kg * 9.80665),
+                      "attitude_targets_sent": controller.sent, "fc_armed_at_end": bool(fc.armed),
+                      "fc_landed_throughout": bool(meter.landed_throughout)}
     return res
+
+
+class _Sway:
+    """Body roll and pitch (truth) at 100 Hz over the walk window of an AssistDriver.
+
+    Sway = RMS of each angle about its own mean over the walk (a steady lean is not sway) and
+    its peak-to-peak range; ``rms_deg`` combines both axes, sqrt(rms_roll^2 + rms_pitch^2)."""
+
+    def __init__(self, controller):
+        self.c = controller
+        self.rp: list[tuple[float, float]] = []
+
+    @property
+    def walking(self) -> bool:
+        return self.c.walk_start_s is not None and self.c.walk_end_s is None
+
+    def on_tick(self, k, v) -> None:
+        if k % 2 or not self.walking:
+            return
+        from mav_sim_stub.assist import roll_pitch_rad
+
+        self.rp.append(roll_pitch_rad(v.pose_ned()[1]))
+
+    def summary(self) -> dict:
+        if len(self.rp) < 2:
+            return {"roll_rms_deg": None, "pitch_rms_deg": None, "rms_deg": None,
+                    "roll_p2p_deg": None, "pitch_p2p_deg": None, "samples": len(self.rp)}
+        a = np.degrees(np.array(self.rp))
+        rms = np.sqrt(np.mean((a - a.mean(axis=0)) ** 2, axis=0))
+        p2p = a.max(axis=0) - a.min(axis=0)
+        return {"roll_rms_deg": float(rms[0]), "pitch_rms_deg": float(rms[1]),
+                "rms_deg": float(np.hypot(rms[0], rms[1])),
+                "roll_p2p_deg": float(p2p[0]), "pitch_p2p_deg": float(p2p[1]), "samples": len(self.rp)}
 
 
 class _Diagnostics:
@@ -505,6 +609,8 @@ def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[
         "backlash": np.degrees(errors.play_rad).round(3).tolist()}, "runs": []}
     t_all = time.perf_counter()
     sim_all = 0.0
+    if cfg.assist:
+        return _run_assist(cfg, out, results, robot, gp, log, t_all)
     for gait in cfg.gaits:
         trials = []
         for k in range(1, cfg.trials + 1):
@@ -532,8 +638,146 @@ def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[
     return results
 
 
+def assist_summary(trials: list[TrialResult]) -> dict:
+    """One assist level over its trials: pooled errors (as ``overall``), mean sway, energy per
+    metre (walk energy of all completed trials over their distance)."""
+    ov = overall(trials)
+    done = [t for t in trials if t.rmse_cm is not None and t.sway.get("rms_deg") is not None]
+    if not done:
+        return {**ov, "sway_rms_deg": None, "roll_p2p_deg": None, "pitch_p2p_deg": None, "wh_per_m": None}
+    walked = sum(max(t.progress_m, 0.0) for t in done)
+    return {**ov,
+            "sway_rms_deg": float(np.mean([t.sway["rms_deg"] for t in done])),
+            "roll_rms_deg": float(np.mean([t.sway["roll_rms_deg"] for t in done])),
+            "pitch_rms_deg": float(np.mean([t.sway["pitch_rms_deg"] for t in done])),
+            "roll_p2p_deg": float(np.mean([t.sway["roll_p2p_deg"] for t in done])),
+            "pitch_p2p_deg": float(np.mean([t.sway["pitch_p2p_deg"] for t in done])),
+            "wh_per_m": float(sum(t.energy["walk_wh"] for t in done) / walked) if walked > 0 else None,
+            "mean_power_w": float(np.mean([t.energy["mean_power_w"] for t in done])),
+            "peak_thrust_weight_fraction": float(max(t.energy["peak_thrust_weight_fraction"] for t in trials))}
+
+
+def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log, t_all: float) -> dict:
+    """The rotor-assist sweep: every level of ``cfg.assist`` for every gait, the same trials
+    (seeds, robot errors, placement, friction) at each level; 0 is the unassisted baseline (the
+    FC rides along disarmed: the trial is the paper protocol's, bit for bit)."""
+    levels = sorted(set(cfg.assist) | {0.0})
+    ap = cfg.assist_params
+    results["assist_params"] = {"path": ap.path, "fc": ap.fc_params, "spin_up_s": ap.spin_up_s,
+                                "spin_down_s": ap.spin_down_s, "stream_rate_hz": ap.stream_rate_hz}
+    results["assist"] = []
+    sim_all = 0.0
+    for gait in cfg.gaits:
+        rows = []
+        for a in levels:
+            trials = []
+            for k in range(1, cfg.trials + 1):
+                r = run_trial(cfg, gait, k, robot=robot, gait_params=gp, log=log, assist=a)
+                trials.append(r)
+                sim_all += r.sim_time_s
+                m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, sway {r.sway['rms_deg']:.2f} deg rms, "
+                     f"{r.energy['wh_per_m']:.3f} Wh/m" if r.rmse_cm is not None and r.sway.get("rms_deg") is not None
+                     else f"NO METRICS: {r.reason}")
+                log(f"[{gait} assist {a:.2f}] trial {k}/{cfg.trials}: {m}  "
+                    f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s)")
+            summ = assist_summary(trials)
+            log(f"[{gait} assist {a:.2f}] overall: " + (
+                f"RMSE {summ['rmse_cm']:.1f} cm, max {summ['max_error_cm']:.1f} cm, sway {summ['sway_rms_deg']:.2f} deg rms, "
+                f"{summ['wh_per_m']:.3f} Wh/m" if summ.get("sway_rms_deg") is not None else "no completed trial"))
+            rows.append({"assist": a, "summary": summ, "trials": [_trial_json(t) for t in trials]})
+        plot = _plot_assist(out, gait, rows, cfg)
+        results["assist"].append({"gait": gait, "paper": PAPER.get(("straight", gait)), "levels": rows,
+                                  "plot": plot.name})
+    wall = time.perf_counter() - t_all
+    results["timing"] = {"wall_s": wall, "simulated_s": sim_all, "real_time_factor": sim_all / wall if wall else None}
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    (out / "results.md").write_text(results_markdown(results))
+    log(f"wrote {out / 'results.json'} and {out / 'results.md'} ({sim_all:.0f} s simulated in {wall:.1f} s)")
+    return results
+
+
+def _plot_assist(out: Path, gait: str, rows: list[dict], cfg: ExperimentConfig) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    a = [r["assist"] for r in rows]
+
+    def col(key):
+        return [np.nan if r["summary"].get(key) is None else r["summary"][key] for r in rows]
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
+    ax = axes[0]
+    ax.plot(a, col("rmse_cm"), "o-", label="RMSE (sim)")
+    ax.plot(a, col("max_error_cm"), "s--", label="max (sim)")
+    paper = PAPER.get(("straight", gait))
+    if paper:
+        ax.axhline(paper["overall"][0], color="gray", ls=":", label=f"paper RMSE {paper['overall'][0]}")
+    ax.axhline(2.0, color="red", lw=0.8, ls=":", label="target RMSE 2 cm")
+    ax.set_ylabel("cross-track error, cm")
+    ax.set_title("path error")
+    ax = axes[1]
+    ax.plot(a, col("roll_rms_deg"), "o-", label="roll RMS")
+    ax.plot(a, col("pitch_rms_deg"), "s-", label="pitch RMS")
+    ax.plot(a, col("sway_rms_deg"), "k^-", label="combined (root sum of squares)")
+    base = col("sway_rms_deg")[0]
+    if np.isfinite(base):
+        ax.axhline(base / 3.0, color="red", lw=0.8, ls=":", label="target: combined / 3 of unassisted")
+    ax.set_ylabel("sway, deg")
+    ax.set_title("body sway")
+    ax = axes[2]
+    ax.plot(a, col("wh_per_m"), "o-", color="C3")
+    ax.set_ylabel("battery energy, Wh per m walked")
+    ax.set_title("energy")
+    for ax in axes:
+        ax.set_xlabel("rotor assist, fraction of weight")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[1].legend(fontsize=7)
+    fig.suptitle(f"rotor-assisted {gait}, straight 1 m, {cfg.trials} trials per level (seed {cfg.seed})")
+    fig.tight_layout()
+    path = out / f"assist_{gait}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _assist_markdown(results: dict) -> list[str]:
+    lines: list[str] = []
+    for run in results.get("assist", []):
+        paper = run["paper"]
+        base = run["levels"][0]["summary"]
+        lines += [f"## Rotor-assisted {run['gait']}, straight line", "",
+                  "Walk window: first gait command (after the spin-up) to standing again (before the spin-down). "
+                  "Sway: RMS of roll and of pitch about their own mean over the walk (truth at 100 Hz); "
+                  "peak-to-peak is the range. Energy: the FC battery model's V x I over the walk window, "
+                  "per metre walked (idle avionics + servo current included; 0 = rotors off).", "",
+                  "| assist (weight fraction) | RMSE, cm | max, cm | distance, m | roll / pitch RMS, deg | "
+                  "roll / pitch p2p, deg | sway vs unassisted | energy, Wh/m | mean power, W | peak thrust / weight | completed |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        if paper:
+            lines.append(f"| paper (unassisted, Table {paper['table']}) | {paper['overall'][0]:.1f} | {paper['overall'][1]:.1f} "
+                         "| 1 m | - | - | - | - | - | - | 7/7 |")
+        for row in run["levels"]:
+            s = row["summary"]
+            if s.get("sway_rms_deg") is None:
+                lines.append(f"| {row['assist']:.2f} | - | - | - | - | - | - | - | - | - | {s['completed']}/{len(row['trials'])} |")
+                continue
+            red = (base["sway_rms_deg"] / s["sway_rms_deg"]) if base.get("sway_rms_deg") else None
+            label = f"{row['assist']:.2f}" + (" (unassisted)" if row["assist"] == 0 else "")
+            lines.append(
+                f"| {label} | {_fmt(s['rmse_cm'])} | {_fmt(s['max_error_cm'])} | {s['mean_progress_m']:.2f} | "
+                f"{s['roll_rms_deg']:.2f} / {s['pitch_rms_deg']:.2f} | {s['roll_p2p_deg']:.1f} / {s['pitch_p2p_deg']:.1f} | "
+                f"{'-' if red is None else f'{1 / red:.2f}x ({red:.1f}x lower)'} | {s['wh_per_m']:.3f} | {s['mean_power_w']:.0f} | "
+                f"{s['peak_thrust_weight_fraction']:.2f} | {s['completed']}/{len(row['trials'])} |")
+        lines += ["", f"![error, sway and energy against assist]({run['plot']})", ""]
+    return lines
+
+
 def _config_json(cfg: ExperimentConfig) -> dict:
     d = asdict(cfg)
+    d["assist"] = list(cfg.assist)
     d["gaits"] = list(cfg.gaits)
     d["friction_range"] = list(cfg.friction_range)
     d["backlash_joints"] = list(cfg.backlash_joints)
@@ -614,6 +858,7 @@ def results_markdown(results: dict) -> str:
              f"{cfg['friction_range'][0]:g}-{cfg['friction_range'][1]:g}, mocap noise 0.3 mm.", "",
              "Drawn zero offsets, deg (rows: " + ", ".join(results["robot_errors_deg"]["legs"])
              + "; columns hip yaw, hip pitch, knee): `" + json.dumps(results["robot_errors_deg"]["zero_offset"]) + "`", ""]
+    lines += _assist_markdown(results)
     for run in results["runs"]:
         paper = run["paper"]
         title = {"straight": "Straight line", "right-angle": "Right angle"}[run["path"]]

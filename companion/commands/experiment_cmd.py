@@ -35,8 +35,25 @@ def register(sub) -> None:
                    "or re-aim every single step (steps)")
     p.add_argument("--terrain", choices=("plane", "bumps"), default="plane",
                    help="floor: flat (the paper's lab) or a seeded heightfield with bumps")
+    p.add_argument("--assist", type=_fractions, default=(), metavar="LIST",
+                   help="rotor-assist sweep, comma-separated weight fractions (e.g. 0,0.2,0.4,0.6): the FC "
+                   "stub rides along in GUIDED_NOGPS holding the body level while the rotors carry that share "
+                   "of the weight; reports sway and battery energy per metre too (straight path, open loop)")
     p.add_argument("--video", action="store_true", help="render trial 1 of each gait to a GIF (needs libosmesa6)")
     p.set_defaults(func=run)
+
+
+def _fractions(text: str) -> tuple[float, ...]:
+    import argparse
+    import math
+
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not vals or any(not math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"expected comma-separated finite numbers, got {text!r}")
+    return vals
 
 
 def _prepare_gl() -> None:
@@ -59,14 +76,24 @@ def run(args) -> int:
             print(f"morphogear experiment: --video unavailable: {why}; running without video",
                   file=sys.stderr)
             args.video = False
-    from mav_sim_stub.experiment import GAITS, ExperimentConfig, run_experiment
+    from mav_sim_stub.experiment import GAITS, ExperimentConfig, ExperimentError, run_experiment
 
     gaits = GAITS if args.gait == "all" else (args.gait,)
     if args.path == "right-angle" and args.gait == "all":
         print("morphogear experiment: the paper walks the right angle with the trot only; running trot",
               file=sys.stderr)
         gaits = ("trot",)
-    cfg = ExperimentConfig(gaits=gaits, path=args.path, trials=args.trials, seed=args.seed,
+    try:
+        cfg = _config(args, gaits, ExperimentConfig)
+    except ExperimentError as exc:
+        print(f"morphogear experiment: {exc}", file=sys.stderr)
+        return 2
+    run_experiment(cfg, args.out, log=lambda s: print(s, flush=True))
+    return 0
+
+
+def _config(args, gaits, ExperimentConfig):
+    return ExperimentConfig(gaits=gaits, path=args.path, trials=args.trials, seed=args.seed,
                            distance_m=args.distance, right_angle_steps=args.steps,
                            theta1_init_deg=args.theta1_init_deg,
                            hip_yaw_zero_sigma_deg=args.hip_yaw_zero_sigma_deg,
@@ -76,6 +103,4 @@ def run(args) -> int:
                            hip_yaw_servo=args.hip_yaw_servo, closed_loop=args.closed_loop is not None,
                            closed_loop_mode=args.closed_loop or "cycles",
                            terrain=args.terrain,
-                           video=args.video)
-    run_experiment(cfg, args.out, log=lambda s: print(s, flush=True))
-    return 0
+                           video=args.video, assist=args.assist)

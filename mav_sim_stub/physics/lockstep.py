@@ -81,13 +81,24 @@ class LockstepRunner:
 
     def __init__(self, vehicle: MujocoVehicle, *, rates: Rates | None = None,
                  mocap: MocapSource | None = None, fall: FallCriteria | None = None,
-                 mocap_seed: int = 0):
+                 mocap_seed: int = 0, fc=None, fc_hooks: list[Callable] | None = None):
         """
+        Args:
+            fc: optional flight controller (``mav_sim_stub.fc.firmware.FlightController``) on the
+                same vehicle: each control period then advances as the FC's own loops, physics
+                steps then one FC step (as ``SimLoop`` does), so the FC's attitude controller
+                acts between gait ticks (rotor-assisted walking).
+            fc_hooks: callables ``(fc, dt_s)`` run after every FC step (energy meters).
+
         Raises:
-            ValueError: control or mocap rate does not divide the physics rate, or mocap is
-                faster than control.
+            ValueError: control or mocap rate does not divide the physics rate, mocap is
+                faster than control, or the FC loop rate is not a whole multiple of the control
+                rate and a divisor of the physics rate.
         """
         self.vehicle = vehicle
+        self.fc = fc
+        self.fc_hooks = list(fc_hooks or [])
+        self._fc_every = 0
         self.rates = rates or vehicle.rates
         if self.rates.physics_hz != vehicle.rates.physics_hz:
             raise ValueError("runner and vehicle disagree on the physics rate")
@@ -97,6 +108,22 @@ class LockstepRunner:
         self._mocap_every = ratio(self.rates.control_hz, self.mocap.rate_hz, "control", "mocap")
         self.fall = fall or FallCriteria()
         self.last_mocap = None          # the latest mocap sample (closed-loop controllers read it)
+        if fc is not None:
+            ratio(self.rates.physics_hz, fc.loop_hz, "physics", "FC loop")
+            self._fc_every = ratio(fc.loop_hz, self.rates.control_hz, "FC loop", "control")
+
+    def _advance(self, dt_s: float) -> None:
+        """One control period of physics (and FC steps, if an FC rides along)."""
+        v = self.vehicle
+        if self.fc is None:
+            v.step(dt_s)
+            return
+        fc_dt = 1.0 / self.fc.loop_hz
+        for _ in range(self._fc_every):
+            v.step(fc_dt)
+            self.fc.step(fc_dt)
+            for h in self.fc_hooks:
+                h(self.fc, fc_dt)
 
     def run(self, controller: Controller, max_time_s: float,
             on_tick: Callable[[int, MujocoVehicle], None] | None = None) -> RunLog:
@@ -139,7 +166,7 @@ class LockstepRunner:
                 status, reason = "completed", "controller finished"
                 break
             try:
-                v.step(dt)
+                self._advance(dt)
             except SimulationDiverged as exc:
                 status, reason = "diverged", exc.reason
                 break

@@ -1,0 +1,75 @@
+"""Loader for ``params/assist.toml``: rotor assist while walking, as a frozen value.
+
+Same rules as :mod:`companion.params` (its validation helpers are reused): a ``version``, every
+key checked against a schema with its unit and range, unknown or missing keys and out-of-range
+values raise :class:`companion.params.ParamsError` naming the file and the key. The ``[fc]``
+table holds ArduPilot parameter names and values that rotor-assisted walking sets on the FC
+(GUID_OPTIONS and the roll/pitch attitude gains).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from companion.params import ParamsError, _Num, _read_toml, _section, _top, default_params_dir
+
+__all__ = ["AssistParams", "load_assist"]
+
+_ASSIST = {
+    "default_weight_fraction": _Num(0.0, 0.95),
+    "max_weight_fraction": _Num(0.0, 0.95),
+    "lift_cap_weight_fraction": _Num(0.0, 0.95),
+    "spin_up_s": _Num(0.05, 10.0),
+    "spin_down_s": _Num(0.05, 10.0),
+    "stream_rate_hz": _Num(2.0, 100.0),
+}
+_FC = {
+    "GUID_OPTIONS": _Num(0, 255, integer=True),
+    "MOT_SPIN_MIN": _Num(0.0, 0.3),
+    "ATC_ANG_RLL_P": _Num(0.0, 30.0), "ATC_ANG_PIT_P": _Num(0.0, 30.0),
+    "ATC_RAT_RLL_P": _Num(0.0, 100.0), "ATC_RAT_PIT_P": _Num(0.0, 100.0),
+    "ATC_RAT_RLL_I": _Num(0.0, 50.0), "ATC_RAT_PIT_I": _Num(0.0, 50.0),
+    "ATC_RAT_RLL_D": _Num(0.0, 5.0), "ATC_RAT_PIT_D": _Num(0.0, 5.0),
+}
+
+
+@dataclass(frozen=True)
+class AssistParams:
+    """Rotor-assist settings (fractions are of the robot's weight)."""
+
+    path: str
+    default_weight_fraction: float
+    max_weight_fraction: float
+    lift_cap_weight_fraction: float
+    spin_up_s: float
+    spin_down_s: float
+    stream_rate_hz: float
+    fc: tuple[tuple[str, float], ...]       # ArduPilot (name, value) pairs set on the FC
+
+    @property
+    def fc_params(self) -> dict[str, float]:
+        return dict(self.fc)
+
+
+def load_assist(path: str | os.PathLike[str] | None = None) -> AssistParams:
+    """Load and validate ``assist.toml`` (default: the one in :func:`default_params_dir`).
+
+    Raises:
+        companion.params.ParamsError: naming the file and the key; also when the default is
+            above the maximum, the maximum at or above the lift cap, or GUID_OPTIONS lacks
+            bit 3 (the thrust would be a climb-rate demand).
+    """
+    path = Path(path) if path else default_params_dir() / "assist.toml"
+    data = _read_toml(path)
+    _top(path, data, ("assist", "fc"))
+    a = _section(path, "assist", data["assist"], _ASSIST)
+    fc = _section(path, "fc", data["fc"], _FC)
+    if a["default_weight_fraction"] > a["max_weight_fraction"]:
+        raise ParamsError(path, "assist.default_weight_fraction", "above max_weight_fraction")
+    if a["max_weight_fraction"] >= a["lift_cap_weight_fraction"]:
+        raise ParamsError(path, "assist.max_weight_fraction", "must be below lift_cap_weight_fraction")
+    if not int(fc["GUID_OPTIONS"]) & 8:
+        raise ParamsError(path, "fc.GUID_OPTIONS", "bit 3 (8) must be set: thrust as a thrust fraction")
+    return AssistParams(path=str(path), fc=tuple((k, float(v)) for k, v in fc.items()), **a)

@@ -1,0 +1,66 @@
+"""Rotor-assisted walking in lockstep: the FC stub and the gait engine on one MuJoCo world."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.params import load_robot
+from mav_sim_stub.experiment import ExperimentConfig, ExperimentError, run_trial
+from modes.stabilise.assist import AssistError, AssistRamp, thrust_fraction
+
+SHORT = dict(gaits=("canter",), distance_m=0.42, assist=(0.4,))
+
+
+def test_thrust_fraction_carries_the_weight_share_and_refuses_above_the_cap():
+    robot = load_robot()
+    kw = dict(mass_kg=robot.body.mass_kg, rotor_count=robot.rotors.count,
+              max_thrust_n=robot.rotors.max_thrust_n, max_weight_fraction=0.6)
+    t = thrust_fraction(0.4, **kw)
+    assert t * robot.rotors.count * robot.rotors.max_thrust_n == pytest.approx(0.4 * robot.body.mass_kg * 9.80665)
+    with pytest.raises(AssistError, match="above the limit"):
+        thrust_fraction(0.61, **kw)
+    with pytest.raises(AssistError, match="finite"):
+        thrust_fraction(float("nan"), **kw)
+    with pytest.raises(AssistError, match=r"\[0, 1\)"):
+        thrust_fraction(0.5, **{**kw, "max_weight_fraction": 1.0})
+
+
+def test_ramp_spins_up_before_ready_and_down_to_idle():
+    r = AssistRamp(spin_up_s=1.0, spin_down_s=0.5)
+    r.spin_up(0.4, 10.0)
+    assert r.fraction(10.5) == pytest.approx(0.2) and not r.ready(10.5)
+    assert r.ready(11.0) and r.fraction(12.0) == 0.4
+    r.spin_down(12.0)
+    assert r.fraction(12.25) == pytest.approx(0.2) and not r.idle(12.25)
+    assert r.idle(12.5) and r.fraction(13.0) == 0.0
+    r.spin_up(0.4, 20.0)
+    r.cut()
+    assert r.fraction(20.5) == 0.0 and r.idle(20.5)
+
+
+def test_assist_zero_is_the_paper_trial_and_assist_levels_the_canter():
+    cfg = ExperimentConfig(**SHORT)
+    plain = run_trial(cfg, "canter", 1)
+    zero = run_trial(cfg, "canter", 1, assist=0.0)
+    on = run_trial(cfg, "canter", 1, assist=0.4)
+    # with the FC riding along disarmed, the trial is the paper protocol's, sample for sample
+    assert zero.status == plain.status == "completed"
+    np.testing.assert_array_equal(np.array(zero.trajectory_ne_m), np.array(plain.trajectory_ne_m))
+    assert zero.energy["peak_thrust_weight_fraction"] == 0.0
+    assert on.status == "completed", on.reason
+    # the rotors carried part of the weight but never the whole of it
+    assert 0.3 < on.energy["peak_thrust_weight_fraction"] < 0.8
+    assert on.energy["fc_landed_throughout"] and not on.energy["fc_armed_at_end"]
+    assert on.energy["attitude_targets_sent"] >= 20 * on.energy["walk_s"]      # 20 Hz stream
+    assert on.energy["wh_per_m"] > 3 * zero.energy["wh_per_m"]
+    # the FC's attitude hold takes most of the sway out (the full sweep in the README: ~4x)
+    assert on.sway["rms_deg"] < zero.sway["rms_deg"] / 2.5
+    assert on.progress_m > 0.3
+
+
+def test_assist_config_is_checked():
+    with pytest.raises(ExperimentError, match="outside"):
+        ExperimentConfig(gaits=("canter",), assist=(0.9,))
+    with pytest.raises(ExperimentError, match="straight"):
+        ExperimentConfig(gaits=("trot",), path="right-angle", assist=(0.2,))
