@@ -38,11 +38,12 @@ class ServoBus(Protocol):
     def write_goals(self, legs_rad: np.ndarray, grippers_rad: np.ndarray) -> None:
         """Send all goals in one SyncWrite. Raises a typed fault; refuses out-of-limit goals."""
 
-    def read_feedback(self) -> JointFeedback:
-        """Present positions of all joints (one SyncRead / bulk read). Raises a typed fault."""
+    def read_feedback(self, include_grippers: bool = True) -> JointFeedback:
+        """Present positions of all joints (one SyncRead / bulk read); without the grippers,
+        their last read angles. Raises a typed fault."""
 
-    def read_health(self) -> list[ServoHealth]:
-        """Voltage, temperature, load, error status of every servo (slow rate)."""
+    def read_health(self, servo_ids: list[int] | None = None) -> list[ServoHealth]:
+        """Voltage, temperature, load, error status of the given servos (all by default)."""
 
     def set_torque(self, enabled: bool) -> None:
         """Torque on/off for every servo."""

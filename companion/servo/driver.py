@@ -150,6 +150,7 @@ class DynamixelBus:
         self._current_limit: dict[int, int] = {}
         self.last_goals_ticks: dict[int, int] = {}
         self.stats = {"retries": 0, "cycles": 0}
+        self._last_grippers_rad = np.zeros(4)
         self._write_acks = True
 
     # ------------------------------------------------------------------ helpers
@@ -455,20 +456,25 @@ class DynamixelBus:
         return {sid: int.from_bytes(data, "little", signed=self.protocol == 2)
                 for sid, (data, _err) in replies.items()}
 
-    def read_feedback(self) -> JointFeedback:
+    def read_feedback(self, include_grippers: bool = True) -> JointFeedback:
         """Present positions of every joint (rad), one SyncRead (P2) / bulk read (P1).
+
+        ``include_grippers=False`` reads the 12 leg servos only (2.1 instead of 2.7 ms of wire
+        at 1 Mbps) and reports the grippers' last read angles: the legs need feedback every
+        tick, the fingers do not.
 
         Raises:
             ServoTimeout, ServoCorruptReply: after the retries, naming the servo.
             ServoHardwareError: a servo flags a hardware error; ``exc.feedback`` has the angles.
         """
         addr, size = self._present
-        replies = self._group_read(addr, size, "read present positions")
+        joints = self.joints if include_grippers else [js for js in self.joints if js.joint_index != 3]
+        replies = self._group_read(addr, size, "read present positions", [js.servo_id for js in joints])
         t = self._clock()
         legs = np.zeros((4, 3))
-        grips = np.zeros(4)
+        grips = self._last_grippers_rad.copy()
         flagged = []
-        for js in self.joints:
+        for js in joints:
             data, error = replies[js.servo_id]
             q = js.to_joint_rad(int.from_bytes(data, "little", signed=self.protocol == 2))
             if js.joint_index == 3:
@@ -477,6 +483,7 @@ class DynamixelBus:
                 legs[js.leg_index, js.joint_index] = q
             if (error & ct.P2_ERR_ALERT) if self.protocol == 2 else (error & ct.P1_HARDWARE_BITS):
                 flagged.append((js.servo_id, error))
+        self._last_grippers_rad = grips.copy()
         fb = JointFeedback(time_s=t, legs_rad=legs, grippers_rad=grips)
         if flagged:
             sid, error = flagged[0]
