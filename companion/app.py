@@ -15,9 +15,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from companion.assist_params import load_assist
 from companion.body import Body
 from companion.component import CompanionComponent
 from companion.params import default_params_dir, load_gait, load_robot
+from companion.rotor_assist import RotorAssistController
 from companion.router import Router
 from companion.servo.driver import DynamixelBus
 from companion.signing import EndpointSigning, load_key
@@ -56,6 +58,7 @@ class CompanionApp:
     def __init__(self, config: CompanionConfig):
         self.config = config
         d = config.params_dir or default_params_dir()
+        self.params_dir = d
         self.robot = load_robot(d / "robot.toml")
         self.gait = load_gait(d / "gait.toml")
         # key files are checked here, like the params: a bad one stops before anything opens
@@ -105,9 +108,18 @@ class CompanionApp:
         if c.log_dir is not None:
             self.tlog = TlogWriter(Path(c.log_dir) / f"session-{stamp}.tlog")
             self.router.frame_hooks.append(self.tlog.write)
-        self.component = CompanionComponent(Supervisor(SupervisorConfig(on_gcs_loss=c.on_gcs_loss)))
+        assist = load_assist(self.params_dir / "assist.toml")
+        self.component = CompanionComponent(Supervisor(SupervisorConfig(
+            on_gcs_loss=c.on_gcs_loss, max_rotor_assist=assist.max_weight_fraction)))
         self.body.attach(self.component)
         self.component.attach(self.router)
+        comp = self.component
+        self.body.assist = RotorAssistController(
+            assist, mass_kg=self.robot.body.mass_kg, rotor_count=self.robot.rotors.count,
+            max_thrust_n=self.robot.rotors.max_thrust_n, send=comp.send_message, mav=comp.mav,
+            telemetry=lambda: comp.fc.telemetry, fc_sysid=comp.fc.fc_sysid, fc_compid=comp.fc.fc_compid)
+        comp.fc_listeners.append(self.body.assist.on_fc_message)
+        self.router.call_every(1.0 / assist.stream_rate_hz, self.body.assist.tick)
         self.body.start()
         self.router.start()
 

@@ -5,14 +5,21 @@ and stand, move a limb, open or close a gripper) with the gait engine
 (:mod:`modes.walk.gait`) and the servo bus (:class:`companion.interfaces.ServoBus`, the
 Dynamixel driver on the robot or on the emulator's pty). Each tick it
 
-1. reads the servos' present positions (one SyncRead / bulk read),
+1. reads the legs' present positions (one SyncRead / bulk read; the grippers' every
+   ``gripper_feedback_every`` ticks),
 2. applies the actions queued since the last tick,
 3. ticks the gait engine for the legs' goals and slews the grippers toward theirs,
 4. writes all goals in one SyncWrite,
-5. every ``health_every`` ticks reads voltage, temperature, load and error bits,
+5. reads one servo's voltage, temperature, load and error bits (all 16 every 16 ticks, 12.5 Hz:
+   a whole-bus health SyncRead takes 5.4 ms at 1 Mbps, more than a tick),
 
 and reports back through the component's thread-safe callbacks: progress, the end of every
 motion (``motion_done``), servo faults, feet that carry load, joints and gait phase.
+
+Rotor-assisted walking: ``SetRotorAssist`` goes to :attr:`Body.assist` (a
+:class:`companion.rotor_assist.RotorAssistController` in the router thread); a gait plan that
+arrives while the assist is engaged but not yet spun up is held and started on the first tick
+the rotors carry their share (or failed with the assist's reason).
 
 Actions arrive from the router's thread (:meth:`execute`); planning a walk takes milliseconds,
 so it happens there (``GaitEngine.prepare``), and only the ready plan crosses to the control
@@ -59,6 +66,10 @@ HW_ERROR_NAMES = {0: "input voltage", 2: "overheating", 3: "motor encoder", 4: "
                   5: "overload"}
 
 
+class _SkipRead(Exception):
+    """Not a feedback tick (``feedback_every`` > 1)."""
+
+
 class BodyError(MorphoGearError):
     """An action the body cannot carry out (the reason goes back in the FAILED ack)."""
 
@@ -85,7 +96,8 @@ class Body:
     Args:
         robot, gait: validated params.
         bus: the servo bus (opened by the caller; the body never closes it).
-        health_every: ticks between health reads (default: 10 Hz at 200 Hz control).
+        health_every: ticks between health reads of one servo (default 1: each servo every 16).
+        gripper_feedback_every: ticks between reads of the grippers' positions (default 8).
         load_threshold: |load| fraction of a knee servo above which its foot counts as loaded.
         fault_after_ticks: consecutive ticks whose feedback read failed before a servo fault is
             reported (one lost reply, already retried by the driver, is not a fault).
@@ -94,7 +106,8 @@ class Body:
     """
 
     def __init__(self, robot: RobotParams, gait: GaitParams, bus: ServoBus, *,
-                 health_every: int | None = None, load_threshold: float = 0.08,
+                 health_every: int = 4, gripper_feedback_every: int = 8, feedback_every: int = 1,
+                 load_threshold: float = 0.08,
                  fault_after_ticks: int = 3,
                  log_path: str | Path | None = None, log_every: int = 4,
                  clock: Callable[[], float] = time.monotonic,
@@ -104,7 +117,15 @@ class Body:
         self.bus = bus
         self.rate_hz = gait.common.control_rate_hz
         self.period_s = 1.0 / self.rate_hz
-        self.health_every = health_every or max(1, round(self.rate_hz / 10.0))
+        if health_every < 1 or gripper_feedback_every < 1 or feedback_every < 1:
+            raise ValueError("health_every, gripper_feedback_every and feedback_every must be >= 1")
+        self.feedback_every = feedback_every
+        self.health_every = health_every
+        self.gripper_feedback_every = gripper_feedback_every
+        self._health_ids = [s.id for s in robot.servos]
+        self._health_next = 0
+        self._health_latest: dict = {}
+        self._knee_ids = {robot.servo(leg, "knee").id for leg in robot.leg_names}
         self.load_threshold = load_threshold
         if fault_after_ticks < 1:
             raise ValueError(f"fault_after_ticks must be >= 1, got {fault_after_ticks}")
@@ -130,6 +151,8 @@ class Body:
         self._stop = threading.Event()
         self._log_every = log_every
         self._csv = JointCsvLogger(log_path, robot.leg_names) if log_path is not None else None
+        self.assist = None          # a companion.rotor_assist.RotorAssistController, or None
+        self._held = None           # a gait plan waiting for the rotors to spin up
 
     def attach(self, component) -> Body:
         """Report to ``component`` (a :class:`companion.component.CompanionComponent`)."""
@@ -161,8 +184,11 @@ class Body:
                 raise BodyError(f"no gripper {action.leg_index + 1}")
             self._grip_goal[action.leg_index] = self._g_closed if action.grab else self._g_open
         elif isinstance(action, SetRotorAssist):
-            if action.weight_fraction > 0.0:
-                raise BodyError("rotor assist is not wired to the flight controller in this build")
+            if self.assist is None:
+                if action.weight_fraction > 0.0:
+                    raise BodyError("rotor assist is not wired to a flight controller in this body")
+                return
+            self.assist.set(action.weight_fraction, cut=action.cut)
         else:
             raise BodyError(f"unsupported action {type(action).__name__}")
 
@@ -173,6 +199,11 @@ class Body:
         try:
             if kind == "plan":
                 _, token, what, prepared = item
+                a = self.assist
+                if a is not None and a.engaged and not a.ready():
+                    self._held = item          # hand-over: the gait starts once spun up
+                    return
+                self._held = None
                 self.engine.start(prepared)
                 self._begin(token, what)
             elif kind == "stop":
@@ -218,12 +249,17 @@ class Body:
         """One control cycle: read, apply actions, tick the engine, write, report."""
         self.stats.ticks += 1
         try:
-            self.feedback = self.bus.read_feedback()
+            if self.stats.ticks % self.feedback_every:
+                raise _SkipRead
+            grips = self.stats.ticks % self.gripper_feedback_every == 0
+            self.feedback = self.bus.read_feedback(include_grippers=grips)
             self._read_failures = 0
             if self._fault is not None and not self._fault.startswith("hardware"):
                 self._fault = None
                 if self.component is not None:
                     self.component.servo_fault_cleared()
+        except _SkipRead:
+            pass
         except MorphoGearError as exc:
             # a lost status packet now and then is bus life (the driver has retried already);
             # a servo that stays silent for fault_after_ticks ticks is a fault
@@ -233,9 +269,21 @@ class Body:
                 self._report_fault(str(exc))
         while True:
             try:
-                self._apply(self._actions.get_nowait())
+                item = self._actions.get_nowait()
             except queue.Empty:
                 break
+            if self._held is not None and item[0] != "plan":
+                held, self._held = self._held, None     # a stop/halt supersedes the held walk
+                if item[0] in ("stop", "halt"):
+                    self._done(held[1], False, "stopped before the rotors had spun up")
+            self._apply(item)
+        if self._held is not None:
+            a = self.assist
+            if a is not None and a.failure:
+                held, self._held = self._held, None
+                self._done(held[1], False, a.failure)
+            elif a is None or not a.engaged or a.ready():
+                self._apply(self._held)
         out = self.engine.tick()
         step = np.clip(self._grip_goal - self._grip_cmd, -self._grip_step, self._grip_step)
         self._grip_cmd = self._grip_cmd + step
@@ -267,8 +315,10 @@ class Body:
             self._done(self._token, True, "")
 
     def _health(self) -> None:
+        sid = self._health_ids[self._health_next]
+        self._health_next = (self._health_next + 1) % len(self._health_ids)
         try:
-            health = self.bus.read_health()
+            health = self.bus.read_health([sid])
             self._health_failures = 0
         except MorphoGearError as exc:
             self.stats.servo_errors += 1
@@ -281,8 +331,12 @@ class Body:
                 bits = [name for b, name in HW_ERROR_NAMES.items() if h.hardware_error >> b & 1]
                 self._report_fault(f"hardware error on servo {h.servo_id}: {', '.join(bits) or h.hardware_error}")
                 return
-        knees = {self.robot.servo(leg, "knee").id for leg in self.robot.leg_names}
-        loaded = sum(1 for h in health if h.servo_id in knees and abs(h.load_fraction) > self.load_threshold)
+        for h in health:
+            self._health_latest[h.servo_id] = h
+        if self._health_next != 0:           # a whole round of the bus every 16 reads
+            return
+        loaded = sum(1 for i, h in self._health_latest.items()
+                     if i in self._knee_ids and abs(h.load_fraction) > self.load_threshold)
         if loaded != self._loaded:
             self._loaded = loaded
             if self.component is not None:

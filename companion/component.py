@@ -156,6 +156,7 @@ class CompanionComponent:
         self.gait_phase = 0.0
         self.walked_m = 0.0
         self.joints_rad = None
+        self.fc_listeners: list[Callable] = []    # get every FC message (rotor assist: PARAM_VALUE)
         self.sent_statustexts: list[str] = []     # last few, for diagnostics
         self._refusal_text_s: dict[tuple[str, str], float] = {}
         self.refusals_unreported = 0
@@ -237,6 +238,8 @@ class CompanionComponent:
         now = self.clock()
         mtype = msg.get_type()
         if source == self.fc_endpoint:
+            for listener in self.fc_listeners:
+                listener(msg)
             if self.fc.update(msg, now):
                 self._dispatch(FcUpdate(self.fc.telemetry))
         elif mtype == "HEARTBEAT":
@@ -423,6 +426,10 @@ class CompanionComponent:
 
     # -----------------------------------------------------------------------------------------
     # Publication
+
+    def send_message(self, msg) -> None:
+        """Encode ``msg`` as 1/191 and route it (to the FC when it is addressed to 1/1)."""
+        self._send(msg.pack(self.mav), msg)
 
     def _send(self, frame: bytes, msg) -> None:
         if self.router is not None:

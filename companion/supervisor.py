@@ -17,7 +17,10 @@ States (numbers in :class:`companion.protocol.SupervisorState`) along a mission:
 
 Guards (each refusal is a DENIED ack whose reason the companion sends as STATUSTEXT):
 no walking, turning or limb moves in the air or without FC telemetry; no walking with the
-motors armed unless rotor assist is set (and no rotor assist with the motors disarmed); no
+motors armed unless rotor assist is set; rotor assist is set before WALK (the executor then
+switches the FC to GUIDED_NOGPS, arms and spins up before the gait starts, and spins down and
+disarms after it stands: ``SetRotorAssist``), never above ``max_rotor_assist``, never with a low
+battery; a failsafe on the ground cuts it (thrust 0, disarm) and stands; no
 arming or takeoff with legs in a gait or a limb in manipulation, a gripper closed, the legs out
 of the stance pose, a servo fault, or a low battery; no gripper action while walking (the
 grippers are the feet). A new WALK or TURN while walking is handed to the gait engine, which
@@ -258,7 +261,14 @@ class MoveLimb:
 
 @dataclass(frozen=True)
 class SetRotorAssist:
+    """Rotors to carry ``weight_fraction`` of the weight (0 = spin down and disarm).
+
+    The executor spins up before it starts a gait that follows this action (GUIDED_NOGPS, arm,
+    ramp), and spins down after; ``cut`` (failsafe) drops the thrust to 0 and disarms at once.
+    """
+
     weight_fraction: float       # 0 = off
+    cut: bool = False
 
 
 @dataclass(frozen=True)
@@ -383,8 +393,8 @@ def _walk_or_turn(s: SupervisorStatus, token: int, req: WalkRequest | TurnReques
     if reason is None and any(s.grippers_closed):
         closed = [i + 1 for i, c in enumerate(s.grippers_closed) if c]
         reason = f"{what} refused: gripper {closed} closed (the grippers are the feet)"
-    if reason is None and s.rotor_assist > 0 and not s.fc.armed:
-        reason = f"{what} refused: rotor assist set but motors disarmed (arm, or disable assist)"
+    if reason is None and s.rotor_assist > 0 and s.faults & Faults.BATTERY_LOW:
+        reason = f"{what} refused: battery low (no rotor assist; disable it to walk on the legs alone)"
     if reason is None and s.fc.armed and s.rotor_assist == 0:
         reason = f"{what} refused: motors armed without rotor assist (disarm, or set ROTOR_ASSIST)"
     direction = 0.0
@@ -407,6 +417,10 @@ def _walk_or_turn(s: SupervisorStatus, token: int, req: WalkRequest | TurnReques
     if s.state in GAIT_STATES:
         text += " (after the safe hand-over)"
     state = S.ROTOR_WALKING if s.rotor_assist > 0 else S.WALKING
+    if state == S.ROTOR_WALKING and s.state != S.ROTOR_WALKING:
+        # the hand-over: the executor arms and spins up first, the gait starts once spun up
+        actions.insert(0, SetRotorAssist(s.rotor_assist))
+        text += f", rotors carrying {s.rotor_assist:.2f} of the weight"
     actions.insert(0, Ack(token, MavResult.IN_PROGRESS))
     actions.append(Report(text))
     return Decision(replace(s, state=state, legs_pose=Pose.GAIT,
@@ -460,14 +474,22 @@ def _rotor_assist(s: SupervisorStatus, token: int, req: RotorAssistRequest) -> D
         return _deny(s, token, "rotor assist refused: in the air")
     if frac > s.config.max_rotor_assist:
         return _deny(s, token, f"rotor assist {frac:.2f} above the limit {s.config.max_rotor_assist:.2f}")
-    if frac > 0 and s.state in GAIT_STATES and (s.fc is None or not s.fc.armed):
-        return _deny(s, token, "rotor assist refused while walking: motors disarmed")
+    if frac > 0 and s.faults & Faults.BATTERY_LOW:
+        return _deny(s, token, "rotor assist refused: battery low")
+    if frac > 0 and s.state == S.WALKING:
+        return _deny(s, token, "rotor assist refused: already walking on the legs alone "
+                               "(set it before WALK: the rotors spin up before the gait starts)")
     state = s.state
-    if s.state in GAIT_STATES:
+    acts: list[Action] = [Ack(token, MavResult.ACCEPTED)]
+    if s.state == S.ROTOR_WALKING:        # a running assist: ramp to the new fraction, or down
         state = S.ROTOR_WALKING if frac > 0 else S.WALKING
-    text = f"rotor assist {frac:.2f} of weight" if frac > 0 else "rotor assist off"
-    return Decision(replace(s, rotor_assist=frac, state=state),
-                    (Ack(token, MavResult.ACCEPTED), SetRotorAssist(frac), Report(text)))
+        acts.append(SetRotorAssist(frac))
+    if frac > 0:
+        text = f"rotor assist {frac:.2f} of weight" + ("" if s.state in GAIT_STATES else " (from the next walk)")
+    else:
+        text = "rotor assist off"
+    acts.append(Report(text))
+    return Decision(replace(s, rotor_assist=frac, state=state), tuple(acts))
 
 
 def _limb_move(s: SupervisorStatus, token: int, req: LimbMoveRequest) -> Decision:
@@ -551,6 +573,9 @@ def _fc_update(s: SupervisorStatus, fc: FcTelemetry) -> Decision:
         faults &= ~Faults.BATTERY_LOW
         acts.append(Report("battery ok", 5))
     s = replace(s, fc=fc, faults=faults)
+    if low and s.state == S.ROTOR_WALKING:
+        s, more = _failsafe_stop(s, f"battery low ({pct:.0f}%)", halt=False)
+        acts += [*more, Report("battery low: rotor assist cut, gait stopped, standing", 2)]
     for _ in range(4):          # settle: one telemetry change may pass several states
         before = s.state
         s, more = _fc_transition(s, fc)
@@ -600,8 +625,12 @@ def _touchdown(s: SupervisorStatus, text: str) -> Decision:
 
 
 def _failsafe_stop(s: SupervisorStatus, why: str, halt: bool) -> tuple[SupervisorStatus, list[Action]]:
-    """On the ground: stop what the legs do and return to stance. Cancels the active command."""
+    """On the ground: stop what the legs do and return to stance. Cancels the active command;
+    a running rotor assist is cut (thrust 0, disarm) at once."""
     acts: list[Action] = list(_cancel_active(s, MavResult.FAILED, why))
+    if s.state == S.ROTOR_WALKING:
+        acts.insert(0, SetRotorAssist(0.0, cut=True))
+        s = replace(s, state=S.WALKING)
     if s.state in GAIT_STATES or s.state in (S.GRASPING, S.PREPARING_TAKEOFF) or halt:
         tok, s = _new_token(s)
         acts.append(HaltAndStand(tok) if halt else StopGait(tok))
@@ -649,6 +678,8 @@ def _motion_done(s: SupervisorStatus, ev: MotionDone) -> Decision:
         return Decision(s)          # a superseded or cancelled motion finishing: nothing owed
     acts: list[Action] = []
     if not ev.ok:
+        if s.state == S.ROTOR_WALKING:
+            acts.append(SetRotorAssist(0.0))    # the walk did not happen or stopped: spin down
         if m.command_token is not None:
             acts.append(Ack(m.command_token, MavResult.FAILED, ev.reason))
         acts.append(Report(f"{m.kind} failed: {ev.reason}", 4))
@@ -665,11 +696,13 @@ def _motion_done(s: SupervisorStatus, ev: MotionDone) -> Decision:
         acts.append(Report(f"leg {s.manip_leg + 1} at target"))
         return Decision(replace(s, motion=None, manip_away=True), tuple(acts))
     # walk, turn, stop, pose, limb_return, halt: the legs are now in stance
+    if s.state == S.ROTOR_WALKING:
+        acts.append(SetRotorAssist(0.0))        # the gait stands: spin down, then disarm
     s = replace(s, motion=None, legs_pose=Pose.STANCE, manip_leg=None, manip_away=False)
     if m.then_takeoff_pose:
         d = _prepare_takeoff(replace(s, state=_ground_state(s)), m.token, None)
         return Decision(replace(d.status, motion=replace(d.status.motion, command_token=m.command_token)),
-                        d.actions)
+                        (*acts, *d.actions))
     if m.command_token is not None:
         acts.append(Ack(m.command_token, MavResult.ACCEPTED))
     done = {"walk": "walk done", "turn": "turn done", "stop": "stopped: standing",

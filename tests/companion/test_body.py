@@ -163,3 +163,42 @@ def test_silent_servo_is_a_fault_then_halt_and_stand(rig, robot):
     assert (5, False, "halted") in rec.done
     assert time.monotonic() - t0 < 30
     assert "cleared" in rec.faults
+
+
+class AssistStandIn:
+    """The rotor-assist controller's interface as the body sees it (set / engaged / ready / failure)."""
+
+    def __init__(self):
+        self.calls, self.engaged, self.spun_up, self.failure = [], False, False, ""
+
+    def set(self, weight_fraction, cut=False):
+        self.calls.append((weight_fraction, cut))
+        self.engaged = weight_fraction > 0
+
+    def ready(self):
+        return self.spun_up
+
+
+def test_assisted_walk_waits_for_the_spin_up_and_fails_with_the_assist_reason(rig):
+    _, _, body, rec = rig
+    body.startup()
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    body.assist = assist = AssistStandIn()
+    body.execute(SetRotorAssist(0.4))
+    body.execute(StartGait(token=8, gait="canter", direction_rad=0.0, distance_m=0.21, speed_fraction=1.0))
+    for _ in range(40):
+        body.tick()
+    assert assist.calls == [(0.4, False)] and body.engine.state == "standing"   # held: not spun up
+    assist.spun_up = True
+    body.tick()
+    assert body.engine.state != "standing"                                     # started
+    ticks_until(body, lambda: (8, True, "") in rec.done, 4000)
+    # a walk whose spin-up fails ends with the assist's reason
+    assist.spun_up = False
+    body.execute(StartGait(token=9, gait="canter", direction_rad=0.0, distance_m=0.21, speed_fraction=1.0))
+    body.tick()
+    assist.failure = "rotor assist: FC did not arm within 4 s"
+    body.tick()
+    assert (9, False, "rotor assist: FC did not arm within 4 s") in rec.done
+    body.execute(SetRotorAssist(0.0, cut=True))
+    assert assist.calls[-1] == (0.0, True)

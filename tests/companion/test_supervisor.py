@@ -38,6 +38,7 @@ from companion.supervisor import (
     ServoFault,
     ServoFaultCleared,
     SetGripper,
+    SetRotorAssist,
     StartGait,
     StartTurn,
     StopGait,
@@ -119,12 +120,46 @@ def test_walk_refused_when_armed_without_rotor_assist_and_allowed_with_it():
     assert s.state == S.ROTOR_WALKING
 
 
-def test_rotor_assist_needs_armed_motors_to_walk_and_is_limited():
-    s, _ = run(on_ground(), CommandReceived(1, RotorAssistRequest(0.3, True)))
-    _, acts = run(s, CommandReceived(2, WALK))
-    assert "motors disarmed" in denied(acts, 2)
+def test_rotor_assisted_walk_hands_over_spin_up_first_spin_down_after():
+    # set on the ground: only remembered (no motor action until a walk)
+    s, acts = run(on_ground(), CommandReceived(1, RotorAssistRequest(0.3, True)))
+    assert acks(acts, 1) == [Ack(1, MavResult.ACCEPTED)]
+    assert not any(isinstance(a, SetRotorAssist) for a in acts) and s.rotor_assist == 0.3
+    # the walk: spin up (the executor arms, GUIDED_NOGPS, ramps) before the gait starts
+    s, acts = run(s, CommandReceived(2, WALK))
+    kinds = [type(a) for a in acts]
+    assert s.state == S.ROTOR_WALKING
+    assert kinds.index(SetRotorAssist) < kinds.index(StartGait)
+    assert SetRotorAssist(0.3) in acts
+    # the gait stands: spin down (then the executor disarms); the intent stays for the next walk
+    s, acts = run(s, FcUpdate(ARMED), MotionDone(2))
+    assert SetRotorAssist(0.0) in acts and Ack(2, MavResult.ACCEPTED) in acts
+    assert s.state == S.ARMING and s.rotor_assist == 0.3
+    s, _ = run(s, FcUpdate(GROUND))
+    assert s.state == S.ON_GROUND
+    # refusals with reasons
     _, acts = run(on_ground(), CommandReceived(3, RotorAssistRequest(0.9, True)))
     assert "above the limit" in denied(acts, 3)
+    _, acts = run(walking(), CommandReceived(4, RotorAssistRequest(0.3, True)))
+    assert "before WALK" in denied(acts, 4)
+
+
+@pytest.mark.parametrize("fault", [LinkChanged("fc", False), ServoFault("servo 3 overload"),
+                                   FcUpdate(FcTelemetry(armed=True, custom_mode=20, landed_state=1,
+                                                        battery_remaining_pct=20.0, yaw_rad=0.0))])
+def test_failsafe_cuts_rotor_assist_and_stands(fault):
+    s, _ = run(on_ground(), CommandReceived(1, RotorAssistRequest(0.4, True)), CommandReceived(2, WALK),
+               FcUpdate(FcTelemetry(armed=True, custom_mode=20, landed_state=1, battery_remaining_pct=90, yaw_rad=0.0)))
+    assert s.state == S.ROTOR_WALKING
+    s, acts = run(s, fault)
+    cut = acts.index(SetRotorAssist(0.0, cut=True))      # before the legs do anything else
+    assert all(not isinstance(a, (StopGait, HaltAndStand)) for a in acts[:cut])
+    assert any(isinstance(a, (StopGait, HaltAndStand)) for a in acts)
+    assert any(isinstance(a, Ack) and a.token == 2 and a.result == MavResult.FAILED for a in acts)
+    assert s.state != S.ROTOR_WALKING
+    # and the next assisted walk is refused while the fault lasts
+    _, acts = run(s, CommandReceived(5, WALK))
+    assert denied(acts, 5)
 
 
 def test_grippers_are_feet_while_walking():
@@ -355,8 +390,8 @@ def test_guards_hold_for_any_event_sequence(items):
                 assert before.state not in (S.IN_FLIGHT, S.LANDING, S.PREPARING_TAKEOFF)
                 assert not before.faults & (Faults.SERVO_FAULT | Faults.FC_LINK_LOST)
                 assert not any(before.grippers_closed) or isinstance(a, MoveLimb)
-                if not isinstance(a, MoveLimb):          # motors armed exactly when rotors assist
-                    assert before.fc.armed == (before.rotor_assist > 0)
+                if not isinstance(a, MoveLimb):          # armed motors only with rotor assist
+                    assert not before.fc.armed or before.rotor_assist > 0
             if isinstance(a, ForwardToFc) and isinstance(e, FlightCommand):
                 assert before.state not in (S.WALKING, S.GRASPING, S.PREPARING_TAKEOFF)
                 assert not any(before.grippers_closed) or before.state not in (S.ON_GROUND, S.ARMING, S.LANDED)
@@ -365,6 +400,9 @@ def test_guards_hold_for_any_event_sequence(items):
                     assert before.legs_pose == Pose.STANCE      # in the air it is the FC's business
             if isinstance(a, SetGripper):
                 assert before.state not in (S.WALKING, S.ROTOR_WALKING)
+            if isinstance(a, SetRotorAssist) and a.weight_fraction > 0:
+                assert a.weight_fraction <= before.config.max_rotor_assist
+                assert not before.faults & (Faults.SERVO_FAULT | Faults.FC_LINK_LOST | Faults.BATTERY_LOW)
             if isinstance(a, Ack):
                 assert a.result != MavResult.DENIED or a.reason      # every refusal says why
                 assert a.token not in final_acks                     # nothing after a final ack
@@ -374,6 +412,8 @@ def test_guards_hold_for_any_event_sequence(items):
             assert s.motion is not None
         if s.state == S.ROTOR_WALKING:
             assert s.rotor_assist > 0
+        if before.state == S.ROTOR_WALKING and s.state not in (S.ROTOR_WALKING, S.IN_FLIGHT):
+            assert any(isinstance(a, SetRotorAssist) and a.weight_fraction == 0 for a in d.actions)
 
 
 def test_walk_refused_when_the_fc_says_not_on_the_ground():
