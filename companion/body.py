@@ -106,7 +106,7 @@ class Body:
     """
 
     def __init__(self, robot: RobotParams, gait: GaitParams, bus: ServoBus, *,
-                 health_every: int = 4, gripper_feedback_every: int = 8, feedback_every: int = 1,
+                 health_every: int = 8, gripper_feedback_every: int = 8, feedback_every: int = 1,
                  load_threshold: float = 0.08,
                  fault_after_ticks: int = 3,
                  log_path: str | Path | None = None, log_every: int = 4,

@@ -1,0 +1,112 @@
+"""Benchmark: the companion's 200 Hz control loop on the full path.
+
+``morphogear sim`` runs as its own process (FC stub on MuJoCo, the 16 servos on a pty with
+wire-time emulation at the params' 1 Mbps); the companion runs in this process (FC link over
+TCP, router, component, body: gait engine + the real Dynamixel driver), and a MAVLink client
+asks it, over the script endpoint, to trot for ``--seconds``. Prints the loop's achieved rate,
+the lateness of each tick's start against its deadline (p50 / p99 / max, i.e. jitter), deadline
+misses, lost servo replies, and the load average.
+
+    python bench/companion_loop.py [--seconds 20]
+
+For routing throughput and latency against MAVProxy see ``bench/router_throughput.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import socket
+import tempfile
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+
+from companion.app import CompanionApp, CompanionConfig
+from companion.commands.demo_cmd import _wait_line, free_port, stop_all
+from companion.protocol import CMD_WALK
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0, help="walking time measured (default 20)")
+    ap.add_argument("--feedback-every", type=int, default=1, help="read positions every N ticks (default 1)")
+    ap.add_argument("--health-every", type=int, default=8, help="one servo's health every N ticks (default 8)")
+    args = ap.parse_args()
+    import subprocess
+    import sys
+
+    out = Path(tempfile.mkdtemp(prefix="companion_loop-"))
+    fc_port, udp_port = free_port(), free_port(socket.SOCK_DGRAM)
+    sim_log = out / "sim.log"
+    sim = subprocess.Popen([sys.executable, "-m", "companion.cli", "sim", "--master", f"tcp:127.0.0.1:{fc_port}"],
+                           stdout=sim_log.open("w"), stderr=subprocess.STDOUT,
+                           env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        pty = _wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
+        cfg = CompanionConfig(fc=f"tcp:127.0.0.1:{fc_port}", servos=pty, scripts=f"udpout:127.0.0.1:{udp_port}",
+                              gcs=None, log_dir=None, servo_latency_ms=4.0)
+        with CompanionApp(cfg) as app:
+            app.body.feedback_every = args.feedback_every
+            app.body.health_every = args.health_every
+            durations = []
+            tick = app.body.tick
+
+            def timed_tick():
+                t = time.perf_counter()
+                tick()
+                durations.append(time.perf_counter() - t)
+            app.body.tick = timed_tick
+            parts = {"read_feedback": [], "write_goals": [], "read_health": []}
+            for name in parts:
+                fn = getattr(app.bus, name)
+
+                def timed(*a, _fn=fn, _name=name, **k):
+                    t = time.perf_counter()
+                    try:
+                        return _fn(*a, **k)
+                    finally:
+                        parts[_name].append(time.perf_counter() - t)
+                setattr(app.bus, name, timed)
+            gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{udp_port}", source_system=255, source_component=190)
+            gcs.wait_heartbeat(timeout=10)
+            time.sleep(3.0)                       # the body settles into its stance
+            distance = 0.21 / 2.4 * (args.seconds + 10.0)
+            gcs.mav.command_long_send(1, 191, CMD_WALK, 0, distance, 0, 0, 1.0, 0, 0, 0)
+            t_end = time.monotonic() + 3.0
+            while time.monotonic() < t_end and app.body.engine.state != "walking":
+                time.sleep(0.05)
+            stats = app.body.stats
+            n0, late0, miss0, err0 = stats.ticks, len(stats.lateness_s), stats.deadline_misses, stats.servo_errors
+            t0 = time.monotonic()
+            time.sleep(args.seconds)
+            dt = time.monotonic() - t0
+            ticks = stats.ticks - n0
+            late = sorted(stats.lateness_s[late0:])
+            misses = stats.deadline_misses - miss0
+            errors = stats.servo_errors - err0
+            state = app.body.engine.state
+        rate = ticks / dt
+        p = lambda q: late[min(len(late) - 1, int(q * len(late)))] * 1e3  # noqa: E731
+        print(f"engine state while measured: {state}; {ticks} ticks in {dt:.1f} s")
+        print(f"control loop rate     {rate:8.1f} Hz   (declared {app.body.rate_hz:.0f} Hz, ratio {rate / app.body.rate_hz:.3f})")
+        print(f"tick start lateness   p50 {p(0.5):6.3f} ms   p99 {p(0.99):6.3f} ms   max {late[-1] * 1e3:6.3f} ms")
+        d = sorted(durations[-ticks:])
+        print(f"tick duration         p50 {d[len(d) // 2] * 1e3:6.3f} ms   p99 {d[int(0.99 * len(d))] * 1e3:6.3f} ms   max {d[-1] * 1e3:6.3f} ms")
+        for name, v in parts.items():
+            v = sorted(v[-ticks:])
+            if v:
+                print(f"  {name:14}      p50 {v[len(v) // 2] * 1e3:6.3f} ms   p99 {v[int(0.99 * len(v))] * 1e3:6.3f} ms   ({len(v)} calls)")
+        print(f"deadline misses       {misses} ({misses / max(ticks, 1):.2%} of ticks)")
+        print(f"lost servo replies    {errors} ticks with a failed read/write")
+        print(f"load average          {' '.join(f'{x:.2f}' for x in os.getloadavg())} (2 cores; the sim shares them)")
+        if not math.isfinite(rate):
+            raise SystemExit(1)
+    finally:
+        stop_all([sim])
+
+
+if __name__ == "__main__":
+    main()
