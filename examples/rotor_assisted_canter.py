@@ -1,0 +1,115 @@
+#!/usr/bin/env python3
+"""Rotor-assisted canter with MAVSDK: the rotors carry 40 % of the weight while the robot canters 1 m.
+
+The paper's canter sways as the body's weight swings between the legs; its future work is to
+steady it with the rotors. Here the companion does that on request: ROTOR_ASSIST sets the share
+of the weight the rotors carry, and the next WALK spins them up first (the companion switches
+the FC to GUIDED_NOGPS, arms it and streams SET_ATTITUDE_TARGET: level, with the thrust for the
+share), walks, then spins down and disarms. Run it against the simulated vehicle
+(``morphogear sim`` + ``morphogear companion``) or the robot::
+
+    python examples/rotor_assisted_canter.py [--connection udpin://0.0.0.0:14540] [--assist 0.4]
+
+It prints what the FC reported during the walk (armed, flight mode, battery current: the rotors'
+share of the weight shows there) and what the companion said.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+import time
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+from companion.client import CommandDenied, CommandFailed, MorphoGearClient
+from companion.mission import wait_for
+
+
+def say(text: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {text}", flush=True)
+
+
+async def watch(telemetry, samples: list, stop: asyncio.Event) -> None:
+    """Sample what the FC reports every 0.25 s: (armed, flight mode, battery current A)."""
+    while not stop.is_set():
+        try:
+            battery = await telemetry.battery()
+            mode = await telemetry.flight_mode()
+            samples.append((await telemetry.armed(), getattr(mode, "name", str(mode)),
+                            float(battery.current_battery_a)))
+        except Exception as exc:      # telemetry not there yet: keep sampling
+            samples.append((None, f"error: {exc}", float("nan")))
+        await asyncio.sleep(0.25)
+
+
+async def run(connection: str, assist: float, distance_m: float) -> int:
+    mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    await mavsdk.add_any_connection(connection)
+    drone = await mavsdk.first_autopilot(timeout_s=30.0)
+    if drone is None:
+        say(f"no autopilot on {connection}")
+        return 1
+    telemetry = TelemetryAsync(drone)
+    try:
+        async with MorphoGearClient(drone) as legs:
+            say("waiting for a healthy vehicle")
+            if not await wait_for(telemetry.health_all_ok, 60.0):
+                say(f"not healthy: {await telemetry.health()}")
+                return 1
+            say(f"rotor assist {assist:.2f} of the weight (spins up with the next walk)")
+            try:
+                await legs.rotor_assist(assist)
+            except CommandDenied as exc:
+                say(f"refused: {exc.reason}")
+                return 1
+            samples: list = []
+            stop = asyncio.Event()
+            watcher = asyncio.create_task(watch(telemetry, samples, stop))
+            say(f"canter {distance_m:g} m forward")
+            t0 = time.monotonic()
+            try:
+                await legs.walk(distance_m, direction_deg=0.0, gait="canter")
+                ok = True
+            except (CommandDenied, CommandFailed) as exc:
+                say(f"walk did not complete: {exc.reason}")
+                ok = False
+            walk_s = time.monotonic() - t0
+            say("rotor assist off")
+            await legs.rotor_assist(0.0, enabled=False)
+            disarmed = await wait_for(lambda: _not(telemetry.armed), 15.0)
+            stop.set()
+            await watcher
+            armed = [s for s in samples if s[0]]
+            peak_a = max((s[2] for s in samples if s[2] == s[2]), default=float("nan"))
+            modes = sorted({s[1] for s in armed})
+            say(f"walk {'completed' if ok else 'FAILED'} in {walk_s:.1f} s; walked "
+                f"{legs.values.get('mg_walked', float('nan')):.2f} m (companion's count)")
+            say(f"FC armed in {len(armed)} of {len(samples)} samples, flight modes while armed: {modes} "
+                "(MAVSDK has no name for ArduPilot's GUIDED_NOGPS); "
+                f"peak battery current {peak_a:.1f} A (idle 1 A, hover 34 A)")
+            say("disarmed after the walk" if disarmed else "STILL ARMED after the walk")
+            say("companion said: " + " | ".join(t for t in legs.texts if "rotor" in t or "walk" in t)[-400:])
+            return 0 if ok and disarmed else 1
+    finally:
+        mavsdk.destroy()
+
+
+async def _not(pred) -> bool:
+    return not await pred()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--connection", default="udpin://0.0.0.0:14540",
+                    help="MAVSDK connection string (default: the companion's script endpoint)")
+    ap.add_argument("--assist", type=float, default=0.4, help="weight fraction the rotors carry (default 0.4)")
+    ap.add_argument("--distance", type=float, default=1.0, help="canter distance, m (default 1)")
+    args = ap.parse_args()
+    return asyncio.run(run(args.connection, args.assist, args.distance))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
