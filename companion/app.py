@@ -110,7 +110,8 @@ class CompanionApp:
             self.router.frame_hooks.append(self.tlog.write)
         assist = load_assist(self.params_dir / "assist.toml")
         self.component = CompanionComponent(Supervisor(SupervisorConfig(
-            on_gcs_loss=c.on_gcs_loss, max_rotor_assist=assist.max_weight_fraction)))
+            on_gcs_loss=c.on_gcs_loss, max_rotor_assist=assist.max_weight_fraction,
+            default_rotor_assist=assist.default_weight_fraction)))
         self.body.attach(self.component)
         self.component.attach(self.router)
         comp = self.component

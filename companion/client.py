@@ -181,8 +181,10 @@ class MorphoGearClient:
         """Turn in place by ``yaw_deg`` (positive clockwise from above)."""
         await self.send(P.TurnRequest(math.radians(yaw_deg), speed_fraction))
 
-    async def rotor_assist(self, weight_fraction: float, enabled: bool = True) -> None:
-        """Let the rotors carry ``weight_fraction`` of the weight while walking (or switch off)."""
+    async def rotor_assist(self, weight_fraction: float | None, enabled: bool = True) -> None:
+        """Let the rotors carry ``weight_fraction`` of the weight while walking (None: the
+        companion's default), from the next walk on; ``enabled=False`` switches it off. The
+        companion spins the rotors up before that walk's gait and down after it."""
         await self.send(P.RotorAssistRequest(weight_fraction, enabled))
 
     async def limb_move(self, leg: int, x_m: float, y_m: float, z_m: float) -> None:

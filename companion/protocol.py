@@ -14,7 +14,8 @@ id     name             params
                         1 local NED: direction is a NED bearing)
 31011  STOP_AND_STAND   p1 0 = stand in place, 1 = prepare takeoff (stance, grippers open)
 31012  TURN             p1 yaw_deg (positive clockwise from above), p2 speed fraction
-31013  ROTOR_ASSIST     p1 weight fraction carried by the rotors, p2 enable (0/1)
+31013  ROTOR_ASSIST     p1 weight fraction carried by the rotors (NaN: the default of
+                        params/assist.toml), p2 enable (0/1); applies from the next WALK
 31014  LIMB_MOVE        p1 leg 1..4, p2 x_m, p3 y_m, p4 z_m (body frame FRD, foot target),
                         p5 0 = return the leg to stance (p2..p4 ignored), 1 = move
 211    DO_GRIPPER       p1 gripper instance 1..4 (= leg), p2 action 0 release, 1 grab
@@ -149,7 +150,7 @@ class TurnRequest:
 
 @dataclass(frozen=True)
 class RotorAssistRequest:
-    weight_fraction: float
+    weight_fraction: float | None   # None (param1 NaN): the default of params/assist.toml
     enabled: bool
 
 
@@ -233,6 +234,8 @@ def decode_command(command: int, params: tuple[float, ...]) -> Request:
             raise ProtocolError(MavResult.DENIED, f"turn {yaw:g} deg: must be nonzero, within -360..360")
         return TurnRequest(yaw_rad=math.radians(yaw), speed_fraction=_speed(p2))
     if command == CMD_ROTOR_ASSIST:
+        if math.isnan(p1):          # MAVLink convention: NaN = use the default
+            return RotorAssistRequest(weight_fraction=None, enabled=_flag("enable (param2)", p2))
         frac = _finite("weight fraction", p1)
         if not 0.0 <= frac < 1.0:
             raise ProtocolError(MavResult.DENIED, f"weight fraction {frac:g} outside [0, 1)")
@@ -265,7 +268,8 @@ def encode_request(req: Request) -> tuple[int, tuple[float, ...]]:
     if isinstance(req, TurnRequest):
         return CMD_TURN, (math.degrees(req.yaw_rad), req.speed_fraction, 0, 0, 0, 0, 0)
     if isinstance(req, RotorAssistRequest):
-        return CMD_ROTOR_ASSIST, (req.weight_fraction, 1.0 if req.enabled else 0.0, 0, 0, 0, 0, 0)
+        frac = math.nan if req.weight_fraction is None else req.weight_fraction
+        return CMD_ROTOR_ASSIST, (frac, 1.0 if req.enabled else 0.0, 0, 0, 0, 0, 0)
     if isinstance(req, LimbMoveRequest):
         if req.target_body_m is None:
             return CMD_LIMB_MOVE, (req.leg_index + 1.0, 0, 0, 0, 0.0, 0, 0)

@@ -87,6 +87,7 @@ class Pose(Enum):
 class SupervisorConfig:
     low_battery_pct: float = 25.0       # at or below: no takeoff; land if flying
     max_rotor_assist: float = 0.5       # largest weight fraction the rotors may carry
+    default_rotor_assist: float = 0.4   # ROTOR_ASSIST with param1 NaN
     on_gcs_loss: str = "continue"       # "continue" or "stand"
     touchdown_feet: int = 3             # feet loaded (servo feedback) that confirm touchdown
 
@@ -95,6 +96,8 @@ class SupervisorConfig:
             raise ValueError(f"on_gcs_loss must be 'continue' or 'stand', got {self.on_gcs_loss!r}")
         if not 0.0 <= self.max_rotor_assist < 1.0:
             raise ValueError(f"max_rotor_assist must be in [0, 1), got {self.max_rotor_assist!r}")
+        if not 0.0 <= self.default_rotor_assist <= self.max_rotor_assist:
+            raise ValueError(f"default_rotor_assist must be in [0, max_rotor_assist], got {self.default_rotor_assist!r}")
         if not 1 <= self.touchdown_feet <= 4:
             raise ValueError(f"touchdown_feet must be 1..4, got {self.touchdown_feet!r}")
 
@@ -469,7 +472,8 @@ def _prepare_takeoff(s: SupervisorStatus, token: int, command_token: int | None)
 
 
 def _rotor_assist(s: SupervisorStatus, token: int, req: RotorAssistRequest) -> Decision:
-    frac = req.weight_fraction if req.enabled else 0.0
+    frac = req.weight_fraction if req.weight_fraction is not None else s.config.default_rotor_assist
+    frac = frac if req.enabled else 0.0
     if s.state in IN_AIR:
         return _deny(s, token, "rotor assist refused: in the air")
     if frac > s.config.max_rotor_assist:

@@ -104,3 +104,17 @@ def test_fc_that_will_not_arm_fails_with_a_reason(rig):
     rig.ctl.set(0.3)
     rig.run(5.0)
     assert "did not arm" in rig.ctl.failure and not rig.fc.armed and rig.ctl.state == "off"
+
+
+def test_rotor_assist_command_nan_means_the_default_and_bad_values_are_denied():
+    import math
+
+    from companion import protocol as P
+
+    req = P.decode_command(P.CMD_ROTOR_ASSIST, (math.nan, 1, 0, 0, 0, 0, 0))
+    assert req == P.RotorAssistRequest(None, True)
+    assert P.decode_command(*P.encode_request(req)) == req
+    for bad in ((1.0, 1), (-0.1, 1), (0.3, 2), (math.inf, 1)):
+        with pytest.raises(P.ProtocolError) as exc:
+            P.decode_command(P.CMD_ROTOR_ASSIST, (*bad, 0, 0, 0, 0, 0))
+        assert exc.value.result == P.MavResult.DENIED and exc.value.reason

@@ -142,6 +142,9 @@ def test_rotor_assisted_walk_hands_over_spin_up_first_spin_down_after():
     assert "above the limit" in denied(acts, 3)
     _, acts = run(walking(), CommandReceived(4, RotorAssistRequest(0.3, True)))
     assert "before WALK" in denied(acts, 4)
+    # param1 NaN: the configured default
+    s, _ = run(on_ground(), CommandReceived(5, RotorAssistRequest(None, True)))
+    assert s.rotor_assist == SupervisorConfig().default_rotor_assist
 
 
 @pytest.mark.parametrize("fault", [LinkChanged("fc", False), ServoFault("servo 3 overload"),
