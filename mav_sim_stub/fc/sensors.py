@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mav_sim_stub.quat import quat_multiply, quat_to_rotmat  # noqa: F401 (re-exported)
 from mav_sim_stub.vehicle import VehicleState
 
 
@@ -27,26 +28,6 @@ class Estimate:
     accel_frd_m_s2: np.ndarray
     feet_in_contact: int            # how many feet touch the ground
     body_in_contact: bool
-
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b of wxyz quaternions."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
-
-
-def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix body -> world of a unit wxyz quaternion."""
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def quat_to_euler(q: np.ndarray) -> tuple[float, float, float]:

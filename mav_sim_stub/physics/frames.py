@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mav_sim_stub.quat import quat_to_rotmat
+
 _FLIP = np.array([1.0, -1.0, -1.0])
 
 
@@ -27,12 +29,7 @@ def flip_quat(q_wxyz) -> np.ndarray:
 
 def quat_to_mat(q_wxyz) -> np.ndarray:
     """Rotation matrix (3, 3) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = np.asarray(q_wxyz, dtype=float)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return quat_to_rotmat(q_wxyz)
 
 
 def yaw_quat_nwu(yaw_ned_rad: float) -> np.ndarray:

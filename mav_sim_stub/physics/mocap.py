@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mav_sim_stub.quat import quat_multiply
 from mav_sim_stub.rates import MOCAP_HZ
 
 from .frames import euler_frd
@@ -75,17 +76,8 @@ class MocapSource:
         n = self._draw()
         p = np.asarray(p, dtype=float) + n[:3]
         dq = np.array([1.0, n[3], n[4], n[5]])
-        q = _qmul(np.asarray(q, dtype=float), dq)
+        q = quat_multiply(np.asarray(q, dtype=float), dq)
         return MocapPose(time_s=float(t), position_ned_m=p, quaternion_wxyz=q / math.sqrt(q @ q))
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
 
 
 def vehicle_pose_fn(vehicle):
