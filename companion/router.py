@@ -362,10 +362,12 @@ class Router:
 
     def feed(self, ep: Endpoint, data: bytes) -> None:
         """Handle bytes received on ``ep`` (the read path after the link; loop thread only)."""
-        for msg in ep.parser.parse_buffer(data) or ():
+        msg = ep.parser.parse_char(data)       # one frame at a time (see bad_signature below)
+        while msg is not None:
             self._from_endpoint(ep, msg)
             if not ep.up:
                 return
+            msg = ep.parser.parse_char(b"")
 
     def _from_endpoint(self, ep: Endpoint, msg) -> None:
         mtype = msg.get_type()
@@ -377,6 +379,10 @@ class Router:
             reason = ep.signing.verify(raw)
             if reason is not None:
                 ep.stats.signing_rejected += 1
+                if reason == "bad_signature":
+                    # a truncated frame may have taken the next frame's first bytes as its
+                    # signature: rescan them (found by fuzzing)
+                    ep.parser.unread(raw[-13:])
                 refused = getattr(self.local, "frame_refused", None)
                 if refused is not None:
                     refused(msg, ep.name, reason)

@@ -14,6 +14,7 @@ status packets, as a real servo does.
 
 from __future__ import annotations
 
+import collections
 import time
 from dataclasses import dataclass
 
@@ -126,8 +127,12 @@ class InstructionParser:
 
     Bytes that are not a header are skipped; a framed packet with a bad checksum/CRC is reported
     as :class:`Corrupt` and only its first header byte is consumed, so a corrupted LEN cannot
-    swallow the packet that follows; an unfinished packet older than ``incomplete_timeout_s``
-    is dropped the same way.
+    swallow the packet that follows; an unfinished packet whose first byte arrived more than
+    ``incomplete_timeout_s`` ago is dropped the same way, and so is a packet whose last byte
+    arrived more than that after its first (a stale partial packet is never completed by the
+    bytes of the next one), so a packet that arrives after stale bytes is understood at once,
+    however many false headers they hold.
+    The parser is a loop, not a recursion: any run of garbage is skipped in bounded stack.
     """
 
     def __init__(self, protocol: int, incomplete_timeout_s: float = INCOMPLETE_TIMEOUT_S):
@@ -136,17 +141,19 @@ class InstructionParser:
         self.protocol = protocol
         self.incomplete_timeout_s = incomplete_timeout_s
         self._buf = bytearray()
-        self._pending_since: float | None = None
+        self._arrivals: collections.deque[list] = collections.deque()   # [byte count, arrival s]
         self.skipped_bytes = 0
 
     def reset(self) -> None:
         self._buf.clear()
-        self._pending_since = None
+        self._arrivals.clear()
 
     def feed(self, data: bytes, now_s: float | None = None) -> list[Instruction | Corrupt]:
         """Add received bytes; return the packets completed by them, in order."""
         now = time.monotonic() if now_s is None else now_s
-        self._buf += data
+        if data:
+            self._buf += data
+            self._arrivals.append([len(data), now])
         out: list[Instruction | Corrupt] = []
         while True:
             ev = self._next(now)
@@ -155,12 +162,32 @@ class InstructionParser:
             out.append(ev)
         return out
 
-    def _drop(self, n: int) -> None:
+    def _consume(self, n: int) -> None:
         del self._buf[:n]
+        while n and self._arrivals:
+            seg = self._arrivals[0]
+            take = min(n, seg[0])
+            seg[0] -= take
+            n -= take
+            if seg[0] == 0:
+                self._arrivals.popleft()
+
+    def _span_s(self, n: int) -> float:
+        """Arrival time of byte ``n - 1`` of the buffer minus that of byte 0."""
+        first = self._arrivals[0][1]
+        seen = 0
+        for count, t in self._arrivals:
+            seen += count
+            if seen >= n:
+                return t - first
+        return 0.0
+
+    def _drop(self, n: int) -> None:
+        self._consume(n)
         self.skipped_bytes += n
-        self._pending_since = None
 
     def _next(self, now: float):
+        """The next complete packet, or None when more bytes are needed."""
         buf = self._buf
         header = HEADER_P2 if self.protocol == 2 else HEADER_P1
         while True:
@@ -172,62 +199,63 @@ class InstructionParser:
                 return None
             if idx:
                 self._drop(idx)
-            if self.protocol == 1:
-                return self._next_p1(now)
-            if len(buf) < 4:
-                return self._wait(now)
-            if buf[2] != 0xFD or buf[3] != 0x00:
+            ev = self._candidate_p1() if self.protocol == 1 else self._candidate_p2()
+            if ev is _WAIT:
+                if not self._arrivals or now - self._arrivals[0][1] <= self.incomplete_timeout_s:
+                    return None
+                self._drop(1)          # stale unfinished packet: resync after its first byte
+                continue
+            if ev is _SKIP:
                 self._drop(1)
                 continue
-            return self._next_p2(now)
+            return ev
 
-    def _wait(self, now: float):
-        if self._pending_since is None:
-            self._pending_since = now
-        elif now - self._pending_since > self.incomplete_timeout_s:
-            self._drop(1)
-            return self._next(now)
-        return None
-
-    def _next_p1(self, now: float):
+    def _candidate_p1(self):
         buf = self._buf
         if len(buf) < 4:
-            return self._wait(now)
+            return _WAIT
         if buf[2] == 0xFF:          # FF FF FF ...: the header starts one byte later
-            self._drop(1)
-            return self._next(now)
+            return _SKIP
         length = buf[3]
         if length < 2:
-            self._drop(1)
-            return self._next(now)
+            return _SKIP
         total = 4 + length
         if len(buf) < total:
-            return self._wait(now)
+            return _WAIT
+        if self._span_s(total) > self.incomplete_timeout_s:
+            return _SKIP            # its first bytes are stale: later bytes do not complete it
         raw = bytes(buf[:total])
-        self._pending_since = None
         if checksum_p1(raw[2:-1]) != raw[-1]:
             self._drop(1)
             return Corrupt(1, raw[2], raw[4], raw)
-        del buf[:total]
+        self._consume(total)
         return Instruction(1, raw[2], raw[4], raw[5:-1], raw)
 
-    def _next_p2(self, now: float):
+    def _candidate_p2(self):
         buf = self._buf
+        if len(buf) < 4:
+            return _WAIT
+        if buf[2] != 0xFD or buf[3] != 0x00:
+            return _SKIP
         if len(buf) < 7:
-            return self._wait(now)
+            return _WAIT
         length = buf[5] | (buf[6] << 8)
         if length < 3 or length > MAX_P2_LENGTH:
-            self._drop(1)
-            return self._next(now)
+            return _SKIP
         total = 7 + length
         if len(buf) < total:
-            return self._wait(now)
+            return _WAIT
+        if self._span_s(total) > self.incomplete_timeout_s:
+            return _SKIP            # its first bytes are stale: later bytes do not complete it
         raw = bytes(buf[:total])
-        self._pending_since = None
         crc = raw[-2] | (raw[-1] << 8)
         if crc16(raw[:-2]) != crc:
             self._drop(1)
             return Corrupt(2, raw[4], raw[7], raw)
-        del buf[:total]
+        self._consume(total)
         body = unstuff(raw[7:-2])
         return Instruction(2, raw[4], body[0], body[1:], raw)
+
+
+_WAIT = object()    # candidate unfinished: wait for bytes (or time it out)
+_SKIP = object()    # not a packet start: skip one byte

@@ -13,7 +13,9 @@ Endpoints, chosen by address (as ArduPilot SITL and MAVProxy spell them):
 * ``udpout:HOST:PORT``: send to that address (e.g. a ground station on 14550) and read replies.
 
 Bytes that do not parse (bad CRC, unknown message ids, garbage) are dropped and counted per link
-(:attr:`Link.bad_frames`); they never reach the firmware and never stop the loop.
+(:attr:`Link.bad_frames`; unknown ids also in :attr:`Link.unknown_ids`: their CRC cannot be
+checked without the message's CRC_EXTRA, so, as ArduPilot does, they are not accepted); they
+never reach the firmware and never stop the loop. The parser resyncs after a false start.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.mavparse import ResyncParser
 from mav_sim_stub.fc.runner import SimLoop
 
 
@@ -77,10 +80,11 @@ class Link:
         self.sock = sock
         self.is_udp = is_udp
         self.udp_peer = udp_peer
-        self.mav = mavlink.MAVLink(_Writer(self), srcSystem=sysid, srcComponent=compid)
-        self.mav.robust_parsing = True
+        # resyncs after a false start, so the next valid frame after garbage is understood
+        self.mav = ResyncParser(_Writer(self), srcSystem=sysid, srcComponent=compid)
         self.out = bytearray()
         self.bad_frames = 0
+        self.unknown_ids = 0
         self.tx_errors = 0
         self.rx_messages = 0
         self.tx_messages = 0
@@ -108,8 +112,12 @@ class Link:
             return []
         good = []
         for m in msgs:
-            if m.get_type() == "BAD_DATA":
+            mtype = m.get_type()
+            if mtype == "BAD_DATA":
                 self.bad_frames += 1
+            elif mtype.startswith("UNKNOWN_"):
+                self.bad_frames += 1
+                self.unknown_ids += 1
             else:
                 good.append(m)
         self.rx_messages += len(good)

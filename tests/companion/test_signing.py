@@ -258,3 +258,25 @@ def test_scripts_endpoint_refuses_remote_peers_and_counts_them():
         router.stop()
         remote.close()
         local.close()
+
+
+def test_truncated_signed_frame_does_not_swallow_the_next_signed_frames():
+    """Found by fuzzing: a signed frame cut before its signature takes the next frame's first
+    13 bytes as its signature; the router rescans them once the signature fails."""
+    router = Router()
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    try:
+        ep = router.add_endpoint("gcs", f"udpout:127.0.0.1:{peer.getsockname()[1]}",
+                                 signing=EndpointSigning(KEY))
+        mav, _ = encoder(255, 190)
+        mav.signing.secret_key = KEY
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = now_timestamp_10us()
+        cut = frame(mav, mav.command_long_encode(1, 1, DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0))[:-13]
+        hbs = b"".join(frame(mav, mav.heartbeat_encode(6, 8, 0, 0, 4)) for _ in range(5))
+        router.feed(ep, cut + hbs)
+        assert ep.stats.rx_frames == 5 and ep.signing.rejected["bad_signature"] == 1
+    finally:
+        router.stop()
+        peer.close()

@@ -101,3 +101,29 @@ def test_parser_survives_any_garbage_and_finds_the_next_packet(garbage, protocol
             break
         events += p.feed(b"", now_s=t)
     assert [e for e in events if isinstance(e, wire.Instruction)][-1].raw == pkt
+
+
+# Found by fuzzing (tests/fuzz): the parser recursed once per skipped header candidate, so a
+# long run of FF (line noise, a babbling master) raised RecursionError in the emulator's thread;
+# a stale partial packet took one timeout per false header in it before a fresh packet was
+# seen, and could be "completed" by the fresh packet's first bytes and swallow it.
+
+def test_parser_skips_a_long_run_of_header_bytes_without_recursing():
+    for protocol, junk in ((1, b"\xff" * 5000), (1, b"\xff\xff\x01\x01" * 2000),
+                           (2, b"\xff\xff\xfd\x00\x01\x01\x00" * 1000)):
+        pkt = wire.packet_p2(3, 0x01) if protocol == 2 else wire.packet_p1(3, 0x01)
+        events = wire.InstructionParser(protocol).feed(junk + pkt, now_s=0.0)
+        assert [e.raw for e in events if isinstance(e, wire.Instruction)] == [pkt]
+
+
+def test_packet_after_stale_bytes_is_understood_on_arrival():
+    pkt = wire.packet_p1(1, 0x02, bytes([36, 2]))
+    # stale bytes with two false headers: the fresh packet is parsed in the same feed
+    p = wire.InstructionParser(1, incomplete_timeout_s=0.1)
+    assert p.feed(bytes.fromhex("ffff01ffffff01"), now_s=0.0) == []
+    assert [e.raw for e in p.feed(pkt, now_s=1.0)] == [pkt]
+    # a stale partial packet (id 1, LEN 3) that the fresh packet's first two bytes would
+    # complete with a matching checksum: not accepted, the fresh packet is
+    p = wire.InstructionParser(1, incomplete_timeout_s=0.1)
+    assert p.feed(bytes.fromhex("ffff0103fd"), now_s=0.0) == []
+    assert [e.raw for e in p.feed(pkt, now_s=1.0)] == [pkt]

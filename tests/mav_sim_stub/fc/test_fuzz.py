@@ -82,3 +82,24 @@ def test_any_position_target_is_applied_or_counted(frame, mask, vals):
     assert sum(fc.dropped.values()) >= before
     assert np.all(np.isfinite(fc.throttle))
     fc.outgoing()
+
+
+def test_server_link_drops_unknown_ids_and_resyncs_after_a_false_start():
+    """Found by fuzzing: a frame of an unknown id cannot be CRC-checked, so, as ArduPilot does,
+    the stub does not accept it (pymavlink would pass it on and swallow what follows)."""
+    import socket
+
+    from mav_sim_stub.fc.server import Link
+
+    a, b = socket.socketpair()
+    try:
+        link = Link("test", a, 1, 1)
+        hb = _gcs.heartbeat_encode(6, 8, 0, 0, 4).pack(_gcs)
+        unknown = bytearray(hb)
+        unknown[7:10] = (0xABCD).to_bytes(3, "little")
+        msgs = link.parse(bytes(unknown) + b"\xfd\xff\x00\x00\x00\x01\x01" + hb * 15)
+        assert [m.get_type() for m in msgs] == ["HEARTBEAT"] * 15
+        assert link.unknown_ids == 1 and link.bad_frames >= 2
+    finally:
+        a.close()
+        b.close()
