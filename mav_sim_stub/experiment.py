@@ -657,6 +657,24 @@ def assist_summary(trials: list[TrialResult]) -> dict:
             "peak_thrust_weight_fraction": float(max(t.energy["peak_thrust_weight_fraction"] for t in trials))}
 
 
+def planned_path_error(gait: str, distance_m: float, robot: RobotParams, gp: GaitParams) -> dict:
+    """Cross-track RMSE and max (cm) of the path the gait engine itself plans for a straight
+    walk (its body displacement, no physics): the part of the error no stabilisation can take
+    out, since the stance feet, not the rotors, set where the body goes."""
+    from modes.walk.gait import GaitEngine, WalkCommand
+
+    engine = GaitEngine(robot, gp)
+    engine.command(WalkCommand(gait=gait, direction_rad=0.0, distance_m=distance_m))
+    pts = []
+    for _ in range(200_000):
+        out = engine.tick()
+        pts.append(out.body_displacement_m.copy())
+        if out.state == "standing" and len(pts) > 1:
+            break
+    xt = cross_track_m(np.array(pts), reference_path("straight", distance_m, 0.0))
+    return {"rmse_cm": float(np.sqrt(np.mean(xt ** 2)) * 100), "max_error_cm": float(np.max(xt) * 100)}
+
+
 def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log, t_all: float) -> dict:
     """The rotor-assist sweep: every level of ``cfg.assist`` for every gait, the same trials
     (seeds, robot errors, placement, friction) at each level; 0 is the unassisted baseline (the
@@ -685,9 +703,11 @@ def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log,
                 f"RMSE {summ['rmse_cm']:.1f} cm, max {summ['max_error_cm']:.1f} cm, sway {summ['sway_rms_deg']:.2f} deg rms, "
                 f"{summ['wh_per_m']:.3f} Wh/m" if summ.get("sway_rms_deg") is not None else "no completed trial"))
             rows.append({"assist": a, "summary": summ, "trials": [_trial_json(t) for t in trials]})
-        plot = _plot_assist(out, gait, rows, cfg)
+        planned = planned_path_error(gait, cfg.distance_m, robot, gp)
+        log(f"[{gait}] the engine's own planned path: RMSE {planned['rmse_cm']:.1f} cm, max {planned['max_error_cm']:.1f} cm")
+        plot = _plot_assist(out, gait, rows, cfg, planned)
         results["assist"].append({"gait": gait, "paper": PAPER.get(("straight", gait)), "levels": rows,
-                                  "plot": plot.name})
+                                  "planned": planned, "plot": plot.name})
     wall = time.perf_counter() - t_all
     results["timing"] = {"wall_s": wall, "simulated_s": sim_all, "real_time_factor": sim_all / wall if wall else None}
     (out / "results.json").write_text(json.dumps(results, indent=2))
@@ -696,7 +716,7 @@ def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log,
     return results
 
 
-def _plot_assist(out: Path, gait: str, rows: list[dict], cfg: ExperimentConfig) -> Path:
+def _plot_assist(out: Path, gait: str, rows: list[dict], cfg: ExperimentConfig, planned: dict) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -715,6 +735,7 @@ def _plot_assist(out: Path, gait: str, rows: list[dict], cfg: ExperimentConfig) 
     if paper:
         ax.axhline(paper["overall"][0], color="gray", ls=":", label=f"paper RMSE {paper['overall'][0]}")
     ax.axhline(2.0, color="red", lw=0.8, ls=":", label="target RMSE 2 cm")
+    ax.axhline(planned["rmse_cm"], color="C2", lw=0.8, ls="-.", label=f"planned path RMSE {planned['rmse_cm']:.1f}")
     ax.set_ylabel("cross-track error, cm")
     ax.set_title("path error")
     ax = axes[1]
@@ -769,8 +790,12 @@ def _assist_markdown(results: dict) -> list[str]:
             lines.append(
                 f"| {label} | {_fmt(s['rmse_cm'])} | {_fmt(s['max_error_cm'])} | {s['mean_progress_m']:.2f} | "
                 f"{s['roll_rms_deg']:.2f} / {s['pitch_rms_deg']:.2f} | {s['roll_p2p_deg']:.1f} / {s['pitch_p2p_deg']:.1f} | "
-                f"{'-' if red is None else f'{1 / red:.2f}x ({red:.1f}x lower)'} | {s['wh_per_m']:.3f} | {s['mean_power_w']:.0f} | "
+                f"{'-' if red is None else ('baseline' if row['assist'] == 0 else f'{red:.1f}x lower')} | {s['wh_per_m']:.3f} | {s['mean_power_w']:.0f} | "
                 f"{s['peak_thrust_weight_fraction']:.2f} | {s['completed']}/{len(row['trials'])} |")
+        pl = run.get("planned")
+        if pl:
+            lines.append(f"| gait engine's planned path (no physics) | {pl['rmse_cm']:.1f} | {pl['max_error_cm']:.1f} "
+                         "| - | - | - | - | - | - | - | - |")
         lines += ["", f"![error, sway and energy against assist]({run['plot']})", ""]
     return lines
 

@@ -64,3 +64,15 @@ def test_assist_config_is_checked():
         ExperimentConfig(gaits=("canter",), assist=(0.9,))
     with pytest.raises(ExperimentError, match="straight"):
         ExperimentConfig(gaits=("trot",), path="right-angle", assist=(0.2,))
+
+
+def test_the_canter_plans_its_own_zigzag():
+    from mav_sim_stub.experiment import experiment_gait_params, planned_path_error
+
+    robot = load_robot()
+    gp = experiment_gait_params(30.0)
+    canter = planned_path_error("canter", 1.0, robot, gp)
+    gallop = planned_path_error("gallop", 1.0, robot, gp)
+    # each canter pair pushes the body along its own diagonal: 0..10 cm sideways by design
+    assert 4.0 < canter["rmse_cm"] < 5.5 and 9.0 < canter["max_error_cm"] < 11.0
+    assert gallop["rmse_cm"] < 0.5
