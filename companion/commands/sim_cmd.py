@@ -52,8 +52,11 @@ def _overrides(items: list[str]) -> dict[str, float]:
     return out
 
 
-def build_vehicle(kind: str, robot, physics_hz: float):
-    """The Vehicle the FC flies: the MuJoCo world on its landing gear, or the rigid body."""
+def build_vehicle(kind: str, robot, physics_hz: float, gait=None):
+    """The Vehicle the FC flies: the MuJoCo world on its landing gear, or the rigid body.
+
+    ``gait``: the gait params whose standing pose the legs start in (default: params/gait.toml).
+    """
     if kind == "rigid":
         from mav_sim_stub.rigid_body import RigidBodyVehicle
 
@@ -64,7 +67,8 @@ def build_vehicle(kind: str, robot, physics_hz: float):
     from mav_sim_stub.physics.world import MujocoVehicle, StartPose
     from mav_sim_stub.rates import Rates
 
-    stance = StartPose.standing(robot, load_gait().common.theta1_init_rad)
+    gait = gait if gait is not None else load_gait()
+    stance = StartPose.standing(robot, gait.common.theta1_init_rad)
     stance = StartPose(legs_rad=stance.legs_rad, grippers_rad=np.full(4, robot.gripper.open_rad),
                        label="stance")
     return MujocoVehicle(robot, stance, rates=Rates.checked(physics_hz=physics_hz))
@@ -73,7 +77,7 @@ def build_vehicle(kind: str, robot, physics_hz: float):
 def run(args) -> int:
     from pathlib import Path
 
-    from companion.params import ParamsError, default_params_dir, load_robot
+    from companion.params import ParamsError, default_params_dir, load_gait, load_robot
     from mav_sim_stub.fc.firmware import FlightController
     from mav_sim_stub.fc.params_store import SPECS, FcParams
     from mav_sim_stub.fc.runner import PHYSICS_HZ, SimLoop
@@ -81,12 +85,13 @@ def run(args) -> int:
 
     d = Path(args.dir) if args.dir else default_params_dir()
     robot = load_robot(d / "robot.toml")
+    gait = load_gait(d / "gait.toml")      # the legs' start pose; checked before anything opens
     overrides = _overrides(args.param)
     for name in overrides:
         if name not in SPECS:
             raise ParamsError("--param", name, "unknown FC parameter")
     params = FcParams.load(args.defaults or d / "fc_defaults.parm", **overrides)
-    vehicle = build_vehicle(args.vehicle, robot, PHYSICS_HZ)
+    vehicle = build_vehicle(args.vehicle, robot, PHYSICS_HZ, gait=gait)
     fc = FlightController(vehicle, params, robot=robot)
     loop = SimLoop(fc, vehicle, physics_hz=PHYSICS_HZ)
     link = None
