@@ -112,6 +112,9 @@ class CompanionApp:
         self.component = CompanionComponent(Supervisor(SupervisorConfig(
             on_gcs_loss=c.on_gcs_loss, max_rotor_assist=assist.max_weight_fraction,
             default_rotor_assist=assist.default_weight_fraction)))
+        # SETUP_SIGNING for the GCS endpoint is taken from the scripts endpoint only while it
+        # accepts loopback peers only (local processes are the trusted link)
+        self.component.signing_setup_sources = frozenset() if c.scripts_allow_remote else frozenset({"scripts"})
         self.body.attach(self.component)
         self.component.attach(self.router)
         comp = self.component

@@ -46,6 +46,7 @@ from companion.fc_link import FcMonitor, HeartbeatWatch, command_long
 from companion.protocol import MavResult, ProtocolError
 from companion.router import Router
 from companion.signing import COMMAND_IDS as SIGNED_COMMAND_IDS
+from companion.signing import EndpointSigning
 from companion.supervisor import (
     GUARDED_FLIGHT_COMMANDS,
     Ack,
@@ -160,6 +161,10 @@ class CompanionComponent:
         self.sent_statustexts: list[str] = []     # last few, for diagnostics
         self._refusal_text_s: dict[tuple[str, str], float] = {}
         self.refusals_unreported = 0
+        # SETUP_SIGNING to 1/191 sets this endpoint's key, once, if it comes from one of these
+        self.signing_endpoint = "gcs"
+        self.signing_setup_sources: frozenset[str] = frozenset({"scripts"})
+        self.signing_setups_refused = 0
         self.events_handled = 0
 
     # -----------------------------------------------------------------------------------------
@@ -244,6 +249,32 @@ class CompanionComponent:
                 self._dispatch(FcUpdate(self.fc.telemetry))
         elif mtype == "HEARTBEAT":
             self.gcs.heartbeat(msg.get_srcSystem(), msg.get_srcComponent(), now)
+        elif mtype == "SETUP_SIGNING" and msg.target_system == self.mav.srcSystem \
+                and msg.target_component == self.mav.srcComponent:
+            self._setup_signing(msg, source)
+
+    def _setup_signing(self, msg, source: str) -> None:
+        """SETUP_SIGNING addressed to 1/191: set the ground-station endpoint's key, once, from a
+        trusted endpoint only (:attr:`signing_setup_sources`; the loopback-only scripts
+        endpoint by default). Refusals are counted and get a STATUSTEXT."""
+        ep = self.router.endpoints.get(self.signing_endpoint) if self.router is not None else None
+        reason = None
+        if source not in self.signing_setup_sources:
+            reason = f"not accepted from {source}"
+        elif ep is None:
+            reason = f"no {self.signing_endpoint} endpoint"
+        elif ep.signing is not None:
+            reason = "key already set (restart to change it)"
+        elif not any(msg.secret_key):
+            reason = "all-zero key"
+        if reason is not None:
+            self.signing_setups_refused += 1
+            self.statustext(f"SETUP_SIGNING refused: {reason}", 4)
+            return
+        signing = EndpointSigning(bytes(msg.secret_key), link_id=2)
+        signing.timestamp_10us = max(signing.timestamp_10us, int(msg.initial_timestamp))
+        ep.signing = signing
+        self.statustext(f"{self.signing_endpoint}: signing required from now on", 5)
 
     def frame_refused(self, msg, source: str, reason: str) -> None:
         """A frame the router dropped on ``source`` for failing signing: a command among them

@@ -145,7 +145,7 @@ class Router:
         self.clock = clock
         self.endpoints: dict[str, Endpoint] = {}
         self.local: LocalComponent | None = None
-        self.frame_hooks: list[Callable[[bytes], None]] = []   # every frame routed (tlog)
+        self.frame_hooks: list[Callable[[bytes], None]] = []   # every frame routed (tlog) but SETUP_SIGNING
         self.unroutable = 0          # targeted frames whose target no endpoint has heard
         self.local_tx_frames = 0
         self._sel = selectors.DefaultSelector()
@@ -392,8 +392,9 @@ class Router:
         if src not in ep.seen:
             ep.seen.add(src)
             ep.seen_sys.add(src[0])
-        for hook in self.frame_hooks:
-            hook(raw)
+        if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SETUP_SIGNING:    # it carries the key: never logged
+            for hook in self.frame_hooks:
+                hook(raw)
         if mtype.startswith("UNKNOWN_"):
             ep.stats.unknown_id += 1
             self._forward(raw, 0, 0, ep)

@@ -280,3 +280,92 @@ def test_truncated_signed_frame_does_not_swallow_the_next_signed_frames():
     finally:
         router.stop()
         peer.close()
+
+
+def test_setup_signing_sets_the_gcs_key_once_from_the_trusted_endpoint_only():
+    fc = FakeFc()
+    script = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    script.bind(("127.0.0.1", 0))
+    gcs_port = _free_udp_port()
+    gcs = gcs_client(gcs_port)
+    router = Router()
+    comp = CompanionComponent(fc_timeout_s=30, gcs_timeout_s=30)
+    comp.attach(router)
+    logged: list[bytes] = []
+    router.frame_hooks.append(logged.append)
+    try:
+        accept = threading.Thread(target=fc.accept)
+        accept.start()
+        router.add_endpoint("fc", f"tcp:127.0.0.1:{fc.port}")
+        accept.join()
+        scripts = router.add_endpoint("scripts", f"udpout:127.0.0.1:{script.getsockname()[1]}",
+                                      loopback_only=True)
+        gcs_ep = router.add_endpoint("gcs", f"udpout:127.0.0.1:{gcs_port}")
+        router.start()
+        s_mav, _ = encoder(245, 190)
+        g_mav, _ = encoder(255, 190)
+        to_router = ("127.0.0.1", scripts.link.local_port)
+        # from the ground station itself: refused (it is not the trusted link)
+        gcs.port.sendto(frame(g_mav, g_mav.setup_signing_encode(1, 191, list(KEY), now_timestamp_10us())),
+                        ("127.0.0.1", gcs_ep.link.local_port))
+        script.sendto(frame(s_mav, s_mav.setup_signing_encode(1, 191, list(KEY), now_timestamp_10us())), to_router)
+        deadline = time.monotonic() + 3
+        while gcs_ep.signing is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert gcs_ep.signing is not None and gcs_ep.signing.key == KEY
+        assert comp.signing_setups_refused == 1
+        other = key_from_passphrase("second")
+        script.sendto(frame(s_mav, s_mav.setup_signing_encode(1, 191, list(other), now_timestamp_10us())), to_router)
+        time.sleep(0.3)
+        assert gcs_ep.signing.key == KEY and comp.signing_setups_refused == 2     # set once
+        # from now on the GCS endpoint refuses unsigned commands
+        gcs.port.sendto(frame(g_mav, g_mav.command_long_encode(1, 1, DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0)),
+                        ("127.0.0.1", gcs_ep.link.local_port))
+        time.sleep(0.3)
+        assert gcs_ep.signing.rejected["unsigned"] == 1 and _set_mode_commands(fc) == []
+        assert any("SETUP_SIGNING refused: not accepted from gcs" in t for t in comp.sent_statustexts)
+        assert not any(raw[7] | raw[8] << 8 == 256 for raw in logged if raw[0] == 0xFD)  # key never logged
+    finally:
+        router.stop()
+        fc.close()
+        script.close()
+        gcs.close()
+
+
+def test_signed_fc_link_signs_what_scripts_send_and_requires_signed_fc_frames():
+    fc = FakeFc()
+    script = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    script.bind(("127.0.0.1", 0))
+    script.settimeout(0.5)
+    router = Router()
+    try:
+        accept = threading.Thread(target=fc.accept)
+        accept.start()
+        fc_ep = router.add_endpoint("fc", f"tcp:127.0.0.1:{fc.port}", signing=EndpointSigning(KEY, link_id=1))
+        accept.join()
+        scripts = router.add_endpoint("scripts", f"udpout:127.0.0.1:{script.getsockname()[1]}",
+                                      loopback_only=True)
+        router.start()
+        # an unsigned frame from the FC side is dropped; a signed one reaches the script
+        fc_mav, _ = encoder(1, 1)
+        fc.conn.sendall(frame(fc_mav, fc_mav.heartbeat_encode(13, 3, 0, 0, 3)))
+        fc_mav.signing.secret_key = KEY
+        fc_mav.signing.sign_outgoing = True
+        fc_mav.signing.timestamp = now_timestamp_10us()
+        signed_hb = frame(fc_mav, fc_mav.heartbeat_encode(13, 3, 0, 0, 3))
+        fc.conn.sendall(signed_hb)
+        assert script.recv(4096) == signed_hb
+        # what the script sends (unsigned: MAVSDK cannot sign) reaches the FC signed
+        s_mav, _ = encoder(245, 190)
+        script.sendto(frame(s_mav, s_mav.command_long_encode(1, 1, DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0)),
+                      ("127.0.0.1", scripts.link.local_port))
+        data = fc.recv_all(0.5)
+        keyed = mavlink.MAVLink(None)
+        keyed.signing.secret_key = KEY           # an ArduPilot with the key: accepts it
+        [cmd] = keyed.parse_buffer(data)
+        assert cmd.get_type() == "COMMAND_LONG" and cmd._signed and cmd.get_srcSystem() == 245
+        assert fc_ep.signing.rejected["unsigned"] == 1
+    finally:
+        router.stop()
+        fc.close()
+        script.close()
