@@ -51,12 +51,15 @@ def _print(prefix: str, value) -> None:
 def run_show(args) -> int:
     from pathlib import Path
 
+    from companion.assist_params import load_assist
     from companion.params import default_params_dir, load_gait, load_robot
 
     d = Path(args.dir) if args.dir else default_params_dir()
     robot = load_robot(d / "robot.toml")
     gait = load_gait(d / "gait.toml")
+    assist = load_assist(d / "assist.toml")
     data = {"robot": _plain(robot), "gait": _plain(gait),
+            "assist": {**_plain(assist), "fc": assist.fc_params},
             "derived": {"frame_mass_kg": round(robot.frame_mass_kg, 4),
                         "legs_mass_kg": round(robot.legs_mass_kg, 4)}}
     if args.json:
