@@ -88,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="target to run (repeatable; default: all)")
     ap.add_argument("--seconds", type=float, default=30.0, help="per target (default 30)")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--crash-dir", type=Path, default=Path("fuzz-crashes"))
+    ap.add_argument("--crash-dir", type=Path, default=REPO / "out" / "fuzz-crashes",
+                    help="where failing inputs are written (default out/fuzz-crashes, git-ignored)")
     args = ap.parse_args(argv)
     results = [fuzz(name, args.seconds, args.seed, args.crash_dir) for name in (args.target or FACTORIES)]
     print(f"\n{'target':<12} {'inputs':>9} {'inputs/s':>9} {'failing':>8}")
