@@ -45,6 +45,26 @@ async def watch(telemetry, samples: list, stop: asyncio.Event) -> None:
         await asyncio.sleep(0.25)
 
 
+async def attitude(telemetry, legs, out: list, stop: asyncio.Event) -> None:
+    """Roll and pitch (deg) from the FC's ATTITUDE stream while the legs are under way
+    (the companion's ``mg_walked`` above 1 cm: the spin-up and the last stand are left out)."""
+    async for a in telemetry.subscribe_attitude_euler():
+        if stop.is_set():
+            break
+        walked = legs.values.get("mg_walked", 0.0)
+        if 0.01 < walked and legs.values.get("mg_prog", 0.0) < 100:
+            out.append((a.roll_deg, a.pitch_deg))
+
+
+def sway_deg(samples: list) -> str:
+    if len(samples) < 10:
+        return "too few attitude samples"
+    import statistics
+
+    rms = [statistics.pstdev(axis) for axis in zip(*samples, strict=True)]
+    return f"roll {rms[0]:.2f} / pitch {rms[1]:.2f} deg RMS about the mean ({len(samples)} samples)"
+
+
 async def run(connection: str, assist: float, distance_m: float) -> int:
     mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     await mavsdk.add_any_connection(connection)
@@ -59,7 +79,8 @@ async def run(connection: str, assist: float, distance_m: float) -> int:
             if not await wait_for(telemetry.health_all_ok, 60.0):
                 say(f"not healthy: {await telemetry.health()}")
                 return 1
-            say(f"rotor assist {assist:.2f} of the weight (spins up with the next walk)")
+            say(f"rotor assist {assist:.2f} of the weight (spins up with the next walk)" if assist > 0
+                else "rotor assist off: the legs alone (the baseline to compare with)")
             try:
                 await legs.rotor_assist(assist)
             except CommandDenied as exc:
@@ -68,6 +89,8 @@ async def run(connection: str, assist: float, distance_m: float) -> int:
             samples: list = []
             stop = asyncio.Event()
             watcher = asyncio.create_task(watch(telemetry, samples, stop))
+            angles: list = []
+            leveller = asyncio.create_task(attitude(telemetry, legs, angles, stop))
             say(f"canter {distance_m:g} m forward")
             t0 = time.monotonic()
             try:
@@ -82,6 +105,7 @@ async def run(connection: str, assist: float, distance_m: float) -> int:
             disarmed = await wait_for(lambda: _not(telemetry.armed), 15.0)
             stop.set()
             await watcher
+            leveller.cancel()
             armed = [s for s in samples if s[0]]
             peak_a = max((s[2] for s in samples if s[2] == s[2]), default=float("nan"))
             modes = sorted({s[1] for s in armed})
@@ -90,6 +114,7 @@ async def run(connection: str, assist: float, distance_m: float) -> int:
             say(f"FC armed in {len(armed)} of {len(samples)} samples, flight modes while armed: {modes} "
                 "(MAVSDK has no name for ArduPilot's GUIDED_NOGPS); "
                 f"peak battery current {peak_a:.1f} A (idle 1 A, hover 34 A)")
+            say(f"body sway while walking (FC ATTITUDE): {sway_deg(angles)}")
             say("disarmed after the walk" if disarmed else "STILL ARMED after the walk")
             say("companion said: " + " | ".join(t for t in legs.texts if "rotor" in t or "walk" in t)[-400:])
             return 0 if ok and disarmed else 1
