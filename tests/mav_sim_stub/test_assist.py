@@ -76,3 +76,29 @@ def test_the_canter_plans_its_own_zigzag():
     # each canter pair pushes the body along its own diagonal: 0..10 cm sideways by design
     assert 4.0 < canter["rmse_cm"] < 5.5 and 9.0 < canter["max_error_cm"] < 11.0
     assert gallop["rmse_cm"] < 0.5
+
+
+def test_command_line_assist_sweep_writes_table_and_plot(tmp_path, capsys):
+    import argparse
+    import json
+
+    from companion.commands import experiment_cmd
+
+    p = argparse.ArgumentParser()
+    experiment_cmd.register(p.add_subparsers())
+    args = p.parse_args(["experiment", "--gait", "canter", "--assist", "0.3", "--trials", "1",
+                         "--distance", "0.25", "--out", str(tmp_path)])
+    assert args.func(args) == 0
+    printed = capsys.readouterr().out
+    assert "[canter assist 0.00] trial 1/1" in printed and "[canter assist 0.30] trial 1/1" in printed
+    res = json.loads((tmp_path / "results.json").read_text())["assist"][0]
+    assert [row["assist"] for row in res["levels"]] == [0.0, 0.3]       # 0 added as the baseline
+    on = res["levels"][1]["summary"]
+    assert on["completed"] == 1 and on["wh_per_m"] > res["levels"][0]["summary"]["wh_per_m"]
+    md = (tmp_path / "results.md").read_text()
+    assert "Rotor-assisted canter" in md and "paper (unassisted, Table II) | 6.2 | 21.1" in md
+    assert (tmp_path / res["plot"]).stat().st_size > 10_000
+    # a fraction above params/assist.toml's max is refused with the reason, before any trial
+    bad = p.parse_args(["experiment", "--gait", "canter", "--assist", "0.9", "--out", str(tmp_path)])
+    assert bad.func(bad) == 2
+    assert "outside" in capsys.readouterr().err
