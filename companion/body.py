@@ -279,10 +279,11 @@ class Body:
             self._apply(item)
         if self._held is not None:
             a = self.assist
-            if a is not None and a.failure:
+            if a is not None and (a.failure or not a.engaged):
+                # failed, or cut / switched off before the spin-up: never walk without it
                 held, self._held = self._held, None
-                self._done(held[1], False, a.failure)
-            elif a is None or not a.engaged or a.ready():
+                self._done(held[1], False, a.failure or "rotor assist switched off before the spin-up")
+            elif a is None or a.ready():
                 self._apply(self._held)
         out = self.engine.tick()
         step = np.clip(self._grip_goal - self._grip_cmd, -self._grip_step, self._grip_step)

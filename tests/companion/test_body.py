@@ -200,5 +200,13 @@ def test_assisted_walk_waits_for_the_spin_up_and_fails_with_the_assist_reason(ri
     assist.failure = "rotor assist: FC did not arm within 4 s"
     body.tick()
     assert (9, False, "rotor assist: FC did not arm within 4 s") in rec.done
+    # a cut while a walk waits for the spin-up: the walk fails, it never starts on the legs alone
+    assist.failure = ""
+    body.execute(SetRotorAssist(0.4))
+    body.execute(StartGait(token=10, gait="canter", direction_rad=0.0, distance_m=0.21, speed_fraction=1.0))
+    body.tick()
     body.execute(SetRotorAssist(0.0, cut=True))
     assert assist.calls[-1] == (0.0, True)
+    body.tick()
+    assert (10, False, "rotor assist switched off before the spin-up") in rec.done
+    assert body.engine.state == "standing"
