@@ -112,7 +112,12 @@ class RotorAssistController:
             self.ramp.spin_down(now)
             self._enter("down", now)
         elif self.state in ("reading", "engaging"):
-            self._enter("disarming" if self.we_armed else "off", now)
+            if self.we_armed:
+                self._disarm()
+                self._enter("disarming", now)
+            else:
+                self._restore()
+                self._enter("off", now)
 
     def ready(self) -> bool:
         """True while the rotors carry the target fraction (the gait may start)."""

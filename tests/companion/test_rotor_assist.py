@@ -118,3 +118,15 @@ def test_rotor_assist_command_nan_means_the_default_and_bad_values_are_denied():
         with pytest.raises(P.ProtocolError) as exc:
             P.decode_command(P.CMD_ROTOR_ASSIST, (*bad, 0, 0, 0, 0, 0))
         assert exc.value.result == P.MavResult.DENIED and exc.value.reason
+
+
+def test_switched_off_during_the_engagement_puts_the_params_back(rig):
+    before = {n: rig.fc.params[n] for n in rig.params.fc_params}
+    rig.ctl.set(0.4)
+    rig.ctl.tick()
+    rig.ctl.tick()                      # params read and set, now engaging
+    assert rig.fc.params.int("GUID_OPTIONS") & 8
+    rig.ctl.set(0.0)
+    rig.run(1.0)
+    assert rig.ctl.state == "off" and not rig.fc.armed
+    assert {n: rig.fc.params[n] for n in rig.params.fc_params} == pytest.approx(before, rel=1e-6)
