@@ -31,6 +31,7 @@ log = logging.getLogger(__name__)
 DEFAULT_SERIAL_BAUD = 57600
 _READ_SIZE = 65536
 MAX_TCP_BACKLOG_BYTES = 1 << 20
+_MAX_REFUSED_PER_READ = 256     # refused (non-loopback) datagrams skipped per read() call
 
 
 class LinkError(MorphoGearError):
@@ -279,7 +280,7 @@ class UdpLink(Link):
         return self.peer is not None
 
     def read(self) -> bytes:
-        while True:
+        for _ in range(_MAX_REFUSED_PER_READ):   # bounded: a flood cannot hold the loop here
             try:
                 data, addr = self._sock.recvfrom(_READ_SIZE)
             except (BlockingIOError, InterruptedError):
@@ -296,6 +297,7 @@ class UdpLink(Link):
             if self.refused_datagrams == 1 or self.refused_datagrams % 1000 == 0:
                 log.warning("%s: refused %d datagram(s) from non-loopback peer(s), last %s:%d",
                             self.address, self.refused_datagrams, addr[0], addr[1])
+        return b""
 
     def write(self, data: bytes) -> None:
         if self.peer is None:
