@@ -369,3 +369,61 @@ def test_signed_fc_link_signs_what_scripts_send_and_requires_signed_fc_frames():
         router.stop()
         fc.close()
         script.close()
+
+
+@pytest.mark.parametrize("with_key", [True, False], ids=["mavproxy-signed", "mavproxy-unsigned"])
+def test_mavproxy_commands_through_the_signed_endpoint_only_with_the_key(tmp_path, with_key):
+    """The real ground station: MAVProxy ``signing key PASSPHRASE`` (it then rejects unsigned
+    frames, so seeing the vehicle proves the companion signs what it sends) repeats a
+    DO_SET_MODE; with the key it reaches the FC signed, without it it is refused and counted."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
+    if not Path(exe).exists():
+        pytest.fail("mavproxy.py not installed (pip install mavproxy; it is in the test extra)")
+    fc = FakeFc()
+    port = _free_udp_port()
+    router = Router()
+    comp = CompanionComponent(fc_timeout_s=30, gcs_timeout_s=30)
+    comp.attach(router)
+    signing = EndpointSigning(KEY, link_id=2)
+    proc = None
+    try:
+        accept = threading.Thread(target=fc.accept)
+        accept.start()
+        router.add_endpoint("fc", f"tcp:127.0.0.1:{fc.port}")
+        accept.join()
+        router.add_endpoint("gcs", f"udpout:127.0.0.1:{port}", signing=signing)
+        router.start()
+        cmds = ("signing key morphogear-test; " if with_key else "") + "repeat add 0.5 long DO_SET_MODE 1 4"
+        proc = subprocess.Popen([sys.executable, exe, f"--master=udpin:127.0.0.1:{port}", "--nowait",
+                                 "--non-interactive", "--source-system=255", "--state-basedir", str(tmp_path),
+                                 "--cmd", cmds], cwd=tmp_path, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True)
+        fc_mav, _ = encoder(1, 1)
+        got, end = [], time.monotonic() + 30
+        while time.monotonic() < end and not got:
+            fc.conn.sendall(frame(fc_mav, fc_mav.heartbeat_encode(13, 3, 0, 0, 3)))
+            got = [m for m in parse(fc.recv_all(0.3)) if m.get_type() == "COMMAND_LONG" and m.command == DO_SET_MODE]
+            if not with_key and signing.rejected["unsigned"] >= 3:
+                break
+    finally:
+        if proc is not None:
+            proc.terminate()
+            try:
+                out = proc.communicate(timeout=15)[0]
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                out = proc.communicate()[0]
+        router.stop()
+        fc.close()
+    if with_key:
+        assert got and got[0].param2 == 4 and got[0].get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED
+        assert "Detected vehicle 1:1" in out, out
+        assert sum(signing.rejected.values()) == 0 and signing.accepted_signed > 0
+    else:
+        assert got == [] and signing.rejected["unsigned"] >= 3
+        assert any(t.startswith("gcs: unsigned, COMMAND_LONG 255/") for t in comp.sent_statustexts)
