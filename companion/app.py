@@ -61,6 +61,7 @@ class CompanionApp:
         self.params_dir = d
         self.robot = load_robot(d / "robot.toml")
         self.gait = load_gait(d / "gait.toml")
+        self.assist = load_assist(d / "assist.toml")
         # key files are checked here, like the params: a bad one stops before anything opens
         self.gcs_key = load_key(config.gcs_signing_key) if config.gcs_signing_key else None
         self.fc_key = load_key(config.fc_signing_key) if config.fc_signing_key else None
@@ -108,7 +109,7 @@ class CompanionApp:
         if c.log_dir is not None:
             self.tlog = TlogWriter(Path(c.log_dir) / f"session-{stamp}.tlog")
             self.router.frame_hooks.append(self.tlog.write)
-        assist = load_assist(self.params_dir / "assist.toml")
+        assist = self.assist        # loaded (and checked) in __init__, before anything opens
         self.component = CompanionComponent(Supervisor(SupervisorConfig(
             on_gcs_loss=c.on_gcs_loss, max_rotor_assist=assist.max_weight_fraction,
             default_rotor_assist=assist.default_weight_fraction)))

@@ -38,10 +38,14 @@ CASES = [
      ["gait.toml", "stride_yards", "unknown key"]),
     ("robot.toml", lambda p: p.write_bytes(b"\x00\xff\xfe garbage \x81" * 20),
      ["robot.toml", "not valid TOML"]),
+    # it was loaded after the servo bus had opened and the legs had taken their stance
+    ("assist.toml", lambda p: p.write_text(p.read_text().replace("version = 1", "version = 1\nbogus_n = 1", 1)),
+     ["assist.toml", "bogus_n", "unknown"]),
 ]
 
 
-@pytest.mark.parametrize("name, edit, expected", CASES, ids=["incompatible", "unknown-key", "corrupt"])
+@pytest.mark.parametrize("name, edit, expected", CASES,
+                         ids=["incompatible", "unknown-key", "corrupt", "assist-unknown-key"])
 def test_companion_refuses_bad_params_before_opening_anything(tmp_path, name, edit, expected):
     params = _params(tmp_path, name, edit)
     master, slave = os.openpty()
