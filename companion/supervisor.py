@@ -632,6 +632,9 @@ def _failsafe_stop(s: SupervisorStatus, why: str, halt: bool) -> tuple[Superviso
     """On the ground: stop what the legs do and return to stance. Cancels the active command;
     a running rotor assist is cut (thrust 0, disarm) at once."""
     acts: list[Action] = list(_cancel_active(s, MavResult.FAILED, why))
+    if acts and s.motion is not None:
+        # the command got its final ack: the motion may go on, but nothing more is owed for it
+        s = replace(s, motion=replace(s.motion, command_token=None))
     if s.state == S.ROTOR_WALKING:
         acts.insert(0, SetRotorAssist(0.0, cut=True))
         s = replace(s, state=S.WALKING)

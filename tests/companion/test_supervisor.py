@@ -469,3 +469,14 @@ def test_rotor_assist_switches_between_walking_states():
     assert s.state == S.WALKING and any(getattr(a, "weight_fraction", None) == 0.0 for a in acts)
     _, acts = run(s, FcUpdate(AIR), CommandReceived(4, RotorAssistRequest(0.2, True)))
     assert "in the air" in denied(acts, 4)
+
+
+def test_one_final_ack_when_two_failsafes_hit_the_same_command():
+    """Found by the property test: a stand interrupted by an FC-link loss and then a servo fault
+    got FAILED twice for the same command."""
+    s = on_ground()
+    s, _ = run(s, ServoFault("x"), ServoFaultCleared())
+    s, acts = run(s, CommandReceived(4, StopAndStandRequest(takeoff_pose=False)),
+                  LinkChanged("fc", False), ServoFault("x"))
+    finals = [a for a in acks(acts, 4) if a.result != MavResult.IN_PROGRESS]
+    assert len(finals) == 1 and finals[0].result == MavResult.FAILED and "FC link lost" in finals[0].reason
