@@ -16,74 +16,15 @@ import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.gripper import GripperAsync, GripperError
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.client import CommandCancelled, CommandDenied, CommandFailed, MorphoGearClient
 from companion.component import CompanionComponent
 from companion.protocol import MavResult, SupervisorState
 from companion.router import Router
 from companion.supervisor import MoveLimb, SetGripper, StartGait, StartTurn, StopGait, Supervisor
+from tests.companion.fake_fc import FakeFc
 
 pytestmark = pytest.mark.timeout(90)
-
-
-class FakeFc:
-    """TCP server as SITL: 1/1 heartbeats (armed flag) and EXTENDED_SYS_STATE at 10 Hz."""
-
-    def __init__(self):
-        self.server = socket.socket()
-        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.server.bind(("127.0.0.1", 0))
-        self.server.listen(1)
-        self.port = self.server.getsockname()[1]
-        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-        self.armed, self.landed_state = False, 1
-        self.commands: list[int] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self.conn = None
-
-    def _run(self):
-        self.server.settimeout(5)
-        self.conn, _ = self.server.accept()
-        self.conn.settimeout(0.05)
-        parser = mavlink.MAVLink(None)
-        parser.robust_parsing = True
-        nxt = 0.0
-        while not self._stop.is_set():
-            if time.monotonic() >= nxt:
-                nxt = time.monotonic() + 0.1
-                out = self.mav.heartbeat_encode(13, 3, 1 | (128 if self.armed else 0), 4, 4).pack(self.mav)
-                out += self.mav.extended_sys_state_encode(0, self.landed_state).pack(self.mav)
-                try:
-                    self.conn.sendall(out)
-                except OSError:
-                    return
-            try:
-                data = self.conn.recv(65536)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            if not data:
-                return
-            for m in parser.parse_buffer(data) or []:
-                if m.get_type() == "COMMAND_LONG":
-                    self.commands.append(m.command)
-                    if m.target_component in (0, 1):   # the FC accepts what reaches it
-                        ack = self.mav.command_ack_encode(m.command, 0, 0, 0, m.get_srcSystem(),
-                                                          m.get_srcComponent())
-                        self.conn.sendall(ack.pack(self.mav))
-
-    def start(self):
-        self._thread.start()
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(3)
-        if self.conn:
-            self.conn.close()
-        self.server.close()
 
 
 class AutoExecutor:
@@ -125,7 +66,8 @@ def free_udp_port() -> int:
 
 @pytest.fixture
 def vehicle():
-    fc, executor, router = FakeFc(), AutoExecutor(), Router()
+    fc, executor, router = FakeFc(ack_commands=True), AutoExecutor(), Router()
+    fc.custom_mode = 4                                # GUIDED
     comp = CompanionComponent(Supervisor(), executor, telemetry_rate_hz=10)
     executor.comp = comp
     port = free_udp_port()
@@ -208,7 +150,7 @@ def test_mavsdk_gripper_plugin_drives_the_leg_grippers_and_guards_walking(vehicl
     assert grips == [SetGripper(2, True), SetGripper(2, False)]
     assert "closed" in closed.reason
     assert any(isinstance(a, StartTurn) for a in executor.actions)
-    assert 211 not in fc.commands                     # never reached the FC
+    assert 211 not in [c.command for c in fc.commands()]   # never reached the FC
 
 
 def test_mavsdk_arm_is_refused_while_walking_and_allowed_after(vehicle):
@@ -226,7 +168,7 @@ def test_mavsdk_arm_is_refused_while_walking_and_allowed_after(vehicle):
 
     denied = run_script(port, body)
     assert denied.result.name == "COMMAND_DENIED"     # our ack, on the FC's behalf
-    assert fc.commands.count(400) >= 1
+    assert [c.command for c in fc.commands()].count(400) >= 1
 
 
 def test_gripper_while_walking_fails_in_mavsdk(vehicle):
