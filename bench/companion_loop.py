@@ -7,7 +7,7 @@ asks it, over the script endpoint, to trot for ``--seconds``. Prints the loop's 
 the lateness of each tick's start against its deadline (p50 / p99 / max, i.e. jitter), deadline
 misses, lost servo replies, and the load average.
 
-    python bench/companion_loop.py [--seconds 20]
+    python bench/companion_loop.py [--seconds 20] [--rt-priority 50 --servo-rt-priority 60] [--hogs 2]
 
 For routing throughput and latency against MAVProxy see ``bench/router_throughput.py``.
 """
@@ -34,6 +34,13 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0, help="walking time measured (default 20)")
     ap.add_argument("--feedback-every", type=int, default=1, help="read positions every N ticks (default 1)")
     ap.add_argument("--health-every", type=int, default=8, help="one servo's health every N ticks (default 8)")
+    ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                    help="run the loop thread under SCHED_FIFO priority N, as `morphogear companion --rt-priority` (needs root/CAP_SYS_NICE)")
+    ap.add_argument("--servo-rt-priority", type=int, default=None, metavar="N",
+                    help="serve the emulated bus from a SCHED_FIFO thread, as `morphogear sim --servo-rt-priority` "
+                         "(the emulator stands in for the servos' own chips; needs root/CAP_SYS_NICE)")
+    ap.add_argument("--hogs", type=int, default=0, metavar="N",
+                    help="also run N busy-loop processes at normal priority, to see the loop under CPU contention (default 0)")
     args = ap.parse_args()
     import subprocess
     import sys
@@ -41,13 +48,15 @@ def main() -> None:
     out = Path(tempfile.mkdtemp(prefix="companion_loop-"))
     fc_port, udp_port = free_port(), free_port(socket.SOCK_DGRAM)
     sim_log = out / "sim.log"
-    sim = subprocess.Popen([sys.executable, "-m", "companion.cli", "sim", "--master", f"tcp:127.0.0.1:{fc_port}"],
+    rt = ["--servo-rt-priority", str(args.servo_rt_priority)] if args.servo_rt_priority else []
+    sim = subprocess.Popen([sys.executable, "-m", "companion.cli", "sim", "--master", f"tcp:127.0.0.1:{fc_port}", *rt],
                            stdout=sim_log.open("w"), stderr=subprocess.STDOUT,
                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
     try:
         pty = _wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
         cfg = CompanionConfig(fc=f"tcp:127.0.0.1:{fc_port}", servos=pty, scripts=f"udpout:127.0.0.1:{udp_port}",
-                              gcs=None, log_dir=None, servo_latency_ms=4.0)
+                              gcs=None, log_dir=None, servo_latency_ms=4.0, rt_priority=args.rt_priority)
         with CompanionApp(cfg) as app:
             app.body.feedback_every = args.feedback_every
             app.body.health_every = args.health_every
@@ -101,11 +110,14 @@ def main() -> None:
                 print(f"  {name:14}      p50 {v[len(v) // 2] * 1e3:6.3f} ms   p99 {v[int(0.99 * len(v))] * 1e3:6.3f} ms   ({len(v)} calls)")
         print(f"deadline misses       {misses} ({misses / max(ticks, 1):.2%} of ticks)")
         print(f"lost servo replies    {errors} ticks with a failed read/write")
-        print(f"load average          {' '.join(f'{x:.2f}' for x in os.getloadavg())} (2 cores; the sim shares them)")
+        print(f"load average          {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores; the sim shares them"
+              f"{f', {args.hogs} busy-loop hogs' if args.hogs else ''}; loop scheduling "
+              f"{f'SCHED_FIFO {args.rt_priority}' if args.rt_priority else 'normal'}, emulator "
+              f"{f'SCHED_FIFO {args.servo_rt_priority}' if args.servo_rt_priority else 'normal'})")
         if not math.isfinite(rate):
             raise SystemExit(1)
     finally:
-        stop_all([sim])
+        stop_all([sim, *hogs])
 
 
 if __name__ == "__main__":

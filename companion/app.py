@@ -46,6 +46,7 @@ class CompanionConfig:
     gcs_signing_key: Path | None = None  # key file (mode 0600): GCS endpoint requires signing
     fc_signing_key: Path | None = None   # key file: FC link signed both ways (ArduPilot SETUP_SIGNING)
     scripts_allow_remote: bool = False   # scripts endpoint: accept UDP peers outside 127.0.0.0/8
+    rt_priority: int | None = None       # SCHED_FIFO priority of the 200 Hz loop thread, or None
 
 
 class CompanionApp:
@@ -125,7 +126,7 @@ class CompanionApp:
             telemetry=lambda: comp.fc.telemetry, fc_sysid=comp.fc.fc_sysid, fc_compid=comp.fc.fc_compid)
         comp.fc_listeners.append(self.body.assist.on_fc_message)
         self.router.call_every(1.0 / assist.stream_rate_hz, self.body.assist.tick)
-        self.body.start()
+        self.body.start(rt_priority=c.rt_priority)
         self.router.start()
 
     def close(self) -> None:

@@ -6,12 +6,13 @@ and stand, move a limb, open or close a gripper) with the gait engine
 Dynamixel driver on the robot or on the emulator's pty). Each tick it
 
 1. reads the legs' present positions (one SyncRead / bulk read; the grippers' every
-   ``gripper_feedback_every`` ticks),
+   ``gripper_feedback_every`` ticks), except on a health tick (5.), so each tick does one read,
 2. applies the actions queued since the last tick,
 3. ticks the gait engine for the legs' goals and slews the grippers toward theirs,
 4. writes all goals in one SyncWrite,
-5. reads one servo's voltage, temperature, load and error bits (all 16 every 16 ticks, 12.5 Hz:
-   a whole-bus health SyncRead takes 5.4 ms at 1 Mbps, more than a tick),
+5. every ``health_every`` ticks reads one servo's voltage, temperature, load and error bits
+   (by default all 16 in 0.64 s: a whole-bus health SyncRead takes 5.4 ms at 1 Mbps, more
+   than a tick),
 
 and reports back through the component's thread-safe callbacks: progress, the end of every
 motion (``motion_done``), servo faults, feet that carry load, joints and gait phase.
@@ -43,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion import rt
 from companion.errors import MorphoGearError
 from companion.interfaces import JointFeedback, ServoBus
 from companion.params import GaitParams, RobotParams
@@ -96,7 +98,8 @@ class Body:
     Args:
         robot, gait: validated params.
         bus: the servo bus (opened by the caller; the body never closes it).
-        health_every: ticks between health reads of one servo (default 1: each servo every 16).
+        health_every: ticks between health reads of one servo (default 8; >= 2). A health tick does
+            not read positions, so no tick does two bus reads (a tick must fit in its 5 ms).
         gripper_feedback_every: ticks between reads of the grippers' positions (default 8).
         load_threshold: |load| fraction of a knee servo above which its foot counts as loaded.
         fault_after_ticks: consecutive ticks whose feedback read failed before a servo fault is
@@ -117,8 +120,9 @@ class Body:
         self.bus = bus
         self.rate_hz = gait.common.control_rate_hz
         self.period_s = 1.0 / self.rate_hz
-        if health_every < 1 or gripper_feedback_every < 1 or feedback_every < 1:
-            raise ValueError("health_every, gripper_feedback_every and feedback_every must be >= 1")
+        if health_every < 2 or gripper_feedback_every < 1 or feedback_every < 1:
+            raise ValueError("health_every must be >= 2 (a health tick skips the position read), "
+                             "gripper_feedback_every and feedback_every >= 1")
         self.feedback_every = feedback_every
         self.health_every = health_every
         self.gripper_feedback_every = gripper_feedback_every
@@ -249,9 +253,11 @@ class Body:
         """One control cycle: read, apply actions, tick the engine, write, report."""
         self.stats.ticks += 1
         try:
-            if self.stats.ticks % self.feedback_every:
-                raise _SkipRead
-            grips = self.stats.ticks % self.gripper_feedback_every == 0
+            if self.stats.ticks % self.feedback_every or self._health_tick():
+                raise _SkipRead         # one bus read per tick: the health read has this one
+            # the grippers ride along half a health period away from the health reads
+            g = self.gripper_feedback_every
+            grips = self.stats.ticks % g == (self.health_every // 2) % g
             self.feedback = self.bus.read_feedback(include_grippers=grips)
             self._read_failures = 0
             if self._fault is not None and not self._fault.startswith("hardware"):
@@ -293,11 +299,14 @@ class Body:
         except MorphoGearError as exc:
             self.stats.servo_errors += 1
             self._report_fault(str(exc))
-        if self.stats.ticks % self.health_every == 0:
+        if self._health_tick():
             self._health()
         self._progress(out)
         if self._csv is not None and self.stats.ticks % self._log_every == 0:
             self._log_row(out)
+
+    def _health_tick(self) -> bool:
+        return self.stats.ticks % self.health_every == 0
 
     def _progress(self, out) -> None:
         c = self.component
@@ -397,10 +406,18 @@ class Body:
                 continue
             self.sleep(deadline - now)
 
-    def start(self) -> Body:
+    def start(self, rt_priority: int | None = None) -> Body:
+        """Run the loop in its own thread; with ``rt_priority`` (1..99) that thread runs under
+        Linux SCHED_FIFO (:mod:`companion.rt`), so other processes (a simulator, a logger)
+        cannot delay a tick's wake-up.
+
+        Raises:
+            RealTimeError: the priority is out of range or the OS refused it; the loop is not
+                started (the caller asked for real time and must not silently get less).
+        """
         self._stop.clear()
-        self._thread = threading.Thread(target=self.run, name="body-200Hz", daemon=True)
-        self._thread.start()
+        self._thread = None
+        self._thread = rt.start_thread(self.run, "body-200Hz", rt_priority, "the 200 Hz control loop")
         return self
 
     def stop_loop(self, timeout_s: float = 2.0) -> None:

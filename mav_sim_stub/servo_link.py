@@ -54,15 +54,15 @@ class ServoPhysicsLink:
         self.rejected_goals = 0     # goal sets the world refused (outside its joint limits)
         self.coupling.set_joint_states(*vehicle.joint_positions())
 
-    def start(self) -> str:
-        """Start serving the pty; returns its path.
+    def start(self, rt_priority: int | None = None) -> str:
+        """Start serving the pty (under SCHED_FIFO ``rt_priority`` if given); returns its path.
 
         The emulator answers from its own thread while the physics loop keeps the interpreter
         busy; with CPython's default 5 ms GIL switch interval a status packet could wait that
         long, which a real servo never does. The interval is lowered to 0.2 ms for this process.
         """
         sys.setswitchinterval(min(sys.getswitchinterval(), 0.0002))
-        return self.emulator.start()
+        return self.emulator.start(rt_priority=rt_priority)
 
     def stop(self) -> None:
         self.emulator.stop()

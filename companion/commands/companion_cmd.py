@@ -43,6 +43,10 @@ def register(sub) -> None:
                    help="what to do when scripts/ground station stop sending heartbeats (default continue)")
     p.add_argument("--torque-on-exit", choices=("hold", "release"), default="hold",
                    help="servo torque when the companion exits (default hold: the robot keeps standing)")
+    p.add_argument("--rt-priority", type=int, metavar="N", default=None,
+                   help="run the 200 Hz leg loop under Linux SCHED_FIFO at priority N (1-99), so no other "
+                        "process delays a tick; needs CAP_SYS_NICE (root, setcap or an rtprio limit). "
+                        "Refused with exit 2 if the OS does not allow it (default: normal scheduling)")
     p.set_defaults(func=run)
 
 
@@ -69,7 +73,8 @@ def run(args) -> int:
                           torque_on_exit=args.torque_on_exit,
                           gcs_signing_key=Path(args.gcs_signing_key) if args.gcs_signing_key else None,
                           fc_signing_key=Path(args.fc_signing_key) if args.fc_signing_key else None,
-                          scripts_allow_remote=args.scripts_allow_remote)
+                          scripts_allow_remote=args.scripts_allow_remote,
+                          rt_priority=args.rt_priority)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with CompanionApp(cfg) as app:

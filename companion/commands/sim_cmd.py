@@ -34,6 +34,11 @@ def register(sub) -> None:
                    help="do not serve the Dynamixel bus (the legs hold their start pose)")
     p.add_argument("--limp-torque-off", action="store_true",
                    help="joints go limp while no servo has torque on (default: they hold the start pose)")
+    p.add_argument("--servo-rt-priority", type=int, metavar="N", default=None,
+                   help="serve the emulated servo bus from a Linux SCHED_FIFO thread at priority N (1-99): "
+                        "real servos answer from their own chips, never waiting for a CPU, and this keeps "
+                        "the emulator's reply times theirs on a loaded computer. Needs CAP_SYS_NICE; "
+                        "refused with exit 2 otherwise (default: normal scheduling)")
     p.set_defaults(func=run)
 
 
@@ -100,7 +105,7 @@ def run(args) -> int:
 
         link = ServoPhysicsLink(robot, vehicle, PHYSICS_HZ, limp_when_off=args.limp_torque_off)
         loop.add_hook(link)
-        servo_path = link.start()
+        servo_path = link.start(rt_priority=args.servo_rt_priority)
     try:
         server = RealTimeServer(loop, [args.master, *args.out], speed=args.speed)
         with server:

@@ -45,6 +45,7 @@ import time
 import tty
 from collections.abc import Mapping
 
+from companion import rt
 from companion.servo import control_table as ct
 from mav_sim_stub.dynamixel import wire
 from mav_sim_stub.dynamixel.backend import MotionModelBackend, ServoBackend
@@ -159,11 +160,16 @@ class DynamixelBusEmulator:
 
     # ------------------------------------------------------------------ life cycle
 
-    def start(self) -> str:
+    def start(self, rt_priority: int | None = None) -> str:
         """Open the pty and start serving; returns the slave path for the client.
+
+        ``rt_priority``: serve under Linux SCHED_FIFO at this priority (:mod:`companion.rt`).
+        The serving thread stands in for the servos' own microcontrollers, which never wait
+        for a CPU; on a loaded computer this keeps their reply times those of real servos.
 
         Raises:
             RuntimeError: if already started.
+            RealTimeError: the priority was refused (nothing is left open).
         """
         if self._thread is not None:
             raise RuntimeError("emulator already started")
@@ -175,8 +181,15 @@ class DynamixelBusEmulator:
         self.path = os.ttyname(slave)
         self._wake_r, self._wake_w = os.pipe()
         self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, name=f"dxl-emulator {self.path}", daemon=True)
-        self._thread.start()
+        try:
+            self._thread = rt.start_thread(self._serve, f"dxl-emulator {self.path}", rt_priority,
+                                           "the servo bus emulator")
+        except rt.RealTimeError:
+            for fd in (master, slave, self._wake_r, self._wake_w):
+                os.close(fd)
+            self._master = self._slave = self._wake_r = self._wake_w = None
+            self.path = None
+            raise
         return self.path
 
     def stop(self) -> None:

@@ -1,12 +1,14 @@
 """The body: supervisor actions -> gait engine -> the real Dynamixel driver -> emulator on a pty."""
 
 import math
+import os
 import time
 
 import numpy as np
 import pytest
 
 from companion.body import Body, BodyError
+from companion.rt import RealTimeError
 from companion.servo.driver import DynamixelBus
 from companion.supervisor import (
     HaltAndStand,
@@ -210,3 +212,82 @@ def test_assisted_walk_waits_for_the_spin_up_and_fails_with_the_assist_reason(ri
     body.tick()
     assert (10, False, "rotor assist switched off before the spin-up") in rec.done
     assert body.engine.state == "standing"
+
+
+def test_no_tick_does_two_bus_reads_and_every_servo_is_still_read(rig):
+    """A position SyncRead (2.4 ms at 1 Mbps) and a health read (1.7 ms) in one tick overrun the
+    5 ms tick; the body gives a health tick no position read, and reads the grippers on ticks
+    that do no health read."""
+    emu, bus, body, rec = rig
+    reads: list[tuple[int, str]] = []
+    real_feedback, real_health = bus.read_feedback, bus.read_health
+
+    def feedback(include_grippers=False):
+        reads.append((body.stats.ticks, "grippers" if include_grippers else "legs"))
+        return real_feedback(include_grippers=include_grippers)
+
+    def health(ids):
+        reads.append((body.stats.ticks, f"health {ids[0]}"))
+        return real_health(ids)
+
+    bus.read_feedback, bus.read_health = feedback, health
+    for _ in range(16 * body.health_every):
+        body.tick()
+    per_tick: dict[int, list[str]] = {}
+    for tick, what in reads:
+        per_tick.setdefault(tick, []).append(what)
+    assert max(len(v) for v in per_tick.values()) == 1, per_tick
+    kinds = [v[0] for v in per_tick.values()]
+    assert kinds.count("grippers") == 16
+    assert {k for k in kinds if k.startswith("health")} == {f"health {s.id}" for s in body.robot.servos}
+    assert kinds.count("legs") == 16 * body.health_every - 32
+
+
+def test_health_every_below_two_is_refused(robot, gait_params):
+    with pytest.raises(ValueError, match="health_every"):
+        Body(robot, gait_params, bus=None, health_every=1)
+
+
+def test_rt_priority_runs_the_loop_thread_under_sched_fifo_or_is_refused(rig):
+    emu, bus, body, rec = rig
+    with pytest.raises(RealTimeError, match="outside SCHED_FIFO"):
+        body.start(rt_priority=0)
+    assert body._thread is None
+    try:
+        body.start(rt_priority=5)
+    except RealTimeError as exc:            # an unprivileged user: refused, with the reason, not ignored
+        assert "CAP_SYS_NICE" in str(exc) and body._thread is None
+        return
+    try:
+        assert os.sched_getscheduler(body._thread.native_id) == os.SCHED_FIFO
+        assert os.sched_getparam(body._thread.native_id).sched_priority == 5
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER     # only the loop thread, not the caller
+        ticks = body.stats.ticks
+        time.sleep(0.2)
+        assert body.stats.ticks > ticks + 20
+    finally:
+        body.stop_loop()
+
+
+def test_rt_priority_refused_without_the_privilege(robot, gait_params):
+    """A process without CAP_SYS_NICE (as root: drop to nobody first) gets a RealTimeError naming
+    the reason, and no loop runs."""
+    code = (
+        "import os, sys\n"
+        "from companion.params import load_robot, load_gait, default_params_dir\n"
+        "from companion.body import Body\n"
+        "from companion.rt import RealTimeError\n"
+        "d = default_params_dir()\n"
+        "b = Body(load_robot(d / 'robot.toml'), load_gait(d / 'gait.toml'), bus=None)\n"
+        "if os.geteuid() == 0:\n"
+        "    os.setgid(65534); os.setuid(65534)\n"
+        "try:\n"
+        "    b.start(rt_priority=10)\n"
+        "except RealTimeError as exc:\n"
+        "    print('refused:', exc); sys.exit(0 if b._thread is None else 3)\n"
+        "sys.exit(4)\n")
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "SCHED_FIFO priority 10" in r.stdout and "CAP_SYS_NICE" in r.stdout

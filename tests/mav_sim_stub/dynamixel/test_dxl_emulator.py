@@ -423,3 +423,29 @@ def test_p1_reboot_restores_ram_defaults(make_bus):
     assert (result, error) == (COMM_SUCCESS, 0)
     assert not emu.torque_enabled(2)
     assert emu.read_register(2, "return_delay_time") == 0
+
+
+def test_rt_priority_serves_from_a_fifo_thread_or_is_refused_with_nothing_left_open():
+    from companion.rt import RealTimeError
+
+    emu = DynamixelBusEmulator(MODELS, wire_time=False)
+    fds_before = len(os.listdir("/proc/self/fd"))
+    with pytest.raises(RealTimeError, match="outside SCHED_FIFO"):
+        emu.start(rt_priority=100)
+    assert emu.path is None and len(os.listdir("/proc/self/fd")) == fds_before
+    try:
+        path = emu.start(rt_priority=7)
+    except RealTimeError as exc:        # unprivileged: refused, the pty closed again
+        assert "CAP_SYS_NICE" in str(exc) and emu.path is None
+        assert len(os.listdir("/proc/self/fd")) == fds_before
+        return
+    try:
+        assert os.sched_getscheduler(emu._thread.native_id) == os.SCHED_FIFO
+        port = PortHandler(path)
+        port.baudrate = 1_000_000
+        assert port.openPort()
+        model, result, _ = PacketHandler(2.0).ping(port, 2)
+        assert result == COMM_SUCCESS and model == 321        # MX-106 (2.0) answers
+        port.closePort()
+    finally:
+        emu.stop()
