@@ -52,6 +52,22 @@ class GaitSpeedError(GaitError):
             f"{allowed_rad_s:.2f} rad/s; use a longer cycle (lower speed) or a shorter step")
 
 
+class GaitAssistError(GaitError):
+    """The gait needs rotor assist (``GaitSpec.needs_rotor_assist``) and the command does not
+    declare enough of it: on the legs alone the plan would tip the body."""
+
+    def __init__(self, gait: str, declared: float, required: float | None):
+        self.gait, self.declared, self.required = gait, declared, required
+        if required is None:
+            why = ("this gait engine was given no minimum rotor-assist fraction "
+                   "(params/assist.toml straight_canter_min_weight_fraction)")
+        else:
+            why = (f"the rotors must carry at least {required:.2f} of the weight while it walks, "
+                   f"the command declares {declared:.2f}")
+        super().__init__(f"{gait} refused: its body moves off the two-foot support line, so it "
+                         f"needs rotor assist; {why}")
+
+
 class GaitReachError(GaitError):
     """A foot target of the command is unreachable or outside a joint limit."""
 
@@ -65,13 +81,17 @@ class GaitReachError(GaitError):
 class WalkCommand:
     """Walk ``distance_m`` along ``direction_rad`` (body frame, 0 = forward, +pi/2 = right)
     without turning the body. ``speed_fraction`` scales the gait's cadence (1 = default cycle);
-    ``step_length_m`` overrides the default step (the last steps are equal and no longer)."""
+    ``step_length_m`` overrides the default step (the last steps are equal and no longer).
+    ``rotor_assist`` is the share of the weight the rotors carry during this walk (0 = legs
+    alone); a gait that needs assist (``canter_assisted``) is refused below the engine's
+    minimum."""
 
     gait: str = "trot"
     direction_rad: float = 0.0
     distance_m: float = 1.0
     speed_fraction: float = 1.0
     step_length_m: float | None = None
+    rotor_assist: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -159,9 +179,17 @@ class GaitEngine:
         robot: validated robot params (geometry, limits, servo map for speed limits).
         gait: validated gait params; ``gait.common.theta1_init_rad`` sets the standing pose.
         kinematics: optional prebuilt kinematics (else built from ``robot``).
+        min_assist_fraction: the least rotor-assist share (of the weight) a gait that needs
+            assist may walk with (``params/assist.toml`` ``straight_canter_min_weight_fraction``);
+            None refuses such gaits outright.
     """
 
-    def __init__(self, robot: RobotParams, gait: GaitParams, kinematics: LegKinematics | None = None):
+    def __init__(self, robot: RobotParams, gait: GaitParams, kinematics: LegKinematics | None = None,
+                 min_assist_fraction: float | None = None):
+        if min_assist_fraction is not None and not (math.isfinite(min_assist_fraction)
+                                                    and 0.0 <= min_assist_fraction < 1.0):
+            raise GaitError(f"min_assist_fraction {min_assist_fraction!r} must be in [0, 1)")
+        self.min_assist_fraction = min_assist_fraction
         self.robot = robot
         self.params = gait
         self.kin = kinematics or LegKinematics.from_params(robot)
@@ -516,7 +544,13 @@ class GaitEngine:
             if not (math.isfinite(step_len) and 0.0 < step_len <= 0.5):
                 raise GaitError(f"walk: step length {step_len!r} m must be in (0, 0.5]")
             spec, name = GAITS[cmd.gait], cmd.gait
-            gp = getattr(self.params, name)
+            ra = cmd.rotor_assist
+            if not (isinstance(ra, (int, float)) and math.isfinite(ra) and 0.0 <= ra < 1.0):
+                raise GaitError(f"walk: rotor assist {ra!r} must be a weight fraction in [0, 1)")
+            if spec.needs_rotor_assist and (self.min_assist_fraction is None
+                                            or ra < self.min_assist_fraction - 1e-12):
+                raise GaitAssistError(name, float(ra), self.min_assist_fraction)
+            gp = getattr(self.params, spec.params_name)
             cycles = max(1, math.ceil(cmd.distance_m / step_len - 1e-9))
             u = np.array([math.cos(cmd.direction_rad), math.sin(cmd.direction_rad)])
             step, turn = u * (cmd.distance_m / cycles), 0.0
@@ -525,7 +559,7 @@ class GaitEngine:
             if name == "trot":
                 swing_p = SwingShape("lift", gp.lift_height_m, 0.0)
                 swing_q = SwingShape("arc", gp.swing_height_m, 0.0)
-            elif name == "canter":
+            elif spec.params_name == "canter":
                 swing_p = swing_q = SwingShape("spiral", 0.0, squash)
             else:
                 swing_p = SwingShape("spiral", 0.0, squash)
@@ -542,7 +576,8 @@ class GaitEngine:
                          lift_cap=self.kin.max_lift_m)
         summary = {"what": what, "gait": name, "cycles": cycles, "cycle_s": ticks * self.dt_s,
                    "step_m": float(np.linalg.norm(step)), "turn_rad": turn, "distance_m": distance,
-                   "duration_s": cycles * ticks * self.dt_s, "queued": False, "_spec": spec}
+                   "duration_s": cycles * ticks * self.dt_s, "queued": False, "_spec": spec,
+                   "rotor_assist": float(getattr(cmd, "rotor_assist", 0.0))}
         return plan, cycles, ticks, summary
 
     def _transition(self, frm: np.ndarray, to: np.ndarray, what: str) -> _Segment:

@@ -16,6 +16,14 @@ its stance ended to where its next stance begins.
   why the canter zig-zags (the paper's sway). Opposite legs run the loop mirrored.
 * gallop: the support pair as in trot, the front/rear pair as in canter; the body moves at a
   constant speed all cycle.
+* canter_assisted (beyond the paper, for rotor-assisted walking): the canter's leg schedule and
+  spiral swings, but the body moves along the walking direction at a constant speed all cycle
+  (the gallop's body segments), so the plan has no zig-zag. With only two feet down, on one
+  axis of the cross, the centre of mass then leaves the support line by up to a quarter step
+  across it: the plan is stable only while the rotors carry part of the weight and hold the
+  attitude, so it is marked ``needs_rotor_assist`` and the gait engine refuses it unless the
+  command declares at least the minimum assist (``params/assist.toml``,
+  ``straight_canter_min_weight_fraction``).
 
 Body frame FRD; positive yaw is clockwise seen from above. All lengths in metres.
 """
@@ -89,6 +97,12 @@ class GaitSpec:
     q_role: AxisRole        # support pair (axis most perpendicular)
     body: tuple[BodySegment, ...]
     eq4_lift_segment: int | None   # index of the body segment during which the eq. 4 lift applies
+    needs_rotor_assist: bool = False   # statically unstable on the legs alone (see canter_assisted)
+    params_key: str | None = None      # which table of gait.toml holds its cycle and swing (default: name)
+
+    @property
+    def params_name(self) -> str:
+        return self.params_key or self.name
 
     def handover_phases(self) -> tuple[float, ...]:
         """Phases at which every foot is on the ground: safe points to stop or change gait."""
@@ -128,10 +142,20 @@ GALLOP = GaitSpec(
     body=(BodySegment(0.0, 0.5, "all", 0.5, "linear"), BodySegment(0.5, 1.0, "all", 0.5, "linear")),
     eq4_lift_segment=1,
 )
+# The canter's legs with a straight body: rotor-assisted walking only (see the module docstring).
+CANTER_ASSISTED = GaitSpec(
+    name="canter_assisted",
+    p_role=CANTER.p_role,
+    q_role=CANTER.q_role,
+    body=(BodySegment(0.0, 0.5, "all", 0.5, "linear"), BodySegment(0.5, 1.0, "all", 0.5, "linear")),
+    eq4_lift_segment=None,
+    needs_rotor_assist=True,
+    params_key="canter",
+)
 # Turning in place: the trot's schedule with the support pair rotating the body about its centre.
 TURN = GaitSpec(name="turn", p_role=TROT.p_role, q_role=TROT.q_role, body=TROT.body, eq4_lift_segment=None)
 
-GAITS: dict[str, GaitSpec] = {g.name: g for g in (TROT, CANTER, GALLOP)}
+GAITS: dict[str, GaitSpec] = {g.name: g for g in (TROT, CANTER, GALLOP, CANTER_ASSISTED)}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ import pytest
 
 from companion.params import with_overrides
 from modes.walk.gait import (
+    GaitAssistError,
     GaitBusyError,
     GaitEngine,
     GaitError,
@@ -15,9 +16,23 @@ from modes.walk.gait import (
     TurnCommand,
     WalkCommand,
 )
+from modes.walk.gaits import GAITS as SPECS
 from modes.walk.gaits import trot_base_compression_m, trot_lift_angle_rad
 
-GAITS = ("trot", "canter", "gallop")
+# canter_assisted: the canter's legs with a straight body; walks only with rotor assist declared
+GAITS = ("trot", "canter", "gallop", "canter_assisted")
+MIN_ASSIST = 0.2        # the engine's minimum in these tests
+ASSIST = 0.3            # what the assisted commands declare
+
+
+def engine(robot, gp):
+    return GaitEngine(robot, gp, min_assist_fraction=MIN_ASSIST)
+
+
+def walk(gait, *args, **kw):
+    """A walk command; the gait that needs rotor assist declares ASSIST."""
+    kw.setdefault("rotor_assist", ASSIST if SPECS[gait].needs_rotor_assist else 0.0)
+    return WalkCommand(gait, *args, **kw)
 
 
 def run(engine, cmd, max_ticks=20000):
@@ -91,8 +106,8 @@ def test_trot_support_feet_stay_put_and_apart(robot, gait_params, direction_deg)
 @pytest.mark.parametrize("gait", GAITS)
 @pytest.mark.parametrize("direction_deg", [0, 30, 45, 90, 135, 180, 250, 315])
 def test_whole_command_inside_limits_speeds_and_no_slip(robot, gait_params, gait, direction_deg):
-    eng = GaitEngine(robot, paper_gait(gait_params))
-    cmd = WalkCommand(gait, math.radians(direction_deg), 0.42)
+    eng = engine(robot, paper_gait(gait_params))
+    cmd = walk(gait, math.radians(direction_deg), 0.42)
     outs = run(eng, cmd)
     q = np.array([o.joints_rad for o in outs])
     for qq in q:
@@ -116,8 +131,8 @@ def test_whole_command_inside_limits_speeds_and_no_slip(robot, gait_params, gait
 @pytest.mark.parametrize("gait", GAITS)
 def test_displacement_per_cycle_is_the_step_measured_from_feet(robot, gait_params, gait):
     """Integrate body motion from the stance feet (fixed in the world) over one cycle."""
-    eng = GaitEngine(robot, paper_gait(gait_params))
-    cmd = WalkCommand(gait, math.radians(20), 0.63)
+    eng = engine(robot, paper_gait(gait_params))
+    cmd = walk(gait, math.radians(20), 0.63)
     outs = run(eng, cmd)
     walking = [i for i, o in enumerate(outs) if o.state == "walking"]
     body = np.zeros(2)
@@ -136,9 +151,10 @@ def test_displacement_per_cycle_is_the_step_measured_from_feet(robot, gait_param
     assert np.linalg.norm(body - 0.63 * u) < 1e-3
 
 
-def test_canter_feet_on_ground_line_in_stance_above_in_swing(robot, gait_params):
-    eng = GaitEngine(robot, paper_gait(gait_params))
-    outs = run(eng, WalkCommand("canter", 0.0, 0.42))
+@pytest.mark.parametrize("gait", ["canter", "canter_assisted"])
+def test_canter_feet_on_ground_line_in_stance_above_in_swing(robot, gait_params, gait):
+    eng = engine(robot, paper_gait(gait_params))
+    outs = run(eng, walk(gait, 0.0, 0.42))
     ground = eng.standing_feet()[0, 2]
     for o in outs:
         if o.state != "walking":
@@ -153,7 +169,7 @@ def test_canter_feet_on_ground_line_in_stance_above_in_swing(robot, gait_params)
 
 @pytest.mark.parametrize("gait", GAITS)
 def test_default_step_is_the_papers_210_mm(robot, gait_params, gait):
-    s = GaitEngine(robot, gait_params).command(WalkCommand(gait, 0.0, 2.1))
+    s = engine(robot, gait_params).command(walk(gait, 0.0, 2.1))
     assert s["cycles"] == 10 and math.isclose(s["step_m"], 0.21)
 
 
@@ -299,8 +315,8 @@ def test_unreachable_limb_target_refused(robot, gait_params):
 @pytest.mark.parametrize("gait", GAITS)
 def test_corrections_each_cycle_keep_feet_fixed_and_joints_smooth(robot, gait_params, gait):
     rng = np.random.default_rng(3)
-    eng = GaitEngine(robot, paper_gait(gait_params))
-    eng.command(WalkCommand(gait, 0.0, 1.05))
+    eng = engine(robot, paper_gait(gait_params))
+    eng.command(walk(gait, 0.0, 1.05))
     outs, headings, laterals = [], [], []
     last_cycle = -1
     while True:
@@ -342,3 +358,82 @@ def test_correction_out_of_bounds_is_refused(robot, gait_params):
         eng.correct(lateral_m=0.2)
     with pytest.raises(GaitError, match="heading"):
         eng.correct(heading_rad=float("nan"))
+
+
+# ---- the straight-body canter (rotor-assisted walking) ----------------------------------------
+
+def _planned_body_path(outs):
+    return np.array([o.body_displacement_m for o in outs if o.state == "walking"])
+
+
+def test_straight_canter_keeps_the_canters_legs_but_not_its_zigzag(robot, gait_params):
+    gp = paper_gait(gait_params)
+    paper = run(engine(robot, gp), walk("canter", 0.0, 0.84))
+    straight = run(engine(robot, gp), walk("canter_assisted", 0.0, 0.84))
+    # the same leg schedule: identical planned contacts tick by tick while walking
+    pw = [o for o in paper if o.state == "walking"]
+    sw = [o for o in straight if o.state == "walking"]
+    assert len(pw) == len(sw) > 100
+    assert all(np.array_equal(a.contacts, b.contacts) for a, b in zip(pw, sw, strict=True))
+    # the paper's canter zig-zags several cm off the line; the straight one stays on it
+    lat_paper = np.abs(_planned_body_path(paper)[:, 1])
+    lat_straight = np.abs(_planned_body_path(straight)[:, 1])
+    assert lat_paper.max() > 0.05
+    assert lat_straight.max() < 1e-9
+    # and moves at a constant speed all cycle (no stop-and-go between the pairs)
+    x = _planned_body_path(straight)[:, 0]
+    v = np.diff(x)
+    assert v.min() > 0 and v.max() - v.min() < 1e-9
+
+
+def test_straight_canter_moves_the_centre_off_the_support_line(robot, gait_params):
+    """Why it needs the rotors: with two feet down the body centre (the origin of the body
+    frame, over which the centre of mass sits) is off the line through them; the paper's
+    canter keeps it much closer to that line."""
+    gp = paper_gait(gait_params)
+
+    def worst_offset(gait):
+        out = 0.0
+        for o in run(engine(robot, gp), walk(gait, 0.0, 0.42)):
+            if o.state != "walking" or o.contacts.sum() != 2:
+                continue
+            a, b = o.feet_body_m[o.contacts, :2]
+            d = b - a
+            out = max(out, abs(float(d[0] * a[1] - d[1] * a[0])) / float(np.linalg.norm(d)))
+        return out
+
+    assert worst_offset("canter_assisted") > 0.03
+    assert worst_offset("canter") < worst_offset("canter_assisted") / 3
+
+
+@pytest.mark.parametrize("declared,minimum,words", [
+    (0.0, 0.2, "at least 0.20 of the weight.*declares 0.00"),
+    (0.19, 0.2, "at least 0.20 of the weight.*declares 0.19"),
+    (0.5, None, "no minimum rotor-assist fraction"),
+])
+def test_straight_canter_refused_without_enough_assist(robot, gait_params, declared, minimum, words):
+    eng = GaitEngine(robot, gait_params, min_assist_fraction=minimum)
+    with pytest.raises(GaitAssistError, match=words) as info:
+        eng.prepare(WalkCommand("canter_assisted", 0.0, 1.0, rotor_assist=declared))
+    assert info.value.required == minimum and info.value.declared == declared
+    assert eng.tick().state == "standing"
+
+
+def test_straight_canter_accepted_at_the_minimum_and_others_need_no_assist(robot, gait_params):
+    eng = GaitEngine(robot, gait_params, min_assist_fraction=0.2)
+    s = eng.prepare(WalkCommand("canter_assisted", 0.0, 1.0, rotor_assist=0.2)).summary
+    assert s["gait"] == "canter_assisted" and s["rotor_assist"] == 0.2
+    for g in ("trot", "canter", "gallop"):
+        GaitEngine(robot, gait_params).prepare(WalkCommand(g, 0.0, 0.42))
+
+
+@pytest.mark.parametrize("bad", [float("nan"), -0.1, 1.0, "0.3"])
+def test_bad_declared_assist_refused(robot, gait_params, bad):
+    with pytest.raises(GaitError, match="rotor assist"):
+        engine(robot, gait_params).prepare(WalkCommand("canter", 0.0, 1.0, rotor_assist=bad))
+
+
+@pytest.mark.parametrize("bad", [float("nan"), -0.1, 1.0])
+def test_bad_engine_minimum_refused(robot, gait_params, bad):
+    with pytest.raises(GaitError, match="min_assist_fraction"):
+        GaitEngine(robot, gait_params, min_assist_fraction=bad)
