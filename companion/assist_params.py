@@ -13,9 +13,26 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.params import ParamsError, _Num, _read_toml, _section, _top, default_params_dir
+from companion.params import (
+    ParamsError,
+    _Num,
+    _read_toml,
+    _section,
+    _top,
+    default_params_dir,
+)
 
 __all__ = ["AssistParams", "load_assist"]
+
+
+class _Bool:
+    """A TOML boolean (true / false), not a number that happens to equal one."""
+
+    def check(self, path, key, value):
+        if not isinstance(value, bool):
+            raise ParamsError(path, key, f"expected true or false, got {value!r}")
+        return value
+
 
 _ASSIST = {
     "default_weight_fraction": _Num(0.0, 0.95),
@@ -24,6 +41,9 @@ _ASSIST = {
     "spin_up_s": _Num(0.05, 10.0),
     "spin_down_s": _Num(0.05, 10.0),
     "stream_rate_hz": _Num(2.0, 100.0),
+    # the straight-body canter (modes.walk.gaits.CANTER_ASSISTED) walks only at or above this share
+    "straight_canter_min_weight_fraction": _Num(0.05, 0.95),
+    "straight_canter_when_assisted": _Bool(),
 }
 _FC = {
     "GUID_OPTIONS": _Num(0, 255, integer=True),
@@ -46,6 +66,8 @@ class AssistParams:
     spin_up_s: float
     spin_down_s: float
     stream_rate_hz: float
+    straight_canter_min_weight_fraction: float
+    straight_canter_when_assisted: bool
     fc: tuple[tuple[str, float], ...]       # ArduPilot (name, value) pairs set on the FC
 
     @property
@@ -58,7 +80,8 @@ def load_assist(path: str | os.PathLike[str] | None = None) -> AssistParams:
 
     Raises:
         companion.params.ParamsError: naming the file and the key; also when the default is
-            above the maximum, the maximum at or above the lift cap, or GUID_OPTIONS lacks
+            above the maximum, the maximum at or above the lift cap, the straight-body canter's
+            minimum above the maximum, or GUID_OPTIONS lacks
             bit 3 (the thrust would be a climb-rate demand).
     """
     path = Path(path) if path else default_params_dir() / "assist.toml"
@@ -70,6 +93,9 @@ def load_assist(path: str | os.PathLike[str] | None = None) -> AssistParams:
         raise ParamsError(path, "assist.default_weight_fraction", "above max_weight_fraction")
     if a["max_weight_fraction"] >= a["lift_cap_weight_fraction"]:
         raise ParamsError(path, "assist.max_weight_fraction", "must be below lift_cap_weight_fraction")
+    if a["straight_canter_min_weight_fraction"] > a["max_weight_fraction"]:
+        raise ParamsError(path, "assist.straight_canter_min_weight_fraction",
+                          "above max_weight_fraction (the straight-body canter could never walk)")
     if not int(fc["GUID_OPTIONS"]) & 8:
         raise ParamsError(path, "fc.GUID_OPTIONS", "bit 3 (8) must be set: thrust as a thrust fraction")
     return AssistParams(path=str(path), fc=tuple((k, float(v)) for k, v in fc.items()), **a)
