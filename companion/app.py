@@ -97,7 +97,8 @@ class CompanionApp:
         self.bus.open()
         csv_path = Path(c.log_dir) / f"joints-{stamp}.csv" if c.log_dir is not None else None
         self.body = Body(self.robot, self.gait, self.bus, log_path=csv_path,
-                         fault_after_ticks=c.servo_fault_ticks)
+                         fault_after_ticks=c.servo_fault_ticks,
+                         min_assist_fraction=self.assist.straight_canter_min_weight_fraction)
         self.startup_note = self.body.startup()
         self.router = Router()
         self.router.add_endpoint("fc", c.fc, signing=EndpointSigning(self.fc_key, link_id=1)
@@ -113,7 +114,9 @@ class CompanionApp:
         assist = self.assist        # loaded (and checked) in __init__, before anything opens
         self.component = CompanionComponent(Supervisor(SupervisorConfig(
             on_gcs_loss=c.on_gcs_loss, max_rotor_assist=assist.max_weight_fraction,
-            default_rotor_assist=assist.default_weight_fraction)))
+            default_rotor_assist=assist.default_weight_fraction,
+            straight_canter_min_assist=assist.straight_canter_min_weight_fraction,
+            straight_canter_when_assisted=assist.straight_canter_when_assisted)))
         # SETUP_SIGNING for the GCS endpoint is taken from the scripts endpoint only while it
         # accepts loopback peers only (local processes are the trusted link)
         self.component.signing_setup_sources = frozenset() if c.scripts_allow_remote else frozenset({"scripts"})

@@ -61,6 +61,7 @@ from companion.supervisor import (
 )
 from companion.tlog import JointCsvLogger
 from modes.walk.gait import GaitEngine, LimbCommand, TurnCommand, WalkCommand
+from modes.walk.gaits import GAITS as GAIT_SPECS
 
 log = logging.getLogger(__name__)
 
@@ -106,6 +107,8 @@ class Body:
             reported (one lost reply, already retried by the driver, is not a fault).
         log_path: CSV of measured joint data every ``log_every`` ticks, or None.
         clock, sleep: monotonic seconds and a sleep (real time by default).
+        min_assist_fraction: the gait engine's minimum rotor-assist share for a gait that needs
+            it (``params/assist.toml`` ``straight_canter_min_weight_fraction``; None: refused).
     """
 
     def __init__(self, robot: RobotParams, gait: GaitParams, bus: ServoBus, *,
@@ -114,9 +117,10 @@ class Body:
                  fault_after_ticks: int = 3,
                  log_path: str | Path | None = None, log_every: int = 4,
                  clock: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], None] = time.sleep):
+                 sleep: Callable[[float], None] = time.sleep,
+                 min_assist_fraction: float | None = None):
         self.robot = robot
-        self.engine = GaitEngine(robot, gait)
+        self.engine = GaitEngine(robot, gait, min_assist_fraction=min_assist_fraction)
         self.bus = bus
         self.rate_hz = gait.common.control_rate_hz
         self.period_s = 1.0 / self.rate_hz
@@ -157,6 +161,7 @@ class Body:
         self._csv = JointCsvLogger(log_path, robot.leg_names) if log_path is not None else None
         self.assist = None          # a companion.rotor_assist.RotorAssistController, or None
         self._held = None           # a gait plan waiting for the rotors to spin up
+        self._assist_lost = False   # the running assisted walk lost its rotor assist
 
     def attach(self, component) -> Body:
         """Report to ``component`` (a :class:`companion.component.CompanionComponent`)."""
@@ -169,8 +174,13 @@ class Body:
     def execute(self, action: Action) -> None:
         """Queue an action for the control loop. Raises BodyError / GaitError with a reason."""
         if isinstance(action, StartGait):
+            # the assist the walk declares to the gait engine is what the rotor-assist
+            # controller has been told to carry, not only what the action says
+            engaged = self.assist.target if self.assist is not None else 0.0
+            declared = min(action.rotor_assist, engaged)
             prepared = self.engine.prepare(WalkCommand(action.gait, action.direction_rad, action.distance_m,
-                                                       speed_fraction=action.speed_fraction))
+                                                       speed_fraction=action.speed_fraction,
+                                                       rotor_assist=declared))
             self._actions.put(("plan", action.token, "walk", prepared))
         elif isinstance(action, StartTurn):
             prepared = self.engine.prepare(TurnCommand(action.yaw_rad, speed_fraction=action.speed_fraction))
@@ -235,6 +245,25 @@ class Body:
             token = item[1] if len(item) > 1 else None
             self._done(token, False, str(exc))
 
+    def _check_assist_for_gait(self) -> None:
+        """A walk whose gait needs rotor assist (canter_assisted) must not go on without it: if
+        the assist fails or is switched off mid-walk, stop at the next hand-over (all feet
+        down) and stand, and fail the walk with the reason. Once per walk."""
+        st = self.engine.status
+        if st.state not in ("starting", "walking") or st.gait not in GAIT_SPECS:
+            self._assist_lost = False
+            return
+        if self._assist_lost or not GAIT_SPECS[st.gait].needs_rotor_assist:
+            return
+        a = self.assist
+        if a is not None and a.engaged and not a.failure:
+            return
+        self._assist_lost = True
+        self.engine.stop()
+        why = (a.failure if a is not None and a.failure else "rotor assist switched off")
+        if self._token is not None and self._kind == "walk":
+            self._done(self._token, False, f"{why} during {st.gait}: stopping at the next hand-over, standing")
+
     def _begin(self, token: int | None, kind: str) -> None:
         if self._token is not None and self._token != token and kind in ("halt",):
             self._done(self._token, False, "halted")
@@ -291,6 +320,7 @@ class Body:
                 self._done(held[1], False, a.failure or "rotor assist switched off before the spin-up")
             elif a is None or a.ready():
                 self._apply(self._held)
+        self._check_assist_for_gait()
         out = self.engine.tick()
         step = np.clip(self._grip_goal - self._grip_cmd, -self._grip_step, self._grip_step)
         self._grip_cmd = self._grip_cmd + step

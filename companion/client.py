@@ -157,16 +157,19 @@ class MorphoGearClient:
     # Commands
 
     async def walk(self, distance_m: float, direction_deg: float = 0.0, gait: str = "trot",
-                   speed_fraction: float = 1.0, frame: str = "body") -> None:
+                   speed_fraction: float = 1.0, frame: str = "body", as_asked: bool = False) -> None:
         """Walk ``distance_m`` along ``direction_deg`` (body: 0 forward, 90 right; or a NED
-        bearing with ``frame="local"``) with ``gait`` (trot, canter, gallop). Returns when the
-        walk is done. Raises ValueError for a gait or frame name, a CompanionCommandError."""
+        bearing with ``frame="local"``) with ``gait`` (trot, canter, gallop, canter_assisted).
+        With rotor assist on, a canter walks the straight-body plan (canter_assisted) unless
+        ``as_asked``. Returns when the walk is done. Raises ValueError for a gait or frame
+        name, a CompanionCommandError."""
         if gait not in P.GAITS:
             raise ValueError(f"gait must be one of {P.GAITS}, got {gait!r}")
         if frame not in ("body", "local"):
             raise ValueError(f"frame must be 'body' or 'local', got {frame!r}")
         req = P.WalkRequest(distance_m, math.radians(direction_deg), gait, speed_fraction,
-                            P.FRAME_BODY if frame == "body" else P.FRAME_LOCAL_NED)
+                            P.FRAME_BODY if frame == "body" else P.FRAME_LOCAL_NED,
+                            P.PLAN_AS_ASKED if as_asked else P.PLAN_AUTO)
         await self.send(req)
 
     async def stop_and_stand(self) -> None:

@@ -10,8 +10,11 @@ Commands are ``COMMAND_LONG`` (or ``COMMAND_INT``) addressed to target 1/191:
 id     name             params
 =====  ===============  ==================================================================
 31010  WALK             p1 distance_m (>0), p2 direction_deg, p3 gait (0 trot, 1 canter,
-                        2 gallop), p4 speed fraction (0/NaN = 1.0), p5 frame (0/NaN body,
-                        1 local NED: direction is a NED bearing)
+                        2 gallop, 3 canter_assisted: the canter's legs with a straight body,
+                        only with rotor assist), p4 speed fraction (0/NaN = 1.0), p5 frame
+                        (0/NaN body, 1 local NED: direction is a NED bearing), p6 canter plan
+                        (0/NaN auto: a canter with enough rotor assist walks canter_assisted;
+                        1 keep the gait as asked)
 31011  STOP_AND_STAND   p1 0 = stand in place, 1 = prepare takeoff (stance, grippers open)
 31012  TURN             p1 yaw_deg (positive clockwise from above), p2 speed fraction
 31013  ROTOR_ASSIST     p1 weight fraction carried by the rotors (NaN: the default of
@@ -59,7 +62,9 @@ COMMAND_NAMES = {CMD_WALK: "WALK", CMD_STOP_AND_STAND: "STOP_AND_STAND", CMD_TUR
                  CMD_DO_GRIPPER: "DO_GRIPPER"}
 LONG_RUNNING = frozenset({CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_LIMB_MOVE})
 
-GAITS = ("trot", "canter", "gallop")
+GAITS = ("trot", "canter", "gallop", "canter_assisted")
+PLAN_AUTO = 0           # WALK p6: a canter with enough rotor assist walks canter_assisted
+PLAN_AS_ASKED = 1       # WALK p6: walk the gait asked for
 FRAME_BODY = 0
 FRAME_LOCAL_NED = 1
 LEG_NAMES = ("right_front", "right_hind", "left_hind", "left_front")
@@ -135,6 +140,7 @@ class WalkRequest:
     gait: str
     speed_fraction: float
     frame: int = FRAME_BODY
+    plan: int = PLAN_AUTO
 
 
 @dataclass(frozen=True)
@@ -219,13 +225,17 @@ def decode_command(command: int, params: tuple[float, ...]) -> Request:
         direction = _finite("direction", p2)
         if not -360.0 <= direction <= 360.0:
             raise ProtocolError(MavResult.DENIED, f"direction {direction:g} deg outside -360..360")
-        if p3 not in (0.0, 1.0, 2.0):
-            raise ProtocolError(MavResult.DENIED, f"gait must be 0 trot, 1 canter, 2 gallop; got {p3:g}")
+        if p3 not in (0.0, 1.0, 2.0, 3.0):
+            raise ProtocolError(MavResult.DENIED,
+                                f"gait must be 0 trot, 1 canter, 2 gallop, 3 canter_assisted; got {p3:g}")
         p5 = FRAME_BODY if math.isnan(p5) else p5
         if p5 not in (FRAME_BODY, FRAME_LOCAL_NED):
             raise ProtocolError(MavResult.DENIED, f"frame must be 0 body or 1 local NED; got {p5:g}")
+        plan = PLAN_AUTO if math.isnan(_p6) else _p6
+        if plan not in (PLAN_AUTO, PLAN_AS_ASKED):
+            raise ProtocolError(MavResult.DENIED, f"canter plan (param6) must be 0 auto or 1 as asked; got {plan:g}")
         return WalkRequest(distance_m=dist, direction_rad=math.radians(direction),
-                           gait=GAITS[int(p3)], speed_fraction=_speed(p4), frame=int(p5))
+                           gait=GAITS[int(p3)], speed_fraction=_speed(p4), frame=int(p5), plan=int(plan))
     if command == CMD_STOP_AND_STAND:
         return StopAndStandRequest(takeoff_pose=_flag("takeoff pose (param1)", p1))
     if command == CMD_TURN:
@@ -262,7 +272,7 @@ def encode_request(req: Request) -> tuple[int, tuple[float, ...]]:
     nan = 0.0
     if isinstance(req, WalkRequest):
         return CMD_WALK, (req.distance_m, math.degrees(req.direction_rad), float(GAITS.index(req.gait)),
-                          req.speed_fraction, float(req.frame), nan, nan)
+                          req.speed_fraction, float(req.frame), float(req.plan), nan)
     if isinstance(req, StopAndStandRequest):
         return CMD_STOP_AND_STAND, (1.0 if req.takeoff_pose else 0.0, 0, 0, 0, 0, 0, 0)
     if isinstance(req, TurnRequest):

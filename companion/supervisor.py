@@ -42,6 +42,7 @@ from enum import Enum
 from companion.protocol import (
     FRAME_LOCAL_NED,
     LEG_NAMES,
+    PLAN_AUTO,
     Faults,
     GripperRequest,
     LimbMoveRequest,
@@ -88,6 +89,8 @@ class SupervisorConfig:
     low_battery_pct: float = 25.0       # at or below: no takeoff; land if flying
     max_rotor_assist: float = 0.5       # largest weight fraction the rotors may carry
     default_rotor_assist: float = 0.4   # ROTOR_ASSIST with param1 NaN
+    straight_canter_min_assist: float = 0.25   # canter_assisted walks only at or above this share
+    straight_canter_when_assisted: bool = True  # WALK canter (p6 auto) with enough assist -> canter_assisted
     on_gcs_loss: str = "continue"       # "continue" or "stand"
     touchdown_feet: int = 3             # feet loaded (servo feedback) that confirm touchdown
 
@@ -98,6 +101,8 @@ class SupervisorConfig:
             raise ValueError(f"max_rotor_assist must be in [0, 1), got {self.max_rotor_assist!r}")
         if not 0.0 <= self.default_rotor_assist <= self.max_rotor_assist:
             raise ValueError(f"default_rotor_assist must be in [0, max_rotor_assist], got {self.default_rotor_assist!r}")
+        if not 0.0 < self.straight_canter_min_assist < 1.0:
+            raise ValueError(f"straight_canter_min_assist must be in (0, 1), got {self.straight_canter_min_assist!r}")
         if not 1 <= self.touchdown_feet <= 4:
             raise ValueError(f"touchdown_feet must be 1..4, got {self.touchdown_feet!r}")
 
@@ -121,6 +126,7 @@ class Motion:
     kind: str                    # walk | turn | stop | pose | limb | limb_return | halt
     command_token: int | None = None   # the companion command awaiting its final ack, if any
     then_takeoff_pose: bool = False
+    gait: str | None = None            # walk: the gait the executor was given
 
 
 @dataclass(frozen=True)
@@ -220,6 +226,7 @@ class StartGait:
     direction_rad: float         # body frame
     distance_m: float
     speed_fraction: float
+    rotor_assist: float = 0.0    # share of the weight the rotors carry during this walk
 
 
 @dataclass(frozen=True)
@@ -408,12 +415,24 @@ def _walk_or_turn(s: SupervisorStatus, token: int, req: WalkRequest | TurnReques
                 reason = "walk refused: local frame needs the heading (no ATTITUDE yet)"
             else:
                 direction = math.remainder(req.direction_rad - s.fc.yaw_rad, 2 * math.pi)
+    gait = req.gait if walk else None
+    need = s.config.straight_canter_min_assist
+    if reason is None and walk and gait == "canter_assisted" and s.rotor_assist < need:
+        reason = (f"walk canter_assisted refused: its straight body leaves the two-foot support line, "
+                  f"so the rotors must carry at least {need:.2f} of the weight (rotor assist is "
+                  f"{s.rotor_assist:.2f}; ROTOR_ASSIST first)")
+    if (reason is None and walk and gait == "canter" and req.plan == PLAN_AUTO
+            and s.config.straight_canter_when_assisted and s.rotor_assist >= need):
+        gait = "canter_assisted"        # the rotors hold the body: no need to zig-zag
     if reason is not None:
         return _deny(s, token, reason)
     actions: list[Action] = list(_cancel_active(s, MavResult.CANCELLED, f"superseded by a new {what}"))
     if walk:
-        actions.append(StartGait(token, req.gait, direction, req.distance_m, req.speed_fraction))
-        text = (f"walk {req.gait} {req.distance_m:.2f} m at {math.degrees(direction):.0f} deg body")
+        actions.append(StartGait(token, gait, direction, req.distance_m, req.speed_fraction,
+                                 rotor_assist=s.rotor_assist))
+        text = (f"walk {gait} {req.distance_m:.2f} m at {math.degrees(direction):.0f} deg body")
+        if gait != req.gait:
+            text += " (straight-body canter: the rotors hold it level)"
     else:
         actions.append(StartTurn(token, req.yaw_rad, req.speed_fraction))
         text = f"turn {math.degrees(req.yaw_rad):.0f} deg"
@@ -427,7 +446,7 @@ def _walk_or_turn(s: SupervisorStatus, token: int, req: WalkRequest | TurnReques
     actions.insert(0, Ack(token, MavResult.IN_PROGRESS))
     actions.append(Report(text))
     return Decision(replace(s, state=state, legs_pose=Pose.GAIT,
-                            motion=Motion(token, "walk" if walk else "turn", token)), tuple(actions))
+                            motion=Motion(token, "walk" if walk else "turn", token, gait=gait)), tuple(actions))
 
 
 def _stop_and_stand(s: SupervisorStatus, token: int, req: StopAndStandRequest) -> Decision:
@@ -483,6 +502,11 @@ def _rotor_assist(s: SupervisorStatus, token: int, req: RotorAssistRequest) -> D
     if frac > 0 and s.state == S.WALKING:
         return _deny(s, token, "rotor assist refused: already walking on the legs alone "
                                "(set it before WALK: the rotors spin up before the gait starts)")
+    need = s.config.straight_canter_min_assist
+    if (s.state == S.ROTOR_WALKING and s.motion is not None and s.motion.gait == "canter_assisted"
+            and frac < need):
+        return _deny(s, token, f"rotor assist {frac:.2f} refused: the straight-body canter is walking "
+                               f"and needs at least {need:.2f} of the weight (STOP_AND_STAND first)")
     state = s.state
     acts: list[Action] = [Ack(token, MavResult.ACCEPTED)]
     if s.state == S.ROTOR_WALKING:        # a running assist: ramp to the new fraction, or down

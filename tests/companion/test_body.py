@@ -59,7 +59,7 @@ def rig(robot, gait_params, tmp_path):
     bus = DynamixelBus(robot, path, latency_timer_ms=1.0)
     try:
         bus.open()
-        body = Body(robot, gait_params, bus, log_path=tmp_path / "joints.csv")
+        body = Body(robot, gait_params, bus, log_path=tmp_path / "joints.csv", min_assist_fraction=0.25)
         rec = Recorder()
         body.attach(rec)
         yield emu, bus, body, rec
@@ -172,10 +172,12 @@ class AssistStandIn:
 
     def __init__(self):
         self.calls, self.engaged, self.spun_up, self.failure = [], False, False, ""
+        self.target = 0.0
 
     def set(self, weight_fraction, cut=False):
         self.calls.append((weight_fraction, cut))
         self.engaged = weight_fraction > 0
+        self.target = 0.0 if cut else float(weight_fraction)
 
     def ready(self):
         return self.spun_up
@@ -291,3 +293,41 @@ def test_rt_priority_refused_without_the_privilege(robot, gait_params):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "SCHED_FIFO priority 10" in r.stdout and "CAP_SYS_NICE" in r.stdout
+
+
+def test_straight_canter_needs_the_assist_engaged_not_only_declared(rig):
+    _, _, body, rec = rig
+    body.startup()
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    # declared by the action but no rotor-assist controller: refused before anything moves
+    with pytest.raises(GaitError, match="canter_assisted refused.*at least 0.25.*declares 0.00"):
+        body.execute(StartGait(token=20, gait="canter_assisted", direction_rad=0.0, distance_m=0.42,
+                               speed_fraction=1.0, rotor_assist=0.4))
+    body.assist = assist = AssistStandIn()
+    body.execute(SetRotorAssist(0.2))      # engaged below the minimum
+    with pytest.raises(GaitError, match="declares 0.20"):
+        body.execute(StartGait(token=21, gait="canter_assisted", direction_rad=0.0, distance_m=0.42,
+                               speed_fraction=1.0, rotor_assist=0.4))
+    body.execute(SetRotorAssist(0.4))
+    assist.spun_up = True
+    body.execute(StartGait(token=22, gait="canter_assisted", direction_rad=0.0, distance_m=0.42,
+                           speed_fraction=1.0, rotor_assist=0.4))
+    ticks_until(body, lambda: (22, True, "") in rec.done, 6000)
+
+
+def test_straight_canter_stops_and_fails_when_the_assist_is_lost_mid_walk(rig):
+    _, _, body, rec = rig
+    body.startup()
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    body.assist = assist = AssistStandIn()
+    body.execute(SetRotorAssist(0.4))
+    assist.spun_up = True
+    body.execute(StartGait(token=30, gait="canter_assisted", direction_rad=0.0, distance_m=2.1,
+                           speed_fraction=1.0, rotor_assist=0.4))
+    ticks_until(body, lambda: body.engine.state == "walking", 3000)
+    assist.failure = "rotor assist: FC link lost"
+    ticks_until(body, lambda: any(d[0] == 30 for d in rec.done), 400)
+    assert (30, False, "rotor assist: FC link lost during canter_assisted: stopping at the next hand-over, "
+                       "standing") in rec.done
+    ticks_until(body, lambda: body.engine.state == "standing", 6000)
+    assert body.engine.status.distance_done_m < 1.0           # stopped early, not 2.1 m

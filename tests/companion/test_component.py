@@ -451,7 +451,9 @@ def test_every_request_survives_encode_and_decode(req):
 @pytest.mark.parametrize("command, params, result, fragment", [
     (P.CMD_WALK, (0, 0, 0, 0, 0, 0, 0), MavResult.DENIED, "distance"),
     (P.CMD_WALK, (float("nan"), 0, 0, 0, 0, 0, 0), MavResult.DENIED, "finite"),
-    (P.CMD_WALK, (1, 0, 3, 0, 0, 0, 0), MavResult.DENIED, "gait"),
+    (P.CMD_WALK, (1, 0, 4, 0, 0, 0, 0), MavResult.DENIED, "gait"),
+    (P.CMD_WALK, (1, 0, 1.5, 0, 0, 0, 0), MavResult.DENIED, "gait"),
+    (P.CMD_WALK, (1, 0, 1, 0, 0, 2, 0), MavResult.DENIED, "canter plan"),
     (P.CMD_WALK, (1, 0, 0, 5, 0, 0, 0), MavResult.DENIED, "speed"),
     (P.CMD_WALK, (1, 0, 0, 0, 2, 0, 0), MavResult.DENIED, "frame"),
     (P.CMD_WALK, (1, 400, 0, 0, 0, 0, 0), MavResult.DENIED, "direction"),

@@ -35,6 +35,7 @@ from companion.supervisor import (
     MoveLimb,
     MoveToPose,
     Pose,
+    Report,
     ServoFault,
     ServoFaultCleared,
     SetGripper,
@@ -480,3 +481,70 @@ def test_one_final_ack_when_two_failsafes_hit_the_same_command():
                   LinkChanged("fc", False), ServoFault("x"))
     finals = [a for a in acks(acts, 4) if a.result != MavResult.IN_PROGRESS]
     assert len(finals) == 1 and finals[0].result == MavResult.FAILED and "FC link lost" in finals[0].reason
+
+
+# ---- the straight-body canter (canter_assisted) -------------------------------------------
+
+CANTER = WalkRequest(distance_m=1.0, direction_rad=0.0, gait="canter", speed_fraction=1.0)
+ARMED_NOGPS = FcTelemetry(armed=True, custom_mode=20, landed_state=1, battery_remaining_pct=90, yaw_rad=0.0)
+
+
+def _gait_of(acts):
+    (g,) = [a for a in acts if isinstance(a, StartGait)]
+    return g
+
+
+@pytest.mark.parametrize("assist,gait", [(0.0, "canter"), (0.2, "canter"), (0.25, "canter_assisted"),
+                                         (0.4, "canter_assisted")])
+def test_canter_with_enough_assist_walks_the_straight_body_plan(assist, gait):
+    s = on_ground(SupervisorConfig(straight_canter_min_assist=0.25))
+    if assist:
+        s, _ = run(s, CommandReceived(1, RotorAssistRequest(assist, True)))
+    s, acts = run(s, CommandReceived(2, CANTER))
+    g = _gait_of(acts)
+    assert g.gait == gait and g.rotor_assist == assist and s.motion.gait == gait
+    if gait == "canter_assisted":
+        assert any(isinstance(a, Report) and "straight-body canter" in a.text for a in acts)
+
+
+def test_canter_as_asked_keeps_the_papers_plan_and_auto_can_be_switched_off():
+    s, _ = run(on_ground(), CommandReceived(1, RotorAssistRequest(0.4, True)))
+    _, acts = run(s, CommandReceived(2, WalkRequest(1.0, 0.0, "canter", 1.0, plan=1)))
+    assert _gait_of(acts).gait == "canter"
+    s, _ = run(on_ground(SupervisorConfig(straight_canter_when_assisted=False)),
+               CommandReceived(1, RotorAssistRequest(0.4, True)))
+    _, acts = run(s, CommandReceived(2, CANTER))
+    assert _gait_of(acts).gait == "canter"
+
+
+def test_straight_canter_asked_for_without_enough_assist_is_denied():
+    req = WalkRequest(1.0, 0.0, "canter_assisted", 1.0)
+    _, acts = run(on_ground(), CommandReceived(1, req))
+    reason = denied(acts, 1)
+    assert "at least 0.25 of the weight" in reason and "rotor assist is 0.00" in reason
+    assert not any(isinstance(a, (StartGait, SetRotorAssist)) for a in acts)
+    s, _ = run(on_ground(), CommandReceived(2, RotorAssistRequest(0.3, True)))
+    s, acts = run(s, CommandReceived(3, req))
+    assert _gait_of(acts).gait == "canter_assisted" and s.state == S.ROTOR_WALKING
+
+
+def test_assist_cannot_drop_below_the_minimum_under_a_straight_canter():
+    s, _ = run(on_ground(), CommandReceived(1, RotorAssistRequest(0.4, True)), CommandReceived(2, CANTER),
+               FcUpdate(ARMED_NOGPS))
+    assert s.motion.gait == "canter_assisted"
+    for frac, enabled in ((0.1, True), (0.4, False)):
+        _, acts = run(s, CommandReceived(3, RotorAssistRequest(frac, enabled)))
+        assert "straight-body canter is walking" in denied(acts, 3)
+        assert not any(isinstance(a, SetRotorAssist) for a in acts)
+    s2, acts = run(s, CommandReceived(4, RotorAssistRequest(0.3, True)))     # still above: allowed
+    assert SetRotorAssist(0.3) in acts and s2.state == S.ROTOR_WALKING
+    # the paper's canter under assist may still drop it (the legs carry that plan alone)
+    s, _ = run(on_ground(), CommandReceived(1, RotorAssistRequest(0.4, True)),
+               CommandReceived(2, WalkRequest(1.0, 0.0, "canter", 1.0, plan=1)), FcUpdate(ARMED_NOGPS))
+    _, acts = run(s, CommandReceived(3, RotorAssistRequest(0.0, False)))
+    assert SetRotorAssist(0.0) in acts
+
+
+def test_bad_straight_canter_minimum_refused():
+    with pytest.raises(ValueError, match="straight_canter_min_assist"):
+        SupervisorConfig(straight_canter_min_assist=0.0)
