@@ -131,6 +131,7 @@ class EnergyMeter:
         self.total_wh = 0.0
         self.walk_s = 0.0
         self.peak_thrust_n = 0.0
+        self.walk_thrust_ns = 0.0           # rotor thrust integrated over the walk window (N s)
         self.landed_throughout = True       # the FC's landed detector never saw a lift-off
 
     def __call__(self, fc, dt_s: float) -> None:
@@ -140,7 +141,10 @@ class EnergyMeter:
         if self._window():
             self.walk_wh += e
             self.walk_s += dt_s
-        self.peak_thrust_n = max(self.peak_thrust_n, float(np.sum(fc.vehicle.rotor_thrust_n())))
+        thrust = float(np.sum(fc.vehicle.rotor_thrust_n()))
+        if self._window():
+            self.walk_thrust_ns += thrust * dt_s
+        self.peak_thrust_n = max(self.peak_thrust_n, thrust)
         self.landed_throughout = self.landed_throughout and fc.land_complete
 
 

@@ -33,6 +33,11 @@ from companion.errors import MorphoGearError
 from companion.params import GaitParams, RobotParams, load_gait, load_robot, with_overrides
 
 GAITS = ("trot", "canter", "gallop")
+# Gait variants the experiment runs beside a gait: (variant, the gait whose seeds it shares).
+# The straight-body canter walks only with rotor assist, so only in an --assist sweep.
+ASSIST_VARIANTS = {"canter": ("canter_assisted",)}
+VARIANT_OF = {v: g for g, vs in ASSIST_VARIANTS.items() for v in vs}
+PLAN_LABEL = {"canter": "paper's canter plan (zig-zag body)", "canter_assisted": "straight-body canter plan"}
 PATHS = ("straight", "right-angle")
 
 # The paper's Tables I-IV: per-trial (RMSE cm, max cm) and overall.
@@ -73,6 +78,18 @@ class ExperimentConfig:
     terrain: str = "plane"                  # or "bumps": seeded heightfield, flat start pad
     video: bool = False
     assist: tuple[float, ...] = ()          # rotor-assist weight fractions to sweep (0 = FC on, rotors off)
+    # research override of params/assist.toml straight_canter_min_weight_fraction (None: the
+    # params' value): the sweep that measured the minimum runs below it (bench/assisted_canter_min.py)
+    straight_canter_min_override: float | None = None
+    # research overrides of assist.toml's [fc] table, e.g. (("MOT_SPIN_MIN", 0.0),): with the
+    # rotors' spin-min floor every armed level below 6 x MOT_SPIN_MIN x max thrust is the same
+    fc_param_overrides: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def straight_canter_min(self) -> float:
+        if self.straight_canter_min_override is not None:
+            return float(self.straight_canter_min_override)
+        return self.assist_params.straight_canter_min_weight_fraction
 
     @property
     def assist_params(self):
@@ -85,7 +102,7 @@ class ExperimentConfig:
         """The FC stub's params for an assist trial: defaults plus assist.toml's [fc] table."""
         from mav_sim_stub.fc.params_store import FcParams
 
-        return FcParams.load(**self.assist_params.fc_params)
+        return FcParams.load(**{**self.assist_params.fc_params, **dict(self.fc_param_overrides)})
 
     def __post_init__(self):
         for g in self.gaits:
@@ -112,6 +129,9 @@ class ExperimentConfig:
             raise ExperimentError(f"closed_loop_mode must be 'cycles' or 'steps', got {self.closed_loop_mode!r}")
         if self.terrain not in ("plane", "bumps"):
             raise ExperimentError(f"terrain must be 'plane' or 'bumps', got {self.terrain!r}")
+        smo = self.straight_canter_min_override
+        if smo is not None and not (isinstance(smo, (int, float)) and math.isfinite(smo) and 0.0 <= smo < 1.0):
+            raise ExperimentError(f"straight_canter_min_override must be in [0, 1), got {smo!r}")
         if self.hip_yaw_servo not in (None, "MX-28", "MX-64", "MX-106"):
             raise ExperimentError(f"hip_yaw_servo must be MX-28, MX-64 or MX-106, got {self.hip_yaw_servo!r}")
         if self.assist:
@@ -372,7 +392,8 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     robot = cfg.robot(robot)
     gp = experiment_gait_params(cfg.theta1_init_deg, gait_params)
     errors = cfg.error_model().draw(cfg.seed)          # one robot for the whole experiment
-    ss = np.random.SeedSequence([int(cfg.seed), GAITS.index(gait), PATHS.index(cfg.path), int(trial)])
+    # a variant (the straight-body canter) shares its gait's seeds: the same robot, placements, floors
+    ss = np.random.SeedSequence([int(cfg.seed), GAITS.index(VARIANT_OF.get(gait, gait)), PATHS.index(cfg.path), int(trial)])
     rng = np.random.default_rng(ss)
     n0, e0 = rng.normal(0.0, cfg.placement_sigma_m, 2)
     yaw0 = math.radians(rng.normal(0.0, cfg.placement_yaw_sigma_deg))
@@ -381,8 +402,9 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
 
     step_m = gp.common.step_length_m
     leg_m = cfg.right_angle_steps * step_m
+    ra = float(assist or 0.0)      # the assist the walk declares to the gait engine
     if cfg.path == "straight":
-        commands = [WalkCommand(gait=gait, direction_rad=0.0, distance_m=cfg.distance_m)]
+        commands = [WalkCommand(gait=gait, direction_rad=0.0, distance_m=cfg.distance_m, rotor_assist=ra)]
     else:
         commands = [WalkCommand(gait=gait, direction_rad=0.0, distance_m=leg_m),
                     WalkCommand(gait=gait, direction_rad=math.pi / 2, distance_m=leg_m)]
@@ -394,12 +416,13 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
                                             clear_radius_m=0.45),
                             errors=errors, play_seed=play_seed,
                             live_grippers=False)     # closed throughout: welded, ~17 % faster
-    engine = GaitEngine(robot, gp)
+    min_assist = cfg.straight_canter_min if gait in VARIANT_OF else None
+    engine = GaitEngine(robot, gp, min_assist_fraction=min_assist)
     # Budget of simulated time: the plans' own durations, twice over, plus transitions.
     budget = cfg.settle_s + 10.0
     for c in commands:
         try:
-            budget += 2.0 * GaitEngine(robot, gp).command(c).get("duration_s", 30.0) + 5.0
+            budget += 2.0 * GaitEngine(robot, gp, min_assist_fraction=min_assist).command(c).get("duration_s", 30.0) + 5.0
         except ValueError:      # the engine refuses it: the trial will end 'refused' with its reason
             budget += 5.0
     fc = meter = None
@@ -508,6 +531,8 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
                       "wh_per_m": meter.walk_wh / walked if ok else None,
                       "mean_power_w": meter.walk_wh * 3600.0 / meter.walk_s if meter.walk_s else None,
                       "peak_thrust_weight_fraction": meter.peak_thrust_n / (robot.body.mass_kg * 9.80665),
+                      "mean_thrust_weight_fraction": (meter.walk_thrust_ns / meter.walk_s / (robot.body.mass_kg * 9.80665)
+                                                      if meter.walk_s else None),
                       "attitude_targets_sent": controller.sent, "fc_armed_at_end": bool(fc.armed),
                       "fc_landed_throughout": bool(meter.landed_throughout)}
     return res
@@ -654,17 +679,19 @@ def assist_summary(trials: list[TrialResult]) -> dict:
             "pitch_p2p_deg": float(np.mean([t.sway["pitch_p2p_deg"] for t in done])),
             "wh_per_m": float(sum(t.energy["walk_wh"] for t in done) / walked) if walked > 0 else None,
             "mean_power_w": float(np.mean([t.energy["mean_power_w"] for t in done])),
+            "mean_thrust_weight_fraction": float(np.mean([t.energy["mean_thrust_weight_fraction"] for t in done])),
             "peak_thrust_weight_fraction": float(max(t.energy["peak_thrust_weight_fraction"] for t in trials))}
 
 
-def planned_path_error(gait: str, distance_m: float, robot: RobotParams, gp: GaitParams) -> dict:
+def planned_path_error(gait: str, distance_m: float, robot: RobotParams, gp: GaitParams,
+                       rotor_assist: float = 0.0, min_assist: float | None = None) -> dict:
     """Cross-track RMSE and max (cm) of the path the gait engine itself plans for a straight
     walk (its body displacement, no physics): the part of the error no stabilisation can take
     out, since the stance feet, not the rotors, set where the body goes."""
     from modes.walk.gait import GaitEngine, WalkCommand
 
-    engine = GaitEngine(robot, gp)
-    engine.command(WalkCommand(gait=gait, direction_rad=0.0, distance_m=distance_m))
+    engine = GaitEngine(robot, gp, min_assist_fraction=min_assist)
+    engine.command(WalkCommand(gait=gait, direction_rad=0.0, distance_m=distance_m, rotor_assist=rotor_assist))
     pts = []
     for _ in range(200_000):
         out = engine.tick()
@@ -678,36 +705,55 @@ def planned_path_error(gait: str, distance_m: float, robot: RobotParams, gp: Gai
 def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log, t_all: float) -> dict:
     """The rotor-assist sweep: every level of ``cfg.assist`` for every gait, the same trials
     (seeds, robot errors, placement, friction) at each level; 0 is the unassisted baseline (the
-    FC rides along disarmed: the trial is the paper protocol's, bit for bit)."""
+    FC rides along disarmed: the trial is the paper protocol's, bit for bit). A gait with an
+    assisted variant (the canter: ``canter_assisted``, the straight-body plan) runs it too, on
+    the same trials; below ``straight_canter_min_weight_fraction`` the gait engine refuses it
+    and the row says so."""
     levels = sorted(set(cfg.assist) | {0.0})
     ap = cfg.assist_params
-    results["assist_params"] = {"path": ap.path, "fc": ap.fc_params, "spin_up_s": ap.spin_up_s,
-                                "spin_down_s": ap.spin_down_s, "stream_rate_hz": ap.stream_rate_hz}
+    results["assist_params"] = {"path": ap.path, "fc": {**ap.fc_params, **dict(cfg.fc_param_overrides)},
+                                "spin_up_s": ap.spin_up_s, "spin_down_s": ap.spin_down_s,
+                                "stream_rate_hz": ap.stream_rate_hz,
+                                "straight_canter_min_weight_fraction": cfg.straight_canter_min}
     results["assist"] = []
     sim_all = 0.0
     for gait in cfg.gaits:
-        rows = []
-        for a in levels:
-            trials = []
-            for k in range(1, cfg.trials + 1):
-                r = run_trial(cfg, gait, k, robot=robot, gait_params=gp, log=log, assist=a)
-                trials.append(r)
-                sim_all += r.sim_time_s
-                m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, sway {r.sway['rms_deg']:.2f} deg rms, "
-                     f"{r.energy['wh_per_m']:.3f} Wh/m" if r.rmse_cm is not None and r.sway.get("rms_deg") is not None
-                     else f"NO METRICS: {r.reason}")
-                log(f"[{gait} assist {a:.2f}] trial {k}/{cfg.trials}: {m}  "
-                    f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s)")
-            summ = assist_summary(trials)
-            log(f"[{gait} assist {a:.2f}] overall: " + (
-                f"RMSE {summ['rmse_cm']:.1f} cm, max {summ['max_error_cm']:.1f} cm, sway {summ['sway_rms_deg']:.2f} deg rms, "
-                f"{summ['wh_per_m']:.3f} Wh/m" if summ.get("sway_rms_deg") is not None else "no completed trial"))
-            rows.append({"assist": a, "summary": summ, "trials": [_trial_json(t) for t in trials]})
-        planned = planned_path_error(gait, cfg.distance_m, robot, gp)
-        log(f"[{gait}] the engine's own planned path: RMSE {planned['rmse_cm']:.1f} cm, max {planned['max_error_cm']:.1f} cm")
-        plot = _plot_assist(out, gait, rows, cfg, planned)
-        results["assist"].append({"gait": gait, "paper": PAPER.get(("straight", gait)), "levels": rows,
-                                  "planned": planned, "plot": plot.name})
+        runs = []
+        for plan in (gait, *ASSIST_VARIANTS.get(gait, ())):
+            rows = []
+            for a in levels:
+                trials = []
+                for k in range(1, cfg.trials + 1):
+                    r = run_trial(cfg, plan, k, robot=robot, gait_params=gp, log=log, assist=a)
+                    trials.append(r)
+                    sim_all += r.sim_time_s
+                    m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, sway {r.sway['rms_deg']:.2f} deg rms, "
+                         f"{r.energy['wh_per_m']:.3f} Wh/m" if r.rmse_cm is not None and r.sway.get("rms_deg") is not None
+                         else f"NO METRICS: {r.status}: {r.reason}")
+                    log(f"[{plan} assist {a:.2f}] trial {k}/{cfg.trials}: {m}  "
+                        f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s)")
+                summ = assist_summary(trials)
+                summ["refused"] = sum(t.status == "refused" for t in trials)
+                summ["refused_reason"] = next((t.reason for t in trials if t.status == "refused"), "")
+                log(f"[{plan} assist {a:.2f}] overall: " + (
+                    f"RMSE {summ['rmse_cm']:.1f} cm, max {summ['max_error_cm']:.1f} cm, sway {summ['sway_rms_deg']:.2f} deg rms, "
+                    f"{summ['wh_per_m']:.3f} Wh/m" if summ.get("sway_rms_deg") is not None
+                    else f"no completed trial ({summ['refused']} refused)"))
+                rows.append({"assist": a, "summary": summ, "trials": [_trial_json(t) for t in trials]})
+            try:
+                planned = planned_path_error(plan, cfg.distance_m, robot, gp, rotor_assist=max(levels),
+                                             min_assist=cfg.straight_canter_min if plan in VARIANT_OF else None)
+            except ValueError as exc:       # the engine refuses the plan at every swept level
+                planned = {"rmse_cm": None, "max_error_cm": None, "refused": str(exc)}
+            if planned.get("rmse_cm") is not None:
+                log(f"[{plan}] the engine's own planned path: RMSE {planned['rmse_cm']:.1f} cm, "
+                    f"max {planned['max_error_cm']:.1f} cm")
+            runs.append({"gait": plan, "base_gait": gait, "plan": PLAN_LABEL.get(plan, plan),
+                         "paper": PAPER.get(("straight", gait)), "levels": rows, "planned": planned})
+        plot = _plot_assist(out, gait, runs, cfg)
+        for run in runs:
+            run["plot"] = plot.name
+        results["assist"] += runs
     wall = time.perf_counter() - t_all
     results["timing"] = {"wall_s": wall, "simulated_s": sim_all, "real_time_factor": sim_all / wall if wall else None}
     (out / "results.json").write_text(json.dumps(results, indent=2))
@@ -716,46 +762,50 @@ def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log,
     return results
 
 
-def _plot_assist(out: Path, gait: str, rows: list[dict], cfg: ExperimentConfig, planned: dict) -> Path:
+def _plot_assist(out: Path, gait: str, runs: list[dict], cfg: ExperimentConfig) -> Path:
+    """Error, sway and energy against assist, every plan of ``gait`` on the same axes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    a = [r["assist"] for r in rows]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    styles = ("-", "--", ":")
+    base = None
+    for n, run in enumerate(runs):
+        rows, ls, lab = run["levels"], styles[n % len(styles)], run["plan"]
+        a = [r["assist"] for r in rows]
 
-    def col(key):
-        return [np.nan if r["summary"].get(key) is None else r["summary"][key] for r in rows]
+        def col(key, rows=rows):
+            return [np.nan if r["summary"].get(key) is None else r["summary"][key] for r in rows]
 
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
-    ax = axes[0]
-    ax.plot(a, col("rmse_cm"), "o-", label="RMSE (sim)")
-    ax.plot(a, col("max_error_cm"), "s--", label="max (sim)")
+        axes[0].plot(a, col("rmse_cm"), "o" + ls, color=f"C{n}", label=f"RMSE, {lab}")
+        axes[0].plot(a, col("max_error_cm"), "s" + ls, color=f"C{n}", alpha=0.45, label=f"max, {lab}")
+        pl = run.get("planned") or {}
+        if pl.get("rmse_cm") is not None:
+            axes[0].axhline(pl["rmse_cm"], color=f"C{n}", lw=0.8, ls="-.", label=f"planned path RMSE {pl['rmse_cm']:.1f}, {lab}")
+        axes[1].plot(a, col("roll_rms_deg"), "o" + ls, color=f"C{n}", alpha=0.5, label=f"roll RMS, {lab}")
+        axes[1].plot(a, col("pitch_rms_deg"), "s" + ls, color=f"C{n}", alpha=0.5, label=f"pitch RMS, {lab}")
+        axes[1].plot(a, col("sway_rms_deg"), "^" + ls, color="k" if n == 0 else f"C{n}", label=f"combined, {lab}")
+        axes[2].plot(a, col("wh_per_m"), "o" + ls, color=f"C{n}", label=lab)
+        if n == 0:
+            base = col("sway_rms_deg")[0]
     paper = PAPER.get(("straight", gait))
     if paper:
-        ax.axhline(paper["overall"][0], color="gray", ls=":", label=f"paper RMSE {paper['overall'][0]}")
-    ax.axhline(2.0, color="red", lw=0.8, ls=":", label="target RMSE 2 cm")
-    ax.axhline(planned["rmse_cm"], color="C2", lw=0.8, ls="-.", label=f"planned path RMSE {planned['rmse_cm']:.1f}")
-    ax.set_ylabel("cross-track error, cm")
-    ax.set_title("path error")
-    ax = axes[1]
-    ax.plot(a, col("roll_rms_deg"), "o-", label="roll RMS")
-    ax.plot(a, col("pitch_rms_deg"), "s-", label="pitch RMS")
-    ax.plot(a, col("sway_rms_deg"), "k^-", label="combined (root sum of squares)")
-    base = col("sway_rms_deg")[0]
-    if np.isfinite(base):
-        ax.axhline(base / 3.0, color="red", lw=0.8, ls=":", label="target: combined / 3 of unassisted")
-    ax.set_ylabel("sway, deg")
-    ax.set_title("body sway")
-    ax = axes[2]
-    ax.plot(a, col("wh_per_m"), "o-", color="C3")
-    ax.set_ylabel("battery energy, Wh per m walked")
-    ax.set_title("energy")
+        axes[0].axhline(paper["overall"][0], color="gray", ls=":", label=f"paper RMSE {paper['overall'][0]} (unassisted)")
+    axes[0].axhline(2.0, color="red", lw=0.8, ls=":", label="target RMSE 2 cm")
+    if base is not None and np.isfinite(base):
+        axes[1].axhline(base / 3.0, color="red", lw=0.8, ls=":", label="target: combined / 3 of unassisted")
+    axes[0].set_ylabel("cross-track error, cm")
+    axes[0].set_title("path error")
+    axes[1].set_ylabel("sway, deg")
+    axes[1].set_title("body sway")
+    axes[2].set_ylabel("battery energy, Wh per m walked")
+    axes[2].set_title("energy")
     for ax in axes:
         ax.set_xlabel("rotor assist, fraction of weight")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    axes[1].legend(fontsize=7)
+        ax.legend(fontsize=6)
     fig.suptitle(f"rotor-assisted {gait}, straight 1 m, {cfg.trials} trials per level (seed {cfg.seed})")
     fig.tight_layout()
     path = out / f"assist_{gait}.png"
@@ -766,16 +816,21 @@ def _plot_assist(out: Path, gait: str, rows: list[dict], cfg: ExperimentConfig, 
 
 def _assist_markdown(results: dict) -> list[str]:
     lines: list[str] = []
-    for run in results.get("assist", []):
+    runs = results.get("assist", [])
+    # the unassisted baseline of each gait (its own plan at 0): sway reductions are against it
+    baseline = {r["gait"]: r["levels"][0]["summary"] for r in runs if r["gait"] == r.get("base_gait", r["gait"])}
+    for run in runs:
         paper = run["paper"]
-        base = run["levels"][0]["summary"]
-        lines += [f"## Rotor-assisted {run['gait']}, straight line", "",
+        base = baseline.get(run.get("base_gait", run["gait"]), run["levels"][0]["summary"])
+        lines += [f"## Rotor-assisted {run['gait']} ({run.get('plan', run['gait'])}), straight line", "",
                   "Walk window: first gait command (after the spin-up) to standing again (before the spin-down). "
                   "Sway: RMS of roll and of pitch about their own mean over the walk (truth at 100 Hz); "
-                  "peak-to-peak is the range. Energy: the FC battery model's V x I over the walk window, "
-                  "per metre walked (idle avionics + servo current included; 0 = rotors off).", "",
+                  "peak-to-peak is the range; 'sway vs unassisted' is against the unassisted "
+                  f"{run.get('base_gait', run['gait'])} (its own plan at 0). Energy: the FC battery model's V x I over the walk window, "
+                  "per metre walked (idle avionics + servo current included; 0 = rotors off). "
+                  "Thrust: mean and peak of all rotors over the walk, as a share of the weight.", "",
                   "| assist (weight fraction) | RMSE, cm | max, cm | distance, m | roll / pitch RMS, deg | "
-                  "roll / pitch p2p, deg | sway vs unassisted | energy, Wh/m | mean power, W | peak thrust / weight | completed |",
+                  "roll / pitch p2p, deg | sway vs unassisted | energy, Wh/m | mean power, W | thrust mean / peak, of weight | completed |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         if paper:
             lines.append(f"| paper (unassisted, Table {paper['table']}) | {paper['overall'][0]:.1f} | {paper['overall'][1]:.1f} "
@@ -783,20 +838,62 @@ def _assist_markdown(results: dict) -> list[str]:
         for row in run["levels"]:
             s = row["summary"]
             if s.get("sway_rms_deg") is None:
-                lines.append(f"| {row['assist']:.2f} | - | - | - | - | - | - | - | - | - | {s['completed']}/{len(row['trials'])} |")
+                why = f" (refused: {s['refused_reason']})" if s.get("refused") else ""
+                lines.append(f"| {row['assist']:.2f} | - | - | - | - | - | - | - | - | - | "
+                             f"{s['completed']}/{len(row['trials'])}{why} |")
                 continue
             red = (base["sway_rms_deg"] / s["sway_rms_deg"]) if base.get("sway_rms_deg") else None
+            is_base = row["assist"] == 0 and s is base
             label = f"{row['assist']:.2f}" + (" (unassisted)" if row["assist"] == 0 else "")
+            mt = s.get("mean_thrust_weight_fraction")
             lines.append(
                 f"| {label} | {_fmt(s['rmse_cm'])} | {_fmt(s['max_error_cm'])} | {s['mean_progress_m']:.2f} | "
                 f"{s['roll_rms_deg']:.2f} / {s['pitch_rms_deg']:.2f} | {s['roll_p2p_deg']:.1f} / {s['pitch_p2p_deg']:.1f} | "
-                f"{'-' if red is None else ('baseline' if row['assist'] == 0 else f'{red:.1f}x lower')} | {s['wh_per_m']:.3f} | {s['mean_power_w']:.0f} | "
-                f"{s['peak_thrust_weight_fraction']:.2f} | {s['completed']}/{len(row['trials'])} |")
+                f"{'-' if red is None else ('baseline' if is_base else f'{red:.1f}x lower')} | {s['wh_per_m']:.3f} | {s['mean_power_w']:.0f} | "
+                f"{'-' if mt is None else f'{mt:.2f}'} / {s['peak_thrust_weight_fraction']:.2f} | {s['completed']}/{len(row['trials'])} |")
         pl = run.get("planned")
-        if pl:
+        if pl and pl.get("rmse_cm") is not None:
             lines.append(f"| gait engine's planned path (no physics) | {pl['rmse_cm']:.1f} | {pl['max_error_cm']:.1f} "
                          "| - | - | - | - | - | - | - | - |")
         lines += ["", f"![error, sway and energy against assist]({run['plot']})", ""]
+    lines += _side_by_side(runs, baseline)
+    return lines
+
+
+def _side_by_side(runs: list[dict], baseline: dict) -> list[str]:
+    """Per assist level, every plan of a gait in one row, against the issue's targets."""
+    lines: list[str] = []
+    by_gait: dict[str, list[dict]] = {}
+    for r in runs:
+        by_gait.setdefault(r.get("base_gait", r["gait"]), []).append(r)
+    for gait, plans in by_gait.items():
+        if len(plans) < 2:
+            continue
+        base = baseline.get(gait) or {}
+        paper = plans[0]["paper"]
+        head = "| assist | " + " | ".join(
+            f"{p['gait']}: RMSE / max, cm | {p['gait']}: sway, deg (x lower) | {p['gait']}: Wh/m" for p in plans) + " |"
+        lines += [f"## {gait}: the plans side by side", "",
+                  "Targets (issue 8): RMSE <= 2 cm and sway at least 3x lower than the unassisted "
+                  f"{gait} (combined roll/pitch RMS {_fmt(base.get('sway_rms_deg'), 2)} deg). "
+                  + (f"Paper, unassisted: RMSE {paper['overall'][0]} cm, max {paper['overall'][1]} cm. " if paper else "")
+                  + "A cell 'refused' is the gait engine refusing the plan at that assist.", "",
+                  head, "|---|" + "---|---|---|" * len(plans)]
+        for i, row0 in enumerate(plans[0]["levels"]):
+            cells = [f"{row0['assist']:.2f}"]
+            for p in plans:
+                s = p["levels"][i]["summary"]
+                if s.get("sway_rms_deg") is None:
+                    cells += ["refused" if s.get("refused") else "-", "-", "-"]
+                    continue
+                red = base["sway_rms_deg"] / s["sway_rms_deg"] if base.get("sway_rms_deg") else None
+                ok_r = "met" if s["rmse_cm"] <= 2.0 else "not met"
+                ok_s = "" if red is None else (f" ({red:.1f}x, {'met' if red >= 3.0 else 'not met'})"
+                                               if row0["assist"] > 0 else " (baseline)")
+                cells += [f"{_fmt(s['rmse_cm'])} / {_fmt(s['max_error_cm'])} ({ok_r})",
+                          f"{s['sway_rms_deg']:.2f}{ok_s}", f"{s['wh_per_m']:.3f}"]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
     return lines
 
 
@@ -855,8 +952,8 @@ def _plot(out: Path, cfg: ExperimentConfig, gait: str, trials: list[TrialResult]
     return path
 
 
-def _fmt(x) -> str:
-    return "-" if x is None else f"{x:.1f}"
+def _fmt(x, digits: int = 1) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
 
 
 def results_markdown(results: dict) -> str:

@@ -91,14 +91,49 @@ def test_command_line_assist_sweep_writes_table_and_plot(tmp_path, capsys):
     assert args.func(args) == 0
     printed = capsys.readouterr().out
     assert "[canter assist 0.00] trial 1/1" in printed and "[canter assist 0.30] trial 1/1" in printed
-    res = json.loads((tmp_path / "results.json").read_text())["assist"][0]
+    assert "[canter_assisted assist 0.30] trial 1/1: RMSE" in printed
+    runs = json.loads((tmp_path / "results.json").read_text())["assist"]
+    res, straight = runs
     assert [row["assist"] for row in res["levels"]] == [0.0, 0.3]       # 0 added as the baseline
     on = res["levels"][1]["summary"]
     assert on["completed"] == 1 and on["wh_per_m"] > res["levels"][0]["summary"]["wh_per_m"]
+    # the straight-body plan on the same trials: refused unassisted (with the reason), walks at 0.3
+    assert straight["gait"] == "canter_assisted" and straight["base_gait"] == "canter"
+    s0, s3 = (row["summary"] for row in straight["levels"])
+    assert s0["refused"] == 1 and s0["completed"] == 0 and "at least 0.25" in s0["refused_reason"]
+    assert s3["completed"] == 1 and s3["refused"] == 0
+    assert straight["planned"]["max_error_cm"] < 1e-6 < res["planned"]["max_error_cm"]
     md = (tmp_path / "results.md").read_text()
     assert "Rotor-assisted canter" in md and "paper (unassisted, Table II) | 6.2 | 21.1" in md
-    assert (tmp_path / res["plot"]).stat().st_size > 10_000
+    assert "## canter: the plans side by side" in md and "| 0.30 | " in md and "refused" in md
+    assert (tmp_path / res["plot"]).stat().st_size > 10_000 and straight["plot"] == res["plot"]
     # a fraction above params/assist.toml's max is refused with the reason, before any trial
     bad = p.parse_args(["experiment", "--gait", "canter", "--assist", "0.9", "--out", str(tmp_path)])
     assert bad.func(bad) == 2
     assert "outside" in capsys.readouterr().err
+
+
+def test_straight_canter_in_the_physics_refused_below_the_minimum_and_straighter_above():
+    cfg = ExperimentConfig(**SHORT)
+    refused = run_trial(cfg, "canter_assisted", 1, assist=0.2)
+    assert refused.status == "refused" and "at least 0.25 of the weight" in refused.reason
+    zigzag = run_trial(cfg, "canter", 1, assist=0.4)
+    straight = run_trial(cfg, "canter_assisted", 1, assist=0.4)
+    assert straight.status == "completed", straight.reason
+    # same trial (seeds, placement, floor), same assist: the straight plan keeps nearer the line
+    assert straight.start_ne_m == zigzag.start_ne_m and straight.friction == zigzag.friction
+    assert straight.rmse_cm < zigzag.rmse_cm / 1.5 and straight.max_error_cm < zigzag.max_error_cm
+    assert straight.energy["fc_landed_throughout"] and straight.energy["peak_thrust_weight_fraction"] < 0.8
+
+
+def test_straight_canter_without_rotors_sways_which_is_why_it_needs_them():
+    """The research override (the sweep behind the minimum): on the legs alone the plan walks
+    but the body rocks about the two-foot line far more than with the attitude hold."""
+    cfg = ExperimentConfig(**SHORT, straight_canter_min_override=0.0)
+    alone = run_trial(cfg, "canter_assisted", 1, assist=0.0)
+    held = run_trial(cfg, "canter_assisted", 1, assist=0.4)
+    assert alone.status == held.status == "completed"
+    assert alone.sway["rms_deg"] > 2.5 * held.sway["rms_deg"]
+    assert alone.max_tilt_deg > 2 * held.max_tilt_deg
+    with pytest.raises(ExperimentError, match="straight_canter_min_override"):
+        ExperimentConfig(**SHORT, straight_canter_min_override=1.5)
