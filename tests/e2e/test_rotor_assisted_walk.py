@@ -2,10 +2,18 @@
 pymavlink client on UDP. ROTOR_ASSIST 0.4 then WALK canter 0.42 m: the companion switches the
 FC stub to GUIDED_NOGPS, arms it and spins the rotors up before the gait, the walk completes,
 and the FC is disarmed after it. What is asserted is what the FC itself sends (HEARTBEAT mode
-and armed bit, BATTERY_STATUS current), not the companion's own account."""
+and armed bit, BATTERY_STATUS current, LOCAL_POSITION_NED, ATTITUDE), not the companion's own
+account.
+
+The same vehicle then walks the two canter plans with the same assist: WALK canter with
+param6 = 1 (the paper's zig-zag plan, as asked) and WALK canter with param6 = 0 (auto: with
+enough assist the companion walks ``canter_assisted``, the straight-body plan, and says so);
+the FC's own position shows the straight plan staying nearer the line. Without assist, WALK
+canter_assisted is DENIED with the reason."""
 
 from __future__ import annotations
 
+import math
 import socket
 import time
 
@@ -15,20 +23,31 @@ from pymavlink import mavutil
 from companion import protocol as P
 from companion.commands.demo_cmd import free_port, start_vehicle, stop_all
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = pytest.mark.timeout(300)
 
 IDLE_CA = 100        # the stub's idle current, 1 A, in BATTERY_STATUS centiamps
+
+
+def _lateral_m(track, yaw0_rad):
+    """Largest and RMS distance (m) of the FC's positions from the line through the first one
+    along the heading the walk started with (the walk is straight ahead, body frame)."""
+    x0, y0 = track[0]
+    ux, uy = math.cos(yaw0_rad), math.sin(yaw0_rad)
+    d = [abs(-(x - x0) * uy + (y - y0) * ux) for x, y in track]
+    return max(d), math.sqrt(sum(v * v for v in d) / len(d))
 
 
 def test_rotor_assisted_canter_arms_spins_walks_and_disarms(tmp_path):
     port = free_port(socket.SOCK_DGRAM)
     procs = []
+    walks = {}           # phase -> {"track": [(n, e)], "yaw0": rad, "att": [(roll, pitch)]}
+    texts = []
     try:
         procs, _ = start_vehicle(tmp_path, free_port(), port)
         mav = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=245, source_component=190)
         samples = []          # (time, phase, armed, custom_mode, current_cA)
         acks = []
-        state = {"armed": False, "mode": -1, "current": 0, "phase": "before"}
+        state = {"armed": False, "mode": -1, "current": 0, "phase": "before", "walking": False, "yaw": None}
 
         def pump(seconds, until=None):
             end = time.monotonic() + seconds
@@ -42,36 +61,76 @@ def test_rotor_assisted_canter_arms_spins_walks_and_disarms(tmp_path):
                     continue
                 src = (m.get_srcSystem(), m.get_srcComponent())
                 t = m.get_type()
+                w = walks.get(state["phase"])
                 if src == (1, 1) and t == "HEARTBEAT":
                     state["armed"], state["mode"] = bool(m.base_mode & 128), m.custom_mode
                 elif src == (1, 1) and t == "BATTERY_STATUS":
                     state["current"] = m.current_battery
                     samples.append((time.monotonic(), state["phase"], state["armed"], state["mode"], m.current_battery))
+                elif src == (1, 1) and t == "ATTITUDE":
+                    state["yaw"] = m.yaw
+                    if w is not None and state["walking"]:
+                        w["att"].append((math.degrees(m.roll), math.degrees(m.pitch)))
+                elif src == (1, 1) and t == "LOCAL_POSITION_NED" and w is not None and state["walking"]:
+                    if w["yaw0"] is None:
+                        w["yaw0"] = state["yaw"]
+                    w["track"].append((m.x, m.y))
+                elif src == (1, 191) and t == "NAMED_VALUE_FLOAT":
+                    name = m.name if isinstance(m.name, str) else m.name.decode()
+                    if name.rstrip("\x00") == "mg_walked":
+                        state["walking"] = m.value > 0.005 and state["phase"] in walks
+                elif src == (1, 191) and t == "STATUSTEXT":
+                    texts.append(m.text if isinstance(m.text, str) else m.text.decode(errors="replace"))
                 elif src == (1, 191) and t == "COMMAND_ACK":
                     acks.append((m.command, m.result))
                 if until is not None and until():
                     return True
             return False
 
+        def walk(phase, gait, plan):
+            walks[phase] = {"track": [], "yaw0": None, "att": []}
+            state["phase"], state["walking"] = phase, False
+            n0 = len(acks)
+            mav.mav.command_long_send(1, 191, P.CMD_WALK, 0, 0.42, 0, gait, 0, 0, plan, 0)
+            final = lambda: any(c == P.CMD_WALK and r != 5 for c, r in acks[n0:])      # noqa: E731
+            assert pump(90, until=final), f"{phase}: walk did not finish; acks {acks[-5:]}"
+            assert (P.CMD_WALK, 0) in acks[n0:], (phase, acks[n0:], texts[-5:])      # ACCEPTED
+            state["phase"] = "after"
+            assert pump(15, until=lambda: not state["armed"]), f"{phase}: FC still armed after the walk"
+            pump(1.5)
+
         assert pump(30, until=lambda: state["mode"] >= 0), "no FC heartbeat through the companion"
         pump(2)
+        # the straight-body plan asked for without assist: DENIED with the reason, nothing moves
+        mav.mav.command_long_send(1, 191, P.CMD_WALK, 0, 0.42, 0, 3, 0, 0, 0, 0)
+        assert pump(5, until=lambda: (P.CMD_WALK, 2) in acks), acks
+        assert any("canter_assisted refused" in t for t in texts), texts[-5:]
+        assert not state["armed"]
         mav.mav.command_long_send(1, 191, P.CMD_ROTOR_ASSIST, 0, 0.4, 1, 0, 0, 0, 0, 0)
         assert pump(5, until=lambda: (P.CMD_ROTOR_ASSIST, 0) in acks), acks
         assert not state["armed"]                     # set, not spun up: nothing until the walk
-        state["phase"] = "walk"
-        mav.mav.command_long_send(1, 191, P.CMD_WALK, 0, 0.42, 0, 1, 0, 0, 0, 0)   # canter
-        final = lambda: any(c == P.CMD_WALK and r != 5 for c, r in acks)          # noqa: E731
-        assert pump(90, until=final), f"walk did not finish; acks {acks[-5:]}"
-        assert (P.CMD_WALK, 0) in acks, acks          # ACCEPTED: the walk completed
-        state["phase"] = "after"
-        assert pump(15, until=lambda: not state["armed"]), "FC still armed after the walk"
-        pump(1.5)
+        walk("paper", 1, P.PLAN_AS_ASKED)             # canter, the paper's zig-zag plan
+        n_texts = len(texts)
+        walk("straight", 1, P.PLAN_AUTO)              # canter with assist: the straight-body plan
     finally:
         stop_all(procs)
-    during = [s for s in samples if s[1] == "walk"]
-    assert any(s[2] and s[3] == 20 for s in during), "never armed in GUIDED_NOGPS during the walk"
-    # rotors carrying about 0.4 of the weight: the battery model draws 1 + 33 x 0.4^1.5 = 9.3 A
-    # (hover, the whole weight, would be 34 A)
-    peak_a = max(s[4] for s in during) / 100.0
-    assert 6.0 < peak_a < 20.0, peak_a
+    # what the companion said it walks (STATUSTEXT, 50 characters)
+    assert any(t.startswith("walk canter 0.42 m") for t in texts[:n_texts]), texts[:n_texts]
+    assert not any(t.startswith("walk canter_assisted 0.42 m") for t in texts[:n_texts])
+    assert any(t.startswith("walk canter_assisted 0.42 m") for t in texts[n_texts:]), texts[n_texts:]
+    for phase in ("paper", "straight"):
+        during = [s for s in samples if s[1] == phase]
+        assert any(s[2] and s[3] == 20 for s in during), f"{phase}: never armed in GUIDED_NOGPS during the walk"
+        # rotors carrying about 0.4 of the weight: the battery model draws 1 + 33 x 0.4^1.5 = 9.3 A
+        # (hover, the whole weight, would be 34 A)
+        peak_a = max(s[4] for s in during) / 100.0
+        assert 6.0 < peak_a < 20.0, (phase, peak_a)
+        assert len(walks[phase]["track"]) > 30, (phase, len(walks[phase]["track"]))
     assert not samples[-1][2] and samples[-1][4] <= 2 * IDLE_CA   # disarmed, rotors off
+    paper_max, paper_rms = _lateral_m(walks["paper"]["track"], walks["paper"]["yaw0"])
+    straight_max, straight_rms = _lateral_m(walks["straight"]["track"], walks["straight"]["yaw0"])
+    print(f"FC LOCAL_POSITION_NED off the line: paper plan max {paper_max * 100:.1f} / RMS {paper_rms * 100:.1f} cm, "
+          f"straight plan max {straight_max * 100:.1f} / RMS {straight_rms * 100:.1f} cm")
+    # the paper's plan zig-zags by up to 10 cm: its track leaves the line much further
+    assert paper_max > 0.04
+    assert straight_max < paper_max / 2 and straight_rms < 0.02
