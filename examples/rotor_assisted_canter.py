@@ -5,19 +5,25 @@ The paper's canter sways as the body's weight swings between the legs; its futur
 steady it with the rotors. Here the companion does that on request: ROTOR_ASSIST sets the share
 of the weight the rotors carry, and the next WALK spins them up first (the companion switches
 the FC to GUIDED_NOGPS, arms it and streams SET_ATTITUDE_TARGET: level, with the thrust for the
-share), walks, then spins down and disarms. Run it against the simulated vehicle
+share), walks, then spins down and disarms. With the rotors carrying at least
+``straight_canter_min_weight_fraction`` (params/assist.toml, 0.25) the companion walks the
+straight-body canter (``canter_assisted``: the canter's legs, no zig-zag); ``--plan paper`` asks
+for the paper's zig-zag plan as it is (WALK param6 = 1). Run it against the simulated vehicle
 (``morphogear sim`` + ``morphogear companion``) or the robot::
 
     python examples/rotor_assisted_canter.py [--connection udpin://0.0.0.0:14540] [--assist 0.4]
+        [--plan auto|paper]
 
 It prints what the FC reported during the walk (armed, flight mode, battery current: the rotors'
-share of the weight shows there) and what the companion said.
+share of the weight shows there; the body's roll and pitch; how far its own position estimate
+left the straight line) and what the companion said.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import sys
 import time
 
@@ -56,6 +62,40 @@ async def attitude(telemetry, legs, out: list, stop: asyncio.Event) -> None:
             out.append((a.roll_deg, a.pitch_deg))
 
 
+async def track(telemetry, legs, out: list, stop: asyncio.Event) -> None:
+    """The FC's local position (north, east) and heading while the legs are under way."""
+    heading = {"deg": None}
+
+    async def hdg():
+        async for h in telemetry.subscribe_heading():
+            heading["deg"] = h.heading_deg
+            if stop.is_set():
+                break
+
+    task = asyncio.create_task(hdg())
+    try:
+        async for pv in telemetry.subscribe_position_velocity_ned():
+            if stop.is_set():
+                break
+            walked = legs.values.get("mg_walked", 0.0)
+            if 0.01 < walked and legs.values.get("mg_prog", 0.0) < 100 and heading["deg"] is not None:
+                out.append((pv.position.north_m, pv.position.east_m, heading["deg"]))
+    finally:
+        task.cancel()
+
+
+def off_line_cm(samples: list) -> str:
+    """Largest and RMS distance of the FC's positions from the line through the first along its
+    first heading (the walk is straight ahead)."""
+    if len(samples) < 10:
+        return "too few position samples"
+    n0, e0, h0 = samples[0]
+    un, ue = math.cos(math.radians(h0)), math.sin(math.radians(h0))
+    d = [abs(-(n - n0) * ue + (e - e0) * un) for n, e, _ in samples]
+    rms = math.sqrt(sum(v * v for v in d) / len(d))
+    return f"max {100 * max(d):.1f} cm, RMS {100 * rms:.1f} cm ({len(samples)} samples)"
+
+
 def sway_deg(samples: list) -> str:
     if len(samples) < 10:
         return "too few attitude samples"
@@ -65,7 +105,7 @@ def sway_deg(samples: list) -> str:
     return f"roll {rms[0]:.2f} / pitch {rms[1]:.2f} deg RMS about the mean ({len(samples)} samples)"
 
 
-async def run(connection: str, assist: float, distance_m: float) -> int:
+async def run(connection: str, assist: float, distance_m: float, plan: str = "auto") -> int:
     mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     await mavsdk.add_any_connection(connection)
     drone = await mavsdk.first_autopilot(timeout_s=30.0)
@@ -91,10 +131,13 @@ async def run(connection: str, assist: float, distance_m: float) -> int:
             watcher = asyncio.create_task(watch(telemetry, samples, stop))
             angles: list = []
             leveller = asyncio.create_task(attitude(telemetry, legs, angles, stop))
-            say(f"canter {distance_m:g} m forward")
+            positions: list = []
+            tracker = asyncio.create_task(track(telemetry, legs, positions, stop))
+            say(f"canter {distance_m:g} m forward"
+                + (" (the paper's zig-zag plan, as asked)" if plan == "paper" else ""))
             t0 = time.monotonic()
             try:
-                await legs.walk(distance_m, direction_deg=0.0, gait="canter")
+                await legs.walk(distance_m, direction_deg=0.0, gait="canter", as_asked=plan == "paper")
                 ok = True
             except (CommandDenied, CommandFailed) as exc:
                 say(f"walk did not complete: {exc.reason}")
@@ -106,6 +149,7 @@ async def run(connection: str, assist: float, distance_m: float) -> int:
             stop.set()
             await watcher
             leveller.cancel()
+            tracker.cancel()
             armed = [s for s in samples if s[0]]
             peak_a = max((s[2] for s in samples if s[2] == s[2]), default=float("nan"))
             modes = sorted({s[1] for s in armed})
@@ -114,7 +158,10 @@ async def run(connection: str, assist: float, distance_m: float) -> int:
             say(f"FC armed in {len(armed)} of {len(samples)} samples, flight modes while armed: {modes} "
                 "(MAVSDK has no name for ArduPilot's GUIDED_NOGPS); "
                 f"peak battery current {peak_a:.1f} A (idle 1 A, hover 34 A)")
+            said = [t for t in legs.texts if t.startswith("walk canter")]
+            say(f"plan walked: {said[-1].split(' ')[1] if said else 'unknown'}")
             say(f"body sway while walking (FC ATTITUDE): {sway_deg(angles)}")
+            say(f"off the straight line (FC LOCAL_POSITION_NED): {off_line_cm(positions)}")
             say("disarmed after the walk" if disarmed else "STILL ARMED after the walk")
             say("companion said: " + " | ".join(t for t in legs.texts if "rotor" in t or "walk" in t)[-400:])
             return 0 if ok and disarmed else 1
@@ -132,8 +179,11 @@ def main() -> int:
                     help="MAVSDK connection string (default: the companion's script endpoint)")
     ap.add_argument("--assist", type=float, default=0.4, help="weight fraction the rotors carry (default 0.4)")
     ap.add_argument("--distance", type=float, default=1.0, help="canter distance, m (default 1)")
+    ap.add_argument("--plan", choices=("auto", "paper"), default="auto",
+                    help="auto: the companion picks the straight-body canter when the assist allows it; "
+                    "paper: the paper's zig-zag canter plan as it is")
     args = ap.parse_args()
-    return asyncio.run(run(args.connection, args.assist, args.distance))
+    return asyncio.run(run(args.connection, args.assist, args.distance, args.plan))
 
 
 if __name__ == "__main__":
