@@ -796,6 +796,10 @@ def _plot_assist(out: Path, gait: str, runs: list[dict], cfg: ExperimentConfig) 
     axes[0].axhline(2.0, color="red", lw=0.8, ls=":", label="target RMSE 2 cm")
     if base is not None and np.isfinite(base):
         axes[1].axhline(base / 3.0, color="red", lw=0.8, ls=":", label="target: combined / 3 of unassisted")
+    if any(run["gait"] in VARIANT_OF for run in runs):
+        for ax in axes:
+            ax.axvline(cfg.straight_canter_min, color="C1", lw=0.8, ls=":",
+                       label=f"straight plan refused below {cfg.straight_canter_min:g}")
     axes[0].set_ylabel("cross-track error, cm")
     axes[0].set_title("path error")
     axes[1].set_ylabel("sway, deg")

@@ -14,7 +14,9 @@ def register(sub) -> None:
         description="Run one gait cycle and draw each foot's path in its leg plane (side view: "
         "distance along the walking direction vs height, as the paper's Fig. 5) and all four "
         "feet in the body frame seen from above. Prints the step length the gait achieves.")
-    plot.add_argument("--gait", choices=("trot", "canter", "gallop"), default="canter")
+    plot.add_argument("--gait", choices=("trot", "canter", "gallop", "canter_assisted"), default="canter",
+                      help="canter_assisted: the straight-body canter, planned as if the rotors carried "
+                      "params/assist.toml's straight_canter_min_weight_fraction (it walks only with assist)")
     plot.add_argument("--direction-deg", type=float, default=0.0,
                       help="walking direction in the body frame, 0 = forward, 90 = right (default 0)")
     plot.add_argument("--theta1-init-deg", type=float, default=None,
@@ -36,9 +38,14 @@ def run_plot(args) -> int:
     robot, gait = load_robot(), load_gait()
     if args.theta1_init_deg is not None:
         gait = with_overrides(gait, common=with_overrides(gait.common, theta1_init_rad=math.radians(args.theta1_init_deg)))
-    eng = GaitEngine(robot, gait)
+    from companion.assist_params import load_assist
+    from modes.walk.gaits import GAITS
+
+    need = load_assist().straight_canter_min_weight_fraction
+    eng = GaitEngine(robot, gait, min_assist_fraction=need)
     step = gait.common.step_length_m
-    summary = eng.command(WalkCommand(args.gait, math.radians(args.direction_deg), 2 * step))
+    declared = need if GAITS[args.gait].needs_rotor_assist else 0.0     # a plot only: nothing moves
+    summary = eng.command(WalkCommand(args.gait, math.radians(args.direction_deg), 2 * step, rotor_assist=declared))
     outs = []
     while True:
         o = eng.tick()
