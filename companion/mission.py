@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import MorphoGearError
+from companion.protocol import GAITS
 
 M_PER_DEG_LAT = 111_320.0
 
@@ -87,8 +88,8 @@ def check_step(step: Step, where: str = "") -> Step:
         if typ is str:
             if not isinstance(v, str):
                 raise MissionError(f"{at}{step.kind}.{key}: expected a string, got {v!r}")
-            if key == "gait" and v not in ("trot", "canter", "gallop"):
-                raise MissionError(f"{at}{step.kind}.gait: {v!r} is not trot, canter or gallop")
+            if key == "gait" and v not in GAITS:
+                raise MissionError(f"{at}{step.kind}.gait: {v!r} is not one of {', '.join(GAITS)}")
         else:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or (typ is int and float(v) != int(v)):
                 raise MissionError(f"{at}{step.kind}.{key}: expected a {'whole ' if typ is int else ''}number, got {v!r}")

@@ -23,7 +23,7 @@ def test_example_mission_loads():
     ('[[step]]\nkind = "walk"\n', "walk: missing key 'distance_m'"),
     ('[[step]]\nkind = "walk"\ndistance_m = 1\nspeed = 2\n', "unknown key 'speed'"),
     ('[[step]]\nkind = "walk"\ndistance_m = "far"\n', "walk.distance_m: expected a number"),
-    ('[[step]]\nkind = "walk"\ndistance_m = 1\ngait = "pace"\n', "'pace' is not trot"),
+    ('[[step]]\nkind = "walk"\ndistance_m = 1\ngait = "pace"\n', "'pace' is not one of trot"),
     ('[[step]]\nkind = "grasp"\nleg = 5\n', "grasp.leg: 5 is outside [1, 4]"),
     ('[[step]]\nkind = "grasp"\nleg = 1.5\n', "expected a whole number"),
     ('[[step\nkind = "arm"\n', "line 2"),
