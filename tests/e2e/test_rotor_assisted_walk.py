@@ -37,6 +37,21 @@ def _lateral_m(track, yaw0_rad):
     return max(d), math.sqrt(sum(v * v for v in d) / len(d))
 
 
+def _zigzag_m(track):
+    """Largest and RMS distance (m) of the positions from their own best-fit straight line:
+    the side-to-side motion, whatever heading the walk took (the FC's heading estimate and
+    the robot's slow turn drop out)."""
+    n = len(track)
+    mx, my = sum(x for x, _ in track) / n, sum(y for _, y in track) / n
+    sxx = sum((x - mx) ** 2 for x, _ in track)
+    syy = sum((y - my) ** 2 for _, y in track)
+    sxy = sum((x - mx) * (y - my) for x, y in track)
+    ang = 0.5 * math.atan2(2 * sxy, sxx - syy)          # principal direction
+    ux, uy = math.cos(ang), math.sin(ang)
+    d = [abs(-(x - mx) * uy + (y - my) * ux) for x, y in track]
+    return max(d), math.sqrt(sum(v * v for v in d) / n)
+
+
 def test_rotor_assisted_canter_arms_spins_walks_and_disarms(tmp_path):
     port = free_port(socket.SOCK_DGRAM)
     procs = []
@@ -127,10 +142,14 @@ def test_rotor_assisted_canter_arms_spins_walks_and_disarms(tmp_path):
         assert 6.0 < peak_a < 20.0, (phase, peak_a)
         assert len(walks[phase]["track"]) > 30, (phase, len(walks[phase]["track"]))
     assert not samples[-1][2] and samples[-1][4] <= 2 * IDLE_CA   # disarmed, rotors off
-    paper_max, paper_rms = _lateral_m(walks["paper"]["track"], walks["paper"]["yaw0"])
-    straight_max, straight_rms = _lateral_m(walks["straight"]["track"], walks["straight"]["yaw0"])
-    print(f"FC LOCAL_POSITION_NED off the line: paper plan max {paper_max * 100:.1f} / RMS {paper_rms * 100:.1f} cm, "
-          f"straight plan max {straight_max * 100:.1f} / RMS {straight_rms * 100:.1f} cm")
-    # the paper's plan zig-zags by up to 10 cm: its track leaves the line much further
-    assert paper_max > 0.04
-    assert straight_max < paper_max / 2 and straight_rms < 0.02
+    off = {k: _lateral_m(w["track"], w["yaw0"]) for k, w in walks.items()}
+    zz = {k: _zigzag_m(w["track"]) for k, w in walks.items()}
+    print("FC LOCAL_POSITION_NED, max / RMS cm: off the line along the start heading: "
+          + ", ".join(f"{k} {v[0] * 100:.1f} / {v[1] * 100:.1f}" for k, v in off.items())
+          + "; about the best-fit line: " + ", ".join(f"{k} {v[0] * 100:.1f} / {v[1] * 100:.1f}" for k, v in zz.items()))
+    # the paper's plan zig-zags by up to 10 cm by design; the straight plan does not
+    assert off["paper"][0] > 0.04 and zz["paper"][1] > 0.02
+    # (seven runs: straight 2.3-4.0 cm against paper 7.6-10.6 cm off the line; about the
+    # best-fit line RMS 0.7-1.0 against 2.7-3.2 cm in three; the FC's position has GPS-like noise)
+    assert off["straight"][0] < 0.75 * off["paper"][0]
+    assert zz["straight"][1] < zz["paper"][1] / 2
