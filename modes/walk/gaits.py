@@ -19,9 +19,10 @@ its stance ended to where its next stance begins.
 * canter_assisted (beyond the paper, for rotor-assisted walking): the canter's leg schedule and
   spiral swings, but the body moves along the walking direction at a constant speed all cycle
   (the gallop's body segments), so the plan has no zig-zag. With only two feet down, on one
-  axis of the cross, the centre of mass then leaves the support line by up to a quarter step
-  across it: the plan is stable only while the rotors carry part of the weight and hold the
-  attitude, so it is marked ``needs_rotor_assist`` and the gait engine refuses it unless the
+  axis of the cross, the body centre then leaves the line through them by up to half the
+  sideways part of a half step (3.7 cm for the 210 mm step walking forward; the paper's canter
+  keeps it on that line): on the legs alone it tips onto its swinging feet, so it is meant for
+  the rotors holding the attitude, is marked ``needs_rotor_assist``, and the gait engine refuses it unless the
   command declares at least the minimum assist (``params/assist.toml``,
   ``straight_canter_min_weight_fraction``).
 
