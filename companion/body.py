@@ -393,7 +393,7 @@ class Body:
     def _log_row(self, out) -> None:
         fb = self.feedback
         if fb is not None:
-            self._csv.row(self.clock(), out.state, fb.legs_rad, fb.grippers_rad)
+            self._csv.row(self.clock(), out.state, fb.legs_rad, fb.grippers_rad, goals_rad=out.joints_rad)
 
     def startup(self, tolerance_rad: float = 0.02) -> str:
         """Read where the legs are and, unless they already stand, return them to the standing

@@ -314,9 +314,17 @@ def test_joint_csv_logger(tmp_path):
         log.row(0.005, "WALKING", [[0.1, -0.4, -1.1]] * 4, [0.0] * 4, (1.0, 2.0, -0.3), 0.2)
         with pytest.raises(ValueError):
             log.row(0.01, "WALKING", [[0.1, 0.2]] * 4, [0.0] * 4)
+        log.row(0.01, "WALKING", [[0.1, -0.4, -1.1]] * 4, [0.0] * 4, goals_rad=[[0.2, -0.5, -1.2]] * 4)
+        with pytest.raises(ValueError):
+            log.row(0.015, "WALKING", [[0.1, -0.4, -1.1]] * 4, [0.0] * 4, goals_rad=[[0.2, -0.5]] * 4)
     lines = path.read_text().splitlines()
     assert lines[0].startswith("time_s,state,rf_hip_yaw_rad")
-    assert len(lines) == 2 and lines[1].split(",")[3] == "-0.400000"
+    assert len(lines) == 3 and lines[1].split(",")[3] == "-0.400000"
+    header = lines[0].split(",")
+    assert header[-12] == "rf_hip_yaw_goal_rad" and header[-1] == "lf_knee_goal_rad"
+    first, second = lines[1].split(","), lines[2].split(",")
+    assert first[-12:] == [""] * 12                         # no goals given: empty, not made up
+    assert second[header.index("rf_hip_pitch_goal_rad")] == "-0.500000"
 
 
 def test_mavproxy_sees_the_vehicle_through_the_companion_and_gets_its_refusals(tmp_path):
