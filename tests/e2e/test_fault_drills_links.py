@@ -1,0 +1,163 @@
+"""Fault drills, end to end (issue 9): real ``morphogear sim`` and ``morphogear companion``
+processes in real time, and the fault put on a real socket between them.
+
+1. FC link cut mid-walk (a radio-like blackhole, then a TCP drop), and restored.
+2. FC link cut in flight: the FC's own GCS failsafe lands it, the legs stay in landing pose.
+3. 30 % datagram loss and 200 ms delay on the script link during a short mission.
+4. The companion killed (SIGKILL) mid-walk and restarted on the same sim and servo pty.
+
+Each drill asserts the safe state, measures the time to reach it (printed, and recorded as a
+test property: ``pytest -rP`` or the junit XML shows them) and checks that the companion's own
+logs (session tlog STATUSTEXTs, joint CSV with the measured joints and the goals it sent) show
+it. Timing is asserted only as "reached within a generous bound" (named in each assert), for a
+loaded 2-core CI machine.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from companion import protocol as P
+from companion.params import load_gait, load_robot
+from modes.walk.gait import GaitEngine
+from modes.walk.kinematics import LegKinematics
+from tests.e2e.drill_harness import (
+    MavPeer,
+    TcpRelay,
+    companion_texts,
+    csv_array,
+    final_ack,
+    free_port,
+    is_from,
+    joint_rows,
+    max_goal_speed_ratio,
+    start_companion,
+    start_sim,
+    stop,
+    text_is,
+)
+
+pytestmark = pytest.mark.timeout(300)
+
+ROBOT = load_robot()
+GAIT = load_gait()
+WALKING = int(P.SupervisorState.WALKING)
+ACCEPTED, DENIED, FAILED, IN_PROGRESS = 0, 2, 4, 5
+
+
+def _figure(record_property, name: str, value: float, unit: str = "s") -> None:
+    print(f"drill figure: {name} = {value:.2f} {unit}", flush=True)
+    record_property(name, round(value, 3))
+
+
+ENGINE = GaitEngine(ROBOT, GAIT)          # only for the standing pose the body returns to
+KIN = LegKinematics.from_params(ROBOT)
+STAND_Q = ENGINE.standing_joints()
+STAND_FEET_Z = KIN.fk(STAND_Q)[:, 2]
+
+
+def _state_value(client: MavPeer, since: float, value: int, timeout_s: float):
+    return client.wait(lambda m: is_from(m, 1, 191, "NAMED_VALUE_FLOAT") and m.name == P.NV_STATE
+                       and int(m.value) == value, timeout_s, since)
+
+
+def _wait_fc_through_companion(client: MavPeer, timeout_s: float = 60.0) -> None:
+    hb = client.wait(lambda m: is_from(m, 1, 1, "HEARTBEAT"), timeout_s)
+    assert hb is not None, "no FC heartbeat reached the script endpoint through the companion"
+    time.sleep(1.5)        # the companion has the FC's telemetry (landed state, battery) by now
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. FC link cut mid-walk, restored
+
+
+def test_fc_link_cut_mid_walk_stops_the_gait_holds_stance_and_recovers(tmp_path, record_property):
+    fc_port, scripts_port = free_port(), free_port(socket.SOCK_DGRAM)
+    sim = comp = None
+    relay = client = observer = None
+    try:
+        sim, servos = start_sim(tmp_path, fc_port)
+        relay = TcpRelay(fc_port)
+        comp = start_companion(tmp_path, relay.address, servos, scripts_port)
+        client = MavPeer(f"udpin:127.0.0.1:{scripts_port}", source_system=255)
+        observer = MavPeer(f"tcp:127.0.0.1:{fc_port}", heartbeat=False)   # the FC's own account
+        _wait_fc_through_companion(client)
+
+        cuts = []
+        for kind, distance_m in (("blackhole", 2.0), ("disconnect", 1.0)):
+            t_cmd = client.command_long((1, 191), P.CMD_WALK, distance_m, 0, 0)
+            assert _state_value(client, t_cmd, WALKING, 10.0) is not None, "the walk did not start"
+            time.sleep(2.5)                         # well into the gait: feet swinging
+            t_cut = relay.blackhole() if kind == "blackhole" else relay.disconnect()
+            mono_cut = relay.cut_mono
+            ack = client.wait(final_ack(P.CMD_WALK), 15.0, t_cut)
+            assert ack is not None and ack.msg.result == FAILED, f"{kind}: walk not FAILED: {ack and ack.msg}"
+            lost = client.wait(text_is("FC link lost: gait stopped, holding stance"), 15.0, t_cut)
+            stood = client.wait(text_is("stopped: standing"), 20.0, t_cut)
+            assert lost is not None and stood is not None, client.texts(since=t_cut)
+            # motion is refused while the link is down, with the reason
+            t_deny = client.command_long((1, 191), P.CMD_WALK, 0.3, 0, 0)
+            deny = client.wait(final_ack(P.CMD_WALK), 5.0, t_deny)
+            assert deny is not None and deny.msg.result == DENIED
+            assert client.wait(text_is("WALK DENIED: walk refused: FC link lost"), 5.0, t_deny) is not None
+            time.sleep(2.0)                         # hold: nothing may move while cut
+            t_hold_end = time.monotonic()
+            t_restore = relay.restore()
+            back = client.wait(text_is("fc link back"), 15.0, t_restore)
+            assert back is not None, f"{kind}: no 'fc link back' within 15 s of the restore"
+            cuts.append(dict(kind=kind, t_cut=t_cut, mono_cut=mono_cut, t_hold_end=t_hold_end,
+                             detect_s=lost.t - t_cut, safe_s=stood.t - t_cut, back_s=back.t - t_restore))
+            # commands are accepted again: a short walk completes
+            t_cmd = client.command_long((1, 191), P.CMD_WALK, 0.25, 0, 0)
+            done = client.wait(final_ack(P.CMD_WALK), 40.0, t_cmd)
+            assert done is not None and done.msg.result == ACCEPTED, f"{kind}: walk after restore: {done and done.msg}"
+        assert relay.connections == 2          # the companion reconnected after the TCP drop
+        t_end = time.time()
+        attitude = [r.msg for r in observer.messages() if is_from(r.msg, 1, 1, "ATTITUDE")]
+    finally:
+        for peer in (client, observer):
+            if peer is not None:
+                peer.close()
+        stop(sim, comp)
+        if relay is not None:
+            relay.close()
+
+    # the companion's own log: its reports, with its timestamps
+    texts = companion_texts(tmp_path / "logs-companion")
+    for c in cuts:
+        after = [(t, s) for t, s in texts if c["t_cut"] <= t <= t_end]
+        lost_t = next(t for t, s in after if s == "FC link lost: gait stopped, holding stance")
+        stood_t = next(t for t, s in after if s == "stopped: standing" and t >= lost_t)
+        assert any(s == "fc link back" for _, s in after)
+        c["log_detect_s"], c["log_safe_s"] = lost_t - c["t_cut"], stood_t - c["t_cut"]
+        # bound: the 3 s heartbeat timeout (0 for a TCP drop) + finishing the trot's current
+        # swing and standing (one 2.4 s cycle), doubled for a loaded machine
+        assert c["log_safe_s"] < 12.0, c
+        _figure(record_property, f"fc_cut_{c['kind']}_detect", c["log_detect_s"])
+        _figure(record_property, f"fc_cut_{c['kind']}_safe_stance", c["log_safe_s"])
+        _figure(record_property, f"fc_cut_{c['kind']}_link_back_after_restore", c["back_s"])
+
+    # the joint CSV: goals never outran the servos; stance held with all feet down while cut
+    rows = joint_rows(tmp_path / "logs-companion")
+    t = np.array([float(r["time_s"]) for r in rows])
+    ratio, at = max_goal_speed_ratio(rows, ROBOT)
+    assert ratio <= 1.0, f"goal step {ratio:.2f} x servo speed at CSV row {at}"
+    for c in cuts:
+        hold = (t >= c["mono_cut"] + c["log_safe_s"] + 0.1) & (t <= c["t_hold_end"])
+        assert hold.sum() >= 20, c
+        goals = csv_array([rows[i] for i in np.flatnonzero(hold)], ROBOT.leg_names, "goal_rad")
+        assert np.allclose(goals, STAND_Q, atol=1e-5), "the goals while cut are not the standing pose"
+        measured = csv_array([rows[i] for i in np.flatnonzero(hold)], ROBOT.leg_names)
+        z = KIN.fk(measured)[..., 2]                                 # (n, 4) body-frame foot depth
+        off = np.abs(z - STAND_FEET_Z).max()
+        assert off < 0.02, f"a foot {off:.3f} m off its stance depth while the link was cut"
+        assert {rows[i]["state"] for i in np.flatnonzero(hold)} == {"standing"}
+    # the body never tipped (the FC's attitude, seen directly, also while the link was cut)
+    tilt = max(max(abs(a.roll), abs(a.pitch)) for a in attitude)
+    assert math.degrees(tilt) < 10.0, math.degrees(tilt)
+    _figure(record_property, "fc_cut_max_tilt", math.degrees(tilt), "deg")
