@@ -45,6 +45,7 @@ FORCE_MAGIC = 21196
 FIRMWARE_VERSION = (4, 5, 7)
 RETRY_WINDOW_S = 3.0
 LAND_DETECT_S = 0.5
+LAND_PAUSE_S = 4.0       # a failsafe LAND holds this long before descending (ArduCopter LAND_WITH_DELAY_MS)
 PILOT_TIMEOUT_S = 1.0
 
 
@@ -188,6 +189,7 @@ class FlightController:
         self._outbox: deque = deque()
         self._retry_cache: dict = {}
         self._gcs_last_hb: float | None = None
+        self._land_pause_until_s = -math.inf
         self.failsafe_gcs = False
         self.failsafe_batt = 0          # 0 none, 1 low, 2 critical
         self._batt_low_timer = 0.0
@@ -319,23 +321,31 @@ class FlightController:
     # ------------------------------------------------------------------ failsafes
     def _failsafes(self, dt_s: float) -> None:
         p = self.params
-        # GCS heartbeat loss
-        if p.int("FS_GCS_ENABLE") and self._gcs_last_hb is not None and self.armed:
+        # GCS heartbeat loss, as ArduCopter's failsafe_gcs_check / failsafe_gcs_on_event: off
+        # until SYSID_MYGCS was heard once; checked armed or not (disarmed it is only
+        # announced); landed and armed it disarms; else FS_GCS_ENABLE picks the action
+        fs = p.int("FS_GCS_ENABLE")
+        if fs and self._gcs_last_hb is not None:
             lost = self.time_s - self._gcs_last_hb > p["FS_GCS_TIMEOUT"]
             if lost and not self.failsafe_gcs:
                 self.failsafe_gcs = True
-                self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "GCS Failsafe")
-                if self.land_complete:
+                if not self.armed:
+                    self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "GCS Failsafe")
+                elif self.land_complete:
+                    self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "GCS Failsafe - Disarming")
                     self.disarm("GCS failsafe")
-                elif p.int("FS_GCS_ENABLE") == 2 and self.mode == Mode.AUTO:
-                    pass
-                elif p.int("FS_GCS_ENABLE") == 5:
-                    self._failsafe_mode(Mode.LAND)
+                elif fs == 2 and self.mode == Mode.AUTO:
+                    # ArduPilot 4.x turns the old "continue mission" value 2 into RTL plus the
+                    # FS_OPTIONS bit "continue if in AUTO": the same behaviour
+                    self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "GCS Failsafe - Continuing Auto Mode")
                 else:
-                    self._failsafe_mode(Mode.RTL)
-        if self.failsafe_gcs and self._gcs_last_hb is not None and self.time_s - self._gcs_last_hb <= p["FS_GCS_TIMEOUT"]:
-            self.failsafe_gcs = False
-            self.statustext(mavlink.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
+                    self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "GCS Failsafe")
+                    # 4 SmartRTL-or-land and 5 land: LAND (the stub has no SmartRTL);
+                    # 7 brake-or-land: BRAKE; 1, 2, 3 (SmartRTL-or-RTL), 6: RTL, else LAND
+                    self._failsafe_mode({4: Mode.LAND, 5: Mode.LAND, 7: Mode.BRAKE}.get(fs, Mode.RTL))
+            elif not lost and self.failsafe_gcs:
+                self.failsafe_gcs = False
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, "GCS Failsafe Cleared")
         # battery
         r = self.battery.reading()
         remaining_mah = p["BATT_CAPACITY"] - r.consumed_mah
@@ -359,10 +369,16 @@ class FlightController:
                 self.disarm("Battery failsafe")
 
     def _failsafe_mode(self, mode: Mode) -> None:
+        """Enter a failsafe's mode, or LAND if that mode is refused (ArduCopter's
+        set_mode_RTL_or_land_with_pause). A failsafe LAND holds for LAND_PAUSE_S first, as
+        ArduCopter's land-with-pause does (its 4 s LAND_WITH_DELAY_MS)."""
         try:
             self.set_mode(mode)
         except CommandError:
-            self.set_mode(Mode.LAND)
+            mode = Mode.LAND
+            self.set_mode(mode)
+        if mode == Mode.LAND:
+            self._land_pause_until_s = self.time_s + LAND_PAUSE_S
 
     # ------------------------------------------------------------------ arming
     def prearm_failures(self) -> list[str]:
@@ -434,6 +450,7 @@ class FlightController:
                 raise CommandError(mavlink.MAV_RESULT_DENIED, "Auto: Missing Takeoff Cmd")
         est = self.est
         self.mode = mode
+        self._land_pause_until_s = -math.inf      # a failsafe sets it after entering LAND
         self._guided = None
         self._takeoff_z = None
         here = est.position_ned_m.copy()
@@ -546,6 +563,8 @@ class FlightController:
     def _land_setpoint(self, est: Estimate, dt_s: float, xy_target: np.ndarray) -> Setpoint | None:
         if self.land_complete:
             return None
+        if self.time_s < self._land_pause_until_s:      # failsafe land: hold, then descend
+            return self._position_sp(self._hold_pos.copy(), dt_s)
         p = self.params
         alt = self.relative_alt_m()
         speed = p["LAND_SPEED"] / 100.0
@@ -777,9 +796,16 @@ class FlightController:
     def _count_drop(self, key: str) -> None:
         self.dropped[key] = self.dropped.get(key, 0) + 1
 
-    def _on_heartbeat(self, msg):
-        if msg.get_srcSystem() == self.params.int("SYSID_MYGCS") and msg.type == mavlink.MAV_TYPE_GCS:
+    def _gcs_seen(self, msg) -> None:
+        """ArduPilot's sysid_myggcs_seen: traffic from SYSID_MYGCS that feeds the GCS failsafe
+        (heartbeats of any MAV_TYPE, and MANUAL_CONTROL pilot input; ArduPilot also counts
+        RC_CHANNELS_OVERRIDE, which the stub does not take). Only the sender's system id
+        counts, not its component or type."""
+        if msg.get_srcSystem() == self.params.int("SYSID_MYGCS"):
             self._gcs_last_hb = self.time_s
+
+    def _on_heartbeat(self, msg):
+        self._gcs_seen(msg)
         return []
 
     def _on_mission(self, msg):
@@ -805,6 +831,8 @@ class FlightController:
         return replies
 
     def _on_manual_control(self, msg):
+        self._gcs_seen(msg)
+
         def n(v):
             return max(-1.0, min(1.0, v / 1000.0))
         self._pilot = (n(msg.x), n(msg.y), max(0.0, min(1.0, msg.z / 1000.0)), n(msg.r), self.time_s)

@@ -34,7 +34,7 @@ def _specs() -> dict[str, ParamSpec]:
     rows = [
         # identity
         ("SYSID_THISMAV", INT32, 1, 255, "MAVLink system id of the FC"),
-        ("SYSID_MYGCS", INT32, 1, 255, "system id whose heartbeats feed the GCS failsafe"),
+        ("SYSID_MYGCS", INT32, 1, 255, "system id whose heartbeats (any type) and MANUAL_CONTROL feed the GCS failsafe"),
         ("FORMAT_VERSION", INT32, 0, 1000, "parameter format (informational)"),
         # arming
         ("ARMING_CHECK", INT32, 0, 1_000_000, "prearm checks: 0 none, 1 all"),
@@ -51,7 +51,7 @@ def _specs() -> dict[str, ParamSpec]:
         ("BATT_FS_LOW_ACT", INT32, 0, 5, "0 none, 1 land, 2 RTL, 3/4 SmartRTL (RTL/land)"),
         ("BATT_FS_CRT_ACT", INT32, 0, 5, "as BATT_FS_LOW_ACT"),
         # GCS failsafe
-        ("FS_GCS_ENABLE", INT32, 0, 7, "0 off, 1 RTL, 2 continue AUTO else RTL, 5 land"),
+        ("FS_GCS_ENABLE", INT32, 0, 7, "0 off, 1/3/6 RTL, 2 continue AUTO else RTL, 4/5 land (after 4 s), 7 brake"),
         ("FS_GCS_TIMEOUT", REAL32, 2, 120, "s without GCS heartbeat"),
         # guided
         ("GUID_TIMEOUT", REAL32, 0.1, 5, "s before a velocity/attitude target lapses"),

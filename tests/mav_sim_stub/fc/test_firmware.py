@@ -15,10 +15,12 @@ _gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
 _parser = mavlink.MAVLink(None)
 
 
-def wire(msg):
-    """Pack as a GCS would and parse back: the FC sees a message with a real header."""
-    buf = msg.pack(_gcs)
-    _gcs.seq = (_gcs.seq + 1) % 256
+def wire(msg, sender=None):
+    """Pack as a GCS (or ``sender``, a pymavlink MAVLink) would and parse back: the FC sees a
+    message with a real header."""
+    sender = sender or _gcs
+    buf = msg.pack(sender)
+    sender.seq = (sender.seq + 1) % 256
     out = _parser.parse_buffer(buf)
     assert out and len(out) == 1
     return out[0]
@@ -356,6 +358,83 @@ def test_gcs_heartbeat_loss_triggers_rtl(make_fc):
     assert "GCS Failsafe" in texts(fc)
     run_lockstep(loop, 40.0, lambda lp: not fc.armed)
     assert not fc.armed and np.linalg.norm(veh.pos[:2]) < 1.0
+
+
+def _climb_with_heartbeats(fc, loop, hb, seconds=6):
+    fc.handle(wire(hb))
+    fc.set_mode(Mode.GUIDED)
+    fc.arm()
+    fc.takeoff(3.0)
+    for _ in range(seconds):
+        fc.handle(wire(hb))
+        run_lockstep(loop, 1.0)
+
+
+def test_gcs_failsafe_counts_any_heartbeat_of_sysid_mygcs_and_only_that_sysid(make_fc):
+    """ArduPilot's handle_heartbeat feeds the GCS failsafe from every heartbeat whose sender
+    is SYSID_MYGCS, whatever its MAV_TYPE (the stub used to demand MAV_TYPE_GCS); a heartbeat
+    of another system never does."""
+    fc, veh, loop = make_fc(FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=2)
+    settle(loop)
+    onboard = _gcs.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    _climb_with_heartbeats(fc, loop, onboard)
+    other = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)       # a MAVSDK script's id
+    assert fc.mode == Mode.GUIDED and not fc.failsafe_gcs
+    for _ in range(5):          # only the other system talks now: that is silence from 255
+        hb = other.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        fc.handle(wire(hb, other))
+        run_lockstep(loop, 0.5)
+    assert fc.failsafe_gcs and fc.mode == Mode.RTL
+
+
+def test_gcs_failsafe_land_holds_4_s_then_descends_and_disarms(make_fc):
+    fc, veh, loop = make_fc(FS_GCS_ENABLE=5, FS_GCS_TIMEOUT=2)
+    settle(loop)
+    hb = _gcs.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    _climb_with_heartbeats(fc, loop, hb)
+    alt0 = fc.relative_alt_m()
+    run_lockstep(loop, 2.2, lambda lp: fc.failsafe_gcs)
+    assert fc.failsafe_gcs and fc.mode == Mode.LAND
+    assert "GCS Failsafe" in texts(fc)
+    run_lockstep(loop, 3.5)                       # within the land pause: holding
+    assert abs(fc.relative_alt_m() - alt0) < 0.3
+    run_lockstep(loop, 30.0, lambda lp: not fc.armed)
+    assert not fc.armed and fc.land_complete and fc.mode == Mode.LAND
+
+
+def test_gcs_failsafe_while_disarmed_is_announced_only_and_clears(make_fc):
+    fc, veh, loop = make_fc(FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=2)
+    settle(loop)
+    hb = _gcs.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    fc.handle(wire(hb))
+    mode = fc.mode
+    run_lockstep(loop, 2.5)
+    assert fc.failsafe_gcs and fc.mode == mode and not fc.armed
+    assert "GCS Failsafe" in texts(fc)
+    fc.handle(wire(hb))
+    run_lockstep(loop, 0.1)
+    assert not fc.failsafe_gcs and "GCS Failsafe Cleared" in texts(fc)
+
+
+def test_gcs_failsafe_armed_on_the_ground_disarms(make_fc):
+    fc, veh, loop = make_fc(FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=2)
+    settle(loop)
+    fc.handle(wire(_gcs.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)))
+    fc.set_mode(Mode.GUIDED)
+    fc.arm()
+    run_lockstep(loop, 2.5)
+    assert not fc.armed and "GCS Failsafe - Disarming" in texts(fc)
+
+
+def test_manual_control_from_sysid_mygcs_feeds_the_gcs_failsafe(make_fc):
+    fc, veh, loop = make_fc(FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=2)
+    settle(loop)
+    hb = _gcs.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    _climb_with_heartbeats(fc, loop, hb)
+    for _ in range(8):          # sticks only, no heartbeat: still the GCS talking
+        fc.handle(wire(_gcs.manual_control_encode(1, 0, 0, 500, 0, 0)))
+        run_lockstep(loop, 0.5)
+    assert not fc.failsafe_gcs
 
 
 def test_battery_drains_with_thrust_and_low_battery_lands(make_fc):
