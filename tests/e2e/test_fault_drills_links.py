@@ -161,3 +161,96 @@ def test_fc_link_cut_mid_walk_stops_the_gait_holds_stance_and_recovers(tmp_path,
     tilt = max(max(abs(a.roll), abs(a.pitch)) for a in attitude)
     assert math.degrees(tilt) < 10.0, math.degrees(tilt)
     _figure(record_property, "fc_cut_max_tilt", math.degrees(tilt), "deg")
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. FC link cut in flight
+
+
+MAV_CMD_DO_SET_MODE, MAV_CMD_ARM, MAV_CMD_TAKEOFF = 176, 400, 22
+COPTER_GUIDED, COPTER_LAND = 4, 9
+
+
+def _fc_ack(client: MavPeer, command: int, since: float, timeout_s: float = 10.0):
+    return client.wait(lambda m: is_from(m, 1, 1, "COMMAND_ACK") and m.command == command, timeout_s, since)
+
+
+def test_fc_link_cut_in_flight_the_fc_failsafe_lands_and_the_legs_keep_landing_pose(tmp_path, record_property):
+    """The script's heartbeats reach the FC only through the companion, so cutting the
+    companion<->FC link is, for the FC, losing its ground station: FS_GCS_ENABLE 5 lands it
+    (after ArduCopter's 4 s land pause) and it disarms on the ground. The companion cannot see
+    any of it and must not move the legs: they stay in the landing-gear (stance) pose."""
+    fc_port, scripts_port = free_port(), free_port(socket.SOCK_DGRAM)
+    sim = comp = None
+    relay = client = observer = None
+    try:
+        sim, servos = start_sim(tmp_path, fc_port, {"FS_GCS_ENABLE": 5, "FS_GCS_TIMEOUT": 3, "SYSID_MYGCS": 255})
+        relay = TcpRelay(fc_port)
+        comp = start_companion(tmp_path, relay.address, servos, scripts_port)
+        client = MavPeer(f"udpin:127.0.0.1:{scripts_port}", source_system=255)     # the GCS, 255
+        observer = MavPeer(f"tcp:127.0.0.1:{fc_port}", heartbeat=False)
+        _wait_fc_through_companion(client)
+
+        t = client.command_long((1, 1), MAV_CMD_DO_SET_MODE, 1, COPTER_GUIDED)
+        ack = _fc_ack(client, MAV_CMD_DO_SET_MODE, t)
+        assert ack is not None and ack.msg.result == ACCEPTED, ack and ack.msg
+        t = client.command_long((1, 1), MAV_CMD_ARM, 1)
+        ack = _fc_ack(client, MAV_CMD_ARM, t)
+        assert ack is not None and ack.msg.result == ACCEPTED, (ack and ack.msg, client.texts(since=t))
+        t = client.command_long((1, 1), MAV_CMD_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0)
+        ack = _fc_ack(client, MAV_CMD_TAKEOFF, t)
+        assert ack is not None and ack.msg.result == ACCEPTED, (ack and ack.msg, client.texts(since=t))
+        up = observer.wait(lambda m: is_from(m, 1, 1, "GLOBAL_POSITION_INT") and m.relative_alt > 1700, 30.0, t)
+        assert up is not None, "did not climb to 1.7 m"
+        assert _state_value(client, t, int(P.SupervisorState.IN_FLIGHT), 10.0) is not None
+        time.sleep(1.0)
+        mono_cut = time.monotonic()
+        t_cut = relay.blackhole()
+
+        fs = observer.wait(text_is("GCS Failsafe", (1, 1)), 15.0, t_cut)
+        land = observer.wait(lambda m: is_from(m, 1, 1, "HEARTBEAT") and m.custom_mode == COPTER_LAND, 15.0, t_cut)
+        touch = observer.wait(lambda m: is_from(m, 1, 1, "EXTENDED_SYS_STATE") and m.landed_state == 1, 60.0, t_cut)
+        disarmed = observer.wait(lambda m: is_from(m, 1, 1, "HEARTBEAT") and not m.base_mode & 128, 60.0, t_cut)
+        assert fs and land and touch and disarmed, (fs, land, touch, disarmed, observer.texts((1, 1), t_cut))
+        lost = client.wait(text_is("FC link lost in flight"), 10.0, t_cut)
+        assert lost is not None, client.texts(since=t_cut)
+        time.sleep(2.0)                              # on the ground, still cut
+        mono_restore = time.monotonic()
+        t_restore = relay.restore()
+        assert client.wait(text_is("fc link back"), 15.0, t_restore) is not None
+        # with the link back the companion learns it landed: LANDED then ON_GROUND
+        assert _state_value(client, t_restore, int(P.SupervisorState.ON_GROUND), 15.0) is not None
+        alt = [r.msg.relative_alt / 1000.0 for r in observer.messages(t_cut)
+               if is_from(r.msg, 1, 1, "GLOBAL_POSITION_INT")]
+        attitude = [r.msg for r in observer.messages(disarmed.t) if is_from(r.msg, 1, 1, "ATTITUDE")]
+    finally:
+        for peer in (client, observer):
+            if peer is not None:
+                peer.close()
+        stop(sim, comp)
+        if relay is not None:
+            relay.close()
+
+    assert fs.t - t_cut < 3.0 + 5.0, "failsafe later than FS_GCS_TIMEOUT 3 s + 5 s slack"
+    assert disarmed.t - t_cut < 45.0, "not landed and disarmed within 45 s of the cut"
+    _figure(record_property, "inflight_cut_gcs_failsafe", fs.t - t_cut)
+    _figure(record_property, "inflight_cut_land_mode", land.t - t_cut)
+    _figure(record_property, "inflight_cut_touchdown", touch.t - t_cut)
+    _figure(record_property, "inflight_cut_disarmed", disarmed.t - t_cut)
+    _figure(record_property, "inflight_cut_altitude_at_cut", alt[0], "m")
+    # the body landed upright
+    tilt = math.degrees(max(max(abs(a.roll), abs(a.pitch)) for a in attitude))
+    assert tilt < 10.0, tilt
+    # the companion's joint CSV: the goals were the stance pose all the way down and after
+    rows = joint_rows(tmp_path / "logs-companion")
+    tt = np.array([float(r["time_s"]) for r in rows])
+    window = np.flatnonzero((tt >= mono_cut) & (tt <= mono_restore))
+    assert len(window) > 100, len(window)
+    goals = csv_array([rows[i] for i in window], ROBOT.leg_names, "goal_rad")
+    assert np.abs(goals - STAND_Q).max() < 1e-5, "the legs left the landing pose while the FC link was cut"
+    measured = csv_array([rows[i] for i in window], ROBOT.leg_names)
+    err = math.degrees(np.abs(measured - STAND_Q).max())
+    assert err < 8.0, f"a joint {err:.1f} deg from the landing pose (servo sag under load is 1-4 deg)"
+    _figure(record_property, "inflight_cut_max_joint_off_landing_pose", err, "deg")
+    texts = [s for ts, s in companion_texts(tmp_path / "logs-companion") if ts >= t_cut]
+    assert "FC link lost in flight" in texts and "fc link back" in texts
