@@ -112,6 +112,7 @@ class _Pending:
     last_result: MavResult | None = None
     progress: int = 0
     final_s: float | None = None
+    repeat_reported: bool = False     # a repeat after the final ack got its STATUSTEXT
 
 
 class CompanionComponent:
@@ -149,6 +150,7 @@ class CompanionComponent:
         self.router: Router | None = None
         self._pending: dict[int, _Pending] = {}
         self._latest: dict[tuple[tuple[int, int], int], int] = {}   # (sender, command) -> token
+        self._latest_any: dict[tuple[int, int], int] = {}   # sender -> token of its latest companion command
         self._next_token = 1
         self._statustext_id = 0
         self._queue: list[Event] = []
@@ -312,13 +314,21 @@ class CompanionComponent:
         ``confirmation`` 0. So a command is a retry when the latest command of the same id from
         the same sender has the same params and is still running, or came in less than
         ``DUPLICATE_WINDOW_S`` ago. Anything else in between (grab, release, grab) makes it new.
+        A long-running command is also a retry up to ``DUPLICATE_AFTER_FINAL_S`` after its
+        final ack (which a lossy link may have eaten: MAVSDK then resends it) as long as no other
+        companion command came from that sender since; that repeat is told so by STATUSTEXT.
         """
         token = self._latest.get((requester, cmd))
         p = self._pending.get(token) if token is not None else None
         if p is None:
             return None
         same = all((a == b) or (math.isnan(a) and math.isnan(b)) for a, b in zip(p.params, params, strict=True))
-        if same and (p.final_s is None or now - p.received_s <= P.DUPLICATE_WINDOW_S):
+        if not same:
+            return None
+        if p.final_s is None or now - p.received_s <= P.DUPLICATE_WINDOW_S:
+            return p
+        if p.command in P.LONG_RUNNING and now - p.final_s <= P.DUPLICATE_AFTER_FINAL_S \
+                and self._latest_any.get(requester) == token:
             return p
         return None
 
@@ -331,12 +341,21 @@ class CompanionComponent:
         dup = self._duplicate(cmd, requester, params, now)
         if dup is not None:
             if dup.last_result is not None:
+                if dup.final_s is not None and now - dup.received_s > P.DUPLICATE_WINDOW_S \
+                        and not dup.repeat_reported:
+                    dup.repeat_reported = True
+                    self.statustext(f"{_command_name(dup.command, dup.params)}: repeat of the command that "
+                                    f"ended {dup.last_result.name} {now - dup.final_s:.1f} s ago, answered "
+                                    f"again, not run again (taken as a retry for "
+                                    f"{P.DUPLICATE_AFTER_FINAL_S:g} s)", 5)
                 self._send_ack(dup, dup.last_result, dup.progress)
             return
         token = self._new_token()
         pending = _Pending(cmd, requester, params, now)
         self._pending[token] = pending
         self._latest[(requester, cmd)] = token
+        if cmd in P.COMPANION_COMMANDS:
+            self._latest_any[requester] = token
         try:
             request = P.decode_command(cmd, params)
         except ProtocolError as exc:
@@ -363,10 +382,13 @@ class CompanionComponent:
 
     def _expire(self, now: float) -> None:
         for token in [t for t, p in self._pending.items()
-                      if p.final_s is not None and now - p.received_s > P.DUPLICATE_WINDOW_S]:
+                      if p.final_s is not None and now - p.received_s > P.DUPLICATE_WINDOW_S
+                      and (p.command not in P.LONG_RUNNING or now - p.final_s > P.DUPLICATE_AFTER_FINAL_S)]:
             del self._pending[token]
         for key in [k for k, t in self._latest.items() if t not in self._pending]:
             del self._latest[key]
+        for key in [k for k, t in self._latest_any.items() if t not in self._pending]:
+            del self._latest_any[key]
 
     # -----------------------------------------------------------------------------------------
     # Supervisor events and actions

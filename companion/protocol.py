@@ -74,6 +74,12 @@ MAX_SPEED_FRACTION = 2.0
 MAX_LIMB_REACH_M = 1.0       # coarse box check here; the grasp mode checks real reachability
 PROGRESS_PERIOD_S = 0.5      # IN_PROGRESS keep-alive period (MAVSDK waits ~1.5 s per update)
 DUPLICATE_WINDOW_S = 1.6     # MAVSDK retries 3 x 0.5 s: an identical latest command within this re-acks
+# A long-running command's final ack can be lost too: MAVSDK then waits 3 x 0.5 s after the last
+# IN_PROGRESS it heard and resends three times, 0.5 s apart, so its retries arrive up to ~2.5 s
+# (plus the link's delay) after the final ack, and a mission's own retry after MAVSDK gave up
+# about 3 s after. Within this long after its final ack, an identical command that is still the
+# sender's latest companion command is answered with the same result and not run again.
+DUPLICATE_AFTER_FINAL_S = 5.0
 
 # NAMED_VALUE_FLOAT names published by the companion (at most 10 characters each)
 NV_STATE = "mg_state"        # SupervisorState number

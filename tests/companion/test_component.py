@@ -183,6 +183,31 @@ def test_walk_acks_in_progress_then_accepted_and_retries_are_harmless(rig):
     assert len(executor.of(StartGait)) == 1
 
 
+def test_a_retry_after_a_lost_final_ack_of_a_long_walk_is_re_acked_not_walked_again(rig):
+    """Found by the lossy-link drill (tests/e2e/test_fault_drills_links.py): a walk outlasts the
+    1.6 s retry window counted from its arrival; when its final ACCEPTED is lost, MAVSDK resends
+    the same WALK some 1.5-2.5 s later, and the companion took that for a new walk."""
+    fc, script, comp, executor, *_ = rig
+    script.command(P.CMD_WALK, 0.3, 0.0, 0, 0, 0)
+    script.ack(P.CMD_WALK, MavResult.IN_PROGRESS)
+    assert wait_until(lambda: len(executor.of(StartGait)) == 1)
+    time.sleep(P.DUPLICATE_WINDOW_S + 0.3)          # a walk longer than the arrival window
+    comp.motion_done(executor.of(StartGait)[0].token)
+    script.ack(P.CMD_WALK, MavResult.ACCEPTED)      # (pretend this one was lost on the way)
+    time.sleep(1.5)
+    script.command(P.CMD_WALK, 0.3, 0.0, 0, 0, 0)   # MAVSDK's retry
+    script.ack(P.CMD_WALK, MavResult.ACCEPTED)
+    assert "ended ACCEPTED" in script.text("not run again").text
+    time.sleep(0.2)
+    assert len(executor.of(StartGait)) == 1
+    # another companion command in between: the same walk again is a new walk
+    script.command(P.CMD_STOP_AND_STAND, 0)
+    script.ack(P.CMD_STOP_AND_STAND, MavResult.ACCEPTED)
+    script.command(P.CMD_WALK, 0.3, 0.0, 0, 0, 0)
+    script.ack(P.CMD_WALK, MavResult.IN_PROGRESS)
+    assert wait_until(lambda: len(executor.of(StartGait)) == 2)
+
+
 def test_bad_parameters_are_denied_with_a_reason(rig):
     fc, script, comp, executor, *_ = rig
     script.command(P.CMD_WALK, -1.0, 0, 0, 0, 0)
