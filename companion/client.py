@@ -27,6 +27,7 @@ import asyncio
 import contextlib
 import json
 import math
+import random
 
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkDirectResult, MavlinkMessage
@@ -81,9 +82,12 @@ class MorphoGearClient:
     Args:
         system: a ``mavsdk.asyncio`` System (e.g. from ``first_autopilot``).
         sysid, compid: the companion's MAVLink id (1/191).
+        timeout_retries: how often a command whose final ack never came (MAVSDK TIMEOUT) is
+            sent again, with the same request id (param7), before CompanionTimeout.
     """
 
-    def __init__(self, system, sysid: int = P.COMPANION_SYSID, compid: int = P.COMPANION_COMPID):
+    def __init__(self, system, sysid: int = P.COMPANION_SYSID, compid: int = P.COMPANION_COMPID,
+                 timeout_retries: int = 2):
         self._system = system
         self.sysid = sysid
         self.compid = compid
@@ -93,6 +97,8 @@ class MorphoGearClient:
         self.texts: list[str] = []                # STATUSTEXTs of the companion, reassembled
         self._chunks: dict[int, list[str]] = {}
         self._changed: asyncio.Condition | None = None
+        self._request_id = random.randrange(P.MAX_REQUEST_ID - 1)   # last request id used
+        self.timeout_retries = timeout_retries
 
     async def __aenter__(self) -> MorphoGearClient:
         self._direct = MavlinkDirectAsync(self._system)
@@ -221,17 +227,29 @@ class MorphoGearClient:
         """
         if self._direct is None:
             raise RuntimeError("use 'async with MorphoGearClient(system) as mg:'")
+        params = tuple(float(p) for p in params)
+        if command in P.COMPANION_COMMANDS and command != P.CMD_DO_GRIPPER and params[6] == 0.0:
+            # a request id (param7) of this command: kept by its retries, so the companion can
+            # tell "the same command again, its final ack was lost" from "a new command"
+            self._request_id = self._request_id % (P.MAX_REQUEST_ID - 1) + 1
+            params = (*params[:6], float(self._request_id))
         fields = {"target_system": self.sysid, "target_component": self.compid, "command": command,
                   "confirmation": 0}
-        fields.update({f"param{i + 1}": float(p) for i, p in enumerate(params)})
+        fields.update({f"param{i + 1}": p for i, p in enumerate(params)})
         msg = MavlinkMessage("COMMAND_LONG", 0, 0, self.sysid, self.compid, json.dumps(fields))
         seen_texts = len(self.texts)
-        try:
-            ack = await self._direct.send_command(msg)
-        except MavlinkDirectError as exc:
-            if exc.result == MavlinkDirectResult.TIMEOUT:
-                raise CompanionTimeout(command, None, "no final COMMAND_ACK (companion not answering?)") from exc
-            raise CompanionTimeout(command, None, f"MAVSDK: {exc.result.name}") from exc
+        for attempt in range(1 + self.timeout_retries):
+            try:
+                ack = await self._direct.send_command(msg)
+                break
+            except MavlinkDirectError as exc:
+                if exc.result != MavlinkDirectResult.TIMEOUT:
+                    raise CompanionTimeout(command, None, f"MAVSDK: {exc.result.name}") from exc
+                if attempt == self.timeout_retries:
+                    raise CompanionTimeout(command, None,
+                                           "no final COMMAND_ACK (companion not answering?)") from exc
+                # the final ack may be what was lost: the same request again is answered with
+                # the result the companion has, never run twice
         data = json.loads(ack.fields_json)
         result = MavResult(int(data["result"]))
         if result == MavResult.ACCEPTED:

@@ -100,6 +100,12 @@ class Executor(Protocol):
     def execute(self, action: Action) -> None: ...
 
 
+def _request_id(p) -> int:
+    """The request id (param7) a sender put on a companion command, 0 if none."""
+    rid = p.params[6] if p.command in P.COMPANION_COMMANDS and p.command != P.CMD_DO_GRIPPER else 0.0
+    return int(rid) if rid == rid and rid > 0 else 0
+
+
 @dataclass
 class _Pending:
     """A command the component owes acks for."""
@@ -316,7 +322,9 @@ class CompanionComponent:
         ``DUPLICATE_WINDOW_S`` ago. Anything else in between (grab, release, grab) makes it new.
         A long-running command is also a retry up to ``DUPLICATE_AFTER_FINAL_S`` after its
         final ack (which a lossy link may have eaten: MAVSDK then resends it) as long as no other
-        companion command came from that sender since; that repeat is told so by STATUSTEXT.
+        companion command came from that sender since, or, when it carries a request id
+        (param7, nonzero: same params means same id), up to ``REQUEST_ID_WINDOW_S``; a repeat
+        after the final ack is told so by STATUSTEXT.
         """
         token = self._latest.get((requester, cmd))
         p = self._pending.get(token) if token is not None else None
@@ -327,8 +335,11 @@ class CompanionComponent:
             return None
         if p.final_s is None or now - p.received_s <= P.DUPLICATE_WINDOW_S:
             return p
-        if p.command in P.LONG_RUNNING and now - p.final_s <= P.DUPLICATE_AFTER_FINAL_S \
-                and self._latest_any.get(requester) == token:
+        if p.command not in P.LONG_RUNNING:
+            return None
+        if _request_id(p):
+            return p if now - p.final_s <= P.REQUEST_ID_WINDOW_S else None
+        if now - p.final_s <= P.DUPLICATE_AFTER_FINAL_S and self._latest_any.get(requester) == token:
             return p
         return None
 
@@ -344,10 +355,11 @@ class CompanionComponent:
                 if dup.final_s is not None and now - dup.received_s > P.DUPLICATE_WINDOW_S \
                         and not dup.repeat_reported:
                     dup.repeat_reported = True
+                    window = P.REQUEST_ID_WINDOW_S if _request_id(dup) else P.DUPLICATE_AFTER_FINAL_S
                     self.statustext(f"{_command_name(dup.command, dup.params)}: repeat of the command that "
                                     f"ended {dup.last_result.name} {now - dup.final_s:.1f} s ago, answered "
-                                    f"again, not run again (taken as a retry for "
-                                    f"{P.DUPLICATE_AFTER_FINAL_S:g} s)", 5)
+                                    f"again, not run again (a retry for {window:g} s"
+                                    f"{' with the same request id' if _request_id(dup) else ''})", 5)
                 self._send_ack(dup, dup.last_result, dup.progress)
             return
         token = self._new_token()
@@ -383,7 +395,8 @@ class CompanionComponent:
     def _expire(self, now: float) -> None:
         for token in [t for t, p in self._pending.items()
                       if p.final_s is not None and now - p.received_s > P.DUPLICATE_WINDOW_S
-                      and (p.command not in P.LONG_RUNNING or now - p.final_s > P.DUPLICATE_AFTER_FINAL_S)]:
+                      and (p.command not in P.LONG_RUNNING or now - p.final_s > (
+                          P.REQUEST_ID_WINDOW_S if _request_id(p) else P.DUPLICATE_AFTER_FINAL_S))]:
             del self._pending[token]
         for key in [k for k, t in self._latest.items() if t not in self._pending]:
             del self._latest[key]

@@ -80,6 +80,13 @@ DUPLICATE_WINDOW_S = 1.6     # MAVSDK retries 3 x 0.5 s: an identical latest com
 # about 3 s after. Within this long after its final ack, an identical command that is still the
 # sender's latest companion command is answered with the same result and not run again.
 DUPLICATE_AFTER_FINAL_S = 5.0
+# param7 of the companion's own commands (31010-31014) may carry a request id (a whole number,
+# 0 or NaN = none) that a sender keeps for the retries of one command: an identical command with the
+# same nonzero id is a retry up to this long after its final ack (MAVSDK 4's mavlink_direct
+# waits ~10 s for a final ack it missed, then gives up without resending); a new id is a new
+# command, whatever the timing. companion.client.MorphoGearClient sets it.
+REQUEST_ID_WINDOW_S = 60.0
+MAX_REQUEST_ID = 2 ** 24        # float32 holds every whole number below this exactly
 
 # NAMED_VALUE_FLOAT names published by the companion (at most 10 characters each)
 NV_STATE = "mg_state"        # SupervisorState number
@@ -222,7 +229,11 @@ def decode_command(command: int, params: tuple[float, ...]) -> Request:
     """
     if len(params) != 7:
         raise ProtocolError(MavResult.DENIED, f"expected 7 params, got {len(params)}")
-    p1, p2, p3, p4, p5, _p6, _p7 = (float(p) for p in params)
+    p1, p2, p3, p4, p5, _p6, p7 = (float(p) for p in params)
+    if command != CMD_DO_GRIPPER and command in COMPANION_COMMANDS and p7 != 0.0 and not math.isnan(p7) \
+            and not (p7.is_integer() and 0 < p7 < MAX_REQUEST_ID):
+        raise ProtocolError(MavResult.DENIED, f"request id (param7) {p7:g} is not a whole number "
+                                              f"in 1..{MAX_REQUEST_ID - 1} (0 or NaN for none)")
     if command == CMD_WALK:
         dist = _finite("distance", p1)
         if not 0.0 < dist <= MAX_WALK_DISTANCE_M:

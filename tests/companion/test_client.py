@@ -112,6 +112,30 @@ def test_walk_returns_when_done_and_keeps_mavsdk_waiting_through_progress(vehicl
     assert "state WALKING" in texts and "walk done" in texts
 
 
+def test_each_command_carries_its_own_request_id(vehicle):
+    """param7 of the companion's commands: a fresh whole-number id per command (retries keep
+    it), so two identical walks in a row are two walks, and a retry is never a third."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    fc, executor, comp, port = vehicle
+    walks = []
+    parser = mavlink.MAVLink(None)
+
+    def capture(frame):
+        for m in parser.parse_buffer(frame) or []:
+            if m.get_type() == "COMMAND_LONG" and m.command == 31010:
+                walks.append(m.param7)
+    comp.router.frame_hooks.append(capture)
+
+    async def body(system, mg):
+        await mg.walk(0.1)
+        await mg.walk(0.1)
+    run_script(port, body)
+    assert len([a for a in executor.actions if isinstance(a, StartGait)]) == 2
+    ids = sorted(set(walks))
+    assert len(ids) == 2 and all(i > 0 and float(i).is_integer() for i in ids), walks
+
+
 def test_refusals_raise_typed_errors_with_the_reason(vehicle):
     fc, executor, comp, port = vehicle
 

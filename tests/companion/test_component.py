@@ -208,6 +208,39 @@ def test_a_retry_after_a_lost_final_ack_of_a_long_walk_is_re_acked_not_walked_ag
     assert wait_until(lambda: len(executor.of(StartGait)) == 2)
 
 
+def test_a_request_id_makes_a_late_retry_a_retry_and_a_new_id_a_new_walk(rig, monkeypatch):
+    """MAVSDK 4's mavlink_direct waits ~10 s for a final ack it missed before giving up (seen
+    in the lossy-link drill), longer than any timing window; a request id in param7 tells a
+    retry from a new command whatever the timing. (Windows shortened here to keep it quick.)"""
+    fc, script, comp, executor, *_ = rig
+    monkeypatch.setattr(P, "DUPLICATE_WINDOW_S", 0.2)
+    monkeypatch.setattr(P, "DUPLICATE_AFTER_FINAL_S", 0.3)
+    script.command(P.CMD_WALK, 0.3, 0.0, 0, 0, 0, 0, 77)
+    script.ack(P.CMD_WALK, MavResult.IN_PROGRESS)
+    assert wait_until(lambda: len(executor.of(StartGait)) == 1)
+    time.sleep(0.3)
+    comp.motion_done(executor.of(StartGait)[0].token)
+    script.ack(P.CMD_WALK, MavResult.ACCEPTED)
+    time.sleep(0.8)                                  # past both timing windows
+    script.command(P.CMD_WALK, 0.3, 0.0, 0, 0, 0, 0, 77)     # the same request: a retry
+    script.ack(P.CMD_WALK, MavResult.ACCEPTED)
+    assert "same request id" in script.text("not run again").text
+    time.sleep(0.2)
+    assert len(executor.of(StartGait)) == 1
+    script.command(P.CMD_WALK, 0.3, 0.0, 0, 0, 0, 0, 78)     # a new request: a new walk
+    script.ack(P.CMD_WALK, MavResult.IN_PROGRESS)
+    assert wait_until(lambda: len(executor.of(StartGait)) == 2)
+
+
+@pytest.mark.parametrize("bad", [1.5, -3.0, float(2 ** 24), float("inf")])
+def test_a_malformed_request_id_is_denied(rig, bad):
+    fc, script, comp, executor, *_ = rig
+    script.command(P.CMD_WALK, 0.3, 0.0, 0, 0, 0, 0, bad)
+    script.ack(P.CMD_WALK, MavResult.DENIED)
+    assert "request id" in script.text("WALK DENIED").text
+    assert executor.actions == []
+
+
 def test_bad_parameters_are_denied_with_a_reason(rig):
     fc, script, comp, executor, *_ = rig
     script.command(P.CMD_WALK, -1.0, 0, 0, 0, 0)
