@@ -187,10 +187,41 @@ async def arm_from_ground(action, telemetry) -> None:
         await action.arm()
 
 
+COMMAND_TRIES = 4          # a timed-out (acks lost) flight command is tried this often in all
+
+
+def timed_out(exc: BaseException) -> bool:
+    """True for MAVSDK's "no ack came back" (a lossy link): the command may have happened."""
+    from mavsdk.asyncio.plugins.action import ActionError, ActionResult
+
+    return isinstance(exc, ActionError) and exc.result == ActionResult.TIMEOUT
+
+
+async def retry_on_timeout(call, done, what: str, tries: int = COMMAND_TRIES, settle_s: float = 1.0,
+                           log=print) -> None:
+    """Run ``call`` (an idempotent flight command: arm, takeoff, land); when it times out (its
+    acks lost on a lossy link: it may have happened), wait ``settle_s``, and unless ``done()``
+    (telemetry) shows it happened, send it again, up to ``tries`` times. Any other error, and
+    the last timeout, is raised. Safe because the FC answers a repeated arm, takeoff in
+    progress or mode change as a no-op. (Companion commands are resent by
+    :class:`companion.client.MorphoGearClient` itself, with their request id.)"""
+    for attempt in range(1, tries + 1):
+        try:
+            await call()
+            return
+        except Exception as exc:
+            if not timed_out(exc) or attempt == tries:
+                raise
+            log(f"        {what}: no ack ({exc}); retry {attempt}/{tries - 1}", flush=True)
+        await asyncio.sleep(settle_s)
+        if done is not None and await done():
+            return
+
+
 class MissionContext:
     """MAVSDK plugins and the companion client for one connected system."""
 
-    def __init__(self, system):
+    def __init__(self, system, log=print):
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.gripper import GripperAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -198,6 +229,7 @@ class MissionContext:
         from companion.client import MorphoGearClient
 
         self.system = system
+        self.log = log
         self.action = ActionAsync(system)
         self.telemetry = TelemetryAsync(system)
         self.gripper = GripperAsync(system)
@@ -211,21 +243,24 @@ class MissionContext:
         return not await self.telemetry.armed() and not await self.telemetry.in_air()
 
     async def run_step(self, step: Step) -> None:
+        from mavsdk.asyncio.plugins.telemetry import FlightMode
+
         a, t = step.args, self.telemetry
         k = step.kind
         if k == "wait_healthy":
             if not await wait_for(t.health_all_ok, a.get("timeout_s", 30.0)):
                 raise MissionError(f"vehicle not healthy: {await t.health()}")
         elif k == "arm":
-            await arm_from_ground(self.action, t)
+            await retry_on_timeout(lambda: arm_from_ground(self.action, t), t.armed, "arm", log=self.log)
             if not await wait_for(t.armed, 5.0):
                 raise MissionError("not armed 5 s after the ack")
         elif k == "disarm":
             await self.action.disarm()
         elif k == "takeoff":
             alt = a["altitude_m"]
-            await self.action.set_takeoff_altitude(alt)
-            await self.action.takeoff()
+            await retry_on_timeout(lambda: self.action.set_takeoff_altitude(alt), None, "takeoff altitude",
+                                   log=self.log)
+            await retry_on_timeout(self.action.takeoff, t.in_air, "takeoff", log=self.log)
 
             async def at_alt():
                 return abs((await t.position()).relative_altitude_m - alt) < 0.3
@@ -247,7 +282,9 @@ class MissionContext:
                 raise MissionError(f"did not arrive {n} m north, {e} m east")
             await asyncio.sleep(1.5)
         elif k == "land":
-            await self.action.land()
+            async def landing():
+                return await t.flight_mode() == FlightMode.LAND or await self.landed_and_disarmed()
+            await retry_on_timeout(self.action.land, landing, "land", log=self.log)
             if not await wait_for(self.landed_and_disarmed, 60.0):
                 raise MissionError("not landed and disarmed 60 s after LAND")
         elif k == "rtl":
@@ -255,6 +292,7 @@ class MissionContext:
             if not await wait_for(self.landed_and_disarmed, 120.0):
                 raise MissionError("not landed and disarmed 120 s after RTL")
         elif k == "walk":
+            # companion commands: the client resends a timed-out one itself, with its request id
             await self.mg.walk(a["distance_m"], a.get("direction_deg", 0.0), a.get("gait", "trot"),
                                a.get("speed_fraction", 1.0))
         elif k == "turn":
@@ -307,7 +345,7 @@ async def run_mission(steps: list[Step], connection: str = "udpin://0.0.0.0:1454
         system = await m.first_autopilot(timeout_s=discover_timeout_s)
         if system is None:
             raise MissionError(f"no autopilot on {connection} within {discover_timeout_s} s")
-        ctx = MissionContext(system)
+        ctx = MissionContext(system, log)
         t0 = time.monotonic()
         recording = True
 

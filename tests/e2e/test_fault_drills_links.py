@@ -254,3 +254,55 @@ def test_fc_link_cut_in_flight_the_fc_failsafe_lands_and_the_legs_keep_landing_p
     _figure(record_property, "inflight_cut_max_joint_off_landing_pose", err, "deg")
     texts = [s for ts, s in companion_texts(tmp_path / "logs-companion") if ts >= t_cut]
     assert "FC link lost in flight" in texts and "fc link back" in texts
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. Lossy, slow script link
+
+
+def test_mission_over_a_30_percent_lossy_200_ms_script_link_completes(tmp_path, record_property):
+    """MAVSDK (as the examples use it) runs a short mission through a relay that drops 30 % of
+    the datagrams each way and delays the rest by 200 ms. MAVSDK retries commands whose ack is
+    lost; the companion must answer a retry with the result it already has and never start a
+    motion twice. Expected: the mission completes (each step once)."""
+    import asyncio
+
+    from companion.mission import Step, run_mission
+    from tests.e2e.drill_harness import LossyUdpRelay
+
+    fc_port, scripts_port, client_port = free_port(), free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
+    sim = comp = relay = None
+    lines: list[str] = []
+    steps = [Step("wait_healthy", {"timeout_s": 60.0}), Step("arm"), Step("takeoff", {"altitude_m": 1.5}),
+             Step("land"), Step("walk", {"distance_m": 0.3, "direction_deg": 0.0, "gait": "trot"}),
+             Step("prepare_takeoff")]
+    try:
+        sim, servos = start_sim(tmp_path, fc_port)
+        comp = start_companion(tmp_path, f"tcp:127.0.0.1:{fc_port}", servos, scripts_port)
+        relay = LossyUdpRelay(scripts_port, client_port, loss=0.3, delay_s=0.2, seed=9)
+        t0 = time.time()
+        report = asyncio.run(asyncio.wait_for(
+            run_mission(steps, f"udpin://127.0.0.1:{client_port}", discover_timeout_s=60.0,
+                        log=lambda *a, **k: lines.append(" ".join(map(str, a)))), 200.0))
+        t_end = time.time()
+        counts = dict(relay.counts)
+    finally:
+        if relay is not None:
+            relay.close()
+        stop(sim, comp)
+    print("\n".join(lines))
+    for kind, (sent, dropped) in counts.items():
+        print(f"relay {kind}: {sent} delivered, {dropped} dropped ({dropped / max(1, sent + dropped):.0%})")
+        _figure(record_property, f"lossy_{kind}_dropped_fraction", dropped / max(1, sent + dropped), "")
+    sent, dropped = (sum(c[i] for c in counts.values()) for i in (0, 1))
+    assert sent + dropped > 300 and 0.25 < dropped / (sent + dropped) < 0.35      # the fault was there
+    for r in report.results:
+        _figure(record_property, f"lossy_step_{r.step.kind}", r.seconds)
+    _figure(record_property, "lossy_mission_total", t_end - t0)
+    assert report.ok, [(r.step.kind, r.error) for r in report.results if not r.ok]
+    assert report.final_armed is False
+    # the companion's log: the walk ran once (a retried WALK must not start a second walk)
+    texts = [s for ts, s in companion_texts(tmp_path / "logs-companion") if ts >= t0]
+    assert sum(s.startswith("walk trot 0.30 m") for s in texts) == 1, texts
+    assert sum(s == "walk done" for s in texts) == 1, texts
+    assert "ready for takeoff" in texts
