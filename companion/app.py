@@ -129,6 +129,8 @@ class CompanionApp:
             telemetry=lambda: comp.fc.telemetry, fc_sysid=comp.fc.fc_sysid, fc_compid=comp.fc.fc_compid)
         comp.fc_listeners.append(self.body.assist.on_fc_message)
         self.router.call_every(1.0 / assist.stream_rate_hz, self.body.assist.tick)
+        if not self.body.engine.is_standing:     # restarted mid-motion: the supervisor must know
+            comp.startup_return()
         self.body.start(rt_priority=c.rt_priority)
         self.router.start()
 

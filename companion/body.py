@@ -235,6 +235,9 @@ class Body:
                 if self.engine.state in ("standing",):
                     self._done(item[1], True, "")
                     return
+                if self.engine.state == "moving":      # already on its way to stance (start-up)
+                    self._begin(item[1], "stand")
+                    return
                 self.engine.stand()
                 self._begin(item[1], "stand")
             elif kind == "limb":

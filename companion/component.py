@@ -63,6 +63,7 @@ from companion.supervisor import (
     Report,
     ServoFault,
     ServoFaultCleared,
+    StartupReturn,
     Supervisor,
 )
 
@@ -211,6 +212,10 @@ class CompanionComponent:
 
     def feet_loaded(self, count: int) -> None:
         self._soon(FeetLoaded(count))
+
+    def startup_return(self) -> None:
+        """The body is bringing the legs back to stance from where it found them at start-up."""
+        self._soon(StartupReturn())
 
     def set_gait_status(self, phase: float, walked_m: float) -> None:
         """Latest gait phase (0..1) and distance walked (m) for the telemetry."""

@@ -27,6 +27,9 @@ grippers are the feet). A new WALK or TURN while walking is handed to the gait e
 starts it only at its next safe hand-over point (all feet down); the old command ends
 CANCELLED.
 
+A restart that finds the legs out of stance (``StartupReturn``: the body brings them back from
+the measured pose) refuses walking, arming and takeoff until that motion is done.
+
 Failsafes: FC link lost on the ground -> stop the gait, stand, report; script/GCS link lost ->
 ``SupervisorConfig.on_gcs_loss`` ("continue" or "stand"); servo fault on the ground -> halt and
 return to the safe stance leg by leg, refuse motion until cleared; low battery -> refuse
@@ -123,7 +126,7 @@ class Motion:
     """The motion the executor is carrying out; it reports ``MotionDone(token)`` at its end."""
 
     token: int
-    kind: str                    # walk | turn | stop | pose | limb | limb_return | halt
+    kind: str                    # walk | turn | stop | pose | limb | limb_return | halt | startup
     command_token: int | None = None   # the companion command awaiting its final ack, if any
     then_takeoff_pose: bool = False
     gait: str | None = None            # walk: the gait the executor was given
@@ -183,6 +186,12 @@ class MotionDone:
 
 
 @dataclass(frozen=True)
+class StartupReturn:
+    """At start-up the body found the legs out of stance and brings them back from the measured
+    pose (a restart mid-walk): nothing may walk, arm or take off until that motion is done."""
+
+
+@dataclass(frozen=True)
 class CommandReceived:
     token: int
     request: Request
@@ -198,7 +207,7 @@ class FlightCommand:
 
 
 Event = (FcUpdate | LinkChanged | ServoFault | ServoFaultCleared | FeetLoaded | MotionDone
-         | CommandReceived | FlightCommand)
+         | CommandReceived | FlightCommand | StartupReturn)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -341,6 +350,11 @@ def step(s: SupervisorStatus, event: Event) -> Decision:
         return Decision(s)
     if isinstance(event, MotionDone):
         return _motion_done(s, event)
+    if isinstance(event, StartupReturn):
+        tok, s = _new_token(s)
+        return Decision(replace(s, legs_pose=Pose.MOVING, motion=Motion(tok, "startup")),
+                        (MoveToPose(tok, Pose.STANCE),
+                         Report("start-up: legs out of stance, returning from the measured pose", 4)))
     raise TypeError(f"not a supervisor event: {event!r}")
 
 
@@ -364,8 +378,14 @@ def _cancel_active(s: SupervisorStatus, result: MavResult, reason: str) -> tuple
     return ()
 
 
+def _starting_up(s: SupervisorStatus) -> bool:
+    return s.motion is not None and s.motion.kind == "startup"
+
+
 def _motion_guard(s: SupervisorStatus, what: str) -> str | None:
     """Why a ground motion (walk, turn, limb move) may not start now, or None."""
+    if _starting_up(s):
+        return f"{what} refused: legs returning to stance after start-up"
     if s.faults & Faults.SERVO_FAULT:
         return f"{what} refused: servo fault (clear it first)"
     if s.faults & Faults.FC_LINK_LOST:
@@ -456,7 +476,7 @@ def _stop_and_stand(s: SupervisorStatus, token: int, req: StopAndStandRequest) -
         return _deny(s, token, "stop and stand refused: servo fault (already holding safe stance)")
     if req.takeoff_pose and s.faults & Faults.BATTERY_LOW:
         return _deny(s, token, "prepare takeoff refused: battery low")
-    if s.motion is not None and s.motion.kind in ("stop", "pose", "halt", "limb_return"):
+    if s.motion is not None and s.motion.kind in ("stop", "pose", "halt", "limb_return", "startup"):
         # already on its way to stance: answer when that ends
         acts = (*_cancel_active(s, MavResult.CANCELLED, "replaced by a new STOP_AND_STAND"),
                 Ack(token, MavResult.IN_PROGRESS))
@@ -574,6 +594,8 @@ def _flight_command(s: SupervisorStatus, ev: FlightCommand) -> Decision:
         reason = f"{what} refused: leg {s.manip_leg + 1} is in manipulation"
     elif s.state == S.PREPARING_TAKEOFF:
         reason = f"{what} refused: still preparing takeoff"
+    elif _starting_up(s):
+        reason = f"{what} refused: legs returning to stance after start-up"
     elif s.faults & Faults.SERVO_FAULT:
         reason = f"{what} refused: servo fault"
     elif s.faults & Faults.BATTERY_LOW:
@@ -738,7 +760,8 @@ def _motion_done(s: SupervisorStatus, ev: MotionDone) -> Decision:
         acts.append(Ack(m.command_token, MavResult.ACCEPTED))
     done = {"walk": "walk done", "turn": "turn done", "stop": "stopped: standing",
             "pose": "ready for takeoff" if s.state == S.PREPARING_TAKEOFF else "standing",
-            "limb_return": "leg back in stance", "halt": "safe stance reached"}[m.kind]
+            "limb_return": "leg back in stance", "halt": "safe stance reached",
+            "startup": "safe stance reached after start-up"}[m.kind]
     acts.append(Report(done))
     return Decision(replace(s, state=_ground_state(s) if s.state not in IN_AIR else s.state),
                     tuple(acts))

@@ -13,6 +13,8 @@ from companion.servo.driver import DynamixelBus
 from companion.supervisor import (
     HaltAndStand,
     MoveLimb,
+    MoveToPose,
+    Pose,
     SetGripper,
     SetRotorAssist,
     StartGait,
@@ -95,6 +97,24 @@ def test_startup_moves_leg_by_leg_from_the_measured_pose(rig, robot):
     time.sleep(0.5)       # the servos catch up with the last goals
     fb = bus.read_feedback()
     assert np.allclose(fb.legs_rad, body.engine.standing_joints(), atol=math.radians(0.5))
+
+
+def test_stand_during_the_startup_return_adopts_it_and_reports_its_end(rig, robot):
+    """The supervisor's MoveToPose for the start-up return: no second plan (which would restart
+    the leg-by-leg sequence), just a token that is done when the legs stand."""
+    emu, bus, body, rec = rig
+    assert body.startup().startswith("returning")
+    body.start()
+    try:
+        time.sleep(0.1)
+        plan = body.engine._segments[0]
+        body.execute(MoveToPose(-1, Pose.STANCE))
+        time.sleep(0.1)
+        assert body.engine.state == "moving" and body.engine._segments[0] is plan and plan.k > 20
+        ticks_until(body, lambda: (-1, True, "") in rec.done, 3000)
+        assert body.engine.state == "standing"
+    finally:
+        body.stop_loop()
 
 
 def test_walk_goes_on_the_wire_and_completes(rig, robot):

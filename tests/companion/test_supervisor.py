@@ -42,6 +42,7 @@ from companion.supervisor import (
     SetRotorAssist,
     StartGait,
     StartTurn,
+    StartupReturn,
     StopGait,
     SupervisorConfig,
     SupervisorStatus,
@@ -361,7 +362,7 @@ _VOCAB = [
     GripperRequest(0, True), GripperRequest(0, False), GripperRequest(3, True),
     ("flight", 400), ("flight", 22), ("flight", 400), "finish", "finish", "fail",
     LinkChanged("fc", False), LinkChanged("fc", True), LinkChanged("gcs", False), LinkChanged("gcs", True),
-    ServoFault("x"), ServoFaultCleared(), FeetLoaded(3),
+    ServoFault("x"), ServoFaultCleared(), FeetLoaded(3), StartupReturn(),
 ]
 
 
@@ -389,13 +390,17 @@ def test_guards_hold_for_any_event_sequence(items):
         d = step(s, e)
         s = d.status
         for a in d.actions:
+            starting_up = before.motion is not None and before.motion.kind == "startup"
             if isinstance(a, (StartGait, StartTurn)) or (isinstance(a, MoveLimb) and a.target_body_m):
+                assert not starting_up
                 assert before.fc is not None and before.fc.landed_state not in (2, 3, 4)
                 assert before.state not in (S.IN_FLIGHT, S.LANDING, S.PREPARING_TAKEOFF)
                 assert not before.faults & (Faults.SERVO_FAULT | Faults.FC_LINK_LOST)
                 assert not any(before.grippers_closed) or isinstance(a, MoveLimb)
                 if not isinstance(a, MoveLimb):          # armed motors only with rotor assist
                     assert not before.fc.armed or before.rotor_assist > 0
+            if isinstance(a, ForwardToFc) and isinstance(e, FlightCommand) and (e.command == 22 or e.params[0] == 1):
+                assert not starting_up
             if isinstance(a, ForwardToFc) and isinstance(e, FlightCommand):
                 assert before.state not in (S.WALKING, S.GRASPING, S.PREPARING_TAKEOFF)
                 assert not any(before.grippers_closed) or before.state not in (S.ON_GROUND, S.ARMING, S.LANDED)
@@ -418,6 +423,29 @@ def test_guards_hold_for_any_event_sequence(items):
             assert s.rotor_assist > 0
         if before.state == S.ROTOR_WALKING and s.state not in (S.ROTOR_WALKING, S.IN_FLIGHT):
             assert any(isinstance(a, SetRotorAssist) and a.weight_fraction == 0 for a in d.actions)
+
+
+def test_restart_out_of_stance_refuses_walk_arm_and_takeoff_until_the_legs_are_back():
+    """Found by the kill-and-restart drill: the restarted companion's supervisor believed the
+    legs stood while the body was still bringing them back from a mid-walk pose."""
+    s, acts = run(on_ground(), StartupReturn())
+    (move,) = [a for a in acts if isinstance(a, MoveToPose)]
+    assert s.legs_pose == Pose.MOVING and move.pose == Pose.STANCE
+    assert "returning from the measured pose" in " ".join(a.text for a in acts if hasattr(a, "text"))
+    s, acts = run(s, CommandReceived(1, WALK))
+    assert "returning to stance after start-up" in denied(acts, 1)
+    s, acts = run(s, FlightCommand(2, 400, ARM))
+    assert "arm refused: legs returning to stance" in denied(acts, 2)
+    s, acts = run(s, FlightCommand(3, 22, (0, 0, 0, 0, 0, 0, 3.0)))
+    assert "takeoff refused" in denied(acts, 3)
+    s, acts = run(s, CommandReceived(4, StopAndStandRequest(False)))      # waits for the return
+    assert acks(acts, 4) == [Ack(4, MavResult.IN_PROGRESS)]
+    s, acts = run(s, MotionDone(move.token))
+    assert acks(acts, 4) == [Ack(4, MavResult.ACCEPTED)]
+    assert s.legs_pose == Pose.STANCE and s.motion is None
+    assert "safe stance reached after start-up" in [a.text for a in acts if hasattr(a, "text")]
+    s, acts = run(s, FlightCommand(5, 400, ARM))
+    assert [a for a in acts if isinstance(a, ForwardToFc)] == [ForwardToFc(5)]
 
 
 def test_walk_refused_when_the_fc_says_not_on_the_ground():
