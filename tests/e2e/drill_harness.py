@@ -127,9 +127,19 @@ def tlog_messages(log_dir: Path) -> list[tuple[float, object]]:
 
 
 def companion_texts(log_dir: Path) -> list[tuple[float, str]]:
-    """The companion's (1/191) STATUSTEXTs in its tlog, with wall times."""
-    return [(t, m.text) for t, m in tlog_messages(log_dir)
-            if m.get_type() == "STATUSTEXT" and (m.get_srcSystem(), m.get_srcComponent()) == (1, 191)]
+    """The companion's (1/191) STATUSTEXTs in its tlog, with wall times; chunked ones (MAVLink 2
+    ``id``/``chunk_seq``, over 50 characters) reassembled, at the time of their last chunk."""
+    out, parts = [], {}
+    for t, m in tlog_messages(log_dir):
+        if m.get_type() != "STATUSTEXT" or (m.get_srcSystem(), m.get_srcComponent()) != (1, 191):
+            continue
+        if m.id == 0:
+            out.append((t, m.text))
+            continue
+        parts.setdefault(m.id, []).append(m.text)
+        if len(m.text.encode()) < 50:
+            out.append((t, "".join(parts.pop(m.id))))
+    return out
 
 
 def joint_rows(log_dir: Path) -> list[dict[str, str]]:

@@ -306,3 +306,121 @@ def test_mission_over_a_30_percent_lossy_200_ms_script_link_completes(tmp_path, 
     assert sum(s.startswith("walk trot 0.30 m") for s in texts) == 1, texts
     assert sum(s == "walk done" for s in texts) == 1, texts
     assert "ready for takeoff" in texts
+
+
+# ---------------------------------------------------------------------------------------------
+# 4. The companion killed mid-walk and restarted
+
+
+def _measured_joints(client: MavPeer, since: float) -> np.ndarray | None:
+    """The latest mg_q<leg><y|p|k> the companion published (measured joints), or None."""
+    latest: dict[str, float] = {}
+    for r in client.messages(since):
+        m = r.msg
+        if is_from(m, 1, 191, "NAMED_VALUE_FLOAT") and m.name.startswith("mg_q"):
+            latest[m.name] = m.value
+    if len(latest) < 12:
+        return None
+    return np.array([[latest[f"mg_q{leg + 1}{j}"] for j in "ypk"] for leg in range(4)])
+
+
+def test_companion_killed_mid_walk_restarts_from_the_measured_pose_without_a_jump(tmp_path, record_property):
+    import signal
+
+    fc_port, scripts_port = free_port(), free_port(socket.SOCK_DGRAM)
+    sim = comp_a = comp_b = None
+    client = observer = None
+    try:
+        sim, servos = start_sim(tmp_path, fc_port)
+        comp_a = start_companion(tmp_path, f"tcp:127.0.0.1:{fc_port}", servos, scripts_port, log_name="companion-a")
+        client = MavPeer(f"udpin:127.0.0.1:{scripts_port}", source_system=255)
+        observer = MavPeer(f"tcp:127.0.0.1:{fc_port}", heartbeat=False)
+        _wait_fc_through_companion(client)
+        time.sleep(1.0)
+        before = [r.msg for r in observer.messages() if is_from(r.msg, 1, 1, "LOCAL_POSITION_NED")][-10:]
+        z_before = float(np.mean([m.z for m in before]))
+
+        t_cmd = client.command_long((1, 191), P.CMD_WALK, 2.0, 0, 0)
+        assert _state_value(client, t_cmd, WALKING, 10.0) is not None, "the walk did not start"
+        time.sleep(3.1)                                    # mid-cycle: a pair of feet in the air
+        comp_a.send_signal(signal.SIGKILL)
+        comp_a.wait(10)
+        t_kill, mono_kill = time.time(), time.monotonic()
+        time.sleep(1.0)                                    # the servos hold the last goals meanwhile
+
+        mono_restart = time.monotonic()
+        comp_b = start_companion(tmp_path, f"tcp:127.0.0.1:{fc_port}", servos, scripts_port, log_name="companion-b")
+        mono_up = time.monotonic()
+        t_up = time.time()
+        startup_note = (tmp_path / "companion-b.log").read_text()
+        # while it brings the legs back, arming is refused (on the FC's behalf) with the reason
+        assert client.wait(lambda m: is_from(m, 1, 191, "HEARTBEAT"), 10.0, t_up) is not None
+        t_arm = client.command_long((1, 1), MAV_CMD_ARM, 1)
+        arm = _fc_ack(client, MAV_CMD_ARM, t_arm, 5.0)
+        assert arm is not None and arm.msg.result == DENIED, arm and arm.msg
+        assert client.wait(text_is("ARM DENIED: arm refused: legs returning to stance"),   # 1st chunk
+                           5.0, t_arm) is not None
+        # the restarted companion reaches the stance (its own measured-joint telemetry)
+        deadline = time.monotonic() + 40.0
+        while time.monotonic() < deadline:
+            q = _measured_joints(client, t_up)
+            if q is not None and np.abs(q - STAND_Q).max() < math.radians(4.0):
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail(f"not back in stance 40 s after the restart: {q}")
+        time.sleep(1.0)
+        # and it takes commands: a short walk completes
+        t_cmd = client.command_long((1, 191), P.CMD_WALK, 0.2, 0, 0)
+        done = client.wait(final_ack(P.CMD_WALK), 40.0, t_cmd)
+        assert done is not None and done.msg.result == ACCEPTED, done and done.msg
+        time.sleep(1.0)
+        att = [(r.t, r.msg) for r in observer.messages(t_kill) if is_from(r.msg, 1, 1, "ATTITUDE")]
+        after = [r.msg for r in observer.messages() if is_from(r.msg, 1, 1, "LOCAL_POSITION_NED")][-10:]
+        z_after = float(np.mean([m.z for m in after]))
+    finally:
+        for peer in (client, observer):
+            if peer is not None:
+                peer.close()
+        stop(sim, comp_a, comp_b)
+
+    assert "returning to stance from the measured pose" in startup_note, startup_note[-500:]
+    texts = companion_texts(tmp_path / "logs-companion-b")
+    said = [s for _, s in texts]
+    assert "start-up: legs out of stance, returning from the measured pose" in said
+    t_safe_log = next(t for t, s in texts if s == "safe stance reached after start-up")
+    _figure(record_property, "restart_up_to_safe_stance_statustext", t_safe_log - t_up)
+    rows = joint_rows(tmp_path / "logs-companion-b")
+    # every goal the restarted companion sent moved at most as fast as its servo can
+    ratio, at = max_goal_speed_ratio(rows, ROBOT)
+    assert ratio <= 1.0, f"goal step {ratio:.2f} x the servo's speed at row {at}: {rows[at]}"
+    _figure(record_property, "restart_max_goal_step_vs_servo_speed", ratio, "x")
+    # ... starting from where the servos were, not from an assumed pose
+    first_goal = csv_array(rows[:1], ROBOT.leg_names, "goal_rad")[0]
+    first_measured = csv_array(rows[:1], ROBOT.leg_names)[0]
+    speed = np.array(ROBOT.joint_max_speed_rad_s())
+    start_ratio = float((np.abs(first_goal - first_measured) / (speed * 4 * 0.005)).max())
+    off_stance = math.degrees(np.abs(first_measured - STAND_Q).max())
+    assert off_stance > 2.0, "the legs were already standing at the restart: the drill did not bite"
+    assert start_ratio <= 1.0, f"the first goal is {start_ratio:.2f} x a servo's step away from the measured pose"
+    _figure(record_property, "restart_pose_off_stance", off_stance, "deg")
+    # the time to the safe stance, from the log: the first 'standing' row after the return
+    t = np.array([float(r["time_s"]) for r in rows])
+    states = [r["state"] for r in rows]
+    assert states[0] == "moving", states[:5]
+    i_stand = states.index("standing")
+    assert np.allclose(csv_array(rows[i_stand:i_stand + 1], ROBOT.leg_names, "goal_rad")[0], STAND_Q, atol=1e-6)
+    measured = csv_array(rows[i_stand:i_stand + 40], ROBOT.leg_names)
+    off = np.abs(KIN.fk(measured)[..., 2] - STAND_FEET_Z).max()
+    assert off < 0.02, f"a foot {off:.3f} m off its stance depth once standing"
+    # bound: four legs one after another, each well under 2 s at the servos' speed, doubled
+    assert t[i_stand] - mono_up < 16.0
+    _figure(record_property, "restart_process_up", mono_up - mono_restart)
+    _figure(record_property, "restart_up_to_stance", t[i_stand] - mono_up)
+    _figure(record_property, "kill_to_stance", t[i_stand] - mono_kill)
+    # the body did not fall: the FC's attitude and height, seen directly
+    tilt = max(math.degrees(max(abs(m.roll), abs(m.pitch))) for _, m in att)
+    final_tilt = max(math.degrees(max(abs(m.roll), abs(m.pitch))) for _, m in att[-20:])
+    assert tilt < 20.0 and final_tilt < 5.0, (tilt, final_tilt)
+    assert abs(z_after - z_before) < 0.03, (z_before, z_after)
+    _figure(record_property, "kill_max_tilt", tilt, "deg")
