@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.assist_params import load_assist
-from companion.body import Body
+from companion.body import STARTUP_GUARD_FOOT_M, Body
 from companion.component import CompanionComponent
 from companion.params import default_params_dir, load_gait, load_robot
 from companion.rotor_assist import RotorAssistController
@@ -129,8 +129,8 @@ class CompanionApp:
             telemetry=lambda: comp.fc.telemetry, fc_sysid=comp.fc.fc_sysid, fc_compid=comp.fc.fc_compid)
         comp.fc_listeners.append(self.body.assist.on_fc_message)
         self.router.call_every(1.0 / assist.stream_rate_hz, self.body.assist.tick)
-        if not self.body.engine.is_standing:     # restarted mid-motion: the supervisor must know
-            comp.startup_return()
+        if not self.body.engine.is_standing and self.body.startup_offset_m > STARTUP_GUARD_FOOT_M:
+            comp.startup_return()                # restarted mid-motion: the supervisor must know
         self.body.start(rt_priority=c.rt_priority)
         self.router.start()
 

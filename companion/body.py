@@ -65,6 +65,10 @@ from modes.walk.gaits import GAITS as GAIT_SPECS
 
 log = logging.getLogger(__name__)
 
+# a start-up return that moves some foot farther than this is a real motion (a restart mid-walk):
+# the supervisor is told and guards it; less is the stance settling (servo sag under load)
+STARTUP_GUARD_FOOT_M = 0.01
+
 HW_ERROR_NAMES = {0: "input voltage", 2: "overheating", 3: "motor encoder", 4: "electrical shock",
                   5: "overload"}
 
@@ -159,6 +163,7 @@ class Body:
         self._stop = threading.Event()
         self._log_every = log_every
         self._csv = JointCsvLogger(log_path, robot.leg_names) if log_path is not None else None
+        self.startup_offset_m = 0.0  # farthest foot from its stance position at startup()
         self.assist = None          # a companion.rotor_assist.RotorAssistController, or None
         self._held = None           # a gait plan waiting for the rotors to spin up
         self._assist_lost = False   # the running assisted walk lost its rotor assist
@@ -410,6 +415,8 @@ class Body:
         self._grip_cmd = np.array(fb.grippers_rad, dtype=float)
         lo, hi = self._g_open, self._g_closed
         self._grip_goal = np.full(4, lo) if lo <= hi else np.full(4, hi)
+        feet = self.engine.kin.fk(np.asarray(fb.legs_rad, dtype=float))
+        self.startup_offset_m = float(np.linalg.norm(feet - self.engine.standing_feet(), axis=1).max())
         if np.max(np.abs(fb.legs_rad - self.engine.standing_joints())) <= tolerance_rad:
             return "standing"
         self.engine.stand(from_joints=fb.legs_rad)

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from companion.body import Body, BodyError
+from companion.body import STARTUP_GUARD_FOOT_M, Body, BodyError
 from companion.rt import RealTimeError
 from companion.servo.driver import DynamixelBus
 from companion.supervisor import (
@@ -93,6 +93,7 @@ def test_startup_moves_leg_by_leg_from_the_measured_pose(rig, robot):
     emu, bus, body, rec = rig
     what = body.startup()
     assert what.startswith("returning")          # the emulator's servos start at 2048 ticks
+    assert body.startup_offset_m > STARTUP_GUARD_FOOT_M      # far: the supervisor guards it
     ticks_until(body, lambda: body.engine.state == "standing", 3000)
     time.sleep(0.5)       # the servos catch up with the last goals
     fb = bus.read_feedback()

@@ -401,18 +401,24 @@ def test_companion_killed_mid_walk_restarts_from_the_measured_pose_without_a_jum
     speed = np.array(ROBOT.joint_max_speed_rad_s())
     start_ratio = float((np.abs(first_goal - first_measured) / (speed * 4 * 0.005)).max())
     off_stance = math.degrees(np.abs(first_measured - STAND_Q).max())
-    assert off_stance > 2.0, "the legs were already standing at the restart: the drill did not bite"
+    foot_off = float(np.linalg.norm(KIN.fk(first_measured) - KIN.fk(STAND_Q), axis=1).max())
+    assert foot_off > 0.02, "the legs were near standing at the restart: the drill did not bite"
     assert start_ratio <= 1.0, f"the first goal is {start_ratio:.2f} x a servo's step away from the measured pose"
     _figure(record_property, "restart_pose_off_stance", off_stance, "deg")
+    _figure(record_property, "restart_foot_off_stance", foot_off * 100, "cm")
     # the time to the safe stance, from the log: the first 'standing' row after the return
     t = np.array([float(r["time_s"]) for r in rows])
     states = [r["state"] for r in rows]
     assert states[0] == "moving", states[:5]
     i_stand = states.index("standing")
     assert np.allclose(csv_array(rows[i_stand:i_stand + 1], ROBOT.leg_names, "goal_rad")[0], STAND_Q, atol=1e-6)
-    measured = csv_array(rows[i_stand:i_stand + 40], ROBOT.leg_names)
-    off = np.abs(KIN.fk(measured)[..., 2] - STAND_FEET_Z).max()
+    # measured, once the servos caught up (0.1 s) and until the next walk: all feet down
+    i_end = next((i for i in range(i_stand, len(states)) if states[i] != "standing"), len(states))
+    held = rows[i_stand + 20:i_end]
+    assert len(held) >= 20, (i_stand, i_end)
+    off = np.abs(KIN.fk(csv_array(held, ROBOT.leg_names))[..., 2] - STAND_FEET_Z).max()
     assert off < 0.02, f"a foot {off:.3f} m off its stance depth once standing"
+    _figure(record_property, "restart_max_foot_off_stance_depth_standing", off * 100, "cm")
     # bound: four legs one after another, each well under 2 s at the servos' speed, doubled
     assert t[i_stand] - mono_up < 16.0
     _figure(record_property, "restart_process_up", mono_up - mono_restart)
