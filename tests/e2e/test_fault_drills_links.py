@@ -147,6 +147,7 @@ def test_fc_link_cut_mid_walk_stops_the_gait_holds_stance_and_recovers(tmp_path,
     t = np.array([float(r["time_s"]) for r in rows])
     ratio, at = max_goal_speed_ratio(rows, ROBOT)
     assert ratio <= 1.0, f"goal step {ratio:.2f} x servo speed at CSV row {at}"
+    _figure(record_property, "fc_cut_max_goal_step_vs_servo_speed", ratio, "x")
     for c in cuts:
         hold = (t >= c["mono_cut"] + c["log_safe_s"] + 0.1) & (t <= c["t_hold_end"])
         assert hold.sum() >= 20, c
