@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntEnum
 
 import numpy as np
@@ -47,6 +47,9 @@ RETRY_WINDOW_S = 3.0
 LAND_DETECT_S = 0.5
 LAND_PAUSE_S = 4.0       # a failsafe LAND holds this long before descending (ArduCopter LAND_WITH_DELAY_MS)
 PILOT_TIMEOUT_S = 1.0
+EXTNAV_TIMEOUT_S = 0.5      # ExtNav older than this is stale (ArduPilot asks for >= 4 Hz)
+POSXY_GPS, POSXY_EXTNAV = 3, 6
+MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD = 1, 20
 
 
 class Mode(IntEnum):
@@ -170,6 +173,17 @@ class FlightController:
         self._air_timer = 0.0
         self._idle_timer = 0.0
         self.est: Estimate = self.sensors.estimate(vehicle.state())
+        self.gps_ned = self.est.position_ned_m.copy()     # the GPS sensor, whatever the EKF uses
+        # ExternalNav (EK3_SRC1_POSXY 6): the horizontal position is the latest VISION_POSITION_
+        # ESTIMATE / ODOMETRY / ATT_POS_MOCAP, dead-reckoned with the velocity estimate between
+        # them; before the first one it is where the EKF started (its origin)
+        self._nav_ne = self.est.position_ned_m[:2].copy()
+        self._extnav_pending: tuple[float, float, int] | None = None
+        self.extnav_time_s: float | None = None
+        self.extnav_received = 0
+        self.extnav_resets = 0
+        self._extnav_reset_counter: int | None = None
+        self.est = self._position_source(self.est, 0.0)
         self.home_ned = self.est.position_ned_m.copy()
         self.home_set = True
         self.throttle = np.zeros(self.airframe.rotor_count)
@@ -263,6 +277,8 @@ class FlightController:
         self.time_s += dt_s
         self.ticks += 1
         est = self.sensors.estimate(self.vehicle.state())
+        self.gps_ned = est.position_ned_m.copy()
+        est = self._position_source(est, dt_s)
         self.est = est
         self.battery.step(dt_s, self.vehicle.rotor_thrust_n())
         self._update_landed(est, dt_s)
@@ -273,6 +289,64 @@ class FlightController:
         for m in self.mission.step(self.time_s):
             self._queue(m)
         self._telemetry()
+
+    # ------------------------------------------------------------------ position source
+    @property
+    def uses_extnav(self) -> bool:
+        return self.params.int("EK3_SRC1_POSXY") == POSXY_EXTNAV
+
+    def extnav_fresh(self) -> bool:
+        return self.extnav_time_s is not None and self.time_s - self.extnav_time_s <= EXTNAV_TIMEOUT_S
+
+    def position_ok(self) -> bool:
+        """A horizontal position estimate the position modes can use: a 3D GPS fix with the GPS
+        as source, or fresh ExternalNav with ExternalNav as source."""
+        return self.extnav_fresh() if self.uses_extnav else self.sensors.gps_fix_type >= 3
+
+    def _position_source(self, est: Estimate, dt_s: float) -> Estimate:
+        """The EKF's horizontal position from EK3_SRC1_POSXY: the GPS-like sensor (3), or
+        ExternalNav (6): the latest external position, taken as it comes (as the stub takes the
+        GPS: an idealised EKF), dead-reckoned with the velocity estimate between messages.
+        Height, velocity and attitude stay the stub's own (EK3_SRC1_POSZ baro, VELXY from the
+        IMU, yaw from the compass)."""
+        if not self.uses_extnav:
+            self._nav_ne = est.position_ned_m[:2].copy()
+            return est
+        self._nav_ne = self._nav_ne + est.velocity_ned_m_s[:2] * dt_s
+        if self._extnav_pending is not None:
+            n, e, _ = self._extnav_pending
+            self._nav_ne = np.array([n, e])
+            self._extnav_pending = None
+        pos = est.position_ned_m.copy()
+        pos[:2] = self._nav_ne
+        return replace(est, position_ned_m=pos)
+
+    def _extnav(self, kind: str, north_m: float, east_m: float, reset_counter: int | None) -> None:
+        if self.params.int("VISO_TYPE") == 0:
+            self._count_drop(f"extnav_off:{kind}")        # VISO_TYPE 0: not consumed
+            return
+        if not (math.isfinite(north_m) and math.isfinite(east_m)):
+            self._count_drop(f"extnav_invalid:{kind}")
+            return
+        if reset_counter is not None:
+            if self._extnav_reset_counter is not None and reset_counter != self._extnav_reset_counter:
+                self.extnav_resets += 1
+            self._extnav_reset_counter = reset_counter
+        self._extnav_pending = (float(north_m), float(east_m), 0 if reset_counter is None else reset_counter)
+        self.extnav_time_s = self.time_s
+        self.extnav_received += 1
+
+    def _on_vision_position_estimate(self, msg):
+        self._extnav("VISION_POSITION_ESTIMATE", msg.x, msg.y, int(msg.reset_counter))
+
+    def _on_odometry(self, msg):
+        if msg.frame_id not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD):
+            self._count_drop(f"extnav_frame:{msg.frame_id}")
+            return
+        self._extnav("ODOMETRY", msg.x, msg.y, int(msg.reset_counter))
+
+    def _on_att_pos_mocap(self, msg):
+        self._extnav("ATT_POS_MOCAP", msg.x, msg.y, None)
 
     def _update_landed(self, est: Estimate, dt_s: float) -> None:
         speed = float(np.linalg.norm(est.velocity_ned_m_s))
@@ -387,7 +461,10 @@ class FlightController:
         if p.int("ARMING_CHECK") == 0:
             return []
         out = []
-        if self.sensors.gps_fix_type < 3:
+        if self.uses_extnav:
+            if not self.extnav_fresh():
+                out.append("PreArm: ExtNav position not received")
+        elif self.sensors.gps_fix_type < 3:
             out.append("PreArm: GPS 1: Bad fix")
         r = self.battery.reading()
         if p["BATT_ARM_VOLT"] > 0 and r.voltage_v < p["BATT_ARM_VOLT"]:
@@ -411,7 +488,7 @@ class FlightController:
                 raise CommandError(mavlink.MAV_RESULT_DENIED, fails[0])
             if self.mode not in ARMABLE_MODES and not (self.mode == Mode.AUTO and self.params.int("AUTO_OPTIONS") & 1):
                 raise CommandError(mavlink.MAV_RESULT_DENIED, "Arm: Mode not armable")
-            if self.mode in GPS_MODES and self.sensors.gps_fix_type < 3:
+            if self.mode in GPS_MODES and not self.position_ok():
                 raise CommandError(mavlink.MAV_RESULT_DENIED, "Arm: Need position estimate")
         self.armed = True
         self.controller.reset()
@@ -441,7 +518,7 @@ class FlightController:
             raise CommandError(mavlink.MAV_RESULT_UNSUPPORTED, f"Mode change to {mode} failed: unknown mode") from None
         if mode == self.mode:
             return
-        if mode in GPS_MODES and self.sensors.gps_fix_type < 3:
+        if mode in GPS_MODES and not self.position_ok():
             raise CommandError(mavlink.MAV_RESULT_DENIED, f"Mode change to {mode.name} failed: requires position")
         if mode == Mode.AUTO:
             if len(self.mission.items) < 2:
@@ -1300,7 +1377,7 @@ class FlightController:
         return self._enc.attitude_encode(self.time_boot_ms, r, pch, y, float(w[0]), float(w[1]), float(w[2]))
 
     def _gps_raw_int(self):
-        p = self.est.position_ned_m
+        p = self.gps_ned
         v = self.est.velocity_ned_m_s
         lat, lon, alt = self.origin.to_global(*p)
         fix = self.sensors.gps_fix_type

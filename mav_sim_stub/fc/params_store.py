@@ -99,6 +99,9 @@ def _specs() -> dict[str, ParamSpec]:
         ("PSC_VELZ_I", REAL32, 0, 20, "1/s^2"),
         # loop
         ("SCHED_LOOP_RATE", INT32, 50, 2000, "Hz main loop"),
+        # position sources (ArduPilot EKF3 source set 1 and visual odometry; see firmware.py)
+        ("VISO_TYPE", INT8, 0, 3, "visual odometry: 0 none (ExtNav messages ignored), 1 MAVLink, 3 VOXL"),
+        ("EK3_SRC1_POSXY", INT8, 0, 7, "horizontal position source: 3 GPS, 6 ExternalNav (the stub knows 3 and 6)"),
         # simulation
         ("SIM_OPOS_LAT", REAL32, -89, 89, "deg origin latitude"),
         ("SIM_OPOS_LNG", REAL32, -180, 180, "deg origin longitude"),
