@@ -18,6 +18,8 @@ from pathlib import Path
 from companion.assist_params import load_assist
 from companion.body import STARTUP_GUARD_FOOT_M, Body
 from companion.component import CompanionComponent
+from companion.estimator_params import load_estimator
+from companion.ground_nav import GroundNav
 from companion.params import default_params_dir, load_gait, load_robot
 from companion.rotor_assist import RotorAssistController
 from companion.router import Router
@@ -63,6 +65,7 @@ class CompanionApp:
         self.robot = load_robot(d / "robot.toml")
         self.gait = load_gait(d / "gait.toml")
         self.assist = load_assist(d / "assist.toml")
+        self.estimator_params = load_estimator(d / "estimator.toml")
         # key files are checked here, like the params: a bad one stops before anything opens
         self.gcs_key = load_key(config.gcs_signing_key) if config.gcs_signing_key else None
         self.fc_key = load_key(config.fc_signing_key) if config.fc_signing_key else None
@@ -70,6 +73,7 @@ class CompanionApp:
         self.body: Body | None = None
         self.router: Router | None = None
         self.component: CompanionComponent | None = None
+        self.nav: GroundNav | None = None
         self.tlog: TlogWriter | None = None
         self.startup_note = ""
 
@@ -129,6 +133,14 @@ class CompanionApp:
             telemetry=lambda: comp.fc.telemetry, fc_sysid=comp.fc.fc_sysid, fc_compid=comp.fc.fc_compid)
         comp.fc_listeners.append(self.body.assist.on_fc_message)
         self.router.call_every(1.0 / assist.stream_rate_hz, self.body.assist.tick)
+        # the ground-pose estimator: legs + FC attitude + mocap/vision in, ExternalNav to the FC
+        self.nav = nav = GroundNav(self.estimator_params, self.body.engine.kin, comp.send_message, comp.mav,
+                                   fc_sysid=comp.fc.fc_sysid, fc_compid=comp.fc.fc_compid)
+        comp.fc_listeners.append(nav.on_fc_message)
+        comp.pose_listeners.append(nav.on_external_pose)
+        comp.telemetry_sources.append(nav.named_values)
+        self.body.joint_listeners.append(nav.on_joints)
+        self.router.call_every(1.0 / self.estimator_params.forward.rate_hz, nav.tick)
         if not self.body.engine.is_standing and self.body.startup_offset_m > STARTUP_GUARD_FOOT_M:
             comp.startup_return()                # restarted mid-motion: the supervisor must know
         self.body.start(rt_priority=c.rt_priority)

@@ -165,6 +165,9 @@ class Body:
         self._csv = JointCsvLogger(log_path, robot.leg_names) if log_path is not None else None
         self.startup_offset_m = 0.0  # farthest foot from its stance position at startup()
         self.assist = None          # a companion.rotor_assist.RotorAssistController, or None
+        # (time_s, measured legs (4, 3) rad, planned contacts (4,)) after every feedback read:
+        # the ground-pose estimator's leg odometry (companion/ground_nav.py)
+        self.joint_listeners: list[Callable] = []
         self._held = None           # a gait plan waiting for the rotors to spin up
         self._assist_lost = False   # the running assisted walk lost its rotor assist
 
@@ -289,6 +292,7 @@ class Body:
     def tick(self) -> None:
         """One control cycle: read, apply actions, tick the engine, write, report."""
         self.stats.ticks += 1
+        fresh = False
         try:
             if self.stats.ticks % self.feedback_every or self._health_tick():
                 raise _SkipRead         # one bus read per tick: the health read has this one
@@ -296,6 +300,7 @@ class Body:
             g = self.gripper_feedback_every
             grips = self.stats.ticks % g == (self.health_every // 2) % g
             self.feedback = self.bus.read_feedback(include_grippers=grips)
+            fresh = True
             self._read_failures = 0
             if self._fault is not None and not self._fault.startswith("hardware"):
                 self._fault = None
@@ -310,6 +315,11 @@ class Body:
             self._read_failures += 1
             if self._read_failures >= self.fault_after_ticks:
                 self._report_fault(str(exc))
+        if fresh:
+            # the contacts the engine planned for the goals these joints were moving to
+            contacts = self.engine.status.contacts
+            for listener in self.joint_listeners:
+                listener(self.clock(), self.feedback.legs_rad, contacts)
         while True:
             try:
                 item = self._actions.get_nowait()

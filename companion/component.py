@@ -71,6 +71,8 @@ log = logging.getLogger(__name__)
 
 MSG_COMMAND_LONG = mavlink.MAVLINK_MSG_ID_COMMAND_LONG
 MSG_COMMAND_INT = mavlink.MAVLINK_MSG_ID_COMMAND_INT
+EXTERNAL_POSE_IDS = frozenset({mavlink.MAVLINK_MSG_ID_ATT_POS_MOCAP, mavlink.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE,
+                               mavlink.MAVLINK_MSG_ID_ODOMETRY})
 STATUSTEXT_CHUNK = 50
 REFUSAL_TEXT_PERIOD_S = 1.0    # signing refusals: at most one STATUSTEXT per endpoint and reason
 _FINAL = frozenset(MavResult) - {MavResult.IN_PROGRESS}
@@ -134,7 +136,7 @@ class CompanionComponent:
         clock: monotonic seconds.
     """
 
-    intercept_ids = frozenset({MSG_COMMAND_LONG, MSG_COMMAND_INT})
+    intercept_ids = frozenset({MSG_COMMAND_LONG, MSG_COMMAND_INT}) | EXTERNAL_POSE_IDS
 
     def __init__(self, supervisor: Supervisor | None = None, executor: Executor | None = None, *,
                  fc_endpoint: str = "fc", telemetry_rate_hz: float = 4.0,
@@ -167,6 +169,11 @@ class CompanionComponent:
         self.walked_m = 0.0
         self.joints_rad = None
         self.fc_listeners: list[Callable] = []    # get every FC message (rotor assist: PARAM_VALUE)
+        # external poses (ATT_POS_MOCAP, VISION_POSITION_ESTIMATE, ODOMETRY) from any endpoint:
+        # (msg, source). With a listener, those from scripts/GCS are consumed (the estimator
+        # forwards its fused pose to the FC instead; two ExternalNav streams would fight)
+        self.pose_listeners: list[Callable] = []
+        self.telemetry_sources: list[Callable] = []   # () -> [(name, value)] more NAMED_VALUE_FLOATs
         self.sent_statustexts: list[str] = []     # last few, for diagnostics
         self._refusal_text_s: dict[tuple[str, str], float] = {}
         self.refusals_unreported = 0
@@ -238,6 +245,12 @@ class CompanionComponent:
     # Router interface (loop thread)
 
     def intercept(self, msg, source: str) -> bool:
+        if msg.get_msgId() in EXTERNAL_POSE_IDS:
+            if not self.pose_listeners or source == self.fc_endpoint:
+                return False        # FC-link poses reach the estimator through fc_listeners
+            for listener in self.pose_listeners:
+                listener(msg, source)
+            return True
         ts = msg.target_system
         tc = msg.target_component
         cmd = msg.command
@@ -553,6 +566,9 @@ class CompanionComponent:
         self._named(P.NV_WALKED, self.walked_m, boot_ms)
         self._named(P.NV_PROGRESS, active[0].progress if active else 0, boot_ms)
         self._named(P.NV_COMMAND, active[0].command if active else 0, boot_ms)
+        for source in self.telemetry_sources:
+            for name, value in source():
+                self._named(name, value, boot_ms)
         if self.joints_rad is not None:
             for leg, row in enumerate(self.joints_rad):
                 for j, q in enumerate(row):

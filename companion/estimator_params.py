@@ -15,9 +15,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.params import _Num, _read_toml, _section, _top, default_params_dir
+from companion.params import _Choice, _Num, _read_toml, _section, _top, default_params_dir
 
-__all__ = ["AttitudeNoise", "EstimatorParams", "ExternalNoise", "GatingParams", "InitialSigma",
+__all__ = ["AttitudeNoise", "EstimatorParams", "ExternalNoise", "ForwardParams", "GatingParams", "InitialSigma",
            "OdometryNoise", "ProcessNoise", "load_estimator"]
 
 
@@ -80,6 +80,14 @@ class GatingParams:
 
 
 @dataclass(frozen=True)
+class ForwardParams:
+    """How the running companion hands its estimate to the FC (``companion/ground_nav.py``)."""
+
+    message: str            # "vision_position_estimate" or "odometry"
+    rate_hz: float          # while on the ground (ArduPilot asks for 4 Hz or more)
+
+
+@dataclass(frozen=True)
 class EstimatorParams:
     path: str
     process: ProcessNoise
@@ -88,6 +96,7 @@ class EstimatorParams:
     attitude: AttitudeNoise
     external: ExternalNoise
     gating: GatingParams
+    forward: ForwardParams
 
 
 _PROCESS = {"accel_noise_m_s2_per_rt_hz": _Num(1e-4, 100.0),
@@ -119,6 +128,11 @@ _GATING = {
     "max_lag_s": _Num(0.0, 10.0),
 }
 
+_FORWARD = {
+    "message": _Choice(("vision_position_estimate", "odometry")),
+    "rate_hz": _Num(4.0, 50.0),
+}
+
 _DEG_SUFFIXES = (("_deg_s2_per_rt_hz", "_rad_s2_per_rt_hz"), ("_deg_s2", "_rad_s2"), ("_deg_s", "_rad_s"),
                  ("_deg_per_rt_m", "_rad_per_rt_m"))
 
@@ -143,7 +157,8 @@ def load_estimator(path: str | os.PathLike[str] | None = None) -> EstimatorParam
     """
     path = Path(path) if path else default_params_dir() / "estimator.toml"
     data = _read_toml(path)
-    _top(path, data, ("process", "initial", "odometry", "attitude", "external", "gating"))
+    _top(path, data, ("process", "initial", "odometry", "attitude", "external", "gating",
+                           "forward"))
 
     def sec(name, schema):
         return _radians(_section(path, name, data[name], schema))
@@ -156,4 +171,5 @@ def load_estimator(path: str | os.PathLike[str] | None = None) -> EstimatorParam
         attitude=AttitudeNoise(**sec("attitude", _ATTITUDE)),
         external=ExternalNoise(**sec("external", _EXTERNAL)),
         gating=GatingParams(**sec("gating", _GATING)),
+        forward=ForwardParams(**sec("forward", _FORWARD)),
     )

@@ -50,12 +50,13 @@ def _wait_line(proc: subprocess.Popen, log_path: Path, pattern: str, timeout_s: 
     raise RuntimeError(f"{proc.args[3]} did not print {pattern!r} within {timeout_s} s (see {log_path})")
 
 
-def start_vehicle(out: Path, fc_port: int, scripts_port: int) -> tuple[list, str]:
-    """Start sim + companion; return the processes and the MAVSDK connection string."""
+def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[str, ...] = ()) -> tuple[list, str]:
+    """Start sim + companion; return the processes and the MAVSDK connection string.
+    ``sim_args``: more arguments for ``morphogear sim`` (e.g. ``--param NAME=VALUE``)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     py = [sys.executable, "-m", "companion.cli"]
     sim_log = out / "sim.log"
-    sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}"],
+    sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *sim_args],
                            stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
     procs = [sim]
     m = _wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0)

@@ -1,0 +1,124 @@
+"""GroundNav: the estimator wired to the companion (legs, FC messages, external pose in;
+ExternalNav to the FC and NAMED_VALUE_FLOATs out), and the component's routing of poses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.component import CompanionComponent
+from companion.estimator_params import load_estimator
+from companion.ground_nav import GroundNav
+from companion.params import load_gait, load_robot
+from modes.walk.gait import GaitEngine, WalkCommand
+from modes.walk.kinematics import LegKinematics
+
+FC = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+SCRIPT = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+
+
+def _decoded(enc, msg):
+    """A message as it arrives: packed by ``enc`` and parsed again (source ids set)."""
+    parser = mavlink.MAVLink(None)
+    return parser.parse_buffer(msg.pack(enc))[0]
+
+
+class Clock:
+    t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def _nav():
+    clock = Clock()
+    sent = []
+    comp_mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    nav = GroundNav(load_estimator(), LegKinematics.from_params(load_robot()), sent.append, comp_mav,
+                    clock=clock)
+    return nav, clock, sent
+
+
+def _fc(nav, *, x=1.0, y=2.0, yaw=0.0, landed=1):
+    nav.on_fc_message(_decoded(FC, FC.attitude_encode(0, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)))
+    nav.on_fc_message(_decoded(FC, FC.local_position_ned_encode(0, x, y, -0.3, 0.0, 0.0, 0.0)))
+    nav.on_fc_message(_decoded(FC, FC.extended_sys_state_encode(0, landed)))
+
+
+def test_starts_from_the_fc_tracks_the_legs_forwards_and_publishes():
+    nav, clock, sent = _nav()
+    nav.tick()
+    assert sent == [] and nav.named_values() == []          # nothing before the FC has spoken
+    _fc(nav)
+    assert nav.on_ground and nav.estimator is not None
+    robot, gait = load_robot(), load_gait()
+    eng = GaitEngine(robot, gait)
+    eng.command(WalkCommand("trot", 0.0, 0.42))
+    out, k = eng.tick(), 0
+    while out.state != "standing" or k < 10:
+        nav.on_joints(clock.t, out.joints_rad, out.contacts)
+        if k % 20 == 0:
+            nav.on_fc_message(_decoded(FC, FC.attitude_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
+            nav.tick()
+        out, k = eng.tick(), k + 1
+        clock.t += 0.005
+    nav.tick()
+    vpe = [m for m in sent if m.get_type() == "VISION_POSITION_ESTIMATE"]
+    assert len(vpe) >= 0.9 * k / 20
+    walked = out.body_displacement_m
+    assert abs(vpe[-1].x - (1.0 + walked[0])) < 0.01 and abs(vpe[-1].y - 2.0) < 0.01
+    assert abs(walked[0] - 0.42) < 0.01
+    assert abs(vpe[-1].z + 0.3) < 1e-6        # the FC's own height goes back
+    values = dict(nav.named_values())
+    # the FC's start position is uncertain by params.initial; walking 0.42 m adds little to it
+    start_sigma = nav.params.initial.xy_sigma_m
+    assert values["mg_pos_n"] == vpe[-1].x and start_sigma <= values["mg_pos_sig"] < start_sigma + 0.02
+
+
+def test_not_fused_or_forwarded_in_the_air_and_restarts_at_touchdown():
+    nav, clock, sent = _nav()
+    _fc(nav)
+    nav.tick()
+    assert len(sent) == 1
+    _fc(nav, x=5.0, y=5.0, landed=2)                          # in the air
+    eng = GaitEngine(load_robot(), load_gait())
+    eng.command(WalkCommand("trot", 0.0, 0.42))   # the legs moving in the air are not odometry
+    for _ in range(400):
+        out = eng.tick()
+        nav.on_joints(clock.t, out.joints_rad, out.contacts)
+        clock.t += 0.005
+    nav.tick()
+    assert len(sent) == 1 and not nav.on_ground
+    _fc(nav, x=7.0, y=-3.0, yaw=1.0, landed=1)                # touchdown somewhere else
+    nav.tick()
+    assert nav.touchdown_resets == 1
+    assert np.allclose([sent[-1].x, sent[-1].y], [7.0, -3.0]) and abs(sent[-1].yaw - 1.0) < 1e-6
+
+
+def test_external_pose_is_fused_and_bad_ones_are_counted():
+    nav, clock, sent = _nav()
+    _fc(nav)
+    for i in range(30):          # mocap says the robot stands 5 cm further north than the FC thought
+        clock.t += 0.01
+        nav.on_external_pose(_decoded(SCRIPT, SCRIPT.att_pos_mocap_encode(0, [1, 0, 0, 0], 1.05, 2.0, -0.3)), "scripts")
+    nav.tick()
+    assert abs(sent[-1].x - 1.05) < 0.005
+    odo = SCRIPT.odometry_encode(0, 8, 12, 0.0, 0.0, 0.0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
+                                 [math.nan] * 21, [math.nan] * 21, 0, 3, 0)
+    nav.on_external_pose(_decoded(SCRIPT, odo), "scripts")   # frame 8: not a local frame
+    assert nav.external_bad == 1
+    assert nav.estimator.counters["mocap"].accepted >= 25
+
+
+def test_component_consumes_script_poses_only_with_a_listener():
+    comp = CompanionComponent()
+    mocap = _decoded(SCRIPT, SCRIPT.att_pos_mocap_encode(0, [1, 0, 0, 0], 1.0, 0.0, 0.0))
+    assert comp.intercept(mocap, "scripts") is False           # no estimator: routed as before
+    got = []
+    comp.pose_listeners.append(lambda m, s: got.append((m.get_type(), s)))
+    assert comp.intercept(mocap, "scripts") is True            # to the estimator, not the FC
+    assert comp.intercept(mocap, "fc") is False                # FC-link poses: fc_listeners
+    assert got == [("ATT_POS_MOCAP", "scripts")]
+    assert np.isfinite(mocap.x)
