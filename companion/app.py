@@ -20,7 +20,13 @@ from companion.body import STARTUP_GUARD_FOOT_M, Body
 from companion.component import CompanionComponent
 from companion.estimator_params import load_estimator
 from companion.ground_nav import GroundNav
-from companion.params import default_params_dir, load_gait, load_robot
+from companion.params import (
+    apply_calibration,
+    default_params_dir,
+    load_calibration,
+    load_gait,
+    load_robot,
+)
 from companion.rotor_assist import RotorAssistController
 from companion.router import Router
 from companion.servo.driver import DynamixelBus
@@ -63,6 +69,12 @@ class CompanionApp:
         d = config.params_dir or default_params_dir()
         self.params_dir = d
         self.robot = load_robot(d / "robot.toml")
+        # the joint zero corrections of morphogear calibrate, folded into the servo map (the
+        # driver then reads and writes calibrated joint angles); no file: no corrections
+        self.calibration = (load_calibration(d / "calibration.toml", self.robot.leg_names)
+                            if (d / "calibration.toml").exists() else None)
+        if self.calibration is not None:
+            self.robot = apply_calibration(self.robot, self.calibration)
         self.gait = load_gait(d / "gait.toml")
         self.assist = load_assist(d / "assist.toml")
         self.estimator_params = load_estimator(d / "estimator.toml")

@@ -19,6 +19,7 @@ COMMAND_MODULES = (
     "companion.commands.experiment_cmd",
     "companion.commands.servos_cmd",
     "companion.commands.sim_cmd",
+    "companion.commands.calibrate_cmd",
 )
 
 

@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 SUPPORTED_VERSION = 1
 JOINTS = ("hip_yaw", "hip_pitch", "knee", "gripper")
 LEG_JOINTS = ("hip_yaw", "hip_pitch", "knee")
@@ -542,6 +544,104 @@ def load_gait(path: str | os.PathLike[str] | None = None) -> GaitParams:
         canter=CanterParams(**_section(path, "canter", data["canter"], _CANTER)),
         gallop=GallopParams(**_section(path, "gallop", data["gallop"], _GALLOP)),
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# Joint calibration (written by ``morphogear calibrate``)
+
+CALIBRATION_LIMIT_DEG = 7.2     # half a spline tooth (14.4 deg): more is a mis-seated horn, not a zero
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Per-joint zero corrections, (4, 3) rad in legs order (hip yaw, hip pitch, knee): the
+    true joint angle is the angle the servo map gives plus this. ``source`` says what measured
+    it (``"none"``, ``"sim seed N"``, ``"robot"``), ``created_utc`` when; ``hip_yaw_sigma_rad``
+    how well the hip-yaw zeros are known (one sigma: 1 deg for zeros set by eye, the fit's
+    standard error after a calibration), which weighs the next calibration against this one."""
+
+    path: str
+    source: str
+    created_utc: str
+    method: str
+    hip_yaw_sigma_rad: float
+    offsets_rad: np.ndarray = field(repr=False)
+
+    def offset(self, leg_index: int, joint: str) -> float:
+        return float(self.offsets_rad[leg_index, LEG_JOINTS.index(joint)])
+
+
+_CAL_META = {"source": None, "created_utc": None, "method": None,
+             "hip_yaw_sigma_deg": _Num(0.001, 10.0)}
+
+
+def load_calibration(path: str | os.PathLike[str] | None = None,
+                     leg_names: tuple[str, ...] | None = None) -> Calibration:
+    """Load and validate ``calibration.toml``: a ``[calibration]`` table (source, created_utc,
+    method: strings) and ``[joint_zero_offset_deg]`` with one ``[hip_yaw, hip_pitch, knee]``
+    list per leg of ``leg_names`` (default: the robot's), each within +-7.2 deg.
+
+    Raises:
+        ParamsError: naming the file and the key (missing/unknown leg, bad value, out of range).
+    """
+    path = Path(path) if path else default_params_dir() / "calibration.toml"
+    if leg_names is None:
+        leg_names = load_robot(path.parent / "robot.toml").leg_names
+    data = _read_toml(path)
+    _top(path, data, ("calibration", "joint_zero_offset_deg"))
+    meta = data["calibration"]
+    if not isinstance(meta, dict):
+        raise ParamsError(path, "calibration", "expected a table")
+    for key, value in meta.items():
+        if key not in _CAL_META:
+            raise ParamsError(path, f"calibration.{key}", f"unknown key (allowed: {', '.join(_CAL_META)})")
+        if _CAL_META[key] is not None:
+            _CAL_META[key].check(path, f"calibration.{key}", value)
+        elif not isinstance(value, str):
+            raise ParamsError(path, f"calibration.{key}", f"expected a string, got {value!r}")
+    for key in _CAL_META:
+        if key not in meta:
+            raise ParamsError(path, f"calibration.{key}", "missing key")
+    schema = {name: _Vec(3, -CALIBRATION_LIMIT_DEG, CALIBRATION_LIMIT_DEG) for name in leg_names}
+    # _Vec values are degrees here; the table's key names carry no unit, so convert by hand
+    vals = _section(path, "joint_zero_offset_deg", data["joint_zero_offset_deg"], schema)
+    offsets = np.radians(np.array([vals[name] for name in leg_names], dtype=float))
+    offsets.setflags(write=False)
+    return Calibration(str(path), meta["source"], meta["created_utc"], meta["method"],
+                       math.radians(float(meta["hip_yaw_sigma_deg"])), offsets)
+
+
+def calibration_toml(cal_offsets_rad: np.ndarray, leg_names: tuple[str, ...], *, source: str,
+                     created_utc: str, method: str, hip_yaw_sigma_rad: float, comment: str = "") -> str:
+    """The text of a ``calibration.toml`` (what :func:`load_calibration` reads)."""
+    def q(s: str) -> str:
+        return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+    lines = ["# Joint zero corrections (morphogear calibrate). Loaded by companion.params.load_calibration;",
+             "# the true joint angle = the servo map's angle + the offset. Limit +-7.2 deg (half a",
+             "# spline tooth). Applied by the companion to the servo map (apply_calibration) and by",
+             "# morphogear experiment --calibrated.", *(f"# {c}" for c in comment.splitlines() if c),
+             f"version = {SUPPORTED_VERSION}", "", "[calibration]", f"source = {q(source)}",
+             f"created_utc = {q(created_utc)}", f"method = {q(method)}",
+             f"hip_yaw_sigma_deg = {math.degrees(hip_yaw_sigma_rad):.4f}   # one sigma of the hip-yaw zeros", "",
+             "[joint_zero_offset_deg]   # hip_yaw, hip_pitch, knee"]
+    for name, row in zip(leg_names, np.degrees(np.asarray(cal_offsets_rad, dtype=float)), strict=True):
+        lines.append(f"{name} = [{row[0]:.4f}, {row[1]:.4f}, {row[2]:.4f}]")
+    return "\n".join(lines) + "\n"
+
+
+def apply_calibration(robot: RobotParams, cal: Calibration) -> RobotParams:
+    """The robot with its servo zeros moved by the calibration: with ``servo = direction *
+    joint + zero``, a joint that is really ``reported + c`` needs ``zero - direction * c``."""
+    import dataclasses
+
+    if cal.offsets_rad.shape != (len(robot.legs), 3):
+        raise ParamsError(cal.path, "joint_zero_offset_deg", f"expected {len(robot.legs)} legs")
+    names = robot.leg_names
+    servos = tuple(
+        dataclasses.replace(s, zero_offset_rad=s.zero_offset_rad - s.direction * cal.offset(names.index(s.leg), s.joint))
+        if s.joint in LEG_JOINTS else s for s in robot.servos)
+    return dataclasses.replace(robot, servos=servos)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -100,7 +100,7 @@ def test_not_fused_or_forwarded_in_the_air_and_restarts_at_touchdown():
 def test_external_pose_is_fused_and_bad_ones_are_counted():
     nav, clock, sent = _nav()
     _fc(nav)
-    for i in range(30):          # mocap says the robot stands 5 cm further north than the FC thought
+    for _ in range(30):          # mocap says the robot stands 5 cm further north than the FC thought
         clock.t += 0.01
         nav.on_external_pose(_decoded(SCRIPT, SCRIPT.att_pos_mocap_encode(0, [1, 0, 0, 0], 1.05, 2.0, -0.3)), "scripts")
     nav.tick()

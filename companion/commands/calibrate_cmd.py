@@ -1,0 +1,125 @@
+"""``morphogear calibrate``: identify the legs' hip-yaw zero errors and write them to the params.
+
+The robot stands on its four feet and moves its body slowly through held poses (forward, back,
+sideways, turned, and combinations, each time back to standing; ``companion.calibration``
+explains why this and not a trot); the ground-pose estimator fuses the external pose (mocap),
+leg odometry and the IMU's yaw; the hip-yaw corrections that keep every foot in one place in
+the world are fitted and written to ``calibration.toml`` (a timestamped backup of the old file
+beside it). Run it again to see what is left: the second run's corrections should be inside
+their standard errors.
+
+``--sim`` (the default, and for now the only way): the lockstep MuJoCo robot of ``--seed``,
+the same robot (joint zero errors and backlash drawn by the same model) as ``morphogear
+experiment --seed N``; it writes ``calibration_sim_seed<N>.toml`` in the params folder, which
+``morphogear experiment --calibrated`` reads. ``calibration.toml`` is the robot's own (the
+companion applies it to the servo map at start-up). On the robot the same fit needs the same data: the routine played by
+the companion and an external pose (mocap/vision) for the estimator -- leg odometry alone
+cannot see a zero error, because it uses the same kinematics. The companion does not yet have
+a command that plays the routine, so ``--robot`` is refused with that reason.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def sim_calibration_name(seed: int) -> str:
+    """The simulated robot's calibration file (never the robot's calibration.toml, which the
+    companion applies to the servo map: the real-time sim's robot has no zero errors)."""
+    return f"calibration_sim_seed{seed}.toml"
+
+
+def register(sub) -> None:
+    p = sub.add_parser("calibrate", help="identify the hip-yaw zero errors and write calibration.toml",
+                       description=__doc__.split("\n\n")[1].replace("\n", " "))
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--sim", action="store_true", default=True,
+                       help="calibrate the simulated robot of --seed in the lockstep simulator (default)")
+    where.add_argument("--robot", action="store_true", help="calibrate the real robot (not available yet)")
+    p.add_argument("--seed", type=int, default=0, help="which simulated robot (as morphogear experiment --seed)")
+    p.add_argument("--dir", help="params folder (default: $MORPHOGEAR_PARAMS or the repo's params/)")
+    p.add_argument("--file", help="calibration file to update (default: DIR/calibration_sim_seed<N>.toml with "
+                   "--sim; DIR/calibration.toml, the one the companion applies, is the robot's)")
+    p.add_argument("--from-zero", action="store_true",
+                   help="start from no calibration (needed when the file is for another robot)")
+    p.add_argument("--max-sigma-deg", type=float, default=0.5,
+                   help="refuse a correction whose standard error is larger (default 0.5 deg)")
+    p.add_argument("--dry-run", action="store_true", help="fit and print, write nothing")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from companion.calibration import CalibrationError, combine, identify_hip_yaw, write_calibration
+    from companion.estimator_params import load_estimator
+    from companion.params import default_params_dir, load_calibration, load_gait, load_robot
+    from modes.walk.kinematics import LegKinematics
+
+    if args.robot:
+        raise CalibrationError("calibrating the real robot needs a companion command that plays the body-shift "
+                               "routine, which does not exist yet; use --sim")
+    if not (math.isfinite(args.max_sigma_deg) and args.max_sigma_deg > 0):
+        raise CalibrationError(f"--max-sigma-deg must be positive, got {args.max_sigma_deg}")
+    d = Path(args.dir) if args.dir else default_params_dir()
+    robot = load_robot(d / "robot.toml")
+    gait = load_gait(d / "gait.toml")
+    est_params = load_estimator(d / "estimator.toml")
+    path = Path(args.file) if args.file else d / sim_calibration_name(args.seed)
+    source = f"sim seed {args.seed}"
+    names = robot.leg_names
+    if path.exists():
+        current = load_calibration(path, names)          # a corrupt file stops here (ParamsError)
+        cal = np.array(current.offsets_rad, dtype=float)
+        sigma0 = current.hip_yaw_sigma_rad
+        if args.from_zero:
+            cal[:] = 0.0
+            sigma0 = math.radians(1.0)
+        elif current.source not in ("none", source):
+            raise CalibrationError(f"{path} is a calibration of {current.source!r}, not {source!r}; "
+                                   "pass --from-zero to start again for this robot")
+    else:
+        cal = np.zeros((len(names), 3))
+        sigma0 = math.radians(1.0)          # zeros set by eye (README: 1 deg is a careful job)
+
+    from mav_sim_stub.calibration_run import run_routine
+
+    print(f"morphogear calibrate: {source}, starting from {path if path.exists() else 'no calibration'}", flush=True)
+    res = run_routine(args.seed, cal, robot=robot, gait_params=gait, estimator_params=est_params)
+    if res.status != "completed":
+        raise CalibrationError(f"the routine did not complete: {res.status}: {res.reason}")
+    kin = LegKinematics.from_params(robot)
+    fit = identify_hip_yaw(kin, res.holds, max_sigma_deg=args.max_sigma_deg)
+    new = cal.copy()
+    new[:, 0], sigma1 = combine(cal[:, 0], sigma0, fit)
+    c = res.estimator_counters
+    print(f"routine: {fit.holds} held poses over {res.sim_time_s:.0f} s simulated; estimator fused "
+          f"{c['mocap'].accepted} mocap poses, {c['odometry'].accepted} odometry increments")
+    print(f"feet spread in the world (RMS): {fit.spread_before_m * 1e3:.2f} mm with the current "
+          f"calibration, {fit.spread_after_m * 1e3:.2f} mm with the new one")
+    truth = res.true_offsets_rad[:, 0]
+    print(f"current hip-yaw zeros known to {math.degrees(sigma0):.2f} deg; the fit's corrections are weighed "
+          f"against that (new zeros known to {math.degrees(sigma1):.2f} deg)")
+    print("hip yaw, deg       current  correction +- sigma      new   | sim truth  error before  after")
+    for i, name in enumerate(names):
+        k = abs(fit.correction_rad[i]) / fit.sigma_rad[i]
+        print(f"  {name:<14} {math.degrees(cal[i, 0]):+8.3f}  {math.degrees(fit.correction_rad[i]):+8.3f} "
+              f"+- {math.degrees(fit.sigma_rad[i]):.3f} ({k:3.1f} sigma) {math.degrees(new[i, 0]):+8.3f}   | "
+              f"{math.degrees(truth[i]):+7.3f}  {math.degrees(truth[i] - cal[i, 0]):+7.3f}  "
+              f"{math.degrees(truth[i] - new[i, 0]):+7.3f}")
+    rms_b = math.degrees(float(np.sqrt(np.mean((truth - cal[:, 0]) ** 2))))
+    rms_a = math.degrees(float(np.sqrt(np.mean((truth - new[:, 0]) ** 2))))
+    print(f"hip-yaw zero error (sim truth, RMS over the legs): {rms_b:.3f} deg before, {rms_a:.3f} deg after")
+    significant = np.abs(fit.correction_rad) > 3.0 * fit.sigma_rad
+    print("corrections larger than 3 sigma: " + (", ".join(n for n, s in zip(names, significant, strict=True) if s)
+                                                 or "none (converged: what is left is inside the noise)"))
+    if args.dry_run:
+        print("dry run: nothing written")
+        return 0
+    method = (f"body-shift routine, {fit.holds} holds, estimator (mocap + leg odometry + IMU yaw), "
+              f"hip-yaw fit, sigma {math.degrees(float(fit.sigma_rad.max())):.2f} deg")
+    backup = write_calibration(path, new, names, source=source, method=method, hip_yaw_sigma_rad=sigma1,
+                               comment="hip pitch and knee not identified (see companion/calibration.py)")
+    print(f"wrote {path}" + (f" (previous kept as {backup})" if backup else ""))
+    return 0
