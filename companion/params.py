@@ -586,7 +586,8 @@ def load_calibration(path: str | os.PathLike[str] | None = None,
     """
     path = Path(path) if path else default_params_dir() / "calibration.toml"
     if leg_names is None:
-        leg_names = load_robot(path.parent / "robot.toml").leg_names
+        beside = path.parent / "robot.toml"
+        leg_names = load_robot(beside if beside.exists() else None).leg_names
     data = _read_toml(path)
     _top(path, data, ("calibration", "joint_zero_offset_deg"))
     meta = data["calibration"]

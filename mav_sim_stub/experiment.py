@@ -39,6 +39,7 @@ ASSIST_VARIANTS = {"canter": ("canter_assisted",)}
 VARIANT_OF = {v: g for g, vs in ASSIST_VARIANTS.items() for v in vs}
 PLAN_LABEL = {"canter": "paper's canter plan (zig-zag body)", "canter_assisted": "straight-body canter plan"}
 PATHS = ("straight", "right-angle")
+POSE_SOURCES = ("mocap", "estimator", "odometry")
 
 # The paper's Tables I-IV: per-trial (RMSE cm, max cm) and overall.
 PAPER = {
@@ -84,6 +85,14 @@ class ExperimentConfig:
     # research overrides of assist.toml's [fc] table, e.g. (("MOT_SPIN_MIN", 0.0),): with the
     # rotors' spin-min floor every armed level below 6 x MOT_SPIN_MIN x max thrust is the same
     fc_param_overrides: tuple[tuple[str, float], ...] = ()
+    # joint zero corrections (4 x 3, rad; true joint = reported + c) from morphogear calibrate:
+    # goals go out minus them, encoder angles come in plus them, as the companion's servo map does
+    calibration_rad: tuple | None = None
+    calibration_source: str = ""
+    # what the closed loop steers by: "mocap" (the raw 100 Hz mocap), "estimator" (the ground
+    # estimator fusing mocap, leg odometry and the IMU yaw) or "odometry" (the estimator on leg
+    # odometry and the IMU yaw only: no external pose)
+    pose_source: str = "mocap"
 
     @property
     def straight_canter_min(self) -> float:
@@ -127,6 +136,12 @@ class ExperimentConfig:
                 raise ExperimentError(f"{name} must be >= 0, got {v!r}")
         if self.closed_loop_mode not in ("cycles", "steps"):
             raise ExperimentError(f"closed_loop_mode must be 'cycles' or 'steps', got {self.closed_loop_mode!r}")
+        if self.pose_source not in POSE_SOURCES:
+            raise ExperimentError(f"pose_source must be one of {', '.join(POSE_SOURCES)}, got {self.pose_source!r}")
+        if self.calibration_rad is not None:
+            c = np.asarray(self.calibration_rad, dtype=float)
+            if c.shape != (4, 3) or not np.all(np.isfinite(c)):
+                raise ExperimentError(f"calibration_rad must be finite (4, 3), got shape {c.shape}")
         if self.terrain not in ("plane", "bumps"):
             raise ExperimentError(f"terrain must be 'plane' or 'bumps', got {self.terrain!r}")
         smo = self.straight_canter_min_override
@@ -362,6 +377,7 @@ class TrialResult:
     max_tracking_error_deg: dict = field(default_factory=dict)
     corrections: int = 0                    # closed loop: cycle corrections / re-aimed commands
     corrections_saturated: int = 0
+    pose_error_cm: dict = field(default_factory=dict)   # estimator runs: its error against the truth
     assist_fraction: float | None = None     # rotor assist runs: weight share carried by the rotors
     sway: dict = field(default_factory=dict)
     energy: dict = field(default_factory=dict)
@@ -433,14 +449,21 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         fc = FlightController(vehicle, cfg.fc_params(), robot=robot, telemetry_hz={})
         meter = EnergyMeter(lambda: assist_box[0] is not None and assist_box[0].walking)
     runner = LockstepRunner(vehicle, mocap_seed=mocap_seed, fc=fc, fc_hooks=[meter] if meter else None)
+    cal = np.zeros((4, 3)) if cfg.calibration_rad is None else np.asarray(cfg.calibration_rad, dtype=float)
+    nav = None
+    pose_fn = lambda: runner.last_mocap        # noqa: E731
+    if cfg.closed_loop and cfg.pose_source != "mocap":
+        nav = _TrialEstimator(engine, vehicle, runner, cal, use_mocap=cfg.pose_source == "estimator",
+                              seed=int(rng.integers(0, 2**31)))
+        pose_fn = nav.pose
     follower = None
     corrector = None
     if cfg.closed_loop and cfg.closed_loop_mode == "cycles":
-        corrector = CycleCorrector(polyline=ref, pose_fn=lambda: runner.last_mocap)
+        corrector = CycleCorrector(polyline=ref, pose_fn=pose_fn)
         source = commands
     elif cfg.closed_loop:
         n_cmd = int(math.ceil(float(np.sum(np.linalg.norm(np.diff(ref, axis=0), axis=1))) / step_m))
-        follower = PathFollower(gait=gait, polyline=ref, step_m=step_m, pose_fn=lambda: runner.last_mocap,
+        follower = PathFollower(gait=gait, polyline=ref, step_m=step_m, pose_fn=pose_fn,
                                 max_commands=3 * n_cmd + 2)
         cycle_s = getattr(gp, gait).cycle_s
         # every step starts and stops from standing: budget each command generously
@@ -451,12 +474,12 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     driver = GaitDriver(engine, source, np.full(4, robot.gripper.closed_rad), settle_s=cfg.settle_s,
                         after_tick=corrector)
     assist_box: list = [None]
-    controller = driver
+    controller = driver if cfg.calibration_rad is None else _CalibratedGoals(driver, cal)
     if assist is not None:
         from mav_sim_stub.assist import AssistDriver
 
         a = cfg.assist_params
-        controller = AssistDriver(driver, fc, assist, max_weight_fraction=a.max_weight_fraction,
+        controller = AssistDriver(controller, fc, assist, max_weight_fraction=a.max_weight_fraction,
                                   spin_up_s=a.spin_up_s, spin_down_s=a.spin_down_s,
                                   stream_rate_hz=a.stream_rate_hz)
         assist_box[0] = controller
@@ -470,10 +493,12 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         except RuntimeError as exc:
             if log:
                 log(f"  video skipped: {exc}")
-    diag = _Diagnostics(driver)
+    diag = _Diagnostics(driver, cal)
     sway = _Sway(controller) if assist is not None else None
 
     def on_tick(k, v):
+        if nav is not None:
+            nav.on_tick(k, v)
         diag.on_tick(k, v)
         if sway is not None:
             sway.on_tick(k, v)
@@ -520,6 +545,7 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         swing_foot_contact_fraction=diag.swing_contact_fraction(),
         corrections=(corrector.corrections if corrector else follower.issued if follower else 0),
         corrections_saturated=corrector.saturated if corrector else 0,
+        pose_error_cm=nav.error_summary() if nav is not None else {},
         max_tracking_error_deg=diag.max_error_deg(),
         trajectory_ne_m=ne.tolist(), cross_track_m=xt.tolist())
     if assist is not None:
@@ -571,12 +597,91 @@ class _Sway:
                 "roll_p2p_deg": float(p2p[0]), "pitch_p2p_deg": float(p2p[1]), "samples": len(self.rp)}
 
 
+class _CalibratedGoals:
+    """The calibration in use on the goals: the kinematics' joints minus the zero corrections
+    are what the servos are told (``true = reported + c``), as the companion's servo map does."""
+
+    def __init__(self, inner, cal_rad: np.ndarray):
+        self.inner, self.cal = inner, np.asarray(cal_rad, dtype=float)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def tick(self, time_s: float):
+        from mav_sim_stub.physics.lockstep import ControlOutput
+
+        out = self.inner.tick(time_s)
+        return ControlOutput(out.legs_rad - self.cal, out.grippers_rad, out.done)
+
+
+@dataclass(frozen=True)
+class _EstimatedPose:
+    time_s: float
+    position_ned_m: np.ndarray
+    yaw_rad: float
+
+
+class _TrialEstimator:
+    """The companion's ground estimator in a trial: leg odometry from the encoders (plus the
+    calibration in use) and the planned contacts, levelled by the IMU's roll and pitch, the IMU's
+    yaw at 20 Hz (the FC stub's attitude noise), and the 100 Hz mocap only if ``use_mocap``.
+    Starts from the mocap's first pose (where the robot was put down, as the companion starts
+    from the FC's position at touchdown). Records its error against the truth at 100 Hz."""
+
+    ATT_SIGMA_RAD = 0.002       # SIM_ATT_NOISE of params/fc_defaults.parm
+
+    def __init__(self, engine, vehicle, runner, cal_rad, *, use_mocap: bool, seed: int):
+        from companion.estimator import GroundEstimator
+        from companion.estimator_params import load_estimator
+        from companion.odometry import LegOdometry
+        from mav_sim_stub.physics.frames import euler_frd
+
+        self.engine, self.runner, self.cal, self.use_mocap = engine, runner, cal_rad, use_mocap
+        self.params = load_estimator()
+        self.odo = LegOdometry(engine.kin, self.params.odometry)
+        p, q = vehicle.pose_ned()
+        self.est = GroundEstimator(self.params, vehicle.time_s, p[0], p[1], euler_frd(q)[2],
+                                   xy_sigma_m=0.003, yaw_sigma_rad=math.radians(0.5))
+        self.rng = np.random.default_rng(seed)
+        self._last_mocap = -1.0
+        self.err: list[float] = []
+        self._euler = euler_frd
+
+    def on_tick(self, k, v) -> None:
+        t = v.time_s
+        p, q = v.pose_ned()
+        roll, pitch, yaw = (a + self.rng.normal(0.0, self.ATT_SIGMA_RAD) for a in self._euler(q))
+        legs = v.joint_positions()[0] + self.cal
+        for inc in self.odo.update(t, legs, self.engine.status.contacts, roll, pitch):
+            self.est.update_odometry(inc)
+        if k % 10 == 0:
+            self.est.update_yaw(t, yaw)          # noise as the companion assumes (estimator.toml)
+        m = self.runner.last_mocap
+        if self.use_mocap and m is not None and m.time_s > self._last_mocap:
+            self._last_mocap = m.time_s
+            self.est.update_external_pose(m.time_s, m.position_ned_m[0], m.position_ned_m[1], m.yaw_rad)
+        if k % 2 == 0:
+            e = self.est.estimate
+            self.err.append(math.hypot(e.north_m - p[0], e.east_m - p[1]))
+
+    def pose(self):
+        e = self.est.estimate
+        return _EstimatedPose(e.time_s, np.array([e.north_m, e.east_m, 0.0]), e.yaw_rad)
+
+    def error_summary(self) -> dict:
+        if not self.err:
+            return {}
+        a = np.array(self.err) * 100
+        return {"rms": float(np.sqrt(np.mean(a ** 2))), "max": float(a.max()), "end": float(a[-1])}
+
+
 class _Diagnostics:
     """Where open-loop walking loses its way: feet planned in the air that touch the ground,
     and how far each joint type lags its goal (servo saturation)."""
 
-    def __init__(self, driver):
+    def __init__(self, driver, cal_rad=None):
         self.driver = driver
+        self.cal = np.zeros((4, 3)) if cal_rad is None else np.asarray(cal_rad, dtype=float)
         self.swing_ticks = 0
         self.swing_touching = 0
         self.max_err = np.zeros(3)
@@ -591,7 +696,7 @@ class _Diagnostics:
             self.swing_ticks += int(planned_swing.sum())
             self.swing_touching += int((feet & planned_swing).sum())
         legs, _ = v.joint_positions()
-        self.max_err = np.maximum(self.max_err, np.max(np.abs(legs - out.joints_rad), axis=0))
+        self.max_err = np.maximum(self.max_err, np.max(np.abs(legs + self.cal - out.joints_rad), axis=0))
 
     def swing_contact_fraction(self) -> float:
         return self.swing_touching / self.swing_ticks if self.swing_ticks else 0.0
@@ -661,6 +766,118 @@ def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[
     (out / "results.md").write_text(results_markdown(results))
     log(f"wrote {out / 'results.json'} and {out / 'results.md'} ({sim_all:.0f} s simulated in {wall:.1f} s)")
     return results
+
+
+# ---------------------------------------------------------------------------------------------
+# Variants side by side (same seeds, same robot, same errors)
+
+TARGETS = {("straight", "trot"): (0.5, 1.5), ("straight", "gallop"): (0.8, None), ("right-angle", "trot"): (1.5, None)}
+VARIANTS = {
+    "open": ("open loop", {}),
+    "closed": ("closed loop, mocap", {"closed_loop": True}),
+    "closed-estimator": ("closed loop, estimator (mocap + leg odometry + IMU)",
+                         {"closed_loop": True, "pose_source": "estimator"}),
+    "closed-odometry": ("closed loop, leg odometry + IMU only", {"closed_loop": True, "pose_source": "odometry"}),
+    "calibrated": ("calibrated, open loop", {"_cal": True}),
+    "calibrated-closed": ("calibrated, closed loop, mocap", {"_cal": True, "closed_loop": True}),
+    "calibrated-closed-odometry": ("calibrated, closed loop, leg odometry + IMU only",
+                                   {"_cal": True, "closed_loop": True, "pose_source": "odometry"}),
+}
+DEFAULT_VARIANTS = ("open", "closed", "calibrated", "calibrated-closed", "calibrated-closed-odometry")
+
+
+def variant_config(cfg: ExperimentConfig, name: str, calibration_rad=None, calibration_source: str = "") -> ExperimentConfig:
+    """``cfg`` as variant ``name`` of :data:`VARIANTS`; calibrated ones need the calibration."""
+    import dataclasses
+
+    if name not in VARIANTS:
+        raise ExperimentError(f"unknown variant {name!r} (one of {', '.join(VARIANTS)})")
+    over = dict(VARIANTS[name][1])
+    cal = over.pop("_cal", False)
+    if cal and calibration_rad is None:
+        raise ExperimentError(f"variant {name} needs a calibration (morphogear calibrate --seed {cfg.seed})")
+    return dataclasses.replace(cfg, closed_loop=over.get("closed_loop", False),
+                               pose_source=over.get("pose_source", "mocap"),
+                               calibration_rad=calibration_rad if cal else None,
+                               calibration_source=calibration_source if cal else "")
+
+
+def run_comparison(cfg: ExperimentConfig, out_dir: str | Path, variants=DEFAULT_VARIANTS, *,
+                   calibration_rad=None, calibration_source: str = "",
+                   log: Callable[[str], None] = print) -> dict:
+    """Run every variant on the same seeds (each into ``out_dir/<variant>/``) and write one
+    ``results.md`` / ``results.json`` with them side by side, the paper and the targets."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfgs = [(v, variant_config(cfg, v, calibration_rad, calibration_source)) for v in variants]
+    rows = []
+    for v, c in cfgs:
+        log(f"=== variant {v}: {VARIANTS[v][0]}")
+        res = run_experiment(c, out / v, log=log)
+        rows.append({"variant": v, "label": VARIANTS[v][0], "runs": [
+            {k: r[k] for k in ("path", "gait", "overall", "plot")} | {
+                "pose_error_cm": _pooled_pose_error(r["trials"])} for r in res["runs"]]})
+    comp = {"config": _config_json(cfg), "calibration_source": calibration_source,
+            "calibration_deg": None if calibration_rad is None else np.degrees(np.asarray(calibration_rad)).round(4).tolist(),
+            "variants": rows}
+    (out / "results.json").write_text(json.dumps(comp, indent=2))
+    (out / "results.md").write_text(comparison_markdown(comp))
+    log(f"wrote {out / 'results.md'}")
+    return comp
+
+
+def _pooled_pose_error(trials: list[dict]) -> dict | None:
+    errs = [t["pose_error_cm"] for t in trials if t.get("pose_error_cm")]
+    if not errs:
+        return None
+    return {"rms": float(np.sqrt(np.mean([e["rms"] ** 2 for e in errs]))), "max": float(max(e["max"] for e in errs)),
+            "end_mean": float(np.mean([e["end"] for e in errs]))}
+
+
+def _fmt_pe(pe: dict | None) -> str:
+    return "-" if not pe else f"{pe['rms']:.1f} / {pe['max']:.1f}"
+
+
+def comparison_markdown(comp: dict) -> str:
+    cfg = comp["config"]
+    lines = ["# MorphoGear walking: open loop, closed loop, calibrated and the paper side by side", "",
+             f"Seed {cfg['seed']}, {cfg['trials']} trials per gait and variant, the same robot (joint zero errors: hip "
+             f"yaw sigma {cfg['hip_yaw_zero_sigma_deg']:g} deg, pitch/knee {cfg['pitch_knee_zero_sigma_deg']:g} deg; "
+             f"backlash {cfg['backlash_deg']:g} deg on {', '.join(cfg['backlash_joints'])}), the same placements, "
+             "floors and mocap noise in every variant. Closed loop: per-cycle corrections (CycleCorrector, "
+             "GaitEngine.correct). Error: cross-track distance of the true body path (mocap) from the line.", ""]
+    if comp.get("calibration_source"):
+        lines += [f"Calibration ({comp['calibration_source']}, morphogear calibrate), hip yaw, deg: "
+                  f"`{[round(r[0], 3) for r in comp['calibration_deg']]}`", ""]
+    keys = []
+    for row in comp["variants"]:
+        for r in row["runs"]:
+            if (r["path"], r["gait"]) not in keys:
+                keys.append((r["path"], r["gait"]))
+    for path, gait in keys:
+        paper = PAPER.get((path, gait))
+        target = TARGETS.get((path, gait))
+        lines += [f"## {path}, {gait}", "",
+                  "| variant | RMSE, cm | max, cm | distance, m | completed | estimator error vs truth, cm (RMS / max) |",
+                  "|---|---|---|---|---|---|"]
+        if paper:
+            lines.append(f"| paper (Table {paper['table']}, open loop) | {paper['overall'][0]:.1f} | {paper['overall'][1]:.1f} "
+                         "| 1 | 7/7 | - |")
+        if target:
+            tmax = f"<= {target[1]:g}" if target[1] else "-"
+            lines.append(f"| target (issue 7) | <= {target[0]:g} | {tmax} | | | |")
+        for row in comp["variants"]:
+            for r in row["runs"]:
+                if (r["path"], r["gait"]) != (path, gait):
+                    continue
+                ov = r["overall"]
+                pe = r.get("pose_error_cm")
+                n = ov["completed"] + ov.get("failed", 0)
+                dist = "-" if ov.get("mean_progress_m") is None else f"{ov['mean_progress_m']:.2f}"
+                lines.append(f"| {row['label']} | {_fmt(ov['rmse_cm'])} | {_fmt(ov['max_error_cm'])} | {dist} | "
+                             f"{ov['completed']}/{n} | {_fmt_pe(pe)} |")
+        lines.append("")
+    return "\n".join(lines) + "\n"
 
 
 def assist_summary(trials: list[TrialResult]) -> dict:

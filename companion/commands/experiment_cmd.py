@@ -41,6 +41,17 @@ def register(sub) -> None:
                    "of the weight; reports sway and battery energy per metre too (straight path, open loop). The canter runs "
                    "both plans on the same trials: the paper's and the straight-body canter_assisted (refused below "
                    "params/assist.toml straight_canter_min_weight_fraction)")
+    p.add_argument("--calibrated", nargs="?", const="", default=None, metavar="FILE",
+                   help="apply the joint zero corrections of morphogear calibrate (default file: "
+                   "params/calibration_sim_seed<SEED>.toml; it must be for this seed's robot)")
+    p.add_argument("--pose-source", choices=("mocap", "estimator", "odometry"), default="mocap",
+                   help="what --closed-loop steers by: the raw mocap (default), the ground estimator fusing "
+                   "mocap + leg odometry + IMU yaw, or the estimator on leg odometry + IMU only")
+    p.add_argument("--compare", nargs="?", const="default", default=None, metavar="LIST",
+                   help="run variants side by side on the same seeds into OUT/<variant>/ and one results.md: "
+                   "comma-separated from open, closed, closed-estimator, closed-odometry, calibrated, "
+                   "calibrated-closed, calibrated-closed-odometry (default: open, closed, calibrated, "
+                   "calibrated-closed, calibrated-closed-odometry)")
     p.add_argument("--video", action="store_true", help="render trial 1 of each gait to a GIF (needs libosmesa6)")
     p.set_defaults(func=run)
 
@@ -85,13 +96,50 @@ def run(args) -> int:
         print("morphogear experiment: the paper walks the right angle with the trot only; running trot",
               file=sys.stderr)
         gaits = ("trot",)
+    from mav_sim_stub.experiment import DEFAULT_VARIANTS, run_comparison
+
     try:
+        cal, source = _calibration(args)
         cfg = _config(args, gaits, ExperimentConfig)
+        if args.compare is not None:
+            variants = DEFAULT_VARIANTS if args.compare == "default" else tuple(
+                v.strip() for v in args.compare.split(",") if v.strip())
+            if cal is None and any(v.startswith("calibrated") for v in variants):
+                cal, source = _calibration(args, required=True)
+            log = lambda s: print(s, flush=True)      # noqa: E731
+            run_comparison(cfg, args.out, variants, calibration_rad=cal, calibration_source=source, log=log)
+            return 0
+        if cal is not None:
+            import dataclasses
+
+            cfg = dataclasses.replace(cfg, calibration_rad=cal, calibration_source=source)
     except ExperimentError as exc:
         print(f"morphogear experiment: {exc}", file=sys.stderr)
         return 2
     run_experiment(cfg, args.out, log=lambda s: print(s, flush=True))
     return 0
+
+
+def _calibration(args, required: bool = False):
+    """(offsets (4, 3) as nested tuples, source) from --calibrated, or (None, "")."""
+    from pathlib import Path
+
+    from companion.commands.calibrate_cmd import sim_calibration_name
+    from companion.params import default_params_dir, load_calibration
+    from mav_sim_stub.experiment import ExperimentError
+
+    if args.calibrated is None and not required:
+        return None, ""
+    path = Path(args.calibrated) if args.calibrated else default_params_dir() / sim_calibration_name(args.seed)
+    if not path.exists():
+        raise ExperimentError(f"no calibration {path}: run morphogear calibrate --sim --seed {args.seed} first")
+    from companion.params import load_robot
+
+    cal = load_calibration(path, load_robot().leg_names)
+    want = f"sim seed {args.seed}"
+    if cal.source != want:
+        raise ExperimentError(f"{path} is a calibration of {cal.source!r}; this experiment's robot is {want!r}")
+    return tuple(tuple(float(v) for v in row) for row in cal.offsets_rad), f"{cal.source}, {path.name}"
 
 
 def _config(args, gaits, ExperimentConfig):
@@ -104,5 +152,5 @@ def _config(args, gaits, ExperimentConfig):
                            backlash_joints=("hip_yaw", "hip_pitch", "knee") if args.backlash_joints == "all" else ("hip_yaw",),
                            hip_yaw_servo=args.hip_yaw_servo, closed_loop=args.closed_loop is not None,
                            closed_loop_mode=args.closed_loop or "cycles",
-                           terrain=args.terrain,
+                           terrain=args.terrain, pose_source=args.pose_source,
                            video=args.video, assist=args.assist)

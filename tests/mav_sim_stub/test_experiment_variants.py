@@ -1,0 +1,89 @@
+"""Experiment variants: calibration applied to the goals, the estimator as the closed loop's
+pose source (with and without mocap), and the side-by-side comparison report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+
+from mav_sim_stub.experiment import (
+    ExperimentConfig,
+    ExperimentError,
+    _CalibratedGoals,
+    run_comparison,
+    variant_config,
+)
+from mav_sim_stub.physics.lockstep import ControlOutput
+
+
+def test_calibrated_goals_go_out_minus_the_correction():
+    cal = np.zeros((4, 3))
+    cal[0, 0] = math.radians(0.7)
+
+    class Inner:
+        summaries = ["x"]
+
+        def tick(self, t):
+            return ControlOutput(np.ones((4, 3)), np.zeros(4), done=t > 1)
+
+    wrapped = _CalibratedGoals(Inner(), cal)
+    out = wrapped.tick(2.0)
+    assert out.done and out.legs_rad[0, 0] == pytest.approx(1.0 - math.radians(0.7))
+    assert np.all(out.legs_rad[1:] == 1.0) and wrapped.summaries == ["x"]
+
+
+def test_variants_and_bad_configs():
+    cfg = ExperimentConfig(gaits=("gallop",), trials=1)
+    assert variant_config(cfg, "closed-odometry").pose_source == "odometry"
+    with pytest.raises(ExperimentError, match="needs a calibration"):
+        variant_config(cfg, "calibrated")
+    with pytest.raises(ExperimentError, match="unknown variant"):
+        variant_config(cfg, "sideways")
+    with pytest.raises(ExperimentError, match="pose_source"):
+        ExperimentConfig(pose_source="gps")
+    with pytest.raises(ExperimentError, match="calibration_rad"):
+        ExperimentConfig(calibration_rad=((0.0,) * 3,) * 3)
+
+
+def test_comparison_same_seeds_side_by_side(tmp_path):
+    cfg = ExperimentConfig(gaits=("gallop",), trials=1, seed=4, distance_m=0.42)
+    cal = ((math.radians(0.5), 0.0, 0.0),) + ((0.0, 0.0, 0.0),) * 3
+    comp = run_comparison(cfg, tmp_path, ("open", "closed-odometry", "calibrated"), calibration_rad=cal,
+                          calibration_source="test", log=lambda s: None)
+    md = (tmp_path / "results.md").read_text()
+    for row in ("paper (Table III", "target (issue 7) | <= 0.8", "| open loop |",
+                "| closed loop, leg odometry + IMU only |", "| calibrated, open loop |"):
+        assert row in md
+    runs = {r["variant"]: r["runs"][0] for r in comp["variants"]}
+    # the estimator ran in the odometry-only variant and its error against the truth is reported
+    pe = runs["closed-odometry"]["pose_error_cm"]
+    assert pe is not None and 0.0 < pe["rms"] < 20.0
+    assert runs["open"]["pose_error_cm"] is None
+    # same seed, same placement: open and calibrated start the same, the goals differ
+    a = json.loads((tmp_path / "open" / "results.json").read_text())["runs"][0]["trials"][0]
+    b = json.loads((tmp_path / "calibrated" / "results.json").read_text())["runs"][0]["trials"][0]
+    assert a["start_ne_m"] == b["start_ne_m"] and a["friction"] == b["friction"]
+    assert a["trajectory_ne_m"] != b["trajectory_ne_m"]
+
+
+def test_command_line_calibrated_needs_this_seeds_calibration(tmp_path, capsys):
+    from companion.commands import experiment_cmd
+    from companion.params import calibration_toml, load_robot
+
+    p = argparse.ArgumentParser()
+    experiment_cmd.register(p.add_subparsers())
+    f = tmp_path / "cal.toml"
+    f.write_text(calibration_toml(np.zeros((4, 3)), load_robot().leg_names, source="sim seed 3",
+                                  created_utc="", method="", hip_yaw_sigma_rad=0.01))
+    args = p.parse_args(["experiment", "--gait", "trot", "--trials", "1", "--seed", "5", "--out",
+                         str(tmp_path / "o"), "--calibrated", str(f)])
+    assert args.func(args) == 2
+    assert "'sim seed 3'" in capsys.readouterr().err
+    args = p.parse_args(["experiment", "--gait", "trot", "--trials", "1", "--seed", "5", "--out",
+                         str(tmp_path / "o"), "--calibrated", str(tmp_path / "missing.toml")])
+    assert args.func(args) == 2
+    assert "morphogear calibrate --sim --seed 5" in capsys.readouterr().err
