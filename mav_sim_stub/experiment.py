@@ -302,20 +302,30 @@ class PathFollower:
                            distance_m=min(dist, self.step_m))
 
 
+# Where in a cycle the body has settled where the cycle puts it (measured, seed 0, 7 trials):
+# the trot makes its whole step in the second support half (the first pair's stance barely moves
+# the body: its swing feet drag), so the settled position is the late part of the cycle -- the
+# whole-cycle mean lags a step behind (RMSE 4.1 cm; the late window gives 2.6 cm); the gallop
+# moves continuously and sways, so the whole cycle's mean is the better measure (2.6 cm; a late
+# window gave 3.1 cm). Canter as the gallop.
+CORRECTION_WINDOWS = {"trot": (0.55, 0.95), "canter": (0.0, 0.8), "gallop": (0.0, 0.8)}
+
+
 @dataclass
 class CycleCorrector:
     """Closed loop through the gait engine's per-cycle corrections (``GaitEngine.correct``):
-    while walking, it averages the mocap's signed cross-track offset and heading over each gait
-    cycle (the body sways within a cycle; the average is where the cycle put it) and, late in
-    the cycle, asks the engine to shift the next step back across by that offset and to turn
-    the heading error out. Corrections saturate at the engine's declared bounds (3 cm, 3 deg
-    per cycle), as any actuator does; ``saturated`` counts how often.
+    while walking, it averages the pose's signed cross-track offset and heading over a window of
+    each gait cycle (:data:`CORRECTION_WINDOWS`: where the body has settled; it sways within a
+    cycle) and, at the window's end, asks the engine to shift the next step back across by that
+    offset and to turn the heading error out. Corrections saturate at the engine's declared
+    bounds (3 cm, 3 deg per cycle), as any actuator does; ``saturated`` counts how often. (5 cm
+    / 5 deg bounds gained 0.1 cm on the straight line and made 4 of 7 right-angle trials fail.)
     """
 
     polyline: np.ndarray
     pose_fn: Callable
     gain: float = 1.0
-    correct_at_phase: float = 0.8
+    windows: dict = field(default_factory=lambda: dict(CORRECTION_WINDOWS))
     corrections: int = 0
     saturated: int = 0
     _cycle: int = -1
@@ -330,12 +340,13 @@ class CycleCorrector:
             return
         if out.cycle != self._cycle:
             self._cycle, self._done, self._lat, self._yaw = out.cycle, False, [], []
+        lo, hi = self.windows.get(out.gait, (0.0, 0.8))
         pose = self.pose_fn()
-        if pose is not None and pose.time_s != self._last_t:
+        if pose is not None and pose.time_s != self._last_t and lo <= out.phase <= hi:
             self._last_t = pose.time_s
             self._lat.append(float(signed_lateral_m(np.asarray(pose.position_ned_m[None, :2]), self.polyline)[0]))
             self._yaw.append(pose.yaw_rad)
-        if self._done or out.phase < self.correct_at_phase or not self._lat:
+        if self._done or out.phase < hi or not self._lat:
             return
         lat = -self.gain * float(np.mean(self._lat))
         head = -self.gain * float(np.mean(self._yaw))

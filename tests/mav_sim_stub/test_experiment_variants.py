@@ -87,3 +87,30 @@ def test_command_line_calibrated_needs_this_seeds_calibration(tmp_path, capsys):
                          str(tmp_path / "o"), "--calibrated", str(tmp_path / "missing.toml")])
     assert args.func(args) == 2
     assert "morphogear calibrate --sim --seed 5" in capsys.readouterr().err
+
+
+def test_trot_corrections_use_the_settled_late_part_of_the_cycle():
+    from types import SimpleNamespace
+
+    from mav_sim_stub.experiment import CORRECTION_WINDOWS, CycleCorrector, reference_path
+
+    pose = {"t": 0.0, "e": 0.0}
+    c = CycleCorrector(polyline=reference_path("straight", 1.0, 0.0),
+                       pose_fn=lambda: SimpleNamespace(time_s=pose["t"], position_ned_m=np.array([0.3, pose["e"], 0.0]),
+                                                       yaw_rad=0.0))
+    got = []
+    engine = SimpleNamespace(max_lateral_m=0.03, max_heading_rad=math.radians(3.0),
+                             correct=lambda lateral_m, heading_rad: got.append((lateral_m, heading_rad)))
+    lo, hi = CORRECTION_WINDOWS["trot"]
+    for k in range(100):
+        phase = k / 100
+        pose["t"], pose["e"] = k * 0.01, (0.05 if phase < lo else 0.01)    # early sway 5 cm, settled 1 cm
+        c(engine, SimpleNamespace(state="walking", cycle=0, phase=phase, gait="trot"))
+    assert len(got) == 1 and got[0][0] == pytest.approx(-0.01)
+    got.clear()
+    c2 = CycleCorrector(polyline=c.polyline, pose_fn=c.pose_fn)
+    for k in range(100):                                        # the gallop averages the whole cycle
+        phase = k / 100
+        pose["t"], pose["e"] = 10 + k * 0.01, (0.05 if phase < 0.4 else 0.01)
+        c2(engine, SimpleNamespace(state="walking", cycle=0, phase=phase, gait="gallop"))
+    assert len(got) == 1 and -0.04 < got[0][0] < -0.02
