@@ -461,6 +461,7 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         meter = EnergyMeter(lambda: assist_box[0] is not None and assist_box[0].walking)
     runner = LockstepRunner(vehicle, mocap_seed=mocap_seed, fc=fc, fc_hooks=[meter] if meter else None)
     cal = np.zeros((4, 3)) if cfg.calibration_rad is None else np.asarray(cfg.calibration_rad, dtype=float)
+    vehicle.goal_limit_shift_rad = -cal      # the calibrated driver's servo limits
     nav = None
     pose_fn = lambda: runner.last_mocap        # noqa: E731
     if cfg.closed_loop and cfg.pose_source != "mocap":

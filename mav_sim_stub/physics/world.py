@@ -130,6 +130,10 @@ class MujocoVehicle:
         self.data = mujoco.MjData(self.model)
         self._ix = self._index()
         self._offset = np.asarray(self.errors.zero_offset_rad, dtype=float).copy()
+        # the servos' position limits in the goal convention: the joint limits, moved by -c when
+        # the controller drives through a calibration c (its driver derives the limits through
+        # the calibrated servo map); (4, 3) rad
+        self.goal_limit_shift_rad = np.zeros((len(robot.legs), 3))
         self._grip_lo = min(robot.gripper.open_rad, robot.gripper.closed_rad)
         self._grip_hi = max(robot.gripper.open_rad, robot.gripper.closed_rad)
         self._servo_act_flat = self._ix.servo_act.ravel()
@@ -246,7 +250,8 @@ class MujocoVehicle:
         grips = np.asarray(grippers_rad, dtype=float)
         if legs.shape != (4, 3) or grips.shape != (4,):
             raise VehicleInputError(f"expected legs (4, 3) and grippers (4,), got {legs.shape} and {grips.shape}")
-        lo, hi = self.kin.lower_rad, self.kin.upper_rad
+        lo = self.kin.lower_rad + self.goal_limit_shift_rad
+        hi = self.kin.upper_rad + self.goal_limit_shift_rad
         # One pass: NaN fails both comparisons, so it lands in the slow path below.
         if ((legs >= lo - 1e-9) & (legs <= hi + 1e-9)).all() and \
                 ((grips >= self._grip_lo - 1e-9) & (grips <= self._grip_hi + 1e-9)).all():
@@ -258,7 +263,7 @@ class MujocoVehicle:
             li, j = (int(v) for v in np.argwhere(over)[0])
             raise VehicleInputError(
                 f"{self.robot.legs[li].name}.{LEG_JOINTS[j]} goal {math.degrees(legs[li, j]):.2f} deg is "
-                f"outside [{math.degrees(lo[j]):.1f}, {math.degrees(hi[j]):.1f}] deg")
+                f"outside [{math.degrees(lo[li, j]):.1f}, {math.degrees(hi[li, j]):.1f}] deg")
         raise VehicleInputError(f"gripper goals {np.degrees(grips).round(2).tolist()} deg outside "
                                 f"[{math.degrees(self._grip_lo):.1f}, {math.degrees(self._grip_hi):.1f}] deg")
 

@@ -152,7 +152,7 @@ def test_calibrate_sim_twice_improves_then_converges(tmp_path):
     d = tmp_path / "params"
     d.mkdir()
     for f in default_params_dir().iterdir():
-        if f.suffix in (".toml", ".parm"):
+        if f.suffix in (".toml", ".parm") and not f.name.startswith("calibration_sim"):
             (d / f.name).write_text(f.read_text())
     first = _cli("--sim", "--seed", "0", "--dir", str(d))
     assert first.returncode == 0, first.stdout + first.stderr

@@ -114,3 +114,26 @@ def test_trot_corrections_use_the_settled_late_part_of_the_cycle():
         pose["t"], pose["e"] = 10 + k * 0.01, (0.05 if phase < 0.4 else 0.01)
         c2(engine, SimpleNamespace(state="walking", cycle=0, phase=phase, gait="gallop"))
     assert len(got) == 1 and -0.04 < got[0][0] < -0.02
+
+
+def test_calibrated_goals_get_the_calibrated_servo_limits():
+    """A joint planned at its limit goes out as limit - c through a calibration c; the servo
+    limits a calibrated driver writes move with it (they refused 6 of 7 calibrated right-angle
+    trials at 30.01 deg before)."""
+    from companion.params import load_gait, load_robot
+    from mav_sim_stub.physics import MujocoVehicle, StartPose
+    from mav_sim_stub.physics.world import VehicleInputError
+
+    robot = load_robot()
+    v = MujocoVehicle(robot, StartPose.standing(robot, load_gait().common.theta1_init_rad), live_grippers=False)
+    grips = np.full(4, robot.gripper.closed_rad)
+    legs = StartPose.standing(robot, load_gait().common.theta1_init_rad).legs_rad.copy()
+    legs[1, 0] = v.kin.upper_rad[0] + math.radians(0.5)
+    with pytest.raises(VehicleInputError, match="right_hind.hip_yaw"):
+        v.set_joint_targets(legs, grips)
+    v.goal_limit_shift_rad = np.zeros((4, 3))
+    v.goal_limit_shift_rad[1, 0] = math.radians(0.7)
+    v.set_joint_targets(legs, grips)                       # inside the shifted limit
+    legs[1, 0] += math.radians(0.3)
+    with pytest.raises(VehicleInputError, match=r"outside \[-29.3, 30.7\]"):
+        v.set_joint_targets(legs, grips)
