@@ -317,7 +317,10 @@ class CycleCorrector:
     while walking, it averages the pose's signed cross-track offset and heading over a window of
     each gait cycle (:data:`CORRECTION_WINDOWS`: where the body has settled; it sways within a
     cycle) and, at the window's end, asks the engine to shift the next step back across by that
-    offset and to turn the heading error out. Corrections saturate at the engine's declared
+    offset plus ``integral_gain`` times the sum of the offsets of this command's earlier cycles
+    (a PI law per cycle: the gallop kept a steady 2 cm bias to the right with P alone, RMSE 2.6
+    cm; with the sum 2.1 cm; the sum starts again with every command), and to turn the heading
+    error out. Corrections saturate at the engine's declared
     bounds (3 cm, 3 deg per cycle), as any actuator does; ``saturated`` counts how often. (5 cm
     / 5 deg bounds gained 0.1 cm on the straight line and made 4 of 7 right-angle trials fail.)
     """
@@ -325,6 +328,7 @@ class CycleCorrector:
     polyline: np.ndarray
     pose_fn: Callable
     gain: float = 1.0
+    integral_gain: float = 0.3
     windows: dict = field(default_factory=lambda: dict(CORRECTION_WINDOWS))
     corrections: int = 0
     saturated: int = 0
@@ -333,10 +337,11 @@ class CycleCorrector:
     _lat: list = field(default_factory=list)
     _yaw: list = field(default_factory=list)
     _last_t: float = -1.0
+    _sum: float = 0.0
 
     def __call__(self, engine, out) -> None:
         if out.state != "walking":
-            self._cycle, self._lat, self._yaw = -1, [], []
+            self._cycle, self._lat, self._yaw, self._sum = -1, [], [], 0.0
             return
         if out.cycle != self._cycle:
             self._cycle, self._done, self._lat, self._yaw = out.cycle, False, [], []
@@ -348,11 +353,13 @@ class CycleCorrector:
             self._yaw.append(pose.yaw_rad)
         if self._done or out.phase < hi or not self._lat:
             return
-        lat = -self.gain * float(np.mean(self._lat))
+        e = float(np.mean(self._lat))
+        lat = -self.gain * e - self.integral_gain * (self._sum + e)
         head = -self.gain * float(np.mean(self._yaw))
         lim_l, lim_h = engine.max_lateral_m, engine.max_heading_rad
         if abs(lat) > lim_l or abs(head) > lim_h:
             self.saturated += 1
+        self._sum += e      # kept growing while saturated: stopping it (anti-wind-up) gave 2.2 cm, not 2.1
         engine.correct(lateral_m=max(-lim_l, min(lim_l, lat)), heading_rad=max(-lim_h, min(lim_h, head)))
         self.corrections += 1
         self._done = True

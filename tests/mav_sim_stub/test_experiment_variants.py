@@ -95,7 +95,7 @@ def test_trot_corrections_use_the_settled_late_part_of_the_cycle():
     from mav_sim_stub.experiment import CORRECTION_WINDOWS, CycleCorrector, reference_path
 
     pose = {"t": 0.0, "e": 0.0}
-    c = CycleCorrector(polyline=reference_path("straight", 1.0, 0.0),
+    c = CycleCorrector(polyline=reference_path("straight", 1.0, 0.0), integral_gain=0.0,
                        pose_fn=lambda: SimpleNamespace(time_s=pose["t"], position_ned_m=np.array([0.3, pose["e"], 0.0]),
                                                        yaw_rad=0.0))
     got = []
@@ -108,7 +108,7 @@ def test_trot_corrections_use_the_settled_late_part_of_the_cycle():
         c(engine, SimpleNamespace(state="walking", cycle=0, phase=phase, gait="trot"))
     assert len(got) == 1 and got[0][0] == pytest.approx(-0.01)
     got.clear()
-    c2 = CycleCorrector(polyline=c.polyline, pose_fn=c.pose_fn)
+    c2 = CycleCorrector(polyline=c.polyline, pose_fn=c.pose_fn, integral_gain=0.0)
     for k in range(100):                                        # the gallop averages the whole cycle
         phase = k / 100
         pose["t"], pose["e"] = 10 + k * 0.01, (0.05 if phase < 0.4 else 0.01)
@@ -137,3 +137,27 @@ def test_calibrated_goals_get_the_calibrated_servo_limits():
     legs[1, 0] += math.radians(0.3)
     with pytest.raises(VehicleInputError, match=r"outside \[-29.3, 30.7\]"):
         v.set_joint_targets(legs, grips)
+
+
+def test_the_integral_term_removes_a_steady_offset_and_restarts_with_each_command():
+    from types import SimpleNamespace
+
+    from mav_sim_stub.experiment import CycleCorrector, reference_path
+
+    pose = {"t": 0.0}
+    c = CycleCorrector(polyline=reference_path("straight", 1.0, 0.0), integral_gain=0.5,
+                       pose_fn=lambda: SimpleNamespace(time_s=pose["t"], position_ned_m=np.array([0.3, 0.01, 0.0]),
+                                                       yaw_rad=0.0))
+    got = []
+    engine = SimpleNamespace(max_lateral_m=0.03, max_heading_rad=math.radians(3.0),
+                             correct=lambda lateral_m, heading_rad: got.append(lateral_m))
+    for cycle in range(3):
+        for k in range(100):
+            pose["t"] += 0.01
+            c(engine, SimpleNamespace(state="walking", cycle=cycle, phase=k / 100, gait="gallop"))
+    assert got == pytest.approx([-0.015, -0.02, -0.025])      # 1 cm offset: P 1 cm + 0.5 x the sum
+    c(engine, SimpleNamespace(state="standing", cycle=0, phase=0.0, gait=None))
+    for k in range(100):
+        pose["t"] += 0.01
+        c(engine, SimpleNamespace(state="walking", cycle=0, phase=k / 100, gait="gallop"))
+    assert got[-1] == pytest.approx(-0.015)                    # a new command starts the sum again
