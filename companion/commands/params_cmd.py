@@ -62,6 +62,17 @@ def run_show(args) -> int:
             "assist": {**_plain(assist), "fc": assist.fc_params},
             "derived": {"frame_mass_kg": round(robot.frame_mass_kg, 4),
                         "legs_mass_kg": round(robot.legs_mass_kg, 4)}}
+    from companion.estimator_params import load_estimator
+    from companion.params import load_calibration
+
+    data["estimator"] = _plain(load_estimator(d / "estimator.toml"))
+    if (d / "calibration.toml").exists():
+        cal = load_calibration(d / "calibration.toml", robot.leg_names)
+        data["calibration"] = {
+            "source": cal.source, "created_utc": cal.created_utc, "method": cal.method,
+            "hip_yaw_sigma_deg": round(math.degrees(cal.hip_yaw_sigma_rad), 6),
+            "joint_zero_offset_deg": {n: [round(math.degrees(float(v)), 6) for v in row]
+                                      for n, row in zip(robot.leg_names, cal.offsets_rad, strict=True)}}
     if args.json:
         print(json.dumps(data, indent=2))
     else:

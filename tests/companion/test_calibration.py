@@ -175,3 +175,14 @@ def test_calibrate_sim_twice_improves_then_converges(tmp_path):
     bad = _cli("--sim", "--dir", str(d))
     assert bad.returncode == 2 and "calibration_sim_seed0.toml" in bad.stderr
     assert path.read_text() == broken
+
+
+def test_params_show_includes_the_calibration_and_the_estimator():
+    import json
+
+    out = subprocess.run([sys.executable, "-m", "companion.cli", "params", "show", "--json"], capture_output=True,
+                         text=True, timeout=60, cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["calibration"]["joint_zero_offset_deg"][NAMES[0]] == [0.0, 0.0, 0.0]
+    assert data["estimator"]["forward"]["rate_hz"] == 10.0
