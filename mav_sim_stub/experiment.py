@@ -309,6 +309,10 @@ class PathFollower:
 # moves continuously and sways, so the whole cycle's mean is the better measure (2.6 cm; a late
 # window gave 3.1 cm). Canter as the gallop.
 CORRECTION_WINDOWS = {"trot": (0.55, 0.95), "canter": (0.0, 0.8), "gallop": (0.0, 0.8)}
+# The integral term (see CycleCorrector), per gait: the gallop's steady bias goes with it (RMSE
+# 2.6 -> 2.1 cm); the trot is unchanged by it (2.6 / 10.0 -> 2.7 / 9.7 cm; right angle 3.5 / 11.1
+# -> 3.4 / 10.5); the canter, whose plan zig-zags by 10 cm, gets worse (4.5 / 9.9 -> 5.0 / 11.1).
+INTEGRAL_GAINS = {"trot": 0.3, "canter": 0.0, "gallop": 0.3}
 
 
 @dataclass
@@ -317,7 +321,8 @@ class CycleCorrector:
     while walking, it averages the pose's signed cross-track offset and heading over a window of
     each gait cycle (:data:`CORRECTION_WINDOWS`: where the body has settled; it sways within a
     cycle) and, at the window's end, asks the engine to shift the next step back across by that
-    offset plus ``integral_gain`` times the sum of the offsets of this command's earlier cycles
+    offset plus ``integral_gain`` (default: :data:`INTEGRAL_GAINS` of the gait) times the sum of
+    the offsets of this command's cycles so far
     (a PI law per cycle: the gallop kept a steady 2 cm bias to the right with P alone, RMSE 2.6
     cm; with the sum 2.1 cm; the sum starts again with every command), and to turn the heading
     error out. Corrections saturate at the engine's declared
@@ -328,7 +333,7 @@ class CycleCorrector:
     polyline: np.ndarray
     pose_fn: Callable
     gain: float = 1.0
-    integral_gain: float = 0.3
+    integral_gain: float | None = None       # None: INTEGRAL_GAINS of the gait
     windows: dict = field(default_factory=lambda: dict(CORRECTION_WINDOWS))
     corrections: int = 0
     saturated: int = 0
@@ -354,7 +359,8 @@ class CycleCorrector:
         if self._done or out.phase < hi or not self._lat:
             return
         e = float(np.mean(self._lat))
-        lat = -self.gain * e - self.integral_gain * (self._sum + e)
+        ki = INTEGRAL_GAINS.get(out.gait, 0.0) if self.integral_gain is None else self.integral_gain
+        lat = -self.gain * e - ki * (self._sum + e)
         head = -self.gain * float(np.mean(self._yaw))
         lim_l, lim_h = engine.max_lateral_m, engine.max_heading_rad
         if abs(lat) > lim_l or abs(head) > lim_h:
