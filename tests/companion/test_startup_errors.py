@@ -41,11 +41,17 @@ CASES = [
     # it was loaded after the servo bus had opened and the legs had taken their stance
     ("assist.toml", lambda p: p.write_text(p.read_text().replace("version = 1", "version = 1\nbogus_n = 1", 1)),
      ["assist.toml", "bogus_n", "unknown"]),
+    # the calibration is folded into the servo map before the bus opens; the estimator tuning too
+    ("calibration.toml", lambda p: p.write_text(p.read_text().replace("right_front = [0.0000", "right_front = [12.0", 1)),
+     ["calibration.toml", "right_front[0]", "outside"]),
+    ("estimator.toml", lambda p: p.write_text(p.read_text().replace("rate_hz = 10.0", "rate_hz = 1.0", 1)),
+     ["estimator.toml", "forward.rate_hz", "outside"]),
 ]
 
 
 @pytest.mark.parametrize("name, edit, expected", CASES,
-                         ids=["incompatible", "unknown-key", "corrupt", "assist-unknown-key"])
+                         ids=["incompatible", "unknown-key", "corrupt", "assist-unknown-key",
+                              "calibration-out-of-range", "estimator-forward-rate"])
 def test_companion_refuses_bad_params_before_opening_anything(tmp_path, name, edit, expected):
     params = _params(tmp_path, name, edit)
     master, slave = os.openpty()
