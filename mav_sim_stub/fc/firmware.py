@@ -182,6 +182,7 @@ class FlightController:
         self.extnav_time_s: float | None = None
         self.extnav_received = 0
         self.extnav_resets = 0
+        self.extnav_ignored = 0         # ExtNav messages while VISO_TYPE is 0
         self._extnav_reset_counter: int | None = None
         self.est = self._position_source(self.est, 0.0)
         self.home_ned = self.est.position_ned_m.copy()
@@ -323,7 +324,9 @@ class FlightController:
 
     def _extnav(self, kind: str, north_m: float, east_m: float, reset_counter: int | None) -> None:
         if self.params.int("VISO_TYPE") == 0:
-            self._count_drop(f"extnav_off:{kind}")        # VISO_TYPE 0: not consumed
+            # not consumed, as ArduPilot without visual odometry; counted apart from `dropped`
+            # (which feeds SYS_STATUS errors): the companion forwards its estimate regardless
+            self.extnav_ignored += 1
             return
         if not (math.isfinite(north_m) and math.isfinite(east_m)):
             self._count_drop(f"extnav_invalid:{kind}")

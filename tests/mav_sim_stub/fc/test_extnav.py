@@ -53,7 +53,7 @@ def test_extnav_ignored_with_viso_type_0_and_with_gps_source(make_fc):
     fc.handle(_vpe(1.0, 1.0))
     _run(fc, loop, 0.05)
     assert np.linalg.norm(_local(fc)) < 0.1
-    assert fc.dropped.get("extnav_off:VISION_POSITION_ESTIMATE") == 1
+    assert fc.extnav_ignored == 1 and not fc.dropped          # not an error: SYS_STATUS stays clean
     fc2, _, loop2 = make_fc(VISO_TYPE=1)            # EK3_SRC1_POSXY 3 (GPS), the default
     fc2.handle(_vpe(1.0, 1.0))
     _run(fc2, loop2, 0.05)
