@@ -58,7 +58,7 @@ class Recorder:
 def rig(robot, gait_params, tmp_path):
     emu = DynamixelBusEmulator.from_robot(robot, wire_time=False)
     path = emu.start()
-    bus = DynamixelBus(robot, path, latency_timer_ms=1.0)
+    bus = DynamixelBus(robot, path, latency_timer_ms=8.0)
     try:
         bus.open()
         body = Body(robot, gait_params, bus, log_path=tmp_path / "joints.csv", min_assist_fraction=0.25)
