@@ -52,6 +52,14 @@ class ServoPhysicsLink:
         self._knee_ids = [robot.servo(leg, "knee").id for leg in robot.leg_names]
         self._k = 0
         self.rejected_goals = 0     # goal sets the world refused (outside its joint limits)
+        # an independent check that nothing on the bus moved a servo by itself (garbage taken
+        # for a goal): a torqued goal that changes by more than goal_jump_rad in one coupling
+        # period. The companion's own goals move at most ~0.03 rad per 5 ms tick, a few ticks'
+        # worth if the sim falls behind; a random goal is typically radians away.
+        self.goal_jump_rad = 0.35
+        self.goal_jumps = 0
+        self.max_goal_step_rad = 0.0
+        self._last_goals = None
         self.coupling.set_joint_states(*vehicle.joint_positions())
 
     def start(self, rt_priority: int | None = None) -> str:
@@ -63,6 +71,20 @@ class ServoPhysicsLink:
         """
         sys.setswitchinterval(min(sys.getswitchinterval(), 0.0002))
         return self.emulator.start(rt_priority=rt_priority)
+
+    def _watch_goals(self, legs, grips, legs_on, grips_on) -> None:
+        goals = np.concatenate([np.ravel(legs), np.ravel(grips)])
+        on = np.concatenate([np.ravel(legs_on), np.ravel(grips_on)])
+        last, self._last_goals = self._last_goals, (goals, on)
+        if last is None:
+            return
+        both = on & last[1]
+        if not both.any():
+            return
+        step = float(np.max(np.abs(goals - last[0])[both]))
+        self.max_goal_step_rad = max(self.max_goal_step_rad, step)
+        if step > self.goal_jump_rad:
+            self.goal_jumps += 1
 
     def stop(self) -> None:
         self.emulator.stop()
@@ -81,6 +103,7 @@ class ServoPhysicsLink:
         else:
             self.vehicle.set_torque(True)
             held_legs, held_grips = self._held
+            self._watch_goals(goals_legs, goals_grips, legs_on, grips_on)
             legs = np.where(legs_on, goals_legs, held_legs)
             grips = np.where(grips_on, goals_grips, held_grips)
             try:

@@ -57,6 +57,22 @@ def _overrides(items: list[str]) -> dict[str, float]:
     return out
 
 
+BUS_REPORT_S = 2.0
+
+
+def _bus_report(link, injector, last: str | None) -> str | None:
+    """Print the servo bus counters once any fault was injected, when they changed."""
+    if not injector.changes:
+        return last
+    st = link.emulator.stats
+    line = (f"servo bus: instructions {st['instructions']}, corrupt instructions {st['corrupt']}, "
+            f"replies {st['replies']}, noise bytes in/out {st['noise_rx_bytes']}/{st['noise_tx_bytes']}, "
+            f"goal jumps {link.goal_jumps} (largest goal step {link.max_goal_step_rad:.3f} rad)")
+    if line != last:
+        print(line, flush=True)
+    return line
+
+
 def build_vehicle(kind: str, robot, physics_hz: float, gait=None):
     """The Vehicle the FC flies: the MuJoCo world on its landing gear, or the rigid body.
 
@@ -99,12 +115,16 @@ def run(args) -> int:
     vehicle = build_vehicle(args.vehicle, robot, PHYSICS_HZ, gait=gait)
     fc = FlightController(vehicle, params, robot=robot)
     loop = SimLoop(fc, vehicle, physics_hz=PHYSICS_HZ)
-    link = None
+    link = injector = None
     if not args.no_servos and args.vehicle == "mujoco":
+        from mav_sim_stub.fault_injection import ServoFaultInjector
         from mav_sim_stub.servo_link import ServoPhysicsLink
 
         link = ServoPhysicsLink(robot, vehicle, PHYSICS_HZ, limp_when_off=args.limp_torque_off)
         loop.add_hook(link)
+        injector = ServoFaultInjector(link.emulator, seed=params.int("SIM_SEED"))
+        injector.apply_all(params)            # --param SIM_SRV_...=... at start
+        fc.param_hooks.append(injector)       # PARAM_SET SIM_SRV_... while running
         servo_path = link.start(rt_priority=args.servo_rt_priority)
     try:
         server = RealTimeServer(loop, [args.master, *args.out], speed=args.speed)
@@ -120,14 +140,19 @@ def run(args) -> int:
                 print(f"MAVLink endpoint: {ep}")
             print("ready (Ctrl-C to stop)", flush=True)
             t0 = time.monotonic()
+            last_report, reported = t0, None
             try:
                 while args.duration <= 0 or time.monotonic() - t0 < args.duration:
                     time.sleep(0.2)
+                    if link is not None and time.monotonic() - last_report >= BUS_REPORT_S:
+                        last_report = time.monotonic()
+                        reported = _bus_report(link, injector, reported)
             except KeyboardInterrupt:
                 pass
     finally:            # the FC loop (which calls the servo hook) has stopped before the bus goes
         if link is not None:
             link.stop()
+            _bus_report(link, injector, None)
     print(f"morphogear sim: stopped after {loop.time_s:.1f} s simulated; "
           f"dropped frames {server.bad_frames}, unhandled {sum(fc.dropped.values())}", file=sys.stderr)
     return 0

@@ -19,8 +19,10 @@ Bus behaviour it reproduces:
     own transmission, one after another, so bus timing matches a real half-duplex bus.
 
 Fault injection: :meth:`silence`, :meth:`set_overheat`, :meth:`set_overload`,
-:meth:`set_voltage`, :meth:`corrupt_next_reply`, :meth:`corrupt_next_instruction`, and a seeded
-random corruption probability for either direction.
+:meth:`set_voltage`, :meth:`corrupt_next_reply`, :meth:`corrupt_next_instruction`, a seeded
+random corruption probability per packet for either direction (:meth:`set_corruption`), and
+line noise: each byte on the wire, both directions, hit with a probability
+(:meth:`set_byte_noise`), so headers, lengths and ids get hit too, not only payloads.
 
 Joint states come from a :class:`~mav_sim_stub.dynamixel.backend.ServoBackend` (default: the
 built-in motion model); the real-time runner reads :meth:`goal_ticks` and writes present
@@ -35,6 +37,7 @@ from __future__ import annotations
 import collections
 import ctypes
 import functools
+import math
 import os
 import pty
 import random
@@ -135,6 +138,9 @@ class DynamixelBusEmulator:
         self._corrupt_instr_next = 0
         self._corrupt_reply_p = 0.0
         self._corrupt_instr_p = 0.0
+        self._noise_p = 0.0
+        self._noise_rng = random.Random(seed)
+        self._noise_gap = 0           # clean bytes left before the next hit
         self._master: int | None = None
         self._slave: int | None = None
         self._wake_r: int | None = None
@@ -143,7 +149,8 @@ class DynamixelBusEmulator:
         self._stop = threading.Event()
         self._bus_free_s = 0.0
         self.path: str | None = None
-        self.stats = {"instructions": 0, "corrupt": 0, "replies": 0, "skipped_bytes": 0}
+        self.stats = {"instructions": 0, "corrupt": 0, "replies": 0, "skipped_bytes": 0,
+                      "noise_rx_bytes": 0, "noise_tx_bytes": 0}
         # the last packets on the wire: ("rx", instruction bytes) / ("tx", status bytes)
         self.wire_log: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=256)
 
@@ -302,6 +309,46 @@ class DynamixelBusEmulator:
             if seed is not None:
                 self._rng.seed(seed)
 
+    def set_byte_noise(self, probability: float, seed: int | None = None) -> None:
+        """Line noise: every byte on the bus (instructions as the servos hear them, status
+        packets as the master hears them) gets one random bit flipped with ``probability``.
+        Counted in ``stats["noise_rx_bytes"]`` / ``stats["noise_tx_bytes"]``.
+
+        Raises:
+            ValueError: for a probability outside 0..1.
+        """
+        if not 0.0 <= probability <= 1.0:
+            raise ValueError(f"probability {probability!r} is outside 0..1")
+        with self._lock:
+            self._noise_p = float(probability)
+            if seed is not None:
+                self._noise_rng.seed(seed)
+            self._noise_gap = self._draw_gap()
+
+    def _draw_gap(self) -> int:
+        """Clean bytes before the next hit: geometric with the noise probability."""
+        p = self._noise_p
+        if p <= 0.0:
+            return -1
+        if p >= 1.0:
+            return 0
+        return int(math.log(1.0 - self._noise_rng.random()) / math.log(1.0 - p))
+
+    def _noisy(self, data: bytes, key: str) -> bytes:
+        """``data`` as line noise leaves it (call with the lock held)."""
+        if self._noise_p <= 0.0 or not data:
+            return data
+        out = None
+        i = self._noise_gap
+        while i < len(data):
+            if out is None:
+                out = bytearray(data)
+            out[i] ^= 1 << self._noise_rng.randrange(8)
+            self.stats[key] += 1
+            i += 1 + self._draw_gap()
+        self._noise_gap = i - len(data)
+        return data if out is None else bytes(out)
+
     # ------------------------------------------------------------------ serving
 
     def _port_baud(self) -> int:
@@ -338,6 +385,7 @@ class DynamixelBusEmulator:
         baud = self._port_baud()
         byte_s = BITS_PER_BYTE / baud
         with self._lock:
+            data = self._noisy(data, "noise_rx_bytes")
             events = self._parser.feed(data, arrival_s)
             self.stats["skipped_bytes"] = self._parser.skipped_bytes
         for ev in events:
@@ -359,6 +407,8 @@ class DynamixelBusEmulator:
                     with self._lock:
                         packet = packet()
                 packet = self._maybe_corrupt_reply(packet)
+                with self._lock:
+                    packet = self._noisy(packet, "noise_tx_bytes")
                 self.wire_log.append(("tx", packet))
                 self.stats["replies"] += 1
                 if self.wire_time:

@@ -61,6 +61,26 @@ class BatteryModel:
         self._consumed_ah = 0.0
         self._current_a = idle_current_a
 
+    def open_circuit_range_v(self) -> tuple[float, float]:
+        """Open-circuit voltage of this pack when empty and when full (V)."""
+        k = self._cell_scale * self.cells
+        return float(_CELL_V[0] * k), float(_CELL_V[-1] * k)
+
+    def set_open_circuit_voltage(self, voltage_v: float) -> None:
+        """Fault injection (``SIM_BATT_VOLTAGE`` set at run time, as in ArduPilot SITL): the
+        charge jumps to the level whose open-circuit voltage is ``voltage_v``. What the pack has
+        delivered so far (``consumed_mah``) is unchanged: the FC's monitor integrates current, so
+        a sudden sag shows in the voltage, not in the remaining capacity.
+
+        Raises:
+            ValueError: a voltage outside the pack's empty..full open-circuit range.
+        """
+        lo, hi = self.open_circuit_range_v()
+        if not lo <= voltage_v <= hi:
+            raise ValueError(f"{voltage_v:g} V is outside this pack's {lo:.2f}..{hi:.2f} V")
+        cell = voltage_v / (self._cell_scale * self.cells)
+        self._soc = float(np.interp(cell, _CELL_V, _SOC))
+
     def current_for(self, thrust_n: np.ndarray) -> float:
         """Current drawn (A) for these per-rotor thrusts (N)."""
         t = np.clip(np.asarray(thrust_n, dtype=float), 0.0, None)

@@ -161,6 +161,9 @@ class FlightController:
         self.battery = BatteryModel(p["SIM_BATT_CAP_AH"], p["SIM_BATT_VOLTAGE"], p.int("SIM_BATT_CELLS"),
                                     p["SIM_BATT_START"], p["SIM_BATT_RES"], p["SIM_BATT_HOVER_A"],
                                     p["SIM_BATT_IDLE_A"], hover_n, self.airframe.rotor_count)
+        # (name, value) -> None, called when a PARAM_SET changed a value; may raise
+        # ParamRejected to refuse it (``morphogear sim`` applies SIM_SRV_* to its servo bus here)
+        self.param_hooks: list = []
         self.mission = MissionProtocol()
         self._enc = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
         # time and state
@@ -962,16 +965,29 @@ class FlightController:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param: unknown {name}")
             self._count_drop("unknown_param")
             return []
+        old = self.params[name]
         try:
             self.params.set(name, msg.param_value)
+            self._param_changed(name)
         except ParamRejected as exc:
+            self.params.set(name, old)          # refused by the table or by whoever applies it
+            self._param_changed(name, reverted=True)
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param: {exc}")
-        self._param_changed(name)
         reply = self._param_value(name)
         self._queue(reply)        # ArduPilot announces the new value on every link
         return []
 
-    def _param_changed(self, name: str) -> None:
+    def _param_changed(self, name: str, reverted: bool = False) -> None:
+        """Apply a value set at run time. Raises ParamRejected if it cannot be applied (the
+        caller puts the old value back and calls this again with ``reverted``)."""
+        if name == "SIM_BATT_VOLTAGE" and not reverted:
+            try:
+                self.battery.set_open_circuit_voltage(self.params[name])
+            except ValueError as exc:
+                raise ParamRejected(f"{name}: {exc}") from None
+            self.statustext(mavlink.MAV_SEVERITY_INFO, f"SIM: battery set to {self.params[name]:.2f}V")
+        for hook in self.param_hooks:
+            hook(name, self.params[name])
         if name.startswith(("ATC_", "PSC_", "WPNAV_", "ANGLE_MAX", "MOT_SPIN", "PILOT_ACC")):
             self.controller.gains = Gains.from_params(self.params)
             sp = self._new_shaper(self._shaper.pos)

@@ -28,6 +28,7 @@ class ParamSpec:
     lo: float
     hi: float
     doc: str
+    bits: int | None = None      # a bitmask parameter: only these bits may be set
 
 
 def _specs() -> dict[str, ParamSpec]:
@@ -107,7 +108,8 @@ def _specs() -> dict[str, ParamSpec]:
         ("SIM_OPOS_LNG", REAL32, -180, 180, "deg origin longitude"),
         ("SIM_OPOS_ALT", REAL32, -500, 9000, "m origin ground altitude AMSL"),
         ("SIM_OPOS_HDG", REAL32, -180, 360, "deg initial heading"),
-        ("SIM_BATT_VOLTAGE", REAL32, 1, 60, "V full-charge pack voltage"),
+        ("SIM_BATT_VOLTAGE", REAL32, 1, 60, "V pack voltage: at boot the full-charge voltage; set at run "
+                                            "time, the pack's charge jumps to this open-circuit voltage"),
         ("SIM_BATT_CELLS", INT32, 1, 14, "series cells"),
         ("SIM_BATT_CAP_AH", REAL32, 0.1, 100, "Ah true capacity"),
         ("SIM_BATT_START", REAL32, 0, 100, "% charge at boot"),
@@ -120,6 +122,14 @@ def _specs() -> dict[str, ParamSpec]:
         ("SIM_GYR_NOISE", REAL32, 0, 1, "rad/s 1-sigma gyro noise"),
         ("SIM_GPS_NUMSATS", INT32, 0, 40, "satellites (below 6: no 3D fix)"),
         ("SIM_SEED", INT32, 0, 2**31 - 1, "sensor noise seed"),
+        # servo bus fault injection (applied by ``morphogear sim`` to its Dynamixel emulator
+        # while it runs; see mav_sim_stub/fault_injection.py)
+        ("SIM_SRV_FAIL_ID", INT32, 0, 252, "servo id that stops answering, as if unplugged (0 none)"),
+        ("SIM_SRV_HWERR_ID", INT32, 0, 252, "servo id that raises SIM_SRV_HWERR (0 none)"),
+        ("SIM_SRV_HWERR", INT32, 0, 255, "hardware error bits: 1 input voltage, 4 overheating, "
+                                         "32 overload", 0b0010_0101),
+        ("SIM_SRV_NOISE", REAL32, 0, 1, "probability that a byte on the servo bus is corrupted "
+                                        "(each direction)"),
     ]
     return {r[0]: ParamSpec(*r) for r in rows}
 
@@ -178,6 +188,9 @@ class FcParams:
             raise ParamRejected(f"{name}: integer parameter, got {v:g}")
         if not (spec.lo <= v <= spec.hi):
             raise ParamRejected(f"{name}: {v:g} outside {spec.lo:g}..{spec.hi:g}")
+        if spec.bits is not None and int(v) & ~spec.bits:
+            raise ParamRejected(f"{name}: bits 0x{int(v) & ~spec.bits:X} not supported "
+                                f"(allowed mask 0x{spec.bits:X})")
         return v
 
     def __getitem__(self, name: str) -> float:

@@ -449,3 +449,23 @@ def test_rt_priority_serves_from_a_fifo_thread_or_is_refused_with_nothing_left_o
         port.closePort()
     finally:
         emu.stop()
+
+
+def test_byte_noise_rate_matches_the_probability_and_is_seeded():
+    from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
+
+    def hits(seed):
+        emu = DynamixelBusEmulator({1: "MX-28"}, wire_time=False)
+        emu.set_byte_noise(0.01, seed=seed)
+        data = bytes(range(256)) * 400            # 102 400 bytes
+        with emu._lock:
+            out = b"".join(emu._noisy(data[i:i + 97], "noise_rx_bytes") for i in range(0, len(data), 97))
+        assert len(out) == len(data)
+        diff = sum(a != b for a, b in zip(out, data, strict=True))
+        assert diff == emu.stats["noise_rx_bytes"]
+        return diff, out
+    n, out = hits(7)
+    assert 800 < n < 1250                          # 1024 expected
+    assert hits(7)[1] == out and hits(8)[1] != out
+    with pytest.raises(ValueError):
+        DynamixelBusEmulator({1: "MX-28"}).set_byte_noise(1.5)

@@ -553,3 +553,56 @@ def test_partial_thrust_on_the_ground_for_rotor_assisted_walking(make_fc):
     np.testing.assert_allclose(fc.throttle, fc.params["MOT_SPIN_ARM"])   # idle
     run_lockstep(loop, 2.5)
     assert not fc.armed
+
+
+def _param_set(fc, name: str, value: float):
+    fc.handle(wire(_gcs.param_set_encode(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)))
+    out = fc.outgoing()
+    pv = [m.param_value for m, _ in out if m.get_type() == "PARAM_VALUE" and m.param_id == name]
+    return pv[-1], [m.text for m, _ in out if m.get_type() == "STATUSTEXT"]
+
+
+def test_sim_batt_voltage_at_run_time_drops_the_pack_and_the_voltage_failsafe_lands(make_fc):
+    """Fault injection as in ArduPilot SITL: SIM_BATT_VOLTAGE set while flying drops the pack's
+    charge to that open-circuit voltage; BATT_LOW_VOLT + BATT_LOW_TIMER then fire the failsafe,
+    while the consumed capacity (what the FC's monitor integrates) does not jump."""
+    fc, veh, loop = make_fc(BATT_LOW_TIMER=1, BATT_FS_LOW_ACT=1)
+    settle(loop)
+    fc.set_mode(Mode.GUIDED)
+    fc.arm()
+    fc.takeoff(3.0)
+    run_lockstep(loop, 4.0)
+    used = fc.battery.reading().consumed_mah
+    value, said = _param_set(fc, "SIM_BATT_VOLTAGE", 21.3)   # open circuit; sags below 21 V at hover
+    assert value == pytest.approx(21.3) and any("battery set to 21.30V" in t for t in said)
+    run_lockstep(loop, 3.0, lambda lp: fc.failsafe_batt > 0)
+    assert fc.failsafe_batt == 1 and fc.mode == Mode.LAND
+    assert fc.battery.reading().voltage_v < 21.0
+    assert fc.battery.reading().consumed_mah - used < 20.0
+    # out of the pack's range: refused, the old value kept, a reason given
+    value, said = _param_set(fc, "SIM_BATT_VOLTAGE", 30.0)
+    assert value == pytest.approx(21.3) and any("outside this pack" in t for t in said)
+
+
+def test_a_param_hook_may_refuse_a_value_and_the_old_one_stays(make_fc):
+    from mav_sim_stub.fc.params_store import ParamRejected
+
+    fc, veh, loop = make_fc()
+    seen = []
+
+    def hook(name, value):
+        if name == "SIM_SRV_FAIL_ID" and value == 99:
+            raise ParamRejected("SIM_SRV_FAIL_ID: no servo 99 on the bus")
+        seen.append((name, value))
+
+    fc.param_hooks.append(hook)
+    assert _param_set(fc, "SIM_SRV_FAIL_ID", 5)[0] == 5.0
+    value, said = _param_set(fc, "SIM_SRV_FAIL_ID", 99)
+    assert value == 5.0 and fc.params["SIM_SRV_FAIL_ID"] == 5.0
+    assert any("no servo 99" in t for t in said)
+    assert seen == [("SIM_SRV_FAIL_ID", 5.0), ("SIM_SRV_FAIL_ID", 5.0)]   # applied, re-applied on revert
+    # the table's own checks: an unsupported hardware error bit, a probability above 1
+    value, said = _param_set(fc, "SIM_SRV_HWERR", 8)
+    assert value == 0.0 and any("not supported" in t for t in said)
+    value, said = _param_set(fc, "SIM_SRV_NOISE", 1.5)
+    assert value == 0.0 and any("outside 0..1" in t for t in said)
