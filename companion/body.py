@@ -109,6 +109,10 @@ class Body:
         load_threshold: |load| fraction of a knee servo above which its foot counts as loaded.
         fault_after_ticks: consecutive ticks whose feedback read failed before a servo fault is
             reported (one lost reply, already retried by the driver, is not a fault).
+        fault_probe_every: once that fault is reported, the feedback is read only every this
+            many ticks (to see the servo come back): each failed read waits out the driver's
+            timeouts and retries (tens of ms), and reading every tick would slow the 200 Hz
+            loop -- and with it the safe-stance move -- to a crawl.
         log_path: CSV of measured joint data every ``log_every`` ticks, or None.
         clock, sleep: monotonic seconds and a sleep (real time by default).
         min_assist_fraction: the gait engine's minimum rotor-assist share for a gait that needs
@@ -118,7 +122,7 @@ class Body:
     def __init__(self, robot: RobotParams, gait: GaitParams, bus: ServoBus, *,
                  health_every: int = 8, gripper_feedback_every: int = 8, feedback_every: int = 1,
                  load_threshold: float = 0.08,
-                 fault_after_ticks: int = 3,
+                 fault_after_ticks: int = 3, fault_probe_every: int = 20,
                  log_path: str | Path | None = None, log_every: int = 4,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep,
@@ -142,6 +146,9 @@ class Body:
         if fault_after_ticks < 1:
             raise ValueError(f"fault_after_ticks must be >= 1, got {fault_after_ticks}")
         self.fault_after_ticks = fault_after_ticks
+        if fault_probe_every < 1:
+            raise ValueError(f"fault_probe_every must be >= 1, got {fault_probe_every}")
+        self.fault_probe_every = fault_probe_every
         self._read_failures = 0
         self._health_failures = 0
         self.clock, self.sleep = clock, sleep
@@ -296,6 +303,8 @@ class Body:
         try:
             if self.stats.ticks % self.feedback_every or self._health_tick():
                 raise _SkipRead         # one bus read per tick: the health read has this one
+            if self._read_failures >= self.fault_after_ticks and self.stats.ticks % self.fault_probe_every:
+                raise _SkipRead         # reported already: probe now and then, keep the rate
             # the grippers ride along half a health period away from the health reads
             g = self.gripper_feedback_every
             grips = self.stats.ticks % g == (self.health_every // 2) % g
@@ -369,7 +378,9 @@ class Body:
         if c is not None and out.distance_total_m > 0 and self._kind == "walk":
             c.progress(self._token, min(out.distance_done_m / out.distance_total_m, 0.99))
         idle = out.state == "standing" or (out.state == "limb" and self._kind == "limb")
-        if idle and (self._started or self._kind in ("stop", "stand")):
+        # stop, stand and halt are applied before this tick: standing now means done (a halt
+        # whose stand had nothing to do, e.g. a fault while standing, ends here too)
+        if idle and (self._started or self._kind in ("stop", "stand", "halt")):
             self._done(self._token, True, "")
 
     def _health(self) -> None:

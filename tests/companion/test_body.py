@@ -352,3 +352,37 @@ def test_straight_canter_stops_and_fails_when_the_assist_is_lost_mid_walk(rig):
                        "standing") in rec.done
     ticks_until(body, lambda: body.engine.state == "standing", 6000)
     assert body.engine.status.distance_done_m < 1.0           # stopped early, not 2.1 m
+
+
+def test_a_servo_that_stays_silent_does_not_slow_the_loop_or_the_safe_stance(rig, robot):
+    """Regression (fault drill, issue 9): with a servo gone for good, every feedback read waited
+    out the driver's timeouts and retries, so the 200 Hz loop ran at ~15 Hz and the safe-stance
+    move after the fault took many times its planned duration. Once the fault is reported the
+    feedback is only probed every ``fault_probe_every`` ticks."""
+    emu, bus, body, rec = rig
+    body.startup()
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    body.execute(StartGait(5, "trot", 0.0, 1.0, 1.0))
+    ticks_until(body, lambda: body.engine.state == "walking", 2000)
+    ticks_until(body, lambda: body.stats.ticks > 250, 400)       # mid-stride
+    sid = robot.servo("left_hind", "knee").id
+    emu.silence(sid)
+    ticks_until(body, lambda: any(f"servo {sid}:" in f for f in rec.faults), 200)
+    t0, n0 = time.monotonic(), body.stats.ticks
+    body.execute(HaltAndStand(6))
+    ticks_until(body, lambda: (6, True, "") in rec.done, 4000)
+    rate_hz = (body.stats.ticks - n0) / (time.monotonic() - t0)
+    assert rate_hz > 100, rate_hz          # 200 Hz nominal; ~15 Hz before the fix
+    assert "cleared" not in rec.faults     # still silent: the fault stays
+    emu.silence(sid, False)
+    ticks_until(body, lambda: "cleared" in rec.faults, 400)      # the probe sees it come back
+
+
+def test_halt_while_standing_completes(rig):
+    """A fault while the robot stands: the halt's stand has (almost) nothing to do, and must
+    still report done, or the supervisor waits for the safe stance forever."""
+    emu, bus, body, rec = rig
+    body.startup()
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    body.execute(HaltAndStand(9))
+    ticks_until(body, lambda: (9, True, "") in rec.done, 400)
