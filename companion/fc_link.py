@@ -5,7 +5,8 @@ on the robot; :mod:`companion.links` picks the transport). This module turns the
 unprompted stream into the supervisor's inputs:
 
 * :class:`FcMonitor` reads HEARTBEAT (armed flag, custom_mode), EXTENDED_SYS_STATE (landed
-  state), BATTERY_STATUS / SYS_STATUS (remaining %) and ATTITUDE (yaw) of the FC (1/1) into a
+  state), BATTERY_STATUS / SYS_STATUS (remaining %, and the charge state that says the FC's
+  battery failsafe triggered) and ATTITUDE (yaw) of the FC (1/1) into a
   frozen :class:`companion.supervisor.FcTelemetry`, and declares the link lost after
   ``timeout_s`` without an FC heartbeat (3 s, as MAVSDK does) -- a serial link never "closes",
   so heartbeats, not sockets, decide.
@@ -27,6 +28,10 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 FC_LINK_TIMEOUT_S = 3.0
 GCS_LINK_TIMEOUT_S = 5.0
 _YAW_REPORT_RAD = math.radians(1.0)
+# BATTERY_STATUS charge states that mean the FC's battery failsafe has triggered (ArduPilot
+# reports LOW / CRITICAL with BATT_LOW_* / BATT_CRT_*)
+_CHARGE_FAILSAFE = frozenset({mavlink.MAV_BATTERY_CHARGE_STATE_LOW, mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL,
+                              mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY, mavlink.MAV_BATTERY_CHARGE_STATE_FAILED})
 
 
 class FcMonitor:
@@ -67,7 +72,8 @@ class FcMonitor:
         elif mtype == "BATTERY_STATUS" and msg.id == 0:
             self._from_sys_status = False
             t = replace(t, battery_remaining_pct=None if msg.battery_remaining < 0
-                        else float(msg.battery_remaining))
+                        else float(msg.battery_remaining),
+                        battery_failsafe=int(getattr(msg, "charge_state", 0)) in _CHARGE_FAILSAFE)
         elif mtype == "SYS_STATUS" and (t.battery_remaining_pct is None or self._from_sys_status):
             self._from_sys_status = True
             t = replace(t, battery_remaining_pct=None if msg.battery_remaining < 0
@@ -83,8 +89,8 @@ class FcMonitor:
         t, r = self.telemetry, self._reported
         if t is None:
             return False
-        if r is None or (t.armed, t.custom_mode, t.landed_state, t.battery_remaining_pct) != \
-                (r.armed, r.custom_mode, r.landed_state, r.battery_remaining_pct) or \
+        if r is None or (t.armed, t.custom_mode, t.landed_state, t.battery_remaining_pct, t.battery_failsafe) != \
+                (r.armed, r.custom_mode, r.landed_state, r.battery_remaining_pct, r.battery_failsafe) or \
                 (t.yaw_rad is None) != (r.yaw_rad is None) or \
                 (t.yaw_rad is not None and abs(math.remainder(t.yaw_rad - r.yaw_rad, 2 * math.pi)) > _YAW_REPORT_RAD):
             self._reported = t

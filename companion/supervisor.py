@@ -119,6 +119,7 @@ class FcTelemetry:
     landed_state: int = LANDED_UNDEFINED
     battery_remaining_pct: float | None = None
     yaw_rad: float | None = None
+    battery_failsafe: bool = False      # the FC says so (BATTERY_STATUS charge state LOW or worse)
 
 
 @dataclass(frozen=True)
@@ -600,7 +601,9 @@ def _flight_command(s: SupervisorStatus, ev: FlightCommand) -> Decision:
         reason = f"{what} refused: servo fault"
     elif s.faults & Faults.BATTERY_LOW:
         pct = s.fc.battery_remaining_pct if s.fc else None
-        reason = f"{what} refused: battery low ({pct:.0f}%)" if pct is not None else f"{what} refused: battery low"
+        fs = " (FC battery failsafe)" if s.fc is not None and s.fc.battery_failsafe else ""
+        reason = (f"{what} refused: battery low ({pct:.0f}%){fs}" if pct is not None
+                  else f"{what} refused: battery low{fs}")
     elif s.state in GROUND_IDLE and any(s.grippers_closed):
         closed = [i + 1 for i, c in enumerate(s.grippers_closed) if c]
         reason = f"{what} refused: gripper {closed} closed on the ground (release it first)"
@@ -615,17 +618,27 @@ def _fc_update(s: SupervisorStatus, fc: FcTelemetry) -> Decision:
     acts: list[Action] = []
     faults = s.faults
     pct = fc.battery_remaining_pct
-    low = pct is not None and pct <= s.config.low_battery_pct
+    # the FC's own battery failsafe counts too: a voltage sag shows there before the remaining
+    # capacity (integrated current) reaches the companion's threshold
+    low = (pct is not None and pct <= s.config.low_battery_pct) or fc.battery_failsafe
+    pct_text = f"{pct:.0f}%" if pct is not None else "unknown %"
+    why = f"FC battery failsafe, {pct_text}" if fc.battery_failsafe else pct_text
     if low and not faults & Faults.BATTERY_LOW:
         faults |= Faults.BATTERY_LOW
-        acts.append(Report(f"battery low ({pct:.0f}%): no takeoff", 4))
+        acts.append(Report(f"battery low ({why}): no takeoff", 4))
     elif not low and faults & Faults.BATTERY_LOW:
         faults &= ~Faults.BATTERY_LOW
         acts.append(Report("battery ok", 5))
+    newly_low = low and not s.faults & Faults.BATTERY_LOW
     s = replace(s, fc=fc, faults=faults)
     if low and s.state == S.ROTOR_WALKING:
-        s, more = _failsafe_stop(s, f"battery low ({pct:.0f}%)", halt=False)
+        s, more = _failsafe_stop(s, f"battery low ({why})", halt=False)
         acts += [*more, Report("battery low: rotor assist cut, gait stopped, standing", 2)]
+    elif newly_low and s.state == S.WALKING:
+        # on the legs alone: stop at the next safe point and stand (once, when it turns low;
+        # a new WALK is the operator's call, e.g. to walk to where the pack can be changed)
+        s, more = _failsafe_stop(s, f"battery low ({why})", halt=False)
+        acts += [*more, Report("battery low: gait stopped, standing", 2)]
     for _ in range(4):          # settle: one telemetry change may pass several states
         before = s.state
         s, more = _fc_transition(s, fc)

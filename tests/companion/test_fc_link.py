@@ -143,3 +143,15 @@ def test_fc_tcp_drop_is_reported_at_once_and_recovery_after_reconnect():
         if conn:
             conn.close()
         server.close()
+
+
+def test_the_fcs_battery_failsafe_comes_from_the_charge_state():
+    m = FcMonitor()
+    m.update(roundtrip(FC, FC.heartbeat_encode(13, 3, 1, 4, 4)), 1.0)
+    ok = FC.battery_status_encode(0, 0, 0, 2500, [3550] * 6 + [65535] * 4, 100, 50, 2000, 97, 0,
+                                  mavlink.MAV_BATTERY_CHARGE_STATE_OK)
+    assert m.update(roundtrip(FC, ok), 1.1) and not m.telemetry.battery_failsafe
+    low = FC.battery_status_encode(0, 0, 0, 2500, [3450] * 6 + [65535] * 4, 100, 50, 2000, 97, 0,
+                                   mavlink.MAV_BATTERY_CHARGE_STATE_LOW)
+    assert m.update(roundtrip(FC, low), 1.2)            # same percentage, but now it matters
+    assert m.telemetry.battery_failsafe and m.telemetry.battery_remaining_pct == 97.0

@@ -576,3 +576,24 @@ def test_assist_cannot_drop_below_the_minimum_under_a_straight_canter():
 def test_bad_straight_canter_minimum_refused():
     with pytest.raises(ValueError, match="straight_canter_min_assist"):
         SupervisorConfig(straight_canter_min_assist=0.0)
+
+
+def test_the_fcs_battery_failsafe_counts_as_low_battery_and_stops_a_walk_once():
+    """Fault drill (issue 9): a voltage sag trips the FC's battery failsafe (BATTERY_STATUS
+    charge state LOW) long before the remaining capacity, which the FC integrates from current,
+    reaches the companion's 25 %. The companion must take the FC's word for it: refuse takeoff,
+    and stop a walk on the legs at the next safe point when it turns low."""
+    sag = FcTelemetry(armed=False, landed_state=1, battery_remaining_pct=97, yaw_rad=0.0, battery_failsafe=True)
+    s, acts = run(walking(), FcUpdate(sag))
+    assert s.faults & Faults.BATTERY_LOW
+    assert any(isinstance(a, StopGait) for a in acts)
+    assert Ack(1, MavResult.FAILED, "battery low (FC battery failsafe, 97%)") in acts
+    assert any(isinstance(a, Report) and a.text == "battery low: gait stopped, standing" for a in acts)
+    s, acts = run(s, FcUpdate(sag))                         # still low: nothing more
+    assert not any(isinstance(a, StopGait) for a in acts)
+    s, _ = run(s, MotionDone(s.motion.token))
+    _, acts = run(s, FlightCommand(9, 400, ARM))
+    assert "battery low (97%) (FC battery failsafe)" in denied(acts, 9)
+    # a walk after the stop is the operator's call (e.g. to where the pack can be changed)
+    s, acts = run(s, CommandReceived(3, WalkRequest(0.5, 0.0, "trot", 1.0)))
+    assert any(isinstance(a, StartGait) for a in acts)
