@@ -55,8 +55,9 @@ class ServoPhysicsLink:
         # an independent check that nothing on the bus moved a servo by itself (garbage taken
         # for a goal): a torqued goal that changes by more than goal_jump_rad in one coupling
         # period. The companion's own goals move at most ~0.03 rad per 5 ms tick, a few ticks'
-        # worth if the sim falls behind; a random goal is typically radians away.
-        self.goal_jump_rad = 0.35
+        # worth if the sim falls behind, and a halt after a fault sets the goals back to the
+        # measured pose (the servos' lag, up to ~0.3 rad); a random goal is typically radians away.
+        self.goal_jump_rad = 0.6
         self.goal_jumps = 0
         self.max_goal_step_rad = 0.0
         self._last_goals = None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import threading
+import time
 
 
 def register(sub) -> None:
@@ -50,6 +51,21 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+LOOP_REPORT_S = 10.0
+
+
+def loop_report(app) -> str:
+    """One line on the 200 Hz loop and the servo bus since start (``bench/soak.py`` reads it):
+    ticks, deadline misses (a tick that ended after the next one was due), servo read/write
+    errors (each already retried by the driver), driver retries, tick start lateness p99/max."""
+    st = app.body.stats
+    late = sorted(st.lateness_s[-2000:]) or [0.0]
+    p99 = late[min(len(late) - 1, int(0.99 * len(late)))]
+    return (f"loop: ticks {st.ticks}, deadline misses {st.deadline_misses}, servo errors {st.servo_errors}, "
+            f"bus retries {app.bus.stats['retries'] if app.bus is not None else 0}, "
+            f"lateness p99 {p99 * 1e3:.2f} ms max {late[-1] * 1e3:.2f} ms (last {len(late)} ticks)")
+
+
 def _opt(v: str | None) -> str | None:
     return None if v is None or v.lower() == "none" else v
 
@@ -86,10 +102,14 @@ def run(args) -> int:
                 print(f"  {name} endpoint {getattr(cfg, name)}{note}", flush=True)
         if cfg.log_dir:
             print(f"  logs in {cfg.log_dir}/", flush=True)
+        last = time.monotonic()
         try:
             while not stop.wait(0.5):
-                pass
+                if time.monotonic() - last >= LOOP_REPORT_S:
+                    last = time.monotonic()
+                    print(loop_report(app), flush=True)
         except KeyboardInterrupt:
             pass
+        print(loop_report(app), flush=True)
         print("companion: shutting down", flush=True)
     return 0
