@@ -113,6 +113,9 @@ class Body:
             many ticks (to see the servo come back): each failed read waits out the driver's
             timeouts and retries (tens of ms), and reading every tick would slow the 200 Hz
             loop -- and with it the safe-stance move -- to a crawl.
+        clear_after_reads: consecutive good feedback reads before such a fault counts as cleared
+            (a bus that is bad but not dead would otherwise flap between fault and cleared, and
+            let a walk start in between).
         log_path: CSV of measured joint data every ``log_every`` ticks, or None.
         clock, sleep: monotonic seconds and a sleep (real time by default).
         min_assist_fraction: the gait engine's minimum rotor-assist share for a gait that needs
@@ -122,7 +125,7 @@ class Body:
     def __init__(self, robot: RobotParams, gait: GaitParams, bus: ServoBus, *,
                  health_every: int = 8, gripper_feedback_every: int = 8, feedback_every: int = 1,
                  load_threshold: float = 0.08,
-                 fault_after_ticks: int = 3, fault_probe_every: int = 20,
+                 fault_after_ticks: int = 3, fault_probe_every: int = 20, clear_after_reads: int = 40,
                  log_path: str | Path | None = None, log_every: int = 4,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep,
@@ -149,6 +152,10 @@ class Body:
         if fault_probe_every < 1:
             raise ValueError(f"fault_probe_every must be >= 1, got {fault_probe_every}")
         self.fault_probe_every = fault_probe_every
+        if clear_after_reads < 1:
+            raise ValueError(f"clear_after_reads must be >= 1, got {clear_after_reads}")
+        self.clear_after_reads = clear_after_reads
+        self._good_reads = 0
         self._read_failures = 0
         self._health_failures = 0
         self.clock, self.sleep = clock, sleep
@@ -311,7 +318,9 @@ class Body:
             self.feedback = self.bus.read_feedback(include_grippers=grips)
             fresh = True
             self._read_failures = 0
-            if self._fault is not None and not self._fault.startswith("hardware"):
+            self._good_reads += 1
+            if self._fault is not None and not self._fault.startswith("hardware") \
+                    and self._good_reads >= self.clear_after_reads:
                 self._fault = None
                 if self.component is not None:
                     self.component.servo_fault_cleared()
@@ -322,6 +331,7 @@ class Body:
             # a servo that stays silent for fault_after_ticks ticks is a fault
             self.stats.servo_errors += 1
             self._read_failures += 1
+            self._good_reads = 0
             if self._read_failures >= self.fault_after_ticks:
                 self._report_fault(str(exc))
         if fresh:

@@ -386,3 +386,34 @@ def test_halt_while_standing_completes(rig):
     ticks_until(body, lambda: body.engine.state == "standing", 3000)
     body.execute(HaltAndStand(9))
     ticks_until(body, lambda: (9, True, "") in rec.done, 400)
+
+
+def test_a_fault_clears_only_after_a_run_of_good_reads(rig, robot):
+    """Regression (bus-noise drill, issue 9): the fault cleared on the first good read, so a bus
+    that is bad but not dead flapped between fault and cleared and re-admitted walks between
+    failures. Now ``clear_after_reads`` consecutive good reads are needed."""
+    emu, bus, body, rec = rig
+    body.startup()
+    sid = robot.servo("right_front", "knee").id
+    emu.silence(sid)
+    for _ in range(body.fault_after_ticks):
+        body.tick()
+    assert any(f"servo {sid}:" in f for f in rec.faults)
+    # intermittent: one good read now and then is not a recovery
+    for _ in range(6):
+        emu.silence(sid, False)
+        while body.stats.ticks % body.fault_probe_every:      # to the next probe
+            body.tick()
+        body.tick()
+        emu.silence(sid)
+        for _ in range(body.fault_after_ticks):
+            body.tick()
+    assert "cleared" not in rec.faults
+    emu.silence(sid, False)
+    for _ in range(200):
+        if body._good_reads == body.clear_after_reads - 1:
+            break
+        body.tick()
+    assert body._good_reads == body.clear_after_reads - 1 and "cleared" not in rec.faults
+    body.tick()
+    assert rec.faults[-1] == "cleared"
