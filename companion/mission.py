@@ -30,6 +30,7 @@ from companion.errors import MorphoGearError
 from companion.protocol import GAITS
 
 M_PER_DEG_LAT = 111_320.0
+MODE_KNOWN_TIMEOUT_S = 3.0
 
 
 class MissionError(MorphoGearError):
@@ -180,6 +181,13 @@ async def arm_from_ground(action, telemetry) -> None:
         await action.arm()
     except ActionError as exc:
         mode = await telemetry.flight_mode()
+        for _ in range(int(MODE_KNOWN_TIMEOUT_S / 0.2)):
+            # just connected: MAVSDK may not have decoded the mode yet (seen in the soak, on
+            # the second mission of a session, which starts in RTL where the first one ended)
+            if mode != FlightMode.UNKNOWN:
+                break
+            await asyncio.sleep(0.2)
+            mode = await telemetry.flight_mode()
         if mode not in (FlightMode.LAND, FlightMode.RETURN_TO_LAUNCH):
             raise MissionError(f"arm refused ({exc}) in flight mode {FlightMode(mode).name}") from exc
         await action.hold()

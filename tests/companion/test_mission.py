@@ -55,3 +55,38 @@ def test_version_and_unknown_top_level(tmp_path):
 
 def test_check_step_converts_types():
     assert check_step(Step("takeoff", {"altitude_m": 3})).args == {"altitude_m": 3.0}
+
+
+def test_arm_waits_for_the_mode_to_be_known_before_the_rtl_fallback():
+    """Regression (soak, issue 9): a mission started right after another one, which ended in
+    RTL, had its arm refused ('Mode not armable') while MAVSDK still reported the mode
+    UNKNOWN, and the step gave up instead of switching to hold and arming again."""
+    import asyncio
+
+    from mavsdk.asyncio.plugins.action import ActionError
+    from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+    from companion.mission import arm_from_ground
+
+    class Action:
+        def __init__(self):
+            self.calls = []
+
+        async def arm(self):
+            self.calls.append("arm")
+            if "hold" not in self.calls:
+                raise ActionError("COMMAND_DENIED", "arm()")
+
+        async def hold(self):
+            self.calls.append("hold")
+
+    class Telemetry:
+        def __init__(self):
+            self.modes = [FlightMode.UNKNOWN, FlightMode.UNKNOWN, FlightMode.RETURN_TO_LAUNCH]
+
+        async def flight_mode(self):
+            return self.modes.pop(0) if len(self.modes) > 1 else self.modes[0]
+
+    action = Action()
+    asyncio.run(arm_from_ground(action, Telemetry()))
+    assert action.calls == ["arm", "hold", "arm"]
