@@ -156,6 +156,7 @@ class Body:
             raise ValueError(f"clear_after_reads must be >= 1, got {clear_after_reads}")
         self.clear_after_reads = clear_after_reads
         self._good_reads = 0
+        self._feedback_tick = 0         # tick of the last good feedback read
         self._read_failures = 0
         self._health_failures = 0
         self.clock, self.sleep = clock, sleep
@@ -250,8 +251,11 @@ class Body:
                 self._begin(item[1], "stop")
             elif kind == "halt":
                 self.engine.halt()
-                measured = self.feedback.legs_rad if self.feedback is not None else None
-                self.engine.stand(from_joints=measured)
+                # from where the joints are (this tick's reading) -- or, if the bus has not
+                # answered lately (the fault that caused the halt), from the last goals: a stale
+                # reading would send every servo back to where it was before the fault
+                fresh = self.feedback is not None and self.stats.ticks - self._feedback_tick <= self.feedback_every
+                self.engine.stand(from_joints=self.feedback.legs_rad if fresh else None)
                 self._begin(item[1], "halt")
             elif kind == "stand":
                 if self.engine.state in ("standing",):
@@ -317,6 +321,7 @@ class Body:
             grips = self.stats.ticks % g == (self.health_every // 2) % g
             self.feedback = self.bus.read_feedback(include_grippers=grips)
             fresh = True
+            self._feedback_tick = self.stats.ticks
             self._read_failures = 0
             self._good_reads += 1
             if self._fault is not None and not self._fault.startswith("hardware") \

@@ -417,3 +417,29 @@ def test_a_fault_clears_only_after_a_run_of_good_reads(rig, robot):
     assert body._good_reads == body.clear_after_reads - 1 and "cleared" not in rec.faults
     body.tick()
     assert rec.faults[-1] == "cleared"
+
+
+def test_a_halt_after_the_bus_went_quiet_starts_from_the_last_goals_not_a_stale_reading(rig, robot):
+    """Regression (fault drills, issue 9; the sim's goal-step check saw 0.27 rad in one tick):
+    the halt after a servo fault stood up from the last feedback, which by then was
+    fault_after_ticks or more old, so every goal jumped back to where the joints had been
+    before the fault. With no fresh reading it now starts from the last goals."""
+    emu, bus, body, rec = rig
+    body.fault_after_ticks = 10
+    body.startup()
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    body.execute(StartGait(5, "gallop", 0.0, 1.0, 1.0))
+    for _ in range(150):                               # manual ticks: well into the stride
+        body.tick()
+    sid = robot.servo("left_hind", "knee").id
+    emu.silence(sid)
+    for _ in range(40):
+        body.tick()
+    assert any(f"servo {sid}:" in f for f in rec.faults)
+    goals = body.engine.status.joints_rad.copy()
+    stale = body.feedback.legs_rad.copy()
+    assert np.max(np.abs(stale - goals)) > 0.1          # the reading is well behind the goals
+    body.execute(HaltAndStand(6))
+    body.tick()
+    step = np.max(np.abs(body.engine.status.joints_rad - goals))
+    assert step < 0.05, step                            # no jump back to the stale reading
