@@ -411,12 +411,12 @@ def test_a_fault_clears_only_after_a_run_of_good_reads(rig, robot):
     assert "cleared" not in rec.faults
     emu.silence(sid, False)
     for _ in range(200):
-        if body._good_reads == body.clear_after_reads - 1:
-            break
+        before = body._good_reads
         body.tick()
-    assert body._good_reads == body.clear_after_reads - 1 and "cleared" not in rec.faults
-    body.tick()
+        if "cleared" in rec.faults:
+            break
     assert rec.faults[-1] == "cleared"
+    assert before == body.clear_after_reads - 1       # not one good read earlier
 
 
 def test_a_halt_after_the_bus_went_quiet_starts_from_the_last_goals_not_a_stale_reading(rig, robot):
