@@ -4,8 +4,9 @@ forwarded to the FC, published to the ground station.
 :class:`GroundNav` owns a :class:`companion.estimator.GroundEstimator` and a
 :class:`companion.odometry.LegOdometry` and connects them to the live companion:
 
-* **leg odometry** (body thread, 200 Hz): :meth:`on_joints` gets every servo feedback sample
-  (the measured joints) with the gait engine's planned contacts; the FC's latest roll and pitch
+* **leg odometry** (body thread, 200 Hz): :meth:`on_joints` queues every servo feedback sample
+  (the measured joints) with the gait engine's planned contacts, and the router thread runs
+  them through the odometry and the filter (:meth:`process`); the FC's latest roll and pitch
   level the feet. Only on the ground: in the air the engine still says "standing" and the
   odometry would read zero motion, so it is not fused there.
 * **the FC** (router thread, :meth:`on_fc_message`): ATTITUDE (yaw and the Euler yaw rate),
@@ -32,6 +33,7 @@ so the position it is handed lives in the FC's own frame.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import time
@@ -91,23 +93,39 @@ class GroundNav:
         self.external_bad = 0
         self.touchdown_resets = 0
         self.odometry_errors = 0
+        # joint samples from the leg loop, processed in the router thread (deque: thread-safe
+        # append/popleft, unbounded: the router drains it every forward tick)
+        self._joints: collections.deque = collections.deque()
 
     # ---- body thread ---------------------------------------------------------------------------
 
     def on_joints(self, time_s: float, legs_rad: np.ndarray, contacts: np.ndarray) -> None:
-        """One measured joint sample (4, 3) rad with the planned contacts (4,) bool."""
-        est = self.estimator
-        if est is None or not self.on_ground:
-            self.odometry.reset()
-            return
-        try:
-            for inc in self.odometry.update(time_s, legs_rad, np.asarray(contacts, dtype=bool),
-                                            self.roll_rad, self.pitch_rad):
-                est.update_odometry(inc)
-        except MorphoGearError as exc:      # never into the control loop: count, log, go on
-            self.odometry_errors += 1
-            self.odometry.reset()
-            log.warning("leg odometry sample refused: %s", exc)
+        """One measured joint sample (4, 3) rad with the planned contacts (4,) bool.
+
+        Called from the 200 Hz loop, so it only queues the sample (a few microseconds); the
+        odometry and the filter update (up to 0.5 ms) run in :meth:`process`, in the router's
+        thread, never inside a control tick.
+        """
+        self._joints.append((time_s, np.array(legs_rad, dtype=float), np.array(contacts, dtype=bool)))
+
+    def process(self) -> None:
+        """Run the queued joint samples through leg odometry into the filter, in order."""
+        while True:
+            try:
+                time_s, legs_rad, contacts = self._joints.popleft()
+            except IndexError:
+                return
+            est = self.estimator
+            if est is None or not self.on_ground:
+                self.odometry.reset()
+                continue
+            try:
+                for inc in self.odometry.update(time_s, legs_rad, contacts, self.roll_rad, self.pitch_rad):
+                    est.update_odometry(inc)
+            except MorphoGearError as exc:      # never into the control loop: count, log, go on
+                self.odometry_errors += 1
+                self.odometry.reset()
+                log.warning("leg odometry sample refused: %s", exc)
 
     # ---- router thread -------------------------------------------------------------------------
 
@@ -163,6 +181,7 @@ class GroundNav:
 
     def tick(self) -> None:
         """Forward the estimate to the FC (while on the ground); router's ``call_every``."""
+        self.process()
         est = self.estimator
         if est is None or not self.on_ground:
             return
