@@ -25,7 +25,7 @@ from pathlib import Path
 from pymavlink import mavutil
 
 from companion.app import CompanionApp, CompanionConfig
-from companion.commands.demo_cmd import _wait_line, free_port, stop_all
+from companion.commands.demo_cmd import free_port, stop_all, wait_line
 from companion.protocol import CMD_WALK
 
 
@@ -54,7 +54,7 @@ def main() -> None:
                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
     try:
-        pty = _wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
+        pty = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
         cfg = CompanionConfig(fc=f"tcp:127.0.0.1:{fc_port}", servos=pty, scripts=f"udpout:127.0.0.1:{udp_port}",
                               gcs=None, log_dir=None, servo_latency_ms=4.0, rt_priority=args.rt_priority)
         with CompanionApp(cfg) as app:

@@ -35,17 +35,22 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return s.getsockname()[1]
 
 
-def _wait_line(proc: subprocess.Popen, log_path: Path, pattern: str, timeout_s: float) -> re.Match:
-    """Wait until the process's log shows a line matching pattern. Raises RuntimeError."""
+def wait_line(proc: subprocess.Popen, log_path: Path, pattern: str, timeout_s: float,
+              start: int = 0) -> re.Match:
+    """Wait until the process's log (from byte ``start``) shows a line matching pattern.
+
+    Raises:
+        RuntimeError: the process exited first (its log's tail in the message), or the time ran out.
+    """
     deadline = time.monotonic() + timeout_s
     rx = re.compile(pattern)
     while time.monotonic() < deadline:
-        text = log_path.read_text(errors="replace") if log_path.exists() else ""
+        text = log_path.read_text(errors="replace")[start:] if log_path.exists() else ""
         m = rx.search(text)
         if m:
             return m
         if proc.poll() is not None:
-            raise RuntimeError(f"{proc.args[3]} exited with {proc.returncode}:\n{text[-2000:]}")
+            raise RuntimeError(f"{proc.args[3]} exited with {proc.returncode}:\n{text[-3000:]}")
         time.sleep(0.1)
     raise RuntimeError(f"{proc.args[3]} did not print {pattern!r} within {timeout_s} s (see {log_path})")
 
@@ -59,7 +64,7 @@ def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[st
     sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *sim_args],
                            stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
     procs = [sim]
-    m = _wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0)
+    m = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0)
     servos = m.group(1)
     comp_log = out / "companion.log"
     comp = subprocess.Popen(py + ["companion", "--fc", f"tcp:127.0.0.1:{fc_port}", "--servos", servos,
@@ -67,7 +72,7 @@ def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[st
                                   "--log-dir", str(out / "logs")],
                             stdout=comp_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
     procs.append(comp)
-    _wait_line(comp, comp_log, r"companion 1/191 up", 60.0)
+    wait_line(comp, comp_log, r"companion 1/191 up", 60.0)
     return procs, f"udpin://127.0.0.1:{scripts_port}"
 
 

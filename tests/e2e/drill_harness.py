@@ -26,7 +26,6 @@ import csv
 import heapq
 import os
 import random
-import re
 import selectors
 import signal
 import socket
@@ -39,6 +38,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from companion.commands.demo_cmd import wait_line
 from companion.tlog import read_tlog
 
 REPO = Path(__file__).resolve().parents[2]
@@ -50,22 +50,6 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def wait_line(proc: subprocess.Popen, log_path: Path, pattern: str, timeout_s: float,
-              start: int = 0) -> re.Match:
-    """Wait until the process's log (from byte ``start``) has a line matching ``pattern``."""
-    deadline = time.monotonic() + timeout_s
-    rx = re.compile(pattern)
-    while time.monotonic() < deadline:
-        text = log_path.read_text(errors="replace")[start:] if log_path.exists() else ""
-        m = rx.search(text)
-        if m:
-            return m
-        if proc.poll() is not None:
-            raise RuntimeError(f"{proc.args[3]} exited with {proc.returncode}:\n{text[-3000:]}")
-        time.sleep(0.1)
-    raise RuntimeError(f"{proc.args[3]} did not print {pattern!r} within {timeout_s} s (see {log_path})")
 
 
 def start_sim(out: Path, fc_port: int, params: dict[str, float] | None = None) -> tuple[subprocess.Popen, str]:
