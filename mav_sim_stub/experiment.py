@@ -150,10 +150,9 @@ class ExperimentConfig:
         if self.hip_yaw_servo not in (None, "MX-28", "MX-64", "MX-106"):
             raise ExperimentError(f"hip_yaw_servo must be MX-28, MX-64 or MX-106, got {self.hip_yaw_servo!r}")
         if self.assist:
-            if self.path != "straight":
-                raise ExperimentError("rotor assist runs the straight path only")
-            if self.closed_loop:
-                raise ExperimentError("rotor assist runs open loop (the paper's protocol); drop --closed-loop")
+            # closed loop with assist is allowed: the follower steers through the same per-cycle
+            # corrections (GaitEngine.correct) whatever carries the weight, and the FC's attitude
+            # hold levels the body at the current yaw, so it never fights a heading correction
             cap = self.assist_params.max_weight_fraction
             for a in self.assist:
                 if not (isinstance(a, (int, float)) and math.isfinite(a) and 0.0 <= a <= cap):
@@ -271,6 +270,7 @@ class PathFollower:
     pose_fn: Callable
     max_yaw_error_rad: float = math.radians(3.0)
     max_commands: int = 15
+    rotor_assist: float = 0.0       # the share the rotors carry, declared with every step
     issued: int = 0
     gave_up: str = ""
 
@@ -299,7 +299,7 @@ class PathFollower:
         dist = float(np.linalg.norm(d))
         direction_world = math.atan2(d[1], d[0])          # from north, clockwise (NED)
         return WalkCommand(gait=self.gait, direction_rad=direction_world - yaw,
-                           distance_m=min(dist, self.step_m))
+                           distance_m=min(dist, self.step_m), rotor_assist=self.rotor_assist)
 
 
 # Where in a cycle the body has settled where the cycle puts it (measured, seed 0, 7 trials):
@@ -446,8 +446,8 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     if cfg.path == "straight":
         commands = [WalkCommand(gait=gait, direction_rad=0.0, distance_m=cfg.distance_m, rotor_assist=ra)]
     else:
-        commands = [WalkCommand(gait=gait, direction_rad=0.0, distance_m=leg_m),
-                    WalkCommand(gait=gait, direction_rad=math.pi / 2, distance_m=leg_m)]
+        commands = [WalkCommand(gait=gait, direction_rad=0.0, distance_m=leg_m, rotor_assist=ra),
+                    WalkCommand(gait=gait, direction_rad=math.pi / 2, distance_m=leg_m, rotor_assist=ra)]
     ref = reference_path(cfg.path, cfg.distance_m, leg_m)
 
     vehicle = MujocoVehicle(robot, StartPose.standing(robot, gp.common.theta1_init_rad, north_m=n0,
@@ -489,7 +489,7 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     elif cfg.closed_loop:
         n_cmd = int(math.ceil(float(np.sum(np.linalg.norm(np.diff(ref, axis=0), axis=1))) / step_m))
         follower = PathFollower(gait=gait, polyline=ref, step_m=step_m, pose_fn=pose_fn,
-                                max_commands=3 * n_cmd + 2)
+                                max_commands=3 * n_cmd + 2, rotor_assist=ra)
         cycle_s = getattr(gp, gait).cycle_s
         # every step starts and stops from standing: budget each command generously
         budget = cfg.settle_s + 10.0 + follower.max_commands * (3.0 * cycle_s + 6.0)
@@ -832,6 +832,9 @@ def run_comparison(cfg: ExperimentConfig, out_dir: str | Path, variants=DEFAULT_
                    log: Callable[[str], None] = print) -> dict:
     """Run every variant on the same seeds (each into ``out_dir/<variant>/``) and write one
     ``results.md`` / ``results.json`` with them side by side, the paper and the targets."""
+    if cfg.assist:
+        raise ExperimentError("--compare runs the variants without rotor assist; for an assist sweep pick one "
+                              "variant with --closed-loop / --pose-source / --calibrated beside --assist")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfgs = [(v, variant_config(cfg, v, calibration_rad, calibration_source)) for v in variants]
@@ -983,15 +986,17 @@ def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log,
                     else f"no completed trial ({summ['refused']} refused)"))
                 rows.append({"assist": a, "summary": summ, "trials": [_trial_json(t) for t in trials]})
             try:
-                planned = planned_path_error(plan, cfg.distance_m, robot, gp, rotor_assist=max(levels),
-                                             min_assist=cfg.straight_canter_min if plan in VARIANT_OF else None)
+                planned = (planned_path_error(plan, cfg.distance_m, robot, gp, rotor_assist=max(levels),
+                                              min_assist=cfg.straight_canter_min if plan in VARIANT_OF else None)
+                           if cfg.path == "straight" else {"rmse_cm": None, "max_error_cm": None})
             except ValueError as exc:       # the engine refuses the plan at every swept level
                 planned = {"rmse_cm": None, "max_error_cm": None, "refused": str(exc)}
             if planned.get("rmse_cm") is not None:
                 log(f"[{plan}] the engine's own planned path: RMSE {planned['rmse_cm']:.1f} cm, "
                     f"max {planned['max_error_cm']:.1f} cm")
-            runs.append({"gait": plan, "base_gait": gait, "plan": PLAN_LABEL.get(plan, plan),
-                         "paper": PAPER.get(("straight", gait)), "levels": rows, "planned": planned})
+            runs.append({"gait": plan, "base_gait": gait, "plan": PLAN_LABEL.get(plan, plan), "path": cfg.path,
+                         "paper": PAPER.get((cfg.path, gait)), "levels": rows, "planned": planned,
+                         "target_issue7": TARGETS.get((cfg.path, gait)) if cfg.closed_loop else None})
         plot = _plot_assist(out, gait, runs, cfg)
         for run in runs:
             run["plot"] = plot.name
@@ -1032,10 +1037,14 @@ def _plot_assist(out: Path, gait: str, runs: list[dict], cfg: ExperimentConfig) 
         axes[2].plot(a, col("wh_per_m"), "o" + ls, color=f"C{n}", label=lab)
         if n == 0:
             base = col("sway_rms_deg")[0]
-    paper = PAPER.get(("straight", gait))
+    paper = PAPER.get((cfg.path, gait))
     if paper:
         axes[0].axhline(paper["overall"][0], color="gray", ls=":", label=f"paper RMSE {paper['overall'][0]} (unassisted)")
-    axes[0].axhline(2.0, color="red", lw=0.8, ls=":", label="target RMSE 2 cm")
+    if gait == "canter":
+        axes[0].axhline(2.0, color="red", lw=0.8, ls=":", label="target RMSE 2 cm (issue 8)")
+    t7 = TARGETS.get((cfg.path, gait)) if cfg.closed_loop else None
+    if t7:
+        axes[0].axhline(t7[0], color="red", lw=0.8, ls="--", label=f"target RMSE {t7[0]:g} cm (issue 7)")
     if base is not None and np.isfinite(base):
         axes[1].axhline(base / 3.0, color="red", lw=0.8, ls=":", label="target: combined / 3 of unassisted")
     if any(run["gait"] in VARIANT_OF for run in runs):
@@ -1052,7 +1061,9 @@ def _plot_assist(out: Path, gait: str, runs: list[dict], cfg: ExperimentConfig) 
         ax.set_xlabel("rotor assist, fraction of weight")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
-    fig.suptitle(f"rotor-assisted {gait}, straight 1 m, {cfg.trials} trials per level (seed {cfg.seed})")
+    where = f"straight {cfg.distance_m:g} m" if cfg.path == "straight" else f"right angle, {cfg.right_angle_steps} steps per leg"
+    loop = ", closed loop (per-cycle corrections)" if cfg.closed_loop else ", open loop"
+    fig.suptitle(f"rotor-assisted {gait}, {where}{loop}, {cfg.trials} trials per level (seed {cfg.seed})")
     fig.tight_layout()
     path = out / f"assist_{gait}.png"
     fig.savefig(path, dpi=110)
@@ -1068,7 +1079,9 @@ def _assist_markdown(results: dict) -> list[str]:
     for run in runs:
         paper = run["paper"]
         base = baseline.get(run.get("base_gait", run["gait"]), run["levels"][0]["summary"])
-        lines += [f"## Rotor-assisted {run['gait']} ({run.get('plan', run['gait'])}), straight line", "",
+        where = {"straight": "straight line", "right-angle": "right angle"}[run.get("path", "straight")]
+        loop = ", closed loop" if results["config"].get("closed_loop") else ""
+        lines += [f"## Rotor-assisted {run['gait']} ({run.get('plan', run['gait'])}), {where}{loop}", "",
                   "Walk window: first gait command (after the spin-up) to standing again (before the spin-down). "
                   "Sway: RMS of roll and of pitch about their own mean over the walk (truth at 100 Hz); "
                   "peak-to-peak is the range; 'sway vs unassisted' is against the unassisted "
@@ -1081,6 +1094,10 @@ def _assist_markdown(results: dict) -> list[str]:
         if paper:
             lines.append(f"| paper (unassisted, Table {paper['table']}) | {paper['overall'][0]:.1f} | {paper['overall'][1]:.1f} "
                          "| 1 m | - | - | - | - | - | - | 7/7 |")
+        t7 = run.get("target_issue7")
+        if t7:
+            lines.append(f"| target (issue 7) | <= {t7[0]:g} | {'-' if t7[1] is None else f'<= {t7[1]:g}'} "
+                         "| | | | | | | | |")
         for row in run["levels"]:
             s = row["summary"]
             if s.get("sway_rms_deg") is None:

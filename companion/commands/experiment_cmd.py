@@ -38,7 +38,8 @@ def register(sub) -> None:
     p.add_argument("--assist", type=_fractions, default=(), metavar="LIST",
                    help="rotor-assist sweep, comma-separated weight fractions (e.g. 0,0.2,0.4,0.6): the FC "
                    "stub rides along in GUIDED_NOGPS holding the body level while the rotors carry that share "
-                   "of the weight; reports sway and battery energy per metre too (straight path, open loop). The canter runs "
+                   "of the weight; reports sway and battery energy per metre too (open loop, or with --closed-loop the "
+                   "follower steering as without assist; straight or right-angle path). The canter runs "
                    "both plans on the same trials: the paper's and the straight-body canter_assisted (refused below "
                    "params/assist.toml straight_canter_min_weight_fraction)")
     p.add_argument("--calibrated", nargs="?", const="", default=None, metavar="FILE",
