@@ -62,8 +62,28 @@ def test_assist_zero_is_the_paper_trial_and_assist_levels_the_canter():
 def test_assist_config_is_checked():
     with pytest.raises(ExperimentError, match="outside"):
         ExperimentConfig(gaits=("canter",), assist=(0.9,))
-    with pytest.raises(ExperimentError, match="straight"):
-        ExperimentConfig(gaits=("trot",), path="right-angle", assist=(0.2,))
+    # closed loop and the right angle are legal with the rotors engaged
+    ExperimentConfig(gaits=("trot",), path="right-angle", assist=(0.2,), closed_loop=True)
+    ExperimentConfig(gaits=("trot",), assist=(0.4,), closed_loop=True, closed_loop_mode="steps")
+
+
+def test_closed_loop_with_assist_runs_and_the_refusals_keep_their_reasons(tmp_path):
+    from mav_sim_stub.experiment import run_comparison
+
+    cfg = ExperimentConfig(**SHORT, closed_loop=True)
+    on = run_trial(cfg, "canter_assisted", 1, assist=0.4)
+    assert on.status == "completed", on.reason
+    assert on.corrections >= 1                   # the follower steered while the rotors carried 0.4
+    assert on.energy["fc_landed_throughout"] and not on.energy["fc_armed_at_end"]
+    assert 0.3 < on.energy["mean_thrust_weight_fraction"] < 0.5
+    assert on.sway["rms_deg"] < 1.2 and on.rmse_cm < 3.0
+    # the straight-body plan below its minimum share: refused by the gait engine, closed loop or not
+    low = run_trial(cfg, "canter_assisted", 1, assist=0.2)
+    assert low.status == "refused" and "at least 0.25 of the weight" in low.reason and low.rmse_cm is None
+    # --compare has no assist sweep in it: refused before any trial, with the reason
+    with pytest.raises(ExperimentError, match="without rotor assist"):
+        run_comparison(cfg, tmp_path, ("open", "closed"))
+    assert not any(tmp_path.iterdir())
 
 
 def test_the_canter_plans_its_own_zigzag():
@@ -137,3 +157,29 @@ def test_straight_canter_without_rotors_sways_which_is_why_it_needs_them():
     assert alone.max_tilt_deg > 2 * held.max_tilt_deg
     with pytest.raises(ExperimentError, match="straight_canter_min_override"):
         ExperimentConfig(**SHORT, straight_canter_min_override=1.5)
+
+
+def test_command_line_closed_loop_assist_on_the_right_angle(tmp_path, capsys):
+    import argparse
+    import json
+
+    from companion.commands import experiment_cmd
+
+    p = argparse.ArgumentParser()
+    experiment_cmd.register(p.add_subparsers())
+    args = p.parse_args(["experiment", "--gait", "trot", "--path", "right-angle", "--steps", "1", "--assist", "0.4",
+                         "--closed-loop", "--trials", "1", "--out", str(tmp_path)])
+    assert args.func(args) == 0
+    assert "[trot assist 0.40] trial 1/1: RMSE" in capsys.readouterr().out
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert res["config"]["closed_loop"] and res["config"]["path"] == "right-angle"
+    (run,) = res["assist"]
+    zero, on = (row["trials"][0] for row in run["levels"])
+    assert zero["status"] == on["status"] == "completed" and on["corrections"] >= 1
+    assert on["energy"]["wh_per_m"] > 3 * zero["energy"]["wh_per_m"]
+    md = (tmp_path / "results.md").read_text()
+    assert "Rotor-assisted trot (trot), right angle, closed loop" in md
+    assert "paper (unassisted, Table IV) | 7.0 | 20.7" in md and "| target (issue 7) | <= 1.5 |" in md
+    bad = p.parse_args(["experiment", "--gait", "trot", "--assist", "0.4", "--compare", "open,closed",
+                        "--out", str(tmp_path / "cmp")])
+    assert bad.func(bad) == 2 and "without rotor assist" in capsys.readouterr().err
