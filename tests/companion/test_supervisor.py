@@ -597,3 +597,22 @@ def test_the_fcs_battery_failsafe_counts_as_low_battery_and_stops_a_walk_once():
     # a walk after the stop is the operator's call (e.g. to where the pack can be changed)
     s, acts = run(s, CommandReceived(3, WalkRequest(0.5, 0.0, "trot", 1.0)))
     assert any(isinstance(a, StartGait) for a in acts)
+
+
+def test_path_following_under_rotor_assist_re_aims_without_a_second_spin_up():
+    """A follower on the ground (a script steering by the mg_pos estimate) re-aims the walk with a
+    new WALK every so often. Under rotor assist that is legal: the new walk supersedes the old one
+    at the safe hand-over and the rotors stay up (no second spin-up, no disarm in between)."""
+    s, _ = run(on_ground(), CommandReceived(1, RotorAssistRequest(0.4, True)), CommandReceived(2, CANTER),
+               FcUpdate(ARMED_NOGPS))
+    assert s.state == S.ROTOR_WALKING and s.motion.gait == "canter_assisted"
+    s, acts = run(s, CommandReceived(3, WalkRequest(0.8, math.radians(-2.0), "canter", 1.0)))
+    assert s.state == S.ROTOR_WALKING and _gait_of(acts).rotor_assist == 0.4
+    assert _gait_of(acts).gait == "canter_assisted" and not any(isinstance(a, SetRotorAssist) for a in acts)
+    assert Ack(2, MavResult.CANCELLED, "superseded by a new walk") in acts
+    # a re-aimed straight-body canter still needs its share: refused with the reason, rotors kept
+    s2, _ = run(on_ground(), CommandReceived(1, RotorAssistRequest(0.2, True)), CommandReceived(2, WALK),
+                FcUpdate(ARMED_NOGPS))
+    _, acts = run(s2, CommandReceived(3, WalkRequest(0.8, 0.0, "canter_assisted", 1.0)))
+    assert "at least 0.25 of the weight" in denied(acts, 3)
+    assert not any(isinstance(a, SetRotorAssist) for a in acts)
