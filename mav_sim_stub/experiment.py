@@ -79,6 +79,10 @@ class ExperimentConfig:
     terrain: str = "plane"                  # or "bumps": seeded heightfield, flat start pad
     video: bool = False
     assist: tuple[float, ...] = ()          # rotor-assist weight fractions to sweep (0 = FC on, rotors off)
+    # every trial of the plain protocol with the rotors carrying this share (a --compare variant
+    # "<variant>-assist<F>"; 0.0 = the FC rides along disarmed, for the sway and energy figures);
+    # None: no FC at all
+    walk_assist: float | None = None
     # research override of params/assist.toml straight_canter_min_weight_fraction (None: the
     # params' value): the sweep that measured the minimum runs below it (bench/assisted_canter_min.py)
     straight_canter_min_override: float | None = None
@@ -153,6 +157,14 @@ class ExperimentConfig:
             # closed loop with assist is allowed: the follower steers through the same per-cycle
             # corrections (GaitEngine.correct) whatever carries the weight, and the FC's attitude
             # hold levels the body at the current yaw, so it never fights a heading correction
+            if self.walk_assist is not None:
+                raise ExperimentError("an assist sweep (assist) and a fixed walk_assist exclude each other")
+        if self.walk_assist is not None:
+            cap = self.assist_params.max_weight_fraction
+            a = self.walk_assist
+            if not (isinstance(a, (int, float)) and math.isfinite(a) and 0.0 <= a <= cap):
+                raise ExperimentError(f"assist fraction {a!r} outside [0, {cap:g}] (params/assist.toml max_weight_fraction)")
+        if self.assist:
             cap = self.assist_params.max_weight_fraction
             for a in self.assist:
                 if not (isinstance(a, (int, float)) and math.isfinite(a) and 0.0 <= a <= cap):
@@ -770,16 +782,20 @@ def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[
         trials = []
         for k in range(1, cfg.trials + 1):
             video = out / f"video_{cfg.path}_{gait}.gif" if (cfg.video and k == 1) else None
-            r = run_trial(cfg, gait, k, robot=robot, gait_params=gp, video_path=video, log=log)
+            r = run_trial(cfg, gait, k, robot=robot, gait_params=gp, video_path=video, log=log,
+                          assist=cfg.walk_assist)
             trials.append(r)
             sim_all += r.sim_time_s
             m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, progress {r.progress_m:5.2f} m"
                  if r.rmse_cm is not None else f"NO METRICS: {r.reason}")
+            if r.rmse_cm is not None and r.sway.get("rms_deg") is not None:
+                m += f", sway {r.sway['rms_deg']:.2f} deg rms, {r.energy['wh_per_m']:.3f} Wh/m"
             log(f"[{cfg.path} {gait}] trial {k}/{cfg.trials}: {m}  "
                 f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s, {r.real_time_factor:.0f}x)")
-        ov = overall(trials)
+        ov = overall(trials) if cfg.walk_assist is None else assist_summary(trials)
         log(f"[{cfg.path} {gait}] overall: " + (f"RMSE {ov['rmse_cm']:.1f} cm, max {ov['max_error_cm']:.1f} cm"
                                                  if ov["rmse_cm"] is not None else "no completed trial")
+            + (f", sway {ov['sway_rms_deg']:.2f} deg rms, {ov['wh_per_m']:.3f} Wh/m" if ov.get("sway_rms_deg") is not None else "")
             + f"; {ov['completed']}/{len(trials)} completed, {ov['fell']} fell")
         plot = _plot(out, cfg, gait, trials, gp)
         results["runs"].append({"path": cfg.path, "gait": gait, "overall": ov,
@@ -811,17 +827,41 @@ VARIANTS = {
 DEFAULT_VARIANTS = ("open", "closed", "calibrated", "calibrated-closed", "calibrated-closed-odometry")
 
 
+ASSIST_SUFFIX = "-assist"
+
+
+def split_variant(name: str) -> tuple[str, float | None]:
+    """``"closed-assist0.4"`` -> ``("closed", 0.4)``: a variant of :data:`VARIANTS` walked with the
+    rotors carrying that share of the weight (the FC holding the body level); no suffix: None."""
+    base, sep, frac = name.rpartition(ASSIST_SUFFIX)
+    if not sep or base not in VARIANTS:
+        return name, None
+    try:
+        a = float(frac)
+    except ValueError:
+        raise ExperimentError(f"variant {name!r}: expected {base}{ASSIST_SUFFIX}<weight fraction>") from None
+    return base, a
+
+
+def variant_label(name: str) -> str:
+    base, a = split_variant(name)
+    return VARIANTS[base][0] + ("" if a is None else f", rotor assist {a:g}")
+
+
 def variant_config(cfg: ExperimentConfig, name: str, calibration_rad=None, calibration_source: str = "") -> ExperimentConfig:
-    """``cfg`` as variant ``name`` of :data:`VARIANTS`; calibrated ones need the calibration."""
+    """``cfg`` as variant ``name`` of :data:`VARIANTS` (optionally ``<name>-assist<F>``: with the
+    rotors carrying F of the weight); calibrated ones need the calibration."""
     import dataclasses
 
+    name, walk_assist = split_variant(name)
     if name not in VARIANTS:
-        raise ExperimentError(f"unknown variant {name!r} (one of {', '.join(VARIANTS)})")
+        raise ExperimentError(f"unknown variant {name!r} (one of {', '.join(VARIANTS)}, "
+                              f"each also as <variant>{ASSIST_SUFFIX}<weight fraction>)")
     over = dict(VARIANTS[name][1])
     cal = over.pop("_cal", False)
     if cal and calibration_rad is None:
         raise ExperimentError(f"variant {name} needs a calibration (morphogear calibrate --seed {cfg.seed})")
-    return dataclasses.replace(cfg, closed_loop=over.get("closed_loop", False),
+    return dataclasses.replace(cfg, closed_loop=over.get("closed_loop", False), walk_assist=walk_assist,
                                pose_source=over.get("pose_source", "mocap"),
                                calibration_rad=calibration_rad if cal else None,
                                calibration_source=calibration_source if cal else "")
@@ -833,16 +873,23 @@ def run_comparison(cfg: ExperimentConfig, out_dir: str | Path, variants=DEFAULT_
     """Run every variant on the same seeds (each into ``out_dir/<variant>/``) and write one
     ``results.md`` / ``results.json`` with them side by side, the paper and the targets."""
     if cfg.assist:
-        raise ExperimentError("--compare runs the variants without rotor assist; for an assist sweep pick one "
-                              "variant with --closed-loop / --pose-source / --calibrated beside --assist")
+        raise ExperimentError("--compare has no assist sweep: name the assisted variants in the list instead "
+                              f"(e.g. closed{ASSIST_SUFFIX}0.4), or sweep one variant with --assist and "
+                              "--closed-loop / --pose-source / --calibrated")
+    import dataclasses
+
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     cfgs = [(v, variant_config(cfg, v, calibration_rad, calibration_source)) for v in variants]
+    if any(c.walk_assist is not None for _, c in cfgs):
+        # the FC rides along disarmed in the others (sample for sample their plain trials) so
+        # that every row has its sway and energy
+        cfgs = [(v, c if c.walk_assist is not None else dataclasses.replace(c, walk_assist=0.0)) for v, c in cfgs]
+    out.mkdir(parents=True, exist_ok=True)
     rows = []
     for v, c in cfgs:
-        log(f"=== variant {v}: {VARIANTS[v][0]}")
+        log(f"=== variant {v}: {variant_label(v)}")
         res = run_experiment(c, out / v, log=log)
-        rows.append({"variant": v, "label": VARIANTS[v][0], "runs": [
+        rows.append({"variant": v, "label": variant_label(v), "walk_assist": c.walk_assist, "runs": [
             {k: r[k] for k in ("path", "gait", "overall", "plot")} | {
                 "pose_error_cm": _pooled_pose_error(r["trials"])} for r in res["runs"]]})
     comp = {"config": _config_json(cfg), "calibration_source": calibration_source,
@@ -874,6 +921,12 @@ def comparison_markdown(comp: dict) -> str:
              f"backlash {cfg['backlash_deg']:g} deg on {', '.join(cfg['backlash_joints'])}), the same placements, "
              "floors and mocap noise in every variant. Closed loop: per-cycle corrections (CycleCorrector, "
              "GaitEngine.correct). Error: cross-track distance of the true body path (mocap) from the line.", ""]
+    if any(row.get("walk_assist") is not None for row in comp["variants"]):
+        lines += ["Rotor assist (variants '..., rotor assist F'): the FC stub rides along in GUIDED_NOGPS, spins up "
+                  "before the gait and down after it stands, holds the body level while the rotors carry F of the "
+                  "weight (params/assist.toml); in the other variants it rides along disarmed (their trials sample "
+                  "for sample). Sway: RMS of roll and of pitch about their own mean over the walk, combined; "
+                  "energy: the FC battery model's V x I over the walk per metre walked.", ""]
     if comp.get("calibration_source"):
         lines += [f"Calibration ({comp['calibration_source']}, morphogear calibrate), hip yaw, deg: "
                   f"`{[round(r[0], 3) for r in comp['calibration_deg']]}`", ""]
@@ -885,15 +938,19 @@ def comparison_markdown(comp: dict) -> str:
     for path, gait in keys:
         paper = PAPER.get((path, gait))
         target = TARGETS.get((path, gait))
+        assisted = any(row.get("walk_assist") is not None for row in comp["variants"])
+        extra_h = " roll/pitch sway RMS, deg | energy, Wh/m |" if assisted else ""
+        extra_s = "---|---|" if assisted else ""
+        extra_e = " - | - |" if assisted else ""
         lines += [f"## {path}, {gait}", "",
-                  "| variant | RMSE, cm | max, cm | distance, m | completed | estimator error vs truth, cm (RMS / max) |",
-                  "|---|---|---|---|---|---|"]
+                  "| variant | RMSE, cm | max, cm | distance, m | completed | estimator error vs truth, cm (RMS / max) |" + extra_h,
+                  "|---|---|---|---|---|---|" + extra_s]
         if paper:
             lines.append(f"| paper (Table {paper['table']}, open loop) | {paper['overall'][0]:.1f} | {paper['overall'][1]:.1f} "
-                         "| 1 | 7/7 | - |")
+                         "| 1 | 7/7 | - |" + extra_e)
         if target:
             tmax = f"<= {target[1]:g}" if target[1] else "-"
-            lines.append(f"| target (issue 7) | <= {target[0]:g} | {tmax} | | | |")
+            lines.append(f"| target (issue 7) | <= {target[0]:g} | {tmax} | | | |" + (" | |" if assisted else ""))
         for row in comp["variants"]:
             for r in row["runs"]:
                 if (r["path"], r["gait"]) != (path, gait):
@@ -902,8 +959,9 @@ def comparison_markdown(comp: dict) -> str:
                 pe = r.get("pose_error_cm")
                 n = ov["completed"] + ov.get("failed", 0)
                 dist = "-" if ov.get("mean_progress_m") is None else f"{ov['mean_progress_m']:.2f}"
+                more = (f" {_fmt(ov.get('sway_rms_deg'), 2)} | {_fmt(ov.get('wh_per_m'), 3)} |" if assisted else "")
                 lines.append(f"| {row['label']} | {_fmt(ov['rmse_cm'])} | {_fmt(ov['max_error_cm'])} | {dist} | "
-                             f"{ov['completed']}/{n} | {_fmt_pe(pe)} |")
+                             f"{ov['completed']}/{n} | {_fmt_pe(pe)} |" + more)
         lines.append("")
     return "\n".join(lines) + "\n"
 

@@ -51,8 +51,9 @@ def register(sub) -> None:
     p.add_argument("--compare", nargs="?", const="default", default=None, metavar="LIST",
                    help="run variants side by side on the same seeds into OUT/<variant>/ and one results.md: "
                    "comma-separated from open, closed, closed-estimator, closed-odometry, calibrated, "
-                   "calibrated-closed, calibrated-closed-odometry (default: open, closed, calibrated, "
-                   "calibrated-closed, calibrated-closed-odometry)")
+                   "calibrated-closed, calibrated-closed-odometry, each also as <variant>-assist<F> (walked with "
+                   "the rotors carrying F of the weight, e.g. closed-assist0.4; the table then has sway and "
+                   "energy) (default: open, closed, calibrated, calibrated-closed, calibrated-closed-odometry)")
     p.add_argument("--video", action="store_true", help="render trial 1 of each gait to a GIF (needs libosmesa6)")
     p.set_defaults(func=run)
 

@@ -81,7 +81,7 @@ def test_closed_loop_with_assist_runs_and_the_refusals_keep_their_reasons(tmp_pa
     low = run_trial(cfg, "canter_assisted", 1, assist=0.2)
     assert low.status == "refused" and "at least 0.25 of the weight" in low.reason and low.rmse_cm is None
     # --compare has no assist sweep in it: refused before any trial, with the reason
-    with pytest.raises(ExperimentError, match="without rotor assist"):
+    with pytest.raises(ExperimentError, match="no assist sweep"):
         run_comparison(cfg, tmp_path, ("open", "closed"))
     assert not any(tmp_path.iterdir())
 
@@ -182,4 +182,28 @@ def test_command_line_closed_loop_assist_on_the_right_angle(tmp_path, capsys):
     assert "paper (unassisted, Table IV) | 7.0 | 20.7" in md and "| target (issue 7) | <= 1.5 |" in md
     bad = p.parse_args(["experiment", "--gait", "trot", "--assist", "0.4", "--compare", "open,closed",
                         "--out", str(tmp_path / "cmp")])
-    assert bad.func(bad) == 2 and "without rotor assist" in capsys.readouterr().err
+    assert bad.func(bad) == 2 and "name the assisted variants" in capsys.readouterr().err
+
+
+def test_compare_with_an_assisted_variant_puts_sway_and_energy_beside_the_others(tmp_path):
+    import json
+
+    from mav_sim_stub.experiment import run_comparison, split_variant
+
+    assert split_variant("closed-odometry-assist0.4") == ("closed-odometry", 0.4)
+    assert split_variant("closed") == ("closed", None)
+    cfg = ExperimentConfig(gaits=("trot",), distance_m=0.42, trials=1)
+    with pytest.raises(ExperimentError, match="outside"):
+        run_comparison(cfg, tmp_path / "bad", ("closed", "closed-assist0.9"))
+    with pytest.raises(ExperimentError, match="unknown variant"):
+        run_comparison(cfg, tmp_path / "bad", ("closed", "shut-assist0.4"))
+    comp = run_comparison(cfg, tmp_path, ("closed", "closed-assist0.4"), log=lambda s: None)
+    plain, held = comp["variants"]
+    assert plain["walk_assist"] == 0.0 and held["walk_assist"] == 0.4      # the FC rides along in both
+    assert held["label"] == "closed loop, mocap, rotor assist 0.4"
+    p, h = plain["runs"][0]["overall"], held["runs"][0]["overall"]
+    assert p["completed"] == h["completed"] == 1
+    assert h["sway_rms_deg"] < p["sway_rms_deg"] / 2 and h["wh_per_m"] > 3 * p["wh_per_m"]
+    md = (tmp_path / "results.md").read_text()
+    assert "| closed loop, mocap, rotor assist 0.4 |" in md and "energy, Wh/m |" in md
+    assert json.loads((tmp_path / "results.json").read_text())["variants"][1]["variant"] == "closed-assist0.4"
