@@ -502,7 +502,9 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         n_cmd = int(math.ceil(float(np.sum(np.linalg.norm(np.diff(ref, axis=0), axis=1))) / step_m))
         follower = PathFollower(gait=gait, polyline=ref, step_m=step_m, pose_fn=pose_fn,
                                 max_commands=3 * n_cmd + 2, rotor_assist=ra)
-        cycle_s = getattr(gp, gait).cycle_s
+        from modes.walk.gaits import GAITS as GAIT_SPECS
+
+        cycle_s = getattr(gp, GAIT_SPECS[gait].params_name).cycle_s     # canter_assisted: the canter's
         # every step starts and stops from standing: budget each command generously
         budget = cfg.settle_s + 10.0 + follower.max_commands * (3.0 * cycle_s + 6.0)
         source = follower

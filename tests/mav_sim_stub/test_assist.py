@@ -68,6 +68,8 @@ def test_assist_config_is_checked():
 
 
 def test_closed_loop_with_assist_runs_and_the_refusals_keep_their_reasons(tmp_path):
+    import dataclasses
+
     from mav_sim_stub.experiment import run_comparison
 
     cfg = ExperimentConfig(**SHORT, closed_loop=True)
@@ -77,6 +79,10 @@ def test_closed_loop_with_assist_runs_and_the_refusals_keep_their_reasons(tmp_pa
     assert on.energy["fc_landed_throughout"] and not on.energy["fc_armed_at_end"]
     assert 0.3 < on.energy["mean_thrust_weight_fraction"] < 0.5
     assert on.sway["rms_deg"] < 1.2 and on.rmse_cm < 3.0
+    # re-aimed steps declare the assist with every step (the straight-body canter needs it)
+    steps = run_trial(dataclasses.replace(cfg, closed_loop_mode="steps"), "canter_assisted", 1, assist=0.4)
+    assert steps.status == "completed", steps.reason
+    assert steps.corrections >= 2 and steps.energy["fc_landed_throughout"]
     # the straight-body plan below its minimum share: refused by the gait engine, closed loop or not
     low = run_trial(cfg, "canter_assisted", 1, assist=0.2)
     assert low.status == "refused" and "at least 0.25 of the weight" in low.reason and low.rmse_cm is None
