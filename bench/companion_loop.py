@@ -39,6 +39,11 @@ def main() -> None:
     ap.add_argument("--servo-rt-priority", type=int, default=None, metavar="N",
                     help="serve the emulated bus from a SCHED_FIFO thread, as `morphogear sim --servo-rt-priority` "
                          "(the emulator stands in for the servos' own chips; needs root/CAP_SYS_NICE)")
+    ap.add_argument("--bus", choices=("sim", "standalone"), default="sim",
+                    help="sim: the servos on `morphogear sim`'s pty, coupled to the MuJoCo world (default); "
+                         "standalone: `morphogear servos emulate` in its own process (same wire time at the params' "
+                         "bit rate, no physics) and the sim without servos: the emulator then shares no interpreter "
+                         "with the physics, as real servos share nothing with the flight controller")
     ap.add_argument("--hogs", type=int, default=0, metavar="N",
                     help="also run N busy-loop processes at normal priority, to see the loop under CPU contention (default 0)")
     args = ap.parse_args()
@@ -48,13 +53,25 @@ def main() -> None:
     out = Path(tempfile.mkdtemp(prefix="companion_loop-"))
     fc_port, udp_port = free_port(), free_port(socket.SOCK_DGRAM)
     sim_log = out / "sim.log"
-    rt = ["--servo-rt-priority", str(args.servo_rt_priority)] if args.servo_rt_priority else []
-    sim = subprocess.Popen([sys.executable, "-m", "companion.cli", "sim", "--master", f"tcp:127.0.0.1:{fc_port}", *rt],
-                           stdout=sim_log.open("w"), stderr=subprocess.STDOUT,
-                           env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if args.bus == "sim":
+        rt = ["--servo-rt-priority", str(args.servo_rt_priority)] if args.servo_rt_priority else []
+        extra, bus = rt, None
+    else:
+        extra = ["--no-servos"]
+        bus_log = out / "bus.log"
+        prefix = ["chrt", "-f", str(args.servo_rt_priority)] if args.servo_rt_priority else []
+        bus = subprocess.Popen([*prefix, sys.executable, "-m", "companion.cli", "servos", "emulate"],
+                               stdout=bus_log.open("w"), stderr=subprocess.STDOUT, env=env)
+    sim = subprocess.Popen([sys.executable, "-m", "companion.cli", "sim", "--master", f"tcp:127.0.0.1:{fc_port}", *extra],
+                           stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env)
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
     try:
-        pty = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
+        if bus is None:
+            pty = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
+        else:
+            pty = wait_line(bus, bus_log, r"^(/dev/\S+)", 60.0).group(1)
+            wait_line(sim, sim_log, r"ready", 60.0)
         cfg = CompanionConfig(fc=f"tcp:127.0.0.1:{fc_port}", servos=pty, scripts=f"udpout:127.0.0.1:{udp_port}",
                               gcs=None, log_dir=None, servo_latency_ms=4.0, rt_priority=args.rt_priority)
         with CompanionApp(cfg) as app:
@@ -117,7 +134,7 @@ def main() -> None:
         if not math.isfinite(rate):
             raise SystemExit(1)
     finally:
-        stop_all([sim, *hogs])
+        stop_all([p for p in (sim, bus, *hogs) if p is not None])
 
 
 if __name__ == "__main__":

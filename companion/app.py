@@ -55,6 +55,7 @@ class CompanionConfig:
     fc_signing_key: Path | None = None   # key file: FC link signed both ways (ArduPilot SETUP_SIGNING)
     scripts_allow_remote: bool = False   # scripts endpoint: accept UDP peers outside 127.0.0.0/8
     rt_priority: int | None = None       # SCHED_FIFO priority of the 200 Hz loop thread, or None
+    feedback_every: int = 1              # read the legs' positions every N ticks (goals: every tick)
 
 
 class CompanionApp:
@@ -113,7 +114,7 @@ class CompanionApp:
         self.bus.open()
         csv_path = Path(c.log_dir) / f"joints-{stamp}.csv" if c.log_dir is not None else None
         self.body = Body(self.robot, self.gait, self.bus, log_path=csv_path,
-                         fault_after_ticks=c.servo_fault_ticks,
+                         fault_after_ticks=c.servo_fault_ticks, feedback_every=c.feedback_every,
                          min_assist_fraction=self.assist.straight_canter_min_weight_fraction)
         self.startup_note = self.body.startup()
         self.router = Router()
