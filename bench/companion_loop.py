@@ -32,7 +32,8 @@ from companion.protocol import CMD_WALK
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="walking time measured (default 20)")
-    ap.add_argument("--feedback-every", type=int, default=1, help="read positions every N ticks (default 1)")
+    ap.add_argument("--feedback-every", type=int, default=None,
+                    help="read positions every N ticks (default: the companion's, CompanionConfig.feedback_every)")
     ap.add_argument("--health-every", type=int, default=8, help="one servo's health every N ticks (default 8)")
     ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
                     help="run the loop thread under SCHED_FIFO priority N, as `morphogear companion --rt-priority` (needs root/CAP_SYS_NICE)")
@@ -75,7 +76,8 @@ def main() -> None:
         cfg = CompanionConfig(fc=f"tcp:127.0.0.1:{fc_port}", servos=pty, scripts=f"udpout:127.0.0.1:{udp_port}",
                               gcs=None, log_dir=None, servo_latency_ms=4.0, rt_priority=args.rt_priority)
         with CompanionApp(cfg) as app:
-            app.body.feedback_every = args.feedback_every
+            if args.feedback_every is not None:
+                app.body.feedback_every = args.feedback_every
             app.body.health_every = args.health_every
             durations = []
             tick = app.body.tick
@@ -117,6 +119,7 @@ def main() -> None:
         rate = ticks / dt
         p = lambda q: late[min(len(late) - 1, int(q * len(late)))] * 1e3  # noqa: E731
         print(f"engine state while measured: {state}; {ticks} ticks in {dt:.1f} s")
+        print(f"positions read every {app.body.feedback_every} tick(s), health every {app.body.health_every}")
         print(f"control loop rate     {rate:8.1f} Hz   (declared {app.body.rate_hz:.0f} Hz, ratio {rate / app.body.rate_hz:.3f})")
         print(f"tick start lateness   p50 {p(0.5):6.3f} ms   p99 {p(0.99):6.3f} ms   max {late[-1] * 1e3:6.3f} ms")
         d = sorted(durations[-ticks:])

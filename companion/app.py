@@ -55,7 +55,7 @@ class CompanionConfig:
     fc_signing_key: Path | None = None   # key file: FC link signed both ways (ArduPilot SETUP_SIGNING)
     scripts_allow_remote: bool = False   # scripts endpoint: accept UDP peers outside 127.0.0.0/8
     rt_priority: int | None = None       # SCHED_FIFO priority of the 200 Hz loop thread, or None
-    feedback_every: int = 1              # read the legs' positions every N ticks (goals: every tick)
+    feedback_every: int = 2              # read the legs' positions every N ticks (goals: every tick)
 
 
 class CompanionApp:

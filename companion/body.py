@@ -378,7 +378,10 @@ class Body:
             self._log_row(out)
 
     def _health_tick(self) -> bool:
-        return self.stats.ticks % self.health_every == 0
+        # with positions every tick a health tick takes the position read's place; with
+        # positions every N > 1 ticks it falls on a tick between them (offset 1), so the legs
+        # keep their full feedback rate
+        return self.stats.ticks % self.health_every == (1 if self.feedback_every > 1 else 0)
 
     def _progress(self, out) -> None:
         c = self.component

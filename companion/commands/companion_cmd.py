@@ -44,11 +44,12 @@ def register(sub) -> None:
                    help="what to do when scripts/ground station stop sending heartbeats (default continue)")
     p.add_argument("--torque-on-exit", choices=("hold", "release"), default="hold",
                    help="servo torque when the companion exits (default hold: the robot keeps standing)")
-    p.add_argument("--feedback-every", type=int, metavar="N", default=1,
-                   help="read the legs' present positions every N control ticks (default 1: 200 Hz); goals are "
-                        "written every tick whatever N is. At 1 Mbps a 12-servo SyncRead takes 2.1 ms of wire, "
-                        "over 40%% of a 5 ms tick: N=2 halves the bus load and keeps the loop's jitter down on a "
-                        "busy computer (bench/companion_loop.py --feedback-every)")
+    p.add_argument("--feedback-every", type=int, metavar="N", default=2,
+                   help="read the legs' present positions every N control ticks (default 2: 100 Hz); goals are "
+                        "written every tick whatever N is, and the health reads use the ticks between. At 1 Mbps "
+                        "a 12-servo SyncRead takes 2.1 ms of wire, over 40%% of a 5 ms tick: reading every tick "
+                        "(N=1) leaves too little margin for a p99 jitter under 1 ms on a busy computer "
+                        "(bench/companion_loop.py)")
     p.add_argument("--rt-priority", type=int, metavar="N", default=None,
                    help="run the 200 Hz leg loop under Linux SCHED_FIFO at priority N (1-99), so no other "
                         "process delays a tick; needs CAP_SYS_NICE (root, setcap or an rtprio limit). "

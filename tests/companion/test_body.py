@@ -443,3 +443,29 @@ def test_a_halt_after_the_bus_went_quiet_starts_from_the_last_goals_not_a_stale_
     body.tick()
     step = np.max(np.abs(body.engine.status.joints_rad - goals))
     assert step < 0.05, step                            # no jump back to the stale reading
+
+
+def test_positions_every_second_tick_leave_the_health_reads_the_ticks_between(rig):
+    emu, bus, body, rec = rig
+    body.feedback_every = 2
+    reads: list[tuple[int, str]] = []
+    real_feedback, real_health = bus.read_feedback, bus.read_health
+
+    def feedback(include_grippers=False):
+        reads.append((body.stats.ticks, "grippers" if include_grippers else "legs"))
+        return real_feedback(include_grippers=include_grippers)
+
+    def health(ids):
+        reads.append((body.stats.ticks, "health"))
+        return real_health(ids)
+
+    bus.read_feedback, bus.read_health = feedback, health
+    n = 16 * body.health_every
+    for _ in range(n):
+        body.tick()
+    ticks = [t for t, _ in reads]
+    assert len(ticks) == len(set(ticks))                       # at most one read a tick
+    positions = [t for t, w in reads if w != "health"]
+    assert positions == list(range(2, n + 1, 2))               # every even tick, none skipped
+    assert all(t % 2 == 1 for t, w in reads if w == "health") and sum(w == "health" for _, w in reads) == 16
+    assert sum(w == "grippers" for _, w in reads) == 16
