@@ -237,11 +237,8 @@ def test_assisted_walk_waits_for_the_spin_up_and_fails_with_the_assist_reason(ri
     assert body.engine.state == "standing"
 
 
-def test_no_tick_does_two_bus_reads_and_every_servo_is_still_read(rig):
-    """A position SyncRead (2.4 ms at 1 Mbps) and a health read (1.7 ms) in one tick overrun the
-    5 ms tick; the body gives a health tick no position read, and reads the grippers on ticks
-    that do no health read."""
-    emu, bus, body, rec = rig
+def _record_reads(bus, body) -> list[tuple[int, str]]:
+    """Wrap the real driver's reads so each logs (tick, "legs" | "grippers" | "health ID")."""
     reads: list[tuple[int, str]] = []
     real_feedback, real_health = bus.read_feedback, bus.read_health
 
@@ -254,6 +251,15 @@ def test_no_tick_does_two_bus_reads_and_every_servo_is_still_read(rig):
         return real_health(ids)
 
     bus.read_feedback, bus.read_health = feedback, health
+    return reads
+
+
+def test_no_tick_does_two_bus_reads_and_every_servo_is_still_read(rig):
+    """A position SyncRead (2.4 ms at 1 Mbps) and a health read (1.7 ms) in one tick overrun the
+    5 ms tick; the body gives a health tick no position read, and reads the grippers on ticks
+    that do no health read."""
+    emu, bus, body, rec = rig
+    reads = _record_reads(bus, body)
     for _ in range(16 * body.health_every):
         body.tick()
     per_tick: dict[int, list[str]] = {}
@@ -448,21 +454,11 @@ def test_a_halt_after_the_bus_went_quiet_starts_from_the_last_goals_not_a_stale_
 def test_positions_every_second_tick_leave_the_health_reads_the_ticks_between(rig):
     emu, bus, body, rec = rig
     body.feedback_every = 2
-    reads: list[tuple[int, str]] = []
-    real_feedback, real_health = bus.read_feedback, bus.read_health
-
-    def feedback(include_grippers=False):
-        reads.append((body.stats.ticks, "grippers" if include_grippers else "legs"))
-        return real_feedback(include_grippers=include_grippers)
-
-    def health(ids):
-        reads.append((body.stats.ticks, "health"))
-        return real_health(ids)
-
-    bus.read_feedback, bus.read_health = feedback, health
+    reads = _record_reads(bus, body)
     n = 16 * body.health_every
     for _ in range(n):
         body.tick()
+    reads = [(t, "health" if w.startswith("health") else w) for t, w in reads]
     ticks = [t for t, _ in reads]
     assert len(ticks) == len(set(ticks))                       # at most one read a tick
     positions = [t for t, w in reads if w != "health"]
