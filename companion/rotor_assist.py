@@ -112,12 +112,7 @@ class RotorAssistController:
             self.ramp.spin_down(now)
             self._enter("down", now)
         elif self.state in ("reading", "engaging"):
-            if self.we_armed:
-                self._disarm()
-                self._enter("disarming", now)
-            else:
-                self._restore()
-                self._enter("off", now)
+            self._stand_down(now)
 
     def ready(self) -> bool:
         """True while the rotors carry the target fraction (the gait may start)."""
@@ -215,6 +210,10 @@ class RotorAssistController:
         log.warning(self.failure)
         self.target = 0.0
         self.ramp.cut()
+        self._stand_down(now)
+
+    def _stand_down(self, now: float) -> None:
+        """Leave the rotors as they were found: disarm if we armed them, else restore the params."""
         if self.we_armed:
             self._disarm()
             self._enter("disarming", now)
