@@ -803,12 +803,7 @@ def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[
         results["runs"].append({"path": cfg.path, "gait": gait, "overall": ov,
                                 "paper": PAPER.get((cfg.path, gait)),
                                 "trials": [_trial_json(t) for t in trials], "plot": plot.name if plot else None})
-    wall = time.perf_counter() - t_all
-    results["timing"] = {"wall_s": wall, "simulated_s": sim_all, "real_time_factor": sim_all / wall if wall else None}
-    (out / "results.json").write_text(json.dumps(results, indent=2))
-    (out / "results.md").write_text(results_markdown(results))
-    log(f"wrote {out / 'results.json'} and {out / 'results.md'} ({sim_all:.0f} s simulated in {wall:.1f} s)")
-    return results
+    return _write_results(out, results, sim_all, t_all, log)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1061,6 +1056,11 @@ def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log,
         for run in runs:
             run["plot"] = plot.name
         results["assist"] += runs
+    return _write_results(out, results, sim_all, t_all, log)
+
+
+def _write_results(out: Path, results: dict, sim_all: float, t_all: float, log) -> dict:
+    """Stamp the run's timing and write results.json and results.md; returns ``results``."""
     wall = time.perf_counter() - t_all
     results["timing"] = {"wall_s": wall, "simulated_s": sim_all, "real_time_factor": sim_all / wall if wall else None}
     (out / "results.json").write_text(json.dumps(results, indent=2))
