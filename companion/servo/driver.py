@@ -231,6 +231,13 @@ class DynamixelBus:
             self._need_port().drain()       # a status packet may come anyway: not the read's
             back = self._read(servo_id, item.address, item.size, f"read back {name}")
             if back != data:
+                # a late status packet of the write itself (the write that lowers the level is
+                # answered by some firmwares) can arrive after the drain and pass for the read's
+                # reply: read once more on a quiet line before calling it a refusal
+                self.stats["retries"] += 1
+                self._need_port().drain(quiet_s=0.01)
+                back = self._read(servo_id, item.address, item.size, f"read back {name}")
+            if back != data:
                 raise ServoRejected(servo_id, 0, f"{what}: read back {back.hex()} instead of {data.hex()}")
             return 0
 

@@ -274,6 +274,39 @@ def test_status_return_level_one_still_configures(robot, emulator_factory):
         assert emu.read_register(1, "status_return_level") == 2
 
 
+def _stale_read_backs(bus, monkeypatch, stale: int):
+    """Make the next ``stale`` reads return a write's status packet (its CRC byte as data)."""
+    real = bus._ph.readTxRx
+    left = [stale]
+
+    def read(port, sid, address, length):
+        data, result, error = real(port, sid, address, length)
+        if left[0] > 0:
+            left[0] -= 1
+            return [0xFA] * length, result, error
+        return data, result, error
+
+    monkeypatch.setattr(bus._ph, "readTxRx", read)
+
+
+def test_late_status_packet_of_an_unacked_write_is_read_past(robot, emulator_factory, monkeypatch):
+    emu = emulator_factory()
+    with _bus(robot, emu, status_return_level=1) as bus:
+        before = bus.stats["retries"]
+        _stale_read_backs(bus, monkeypatch, stale=1)
+        bus._write(1, "return_delay_time", 0)             # level 1: sent unacked, read back
+        assert emu.read_register(1, "return_delay_time") == 0
+        assert bus.stats["retries"] == before + 1
+
+
+def test_unacked_write_that_does_not_hold_is_refused(robot, emulator_factory, monkeypatch):
+    emu = emulator_factory()
+    with _bus(robot, emu, status_return_level=1) as bus:
+        _stale_read_backs(bus, monkeypatch, stale=100)
+        with pytest.raises(ServoFault, match="read back fa instead of 00"):
+            bus._write(1, "return_delay_time", 0)
+
+
 def test_servo_left_at_status_return_level_zero_is_recovered(robot, emulator_factory):
     emu = emulator_factory()
     emu.servo(5).set_raw("status_return_level", 0)          # answers pings only
