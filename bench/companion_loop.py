@@ -35,6 +35,9 @@ def main() -> None:
     ap.add_argument("--feedback-every", type=int, default=None,
                     help="read positions every N ticks (default: the companion's, CompanionConfig.feedback_every)")
     ap.add_argument("--health-every", type=int, default=8, help="one servo's health every N ticks (default 8)")
+    ap.add_argument("--blocking-reads", action="store_true",
+                    help="read positions inside the tick, waiting for the replies (the companion's --blocking-reads); "
+                         "default: split reads, requested at a tick's end and taken at the next tick's start")
     ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
                     help="run the loop thread under SCHED_FIFO priority N, as `morphogear companion --rt-priority` (needs root/CAP_SYS_NICE)")
     ap.add_argument("--servo-rt-priority", type=int, default=None, metavar="N",
@@ -74,7 +77,8 @@ def main() -> None:
             pty = wait_line(bus, bus_log, r"^(/dev/\S+)", 60.0).group(1)
             wait_line(sim, sim_log, r"ready", 60.0)
         cfg = CompanionConfig(fc=f"tcp:127.0.0.1:{fc_port}", servos=pty, scripts=f"udpout:127.0.0.1:{udp_port}",
-                              gcs=None, log_dir=None, servo_latency_ms=4.0, rt_priority=args.rt_priority)
+                              gcs=None, log_dir=None, servo_latency_ms=4.0, rt_priority=args.rt_priority,
+                              split_reads=not args.blocking_reads)
         with CompanionApp(cfg) as app:
             if args.feedback_every is not None:
                 app.body.feedback_every = args.feedback_every
@@ -87,7 +91,8 @@ def main() -> None:
                 tick()
                 durations.append(time.perf_counter() - t)
             app.body.tick = timed_tick
-            parts = {"read_feedback": [], "write_goals": [], "read_health": []}
+            parts = {"read_feedback": [], "request_feedback": [], "collect_feedback": [],
+                     "write_goals": [], "read_health": [], "request_health": [], "collect_health": []}
             for name in parts:
                 fn = getattr(app.bus, name)
 
@@ -119,7 +124,8 @@ def main() -> None:
         rate = ticks / dt
         p = lambda q: late[min(len(late) - 1, int(q * len(late)))] * 1e3  # noqa: E731
         print(f"engine state while measured: {state}; {ticks} ticks in {dt:.1f} s")
-        print(f"positions read every {app.body.feedback_every} tick(s), health every {app.body.health_every}")
+        print(f"positions read every {app.body.feedback_every} tick(s), health every {app.body.health_every}, "
+              f"{'split reads (requested at a tick end, taken at the next start)' if app.body.split_reads else 'blocking reads'}")
         print(f"control loop rate     {rate:8.1f} Hz   (declared {app.body.rate_hz:.0f} Hz, ratio {rate / app.body.rate_hz:.3f})")
         print(f"tick start lateness   p50 {p(0.5):6.3f} ms   p99 {p(0.99):6.3f} ms   max {late[-1] * 1e3:6.3f} ms")
         d = sorted(durations[-ticks:])

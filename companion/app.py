@@ -56,6 +56,7 @@ class CompanionConfig:
     scripts_allow_remote: bool = False   # scripts endpoint: accept UDP peers outside 127.0.0.0/8
     rt_priority: int | None = None       # SCHED_FIFO priority of the 200 Hz loop thread, or None
     feedback_every: int = 2              # read the legs' positions every N ticks (goals: every tick)
+    split_reads: bool = True             # request positions at a tick's end, take them at the next start
 
 
 class CompanionApp:
@@ -115,6 +116,7 @@ class CompanionApp:
         csv_path = Path(c.log_dir) / f"joints-{stamp}.csv" if c.log_dir is not None else None
         self.body = Body(self.robot, self.gait, self.bus, log_path=csv_path,
                          fault_after_ticks=c.servo_fault_ticks, feedback_every=c.feedback_every,
+                         split_reads=c.split_reads,
                          min_assist_fraction=self.assist.straight_canter_min_weight_fraction)
         self.startup_note = self.body.startup()
         self.router = Router()

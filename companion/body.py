@@ -13,6 +13,9 @@ Dynamixel driver on the robot or on the emulator's pty). Each tick it
 5. every ``health_every`` ticks reads one servo's voltage, temperature, load and error bits
    (by default all 16 in 0.64 s: a whole-bus health SyncRead takes 5.4 ms at 1 Mbps, more
    than a tick),
+6. with ``split_reads`` (the companion's default), step 1 only takes the replies to a
+   request sent at the end of the last tick (6.): the read's wire time passes while the loop
+   sleeps,
 
 and reports back through the component's thread-safe callbacks: progress, the end of every
 motion (``motion_done``), servo faults, feet that carry load, joints and gait phase.
@@ -46,7 +49,7 @@ import numpy as np
 
 from companion import rt
 from companion.errors import MorphoGearError
-from companion.interfaces import JointFeedback, ServoBus
+from companion.interfaces import JointFeedback, ServoBus, SplitReads
 from companion.params import GaitParams, RobotParams
 from companion.supervisor import (
     Action,
@@ -71,10 +74,6 @@ STARTUP_GUARD_FOOT_M = 0.01
 
 HW_ERROR_NAMES = {0: "input voltage", 2: "overheating", 3: "motor encoder", 4: "electrical shock",
                   5: "overload"}
-
-
-class _SkipRead(Exception):
-    """Not a feedback tick (``feedback_every`` > 1)."""
 
 
 class BodyError(MorphoGearError):
@@ -120,6 +119,11 @@ class Body:
         clock, sleep: monotonic seconds and a sleep (real time by default).
         min_assist_fraction: the gait engine's minimum rotor-assist share for a gait that needs
             it (``params/assist.toml`` ``straight_canter_min_weight_fraction``; None: refused).
+        split_reads: ask for the next tick's positions at the end of a tick and take the
+            replies at the start of the next (the bus's ``request_feedback`` /
+            ``collect_feedback``), so the read's wire time (2.1 ms at 1 Mbps) passes while the
+            loop sleeps instead of inside the tick; the positions are then as old as they are
+            with a blocking read at the end of the last tick, and stamped with the request time.
     """
 
     def __init__(self, robot: RobotParams, gait: GaitParams, bus: ServoBus, *,
@@ -129,7 +133,7 @@ class Body:
                  log_path: str | Path | None = None, log_every: int = 4,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep,
-                 min_assist_fraction: float | None = None):
+                 min_assist_fraction: float | None = None, split_reads: bool = False):
         self.robot = robot
         self.engine = GaitEngine(robot, gait, min_assist_fraction=min_assist_fraction)
         self.bus = bus
@@ -185,6 +189,11 @@ class Body:
         self.joint_listeners: list[Callable] = []
         self._held = None           # a gait plan waiting for the rotors to spin up
         self._assist_lost = False   # the running assisted walk lost its rotor assist
+        if split_reads and not isinstance(bus, SplitReads):
+            raise ValueError(f"split_reads needs a bus with request_/collect_feedback and _health, "
+                             f"{type(bus).__name__} has none")
+        self.split_reads = split_reads
+        self._requested: tuple[str, float] | None = None   # a split read's kind and time, until taken
 
     def attach(self, component) -> Body:
         """Report to ``component`` (a :class:`companion.component.CompanionComponent`)."""
@@ -307,43 +316,65 @@ class Body:
         if self.component is not None:
             self.component.motion_done(token, ok, reason)
 
+    def _reads_on(self, n: int) -> bool:
+        """Tick ``n`` takes a position read (one bus read per tick: a health tick has its own)."""
+        if n % self.feedback_every or self._health_tick(n):
+            return False
+        # a servo fault reported already: probe now and then, keep the rate
+        return not (self._read_failures >= self.fault_after_ticks and n % self.fault_probe_every)
+
+    def _grips_on(self, n: int) -> bool:
+        # the grippers ride along half a health period away from the health reads
+        g = self.gripper_feedback_every
+        return n % g == (self.health_every // 2) % g
+
+    def _take_feedback(self, read: Callable[[], JointFeedback]) -> bool:
+        """One position read's bookkeeping; True when it gave fresh feedback."""
+        try:
+            self.feedback = read()
+        except MorphoGearError as exc:
+            self._read_failed(exc)
+            return False
+        self._feedback_tick = self.stats.ticks
+        self._read_failures = 0
+        self._good_reads += 1
+        if self._fault is not None and not self._fault.startswith("hardware") \
+                and self._good_reads >= self.clear_after_reads:
+            self._fault = None
+            if self.component is not None:
+                self.component.servo_fault_cleared()
+        return True
+
+    def _read_failed(self, exc: MorphoGearError) -> None:
+        # a lost status packet now and then is bus life (the driver has retried already);
+        # a servo that stays silent for fault_after_ticks ticks is a fault
+        self.stats.servo_errors += 1
+        self._read_failures += 1
+        self._good_reads = 0
+        if self._read_failures >= self.fault_after_ticks:
+            self._report_fault(str(exc))
+
     def tick(self) -> None:
         """One control cycle: read, apply actions, tick the engine, write, report."""
         self.stats.ticks += 1
+        n = self.stats.ticks
         fresh = False
-        try:
-            if self.stats.ticks % self.feedback_every or self._health_tick():
-                raise _SkipRead         # one bus read per tick: the health read has this one
-            if self._read_failures >= self.fault_after_ticks and self.stats.ticks % self.fault_probe_every:
-                raise _SkipRead         # reported already: probe now and then, keep the rate
-            # the grippers ride along half a health period away from the health reads
-            g = self.gripper_feedback_every
-            grips = self.stats.ticks % g == (self.health_every // 2) % g
-            self.feedback = self.bus.read_feedback(include_grippers=grips)
-            fresh = True
-            self._feedback_tick = self.stats.ticks
-            self._read_failures = 0
-            self._good_reads += 1
-            if self._fault is not None and not self._fault.startswith("hardware") \
-                    and self._good_reads >= self.clear_after_reads:
-                self._fault = None
-                if self.component is not None:
-                    self.component.servo_fault_cleared()
-        except _SkipRead:
-            pass
-        except MorphoGearError as exc:
-            # a lost status packet now and then is bus life (the driver has retried already);
-            # a servo that stays silent for fault_after_ticks ticks is a fault
-            self.stats.servo_errors += 1
-            self._read_failures += 1
-            self._good_reads = 0
-            if self._read_failures >= self.fault_after_ticks:
-                self._report_fault(str(exc))
+        sampled = self.clock()
+        if self.split_reads:
+            if self._requested is not None:         # asked at the end of the last tick
+                (kind, t), self._requested = self._requested, None
+                if kind == "positions":
+                    sampled = t
+                    fresh = self._take_feedback(self.bus.collect_feedback)
+                else:
+                    self._health(self.bus.collect_health)
+        elif self._reads_on(n):
+            fresh = self._take_feedback(lambda: self.bus.read_feedback(include_grippers=self._grips_on(n)))
         if fresh:
             # the contacts the engine planned for the goals these joints were moving to
             contacts = self.engine.status.contacts
             for listener in self.joint_listeners:
-                listener(self.clock(), self.feedback.legs_rad, contacts)
+                listener(sampled, self.feedback.legs_rad, contacts)
         while True:
             try:
                 item = self._actions.get_nowait()
@@ -371,17 +402,20 @@ class Body:
         except MorphoGearError as exc:
             self.stats.servo_errors += 1
             self._report_fault(str(exc))
-        if self._health_tick():
-            self._health()
+        if not self.split_reads and self._health_tick(n):
+            sid = self._next_health_id()
+            self._health(lambda: self.bus.read_health([sid]))
+        elif self.split_reads:
+            self._request_next(n + 1)
         self._progress(out)
         if self._csv is not None and self.stats.ticks % self._log_every == 0:
             self._log_row(out)
 
-    def _health_tick(self) -> bool:
+    def _health_tick(self, n: int) -> bool:
         # with positions every tick a health tick takes the position read's place; with
         # positions every N > 1 ticks it falls on a tick between them (offset 1), so the legs
         # keep their full feedback rate
-        return self.stats.ticks % self.health_every == (1 if self.feedback_every > 1 else 0)
+        return n % self.health_every == (1 if self.feedback_every > 1 else 0)
 
     def _progress(self, out) -> None:
         c = self.component
@@ -401,17 +435,40 @@ class Body:
         if idle and (self._started or self._kind in ("stop", "stand", "halt")):
             self._done(self._token, True, "")
 
-    def _health(self) -> None:
+    def _request_next(self, n: int) -> None:
+        """Split reads: send tick ``n``'s read now; its replies cross the wire while the loop
+        sleeps, and tick ``n`` takes them."""
+        t = self.clock()
+        try:
+            if self._health_tick(n):
+                self.bus.request_health([self._next_health_id()])
+                self._requested = ("health", t)
+            elif self._reads_on(n):
+                self.bus.request_feedback(include_grippers=self._grips_on(n))
+                self._requested = ("positions", t)
+        except MorphoGearError as exc:
+            if self._health_tick(n):
+                self._health_failed(exc)
+            else:
+                self._read_failed(exc)
+
+    def _next_health_id(self) -> int:
         sid = self._health_ids[self._health_next]
         self._health_next = (self._health_next + 1) % len(self._health_ids)
+        return sid
+
+    def _health_failed(self, exc: MorphoGearError) -> None:
+        self.stats.servo_errors += 1
+        self._health_failures += 1
+        if self._health_failures >= self.fault_after_ticks:
+            self._report_fault(str(exc))
+
+    def _health(self, read: Callable[[], list]) -> None:
         try:
-            health = self.bus.read_health([sid])
+            health = read()
             self._health_failures = 0
         except MorphoGearError as exc:
-            self.stats.servo_errors += 1
-            self._health_failures += 1
-            if self._health_failures >= self.fault_after_ticks:
-                self._report_fault(str(exc))
+            self._health_failed(exc)
             return
         for h in health:
             if h.hardware_error:

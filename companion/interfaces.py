@@ -2,6 +2,7 @@
 
 * :class:`ServoBus`: the 16 Dynamixel servos (the real driver over dynamixel-sdk implements it,
   on a USB adapter or on the emulator's pty; the lockstep runner has an in-process one).
+* :class:`SplitReads`: a bus that can send a read now and take its replies later.
 * :class:`Clock`: time for fixed-rate loops (wall clock in real time, simulated in lockstep).
 """
 
@@ -50,6 +51,24 @@ class ServoBus(Protocol):
 
     def close(self) -> None:
         """Apply the configured shutdown torque policy and release the port."""
+
+
+@runtime_checkable
+class SplitReads(Protocol):
+    """A bus whose reads can be split in two, so the wire time passes outside the caller's tick
+    (the Dynamixel driver: one pending read at a time; any other call drops it first)."""
+
+    def request_feedback(self, include_grippers: bool = True) -> None:
+        """Send the position read; the replies are taken by :meth:`collect_feedback`."""
+
+    def collect_feedback(self) -> JointFeedback:
+        """The replies to :meth:`request_feedback`, stamped with the request's time."""
+
+    def request_health(self, servo_ids: list[int] | None = None) -> None:
+        """Send the health read; the replies are taken by :meth:`collect_health`."""
+
+    def collect_health(self) -> list[ServoHealth]:
+        """The replies to :meth:`request_health`."""
 
 
 class Clock(Protocol):

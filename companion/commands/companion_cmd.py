@@ -50,6 +50,10 @@ def register(sub) -> None:
                         "a 12-servo SyncRead takes 2.1 ms of wire, over 40%% of a 5 ms tick: reading every tick "
                         "(N=1) leaves too little margin for a p99 jitter under 1 ms on a busy computer "
                         "(bench/companion_loop.py)")
+    p.add_argument("--blocking-reads", action="store_true",
+                   help="read positions inside the tick and wait for the replies (the old way). By default a "
+                        "tick sends the next tick's position read at its end and takes the replies at the next "
+                        "start, so the 2.1 ms of wire pass while the loop sleeps")
     p.add_argument("--rt-priority", type=int, metavar="N", default=None,
                    help="run the 200 Hz leg loop under Linux SCHED_FIFO at priority N (1-99), so no other "
                         "process delays a tick; needs CAP_SYS_NICE (root, setcap or an rtprio limit). "
@@ -96,7 +100,8 @@ def run(args) -> int:
                           gcs_signing_key=Path(args.gcs_signing_key) if args.gcs_signing_key else None,
                           fc_signing_key=Path(args.fc_signing_key) if args.fc_signing_key else None,
                           scripts_allow_remote=args.scripts_allow_remote,
-                          rt_priority=args.rt_priority, feedback_every=args.feedback_every)
+                          rt_priority=args.rt_priority, feedback_every=args.feedback_every,
+                          split_reads=not args.blocking_reads)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with CompanionApp(cfg) as app:

@@ -152,6 +152,7 @@ class DynamixelBus:
         self.stats = {"retries": 0, "cycles": 0}
         self._last_grippers_rad = np.zeros(4)
         self._write_acks = True
+        self._pending = None        # (kind, size, ids, request time, finish, fallback) of a split read
 
     # ------------------------------------------------------------------ helpers
 
@@ -215,6 +216,7 @@ class DynamixelBus:
         item = self.tables[servo_id][name]
         data = int(value).to_bytes(item.size, "little", signed=item.signed)
         what = f"write {name}={value}"
+        self._settle_pending()
 
         def once():
             result, error = self._ph.writeTxRx(self._need_port(), servo_id, item.address, item.size,
@@ -246,6 +248,8 @@ class DynamixelBus:
             raise ServoHardwareError(servo_id, error & ct.P1_HARDWARE_BITS)
 
     def _read(self, servo_id: int, address: int, size: int, what: str) -> bytes:
+        self._settle_pending()
+
         def once():
             data, result, error = self._ph.readTxRx(self._need_port(), servo_id, address, size)
             _raise_comm(result, servo_id, what, self._ph)
@@ -259,6 +263,35 @@ class DynamixelBus:
         raw = self._read(servo_id, item.address, item.size, f"read {name}")
         return int.from_bytes(raw, "little", signed=item.signed)
 
+    def _group_tx(self, address: int, size: int, ids: list[int], what: str) -> None:
+        """Send one SyncRead (P2) or bulk read (P1) of the same block; the replies follow."""
+        port, ph = self._need_port(), self._ph
+        if self.protocol == 2:
+            result = ph.syncReadTx(port, address, size, ids, len(ids), False)
+        else:
+            param = []
+            for sid in ids:
+                param += [size, sid, address]
+            result = ph.bulkReadTx(port, param, len(param))
+        _raise_comm(result, None, what, ph)
+
+    def _group_rx(self, size: int, ids: list[int], what: str) -> dict[int, tuple[bytes, int]]:
+        """Take the replies of :meth:`_group_tx`, one per servo, in order."""
+        port, ph = self._need_port(), self._ph
+        out = {}
+        for sid in ids:
+            data, result, error = ph.readRx(port, sid, size)
+            if result != COMM_SUCCESS:
+                port.is_using = False
+                _raise_comm(result, sid, what, ph)
+            self._check_error(sid, error, what)
+            if len(data) != size:
+                # a late status packet of an earlier read, matched by id: not this reply
+                port.is_using = False
+                raise ServoCorruptReply(sid, f"{what}: {len(data)} bytes where {size} were asked")
+            out[sid] = (bytes(data), error)
+        return out
+
     def _group_read(self, address: int, size: int, what: str,
                     ids: list[int] | None = None) -> dict[int, tuple[bytes, int]]:
         """One SyncRead (P2) or bulk read (P1) of the same block from servos (all by default).
@@ -266,32 +299,12 @@ class DynamixelBus:
         Returns servo id -> (data, status error byte). Raises the fault of the first servo that
         did not answer properly on the last attempt.
         """
-        port = self._need_port()
-        ph = self._ph
+        self._settle_pending()
         ids = self.ids if ids is None else ids
 
         def once():
-            if self.protocol == 2:
-                result = ph.syncReadTx(port, address, size, ids, len(ids), False)
-            else:
-                param = []
-                for sid in ids:
-                    param += [size, sid, address]
-                result = ph.bulkReadTx(port, param, len(param))
-            _raise_comm(result, None, what, ph)
-            out = {}
-            for sid in ids:
-                data, result, error = ph.readRx(port, sid, size)
-                if result != COMM_SUCCESS:
-                    port.is_using = False
-                    _raise_comm(result, sid, what, ph)
-                self._check_error(sid, error, what)
-                if len(data) != size:
-                    # a late status packet of an earlier read, matched by id: not this reply
-                    port.is_using = False
-                    raise ServoCorruptReply(sid, f"{what}: {len(data)} bytes where {size} were asked")
-                out[sid] = (bytes(data), error)
-            return out
+            self._group_tx(address, size, ids, what)
+            return self._group_rx(size, ids, what)
 
         return self._retrying(once, what)
 
@@ -398,6 +411,7 @@ class DynamixelBus:
         finally:
             self._port.closePort()
             self._port = None
+            self._pending = None
 
     def __enter__(self) -> DynamixelBus:
         return self.open()
@@ -447,6 +461,7 @@ class DynamixelBus:
             ServoFault: the port failed to transmit.
         """
         ticks = self.goals_to_ticks(legs_rad, grippers_rad)
+        self._settle_pending()
         port = self._need_port()
         sw = self._sync_write
         for sid, t in ticks.items():
@@ -463,6 +478,9 @@ class DynamixelBus:
         return {sid: int.from_bytes(data, "little", signed=self.protocol == 2)
                 for sid, (data, _err) in replies.items()}
 
+    def _feedback_joints(self, include_grippers: bool) -> list[JointServo]:
+        return list(self.joints) if include_grippers else [js for js in self.joints if js.joint_index != 3]
+
     def read_feedback(self, include_grippers: bool = True) -> JointFeedback:
         """Present positions of every joint (rad), one SyncRead (P2) / bulk read (P1).
 
@@ -475,9 +493,83 @@ class DynamixelBus:
             ServoHardwareError: a servo flags a hardware error; ``exc.feedback`` has the angles.
         """
         addr, size = self._present
-        joints = self.joints if include_grippers else [js for js in self.joints if js.joint_index != 3]
+        joints = self._feedback_joints(include_grippers)
         replies = self._group_read(addr, size, "read present positions", [js.servo_id for js in joints])
-        t = self._clock()
+        return self._feedback_from(replies, joints, self._clock())
+
+    def request_feedback(self, include_grippers: bool = True) -> None:
+        """First half of a split position read: send the SyncRead / bulk read and return at once.
+
+        The replies cross the wire (2.1 ms for the 12 legs at 1 Mbps) while the caller does
+        something else -- the control loop sleeps to its next tick -- and
+        :meth:`collect_feedback` takes them, so a tick no longer waits for the wire. Any other
+        bus call in between first takes and drops the pending replies (the half-duplex line
+        stays in order); a second request without a collect is refused.
+
+        Raises:
+            ServoPortError: a request is already pending, or the bus is not open.
+            ServoFault: the port failed to transmit (nothing is pending then).
+        """
+        addr, size = self._present
+        joints = self._feedback_joints(include_grippers)
+        self._request("positions", addr, size, joints,
+                      lambda replies, t: self._feedback_from(replies, joints, t),
+                      lambda: self.read_feedback(include_grippers))
+
+    def collect_feedback(self) -> JointFeedback:
+        """Second half of a split read: the replies of :meth:`request_feedback`, as
+        :meth:`read_feedback` returns them, stamped with the request's time (when the servos
+        sampled). Replies that are not all there in a fresh packet timeout, or are corrupt, are
+        dropped and the positions read again the blocking way, with its retries.
+
+        Raises:
+            ServoPortError: no position read was requested.
+            ServoTimeout, ServoCorruptReply, ServoHardwareError: as :meth:`read_feedback`.
+        """
+        return self._collect("positions")
+
+    @property
+    def pending_read(self) -> str | None:
+        """What a split read waits for ("positions", "health"), or None."""
+        return None if self._pending is None else self._pending[0]
+
+    def _request(self, kind: str, address: int, size: int, joints: list[JointServo], finish, fallback) -> None:
+        if self._pending is not None:
+            raise ServoPortError(f"a {self._pending[0]} read is already pending: collect it first")
+        ids = [js.servo_id for js in joints]
+        self._group_tx(address, size, ids, f"request {kind}")
+        self._pending = (kind, size, ids, self._clock(), finish, fallback)
+
+    def _collect(self, kind: str):
+        if self._pending is None or self._pending[0] != kind:
+            raise ServoPortError(f"no {kind} read is pending"
+                                 + (f" (a {self._pending[0]} read is)" if self._pending else ""))
+        _, size, ids, t, finish, fallback = self._pending
+        self._pending = None
+        port = self._need_port()
+        # the SDK's packet timeout ran from the request; the wait for what is still missing
+        # starts now (usually every byte is already in)
+        port.setPacketTimeout(((11 if self.protocol == 2 else 6) + size) * len(ids))
+        try:
+            replies = self._group_rx(size, ids, f"read {kind}")
+        except (ServoTimeout, ServoCorruptReply):
+            self.stats["retries"] += 1
+            port.drain()
+            return fallback()
+        return finish(replies, t)
+
+    def _settle_pending(self) -> None:
+        """Take and drop the replies of a pending split read (another transaction comes)."""
+        if self._pending is None:
+            return
+        self._pending = None
+        self.stats["dropped_pending"] = self.stats.get("dropped_pending", 0) + 1
+        port = self._need_port()
+        port.is_using = False
+        port.drain()
+
+    def _feedback_from(self, replies: dict[int, tuple[bytes, int]], joints: list[JointServo],
+                       t: float) -> JointFeedback:
         legs = np.zeros((4, 3))
         grips = self._last_grippers_rad.copy()
         flagged = []
@@ -511,16 +603,42 @@ class DynamixelBus:
             ValueError: for an id that is not in the map.
             ServoTimeout, ServoCorruptReply: after the retries, naming the servo.
         """
+        wanted = self._health_joints(servo_ids)
+        start, size = self._health_block()
+        replies = self._group_read(start, size, "read health", [js.servo_id for js in wanted])
+        return self._health_from(replies, wanted)
+
+    def request_health(self, servo_ids: list[int] | None = None) -> None:
+        """:meth:`read_health` split like :meth:`request_feedback`; :meth:`collect_health`
+        takes the replies.
+
+        Raises:
+            ValueError: for an id that is not in the map (nothing is sent).
+            ServoPortError, ServoFault: as :meth:`request_feedback`.
+        """
+        wanted = self._health_joints(servo_ids)
+        start, size = self._health_block()
+        self._request("health", start, size, wanted,
+                      lambda replies, _t: self._health_from(replies, wanted),
+                      lambda: self.read_health(servo_ids))
+
+    def collect_health(self) -> list[ServoHealth]:
+        """The replies of :meth:`request_health` (see :meth:`collect_feedback`)."""
+        return self._collect("health")
+
+    def _health_joints(self, servo_ids: list[int] | None) -> list[JointServo]:
         if servo_ids is not None:
             unknown = [i for i in servo_ids if i not in self._by_id]
             if unknown or not servo_ids:
                 raise ValueError(f"servo ids {unknown or servo_ids} are not in the servo map")
-        wanted = [js for js in self.joints if servo_ids is None or js.servo_id in servo_ids]
-        if self.protocol == 2:
-            start, size = 126, 146 - 126 + 1
-        else:
-            start, size = 40, 4
-        replies = self._group_read(start, size, "read health", [js.servo_id for js in wanted])
+        return [js for js in self.joints if servo_ids is None or js.servo_id in servo_ids]
+
+    def _health_block(self) -> tuple[int, int]:
+        """(first address, size) of the health items: load .. temperature (P2), load .. (P1)."""
+        return (126, 146 - 126 + 1) if self.protocol == 2 else (40, 4)
+
+    def _health_from(self, replies: dict[int, tuple[bytes, int]], wanted: list[JointServo]) -> list[ServoHealth]:
+        start, _ = self._health_block()
         out = []
         for js in wanted:
             data, error = replies[js.servo_id]

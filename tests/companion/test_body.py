@@ -55,13 +55,15 @@ class Recorder:
 
 
 @pytest.fixture
-def rig(robot, gait_params, tmp_path):
+def rig(robot, gait_params, tmp_path, request):
+    """Emulator, driver, body, recorder; ``indirect`` param True: the body's split reads."""
     emu = DynamixelBusEmulator.from_robot(robot, wire_time=False)
     path = emu.start()
     bus = DynamixelBus(robot, path, latency_timer_ms=8.0)
     try:
         bus.open()
-        body = Body(robot, gait_params, bus, log_path=tmp_path / "joints.csv", min_assist_fraction=0.25)
+        body = Body(robot, gait_params, bus, log_path=tmp_path / "joints.csv", min_assist_fraction=0.25,
+                    split_reads=getattr(request, "param", False))
         rec = Recorder()
         body.attach(rec)
         yield emu, bus, body, rec
@@ -118,6 +120,7 @@ def test_stand_during_the_startup_return_adopts_it_and_reports_its_end(rig, robo
         body.stop_loop()
 
 
+@pytest.mark.parametrize("rig", [False, True], ids=["blocking-reads", "split-reads"], indirect=True)
 def test_walk_goes_on_the_wire_and_completes(rig, robot):
     emu, bus, body, rec = rig
     body.startup()
@@ -360,6 +363,7 @@ def test_straight_canter_stops_and_fails_when_the_assist_is_lost_mid_walk(rig):
     assert body.engine.status.distance_done_m < 1.0           # stopped early, not 2.1 m
 
 
+@pytest.mark.parametrize("rig", [False, True], ids=["blocking-reads", "split-reads"], indirect=True)
 def test_a_servo_that_stays_silent_does_not_slow_the_loop_or_the_safe_stance(rig, robot):
     """Regression (fault drill, issue 9): with a servo gone for good, every feedback read waited
     out the driver's timeouts and retries, so the 200 Hz loop ran at ~15 Hz and the safe-stance
@@ -465,3 +469,84 @@ def test_positions_every_second_tick_leave_the_health_reads_the_ticks_between(ri
     assert positions == list(range(2, n + 1, 2))               # every even tick, none skipped
     assert all(t % 2 == 1 for t, w in reads if w == "health") and sum(w == "health" for _, w in reads) == 16
     assert sum(w == "grippers" for _, w in reads) == 16
+
+
+def _record_bus_calls(bus, body) -> list[tuple[int, str]]:
+    """Wrap every bus transaction so each logs (tick, method name[, what])."""
+    calls: list[tuple[int, str]] = []
+    for name in ("read_feedback", "read_health", "write_goals", "request_feedback", "collect_feedback",
+                 "request_health", "collect_health"):
+        real = getattr(bus, name)
+
+        def wrapped(*a, _real=real, _name=name, **k):
+            what = _name
+            if _name.endswith("health") and a:
+                what += f" {a[0][0]}"
+            if _name.endswith("feedback") and k.get("include_grippers"):
+                what += " +grippers"
+            calls.append((body.stats.ticks, what))
+            return _real(*a, **k)
+        setattr(bus, name, wrapped)
+    return calls
+
+
+@pytest.mark.parametrize("feedback_every", [1, 2])
+@pytest.mark.parametrize("rig", [True], ids=["split-reads"], indirect=True)
+def test_split_reads_are_sent_at_a_tick_end_and_taken_at_the_next_start(rig, feedback_every):
+    """Split reads: no tick waits for a reply; each tick takes what the tick before it asked
+    for, first thing, and asks for the next tick's read last, after its goals went out."""
+    emu, bus, body, rec = rig
+    body.feedback_every = feedback_every
+    body.clock = lambda: float(body.stats.ticks)        # a tick's own number as its time
+    stamps = []
+    body.joint_listeners.append(lambda t, legs, contacts: stamps.append((body.stats.ticks, t)))
+    calls = _record_bus_calls(bus, body)
+    n = 16 * body.health_every
+    for _ in range(n):
+        body.tick()
+    assert not [c for c in calls if c[1].startswith("read_")]          # nothing blocking
+    per_tick: dict[int, list[str]] = {}
+    for tick, what in calls:
+        per_tick.setdefault(tick, []).append(what)
+    for tick in range(1, n + 1):
+        seq = per_tick[tick]
+        asked = [w for w in per_tick.get(tick - 1, []) if w.startswith("request_")]
+        taken = [w for w in seq if w.startswith("collect_")]
+        # what the last tick asked for is taken first, then the goals, then the next request
+        assert [w.split()[0].replace("request_", "collect_") for w in asked] == taken, (tick, seq)
+        assert seq[len(taken)] == "write_goals", (tick, seq)
+        reads_next = body._health_tick(tick + 1) or body._reads_on(tick + 1)
+        assert [w.startswith("request_") for w in seq[len(taken) + 1:]] == ([True] if reads_next else []), (tick, seq)
+    requests = [(t + 1, w) for t, w in calls if w.startswith("request_")]
+    health = {w.split()[1] for _, w in requests if "health" in w}
+    assert health == {str(s.id) for s in body.robot.servos}          # every servo's health, in 16 reads
+    positions = [t for t, w in requests if "feedback" in w]
+    expected = [t for t in range(2, n + 2) if t % feedback_every == 0 and not body._health_tick(t)]
+    assert positions == expected
+    assert sum("+grippers" in w for _, w in requests) == 16
+    # the feedback reaches the estimator stamped with the time it was asked for (the tick before)
+    assert stamps and all(t == tick - 1 for tick, t in stamps)
+    assert body.stats.servo_errors == 0
+
+
+@pytest.mark.parametrize("rig", [True], ids=["split-reads"], indirect=True)
+def test_split_read_of_a_silent_servo_fails_its_tick_and_names_the_servo(rig, robot):
+    emu, bus, body, rec = rig
+    sid = robot.servo("left_front", "hip_pitch").id
+    for _ in range(4):
+        body.tick()
+    emu.silence(sid)
+    for _ in range(12):
+        body.tick()
+    assert body.stats.servo_errors >= 3
+    assert any(f"servo {sid}:" in f for f in rec.faults), rec.faults
+
+
+def test_split_reads_need_a_bus_that_can_split(robot, gait_params):
+    class Blocking:
+        def read_feedback(self, include_grippers=True): ...
+        def read_health(self, servo_ids=None): ...
+        def write_goals(self, legs, grips): ...
+
+    with pytest.raises(ValueError, match="split_reads needs"):
+        Body(robot, gait_params, Blocking(), split_reads=True)

@@ -340,3 +340,63 @@ def test_bad_options_are_refused(robot):
         DynamixelBus(robot, "/dev/null", baud=1_500_000)
     with pytest.raises(ServoFault):
         DynamixelBus(robot, "/dev/null").read_feedback()     # not open
+
+
+@pytest.mark.parametrize("protocol", [1, 2])
+def test_split_read_gives_what_a_blocking_read_gives_stamped_at_the_request(robot, emulator_factory, protocol):
+    emu = emulator_factory(protocol, backend=JointStateBackend([s.id for s in robot.servos]))
+    with _bus(robot, emu) as bus:
+        for js in bus.joints:
+            emu.set_present_ticks(js.servo_id, 1500 + 40 * js.servo_id)
+        blocking = bus.read_feedback()
+        times = iter([100.0, 200.0])
+        bus._clock = lambda: next(times)
+        bus.request_feedback()
+        assert bus.pending_read == "positions"
+        split = bus.collect_feedback()
+        assert bus.pending_read is None
+        assert split.time_s == 100.0                         # the request's time
+        np.testing.assert_allclose(split.legs_rad, blocking.legs_rad)
+        np.testing.assert_allclose(split.grippers_rad, blocking.grippers_rad)
+        bus.request_health([5])
+        health = bus.collect_health()
+        assert [h.servo_id for h in health] == [5]
+        assert health[0].voltage_v == pytest.approx(bus.read_health([5])[0].voltage_v)
+
+
+def test_split_read_misuse_is_refused_and_the_line_stays_in_order(robot, emulator_factory):
+    emu = emulator_factory(backend=JointStateBackend([s.id for s in robot.servos]))
+    with _bus(robot, emu) as bus:
+        with pytest.raises(ServoPortError, match="no positions read is pending"):
+            bus.collect_feedback()
+        bus.request_feedback(include_grippers=False)
+        with pytest.raises(ServoPortError, match="already pending"):
+            bus.request_health([1])
+        with pytest.raises(ServoPortError, match=r"no health read is pending \(a positions read is\)"):
+            bus.collect_health()
+        assert bus.pending_read == "positions"              # the refusals kept the request
+        # another transaction first takes the pending replies off the line (and drops them)
+        bus.write_goals(STAND_LEGS, GRIPS)
+        assert bus.pending_read is None and bus.stats["dropped_pending"] == 1
+        with pytest.raises(ServoPortError):
+            bus.collect_feedback()
+        js = next(j for j in bus.joints if j.joint_index == 2)
+        emu.set_present_ticks(js.servo_id, 1234)
+        fb = bus.read_feedback()
+        assert fb.legs_rad[js.leg_index, js.joint_index] == pytest.approx(js.to_joint_rad(1234))
+
+
+def test_split_read_of_a_silent_servo_is_a_timeout_naming_it(robot, emulator_factory):
+    emu = emulator_factory()
+    with _bus(robot, emu, retries=1) as bus:
+        bus.request_feedback()
+        bus.collect_feedback()
+        emu.silence(9)
+        bus.request_feedback()
+        with pytest.raises(ServoTimeout) as info:
+            bus.collect_feedback()                       # then the blocking read, with its retry
+        assert info.value.servo_id == 9
+        assert bus.pending_read is None
+        emu.silence(9, False)
+        bus.request_feedback()
+        bus.collect_feedback()
