@@ -38,6 +38,10 @@ def main() -> None:
     ap.add_argument("--blocking-reads", action="store_true",
                     help="read positions inside the tick, waiting for the replies (the companion's --blocking-reads); "
                          "default: split reads, requested at a tick's end and taken at the next tick's start")
+    ap.add_argument("--spin-us", type=float, default=None, metavar="US",
+                    help="wake this many microseconds before each deadline and spin to it (default: the companion's)")
+    ap.add_argument("--gil-switch-us", type=float, default=None, metavar="US",
+                    help="sys.setswitchinterval of the companion's process (default: the companion's, 500 us)")
     ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
                     help="run the loop thread under SCHED_FIFO priority N, as `morphogear companion --rt-priority` (needs root/CAP_SYS_NICE)")
     ap.add_argument("--servo-rt-priority", type=int, default=None, metavar="N",
@@ -78,11 +82,14 @@ def main() -> None:
             wait_line(sim, sim_log, r"ready", 60.0)
         cfg = CompanionConfig(fc=f"tcp:127.0.0.1:{fc_port}", servos=pty, scripts=f"udpout:127.0.0.1:{udp_port}",
                               gcs=None, log_dir=None, servo_latency_ms=4.0, rt_priority=args.rt_priority,
-                              split_reads=not args.blocking_reads)
+                              split_reads=not args.blocking_reads,
+                              **({} if args.spin_us is None else {"spin_us": args.spin_us}))
         with CompanionApp(cfg) as app:
             if args.feedback_every is not None:
                 app.body.feedback_every = args.feedback_every
             app.body.health_every = args.health_every
+            if args.gil_switch_us is not None:
+                sys.setswitchinterval(args.gil_switch_us * 1e-6)
             durations = []
             tick = app.body.tick
 
@@ -113,9 +120,10 @@ def main() -> None:
                 time.sleep(0.05)
             stats = app.body.stats
             n0, late0, miss0, err0 = stats.ticks, len(stats.lateness_s), stats.deadline_misses, stats.servo_errors
-            t0 = time.monotonic()
+            t0, cpu0 = time.monotonic(), time.process_time()
             time.sleep(args.seconds)
             dt = time.monotonic() - t0
+            cpu = (time.process_time() - cpu0) / dt
             ticks = stats.ticks - n0
             late = sorted(stats.lateness_s[late0:])
             misses = stats.deadline_misses - miss0
@@ -134,6 +142,7 @@ def main() -> None:
             v = sorted(v[-ticks:])
             if v:
                 print(f"  {name:14}      p50 {v[len(v) // 2] * 1e3:6.3f} ms   p99 {v[int(0.99 * len(v))] * 1e3:6.3f} ms   ({len(v)} calls)")
+        print(f"companion CPU         {cpu:.0%} of one core (loop, router, estimator; spin {app.body.spin_s * 1e6:.0f} us a tick)")
         print(f"deadline misses       {misses} ({misses / max(ticks, 1):.2%} of ticks)")
         print(f"lost servo replies    {errors} ticks with a failed read/write")
         print(f"load average          {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores; the sim shares them"

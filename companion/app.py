@@ -57,6 +57,7 @@ class CompanionConfig:
     rt_priority: int | None = None       # SCHED_FIFO priority of the 200 Hz loop thread, or None
     feedback_every: int = 2              # read the legs' positions every N ticks (goals: every tick)
     split_reads: bool = True             # request positions at a tick's end, take them at the next start
+    spin_us: float = 500.0               # the loop wakes this early and spins to each deadline (0: sleep only)
 
 
 class CompanionApp:
@@ -67,6 +68,8 @@ class CompanionApp:
     """
 
     def __init__(self, config: CompanionConfig):
+        if not 0.0 <= config.spin_us <= 2000.0:
+            raise ValueError(f"spin_us must be in 0..2000 (of a 5000 us tick), got {config.spin_us!r}")
         self.config = config
         d = config.params_dir or default_params_dir()
         self.params_dir = d
@@ -118,6 +121,7 @@ class CompanionApp:
                          fault_after_ticks=c.servo_fault_ticks, feedback_every=c.feedback_every,
                          split_reads=c.split_reads,
                          min_assist_fraction=self.assist.straight_canter_min_weight_fraction)
+        self.body.spin_s = c.spin_us * 1e-6
         self.startup_note = self.body.startup()
         self.router = Router()
         self.router.add_endpoint("fc", c.fc, signing=EndpointSigning(self.fc_key, link_id=1)

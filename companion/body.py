@@ -193,6 +193,7 @@ class Body:
             raise ValueError(f"split_reads needs a bus with request_/collect_feedback and _health, "
                              f"{type(bus).__name__} has none")
         self.split_reads = split_reads
+        self.spin_s = 0.0           # run(): wake this early and spin to the deadline (0: just sleep)
         self._requested: tuple[str, float] | None = None   # a split read's kind and time, until taken
 
     def attach(self, component) -> Body:
@@ -540,7 +541,14 @@ class Body:
                 if now - deadline > self.period_s:       # far behind: skip, don't burst
                     deadline = now
                 continue
-            self.sleep(deadline - now)
+            if self.spin_s > 0.0 and deadline - now > self.spin_s:
+                # sleep to just before the deadline, then spin: the OS wake-up and the wait
+                # for the interpreter lock fall inside the margin instead of making the tick late
+                self.sleep(deadline - now - self.spin_s)
+                while self.clock() < deadline:
+                    pass
+            else:
+                self.sleep(deadline - now)
 
     def start(self, rt_priority: int | None = None) -> Body:
         """Run the loop in its own thread; with ``rt_priority`` (1..99) that thread runs under

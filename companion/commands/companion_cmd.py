@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import signal
 import threading
 import time
@@ -54,11 +55,26 @@ def register(sub) -> None:
                    help="read positions inside the tick and wait for the replies (the old way). By default a "
                         "tick sends the next tick's position read at its end and takes the replies at the next "
                         "start, so the 2.1 ms of wire pass while the loop sleeps")
+    p.add_argument("--spin-us", type=_spin_us, metavar="US", default=500.0,
+                   help="wake up this many microseconds before each 5 ms deadline and spin to it (default 500; "
+                        "0: sleep only). The OS wake-up and the wait for Python's interpreter lock then fall "
+                        "inside the margin instead of making the tick late (p99 lateness about 1 ms -> well under "
+                        "on a quiet 2-core machine, bench/companion_loop.py), for about 10%% of one core")
     p.add_argument("--rt-priority", type=int, metavar="N", default=None,
                    help="run the 200 Hz leg loop under Linux SCHED_FIFO at priority N (1-99), so no other "
                         "process delays a tick; needs CAP_SYS_NICE (root, setcap or an rtprio limit). "
                         "Refused with exit 2 if the OS does not allow it (default: normal scheduling)")
     p.set_defaults(func=run)
+
+
+def _spin_us(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v <= 2000.0:
+        raise argparse.ArgumentTypeError(f"{v:g} us is outside 0..2000 (the tick is 5000 us)")
+    return v
 
 
 LOOP_REPORT_S = 10.0
@@ -101,7 +117,7 @@ def run(args) -> int:
                           fc_signing_key=Path(args.fc_signing_key) if args.fc_signing_key else None,
                           scripts_allow_remote=args.scripts_allow_remote,
                           rt_priority=args.rt_priority, feedback_every=args.feedback_every,
-                          split_reads=not args.blocking_reads)
+                          split_reads=not args.blocking_reads, spin_us=args.spin_us)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with CompanionApp(cfg) as app:

@@ -550,3 +550,24 @@ def test_split_reads_need_a_bus_that_can_split(robot, gait_params):
 
     with pytest.raises(ValueError, match="split_reads needs"):
         Body(robot, gait_params, Blocking(), split_reads=True)
+
+
+def test_spin_wakes_early_but_never_starts_a_tick_early(rig):
+    emu, bus, body, rec = rig
+    body.spin_s = 0.001
+    slept = []
+    real_sleep = body.sleep
+    body.sleep = lambda s: (slept.append(s), real_sleep(s))
+    body.start()
+    time.sleep(0.3)
+    body.stop_loop()
+    assert len(slept) > 20
+    assert max(slept) <= body.period_s - body.spin_s + 1e-6         # woke a spin early every time
+    assert min(body.stats.lateness_s) >= 0.0                         # and spun to the deadline
+
+
+def test_companion_refuses_a_spin_longer_than_it_may_be(tmp_path):
+    from companion.app import CompanionApp, CompanionConfig
+
+    with pytest.raises(ValueError, match="spin_us must be in 0..2000"):
+        CompanionApp(CompanionConfig(spin_us=2500.0, servos=str(tmp_path / "none")))
