@@ -77,14 +77,16 @@ def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[st
 
 
 def stop_all(procs) -> None:
+    """Stop the processes last-started first, each gone before the next is told: the
+    companion must not see its vehicle vanish while it shuts down (a spurious "FC link lost")."""
     for p in reversed(procs):
         if p.poll() is None:
             p.terminate()
-    for p in reversed(procs):
         try:
             p.wait(10)
         except subprocess.TimeoutExpired:
             p.kill()
+            p.wait(5)
 
 
 def plot_path(report, path: Path) -> None:
