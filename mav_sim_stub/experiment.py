@@ -40,6 +40,9 @@ VARIANT_OF = {v: g for g, vs in ASSIST_VARIANTS.items() for v in vs}
 PLAN_LABEL = {"canter": "paper's canter plan (zig-zag body)", "canter_assisted": "straight-body canter plan"}
 PATHS = ("straight", "right-angle")
 POSE_SOURCES = ("mocap", "estimator", "odometry")
+# "cycles": per-cycle corrections (GaitEngine.correct); "ticks": those plus the within-cycle body
+# trim (GaitEngine.trim) at the pose rate; "steps": every step a command re-aimed from the pose
+CLOSED_LOOP_MODES = ("cycles", "ticks", "steps")
 
 # The paper's Tables I-IV: per-trial (RMSE cm, max cm) and overall.
 PAPER = {
@@ -75,7 +78,8 @@ class ExperimentConfig:
     settle_s: float = 0.5
     hip_yaw_servo: str | None = None        # what-if: another MX model on the hip yaws
     closed_loop: bool = False               # per-cycle corrections from the mocap (CycleCorrector)
-    closed_loop_mode: str = "cycles"        # "cycles" (engine.correct) or "steps" (PathFollower)
+    closed_loop_mode: str = "cycles"        # one of CLOSED_LOOP_MODES
+    trim_gains: tuple[tuple[str, float], ...] = ()   # BodyTrimController gains for "ticks" (research)
     terrain: str = "plane"                  # or "bumps": seeded heightfield, flat start pad
     video: bool = False
     assist: tuple[float, ...] = ()          # rotor-assist weight fractions to sweep (0 = FC on, rotors off)
@@ -138,8 +142,9 @@ class ExperimentConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ExperimentError(f"{name} must be >= 0, got {v!r}")
-        if self.closed_loop_mode not in ("cycles", "steps"):
-            raise ExperimentError(f"closed_loop_mode must be 'cycles' or 'steps', got {self.closed_loop_mode!r}")
+        if self.closed_loop_mode not in CLOSED_LOOP_MODES:
+            raise ExperimentError(f"closed_loop_mode must be one of {', '.join(CLOSED_LOOP_MODES)}, "
+                                  f"got {self.closed_loop_mode!r}")
         if self.pose_source not in POSE_SOURCES:
             raise ExperimentError(f"pose_source must be one of {', '.join(POSE_SOURCES)}, got {self.pose_source!r}")
         if self.calibration_rad is not None:
@@ -383,6 +388,60 @@ class CycleCorrector:
         self._done = True
 
 
+@dataclass
+class TickCorrector:
+    """Closed loop within each cycle: at every new pose (100 Hz mocap, or the estimator's
+    estimate) a :class:`modes.walk.follow.BodyTrimController` sets the gait engine's body trim
+    (``GaitEngine.trim``) from the signed cross-track offset and the heading; the per-cycle
+    corrections (``cycles``, a :class:`CycleCorrector`) keep running beside it, for the drift
+    the trim hands over at each cycle boundary. ``saturated`` counts trims beyond the engine's
+    bounds; ``refused`` the trims the engine refused (a command that cannot take them)."""
+
+    polyline: np.ndarray
+    pose_fn: Callable
+    cycles: CycleCorrector | None = None
+    gains: dict = field(default_factory=dict)
+    controller: object = None
+    trims: int = 0
+    saturated: int = 0
+    refused: int = 0
+    _last_t: float = -1.0
+    _walking: bool = False
+
+    def __call__(self, engine, out) -> None:
+        from modes.walk.follow import BodyTrimController
+        from modes.walk.gait import GaitError
+
+        if self.cycles is not None:
+            self.cycles(engine, out)
+        if self.controller is None:
+            self.controller = BodyTrimController(max_lateral_m=engine.max_trim_lateral_m,
+                                                 max_yaw_rad=engine.max_trim_yaw_rad, **self.gains)
+        if out.state != "walking":
+            if self._walking:
+                self.controller.reset()
+            self._walking = False
+            return
+        self._walking = True
+        pose = self.pose_fn()
+        if pose is None or pose.time_s == self._last_t:
+            return
+        self._last_t = pose.time_s
+        st = engine.trim_status
+        if not st.available:
+            return
+        e = float(signed_lateral_m(np.asarray(pose.position_ned_m[None, :2]), self.polyline)[0])
+        self.controller.max_lateral_m, self.controller.max_yaw_rad = st.max_lateral_m, st.max_yaw_rad
+        c = self.controller.update(pose.time_s, e, pose.yaw_rad, st.handed_lateral_m, st.handed_yaw_rad)
+        try:
+            engine.trim(c.lateral_m, c.yaw_rad)
+        except GaitError:
+            self.refused += 1
+            return
+        self.trims += 1
+        self.saturated += int(c.saturated)
+
+
 # ---------------------------------------------------------------------------------------------
 # One trial
 
@@ -413,6 +472,9 @@ class TrialResult:
     max_tracking_error_deg: dict = field(default_factory=dict)
     corrections: int = 0                    # closed loop: cycle corrections / re-aimed commands
     corrections_saturated: int = 0
+    trims: int = 0                          # closed loop "ticks": body trims set (pose rate)
+    trims_saturated: int = 0                # ... of them at the engine's trim bounds
+    trims_refused: int = 0                  # ... the engine refused (GaitError)
     pose_error_cm: dict = field(default_factory=dict)   # estimator runs: its error against the truth
     assist_fraction: float | None = None     # rotor assist runs: weight share carried by the rotors
     sway: dict = field(default_factory=dict)
@@ -498,6 +560,12 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     if cfg.closed_loop and cfg.closed_loop_mode == "cycles":
         corrector = CycleCorrector(polyline=ref, pose_fn=pose_fn)
         source = commands
+    elif cfg.closed_loop and cfg.closed_loop_mode == "ticks":
+        gains = dict(cfg.trim_gains)
+        cyc_kw = {k: gains.pop(k) for k in ("gain", "integral_gain") if k in gains}
+        corrector = TickCorrector(polyline=ref, pose_fn=pose_fn,
+                                  cycles=CycleCorrector(polyline=ref, pose_fn=pose_fn, **cyc_kw), gains=gains)
+        source = commands
     elif cfg.closed_loop:
         n_cmd = int(math.ceil(float(np.sum(np.linalg.norm(np.diff(ref, axis=0), axis=1))) / step_m))
         follower = PathFollower(gait=gait, polyline=ref, step_m=step_m, pose_fn=pose_fn,
@@ -553,6 +621,8 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         if log:
             log(f"  video written: {written}")
 
+    ticker = corrector if isinstance(corrector, TickCorrector) else None
+    cyc = ticker.cycles if ticker else corrector
     t = runlog.mocap_time_s
     keep = t >= cfg.settle_s - 1e-9          # the walk, from the first command on
     if assist is not None:
@@ -582,8 +652,10 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         max_tilt_deg=math.degrees(runlog.max_tilt_rad), friction=friction,
         start_ne_m=(float(n0), float(e0)), start_yaw_deg=math.degrees(yaw0),
         swing_foot_contact_fraction=diag.swing_contact_fraction(),
-        corrections=(corrector.corrections if corrector else follower.issued if follower else 0),
-        corrections_saturated=corrector.saturated if corrector else 0,
+        corrections=(cyc.corrections if cyc else follower.issued if follower else 0),
+        corrections_saturated=cyc.saturated if cyc else 0,
+        trims=ticker.trims if ticker else 0, trims_saturated=ticker.saturated if ticker else 0,
+        trims_refused=ticker.refused if ticker else 0,
         pose_error_cm=nav.error_summary() if nav is not None else {},
         max_tracking_error_deg=diag.max_error_deg(),
         trajectory_ne_m=ne.tolist(), cross_track_m=xt.tolist())

@@ -30,8 +30,9 @@ def register(sub) -> None:
                    help="joints with live backlash (all = 12 joints, ~25%% slower physics)")
     p.add_argument("--hip-yaw-servo", choices=("MX-28", "MX-64", "MX-106"), default=None,
                    help="what-if: put this MX model on every hip yaw (default: the servo map in params)")
-    p.add_argument("--closed-loop", nargs="?", const="cycles", choices=("cycles", "steps"), default=None,
-                   help="beyond the paper: correct each gait cycle from the mocap (cycles, default) "
+    p.add_argument("--closed-loop", nargs="?", const="cycles", choices=("cycles", "ticks", "steps"), default=None,
+                   help="beyond the paper: correct each gait cycle from the mocap (cycles, default), "
+                   "those plus a body trim within each cycle at the pose rate (ticks), "
                    "or re-aim every single step (steps)")
     p.add_argument("--terrain", choices=("plane", "bumps"), default="plane",
                    help="floor: flat (the paper's lab) or a seeded heightfield with bumps")

@@ -6,7 +6,12 @@ the same frame), and returns the correction for the next cycle, as
 :meth:`modes.walk.gait.GaitEngine.correct` takes it: a lateral shift of the step (right of the
 walking direction, m) and a heading change (rad, clockwise from above).
 
-The law: the cross-track error ``e`` (right of the path, m) and the heading error ``h`` (body
+:class:`BodyTrimController` is the within-cycle part: at the pose rate it turns the same errors
+into a body trim (:meth:`modes.walk.gait.GaitEngine.trim`), a PD law on the cross-track error
+and a P law on the heading, so the stance feet push the body back while a cycle is still under
+way (the body sways off the path within each cycle as it rocks on its two-foot supports).
+
+The per-cycle law: the cross-track error ``e`` (right of the path, m) and the heading error ``h`` (body
 yaw minus the path's bearing offset by the walking direction) are driven to zero with
 ``lateral = -k_e e`` and ``heading = -k_h h``, each limited to what the engine allows per cycle
 (the limit is a property of the actuator, like a servo's speed; the follower reports when it
@@ -119,3 +124,67 @@ class PathFollower:
         lat = max(-self.max_lateral_m, min(self.max_lateral_m, lat))
         hd = max(-self.max_heading_rad, min(self.max_heading_rad, hd))
         return Correction(lat, hd, sat)
+
+
+@dataclass(frozen=True)
+class Trim:
+    lateral_m: float          # body trim right of the walking direction, relative to the cycle plan
+    yaw_rad: float
+    saturated: bool
+
+
+class BodyTrimController:
+    """The within-cycle body trim from the pose: ``total = -k_cross e - k_rate de/dt`` across the
+    walking direction and ``-k_heading h`` in yaw, as body offsets since the walk began; the
+    engine is asked for ``total - handed`` (what earlier cycle boundaries handed over into the
+    plans, :attr:`modes.walk.gait.TrimStatus.handed_lateral_m`), limited to the engine's trim
+    bounds (the follower reports when it saturates). ``de/dt`` is the pose-to-pose difference,
+    low-passed with ``rate_tau_s``.
+
+    Args:
+        k_cross: per metre of cross-track error (1 = put the body back by all of it).
+        k_rate: seconds (damping on the cross-track rate).
+        k_heading: per radian of heading error.
+        max_lateral_m, max_yaw_rad: the engine's trim bounds.
+
+    Raises:
+        ValueError: a gain or bound that is negative or not finite.
+    """
+
+    def __init__(self, k_cross: float = 1.0, k_rate: float = 0.2, k_heading: float = 0.5,
+                 max_lateral_m: float = 0.03, max_yaw_rad: float = math.radians(3.0),
+                 rate_tau_s: float = 0.03):
+        for name, v in (("k_cross", k_cross), ("k_rate", k_rate), ("k_heading", k_heading),
+                        ("max_lateral_m", max_lateral_m), ("max_yaw_rad", max_yaw_rad),
+                        ("rate_tau_s", rate_tau_s)):
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        self.k_cross, self.k_rate, self.k_heading = float(k_cross), float(k_rate), float(k_heading)
+        self.max_lateral_m, self.max_yaw_rad = float(max_lateral_m), float(max_yaw_rad)
+        self.rate_tau_s = float(rate_tau_s)
+        self.saturations = 0
+        self.updates = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the rate estimate (a new walk)."""
+        self._last: tuple[float, float] | None = None
+        self._rate = 0.0
+
+    def update(self, time_s: float, cross_m: float, heading_rad: float,
+               handed_lateral_m: float = 0.0, handed_yaw_rad: float = 0.0) -> Trim:
+        """The trim for the engine from the errors of a pose at ``time_s`` (see the class)."""
+        if self._last is not None and time_s > self._last[0]:
+            dt = time_s - self._last[0]
+            a = dt / (dt + self.rate_tau_s)
+            self._rate += a * ((cross_m - self._last[1]) / dt - self._rate)
+        self._last = (time_s, cross_m)
+        lat = -self.k_cross * cross_m - self.k_rate * self._rate - handed_lateral_m
+        yaw = -self.k_heading * heading_rad - handed_yaw_rad
+        sat = abs(lat) > self.max_lateral_m or abs(yaw) > self.max_yaw_rad
+        self.updates += 1
+        if sat:
+            self.saturations += 1
+        lat = max(-self.max_lateral_m, min(self.max_lateral_m, lat))
+        yaw = max(-self.max_yaw_rad, min(self.max_yaw_rad, yaw))
+        return Trim(lat, yaw, sat)

@@ -17,6 +17,13 @@ Life of a command::
   a new command while walking is queued and starts after the same safe hand-over.
 * ``halt()`` freezes the joints where they are (a fault); ``stand()`` then returns to the
   standing pose leg by leg.
+* ``correct()`` re-plans the next cycle (step shift, heading) at a cycle boundary; ``trim()``
+  acts within a cycle: a small planar offset of the body against its feet (a lateral shift
+  across the walking direction and a yaw about the body centre), applied to every planned foot
+  each tick and moved toward its target no faster than ``trim_rate_*`` (servo speed). At the
+  next cycle boundary the trim reached is handed over into the next cycle's plan (it starts
+  from where the trimmed feet are and re-centres them), so the trim returns to zero without any
+  foot moving and never runs out of reach; ``trim_status`` reports what was handed over.
 """
 
 from __future__ import annotations
@@ -138,6 +145,34 @@ class GaitOutput:
 
 
 @dataclass(frozen=True)
+class TrimStatus:
+    """The within-cycle body trim (see :meth:`GaitEngine.trim`), relative to the walking
+    direction: ``lateral_m`` right of it, ``yaw_rad`` clockwise from above."""
+
+    lateral_m: float                # applied this tick, relative to the present cycle's plan
+    yaw_rad: float
+    target_lateral_m: float
+    target_yaw_rad: float
+    handed_lateral_m: float         # handed over into the plans at cycle boundaries, this command
+    handed_yaw_rad: float
+    max_lateral_m: float            # the bounds the present command was checked for (0: none:
+    max_yaw_rad: float              # not walking, turning, or no reach to spare)
+
+    @property
+    def available(self) -> bool:
+        return self.max_lateral_m > 0.0 or self.max_yaw_rad > 0.0
+
+    @property
+    def total_lateral_m(self) -> float:
+        """Body offset across the walking direction since the command began (handed + now)."""
+        return self.handed_lateral_m + self.lateral_m
+
+    @property
+    def total_yaw_rad(self) -> float:
+        return self.handed_yaw_rad + self.yaw_rad
+
+
+@dataclass(frozen=True)
 class Prepared:
     """A checked command, ready to start (see :meth:`GaitEngine.prepare`)."""
 
@@ -147,6 +182,8 @@ class Prepared:
     start: _Segment
     stop: _Segment
     summary: dict
+    trim_error: GaitError | None = None   # why this command cannot take the full trim bounds
+    trim_bounds: tuple[float, float] = (0.0, 0.0)   # (lateral m, yaw rad) it was checked for
 
 
 @dataclass
@@ -166,10 +203,35 @@ class _Segment:
     base_yaw: float = 0.0
     nominal_step: np.ndarray | None = None
     corrected: bool = False
+    trim_error: GaitError | None = None
+    trim_bounds: tuple[float, float] = (0.0, 0.0)
+    feet_cache: tuple | None = None
 
     def fresh(self) -> _Segment:
         """A copy at its first tick (a prepared segment may be started more than once)."""
         return dataclasses.replace(self, k=0)
+
+
+# shares (lateral, yaw) of the engine's trim bounds a command is checked for, in this order: the
+# first it takes is its bounds. The lateral trim counters the sway, so it goes last; the trot's
+# hip yaws sweep close to their limits and leave little for a yaw trim (the trot takes (1, 0.25))
+TRIM_SHARES = ((1.0, 1.0), (1.0, 0.75), (1.0, 0.5), (1.0, 0.35), (1.0, 0.25), (1.0, 0.0),
+               (0.75, 0.0), (0.5, 0.0), (0.25, 0.0))
+
+
+def _apply_trim(feet: np.ndarray, step: np.ndarray, lateral_m, yaw_rad) -> np.ndarray:
+    """Feet (..., 4, 3), body frame, with the body trimmed ``lateral_m`` right of the walking
+    direction (``step``'s) and turned ``yaw_rad`` clockwise: the feet go ``lateral_m`` left and
+    turn by ``-yaw_rad`` about the body centre. The trims may be arrays broadcasting against
+    ``feet[..., 0]``."""
+    u = np.asarray(step, dtype=float) / max(float(np.linalg.norm(step)), 1e-12)
+    nx, ny = -float(u[1]), float(u[0])
+    c, sn = np.cos(yaw_rad), np.sin(yaw_rad)
+    out = np.array(feet, dtype=float)
+    x, y = out[..., 0].copy(), out[..., 1].copy()
+    out[..., 0] = c * x + sn * y - lateral_m * nx
+    out[..., 1] = -sn * x + c * y - lateral_m * ny
+    return out
 
 
 class GaitEngine:
@@ -217,6 +279,16 @@ class GaitEngine:
         self._correction: tuple[float, float] | None = None  # (lateral_m, heading_rad), next cycle
         self.max_lateral_m = 0.03
         self.max_heading_rad = math.radians(3.0)
+        # within-cycle body trim: bounds (every command is checked for them) and rates (per
+        # second; the servo margin left beside the gait's own joint speeds is checked too)
+        self.max_trim_lateral_m = 0.03
+        self.max_trim_yaw_rad = math.radians(3.0)
+        self.trim_rate_lateral_m_s = 0.10
+        self.trim_rate_yaw_rad_s = math.radians(10.0)
+        self._trim = (0.0, 0.0)
+        self._trim_target = (0.0, 0.0)
+        self._trim_handed = (0.0, 0.0)
+        self.trim_dropped = 0       # hand-overs whose left-over target no longer fit the new cycle
         self._hold_q: np.ndarray | None = None
         self._last: GaitOutput = self._output("standing", None, 0.0, 0)
 
@@ -267,7 +339,18 @@ class GaitEngine:
         start = self._transition(self._feet_stand, plan.feet(0.0)[0], what)
         stop = self._transition(plan.feet(0.0)[0], self._feet_stand, what)
         self._validate(plan, ticks, start, stop, what)
-        return Prepared(plan, cycles, ticks, start, stop, summary)
+        trim_bounds, trim_error = (0.0, 0.0), None
+        if np.any(plan.step):
+            # the largest share of the engine's trim bounds this command's cycle takes
+            for share_l, share_y in TRIM_SHARES:
+                bounds = (share_l * self.max_trim_lateral_m, share_y * self.max_trim_yaw_rad)
+                err = self._check_trim(plan, ticks, what, *bounds)
+                if err is None:
+                    trim_bounds = bounds
+                    break
+                trim_error = trim_error or err
+        summary["trim_bounds"] = trim_bounds
+        return Prepared(plan, cycles, ticks, start, stop, summary, trim_error, trim_bounds)
 
     def start(self, prepared: Prepared) -> dict:
         """Start a prepared command now (standing) or after the next safe hand-over (walking).
@@ -286,7 +369,8 @@ class GaitEngine:
             summary["queued"] = True
             return summary
         p = prepared
-        self._begin(p.plan, p.cycles, p.ticks, p.start.fresh(), p.stop.fresh(), summary)
+        self._begin(p.plan, p.cycles, p.ticks, p.start.fresh(), p.stop.fresh(), summary,
+                    trim_error=p.trim_error, trim_bounds=p.trim_bounds)
         return summary
 
     def stop(self) -> None:
@@ -308,6 +392,43 @@ class GaitEngine:
             if not math.isfinite(v) or abs(v) > lim + 1e-12:
                 raise GaitError(f"correction: {name} {v!r} is outside +-{lim:.4f}")
         self._correction = (float(lateral_m), float(heading_rad))
+
+    def trim(self, lateral_m: float = 0.0, yaw_rad: float = 0.0) -> None:
+        """Set the within-cycle body trim target: the body ``lateral_m`` to the right of the
+        walking direction and turned ``yaw_rad`` (clockwise from above) about its centre,
+        relative to the present cycle's plan. Every planned foot (stance and swing) is moved
+        the other way in the body frame each tick, the trim approaching the target by at most
+        ``trim_rate_lateral_m_s`` / ``trim_rate_yaw_rad_s``: the stance feet push the body.
+        At a cycle boundary the trim reached is handed over (see the module doc) and the
+        target is reduced by it, so a controller that sets ``total - handed`` (``trim_status``)
+        keeps one body offset across cycles. The last target given wins.
+
+        Raises:
+            GaitError: a value beyond +-max_trim_lateral_m / +-max_trim_yaw_rad, or not finite.
+            GaitBusyError: not walking (a walk command's cycles), e.g. standing or turning.
+            GaitReachError: this command was checked and cannot take the full trim (its
+                feet would leave the legs' reach or joint limits, or its joints would need
+                more than their servos' speed); the reason is the error's message.
+        """
+        for name, v, lim in (("lateral", lateral_m, self.max_trim_lateral_m),
+                             ("yaw", yaw_rad, self.max_trim_yaw_rad)):
+            if not math.isfinite(v) or abs(v) > lim + 1e-12:
+                raise GaitError(f"trim: {name} {v!r} is outside +-{lim:.4f}")
+        seg = self._segments[0] if self._segments else None
+        if seg is None or seg.state != "walking" or not np.any(seg.nominal_step):
+            raise GaitBusyError(f"trim: only while walking ({self.state})")
+        for v, lim in ((lateral_m, seg.trim_bounds[0]), (yaw_rad, seg.trim_bounds[1])):
+            if abs(v) > lim + 1e-12:
+                raise seg.trim_error or GaitError("trim: beyond this command's bounds")
+        self._check_trim_rest(seg, float(lateral_m), float(yaw_rad))
+        self._trim_target = (float(lateral_m), float(yaw_rad))
+
+    @property
+    def trim_status(self) -> TrimStatus:
+        seg = self._segments[0] if self._segments else None
+        walking = seg is not None and seg.state == "walking"
+        bounds = seg.trim_bounds if walking else (0.0, 0.0)
+        return TrimStatus(*self._trim, *self._trim_target, *self._trim_handed, *bounds)
 
     def halt(self) -> None:
         """Freeze all joints where they are now (after a fault)."""
@@ -457,7 +578,9 @@ class GaitEngine:
             done = self._segments.pop(0)
             if done.corrected:
                 # corrected cycles left the feet elsewhere than planned: stop from there
-                stop = self._transition(done.plan.end_feet(), self._feet_stand, "stop")
+                # (where the last tick put them: a trim still applied is in them)
+                end = self._feet if done.state == "walking" else done.plan.end_feet()
+                stop = self._transition(end, self._feet_stand, "stop")
                 stop.state = "stopping"
                 if self._segments and self._segments[0].state == "stopping":
                     self._segments.pop(0)
@@ -484,6 +607,8 @@ class GaitEngine:
         if seg.state == "walking" and seg.k > 0 and seg.k % seg.cycle_ticks == 0:
             self._next_cycle(seg)
         feet, q, contacts = seg.fn(seg.k)
+        if seg.state == "walking" and feet is not None:
+            feet = self._trimmed(seg, feet)
         if q is None:
             try:
                 q = self.kin.ik(feet)
@@ -637,7 +762,8 @@ class GaitEngine:
             raise GaitSpeedError(self.kin.names[leg], LEG_JOINTS[j], float(speed[worst]),
                                  float(self.max_speed_rad_s[leg, j]), what)
 
-    def _begin(self, plan, cycles, ticks, start, stop, summary) -> None:
+    def _begin(self, plan, cycles, ticks, start, stop, summary, trim_error=None,
+               trim_bounds=(0.0, 0.0)) -> None:
         self._cmd_disp, self._cmd_yaw = np.zeros(2), 0.0
         self._cmd_distance = summary["distance_m"]
         self._cycles_total = cycles
@@ -646,7 +772,8 @@ class GaitEngine:
         stop.state = "stopping"
         # cycles * ticks + 1 ticks: the last one is phase 1 (= 0), every foot down again.
         walk = _Segment("walking", cycles * ticks + 1, None, gait=summary["gait"], plan=plan,
-                        cycles=cycles, cycle_ticks=ticks, nominal_step=plan.step.copy())
+                        cycles=cycles, cycle_ticks=ticks, nominal_step=plan.step.copy(),
+                        trim_error=trim_error, trim_bounds=trim_bounds)
 
         def walk_fn(k: int):
             if k == walk.n_ticks - 1:       # the last tick: phase 1, where the cycle ends
@@ -656,6 +783,7 @@ class GaitEngine:
 
         walk.fn = walk_fn
         self._correction = None
+        self._trim = self._trim_target = self._trim_handed = (0.0, 0.0)
         self._segments = [s for s in (start, walk, stop) if s.n_ticks > 0]
         self._last = self._output("starting", summary["gait"], 0.0, 0)
 
@@ -666,7 +794,8 @@ class GaitEngine:
         seg.base_disp = seg.base_disp + np.array([c * plan.step[0] - sn * plan.step[1],
                                                   sn * plan.step[0] + c * plan.step[1]])
         seg.base_yaw += plan.turn
-        if seg.k >= seg.n_ticks - 1 or (self._correction is None and not seg.corrected):
+        trimmed = self._trim != (0.0, 0.0)
+        if seg.k >= seg.n_ticks - 1 or (self._correction is None and not seg.corrected and not trimmed):
             return
         # a corrected plan does not repeat (it started where the last cycle left the feet):
         # every cycle after a correction gets its own plan, from where this one ends
@@ -675,7 +804,12 @@ class GaitEngine:
         nominal = seg.nominal_step
         u = nominal / max(float(np.linalg.norm(nominal)), 1e-12)
         step = nominal + lateral * np.array([-u[1], u[0]])
-        start_xy = plan.end_feet()[:, :2]
+        start_xy = self._trimmed(seg, plan.end_feet(), apply=self._trim)[:, :2]
+        if trimmed:     # hand the trim over: the new plan starts where the trimmed feet are
+            (lat_t, yaw_t), (lat_g, yaw_g), (lat_h, yaw_h) = self._trim, self._trim_target, self._trim_handed
+            self._trim_handed = (lat_h + lat_t, yaw_h + yaw_t)
+            self._trim_target = (lat_g - lat_t, yaw_g - yaw_t)
+            self._trim = (0.0, 0.0)
         seg.plan = CyclePlan(plan.spec, self._feet_stand, self.kin.mount_rad, step, heading,
                              plan.shapes[int(np.flatnonzero(plan.is_p)[0])],
                              plan.shapes[int(np.flatnonzero(~plan.is_p)[0])],
@@ -683,6 +817,79 @@ class GaitEngine:
                              p_axis_leg=plan.p_axis_leg, lift_cap=self.kin.max_lift_m,
                              start_feet_xy=start_xy)
         seg.corrected = True
+        if self._trim_target != (0.0, 0.0):
+            try:        # the target left over, against the new cycle (the next trim() is checked)
+                self._check_trim_rest(seg, *self._trim_target)
+            except GaitReachError:
+                self._trim_target = (0.0, 0.0)
+                self.trim_dropped += 1
+
+    def _trimmed(self, seg: _Segment, feet: np.ndarray, apply: tuple[float, float] | None = None) -> np.ndarray:
+        """Feet (4, 3) with a trim applied (``apply``; default: step the engine's trim one
+        tick toward its target first, no faster than its rates)."""
+        if apply is None:
+            # both axes along the straight line to the target, at the binding axis' rate: the
+            # trim stays between targets that were checked (trim()), never at a mix of them
+            (lat, yaw), (lat_g, yaw_g) = self._trim, self._trim_target
+            d_lat, d_yaw = lat_g - lat, yaw_g - yaw
+            share = 1.0
+            if abs(d_lat) > 0.0:
+                share = min(share, self.trim_rate_lateral_m_s * self.dt_s / abs(d_lat))
+            if abs(d_yaw) > 0.0:
+                share = min(share, self.trim_rate_yaw_rad_s * self.dt_s / abs(d_yaw))
+            self._trim = apply = (lat_g, yaw_g) if share >= 1.0 else (lat + share * d_lat, yaw + share * d_yaw)
+        if apply == (0.0, 0.0):
+            return feet
+        return _apply_trim(feet, seg.nominal_step, *apply)
+
+    def _cycle_feet(self, seg: _Segment) -> np.ndarray:
+        """The present cycle's planned feet (ticks + 1, 4, 3), phase 0 to 1 (cached per plan)."""
+        if seg.feet_cache is None or seg.feet_cache[0] is not seg.plan:
+            n = seg.cycle_ticks
+            feet = np.array([seg.plan.feet(k / n)[0] for k in range(n)] + [seg.plan.end_feet()])
+            seg.feet_cache = (seg.plan, feet)
+        return seg.feet_cache[1]
+
+    def _check_trim_rest(self, seg: _Segment, lateral_m: float, yaw_rad: float) -> None:
+        """Raise GaitReachError if the trim would put a foot of the rest of this cycle out of
+        reach or a joint out of its limits (corrected cycles are planned online: the check of
+        the command covered the nominal cycle only)."""
+        kk = seg.k % seg.cycle_ticks if seg.k < seg.n_ticks - 1 else seg.cycle_ticks
+        rest = self._cycle_feet(seg)[kk:]
+        try:
+            self.kin.ik(_apply_trim(rest, seg.nominal_step, lateral_m, yaw_rad))
+        except KinematicsError as exc:
+            raise GaitReachError(f"trim {lateral_m * 100:+.2f} cm / {math.degrees(yaw_rad):+.2f} deg", exc) from None
+
+    def _check_trim(self, plan: CyclePlan, ticks: int, what: str, L: float, Y: float) -> GaitError | None:
+        """Whether a cycle of this plan takes trims up to (L, Y): every foot target inside reach
+        and limits with the trim at each corner of the bounds, and the joints within their
+        servos' speed with the trim sweeping between the bounds at its full rates. Returns the
+        error (kept for :meth:`trim` to raise) or None."""
+        feet = np.array([plan.feet(k / ticks)[0] for k in range(ticks)])
+        t = np.arange(ticks) * self.dt_s
+
+        def tri(amp, rate):     # a triangle wave between the bounds at the full rate
+            if amp <= 0.0 or rate <= 0.0:
+                return np.zeros(ticks)
+            x = (t / (4.0 * amp / rate)) % 1.0
+            return amp * np.where(x < 0.5, 4.0 * x - 1.0, 3.0 - 4.0 * x)
+
+        cases = [(np.full(ticks, a), np.full(ticks, b)) for a, b in ((L, Y), (-L, -Y), (L, -Y), (-L, Y))]
+        cases.append((tri(L, self.trim_rate_lateral_m_s), tri(Y, self.trim_rate_yaw_rad_s)))
+        for i, (lat, yaw) in enumerate(cases):
+            try:
+                q = self.kin.ik(_apply_trim(feet, plan.step, lat[:, None], yaw[:, None]))
+            except KinematicsError as exc:
+                return GaitReachError(f"{what}: trim +-{L * 100:.1f} cm / +-{math.degrees(Y):.1f} deg", exc)
+            if i == len(cases) - 1:
+                speed = np.abs(np.diff(q, axis=0)) / self.dt_s
+                ratio = speed / self.max_speed_rad_s[None]
+                if np.any(ratio > 1.0):
+                    _, leg, j = (int(v) for v in np.unravel_index(np.argmax(ratio), ratio.shape))
+                    return GaitSpeedError(self.kin.names[leg], LEG_JOINTS[j], float(np.max(speed[:, leg, j])),
+                                          float(self.max_speed_rad_s[leg, j]), f"{what}: trim at full rate")
+        return None
 
     def _handover(self, seg: _Segment, feet: np.ndarray) -> None:
         """Leave the walking segment at a hand-over point and stand from where the feet are."""

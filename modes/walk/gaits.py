@@ -260,12 +260,17 @@ class CyclePlan:
             d_e, psi_e = self.body_pose(e)
             d_h, psi_h = 0.5 * (d_s + d_e), 0.5 * (psi_s + psi_e)
             self._w[i] = _rot2(psi_h) @ self.neutral[i, :2] + d_h
-            if start_feet_xy is not None and abs(role.stance_start) < 1e-12:
-                self._w[i] = np.asarray(start_feet_xy[i], dtype=float)   # landed there at phase 0
-        # How far each foot travels over the ground while it swings (world frame).
+        w_nominal = self._w.copy()
+        if start_feet_xy is not None:
+            for i, role in enumerate(self.roles):
+                if abs(role.stance_start) < 1e-12:
+                    self._w[i] = np.asarray(start_feet_xy[i], dtype=float)   # landed there at phase 0
+        # How far each foot travels over the ground while it swings (world frame): from its
+        # stance point to the next cycle's, which is centred on the neutral stance again (a leg
+        # that started this cycle off-centre, after a correction or a trim, re-centres).
         self._travel = np.zeros(n)
         for i in range(n):
-            w_next = _rot2(self.turn) @ self._w[i] + self.step      # the next cycle's stance point
+            w_next = _rot2(self.turn) @ w_nominal[i] + self.step
             self._travel[i] = float(np.linalg.norm(w_next - self._w[i]))
         # Where each swing starts and ends, body frame (periodic: the same every cycle).
         self._lo = [self._stance_xy(i, r.stance_start + r.duty) for i, r in enumerate(self.roles)]
@@ -273,7 +278,10 @@ class CyclePlan:
             for i, r in enumerate(self.roles):
                 if abs((r.stance_start + r.duty) % 1.0) < 1e-12:        # lifts off at phase 0
                     self._lo[i] = np.asarray(start_feet_xy[i], dtype=float)
-        self._td = [self._stance_xy(i, r.stance_start) for i, r in enumerate(self.roles)]
+        # touchdown points from the neutral-centred stance points (a leg landing at phase 1
+        # lands where the next, uncorrected cycle would have it)
+        self._td = [_rot2(-self.body_pose(r.stance_start)[1]) @ (w_nominal[i] - self.body_pose(r.stance_start)[0])
+                    for i, r in enumerate(self.roles)]
         self._neutral_z = [float(z) for z in self.neutral[:, 2]]
         # plain floats for the per-tick path (numpy's per-call cost dominates on 2-vectors)
         self._w_f = [(float(w[0]), float(w[1])) for w in self._w]
