@@ -388,6 +388,14 @@ class CycleCorrector:
         self._done = True
 
 
+# BodyTrimController gains per gait for --closed-loop ticks (7 trials, seed 0, straight line,
+# mocap): the cross-track rate term is what helps (trot k_rate 0 -> 0.2 -> 0.3: RMSE 2.3 -> 1.9
+# -> 1.7 cm; 0.4 gave 1.6 on 2 trials with more saturation); the gallop is best at 0.2 (1.3 cm;
+# 0.3: 1.5). Faster trim rates than the engine's 0.1 m/s made the trot worse (0.2 m/s: 3.9 cm).
+TRIM_GAINS = {"trot": {"k_cross": 1.0, "k_rate": 0.3}, "canter": {"k_cross": 1.0, "k_rate": 0.2},
+              "gallop": {"k_cross": 1.0, "k_rate": 0.2}}
+
+
 @dataclass
 class TickCorrector:
     """Closed loop within each cycle: at every new pose (100 Hz mocap, or the estimator's
@@ -395,7 +403,8 @@ class TickCorrector:
     (``GaitEngine.trim``) from the signed cross-track offset and the heading; the per-cycle
     corrections (``cycles``, a :class:`CycleCorrector`) keep running beside it, for the drift
     the trim hands over at each cycle boundary. ``saturated`` counts trims beyond the engine's
-    bounds; ``refused`` the trims the engine refused (a command that cannot take them)."""
+    bounds; ``refused`` the trims the engine refused (the rest of the cycle cannot take them: less
+    of the step toward it is tried, then the present target kept)."""
 
     polyline: np.ndarray
     pose_fn: Callable
@@ -433,13 +442,19 @@ class TickCorrector:
         e = float(signed_lateral_m(np.asarray(pose.position_ned_m[None, :2]), self.polyline)[0])
         self.controller.max_lateral_m, self.controller.max_yaw_rad = st.max_lateral_m, st.max_yaw_rad
         c = self.controller.update(pose.time_s, e, pose.yaw_rad, st.handed_lateral_m, st.handed_yaw_rad)
-        try:
-            engine.trim(c.lateral_m, c.yaw_rad)
-        except GaitError:
-            self.refused += 1
+        # a trim the rest of the cycle cannot take is refused (GaitReachError): try less of the
+        # step from the present trim toward it, then keep the present target
+        for share in (1.0, 0.5, 0.25):
+            lat = st.lateral_m + share * (c.lateral_m - st.lateral_m)
+            yaw = st.yaw_rad + share * (c.yaw_rad - st.yaw_rad)
+            try:
+                engine.trim(lat, yaw)
+            except GaitError:
+                self.refused += 1
+                continue
+            self.trims += 1
+            self.saturated += int(c.saturated)
             return
-        self.trims += 1
-        self.saturated += int(c.saturated)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -561,7 +576,7 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         corrector = CycleCorrector(polyline=ref, pose_fn=pose_fn)
         source = commands
     elif cfg.closed_loop and cfg.closed_loop_mode == "ticks":
-        gains = dict(cfg.trim_gains)
+        gains = {**TRIM_GAINS.get(VARIANT_OF.get(gait, gait), {}), **dict(cfg.trim_gains)}
         cyc_kw = {k: gains.pop(k) for k in ("gain", "integral_gain") if k in gains}
         corrector = TickCorrector(polyline=ref, pose_fn=pose_fn,
                                   cycles=CycleCorrector(polyline=ref, pose_fn=pose_fn, **cyc_kw), gains=gains)

@@ -148,3 +148,15 @@ def test_a_command_the_engine_refuses_ends_the_trial_with_its_reason(tmp_path):
     t = run_experiment(cfg, tmp_path, log=lambda s: None)["runs"][0]["trials"][0]
     assert t["status"] == "refused" and "stretched leg" in t["reason"]
     assert t["rmse_cm"] is None and t["max_error_cm"] is None
+
+
+def test_closed_loop_ticks_trims_within_cycles_and_stays_nearer_the_line():
+    from mav_sim_stub.experiment import run_trial
+
+    kw = dict(gaits=("gallop",), trials=1, seed=4, distance_m=0.63, closed_loop=True)
+    cycles = run_trial(ExperimentConfig(**kw, closed_loop_mode="cycles"), "gallop", 1)
+    ticks = run_trial(ExperimentConfig(**kw, closed_loop_mode="ticks"), "gallop", 1)
+    assert cycles.status == ticks.status == "completed"
+    assert cycles.trims == 0 and ticks.trims > 100 and ticks.corrections >= 2
+    # measured 3.2 -> 1.9 cm: the body trim takes out most of the sway within each cycle
+    assert ticks.rmse_cm < 0.8 * cycles.rmse_cm

@@ -56,3 +56,18 @@ def test_saturation_is_reported_not_hidden():
 def test_bad_paths(pts):
     with pytest.raises(ValueError):
         PathFollower(pts)
+
+
+def test_body_trim_law_pd_on_the_cross_track_less_what_was_handed_over_and_bounded():
+    from modes.walk.follow import BodyTrimController
+
+    c = BodyTrimController(k_cross=1.0, k_rate=0.02, k_heading=0.5, max_lateral_m=0.03,
+                           max_yaw_rad=math.radians(3.0), rate_tau_s=0.0)
+    t = c.update(0.0, 0.01, math.radians(2.0))
+    assert (t.lateral_m, t.yaw_rad, t.saturated) == (pytest.approx(-0.01), pytest.approx(-math.radians(1.0)), False)
+    t = c.update(0.01, 0.012, 0.0, handed_lateral_m=-0.005)   # moving right at 0.2 m/s
+    assert t.lateral_m == pytest.approx(-0.012 - 0.02 * 0.2 + 0.005)
+    t = c.update(0.02, 0.05, 0.0)                              # beyond the bounds: saturates
+    assert t.lateral_m == -0.03 and t.saturated and c.saturations == 1
+    with pytest.raises(ValueError):
+        BodyTrimController(k_rate=float("nan"))

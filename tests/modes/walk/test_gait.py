@@ -437,3 +437,96 @@ def test_bad_declared_assist_refused(robot, gait_params, bad):
 def test_bad_engine_minimum_refused(robot, gait_params, bad):
     with pytest.raises(GaitError, match="min_assist_fraction"):
         GaitEngine(robot, gait_params, min_assist_fraction=bad)
+
+
+# ---- within-cycle body trim --------------------------------------------------------------------
+
+def _walk_ticks(eng, cmd, on_tick=None, max_ticks=20000):
+    eng.command(cmd)
+    outs = []
+    for _ in range(max_ticks):
+        o = eng.tick()
+        outs.append((o, eng.trim_status))
+        if on_tick is not None:
+            on_tick(eng, o)
+        if o.state == "standing":
+            return outs
+    raise AssertionError("command never finished")
+
+
+@pytest.mark.parametrize("gait", ["trot", "gallop"])
+def test_trim_moves_all_feet_at_its_rate_then_hands_over_without_a_jump(robot, gait_params, gait):
+    gp = paper_gait(gait_params)
+    ref = [o.feet_body_m for o, _ in _walk_ticks(engine(robot, gp), walk(gait, 0.0, 0.63))]
+    eng = engine(robot, gp)
+    lat_t, yaw_t = 0.012, math.radians(0.5)
+
+    def steer(e, o):
+        if o.state == "walking" and e.trim_status.available:
+            st = e.trim_status
+            e.trim(lat_t - st.handed_lateral_m, yaw_t - st.handed_yaw_rad)   # one body offset in total
+
+    outs = _walk_ticks(eng, walk(gait, 0.0, 0.63), steer)
+    assert len(outs) == len(ref)
+    # rate-limited (the total: the present trim drops to zero where it is handed over)
+    trims = np.array([(st.total_lateral_m, st.total_yaw_rad) for _, st in outs])
+    step = np.abs(np.diff(trims, axis=0))
+    assert np.all(step[:, 0] <= eng.trim_rate_lateral_m_s * eng.dt_s + 1e-12)
+    assert np.all(step[:, 1] <= eng.trim_rate_yaw_rad_s * eng.dt_s + 1e-12)
+    # within the first cycle the trim is applied to every foot, swing and stance, as planned
+    k0 = next(i for i, (o, _) in enumerate(outs) if o.state == "walking")
+    cyc = next(i for i in range(k0, len(outs)) if outs[i][0].cycle == 1)
+    from modes.walk.gait import _apply_trim
+    for k in range(k0, cyc):
+        o, st = outs[k]
+        want = _apply_trim(ref[k], np.array([1.0, 0.0]), st.lateral_m, st.yaw_rad)
+        np.testing.assert_allclose(o.feet_body_m, want, atol=1e-9)
+    # the trim reached is handed over at the boundary: it restarts from zero, the total is kept
+    o, st = outs[cyc]
+    assert st.handed_lateral_m == pytest.approx(outs[cyc - 1][1].lateral_m, abs=1e-12)
+    assert abs(st.lateral_m) <= eng.trim_rate_lateral_m_s * eng.dt_s + 1e-12
+    assert outs[-2][1].total_lateral_m == pytest.approx(lat_t, abs=1e-6)
+    # ... and no foot jumps, at the hand-overs or anywhere: each tick's foot motion stays
+    # within the untrimmed plan's largest plus the trim's own rate
+    feet = np.array([o.feet_body_m for o, _ in outs])
+    jump = np.linalg.norm(np.diff(feet, axis=0), axis=2).max()
+    ref_jump = np.linalg.norm(np.diff(np.array(ref), axis=0), axis=2).max()
+    assert jump <= ref_jump + eng.trim_rate_lateral_m_s * eng.dt_s + 0.3 * eng.trim_rate_yaw_rad_s * eng.dt_s + 1e-6
+    for o, _ in outs:
+        eng.kin.check_limits(o.joints_rad)
+    assert np.allclose(outs[-1][0].joints_rad, eng.standing_joints())
+
+
+def test_trim_refused_beyond_its_bounds_and_when_not_walking(robot, gait_params):
+    eng = engine(robot, paper_gait(gait_params))
+    with pytest.raises(GaitBusyError, match="only while walking"):
+        eng.trim(0.01)
+    eng.command(TurnCommand(math.radians(20)))
+    while eng.tick().state != "walking":
+        pass
+    with pytest.raises(GaitBusyError):
+        eng.trim(0.01)                  # turning in place: no walking direction to trim across
+    eng = engine(robot, paper_gait(gait_params))
+    eng.command(walk("gallop", 0.0, 0.42))
+    while eng.tick().state != "walking":
+        pass
+    for bad in ({"lateral_m": eng.max_trim_lateral_m * 1.01}, {"yaw_rad": -eng.max_trim_yaw_rad * 1.5},
+                {"lateral_m": float("nan")}):
+        with pytest.raises(GaitError, match="outside"):
+            eng.trim(**bad)
+    assert eng.trim_status.target_lateral_m == 0.0
+
+
+def test_trim_a_command_cannot_reach_raises_a_reach_error(robot, gait_params):
+    eng = engine(robot, paper_gait(gait_params))
+    eng.max_trim_lateral_m = 0.12            # beyond what the trot's legs can take
+    summary = eng.command(walk("trot", 0.0, 0.42))
+    lat_ok = summary["trim_bounds"][0]
+    assert 0.0 < lat_ok < 0.12              # the share of the bounds the command was checked for
+    while eng.tick().state != "walking":
+        pass
+    assert eng.trim_status.max_lateral_m == lat_ok
+    with pytest.raises(GaitReachError, match="trim"):
+        eng.trim(0.119)
+    eng.trim(lat_ok)                        # within the command's share: taken
+    assert eng.trim_status.target_lateral_m == lat_ok
