@@ -341,10 +341,11 @@ class GaitEngine:
         self._validate(plan, ticks, start, stop, what)
         trim_bounds, trim_error = (0.0, 0.0), None
         if np.any(plan.step):
+            cycle_feet = np.array([plan.feet(k / ticks)[0] for k in range(ticks)])
             # the largest share of the engine's trim bounds this command's cycle takes
             for share_l, share_y in TRIM_SHARES:
                 bounds = (share_l * self.max_trim_lateral_m, share_y * self.max_trim_yaw_rad)
-                err = self._check_trim(plan, ticks, what, *bounds)
+                err = self._check_trim(cycle_feet, plan.step, what, *bounds)
                 if err is None:
                     trim_bounds = bounds
                     break
@@ -861,12 +862,12 @@ class GaitEngine:
         except KinematicsError as exc:
             raise GaitReachError(f"trim {lateral_m * 100:+.2f} cm / {math.degrees(yaw_rad):+.2f} deg", exc) from None
 
-    def _check_trim(self, plan: CyclePlan, ticks: int, what: str, L: float, Y: float) -> GaitError | None:
+    def _check_trim(self, feet: np.ndarray, step: np.ndarray, what: str, L: float, Y: float) -> GaitError | None:
         """Whether a cycle of this plan takes trims up to (L, Y): every foot target inside reach
         and limits with the trim at each corner of the bounds, and the joints within their
         servos' speed with the trim sweeping between the bounds at its full rates. Returns the
-        error (kept for :meth:`trim` to raise) or None."""
-        feet = np.array([plan.feet(k / ticks)[0] for k in range(ticks)])
+        error (kept for :meth:`trim` to raise) or None. ``feet``: the cycle's (ticks, 4, 3)."""
+        ticks = len(feet)
         t = np.arange(ticks) * self.dt_s
 
         def tri(amp, rate):     # a triangle wave between the bounds at the full rate
@@ -879,7 +880,7 @@ class GaitEngine:
         cases.append((tri(L, self.trim_rate_lateral_m_s), tri(Y, self.trim_rate_yaw_rad_s)))
         for i, (lat, yaw) in enumerate(cases):
             try:
-                q = self.kin.ik(_apply_trim(feet, plan.step, lat[:, None], yaw[:, None]))
+                q = self.kin.ik(_apply_trim(feet, step, lat[:, None], yaw[:, None]))
             except KinematicsError as exc:
                 return GaitReachError(f"{what}: trim +-{L * 100:.1f} cm / +-{math.degrees(Y):.1f} deg", exc)
             if i == len(cases) - 1:
