@@ -43,6 +43,9 @@ POSE_SOURCES = ("mocap", "estimator", "odometry")
 # "cycles": per-cycle corrections (GaitEngine.correct); "ticks": those plus the within-cycle body
 # trim (GaitEngine.trim) at the pose rate; "steps": every step a command re-aimed from the pose
 CLOSED_LOOP_MODES = ("cycles", "ticks", "steps")
+LOOP_LABELS = {"cycles": "closed loop (per-cycle corrections)",
+               "ticks": "closed loop (per-cycle corrections + body trim at the pose rate)",
+               "steps": "closed loop (re-aimed each step)"}
 
 # The paper's Tables I-IV: per-trial (RMSE cm, max cm) and overall.
 PAPER = {
@@ -903,6 +906,9 @@ VARIANTS = {
     "closed-estimator": ("closed loop, estimator (mocap + leg odometry + IMU)",
                          {"closed_loop": True, "pose_source": "estimator"}),
     "closed-odometry": ("closed loop, leg odometry + IMU only", {"closed_loop": True, "pose_source": "odometry"}),
+    "closed-ticks": ("closed loop, mocap, + body trim within cycles", {"closed_loop": True, "closed_loop_mode": "ticks"}),
+    "closed-ticks-odometry": ("closed loop, leg odometry + IMU only, + body trim within cycles",
+                              {"closed_loop": True, "closed_loop_mode": "ticks", "pose_source": "odometry"}),
     "calibrated": ("calibrated, open loop", {"_cal": True}),
     "calibrated-closed": ("calibrated, closed loop, mocap", {"_cal": True, "closed_loop": True}),
     "calibrated-closed-odometry": ("calibrated, closed loop, leg odometry + IMU only",
@@ -946,6 +952,7 @@ def variant_config(cfg: ExperimentConfig, name: str, calibration_rad=None, calib
     if cal and calibration_rad is None:
         raise ExperimentError(f"variant {name} needs a calibration (morphogear calibrate --seed {cfg.seed})")
     return dataclasses.replace(cfg, closed_loop=over.get("closed_loop", False), walk_assist=walk_assist,
+                               closed_loop_mode=over.get("closed_loop_mode", "cycles"),
                                pose_source=over.get("pose_source", "mocap"),
                                calibration_rad=calibration_rad if cal else None,
                                calibration_source=calibration_source if cal else "")
@@ -1004,7 +1011,8 @@ def comparison_markdown(comp: dict) -> str:
              f"yaw sigma {cfg['hip_yaw_zero_sigma_deg']:g} deg, pitch/knee {cfg['pitch_knee_zero_sigma_deg']:g} deg; "
              f"backlash {cfg['backlash_deg']:g} deg on {', '.join(cfg['backlash_joints'])}), the same placements, "
              "floors and mocap noise in every variant. Closed loop: per-cycle corrections (CycleCorrector, "
-             "GaitEngine.correct). Error: cross-track distance of the true body path (mocap) from the line.", ""]
+             "GaitEngine.correct); '+ body trim within cycles' adds the body trim set at every pose (TickCorrector, "
+             "GaitEngine.trim). Error: cross-track distance of the true body path (mocap) from the line.", ""]
     if any(row.get("walk_assist") is not None for row in comp["variants"]):
         lines += ["Rotor assist (variants '..., rotor assist F'): the FC stub rides along in GUIDED_NOGPS, spins up "
                   "before the gait and down after it stands, holds the body level while the rotors carry F of the "
@@ -1209,7 +1217,7 @@ def _plot_assist(out: Path, gait: str, runs: list[dict], cfg: ExperimentConfig) 
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     where = f"straight {cfg.distance_m:g} m" if cfg.path == "straight" else f"right angle, {cfg.right_angle_steps} steps per leg"
-    loop = ", closed loop (per-cycle corrections)" if cfg.closed_loop else ", open loop"
+    loop = ", " + LOOP_LABELS[cfg.closed_loop_mode] if cfg.closed_loop else ", open loop"
     fig.suptitle(f"rotor-assisted {gait}, {where}{loop}, {cfg.trials} trials per level (seed {cfg.seed})")
     fig.tight_layout()
     path = out / f"assist_{gait}.png"
@@ -1350,8 +1358,7 @@ def _plot(out: Path, cfg: ExperimentConfig, gait: str, trials: list[TrialResult]
         ax.set_xlabel("east (right), cm")
         ax.set_ylabel("north (forward), cm")
         ax.set_aspect("equal")
-    loop = (("closed loop (per-cycle corrections)" if cfg.closed_loop_mode == "cycles" else
-             "closed loop (re-aimed each step)") if cfg.closed_loop else "open loop")
+    loop = LOOP_LABELS[cfg.closed_loop_mode] if cfg.closed_loop else "open loop"
     ax.set_title(f"{gait}, {cfg.path} path: simulated MorphoGear, {loop} (seed {cfg.seed})")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
@@ -1374,10 +1381,13 @@ def results_markdown(results: dict) -> str:
              f"path `{cfg['path']}`"
              + (f" ({cfg['distance_m']:g} m)" if cfg["path"] == "straight" else f" ({cfg['right_angle_steps']} steps per leg)")
              + (" on bumpy ground (seeded heightfield, 2-4 cm bumps beyond a flat start pad)" if cfg.get("terrain") == "bumps" else "")
-             + ((". Closed loop: each gait cycle corrected from the mocap (CycleCorrector, GaitEngine.correct)."
-                 if cfg.get("closed_loop_mode", "cycles") == "cycles" else
-                 ". Closed loop: every step re-aimed from the mocap (PathFollower).") if cfg.get("closed_loop")
-                else ". Open loop: the gait engine never sees the mocap."), "",
+             + ({"cycles": ". Closed loop: each gait cycle corrected from the mocap (CycleCorrector, GaitEngine.correct).",
+                 "ticks": ". Closed loop: each gait cycle corrected from the mocap (CycleCorrector, GaitEngine.correct) "
+                          "and, within each cycle, a body trim set at every pose (TickCorrector: BodyTrimController, "
+                          "GaitEngine.trim; the stance feet push the body back across the line, the trim reached is "
+                          "handed over into the next cycle's plan at its boundary).",
+                 "steps": ". Closed loop: every step re-aimed from the mocap (PathFollower)."}[cfg.get("closed_loop_mode", "cycles")]
+                if cfg.get("closed_loop") else ". Open loop: the gait engine never sees the mocap."), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
              + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params/robot.toml)") + ".", "",
              "Model imperfections (one robot for all trials, drawn from the seed): hip-yaw zero error "
@@ -1419,6 +1429,12 @@ def results_markdown(results: dict) -> str:
             lines.append(f"Diagnostics: feet planned in swing were on the ground {100 * float(np.mean(sw)):.0f} % "
                          "of their swing time; worst servo tracking error, deg: "
                          + ", ".join(f"{j} {v:.1f}" for j, v in worst.items()) + ".")
+        n_trim = sum(t.get("trims", 0) for t in run["trials"])
+        if n_trim:
+            lines.append(f"Body trim: {n_trim} trims set, {100 * sum(t['trims_saturated'] for t in run['trials']) / n_trim:.0f} % "
+                         f"of them at the bounds the command was checked for; "
+                         f"{sum(t['trims_refused'] for t in run['trials'])} refused by the engine (out of the rest of "
+                         "the cycle's reach: less was asked instead).")
         if run.get("plot"):
             lines += ["", f"![{run['gait']} trajectories]({run['plot']})"]
         lines.append("")

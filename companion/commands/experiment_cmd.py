@@ -51,7 +51,8 @@ def register(sub) -> None:
                    "mocap + leg odometry + IMU yaw, or the estimator on leg odometry + IMU only")
     p.add_argument("--compare", nargs="?", const="default", default=None, metavar="LIST",
                    help="run variants side by side on the same seeds into OUT/<variant>/ and one results.md: "
-                   "comma-separated from open, closed, closed-estimator, closed-odometry, calibrated, "
+                   "comma-separated from open, closed, closed-estimator, closed-odometry, closed-ticks, "
+                   "closed-ticks-odometry, calibrated, "
                    "calibrated-closed, calibrated-closed-odometry, each also as <variant>-assist<F> (walked with "
                    "the rotors carrying F of the weight, e.g. closed-assist0.4; the table then has sway and "
                    "energy) (default: open, closed, calibrated, calibrated-closed, calibrated-closed-odometry)")
