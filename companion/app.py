@@ -19,7 +19,7 @@ from companion.assist_params import load_assist
 from companion.body import STARTUP_GUARD_FOOT_M, Body
 from companion.component import CompanionComponent
 from companion.estimator_params import load_estimator
-from companion.ground_nav import GroundNav
+from companion.ground_nav import GroundNav, LineKeeper
 from companion.params import (
     apply_calibration,
     default_params_dir,
@@ -58,12 +58,14 @@ class CompanionConfig:
     feedback_every: int = 2              # read the legs' positions every N ticks (goals: every tick)
     split_reads: bool = True             # request positions at a tick's end, take them at the next start
     spin_us: float = 500.0               # the loop wakes this early and spins to each deadline (0: sleep only)
+    body_trim_hz: float = 0.0            # line keeping within gait cycles (LineKeeper), 0 = off
 
 
 class CompanionApp:
     """Everything the companion runs, opened and closed in order.
 
-    Raises: ParamsError, SigningError (bad key file) before anything is opened; on enter:
+    Raises: ParamsError, SigningError (bad key file), ValueError (body_trim_hz) before anything is
+    opened; on enter:
     ServoFault (missing servo, model mismatch, port), LinkError.
     """
 
@@ -83,6 +85,9 @@ class CompanionApp:
         self.gait = load_gait(d / "gait.toml")
         self.assist = load_assist(d / "assist.toml")
         self.estimator_params = load_estimator(d / "estimator.toml")
+        hz = config.body_trim_hz
+        if not (isinstance(hz, (int, float)) and 0.0 <= hz <= self.gait.common.control_rate_hz):
+            raise ValueError(f"body_trim_hz {hz!r} must be in [0, {self.gait.common.control_rate_hz:g}] (0 = off)")
         # key files are checked here, like the params: a bad one stops before anything opens
         self.gcs_key = load_key(config.gcs_signing_key) if config.gcs_signing_key else None
         self.fc_key = load_key(config.fc_signing_key) if config.fc_signing_key else None
@@ -91,6 +96,7 @@ class CompanionApp:
         self.router: Router | None = None
         self.component: CompanionComponent | None = None
         self.nav: GroundNav | None = None
+        self.keeper: LineKeeper | None = None
         self.tlog: TlogWriter | None = None
         self.startup_note = ""
 
@@ -160,6 +166,9 @@ class CompanionApp:
         comp.telemetry_sources.append(nav.named_values)
         self.body.joint_listeners.append(nav.on_joints)
         self.router.call_every(1.0 / self.estimator_params.forward.rate_hz, nav.tick)
+        if c.body_trim_hz > 0:
+            self.keeper = LineKeeper(nav, self.body.engine, self.body.request_trim)
+            self.router.call_every(1.0 / c.body_trim_hz, self.keeper.tick)
         if not self.body.engine.is_standing and self.body.startup_offset_m > STARTUP_GUARD_FOOT_M:
             comp.startup_return()                # restarted mid-motion: the supervisor must know
         self.body.start(rt_priority=c.rt_priority)

@@ -63,7 +63,8 @@ from companion.supervisor import (
     StopGait,
 )
 from companion.tlog import JointCsvLogger
-from modes.walk.gait import GaitEngine, LimbCommand, TurnCommand, WalkCommand
+from modes.walk.follow import trim_request
+from modes.walk.gait import GaitEngine, GaitError, LimbCommand, TurnCommand, WalkCommand
 from modes.walk.gaits import GAITS as GAIT_SPECS
 
 log = logging.getLogger(__name__)
@@ -85,12 +86,16 @@ class LoopStats:
     ticks: int = 0
     deadline_misses: int = 0
     servo_errors: int = 0
+    trims: int = 0                  # body trims applied (request_trim), at the bounds, refused
+    trims_saturated: int = 0
+    trims_refused: int = 0
     lateness_s: list[float] = field(default_factory=list)   # tick start minus its deadline
 
     def summary(self) -> dict:
         late = np.array(self.lateness_s) if self.lateness_s else np.zeros(1)
         return {"ticks": self.ticks, "deadline_misses": self.deadline_misses,
                 "servo_errors": self.servo_errors,
+                "trims": self.trims, "trims_saturated": self.trims_saturated, "trims_refused": self.trims_refused,
                 "lateness_p50_ms": float(np.percentile(late, 50) * 1e3),
                 "lateness_p99_ms": float(np.percentile(late, 99) * 1e3),
                 "lateness_max_ms": float(late.max() * 1e3)}
@@ -188,6 +193,7 @@ class Body:
         # the ground-pose estimator's leg odometry (companion/ground_nav.py)
         self.joint_listeners: list[Callable] = []
         self._held = None           # a gait plan waiting for the rotors to spin up
+        self._trim_request: tuple[float, float] | None = None   # latest request_trim, not yet applied
         self._assist_lost = False   # the running assisted walk lost its rotor assist
         if split_reads and not isinstance(bus, SplitReads):
             raise ValueError(f"split_reads needs a bus with request_/collect_feedback and _health, "
@@ -195,6 +201,29 @@ class Body:
         self.split_reads = split_reads
         self.spin_s = 0.0           # run(): wake this early and spin to the deadline (0: just sleep)
         self._requested: tuple[str, float] | None = None   # a split read's kind and time, until taken
+
+    def request_trim(self, total_lateral_m: float, total_yaw_rad: float) -> None:
+        """Ask for a body offset across the walking direction (m, right) and in yaw (rad) since
+        the walk began (``companion.ground_nav.LineKeeper``, any thread). The next tick turns
+        it into the engine's trim (``GaitEngine.trim``: less what was handed over, within the
+        command's bounds) while walking; the latest request wins. Counted in :attr:`stats`."""
+        self._trim_request = (float(total_lateral_m), float(total_yaw_rad))
+
+    def _apply_trim(self) -> None:
+        req, self._trim_request = self._trim_request, None
+        if req is None or self.engine.state != "walking":
+            return
+        st = self.engine.trim_status
+        if not st.available:
+            return
+        t = trim_request(*req, st.handed_lateral_m, st.handed_yaw_rad, st.max_lateral_m, st.max_yaw_rad)
+        try:
+            self.engine.trim(t.lateral_m, t.yaw_rad)
+        except GaitError:          # out of the rest of the cycle's reach: keep the last target
+            self.stats.trims_refused += 1
+            return
+        self.stats.trims += 1
+        self.stats.trims_saturated += int(t.saturated)
 
     def attach(self, component) -> Body:
         """Report to ``component`` (a :class:`companion.component.CompanionComponent`)."""
@@ -395,6 +424,7 @@ class Body:
             elif a is None or a.ready():
                 self._apply(self._held)
         self._check_assist_for_gait()
+        self._apply_trim()
         out = self.engine.tick()
         step = np.clip(self._grip_goal - self._grip_cmd, -self._grip_step, self._grip_step)
         self._grip_cmd = self._grip_cmd + step

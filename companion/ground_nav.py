@@ -27,6 +27,14 @@ forwarded to the FC, published to the ground station.
   messages from any component of system 1 as the vehicle's, and the FC's own
   LOCAL_POSITION_NED must stay the one they show.
 
+* **line keeping** (router thread, :class:`LineKeeper` at ``CompanionConfig.body_trim_hz``,
+  off by default): while a walk command runs, its straight line is the estimate's pose when
+  it started plus the command's direction; at every keeper tick the estimate's cross-track
+  and heading errors against it go through :class:`modes.walk.follow.BodyTrimController` to
+  :meth:`companion.body.Body.request_trim`, and the gait engine shifts the body back within
+  the cycle (``GaitEngine.trim``). In the lockstep experiment (``--closed-loop ticks``, mocap)
+  this took the straight trot from 2.7 to 1.7 cm RMSE and the gallop from 2.1 to 1.3 cm.
+
 Why the FC's yaw is fused: the estimator's yaw then agrees with the heading the FC flies with,
 so the position it is handed lives in the FC's own frame.
 """
@@ -205,3 +213,49 @@ class GroundNav:
         e = est.estimate
         return [(NV_POS_N, e.north_m), (NV_POS_E, e.east_m), (NV_POS_YAW, e.yaw_rad),
                 (NV_POS_SIGMA, e.xy_sigma_m if math.isfinite(e.xy_sigma_m) else -1.0)]
+
+
+class LineKeeper:
+    """Within-cycle line keeping in the running companion (see the module doc).
+
+    Args:
+        nav: the ground estimator (its estimate is the pose).
+        engine: the gait engine (read only: ``status``, ``walk_direction_rad``).
+        submit: ``Body.request_trim`` (total lateral m, total yaw rad).
+        controller: the trim law (default :class:`modes.walk.follow.BodyTrimController`).
+    """
+
+    def __init__(self, nav: GroundNav, engine, submit: Callable[[float, float], None], controller=None):
+        from modes.walk.follow import BodyTrimController
+
+        self.nav, self.engine, self.submit = nav, engine, submit
+        self.controller = controller or BodyTrimController(k_cross=1.0, k_rate=0.2)
+        self._line = None
+        self._line_dir: float | None = None
+        self.submitted = 0
+
+    def tick(self) -> None:
+        """Router's ``call_every``: one trim request from the latest estimate while walking."""
+        from modes.walk.follow import PathFollower
+
+        direction = self.engine.walk_direction_rad
+        self.nav.process()          # the queued leg odometry, so the estimate is current
+        est = self.nav.estimator
+        if direction is None or est is None or not self.nav.on_ground:
+            self._line, self._line_dir = None, None
+            self.controller.reset()
+            return
+        e = est.estimate
+        if self._line is None or self._line_dir != direction:
+            # a new walk: its line from where the body is as it starts (the start transition
+            # is under way; it barely moves the body centre)
+            bearing = e.yaw_rad + direction
+            far = (e.north_m + 100.0 * math.cos(bearing), e.east_m + 100.0 * math.sin(bearing))
+            self._line = PathFollower([(e.north_m, e.east_m), far], walk_direction_rad=direction)
+            self._line_dir = direction
+            self.controller.reset()
+        if self.engine.status.state != "walking":
+            return
+        err = self._line.errors(e.north_m, e.east_m, e.yaw_rad)
+        self.submit(*self.controller.totals(e.time_s, err.cross_m, err.heading_rad))
+        self.submitted += 1

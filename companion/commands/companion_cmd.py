@@ -45,6 +45,9 @@ def register(sub) -> None:
                    help="what to do when scripts/ground station stop sending heartbeats (default continue)")
     p.add_argument("--torque-on-exit", choices=("hold", "release"), default="hold",
                    help="servo torque when the companion exits (default hold: the robot keeps standing)")
+    p.add_argument("--body-trim-hz", type=float, metavar="HZ", default=0.0,
+                   help="keep each walk on its straight line within the gait cycles: a body trim from the "
+                        "ground estimate at this rate (e.g. 50; default 0: off, per-cycle gait only)")
     p.add_argument("--feedback-every", type=int, metavar="N", default=2,
                    help="read the legs' present positions every N control ticks (default 2: 100 Hz); goals are "
                         "written every tick whatever N is, and the health reads use the ticks between. At 1 Mbps "
@@ -117,7 +120,8 @@ def run(args) -> int:
                           fc_signing_key=Path(args.fc_signing_key) if args.fc_signing_key else None,
                           scripts_allow_remote=args.scripts_allow_remote,
                           rt_priority=args.rt_priority, feedback_every=args.feedback_every,
-                          split_reads=not args.blocking_reads, spin_us=args.spin_us)
+                          split_reads=not args.blocking_reads, spin_us=args.spin_us,
+                          body_trim_hz=args.body_trim_hz)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with CompanionApp(cfg) as app:

@@ -171,20 +171,30 @@ class BodyTrimController:
         self._last: tuple[float, float] | None = None
         self._rate = 0.0
 
-    def update(self, time_s: float, cross_m: float, heading_rad: float,
-               handed_lateral_m: float = 0.0, handed_yaw_rad: float = 0.0) -> Trim:
-        """The trim for the engine from the errors of a pose at ``time_s`` (see the class)."""
+    def totals(self, time_s: float, cross_m: float, heading_rad: float) -> tuple[float, float]:
+        """The body offsets (lateral m, yaw rad) wanted since the walk began, unbounded."""
         if self._last is not None and time_s > self._last[0]:
             dt = time_s - self._last[0]
             a = dt / (dt + self.rate_tau_s)
             self._rate += a * ((cross_m - self._last[1]) / dt - self._rate)
         self._last = (time_s, cross_m)
-        lat = -self.k_cross * cross_m - self.k_rate * self._rate - handed_lateral_m
-        yaw = -self.k_heading * heading_rad - handed_yaw_rad
-        sat = abs(lat) > self.max_lateral_m or abs(yaw) > self.max_yaw_rad
+        return (-self.k_cross * cross_m - self.k_rate * self._rate, -self.k_heading * heading_rad)
+
+    def update(self, time_s: float, cross_m: float, heading_rad: float,
+               handed_lateral_m: float = 0.0, handed_yaw_rad: float = 0.0) -> Trim:
+        """The trim for the engine from the errors of a pose at ``time_s`` (see the class)."""
+        t = trim_request(*self.totals(time_s, cross_m, heading_rad), handed_lateral_m, handed_yaw_rad,
+                         self.max_lateral_m, self.max_yaw_rad)
         self.updates += 1
-        if sat:
-            self.saturations += 1
-        lat = max(-self.max_lateral_m, min(self.max_lateral_m, lat))
-        yaw = max(-self.max_yaw_rad, min(self.max_yaw_rad, yaw))
-        return Trim(lat, yaw, sat)
+        self.saturations += int(t.saturated)
+        return t
+
+
+def trim_request(total_lateral_m: float, total_yaw_rad: float, handed_lateral_m: float,
+                 handed_yaw_rad: float, max_lateral_m: float, max_yaw_rad: float) -> Trim:
+    """What to ask the engine for (``GaitEngine.trim``) to hold the body at a total offset:
+    the total less what was handed over, limited to the bounds (``saturated`` says so)."""
+    lat = total_lateral_m - handed_lateral_m
+    yaw = total_yaw_rad - handed_yaw_rad
+    sat = abs(lat) > max_lateral_m or abs(yaw) > max_yaw_rad
+    return Trim(max(-max_lateral_m, min(max_lateral_m, lat)), max(-max_yaw_rad, min(max_yaw_rad, yaw)), sat)

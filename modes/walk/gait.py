@@ -288,6 +288,7 @@ class GaitEngine:
         self._trim = (0.0, 0.0)
         self._trim_target = (0.0, 0.0)
         self._trim_handed = (0.0, 0.0)
+        self._walk_dir: float | None = None
         self.trim_dropped = 0       # hand-overs whose left-over target no longer fit the new cycle
         self._hold_q: np.ndarray | None = None
         self._last: GaitOutput = self._output("standing", None, 0.0, 0)
@@ -423,6 +424,12 @@ class GaitEngine:
                 raise seg.trim_error or GaitError("trim: beyond this command's bounds")
         self._check_trim_rest(seg, float(lateral_m), float(yaw_rad))
         self._trim_target = (float(lateral_m), float(yaw_rad))
+
+    @property
+    def walk_direction_rad(self) -> float | None:
+        """The walking direction (body frame) of the walk command under way, start and stop
+        included; None when standing, turning or moving a limb."""
+        return self._walk_dir if self.state in ("starting", "walking", "stopping") else None
 
     @property
     def trim_status(self) -> TrimStatus:
@@ -785,6 +792,7 @@ class GaitEngine:
         walk.fn = walk_fn
         self._correction = None
         self._trim = self._trim_target = self._trim_handed = (0.0, 0.0)
+        self._walk_dir = (math.atan2(float(plan.step[1]), float(plan.step[0])) if np.any(plan.step) else None)
         self._segments = [s for s in (start, walk, stop) if s.n_ticks > 0]
         self._last = self._output("starting", summary["gait"], 0.0, 0)
 

@@ -122,3 +122,35 @@ def test_component_consumes_script_poses_only_with_a_listener():
     assert comp.intercept(mocap, "fc") is False                # FC-link poses: fc_listeners
     assert got == [("ATT_POS_MOCAP", "scripts")]
     assert np.isfinite(mocap.x)
+
+
+def test_line_keeper_trims_back_across_the_walks_line_only_while_walking():
+    from companion.ground_nav import LineKeeper
+    from modes.walk.follow import trim_request
+
+    nav, clock, sent = _nav()
+    _fc(nav, x=1.0, y=2.0, yaw=0.0)
+    eng = GaitEngine(load_robot(), load_gait())
+    asked = []
+    keeper = LineKeeper(nav, eng, lambda lat, yaw: asked.append((lat, yaw, eng.status.state)))
+    keeper.tick()
+    assert asked == [] and keeper._line is None           # standing: nothing to keep
+    eng.command(WalkCommand("gallop", 0.0, 0.42))
+    while eng.tick().state != "walking":
+        keeper.tick()                                     # the line is taken as the walk starts
+    assert asked == [] and keeper._line is not None
+    for _ in range(40):          # the mocap has the body 3 cm right (east) of its line, heading north
+        clock.t += 0.01
+        nav.on_external_pose(_decoded(SCRIPT, SCRIPT.att_pos_mocap_encode(0, [1, 0, 0, 0], 1.05, 2.03, -0.3)), "scripts")
+        eng.tick()
+        keeper.tick()
+    lat, yaw, _ = asked[-1]
+    assert -0.035 < lat < -0.01 and abs(yaw) < 0.01            # back to the left
+    st = eng.trim_status
+    t = trim_request(lat, yaw, st.handed_lateral_m, st.handed_yaw_rad, st.max_lateral_m, st.max_yaw_rad)
+    eng.trim(t.lateral_m, t.yaw_rad)                         # what Body.request_trim does next tick
+    eng.stop()                   # at the next hand-over point
+    while eng.tick().state != "standing":
+        keeper.tick()
+    keeper.tick()
+    assert {state for *_, state in asked} == {"walking"} and keeper._line is None
