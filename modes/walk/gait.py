@@ -213,8 +213,9 @@ class _Segment:
 
 
 # shares (lateral, yaw) of the engine's trim bounds a command is checked for, in this order: the
-# first it takes is its bounds. The lateral trim counters the sway, so it goes last; the trot's
-# hip yaws sweep close to their limits and leave little for a yaw trim (the trot takes (1, 0.25))
+# first it takes is its bounds. The lateral trim counters the sway, so its share is given up
+# last; the trot's hip yaws sweep close to their limits and leave little for a yaw trim (the
+# trot takes (1, 0.25))
 TRIM_SHARES = ((1.0, 1.0), (1.0, 0.75), (1.0, 0.5), (1.0, 0.35), (1.0, 0.25), (1.0, 0.0),
                (0.75, 0.0), (0.5, 0.0), (0.25, 0.0))
 
@@ -408,9 +409,12 @@ class GaitEngine:
         Raises:
             GaitError: a value beyond +-max_trim_lateral_m / +-max_trim_yaw_rad, or not finite.
             GaitBusyError: not walking (a walk command's cycles), e.g. standing or turning.
-            GaitReachError: this command was checked and cannot take the full trim (its
-                feet would leave the legs' reach or joint limits, or its joints would need
-                more than their servos' speed); the reason is the error's message.
+            GaitReachError / GaitSpeedError: beyond the share of the bounds this command was
+                checked for (``trim_status.max_lateral_m`` / ``max_yaw_rad``; its feet would
+                leave the legs' reach or joint limits, or its joints would need more than
+                their servos' speed), or a foot of the rest of this cycle would leave reach or
+                limits with it (cycles re-planned by a correction or a hand-over are checked
+                here, per request). The target is then unchanged; nothing is clipped.
         """
         for name, v, lim in (("lateral", lateral_m, self.max_trim_lateral_m),
                              ("yaw", yaw_rad, self.max_trim_yaw_rad)):
@@ -584,7 +588,7 @@ class GaitEngine:
             return self._last
         while self._segments and self._segments[0].k >= self._segments[0].n_ticks:
             done = self._segments.pop(0)
-            if done.corrected:
+            if done.corrected or (done.state == "walking" and self._trim != (0.0, 0.0)):
                 # corrected cycles left the feet elsewhere than planned: stop from there
                 # (where the last tick put them: a trim still applied is in them)
                 end = self._feet if done.state == "walking" else done.plan.end_feet()

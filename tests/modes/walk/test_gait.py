@@ -530,3 +530,17 @@ def test_trim_a_command_cannot_reach_raises_a_reach_error(robot, gait_params):
         eng.trim(0.119)
     eng.trim(lat_ok)                        # within the command's share: taken
     assert eng.trim_status.target_lateral_m == lat_ok
+
+
+def test_trim_in_a_one_cycle_walk_stops_from_the_trimmed_feet(robot, gait_params):
+    eng = engine(robot, paper_gait(gait_params))
+
+    def steer(e, o):
+        if o.state == "walking" and e.trim_status.available:
+            e.trim(0.01)                # never handed over: the walk ends within its one cycle
+
+    outs = _walk_ticks(eng, walk("gallop", 0.0, 0.21), steer)
+    assert outs[0][0].cycles_total == 1 and max(st.lateral_m for _, st in outs) == pytest.approx(0.01)
+    feet = np.array([o.feet_body_m for o, _ in outs])
+    assert np.linalg.norm(np.diff(feet, axis=0), axis=2).max() < 0.006   # no jump into the stop
+    assert np.allclose(outs[-1][0].joints_rad, eng.standing_joints())
