@@ -407,7 +407,7 @@ class TickCorrector:
     corrections (``cycles``, a :class:`CycleCorrector`) keep running beside it, for the drift
     the trim hands over at each cycle boundary. ``saturated`` counts trims beyond the engine's
     bounds; ``refused`` the trims the engine refused (the rest of the cycle cannot take them: less
-    of the step toward it is tried, then the present target kept)."""
+    of the step toward it is tried, then without its yaw, then the present target kept)."""
 
     polyline: np.ndarray
     pose_fn: Callable
@@ -446,10 +446,12 @@ class TickCorrector:
         self.controller.max_lateral_m, self.controller.max_yaw_rad = st.max_lateral_m, st.max_yaw_rad
         c = self.controller.update(pose.time_s, e, pose.yaw_rad, st.handed_lateral_m, st.handed_yaw_rad)
         # a trim the rest of the cycle cannot take is refused (GaitReachError): try less of the
-        # step from the present trim toward it, then keep the present target
-        for share in (1.0, 0.5, 0.25):
+        # step from the present trim toward it, then the lateral step without the yaw step (the
+        # yaw trim costs the trot's hip yaws most of their reach), then keep the present target.
+        # (Without the last two the right angle's maximum was 13.2 cm, with them 9.3.)
+        for share, yaw_share in ((1.0, 1.0), (0.5, 0.5), (0.25, 0.25), (1.0, 0.0), (0.5, 0.0)):
             lat = st.lateral_m + share * (c.lateral_m - st.lateral_m)
-            yaw = st.yaw_rad + share * (c.yaw_rad - st.yaw_rad)
+            yaw = st.yaw_rad + yaw_share * (c.yaw_rad - st.yaw_rad)
             try:
                 engine.trim(lat, yaw)
             except GaitError:
