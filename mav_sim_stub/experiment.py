@@ -40,6 +40,12 @@ VARIANT_OF = {v: g for g, vs in ASSIST_VARIANTS.items() for v in vs}
 PLAN_LABEL = {"canter": "paper's canter plan (zig-zag body)", "canter_assisted": "straight-body canter plan"}
 PATHS = ("straight", "right-angle")
 POSE_SOURCES = ("mocap", "estimator", "odometry")
+# "cycles": per-cycle corrections (GaitEngine.correct); "ticks": those plus the within-cycle body
+# trim (GaitEngine.trim) at the pose rate; "steps": every step a command re-aimed from the pose
+CLOSED_LOOP_MODES = ("cycles", "ticks", "steps")
+LOOP_LABELS = {"cycles": "closed loop (per-cycle corrections)",
+               "ticks": "closed loop (per-cycle corrections + body trim at the pose rate)",
+               "steps": "closed loop (re-aimed each step)"}
 
 # The paper's Tables I-IV: per-trial (RMSE cm, max cm) and overall.
 PAPER = {
@@ -75,7 +81,8 @@ class ExperimentConfig:
     settle_s: float = 0.5
     hip_yaw_servo: str | None = None        # what-if: another MX model on the hip yaws
     closed_loop: bool = False               # per-cycle corrections from the mocap (CycleCorrector)
-    closed_loop_mode: str = "cycles"        # "cycles" (engine.correct) or "steps" (PathFollower)
+    closed_loop_mode: str = "cycles"        # one of CLOSED_LOOP_MODES
+    trim_gains: tuple[tuple[str, float], ...] = ()   # BodyTrimController gains for "ticks" (research)
     terrain: str = "plane"                  # or "bumps": seeded heightfield, flat start pad
     video: bool = False
     assist: tuple[float, ...] = ()          # rotor-assist weight fractions to sweep (0 = FC on, rotors off)
@@ -138,8 +145,9 @@ class ExperimentConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ExperimentError(f"{name} must be >= 0, got {v!r}")
-        if self.closed_loop_mode not in ("cycles", "steps"):
-            raise ExperimentError(f"closed_loop_mode must be 'cycles' or 'steps', got {self.closed_loop_mode!r}")
+        if self.closed_loop_mode not in CLOSED_LOOP_MODES:
+            raise ExperimentError(f"closed_loop_mode must be one of {', '.join(CLOSED_LOOP_MODES)}, "
+                                  f"got {self.closed_loop_mode!r}")
         if self.pose_source not in POSE_SOURCES:
             raise ExperimentError(f"pose_source must be one of {', '.join(POSE_SOURCES)}, got {self.pose_source!r}")
         if self.calibration_rad is not None:
@@ -383,6 +391,77 @@ class CycleCorrector:
         self._done = True
 
 
+# BodyTrimController gains per gait for --closed-loop ticks (7 trials, seed 0, straight line,
+# mocap): the cross-track rate term is what helps (trot k_rate 0 -> 0.2 -> 0.3: RMSE 2.3 -> 1.9
+# -> 1.7 cm; 0.4 gave 1.6 on 2 trials with more saturation); the gallop is best at 0.2 (1.3 cm;
+# 0.3: 1.5). Faster trim rates than the engine's 0.1 m/s made the trot worse (0.2 m/s: 3.9 cm).
+TRIM_GAINS = {"trot": {"k_cross": 1.0, "k_rate": 0.3}, "canter": {"k_cross": 1.0, "k_rate": 0.2},
+              "gallop": {"k_cross": 1.0, "k_rate": 0.2}}
+
+
+@dataclass
+class TickCorrector:
+    """Closed loop within each cycle: at every new pose (100 Hz mocap, or the estimator's
+    estimate) a :class:`modes.walk.follow.BodyTrimController` sets the gait engine's body trim
+    (``GaitEngine.trim``) from the signed cross-track offset and the heading; the per-cycle
+    corrections (``cycles``, a :class:`CycleCorrector`) keep running beside it, for the drift
+    the trim hands over at each cycle boundary. ``saturated`` counts trims beyond the engine's
+    bounds; ``refused`` the trims the engine refused (the rest of the cycle cannot take them: less
+    of the step toward it is tried, then without its yaw, then the present target kept)."""
+
+    polyline: np.ndarray
+    pose_fn: Callable
+    cycles: CycleCorrector | None = None
+    gains: dict = field(default_factory=dict)
+    controller: object = None
+    trims: int = 0
+    saturated: int = 0
+    refused: int = 0
+    _last_t: float = -1.0
+    _walking: bool = False
+
+    def __call__(self, engine, out) -> None:
+        from modes.walk.follow import BodyTrimController
+        from modes.walk.gait import GaitError
+
+        if self.cycles is not None:
+            self.cycles(engine, out)
+        if self.controller is None:
+            self.controller = BodyTrimController(max_lateral_m=engine.max_trim_lateral_m,
+                                                 max_yaw_rad=engine.max_trim_yaw_rad, **self.gains)
+        if out.state != "walking":
+            if self._walking:
+                self.controller.reset()
+            self._walking = False
+            return
+        self._walking = True
+        pose = self.pose_fn()
+        if pose is None or pose.time_s == self._last_t:
+            return
+        self._last_t = pose.time_s
+        st = engine.trim_status
+        if not st.available:
+            return
+        e = float(signed_lateral_m(np.asarray(pose.position_ned_m[None, :2]), self.polyline)[0])
+        self.controller.max_lateral_m, self.controller.max_yaw_rad = st.max_lateral_m, st.max_yaw_rad
+        c = self.controller.update(pose.time_s, e, pose.yaw_rad, st.handed_lateral_m, st.handed_yaw_rad)
+        # a trim the rest of the cycle cannot take is refused (GaitReachError): try less of the
+        # step from the present trim toward it, then the lateral step without the yaw step (the
+        # yaw trim costs the trot's hip yaws most of their reach), then keep the present target.
+        # (Without the last two the right angle's maximum was 13.2 cm, with them 9.3.)
+        for share, yaw_share in ((1.0, 1.0), (0.5, 0.5), (0.25, 0.25), (1.0, 0.0), (0.5, 0.0)):
+            lat = st.lateral_m + share * (c.lateral_m - st.lateral_m)
+            yaw = st.yaw_rad + yaw_share * (c.yaw_rad - st.yaw_rad)
+            try:
+                engine.trim(lat, yaw)
+            except GaitError:
+                self.refused += 1
+                continue
+            self.trims += 1
+            self.saturated += int(c.saturated)
+            return
+
+
 # ---------------------------------------------------------------------------------------------
 # One trial
 
@@ -413,6 +492,9 @@ class TrialResult:
     max_tracking_error_deg: dict = field(default_factory=dict)
     corrections: int = 0                    # closed loop: cycle corrections / re-aimed commands
     corrections_saturated: int = 0
+    trims: int = 0                          # closed loop "ticks": body trims set (pose rate)
+    trims_saturated: int = 0                # ... of them at the engine's trim bounds
+    trims_refused: int = 0                  # ... the engine refused (GaitError)
     pose_error_cm: dict = field(default_factory=dict)   # estimator runs: its error against the truth
     assist_fraction: float | None = None     # rotor assist runs: weight share carried by the rotors
     sway: dict = field(default_factory=dict)
@@ -498,6 +580,12 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     if cfg.closed_loop and cfg.closed_loop_mode == "cycles":
         corrector = CycleCorrector(polyline=ref, pose_fn=pose_fn)
         source = commands
+    elif cfg.closed_loop and cfg.closed_loop_mode == "ticks":
+        gains = {**TRIM_GAINS.get(VARIANT_OF.get(gait, gait), {}), **dict(cfg.trim_gains)}
+        cyc_kw = {k: gains.pop(k) for k in ("gain", "integral_gain") if k in gains}
+        corrector = TickCorrector(polyline=ref, pose_fn=pose_fn,
+                                  cycles=CycleCorrector(polyline=ref, pose_fn=pose_fn, **cyc_kw), gains=gains)
+        source = commands
     elif cfg.closed_loop:
         n_cmd = int(math.ceil(float(np.sum(np.linalg.norm(np.diff(ref, axis=0), axis=1))) / step_m))
         follower = PathFollower(gait=gait, polyline=ref, step_m=step_m, pose_fn=pose_fn,
@@ -553,6 +641,8 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         if log:
             log(f"  video written: {written}")
 
+    ticker = corrector if isinstance(corrector, TickCorrector) else None
+    cyc = ticker.cycles if ticker else corrector
     t = runlog.mocap_time_s
     keep = t >= cfg.settle_s - 1e-9          # the walk, from the first command on
     if assist is not None:
@@ -582,8 +672,10 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         max_tilt_deg=math.degrees(runlog.max_tilt_rad), friction=friction,
         start_ne_m=(float(n0), float(e0)), start_yaw_deg=math.degrees(yaw0),
         swing_foot_contact_fraction=diag.swing_contact_fraction(),
-        corrections=(corrector.corrections if corrector else follower.issued if follower else 0),
-        corrections_saturated=corrector.saturated if corrector else 0,
+        corrections=(cyc.corrections if cyc else follower.issued if follower else 0),
+        corrections_saturated=cyc.saturated if cyc else 0,
+        trims=ticker.trims if ticker else 0, trims_saturated=ticker.saturated if ticker else 0,
+        trims_refused=ticker.refused if ticker else 0,
         pose_error_cm=nav.error_summary() if nav is not None else {},
         max_tracking_error_deg=diag.max_error_deg(),
         trajectory_ne_m=ne.tolist(), cross_track_m=xt.tolist())
@@ -816,6 +908,9 @@ VARIANTS = {
     "closed-estimator": ("closed loop, estimator (mocap + leg odometry + IMU)",
                          {"closed_loop": True, "pose_source": "estimator"}),
     "closed-odometry": ("closed loop, leg odometry + IMU only", {"closed_loop": True, "pose_source": "odometry"}),
+    "closed-ticks": ("closed loop, mocap, + body trim within cycles", {"closed_loop": True, "closed_loop_mode": "ticks"}),
+    "closed-ticks-odometry": ("closed loop, leg odometry + IMU only, + body trim within cycles",
+                              {"closed_loop": True, "closed_loop_mode": "ticks", "pose_source": "odometry"}),
     "calibrated": ("calibrated, open loop", {"_cal": True}),
     "calibrated-closed": ("calibrated, closed loop, mocap", {"_cal": True, "closed_loop": True}),
     "calibrated-closed-odometry": ("calibrated, closed loop, leg odometry + IMU only",
@@ -859,6 +954,7 @@ def variant_config(cfg: ExperimentConfig, name: str, calibration_rad=None, calib
     if cal and calibration_rad is None:
         raise ExperimentError(f"variant {name} needs a calibration (morphogear calibrate --seed {cfg.seed})")
     return dataclasses.replace(cfg, closed_loop=over.get("closed_loop", False), walk_assist=walk_assist,
+                               closed_loop_mode=over.get("closed_loop_mode", "cycles"),
                                pose_source=over.get("pose_source", "mocap"),
                                calibration_rad=calibration_rad if cal else None,
                                calibration_source=calibration_source if cal else "")
@@ -917,7 +1013,8 @@ def comparison_markdown(comp: dict) -> str:
              f"yaw sigma {cfg['hip_yaw_zero_sigma_deg']:g} deg, pitch/knee {cfg['pitch_knee_zero_sigma_deg']:g} deg; "
              f"backlash {cfg['backlash_deg']:g} deg on {', '.join(cfg['backlash_joints'])}), the same placements, "
              "floors and mocap noise in every variant. Closed loop: per-cycle corrections (CycleCorrector, "
-             "GaitEngine.correct). Error: cross-track distance of the true body path (mocap) from the line.", ""]
+             "GaitEngine.correct); '+ body trim within cycles' adds the body trim set at every pose (TickCorrector, "
+             "GaitEngine.trim). Error: cross-track distance of the true body path (mocap) from the line.", ""]
     if any(row.get("walk_assist") is not None for row in comp["variants"]):
         lines += ["Rotor assist (variants '..., rotor assist F'): the FC stub rides along in GUIDED_NOGPS, spins up "
                   "before the gait and down after it stands, holds the body level while the rotors carry F of the "
@@ -1122,7 +1219,7 @@ def _plot_assist(out: Path, gait: str, runs: list[dict], cfg: ExperimentConfig) 
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     where = f"straight {cfg.distance_m:g} m" if cfg.path == "straight" else f"right angle, {cfg.right_angle_steps} steps per leg"
-    loop = ", closed loop (per-cycle corrections)" if cfg.closed_loop else ", open loop"
+    loop = ", " + LOOP_LABELS[cfg.closed_loop_mode] if cfg.closed_loop else ", open loop"
     fig.suptitle(f"rotor-assisted {gait}, {where}{loop}, {cfg.trials} trials per level (seed {cfg.seed})")
     fig.tight_layout()
     path = out / f"assist_{gait}.png"
@@ -1263,8 +1360,7 @@ def _plot(out: Path, cfg: ExperimentConfig, gait: str, trials: list[TrialResult]
         ax.set_xlabel("east (right), cm")
         ax.set_ylabel("north (forward), cm")
         ax.set_aspect("equal")
-    loop = (("closed loop (per-cycle corrections)" if cfg.closed_loop_mode == "cycles" else
-             "closed loop (re-aimed each step)") if cfg.closed_loop else "open loop")
+    loop = LOOP_LABELS[cfg.closed_loop_mode] if cfg.closed_loop else "open loop"
     ax.set_title(f"{gait}, {cfg.path} path: simulated MorphoGear, {loop} (seed {cfg.seed})")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
@@ -1287,10 +1383,13 @@ def results_markdown(results: dict) -> str:
              f"path `{cfg['path']}`"
              + (f" ({cfg['distance_m']:g} m)" if cfg["path"] == "straight" else f" ({cfg['right_angle_steps']} steps per leg)")
              + (" on bumpy ground (seeded heightfield, 2-4 cm bumps beyond a flat start pad)" if cfg.get("terrain") == "bumps" else "")
-             + ((". Closed loop: each gait cycle corrected from the mocap (CycleCorrector, GaitEngine.correct)."
-                 if cfg.get("closed_loop_mode", "cycles") == "cycles" else
-                 ". Closed loop: every step re-aimed from the mocap (PathFollower).") if cfg.get("closed_loop")
-                else ". Open loop: the gait engine never sees the mocap."), "",
+             + ({"cycles": ". Closed loop: each gait cycle corrected from the mocap (CycleCorrector, GaitEngine.correct).",
+                 "ticks": ". Closed loop: each gait cycle corrected from the mocap (CycleCorrector, GaitEngine.correct) "
+                          "and, within each cycle, a body trim set at every pose (TickCorrector: BodyTrimController, "
+                          "GaitEngine.trim; the stance feet push the body back across the line, the trim reached is "
+                          "handed over into the next cycle's plan at its boundary).",
+                 "steps": ". Closed loop: every step re-aimed from the mocap (PathFollower)."}[cfg.get("closed_loop_mode", "cycles")]
+                if cfg.get("closed_loop") else ". Open loop: the gait engine never sees the mocap."), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
              + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params/robot.toml)") + ".", "",
              "Model imperfections (one robot for all trials, drawn from the seed): hip-yaw zero error "
@@ -1332,6 +1431,12 @@ def results_markdown(results: dict) -> str:
             lines.append(f"Diagnostics: feet planned in swing were on the ground {100 * float(np.mean(sw)):.0f} % "
                          "of their swing time; worst servo tracking error, deg: "
                          + ", ".join(f"{j} {v:.1f}" for j, v in worst.items()) + ".")
+        n_trim = sum(t.get("trims", 0) for t in run["trials"])
+        if n_trim:
+            lines.append(f"Body trim: {n_trim} trims set, {100 * sum(t['trims_saturated'] for t in run['trials']) / n_trim:.0f} % "
+                         f"of them at the bounds the command was checked for; "
+                         f"{sum(t['trims_refused'] for t in run['trials'])} refused by the engine (out of the rest of "
+                         "the cycle's reach: less was asked instead).")
         if run.get("plot"):
             lines += ["", f"![{run['gait']} trajectories]({run['plot']})"]
         lines.append("")
