@@ -51,8 +51,8 @@ from companion.params import (
 )
 from modes.walk.kinematics import LegKinematics
 
-__all__ = ["ROUTINE_POSES", "CalibrationError", "Hold", "HipYawFit", "combine", "feet_world_m",
-           "identify_hip_yaw", "routine_feet", "write_calibration"]
+__all__ = ["ROUTINE_POSES", "CalibrationError", "Hold", "HoldAverager", "HipYawFit", "RoutinePlan",
+           "RoutineTiming", "combine", "feet_world_m", "identify_hip_yaw", "routine_feet", "write_calibration"]
 
 
 class CalibrationError(MorphoGearError, ValueError):
@@ -79,6 +79,104 @@ def routine_feet(standing_feet_m: np.ndarray, pose: tuple[float, float, float]) 
     f[:, 0] = c * rel[:, 0] + s * rel[:, 1]
     f[:, 1] = -s * rel[:, 0] + c * rel[:, 1]
     return f
+
+
+@dataclass(frozen=True)
+class RoutineTiming:
+    """How the routine is played (s). The defaults are what ``morphogear calibrate --sim`` and
+    the companion's CALIBRATE use; 21 poses take ``settle + 20 (move + hold)`` = 40.5 s."""
+
+    settle_s: float = 0.5
+    move_s: float = 1.2          # standing -> pose, cosine profile (slow: the feet must not creep)
+    hold_s: float = 0.8
+    average_s: float = 0.3       # the end of each hold is averaged (the body has settled)
+
+    def __post_init__(self):
+        for name in ("settle_s", "move_s", "hold_s", "average_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise CalibrationError(f"routine {name} must be positive, got {v!r}")
+        if self.average_s > self.hold_s or self.average_s > self.settle_s:
+            raise CalibrationError(f"routine average_s {self.average_s:g} s must fit in the hold "
+                                   f"({self.hold_s:g} s) and the settle ({self.settle_s:g} s)")
+
+
+class RoutinePlan:
+    """The held poses of :data:`ROUTINE_POSES` as joint targets over time, on four feet.
+
+    ``joints_at(t)`` gives the true joint angles (4, 3) wanted ``t`` s after the start (the
+    kinematics' solution of :func:`routine_feet`; a caller that drives the servos through a
+    calibration subtracts it, the companion's calibrated servo map needs nothing);
+    ``hold_window(k)`` is the averaging window of hold ``k``. It starts and ends on the
+    standing pose. Shared by the lockstep runner (``mav_sim_stub/calibration_run.py``) and the
+    companion (:mod:`companion.onboard_calibration`).
+    """
+
+    def __init__(self, kin: LegKinematics, standing_feet_m: np.ndarray, timing: RoutineTiming | None = None,
+                 poses=ROUTINE_POSES):
+        self.timing = timing or RoutineTiming()
+        self.q = [kin.ik(routine_feet(standing_feet_m, p)) for p in poses]
+
+    def hold_window(self, k: int) -> tuple[float, float]:
+        """(start, end) of the averaging window of hold ``k`` (s)."""
+        t = self.timing
+        end = t.settle_s if k == 0 else t.settle_s + k * (t.move_s + t.hold_s)
+        return end - t.average_s, end
+
+    @property
+    def windows(self) -> list[tuple[float, float]]:
+        return [self.hold_window(k) for k in range(len(self.q))]
+
+    @property
+    def duration_s(self) -> float:
+        t = self.timing
+        return t.settle_s + (len(self.q) - 1) * (t.move_s + t.hold_s)
+
+    def joints_at(self, time_s: float) -> np.ndarray:
+        t = self.timing
+        if time_s < t.settle_s:
+            return self.q[0]
+        if time_s >= self.duration_s - 1e-9:
+            return self.q[-1]
+        k, tau = divmod(time_s - t.settle_s, t.move_s + t.hold_s)
+        k = min(int(k), len(self.q) - 2)
+        w = 0.5 - 0.5 * math.cos(math.pi * min(1.0, tau / t.move_s))
+        return self.q[k] + (self.q[k + 1] - self.q[k]) * w
+
+
+class HoldAverager:
+    """Collects samples (joints with the calibration in use, the estimator's pose, the FC's
+    roll and pitch) inside a plan's hold windows and averages each window into a :class:`Hold`."""
+
+    def __init__(self, windows: list[tuple[float, float]]):
+        self.windows = list(windows)
+        self._rows: list[list[np.ndarray]] = [[] for _ in self.windows]
+
+    def add(self, time_s: float, joints_rad: np.ndarray, north_m: float, east_m: float, yaw_rad: float,
+            roll_rad: float, pitch_rad: float) -> bool:
+        """Add one sample taken ``time_s`` after the routine's start; True if a window took it."""
+        taken = False
+        for i, (a, b) in enumerate(self.windows):
+            if a <= time_s <= b:
+                self._rows[i].append(np.concatenate([np.ravel(joints_rad), [north_m, east_m, yaw_rad,
+                                                                             roll_rad, pitch_rad]]))
+                taken = True
+        return taken
+
+    def counts(self) -> list[int]:
+        return [len(r) for r in self._rows]
+
+    def holds(self, min_samples: int = 1) -> list[Hold]:
+        """One Hold per window with at least ``min_samples`` samples (yaw averaged on the circle)."""
+        out = []
+        for rows in self._rows:
+            if len(rows) < min_samples:
+                continue
+            a = np.array(rows)
+            r = a.mean(axis=0)
+            yaw = math.atan2(float(np.mean(np.sin(a[:, 14]))), float(np.mean(np.cos(a[:, 14]))))
+            out.append(Hold(r[:12].reshape(4, 3), float(r[12]), float(r[13]), yaw, float(r[15]), float(r[16])))
+        return out
 
 
 @dataclass(frozen=True)

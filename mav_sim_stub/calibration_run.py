@@ -12,12 +12,11 @@ the 100 Hz mocap, the leg odometry and the IMU's yaw, and every held pose is ave
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from companion.calibration import ROUTINE_POSES, Hold, routine_feet
+from companion.calibration import Hold, HoldAverager, RoutinePlan, RoutineTiming
 from companion.estimator import GroundEstimator
 from companion.estimator_params import EstimatorParams, load_estimator
 from companion.odometry import LegOdometry
@@ -25,47 +24,19 @@ from companion.odometry import LegOdometry
 from .physics.lockstep import ControlOutput
 
 
-@dataclass(frozen=True)
-class RoutineTiming:
-    settle_s: float = 0.5
-    move_s: float = 1.2          # standing -> pose, cosine profile (slow: the feet must not creep)
-    hold_s: float = 0.8
-    average_s: float = 0.3       # the end of each hold is averaged (the body has settled)
-
-
 class RoutineController:
-    """Lockstep controller that plays the held poses with the calibration ``cal_rad`` (4, 3)."""
+    """Lockstep controller that plays a :class:`companion.calibration.RoutinePlan` through the
+    calibration ``cal_rad`` (4, 3): the simulated servos are raw, so goals are the plan's true
+    joints minus the calibration."""
 
-    def __init__(self, kin, standing_feet_m, grippers_rad, cal_rad, timing: RoutineTiming,
-                 poses=ROUTINE_POSES):
-        self.timing = timing
+    def __init__(self, plan: RoutinePlan, grippers_rad, cal_rad):
+        self.plan = plan
         self.cal = np.asarray(cal_rad, dtype=float)
-        self.q = [kin.ik(routine_feet(standing_feet_m, p)) for p in poses]   # true joints wanted
         self.grips = np.asarray(grippers_rad, dtype=float)
 
-    def hold_window(self, k: int) -> tuple[float, float]:
-        """(start, end) of the averaging window of hold ``k`` (s)."""
-        t = self.timing
-        end = t.settle_s if k == 0 else t.settle_s + k * (t.move_s + t.hold_s)
-        return end - t.average_s, end
-
-    @property
-    def duration_s(self) -> float:
-        t = self.timing
-        return t.settle_s + (len(self.q) - 1) * (t.move_s + t.hold_s)
-
     def tick(self, time_s: float) -> ControlOutput:
-        t = self.timing
-        if time_s < t.settle_s:
-            q = self.q[0]
-        elif time_s >= self.duration_s - 1e-9:
-            return ControlOutput(self.q[-1] - self.cal, self.grips, done=True)
-        else:
-            k, tau = divmod(time_s - t.settle_s, t.move_s + t.hold_s)
-            k = int(k)
-            w = 0.5 - 0.5 * math.cos(math.pi * min(1.0, tau / t.move_s))
-            q = self.q[k] + (self.q[k + 1] - self.q[k]) * w
-        return ControlOutput(q - self.cal, self.grips)
+        done = time_s >= self.plan.duration_s - 1e-9
+        return ControlOutput(self.plan.joints_at(time_s) - self.cal, self.grips, done=done)
 
 
 @dataclass
@@ -100,14 +71,14 @@ def run_routine(seed: int, cal_rad: np.ndarray, *, robot=None, gait_params=None,
                             play_seed=int(rng.integers(0, 2**31)), live_grippers=False)
     engine = GaitEngine(robot, gp)
     cal = np.asarray(cal_rad, dtype=float)
-    ctl = RoutineController(engine.kin, engine.standing_feet(), np.full(4, robot.gripper.closed_rad), cal, timing)
+    plan = RoutinePlan(engine.kin, engine.standing_feet(), timing)
+    ctl = RoutineController(plan, np.full(4, robot.gripper.closed_rad), cal)
     runner = LockstepRunner(vehicle, mocap_seed=int(rng.integers(0, 2**31)))
     odo = LegOdometry(engine.kin, ep.odometry)
     p0, q0 = vehicle.pose_ned()
     est = GroundEstimator(ep, vehicle.time_s, p0[0], p0[1], euler_frd(q0)[2])
     att_sigma = 0.002                        # the FC stub's SIM_ATT_NOISE, rad
-    windows = [ctl.hold_window(k) for k in range(len(ctl.q))]
-    acc: list[list] = [[] for _ in windows]
+    acc = HoldAverager(plan.windows)
     last_mocap = [-1.0]
     contacts = np.ones(4, dtype=bool)
 
@@ -126,19 +97,12 @@ def run_routine(seed: int, cal_rad: np.ndarray, *, robot=None, gait_params=None,
             est.update_external_pose(m.time_s, m.position_ned_m[0], m.position_ned_m[1], m.yaw_rad)
         if k % 2:
             return
-        for i, (a, b) in enumerate(windows):
-            if a <= t <= b:
-                est.predict_to(t)
-                e = est.estimate
-                acc[i].append(np.concatenate([legs.ravel(), [e.north_m, e.east_m, e.yaw_rad, roll, pitch]]))
+        if any(a <= t <= b for a, b in acc.windows):
+            est.predict_to(t)
+            e = est.estimate
+            acc.add(t, legs, e.north_m, e.east_m, e.yaw_rad, roll, pitch)
 
-    log = runner.run(ctl, ctl.duration_s + 2.0, on_tick=on_tick)
-    holds = []
-    for rows in acc:
-        if not rows:
-            continue
-        r = np.mean(rows, axis=0)
-        holds.append(Hold(r[:12].reshape(4, 3), float(r[12]), float(r[13]), float(r[14]),
-                          float(r[15]), float(r[16])))
+    log = runner.run(ctl, plan.duration_s + 2.0, on_tick=on_tick)
+    holds: list[Hold] = acc.holds()
     return RoutineResult(holds, log.status, log.reason, log.sim_time_s, errors.zero_offset_rad.copy(),
                          est.counters)
