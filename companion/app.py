@@ -20,6 +20,7 @@ from companion.body import STARTUP_GUARD_FOOT_M, Body
 from companion.component import CompanionComponent
 from companion.estimator_params import load_estimator
 from companion.ground_nav import GroundNav, LineKeeper
+from companion.onboard_calibration import OnboardCalibration
 from companion.params import (
     apply_calibration,
     default_params_dir,
@@ -35,6 +36,8 @@ from companion.supervisor import Supervisor, SupervisorConfig
 from companion.tlog import TlogWriter
 
 log = logging.getLogger(__name__)
+
+CALIBRATION_SAMPLE_S = 0.02     # CALIBRATE averages the holds at 50 Hz
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,7 @@ class CompanionApp:
         self.component: CompanionComponent | None = None
         self.nav: GroundNav | None = None
         self.keeper: LineKeeper | None = None
+        self.calibrator: OnboardCalibration | None = None
         self.tlog: TlogWriter | None = None
         self.startup_note = ""
 
@@ -169,6 +173,12 @@ class CompanionApp:
         if c.body_trim_hz > 0:
             self.keeper = LineKeeper(nav, self.body.engine, self.body.request_trim)
             self.router.call_every(1.0 / c.body_trim_hz, self.keeper.tick)
+        # CALIBRATE: the hip-yaw routine on four feet with the estimator's pose, then the fit
+        self.calibrator = OnboardCalibration(self.body, nav, comp, self.router.call_soon, params_dir=self.params_dir,
+                                             applied=self.calibration, leg_names=self.robot.leg_names)
+        self.body.calibrator = self.calibrator
+        comp.calibration_pose_check = nav.external_pose_problem
+        self.router.call_every(CALIBRATION_SAMPLE_S, self.calibrator.sample)
         if not self.body.engine.is_standing and self.body.startup_offset_m > STARTUP_GUARD_FOOT_M:
             comp.startup_return()                # restarted mid-motion: the supervisor must know
         self.body.start(rt_priority=c.rt_priority)

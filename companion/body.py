@@ -20,6 +20,15 @@ Dynamixel driver on the robot or on the emulator's pty). Each tick it
 and reports back through the component's thread-safe callbacks: progress, the end of every
 motion (``motion_done``), servo faults, feet that carry load, joints and gait phase.
 
+Calibration (``StartCalibration``) goes to :attr:`Body.calibrator` (a
+:class:`companion.onboard_calibration.OnboardCalibration`), which hands a routine back with
+:meth:`Body.play_routine`: the control loop then writes the routine's joint targets instead of
+the engine's (which stays standing, all feet planned in contact, so the leg odometry runs) until
+it ends on the standing pose. A stop or halt aborts it (the legs return to stance from where the
+routine had them, or from the measured pose for a halt); :meth:`Body.abort_routine` does the
+same for the calibrator's own reasons (the external pose went away). The routine's end, or its
+abort once the legs stand, goes to the routine's ``on_done`` callback, not to the component.
+
 Rotor-assisted walking: ``SetRotorAssist`` goes to :attr:`Body.assist` (a
 :class:`companion.rotor_assist.RotorAssistController` in the router thread); a gait plan that
 arrives while the assist is engaged but not yet spun up is held and started on the first tick
@@ -58,6 +67,7 @@ from companion.supervisor import (
     MoveToPose,
     SetGripper,
     SetRotorAssist,
+    StartCalibration,
     StartGait,
     StartTurn,
     StopGait,
@@ -201,6 +211,11 @@ class Body:
         self.split_reads = split_reads
         self.spin_s = 0.0           # run(): wake this early and spin to the deadline (0: just sleep)
         self._requested: tuple[str, float] | None = None   # a split read's kind and time, until taken
+        self.calibrator = None      # a companion.onboard_calibration.OnboardCalibration, or None
+        # the routine being played: (token, start time on self.clock, plan, on_done); replaced,
+        # never mutated, so the router thread may read it (routine_clock)
+        self._routine = None
+        self._routine_abort: tuple[int, Callable, str] | None = None   # aborted, returning to stance
 
     def request_trim(self, total_lateral_m: float, total_yaw_rad: float) -> None:
         """Ask for a body offset across the walking direction (m, right) and in yaw (rad) since
@@ -259,6 +274,10 @@ class Body:
             if not 0 <= action.leg_index < 4:
                 raise BodyError(f"no gripper {action.leg_index + 1}")
             self._grip_goal[action.leg_index] = self._g_closed if action.grab else self._g_open
+        elif isinstance(action, StartCalibration):
+            if self.calibrator is None:
+                raise BodyError("calibration is not wired to the estimator in this body")
+            self.calibrator.start(action)
         elif isinstance(action, SetRotorAssist):
             if self.assist is None:
                 if action.weight_fraction > 0.0:
@@ -268,11 +287,68 @@ class Body:
         else:
             raise BodyError(f"unsupported action {type(action).__name__}")
 
+    def play_routine(self, token: int, plan, on_done: Callable[[int, bool, str], None]) -> None:
+        """Play ``plan`` (a :class:`companion.calibration.RoutinePlan`) from the next tick; call
+        ``on_done(token, ok, reason)`` from the control thread when it ends (or is aborted and
+        the legs stand). Any thread."""
+        self._actions.put(("routine", token, plan, on_done))
+
+    def abort_routine(self, token: int, reason: str) -> None:
+        """Abort routine ``token``: back to stance from where it is, then ``on_done(token,
+        False, reason)``. Any thread; nothing if it is not playing."""
+        self._actions.put(("routine_abort", token, reason))
+
+    @property
+    def routine_clock(self) -> tuple[int, float] | None:
+        """(token, start time) of the routine being played, or None."""
+        r = self._routine
+        return (r[0], r[1]) if r is not None else None
+
+    def _routine_goals(self) -> np.ndarray | None:
+        r = self._routine
+        return None if r is None else r[2].joints_at(self.clock() - r[1])
+
+    def _end_routine(self, reason: str) -> None:
+        """A stop or halt ends the routine: its caller is told, the stop/halt moves the legs."""
+        r, self._routine = self._routine, None
+        if self._token == r[0]:
+            self._token, self._kind = None, None
+        r[3](r[0], False, reason)
+
     # ---- control loop (control thread) ----------------------------------------------------
 
     def _apply(self, item) -> None:
         kind = item[0]
         try:
+            if kind in ("stop", "halt") and self._routine_abort is not None:
+                (token, on_done, reason), self._routine_abort = self._routine_abort, None
+                on_done(token, False, reason)        # it was on its way back already
+            if kind in ("stop", "halt") and self._routine is not None:
+                q = self._routine_goals()
+                self._end_routine("stopped" if kind == "stop" else "halted")
+                if kind == "stop":
+                    self.engine.stand(from_joints=q)       # from where the routine had the legs
+                    self._begin(item[1], "stop")
+                    return
+            if kind == "routine":
+                _, token, plan, on_done = item
+                if self._routine is not None or self.engine.state != "standing":
+                    on_done(token, False, f"the body is not standing still ({self.engine.state})")
+                    return
+                self._routine = (token, self.clock(), plan, on_done)
+                self._begin(token, "routine")
+                return
+            if kind == "routine_abort":
+                _, token, reason = item
+                r = self._routine
+                if r is None or r[0] != token:
+                    return
+                q = self._routine_goals()
+                self._routine = None
+                self.engine.stand(from_joints=q)
+                self._routine_abort = (token, r[3], reason)
+                self._begin(token, "routine_abort")
+                return
             if kind == "plan":
                 _, token, what, prepared = item
                 a = self.assist
@@ -426,10 +502,22 @@ class Body:
         self._check_assist_for_gait()
         self._apply_trim()
         out = self.engine.tick()
+        goals = out.joints_rad
+        r = self._routine
+        if r is not None:
+            t = self.clock() - r[1]
+            if t >= r[2].duration_s:            # ends on the standing pose the engine holds
+                self._routine = None
+                self._token, self._kind = None, None
+                r[3](r[0], True, "")
+            else:
+                goals = r[2].joints_at(t)
+                if self.component is not None:
+                    self.component.progress(r[0], 0.95 * t / r[2].duration_s)
         step = np.clip(self._grip_goal - self._grip_cmd, -self._grip_step, self._grip_step)
         self._grip_cmd = self._grip_cmd + step
         try:
-            self.bus.write_goals(out.joints_rad, self._grip_cmd)
+            self.bus.write_goals(goals, self._grip_cmd)
         except MorphoGearError as exc:
             self.stats.servo_errors += 1
             self._report_fault(str(exc))
@@ -454,7 +542,13 @@ class Body:
             c.set_gait_status(out.phase, out.distance_done_m)
             if self.feedback is not None and self.stats.ticks % 20 == 0:
                 c.set_joints(self.feedback.legs_rad)
-        if self._token is None:
+        if self._token is None or self._kind == "routine":
+            return
+        if self._kind == "routine_abort":
+            if out.state == "standing" and self._routine_abort is not None:
+                (token, on_done, reason), self._routine_abort = self._routine_abort, None
+                self._token, self._kind = None, None
+                on_done(token, False, reason)
             return
         if out.state not in ("standing", "limb"):
             self._started = True

@@ -208,6 +208,29 @@ class MorphoGearClient:
         """Close (``grab=True``) or open the gripper of leg 1..4 (MAV_CMD_DO_GRIPPER)."""
         await self.send(P.GripperRequest(self._leg(leg), grab))
 
+    async def calibrate(self, save: bool = False, hold_s: float = 0.8, move_s: float = 1.2,
+                        max_sigma_deg: float = 0.5, text_wait_s: float = 2.0) -> list[str]:
+        """Run the hip-yaw calibration in the companion (CALIBRATE): the body-shift routine on
+        four feet (about 40 s with the defaults), the fit, and with ``save`` the companion's
+        calibration.toml (applied at its next start). Returns the companion's result lines
+        (its STATUSTEXTs starting ``calibration:``, without the prefix). Raises a
+        CompanionCommandError with the reason when refused, aborted or the fit is untrusted."""
+        seen = len(self.texts)
+        await self.send(P.CalibrateRequest(save, hold_s, move_s, max_sigma_deg))
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + text_wait_s
+
+        def lines():
+            return [t.removeprefix(P.CALIBRATION_TEXT) for t in self.texts[seen:]
+                    if t.startswith(P.CALIBRATION_TEXT)]
+
+        # the result lines go out before the final ack, but MAVSDK may hand them over after it
+        while not any(x.startswith(("saved", "dry run")) for x in lines()) and loop.time() < deadline:
+            with contextlib.suppress(TimeoutError):
+                async with self._changed:
+                    await asyncio.wait_for(self._changed.wait(), max(0.01, deadline - loop.time()))
+        return lines()
+
     @staticmethod
     def _leg(leg: int) -> int:
         if leg not in (1, 2, 3, 4):

@@ -36,7 +36,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -174,6 +174,8 @@ class CompanionComponent:
         # forwards its fused pose to the FC instead; two ExternalNav streams would fight)
         self.pose_listeners: list[Callable] = []
         self.telemetry_sources: list[Callable] = []   # () -> [(name, value)] more NAMED_VALUE_FLOATs
+        # () -> why the external pose will not do for CALIBRATE (None: fresh); None: not checked
+        self.calibration_pose_check: Callable[[], str | None] | None = None
         self.sent_statustexts: list[str] = []     # last few, for diagnostics
         self._refusal_text_s: dict[tuple[str, str], float] = {}
         self.refusals_unreported = 0
@@ -391,6 +393,8 @@ class CompanionComponent:
         except ProtocolError as exc:
             self._ack(Ack(token, exc.result, exc.reason))
             return
+        if isinstance(request, P.CalibrateRequest) and self.calibration_pose_check is not None:
+            request = replace(request, pose_problem=self.calibration_pose_check())
         self._dispatch(CommandReceived(token, request))
 
     def _flight_command(self, msg) -> bool:

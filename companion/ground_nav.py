@@ -101,6 +101,7 @@ class GroundNav:
         self.external_bad = 0
         self.touchdown_resets = 0
         self.odometry_errors = 0
+        self.last_external_s: float | None = None   # clock time of the last external pose accepted as valid
         # joint samples from the leg loop, processed in the router thread (deque: thread-safe
         # append/popleft, unbounded: the router drains it every forward tick)
         self._joints: collections.deque = collections.deque()
@@ -168,9 +169,10 @@ class GroundNav:
             self.external_bad += 1
             log.debug("external pose from %s refused: %s", source, exc)
             return
+        self.last_external_s = self.clock()
         est = self.estimator
         if est is not None:
-            est.update_external_pose(self.clock(), n, e, yaw, kind)
+            est.update_external_pose(self.last_external_s, n, e, yaw, kind)
 
     def _update_ground(self, now: float) -> None:
         on = self._landed_state == MAV_LANDED_STATE_ON_GROUND
@@ -204,6 +206,18 @@ class GroundNav:
             msg = encode_vision_position_estimate(self.mav, e, usec, **kw)
         self.send(msg)
         self.forwarded += 1
+
+    def external_pose_problem(self, max_age_s: float = 1.0) -> str | None:
+        """Why the external pose would not do for a calibration now (None: fresh, the filter
+        running on the ground)."""
+        if self.estimator is None or not self.on_ground:
+            return "no ground-pose estimate (the FC does not say landed, or no LOCAL_POSITION_NED yet)"
+        if self.last_external_s is None:
+            return "no external pose (ATT_POS_MOCAP / VISION_POSITION_ESTIMATE / ODOMETRY) received: the fit needs one"
+        age = self.clock() - self.last_external_s
+        if age > max_age_s:
+            return f"no fresh external pose (the last one is {age:.1f} s old, > {max_age_s:g} s): the fit needs one"
+        return None
 
     def named_values(self) -> list[tuple[str, float]]:
         """(name, value) pairs for the telemetry; empty until the filter has started."""

@@ -21,6 +21,14 @@ id     name             params
                         params/assist.toml), p2 enable (0/1); applies from the next WALK
 31014  LIMB_MOVE        p1 leg 1..4, p2 x_m, p3 y_m, p4 z_m (body frame FRD, foot target),
                         p5 0 = return the leg to stance (p2..p4 ignored), 1 = move
+31015  CALIBRATE        hip-yaw zero calibration on four feet (the body-shift routine of
+                        companion.calibration.ROUTINE_POSES, then the fit): p1 save (0 dry
+                        run: fit and report only, 1 write the params folder's calibration.toml
+                        with a timestamped backup; applied at the next start), p2 hold time s
+                        per pose (0/NaN: 0.8), p3 move time s per pose (0/NaN: 1.2), p4 largest
+                        accepted standard error deg (0/NaN: 0.5). Needs the robot standing on
+                        the ground, disarmed, grippers open, no fault, and a fresh external pose
+                        (mocap/vision); the result goes out as STATUSTEXT lines "calibration:"
 211    DO_GRIPPER       p1 gripper instance 1..4 (= leg), p2 action 0 release, 1 grab
 =====  ===============  ==================================================================
 
@@ -30,7 +38,7 @@ MAVSDK's gripper plugin sends ``DO_GRIPPER`` to target component 0 (all componen
 1, checked against MAVSDK 4.1): the router intercepts it before it reaches the FC and the
 companion answers it as 1/191, which MAVSDK accepts for a component-0 command.
 
-Motion commands (WALK, STOP_AND_STAND, TURN, LIMB_MOVE) follow MAVLink's long-running command
+Motion commands (WALK, STOP_AND_STAND, TURN, LIMB_MOVE, CALIBRATE) follow MAVLink's long-running command
 protocol: ``IN_PROGRESS`` acks with a progress percentage (at least every 0.5 s, which keeps
 MAVSDK waiting), then one final ``ACCEPTED`` (done), ``FAILED`` (aborted, with a STATUSTEXT
 reason) or ``CANCELLED`` (superseded or stopped). ROTOR_ASSIST and DO_GRIPPER are answered at
@@ -54,13 +62,15 @@ CMD_STOP_AND_STAND = 31011
 CMD_TURN = 31012
 CMD_ROTOR_ASSIST = 31013
 CMD_LIMB_MOVE = 31014     # MAV_CMD_USER_5
+CMD_CALIBRATE = 31015
 CMD_DO_GRIPPER = 211      # MAV_CMD_DO_GRIPPER
 COMPANION_COMMANDS = (CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_ROTOR_ASSIST, CMD_LIMB_MOVE,
-                      CMD_DO_GRIPPER)
+                      CMD_CALIBRATE, CMD_DO_GRIPPER)
 COMMAND_NAMES = {CMD_WALK: "WALK", CMD_STOP_AND_STAND: "STOP_AND_STAND", CMD_TURN: "TURN",
                  CMD_ROTOR_ASSIST: "ROTOR_ASSIST", CMD_LIMB_MOVE: "LIMB_MOVE",
-                 CMD_DO_GRIPPER: "DO_GRIPPER"}
-LONG_RUNNING = frozenset({CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_LIMB_MOVE})
+                 CMD_CALIBRATE: "CALIBRATE", CMD_DO_GRIPPER: "DO_GRIPPER"}
+LONG_RUNNING = frozenset({CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_LIMB_MOVE, CMD_CALIBRATE})
+CALIBRATION_TEXT = "calibration: "   # prefix of the STATUSTEXT lines that carry CALIBRATE's result
 
 GAITS = ("trot", "canter", "gallop", "canter_assisted")
 PLAN_AUTO = 0           # WALK p6: a canter with enough rotor assist walks canter_assisted
@@ -80,7 +90,7 @@ DUPLICATE_WINDOW_S = 1.6     # MAVSDK retries 3 x 0.5 s: an identical latest com
 # about 3 s after. Within this long after its final ack, an identical command that is still the
 # sender's latest companion command is answered with the same result and not run again.
 DUPLICATE_AFTER_FINAL_S = 5.0
-# param7 of the companion's own commands (31010-31014) may carry a request id (a whole number,
+# param7 of the companion's own commands (31010-31015) may carry a request id (a whole number,
 # 0 or NaN = none) that a sender keeps for the retries of one command: an identical command with the
 # same nonzero id is a retry up to this long after its final ack (MAVSDK 4's mavlink_direct
 # waits ~10 s for a final ack it missed, then gives up without resending); a new id is a new
@@ -121,6 +131,7 @@ class SupervisorState(IntEnum):
     GRASPING = 7           # one limb handed to manipulation
     ROTOR_WALKING = 8      # walking with the rotors carrying part of the weight
     PREPARING_TAKEOFF = 9  # legs returning to the landing pose, grippers opening
+    CALIBRATING = 10       # CALIBRATE: the body-shift routine on four feet, then the fit
 
 
 class Faults(IntFlag):
@@ -185,8 +196,21 @@ class GripperRequest:
     grab: bool
 
 
+@dataclass(frozen=True)
+class CalibrateRequest:
+    save: bool = False
+    hold_s: float = 0.8
+    move_s: float = 1.2
+    max_sigma_deg: float = 0.5
+    # set by the companion (never decoded): why its external pose would not do, e.g. none fresh
+    pose_problem: str | None = None
+
+
+MAX_CALIBRATION_HOLD_S = 10.0
+
+
 Request = (WalkRequest | StopAndStandRequest | TurnRequest | RotorAssistRequest
-           | LimbMoveRequest | GripperRequest)
+           | LimbMoveRequest | GripperRequest | CalibrateRequest)
 
 
 def _finite(name: str, value: float) -> float:
@@ -276,6 +300,20 @@ def decode_command(command: int, params: tuple[float, ...]) -> Request:
             raise ProtocolError(MavResult.DENIED,
                                 f"limb target {xyz} m outside the +-{MAX_LIMB_REACH_M:g} m box")
         return LimbMoveRequest(leg_index=leg, target_body_m=xyz)
+    if command == CMD_CALIBRATE:
+        d = CalibrateRequest()
+        vals = []
+        for name, v, default, lo, hi in (("hold time (param2)", p2, d.hold_s, 0.3, MAX_CALIBRATION_HOLD_S),
+                                         ("move time (param3)", p3, d.move_s, 0.3, MAX_CALIBRATION_HOLD_S),
+                                         ("max sigma (param4)", p4, d.max_sigma_deg, 0.01, 5.0)):
+            if math.isnan(v) or v == 0.0:
+                vals.append(default)
+                continue
+            v = _finite(name, v)
+            if not lo <= v <= hi:
+                raise ProtocolError(MavResult.DENIED, f"{name} {v:g} outside [{lo:g}, {hi:g}]")
+            vals.append(v)
+        return CalibrateRequest(_flag("save (param1)", p1), *vals)
     if command == CMD_DO_GRIPPER:
         leg = _leg(p1)
         if p2 not in (0.0, 1.0):
@@ -302,6 +340,8 @@ def encode_request(req: Request) -> tuple[int, tuple[float, ...]]:
             return CMD_LIMB_MOVE, (req.leg_index + 1.0, 0, 0, 0, 0.0, 0, 0)
         x, y, z = req.target_body_m
         return CMD_LIMB_MOVE, (req.leg_index + 1.0, x, y, z, 1.0, 0, 0)
+    if isinstance(req, CalibrateRequest):
+        return CMD_CALIBRATE, (1.0 if req.save else 0.0, req.hold_s, req.move_s, req.max_sigma_deg, 0, 0, 0)
     if isinstance(req, GripperRequest):
         return CMD_DO_GRIPPER, (req.leg_index + 1.0, 1.0 if req.grab else 0.0, 0, 0, 0, 0, 0)
     raise TypeError(f"not a companion request: {req!r}")

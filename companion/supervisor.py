@@ -14,6 +14,7 @@ States (numbers in :class:`companion.protocol.SupervisorState`) along a mission:
         |  +-- WALK/TURN --> WALKING (ROTOR_WALKING with rotor assist) ---done---+---> ON_GROUND
         |  +-- LIMB_MOVE --> GRASPING -- LIMB_MOVE p5=0 / STOP_AND_STAND --------+
         |  +-- STOP_AND_STAND p1=1 --> PREPARING_TAKEOFF -- legs in stance, grippers open
+        |  +-- CALIBRATE --> CALIBRATING -- routine done, fit (and saved) / aborted ------+
 
 Guards (each refusal is a DENIED ack whose reason the companion sends as STATUSTEXT):
 no walking, turning or limb moves in the air or without FC telemetry; no walking with the
@@ -26,6 +27,14 @@ of the stance pose, a servo fault, or a low battery; no gripper action while wal
 grippers are the feet). A new WALK or TURN while walking is handed to the gait engine, which
 starts it only at its next safe hand-over point (all feet down); the old command ends
 CANCELLED.
+
+CALIBRATE (``StartCalibration``: the executor plays the body-shift routine, fits and saves, and
+reports ``MotionDone`` once the legs stand again) is refused unless the robot stands idle on the
+ground (FC says landed, disarmed, no gait, no limb in manipulation, no gripper closed, no fault,
+legs in stance); the component adds the external-pose check the supervisor cannot see. While it
+runs, walking, turning, limb moves, grippers, rotor assist, arming and takeoff are refused;
+STOP_AND_STAND, a servo fault (halt), a lost FC link or a lift-off abort it: it ends FAILED and
+the legs return to stance.
 
 A restart that finds the legs out of stance (``StartupReturn``: the body brings them back from
 the measured pose) refuses walking, arming and takeoff until that motion is done.
@@ -46,6 +55,7 @@ from companion.protocol import (
     FRAME_LOCAL_NED,
     LEG_NAMES,
     PLAN_AUTO,
+    CalibrateRequest,
     Faults,
     GripperRequest,
     LimbMoveRequest,
@@ -127,7 +137,7 @@ class Motion:
     """The motion the executor is carrying out; it reports ``MotionDone(token)`` at its end."""
 
     token: int
-    kind: str                    # walk | turn | stop | pose | limb | limb_return | halt | startup
+    kind: str                    # walk | turn | stop | pose | limb | limb_return | halt | startup | calibrate
     command_token: int | None = None   # the companion command awaiting its final ack, if any
     then_takeoff_pose: bool = False
     gait: str | None = None            # walk: the gait the executor was given
@@ -292,6 +302,14 @@ class SetRotorAssist:
 
 
 @dataclass(frozen=True)
+class StartCalibration:
+    """Play the calibration routine, fit, save if asked; report MotionDone(token) standing."""
+
+    token: int
+    request: CalibrateRequest
+
+
+@dataclass(frozen=True)
 class ForwardToFc:
     token: int
 
@@ -303,7 +321,7 @@ class CommandFc:
 
 
 Action = (Ack | Report | StartGait | StartTurn | StopGait | HaltAndStand | MoveToPose
-          | SetGripper | MoveLimb | SetRotorAssist | ForwardToFc | CommandFc)
+          | SetGripper | MoveLimb | SetRotorAssist | StartCalibration | ForwardToFc | CommandFc)
 
 
 @dataclass(frozen=True)
@@ -411,13 +429,45 @@ def _command(s: SupervisorStatus, token: int, req: Request) -> Decision:
         return _limb_move(s, token, req)
     if isinstance(req, GripperRequest):
         return _gripper(s, token, req)
+    if isinstance(req, CalibrateRequest):
+        return _calibrate(s, token, req)
     raise TypeError(f"not a companion request: {req!r}")
+
+
+def _calibrate(s: SupervisorStatus, token: int, req: CalibrateRequest) -> Decision:
+    reason = _motion_guard(s, "calibration")
+    if reason is None and s.state == S.CALIBRATING:
+        reason = "calibration refused: already calibrating"
+    if reason is None and s.state in GAIT_STATES:
+        reason = "calibration refused: walking (STOP_AND_STAND first)"
+    if reason is None and s.state == S.GRASPING:
+        reason = f"calibration refused: leg {s.manip_leg + 1} is in manipulation (LIMB_MOVE with param5=0 first)"
+    if reason is None and s.fc.landed_state != LANDED_ON_GROUND:
+        reason = "calibration refused: the FC does not say landed (on four feet on the ground)"
+    if reason is None and s.fc.armed:
+        reason = "calibration refused: motors armed (disarm first)"
+    if reason is None and any(s.grippers_closed):
+        closed = [i + 1 for i, c in enumerate(s.grippers_closed) if c]
+        reason = f"calibration refused: gripper {closed} closed (the feet must stand on the ground)"
+    if reason is None and (s.motion is not None or s.legs_pose != Pose.STANCE):
+        reason = "calibration refused: the legs are not standing still in stance (wait for the motion to end)"
+    if reason is None and req.pose_problem:
+        reason = f"calibration refused: {req.pose_problem}"
+    if reason is not None:
+        return _deny(s, token, reason)
+    text = (f"calibration: body-shift routine on four feet ({req.move_s:g} s moves, {req.hold_s:g} s holds), "
+            + ("result saved to calibration.toml" if req.save else "dry run, nothing saved"))
+    return Decision(replace(s, state=S.CALIBRATING, legs_pose=Pose.GAIT,
+                            motion=Motion(token, "calibrate", token)),
+                    (Ack(token, MavResult.IN_PROGRESS), StartCalibration(token, req), Report(text)))
 
 
 def _walk_or_turn(s: SupervisorStatus, token: int, req: WalkRequest | TurnRequest) -> Decision:
     walk = isinstance(req, WalkRequest)
     what = "walk" if walk else "turn"
     reason = _motion_guard(s, what)
+    if reason is None and s.state == S.CALIBRATING:
+        reason = f"{what} refused: calibrating (STOP_AND_STAND aborts it)"
     if reason is None and s.state == S.GRASPING:
         reason = (f"{what} refused: leg {s.manip_leg + 1} is in manipulation "
                   "(LIMB_MOVE with param5=0 first)")
@@ -485,6 +535,11 @@ def _stop_and_stand(s: SupervisorStatus, token: int, req: StopAndStandRequest) -
         return Decision(replace(s, motion=replace(s.motion, command_token=token,
                                                   then_takeoff_pose=takeoff)), acts)
     motion = Motion(token, "stop", token, then_takeoff_pose=req.takeoff_pose)
+    if s.state == S.CALIBRATING:
+        acts = (*_cancel_active(s, MavResult.FAILED, "calibration aborted by STOP_AND_STAND, nothing written"),
+                Ack(token, MavResult.IN_PROGRESS), StopGait(token),
+                Report("calibration aborted: returning to stance", 4))
+        return Decision(replace(s, state=_ground_state(s), motion=motion, legs_pose=Pose.MOVING), acts)
     if s.state in GAIT_STATES:
         acts = (*_cancel_active(s, MavResult.CANCELLED, "stopped by STOP_AND_STAND"),
                 Ack(token, MavResult.IN_PROGRESS), StopGait(token), Report("stopping: stand"))
@@ -516,6 +571,8 @@ def _rotor_assist(s: SupervisorStatus, token: int, req: RotorAssistRequest) -> D
     frac = frac if req.enabled else 0.0
     if s.state in IN_AIR:
         return _deny(s, token, "rotor assist refused: in the air")
+    if s.state == S.CALIBRATING:
+        return _deny(s, token, "rotor assist refused: calibrating")
     if frac > s.config.max_rotor_assist:
         return _deny(s, token, f"rotor assist {frac:.2f} above the limit {s.config.max_rotor_assist:.2f}")
     if frac > 0 and s.faults & Faults.BATTERY_LOW:
@@ -552,6 +609,8 @@ def _limb_move(s: SupervisorStatus, token: int, req: LimbMoveRequest) -> Decisio
             return _deny(s, token, f"leg {leg + 1} is not in manipulation (leg {s.manip_leg + 1} is)")
         return Decision(s, (Ack(token, MavResult.ACCEPTED), Report(f"leg {leg + 1} already in stance")))
     reason = _motion_guard(s, "limb move")
+    if reason is None and s.state == S.CALIBRATING:
+        reason = "limb move refused: calibrating (STOP_AND_STAND aborts it)"
     if reason is None and s.state in GAIT_STATES:
         reason = "limb move refused: walking (STOP_AND_STAND first)"
     if reason is None and s.state == S.GRASPING and s.manip_leg != leg:
@@ -571,6 +630,8 @@ def _limb_move(s: SupervisorStatus, token: int, req: LimbMoveRequest) -> Decisio
 def _gripper(s: SupervisorStatus, token: int, req: GripperRequest) -> Decision:
     if s.state in GAIT_STATES:
         return _deny(s, token, "gripper refused: walking (the grippers are the feet)")
+    if s.state == S.CALIBRATING:
+        return _deny(s, token, "gripper refused: calibrating (the grippers are the feet)")
     if s.state == S.PREPARING_TAKEOFF and req.grab:
         return _deny(s, token, "gripper grab refused: preparing takeoff")
     if s.faults & Faults.SERVO_FAULT:
@@ -593,6 +654,8 @@ def _flight_command(s: SupervisorStatus, ev: FlightCommand) -> Decision:
         reason = f"{what} refused: legs in a gait (STOP_AND_STAND with param1=1 first)"
     elif s.state == S.GRASPING:
         reason = f"{what} refused: leg {s.manip_leg + 1} is in manipulation"
+    elif s.state == S.CALIBRATING:
+        reason = f"{what} refused: calibrating (STOP_AND_STAND aborts it)"
     elif s.state == S.PREPARING_TAKEOFF:
         reason = f"{what} refused: still preparing takeoff"
     elif _starting_up(s):
@@ -662,7 +725,7 @@ def _fc_transition(s: SupervisorStatus, fc: FcTelemetry) -> tuple[SupervisorStat
     if state in (S.ON_GROUND, S.ARMING, S.LANDED, S.PREPARING_TAKEOFF) and in_air:
         s = replace(s, state=S.IN_FLIGHT, legs_pose=Pose.STANCE)
         acts.append(Report("in flight"))
-    elif state in (S.WALKING, S.ROTOR_WALKING, S.GRASPING) and in_air:
+    elif state in (S.WALKING, S.ROTOR_WALKING, S.GRASPING, S.CALIBRATING) and in_air:
         acts += [*_cancel_active(s, MavResult.FAILED, "lifted off"), MoveToPose(None, Pose.STANCE),
                  Report("lifted off while on the legs: gait stopped, landing-gear pose", 2)]
         s = replace(s, state=S.IN_FLIGHT, legs_pose=Pose.STANCE, motion=None, manip_leg=None)
@@ -697,11 +760,11 @@ def _failsafe_stop(s: SupervisorStatus, why: str, halt: bool) -> tuple[Superviso
     if s.state == S.ROTOR_WALKING:
         acts.insert(0, SetRotorAssist(0.0, cut=True))
         s = replace(s, state=S.WALKING)
-    if s.state in GAIT_STATES or s.state in (S.GRASPING, S.PREPARING_TAKEOFF) or halt:
+    if s.state in GAIT_STATES or s.state in (S.GRASPING, S.PREPARING_TAKEOFF, S.CALIBRATING) or halt:
         tok, s = _new_token(s)
         acts.append(HaltAndStand(tok) if halt else StopGait(tok))
         s = replace(s, motion=Motion(tok, "halt" if halt else "stop"))
-        if s.state in (S.GRASPING, S.PREPARING_TAKEOFF):
+        if s.state in (S.GRASPING, S.PREPARING_TAKEOFF, S.CALIBRATING):
             s = replace(s, state=_ground_state(s), manip_leg=None, legs_pose=Pose.MOVING)
     return s, acts
 
@@ -757,6 +820,14 @@ def _motion_done(s: SupervisorStatus, ev: MotionDone) -> Decision:
                                     legs_pose=Pose.LIMB if back else Pose.STANCE), tuple(acts))
         return Decision(replace(s, motion=None, state=_ground_state(s), legs_pose=Pose.MOVING,
                                 manip_leg=None), tuple(acts))
+    if m.kind == "calibrate":
+        # the executor reports only once the legs stand again, fit (and file) done or not
+        if ev.ok:
+            acts += [Ack(m.command_token, MavResult.ACCEPTED), Report("calibration done: standing")]
+        else:
+            acts += [Ack(m.command_token, MavResult.FAILED, ev.reason),
+                     Report(f"calibration failed: {ev.reason}", 4)]
+        return Decision(replace(s, motion=None, state=_ground_state(s), legs_pose=Pose.STANCE), tuple(acts))
     if m.kind == "limb":
         acts.append(Ack(m.command_token, MavResult.ACCEPTED))
         acts.append(Report(f"leg {s.manip_leg + 1} at target"))

@@ -8,14 +8,20 @@ the world are fitted and written to ``calibration.toml`` (a timestamped backup o
 beside it). Run it again to see what is left: the second run's corrections should be inside
 their standard errors.
 
-``--sim`` (the default, and for now the only way): the lockstep MuJoCo robot of ``--seed``,
+``--robot --connect ADDR``: the running companion calibrates the robot it drives (its CALIBRATE
+command, ``companion/onboard_calibration.py``): it needs the robot standing on four feet on the
+ground, disarmed, a fresh external pose (mocap/vision to the companion) and room for 7 cm of
+body shift; it plays the routine (about 41 s), prints the progress and the result and, unless
+``--dry-run``, the companion writes its params folder's calibration.toml (backup beside it),
+applied at its next start.
+
+``--sim`` (the default): the lockstep MuJoCo robot of ``--seed``,
 the same robot (joint zero errors and backlash drawn by the same model) as ``morphogear
 experiment --seed N``; it writes ``calibration_sim_seed<N>.toml`` in the params folder, which
 ``morphogear experiment --calibrated`` reads. ``calibration.toml`` is the robot's own (the
 companion applies it to the servo map at start-up). On the robot the same fit needs the same data: the routine played by
 the companion and an external pose (mocap/vision) for the estimator -- leg odometry alone
-cannot see a zero error, because it uses the same kinematics. The companion does not yet have
-a command that plays the routine, so ``--robot`` is refused with that reason.
+cannot see a zero error, because it uses the same kinematics.
 """
 
 from __future__ import annotations
@@ -34,11 +40,19 @@ def sim_calibration_name(seed: int) -> str:
 
 def register(sub) -> None:
     p = sub.add_parser("calibrate", help="identify the hip-yaw zero errors and write calibration.toml",
-                       description=__doc__.split("\n\n")[1].replace("\n", " "))
+                       description=" ".join(__doc__.split("\n\n")[1:3]).replace("\n", " "))
     where = p.add_mutually_exclusive_group()
     where.add_argument("--sim", action="store_true", default=True,
                        help="calibrate the simulated robot of --seed in the lockstep simulator (default)")
-    where.add_argument("--robot", action="store_true", help="calibrate the real robot (not available yet)")
+    where.add_argument("--robot", action="store_true",
+                       help="calibrate the robot the running companion drives (its CALIBRATE command; needs "
+                            "four feet on the ground, disarmed, a fresh external pose and 7 cm of room)")
+    p.add_argument("--connect", "--connection", dest="connect", default="udpin://0.0.0.0:14540",
+                   help="--robot: MAVSDK connection to the companion's scripts endpoint, as morphogear "
+                        "mission run (default udpin://0.0.0.0:14540)")
+    p.add_argument("--hold-s", type=float, default=0.8, help="--robot: hold time per pose, s (default 0.8)")
+    p.add_argument("--move-s", type=float, default=1.2, help="--robot: move time per pose, s (default 1.2)")
+    p.add_argument("--timeout-s", type=float, default=30.0, help="--robot: time to find the vehicle (default 30 s)")
     p.add_argument("--seed", type=int, default=0, help="which simulated robot (as morphogear experiment --seed)")
     p.add_argument("--dir", help="params folder (default: $MORPHOGEAR_PARAMS or the repo's params/)")
     p.add_argument("--file", help="calibration file to update (default: DIR/calibration_sim_seed<N>.toml with "
@@ -47,7 +61,8 @@ def register(sub) -> None:
                    help="start from no calibration (needed when the file is for another robot)")
     p.add_argument("--max-sigma-deg", type=float, default=0.5,
                    help="refuse a correction whose standard error is larger (default 0.5 deg)")
-    p.add_argument("--dry-run", action="store_true", help="fit and print, write nothing")
+    p.add_argument("--dry-run", action="store_true", help="fit and print, write nothing (--robot: the companion "
+                   "fits and reports, writes nothing)")
     p.set_defaults(func=run)
 
 
@@ -58,8 +73,7 @@ def run(args) -> int:
     from modes.walk.kinematics import LegKinematics
 
     if args.robot:
-        raise CalibrationError("calibrating the real robot needs a companion command that plays the body-shift "
-                               "routine, which does not exist yet; use --sim")
+        return run_robot(args)
     if not (math.isfinite(args.max_sigma_deg) and args.max_sigma_deg > 0):
         raise CalibrationError(f"--max-sigma-deg must be positive, got {args.max_sigma_deg}")
     d = Path(args.dir) if args.dir else default_params_dir()
@@ -123,3 +137,51 @@ def run(args) -> int:
                                comment="hip pitch and knee not identified (see companion/calibration.py)")
     print(f"wrote {path}" + (f" (previous kept as {backup})" if backup else ""))
     return 0
+
+
+def run_robot(args) -> int:
+    """``--robot``: CALIBRATE to the running companion over MAVSDK; progress and result printed."""
+    import asyncio
+    import time
+
+    from companion.calibration import CalibrationError
+    from companion.client import CompanionCommandError, MorphoGearClient
+    from companion.mission import route_mavsdk_log
+    from companion.protocol import NV_PROGRESS
+
+    async def go() -> int:
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+        route_mavsdk_log(lambda *a, **k: None)     # the result lines are printed below
+        m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            await m.add_any_connection(args.connect)
+            system = await m.first_autopilot(timeout_s=args.timeout_s)
+            if system is None:
+                raise CalibrationError(f"no autopilot on {args.connect} within {args.timeout_s:g} s")
+            async with MorphoGearClient(system) as mg:
+                print(f"morphogear calibrate: robot via {args.connect}: body-shift routine "
+                      f"({'dry run' if args.dry_run else 'saving to the companion calibration.toml'})", flush=True)
+                t0 = time.monotonic()
+                task = asyncio.create_task(mg.calibrate(save=not args.dry_run, hold_s=args.hold_s,
+                                                        move_s=args.move_s, max_sigma_deg=args.max_sigma_deg))
+                last = -1
+                while not task.done():
+                    await asyncio.wait({task}, timeout=2.0)
+                    pct = int(mg.values.get(NV_PROGRESS, 0))
+                    if not task.done() and pct != last:
+                        print(f"  {time.monotonic() - t0:5.1f} s  {pct:3d} %", flush=True)
+                        last = pct
+                try:
+                    lines = task.result()
+                except CompanionCommandError as exc:
+                    print(f"calibration {exc.result.name if exc.result else 'no answer'}: {exc.reason}", flush=True)
+                    return 1
+                print(f"done in {time.monotonic() - t0:.1f} s")
+                for line in lines:
+                    print(f"  {line}")
+                return 0
+        finally:
+            m.destroy()
+
+    return asyncio.run(go())

@@ -39,7 +39,48 @@ def register(sub) -> None:
                         "real servos answer from their own chips, never waiting for a CPU, and this keeps "
                         "the emulator's reply times theirs on a loaded computer. Needs CAP_SYS_NICE; "
                         "refused with exit 2 otherwise (default: normal scheduling)")
+    p.add_argument("--joint-errors-seed", type=int, metavar="N", default=None,
+                   help="give the robot the joint zero errors and backlash of the experiments' robot N (as "
+                        "morphogear experiment/calibrate --sim --seed N; default: a perfect robot)")
+    p.add_argument("--hip-yaw-zero-deg", metavar="A,B,C,D", default=None,
+                   help="hip-yaw zero errors of the four legs in params order, deg (physical = commanded + "
+                        "error; replaces the hip yaws of --joint-errors-seed); for calibration tests")
+    p.add_argument("--mocap", metavar="udpout:HOST:PORT", default=None,
+                   help="send the body's truth pose (0.3 mm noise) as ATT_POS_MOCAP to this UDP address, "
+                        "a motion-capture stand-in (e.g. the companion's --gcs udpin port)")
+    p.add_argument("--mocap-hz", type=float, default=50.0, help="rate of --mocap (default 50 Hz)")
     p.set_defaults(func=run)
+
+
+def joint_errors(robot, seed: int | None, hip_yaw_deg: str | None):
+    """The JointErrors of ``--joint-errors-seed`` / ``--hip-yaw-zero-deg`` (None: none asked).
+
+    Raises:
+        ParamsError: a hip-yaw list that is not four numbers within +-7.2 deg.
+    """
+    from companion.params import CALIBRATION_LIMIT_DEG, ParamsError
+    from mav_sim_stub.physics.servo import JointErrors
+
+    if seed is None and hip_yaw_deg is None:
+        return None
+    if seed is not None:
+        from mav_sim_stub.experiment import ExperimentConfig
+
+        errors = ExperimentConfig(seed=seed).error_model().draw(seed)
+    else:
+        errors = JointErrors.none(len(robot.legs))
+    if hip_yaw_deg is not None:
+        try:
+            vals = [float(v) for v in hip_yaw_deg.split(",")]
+        except ValueError:
+            raise ParamsError("--hip-yaw-zero-deg", hip_yaw_deg, "expected four numbers A,B,C,D") from None
+        if len(vals) != len(robot.legs) or not all(abs(v) <= CALIBRATION_LIMIT_DEG for v in vals):
+            raise ParamsError("--hip-yaw-zero-deg", hip_yaw_deg,
+                              f"expected {len(robot.legs)} numbers within +-{CALIBRATION_LIMIT_DEG} deg")
+        zero = np.array(errors.zero_offset_rad, dtype=float)
+        zero[:, 0] = np.radians(vals)
+        errors = JointErrors(zero, errors.play_rad)
+    return errors
 
 
 def _overrides(items: list[str]) -> dict[str, float]:
@@ -73,10 +114,11 @@ def _bus_report(link, injector, last: str | None) -> str | None:
     return line
 
 
-def build_vehicle(kind: str, robot, physics_hz: float, gait=None):
+def build_vehicle(kind: str, robot, physics_hz: float, gait=None, errors=None):
     """The Vehicle the FC flies: the MuJoCo world on its landing gear, or the rigid body.
 
-    ``gait``: the gait params whose standing pose the legs start in (default: params/gait.toml).
+    ``gait``: the gait params whose standing pose the legs start in (default: params/gait.toml);
+    ``errors``: the MuJoCo robot's joint zero errors and backlash (None: a perfect robot).
     """
     if kind == "rigid":
         from mav_sim_stub.rigid_body import RigidBodyVehicle
@@ -92,7 +134,7 @@ def build_vehicle(kind: str, robot, physics_hz: float, gait=None):
     stance = StartPose.standing(robot, gait.common.theta1_init_rad)
     stance = StartPose(legs_rad=stance.legs_rad, grippers_rad=np.full(4, robot.gripper.open_rad),
                        label="stance")
-    return MujocoVehicle(robot, stance, rates=Rates.checked(physics_hz=physics_hz))
+    return MujocoVehicle(robot, stance, rates=Rates.checked(physics_hz=physics_hz), errors=errors)
 
 
 def run(args) -> int:
@@ -112,9 +154,18 @@ def run(args) -> int:
         if name not in SPECS:
             raise ParamsError("--param", name, "unknown FC parameter")
     params = FcParams.load(args.defaults or d / "fc_defaults.parm", **overrides)
-    vehicle = build_vehicle(args.vehicle, robot, PHYSICS_HZ, gait=gait)
+    errors = joint_errors(robot, args.joint_errors_seed, args.hip_yaw_zero_deg)
+    if (errors is not None or args.mocap) and args.vehicle != "mujoco":
+        raise ParamsError("--vehicle", args.vehicle, "joint errors and --mocap need the MuJoCo vehicle")
+    vehicle = build_vehicle(args.vehicle, robot, PHYSICS_HZ, gait=gait, errors=errors)
     fc = FlightController(vehicle, params, robot=robot)
     loop = SimLoop(fc, vehicle, physics_hz=PHYSICS_HZ)
+    mocap = None
+    if args.mocap:
+        from mav_sim_stub.mocap_out import MocapStream
+
+        mocap = MocapStream(vehicle, args.mocap, rate_hz=args.mocap_hz, seed=params.int("SIM_SEED"))
+        loop.add_hook(mocap)
     link = injector = None
     if not args.no_servos and args.vehicle == "mujoco":
         from mav_sim_stub.fault_injection import ServoFaultInjector
@@ -129,6 +180,12 @@ def run(args) -> int:
     try:
         server = RealTimeServer(loop, [args.master, *args.out], speed=args.speed)
         with server:
+            if errors is not None:
+                print("joint zero errors, deg (hip yaw, hip pitch, knee; physical = commanded + error): "
+                      + "; ".join(f"{n} {', '.join(f'{v:+.3f}' for v in np.degrees(row))}"
+                                  for n, row in zip(robot.leg_names, errors.zero_offset_rad, strict=True)))
+            if mocap is not None:
+                print(f"mocap: ATT_POS_MOCAP at {args.mocap_hz:g} Hz to {args.mocap}")
             if link is not None:
                 print(f"servo bus: {servo_path} ({len(robot.servos)} Dynamixel servos, protocol "
                       f"{robot.bus.protocol}, {robot.bus.baud} baud)")
@@ -153,6 +210,8 @@ def run(args) -> int:
         if link is not None:
             link.stop()
             _bus_report(link, injector, None)
+        if mocap is not None:
+            mocap.close()
     print(f"morphogear sim: stopped after {loop.time_s:.1f} s simulated; "
           f"dropped frames {server.bad_frames}, unhandled {sum(fc.dropped.values())}", file=sys.stderr)
     return 0

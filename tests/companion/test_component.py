@@ -529,7 +529,7 @@ def test_every_request_survives_encode_and_decode(req):
     (P.CMD_LIMB_MOVE, (5, 0, 0, 0, 1, 0, 0), MavResult.DENIED, "1..4"),
     (P.CMD_LIMB_MOVE, (1, 2.0, 0, 0, 1, 0, 0), MavResult.DENIED, "box"),
     (P.CMD_DO_GRIPPER, (1, 2, 0, 0, 0, 0, 0), MavResult.DENIED, "release"),
-    (31015, (0,) * 7, MavResult.UNSUPPORTED, "not a companion command"),
+    (31019, (0,) * 7, MavResult.UNSUPPORTED, "not a companion command"),
 ])
 def test_bad_commands_are_refused_not_clipped(command, params, result, fragment):
     with pytest.raises(P.ProtocolError) as err:
