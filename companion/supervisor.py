@@ -806,6 +806,14 @@ def _motion_done(s: SupervisorStatus, ev: MotionDone) -> Decision:
     if m is None or m.token != ev.token:
         return Decision(s)          # a superseded or cancelled motion finishing: nothing owed
     acts: list[Action] = []
+    if m.kind == "calibrate":
+        # the executor reports only once the legs stand again, fit (and file) done or not
+        if ev.ok:
+            acts += [Ack(m.command_token, MavResult.ACCEPTED), Report("calibration done: standing")]
+        else:
+            acts += [Ack(m.command_token, MavResult.FAILED, ev.reason),
+                     Report(f"calibration failed: {ev.reason}", 4)]
+        return Decision(replace(s, motion=None, state=_ground_state(s), legs_pose=Pose.STANCE), tuple(acts))
     if not ev.ok:
         if s.state == S.ROTOR_WALKING:
             acts.append(SetRotorAssist(0.0))    # the walk did not happen or stopped: spin down
@@ -820,14 +828,6 @@ def _motion_done(s: SupervisorStatus, ev: MotionDone) -> Decision:
                                     legs_pose=Pose.LIMB if back else Pose.STANCE), tuple(acts))
         return Decision(replace(s, motion=None, state=_ground_state(s), legs_pose=Pose.MOVING,
                                 manip_leg=None), tuple(acts))
-    if m.kind == "calibrate":
-        # the executor reports only once the legs stand again, fit (and file) done or not
-        if ev.ok:
-            acts += [Ack(m.command_token, MavResult.ACCEPTED), Report("calibration done: standing")]
-        else:
-            acts += [Ack(m.command_token, MavResult.FAILED, ev.reason),
-                     Report(f"calibration failed: {ev.reason}", 4)]
-        return Decision(replace(s, motion=None, state=_ground_state(s), legs_pose=Pose.STANCE), tuple(acts))
     if m.kind == "limb":
         acts.append(Ack(m.command_token, MavResult.ACCEPTED))
         acts.append(Report(f"leg {s.manip_leg + 1} at target"))
