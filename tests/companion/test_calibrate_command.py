@@ -337,3 +337,43 @@ def test_an_untrusted_fit_writes_nothing_and_fails_with_its_reason(robot, gait_p
     cal.start(StartCalibration(4, CalibrateRequest(save=True)))   # a new one may start
     body.played[-1][2](4, False, "halted")
     assert comp.done[-1] == (4, False, "halted")
+
+
+def test_the_external_pose_going_away_mid_routine_aborts_it(robot, gait_params, tmp_path):
+    from modes.walk.gait import GaitEngine
+
+    engine = GaitEngine(robot, gait_params)
+    body, comp = _FakeBody(engine.kin, engine.standing_feet()), _FakeComponent()
+    aborted = []
+    body.abort_routine = lambda token, reason: aborted.append((token, reason))
+    nav = type("N", (), {"problem": None, "external_pose_problem": lambda self, age: self.problem})()
+    cal = OnboardCalibration(body, nav, comp, lambda fn: fn(), params_dir=tmp_path, applied=None,
+                             leg_names=robot.leg_names, clock=lambda: 10.0)
+    cal.start(StartCalibration(5, CalibrateRequest(save=True)))
+    body.routine_clock = (5, 9.0)
+    cal.sample()                                  # fresh pose, between windows: nothing
+    assert aborted == []
+    nav.problem = "no fresh external pose (the last one is 1.2 s old, > 1 s)"
+    cal.sample()
+    cal.sample()                                  # once
+    assert aborted == [(5, "aborted, nothing written: no fresh external pose (the last one is 1.2 s old, > 1 s)")]
+    body.played[0][2](5, False, aborted[0][1])    # the body stands again and reports
+    assert comp.done == [(5, False, aborted[0][1])]
+    assert not (tmp_path / "calibration.toml").exists()
+
+
+def test_body_abort_returns_to_stance_then_reports(rig):  # noqa: F811
+    emu, bus, body, rec = rig
+    body.startup()
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    done = []
+    body.start()
+    try:
+        body.play_routine(11, _short_plan(body), lambda *a: done.append(a))
+        time.sleep(0.6)
+        body.abort_routine(11, "external pose lost")
+        ticks_until(body, lambda: done, 1000)
+    finally:
+        body.stop_loop()
+    assert done == [(11, False, "external pose lost")] and body.engine.state == "standing"
+    assert rec.done == []
