@@ -456,7 +456,7 @@ def _calibrate(s: SupervisorStatus, token: int, req: CalibrateRequest) -> Decisi
     if reason is not None:
         return _deny(s, token, reason)
     text = (f"calibration: body-shift routine on four feet ({req.move_s:g} s moves, {req.hold_s:g} s holds), "
-            + ("result saved to calibration.toml" if req.save else "dry run, nothing saved"))
+            + ("saving the result to calibration.toml" if req.save else "dry run, nothing saved"))
     return Decision(replace(s, state=S.CALIBRATING, legs_pose=Pose.GAIT,
                             motion=Motion(token, "calibrate", token)),
                     (Ack(token, MavResult.IN_PROGRESS), StartCalibration(token, req), Report(text)))

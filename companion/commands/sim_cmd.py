@@ -164,7 +164,10 @@ def run(args) -> int:
     if args.mocap:
         from mav_sim_stub.mocap_out import MocapStream
 
-        mocap = MocapStream(vehicle, args.mocap, rate_hz=args.mocap_hz, seed=params.int("SIM_SEED"))
+        try:
+            mocap = MocapStream(vehicle, args.mocap, rate_hz=args.mocap_hz, seed=params.int("SIM_SEED"))
+        except (ValueError, OSError) as exc:
+            raise ParamsError("--mocap", args.mocap, str(exc)) from None
         loop.add_hook(mocap)
     link = injector = None
     if not args.no_servos and args.vehicle == "mujoco":
