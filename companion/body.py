@@ -24,8 +24,8 @@ Calibration (``StartCalibration``) goes to :attr:`Body.calibrator` (a
 :class:`companion.onboard_calibration.OnboardCalibration`), which hands a routine back with
 :meth:`Body.play_routine`: the control loop then writes the routine's joint targets instead of
 the engine's (which stays standing, all feet planned in contact, so the leg odometry runs) until
-it ends on the standing pose. A stop or halt aborts it (the legs return to stance from where the
-routine had them, or from the measured pose for a halt); :meth:`Body.abort_routine` does the
+it ends on the standing pose. A stop, halt or stand aborts it (the legs return to stance from
+where the routine had them, or from the measured pose for a halt); :meth:`Body.abort_routine` does the
 same for the calibrator's own reasons (the external pose went away). The routine's end, or its
 abort once the legs stand, goes to the routine's ``on_done`` callback, not to the component.
 
@@ -82,6 +82,9 @@ log = logging.getLogger(__name__)
 # a start-up return that moves some foot farther than this is a real motion (a restart mid-walk):
 # the supervisor is told and guards it; less is the stance settling (servo sag under load)
 STARTUP_GUARD_FOOT_M = 0.01
+
+# a routine that arrives while the legs settle into stance (a start-up return) waits this long
+ROUTINE_SETTLE_WAIT_S = 10.0
 
 HW_ERROR_NAMES = {0: "input voltage", 2: "overheating", 3: "motor encoder", 4: "electrical shock",
                   5: "overload"}
@@ -216,6 +219,7 @@ class Body:
         # never mutated, so the router thread may read it (routine_clock)
         self._routine = None
         self._routine_abort: tuple[int, Callable, str] | None = None   # aborted, returning to stance
+        self._routine_wait = None   # (routine item, deadline): waiting for the legs to stand
 
     def request_trim(self, total_lateral_m: float, total_yaw_rad: float) -> None:
         """Ask for a body offset across the walking direction (m, right) and in yaw (rad) since
@@ -320,18 +324,26 @@ class Body:
     def _apply(self, item) -> None:
         kind = item[0]
         try:
-            if kind in ("stop", "halt") and self._routine_abort is not None:
+            if kind in ("stop", "halt", "stand") and self._routine_abort is not None:
                 (token, on_done, reason), self._routine_abort = self._routine_abort, None
                 on_done(token, False, reason)        # it was on its way back already
-            if kind in ("stop", "halt") and self._routine is not None:
+            if kind in ("stop", "halt", "stand") and self._routine is not None:
                 q = self._routine_goals()
-                self._end_routine("stopped" if kind == "stop" else "halted")
-                if kind == "stop":
+                self._end_routine({"stop": "stopped", "halt": "halted", "stand": "sent to stance"}[kind])
+                if kind != "halt":
                     self.engine.stand(from_joints=q)       # from where the routine had the legs
-                    self._begin(item[1], "stop")
+                    self._begin(item[1], kind)
                     return
+            if kind in ("stop", "halt", "stand") and self._routine_wait is not None:
+                (_, token, _, on_done), _ = self._routine_wait
+                self._routine_wait = None
+                on_done(token, False, "stopped before it started")
             if kind == "routine":
                 _, token, plan, on_done = item
+                if self._routine is None and self.engine.state == "moving":
+                    # the legs are still settling into stance (a start-up return): start from there
+                    self._routine_wait = (item, self.clock() + ROUTINE_SETTLE_WAIT_S)
+                    return
                 if self._routine is not None or self.engine.state != "standing":
                     on_done(token, False, f"the body is not standing still ({self.engine.state})")
                     return
@@ -502,6 +514,14 @@ class Body:
         self._check_assist_for_gait()
         self._apply_trim()
         out = self.engine.tick()
+        if self._routine_wait is not None:
+            item, deadline = self._routine_wait
+            if out.state == "standing":
+                self._routine_wait = None
+                self._apply(item)
+            elif self.clock() > deadline or out.state != "moving":
+                self._routine_wait = None
+                item[3](item[1], False, f"the legs did not settle into stance ({out.state})")
         goals = out.joints_rad
         r = self._routine
         if r is not None:

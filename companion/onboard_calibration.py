@@ -14,7 +14,11 @@ its ``StartCalibration`` action comes here through the body (:meth:`OnboardCalib
    end of every hold with :class:`companion.calibration.HoldAverager`: the measured joints, the
    ground-pose estimator's north, east and yaw (:class:`companion.ground_nav.GroundNav`, fusing
    the external pose, leg odometry and the FC's yaw) and the FC's roll and pitch. An external
-   pose older than ``max_pose_age_s`` during the routine aborts it (the fit needs one).
+   pose older than ``max_pose_age_s`` during the routine aborts it (the fit needs one). A sample
+   is taken only while the legs are still (no joint moved faster than ``SETTLED_RAD_S`` over
+   the last ``SETTLED_BASELINE_S``): on a loaded computer the real-time sim, and on the robot a
+   body still swaying, can put the end of a hold's motion inside its window, and a foot seen
+   mid-motion is not a foot standing still.
 3. At the end the fit (:func:`companion.calibration.identify_hip_yaw`) runs on the holds, the
    corrections are weighed against the calibration in use (:func:`combine`), and every leg's
    correction and standard error goes out as a STATUSTEXT line starting ``calibration:``.
@@ -60,6 +64,8 @@ log = logging.getLogger(__name__)
 SOURCE = "robot"
 FIRST_SIGMA_RAD = math.radians(1.0)     # zeros set by eye (README: 1 deg is a careful job)
 MIN_SAMPLES_PER_HOLD = 3
+SETTLED_RAD_S = 0.05                    # 2.9 deg/s; the routine's moves peak near 0.25 rad/s
+SETTLED_BASELINE_S = 0.1                # over 0.1 s, one encoder tick (0.0015 rad) is 0.015 rad/s
 
 
 class OnboardCalibrationError(MorphoGearError):
@@ -74,6 +80,7 @@ class _Run:
     holds: HoldAverager
     started_s: float
     aborting: bool = False
+    unsettled: int = 0                  # samples skipped in a window because the legs moved
 
 
 class OnboardCalibration:
@@ -107,6 +114,7 @@ class OnboardCalibration:
         self.run: _Run | None = None
         self.saved: Path | None = None      # written by this process (applies at the next start)
         self.last_result: dict | None = None
+        self._recent: list[tuple[float, np.ndarray]] = []   # (feedback time, legs) of the last ~0.2 s
 
     # ---- router thread ---------------------------------------------------------------------
 
@@ -122,6 +130,7 @@ class OnboardCalibration:
         timing = RoutineTiming(move_s=req.move_s, hold_s=req.hold_s, average_s=min(0.3, 0.75 * req.hold_s))
         plan = RoutinePlan(self.body.engine.kin, self.body.engine.standing_feet(), timing)
         self.run = _Run(action.token, req, plan, HoldAverager(plan.windows), self.clock())
+        self._recent = []
         self.body.play_routine(action.token, plan, self._routine_done)
         log.info("calibration routine started: %d poses, %.1f s", len(plan.q), plan.duration_s)
 
@@ -138,16 +147,28 @@ class OnboardCalibration:
             self.body.abort_routine(run.token, f"aborted, nothing written: {problem}")
             return
         t = now - rc[1]
-        if not any(a <= t <= b for a, b in run.holds.windows):
-            return
         fb = self.body.feedback
         est = self.nav.estimator
         if fb is None or est is None:
             return
+        legs = np.asarray(fb.legs_rad, dtype=float)
+        if not self._recent or fb.time_s > self._recent[-1][0]:
+            self._recent = [r for r in self._recent if fb.time_s - r[0] <= 2 * SETTLED_BASELINE_S]
+            self._recent.append((fb.time_s, legs))
+        if not any(a <= t <= b for a, b in run.holds.windows):
+            return
+        old = [r for r in self._recent if fb.time_s - r[0] >= SETTLED_BASELINE_S]
+        if not old:
+            run.unsettled += 1
+            return
+        t0, q0 = old[-1]
+        if float(np.max(np.abs(legs - q0))) / (fb.time_s - t0) > SETTLED_RAD_S:
+            run.unsettled += 1
+            return
         self.nav.process()              # the queued joint samples first: the filter in time order
         est.predict_to(now)
         e = est.estimate
-        run.holds.add(t, np.asarray(fb.legs_rad, dtype=float), e.north_m, e.east_m, e.yaw_rad,
+        run.holds.add(t, legs, e.north_m, e.east_m, e.yaw_rad,
                       self.nav.roll_rad, self.nav.pitch_rad)
 
     def _finish(self, token: int, ok: bool, reason: str) -> None:
@@ -161,6 +182,8 @@ class OnboardCalibration:
         try:
             text = self._fit_and_save(run)
         except CalibrationError as exc:
+            counts = run.holds.counts()
+            self._say(f"samples per hold {min(counts)}..{max(counts)} (legs moving: {run.unsettled} skipped)", 4)
             self.component.motion_done(token, False, f"{exc} (nothing written)")
             return
         self.component.motion_done(token, True, text)
@@ -175,7 +198,9 @@ class OnboardCalibration:
         new = self.current.copy()
         new[:, 0], sigma1 = combine(self.current[:, 0], self.current_sigma_rad, fit)
         elapsed = self.clock() - run.started_s
-        self._say(f"{fit.holds} holds in {elapsed:.0f} s; feet spread {fit.spread_before_m * 1e3:.2f} mm -> "
+        counts = run.holds.counts()
+        self._say(f"{fit.holds} holds in {elapsed:.0f} s ({min(counts)}..{max(counts)} samples each, "
+                  f"{run.unsettled} skipped: legs moving); feet spread {fit.spread_before_m * 1e3:.2f} mm -> "
                   f"{fit.spread_after_m * 1e3:.2f} mm")
         for i, name in enumerate(self.leg_names):
             self._say(f"{name} hip yaw {math.degrees(fit.correction_rad[i]):+.3f} +- "

@@ -37,6 +37,7 @@ from companion.supervisor import (
     LimbMoveRequest,
     LinkChanged,
     MotionDone,
+    MoveToPose,
     Pose,
     RotorAssistRequest,
     ServoFault,
@@ -278,7 +279,9 @@ def test_body_plays_the_routine_and_ends_standing(rig):  # noqa: F811
     assert rec.done == []                    # the routine reports to its caller, not the component
 
 
-def test_a_stop_mid_routine_aborts_it_and_returns_to_stance(rig):  # noqa: F811
+@pytest.mark.parametrize("action, why", [(StopGait(12), "stopped"), (MoveToPose(12, Pose.STANCE), "sent to stance")],
+                         ids=["stop", "stand (lift-off)"])
+def test_a_stop_mid_routine_aborts_it_and_returns_to_stance(rig, action, why):  # noqa: F811
     emu, bus, body, rec = rig
     body.startup()
     ticks_until(body, lambda: body.engine.state == "standing", 3000)
@@ -287,11 +290,11 @@ def test_a_stop_mid_routine_aborts_it_and_returns_to_stance(rig):  # noqa: F811
     try:
         body.play_routine(11, _short_plan(body), lambda *a: done.append(a))
         time.sleep(0.6)                                   # moving to the first excursion
-        body.execute(StopGait(12))
+        body.execute(action)
         ticks_until(body, lambda: (12, True, "") in rec.done, 1000)
     finally:
         body.stop_loop()
-    assert done == [(11, False, "stopped")] and body.engine.state == "standing"
+    assert done == [(11, False, why)] and body.engine.state == "standing" and body.routine_clock is None
 
 
 # ---- onboard calibration: failures write nothing ----------------------------------------------
@@ -346,7 +349,8 @@ def test_the_external_pose_going_away_mid_routine_aborts_it(robot, gait_params, 
     body, comp = _FakeBody(engine.kin, engine.standing_feet()), _FakeComponent()
     aborted = []
     body.abort_routine = lambda token, reason: aborted.append((token, reason))
-    nav = type("N", (), {"problem": None, "external_pose_problem": lambda self, age: self.problem})()
+    nav = type("N", (), {"problem": None, "estimator": None,
+                         "external_pose_problem": lambda self, age: self.problem})()
     cal = OnboardCalibration(body, nav, comp, lambda fn: fn(), params_dir=tmp_path, applied=None,
                              leg_names=robot.leg_names, clock=lambda: 10.0)
     cal.start(StartCalibration(5, CalibrateRequest(save=True)))
