@@ -64,8 +64,8 @@ log = logging.getLogger(__name__)
 SOURCE = "robot"
 FIRST_SIGMA_RAD = math.radians(1.0)     # zeros set by eye (README: 1 deg is a careful job)
 MIN_SAMPLES_PER_HOLD = 3
-SETTLED_RAD_S = 0.05                    # 2.9 deg/s; the routine's moves peak near 0.25 rad/s
-SETTLED_BASELINE_S = 0.1                # over 0.1 s, one encoder tick (0.0015 rad) is 0.015 rad/s
+SETTLED_RAD_S = 0.02                    # 1.1 deg/s; the routine's moves peak near 0.25 rad/s
+SETTLED_BASELINE_S = 0.2                # over 0.2 s, one encoder tick (0.0015 rad) is 0.0075 rad/s
 
 
 class OnboardCalibrationError(MorphoGearError):

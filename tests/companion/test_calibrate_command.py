@@ -381,3 +381,34 @@ def test_body_abort_returns_to_stance_then_reports(rig):  # noqa: F811
         body.stop_loop()
     assert done == [(11, False, "external pose lost")] and body.engine.state == "standing"
     assert rec.done == []
+
+
+def test_only_samples_with_the_legs_still_are_averaged(robot, gait_params, tmp_path):
+    from companion.interfaces import JointFeedback
+    from modes.walk.gait import GaitEngine
+
+    engine = GaitEngine(robot, gait_params)
+    body, comp = _FakeBody(engine.kin, engine.standing_feet()), _FakeComponent()
+    now = [0.0]
+    est = type("Est", (), {"predict_to": lambda self, t: None,
+                           "estimate": type("E", (), {"north_m": 0.0, "east_m": 0.0, "yaw_rad": 0.0})()})()
+    nav = type("N", (), {"estimator": est, "roll_rad": 0.0, "pitch_rad": 0.0, "process": lambda self: None,
+                         "external_pose_problem": lambda self, age: None})()
+    cal = OnboardCalibration(body, nav, comp, lambda fn: fn(), params_dir=tmp_path, applied=None,
+                             leg_names=robot.leg_names, clock=lambda: now[0])
+    cal.start(StartCalibration(5, CalibrateRequest()))
+    body.routine_clock = (5, 0.0)
+    q = engine.standing_joints()
+    a, b = cal.run.holds.windows[0]            # the first hold: standing, 0.2..0.5 s
+    for k in range(int(b / 0.02) + 1):         # still: every sample in the window is taken
+        now[0] = k * 0.02
+        body.feedback = JointFeedback(now[0], q, np.zeros(4))
+        cal.sample()
+    still = cal.run.holds.counts()[0]
+    assert still >= 14 and cal.run.unsettled == 0
+    a, b = cal.run.holds.windows[1]
+    for k in range(int((a - 0.3) / 0.02), int(b / 0.02) + 1):    # moving at 0.1 rad/s through hold 1
+        now[0] = k * 0.02
+        body.feedback = JointFeedback(now[0], q + 0.1 * now[0], np.zeros(4))
+        cal.sample()
+    assert cal.run.holds.counts()[1] == 0 and cal.run.unsettled >= 14
