@@ -78,7 +78,9 @@ def calibrated(tmp_path_factory):
         servos = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
         comp = _companion(out, params, fc_port, servos, scripts_port, gcs_port, "1")
         procs.append(comp)
-        first, first_s = _calibrate(scripts_port)
+        # the written zeros are checked against the truth below; a looser sigma gate keeps a
+        # loaded CI machine's noisier holds (one run: 0.70 deg on one leg) from refusing the fit
+        first, first_s = _calibrate(scripts_port, "--max-sigma-deg", "0.8")
         comp.terminate()
         comp.wait(10)
         procs.remove(comp)
