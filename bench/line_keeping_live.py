@@ -1,16 +1,16 @@
-"""Benchmark: the running companion keeping a walk on its line, in real time, with and without the body trim.
+"""Benchmark: the running companion keeping a walk on its line, in real time, with each line keeping setting.
 
 ``morphogear sim`` (robot with the joint-zero errors of ``--joint-errors-seed``, as
 ``morphogear experiment --seed``) sends its truth pose as ATT_POS_MOCAP at 50 Hz; this script
 relays every datagram to the companion's ground-station endpoint (so the companion's ground
-estimator fuses it) and keeps a copy as the truth. ``morphogear companion`` runs with
-``--body-trim-hz`` 0 (per-cycle nothing: the line keeper off) or N (``LineKeeper`` trimming the
-body within the gait cycles from the estimate). A WALK command over the script endpoint walks
+estimator fuses it) and keeps a copy as the truth. ``morphogear companion`` runs with the
+line keeper off, or at ``--hz`` with ``--line-keeping cycles`` (a correction of each next gait
+cycle), ``ticks`` (those and the body trim within the cycle) or ``trim`` (the trim alone). A WALK command over the script endpoint walks
 ``--distance`` straight ahead; the cross-track error of the truth against the line from where
 the walk started (along the body's heading then) is reported per run, RMSE and max, with the
 ratio against the first setting.
 
-    python bench/line_keeping_live.py [--gait trot] [--distance 1.0] [--runs 2] [--trim-hz 0,50]
+    python bench/line_keeping_live.py [--gait trot] [--distance 1.0] [--runs 2] [--modes off,cycles,ticks]
 
 The lockstep experiment (``morphogear experiment --closed-loop ticks``) measures the same law
 over 7 seeded trials; this checks that it works in the real processes, at real time.
@@ -86,7 +86,7 @@ def cross_track(samples, t0: float, t1: float) -> tuple[float, float, float]:
     return float(np.sqrt(np.mean(cross ** 2))), float(np.max(np.abs(cross))), float(along[-1])
 
 
-def one_run(trim_hz: float, args, out: Path) -> tuple[float, float, float, float]:
+def one_run(mode: str, args, out: Path) -> tuple[float, float, float, float]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     py = [sys.executable, "-m", "companion.cli"]
     fc_port = free_port()
@@ -94,18 +94,19 @@ def one_run(trim_hz: float, args, out: Path) -> tuple[float, float, float, float
     relay = MocapRelay(relay_port, gcs_port)
     procs = []
     try:
-        sim_log = out / f"sim-{trim_hz:g}.log"
+        sim_log = out / f"sim-{mode}.log"
         sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}",
                                      "--joint-errors-seed", str(args.seed),
                                      "--mocap", f"udpout:127.0.0.1:{relay_port}", "--mocap-hz", "50"],
                                stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
         procs.append(sim)
         servos = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
-        comp_log = out / f"companion-{trim_hz:g}.log"
+        comp_log = out / f"companion-{mode}.log"
+        keeping = [] if mode == "off" else ["--body-trim-hz", f"{args.hz:g}", "--line-keeping", mode]
         comp = subprocess.Popen(py + ["companion", "--fc", f"tcp:127.0.0.1:{fc_port}", "--servos", servos,
                                       "--scripts", f"udpout:127.0.0.1:{scripts_port}",
                                       "--gcs", f"udpin:127.0.0.1:{gcs_port}", "--log-dir", "none",
-                                      "--body-trim-hz", f"{trim_hz:g}"],
+                                      *keeping],
                                 stdout=comp_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
         procs.append(comp)
         wait_line(comp, comp_log, r"companion 1/191 up", 60.0)
@@ -139,26 +140,31 @@ def main() -> None:
     ap.add_argument("--gait", choices=("trot", "canter", "gallop"), default="trot")
     ap.add_argument("--distance", type=float, default=1.0, help="walk length, m (default 1)")
     ap.add_argument("--runs", type=int, default=2, help="runs per setting (default 2)")
-    ap.add_argument("--trim-hz", default="0,50",
-                    help="comma-separated --body-trim-hz settings to compare, the first is the baseline (default 0,50)")
+    ap.add_argument("--modes", default="off,cycles,ticks",
+                    help="comma-separated line keeping settings to compare (off, or the companion's --line-keeping "
+                         "cycles / ticks / trim), the first is the baseline (default off,cycles,ticks)")
+    ap.add_argument("--hz", type=float, default=50.0, help="the line keeper's rate, --body-trim-hz (default 50)")
     ap.add_argument("--seed", type=int, default=0, help="the sim robot's joint-zero errors (--joint-errors-seed)")
     args = ap.parse_args()
-    settings = [float(v) for v in args.trim_hz.split(",")]
+    settings = args.modes.split(",")
+    bad = [m for m in settings if m not in ("off", "cycles", "ticks", "trim")]
+    if bad:
+        ap.error(f"unknown line keeping setting(s) {bad}: use off, cycles, ticks, trim")
     out = Path(tempfile.mkdtemp(prefix="line_keeping-"))
     print(f"line keeping live: {args.gait}, {args.distance:g} m, {args.runs} run(s) per setting, "
           f"robot errors of seed {args.seed} (logs in {out})")
     table = {}
-    for hz in settings:
+    for mode in settings:
         for i in range(args.runs):
-            rmse, mx, along, took = one_run(hz, args, out)
-            table.setdefault(hz, []).append((rmse, mx))
-            print(f"  body trim {'off' if hz == 0 else f'{hz:g} Hz':>6}, run {i + 1}: cross-track RMSE {rmse * 100:5.2f} cm, "
+            rmse, mx, along, took = one_run(mode, args, out)
+            table.setdefault(mode, []).append((rmse, mx))
+            print(f"  line keeping {mode:>6}, run {i + 1}: cross-track RMSE {rmse * 100:5.2f} cm, "
                   f"max {mx * 100:5.2f} cm, walked {along:.2f} m in {took:.1f} s", flush=True)
     base = np.mean([r for r, _ in table[settings[0]]])
     print("\nsetting          RMSE (mean)   max (mean)   RMSE ratio to the first")
-    for hz, runs in table.items():
+    for mode, runs in table.items():
         r, m = np.mean([a for a, _ in runs]), np.mean([b for _, b in runs])
-        print(f"  trim {'off' if hz == 0 else f'{hz:g} Hz':>7}     {r * 100:6.2f} cm    {m * 100:6.2f} cm   {r / base:5.2f}")
+        print(f"  {mode:>12}     {r * 100:6.2f} cm    {m * 100:6.2f} cm   {r / base:5.2f}")
 
 
 if __name__ == "__main__":

@@ -61,7 +61,9 @@ class CompanionConfig:
     feedback_every: int = 2              # read the legs' positions every N ticks (goals: every tick)
     split_reads: bool = True             # request positions at a tick's end, take them at the next start
     spin_us: float = 500.0               # the loop wakes this early and spins to each deadline (0: sleep only)
-    body_trim_hz: float = 0.0            # line keeping within gait cycles (LineKeeper), 0 = off
+    body_trim_hz: float = 0.0            # line keeping (LineKeeper) at this rate, 0 = off
+    line_keeping: str = "ticks"          # with body_trim_hz: "cycles" (per-cycle corrections),
+    #                                      "ticks" (those + the body trim), "trim" (the trim alone)
 
 
 class CompanionApp:
@@ -88,6 +90,8 @@ class CompanionApp:
         self.gait = load_gait(d / "gait.toml")
         self.assist = load_assist(d / "assist.toml")
         self.estimator_params = load_estimator(d / "estimator.toml")
+        if config.line_keeping not in ("cycles", "ticks", "trim"):
+            raise ValueError(f"line_keeping must be cycles, ticks or trim, got {config.line_keeping!r}")
         hz = config.body_trim_hz
         if not (isinstance(hz, (int, float)) and 0.0 <= hz <= self.gait.common.control_rate_hz):
             raise ValueError(f"body_trim_hz {hz!r} must be in [0, {self.gait.common.control_rate_hz:g}] (0 = off)")
@@ -171,7 +175,9 @@ class CompanionApp:
         self.body.joint_listeners.append(nav.on_joints)
         self.router.call_every(1.0 / self.estimator_params.forward.rate_hz, nav.tick)
         if c.body_trim_hz > 0:
-            self.keeper = LineKeeper(nav, self.body.engine, self.body.request_trim)
+            self.keeper = LineKeeper(nav, self.body.engine, self.body.request_trim,
+                                     correct=self.body.request_correction if c.line_keeping != "trim" else None,
+                                     trim=c.line_keeping != "cycles")
             self.router.call_every(1.0 / c.body_trim_hz, self.keeper.tick)
         # CALIBRATE: the hip-yaw routine on four feet with the estimator's pose, then the fit
         self.calibrator = OnboardCalibration(self.body, nav, comp, self.router.call_soon, params_dir=self.params_dir,

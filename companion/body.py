@@ -102,6 +102,8 @@ class LoopStats:
     trims: int = 0                  # body trims applied (request_trim), at the bounds, refused
     trims_saturated: int = 0
     trims_refused: int = 0
+    corrections: int = 0            # per-cycle corrections handed to the engine (request_correction), refused
+    corrections_refused: int = 0
     lateness_s: list[float] = field(default_factory=list)   # tick start minus its deadline
 
     def summary(self) -> dict:
@@ -109,6 +111,7 @@ class LoopStats:
         return {"ticks": self.ticks, "deadline_misses": self.deadline_misses,
                 "servo_errors": self.servo_errors,
                 "trims": self.trims, "trims_saturated": self.trims_saturated, "trims_refused": self.trims_refused,
+                "corrections": self.corrections, "corrections_refused": self.corrections_refused,
                 "lateness_p50_ms": float(np.percentile(late, 50) * 1e3),
                 "lateness_p99_ms": float(np.percentile(late, 99) * 1e3),
                 "lateness_max_ms": float(late.max() * 1e3)}
@@ -207,6 +210,7 @@ class Body:
         self.joint_listeners: list[Callable] = []
         self._held = None           # a gait plan waiting for the rotors to spin up
         self._trim_request: tuple[float, float] | None = None   # latest request_trim, not yet applied
+        self._correction_request: tuple[float, float] | None = None   # latest request_correction
         self._assist_lost = False   # the running assisted walk lost its rotor assist
         if split_reads and not isinstance(bus, SplitReads):
             raise ValueError(f"split_reads needs a bus with request_/collect_feedback and _health, "
@@ -227,6 +231,24 @@ class Body:
         it into the engine's trim (``GaitEngine.trim``: less what was handed over, within the
         command's bounds) while walking; the latest request wins. Counted in :attr:`stats`."""
         self._trim_request = (float(total_lateral_m), float(total_yaw_rad))
+
+    def request_correction(self, lateral_m: float, heading_rad: float) -> None:
+        """Ask for a per-cycle correction of the running walk (``GaitEngine.correct``: the next
+        cycle's step shifted ``lateral_m`` right, the body turned ``heading_rad``), from
+        ``companion.ground_nav.LineKeeper`` (any thread). The next tick hands it to the engine
+        while walking; the latest request wins; counted in :attr:`stats`."""
+        self._correction_request = (float(lateral_m), float(heading_rad))
+
+    def _apply_correction(self) -> None:
+        req, self._correction_request = self._correction_request, None
+        if req is None or self.engine.state != "walking":
+            return
+        try:
+            self.engine.correct(*req)
+        except GaitError:           # beyond the engine's bounds: the law clamps, so a bug if seen
+            self.stats.corrections_refused += 1
+            return
+        self.stats.corrections += 1
 
     def _apply_trim(self) -> None:
         req, self._trim_request = self._trim_request, None
@@ -513,6 +535,7 @@ class Body:
                 self._apply(self._held)
         self._check_assist_for_gait()
         self._apply_trim()
+        self._apply_correction()
         out = self.engine.tick()
         if self._routine_wait is not None:
             item, deadline = self._routine_wait

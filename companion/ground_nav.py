@@ -230,26 +230,37 @@ class GroundNav:
 
 
 class LineKeeper:
-    """Within-cycle line keeping in the running companion (see the module doc).
+    """Line keeping in the running companion (see the module doc): per-cycle corrections
+    (``GaitEngine.correct``, :class:`modes.walk.follow.CycleCorrectionLaw`, as the lockstep
+    experiment's ``--closed-loop``) and, with ``trim``, the within-cycle body trim as well
+    (``--closed-loop ticks``).
 
     Args:
         nav: the ground estimator (its estimate is the pose).
-        engine: the gait engine (read only: ``status``, ``walk_direction_rad``).
+        engine: the gait engine (read only: ``status``, ``walk_direction_rad``, its bounds).
         submit: ``Body.request_trim`` (total lateral m, total yaw rad).
+        correct: ``Body.request_correction`` (lateral m, heading rad), or None: no per-cycle
+            corrections.
+        trim: also trim within the cycle (default True).
         controller: the trim law (default :class:`modes.walk.follow.BodyTrimController`).
     """
 
-    def __init__(self, nav: GroundNav, engine, submit: Callable[[float, float], None], controller=None):
-        from modes.walk.follow import BodyTrimController
+    def __init__(self, nav: GroundNav, engine, submit: Callable[[float, float], None], controller=None,
+                 correct: Callable[[float, float], None] | None = None, trim: bool = True):
+        from modes.walk.follow import BodyTrimController, CycleCorrectionLaw
 
-        self.nav, self.engine, self.submit = nav, engine, submit
+        self.nav, self.engine, self.submit, self.correct = nav, engine, submit, correct
+        self.trim = trim
         self.controller = controller or BodyTrimController(k_cross=1.0, k_rate=0.2)
+        self.law = CycleCorrectionLaw()
         self._line = None
         self._line_dir: float | None = None
         self.submitted = 0
+        self.corrections = 0
+        self.saturated = 0
 
     def tick(self) -> None:
-        """Router's ``call_every``: one trim request from the latest estimate while walking."""
+        """Router's ``call_every``: the latest estimate against the walk's line while walking."""
         from modes.walk.follow import PathFollower
 
         direction = self.engine.walk_direction_rad
@@ -258,6 +269,7 @@ class LineKeeper:
         if direction is None or est is None or not self.nav.on_ground:
             self._line, self._line_dir = None, None
             self.controller.reset()
+            self.law.reset()
             return
         e = est.estimate
         if self._line is None or self._line_dir != direction:
@@ -268,8 +280,18 @@ class LineKeeper:
             self._line = PathFollower([(e.north_m, e.east_m), far], walk_direction_rad=direction)
             self._line_dir = direction
             self.controller.reset()
-        if self.engine.status.state != "walking":
+            self.law.reset()
+        st = self.engine.status
+        if st.state != "walking":
             return
         err = self._line.errors(e.north_m, e.east_m, e.yaw_rad)
-        self.submit(*self.controller.totals(e.time_s, err.cross_m, err.heading_rad))
-        self.submitted += 1
+        if self.correct is not None:
+            c = self.law.update(st.state, st.cycle, st.phase, st.gait, err.cross_m, err.heading_rad, e.time_s,
+                                self.engine.max_lateral_m, self.engine.max_heading_rad)
+            if c is not None:
+                self.correct(c.lateral_m, c.heading_rad)
+                self.corrections += 1
+                self.saturated += int(c.saturated)
+        if self.trim:
+            self.submit(*self.controller.totals(e.time_s, err.cross_m, err.heading_rad))
+            self.submitted += 1

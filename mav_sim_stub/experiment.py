@@ -31,6 +31,7 @@ import numpy as np
 
 from companion.errors import MorphoGearError
 from companion.params import GaitParams, RobotParams, load_gait, load_robot, with_overrides
+from modes.walk.follow import CORRECTION_WINDOWS, INTEGRAL_GAINS, CycleCorrectionLaw  # noqa: F401 (re-exported)
 
 GAITS = ("trot", "canter", "gallop")
 # Gait variants the experiment runs beside a gait: (variant, the gait whose seeds it shares).
@@ -322,30 +323,12 @@ class PathFollower:
                            distance_m=min(dist, self.step_m), rotor_assist=self.rotor_assist)
 
 
-# Where in a cycle the body has settled where the cycle puts it (measured, seed 0, 7 trials):
-# the trot makes its whole step in the second support half (the first pair's stance barely moves
-# the body: its swing feet drag), so the settled position is the late part of the cycle -- the
-# whole-cycle mean lags a step behind (RMSE 4.1 cm; the late window gives 2.6 cm); the gallop
-# moves continuously and sways, so the whole cycle's mean is the better measure (2.6 cm; a late
-# window gave 3.1 cm). Canter as the gallop.
-CORRECTION_WINDOWS = {"trot": (0.55, 0.95), "canter": (0.0, 0.8), "gallop": (0.0, 0.8)}
-# The integral term (see CycleCorrector), per gait: the gallop's steady bias goes with it (RMSE
-# 2.6 -> 2.1 cm); the trot is unchanged by it (2.6 / 10.0 -> 2.7 / 9.7 cm; right angle 3.5 / 11.1
-# -> 3.4 / 10.5); the canter, whose plan zig-zags by 10 cm, gets worse (4.5 / 9.9 -> 5.0 / 11.1).
-INTEGRAL_GAINS = {"trot": 0.3, "canter": 0.0, "gallop": 0.3}
-
-
 @dataclass
 class CycleCorrector:
     """Closed loop through the gait engine's per-cycle corrections (``GaitEngine.correct``):
-    while walking, it averages the pose's signed cross-track offset and heading over a window of
-    each gait cycle (:data:`CORRECTION_WINDOWS`: where the body has settled; it sways within a
-    cycle) and, at the window's end, asks the engine to shift the next step back across by that
-    offset plus ``integral_gain`` (default: :data:`INTEGRAL_GAINS` of the gait) times the sum of
-    the offsets of this command's cycles so far
-    (a PI law per cycle: the gallop kept a steady 2 cm bias to the right with P alone, RMSE 2.6
-    cm; with the sum 2.1 cm; the sum starts again with every command), and to turn the heading
-    error out. Corrections saturate at the engine's declared
+    :class:`modes.walk.follow.CycleCorrectionLaw` fed at every tick with the pose's signed
+    cross-track offset against the reference polyline and its heading (the path's bearing is 0
+    here: the trials start facing along it). Corrections saturate at the engine's declared
     bounds (3 cm, 3 deg per cycle), as any actuator does; ``saturated`` counts how often. (5 cm
     / 5 deg bounds gained 0.1 cm on the straight line and made 4 of 7 right-angle trials fail.)
     """
@@ -357,38 +340,23 @@ class CycleCorrector:
     windows: dict = field(default_factory=lambda: dict(CORRECTION_WINDOWS))
     corrections: int = 0
     saturated: int = 0
-    _cycle: int = -1
-    _done: bool = False
-    _lat: list = field(default_factory=list)
-    _yaw: list = field(default_factory=list)
-    _last_t: float = -1.0
-    _sum: float = 0.0
+    _law: CycleCorrectionLaw | None = None
 
     def __call__(self, engine, out) -> None:
-        if out.state != "walking":
-            self._cycle, self._lat, self._yaw, self._sum = -1, [], [], 0.0
+        if self._law is None:
+            self._law = CycleCorrectionLaw(self.gain, self.integral_gain, self.windows)
+        pose = self.pose_fn() if out.state == "walking" else None
+        cross = heading = t = None
+        if pose is not None:
+            cross = float(signed_lateral_m(np.asarray(pose.position_ned_m[None, :2]), self.polyline)[0])
+            heading, t = pose.yaw_rad, pose.time_s
+        c = self._law.update(out.state, out.cycle, out.phase, out.gait, cross, heading, t,
+                             engine.max_lateral_m, engine.max_heading_rad)
+        if c is None:
             return
-        if out.cycle != self._cycle:
-            self._cycle, self._done, self._lat, self._yaw = out.cycle, False, [], []
-        lo, hi = self.windows.get(out.gait, (0.0, 0.8))
-        pose = self.pose_fn()
-        if pose is not None and pose.time_s != self._last_t and lo <= out.phase <= hi:
-            self._last_t = pose.time_s
-            self._lat.append(float(signed_lateral_m(np.asarray(pose.position_ned_m[None, :2]), self.polyline)[0]))
-            self._yaw.append(pose.yaw_rad)
-        if self._done or out.phase < hi or not self._lat:
-            return
-        e = float(np.mean(self._lat))
-        ki = INTEGRAL_GAINS.get(out.gait, 0.0) if self.integral_gain is None else self.integral_gain
-        lat = -self.gain * e - ki * (self._sum + e)
-        head = -self.gain * float(np.mean(self._yaw))
-        lim_l, lim_h = engine.max_lateral_m, engine.max_heading_rad
-        if abs(lat) > lim_l or abs(head) > lim_h:
-            self.saturated += 1
-        self._sum += e      # kept growing while saturated: stopping it (anti-wind-up) gave 2.2 cm, not 2.1
-        engine.correct(lateral_m=max(-lim_l, min(lim_l, lat)), heading_rad=max(-lim_h, min(lim_h, head)))
+        self.saturated += int(c.saturated)
+        engine.correct(lateral_m=c.lateral_m, heading_rad=c.heading_rad)
         self.corrections += 1
-        self._done = True
 
 
 # BodyTrimController gains per gait for --closed-loop ticks (7 trials, seed 0, straight line,

@@ -46,8 +46,13 @@ def register(sub) -> None:
     p.add_argument("--torque-on-exit", choices=("hold", "release"), default="hold",
                    help="servo torque when the companion exits (default hold: the robot keeps standing)")
     p.add_argument("--body-trim-hz", type=float, metavar="HZ", default=0.0,
-                   help="keep each walk on its straight line within the gait cycles: a body trim from the "
-                        "ground estimate at this rate (e.g. 50; default 0: off, per-cycle gait only)")
+                   help="keep each walk on its straight line from the ground estimate, looked at this many times "
+                        "a second (e.g. 50; default 0: off, the walk runs open loop); what acts: --line-keeping")
+    p.add_argument("--line-keeping", choices=("cycles", "ticks", "trim"), default="ticks",
+                   help="with --body-trim-hz: cycles = a correction of each next gait cycle (step across, heading; "
+                        "as experiment --closed-loop), ticks = those and the body trim within the cycle (default; as "
+                        "--closed-loop ticks), trim = the body trim alone. Needs an external pose (mocap/vision) to "
+                        "help: leg odometry does not see the body's sway (README, 'Within the cycle')")
     p.add_argument("--feedback-every", type=int, metavar="N", default=2,
                    help="read the legs' present positions every N control ticks (default 2: 100 Hz); goals are "
                         "written every tick whatever N is, and the health reads use the ticks between. At 1 Mbps "
@@ -121,7 +126,7 @@ def run(args) -> int:
                           scripts_allow_remote=args.scripts_allow_remote,
                           rt_priority=args.rt_priority, feedback_every=args.feedback_every,
                           split_reads=not args.blocking_reads, spin_us=args.spin_us,
-                          body_trim_hz=args.body_trim_hz)
+                          body_trim_hz=args.body_trim_hz, line_keeping=args.line_keeping)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with CompanionApp(cfg) as app:

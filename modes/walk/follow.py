@@ -133,6 +133,74 @@ class Trim:
     saturated: bool
 
 
+# Where in a cycle the body has settled where the cycle puts it (measured in the lockstep
+# experiment, seed 0, 7 trials): the trot makes its whole step in the second support half (the
+# first pair's stance barely moves the body: its swing feet drag), so the settled position is the
+# late part of the cycle -- the whole-cycle mean lags a step behind (RMSE 4.1 cm; the late window
+# gives 2.6 cm); the gallop moves continuously and sways, so the whole cycle's mean is the better
+# measure (2.6 cm; a late window gave 3.1 cm). Canter as the gallop.
+CORRECTION_WINDOWS = {"trot": (0.55, 0.95), "canter": (0.0, 0.8), "gallop": (0.0, 0.8)}
+# The integral term of CycleCorrectionLaw, per gait: the gallop's steady bias goes with it (RMSE
+# 2.6 -> 2.1 cm); the trot is unchanged by it (2.6 / 10.0 -> 2.7 / 9.7 cm; right angle 3.5 / 11.1
+# -> 3.4 / 10.5); the canter, whose plan zig-zags by 10 cm, gets worse (4.5 / 9.9 -> 5.0 / 11.1).
+INTEGRAL_GAINS = {"trot": 0.3, "canter": 0.0, "gallop": 0.3}
+
+
+class CycleCorrectionLaw:
+    """The per-cycle law behind ``GaitEngine.correct``: while walking, average the signed
+    cross-track offset (m, right of the path) and the heading error (rad) over a window of each
+    gait cycle (:data:`CORRECTION_WINDOWS`: where the body has settled; it sways within a cycle)
+    and, at the window's end, return the correction for the next cycle: the offset plus
+    ``integral_gain`` (default :data:`INTEGRAL_GAINS` of the gait) times the sum of this
+    command's offsets so far, across (a PI law per cycle; the sum starts again with every
+    command), and the heading error, turned out. A correction beyond the engine's bounds comes
+    back at the bound with ``saturated`` set (the caller counts it), as an actuator saturates.
+
+    Pure: the lockstep experiment feeds it from the mocap at every tick, the running companion
+    (``companion.ground_nav.LineKeeper``) from the ground estimate at its own rate.
+    """
+
+    def __init__(self, gain: float = 1.0, integral_gain: float | None = None, windows: dict | None = None):
+        if not (math.isfinite(gain) and gain >= 0.0):
+            raise ValueError(f"gain must be finite and >= 0, got {gain!r}")
+        self.gain = gain
+        self.integral_gain = integral_gain
+        self.windows = dict(CORRECTION_WINDOWS) if windows is None else dict(windows)
+        self.reset()
+
+    def reset(self) -> None:
+        """A new command (or not walking): forget this command's cycles."""
+        self._cycle, self._done, self._lat, self._yaw, self._sum = -1, False, [], [], 0.0
+        self._last_t = None
+
+    def update(self, state: str, cycle: int, phase: float, gait: str, cross_m: float | None,
+               heading_rad: float | None, time_s: float | None, max_lateral_m: float,
+               max_heading_rad: float) -> Correction | None:
+        """One look at the walk (``cross_m`` etc. None: no fresh pose). Returns the cycle's
+        correction at its window's end, else None."""
+        if state != "walking":
+            self.reset()
+            return None
+        if cycle != self._cycle:
+            self._cycle, self._done, self._lat, self._yaw = cycle, False, [], []
+        lo, hi = self.windows.get(gait, (0.0, 0.8))
+        if cross_m is not None and time_s != self._last_t and lo <= phase <= hi:
+            self._last_t = time_s
+            self._lat.append(float(cross_m))
+            self._yaw.append(float(heading_rad))
+        if self._done or phase < hi or not self._lat:
+            return None
+        e = float(np.mean(self._lat))
+        ki = INTEGRAL_GAINS.get(gait, 0.0) if self.integral_gain is None else self.integral_gain
+        lat = -self.gain * e - ki * (self._sum + e)
+        head = -self.gain * float(np.mean(self._yaw))
+        saturated = abs(lat) > max_lateral_m or abs(head) > max_heading_rad
+        self._sum += e      # kept growing while saturated: stopping it (anti-wind-up) gave 2.2 cm, not 2.1
+        self._done = True
+        return Correction(lateral_m=max(-max_lateral_m, min(max_lateral_m, lat)),
+                          heading_rad=max(-max_heading_rad, min(max_heading_rad, head)), saturated=saturated)
+
+
 class BodyTrimController:
     """The within-cycle body trim from the pose: ``total = -k_cross e - k_rate de/dt`` across the
     walking direction and ``-k_heading h`` in yaw, as body offsets since the walk began; the

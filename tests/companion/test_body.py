@@ -571,3 +571,21 @@ def test_companion_refuses_a_spin_longer_than_it_may_be(tmp_path):
 
     with pytest.raises(ValueError, match="spin_us must be in 0..2000"):
         CompanionApp(CompanionConfig(spin_us=2500.0, servos=str(tmp_path / "none")))
+
+
+def test_request_correction_reaches_the_engine_only_while_walking(rig):
+    emu, bus, body, rec = rig
+    body.request_correction(-0.01, 0.0)
+    body.tick()
+    assert body.stats.corrections == 0                       # standing: dropped, not queued
+    body.execute(StartGait(token=3, gait="gallop", direction_rad=0.0, distance_m=0.42, speed_fraction=1.0))
+    for _ in range(2000):
+        body.tick()
+        if body.engine.state == "walking":
+            break
+    body.request_correction(-0.01, 0.002)
+    body.tick()
+    assert body.stats.corrections == 1 and body.engine._correction == (-0.01, 0.002)
+    body.request_correction(0.5, 0.0)                        # beyond the engine's bounds
+    body.tick()
+    assert body.stats.corrections_refused == 1 and body.engine._correction == (-0.01, 0.002)

@@ -154,3 +154,30 @@ def test_line_keeper_trims_back_across_the_walks_line_only_while_walking():
         keeper.tick()
     keeper.tick()
     assert {state for *_, state in asked} == {"walking"} and keeper._line is None
+
+
+def test_line_keeper_corrects_each_next_cycle_back_across_the_line():
+    from companion.ground_nav import LineKeeper
+
+    nav, clock, sent = _nav()
+    _fc(nav, x=1.0, y=2.0, yaw=0.0)
+    eng = GaitEngine(load_robot(), load_gait())
+    corrections, trims = [], []
+    keeper = LineKeeper(nav, eng, lambda lat, yaw: trims.append(lat),
+                        correct=lambda lat, head: corrections.append((eng.status.cycle, lat, head)), trim=False)
+    eng.command(WalkCommand("gallop", 0.0, 0.84))
+    while eng.tick().state != "walking":
+        keeper.tick()
+    cycles_seen = set()
+    while eng.status.state == "walking" and len(cycles_seen) < 3:
+        clock.t += 0.005        # the mocap has the body 2 cm right (east) of its line, heading north
+        nav.on_external_pose(_decoded(SCRIPT, SCRIPT.att_pos_mocap_encode(0, [1, 0, 0, 0], 1.05, 2.02, -0.3)), "scripts")
+        eng.tick()
+        keeper.tick()
+        cycles_seen.add(eng.status.cycle)
+    assert trims == []                                         # trim=False: corrections only
+    assert corrections, "no per-cycle correction in three cycles"
+    assert len({c for c, *_ in corrections}) == len(corrections)   # one a cycle
+    for _cycle, lat, head in corrections:
+        assert -eng.max_lateral_m <= lat < -0.005 and abs(head) < 0.01   # back to the left, within bounds
+    eng.correct(*corrections[-1][1:])                             # what Body.request_correction does
