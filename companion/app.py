@@ -61,8 +61,8 @@ class CompanionConfig:
     feedback_every: int = 2              # read the legs' positions every N ticks (goals: every tick)
     split_reads: bool = True             # request positions at a tick's end, take them at the next start
     spin_us: float = 500.0               # the loop wakes this early and spins to each deadline (0: sleep only)
-    body_trim_hz: float = 0.0            # line keeping (LineKeeper) at this rate, 0 = off
-    line_keeping: str = "ticks"          # with body_trim_hz: "cycles" (per-cycle corrections),
+    body_trim_hz: float = 50.0           # line keeping (LineKeeper) at this rate, 0 = off
+    line_keeping: str = "cycles"         # with body_trim_hz: "cycles" (per-cycle corrections),
     #                                      "ticks" (those + the body trim), "trim" (the trim alone)
 
 

@@ -28,12 +28,16 @@ forwarded to the FC, published to the ground station.
   LOCAL_POSITION_NED must stay the one they show.
 
 * **line keeping** (router thread, :class:`LineKeeper` at ``CompanionConfig.body_trim_hz``,
-  off by default): while a walk command runs, its straight line is the estimate's pose when
-  it started plus the command's direction; at every keeper tick the estimate's cross-track
-  and heading errors against it go through :class:`modes.walk.follow.BodyTrimController` to
-  :meth:`companion.body.Body.request_trim`, and the gait engine shifts the body back within
-  the cycle (``GaitEngine.trim``). In the lockstep experiment (``--closed-loop ticks``, mocap)
-  this took the straight trot from 2.7 to 1.7 cm RMSE and the gallop from 2.1 to 1.3 cm.
+  50 Hz by default): while a walk command runs, its straight line is the estimate's pose when
+  it started plus the command's direction. At every keeper tick the estimate's cross-track and
+  heading errors against that line are looked at. With ``line_keeping="cycles"`` (the
+  default), :class:`modes.walk.follow.CycleCorrectionLaw` averages them over each gait cycle's
+  settled window and asks :meth:`companion.body.Body.request_correction` for the next cycle's
+  correction (``GaitEngine.correct``). With ``"ticks"`` the body trim is added, and ``"trim"``
+  uses the trim alone: :class:`modes.walk.follow.BodyTrimController` feeds
+  :meth:`companion.body.Body.request_trim`, and the engine shifts the body back within the
+  cycle (``GaitEngine.trim``). Live, on a 1 m trot (``bench/line_keeping_live.py``), cycles
+  gave 1.6-2.2 cm RMSE against 3.9-5.2 cm without it.
 
 Why the FC's yaw is fused: the estimator's yaw then agrees with the heading the FC flies with,
 so the position it is handed lives in the FC's own frame.

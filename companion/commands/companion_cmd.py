@@ -45,14 +45,15 @@ def register(sub) -> None:
                    help="what to do when scripts/ground station stop sending heartbeats (default continue)")
     p.add_argument("--torque-on-exit", choices=("hold", "release"), default="hold",
                    help="servo torque when the companion exits (default hold: the robot keeps standing)")
-    p.add_argument("--body-trim-hz", type=float, metavar="HZ", default=0.0,
+    p.add_argument("--body-trim-hz", type=float, metavar="HZ", default=50.0,
                    help="keep each walk on its straight line from the ground estimate, looked at this many times "
-                        "a second (e.g. 50; default 0: off, the walk runs open loop); what acts: --line-keeping")
-    p.add_argument("--line-keeping", choices=("cycles", "ticks", "trim"), default="ticks",
-                   help="with --body-trim-hz: cycles = a correction of each next gait cycle (step across, heading; "
-                        "as experiment --closed-loop), ticks = those and the body trim within the cycle (default; as "
-                        "--closed-loop ticks), trim = the body trim alone. Needs an external pose (mocap/vision) to "
-                        "help: leg odometry does not see the body's sway (README, 'Within the cycle')")
+                        "a second (default 50; 0: off, the walk runs open loop); what acts: --line-keeping")
+    p.add_argument("--line-keeping", choices=("cycles", "ticks", "trim"), default="cycles",
+                   help="what keeps the line: cycles = a correction of each next gait cycle (step across, heading; "
+                        "as experiment --closed-loop; default: live 1 m trot 1.6-2.2 cm RMSE against 3.9-5.2 open "
+                        "loop, bench/line_keeping_live.py), ticks = those and the body trim within the cycle (as "
+                        "--closed-loop ticks; live 1.7-2.7 cm), trim = the body trim alone. The trim needs an external "
+                        "pose (mocap/vision): leg odometry does not see the body's sway")
     p.add_argument("--feedback-every", type=int, metavar="N", default=2,
                    help="read the legs' present positions every N control ticks (default 2: 100 Hz); goals are "
                         "written every tick whatever N is, and the health reads use the ticks between. At 1 Mbps "
