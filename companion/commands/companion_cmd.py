@@ -57,9 +57,8 @@ def register(sub) -> None:
     p.add_argument("--feedback-every", type=int, metavar="N", default=2,
                    help="read the legs' present positions every N control ticks (default 2: 100 Hz); goals are "
                         "written every tick whatever N is, and the health reads use the ticks between. At 1 Mbps "
-                        "a 12-servo SyncRead takes 2.1 ms of wire, over 40%% of a 5 ms tick: reading every tick "
-                        "(N=1) leaves too little margin for a p99 jitter under 1 ms on a busy computer "
-                        "(bench/companion_loop.py)")
+                        "a 12-servo SyncRead takes 2.1 ms of wire, over 40%% of a 5 ms tick; with the split reads "
+                        "N=1 fits as well, with a little less margin on a busy computer (bench/companion_loop.py)")
     p.add_argument("--blocking-reads", action="store_true",
                    help="read positions inside the tick and wait for the replies (the old way). By default a "
                         "tick sends the next tick's position read at its end and takes the replies at the next "

@@ -279,17 +279,24 @@ def test_body_plays_the_routine_and_ends_standing(rig):  # noqa: F811
     assert rec.done == []                    # the routine reports to its caller, not the component
 
 
-@pytest.mark.parametrize("action, why", [(StopGait(12), "stopped"), (MoveToPose(12, Pose.STANCE), "sent to stance")],
-                         ids=["stop", "stand (lift-off)"])
-def test_a_stop_mid_routine_aborts_it_and_returns_to_stance(rig, action, why):  # noqa: F811
-    emu, bus, body, rec = rig
+def _routine_under_way(body) -> list:
+    """Stand, start the loop and the short routine (request 11), and let it move to the first
+    excursion; returns the list its end is reported to. The caller stops the loop."""
     body.startup()
     ticks_until(body, lambda: body.engine.state == "standing", 3000)
     done = []
     body.start()
+    body.play_routine(11, _short_plan(body), lambda *a: done.append(a))
+    time.sleep(0.6)
+    return done
+
+
+@pytest.mark.parametrize("action, why", [(StopGait(12), "stopped"), (MoveToPose(12, Pose.STANCE), "sent to stance")],
+                         ids=["stop", "stand (lift-off)"])
+def test_a_stop_mid_routine_aborts_it_and_returns_to_stance(rig, action, why):  # noqa: F811
+    emu, bus, body, rec = rig
+    done = _routine_under_way(body)
     try:
-        body.play_routine(11, _short_plan(body), lambda *a: done.append(a))
-        time.sleep(0.6)                                   # moving to the first excursion
         body.execute(action)
         ticks_until(body, lambda: (12, True, "") in rec.done, 1000)
     finally:
@@ -368,13 +375,8 @@ def test_the_external_pose_going_away_mid_routine_aborts_it(robot, gait_params, 
 
 def test_body_abort_returns_to_stance_then_reports(rig):  # noqa: F811
     emu, bus, body, rec = rig
-    body.startup()
-    ticks_until(body, lambda: body.engine.state == "standing", 3000)
-    done = []
-    body.start()
+    done = _routine_under_way(body)
     try:
-        body.play_routine(11, _short_plan(body), lambda *a: done.append(a))
-        time.sleep(0.6)
         body.abort_routine(11, "external pose lost")
         ticks_until(body, lambda: done, 1000)
     finally:
