@@ -63,6 +63,7 @@ from companion.estimator import (
 )
 from companion.estimator_params import EstimatorParams
 from companion.odometry import LegOdometry
+from modes.walk.follow import BodyTrimController, CycleCorrectionLaw, PathFollower
 from modes.walk.kinematics import LegKinematics
 
 log = logging.getLogger(__name__)
@@ -251,8 +252,6 @@ class LineKeeper:
 
     def __init__(self, nav: GroundNav, engine, submit: Callable[[float, float], None], controller=None,
                  correct: Callable[[float, float], None] | None = None, trim: bool = True):
-        from modes.walk.follow import BodyTrimController, CycleCorrectionLaw
-
         self.nav, self.engine, self.submit, self.correct = nav, engine, submit, correct
         self.trim = trim
         self.controller = controller or BodyTrimController(k_cross=1.0, k_rate=0.2)
@@ -265,8 +264,6 @@ class LineKeeper:
 
     def tick(self) -> None:
         """Router's ``call_every``: the latest estimate against the walk's line while walking."""
-        from modes.walk.follow import PathFollower
-
         direction = self.engine.walk_direction_rad
         self.nav.process()          # the queued leg odometry, so the estimate is current
         est = self.nav.estimator
