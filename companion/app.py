@@ -177,13 +177,15 @@ class CompanionApp:
         if c.body_trim_hz > 0:
             self.keeper = LineKeeper(nav, self.body.engine, self.body.request_trim,
                                      correct=self.body.request_correction if c.line_keeping != "trim" else None,
-                                     trim=c.line_keeping != "cycles")
+                                     trim=c.line_keeping != "cycles",
+                                     line_source=lambda: self.body.walk_line)
             self.router.call_every(1.0 / c.body_trim_hz, self.keeper.tick)
         # CALIBRATE: the hip-yaw routine on four feet with the estimator's pose, then the fit
         self.calibrator = OnboardCalibration(self.body, nav, comp, self.router.call_soon, params_dir=self.params_dir,
                                              applied=self.calibration, leg_names=self.robot.leg_names)
         self.body.calibrator = self.calibrator
         comp.calibration_pose_check = nav.external_pose_problem
+        comp.ground_pose = nav.ground_pose
         self.router.call_every(CALIBRATION_SAMPLE_S, self.calibrator.sample)
         if not self.body.engine.is_standing and self.body.startup_offset_m > STARTUP_GUARD_FOOT_M:
             comp.startup_return()                # restarted mid-motion: the supervisor must know

@@ -211,6 +211,7 @@ class Body:
         self._held = None           # a gait plan waiting for the rotors to spin up
         self._trim_request: tuple[float, float] | None = None   # latest request_trim, not yet applied
         self._correction_request: tuple[float, float] | None = None   # latest request_correction
+        self.walk_line = None      # a WALK_TO leg's line ((start, target), NED), from its StartGait
         self._assist_lost = False   # the running assisted walk lost its rotor assist
         if split_reads and not isinstance(bus, SplitReads):
             raise ValueError(f"split_reads needs a bus with request_/collect_feedback and _health, "
@@ -277,6 +278,7 @@ class Body:
     def execute(self, action: Action) -> None:
         """Queue an action for the control loop. Raises BodyError / GaitError with a reason."""
         if isinstance(action, StartGait):
+            self.walk_line = action.line_ne      # the line keeper's line for a WALK_TO leg
             # the assist the walk declares to the gait engine is what the rotor-assist
             # controller has been told to carry, not only what the action says
             engaged = self.assist.target if self.assist is not None else 0.0

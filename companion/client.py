@@ -178,6 +178,46 @@ class MorphoGearClient:
                             P.PLAN_AS_ASKED if as_asked else P.PLAN_AUTO)
         await self.send(req)
 
+    async def ground_pose(self, timeout_s: float = 5.0) -> tuple[float, float, float]:
+        """(north m, east m, yaw rad), local NED, from the companion's ground estimate (its
+        ``mg_pos_n``/``mg_pos_e``/``mg_pos_yaw`` values). Raises TimeoutError before the first."""
+        names = ("mg_pos_n", "mg_pos_e", "mg_pos_yaw")
+
+        async def known():
+            async with self._changed:
+                await self._changed.wait_for(lambda: all(n in self.values for n in names))
+        await asyncio.wait_for(known(), timeout_s)
+        return tuple(self.values[n] for n in names)
+
+    async def walk_to(self, north_m: float, east_m: float, gait: str = "trot", speed_fraction: float = 1.0,
+                      accept_m: float = P.WALK_TO_ACCEPT_M, as_asked: bool = False) -> None:
+        """Walk to the point (``north_m``, ``east_m``), local NED (the FC's local frame, which
+        the companion's ground estimate shares), with ``gait``: the companion keeps the line on
+        its estimate and walks on until within ``accept_m`` (WALK_TO). Consecutive calls walk
+        a path: each line starts at the last target. Returns when there; raises a
+        CompanionCommandError with the reason (refused, or the distance left)."""
+        if gait not in P.GAITS:
+            raise ValueError(f"gait must be one of {P.GAITS}, got {gait!r}")
+        await self.send(P.WalkToRequest(north_m, east_m, gait, speed_fraction, accept_m,
+                                        P.PLAN_AS_ASKED if as_asked else P.PLAN_AUTO))
+
+    async def walk_path(self, waypoints_ne_m, gait: str = "trot", speed_fraction: float = 1.0,
+                        accept_m: float = P.WALK_TO_ACCEPT_M, relative: bool = True,
+                        on_waypoint=None) -> tuple[float, float]:
+        """Walk the polyline ``waypoints_ne_m`` ((north, east) m pairs; with ``relative``,
+        from where the robot stands now by the ground estimate, else local NED), one WALK_TO
+        per waypoint: the corners stay on the path. ``on_waypoint(i, (n, e))`` is called as
+        each is reached. Returns the local NED origin the path was taken from."""
+        pts = [(float(n), float(e)) for n, e in waypoints_ne_m]
+        if not pts:
+            raise ValueError("a path needs at least one waypoint")
+        n0, e0 = (await self.ground_pose())[:2] if relative else (0.0, 0.0)
+        for i, (n, e) in enumerate(pts):
+            await self.walk_to(n0 + n, e0 + e, gait, speed_fraction, accept_m)
+            if on_waypoint is not None:
+                on_waypoint(i, (n0 + n, e0 + e))
+        return n0, e0
+
     async def stop_and_stand(self) -> None:
         """Stop any gait or limb motion at the next safe point and stand."""
         await self.send(P.StopAndStandRequest(takeoff_pose=False))

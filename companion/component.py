@@ -176,6 +176,9 @@ class CompanionComponent:
         self.telemetry_sources: list[Callable] = []   # () -> [(name, value)] more NAMED_VALUE_FLOATs
         # () -> why the external pose will not do for CALIBRATE (None: fresh); None: not checked
         self.calibration_pose_check: Callable[[], str | None] | None = None
+        # () -> (GroundPose, None) or (None, why not): the ground estimate WALK_TO walks from, and
+        # that ends each of its legs (MotionDone.pose); None: WALK_TO is refused (no estimator)
+        self.ground_pose: Callable[[], tuple[P.GroundPose | None, str | None]] | None = None
         self.sent_statustexts: list[str] = []     # last few, for diagnostics
         self._refusal_text_s: dict[tuple[str, str], float] = {}
         self.refusals_unreported = 0
@@ -395,6 +398,10 @@ class CompanionComponent:
             return
         if isinstance(request, P.CalibrateRequest) and self.calibration_pose_check is not None:
             request = replace(request, pose_problem=self.calibration_pose_check())
+        if isinstance(request, P.WalkToRequest):
+            pose, problem = (self.ground_pose() if self.ground_pose is not None
+                             else (None, "no ground-pose estimator in this companion"))
+            request = replace(request, pose=pose, pose_problem=problem)
         self._dispatch(CommandReceived(token, request))
 
     def _flight_command(self, msg) -> bool:
@@ -440,6 +447,10 @@ class CompanionComponent:
                 if isinstance(ev, CommandReceived) and self.fc.telemetry is not None \
                         and self.fc.telemetry != self.supervisor.status.fc:
                     self._run(FcUpdate(self.fc.telemetry))   # freshest yaw for local-frame walks
+                if isinstance(ev, MotionDone) and ev.pose is None and self.ground_pose is not None:
+                    m = self.supervisor.status.motion
+                    if m is not None and m.token == ev.token and m.goal is not None:
+                        ev = replace(ev, pose=self.ground_pose()[0])   # where the WALK_TO leg ended
                 self._run(ev)
         finally:
             self._busy = False

@@ -63,6 +63,7 @@ from companion.estimator import (
 )
 from companion.estimator_params import EstimatorParams
 from companion.odometry import LegOdometry
+from companion.protocol import GroundPose
 from modes.walk.follow import BodyTrimController, CycleCorrectionLaw, PathFollower
 from modes.walk.kinematics import LegKinematics
 
@@ -224,6 +225,17 @@ class GroundNav:
             return f"no fresh external pose (the last one is {age:.1f} s old, > {max_age_s:g} s): the fit needs one"
         return None
 
+    def ground_pose(self) -> tuple[GroundPose | None, str | None]:
+        """The estimate's pose now (router thread), or (None, why there is none): WALK_TO's
+        start and each of its legs' end."""
+        self.process()
+        est = self.estimator
+        if est is None or not self.on_ground:
+            return None, "no ground-pose estimate (the FC does not say landed, or no LOCAL_POSITION_NED yet)"
+        est.predict_to(self.clock())
+        e = est.estimate
+        return GroundPose(e.north_m, e.east_m, e.yaw_rad, e.xy_sigma_m), None
+
     def named_values(self) -> list[tuple[str, float]]:
         """(name, value) pairs for the telemetry; empty until the filter has started."""
         est = self.estimator
@@ -248,11 +260,16 @@ class LineKeeper:
             corrections.
         trim: also trim within the cycle (default True).
         controller: the trim law (default :class:`modes.walk.follow.BodyTrimController`).
+        line_source: () -> the running walk's own line ((start, target), NED) or None: a
+            WALK_TO leg keeps that line (``Body.walk_line``), a WALK the one from where it began.
     """
 
     def __init__(self, nav: GroundNav, engine, submit: Callable[[float, float], None], controller=None,
-                 correct: Callable[[float, float], None] | None = None, trim: bool = True):
+                 correct: Callable[[float, float], None] | None = None, trim: bool = True,
+                 line_source: Callable[[], tuple | None] | None = None):
         self.nav, self.engine, self.submit, self.correct = nav, engine, submit, correct
+        self.line_source = line_source
+        self._line_key = None
         self.trim = trim
         self.controller = controller or BodyTrimController(k_cross=1.0, k_rate=0.2)
         self.law = CycleCorrectionLaw()
@@ -268,18 +285,32 @@ class LineKeeper:
         self.nav.process()          # the queued leg odometry, so the estimate is current
         est = self.nav.estimator
         if direction is None or est is None or not self.nav.on_ground:
-            self._line, self._line_dir = None, None
+            self._line, self._line_dir, self._line_key = None, None, None
             self.controller.reset()
             self.law.reset()
             return
         e = est.estimate
-        if self._line is None or self._line_dir != direction:
-            # a new walk: its line from where the body is as it starts (the start transition
-            # is under way; it barely moves the body centre)
-            bearing = e.yaw_rad + direction
-            far = (e.north_m + 100.0 * math.cos(bearing), e.east_m + 100.0 * math.sin(bearing))
-            self._line = PathFollower([(e.north_m, e.east_m), far], walk_direction_rad=direction)
-            self._line_dir = direction
+        own = self.line_source() if self.line_source is not None else None
+        if self._line is None or self._line_dir != direction or self._line_key != own:
+            if own is not None:
+                # a WALK_TO leg: its line, on past the target (an overshoot is still measured
+                # across the line, not toward the end point)
+                (n0, e0), (n1, e1) = own
+                length = math.hypot(n1 - n0, e1 - e0)
+                if length < 1e-3:       # a leg to where it starts: along its walking direction
+                    bearing = e.yaw_rad + direction
+                    u = (math.cos(bearing), math.sin(bearing))
+                else:
+                    u = ((n1 - n0) / length, (e1 - e0) / length)
+                self._line = PathFollower([(n0, e0), (n1 + 100.0 * u[0], e1 + 100.0 * u[1])],
+                                          walk_direction_rad=direction)
+            else:
+                # a new walk: its line from where the body is as it starts (the start transition
+                # is under way; it barely moves the body centre)
+                bearing = e.yaw_rad + direction
+                far = (e.north_m + 100.0 * math.cos(bearing), e.east_m + 100.0 * math.sin(bearing))
+                self._line = PathFollower([(e.north_m, e.east_m), far], walk_direction_rad=direction)
+            self._line_dir, self._line_key = direction, own
             self.controller.reset()
             self.law.reset()
         st = self.engine.status

@@ -12,6 +12,9 @@ Step kinds (TOML ``[[step]]`` tables, ``kind = "..."`` plus the keys shown)::
     wait_healthy  timeout_s=30            arm                      takeoff  altitude_m=3
     fly           north_m=5 east_m=0       land                     rtl
     walk          distance_m=1 direction_deg=0 gait="trot"          turn     yaw_deg=90
+    walk_path     waypoints=[[1, 0], [1, 1]] gait="trot" accept_m=0.05   (m north/east of where
+                  the robot stands as the step starts, by the companion's ground estimate;
+                  one WALK_TO each, so the corners stay on the path)
     limb          leg=1 x_m y_m z_m        limb_return  leg=1       grasp / release  leg=1
     prepare_takeoff                        disarm                   sleep    seconds=1
 """
@@ -30,6 +33,7 @@ from companion.errors import MorphoGearError
 from companion.protocol import GAITS
 
 M_PER_DEG_LAT = 111_320.0
+MAX_WAYPOINTS = 50
 MODE_KNOWN_TIMEOUT_S = 3.0
 
 
@@ -59,6 +63,8 @@ STEP_SCHEMA: dict[str, dict[str, tuple[type, bool, float | None, float | None]]]
     "rtl": {},
     "walk": {"distance_m": (float, True, 0.01, 50.0), "direction_deg": (float, False, -360.0, 360.0),
              "gait": (str, False, None, None), "speed_fraction": (float, False, 0.05, 1.5)},
+    "walk_path": {"waypoints": (list, True, -50.0, 50.0), "gait": (str, False, None, None),
+                  "speed_fraction": (float, False, 0.05, 1.5), "accept_m": (float, False, 0.01, 1.0)},
     "turn": {"yaw_deg": (float, True, -360.0, 360.0)},
     "limb": {"leg": (int, True, 1, 4), "x_m": (float, True, -1.0, 1.0), "y_m": (float, True, -1.0, 1.0),
              "z_m": (float, True, -1.0, 1.0)},
@@ -86,7 +92,21 @@ def check_step(step: Step, where: str = "") -> Step:
                 raise MissionError(f"{at}{step.kind}: missing key {key!r}")
             continue
         v = step.args[key]
-        if typ is str:
+        if typ is list:         # waypoints: [[north, east], ...] m
+            if not isinstance(v, list) or not 1 <= len(v) <= MAX_WAYPOINTS:
+                raise MissionError(f"{at}{step.kind}.{key}: expected a list of 1..{MAX_WAYPOINTS} "
+                                   f"[north_m, east_m] pairs, got {v!r}")
+            pts = []
+            for j, pt in enumerate(v):
+                if (not isinstance(pt, list) or len(pt) != 2
+                        or any(isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c)
+                               for c in pt)):
+                    raise MissionError(f"{at}{step.kind}.{key}[{j}]: expected [north_m, east_m], got {pt!r}")
+                if not all(lo <= c <= hi for c in pt):
+                    raise MissionError(f"{at}{step.kind}.{key}[{j}]: {pt} is outside [{lo}, {hi}] m")
+                pts.append((float(pt[0]), float(pt[1])))
+            v = pts
+        elif typ is str:
             if not isinstance(v, str):
                 raise MissionError(f"{at}{step.kind}.{key}: expected a string, got {v!r}")
             if key == "gait" and v not in GAITS:
@@ -303,6 +323,11 @@ class MissionContext:
             # companion commands: the client resends a timed-out one itself, with its request id
             await self.mg.walk(a["distance_m"], a.get("direction_deg", 0.0), a.get("gait", "trot"),
                                a.get("speed_fraction", 1.0))
+        elif k == "walk_path":
+            def reached(i, ne):
+                self.log(f"  waypoint {i + 1}/{len(a['waypoints'])} reached: ({ne[0]:.2f}, {ne[1]:.2f}) m NED")
+            await self.mg.walk_path(a["waypoints"], a.get("gait", "trot"), a.get("speed_fraction", 1.0),
+                                    a.get("accept_m", 0.05), on_waypoint=reached)
         elif k == "turn":
             await self.mg.turn(a["yaw_deg"])
         elif k == "limb":
@@ -378,7 +403,7 @@ async def run_mission(steps: list[Step], connection: str = "udpin://0.0.0.0:1454
                 except Exception as exc:   # report every failure with its reason
                     res = StepResult(step, False, time.monotonic() - s0, f"{type(exc).__name__}: {exc}")
                 report.results.append(res)
-                if step.kind == "walk":
+                if step.kind in ("walk", "walk_path"):
                     report.walk_segments.append((first, len(report.track_ned_m)))
                 log(f"        {'ok' if res.ok else 'FAILED'} in {res.seconds:.1f} s"
                     + ("" if res.ok else f": {res.error}"), flush=True)

@@ -29,6 +29,15 @@ id     name             params
                         accepted standard error deg (0/NaN: 0.5). Needs the robot standing on
                         the ground, disarmed, grippers open, no fault, and a fresh external pose
                         (mocap/vision); the result goes out as STATUSTEXT lines "calibration:"
+31016  WALK_TO          walk to a point on the ground: p1 north_m, p2 east_m (local NED: the
+                        FC's LOCAL_POSITION_NED frame, which the ground estimate shares), p3 gait
+                        as WALK, p4 speed fraction, p5 acceptance radius m (0/NaN: 0.05; 0.01..1),
+                        p6 canter plan as WALK. Walks the straight line from where the last
+                        WALK_TO ended (if the body is within 0.25 m of it: a path's corners stay
+                        on the path) or from the body, keeps the line on the estimate, then
+                        walks on (at most 3 legs in all) until the estimate is within the
+                        acceptance radius; FAILED with the distance left if not. Needs a ground
+                        estimate (the FC says landed)
 211    DO_GRIPPER       p1 gripper instance 1..4 (= leg), p2 action 0 release, 1 grab
 =====  ===============  ==================================================================
 
@@ -38,7 +47,7 @@ MAVSDK's gripper plugin sends ``DO_GRIPPER`` to target component 0 (all componen
 1, checked against MAVSDK 4.1): the router intercepts it before it reaches the FC and the
 companion answers it as 1/191, which MAVSDK accepts for a component-0 command.
 
-Motion commands (WALK, STOP_AND_STAND, TURN, LIMB_MOVE, CALIBRATE) follow MAVLink's long-running command
+Motion commands (WALK, WALK_TO, STOP_AND_STAND, TURN, LIMB_MOVE, CALIBRATE) follow MAVLink's long-running command
 protocol: ``IN_PROGRESS`` acks with a progress percentage (at least every 0.5 s, which keeps
 MAVSDK waiting), then one final ``ACCEPTED`` (done), ``FAILED`` (aborted, with a STATUSTEXT
 reason) or ``CANCELLED`` (superseded or stopped). ROTOR_ASSIST and DO_GRIPPER are answered at
@@ -63,13 +72,15 @@ CMD_TURN = 31012
 CMD_ROTOR_ASSIST = 31013
 CMD_LIMB_MOVE = 31014     # MAV_CMD_USER_5
 CMD_CALIBRATE = 31015
+CMD_WALK_TO = 31016
 CMD_DO_GRIPPER = 211      # MAV_CMD_DO_GRIPPER
 COMPANION_COMMANDS = (CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_ROTOR_ASSIST, CMD_LIMB_MOVE,
-                      CMD_CALIBRATE, CMD_DO_GRIPPER)
+                      CMD_CALIBRATE, CMD_WALK_TO, CMD_DO_GRIPPER)
 COMMAND_NAMES = {CMD_WALK: "WALK", CMD_STOP_AND_STAND: "STOP_AND_STAND", CMD_TURN: "TURN",
                  CMD_ROTOR_ASSIST: "ROTOR_ASSIST", CMD_LIMB_MOVE: "LIMB_MOVE",
-                 CMD_CALIBRATE: "CALIBRATE", CMD_DO_GRIPPER: "DO_GRIPPER"}
-LONG_RUNNING = frozenset({CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_LIMB_MOVE, CMD_CALIBRATE})
+                 CMD_CALIBRATE: "CALIBRATE", CMD_WALK_TO: "WALK_TO", CMD_DO_GRIPPER: "DO_GRIPPER"}
+LONG_RUNNING = frozenset({CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_LIMB_MOVE, CMD_CALIBRATE,
+                          CMD_WALK_TO})
 CALIBRATION_TEXT = "calibration: "   # prefix of the STATUSTEXT lines that carry CALIBRATE's result
 
 GAITS = ("trot", "canter", "gallop", "canter_assisted")
@@ -80,6 +91,10 @@ FRAME_LOCAL_NED = 1
 LEG_NAMES = ("right_front", "right_hind", "left_hind", "left_front")
 
 MAX_WALK_DISTANCE_M = 50.0
+WALK_TO_ACCEPT_M = 0.05          # WALK_TO's default acceptance radius
+WALK_TO_ACCEPT_RANGE_M = (0.01, 1.0)
+WALK_TO_JOIN_M = 0.25            # a WALK_TO starts from the last one's target within this of it
+WALK_TO_MAX_LEGS = 3             # the walk, then at most two short ones for what is left
 MAX_SPEED_FRACTION = 2.0
 MAX_LIMB_REACH_M = 1.0       # coarse box check here; the grasp mode checks real reachability
 PROGRESS_PERIOD_S = 0.5      # IN_PROGRESS keep-alive period (MAVSDK waits ~1.5 s per update)
@@ -90,7 +105,7 @@ DUPLICATE_WINDOW_S = 1.6     # MAVSDK retries 3 x 0.5 s: an identical latest com
 # about 3 s after. Within this long after its final ack, an identical command that is still the
 # sender's latest companion command is answered with the same result and not run again.
 DUPLICATE_AFTER_FINAL_S = 5.0
-# param7 of the companion's own commands (31010-31015) may carry a request id (a whole number,
+# param7 of the companion's own commands (31010-31016) may carry a request id (a whole number,
 # 0 or NaN = none) that a sender keeps for the retries of one command: an identical command with the
 # same nonzero id is a retry up to this long after its final ack (MAVSDK 4's mavlink_direct
 # waits ~10 s for a final ack it missed, then gives up without resending); a new id is a new
@@ -168,6 +183,29 @@ class WalkRequest:
 
 
 @dataclass(frozen=True)
+class GroundPose:
+    """The ground estimate's planar pose (local NED) when a command arrives or a walk ends."""
+
+    north_m: float
+    east_m: float
+    yaw_rad: float
+    sigma_m: float              # the larger horizontal one-sigma (inf: not known)
+
+
+@dataclass(frozen=True)
+class WalkToRequest:
+    north_m: float              # target, local NED
+    east_m: float
+    gait: str
+    speed_fraction: float = 1.0
+    accept_m: float = WALK_TO_ACCEPT_M
+    plan: int = PLAN_AUTO
+    # set by the companion (never decoded): the ground estimate's pose, or why there is none
+    pose: GroundPose | None = None
+    pose_problem: str | None = None
+
+
+@dataclass(frozen=True)
 class StopAndStandRequest:
     takeoff_pose: bool = False
 
@@ -209,7 +247,7 @@ class CalibrateRequest:
 MAX_CALIBRATION_HOLD_S = 10.0
 
 
-Request = (WalkRequest | StopAndStandRequest | TurnRequest | RotorAssistRequest
+Request = (WalkRequest | WalkToRequest | StopAndStandRequest | TurnRequest | RotorAssistRequest
            | LimbMoveRequest | GripperRequest | CalibrateRequest)
 
 
@@ -277,6 +315,22 @@ def decode_command(command: int, params: tuple[float, ...]) -> Request:
             raise ProtocolError(MavResult.DENIED, f"canter plan (param6) must be 0 auto or 1 as asked; got {plan:g}")
         return WalkRequest(distance_m=dist, direction_rad=math.radians(direction),
                            gait=GAITS[int(p3)], speed_fraction=_speed(p4), frame=int(p5), plan=int(plan))
+    if command == CMD_WALK_TO:
+        north, east = _finite("north (param1)", p1), _finite("east (param2)", p2)
+        if max(abs(north), abs(east)) > 1e4:
+            raise ProtocolError(MavResult.DENIED, f"target ({north:g}, {east:g}) m is not a local position")
+        if p3 not in (0.0, 1.0, 2.0, 3.0):
+            raise ProtocolError(MavResult.DENIED,
+                                f"gait must be 0 trot, 1 canter, 2 gallop, 3 canter_assisted; got {p3:g}")
+        accept = WALK_TO_ACCEPT_M if math.isnan(p5) or p5 == 0.0 else _finite("acceptance radius (param5)", p5)
+        lo, hi = WALK_TO_ACCEPT_RANGE_M
+        if not lo <= accept <= hi:
+            raise ProtocolError(MavResult.DENIED, f"acceptance radius {accept:g} m outside [{lo:g}, {hi:g}]")
+        plan = PLAN_AUTO if math.isnan(_p6) else _p6
+        if plan not in (PLAN_AUTO, PLAN_AS_ASKED):
+            raise ProtocolError(MavResult.DENIED, f"canter plan (param6) must be 0 auto or 1 as asked; got {plan:g}")
+        return WalkToRequest(north_m=north, east_m=east, gait=GAITS[int(p3)], speed_fraction=_speed(p4),
+                             accept_m=accept, plan=int(plan))
     if command == CMD_STOP_AND_STAND:
         return StopAndStandRequest(takeoff_pose=_flag("takeoff pose (param1)", p1))
     if command == CMD_TURN:
@@ -328,6 +382,9 @@ def encode_request(req: Request) -> tuple[int, tuple[float, ...]]:
     if isinstance(req, WalkRequest):
         return CMD_WALK, (req.distance_m, math.degrees(req.direction_rad), float(GAITS.index(req.gait)),
                           req.speed_fraction, float(req.frame), float(req.plan), nan)
+    if isinstance(req, WalkToRequest):
+        return CMD_WALK_TO, (req.north_m, req.east_m, float(GAITS.index(req.gait)), req.speed_fraction,
+                             req.accept_m, float(req.plan), nan)
     if isinstance(req, StopAndStandRequest):
         return CMD_STOP_AND_STAND, (1.0 if req.takeoff_pose else 0.0, 0, 0, 0, 0, 0, 0)
     if isinstance(req, TurnRequest):

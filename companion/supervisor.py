@@ -54,10 +54,14 @@ from enum import Enum
 from companion.protocol import (
     FRAME_LOCAL_NED,
     LEG_NAMES,
+    MAX_WALK_DISTANCE_M,
     PLAN_AUTO,
+    WALK_TO_JOIN_M,
+    WALK_TO_MAX_LEGS,
     CalibrateRequest,
     Faults,
     GripperRequest,
+    GroundPose,
     LimbMoveRequest,
     MavResult,
     Request,
@@ -65,6 +69,7 @@ from companion.protocol import (
     StopAndStandRequest,
     TurnRequest,
     WalkRequest,
+    WalkToRequest,
 )
 from companion.protocol import (
     SupervisorState as S,
@@ -133,6 +138,19 @@ class FcTelemetry:
 
 
 @dataclass(frozen=True)
+class WalkGoal:
+    """A WALK_TO's target: the walk runs in legs (each a gait plan) until the ground estimate
+    is within ``accept_m`` of it, at most ``WALK_TO_MAX_LEGS``."""
+
+    north_m: float
+    east_m: float
+    accept_m: float
+    origin: tuple[float, float]        # where the line to the target starts (NED)
+    speed_fraction: float = 1.0
+    leg: int = 1
+
+
+@dataclass(frozen=True)
 class Motion:
     """The motion the executor is carrying out; it reports ``MotionDone(token)`` at its end."""
 
@@ -141,6 +159,7 @@ class Motion:
     command_token: int | None = None   # the companion command awaiting its final ack, if any
     then_takeoff_pose: bool = False
     gait: str | None = None            # walk: the gait the executor was given
+    goal: WalkGoal | None = None       # walk: a WALK_TO's target
 
 
 @dataclass(frozen=True)
@@ -156,6 +175,7 @@ class SupervisorStatus:
     motion: Motion | None = None
     landing_commanded: bool = False
     next_internal_token: int = -1
+    walk_to_end: tuple[float, float] | None = None   # the target the last WALK_TO reached (NED)
     config: SupervisorConfig = field(default_factory=SupervisorConfig)
 
 
@@ -194,6 +214,7 @@ class MotionDone:
     token: int
     ok: bool = True
     reason: str = ""
+    pose: GroundPose | None = None     # the ground estimate as it ended (the component adds it)
 
 
 @dataclass(frozen=True)
@@ -247,6 +268,8 @@ class StartGait:
     distance_m: float
     speed_fraction: float
     rotor_assist: float = 0.0    # share of the weight the rotors carry during this walk
+    # a WALK_TO leg: the line to keep (start, target), NED; None: the walk's own line
+    line_ne: tuple[tuple[float, float], tuple[float, float]] | None = None
 
 
 @dataclass(frozen=True)
@@ -421,6 +444,8 @@ def _motion_guard(s: SupervisorStatus, what: str) -> str | None:
 def _command(s: SupervisorStatus, token: int, req: Request) -> Decision:
     if isinstance(req, (WalkRequest, TurnRequest)):
         return _walk_or_turn(s, token, req)
+    if isinstance(req, WalkToRequest):
+        return _walk_to(s, token, req)
     if isinstance(req, StopAndStandRequest):
         return _stop_and_stand(s, token, req)
     if isinstance(req, RotorAssistRequest):
@@ -462,7 +487,85 @@ def _calibrate(s: SupervisorStatus, token: int, req: CalibrateRequest) -> Decisi
                     (Ack(token, MavResult.IN_PROGRESS), StartCalibration(token, req), Report(text)))
 
 
-def _walk_or_turn(s: SupervisorStatus, token: int, req: WalkRequest | TurnRequest) -> Decision:
+def _fmt_ne(ne: tuple[float, float]) -> str:
+    return f"({ne[0]:.2f}, {ne[1]:.2f})"
+
+
+def _walk_to(s: SupervisorStatus, token: int, req: WalkToRequest) -> Decision:
+    """WALK_TO: the first leg is a local-frame WALK toward the target from the estimate's pose,
+    keeping the line from the last WALK_TO's target when the body is near it (a path)."""
+    reason = _motion_guard(s, "walk_to")
+    p = req.pose
+    if reason is None and p is None:
+        reason = f"walk_to refused: {req.pose_problem or 'no ground-pose estimate'}"
+    if reason is not None:
+        return _deny(s, token, reason)
+    target = (req.north_m, req.east_m)
+    dn, de = req.north_m - p.north_m, req.east_m - p.east_m
+    dist = math.hypot(dn, de)
+    if dist > MAX_WALK_DISTANCE_M:
+        return _deny(s, token, f"walk_to refused: the target is {dist:.1f} m away (at most {MAX_WALK_DISTANCE_M:g} m)")
+    if dist <= req.accept_m and s.state not in GAIT_STATES:
+        d = _walk_or_turn(s, token, WalkRequest(max(dist, 1e-3), 0.0, req.gait, req.speed_fraction))
+        if d.denied is not None:      # the same refusals as a walk (armed, gripper closed, ...)
+            return d
+        return Decision(replace(s, walk_to_end=target),
+                        (Ack(token, MavResult.ACCEPTED),
+                         Report(f"walk_to {_fmt_ne(target)}: already there ({dist * 100:.1f} cm, "
+                                f"acceptance {req.accept_m * 100:.0f} cm)")))
+    last = s.walk_to_end
+    joined = last is not None and math.hypot(last[0] - p.north_m, last[1] - p.east_m) <= WALK_TO_JOIN_M
+    origin = last if joined else (p.north_m, p.east_m)
+    if math.hypot(target[0] - origin[0], target[1] - origin[1]) < 1e-3:
+        origin = (p.north_m, p.east_m)
+    walk = WalkRequest(max(dist, 1e-3), math.atan2(de, dn), req.gait, req.speed_fraction, FRAME_LOCAL_NED, req.plan)
+    goal = WalkGoal(req.north_m, req.east_m, req.accept_m, origin, req.speed_fraction)
+    d = _walk_or_turn(s, token, walk, line_ne=(origin, target), goal=goal)
+    if d.denied is not None:
+        return d
+    text = (f"walk_to {_fmt_ne(target)}: {dist:.2f} m from {_fmt_ne((p.north_m, p.east_m))}"
+            + (f" on the path from {_fmt_ne(origin)}" if joined else ""))
+    return Decision(d.status, (*d.actions, Report(text)))
+
+
+def _walk_to_leg_done(s: SupervisorStatus, m: Motion, ev: MotionDone) -> Decision:
+    """A WALK_TO leg stood: done within the acceptance radius, else one more leg, or FAILED."""
+    g = m.goal
+    acts: list[Action] = []
+    target = (g.north_m, g.east_m)
+    p = ev.pose
+    if p is not None:
+        dn, de = g.north_m - p.north_m, g.east_m - p.east_m
+        left = math.hypot(dn, de)
+        if left <= g.accept_m:
+            if s.state == S.ROTOR_WALKING:
+                acts.append(SetRotorAssist(0.0))
+            sigma = f", estimate +-{p.sigma_m * 100:.1f} cm" if math.isfinite(p.sigma_m) else ""
+            acts += [Ack(m.command_token, MavResult.ACCEPTED),
+                     Report(f"walk_to done: {left * 100:.1f} cm from {_fmt_ne(target)} after "
+                            f"{g.leg} leg{'s' if g.leg > 1 else ''}{sigma}")]
+            return Decision(replace(s, motion=None, legs_pose=Pose.STANCE, state=_ground_state(s),
+                                    walk_to_end=target), tuple(acts))
+        if g.leg < WALK_TO_MAX_LEGS:
+            direction = math.remainder(math.atan2(de, dn) - p.yaw_rad, 2 * math.pi)
+            line = ((p.north_m, p.east_m), target)
+            acts += [StartGait(m.token, m.gait, direction, left, g.speed_fraction, rotor_assist=s.rotor_assist,
+                               line_ne=line),
+                     Report(f"walk_to {_fmt_ne(target)}: {left * 100:.1f} cm to go, leg {g.leg + 1} "
+                            f"of at most {WALK_TO_MAX_LEGS}")]
+            return Decision(replace(s, motion=replace(m, goal=replace(g, leg=g.leg + 1))), tuple(acts))
+        reason = (f"{left * 100:.1f} cm from {_fmt_ne(target)} after {g.leg} legs "
+                  f"(acceptance {g.accept_m * 100:.0f} cm)")
+    else:
+        reason = "no ground-pose estimate as the walk ended: cannot tell where the target is"
+    if s.state == S.ROTOR_WALKING:
+        acts.append(SetRotorAssist(0.0))
+    acts += [Ack(m.command_token, MavResult.FAILED, reason), Report(f"walk_to failed: {reason}", 4)]
+    return Decision(replace(s, motion=None, legs_pose=Pose.STANCE, state=_ground_state(s)), tuple(acts))
+
+
+def _walk_or_turn(s: SupervisorStatus, token: int, req: WalkRequest | TurnRequest,
+                  line_ne=None, goal: WalkGoal | None = None) -> Decision:
     walk = isinstance(req, WalkRequest)
     what = "walk" if walk else "turn"
     reason = _motion_guard(s, what)
@@ -500,7 +603,7 @@ def _walk_or_turn(s: SupervisorStatus, token: int, req: WalkRequest | TurnReques
     actions: list[Action] = list(_cancel_active(s, MavResult.CANCELLED, f"superseded by a new {what}"))
     if walk:
         actions.append(StartGait(token, gait, direction, req.distance_m, req.speed_fraction,
-                                 rotor_assist=s.rotor_assist))
+                                 rotor_assist=s.rotor_assist, line_ne=line_ne))
         text = (f"walk {gait} {req.distance_m:.2f} m at {math.degrees(direction):.0f} deg body")
         if gait != req.gait:
             text += " (straight-body canter: the rotors hold it level)"
@@ -517,7 +620,8 @@ def _walk_or_turn(s: SupervisorStatus, token: int, req: WalkRequest | TurnReques
     actions.insert(0, Ack(token, MavResult.IN_PROGRESS))
     actions.append(Report(text))
     return Decision(replace(s, state=state, legs_pose=Pose.GAIT,
-                            motion=Motion(token, "walk" if walk else "turn", token, gait=gait)), tuple(actions))
+                            motion=Motion(token, "walk" if walk else "turn", token, gait=gait, goal=goal)),
+                    tuple(actions))
 
 
 def _stop_and_stand(s: SupervisorStatus, token: int, req: StopAndStandRequest) -> Decision:
@@ -828,6 +932,8 @@ def _motion_done(s: SupervisorStatus, ev: MotionDone) -> Decision:
                                     legs_pose=Pose.LIMB if back else Pose.STANCE), tuple(acts))
         return Decision(replace(s, motion=None, state=_ground_state(s), legs_pose=Pose.MOVING,
                                 manip_leg=None), tuple(acts))
+    if m.kind == "walk" and m.goal is not None:
+        return _walk_to_leg_done(s, m, ev)
     if m.kind == "limb":
         acts.append(Ack(m.command_token, MavResult.ACCEPTED))
         acts.append(Report(f"leg {s.manip_leg + 1} at target"))

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Land-and-walk with MAVSDK: fly, land on the legs, walk, grasp, fly home.
+"""Land-and-walk with MAVSDK: fly, land on the legs, walk, walk a corner, grasp, fly home.
 
 Run it against the simulated vehicle (``morphogear sim`` + ``morphogear companion``, or
 ``morphogear demo`` which starts both and runs this same mission) or against the robot, where
@@ -79,6 +79,12 @@ async def mission(connection: str) -> int:
 
             say("walk 1 m forward with the trot")
             await legs.walk(1.0, direction_deg=0.0, gait="trot")
+
+            say("walk a corner on the ground estimate: 0.21 m right, then 0.21 m forward (WALK_TO)")
+            origin = await legs.walk_path([(0.0, 0.21), (0.21, 0.21)], gait="trot",
+                                          on_waypoint=lambda i, ne: say(f"waypoint {i + 1} reached: "
+                                                                        f"({ne[0]:.2f}, {ne[1]:.2f}) m NED"))
+            say(f"path walked from ({origin[0]:.2f}, {origin[1]:.2f}) m NED")
 
             say("grasp with limb 1 and release")
             await legs.limb_move(1, 0.36, 0.36, 0.30)

@@ -181,3 +181,41 @@ def test_line_keeper_corrects_each_next_cycle_back_across_the_line():
     for _cycle, lat, head in corrections:
         assert -eng.max_lateral_m <= lat < -0.005 and abs(head) < 0.01   # back to the left, within bounds
     eng.correct(*corrections[-1][1:])                             # what Body.request_correction does
+
+
+def test_ground_pose_for_walk_to_and_its_problem_before_landing():
+    nav, clock, _ = _nav()
+    pose, problem = nav.ground_pose()
+    assert pose is None and "no ground-pose estimate" in problem
+    _fc(nav, x=1.0, y=2.0, yaw=0.3)
+    pose, problem = nav.ground_pose()
+    assert problem is None
+    assert (pose.north_m, pose.east_m) == (1.0, 2.0) and abs(pose.yaw_rad - 0.3) < 1e-6
+    assert math.isfinite(pose.sigma_m) and pose.sigma_m > 0
+
+
+def test_line_keeper_keeps_a_walk_to_legs_own_line():
+    """A WALK_TO leg's line (Body.walk_line) is kept, not the one from where the body began:
+    the mocap has the body at east 2.03, the leg's line runs north along east 2.05, so the
+    trim goes right; a plain walk from the same spot keeps its own line (no trim to speak of)."""
+    from companion.ground_nav import LineKeeper
+
+    results = {}
+    for name, line in (("walk_to", ((1.0, 2.05), (3.0, 2.05))), ("walk", None)):
+        nav, clock, _ = _nav()
+        _fc(nav, x=1.0, y=2.03, yaw=0.0)
+        eng = GaitEngine(load_robot(), load_gait())
+        asked = []
+        keeper = LineKeeper(nav, eng, lambda lat, yaw, asked=asked: asked.append(lat), line_source=lambda line=line: line)
+        eng.command(WalkCommand("gallop", 0.0, 0.42))
+        while eng.tick().state != "walking":
+            keeper.tick()
+        for _ in range(40):
+            clock.t += 0.01
+            nav.on_external_pose(_decoded(SCRIPT, SCRIPT.att_pos_mocap_encode(0, [1, 0, 0, 0], 1.05, 2.03, -0.3)),
+                                 "scripts")
+            eng.tick()
+            keeper.tick()
+        results[name] = asked[-1]
+    assert 0.01 < results["walk_to"] < 0.025, results
+    assert abs(results["walk"]) < 0.005, results

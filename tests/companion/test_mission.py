@@ -16,6 +16,8 @@ def test_example_mission_loads():
     assert "walk" in kinds and "grasp" in kinds and kinds[-1] == "rtl"
     walk = steps[kinds.index("walk")]
     assert walk.args == {"distance_m": 1.0, "direction_deg": 0.0, "gait": "trot"}
+    path = steps[kinds.index("walk_path")]
+    assert path.args == {"waypoints": [(0.0, 0.21), (0.21, 0.21)], "gait": "trot"}
 
 
 @pytest.mark.parametrize("body,words", [
@@ -27,6 +29,11 @@ def test_example_mission_loads():
     ('[[step]]\nkind = "grasp"\nleg = 5\n', "grasp.leg: 5 is outside [1, 4]"),
     ('[[step]]\nkind = "grasp"\nleg = 1.5\n', "expected a whole number"),
     ('[[step\nkind = "arm"\n', "line 2"),
+    ('[[step]]\nkind = "walk_path"\nwaypoints = []\n', "walk_path.waypoints: expected a list of 1..50"),
+    ('[[step]]\nkind = "walk_path"\nwaypoints = [[1, 0], [2]]\n', "walk_path.waypoints[1]: expected [north_m, east_m]"),
+    ('[[step]]\nkind = "walk_path"\nwaypoints = [[1, true]]\n', "waypoints[0]: expected [north_m, east_m]"),
+    ('[[step]]\nkind = "walk_path"\nwaypoints = [[60, 0]]\n', "waypoints[0]: [60, 0] is outside [-50.0, 50.0]"),
+    ('[[step]]\nkind = "walk_path"\nwaypoints = [[1, 0]]\naccept_m = 0\n', "walk_path.accept_m: 0 is outside"),
 ])
 def test_bad_mission_file(tmp_path, body, words):
     p = tmp_path / "m.toml"

@@ -72,6 +72,27 @@ def test_walked_the_commanded_metre_within_10_cm(mission_run):
     assert abs(walked - 1.0) < 0.10, walked
 
 
+def test_walk_to_corner_reached_both_waypoints_on_the_fc_position(mission_run):
+    """The example's corner (WALK_TO 0.21 m east, then 0.21 m north of where it stood): the
+    companion says each waypoint was reached by its estimate, and the FC's own position (the
+    sim's GPS-like source, not the companion's estimate) moved there within 8 cm."""
+    out, _ = mission_run
+    msgs = _tlog(out)
+    texts = [(i, m.text) for i, m in enumerate(msgs)
+             if m.get_type() == "STATUSTEXT" and m.get_srcComponent() == 191]
+    start = next(i for i, t in texts if t.startswith("walk_to ("))
+    dones = [i for i, t in texts if t.startswith("walk_to done: ")]
+    assert len(dones) == 2 and not any(t.startswith("walk_to failed") for _, t in texts), texts[-40:]
+    assert "on the path from" in next(t for i, t in texts if dones[0] < i < dones[1] and t.startswith("walk_to ("))
+    pos = [(i, m.x, m.y) for i, m in enumerate(msgs)
+           if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 1 and m.get_srcComponent() == 1]
+    before = np.array([(x, y) for i, x, y in pos if start - 200 < i < start][-10:]).mean(axis=0)
+    for done, want in zip(dones, ((0.0, 0.21), (0.21, 0.21)), strict=True):
+        after = np.array([(x, y) for i, x, y in pos if done < i < done + 400][:10])
+        assert len(after) >= 5
+        assert np.linalg.norm(after.mean(axis=0) - before - want) < 0.08, (after.mean(axis=0) - before, want)
+
+
 def test_gripper_servo_moved_and_landing_disarmed(mission_run):
     out, _ = mission_run
     robot = load_robot()
