@@ -86,7 +86,12 @@ def cross_track(samples, t0: float, t1: float) -> tuple[float, float, float]:
     return float(np.sqrt(np.mean(cross ** 2))), float(np.max(np.abs(cross))), float(along[-1])
 
 
-def one_run(mode: str, args, out: Path) -> tuple[float, float, float, float]:
+def start_stack(mode: str, args, out: Path, tag: str | None = None):
+    """``morphogear sim`` (mocap to a relay) and ``morphogear companion`` with line keeping
+    ``mode`` (off, cycles, ticks, trim); returns (processes, relay, script link), standing with
+    the mocap fused; logs in ``out`` named by ``tag`` (default ``mode``). The caller stops them
+    (``stop_all``, ``relay.close``)."""
+    tag = tag or mode
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     py = [sys.executable, "-m", "companion.cli"]
     fc_port = free_port()
@@ -94,14 +99,14 @@ def one_run(mode: str, args, out: Path) -> tuple[float, float, float, float]:
     relay = MocapRelay(relay_port, gcs_port)
     procs = []
     try:
-        sim_log = out / f"sim-{mode}.log"
+        sim_log = out / f"sim-{tag}.log"
         sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}",
                                      "--joint-errors-seed", str(args.seed),
                                      "--mocap", f"udpout:127.0.0.1:{relay_port}", "--mocap-hz", "50"],
                                stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
         procs.append(sim)
         servos = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
-        comp_log = out / f"companion-{mode}.log"
+        comp_log = out / f"companion-{tag}.log"
         keeping = [] if mode == "off" else ["--body-trim-hz", f"{args.hz:g}", "--line-keeping", mode]
         comp = subprocess.Popen(py + ["companion", "--fc", f"tcp:127.0.0.1:{fc_port}", "--servos", servos,
                                       "--scripts", f"udpout:127.0.0.1:{scripts_port}",
@@ -113,6 +118,16 @@ def one_run(mode: str, args, out: Path) -> tuple[float, float, float, float]:
         link = mavutil.mavlink_connection(f"udpin:127.0.0.1:{scripts_port}", source_system=255, source_component=190)
         link.wait_heartbeat(timeout=20)
         time.sleep(3.0)                     # standing, the estimator has the mocap
+        return procs, relay, link
+    except BaseException:
+        stop_all(procs)
+        relay.close()
+        raise
+
+
+def one_run(mode: str, args, out: Path) -> tuple[float, float, float, float]:
+    procs, relay, link = start_stack(mode, args, out)
+    try:
         gait = GAITS.index(args.gait)
         t0 = time.monotonic()
         link.mav.command_long_send(1, 191, CMD_WALK, 0, args.distance, 0.0, gait, 1.0, 0, 0, 1)

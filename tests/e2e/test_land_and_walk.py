@@ -78,8 +78,16 @@ def test_walk_to_corner_reached_both_waypoints_on_the_fc_position(mission_run):
     sim's GPS-like source, not the companion's estimate) moved there within 8 cm."""
     out, _ = mission_run
     msgs = _tlog(out)
-    texts = [(i, m.text) for i, m in enumerate(msgs)
-             if m.get_type() == "STATUSTEXT" and m.get_srcComponent() == 191]
+    texts, chunks = [], {}          # STATUSTEXTs, their MAVLink 2 chunks (same id) joined
+    for i, m in enumerate(msgs):
+        if m.get_type() != "STATUSTEXT" or m.get_srcComponent() != 191:
+            continue
+        if not m.id:
+            texts.append((i, m.text))
+            continue
+        chunks.setdefault(m.id, (i, []))[1].append(m.text)
+        if len(m.text.encode()) < 50:
+            texts.append((chunks[m.id][0], "".join(chunks.pop(m.id)[1])))
     start = next(i for i, t in texts if t.startswith("walk_to ("))
     dones = [i for i, t in texts if t.startswith("walk_to done: ")]
     assert len(dones) == 2 and not any(t.startswith("walk_to failed") for _, t in texts), texts[-40:]

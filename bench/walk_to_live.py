@@ -1,0 +1,164 @@
+"""Benchmark: the running companion walking the paper's right-angle path, WALK against WALK_TO.
+
+The paper's right-angle trial is 4 trot steps forward, then 4 to the right (0.84 m each at
+the 0.21 m step). Here real processes walk it in real time: ``morphogear sim`` (the robot with
+the joint-zero errors of ``--joint-errors-seed``) streams its truth pose as ATT_POS_MOCAP at
+50 Hz, which ``bench/line_keeping_live.py``'s relay records and forwards to the companion's
+ground-station endpoint, so the companion's ground estimator fuses it. Each setting is a
+command style and a line keeping setting (the companion's ``--line-keeping``, or ``off``):
+
+* ``walk``: two body-frame WALK commands, 0.84 m forward then 0.84 m right, each keeping the
+  line from where it began (what a script had before WALK_TO);
+* ``walk_to``: two WALK_TO commands to the path's corner and end, computed from the
+  companion's estimate as the run starts (``mg_pos_n``/``mg_pos_e``/``mg_pos_yaw``): the second
+  line starts at the corner, and each ends within the acceptance radius (``--accept``).
+
+Reported per run and as means, with the ratio against the first setting: the truth's
+cross-track RMSE and max against the path polyline (the paper's measure), the truth's distance
+from the corner and from the end when each command ended, the legs WALK_TO needed, the time.
+
+    python bench/walk_to_live.py [--runs 2] [--settings walk/off,walk/cycles,walk_to/cycles]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from line_keeping_live import start_stack  # noqa: E402
+
+from companion.commands.demo_cmd import stop_all  # noqa: E402
+from companion.protocol import CMD_WALK, CMD_WALK_TO, GAITS  # noqa: E402
+
+KEEPING = ("off", "cycles", "ticks", "trim")
+
+
+def path_errors(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance (m) of each (north, east) point from the polyline ``path``."""
+    best = np.full(len(points), np.inf)
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        ab = b - a
+        t = np.clip(((points - a) @ ab) / (ab @ ab), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(points - (a + t[:, None] * ab), axis=1))
+    return best
+
+
+def wait_pose(link, timeout_s: float = 10.0) -> tuple[float, float, float]:
+    vals: dict[str, float] = {}
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and len(vals) < 3:
+        m = link.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=0.5)
+        if m is not None and m.get_srcComponent() == 191 and m.name in ("mg_pos_n", "mg_pos_e", "mg_pos_yaw"):
+            vals[m.name] = float(m.value)
+    if len(vals) < 3:
+        raise SystemExit("no ground estimate (mg_pos_*) from the companion")
+    return vals["mg_pos_n"], vals["mg_pos_e"], vals["mg_pos_yaw"]
+
+
+def run_command(link, command: int, params, timeout_s: float, texts: list[str]) -> int:
+    link.mav.command_long_send(1, 191, command, 0, *params)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        m = link.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.5)
+        if m is None:
+            continue
+        if m.get_type() == "STATUSTEXT":
+            if m.get_srcComponent() == 191:
+                texts.append(m.text)
+        elif m.command == command and m.result != mavlink.MAV_RESULT_IN_PROGRESS:
+            return int(m.result)
+    return -1
+
+
+def one_run(setting: str, args, out: Path, run_id: int) -> dict:
+    command, keeping = setting.split("/")
+    procs, relay, link = start_stack(keeping, args, out, tag=f"{command}-{keeping}-{run_id}")
+    try:
+        n0, e0, yaw = wait_pose(link)
+        leg = args.steps * args.step_m
+        fwd, right = np.array([math.cos(yaw), math.sin(yaw)]), np.array([-math.sin(yaw), math.cos(yaw)])
+        path = np.array([(n0, e0), (n0, e0) + leg * fwd, (n0, e0) + leg * fwd + leg * right])
+        gait = GAITS.index(args.gait)
+        texts: list[str] = []
+        timeout = 30.0 + leg / 0.03
+        t0 = time.monotonic()
+        ends = []
+        for k, target in enumerate(path[1:]):
+            if command == "walk":
+                params = (leg, 90.0 * k, gait, 1.0, 0, 0, k + 1)
+                result = run_command(link, CMD_WALK, params, timeout, texts)
+            else:
+                params = (float(target[0]), float(target[1]), gait, 1.0, args.accept, 0, k + 1)
+                result = run_command(link, CMD_WALK_TO, params, timeout, texts)
+            ends.append(time.monotonic())
+            if result != mavlink.MAV_RESULT_ACCEPTED:
+                raise SystemExit(f"{setting}: command {k + 1} ended with result {result}: {texts[-5:]} (logs in {out})")
+        t1 = time.monotonic()
+        time.sleep(0.5)
+        s = np.array([r for r in relay.samples if t0 <= r[0] <= t1 + 0.5])
+        if len(s) < 10:
+            raise SystemExit("no truth samples: is the mocap stream up?")
+        err = path_errors(s[:, 1:3], path)
+        at = []
+        for t_end, target in zip(ends, path[1:], strict=True):
+            i = int(np.searchsorted(s[:, 0], t_end))
+            at.append(float(np.linalg.norm(s[min(i, len(s) - 1), 1:3] - target)))
+        legs = sum(1 for t in texts if "to go, leg" in t)
+        link.close()
+        return {"rmse": float(np.sqrt(np.mean(err ** 2))), "max": float(err.max()), "corner": at[0],
+                "end": at[1], "extra_legs": legs, "seconds": t1 - t0}
+    finally:
+        stop_all(procs)
+        relay.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 epilog="Each run starts its own sim and companion (about 45 s a run).")
+    ap.add_argument("--settings", default="walk/off,walk/cycles,walk_to/cycles",
+                    help="comma-separated COMMAND/KEEPING: COMMAND walk or walk_to, KEEPING off or the "
+                         "companion's --line-keeping cycles / ticks / trim; the first is the baseline "
+                         "(default walk/off,walk/cycles,walk_to/cycles)")
+    ap.add_argument("--runs", type=int, default=2, help="runs per setting (default 2)")
+    ap.add_argument("--gait", choices=("trot", "canter", "gallop"), default="trot")
+    ap.add_argument("--steps", type=int, default=4, help="gait steps per leg of the path (paper: 4)")
+    ap.add_argument("--step-m", type=float, default=0.21, help="step length, m (params/gait.toml: 0.21)")
+    ap.add_argument("--accept", type=float, default=0.05, help="WALK_TO acceptance radius, m (default 0.05)")
+    ap.add_argument("--hz", type=float, default=50.0, help="the line keeper's rate, --body-trim-hz (default 50)")
+    ap.add_argument("--seed", type=int, default=0, help="the sim robot's joint-zero errors (--joint-errors-seed)")
+    args = ap.parse_args()
+    settings = args.settings.split(",")
+    for st in settings:
+        c, _, k = st.partition("/")
+        if c not in ("walk", "walk_to") or k not in KEEPING:
+            ap.error(f"bad setting {st!r}: COMMAND/KEEPING with COMMAND walk or walk_to, KEEPING one of {KEEPING}")
+    out = Path(tempfile.mkdtemp(prefix="walk_to_live-"))
+    leg = args.steps * args.step_m
+    print(f"right-angle path live: {args.gait}, {leg:.2f} m forward then {leg:.2f} m right, {args.runs} run(s) "
+          f"per setting, robot errors of seed {args.seed} (logs in {out})", flush=True)
+    table: dict[str, list[dict]] = {}
+    for st in settings:
+        for i in range(args.runs):
+            r = one_run(st, args, out, i)
+            table.setdefault(st, []).append(r)
+            print(f"  {st:>15}, run {i + 1}: cross-track RMSE {r['rmse'] * 100:5.2f} cm, max {r['max'] * 100:5.2f} cm; "
+                  f"off the corner {r['corner'] * 100:5.1f} cm, off the end {r['end'] * 100:5.1f} cm; "
+                  f"{r['extra_legs']} extra leg(s); {r['seconds']:.0f} s", flush=True)
+    base = np.mean([r["rmse"] for r in table[settings[0]]])
+    print("\nsetting            RMSE     max      corner   end      RMSE ratio to the first   (means, cm)")
+    for st, runs in table.items():
+        m = {k: np.mean([r[k] for r in runs]) for k in ("rmse", "max", "corner", "end")}
+        print(f"  {st:>15}  {m['rmse'] * 100:6.2f}  {m['max'] * 100:6.2f}   {m['corner'] * 100:6.1f}   "
+              f"{m['end'] * 100:6.1f}   {m['rmse'] / base:5.2f}")
+
+
+if __name__ == "__main__":
+    main()
