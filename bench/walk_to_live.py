@@ -113,8 +113,11 @@ def one_run(setting: str, args, out: Path, run_id: int) -> dict:
             at.append(float(np.linalg.norm(s[min(i, len(s) - 1), 1:3] - target)))
         legs = sum(1 for t in texts if "to go, leg" in t)
         link.close()
+        first = s[:, 0] <= ends[0]
         return {"rmse": float(np.sqrt(np.mean(err ** 2))), "max": float(err.max()), "corner": at[0],
-                "end": at[1], "extra_legs": legs, "seconds": t1 - t0}
+                "end": at[1], "extra_legs": legs, "seconds": t1 - t0,
+                "rmse_legs": (float(np.sqrt(np.mean(err[first] ** 2))), float(np.sqrt(np.mean(err[~first] ** 2)))),
+                "track": s[:, 1:3], "path": path}
     finally:
         stop_all(procs)
         relay.close()
@@ -134,6 +137,7 @@ def main() -> None:
     ap.add_argument("--accept", type=float, default=0.05, help="WALK_TO acceptance radius, m (default 0.05)")
     ap.add_argument("--hz", type=float, default=50.0, help="the line keeper's rate, --body-trim-hz (default 50)")
     ap.add_argument("--seed", type=int, default=0, help="the sim robot's joint-zero errors (--joint-errors-seed)")
+    ap.add_argument("--plot", help="write the tracks here (PNG; default walk_to_live.png in the log folder)")
     args = ap.parse_args()
     settings = args.settings.split(",")
     for st in settings:
@@ -149,7 +153,8 @@ def main() -> None:
         for i in range(args.runs):
             r = one_run(st, args, out, i)
             table.setdefault(st, []).append(r)
-            print(f"  {st:>15}, run {i + 1}: cross-track RMSE {r['rmse'] * 100:5.2f} cm, max {r['max'] * 100:5.2f} cm; "
+            print(f"  {st:>15}, run {i + 1}: cross-track RMSE {r['rmse'] * 100:5.2f} cm (forward "
+                  f"{r['rmse_legs'][0] * 100:.2f}, right {r['rmse_legs'][1] * 100:.2f}), max {r['max'] * 100:5.2f} cm; "
                   f"off the corner {r['corner'] * 100:5.1f} cm, off the end {r['end'] * 100:5.1f} cm; "
                   f"{r['extra_legs']} extra leg(s); {r['seconds']:.0f} s", flush=True)
     base = np.mean([r["rmse"] for r in table[settings[0]]])
@@ -158,6 +163,40 @@ def main() -> None:
         m = {k: np.mean([r[k] for r in runs]) for k in ("rmse", "max", "corner", "end")}
         print(f"  {st:>15}  {m['rmse'] * 100:6.2f}  {m['max'] * 100:6.2f}   {m['corner'] * 100:6.1f}   "
               f"{m['end'] * 100:6.1f}   {m['rmse'] / base:5.2f}")
+    plot = Path(args.plot) if args.plot else out / "walk_to_live.png"
+    plot_tracks(table, plot)
+    print(f"\nplot: {plot}")
+
+
+def plot_tracks(table: dict[str, list[dict]], path: Path) -> None:
+    """The path and every run's truth track, from above (east right, north up), in the path's
+    own frame (forward up, right to the right) so runs with different start poses overlay."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, (st, runs) in enumerate(table.items()):
+        for j, r in enumerate(runs):
+            p0, p = r["path"][0], r["path"]
+            fwd = (p[1] - p0) / np.linalg.norm(p[1] - p0)
+            right = (p[2] - p[1]) / np.linalg.norm(p[2] - p[1])
+            xy = np.column_stack([(r["track"] - p0) @ right, (r["track"] - p0) @ fwd])
+            ax.plot(xy[:, 0] * 100, xy[:, 1] * 100, color=colours[k % len(colours)], lw=1.0,
+                    label=f"{st} (RMSE {np.mean([q['rmse'] for q in runs]) * 100:.1f} cm)" if j == 0 else None)
+    p = next(iter(table.values()))[0]["path"]
+    leg = np.linalg.norm(p[1] - p[0])
+    ax.plot([0, 0, leg * 100], [0, leg * 100, leg * 100], "k--", lw=1.0, label="path")
+    ax.set_xlabel("right of the start, cm")
+    ax.set_ylabel("forward of the start, cm")
+    ax.set_aspect("equal")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title("right-angle path in the running companion (truth)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
