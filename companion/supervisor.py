@@ -471,6 +471,9 @@ def _calibrate(s: SupervisorStatus, token: int, req: CalibrateRequest) -> Decisi
         reason = "calibration refused: the FC does not say landed (on four feet on the ground)"
     if reason is None and s.fc.armed:
         reason = "calibration refused: motors armed (disarm first)"
+    if reason is None and s.faults & Faults.BATTERY_LOW:
+        reason = ("calibration refused: battery low (a sagging supply weakens the servos the fit "
+                  "relies on, and the routine must not end on a flat pack; charge first)")
     if reason is None and any(s.grippers_closed):
         closed = [i + 1 for i, c in enumerate(s.grippers_closed) if c]
         reason = f"calibration refused: gripper {closed} closed (the feet must stand on the ground)"
@@ -801,6 +804,9 @@ def _fc_update(s: SupervisorStatus, fc: FcTelemetry) -> Decision:
     if low and s.state == S.ROTOR_WALKING:
         s, more = _failsafe_stop(s, f"battery low ({why})", halt=False)
         acts += [*more, Report("battery low: rotor assist cut, gait stopped, standing", 2)]
+    elif newly_low and s.state == S.CALIBRATING:
+        s, more = _failsafe_stop(s, f"battery low ({why}): calibration aborted, nothing written", halt=False)
+        acts += [*more, Report("battery low: calibration aborted, returning to stance", 2)]
     elif newly_low and s.state == S.WALKING:
         # on the legs alone: stop at the next safe point and stand (once, when it turns low;
         # a new WALK is the operator's call, e.g. to walk to where the pack can be changed)

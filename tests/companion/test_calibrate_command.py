@@ -192,6 +192,18 @@ def test_a_fault_aborts_the_calibration(event, fragment, action):
     assert any(isinstance(x, action) for x in acts) and s.state == S.ON_GROUND
 
 
+def test_low_battery_refuses_and_aborts_the_calibration():
+    low = FcTelemetry(armed=False, landed_state=1, battery_remaining_pct=10, yaw_rad=0.0)
+    s, _ = run(on_ground(), FcUpdate(low))
+    _, acts = run(s, CommandReceived(5, CAL))
+    assert "battery low" in denied(acts, 5) and not any(isinstance(a, StartCalibration) for a in acts)
+    s, _ = calibrating()
+    s, acts = run(s, FcUpdate(low))
+    (a,) = acks(acts, 1)
+    assert a.result == MavResult.FAILED and "battery low" in a.reason and "nothing written" in a.reason
+    assert any(isinstance(x, StopGait) for x in acts) and s.state == S.ON_GROUND and s.legs_pose == Pose.MOVING
+
+
 def test_lift_off_aborts_the_calibration():
     s, _ = calibrating()
     s, acts = run(s, FcUpdate(AIR))
