@@ -35,7 +35,7 @@ id     name             params
                         p6 canter plan as WALK. Walks the straight line from where the last
                         WALK_TO ended (if the body is within 0.25 m of it: a path's corners stay
                         on the path) or from the body, keeps the line on the estimate, then
-                        walks on (at most 3 legs in all) until the estimate is within the
+                        walks on (at most 3 legs in all, the later ones trotting) until the estimate is within the
                         acceptance radius; FAILED with the distance left if not. Needs a ground
                         estimate (the FC says landed)
 211    DO_GRIPPER       p1 gripper instance 1..4 (= leg), p2 action 0 release, 1 grab
@@ -95,6 +95,10 @@ WALK_TO_ACCEPT_M = 0.05          # WALK_TO's default acceptance radius
 WALK_TO_ACCEPT_RANGE_M = (0.01, 1.0)
 WALK_TO_JOIN_M = 0.25            # a WALK_TO starts from the last one's target within this of it
 WALK_TO_MAX_LEGS = 3             # the walk, then at most two short ones for what is left
+# the short legs for what is left walk the trot, whatever the first leg's gait: the steadiest
+# for a step or less (live, a one-cycle canter of 8 cm ended 2.5 cm *behind* where it began:
+# its start and stop transitions on two feet outweigh so short a step)
+WALK_TO_APPROACH_GAIT = "trot"
 MAX_SPEED_FRACTION = 2.0
 MAX_LIMB_REACH_M = 1.0       # coarse box check here; the grasp mode checks real reachability
 PROGRESS_PERIOD_S = 0.5      # IN_PROGRESS keep-alive period (MAVSDK waits ~1.5 s per update)

@@ -56,6 +56,7 @@ from companion.protocol import (
     LEG_NAMES,
     MAX_WALK_DISTANCE_M,
     PLAN_AUTO,
+    WALK_TO_APPROACH_GAIT,
     WALK_TO_JOIN_M,
     WALK_TO_MAX_LEGS,
     CalibrateRequest,
@@ -552,11 +553,12 @@ def _walk_to_leg_done(s: SupervisorStatus, m: Motion, ev: MotionDone) -> Decisio
         if g.leg < WALK_TO_MAX_LEGS:
             direction = math.remainder(math.atan2(de, dn) - p.yaw_rad, 2 * math.pi)
             line = ((p.north_m, p.east_m), target)
-            acts += [StartGait(m.token, m.gait, direction, left, g.speed_fraction, rotor_assist=s.rotor_assist,
-                               line_ne=line),
-                     Report(f"walk_to {_fmt_ne(target)}: {left * 100:.1f} cm to go, leg {g.leg + 1} "
-                            f"of at most {WALK_TO_MAX_LEGS}")]
-            return Decision(replace(s, motion=replace(m, goal=replace(g, leg=g.leg + 1))), tuple(acts))
+            acts += [StartGait(m.token, WALK_TO_APPROACH_GAIT, direction, left, g.speed_fraction,
+                               rotor_assist=s.rotor_assist, line_ne=line),
+                     Report(f"walk_to {_fmt_ne(target)}: {left * 100:.1f} cm to go from "
+                            f"{_fmt_ne((p.north_m, p.east_m))}, leg {g.leg + 1} of at most {WALK_TO_MAX_LEGS}")]
+            return Decision(replace(s, motion=replace(m, gait=WALK_TO_APPROACH_GAIT, goal=replace(g, leg=g.leg + 1))),
+                            tuple(acts))
         reason = (f"{left * 100:.1f} cm from {_fmt_ne(target)} after {g.leg} legs "
                   f"(acceptance {g.accept_m * 100:.0f} cm)")
     else:

@@ -127,12 +127,19 @@ def test_walks_on_until_within_the_acceptance_radius():
     assert g.direction_rad == pytest.approx(math.atan2(-0.01, 0.08))
     assert g.line_ne == ((0.92, 0.01), (1.0, 0.0))
     assert s.state == S.WALKING and s.motion.goal.leg == 2
-    assert any(isinstance(a, Report) and "8.1 cm to go, leg 2" in a.text for a in acts)
+    assert any(isinstance(a, Report) and "8.1 cm to go from (0.92, 0.01), leg 2" in a.text for a in acts)
     s, acts = run(s, MotionDone(1, pose=GroundPose(0.99, 0.0, 0.0, 0.01)))
     assert acks(acts, 1) == [Ack(1, MavResult.ACCEPTED)] and not gaits(acts)
     assert s.state == S.ON_GROUND and s.legs_pose == Pose.STANCE and s.motion is None
     assert s.walk_to_end == (1.0, 0.0)
     assert any(isinstance(a, Report) and a.text.startswith("walk_to done: 1.0 cm") for a in acts)
+
+
+def test_the_legs_for_what_is_left_trot_whatever_the_first_legs_gait():
+    s, acts = run(on_ground(), CommandReceived(1, WalkToRequest(1.0, 0.0, "canter", 1.0, pose=AT_ORIGIN)))
+    assert gaits(acts)[0].gait == "canter"
+    s, acts = run(s, MotionDone(1, pose=GroundPose(0.8, 0.0, 0.0, 0.01)))
+    assert gaits(acts)[0].gait == P.WALK_TO_APPROACH_GAIT == "trot" and s.motion.gait == "trot"
 
 
 def test_fails_with_the_distance_left_after_the_last_leg():
