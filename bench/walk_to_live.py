@@ -63,14 +63,23 @@ def wait_pose(link, timeout_s: float = 10.0) -> tuple[float, float, float]:
     return vals["mg_pos_n"], vals["mg_pos_e"], vals["mg_pos_yaw"]
 
 
-def run_command(link, command: int, params, timeout_s: float, texts: list[str]) -> int:
+def run_command(link, command: int, params, timeout_s: float, texts: list[str], estimate=None) -> int:
+    """Send ``command`` and wait for its final ack (its result, -1 on timeout); the companion's
+    STATUSTEXTs go to ``texts``, its estimate (t, north, east) to ``estimate``."""
     link.mav.command_long_send(1, 191, command, 0, *params)
     deadline = time.monotonic() + timeout_s
+    pending: dict[str, float] = {}
     while time.monotonic() < deadline:
-        m = link.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.5)
+        m = link.recv_match(type=["COMMAND_ACK", "STATUSTEXT", "NAMED_VALUE_FLOAT"], blocking=True, timeout=0.5)
         if m is None:
             continue
-        if m.get_type() == "STATUSTEXT":
+        if m.get_type() == "NAMED_VALUE_FLOAT":
+            if estimate is not None and m.get_srcComponent() == 191 and m.name in ("mg_pos_n", "mg_pos_e"):
+                pending[m.name] = float(m.value)
+                if len(pending) == 2:
+                    estimate.append((time.monotonic(), pending["mg_pos_n"], pending["mg_pos_e"]))
+                    pending = {}
+        elif m.get_type() == "STATUSTEXT":
             if m.get_srcComponent() == 191:
                 texts.append(m.text)
         elif m.command == command and m.result != mavlink.MAV_RESULT_IN_PROGRESS:
@@ -88,16 +97,17 @@ def one_run(setting: str, args, out: Path, run_id: int) -> dict:
         path = np.array([(n0, e0), (n0, e0) + leg * fwd, (n0, e0) + leg * fwd + leg * right])
         gait = GAITS.index(args.gait)
         texts: list[str] = []
+        estimate: list[tuple[float, float, float]] = []
         timeout = 30.0 + leg / 0.03
         t0 = time.monotonic()
         ends = []
         for k, target in enumerate(path[1:]):
             if command == "walk":
                 params = (leg, 90.0 * k, gait, 1.0, 0, 0, k + 1)
-                result = run_command(link, CMD_WALK, params, timeout, texts)
+                result = run_command(link, CMD_WALK, params, timeout, texts, estimate)
             else:
                 params = (float(target[0]), float(target[1]), gait, 1.0, args.accept, 0, k + 1)
-                result = run_command(link, CMD_WALK_TO, params, timeout, texts)
+                result = run_command(link, CMD_WALK_TO, params, timeout, texts, estimate)
             ends.append(time.monotonic())
             if result != mavlink.MAV_RESULT_ACCEPTED:
                 raise SystemExit(f"{setting}: command {k + 1} ended with result {result}: {texts[-5:]} (logs in {out})")
@@ -111,13 +121,19 @@ def one_run(setting: str, args, out: Path, run_id: int) -> dict:
         for t_end, target in zip(ends, path[1:], strict=True):
             i = int(np.searchsorted(s[:, 0], t_end))
             at.append(float(np.linalg.norm(s[min(i, len(s) - 1), 1:3] - target)))
-        legs = sum(1 for t in texts if "to go, leg" in t)
+        legs = sum(1 for t in texts if "to go from" in t)
+        est = np.array(estimate) if estimate else np.zeros((0, 3))
+        # the estimate against the truth at the same instants (the truth at 50 Hz, interpolated)
+        est_err = [float(np.hypot(n - np.interp(t, s[:, 0], s[:, 1]), e - np.interp(t, s[:, 0], s[:, 2])))
+                   for t, n, e in est if s[0, 0] <= t <= s[-1, 0]]
         link.close()
         first = s[:, 0] <= ends[0]
         return {"rmse": float(np.sqrt(np.mean(err ** 2))), "max": float(err.max()), "corner": at[0],
                 "end": at[1], "extra_legs": legs, "seconds": t1 - t0,
                 "rmse_legs": (float(np.sqrt(np.mean(err[first] ** 2))), float(np.sqrt(np.mean(err[~first] ** 2)))),
-                "track": s[:, 1:3], "path": path}
+                "track": s[:, 1:3], "path": path,
+                "est_err_max": max(est_err) if est_err else math.nan,
+                "est_err_rms": float(np.sqrt(np.mean(np.square(est_err)))) if est_err else math.nan}
     finally:
         stop_all(procs)
         relay.close()
@@ -156,7 +172,8 @@ def main() -> None:
             print(f"  {st:>15}, run {i + 1}: cross-track RMSE {r['rmse'] * 100:5.2f} cm (forward "
                   f"{r['rmse_legs'][0] * 100:.2f}, right {r['rmse_legs'][1] * 100:.2f}), max {r['max'] * 100:5.2f} cm; "
                   f"off the corner {r['corner'] * 100:5.1f} cm, off the end {r['end'] * 100:5.1f} cm; "
-                  f"{r['extra_legs']} extra leg(s); {r['seconds']:.0f} s", flush=True)
+                  f"{r['extra_legs']} extra leg(s); estimate off the truth {r['est_err_rms'] * 100:.1f} cm RMS, "
+                  f"{r['est_err_max'] * 100:.1f} max; {r['seconds']:.0f} s", flush=True)
     base = np.mean([r["rmse"] for r in table[settings[0]]])
     print("\nsetting            RMSE     max      corner   end      RMSE ratio to the first   (means, cm)")
     for st, runs in table.items():
