@@ -93,12 +93,12 @@ def check_step(step: Step, where: str = "") -> Step:
             continue
         v = step.args[key]
         if typ is list:         # waypoints: [[north, east], ...] m
-            if not isinstance(v, list) or not 1 <= len(v) <= MAX_WAYPOINTS:
+            if not isinstance(v, (list, tuple)) or not 1 <= len(v) <= MAX_WAYPOINTS:
                 raise MissionError(f"{at}{step.kind}.{key}: expected a list of 1..{MAX_WAYPOINTS} "
                                    f"[north_m, east_m] pairs, got {v!r}")
             pts = []
             for j, pt in enumerate(v):
-                if (not isinstance(pt, list) or len(pt) != 2
+                if (not isinstance(pt, (list, tuple)) or len(pt) != 2
                         or any(isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c)
                                for c in pt)):
                     raise MissionError(f"{at}{step.kind}.{key}[{j}]: expected [north_m, east_m], got {pt!r}")

@@ -104,14 +104,28 @@ def plot_path(report, path: Path) -> None:
         side.set_ylabel("height, m")
         side.set_title("flight, side view")
         side.grid(True, alpha=0.3)
-        for a, b in report.walk_segments:
+        walks = [r.step for r in report.results if r.step.kind in ("walk", "walk_path")]
+        origin = None
+        for k, (a, b) in enumerate(report.walk_segments):
             seg = tr[a:b]
-            if len(seg):
-                top.plot(seg[:, 2] * 100 - seg[0, 2] * 100, seg[:, 1] * 100 - seg[0, 1] * 100, color="tab:green")
+            if not len(seg):
+                continue
+            if origin is None:          # every walk from where the first began: one ground track
+                origin = seg[0, 1:3].copy()
                 top.plot([0], [0], "ko")
+            step = walks[k] if k < len(walks) else None
+            label = step.kind if step is not None else "walk"
+            top.plot((seg[:, 2] - origin[1]) * 100, (seg[:, 1] - origin[0]) * 100, label=label,
+                     color=("tab:green", "tab:purple", "tab:orange", "tab:brown")[k % 4])
+            if step is not None and step.kind == "walk_path":
+                start = seg[0, 1:3] - origin
+                pts = np.array([start, *(start + np.array(p) for p in step.args["waypoints"])])
+                top.plot(pts[:, 1] * 100, pts[:, 0] * 100, "k--", lw=0.8, label="waypoints (from where the step began)")
         top.axvline(0, color="0.6", lw=0.8)
-        top.set_xlabel("east from the walk's start, cm")
-        top.set_ylabel("north from the walk's start, cm")
+        if report.walk_segments:
+            top.legend(loc="best", fontsize=8)
+        top.set_xlabel("east from the first walk's start, cm (FC position)")
+        top.set_ylabel("north from the first walk's start, cm")
         top.set_title("walk, top view")
         top.set_aspect("equal", adjustable="datalim")
         top.grid(True, alpha=0.3)

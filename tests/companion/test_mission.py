@@ -64,6 +64,12 @@ def test_check_step_converts_types():
     assert check_step(Step("takeoff", {"altitude_m": 3})).args == {"altitude_m": 3.0}
 
 
+def test_checked_steps_check_again_unchanged():
+    """run_mission checks the steps load_mission already checked: the result must pass again."""
+    for step in load_mission(EXAMPLE):
+        assert check_step(step) == step
+
+
 def test_arm_waits_for_the_mode_to_be_known_before_the_rtl_fallback():
     """Regression (soak, issue 9): a mission started right after another one, which ended in
     RTL, had its arm refused ('Mode not armable') while MAVSDK still reported the mode
