@@ -22,7 +22,11 @@ from companion.params import (
     default_params_dir,
 )
 
-__all__ = ["AssistParams", "load_assist"]
+__all__ = ["NON_TAKEOFF_WEIGHT_FRACTION", "AssistParams", "load_assist"]
+
+# ArduCopter's get_non_takeoff_throttle() is half the hover throttle: carrying this share of the
+# weight or more, the rotors' throttle clears the FC's land_complete (it reports IN_AIR)
+NON_TAKEOFF_WEIGHT_FRACTION = 0.5
 
 
 class _Bool:
@@ -91,6 +95,11 @@ def load_assist(path: str | os.PathLike[str] | None = None) -> AssistParams:
     fc = _section(path, "fc", data["fc"], _FC)
     if a["default_weight_fraction"] > a["max_weight_fraction"]:
         raise ParamsError(path, "assist.default_weight_fraction", "above max_weight_fraction")
+    if a["max_weight_fraction"] >= NON_TAKEOFF_WEIGHT_FRACTION:
+        raise ParamsError(path, "assist.max_weight_fraction",
+                          f"must be below {NON_TAKEOFF_WEIGHT_FRACTION:g}: ArduCopter clears land_complete above half "
+                          "the hover throttle (get_non_takeoff_throttle) and the FC would take the walking "
+                          "robot for flying (failsafes that climb instead of disarming)")
     if a["max_weight_fraction"] >= a["lift_cap_weight_fraction"]:
         raise ParamsError(path, "assist.max_weight_fraction", "must be below lift_cap_weight_fraction")
     if a["straight_canter_min_weight_fraction"] > a["max_weight_fraction"]:

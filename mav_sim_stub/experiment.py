@@ -168,16 +168,13 @@ class ExperimentConfig:
             # hold levels the body at the current yaw, so it never fights a heading correction
             if self.walk_assist is not None:
                 raise ExperimentError("an assist sweep (assist) and a fixed walk_assist exclude each other")
-        if self.walk_assist is not None:
-            cap = self.assist_params.max_weight_fraction
-            a = self.walk_assist
-            if not (isinstance(a, (int, float)) and math.isfinite(a) and 0.0 <= a <= cap):
-                raise ExperimentError(f"assist fraction {a!r} outside [0, {cap:g}] (params/assist.toml max_weight_fraction)")
-        if self.assist:
-            cap = self.assist_params.max_weight_fraction
-            for a in self.assist:
-                if not (isinstance(a, (int, float)) and math.isfinite(a) and 0.0 <= a <= cap):
-                    raise ExperimentError(f"assist fraction {a!r} outside [0, {cap:g}] (params/assist.toml max_weight_fraction)")
+        # the lockstep sim may sweep above the companion's max_weight_fraction (a what-if: the real
+        # FC reads the robot as flying there), never to the lift-off cap
+        cap = self.assist_params.lift_cap_weight_fraction
+        for a in ([self.walk_assist] if self.walk_assist is not None else []) + list(self.assist or ()):
+            if not (isinstance(a, (int, float)) and math.isfinite(a) and 0.0 <= a < cap):
+                raise ExperimentError(f"assist fraction {a!r} outside [0, {cap:g}) "
+                                      "(params/assist.toml lift_cap_weight_fraction)")
         lo, hi = self.friction_range
         if not (0 < lo <= hi):
             raise ExperimentError(f"friction range must satisfy 0 < lo <= hi, got {self.friction_range}")
@@ -574,7 +571,7 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         from mav_sim_stub.assist import AssistDriver
 
         a = cfg.assist_params
-        controller = AssistDriver(controller, fc, assist, max_weight_fraction=a.max_weight_fraction,
+        controller = AssistDriver(controller, fc, assist, max_weight_fraction=a.lift_cap_weight_fraction,
                                   spin_up_s=a.spin_up_s, spin_down_s=a.spin_down_s,
                                   stream_rate_hz=a.stream_rate_hz)
         assist_box[0] = controller

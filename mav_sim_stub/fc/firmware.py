@@ -357,7 +357,15 @@ class FlightController:
     def _update_landed(self, est: Estimate, dt_s: float) -> None:
         speed = float(np.linalg.norm(est.velocity_ned_m_s))
         weight = self.airframe.mass_kg * GRAVITY_M_S2
-        thrust_low = (not self.armed) or self._collective_n < 0.95 * weight
+        # ArduCopter's get_non_takeoff_throttle(): half the hover throttle (MOT_THST_HOVER, in
+        # thrust-linear units); above it, land_complete is cleared whatever the feet say
+        non_takeoff_n = (0.5 * self.params["MOT_THST_HOVER"] * self.airframe.rotor_count
+                         * self.airframe.max_thrust_n)
+        # modelled for direct-thrust attitude targets (rotor-assisted walking, STABILIZE), where it
+        # matters; the stub's own landings keep its contact-based detector (its controllers do
+        # not wind the throttle down to the lower limit on touchdown as ArduCopter's do)
+        direct = self._thrust_direct
+        thrust_low = (not self.armed) or self._collective_n < (non_takeoff_n if direct else 0.95 * weight)
         if est.feet_in_contact >= 1 and self._prev_contacts == 0 and self.armed \
                 and self.touchdown_speed_m_s is None:   # the first touch, not a later bounce
             self.touchdown_speed_m_s = float(est.velocity_ned_m_s[2])   # down-positive
@@ -370,7 +378,11 @@ class FlightController:
             else:
                 self._land_timer = 0.0
         else:
-            if est.feet_in_contact == 0:
+            if self.armed and direct and self._collective_n > non_takeoff_n:
+                # ArduCopter's land detector: "if throttle output is high then clear landing
+                # flag" (rotor-assisted walking above ~half the weight reads as flying)
+                self._set_landed(False)
+            elif est.feet_in_contact == 0:
                 self._air_timer += dt_s
                 if self._air_timer > 0.2:
                     self._set_landed(False)
@@ -397,6 +409,7 @@ class FlightController:
             self.touchdown_speed_m_s = None
 
     _collective_n = 0.0
+    _thrust_direct = False      # the running setpoint sets the thrust itself (an attitude target with thrust)
 
     # ------------------------------------------------------------------ failsafes
     def _failsafes(self, dt_s: float) -> None:
@@ -559,13 +572,13 @@ class FlightController:
         n = self.airframe.rotor_count
         if not self.armed:
             self.controller.reset()
-            self._collective_n = 0.0
+            self._collective_n, self._thrust_direct = 0.0, False
             return np.zeros(n)
         sp = self._mode_setpoint(est, dt_s)
         if sp is None:   # landed and idle
             self.controller.reset()
             self._shaper.reset(est.position_ned_m)
-            self._collective_n = 0.0
+            self._collective_n, self._thrust_direct = 0.0, False
             self._idle_timer += dt_s
             delay = self.params.int("DISARM_DELAY")
             if delay and self._idle_timer >= delay:
@@ -574,6 +587,7 @@ class FlightController:
         self._idle_timer = 0.0
         cmd = self.controller.step(est, sp, dt_s)
         self._collective_n = cmd.collective_n
+        self._thrust_direct = sp.thrust_fraction is not None
         self.last_command = cmd
         return np.clip(cmd.throttle, 0.0, 1.0)
 

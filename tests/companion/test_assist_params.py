@@ -18,7 +18,8 @@ def test_defaults_load_below_the_lift_cap():
 
 
 @pytest.mark.parametrize("edit, key", [
-    (("max_weight_fraction = 0.6", "max_weight_fraction = 0.85"), "assist.max_weight_fraction"),
+    (("max_weight_fraction = 0.45", "max_weight_fraction = 0.85"), "assist.max_weight_fraction"),
+    (("max_weight_fraction = 0.45", "max_weight_fraction = 0.5"), "assist.max_weight_fraction"),
     (("GUID_OPTIONS = 8", "GUID_OPTIONS = 0"), "fc.GUID_OPTIONS"),
     (("spin_up_s = 1.0", "spin_up_s = -1.0"), "assist.spin_up_s"),
     (("ATC_ANG_PIT_P = 10.0", "ATC_ANG_PIT_Q = 10.0"), "fc.ATC_ANG_PIT_Q"),

@@ -541,18 +541,38 @@ def test_partial_thrust_on_the_ground_for_rotor_assisted_walking(make_fc):
     fc.set_mode(Mode.GUIDED_NOGPS)
     fc.arm()
     weight = fc.airframe.mass_kg * 9.80665
-    frac = 0.5 * fc.airframe.hover_throttle              # half the weight carried by the rotors
+    frac = 0.4 * fc.airframe.hover_throttle              # 0.4 of the weight carried by the rotors
     for _ in range(30):                                   # 3 s, longer than DISARM_DELAY
         fc.handle(wire(_gcs.set_attitude_target_encode(0, 1, 1, 0b111, [1, 0, 0, 0], 0, 0, 0, frac)))
         run_lockstep(loop, 0.1)
     assert fc.armed and fc.land_complete and all(veh.state().feet_in_contact)
     assert fc.landed_state() == mavlink.MAV_LANDED_STATE_ON_GROUND
-    assert float(np.sum(veh.rotor_thrust_n())) == pytest.approx(0.5 * weight, rel=0.1)
+    assert float(np.sum(veh.rotor_thrust_n())) == pytest.approx(0.4 * weight, rel=0.1)
     # the target lapses after GUID_TIMEOUT: rotors back to idle, then the landed auto-disarm
     run_lockstep(loop, 3.5)
     np.testing.assert_allclose(fc.throttle, fc.params["MOT_SPIN_ARM"])   # idle
     run_lockstep(loop, 2.5)
     assert not fc.armed
+
+
+def test_thrust_above_half_the_hover_throttle_clears_landed_as_arducopter_does(make_fc):
+    """ArduCopter's land detector clears land_complete when the throttle exceeds half the hover
+    throttle (get_non_takeoff_throttle), feet or not: rotors carrying 0.6 of the weight on the
+    ground read as flying; landed again once the thrust is down."""
+    fc, veh, loop = make_fc(GUID_OPTIONS=8, DISARM_DELAY=10)
+    settle(loop)
+    fc.set_mode(Mode.GUIDED_NOGPS)
+    fc.arm()
+    frac = 0.6 * fc.airframe.hover_throttle
+    for _ in range(15):
+        fc.handle(wire(_gcs.set_attitude_target_encode(0, 1, 1, 0b111, [1, 0, 0, 0], 0, 0, 0, frac)))
+        run_lockstep(loop, 0.1)
+    assert not fc.land_complete and fc.landed_state() == mavlink.MAV_LANDED_STATE_IN_AIR
+    assert all(veh.state().feet_in_contact)               # still standing: 0.6 g of thrust
+    for _ in range(10):                                   # the assist spins down: thrust 0
+        fc.handle(wire(_gcs.set_attitude_target_encode(0, 1, 1, 0b111, [1, 0, 0, 0], 0, 0, 0, 0.0)))
+        run_lockstep(loop, 0.1)
+    assert fc.armed and fc.land_complete and fc.landed_state() == mavlink.MAV_LANDED_STATE_ON_GROUND
 
 
 def _param_set(fc, name: str, value: float):
