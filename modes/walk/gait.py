@@ -291,6 +291,14 @@ class GaitEngine:
         self._trim_handed = (0.0, 0.0)
         self._walk_dir: float | None = None
         self.trim_dropped = 0       # hand-overs whose left-over target no longer fit the new cycle
+        # the femur-end lift of each leg in the stop transition (the start's is the trot's swing
+        # height). One leg lifts at a time; on the square stance the centre of mass then sits on
+        # the edge of the other three feet's triangle and the body tips toward the lifted corner
+        # until that foot is down again, so a lower lift tips it less (lockstep experiment, ticks,
+        # 21 trials: trot 1.89 / 6.73 -> 1.69 / 5.28 cm seed 0, 2.10 / 7.06 -> 1.90 / 5.49 seed 1;
+        # 1.5 cm drags the feet: 2.5-3.0 cm RMSE). The start keeps the full lift: lower there, the
+        # open-loop trot got worse (5.6 -> 6.7 cm).
+        self.stop_lift_m = 0.02
         self._hold_q: np.ndarray | None = None
         self._last: GaitOutput = self._output("standing", None, 0.0, 0)
 
@@ -339,7 +347,7 @@ class GaitEngine:
         plan, cycles, ticks, summary = self._plan(cmd)
         what = summary["what"]
         start = self._transition(self._feet_stand, plan.feet(0.0)[0], what)
-        stop = self._transition(plan.feet(0.0)[0], self._feet_stand, what)
+        stop = self._transition(plan.feet(0.0)[0], self._feet_stand, what, self.stop_lift_m)
         self._validate(plan, ticks, start, stop, what)
         trim_bounds, trim_error = (0.0, 0.0), None
         if np.any(plan.step):
@@ -592,7 +600,7 @@ class GaitEngine:
                 # corrected cycles left the feet elsewhere than planned: stop from there
                 # (where the last tick put them: a trim still applied is in them)
                 end = self._feet if done.state == "walking" else done.plan.end_feet()
-                stop = self._transition(end, self._feet_stand, "stop")
+                stop = self._transition(end, self._feet_stand, "stop", self.stop_lift_m)
                 stop.state = "stopping"
                 if self._segments and self._segments[0].state == "stopping":
                     self._segments.pop(0)
@@ -717,11 +725,12 @@ class GaitEngine:
                    "rotor_assist": float(getattr(cmd, "rotor_assist", 0.0))}
         return plan, cycles, ticks, summary
 
-    def _transition(self, frm: np.ndarray, to: np.ndarray, what: str) -> _Segment:
+    def _transition(self, frm: np.ndarray, to: np.ndarray, what: str, lift_m: float | None = None) -> _Segment:
         """Move the feet that differ between frm and to, one leg at a time (three stay down).
 
         Each moving leg blends in joint space (cosine profile, so every joint starts and stops
-        at rest) with the femur raised on the way to lift the foot clear.
+        at rest) with the femur raised on the way to lift the foot clear, by ``lift_m`` at the
+        femur's end (None: the trot's swing height).
 
         Raises:
             GaitReachError: if either end pose cannot be solved.
@@ -732,7 +741,10 @@ class GaitEngine:
             q_from, q_to = self.kin.ik(frm), self.kin.ik(to)
         except KinematicsError as exc:
             raise GaitReachError(what, exc) from None
-        lift_rad = self.params.trot.swing_height_m / self.kin.femur_m
+        lift_m = self.params.trot.swing_height_m if lift_m is None else lift_m
+        if not (math.isfinite(lift_m) and 0.0 <= lift_m <= self.kin.femur_m):
+            raise GaitError(f"{what}: transition lift {lift_m!r} m must be in [0, {self.kin.femur_m:.3f}]")
+        lift_rad = lift_m / self.kin.femur_m
         movers = [i for i in range(4) if np.linalg.norm(np.asarray(to[i]) - np.asarray(frm[i])) > 5e-4]
 
         def fn(k: int):
@@ -907,7 +919,7 @@ class GaitEngine:
     def _handover(self, seg: _Segment, feet: np.ndarray) -> None:
         """Leave the walking segment at a hand-over point and stand from where the feet are."""
         self._segments.clear()
-        stop = self._transition(feet, self._feet_stand, "stop")
+        stop = self._transition(feet, self._feet_stand, "stop", self.stop_lift_m)
         stop.state = "stopping"
         if stop.n_ticks:
             self._segments.append(stop)

@@ -544,3 +544,51 @@ def test_trim_in_a_one_cycle_walk_stops_from_the_trimmed_feet(robot, gait_params
     feet = np.array([o.feet_body_m for o, _ in outs])
     assert np.linalg.norm(np.diff(feet, axis=0), axis=2).max() < 0.006   # no jump into the stop
     assert np.allclose(outs[-1][0].joints_rad, eng.standing_joints())
+
+
+def _foot_rise_by_state(outs, stand_z):
+    """Highest rise of any foot above its standing height (m) in each engine state."""
+    rise: dict[str, float] = {}
+    for o in outs:
+        rise[o.state] = max(rise.get(o.state, 0.0), float(np.max(stand_z - o.feet_body_m[:, 2])))
+    return rise
+
+
+@pytest.mark.parametrize("corrected", [False, True])
+def test_stop_lifts_the_feet_by_stop_lift_only(robot, gait_params, corrected):
+    """The stop's legs rise by ``stop_lift_m`` at the femur's end (the body tips toward each
+    lifted corner until the foot is down: a low lift tips it less); the start keeps the trot's
+    swing height; nominal and re-planned stops (after a correction) alike, with no foot jump
+    and the standing pose at the end."""
+    eng = engine(robot, paper_gait(gait_params))
+    stand_z = eng.standing_feet()[:, 2]
+    full = gait_params.trot.swing_height_m
+    if corrected:
+        eng.command(walk("trot", 0.0, 0.42))
+        outs = []
+        for _ in range(20000):
+            o = eng.tick()
+            outs.append(o)
+            if o.state == "walking":
+                eng.correct(lateral_m=0.01)
+            if o.state == "standing":
+                break
+    else:
+        outs = run(eng, walk("trot", 0.0, 0.21))
+    rise = _foot_rise_by_state(outs, stand_z)
+    # the femur raised by lift / femur rad: the foot rises by about the lift (2.0 cm for 2 cm,
+    # 6.1 for 5 on this leg); a planned swing may go higher, the stop's legs never
+    assert 0.8 * eng.stop_lift_m < rise["stopping"] < 1.3 * eng.stop_lift_m
+    assert rise["starting"] > 0.8 * full
+    q = np.array([o.joints_rad for o in outs])
+    assert np.abs(np.diff(q, axis=0)).max() < 0.05          # rad per 5 ms tick: no jump
+    assert np.allclose(outs[-1].joints_rad, eng.standing_joints())
+
+
+def test_stop_lift_must_be_a_sane_length(robot, gait_params):
+    eng = engine(robot, gait_params)
+    eng.stop_lift_m = float("nan")
+    with pytest.raises(GaitError, match="transition lift"):
+        eng.command(walk("trot", 0.0, 0.21))
+    eng.stop_lift_m = 0.0               # feet sliding home is allowed, if asked for
+    eng.command(walk("trot", 0.0, 0.21))
