@@ -37,6 +37,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--path", default="straight")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--trials", type=int, default=7)
+    ap.add_argument("--terrain", default="plane", choices=("plane", "bumps"))
     ap.add_argument("--closed-loop", default="ticks", choices=("open", "cycles", "ticks"))
     ap.add_argument("--json", default=None, help="also write the per-sample table here")
     ap.add_argument("--set", action="append", default=[], metavar="ATTR=VALUE",
@@ -79,7 +80,8 @@ def main(argv=None) -> dict:
         GaitEngine.__init__ = init
     cfg = ex.ExperimentConfig(gaits=(a.gait,), path=a.path, trials=a.trials, seed=a.seed,
                               closed_loop=a.closed_loop != "open",
-                              closed_loop_mode="cycles" if a.closed_loop == "open" else a.closed_loop)
+                              closed_loop_mode="cycles" if a.closed_loop == "open" else a.closed_loop,
+                              terrain=a.terrain)
     gp = ex.experiment_gait_params(cfg.theta1_init_deg)
     robot = cfg.robot()
     rows = []
@@ -139,11 +141,13 @@ def main(argv=None) -> dict:
         out["phases"][b] = {"share_sq": s / total, "rms_cm": 100 * float(np.sqrt(np.mean(xt[m] ** 2)))}
         print(f"  {b / 10:.1f}-{(b + 1) / 10:.1f}  {100 * s / total:5.1f} % | {out['phases'][b]['rms_cm']:.2f} | "
               f"{100 * float(np.mean(lat[m])):+.2f}")
-    print("\nwalking, by cycle: share | RMS cm")
+    print("\nwalking, by cycle: share (across / beyond the ends) | RMS cm")
     cyc = np.array([r[4] for r in rows])
     for c in sorted(set(cyc[wm])):
         m = wm & (cyc == c)
-        print(f"  cycle {c}: {100 * np.sum(xt[m] ** 2) / total:5.1f} % | {100 * np.sqrt(np.mean(xt[m] ** 2)):.2f}")
+        s, sp = float(np.sum(xt[m] ** 2)), float(np.sum(perp[m] ** 2))
+        print(f"  cycle {c}: {100 * s / total:5.1f} % ({100 * sp / total:4.1f} / {100 * (s - sp) / total:4.1f}) | "
+              f"{100 * np.sqrt(np.mean(xt[m] ** 2)):.2f}")
     print("\nper trial: where the maximum is (state, phase), and the stop's share")
     for k in range(1, a.trials + 1):
         rr = [r for r in rows if r[0] == k]
