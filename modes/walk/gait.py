@@ -298,7 +298,7 @@ class GaitEngine:
         # 21 trials: trot 1.89 / 6.73 -> 1.69 / 5.28 cm seed 0, 2.10 / 7.06 -> 1.90 / 5.49 seed 1;
         # 1.5 cm drags the feet: 2.5-3.0 cm RMSE). The start keeps the full lift: lower there, the
         # open-loop trot got worse (5.6 -> 6.7 cm).
-        self.stop_lift_m = 0.02
+        self.stop_lift_m = gait.common.stop_lift_m       # params/gait.toml [common]
         self._hold_q: np.ndarray | None = None
         self._last: GaitOutput = self._output("standing", None, 0.0, 0)
 
