@@ -37,18 +37,15 @@ from line_keeping_live import start_stack  # noqa: E402
 
 from companion.commands.demo_cmd import stop_all  # noqa: E402
 from companion.protocol import CMD_WALK, CMD_WALK_TO, GAITS  # noqa: E402
+from mav_sim_stub.experiment import cross_track_m  # noqa: E402
 
 KEEPING = ("off", "cycles", "ticks", "trim")
 
 
 def path_errors(points: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """Distance (m) of each (north, east) point from the polyline ``path``."""
-    best = np.full(len(points), np.inf)
-    for a, b in zip(path[:-1], path[1:], strict=True):
-        ab = b - a
-        t = np.clip(((points - a) @ ab) / (ab @ ab), 0.0, 1.0)
-        best = np.minimum(best, np.linalg.norm(points - (a + t[:, None] * ab), axis=1))
-    return best
+    """Distance (m) of each (north, east) point across the polyline ``path`` (its open ends
+    extended, as the experiment's :func:`mav_sim_stub.experiment.cross_track_m`)."""
+    return cross_track_m(points, path)
 
 
 def wait_pose(link, timeout_s: float = 10.0) -> tuple[float, float, float]:

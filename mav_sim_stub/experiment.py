@@ -212,34 +212,50 @@ def reference_path(path: str, distance_m: float, leg_m: float) -> np.ndarray:
     raise ExperimentError(f"unknown path {path!r}")
 
 
+def _t_bounds(n_segments: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-segment bounds of the projection parameter: the path's open ends extend (behind the
+    start, past the end), its corners do not."""
+    lo, hi = np.zeros(n_segments), np.ones(n_segments)
+    lo[0], hi[-1] = -np.inf, np.inf
+    return lo, hi
+
+
 def cross_track_m(points_ne: np.ndarray, polyline: np.ndarray) -> np.ndarray:
-    """Distance (N,) of each point from the nearest segment of the polyline (m, >= 0)."""
+    """Distance (N,) of each point across the path (m, >= 0): to the nearest segment of the
+    polyline, with the first segment extended behind the start and the last past the end.
+
+    The paper's measure is the deviation to the side of the trajectory; a body that rocks back
+    behind the start line or stops past the end is not off the path. (Until 2026-12-13 the
+    segments were clipped at the ends too, which counted that along-track rocking: the closed-loop
+    trot's RMSE was 1.42 cm across and 1.75 cm with it, seed 0.)
+    """
     p = np.asarray(points_ne, dtype=float)[:, None, :]
     a = polyline[:-1][None]
     b = polyline[1:][None]
     ab = b - a
-    t = np.clip(np.sum((p - a) * ab, axis=-1) / np.sum(ab * ab, axis=-1), 0.0, 1.0)
+    lo, hi = _t_bounds(len(polyline) - 1)
+    t = np.clip(np.sum((p - a) * ab, axis=-1) / np.sum(ab * ab, axis=-1), lo, hi)
     nearest = a + t[..., None] * ab
     return np.min(np.linalg.norm(p - nearest, axis=-1), axis=1)
 
 
 def signed_lateral_m(points_ne: np.ndarray, polyline: np.ndarray) -> np.ndarray:
-    """Signed offset from the nearest segment: positive to the right of the direction of travel."""
+    """Signed offset across the path (as :func:`cross_track_m`): positive to the right of the
+    direction of travel."""
     p = np.asarray(points_ne, dtype=float)
-    d = cross_track_m(p, polyline)
     a, b = polyline[:-1], polyline[1:]
+    lo, hi = _t_bounds(len(a))
     best = np.zeros(len(p))
     dist = np.full(len(p), np.inf)
     for i in range(len(a)):
         ab = b[i] - a[i]
-        t = np.clip(((p - a[i]) @ ab) / (ab @ ab), 0.0, 1.0)
+        t = np.clip(((p - a[i]) @ ab) / (ab @ ab), lo[i], hi[i])
         rel = p - (a[i] + t[:, None] * ab)
         di = np.linalg.norm(rel, axis=1)
         cross = ab[0] * rel[:, 1] - ab[1] * rel[:, 0]     # (north, east): + = right of travel
         take = di < dist
         dist[take] = di[take]
         best[take] = np.sign(cross[take]) * di[take]
-    del d
     return best
 
 

@@ -29,6 +29,18 @@ def test_cross_track_of_points_near_a_right_angle():
     np.testing.assert_allclose(lat, [0.03, -0.02, -0.06, 0.04], atol=1e-12)
 
 
+def test_cross_track_is_across_the_path_its_open_ends_extended():
+    """Behind the start or past the end a body is off the path only by its sideways offset;
+    at the corner (an inner end) the distance to the corner still counts."""
+    line = reference_path("straight", 1.0, 0.84)
+    pts = np.array([[-0.04, 0.01], [1.06, -0.02], [0.5, 0.03]])
+    np.testing.assert_allclose(cross_track_m(pts, line), [0.01, 0.02, 0.03], atol=1e-12)
+    np.testing.assert_allclose(signed_lateral_m(pts, line), [0.01, -0.02, 0.03], atol=1e-12)
+    ra = reference_path("right-angle", 1.0, 0.84)
+    pts = np.array([[-0.05, 0.02], [0.84 + 0.01, 0.94], [0.9, -0.05]])   # before start, past end, beyond the corner
+    np.testing.assert_allclose(cross_track_m(pts, ra), [0.02, 0.01, np.hypot(0.06, 0.05)], atol=1e-12)
+
+
 def test_overall_pools_samples_like_the_paper():
     from mav_sim_stub.experiment import TrialResult
 
