@@ -482,6 +482,7 @@ class GaitCommon:
     transition_s: float
     max_joint_speed_margin: float
     stop_lift_m: float
+    start_lift_m: float
 
     @property
     def dt_s(self) -> float:
@@ -524,6 +525,7 @@ _COMMON = {
     "transition_s": _Num(0.05, 20.0),
     "max_joint_speed_margin": _Num(0.05, 1.0),
     "stop_lift_m": _Num(0.005, 0.2),
+    "start_lift_m": _Num(0.005, 0.2),
 }
 _TROT = {"cycle_s": _Num(0.2, 30.0), "swing_height_m": _Num(0.0, 0.3), "lift_height_m": _Num(0.0, 0.3)}
 _CANTER = {"cycle_s": _Num(0.2, 30.0), "spiral_squash": _Num(0.05, 1.0)}

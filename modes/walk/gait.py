@@ -299,6 +299,7 @@ class GaitEngine:
         # 1.5 cm drags the feet: 2.5-3.0 cm RMSE). The start keeps the full lift: lower there, the
         # open-loop trot got worse (5.6 -> 6.7 cm).
         self.stop_lift_m = gait.common.stop_lift_m       # params/gait.toml [common]
+        self.start_lift_m = gait.common.start_lift_m
         self._hold_q: np.ndarray | None = None
         self._last: GaitOutput = self._output("standing", None, 0.0, 0)
 
@@ -346,7 +347,7 @@ class GaitEngine:
         """
         plan, cycles, ticks, summary = self._plan(cmd)
         what = summary["what"]
-        start = self._transition(self._feet_stand, plan.feet(0.0)[0], what)
+        start = self._transition(self._feet_stand, plan.feet(0.0)[0], what, self.start_lift_m)
         stop = self._transition(plan.feet(0.0)[0], self._feet_stand, what, self.stop_lift_m)
         self._validate(plan, ticks, start, stop, what)
         trim_bounds, trim_error = (0.0, 0.0), None
