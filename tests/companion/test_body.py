@@ -136,6 +136,15 @@ def test_walk_goes_on_the_wire_and_completes(rig, robot):
     assert not rec.faults            # lost replies may happen on a loaded machine; no fault
 
 
+def test_a_walk_to_legs_line_is_the_line_keepers_until_a_plain_walk(rig):
+    _, _, body, _ = rig
+    line = ((1.0, 2.0), (1.5, 2.0))
+    body.execute(StartGait(4, "trot", 0.0, 0.5, 1.0, line_ne=line))
+    assert body.walk_line == line            # companion.ground_nav.LineKeeper's line_source
+    body.execute(StartGait(5, "trot", 0.0, 0.5, 1.0))
+    assert body.walk_line is None
+
+
 def test_bad_walk_fails_at_once_with_the_reason(rig):
     _, _, body, _ = rig
     with pytest.raises(GaitError, match="speed fraction"):
