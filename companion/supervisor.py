@@ -149,6 +149,17 @@ class WalkGoal:
     origin: tuple[float, float]        # where the line to the target starts (NED)
     speed_fraction: float = 1.0
     leg: int = 1
+    leg_start: tuple[float, float] = (0.0, 0.0)   # the estimate where this leg began (NED)
+    leg_planned_m: float = 0.0                     # the distance this leg's plan walks
+
+
+# WALK_TO learns how far a plan really takes the body (the estimate's progress along a leg over
+# the plan's distance: slip, and the stance feet's creep) and plans the next legs by it, so
+# fewer legs are needed for what is left. Learned from legs of at least STRIDE_LEARN_MIN_M (a
+# shorter one is mostly its start and stop transitions), applied to legs as long, kept within
+# STRIDE_RATIO_RANGE; each leg moves the estimate half way to what it saw.
+STRIDE_LEARN_MIN_M = 0.15
+STRIDE_RATIO_RANGE = (0.8, 1.25)
 
 
 @dataclass(frozen=True)
@@ -177,6 +188,7 @@ class SupervisorStatus:
     landing_commanded: bool = False
     next_internal_token: int = -1
     walk_to_end: tuple[float, float] | None = None   # the target the last WALK_TO reached (NED)
+    stride_ratio: float = 1.0      # WALK_TO: the body's progress per metre of plan (learned)
     config: SupervisorConfig = field(default_factory=SupervisorConfig)
 
 
@@ -522,14 +534,40 @@ def _walk_to(s: SupervisorStatus, token: int, req: WalkToRequest) -> Decision:
     origin = last if joined else (p.north_m, p.east_m)
     if math.hypot(target[0] - origin[0], target[1] - origin[1]) < 1e-3:
         origin = (p.north_m, p.east_m)
-    walk = WalkRequest(max(dist, 1e-3), math.atan2(de, dn), req.gait, req.speed_fraction, FRAME_LOCAL_NED, req.plan)
-    goal = WalkGoal(req.north_m, req.east_m, req.accept_m, origin, req.speed_fraction)
+    planned = _planned_distance(s, dist)
+    if planned > MAX_WALK_DISTANCE_M:
+        return _deny(s, token, f"walk_to refused: the target is {dist:.1f} m away (at most {MAX_WALK_DISTANCE_M:g} m)")
+    walk = WalkRequest(max(planned, 1e-3), math.atan2(de, dn), req.gait, req.speed_fraction, FRAME_LOCAL_NED, req.plan)
+    goal = WalkGoal(req.north_m, req.east_m, req.accept_m, origin, req.speed_fraction,
+                    leg_start=(p.north_m, p.east_m), leg_planned_m=walk.distance_m)
     d = _walk_or_turn(s, token, walk, line_ne=(origin, target), goal=goal)
     if d.denied is not None:
         return d
     text = (f"walk_to {_fmt_ne(target)}: {dist:.2f} m from {_fmt_ne((p.north_m, p.east_m))}"
-            + (f" on the path from {_fmt_ne(origin)}" if joined else ""))
+            + (f" on the path from {_fmt_ne(origin)}" if joined else "")
+            + (f" ({planned:.2f} m planned: the body has made {s.stride_ratio:.2f} of the plan)"
+               if planned != dist else ""))
     return Decision(d.status, (*d.actions, Report(text)))
+
+
+def _planned_distance(s: SupervisorStatus, dist: float) -> float:
+    """The plan's distance for a leg that must move the body ``dist`` (the learned ratio)."""
+    return dist / s.stride_ratio if dist >= STRIDE_LEARN_MIN_M else dist
+
+
+def _learn_stride(s: SupervisorStatus, g: WalkGoal, p: GroundPose) -> SupervisorStatus:
+    if g.leg_planned_m < STRIDE_LEARN_MIN_M:
+        return s
+    ln, le = g.north_m - g.leg_start[0], g.east_m - g.leg_start[1]
+    norm = math.hypot(ln, le)
+    if norm < 1e-6:
+        return s
+    along = ((p.north_m - g.leg_start[0]) * ln + (p.east_m - g.leg_start[1]) * le) / norm
+    seen = along / g.leg_planned_m
+    lo, hi = STRIDE_RATIO_RANGE
+    if not lo / 1.5 < seen < hi * 1.5:      # a leg cut short or thrown: nothing to learn from it
+        return s
+    return replace(s, stride_ratio=min(hi, max(lo, 0.5 * (s.stride_ratio + seen))))
 
 
 def _walk_to_leg_done(s: SupervisorStatus, m: Motion, ev: MotionDone) -> Decision:
@@ -539,6 +577,7 @@ def _walk_to_leg_done(s: SupervisorStatus, m: Motion, ev: MotionDone) -> Decisio
     target = (g.north_m, g.east_m)
     p = ev.pose
     if p is not None:
+        s = _learn_stride(s, g, p)
         dn, de = g.north_m - p.north_m, g.east_m - p.east_m
         left = math.hypot(dn, de)
         if left <= g.accept_m:
@@ -553,12 +592,13 @@ def _walk_to_leg_done(s: SupervisorStatus, m: Motion, ev: MotionDone) -> Decisio
         if g.leg < WALK_TO_MAX_LEGS:
             direction = math.remainder(math.atan2(de, dn) - p.yaw_rad, 2 * math.pi)
             line = ((p.north_m, p.east_m), target)
-            acts += [StartGait(m.token, WALK_TO_APPROACH_GAIT, direction, left, g.speed_fraction,
+            planned = _planned_distance(s, left)
+            acts += [StartGait(m.token, WALK_TO_APPROACH_GAIT, direction, planned, g.speed_fraction,
                                rotor_assist=s.rotor_assist, line_ne=line),
                      Report(f"walk_to {_fmt_ne(target)}: {left * 100:.1f} cm to go from "
                             f"{_fmt_ne((p.north_m, p.east_m))}, leg {g.leg + 1} of at most {WALK_TO_MAX_LEGS}")]
-            return Decision(replace(s, motion=replace(m, gait=WALK_TO_APPROACH_GAIT, goal=replace(g, leg=g.leg + 1))),
-                            tuple(acts))
+            goal = replace(g, leg=g.leg + 1, leg_start=(p.north_m, p.east_m), leg_planned_m=planned)
+            return Decision(replace(s, motion=replace(m, gait=WALK_TO_APPROACH_GAIT, goal=goal)), tuple(acts))
         reason = (f"{left * 100:.1f} cm from {_fmt_ne(target)} after {g.leg} legs "
                   f"(acceptance {g.accept_m * 100:.0f} cm)")
     else:

@@ -191,3 +191,24 @@ def test_rotor_assisted_walk_to_spins_down_only_at_the_end():
     assert not any(isinstance(a, SetRotorAssist) for a in acts) and gaits(acts)[0].rotor_assist == 0.4
     s, acts = run(s, MotionDone(1, pose=GroundPose(0.98, 0.0, 0.0, 0.01)))
     assert SetRotorAssist(0.0) in acts and acks(acts, 1)[0].result == MavResult.ACCEPTED
+
+
+def test_learns_how_far_a_plan_takes_the_body_and_plans_the_next_leg_by_it():
+    from companion.supervisor import STRIDE_LEARN_MIN_M
+
+    s, _ = run(on_ground(), CommandReceived(1, walk_to(1.0, 0.0)))
+    assert s.stride_ratio == 1.0
+    # the plan of 1 m moved the body 0.90 m along (and 2 cm aside): 0.9 seen, half way there
+    s, acts = run(s, MotionDone(1, pose=GroundPose(0.90, 0.02, 0.0, 0.01)))
+    assert s.stride_ratio == pytest.approx(0.95)
+    assert gaits(acts)[0].distance_m == pytest.approx(math.hypot(0.10, 0.02))   # short: as it is
+    s, _ = run(s, MotionDone(1, pose=GroundPose(0.99, 0.0, 0.0, 0.01)))
+    # the next waypoint, 1 m on: planned 1 / 0.95 m, and said so
+    s, acts = run(s, CommandReceived(2, walk_to(1.0, 1.0, pose=GroundPose(0.99, 0.0, 0.0, 0.01))))
+    (g,) = gaits(acts)
+    assert g.distance_m == pytest.approx(math.hypot(0.01, 1.0) / 0.95)
+    assert any(isinstance(a, Report) and "of the plan" in a.text for a in acts)
+    # a leg thrown off (0.3 of its plan) or too short teaches nothing
+    s2, _ = run(s, MotionDone(2, pose=GroundPose(1.0, 0.3, 0.0, 0.01)))
+    assert s2.stride_ratio == pytest.approx(0.95)
+    assert STRIDE_LEARN_MIN_M > 0.1
