@@ -108,6 +108,9 @@ def main(argv=None) -> dict:
                 st = "standing (after stop)" if seen_walk else "standing (before)"
             rows.append((k, float(t[keep][j]), st, float(ph), int(cyc), float(xt[j]), float(lat[j]),
                          float(perp[j]), float(ne[j, 0]), float(ne[j, 1])))
+        if r.rmse_cm is None:
+            print(f"trial {k}: {r.status}: {r.reason}")
+            continue
         print(f"trial {k}: RMSE {r.rmse_cm:.2f} cm, max {r.max_error_cm:.2f} cm")
     xt = np.array([r[5] for r in rows])
     total = float(np.sum(xt ** 2))
