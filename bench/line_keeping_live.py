@@ -54,8 +54,12 @@ class MocapRelay:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                data = self.sock.recv(4096)
+                data, addr = self.sock.recvfrom(4096)
             except TimeoutError:
+                continue
+            if addr == self.forward:
+                # the companion answers its GCS endpoint's peer (this relay): never send its own
+                # messages back to it (they would come in again as if from a ground station)
                 continue
             self.sock.sendto(data, self.forward)
             try:

@@ -125,6 +125,8 @@ def one_run(setting: str, args, out: Path, run_id: int) -> dict:
                    for t, n, e in est if s[0, 0] <= t <= s[-1, 0]]
         link.close()
         first = s[:, 0] <= ends[0]
+        if args.texts:
+            print("\n".join(f"      > {t}" for t in texts if t.startswith("walk")), flush=True)
         return {"rmse": float(np.sqrt(np.mean(err ** 2))), "max": float(err.max()), "corner": at[0],
                 "end": at[1], "extra_legs": legs, "seconds": t1 - t0,
                 "rmse_legs": (float(np.sqrt(np.mean(err[first] ** 2))), float(np.sqrt(np.mean(err[~first] ** 2)))),
@@ -150,6 +152,7 @@ def main() -> None:
     ap.add_argument("--accept", type=float, default=0.05, help="WALK_TO acceptance radius, m (default 0.05)")
     ap.add_argument("--hz", type=float, default=50.0, help="the line keeper's rate, --body-trim-hz (default 50)")
     ap.add_argument("--seed", type=int, default=0, help="the sim robot's joint-zero errors (--joint-errors-seed)")
+    ap.add_argument("--texts", action="store_true", help="print the companion's walk STATUSTEXTs of each run")
     ap.add_argument("--plot", help="write the tracks here (PNG; default walk_to_live.png in the log folder)")
     args = ap.parse_args()
     settings = args.settings.split(",")
