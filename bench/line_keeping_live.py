@@ -111,7 +111,9 @@ def start_stack(mode: str, args, out: Path, tag: str | None = None):
         procs.append(sim)
         servos = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
         comp_log = out / f"companion-{tag}.log"
-        keeping = [] if mode == "off" else ["--body-trim-hz", f"{args.hz:g}", "--line-keeping", mode]
+        # "off" must say so: the companion keeps lines by default (--line-keeping cycles)
+        keeping = (["--body-trim-hz", "0"] if mode == "off"
+                   else ["--body-trim-hz", f"{args.hz:g}", "--line-keeping", mode])
         comp = subprocess.Popen(py + ["companion", "--fc", f"tcp:127.0.0.1:{fc_port}", "--servos", servos,
                                       "--scripts", f"udpout:127.0.0.1:{scripts_port}",
                                       "--gcs", f"udpin:127.0.0.1:{gcs_port}", "--log-dir", "none",
