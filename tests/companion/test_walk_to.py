@@ -20,20 +20,11 @@ from companion.supervisor import (
     SetRotorAssist,
     StartGait,
     SupervisorStatus,
-    step,
 )
+from tests.companion.test_supervisor import run
 
 GROUND = FcTelemetry(armed=False, custom_mode=0, landed_state=1, battery_remaining_pct=90, yaw_rad=0.0)
 AT_ORIGIN = GroundPose(0.0, 0.0, 0.0, 0.01)
-
-
-def run(s, *events):
-    acts = []
-    for e in events:
-        d = step(s, e)
-        s = d.status
-        acts.extend(d.actions)
-    return s, acts
 
 
 def on_ground(yaw_rad=0.0):
