@@ -292,24 +292,17 @@ class LineKeeper:
         e = est.estimate
         own = self.line_source() if self.line_source is not None else None
         if self._line is None or self._line_dir != direction or self._line_key != own:
-            if own is not None:
-                # a WALK_TO leg: its line, on past the target (an overshoot is still measured
-                # across the line, not toward the end point)
-                (n0, e0), (n1, e1) = own
-                length = math.hypot(n1 - n0, e1 - e0)
-                if length < 1e-3:       # a leg to where it starts: along its walking direction
-                    bearing = e.yaw_rad + direction
-                    u = (math.cos(bearing), math.sin(bearing))
-                else:
-                    u = ((n1 - n0) / length, (e1 - e0) / length)
-                self._line = PathFollower([(n0, e0), (n1 + 100.0 * u[0], e1 + 100.0 * u[1])],
-                                          walk_direction_rad=direction)
+            # a WALK_TO leg keeps its own line (start to target, on past it: an overshoot is still
+            # measured across the line); a WALK the line from where the body is as it starts (the
+            # start transition is under way; it barely moves the body centre), along its direction
+            (n0, e0), length = (own[0], math.dist(*own)) if own is not None else ((e.north_m, e.east_m), 0.0)
+            if length >= 1e-3:
+                u = ((own[1][0] - n0) / length, (own[1][1] - e0) / length)
             else:
-                # a new walk: its line from where the body is as it starts (the start transition
-                # is under way; it barely moves the body centre)
                 bearing = e.yaw_rad + direction
-                far = (e.north_m + 100.0 * math.cos(bearing), e.east_m + 100.0 * math.sin(bearing))
-                self._line = PathFollower([(e.north_m, e.east_m), far], walk_direction_rad=direction)
+                u = (math.cos(bearing), math.sin(bearing))
+            far = (n0 + (length + 100.0) * u[0], e0 + (length + 100.0) * u[1])
+            self._line = PathFollower([(n0, e0), far], walk_direction_rad=direction)
             self._line_dir, self._line_key = direction, own
             self.controller.reset()
             self.law.reset()

@@ -519,7 +519,8 @@ def _walk_to(s: SupervisorStatus, token: int, req: WalkToRequest) -> Decision:
     target = (req.north_m, req.east_m)
     dn, de = req.north_m - p.north_m, req.east_m - p.east_m
     dist = math.hypot(dn, de)
-    if dist > MAX_WALK_DISTANCE_M:
+    planned = _planned_distance(s, dist)
+    if max(dist, planned) > MAX_WALK_DISTANCE_M:
         return _deny(s, token, f"walk_to refused: the target is {dist:.1f} m away (at most {MAX_WALK_DISTANCE_M:g} m)")
     if dist <= req.accept_m and s.state not in GAIT_STATES:
         d = _walk_or_turn(s, token, WalkRequest(max(dist, 1e-3), 0.0, req.gait, req.speed_fraction))
@@ -534,9 +535,6 @@ def _walk_to(s: SupervisorStatus, token: int, req: WalkToRequest) -> Decision:
     origin = last if joined else (p.north_m, p.east_m)
     if math.hypot(target[0] - origin[0], target[1] - origin[1]) < 1e-3:
         origin = (p.north_m, p.east_m)
-    planned = _planned_distance(s, dist)
-    if planned > MAX_WALK_DISTANCE_M:
-        return _deny(s, token, f"walk_to refused: the target is {dist:.1f} m away (at most {MAX_WALK_DISTANCE_M:g} m)")
     walk = WalkRequest(max(planned, 1e-3), math.atan2(de, dn), req.gait, req.speed_fraction, FRAME_LOCAL_NED, req.plan)
     goal = WalkGoal(req.north_m, req.east_m, req.accept_m, origin, req.speed_fraction,
                     leg_start=(p.north_m, p.east_m), leg_planned_m=walk.distance_m)
@@ -573,7 +571,6 @@ def _learn_stride(s: SupervisorStatus, g: WalkGoal, p: GroundPose) -> Supervisor
 def _walk_to_leg_done(s: SupervisorStatus, m: Motion, ev: MotionDone) -> Decision:
     """A WALK_TO leg stood: done within the acceptance radius, else one more leg, or FAILED."""
     g = m.goal
-    acts: list[Action] = []
     target = (g.north_m, g.east_m)
     p = ev.pose
     if p is not None:
@@ -581,32 +578,31 @@ def _walk_to_leg_done(s: SupervisorStatus, m: Motion, ev: MotionDone) -> Decisio
         dn, de = g.north_m - p.north_m, g.east_m - p.east_m
         left = math.hypot(dn, de)
         if left <= g.accept_m:
-            if s.state == S.ROTOR_WALKING:
-                acts.append(SetRotorAssist(0.0))
             sigma = f", estimate +-{p.sigma_m * 100:.1f} cm" if math.isfinite(p.sigma_m) else ""
-            acts += [Ack(m.command_token, MavResult.ACCEPTED),
-                     Report(f"walk_to done: {left * 100:.1f} cm from {_fmt_ne(target)} after "
-                            f"{g.leg} leg{'s' if g.leg > 1 else ''}{sigma}")]
-            return Decision(replace(s, motion=None, legs_pose=Pose.STANCE, state=_ground_state(s),
-                                    walk_to_end=target), tuple(acts))
-        if g.leg < WALK_TO_MAX_LEGS:
+            end = (Ack(m.command_token, MavResult.ACCEPTED),
+                   Report(f"walk_to done: {left * 100:.1f} cm from {_fmt_ne(target)} after "
+                          f"{g.leg} leg{'s' if g.leg > 1 else ''}{sigma}"))
+            s = replace(s, walk_to_end=target)
+        elif g.leg < WALK_TO_MAX_LEGS:
             direction = math.remainder(math.atan2(de, dn) - p.yaw_rad, 2 * math.pi)
             line = ((p.north_m, p.east_m), target)
             planned = _planned_distance(s, left)
-            acts += [StartGait(m.token, WALK_TO_APPROACH_GAIT, direction, planned, g.speed_fraction,
-                               rotor_assist=s.rotor_assist, line_ne=line),
-                     Report(f"walk_to {_fmt_ne(target)}: {left * 100:.1f} cm to go from "
-                            f"{_fmt_ne((p.north_m, p.east_m))}, leg {g.leg + 1} of at most {WALK_TO_MAX_LEGS}")]
             goal = replace(g, leg=g.leg + 1, leg_start=(p.north_m, p.east_m), leg_planned_m=planned)
-            return Decision(replace(s, motion=replace(m, gait=WALK_TO_APPROACH_GAIT, goal=goal)), tuple(acts))
-        reason = (f"{left * 100:.1f} cm from {_fmt_ne(target)} after {g.leg} legs "
-                  f"(acceptance {g.accept_m * 100:.0f} cm)")
+            return Decision(replace(s, motion=replace(m, gait=WALK_TO_APPROACH_GAIT, goal=goal)),
+                            (StartGait(m.token, WALK_TO_APPROACH_GAIT, direction, planned, g.speed_fraction,
+                                       rotor_assist=s.rotor_assist, line_ne=line),
+                             Report(f"walk_to {_fmt_ne(target)}: {left * 100:.1f} cm to go from "
+                                    f"{_fmt_ne((p.north_m, p.east_m))}, leg {g.leg + 1} of at most "
+                                    f"{WALK_TO_MAX_LEGS}")))
+        else:
+            reason = (f"{left * 100:.1f} cm from {_fmt_ne(target)} after {g.leg} legs "
+                      f"(acceptance {g.accept_m * 100:.0f} cm)")
+            end = (Ack(m.command_token, MavResult.FAILED, reason), Report(f"walk_to failed: {reason}", 4))
     else:
         reason = "no ground-pose estimate as the walk ended: cannot tell where the target is"
-    if s.state == S.ROTOR_WALKING:
-        acts.append(SetRotorAssist(0.0))
-    acts += [Ack(m.command_token, MavResult.FAILED, reason), Report(f"walk_to failed: {reason}", 4)]
-    return Decision(replace(s, motion=None, legs_pose=Pose.STANCE, state=_ground_state(s)), tuple(acts))
+        end = (Ack(m.command_token, MavResult.FAILED, reason), Report(f"walk_to failed: {reason}", 4))
+    spin_down = (SetRotorAssist(0.0),) if s.state == S.ROTOR_WALKING else ()   # the legs stand
+    return Decision(replace(s, motion=None, legs_pose=Pose.STANCE, state=_ground_state(s)), (*spin_down, *end))
 
 
 def _walk_or_turn(s: SupervisorStatus, token: int, req: WalkRequest | TurnRequest,
