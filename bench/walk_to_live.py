@@ -42,12 +42,6 @@ from mav_sim_stub.experiment import cross_track_m  # noqa: E402
 KEEPING = ("off", "cycles", "ticks", "trim")
 
 
-def path_errors(points: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """Distance (m) of each (north, east) point across the polyline ``path`` (its open ends
-    extended, as the experiment's :func:`mav_sim_stub.experiment.cross_track_m`)."""
-    return cross_track_m(points, path)
-
-
 def wait_pose(link, timeout_s: float = 10.0) -> tuple[float, float, float]:
     vals: dict[str, float] = {}
     deadline = time.monotonic() + timeout_s
@@ -113,7 +107,7 @@ def one_run(setting: str, args, out: Path, run_id: int) -> dict:
         s = np.array([r for r in relay.samples if t0 <= r[0] <= t1 + 0.5])
         if len(s) < 10:
             raise SystemExit("no truth samples: is the mocap stream up?")
-        err = path_errors(s[:, 1:3], path)
+        err = cross_track_m(s[:, 1:3], path)     # across the path, its open ends extended
         at = []
         for t_end, target in zip(ends, path[1:], strict=True):
             i = int(np.searchsorted(s[:, 0], t_end))

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import MorphoGearError
-from companion.protocol import GAITS
+from companion.protocol import GAITS, WALK_TO_ACCEPT_M
 
 M_PER_DEG_LAT = 111_320.0
 MAX_WAYPOINTS = 50
@@ -327,7 +327,7 @@ class MissionContext:
             def reached(i, ne):
                 self.log(f"  waypoint {i + 1}/{len(a['waypoints'])} reached: ({ne[0]:.2f}, {ne[1]:.2f}) m NED")
             await self.mg.walk_path(a["waypoints"], a.get("gait", "trot"), a.get("speed_fraction", 1.0),
-                                    a.get("accept_m", 0.05), on_waypoint=reached)
+                                    a.get("accept_m", WALK_TO_ACCEPT_M), on_waypoint=reached)
         elif k == "turn":
             await self.mg.turn(a["yaw_deg"])
         elif k == "limb":
