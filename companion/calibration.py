@@ -56,7 +56,13 @@ __all__ = ["ROUTINE_POSES", "CalibrationError", "Hold", "HoldAverager", "HipYawF
 
 
 class CalibrationError(MorphoGearError, ValueError):
-    """The calibration cannot be trusted (or cannot be written); nothing was written."""
+    """The calibration cannot be trusted (or cannot be written); nothing was written.
+    ``retryable``: the data was at fault (noise, too few still holds), not the robot or the file,
+    so playing the routine again may succeed."""
+
+    def __init__(self, message: str, *, retryable: bool = False):
+        super().__init__(message)
+        self.retryable = retryable
 
 
 # body poses (forward m, right m, yaw rad) relative to standing, each held with all feet down;
@@ -211,6 +217,18 @@ def _spread_m(world: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((world - world.mean(axis=0)) ** 2, axis=-1))))
 
 
+def _where_feet_moved(names, resid: np.ndarray) -> str:
+    """What the fit could not explain (``resid`` (K, 4, 2) m, each foot about its mean), in
+    words: the RMS, the foot that moved most and the hold where it was furthest off. A foot
+    that slipped, or a pose source that jumped, shows as one foot or one hold well above the rest."""
+    per_foot = np.sqrt(np.mean(np.sum(resid ** 2, axis=-1), axis=0))
+    i = int(np.argmax(per_foot))
+    k = int(np.argmax(np.linalg.norm(resid[:, i], axis=-1)))
+    return (f"feet spread {math.sqrt(float(np.mean(np.sum(resid ** 2, axis=-1)))) * 1e3:.2f} mm RMS after the fit, "
+            f"most {names[i]} {per_foot[i] * 1e3:.2f} mm (furthest at hold {k}: "
+            f"{float(np.linalg.norm(resid[k, i])) * 1e3:.2f} mm)")
+
+
 @dataclass(frozen=True)
 class HipYawFit:
     """What :func:`identify_hip_yaw` found: corrections to add to the hip-yaw zeros (4,) rad, their
@@ -232,7 +250,7 @@ def identify_hip_yaw(kin: LegKinematics, holds: list[Hold], *, max_sigma_deg: fl
             standard error above ``max_sigma_deg``, or a correction beyond the file's limit.
     """
     if len(holds) < 6:
-        raise CalibrationError(f"{len(holds)} held poses; the fit needs at least 6")
+        raise CalibrationError(f"{len(holds)} held poses; the fit needs at least 6", retryable=True)
     for k, h in enumerate(holds):
         vals = np.concatenate([np.ravel(h.joints_rad), [h.north_m, h.east_m, h.yaw_rad, h.roll_rad, h.pitch_rad]])
         if not np.all(np.isfinite(vals)):
@@ -257,7 +275,8 @@ def identify_hip_yaw(kin: LegKinematics, holds: list[Hold], *, max_sigma_deg: fl
     worst = int(np.argmax(sigma))
     if not np.all(np.isfinite(sigma)) or sigma[worst] > math.radians(max_sigma_deg):
         raise CalibrationError(f"leg {kin.names[worst]} hip yaw not determined: standard error "
-                               f"{math.degrees(sigma[worst]):.2f} deg > {max_sigma_deg:g} deg")
+                               f"{math.degrees(sigma[worst]):.2f} deg > {max_sigma_deg:g} deg; "
+                               f"{_where_feet_moved(kin.names, sol.fun.reshape(len(holds), n, 2))}", retryable=True)
     big = int(np.argmax(np.abs(sol.x)))
     if abs(sol.x[big]) > math.radians(CALIBRATION_LIMIT_DEG):
         raise CalibrationError(f"leg {kin.names[big]} hip yaw correction {math.degrees(sol.x[big]):.2f} deg is "

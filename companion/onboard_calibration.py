@@ -56,7 +56,7 @@ from companion.calibration import (
 )
 from companion.errors import MorphoGearError
 from companion.params import Calibration
-from companion.protocol import CALIBRATION_TEXT, CalibrateRequest
+from companion.protocol import CALIBRATION_RETRYABLE, CALIBRATION_TEXT, CalibrateRequest
 from companion.supervisor import StartCalibration
 
 log = logging.getLogger(__name__)
@@ -184,7 +184,8 @@ class OnboardCalibration:
         except CalibrationError as exc:
             counts = run.holds.counts()
             self._say(f"samples per hold {min(counts)}..{max(counts)} (legs moving: {run.unsettled} skipped)", 4)
-            self.component.motion_done(token, False, f"{exc} (nothing written)")
+            more = f" {CALIBRATION_RETRYABLE}" if exc.retryable else ""
+            self.component.motion_done(token, False, f"{exc} (nothing written){more}")
             return
         self.component.motion_done(token, True, text)
 

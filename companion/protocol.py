@@ -82,6 +82,9 @@ COMMAND_NAMES = {CMD_WALK: "WALK", CMD_STOP_AND_STAND: "STOP_AND_STAND", CMD_TUR
 LONG_RUNNING = frozenset({CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_LIMB_MOVE, CMD_CALIBRATE,
                           CMD_WALK_TO})
 CALIBRATION_TEXT = "calibration: "   # prefix of the STATUSTEXT lines that carry CALIBRATE's result
+# ends CALIBRATE's FAILED reason when the data, not the robot, was at fault (too noisy a fit, too
+# few still holds): the same routine again may do (``morphogear calibrate --robot --retries``)
+CALIBRATION_RETRYABLE = "(noisy data: a repeat may do)"
 
 GAITS = ("trot", "canter", "gallop", "canter_assisted")
 PLAN_AUTO = 0           # WALK p6: a canter with enough rotor assist walks canter_assisted

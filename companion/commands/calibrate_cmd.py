@@ -61,6 +61,11 @@ def register(sub) -> None:
                    help="start from no calibration (needed when the file is for another robot)")
     p.add_argument("--max-sigma-deg", type=float, default=0.5,
                    help="refuse a correction whose standard error is larger (default 0.5 deg)")
+    p.add_argument("--retries", type=int, default=0, metavar="N",
+                   help="--robot: when the companion refuses the fit because the data was too noisy (a "
+                        "standard error above --max-sigma-deg, too few still holds), play the routine again, "
+                        "up to N more times (0..5, default 0); aborts and other refusals are never retried, "
+                        "as ArduPilot's compass calibration retries only a failed fit")
     p.add_argument("--dry-run", action="store_true", help="fit and print, write nothing (--robot: the companion "
                    "fits and reports, writes nothing)")
     p.set_defaults(func=run)
@@ -73,6 +78,8 @@ def run(args) -> int:
     from modes.walk.kinematics import LegKinematics
 
     if args.robot:
+        if not 0 <= args.retries <= 5:
+            raise CalibrationError(f"--retries must be 0..5, got {args.retries}")
         return run_robot(args)
     if not (math.isfinite(args.max_sigma_deg) and args.max_sigma_deg > 0):
         raise CalibrationError(f"--max-sigma-deg must be positive, got {args.max_sigma_deg}")
@@ -139,15 +146,46 @@ def run(args) -> int:
     return 0
 
 
+async def calibrate_attempts(mg, args, t0: float) -> list[str] | None:
+    """CALIBRATE through ``mg`` (a :class:`companion.client.MorphoGearClient`), printing the
+    progress every 2 s; again, up to ``args.retries`` times, while the companion refuses the fit
+    as noisy data (:data:`companion.protocol.CALIBRATION_RETRYABLE`). Returns the result lines,
+    or None when it ended refused, aborted or unanswered (the reason printed)."""
+    import asyncio
+    import time
+
+    from companion.client import CompanionCommandError
+    from companion.protocol import CALIBRATION_RETRYABLE, NV_PROGRESS
+
+    for attempt in range(args.retries + 1):
+        if attempt:
+            print(f"attempt {attempt + 1} of {args.retries + 1}: the routine again", flush=True)
+        task = asyncio.create_task(mg.calibrate(save=not args.dry_run, hold_s=args.hold_s,
+                                                move_s=args.move_s, max_sigma_deg=args.max_sigma_deg))
+        last = -1
+        while not task.done():
+            await asyncio.wait({task}, timeout=2.0)
+            pct = int(mg.values.get(NV_PROGRESS, 0))
+            if not task.done() and pct != last:
+                print(f"  {time.monotonic() - t0:5.1f} s  {pct:3d} %", flush=True)
+                last = pct
+        try:
+            return task.result()
+        except CompanionCommandError as exc:
+            print(f"calibration {exc.result.name if exc.result else 'no answer'}: {exc.reason}", flush=True)
+            if CALIBRATION_RETRYABLE not in exc.reason:
+                return None
+    return None
+
+
 def run_robot(args) -> int:
     """``--robot``: CALIBRATE to the running companion over MAVSDK; progress and result printed."""
     import asyncio
     import time
 
     from companion.calibration import CalibrationError
-    from companion.client import CompanionCommandError, MorphoGearClient
+    from companion.client import MorphoGearClient
     from companion.mission import route_mavsdk_log
-    from companion.protocol import NV_PROGRESS
 
     async def go() -> int:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -163,19 +201,8 @@ def run_robot(args) -> int:
                 print(f"morphogear calibrate: robot via {args.connect}: body-shift routine "
                       f"({'dry run' if args.dry_run else 'saving to the companion calibration.toml'})", flush=True)
                 t0 = time.monotonic()
-                task = asyncio.create_task(mg.calibrate(save=not args.dry_run, hold_s=args.hold_s,
-                                                        move_s=args.move_s, max_sigma_deg=args.max_sigma_deg))
-                last = -1
-                while not task.done():
-                    await asyncio.wait({task}, timeout=2.0)
-                    pct = int(mg.values.get(NV_PROGRESS, 0))
-                    if not task.done() and pct != last:
-                        print(f"  {time.monotonic() - t0:5.1f} s  {pct:3d} %", flush=True)
-                        last = pct
-                try:
-                    lines = task.result()
-                except CompanionCommandError as exc:
-                    print(f"calibration {exc.result.name if exc.result else 'no answer'}: {exc.reason}", flush=True)
+                lines = await calibrate_attempts(mg, args, t0)
+                if lines is None:
                     return 1
                 print(f"done in {time.monotonic() - t0:.1f} s")
                 for line in lines:

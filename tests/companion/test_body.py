@@ -510,10 +510,16 @@ def test_split_reads_are_sent_at_a_tick_end_and_taken_at_the_next_start(rig, fee
     stamps = []
     body.joint_listeners.append(lambda t, legs, contacts: stamps.append((body.stats.ticks, t)))
     calls = _record_bus_calls(bus, body)
+    retries = bus.stats["retries"]
     n = 16 * body.health_every
     for _ in range(n):
         body.tick()
-    assert not [c for c in calls if c[1].startswith("read_")]          # nothing blocking
+    # nothing blocking, but for a collect's own fallback: a reply not all in within a fresh
+    # packet timeout (the emulator's thread starved on a loaded machine) is read again the
+    # blocking way, and counted; the tick's order is the same either way
+    fallbacks = [c for c in calls if c[1].startswith("read_")]
+    assert len(fallbacks) <= bus.stats["retries"] - retries, calls     # each one counted a retry
+    calls[:] = [c for c in calls if not c[1].startswith("read_")]
     per_tick: dict[int, list[str]] = {}
     for tick, what in calls:
         per_tick.setdefault(tick, []).append(what)

@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 
+from companion import protocol as P
 from companion.calibration import (
     ROUTINE_POSES,
     CalibrationError,
@@ -122,6 +123,24 @@ def test_fit_refuses_what_it_cannot_see():
         identify_hip_yaw(KIN, bad)
 
 
+def test_a_foot_that_slips_is_refused_as_noisy_data_naming_the_foot_and_the_hold():
+    rng = np.random.default_rng(3)
+    stand = GaitEngine(ROBOT, load_gait()).standing_feet()
+    holds = []
+    for k, (x, y, psi) in enumerate(ROUTINE_POSES):
+        feet = routine_feet(stand, (x, y, psi))
+        if k >= 12:                     # left_front slid 15 mm forward in the world, and stayed there
+            feet[3] += np.array([math.cos(psi), -math.sin(psi), 0.0]) * 0.015
+        holds.append(Hold(KIN.ik(feet), x + rng.normal(0, 3e-4), y + rng.normal(0, 3e-4), psi, 0.0, 0.0))
+    with pytest.raises(CalibrationError, match=r"standard error .* most left_front .* hold (1[2-9]|20)") as exc:
+        identify_hip_yaw(KIN, holds)
+    assert exc.value.retryable
+    with pytest.raises(CalibrationError) as exc:           # a fault in the file is not the data's
+        write_calibration("/nonexistent-dir/calibration.toml", np.zeros((4, 3)), NAMES, source="robot",
+                          method="test", hip_yaw_sigma_rad=0.01)
+    assert not exc.value.retryable
+
+
 def test_write_keeps_a_backup_and_never_writes_half_way(tmp_path):
     p = tmp_path / "calibration.toml"
     p.write_text((default_params_dir() / "calibration.toml").read_text())
@@ -186,3 +205,42 @@ def test_params_show_includes_the_calibration_and_the_estimator():
     data = json.loads(out.stdout)
     assert data["calibration"]["joint_zero_offset_deg"][NAMES[0]] == [0.0, 0.0, 0.0]
     assert data["estimator"]["forward"]["rate_hz"] == 10.0
+
+
+class _FakeCalibrator:
+    """A MorphoGearClient's calibrate/values, answering from a script of outcomes."""
+
+    def __init__(self, outcomes):
+        self.outcomes = list(outcomes)
+        self.values = {}
+        self.calls = []
+
+    async def calibrate(self, **kw):
+        self.calls.append(kw)
+        out = self.outcomes.pop(0)
+        if isinstance(out, Exception):
+            raise out
+        return out
+
+
+@pytest.mark.parametrize("reason, retries, want_calls, want_ok", [
+    ("leg left_hind hip yaw not determined ... (nothing written) " + P.CALIBRATION_RETRYABLE, 1, 2, True),
+    ("leg left_hind hip yaw not determined ... (nothing written) " + P.CALIBRATION_RETRYABLE, 0, 1, False),
+    ("aborted, nothing written: external pose 1.4 s old", 3, 1, False),      # an abort is never retried
+])
+def test_calibrate_robot_retries_only_a_fit_refused_as_noisy(reason, retries, want_calls, want_ok, capsys):
+    import argparse
+    import asyncio
+
+    from companion.client import CompanionCommandError
+    from companion.commands.calibrate_cmd import calibrate_attempts
+    from companion.protocol import MavResult
+
+    mg = _FakeCalibrator([CompanionCommandError(P.CMD_CALIBRATE, MavResult.FAILED, reason), ["dry run"]])
+    args = argparse.Namespace(retries=retries, dry_run=True, hold_s=0.8, move_s=1.2, max_sigma_deg=0.5)
+    lines = asyncio.run(calibrate_attempts(mg, args, 0.0))
+    assert len(mg.calls) == want_calls and all(c["save"] is False for c in mg.calls)
+    assert (lines == ["dry run"]) is want_ok and (lines is None) is (not want_ok)
+    out = capsys.readouterr().out
+    assert "calibration FAILED: " + reason in out
+    assert ("attempt 2 of" in out) is (want_calls == 2)

@@ -78,26 +78,38 @@ def calibrated(tmp_path_factory):
         servos = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
         comp = _companion(out, params, fc_port, servos, scripts_port, gcs_port, "1")
         procs.append(comp)
-        # the written zeros are checked against the truth below; a looser sigma gate keeps a
-        # loaded CI machine's noisier holds (one run: 0.70 deg on one leg) from refusing the fit
-        first, first_s = _calibrate(scripts_port, "--max-sigma-deg", "0.8")
+        # the default sigma gate (0.5 deg), and one retry if the companion refuses the fit as
+        # noisy data: twice inside the full suite (once in CI) every leg's standard
+        # error was near 0.6-0.7 deg; with the gate loosened to 0.8 deg one of them
+        # wrote a left_hind zero of the wrong sign, which a gate is there to stop
+        first, first_s = _calibrate(scripts_port, "--retries", "1")
         comp.terminate()
         comp.wait(10)
         procs.remove(comp)
         after_first = (params / "calibration.toml").read_text()
         comp = _companion(out, params, fc_port, servos, scripts_port, gcs_port, "2")
         procs.append(comp)
-        second, second_s = _calibrate(scripts_port, "--dry-run", "--hold-s", "0.4", "--move-s", "0.6")
+        second, second_s = _calibrate(scripts_port, "--dry-run", "--hold-s", "0.4", "--move-s", "0.6",
+                                      "--retries", "1")
         return {"out": out, "params": params, "first": first, "first_s": first_s, "after_first": after_first,
                 "second": second, "second_s": second_s}
     finally:
         stop_all(procs)
 
 
+def _logs(out: Path) -> str:
+    """The tails of the sim's and the companions' logs, for a failure's message (CI keeps no files)."""
+    parts = []
+    for log in sorted(out.glob("*.log")):
+        lines = log.read_text(errors="replace").splitlines()
+        parts.append(f"--- {log.name} (last 25 of {len(lines)} lines)\n" + "\n".join(lines[-25:]))
+    return "\n".join(parts)
+
+
 def test_first_run_writes_the_injected_errors(calibrated):
     res, out = calibrated["first"], calibrated["out"]
     print(res.stdout[-1500:])
-    assert res.returncode == 0, f"{res.stdout[-2000:]}\n{res.stderr[-2000:]} (logs in {out})"
+    assert res.returncode == 0, f"{res.stdout[-2000:]}\n{res.stderr[-2000:]}\n{_logs(out)}"
     params = calibrated["params"]
     robot = load_robot(params / "robot.toml")
     cal = load_calibration(params / "calibration.toml", robot.leg_names)
@@ -106,7 +118,7 @@ def test_first_run_writes_the_injected_errors(calibrated):
     print(f"calibration {calibrated['first_s']:.1f} s: written {[round(g, 3) for g in got]} deg, "
           f"injected {INJECTED_DEG}")
     for name, g, want in zip(robot.leg_names, got, INJECTED_DEG, strict=True):
-        assert abs(g - want) < TOLERANCE_DEG, f"{name}: {g:+.3f} deg written, {want:+.3f} injected"
+        assert abs(g - want) < TOLERANCE_DEG, f"{name}: {g:+.3f} deg written, {want:+.3f} injected\n{_logs(out)}"
     backups = list(params.glob("calibration.toml.bak-*"))
     assert len(backups) == 1 and "source = \"none\"" in backups[0].read_text()
     assert "applies at the next companion start" in res.stdout
@@ -115,7 +127,7 @@ def test_first_run_writes_the_injected_errors(calibrated):
 def test_second_run_after_restart_finds_what_is_left_in_the_noise(calibrated):
     res, out = calibrated["second"], calibrated["out"]
     print(res.stdout[-1500:])
-    assert res.returncode == 0, f"{res.stdout[-2000:]}\n{res.stderr[-2000:]} (logs in {out})"
+    assert res.returncode == 0, f"{res.stdout[-2000:]}\n{res.stderr[-2000:]}\n{_logs(out)}"
     legs = LINE.findall(res.stdout)
     assert len(legs) == 4, res.stdout
     for name, corr, sigma in legs:
