@@ -44,9 +44,10 @@ class Stub:
 
 
 @pytest.fixture
-def stub(robot):
+def stub(robot, request):
+    """The stub served on TCP, at the test module's ``STUB_SPEED`` times real time (default 1)."""
     fc, veh, loop = build(robot)
-    server = RealTimeServer(loop, ["tcp:127.0.0.1:0"])
+    server = RealTimeServer(loop, ["tcp:127.0.0.1:0"], speed=getattr(request.module, "STUB_SPEED", 1.0))
     server.start()
     try:
         yield Stub(server)

@@ -21,6 +21,9 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 pytestmark = pytest.mark.timeout(150)
 
+STUB_SPEED = 2.5     # the stub fixture's clock runs this much faster than the wall: the flights are
+                     # about the vehicle's time (_sim_sleep); MAVSDK's own timeouts are wall-clock
+
 M_PER_DEG_LAT = 111_320.0
 
 
