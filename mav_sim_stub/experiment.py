@@ -20,6 +20,7 @@ friction under the feet (0.7-0.9) and the mocap noise.
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import time
@@ -105,6 +106,9 @@ class ExperimentConfig:
     # estimator fusing mocap, leg odometry and the IMU yaw) or "odometry" (the estimator on leg
     # odometry and the IMU yaw only: no external pose)
     pose_source: str = "mocap"
+    # research: the closed loop sees its pose this much late (s), as the running companion does
+    # (mocap or estimate over UDP, the line keeper's own period); see DelayedPose
+    pose_delay_s: float = 0.0
 
     @property
     def straight_canter_min(self) -> float:
@@ -149,6 +153,8 @@ class ExperimentConfig:
         if self.closed_loop_mode not in CLOSED_LOOP_MODES:
             raise ExperimentError(f"closed_loop_mode must be one of {', '.join(CLOSED_LOOP_MODES)}, "
                                   f"got {self.closed_loop_mode!r}")
+        if not (math.isfinite(self.pose_delay_s) and 0.0 <= self.pose_delay_s <= 0.5):
+            raise ExperimentError(f"pose_delay_s must be in [0, 0.5] s, got {self.pose_delay_s!r}")
         if self.pose_source not in POSE_SOURCES:
             raise ExperimentError(f"pose_source must be one of {', '.join(POSE_SOURCES)}, got {self.pose_source!r}")
         if self.calibration_rad is not None:
@@ -380,6 +386,31 @@ TRIM_GAINS = {"trot": {"k_cross": 1.0, "k_rate": 0.3}, "canter": {"k_cross": 1.0
               "gallop": {"k_cross": 1.0, "k_rate": 0.2}}
 
 
+class DelayedPose:
+    """A pose source (a callable returning an object with ``time_s``, or None) seen ``delay_s``
+    late: each call polls the source and returns the newest pose at least ``delay_s`` older than
+    the newest one seen (None until there is one). What the running companion's line keeper
+    steers by is late like this (the mocap or the estimate over UDP, its own 50 Hz period); the
+    lockstep closed loop is otherwise synchronous."""
+
+    def __init__(self, source: Callable, delay_s: float):
+        if not (math.isfinite(delay_s) and delay_s >= 0.0):
+            raise ValueError(f"delay must be finite and >= 0, got {delay_s!r}")
+        self.source, self.delay_s = source, float(delay_s)
+        self._buf: collections.deque = collections.deque()
+
+    def __call__(self):
+        p = self.source()
+        if p is not None and (not self._buf or p.time_s > self._buf[-1].time_s):
+            self._buf.append(p)
+        if not self._buf:
+            return None
+        cutoff = self._buf[-1].time_s - self.delay_s + 1e-9
+        while len(self._buf) > 1 and self._buf[1].time_s <= cutoff:
+            self._buf.popleft()
+        return self._buf[0] if self._buf[0].time_s <= cutoff else None
+
+
 @dataclass
 class TickCorrector:
     """Closed loop within each cycle: at every new pose (100 Hz mocap, or the estimator's
@@ -556,6 +587,8 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         nav = _TrialEstimator(engine, vehicle, runner, cal, use_mocap=cfg.pose_source == "estimator",
                               seed=int(rng.integers(0, 2**31)))
         pose_fn = nav.pose
+    if cfg.closed_loop and cfg.pose_delay_s > 0.0:
+        pose_fn = DelayedPose(pose_fn, cfg.pose_delay_s)
     follower = None
     corrector = None
     if cfg.closed_loop and cfg.closed_loop_mode == "cycles":

@@ -49,6 +49,10 @@ def register(sub) -> None:
     p.add_argument("--pose-source", choices=("mocap", "estimator", "odometry"), default="mocap",
                    help="what --closed-loop steers by: the raw mocap (default), the ground estimator fusing "
                    "mocap + leg odometry + IMU yaw, or the estimator on leg odometry + IMU only")
+    p.add_argument("--pose-delay-ms", type=float, default=0.0, metavar="MS",
+                   help="research: --closed-loop sees its pose this much late, as the running companion's "
+                        "line keeper does (the pose over UDP, its own period); default 0 (synchronous). "
+                        "bench/trim_latency.py sweeps it")
     p.add_argument("--compare", nargs="?", const="default", default=None, metavar="LIST",
                    help="run variants side by side on the same seeds into OUT/<variant>/ and one results.md: "
                    "comma-separated from open, closed, closed-estimator, closed-odometry, closed-ticks, "
@@ -157,4 +161,5 @@ def _config(args, gaits, ExperimentConfig):
                            hip_yaw_servo=args.hip_yaw_servo, closed_loop=args.closed_loop is not None,
                            closed_loop_mode=args.closed_loop or "cycles",
                            terrain=args.terrain, pose_source=args.pose_source,
+                           pose_delay_s=args.pose_delay_ms / 1000.0,
                            video=args.video, assist=args.assist)

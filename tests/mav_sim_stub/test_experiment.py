@@ -69,6 +69,35 @@ def test_bad_configs_raise():
         ExperimentConfig(terrain="mud")
     with pytest.raises(ExperimentError, match="hip_yaw_servo"):
         ExperimentConfig(hip_yaw_servo="XM-430")
+    for bad in (-0.01, math.nan, 0.6):
+        with pytest.raises(ExperimentError, match="pose_delay_s"):
+            ExperimentConfig(pose_delay_s=bad)
+
+
+def test_delayed_pose_returns_the_newest_pose_at_least_the_delay_old():
+    from types import SimpleNamespace
+
+    from mav_sim_stub.experiment import DelayedPose
+
+    feed = iter([None] + [SimpleNamespace(time_s=round(0.01 * k, 2)) for k in range(10)])
+    seen = []
+    current = [None]
+
+    def source():
+        return current[0]
+
+    late = DelayedPose(source, 0.03)
+    for p in feed:
+        current[0] = p
+        for _ in range(2):             # polled twice per pose (a 200 Hz loop on a 100 Hz mocap)
+            q = late()
+            seen.append(None if q is None else q.time_s)
+    # nothing until a pose 30 ms older than the newest exists, then always the one 30 ms back
+    assert seen[:8] == [None] * 8
+    assert seen[8:] == [t for t in (0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06) for _ in range(2)]
+    assert DelayedPose(source, 0.0)().time_s == 0.09          # no delay: the newest
+    with pytest.raises(ValueError):
+        DelayedPose(source, -1.0)
 
 
 @pytest.fixture(scope="module")
