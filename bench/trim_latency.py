@@ -60,7 +60,8 @@ def main(argv=None) -> list[dict]:
                 rows.append({"mode": mode, "seed": seed, "delay_ms": d, "rmse_cm": o["rmse_cm"],
                              "max_cm": o["max_error_cm"], "mean_cm": o["mean_lateral_cm"]})
                 print(f"  [{len(rows)}/{n}, {time.monotonic() - t0:.0f} s] {mode} seed {seed} delay {d:g} ms: "
-                      f"RMSE {o['rmse_cm']:.2f} cm, max {o['max_error_cm']:.2f} cm", flush=True)
+                      f"RMSE {o['rmse_cm']:.2f} cm, max {o['max_error_cm']:.2f} cm, mean lateral {o['mean_lateral_cm']:+.2f} cm",
+                      flush=True)
     print(f"\n{args.gait}, {args.path}, {args.trials} trials per cell, mocap pose"
           + (f", ticks gains {args.gains}" if gains else "") + "; RMSE / max cm (x RMSE at 0 ms)\n")
     print("| mode | seed | " + " | ".join(f"{d:g} ms" for d in delays) + " |")

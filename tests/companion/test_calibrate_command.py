@@ -353,7 +353,9 @@ def test_an_untrusted_fit_writes_nothing_and_fails_with_its_reason(robot, gait_p
     token, plan, on_done = body.played[0]
     assert token == 3 and len(plan.q) == len(ROUTINE_POSES)
     on_done(3, True, "")                     # the routine ended, but no hold was averaged
-    assert comp.done == [(3, False, "0 held poses; the fit needs at least 6 (nothing written)")]
+    # too few holds is the data's fault: marked so (calibrate --robot --retries repeats it)
+    assert comp.done == [(3, False, "0 held poses; the fit needs at least 6 (nothing written) "
+                                    + P.CALIBRATION_RETRYABLE)]
     assert (tmp_path / "calibration.toml").read_text() == "untouched"
     assert list(tmp_path.glob("calibration.toml.bak-*")) == []
     cal.start(StartCalibration(4, CalibrateRequest(save=True)))   # a new one may start
