@@ -114,9 +114,14 @@ def _logs(out: Path) -> str:
     return "\n".join(parts)
 
 
+def _failed_lines(res: subprocess.CompletedProcess) -> list[str]:
+    """The CLI's ``calibration FAILED: <reason>`` lines, one per refused attempt."""
+    return [ln for ln in res.stdout.splitlines() if ln.startswith("calibration FAILED")]
+
+
 def _refused_as_noisy(res: subprocess.CompletedProcess) -> bool:
     """Both attempts ended FAILED as noisy data (the companion's own verdict, with its reason)."""
-    failed = [ln for ln in res.stdout.splitlines() if ln.startswith("calibration FAILED")]
+    failed = _failed_lines(res)
     return (res.returncode == 1 and "attempt 2 of 2" in res.stdout and len(failed) == 2
             and all(CALIBRATION_RETRYABLE in ln for ln in failed))
 
@@ -130,7 +135,7 @@ def test_first_run_writes_the_injected_errors(calibrated):
         assert (calibrated["params"] / "calibration.toml").read_text() == calibrated["before_first"]
         assert not list(calibrated["params"].glob("calibration.toml.bak-*"))
         pytest.xfail("the companion refused the data as noisy twice, nothing written:\n"
-                     + "\n".join(ln for ln in res.stdout.splitlines() if ln.startswith("calibration FAILED"))
+                     + "\n".join(_failed_lines(res))
                      + f"\n{_logs(out)}")
     assert res.returncode == 0, f"{res.stdout[-2000:]}\n{res.stderr[-2000:]}\n{_logs(out)}"
     params = calibrated["params"]
