@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from companion.params import load_robot  # noqa: E402
+from foundation.params import load_robot  # noqa: E402
 from mav_sim_stub.experiment import ExperimentConfig, assist_summary, run_trial  # noqa: E402
 
 

@@ -25,8 +25,8 @@ from pathlib import Path
 from pymavlink import mavutil
 
 from companion.app import CompanionApp, CompanionConfig
-from companion.commands.demo_cmd import free_port, stop_all, wait_line
-from companion.protocol import CMD_WALK
+from foundation.protocol import CMD_WALK
+from morphogear.commands.demo_cmd import free_port, stop_all, wait_line
 
 
 def main() -> None:
@@ -69,9 +69,9 @@ def main() -> None:
         extra = ["--no-servos"]
         bus_log = out / "bus.log"
         prefix = ["chrt", "-f", str(args.servo_rt_priority)] if args.servo_rt_priority else []
-        bus = subprocess.Popen([*prefix, sys.executable, "-m", "companion.cli", "servos", "emulate"],
+        bus = subprocess.Popen([*prefix, sys.executable, "-m", "morphogear.cli", "servos", "emulate"],
                                stdout=bus_log.open("w"), stderr=subprocess.STDOUT, env=env)
-    sim = subprocess.Popen([sys.executable, "-m", "companion.cli", "sim", "--master", f"tcp:127.0.0.1:{fc_port}", *extra],
+    sim = subprocess.Popen([sys.executable, "-m", "morphogear.cli", "sim", "--master", f"tcp:127.0.0.1:{fc_port}", *extra],
                            stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env)
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
     try:

@@ -25,11 +25,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from companion.commands.sim_cmd import build_vehicle  # noqa: E402
-from companion.params import load_robot  # noqa: E402
+from foundation.params import load_robot  # noqa: E402
 from mav_sim_stub.fc.firmware import FlightController, Mode  # noqa: E402
 from mav_sim_stub.fc.runner import PHYSICS_HZ, SimLoop  # noqa: E402
 from mav_sim_stub.fc.server import RealTimeServer  # noqa: E402
+from morphogear.commands.sim_cmd import build_vehicle  # noqa: E402
 
 
 def main() -> int:

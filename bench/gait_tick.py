@@ -11,7 +11,7 @@ import math
 import statistics
 import time
 
-from companion.params import load_gait, load_robot
+from foundation.params import load_gait, load_robot
 from modes.walk.gait import GaitEngine, WalkCommand
 
 

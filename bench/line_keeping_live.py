@@ -33,8 +33,8 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.commands.demo_cmd import REPO, free_port, stop_all, wait_line
-from companion.protocol import CMD_WALK, GAITS
+from foundation.protocol import CMD_WALK, GAITS
+from morphogear.commands.demo_cmd import REPO, free_port, stop_all, wait_line
 
 
 class MocapRelay:
@@ -97,7 +97,7 @@ def start_stack(mode: str, args, out: Path, tag: str | None = None):
     (``stop_all``, ``relay.close``)."""
     tag = tag or mode
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    py = [sys.executable, "-m", "companion.cli"]
+    py = [sys.executable, "-m", "morphogear.cli"]
     fc_port = free_port()
     relay_port, gcs_port, scripts_port = (free_port(socket.SOCK_DGRAM) for _ in range(3))
     relay = MocapRelay(relay_port, gcs_port)

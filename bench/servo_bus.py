@@ -35,9 +35,9 @@ from dynamixel_sdk import (  # noqa: E402
     PortHandler,
 )
 
-from companion.params import load_robot  # noqa: E402
 from companion.servo.driver import DynamixelBus  # noqa: E402
 from companion.servo.port import open_port  # noqa: E402
+from foundation.params import load_robot  # noqa: E402
 from mav_sim_stub.dynamixel import wire  # noqa: E402
 
 GOAL, PRESENT = 116, 132
@@ -64,7 +64,7 @@ def wire_limit_p1_s(n_servos: int, baud: int) -> tuple[float, int]:
 
 def start_emulator(baud: int, protocol: int = 2) -> tuple[subprocess.Popen, str]:
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "companion.commands.servos_cmd", "emulate",
+    proc = subprocess.Popen([sys.executable, "-m", "morphogear.commands.servos_cmd", "emulate",
                              "--baud", str(baud), "--protocol", str(protocol), "--return-delay-us", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=REPO)
     path = proc.stdout.readline().strip()

@@ -24,8 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from companion.params import load_robot  # noqa: E402
-from mav_sim_stub import rates  # noqa: E402
+from foundation import rates  # noqa: E402
+from foundation.params import load_robot  # noqa: E402
 from mav_sim_stub.experiment import ExperimentConfig, experiment_gait_params, run_trial  # noqa: E402
 from mav_sim_stub.physics import MujocoVehicle, StartPose  # noqa: E402
 

@@ -35,8 +35,8 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from companion.commands.demo_cmd import free_port, start_vehicle, stop_all  # noqa: E402
-from companion.mission import load_mission, run_mission  # noqa: E402
+from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all  # noqa: E402
+from morphogear.mission import load_mission, run_mission  # noqa: E402
 
 SAMPLE_S = 10.0
 FAULT_WORDS = ("fault", "lost", "battery", "refused", "DENIED", "FAILED", "error", "failed")

@@ -35,9 +35,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from line_keeping_live import start_stack  # noqa: E402
 
-from companion.commands.demo_cmd import stop_all  # noqa: E402
-from companion.protocol import CMD_WALK, CMD_WALK_TO, GAITS  # noqa: E402
+from foundation.protocol import CMD_WALK, CMD_WALK_TO, GAITS  # noqa: E402
 from mav_sim_stub.experiment import cross_track_m  # noqa: E402
+from morphogear.commands.demo_cmd import stop_all  # noqa: E402
 
 KEEPING = ("off", "cycles", "ticks", "trim")
 

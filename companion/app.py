@@ -15,25 +15,25 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.assist_params import load_assist
 from companion.body import STARTUP_GUARD_FOOT_M, Body
 from companion.component import CompanionComponent
-from companion.estimator_params import load_estimator
 from companion.ground_nav import GroundNav, LineKeeper
 from companion.onboard_calibration import OnboardCalibration
-from companion.params import (
-    apply_calibration,
-    default_params_dir,
-    load_calibration,
-    load_gait,
-    load_robot,
-)
 from companion.rotor_assist import RotorAssistController
 from companion.router import Router
 from companion.servo.driver import DynamixelBus
 from companion.signing import EndpointSigning, load_key
 from companion.supervisor import Supervisor, SupervisorConfig
 from companion.tlog import TlogWriter
+from foundation.assist_params import load_assist
+from foundation.estimator_params import load_estimator
+from foundation.params import (
+    apply_calibration,
+    default_params_dir,
+    load_calibration,
+    load_gait,
+    load_robot,
+)
 
 log = logging.getLogger(__name__)
 

@@ -2,7 +2,7 @@
 
 :class:`Body` carries out the supervisor's motion actions (start or stop a gait, turn, halt
 and stand, move a limb, open or close a gripper) with the gait engine
-(:mod:`modes.walk.gait`) and the servo bus (:class:`companion.interfaces.ServoBus`, the
+(:mod:`modes.walk.gait`) and the servo bus (:class:`companion.servo.interfaces.ServoBus`, the
 Dynamixel driver on the robot or on the emulator's pty). Each tick it
 
 1. reads the legs' present positions (one SyncRead / bulk read; the grippers' every
@@ -57,9 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from companion import rt
-from companion.errors import MorphoGearError
-from companion.interfaces import JointFeedback, ServoBus, SplitReads
-from companion.params import GaitParams, RobotParams
+from companion.servo.interfaces import JointFeedback, ServoBus, SplitReads
 from companion.supervisor import (
     Action,
     HaltAndStand,
@@ -73,6 +71,8 @@ from companion.supervisor import (
     StopGait,
 )
 from companion.tlog import JointCsvLogger
+from foundation.errors import MorphoGearError
+from foundation.params import GaitParams, RobotParams
 from modes.walk.follow import trim_request
 from modes.walk.gait import GaitEngine, GaitError, LimbCommand, TurnCommand, WalkCommand
 from modes.walk.gaits import GAITS as GAIT_SPECS

@@ -23,7 +23,7 @@ height, which is confounded with the servos' load sag and the foot's contact geo
 all twelve joints in the MuJoCo model put a common +4 deg on every hip pitch and -4 deg on every
 knee, which is not in the model's errors); they are left as they are.
 
-Bad input raises :class:`CalibrationError` (a :class:`companion.errors.MorphoGearError`): too
+Bad input raises :class:`CalibrationError` (a :class:`foundation.errors.MorphoGearError`): too
 few holds, a fit that does not converge, a correction whose standard error is above
 ``max_sigma_deg`` (not observable from this data) or beyond the calibration file's range.
 """
@@ -40,9 +40,9 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from companion.errors import MorphoGearError
 from companion.odometry import level_rotation
-from companion.params import (
+from foundation.errors import MorphoGearError
+from foundation.params import (
     CALIBRATION_LIMIT_DEG,
     LEG_JOINTS,
     ParamsError,
@@ -304,7 +304,7 @@ def write_calibration(path: str | os.PathLike[str], offsets_rad: np.ndarray, leg
                       now: float | None = None) -> Path | None:
     """Write ``calibration.toml`` at ``path``, keeping the previous file as
     ``calibration.toml.bak-YYYYmmdd-HHMMSS`` (UTC). The new text is written to a temporary file
-    beside it and loaded back through :func:`companion.params.load_calibration` before it
+    beside it and loaded back through :func:`foundation.params.load_calibration` before it
     replaces anything, so a bad value never lands half-way. Returns the backup path (None if
     there was no previous file).
 

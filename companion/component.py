@@ -3,7 +3,7 @@
 :class:`CompanionComponent` is the router's local endpoint (:class:`companion.router.Router`).
 It
 
-* answers the companion commands of :mod:`companion.protocol` (addressed to 1/191) and
+* answers the companion commands of :mod:`foundation.protocol` (addressed to 1/191) and
   ``MAV_CMD_DO_GRIPPER`` (MAVSDK's gripper plugin sends it to component 0; the router hands it
   here instead of to the FC): decodes them, asks the :class:`companion.supervisor.Supervisor`,
   carries out the actions through an :class:`Executor`, and acknowledges -- ``IN_PROGRESS``
@@ -41,9 +41,7 @@ from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion import protocol as P
 from companion.fc_link import FcMonitor, HeartbeatWatch, command_long
-from companion.protocol import MavResult, ProtocolError
 from companion.router import Router
 from companion.signing import COMMAND_IDS as SIGNED_COMMAND_IDS
 from companion.signing import EndpointSigning
@@ -66,6 +64,8 @@ from companion.supervisor import (
     StartupReturn,
     Supervisor,
 )
+from foundation import protocol as P
+from foundation.protocol import MavResult, ProtocolError
 
 log = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """The ground-pose estimator: where the robot is on the floor while it stands and walks.
 
 An extended Kalman filter (``filterpy.kalman.ExtendedKalmanFilter``) over the body's planar
-pose and velocity in the world frame (NED, see :mod:`companion.params`)::
+pose and velocity in the world frame (NED, see :mod:`foundation.params`)::
 
     x = [north_m, east_m, yaw_rad, v_north_m_s, v_east_m_s, yaw_rate_rad_s]
 
@@ -96,9 +96,9 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from companion.errors import MorphoGearError
-from companion.estimator_params import EstimatorParams
 from companion.odometry import OdometryIncrement
+from foundation.errors import MorphoGearError
+from foundation.estimator_params import EstimatorParams
 
 __all__ = ["KINDS", "EstimatorError", "GroundEstimator", "PoseEstimate", "SourceCounters",
            "UpdateResult", "attitude_from_mavlink", "encode_odometry",
@@ -227,7 +227,7 @@ class GroundEstimator:
     """The planar EKF. All times are seconds on one monotonic clock (the companion's).
 
     Args:
-        params: the tuning (:func:`companion.estimator_params.load_estimator`).
+        params: the tuning (:func:`foundation.estimator_params.load_estimator`).
         time_s: time of the initial pose.
         north_m, east_m, yaw_rad: the initial pose (e.g. the FC's local position at touchdown,
             or the first external pose).

@@ -53,7 +53,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from companion.errors import MorphoGearError
 from companion.estimator import (
     EstimatorError,
     GroundEstimator,
@@ -61,9 +60,10 @@ from companion.estimator import (
     encode_vision_position_estimate,
     external_pose_from_mavlink,
 )
-from companion.estimator_params import EstimatorParams
 from companion.odometry import LegOdometry
-from companion.protocol import GroundPose
+from foundation.errors import MorphoGearError
+from foundation.estimator_params import EstimatorParams
+from foundation.protocol import GroundPose
 from modes.walk.follow import BodyTrimController, CycleCorrectionLaw, PathFollower
 from modes.walk.kinematics import LegKinematics
 

@@ -24,7 +24,7 @@ import os
 import socket
 from dataclasses import dataclass
 
-from companion.errors import MorphoGearError
+from foundation.errors import MorphoGearError
 
 log = logging.getLogger(__name__)
 

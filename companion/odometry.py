@@ -40,8 +40,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.errors import MorphoGearError
-from companion.estimator_params import OdometryNoise
+from foundation.errors import MorphoGearError
+from foundation.estimator_params import OdometryNoise
 from modes.walk.kinematics import LegKinematics
 
 __all__ = ["LegOdometry", "OdometryCounters", "OdometryError", "OdometryIncrement",

@@ -2,7 +2,7 @@
 
 The way an autopilot runs an onboard calibration (ArduPilot's compass calibration: the ground
 station starts it, the vehicle plays it, reports progress and the result, and saves it):
-``CALIBRATE`` (:data:`companion.protocol.CMD_CALIBRATE`) reaches the supervisor, which checks
+``CALIBRATE`` (:data:`foundation.protocol.CMD_CALIBRATE`) reaches the supervisor, which checks
 that the robot stands idle on the ground (and the component, that the external pose is fresh);
 its ``StartCalibration`` action comes here through the body (:meth:`OnboardCalibration.start`).
 
@@ -54,10 +54,10 @@ from companion.calibration import (
     identify_hip_yaw,
     write_calibration,
 )
-from companion.errors import MorphoGearError
-from companion.params import Calibration
-from companion.protocol import CALIBRATION_RETRYABLE, CALIBRATION_TEXT, CalibrateRequest
 from companion.supervisor import StartCalibration
+from foundation.errors import MorphoGearError
+from foundation.params import Calibration
+from foundation.protocol import CALIBRATION_RETRYABLE, CALIBRATION_TEXT, CalibrateRequest
 
 log = logging.getLogger(__name__)
 

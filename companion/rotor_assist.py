@@ -30,7 +30,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.assist_params import AssistParams
+from foundation.assist_params import AssistParams
 from modes.stabilise.assist import (
     GRAVITY_M_S2,
     AssistError,

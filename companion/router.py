@@ -46,10 +46,10 @@ from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.errors import MorphoGearError
 from companion.links import Link, LinkClosed, LinkError, open_link, parse_address
 from companion.mavparse import ResyncParser
 from companion.signing import EndpointSigning
+from foundation.errors import MorphoGearError
 
 log = logging.getLogger(__name__)
 

@@ -18,7 +18,7 @@ import queue
 import threading
 from collections.abc import Callable
 
-from companion.errors import MorphoGearError
+from foundation.errors import MorphoGearError
 
 
 class RealTimeError(MorphoGearError):

@@ -36,7 +36,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.errors import MorphoGearError
+from foundation.errors import MorphoGearError
 
 KEY_LEN_BYTES = 32
 SIGNATURE_BLOCK_BYTES = 13

@@ -7,7 +7,7 @@ gait, move the legs to a pose, open a gripper, forward a command to the FC, ackn
 with a reason, report). It does no I/O and keeps no hidden state, so every guard and failsafe
 is tested by feeding events and reading actions.
 
-States (numbers in :class:`companion.protocol.SupervisorState`) along a mission::
+States (numbers in :class:`foundation.protocol.SupervisorState`) along a mission::
 
     ON_GROUND -arm-> ARMING -liftoff-> IN_FLIGHT -descent-> LANDING -touchdown-> LANDED
         ^  |                                                                     | disarm
@@ -51,7 +51,7 @@ import math
 from dataclasses import dataclass, field, replace
 from enum import Enum
 
-from companion.protocol import (
+from foundation.protocol import (
     FRAME_LOCAL_NED,
     LEG_NAMES,
     MAX_WALK_DISTANCE_M,
@@ -72,7 +72,7 @@ from companion.protocol import (
     WalkRequest,
     WalkToRequest,
 )
-from companion.protocol import (
+from foundation.protocol import (
     SupervisorState as S,
 )
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.params import LEG_JOINTS
+from foundation.params import LEG_JOINTS
 
 _STAMP = struct.Struct(">Q")
 

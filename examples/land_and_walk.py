@@ -9,7 +9,7 @@ the companion routes MAVLink to UDP 14540::
 
 Flight uses MAVSDK's own action and telemetry plugins, the grippers MAVSDK's gripper plugin
 (MAV_CMD_DO_GRIPPER, answered by the companion), and walking and the limb the small
-``companion.client.MorphoGearClient`` (the companion's documented commands).
+``morphogear.client.MorphoGearClient`` (the companion's documented commands).
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.gripper import GripperAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from companion.client import MorphoGearClient
-from companion.mission import M_PER_DEG_LAT, arm_from_ground, wait_for
+from morphogear.client import MorphoGearClient
+from morphogear.mission import M_PER_DEG_LAT, arm_from_ground, wait_for
 
 
 def say(text: str) -> None:

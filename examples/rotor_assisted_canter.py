@@ -30,8 +30,8 @@ import time
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from companion.client import CommandDenied, CommandFailed, MorphoGearClient
-from companion.mission import wait_for
+from morphogear.client import CommandDenied, CommandFailed, MorphoGearClient
+from morphogear.mission import wait_for
 
 
 def say(text: str) -> None:

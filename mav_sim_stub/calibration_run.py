@@ -18,8 +18,8 @@ import numpy as np
 
 from companion.calibration import Hold, HoldAverager, RoutinePlan, RoutineTiming
 from companion.estimator import GroundEstimator
-from companion.estimator_params import EstimatorParams, load_estimator
 from companion.odometry import LegOdometry
+from foundation.estimator_params import EstimatorParams, load_estimator
 
 from .physics.lockstep import ControlOutput
 
@@ -53,7 +53,7 @@ def run_routine(seed: int, cal_rad: np.ndarray, *, robot=None, gait_params=None,
                 estimator_params: EstimatorParams | None = None, timing: RoutineTiming | None = None,
                 friction: float = 0.8) -> RoutineResult:
     """Play the routine on the simulated robot of ``seed`` with calibration ``cal_rad`` (4, 3)."""
-    from companion.params import load_robot
+    from foundation.params import load_robot
     from mav_sim_stub.experiment import ExperimentConfig, experiment_gait_params
     from mav_sim_stub.physics import LockstepRunner, MujocoVehicle, StartPose, Terrain
     from mav_sim_stub.physics.frames import euler_frd

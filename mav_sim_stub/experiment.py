@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.errors import MorphoGearError
-from companion.params import GaitParams, RobotParams, load_gait, load_robot, with_overrides
+from foundation.errors import MorphoGearError
+from foundation.params import GaitParams, RobotParams, load_gait, load_robot, with_overrides
 from modes.walk.follow import CORRECTION_WINDOWS, INTEGRAL_GAINS, CycleCorrectionLaw  # noqa: F401 (re-exported)
 
 GAITS = ("trot", "canter", "gallop")
@@ -119,7 +119,7 @@ class ExperimentConfig:
     @property
     def assist_params(self):
         """params/assist.toml (validated), for rotor-assisted trials."""
-        from companion.assist_params import load_assist
+        from foundation.assist_params import load_assist
 
         return load_assist()
 
@@ -777,8 +777,8 @@ class _TrialEstimator:
 
     def __init__(self, engine, vehicle, runner, cal_rad, *, use_mocap: bool, seed: int):
         from companion.estimator import GroundEstimator
-        from companion.estimator_params import load_estimator
         from companion.odometry import LegOdometry
+        from foundation.estimator_params import load_estimator
         from mav_sim_stub.physics.frames import euler_frd
 
         self.engine, self.runner, self.cal, self.use_mocap = engine, runner, cal_rad, use_mocap

@@ -1,6 +1,6 @@
 """A plain rigid-body hexacopter standing on four spring-damper feet: a Vehicle for FC work.
 
-Implements :class:`mav_sim_stub.vehicle.Vehicle` without MuJoCo so the flight controller's
+Implements :class:`mav_sim_stub.fc.vehicle.Vehicle` without MuJoCo so the flight controller's
 loops can be built and tested against the same seam the MuJoCo world implements. Six rotors
 (params/robot.toml geometry, first-order motor lag, linear thrust in throttle, reaction yaw
 torque), gravity, linear drag, and a ground plane at NED z = 0 touched by four feet
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from mav_sim_stub.vehicle import VehicleState
+from mav_sim_stub.fc.vehicle import VehicleState
 
 GRAVITY_M_S2 = 9.80665
 
@@ -47,7 +47,7 @@ class RigidBodyVehicle:
     """Rigid hexacopter on spring feet. See module docstring.
 
     Args:
-        robot: :class:`companion.params.RobotParams`.
+        robot: :class:`foundation.params.RobotParams`.
         inertia_kg_m2: principal inertia (default: the FC's lumped-mass estimate).
         foot_depth_m: feet below the body origin (body z).
         foot_radius_m: feet distance from the body's vertical axis.

@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-from companion.params import RobotParams
+from foundation.params import RobotParams
 from mav_sim_stub.dynamixel.backend import JointStateBackend
 from mav_sim_stub.dynamixel.coupling import JointCoupling
 from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator

@@ -2,7 +2,7 @@
 
 import pytest
 
-from companion.params import load_gait, load_robot
+from foundation.params import load_gait, load_robot
 
 
 @pytest.fixture(scope="session")

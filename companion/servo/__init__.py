@@ -1,8 +1,8 @@
 """The servo bus: a Dynamixel driver on dynamixel-sdk (P1 and P2), its control tables and faults.
 
-``DynamixelBus`` (in :mod:`companion.servo.driver`) implements ``companion.interfaces.ServoBus``
+``DynamixelBus`` (in :mod:`companion.servo.driver`) implements ``companion.servo.interfaces.ServoBus``
 for the params' servo map; :mod:`companion.servo.faults` holds the typed faults;
-:mod:`companion.servo.control_table` the MX control tables; :mod:`companion.servo.tools` the
+:mod:`foundation.control_table` the MX control tables; :mod:`companion.servo.tools` the
 scan / set-id / set-baud bench tools.
 """
 

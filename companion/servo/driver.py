@@ -1,7 +1,7 @@
 """The companion's Dynamixel driver: the 16 MX servos of the legs behind ``ServoBus``.
 
 Built on the official ``dynamixel-sdk`` (packet handlers for Protocol 1.0 and 2.0). One
-:class:`DynamixelBus` owns the port for the robot's servo map (``companion.params``):
+:class:`DynamixelBus` owns the port for the robot's servo map (``foundation.params``):
 
 * start-up (:meth:`DynamixelBus.open`, or ``with DynamixelBus(...)``): open the port, ping every
   servo of the map and check its model number against the params, switch torque off, write
@@ -36,9 +36,6 @@ from dynamixel_sdk import (
     PacketHandler,
 )
 
-from companion.interfaces import JointFeedback, ServoHealth
-from companion.params import RobotParams
-from companion.servo import control_table as ct
 from companion.servo.faults import (
     ServoCorruptReply,
     ServoFault,
@@ -50,8 +47,11 @@ from companion.servo.faults import (
     ServoRejected,
     ServoTimeout,
 )
+from companion.servo.interfaces import JointFeedback, ServoHealth
 from companion.servo.joint_map import JointServo, build_joint_map
 from companion.servo.port import WaitingPortHandler, open_port
+from foundation import control_table as ct
+from foundation.params import RobotParams
 
 TORQUE_POLICIES = ("hold", "release")
 

@@ -1,14 +1,14 @@
 """Typed servo faults: what can go wrong on the Dynamixel bus, with the servo it concerns.
 
-The supervisor catches :class:`ServoFault` (a :class:`~companion.errors.MorphoGearError`) and
+The supervisor catches :class:`ServoFault` (a :class:`~foundation.errors.MorphoGearError`) and
 reads ``kind`` and ``servo_id`` to decide the safe state; the subclasses carry the details
 (expected/found model, hardware error bits, the refused goal).
 """
 
 from __future__ import annotations
 
-from companion.errors import MorphoGearError
-from companion.servo.control_table import describe_hardware_error
+from foundation.control_table import describe_hardware_error
+from foundation.errors import MorphoGearError
 
 KINDS = ("timeout", "crc", "missing", "hardware_error", "model_mismatch", "limit", "port", "rejected")
 

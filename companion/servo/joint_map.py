@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.params import LEG_JOINTS, RobotParams
-from companion.servo.control_table import CENTRE_TICKS, TICKS_PER_REV
+from foundation.control_table import CENTRE_TICKS, TICKS_PER_REV
+from foundation.params import LEG_JOINTS, RobotParams
 
 TICKS_PER_RAD = TICKS_PER_REV / (2.0 * math.pi)
 # Goals this close outside a limit (float noise from IK) are accepted as the limit itself.

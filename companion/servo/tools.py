@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler
 
-from companion.servo import control_table as ct
 from companion.servo.faults import ServoFault, ServoMissing, ServoPortError, ServoRejected
 from companion.servo.port import open_port
+from foundation import control_table as ct
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Coupling the emulated bus to the simulated body: goals out to the physics, joint states back.
 
-The real-time runner owns a :class:`~mav_sim_stub.vehicle.Vehicle` (MuJoCo) and an emulator
+The real-time runner owns a :class:`~mav_sim_stub.fc.vehicle.Vehicle` (MuJoCo) and an emulator
 built with a :class:`~mav_sim_stub.dynamixel.backend.JointStateBackend`. Each physics step it
 calls :meth:`JointCoupling.step`: the goal registers the companion wrote become the vehicle's
 joint targets (servos with torque off keep their last target; see ``torque_mask``), and the
@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.params import RobotParams
 from companion.servo.joint_map import build_joint_map
+from foundation.params import RobotParams
 from mav_sim_stub.dynamixel.backend import JointStateBackend
 from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
 

@@ -49,7 +49,7 @@ import tty
 from collections.abc import Mapping
 
 from companion import rt
-from companion.servo import control_table as ct
+from foundation import control_table as ct
 from mav_sim_stub.dynamixel import wire
 from mav_sim_stub.dynamixel.backend import MotionModelBackend, ServoBackend
 from mav_sim_stub.dynamixel.servo import EmulatedServo

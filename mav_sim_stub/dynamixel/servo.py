@@ -1,6 +1,6 @@
 """One emulated MX servo: its control table memory and the rules a real one applies to it.
 
-Memory is built from :mod:`companion.servo.control_table` with the factory defaults. Reads and
+Memory is built from :mod:`foundation.control_table` with the factory defaults. Reads and
 writes follow the firmware rules: read-only items refuse writes, P2 EEPROM (addresses < 64) is
 locked while torque is on, values outside an item's range are refused, goals outside the
 position limits are refused (P2 data limit error, P1 angle limit error), P2 writes must cover
@@ -16,7 +16,7 @@ import functools
 import math
 from dataclasses import dataclass
 
-from companion.servo import control_table as ct
+from foundation import control_table as ct
 from mav_sim_stub.dynamixel.backend import PresentState, ServoBackend
 
 # raw present-velocity units: P2 0.229 rpm, P1 0.114 rpm

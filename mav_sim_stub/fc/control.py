@@ -52,7 +52,7 @@ class Airframe:
 
     @classmethod
     def from_robot(cls, robot) -> Airframe:
-        """Airframe of a :class:`companion.params.RobotParams`; inertia from a lumped-mass model."""
+        """Airframe of a :class:`foundation.params.RobotParams`; inertia from a lumped-mass model."""
         return cls(mass_kg=robot.body.mass_kg, inertia_kg_m2=estimate_inertia(robot),
                    rotor_positions_m=robot.rotors.positions_m(), rotor_spin=tuple(robot.rotors.spin),
                    max_thrust_n=robot.rotors.max_thrust_n,

@@ -126,9 +126,9 @@ class FlightController:
     """The FC stub firmware. See module docstring.
 
     Args:
-        vehicle: a :class:`mav_sim_stub.vehicle.Vehicle`.
+        vehicle: a :class:`mav_sim_stub.fc.vehicle.Vehicle`.
         params: the live parameter table (default: params/fc_defaults.parm).
-        robot: :class:`companion.params.RobotParams` (default: params/robot.toml).
+        robot: :class:`foundation.params.RobotParams` (default: params/robot.toml).
         telemetry_hz: streamed messages and rates (default DEFAULT_TELEMETRY_HZ).
 
     Raises:
@@ -139,7 +139,7 @@ class FlightController:
     def __init__(self, vehicle, params: FcParams | None = None, robot=None,
                  telemetry_hz: dict[str, float] | None = None):
         if robot is None:
-            from companion.params import load_robot
+            from foundation.params import load_robot
 
             robot = load_robot()
         self.params = params if params is not None else FcParams.load()

@@ -14,7 +14,7 @@ import math
 import os
 from dataclasses import dataclass
 
-from companion.params import ParamsError, default_params_dir, load_parm
+from foundation.params import ParamsError, default_params_dir, load_parm
 
 INT8, INT16, INT32, REAL32 = "INT8", "INT16", "INT32", "REAL32"
 # MAV_PARAM_TYPE numbers

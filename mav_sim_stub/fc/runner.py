@@ -12,10 +12,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from foundation.rates import FC_LOOP_HZ, PHYSICS_HZ  # noqa: F401 (re-exported)
 from mav_sim_stub.fc.firmware import FlightController, ticks_per_period
-
-PHYSICS_HZ = 1200.0     # the MuJoCo world's timestep (mav_sim_stub physics), 1/1200 s
-FC_LOOP_HZ = 400.0      # ArduCopter main loop
 
 PhysicsHook = Callable[[float, float], None]   # (sim time s, dt s) after each physics step
 

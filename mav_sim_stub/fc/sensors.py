@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mav_sim_stub.quat import quat_multiply, quat_to_rotmat  # noqa: F401 (re-exported)
-from mav_sim_stub.vehicle import VehicleState
+from foundation.quat import quat_multiply, quat_to_rotmat  # noqa: F401 (re-exported)
+from mav_sim_stub.fc.vehicle import VehicleState
 
 
 @dataclass(frozen=True)

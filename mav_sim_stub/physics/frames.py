@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mav_sim_stub.quat import quat_to_rotmat
+from foundation.quat import quat_to_rotmat
 
 _FLIP = np.array([1.0, -1.0, -1.0])
 

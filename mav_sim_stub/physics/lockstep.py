@@ -21,7 +21,7 @@ from typing import Protocol
 
 import numpy as np
 
-from mav_sim_stub.rates import Rates, ratio
+from foundation.rates import Rates, ratio
 
 from .mocap import MocapSource, vehicle_pose_fn
 from .world import MujocoVehicle, SimulationDiverged, VehicleInputError

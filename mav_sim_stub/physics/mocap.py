@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mav_sim_stub.quat import quat_multiply
-from mav_sim_stub.rates import MOCAP_HZ
+from foundation.quat import quat_multiply
+from foundation.rates import MOCAP_HZ
 
 from .frames import euler_frd
 

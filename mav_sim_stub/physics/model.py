@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.params import LEG_JOINTS, RobotParams
+from foundation.params import LEG_JOINTS, RobotParams
 
 from .frames import flip_vec
 from .servo import JointErrors, ServoGains, servo_gains
@@ -66,7 +66,7 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
     """Generate the MorphoGear MJCF.
 
     Args:
-        robot: validated robot params (``companion.params.load_robot()``).
+        robot: validated robot params (``foundation.params.load_robot()``).
         timestep_s: physics step (``1 / rates.PHYSICS_HZ``).
         terrain: ground (default a plane).
         errors: calibration / backlash per joint; only ``play_rad`` matters here (the zero

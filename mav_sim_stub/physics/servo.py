@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.params import LEG_JOINTS, RobotParams
+from foundation.params import LEG_JOINTS, RobotParams
 
 SATURATION_ERROR_RAD = math.radians(4.0)
 DAMPING_RATIO = 0.7

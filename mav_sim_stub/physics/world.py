@@ -1,4 +1,4 @@
-"""The MuJoCo MorphoGear behind the :class:`mav_sim_stub.vehicle.Vehicle` seam.
+"""The MuJoCo MorphoGear behind the :class:`mav_sim_stub.fc.vehicle.Vehicle` seam.
 
 :class:`MujocoVehicle` owns one ``MjModel``/``MjData`` built from params, applies rotor
 throttles and servo goals, steps in whole physics steps and reports truth state in NED/FRD.
@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from companion.errors import MorphoGearError
-from companion.params import LEG_JOINTS, RobotParams
-from mav_sim_stub.rates import Rates, ratio
-from mav_sim_stub.vehicle import VehicleState
+from foundation.errors import MorphoGearError
+from foundation.params import LEG_JOINTS, RobotParams
+from foundation.rates import Rates, ratio
+from mav_sim_stub.fc.vehicle import VehicleState
 from modes.walk.kinematics import LegKinematics
 
 from .frames import flip_quat, flip_vec, quat_to_mat, yaw_quat_nwu
@@ -343,7 +343,7 @@ class MujocoVehicle:
         self._last_time = float(d.time)
 
     def state(self) -> VehicleState:
-        """Truth state in NED / FRD (see :class:`mav_sim_stub.vehicle.VehicleState`)."""
+        """Truth state in NED / FRD (see :class:`mav_sim_stub.fc.vehicle.VehicleState`)."""
         d = self.data
         feet, body = self.contacts()
         return VehicleState(

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.errors import MorphoGearError
+from foundation.errors import MorphoGearError
 
 GRAVITY_M_S2 = 9.80665
 GUID_OPTIONS_DIRECT_THRUST = 8      # ArduPilot GUID_OPTIONS bit 3: thrust field is thrust, not climb rate

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.params import LEG_JOINTS, GaitParams, RobotParams
+from foundation.params import LEG_JOINTS, GaitParams, RobotParams
 from modes.walk.gaits import GAITS, TURN, CyclePlan, SwingShape
 from modes.walk.kinematics import KinematicsError, LegKinematics
 

@@ -1,6 +1,6 @@
 """Kinematics of MorphoGear's yaw-pitch-pitch legs, one leg or all four at once (numpy).
 
-Conventions (see ``companion.params`` for the frames):
+Conventions (see ``foundation.params`` for the frames):
   * joint vector per leg ``q = (hip_yaw, hip_pitch, knee)`` in radians;
   * hip yaw turns about the leg frame's +z (down), i.e. clockwise seen from above;
   * after the yaw, the hip-pitch axis sits ``hip_offset_m`` out along the leg;
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.params import LEG_JOINTS, RobotParams
+from foundation.params import LEG_JOINTS, RobotParams
 
 _EPS = 1e-9
 

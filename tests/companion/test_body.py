@@ -315,7 +315,7 @@ def test_rt_priority_refused_without_the_privilege(robot, gait_params):
     the reason, and no loop runs."""
     code = (
         "import os, sys\n"
-        "from companion.params import load_robot, load_gait, default_params_dir\n"
+        "from foundation.params import load_robot, load_gait, default_params_dir\n"
         "from companion.body import Body\n"
         "from companion.rt import RealTimeError\n"
         "d = default_params_dir()\n"

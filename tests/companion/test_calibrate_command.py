@@ -12,19 +12,10 @@ import time
 import numpy as np
 import pytest
 
-from companion import protocol as P
 from companion.calibration import ROUTINE_POSES, RoutinePlan, RoutineTiming
 from companion.component import CompanionComponent
 from companion.ground_nav import GroundNav
 from companion.onboard_calibration import OnboardCalibration
-from companion.protocol import (
-    CalibrateRequest,
-    MavResult,
-    ProtocolError,
-    decode_command,
-    encode_request,
-)
-from companion.protocol import SupervisorState as S
 from companion.supervisor import (
     Ack,
     CommandReceived,
@@ -49,6 +40,15 @@ from companion.supervisor import (
     TurnRequest,
     step,
 )
+from foundation import protocol as P
+from foundation.protocol import (
+    CalibrateRequest,
+    MavResult,
+    ProtocolError,
+    decode_command,
+    encode_request,
+)
+from foundation.protocol import SupervisorState as S
 from tests.companion.test_body import Recorder, rig, ticks_until  # noqa: F401  (the body rig)
 from tests.companion.test_supervisor import ARM, ARMED, GROUND, WALK, acks, denied, on_ground, run
 
@@ -222,7 +222,7 @@ class _Sent(list):
 def test_ground_nav_says_why_its_external_pose_would_not_do(robot):
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-    from companion.estimator_params import load_estimator
+    from foundation.estimator_params import load_estimator
     from modes.walk.kinematics import LegKinematics
 
     estimator_params = load_estimator()
@@ -400,7 +400,7 @@ def test_body_abort_returns_to_stance_then_reports(rig):  # noqa: F811
 
 
 def test_only_samples_with_the_legs_still_are_averaged(robot, gait_params, tmp_path):
-    from companion.interfaces import JointFeedback
+    from companion.servo.interfaces import JointFeedback
     from modes.walk.gait import GaitEngine
 
     engine = GaitEngine(robot, gait_params)

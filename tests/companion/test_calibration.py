@@ -10,7 +10,6 @@ import sys
 import numpy as np
 import pytest
 
-from companion import protocol as P
 from companion.calibration import (
     ROUTINE_POSES,
     CalibrationError,
@@ -20,8 +19,8 @@ from companion.calibration import (
     routine_feet,
     write_calibration,
 )
-from companion.commands.demo_cmd import REPO
-from companion.params import (
+from foundation import protocol as P
+from foundation.params import (
     ParamsError,
     apply_calibration,
     default_params_dir,
@@ -31,6 +30,7 @@ from companion.params import (
 )
 from modes.walk.gait import GaitEngine
 from modes.walk.kinematics import LegKinematics
+from morphogear.commands.demo_cmd import REPO
 
 ROBOT = load_robot()
 NAMES = ROBOT.leg_names
@@ -162,7 +162,7 @@ def test_write_keeps_a_backup_and_never_writes_half_way(tmp_path):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "companion.cli", "calibrate", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "morphogear.cli", "calibrate", *args], capture_output=True,
                           text=True, timeout=120, cwd=REPO)
 
 
@@ -199,7 +199,7 @@ def test_calibrate_sim_twice_improves_then_converges(tmp_path):
 def test_params_show_includes_the_calibration_and_the_estimator():
     import json
 
-    out = subprocess.run([sys.executable, "-m", "companion.cli", "params", "show", "--json"], capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "morphogear.cli", "params", "show", "--json"], capture_output=True,
                          text=True, timeout=60, cwd=REPO)
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
@@ -232,9 +232,9 @@ def test_calibrate_robot_retries_only_a_fit_refused_as_noisy(reason, retries, wa
     import argparse
     import asyncio
 
-    from companion.client import CompanionCommandError
-    from companion.commands.calibrate_cmd import calibrate_attempts
-    from companion.protocol import MavResult
+    from foundation.protocol import MavResult
+    from morphogear.client import CompanionCommandError
+    from morphogear.commands.calibrate_cmd import calibrate_attempts
 
     mg = _FakeCalibrator([CompanionCommandError(P.CMD_CALIBRATE, MavResult.FAILED, reason), ["dry run"]])
     args = argparse.Namespace(retries=retries, dry_run=True, hold_s=0.8, move_s=1.2, max_sigma_deg=0.5)

@@ -16,9 +16,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion import protocol as P
 from companion.component import CompanionComponent
-from companion.protocol import MavResult
 from companion.router import Router
 from companion.supervisor import (
     HaltAndStand,
@@ -29,6 +27,8 @@ from companion.supervisor import (
     SupervisorConfig,
 )
 from companion.tlog import JointCsvLogger, TlogWriter, read_tlog
+from foundation import protocol as P
+from foundation.protocol import MavResult
 from tests.companion.fake_fc import FakeFc, parse_all
 
 pytestmark = pytest.mark.timeout(60)
@@ -393,7 +393,7 @@ def test_mavproxy_sees_the_vehicle_through_the_companion_and_gets_its_refusals(t
     import subprocess
     import sys
 
-    from companion.params import load_robot
+    from foundation.params import load_robot
     from mav_sim_stub.fc.firmware import FlightController
     from mav_sim_stub.fc.params_store import FcParams
     from mav_sim_stub.fc.runner import SimLoop

@@ -31,9 +31,9 @@ from companion.estimator import (
     to_vision_position_estimate,
     wrap_angle_rad,
 )
-from companion.estimator_params import load_estimator
 from companion.odometry import LegOdometry, OdometryIncrement
-from companion.params import ParamsError, default_params_dir, load_gait, load_robot
+from foundation.estimator_params import load_estimator
+from foundation.params import ParamsError, default_params_dir, load_gait, load_robot
 from modes.walk.gait import GaitEngine, WalkCommand
 from modes.walk.kinematics import LegKinematics
 

@@ -9,9 +9,9 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.component import CompanionComponent
-from companion.estimator_params import load_estimator
 from companion.ground_nav import GroundNav
-from companion.params import load_gait, load_robot
+from foundation.estimator_params import load_estimator
+from foundation.params import load_gait, load_robot
 from modes.walk.gait import GaitEngine, WalkCommand
 from modes.walk.kinematics import LegKinematics
 

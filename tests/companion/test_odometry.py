@@ -16,9 +16,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.estimator_params import load_estimator
 from companion.odometry import LegOdometry, OdometryError, fit_stance_motion, level_rotation
-from companion.params import load_gait, load_robot
+from foundation.estimator_params import load_estimator
+from foundation.params import load_gait, load_robot
 from modes.walk.gait import GaitEngine, TurnCommand, WalkCommand
 from modes.walk.kinematics import LegKinematics
 

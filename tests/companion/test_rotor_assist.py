@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.assist_params import load_assist
 from companion.rotor_assist import RotorAssistController
 from companion.supervisor import FcTelemetry
+from foundation.assist_params import load_assist
 from mav_sim_stub.fc.firmware import FlightController, Mode
 from mav_sim_stub.fc.params_store import FcParams
 from mav_sim_stub.fc.runner import SimLoop, run_lockstep
@@ -109,7 +109,7 @@ def test_fc_that_will_not_arm_fails_with_a_reason(rig):
 def test_rotor_assist_command_nan_means_the_default_and_bad_values_are_denied():
     import math
 
-    from companion import protocol as P
+    from foundation import protocol as P
 
     req = P.decode_command(P.CMD_ROTOR_ASSIST, (math.nan, 1, 0, 0, 0, 0, 0))
     assert req == P.RotorAssistRequest(None, True)

@@ -27,7 +27,7 @@ def _params(tmp_path: Path, name: str, edit) -> Path:
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "companion.cli", *args], cwd=REPO,
+    return subprocess.run([sys.executable, "-m", "morphogear.cli", *args], cwd=REPO,
                           capture_output=True, text=True, timeout=90)
 
 

@@ -9,17 +9,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.protocol import (
-    Faults,
-    GripperRequest,
-    LimbMoveRequest,
-    MavResult,
-    RotorAssistRequest,
-    StopAndStandRequest,
-    TurnRequest,
-    WalkRequest,
-)
-from companion.protocol import SupervisorState as S
 from companion.supervisor import (
     Ack,
     CommandFc,
@@ -48,6 +37,17 @@ from companion.supervisor import (
     SupervisorStatus,
     step,
 )
+from foundation.protocol import (
+    Faults,
+    GripperRequest,
+    LimbMoveRequest,
+    MavResult,
+    RotorAssistRequest,
+    StopAndStandRequest,
+    TurnRequest,
+    WalkRequest,
+)
+from foundation.protocol import SupervisorState as S
 
 GROUND = FcTelemetry(armed=False, custom_mode=0, landed_state=1, battery_remaining_pct=90, yaw_rad=0.0)
 ARMED = FcTelemetry(armed=True, custom_mode=4, landed_state=1, battery_remaining_pct=90, yaw_rad=0.0)

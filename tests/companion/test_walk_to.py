@@ -6,9 +6,6 @@ import math
 
 import pytest
 
-from companion import protocol as P
-from companion.protocol import GroundPose, MavResult, WalkToRequest
-from companion.protocol import SupervisorState as S
 from companion.supervisor import (
     Ack,
     CommandReceived,
@@ -21,6 +18,9 @@ from companion.supervisor import (
     StartGait,
     SupervisorStatus,
 )
+from foundation import protocol as P
+from foundation.protocol import GroundPose, MavResult, WalkToRequest
+from foundation.protocol import SupervisorState as S
 from tests.companion.test_supervisor import run
 
 GROUND = FcTelemetry(armed=False, custom_mode=0, landed_state=1, battery_remaining_pct=90, yaw_rad=0.0)

@@ -38,12 +38,12 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
-from companion.commands.demo_cmd import wait_line
 from companion.tlog import read_tlog
+from morphogear.commands.demo_cmd import wait_line
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO))
-PY = [sys.executable, "-m", "companion.cli"]
+PY = [sys.executable, "-m", "morphogear.cli"]
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:

@@ -35,9 +35,9 @@ from pathlib import Path
 
 import pytest
 
-from companion.commands.demo_cmd import REPO, free_port, stop_all, wait_line
-from companion.params import load_calibration, load_robot
-from companion.protocol import CALIBRATION_RETRYABLE
+from foundation.params import load_calibration, load_robot
+from foundation.protocol import CALIBRATION_RETRYABLE
+from morphogear.commands.demo_cmd import REPO, free_port, stop_all, wait_line
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -49,7 +49,7 @@ LINE = re.compile(r"(\w+) hip yaw ([+-]\d+\.\d+) \+- (\d+\.\d+) deg")
 def _companion(out: Path, params: Path, fc_port: int, servos: str, scripts_port: int, gcs_port: int, tag: str):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     log = out / f"companion-{tag}.log"
-    proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "companion", "--fc", f"tcp:127.0.0.1:{fc_port}",
+    proc = subprocess.Popen([sys.executable, "-m", "morphogear.cli", "companion", "--fc", f"tcp:127.0.0.1:{fc_port}",
                              "--servos", servos, "--scripts", f"udpout:127.0.0.1:{scripts_port}",
                              "--gcs", f"udpin:127.0.0.1:{gcs_port}", "--params", str(params), "--log-dir", "none"],
                             stdout=log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
@@ -59,7 +59,7 @@ def _companion(out: Path, params: Path, fc_port: int, servos: str, scripts_port:
 
 def _calibrate(scripts_port: int, *extra: str) -> tuple[subprocess.CompletedProcess, float]:
     t0 = time.monotonic()
-    res = subprocess.run([sys.executable, "-m", "companion.cli", "calibrate", "--robot", "--connect",
+    res = subprocess.run([sys.executable, "-m", "morphogear.cli", "calibrate", "--robot", "--connect",
                           f"udpin://127.0.0.1:{scripts_port}", *extra], capture_output=True, text=True,
                          timeout=150, cwd=REPO, env=dict(os.environ, PYTHONUNBUFFERED="1"))
     return res, time.monotonic() - t0
@@ -76,7 +76,7 @@ def calibrated(tmp_path_factory):
     sim_log = out / "sim.log"
     procs = []
     try:
-        sim = subprocess.Popen([sys.executable, "-m", "companion.cli", "sim", "--master", f"tcp:127.0.0.1:{fc_port}",
+        sim = subprocess.Popen([sys.executable, "-m", "morphogear.cli", "sim", "--master", f"tcp:127.0.0.1:{fc_port}",
                                 "--hip-yaw-zero-deg", ",".join(str(v) for v in INJECTED_DEG),
                                 "--mocap", f"udpout:127.0.0.1:{gcs_port}", "--mocap-hz", "50"],
                                stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)

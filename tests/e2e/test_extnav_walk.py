@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from companion.commands.demo_cmd import free_port, start_vehicle, stop_all
+from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -22,8 +22,8 @@ import time
 import numpy as np
 import pytest
 
-from companion import protocol as P
-from companion.params import load_gait, load_robot
+from foundation import protocol as P
+from foundation.params import load_gait, load_robot
 from modes.walk.gait import GaitEngine
 from modes.walk.kinematics import LegKinematics
 from tests.e2e.drill_harness import (
@@ -268,7 +268,7 @@ def test_mission_over_a_30_percent_lossy_200_ms_script_link_completes(tmp_path, 
     motion twice. Expected: the mission completes (each step once)."""
     import asyncio
 
-    from companion.mission import Step, run_mission
+    from morphogear.mission import Step, run_mission
     from tests.e2e.drill_harness import LossyUdpRelay
 
     fc_port, scripts_port, client_port = free_port(), free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)

@@ -20,10 +20,10 @@ import time
 
 import pytest
 
-from companion import protocol as P
-from companion.params import load_robot
-from companion.protocol import MavResult
-from companion.protocol import SupervisorState as S
+from foundation import protocol as P
+from foundation.params import load_robot
+from foundation.protocol import MavResult
+from foundation.protocol import SupervisorState as S
 from tests.e2e.vehicle_harness import (
     COPTER_GUIDED,
     COPTER_LAND,

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from companion.commands.demo_cmd import REPO, free_port, start_vehicle, stop_all
-from companion.params import load_robot
+from foundation.params import load_robot
+from morphogear.commands.demo_cmd import REPO, free_port, start_vehicle, stop_all
 
 pytestmark = pytest.mark.timeout(420)
 

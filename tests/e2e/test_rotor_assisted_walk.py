@@ -20,8 +20,8 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from companion import protocol as P
-from companion.commands.demo_cmd import free_port, start_vehicle, stop_all
+from foundation import protocol as P
+from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
 
 pytestmark = pytest.mark.timeout(300)
 

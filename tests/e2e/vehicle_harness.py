@@ -1,5 +1,5 @@
 """A real vehicle for end-to-end drills: ``morphogear sim`` + ``morphogear companion`` as
-processes (``companion.commands.demo_cmd.start_vehicle``) and a pymavlink script on the
+processes (``morphogear.commands.demo_cmd.start_vehicle``) and a pymavlink script on the
 companion's scripts endpoint (UDP), which is how a mission script or a test talks to the robot.
 
 :class:`VehicleLink` runs a reader thread that keeps what the vehicle said, each with the
@@ -24,9 +24,9 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
-from companion import protocol as P
-from companion.commands.demo_cmd import free_port, start_vehicle, stop_all
-from companion.protocol import MavResult
+from foundation import protocol as P
+from foundation.protocol import MavResult
+from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
 
 
 class TextJoiner:

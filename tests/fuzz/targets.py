@@ -188,7 +188,7 @@ class FcServerTarget:
     name = "fc_server"
 
     def __init__(self):
-        from companion.params import load_robot
+        from foundation.params import load_robot
         from mav_sim_stub.fc.firmware import FlightController
         from mav_sim_stub.fc.runner import SimLoop, run_lockstep
         from mav_sim_stub.fc.server import RealTimeServer
@@ -286,7 +286,7 @@ class EmulatorTarget:
     reply on the real pty), for protocol 1 or 2, on the robot's 16 servos."""
 
     def __init__(self, protocol: int):
-        from companion.params import load_robot
+        from foundation.params import load_robot
         from mav_sim_stub.dynamixel import wire
         from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
 
@@ -351,8 +351,8 @@ class DriverTarget:
     name = "driver"
 
     def __init__(self):
-        from companion.params import load_robot
         from companion.servo.driver import DynamixelBus
+        from foundation.params import load_robot
         from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
 
         robot = load_robot()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.params import load_robot
+from foundation.params import load_robot
 from mav_sim_stub.experiment import ExperimentConfig, ExperimentError, run_trial
 from modes.stabilise.assist import AssistError, AssistRamp, thrust_fraction
 
@@ -108,7 +108,7 @@ def test_command_line_assist_sweep_writes_table_and_plot(tmp_path, capsys):
     import argparse
     import json
 
-    from companion.commands import experiment_cmd
+    from morphogear.commands import experiment_cmd
 
     p = argparse.ArgumentParser()
     experiment_cmd.register(p.add_subparsers())
@@ -169,7 +169,7 @@ def test_command_line_closed_loop_assist_on_the_right_angle(tmp_path, capsys):
     import argparse
     import json
 
-    from companion.commands import experiment_cmd
+    from morphogear.commands import experiment_cmd
 
     p = argparse.ArgumentParser()
     experiment_cmd.register(p.add_subparsers())

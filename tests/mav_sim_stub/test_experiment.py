@@ -132,10 +132,10 @@ def test_same_seed_same_numbers(short_canter, tmp_path):
 
 
 def test_command_line_runs_the_protocol(tmp_path, capsys):
-    from companion import cli
-    from companion.commands import experiment_cmd
+    from morphogear import cli
+    from morphogear.commands import experiment_cmd
 
-    assert "companion.commands.experiment_cmd" in cli.COMMAND_MODULES
+    assert "morphogear.commands.experiment_cmd" in cli.COMMAND_MODULES
     p = argparse.ArgumentParser()
     experiment_cmd.register(p.add_subparsers())
     args = p.parse_args(["experiment", "--gait", "trot", "--path", "right-angle", "--trials", "1",

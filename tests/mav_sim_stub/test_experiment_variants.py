@@ -71,8 +71,8 @@ def test_comparison_same_seeds_side_by_side(tmp_path):
 
 
 def test_command_line_calibrated_needs_this_seeds_calibration(tmp_path, capsys):
-    from companion.commands import experiment_cmd
-    from companion.params import calibration_toml, load_robot
+    from foundation.params import calibration_toml, load_robot
+    from morphogear.commands import experiment_cmd
 
     p = argparse.ArgumentParser()
     experiment_cmd.register(p.add_subparsers())
@@ -120,7 +120,7 @@ def test_calibrated_goals_get_the_calibrated_servo_limits():
     """A joint planned at its limit goes out as limit - c through a calibration c; the servo
     limits a calibrated driver writes move with it (they refused 6 of 7 calibrated right-angle
     trials at 30.01 deg before)."""
-    from companion.params import load_gait, load_robot
+    from foundation.params import load_gait, load_robot
     from mav_sim_stub.physics import MujocoVehicle, StartPose
     from mav_sim_stub.physics.world import VehicleInputError
 

@@ -17,7 +17,7 @@ def _run(tmp_path, env_extra):
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY")}
     env.update(env_extra)
     env["PYTHONPATH"] = str(ROOT)
-    return subprocess.run([sys.executable, "-m", "companion.cli", "experiment", "--gait", "canter",
+    return subprocess.run([sys.executable, "-m", "morphogear.cli", "experiment", "--gait", "canter",
                            "--trials", "1", "--distance", "0.21", "--seed", "2", "--video",
                            "--out", str(tmp_path)], env=env, capture_output=True, text=True, timeout=120)
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from companion.params import load_robot
 from companion.servo.driver import DynamixelBus
 from companion.servo.faults import ServoFault, ServoHardwareError, ServoTimeout
+from foundation.params import load_robot
 from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
 from mav_sim_stub.fault_injection import ServoFaultInjector
 from mav_sim_stub.fc.params_store import ParamRejected

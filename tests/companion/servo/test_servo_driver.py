@@ -6,8 +6,6 @@ import time
 import numpy as np
 import pytest
 
-from companion.interfaces import ServoBus
-from companion.params import with_overrides
 from companion.servo.driver import BusRates, DynamixelBus
 from companion.servo.faults import (
     ServoCorruptReply,
@@ -19,6 +17,8 @@ from companion.servo.faults import (
     ServoPortError,
     ServoTimeout,
 )
+from companion.servo.interfaces import ServoBus
+from foundation.params import with_overrides
 from mav_sim_stub.dynamixel import DynamixelBusEmulator, JointStateBackend
 
 pytestmark = pytest.mark.timeout(60)

@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.params import with_overrides
 from companion.servo.joint_map import build_joint_map
+from foundation.params import with_overrides
 
 
 def test_map_follows_params_order_and_models(robot):

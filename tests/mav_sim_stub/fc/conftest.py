@@ -9,7 +9,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.params import load_robot
+from foundation.params import load_robot
 from mav_sim_stub.fc.firmware import FlightController
 from mav_sim_stub.fc.params_store import FcParams
 from mav_sim_stub.fc.runner import SimLoop

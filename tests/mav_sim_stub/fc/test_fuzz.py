@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.params import load_robot
+from foundation.params import load_robot
 from mav_sim_stub.fc.firmware import FlightController, Mode
 from mav_sim_stub.fc.runner import SimLoop, run_lockstep
 from mav_sim_stub.rigid_body import RigidBodyVehicle

@@ -90,7 +90,9 @@ def test_discover_arm_takeoff_goto_land_autodisarm(stub):
             assert abs(p2.relative_altitude_m - 3.0) < 0.3
             await act.land()
             assert await _wait(lambda: _not(tel.armed), 25.0), "no auto-disarm after landing"
-            assert not await tel.in_air()
+            # the landed state travels in EXTENDED_SYS_STATE at its stream rate, the disarm in the
+            # next HEARTBEAT: MAVSDK may hear one before the other
+            assert await _wait(lambda: _not(tel.in_air), 3.0), "still in the air after the disarm"
             return home
         finally:
             m.destroy()

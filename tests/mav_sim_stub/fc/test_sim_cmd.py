@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[3]
 
 
 def test_sim_prints_endpoints_and_serves_the_mujoco_vehicle(client_factory):
-    proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "sim", "--master", "tcp:127.0.0.1:0",
+    proc = subprocess.Popen([sys.executable, "-m", "morphogear.cli", "sim", "--master", "tcp:127.0.0.1:0",
                              "--duration", "8"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         port = None
@@ -48,6 +48,6 @@ def test_sim_prints_endpoints_and_serves_the_mujoco_vehicle(client_factory):
 
 
 def test_sim_rejects_an_unknown_param_with_exit_2():
-    r = subprocess.run([sys.executable, "-m", "companion.cli", "sim", "--param", "NOPE_PARAM=1", "--duration", "1"],
+    r = subprocess.run([sys.executable, "-m", "morphogear.cli", "sim", "--param", "NOPE_PARAM=1", "--duration", "1"],
                        cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "unknown FC parameter" in r.stderr

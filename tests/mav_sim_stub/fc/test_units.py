@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.params import ParamsError
+from foundation.params import ParamsError
 from mav_sim_stub.fc.battery import BatteryModel
 from mav_sim_stub.fc.control import GRAVITY_M_S2, Airframe, Mixer
 from mav_sim_stub.fc.geo import GeoOrigin

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.params import load_robot
+from foundation.params import load_robot
 from mav_sim_stub.fc.firmware import FlightController, Mode
 from mav_sim_stub.fc.params_store import FcParams
 from mav_sim_stub.fc.runner import SimLoop, run_lockstep

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.params import load_robot
+from foundation.params import load_robot
 from mav_sim_stub.physics import (
     ErrorModel,
     LockstepRunner,

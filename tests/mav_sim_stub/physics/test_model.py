@@ -10,12 +10,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from companion.params import default_params_dir, load_robot
+from foundation.params import default_params_dir, load_robot
+from mav_sim_stub.fc.vehicle import Vehicle
 from mav_sim_stub.physics.model import build_mjcf
 from mav_sim_stub.physics.servo import ErrorModel, JointErrors
 from mav_sim_stub.physics.terrain import Terrain
 from mav_sim_stub.physics.world import MujocoVehicle, StartPose
-from mav_sim_stub.vehicle import Vehicle
 
 THETA1 = math.radians(30.0)
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from companion.params import load_robot
-from mav_sim_stub import rates
+from foundation import rates
+from foundation.params import load_robot
 from mav_sim_stub.physics.frames import euler_frd
 from mav_sim_stub.physics.mocap import MocapSource, vehicle_pose_fn
 from mav_sim_stub.physics.world import MujocoVehicle, StartPose

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.params import with_overrides
+from foundation.params import with_overrides
 from modes.walk.gait import (
     GaitAssistError,
     GaitBusyError,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.params import ParamsError, default_params_dir, load_gait, load_parm, load_robot
+from foundation.params import ParamsError, default_params_dir, load_gait, load_parm, load_robot
 
 
 def test_defaults_match_the_paper_and_authors_code(robot, gait_params):

@@ -622,7 +622,7 @@ def calibration_toml(cal_offsets_rad: np.ndarray, leg_names: tuple[str, ...], *,
     def q(s: str) -> str:
         return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
-    lines = ["# Joint zero corrections (morphogear calibrate). Loaded by companion.params.load_calibration;",
+    lines = ["# Joint zero corrections (morphogear calibrate). Loaded by foundation.params.load_calibration;",
              "# the true joint angle = the servo map's angle + the offset. Limit +-7.2 deg (half a",
              "# spline tooth). Applied by the companion to the servo map (apply_calibration) and by",
              "# morphogear experiment --calibrated.", *(f"# {c}" for c in comment.splitlines() if c),

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from companion.assist_params import load_assist
-from companion.params import ParamsError, default_params_dir
+from foundation.assist_params import load_assist
+from foundation.params import ParamsError, default_params_dir
 
 
 def test_defaults_load_below_the_lift_cap():

@@ -58,7 +58,7 @@ def joint_errors(robot, seed: int | None, hip_yaw_deg: str | None):
     Raises:
         ParamsError: a hip-yaw list that is not four numbers within +-7.2 deg.
     """
-    from companion.params import CALIBRATION_LIMIT_DEG, ParamsError
+    from foundation.params import CALIBRATION_LIMIT_DEG, ParamsError
     from mav_sim_stub.physics.servo import JointErrors
 
     if seed is None and hip_yaw_deg is None:
@@ -84,7 +84,7 @@ def joint_errors(robot, seed: int | None, hip_yaw_deg: str | None):
 
 
 def _overrides(items: list[str]) -> dict[str, float]:
-    from companion.params import ParamsError
+    from foundation.params import ParamsError
 
     out = {}
     for item in items:
@@ -126,9 +126,9 @@ def build_vehicle(kind: str, robot, physics_hz: float, gait=None, errors=None):
         return RigidBodyVehicle(robot)
     # on the ground in the companion's stance (its landing-gear pose: the gait's standing pose),
     # so the companion finds every joint inside its limits when it attaches
-    from companion.params import load_gait
+    from foundation.params import load_gait
+    from foundation.rates import Rates
     from mav_sim_stub.physics.world import MujocoVehicle, StartPose
-    from mav_sim_stub.rates import Rates
 
     gait = gait if gait is not None else load_gait()
     stance = StartPose.standing(robot, gait.common.theta1_init_rad)
@@ -140,7 +140,7 @@ def build_vehicle(kind: str, robot, physics_hz: float, gait=None, errors=None):
 def run(args) -> int:
     from pathlib import Path
 
-    from companion.params import ParamsError, default_params_dir, load_gait, load_robot
+    from foundation.params import ParamsError, default_params_dir, load_gait, load_robot
     from mav_sim_stub.fc.firmware import FlightController
     from mav_sim_stub.fc.params_store import SPECS, FcParams
     from mav_sim_stub.fc.runner import PHYSICS_HZ, SimLoop

@@ -2,7 +2,7 @@
 
 import pytest
 
-from companion.servo import control_table as ct
+from foundation import control_table as ct
 
 # (name, P1 address/size, P2 address/size), from the e-manual tables
 EMANUAL = [

@@ -5,7 +5,7 @@ A mission is a list of :class:`Step` (from Python, or from a TOML file with
 progress output, records the vehicle's NED track, and returns a :class:`MissionReport` (each
 step: ok or the error, and its time; where the robot ended). Flight steps use MAVSDK's
 ``action``/``telemetry`` plugins against the autopilot; walking, limb and stop steps use
-:class:`companion.client.MorphoGearClient`; grasp and release use MAVSDK's ``gripper`` plugin.
+:class:`morphogear.client.MorphoGearClient`; grasp and release use MAVSDK's ``gripper`` plugin.
 
 Step kinds (TOML ``[[step]]`` tables, ``kind = "..."`` plus the keys shown)::
 
@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.errors import MorphoGearError
-from companion.protocol import GAITS, WALK_TO_ACCEPT_M
+from foundation.errors import MorphoGearError
+from foundation.protocol import GAITS, WALK_TO_ACCEPT_M
 
 M_PER_DEG_LAT = 111_320.0
 MAX_WAYPOINTS = 50
@@ -232,7 +232,7 @@ async def retry_on_timeout(call, done, what: str, tries: int = COMMAND_TRIES, se
     (telemetry) shows it happened, send it again, up to ``tries`` times. Any other error, and
     the last timeout, is raised. Safe because the FC answers a repeated arm, takeoff in
     progress or mode change as a no-op. (Companion commands are resent by
-    :class:`companion.client.MorphoGearClient` itself, with their request id.)"""
+    :class:`morphogear.client.MorphoGearClient` itself, with their request id.)"""
     for attempt in range(1, tries + 1):
         try:
             await call()
@@ -254,7 +254,7 @@ class MissionContext:
         from mavsdk.asyncio.plugins.gripper import GripperAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-        from companion.client import MorphoGearClient
+        from morphogear.client import MorphoGearClient
 
         self.system = system
         self.log = log

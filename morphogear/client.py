@@ -5,7 +5,7 @@ Built on MAVSDK 4.x's own ``mavlink_direct`` plugin (``send_command`` retries, w
 STATUSTEXT and NAMED_VALUE_FLOAT)::
 
     from mavsdk.asyncio import Mavsdk, Configuration, ComponentType
-    from companion.client import MorphoGearClient
+    from morphogear.client import MorphoGearClient
 
     async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as m:
         await m.add_any_connection("udpin://0.0.0.0:14540")
@@ -32,9 +32,9 @@ import random
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkDirectResult, MavlinkMessage
 
-from companion import protocol as P
-from companion.errors import MorphoGearError
-from companion.protocol import MavResult, SupervisorState
+from foundation import protocol as P
+from foundation.errors import MorphoGearError
+from foundation.protocol import MavResult, SupervisorState
 
 REASON_WAIT_S = 0.5      # how long to wait for the STATUSTEXT reason after a refusal
 

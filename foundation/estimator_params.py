@@ -1,8 +1,8 @@
 """Loader for ``params/estimator.toml``: the ground-pose estimator's tuning as a frozen value.
 
-Same rules as :mod:`companion.params` (whose validation helpers it reuses): the file carries a
+Same rules as :mod:`foundation.params` (whose validation helpers it reuses): the file carries a
 ``version``, every key is checked against a schema with its unit and range, and an unknown key,
-a missing key or an out-of-range value raises :class:`companion.params.ParamsError` naming the
+a missing key or an out-of-range value raises :class:`foundation.params.ParamsError` naming the
 file and the key. Angles are degrees in the file and radians in the loaded value (``*_deg`` ->
 ``*_rad``, ``*_deg_s`` -> ``*_rad_s``, ``*_deg_s2_per_rt_hz`` -> ``*_rad_s2_per_rt_hz``,
 ``*_deg_per_rt_m`` -> ``*_rad_per_rt_m``); everything else is SI as written.
@@ -15,7 +15,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.params import _Choice, _Num, _read_toml, _section, _top, default_params_dir
+from foundation.params import _Choice, _Num, _read_toml, _section, _top, default_params_dir
 
 __all__ = ["AttitudeNoise", "EstimatorParams", "ExternalNoise", "ForwardParams", "GatingParams", "InitialSigma",
            "OdometryNoise", "ProcessNoise", "load_estimator"]
@@ -153,7 +153,7 @@ def load_estimator(path: str | os.PathLike[str] | None = None) -> EstimatorParam
     """Load and validate ``estimator.toml`` (default: the one in :func:`default_params_dir`).
 
     Raises:
-        companion.params.ParamsError: naming the file, the key and the allowed values.
+        foundation.params.ParamsError: naming the file, the key and the allowed values.
     """
     path = Path(path) if path else default_params_dir() / "estimator.toml"
     data = _read_toml(path)

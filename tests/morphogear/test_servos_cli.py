@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
 
-from companion.commands.servos_cmd import main
 from mav_sim_stub.dynamixel import DynamixelBusEmulator
+from morphogear.commands.servos_cmd import main
 
 pytestmark = pytest.mark.timeout(60)
 REPO = Path(__file__).resolve().parents[3]
@@ -73,7 +73,7 @@ def test_set_baud_switches_the_servo(robot_bus):
 
 def test_emulate_serves_a_pty_until_sigterm():
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "companion.commands.servos_cmd", "emulate",
+    proc = subprocess.Popen([sys.executable, "-m", "morphogear.commands.servos_cmd", "emulate",
                              "--no-wire-time", "--models", "1:MX-28,2:MX-106"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
     try:

@@ -73,8 +73,8 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from companion.calibration import CalibrationError, combine, identify_hip_yaw, write_calibration
-    from companion.estimator_params import load_estimator
-    from companion.params import default_params_dir, load_calibration, load_gait, load_robot
+    from foundation.estimator_params import load_estimator
+    from foundation.params import default_params_dir, load_calibration, load_gait, load_robot
     from modes.walk.kinematics import LegKinematics
 
     if args.robot:
@@ -147,15 +147,15 @@ def run(args) -> int:
 
 
 async def calibrate_attempts(mg, args, t0: float) -> list[str] | None:
-    """CALIBRATE through ``mg`` (a :class:`companion.client.MorphoGearClient`), printing the
+    """CALIBRATE through ``mg`` (a :class:`morphogear.client.MorphoGearClient`), printing the
     progress every 2 s; again, up to ``args.retries`` times, while the companion refuses the fit
-    as noisy data (:data:`companion.protocol.CALIBRATION_RETRYABLE`). Returns the result lines,
+    as noisy data (:data:`foundation.protocol.CALIBRATION_RETRYABLE`). Returns the result lines,
     or None when it ended refused, aborted or unanswered (the reason printed)."""
     import asyncio
     import time
 
-    from companion.client import CompanionCommandError
-    from companion.protocol import CALIBRATION_RETRYABLE, NV_PROGRESS
+    from foundation.protocol import CALIBRATION_RETRYABLE, NV_PROGRESS
+    from morphogear.client import CompanionCommandError
 
     for attempt in range(args.retries + 1):
         if attempt:
@@ -184,8 +184,8 @@ def run_robot(args) -> int:
     import time
 
     from companion.calibration import CalibrationError
-    from companion.client import MorphoGearClient
-    from companion.mission import route_mavsdk_log
+    from morphogear.client import MorphoGearClient
+    from morphogear.mission import route_mavsdk_log
 
     async def go() -> int:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk

@@ -17,11 +17,11 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.gripper import GripperAsync, GripperError
 
-from companion.client import CommandCancelled, CommandDenied, CommandFailed, MorphoGearClient
 from companion.component import CompanionComponent
-from companion.protocol import MavResult, SupervisorState
 from companion.router import Router
 from companion.supervisor import MoveLimb, SetGripper, StartGait, StartTurn, StopGait, Supervisor
+from foundation.protocol import MavResult, SupervisorState
+from morphogear.client import CommandCancelled, CommandDenied, CommandFailed, MorphoGearClient
 from tests.companion.fake_fc import FakeFc
 
 pytestmark = pytest.mark.timeout(90)
@@ -216,7 +216,7 @@ def test_flight_through_the_companion_with_the_fc_stub():
     companion follows the flight in its state."""
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    from companion.params import load_robot
+    from foundation.params import load_robot
     from mav_sim_stub.fc.firmware import FlightController
     from mav_sim_stub.fc.params_store import FcParams
     from mav_sim_stub.fc.runner import SimLoop

@@ -1,8 +1,8 @@
 """Loader for ``params/assist.toml``: rotor assist while walking, as a frozen value.
 
-Same rules as :mod:`companion.params` (its validation helpers are reused): a ``version``, every
+Same rules as :mod:`foundation.params` (its validation helpers are reused): a ``version``, every
 key checked against a schema with its unit and range, unknown or missing keys and out-of-range
-values raise :class:`companion.params.ParamsError` naming the file and the key. The ``[fc]``
+values raise :class:`foundation.params.ParamsError` naming the file and the key. The ``[fc]``
 table holds ArduPilot parameter names and values that rotor-assisted walking sets on the FC
 (GUID_OPTIONS and the roll/pitch attitude gains).
 """
@@ -13,7 +13,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.params import (
+from foundation.params import (
     ParamsError,
     _Num,
     _read_toml,
@@ -83,7 +83,7 @@ def load_assist(path: str | os.PathLike[str] | None = None) -> AssistParams:
     """Load and validate ``assist.toml`` (default: the one in :func:`default_params_dir`).
 
     Raises:
-        companion.params.ParamsError: naming the file and the key; also when the default is
+        foundation.params.ParamsError: naming the file and the key; also when the default is
             above the maximum, the maximum at or above the lift cap, the straight-body canter's
             minimum above the maximum, or GUID_OPTIONS lacks
             bit 3 (the thrust would be a climb-rate demand).

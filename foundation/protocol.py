@@ -1,7 +1,7 @@
 """The companion's command protocol: what a MAVLink sender can ask of component 1/191.
 
 This module is the single definition that the companion (decoding, :mod:`companion.component`)
-and mission scripts (encoding, :mod:`companion.client`) share. The README section
+and mission scripts (encoding, :mod:`morphogear.client`) share. The README section
 "Companion commands" documents the same table for people.
 
 Commands are ``COMMAND_LONG`` (or ``COMMAND_INT``) addressed to target 1/191:
@@ -61,7 +61,7 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 
-from companion.errors import MorphoGearError
+from foundation.errors import MorphoGearError
 
 COMPANION_SYSID = 1
 COMPANION_COMPID = 191
@@ -116,7 +116,7 @@ DUPLICATE_AFTER_FINAL_S = 5.0
 # 0 or NaN = none) that a sender keeps for the retries of one command: an identical command with the
 # same nonzero id is a retry up to this long after its final ack (MAVSDK 4's mavlink_direct
 # waits ~10 s for a final ack it missed, then gives up without resending); a new id is a new
-# command, whatever the timing. companion.client.MorphoGearClient sets it.
+# command, whatever the timing. morphogear.client.MorphoGearClient sets it.
 REQUEST_ID_WINDOW_S = 60.0
 MAX_REQUEST_ID = 2 ** 24        # float32 holds every whole number below this exactly
 

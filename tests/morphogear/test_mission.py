@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.mission import MissionError, Step, check_step, load_mission
+from morphogear.mission import MissionError, Step, check_step, load_mission
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "land_and_walk.toml"
 
@@ -79,7 +79,7 @@ def test_arm_waits_for_the_mode_to_be_known_before_the_rtl_fallback():
     from mavsdk.asyncio.plugins.action import ActionError
     from mavsdk.asyncio.plugins.telemetry import FlightMode
 
-    from companion.mission import arm_from_ground
+    from morphogear.mission import arm_from_ground
 
     class Action:
         def __init__(self):

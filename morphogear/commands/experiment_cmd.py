@@ -132,16 +132,16 @@ def _calibration(args, required: bool = False):
     """(offsets (4, 3) as nested tuples, source) from --calibrated, or (None, "")."""
     from pathlib import Path
 
-    from companion.commands.calibrate_cmd import sim_calibration_name
-    from companion.params import default_params_dir, load_calibration
+    from foundation.params import default_params_dir, load_calibration
     from mav_sim_stub.experiment import ExperimentError
+    from morphogear.commands.calibrate_cmd import sim_calibration_name
 
     if args.calibrated is None and not required:
         return None, ""
     path = Path(args.calibrated) if args.calibrated else default_params_dir() / sim_calibration_name(args.seed)
     if not path.exists():
         raise ExperimentError(f"no calibration {path}: run morphogear calibrate --sim --seed {args.seed} first")
-    from companion.params import load_robot
+    from foundation.params import load_robot
 
     cal = load_calibration(path, load_robot().leg_names)
     want = f"sim seed {args.seed}"

@@ -11,16 +11,25 @@ import importlib
 import sys
 
 COMMAND_MODULES = (
-    "companion.commands.params_cmd",
-    "companion.commands.gait_cmd",
-    "companion.commands.companion_cmd",
-    "companion.commands.mission_cmd",
-    "companion.commands.demo_cmd",
-    "companion.commands.experiment_cmd",
-    "companion.commands.servos_cmd",
-    "companion.commands.sim_cmd",
-    "companion.commands.calibrate_cmd",
+    "morphogear.commands.params_cmd",
+    "morphogear.commands.gait_cmd",
+    "morphogear.commands.companion_cmd",
+    "morphogear.commands.mission_cmd",
+    "morphogear.commands.demo_cmd",
+    "morphogear.commands.experiment_cmd",
+    "morphogear.commands.servos_cmd",
+    "morphogear.commands.sim_cmd",
+    "morphogear.commands.calibrate_cmd",
 )
+
+
+def user_facing_errors() -> tuple[type[BaseException], ...]:
+    """Errors the CLI reports as one clear line (exit 2) instead of a traceback."""
+    from foundation.errors import MorphoGearError
+    from foundation.params import ParamsError
+    from modes.walk.kinematics import KinematicsError
+
+    return (MorphoGearError, ParamsError, KinematicsError, OSError)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,8 +52,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except Exception as exc:  # typed errors from params/kinematics/links: one clear line, exit 2
-        from companion.errors import user_facing_errors
-
         if isinstance(exc, user_facing_errors()):
             print(f"morphogear {args.command}: error: {exc}", file=sys.stderr)
             return 2

@@ -51,8 +51,8 @@ def _print(prefix: str, value) -> None:
 def run_show(args) -> int:
     from pathlib import Path
 
-    from companion.assist_params import load_assist
-    from companion.params import default_params_dir, load_gait, load_robot
+    from foundation.assist_params import load_assist
+    from foundation.params import default_params_dir, load_gait, load_robot
 
     d = Path(args.dir) if args.dir else default_params_dir()
     robot = load_robot(d / "robot.toml")
@@ -62,8 +62,8 @@ def run_show(args) -> int:
             "assist": {**_plain(assist), "fc": assist.fc_params},
             "derived": {"frame_mass_kg": round(robot.frame_mass_kg, 4),
                         "legs_mass_kg": round(robot.legs_mass_kg, 4)}}
-    from companion.estimator_params import load_estimator
-    from companion.params import load_calibration
+    from foundation.estimator_params import load_estimator
+    from foundation.params import load_calibration
 
     data["estimator"] = _plain(load_estimator(d / "estimator.toml"))
     if (d / "calibration.toml").exists():

@@ -59,7 +59,7 @@ def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[st
     """Start sim + companion; return the processes and the MAVSDK connection string.
     ``sim_args``: more arguments for ``morphogear sim`` (e.g. ``--param NAME=VALUE``)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    py = [sys.executable, "-m", "companion.cli"]
+    py = [sys.executable, "-m", "morphogear.cli"]
     sim_log = out / "sim.log"
     sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *sim_args],
                            stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
@@ -138,8 +138,8 @@ def plot_path(report, path: Path) -> None:
 def run(args) -> int:
     import asyncio
 
-    from companion.commands.mission_cmd import print_summary
-    from companion.mission import load_mission, run_mission
+    from morphogear.commands.mission_cmd import print_summary
+    from morphogear.mission import load_mission, run_mission
 
     steps = load_mission(args.mission)
     out = Path(args.out or REPO / "runs" / time.strftime("demo-%Y%m%d-%H%M%S"))

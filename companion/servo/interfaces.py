@@ -3,7 +3,6 @@
 * :class:`ServoBus`: the 16 Dynamixel servos (the real driver over dynamixel-sdk implements it,
   on a USB adapter or on the emulator's pty; the lockstep runner has an in-process one).
 * :class:`SplitReads`: a bus that can send a read now and take its replies later.
-* :class:`Clock`: time for fixed-rate loops (wall clock in real time, simulated in lockstep).
 """
 
 from __future__ import annotations
@@ -70,10 +69,3 @@ class SplitReads(Protocol):
     def collect_health(self) -> list[ServoHealth]:
         """The replies to :meth:`request_health`."""
 
-
-class Clock(Protocol):
-    def now_s(self) -> float:
-        """Monotonic time in seconds."""
-
-    def sleep_until(self, t_s: float) -> None:
-        """Block until now_s() >= t_s (real time) or advance to it (lockstep)."""

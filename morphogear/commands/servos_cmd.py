@@ -63,7 +63,7 @@ def register(sub) -> None:
 
 
 def _bus_defaults(args) -> tuple[int, int]:
-    from companion.params import load_robot
+    from foundation.params import load_robot
 
     if args.baud is not None and args.protocol is not None:
         return args.baud, args.protocol
@@ -119,7 +119,7 @@ def _parse_models(text: str) -> dict[int, str]:
 
 
 def run_emulate(args) -> int:
-    from companion.params import load_robot
+    from foundation.params import load_robot
     from mav_sim_stub.dynamixel import DynamixelBusEmulator
 
     robot = load_robot()
@@ -146,7 +146,7 @@ def run_emulate(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m companion.commands.servos_cmd ACTION ...``: the same commands, standalone."""
+    """``python -m morphogear.commands.servos_cmd ACTION ...``: the same commands, standalone."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="morphogear")
@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except Exception as exc:
-        from companion.errors import user_facing_errors
+        from morphogear.cli import user_facing_errors
 
         if isinstance(exc, (*user_facing_errors(), ValueError)):
             print(f"morphogear servos: error: {exc}", file=sys.stderr)

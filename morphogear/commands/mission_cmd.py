@@ -34,7 +34,7 @@ def print_summary(report) -> None:
 def run_cmd(args) -> int:
     import asyncio
 
-    from companion.mission import load_mission, run_mission
+    from morphogear.mission import load_mission, run_mission
 
     steps = load_mission(args.file)
     print(f"{args.file}: {len(steps)} steps ok")
