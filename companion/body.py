@@ -73,7 +73,7 @@ from companion.supervisor import (
 from companion.tlog import JointCsvLogger
 from foundation.errors import MorphoGearError
 from foundation.params import GaitParams, RobotParams
-from modes.walk.follow import trim_request
+from modes.walk.follow import TRIM_FALLBACK_SHARES, trim_request
 from modes.walk.gait import GaitEngine, GaitError, LimbCommand, TurnCommand, WalkCommand
 from modes.walk.gaits import GAITS as GAIT_SPECS
 
@@ -228,7 +228,7 @@ class Body:
 
     def request_trim(self, total_lateral_m: float, total_yaw_rad: float) -> None:
         """Ask for a body offset across the walking direction (m, right) and in yaw (rad) since
-        the walk began (``companion.ground_nav.LineKeeper``, any thread). The next tick turns
+        the walk began (``companion.line_keeping.LineKeeper``, any thread). The next tick turns
         it into the engine's trim (``GaitEngine.trim``: less what was handed over, within the
         command's bounds) while walking; the latest request wins. Counted in :attr:`stats`."""
         self._trim_request = (float(total_lateral_m), float(total_yaw_rad))
@@ -236,7 +236,7 @@ class Body:
     def request_correction(self, lateral_m: float, heading_rad: float) -> None:
         """Ask for a per-cycle correction of the running walk (``GaitEngine.correct``: the next
         cycle's step shifted ``lateral_m`` right, the body turned ``heading_rad``), from
-        ``companion.ground_nav.LineKeeper`` (any thread). The next tick hands it to the engine
+        ``companion.line_keeping.LineKeeper`` (any thread). The next tick hands it to the engine
         while walking; the latest request wins; counted in :attr:`stats`."""
         self._correction_request = (float(lateral_m), float(heading_rad))
 
@@ -259,13 +259,18 @@ class Body:
         if not st.available:
             return
         t = trim_request(*req, st.handed_lateral_m, st.handed_yaw_rad, st.max_lateral_m, st.max_yaw_rad)
-        try:
-            self.engine.trim(t.lateral_m, t.yaw_rad)
-        except GaitError:          # out of the rest of the cycle's reach: keep the last target
-            self.stats.trims_refused += 1
+        # a trim the rest of the cycle cannot take is refused by the engine: less of the step
+        # toward it is tried (TRIM_FALLBACK_SHARES), then the present target is kept
+        for share, yaw_share in TRIM_FALLBACK_SHARES:
+            try:
+                self.engine.trim(st.lateral_m + share * (t.lateral_m - st.lateral_m),
+                                 st.yaw_rad + yaw_share * (t.yaw_rad - st.yaw_rad))
+            except GaitError:
+                self.stats.trims_refused += 1
+                continue
+            self.stats.trims += 1
+            self.stats.trims_saturated += int(t.saturated)
             return
-        self.stats.trims += 1
-        self.stats.trims_saturated += int(t.saturated)
 
     def attach(self, component) -> Body:
         """Report to ``component`` (a :class:`companion.component.CompanionComponent`)."""

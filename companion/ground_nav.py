@@ -27,17 +27,7 @@ forwarded to the FC, published to the ground station.
   messages from any component of system 1 as the vehicle's, and the FC's own
   LOCAL_POSITION_NED must stay the one they show.
 
-* **line keeping** (router thread, :class:`LineKeeper` at ``CompanionConfig.body_trim_hz``,
-  50 Hz by default): while a walk command runs, its straight line is the estimate's pose when
-  it started plus the command's direction. At every keeper tick the estimate's cross-track and
-  heading errors against that line are looked at. With ``line_keeping="cycles"`` (the
-  default), :class:`modes.walk.follow.CycleCorrectionLaw` averages them over each gait cycle's
-  settled window and asks :meth:`companion.body.Body.request_correction` for the next cycle's
-  correction (``GaitEngine.correct``). With ``"ticks"`` the body trim is added, and ``"trim"``
-  uses the trim alone: :class:`modes.walk.follow.BodyTrimController` feeds
-  :meth:`companion.body.Body.request_trim`, and the engine shifts the body back within the
-  cycle (``GaitEngine.trim``). Live, on a 1 m trot (``bench/line_keeping_live.py``), cycles
-  gave 1.6-2.2 cm RMSE against 3.9-5.2 cm without it.
+The estimate also keeps each walk on its line (:mod:`companion.line_keeping`).
 
 Why the FC's yaw is fused: the estimator's yaw then agrees with the heading the FC flies with,
 so the position it is handed lives in the FC's own frame.
@@ -64,7 +54,6 @@ from companion.odometry import LegOdometry
 from foundation.errors import MorphoGearError
 from foundation.estimator_params import EstimatorParams
 from foundation.protocol import GroundPose
-from modes.walk.follow import BodyTrimController, CycleCorrectionLaw, PathFollower
 from modes.walk.kinematics import LegKinematics
 
 log = logging.getLogger(__name__)
@@ -245,78 +234,3 @@ class GroundNav:
         return [(NV_POS_N, e.north_m), (NV_POS_E, e.east_m), (NV_POS_YAW, e.yaw_rad),
                 (NV_POS_SIGMA, e.xy_sigma_m if math.isfinite(e.xy_sigma_m) else -1.0)]
 
-
-class LineKeeper:
-    """Line keeping in the running companion (see the module doc): per-cycle corrections
-    (``GaitEngine.correct``, :class:`modes.walk.follow.CycleCorrectionLaw`, as the lockstep
-    experiment's ``--closed-loop``) and, with ``trim``, the within-cycle body trim as well
-    (``--closed-loop ticks``).
-
-    Args:
-        nav: the ground estimator (its estimate is the pose).
-        engine: the gait engine (read only: ``status``, ``walk_direction_rad``, its bounds).
-        submit: ``Body.request_trim`` (total lateral m, total yaw rad).
-        correct: ``Body.request_correction`` (lateral m, heading rad), or None: no per-cycle
-            corrections.
-        trim: also trim within the cycle (default True).
-        controller: the trim law (default :class:`modes.walk.follow.BodyTrimController`).
-        line_source: () -> the running walk's own line ((start, target), NED) or None: a
-            WALK_TO leg keeps that line (``Body.walk_line``), a WALK the one from where it began.
-    """
-
-    def __init__(self, nav: GroundNav, engine, submit: Callable[[float, float], None], controller=None,
-                 correct: Callable[[float, float], None] | None = None, trim: bool = True,
-                 line_source: Callable[[], tuple | None] | None = None):
-        self.nav, self.engine, self.submit, self.correct = nav, engine, submit, correct
-        self.line_source = line_source
-        self._line_key = None
-        self.trim = trim
-        self.controller = controller or BodyTrimController(k_cross=1.0, k_rate=0.2)
-        self.law = CycleCorrectionLaw()
-        self._line = None
-        self._line_dir: float | None = None
-        self.submitted = 0
-        self.corrections = 0
-        self.saturated = 0
-
-    def tick(self) -> None:
-        """Router's ``call_every``: the latest estimate against the walk's line while walking."""
-        direction = self.engine.walk_direction_rad
-        self.nav.process()          # the queued leg odometry, so the estimate is current
-        est = self.nav.estimator
-        if direction is None or est is None or not self.nav.on_ground:
-            self._line, self._line_dir, self._line_key = None, None, None
-            self.controller.reset()
-            self.law.reset()
-            return
-        e = est.estimate
-        own = self.line_source() if self.line_source is not None else None
-        if self._line is None or self._line_dir != direction or self._line_key != own:
-            # a WALK_TO leg keeps its own line (start to target, on past it: an overshoot is still
-            # measured across the line); a WALK the line from where the body is as it starts (the
-            # start transition is under way; it barely moves the body centre), along its direction
-            (n0, e0), length = (own[0], math.dist(*own)) if own is not None else ((e.north_m, e.east_m), 0.0)
-            if length >= 1e-3:
-                u = ((own[1][0] - n0) / length, (own[1][1] - e0) / length)
-            else:
-                bearing = e.yaw_rad + direction
-                u = (math.cos(bearing), math.sin(bearing))
-            far = (n0 + (length + 100.0) * u[0], e0 + (length + 100.0) * u[1])
-            self._line = PathFollower([(n0, e0), far], walk_direction_rad=direction)
-            self._line_dir, self._line_key = direction, own
-            self.controller.reset()
-            self.law.reset()
-        st = self.engine.status
-        if st.state != "walking":
-            return
-        err = self._line.errors(e.north_m, e.east_m, e.yaw_rad)
-        if self.correct is not None:
-            c = self.law.update(st.state, st.cycle, st.phase, st.gait, err.cross_m, err.heading_rad, e.time_s,
-                                self.engine.max_lateral_m, self.engine.max_heading_rad)
-            if c is not None:
-                self.correct(c.lateral_m, c.heading_rad)
-                self.corrections += 1
-                self.saturated += int(c.saturated)
-        if self.trim:
-            self.submit(*self.controller.totals(e.time_s, err.cross_m, err.heading_rad))
-            self.submitted += 1

@@ -92,16 +92,19 @@ class OnboardCalibration:
         component: the :class:`companion.component.CompanionComponent` (STATUSTEXT, motion_done).
         call_soon: runs a callable in the router thread (``Router.call_soon``).
         params_dir: where ``calibration.toml`` is written.
+        path: the file written instead (default: ``params_dir/calibration.toml``).
+        source: the written file's ``source`` (default "robot").
         applied: the calibration the companion started with (None: none).
         leg_names: the params' leg order.
     """
 
     def __init__(self, body, nav, component, call_soon: Callable[[Callable], None], *, params_dir: Path,
                  applied: Calibration | None, leg_names: tuple[str, ...], max_pose_age_s: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic):
+                 path: Path | None = None, source: str = SOURCE, clock: Callable[[], float] = time.monotonic):
         self.body, self.nav, self.component = body, nav, component
         self.call_soon = call_soon
-        self.path = Path(params_dir) / "calibration.toml"
+        self.path = Path(path) if path is not None else Path(params_dir) / "calibration.toml"
+        self.source = source
         self.leg_names = tuple(leg_names)
         if applied is not None:
             self.current = np.array(applied.offsets_rad, dtype=float)
@@ -216,7 +219,7 @@ class OnboardCalibration:
             return "dry run"
         method = (f"onboard body-shift routine, {fit.holds} holds, estimator (external pose + leg odometry "
                   f"+ FC yaw), hip-yaw fit, sigma {math.degrees(float(fit.sigma_rad.max())):.2f} deg")
-        backup = write_calibration(self.path, new, self.leg_names, source=SOURCE, method=method,
+        backup = write_calibration(self.path, new, self.leg_names, source=self.source, method=method,
                                    hip_yaw_sigma_rad=sigma1,
                                    comment="hip pitch and knee not identified (see companion/calibration.py)")
         self.saved = self.path

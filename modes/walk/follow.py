@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from modes.walk.path import Polyline
+
 
 def wrap_angle(a: float) -> float:
     """Angle wrapped to (-pi, pi]."""
@@ -68,21 +70,11 @@ class PathFollower:
     def __init__(self, waypoints_ne_m, walk_direction_rad: float = 0.0, k_cross: float = 0.8,
                  k_heading: float = 0.8, max_lateral_m: float = 0.03,
                  max_heading_rad: float = math.radians(3.0), reach_tolerance_m: float = 0.05):
-        pts = np.asarray(waypoints_ne_m, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
-            raise ValueError(f"a path needs at least two (north, east) points, got shape {pts.shape}")
-        if not np.all(np.isfinite(pts)):
-            raise ValueError("waypoints must be finite")
-        seg = np.diff(pts, axis=0)
-        lengths = np.linalg.norm(seg, axis=1)
-        if np.any(lengths < 1e-6):
-            raise ValueError("consecutive waypoints must differ")
+        self.path = Polyline(waypoints_ne_m)
         for name, v in (("k_cross", k_cross), ("k_heading", k_heading)):
             if not (math.isfinite(v) and 0.0 <= v <= 2.0):
                 raise ValueError(f"{name} must be in [0, 2], got {v!r}")
-        self.points = pts
-        self.lengths = lengths
-        self.units = seg / lengths[:, None]
+        self.points, self.lengths, self.units = self.path.points, self.path.lengths, self.path.units
         self.walk_direction_rad = float(walk_direction_rad)
         self.k_cross, self.k_heading = float(k_cross), float(k_heading)
         self.max_lateral_m, self.max_heading_rad = float(max_lateral_m), float(max_heading_rad)
@@ -91,20 +83,15 @@ class PathFollower:
         self.saturations = 0
 
     def bearing_rad(self, segment: int | None = None) -> float:
-        u = self.units[self.segment if segment is None else segment]
-        return math.atan2(u[1], u[0])
+        return self.path.bearing_rad(self.segment if segment is None else segment)
 
     def errors(self, north_m: float, east_m: float, yaw_rad: float) -> PathErrors:
         """Errors against the current segment (advancing past reached waypoints)."""
-        p = np.array([north_m, east_m])
         while True:
-            rel = p - self.points[self.segment]
-            u = self.units[self.segment]
-            along = float(rel @ u)
+            along, cross = self.path.segment_offsets(north_m, east_m, self.segment)
             if along < self.lengths[self.segment] - self.reach_tolerance_m or self.segment == len(self.units) - 1:
                 break
             self.segment += 1
-        cross = float(u[0] * rel[1] - u[1] * rel[0])     # right of travel in NED
         want_yaw = self.bearing_rad() - self.walk_direction_rad
         remaining = float(self.lengths[self.segment] - along + self.lengths[self.segment + 1:].sum())
         return PathErrors(self.segment, along, cross, wrap_angle(yaw_rad - want_yaw), remaining)
@@ -144,6 +131,23 @@ CORRECTION_WINDOWS = {"trot": (0.55, 0.95), "canter": (0.0, 0.8), "gallop": (0.0
 # 2.6 -> 2.1 cm); the trot is unchanged by it (2.6 / 10.0 -> 2.7 / 9.7 cm; right angle 3.5 / 11.1
 # -> 3.4 / 10.5); the canter, whose plan zig-zags by 10 cm, gets worse (4.5 / 9.9 -> 5.0 / 11.1).
 INTEGRAL_GAINS = {"trot": 0.3, "canter": 0.0, "gallop": 0.3}
+# BodyTrimController gains per gait (line keeping with the trim, ``--line-keeping ticks``): the
+# cross-track rate term is what helps; the trot takes the most of it, the gallop and the canter
+# less (docs/decisions.md has the measurements). The straight-body canter uses the canter's.
+TRIM_GAINS = {"trot": {"k_cross": 1.0, "k_rate": 0.3}, "canter": {"k_cross": 1.0, "k_rate": 0.2},
+              "gallop": {"k_cross": 1.0, "k_rate": 0.2}}
+# A trim the rest of the cycle cannot take (the engine refuses it): less of the step from the
+# present trim toward it is tried, then the lateral step without the yaw step (the yaw trim costs
+# the trot's hip yaws most of their reach), then the present target is kept. Pairs of (share of
+# the lateral step, share of the yaw step), tried in order.
+TRIM_FALLBACK_SHARES = ((1.0, 1.0), (0.5, 0.5), (0.25, 0.25), (1.0, 0.0), (0.5, 0.0))
+
+
+def trim_gains(gait: str | None, overrides: dict | None = None) -> dict:
+    """The :class:`BodyTrimController` gains for ``gait`` (a variant takes its base gait's:
+    ``canter_assisted`` the canter's), with ``overrides`` on top (research)."""
+    base = "canter" if gait == "canter_assisted" else gait
+    return {**TRIM_GAINS.get(base, {}), **(overrides or {})}
 
 
 class CycleCorrectionLaw:
@@ -157,7 +161,7 @@ class CycleCorrectionLaw:
     back at the bound with ``saturated`` set (the caller counts it), as an actuator saturates.
 
     Pure: the lockstep experiment feeds it from the mocap at every tick, the running companion
-    (``companion.ground_nav.LineKeeper``) from the ground estimate at its own rate.
+    (``companion.line_keeping.LineKeeper``) from the ground estimate at its own rate.
     """
 
     def __init__(self, gain: float = 1.0, integral_gain: float | None = None, windows: dict | None = None):

@@ -140,7 +140,7 @@ def test_a_walk_to_legs_line_is_the_line_keepers_until_a_plain_walk(rig):
     _, _, body, _ = rig
     line = ((1.0, 2.0), (1.5, 2.0))
     body.execute(StartGait(4, "trot", 0.0, 0.5, 1.0, line_ne=line))
-    assert body.walk_line == line            # companion.ground_nav.LineKeeper's line_source
+    assert body.walk_line == line            # companion.line_keeping.LineKeeper's line_source
     body.execute(StartGait(5, "trot", 0.0, 0.5, 1.0))
     assert body.walk_line is None
 

@@ -125,7 +125,7 @@ def test_component_consumes_script_poses_only_with_a_listener():
 
 
 def test_line_keeper_trims_back_across_the_walks_line_only_while_walking():
-    from companion.ground_nav import LineKeeper
+    from companion.line_keeping import LineKeeper
     from modes.walk.follow import trim_request
 
     nav, clock, sent = _nav()
@@ -157,7 +157,7 @@ def test_line_keeper_trims_back_across_the_walks_line_only_while_walking():
 
 
 def test_line_keeper_corrects_each_next_cycle_back_across_the_line():
-    from companion.ground_nav import LineKeeper
+    from companion.line_keeping import LineKeeper
 
     nav, clock, sent = _nav()
     _fc(nav, x=1.0, y=2.0, yaw=0.0)
@@ -198,7 +198,7 @@ def test_line_keeper_keeps_a_walk_to_legs_own_line():
     """A WALK_TO leg's line (Body.walk_line) is kept, not the one from where the body began:
     the mocap has the body at east 2.03, the leg's line runs north along east 2.05, so the
     trim goes right; a plain walk from the same spot keeps its own line (no trim to speak of)."""
-    from companion.ground_nav import LineKeeper
+    from companion.line_keeping import LineKeeper
 
     results = {}
     for name, line in (("walk_to", ((1.0, 2.05), (3.0, 2.05))), ("walk", None)):
