@@ -1,17 +1,18 @@
 """How much rotor assist the straight-body canter needs: the sweep behind
 ``params/assist.toml`` ``straight_canter_min_weight_fraction``.
 
-Runs the lockstep experiment's trials (same seeds, robot errors, placements and floors as
+Runs the experiment's trials (the companion's program in lockstep; the same seeds, robot errors, placements and floors as
 ``morphogear experiment --gait canter --assist ...``) of the straight-body canter plan
-(``canter_assisted``) at every level of ``--levels``, with the gait engine's minimum switched
-off (``straight_canter_min_override=0``: a research run, never the product's default), and the
+(``canter_assisted``) at every level of ``--levels``, with the companion's minimum lowered to the
+smallest level asked for above 0 (``straight_canter_min_override``: a research run, never the
+product's default; the companion refuses the plan with no rotors at all), and the
 unassisted paper canter as the baseline. Prints per level: pooled cross-track RMSE / max, the
 body sway (combined roll/pitch RMS) and how much lower it is than the unassisted paper canter's,
 the worst tilt, the mean and peak rotor thrust as a share of the weight, and the energy per
 metre; then the lowest level that meets both targets of issue 8 (RMSE <= 2 cm, sway >= 3x lower)
 with the rotors carrying at least the share commanded.
 
-    /tmp/venv/bin/python bench/assisted_canter_min.py [--levels 0,0.05,0.1,0.125,0.15,0.2]
+    python bench/assisted_canter_min.py [--levels 0,0.05,0.1,0.125,0.15,0.2]
         [--trials 7] [--seed 0] [--spin-min 0.05]
 
 ``--spin-min`` overrides the FC's MOT_SPIN_MIN for the run (default: assist.toml's). With it
@@ -30,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 from foundation.params import load_robot  # noqa: E402
-from mav_sim_stub.experiment import ExperimentConfig, assist_summary, run_trial  # noqa: E402
+from mav_sim_stub.experiments import ExperimentConfig, assist_summary, run_trial  # noqa: E402
 
 
 def main() -> int:
@@ -43,7 +44,8 @@ def main() -> int:
     levels = [float(v) for v in args.levels.split(",")]
     over = (("MOT_SPIN_MIN", args.spin_min),) if args.spin_min is not None else ()
     cfg = ExperimentConfig(gaits=("canter",), trials=args.trials, seed=args.seed, assist=tuple(levels),
-                           straight_canter_min_override=0.0, fc_param_overrides=over)
+                           straight_canter_min_override=min((v for v in levels if v > 0), default=0.05),
+                           fc_param_overrides=over)
     robot = load_robot()
     spin = args.spin_min if args.spin_min is not None else cfg.assist_params.fc_params["MOT_SPIN_MIN"]
     floor = robot.rotors.count * spin * robot.rotors.max_thrust_n / (robot.body.mass_kg * 9.80665)

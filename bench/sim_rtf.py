@@ -1,103 +1,128 @@
-"""Real-time factor of the lockstep runner walking: physics at its declared rate + 200 Hz control.
+"""Real-time factor of the lockstep runner: the companion's own program walking the MuJoCo robot.
 
-Runs the simulated MorphoGear (calibration errors and backlash on, as in the experiments)
-through one straight-line walk per gait with the real gait engine, and prints, per gait, the
-simulated time, the wall time and their ratio; then the split of one control period between
-the gait engine's tick and the physics, so the bottleneck is visible. Best of ``--repeat`` runs.
+Runs one straight-line trial per case with the experiment's robot (joint zero errors and
+backlash on, as in the experiments): the trot, the canter and the gallop with line keeping
+(the companion's default), the open-loop trot, and the rotor-assisted canter (ROTOR_ASSIST 0.4:
+the FC stub armed in GUIDED_NOGPS, SET_ATTITUDE_TARGET at 20 Hz). Each trial is the whole
+program on the simulated clock: the supervisor, the body and gait engine on the in-process
+servo bus, the router with its MAVLink pipes, the estimator and line keeping, rotor assist, the
+FC stub at 400 Hz, the world. Prints per case: simulated time, wall time, their ratio (the
+real-time factor) and the same against the process's CPU time (which the machine's other load
+does not inflate); then where one control period's wall time goes (the body's tick, the
+router's pass, the FC stub's steps, the physics, the FC link's pipe, the client and mocap),
+best of ``--repeat`` runs.
 
-    /tmp/venv/bin/python bench/sim_rtf.py [--distance 1.0] [--repeat 2] [--protocol]
+    python bench/sim_rtf.py [--distance 1.0] [--repeat 1] [--physics-hz 1200] [--cases trot,assisted]
 
-``--protocol`` also times the whole 28-trial protocol (3 gaits x 7 straight + 7 right-angle
-trials, result files and plots included) instead of estimating it.
+Target (issue 15): 20x real time or more for every case.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
 from foundation import rates  # noqa: E402
-from foundation.params import load_robot  # noqa: E402
-from mav_sim_stub.experiment import ExperimentConfig, experiment_gait_params, run_trial  # noqa: E402
-from mav_sim_stub.physics import MujocoVehicle, StartPose  # noqa: E402
+
+CASES = {
+    "trot": dict(gait="trot", closed_loop=True, assist=None),
+    "canter": dict(gait="canter", closed_loop=True, assist=None),
+    "gallop": dict(gait="gallop", closed_loop=True, assist=None),
+    "trot-open": dict(gait="trot", closed_loop=False, assist=None),
+    "assisted": dict(gait="canter_assisted", closed_loop=True, assist=0.4),
+}
+PARTS = ("body", "router", "fc", "physics", "fc link", "client + mocap", "observers")
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--distance", type=float, default=1.0)
-    ap.add_argument("--repeat", type=int, default=2)
-    ap.add_argument("--protocol", action="store_true", help="time the full 28-trial protocol too")
-    args = ap.parse_args()
-    robot = load_robot()
-    print(f"physics {rates.PHYSICS_HZ:g} Hz, control {rates.CONTROL_HZ:g} Hz, mocap {rates.MOCAP_HZ:g} Hz")
-    print(f"{'gait':8s} {'simulated s':>12s} {'wall s':>8s} {'RTF':>6s}")
-    tot_sim = tot_wall = 0.0
-    for gait in ("trot", "canter", "gallop"):
-        cfg = ExperimentConfig(gaits=(gait,), trials=1, seed=0, distance_m=args.distance)
+class _Timed:
+    """Wraps a callable and accumulates its wall time under ``part``."""
+
+    def __init__(self, fn, totals: dict, part: str):
+        self.fn, self.totals, self.part = fn, totals, part
+
+    def __call__(self, *a, **kw):
+        t = time.perf_counter()
+        try:
+            return self.fn(*a, **kw)
+        finally:
+            self.totals[self.part] += time.perf_counter() - t
+
+
+def _instrument(totals: dict):
+    """An observer that, on its first call, wraps the sim's parts with timers."""
+    done = []
+
+    def tap(sim):
+        if done:
+            return
+        done.append(sim)
+        sim.program.body.tick = _Timed(sim.program.body.tick, totals, "body")
+        sim.router.run_once = _Timed(sim.router.run_once, totals, "router")
+        sim.fc.step = _Timed(sim.fc.step, totals, "fc")
+        sim.vehicle.step = _Timed(sim.vehicle.step, totals, "physics")
+        sim.fc_pipe.pump = _Timed(sim.fc_pipe.pump, totals, "fc link")
+        sim.client.tick = _Timed(sim.client.tick, totals, "client + mocap")
+        sim._send_mocap = _Timed(sim._send_mocap, totals, "client + mocap")
+        sim._mocap = _Timed(sim._mocap, totals, "client + mocap")
+        obs = list(sim.observers)
+        sim.observers[:] = [_Timed(o, totals, "observers") if o is not tap else o for o in obs]
+
+    return tap
+
+
+def run_case(name: str, distance_m: float, physics_hz: float | None) -> dict:
+    from mav_sim_stub.experiments import ExperimentConfig, run_trial
+
+    c = CASES[name]
+    cfg = ExperimentConfig(gaits=(c["gait"] if c["gait"] != "canter_assisted" else "canter",), trials=1,
+                           distance_m=distance_m, closed_loop=c["closed_loop"], physics_hz=physics_hz)
+    totals = dict.fromkeys(PARTS, 0.0)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    r = run_trial(cfg, c["gait"], 1, assist=c["assist"], observe=[_instrument(totals)])
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    periods = r.sim_time_s / (1.0 / rates.CONTROL_HZ)
+    return {"case": name, "status": r.status, "reason": r.reason, "sim_s": r.sim_time_s, "wall_s": wall,
+            "cpu_s": cpu, "rtf": r.sim_time_s / wall, "rtf_cpu": r.sim_time_s / cpu,
+            "per_period_us": {k: 1e6 * v / periods for k, v in totals.items()},
+            "period_us": 1e6 * wall / periods}
+
+
+def main(argv=None) -> list[dict]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap.add_argument("--distance", type=float, default=1.0, help="straight line, m (default 1)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per case, the best kept (default 1)")
+    ap.add_argument("--physics-hz", type=float, default=None,
+                    help=f"the world's physics rate (default {rates.PHYSICS_HZ:g})")
+    ap.add_argument("--cases", default=",".join(CASES), help=f"comma-separated from {', '.join(CASES)}")
+    args = ap.parse_args(argv)
+    hz = args.physics_hz or rates.PHYSICS_HZ
+    print(f"physics {hz:g} Hz, FC loop {rates.FC_LOOP_HZ:g} Hz, control {rates.CONTROL_HZ:g} Hz, "
+          f"mocap {rates.MOCAP_HZ:g} Hz; {args.distance:g} m straight, best of {args.repeat}")
+    print(f"{'case':<10} {'status':<10} {'simulated s':>11} {'wall s':>8} {'RTF':>6} {'RTF (CPU)':>10}")
+    rows = []
+    for name in args.cases.split(","):
         best = None
         for _ in range(args.repeat):
-            r = run_trial(cfg, gait, 1, robot=robot)
-            if best is None or r.wall_time_s < best.wall_time_s:
+            r = run_case(name, args.distance, args.physics_hz)
+            if best is None or r["wall_s"] < best["wall_s"]:
                 best = r
-        tot_sim += best.sim_time_s
-        tot_wall += best.wall_time_s
-        print(f"{gait:8s} {best.sim_time_s:12.2f} {best.wall_time_s:8.3f} {best.real_time_factor:6.1f}  ({best.status})")
-    print(f"{'all':8s} {tot_sim:12.2f} {tot_wall:8.3f} {tot_sim / tot_wall:6.1f}")
-
-    # Split of one control period.
-    from modes.walk.gait import GaitEngine, WalkCommand
-
-    gp = experiment_gait_params(30.0)
-    eng = GaitEngine(robot, gp)
-    eng.command(WalkCommand(gait="trot", distance_m=args.distance))
-    n = 0
-    t0 = time.perf_counter()
-    while n < 1000:
-        eng.tick()
-        n += 1
-    tick_us = (time.perf_counter() - t0) / n * 1e6
-    steps = rates.Rates().steps_per(rates.CONTROL_HZ)
-    period_us = 1e6 / rates.CONTROL_HZ
-    for live in (False, True):
-        v = MujocoVehicle(robot, StartPose.standing(robot, math.radians(30)),
-                          errors=ExperimentConfig().error_model().draw(0), live_grippers=live)
-        q = v.kin.standing_joints(math.radians(30))
-        t0 = time.perf_counter()
-        for k in range(1000):
-            q2 = q.copy()
-            q2[:, 0] = 0.2 * math.sin(k * 0.02)
-            v.set_joint_targets(q2, np.full(4, robot.gripper.closed_rad))
-            mujoco.mj_step(v.model, v.data, steps)
-        phys_us = (time.perf_counter() - t0) / 1000 * 1e6
-        what = "live grippers (FC / emulator worlds)" if live else "welded grippers (experiments)"
-        print(f"per control period ({period_us:.0f} us simulated), {what}: gait engine tick {tick_us:.0f} us, "
-              f"physics {steps} steps {phys_us:.0f} us ({phys_us / steps:.1f} us/step, nv {v.model.nv}); "
-              f"ceiling without the engine {period_us / phys_us:.1f}x, with it {period_us / (phys_us + tick_us):.1f}x")
-    print(f"28-trial protocol estimate: {28 * tot_wall / 3:.0f} s wall")
-    if args.protocol:
-        import tempfile
-
-        from mav_sim_stub.experiment import run_experiment
-
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            a = run_experiment(ExperimentConfig(path="straight", seed=0), Path(tmp) / "s", log=lambda s: None)
-            b = run_experiment(ExperimentConfig(gaits=("trot",), path="right-angle", seed=0), Path(tmp) / "r",
-                               log=lambda s: None)
-            wall = time.perf_counter() - t0
-        sim = a["timing"]["simulated_s"] + b["timing"]["simulated_s"]
-        print(f"28-trial protocol measured: {sim:.0f} s simulated in {wall:.1f} s wall "
-              f"({sim / wall:.1f}x, result files and plots included)")
-    return 0
+        rows.append(best)
+        print(f"{name:<10} {best['status']:<10} {best['sim_s']:11.2f} {best['wall_s']:8.2f} {best['rtf']:6.1f} "
+              f"{best['rtf_cpu']:10.1f}" + (f"  ({best['reason'][:60]})" if best["status"] != "completed" else ""),
+              flush=True)
+    print("\nper control period (5000 us simulated), wall us:")
+    print(f"{'case':<10} " + " ".join(f"{p:>14}" for p in PARTS) + f" {'total':>8}")
+    for r in rows:
+        print(f"{r['case']:<10} " + " ".join(f"{r['per_period_us'][p]:14.0f}" for p in PARTS)
+              + f" {r['period_us']:8.0f}")
+    print(f"\n20x real time is {1e6 / rates.CONTROL_HZ / 20:.0f} us per control period")
+    return rows
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

@@ -1,15 +1,14 @@
-"""How late a pose the closed loop can steer by: the lockstep experiment's closed loop with the
-pose it sees delayed (``ExperimentConfig.pose_delay_s``), per mode and delay, on the same seeded
+"""How late a mocap the companion's line keeping can steer by: the experiment's trials (the
+companion's program in lockstep) with the mocap reaching it late (``ExperimentConfig.pose_delay_s``:
+a mocap system's and a network's latency), per line-keeping mode and delay, on the same seeded
 trials. Prints RMSE / max across the path (cm) and the ratio to the same mode with no delay.
 
-Why: in the lockstep experiment the within-cycle body trim (``--closed-loop ticks``) halves the
-per-cycle law's error, but in the running companion it made the trot worse than the per-cycle
-law (``bench/line_keeping_live.py``). The live pose is late (mocap or estimate over UDP, the line
-keeper's own 50 Hz period); the lockstep loop is synchronous. This puts the delay into the
-lockstep loop and nothing else.
+Why: the within-cycle body trim (``--line-keeping ticks``) acts inside a gait cycle, so it can
+only use a pose that is fresh against the body's sway; the per-cycle corrections average a
+cycle and should not care. This puts the latency into the mocap and nothing else.
 
-    PYTHONPATH=. python bench/trim_latency.py                       # trot, 0/20/40/60 ms, seeds 0 and 1
-    PYTHONPATH=. python bench/trim_latency.py --delays-ms 0,40 --gains k_cross=0.6,k_rate=0.1
+    python bench/trim_latency.py                       # trot, 0/20/40/60 ms, seeds 0 and 1
+    python bench/trim_latency.py --delays-ms 0,40 --gains k_cross=0.6,k_rate=0.1
 """
 
 from __future__ import annotations
@@ -37,9 +36,9 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--delays-ms", default="0,20,40,60", help="comma-separated delays (default 0,20,40,60)")
     ap.add_argument("--modes", default="cycles,ticks", help="closed-loop modes (default cycles,ticks)")
     ap.add_argument("--gains", default="", help="BodyTrimController gains for ticks, e.g. k_cross=0.6,k_rate=0.1 "
-                    "(default: the experiment's TRIM_GAINS)")
+                    "(default: the gait's, modes.walk.follow.TRIM_GAINS)")
     args = ap.parse_args(argv)
-    from mav_sim_stub.experiment import ExperimentConfig, run_experiment
+    from mav_sim_stub.experiments import ExperimentConfig, run_experiment
 
     seeds = [int(s) for s in args.seeds.split(",")]
     delays = [float(d) for d in args.delays_ms.split(",")]

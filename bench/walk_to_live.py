@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from line_keeping_live import start_stack  # noqa: E402
 
 from foundation.protocol import CMD_WALK, CMD_WALK_TO, GAITS  # noqa: E402
-from mav_sim_stub.experiment import cross_track_m  # noqa: E402
+from modes.walk.path import Polyline  # noqa: E402
 from morphogear.commands.demo_cmd import stop_all  # noqa: E402
 
 KEEPING = ("off", "cycles", "ticks", "trim")
@@ -107,7 +107,7 @@ def one_run(setting: str, args, out: Path, run_id: int) -> dict:
         s = np.array([r for r in relay.samples if t0 <= r[0] <= t1 + 0.5])
         if len(s) < 10:
             raise SystemExit("no truth samples: is the mocap stream up?")
-        err = cross_track_m(s[:, 1:3], path)     # across the path, its open ends extended
+        err = Polyline(path).cross_track_m(s[:, 1:3])     # across the path, its open ends extended
         at = []
         for t_end, target in zip(ends, path[1:], strict=True):
             i = int(np.searchsorted(s[:, 0], t_end))

@@ -212,7 +212,11 @@ class OnboardCalibration:
                       f"{math.degrees(new[i, 0]):+.3f} deg")
         self.last_result = {"correction_deg": np.degrees(fit.correction_rad).tolist(),
                             "sigma_deg": np.degrees(fit.sigma_rad).tolist(),
-                            "new_hip_yaw_deg": np.degrees(new[:, 0]).tolist(), "holds": fit.holds,
+                            "current_hip_yaw_deg": np.degrees(self.current[:, 0]).tolist(),
+                            "current_sigma_deg": math.degrees(self.current_sigma_rad),
+                            "new_hip_yaw_deg": np.degrees(new[:, 0]).tolist(),
+                            "new_sigma_deg": math.degrees(sigma1), "holds": fit.holds,
+                            "spread_before_mm": fit.spread_before_m * 1e3, "spread_after_mm": fit.spread_after_m * 1e3,
                             "saved": None}
         if not run.request.save:
             self._say("dry run, nothing written")

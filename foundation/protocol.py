@@ -409,3 +409,28 @@ def encode_request(req: Request) -> tuple[int, tuple[float, ...]]:
     if isinstance(req, GripperRequest):
         return CMD_DO_GRIPPER, (req.leg_index + 1.0, 1.0 if req.grab else 0.0, 0, 0, 0, 0, 0)
     raise TypeError(f"not a companion request: {req!r}")
+
+
+STATUSTEXT_CHUNK_BYTES = 50
+
+
+class StatusTextAssembler:
+    """STATUSTEXTs back into whole texts: MAVLink 2 sends a text longer than 50 bytes in chunks
+    of one ``id`` (non-zero), numbered by ``chunk_seq``, the last one shorter than 50 bytes (an
+    empty one when the text fills its chunks exactly); ``id`` 0 is a text of one message."""
+
+    def __init__(self):
+        self._chunks: dict[int, list[str]] = {}
+
+    def add(self, text: str | bytes, chunk_id: int = 0) -> str | None:
+        """One STATUSTEXT's text and id; the whole text once complete, else None."""
+        if isinstance(text, (bytes, bytearray)):
+            text = bytes(text).decode("utf-8", errors="replace")
+        text = text.rstrip("\0")
+        if not chunk_id:
+            return text
+        parts = self._chunks.setdefault(int(chunk_id), [])
+        parts.append(text)
+        if len(text.encode()) < STATUSTEXT_CHUNK_BYTES:
+            return "".join(self._chunks.pop(int(chunk_id)))
+        return None

@@ -1,6 +1,10 @@
-"""Quaternion arithmetic (w, x, y, z; Hamilton convention), shared by the FC stub and the physics."""
+"""Quaternion and angle arithmetic, defined once: (w, x, y, z) Hamilton quaternions, aerospace
+ZYX Euler angles (roll, pitch, yaw) of a body FRD -> world NED rotation, angles wrapped to
+(-pi, pi]."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -23,3 +27,17 @@ def quat_to_rotmat(q_wxyz) -> np.ndarray:
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
     ])
+
+
+def euler_frd(q_ned_frd_wxyz) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) radians, aerospace ZYX, of a body FRD -> NED quaternion."""
+    w, x, y, z = (float(v) for v in q_ned_frd_wxyz)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    return math.atan2(math.sin(a), math.cos(a))

@@ -95,7 +95,7 @@ class MorphoGearClient:
         self._tasks: list[asyncio.Task] = []
         self.values: dict[str, float] = {}        # latest NAMED_VALUE_FLOAT of the companion
         self.texts: list[str] = []                # STATUSTEXTs of the companion, reassembled
-        self._chunks: dict[int, list[str]] = {}
+        self._texts = P.StatusTextAssembler()
         self._changed: asyncio.Condition | None = None
         self._request_id = random.randrange(P.MAX_REQUEST_ID - 1)   # last request id used
         self.timeout_retries = timeout_retries
@@ -136,15 +136,7 @@ class MorphoGearClient:
                 self._changed.notify_all()
 
     def _assemble(self, fields: dict) -> str | None:
-        text = fields.get("text", "").rstrip("\0")
-        chunk_id = int(fields.get("id", 0))
-        if chunk_id == 0:
-            return text
-        parts = self._chunks.setdefault(chunk_id, [])
-        parts.append(text)
-        if len(text.encode()) < 50:
-            return "".join(self._chunks.pop(chunk_id))
-        return None
+        return self._texts.add(fields.get("text", ""), int(fields.get("id", 0)))
 
     @property
     def state(self) -> SupervisorState | None:

@@ -48,7 +48,7 @@ from companion.servo.faults import (
     ServoTimeout,
 )
 from companion.servo.interfaces import JointFeedback, ServoHealth
-from companion.servo.joint_map import JointServo, build_joint_map
+from companion.servo.joint_map import JointServo, build_joint_map, goals_to_ticks
 from companion.servo.port import WaitingPortHandler, open_port
 from foundation import control_table as ct
 from foundation.params import RobotParams
@@ -432,26 +432,14 @@ class DynamixelBus:
         return list(int(ticks).to_bytes(size, "little", signed=self.protocol == 2))
 
     def goals_to_ticks(self, legs_rad, grippers_rad) -> dict[int, int]:
-        """Check goals against the joint limits and convert them; nothing is sent.
+        """Check goals against the joint limits and convert them; nothing is sent
+        (:func:`companion.servo.joint_map.goals_to_ticks`).
 
         Raises:
             ValueError: wrong shapes or non-finite values.
             ServoLimitError: the first goal outside its joint's limits.
         """
-        legs = np.asarray(legs_rad, dtype=float)
-        grips = np.asarray(grippers_rad, dtype=float)
-        if legs.shape != (4, 3) or grips.shape != (4,):
-            raise ValueError(f"expected legs (4, 3) and grippers (4,), got {legs.shape} and {grips.shape}")
-        if not (np.all(np.isfinite(legs)) and np.all(np.isfinite(grips))):
-            raise ValueError("goals must be finite")
-        out = {}
-        for js in self.joints:
-            q = float(grips[js.leg_index]) if js.joint_index == 3 else float(legs[js.leg_index, js.joint_index])
-            if not js.within(q):
-                raise ServoLimitError(js.servo_id, f"{js.leg}.{js.joint}", q, js.lower_rad, js.upper_rad)
-            q = min(max(q, js.lower_rad), js.upper_rad)    # only float noise is left to absorb
-            out[js.servo_id] = js.to_ticks(q)
-        return out
+        return goals_to_ticks(self.joints, legs_rad, grippers_rad)
 
     def write_goals(self, legs_rad, grippers_rad) -> None:
         """One SyncWrite of every goal (rad, joint convention).

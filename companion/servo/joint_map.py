@@ -11,8 +11,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from foundation.control_table import CENTRE_TICKS, TICKS_PER_REV
 from foundation.params import LEG_JOINTS, RobotParams
+
+from .faults import ServoLimitError
 
 TICKS_PER_RAD = TICKS_PER_REV / (2.0 * math.pi)
 # Goals this close outside a limit (float noise from IK) are accepted as the limit itself.
@@ -84,3 +88,27 @@ def build_joint_map(robot: RobotParams, protocol: int) -> tuple[JointServo, ...]
                                  f"{tlo}..{thi}, outside 0..4095; check zero_offset_deg/direction")
             out.append(js)
     return tuple(out)
+
+
+def goals_to_ticks(joints: tuple[JointServo, ...], legs_rad, grippers_rad) -> dict[int, int]:
+    """Check goals (legs (4, 3), grippers (4,), rad) against the joint limits and convert them to
+    goal ticks per servo id: what a SyncWrite of the map carries.
+
+    Raises:
+        ValueError: wrong shapes or non-finite values.
+        ServoLimitError: the first goal outside its joint's limits (nothing is converted).
+    """
+    legs = np.asarray(legs_rad, dtype=float)
+    grips = np.asarray(grippers_rad, dtype=float)
+    if legs.shape != (4, 3) or grips.shape != (4,):
+        raise ValueError(f"expected legs (4, 3) and grippers (4,), got {legs.shape} and {grips.shape}")
+    if not (np.all(np.isfinite(legs)) and np.all(np.isfinite(grips))):
+        raise ValueError("goals must be finite")
+    out = {}
+    for js in joints:
+        q = float(grips[js.leg_index]) if js.joint_index == 3 else float(legs[js.leg_index, js.joint_index])
+        if not js.within(q):
+            raise ServoLimitError(js.servo_id, f"{js.leg}.{js.joint}", q, js.lower_rad, js.upper_rad)
+        q = min(max(q, js.lower_rad), js.upper_rad)    # only float noise is left to absorb
+        out[js.servo_id] = js.to_ticks(q)
+    return out

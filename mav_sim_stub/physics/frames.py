@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from foundation.quat import quat_to_rotmat
+from foundation.quat import euler_frd, quat_to_rotmat  # noqa: F401 (euler_frd re-exported)
 
 _FLIP = np.array([1.0, -1.0, -1.0])
 
@@ -39,10 +39,3 @@ def yaw_quat_nwu(yaw_ned_rad: float) -> np.ndarray:
     return np.array([np.cos(h), 0.0, 0.0, np.sin(h)])
 
 
-def euler_frd(q_ned_frd_wxyz) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) radians, aerospace ZYX, of a body FRD -> NED quaternion."""
-    w, x, y, z = np.asarray(q_ned_frd_wxyz, dtype=float)
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return float(roll), float(pitch), float(yaw)

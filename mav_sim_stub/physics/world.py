@@ -170,6 +170,7 @@ class MujocoVehicle:
         ix.base_geoms = np.flatnonzero(m.geom_bodyid == ix.base_body)
         ix.ground_geom = m.geom("ground").id
         self._imu_flu = flip_vec(self.robot.body.imu_position_m)
+        self._imu_flu_t = tuple(float(v) for v in self._imu_flu)
         self._gravity = np.asarray(m.opt.gravity, dtype=float).copy()
         self._is_foot = np.zeros(m.ngeom, bool)
         self._is_foot[ix.foot_geom] = True
@@ -293,6 +294,18 @@ class MujocoVehicle:
         grips = self.robot.gripper.open_rad + d.qpos[ix.finger_q].sum(axis=1)
         return legs, grips
 
+    def joint_loads(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the servos' load (P1) / current (P2) registers read, as a signed fraction of the
+        stall torque: legs (4, 3), grippers (4,) (the two fingers' mean; 0 when welded). The
+        actuator force is the servo's output torque, limited at the stall torque, so a servo
+        holding up the body reads its share of the weight, a free one nearly nothing."""
+        f = self.data.actuator_force
+        legs = f[self._ix.servo_act] / self.gains.stall_nm
+        if not self.spec.live_grippers:
+            return legs, np.zeros(len(self.robot.legs))
+        grips = f[self._ix.finger_act].mean(axis=1) / self.gains.gripper_stall_nm
+        return legs, grips
+
     def set_torque(self, enabled: bool) -> None:
         """Servo torque on or off for all 16 servos (off: the joints are only back-driven gears)."""
         m, ix = self.model, self._ix
@@ -360,12 +373,24 @@ class MujocoVehicle:
     def _specific_force_flu(self) -> np.ndarray:
         # Accelerometer truth at the IMU site from the free joint's accelerations (no MuJoCo
         # sensor, which would cost an extra pass every step): world linear acceleration of the
-        # origin rotated into the body, plus the lever-arm terms, minus gravity.
+        # origin rotated into the body, plus the lever-arm terms, minus gravity. Written out on
+        # floats: numpy's cross and a 3x3 product cost more than the arithmetic at this size
+        # (the FC stub asks for it 400 times a second).
         d = self.data
-        R = quat_to_mat(d.qpos[3:7])
-        w, alpha, r = d.qvel[3:6], d.qacc[3:6], self._imu_flu
-        a = R.T @ (d.qacc[0:3] - self._gravity) + np.cross(alpha, r) + np.cross(w, np.cross(w, r))
-        return a
+        qw, qx, qy, qz = d.qpos[3:7].tolist()
+        wx, wy, wz, = d.qvel[3:6].tolist()
+        bx, by, bz = d.qacc[3:6].tolist()
+        ax, ay, az = (d.qacc[0:3] - self._gravity).tolist()
+        rx, ry, rz = self._imu_flu_t
+        # R.T @ a, R the rotation of the unit quaternion (body -> world)
+        fx = (1 - 2 * (qy * qy + qz * qz)) * ax + 2 * (qx * qy + qw * qz) * ay + 2 * (qx * qz - qw * qy) * az
+        fy = 2 * (qx * qy - qw * qz) * ax + (1 - 2 * (qx * qx + qz * qz)) * ay + 2 * (qy * qz + qw * qx) * az
+        fz = 2 * (qx * qz + qw * qy) * ax + 2 * (qy * qz - qw * qx) * ay + (1 - 2 * (qx * qx + qy * qy)) * az
+        # alpha x r + w x (w x r)
+        cx, cy, cz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
+        return np.array([fx + (by * rz - bz * ry) + (wy * cz - wz * cy),
+                         fy + (bz * rx - bx * rz) + (wz * cx - wx * cz),
+                         fz + (bx * ry - by * rx) + (wx * cy - wy * cx)])
 
     # ---- extras for tests, runners and the experiment ---------------------------------------
 
@@ -378,14 +403,21 @@ class MujocoVehicle:
         d = self.data
         feet = np.zeros(4, bool)
         other = False
-        if d.ncon:
-            g = d.contact.geom[: d.ncon]
+        n = d.ncon
+        if n:
             ground = self._ix.ground_geom
-            with_ground = (g[:, 0] == ground) | (g[:, 1] == ground)
-            other_geom = np.where(g[:, 0] == ground, g[:, 1], g[:, 0])[with_ground]
-            legs = self._foot_leg[other_geom]
-            feet[legs[legs >= 0]] = True
-            other = bool(np.any(legs < 0))
+            foot_leg = self._foot_leg
+            for a, b in d.contact.geom[:n].tolist():      # a handful of contacts: a plain loop
+                if a == ground:
+                    leg = foot_leg[b]
+                elif b == ground:
+                    leg = foot_leg[a]
+                else:
+                    continue
+                if leg >= 0:
+                    feet[leg] = True
+                else:
+                    other = True
         return feet, other
 
     def base_in_contact(self) -> bool:

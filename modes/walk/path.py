@@ -76,6 +76,21 @@ class Polyline:
         """Signed offset (N,) across the path, m: positive right of the direction of travel."""
         return self._nearest(points_ne_m)[1]
 
+    def along_m(self, north_m: float, east_m: float) -> float:
+        """How far along the path a point is (m): the arc length at its nearest point, the open
+        ends extended (negative behind the start, beyond :attr:`length_m` past the end)."""
+        p = np.array([north_m, east_m])
+        last = len(self.lengths) - 1
+        best_s, best_d, s0 = 0.0, math.inf, 0.0
+        for i, a in enumerate(self.points[:-1]):
+            t = float((p - a) @ self.units[i])
+            t = min(max(t, -math.inf if i == 0 else 0.0), math.inf if i == last else float(self.lengths[i]))
+            di = float(np.linalg.norm(p - (a + t * self.units[i])))
+            if di < best_d - 1e-12:
+                best_d, best_s = di, s0 + t
+            s0 += self.lengths[i]
+        return best_s
+
     def arc_position(self, north_m: float, east_m: float) -> float:
         """Arc length (m) along the path of its nearest point to (north, east), ends not extended."""
         p = np.array([north_m, east_m])

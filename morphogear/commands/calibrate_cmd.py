@@ -15,10 +15,10 @@ body shift; it plays the routine (about 41 s), prints the progress and the resul
 ``--dry-run``, the companion writes its params folder's calibration.toml (backup beside it),
 applied at its next start.
 
-``--sim`` (the default): the lockstep MuJoCo robot of ``--seed``,
-the same robot (joint zero errors and backlash drawn by the same model) as ``morphogear
-experiment --seed N``; it writes ``calibration_sim_seed<N>.toml`` in the params folder, which
-``morphogear experiment --calibrated`` reads. ``calibration.toml`` is the robot's own (the
+``--sim`` (the default): the companion's own CALIBRATE, on the lockstep MuJoCo robot of
+``--seed`` (the same robot, joint zero errors and backlash drawn by the same model, as
+``morphogear experiment --seed N``); it writes ``calibration_sim_seed<N>.toml`` in the params
+folder, which ``morphogear experiment --calibrated`` reads. ``calibration.toml`` is the robot's own (the
 companion applies it to the servo map at start-up). On the robot the same fit needs the same data: the routine played by
 the companion and an external pose (mocap/vision) for the estimator -- leg odometry alone
 cannot see a zero error, because it uses the same kinematics.
@@ -28,8 +28,6 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-
-import numpy as np
 
 
 def sim_calibration_name(seed: int) -> str:
@@ -50,8 +48,8 @@ def register(sub) -> None:
     p.add_argument("--connect", "--connection", dest="connect", default="udpin://0.0.0.0:14540",
                    help="--robot: MAVSDK connection to the companion's scripts endpoint, as morphogear "
                         "mission run (default udpin://0.0.0.0:14540)")
-    p.add_argument("--hold-s", type=float, default=0.8, help="--robot: hold time per pose, s (default 0.8)")
-    p.add_argument("--move-s", type=float, default=1.2, help="--robot: move time per pose, s (default 1.2)")
+    p.add_argument("--hold-s", type=float, default=0.8, help="hold time per pose, s (default 0.8)")
+    p.add_argument("--move-s", type=float, default=1.2, help="move time per pose, s (default 1.2)")
     p.add_argument("--timeout-s", type=float, default=30.0, help="--robot: time to find the vehicle (default 30 s)")
     p.add_argument("--seed", type=int, default=0, help="which simulated robot (as morphogear experiment --seed)")
     p.add_argument("--dir", help="params folder (default: $MORPHOGEAR_PARAMS or the repo's params/)")
@@ -72,10 +70,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from companion.calibration import CalibrationError, combine, identify_hip_yaw, write_calibration
+    from companion.calibration import CalibrationError
     from foundation.estimator_params import load_estimator
     from foundation.params import default_params_dir, load_calibration, load_gait, load_robot
-    from modes.walk.kinematics import LegKinematics
 
     if args.robot:
         if not 0 <= args.retries <= 5:
@@ -90,59 +87,47 @@ def run(args) -> int:
     path = Path(args.file) if args.file else d / sim_calibration_name(args.seed)
     source = f"sim seed {args.seed}"
     names = robot.leg_names
+    current = None
     if path.exists():
         current = load_calibration(path, names)          # a corrupt file stops here (ParamsError)
-        cal = np.array(current.offsets_rad, dtype=float)
-        sigma0 = current.hip_yaw_sigma_rad
         if args.from_zero:
-            cal[:] = 0.0
-            sigma0 = math.radians(1.0)
+            current = None
         elif current.source not in ("none", source):
             raise CalibrationError(f"{path} is a calibration of {current.source!r}, not {source!r}; "
                                    "pass --from-zero to start again for this robot")
-    else:
-        cal = np.zeros((len(names), 3))
-        sigma0 = math.radians(1.0)          # zeros set by eye (README: 1 deg is a careful job)
 
-    from mav_sim_stub.calibration_run import run_routine
+    from mav_sim_stub.experiments.calibration import hip_yaw_error_deg, run_calibration
 
-    print(f"morphogear calibrate: {source}, starting from {path if path.exists() else 'no calibration'}", flush=True)
-    res = run_routine(args.seed, cal, robot=robot, gait_params=gait, estimator_params=est_params)
-    if res.status != "completed":
-        raise CalibrationError(f"the routine did not complete: {res.status}: {res.reason}")
-    kin = LegKinematics.from_params(robot)
-    fit = identify_hip_yaw(kin, res.holds, max_sigma_deg=args.max_sigma_deg)
-    new = cal.copy()
-    new[:, 0], sigma1 = combine(cal[:, 0], sigma0, fit)
+    print(f"morphogear calibrate: {source}: the companion's CALIBRATE on the lockstep robot, starting from "
+          f"{path if current is not None else 'no calibration'}", flush=True)
+    res = run_calibration(args.seed, current, save_to=None if args.dry_run else path, source=source, robot=robot,
+                          gait_params=gait, estimator_params=est_params, hold_s=args.hold_s, move_s=args.move_s,
+                          max_sigma_deg=args.max_sigma_deg)
+    for line in res.lines:
+        print(f"  companion: {line}")
+    if not res.ok:
+        raise CalibrationError(f"the companion's calibration did not succeed: {res.reason}")
+    r = res.result
     c = res.estimator_counters
-    print(f"routine: {fit.holds} held poses over {res.sim_time_s:.0f} s simulated; estimator fused "
-          f"{c['mocap'].accepted} mocap poses, {c['odometry'].accepted} odometry increments")
-    print(f"feet spread in the world (RMS): {fit.spread_before_m * 1e3:.2f} mm with the current "
-          f"calibration, {fit.spread_after_m * 1e3:.2f} mm with the new one")
+    if c:
+        print(f"estimator fused {c['mocap'].accepted} mocap poses, {c['odometry'].accepted} odometry increments "
+              f"({res.sim_time_s:.0f} s simulated)")
     truth = res.true_offsets_rad[:, 0]
-    print(f"current hip-yaw zeros known to {math.degrees(sigma0):.2f} deg; the fit's corrections are weighed "
-          f"against that (new zeros known to {math.degrees(sigma1):.2f} deg)")
     print("hip yaw, deg       current  correction +- sigma      new   | sim truth  error before  after")
     for i, name in enumerate(names):
-        k = abs(fit.correction_rad[i]) / fit.sigma_rad[i]
-        print(f"  {name:<14} {math.degrees(cal[i, 0]):+8.3f}  {math.degrees(fit.correction_rad[i]):+8.3f} "
-              f"+- {math.degrees(fit.sigma_rad[i]):.3f} ({k:3.1f} sigma) {math.degrees(new[i, 0]):+8.3f}   | "
-              f"{math.degrees(truth[i]):+7.3f}  {math.degrees(truth[i] - cal[i, 0]):+7.3f}  "
-              f"{math.degrees(truth[i] - new[i, 0]):+7.3f}")
-    rms_b = math.degrees(float(np.sqrt(np.mean((truth - cal[:, 0]) ** 2))))
-    rms_a = math.degrees(float(np.sqrt(np.mean((truth - new[:, 0]) ** 2))))
-    print(f"hip-yaw zero error (sim truth, RMS over the legs): {rms_b:.3f} deg before, {rms_a:.3f} deg after")
-    significant = np.abs(fit.correction_rad) > 3.0 * fit.sigma_rad
-    print("corrections larger than 3 sigma: " + (", ".join(n for n, s in zip(names, significant, strict=True) if s)
+        corr, sig = r["correction_deg"][i], r["sigma_deg"][i]
+        cur, new = r["current_hip_yaw_deg"][i], r["new_hip_yaw_deg"][i]
+        print(f"  {name:<14} {cur:+8.3f}  {corr:+8.3f} +- {sig:.3f} ({abs(corr) / sig:3.1f} sigma) {new:+8.3f}   | "
+              f"{math.degrees(truth[i]):+7.3f}  {math.degrees(truth[i]) - cur:+7.3f}  {math.degrees(truth[i]) - new:+7.3f}")
+    print(f"hip-yaw zero error (sim truth, RMS over the legs): {hip_yaw_error_deg(res.true_offsets_rad, r['current_hip_yaw_deg']):.3f} "
+          f"deg before, {hip_yaw_error_deg(res.true_offsets_rad, r['new_hip_yaw_deg']):.3f} deg after")
+    significant = [n for n, corr, sig in zip(names, r["correction_deg"], r["sigma_deg"], strict=True) if abs(corr) > 3.0 * sig]
+    print("corrections larger than 3 sigma: " + (", ".join(significant)
                                                  or "none (converged: what is left is inside the noise)"))
     if args.dry_run:
         print("dry run: nothing written")
-        return 0
-    method = (f"body-shift routine, {fit.holds} holds, estimator (mocap + leg odometry + IMU yaw), "
-              f"hip-yaw fit, sigma {math.degrees(float(fit.sigma_rad.max())):.2f} deg")
-    backup = write_calibration(path, new, names, source=source, method=method, hip_yaw_sigma_rad=sigma1,
-                               comment="hip pitch and knee not identified (see companion/calibration.py)")
-    print(f"wrote {path}" + (f" (previous kept as {backup})" if backup else ""))
+    elif r.get("saved"):
+        print(f"wrote {r['saved']}")
     return 0
 
 

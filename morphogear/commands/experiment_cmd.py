@@ -1,4 +1,5 @@
-"""``morphogear experiment``: the paper's walking experiments in the lockstep simulator.
+"""``morphogear experiment``: the paper's walking experiments, walked by the companion's own
+program in the lockstep simulator (mav_sim_stub.experiments).
 
 Writes ``results.json``, ``results.md`` (tables laid out like the paper's Tables I-IV with the
 paper's figures beside ours) and PNG trajectory plots to ``--out``; ``--video`` adds a GIF of
@@ -13,8 +14,11 @@ import sys
 def register(sub) -> None:
     p = sub.add_parser(
         "experiment", help="run the paper's walking experiments in simulation",
-        description="Walk the simulated MorphoGear open loop with the paper's protocol (1 m straight "
-        "line, or 4 trot steps forward then 4 to the right) and report the cross-track errors.")
+        description="Walk the simulated MorphoGear with the paper's protocol (1 m straight line, or 4 trot "
+        "steps forward then 4 to the right) and report the cross-track errors. Each trial runs the "
+        "companion's own program (supervisor, gait engine, estimator, line keeping, rotor assist) on the "
+        "simulated clock against the FC stub and the MuJoCo world; the protocol reaches it as WALK, "
+        "WALK_TO and ROTOR_ASSIST commands from a client script, as on the robot.")
     p.add_argument("--gait", default="all", choices=("trot", "canter", "gallop", "all"))
     p.add_argument("--path", default="straight", choices=("straight", "right-angle"))
     p.add_argument("--trials", type=int, default=7, help="trials per gait (paper: 7)")
@@ -30,29 +34,35 @@ def register(sub) -> None:
                    help="joints with live backlash (all = 12 joints, ~25%% slower physics)")
     p.add_argument("--hip-yaw-servo", choices=("MX-28", "MX-64", "MX-106"), default=None,
                    help="what-if: put this MX model on every hip yaw (default: the servo map in params)")
-    p.add_argument("--closed-loop", nargs="?", const="cycles", choices=("cycles", "ticks", "steps"), default=None,
-                   help="beyond the paper: correct each gait cycle from the mocap (cycles, default), "
-                   "those plus a body trim within each cycle at the pose rate (ticks), "
-                   "or re-aim every single step (steps)")
+    p.add_argument("--closed-loop", nargs="?", const="cycles", choices=("cycles", "ticks", "walk-to"), default=None,
+                   help="beyond the paper: the companion keeps each walk on its line from its ground estimate "
+                   "(its line keeping, as morphogear companion --line-keeping): per-cycle corrections (cycles, "
+                   "default), those plus the body trim within each cycle (ticks); or each leg of the path is a "
+                   "WALK_TO, which also walks on until there (walk-to; it replaces the former 'steps', a "
+                   "command re-aimed every step)")
     p.add_argument("--terrain", choices=("plane", "bumps"), default="plane",
                    help="floor: flat (the paper's lab) or a seeded heightfield with bumps")
     p.add_argument("--assist", type=_fractions, default=(), metavar="LIST",
-                   help="rotor-assist sweep, comma-separated weight fractions (e.g. 0,0.2,0.4,0.6): the FC "
-                   "stub rides along in GUIDED_NOGPS holding the body level while the rotors carry that share "
-                   "of the weight; reports sway and battery energy per metre too (open loop, or with --closed-loop the "
-                   "follower steering as without assist; straight or right-angle path). The canter runs "
-                   "both plans on the same trials: the paper's and the straight-body canter_assisted (refused below "
-                   "params/assist.toml straight_canter_min_weight_fraction)")
+                   help="rotor-assist sweep, comma-separated weight fractions (e.g. 0,0.2,0.4): each trial sends "
+                   "ROTOR_ASSIST first, and the companion switches the FC stub to GUIDED_NOGPS, arms and spins "
+                   "the rotors up to carry that share of the weight while the FC holds the body level; reports "
+                   "sway and battery energy per metre too. The canter runs both plans on the same trials: the "
+                   "paper's and the straight-body canter_assisted (refused below params/assist.toml "
+                   "straight_canter_min_weight_fraction); a level above max_weight_fraction is refused by the "
+                   "companion, and its row says so")
     p.add_argument("--calibrated", nargs="?", const="", default=None, metavar="FILE",
                    help="apply the joint zero corrections of morphogear calibrate (default file: "
                    "params/calibration_sim_seed<SEED>.toml; it must be for this seed's robot)")
     p.add_argument("--pose-source", choices=("mocap", "estimator", "odometry"), default="mocap",
-                   help="what --closed-loop steers by: the raw mocap (default), the ground estimator fusing "
-                   "mocap + leg odometry + IMU yaw, or the estimator on leg odometry + IMU only")
+                   help="what reaches the companion: the mocap at 50 Hz (default; its estimator fuses it with leg "
+                   "odometry and the FC's yaw, and 'estimator' says the same), or nothing (odometry: its estimate "
+                   "is leg odometry and the FC's yaw alone)")
     p.add_argument("--pose-delay-ms", type=float, default=0.0, metavar="MS",
-                   help="research: --closed-loop sees its pose this much late, as the running companion's "
-                        "line keeper does (the pose over UDP, its own period); default 0 (synchronous). "
-                        "bench/trim_latency.py sweeps it")
+                   help="the mocap reaches the companion this much after it was taken (a mocap system's and a "
+                        "network's latency; default 0). bench/trim_latency.py sweeps it")
+    p.add_argument("--physics-hz", type=float, default=None, metavar="HZ",
+                   help="the world's physics rate (default 1200, foundation/rates.py); a whole multiple of the "
+                        "FC's 400 Hz loop")
     p.add_argument("--compare", nargs="?", const="default", default=None, metavar="LIST",
                    help="run variants side by side on the same seeds into OUT/<variant>/ and one results.md: "
                    "comma-separated from open, closed, closed-estimator, closed-odometry, closed-ticks, "
@@ -97,14 +107,14 @@ def run(args) -> int:
             print(f"morphogear experiment: --video unavailable: {why}; running without video",
                   file=sys.stderr)
             args.video = False
-    from mav_sim_stub.experiment import GAITS, ExperimentConfig, ExperimentError, run_experiment
+    from mav_sim_stub.experiments import GAITS, ExperimentConfig, ExperimentError, run_experiment
 
     gaits = GAITS if args.gait == "all" else (args.gait,)
     if args.path == "right-angle" and args.gait == "all":
         print("morphogear experiment: the paper walks the right angle with the trot only; running trot",
               file=sys.stderr)
         gaits = ("trot",)
-    from mav_sim_stub.experiment import DEFAULT_VARIANTS, run_comparison
+    from mav_sim_stub.experiments import DEFAULT_VARIANTS, run_comparison
 
     try:
         cal, source = _calibration(args)
@@ -133,7 +143,7 @@ def _calibration(args, required: bool = False):
     from pathlib import Path
 
     from foundation.params import default_params_dir, load_calibration
-    from mav_sim_stub.experiment import ExperimentError
+    from mav_sim_stub.experiments import ExperimentError
     from morphogear.commands.calibrate_cmd import sim_calibration_name
 
     if args.calibrated is None and not required:
@@ -161,5 +171,5 @@ def _config(args, gaits, ExperimentConfig):
                            hip_yaw_servo=args.hip_yaw_servo, closed_loop=args.closed_loop is not None,
                            closed_loop_mode=args.closed_loop or "cycles",
                            terrain=args.terrain, pose_source=args.pose_source,
-                           pose_delay_s=args.pose_delay_ms / 1000.0,
+                           pose_delay_s=args.pose_delay_ms / 1000.0, physics_hz=args.physics_hz,
                            video=args.video, assist=args.assist)

@@ -64,7 +64,7 @@ def joint_errors(robot, seed: int | None, hip_yaw_deg: str | None):
     if seed is None and hip_yaw_deg is None:
         return None
     if seed is not None:
-        from mav_sim_stub.experiment import ExperimentConfig
+        from mav_sim_stub.experiments import ExperimentConfig
 
         errors = ExperimentConfig(seed=seed).error_model().draw(seed)
     else:

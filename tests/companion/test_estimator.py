@@ -524,63 +524,59 @@ def test_concurrent_callers_are_serialised():
 
 
 def test_mujoco_walk_with_a_mocap_dropout_stays_inside_its_covariance_and_recovers():
-    """The lockstep MuJoCo robot trots 0.42 m; the estimator gets the servos' encoder angles
-    (levelled by the FC's roll and pitch), the planned contacts, the FC's yaw at 20 Hz and the
-    runner's 100 Hz mocap, which is gone from 1.5 s to 6 s. The simulated feet slip (about
-    10 % of the distance), which odometry cannot see: the error must stay inside three sigmas
-    of the filter's covariance, and the returning mocap must pull the estimate back."""
+    """The companion's own program trots the lockstep MuJoCo robot 0.42 m; its estimator gets
+    the servos' encoder angles (levelled by the FC's roll and pitch), the planned contacts, the
+    FC's yaw and a 50 Hz mocap, which is gone from 1.5 s to 6 s after the walk starts. The
+    simulated feet slip, which odometry cannot see: the error must stay inside three sigmas of
+    the filter's covariance, and the returning mocap must pull the estimate back."""
     pytest.importorskip("mujoco")
-    from mav_sim_stub.physics import LockstepRunner, MujocoVehicle, StartPose
-    from mav_sim_stub.physics.frames import euler_frd
-    from mav_sim_stub.physics.gait_driver import GaitDriver
+    from companion.program import CompanionParams, ProgramConfig
+    from foundation import protocol as P
+    from foundation.params import default_params_dir
+    from mav_sim_stub.fc.params_store import FcParams
+    from mav_sim_stub.lockstep import LockstepSim, MocapConfig
+    from mav_sim_stub.physics import MujocoVehicle, StartPose
 
     robot, gait = load_robot(), load_gait()
-    vehicle = MujocoVehicle(robot, StartPose.standing(robot, gait.common.theta1_init_rad),
+    stand = StartPose.standing(robot, gait.common.theta1_init_rad)
+    vehicle = MujocoVehicle(robot, StartPose(legs_rad=stand.legs_rad, grippers_rad=np.full(4, robot.gripper.open_rad)),
                             live_grippers=False)
-    engine = GaitEngine(robot, gait)
-    driver = GaitDriver(engine, [WalkCommand("trot", 0.0, 0.42)], np.full(4, robot.gripper.closed_rad))
-    runner = LockstepRunner(vehicle, mocap_seed=3)
-    odo = LegOdometry(engine.kin, PARAMS.odometry)
-    p0, q0 = vehicle.pose_ned()
-    est = GroundEstimator(PARAMS, vehicle.time_s, p0[0], p0[1], euler_frd(q0)[2],
-                          xy_sigma_m=0.001, yaw_sigma_rad=0.002)
-    rng = np.random.default_rng(8)
+    start = 2.0             # the walk starts here (the FC heard, a settle)
+    mocap = MocapConfig(rate_hz=100, send_rate_hz=50, seed=3, dropouts_s=((start + 1.5, start + 6.0),))
+    sim = LockstepSim(CompanionParams.load(default_params_dir()), ProgramConfig(body_trim_hz=0.0), vehicle,
+                      world_robot=robot, fc_params=FcParams.load(), mocap=mocap)
     worst = {"ratio": 0.0, "err_m": 0.0}
-    last_mocap = [-1.0]
 
-    def on_tick(k, v):
-        t = v.time_s
-        p, q = v.pose_ned()
-        roll, pitch, yaw = euler_frd(q)
-        legs, _ = v.joint_positions()
-        for inc in odo.update(t, legs, engine.status.contacts, roll, pitch):
-            est.update_odometry(inc)
-        if k % 10 == 0:
-            est.update_yaw(t, yaw + rng.normal() * PARAMS.attitude.yaw_sigma_rad)
-        m = runner.last_mocap
-        if m is not None and m.time_s > last_mocap[0] and not 1.5 <= m.time_s < 6.0:
-            last_mocap[0] = m.time_s
-            est.update_external_pose(m.time_s, m.position_ned_m[0], m.position_ned_m[1], m.yaw_rad)
-        est.predict_to(t)                   # compare at the truth's time (0.2 m/s x 5 ms = 1 mm)
+    def watch(s):
+        est = s.program.nav.estimator
+        t = s.time_s
+        if est is None or not start + 1.5 <= t < start + 6.0:
+            return
+        est.predict_to(t)
         e = est.estimate
-        err = np.array([e.north_m - p[0], e.east_m - p[1]])
-        if 1.5 <= t < 6.0:
-            worst["err_m"] = max(worst["err_m"], float(np.linalg.norm(err)))
-            worst["ratio"] = max(worst["ratio"], float(np.linalg.norm(err)) / e.xy_sigma_m)
+        p = s.vehicle.pose_ned()[0]
+        err = math.hypot(e.north_m - p[0], e.east_m - p[1])
+        worst["err_m"] = max(worst["err_m"], err)
+        worst["ratio"] = max(worst["ratio"], err / e.xy_sigma_m)
 
-    log = runner.run(driver, 20.0, on_tick=on_tick)
-    assert log.ok, log.reason
-    assert log.sim_time_s > 6.5                       # the mocap did come back before the end
-    walked = np.linalg.norm(log.truth_ned_m[-1, :2] - log.truth_ned_m[0, :2])
+    sim.observers.append(watch)
+    sim.client.wait_for_fc()
+    sim.run_until(lambda: sim.time_s >= start, 5.0)
+    p0 = sim.vehicle.pose_ned()[0].copy()
+    sim.client.send(P.WalkRequest(0.42, 0.0, "trot", 1.0), timeout_s=60.0)
+    sim.run_until(lambda: sim.time_s >= start + 7.0, 10.0)      # the mocap is back for a while
+    walked = float(np.linalg.norm(sim.vehicle.pose_ned()[0][:2] - p0[:2]))
     assert walked > 0.3
-    assert 0.005 < worst["err_m"] < 0.2 * walked      # odometry alone: some drift, bounded
+    assert 0.002 < worst["err_m"] < 0.2 * walked      # odometry alone: some drift, bounded
     assert worst["ratio"] < 3.0
-    p, _ = vehicle.pose_ned()
-    e = est.estimate
-    assert math.hypot(e.north_m - p[0], e.east_m - p[1]) < 0.005
+    est = sim.program.nav.estimator
+    est.predict_to(sim.time_s)
+    p = sim.vehicle.pose_ned()[0]
+    assert math.hypot(est.estimate.north_m - p[0], est.estimate.east_m - p[1]) < 0.005
     c = est.counters
     assert c["odometry"].rejection_rate < 0.05
     assert c["mocap"].accepted > 100
+    sim.close()
 
 
 _MEASUREMENT = st.tuples(

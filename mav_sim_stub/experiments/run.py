@@ -1,0 +1,188 @@
+"""Running experiments: every trial of every gait, the variants side by side, the rotor-assist
+sweeps; each writes ``results.json``, ``results.md`` and its plots into its output folder."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from foundation.params import RobotParams
+
+from .config import (
+    ASSIST_SUFFIX,
+    ASSIST_VARIANTS,
+    DEFAULT_VARIANTS,
+    PAPER,
+    PLAN_LABEL,
+    TARGETS,
+    VARIANT_OF,
+    ExperimentConfig,
+    ExperimentError,
+    experiment_gait_params,
+    variant_config,
+    variant_label,
+)
+from .metrics import assist_summary, overall, planned_path_error, pose_error_summary
+from .report import (
+    comparison_markdown,
+    config_json,
+    plot_assist,
+    plot_trajectories,
+    results_markdown,
+    trial_json,
+)
+from .trial import run_trial
+
+
+def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[[str], None] = print,
+                   robot: RobotParams | None = None) -> dict:
+    """Run every trial, write results.json, results.md and the PNG plots; return the results."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    robot = cfg.robot(robot)
+    gp = experiment_gait_params(cfg.theta1_init_deg)
+    errors = cfg.error_model().draw(cfg.seed)
+    servo_map = {j: robot.servo(robot.legs[0].name, j).model for j in ("hip_yaw", "hip_pitch", "knee")}
+    log(f"servos: {servo_map}; errors: hip-yaw zero sigma {cfg.hip_yaw_zero_sigma_deg:g} deg, "
+        f"pitch/knee {cfg.pitch_knee_zero_sigma_deg:g} deg, backlash {cfg.backlash_deg:g} deg on {', '.join(cfg.backlash_joints)}")
+    results: dict = {"servos": servo_map, "config": config_json(cfg), "robot_errors_deg": {
+        "legs": list(robot.leg_names),
+        "zero_offset": np.degrees(errors.zero_offset_rad).round(3).tolist(),
+        "backlash": np.degrees(errors.play_rad).round(3).tolist()}, "runs": []}
+    t_all = time.perf_counter()
+    sim_all = 0.0
+    if cfg.assist:
+        return _run_assist(cfg, out, results, robot, gp, log, t_all)
+    for gait in cfg.gaits:
+        trials = []
+        for k in range(1, cfg.trials + 1):
+            video = out / f"video_{cfg.path}_{gait}.gif" if (cfg.video and k == 1) else None
+            r = run_trial(cfg, gait, k, robot=robot, gait_params=gp, video_path=video, log=log,
+                          assist=cfg.walk_assist)
+            trials.append(r)
+            sim_all += r.sim_time_s
+            m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, progress {r.progress_m:5.2f} m"
+                 if r.rmse_cm is not None else f"NO METRICS: {r.reason}")
+            if r.rmse_cm is not None and r.sway.get("rms_deg") is not None:
+                m += f", sway {r.sway['rms_deg']:.2f} deg rms, {r.energy['wh_per_m']:.3f} Wh/m"
+            log(f"[{cfg.path} {gait}] trial {k}/{cfg.trials}: {m}  "
+                f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s, {r.real_time_factor:.0f}x)")
+        ov = overall(trials) if cfg.walk_assist is None else assist_summary(trials)
+        log(f"[{cfg.path} {gait}] overall: " + (f"RMSE {ov['rmse_cm']:.1f} cm, max {ov['max_error_cm']:.1f} cm"
+                                                 if ov["rmse_cm"] is not None else "no completed trial")
+            + (f", sway {ov['sway_rms_deg']:.2f} deg rms, {ov['wh_per_m']:.3f} Wh/m" if ov.get("sway_rms_deg") is not None else "")
+            + f"; {ov['completed']}/{len(trials)} completed, {ov['fell']} fell")
+        plot = plot_trajectories(out, cfg, gait, trials, gp)
+        results["runs"].append({"path": cfg.path, "gait": gait, "overall": ov,
+                                "paper": PAPER.get((cfg.path, gait)),
+                                "trials": [trial_json(t) for t in trials], "plot": plot.name if plot else None})
+    return _write_results(out, results, sim_all, t_all, log)
+
+
+# ---------------------------------------------------------------------------------------------
+# Variants side by side (same seeds, same robot, same errors)
+
+def run_comparison(cfg: ExperimentConfig, out_dir: str | Path, variants=DEFAULT_VARIANTS, *,
+                   calibration_rad=None, calibration_source: str = "",
+                   log: Callable[[str], None] = print) -> dict:
+    """Run every variant on the same seeds (each into ``out_dir/<variant>/``) and write one
+    ``results.md`` / ``results.json`` with them side by side, the paper and the targets."""
+    if cfg.assist:
+        raise ExperimentError("--compare has no assist sweep: name the assisted variants in the list instead "
+                              f"(e.g. closed{ASSIST_SUFFIX}0.4), or sweep one variant with --assist and "
+                              "--closed-loop / --pose-source / --calibrated")
+    import dataclasses
+
+    out = Path(out_dir)
+    cfgs = [(v, variant_config(cfg, v, calibration_rad, calibration_source)) for v in variants]
+    if any(c.walk_assist is not None for _, c in cfgs):
+        # the FC rides along disarmed in the others (sample for sample their plain trials) so
+        # that every row has its sway and energy
+        cfgs = [(v, c if c.walk_assist is not None else dataclasses.replace(c, walk_assist=0.0)) for v, c in cfgs]
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for v, c in cfgs:
+        log(f"=== variant {v}: {variant_label(v)}")
+        res = run_experiment(c, out / v, log=log)
+        rows.append({"variant": v, "label": variant_label(v), "walk_assist": c.walk_assist, "runs": [
+            {k: r[k] for k in ("path", "gait", "overall", "plot")} | {
+                "pose_error_cm": pose_error_summary(r["trials"])} for r in res["runs"]]})
+    comp = {"config": config_json(cfg), "calibration_source": calibration_source,
+            "calibration_deg": None if calibration_rad is None else np.degrees(np.asarray(calibration_rad)).round(4).tolist(),
+            "variants": rows}
+    (out / "results.json").write_text(json.dumps(comp, indent=2))
+    (out / "results.md").write_text(comparison_markdown(comp))
+    log(f"wrote {out / 'results.md'}")
+    return comp
+
+
+def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log, t_all: float) -> dict:
+    """The rotor-assist sweep: every level of ``cfg.assist`` for every gait, the same trials
+    (seeds, robot errors, placement, friction) at each level; 0 is the unassisted baseline (the
+    FC rides along disarmed: the trial is the paper protocol's, bit for bit). A gait with an
+    assisted variant (the canter: ``canter_assisted``, the straight-body plan) runs it too, on
+    the same trials; below ``straight_canter_min_weight_fraction`` the gait engine refuses it
+    and the row says so."""
+    levels = sorted(set(cfg.assist) | {0.0})
+    ap = cfg.assist_params
+    results["assist_params"] = {"path": ap.path, "fc": {**ap.fc_params, **dict(cfg.fc_param_overrides)},
+                                "spin_up_s": ap.spin_up_s, "spin_down_s": ap.spin_down_s,
+                                "stream_rate_hz": ap.stream_rate_hz,
+                                "straight_canter_min_weight_fraction": cfg.straight_canter_min}
+    results["assist"] = []
+    sim_all = 0.0
+    for gait in cfg.gaits:
+        runs = []
+        for plan in (gait, *ASSIST_VARIANTS.get(gait, ())):
+            rows = []
+            for a in levels:
+                trials = []
+                for k in range(1, cfg.trials + 1):
+                    r = run_trial(cfg, plan, k, robot=robot, gait_params=gp, log=log, assist=a)
+                    trials.append(r)
+                    sim_all += r.sim_time_s
+                    m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, sway {r.sway['rms_deg']:.2f} deg rms, "
+                         f"{r.energy['wh_per_m']:.3f} Wh/m" if r.rmse_cm is not None and r.sway.get("rms_deg") is not None
+                         else f"NO METRICS: {r.status}: {r.reason}")
+                    log(f"[{plan} assist {a:.2f}] trial {k}/{cfg.trials}: {m}  "
+                        f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s)")
+                summ = assist_summary(trials)
+                summ["refused"] = sum(t.status == "refused" for t in trials)
+                summ["refused_reason"] = next((t.reason for t in trials if t.status == "refused"), "")
+                log(f"[{plan} assist {a:.2f}] overall: " + (
+                    f"RMSE {summ['rmse_cm']:.1f} cm, max {summ['max_error_cm']:.1f} cm, sway {summ['sway_rms_deg']:.2f} deg rms, "
+                    f"{summ['wh_per_m']:.3f} Wh/m" if summ.get("sway_rms_deg") is not None
+                    else f"no completed trial ({summ['refused']} refused)"))
+                rows.append({"assist": a, "summary": summ, "trials": [trial_json(t) for t in trials]})
+            try:
+                planned = (planned_path_error(plan, cfg.distance_m, robot, gp, rotor_assist=max(levels),
+                                              min_assist=cfg.straight_canter_min if plan in VARIANT_OF else None)
+                           if cfg.path == "straight" else {"rmse_cm": None, "max_error_cm": None})
+            except ValueError as exc:       # the engine refuses the plan at every swept level
+                planned = {"rmse_cm": None, "max_error_cm": None, "refused": str(exc)}
+            if planned.get("rmse_cm") is not None:
+                log(f"[{plan}] the engine's own planned path: RMSE {planned['rmse_cm']:.1f} cm, "
+                    f"max {planned['max_error_cm']:.1f} cm")
+            runs.append({"gait": plan, "base_gait": gait, "plan": PLAN_LABEL.get(plan, plan), "path": cfg.path,
+                         "paper": PAPER.get((cfg.path, gait)), "levels": rows, "planned": planned,
+                         "target_issue7": TARGETS.get((cfg.path, gait)) if cfg.closed_loop else None})
+        plot = plot_assist(out, gait, runs, cfg)
+        for run in runs:
+            run["plot"] = plot.name
+        results["assist"] += runs
+    return _write_results(out, results, sim_all, t_all, log)
+
+
+def _write_results(out: Path, results: dict, sim_all: float, t_all: float, log) -> dict:
+    """Stamp the run's timing and write results.json and results.md; returns ``results``."""
+    wall = time.perf_counter() - t_all
+    results["timing"] = {"wall_s": wall, "simulated_s": sim_all, "real_time_factor": sim_all / wall if wall else None}
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    (out / "results.md").write_text(results_markdown(results))
+    log(f"wrote {out / 'results.json'} and {out / 'results.md'} ({sim_all:.0f} s simulated in {wall:.1f} s)")
+    return results
+
