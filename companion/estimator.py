@@ -349,13 +349,16 @@ class GroundEstimator:
                 y[r, 0] = wrap_angle_rad(float(y[r, 0]))
             return y
 
-        H = H_fn(ekf.x)
-        y = residual(zc, hx(ekf.x))
-        S = H @ ekf.P @ H.T + R
-        nis = float(y[:, 0] @ np.linalg.solve(S, y[:, 0]))
+        # one filterpy update computes the innovation y, its covariance S and S^-1; the gate
+        # looks at them afterwards and, for a measurement it refuses, the prior comes back
+        x0, P0 = ekf.x, ekf.P
+        ekf.update(zc, H_fn, hx, R=R, residual=residual)
+        y = ekf.y
+        nis = float(y[:, 0] @ ekf.SI @ y[:, 0])
         gate = self._gate[len(z)]
         status = "accepted"
         if nis > gate:
+            ekf.x, ekf.P = x0, P0
             window = self._rejected[kind]
             window.append(_Rejected(self.time_s, y[:, 0].copy(), R))
             if not self._consistent(window):
@@ -363,12 +366,12 @@ class GroundEstimator:
             if len(window) < self.params.gating.reacquire_after:
                 self._count(kind, "rejected")
                 return UpdateResult(kind, "rejected", nis, gate)
-            dx = np.linalg.pinv(H) @ y
-            ekf.P = ekf.P + dx @ dx.T
+            dx = np.linalg.pinv(H_fn(x0)) @ y
+            ekf.P = P0 + dx @ dx.T
             status = "reacquired"
             self.reset_counter += 1
+            ekf.update(zc, H_fn, hx, R=R, residual=residual)
         self._rejected[kind].clear()
-        ekf.update(zc, H_fn, hx, R=R, residual=residual)
         ekf.x[2, 0] = wrap_angle_rad(float(ekf.x[2, 0]))
         ekf.P = 0.5 * (ekf.P + ekf.P.T)
         self._count(kind, status)
