@@ -158,6 +158,7 @@ class CompanionComponent:
         self._fc_proxy = mavlink.MAVLink(None, srcSystem=self.fc.fc_sysid, srcComponent=self.fc.fc_compid)
         self.router: Router | None = None
         self._pending: dict[int, _Pending] = {}
+        self._progress_in: dict[int, float] = {}     # token -> latest fraction from the executor
         self._latest: dict[tuple[tuple[int, int], int], int] = {}   # (sender, command) -> token
         self._latest_any: dict[tuple[int, int], int] = {}   # sender -> token of its latest companion command
         self._next_token = 1
@@ -209,12 +210,18 @@ class CompanionComponent:
         self._soon(MotionDone(token, ok, reason))
 
     def progress(self, token: int, fraction: float) -> None:
-        """Progress 0..1 of the motion with ``token`` (sent in the next IN_PROGRESS ack)."""
-        def set_progress():
+        """Progress 0..1 of the motion with ``token`` (sent in the next IN_PROGRESS ack). The
+        leg loop reports it every tick, so it is only noted here (one dict item, safe from any
+        thread) and taken into the command's record when an ack or the telemetry needs it."""
+        self._progress_in[token] = fraction
+
+    def _take_progress(self) -> None:
+        """Fold the progress the executor noted into the pending commands (loop thread)."""
+        while self._progress_in:
+            token, fraction = self._progress_in.popitem()
             p = self._pending.get(token)
             if p is not None and p.final_s is None:
                 p.progress = max(0, min(99, int(fraction * 100)))
-        self._call(set_progress)
 
     def servo_fault(self, reason: str) -> None:
         self._soon(ServoFault(reason))
@@ -367,6 +374,7 @@ class CompanionComponent:
         return None
 
     def _companion_command(self, msg, source: str) -> None:
+        self._take_progress()
         now = self.clock()
         requester = (msg.get_srcSystem(), msg.get_srcComponent())
         cmd = int(msg.command)
@@ -499,6 +507,7 @@ class CompanionComponent:
                 self._queue.append(ServoFault(reason))
 
     def _ack(self, ack: Ack) -> None:
+        self._take_progress()
         p = self._pending.get(ack.token)
         if p is None:
             return
@@ -572,6 +581,7 @@ class CompanionComponent:
         self._send(msg.pack(self.mav), msg)
 
     def _send_telemetry(self) -> None:
+        self._take_progress()
         st = self.supervisor.status
         boot_ms = int(self.clock() * 1000) & 0xFFFFFFFF
         active = [p for p in self._pending.values() if p.final_s is None and p.command in P.LONG_RUNNING]
@@ -591,6 +601,7 @@ class CompanionComponent:
 
     def _keepalive(self) -> None:
         """Re-send IN_PROGRESS for running motion commands (keeps MAVSDK waiting)."""
+        self._take_progress()
         for p in list(self._pending.values()):
             if p.final_s is None and p.last_result == MavResult.IN_PROGRESS:
                 self._send_ack(p, MavResult.IN_PROGRESS, p.progress)

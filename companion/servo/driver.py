@@ -48,7 +48,7 @@ from companion.servo.faults import (
     ServoTimeout,
 )
 from companion.servo.interfaces import JointFeedback, ServoHealth
-from companion.servo.joint_map import JointServo, build_joint_map, goals_to_ticks
+from companion.servo.joint_map import JointServo, ServoMapArrays, build_joint_map
 from companion.servo.port import WaitingPortHandler, open_port
 from foundation import control_table as ct
 from foundation.params import RobotParams
@@ -140,6 +140,7 @@ class DynamixelBus:
         self._clock = clock or time.monotonic
         self.joints: tuple[JointServo, ...] = build_joint_map(robot, self.protocol)
         self.ids = [j.servo_id for j in self.joints]
+        self._map = ServoMapArrays(self.joints)
         self._by_id = {j.servo_id: j for j in self.joints}
         self.tables = {j.servo_id: ct.table(j.model, self.protocol) for j in self.joints}
         self._ph = PacketHandler(float(self.protocol))
@@ -439,7 +440,7 @@ class DynamixelBus:
             ValueError: wrong shapes or non-finite values.
             ServoLimitError: the first goal outside its joint's limits.
         """
-        return goals_to_ticks(self.joints, legs_rad, grippers_rad)
+        return dict(zip(self._map.ids, self._map.goals_to_ticks(legs_rad, grippers_rad).tolist(), strict=True))
 
     def write_goals(self, legs_rad, grippers_rad) -> None:
         """One SyncWrite of every goal (rad, joint convention).

@@ -90,6 +90,60 @@ def build_joint_map(robot: RobotParams, protocol: int) -> tuple[JointServo, ...]
     return tuple(out)
 
 
+class ServoMapArrays:
+    """A servo map as arrays, for the 200 Hz path: goals to ticks and ticks to joint angles for
+    all servos at once (the same arithmetic as :class:`JointServo`, vectorised).
+
+    ``joints`` in map order; :attr:`ids` is that order's servo ids.
+    """
+
+    def __init__(self, joints: tuple[JointServo, ...]):
+        self.joints = tuple(joints)
+        self.ids = [js.servo_id for js in joints]
+        # where each servo's joint sits in the flat (legs (4, 3) raveled, then grippers (4,)) vector
+        self.flat = np.array([12 + js.leg_index if js.joint_index == 3 else 3 * js.leg_index + js.joint_index
+                              for js in joints])
+        self.direction = np.array([float(js.direction) for js in joints])
+        self.zero = np.array([js.zero_offset_rad for js in joints])
+        self.lower = np.array([js.lower_rad for js in joints])
+        self.upper = np.array([js.upper_rad for js in joints])
+
+    def goals_to_ticks(self, legs_rad, grippers_rad) -> np.ndarray:
+        """Goal ticks (int array, map order) for goals (legs (4, 3), grippers (4,), rad).
+
+        Raises:
+            ValueError: wrong shapes or non-finite values.
+            ServoLimitError: the first goal (map order) outside its joint's limits.
+        """
+        legs = np.asarray(legs_rad, dtype=float)
+        grips = np.asarray(grippers_rad, dtype=float)
+        if legs.shape != (4, 3) or grips.shape != (4,):
+            raise ValueError(f"expected legs (4, 3) and grippers (4,), got {legs.shape} and {grips.shape}")
+        q = np.concatenate((legs.ravel(), grips))[self.flat]
+        ok = (q >= self.lower - LIMIT_TOLERANCE_RAD) & (q <= self.upper + LIMIT_TOLERANCE_RAD)
+        if not ok.all():
+            if not np.all(np.isfinite(q)):
+                raise ValueError("goals must be finite")
+            js = self.joints[int(np.argmin(ok))]
+            qi = float(q[int(np.argmin(ok))])
+            raise ServoLimitError(js.servo_id, f"{js.leg}.{js.joint}", qi, js.lower_rad, js.upper_rad)
+        q = np.minimum(np.maximum(q, self.lower), self.upper)     # only float noise is left to absorb
+        return np.rint(CENTRE_TICKS + (self.direction * q + self.zero) * TICKS_PER_RAD).astype(np.int64)
+
+    def ticks_to_flat(self, ticks) -> np.ndarray:
+        """Joint angles (rad) for ticks in map order, in the flat (legs raveled, grippers) order."""
+        out = np.zeros(16)
+        out[self.flat] = ((np.asarray(ticks, dtype=float) - CENTRE_TICKS) / TICKS_PER_RAD - self.zero) * self.direction
+        return out
+
+    def flat_to_ticks(self, flat_rad) -> np.ndarray:
+        """Ticks (map order) for joint angles in the flat order, no limit check (what an encoder
+        reads: rounded to whole ticks, within 0..4095)."""
+        q = np.asarray(flat_rad, dtype=float)[self.flat]
+        t = np.rint(CENTRE_TICKS + (self.direction * q + self.zero) * TICKS_PER_RAD).astype(np.int64)
+        return np.clip(t, 0, TICKS_PER_REV - 1)
+
+
 def goals_to_ticks(joints: tuple[JointServo, ...], legs_rad, grippers_rad) -> dict[int, int]:
     """Check goals (legs (4, 3), grippers (4,), rad) against the joint limits and convert them to
     goal ticks per servo id: what a SyncWrite of the map carries.
@@ -98,17 +152,5 @@ def goals_to_ticks(joints: tuple[JointServo, ...], legs_rad, grippers_rad) -> di
         ValueError: wrong shapes or non-finite values.
         ServoLimitError: the first goal outside its joint's limits (nothing is converted).
     """
-    legs = np.asarray(legs_rad, dtype=float)
-    grips = np.asarray(grippers_rad, dtype=float)
-    if legs.shape != (4, 3) or grips.shape != (4,):
-        raise ValueError(f"expected legs (4, 3) and grippers (4,), got {legs.shape} and {grips.shape}")
-    if not (np.all(np.isfinite(legs)) and np.all(np.isfinite(grips))):
-        raise ValueError("goals must be finite")
-    out = {}
-    for js in joints:
-        q = float(grips[js.leg_index]) if js.joint_index == 3 else float(legs[js.leg_index, js.joint_index])
-        if not js.within(q):
-            raise ServoLimitError(js.servo_id, f"{js.leg}.{js.joint}", q, js.lower_rad, js.upper_rad)
-        q = min(max(q, js.lower_rad), js.upper_rad)    # only float noise is left to absorb
-        out[js.servo_id] = js.to_ticks(q)
-    return out
+    m = ServoMapArrays(joints)
+    return dict(zip(m.ids, m.goals_to_ticks(legs_rad, grippers_rad).tolist(), strict=True))

@@ -158,9 +158,10 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         diag = _Diagnostics()
         sway = _Sway(walk)
         truth = _EstimateError(walk)
-        sim.observers += [diag, sway, truth, *(observe or ())]
+        sim.observers += [diag, truth, *([sway] if assist is not None else []), *(observe or ())]
         meter = _EnergyMeter(walk)
-        sim.fc_hooks.append(meter)
+        if assist is not None:           # the energy figures come with an assist level (0 included)
+            sim.fc_hooks.append(meter)
         if video_path is not None:
             recorder = _video(vehicle, video_path, log)
             if recorder is not None:

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from foundation import protocol as P
 from foundation.errors import MorphoGearError
 from foundation.protocol import MavResult
@@ -20,6 +22,9 @@ from foundation.protocol import MavResult
 CLIENT_SYSID = 245           # MAVSDK's default for a script
 CLIENT_COMPID = 190
 HEARTBEAT_PERIOD_S = 1.0
+# what the client decodes of what reaches it (the rest, the FC's telemetry stream, is only noted)
+DECODED = frozenset({mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
+                     mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT})
 REASON_WAIT_S = 0.2          # simulated time to wait for a refusal's STATUSTEXT after its ack
 
 
@@ -49,7 +54,7 @@ class LockstepClient:
         self.texts: list[tuple[float, str]] = []     # (time, text) of the companion's STATUSTEXTs
         self.fc_texts: list[tuple[float, str]] = []
         self.values: dict[str, float] = {}
-        self.fc_heard: set[str] = set()              # FC message types heard
+        self._fc_ids: set[int] = set()               # FC message ids heard
         self._assembler = P.StatusTextAssembler()
         self._acks: dict[int, list[Ack]] = {}
         self._next_heartbeat_s = 0.0
@@ -61,8 +66,17 @@ class LockstepClient:
         if now_s + 1e-9 >= self._next_heartbeat_s:
             self._next_heartbeat_s = now_s + HEARTBEAT_PERIOD_S
             self.peer.send(self.peer.mav.heartbeat_encode(6, 8, 0, 0, 4))   # GCS, INVALID autopilot, ACTIVE
-        for msg in self.peer.receive():
+        for msg in self.peer.receive(only=DECODED):
             self._take(msg, now_s)
+        heard = self.peer.heard
+        if heard:
+            self._fc_ids.update(m for s, c, m in heard if (s, c) == (1, 1))
+            heard.clear()
+
+    @property
+    def fc_heard(self) -> set[str]:
+        """The names of the FC's (1/1) message types that reached the client."""
+        return {mavlink.mavlink_map[m].msgname for m in self._fc_ids if m in mavlink.mavlink_map}
 
     def _take(self, msg, now_s: float) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -79,7 +93,6 @@ class LockstepClient:
                 name = msg.name if isinstance(msg.name, str) else msg.name.decode()
                 self.values[name.rstrip("\0")] = float(msg.value)
         elif src == (1, 1):
-            self.fc_heard.add(t)
             if t == "COMMAND_ACK":
                 self._acks.setdefault(int(msg.command), []).append(
                     Ack(MavResult(int(msg.result)), int(msg.progress), now_s))

@@ -113,13 +113,21 @@ def _send_all(sock: socket.socket, data: bytes | bytearray, what: str) -> None:
 
 
 class MavPeer:
-    """A MAVLink sender and receiver on the far end of a pipe (a script, a mocap, a GCS)."""
+    """A MAVLink sender and receiver on the far end of a pipe (a script, a mocap, a GCS).
+
+    :meth:`receive` can decode only the message ids asked for: the others are framed, their
+    source and id noted (:attr:`heard`), and skipped undecoded. A harness peer hears the whole
+    FC telemetry stream the companion routes to it and needs a few kinds of it; decoding every
+    frame would cost the lockstep runner more than the rest of the peer.
+    """
 
     def __init__(self, sock: socket.socket, sysid: int, compid: int, name: str = "peer"):
         self.sock, self.name = sock, name
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._parser = ResyncParser()
+        self._rest = b""
         self.bad_frames = 0
+        self.heard: set[tuple[int, int, int]] = set()      # (sysid, compid, msgid) of every frame
 
     def send(self, msg) -> None:
         _send_all(self.sock, msg.pack(self.mav), self.name)
@@ -127,11 +135,42 @@ class MavPeer:
     def send_bytes(self, frames: bytes) -> None:
         _send_all(self.sock, frames, self.name)
 
-    def receive(self) -> list:
-        """Every message that arrived since the last call, in order (bad frames counted)."""
+    def receive(self, only: frozenset[int] | None = None) -> list:
+        """Every message that arrived since the last call, in order (with ``only``: those of
+        these message ids; bad frames counted)."""
         data = _drain(self.sock)
-        if not data:
+        if not data and not self._rest:
             return []
+        if only is None:
+            return self._parse(data)
+        buf = self._rest + data
+        self._rest = b""
+        out, i, n = [], 0, len(buf)
+        while i < n:
+            magic = buf[i]
+            if magic == 0xFD and i + 10 <= n:
+                size = 12 + buf[i + 1] + (13 if buf[i + 2] & 1 else 0)
+                msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+                src = (buf[i + 5], buf[i + 6])
+            elif magic == 0xFE and i + 6 <= n:
+                size = 8 + buf[i + 1]
+                msgid = buf[i + 5]
+                src = (buf[i + 3], buf[i + 4])
+            elif magic in (0xFD, 0xFE):
+                self._rest = buf[i:]           # a header cut by the read: the rest comes next time
+                return out
+            else:                              # not a frame start: let the resyncing parser have it
+                return out + self._parse(buf[i:])
+            if i + size > n:
+                self._rest = buf[i:]
+                return out
+            self.heard.add((*src, msgid))
+            if msgid in only:
+                out += self._parse(buf[i:i + size])
+            i += size
+        return out
+
+    def _parse(self, data: bytes) -> list:
         out = []
         msg = self._parser.parse_char(data)
         while msg is not None:

@@ -23,8 +23,7 @@ import numpy as np
 
 from companion.servo.faults import ServoPortError
 from companion.servo.interfaces import JointFeedback, ServoHealth
-from companion.servo.joint_map import JointServo, build_joint_map, goals_to_ticks
-from foundation import control_table as ct
+from companion.servo.joint_map import JointServo, ServoMapArrays, build_joint_map
 from foundation.params import RobotParams
 
 SUPPLY_V = 12.0
@@ -45,84 +44,68 @@ class InProcessServoBus:
                  clock: Callable[[], float]):
         protocol = companion_robot.bus.protocol
         self.joints: tuple[JointServo, ...] = build_joint_map(companion_robot, protocol)
-        self._world = {js.servo_id: js for js in build_joint_map(world_robot, protocol)}
+        self._ours = ServoMapArrays(self.joints)
+        world = {js.servo_id: js for js in build_joint_map(world_robot, protocol)}
+        self._world = ServoMapArrays(tuple(world[js.servo_id] for js in self.joints))   # the same order
         self.vehicle = vehicle
         self.clock = clock
-        self._legs = [js for js in self.joints if js.joint_index != 3]
-        self._grips = [js for js in self.joints if js.joint_index == 3]
-        self._last_grippers_rad = np.zeros(4)
+        self._grip = np.array([js.joint_index == 3 for js in self.joints])
+        self._last_flat = np.zeros(16)          # the last angles read, flat (legs raveled, grippers)
         self._pending: tuple | None = None      # (kind, request time, what was read)
         self.torque = True
         self.stats = {"cycles": 0, "retries": 0, "reads": 0}
-        self.last_goals_ticks: dict[int, int] = {}
+        self._ids = frozenset(self._ours.ids)
 
     # ---- conversions through the two maps -----------------------------------------------------
 
-    def _present_ticks(self, joints) -> dict[int, int]:
+    def _present_ticks(self, include_grippers: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(ticks in map order, which servos were read)."""
         legs, grips = self.vehicle.joint_positions()
-        out = {}
-        for js in joints:
-            w = self._world[js.servo_id]
-            q = grips[w.leg_index] if w.joint_index == 3 else legs[w.leg_index, w.joint_index]
-            out[js.servo_id] = min(ct.TICKS_PER_REV - 1, max(0, w.to_ticks(float(q))))
-        return out
+        ticks = self._world.flat_to_ticks(np.concatenate((np.ravel(legs), grips)))
+        return ticks, (np.ones(16, bool) if include_grippers else ~self._grip)
 
-    def _feedback(self, ticks: dict[int, int], t: float) -> JointFeedback:
-        legs = np.zeros((4, 3))
-        grips = self._last_grippers_rad.copy()
-        for js in self.joints:
-            if js.servo_id not in ticks:
-                continue
-            q = js.to_joint_rad(ticks[js.servo_id])
-            if js.joint_index == 3:
-                grips[js.leg_index] = q
-            else:
-                legs[js.leg_index, js.joint_index] = q
-        self._last_grippers_rad = grips.copy()
-        return JointFeedback(time_s=t, legs_rad=legs, grippers_rad=grips)
+    def _feedback(self, sample: tuple[np.ndarray, np.ndarray], t: float) -> JointFeedback:
+        ticks, read = sample
+        flat = self._ours.ticks_to_flat(ticks)
+        keep = np.zeros(16, bool)
+        keep[self._ours.flat] = read
+        self._last_flat = np.where(keep, flat, self._last_flat)
+        return JointFeedback(time_s=t, legs_rad=self._last_flat[:12].reshape(4, 3).copy(),
+                             grippers_rad=self._last_flat[12:].copy())
 
     def _health(self, ids) -> list[ServoHealth]:
         legs, grips = self.vehicle.joint_loads()
-        out = []
-        for js in self.joints:
-            if js.servo_id not in ids:
-                continue
-            w = self._world[js.servo_id]
-            load = grips[w.leg_index] if w.joint_index == 3 else legs[w.leg_index, w.joint_index]
-            # the register reads the servo's own direction of turning
-            out.append(ServoHealth(servo_id=js.servo_id, voltage_v=SUPPLY_V, temperature_c=TEMPERATURE_C,
-                                   load_fraction=float(max(-1.0, min(1.0, w.direction * load))),
-                                   hardware_error=0))
-        return out
+        loads = np.concatenate((np.ravel(legs), grips))[self._world.flat] * self._world.direction
+        # the register reads the servo's own direction of turning
+        return [ServoHealth(servo_id=sid, voltage_v=SUPPLY_V, temperature_c=TEMPERATURE_C,
+                            load_fraction=float(max(-1.0, min(1.0, load))), hardware_error=0)
+                for sid, load in zip(self._ours.ids, loads.tolist(), strict=True) if sid in ids]
 
     # ---- ServoBus ------------------------------------------------------------------------------
 
     def write_goals(self, legs_rad, grippers_rad) -> None:
         """Goals to the joints, as one SyncWrite. Raises ValueError, ServoLimitError (nothing moves)."""
-        ticks = goals_to_ticks(self.joints, legs_rad, grippers_rad)
+        ticks = self._ours.goals_to_ticks(legs_rad, grippers_rad)
         self._drop_pending()
-        legs = np.zeros((4, 3))
-        grips = np.zeros(4)
-        for sid, t in ticks.items():
-            w = self._world[sid]
-            q = w.to_joint_rad(t)
-            if w.joint_index == 3:
-                grips[w.leg_index] = q
-            else:
-                legs[w.leg_index, w.joint_index] = q
-        self.vehicle.set_joint_targets(legs, grips)
-        self.last_goals_ticks = ticks
+        flat = self._world.ticks_to_flat(ticks)
+        self.vehicle.set_joint_targets(flat[:12].reshape(4, 3), flat[12:])
+        self.last_ticks = ticks
         self.stats["cycles"] += 1
+
+    @property
+    def last_goals_ticks(self) -> dict[int, int]:
+        """The last goals written, ticks per servo id (as the driver keeps them)."""
+        t = getattr(self, "last_ticks", None)
+        return {} if t is None else dict(zip(self._ours.ids, t.tolist(), strict=True))
 
     def read_feedback(self, include_grippers: bool = True) -> JointFeedback:
         self._drop_pending()
         self.stats["reads"] += 1
-        joints = self.joints if include_grippers else self._legs
-        return self._feedback(self._present_ticks(joints), self.clock())
+        return self._feedback(self._present_ticks(include_grippers), self.clock())
 
     def read_health(self, servo_ids: list[int] | None = None) -> list[ServoHealth]:
         self._drop_pending()
-        return self._health(set(servo_ids) if servo_ids is not None else {js.servo_id for js in self.joints})
+        return self._health(set(servo_ids) if servo_ids is not None else self._ids)
 
     def set_torque(self, enabled: bool) -> None:
         self.torque = bool(enabled)
@@ -138,7 +121,7 @@ class InProcessServoBus:
         self._pending = (kind, self.clock(), sample)
 
     def request_feedback(self, include_grippers: bool = True) -> None:
-        self._request("positions", self._present_ticks(self.joints if include_grippers else self._legs))
+        self._request("positions", self._present_ticks(include_grippers))
 
     def collect_feedback(self) -> JointFeedback:
         _, t, ticks = self._take("positions")
@@ -146,8 +129,7 @@ class InProcessServoBus:
         return self._feedback(ticks, t)
 
     def request_health(self, servo_ids: list[int] | None = None) -> None:
-        ids = set(servo_ids) if servo_ids is not None else {js.servo_id for js in self.joints}
-        self._request("health", self._health(ids))
+        self._request("health", self._health(set(servo_ids) if servo_ids is not None else self._ids))
 
     def collect_health(self) -> list[ServoHealth]:
         return self._take("health")[2]
