@@ -99,6 +99,8 @@ from scipy.stats import chi2
 from companion.odometry import OdometryIncrement
 from foundation.errors import MorphoGearError
 from foundation.estimator_params import EstimatorParams
+from foundation.quat import euler_frd, euler_to_quat
+from foundation.quat import wrap_angle as wrap_angle_rad
 
 __all__ = ["KINDS", "EstimatorError", "GroundEstimator", "PoseEstimate", "SourceCounters",
            "UpdateResult", "attitude_from_mavlink", "encode_odometry",
@@ -118,14 +120,6 @@ MAV_ESTIMATOR_TYPE_VIO = 3
 
 class EstimatorError(MorphoGearError, ValueError):
     """A call the estimator refuses: wrong shape, negative or non-finite noise, unknown source."""
-
-
-def wrap_angle_rad(a):
-    """Wrap an angle (or array of angles) to (-pi, pi]."""
-    if isinstance(a, float | int):
-        return math.pi - (math.pi - a) % (2.0 * math.pi)
-    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
-    return float(w) if np.ndim(w) == 0 else w
 
 
 @dataclass(frozen=True)
@@ -506,19 +500,6 @@ def euler_yaw_rate(roll_rad: float, pitch_rad: float, pitchspeed_rad_s: float,
 # MAVLink in and out
 
 
-def _quat_wxyz(roll: float, pitch: float, yaw: float) -> list[float]:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
-
-
-def _yaw_of_quat(q) -> float:
-    w, x, y, z = (float(v) for v in q)
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def _upper_triangle(m: np.ndarray) -> list[float]:
     return [float(m[i, j]) for i in range(6) for j in range(i, 6)]
 
@@ -585,7 +566,7 @@ def to_odometry(est: PoseEstimate, usec: int, *, down_m: float = 0.0, roll_rad: 
     cv[3, 3] = cv[4, 4] = attitude_var_rad2
     return {"time_usec": int(usec), "frame_id": MAV_FRAME_LOCAL_FRD,
             "child_frame_id": MAV_FRAME_BODY_FRD, "x": est.north_m, "y": est.east_m,
-            "z": float(down_m), "q": _quat_wxyz(roll_rad, pitch_rad, est.yaw_rad),
+            "z": float(down_m), "q": euler_to_quat(roll_rad, pitch_rad, est.yaw_rad).tolist(),
             "vx": vx, "vy": vy, "vz": 0.0, "rollspeed": 0.0, "pitchspeed": 0.0,
             "yawspeed": est.yaw_rate_rad_s,
             "pose_covariance": _upper_triangle(_pose_cov6(est, down_var_m2, attitude_var_rad2)),
@@ -625,13 +606,13 @@ def external_pose_from_mavlink(msg) -> tuple[str, float, float, float]:
     """
     kind = msg.get_type()
     if kind == "ATT_POS_MOCAP":
-        return "mocap", float(msg.x), float(msg.y), _yaw_of_quat(msg.q)
+        return "mocap", float(msg.x), float(msg.y), euler_frd(msg.q)[2]
     if kind == "VISION_POSITION_ESTIMATE":
         return "vision", float(msg.x), float(msg.y), float(msg.yaw)
     if kind == "ODOMETRY":
         if msg.frame_id not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD):
             raise EstimatorError(f"ODOMETRY in frame {msg.frame_id}: only LOCAL_NED (1) or LOCAL_FRD (20)")
-        return "external_odometry", float(msg.x), float(msg.y), _yaw_of_quat(msg.q)
+        return "external_odometry", float(msg.x), float(msg.y), euler_frd(msg.q)[2]
     raise EstimatorError(f"not an external pose message: {kind}")
 
 

@@ -97,10 +97,6 @@ class FcMonitor:
             return True
         return False
 
-    def mark_reported(self) -> None:
-        """The caller handed the current telemetry to the supervisor (outside :meth:`update`)."""
-        self._reported = self.telemetry
-
     def check_link(self, now_s: float) -> bool | None:
         """New link state if it changed (True up, False lost), else None."""
         up = self.last_heartbeat_s is not None and now_s - self.last_heartbeat_s <= self.timeout_s

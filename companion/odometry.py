@@ -77,10 +77,6 @@ class OdometryIncrement:
     def duration_s(self) -> float:
         return self.t1_s - self.t0_s
 
-    @property
-    def feet_used(self) -> int:
-        return int(sum(self.stance))
-
     def body_twist(self) -> tuple[np.ndarray, np.ndarray]:
         """Mean body-frame velocity over the interval, assuming a constant twist.
 

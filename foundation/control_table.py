@@ -18,7 +18,6 @@ from functools import cached_property
 from types import MappingProxyType
 
 MODELS = ("MX-28", "MX-64", "MX-106")
-PROTOCOLS = (1, 2)
 
 TICKS_PER_REV = 4096
 CENTRE_TICKS = 2048

@@ -38,6 +38,18 @@ def euler_frd(q_ned_frd_wxyz) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    return math.atan2(math.sin(a), math.cos(a))
+def wrap_angle(a):
+    """An angle (or an array of angles) wrapped to (-pi, pi]."""
+    if isinstance(a, float | int):
+        return math.pi - (math.pi - a) % (2.0 * math.pi)
+    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """The body FRD -> NED quaternion (w, x, y, z) of aerospace ZYX Euler angles (rad)."""
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])

@@ -15,9 +15,9 @@ import math
 
 import numpy as np
 
+from foundation.quat import quat_multiply, quat_to_rotmat
+from foundation.units import GRAVITY_M_S2
 from mav_sim_stub.fc.vehicle import VehicleState
-
-GRAVITY_M_S2 = 9.80665
 
 
 def _cross(a, b) -> np.ndarray:
@@ -25,22 +25,6 @@ def _cross(a, b) -> np.ndarray:
     a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
     b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
-def _quat_mul(a, b):
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
-
-
-def _rotmat(q):
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 class RigidBodyVehicle:
@@ -122,7 +106,7 @@ class RigidBodyVehicle:
             raise ValueError(f"dt_s must be positive, got {dt_s}")
         a = min(1.0, dt_s / self._tau_motor)
         self._thrust += (self._throttle_cmd * self._max_thrust - self._thrust) * a
-        R = _rotmat(self.q)
+        R = quat_to_rotmat(self.q)
         # rotor forces/torques in body frame
         f_body = np.array([0.0, 0.0, -float(self._thrust.sum())])
         tau = np.array([float(np.sum(-self._rotor_pos[:, 1] * self._thrust)),
@@ -154,7 +138,7 @@ class RigidBodyVehicle:
         self.vel = self.vel + acc * dt_s
         self.pos = self.pos + self.vel * dt_s
         self.omega = self.omega + domega * dt_s
-        dq = 0.5 * _quat_mul(self.q, np.array([0.0, *self.omega]))
+        dq = 0.5 * quat_multiply(self.q, np.array([0.0, *self.omega]))
         self.q = self.q + dq * dt_s
         self.q /= np.linalg.norm(self.q)
         self._time += dt_s

@@ -34,6 +34,7 @@ from foundation.params import (
     default_params_dir,
 )
 from foundation.quat import euler_frd
+from foundation.units import GRAVITY_M_S2
 
 from .config import (
     GAITS,
@@ -47,7 +48,6 @@ from .config import (
 )
 from .metrics import path_errors
 
-GRAVITY_M_S2 = 9.80665
 SPIN_DOWN_WAIT_S = 10.0          # an assisted trial waits this long at most for the disarm
 
 

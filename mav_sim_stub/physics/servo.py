@@ -135,5 +135,3 @@ class ErrorModel:
         play[:, [j not in self.play_joints for j in LEG_JOINTS]] = 0.0
         return JointErrors(offset, play)
 
-
-NO_ERRORS = ErrorModel(zero_sigma_rad=(0.0, 0.0, 0.0), play_rad=0.0, play_spread=0.0)

@@ -19,8 +19,8 @@ import math
 from dataclasses import dataclass
 
 from foundation.errors import MorphoGearError
+from foundation.units import GRAVITY_M_S2  # noqa: F401 (re-exported)
 
-GRAVITY_M_S2 = 9.80665
 GUID_OPTIONS_DIRECT_THRUST = 8      # ArduPilot GUID_OPTIONS bit 3: thrust field is thrust, not climb rate
 
 

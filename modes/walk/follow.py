@@ -26,12 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from foundation.quat import wrap_angle
 from modes.walk.path import Polyline
-
-
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 @dataclass(frozen=True)
