@@ -1,5 +1,5 @@
 """How much rotor assist the straight-body canter needs: the sweep behind
-``params/assist.toml`` ``straight_canter_min_weight_fraction``.
+``params_data/assist.toml`` ``straight_canter_min_weight_fraction``.
 
 Runs the lockstep experiment's trials (same seeds, robot errors, placements and floors as
 ``morphogear experiment --gait canter --assist ...``) of the straight-body canter plan

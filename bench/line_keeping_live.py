@@ -34,7 +34,9 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from foundation.protocol import CMD_WALK, GAITS
-from morphogear.commands.demo_cmd import REPO, free_port, stop_all, wait_line
+from morphogear.commands.demo_cmd import free_port, stop_all, wait_line
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 class MocapRelay:

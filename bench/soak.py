@@ -93,8 +93,8 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=30.0,
                     help="start missions until this much time has passed (default 30)")
-    ap.add_argument("--mission", default=str(REPO / "examples" / "land_and_walk.toml"),
-                    help="mission file (default examples/land_and_walk.toml)")
+    ap.add_argument("--mission", default=str(REPO / "morphogear" / "examples" / "land_and_walk.toml"),
+                    help="mission file (default morphogear/examples/land_and_walk.toml)")
     ap.add_argument("--out", default=None, help="output folder (default runs/soak-<time>)")
     args = ap.parse_args(argv)
     if not args.minutes > 0:

@@ -142,7 +142,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=2, help="runs per setting (default 2)")
     ap.add_argument("--gait", choices=("trot", "canter", "gallop"), default="trot")
     ap.add_argument("--steps", type=int, default=4, help="gait steps per leg of the path (paper: 4)")
-    ap.add_argument("--step-m", type=float, default=0.21, help="step length, m (params/gait.toml: 0.21)")
+    ap.add_argument("--step-m", type=float, default=0.21, help="step length, m (params_data/gait.toml: 0.21)")
     ap.add_argument("--accept", type=float, default=0.05, help="WALK_TO acceptance radius, m (default 0.05)")
     ap.add_argument("--hz", type=float, default=50.0, help="the line keeper's rate, --body-trim-hz (default 50)")
     ap.add_argument("--seed", type=int, default=0, help="the sim robot's joint-zero errors (--joint-errors-seed)")

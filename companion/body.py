@@ -139,7 +139,7 @@ class Body:
         log_path: CSV of measured joint data every ``log_every`` ticks, or None.
         clock, sleep: monotonic seconds and a sleep (real time by default).
         min_assist_fraction: the gait engine's minimum rotor-assist share for a gait that needs
-            it (``params/assist.toml`` ``straight_canter_min_weight_fraction``; None: refused).
+            it (``params_data/assist.toml`` ``straight_canter_min_weight_fraction``; None: refused).
         split_reads: ask for the next tick's positions at the end of a tick and take the
             replies at the start of the next (the bus's ``request_feedback`` /
             ``collect_feedback``), so the read's wire time (2.1 ms at 1 Mbps) passes while the

@@ -12,7 +12,7 @@ Geometry: with body poses ``T0, T1`` (world <- body) and a stance foot ``p = T0 
 the inverse of the rigid motion that best maps the old feet onto the new ones (for a rigid
 least-squares fit the two are exact inverses).
 
-Noise model (tuning in ``params/estimator.toml``, section ``[odometry]``):
+Noise model (tuning in ``params_data/estimator.toml``, section ``[odometry]``):
 
 * each foot position carries white noise ``foot_sigma_m`` per horizontal axis and sample, so a
   foot's old-to-new difference has variance ``2 foot_sigma_m^2`` per axis; when the fit's own

@@ -4,7 +4,7 @@
 body's executor calls :meth:`set` with the supervisor's ``SetRotorAssist`` actions and the
 leg loop asks :meth:`ready` before it starts a gait. On ``set(f > 0)`` it
 
-1. reads the FC's current values of the ``[fc]`` params of ``params/assist.toml``
+1. reads the FC's current values of the ``[fc]`` params of ``params_data/assist.toml``
    (PARAM_REQUEST_READ), then sets the walking values (PARAM_SET: GUID_OPTIONS bit 3 so the
    thrust field is a thrust fraction, MOT_SPIN_MIN, the roll/pitch attitude gains),
 2. switches the FC to GUIDED_NOGPS (DO_SET_MODE) and arms it (COMPONENT_ARM_DISARM), each
@@ -49,8 +49,8 @@ class RotorAssistController:
     """See the module docstring.
 
     Args:
-        params: validated ``params/assist.toml``.
-        mass_kg, rotor_count, max_thrust_n: the robot's (params/robot.toml) for the thrust.
+        params: validated ``params_data/assist.toml``.
+        mass_kg, rotor_count, max_thrust_n: the robot's (params_data/robot.toml) for the thrust.
         send: sends one pymavlink message built with ``mav`` (the component's encoder) to the FC.
         mav: the component's MAVLink encoder (source 1/191).
         telemetry: () -> the latest :class:`companion.supervisor.FcTelemetry` or None.

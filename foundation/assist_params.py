@@ -1,4 +1,4 @@
-"""Loader for ``params/assist.toml``: rotor assist while walking, as a frozen value.
+"""Loader for ``params_data/assist.toml``: rotor assist while walking, as a frozen value.
 
 Same rules as :mod:`foundation.params` (its validation helpers are reused): a ``version``, every
 key checked against a schema with its unit and range, unknown or missing keys and out-of-range

@@ -1,4 +1,4 @@
-"""Loader for ``params/estimator.toml``: the ground-pose estimator's tuning as a frozen value.
+"""Loader for ``params_data/estimator.toml``: the ground-pose estimator's tuning as a frozen value.
 
 Same rules as :mod:`foundation.params` (whose validation helpers it reuses): the file carries a
 ``version``, every key is checked against a schema with its unit and range, and an unknown key,

@@ -1,4 +1,7 @@
-"""One loader for everything in ``params/``: files in, frozen typed values out.
+"""One loader for every parameter file: files in, frozen typed values out.
+
+The files live in a params folder: a command's ``--params DIR``, else ``$MORPHOGEAR_PARAMS``,
+else the one bundled with the package (``foundation/params_data/``; :func:`params_dir`).
 
 Every parameter file carries a ``version``; every key is checked against a schema that gives
 its type, unit and allowed range. An unknown key, a missing key, a key in the wrong unit
@@ -49,12 +52,48 @@ class ParamsError(ValueError):
         super().__init__(f"{where}: {message}")
 
 
-def default_params_dir() -> Path:
-    """The ``params/`` folder: ``$MORPHOGEAR_PARAMS`` if set, else the one beside the package."""
-    env = os.environ.get("MORPHOGEAR_PARAMS")
+PARAMS_ENV = "MORPHOGEAR_PARAMS"
+
+
+def bundled_params_dir() -> Path:
+    """The params that ship inside the package (``foundation/params_data/``): the robot as built.
+
+    It is package data, so it is there in a wheel as in a checkout; on an installed robot it
+    sits in site-packages, so a robot's own values (its calibration) belong in a folder of its
+    own (:func:`default_params_dir`).
+    """
+    return Path(__file__).resolve().parent / "params_data"
+
+
+def params_dir(path: str | os.PathLike[str] | None = None) -> Path:
+    """The params folder to load from: ``path`` if given (a command's ``--params DIR``), else
+    ``$MORPHOGEAR_PARAMS`` if set, else :func:`bundled_params_dir`.
+
+    Raises:
+        ParamsError: ``path`` or ``$MORPHOGEAR_PARAMS`` names something that is not a folder
+            (nothing falls back to the bundled params behind the user's back).
+    """
+    if path is not None and str(path) != "":
+        d = Path(path).expanduser()
+        if not d.is_dir():
+            raise ParamsError(d, None, "no such params folder")
+        return d
+    env = os.environ.get(PARAMS_ENV)
     if env:
-        return Path(env)
-    return Path(__file__).resolve().parent.parent / "params"
+        d = Path(env).expanduser()
+        if not d.is_dir():
+            raise ParamsError(d, None, f"no such params folder (from ${PARAMS_ENV})")
+        return d
+    return bundled_params_dir()
+
+
+def default_params_dir() -> Path:
+    """The params folder when none is given: ``$MORPHOGEAR_PARAMS`` if set, else the bundled one.
+
+    Raises:
+        ParamsError: ``$MORPHOGEAR_PARAMS`` names something that is not a folder.
+    """
+    return params_dir(None)
 
 
 # ---------------------------------------------------------------------------------------------

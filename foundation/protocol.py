@@ -18,7 +18,7 @@ id     name             params
 31011  STOP_AND_STAND   p1 0 = stand in place, 1 = prepare takeoff (stance, grippers open)
 31012  TURN             p1 yaw_deg (positive clockwise from above), p2 speed fraction
 31013  ROTOR_ASSIST     p1 weight fraction carried by the rotors (NaN: the default of
-                        params/assist.toml), p2 enable (0/1); applies from the next WALK
+                        params_data/assist.toml), p2 enable (0/1); applies from the next WALK
 31014  LIMB_MOVE        p1 leg 1..4, p2 x_m, p3 y_m, p4 z_m (body frame FRD, foot target),
                         p5 0 = return the leg to stance (p2..p4 ignored), 1 = move
 31015  CALIBRATE        hip-yaw zero calibration on four feet (the body-shift routine of
@@ -225,7 +225,7 @@ class TurnRequest:
 
 @dataclass(frozen=True)
 class RotorAssistRequest:
-    weight_fraction: float | None   # None (param1 NaN): the default of params/assist.toml
+    weight_fraction: float | None   # None (param1 NaN): the default of params_data/assist.toml
     enabled: bool
 
 

@@ -92,7 +92,7 @@ class ExperimentConfig:
     # "<variant>-assist<F>"; 0.0 = the FC rides along disarmed, for the sway and energy figures);
     # None: no FC at all
     walk_assist: float | None = None
-    # research override of params/assist.toml straight_canter_min_weight_fraction (None: the
+    # research override of params_data/assist.toml straight_canter_min_weight_fraction (None: the
     # params' value): the sweep that measured the minimum runs below it (bench/assisted_canter_min.py)
     straight_canter_min_override: float | None = None
     # research overrides of assist.toml's [fc] table, e.g. (("MOT_SPIN_MIN", 0.0),): with the
@@ -118,7 +118,7 @@ class ExperimentConfig:
 
     @property
     def assist_params(self):
-        """params/assist.toml (validated), for rotor-assisted trials."""
+        """params_data/assist.toml (validated), for rotor-assisted trials."""
         from foundation.assist_params import load_assist
 
         return load_assist()
@@ -180,7 +180,7 @@ class ExperimentConfig:
         for a in ([self.walk_assist] if self.walk_assist is not None else []) + list(self.assist or ()):
             if not (isinstance(a, (int, float)) and math.isfinite(a) and 0.0 <= a < cap):
                 raise ExperimentError(f"assist fraction {a!r} outside [0, {cap:g}) "
-                                      "(params/assist.toml lift_cap_weight_fraction)")
+                                      "(params_data/assist.toml lift_cap_weight_fraction)")
         lo, hi = self.friction_range
         if not (0 < lo <= hi):
             raise ExperimentError(f"friction range must satisfy 0 < lo <= hi, got {self.friction_range}")
@@ -773,7 +773,7 @@ class _TrialEstimator:
     Starts from the mocap's first pose (where the robot was put down, as the companion starts
     from the FC's position at touchdown). Records its error against the truth at 100 Hz."""
 
-    ATT_SIGMA_RAD = 0.002       # SIM_ATT_NOISE of params/fc_defaults.parm
+    ATT_SIGMA_RAD = 0.002       # SIM_ATT_NOISE of params_data/fc_defaults.parm
 
     def __init__(self, engine, vehicle, runner, cal_rad, *, use_mocap: bool, seed: int):
         from companion.estimator import GroundEstimator
@@ -1032,7 +1032,7 @@ def comparison_markdown(comp: dict) -> str:
     if any(row.get("walk_assist") is not None for row in comp["variants"]):
         lines += ["Rotor assist (variants '..., rotor assist F'): the FC stub rides along in GUIDED_NOGPS, spins up "
                   "before the gait and down after it stands, holds the body level while the rotors carry F of the "
-                  "weight (params/assist.toml); in the other variants it rides along disarmed (their trials sample "
+                  "weight (params_data/assist.toml); in the other variants it rides along disarmed (their trials sample "
                   "for sample). Sway: RMS of roll and of pitch about their own mean over the walk, combined; "
                   "energy: the FC battery model's V x I over the walk per metre walked.", ""]
     if comp.get("calibration_source"):
@@ -1405,7 +1405,7 @@ def results_markdown(results: dict) -> str:
                  "steps": ". Closed loop: every step re-aimed from the mocap (PathFollower)."}[cfg.get("closed_loop_mode", "cycles")]
                 if cfg.get("closed_loop") else ". Open loop: the gait engine never sees the mocap."), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
-             + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params/robot.toml)") + ".", "",
+             + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params_data/robot.toml)") + ".", "",
              "Model imperfections (one robot for all trials, drawn from the seed): hip-yaw zero error "
              f"sigma {cfg['hip_yaw_zero_sigma_deg']:g} deg, hip-pitch/knee {cfg['pitch_knee_zero_sigma_deg']:g} deg; "
              f"backlash {cfg['backlash_deg']:g} deg (+-40 %) on {', '.join(cfg['backlash_joints'])}. Why these magnitudes: the MX "

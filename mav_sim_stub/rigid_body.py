@@ -2,7 +2,7 @@
 
 Implements :class:`mav_sim_stub.fc.vehicle.Vehicle` without MuJoCo so the flight controller's
 loops can be built and tested against the same seam the MuJoCo world implements. Six rotors
-(params/robot.toml geometry, first-order motor lag, linear thrust in throttle, reaction yaw
+(params_data/robot.toml geometry, first-order motor lag, linear thrust in throttle, reaction yaw
 torque), gravity, linear drag, and a ground plane at NED z = 0 touched by four feet
 ``foot_depth_m`` below the body origin (normal spring-damper, viscous friction capped by a
 friction coefficient). Legs are rigid: joint targets are stored and read back as positions.

@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "morphogear.commands.servos_cmd",
     "morphogear.commands.sim_cmd",
     "morphogear.commands.calibrate_cmd",
+    "morphogear.commands.examples_cmd",
 )
 
 

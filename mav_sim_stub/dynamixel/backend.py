@@ -24,7 +24,7 @@ from typing import Protocol, runtime_checkable
 
 TICKS_PER_RAD = 4096 / (2 * math.pi)
 
-# No-load speed at 12 V (e-manual; same figures as params/servo_models.toml), rad/s.
+# No-load speed at 12 V (e-manual; same figures as params_data/servo_models.toml), rad/s.
 DEFAULT_MAX_SPEED_RAD_S = {
     "MX-28": 55.0 * 2 * math.pi / 60,
     "MX-64": 63.0 * 2 * math.pi / 60,

@@ -33,7 +33,7 @@ def _cross(a, b) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Airframe:
-    """What the controllers assume about the vehicle (from params/robot.toml)."""
+    """What the controllers assume about the vehicle (from params_data/robot.toml)."""
 
     mass_kg: float
     inertia_kg_m2: tuple[float, float, float]       # principal, body FRD

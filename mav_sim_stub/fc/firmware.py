@@ -127,8 +127,8 @@ class FlightController:
 
     Args:
         vehicle: a :class:`mav_sim_stub.fc.vehicle.Vehicle`.
-        params: the live parameter table (default: params/fc_defaults.parm).
-        robot: :class:`foundation.params.RobotParams` (default: params/robot.toml).
+        params: the live parameter table (default: params_data/fc_defaults.parm).
+        robot: :class:`foundation.params.RobotParams` (default: params_data/robot.toml).
         telemetry_hz: streamed messages and rates (default DEFAULT_TELEMETRY_HZ).
 
     Raises:

@@ -155,7 +155,7 @@ class FcParams:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str] | None = None, **overrides: float) -> FcParams:
-        """Defaults from an ArduPilot ``.parm`` file (``params/fc_defaults.parm``), then overrides.
+        """Defaults from an ArduPilot ``.parm`` file (``params_data/fc_defaults.parm``), then overrides.
 
         Raises:
             ParamsError: the file is malformed, names an unknown parameter, misses one, or has a

@@ -34,7 +34,7 @@ class Vehicle(Protocol):
     rotor_count: int
 
     def set_motor_throttle(self, throttle: np.ndarray) -> None:
-        """Demand per rotor, 0..1 (rotor order of params/robot.toml); motor lag is the vehicle's."""
+        """Demand per rotor, 0..1 (rotor order of params_data/robot.toml); motor lag is the vehicle's."""
 
     def rotor_thrust_n(self) -> np.ndarray:
         """Thrust each rotor produces now, after motor lag (battery model input)."""

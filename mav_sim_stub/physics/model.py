@@ -1,6 +1,6 @@
-"""MJCF of the MorphoGear, generated from ``params/`` at load time.
+"""MJCF of the MorphoGear, generated from ``params_data/`` at load time.
 
-Change a link length, a mount angle, a rotor position or a mass in ``params/robot.toml`` and
+Change a link length, a mount angle, a rotor position or a mass in ``params_data/robot.toml`` and
 the model follows. The tree (MuJoCo is z-up: world NWU, base FLU; see ``frames``)::
 
     base (free joint; plate, battery, 6 arms + motors, IMU site, 6 rotor sites)

@@ -67,7 +67,7 @@ class GaitAssistError(GaitError):
         self.gait, self.declared, self.required = gait, declared, required
         if required is None:
             why = ("this gait engine was given no minimum rotor-assist fraction "
-                   "(params/assist.toml straight_canter_min_weight_fraction)")
+                   "(params_data/assist.toml straight_canter_min_weight_fraction)")
         else:
             why = (f"the rotors must carry at least {required:.2f} of the weight while it walks, "
                    f"the command declares {declared:.2f}")
@@ -243,7 +243,7 @@ class GaitEngine:
         gait: validated gait params; ``gait.common.theta1_init_rad`` sets the standing pose.
         kinematics: optional prebuilt kinematics (else built from ``robot``).
         min_assist_fraction: the least rotor-assist share (of the weight) a gait that needs
-            assist may walk with (``params/assist.toml`` ``straight_canter_min_weight_fraction``);
+            assist may walk with (``params_data/assist.toml`` ``straight_canter_min_weight_fraction``);
             None refuses such gaits outright.
     """
 
@@ -298,7 +298,7 @@ class GaitEngine:
         # 21 trials: trot 1.89 / 6.73 -> 1.69 / 5.28 cm seed 0, 2.10 / 7.06 -> 1.90 / 5.49 seed 1;
         # 1.5 cm drags the feet: 2.5-3.0 cm RMSE). The start keeps the full lift: lower there, the
         # open-loop trot got worse (5.6 -> 6.7 cm).
-        self.stop_lift_m = gait.common.stop_lift_m       # params/gait.toml [common]
+        self.stop_lift_m = gait.common.stop_lift_m       # params_data/gait.toml [common]
         self.start_lift_m = gait.common.start_lift_m
         self._hold_q: np.ndarray | None = None
         self._last: GaitOutput = self._output("standing", None, 0.0, 0)

@@ -23,7 +23,7 @@ its stance ended to where its next stance begins.
   sideways part of a half step (3.7 cm for the 210 mm step walking forward; the paper's canter
   keeps it on that line): on the legs alone it tips onto its swinging feet, so it is meant for
   the rotors holding the attitude, is marked ``needs_rotor_assist``, and the gait engine refuses it unless the
-  command declares at least the minimum assist (``params/assist.toml``,
+  command declares at least the minimum assist (``params_data/assist.toml``,
   ``straight_canter_min_weight_fraction``).
 
 Body frame FRD; positive yaw is clockwise seen from above. All lengths in metres.

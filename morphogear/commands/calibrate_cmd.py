@@ -54,7 +54,7 @@ def register(sub) -> None:
     p.add_argument("--move-s", type=float, default=1.2, help="--robot: move time per pose, s (default 1.2)")
     p.add_argument("--timeout-s", type=float, default=30.0, help="--robot: time to find the vehicle (default 30 s)")
     p.add_argument("--seed", type=int, default=0, help="which simulated robot (as morphogear experiment --seed)")
-    p.add_argument("--dir", help="params folder (default: $MORPHOGEAR_PARAMS or the repo's params/)")
+    p.add_argument("--params", "--dir", dest="dir", metavar="DIR", help="params folder to read and write (default: $MORPHOGEAR_PARAMS if set, else the params bundled with the package)")
     p.add_argument("--file", help="calibration file to update (default: DIR/calibration_sim_seed<N>.toml with "
                    "--sim; DIR/calibration.toml, the one the companion applies, is the robot's)")
     p.add_argument("--from-zero", action="store_true",

@@ -7,6 +7,8 @@ import signal
 import threading
 import time
 
+from morphogear.commands.common import add_params_option, params_dir_of
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -28,14 +30,16 @@ def register(sub) -> None:
                    help="MAVLink 2 signing on the ground-station endpoint: every frame it receives must "
                         "be signed with this key (unsigned, wrongly signed and replayed ones are dropped "
                         "and counted, commands get a STATUSTEXT), and what it sends is signed. FILE holds "
-                        "32 raw bytes, 64 hex digits or a MAVProxy passphrase; mode 0600 or stricter")
+                        "32 raw bytes, 64 hex digits or a MAVProxy passphrase; mode 0600 or stricter (default: "
+                        "no signing)")
     p.add_argument("--fc-signing-key", metavar="FILE",
-                   help="sign the FC link both ways with this key (the one ArduPilot got via SETUP_SIGNING)")
+                   help="sign the FC link both ways with this key (the one ArduPilot got via SETUP_SIGNING; "
+                        "default: the FC link is not signed)")
     p.add_argument("--scripts-allow-remote", action="store_true",
                    help="accept script (MAVSDK, unsigned) datagrams from any host; by default only "
                         "loopback peers (127.0.0.0/8) are accepted and others are counted and dropped")
     p.add_argument("--log-dir", default="logs", help="where the session tlog and joint CSV go (default ./logs; 'none' to disable)")
-    p.add_argument("--params", help="params folder (default: $MORPHOGEAR_PARAMS or the repo's params/)")
+    add_params_option(p)
     p.add_argument("--servo-latency-ms", type=float, default=None,
                    help="adapter latency the servo timeouts allow for (default 8 for a pty, which shares the CPU with the simulator; 16 for a USB adapter at its factory latency timer)")
     p.add_argument("--servo-fault-ticks", type=int, default=None,
@@ -116,7 +120,7 @@ def run(args) -> int:
     if fault_ticks is None:
         fault_ticks = 10 if "/pts/" in args.servos else 3
     cfg = CompanionConfig(fc=args.fc, servos=args.servos, scripts=_opt(args.scripts), gcs=_opt(args.gcs),
-                          params_dir=Path(args.params) if args.params else None,
+                          params_dir=params_dir_of(args),
                           log_dir=Path(args.log_dir) if _opt(args.log_dir) else None,
                           servo_latency_ms=latency, servo_fault_ticks=fault_ticks,
                           on_gcs_loss=args.on_gcs_loss,

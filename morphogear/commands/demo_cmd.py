@@ -2,9 +2,11 @@
 
 Starts ``morphogear sim`` (FC stub + MuJoCo world + Dynamixel bus on a pty) and
 ``morphogear companion`` as real processes on free loopback ports, runs the land-and-walk
-mission (``examples/land_and_walk.toml``) through MAVSDK in real time with progress output,
-and ends with a summary (each step, pass/fail, time, where the robot ended) and a PNG of the
-path: the flight from the side, the walk from above.
+mission (``land_and_walk.toml`` of the shipped examples) through MAVSDK in real time with
+progress output, and ends with a summary (each step, pass/fail, time, where the robot ended)
+and a PNG of the path: the flight from the side, the walk from above.
+
+It needs the ``[sim]`` extra (MuJoCo for the world, matplotlib for the plot).
 """
 
 from __future__ import annotations
@@ -17,15 +19,23 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
+from morphogear.commands.common import add_params_option, params_dir_of
 
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="run the land-and-walk mission on the simulated vehicle",
-                       description=__doc__.split("\n\n")[1].replace("\n", " "))
-    p.add_argument("--mission", default=str(REPO / "examples" / "land_and_walk.toml"),
-                   help="mission file (default examples/land_and_walk.toml)")
-    p.add_argument("--out", default=None, help="output folder (default runs/demo-<time>)")
+                       description="Start 'morphogear sim' (FC stub, MuJoCo world, Dynamixel bus on a pty) "
+                       "and 'morphogear companion' as real processes on free loopback ports, run the "
+                       "land-and-walk mission through MAVSDK in real time with progress, then print a "
+                       "summary (each step, pass/fail, time, where the robot ended) and write a PNG of the "
+                       "path. Needs the [sim] extra.")
+    p.add_argument("--mission", default=None,
+                   help="mission file (default: the shipped land_and_walk.toml, 'morphogear examples' "
+                        "prints its path)")
+    p.add_argument("--out", default=None,
+                   help="output folder for the logs, the tlog and the plot (default runs/demo-<time> "
+                        "under the current folder)")
+    add_params_option(p)
     p.set_defaults(func=run)
 
 
@@ -55,22 +65,27 @@ def wait_line(proc: subprocess.Popen, log_path: Path, pattern: str, timeout_s: f
     raise RuntimeError(f"{proc.args[3]} did not print {pattern!r} within {timeout_s} s (see {log_path})")
 
 
-def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[str, ...] = ()) -> tuple[list, str]:
+def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[str, ...] = (),
+                  params: Path | None = None) -> tuple[list, str]:
     """Start sim + companion; return the processes and the MAVSDK connection string.
-    ``sim_args``: more arguments for ``morphogear sim`` (e.g. ``--param NAME=VALUE``)."""
+    ``sim_args``: more arguments for ``morphogear sim`` (e.g. ``--param NAME=VALUE``);
+    ``params``: the params folder both read (None: their default). Both run in ``out``, so
+    nothing of the caller's current folder shadows the installed packages."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    out = Path(out).resolve()
     py = [sys.executable, "-m", "morphogear.cli"]
+    with_params = ["--params", str(Path(params).resolve())] if params is not None else []
     sim_log = out / "sim.log"
-    sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *sim_args],
-                           stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
+    sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *with_params, *sim_args],
+                           stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=out)
     procs = [sim]
     m = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0)
     servos = m.group(1)
     comp_log = out / "companion.log"
     comp = subprocess.Popen(py + ["companion", "--fc", f"tcp:127.0.0.1:{fc_port}", "--servos", servos,
                                   "--scripts", f"udpout:127.0.0.1:{scripts_port}", "--gcs", "none",
-                                  "--log-dir", str(out / "logs")],
-                            stdout=comp_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
+                                  "--log-dir", str(out / "logs"), *with_params],
+                            stdout=comp_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=out)
     procs.append(comp)
     wait_line(comp, comp_log, r"companion 1/191 up", 60.0)
     return procs, f"udpin://127.0.0.1:{scripts_port}"
@@ -138,17 +153,22 @@ def plot_path(report, path: Path) -> None:
 def run(args) -> int:
     import asyncio
 
+    from morphogear.commands.common import require_modules
     from morphogear.commands.mission_cmd import print_summary
+    from morphogear.examples import example_path
     from morphogear.mission import load_mission, run_mission
 
-    steps = load_mission(args.mission)
-    out = Path(args.out or REPO / "runs" / time.strftime("demo-%Y%m%d-%H%M%S"))
+    require_modules("mujoco", "matplotlib")     # the [sim] extra, before anything starts
+    mission = args.mission or str(example_path("land_and_walk.toml"))
+    params = params_dir_of(args) if args.params else None
+    steps = load_mission(mission)
+    out = Path(args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")).resolve()
     out.mkdir(parents=True, exist_ok=True)
     print(f"morphogear demo: starting the simulated vehicle and the companion (logs in {out}/)", flush=True)
     procs = []
     try:
-        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM))
-        print(f"running {len(steps)} steps of {args.mission}", flush=True)
+        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM), params=params)
+        print(f"running {len(steps)} steps of {mission}", flush=True)
         report = asyncio.run(run_mission(steps, connection))
     finally:
         stop_all(procs)

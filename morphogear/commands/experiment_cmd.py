@@ -15,8 +15,8 @@ def register(sub) -> None:
         "experiment", help="run the paper's walking experiments in simulation",
         description="Walk the simulated MorphoGear open loop with the paper's protocol (1 m straight "
         "line, or 4 trot steps forward then 4 to the right) and report the cross-track errors.")
-    p.add_argument("--gait", default="all", choices=("trot", "canter", "gallop", "all"))
-    p.add_argument("--path", default="straight", choices=("straight", "right-angle"))
+    p.add_argument("--gait", default="all", choices=("trot", "canter", "gallop", "all"), help="the gait(s) to walk")
+    p.add_argument("--path", default="straight", choices=("straight", "right-angle"), help="the paper's straight line or its right angle")
     p.add_argument("--trials", type=int, default=7, help="trials per gait (paper: 7)")
     p.add_argument("--seed", type=int, default=0, help="seed of the robot's errors and of the trials")
     p.add_argument("--out", required=True, help="output folder")
@@ -42,10 +42,10 @@ def register(sub) -> None:
                    "of the weight; reports sway and battery energy per metre too (open loop, or with --closed-loop the "
                    "follower steering as without assist; straight or right-angle path). The canter runs "
                    "both plans on the same trials: the paper's and the straight-body canter_assisted (refused below "
-                   "params/assist.toml straight_canter_min_weight_fraction)")
+                   "params_data/assist.toml straight_canter_min_weight_fraction)")
     p.add_argument("--calibrated", nargs="?", const="", default=None, metavar="FILE",
                    help="apply the joint zero corrections of morphogear calibrate (default file: "
-                   "params/calibration_sim_seed<SEED>.toml; it must be for this seed's robot)")
+                   "params_data/calibration_sim_seed<SEED>.toml; it must be for this seed's robot)")
     p.add_argument("--pose-source", choices=("mocap", "estimator", "odometry"), default="mocap",
                    help="what --closed-loop steers by: the raw mocap (default), the ground estimator fusing "
                    "mocap + leg odometry + IMU yaw, or the estimator on leg odometry + IMU only")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+from morphogear.commands.common import add_params_option, params_dir_of
+
 
 def register(sub) -> None:
     p = sub.add_parser("gait", help="inspect the gait engine",
@@ -16,12 +18,13 @@ def register(sub) -> None:
         "feet in the body frame seen from above. Prints the step length the gait achieves.")
     plot.add_argument("--gait", choices=("trot", "canter", "gallop", "canter_assisted"), default="canter",
                       help="canter_assisted: the straight-body canter, planned as if the rotors carried "
-                      "params/assist.toml's straight_canter_min_weight_fraction (it walks only with assist)")
+                      "assist.toml's straight_canter_min_weight_fraction (it walks only with assist)")
     plot.add_argument("--direction-deg", type=float, default=0.0,
                       help="walking direction in the body frame, 0 = forward, 90 = right (default 0)")
     plot.add_argument("--theta1-init-deg", type=float, default=None,
-                      help="standing femur angle below horizontal (default: params; the paper's experiments use 30)")
+                      help="standing femur angle below horizontal (default: theta1_init_deg of the params' gait.toml; the paper's experiments use 30)")
     plot.add_argument("--out", default="gait_<gait>.png", help="output PNG path (default gait_<gait>.png)")
+    add_params_option(plot)
     plot.set_defaults(func=run_plot)
 
 
@@ -35,13 +38,14 @@ def run_plot(args) -> int:
     from foundation.params import load_gait, load_robot, with_overrides
     from modes.walk.gait import GaitEngine, WalkCommand
 
-    robot, gait = load_robot(), load_gait()
+    d = params_dir_of(args)
+    robot, gait = load_robot(d / "robot.toml"), load_gait(d / "gait.toml")
     if args.theta1_init_deg is not None:
         gait = with_overrides(gait, common=with_overrides(gait.common, theta1_init_rad=math.radians(args.theta1_init_deg)))
     from foundation.assist_params import load_assist
     from modes.walk.gaits import GAITS
 
-    need = load_assist().straight_canter_min_weight_fraction
+    need = load_assist(d / "assist.toml").straight_canter_min_weight_fraction
     eng = GaitEngine(robot, gait, min_assist_fraction=need)
     step = gait.common.step_length_m
     declared = need if GAITS[args.gait].needs_rotor_assist else 0.0     # a plot only: nothing moves

@@ -13,6 +13,8 @@ import time
 
 import numpy as np
 
+from morphogear.commands.common import add_params_option, params_dir_of
+
 
 def register(sub) -> None:
     p = sub.add_parser("sim", help="run the simulated vehicle (FC stub + physics) in real time",
@@ -26,10 +28,10 @@ def register(sub) -> None:
                    help="physics behind the FC (default: the MuJoCo world)")
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
-    p.add_argument("--defaults", help="FC defaults .parm file (default params/fc_defaults.parm)")
+    p.add_argument("--defaults", help="FC defaults .parm file (default: fc_defaults.parm of the params folder)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override one FC parameter (repeatable)")
-    p.add_argument("--dir", help="params folder (default: $MORPHOGEAR_PARAMS or the repo's params/)")
+    add_params_option(p, "--dir")
     p.add_argument("--no-servos", action="store_true",
                    help="do not serve the Dynamixel bus (the legs hold their start pose)")
     p.add_argument("--limp-torque-off", action="store_true",
@@ -44,10 +46,11 @@ def register(sub) -> None:
                         "morphogear experiment/calibrate --sim --seed N; default: a perfect robot)")
     p.add_argument("--hip-yaw-zero-deg", metavar="A,B,C,D", default=None,
                    help="hip-yaw zero errors of the four legs in params order, deg (physical = commanded + "
-                        "error; replaces the hip yaws of --joint-errors-seed); for calibration tests")
+                        "error; replaces the hip yaws of --joint-errors-seed); for calibration tests (default: "
+                        "those of --joint-errors-seed, else none)")
     p.add_argument("--mocap", metavar="udpout:HOST:PORT", default=None,
                    help="send the body's truth pose (0.3 mm noise) as ATT_POS_MOCAP to this UDP address, "
-                        "a motion-capture stand-in (e.g. the companion's --gcs udpin port)")
+                        "a motion-capture stand-in (e.g. the companion's --gcs udpin port; default: no mocap)")
     p.add_argument("--mocap-hz", type=float, default=50.0, help="rate of --mocap (default 50 Hz)")
     p.set_defaults(func=run)
 
@@ -117,7 +120,7 @@ def _bus_report(link, injector, last: str | None) -> str | None:
 def build_vehicle(kind: str, robot, physics_hz: float, gait=None, errors=None):
     """The Vehicle the FC flies: the MuJoCo world on its landing gear, or the rigid body.
 
-    ``gait``: the gait params whose standing pose the legs start in (default: params/gait.toml);
+    ``gait``: the gait params whose standing pose the legs start in (default: the params folder's gait.toml);
     ``errors``: the MuJoCo robot's joint zero errors and backlash (None: a perfect robot).
     """
     if kind == "rigid":
@@ -138,15 +141,13 @@ def build_vehicle(kind: str, robot, physics_hz: float, gait=None, errors=None):
 
 
 def run(args) -> int:
-    from pathlib import Path
-
-    from foundation.params import ParamsError, default_params_dir, load_gait, load_robot
+    from foundation.params import ParamsError, load_gait, load_robot
     from mav_sim_stub.fc.firmware import FlightController
     from mav_sim_stub.fc.params_store import SPECS, FcParams
     from mav_sim_stub.fc.runner import PHYSICS_HZ, SimLoop
     from mav_sim_stub.fc.server import RealTimeServer
 
-    d = Path(args.dir) if args.dir else default_params_dir()
+    d = params_dir_of(args)
     robot = load_robot(d / "robot.toml")
     gait = load_gait(d / "gait.toml")      # the legs' start pose; checked before anything opens
     overrides = _overrides(args.param)

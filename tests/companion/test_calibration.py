@@ -30,7 +30,7 @@ from foundation.params import (
 )
 from modes.walk.gait import GaitEngine
 from modes.walk.kinematics import LegKinematics
-from morphogear.commands.demo_cmd import REPO
+from tests import REPO
 
 ROBOT = load_robot()
 NAMES = ROBOT.leg_names

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.timeout(120)
 
 def _params(tmp_path: Path, name: str, edit) -> Path:
     d = tmp_path / "params"
-    shutil.copytree(REPO / "params", d)
+    shutil.copytree(REPO / "foundation" / "params_data", d)
     p = d / name
     edit(p)
     return d

@@ -37,7 +37,8 @@ import pytest
 
 from foundation.params import load_calibration, load_robot
 from foundation.protocol import CALIBRATION_RETRYABLE
-from morphogear.commands.demo_cmd import REPO, free_port, stop_all, wait_line
+from morphogear.commands.demo_cmd import free_port, stop_all, wait_line
+from tests import REPO
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -69,8 +70,8 @@ def _calibrate(scripts_port: int, *extra: str) -> tuple[subprocess.CompletedProc
 def calibrated(tmp_path_factory):
     out = tmp_path_factory.mktemp("calibrate_robot")
     params = out / "params"
-    shutil.copytree(REPO / "params", params)
-    shutil.copy(REPO / "params" / "calibration.toml", params / "calibration.toml")   # the all-zero one
+    shutil.copytree(REPO / "foundation" / "params_data", params)
+    shutil.copy(REPO / "foundation" / "params_data" / "calibration.toml", params / "calibration.toml")   # the all-zero one
     fc_port, scripts_port, gcs_port = free_port(), free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     sim_log = out / "sim.log"

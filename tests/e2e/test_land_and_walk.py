@@ -20,7 +20,8 @@ import pytest
 from pymavlink import mavutil
 
 from foundation.params import load_robot
-from morphogear.commands.demo_cmd import REPO, free_port, start_vehicle, stop_all
+from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
+from tests import REPO
 
 pytestmark = pytest.mark.timeout(420)
 
@@ -31,7 +32,7 @@ def mission_run(tmp_path_factory):
     procs = []
     try:
         procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM))
-        script = subprocess.run([sys.executable, str(REPO / "examples" / "land_and_walk.py"),
+        script = subprocess.run([sys.executable, str(REPO / "morphogear" / "examples" / "land_and_walk.py"),
                                  "--connection", connection],
                                 capture_output=True, text=True, timeout=360, cwd=REPO)
     finally:

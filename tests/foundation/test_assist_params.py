@@ -1,4 +1,4 @@
-"""params/assist.toml: loaded, validated, refusals name the key."""
+"""params_data/assist.toml: loaded, validated, refusals name the key."""
 
 from __future__ import annotations
 

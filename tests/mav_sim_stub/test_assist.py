@@ -133,7 +133,7 @@ def test_command_line_assist_sweep_writes_table_and_plot(tmp_path, capsys):
     assert "Rotor-assisted canter" in md and "paper (unassisted, Table II) | 6.2 | 21.1" in md
     assert "## canter: the plans side by side" in md and "| 0.30 | " in md and "refused" in md
     assert (tmp_path / res["plot"]).stat().st_size > 10_000 and straight["plot"] == res["plot"]
-    # a fraction above params/assist.toml's max is refused with the reason, before any trial
+    # a fraction above params_data/assist.toml's max is refused with the reason, before any trial
     bad = p.parse_args(["experiment", "--gait", "canter", "--assist", "0.9", "--out", str(tmp_path)])
     assert bad.func(bad) == 2
     assert "outside" in capsys.readouterr().err

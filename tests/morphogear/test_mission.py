@@ -6,7 +6,7 @@ import pytest
 
 from morphogear.mission import MissionError, Step, check_step, load_mission
 
-EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "land_and_walk.toml"
+EXAMPLE = Path(__file__).resolve().parents[2] / "morphogear" / "examples" / "land_and_walk.toml"
 
 
 def test_example_mission_loads():

@@ -5,7 +5,7 @@ Run it against the simulated vehicle (``morphogear sim`` + ``morphogear companio
 ``morphogear demo`` which starts both and runs this same mission) or against the robot, where
 the companion routes MAVLink to UDP 14540::
 
-    python examples/land_and_walk.py [--connection udpin://0.0.0.0:14540]
+    python -m morphogear.examples.land_and_walk [--connection udpin://0.0.0.0:14540]
 
 Flight uses MAVSDK's own action and telemetry plugins, the grippers MAVSDK's gripper plugin
 (MAV_CMD_DO_GRIPPER, answered by the companion), and walking and the limb the small

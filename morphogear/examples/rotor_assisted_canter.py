@@ -6,12 +6,12 @@ steady it with the rotors. Here the companion does that on request: ROTOR_ASSIST
 of the weight the rotors carry, and the next WALK spins them up first (the companion switches
 the FC to GUIDED_NOGPS, arms it and streams SET_ATTITUDE_TARGET: level, with the thrust for the
 share), walks, then spins down and disarms. With the rotors carrying at least
-``straight_canter_min_weight_fraction`` (params/assist.toml, 0.25) the companion walks the
+``straight_canter_min_weight_fraction`` (params_data/assist.toml, 0.25) the companion walks the
 straight-body canter (``canter_assisted``: the canter's legs, no zig-zag); ``--plan paper`` asks
 for the paper's zig-zag plan as it is (WALK param6 = 1). Run it against the simulated vehicle
 (``morphogear sim`` + ``morphogear companion``) or the robot::
 
-    python examples/rotor_assisted_canter.py [--connection udpin://0.0.0.0:14540] [--assist 0.4]
+    python -m morphogear.examples.rotor_assisted_canter [--connection udpin://0.0.0.0:14540] [--assist 0.4]
         [--plan auto|paper]
 
 It prints what the FC reported during the walk (armed, flight mode, battery current: the rotors'

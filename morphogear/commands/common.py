@@ -1,0 +1,60 @@
+"""Options several commands share, spelled and documented once."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+PARAMS_HELP = ("params folder to read (default: $MORPHOGEAR_PARAMS if set, else the params bundled "
+               "with the package; 'morphogear params show' prints which folder it read)")
+
+
+def add_params_option(parser, *aliases: str) -> None:
+    """``--params DIR`` (``aliases``: older spellings that still work, e.g. ``--dir``)."""
+    parser.add_argument("--params", *aliases, dest="params", metavar="DIR", default=None, help=PARAMS_HELP)
+
+
+def params_dir_of(args) -> Path:
+    """The params folder a command reads: its ``--params``, else ``$MORPHOGEAR_PARAMS``, else
+    the bundled one.
+
+    Raises:
+        ParamsError: the folder named does not exist.
+    """
+    from foundation.params import params_dir
+
+    return params_dir(getattr(args, "params", None))
+
+
+def require_modules(*names: str) -> None:
+    """Check up front that modules an extra brings are installed (the CLI turns the error into
+    one line naming the extra: ``morphogear.cli.missing_extra``).
+
+    Raises:
+        ModuleNotFoundError: the first of ``names`` that is not installed (``.name`` is set).
+    """
+    from importlib.util import find_spec
+
+    for name in names:
+        if find_spec(name) is None:
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+
+
+def add_json_option(parser, what: str) -> None:
+    """``--json``: ``what`` as one JSON document on stdout; progress and notes go to stderr."""
+    parser.add_argument("--json", action="store_true",
+                        help=f"print {what} as one JSON document on stdout and nothing else there "
+                             "(progress and notes go to stderr)")
+
+
+def print_json(data) -> None:
+    """One JSON document on stdout, flushed (``allow_nan=False``: NaN is not JSON)."""
+    sys.stdout.write(json.dumps(data, indent=2, allow_nan=False) + "\n")
+    sys.stdout.flush()
+
+
+def note(args, *parts, **kwargs) -> None:
+    """Human-readable progress: stdout normally, stderr under ``--json`` (stdout holds the JSON)."""
+    kwargs.setdefault("flush", True)
+    print(*parts, file=sys.stderr if getattr(args, "json", False) else sys.stdout, **kwargs)
