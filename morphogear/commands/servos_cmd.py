@@ -10,55 +10,93 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 import signal
 import sys
 import threading
 
+from morphogear.commands.common import (
+    add_json_option,
+    add_params_option,
+    note,
+    params_dir_of,
+    print_json,
+)
 
-def _common(p, params_defaults: bool = True) -> None:
+
+def _ids(text: str) -> list[int]:
+    from companion.servo.tools import parse_ids
+
+    try:
+        return parse_ids(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _common(p) -> None:
     p.add_argument("--port", required=True, help="serial device or pty path, e.g. /dev/ttyUSB0")
     p.add_argument("--baud", type=int, default=None,
-                   help="bit rate (default: params/robot.toml bus.baud)")
+                   help="bit rate the servos listen at (default: bus.baud of the params' robot.toml)")
     p.add_argument("--protocol", type=int, choices=(1, 2), default=None,
-                   help="Dynamixel protocol (default: params/robot.toml bus.protocol)")
+                   help="Dynamixel protocol (default: bus.protocol of the params' robot.toml)")
     p.add_argument("--latency-ms", type=float, default=16.0,
-                   help="USB adapter latency timer the reply timeout allows for (default 16; 1 on a pty)")
+                   help="USB adapter latency timer the reply timeout allows for (default 16, the FTDI "
+                        "factory setting; 1 on a pty or an adapter set to 1 ms)")
+    add_params_option(p)
 
 
 def register(sub) -> None:
     p = sub.add_parser("servos", help="Dynamixel bus tools: scan, set-id, set-baud, emulate",
-                       description="Tools for the leg servos' Dynamixel bus (real or emulated).")
+                       description="Tools for the leg servos' Dynamixel bus (real or emulated): find what "
+                       "answers, give new servos their ids and bit rate before they go into a leg, or serve "
+                       "emulated servos on a pty to try the tools and the companion without hardware.")
     ssub = p.add_subparsers(dest="servos_command", metavar="ACTION", required=True)
+    # companion.servo.tools refuses an id outside 0..252 or a rate the model lacks with ValueError
+    p.set_defaults(user_errors=(ValueError,))
 
-    scan = ssub.add_parser("scan", help="list ids, models, positions, voltage, temperature")
+    scan = ssub.add_parser("scan", help="list ids, models, positions, voltage, temperature",
+                           description="Ping the bus and list every servo that answers: id, model, model "
+                           "number, present position (deg from centre), input voltage, temperature. Exit 1 "
+                           "when none answers.")
     _common(scan)
-    scan.add_argument("--ids", default=None,
-                      help="ids to ping, e.g. 1-16 or 1,5,9 (default: P2 broadcast ping, P1 0-252)")
+    scan.add_argument("--ids", type=_ids, default=None,
+                      help="ids to ping, e.g. 1-16 or 1,5,9 (default: a Protocol 2 broadcast ping; on "
+                           "Protocol 1 every id 0-252 in turn)")
+    add_json_option(scan, "the servos found")
     scan.set_defaults(func=run_scan)
 
-    sid = ssub.add_parser("set-id", help="give a servo a new id")
+    sid = ssub.add_parser("set-id", help="give a servo a new id",
+                          description="Write a new id to one servo (torque off first) and check it answers "
+                          "the ping at its new id. Refused if another servo already has that id.")
     _common(sid)
     sid.add_argument("--id", type=int, required=True, help="the servo's present id")
     sid.add_argument("--new-id", type=int, required=True, help="the id to give it")
     sid.set_defaults(func=run_set_id)
 
-    sb = ssub.add_parser("set-baud", help="switch a servo to another bit rate")
+    sb = ssub.add_parser("set-baud", help="switch a servo to another bit rate",
+                         description="Write a new bit rate to one servo and check it answers the ping at "
+                         "that rate. Only the rates the servo's control table lists are accepted.")
     _common(sb)
     sb.add_argument("--id", type=int, required=True, help="the servo's id")
     sb.add_argument("--new-baud", type=int, required=True, help="the bit rate to switch it to")
     sb.set_defaults(func=run_set_baud)
 
-    emu = ssub.add_parser("emulate", help="serve emulated servos on a pty until Ctrl-C")
+    emu = ssub.add_parser("emulate", help="serve emulated servos on a pty until Ctrl-C",
+                          description="Serve emulated Dynamixel MX servos on a pseudo-terminal: the first "
+                          "line on stdout is its path (give it to --port or to the companion's --servos). "
+                          "Runs until Ctrl-C or SIGTERM.")
     emu.add_argument("--protocol", type=int, choices=(1, 2), default=None,
-                     help="default: params bus.protocol")
-    emu.add_argument("--baud", type=int, default=None, help="default: params bus.baud")
-    emu.add_argument("--models", default=None,
-                     help="id:model list, e.g. 1:MX-28,2:MX-106 (default: the params' servo map)")
+                     help="Dynamixel protocol (default: bus.protocol of the params' robot.toml)")
+    emu.add_argument("--baud", type=int, default=None,
+                     help="bit rate (default: bus.baud of the params' robot.toml)")
+    emu.add_argument("--models", type=_models, default=None,
+                     help="id:model list, e.g. 1:MX-28,2:MX-106 (default: the params' servo map, 16 servos)")
     emu.add_argument("--return-delay-us", type=int, default=None,
-                     help="initial return delay of every servo (default: factory 500 us)")
+                     help="initial return delay of every servo (default: the factory 500 us)")
     emu.add_argument("--no-wire-time", action="store_true",
                      help="answer at once instead of emulating the bit rate and return delay")
+    add_params_option(emu)
     emu.set_defaults(func=run_emulate)
 
 
@@ -67,17 +105,22 @@ def _bus_defaults(args) -> tuple[int, int]:
 
     if args.baud is not None and args.protocol is not None:
         return args.baud, args.protocol
-    robot = load_robot()
+    robot = load_robot(params_dir_of(args) / "robot.toml")
     return (args.baud if args.baud is not None else robot.bus.baud,
             args.protocol if args.protocol is not None else robot.bus.protocol)
 
 
 def run_scan(args) -> int:
-    from companion.servo.tools import parse_ids, scan
+    from companion.servo.tools import scan
 
     baud, protocol = _bus_defaults(args)
-    ids = parse_ids(args.ids) if args.ids else None
-    found = scan(args.port, baud, protocol, ids, args.latency_ms)
+    found = scan(args.port, baud, protocol, args.ids, args.latency_ms)
+    if args.json:
+        print_json({"port": args.port, "baud": baud, "protocol": protocol, "count": len(found),
+                    "servos": [{"id": e.servo_id, "model": e.model, "model_number": e.model_number,
+                                "position_deg": None if e.position_rad is None else round(math.degrees(e.position_rad), 3),
+                                "voltage_v": e.voltage_v, "temperature_c": e.temperature_c} for e in found]})
+        return 0 if found else 1
     print(f"{len(found)} servo(s) on {args.port} at {baud} bit/s, protocol {protocol}")
     print(f"{'id':>3}  {'model':<8} {'number':>6}  {'position_deg':>12}  {'voltage_v':>9}  {'temp_c':>6}")
     for e in found:
@@ -86,6 +129,8 @@ def run_scan(args) -> int:
             continue
         print(f"{e.servo_id:>3}  {e.model:<8} {e.model_number:>6}  {math.degrees(e.position_rad):>12.2f}  "
               f"{e.voltage_v:>9.1f}  {e.temperature_c:>6.0f}")
+    if not found:
+        note(args, "no servo answered: check the port, --baud, --protocol and the servos' power")
     return 0 if found else 1
 
 
@@ -107,14 +152,15 @@ def run_set_baud(args) -> int:
     return 0
 
 
-def _parse_models(text: str) -> dict[int, str]:
+def _models(text: str) -> dict[int, str]:
+    """``--models 1:MX-28,2:MX-106`` -> {1: "MX-28", 2: "MX-106"} (argparse reports a bad one)."""
     out = {}
     for part in text.split(","):
         try:
             sid, model = part.split(":", 1)
             out[int(sid)] = model.strip()
         except ValueError:
-            raise ValueError(f"--models expects id:model pairs like 1:MX-28, got {part!r}") from None
+            raise argparse.ArgumentTypeError(f"expected id:model pairs like 1:MX-28, got {part!r}") from None
     return out
 
 
@@ -122,10 +168,10 @@ def run_emulate(args) -> int:
     from foundation.params import load_robot
     from mav_sim_stub.dynamixel import DynamixelBusEmulator
 
-    robot = load_robot()
+    robot = load_robot(params_dir_of(args) / "robot.toml")
     protocol = args.protocol if args.protocol is not None else robot.bus.protocol
     baud = args.baud if args.baud is not None else robot.bus.baud
-    models = _parse_models(args.models) if args.models else {s.id: s.model for s in robot.servos}
+    models = args.models if args.models else {s.id: s.model for s in robot.servos}
     emu = DynamixelBusEmulator(models, protocol=protocol, baud=baud, wire_time=not args.no_wire_time,
                                return_delay_us=args.return_delay_us)
     done = threading.Event()
@@ -147,22 +193,12 @@ def run_emulate(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m morphogear.commands.servos_cmd ACTION ...``: the same commands, standalone."""
-    import argparse
+    from morphogear.cli import Parser, run_command
 
-    parser = argparse.ArgumentParser(prog="morphogear")
+    parser = Parser(prog="morphogear")
     register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["servos", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        return 130
-    except Exception as exc:
-        from morphogear.cli import user_facing_errors
-
-        if isinstance(exc, (*user_facing_errors(), ValueError)):
-            print(f"morphogear servos: error: {exc}", file=sys.stderr)
-            return 2
-        raise
+    return run_command(args, "servos")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """``morphogear servos`` scan / set-id / set-baud against the emulator; ``emulate`` as a process."""
 
+import json
 import os
 import signal
 import subprocess
@@ -13,7 +14,7 @@ from mav_sim_stub.dynamixel import DynamixelBusEmulator
 from morphogear.commands.servos_cmd import main
 
 pytestmark = pytest.mark.timeout(60)
-REPO = Path(__file__).resolve().parents[3]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture
@@ -93,3 +94,36 @@ def test_emulate_serves_a_pty_until_sigterm():
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_scan_json_is_one_document_with_every_servo(robot_bus, capsys):
+    robot_bus.set_voltage(6, 11.6)
+    assert main(["scan", "--port", robot_bus.path, "--json"]) == 0
+    captured = capsys.readouterr()
+    data = json.loads(captured.out)
+    assert captured.err == ""
+    assert data["count"] == 16 and data["protocol"] == 2 and data["port"] == robot_bus.path
+    by_id = {s["id"]: s for s in data["servos"]}
+    assert sorted(by_id) == list(range(1, 17))
+    assert (by_id[2]["model"], by_id[2]["model_number"]) == ("MX-106", 321)
+    assert by_id[6]["voltage_v"] == 11.6 and by_id[1]["voltage_v"] == 12.0
+    assert all(abs(s["position_deg"]) <= 180.0 for s in data["servos"])
+
+
+def test_scan_json_with_no_servo_is_exit_1_and_an_empty_list(capsys):
+    emu = DynamixelBusEmulator({4: "MX-28"}, protocol=1, wire_time=False)
+    emu.start()
+    try:
+        assert main(["scan", "--port", emu.path, "--protocol", "1", "--baud", "1000000", "--ids", "5-6",
+                     "--json"]) == 1
+    finally:
+        emu.stop()
+    data = json.loads(capsys.readouterr().out)
+    assert data["count"] == 0 and data["servos"] == []
+
+
+def test_bad_ids_are_refused_by_the_parser(robot_bus, capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["scan", "--port", robot_bus.path, "--ids", "9-3"])
+    assert done.value.code == 2
+    assert "runs backwards" in capsys.readouterr().err
