@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import shutil
 import subprocess
 import sys
@@ -11,14 +12,23 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-pytestmark = pytest.mark.timeout(90)
+
+def _mavproxy_script() -> str | None:
+    """The mavproxy.py of this interpreter's environment (else one on PATH); None without MAVProxy."""
+    if importlib.util.find_spec("MAVProxy") is None:
+        return None
+    exe = Path(sys.executable).parent / "mavproxy.py"
+    return str(exe) if exe.exists() else shutil.which("mavproxy.py")
+
+
+MAVPROXY = _mavproxy_script()
+pytestmark = [pytest.mark.timeout(90),
+              pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed: pip install "
+                                 "'morphogear[mavproxy]' (make test installs it; it brings vtk and OpenCV)")]
 
 
 def _mavproxy() -> list[str]:
-    exe = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
-    if not Path(exe).exists():
-        pytest.fail("mavproxy.py not installed (pip install mavproxy; it is in the test extra)")
-    return [sys.executable, exe]
+    return [sys.executable, MAVPROXY]
 
 
 def test_mavproxy_shows_mode_names_and_armed(stub, client, tmp_path):
