@@ -99,7 +99,7 @@ class ExperimentConfig:
     # "<variant>-assist<F>": ROTOR_ASSIST before the walk); None or 0: the rotors stay off (the FC
     # is always there, disarmed, as on the robot; the sway and energy figures come with a number)
     walk_assist: float | None = None
-    # research override of params/assist.toml straight_canter_min_weight_fraction (None: the
+    # research override of params_data/assist.toml straight_canter_min_weight_fraction (None: the
     # params' value): the sweep that measured the minimum runs below it (bench/assisted_canter_min.py)
     straight_canter_min_override: float | None = None
     # research overrides of assist.toml's [fc] table, e.g. (("MOT_SPIN_MIN", 0.0),): the values the
@@ -125,7 +125,7 @@ class ExperimentConfig:
 
     @property
     def assist_params(self):
-        """The companion's params/assist.toml (validated), with the research overrides."""
+        """The companion's params_data/assist.toml (validated), with the research overrides."""
         import dataclasses
 
         from foundation.assist_params import load_assist
@@ -139,7 +139,7 @@ class ExperimentConfig:
         return dataclasses.replace(a, **over) if over else a
 
     def fc_params(self):
-        """The FC stub's params: its defaults (params/fc_defaults.parm); an assisted walk's values
+        """The FC stub's params: its defaults (params_data/fc_defaults.parm); an assisted walk's values
         are set on it by the companion (PARAM_SET), as on the robot."""
         from mav_sim_stub.fc.params_store import FcParams
 

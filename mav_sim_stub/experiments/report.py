@@ -31,7 +31,7 @@ def comparison_markdown(comp: dict) -> str:
     if any(row.get("walk_assist") is not None for row in comp["variants"]):
         lines += ["Rotor assist (variants '..., rotor assist F'): the FC stub rides along in GUIDED_NOGPS, spins up "
                   "before the gait and down after it stands, holds the body level while the rotors carry F of the "
-                  "weight (params/assist.toml); in the other variants it rides along disarmed (their trials sample "
+                  "weight (params_data/assist.toml); in the other variants it rides along disarmed (their trials sample "
                   "for sample). Sway: RMS of roll and of pitch about their own mean over the walk, combined; "
                   "energy: the FC battery model's V x I over the walk per metre walked.", ""]
     if comp.get("calibration_source"):
@@ -298,7 +298,7 @@ def results_markdown(results: dict) -> str:
                  "steps": ". Closed loop: every step re-aimed from the mocap (PathFollower)."}[cfg.get("closed_loop_mode", "cycles")]
                 if cfg.get("closed_loop") else ". Open loop: the gait engine never sees the mocap."), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
-             + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params/robot.toml)") + ".", "",
+             + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params_data/robot.toml)") + ".", "",
              "Model imperfections (one robot for all trials, drawn from the seed): hip-yaw zero error "
              f"sigma {cfg['hip_yaw_zero_sigma_deg']:g} deg, hip-pitch/knee {cfg['pitch_knee_zero_sigma_deg']:g} deg; "
              f"backlash {cfg['backlash_deg']:g} deg (+-40 %) on {', '.join(cfg['backlash_joints'])}. Why these magnitudes: the MX "

@@ -19,8 +19,8 @@ def register(sub) -> None:
         "companion's own program (supervisor, gait engine, estimator, line keeping, rotor assist) on the "
         "simulated clock against the FC stub and the MuJoCo world; the protocol reaches it as WALK, "
         "WALK_TO and ROTOR_ASSIST commands from a client script, as on the robot.")
-    p.add_argument("--gait", default="all", choices=("trot", "canter", "gallop", "all"))
-    p.add_argument("--path", default="straight", choices=("straight", "right-angle"))
+    p.add_argument("--gait", default="all", choices=("trot", "canter", "gallop", "all"), help="the gait(s) to walk")
+    p.add_argument("--path", default="straight", choices=("straight", "right-angle"), help="the paper's straight line or its right angle")
     p.add_argument("--trials", type=int, default=7, help="trials per gait (paper: 7)")
     p.add_argument("--seed", type=int, default=0, help="seed of the robot's errors and of the trials")
     p.add_argument("--out", required=True, help="output folder")
@@ -47,12 +47,12 @@ def register(sub) -> None:
                    "ROTOR_ASSIST first, and the companion switches the FC stub to GUIDED_NOGPS, arms and spins "
                    "the rotors up to carry that share of the weight while the FC holds the body level; reports "
                    "sway and battery energy per metre too. The canter runs both plans on the same trials: the "
-                   "paper's and the straight-body canter_assisted (refused below params/assist.toml "
+                   "paper's and the straight-body canter_assisted (refused below params_data/assist.toml "
                    "straight_canter_min_weight_fraction); a level above max_weight_fraction is refused by the "
                    "companion, and its row says so")
     p.add_argument("--calibrated", nargs="?", const="", default=None, metavar="FILE",
                    help="apply the joint zero corrections of morphogear calibrate (default file: "
-                   "params/calibration_sim_seed<SEED>.toml; it must be for this seed's robot)")
+                   "params_data/calibration_sim_seed<SEED>.toml; it must be for this seed's robot)")
     p.add_argument("--pose-source", choices=("mocap", "estimator", "odometry"), default="mocap",
                    help="what reaches the companion: the mocap at 50 Hz (default; its estimator fuses it with leg "
                    "odometry and the FC's yaw, and 'estimator' says the same), or nothing (odometry: its estimate "
