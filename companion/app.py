@@ -3,11 +3,12 @@
 The addresses decide the transports (``tcp:127.0.0.1:5760`` or ``serial:/dev/ttyAMA0:921600``
 for the FC; a pty path or ``/dev/ttyUSB0`` for the servos); nothing here knows whether the
 vehicle is simulated. :class:`CompanionApp` opens everything in order and closes it in reverse
-(a context manager): the servo bus first (ping, model check, limits, torque), the router with
-its endpoints, the program (:class:`companion.program.CompanionProgram`: the body's start-up
-from the measured pose, the component, the estimator, line keeping, rotor assist and
-calibration, wired as in the lockstep runner), then the loops: the 200 Hz leg loop in its
-thread, the router in its own.
+(a context manager): the router with its endpoints, then the program
+(:class:`companion.program.CompanionProgram`, wired as in the lockstep runner), which starts the
+leg loop in a process of its own (:class:`companion.leg_loop.legs.ProcessLegs`: it opens the
+servo bus -- ping, model check, limits, torque --, reads the legs and returns them to stance if
+they were elsewhere, then runs the 200 Hz loop, so nothing that arrives on a MAVLink link shares
+its interpreter), and last the router's thread.
 """
 
 from __future__ import annotations
@@ -18,9 +19,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from companion.leg_loop.legs import BusSpec, ProcessLegs
 from companion.program import CompanionParams, CompanionProgram, ProgramConfig
 from companion.router import Router
-from companion.servo.driver import DynamixelBus
 from companion.signing import EndpointSigning, load_key
 from companion.tlog import TlogWriter
 from foundation.params import default_params_dir
@@ -52,6 +53,8 @@ class CompanionConfig:
     body_trim_hz: float = 50.0           # line keeping (LineKeeper) at this rate, 0 = off
     line_keeping: str = "cycles"         # with body_trim_hz: "cycles" (per-cycle corrections),
     #                                      "ticks" (those + the body trim), "trim" (the trim alone)
+    leg_loop: str = "process"            # "process": its own; "thread": in this process (benches)
+    leg_loop_cpu: int | None = None      # pin the leg loop's process to this CPU
 
     def program(self) -> ProgramConfig:
         """The options that decide what the program does (the rest say where it runs)."""
@@ -72,6 +75,8 @@ class CompanionApp:
     def __init__(self, config: CompanionConfig):
         if not 0.0 <= config.spin_us <= 2000.0:
             raise ValueError(f"spin_us must be in 0..2000 (of a 5000 us tick), got {config.spin_us!r}")
+        if config.leg_loop not in ("process", "thread"):
+            raise ValueError(f"leg_loop must be 'process' or 'thread', got {config.leg_loop!r}")
         self.config = config
         self.params_dir = config.params_dir or default_params_dir()
         self.params = CompanionParams.load(self.params_dir)
@@ -80,7 +85,7 @@ class CompanionApp:
         # key files are checked here, like the params: a bad one stops before anything opens
         self.gcs_key = load_key(config.gcs_signing_key) if config.gcs_signing_key else None
         self.fc_key = load_key(config.fc_signing_key) if config.fc_signing_key else None
-        self.bus: DynamixelBus | None = None
+        self.legs: ProcessLegs | None = None
         self.router: Router | None = None
         self.program: CompanionProgram | None = None
         self.tlog: TlogWriter | None = None
@@ -114,9 +119,6 @@ class CompanionApp:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         if c.log_dir is not None:
             Path(c.log_dir).mkdir(parents=True, exist_ok=True)
-        self.bus = DynamixelBus(self.robot, c.servos, latency_timer_ms=c.servo_latency_ms,
-                                torque_on_close=c.torque_on_exit, torque_on_error=c.torque_on_exit)
-        self.bus.open()
         self.router = Router()
         self.router.add_endpoint("fc", c.fc, signing=EndpointSigning(self.fc_key, link_id=1)
                                  if self.fc_key else None)
@@ -129,21 +131,21 @@ class CompanionApp:
             self.tlog = TlogWriter(Path(c.log_dir) / f"session-{stamp}.tlog")
             self.router.frame_hooks.append(self.tlog.write)
         csv_path = Path(c.log_dir) / f"joints-{stamp}.csv" if c.log_dir is not None else None
-        self.program = CompanionProgram(self.params, c.program(), self.bus, self.router, log_path=csv_path)
-        self.program.body.spin_s = c.spin_us * 1e-6
+        program = c.program()
+        self.legs = ProcessLegs(program.body_spec(self.params, csv_path, c.spin_us),
+                                BusSpec(c.servos, c.servo_latency_ms, c.torque_on_exit),
+                                rt_priority=c.rt_priority, cpu=c.leg_loop_cpu, thread=c.leg_loop == "thread")
+        self.program = CompanionProgram(self.params, program, self.legs, self.router)
         self.startup_note = self.program.startup_note
-        self.program.body.start(rt_priority=c.rt_priority)
         self.router.start()
 
     def close(self) -> None:
         if self.router is not None:
             self.router.stop()
             self.router = None
-        if self.program is not None:
-            self.program.body.close()
-        if self.bus is not None:
-            self.bus.close()
-            self.bus = None
+        if self.legs is not None:
+            self.legs.close()               # the leg loop closes the bus with its torque policy
+            self.legs = None
         if self.tlog is not None:
             self.tlog.close()
             self.tlog = None

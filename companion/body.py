@@ -105,6 +105,7 @@ class LoopStats:
     corrections: int = 0            # per-cycle corrections handed to the engine (request_correction), refused
     corrections_refused: int = 0
     lateness_s: list[float] = field(default_factory=list)   # tick start minus its deadline
+    duration_s: list[float] = field(default_factory=list)   # how long each tick took (run() only)
 
     def summary(self) -> dict:
         late = np.array(self.lateness_s) if self.lateness_s else np.zeros(1)
@@ -208,6 +209,7 @@ class Body:
         # (time_s, measured legs (4, 3) rad, planned contacts (4,)) after every feedback read:
         # the ground-pose estimator's leg odometry (companion/ground_nav.py)
         self.joint_listeners: list[Callable] = []
+        self.tick_listeners: list[Callable[[], None]] = []   # after every tick (the leg loop's host reports it)
         self._held = None           # a gait plan waiting for the rotors to spin up
         self._trim_request: tuple[float, float] | None = None   # latest request_trim, not yet applied
         self._correction_request: tuple[float, float] | None = None   # latest request_correction
@@ -579,6 +581,8 @@ class Body:
         self._progress(out)
         if self._csv is not None and self.stats.ticks % self._log_every == 0:
             self._log_row(out)
+        for listener in self.tick_listeners:
+            listener()
 
     def _health_tick(self, n: int) -> bool:
         # with positions every tick a health tick takes the position read's place; with
@@ -709,7 +713,11 @@ class Body:
                 log.exception("control tick failed")
                 self._report_fault(f"control loop error: {exc}")
             deadline += self.period_s
-            now = self.clock()
+            end = self.clock()
+            self.stats.duration_s.append(end - now)
+            if len(self.stats.duration_s) > 200_000:
+                del self.stats.duration_s[:100_000]
+            now = end
             if now > deadline:
                 self.stats.deadline_misses += 1
                 if now - deadline > self.period_s:       # far behind: skip, don't burst

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -68,6 +69,10 @@ SETTLED_RAD_S = 0.02                    # 1.1 deg/s; the routine's moves peak ne
 SETTLED_BASELINE_S = 0.2                # over 0.2 s, one encoder tick (0.0015 rad) is 0.0075 rad/s
 
 
+def _in_a_thread(fn: Callable[[], None]) -> None:
+    threading.Thread(target=fn, name="calibration-fit", daemon=True).start()
+
+
 class OnboardCalibrationError(MorphoGearError):
     """CALIBRATE could not start (the reason goes back in the FAILED ack)."""
 
@@ -96,15 +101,19 @@ class OnboardCalibration:
         source: the written file's ``source`` (default "robot").
         applied: the calibration the companion started with (None: none).
         leg_names: the params' leg order.
+        background: runs the fit (default: a thread of its own, so the router keeps going; the
+            lockstep runner runs it at once, on its clock).
     """
 
     def __init__(self, body, nav, component, call_soon: Callable[[Callable], None], *, params_dir: Path,
                  applied: Calibration | None, leg_names: tuple[str, ...], max_pose_age_s: float = 1.0,
-                 path: Path | None = None, source: str = SOURCE, clock: Callable[[], float] = time.monotonic):
+                 path: Path | None = None, source: str = SOURCE, clock: Callable[[], float] = time.monotonic,
+                 background: Callable[[Callable[[], None]], None] | None = None):
         self.body, self.nav, self.component = body, nav, component
         self.call_soon = call_soon
         self.path = Path(path) if path is not None else Path(params_dir) / "calibration.toml"
         self.source = source
+        self.background = background or _in_a_thread
         self.leg_names = tuple(leg_names)
         if applied is not None:
             self.current = np.array(applied.offsets_rad, dtype=float)
@@ -182,6 +191,12 @@ class OnboardCalibration:
         if not ok:
             self.component.motion_done(token, False, reason or "routine aborted")
             return
+        # the fit takes a while (a second on the robot's computer): off the router's thread, which
+        # keeps routing and keeps the leg loop's heartbeat going meanwhile
+        self.background(lambda: self._fit_and_report(run))
+
+    def _fit_and_report(self, run: _Run) -> None:
+        token = run.token
         try:
             text = self._fit_and_save(run)
         except CalibrationError as exc:
@@ -190,10 +205,14 @@ class OnboardCalibration:
             more = f" {CALIBRATION_RETRYABLE}" if exc.retryable else ""
             self.component.motion_done(token, False, f"{exc} (nothing written){more}")
             return
+        except Exception as exc:        # a write that failed, a bug: the command ends FAILED with it
+            log.exception("calibration fit failed")
+            self.component.motion_done(token, False, f"calibration failed: {exc} (nothing written)")
+            return
         self.component.motion_done(token, True, text)
 
     def _say(self, text: str, severity: int = 6) -> None:
-        self.component.statustext(CALIBRATION_TEXT + text, severity)
+        self.call_soon(lambda: self.component.statustext(CALIBRATION_TEXT + text, severity))
 
     def _fit_and_save(self, run: _Run) -> str:
         holds = run.holds.holds(min_samples=MIN_SAMPLES_PER_HOLD)

@@ -6,13 +6,18 @@ component 1/191 with its supervisor, rotor assist, the ground-pose estimator, li
 the onboard calibration, all on one ``clock`` and all attached to one
 :class:`companion.router.Router`. What it is given decides where it runs:
 
-* real time (:class:`companion.app.CompanionApp`): the Dynamixel driver on a serial port or
-  the emulator's pty, a router whose endpoints are sockets and serial ports, the monotonic
-  clock, and two threads (the leg loop's and the router's);
-* lockstep (:mod:`mav_sim_stub.lockstep`): an in-process servo bus on the MuJoCo joints, a
-  router whose endpoints are in-process socket pairs to the FC stub, the mocap and the
-  experiment's client, and the simulated clock; the runner calls :meth:`Body.tick` and
-  :meth:`Router.run_once` itself.
+* real time (:class:`companion.app.CompanionApp`): the leg loop in a process of its own (the
+  body, the gait engine, the Dynamixel driver on a serial port or the emulator's pty:
+  :class:`companion.leg_loop.legs.ProcessLegs`), a router whose endpoints are sockets and serial
+  ports, the monotonic clock, the router in its thread;
+* lockstep (:mod:`mav_sim_stub.lockstep`): the leg loop in process
+  (:class:`companion.leg_loop.legs.InProcessLegs`) on an in-process servo bus on the MuJoCo
+  joints, a router whose endpoints are in-process socket pairs to the FC stub, the mocap and
+  the experiment's client, and the simulated clock; the runner ticks the legs and runs the
+  router itself.
+
+Either way the supervisor side talks to the legs only through the leg loop's messages
+(:mod:`companion.leg_loop`): the program's ``body`` is a :class:`companion.leg_loop.proxy.BodyProxy`.
 
 Nothing here knows which. The program never opens or closes a port: its caller does.
 """
@@ -24,14 +29,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.body import STARTUP_GUARD_FOOT_M, Body
+from companion.body import STARTUP_GUARD_FOOT_M
 from companion.component import CompanionComponent
 from companion.ground_nav import GroundNav
+from companion.leg_loop.legs import BodySpec
 from companion.line_keeping import LineKeeper
 from companion.onboard_calibration import OnboardCalibration
 from companion.rotor_assist import RotorAssistController
 from companion.router import Router
-from companion.servo.interfaces import ServoBus
 from companion.supervisor import Supervisor, SupervisorConfig
 from foundation.assist_params import AssistParams, load_assist
 from foundation.estimator_params import EstimatorParams, load_estimator
@@ -46,6 +51,7 @@ from foundation.params import (
 )
 
 CALIBRATION_SAMPLE_S = 0.02     # CALIBRATE averages the holds at 50 Hz
+LEG_LOOP_WATCH_S = 0.05         # heartbeat to the leg loop and the assist's state, 20 Hz
 LINE_KEEPING_MODES = ("cycles", "ticks", "trim")
 
 
@@ -100,6 +106,13 @@ class ProgramConfig:
     calibration_path: Path | None = None    # where CALIBRATE writes (default: params folder's calibration.toml)
     calibration_source: str = "robot"       # the written file's ``source``
 
+    def body_spec(self, params: CompanionParams, log_path: Path | None = None, spin_us: float = 500.0) -> BodySpec:
+        """What the leg loop needs to build the body with these options."""
+        return BodySpec(robot=params.robot, gait=params.gait, fault_after_ticks=self.servo_fault_ticks,
+                        feedback_every=self.feedback_every, split_reads=self.split_reads,
+                        min_assist_fraction=params.assist.straight_canter_min_weight_fraction,
+                        spin_us=spin_us, log_path=log_path)
+
     def check(self, control_rate_hz: float) -> None:
         """Raises ValueError for an option out of its range."""
         if self.line_keeping not in LINE_KEEPING_MODES:
@@ -115,30 +128,30 @@ class CompanionProgram:
     Args:
         params: the loaded params.
         config: the program's options.
-        bus: the servo bus, open (the program never closes it).
+        legs: where the leg loop runs (:class:`companion.leg_loop.legs.ProcessLegs` or
+            :class:`~companion.leg_loop.legs.InProcessLegs`), not started yet: the program
+            starts it (the bus opened, the legs read, the return to stance planned if they were
+            elsewhere: :attr:`startup_note`).
         router: the router, its endpoints added ("fc" first); timers are registered on it.
         clock: monotonic seconds for every part (wall clock, or the simulation's).
-
-    After construction the body has read where the legs are and planned the return to stance
-    if they were elsewhere (:attr:`startup_note`); nothing moves until the body is ticked.
+        background: runs long work off the router's thread (the calibration's fit; default: a
+            thread; the lockstep runner runs it at once, so the run stays deterministic).
 
     Raises:
-        ValueError: a config option out of range. ServoFault: the bus cannot be read.
-        GaitReachError: the measured pose is unsolvable.
+        ValueError: a config option out of range. ServoFault: the bus cannot be opened or read.
+        GaitReachError: the measured pose is unsolvable. RealTimeError: a priority refused.
     """
 
-    def __init__(self, params: CompanionParams, config: ProgramConfig, bus: ServoBus, router: Router, *,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
-                 log_path: Path | None = None):
+    def __init__(self, params: CompanionParams, config: ProgramConfig, legs, router: Router, *,
+                 clock: Callable[[], float] = time.monotonic,
+                 background: Callable[[Callable[[], None]], None] | None = None):
         gait = params.gait
         config.check(gait.common.control_rate_hz)
         self.params, self.config, self.router, self.clock = params, config, router, clock
         assist = params.assist
-        self.body = body = Body(params.robot, gait, bus, log_path=log_path,
-                                fault_after_ticks=config.servo_fault_ticks, feedback_every=config.feedback_every,
-                                split_reads=config.split_reads, clock=clock, sleep=sleep,
-                                min_assist_fraction=assist.straight_canter_min_weight_fraction)
-        self.startup_note = body.startup()
+        self.legs = legs
+        self.body = body = legs.start()
+        self.startup_note = body.startup_note
         self.component = comp = CompanionComponent(Supervisor(SupervisorConfig(
             on_gcs_loss=config.on_gcs_loss, max_rotor_assist=assist.max_weight_fraction,
             default_rotor_assist=assist.default_weight_fraction,
@@ -175,10 +188,12 @@ class CompanionProgram:
         self.calibrator = OnboardCalibration(body, nav, comp, router.call_soon, params_dir=params.params_dir,
                                              applied=params.calibration, leg_names=robot.leg_names,
                                              path=config.calibration_path, source=config.calibration_source,
-                                             clock=clock)
+                                             clock=clock, background=background)
         body.calibrator = self.calibrator
         comp.calibration_pose_check = nav.external_pose_problem
         comp.ground_pose = nav.ground_pose
         router.call_every(CALIBRATION_SAMPLE_S, self.calibrator.sample)
-        if not body.engine.is_standing and body.startup_offset_m > STARTUP_GUARD_FOOT_M:
+        # the leg loop's heartbeat, the assist's state for the gait's hand-over, its watchdog
+        router.call_every(LEG_LOOP_WATCH_S, body.watch)
+        if not body.started.standing and body.startup_offset_m > STARTUP_GUARD_FOOT_M:
             comp.startup_return()                # restarted mid-motion: the supervisor must know

@@ -45,6 +45,29 @@ return to the safe stance leg by leg, refuse motion until cleared; low battery -
 takeoff, and land (NAV_LAND to the FC) if flying.
 """
 
+from foundation.protocol import (  # noqa: F401 (the requests it takes, as the module always offered them)
+    FRAME_LOCAL_NED,
+    LEG_NAMES,
+    MAX_WALK_DISTANCE_M,
+    PLAN_AUTO,
+    WALK_TO_APPROACH_GAIT,
+    WALK_TO_JOIN_M,
+    WALK_TO_MAX_LEGS,
+    CalibrateRequest,
+    Faults,
+    GripperRequest,
+    GroundPose,
+    LimbMoveRequest,
+    MavResult,
+    Request,
+    RotorAssistRequest,
+    StopAndStandRequest,
+    TurnRequest,
+    WalkRequest,
+    WalkToRequest,
+)
+from foundation.protocol import SupervisorState as S  # noqa: F401
+
 from .machine import Supervisor, step  # noqa: F401 (the state machine)
 from .vocabulary import (  # noqa: F401 (the supervisor's vocabulary, re-exported)
     COPTER_MODE_LAND,

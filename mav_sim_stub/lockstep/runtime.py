@@ -11,7 +11,8 @@ Every message crosses as bytes through the companion's router, as on the robot.
 
 One control period (:meth:`step`, 1 / control rate, the paper's 5 ms):
 
-1. the body ticks (servo feedback in, the gait engine, goals out; the next read requested);
+1. the leg loop takes the messages the program sent it and ticks (servo feedback in, the gait
+   engine, goals out; the next read requested), and the program takes its report;
 2. the router runs once (every message that arrived, every timer due: the component's
    telemetry and watchdogs, the estimator's forward, line keeping, rotor assist, calibration);
 3. the client reads what came back and sends its heartbeat when due;
@@ -33,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.leg_loop.legs import InProcessLegs
 from companion.program import CompanionParams, CompanionProgram, ProgramConfig
 from companion.router import Router
 from foundation.errors import MorphoGearError
@@ -137,8 +139,10 @@ class LockstepSim:
             self._mocap_source = MocapSource(vehicle_pose_fn(vehicle), rate_hz=mocap.rate_hz,
                                              position_sigma_m=mocap.position_sigma_m, seed=mocap.seed)
         self.bus = InProcessServoBus(params.robot, world_robot, vehicle, clock)
-        self.program = CompanionProgram(params, config, self.bus, self.router, clock=clock,
-                                        sleep=self._no_sleep)
+        self.legs = InProcessLegs(config.body_spec(params), self.bus, clock=clock)
+        self.program = CompanionProgram(params, config, self.legs, self.router, clock=clock,
+                                        background=lambda fn: fn())
+        self.body = self.legs.body          # the leg loop's own body (the program sees its proxy)
         self.fall = fall or FallCriteria()
         self._start_height_m = -float(vehicle.pose_ned()[0][2])
         self.max_tilt_rad = 0.0
@@ -152,10 +156,6 @@ class LockstepSim:
         a, b = socket_pair()
         self._socks += [a, b]
         return a, b
-
-    @staticmethod
-    def _no_sleep(_s: float) -> None:
-        raise RuntimeError("the lockstep runner ticks the body itself; its real-time loop must not run")
 
     @property
     def time_s(self) -> float:
@@ -185,7 +185,7 @@ class LockstepSim:
             raise self.ended from exc
 
     def _step(self) -> None:
-        self.program.body.tick()
+        self.legs.step()
         self.router.run_once(0.0)
         self.client.tick(self.time_s)
         v, fc = self.vehicle, self.fc

@@ -76,6 +76,14 @@ def register(sub) -> None:
                    help="run the 200 Hz leg loop under Linux SCHED_FIFO at priority N (1-99), so no other "
                         "process delays a tick; needs CAP_SYS_NICE (root, setcap or an rtprio limit). "
                         "Refused with exit 2 if the OS does not allow it (default: normal scheduling)")
+    p.add_argument("--leg-loop", choices=("process", "thread"), default="process",
+                   help="where the 200 Hz leg loop, the gait engine and the servo driver run: a process of their "
+                        "own (default), so nothing that arrives on a MAVLink link shares their interpreter, with a "
+                        "watchdog on both sides (a silent supervisor side sends the legs to the safe stance; a dead "
+                        "leg loop is reported and started again); or a thread of this process (benches that time "
+                        "the body's own tick)")
+    p.add_argument("--leg-loop-cpu", type=int, metavar="N", default=None,
+                   help="pin the leg loop's process to CPU N (default: the OS decides)")
     p.set_defaults(func=run)
 
 
@@ -95,13 +103,13 @@ LOOP_REPORT_S = 10.0
 def loop_report(app) -> str:
     """One line on the 200 Hz loop and the servo bus since start (``bench/soak.py`` reads it):
     ticks, deadline misses (a tick that ended after the next one was due), servo read/write
-    errors (each already retried by the driver), driver retries, tick start lateness p99/max."""
+    errors (each already retried by the driver), driver retries, tick start lateness p99/max,
+    as the leg loop's last tick reported them."""
     st = app.body.stats
-    late = sorted(st.lateness_s[-2000:]) or [0.0]
-    p99 = late[min(len(late) - 1, int(0.99 * len(late)))]
     return (f"loop: ticks {st.ticks}, deadline misses {st.deadline_misses}, servo errors {st.servo_errors}, "
-            f"bus retries {app.bus.stats['retries'] if app.bus is not None else 0}, "
-            f"lateness p99 {p99 * 1e3:.2f} ms max {late[-1] * 1e3:.2f} ms (last {len(late)} ticks)")
+            f"bus retries {st.bus_retries}, "
+            f"lateness p99 {st.lateness_p99_ms:.2f} ms max {st.lateness_max_ms:.2f} ms (last {st.lateness_samples} ticks), "
+            f"tick p50 {st.duration_p50_ms:.2f} ms p99 {st.duration_p99_ms:.2f} ms")
 
 
 def _opt(v: str | None) -> str | None:
@@ -130,11 +138,13 @@ def run(args) -> int:
                           scripts_allow_remote=args.scripts_allow_remote,
                           rt_priority=args.rt_priority, feedback_every=args.feedback_every,
                           split_reads=not args.blocking_reads, spin_us=args.spin_us,
-                          body_trim_hz=args.body_trim_hz, line_keeping=args.line_keeping)
+                          body_trim_hz=args.body_trim_hz, line_keeping=args.line_keeping,
+                          leg_loop=args.leg_loop, leg_loop_cpu=args.leg_loop_cpu)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with CompanionApp(cfg) as app:
         print(f"companion 1/191 up: FC {cfg.fc}, servos {cfg.servos} ({app.startup_note})", flush=True)
+        print(f"  leg loop: {'process' if cfg.leg_loop == 'process' else 'thread of process'} {app.legs.pid}", flush=True)
         for name in ("scripts", "gcs"):
             if getattr(cfg, name):
                 note = {"scripts": " (loopback peers only)" if not cfg.scripts_allow_remote else

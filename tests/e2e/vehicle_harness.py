@@ -245,16 +245,23 @@ class VehicleLink:
 class Vehicle:
     """Context manager: the two processes and a :class:`VehicleLink`, logs under ``out``."""
 
-    def __init__(self, out: Path):
+    def __init__(self, out: Path, truth: bool = False):
         self.out = Path(out)
         self.procs: list = []
         self.link: VehicleLink | None = None
         self.standing_down_m = 0.0
+        self.truth: MocapTruth | None = None
+        self._want_truth = truth
 
     def __enter__(self) -> Vehicle:
         port = free_port(socket.SOCK_DGRAM)
+        self.fc_port = free_port()
+        sim_args: tuple[str, ...] = ()
+        if self._want_truth:
+            self.truth = MocapTruth()
+            sim_args = ("--mocap", f"udpout:127.0.0.1:{self.truth.port}", "--mocap-hz", "50")
         try:
-            self.procs, _ = start_vehicle(self.out, free_port(), port)
+            self.procs, _ = start_vehicle(self.out, self.fc_port, port, sim_args=sim_args)
             self.link = VehicleLink(port)
             self.link.wait_ready()
             time.sleep(1.0)                   # the companion has taken its stance
@@ -268,6 +275,24 @@ class Vehicle:
         if self.link is not None:
             self.link.close()
         stop_all(self.procs)
+        if self.truth is not None:
+            self.truth.close()
+
+    @property
+    def companion(self):
+        """The companion's process (its main: router, component, supervisor, estimator)."""
+        return self.procs[-1]
+
+    def leg_loop_pids(self) -> list[int]:
+        """The leg loop processes the companion reported, in order (a restart adds one)."""
+        text = self.companion_log()
+        return [int(x) for x in re.findall(r"leg loop: process (\d+)", text)] + \
+            [int(x) for x in re.findall(r"leg loop process \d+ ended .* new one \(process (\d+)\)", text)]
+
+    def fc_truth(self) -> FcTruth:
+        """A link straight to the FC stub (its TCP server takes any number of clients), not
+        through the companion: what the vehicle does while the companion cannot say."""
+        return FcTruth(self.fc_port)
 
     def sim_log(self) -> str:
         return (self.out / "sim.log").read_text(errors="replace")
@@ -289,6 +314,77 @@ class Vehicle:
                 text = joiner.take(m)
                 if text is not None:
                     out.append(text)
+
+
+class MocapTruth:
+    """The sim's truth pose (``morphogear sim --mocap``, 0.3 mm noise) on a UDP port of the
+    test's own: where the body is, whatever the companion and the FC's estimate say."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self._mav = mavutil.mavlink.MAVLink(None)
+        self.samples: list[tuple[float, float, float]] = []      # t, north, east
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, name="mocap-truth", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(4096)
+            except (TimeoutError, OSError):
+                continue
+            for m in self._mav.parse_buffer(data) or []:
+                if m.get_type() == "ATT_POS_MOCAP":
+                    self.samples.append((time.monotonic(), m.x, m.y))
+
+    def moved_m(self, t0: float, t1: float) -> float:
+        """How far the body went between t0 and t1 (first to last sample)."""
+        s = [x for x in list(self.samples) if t0 <= x[0] <= t1]
+        if len(s) < 5:
+            raise AssertionError(f"only {len(s)} truth samples between {t0:.1f} and {t1:.1f}")
+        return math.hypot(s[-1][1] - s[0][1], s[-1][2] - s[0][2])
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sock.close()
+
+
+class FcTruth:
+    """The FC stub's LOCAL_POSITION_NED and ATTITUDE, read on a TCP link of its own."""
+
+    def __init__(self, fc_port: int):
+        self.mav = mavutil.mavlink_connection(f"tcp:127.0.0.1:{fc_port}", source_system=250, source_component=190)
+        self.samples: list[tuple[float, float, float, float, float]] = []    # t, north, east, roll, pitch
+        self._att = (0.0, 0.0)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, name="fc-truth", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            try:
+                m = self.mav.recv_match(type=["LOCAL_POSITION_NED", "ATTITUDE"], blocking=True, timeout=0.2)
+            except OSError:
+                return
+            if m is None:
+                continue
+            if m.get_type() == "ATTITUDE":
+                self._att = (m.roll, m.pitch)
+            else:
+                self.samples.append((time.monotonic(), m.x, m.y, *self._att))
+
+    def between(self, t0: float, t1: float) -> list[tuple[float, float, float, float, float]]:
+        return [s for s in list(self.samples) if t0 <= s[0] <= t1]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.mav.close()
 
 
 def report(name: str, **figures) -> None:

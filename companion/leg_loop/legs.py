@@ -1,0 +1,203 @@
+"""Where the leg loop runs: its own process on the robot, the caller's thread in lockstep.
+
+Both give the supervisor side a :class:`companion.leg_loop.proxy.BodyProxy` joined to a
+:class:`companion.leg_loop.host.LoopHost` around the body; only the channel and who ticks
+differ.
+
+* :class:`ProcessLegs` (the companion in real time): a process of its own (``spawn``), which
+  opens the servo bus, starts the body from the measured pose and runs its 200 Hz loop, so no
+  MAVLink traffic shares its interpreter; a pipe carries the messages. If the process dies, the
+  supervisor side reports the servo fault and starts a new one (which starts from where the
+  legs are, as any start-up does). ``thread=True`` runs the same host in this process instead
+  (benches that time the body's own tick).
+* :class:`InProcessLegs` (the lockstep runner): host and proxy on an in-process channel; the
+  runner calls :meth:`InProcessLegs.step` once per control period.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from companion.body import Body
+from foundation.params import GaitParams, RobotParams
+
+from . import messages as M
+from .channel import PipeEnd, local_pair
+from .host import WATCHDOG_S, LoopHost
+from .proxy import BodyProxy
+
+log = logging.getLogger(__name__)
+
+START_TIMEOUT_S = 60.0          # opening the bus (ping, model checks, limits, torque) and the start-up
+STOP_TIMEOUT_S = 3.0
+
+
+@dataclass(frozen=True)
+class BodySpec:
+    """What the body needs besides its bus: the params and the loop's options."""
+
+    robot: RobotParams
+    gait: GaitParams
+    fault_after_ticks: int = 3
+    feedback_every: int = 2
+    split_reads: bool = True
+    min_assist_fraction: float | None = None
+    spin_us: float = 500.0
+    log_path: Path | None = None
+
+    def body(self, bus, clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> Body:
+        b = Body(self.robot, self.gait, bus, log_path=self.log_path, fault_after_ticks=self.fault_after_ticks,
+                 feedback_every=self.feedback_every, split_reads=self.split_reads, clock=clock, sleep=sleep,
+                 min_assist_fraction=self.min_assist_fraction)
+        b.spin_s = self.spin_us * 1e-6
+        return b
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """How the leg loop opens the servo bus (the Dynamixel driver)."""
+
+    port: str
+    latency_timer_ms: float = 16.0
+    torque_on_exit: str = "hold"
+
+
+class InProcessLegs:
+    """Host and proxy in one thread, for the lockstep runner (see the module doc)."""
+
+    def __init__(self, spec: BodySpec, bus, *, clock: Callable[[], float]):
+        a, b = local_pair()
+        self.body = spec.body(bus, clock=clock, sleep=_no_sleep)
+        self.host = LoopHost(self.body, a, clock=clock)
+        self.proxy = BodyProxy(spec.robot, spec.gait, b, clock=clock, min_assist_fraction=spec.min_assist_fraction)
+
+    def start(self) -> BodyProxy:
+        self.host.startup()
+        self.proxy.wait_started(1.0)
+        return self.proxy
+
+    def step(self) -> None:
+        """One control period: the host takes its messages and ticks; the proxy takes the reports."""
+        self.host.step()
+        self.proxy.pump()
+
+    def close(self) -> None:
+        self.body.close()
+
+
+def _no_sleep(_s: float) -> None:
+    raise RuntimeError("the lockstep runner ticks the body itself; its real-time loop must not run")
+
+
+def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | None, cpu: int | None) -> None:
+    """The leg loop process's main: open the bus, start the body, run until told to stop (or the
+    supervisor side's end of the pipe closes). Every start-up error goes back as StartFailed."""
+    from companion.servo.driver import DynamixelBus
+
+    logging.basicConfig(level=logging.WARNING, format="leg loop: %(levelname)s %(message)s", stream=sys.stderr)
+    # alone in its interpreter but for its reader and sender threads: a short switch interval
+    # lets a servo reply through at once
+    sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {cpu})
+    channel = PipeEnd(conn)
+    bus = DynamixelBus(body_spec.robot, bus_spec.port, latency_timer_ms=bus_spec.latency_timer_ms,
+                       torque_on_close=bus_spec.torque_on_exit, torque_on_error=bus_spec.torque_on_exit)
+    try:
+        bus.open()
+    except Exception as exc:
+        channel.send(M.StartFailed.of(exc))
+        return
+    host = None
+    try:
+        host = LoopHost(body_spec.body(bus), channel, watchdog_s=WATCHDOG_S)
+        host.startup()
+        host.start(rt_priority=rt_priority)
+    except Exception as exc:
+        channel.send(M.StartFailed.of(exc))
+        bus.close()
+        return
+    try:
+        host.wait()
+    finally:
+        host.close()
+        bus.close()
+
+
+class ProcessLegs:
+    """The leg loop in its own process (see the module doc).
+
+    Args:
+        body_spec, bus_spec: the body's params and options, the servo bus's port and policy.
+        clock: the supervisor side's clock.
+        rt_priority: SCHED_FIFO priority of the 200 Hz loop thread (None: normal scheduling).
+        cpu: pin the process to this CPU (None: the OS decides).
+        thread: run the host in this process, in threads (same messages, same pipe).
+    """
+
+    def __init__(self, body_spec: BodySpec, bus_spec: BusSpec, *, clock: Callable[[], float] = time.monotonic,
+                 rt_priority: int | None = None, cpu: int | None = None, thread: bool = False):
+        self.body_spec, self.bus_spec = body_spec, bus_spec
+        self.rt_priority, self.cpu, self.thread = rt_priority, cpu, thread
+        self.proxy = BodyProxy(body_spec.robot, body_spec.gait, None, clock=clock,
+                               min_assist_fraction=body_spec.min_assist_fraction)
+        self.proxy.on_silent = self._on_silent
+        self.process = None
+        self.restarts = 0
+        self._lock = threading.Lock()
+
+    @property
+    def pid(self) -> int | None:
+        return self.process.pid if self.process is not None and not self.thread else os.getpid()
+
+    def _spawn(self) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        mine, theirs = ctx.Pipe(duplex=True)
+        args = (self.body_spec, self.bus_spec, theirs, self.rt_priority, self.cpu)
+        if self.thread:
+            self.process = threading.Thread(target=run_host, args=args, name="leg-loop", daemon=True)
+        else:
+            self.process = ctx.Process(target=run_host, args=args, name="morphogear-leg-loop", daemon=True)
+        self.process.start()
+        self.proxy.channel = PipeEnd(mine)
+
+    def start(self) -> BodyProxy:
+        """Start the leg loop and wait for its start-up. Raises the start-up's error
+        (ServoFault, RealTimeError, ...) or TimeoutError."""
+        self._spawn()
+        self.proxy.wait_started(START_TIMEOUT_S)
+        self.proxy.start_reader()
+        return self.proxy
+
+    @property
+    def alive(self) -> bool:
+        return self.process is not None and self.process.is_alive()
+
+    def _on_silent(self, why: str) -> None:
+        """The leg loop stopped ticking: if its process is gone, start another (router thread)."""
+        with self._lock:
+            if self.alive:
+                return          # still there (stalled): its own watchdog is the legs' safety
+            old, code = self.pid, getattr(self.process, "exitcode", None)
+            self.restarts += 1
+            self.proxy.started = None
+            self._spawn()
+            log.warning("leg loop process %s ended (exit code %s): started a new one (process %s)", old, code,
+                        self.pid)
+            # the reader thread reads the new channel; the new start-up reports itself there
+
+    def close(self) -> None:
+        self.proxy.close()
+        if self.process is not None:
+            self.process.join(STOP_TIMEOUT_S)
+            if not self.thread and self.process.is_alive():
+                self.process.terminate()
+                self.process.join(1.0)

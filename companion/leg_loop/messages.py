@@ -1,0 +1,174 @@
+"""The typed messages between the companion's two sides: the leg loop and the rest.
+
+The leg loop (the 200 Hz body tick, the gait engine, the servo driver: :mod:`.host`) and the
+supervisor side (the router, the component and its supervisor, the estimator, line keeping,
+rotor assist, calibration: :mod:`.proxy`) exchange only these frozen dataclasses, over a pipe
+between two processes on the robot, or in process in the lockstep runner (:mod:`.channel`).
+
+Supervisor side -> leg loop: :class:`Execute` (a motion action of the supervisor),
+:class:`Trim`, :class:`Correct` (line keeping), :class:`AssistState` (what rotor assist is
+doing), :class:`PlayRoutine` / :class:`AbortRoutine` (calibration), :class:`Heartbeat`,
+:class:`Stop`.
+
+Leg loop -> supervisor side: :class:`Started` / :class:`StartFailed` (once), :class:`Tick`
+(every control tick: the engine's state, fresh feedback, the loop's counters), and the events:
+:class:`Done`, :class:`RoutineDone`, :class:`Fault`, :class:`FaultCleared`,
+:class:`FeetLoaded`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+# ---- supervisor side -> leg loop -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Execute:
+    """A supervisor action the leg loop carries out (StartGait, StartTurn, StopGait, HaltAndStand,
+    MoveToPose, MoveLimb, SetGripper)."""
+
+    action: object
+
+
+@dataclass(frozen=True)
+class Trim:
+    total_lateral_m: float
+    total_yaw_rad: float
+
+
+@dataclass(frozen=True)
+class Correct:
+    lateral_m: float
+    heading_rad: float
+
+
+@dataclass(frozen=True)
+class AssistState:
+    """What the rotor-assist controller (supervisor side) is doing, for the gait's hand-over."""
+
+    engaged: bool = False
+    ready: bool = False
+    failure: str = ""
+    target: float = 0.0
+
+
+@dataclass(frozen=True)
+class PlayRoutine:
+    token: int
+    plan: object            # companion.calibration.RoutinePlan
+
+
+@dataclass(frozen=True)
+class AbortRoutine:
+    token: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    """The supervisor side is alive (the leg loop's watchdog reads it)."""
+
+
+@dataclass(frozen=True)
+class Stop:
+    """Stop the loop and close the bus with its shutdown torque policy."""
+
+
+# ---- leg loop -> supervisor side -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Started:
+    note: str                   # what the start-up did ("standing", "returning to stance ...")
+    offset_m: float             # farthest foot from its stance position at start-up
+    standing: bool              # the engine stands (no return under way)
+
+
+@dataclass(frozen=True)
+class StartFailed:
+    kind: str                   # the exception's class name
+    message: str
+    servo: tuple | None = None  # a ServoFault's (servo_id, kind, detail)
+
+    @classmethod
+    def of(cls, exc: BaseException) -> StartFailed:
+        servo = (exc.servo_id, exc.kind, exc.detail) if hasattr(exc, "kind") and hasattr(exc, "detail") else None
+        return cls(type(exc).__name__, str(exc), servo)
+
+
+@dataclass(frozen=True)
+class LoopCounters:
+    ticks: int = 0
+    deadline_misses: int = 0
+    servo_errors: int = 0
+    trims: int = 0
+    trims_saturated: int = 0
+    trims_refused: int = 0
+    corrections: int = 0
+    corrections_refused: int = 0
+    bus_retries: int = 0
+    lateness_p99_ms: float = 0.0
+    lateness_max_ms: float = 0.0
+    lateness_samples: int = 0
+    duration_p50_ms: float = 0.0           # how long a tick takes (the real-time loop only)
+    duration_p99_ms: float = 0.0
+    duration_max_ms: float = 0.0
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One control tick's report."""
+
+    time_s: float
+    engine: object                          # modes.walk.gait.GaitOutput of this tick
+    trim: object                            # modes.walk.gait.TrimStatus
+    walk_direction_rad: float | None
+    limb_leg: int | None
+    feedback: object | None                 # JointFeedback, when this tick read fresh positions
+    joint_samples: tuple = ()               # (time, legs (4, 3), planned contacts (4,)) for the estimator
+    progress: tuple[int, float] | None = None   # (token, fraction) of the running motion
+    routine_clock: tuple[int, float] | None = None
+    counters: LoopCounters = field(default_factory=LoopCounters)
+
+
+@dataclass(frozen=True)
+class Done:
+    token: int
+    ok: bool
+    reason: str
+
+
+@dataclass(frozen=True)
+class RoutineDone:
+    token: int
+    ok: bool
+    reason: str
+
+
+@dataclass(frozen=True)
+class Fault:
+    reason: str
+
+
+@dataclass(frozen=True)
+class FaultCleared:
+    pass
+
+
+@dataclass(frozen=True)
+class FeetLoaded:
+    count: int
+
+
+def percentiles_ms(values_s: list[float], window: int = 2000) -> tuple[float, float, float, int]:
+    """(p50, p99, max) in ms and the count, of the last ``window`` values (s)."""
+    v = sorted(values_s[-window:]) or [0.0]
+    def q(f):
+        return float(v[min(len(v) - 1, int(f * len(v)))] * 1e3)
+    return q(0.5), q(0.99), float(v[-1] * 1e3), len(values_s[-window:])
+
+
+__all__ = ["AbortRoutine", "AssistState", "Correct", "Done", "Execute", "Fault", "FaultCleared", "FeetLoaded",
+           "Heartbeat", "LoopCounters", "PlayRoutine", "RoutineDone", "StartFailed", "Started", "Stop", "Tick",
+           "Trim", "percentiles_ms"]
