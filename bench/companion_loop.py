@@ -2,12 +2,14 @@
 
 ``morphogear sim`` runs as its own process (FC stub on MuJoCo, the 16 servos on a pty with
 wire-time emulation at the params' 1 Mbps); the companion runs in this process (FC link over
-TCP, router, component, body: gait engine + the real Dynamixel driver), and a MAVLink client
-asks it, over the script endpoint, to trot for ``--seconds``. Prints the loop's achieved rate,
-the lateness of each tick's start against its deadline (p50 / p99 / max, i.e. jitter), deadline
-misses, lost servo replies, and the load average.
+TCP, router, component) with its leg loop (body: gait engine + the real Dynamixel driver) in a
+process of its own (``--leg-loop process``, the default) or a thread of this one (``thread``),
+and a MAVLink client asks it, over the script endpoint, to trot for ``--seconds``. Prints the
+loop's achieved rate, the lateness of each tick's start against its deadline (p99 / max over the
+last 2,000 ticks, i.e. jitter), how long a tick takes, deadline misses, lost servo replies, and
+the load average, as the leg loop reports them.
 
-    python bench/companion_loop.py [--seconds 20] [--rt-priority 50 --servo-rt-priority 60] [--hogs 2]
+    python bench/companion_loop.py [--seconds 20] [--leg-loop thread] [--rt-priority 50 --servo-rt-priority 60] [--hogs 2]
 
 For routing throughput and latency against MAVProxy see ``bench/router_throughput.py``.
 """
@@ -34,14 +36,13 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0, help="walking time measured (default 20)")
     ap.add_argument("--feedback-every", type=int, default=None,
                     help="read positions every N ticks (default: the companion's, CompanionConfig.feedback_every)")
-    ap.add_argument("--health-every", type=int, default=8, help="one servo's health every N ticks (default 8)")
+    ap.add_argument("--leg-loop", choices=("process", "thread"), default="process",
+                    help="the leg loop in a process of its own (default) or a thread of the companion's")
     ap.add_argument("--blocking-reads", action="store_true",
                     help="read positions inside the tick, waiting for the replies (the companion's --blocking-reads); "
                          "default: split reads, requested at a tick's end and taken at the next tick's start")
     ap.add_argument("--spin-us", type=float, default=None, metavar="US",
                     help="wake this many microseconds before each deadline and spin to it (default: the companion's)")
-    ap.add_argument("--gil-switch-us", type=float, default=None, metavar="US",
-                    help="sys.setswitchinterval of the companion's process (default: the companion's, 500 us)")
     ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
                     help="run the loop thread under SCHED_FIFO priority N, as `morphogear companion --rt-priority` (needs root/CAP_SYS_NICE)")
     ap.add_argument("--servo-rt-priority", type=int, default=None, metavar="N",
@@ -82,34 +83,10 @@ def main() -> None:
             wait_line(sim, sim_log, r"ready", 60.0)
         cfg = CompanionConfig(fc=f"tcp:127.0.0.1:{fc_port}", servos=pty, scripts=f"udpout:127.0.0.1:{udp_port}",
                               gcs=None, log_dir=None, servo_latency_ms=4.0, rt_priority=args.rt_priority,
-                              split_reads=not args.blocking_reads,
-                              **({} if args.spin_us is None else {"spin_us": args.spin_us}))
+                              split_reads=not args.blocking_reads, leg_loop=args.leg_loop,
+                              **({} if args.spin_us is None else {"spin_us": args.spin_us}),
+                              **({} if args.feedback_every is None else {"feedback_every": args.feedback_every}))
         with CompanionApp(cfg) as app:
-            if args.feedback_every is not None:
-                app.body.feedback_every = args.feedback_every
-            app.body.health_every = args.health_every
-            if args.gil_switch_us is not None:
-                sys.setswitchinterval(args.gil_switch_us * 1e-6)
-            durations = []
-            tick = app.body.tick
-
-            def timed_tick():
-                t = time.perf_counter()
-                tick()
-                durations.append(time.perf_counter() - t)
-            app.body.tick = timed_tick
-            parts = {"read_feedback": [], "request_feedback": [], "collect_feedback": [],
-                     "write_goals": [], "read_health": [], "request_health": [], "collect_health": []}
-            for name in parts:
-                fn = getattr(app.bus, name)
-
-                def timed(*a, _fn=fn, _name=name, **k):
-                    t = time.perf_counter()
-                    try:
-                        return _fn(*a, **k)
-                    finally:
-                        parts[_name].append(time.perf_counter() - t)
-                setattr(app.bus, name, timed)
             gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{udp_port}", source_system=255, source_component=190)
             gcs.wait_heartbeat(timeout=10)
             time.sleep(3.0)                       # the body settles into its stance
@@ -118,33 +95,29 @@ def main() -> None:
             t_end = time.monotonic() + 3.0
             while time.monotonic() < t_end and app.body.engine.state != "walking":
                 time.sleep(0.05)
-            stats = app.body.stats
-            n0, late0, miss0, err0 = stats.ticks, len(stats.lateness_s), stats.deadline_misses, stats.servo_errors
+            s0 = app.body.stats
             t0, cpu0 = time.monotonic(), time.process_time()
             time.sleep(args.seconds)
             dt = time.monotonic() - t0
             cpu = (time.process_time() - cpu0) / dt
-            ticks = stats.ticks - n0
-            late = sorted(stats.lateness_s[late0:])
-            misses = stats.deadline_misses - miss0
-            errors = stats.servo_errors - err0
+            s1 = app.body.stats
             state = app.body.engine.state
+        ticks = s1.ticks - s0.ticks
+        misses = s1.deadline_misses - s0.deadline_misses
+        errors = s1.servo_errors - s0.servo_errors
         rate = ticks / dt
-        p = lambda q: late[min(len(late) - 1, int(q * len(late)))] * 1e3  # noqa: E731
-        print(f"engine state while measured: {state}; {ticks} ticks in {dt:.1f} s")
-        print(f"positions read every {app.body.feedback_every} tick(s), health every {app.body.health_every}, "
-              f"{'split reads (requested at a tick end, taken at the next start)' if app.body.split_reads else 'blocking reads'}")
-        print(f"control loop rate     {rate:8.1f} Hz   (declared {app.body.rate_hz:.0f} Hz, ratio {rate / app.body.rate_hz:.3f})")
-        print(f"tick start lateness   p50 {p(0.5):6.3f} ms   p99 {p(0.99):6.3f} ms   max {late[-1] * 1e3:6.3f} ms")
-        d = sorted(durations[-ticks:])
-        print(f"tick duration         p50 {d[len(d) // 2] * 1e3:6.3f} ms   p99 {d[int(0.99 * len(d))] * 1e3:6.3f} ms   max {d[-1] * 1e3:6.3f} ms")
-        for name, v in parts.items():
-            v = sorted(v[-ticks:])
-            if v:
-                print(f"  {name:14}      p50 {v[len(v) // 2] * 1e3:6.3f} ms   p99 {v[int(0.99 * len(v))] * 1e3:6.3f} ms   ({len(v)} calls)")
-        print(f"companion CPU         {cpu:.0%} of one core (loop, router, estimator; spin {app.body.spin_s * 1e6:.0f} us a tick)")
+        print(f"engine state while measured: {state}; {ticks} ticks in {dt:.1f} s; leg loop: {args.leg_loop}")
+        print(f"positions read every {cfg.feedback_every} tick(s), "
+              f"{'split reads (requested at a tick end, taken at the next start)' if cfg.split_reads else 'blocking reads'}")
+        print(f"control loop rate     {rate:8.1f} Hz   (declared 200 Hz, ratio {rate / 200.0:.3f})")
+        print(f"tick start lateness   p99 {s1.lateness_p99_ms:6.3f} ms   max {s1.lateness_max_ms:6.3f} ms "
+              f"(last {s1.lateness_samples} ticks)")
+        print(f"tick duration         p50 {s1.duration_p50_ms:6.3f} ms   p99 {s1.duration_p99_ms:6.3f} ms   "
+              f"max {s1.duration_max_ms:6.3f} ms")
+        print(f"companion CPU         {cpu:.0%} of one core (router, component, estimator"
+              f"{', and the leg loop' if args.leg_loop == 'thread' else '; the leg loop is another process'})")
         print(f"deadline misses       {misses} ({misses / max(ticks, 1):.2%} of ticks)")
-        print(f"lost servo replies    {errors} ticks with a failed read/write")
+        print(f"lost servo replies    {errors} ticks with a failed read/write, {s1.bus_retries} bus retries")
         print(f"load average          {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores; the sim shares them"
               f"{f', {args.hogs} busy-loop hogs' if args.hogs else ''}; loop scheduling "
               f"{f'SCHED_FIFO {args.rt_priority}' if args.rt_priority else 'normal'}, emulator "

@@ -63,6 +63,7 @@ from companion.supervisor import (
     HaltAndStand,
     MoveLimb,
     MoveToPose,
+    RebootServo,
     SetGripper,
     SetRotorAssist,
     StartCalibration,
@@ -85,6 +86,9 @@ STARTUP_GUARD_FOOT_M = 0.01
 
 # a routine that arrives while the legs settle into stance (a start-up return) waits this long
 ROUTINE_SETTLE_WAIT_S = 10.0
+# a rebooted servo answers again, with its RAM at the defaults, within this (an MX boots in tens
+# of ms); its torque is switched back on after it
+REBOOT_BOOT_S = 0.5
 
 HW_ERROR_NAMES = {0: "input voltage", 2: "overheating", 3: "motor encoder", 4: "electrical shock",
                   5: "overload"}
@@ -171,6 +175,9 @@ class Body:
         self._health_next = 0
         self._health_latest: dict = {}
         self._knee_ids = {robot.servo(leg, "knee").id for leg in robot.leg_names}
+        # servo id -> (leg name, joint, that leg's knee id)
+        self._servo_of = {s.id: (s.leg, s.joint, robot.servo(s.leg, "knee").id) for s in robot.servos}
+        self._rebooting: tuple[int, int, float] | None = None   # (token, servo id, boot done at)
         self.load_threshold = load_threshold
         if fault_after_ticks < 1:
             raise ValueError(f"fault_after_ticks must be >= 1, got {fault_after_ticks}")
@@ -309,6 +316,9 @@ class Body:
             if not 0 <= action.leg_index < 4:
                 raise BodyError(f"no gripper {action.leg_index + 1}")
             self._grip_goal[action.leg_index] = self._g_closed if action.grab else self._g_open
+        elif isinstance(action, RebootServo):
+            self._check_reboot(action.servo_id)
+            self._actions.put(("reboot", action.token, action.servo_id))
         elif isinstance(action, StartCalibration):
             if self.calibrator is None:
                 raise BodyError("calibration is not wired to the estimator in this body")
@@ -321,6 +331,28 @@ class Body:
             self.assist.set(action.weight_fraction, cut=action.cut)
         else:
             raise BodyError(f"unsupported action {type(action).__name__}")
+
+    def _check_reboot(self, servo_id: int) -> None:
+        """Refuse to reboot a servo whose leg carries weight: its torque goes off for the boot.
+
+        Raises:
+            BodyError: no such servo, a reboot under way, or its leg's knee is loaded (or its
+                load not known yet).
+        """
+        if servo_id not in self._servo_of:
+            raise BodyError(f"no servo {servo_id} on this robot")
+        if self._rebooting is not None:
+            raise BodyError(f"servo {self._rebooting[1]} is rebooting")
+        leg, joint, knee = self._servo_of[servo_id]
+        if joint == "gripper":
+            return
+        h = self._health_latest.get(knee)
+        if h is None:
+            raise BodyError(f"servo {servo_id} ({leg}.{joint}): its leg's load is not known yet")
+        if abs(h.load_fraction) > self.load_threshold:
+            raise BodyError(f"servo {servo_id} ({leg}.{joint}): its leg carries weight (knee load "
+                            f"{abs(h.load_fraction):.2f} > {self.load_threshold:g}); lift it first "
+                            "(in the air, or the leg handed to manipulation)")
 
     def play_routine(self, token: int, plan, on_done: Callable[[int, bool, str], None]) -> None:
         """Play ``plan`` (a :class:`companion.calibration.RoutinePlan`) from the next tick; call
@@ -428,6 +460,10 @@ class Body:
                 _, token, leg, target = item
                 self.engine.limb(LimbCommand(leg, target))
                 self._begin(token, "limb")
+            elif kind == "reboot":
+                _, token, sid = item
+                self.bus.reboot(sid)
+                self._rebooting = (token, sid, self.clock() + REBOOT_BOOT_S)
         except Exception as exc:   # typed gait errors: the command fails with the reason
             token = item[1] if len(item) > 1 else None
             self._done(token, False, str(exc))
@@ -498,10 +534,32 @@ class Body:
         # a lost status packet now and then is bus life (the driver has retried already);
         # a servo that stays silent for fault_after_ticks ticks is a fault
         self.stats.servo_errors += 1
-        self._read_failures += 1
         self._good_reads = 0
+        if self._rebooting is not None:
+            return          # a booting servo does not answer: not a fault while it boots
+        self._read_failures += 1
         if self._read_failures >= self.fault_after_ticks:
             self._report_fault(str(exc))
+
+    def _reboot_done(self) -> None:
+        """The rebooted servo has had its boot time: its torque on again, its hardware error
+        (if that was the fault) cleared, the command done."""
+        token, sid, done_at = self._rebooting
+        if self.clock() < done_at:
+            return
+        self._rebooting = None
+        try:
+            self.bus.torque_on(sid)
+        except MorphoGearError as exc:
+            self._done(token, False, f"servo {sid} did not come back after its reboot: {exc}")
+            return
+        leg, joint, _ = self._servo_of[sid]
+        if self._fault is not None and self._fault.startswith(f"hardware error on servo {sid}:"):
+            self._fault = None
+            self._read_failures = self._health_failures = 0
+            if self.component is not None:
+                self.component.servo_fault_cleared()
+        self._done(token, True, f"servo {sid} ({leg}.{joint}) rebooted, torque on")
 
     def tick(self) -> None:
         """One control cycle: read, apply actions, tick the engine, write, report."""
@@ -542,6 +600,8 @@ class Body:
                 self._done(held[1], False, a.failure or "rotor assist switched off before the spin-up")
             elif a is None or a.ready():
                 self._apply(self._held)
+        if self._rebooting is not None:
+            self._reboot_done()
         self._check_assist_for_gait()
         self._apply_trim()
         self._apply_correction()
@@ -638,6 +698,8 @@ class Body:
 
     def _health_failed(self, exc: MorphoGearError) -> None:
         self.stats.servo_errors += 1
+        if self._rebooting is not None:
+            return
         self._health_failures += 1
         if self._health_failures >= self.fault_after_ticks:
             self._report_fault(str(exc))

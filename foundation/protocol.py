@@ -38,6 +38,10 @@ id     name             params
                         walks on (at most 3 legs in all, the later ones trotting) until the estimate is within the
                         acceptance radius; FAILED with the distance left if not. Needs a ground
                         estimate (the FC says landed)
+31017  SERVO_REBOOT     p1 servo id: reboot that servo (it clears a latched hardware error; its
+                        torque comes back on after the boot), refused while a motion runs or
+                        that servo's leg carries weight (its knee's load): in the air, or the
+                        leg handed to manipulation, or a gripper
 211    DO_GRIPPER       p1 gripper instance 1..4 (= leg), p2 action 0 release, 1 grab
 =====  ===============  ==================================================================
 
@@ -73,14 +77,16 @@ CMD_ROTOR_ASSIST = 31013
 CMD_LIMB_MOVE = 31014     # MAV_CMD_USER_5
 CMD_CALIBRATE = 31015
 CMD_WALK_TO = 31016
+CMD_SERVO_REBOOT = 31017
 CMD_DO_GRIPPER = 211      # MAV_CMD_DO_GRIPPER
 COMPANION_COMMANDS = (CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_ROTOR_ASSIST, CMD_LIMB_MOVE,
-                      CMD_CALIBRATE, CMD_WALK_TO, CMD_DO_GRIPPER)
+                      CMD_CALIBRATE, CMD_WALK_TO, CMD_SERVO_REBOOT, CMD_DO_GRIPPER)
 COMMAND_NAMES = {CMD_WALK: "WALK", CMD_STOP_AND_STAND: "STOP_AND_STAND", CMD_TURN: "TURN",
                  CMD_ROTOR_ASSIST: "ROTOR_ASSIST", CMD_LIMB_MOVE: "LIMB_MOVE",
-                 CMD_CALIBRATE: "CALIBRATE", CMD_WALK_TO: "WALK_TO", CMD_DO_GRIPPER: "DO_GRIPPER"}
+                 CMD_CALIBRATE: "CALIBRATE", CMD_WALK_TO: "WALK_TO", CMD_SERVO_REBOOT: "SERVO_REBOOT",
+                 CMD_DO_GRIPPER: "DO_GRIPPER"}
 LONG_RUNNING = frozenset({CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_LIMB_MOVE, CMD_CALIBRATE,
-                          CMD_WALK_TO})
+                          CMD_WALK_TO, CMD_SERVO_REBOOT})
 CALIBRATION_TEXT = "calibration: "   # prefix of the STATUSTEXT lines that carry CALIBRATE's result
 # ends CALIBRATE's FAILED reason when the data, not the robot, was at fault (too noisy a fit, too
 # few still holds): the same routine again may do (``morphogear calibrate --robot --retries``)
@@ -254,8 +260,13 @@ class CalibrateRequest:
 MAX_CALIBRATION_HOLD_S = 10.0
 
 
+@dataclass(frozen=True)
+class ServoRebootRequest:
+    servo_id: int               # 1..253, as the servo map names it
+
+
 Request = (WalkRequest | WalkToRequest | StopAndStandRequest | TurnRequest | RotorAssistRequest
-           | LimbMoveRequest | GripperRequest | CalibrateRequest)
+           | LimbMoveRequest | GripperRequest | CalibrateRequest | ServoRebootRequest)
 
 
 def _finite(name: str, value: float) -> float:
@@ -375,6 +386,11 @@ def decode_command(command: int, params: tuple[float, ...]) -> Request:
                 raise ProtocolError(MavResult.DENIED, f"{name} {v:g} outside [{lo:g}, {hi:g}]")
             vals.append(v)
         return CalibrateRequest(_flag("save (param1)", p1), *vals)
+    if command == CMD_SERVO_REBOOT:
+        sid = _finite("servo id (param1)", p1)
+        if not (sid.is_integer() and 1 <= sid <= 253):
+            raise ProtocolError(MavResult.DENIED, f"servo id {sid:g} is not a whole number in 1..253")
+        return ServoRebootRequest(servo_id=int(sid))
     if command == CMD_DO_GRIPPER:
         leg = _leg(p1)
         if p2 not in (0.0, 1.0):
@@ -408,6 +424,8 @@ def encode_request(req: Request) -> tuple[int, tuple[float, ...]]:
         return CMD_CALIBRATE, (1.0 if req.save else 0.0, req.hold_s, req.move_s, req.max_sigma_deg, 0, 0, 0)
     if isinstance(req, GripperRequest):
         return CMD_DO_GRIPPER, (req.leg_index + 1.0, 1.0 if req.grab else 0.0, 0, 0, 0, 0, 0)
+    if isinstance(req, ServoRebootRequest):
+        return CMD_SERVO_REBOOT, (float(req.servo_id), 0, 0, 0, 0, 0, 0)
     raise TypeError(f"not a companion request: {req!r}")
 
 

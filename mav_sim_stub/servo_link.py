@@ -114,4 +114,5 @@ class ServoPhysicsLink:
                 # a goal outside the joints' range (e.g. before the companion wrote the
                 # position limits): the servos stay where they were; counted, not hidden
                 self.rejected_goals += 1
-        self.coupling.set_joint_states(*self.vehicle.joint_positions())
+        loads = self.vehicle.joint_loads() if hasattr(self.vehicle, "joint_loads") else None
+        self.coupling.set_joint_states(*self.vehicle.joint_positions(), loads)

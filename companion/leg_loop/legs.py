@@ -110,7 +110,8 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
         os.sched_setaffinity(0, {cpu})
     channel = PipeEnd(conn)
     bus = DynamixelBus(body_spec.robot, bus_spec.port, latency_timer_ms=bus_spec.latency_timer_ms,
-                       torque_on_close=bus_spec.torque_on_exit, torque_on_error=bus_spec.torque_on_exit)
+                       torque_on_close=bus_spec.torque_on_exit, torque_on_error=bus_spec.torque_on_exit,
+                       collect_fallback=not body_spec.split_reads)
     try:
         bus.open()
     except Exception as exc:

@@ -104,6 +104,9 @@ class DynamixelBus:
         retries: extra attempts for reads and acknowledged writes after a timeout/corruption.
         rates: declared control and health rates (checked to divide).
         clock: ``now_s()`` for feedback time stamps (default ``time.monotonic``).
+        collect_fallback: a split read whose replies are not all there (or corrupt) is read
+            again the blocking way, with its retries (True), or fails at once (False: the leg
+            loop's choice, whose next tick asks again; a retry inside a tick costs its deadline).
 
     Raises:
         ValueError: for a bad option.
@@ -113,7 +116,8 @@ class DynamixelBus:
                  baud: int | None = None, return_delay_us: int | None = None,
                  status_return_level: int = 2, torque_on_close: str = "hold",
                  torque_on_error: str = "hold", latency_timer_ms: float = 16.0, retries: int = 2,
-                 rates: BusRates | None = None, clock: Callable[[], float] | None = None):
+                 rates: BusRates | None = None, clock: Callable[[], float] | None = None,
+                 collect_fallback: bool = True):
         self.protocol = robot.bus.protocol if protocol is None else protocol
         if self.protocol not in (1, 2):
             raise ValueError(f"protocol must be 1 or 2, got {self.protocol!r}")
@@ -154,6 +158,7 @@ class DynamixelBus:
         self._last_grippers_rad = np.zeros(4)
         self._write_acks = True
         self._pending = None        # (kind, size, ids, request time, finish, fallback) of a split read
+        self.collect_fallback = collect_fallback
 
     # ------------------------------------------------------------------ helpers
 
@@ -542,8 +547,11 @@ class DynamixelBus:
         try:
             replies = self._group_rx(size, ids, f"read {kind}")
         except (ServoTimeout, ServoCorruptReply):
-            self.stats["retries"] += 1
             port.drain()
+            if not self.collect_fallback:
+                self.stats["missed"] = self.stats.get("missed", 0) + 1
+                raise
+            self.stats["retries"] += 1
             return fallback()
         return finish(replies, t)
 
@@ -669,8 +677,14 @@ class DynamixelBus:
         """Torque Enable register of every servo (read back from the servos)."""
         return {sid: bool(self._read_item(sid, "torque_enable")) for sid in self.ids}
 
+    def torque_on(self, servo_id: int) -> None:
+        """Torque on for one servo (after its reboot). Raises ServoFault."""
+        self._settle_pending()
+        self._write(servo_id, "torque_enable", 1)
+
     def reboot(self, servo_id: int) -> None:
-        """Reboot one servo to clear a latched hardware error; torque is off afterwards.
+        """Reboot one servo to clear a latched hardware error; torque is off afterwards (any
+        pending split read is dropped first: the bus is half-duplex).
 
         In P1 the SDK's ``reboot`` returns "not available", so the REBOOT (0x08) instruction is
         sent through the packet handler's raw ``txRxPacket``.
@@ -678,6 +692,7 @@ class DynamixelBus:
         Raises:
             ServoFault: if the servo does not acknowledge.
         """
+        self._settle_pending()
         if self.protocol == 2:
             result, error = self._ph.reboot(self._need_port(), servo_id)
         else:

@@ -48,6 +48,12 @@ class ServoBus(Protocol):
     def set_torque(self, enabled: bool) -> None:
         """Torque on/off for every servo."""
 
+    def reboot(self, servo_id: int) -> None:
+        """Reboot one servo (clears its latched hardware error; its torque is off after)."""
+
+    def torque_on(self, servo_id: int) -> None:
+        """Torque on for one servo."""
+
     def close(self) -> None:
         """Apply the configured shutdown torque policy and release the port."""
 

@@ -21,6 +21,7 @@ from foundation.protocol import (
     LimbMoveRequest,
     MavResult,
     RotorAssistRequest,
+    ServoRebootRequest,
     StopAndStandRequest,
     TurnRequest,
     WalkRequest,
@@ -50,6 +51,7 @@ from .vocabulary import (
     MoveLimb,
     MoveToPose,
     Pose,
+    RebootServo,
     Report,
     SetGripper,
     SetRotorAssist,
@@ -378,3 +380,15 @@ def _gripper(s: SupervisorStatus, token: int, req: GripperRequest) -> Decision:
                     (Ack(token, MavResult.ACCEPTED), SetGripper(req.leg_index, req.grab), Report(text)))
 
 
+
+
+def _servo_reboot(s: SupervisorStatus, token: int, req: ServoRebootRequest) -> Decision:
+    """SERVO_REBOOT: refused while any motion runs (a walk, a turn, a return to stance, a
+    calibration); the leg loop refuses it for a servo whose leg carries weight."""
+    if s.motion is not None:
+        return _deny(s, token, f"servo reboot refused: a motion is running ({s.motion.kind})")
+    if s.state in GAIT_STATES or s.state in (S.CALIBRATING, S.PREPARING_TAKEOFF):
+        return _deny(s, token, f"servo reboot refused: {s.state.name.lower().replace('_', ' ')}")
+    return Decision(replace(s, motion=Motion(token, "reboot", token)),
+                    (Ack(token, MavResult.IN_PROGRESS), RebootServo(token, req.servo_id),
+                     Report(f"rebooting servo {req.servo_id}")))

@@ -12,6 +12,7 @@ from foundation.protocol import (
     MavResult,
     Request,
     RotorAssistRequest,
+    ServoRebootRequest,
     StopAndStandRequest,
     TurnRequest,
     WalkRequest,
@@ -37,6 +38,7 @@ from .ground import (
     _limb_move,
     _prepare_takeoff,
     _rotor_assist,
+    _servo_reboot,
     _stop_and_stand,
     _walk_or_turn,
     _walk_to,
@@ -122,6 +124,8 @@ def _command(s: SupervisorStatus, token: int, req: Request) -> Decision:
         return _gripper(s, token, req)
     if isinstance(req, CalibrateRequest):
         return _calibrate(s, token, req)
+    if isinstance(req, ServoRebootRequest):
+        return _servo_reboot(s, token, req)
     raise TypeError(f"not a companion request: {req!r}")
 
 
@@ -164,6 +168,13 @@ def _motion_done(s: SupervisorStatus, ev: MotionDone) -> Decision:
     if m is None or m.token != ev.token:
         return Decision(s)          # a superseded or cancelled motion finishing: nothing owed
     acts: list[Action] = []
+    if m.kind == "reboot":
+        # a reboot changes no state: the legs stay where they are, the fault clears by itself
+        if ev.ok:
+            acts += [Ack(m.command_token, MavResult.ACCEPTED), Report(f"servo reboot done: {ev.reason}")]
+        else:
+            acts += [Ack(m.command_token, MavResult.FAILED, ev.reason), Report(f"servo reboot failed: {ev.reason}", 4)]
+        return Decision(replace(s, motion=None), tuple(acts))
     if m.kind == "calibrate":
         # the executor reports only once the legs stand again, fit (and file) done or not
         if ev.ok:

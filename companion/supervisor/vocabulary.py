@@ -287,6 +287,14 @@ class StartCalibration:
 
 
 @dataclass(frozen=True)
+class RebootServo:
+    """Reboot one servo (clears its latched hardware error); ends with MotionDone(token)."""
+
+    token: int
+    servo_id: int
+
+
+@dataclass(frozen=True)
 class ForwardToFc:
     token: int
 
@@ -298,7 +306,7 @@ class CommandFc:
 
 
 Action = (Ack | Report | StartGait | StartTurn | StopGait | HaltAndStand | MoveToPose
-          | SetGripper | MoveLimb | SetRotorAssist | StartCalibration | ForwardToFc | CommandFc)
+          | SetGripper | MoveLimb | SetRotorAssist | StartCalibration | RebootServo | ForwardToFc | CommandFc)
 
 
 @dataclass(frozen=True)

@@ -60,8 +60,11 @@ class JointCoupling:
                 legs[js.leg_index, js.joint_index] = on
         return legs, grips
 
-    def set_joint_states(self, legs_rad, grippers_rad) -> None:
-        """Measured joint angles (legs (4, 3), grippers (4,), radians) become present positions.
+    def set_joint_states(self, legs_rad, grippers_rad, loads=None) -> None:
+        """Measured joint angles (legs (4, 3), grippers (4,), radians) become present positions;
+        ``loads`` (legs (4, 3), grippers (4,), signed fractions of the stall torque, as
+        :meth:`mav_sim_stub.physics.world.MujocoVehicle.joint_loads` gives them) the present
+        load/current registers (in the servo's own direction of turning).
 
         Raises:
             ValueError: for wrong shapes or non-finite angles.
@@ -72,9 +75,14 @@ class JointCoupling:
             raise ValueError(f"expected (4, 3) and (4,), got {legs.shape} and {grips.shape}")
         if not (np.all(np.isfinite(legs)) and np.all(np.isfinite(grips))):
             raise ValueError("joint states must be finite")
+        load_legs, load_grips = (np.zeros((4, 3)), np.zeros(4)) if loads is None else loads
         for js in self.joints:
-            q = grips[js.leg_index] if js.joint_index == 3 else legs[js.leg_index, js.joint_index]
-            self.emulator.set_present_ticks(js.servo_id, js.to_ticks(float(q)))
+            if js.joint_index == 3:
+                q, load = grips[js.leg_index], load_grips[js.leg_index]
+            else:
+                q, load = legs[js.leg_index, js.joint_index], load_legs[js.leg_index, js.joint_index]
+            self.emulator.set_present_ticks(js.servo_id, js.to_ticks(float(q)),
+                                            load_fraction=float(max(-1.0, min(1.0, js.direction * load))))
 
     def step(self, vehicle) -> None:
         """Goals to ``vehicle.set_joint_targets``, ``vehicle.joint_positions()`` back to the bus."""

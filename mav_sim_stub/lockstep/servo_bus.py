@@ -110,6 +110,14 @@ class InProcessServoBus:
     def set_torque(self, enabled: bool) -> None:
         self.torque = bool(enabled)
 
+    def reboot(self, servo_id: int) -> None:
+        """Nothing latches in the lockstep world: a reboot is a pause (the body waits it out)."""
+        self._drop_pending()
+        self.stats["reboots"] = self.stats.get("reboots", 0) + 1
+
+    def torque_on(self, servo_id: int) -> None:
+        pass
+
     def close(self) -> None:
         self._pending = None
 

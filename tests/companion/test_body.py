@@ -604,3 +604,34 @@ def test_request_correction_reaches_the_engine_only_while_walking(rig):
     body.request_correction(0.5, 0.0)                        # beyond the engine's bounds
     body.tick()
     assert body.stats.corrections_refused == 1 and body.engine._correction == (-0.01, 0.002)
+
+
+def test_a_gripper_servo_rebooted_clears_its_latched_error_and_a_loaded_knee_is_refused(rig, robot):
+    """SERVO_REBOOT's executor: a latched hardware error (overheating) on a gripper servo is a
+    fault; rebooting that servo clears it (the emulator clears the latch, the torque comes back
+    on) and the fault clears; a knee of a leg that carries the body is refused with the reason."""
+    from companion.supervisor import RebootServo
+
+    emu, bus, body, rec = rig
+    body.startup()
+    ticks_until(body, lambda: body.engine.state == "standing", 3000)
+    grip = robot.servo(robot.leg_names[0], "gripper").id
+    knee = robot.servo(robot.leg_names[1], "knee").id
+    emu.set_overheat(grip)
+    ticks_until(body, lambda: any(f"hardware error on servo {grip}" in f for f in rec.faults), 400)
+    emu.set_overheat(grip, False)            # it cooled down: only the latch keeps the error
+    ticks_until(body, lambda: knee in body._health_latest, 400)
+    # the emulator's servos carry no body (their load is their tracking error): the knee's last
+    # health read as a standing robot's (the lockstep and e2e runs have the physics' loads)
+    from companion.servo.interfaces import ServoHealth
+
+    body._health_latest[knee] = ServoHealth(knee, 12.0, 35.0, 0.21, 0)
+    with pytest.raises(BodyError, match=f"servo {knee} .*carries weight"):
+        body.execute(RebootServo(31, knee))
+    with pytest.raises(BodyError, match="no servo 99"):
+        body.execute(RebootServo(32, 99))
+    body.execute(RebootServo(33, grip))
+    ticks_until(body, lambda: any(d[0] == 33 for d in rec.done), 400)
+    assert (33, True, f"servo {grip} ({robot.leg_names[0]}.gripper) rebooted, torque on") in rec.done
+    assert rec.faults[-1] == "cleared" and body._fault is None
+    assert bus.torque_enabled()[grip]

@@ -616,3 +616,39 @@ def test_path_following_under_rotor_assist_re_aims_without_a_second_spin_up():
     _, acts = run(s2, CommandReceived(3, WalkRequest(0.8, 0.0, "canter_assisted", 1.0)))
     assert "at least 0.25 of the weight" in denied(acts, 3)
     assert not any(isinstance(a, SetRotorAssist) for a in acts)
+
+
+def test_servo_reboot_runs_on_the_ground_or_in_the_air_and_is_refused_while_anything_moves():
+    from companion.supervisor import RebootServo, ServoFault, ServoFaultCleared
+    from foundation.protocol import ServoRebootRequest
+
+    s, acts = run(on_ground(), ServoFault("hardware error on servo 4: overheating"))
+    assert s.faults & Faults.SERVO_FAULT
+    s, acts = run(s, MotionDone(next(a.token for a in acts if isinstance(a, HaltAndStand)), True, ""))
+    s, acts = run(s, CommandReceived(9, ServoRebootRequest(4)))          # with the fault: that is its use
+    assert RebootServo(9, 4) in acts and acks(acts, 9)[0].result == MavResult.IN_PROGRESS
+    s, acts = run(s, CommandReceived(10, ServoRebootRequest(5)))
+    assert "a motion is running (reboot)" in denied(acts, 10)
+    s, acts = run(s, MotionDone(9, True, "servo 4 (right_front.gripper) rebooted, torque on"), ServoFaultCleared())
+    assert acks(acts, 9)[0].result == MavResult.ACCEPTED and not s.faults & Faults.SERVO_FAULT
+    assert s.state == S.ON_GROUND and s.motion is None
+    s, acts = run(s, CommandReceived(11, ServoRebootRequest(2)), MotionDone(11, False, "its leg carries weight"))
+    assert acks(acts, 11)[-1].result == MavResult.FAILED and "carries weight" in acks(acts, 11)[-1].reason
+    w = walking()
+    _, acts = run(w, CommandReceived(12, ServoRebootRequest(4)))
+    assert "motion is running" in denied(acts, 12)
+
+
+def test_servo_reboot_decodes_a_servo_id_and_refuses_anything_else():
+    from foundation.protocol import (
+        CMD_SERVO_REBOOT,
+        ProtocolError,
+        ServoRebootRequest,
+        decode_command,
+        encode_request,
+    )
+
+    assert decode_command(*encode_request(ServoRebootRequest(12))) == ServoRebootRequest(12)
+    for bad in (0.0, 254.0, 3.5, float("nan")):
+        with pytest.raises(ProtocolError):
+            decode_command(CMD_SERVO_REBOOT, (bad, 0, 0, 0, 0, 0, 0))

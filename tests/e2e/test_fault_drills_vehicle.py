@@ -250,3 +250,29 @@ def test_battery_failsafe_while_walking_stops_the_gait_and_refuses_takeoff(tmp_p
                standing=t_safe - t0, body_standing=t_stand - t0)
     tlog = v.tlog_texts()          # after the companion closed it
     assert "battery low: gait stopped, standing" in tlog and "stopped: standing" in tlog
+
+
+def test_a_latched_servo_error_is_cleared_by_rebooting_the_servo_over_mavlink(tmp_path):
+    """SERVO_REBOOT: a gripper servo overheats (a latched P2 hardware error: the robot stands,
+    refuses to move); the condition goes, the latch stays; a reboot over MAVLink clears it and
+    the robot walks again. A knee whose leg carries the body is refused with the reason."""
+    grip, knee = _servo(0, "gripper"), _servo(1, "knee")
+    with Vehicle(tmp_path) as v:
+        link = v.link
+        link.set_param("SIM_SRV_HWERR", 4)
+        t0, _ = link.set_param("SIM_SRV_HWERR_ID", grip)
+        link.wait_text(rf"servo fault: .*servo {grip}\b.*overheating", t0, SAFE_S)
+        link.set_param("SIM_SRV_HWERR_ID", 0)                # cooled down: the latch is what is left
+        link.wait_text(r"^safe stance reached$", t0, SAFE_S)
+        _walk_refused(v, "walk refused: servo fault")
+        t = link.command(P.CMD_SERVO_REBOOT, knee)
+        _, result = link.wait_ack(P.CMD_SERVO_REBOOT, t, 10.0)
+        assert result == MavResult.FAILED
+        link.wait_text(rf"SERVO_REBOOT FAILED: servo {knee} .*carries weight", t, 10.0)
+        t = link.command(P.CMD_SERVO_REBOOT, grip)
+        _, result = link.wait_ack(P.CMD_SERVO_REBOOT, t, 15.0)
+        assert result == MavResult.ACCEPTED
+        link.wait_text(r"servo fault cleared", t, 15.0)
+        t = link.walk(0.21)
+        assert link.wait_ack(P.CMD_WALK, t, 60.0)[1] == MavResult.ACCEPTED
+        report("servo rebooted over MAVLink", servo=grip, cleared=time.monotonic() - t)
