@@ -35,6 +35,9 @@ from .channel import ChannelClosed
 log = logging.getLogger(__name__)
 
 SILENT_AFTER_S = 1.0            # no tick for this long (s): the leg loop has stopped
+# the measured joints are given out only this fresh (s): a read that failed leaves no old angles
+# standing in for new ones (positions come every other tick, 10 ms; a few lost reads are fine)
+FEEDBACK_MAX_AGE_S = 0.1
 
 
 @dataclass
@@ -121,7 +124,7 @@ class BodyProxy:
         self.calibrator = None          # the onboard calibration (supervisor side), or None
         self.joint_listeners: list[Callable] = []
         self.walk_line = None           # the running WALK_TO leg's line, from its StartGait
-        self.feedback = None
+        self._feedback = None
         self.routine_clock: tuple[int, float] | None = None
         self.stats = LoopStats()
         self.startup_note = ""
@@ -134,6 +137,15 @@ class BodyProxy:
         self._reader: threading.Thread | None = None
         self._closing = False
         self.on_silent: Callable[[str], None] | None = None   # the process supervisor's hook (restart)
+
+    @property
+    def feedback(self):
+        """The latest measured joints (a JointFeedback), or None when they are older than
+        :data:`FEEDBACK_MAX_AGE_S` (the bus has not answered lately)."""
+        fb = self._feedback
+        if fb is None or self.clock() - fb.time_s > FEEDBACK_MAX_AGE_S:
+            return None
+        return fb
 
     def attach(self, component) -> BodyProxy:
         self.component = component
@@ -250,7 +262,7 @@ class BodyProxy:
             self.engine.tick = msg
             self.last_tick_s = self.clock()
             if msg.feedback is not None:
-                self.feedback = msg.feedback
+                self._feedback = msg.feedback
             self.routine_clock = msg.routine_clock
             self.stats = LoopStats(**msg.counters.__dict__)
             for sample in msg.joint_samples:

@@ -214,3 +214,11 @@ def test_messages_survive_pickling_as_a_pipe_carries_them(rig):
     step(2)
     ticks = [m for m in got if isinstance(m, M.Tick)]
     assert ticks and ticks[-1].engine.joints_rad.shape == (4, 3) and math.isfinite(ticks[-1].time_s)
+
+
+def test_measured_joints_are_given_out_only_while_fresh(rig):
+    host, proxy, rec, step, t = rig
+    step(4)
+    assert proxy.feedback is not None
+    t[0] += 0.2                                   # nothing read for 200 ms
+    assert proxy.feedback is None
