@@ -26,6 +26,10 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
+# Regenerate every figure the docs point at into docs/results/ (about half an hour).
+results: $(STAMP)
+	$(BIN)/morphogear results --demo
+
 # The newest releases pyproject.toml allows, resolved in a scratch venv and written to
 # constraints.txt. Run `make test` on the result before committing it.
 SCRATCH := .venv-constraints
@@ -42,4 +46,4 @@ constraints:
 	mv $(CONSTRAINTS).new $(CONSTRAINTS)
 	rm -rf $(SCRATCH)
 
-.PHONY: venv demo test constraints
+.PHONY: venv demo test results constraints

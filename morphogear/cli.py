@@ -31,6 +31,7 @@ COMMAND_MODULES = (
     "morphogear.commands.sim_cmd",
     "morphogear.commands.calibrate_cmd",
     "morphogear.commands.examples_cmd",
+    "morphogear.commands.results_cmd",
 )
 
 # Modules that only the [sim] extra installs: the MuJoCo world, the plots, the GIF writer.
