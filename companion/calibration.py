@@ -47,6 +47,7 @@ from foundation.params import (
     LEG_JOINTS,
     ParamsError,
     calibration_toml,
+    check_params_writable,
     load_calibration,
 )
 from modes.walk.kinematics import LegKinematics
@@ -312,6 +313,10 @@ def write_calibration(path: str | os.PathLike[str], offsets_rad: np.ndarray, leg
         CalibrationError: the offsets would not validate (shape, range) or the write failed.
     """
     path = Path(path)
+    try:
+        check_params_writable(path.parent)
+    except ParamsError as exc:
+        raise CalibrationError(f"nothing written: {exc}") from None
     offsets = np.asarray(offsets_rad, dtype=float)
     if offsets.shape != (len(leg_names), len(LEG_JOINTS)):
         raise CalibrationError(f"offsets must be ({len(leg_names)}, 3), got {offsets.shape}")

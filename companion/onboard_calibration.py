@@ -57,7 +57,7 @@ from companion.calibration import (
 )
 from companion.supervisor import StartCalibration
 from foundation.errors import MorphoGearError
-from foundation.params import Calibration
+from foundation.params import Calibration, ParamsError, check_params_writable
 from foundation.protocol import CALIBRATION_RETRYABLE, CALIBRATION_TEXT, CalibrateRequest
 
 log = logging.getLogger(__name__)
@@ -139,6 +139,11 @@ class OnboardCalibration:
         if self.run is not None:
             raise OnboardCalibrationError("a calibration is already running")
         req = action.request
+        if req.save:
+            try:
+                check_params_writable(self.path.parent)
+            except ParamsError as exc:
+                raise CalibrationError(f"would not save: {exc}") from None
         timing = RoutineTiming(move_s=req.move_s, hold_s=req.hold_s, average_s=min(0.3, 0.75 * req.hold_s))
         plan = RoutinePlan(self.body.engine.kin, self.body.engine.standing_feet(), timing)
         self.run = _Run(action.token, req, plan, HoldAverager(plan.windows), self.clock())

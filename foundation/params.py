@@ -87,6 +87,32 @@ def params_dir(path: str | os.PathLike[str] | None = None) -> Path:
     return bundled_params_dir()
 
 
+def is_installed_bundle(folder: str | os.PathLike[str]) -> bool:
+    """True when ``folder`` is :func:`bundled_params_dir` of an installed package (in
+    site-packages, replaced by the next upgrade), not of a source checkout (where the bundled
+    params are the project's files, next to its ``pyproject.toml``)."""
+    bundled = bundled_params_dir()
+    try:
+        same = Path(folder).expanduser().resolve() == bundled
+    except OSError:
+        return False
+    return same and not (bundled.parents[1] / "pyproject.toml").is_file()
+
+
+def check_params_writable(folder: str | os.PathLike[str]) -> None:
+    """Refuse to write a robot's own values (a calibration) into the installed package's
+    bundled params: ``pip install -U`` would replace them without a word.
+
+    Raises:
+        ParamsError: ``folder`` is the installed package's bundled params; the message says
+            how to make a folder of the robot's own.
+    """
+    if is_installed_bundle(folder):
+        raise ParamsError(folder, None, "this is the params bundled with the installed package (an upgrade "
+                          "replaces it): make the robot's own folder with 'morphogear params init DIR' and pass "
+                          f"--params DIR (or set ${PARAMS_ENV}=DIR)")
+
+
 def default_params_dir() -> Path:
     """The params folder when none is given: ``$MORPHOGEAR_PARAMS`` if set, else the bundled one.
 

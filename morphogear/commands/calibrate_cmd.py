@@ -72,7 +72,13 @@ def register(sub) -> None:
 def run(args) -> int:
     from companion.calibration import CalibrationError
     from foundation.estimator_params import load_estimator
-    from foundation.params import default_params_dir, load_calibration, load_gait, load_robot
+    from foundation.params import (
+        check_params_writable,
+        load_calibration,
+        load_gait,
+        load_robot,
+        params_dir,
+    )
 
     if args.robot:
         if not 0 <= args.retries <= 5:
@@ -80,11 +86,13 @@ def run(args) -> int:
         return run_robot(args)
     if not (math.isfinite(args.max_sigma_deg) and args.max_sigma_deg > 0):
         raise CalibrationError(f"--max-sigma-deg must be positive, got {args.max_sigma_deg}")
-    d = Path(args.dir) if args.dir else default_params_dir()
+    d = params_dir(args.dir)
     robot = load_robot(d / "robot.toml")
     gait = load_gait(d / "gait.toml")
     est_params = load_estimator(d / "estimator.toml")
     path = Path(args.file) if args.file else d / sim_calibration_name(args.seed)
+    if not args.dry_run:
+        check_params_writable(path.parent)
     source = f"sim seed {args.seed}"
     names = robot.leg_names
     current = None

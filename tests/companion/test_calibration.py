@@ -244,3 +244,23 @@ def test_calibrate_robot_retries_only_a_fit_refused_as_noisy(reason, retries, wa
     out = capsys.readouterr().out
     assert "calibration FAILED: " + reason in out
     assert ("attempt 2 of" in out) is (want_calls == 2)
+
+
+def test_an_installed_packages_bundled_params_are_not_written(tmp_path, monkeypatch):
+    """In site-packages the bundled params are replaced by the next upgrade: a calibration
+    written there would vanish, so it is refused with the way to a folder of the robot's own."""
+    import foundation.params as fp
+
+    site = tmp_path / "site-packages" / "foundation" / "params_data"
+    site.mkdir(parents=True)
+    monkeypatch.setattr(fp, "bundled_params_dir", lambda: site)
+    assert fp.is_installed_bundle(site) and not fp.is_installed_bundle(tmp_path)
+    off = np.zeros((4, 3))
+    with pytest.raises(CalibrationError, match="params init"):
+        write_calibration(site / "calibration.toml", off, NAMES, source="robot", method="test",
+                          hip_yaw_sigma_rad=0.01)
+    assert list(site.iterdir()) == []
+    (tmp_path / "site-packages" / "pyproject.toml").write_text("")    # a checkout: the project's own files
+    assert not fp.is_installed_bundle(site)
+    write_calibration(site / "calibration.toml", off, NAMES, source="robot", method="test", hip_yaw_sigma_rad=0.01)
+    assert (site / "calibration.toml").exists()
