@@ -5,10 +5,10 @@ default). While a walk command runs, its straight line is the estimate's pose wh
 plus the command's direction (a WALK_TO leg keeps its own line, start to target). At every tick
 the estimate's cross-track and heading errors against that line are looked at. With
 ``line_keeping="cycles"`` (the default), :class:`modes.walk.follow.CycleCorrectionLaw` averages
-them over each gait cycle's settled window and asks :meth:`companion.body.Body.request_correction`
+them over each gait cycle's settled window and asks :meth:`companion.leg_loop.body.Body.request_correction`
 for the next cycle's correction (``GaitEngine.correct``). With ``"ticks"`` the body trim is
 added, and ``"trim"`` uses the trim alone: :class:`modes.walk.follow.BodyTrimController` (gains
-per gait, :data:`modes.walk.follow.TRIM_GAINS`) feeds :meth:`companion.body.Body.request_trim`,
+per gait, :data:`modes.walk.follow.TRIM_GAINS`) feeds :meth:`companion.leg_loop.body.Body.request_trim`,
 and the engine shifts the body back within the cycle (``GaitEngine.trim``).
 """
 

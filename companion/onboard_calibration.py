@@ -63,7 +63,7 @@ from foundation.protocol import CALIBRATION_RETRYABLE, CALIBRATION_TEXT, Calibra
 log = logging.getLogger(__name__)
 
 SOURCE = "robot"
-FIRST_SIGMA_RAD = math.radians(1.0)     # zeros set by eye (README: 1 deg is a careful job)
+FIRST_SIGMA_RAD = math.radians(1.0)     # zeros set by eye (about 1 deg: docs/physics.md, "calibration")
 MIN_SAMPLES_PER_HOLD = 3
 SETTLED_RAD_S = 0.02                    # 1.1 deg/s; the routine's moves peak near 0.25 rad/s
 SETTLED_BASELINE_S = 0.2                # over 0.2 s, one encoder tick (0.0015 rad) is 0.0075 rad/s
@@ -92,7 +92,7 @@ class OnboardCalibration:
     """The companion's CALIBRATE (see the module doc). Router thread, except ``_routine_done``.
 
     Args:
-        body: the :class:`companion.body.Body` (plays the routine, gives the feedback).
+        body: the :class:`companion.leg_loop.body.Body` (plays the routine, gives the feedback).
         nav: the :class:`companion.ground_nav.GroundNav` (the pose, roll and pitch).
         component: the :class:`companion.component.CompanionComponent` (STATUSTEXT, motion_done).
         call_soon: runs a callable in the router thread (``Router.call_soon``).

@@ -29,9 +29,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.body import STARTUP_GUARD_FOOT_M
 from companion.component import CompanionComponent
 from companion.ground_nav import GroundNav
+from companion.leg_loop.body import STARTUP_GUARD_FOOT_M
 from companion.leg_loop.legs import BodySpec
 from companion.line_keeping import LineKeeper
 from companion.onboard_calibration import OnboardCalibration

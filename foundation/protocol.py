@@ -1,8 +1,8 @@
 """The companion's command protocol: what a MAVLink sender can ask of component 1/191.
 
 This module is the single definition that the companion (decoding, :mod:`companion.component`)
-and mission scripts (encoding, :mod:`morphogear.client`) share. The README section
-"Companion commands" documents the same table for people.
+and mission scripts (encoding, :mod:`morphogear.client`) share. docs/protocol.md
+documents the same table for people.
 
 Commands are ``COMMAND_LONG`` (or ``COMMAND_INT``) addressed to target 1/191:
 

@@ -153,9 +153,9 @@ def test_no_folder_loop_inside_a_package(package):
 def test_the_checker_sees_a_forbidden_import(tmp_path):
     """The walk is not vacuous: a lazy import inside a function is found, relative ones resolved."""
     probe = ROOT / "modes" / "_floors_probe.py"
-    probe.write_text("def f():\n    from companion.body import Body\n    from ..mav_sim_stub import physics\n")
+    probe.write_text("def f():\n    from companion.leg_loop.body import Body\n    from ..mav_sim_stub import physics\n")
     try:
         found = [m for _, m in _imports(probe)]
     finally:
         probe.unlink()
-    assert "companion.body" in found and "mav_sim_stub.physics" in found
+    assert "companion.leg_loop.body" in found and "mav_sim_stub.physics" in found

@@ -1,6 +1,6 @@
 """The leg loop's side: the body (gait engine, servo driver, 200 Hz tick) behind a channel.
 
-:class:`LoopHost` owns a :class:`companion.body.Body` and speaks for it: the supervisor side's
+:class:`LoopHost` owns a :class:`companion.leg_loop.body.Body` and speaks for it: the supervisor side's
 messages (:mod:`.messages`) become the body's calls (actions, line keeping's trims and
 corrections, rotor assist's state, the calibration routine), and the body's reports (motions
 done, faults, loaded feet, progress, each tick's engine state and fresh feedback) become
@@ -8,7 +8,7 @@ messages back. In the companion's own process the host runs the body's fixed-rat
 thread and reads the channel in another (:meth:`start`); the lockstep runner calls
 :meth:`step` once per control period instead (no thread).
 
-Watchdog: the supervisor side sends a :class:`.messages.Heartbeat` ten times a second; when none
+Watchdog: the supervisor side sends a :class:`.messages.Heartbeat` 20 times a second; when none
 has come for ``watchdog_s``, the host halts whatever moves and sends the legs to the safe stance
 from where they are, and reports it (:class:`.messages.Fault`); once heartbeats come again for
 a second, it reports the fault cleared (unless the body has a fault of its own).
@@ -22,7 +22,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from companion.body import Body
+from companion.leg_loop.body import Body
 from companion.supervisor import HaltAndStand
 
 from . import messages as M

@@ -26,7 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.body import Body
+from companion.leg_loop.body import Body
 from foundation.params import GaitParams, RobotParams
 
 from . import messages as M

@@ -1,6 +1,6 @@
 """The supervisor side's body: the leg loop as the rest of the companion sees it.
 
-:class:`BodyProxy` offers the parts of :class:`companion.body.Body` the component, the
+:class:`BodyProxy` offers the parts of :class:`companion.leg_loop.body.Body` the component, the
 estimator, line keeping and the calibration use (``execute``, ``request_trim``,
 ``request_correction``, ``play_routine``, ``abort_routine``, ``routine_clock``, ``feedback``,
 ``engine``, ``walk_line``, ``joint_listeners``, ``stats``) and turns them into messages to the
@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from companion.body import BodyError
+from companion.leg_loop.body import BodyError
 from companion.supervisor import SetGripper, SetRotorAssist, StartCalibration, StartGait
 from foundation.params import GaitParams, RobotParams
 from modes.walk.gait import GaitEngine
@@ -329,9 +329,9 @@ class BodyProxy:
 
 def _start_error(msg: M.StartFailed) -> Exception:
     """The leg loop's start-up error, as the same kind of error here (one clear line)."""
-    from companion.rt import RealTimeError
     from companion.servo.faults import ServoFault
     from foundation.errors import MorphoGearError
+    from foundation.rt import RealTimeError
 
     if msg.servo is not None:
         return ServoFault(*msg.servo)

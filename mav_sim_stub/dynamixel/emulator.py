@@ -48,8 +48,8 @@ import time
 import tty
 from collections.abc import Mapping
 
-from companion import rt
 from foundation import control_table as ct
+from foundation import rt
 from mav_sim_stub.dynamixel import wire
 from mav_sim_stub.dynamixel.backend import MotionModelBackend, ServoBackend
 from mav_sim_stub.dynamixel.servo import EmulatedServo
@@ -170,7 +170,7 @@ class DynamixelBusEmulator:
     def start(self, rt_priority: int | None = None) -> str:
         """Open the pty and start serving; returns the slave path for the client.
 
-        ``rt_priority``: serve under Linux SCHED_FIFO at this priority (:mod:`companion.rt`).
+        ``rt_priority``: serve under Linux SCHED_FIFO at this priority (:mod:`foundation.rt`).
         The serving thread stands in for the servos' own microcontrollers, which never wait
         for a CPU; on a loaded computer this keeps their reply times those of real servos.
 

@@ -1,4 +1,4 @@
-"""The experiments' metrics, defined once (docs/experiments.md states them for people).
+"""The experiments' metrics, defined once (docs/simulation.md states them for people).
 
 **The error** of a sample is the body's distance across the reference path
 (:meth:`modes.walk.path.Polyline.cross_track_m`: the nearest segment, the path's open ends

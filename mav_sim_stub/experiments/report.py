@@ -25,9 +25,9 @@ def comparison_markdown(comp: dict) -> str:
              f"Seed {cfg['seed']}, {cfg['trials']} trials per gait and variant, the same robot (joint zero errors: hip "
              f"yaw sigma {cfg['hip_yaw_zero_sigma_deg']:g} deg, pitch/knee {cfg['pitch_knee_zero_sigma_deg']:g} deg; "
              f"backlash {cfg['backlash_deg']:g} deg on {', '.join(cfg['backlash_joints'])}), the same placements, "
-             "floors and mocap noise in every variant. Closed loop: per-cycle corrections (CycleCorrector, "
-             "GaitEngine.correct); '+ body trim within cycles' adds the body trim set at every pose (TickCorrector, "
-             "GaitEngine.trim). Error: cross-track distance of the true body path (mocap) from the line.", ""]
+             "floors and mocap noise in every variant. Closed loop: per-cycle corrections (the companion's LineKeeper, "
+             "GaitEngine.correct); '+ body trim within cycles' adds the body trim set at every pose (LineKeeper's "
+             "BodyTrimController, GaitEngine.trim). Error: cross-track distance of the true body path (mocap) from the line.", ""]
     if any(row.get("walk_assist") is not None for row in comp["variants"]):
         lines += ["Rotor assist (variants '..., rotor assist F'): the FC stub rides along in GUIDED_NOGPS, spins up "
                   "before the gait and down after it stands, holds the body level while the rotors carry F of the "
@@ -290,12 +290,13 @@ def results_markdown(results: dict) -> str:
              f"path `{cfg['path']}`"
              + (f" ({cfg['distance_m']:g} m)" if cfg["path"] == "straight" else f" ({cfg['right_angle_steps']} steps per leg)")
              + (" on bumpy ground (seeded heightfield, 2-4 cm bumps beyond a flat start pad)" if cfg.get("terrain") == "bumps" else "")
-             + ({"cycles": ". Closed loop: each gait cycle corrected from the mocap (CycleCorrector, GaitEngine.correct).",
-                 "ticks": ". Closed loop: each gait cycle corrected from the mocap (CycleCorrector, GaitEngine.correct) "
-                          "and, within each cycle, a body trim set at every pose (TickCorrector: BodyTrimController, "
+             + ({"cycles": ". Closed loop: each gait cycle corrected from the mocap (the companion's LineKeeper, GaitEngine.correct).",
+                 "ticks": ". Closed loop: each gait cycle corrected from the mocap (the companion's LineKeeper, GaitEngine.correct) "
+                          "and, within each cycle, a body trim set at every pose (LineKeeper's BodyTrimController, "
                           "GaitEngine.trim; the stance feet push the body back across the line, the trim reached is "
                           "handed over into the next cycle's plan at its boundary).",
-                 "steps": ". Closed loop: every step re-aimed from the mocap (PathFollower)."}[cfg.get("closed_loop_mode", "cycles")]
+                 "walk-to": ". Closed loop: every leg of the path a WALK_TO (the companion keeps the line and walks on "
+                            "until it is there)."}[cfg.get("closed_loop_mode", "cycles")]
                 if cfg.get("closed_loop") else ". Open loop: the gait engine never sees the mocap."), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
              + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params_data/robot.toml)") + ".", "",

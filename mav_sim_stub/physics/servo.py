@@ -21,7 +21,7 @@ the commanded angle. Backlash: play between the servo horn and the link (after t
 modelled as a second hinge in series, limited to +-play/2 with a little viscous friction; the servo
 cannot see or correct it.
 
-Magnitudes (defaults, justified in the README):
+Magnitudes (defaults; docs/physics.md):
   * hip-yaw zero error sigma 1.0 deg, hip pitch / knee 0.5 deg: a horn on a 25-tooth spline
     can only be seated in 14.4 deg steps, so zeros are set by eye against printed brackets;
     1 deg at the hip yaw is a 4 mm foot error at the MorphoGear's 0.26 m reach;

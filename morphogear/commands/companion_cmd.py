@@ -15,7 +15,7 @@ def register(sub) -> None:
         "companion", help="run the companion (FC link, router, supervisor, gait engine, servos)",
         description="Connect to the flight controller and the servo bus, route MAVLink between the "
         "FC and the script/ground-station endpoints, and serve the companion's own component 1/191 "
-        "(walk, turn, stop, limb and gripper commands; see the README's command table). Runs until "
+        "(walk, turn, stop, limb and gripper commands; docs/protocol.md lists them). Runs until "
         "Ctrl-C. The addresses decide the transports: the same command drives the real robot "
         "(--fc serial:/dev/ttyAMA0:921600 --servos /dev/ttyUSB0) and the simulated vehicle "
         "(--fc tcp:127.0.0.1:5760 --servos /dev/pts/N as printed by 'morphogear sim').")
@@ -43,7 +43,7 @@ def register(sub) -> None:
     p.add_argument("--servo-latency-ms", type=float, default=None,
                    help="adapter latency the servo timeouts allow for (default 8 for a pty, which shares the CPU with the simulator; 16 for a USB adapter at its factory latency timer)")
     p.add_argument("--servo-fault-ticks", type=int, default=None,
-                   help="consecutive control ticks without servo feedback before it is a servo fault "
+                   help="consecutive failed feedback reads (one per 200 Hz tick) before it is a servo fault "
                         "(default 10 on a pty, which shares the CPU with the simulator; 3 on a USB adapter)")
     p.add_argument("--on-gcs-loss", choices=("continue", "stand"), default="continue",
                    help="what to do when scripts/ground station stop sending heartbeats (default continue)")

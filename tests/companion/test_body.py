@@ -7,8 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from companion.body import STARTUP_GUARD_FOOT_M, Body, BodyError
-from companion.rt import RealTimeError
+from companion.leg_loop.body import STARTUP_GUARD_FOOT_M, Body, BodyError
 from companion.servo.driver import DynamixelBus
 from companion.supervisor import (
     HaltAndStand,
@@ -20,6 +19,7 @@ from companion.supervisor import (
     StartGait,
     StopGait,
 )
+from foundation.rt import RealTimeError
 from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
 from modes.walk.gait import GaitError
 
@@ -316,8 +316,8 @@ def test_rt_priority_refused_without_the_privilege(robot, gait_params):
     code = (
         "import os, sys\n"
         "from foundation.params import load_robot, load_gait, default_params_dir\n"
-        "from companion.body import Body\n"
-        "from companion.rt import RealTimeError\n"
+        "from companion.leg_loop.body import Body\n"
+        "from foundation.rt import RealTimeError\n"
         "d = default_params_dir()\n"
         "b = Body(load_robot(d / 'robot.toml'), load_gait(d / 'gait.toml'), bus=None)\n"
         "if os.geteuid() == 0:\n"

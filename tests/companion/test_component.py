@@ -17,6 +17,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.component import CompanionComponent
+from companion.leg_loop.joint_log import JointCsvLogger
 from companion.router import Router
 from companion.supervisor import (
     HaltAndStand,
@@ -26,7 +27,7 @@ from companion.supervisor import (
     Supervisor,
     SupervisorConfig,
 )
-from companion.tlog import JointCsvLogger, TlogWriter, read_tlog
+from companion.tlog import TlogWriter, read_tlog
 from foundation import protocol as P
 from foundation.protocol import MavResult
 from tests.companion.fake_fc import FakeFc, parse_all

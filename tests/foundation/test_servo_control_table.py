@@ -1,4 +1,4 @@
-"""Control table data checked against the e-manual's addresses (REFERENCE.md section 5)."""
+"""Control table data checked against the e-manual's addresses (docs/servo_bus.md lists them)."""
 
 import pytest
 

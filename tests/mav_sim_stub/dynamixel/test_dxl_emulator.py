@@ -426,7 +426,7 @@ def test_p1_reboot_restores_ram_defaults(make_bus):
 
 
 def test_rt_priority_serves_from_a_fifo_thread_or_is_refused_with_nothing_left_open():
-    from companion.rt import RealTimeError
+    from foundation.rt import RealTimeError
 
     emu = DynamixelBusEmulator(MODELS, wire_time=False)
     fds_before = len(os.listdir("/proc/self/fd"))

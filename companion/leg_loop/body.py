@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion import rt
+from companion.leg_loop.joint_log import JointCsvLogger
 from companion.servo.interfaces import JointFeedback, ServoBus, SplitReads
 from companion.supervisor import (
     Action,
@@ -71,7 +71,7 @@ from companion.supervisor import (
     StartTurn,
     StopGait,
 )
-from companion.tlog import JointCsvLogger
+from foundation import rt
 from foundation.errors import MorphoGearError
 from foundation.params import GaitParams, RobotParams
 from modes.walk.follow import TRIM_FALLBACK_SHARES, trim_request
@@ -796,7 +796,7 @@ class Body:
 
     def start(self, rt_priority: int | None = None) -> Body:
         """Run the loop in its own thread; with ``rt_priority`` (1..99) that thread runs under
-        Linux SCHED_FIFO (:mod:`companion.rt`), so other processes (a simulator, a logger)
+        Linux SCHED_FIFO (:mod:`foundation.rt`), so other processes (a simulator, a logger)
         cannot delay a tick's wake-up.
 
         Raises:
