@@ -1,18 +1,31 @@
 """Byte transports chosen by their address: the same companion talks TCP, UDP or serial.
 
-An address string decides the transport (no ``if sim:`` anywhere):
+An address string decides the transport (no ``if sim:`` anywhere). Each transport has two
+spellings, the colon form of MAVProxy and pymavlink and the URL form of MAVSDK; a user may type
+either wherever an address is asked for:
 
-* ``tcp:HOST:PORT``      TCP client (ArduPilot SITL and the FC stub serve TCP 5760);
-  reconnects when the server goes away.
-* ``udpout:HOST:PORT``   UDP, sends to HOST:PORT from an ephemeral port and then replies to
-  whoever talks back (the vehicle side of MAVSDK's ``udpin://0.0.0.0:14540``).
-* ``udpin:HOST:PORT``    UDP, binds HOST:PORT and replies to the last peer heard.
-* ``serial:/dev/ttyX:BAUD`` or a bare device path (``/dev/ttyUSB0``, a pty): a serial port
-  (57600 baud when not given).
+* ``tcp:HOST:PORT`` or ``tcpout://HOST:PORT`` (also ``tcp://``, ``tcpout:``): TCP client
+  (ArduPilot SITL and the FC stub serve TCP 5760); reconnects when the server goes away.
+* ``udpout:HOST:PORT`` or ``udpout://HOST:PORT``: UDP, sends to HOST:PORT from an ephemeral
+  port and then replies to whoever talks back (the vehicle side of MAVSDK's
+  ``udpin://0.0.0.0:14540``).
+* ``udpin:HOST:PORT`` or ``udpin://HOST:PORT``: UDP, binds HOST:PORT (port 0: a free one) and
+  replies to the last peer heard.
+* ``serial:DEV:BAUD`` or ``serial://DEV:BAUD`` (so ``serial:///dev/ttyUSB0:921600``), or a bare
+  device path (``/dev/ttyUSB0``, a pty): a serial port, 57600 baud when not given; DEV is an
+  absolute path.
+
+Refused with a :class:`LinkError` that says what to type instead: ``udp:`` (MAVSDK's ``udp://``
+listens, MAVProxy's ``--out udp:`` sends: say ``udpin`` or ``udpout``), ``tcpin:`` (the companion is a TCP
+client), IPv6 hosts, a missing or out-of-range port or baud, whitespace, a relative device path.
 
 Every link is non-blocking and exposes ``fileno()`` so that one selector can wait on all of
 them; :meth:`Link.read` returns the bytes available now (``b""`` if none), :meth:`Link.write`
-sends one whole frame or raises :class:`LinkError`.
+sends one whole frame or raises :class:`LinkError`. Stream links (TCP, serial) keep what the
+kernel does not take in a bounded backlog, sent when the descriptor is writable; a frame that
+does not fit is refused with :class:`LinkBusy`, never queued without bound. A datagram link
+(UDP) returns one datagram per read (:attr:`Link.datagram`), and counts what the kernel dropped
+because the socket was not read fast enough (:attr:`UdpLink.kernel_drops`, Linux).
 """
 
 from __future__ import annotations
@@ -21,7 +34,10 @@ import errno
 import ipaddress
 import logging
 import os
+import re
 import socket
+import struct
+import sys
 from dataclasses import dataclass
 
 from foundation.errors import MorphoGearError
@@ -30,8 +46,18 @@ log = logging.getLogger(__name__)
 
 DEFAULT_SERIAL_BAUD = 57600
 _READ_SIZE = 65536
-MAX_TCP_BACKLOG_BYTES = 1 << 20
-_MAX_REFUSED_PER_READ = 256     # refused (non-loopback) datagrams skipped per read() call
+MAX_TCP_BACKLOG_BYTES = 256 << 10
+SERIAL_BACKLOG_S = 0.5           # a serial backlog holds at most this much wire time
+MIN_SERIAL_BACKLOG_BYTES = 4096
+_MAX_REFUSED_PER_READ = 256      # refused (non-loopback) datagrams skipped per read() call
+# Linux: recvmsg() then carries the socket's count of datagrams dropped for a full buffer
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
+_OVFL_ANC_BYTES = socket.CMSG_SPACE(4)
+
+_SCHEMES = {"tcp": "tcp", "tcpout": "tcp", "udpin": "udpin", "udpout": "udpout", "serial": "serial"}
+_URL_SCHEME = {"tcp": "tcpout", "udpin": "udpin", "udpout": "udpout"}
+_HOST_RE = re.compile(r"[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?")
+_FORMS = "tcp:HOST:PORT, tcpout://HOST:PORT, udpin[://]HOST:PORT, udpout[://]HOST:PORT, serial[://]DEV[:BAUD] or /dev/..."
 
 
 class LinkError(MorphoGearError):
@@ -42,9 +68,14 @@ class LinkClosed(LinkError):
     """The peer closed the connection (TCP) or the device went away (serial)."""
 
 
+class LinkBusy(LinkError):
+    """A frame not sent because the link's backlog (or the kernel's send buffer) is full."""
+
+
 @dataclass(frozen=True)
 class LinkAddress:
-    """A parsed link address: ``kind`` is ``tcp``, ``udpin``, ``udpout`` or ``serial``."""
+    """A parsed link address: ``kind`` is ``tcp``, ``udpin``, ``udpout``, ``serial`` (or
+    ``socket`` for a :class:`SocketLink`, which has no address string)."""
 
     kind: str
     host: str = ""
@@ -53,53 +84,85 @@ class LinkAddress:
     baud: int = 0
 
     def __str__(self) -> str:
+        """The colon form (``tcp:127.0.0.1:5760``, ``serial:/dev/ttyUSB0:57600``)."""
         if self.kind == "serial":
             return f"serial:{self.device}:{self.baud}"
+        if self.kind == "socket":
+            return f"socket:{self.host}"
         return f"{self.kind}:{self.host}:{self.port}"
+
+    @property
+    def url(self) -> str:
+        """The URL form MAVSDK takes (``tcpout://127.0.0.1:5760``, ``serial:///dev/ttyUSB0:57600``).
+
+        Raises:
+            LinkError: a ``socket`` address, which has no URL.
+        """
+        if self.kind == "serial":
+            return f"serial://{self.device}:{self.baud}"
+        if self.kind not in _URL_SCHEME:
+            raise LinkError(f"{self}: has no URL form")
+        return f"{_URL_SCHEME[self.kind]}://{self.host}:{self.port}"
 
 
 def parse_address(address: str) -> LinkAddress:
-    """Parse a link address (see the module docstring for the forms).
+    """Parse a link address in either form (see the module docstring).
 
     Raises:
-        LinkError: the scheme is unknown, the port or baud is not a number or out of range.
+        LinkError: the scheme is unknown or ambiguous, the host, port, device or baud is
+            missing, malformed or out of range; the message names the forms accepted.
     """
     if not isinstance(address, str) or not address:
-        raise LinkError(f"empty link address {address!r}")
+        raise LinkError(f"empty link address {address!r}: expected {_FORMS}")
+    if address != address.strip() or any(ch.isspace() for ch in address):
+        raise LinkError(f"link address {address!r} contains whitespace")
     if address.startswith("/"):
         return _serial(address, address)
     scheme, sep, rest = address.partition(":")
     if not sep:
-        raise LinkError(f"link address {address!r}: expected SCHEME:..., e.g. tcp:127.0.0.1:5760")
+        raise LinkError(f"link address {address!r}: expected SCHEME:..., one of {_FORMS}")
     scheme = scheme.lower()
-    rest = rest.removeprefix("//")
-    if scheme == "serial":
+    url = rest.startswith("//")
+    if url:
+        rest = rest[2:]
+    if scheme in ("udp", "udpbcast"):
+        raise LinkError(f"link address {address!r}: '{scheme}' is ambiguous (MAVSDK's udp:// listens, "
+                        "MAVProxy's --out udp: sends): say udpin:HOST:PORT to bind HOST:PORT and "
+                        "answer whoever talks, or udpout:HOST:PORT to send to HOST:PORT")
+    if scheme == "tcpin":
+        raise LinkError(f"link address {address!r}: the companion does not serve TCP; it connects "
+                        "to a TCP server: tcp:HOST:PORT or tcpout://HOST:PORT")
+    if scheme not in _SCHEMES:
+        raise LinkError(f"link address {address!r}: unknown scheme {scheme!r}; expected {_FORMS}")
+    kind = _SCHEMES[scheme]
+    if kind == "serial":
         return _serial(address, rest)
-    if scheme not in ("tcp", "udpin", "udpout"):
-        raise LinkError(f"link address {address!r}: unknown scheme {scheme!r} "
-                        "(tcp, udpin, udpout, serial or a device path)")
+    if rest.startswith("["):
+        raise LinkError(f"link address {address!r}: IPv6 hosts are not supported (IPv4 or a host name)")
     host, sep, port_s = rest.rpartition(":")
     if not sep or not host:
-        raise LinkError(f"link address {address!r}: expected {scheme}:HOST:PORT")
-    try:
-        port = int(port_s)
-    except ValueError:
-        raise LinkError(f"link address {address!r}: port {port_s!r} is not a number") from None
-    if not 0 < port < 65536:
-        raise LinkError(f"link address {address!r}: port {port} outside 1..65535")
-    return LinkAddress(kind=scheme, host=host, port=port)
+        raise LinkError(f"link address {address!r}: expected {scheme}{'://' if url else ':'}HOST:PORT")
+    if not _HOST_RE.fullmatch(host):
+        raise LinkError(f"link address {address!r}: {host!r} is not a host name or an IPv4 address")
+    if not port_s.isdigit():
+        raise LinkError(f"link address {address!r}: port {port_s!r} is not a number")
+    port = int(port_s)
+    lowest = 0 if kind == "udpin" else 1          # udpin:HOST:0 binds a free port
+    if not lowest <= port < 65536:
+        raise LinkError(f"link address {address!r}: port {port} outside {lowest}..65535")
+    return LinkAddress(kind=kind, host=host, port=port)
 
 
 def _serial(address: str, rest: str) -> LinkAddress:
     device, baud = rest, DEFAULT_SERIAL_BAUD
     head, sep, tail = rest.rpartition(":")
     if sep and head:
-        try:
-            device, baud = head, int(tail)
-        except ValueError:
-            raise LinkError(f"link address {address!r}: baud {tail!r} is not a number") from None
-    if not device.startswith("/"):
-        raise LinkError(f"link address {address!r}: serial device must be an absolute path")
+        if not tail.isdigit():
+            raise LinkError(f"link address {address!r}: baud {tail!r} is not a number")
+        device, baud = head, int(tail)
+    if not device.startswith("/") or device.startswith("//"):
+        raise LinkError(f"link address {address!r}: the serial device must be an absolute path "
+                        "(serial:/dev/ttyUSB0:57600 or serial:///dev/ttyUSB0:57600)")
     if baud <= 0:
         raise LinkError(f"link address {address!r}: baud must be positive, got {baud}")
     return LinkAddress(kind="serial", device=device, baud=baud)
@@ -109,16 +172,19 @@ class Link:
     """A non-blocking byte link; subclasses implement one transport."""
 
     address: LinkAddress
+    datagram = False       # True: read() returns whole datagrams (frames never span two)
 
     def fileno(self) -> int:
         raise NotImplementedError
 
-    def read(self) -> bytes:
-        """Bytes available now (``b""`` when none). Raises :class:`LinkClosed`/:class:`LinkError`."""
+    def read(self, max_bytes: int = _READ_SIZE) -> bytes:
+        """Bytes available now (``b""`` when none), at most ``max_bytes`` of a stream (a
+        datagram link returns one whole datagram). Raises :class:`LinkClosed`/:class:`LinkError`."""
         raise NotImplementedError
 
     def write(self, data: bytes) -> None:
-        """Send one frame. Raises :class:`LinkError` if it cannot be sent whole."""
+        """Send one frame. Raises :class:`LinkBusy` (backlog full) or :class:`LinkError` if it
+        cannot be sent whole."""
         raise NotImplementedError
 
     @property
@@ -145,14 +211,69 @@ class Link:
         return f"{type(self).__name__}({self.address})"
 
 
-class TcpClientLink(Link):
+class _StreamLink(Link):
+    """A byte stream with a bounded send backlog (what the kernel did not take yet)."""
+
+    max_backlog_bytes = MAX_TCP_BACKLOG_BYTES
+
+    def _init_backlog(self) -> None:
+        self._out = bytearray()
+
+    def _send_now(self, data) -> int:
+        """Write what the descriptor takes now; the number of bytes sent. Raises OSError."""
+        raise NotImplementedError
+
+    def _send_failed(self, exc: OSError) -> LinkError:
+        self.close()
+        return LinkClosed(f"{self.address}: send failed: {exc}")
+
+    def write(self, data: bytes) -> None:
+        if not self.can_send:
+            raise LinkClosed(f"{self.address}: not connected")
+        if self._out:
+            if len(self._out) + len(data) > self.max_backlog_bytes:
+                raise LinkBusy(f"{self.address}: send backlog over {self.max_backlog_bytes} bytes; "
+                               "frame dropped")
+            self._out += data
+            return
+        try:
+            sent = self._send_now(data)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError as exc:
+            raise self._send_failed(exc) from exc
+        if sent < len(data):
+            self._out += data[sent:]
+
+    @property
+    def wants_write(self) -> bool:
+        return bool(self._out)
+
+    @property
+    def backlog_bytes(self) -> int:
+        """Bytes waiting for the descriptor to take them."""
+        return len(self._out)
+
+    def flush(self) -> None:
+        if not self.can_send or not self._out:
+            return
+        try:
+            sent = self._send_now(self._out)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            raise self._send_failed(exc) from exc
+        del self._out[:sent]
+
+
+class TcpClientLink(_StreamLink):
     """TCP client; ``reopen()`` reconnects after the server closed the connection."""
 
     def __init__(self, address: LinkAddress, connect_timeout_s: float = 2.0, connect: bool = True):
         self.address = address
         self._timeout_s = connect_timeout_s
         self._sock: socket.socket | None = None
-        self._out = bytearray()
+        self._init_backlog()
         if connect:
             self.reopen()
 
@@ -175,11 +296,14 @@ class TcpClientLink(Link):
     def can_send(self) -> bool:
         return self._sock is not None
 
-    def read(self) -> bytes:
+    def _send_now(self, data) -> int:
+        return self._sock.send(data)
+
+    def read(self, max_bytes: int = _READ_SIZE) -> bytes:
         if self._sock is None:
             raise LinkClosed(f"{self.address}: not connected")
         try:
-            data = self._sock.recv(_READ_SIZE)
+            data = self._sock.recv(max_bytes)
         except (BlockingIOError, InterruptedError):
             return b""
         except OSError as exc:
@@ -189,41 +313,6 @@ class TcpClientLink(Link):
             self.close()
             raise LinkClosed(f"{self.address}: closed by peer")
         return data
-
-    def write(self, data: bytes) -> None:
-        if self._sock is None:
-            raise LinkClosed(f"{self.address}: not connected")
-        if self._out:
-            if len(self._out) + len(data) > MAX_TCP_BACKLOG_BYTES:
-                raise LinkError(f"{self.address}: send backlog over {MAX_TCP_BACKLOG_BYTES} bytes; "
-                                "frame dropped")
-            self._out += data
-            return
-        try:
-            sent = self._sock.send(data)
-        except (BlockingIOError, InterruptedError):
-            sent = 0
-        except OSError as exc:
-            self.close()
-            raise LinkClosed(f"{self.address}: send failed: {exc}") from exc
-        if sent < len(data):
-            self._out += data[sent:]
-
-    @property
-    def wants_write(self) -> bool:
-        return bool(self._out)
-
-    def flush(self) -> None:
-        if self._sock is None or not self._out:
-            return
-        try:
-            sent = self._sock.send(self._out)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError as exc:
-            self.close()
-            raise LinkClosed(f"{self.address}: send failed: {exc}") from exc
-        del self._out[:sent]
 
     def close(self) -> None:
         self._out.clear()
@@ -243,12 +332,19 @@ class UdpLink(Link):
     With ``loopback_only=True`` datagrams from peers outside 127.0.0.0/8 are dropped and
     counted (:attr:`refused_datagrams`); they never become the reply peer. A ``udpout`` address
     that is not loopback is then refused at once (LinkError).
+
+    On Linux :attr:`kernel_drops` is the number of datagrams the kernel dropped because the
+    socket's receive buffer was full (``SO_RXQ_OVFL``: the kernel hands its count over with the
+    next datagram it queues after the drops), e.g. while the router did not read this endpoint (over its rate budget).
     """
+
+    datagram = True
 
     def __init__(self, address: LinkAddress, loopback_only: bool = False):
         self.address = address
         self.loopback_only = loopback_only
         self.refused_datagrams = 0
+        self.kernel_drops = 0
         if loopback_only and address.kind == "udpout" and not _is_loopback(address.host):
             raise LinkError(f"{address}: not a loopback address, and this endpoint accepts "
                             "loopback peers only")
@@ -266,6 +362,13 @@ class UdpLink(Link):
             self._sock.close()
             raise LinkError(f"{address}: cannot bind: {exc}") from exc
         self._sock.setblocking(False)
+        self._ovfl = False
+        if SO_RXQ_OVFL is not None:
+            try:
+                self._sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+                self._ovfl = True
+            except OSError:
+                pass
 
     @property
     def local_port(self) -> int:
@@ -279,10 +382,19 @@ class UdpLink(Link):
     def can_send(self) -> bool:
         return self.peer is not None
 
-    def read(self) -> bytes:
+    def _recv(self):
+        if not self._ovfl:
+            return self._sock.recvfrom(_READ_SIZE)
+        data, anc, _flags, addr = self._sock.recvmsg(_READ_SIZE, _OVFL_ANC_BYTES)
+        for level, kind, value in anc:
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
+                self.kernel_drops = struct.unpack("=I", value[:4])[0]
+        return data, addr
+
+    def read(self, max_bytes: int = _READ_SIZE) -> bytes:
         for _ in range(_MAX_REFUSED_PER_READ):   # bounded: a flood cannot hold the loop here
             try:
-                data, addr = self._sock.recvfrom(_READ_SIZE)
+                data, addr = self._recv()
             except (BlockingIOError, InterruptedError):
                 return b""
             except ConnectionRefusedError:
@@ -304,9 +416,11 @@ class UdpLink(Link):
             raise LinkError(f"{self.address}: no peer heard yet")
         try:
             self._sock.sendto(data, self.peer)
-        except (BlockingIOError, ConnectionRefusedError):
-            # Full socket buffer or nobody listening: UDP semantics, the datagram is lost.
-            raise LinkError(f"{self.address}: datagram not sent (no listener or buffer full)") from None
+        except BlockingIOError:
+            raise LinkBusy(f"{self.address}: datagram not sent (socket buffer full)") from None
+        except ConnectionRefusedError:
+            # nobody listening (an earlier datagram's ICMP): UDP semantics, the datagram is lost
+            raise LinkError(f"{self.address}: datagram not sent (no listener)") from None
         except OSError as exc:
             raise LinkError(f"{self.address}: send failed: {exc}") from exc
 
@@ -314,12 +428,15 @@ class UdpLink(Link):
         self._sock.close()
 
 
-class SerialLink(Link):
-    """A serial port or pty, opened raw and non-blocking with pyserial."""
+class SerialLink(_StreamLink):
+    """A serial port or pty, opened raw and non-blocking with pyserial. Its send backlog holds
+    at most :data:`SERIAL_BACKLOG_S` of wire time at the port's baud rate."""
 
     def __init__(self, address: LinkAddress, connect: bool = True):
         self.address = address
         self._port = None
+        self.max_backlog_bytes = max(MIN_SERIAL_BACKLOG_BYTES, int(address.baud / 10 * SERIAL_BACKLOG_S))
+        self._init_backlog()
         if connect:
             self.reopen()
 
@@ -329,7 +446,7 @@ class SerialLink(Link):
         self.close()
         try:
             self._port = serial.Serial(self.address.device, self.address.baud, timeout=0,
-                                       write_timeout=1.0)
+                                       write_timeout=0)
         except (serial.SerialException, OSError) as exc:
             raise LinkError(f"{self.address}: cannot open: {exc}") from exc
 
@@ -340,11 +457,14 @@ class SerialLink(Link):
     def can_send(self) -> bool:
         return self._port is not None
 
-    def read(self) -> bytes:
+    def _send_now(self, data) -> int:
+        return os.write(self._port.fileno(), data)      # the descriptor is O_NONBLOCK
+
+    def read(self, max_bytes: int = _READ_SIZE) -> bytes:
         if self._port is None:
             raise LinkClosed(f"{self.address}: not open")
         try:
-            return os.read(self._port.fileno(), _READ_SIZE)
+            return os.read(self._port.fileno(), max_bytes)
         except BlockingIOError:
             return b""
         except OSError as exc:
@@ -353,20 +473,76 @@ class SerialLink(Link):
             self.close()
             raise LinkClosed(f"{self.address}: {exc}") from exc
 
-    def write(self, data: bytes) -> None:
-        if self._port is None:
-            raise LinkClosed(f"{self.address}: not open")
-        try:
-            self._port.write(data)
-        except Exception as exc:  # pyserial raises SerialException/SerialTimeoutException
-            raise LinkError(f"{self.address}: write failed: {exc}") from exc
-
     def close(self) -> None:
+        self._out.clear()
         if self._port is not None:
             try:
                 self._port.close()
             finally:
                 self._port = None
+
+
+class SocketLink(_StreamLink):
+    """A link over a socket already connected, e.g. one end of ``socket.socketpair()``: a
+    stream socket gets stream semantics and a backlog, a datagram socket one datagram per read.
+    For in-process peers (tests, a runner on a simulated clock); it cannot be reopened.
+
+    Args:
+        sock: the connected socket (set non-blocking here; closed by :meth:`close`).
+        name: what ``str(link.address)`` says (``socket:NAME``).
+    """
+
+    def __init__(self, sock: socket.socket, name: str = "pair"):
+        self.address = LinkAddress(kind="socket", host=name)
+        self.datagram = sock.type == socket.SOCK_DGRAM
+        sock.setblocking(False)
+        self._sock: socket.socket | None = sock
+        self._init_backlog()
+
+    def fileno(self) -> int:
+        return self._sock.fileno() if self._sock else -1
+
+    @property
+    def can_send(self) -> bool:
+        return self._sock is not None
+
+    def _send_now(self, data) -> int:
+        return self._sock.send(data)
+
+    def write(self, data: bytes) -> None:
+        if not self.datagram:
+            return super().write(data)
+        if self._sock is None:
+            raise LinkClosed(f"{self.address}: closed")
+        try:
+            self._sock.send(data)
+        except BlockingIOError:
+            raise LinkBusy(f"{self.address}: datagram not sent (socket buffer full)") from None
+        except OSError as exc:
+            raise LinkError(f"{self.address}: send failed: {exc}") from exc
+
+    def read(self, max_bytes: int = _READ_SIZE) -> bytes:
+        if self._sock is None:
+            raise LinkClosed(f"{self.address}: closed")
+        try:
+            data = self._sock.recv(_READ_SIZE if self.datagram else max_bytes)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError as exc:
+            self.close()
+            raise LinkClosed(f"{self.address}: {exc}") from exc
+        if not data and not self.datagram:
+            self.close()
+            raise LinkClosed(f"{self.address}: closed by peer")
+        return data
+
+    def close(self) -> None:
+        self._out.clear()
+        if self._sock is not None:
+            try:
+                self._sock.close()
+            finally:
+                self._sock = None
 
 
 def _is_loopback(host: str) -> bool:
@@ -391,4 +567,6 @@ def open_link(address: str | LinkAddress, connect: bool = True, loopback_only: b
         return TcpClientLink(addr, connect=connect)
     if addr.kind in ("udpin", "udpout"):
         return UdpLink(addr, loopback_only=loopback_only)
-    return SerialLink(addr, connect=connect)
+    if addr.kind == "serial":
+        return SerialLink(addr, connect=connect)
+    raise LinkError(f"{addr}: no transport opens this address")

@@ -7,6 +7,7 @@ counted and dropped, and that the companion's local component gets and sends wha
 
 from __future__ import annotations
 
+import re
 import socket
 import threading
 import time
@@ -14,7 +15,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.links import LinkError, parse_address
+from companion.links import LinkAddress, LinkError, SocketLink, parse_address
 from companion.router import Router, RouterError
 
 pytestmark = pytest.mark.timeout(30)
@@ -321,24 +322,66 @@ def test_bad_setup_is_refused():
         peer.close()
 
 
-@pytest.mark.parametrize("address, kind, detail", [
-    ("tcp:127.0.0.1:5760", "tcp", 5760),
-    ("udpin:0.0.0.0:14550", "udpin", 14550),
-    ("udpout://127.0.0.1:14540", "udpout", 14540),
-    ("serial:/dev/ttyUSB0:921600", "serial", 921600),
-    ("/dev/pts/7", "serial", 57600),
+@pytest.mark.parametrize("colon, url, expected", [
+    ("tcp:127.0.0.1:5760", "tcpout://127.0.0.1:5760", LinkAddress("tcp", "127.0.0.1", 5760)),
+    ("udpin:0.0.0.0:14550", "udpin://0.0.0.0:14550", LinkAddress("udpin", "0.0.0.0", 14550)),
+    ("udpout:localhost:14540", "udpout://localhost:14540", LinkAddress("udpout", "localhost", 14540)),
+    ("serial:/dev/ttyUSB0:921600", "serial:///dev/ttyUSB0:921600",
+     LinkAddress("serial", device="/dev/ttyUSB0", baud=921600)),
 ])
-def test_addresses_choose_the_transport(address, kind, detail):
-    a = parse_address(address)
-    assert a.kind == kind
-    assert detail in (a.port, a.baud)
+def test_both_address_forms_name_the_same_link(colon, url, expected):
+    assert parse_address(colon) == parse_address(url) == expected
+    assert str(expected) == colon and expected.url == url       # and each form prints back
 
 
-@pytest.mark.parametrize("address", ["", "tcp:5760", "tcp:host:notaport", "tcp:h:70000",
-                                     "bluetooth:aa:bb", "serial:ttyUSB0:57600", "serial:/dev/x:fast"])
-def test_bad_addresses_raise_link_error(address):
-    with pytest.raises(LinkError):
+@pytest.mark.parametrize("address, expected", [
+    ("tcp://10.0.0.2:5760", LinkAddress("tcp", "10.0.0.2", 5760)),
+    ("tcpout:fc.local:5760", LinkAddress("tcp", "fc.local", 5760)),
+    ("TCPOUT://127.0.0.1:5760", LinkAddress("tcp", "127.0.0.1", 5760)),
+    ("/dev/pts/7", LinkAddress("serial", device="/dev/pts/7", baud=57600)),
+    ("/dev/ttyAMA0:921600", LinkAddress("serial", device="/dev/ttyAMA0", baud=921600)),
+    ("serial:/dev/ttyS1", LinkAddress("serial", device="/dev/ttyS1", baud=57600)),
+    ("udpin:127.0.0.1:0", LinkAddress("udpin", "127.0.0.1", 0)),
+])
+def test_other_spellings_a_user_may_type(address, expected):
+    assert parse_address(address) == expected
+
+
+@pytest.mark.parametrize("address, says", [
+    ("", "empty"),
+    ("tcp:5760", "HOST:PORT"),
+    ("tcpout://5760", "HOST:PORT"),
+    ("tcp:host:notaport", "not a number"),
+    ("tcp:h:70000", "outside 1..65535"),
+    ("tcp:h:0", "outside 1..65535"),
+    ("udp:127.0.0.1:14550", "ambiguous"),
+    ("udp://:14540", "ambiguous"),
+    ("tcpin://0.0.0.0:5760", "connects to a TCP server"),
+    ("bluetooth:aa:bb", "unknown scheme"),
+    ("tcp:[::1]:5760", "IPv6"),
+    ("tcp:/127.0.0.1:5760", "not a host name"),
+    ("udpout://127.0.0.1:14540/x", "not a number"),
+    (" tcp:127.0.0.1:5760", "whitespace"),
+    ("serial:ttyUSB0:57600", "absolute path"),
+    ("serial:/dev/x:fast", "not a number"),
+    ("serial:/dev/x:0", "positive"),
+    ("5760", "SCHEME"),
+])
+def test_bad_addresses_raise_link_error_saying_why(address, says):
+    with pytest.raises(LinkError, match=re.escape(says)):
         parse_address(address)
+
+
+def test_a_socket_link_has_no_url():
+    a, b = socket.socketpair()
+    link = SocketLink(a, "sim")
+    try:
+        assert str(link.address) == "socket:sim" and not link.datagram
+        with pytest.raises(LinkError):
+            _ = link.address.url
+    finally:
+        link.close()
+        b.close()
 
 
 def test_connect_refused_raises_link_error():
