@@ -1,7 +1,7 @@
 """The companion's MAVLink router: one selector loop between the FC and the UDP endpoints.
 
-It follows mavlink-router's rules (REFERENCE.md section 4), so MAVSDK scripts and ground
-stations see the vehicle through the companion exactly as without it:
+It follows mavlink-router's rules, so MAVSDK scripts and ground stations see the vehicle
+through the companion exactly as without it:
 
 * every endpoint learns the (sysid, compid) pairs it hears;
 * a message with ``target_system`` / ``target_component`` fields goes only to the endpoints
@@ -9,25 +9,45 @@ stations see the vehicle through the companion exactly as without it:
   a broadcast (no target, or target_system 0) goes to every endpoint;
 * nothing goes back to the endpoint it came from;
 * frames are forwarded as the raw bytes received (never re-packed: sequence numbers and
-  signatures survive); malformed frames (bad CRC) are counted and dropped; frames of message
-  ids this build cannot decode are forwarded as broadcasts and counted. The parser resyncs
-  after a false start (:class:`companion.mavparse.ResyncParser`), so the next valid frame after
-  garbage is understood;
-* an endpoint may carry MAVLink 2 signing (:class:`companion.signing.EndpointSigning`): with
-  ``require_inbound`` every frame it receives must be signed with its key (RADIO_STATUS
-  excepted); unsigned, badly signed and replayed frames are dropped before anything learns
-  from them, counted per reason, and reported to the local component (which answers refused
-  commands with a STATUSTEXT); with ``sign_outbound`` what is sent there is signed, so
-  telemetry keeps flowing to a ground station that rejects unsigned frames.
+  signatures survive).
+
+Input is checked before anything learns from it (:class:`companion.mavparse.FrameScanner`:
+header, payload length, CRC with CRC_EXTRA, the targets read at their byte offsets, the payload
+decoded only for the local component). Rejected candidates are counted per endpoint and reason
+(:class:`EndpointStats`) and the bytes after a false start are rescanned, so the next valid
+frame after garbage is understood. A frame of a message id the dialect does not know cannot
+have its CRC checked (there is no CRC_EXTRA for it): it is dropped and counted
+(``unknown_id``) unless its endpoint was added with ``forward_unknown=True``, which forwards
+such frames as broadcasts (``unknown_forwarded``; nothing is learned from them, the local
+component never sees them).
+
+An endpoint may carry MAVLink 2 signing (:class:`companion.signing.EndpointSigning`): with
+``require_inbound`` every frame it receives must be signed with its key (RADIO_STATUS
+excepted); unsigned, badly signed and replayed frames are dropped before anything learns from
+them, counted per reason, and reported to the local component (which answers refused commands
+with a STATUSTEXT); with ``sign_outbound`` what is sent there is signed.
+
+Budgets (:class:`EndpointBudget`): one peer's flood cannot delay the FC link or another
+endpoint. Each wake-up serves every endpoint with input, the primary ones (the FC link: the
+first endpoint added, unless told otherwise) first and the others in turn, each at most its
+per-wake-up bytes (a stream) or datagrams; what is left stays in the kernel for the next
+wake-up. A non-primary endpoint also has a rate (a token bucket over frames and rejected
+candidates): once it is spent the endpoint is not read until the bucket refills, so a UDP flood
+fills the socket's receive buffer and the kernel drops the rest (counted in ``rx_overflow``
+from ``SO_RXQ_OVFL``) while a TCP sender is held back by flow control. Nothing queues without
+bound: a stream link's send backlog is bounded (a frame that does not fit is ``tx_full``), and
+every frame not delivered is counted on the endpoint it was meant for.
 
 The companion's own component (1/191 by default) is a local endpoint: it receives broadcasts
 and messages addressed to it, may *intercept* commands before they are forwarded (the gripper
 command, guarded flight commands), and what it sends is routed by the same rules.
 
-Concurrency: the loop runs in one thread (:meth:`Router.start` or :meth:`Router.run`);
-:meth:`Router.send_local` and :meth:`Router.call_soon` may be called from any thread.
-Timers (:meth:`Router.call_every`) run in the loop thread; the selector sleeps until the next
-timer or the next byte, never busy-waits.
+Concurrency: the loop runs in one thread (:meth:`Router.start` or :meth:`Router.run`), or is
+driven by a caller through :meth:`Router.run_once` (a runner on a simulated clock passes its
+clock to the constructor and calls ``run_once(0)`` each tick). :meth:`Router.send_local` and
+:meth:`Router.call_soon` may be called from any thread. Timers (:meth:`Router.call_every`) run
+in the loop thread; the selector sleeps until the next timer, reconnect attempt, budget refill
+or byte, and never busy-waits.
 """
 
 from __future__ import annotations
@@ -41,13 +61,13 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.links import Link, LinkClosed, LinkError, open_link, parse_address
-from companion.mavparse import ResyncParser
+from companion.links import Link, LinkBusy, LinkClosed, LinkError, open_link, parse_address
+from companion.mavparse import MAX_FRAME_BYTES, SIGNATURE_BYTES, Frame, FrameScanner
 from companion.signing import EndpointSigning
 from foundation.errors import MorphoGearError
 
@@ -57,27 +77,115 @@ COMPANION_SYSID = 1
 COMPANION_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 RECONNECT_PERIOD_S = 1.0
 RECONNECT_TIMEOUT_S = 0.2     # a reconnect attempt blocks the loop at most this long
-READ_BATCH = 64               # reads per endpoint per wake-up (UDP: datagrams)
+RESUME_S = 0.01               # an endpoint over its rate waits for at least this much refill
+_SETUP_SIGNING = mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
 
 
 class RouterError(MorphoGearError):
     """Misuse of the router: duplicate endpoint name, router not running, ..."""
 
 
+@dataclass(frozen=True)
+class EndpointBudget:
+    """How much of the router's loop one endpoint may take.
+
+    Args:
+        read_bytes: at most this many bytes read per wake-up (a stream link: one read; a
+            datagram link stops after the datagram that reaches it).
+        read_datagrams: at most this many datagrams per wake-up (a datagram link).
+        rate_frames_s: sustained work per second, in frames: every frame accepted, every
+            candidate rejected and every :data:`~companion.mavparse.MAX_FRAME_BYTES` of bytes
+            that start no frame count one. None: no limit (the FC link).
+        burst_frames: what the bucket holds (the most the endpoint may take at once after a
+            quiet spell).
+
+    Raises:
+        ValueError: a count or rate that is not positive.
+    """
+
+    read_bytes: int = 2048
+    read_datagrams: int = 16
+    rate_frames_s: float | None = 2000.0
+    burst_frames: int = 1000
+
+    def __post_init__(self):
+        for name in ("read_bytes", "read_datagrams", "burst_frames"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"EndpointBudget.{name} must be a positive integer, got {v!r}")
+        r = self.rate_frames_s
+        if r is not None and not (isinstance(r, int | float) and r > 0 and r != float("inf")):
+            raise ValueError(f"EndpointBudget.rate_frames_s must be positive and finite or None, got {r!r}")
+
+
+PEER_BUDGET = EndpointBudget()
+PRIMARY_BUDGET = EndpointBudget(read_bytes=8192, read_datagrams=64, rate_frames_s=None)
+
+RX_DROP_REASONS = ("bad_crc", "bad_length", "bad_header", "truncated", "unknown_id",
+                   "signing_rejected", "undecodable", "unroutable", "rx_overflow", "refused_remote")
+TX_DROP_REASONS = ("tx_full", "tx_no_peer", "tx_link_down", "tx_errors")
+
+
 @dataclass
 class EndpointStats:
-    """Counters of one endpoint (frames, not bytes, unless named ``_bytes``)."""
+    """Counters of one endpoint (frames, not bytes, unless named ``_bytes``).
+
+    Inbound drops, by reason (:data:`RX_DROP_REASONS`): ``bad_crc``, ``bad_length`` (payload
+    longer than its message), ``bad_header`` (unknown incompat flags, an unknown-id candidate
+    that is no frame), ``truncated`` (cut by the end of its datagram), ``unknown_id`` (a frame of
+    a message id the dialect does not know, dropped: its CRC cannot be checked),
+    ``signing_rejected`` (reasons in ``Endpoint.signing.rejected``), ``undecodable`` (passed the
+    checks, pymavlink could not decode it for the local component), ``unroutable`` (targeted, and
+    no endpoint has heard the target), ``rx_overflow`` (datagrams the kernel dropped because the
+    socket was not read fast enough), ``refused_remote`` (datagrams from non-loopback peers on a
+    loopback-only link). ``junk_bytes`` counts bytes that started no frame.
+
+    Outbound drops (:data:`TX_DROP_REASONS`), counted on the endpoint the frame was meant for:
+    ``tx_full`` (send backlog or socket buffer full), ``tx_no_peer`` (a UDP link that has heard
+    nobody yet), ``tx_link_down`` (the link is down), ``tx_errors`` (the send failed).
+    """
 
     rx_frames: int = 0
     rx_bytes: int = 0
     tx_frames: int = 0
     tx_bytes: int = 0
-    malformed: int = 0          # bad CRC / unparsable: dropped
-    signing_rejected: int = 0   # failed signature verification: dropped (reasons in Endpoint.signing)
-    unknown_id: int = 0         # undecodable message id: forwarded as broadcast
-    tx_errors: int = 0          # a frame the link could not send (lost)
-    refused_remote: int = 0     # UDP datagrams from non-loopback peers on a loopback-only link
+    bad_crc: int = 0
+    bad_length: int = 0
+    bad_header: int = 0
+    truncated: int = 0
+    unknown_id: int = 0
+    signing_rejected: int = 0
+    undecodable: int = 0
+    unroutable: int = 0
+    rx_overflow: int = 0
+    refused_remote: int = 0
+    junk_bytes: int = 0
+    tx_full: int = 0
+    tx_no_peer: int = 0
+    tx_link_down: int = 0
+    tx_errors: int = 0
+    unknown_forwarded: int = 0   # unknown-id frames forwarded (forward_unknown=True): not drops
+    rate_pauses: int = 0         # times the endpoint was not read for being over its rate
     disconnects: int = 0
+
+    @property
+    def malformed(self) -> int:
+        """Candidates that were no valid frame: bad CRC, bad length, bad header, truncated."""
+        return self.bad_crc + self.bad_length + self.bad_header + self.truncated
+
+    def drops(self) -> dict[str, int]:
+        """Every drop reason (inbound and outbound) and its count, zeros included."""
+        return {name: getattr(self, name) for name in RX_DROP_REASONS + TX_DROP_REASONS}
+
+    def as_dict(self) -> dict[str, int]:
+        """All counters by name."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def _work(s: EndpointStats) -> int:
+    """What an endpoint's input has cost so far, in frames (see :class:`EndpointBudget`)."""
+    return (s.rx_frames + s.bad_crc + s.bad_length + s.bad_header + s.truncated + s.unknown_id
+            + s.signing_rejected + s.junk_bytes // MAX_FRAME_BYTES)
 
 
 class LocalComponent(Protocol):
@@ -98,9 +206,14 @@ class LocalComponent(Protocol):
         """An endpoint's link dropped (``up=False``) or was re-established."""
 
 
-@dataclass
+@dataclass(eq=False)
 class Endpoint:
-    """One link the router forwards to and from, with what it has learned."""
+    """One link the router forwards to and from, with what it has learned.
+
+    ``primary`` endpoints are served first at each wake-up; ``budget`` bounds what the
+    endpoint may take of the loop; ``forward_unknown`` forwards frames of unknown message ids
+    (unchecked) instead of dropping them.
+    """
 
     name: str
     link: Link
@@ -110,12 +223,21 @@ class Endpoint:
     seen_sys: set[int] = field(default_factory=set)
     last_rx_s: float = 0.0
     stats: EndpointStats = field(default_factory=EndpointStats)
-    parser: mavlink.MAVLink = field(default=None, repr=False)
     signing: EndpointSigning | None = None
+    budget: EndpointBudget = PEER_BUDGET
+    primary: bool = False
+    forward_unknown: bool = False
+    scanner: FrameScanner = field(default=None, repr=False)
+    tokens: float = 0.0                      # the rate bucket (frames)
+    refilled_s: float = 0.0
+    paused_until_s: float | None = None      # not read until then (over its rate)
+    _events: int = field(default=0, repr=False)   # what the selector waits for on it
+    _fd: int = field(default=-1, repr=False)
 
     def __post_init__(self):
-        if self.parser is None:
-            self.parser = _new_parser()
+        if self.scanner is None:
+            self.scanner = FrameScanner(self.stats, accept_unknown=self.forward_unknown)
+        self.tokens = float(self.budget.burst_frames)
 
     def accepts(self, target_system: int, target_component: int) -> bool:
         """mavlink-router's rule: does a message for this target go out on this endpoint?"""
@@ -126,16 +248,13 @@ class Endpoint:
         return (target_system, target_component) in self.seen
 
 
-def _new_parser() -> mavlink.MAVLink:
-    return ResyncParser()
-
-
 class Router:
     """Forwards MAVLink frames between endpoints; hosts the companion's local component.
 
     Args:
         local_sysid, local_compid: the companion's own MAVLink id (1/191).
-        clock: monotonic seconds, for timers and ``last_rx_s``.
+        clock: monotonic seconds, for timers, rate budgets and ``last_rx_s`` (a simulated
+            clock for a runner that drives :meth:`run_once`).
     """
 
     def __init__(self, local_sysid: int = COMPANION_SYSID, local_compid: int = COMPANION_COMPID,
@@ -148,6 +267,7 @@ class Router:
         self.frame_hooks: list[Callable[[bytes], None]] = []   # every frame routed (tlog) but SETUP_SIGNING
         self.unroutable = 0          # targeted frames whose target no endpoint has heard
         self.local_tx_frames = 0
+        self.wakeups = 0             # selector returns (for the benches: the loop sleeps when idle)
         self._sel = selectors.DefaultSelector()
         self._timers: list = []
         self._seq = itertools.count()
@@ -160,17 +280,29 @@ class Router:
         self._loop_ident: int | None = None
         self._stopping = threading.Event()
         self._down: dict[str, float] = {}    # endpoint -> next reconnect attempt time
+        self._paused: set[Endpoint] = set()
+        self._primaries: list[Endpoint] = []
+        self._peers: list[Endpoint] = []
+        self._turn = 0                       # which peer is served first at the next wake-up
+        self._decoder = mavlink.MAVLink(None)   # decodes frames for the local component only
 
     # -----------------------------------------------------------------------------------------
     # Setup
 
     def add_endpoint(self, name: str, link: Link | str, wait: bool = False,
-                     signing: EndpointSigning | None = None, loopback_only: bool = False) -> Endpoint:
+                     signing: EndpointSigning | None = None, loopback_only: bool = False, *,
+                     budget: EndpointBudget | None = None, primary: bool | None = None,
+                     forward_unknown: bool = False) -> Endpoint:
         """Add a link (or an address to open) under a unique name.
 
         ``signing``: verify inbound and/or sign outbound frames on this endpoint (module doc).
         ``loopback_only``: a UDP address accepts datagrams from 127.0.0.0/8 only (the others
         are counted in ``stats.refused_remote``); a non-loopback ``udpout`` address is refused.
+        ``primary``: served first at every wake-up, with :data:`PRIMARY_BUDGET` (no rate limit)
+        unless ``budget`` says otherwise; default: the first endpoint added is primary (the
+        companion adds the FC link first), the others get :data:`PEER_BUDGET`.
+        ``forward_unknown``: forward frames of message ids the dialect does not know, unchecked,
+        as broadcasts (default: drop and count them, ``stats.unknown_id``).
 
         With ``wait=True`` an address whose TCP server or serial device is not there yet is
         added down and retried every second (the local component gets ``link_event(name,
@@ -182,6 +314,10 @@ class Router:
         """
         if name in self.endpoints or name == "local":
             raise RouterError(f"endpoint name {name!r} already in use")
+        if primary is None:
+            primary = not self.endpoints
+        if budget is None:
+            budget = PRIMARY_BUDGET if primary else PEER_BUDGET
         down = False
         if isinstance(link, str):
             address = link
@@ -193,22 +329,41 @@ class Router:
                 link, down = open_link(address, connect=False), True
         else:
             address = str(link.address)
-        ep = Endpoint(name=name, link=link, address=address, up=not down, signing=signing)
-        ep.last_rx_s = self.clock()
+        ep = Endpoint(name=name, link=link, address=address, up=not down, signing=signing,
+                      budget=budget, primary=primary, forward_unknown=forward_unknown)
+        ep.last_rx_s = ep.refilled_s = self.clock()
         self.endpoints[name] = ep
+        (self._primaries if primary else self._peers).append(ep)
         if down:
             self._down[name] = self.clock() + RECONNECT_PERIOD_S
         else:
-            self._register(ep)
+            self._set_interest(ep)
         return ep
 
     def attach(self, local: LocalComponent) -> None:
         """Install the companion's own component (the local endpoint)."""
         self.local = local
 
-    def _register(self, ep: Endpoint) -> None:
-        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if ep.link.wants_write else 0)
-        self._sel.register(ep.link.fileno(), events, ep)
+    def _set_interest(self, ep: Endpoint) -> None:
+        """Register what the selector should wait for on ``ep``: input unless it is paused or
+        down, writability while its backlog holds bytes."""
+        events = 0
+        if ep.up:
+            if ep.paused_until_s is None:
+                events |= selectors.EVENT_READ
+            if ep.link.wants_write:
+                events |= selectors.EVENT_WRITE
+        if events == ep._events:
+            return
+        if ep._events:
+            if events:
+                self._sel.modify(ep._fd, events, ep)
+            else:
+                self._sel.unregister(ep._fd)
+        else:
+            ep._fd = ep.link.fileno()
+            self._sel.register(ep._fd, events, ep)
+        ep._events = events
 
     # -----------------------------------------------------------------------------------------
     # Thread-safe entry points
@@ -227,14 +382,18 @@ class Router:
     def send_local(self, frame: bytes, msg=None) -> None:
         """Route a frame the companion itself produced (source = local endpoint).
 
-        ``msg`` is the pymavlink message the frame encodes (parsed from ``frame`` if omitted).
+        ``msg`` is the pymavlink message the frame encodes (decoded from ``frame`` if omitted).
         Safe from any thread.
+
+        Raises:
+            RouterError: ``msg`` omitted and ``frame`` is not exactly one valid frame of a
+            known message id.
         """
         if msg is None:
-            parsed = _new_parser().parse_buffer(frame) or []
-            if len(parsed) != 1 or parsed[0].get_type() == "BAD_DATA":
+            found = list(FrameScanner().frames(frame, datagram=True))
+            if len(found) != 1 or len(found[0].raw) != len(frame):
                 raise RouterError("send_local expects exactly one valid MAVLink frame")
-            msg = parsed[0]
+            msg = self._decoder.decode(bytearray(frame))
         self.call_soon(lambda: self._route_local(frame, msg))
 
     def call_every(self, period_s: float, fn: Callable[[], None], first_s: float | None = None) -> None:
@@ -295,13 +454,18 @@ class Router:
             self._loop_ident = None
 
     def run_once(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` (less if a timer is due) and handle what arrived."""
+        """Wait up to ``timeout_s`` (less if a timer, a reconnect attempt or a budget refill is
+        due) and handle what arrived: input (each endpoint within its budget, primaries first),
+        then what :meth:`call_soon` queued, then the timers due."""
         now = self.clock()
         if self._timers:
-            timeout_s = max(0.0, min(timeout_s, self._timers[0][0] - now))
+            timeout_s = min(timeout_s, self._timers[0][0] - now)
         if self._down:
-            timeout_s = max(0.0, min(timeout_s, min(self._down.values()) - now))
-        for key, events in self._sel.select(timeout_s):
+            timeout_s = min(timeout_s, min(self._down.values()) - now)
+        if self._paused:
+            timeout_s = min(timeout_s, min(ep.paused_until_s for ep in self._paused) - now)
+        ready: list[Endpoint] = []
+        for key, events in self._sel.select(max(0.0, timeout_s)):
             ep = key.data
             if ep is None:
                 try:
@@ -309,20 +473,44 @@ class Router:
                 except BlockingIOError:
                     pass
                 continue
-            if events & selectors.EVENT_READ:
-                self._read(ep)
             if events & selectors.EVENT_WRITE and ep.up:
                 try:
                     ep.link.flush()
                 except LinkClosed as exc:
                     self._link_down(ep, exc)
-                else:
-                    self._update_write_interest(ep)
+                    continue
+                self._set_interest(ep)
+            if events & selectors.EVENT_READ:
+                ready.append(ep)
+        self.wakeups += 1
+        if ready:
+            self._serve(ready)
         while self._queue:
-            self._queue.popleft()()
+            fn = self._queue.popleft()
+            try:
+                fn()
+            except Exception:  # a queued call's fault must not stop routing
+                log.exception("router call %r failed", fn)
         self._run_timers()
         if self._down:
             self._try_reconnect()
+        if self._paused:
+            self._resume()
+
+    def _serve(self, ready: list[Endpoint]) -> None:
+        """Read each endpoint with input once, within its budget: primaries first (in the
+        order added), then the others starting one further along at each wake-up."""
+        if len(ready) > 1:
+            peers = self._peers
+            n = len(peers)
+            if n:
+                self._turn = (self._turn + 1) % n
+            rank = {id(ep): (0, i) for i, ep in enumerate(self._primaries)}
+            rank.update({id(ep): (1, (i - self._turn) % n) for i, ep in enumerate(peers)})
+            ready.sort(key=lambda ep: rank[id(ep)])
+        for ep in ready:
+            if ep.up and ep.paused_until_s is None:
+                self._read(ep)
 
     def _run_timers(self) -> None:
         now = self.clock()
@@ -341,102 +529,165 @@ class Router:
     # Receiving and routing
 
     def _read(self, ep: Endpoint) -> None:
-        # a datagram link returns one datagram per read: drain a bounded batch per wake-up
-        for _ in range(READ_BATCH):
-            try:
-                data = ep.link.read()
-            except LinkClosed as exc:
-                self._link_down(ep, exc)
-                return
-            except LinkError as exc:
-                log.warning("%s: %s", ep.name, exc)
-                return
-            ep.stats.refused_remote = getattr(ep.link, "refused_datagrams", 0)
-            if not data:
-                return
-            ep.stats.rx_bytes += len(data)
-            ep.last_rx_s = self.clock()
-            self.feed(ep, data)
-            if not ep.up:
-                return
+        """One endpoint's share of a wake-up: at most its budget's bytes or datagrams."""
+        link, budget, st = ep.link, ep.budget, ep.stats
+        work0 = _work(st)
+        try:
+            if link.datagram:
+                left_bytes = budget.read_bytes
+                for _ in range(budget.read_datagrams):
+                    data = link.read()
+                    if not data:
+                        break
+                    self._received(ep, data)
+                    if not ep.up:
+                        return
+                    left_bytes -= len(data)
+                    if left_bytes <= 0:
+                        break
+                st.refused_remote = getattr(link, "refused_datagrams", 0)
+                st.rx_overflow = getattr(link, "kernel_drops", 0)
+            else:
+                data = link.read(budget.read_bytes)
+                if data:
+                    self._received(ep, data)
+        except LinkClosed as exc:
+            self._link_down(ep, exc)
+            return
+        except LinkError as exc:
+            log.warning("%s: %s", ep.name, exc)
+        if budget.rate_frames_s is not None and ep.up:
+            self._charge(ep, _work(st) - work0)
+
+    def _received(self, ep: Endpoint, data: bytes) -> None:
+        ep.stats.rx_bytes += len(data)
+        ep.last_rx_s = self.clock()
+        self.feed(ep, data)
+
+    def _charge(self, ep: Endpoint, work: int) -> None:
+        """Take ``work`` frames from the endpoint's bucket; pause it when the bucket is empty."""
+        b, now = ep.budget, self.clock()
+        ep.tokens = min(float(b.burst_frames), ep.tokens + (now - ep.refilled_s) * b.rate_frames_s) - work
+        ep.refilled_s = now
+        if ep.tokens >= 1.0:
+            return
+        want = min(float(b.burst_frames), max(1.0, b.rate_frames_s * RESUME_S))
+        ep.paused_until_s = now + (want - ep.tokens) / b.rate_frames_s
+        ep.stats.rate_pauses += 1
+        self._paused.add(ep)
+        self._set_interest(ep)
+
+    def _resume(self) -> None:
+        now = self.clock()
+        for ep in [ep for ep in self._paused if ep.paused_until_s <= now]:
+            self._paused.discard(ep)
+            ep.paused_until_s = None
+            if ep.up:
+                self._set_interest(ep)
 
     def feed(self, ep: Endpoint, data: bytes) -> None:
-        """Handle bytes received on ``ep`` (the read path after the link; loop thread only)."""
-        msg = ep.parser.parse_char(data)       # one frame at a time (see bad_signature below)
-        while msg is not None:
-            self._from_endpoint(ep, msg)
+        """Handle bytes received on ``ep`` (the read path after the link; loop thread only).
+        A datagram link's ``data`` is one datagram (frames never span two)."""
+        for f in ep.scanner.frames(data, datagram=ep.link.datagram):
+            self._from_endpoint(ep, f)
             if not ep.up:
                 return
-            msg = ep.parser.parse_char(b"")
 
-    def _from_endpoint(self, ep: Endpoint, msg) -> None:
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            ep.stats.malformed += 1
-            return
-        raw = msg.get_msgbuf()
-        if ep.signing is not None and ep.signing.require_inbound:
-            reason = ep.signing.verify(raw)
+    def _decode(self, ep: Endpoint, raw: bytes):
+        """The pymavlink message of a checked frame (for the local component), or None."""
+        try:
+            return self._decoder.decode(bytearray(raw))
+        except Exception:  # noqa: BLE001 - pymavlink raises assorted errors on odd payloads
+            ep.stats.undecodable += 1
+            return None
+
+    def _from_endpoint(self, ep: Endpoint, f: Frame) -> None:
+        raw, st = f.raw, ep.stats
+        signing = ep.signing
+        if signing is not None and signing.require_inbound:
+            reason = signing.verify(raw)
             if reason is not None:
-                ep.stats.signing_rejected += 1
-                if reason == "bad_signature":
-                    # a truncated frame may have taken the next frame's first bytes as its
-                    # signature: rescan them (found by fuzzing)
-                    ep.parser.unread(raw[-13:])
+                st.signing_rejected += 1
+                if reason == "bad_signature" and f.signed:
+                    # a frame cut before its signature may have taken the next frame's first
+                    # bytes as one: rescan them (found by fuzzing)
+                    ep.scanner.rewind(SIGNATURE_BYTES)
                 refused = getattr(self.local, "frame_refused", None)
-                if refused is not None:
-                    refused(msg, ep.name, reason)
+                if refused is not None and f.known:
+                    msg = self._decode(ep, raw)
+                    if msg is not None:
+                        refused(msg, ep.name, reason)
                 return
-        ep.stats.rx_frames += 1
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if src not in ep.seen:
-            ep.seen.add(src)
-            ep.seen_sys.add(src[0])
-        if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SETUP_SIGNING:    # it carries the key: never logged
+        st.rx_frames += 1
+        if not f.known:          # forward_unknown: unchecked, so nothing learns from it
+            st.unknown_forwarded += 1
             for hook in self.frame_hooks:
                 hook(raw)
-        if mtype.startswith("UNKNOWN_"):
-            ep.stats.unknown_id += 1
             self._forward(raw, 0, 0, ep)
             return
-        ts = getattr(msg, "target_system", 0)
-        tc = getattr(msg, "target_component", 0)
+        src = (f.sysid, f.compid)
+        if src not in ep.seen:
+            ep.seen.add(src)
+            ep.seen_sys.add(f.sysid)
+        if f.msgid != _SETUP_SIGNING:    # it carries the key: never logged
+            for hook in self.frame_hooks:
+                hook(raw)
+        ts, tc = f.target_system, f.target_component
         local = self.local
+        msg = None
         for_local = local is not None and (ts == 0 or (ts == self.local_sysid and tc in (0, self.local_compid)))
-        if local is not None and msg.get_msgId() in local.intercept_ids and ts in (0, self.local_sysid):
+        if local is not None and f.msgid in local.intercept_ids and ts in (0, self.local_sysid):
+            msg = self._decode(ep, raw)
+            if msg is None:
+                return
             if local.intercept(msg, ep.name):
                 return
         if not (ts == self.local_sysid and tc == self.local_compid):
             sent = self._forward(raw, ts, tc, ep)
             if ts != 0 and not sent and not for_local:
                 self.unroutable += 1
+                st.unroutable += 1
         if for_local:
-            local.handle_message(msg, ep.name)
+            if msg is None:
+                msg = self._decode(ep, raw)
+            if msg is not None:
+                local.handle_message(msg, ep.name)
 
     def _forward(self, raw: bytes, ts: int, tc: int, source: Endpoint | None) -> bool:
+        """Send ``raw`` to every endpoint it is for; True if there was one (delivered or not:
+        what could not be sent is counted on that endpoint)."""
         sent = False
         for ep in self.endpoints.values():
-            if ep is source or not ep.up:
+            if ep is source:
                 continue
             if ts != 0 and not ep.accepts(ts, tc):
                 continue
             sent = True
-            if not ep.link.can_send:
+            st = ep.stats
+            if not ep.up:
+                st.tx_link_down += 1
+                continue
+            link = ep.link
+            if not link.can_send:
+                st.tx_no_peer += 1
                 continue
             data = raw if ep.signing is None or not ep.signing.sign_outbound else ep.signing.sign(raw)
             try:
-                ep.link.write(data)
+                link.write(data)
+            except LinkBusy:
+                st.tx_full += 1
+                continue
             except LinkClosed as exc:
-                ep.stats.tx_errors += 1
+                st.tx_errors += 1
                 self._link_down(ep, exc)
                 continue
             except LinkError:
-                ep.stats.tx_errors += 1
+                st.tx_errors += 1
                 continue
-            ep.stats.tx_frames += 1
-            ep.stats.tx_bytes += len(data)
-            if ep.link.wants_write:
-                self._update_write_interest(ep)
+            st.tx_frames += 1
+            st.tx_bytes += len(data)
+            if link.wants_write and not ep._events & selectors.EVENT_WRITE:
+                self._set_interest(ep)
         return sent
 
     def _route_local(self, frame: bytes, msg) -> None:
@@ -447,13 +698,6 @@ class Router:
         tc = getattr(msg, "target_component", 0)
         if not self._forward(frame, ts, tc, None) and ts != 0:
             self.unroutable += 1
-
-    def _update_write_interest(self, ep: Endpoint) -> None:
-        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if ep.link.wants_write else 0)
-        try:
-            self._sel.modify(ep.link.fileno(), events, ep)
-        except (KeyError, ValueError):
-            pass
 
     # -----------------------------------------------------------------------------------------
     # Link loss and reconnection
@@ -466,10 +710,8 @@ class Router:
         ep.stats.disconnects += 1
         ep.seen.clear()
         ep.seen_sys.clear()
-        ep.parser = _new_parser()
-        for key in list(self._sel.get_map().values()):
-            if key.data is ep:
-                self._sel.unregister(key.fileobj)
+        ep.scanner.reset()
+        self._set_interest(ep)          # unregisters it (before the descriptor is closed)
         ep.link.close()
         self._down[ep.name] = self.clock() + RECONNECT_PERIOD_S
         if self.local is not None:
@@ -489,7 +731,7 @@ class Router:
             del self._down[name]
             ep.up = True
             ep.last_rx_s = now
-            self._register(ep)
+            self._set_interest(ep)
             log.info("endpoint %s reconnected", name)
             if self.local is not None:
                 self.local.link_event(name, True)

@@ -8,6 +8,7 @@ counted and dropped, and that the companion's local component gets and sends wha
 from __future__ import annotations
 
 import re
+import select
 import socket
 import threading
 import time
@@ -15,8 +16,8 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.links import LinkAddress, LinkError, SocketLink, parse_address
-from companion.router import Router, RouterError
+from companion.links import SO_RXQ_OVFL, LinkAddress, LinkError, SocketLink, parse_address
+from companion.router import PEER_BUDGET, EndpointBudget, Router, RouterError
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -233,15 +234,70 @@ def test_malformed_frame_is_counted_and_dropped(rig):
     assert router.endpoints["fc"].stats.malformed >= 1
 
 
-def test_unknown_message_id_is_forwarded_as_broadcast(rig):
+def test_unknown_message_id_is_dropped_and_counted(rig):
     router, local, fc, gcs, script = rig
     _, _, _, _, _, fc_mav = introduce(fc, gcs, script)
     drain(fc, gcs, script)
     raw = bytearray(frame(fc_mav, fc_mav.heartbeat_encode(13, 3, 0, 0, 3)))
     raw[7:10] = (0xABCD).to_bytes(3, "little")     # a message id no dialect defines
-    fc.conn.sendall(bytes(raw))
-    assert gcs.recv_all() == [bytes(raw)]
-    assert router.endpoints["fc"].stats.unknown_id == 1
+    raw[5] = 99                                    # from a system nobody has heard
+    hb = frame(fc_mav, fc_mav.heartbeat_encode(13, 3, 0, 0, 3))
+    fc.conn.sendall(bytes(raw) + hb)
+    assert gcs.recv_all() == [hb]                  # its CRC cannot be checked: not forwarded
+    st = router.endpoints["fc"].stats
+    assert st.unknown_id == 1 and st.unknown_forwarded == 0 and st.malformed == 0
+    assert 99 not in router.endpoints["fc"].seen_sys
+
+
+def test_an_endpoint_may_forward_unknown_ids_unchecked_and_learns_nothing_from_them():
+    router = Router()
+    a, b = UdpPeer(), UdpPeer()
+    try:
+        legacy = router.add_endpoint("legacy", f"udpout:127.0.0.1:{a.port}", forward_unknown=True)
+        router.add_endpoint("gcs", f"udpout:127.0.0.1:{b.port}")
+        mav, _ = encoder(42, 1)
+        raw = bytearray(frame(mav, mav.heartbeat_encode(13, 3, 0, 0, 3)))
+        raw[7:10] = (0xABCD).to_bytes(3, "little")
+        false_start = b"\xfd\x09\x00\x00\x00\x2a\x01\xcd\xab\x00" + frame(mav, mav.heartbeat_encode(1, 2, 0, 0, 3))
+        router.feed(legacy, bytes(raw))
+        router.feed(legacy, false_start)           # an unknown-id candidate hiding a valid frame
+        got = b.recv_all()
+        assert got[0] == bytes(raw)
+        assert [m.get_type() for m in parse(b"".join(got[1:]))] == ["HEARTBEAT"]
+        assert legacy.stats.unknown_forwarded == 1 and legacy.stats.bad_header == 1
+        assert legacy.seen == {(42, 1)}             # learned from the valid heartbeat only
+        assert legacy.stats.rx_frames == 2
+    finally:
+        router.stop()
+        a.close()
+        b.close()
+
+
+def test_each_kind_of_malformed_input_is_counted_by_reason():
+    router = Router()
+    peer = UdpPeer()
+    try:
+        ep = router.add_endpoint("gcs", f"udpout:127.0.0.1:{peer.port}")
+        mav, _ = encoder(255, 190)
+        good = frame(mav, mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        bad_crc = bytearray(good)
+        bad_crc[-1] ^= 0x55
+        # a SYSTEM_TIME (12-byte payload) claiming 40 bytes: longer than its message
+        long = b"\xfd\x28\x00\x00\x00\xff\xbe\x02\x00\x00" + bytes(42)
+        flags = bytearray(good)
+        flags[2] = 0x80                                # an incompat flag nobody defined
+        router.feed(ep, bytes(bad_crc) + good)
+        router.feed(ep, long + good)
+        router.feed(ep, bytes(flags) + good)
+        router.feed(ep, good + good[:20])             # a frame cut by its datagram's end
+        router.feed(ep, bytes(300) + good)             # bytes that start no frame
+        st = ep.stats
+        assert (st.bad_crc, st.bad_length, st.bad_header, st.truncated) == (1, 1, 1, 1)
+        assert st.rx_frames == 5 and st.junk_bytes >= 300
+        assert st.drops()["bad_crc"] == 1 and st.malformed == 4
+    finally:
+        router.stop()
+        peer.close()
 
 
 def test_local_component_receives_and_intercepts(rig):
@@ -423,3 +479,259 @@ def test_endpoint_can_wait_for_its_server():
         if conn:
             conn.close()
         server.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Budgets and fairness: a runner's clock (the router reads time only through it), socketpair
+# and UDP links, run_once driven by the test
+
+
+class FakeClock:
+    def __init__(self, t_s: float = 100.0):
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
+def record_select_timeouts(router: Router) -> list[float]:
+    """Make the router's selector record each timeout it is asked to sleep, and not sleep."""
+    seen: list[float] = []
+    real = router._sel.select
+
+    def select(timeout=None):
+        seen.append(timeout)
+        return real(0)
+
+    router._sel.select = select
+    return seen
+
+
+def flood(peer: UdpPeer, to_port: int, frames: list[bytes]) -> None:
+    for f in frames:
+        peer.sock.sendto(f, ("127.0.0.1", to_port))
+
+
+def heartbeats(sysid: int, n: int) -> list[bytes]:
+    mav, _ = encoder(sysid, 190)
+    return [frame(mav, mav.heartbeat_encode(6, 8, 0, 0, 4)) for _ in range(n)]
+
+
+@pytest.fixture
+def paired():
+    """Router on a fake clock: ``fc`` = a socketpair stream (primary), ``gcs`` and ``scripts``
+    udpout to two UdpPeers."""
+    clock = FakeClock()
+    router = Router(clock=clock)
+    fc_end, fc_peer = socket.socketpair()
+    fc_peer.settimeout(0.2)
+    gcs, scripts = UdpPeer(), UdpPeer()
+    try:
+        router.add_endpoint("fc", SocketLink(fc_end, "fc"))
+        router.add_endpoint("gcs", f"udpout:127.0.0.1:{gcs.port}")
+        router.add_endpoint("scripts", f"udpout:127.0.0.1:{scripts.port}")
+        yield router, clock, fc_peer, gcs, scripts
+    finally:
+        router.stop()
+        fc_peer.close()
+        gcs.close()
+        scripts.close()
+
+
+def test_the_fc_link_is_served_first_and_a_flooded_peer_takes_one_budget_per_wakeup(paired):
+    router, clock, fc_peer, gcs, scripts = paired
+    gcs_ep = router.endpoints["gcs"]
+    assert router.endpoints["fc"].primary and not gcs_ep.primary
+    flood(gcs, gcs_ep.link.local_port, heartbeats(255, 400))
+    fc_mav, _ = encoder(1, 1)
+    att = frame(fc_mav, fc_mav.attitude_encode(7, 0, 0, 0, 0, 0, 0))
+    fc_peer.sendall(att)
+    time.sleep(0.05)                          # every datagram is in the socket's buffer
+    router.run_once(0)
+    got = scripts.recv_all(0.2)
+    assert got[0] == att                      # the FC's frame went out before any of the flood
+    assert gcs_ep.stats.rx_frames == PEER_BUDGET.read_datagrams == len(got) - 1
+    router.run_once(0)
+    assert gcs_ep.stats.rx_frames == 2 * PEER_BUDGET.read_datagrams    # the rest waits its turn
+
+
+def test_peers_take_turns(paired):
+    router, clock, fc_peer, gcs, scripts = paired
+    a, b = router.endpoints["gcs"], router.endpoints["scripts"]
+    flood(gcs, a.link.local_port, heartbeats(255, 200))
+    flood(scripts, b.link.local_port, heartbeats(245, 200))
+    time.sleep(0.05)
+    for _ in range(5):
+        router.run_once(0)
+        assert a.stats.rx_frames == b.stats.rx_frames    # one budget each per wake-up
+    assert a.stats.rx_frames == 5 * PEER_BUDGET.read_datagrams
+
+
+def test_a_peer_over_its_rate_is_not_read_until_its_bucket_refills_and_the_loop_sleeps(paired):
+    router, clock, fc_peer, gcs, scripts = paired
+    ep = router.endpoints["gcs"]
+    ep.budget = EndpointBudget(rate_frames_s=100.0, burst_frames=40)
+    ep.tokens = 40.0
+    flood(gcs, ep.link.local_port, heartbeats(255, 300))
+    time.sleep(0.05)
+    timeouts = record_select_timeouts(router)
+    for _ in range(10):
+        router.run_once(0)
+    taken = ep.stats.rx_frames
+    assert 40 <= taken <= 40 + PEER_BUDGET.read_datagrams and ep.stats.rate_pauses == 1
+    assert ep.paused_until_s > clock.t_s
+    timeouts.clear()
+    router.run_once(5.0)                      # idle but for the paused peer: sleep until it refills
+    assert timeouts == [pytest.approx(ep.paused_until_s - clock.t_s)] and timeouts[0] > 0
+    assert ep.stats.rx_frames == taken
+    clock.t_s += 0.3                          # 30 frames' worth of refill
+    for _ in range(10):
+        router.run_once(0)
+    assert 30 <= ep.stats.rx_frames - taken <= 30 + PEER_BUDGET.read_datagrams
+
+
+def test_an_idle_loop_sleeps_until_the_next_timer(paired):
+    router, clock, *_ = paired
+    timeouts = record_select_timeouts(router)
+    router.run_once(0.5)
+    router.call_every(0.2, lambda: None)
+    router.run_once(0.5)                      # runs the queued call_every
+    router.run_once(0.5)
+    assert timeouts == [0.5, 0.5, pytest.approx(0.2)]
+
+
+@pytest.mark.skipif(SO_RXQ_OVFL is None, reason="SO_RXQ_OVFL is Linux only")
+def test_every_datagram_of_a_flood_is_either_accepted_or_counted_as_a_kernel_drop(paired):
+    router, clock, fc_peer, gcs, scripts = paired
+    ep = router.endpoints["gcs"]
+    ep.budget = EndpointBudget(rate_frames_s=50.0, burst_frames=20)
+    ep.tokens = 20.0
+    ep.link._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sent = 2000
+    flood(gcs, ep.link.local_port, heartbeats(255, sent))
+    for _ in range(2000):                     # until the socket is empty
+        clock.t_s += 1.0
+        router.run_once(0)
+        if not select.select([ep.link.fileno()], [], [], 0)[0]:
+            break
+    # the kernel reports its drop count with the next datagram it queues after them
+    flood(gcs, ep.link.local_port, heartbeats(255, 1))
+    time.sleep(0.02)
+    clock.t_s += 1.0
+    router.run_once(0)
+    st = ep.stats
+    assert st.rx_overflow > 0 and st.rx_frames > 0
+    assert st.rx_frames + st.rx_overflow == sent + 1
+
+
+def test_a_stream_peer_that_does_not_read_gets_a_bounded_backlog_and_counted_drops(paired):
+    router, clock, fc_peer, gcs, scripts = paired
+    fc = router.endpoints["fc"]
+    fc.link._sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+    fc.link.max_backlog_bytes = 4096
+    gcs_ep = router.endpoints["gcs"]
+    mav, _ = encoder(255, 190)
+    cmds = [frame(mav, mav.command_long_encode(0, 0, 31999, 0, i, 0, 0, 0, 0, 0, 0)) for i in range(3000)]
+    router.feed(gcs_ep, b"".join(cmds))       # broadcasts: every one is meant for the FC link
+    st = fc.stats
+    assert st.tx_full > 0 and st.tx_frames + st.tx_full == len(cmds)
+    assert fc.link.backlog_bytes <= 4096
+    # once the peer reads, the backlog goes out in order, whole frames only
+    received = b""
+    for _ in range(200):
+        router.run_once(0)
+        try:
+            received += fc_peer.recv(1 << 20)
+        except TimeoutError:
+            pass
+        if not fc.link.wants_write and len(parse(received)) == st.tx_frames:
+            break
+    msgs = parse(received)
+    assert len(msgs) == st.tx_frames and not fc.link.wants_write
+    seqs = [int(m.param1) for m in msgs]
+    assert seqs == sorted(seqs)
+
+
+def test_frames_for_a_udp_endpoint_with_no_peer_yet_are_counted():
+    router = Router()
+    peer = UdpPeer()
+    try:
+        waiting = router.add_endpoint("gcs", "udpin:127.0.0.1:0")
+        src = router.add_endpoint("scripts", f"udpout:127.0.0.1:{peer.port}")
+        router.feed(src, heartbeats(245, 1)[0])
+        assert waiting.stats.tx_no_peer == 1 and waiting.stats.drops()["tx_no_peer"] == 1
+    finally:
+        router.stop()
+        peer.close()
+
+
+def test_a_stream_frame_split_over_reads_is_forwarded_once_whole(paired):
+    router, clock, fc_peer, gcs, scripts = paired
+    fc_mav, _ = encoder(1, 1)
+    att = frame(fc_mav, fc_mav.attitude_encode(7, 0, 0, 0, 0, 0, 0))
+    fc_peer.sendall(att[:11])
+    time.sleep(0.02)
+    router.run_once(0)
+    assert router.endpoints["fc"].scanner.pending_bytes == 11
+    fc_peer.sendall(att[11:])
+    time.sleep(0.02)
+    router.run_once(0)
+    assert gcs.recv_all(0.2) == [att]
+
+
+def test_a_false_start_at_a_datagrams_end_does_not_hold_the_next_datagram(paired):
+    router, clock, fc_peer, gcs, scripts = paired
+    ep = router.endpoints["gcs"]
+    port = ep.link.local_port
+    gcs.sock.sendto(b"\xfd\xff\x00\x00\x00\xff\xbe\x4c\x00\x00", ("127.0.0.1", port))  # claims 255 bytes
+    cmd = heartbeats(255, 1)[0]
+    gcs.sock.sendto(cmd, ("127.0.0.1", port))
+    time.sleep(0.02)
+    router.run_once(0)
+    assert fc_peer.recv(4096) == cmd
+    assert ep.stats.truncated == 1 and ep.stats.rx_frames == 1
+
+
+def test_bad_budgets_are_refused():
+    for kwargs in ({"read_bytes": 0}, {"read_datagrams": -1}, {"rate_frames_s": 0.0},
+                   {"rate_frames_s": float("inf")}, {"burst_frames": 1.5}):
+        with pytest.raises(ValueError, match="EndpointBudget"):
+            EndpointBudget(**kwargs)
+
+
+def test_a_serial_link_on_a_pty_carries_frames_both_ways():
+    import os
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    os.set_blocking(master, False)
+    router = Router()
+    peer = UdpPeer()
+    try:
+        fc = router.add_endpoint("fc", f"serial:{os.ttyname(slave)}:921600")
+        gcs = router.add_endpoint("gcs", f"udpout:127.0.0.1:{peer.port}")
+        assert fc.link.max_backlog_bytes == 46080       # half a second of wire at 921600 baud
+        router.start()
+        fc_mav, _ = encoder(1, 1)
+        hb = frame(fc_mav, fc_mav.heartbeat_encode(13, 3, 0, 0, 3))
+        os.write(master, hb[:9])
+        time.sleep(0.05)
+        os.write(master, hb[9:])
+        assert peer.recv_all() == [hb]
+        g_mav, _ = encoder(255, 190)
+        cmd = frame(g_mav, g_mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        peer.send(cmd)
+        deadline, got = time.monotonic() + 2, b""
+        while len(got) < len(cmd) and time.monotonic() < deadline:
+            time.sleep(0.02)
+            try:
+                got += os.read(master, 4096)
+            except BlockingIOError:
+                pass
+        assert got == cmd and gcs.stats.rx_frames == 1
+    finally:
+        router.stop()
+        peer.close()
+        os.close(master)
+        os.close(slave)

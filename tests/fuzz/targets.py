@@ -115,23 +115,32 @@ class _RecordingExecutor:
 
 
 class RouterTarget:
-    """The companion's read path: ``Router.feed`` on a real endpoint (udpout sockets), with the
-    real companion component attached; ``gcs`` requires signing with :data:`KEY`."""
+    """The companion's read path: ``Router.feed`` on real endpoints with the real companion
+    component attached: ``scripts``, ``gcs`` (requires signing with :data:`KEY`) and ``fc`` on
+    udpout sockets (datagrams), ``stream`` on one end of a socketpair (a byte stream: a partial
+    frame waits for the next bytes), ``legacy`` forwarding unknown message ids
+    (``forward_unknown``)."""
 
     name = "router"
+    ROTATION = ("scripts", "gcs", "fc", "stream", "legacy")
 
     def __init__(self):
         from companion.component import CompanionComponent
+        from companion.links import SocketLink
         from companion.router import Router
 
-        self.sinks = {n: _Sink() for n in ("fc", "scripts", "gcs")}
+        self.sinks = {n: _Sink() for n in ("fc", "scripts", "gcs", "legacy")}
         self.router = Router()
         self.executor = _RecordingExecutor()
         self.component = CompanionComponent(executor=self.executor, fc_timeout_s=1e9, gcs_timeout_s=1e9)
         self.component.attach(self.router)   # not started: the caller is the loop thread
-        self.eps = {n: self.router.add_endpoint(n, f"udpout:127.0.0.1:{s.port}",
-                                                signing=EndpointSigning(KEY) if n == "gcs" else None)
-                    for n, s in self.sinks.items()}
+        self.eps = {n: self.router.add_endpoint(n, f"udpout:127.0.0.1:{self.sinks[n].port}",
+                                                signing=EndpointSigning(KEY) if n == "gcs" else None,
+                                                forward_unknown=n == "legacy")
+                    for n in ("fc", "scripts", "gcs", "legacy")}
+        self._pair = socket.socketpair()
+        self._pair[1].setblocking(False)
+        self.eps["stream"] = self.router.add_endpoint("stream", SocketLink(self._pair[0], "fuzz"))
         self.probe_mav = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
         self.signer = mavlink.MAVLink(None, srcSystem=78, srcComponent=1)
         self.signer.signing.secret_key = KEY
@@ -145,39 +154,52 @@ class RouterTarget:
 
     def run(self, data: bytes) -> None:
         self.inputs += 1
-        name = ("scripts", "gcs", "fc")[self.inputs % 3]
+        name = self.ROTATION[self.inputs % len(self.ROTATION)]
         ep = self.eps[name]
         fc_tx0, local0 = self.eps["fc"].stats.tx_frames, self.router.local_tx_frames
         acts0 = len(self.executor.actions)
-        rx0, unknown0 = ep.stats.rx_frames, ep.stats.unknown_id
+        rx0, fwd0 = ep.stats.rx_frames, ep.stats.unknown_forwarded
+        seen0 = set(ep.seen)
         self.router.feed(ep, data)
         self.router.run_once(0.0)            # queued sends and due timers, as the loop would
         valid = valid_frames_anywhere(data)
         if name == "gcs":
             valid = [m for m in valid if _signed_ok(m.get_msgbuf())]
-        # frames accepted can only be valid ones found by the oracle, or frames of ids this
-        # build does not know (no CRC check possible: forwarded as broadcasts, counted)
-        unknown = ep.stats.unknown_id - unknown0
+        # frames accepted can only be valid ones found by the oracle, or (on the endpoint that
+        # asks for them) frames of ids this build does not know, forwarded unchecked
+        unknown = ep.stats.unknown_forwarded - fwd0
+        if name != "legacy":
+            assert unknown == 0, "an unknown-id frame was forwarded from an endpoint that drops them"
         assert ep.stats.rx_frames - rx0 - unknown <= len(valid), "a frame that is not valid was accepted"
-        if name == "gcs":      # verification comes first: an unsigned unknown id never passes
-            assert unknown == 0, "an unsigned unknown-id frame passed the signed endpoint"
+        learned = ep.seen - seen0
+        assert learned <= {(m.get_srcSystem(), m.get_srcComponent()) for m in valid}, \
+            f"learned {learned} from frames that were not valid"
         if not any(m.get_msgId() in COMMAND_IDS for m in valid):
             assert len(self.executor.actions) == acts0, "garbage made the companion act"
             if name != "fc":
                 forwarded = (self.eps["fc"].stats.tx_frames - fc_tx0) - (self.router.local_tx_frames - local0)
                 assert forwarded <= len(valid) + unknown, "garbage forwarded to the FC"
-        # the next valid frames are understood (the parser resyncs after the garbage)
+        # the next valid frames are understood (the parser resyncs after the garbage; on the
+        # stream a partial frame at the input's end takes the probe's first bytes, and the
+        # bytes after its start are rescanned once it fails)
         rx1 = ep.stats.rx_frames
         self.router.feed(ep, self._probe(signed=name == "gcs"))
         assert ep.stats.rx_frames - rx1 >= PROBE_FRAMES, \
             f"only {ep.stats.rx_frames - rx1} of {PROBE_FRAMES} valid frames understood after the input"
+        assert ep.scanner.pending_bytes == 0, "the probe's frames left a partial frame behind"
         for s in self.sinks.values():
             s.drain()
+        while True:
+            try:
+                self._pair[1].recv(65536)
+            except BlockingIOError:
+                break
 
     def close(self) -> None:
         self.router.stop()
         for s in self.sinks.values():
             s.close()
+        self._pair[1].close()
 
 
 class FcServerTarget:

@@ -1,11 +1,13 @@
 """Bounded fuzzing of the MAVLink byte paths (the long run is ``bench/fuzz.py``): the
-companion's router read path (real router + companion component, a signed endpoint among
-them) and the FC stub server's datagram path (parse + firmware). Properties in
-:mod:`tests.fuzz.targets`: no exception escapes, garbage neither commands nor moves anything,
-the next valid frames are understood. Inputs: the committed seed corpus, mutations of it, and
-plain random bytes."""
+companion's router read path (real router + companion component; datagram and stream
+endpoints, a signed one, one that forwards unknown message ids) and the FC stub server's
+datagram path (parse + firmware). Properties in :mod:`tests.fuzz.targets`: no exception
+escapes, garbage neither commands nor moves anything, the next valid frames are understood.
+Inputs: the committed seed corpus, mutations of it, and plain random bytes."""
 
 from __future__ import annotations
+
+import math
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -46,7 +48,9 @@ def test_seed_corpus_is_committed():
 
 
 def test_router_on_every_seed(router_target):
-    for _ in range(3):                # each seed once on scripts, gcs (signed) and fc
+    rounds = len(router_target.ROTATION)
+    assert math.gcd(len(SEEDS), rounds) == 1     # so every seed meets every endpoint
+    for _ in range(rounds):
         for seed in SEEDS:
             router_target.run(seed)
     gcs = router_target.eps["gcs"]
@@ -54,6 +58,9 @@ def test_router_on_every_seed(router_target):
     # the valid walk command did reach the companion (refused: no FC telemetry in this rig)
     assert any(t.startswith("WALK DENIED") for t in router_target.component.sent_statustexts)
     assert gcs.signing.rejected["stale_stream"] > 0     # the signed seed's timestamp is from 2015
+    # the unknown-id seed: dropped and counted by default, forwarded where asked for
+    assert router_target.eps["scripts"].stats.unknown_id > 0
+    assert router_target.eps["legacy"].stats.unknown_forwarded > 0
 
 
 @FUZZ
