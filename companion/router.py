@@ -119,7 +119,7 @@ class EndpointBudget:
 
 
 PEER_BUDGET = EndpointBudget()
-PRIMARY_BUDGET = EndpointBudget(read_bytes=8192, read_datagrams=64, rate_frames_s=None)
+PRIMARY_BUDGET = EndpointBudget(read_bytes=4096, read_datagrams=32, rate_frames_s=None)
 
 RX_DROP_REASONS = ("bad_crc", "bad_length", "bad_header", "truncated", "unknown_id",
                    "signing_rejected", "undecodable", "unroutable", "rx_overflow", "refused_remote")
@@ -189,7 +189,12 @@ def _work(s: EndpointStats) -> int:
 
 
 class LocalComponent(Protocol):
-    """What the router needs from the companion's own component."""
+    """What the router needs from the companion's own component.
+
+    Optional: ``wanted_ids`` (a set of message ids, or None for all): the broadcasts it wants;
+    the others are forwarded without being decoded for it (decoding is most of what a frame
+    costs the router). Messages addressed to the companion are handed over whatever their id.
+    """
 
     intercept_ids: frozenset[int]
 
@@ -267,7 +272,7 @@ class Router:
         self.frame_hooks: list[Callable[[bytes], None]] = []   # every frame routed (tlog) but SETUP_SIGNING
         self.unroutable = 0          # targeted frames whose target no endpoint has heard
         self.local_tx_frames = 0
-        self.wakeups = 0             # selector returns (for the benches: the loop sleeps when idle)
+        self.wakeups = 0             # selector calls (the loop sleeps when idle: benches print it)
         self._sel = selectors.DefaultSelector()
         self._timers: list = []
         self._seq = itertools.count()
@@ -456,7 +461,8 @@ class Router:
     def run_once(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` (less if a timer, a reconnect attempt or a budget refill is
         due) and handle what arrived: input (each endpoint within its budget, primaries first),
-        then what :meth:`call_soon` queued, then the timers due."""
+        then what :meth:`call_soon` queued, then the timers due, with the input that arrived
+        meanwhile served between one timer and the next."""
         now = self.clock()
         if self._timers:
             timeout_s = min(timeout_s, self._timers[0][0] - now)
@@ -464,8 +470,23 @@ class Router:
             timeout_s = min(timeout_s, min(self._down.values()) - now)
         if self._paused:
             timeout_s = min(timeout_s, min(ep.paused_until_s for ep in self._paused) - now)
+        self._poll(max(0.0, timeout_s))
+        while self._queue:
+            fn = self._queue.popleft()
+            try:
+                fn()
+            except Exception:  # a queued call's fault must not stop routing
+                log.exception("router call %r failed", fn)
+        self._run_timers()
+        if self._down:
+            self._try_reconnect()
+        if self._paused:
+            self._resume()
+
+    def _poll(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for input or writability, then serve what is ready."""
         ready: list[Endpoint] = []
-        for key, events in self._sel.select(max(0.0, timeout_s)):
+        for key, events in self._sel.select(timeout_s):
             ep = key.data
             if ep is None:
                 try:
@@ -485,17 +506,6 @@ class Router:
         self.wakeups += 1
         if ready:
             self._serve(ready)
-        while self._queue:
-            fn = self._queue.popleft()
-            try:
-                fn()
-            except Exception:  # a queued call's fault must not stop routing
-                log.exception("router call %r failed", fn)
-        self._run_timers()
-        if self._down:
-            self._try_reconnect()
-        if self._paused:
-            self._resume()
 
     def _serve(self, ready: list[Endpoint]) -> None:
         """Read each endpoint with input once, within its budget: primaries first (in the
@@ -514,7 +524,13 @@ class Router:
 
     def _run_timers(self) -> None:
         now = self.clock()
+        first = True
         while self._timers and self._timers[0][0] <= now:
+            if not first:
+                # what arrived while the last timer ran goes before the next one: a burst of
+                # due timers delays a frame by one timer's work, not by all of them
+                self._poll(0.0)
+            first = False
             due, _, period_s, fn = heapq.heappop(self._timers)
             nxt = due + period_s
             if nxt <= now:          # fell behind (e.g. long stall): skip, do not burst
@@ -635,7 +651,13 @@ class Router:
         ts, tc = f.target_system, f.target_component
         local = self.local
         msg = None
-        for_local = local is not None and (ts == 0 or (ts == self.local_sysid and tc in (0, self.local_compid)))
+        if local is None:
+            for_local = False
+        elif ts == 0:
+            wanted = getattr(local, "wanted_ids", None)
+            for_local = wanted is None or f.msgid in wanted
+        else:
+            for_local = ts == self.local_sysid and tc in (0, self.local_compid)
         if local is not None and f.msgid in local.intercept_ids and ts in (0, self.local_sysid):
             msg = self._decode(ep, raw)
             if msg is None:

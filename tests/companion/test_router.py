@@ -735,3 +735,34 @@ def test_a_serial_link_on_a_pty_carries_frames_both_ways():
         peer.close()
         os.close(master)
         os.close(slave)
+
+
+def test_input_that_arrives_during_a_timer_is_served_before_the_next_timer(paired):
+    router, clock, fc_peer, gcs, scripts = paired
+    fc_mav, _ = encoder(1, 1)
+    att = frame(fc_mav, fc_mav.attitude_encode(7, 0, 0, 0, 0, 0, 0))
+    seen_by_second: list[int] = []
+    router.call_every(1.0, lambda: fc_peer.sendall(att), first_s=0.5)
+    router.call_every(1.0, lambda: seen_by_second.append(router.endpoints["fc"].stats.rx_frames),
+                      first_s=0.5)
+    router.run_once(0)                  # the queued call_every registrations
+    clock.t_s += 0.5                    # both due now
+    router.run_once(0)
+    assert seen_by_second == [1]
+    assert gcs.recv_all(0.2) == [att]
+
+
+def test_a_local_component_may_name_the_broadcasts_it_wants(paired):
+    router, clock, fc_peer, gcs, scripts = paired
+    local = RecordingLocal()
+    local.wanted_ids = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT})
+    router.attach(local)
+    fc_mav, _ = encoder(1, 1)
+    att = frame(fc_mav, fc_mav.attitude_encode(7, 0, 0, 0, 0, 0, 0))
+    hb = frame(fc_mav, fc_mav.heartbeat_encode(13, 3, 0, 0, 3))
+    g_mav, _ = encoder(255, 190)
+    probe = frame(g_mav, g_mav.command_long_encode(1, 191, 512, 0, 148, 0, 0, 0, 0, 0, 0))
+    router.feed(router.endpoints["fc"], att + hb)
+    router.feed(router.endpoints["gcs"], probe)
+    assert local.handled == [("HEARTBEAT", "fc"), ("COMMAND_LONG", "gcs")]   # addressed: always
+    assert scripts.recv_all(0.2)[:2] == [att, hb]           # forwarded all the same
