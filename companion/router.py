@@ -53,6 +53,7 @@ or byte, and never busy-waits.
 from __future__ import annotations
 
 import heapq
+import inspect
 import itertools
 import logging
 import selectors
@@ -182,6 +183,15 @@ class EndpointStats:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
+def _takes_max_bytes(link: Link) -> bool:
+    """Does ``link.read`` take ``max_bytes``? (A link class written before it did is read
+    whole: its reads are bounded only by what it returns.)"""
+    try:
+        return len(inspect.signature(link.read).parameters) >= 1
+    except (TypeError, ValueError):
+        return False
+
+
 def _work(s: EndpointStats) -> int:
     """What an endpoint's input has cost so far, in frames (see :class:`EndpointBudget`)."""
     return (s.rx_frames + s.bad_crc + s.bad_length + s.bad_header + s.truncated + s.unknown_id
@@ -238,11 +248,13 @@ class Endpoint:
     paused_until_s: float | None = None      # not read until then (over its rate)
     _events: int = field(default=0, repr=False)   # what the selector waits for on it
     _fd: int = field(default=-1, repr=False)
+    _sized_read: bool = field(default=True, repr=False)
 
     def __post_init__(self):
         if self.scanner is None:
             self.scanner = FrameScanner(self.stats, accept_unknown=self.forward_unknown)
         self.tokens = float(self.budget.burst_frames)
+        self._sized_read = _takes_max_bytes(self.link)
 
     def accepts(self, target_system: int, target_component: int) -> bool:
         """mavlink-router's rule: does a message for this target go out on this endpoint?"""
@@ -564,7 +576,7 @@ class Router:
                 st.refused_remote = getattr(link, "refused_datagrams", 0)
                 st.rx_overflow = getattr(link, "kernel_drops", 0)
             else:
-                data = link.read(budget.read_bytes)
+                data = link.read(budget.read_bytes) if ep._sized_read else link.read()
                 if data:
                     self._received(ep, data)
         except LinkClosed as exc:

@@ -766,3 +766,25 @@ def test_a_local_component_may_name_the_broadcasts_it_wants(paired):
     router.feed(router.endpoints["gcs"], probe)
     assert local.handled == [("HEARTBEAT", "fc"), ("COMMAND_LONG", "gcs")]   # addressed: always
     assert scripts.recv_all(0.2)[:2] == [att, hb]           # forwarded all the same
+
+
+def test_a_link_whose_read_takes_no_size_is_read_whole():
+    class OldLink(SocketLink):
+        def read(self):                       # a Link subclass written before read(max_bytes)
+            return super().read(1 << 16)
+
+    router = Router()
+    a, b = socket.socketpair()
+    peer = UdpPeer()
+    try:
+        ep = router.add_endpoint("fc", OldLink(a, "old"))
+        router.add_endpoint("gcs", f"udpout:127.0.0.1:{peer.port}")
+        hbs = heartbeats(1, 400)                  # 8,400 bytes: more than the FC's budget
+        b.sendall(b"".join(hbs))
+        time.sleep(0.02)
+        router.run_once(0)
+        assert ep.stats.rx_frames == 400
+    finally:
+        router.stop()
+        b.close()
+        peer.close()
