@@ -204,6 +204,17 @@ class Link:
         """Re-establish a dropped connection (TCP, serial). Raises :class:`LinkError`."""
         raise LinkError(f"{self.address}: cannot be reopened")
 
+    def begin_reopen(self) -> bool:
+        """Start re-establishing a dropped connection without blocking: True when done at once,
+        False while it is in progress (wait until :meth:`fileno` is writable, then call
+        :meth:`finish_reopen`). This default reopens at once (:meth:`reopen` with no wait).
+        Raises :class:`LinkError`."""
+        self.reopen(0.0)
+        return True
+
+    def finish_reopen(self) -> None:
+        """Complete what :meth:`begin_reopen` started. Raises :class:`LinkError` if it failed."""
+
     def close(self) -> None:
         raise NotImplementedError
 
@@ -273,9 +284,46 @@ class TcpClientLink(_StreamLink):
         self.address = address
         self._timeout_s = connect_timeout_s
         self._sock: socket.socket | None = None
+        self._connecting: socket.socket | None = None
         self._init_backlog()
         if connect:
             self.reopen()
+
+    def begin_reopen(self) -> bool:
+        """Start connecting without blocking the caller (a name other than an IPv4 address is
+        resolved first, which may wait for DNS). Raises LinkError."""
+        self.close()
+        try:
+            addr = socket.getaddrinfo(self.address.host, self.address.port, socket.AF_INET,
+                                      socket.SOCK_STREAM)[0][4]
+        except OSError as exc:
+            raise LinkError(f"{self.address}: cannot resolve: {exc}") from exc
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setblocking(False)
+        err = sock.connect_ex(addr)
+        if err == 0:
+            self._connected(sock)
+            return True
+        if err in (errno.EINPROGRESS, errno.EWOULDBLOCK, errno.EAGAIN):
+            self._connecting = sock
+            return False
+        sock.close()
+        raise LinkError(f"{self.address}: cannot connect: {os.strerror(err)}")
+
+    def finish_reopen(self) -> None:
+        sock, self._connecting = self._connecting, None
+        if sock is None:
+            return
+        err = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+        if err:
+            sock.close()
+            raise LinkError(f"{self.address}: cannot connect: {os.strerror(err)}")
+        self._connected(sock)
+
+    def _connected(self, sock: socket.socket) -> None:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setblocking(False)
+        self._sock = sock
 
     def reopen(self, timeout_s: float | None = None) -> None:
         """(Re)connect, waiting at most ``timeout_s`` (default: the constructor's). Raises LinkError."""
@@ -285,12 +333,12 @@ class TcpClientLink(_StreamLink):
                                             timeout=self._timeout_s if timeout_s is None else timeout_s)
         except OSError as exc:
             raise LinkError(f"{self.address}: cannot connect: {exc}") from exc
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.setblocking(False)
-        self._sock = sock
+        self._connected(sock)
 
     def fileno(self) -> int:
-        return self._sock.fileno() if self._sock else -1
+        if self._sock is not None:
+            return self._sock.fileno()
+        return self._connecting.fileno() if self._connecting is not None else -1
 
     @property
     def can_send(self) -> bool:
@@ -316,6 +364,9 @@ class TcpClientLink(_StreamLink):
 
     def close(self) -> None:
         self._out.clear()
+        if self._connecting is not None:
+            self._connecting.close()
+            self._connecting = None
         if self._sock is not None:
             try:
                 self._sock.close()

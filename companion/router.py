@@ -77,7 +77,7 @@ log = logging.getLogger(__name__)
 COMPANION_SYSID = 1
 COMPANION_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 RECONNECT_PERIOD_S = 1.0
-RECONNECT_TIMEOUT_S = 0.2     # a reconnect attempt blocks the loop at most this long
+CONNECT_TIMEOUT_S = 2.0       # a reconnect attempt in progress is given up after this long
 RESUME_S = 0.01               # an endpoint over its rate waits for at least this much refill
 _SETUP_SIGNING = mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
 
@@ -246,6 +246,7 @@ class Endpoint:
     tokens: float = 0.0                      # the rate bucket (frames)
     refilled_s: float = 0.0
     paused_until_s: float | None = None      # not read until then (over its rate)
+    connecting_until_s: float | None = None  # a reconnect in progress, given up then
     _events: int = field(default=0, repr=False)   # what the selector waits for on it
     _fd: int = field(default=-1, repr=False)
     _sized_read: bool = field(default=True, repr=False)
@@ -298,6 +299,7 @@ class Router:
         self._stopping = threading.Event()
         self._down: dict[str, float] = {}    # endpoint -> next reconnect attempt time
         self._paused: set[Endpoint] = set()
+        self._connecting: set[Endpoint] = set()
         self._primaries: list[Endpoint] = []
         self._peers: list[Endpoint] = []
         self._turn = 0                       # which peer is served first at the next wake-up
@@ -365,7 +367,9 @@ class Router:
         """Register what the selector should wait for on ``ep``: input unless it is paused or
         down, writability while its backlog holds bytes."""
         events = 0
-        if ep.up:
+        if ep.connecting_until_s is not None:
+            events = selectors.EVENT_WRITE       # writable: the connection is made (or failed)
+        elif ep.up:
             if ep.paused_until_s is None:
                 events |= selectors.EVENT_READ
             if ep.link.wants_write:
@@ -482,6 +486,8 @@ class Router:
             timeout_s = min(timeout_s, min(self._down.values()) - now)
         if self._paused:
             timeout_s = min(timeout_s, min(ep.paused_until_s for ep in self._paused) - now)
+        if self._connecting:
+            timeout_s = min(timeout_s, min(ep.connecting_until_s for ep in self._connecting) - now)
         self._poll(max(0.0, timeout_s))
         while self._queue:
             fn = self._queue.popleft()
@@ -492,6 +498,11 @@ class Router:
         self._run_timers()
         if self._down:
             self._try_reconnect()
+        if self._connecting:
+            now = self.clock()
+            for ep in [ep for ep in self._connecting if ep.connecting_until_s <= now]:
+                self._connect_failed(ep, LinkError(f"{ep.link.address}: no connection in "
+                                                   f"{CONNECT_TIMEOUT_S:g} s"))
         if self._paused:
             self._resume()
 
@@ -505,6 +516,9 @@ class Router:
                     self._wake_r.recv(4096)
                 except BlockingIOError:
                     pass
+                continue
+            if ep.connecting_until_s is not None:
+                self._connect_done(ep)
                 continue
             if events & selectors.EVENT_WRITE and ep.up:
                 try:
@@ -752,23 +766,54 @@ class Router:
             self.local.link_event(ep.name, False)
 
     def _try_reconnect(self) -> None:
+        """Start a reconnect attempt for each link down whose time has come; a TCP connection
+        in progress is waited for by the selector, not by the loop."""
         now = self.clock()
         for name, due in list(self._down.items()):
             if due > now:
                 continue
             ep = self.endpoints[name]
+            del self._down[name]
             try:
-                ep.link.reopen(RECONNECT_TIMEOUT_S)   # short: the loop waits for it
+                done = ep.link.begin_reopen()
             except LinkError:
                 self._down[name] = now + RECONNECT_PERIOD_S
                 continue
-            del self._down[name]
-            ep.up = True
-            ep.last_rx_s = now
-            self._set_interest(ep)
-            log.info("endpoint %s reconnected", name)
-            if self.local is not None:
-                self.local.link_event(name, True)
+            if done:
+                self._reconnected(ep)
+            else:
+                ep.connecting_until_s = now + CONNECT_TIMEOUT_S
+                self._connecting.add(ep)
+                self._set_interest(ep)
+
+    def _connect_done(self, ep: Endpoint) -> None:
+        self._connecting.discard(ep)
+        ep.connecting_until_s = None
+        self._set_interest(ep)              # unregisters the connecting socket
+        try:
+            ep.link.finish_reopen()
+        except LinkError:
+            ep.link.close()
+            self._down[ep.name] = self.clock() + RECONNECT_PERIOD_S
+            return
+        self._reconnected(ep)
+
+    def _connect_failed(self, ep: Endpoint, exc: LinkError) -> None:
+        log.info("endpoint %s: %s", ep.name, exc)
+        self._connecting.discard(ep)
+        ep.connecting_until_s = None
+        self._set_interest(ep)
+        ep.link.close()
+        self._down[ep.name] = self.clock() + RECONNECT_PERIOD_S
+
+    def _reconnected(self, ep: Endpoint) -> None:
+        ep.up = True
+        ep.last_rx_s = self.clock()
+        ep.scanner.reset()
+        self._set_interest(ep)
+        log.info("endpoint %s reconnected", ep.name)
+        if self.local is not None:
+            self.local.link_event(ep.name, True)
 
     # -----------------------------------------------------------------------------------------
 

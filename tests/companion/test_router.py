@@ -17,7 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.links import SO_RXQ_OVFL, LinkAddress, LinkError, SocketLink, parse_address
-from companion.router import PEER_BUDGET, EndpointBudget, Router, RouterError
+from companion.router import CONNECT_TIMEOUT_S, PEER_BUDGET, EndpointBudget, Router, RouterError
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -788,3 +788,76 @@ def test_a_link_whose_read_takes_no_size_is_read_whole():
         router.stop()
         b.close()
         peer.close()
+
+
+def test_a_reconnect_in_progress_does_not_hold_the_loop():
+    server = socket.socket()
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    server.bind(("127.0.0.1", 0))                     # bound, not listening: refused
+    port = server.getsockname()[1]
+    clock = FakeClock()
+    router = Router(clock=clock)
+    local = RecordingLocal()
+    router.attach(local)
+    peers, queued = [UdpPeer(), UdpPeer()], []
+    try:
+        fc = router.add_endpoint("fc", f"tcp:127.0.0.1:{port}", wait=True)
+        a = router.add_endpoint("a", f"udpout:127.0.0.1:{peers[0].port}")
+        router.add_endpoint("b", f"udpout:127.0.0.1:{peers[1].port}")
+        server.listen(0)                              # a full accept queue: SYNs go unanswered
+        for _ in range(2):
+            c = socket.socket()
+            c.setblocking(False)
+            c.connect_ex(("127.0.0.1", port))
+            queued.append(c)
+        time.sleep(0.05)
+        clock.t_s += 1.0                              # the reconnect attempt is due
+        router.run_once(0)
+        assert not fc.up and fc.connecting_until_s is not None     # in progress, not waited for
+        router.feed(a, heartbeats(255, 1)[0])          # and the others are routed meanwhile
+        assert len(peers[1].recv_all(0.2)) == 1
+        conns = [server.accept()[0] for _ in range(len(queued))]    # room in the queue again
+        deadline = time.monotonic() + 5
+        while not fc.up and time.monotonic() < deadline:
+            router.run_once(0.1)                      # the SYN is sent again about 1 s later
+            if select.select([server], [], [], 0)[0]:
+                conns.append(server.accept()[0])
+        assert fc.up and local.events == [("fc", True)]
+        for c in conns:
+            c.close()
+    finally:
+        router.stop()
+        server.close()
+        for c in queued:
+            c.close()
+        for p in peers:
+            p.close()
+
+
+def test_a_reconnect_that_gets_no_answer_is_given_up_and_retried():
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    clock = FakeClock()
+    router = Router(clock=clock)
+    queued = []
+    try:
+        fc = router.add_endpoint("fc", f"tcp:127.0.0.1:{port}", wait=True)
+        server.listen(0)
+        for _ in range(2):
+            c = socket.socket()
+            c.setblocking(False)
+            c.connect_ex(("127.0.0.1", port))
+            queued.append(c)
+        time.sleep(0.05)
+        clock.t_s += 1.0
+        router.run_once(0)
+        assert fc.connecting_until_s is not None
+        clock.t_s += CONNECT_TIMEOUT_S
+        router.run_once(0)
+        assert fc.connecting_until_s is None and not fc.up and "fc" in router._down
+    finally:
+        router.stop()
+        server.close()
+        for c in queued:
+            c.close()
