@@ -5,6 +5,7 @@ options; the companion's scripts and ground-station endpoints send to two UDP po
 script binds) stand up; a WALK of ``--distance`` (trot) is sent and, one second into the walk,
 the disturbance starts:
 
+* ``0`` none: the walk alone, the baseline for the others in the same conditions;
 * ``a`` 5,000 malformed datagrams in 1 s at the ground-station port (bad CRC, truncated,
   random bytes, unknown message ids, oversized length, in equal shares, shuffled);
 * ``b`` 20,000 valid frames/s for 30 s at the ground-station port (HEARTBEAT, SYSTEM_TIME and
@@ -36,7 +37,8 @@ loop report before it to the first after the disturbance and the walk ended) and
         [--flood-s 30] [--malformed 5000] [--probe-hz 5] [--after-s 10]
 
 Nothing is asserted. The leg loop shares an interpreter with the router, so its figures show
-what a flood costs it on this machine; the load average is printed with each case.
+what a flood costs it on this machine; the flooder runs on the same cores (on the robot it
+would not: its CPU share is printed), and the load average is printed with each case.
 """
 
 from __future__ import annotations
@@ -68,8 +70,9 @@ LOOP_RE = re.compile(r"loop: ticks (\d+), deadline misses (\d+), servo errors (\
                      r"lateness p99 ([\d.]+) ms max ([\d.]+) ms")
 REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE
 FLOOD_SYSID = 200
-CASES = {"a": "5,000 malformed in 1 s at gcs", "b": "valid flood at gcs", "c": "valid flood at scripts",
-         "d": "CPU hog on both cores", "e": "servo bus noise 1e-3"}
+CASES = {"0": "the walk alone (a baseline in the same conditions)", "a": "5,000 malformed in 1 s at gcs",
+         "b": "valid flood at gcs", "c": "valid flood at scripts", "d": "CPU hog on both cores",
+         "e": "servo bus noise 1e-3"}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -218,6 +221,15 @@ def ack_figures(probes: list[Probe], t0: float, t1: float, timeout_s: float) -> 
     return f"{lat[len(lat) // 2]:6.1f} / {p99:6.1f} ms ({len(lat)} acked, {lost} lost)"
 
 
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc; NaN elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def rate_in(times: list[float], t0: float, t1: float) -> float:
     return sum(1 for t in times if t0 <= t < t1) / max(t1 - t0, 1e-9)
 
@@ -256,7 +268,7 @@ def _flood_main(port: int, datagrams: list[bytes], rate_hz: float, seconds: floa
             except (BlockingIOError, OSError):
                 break
         time.sleep(0.0005)
-    result.put((sent, time.monotonic() - t0))
+    result.put((sent, time.monotonic() - t0, time.process_time()))
     sock.close()
 
 
@@ -272,10 +284,11 @@ class Flood:
     def start(self) -> None:
         self.go.set()
 
-    def join(self, timeout_s: float) -> tuple[int, float]:
-        sent, took = self.result.get(timeout=timeout_s)
+    def join(self, timeout_s: float) -> tuple[int, float, float]:
+        """(datagrams sent, seconds, the flooder's CPU seconds)."""
+        got = self.result.get(timeout=timeout_s)
         self.proc.join(5)
-        return sent, took
+        return got
 
 
 def valid_flood(n: int = 3000) -> list[bytes]:
@@ -408,6 +421,7 @@ def run_case(case: str, args, out: Path) -> dict:
         t_walk = peer.command(191, CMD_WALK, args.distance, 0.0, float(GAITS.index("trot")), 1.0, 0, 0, 0)
         time.sleep(1.0)
         t_dist = time.monotonic()
+        cpu0 = {name: cpu_s(p.pid) for name, p in zip(("sim", "companion"), procs, strict=True)}
         if flood is not None:
             flood.start()
         if case == "d":
@@ -424,12 +438,14 @@ def run_case(case: str, args, out: Path) -> dict:
             h.kill()
             h.wait()
         hogs = []
-        sent = took = None
+        sent = took = flood_cpu = None
         if flood is not None:
-            sent, took = flood.join(30.0)
+            sent, took, flood_cpu = flood.join(30.0)
+        t_end = time.monotonic()
+        cpu = {name: (cpu_s(p.pid) - cpu0[name]) / (t_end - t_dist)
+               for name, p in zip(("sim", "companion"), procs, strict=True)}
         if case == "e":
             peer.set_param("SIM_SRV_NOISE", 0.0)
-        t_end = time.monotonic()
         time.sleep(args.after_s)
         t_after = time.monotonic()
         a0 = loop.last_before(t_dist) or first
@@ -445,6 +461,7 @@ def run_case(case: str, args, out: Path) -> dict:
             "FC telemetry": (f"{rate_in(peer.fc_frames, t_dist - 5.0, t_dist):.0f} frames/s before, "
                              f"{rate_in(peer.fc_frames, t_dist, t_end):.0f} during, "
                              f"{rate_in(peer.fc_frames, t_end, t_after):.0f} after"),
+            "CPU during": f"companion {cpu['companion']:.0%} of a core, sim {cpu['sim']:.0%}",
             "walk": ("no final ack" if result is None else
                      f"{mavlink.enums['MAV_RESULT'][result[1]].name} after {result[0] - t_walk:.1f} s"),
         }
@@ -452,8 +469,9 @@ def run_case(case: str, args, out: Path) -> dict:
             said = [x for t, x in peer.texts if t >= t_walk]
             row["companion said"] = "; ".join(said[-4:]) or "nothing"
         if flood is not None:
-            row["flood"] = (f"{sent} datagrams in {took:.1f} s ({sent / took:.0f}/s) at {flood_at}; "
-                            f"{rate_in(peer.flood_frames, t_dist, t_end):.0f} frames/s of it reached {measure_at}")
+            row["flood"] = (f"{sent} datagrams in {took:.1f} s ({sent / took:.0f}/s) at {flood_at}, the flooder "
+                            f"using {flood_cpu / took:.0%} of a core here; {rate_in(peer.flood_frames, t_dist, t_end):.0f} "
+                            f"frames/s of it reached {measure_at}")
         return row
     finally:
         for h in hogs:
@@ -467,7 +485,7 @@ def run_case(case: str, args, out: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", default="a,b,c,d,e", help="which cases, comma-separated (default a,b,c,d,e)")
+    ap.add_argument("--cases", default="0,a,b,c,d,e", help="which cases, comma-separated (default 0,a,b,c,d,e)")
     ap.add_argument("--distance", type=float, default=1.0, help="trot length, m (default 1)")
     ap.add_argument("--malformed", type=int, default=5000, help="case a: malformed datagrams in 1 s (default 5000)")
     ap.add_argument("--flood-hz", type=float, default=20000.0, help="cases b, c: valid frames/s (default 20000)")
