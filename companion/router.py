@@ -106,8 +106,8 @@ class EndpointBudget:
 
     read_bytes: int = 2048
     read_datagrams: int = 16
-    rate_frames_s: float | None = 2000.0
-    burst_frames: int = 1000
+    rate_frames_s: float | None = 1000.0
+    burst_frames: int = 500
 
     def __post_init__(self):
         for name in ("read_bytes", "read_datagrams", "burst_frames"):
