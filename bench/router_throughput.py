@@ -17,7 +17,8 @@ Each router runs in its own process: ours is ``companion.router.Router`` with th
 MAVProxy is ``mavproxy.py --master tcp:... --out udp:...`` (``pip install mavproxy``). Rounds
 interleave the two. After the table come the ratios (the companion's p99 over MAVProxy's,
 throughput over MAVProxy's), what the companion's process did meanwhile (garbage collections
-by generation and their longest pause, selector wake-ups, frames dropped by reason), and the
+by generation and their longest pause, selector wake-ups, frames dropped by reason, how long
+each of the component's timers ran: a frame that arrives meanwhile waits), and the
 cost of rejecting malformed input (:func:`parser_costs`: per byte, against valid frames).
 
     .venv/bin/python bench/router_throughput.py [--rounds 3] [--rate-hz 1000] [--latency-frames 5000]
@@ -296,6 +297,22 @@ def run_companion(fc: str, out: str, stats_path: str) -> None:
     router = Router()
     router.add_endpoint("fc", fc)
     router.add_endpoint("gcs", out)
+    timer_runs: dict[str, list[float]] = {}
+    call_every = router.call_every
+
+    def timed_every(period_s, fn, first_s=None):
+        name = getattr(fn, "__name__", repr(fn))
+        runs = timer_runs.setdefault(name, [])
+
+        def timed():
+            t = time.perf_counter()
+            try:
+                fn()
+            finally:
+                runs.append(time.perf_counter() - t)
+        call_every(period_s, timed, first_s)
+
+    router.call_every = timed_every          # the component's timers, each timed
     CompanionComponent().attach(router)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -309,6 +326,8 @@ def run_companion(fc: str, out: str, stats_path: str) -> None:
         Path(stats_path).write_text(json.dumps({
             "gc": {g: [len(p), max(p, default=0.0)] for g, p in pauses.items()},
             "wakeups": router.wakeups, "drops": drops,
+            "timers": {name: [len(r), sorted(r)[int(0.99 * (len(r) - 1))] if r else 0.0, max(r, default=0.0)]
+                       for name, r in timer_runs.items()},
             "rx_frames": {name: ep.stats.rx_frames for name, ep in router.endpoints.items()}}))
 
 
@@ -474,8 +493,10 @@ def main(argv=None) -> int:
             p = r.get("process")
             if p:
                 gcs = ", ".join(f"gen{g} {n} (longest {t * 1e3:.2f} ms)" for g, (n, t) in p["gc"].items())
+                timers = ", ".join(f"{name} {n} runs (p99 {p99 * 1e3:.2f} ms, longest {mx * 1e3:.2f} ms)"
+                                   for name, (n, p99, mx) in p["timers"].items())
                 print(f"companion process: garbage collections {gcs}; selector wake-ups {p['wakeups']}; "
-                      f"drops {p['drops'] or 'none'}")
+                      f"drops {p['drops'] or 'none'}; the component's timers: {timers}")
     if args.parser_frames > 0:
         parser_costs(args.parser_frames)
     return 0
