@@ -12,7 +12,7 @@ import statistics
 import time
 
 from foundation.params import load_gait, load_robot
-from modes.walk.gait import GaitEngine, WalkCommand
+from modes.walk.engine import GaitEngine, WalkCommand
 
 
 def main() -> None:

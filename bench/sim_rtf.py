@@ -53,7 +53,7 @@ def main() -> int:
     print(f"{'all':8s} {tot_sim:12.2f} {tot_wall:8.3f} {tot_sim / tot_wall:6.1f}")
 
     # Split of one control period.
-    from modes.walk.gait import GaitEngine, WalkCommand
+    from modes.walk.engine import GaitEngine, WalkCommand
 
     gp = experiment_gait_params(30.0)
     eng = GaitEngine(robot, gp)

@@ -65,7 +65,7 @@ def main(argv=None) -> dict:
 
     GaitDriver.tick, LockstepRunner.run = tick, run
     if a.set:
-        from modes.walk.gait import GaitEngine
+        from modes.walk.engine import GaitEngine
 
         sets = [(k, None if v == "None" else float(v)) for k, v in (x.split("=", 1) for x in a.set)]
         orig_init = GaitEngine.__init__

@@ -73,9 +73,9 @@ from companion.supervisor import (
 from companion.tlog import JointCsvLogger
 from foundation.errors import MorphoGearError
 from foundation.params import GaitParams, RobotParams
+from modes.walk.engine import GaitEngine, GaitError, LimbCommand, TurnCommand, WalkCommand
 from modes.walk.follow import trim_request
-from modes.walk.gait import GaitEngine, GaitError, LimbCommand, TurnCommand, WalkCommand
-from modes.walk.gaits import GAITS as GAIT_SPECS
+from modes.walk.schedule import GAITS as GAIT_SPECS
 
 log = logging.getLogger(__name__)
 

@@ -57,7 +57,7 @@ def run_routine(seed: int, cal_rad: np.ndarray, *, robot=None, gait_params=None,
     from mav_sim_stub.experiment import ExperimentConfig, experiment_gait_params
     from mav_sim_stub.physics import LockstepRunner, MujocoVehicle, StartPose, Terrain
     from mav_sim_stub.physics.frames import euler_frd
-    from modes.walk.gait import GaitEngine
+    from modes.walk.engine import GaitEngine
 
     cfg = ExperimentConfig(seed=seed)
     robot = robot or load_robot()

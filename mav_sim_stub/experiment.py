@@ -315,7 +315,7 @@ class PathFollower:
     gave_up: str = ""
 
     def __call__(self):
-        from modes.walk.gait import TurnCommand, WalkCommand
+        from modes.walk.engine import TurnCommand, WalkCommand
 
         pose = self.pose_fn()
         if pose is None:
@@ -433,8 +433,8 @@ class TickCorrector:
     _walking: bool = False
 
     def __call__(self, engine, out) -> None:
+        from modes.walk.engine import GaitError
         from modes.walk.follow import BodyTrimController
-        from modes.walk.gait import GaitError
 
         if self.cycles is not None:
             self.cycles(engine, out)
@@ -533,7 +533,7 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     """
     from mav_sim_stub.physics import LockstepRunner, MujocoVehicle, StartPose, Terrain
     from mav_sim_stub.physics.gait_driver import GaitDriver
-    from modes.walk.gait import GaitEngine, WalkCommand
+    from modes.walk.engine import GaitEngine, WalkCommand
 
     robot = cfg.robot(robot)
     gp = experiment_gait_params(cfg.theta1_init_deg, gait_params)
@@ -604,7 +604,7 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
         n_cmd = int(math.ceil(float(np.sum(np.linalg.norm(np.diff(ref, axis=0), axis=1))) / step_m))
         follower = PathFollower(gait=gait, polyline=ref, step_m=step_m, pose_fn=pose_fn,
                                 max_commands=3 * n_cmd + 2, rotor_assist=ra)
-        from modes.walk.gaits import GAITS as GAIT_SPECS
+        from modes.walk.schedule import GAITS as GAIT_SPECS
 
         cycle_s = getattr(gp, GAIT_SPECS[gait].params_name).cycle_s     # canter_assisted: the canter's
         # every step starts and stops from standing: budget each command generously
@@ -1099,7 +1099,7 @@ def planned_path_error(gait: str, distance_m: float, robot: RobotParams, gp: Gai
     """Cross-track RMSE and max (cm) of the path the gait engine itself plans for a straight
     walk (its body displacement, no physics): the part of the error no stabilisation can take
     out, since the stance feet, not the rotors, set where the body goes."""
-    from modes.walk.gait import GaitEngine, WalkCommand
+    from modes.walk.engine import GaitEngine, WalkCommand
 
     engine = GaitEngine(robot, gp, min_assist_fraction=min_assist)
     engine.command(WalkCommand(gait=gait, direction_rad=0.0, distance_m=distance_m, rotor_assist=rotor_assist))

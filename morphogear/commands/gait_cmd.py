@@ -33,13 +33,13 @@ def run_plot(args) -> int:
     import numpy as np
 
     from foundation.params import load_gait, load_robot, with_overrides
-    from modes.walk.gait import GaitEngine, WalkCommand
+    from modes.walk.engine import GaitEngine, WalkCommand
 
     robot, gait = load_robot(), load_gait()
     if args.theta1_init_deg is not None:
         gait = with_overrides(gait, common=with_overrides(gait.common, theta1_init_rad=math.radians(args.theta1_init_deg)))
     from foundation.assist_params import load_assist
-    from modes.walk.gaits import GAITS
+    from modes.walk.schedule import GAITS
 
     need = load_assist().straight_canter_min_weight_fraction
     eng = GaitEngine(robot, gait, min_assist_fraction=need)

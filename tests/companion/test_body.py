@@ -21,7 +21,7 @@ from companion.supervisor import (
     StopGait,
 )
 from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
-from modes.walk.gait import GaitError
+from modes.walk.engine import GaitError
 
 
 class Recorder:

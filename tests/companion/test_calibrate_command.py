@@ -342,7 +342,7 @@ class _FakeComponent:
 
 
 def test_an_untrusted_fit_writes_nothing_and_fails_with_its_reason(robot, gait_params, tmp_path):
-    from modes.walk.gait import GaitEngine
+    from modes.walk.engine import GaitEngine
 
     engine = GaitEngine(robot, gait_params)
     body, comp = _FakeBody(engine.kin, engine.standing_feet()), _FakeComponent()
@@ -364,7 +364,7 @@ def test_an_untrusted_fit_writes_nothing_and_fails_with_its_reason(robot, gait_p
 
 
 def test_the_external_pose_going_away_mid_routine_aborts_it(robot, gait_params, tmp_path):
-    from modes.walk.gait import GaitEngine
+    from modes.walk.engine import GaitEngine
 
     engine = GaitEngine(robot, gait_params)
     body, comp = _FakeBody(engine.kin, engine.standing_feet()), _FakeComponent()
@@ -401,7 +401,7 @@ def test_body_abort_returns_to_stance_then_reports(rig):  # noqa: F811
 
 def test_only_samples_with_the_legs_still_are_averaged(robot, gait_params, tmp_path):
     from companion.servo.interfaces import JointFeedback
-    from modes.walk.gait import GaitEngine
+    from modes.walk.engine import GaitEngine
 
     engine = GaitEngine(robot, gait_params)
     body, comp = _FakeBody(engine.kin, engine.standing_feet()), _FakeComponent()

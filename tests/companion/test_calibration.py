@@ -28,7 +28,7 @@ from foundation.params import (
     load_gait,
     load_robot,
 )
-from modes.walk.gait import GaitEngine
+from modes.walk.engine import GaitEngine
 from modes.walk.kinematics import LegKinematics
 from morphogear.commands.demo_cmd import REPO
 

@@ -34,7 +34,7 @@ from companion.estimator import (
 from companion.odometry import LegOdometry, OdometryIncrement
 from foundation.estimator_params import load_estimator
 from foundation.params import ParamsError, default_params_dir, load_gait, load_robot
-from modes.walk.gait import GaitEngine, WalkCommand
+from modes.walk.engine import GaitEngine, WalkCommand
 from modes.walk.kinematics import LegKinematics
 
 PARAMS = load_estimator()

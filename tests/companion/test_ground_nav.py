@@ -12,7 +12,7 @@ from companion.component import CompanionComponent
 from companion.ground_nav import GroundNav
 from foundation.estimator_params import load_estimator
 from foundation.params import load_gait, load_robot
-from modes.walk.gait import GaitEngine, WalkCommand
+from modes.walk.engine import GaitEngine, WalkCommand
 from modes.walk.kinematics import LegKinematics
 
 FC = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)

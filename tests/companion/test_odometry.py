@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from companion.odometry import LegOdometry, OdometryError, fit_stance_motion, level_rotation
 from foundation.estimator_params import load_estimator
 from foundation.params import load_gait, load_robot
-from modes.walk.gait import GaitEngine, TurnCommand, WalkCommand
+from modes.walk.engine import GaitEngine, TurnCommand, WalkCommand
 from modes.walk.kinematics import LegKinematics
 
 DT_S = 0.005

@@ -24,7 +24,7 @@ import pytest
 
 from foundation import protocol as P
 from foundation.params import load_gait, load_robot
-from modes.walk.gait import GaitEngine
+from modes.walk.engine import GaitEngine
 from modes.walk.kinematics import LegKinematics
 from tests.e2e.drill_harness import (
     MavPeer,

@@ -152,7 +152,7 @@ def test_path_follower_aims_back_at_the_line_and_stops_near_the_end():
     from types import SimpleNamespace
 
     from mav_sim_stub.experiment import PathFollower
-    from modes.walk.gait import TurnCommand, WalkCommand
+    from modes.walk.engine import TurnCommand, WalkCommand
 
     pose = SimpleNamespace(position_ned_m=np.array([0.5, 0.05, -0.38]), yaw_rad=0.0)
     f = PathFollower(gait="trot", polyline=reference_path("straight", 1.0, 0.84), step_m=0.2,

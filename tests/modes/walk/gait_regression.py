@@ -29,7 +29,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from foundation.params import load_gait, load_robot, with_overrides  # noqa: E402
-from modes.walk.gait import GaitEngine, LimbCommand, TurnCommand, WalkCommand  # noqa: E402
+from modes.walk.engine import GaitEngine, LimbCommand, TurnCommand, WalkCommand  # noqa: E402
 
 DATA = Path(__file__).resolve().parent / "data" / "gait_regression.npz"
 MIN_ASSIST = 0.2

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from foundation.params import with_overrides
-from modes.walk.gait import (
+from modes.walk.engine import (
     GaitAssistError,
     GaitBusyError,
     GaitEngine,
@@ -16,8 +16,8 @@ from modes.walk.gait import (
     TurnCommand,
     WalkCommand,
 )
-from modes.walk.gaits import GAITS as SPECS
-from modes.walk.gaits import trot_base_compression_m, trot_lift_angle_rad
+from modes.walk.equations import trot_base_compression_m, trot_lift_angle_rad
+from modes.walk.schedule import GAITS as SPECS
 
 # canter_assisted: the canter's legs with a straight body; walks only with rotor assist declared
 GAITS = ("trot", "canter", "gallop", "canter_assisted")
@@ -272,7 +272,7 @@ def _until(eng, state, limit=5000):
 
 def test_limb_goes_to_target_with_body_shifted_and_comes_back(robot, gait_params):
     eng = GaitEngine(robot, gait_params)
-    from modes.walk.gait import LimbCommand
+    from modes.walk.engine import LimbCommand
 
     target = (0.36, 0.36, 0.28)
     eng.limb(LimbCommand(0, target))
@@ -300,7 +300,7 @@ def test_limb_goes_to_target_with_body_shifted_and_comes_back(robot, gait_params
 
 
 def test_unreachable_limb_target_refused(robot, gait_params):
-    from modes.walk.gait import LimbCommand
+    from modes.walk.engine import LimbCommand
 
     eng = GaitEngine(robot, gait_params)
     with pytest.raises(GaitReachError, match="right_front: hip_pitch"):
@@ -476,7 +476,7 @@ def test_trim_moves_all_feet_at_its_rate_then_hands_over_without_a_jump(robot, g
     # within the first cycle the trim is applied to every foot, swing and stance, as planned
     k0 = next(i for i, (o, _) in enumerate(outs) if o.state == "walking")
     cyc = next(i for i in range(k0, len(outs)) if outs[i][0].cycle == 1)
-    from modes.walk.gait import _apply_trim
+    from modes.walk.trim import apply_trim as _apply_trim
     for k in range(k0, cyc):
         o, st = outs[k]
         want = _apply_trim(ref[k], np.array([1.0, 0.0]), st.lateral_m, st.yaw_rad)
