@@ -473,6 +473,11 @@ def load_robot(path: str | os.PathLike[str] | None = None,
 # ---------------------------------------------------------------------------------------------
 # Gait defaults
 
+# The readings of the paper the gait engine can run (params/gait.toml, docs/gait.md):
+# eq. 4's hip yaw theta0 over the trot's support sweep, and the canter's ground segment.
+EQ4_YAW_INPUTS = ("literal", "support_leg")
+CANTER_GROUND_SEGMENTS = ("paper", "centred")
+
 
 @dataclass(frozen=True)
 class GaitCommon:
@@ -494,12 +499,14 @@ class TrotParams:
     cycle_s: float
     swing_height_m: float
     lift_height_m: float
+    eq4_yaw: str            # one of EQ4_YAW_INPUTS
 
 
 @dataclass(frozen=True)
 class CanterParams:
     cycle_s: float
     spiral_squash: float
+    ground_segment: str     # one of CANTER_GROUND_SEGMENTS
 
 
 @dataclass(frozen=True)
@@ -507,6 +514,7 @@ class GallopParams:
     cycle_s: float
     swing_height_m: float
     spiral_squash: float
+    eq4_yaw: str            # one of EQ4_YAW_INPUTS
 
 
 @dataclass(frozen=True)
@@ -527,9 +535,12 @@ _COMMON = {
     "stop_lift_m": _Num(0.005, 0.2),
     "start_lift_m": _Num(0.005, 0.2),
 }
-_TROT = {"cycle_s": _Num(0.2, 30.0), "swing_height_m": _Num(0.0, 0.3), "lift_height_m": _Num(0.0, 0.3)}
-_CANTER = {"cycle_s": _Num(0.2, 30.0), "spiral_squash": _Num(0.05, 1.0)}
-_GALLOP = {"cycle_s": _Num(0.2, 30.0), "swing_height_m": _Num(0.0, 0.3), "spiral_squash": _Num(0.05, 1.0)}
+_TROT = {"cycle_s": _Num(0.2, 30.0), "swing_height_m": _Num(0.0, 0.3), "lift_height_m": _Num(0.0, 0.3),
+         "eq4_yaw": _Choice(EQ4_YAW_INPUTS)}
+_CANTER = {"cycle_s": _Num(0.2, 30.0), "spiral_squash": _Num(0.05, 1.0),
+           "ground_segment": _Choice(CANTER_GROUND_SEGMENTS)}
+_GALLOP = {"cycle_s": _Num(0.2, 30.0), "swing_height_m": _Num(0.0, 0.3), "spiral_squash": _Num(0.05, 1.0),
+           "eq4_yaw": _Choice(EQ4_YAW_INPUTS)}
 
 
 def load_gait(path: str | os.PathLike[str] | None = None) -> GaitParams:

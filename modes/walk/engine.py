@@ -46,11 +46,12 @@ from modes.errors import (
     GaitSpeedError,
 )
 from modes.grasp.limb import LimbCommand, LimbHold, LimbPlanner
+from modes.walk import corrections
 from modes.walk.commands import GaitOutput, TurnCommand, WalkCommand
 from modes.walk.kinematics import KinematicsError, LegKinematics
 from modes.walk.plan import CyclePlan
 from modes.walk.segments import Segment, check_joint_path, leg_by_leg, movers
-from modes.walk.steps import Geometry, plan_command
+from modes.walk.steps import Geometry, StepPlan, plan_command
 from modes.walk.trim import BodyTrim, TrimStatus, apply_trim, check_rest, largest_share
 
 __all__ = [
@@ -99,7 +100,10 @@ class Prepared:
     summary: dict
     trim_error: GaitError | None = None   # why this command cannot take the full trim bounds
     trim_bounds: tuple[float, float] = (0.0, 0.0)   # (lateral m, yaw rad) it was checked for
-    table: CycleTable | None = None       # the cycle solved ahead
+    steps: StepPlan | None = None         # every cycle's nominal plan (whole steps, partial step)
+    tables: tuple[CycleTable, ...] = ()   # those plans' cycles solved ahead, in the same order
+    correction_bounds: tuple[float, float] = (0.0, 0.0)   # (lateral m, heading rad) it was checked for
+    correction_error: GaitError | None = None   # why it cannot take the engine's full correction limits
 
 
 class GaitEngine:
@@ -135,8 +139,7 @@ class GaitEngine:
         self._feet_stand = self.kin.fk(self._q_stand)
         self.max_speed_rad_s = np.array(robot.joint_max_speed_rad_s()) * c.max_joint_speed_margin
         self._reach_m = self.kin.hip_offset_m + self.kin.femur_m * math.cos(c.theta1_init_rad)
-        self._geometry = Geometry(self._feet_stand, self.kin.mount_rad, self.kin.femur_m, self.theta1_init_rad,
-                                  self._reach_m, self.kin.max_lift_m)
+        self._geometry = Geometry.of(self.kin, self._feet_stand, self.theta1_init_rad, self._reach_m)
         self._tick = 0
         self._segments: list[Segment] = []
         self._pending: Prepared | None = None
@@ -151,8 +154,10 @@ class GaitEngine:
         self._cmd_distance = 0.0
         self._cycles_total = 0
         self._correction: tuple[float, float] | None = None  # (lateral_m, heading_rad), next cycle
-        self.max_lateral_m = 0.03
-        self.max_heading_rad = math.radians(3.0)
+        # per-cycle corrections: the engine's limits; every command is checked for a share of
+        # them (modes.walk.corrections), max_lateral_m / max_heading_rad say what it took
+        self.correction_limit_lateral_m = 0.03
+        self.correction_limit_heading_rad = math.radians(3.0)
         self._trim = BodyTrim(self.dt_s)
         self._walk_dir: float | None = None
         # the femur-end lift of each leg in the stop transition (the start's is the trot's swing
@@ -204,6 +209,23 @@ class GaitEngine:
     trim_rate_yaw_rad_s = property(lambda self: self._trim.rate_yaw_rad_s,
                                    lambda self, v: setattr(self._trim, "rate_yaw_rad_s", v))
 
+    def _walk_segment(self) -> Segment | None:
+        """The walking segment of the command under way (starting, walking), if any."""
+        return next((sg for sg in self._segments if sg.state == "walking"), None)
+
+    @property
+    def max_lateral_m(self) -> float:
+        """The largest lateral correction (m) :meth:`correct` takes now: the share of the
+        engine's limit the walk under way was checked for, or the limit when none is."""
+        seg = self._walk_segment()
+        return self.correction_limit_lateral_m if seg is None else seg.correction_bounds[0]
+
+    @property
+    def max_heading_rad(self) -> float:
+        """The largest heading correction (rad) :meth:`correct` takes now (as max_lateral_m)."""
+        seg = self._walk_segment()
+        return self.correction_limit_heading_rad if seg is None else seg.correction_bounds[1]
+
     @property
     def trim_dropped(self) -> int:
         """Hand-overs whose left-over trim target no longer fitted the new cycle (dropped)."""
@@ -230,17 +252,23 @@ class GaitEngine:
         plan, cycles, ticks, summary = sp.plan, sp.cycles, sp.ticks, sp.summary
         what = summary["what"]
         feet0 = plan.feet(0.0)[0]
+        # a partial last step ends elsewhere than a whole one: the stop starts from its end
+        feet_end = sp.plans[-1].end_feet() if len(sp.plans) > 1 else feet0
         start = self._solved(self._transition(self._feet_stand, feet0, what, self.start_lift_m))
-        stop = self._solved(self._transition(feet0, self._feet_stand, what, self.stop_lift_m))
-        table = self._solve_cycle(plan, ticks, what)
-        self._validate(table, ticks, start, stop, what)
+        stop = self._solved(self._transition(feet_end, self._feet_stand, what, self.stop_lift_m))
+        tables = tuple(self._solve_cycle(p, ticks, what) for p in sp.plans)
+        self._validate(sp, tables, start, stop, what)
         trim_bounds, trim_error = (0.0, 0.0), None
         if np.any(plan.step):
-            # the largest share of the engine's trim bounds this command's cycle takes
-            trim_bounds, trim_error = largest_share(self.kin, table.feet[:ticks], plan.step, what, self._trim,
-                                                    self.max_speed_rad_s)
+            # the largest share of the engine's trim bounds this command's cycles take
+            feet = np.concatenate([t.feet[:ticks] for t in tables])
+            trim_bounds, trim_error = largest_share(self.kin, feet, plan.step, what, self._trim, self.max_speed_rad_s)
         summary["trim_bounds"] = trim_bounds
-        return Prepared(plan, cycles, ticks, start, stop, summary, trim_error, trim_bounds, table)
+        limits = (self.correction_limit_lateral_m, self.correction_limit_heading_rad)
+        corr_bounds, corr_error = corrections.largest_share(self.kin, sp, limits, what)
+        summary["correction_bounds"] = corr_bounds
+        return Prepared(plan, cycles, ticks, start, stop, summary, trim_error, trim_bounds, sp, tables,
+                        corr_bounds, corr_error)
 
     def start(self, prepared: Prepared) -> dict:
         """Start a prepared command now (standing) or after the next safe hand-over (walking).
@@ -273,12 +301,21 @@ class GaitEngine:
         next cycle boundary, where every foot is down; the last correction given wins.
 
         Raises:
-            GaitError: a value beyond +-max_lateral_m / +-max_heading_rad (the bounds the
-                command was checked for), or not finite.
+            GaitError: a value beyond the engine's limits (``correction_limit_*``) or not
+                finite.
+            GaitReachError: beyond the share of them the walk under way was checked for
+                (``max_lateral_m`` / ``max_heading_rad``): a foot of the corrected cycle would
+                leave the legs' reach or a joint its limits. Nothing is clipped.
         """
-        for name, v, lim in (("lateral", lateral_m, self.max_lateral_m), ("heading", heading_rad, self.max_heading_rad)):
+        for name, v, lim in (("lateral", lateral_m, self.correction_limit_lateral_m),
+                             ("heading", heading_rad, self.correction_limit_heading_rad)):
             if not math.isfinite(v) or abs(v) > lim + 1e-12:
                 raise GaitError(f"correction: {name} {v!r} is outside +-{lim:.4f}")
+        seg = self._walk_segment()
+        if seg is not None:
+            for v, lim in ((lateral_m, seg.correction_bounds[0]), (heading_rad, seg.correction_bounds[1])):
+                if abs(v) > lim + 1e-12:
+                    raise seg.correction_error or GaitError("correction: beyond this command's bounds")
         self._correction = (float(lateral_m), float(heading_rad))
 
     def trim(self, lateral_m: float = 0.0, yaw_rad: float = 0.0) -> None:
@@ -531,14 +568,24 @@ class GaitEngine:
         fn, n = leg_by_leg(q_from, q_to, movers(frm, to), leg_ticks, lift_m / self.kin.femur_m)
         return Segment("transition", n, fn)
 
-    def _validate(self, table: CycleTable, ticks: int, start: Segment, stop: Segment, what: str) -> None:
-        """The start, one cycle and its wrap into the next, and the stop: inside the joint
-        limits and the servos' speeds (raises GaitReachError / GaitSpeedError)."""
-        parts = [self._q_stand[None]]
-        parts += [start.rows.joints] if start.n_ticks else []
-        parts += [table.joints[:ticks], table.joints[:1]]      # one whole cycle and the wrap into the next
-        parts += [stop.rows.joints] if stop.n_ticks else []
-        check_joint_path(self.kin, np.concatenate(parts), self.max_speed_rad_s, self.dt_s, what)
+    def _validate(self, sp: StepPlan, tables: tuple[CycleTable, ...], start: Segment, stop: Segment,
+                  what: str) -> None:
+        """Every joint sequence the command can run, inside the joint limits and the servos'
+        speeds: the start, a whole step and its wrap into the next, and the stop; with a
+        partial last step, the last whole step into it and it into the stop (raises
+        GaitReachError / GaitSpeedError)."""
+        ticks = sp.ticks
+        a = tables[0].joints
+        start_q = [start.rows.joints] if start.n_ticks else []
+        stop_q = [stop.rows.joints] if stop.n_ticks else []
+        if len(tables) == 1:
+            paths = [[self._q_stand[None], *start_q, a[:ticks], a[:1], *stop_q]]
+        else:
+            b = tables[1].joints
+            paths = [[self._q_stand[None], *start_q, a[:ticks]] + ([a[:1]] if sp.full_cycles > 1 else []),
+                     [a[ticks - 1:ticks], b, *stop_q]]
+        for parts in paths:
+            check_joint_path(self.kin, np.concatenate(parts), self.max_speed_rad_s, self.dt_s, what)
 
     def _begin(self, p: Prepared, summary: dict) -> None:
         self._cmd_disp, self._cmd_yaw = np.zeros(2), 0.0
@@ -551,7 +598,9 @@ class GaitEngine:
         # cycles * ticks + 1 ticks: the last one is phase 1 (= 0), every foot down again.
         walk = Segment("walking", p.cycles * p.ticks + 1, None, gait=summary["gait"], plan=p.plan,
                        cycles=p.cycles, cycle_ticks=p.ticks, nominal_step=p.plan.step.copy(),
-                       trim_error=p.trim_error, trim_bounds=p.trim_bounds, table=p.table)
+                       trim_error=p.trim_error, trim_bounds=p.trim_bounds, table=p.tables[0],
+                       steps=p.steps, tables=p.tables, correction_bounds=p.correction_bounds,
+                       correction_error=p.correction_error)
         self._correction = None
         self._trim.reset()
         self._walk_dir = (math.atan2(float(p.plan.step[1]), float(p.plan.step[0])) if np.any(p.plan.step) else None)
@@ -566,27 +615,28 @@ class GaitEngine:
                                                   sn * plan.step[0] + c * plan.step[1]])
         seg.base_yaw += plan.turn
         trimmed = self._trim.now != (0.0, 0.0)
-        if seg.k >= seg.n_ticks - 1 or (self._correction is None and not seg.corrected and not trimmed):
+        if seg.k >= seg.n_ticks - 1:
+            return
+        cycle = seg.k // seg.cycle_ticks
+        nominal_plan = seg.steps.nominal(cycle)
+        if self._correction is None and not seg.corrected and not trimmed:
+            if nominal_plan is not plan:        # the partial last step, after the whole ones
+                seg.plan, seg.table = nominal_plan, seg.tables[-1]
+                seg.nominal_step = nominal_plan.step.copy()
             return
         # a corrected plan does not repeat (it started where the last cycle left the feet):
         # every cycle after a correction gets its own plan, from where this one ends
         lateral, heading = self._correction or (0.0, 0.0)
         self._correction = None
-        nominal = seg.nominal_step
-        u = nominal / max(float(np.linalg.norm(nominal)), 1e-12)
-        step = nominal + lateral * np.array([-u[1], u[0]])
+        seg.nominal_step = nominal_plan.step.copy()
+        step = corrections.corrected_step(seg.nominal_step, lateral)
         end = plan.end_feet()
         if trimmed:
             end = apply_trim(end, seg.nominal_step, *self._trim.now)
         start_xy = end[:, :2]
         if trimmed:     # hand the trim over: the new plan starts where the trimmed feet are
             self._trim.hand_over()
-        seg.plan = CyclePlan(plan.spec, self._feet_stand, self.kin.mount_rad, step, heading,
-                             plan.shapes[int(np.flatnonzero(plan.is_p)[0])],
-                             plan.shapes[int(np.flatnonzero(~plan.is_p)[0])],
-                             self.kin.femur_m, self.theta1_init_rad, self._reach_m,
-                             p_axis_leg=plan.p_axis_leg, lift_cap=self.kin.max_lift_m,
-                             start_feet_xy=start_xy)
+        seg.plan = plan.replan(step, heading, start_xy)
         seg.corrected = True
         if self._trim.target != (0.0, 0.0):
             try:        # the target left over, against the new cycle (the next trim() is checked)

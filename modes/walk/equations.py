@@ -78,12 +78,7 @@ def canter_segment_start_m(theta1_init_rad: float, femur_m: float, tibia_m: floa
     """Paper eq. 6: ``x0 = sqrt((l_F + l_T)^2 - H^2)``, the start of the canter's ground
     segment: the horizontal distance, along the leg, from the point under the hip-pitch axis
     (the segment's end, x = 0) to the foot of the fully stretched leg at the height H of eq. 5.
-
-    Raises:
-        ValueError: if H exceeds the stretched leg (no segment exists).
+    H never exceeds the stretched leg (sin <= 1); at theta1_init = 90 deg the segment is empty.
     """
     h = canter_height_m(theta1_init_rad, femur_m, tibia_m)
-    rest = (femur_m + tibia_m) ** 2 - h * h
-    if rest < 0.0:
-        raise ValueError(f"canter height {h:.4f} m exceeds the stretched leg {femur_m + tibia_m:.4f} m")
-    return math.sqrt(rest)
+    return math.sqrt(max((femur_m + tibia_m) ** 2 - h * h, 0.0))   # max: rounding at 90 deg only

@@ -51,7 +51,10 @@ class CyclePlan:
         start_feet_xy: optional (4, 2) where the feet are at phase 0 (a cycle that follows a
             different one, e.g. after a correction): a leg touching down at phase 0 keeps that
             point for its stance, a leg lifting off at phase 0 swings from it; the others (and
-            every later touchdown) are centred on the neutral stance as usual.
+            every later touchdown) are centred on the stance centre as usual.
+        stance_centre_xy: optional (4, 2) where each stance is centred at mid-stance, body
+            frame (default: the neutral feet; eq. 6's segment middle for the paper's canter).
+        eq4_yaw: the reading of eq. 4's hip yaw (:class:`modes.walk.stance.TrotLift`).
 
     Raises:
         ValueError: if the gait's body segments do not add up to the step.
@@ -62,7 +65,10 @@ class CyclePlan:
                  femur_m: float, theta1_init_rad: float, reach_m: float,
                  p_axis_leg: int | None = None,
                  lift_cap: Callable[[int, np.ndarray, float], float] | None = None,
-                 start_feet_xy: np.ndarray | None = None):
+                 start_feet_xy: np.ndarray | None = None, stance_centre_xy: np.ndarray | None = None,
+                 eq4_yaw: str = "literal"):
+        self._args = (spec, neutral_feet_m, mount_rad, swing_p, swing_q, femur_m, theta1_init_rad, reach_m)
+        self._kw = {"lift_cap": lift_cap, "stance_centre_xy": stance_centre_xy, "eq4_yaw": eq4_yaw}
         self.spec = spec
         self.lift_cap = lift_cap
         self.neutral = np.asarray(neutral_feet_m, dtype=float)
@@ -81,16 +87,18 @@ class CyclePlan:
         self.roles = [spec.role(bool(p)) for p in self.is_p]
         self.shapes = [swing_p if p else swing_q for p in self.is_p]
         self.motion = BodyMotion(spec, self.step, self.turn, self.p_axis, self.q_axis)
-        self.lift = TrotLift(spec, self.motion, self.p_axis, reach_m, femur_m, theta1_init_rad)
+        self.lift = TrotLift(spec, self.motion, self.p_axis, reach_m, femur_m, theta1_init_rad, eq4_yaw)
+        centre = self.neutral[:, :2] if stance_centre_xy is None else np.asarray(stance_centre_xy, dtype=float)
+        self.stance_centre_xy = centre
         # Each leg's world-fixed stance point (relative to the cycle start pose), centred on
-        # the neutral foot at mid-stance.
+        # its stance centre at mid-stance.
         self._w = np.zeros((n, 2))
         for i, role in enumerate(self.roles):
             s, e = role.stance_start, role.stance_start + role.duty
             d_s, psi_s = self.body_pose(s)
             d_e, psi_e = self.body_pose(e)
             d_h, psi_h = 0.5 * (d_s + d_e), 0.5 * (psi_s + psi_e)
-            self._w[i] = rot2(psi_h) @ self.neutral[i, :2] + d_h
+            self._w[i] = rot2(psi_h) @ centre[i] + d_h
         w_nominal = self._w.copy()
         if start_feet_xy is not None:
             for i, role in enumerate(self.roles):
@@ -118,6 +126,13 @@ class CyclePlan:
         self._w_f = [(float(w[0]), float(w[1])) for w in self._w]
         self._lo_f = [(float(v[0]), float(v[1])) for v in self._lo]
         self._td_f = [(float(v[0]), float(v[1])) for v in self._td]
+
+    def replan(self, step_m: np.ndarray, turn_rad: float, start_feet_xy: np.ndarray) -> CyclePlan:
+        """The same gait, legs and geometry for another step, starting from ``start_feet_xy``
+        (a correction, a trim handed over, the partial last step)."""
+        spec, neutral, mount, swing_p, swing_q, femur, theta1, reach = self._args
+        return CyclePlan(spec, neutral, mount, step_m, turn_rad, swing_p, swing_q, femur, theta1, reach,
+                         p_axis_leg=self.p_axis_leg, start_feet_xy=start_feet_xy, **self._kw)
 
     # ---- body ------------------------------------------------------------------------------
 

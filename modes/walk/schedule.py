@@ -16,7 +16,13 @@ role on the ground at this phase); the trajectories that follow from it are the 
   front/rear pair is lifted in place. During the sweep the body rises and falls by eq. 4's lift.
 * canter (eq. 5-11): both pairs run a closed loop of a straight ground segment and an
   Archimedes spiral, the pairs half a cycle apart; each pair pushes the body along its own
-  axis, which is why the canter zig-zags (the paper's sway). Opposite legs run the loop mirrored.
+  axis, which is why the canter zig-zags (the paper's sway). Opposite legs run the loop
+  mirrored. Two ground segments (``params/gait.toml [canter] ground_segment``,
+  :data:`CANTER_SEGMENTS`): the paper's (:data:`CANTER`, eq. 6: every stance runs along its
+  leg within the segment from the fully stretched leg to under the hip, a whole step covering
+  it, the body at rest at both ends of each stance: from the stretched leg a constant speed
+  would need an infinite knee speed) and the centred one (:data:`CANTER_CENTRED`: the step's
+  share centred on the standing foot, the body at a constant speed).
 * gallop: the support pair as in trot, the front/rear pair as in canter; the body moves at a
   constant speed all cycle.
 * canter_assisted (beyond the paper, for rotor-assisted walking): the canter's leg schedule and
@@ -40,6 +46,7 @@ from dataclasses import dataclass
 from foundation.protocol import GAITS as GAIT_NAMES
 
 SWING_KINDS = ("arc", "spiral", "lift")
+STANCE_CENTRES = ("neutral", "eq6")
 BODY_COMPONENTS = ("all", "P", "Q")
 PROFILES = ("linear", "smooth")
 
@@ -92,6 +99,10 @@ class GaitSpec:
     eq4_lift_segment: int | None   # index of the body segment during which the eq. 4 lift applies
     needs_rotor_assist: bool = False   # statically unstable on the legs alone (see canter_assisted)
     params_key: str | None = None      # which table of gait.toml holds its cycle and swing (default: name)
+    # where each stance is centred at mid-stance: "neutral" (the standing foot; the step is the
+    # command's) or "eq6" (the middle of eq. 6's ground segment along the leg; a whole step
+    # covers the segment)
+    stance_centre: str = "neutral"
 
     @property
     def params_name(self) -> str:
@@ -108,13 +119,24 @@ TROT = GaitSpec(
     body=(BodySegment(0.5, 1.0, "all", 1.0, "smooth"),),
     eq4_lift_segment=0,
 )
+# The paper's canter: eq. 6's ground segment, the body at rest at each end of it.
 CANTER = GaitSpec(
     name="canter",
     p_role=AxisRole(stance_start=0.0, duty=0.5, swing="spiral"),
     q_role=AxisRole(stance_start=0.5, duty=0.5, swing="spiral"),
+    body=(BodySegment(0.0, 0.5, "P", 1.0, "smooth"), BodySegment(0.5, 1.0, "Q", 1.0, "smooth")),
+    eq4_lift_segment=None,
+    stance_centre="eq6",
+)
+# The canter with the step's share of each axis centred on the standing foot.
+CANTER_CENTRED = GaitSpec(
+    name="canter",
+    p_role=CANTER.p_role,
+    q_role=CANTER.q_role,
     body=(BodySegment(0.0, 0.5, "P", 1.0, "linear"), BodySegment(0.5, 1.0, "Q", 1.0, "linear")),
     eq4_lift_segment=None,
 )
+CANTER_SEGMENTS = {"paper": CANTER, "centred": CANTER_CENTRED}
 GALLOP = GaitSpec(
     name="gallop",
     p_role=AxisRole(stance_start=0.0, duty=0.5, swing="spiral"),
@@ -148,6 +170,8 @@ def check_spec(spec: GaitSpec) -> None:
             raise ValueError(f"{spec.name}: body segment {seg} has an unknown component or profile")
         if not 0.0 <= seg.start < seg.end <= 1.0:
             raise ValueError(f"{spec.name}: body segment [{seg.start}, {seg.end}) outside the cycle")
+    if spec.stance_centre not in STANCE_CENTRES:
+        raise ValueError(f"{spec.name}: stance centre {spec.stance_centre!r} is not one of {STANCE_CENTRES}")
     if spec.eq4_lift_segment is not None and not 0 <= spec.eq4_lift_segment < len(spec.body):
         raise ValueError(f"{spec.name}: eq4_lift_segment {spec.eq4_lift_segment} is not a body segment")
 
@@ -165,4 +189,15 @@ def _specs_for(names: tuple[str, ...], specs: tuple[GaitSpec, ...]) -> dict[str,
 
 # The walkable gaits, keyed (and ordered) by the protocol's one list of gait names.
 GAITS: dict[str, GaitSpec] = _specs_for(GAIT_NAMES, (TROT, CANTER, GALLOP, CANTER_ASSISTED))
-check_spec(TURN)
+for _spec in (TURN, CANTER_CENTRED):
+    check_spec(_spec)
+
+
+def spec_for(name: str, ground_segment: str) -> GaitSpec:
+    """The spec a walk of gait ``name`` runs: the canter's is the ground segment's
+    (:data:`CANTER_SEGMENTS`), every other gait has one.
+
+    Raises:
+        KeyError: an unknown gait or ground segment.
+    """
+    return CANTER_SEGMENTS[ground_segment] if name == "canter" else GAITS[name]

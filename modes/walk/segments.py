@@ -47,8 +47,12 @@ class Segment:
     corrected: bool = False
     trim_error: Exception | None = None
     trim_bounds: tuple[float, float] = (0.0, 0.0)
+    correction_error: Exception | None = None
+    correction_bounds: tuple[float, float] = (0.0, 0.0)
     feet_cache: tuple | None = None
-    table: object | None = None     # a walk: its nominal cycle solved ahead (engine.CycleTable)
+    table: object | None = None     # a walk: its present nominal cycle solved ahead (engine.CycleTable)
+    steps: object | None = None     # a walk: every cycle's nominal plan (steps.StepPlan)
+    tables: tuple = ()              # a walk: those plans' cycles solved ahead
     rows: object | None = None      # a joint-space segment solved ahead (engine.JointRows)
 
     def fresh(self) -> Segment:

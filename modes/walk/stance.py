@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from foundation.params import EQ4_YAW_INPUTS
 from modes.walk.equations import trot_body_lift_m
 from modes.walk.schedule import GaitSpec
 
@@ -87,9 +88,22 @@ class TrotLift:
 
     The support pair sweeps +-half the lift segment's step about its fixed feet; the hip-yaw
     deviation at the ends of the sweep, ``theta_max``, is the step's component across the
-    support axis over the reach ``l`` (hip-yaw axis to the standing foot). Eq. 4 then gives the
-    lift for the hip yaw reached: it grows to its peak and back over the sweep (the paper's
-    words: the yaw "increasing during the first half of the step and then decreasing").
+    support axis over the reach ``l`` (hip-yaw axis to the standing foot). Eq. 4 gives the
+    lift ``L(theta0)`` for a hip yaw ``theta0``; which ``theta0`` over the sweep (``u`` from 0
+    to 1) is a reading of the paper, ``eq4_yaw``:
+
+    * ``"literal"``: the paper's words, the yaw "increasing during the first half of the step
+      and then decreasing": ``theta0 = theta_max sin(pi u)``, lift ``L(theta0)``: the body
+      rises to ``L(theta_max)`` mid-sweep and comes back down;
+    * ``"support_leg"``: the support legs' own yaw as the sweep turns them,
+      ``theta0 = atan2((w(u) - 1/2) d, l)`` from ``-theta_max`` through 0 to ``+theta_max``
+      (``w`` the body's share of the segment done, ``d`` the step across the support axis),
+      the lift measured from the sweep's ends, ``L(theta0) - L(theta_max)``: the body is at its
+      standing height where the sweep starts and ends (the hand-over to the other pair) and
+      lowest, by ``L(theta_max)``, mid-sweep where the compression eq. 1 describes is zero.
+
+    With exact inverse kinematics the feet land where planned either way: the lift changes
+    the body's height over the sweep, not where it goes.
 
     Args:
         spec: the gait; no lift unless ``spec.eq4_lift_segment`` names a body segment.
@@ -97,17 +111,26 @@ class TrotLift:
         p_axis: (2,) unit vector of the P axis (across the support pair).
         reach_m: ``l``, the horizontal hip-yaw-axis-to-foot distance of the standing pose.
         femur_m, theta1_init_rad: the femur and the standing hip pitch of eq. 4.
+        eq4_yaw: one of :data:`EQ4_YAW_INPUTS`.
+
+    Raises:
+        ValueError: an unknown ``eq4_yaw``.
     """
 
     def __init__(self, spec: GaitSpec, motion: BodyMotion, p_axis: np.ndarray, reach_m: float,
-                 femur_m: float, theta1_init_rad: float):
+                 femur_m: float, theta1_init_rad: float, eq4_yaw: str = "literal"):
+        if eq4_yaw not in EQ4_YAW_INPUTS:
+            raise ValueError(f"eq4_yaw {eq4_yaw!r} is not one of {EQ4_YAW_INPUTS}")
+        self.eq4_yaw = eq4_yaw
+        self.reach_m = reach_m
         self.femur_m, self.theta1_init_rad = femur_m, theta1_init_rad
         self.theta_max_rad = 0.0
         self.segment = None
         if spec.eq4_lift_segment is not None:
             seg, vec, _ = motion.segments[spec.eq4_lift_segment]
             self.segment = seg
-            self.theta_max_rad = math.atan2(0.5 * abs(float(vec @ p_axis)), reach_m)
+            self.across_m = abs(float(vec @ p_axis))
+            self.theta_max_rad = math.atan2(0.5 * self.across_m, reach_m)
         self.peak_m = trot_body_lift_m(self.theta_max_rad, theta1_init_rad, femur_m)
 
     def at(self, phase: float) -> float:
@@ -119,5 +142,20 @@ class TrotLift:
         if not seg.start <= f < seg.end:
             return 0.0
         u = (f - seg.start) / (seg.end - seg.start)
-        theta0 = self.theta_max_rad * math.sin(math.pi * u)
-        return trot_body_lift_m(theta0, self.theta1_init_rad, self.femur_m)
+        if self.eq4_yaw == "literal":
+            theta0 = self.theta_max_rad * math.sin(math.pi * u)
+            return trot_body_lift_m(theta0, self.theta1_init_rad, self.femur_m)
+        theta0 = math.atan2((profile(u, seg.profile) - 0.5) * self.across_m, self.reach_m)
+        return trot_body_lift_m(theta0, self.theta1_init_rad, self.femur_m) - self.peak_m
+
+    def support_yaw_rad(self, phase: float) -> float:
+        """The support legs' yaw deviation the sweep gives at ``phase`` (the ``support_leg``
+        reading's ``theta0``; 0 outside the sweep)."""
+        if self.segment is None:
+            return 0.0
+        seg = self.segment
+        f = phase % 1.0
+        if not seg.start <= f < seg.end:
+            return 0.0
+        u = (f - seg.start) / (seg.end - seg.start)
+        return math.atan2((profile(u, seg.profile) - 0.5) * self.across_m, self.reach_m)

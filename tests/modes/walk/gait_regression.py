@@ -37,10 +37,14 @@ FIELDS = ("joints_rad", "contacts", "body_displacement_m", "body_yaw_rad", "phas
 STATES = ("standing", "starting", "walking", "stopping", "moving", "halted", "limb_moving", "limb")
 
 
-def _params(theta1_deg: float = 30.0):
-    """The default gait params at the experiments' standing angle."""
+def _params(theta1_deg: float = 30.0, ground_segment: str = "centred", eq4_yaw: str = "literal"):
+    """The default gait params at the experiments' standing angle, with the paper's readings
+    named (the canter's ground segment, eq. 4's hip yaw) rather than taken from the file."""
     gp = load_gait()
-    return with_overrides(gp, common=with_overrides(gp.common, theta1_init_rad=math.radians(theta1_deg)))
+    return with_overrides(gp, common=with_overrides(gp.common, theta1_init_rad=math.radians(theta1_deg)),
+                          canter=with_overrides(gp.canter, ground_segment=ground_segment),
+                          trot=with_overrides(gp.trot, eq4_yaw=eq4_yaw),
+                          gallop=with_overrides(gp.gallop, eq4_yaw=eq4_yaw))
 
 
 def _drive(eng: GaitEngine, start: Callable[[GaitEngine], object],
@@ -139,6 +143,12 @@ def scenarios(robot=None):
         out[f"walk_{g}"] = (lambda g=g: _drive(fresh(), lambda e: e.command(_walk(g))))
     out["walk_trot_theta25"] = lambda: _drive(fresh(_params(25.0)), lambda e: e.command(_walk("trot", 0.42, 0.0)))
     out["walk_canter_sideways"] = lambda: _drive(fresh(), lambda e: e.command(_walk("canter", 0.42, 90.0)))
+    paper, support = _params(ground_segment="paper"), _params(eq4_yaw="support_leg")
+    out["walk_canter_paper"] = lambda: _drive(fresh(paper), lambda e: e.command(_walk("canter", 1.0, 0.0)))
+    out["walk_canter_paper_sideways"] = lambda: _drive(fresh(paper), lambda e: e.command(_walk("canter", 0.5, 110.0)))
+    out["walk_trot_support_leg"] = lambda: _drive(fresh(support), lambda e: e.command(_walk("trot", 0.42)))
+    out["walk_gallop_support_leg"] = lambda: _drive(fresh(support), lambda e: e.command(_walk("gallop", 0.42)))
+    out["walk_trot_partial_step"] = lambda: _drive(fresh(), lambda e: e.command(_walk("trot", 1.0, 0.0)))
     out["turn"] = lambda: _drive(fresh(), lambda e: e.command(TurnCommand(math.radians(-40.0))))
     out["corrected_trot"] = lambda: _drive(fresh(), lambda e: e.command(_walk("trot", 0.63)), _corrections(3))
     out["corrected_canter"] = lambda: _drive(fresh(), lambda e: e.command(_walk("canter", 0.63)), _corrections(4))

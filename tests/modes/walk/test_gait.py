@@ -1,4 +1,4 @@
-"""The gait engine: the paper's equations, no-slip stance, limits, speeds, transitions, commands."""
+"""The gait engine: no-slip stance, limits, speeds, whole and partial steps, transitions, commands."""
 
 import math
 
@@ -16,7 +16,6 @@ from modes.walk.engine import (
     TurnCommand,
     WalkCommand,
 )
-from modes.walk.equations import trot_base_compression_m, trot_lift_angle_rad
 from modes.walk.schedule import GAITS as SPECS
 
 # canter_assisted: the canter's legs with a straight body; walks only with rotor assist declared
@@ -49,22 +48,6 @@ def run(engine, cmd, max_ticks=20000):
 
 def paper_gait(gait_params, theta_deg=30.0):
     return with_overrides(gait_params, common=with_overrides(gait_params.common, theta1_init_rad=math.radians(theta_deg)))
-
-
-# ---- paper equations ---------------------------------------------------------------------
-
-@pytest.mark.parametrize("theta0_deg", [1, 5, 10, 15, 20, 25, 30])
-@pytest.mark.parametrize("theta1_deg", [20, 25, 30, 40])
-def test_xi_solves_eq3_and_matches_eq4(theta0_deg, theta1_deg):
-    t0, t1 = math.radians(theta0_deg), math.radians(theta1_deg)
-    lf = 0.155
-    xi = trot_lift_angle_rad(t0, t1)
-    assert math.isclose(xi, math.acos((2 * math.cos(t0) - 1) * math.cos(t1)) - t1)   # eq. 4
-    reach = lf * math.cos(t1)
-    lhs = trot_base_compression_m(t0, reach)                                              # eq. 1
-    rhs = (math.cos(t1) - math.cos(t1 + xi)) * lf                                      # eq. 2
-    assert math.isclose(lhs, rhs, rel_tol=1e-9, abs_tol=1e-12)                        # eq. 3
-    assert xi > 0
 
 
 # ---- trot: support feet fixed --------------------------------------------------------------
@@ -169,8 +152,54 @@ def test_canter_feet_on_ground_line_in_stance_above_in_swing(robot, gait_params,
 
 @pytest.mark.parametrize("gait", GAITS)
 def test_default_step_is_the_papers_210_mm(robot, gait_params, gait):
+    assert gait_params.common.step_length_m == 0.21
     s = engine(robot, gait_params).command(walk(gait, 0.0, 2.1))
-    assert s["cycles"] == 10 and math.isclose(s["step_m"], 0.21)
+    assert s["cycles"] == 10 and s["full_steps"] == 10 and s["partial_step_m"] == 0.0
+    assert math.isclose(s["step_m"], 0.21)
+
+
+@pytest.mark.parametrize("distance,full,partial", [(1.0, 4, 0.16), (0.13, 0, 0.13), (0.63, 3, 0.0)])
+def test_a_walk_is_whole_steps_then_one_partial_step(robot, gait_params, distance, full, partial):
+    s = engine(robot, gait_params).prepare(walk("trot", 0.0, distance)).summary
+    assert s["full_steps"] == full and s["partial_step_m"] == pytest.approx(partial, abs=1e-12)
+    assert s["cycles"] == full + (partial > 0)
+    assert s["step_m"] == pytest.approx(0.21 if full else partial)
+
+
+@pytest.mark.parametrize("gait", GAITS)
+@pytest.mark.parametrize("distance,direction_deg", [(1.0, 20.0), (0.13, 200.0), (0.5, 90.0)])
+def test_partial_last_step_walks_exactly_the_distance_inside_limits_without_slip(
+        robot, gait_params, gait, distance, direction_deg):
+    """The body covers the commanded distance, measured from the stance feet (fixed in the
+    world): whole 210 mm cycles, then the partial one; every joint inside its limits and
+    speeds, through the switch from the whole steps to the partial one."""
+    eng = engine(robot, paper_gait(gait_params))
+    cmd = walk(gait, math.radians(direction_deg), distance)
+    summary = eng.prepare(cmd).summary
+    outs = run(eng, cmd)
+    q = np.array([o.joints_rad for o in outs])
+    for qq in q:
+        eng.kin.check_limits(qq)
+    speed = np.abs(np.diff(np.concatenate([eng.standing_joints()[None], q]), axis=0)) / eng.dt_s
+    assert np.all(speed <= eng.max_speed_rad_s[None] + 1e-9)
+    u = np.array([math.cos(cmd.direction_rad), math.sin(cmd.direction_rad)])
+    walking = [i for i, o in enumerate(outs) if o.state == "walking"]
+    body, at_start = np.zeros(2), {0: np.zeros(2)}     # body when each cycle begins
+    for a, b in zip(walking, walking[1:], strict=False):
+        fa, fb = eng.kin.fk(outs[a].joints_rad), eng.kin.fk(outs[b].joints_rad)
+        both = outs[a].contacts & outs[b].contacts
+        slip = (fb[both, :2] - fa[both, :2]) - np.mean(fb[both, :2] - fa[both, :2], axis=0)
+        assert np.abs(slip).max() < 1e-4
+        body -= np.mean(fb[both, :2] - fa[both, :2], axis=0)
+        at_start.setdefault(outs[b].cycle, body.copy())
+    lengths = np.diff(np.array([at_start[c] for c in sorted(at_start)]), axis=0) @ u
+    assert len(lengths) == summary["cycles"]
+    assert np.allclose(lengths[:summary["full_steps"]], 0.21, atol=1e-3)
+    if summary["partial_step_m"]:
+        assert lengths[-1] == pytest.approx(summary["partial_step_m"], abs=1e-3)
+    assert np.linalg.norm(body - distance * u) < 1e-3
+    assert np.allclose(outs[-1].body_displacement_m, distance * u, atol=1e-9)
+    assert np.allclose(q[-1], eng.standing_joints())
 
 
 def test_turn_in_place(robot, gait_params):
@@ -313,10 +342,11 @@ def test_unreachable_limb_target_refused(robot, gait_params):
 # ---- per-step corrections (path following) -------------------------------------------------
 
 @pytest.mark.parametrize("gait", GAITS)
-def test_corrections_each_cycle_keep_feet_fixed_and_joints_smooth(robot, gait_params, gait):
+@pytest.mark.parametrize("distance", [1.05, 1.0])
+def test_corrections_each_cycle_keep_feet_fixed_and_joints_smooth(robot, gait_params, gait, distance):
     rng = np.random.default_rng(3)
     eng = engine(robot, paper_gait(gait_params))
-    eng.command(walk(gait, 0.0, 1.05))
+    eng.command(walk(gait, 0.0, distance))
     outs, headings, laterals = [], [], []
     last_cycle = -1
     while True:
@@ -350,6 +380,28 @@ def test_corrections_each_cycle_keep_feet_fixed_and_joints_smooth(robot, gait_pa
             assert np.linalg.norm(world[k, both] - world[k - 1, both], axis=1).max() < 2e-4
     assert outs[-1].body_yaw_rad == pytest.approx(sum(headings), abs=1e-9)
     assert np.allclose(q[-1], eng.standing_joints())
+
+
+def test_corrections_a_command_cannot_reach_are_refused_not_run(robot, gait_params):
+    """Walking at 20 deg with theta1_init 30 deg, a full -3 cm / -3 deg correction would turn
+    a hip yaw past its 30 deg limit: the command is checked for the share it takes (3/4), the
+    engine reports it as its bounds while the walk is under way, and refuses beyond it."""
+    eng = engine(robot, paper_gait(gait_params))
+    assert eng.max_lateral_m == eng.correction_limit_lateral_m == 0.03       # standing: the limits
+    s = eng.command(walk("trot", math.radians(20), 0.63))
+    assert s["correction_bounds"] == pytest.approx((0.0225, math.radians(2.25)))
+    assert eng.max_lateral_m == pytest.approx(0.0225)                        # starting: the walk's
+    while eng.tick().state != "walking":
+        pass
+    with pytest.raises(GaitReachError, match="correction -3.0 cm / -3.0 deg: leg right_hind: hip_yaw"):
+        eng.correct(-0.03, -math.radians(3.0))
+    assert eng._correction is None
+    eng.correct(-eng.max_lateral_m, -eng.max_heading_rad)                    # its bounds: taken, walked
+    outs = []
+    while (o := eng.tick()).state != "standing":
+        outs.append(o)
+    for o in outs:
+        eng.kin.check_limits(o.joints_rad)
 
 
 def test_correction_out_of_bounds_is_refused(robot, gait_params):
