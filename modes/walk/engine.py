@@ -65,6 +65,10 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
+# ticks of a cycle re-planned online that one inverse-kinematics call solves ahead
+CHUNK_TICKS = 16
+
+
 @dataclass(frozen=True)
 class CycleTable:
     """A nominal cycle solved ahead, one row per tick at phases k / ticks: feet (ticks + 1,
@@ -77,6 +81,65 @@ class CycleTable:
     joints: np.ndarray
     contacts: np.ndarray
     poses: tuple[tuple[float, float, float], ...]
+
+    def at(self, row: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.feet[row], self.contacts[row]
+
+    def joints_at(self, row: int) -> np.ndarray:
+        return self.joints[row]
+
+    def pose(self, kk: int) -> tuple[float, float, float]:
+        return self.poses[kk]
+
+
+class OnlineCycle:
+    """A cycle re-planned while walking (a correction, a trim handed over): the same rows as a
+    :class:`CycleTable`, planned and solved :data:`CHUNK_TICKS` ticks ahead at a time (one
+    inverse-kinematics call per chunk rather than one per tick; the same feet and joints)."""
+
+    def __init__(self, plan: CyclePlan, ticks: int, kin: LegKinematics):
+        self.plan, self.ticks, self.kin = plan, ticks, kin
+        n = ticks + 1
+        self.feet = np.empty((n, len(plan.roles), 3))
+        self.contacts = np.empty((n, len(plan.roles)), dtype=bool)
+        self.joints = np.empty((n, len(plan.roles), 3))
+        self.planned = 0        # rows [0, planned) have feet and contacts
+        self.solved = 0         # rows [first chunk start, solved) have joints
+
+    def _plan_to(self, end: int) -> None:
+        for r in range(self.planned, end):
+            if r == self.ticks:
+                self.feet[r], self.contacts[r] = self.plan.end_feet(), True
+            else:
+                self.feet[r], self.contacts[r] = self.plan.feet(r / self.ticks)
+        self.planned = max(self.planned, end)
+
+    def at(self, row: int) -> tuple[np.ndarray, np.ndarray]:
+        if row >= self.planned:
+            self._plan_to(min(row + CHUNK_TICKS, self.ticks + 1))
+        return self.feet[row], self.contacts[row]
+
+    def all_feet(self) -> np.ndarray:
+        """Every row's feet (ticks + 1, 4, 3), phase 0 to 1."""
+        self._plan_to(self.ticks + 1)
+        return self.feet
+
+    def joints_at(self, row: int) -> np.ndarray:
+        """The joints of ``row``; raises KinematicsError if its feet cannot be solved (a
+        chunk that fails ahead of it is solved row by row, so the error comes at its tick)."""
+        if row >= self.solved:
+            end = min(row + CHUNK_TICKS, self.ticks + 1)
+            self._plan_to(end)
+            try:
+                self.joints[row:end] = self.kin.ik(self.feet[row:end])
+            except KinematicsError:
+                self.joints[row] = self.kin.ik(self.feet[row])
+                end = row + 1
+            self.solved = end
+        return self.joints[row]
+
+    def pose(self, kk: int) -> tuple[float, float, float]:
+        return self.plan.motion.pose(kk / self.ticks)
 
 
 @dataclass(frozen=True)
@@ -148,7 +211,6 @@ class GaitEngine:
         self._q = self._q_stand.copy()
         self._feet = self._feet_stand.copy()
         self._contacts = np.ones(4, dtype=bool)
-        self._all_down = _frozen(np.ones(4, dtype=bool))
         self._cmd_disp = np.zeros(2)
         self._cmd_yaw = 0.0
         self._cmd_distance = 0.0
@@ -478,26 +540,19 @@ class GaitEngine:
         cycle, kk = divmod(seg.k, ticks)
         last = seg.k == seg.n_ticks - 1         # phase 1, where the cycle ends: every foot down
         trim = self._trim.advance()
-        table = seg.table if seg.table is not None and seg.table.plan is seg.plan else None
-        if table is not None:
-            row = ticks if last else kk
-            feet, contacts = table.feet[row], table.contacts[row]
-            if trim == (0.0, 0.0):
-                q = table.joints[row]
-            else:
-                feet = apply_trim(feet, seg.nominal_step, *trim)
-                q = self._ik_online(feet)
-            dx, dy, psi = table.poses[kk]
+        rows = self._rows(seg)
+        row = ticks if last else kk
+        feet, contacts = rows.at(row)
+        if trim == (0.0, 0.0):
+            try:
+                q = rows.joints_at(row)
+            except KinematicsError as exc:
+                self.halt()
+                raise GaitReachError(f"tick {self._tick}", exc) from exc
         else:
-            if last:
-                feet, contacts = seg.plan.end_feet(), self._all_down
-            else:
-                feet, contacts = seg.plan.feet(kk / ticks)
-            if trim != (0.0, 0.0):
-                feet = apply_trim(feet, seg.nominal_step, *trim)
+            feet = apply_trim(feet, seg.nominal_step, *trim)
             q = self._ik_online(feet)
-            d, psi = seg.plan.body_pose(kk / ticks)
-            dx, dy = d[0], d[1]
+        dx, dy, psi = rows.pose(kk)
         c, sn = math.cos(seg.base_yaw), math.sin(seg.base_yaw)
         self._cmd_disp = seg.base_disp + np.array([c * dx - sn * dy, sn * dx + c * dy])
         self._cmd_yaw = seg.base_yaw + psi
@@ -507,6 +562,14 @@ class GaitEngine:
             self._handover(feet)   # this tick's pose has every foot down
         seg.k += 1
         return self._last
+
+    def _rows(self, seg: Segment) -> CycleTable | OnlineCycle:
+        """The present cycle's rows: its nominal table, or the online cycle of its plan."""
+        if seg.table is not None and seg.table.plan is seg.plan:
+            return seg.table
+        if seg.online is None or seg.online.plan is not seg.plan:
+            seg.online = OnlineCycle(seg.plan, seg.cycle_ticks, self.kin)
+        return seg.online
 
     def _ik_online(self, feet: np.ndarray) -> np.ndarray:
         try:
@@ -646,12 +709,9 @@ class GaitEngine:
                 self._trim.dropped += 1
 
     def _cycle_feet(self, seg: Segment) -> np.ndarray:
-        """The present cycle's planned feet (ticks + 1, 4, 3), phase 0 to 1 (cached per plan)."""
-        if seg.table is not None and seg.table.plan is seg.plan:
-            return seg.table.feet
-        if seg.feet_cache is None or seg.feet_cache[0] is not seg.plan:
-            seg.feet_cache = (seg.plan, seg.plan.samples(seg.cycle_ticks)[0])
-        return seg.feet_cache[1]
+        """The present cycle's planned feet (ticks + 1, 4, 3), phase 0 to 1."""
+        rows = self._rows(seg)
+        return rows.feet if isinstance(rows, CycleTable) else rows.all_feet()
 
     def _check_trim_rest(self, seg: Segment, lateral_m: float, yaw_rad: float) -> None:
         """Raise GaitReachError if the trim would put a foot of the rest of this cycle out of

@@ -49,7 +49,7 @@ class Segment:
     trim_bounds: tuple[float, float] = (0.0, 0.0)
     correction_error: Exception | None = None
     correction_bounds: tuple[float, float] = (0.0, 0.0)
-    feet_cache: tuple | None = None
+    online: object | None = None    # a walk: its present cycle re-planned online (engine.OnlineCycle)
     table: object | None = None     # a walk: its present nominal cycle solved ahead (engine.CycleTable)
     steps: object | None = None     # a walk: every cycle's nominal plan (steps.StepPlan)
     tables: tuple = ()              # a walk: those plans' cycles solved ahead
