@@ -644,3 +644,28 @@ def test_stop_lift_must_be_a_sane_length(robot, gait_params):
         eng.command(walk("trot", 0.0, 0.21))
     eng.stop_lift_m = 0.0               # feet sliding home is allowed, if asked for
     eng.command(walk("trot", 0.0, 0.21))
+
+
+# ---- cycles re-planned online ----------------------------------------------------------------
+
+def test_online_cycle_solves_ahead_the_same_joints_and_faults_at_the_failing_tick(robot, gait_params):
+    from modes.walk.engine import CHUNK_TICKS, OnlineCycle
+    from modes.walk.kinematics import KinematicsError
+
+    eng = engine(robot, paper_gait(gait_params))
+    p = eng.prepare(walk("trot", 0.0, 0.42))
+    plan = p.plan.replan(p.plan.step * 2.2, 0.0, p.plan.end_feet()[:, :2])   # too long a step: leaves reach
+    feet, _ = plan.samples(p.ticks)
+    fails = []
+    for r, f in enumerate(feet):
+        try:
+            eng.kin.ik(f)
+        except KinematicsError:
+            fails.append(r)
+    assert fails and fails[0] > CHUNK_TICKS
+    online = OnlineCycle(plan, p.ticks, eng.kin)
+    for r in range(fails[0]):
+        assert np.array_equal(online.joints_at(r), eng.kin.ik(feet[r]))     # chunks ahead, same bits
+        assert np.array_equal(online.at(r)[0], feet[r])
+    with pytest.raises(KinematicsError):
+        online.joints_at(fails[0])

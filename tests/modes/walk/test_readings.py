@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from foundation.params import with_overrides
-from modes.errors import GaitError, GaitReachError
+from modes.errors import GaitError, GaitReachError, GaitSpeedError
 from modes.walk.engine import GaitEngine, WalkCommand
 from modes.walk.equations import canter_segment_start_m, trot_body_lift_m
 
@@ -88,6 +88,15 @@ def test_paper_canter_has_no_reach_left_for_corrections(paper_canter):
     eng.correct(0.0, 0.0)                   # no correction at all is taken
     while eng.tick().state != "standing":   # and the walk finishes, nothing halted
         pass
+
+
+def test_paper_canter_at_25_deg_is_refused_walking_forward_at_full_speed(robot, gait_params):
+    """At the params' standing angle (25 deg) eq. 6's segment is longer still; in the default
+    1.6 s cycle the spiral swing would need more knee speed than the servo margin allows."""
+    eng = GaitEngine(robot, params(gait_params, theta_deg=25.0, ground_segment="paper"))
+    with pytest.raises(GaitSpeedError, match="knee"):
+        eng.prepare(WalkCommand("canter", 0.0, 1.0))
+    eng.prepare(WalkCommand("canter", 0.0, 1.0, speed_fraction=0.8))      # slower: it walks
 
 
 def test_centred_canter_takes_the_full_correction_limits(robot, gait_params):
