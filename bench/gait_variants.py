@@ -1,0 +1,77 @@
+"""The paper's readings side by side: eq. 6's canter segment and eq. 4's hip yaw, in lockstep.
+
+Runs the lockstep experiment's trials (``mav_sim_stub.experiment.run_trial``: the same seeds,
+robot errors, placements and floors as ``morphogear experiment --gait G --trials N --seed S``,
+open loop, 1 m straight line, theta1_init 30 deg) once per reading of the paper that
+``params/gait.toml`` can select, everything else the file's:
+
+* canter ``ground_segment``: ``paper`` (eq. 6) and ``centred``;
+* trot and gallop ``eq4_yaw``: ``literal`` and ``support_leg``.
+
+Prints, per reading and seed: the pooled cross-track RMSE and max as ``morphogear experiment``
+prints its "overall" line, the mean of the per-trial RMSEs, the distance each trial covered
+(min-max, m), and the walk's plan (whole steps and the partial step).
+
+    .venv/bin/python bench/gait_variants.py [--gaits canter,trot,gallop] [--trials 7] [--seeds 0,1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+
+from foundation.params import load_gait, load_robot, with_overrides  # noqa: E402
+from mav_sim_stub.experiment import ExperimentConfig, experiment_gait_params, overall, run_trial  # noqa: E402
+from modes.walk.engine import GaitEngine, WalkCommand  # noqa: E402
+from modes.walk.equations import canter_height_m, canter_segment_start_m  # noqa: E402
+
+READINGS = {
+    "canter": ("canter", "ground_segment", ("paper", "centred")),
+    "trot": ("trot", "eq4_yaw", ("literal", "support_leg")),
+    "gallop": ("gallop", "eq4_yaw", ("literal", "support_leg")),
+}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--gaits", default="canter,trot,gallop")
+    ap.add_argument("--trials", type=int, default=7)
+    ap.add_argument("--seeds", default="0,1")
+    args = ap.parse_args()
+    robot, base = load_robot(), load_gait()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    g, t1 = robot.leg_geometry, math.radians(30.0)
+    print(f"theta1_init 30 deg: eq. 5 H = {canter_height_m(t1, g.femur_m, g.tibia_m) * 1000:.1f} mm, "
+          f"eq. 6 x0 = {canter_segment_start_m(t1, g.femur_m, g.tibia_m) * 1000:.1f} mm")
+    print(f"lockstep, open loop, 1 m straight, {args.trials} trials per seed; pooled RMSE / max as "
+          "morphogear experiment prints them")
+    print(f"{'gait':7s} {'reading':22s} {'seed':>4s} {'RMSE cm':>8s} {'max cm':>7s} {'mean RMSE':>9s} "
+          f"{'covered m':>11s}  plan")
+    for gait in args.gaits.split(","):
+        table, key, values = READINGS[gait]
+        for value in values:
+            gp = with_overrides(base, **{table: with_overrides(getattr(base, table), **{key: value})})
+            s = GaitEngine(robot, experiment_gait_params(30.0, gp)).prepare(WalkCommand(gait, 0.0, 1.0)).summary
+            plan = f"{s['full_steps']} x {s['step_m'] * 1000:.0f} mm + {s['partial_step_m'] * 1000:.0f} mm"
+            for seed in seeds:
+                cfg = ExperimentConfig(gaits=(gait,), trials=args.trials, seed=seed)
+                trials = [run_trial(cfg, gait, k, robot=robot, gait_params=gp) for k in range(1, args.trials + 1)]
+                ov = overall(trials)
+                done = [t for t in trials if t.rmse_cm is not None]
+                mean_rmse = float(np.mean([t.rmse_cm for t in done])) if done else math.nan
+                covered = [t.progress_m for t in trials]
+                print(f"{gait:7s} {key + '=' + value:22s} {seed:4d} {ov['rmse_cm'] or math.nan:8.1f} "
+                      f"{ov['max_error_cm'] or math.nan:7.1f} {mean_rmse:9.1f} "
+                      f"{min(covered):5.2f}-{max(covered):4.2f}  {plan}; {ov['completed']}/{len(trials)} completed",
+                      flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
