@@ -25,9 +25,14 @@ Life of a command::
   feet, handed over into the next cycle's plan at each boundary; ``trim_status`` reports it.
 * ``limb()`` hands one leg to manipulation (:mod:`modes.grasp.limb`) while standing.
 
-A checked command's cycle is solved once when it is prepared (feet, joints, contacts and the
-body's pose for every tick of the cycle); a tick of an untrimmed, uncorrected cycle reads
-them. Cycles re-planned online (a correction, a trim handed over) are solved tick by tick.
+A checked command's cycles are solved once when it is prepared (feet, joints, contacts and
+the body's pose for every tick: :mod:`modes.walk.cycles`); a tick of an untrimmed, uncorrected
+cycle reads them. A cycle re-planned online (a correction, a trim handed over) is solved a few
+ticks ahead at a time, a trimmed tick on its own.
+
+The module is a little over 600 lines because it is the one class whose methods are the
+engine's public API (the companion, the simulator and the tests call them); what it composes
+lives in the modules named above.
 """
 
 from __future__ import annotations
@@ -48,9 +53,10 @@ from modes.errors import (
 from modes.grasp.limb import LimbCommand, LimbHold, LimbPlanner
 from modes.walk import corrections
 from modes.walk.commands import GaitOutput, TurnCommand, WalkCommand
+from modes.walk.cycles import CycleTable, JointRows, OnlineCycle
 from modes.walk.kinematics import KinematicsError, LegKinematics
 from modes.walk.plan import CyclePlan
-from modes.walk.segments import Segment, check_joint_path, leg_by_leg, movers
+from modes.walk.segments import Segment, check_walk_paths, leg_by_leg, movers
 from modes.walk.steps import Geometry, StepPlan, plan_command
 from modes.walk.trim import BodyTrim, TrimStatus, apply_trim, check_rest, largest_share
 
@@ -58,97 +64,6 @@ __all__ = [
     "GaitAssistError", "GaitBusyError", "GaitEngine", "GaitError", "GaitOutput", "GaitReachError",
     "GaitSpeedError", "LimbCommand", "Prepared", "TrimStatus", "TurnCommand", "WalkCommand",
 ]
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
-
-
-# ticks of a cycle re-planned online that one inverse-kinematics call solves ahead
-CHUNK_TICKS = 16
-
-
-@dataclass(frozen=True)
-class CycleTable:
-    """A nominal cycle solved ahead, one row per tick at phases k / ticks: feet (ticks + 1,
-    4, 3), joints (ticks + 1, 4, 3) and contacts (ticks + 1, 4), the last row the cycle's end
-    (phase 1); and the body's planned pose (x m, y m, yaw rad) at each of the ``ticks``
-    phases. Read-only."""
-
-    plan: CyclePlan
-    feet: np.ndarray
-    joints: np.ndarray
-    contacts: np.ndarray
-    poses: tuple[tuple[float, float, float], ...]
-
-    def at(self, row: int) -> tuple[np.ndarray, np.ndarray]:
-        return self.feet[row], self.contacts[row]
-
-    def joints_at(self, row: int) -> np.ndarray:
-        return self.joints[row]
-
-    def pose(self, kk: int) -> tuple[float, float, float]:
-        return self.poses[kk]
-
-
-class OnlineCycle:
-    """A cycle re-planned while walking (a correction, a trim handed over): the same rows as a
-    :class:`CycleTable`, planned and solved :data:`CHUNK_TICKS` ticks ahead at a time (one
-    inverse-kinematics call per chunk rather than one per tick; the same feet and joints)."""
-
-    def __init__(self, plan: CyclePlan, ticks: int, kin: LegKinematics):
-        self.plan, self.ticks, self.kin = plan, ticks, kin
-        n = ticks + 1
-        self.feet = np.empty((n, len(plan.roles), 3))
-        self.contacts = np.empty((n, len(plan.roles)), dtype=bool)
-        self.joints = np.empty((n, len(plan.roles), 3))
-        self.planned = 0        # rows [0, planned) have feet and contacts
-        self.solved = 0         # rows [first chunk start, solved) have joints
-
-    def _plan_to(self, end: int) -> None:
-        for r in range(self.planned, end):
-            if r == self.ticks:
-                self.feet[r], self.contacts[r] = self.plan.end_feet(), True
-            else:
-                self.feet[r], self.contacts[r] = self.plan.feet(r / self.ticks)
-        self.planned = max(self.planned, end)
-
-    def at(self, row: int) -> tuple[np.ndarray, np.ndarray]:
-        if row >= self.planned:
-            self._plan_to(min(row + CHUNK_TICKS, self.ticks + 1))
-        return self.feet[row], self.contacts[row]
-
-    def all_feet(self) -> np.ndarray:
-        """Every row's feet (ticks + 1, 4, 3), phase 0 to 1."""
-        self._plan_to(self.ticks + 1)
-        return self.feet
-
-    def joints_at(self, row: int) -> np.ndarray:
-        """The joints of ``row``; raises KinematicsError if its feet cannot be solved (a
-        chunk that fails ahead of it is solved row by row, so the error comes at its tick)."""
-        if row >= self.solved:
-            end = min(row + CHUNK_TICKS, self.ticks + 1)
-            self._plan_to(end)
-            try:
-                self.joints[row:end] = self.kin.ik(self.feet[row:end])
-            except KinematicsError:
-                self.joints[row] = self.kin.ik(self.feet[row])
-                end = row + 1
-            self.solved = end
-        return self.joints[row]
-
-    def pose(self, kk: int) -> tuple[float, float, float]:
-        return self.plan.motion.pose(kk / self.ticks)
-
-
-@dataclass(frozen=True)
-class JointRows:
-    """A joint-space segment solved ahead: joints, feet and contacts (n, 4, ...), read-only."""
-
-    joints: np.ndarray
-    feet: np.ndarray
-    contacts: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -319,7 +234,10 @@ class GaitEngine:
         start = self._solved(self._transition(self._feet_stand, feet0, what, self.start_lift_m))
         stop = self._solved(self._transition(feet_end, self._feet_stand, what, self.stop_lift_m))
         tables = tuple(self._solve_cycle(p, ticks, what) for p in sp.plans)
-        self._validate(sp, tables, start, stop, what)
+        start_q = start.rows.joints if start.n_ticks else None
+        stop_q = stop.rows.joints if stop.n_ticks else None
+        check_walk_paths(self.kin, self._q_stand, sp.full_cycles, sp.ticks, [t.joints for t in tables],
+                         start_q, stop_q, self.max_speed_rad_s, self.dt_s, what)
         trim_bounds, trim_error = (0.0, 0.0), None
         if np.any(plan.step):
             # the largest share of the engine's trim bounds this command's cycles take
@@ -597,18 +515,12 @@ class GaitEngine:
     def _solve_cycle(self, plan: CyclePlan, ticks: int, what: str) -> CycleTable:
         """Sample a cycle and solve its joints (raises GaitReachError for a foot out of reach
         or a joint out of its limits)."""
-        feet, contacts = plan.samples(ticks)
-        joints = self._solve(feet, what)
-        poses = tuple(plan.motion.pose(k / ticks) for k in range(ticks))
-        return CycleTable(plan, _frozen(feet), _frozen(joints), _frozen(contacts), poses)
+        return CycleTable.solve(plan, ticks, lambda feet: self._solve(feet, what))
 
     def _solved(self, seg: Segment) -> Segment:
         """A joint-space segment with its ticks solved ahead (joints, feet, contacts)."""
-        if seg.n_ticks == 0:
-            return seg
-        rows = [seg.fn(k) for k in range(seg.n_ticks)]
-        q = np.array([r[1] for r in rows])
-        seg.rows = JointRows(_frozen(q), _frozen(self.kin.fk(q)), _frozen(np.array([r[2] for r in rows])))
+        if seg.n_ticks:
+            seg.rows = JointRows.solve(seg.fn, seg.n_ticks, self.kin.fk)
         return seg
 
     def _transition(self, frm: np.ndarray, to: np.ndarray, what: str, lift_m: float | None = None) -> Segment:
@@ -630,25 +542,6 @@ class GaitEngine:
             raise GaitError(f"{what}: transition lift {lift_m!r} m must be in [0, {self.kin.femur_m:.3f}]")
         fn, n = leg_by_leg(q_from, q_to, movers(frm, to), leg_ticks, lift_m / self.kin.femur_m)
         return Segment("transition", n, fn)
-
-    def _validate(self, sp: StepPlan, tables: tuple[CycleTable, ...], start: Segment, stop: Segment,
-                  what: str) -> None:
-        """Every joint sequence the command can run, inside the joint limits and the servos'
-        speeds: the start, a whole step and its wrap into the next, and the stop; with a
-        partial last step, the last whole step into it and it into the stop (raises
-        GaitReachError / GaitSpeedError)."""
-        ticks = sp.ticks
-        a = tables[0].joints
-        start_q = [start.rows.joints] if start.n_ticks else []
-        stop_q = [stop.rows.joints] if stop.n_ticks else []
-        if len(tables) == 1:
-            paths = [[self._q_stand[None], *start_q, a[:ticks], a[:1], *stop_q]]
-        else:
-            b = tables[1].joints
-            paths = [[self._q_stand[None], *start_q, a[:ticks]] + ([a[:1]] if sp.full_cycles > 1 else []),
-                     [a[ticks - 1:ticks], b, *stop_q]]
-        for parts in paths:
-            check_joint_path(self.kin, np.concatenate(parts), self.max_speed_rad_s, self.dt_s, what)
 
     def _begin(self, p: Prepared, summary: dict) -> None:
         self._cmd_disp, self._cmd_yaw = np.zeros(2), 0.0

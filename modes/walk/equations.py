@@ -1,8 +1,8 @@
-"""The paper's gait equations (1)-(7), as plain functions of angles and lengths.
+"""The paper's gait equations (1)-(6), as plain functions of angles and lengths.
 
 The MorphoGear paper designs its trot and canter from a handful of closed-form relations;
 the plans (:mod:`modes.walk.stance`, :mod:`modes.walk.plan`) call these and nothing else for
-them, so each equation is written once. Eq. 8-11 (the planar two-link inverse kinematics)
+them, so each equation is written once. Eq. 7-10 (the planar two-link inverse kinematics)
 live in :meth:`modes.walk.kinematics.LegKinematics.ik_leg_frame`.
 
 Trot (support legs fixed on the ground, the body carried by their hip yaw ``theta0``):

@@ -12,8 +12,8 @@ Forward kinematics in the leg plane, with ``a`` the hip offset::
     reach = a + l_F cos(q1) + l_T cos(q1 + q2)
     up    =     l_F sin(q1) + l_T sin(q1 + q2)
 
-Inverse kinematics is the paper's planar two-link solution (eq. 8-11) after the yaw; the knee
-branch is chosen explicitly (``negative`` = paper eq. 9). Unreachable targets and targets
+Inverse kinematics is the paper's planar two-link solution (eq. 7-10) after the yaw; the knee
+branch is chosen explicitly (``negative`` = paper eq. 8). Unreachable targets and targets
 that need a joint outside its limits raise, naming the leg and the limit; nothing is clipped.
 """
 

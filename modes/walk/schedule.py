@@ -14,7 +14,7 @@ role on the ground at this phase); the trajectories that follow from it are the 
 * trot (paper eq. 1-4): the front/rear pair stands while the support pair swings forward; then
   the support pair carries the body one step (the hip-yaw sweep about the fixed feet) while the
   front/rear pair is lifted in place. During the sweep the body rises and falls by eq. 4's lift.
-* canter (eq. 5-11): both pairs run a closed loop of a straight ground segment and an
+* canter (eq. 5-10): both pairs run a closed loop of a straight ground segment and an
   Archimedes spiral, the pairs half a cycle apart; each pair pushes the body along its own
   axis, which is why the canter zig-zags (the paper's sway). Opposite legs run the loop
   mirrored. Two ground segments (``params/gait.toml [canter] ground_segment``,

@@ -7,7 +7,8 @@ first pose, a limb's move. The engine ticks the first one of its list and drops 
 :func:`leg_by_leg` builds the transitions: the feet that differ move one leg at a time (three
 stay down), each in joint space on a cosine profile with the femur raised to lift the foot.
 :func:`check_joint_path` is what the engine runs on every joint sequence of a command before
-anything moves: joint limits and servo speeds, naming the leg and joint that fails.
+anything moves (:func:`check_walk_paths` lists them): joint limits and servo speeds, naming the
+leg and joint that fails.
 """
 
 from __future__ import annotations
@@ -115,3 +116,27 @@ def check_joint_path(kin: LegKinematics, q: np.ndarray, max_speed_rad_s: np.ndar
         _, leg, j = (int(v) for v in worst)
         raise GaitSpeedError(kin.names[leg], LEG_JOINTS[j], float(speed[worst]),
                              float(max_speed_rad_s[leg, j]), what)
+
+
+def check_walk_paths(kin: LegKinematics, q_stand: np.ndarray, full_cycles: int, ticks: int,
+                     cycles: list[np.ndarray], start_q: np.ndarray | None, stop_q: np.ndarray | None,
+                     max_speed_rad_s: np.ndarray, dt_s: float, what: str) -> None:
+    """Every joint sequence a walk can run, checked with :func:`check_joint_path`: from
+    standing through the start into a whole step (``cycles[0]``, its rows (ticks + 1, 4, 3))
+    and its wrap into the next, and the stop; with a partial last step (``cycles[1]``), the
+    last whole step into it and it into the stop. ``start_q`` / ``stop_q``: the transitions'
+    joints (None: no transition).
+
+    Raises:
+        GaitReachError / GaitSpeedError: as :func:`check_joint_path`.
+    """
+    a = cycles[0]
+    start = [start_q] if start_q is not None else []
+    stop = [stop_q] if stop_q is not None else []
+    if len(cycles) == 1:
+        paths = [[q_stand[None], *start, a[:ticks], a[:1], *stop]]
+    else:
+        paths = [[q_stand[None], *start, a[:ticks]] + ([a[:1]] if full_cycles > 1 else []),
+                 [a[ticks - 1:ticks], cycles[1], *stop]]
+    for parts in paths:
+        check_joint_path(kin, np.concatenate(parts), max_speed_rad_s, dt_s, what)

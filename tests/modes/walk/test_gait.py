@@ -649,7 +649,7 @@ def test_stop_lift_must_be_a_sane_length(robot, gait_params):
 # ---- cycles re-planned online ----------------------------------------------------------------
 
 def test_online_cycle_solves_ahead_the_same_joints_and_faults_at_the_failing_tick(robot, gait_params):
-    from modes.walk.engine import CHUNK_TICKS, OnlineCycle
+    from modes.walk.cycles import CHUNK_TICKS, OnlineCycle
     from modes.walk.kinematics import KinematicsError
 
     eng = engine(robot, paper_gait(gait_params))
