@@ -250,6 +250,16 @@ class GaitEngine:
         return Prepared(plan, cycles, ticks, start, stop, summary, trim_error, trim_bounds, sp, tables,
                         corr_bounds, corr_error)
 
+    def summarize(self, cmd: WalkCommand | TurnCommand) -> dict:
+        """What a command comes to (its steps, cycles and duration: the summary :meth:`prepare`
+        returns, without the trim and correction bounds) with its values checked but its joints
+        neither solved nor checked: milliseconds, for budgets and displays. Only a prepared
+        command walks.
+
+        Raises GaitError (bad values) or GaitAssistError, as :meth:`prepare`.
+        """
+        return dict(plan_command(cmd, self.params, self._geometry, self.min_assist_fraction).summary)
+
     def start(self, prepared: Prepared) -> dict:
         """Start a prepared command now (standing) or after the next safe hand-over (walking).
 

@@ -19,6 +19,7 @@ that need a joint outside its limits raise, naming the leg and the limit; nothin
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -27,6 +28,7 @@ import numpy as np
 from foundation.params import LEG_JOINTS, RobotParams
 
 _EPS = 1e-9
+_DEFAULT_KNEE_MARGIN_RAD = math.radians(3.0)
 
 
 class KinematicsError(ValueError):
@@ -190,15 +192,27 @@ class LegKinematics:
                    knee_margin_rad: float = math.radians(3.0)) -> float:
         """Highest a foot above (x, y) can be lifted from the stance plane before the knee
         reaches its fold limit less a margin (a foot near the hip cannot be lifted far)."""
-        fold = min(-self.lower_rad[2], self.upper_rad[2]) - knee_margin_rad
-        lf, lt = self.femur_m, self.tibia_m
-        d_min2 = lf * lf + lt * lt + 2.0 * lf * lt * math.cos(fold)
-        dx = foot_xy_body[0] - self.hip_body_m[leg, 0]
-        dy = foot_xy_body[1] - self.hip_body_m[leg, 1]
-        rho = math.hypot(dx, dy) - self.hip_offset_m
-        depth = stance_z_body - self.hip_body_m[leg, 2]
+        if knee_margin_rad == _DEFAULT_KNEE_MARGIN_RAD:
+            d_min2 = self._fold_d_min2
+        else:
+            fold = min(-self.lower_rad[2], self.upper_rad[2]) - knee_margin_rad
+            lf, lt = self.femur_m, self.tibia_m
+            d_min2 = lf * lf + lt * lt + 2.0 * lf * lt * math.cos(fold)
+        hx, hy, hz = self._hip_f[leg]
+        rho = math.hypot(foot_xy_body[0] - hx, foot_xy_body[1] - hy) - self.hip_offset_m
+        depth = stance_z_body - hz
         rest = d_min2 - rho * rho
         return depth - math.sqrt(rest) if rest > 0.0 else depth
+
+    @functools.cached_property
+    def _hip_f(self) -> tuple[tuple[float, float, float], ...]:
+        return tuple(tuple(float(v) for v in h) for h in self.hip_body_m)
+
+    @functools.cached_property
+    def _fold_d_min2(self) -> float:
+        fold = min(-self.lower_rad[2], self.upper_rad[2]) - _DEFAULT_KNEE_MARGIN_RAD
+        lf, lt = self.femur_m, self.tibia_m
+        return float(lf * lf + lt * lt + 2.0 * lf * lt * math.cos(fold))
 
     # ---- poses ------------------------------------------------------------------------------
 

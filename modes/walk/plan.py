@@ -170,6 +170,11 @@ class CyclePlan:
 
     def feet(self, phase: float) -> tuple[np.ndarray, np.ndarray]:
         """Foot positions (4, 3) in the body frame and planned contacts (4,) at phase in [0, 1)."""
+        rows, contact = self._rows(phase)
+        return np.array(rows), np.array(contact)
+
+    def _rows(self, phase: float) -> tuple[list, list]:
+        """:meth:`feet` as plain lists (one array for many phases is cheaper than many)."""
         phase = phase % 1.0
         rows = []
         contact = []
@@ -196,13 +201,13 @@ class CyclePlan:
                 up = min(up, self.lift_cap(i, (x, y), z0))
             rows.append((x, y, z0 - up))
             contact.append(up <= 0.0)
-        return np.array(rows), np.array(contact)
+        return rows, contact
 
     def samples(self, ticks: int) -> tuple[np.ndarray, np.ndarray]:
         """The cycle sampled at ``ticks`` per cycle: feet (ticks + 1, 4, 3) and contacts
         (ticks + 1, 4) at phases k / ticks, the last row the cycle's end (phase 1, every foot
         down: :meth:`end_feet`)."""
-        rows = [self.feet(k / ticks) for k in range(ticks)]
-        feet = np.array([f for f, _ in rows] + [self.end_feet()])
-        contacts = np.array([c for _, c in rows] + [np.ones(len(self.roles), dtype=bool)])
+        rows = [self._rows(k / ticks) for k in range(ticks)]
+        feet = np.array([f for f, _ in rows] + [self.end_feet().tolist()])
+        contacts = np.array([c for _, c in rows] + [[True] * len(self.roles)])
         return feet, contacts

@@ -669,3 +669,17 @@ def test_online_cycle_solves_ahead_the_same_joints_and_faults_at_the_failing_tic
         assert np.array_equal(online.at(r)[0], feet[r])
     with pytest.raises(KinematicsError):
         online.joints_at(fails[0])
+
+
+def test_summarize_is_prepares_summary_without_solving(robot, gait_params):
+    eng = engine(robot, paper_gait(gait_params))
+    cmd = walk("gallop", math.radians(20), 1.0)
+    quick, full = eng.summarize(cmd), eng.prepare(cmd).summary
+    assert {k: v for k, v in full.items() if k not in ("trim_bounds", "correction_bounds")} == quick
+    with pytest.raises(GaitError, match="distance"):
+        eng.summarize(WalkCommand("trot", distance_m=-1.0))
+    # values only: a step the legs cannot take is summarized, and refused when prepared
+    eng.summarize(WalkCommand("trot", step_length_m=0.45))
+    with pytest.raises(GaitReachError):
+        eng.prepare(WalkCommand("trot", step_length_m=0.45))
+    assert eng.tick().state == "standing"
