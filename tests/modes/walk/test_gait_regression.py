@@ -3,6 +3,10 @@
 The recording in ``data/gait_regression.npz`` holds, for each scenario, every tick's joint
 goals, contacts, planned body motion and phase. A refactoring of the engine must leave every
 one of them unchanged; a change of behaviour that is meant re-records them (and says why).
+
+Bit for bit holds where the recording was made (x86-64, NumPy 2.4): a NumPy or libm that rounds
+a transcendental function differently in the last bit fails every scenario at once; re-record
+there and compare the two recordings (they should agree to about 1e-12) before trusting either.
 """
 
 import importlib.util
