@@ -45,7 +45,7 @@ _ASSIST = {
     "spin_up_s": _Num(0.05, 10.0),
     "spin_down_s": _Num(0.05, 10.0),
     "stream_rate_hz": _Num(2.0, 100.0),
-    # the straight-body canter (modes.walk.gaits.CANTER_ASSISTED) walks only at or above this share
+    # the straight-body canter (modes.walk.schedule.CANTER_ASSISTED) walks only at or above this share
     "straight_canter_min_weight_fraction": _Num(0.05, 0.95),
     "straight_canter_when_assisted": _Bool(),
 }

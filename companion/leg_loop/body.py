@@ -2,7 +2,7 @@
 
 :class:`Body` carries out the supervisor's motion actions (start or stop a gait, turn, halt
 and stand, move a limb, open or close a gripper) with the gait engine
-(:mod:`modes.walk.gait`) and the servo bus (:class:`companion.servo.interfaces.ServoBus`, the
+(:mod:`modes.walk.engine`) and the servo bus (:class:`companion.servo.interfaces.ServoBus`, the
 Dynamixel driver on the robot or on the emulator's pty). Each tick it
 
 1. reads the legs' present positions (one SyncRead / bulk read; the grippers' every
@@ -74,9 +74,9 @@ from companion.supervisor import (
 from foundation import rt
 from foundation.errors import MorphoGearError
 from foundation.params import GaitParams, RobotParams
+from modes.walk.engine import GaitEngine, GaitError, LimbCommand, TurnCommand, WalkCommand
 from modes.walk.follow import TRIM_FALLBACK_SHARES, trim_request
-from modes.walk.gait import GaitEngine, GaitError, LimbCommand, TurnCommand, WalkCommand
-from modes.walk.gaits import GAITS as GAIT_SPECS
+from modes.walk.schedule import GAITS as GAIT_SPECS
 
 log = logging.getLogger(__name__)
 

@@ -121,8 +121,8 @@ class Tick:
     """One control tick's report."""
 
     time_s: float
-    engine: object                          # modes.walk.gait.GaitOutput of this tick
-    trim: object                            # modes.walk.gait.TrimStatus
+    engine: object                          # modes.walk.commands.GaitOutput of this tick
+    trim: object                            # modes.walk.trim.TrimStatus
     walk_direction_rad: float | None
     limb_leg: int | None
     feedback: object | None                 # JointFeedback, when this tick read fresh positions

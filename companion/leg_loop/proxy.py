@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from companion.leg_loop.body import BodyError
 from companion.supervisor import SetGripper, SetRotorAssist, StartCalibration, StartGait
 from foundation.params import GaitParams, RobotParams
-from modes.walk.gait import GaitEngine
+from modes.walk.engine import GaitEngine
 
 from . import messages as M
 from .channel import ChannelClosed

@@ -88,7 +88,7 @@ def planned_path_error(gait: str, distance_m: float, robot, gp, rotor_assist: fl
     """Cross-track RMSE and max (cm) of the path the gait engine itself plans for a straight
     walk (its body displacement, no physics): the part of the error no stabilisation can take
     out, since the stance feet, not the rotors, set where the body goes."""
-    from modes.walk.gait import GaitEngine, WalkCommand
+    from modes.walk.engine import GaitEngine, WalkCommand
 
     engine = GaitEngine(robot, gp, min_assist_fraction=min_assist)
     engine.command(WalkCommand(gait=gait, direction_rad=0.0, distance_m=distance_m, rotor_assist=rotor_assist))

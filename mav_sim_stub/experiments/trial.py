@@ -256,7 +256,7 @@ def _requests(cfg: ExperimentConfig, gait: str, ref, leg_m: float, assist: float
 
 def _budget(cfg: ExperimentConfig, requests: list, robot, gp, gait: str) -> float:
     """Simulated time a command may take: its plan's duration, twice over, plus transitions."""
-    from modes.walk.gait import GaitEngine, WalkCommand
+    from modes.walk.engine import GaitEngine, WalkCommand
 
     worst = 0.0
     for req in requests:

@@ -3,11 +3,11 @@
 :class:`PathFollower` is a pure controller. Once per gait cycle it takes the estimated planar
 pose of the body (world frame, NED: north, east, yaw) and the path (a polyline of waypoints in
 the same frame), and returns the correction for the next cycle, as
-:meth:`modes.walk.gait.GaitEngine.correct` takes it: a lateral shift of the step (right of the
+:meth:`modes.walk.engine.GaitEngine.correct` takes it: a lateral shift of the step (right of the
 walking direction, m) and a heading change (rad, clockwise from above).
 
 :class:`BodyTrimController` is the within-cycle part: at the pose rate it turns the same errors
-into a body trim (:meth:`modes.walk.gait.GaitEngine.trim`), a PD law on the cross-track error
+into a body trim (:meth:`modes.walk.engine.GaitEngine.trim`), a PD law on the cross-track error
 and a P law on the heading, so the stance feet push the body back while a cycle is still under
 way (the body sways off the path within each cycle as it rocks on its two-foot supports).
 
@@ -205,7 +205,7 @@ class BodyTrimController:
     """The within-cycle body trim from the pose: ``total = -k_cross e - k_rate de/dt`` across the
     walking direction and ``-k_heading h`` in yaw, as body offsets since the walk began; the
     engine is asked for ``total - handed`` (what earlier cycle boundaries handed over into the
-    plans, :attr:`modes.walk.gait.TrimStatus.handed_lateral_m`), limited to the engine's trim
+    plans, :attr:`modes.walk.trim.TrimStatus.handed_lateral_m`), limited to the engine's trim
     bounds (the follower reports when it saturates). ``de/dt`` is the pose-to-pose difference,
     low-passed with ``rate_tau_s``.
 

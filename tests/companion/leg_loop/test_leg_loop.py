@@ -106,7 +106,7 @@ def rig():
     t = [0.0]
     clock = lambda: t[0]        # noqa: E731
     spec = BodySpec(robot=robot, gait=gait)
-    from modes.walk.gait import GaitEngine
+    from modes.walk.engine import GaitEngine
 
     stand = GaitEngine(robot, gait).standing_joints()
     bus = EchoBus(stand, np.full(4, robot.gripper.open_rad), clock)
