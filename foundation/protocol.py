@@ -172,6 +172,18 @@ class Faults(IntFlag):
     BATTERY_LOW = 8
 
 
+class GripperState(IntEnum):
+    """What a gripper is doing, as the companion judges it from the gripper servo's present
+    position, load and current (no simulation-only signal): its telemetry and the status
+    message carry one per leg."""
+    UNKNOWN = 0         # no feedback yet (or the servo is faulted)
+    OPEN = 1            # opened, or opening
+    CLOSING = 2         # closing, not yet judged
+    HOLDING = 3         # closed on something: stopped short of closed, under load
+    EMPTY = 4           # closed on nothing: reached the closed position without load
+    SLIPPED = 5         # was holding, then closed further or lost its load
+
+
 class ProtocolError(MorphoGearError):
     """A companion command with bad parameters (``result`` DENIED) or an unknown id (UNSUPPORTED)."""
 
