@@ -44,9 +44,7 @@ would not: its CPU share is printed), and the load average is printed with each 
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import os
-import random
 import re
 import socket
 import subprocess
@@ -59,17 +57,16 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from router_throughput import malformed_inputs  # noqa: E402
-
 from companion.mavparse import FrameScanner  # noqa: E402
 from foundation.protocol import CMD_WALK, GAITS  # noqa: E402
-from morphogear.commands.demo_cmd import REPO, free_port, stop_all, wait_line  # noqa: E402
+from mav_sim_stub.disturbances import FLOOD_SYSID, Flood, malformed_burst, valid_flood  # noqa: E402
+from morphogear.commands.demo_cmd import free_port, stop_all, wait_line  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
 
 LOOP_RE = re.compile(r"loop: ticks (\d+), deadline misses (\d+), servo errors (\d+), bus retries (\d+), "
                      r"lateness p99 ([\d.]+) ms max ([\d.]+) ms")
 REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE
-FLOOD_SYSID = 200
 CASES = {"0": "the walk alone (a baseline in the same conditions)", "a": "5,000 malformed in 1 s at gcs",
          "b": "valid flood at gcs", "c": "valid flood at scripts", "d": "CPU hog on both cores",
          "e": "servo bus noise 1e-3"}
@@ -238,75 +235,12 @@ def rate_in(times: list[float], t0: float, t1: float) -> float:
 # Disturbances (each in its own process: the bench's own interpreter stays out of their way)
 
 
-def _flood_main(port: int, datagrams: list[bytes], rate_hz: float, seconds: float, go, result) -> None:
-    """Bind ``port`` (the peer's side of an endpoint), learn the companion's address from its
-    first datagram, wait for ``go``, then send ``datagrams`` cyclically at ``rate_hz``."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", port))
-    sock.settimeout(10.0)
-    _, companion = sock.recvfrom(65536)
-    sock.setblocking(False)
-    go.wait()
-    t0 = time.monotonic()
-    sent = i = 0
-    n = len(datagrams)
-    while True:
-        now = time.monotonic()
-        if now - t0 >= seconds:
-            break
-        due = int((now - t0) * rate_hz) + 1
-        while sent < due:
-            try:
-                sock.sendto(datagrams[i % n], companion)
-            except BlockingIOError:
-                pass
-            sent += 1
-            i += 1
-        while True:                       # what the companion sends back: not read
-            try:
-                sock.recv(65536)
-            except (BlockingIOError, OSError):
-                break
-        time.sleep(0.0005)
-    result.put((sent, time.monotonic() - t0, time.process_time()))
-    sock.close()
 
 
-class Flood:
-    def __init__(self, port: int, datagrams: list[bytes], rate_hz: float, seconds: float):
-        ctx = multiprocessing.get_context("spawn")
-        self.go = ctx.Event()
-        self.result = ctx.Queue()
-        self.proc = ctx.Process(target=_flood_main, args=(port, datagrams, rate_hz, seconds, self.go,
-                                                          self.result), daemon=True)
-        self.proc.start()
-
-    def start(self) -> None:
-        self.go.set()
-
-    def join(self, timeout_s: float) -> tuple[int, float, float]:
-        """(datagrams sent, seconds, the flooder's CPU seconds)."""
-        got = self.result.get(timeout=timeout_s)
-        self.proc.join(5)
-        return got
 
 
-def valid_flood(n: int = 3000) -> list[bytes]:
-    mav = mavlink.MAVLink(None, srcSystem=FLOOD_SYSID, srcComponent=190)
-    out = []
-    for i in range(n):
-        msg = (mav.heartbeat_encode(6, 8, 0, 0, 4) if i % 3 == 0 else
-               mav.system_time_encode(i, i) if i % 3 == 1 else
-               mav.named_value_float_encode(i, b"flood", float(i)))
-        out.append(msg.pack(mav))
-    return out
 
 
-def malformed_burst(n: int, seed: int = 7) -> list[bytes]:
-    kinds = malformed_inputs(n // 5 + 1, seed=seed)
-    mix = [d for k, v in kinds.items() if k != "valid frames" for d in v[:n // 5]]
-    random.Random(seed).shuffle(mix)
-    return mix[:n]
 
 
 # ---------------------------------------------------------------------------------------------

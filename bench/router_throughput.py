@@ -34,7 +34,6 @@ import gc
 import json
 import multiprocessing
 import os
-import random
 import selectors
 import shutil
 import signal
@@ -50,8 +49,9 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mav_sim_stub.disturbances import UP_COMMAND, malformed_inputs
+
 ROOT = Path(__file__).resolve().parent.parent
-UP_COMMAND = 31999           # a COMMAND_LONG id nobody acts on, routed like any command to 1/1
 
 
 def _sink_main(conn) -> None:
@@ -335,41 +335,6 @@ def run_companion(fc: str, out: str, stats_path: str) -> None:
 # What rejecting malformed input costs
 
 
-def malformed_inputs(n: int, seed: int = 1) -> dict[str, list[bytes]]:
-    """``n`` datagrams of each kind: valid frames (the baseline) and the five kinds of bad input
-    a flood may carry."""
-    rng = random.Random(seed)
-    g = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-    valid = []
-    for i in range(n):
-        msg = (g.command_long_encode(1, 1, UP_COMMAND, 0, i, 0, 0, 0, 0, 0, 0) if i % 3 == 0 else
-               g.heartbeat_encode(6, 8, 0, 0, 4) if i % 3 == 1 else
-               g.named_value_float_encode(i, b"flood", 1.5))
-        valid.append(msg.pack(g))
-
-    def bad_crc(f):
-        b = bytearray(f)
-        b[-1] ^= 0xA5
-        return bytes(b)
-
-    def unknown(f):
-        b = bytearray(f)
-        b[7:10] = rng.randrange(20000, 2 ** 24).to_bytes(3, "little")   # ids ardupilotmega lacks
-        return bytes(b)
-
-    def oversized(f):
-        b = bytearray(f)
-        b[1] = 255                       # claims more payload than its message has
-        return bytes(b) + rng.randbytes(rng.randrange(0, 40))
-
-    return {
-        "valid frames": valid,
-        "bad CRC": [bad_crc(f) for f in valid],
-        "truncated": [f[:rng.randrange(3, len(f) - 1)] for f in valid],
-        "unknown ids": [unknown(f) for f in valid],
-        "oversized length": [oversized(f) for f in valid],
-        "random bytes": [rng.randbytes(rng.randrange(10, 60)) for _ in valid],
-    }
 
 
 def parser_costs(n: int = 5000) -> None:

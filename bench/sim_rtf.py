@@ -35,7 +35,7 @@ CASES = {
     "trot-open": dict(gait="trot", closed_loop=False, assist=None),
     "assisted": dict(gait="canter_assisted", closed_loop=True, assist=0.4),
 }
-PARTS = ("body", "router", "fc", "physics", "fc link", "client + mocap", "observers")
+PARTS = ("leg loop", "proxy", "router", "fc", "physics", "fc link", "client + mocap", "observers")
 
 
 class _Timed:
@@ -60,7 +60,8 @@ def _instrument(totals: dict):
         if done:
             return
         done.append(sim)
-        sim.program.body.tick = _Timed(sim.program.body.tick, totals, "body")
+        sim.legs.host.step = _Timed(sim.legs.host.step, totals, "leg loop")
+        sim.legs.proxy.pump = _Timed(sim.legs.proxy.pump, totals, "proxy")
         sim.router.run_once = _Timed(sim.router.run_once, totals, "router")
         sim.fc.step = _Timed(sim.fc.step, totals, "fc")
         sim.vehicle.step = _Timed(sim.vehicle.step, totals, "physics")

@@ -84,7 +84,17 @@ def register(sub) -> None:
                         "the body's own tick)")
     p.add_argument("--leg-loop-cpu", type=int, metavar="N", default=None,
                    help="pin the leg loop's process to CPU N (default: the OS decides)")
+    p.add_argument("--loop-report-s", type=_report_period, default=LOOP_REPORT_S, metavar="S",
+                   help="print the leg loop's counters and the router's per-endpoint counters every S "
+                        "seconds (0.5..3600)")
     p.set_defaults(func=run)
+
+
+def _report_period(text: str) -> float:
+    v = float(text)
+    if not 0.5 <= v <= 3600.0:
+        raise argparse.ArgumentTypeError(f"{v:g} s is outside 0.5..3600")
+    return v
 
 
 def _spin_us(text: str) -> float:
@@ -110,6 +120,17 @@ def loop_report(app) -> str:
             f"bus retries {st.bus_retries}, "
             f"lateness p99 {st.lateness_p99_ms:.2f} ms max {st.lateness_max_ms:.2f} ms (last {st.lateness_samples} ticks), "
             f"tick p50 {st.duration_p50_ms:.2f} ms p99 {st.duration_p99_ms:.2f} ms")
+
+
+def router_report(app) -> str:
+    """One line per report on what each endpoint received and what it dropped, by reason, since
+    start (only the reasons that happened): a flood shows here as drops, never as a queue."""
+    parts = []
+    for name, st in app.router.stats().items():
+        drops = ", ".join(f"{k} {v}" for k, v in st.drops().items() if v)
+        parts.append(f"{name} rx {st.rx_frames} tx {st.tx_frames}" + (f" dropped ({drops})" if drops else "")
+                     + (f", {st.rate_pauses} rate pauses" if st.rate_pauses else ""))
+    return "router: " + "; ".join(parts)
 
 
 def _opt(v: str | None) -> str | None:
@@ -155,11 +176,13 @@ def run(args) -> int:
         last = time.monotonic()
         try:
             while not stop.wait(0.5):
-                if time.monotonic() - last >= LOOP_REPORT_S:
+                if time.monotonic() - last >= args.loop_report_s:
                     last = time.monotonic()
                     print(loop_report(app), flush=True)
+                    print(router_report(app), flush=True)
         except KeyboardInterrupt:
             pass
         print(loop_report(app), flush=True)
+        print(router_report(app), flush=True)
         print("companion: shutting down", flush=True)
     return 0

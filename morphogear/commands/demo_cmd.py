@@ -66,9 +66,10 @@ def wait_line(proc: subprocess.Popen, log_path: Path, pattern: str, timeout_s: f
 
 
 def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[str, ...] = (),
-                  params: Path | None = None) -> tuple[list, str]:
+                  params: Path | None = None, companion_args: tuple[str, ...] = ()) -> tuple[list, str]:
     """Start sim + companion; return the processes and the MAVSDK connection string.
     ``sim_args``: more arguments for ``morphogear sim`` (e.g. ``--param NAME=VALUE``);
+    ``companion_args``: more for ``morphogear companion`` (a later option wins, e.g. ``--gcs``);
     ``params``: the params folder both read (None: their default). Both run in ``out``, so
     nothing of the caller's current folder shadows the installed packages."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -84,7 +85,7 @@ def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[st
     comp_log = out / "companion.log"
     comp = subprocess.Popen(py + ["companion", "--fc", f"tcp:127.0.0.1:{fc_port}", "--servos", servos,
                                   "--scripts", f"udpout:127.0.0.1:{scripts_port}", "--gcs", "none",
-                                  "--log-dir", str(out / "logs"), *with_params],
+                                  "--log-dir", str(out / "logs"), *with_params, *companion_args],
                             stdout=comp_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=out)
     procs.append(comp)
     wait_line(comp, comp_log, r"companion 1/191 up", 60.0)

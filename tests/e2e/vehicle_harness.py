@@ -245,8 +245,9 @@ class VehicleLink:
 class Vehicle:
     """Context manager: the two processes and a :class:`VehicleLink`, logs under ``out``."""
 
-    def __init__(self, out: Path, truth: bool = False):
+    def __init__(self, out: Path, truth: bool = False, companion_args: tuple[str, ...] = ()):
         self.out = Path(out)
+        self.companion_args = tuple(companion_args)
         self.procs: list = []
         self.link: VehicleLink | None = None
         self.standing_down_m = 0.0
@@ -261,7 +262,8 @@ class Vehicle:
             self.truth = MocapTruth()
             sim_args = ("--mocap", f"udpout:127.0.0.1:{self.truth.port}", "--mocap-hz", "50")
         try:
-            self.procs, _ = start_vehicle(self.out, self.fc_port, port, sim_args=sim_args)
+            self.procs, _ = start_vehicle(self.out, self.fc_port, port, sim_args=sim_args,
+                                          companion_args=self.companion_args)
             self.link = VehicleLink(port)
             self.link.wait_ready()
             time.sleep(1.0)                   # the companion has taken its stance
