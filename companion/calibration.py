@@ -38,7 +38,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from companion.odometry import level_rotation
 from foundation.errors import MorphoGearError
@@ -263,6 +262,8 @@ def identify_hip_yaw(kin: LegKinematics, holds: list[Hold], *, max_sigma_deg: fl
         return (w - w.mean(axis=0)).ravel()
 
     before = _spread_m(feet_world_m(kin, holds, np.zeros(n)))
+    from scipy.optimize import least_squares  # the fit's alone: the routine's plan needs none of it
+
     sol = least_squares(resid, np.zeros(n), x_scale=math.radians(1.0), xtol=1e-10, ftol=1e-12)
     if not sol.success:
         raise CalibrationError(f"the fit did not converge: {sol.message}")

@@ -11,7 +11,10 @@ thread and reads the channel in another (:meth:`start`); the lockstep runner cal
 Watchdog: the supervisor side sends a :class:`.messages.Heartbeat` 20 times a second; when none
 has come for ``watchdog_s``, the host halts whatever moves and sends the legs to the safe stance
 from where they are, and reports it (:class:`.messages.Fault`); once heartbeats come again for
-a second, it reports the fault cleared (unless the body has a fault of its own).
+a second, it reports the fault cleared (unless the body has a fault of its own). The watchdog
+is armed by the first heartbeat (the supervisor side's router sends them): before it, the supervisor side is still
+starting (its router starts after the leg loop has taken its stance, which takes longer on a busy
+computer) and nothing commands the legs, which hold the start-up stance.
 """
 
 from __future__ import annotations
@@ -109,7 +112,7 @@ class LoopHost:
         body.tick_listeners.append(self._after_tick)
         self._last_feedback = None
         self._pct = None
-        self._last_heard = clock()
+        self._last_heard: float | None = None   # armed by the first heartbeat
         self._silent = False                    # the watchdog has the legs in stance
         self._heard_again: float | None = None
         self._routines: set[int] = set()
@@ -132,10 +135,12 @@ class LoopHost:
 
     def handle(self, msg) -> None:
         """One message from the supervisor side (any thread but the loop's)."""
-        self._last_heard = self.clock()
         body = self.body
         if isinstance(msg, M.Heartbeat):
+            self._last_heard = self.clock()
             return
+        if self._last_heard is not None:
+            self._last_heard = self.clock()
         if isinstance(msg, M.Execute):
             try:
                 body.execute(msg.action)
@@ -213,6 +218,8 @@ class LoopHost:
 
     def _watchdog(self) -> None:
         now = self.clock()
+        if self._last_heard is None:
+            return
         if not self._silent and now - self._last_heard > self.watchdog_s:
             self._silent = True
             self._heard_again = None

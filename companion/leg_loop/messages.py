@@ -20,6 +20,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+# The types the messages carry are imported here, with the messages: the leg loop imports this
+# module before it ticks, so unpickling a message never imports a module mid-run (an import
+# holds the interpreter: a first PlayRoutine once stalled the loop and its heartbeat reader
+# for over a second while it imported the calibration's optimiser on a busy computer).
+from companion.calibration import RoutinePlan
+
 # ---- supervisor side -> leg loop -------------------------------------------------------------
 
 
@@ -56,7 +62,7 @@ class AssistState:
 @dataclass(frozen=True)
 class PlayRoutine:
     token: int
-    plan: object            # companion.calibration.RoutinePlan
+    plan: RoutinePlan
 
 
 @dataclass(frozen=True)

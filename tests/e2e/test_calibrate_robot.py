@@ -8,17 +8,18 @@ mocap bridge would; ``morphogear companion`` runs on the sim's pty and TCP FC li
 the params (calibration.toml all zero, "none"). The CLI sends CALIBRATE, the companion plays the
 routine (default timing, 41 s), fits and writes calibration.toml with a backup.
 
-Tolerance 0.3 deg per leg: the lockstep path (``calibrate --sim``) recovers the hip yaws within
-0.15 deg (README), the real-time one measured 0.03-0.11 deg (README, "Calibrating the robot");
-0.3 deg is twice the worst with margin for a loaded machine, and well under the 0.5-0.9 deg
-injected, so a fit that did nothing, or got a sign wrong, fails. Then the companion is
-restarted (it applies the new file at start-up) and a shorter dry run (0.4 s holds, 0.6 s
+Tolerance 0.3 deg per leg: the lockstep path (``calibrate --sim``) and the real-time one
+recover the hip yaws to about a tenth of a degree (``morphogear results --only calibration``
+prints the lockstep figures); 0.3 deg leaves margin for a loaded machine, and is well under the
+0.5-0.9 deg injected, so a fit that did nothing, or got a sign wrong, fails. Then the companion
+is restarted (it applies the new file at start-up) and a shorter dry run (0.4 s holds, 0.6 s
 moves: 21 s) must find what is left inside 3 of its standard errors (or 0.15 deg).
 
-Each run may retry once when the companion refuses the fit as noisy data. If both attempts are
-refused so, the test checks that nothing was written and reports xfail with the companion's
-reasons and the logs: twice, in full-suite runs, the holds were that noisy, cause not found
-(README, "Calibrating the robot"). A wrong value written, or any other refusal, still fails.
+Each run may retry once when the companion refuses the fit as noisy data (the CLI's
+``--retries``); a run refused twice fails. Noisy holds had a cause: the leg loop's process
+imported the calibration's optimiser when the first routine arrived, which on a busy computer
+held its interpreter for over a second (the 200 Hz loop and its heartbeat reader stalled;
+``tests/companion/leg_loop/test_leg_loop.py`` now checks that no message imports anything).
 """
 
 from __future__ import annotations
@@ -36,7 +37,6 @@ from pathlib import Path
 import pytest
 
 from foundation.params import load_calibration, load_robot
-from foundation.protocol import CALIBRATION_RETRYABLE
 from morphogear.commands.demo_cmd import free_port, stop_all, wait_line
 from tests import REPO
 
@@ -85,10 +85,8 @@ def calibrated(tmp_path_factory):
         servos = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
         comp = _companion(out, params, fc_port, servos, scripts_port, gcs_port, "1")
         procs.append(comp)
-        # the default sigma gate (0.5 deg), and one retry if the companion refuses the fit as
-        # noisy data: twice inside the full suite (once in CI) every leg's standard
-        # error was near 0.6-0.7 deg; with the gate loosened to 0.8 deg one of them
-        # wrote a left_hind zero of the wrong sign, which a gate is there to stop
+        # the default sigma gate (0.5 deg: a looser gate lets a noisy fit write a zero of the
+        # wrong sign, which the gate is there to stop), and one retry if the fit is refused so
         before_first = (params / "calibration.toml").read_text()
         first, first_s = _calibrate(scripts_port, "--retries", "1")
         comp.terminate()
@@ -115,29 +113,9 @@ def _logs(out: Path) -> str:
     return "\n".join(parts)
 
 
-def _failed_lines(res: subprocess.CompletedProcess) -> list[str]:
-    """The CLI's ``calibration FAILED: <reason>`` lines, one per refused attempt."""
-    return [ln for ln in res.stdout.splitlines() if ln.startswith("calibration FAILED")]
-
-
-def _refused_as_noisy(res: subprocess.CompletedProcess) -> bool:
-    """Both attempts ended FAILED as noisy data (the companion's own verdict, with its reason)."""
-    failed = _failed_lines(res)
-    return (res.returncode == 1 and "attempt 2 of 2" in res.stdout and len(failed) == 2
-            and all(CALIBRATION_RETRYABLE in ln for ln in failed))
-
-
 def test_first_run_writes_the_injected_errors(calibrated):
     res, out = calibrated["first"], calibrated["out"]
     print(res.stdout[-1500:])
-    if _refused_as_noisy(res):
-        # the gate did its job (nothing written), but the run measured nothing: seen twice in
-        # CI-like full-suite runs, cause unknown (README, "Calibrating the robot"); reported, not passed
-        assert (calibrated["params"] / "calibration.toml").read_text() == calibrated["before_first"]
-        assert not list(calibrated["params"].glob("calibration.toml.bak-*"))
-        pytest.xfail("the companion refused the data as noisy twice, nothing written:\n"
-                     + "\n".join(_failed_lines(res))
-                     + f"\n{_logs(out)}")
     assert res.returncode == 0, f"{res.stdout[-2000:]}\n{res.stderr[-2000:]}\n{_logs(out)}"
     params = calibrated["params"]
     robot = load_robot(params / "robot.toml")
@@ -156,9 +134,6 @@ def test_first_run_writes_the_injected_errors(calibrated):
 def test_second_run_after_restart_finds_what_is_left_in_the_noise(calibrated):
     res, out = calibrated["second"], calibrated["out"]
     print(res.stdout[-1500:])
-    if _refused_as_noisy(calibrated["first"]) or _refused_as_noisy(res):
-        assert (calibrated["params"] / "calibration.toml").read_text() == calibrated["after_first"]
-        pytest.xfail("a run was refused as noisy data twice (nothing written): nothing to compare")
     assert res.returncode == 0, f"{res.stdout[-2000:]}\n{res.stderr[-2000:]}\n{_logs(out)}"
     legs = LINE.findall(res.stdout)
     assert len(legs) == 4, res.stdout

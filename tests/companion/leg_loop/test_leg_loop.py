@@ -184,6 +184,17 @@ def test_a_silent_supervisor_side_sends_the_legs_to_stance_and_it_is_reported(ri
     assert rec.cleared == 1
 
 
+def test_the_watchdog_waits_for_the_supervisor_side_to_start(rig):
+    """The supervisor side's router starts after the leg loop stands; on a busy computer that
+    takes more than the watchdog's second, and it is no silence of a running side."""
+    host, proxy, rec, step, t = rig
+    step(int((WATCHDOG_S + 1.0) / 0.005), heartbeat=False)     # no word from it yet
+    assert not rec.faults and host.body.engine.is_standing
+    step(20)                                                    # its first heartbeats arm the watchdog
+    step(int((WATCHDOG_S + 0.1) / 0.005), heartbeat=False)
+    assert any("supervisor side silent" in f for f in rec.faults)
+
+
 def test_a_leg_loop_that_stops_ticking_is_a_servo_fault_once(rig):
     host, proxy, rec, step, t = rig
     step(5)
@@ -222,3 +233,27 @@ def test_measured_joints_are_given_out_only_while_fresh(rig):
     assert proxy.feedback is not None
     t[0] += 0.2                                   # nothing read for 200 ms
     assert proxy.feedback is None
+
+
+def test_unpickling_a_message_in_the_leg_loop_imports_nothing_new():
+    """An import mid-run holds the interpreter: the leg loop's process must already have every
+    module the messages it receives are made of (a first routine once stalled the loop for over
+    a second importing the calibration's optimiser)."""
+    import pickle
+    import subprocess
+    import sys
+
+    from companion.calibration import RoutinePlan, RoutineTiming
+    from companion.supervisor import StartGait
+    from modes.walk.engine import GaitEngine
+
+    eng = GaitEngine(load_robot(), load_gait())
+    plan = RoutinePlan(eng.kin, eng.standing_feet(), RoutineTiming(move_s=1.2, hold_s=0.8, average_s=0.3))
+    blobs = [pickle.dumps(m) for m in (M.PlayRoutine(1, plan), M.Execute(StartGait(2, "trot", 0.0, 0.42, 1.0)),
+                                       M.Heartbeat(), M.Trim(0.01, 0.0))]
+    code = ("import pickle, sys\nimport companion.leg_loop.host\nbefore = set(sys.modules)\n"
+            "for b in sys.stdin.buffer.read().split(b'\\0SEP\\0'):\n    pickle.loads(b)\n"
+            "print(sorted(set(sys.modules) - before))\n")
+    p = subprocess.run([sys.executable, "-c", code], input=b"\0SEP\0".join(blobs), capture_output=True, timeout=60)
+    assert p.returncode == 0, p.stderr.decode()[-2000:]
+    assert p.stdout.decode().strip() == "[]", p.stdout.decode()
