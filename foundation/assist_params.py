@@ -13,6 +13,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from foundation.ardupilot import thrust_is_thrust
 from foundation.params import (
     ParamsError,
     _Num,
@@ -105,6 +106,6 @@ def load_assist(path: str | os.PathLike[str] | None = None) -> AssistParams:
     if a["straight_canter_min_weight_fraction"] > a["max_weight_fraction"]:
         raise ParamsError(path, "assist.straight_canter_min_weight_fraction",
                           "above max_weight_fraction (the straight-body canter could never walk)")
-    if not int(fc["GUID_OPTIONS"]) & 8:
+    if not thrust_is_thrust(fc["GUID_OPTIONS"]):
         raise ParamsError(path, "fc.GUID_OPTIONS", "bit 3 (8) must be set: thrust as a thrust fraction")
     return AssistParams(path=str(path), fc=tuple((k, float(v)) for k, v in fc.items()), **a)

@@ -20,6 +20,7 @@ import math
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from foundation.ardupilot import thrust_is_thrust
 from mav_sim_stub.physics.lockstep import ControlOutput
 from modes.stabilise.assist import GRAVITY_M_S2, AssistRamp, level_quaternion, thrust_fraction
 
@@ -48,7 +49,7 @@ class AssistDriver:
         self.thrust_per_fraction = af.mass_kg * GRAVITY_M_S2 / (af.rotor_count * af.max_thrust_n)
         thrust_fraction(weight_fraction, mass_kg=af.mass_kg, rotor_count=af.rotor_count,
                         max_thrust_n=af.max_thrust_n, max_weight_fraction=max_weight_fraction)
-        if weight_fraction > 0 and not fc.params.int("GUID_OPTIONS") & 8:
+        if weight_fraction > 0 and not thrust_is_thrust(fc.params.int("GUID_OPTIONS")):
             raise ValueError("rotor assist needs GUID_OPTIONS bit 3 (direct thrust) on the FC")
         self.driver = gait_driver
         self.fc = fc

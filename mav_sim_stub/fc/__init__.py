@@ -2,9 +2,12 @@
 
 Three layers, each usable on its own:
 
-* firmware logic (:mod:`.firmware`, :mod:`.mission`, :mod:`.params_store`, :mod:`.battery`,
-  :mod:`.sensors`): modes, arming and prearm checks, command handling, the mission and param
-  protocols, failsafes; plain classes stepped with a time argument;
+* firmware logic, cut as ArduCopter's source is (:mod:`.firmware` the loop and mode switching,
+  :mod:`.mode` and one ``mode_*`` module per flight mode, :mod:`.land_detector`, :mod:`.failsafes`,
+  :mod:`.arming`, :mod:`.gcs_mavlink` and :mod:`.commands` for incoming MAVLink,
+  :mod:`.params_protocol`, :mod:`.telemetry`, :mod:`.extnav`; with :mod:`.mission`,
+  :mod:`.params_store`, :mod:`.battery`, :mod:`.sensors`): plain classes stepped with a time
+  argument;
 * controllers (:mod:`.control`): pure cascaded position -> velocity -> attitude -> rate control
   and the hexarotor mixer (estimate + setpoint in, motor demands out);
 * I/O (:mod:`.server`, :mod:`.runner`): pymavlink framing over TCP/UDP sockets in one selector

@@ -13,7 +13,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from foundation.rates import FC_LOOP_HZ, PHYSICS_HZ  # noqa: F401 (re-exported)
-from mav_sim_stub.fc.firmware import FlightController, ticks_per_period
+from mav_sim_stub.fc.firmware import FlightController
+from mav_sim_stub.fc.telemetry import ticks_per_period
 
 PhysicsHook = Callable[[float, float], None]   # (sim time s, dt s) after each physics step
 

@@ -350,7 +350,7 @@ class RealTimeServer:
             try:
                 replies = self.fc.handle(msg, link)
             except Exception as exc:     # a firmware bug must not kill the vehicle's loop
-                self.fc._count_drop(f"handler_error:{type(exc).__name__}")
+                self.fc.count_drop(f"handler_error:{type(exc).__name__}")
                 self.fc.statustext(mavlink.MAV_SEVERITY_ERROR, f"internal error on {msg.get_type()}")
                 replies = []
             for r in replies:

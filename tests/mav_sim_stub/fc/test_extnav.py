@@ -20,7 +20,7 @@ def _run(fc, loop, seconds):
 
 
 def _local(fc):
-    m = fc._local_position_ned()
+    m = fc.telemetry.build("LOCAL_POSITION_NED")
     return np.array([m.x, m.y])
 
 
@@ -32,7 +32,7 @@ def test_extnav_position_is_what_the_companion_sends_and_gps_stays_the_sensor(ma
     _run(fc, loop, 0.05)
     assert np.allclose(_local(fc), [0.40, -0.25], atol=0.01)
     assert not any("ExtNav" in f for f in fc.prearm_failures())
-    gps = fc._gps_raw_int()
+    gps = fc.telemetry.build("GPS_RAW_INT")
     lat, lon, _ = fc.origin.to_global(*fc.gps_ned)
     assert abs(gps.lat - round(lat * 1e7)) <= 1          # the sensor, not the ExtNav position
     assert np.linalg.norm(fc.gps_ned[:2]) < 0.1

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mav_sim_stub.fc.firmware import FORCE_MAGIC, Mode
+from foundation.ardupilot import FORCE_ARM_MAGIC as FORCE_MAGIC
+from mav_sim_stub.fc.firmware import Mode
 from mav_sim_stub.fc.runner import run_lockstep
 
 _gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)

@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mav_sim_stub.fc.firmware import FlightController, Mode, _GuidedTarget
+from mav_sim_stub.fc.firmware import FlightController, Mode
+from mav_sim_stub.fc.mode_guided import GuidedTarget
 from mav_sim_stub.fc.runner import SimLoop, run_lockstep
 
 
@@ -22,7 +23,7 @@ def _fly_profile(fc, loop, state):
     settled = np.array(alts[-int(2.0 * loop.fc_hz):])             # last 2 s
     start = state().position_ned_m.copy()
     target = start + np.array([10.0, 0.0, 0.0])
-    fc._set_guided(_GuidedTarget(kind="pos", pos=target, yaw_rad=fc.yaw_rad))
+    fc.flightmode.set_target(GuidedTarget(kind="pos", pos=target, yaw_rad=fc.yaw_rad))
     run_lockstep(loop, 9.0)
     arrive_err = float(np.linalg.norm(state().position_ned_m - target))
     fc.set_mode(Mode.LAND)
@@ -77,7 +78,7 @@ def test_loiter_and_alt_hold_hold_and_brake_stops(make_fc):
     run_lockstep(loop, 3.0)
     assert abs(fc.relative_alt_m() - z) < 0.15
     fc.set_mode(Mode.GUIDED)
-    fc._set_guided(_GuidedTarget(kind="vel", vel=np.array([3.0, 0.0, 0.0])))
+    fc.flightmode.set_target(GuidedTarget(kind="vel", vel=np.array([3.0, 0.0, 0.0])))
     run_lockstep(loop, 3.0)
     assert veh.vel[0] > 2.5
     fc.set_mode(Mode.BRAKE)
@@ -88,7 +89,7 @@ def test_loiter_and_alt_hold_hold_and_brake_stops(make_fc):
 
 def test_rtl_climbs_returns_and_lands_at_home(make_fc):
     fc, veh, loop = _hover(make_fc)
-    fc._set_guided(_GuidedTarget(kind="pos", pos=veh.pos + np.array([6.0, 6.0, 0.0])))
+    fc.flightmode.set_target(GuidedTarget(kind="pos", pos=veh.pos + np.array([6.0, 6.0, 0.0])))
     run_lockstep(loop, 8.0)
     fc.set_mode(Mode.RTL)
     top = [0.0]

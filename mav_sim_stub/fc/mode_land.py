@@ -1,0 +1,39 @@
+"""LAND (ArduCopter ``mode_land.cpp``): descend at the landing speeds holding position, and
+disarm once the land detector reports the vehicle landed.
+
+Entered by a failsafe, LAND first holds position for :data:`LAND_PAUSE_S` (ArduCopter's
+land-with-pause, LAND_WITH_DELAY_MS), then descends.
+"""
+
+from __future__ import annotations
+
+import math
+
+from mav_sim_stub.fc.mode import FlightMode, Mode
+
+LAND_PAUSE_S = 4.0
+
+
+class ModeLand(FlightMode):
+    number = Mode.LAND
+
+    def __init__(self, fc):
+        super().__init__(fc)
+        self.pause_until_s = -math.inf
+
+    def enter(self):
+        self.pause_until_s = -math.inf        # a failsafe sets it after entering LAND
+
+    def pause(self, seconds: float = LAND_PAUSE_S) -> None:
+        """Hold position for ``seconds`` before descending (a failsafe's landing)."""
+        self.pause_until_s = self.fc.time_s + seconds
+
+    def run(self, est, dt_s):
+        return self.land_run(est, dt_s, self.fc.hold_pos, self.pause_until_s)
+
+    def is_landing(self) -> bool:
+        return True
+
+    def on_land_complete(self) -> None:
+        if self.fc.armed:
+            self.fc.disarm("Land complete")
