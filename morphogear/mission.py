@@ -7,6 +7,13 @@ step: ok or the error, and its time; where the robot ended). Flight steps use MA
 ``action``/``telemetry`` plugins against the autopilot; walking, limb and stop steps use
 :class:`morphogear.client.MorphoGearClient`; grasp and release use MAVSDK's ``gripper`` plugin.
 
+A flight step is judged by the vehicle's state as its telemetry shows it (armed, flight mode,
+landed state, altitude, position and velocity), not by an ack: on a lossy link an ack is lost as
+often as the command, so :func:`command_until` resends a command until the state shows its
+effect and fails only on a refusal the state does not contradict, or when the state never
+changes. The fly step ends when the vehicle has arrived and slowed, not when it passes the
+target.
+
 Step kinds (TOML ``[[step]]`` tables, ``kind = "..."`` plus the keys shown)::
 
     wait_healthy  timeout_s=30            arm                      takeoff  altitude_m=3
@@ -32,7 +39,7 @@ from typing import Any
 from foundation.errors import MorphoGearError
 from foundation.protocol import GAITS, WALK_TO_ACCEPT_M
 
-M_PER_DEG_LAT = 111_320.0
+M_PER_DEG_LAT = math.radians(1.0) * 6_378_137.0   # spherical Earth of WGS-84's radius, as the FC stub's
 MAX_WAYPOINTS = 50
 MODE_KNOWN_TIMEOUT_S = 3.0
 
@@ -193,13 +200,21 @@ async def wait_for(pred, timeout_s: float, period_s: float = 0.1) -> bool:
 async def arm_from_ground(action, telemetry) -> None:
     """Arm; on ArduPilot a landed vehicle sits in LAND (or RTL), which is not armable: MAVSDK
     normally switches to hold first, but if its view of the mode lags the arm is refused, so
-    switch to hold and arm again once. Raises ActionError if that fails too."""
+    switch to hold and arm again once.
+
+    Raises:
+        ActionError: the arm (or the hold) timed out: no ack came back, and it may have
+            happened; :func:`command_until` judges that by the vehicle's state.
+        MissionError: the arm was refused outside LAND / RTL (the FC's reason as MAVSDK gives it).
+    """
     from mavsdk.asyncio.plugins.action import ActionError
     from mavsdk.asyncio.plugins.telemetry import FlightMode
 
     try:
         await action.arm()
     except ActionError as exc:
+        if timed_out(exc):
+            raise
         mode = await telemetry.flight_mode()
         for _ in range(int(MODE_KNOWN_TIMEOUT_S / 0.2)):
             # just connected: MAVSDK may not have decoded the mode yet (seen in the soak, on
@@ -215,7 +230,15 @@ async def arm_from_ground(action, telemetry) -> None:
         await action.arm()
 
 
-COMMAND_TRIES = 4          # a timed-out (acks lost) flight command is tried this often in all
+COMMAND_TRIES = 4          # a flight command not seen to take effect is sent this often in all
+TAKEOFF_TRIES = 6          # a takeoff is two commands (GUIDED, then NAV_TAKEOFF) and may need a re-arm
+CONFIRM_S = 3.0            # time the vehicle's telemetry gets to show a command's effect: HEARTBEAT
+                           # streams at 1 Hz, EXTENDED_SYS_STATE at 2 Hz, so a lossy link (30 %
+                           # each way) still delivers at least one in 3 s but for ~3 % of the time
+FLY_ARRIVED_M = 0.2        # the fly step is over this close to its target (horizontal) ...
+FLY_SLOWED_M_S = 0.1       # ... and this slow (3D): arrived, not passing through
+FLY_MOVING_M_S = 0.2       # a goto took effect once the vehicle closes on its target this fast
+FLY_TIMEOUT_S = 60.0
 
 
 def timed_out(exc: BaseException) -> bool:
@@ -225,25 +248,73 @@ def timed_out(exc: BaseException) -> bool:
     return isinstance(exc, ActionError) and exc.result == ActionResult.TIMEOUT
 
 
-async def retry_on_timeout(call, done, what: str, tries: int = COMMAND_TRIES, settle_s: float = 1.0,
-                           log=print) -> None:
-    """Run ``call`` (an idempotent flight command: arm, takeoff, land); when it times out (its
-    acks lost on a lossy link: it may have happened), wait ``settle_s``, and unless ``done()``
-    (telemetry) shows it happened, send it again, up to ``tries`` times. Any other error, and
-    the last timeout, is raised. Safe because the FC answers a repeated arm, takeoff in
-    progress or mode change as a no-op. (Companion commands are resent by
-    :class:`morphogear.client.MorphoGearClient` itself, with their request id.)"""
+@dataclass(frozen=True)
+class FlightState:
+    """What the vehicle's telemetry says (MAVSDK's last values): the judge of a flight step."""
+
+    armed: bool
+    mode: str
+    landed: str
+    relative_alt_m: float
+
+    def __str__(self) -> str:
+        return (f"{'armed' if self.armed else 'disarmed'}, mode {self.mode}, landed state {self.landed}, "
+                f"{self.relative_alt_m:.2f} m above home")
+
+
+async def flight_state(telemetry) -> FlightState:
+    """The vehicle's state as MAVSDK last heard it."""
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
+
+    return FlightState(bool(await telemetry.armed()), FlightMode(await telemetry.flight_mode()).name,
+                       LandedState(await telemetry.landed_state()).name,
+                       float((await telemetry.position()).relative_altitude_m))
+
+
+async def command_until(what: str, call, done, telemetry, *, tries: int = COMMAND_TRIES,
+                        confirm_s: float = CONFIRM_S, transient=None, log=print) -> None:
+    """Send an idempotent flight command (arm, takeoff, land, a mode, a goto) until the
+    vehicle's state shows that it took effect; an ack alone decides nothing.
+
+    Each try: if ``done()`` (telemetry) already holds, stop; else send ``call()`` and give the
+    state ``confirm_s`` to show its effect. A timeout (MAVSDK saw no ack: on a lossy link the
+    command may well have happened) is judged the same way. A refusal ends the step unless the
+    state shows the effect anyway (a resend refused because the first copy worked, e.g.
+    "already flying"), or unless ``transient()`` says the cause has passed and the next try
+    deals with it (a takeoff refused because the FC disarmed itself meanwhile). Resending is safe: the FC answers a repeated arm, takeoff in progress,
+    mode change or goto as a no-op. (Companion commands are resent by
+    :class:`morphogear.client.MorphoGearClient` itself, with their request id.)
+
+    Raises:
+        MissionError: refused (MAVSDK's result and the vehicle's state in the message), or not
+            in effect after ``tries`` sends.
+    """
+    from mavsdk.asyncio.plugins.action import ActionError
+
+    last = "acked"
     for attempt in range(1, tries + 1):
+        if await done():
+            return
         try:
             await call()
+        except ActionError as exc:
+            if not timed_out(exc):
+                if await wait_for(done, confirm_s):
+                    return
+                if transient is None or attempt == tries or not await transient():
+                    raise MissionError(f"{what} refused ({exc}); vehicle {await flight_state(telemetry)}") from exc
+                last = f"refused: {exc}"
+                log(f"        {what}: refused ({exc}) for a passing cause; trying again ({attempt + 1}/{tries})",
+                    flush=True)
+                continue
+            last = f"no ack: {exc}"
+            log(f"        {what}: no ack ({exc}); judging by the vehicle's state", flush=True)
+        if await wait_for(done, confirm_s):
             return
-        except Exception as exc:
-            if not timed_out(exc) or attempt == tries:
-                raise
-            log(f"        {what}: no ack ({exc}); retry {attempt}/{tries - 1}", flush=True)
-        await asyncio.sleep(settle_s)
-        if done is not None and await done():
-            return
+        if attempt < tries:
+            log(f"        {what}: not in effect after {confirm_s:g} s; sending it again ({attempt + 1}/{tries})",
+                flush=True)
+    raise MissionError(f"{what}: not in effect after {tries} tries ({last}); vehicle {await flight_state(telemetry)}")
 
 
 class MissionContext:
@@ -268,57 +339,109 @@ class MissionContext:
         return pv.position.north_m, pv.position.east_m, pv.position.down_m
 
     async def landed_and_disarmed(self) -> bool:
-        return not await self.telemetry.armed() and not await self.telemetry.in_air()
+        from mavsdk.asyncio.plugins.telemetry import LandedState
+
+        t = self.telemetry
+        return not await t.armed() and await t.landed_state() == LandedState.ON_GROUND
+
+    async def until(self, what: str, call, done) -> None:
+        """:func:`command_until` with this context's telemetry and log."""
+        await command_until(what, call, done, self.telemetry, log=self.log)
+
+    async def fly(self, north_m: float, east_m: float) -> None:
+        """Fly ``north_m`` / ``east_m`` from here at the same altitude (MAVSDK goto_location,
+        which is ArduPilot's DO_REPOSITION); over once the vehicle is within FLY_ARRIVED_M of
+        the target and slower than FLY_SLOWED_M_S, by its own position and velocity estimate.
+
+        Raises:
+            MissionError: the goto refused, or not arrived and slowed within FLY_TIMEOUT_S.
+        """
+        t = self.telemetry
+        pos = await t.position()
+        lat = pos.latitude_deg + north_m / M_PER_DEG_LAT
+        lon = pos.longitude_deg + east_m / (M_PER_DEG_LAT * math.cos(math.radians(pos.latitude_deg)))
+        start = await self.ned()
+        target = (start[0] + north_m, start[1] + east_m)
+
+        async def offset() -> tuple[float, float, float]:
+            """(distance to the target m, closing speed m/s, speed m/s), horizontal distance."""
+            pv = await t.position_velocity_ned()
+            dn, de = target[0] - pv.position.north_m, target[1] - pv.position.east_m
+            v = pv.velocity
+            dist = math.hypot(dn, de)
+            closing = (v.north_m_s * dn + v.east_m_s * de) / dist if dist > 1e-6 else 0.0
+            return dist, closing, math.sqrt(v.north_m_s ** 2 + v.east_m_s ** 2 + v.down_m_s ** 2)
+
+        async def under_way():
+            dist, closing, _ = await offset()
+            return dist < FLY_ARRIVED_M or closing > FLY_MOVING_M_S
+
+        async def arrived():
+            dist, _, speed = await offset()
+            return dist < FLY_ARRIVED_M and speed < FLY_SLOWED_M_S
+
+        await self.until("goto", lambda: self.action.goto_location(lat, lon, pos.absolute_altitude_m, 0.0),
+                         under_way)
+        if not await wait_for(arrived, FLY_TIMEOUT_S):
+            dist, _, speed = await offset()
+            raise MissionError(f"did not arrive {north_m} m north, {east_m} m east within {FLY_TIMEOUT_S:g} s: "
+                               f"{dist:.2f} m off at {speed:.2f} m/s")
 
     async def run_step(self, step: Step) -> None:
-        from mavsdk.asyncio.plugins.telemetry import FlightMode
+        from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
 
         a, t = step.args, self.telemetry
         k = step.kind
+
+        async def armed():
+            return bool(await t.armed())
+
+        async def disarmed():
+            return not await t.armed()
+
         if k == "wait_healthy":
             if not await wait_for(t.health_all_ok, a.get("timeout_s", 30.0)):
                 raise MissionError(f"vehicle not healthy: {await t.health()}")
         elif k == "arm":
-            await retry_on_timeout(lambda: arm_from_ground(self.action, t), t.armed, "arm", log=self.log)
-            if not await wait_for(t.armed, 5.0):
-                raise MissionError("not armed 5 s after the ack")
+            await self.until("arm", lambda: arm_from_ground(self.action, t), armed)
         elif k == "disarm":
-            await self.action.disarm()
+            await self.until("disarm", self.action.disarm, disarmed)
         elif k == "takeoff":
             alt = a["altitude_m"]
-            await retry_on_timeout(lambda: self.action.set_takeoff_altitude(alt), None, "takeoff altitude",
-                                   log=self.log)
-            await retry_on_timeout(self.action.takeoff, t.in_air, "takeoff", log=self.log)
+            await self.action.set_takeoff_altitude(alt)        # kept by MAVSDK for ArduPilot: no message
+
+            async def leaving_ground():
+                return await t.landed_state() in (LandedState.TAKING_OFF, LandedState.IN_AIR)
+
+            async def take_off():
+                # ArduCopter disarms by itself DISARM_DELAY s after arming on the ground: takeoffs
+                # lost on a lossy link can outlast it, so arm again first when that happened
+                if not await t.armed():
+                    self.log("        takeoff: the vehicle is disarmed; arming again", flush=True)
+                    await self.until("arm", lambda: arm_from_ground(self.action, t), armed)
+                await self.action.takeoff()
+            await command_until("takeoff", take_off, leaving_ground, t, tries=TAKEOFF_TRIES, transient=disarmed,
+                                log=self.log)
 
             async def at_alt():
                 return abs((await t.position()).relative_altitude_m - alt) < 0.3
             if not await wait_for(at_alt, 30.0):
-                raise MissionError(f"did not reach {alt} m")
+                raise MissionError(f"did not reach {alt} m; vehicle {await flight_state(t)}")
             await asyncio.sleep(1.0)
         elif k == "fly":
-            pos = await t.position()
-            n, e = a.get("north_m", 0.0), a.get("east_m", 0.0)
-            lat = pos.latitude_deg + n / M_PER_DEG_LAT
-            lon = pos.longitude_deg + e / (M_PER_DEG_LAT * math.cos(math.radians(pos.latitude_deg)))
-            start = await self.ned()
-            await self.action.goto_location(lat, lon, pos.absolute_altitude_m, 0.0)
-
-            async def arrived():
-                now = await self.ned()
-                return math.hypot(now[0] - start[0] - n, now[1] - start[1] - e) < 0.5
-            if not await wait_for(arrived, 60.0):
-                raise MissionError(f"did not arrive {n} m north, {e} m east")
-            await asyncio.sleep(1.5)
+            await self.fly(a.get("north_m", 0.0), a.get("east_m", 0.0))
         elif k == "land":
             async def landing():
                 return await t.flight_mode() == FlightMode.LAND or await self.landed_and_disarmed()
-            await retry_on_timeout(self.action.land, landing, "land", log=self.log)
+            await self.until("land", self.action.land, landing)
             if not await wait_for(self.landed_and_disarmed, 60.0):
-                raise MissionError("not landed and disarmed 60 s after LAND")
+                raise MissionError(f"not landed and disarmed 60 s after LAND; vehicle {await flight_state(t)}")
         elif k == "rtl":
-            await self.action.return_to_launch()
+            async def returning():
+                return await t.flight_mode() == FlightMode.RETURN_TO_LAUNCH or await self.landed_and_disarmed()
+            await self.until("rtl", self.action.return_to_launch, returning)
             if not await wait_for(self.landed_and_disarmed, 120.0):
-                raise MissionError("not landed and disarmed 120 s after RTL")
+                raise MissionError(f"not landed and disarmed 120 s after RTL; vehicle {await flight_state(t)}")
         elif k == "walk":
             # companion commands: the client resends a timed-out one itself, with its request id
             await self.mg.walk(a["distance_m"], a.get("direction_deg", 0.0), a.get("gait", "trot"),

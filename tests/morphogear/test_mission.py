@@ -103,3 +103,159 @@ def test_arm_waits_for_the_mode_to_be_known_before_the_rtl_fallback():
     action = Action()
     asyncio.run(arm_from_ground(action, Telemetry()))
     assert action.calls == ["arm", "hold", "arm"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Flight commands judged by the vehicle's state (a lossy link loses acks as often as commands)
+
+
+class _Vehicle:
+    """The telemetry a step reads, and a command whose effect shows after ``effect_after``
+    sends (0: the first send works) and whose acks are lost for the first ``acks_lost`` sends."""
+
+    def __init__(self, effect_after=0, acks_lost=0, refuse=None):
+        self.is_armed = False
+        self.sends = 0
+        self.effect_after, self.acks_lost, self.refuse = effect_after, acks_lost, refuse
+
+    async def arm(self):
+        from mavsdk.asyncio.plugins.action import ActionError, ActionResult
+
+        self.sends += 1
+        if self.refuse is not None and not self.is_armed:
+            raise ActionError(self.refuse, "arm()")
+        if self.sends > self.effect_after:
+            self.is_armed = True
+        if self.sends <= self.acks_lost:
+            raise ActionError(ActionResult.TIMEOUT, "arm()")
+
+    # telemetry
+    async def armed(self):
+        return self.is_armed
+
+    async def flight_mode(self):
+        from mavsdk.asyncio.plugins.telemetry import FlightMode
+        return FlightMode.STABILIZED
+
+    async def landed_state(self):
+        from mavsdk.asyncio.plugins.telemetry import LandedState
+        return LandedState.ON_GROUND
+
+    async def position(self):
+        class P:
+            relative_altitude_m = 0.0
+        return P()
+
+
+def _until(vehicle, **kw):
+    import asyncio
+
+    from morphogear.mission import command_until
+
+    lines = []
+    asyncio.run(command_until("arm", vehicle.arm, vehicle.armed, vehicle, confirm_s=0.3,
+                              log=lambda *a, **k: lines.append(" ".join(map(str, a))), **kw))
+    return lines
+
+
+def test_a_command_whose_ack_is_lost_is_judged_by_the_state_and_not_sent_again():
+    v = _Vehicle(acks_lost=4)          # it armed at once; MAVSDK never saw an ack
+    lines = _until(v)
+    assert v.is_armed and v.sends == 1
+    assert any("no ack" in line for line in lines)
+
+
+def test_a_command_lost_on_the_way_is_sent_again_until_the_state_shows_it():
+    v = _Vehicle(effect_after=2, acks_lost=2)     # the first two sends never arrived
+    _until(v)
+    assert v.is_armed and v.sends == 3
+
+
+def test_a_command_never_in_effect_fails_naming_the_tries_and_the_state():
+    from morphogear.mission import MissionError
+
+    v = _Vehicle(effect_after=99, acks_lost=99)
+    with pytest.raises(MissionError, match=r"arm: not in effect after 3 tries \(no ack.*vehicle disarmed, mode STABILIZED"):
+        _until(v, tries=3)
+    assert v.sends == 3
+
+
+def test_a_refusal_fails_at_once_with_mavsdks_result_and_the_state():
+    from mavsdk.asyncio.plugins.action import ActionResult
+
+    from morphogear.mission import MissionError
+
+    v = _Vehicle(refuse=ActionResult.COMMAND_DENIED)
+    with pytest.raises(MissionError, match=r"arm refused \(COMMAND_DENIED.*vehicle disarmed, mode STABILIZED, landed state ON_GROUND"):
+        _until(v)
+    assert v.sends == 1
+
+
+def test_a_resend_refused_after_the_first_copy_worked_is_believed_by_the_state():
+    """E.g. a takeoff whose ack was lost and whose effect the telemetry shows late: the resend
+    is refused ("already flying"), and the state, once it arrives, says the step is done."""
+    import asyncio
+
+    from mavsdk.asyncio.plugins.action import ActionError, ActionResult
+
+    from morphogear.mission import command_until
+
+    sends = []
+
+    async def takeoff():
+        sends.append(1)
+        raise ActionError(ActionResult.TIMEOUT if len(sends) == 1 else ActionResult.COMMAND_DENIED, "takeoff()")
+
+    async def in_air():                 # the telemetry shows the climb only after the resend
+        return len(sends) >= 2
+
+    asyncio.run(command_until("takeoff", takeoff, in_air, _Vehicle(), confirm_s=0.3, log=lambda *a, **k: None))
+    assert len(sends) == 2
+
+
+def test_arm_from_ground_leaves_a_timeout_to_the_state_judge():
+    import asyncio
+
+    from mavsdk.asyncio.plugins.action import ActionError, ActionResult
+
+    from morphogear.mission import arm_from_ground
+
+    v = _Vehicle(acks_lost=1)
+    with pytest.raises(ActionError) as info:
+        asyncio.run(arm_from_ground(v, v))
+    assert info.value.result == ActionResult.TIMEOUT and v.is_armed
+
+
+def test_a_refusal_with_a_passing_cause_is_tried_again_and_one_without_is_not():
+    """A takeoff refused because the FC disarmed itself (DISARM_DELAY ran out while the first
+    takeoffs were lost) is tried again once the cause is dealt with; without a transient cause
+    the same refusal ends the step."""
+    import asyncio
+
+    from mavsdk.asyncio.plugins.action import ActionError, ActionResult
+
+    from morphogear.mission import MissionError, command_until
+
+    state = {"armed": False, "flying": False, "sends": 0}
+
+    async def take_off():
+        state["sends"] += 1
+        if not state["armed"]:
+            state["armed"] = True           # the step's re-arm, then the FC refuses this copy
+            raise ActionError(ActionResult.FAILED, "takeoff()")
+        state["flying"] = True
+
+    async def flying():
+        return state["flying"]
+
+    async def disarmed():
+        return True if state["sends"] == 1 else not state["armed"]
+
+    asyncio.run(command_until("takeoff", take_off, flying, _Vehicle(), confirm_s=0.2, transient=disarmed,
+                              log=lambda *a, **k: None))
+    assert state == {"armed": True, "flying": True, "sends": 2}
+
+    state.update(armed=False, flying=False, sends=0)
+    with pytest.raises(MissionError, match=r"takeoff refused \(FAILED"):
+        asyncio.run(command_until("takeoff", take_off, flying, _Vehicle(), confirm_s=0.2, log=lambda *a, **k: None))
+    assert state["sends"] == 1
