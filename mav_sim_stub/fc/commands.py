@@ -108,11 +108,11 @@ class CommandHandler:
             if not (p2 > 0 and math.isfinite(p2)):
                 raise CommandError(m.MAV_RESULT_DENIED, f"Change speed: {p2:g} m/s is not a speed")
             if int(p1) in (0, 1):
-                fc.shaper.speed_xy_m_s = min(p2, MAX_SPEED_XY_M_S)
+                fc.pos_control.speed_xy_m_s = min(p2, MAX_SPEED_XY_M_S)
             elif int(p1) == 2:
-                fc.shaper.climb_m_s = min(p2, MAX_CLIMB_M_S)
+                fc.pos_control.climb_m_s = min(p2, MAX_CLIMB_M_S)
             elif int(p1) == 3:
-                fc.shaper.descent_m_s = min(p2, MAX_DESCENT_M_S)
+                fc.pos_control.descent_m_s = min(p2, MAX_DESCENT_M_S)
             else:
                 raise CommandError(m.MAV_RESULT_DENIED, f"Change speed: unknown speed type {p1:g}")
             return []
@@ -185,6 +185,6 @@ class CommandHandler:
         if fc.mode != Mode.GUIDED:
             fc.set_mode(Mode.GUIDED)
         if p1 > 0 and math.isfinite(p1):
-            fc.shaper.speed_xy_m_s = min(p1, MAX_SPEED_XY_M_S)
+            fc.pos_control.speed_xy_m_s = min(p1, MAX_SPEED_XY_M_S)
         yaw = math.radians(p4) if math.isfinite(p4) else None
         fc.modes[Mode.GUIDED].set_target(GuidedTarget(kind="pos", pos=np.array([n, e, d]), yaw_rad=yaw))

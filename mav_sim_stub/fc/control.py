@@ -118,6 +118,9 @@ class Setpoint:
     Vertical: thrust fraction > climb rate > position z (+velocity ff) > velocity z.
 
     position_ned_m / velocity_ned_m_s / accel_ned_m_s2: (3,) arrays or None.
+    jerk_ned_m_s3: how fast the acceleration feed-forward changes, (3,) or None: turned into the
+        body-rate feed-forward that tilts the thrust as fast as the demand turns (the attitude
+        loop alone lags a turning demand by 1 / ATC_ANG_*_P).
     attitude_wxyz: body->NED unit quaternion (its yaw is used too).
     thrust_fraction: collective thrust as a fraction of all rotors' max thrust, 0..1.
     climb_rate_m_s: up-positive vertical speed demand.
@@ -127,6 +130,7 @@ class Setpoint:
     position_ned_m: np.ndarray | None = None
     velocity_ned_m_s: np.ndarray | None = None
     accel_ned_m_s2: np.ndarray | None = None
+    jerk_ned_m_s3: np.ndarray | None = None
     attitude_wxyz: np.ndarray | None = None
     thrust_fraction: float | None = None
     climb_rate_m_s: float | None = None
@@ -146,7 +150,8 @@ class MotorCommand:
 
 
 class Mixer:
-    """Thrust + body torques -> per-rotor thrust, attitude before yaw before collective."""
+    """Thrust + body torques -> per-rotor thrust: roll/pitch first (the collective shifts if they
+    need it), then yaw within the room left (the collective never moves for yaw)."""
 
     def __init__(self, airframe: Airframe):
         self.airframe = airframe
@@ -169,15 +174,8 @@ class Mixer:
         if span > tmax - min_thrust_n:
             rp *= (tmax - min_thrust_n) / span
             sat = True
-        # 2. yaw gets what room is left
-        for scale in (1.0, 0.5, 0.25, 0.0):
-            t = rp + scale * yaw
-            if t.max() - t.min() <= tmax - min_thrust_n:
-                if scale < 1.0:
-                    sat = True
-                break
-        # 3. shift the collective to fit
-        t = base + t
+        # 2. the collective moves only as far as roll/pitch need to fit
+        t = base + rp
         lo, hi = t.min(), t.max()
         if lo < min_thrust_n:
             t += min_thrust_n - lo
@@ -185,6 +183,18 @@ class Mixer:
         elif hi > tmax:
             t -= hi - tmax
             sat = True
+        # 3. yaw gets the room left around that collective, never more: a yaw demand does not
+        # raise or lower the collective (ArduCopter's mixer limits yaw to its headroom)
+        scale = 1.0
+        for ti, yi in zip(t, yaw, strict=True):
+            if yi > 0.0:
+                scale = min(scale, (tmax - ti) / yi)
+            elif yi < 0.0:
+                scale = min(scale, (min_thrust_n - ti) / yi)
+        scale = max(scale, 0.0)
+        if scale < 1.0:
+            sat = True
+        t = t + scale * yaw
         return np.clip(t, min_thrust_n, tmax), sat
 
 
@@ -247,6 +257,7 @@ class CascadeController:
             az = min(max(az, -0.8 * GRAVITY_M_S2), 0.8 * GRAVITY_M_S2)
 
         # ---- horizontal: attitude target
+        rate_ff = None
         if sp.attitude_wxyz is not None:
             q_t = np.asarray(sp.attitude_wxyz, dtype=float)
             q_t = q_t / np.linalg.norm(q_t)
@@ -274,6 +285,14 @@ class CascadeController:
             y_b /= np.linalg.norm(y_b)
             x_b = _cross(y_b, z_b)
             q_t = _rotmat_to_quat(np.column_stack([x_b, y_b, z_b]))
+            if sp.jerk_ned_m_s3 is not None:
+                # the thrust direction turns as the demand changes: d(z_b)/dt from the jerk, and
+                # the angular velocity that turns it, in the body frame (rate feed-forward)
+                t_norm = math.sqrt(axy[0] ** 2 + axy[1] ** 2 + (az - GRAVITY_M_S2) ** 2)
+                jx, jy, jz = (float(c) for c in sp.jerk_ned_m_s3)
+                dot = z_b[0] * jx + z_b[1] * jy + z_b[2] * jz
+                dz = -np.array([jx - z_b[0] * dot, jy - z_b[1] * dot, jz - z_b[2] * dot]) / t_norm
+                rate_ff = R.T @ _cross(z_b, dz)
 
         # ---- collective
         if thrust_direct is not None:
@@ -291,6 +310,9 @@ class CascadeController:
         if sp.attitude_wxyz is None and sp.yaw_rad is None:
             rate_t[2] = 0.0
         rate_t[2] += sp.yaw_rate_rad_s
+        if rate_ff is not None:
+            rate_t[0] += rate_ff[0]
+            rate_t[1] += rate_ff[1]
         rate_t = np.clip(rate_t, -np.array(g.rate_max_rad_s), np.array(g.rate_max_rad_s))
 
         # ---- rate -> angular acceleration -> torque
@@ -327,51 +349,3 @@ def _rotmat_to_quat(R: np.ndarray) -> np.ndarray:
         s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
         q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
     return q / np.linalg.norm(q)
-
-
-class Shaper:
-    """Kinematic reference that moves toward a position target within speed and accel limits.
-
-    Gives the position controller a smooth (position, velocity) pair so large steps neither
-    saturate the tilt nor overshoot. Vertical limits differ for climb and descent.
-    """
-
-    def __init__(self, position_ned_m: np.ndarray, speed_xy_m_s: float, climb_m_s: float,
-                 descent_m_s: float, accel_xy_m_s2: float, accel_z_m_s2: float):
-        self.pos = np.array(position_ned_m, dtype=float)
-        self.vel = np.zeros(3)
-        self.speed_xy_m_s = speed_xy_m_s
-        self.climb_m_s = climb_m_s
-        self.descent_m_s = descent_m_s
-        self.accel_xy_m_s2 = accel_xy_m_s2
-        self.accel_z_m_s2 = accel_z_m_s2
-
-    def step(self, target_ned_m: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Advance dt_s toward the target; returns (position, velocity) of the reference."""
-        t = np.asarray(target_ned_m, dtype=float)
-        d = t[:2] - self.pos[:2]
-        dist = float(np.linalg.norm(d))
-        if dist > 1e-6:
-            sp = min(self.speed_xy_m_s, math.sqrt(1.6 * self.accel_xy_m_s2 * dist), 1.5 * dist)
-            v_des = d / dist * sp
-        else:
-            v_des = np.zeros(2)
-        dv = _limit_norm(v_des - self.vel[:2], self.accel_xy_m_s2 * dt_s)
-        self.vel[:2] += dv
-        dz = float(t[2] - self.pos[2])
-        lim = self.descent_m_s if dz > 0 else self.climb_m_s
-        vz = math.copysign(min(lim, math.sqrt(1.6 * self.accel_z_m_s2 * abs(dz)), 1.5 * abs(dz)), dz)
-        dvz = vz - self.vel[2]
-        self.vel[2] += max(-self.accel_z_m_s2 * dt_s, min(self.accel_z_m_s2 * dt_s, dvz))
-        self.pos += self.vel * dt_s
-        if dist < 0.005 and float(np.linalg.norm(self.vel[:2])) < 0.02:
-            self.pos[:2] = t[:2]
-            self.vel[:2] = 0.0
-        if abs(dz) < 0.005 and abs(self.vel[2]) < 0.02:
-            self.pos[2] = t[2]
-            self.vel[2] = 0.0
-        return self.pos.copy(), self.vel.copy()
-
-    def reset(self, position_ned_m: np.ndarray, velocity_ned_m_s: np.ndarray | None = None) -> None:
-        self.pos = np.array(position_ned_m, dtype=float)
-        self.vel = np.zeros(3) if velocity_ned_m_s is None else np.array(velocity_ned_m_s, dtype=float)

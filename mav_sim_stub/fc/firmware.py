@@ -41,7 +41,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from foundation.ardupilot import LandedState
 from mav_sim_stub.fc.arming import Arming
 from mav_sim_stub.fc.battery import BatteryModel
-from mav_sim_stub.fc.control import GRAVITY_M_S2, Airframe, CascadeController, Gains, Shaper
+from mav_sim_stub.fc.control import GRAVITY_M_S2, Airframe, CascadeController, Gains
 from mav_sim_stub.fc.errors import CommandError
 from mav_sim_stub.fc.extnav import POSXY_EXTNAV, ExternalNav
 from mav_sim_stub.fc.failsafes import Failsafes
@@ -59,6 +59,7 @@ from mav_sim_stub.fc.mode_loiter import ModeLoiter
 from mav_sim_stub.fc.mode_rtl import ModeRTL
 from mav_sim_stub.fc.mode_stabilize import ModeStabilize
 from mav_sim_stub.fc.params_store import FcParams
+from mav_sim_stub.fc.pos_control import PosControl
 from mav_sim_stub.fc.sensors import Estimate, Sensors, quat_to_euler
 from mav_sim_stub.fc.telemetry import FIRMWARE_VERSION, Telemetry
 
@@ -86,8 +87,9 @@ class FlightController:
             differs between the robot and the vehicle.
 
     Shared navigation state (ArduCopter's ``pos_control`` / ``wp_nav`` targets), which the
-    modes, arming and commands hand to each other: ``shaper`` (the smooth position reference),
-    ``hold_pos`` / ``hold_yaw`` (the position and heading a mode holds, NED m and rad),
+    modes, arming and commands hand to each other: ``pos_control`` (the position controller's
+    kinematic target, :mod:`.pos_control`), ``hold_pos`` / ``hold_yaw`` (the position and heading
+    a mode holds, NED m and rad; a mode entered holds its stopping point),
     ``takeoff_z`` (NED z of a takeoff in progress, or None).
     """
 
@@ -137,7 +139,7 @@ class FlightController:
         self.thrust_direct = False      # the running setpoint sets the thrust itself
         self._pilot: tuple[float, float, float, float, float] | None = None   # x, y, z, r, time
         # shared navigation state
-        self.shaper = self.new_shaper(self.est.position_ned_m)
+        self.pos_control = self.new_pos_control(self.est.position_ned_m)
         self.hold_pos = self.est.position_ned_m.copy()
         self.hold_yaw = quat_to_euler(self.est.quaternion_wxyz)[2]
         self.takeoff_z: float | None = None
@@ -265,7 +267,7 @@ class FlightController:
         sp = self.flightmode.run(est, dt_s)
         if sp is None:   # landed and idle
             self.controller.reset()
-            self.shaper.reset(est.position_ned_m)
+            self.pos_control.reset(est.position_ned_m)
             self.collective_n, self.thrust_direct = 0.0, False
             self.arming.idle_on_ground(dt_s)
             return np.full(n, self.params["MOT_SPIN_ARM"])
@@ -334,9 +336,11 @@ class FlightController:
         est = self.est
         self.flightmode = new
         self.takeoff_z = None
+        # as ArduCopter's modes start their position controller: the target from where the
+        # vehicle is, at its velocity, holding where it can stop (get_stopping_point_xy/z)
         here = est.position_ned_m.copy()
-        self.shaper.reset(here, est.velocity_ned_m_s)
-        self.hold_pos = here
+        self.pos_control.reset(here, est.velocity_ned_m_s)
+        self.hold_pos = self.pos_control.stopping_point(here, est.velocity_ned_m_s)
         self.hold_yaw = self.yaw_rad
         new.enter()
         self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mode {number.name}")
@@ -349,11 +353,12 @@ class FlightController:
             raise CommandError(mavlink.MAV_RESULT_FAILED, f"Takeoff: not in GUIDED ({self.mode.name})")
         self.flightmode.user_takeoff(alt_m)
 
-    def new_shaper(self, pos) -> Shaper:
-        """A position shaper at ``pos`` with the WPNAV_* / PILOT_ACCEL_Z limits."""
+    def new_pos_control(self, pos) -> PosControl:
+        """A position controller target at ``pos`` with the WPNAV_* / PILOT_ACCEL_Z limits and
+        the PSC_POS*_P gains."""
         p = self.params
-        return Shaper(pos, p["WPNAV_SPEED"] / 100.0, p["WPNAV_SPEED_UP"] / 100.0, p["WPNAV_SPEED_DN"] / 100.0,
-                      p["WPNAV_ACCEL"] / 100.0, p["PILOT_ACCEL_Z"] / 100.0)
+        return PosControl(pos, p["WPNAV_SPEED"] / 100.0, p["WPNAV_SPEED_UP"] / 100.0, p["WPNAV_SPEED_DN"] / 100.0,
+                          p["WPNAV_ACCEL"] / 100.0, p["PILOT_ACCEL_Z"] / 100.0, p["PSC_POSXY_P"], p["PSC_POSZ_P"])
 
     # ------------------------------------------------------------------ MAVLink in
     def handle(self, msg, link=None) -> list:

@@ -6,11 +6,11 @@ Each flight mode is an object the firmware owns for its whole life (ArduCopter's
 :meth:`FlightMode.run` once per FC loop while it is the current mode and returns the
 controller's :class:`~mav_sim_stub.fc.control.Setpoint` (or None: landed and idle, the motors
 at MOT_SPIN_ARM). The shared navigation state the modes hand to each other (the hold position
-and heading, the position shaper, a takeoff in progress) lives on the firmware, as ArduCopter
+and heading, the position controller's target, a takeoff in progress) lives on the firmware, as ArduCopter
 shares ``pos_control`` and ``wp_nav`` between its modes.
 
-The helpers here are ArduCopter's base-class ones: a position hold through the shaper, and the
-landing run (``land_run_horizontal_control`` / ``land_run_vertical_control``) that LAND, RTL and
+The helpers here are ArduCopter's base-class ones: flying to a position through the position
+controller (:mod:`~mav_sim_stub.fc.pos_control`), and the landing run (``land_run_horizontal_control`` / ``land_run_vertical_control``) that LAND, RTL and
 AUTO share.
 """
 
@@ -72,7 +72,8 @@ class FlightMode:
 
     def enter(self) -> None:
         """Set the mode's own state up; the firmware has already reset the shared hold target
-        to here (position, heading) and the shaper to the current position and velocity."""
+        to the stopping point (position) and heading, and the position controller to the current
+        position and velocity."""
 
     def run(self, est: Estimate, dt_s: float) -> Setpoint | None:
         """The setpoint for this loop, or None when landed and idle."""
@@ -93,10 +94,13 @@ class FlightMode:
 
     # -- shared helpers
     def position_setpoint(self, target_ned_m: np.ndarray, dt_s: float, yaw_rad: float | None = None) -> Setpoint:
-        """Fly to a position through the shaper (smooth reference position and velocity)."""
+        """Fly to a position: the position controller's target moves toward it (ArduCopter's
+        input_pos_xyz) and the cascade tracks the target's position, velocity and acceleration."""
         fc = self.fc
-        pos, vel = fc.shaper.step(target_ned_m, dt_s)
-        return Setpoint(position_ned_m=pos, velocity_ned_m_s=vel, yaw_rad=fc.hold_yaw if yaw_rad is None else yaw_rad)
+        pc = fc.pos_control
+        pos, vel, accel = pc.input_pos(target_ned_m, dt_s)
+        return Setpoint(position_ned_m=pos, velocity_ned_m_s=vel, accel_ned_m_s2=accel, jerk_ned_m_s3=pc.jerk,
+                        yaw_rad=fc.hold_yaw if yaw_rad is None else yaw_rad)
 
     def start_takeoff(self, target_z_ned_m: float) -> None:
         """Begin a climb to ``target_z_ned_m`` (NED down) above where the vehicle stands."""
@@ -104,15 +108,18 @@ class FlightMode:
         fc.takeoff_z = target_z_ned_m
         fc.hold_pos = fc.est.position_ned_m.copy()
         fc.hold_yaw = fc.yaw_rad
-        fc.shaper.reset(fc.est.position_ned_m)
+        fc.pos_control.reset(fc.est.position_ned_m)
         fc.controller.reset()
         fc.set_land_complete(False)
 
-    def land_run(self, est: Estimate, dt_s: float, xy_target: np.ndarray,
+    def land_run(self, est: Estimate, dt_s: float, xy_target: np.ndarray | None,
                  pause_until_s: float = -math.inf) -> Setpoint | None:
         """Descend at LAND_SPEED_HIGH (or WPNAV_SPEED_DN) down to LAND_ALT_LOW above home, then
-        at LAND_SPEED, holding ``xy_target`` horizontally; before ``pause_until_s`` hold
-        position (a failsafe's land-with-pause). None once landed."""
+        at LAND_SPEED. Horizontally: fly to ``xy_target`` (NED m), or with None brake to a stop
+        and land there, as ArduCopter's land_run_horizontal_control (the target's velocity
+        shaped to zero: the vehicle lands at its stopping point, it does not fly back to where
+        the landing began). Before ``pause_until_s`` hold ``hold_pos`` (a failsafe's
+        land-with-pause). None once landed."""
         fc = self.fc
         if fc.land_complete:
             return None
@@ -123,8 +130,15 @@ class FlightMode:
         speed = p["LAND_SPEED"] / 100.0
         if alt > p["LAND_ALT_LOW"] / 100.0:
             speed = (p["LAND_SPEED_HIGH"] or p["WPNAV_SPEED_DN"]) / 100.0
-        # horizontal: hold; vertical: descend at the land speed
-        sp_pos, sp_vel = fc.shaper.step(np.array([xy_target[0], xy_target[1], est.position_ned_m[2]]), dt_s)
-        return Setpoint(position_ned_m=np.array([sp_pos[0], sp_pos[1], np.nan]),
-                        velocity_ned_m_s=np.array([sp_vel[0], sp_vel[1], speed]),
+        pc = fc.pos_control
+        if xy_target is None:
+            pc.input_vel_xy(0.0, 0.0, dt_s)
+        else:
+            pc.input_pos_xy(float(xy_target[0]), float(xy_target[1]), dt_s)
+        pc.reset_z(est.position_ned_m[2], est.velocity_ned_m_s[2])    # vertical: the descent rate
+        pos, vel, accel = pc.pos, pc.vel, pc.accel
+        return Setpoint(position_ned_m=np.array([pos[0], pos[1], np.nan]),
+                        velocity_ned_m_s=np.array([vel[0], vel[1], speed]),
+                        accel_ned_m_s2=np.array([accel[0], accel[1], 0.0]),
+                        jerk_ned_m_s3=np.array([pc.jerk[0], pc.jerk[1], 0.0]),
                         climb_rate_m_s=-speed, yaw_rad=fc.hold_yaw)

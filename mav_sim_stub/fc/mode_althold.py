@@ -37,7 +37,7 @@ class ModeAltHold(FlightMode):
         if climb_m_s <= 0.0:
             return False
         fc.set_land_complete(False)
-        fc.shaper.reset(est.position_ned_m)
+        fc.pos_control.reset(est.position_ned_m)
         fc.hold_pos = est.position_ned_m.copy()
         return True
 

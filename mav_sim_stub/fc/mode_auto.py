@@ -2,7 +2,7 @@
 
 Seq 0 is home and is not flown. Items: NAV_TAKEOFF (climb to z above home, or from the air to
 no lower than now), NAV_WAYPOINT (reach within max(param2, WPNAV_RADIUS), hold param1 s),
-NAV_LAND (at its lat/lon, or here when both are 0; disarms on landing), NAV_RETURN_TO_LAUNCH
+NAV_LAND (at its lat/lon, or where it stops when both are 0, as LAND; disarms on landing), NAV_RETURN_TO_LAUNCH
 (switches to RTL), DO_CHANGE_SPEED (param2 m/s horizontal). Each item done is announced with
 MISSION_ITEM_REACHED and MISSION_CURRENT; after the last one the vehicle holds (ArduCopter
 loiters at the last waypoint). Entering AUTO needs a mission, and armed on the ground it needs
@@ -99,7 +99,7 @@ class ModeAuto(FlightMode):
                     n, e, _ = self._item_ned(item)
                     self.target_ned_m = np.array([n, e, est.position_ned_m[2]])
                 else:
-                    self.target_ned_m = est.position_ned_m.copy()
+                    self.target_ned_m = None        # here: brake and land where it stops, as LAND
                 self.phase = "land"
             if fc.land_complete:
                 return None
@@ -109,7 +109,7 @@ class ModeAuto(FlightMode):
             return fc.flightmode.run(est, dt_s)
         if cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
             if item.param2 > 0:
-                fc.shaper.speed_xy_m_s = min(item.param2, MAX_SPEED_XY_M_S)
+                fc.pos_control.speed_xy_m_s = min(item.param2, MAX_SPEED_XY_M_S)
             return self._next(dt_s)
         return self._next(dt_s)
 
@@ -125,7 +125,7 @@ class ModeAuto(FlightMode):
             self.phase = "run"
         target = np.array([fc.hold_pos[0], fc.hold_pos[1], self.takeoff_z_ned_m])
         fc.takeoff_z = None
-        if abs(est.position_ned_m[2] - target[2]) < ALT_REACHED_M and abs(fc.shaper.pos[2] - target[2]) < 0.01:
+        if abs(est.position_ned_m[2] - target[2]) < ALT_REACHED_M and abs(fc.pos_control.pos[2] - target[2]) < 0.01:
             fc.hold_pos = target
             return self._next(dt_s)
         return self.position_setpoint(target, dt_s)
@@ -139,7 +139,7 @@ class ModeAuto(FlightMode):
         wp_radius = fc.params["WPNAV_RADIUS"] / 100.0
         radius = max(item.param2, wp_radius) if item.param2 > 0 else wp_radius
         if self.phase == "run" and np.linalg.norm(est.position_ned_m - target) < radius \
-                and np.linalg.norm(fc.shaper.pos - target) < 0.01:
+                and np.linalg.norm(fc.pos_control.pos - target) < 0.01:
             self.phase = "hold"
             self.timer_s = 0.0
         if self.phase == "hold":

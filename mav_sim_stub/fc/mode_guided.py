@@ -4,8 +4,11 @@ the targets an off-board sender streams, and the guided takeoff.
 A target (:class:`GuidedTarget`) comes from SET_POSITION_TARGET_* (position, velocity,
 position + velocity, acceleration), SET_ATTITUDE_TARGET (attitude with a climb rate or, with
 GUID_OPTIONS bit 3, a direct thrust), DO_REPOSITION (position) or a stop (a NaN target).
-Velocity, acceleration and attitude targets lapse after GUID_TIMEOUT: the vehicle then stops
-(zero velocity, or level holding altitude). Without a target GUIDED holds where it entered
+Position and velocity targets fly through the position controller (:mod:`.pos_control`: a
+position as ArduCopter's input_pos_xyz, a velocity as its guided velocity control, shaped within
+the acceleration and jerk limits); a stop (a NaN in a target) brakes the same way. Velocity,
+acceleration and attitude targets lapse after GUID_TIMEOUT: the vehicle then stops (braking to
+zero velocity, or level holding altitude). Without a target GUIDED holds where it entered
 and GUIDED_NOGPS holds level at its altitude. On the ground only an attitude target that asks
 for thrust (rotor-assisted walking) or a climb spins the rotors up; the landed state stays the
 land detector's.
@@ -28,6 +31,7 @@ from mav_sim_stub.fc.sensors import euler_to_quat, quat_to_euler
 
 TAKEOFF_DONE_M = 0.3        # the takeoff hands over to the hold this close to its altitude
 TAKEOFF_MIN_CLIMB_M = 0.1   # a takeoff target must be at least this far above the vehicle
+ZERO_VELOCITY = (0.0, 0.0, 0.0)
 
 
 @dataclass
@@ -58,9 +62,11 @@ class ModeGuided(FlightMode):
     def __init__(self, fc):
         super().__init__(fc)
         self.target: GuidedTarget | None = None
+        self._pc_live = True      # the position controller's target followed the last loop
 
     def enter(self):
         self.target = None
+        self._pc_live = True      # set_mode has just started it where the vehicle is
 
     # -- targets
     def set_target(self, target: GuidedTarget) -> None:
@@ -72,7 +78,6 @@ class ModeGuided(FlightMode):
             if target.yaw_rad is not None:
                 fc.hold_yaw = target.yaw_rad
         elif target.kind in ("vel", "accel", "stop", "posvel"):
-            fc.shaper.reset(fc.est.position_ned_m, fc.est.velocity_ned_m_s)
             fc.hold_pos = fc.est.position_ned_m.copy()
             if target.yaw_rad is not None:
                 fc.hold_yaw = target.yaw_rad
@@ -103,17 +108,38 @@ class ModeGuided(FlightMode):
 
     # -- run
     def _no_target(self, dt_s: float) -> Setpoint:
-        return self.position_setpoint(self.fc.hold_pos, dt_s)
+        return self._pos(self.fc.hold_pos, dt_s)
+
+    def _pc(self):
+        """The position controller, started where the vehicle is if the last loop flew
+        without it (attitude, acceleration or position+velocity targets)."""
+        fc = self.fc
+        if not self._pc_live:
+            fc.pos_control.reset(fc.est.position_ned_m, fc.est.velocity_ned_m_s)
+            self._pc_live = True
+        return fc.pos_control
+
+    def _pos(self, target_ned_m, dt_s: float, yaw_rad: float | None = None) -> Setpoint:
+        self._pc()
+        return self.position_setpoint(target_ned_m, dt_s, yaw_rad)
+
+    def _vel(self, velocity_ned_m_s, dt_s: float, yaw_rad: float | None, yaw_rate_rad_s: float = 0.0) -> Setpoint:
+        """Fly a velocity through the position controller (ArduCopter's guided velocity control:
+        the target's velocity shaped to it, jerk- and acceleration-limited; zero brakes)."""
+        pc = self._pc()
+        pos, vel, accel = pc.input_vel(velocity_ned_m_s, dt_s)
+        return Setpoint(position_ned_m=pos, velocity_ned_m_s=vel, accel_ned_m_s2=accel, jerk_ned_m_s3=pc.jerk,
+                        yaw_rad=yaw_rad, yaw_rate_rad_s=yaw_rate_rad_s)
 
     def run(self, est, dt_s):
         fc = self.fc
         g = self.target
         if fc.takeoff_z is not None:
             target = np.array([fc.hold_pos[0], fc.hold_pos[1], fc.takeoff_z])
-            if abs(est.position_ned_m[2] - fc.takeoff_z) < TAKEOFF_DONE_M and abs(fc.shaper.pos[2] - fc.takeoff_z) < 0.01:
+            if abs(est.position_ned_m[2] - fc.takeoff_z) < TAKEOFF_DONE_M and abs(fc.pos_control.pos[2] - fc.takeoff_z) < 0.01:
                 fc.takeoff_z = None
                 fc.hold_pos = target
-            return self.position_setpoint(target, dt_s)
+            return self._pos(target, dt_s)
         timeout = fc.params["GUID_TIMEOUT"]
         if fc.land_complete:
             # on the ground only an attitude target with thrust (rotor-assisted walking, GUID_OPTIONS
@@ -126,17 +152,19 @@ class ModeGuided(FlightMode):
         if g.kind in ("vel", "accel", "att") and fc.time_s - g.time_s > timeout:
             # lapsed: stop (velocity 0 / level attitude holding altitude)
             if g.kind == "att":
+                self._pc_live = False
                 return Setpoint(attitude_wxyz=euler_to_quat(0.0, 0.0, quat_to_euler(g.q)[2]), climb_rate_m_s=0.0)
-            return Setpoint(velocity_ned_m_s=np.zeros(3), yaw_rad=fc.hold_yaw)
+            return self._vel(ZERO_VELOCITY, dt_s, fc.hold_yaw)
         if g.kind == "stop":
-            return Setpoint(velocity_ned_m_s=np.zeros(3), yaw_rad=fc.hold_yaw)
+            return self._vel(ZERO_VELOCITY, dt_s, fc.hold_yaw)
         if g.kind == "pos":
-            return self.position_setpoint(g.pos, dt_s, g.yaw_rad)
+            return self._pos(g.pos, dt_s, g.yaw_rad)
+        if g.kind == "vel":
+            return self._vel(g.vel, dt_s, g.yaw_rad, g.yaw_rate_rad_s)
+        self._pc_live = False
         if g.kind == "posvel":
             return Setpoint(position_ned_m=g.pos, velocity_ned_m_s=g.vel, yaw_rad=g.yaw_rad,
                             yaw_rate_rad_s=g.yaw_rate_rad_s)
-        if g.kind == "vel":
-            return Setpoint(velocity_ned_m_s=g.vel, yaw_rad=g.yaw_rad, yaw_rate_rad_s=g.yaw_rate_rad_s)
         if g.kind == "accel":
             return Setpoint(velocity_ned_m_s=est.velocity_ned_m_s.copy(), accel_ned_m_s2=g.accel,
                             yaw_rad=g.yaw_rad, yaw_rate_rad_s=g.yaw_rate_rad_s)

@@ -1,5 +1,6 @@
-"""LAND (ArduCopter ``mode_land.cpp``): descend at the landing speeds holding position, and
-disarm once the land detector reports the vehicle landed.
+"""LAND (ArduCopter ``mode_land.cpp``): brake to a stop horizontally and land there (the
+stopping point, not where LAND began: entered at speed, the vehicle does not fly back),
+descending at the landing speeds meanwhile; disarm once the land detector reports it landed.
 
 Entered by a failsafe, LAND first holds position for :data:`LAND_PAUSE_S` (ArduCopter's
 land-with-pause, LAND_WITH_DELAY_MS), then descends.
@@ -29,7 +30,7 @@ class ModeLand(FlightMode):
         self.pause_until_s = self.fc.time_s + seconds
 
     def run(self, est, dt_s):
-        return self.land_run(est, dt_s, self.fc.hold_pos, self.pause_until_s)
+        return self.land_run(est, dt_s, None, self.pause_until_s)
 
     def is_landing(self) -> bool:
         return True

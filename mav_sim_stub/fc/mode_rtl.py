@@ -51,7 +51,7 @@ class ModeRTL(FlightMode):
             z = rtl_z if self.climb_z_ned_m is None else self.climb_z_ned_m
             target = np.array([fc.home_ned[0], fc.home_ned[1], z])
             if np.linalg.norm(est.position_ned_m[:2] - target[:2]) < p["WPNAV_RADIUS"] / 100.0 \
-                    and np.linalg.norm(fc.shaper.pos[:2] - target[:2]) < 0.01:
+                    and np.linalg.norm(fc.pos_control.pos[:2] - target[:2]) < 0.01:
                 self.phase = "loiter"
                 self.timer_s = 0.0
             return self.position_setpoint(target, dt_s)
@@ -59,5 +59,5 @@ class ModeRTL(FlightMode):
             self.timer_s += dt_s
             if self.timer_s * 1000.0 >= p["RTL_LOIT_TIME"]:
                 self.phase = "land"
-            return self.position_setpoint(fc.shaper.pos.copy(), dt_s)
+            return self.position_setpoint(fc.pos_control.pos, dt_s)
         return self.land_run(est, dt_s, fc.home_ned)

@@ -5,7 +5,7 @@ sends them); PARAM_REQUEST_READ by name or index (unknown: a STATUSTEXT, no repl
 checks the value against the table (:mod:`.params_store`), applies it, and announces the new
 value on every link (ArduPilot does); a value refused by the table or by whoever applies it
 is put back, and the old value announced. A change takes effect at once: the controller gains
-and the shaper's limits (ATC_*, PSC_*, WPNAV_*, ANGLE_MAX, MOT_SPIN_*, PILOT_ACC*), the GPS's
+and the position controller's limits (ATC_*, PSC_*, WPNAV_*, ANGLE_MAX, MOT_SPIN_*, PILOT_ACC*), the GPS's
 satellites (SIM_GPS_NUMSATS), the battery's open-circuit voltage (SIM_BATT_VOLTAGE), and the
 firmware's ``param_hooks`` (``morphogear sim`` applies SIM_SRV_* to its servo bus there).
 """
@@ -93,8 +93,8 @@ class ParamProtocol:
             hook(name, fc.params[name])
         if name.startswith(RETUNE_PREFIXES):
             fc.controller.gains = Gains.from_params(fc.params)
-            sp = fc.new_shaper(fc.shaper.pos)
-            sp.vel = fc.shaper.vel
-            fc.shaper = sp
+            old = fc.pos_control
+            fc.pos_control = fc.new_pos_control(old.pos)
+            fc.pos_control.reset(old.pos, old.vel)
         elif name == "SIM_GPS_NUMSATS":
             fc.sensors.num_sats = fc.params.int(name)

@@ -24,7 +24,7 @@ pytestmark = pytest.mark.timeout(150)
 STUB_SPEED = 2.5     # the stub fixture's clock runs this much faster than the wall: the flights are
                      # about the vehicle's time (_sim_sleep); MAVSDK's own timeouts are wall-clock
 
-M_PER_DEG_LAT = 111_320.0
+M_PER_DEG_LAT = math.radians(1.0) * 6_378_137.0   # the stub's spherical Earth
 
 
 async def _connect(port: int):
@@ -107,6 +107,47 @@ def test_discover_arm_takeoff_goto_land_autodisarm(stub):
 
 async def _not(coro_fn):
     return not await coro_fn()
+
+
+def test_goto_5_m_at_3_m_arrives_without_overshoot(stub):
+    """ArduCopter's position controller arrives without passing the target (jerk-limited
+    square-root shaping, acceleration feed-forward): a 5 m MAVSDK goto at 3 m overshoots by
+    less than 0.1 m, in MAVSDK's telemetry and in the physics truth."""
+    fc = stub.fc
+    veh = stub.server.loop.vehicle
+    truth: list[float] = []
+    stub.server.loop.add_hook(lambda t, dt: truth.append(float(veh.state().position_ned_m[0])))
+
+    async def main():
+        m, system = await _connect(stub.port)
+        try:
+            tel, act = TelemetryAsync(system), ActionAsync(system)
+            assert await _wait(tel.health_all_ok, 10.0), await tel.health()
+            await act.arm()
+            await act.set_takeoff_altitude(3.0)
+            await act.takeoff()
+            await _sim_sleep(fc, 8.0)
+            pos = await tel.position()
+            start = (await tel.position_velocity_ned()).position
+            first = len(truth)
+            await act.goto_location(pos.latitude_deg + 5.0 / M_PER_DEG_LAT, pos.longitude_deg,
+                                    pos.absolute_altitude_m, 0.0)
+            seen = []
+            end = fc.time_s + 10.0
+            while fc.time_s < end:
+                seen.append((await tel.position_velocity_ned()).position.north_m - start.north_m)
+                await asyncio.sleep(0.02)
+            return first, float(start.north_m), np.array(seen)
+        finally:
+            m.destroy()
+
+    first, start_north, seen = _run(main())
+    moved = np.array(truth[first:]) - truth[first]
+    overshoot_truth = float(moved.max() - 5.0)
+    overshoot_mavsdk = float(seen.max() - 5.0)
+    print(f"goto 5 m: overshoot {overshoot_truth:.3f} m (truth), {overshoot_mavsdk:.3f} m (MAVSDK)")
+    assert abs(moved[-1] - 5.0) < 0.1 and abs(seen[-1] - 5.0) < 0.1        # it got there
+    assert overshoot_truth < 0.1 and overshoot_mavsdk < 0.1
 
 
 def test_mission_raw_upload_download_and_fly(stub):
