@@ -8,6 +8,7 @@ charge (a typical LiPo discharge curve per cell) minus the internal-resistance s
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,6 +16,17 @@ import numpy as np
 # Open-circuit voltage of one LiPo cell against state of charge (0..1)
 _SOC = np.array([0.0, 0.05, 0.10, 0.20, 0.50, 0.80, 1.00])
 _CELL_V = np.array([3.27, 3.50, 3.60, 3.70, 3.80, 3.95, 4.20])
+_SOC_LIST, _CELL_V_LIST = _SOC.tolist(), _CELL_V.tolist()
+
+
+def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """np.interp for one point on a short table (the same formula, without numpy's call cost)."""
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[-1]:
+        return fp[-1]
+    j = bisect.bisect_right(xp, x) - 1
+    return (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) * (x - xp[j]) + fp[j]
 
 
 @dataclass(frozen=True)
@@ -60,6 +72,7 @@ class BatteryModel:
         self._soc = start_pct / 100.0
         self._consumed_ah = 0.0
         self._current_a = idle_current_a
+        self._reading: BatteryReading | None = None      # until the state changes
 
     def open_circuit_range_v(self) -> tuple[float, float]:
         """Open-circuit voltage of this pack when empty and when full (V)."""
@@ -80,11 +93,15 @@ class BatteryModel:
             raise ValueError(f"{voltage_v:g} V is outside this pack's {lo:.2f}..{hi:.2f} V")
         cell = voltage_v / (self._cell_scale * self.cells)
         self._soc = float(np.interp(cell, _CELL_V, _SOC))
+        self._reading = None
 
     def current_for(self, thrust_n: np.ndarray) -> float:
         """Current drawn (A) for these per-rotor thrusts (N)."""
-        t = np.clip(np.asarray(thrust_n, dtype=float), 0.0, None)
-        return float(self.idle_current_a + self._k * np.sum(t ** 1.5))
+        total = 0.0
+        for t in np.asarray(thrust_n, dtype=float).tolist():      # a handful of rotors: floats
+            if t > 0.0:
+                total += t ** 1.5
+        return float(self.idle_current_a + self._k * total)
 
     def step(self, dt_s: float, thrust_n: np.ndarray) -> None:
         """Drain the pack for dt_s at the current these thrusts draw."""
@@ -92,10 +109,15 @@ class BatteryModel:
         used = self._current_a * dt_s / 3600.0
         self._consumed_ah += used
         self._soc = max(self._soc - used / self.capacity_ah, 0.0)
+        self._reading = None
 
     def reading(self) -> BatteryReading:
-        ocv = float(np.interp(self._soc, _SOC, _CELL_V)) * self._cell_scale * self.cells
+        """Voltage, current and charge now (the same object until the pack's state changes)."""
+        if self._reading is not None:
+            return self._reading
+        ocv = _interp(self._soc, _SOC_LIST, _CELL_V_LIST) * self._cell_scale * self.cells
         v = max(ocv - self._current_a * self.resistance_ohm, 0.0)
-        return BatteryReading(voltage_v=v, current_a=self._current_a,
-                              consumed_mah=self._consumed_ah * 1000.0,
-                              remaining_pct=100.0 * self._soc)
+        self._reading = BatteryReading(voltage_v=v, current_a=self._current_a,
+                                       consumed_mah=self._consumed_ah * 1000.0,
+                                       remaining_pct=100.0 * self._soc)
+        return self._reading

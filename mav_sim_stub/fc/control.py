@@ -19,16 +19,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mav_sim_stub.fc.sensors import Estimate, quat_multiply, quat_to_euler, quat_to_rotmat
+from mav_sim_stub.fc.sensors import Estimate
 
 GRAVITY_M_S2 = 9.80665
-
-
-def _cross(a, b) -> np.ndarray:
-    """3-vector cross product (np.cross is ~40 us a call: too slow at 1200 Hz)."""
-    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
-    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 @dataclass(frozen=True)
@@ -160,60 +153,97 @@ class Mixer:
         self.allocation = np.vstack([np.ones(len(pos)), -pos[:, 1], pos[:, 0],
                                      spin * airframe.yaw_torque_per_thrust_m])
         self._pinv = np.linalg.pinv(self.allocation)
+        # per rotor: (roll, pitch, yaw) thrust per unit torque, as floats (six rotors: a Python
+        # loop is cheaper than numpy's per-call cost)
+        self._rows = [tuple(float(c) for c in row[1:4]) for row in self._pinv]
 
-    def mix(self, collective_n: float, torque_frd_nm: np.ndarray, min_thrust_n: float) -> tuple[np.ndarray, bool]:
+    def mix(self, collective_n: float, torque_frd_nm, min_thrust_n: float) -> tuple[np.ndarray, bool]:
         """Per-rotor thrust (N) in [min_thrust_n, max_thrust_n] and whether it had to give way."""
+        thrust, sat = self.mix_floats(float(collective_n), float(torque_frd_nm[0]), float(torque_frd_nm[1]),
+                                      float(torque_frd_nm[2]), float(min_thrust_n))
+        return np.array(thrust), sat
+
+    def mix_floats(self, collective_n: float, roll_nm: float, pitch_nm: float, yaw_nm: float,
+                   min_thrust_n: float) -> tuple[list[float], bool]:
+        """:meth:`mix` on floats: per-rotor thrust (N) as a list."""
         tmax = self.airframe.max_thrust_n
-        n = self.airframe.rotor_count
-        base = np.full(n, collective_n / n)
-        rp = self._pinv[:, 1:3] @ np.asarray(torque_frd_nm[:2], dtype=float)
-        yaw = self._pinv[:, 3] * float(torque_frd_nm[2])
+        rows = self._rows
+        base = collective_n / len(rows)
+        rp = []
+        yaw = []
+        rp_lo = rp_hi = None
+        for a, b, c in rows:
+            x = a * roll_nm + b * pitch_nm
+            rp.append(x)
+            yaw.append(c * yaw_nm)
+            if rp_lo is None or x < rp_lo:
+                rp_lo = x
+            if rp_hi is None or x > rp_hi:
+                rp_hi = x
         sat = False
+        room = tmax - min_thrust_n
         # 1. roll/pitch must fit within the range around some collective
-        span = rp.max() - rp.min()
-        if span > tmax - min_thrust_n:
-            rp *= (tmax - min_thrust_n) / span
+        span = rp_hi - rp_lo
+        k = 1.0
+        if span > room:
+            k = room / span
             sat = True
         # 2. the collective moves only as far as roll/pitch need to fit
-        t = base + rp
-        lo, hi = t.min(), t.max()
+        shift = 0.0
+        lo, hi = base + rp_lo * k, base + rp_hi * k
         if lo < min_thrust_n:
-            t += min_thrust_n - lo
+            shift = min_thrust_n - lo
             sat = True
         elif hi > tmax:
-            t -= hi - tmax
+            shift = -(hi - tmax)
             sat = True
+        t = [base + x * k + shift for x in rp] if k != 1.0 or shift else [base + x for x in rp]
         # 3. yaw gets the room left around that collective, never more: a yaw demand does not
         # raise or lower the collective (ArduCopter's mixer limits yaw to its headroom)
         scale = 1.0
         for ti, yi in zip(t, yaw, strict=True):
             if yi > 0.0:
-                scale = min(scale, (tmax - ti) / yi)
+                r = (tmax - ti) / yi
+                if r < scale:
+                    scale = r
             elif yi < 0.0:
-                scale = min(scale, (min_thrust_n - ti) / yi)
-        scale = max(scale, 0.0)
+                r = (min_thrust_n - ti) / yi
+                if r < scale:
+                    scale = r
+        if scale < 0.0:
+            scale = 0.0
         if scale < 1.0:
             sat = True
-        t = t + scale * yaw
-        return np.clip(t, min_thrust_n, tmax), sat
+        out = []
+        for ti, yi in zip(t, yaw, strict=True):
+            x = ti + scale * yi
+            out.append(min_thrust_n if x < min_thrust_n else tmax if x > tmax else x)
+        return out, sat
 
 
-def _limit_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.linalg.norm(v))
-    return v * (limit / n) if n > limit else v
+def _limit2(x: float, y: float, limit: float) -> tuple[float, float]:
+    """(x, y) scaled down to length ``limit`` if longer."""
+    n = math.sqrt(x * x + y * y)
+    if n > limit:
+        k = limit / n
+        return x * k, y * k
+    return x, y
 
 
 @dataclass
 class _Memory:
-    vel_xy_i: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    vel_xy_i: list = field(default_factory=lambda: [0.0, 0.0])
     vel_z_i: float = 0.0
-    rate_i: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    rate_prev: np.ndarray | None = None
-    rate_d_filt: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rate_i: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    rate_prev: list | None = None
+    rate_d_filt: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
 
 class CascadeController:
-    """The cascade. ``step`` is deterministic given the estimate, setpoint and integrators."""
+    """The cascade. ``step`` is deterministic given the estimate, setpoint and integrators.
+
+    The arithmetic is on floats, axis by axis (numpy's per-call cost on 2-, 3- and 4-vectors is
+    larger than the arithmetic: the FC steps at 400 Hz inside lockstep runs)."""
 
     def __init__(self, airframe: Airframe, gains: Gains):
         self.airframe = airframe
@@ -230,10 +260,11 @@ class CascadeController:
         af = self.airframe
         m = self._m
         mass = af.mass_kg
-        R = quat_to_rotmat(est.quaternion_wxyz)
-        _, _, yaw_now = quat_to_euler(est.quaternion_wxyz)
-        v = est.velocity_ned_m_s
-        p = est.position_ned_m
+        G = GRAVITY_M_S2
+        qw, qx, qy, qz = est.quaternion_wxyz.tolist()
+        vn, ve, vd = est.velocity_ned_m_s.tolist()
+        pn, pe, pd = est.position_ned_m.tolist()
+        sp_pos, sp_vel, sp_acc = sp.position_ned_m, sp.velocity_ned_m_s, sp.accel_ned_m_s2
 
         # ---- vertical: acceleration demand (NED z, down positive) or direct thrust
         thrust_direct = sp.thrust_fraction
@@ -241,111 +272,133 @@ class CascadeController:
         if thrust_direct is None:
             if sp.climb_rate_m_s is not None:
                 vz_t = -sp.climb_rate_m_s
-            elif sp.position_ned_m is not None:
-                ff = 0.0 if sp.velocity_ned_m_s is None else float(sp.velocity_ned_m_s[2])
-                vz_t = g.pos_z_p * (float(sp.position_ned_m[2]) - p[2]) + ff
-            elif sp.velocity_ned_m_s is not None:
-                vz_t = float(sp.velocity_ned_m_s[2])
+            elif sp_pos is not None:
+                ff = 0.0 if sp_vel is None else float(sp_vel[2])
+                vz_t = g.pos_z_p * (float(sp_pos[2]) - pd) + ff
+            elif sp_vel is not None:
+                vz_t = float(sp_vel[2])
             else:
                 vz_t = 0.0
             vz_t = min(max(vz_t, -g.max_climb_m_s * 1.2), g.max_descent_m_s * 1.2)
-            ez = vz_t - v[2]
+            ez = vz_t - vd
             m.vel_z_i = min(max(m.vel_z_i + g.vel_z_i * ez * dt_s, -4.0), 4.0)
             az = g.vel_z_p * ez + m.vel_z_i
-            if sp.accel_ned_m_s2 is not None:
-                az += float(sp.accel_ned_m_s2[2])
-            az = min(max(az, -0.8 * GRAVITY_M_S2), 0.8 * GRAVITY_M_S2)
+            if sp_acc is not None:
+                az += float(sp_acc[2])
+            az = min(max(az, -0.8 * G), 0.8 * G)
 
         # ---- horizontal: attitude target
-        rate_ff = None
+        ffr = ffp = None
         if sp.attitude_wxyz is not None:
-            q_t = np.asarray(sp.attitude_wxyz, dtype=float)
-            q_t = q_t / np.linalg.norm(q_t)
+            a0, a1, a2, a3 = np.asarray(sp.attitude_wxyz, dtype=float).tolist()
+            n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)
+            tw, tx, ty, tz = a0 / n, a1 / n, a2 / n, a3 / n
         else:
-            if sp.position_ned_m is not None:
-                ff = np.zeros(2) if sp.velocity_ned_m_s is None else np.asarray(sp.velocity_ned_m_s[:2], dtype=float)
-                vxy_t = g.pos_xy_p * (np.asarray(sp.position_ned_m[:2], dtype=float) - p[:2]) + ff
-            elif sp.velocity_ned_m_s is not None:
-                vxy_t = np.asarray(sp.velocity_ned_m_s[:2], dtype=float)
+            if sp_pos is not None:
+                ffx, ffy = (0.0, 0.0) if sp_vel is None else (float(sp_vel[0]), float(sp_vel[1]))
+                vxt = g.pos_xy_p * (float(sp_pos[0]) - pn) + ffx
+                vyt = g.pos_xy_p * (float(sp_pos[1]) - pe) + ffy
+            elif sp_vel is not None:
+                vxt, vyt = float(sp_vel[0]), float(sp_vel[1])
             else:
-                vxy_t = np.zeros(2)
-            vxy_t = _limit_norm(vxy_t, g.max_speed_xy_m_s * 1.2)
-            exy = vxy_t - v[:2]
-            m.vel_xy_i = _limit_norm(m.vel_xy_i + g.vel_xy_i * exy * dt_s, 2.0)
-            axy = g.vel_xy_p * exy + m.vel_xy_i
-            if sp.accel_ned_m_s2 is not None:
-                axy = axy + np.asarray(sp.accel_ned_m_s2[:2], dtype=float)
-            up = GRAVITY_M_S2 - az
-            axy = _limit_norm(axy, up * math.tan(g.angle_max_rad))
-            z_b = -np.array([axy[0], axy[1], az - GRAVITY_M_S2])
-            z_b /= np.linalg.norm(z_b)   # body z (down) in world: opposite the thrust demand
-            yaw_t = yaw_now if sp.yaw_rad is None else sp.yaw_rad
-            x_c = np.array([math.cos(yaw_t), math.sin(yaw_t), 0.0])
-            y_b = _cross(z_b, x_c)
-            y_b /= np.linalg.norm(y_b)
-            x_b = _cross(y_b, z_b)
-            q_t = _rotmat_to_quat(np.column_stack([x_b, y_b, z_b]))
+                vxt = vyt = 0.0
+            vxt, vyt = _limit2(vxt, vyt, g.max_speed_xy_m_s * 1.2)
+            ex, ey = vxt - vn, vyt - ve
+            ix, iy = m.vel_xy_i
+            m.vel_xy_i = list(_limit2(ix + g.vel_xy_i * ex * dt_s, iy + g.vel_xy_i * ey * dt_s, 2.0))
+            ax = g.vel_xy_p * ex + m.vel_xy_i[0]
+            ay = g.vel_xy_p * ey + m.vel_xy_i[1]
+            if sp_acc is not None:
+                ax += float(sp_acc[0])
+                ay += float(sp_acc[1])
+            ax, ay = _limit2(ax, ay, (G - az) * math.tan(g.angle_max_rad))
+            # body z (down) in the world: opposite the thrust demand
+            t_norm = math.sqrt(ax * ax + ay * ay + (az - G) * (az - G))
+            zb0, zb1, zb2 = -ax / t_norm, -ay / t_norm, -(az - G) / t_norm
+            yaw_t = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)) if sp.yaw_rad is None \
+                else sp.yaw_rad
+            xc0, xc1 = math.cos(yaw_t), math.sin(yaw_t)
+            yb0, yb1, yb2 = -zb2 * xc1, zb2 * xc0, zb0 * xc1 - zb1 * xc0          # z_b x x_c
+            n = math.sqrt(yb0 * yb0 + yb1 * yb1 + yb2 * yb2)
+            yb0, yb1, yb2 = yb0 / n, yb1 / n, yb2 / n
+            xb0, xb1, xb2 = yb1 * zb2 - yb2 * zb1, yb2 * zb0 - yb0 * zb2, yb0 * zb1 - yb1 * zb0   # y_b x z_b
+            tw, tx, ty, tz = _rotmat_to_quat_floats(xb0, yb0, zb0, xb1, yb1, zb1, xb2, yb2, zb2)
             if sp.jerk_ned_m_s3 is not None:
                 # the thrust direction turns as the demand changes: d(z_b)/dt from the jerk, and
                 # the angular velocity that turns it, in the body frame (rate feed-forward)
-                t_norm = math.sqrt(axy[0] ** 2 + axy[1] ** 2 + (az - GRAVITY_M_S2) ** 2)
-                jx, jy, jz = (float(c) for c in sp.jerk_ned_m_s3)
-                dot = z_b[0] * jx + z_b[1] * jy + z_b[2] * jz
-                dz = -np.array([jx - z_b[0] * dot, jy - z_b[1] * dot, jz - z_b[2] * dot]) / t_norm
-                rate_ff = R.T @ _cross(z_b, dz)
+                jx, jy, jz = np.asarray(sp.jerk_ned_m_s3, dtype=float).tolist()
+                dot = zb0 * jx + zb1 * jy + zb2 * jz
+                d0, d1, d2 = -(jx - zb0 * dot) / t_norm, -(jy - zb1 * dot) / t_norm, -(jz - zb2 * dot) / t_norm
+                w0, w1, w2 = zb1 * d2 - zb2 * d1, zb2 * d0 - zb0 * d2, zb0 * d1 - zb1 * d0   # z_b x dz_b
+                # R^T w, the body frame (R = quat_to_rotmat of the estimate: its first two columns)
+                r00, r10, r20 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy)
+                r01, r11, r21 = 2 * (qx * qy - qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz + qw * qx)
+                ffr = r00 * w0 + r10 * w1 + r20 * w2
+                ffp = r01 * w0 + r11 * w1 + r21 * w2
 
         # ---- collective
         if thrust_direct is not None:
-            collective = float(thrust_direct) * af.rotor_count * af.max_thrust_n
+            collective = float(thrust_direct) * len(af.rotor_positions_m) * af.max_thrust_n
         else:
-            cos_tilt = max(float(R[2, 2]), 0.5)
-            collective = mass * (GRAVITY_M_S2 - az) / cos_tilt
+            collective = mass * (G - az) / max(1 - 2 * (qx * qx + qy * qy), 0.5)     # R22: the tilt
 
-        # ---- attitude -> rate targets
-        q_err = quat_multiply(np.array([est.quaternion_wxyz[0], *(-np.asarray(est.quaternion_wxyz[1:]))]), q_t)
-        if q_err[0] < 0:
-            q_err = -q_err
-        ang_err = 2.0 * q_err[1:]
-        rate_t = np.array(g.ang_p) * ang_err
+        # ---- attitude -> rate targets: q_err = conj(q) * q_t
+        ew = qw * tw + qx * tx + qy * ty + qz * tz
+        ex_ = qw * tx - qx * tw - qy * tz + qz * ty
+        ey_ = qw * ty + qx * tz - qy * tw - qz * tx
+        ez_ = qw * tz - qx * ty + qy * tx - qz * tw
+        if ew < 0:
+            ex_, ey_, ez_ = -ex_, -ey_, -ez_
+        kp = g.ang_p
+        rt = [kp[0] * (2.0 * ex_), kp[1] * (2.0 * ey_), kp[2] * (2.0 * ez_)]
         if sp.attitude_wxyz is None and sp.yaw_rad is None:
-            rate_t[2] = 0.0
-        rate_t[2] += sp.yaw_rate_rad_s
-        if rate_ff is not None:
-            rate_t[0] += rate_ff[0]
-            rate_t[1] += rate_ff[1]
-        rate_t = np.clip(rate_t, -np.array(g.rate_max_rad_s), np.array(g.rate_max_rad_s))
+            rt[2] = 0.0
+        rt[2] += sp.yaw_rate_rad_s
+        if ffr is not None:
+            rt[0] += ffr
+            rt[1] += ffp
+        rmax = g.rate_max_rad_s
+        rt = [-r if x < -r else r if x > r else x for x, r in zip(rt, rmax, strict=True)]
 
         # ---- rate -> angular acceleration -> torque
-        w = est.rates_frd_rad_s
-        er = rate_t - w
-        m.rate_i = np.clip(m.rate_i + np.array(g.rate_i) * er * dt_s, -3.0, 3.0)
+        w = est.rates_frd_rad_s.tolist()
         if m.rate_prev is None:
-            m.rate_prev = w.copy()
-        dw = (w - m.rate_prev) / dt_s
-        m.rate_prev = w.copy()
-        m.rate_d_filt += (dw - m.rate_d_filt) * min(1.0, dt_s * 2 * math.pi * 20.0)
-        alpha = np.array(g.rate_p) * er + m.rate_i - np.array(g.rate_d) * m.rate_d_filt
-        J = np.array(af.inertia_kg_m2)
-        torque = J * alpha + _cross(w, J * w)
+            m.rate_prev = w
+        kd = min(1.0, dt_s * 2 * math.pi * 20.0)
+        J = af.inertia_kg_m2
+        alpha = [0.0, 0.0, 0.0]
+        for i in range(3):
+            er = rt[i] - w[i]
+            m.rate_i[i] = min(max(m.rate_i[i] + g.rate_i[i] * er * dt_s, -3.0), 3.0)
+            dw = (w[i] - m.rate_prev[i]) / dt_s
+            m.rate_d_filt[i] += (dw - m.rate_d_filt[i]) * kd
+            alpha[i] = g.rate_p[i] * er + m.rate_i[i] - g.rate_d[i] * m.rate_d_filt[i]
+        m.rate_prev = w
+        jw0, jw1, jw2 = J[0] * w[0], J[1] * w[1], J[2] * w[2]
+        tq0 = J[0] * alpha[0] + (w[1] * jw2 - w[2] * jw1)
+        tq1 = J[1] * alpha[1] + (w[2] * jw0 - w[0] * jw2)
+        tq2 = J[2] * alpha[2] + (w[0] * jw1 - w[1] * jw0)
 
-        min_t = g.spin_min * af.max_thrust_n
-        thrust, sat = self.mixer.mix(collective, torque, min_t)
-        return MotorCommand(throttle=thrust / af.max_thrust_n, collective_n=collective, saturated=sat,
-                            attitude_target_wxyz=q_t, rate_target_frd_rad_s=rate_t)
+        thrust, sat = self.mixer.mix_floats(collective, tq0, tq1, tq2, g.spin_min * af.max_thrust_n)
+        tmax = af.max_thrust_n
+        return MotorCommand(throttle=np.array([t / tmax for t in thrust]), collective_n=collective, saturated=sat,
+                            attitude_target_wxyz=np.array([tw, tx, ty, tz]), rate_target_frd_rad_s=np.array(rt))
 
 
-def _rotmat_to_quat(R: np.ndarray) -> np.ndarray:
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
+def _rotmat_to_quat_floats(r00, r01, r02, r10, r11, r12, r20, r21, r22) -> tuple[float, float, float, float]:
+    """Unit wxyz quaternion of a rotation matrix given by its elements (row by row)."""
+    tr = r00 + r11 + r22
     if tr > 0:
         s = math.sqrt(tr + 1.0) * 2
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
+        q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
+    elif r00 > r11 and r00 > r22:
+        s = math.sqrt(1.0 + r00 - r11 - r22) * 2
+        q = ((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
+    elif r11 > r22:
+        s = math.sqrt(1.0 + r11 - r00 - r22) * 2
+        q = ((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
     else:
-        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
-    return q / np.linalg.norm(q)
+        s = math.sqrt(1.0 + r22 - r00 - r11) * 2
+        q = ((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return q[0] / n, q[1] / n, q[2] / n, q[3] / n

@@ -245,7 +245,7 @@ class FlightController:
         self.time_s += dt_s
         self.ticks += 1
         est = self.sensors.estimate(self.vehicle.state())
-        self.gps_ned = est.position_ned_m.copy()
+        self.gps_ned = est.position_ned_m           # estimates are never changed in place
         est = self.extnav.position_source(est, dt_s, self.uses_extnav)
         self.est = est
         self.battery.step(dt_s, self.vehicle.rotor_thrust_n())
@@ -275,7 +275,7 @@ class FlightController:
         cmd = self.controller.step(est, sp, dt_s)
         self.collective_n = cmd.collective_n
         self.thrust_direct = sp.thrust_fraction is not None
-        return np.clip(cmd.throttle, 0.0, 1.0)
+        return cmd.throttle            # within MOT_SPIN_MIN..1: the mixer keeps it there
 
     # ------------------------------------------------------------------ position source
     @property

@@ -18,9 +18,8 @@ reads as flying). The first touch of a landing records its vertical speed
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
-
-import numpy as np
 
 from mav_sim_stub.fc.control import GRAVITY_M_S2
 
@@ -54,7 +53,8 @@ class LandDetector:
 
     def update(self, est: Estimate, dt_s: float) -> None:
         fc = self.fc
-        speed = float(np.linalg.norm(est.velocity_ned_m_s))
+        vn, ve, vd = est.velocity_ned_m_s.tolist()
+        speed = math.sqrt(vn * vn + ve * ve + vd * vd)
         non_takeoff_n = self.non_takeoff_thrust_n()
         direct = fc.thrust_direct
         collective = fc.collective_n
@@ -63,7 +63,7 @@ class LandDetector:
         feet = est.feet_in_contact
         if feet >= 1 and self._prev_contacts == 0 and fc.armed \
                 and self.touchdown_speed_m_s is None:   # the first touch, not a later bounce
-            self.touchdown_speed_m_s = float(est.velocity_ned_m_s[2])   # down-positive
+            self.touchdown_speed_m_s = vd   # down-positive
         self._prev_contacts = feet
         if not self.land_complete:
             if feet >= 2 and speed < LANDED_SPEED_M_S and thrust_low and fc.takeoff_z is None:

@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from mav_sim_stub.fc.firmware import FlightController
 
 FIRMWARE_VERSION = (4, 5, 7)
+SCHEDULE_TABLE_MAX = 100_000    # loops in a tabulated stream schedule (default streams: 800)
 
 # Telemetry streamed unprompted, Hz. Each must divide the FC loop rate (checked).
 DEFAULT_TELEMETRY_HZ: dict[str, float] = {
@@ -91,6 +92,22 @@ class Telemetry:
             if name not in self.builders:
                 raise ValueError(f"no builder for telemetry stream {name}")
         self._ids = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}"): name for name in self.builders}
+        self._plan_schedule()
+
+    def _plan_schedule(self) -> None:
+        """Which streams are due at each loop of one whole period of all of them (the streams
+        SET_MESSAGE_INTERVAL did not take over), so a loop looks up its messages instead of
+        testing every stream; a period too long to tabulate keeps the per-stream test."""
+        streams = {name: every for name, every in self._streams.items() if name not in self._interval_s}
+        cycle = math.lcm(*streams.values()) if streams else 1
+        self._cycle = cycle if cycle <= SCHEDULE_TABLE_MAX else 0
+        self._due: dict[int, tuple[str, ...]] = {}
+        if self._cycle:
+            for tick in range(cycle):
+                names = tuple(name for name, every in streams.items() if tick % every == 0)
+                if names:
+                    self._due[tick] = names
+        self._plain = streams
 
     def build(self, name: str):
         """One message of that name, as it would stream now."""
@@ -99,11 +116,15 @@ class Telemetry:
     def step(self, ticks: int, time_s: float) -> None:
         """Queue the messages due at this FC loop."""
         fc = self.fc
-        for name, every in self._streams.items():
-            if name in self._interval_s:
-                continue
-            if ticks % every == 0:
-                fc.queue(self.builders[name]())
+        if self._cycle:
+            names = self._due.get(ticks % self._cycle)
+            if names:
+                for name in names:
+                    fc.queue(self.builders[name]())
+        else:
+            for name, every in self._plain.items():
+                if ticks % every == 0:
+                    fc.queue(self.builders[name]())
         for name, interval in self._interval_s.items():
             if math.isinf(interval):
                 continue
@@ -139,6 +160,7 @@ class Telemetry:
         else:
             self._interval_s[name] = interval_us * 1e-6
             self._next_due[name] = self.fc.time_s
+        self._plan_schedule()
 
     # -- builders
     def base_mode(self) -> int:
