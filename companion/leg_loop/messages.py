@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 # module before it ticks, so unpickling a message never imports a module mid-run (an import
 # holds the interpreter: a first PlayRoutine once stalled the loop and its heartbeat reader
 # for over a second while it imported the calibration's optimiser on a busy computer).
-from companion.calibration import RoutinePlan
+from modes.calibrate.routine import RoutinePlan
 
 # ---- supervisor side -> leg loop -------------------------------------------------------------
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import Enum
 
+from foundation.ardupilot import CopterMode
 from foundation.protocol import (
     CalibrateRequest,
     Faults,
@@ -23,7 +24,7 @@ MAV_CMD_NAV_LAND = 21
 GUARDED_FLIGHT_COMMANDS = frozenset({MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF})
 
 LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
-COPTER_MODE_LAND = 9
+COPTER_MODE_LAND = int(CopterMode.LAND)
 
 GROUND_IDLE = frozenset({S.ON_GROUND, S.ARMING, S.LANDED})
 IN_AIR = frozenset({S.IN_FLIGHT, S.LANDING})
