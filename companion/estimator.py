@@ -82,6 +82,10 @@ may call them concurrently)::
 
 The estimate is only meaningful on the ground: reset it (:meth:`GroundEstimator.reset`, which
 also bumps the reset counter the FC sees) at touchdown from the FC's position.
+
+Size: a little over 600 lines, because every measurement model updates the one filter's state,
+covariance and counters through the same gate and re-acquisition; the leg odometry that feeds
+it is :mod:`companion.odometry`, its params :mod:`foundation.estimator_params`.
 """
 
 from __future__ import annotations

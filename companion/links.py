@@ -26,6 +26,10 @@ kernel does not take in a bounded backlog, sent when the descriptor is writable;
 does not fit is refused with :class:`LinkBusy`, never queued without bound. A datagram link
 (UDP) returns one datagram per read (:attr:`Link.datagram`), and counts what the kernel dropped
 because the socket was not read fast enough (:attr:`UdpLink.kernel_drops`, Linux).
+
+Size: a little over 600 lines: the address parser and five small transports (TCP, two UDP,
+serial, a wrapped socket) that share the Link interface, each short; they are kept together
+so that one page says what each address means.
 """
 
 from __future__ import annotations

@@ -48,6 +48,11 @@ clock to the constructor and calls ``run_once(0)`` each tick). :meth:`Router.sen
 :meth:`Router.call_soon` may be called from any thread. Timers (:meth:`Router.call_every`) run
 in the loop thread; the selector sleeps until the next timer, reconnect attempt, budget refill
 or byte, and never busy-waits.
+
+Size: a little over 800 lines, because the loop, its endpoints' budgets, rates and counters and
+the timers are one object's state (the selector, the serving turn, the heap of timers); what
+it relies on lives apart: parsing in :mod:`companion.mavparse`, transports in
+:mod:`companion.links`, signing in :mod:`companion.signing`.
 """
 
 from __future__ import annotations

@@ -19,6 +19,11 @@ Frames (documented once, used everywhere):
   * hip pitch and knee follow the authors' code: the femur's angle above horizontal (the
     standing pose has hip pitch -theta1_init) and the knee angle relative to the femur
     (standing: knee = -(90 deg - theta1_init), so the tibia points straight down).
+
+Size: about 770 lines: the schema primitives every params file is checked with, and the
+loaders of the files that share them (robot, servo models, gait, calibration, ArduPilot
+.parm); the estimator's and rotor assist's params have modules of their own
+(:mod:`foundation.estimator_params`, :mod:`foundation.assist_params`).
 """
 
 from __future__ import annotations

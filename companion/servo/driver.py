@@ -19,6 +19,11 @@ Faults are typed (:mod:`companion.servo.faults`) and name the servo: timeouts an
 replies are retried where that is safe (reads, acknowledged writes), then raised; hardware
 error bits are raised from :meth:`read_feedback` (with the feedback attached) and reported by
 :meth:`read_health`.
+
+Size: about 700 lines, because one class owns the port and the servo map's state that start-up,
+the tick's split reads and writes, health reads and shutdown share; the conversions
+(:mod:`.joint_map`), the faults (:mod:`.faults`), the port (:mod:`.port`) and the interfaces
+(:mod:`.interfaces`) are modules of their own.
 """
 
 from __future__ import annotations

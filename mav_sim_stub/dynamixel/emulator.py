@@ -30,6 +30,10 @@ positions through a :class:`~mav_sim_stub.dynamixel.backend.JointStateBackend`.
 
 Threading note: the serving thread sleeps in ``select``/``time.sleep`` and so releases the GIL;
 a client in the same process must not busy-poll (the companion driver waits in ``select``).
+
+Size: a little under 700 lines, because the bus's serving loop, its timing and its fault
+injection act on one set of servos and one pty; the packet format is :mod:`.wire`, a servo's
+control table and motion :mod:`.servo` and :mod:`.backend`.
 """
 
 from __future__ import annotations

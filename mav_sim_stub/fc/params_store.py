@@ -226,7 +226,3 @@ class FcParams:
 
     def int(self, name: str) -> int:
         return int(self._values[name])
-
-    def cm_to_m(self, name: str) -> float:
-        """A cm or cm/s parameter in m or m/s."""
-        return self._values[name] / 100.0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from foundation.protocol import GAITS
 from morphogear.commands.common import add_params_option, params_dir_of
 
 
@@ -16,7 +17,7 @@ def register(sub) -> None:
         description="Run one gait cycle and draw each foot's path in its leg plane (side view: "
         "distance along the walking direction vs height, as the paper's Fig. 5) and all four "
         "feet in the body frame seen from above. Prints the step length the gait achieves.")
-    plot.add_argument("--gait", choices=("trot", "canter", "gallop", "canter_assisted"), default="canter",
+    plot.add_argument("--gait", choices=GAITS, default="canter",
                       help="canter_assisted: the straight-body canter, planned as if the rotors carried "
                       "assist.toml's straight_canter_min_weight_fraction (it walks only with assist)")
     plot.add_argument("--direction-deg", type=float, default=0.0,
