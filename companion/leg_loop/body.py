@@ -333,22 +333,36 @@ class Body:
             raise BodyError(f"unsupported action {type(action).__name__}")
 
     def _check_reboot(self, servo_id: int) -> None:
-        """Refuse to reboot a servo whose leg carries weight: its torque goes off for the boot.
+        """Refuse at once what no reading can change: no such servo, or a reboot under way.
+        Whether its leg carries weight is judged in the loop from a fresh read
+        (:meth:`_refuse_loaded_leg`).
 
         Raises:
-            BodyError: no such servo, a reboot under way, or its leg's knee is loaded (or its
-                load not known yet).
+            BodyError: no such servo, or a reboot under way.
         """
         if servo_id not in self._servo_of:
             raise BodyError(f"no servo {servo_id} on this robot")
         if self._rebooting is not None:
             raise BodyError(f"servo {self._rebooting[1]} is rebooting")
+
+    def _refuse_loaded_leg(self, servo_id: int) -> None:
+        """A reboot turns the servo's torque off while it boots: refuse it for a servo whose
+        leg's knee is loaded. The knee's load is read now (one health read in this tick), not
+        taken from the round-robin's last reading, which may date from before the legs stood.
+
+        Raises:
+            BodyError: the knee is loaded (the reason gives its load), or its read failed.
+        """
         leg, joint, knee = self._servo_of[servo_id]
         if joint == "gripper":
             return
-        h = self._health_latest.get(knee)
-        if h is None:
-            raise BodyError(f"servo {servo_id} ({leg}.{joint}): its leg's load is not known yet")
+        try:
+            (h,) = self.bus.read_health([knee])
+        except MorphoGearError as exc:
+            raise BodyError(f"servo {servo_id} ({leg}.{joint}): its leg's load could not be read: {exc}") from exc
+        finally:
+            self._requested = None          # the blocking read dropped a pending split read
+        self._health_latest[knee] = h
         if abs(h.load_fraction) > self.load_threshold:
             raise BodyError(f"servo {servo_id} ({leg}.{joint}): its leg carries weight (knee load "
                             f"{abs(h.load_fraction):.2f} > {self.load_threshold:g}); lift it first "
@@ -462,6 +476,8 @@ class Body:
                 self._begin(token, "limb")
             elif kind == "reboot":
                 _, token, sid = item
+                self._check_reboot(sid)
+                self._refuse_loaded_leg(sid)
                 self.bus.reboot(sid)
                 self._rebooting = (token, sid, self.clock() + REBOOT_BOOT_S)
         except Exception as exc:   # typed gait errors: the command fails with the reason

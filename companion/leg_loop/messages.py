@@ -114,6 +114,7 @@ class LoopCounters:
     corrections: int = 0
     corrections_refused: int = 0
     bus_retries: int = 0
+    bus_reads_missed: int = 0       # split reads whose replies were late or corrupt (asked again next tick)
     lateness_p99_ms: float = 0.0
     lateness_max_ms: float = 0.0
     lateness_samples: int = 0

@@ -114,12 +114,14 @@ def loop_report(app) -> str:
     """One line on the 200 Hz loop and the servo bus since start (``bench/soak.py`` reads it):
     ticks, deadline misses (a tick that ended after the next one was due), servo read/write
     errors (each already retried by the driver), driver retries, tick start lateness p99/max,
-    as the leg loop's last tick reported them."""
+    tick duration, and the split reads missed (replies late or corrupt: not read again inside
+    the tick, asked again at the next), as the leg loop's last tick reported them."""
     st = app.body.stats
     return (f"loop: ticks {st.ticks}, deadline misses {st.deadline_misses}, servo errors {st.servo_errors}, "
             f"bus retries {st.bus_retries}, "
             f"lateness p99 {st.lateness_p99_ms:.2f} ms max {st.lateness_max_ms:.2f} ms (last {st.lateness_samples} ticks), "
-            f"tick p50 {st.duration_p50_ms:.2f} ms p99 {st.duration_p99_ms:.2f} ms")
+            f"tick p50 {st.duration_p50_ms:.2f} ms p99 {st.duration_p99_ms:.2f} ms, "
+            f"bus reads missed {st.bus_reads_missed}")
 
 
 def router_report(app) -> str:

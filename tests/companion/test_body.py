@@ -620,14 +620,23 @@ def test_a_gripper_servo_rebooted_clears_its_latched_error_and_a_loaded_knee_is_
     emu.set_overheat(grip)
     ticks_until(body, lambda: any(f"hardware error on servo {grip}" in f for f in rec.faults), 400)
     emu.set_overheat(grip, False)            # it cooled down: only the latch keeps the error
-    ticks_until(body, lambda: knee in body._health_latest, 400)
-    # the emulator's servos carry no body (their load is their tracking error): the knee's last
-    # health read as a standing robot's (the lockstep and e2e runs have the physics' loads)
+    # the emulator's servos carry no body (their load is their tracking error): the knee reads
+    # as a standing robot's when the reboot reads it (the lockstep and e2e runs have the
+    # physics' loads); its last round-robin reading (unloaded) is not what is judged
+    from dataclasses import replace as _replace
+
     from companion.servo.interfaces import ServoHealth
 
-    body._health_latest[knee] = ServoHealth(knee, 12.0, 35.0, 0.21, 0)
-    with pytest.raises(BodyError, match=f"servo {knee} .*carries weight"):
-        body.execute(RebootServo(31, knee))
+    body._health_latest[knee] = ServoHealth(knee, 12.0, 35.0, 0.0, 0)
+    real_read = bus.read_health
+    bus.read_health = lambda ids=None: [_replace(h, load_fraction=0.21) if h.servo_id == knee else h
+                                        for h in real_read(ids)]
+    body.execute(RebootServo(31, knee))
+    ticks_until(body, lambda: any(d[0] == 31 for d in rec.done), 400)
+    (done,) = [d for d in rec.done if d[0] == 31]
+    assert done[1] is False and f"servo {knee} " in done[2] and "carries weight (knee load 0.21" in done[2]
+    assert not bus.torque_enabled()[grip] and bus.torque_enabled()[knee]     # nothing was rebooted
+    bus.read_health = real_read
     with pytest.raises(BodyError, match="no servo 99"):
         body.execute(RebootServo(32, 99))
     body.execute(RebootServo(33, grip))

@@ -168,14 +168,16 @@ def test_bus_noise_walk_goes_on_at_1e_3_and_stops_safely_at_3e_2(tmp_path):
         report("bus noise", walk_at_1e_3=f"completed in {low_done - t:.1f} s", fault_at_3e_2=text[:60],
                detected=t_fault - t1, safe_stance=t_safe - t1, body_standing=t_stand - t1)
     bus = _bus_counters(v.sim_log())
-    loop = re.findall(r"loop: ticks (\d+), deadline misses (\d+), servo errors (\d+), bus retries (\d+)",
-                      v.companion_log())
+    loop = re.findall(r"loop: ticks (\d+), deadline misses (\d+), servo errors (\d+), bus retries (\d+), "
+                      r".*bus reads missed (\d+)", v.companion_log())
     assert loop, "no loop report in the companion log"
-    ticks, misses, errors, retries = map(int, loop[-1])
+    ticks, misses, errors, retries, missed = map(int, loop[-1])
     print(f"[drill] bus noise counters: sim {bus}; companion ticks {ticks}, deadline misses {misses}, "
-          f"servo errors {errors}, bus retries {retries}")
+          f"servo errors {errors}, bus retries {retries}, split reads missed {missed}")
     assert bus["noise_in"] > 0 and bus["noise_out"] > 0 and bus["corrupt"] > 0   # the noise was real
-    assert retries > 0 and errors > 0                    # and the companion saw it and retried
+    # and the companion saw it: a corrupt split read is missed (asked again at the next tick,
+    # not read again inside this one), an acknowledged write or a blocking read is retried
+    assert errors > 0 and missed > 0
     assert bus["goal_jumps"] == 0                        # no servo moved because of garbage
 
 
