@@ -14,12 +14,18 @@ over all trials' samples, the distance each trial covered
 (min-max, m), and the walk's plan (whole steps and the partial step).
 
     .venv/bin/python bench/gait_variants.py [--gaits canter,trot,gallop] [--trials 7] [--seeds 0,1]
+        [--out docs/results/gait_variants.md]
+
+With ``--out`` the table is also written to a Markdown file that names the command, the commit
+and the date (docs/gait.md points at the one in docs/results/).
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import math
+import shlex
 import sys
 from pathlib import Path
 
@@ -43,16 +49,23 @@ def main() -> int:
     ap.add_argument("--gaits", default="canter,trot,gallop")
     ap.add_argument("--trials", type=int, default=7)
     ap.add_argument("--seeds", default="0,1")
+    ap.add_argument("--out", type=Path, help="also write the table to this Markdown file, with the command, commit and date")
     args = ap.parse_args()
+    lines: list[str] = []
+
+    def say(line: str) -> None:
+        print(line, flush=True)
+        lines.append(line)
+
     robot, base = load_robot(), load_gait()
     seeds = [int(s) for s in args.seeds.split(",")]
     g, t1 = robot.leg_geometry, math.radians(30.0)
-    print(f"theta1_init 30 deg: eq. 5 H = {canter_height_m(t1, g.femur_m, g.tibia_m) * 1000:.1f} mm, "
-          f"eq. 6 x0 = {canter_segment_start_m(t1, g.femur_m, g.tibia_m) * 1000:.1f} mm")
-    print(f"lockstep, open loop, 1 m straight, {args.trials} trials per seed; RMSE (mean of the trials') and "
-          "max as morphogear experiment prints them, and the RMSE pooled over all samples")
-    print(f"{'gait':7s} {'reading':22s} {'seed':>4s} {'RMSE cm':>8s} {'max cm':>7s} {'pooled':>9s} "
-          f"{'covered m':>11s}  plan")
+    say(f"theta1_init 30 deg: eq. 5 H = {canter_height_m(t1, g.femur_m, g.tibia_m) * 1000:.1f} mm, "
+        f"eq. 6 x0 = {canter_segment_start_m(t1, g.femur_m, g.tibia_m) * 1000:.1f} mm")
+    say(f"lockstep, open loop, 1 m straight, {args.trials} trials per seed; RMSE (mean of the trials') and "
+        "max as morphogear experiment prints them, and the RMSE pooled over all samples")
+    say(f"{'gait':7s} {'reading':22s} {'seed':>4s} {'RMSE cm':>8s} {'max cm':>7s} {'pooled':>9s} "
+        f"{'covered m':>11s}  plan")
     for gait in args.gaits.split(","):
         table, key, values = READINGS[gait]
         for value in values:
@@ -65,10 +78,18 @@ def main() -> int:
                 ov = overall(trials)
                 pooled = ov["pooled_rmse_cm"] if ov["pooled_rmse_cm"] is not None else math.nan
                 covered = [t.progress_m for t in trials]
-                print(f"{gait:7s} {key + '=' + value:22s} {seed:4d} {ov['rmse_cm'] or math.nan:8.1f} "
-                      f"{ov['max_error_cm'] or math.nan:7.1f} {pooled:9.1f} "
-                      f"{min(covered):5.2f}-{max(covered):4.2f}  {plan}; {ov['completed']}/{len(trials)} completed",
-                      flush=True)
+                say(f"{gait:7s} {key + '=' + value:22s} {seed:4d} {ov['rmse_cm'] or math.nan:8.1f} "
+                    f"{ov['max_error_cm'] or math.nan:7.1f} {pooled:9.1f} "
+                    f"{min(covered):5.2f}-{max(covered):4.2f}  {plan}; {ov['completed']}/{len(trials)} completed")
+    if args.out is not None:
+        from morphogear.commands.results_cmd import _commit
+
+        command = "bench/gait_variants.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(f"# The paper's readings side by side\n\nWritten by `{command}` at commit {_commit()} "
+                            f"on {when}.\n\n```\n" + "\n".join(lines) + "\n```\n")
+        print(f"written to {args.out}")
     return 0
 
 
