@@ -52,6 +52,10 @@ def main() -> int:
     ap.add_argument("--out", type=Path, help="also write the table to this Markdown file, with the command, commit and date")
     args = ap.parse_args()
     lines: list[str] = []
+    if args.out is not None:
+        from morphogear.commands.results_cmd import _commit
+
+        commit = _commit()          # the code that runs, not what the tree holds when the run ends
 
     def say(line: str) -> None:
         print(line, flush=True)
@@ -82,12 +86,10 @@ def main() -> int:
                     f"{ov['max_error_cm'] or math.nan:7.1f} {pooled:9.1f} "
                     f"{min(covered):5.2f}-{max(covered):4.2f}  {plan}; {ov['completed']}/{len(trials)} completed")
     if args.out is not None:
-        from morphogear.commands.results_cmd import _commit
-
         command = "bench/gait_variants.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(f"# The paper's readings side by side\n\nWritten by `{command}` at commit {_commit()} "
+        args.out.write_text(f"# The paper's readings side by side\n\nWritten by `{command}` at commit {commit} "
                             f"on {when}.\n\n```\n" + "\n".join(lines) + "\n```\n")
         print(f"written to {args.out}")
     return 0
