@@ -13,3 +13,26 @@ def robot():
 @pytest.fixture(scope="session")
 def gait_params():
     return load_gait()
+
+
+# ``make test`` runs the suite on two workers (pytest-xdist, ``--dist loadgroup``). The tests
+# that keep real time (real processes and sockets, the 200 Hz loop on the emulator, MAVSDK and
+# MAVProxy against the served stub) share one group, so they run one after another on one
+# worker, as they would alone, while the other worker takes the computations.
+REAL_TIME = (
+    "tests/e2e/",
+    "tests/companion/test_body.py",
+    "tests/companion/leg_loop/",
+    "tests/companion/servo/test_servo_driver.py",
+    "tests/mav_sim_stub/dynamixel/",
+    "tests/mav_sim_stub/fc/test_mavsdk.py",
+    "tests/mav_sim_stub/fc/test_mavproxy.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    root = config.rootpath
+    for item in items:
+        rel = item.path.relative_to(root).as_posix()
+        if rel.startswith(REAL_TIME):
+            item.add_marker(pytest.mark.xdist_group("real_time"))
