@@ -20,10 +20,17 @@ It
   motion completions reported by the executor.
 * publishes a 1 Hz HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER; base and custom mode 0, as they are
   the autopilot's; system_status STANDBY idle on the ground, ACTIVE otherwise, CRITICAL while a
-  fault is active), a STATUSTEXT on every state change and
-  report, and NAMED_VALUE_FLOATs at ``telemetry_rate_hz``: ``mg_state``, ``mg_faults``,
-  ``mg_phase``, ``mg_walked`` (m), ``mg_prog`` (%), ``mg_cmd``, and the joint angles
-  ``mg_q<leg><y|p|k>`` (rad) when the executor supplies them.
+  fault is active), a STATUSTEXT on every state change and report, the dialect's
+  MORPHOGEAR_STATUS at ``status_rate_hz`` (5 Hz: supervisor state, gait engine, the 12 joints and
+  their loads, feet, grippers, faults, ground estimate; :meth:`status`), and, for ground stations
+  without the dialect (QGroundControl shows them), NAMED_VALUE_FLOATs at ``named_values_rate_hz``
+  (1 Hz, 0 = none): ``mg_state``, ``mg_faults``, ``mg_phase``, ``mg_walked`` (m), ``mg_prog``
+  (%), ``mg_cmd``, and the joint angles ``mg_q<leg><y|p|k>`` (rad) when the executor supplies them.
+* accepts the deprecated command ids (31010-31017, :data:`foundation.protocol.LEGACY_COMMANDS`)
+  as their new ones, acknowledged under the id they came with, and says once per id, by
+  STATUSTEXT, which id replaces it (every use is counted in ``deprecated_uses``).
+* decodes only the broadcasts it reads (:data:`WANTED_BROADCASTS`, the router's ``wanted_ids``):
+  the rest are forwarded undecoded.
 
 Threading: everything here runs in the router's loop thread. The executor's callbacks
 (:meth:`motion_done`, :meth:`progress`, :meth:`servo_fault`, :meth:`feet_loaded`,
@@ -64,8 +71,9 @@ from companion.supervisor import (
     StartupReturn,
     Supervisor,
 )
+from foundation import dialect
 from foundation import protocol as P
-from foundation.protocol import MavResult, ProtocolError
+from foundation.protocol import GripperState, MavResult, ProtocolError
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +85,30 @@ STATUSTEXT_CHUNK = 50
 REFUSAL_TEXT_PERIOD_S = 1.0    # signing refusals: at most one STATUSTEXT per endpoint and reason
 _FINAL = frozenset(MavResult) - {MavResult.IN_PROGRESS}
 _JOINT_LETTERS = ("y", "p", "k")
+_JOINTS = ("hip_yaw", "hip_pitch", "knee")
+# the broadcasts the component reads (the router decodes no others for it): the FC telemetry
+# FcMonitor follows (HEARTBEAT also from scripts and ground stations: the GCS link), what the ground
+# estimator (ATTITUDE, LOCAL_POSITION_NED, EXTENDED_SYS_STATE, external poses) and rotor assist
+# (PARAM_VALUE) listen to; messages addressed to 1/191 are handed over whatever their id
+WANTED_BROADCASTS = frozenset({
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_PARAM_VALUE}) | EXTERNAL_POSE_IDS
+
+
+def judge_grippers(closed: tuple[bool, ...], feedback_fresh: bool) -> tuple[GripperState, ...]:
+    """What each gripper is doing, from what the supervisor side knows: the command it last
+    gave each one (``closed``) and whether the servos answer (``feedback_fresh``).
+
+    Until grasp detection judges them from the gripper servos' position and load, a gripper
+    told to close is CLOSING (closed or closing, not judged: the supervisor does not know whether
+    it holds anything), one told to open is OPEN, and every one is UNKNOWN while the servos give
+    no fresh feedback. The component calls it through ``CompanionComponent.judge_grippers``; grasp
+    detection replaces this function.
+    """
+    if not feedback_fresh:
+        return tuple(GripperState.UNKNOWN for _ in closed)
+    return tuple(GripperState.CLOSING if c else GripperState.OPEN for c in closed)
 
 
 def _command_name(command: int, params: tuple[float, ...] = ()) -> str:
@@ -88,6 +120,14 @@ def _command_name(command: int, params: tuple[float, ...] = ()) -> str:
         return P.COMMAND_NAMES[command]
     entry = mavlink.enums["MAV_CMD"].get(command)
     return entry.name.removeprefix("MAV_CMD_") if entry is not None else str(command)
+
+
+def _check_rates(status_rate_hz: float, named_values_rate_hz: float) -> None:
+    if not (isinstance(status_rate_hz, (int, float)) and status_rate_hz > 0 and math.isfinite(status_rate_hz)):
+        raise ValueError(f"status_rate_hz must be a positive number, got {status_rate_hz!r}")
+    if not (isinstance(named_values_rate_hz, (int, float)) and named_values_rate_hz >= 0
+            and math.isfinite(named_values_rate_hz)):
+        raise ValueError(f"named_values_rate_hz must be a number >= 0 (0: none), got {named_values_rate_hz!r}")
 
 
 class Executor(Protocol):
@@ -130,31 +170,46 @@ class CompanionComponent:
     Args:
         supervisor: the state machine (its config decides the GCS-loss policy etc.).
         executor: carries out motions; None refuses nothing but does nothing (tests, dry runs).
+            When it is the leg loop's :class:`companion.leg_loop.proxy.BodyProxy`, MORPHOGEAR_STATUS
+            carries its engine state, measured joints and servo loads.
         fc_endpoint: the router endpoint name of the FC link.
-        telemetry_rate_hz, heartbeat_rate_hz: publication rates.
+        status_rate_hz: MORPHOGEAR_STATUS rate (Hz, > 0).
+        named_values_rate_hz: NAMED_VALUE_FLOAT rate (Hz; 0: none).
+        heartbeat_rate_hz: HEARTBEAT rate (Hz, > 0).
         fc_timeout_s, gcs_timeout_s: heartbeat timeouts of the FC and script/GCS links.
         clock: monotonic seconds.
+
+    Raises:
+        ValueError: a rate out of range. DialectError: the dialect could not be generated.
     """
 
     intercept_ids = frozenset({MSG_COMMAND_LONG, MSG_COMMAND_INT}) | EXTERNAL_POSE_IDS
 
     def __init__(self, supervisor: Supervisor | None = None, executor: Executor | None = None, *,
-                 fc_endpoint: str = "fc", telemetry_rate_hz: float = 4.0,
+                 fc_endpoint: str = "fc", status_rate_hz: float = P.STATUS_RATE_HZ,
+                 named_values_rate_hz: float = P.NAMED_VALUES_RATE_HZ,
                  heartbeat_rate_hz: float = 1.0, fc_timeout_s: float = 3.0,
                  gcs_timeout_s: float = 5.0, sysid: int = P.COMPANION_SYSID,
                  compid: int = P.COMPANION_COMPID, clock: Callable[[], float] = time.monotonic):
-        for name, rate in (("telemetry_rate_hz", telemetry_rate_hz), ("heartbeat_rate_hz", heartbeat_rate_hz)):
-            if not rate > 0:
-                raise ValueError(f"{name} must be positive, got {rate!r}")
+        if not heartbeat_rate_hz > 0:
+            raise ValueError(f"heartbeat_rate_hz must be positive, got {heartbeat_rate_hz!r}")
+        _check_rates(status_rate_hz, named_values_rate_hz)
         self.supervisor = supervisor or Supervisor()
         self.executor = executor
         self.fc_endpoint = fc_endpoint
-        self.telemetry_rate_hz = telemetry_rate_hz
+        self.status_rate_hz = float(status_rate_hz)
+        self.named_values_rate_hz = float(named_values_rate_hz)
+        self._rates_epoch = 0
         self.heartbeat_rate_hz = heartbeat_rate_hz
         self.clock = clock
         self.fc = FcMonitor(timeout_s=fc_timeout_s)
         self.gcs = HeartbeatWatch(timeout_s=gcs_timeout_s)
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.dialect = dialect.module()           # MORPHOGEAR_STATUS's encoder
+        self.wanted_ids: frozenset[int] = WANTED_BROADCASTS
+        self.judge_grippers = judge_grippers
+        self.deprecated_uses: dict[int, int] = {}   # deprecated command id -> how often it came
+        self.status_sent = 0
         self._fc_proxy = mavlink.MAVLink(None, srcSystem=self.fc.fc_sysid, srcComponent=self.fc.fc_compid)
         self.router: Router | None = None
         self._pending: dict[int, _Pending] = {}
@@ -197,10 +252,30 @@ class CompanionComponent:
         self.router = router
         router.attach(self)
         router.call_every(1.0 / self.heartbeat_rate_hz, self._send_heartbeat, first_s=0.0)
-        router.call_every(1.0 / self.telemetry_rate_hz, self._send_telemetry)
+        self.set_publication_rates(self.status_rate_hz, self.named_values_rate_hz)
         router.call_every(P.PROGRESS_PERIOD_S * 0.8, self._keepalive)
         router.call_every(0.1, self._watch_links)
         return self
+
+    def set_publication_rates(self, status_rate_hz: float, named_values_rate_hz: float) -> None:
+        """Publish MORPHOGEAR_STATUS at ``status_rate_hz`` and the NAMED_VALUE_FLOATs at
+        ``named_values_rate_hz`` (0: none) from now on (any thread).
+
+        Raises:
+            ValueError: a rate that is not a number, negative, or 0 for the status.
+        """
+        _check_rates(status_rate_hz, named_values_rate_hz)
+        self.status_rate_hz, self.named_values_rate_hz = float(status_rate_hz), float(named_values_rate_hz)
+        if self.router is None:
+            return
+        self._rates_epoch += 1
+        epoch = self._rates_epoch
+
+        def every(fn):            # the timers of older rates stay registered but do nothing
+            return lambda: fn() if self._rates_epoch == epoch else None
+        self.router.call_every(1.0 / self.status_rate_hz, every(self._send_status))
+        if self.named_values_rate_hz > 0:
+            self.router.call_every(1.0 / self.named_values_rate_hz, every(self._send_telemetry))
 
     # -----------------------------------------------------------------------------------------
     # Executor callbacks (any thread)
@@ -393,6 +468,8 @@ class CompanionComponent:
                                     f"{' with the same request id' if _request_id(dup) else ''})", 5)
                 self._send_ack(dup, dup.last_result, dup.progress)
             return
+        if cmd in P.LEGACY_COMMANDS:
+            self._deprecated(cmd)
         token = self._new_token()
         pending = _Pending(cmd, requester, params, now)
         self._pending[token] = pending
@@ -411,6 +488,17 @@ class CompanionComponent:
                              else (None, "no ground-pose estimator in this companion"))
             request = replace(request, pose=pose, pose_problem=problem)
         self._dispatch(CommandReceived(token, request))
+
+    def _deprecated(self, cmd: int) -> None:
+        """Count a command that came with a deprecated id; say the first time which id replaces it."""
+        first = cmd not in self.deprecated_uses
+        self.deprecated_uses[cmd] = self.deprecated_uses.get(cmd, 0) + 1
+        if first:
+            new = P.canonical_command(cmd)
+            entry = self.dialect.enums["MAV_CMD"].get(new)
+            self.statustext(f"{P.COMMAND_NAMES[cmd]}: command id {cmd} is deprecated, send {new} "
+                            f"({entry.name if entry is not None else 'the morphogear dialect'}); "
+                            f"{cmd} is accepted for this release only", 4)
 
     def _flight_command(self, msg) -> bool:
         """Ask the supervisor about an arm/takeoff; True if it may go to the FC."""
@@ -564,7 +652,7 @@ class CompanionComponent:
         # from any heartbeat of the system, so a companion custom_mode made it report UNKNOWN or
         # RTL and skip its switch to hold before re-arming from LAND (seen in the e2e run). They
         # stay 0, as MAVSDK's own non-autopilot components send them; the state travels in
-        # system_status (coarse) and in the mg_state NAMED_VALUE_FLOAT (exact).
+        # system_status (coarse) and in MORPHOGEAR_STATUS (exact).
         st = self.supervisor.status
         if st.faults & (P.Faults.SERVO_FAULT | P.Faults.FC_LINK_LOST):
             status = mavlink.MAV_STATE_CRITICAL
@@ -598,6 +686,53 @@ class CompanionComponent:
             for leg, row in enumerate(self.joints_rad):
                 for j, q in enumerate(row):
                     self._named(f"mg_q{leg + 1}{_JOINT_LETTERS[j]}", q, boot_ms)
+
+    def status(self) -> P.CompanionStatus:
+        """What MORPHOGEAR_STATUS says now (router thread): the supervisor's state and faults,
+        the gait engine's latest tick, the measured joints and grippers while fresh, the servos'
+        latest loads, the grippers as :attr:`judge_grippers` judges them, the ground estimate."""
+        self._take_progress()
+        st = self.supervisor.status
+        body = self.executor
+        engine = getattr(getattr(body, "engine", None), "status", None)
+        fb = getattr(body, "feedback", None)
+        health = getattr(body, "health", None) or {}
+        robot = getattr(body, "robot", None)
+        nan3 = (math.nan, math.nan, math.nan)
+        joints = tuple(tuple(float(v) for v in row) for row in fb.legs_rad) if fb is not None else (nan3,) * 4
+        grippers_rad = tuple(float(v) for v in fb.grippers_rad) if fb is not None else (math.nan,) * 4
+        loads = [list(nan3) for _ in range(4)]
+        knee_loaded = [False] * 4
+        if robot is not None and health:
+            for i, leg in enumerate(robot.leg_names):
+                for j, joint in enumerate(_JOINTS):
+                    h = health.get(robot.servo(leg, joint).id)
+                    if h is not None:
+                        loads[i][j] = float(h.load_fraction)
+                knee_loaded[i] = math.isfinite(loads[i][2]) and abs(loads[i][2]) > P.FOOT_LOAD_FRACTION
+        active = [p for p in self._pending.values() if p.final_s is None and p.command in P.LONG_RUNNING]
+        pose = None
+        if self.ground_pose is not None:
+            pose, _ = self.ground_pose()
+        fresh = pose is not None and self.calibration_pose_check is not None and self.calibration_pose_check() is None
+        contacts = tuple(bool(c) for c in engine.contacts) if engine is not None else (True,) * 4
+        return P.CompanionStatus(
+            time_s=self.clock(), state=st.state, faults=st.faults,
+            motion=engine.state if engine is not None else None,
+            gait=engine.gait if engine is not None else None,
+            phase=float(engine.phase) if engine is not None else self.gait_phase,
+            cycle=int(engine.cycle) if engine is not None else 0,
+            cycles_total=int(engine.cycles_total) if engine is not None else 0,
+            walked_m=self.walked_m, command=active[0].command if active else 0,
+            progress_pct=active[0].progress if active else 0,
+            joints_rad=joints, joint_loads=tuple(tuple(r) for r in loads), grippers_rad=grippers_rad,
+            grippers=tuple(self.judge_grippers(st.grippers_closed, fb is not None)),
+            feet_in_contact=contacts, feet_loaded=tuple(knee_loaded), ground=pose, external_pose_fresh=fresh)
+
+    def _send_status(self) -> None:
+        msg = self.dialect.MAVLink_morphogear_status_message(**self.status().fields())
+        self._send(msg.pack(self.mav), msg)
+        self.status_sent += 1
 
     def _keepalive(self) -> None:
         """Re-send IN_PROGRESS for running motion commands (keeps MAVSDK waiting)."""

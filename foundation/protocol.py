@@ -4,24 +4,26 @@ This module is the single definition that the companion (decoding, :mod:`compani
 and mission scripts (encoding, :mod:`morphogear.client`) share. docs/protocol.md
 documents the same table for people.
 
-Commands are ``COMMAND_LONG`` (or ``COMMAND_INT``) addressed to target 1/191:
+Commands are ``COMMAND_LONG`` (or ``COMMAND_INT``) addressed to target 1/191. Their ids are the
+project's MAVLink dialect's (``foundation/dialect/morphogear.xml``, ``MAV_CMD_MORPHOGEAR_*``, a
+range of 61000-61099 no definition in mavlink/mavlink uses; docs/dialect.md says why):
 
 =====  ===============  ==================================================================
 id     name             params
 =====  ===============  ==================================================================
-31010  WALK             p1 distance_m (>0), p2 direction_deg, p3 gait (0 trot, 1 canter,
+61000  WALK             p1 distance_m (>0), p2 direction_deg, p3 gait (0 trot, 1 canter,
                         2 gallop, 3 canter_assisted: the canter's legs with a straight body,
                         only with rotor assist), p4 speed fraction (0/NaN = 1.0), p5 frame
                         (0/NaN body, 1 local NED: direction is a NED bearing), p6 canter plan
                         (0/NaN auto: a canter with enough rotor assist walks canter_assisted;
                         1 keep the gait as asked)
-31011  STOP_AND_STAND   p1 0 = stand in place, 1 = prepare takeoff (stance, grippers open)
-31012  TURN             p1 yaw_deg (positive clockwise from above), p2 speed fraction
-31013  ROTOR_ASSIST     p1 weight fraction carried by the rotors (NaN: the default of
+61001  STOP_AND_STAND   p1 0 = stand in place, 1 = prepare takeoff (stance, grippers open)
+61002  TURN             p1 yaw_deg (positive clockwise from above), p2 speed fraction
+61003  ROTOR_ASSIST     p1 weight fraction carried by the rotors (NaN: the default of
                         params_data/assist.toml), p2 enable (0/1); applies from the next WALK
-31014  LIMB_MOVE        p1 leg 1..4, p2 x_m, p3 y_m, p4 z_m (body frame FRD, foot target),
+61004  LIMB_MOVE        p1 leg 1..4, p2 x_m, p3 y_m, p4 z_m (body frame FRD, foot target),
                         p5 0 = return the leg to stance (p2..p4 ignored), 1 = move
-31015  CALIBRATE        hip-yaw zero calibration on four feet (the body-shift routine of
+61005  CALIBRATE        hip-yaw zero calibration on four feet (the body-shift routine of
                         companion.calibration.ROUTINE_POSES, then the fit): p1 save (0 dry
                         run: fit and report only, 1 write the params folder's calibration.toml
                         with a timestamped backup; applied at the next start), p2 hold time s
@@ -29,7 +31,7 @@ id     name             params
                         accepted standard error deg (0/NaN: 0.5). Needs the robot standing on
                         the ground, disarmed, grippers open, no fault, and a fresh external pose
                         (mocap/vision); the result goes out as STATUSTEXT lines "calibration:"
-31016  WALK_TO          walk to a point on the ground: p1 north_m, p2 east_m (local NED: the
+61006  WALK_TO          walk to a point on the ground: p1 north_m, p2 east_m (local NED: the
                         FC's LOCAL_POSITION_NED frame, which the ground estimate shares), p3 gait
                         as WALK, p4 speed fraction, p5 acceptance radius m (0/NaN: 0.05; 0.01..1),
                         p6 canter plan as WALK. Walks the straight line from where the last
@@ -38,12 +40,16 @@ id     name             params
                         walks on (at most 3 legs in all, the later ones trotting) until the estimate is within the
                         acceptance radius; FAILED with the distance left if not. Needs a ground
                         estimate (the FC says landed)
-31017  SERVO_REBOOT     p1 servo id: reboot that servo (it clears a latched hardware error; its
+61007  SERVO_REBOOT     p1 servo id: reboot that servo (it clears a latched hardware error; its
                         torque comes back on after the boot), refused while a motion runs or
                         that servo's leg carries weight (its knee's load): in the air, or the
                         leg handed to manipulation, or a gripper
 211    DO_GRIPPER       p1 gripper instance 1..4 (= leg), p2 action 0 release, 1 grab
 =====  ===============  ==================================================================
+
+The ids of the release before the dialect (31010-31017: :data:`LEGACY_COMMANDS`) are still
+accepted for one release: decoded as the new ones, acknowledged under the id they came with, and
+reported once per id and session by a STATUSTEXT naming the new id (the component counts them).
 
 Legs are numbered in params order: 1 right_front, 2 right_hind, 3 left_hind, 4 left_front.
 
@@ -70,23 +76,34 @@ from foundation.errors import MorphoGearError
 COMPANION_SYSID = 1
 COMPANION_COMPID = 191
 
-CMD_WALK = 31010          # MAV_CMD_USER_1
-CMD_STOP_AND_STAND = 31011
-CMD_TURN = 31012
-CMD_ROTOR_ASSIST = 31013
-CMD_LIMB_MOVE = 31014     # MAV_CMD_USER_5
-CMD_CALIBRATE = 31015
-CMD_WALK_TO = 31016
-CMD_SERVO_REBOOT = 31017
+# the dialect's MAV_CMD_MORPHOGEAR_* (foundation/dialect/morphogear.xml; a test holds the two equal)
+CMD_WALK = 61000
+CMD_STOP_AND_STAND = 61001
+CMD_TURN = 61002
+CMD_ROTOR_ASSIST = 61003
+CMD_LIMB_MOVE = 61004
+CMD_CALIBRATE = 61005
+CMD_WALK_TO = 61006
+CMD_SERVO_REBOOT = 61007
 CMD_DO_GRIPPER = 211      # MAV_CMD_DO_GRIPPER
-COMPANION_COMMANDS = (CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_ROTOR_ASSIST, CMD_LIMB_MOVE,
-                      CMD_CALIBRATE, CMD_WALK_TO, CMD_SERVO_REBOOT, CMD_DO_GRIPPER)
-COMMAND_NAMES = {CMD_WALK: "WALK", CMD_STOP_AND_STAND: "STOP_AND_STAND", CMD_TURN: "TURN",
-                 CMD_ROTOR_ASSIST: "ROTOR_ASSIST", CMD_LIMB_MOVE: "LIMB_MOVE",
-                 CMD_CALIBRATE: "CALIBRATE", CMD_WALK_TO: "WALK_TO", CMD_SERVO_REBOOT: "SERVO_REBOOT",
-                 CMD_DO_GRIPPER: "DO_GRIPPER"}
-LONG_RUNNING = frozenset({CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_LIMB_MOVE, CMD_CALIBRATE,
-                          CMD_WALK_TO, CMD_SERVO_REBOOT})
+DIALECT_COMMANDS = (CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_ROTOR_ASSIST, CMD_LIMB_MOVE,
+                    CMD_CALIBRATE, CMD_WALK_TO, CMD_SERVO_REBOOT)
+# deprecated: the ids before the dialect (31010-31014 are common.xml's MAV_CMD_USER_1..5, 31015-31017
+# lay in common.xml's own range); accepted for one release, old id -> new id
+LEGACY_COMMANDS = {31010 + i: cmd for i, cmd in enumerate(DIALECT_COMMANDS)}
+COMPANION_COMMANDS = (*DIALECT_COMMANDS, CMD_DO_GRIPPER, *LEGACY_COMMANDS)
+_NAMES = {CMD_WALK: "WALK", CMD_STOP_AND_STAND: "STOP_AND_STAND", CMD_TURN: "TURN",
+          CMD_ROTOR_ASSIST: "ROTOR_ASSIST", CMD_LIMB_MOVE: "LIMB_MOVE",
+          CMD_CALIBRATE: "CALIBRATE", CMD_WALK_TO: "WALK_TO", CMD_SERVO_REBOOT: "SERVO_REBOOT",
+          CMD_DO_GRIPPER: "DO_GRIPPER"}
+COMMAND_NAMES = {**_NAMES, **{old: _NAMES[new] for old, new in LEGACY_COMMANDS.items()}}
+_LONG = (CMD_WALK, CMD_STOP_AND_STAND, CMD_TURN, CMD_LIMB_MOVE, CMD_CALIBRATE, CMD_WALK_TO, CMD_SERVO_REBOOT)
+LONG_RUNNING = frozenset(_LONG) | frozenset(old for old, new in LEGACY_COMMANDS.items() if new in _LONG)
+
+
+def canonical_command(command: int) -> int:
+    """The dialect's id of ``command`` (a deprecated id maps to its new one; others unchanged)."""
+    return LEGACY_COMMANDS.get(command, command)
 CALIBRATION_TEXT = "calibration: "   # prefix of the STATUSTEXT lines that carry CALIBRATE's result
 # ends CALIBRATE's FAILED reason when the data, not the robot, was at fault (too noisy a fit, too
 # few still holds): the same routine again may do (``morphogear calibrate --robot --retries``)
@@ -118,7 +135,7 @@ DUPLICATE_WINDOW_S = 1.6     # MAVSDK retries 3 x 0.5 s: an identical latest com
 # about 3 s after. Within this long after its final ack, an identical command that is still the
 # sender's latest companion command is answered with the same result and not run again.
 DUPLICATE_AFTER_FINAL_S = 5.0
-# param7 of the companion's own commands (31010-31016) may carry a request id (a whole number,
+# param7 of the companion's own commands (all but DO_GRIPPER) may carry a request id (a whole number,
 # 0 or NaN = none) that a sender keeps for the retries of one command: an identical command with the
 # same nonzero id is a retry up to this long after its final ack (MAVSDK 4's mavlink_direct
 # waits ~10 s for a final ack it missed, then gives up without resending); a new id is a new
@@ -281,6 +298,129 @@ Request = (WalkRequest | WalkToRequest | StopAndStandRequest | TurnRequest | Rot
            | LimbMoveRequest | GripperRequest | CalibrateRequest | ServoRebootRequest)
 
 
+# ---------------------------------------------------------------------------------------------
+# MORPHOGEAR_STATUS (the dialect's status message, id 61000)
+
+STATUS_RATE_HZ = 5.0            # MORPHOGEAR_STATUS, the companion's default rate
+NAMED_VALUES_RATE_HZ = 1.0      # the NAMED_VALUE_FLOATs' default rate (0: off)
+# MORPHOGEAR_MOTION: the gait engine's states, in the enum's order (modes.walk.commands.GaitOutput.state)
+MOTIONS = ("standing", "starting", "walking", "stopping", "moving", "halted", "limb_moving", "limb")
+UINT8_NONE = 255                # gait / motion: none, or a state the dialect does not name
+LOAD_UNKNOWN = 32767            # joint_load: INT16_MAX, the servo's load not read yet
+ESTIMATE_RUNNING = 1            # MORPHOGEAR_ESTIMATE_FLAGS
+ESTIMATE_EXTERNAL_FRESH = 2
+# a foot carries weight when its knee servo's |load| is above this share of the servo's maximum
+# (the leg loop's touchdown threshold, companion.leg_loop.body.Body's load_threshold)
+FOOT_LOAD_FRACTION = 0.08
+
+
+def _mask(bits: tuple[bool, ...]) -> int:
+    return sum(1 << i for i, b in enumerate(bits) if b)
+
+
+def _nan(v) -> float:
+    """A field value as a float; None (how MAVSDK's JSON carries NaN) is NaN."""
+    return math.nan if v is None else float(v)
+
+
+@dataclass(frozen=True)
+class CompanionStatus:
+    """One MORPHOGEAR_STATUS, in SI units: what the companion publishes about itself.
+
+    Joints are (4, 3): legs in params order, hip yaw, hip pitch, knee; NaN where not known.
+    """
+
+    time_s: float                                   # the companion's monotonic clock (ms on the wire, wraps at 2^32 ms)
+    state: SupervisorState
+    faults: Faults
+    motion: str | None                              # a MOTIONS name, None: one the dialect does not name
+    gait: str | None                                # a GAITS name, None: no gait
+    phase: float                                    # 0..1
+    cycle: int
+    cycles_total: int
+    walked_m: float
+    command: int                                    # running long-running command's id, 0: none
+    progress_pct: int
+    joints_rad: tuple[tuple[float, float, float], ...]
+    joint_loads: tuple[tuple[float, float, float], ...]   # signed fraction of the servo's maximum
+    grippers_rad: tuple[float, float, float, float]
+    grippers: tuple[GripperState, GripperState, GripperState, GripperState]
+    feet_in_contact: tuple[bool, bool, bool, bool]  # planned stance
+    feet_loaded: tuple[bool, bool, bool, bool]      # knee load says the foot carries weight
+    ground: GroundPose | None                       # None: no ground estimate running
+    external_pose_fresh: bool
+
+    def fields(self) -> dict:
+        """The message's fields by their dialect names (what the generated encoder takes).
+
+        Raises:
+            ValueError: a value the message cannot carry (a load beyond +-32 of the maximum, a
+                negative count), never clipped.
+        """
+        def load(v: float) -> int:
+            if not math.isfinite(v):
+                return LOAD_UNKNOWN
+            d = round(v * 1000.0)
+            if not -32767 <= d < LOAD_UNKNOWN:
+                raise ValueError(f"servo load {v:g} of its maximum does not fit MORPHOGEAR_STATUS.joint_load")
+            return int(d)
+
+        g = self.ground
+        return {
+            "time_boot_ms": int(round(self.time_s * 1000.0)) & 0xFFFFFFFF,
+            "state": int(self.state), "faults": int(self.faults),
+            "motion": MOTIONS.index(self.motion) if self.motion in MOTIONS else UINT8_NONE,
+            "gait": GAITS.index(self.gait) if self.gait in GAITS else UINT8_NONE,
+            "phase": float(self.phase), "cycle": int(self.cycle), "cycles_total": int(self.cycles_total),
+            "walked": float(self.walked_m), "command": int(self.command), "progress": int(self.progress_pct),
+            "joint_position": [float(q) for leg in self.joints_rad for q in leg],
+            "joint_load": [load(v) for leg in self.joint_loads for v in leg],
+            "gripper_position": [float(q) for q in self.grippers_rad],
+            "gripper_state": [int(s) for s in self.grippers],
+            "foot_contact": _mask(self.feet_in_contact), "foot_loaded": _mask(self.feet_loaded),
+            "ground_north": g.north_m if g else math.nan, "ground_east": g.east_m if g else math.nan,
+            "ground_yaw": g.yaw_rad if g else math.nan,
+            "ground_sigma": g.sigma_m if g and math.isfinite(g.sigma_m) else math.nan,
+            "estimate_flags": (ESTIMATE_RUNNING if g else 0) | (ESTIMATE_EXTERNAL_FRESH if self.external_pose_fresh else 0),
+        }
+
+    @classmethod
+    def from_fields(cls, f) -> CompanionStatus:
+        """From a decoded message's fields: a pymavlink message's ``to_dict()`` or MAVSDK
+        ``mavlink_direct``'s JSON (where NaN arrives as null).
+
+        Raises:
+            ProtocolError: a field missing, or a state or gripper value the dialect does not define.
+        """
+        try:
+            q = [_nan(v) for v in f["joint_position"]]
+            loads = [math.nan if v is None or int(v) == LOAD_UNKNOWN else int(v) / 1000.0 for v in f["joint_load"]]
+            flags, contact, loaded = int(f["estimate_flags"]), int(f["foot_contact"]), int(f["foot_loaded"])
+            motion, gait = int(f["motion"]), int(f["gait"])
+            ground = None
+            if flags & ESTIMATE_RUNNING:
+                sigma = _nan(f["ground_sigma"])
+                ground = GroundPose(_nan(f["ground_north"]), _nan(f["ground_east"]), _nan(f["ground_yaw"]),
+                                    sigma if math.isfinite(sigma) else math.inf)
+            return cls(time_s=int(f["time_boot_ms"]) / 1000.0, state=SupervisorState(int(f["state"])),
+                       faults=Faults(int(f["faults"])),
+                       motion=MOTIONS[motion] if motion < len(MOTIONS) else None,
+                       gait=GAITS[gait] if gait < len(GAITS) else None,
+                       phase=_nan(f["phase"]), cycle=int(f["cycle"]), cycles_total=int(f["cycles_total"]),
+                       walked_m=_nan(f["walked"]), command=int(f["command"]), progress_pct=int(f["progress"]),
+                       joints_rad=tuple(tuple(q[3 * i:3 * i + 3]) for i in range(4)),
+                       joint_loads=tuple(tuple(loads[3 * i:3 * i + 3]) for i in range(4)),
+                       grippers_rad=tuple(_nan(v) for v in f["gripper_position"]),
+                       grippers=tuple(GripperState(int(v)) for v in f["gripper_state"]),
+                       feet_in_contact=tuple(bool(contact >> i & 1) for i in range(4)),
+                       feet_loaded=tuple(bool(loaded >> i & 1) for i in range(4)),
+                       ground=ground, external_pose_fresh=bool(flags & ESTIMATE_EXTERNAL_FRESH))
+        except KeyError as exc:
+            raise ProtocolError(MavResult.FAILED, f"MORPHOGEAR_STATUS without field {exc}") from None
+        except ValueError as exc:
+            raise ProtocolError(MavResult.FAILED, f"MORPHOGEAR_STATUS: {exc}") from None
+
+
 def _finite(name: str, value: float) -> float:
     if not math.isfinite(value):
         raise ProtocolError(MavResult.DENIED, f"{name} must be a finite number, got {value!r}")
@@ -312,7 +452,8 @@ def _speed(value: float) -> float:
 
 
 def decode_command(command: int, params: tuple[float, ...]) -> Request:
-    """Turn a command id and its 7 params into a typed request.
+    """Turn a command id and its 7 params into a typed request (a deprecated id,
+    :data:`LEGACY_COMMANDS`, decodes as its new one).
 
     Raises:
         ProtocolError: UNSUPPORTED for an id the companion does not know, DENIED (with the
@@ -322,6 +463,7 @@ def decode_command(command: int, params: tuple[float, ...]) -> Request:
     if len(params) != 7:
         raise ProtocolError(MavResult.DENIED, f"expected 7 params, got {len(params)}")
     p1, p2, p3, p4, p5, _p6, p7 = (float(p) for p in params)
+    command = canonical_command(int(command))
     if command != CMD_DO_GRIPPER and command in COMPANION_COMMANDS and p7 != 0.0 and not math.isnan(p7) \
             and not (p7.is_integer() and 0 < p7 < MAX_REQUEST_ID):
         raise ProtocolError(MavResult.DENIED, f"request id (param7) {p7:g} is not a whole number "

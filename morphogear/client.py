@@ -1,8 +1,9 @@
 """Client helper for MAVSDK mission scripts: the companion's commands as awaitable calls.
 
 Built on MAVSDK 4.x's own ``mavlink_direct`` plugin (``send_command`` retries, waits through
-``IN_PROGRESS`` acks for the final one; ``subscribe_message`` streams the companion's
-STATUSTEXT and NAMED_VALUE_FLOAT)::
+``IN_PROGRESS`` acks for the final one; ``subscribe_message`` streams the companion's STATUSTEXT
+and its MORPHOGEAR_STATUS, which MAVSDK decodes once the client has loaded the project's
+dialect, ``foundation/dialect/morphogear.xml``, with ``load_custom_xml``)::
 
     from mavsdk.asyncio import Mavsdk, Configuration, ComponentType
     from morphogear.client import MorphoGearClient
@@ -19,6 +20,11 @@ back ACCEPTED. Otherwise it raises :class:`CommandDenied` (refused: a guard or b
 parameters), :class:`CommandFailed` (started but aborted), :class:`CommandCancelled`
 (superseded or stopped) or :class:`CommandUnsupported`, each carrying the companion's
 STATUSTEXT reason, or :class:`CompanionTimeout` when no final ack arrived.
+
+The commands go out under the dialect's ids (``MAV_CMD_MORPHOGEAR_*``, 61000-61007). The
+companion's state is read from MORPHOGEAR_STATUS only (:attr:`MorphoGearClient.status`): it sends
+one at 5 Hz whatever else it publishes, so the NAMED_VALUE_FLOATs (kept for ground stations
+without the dialect, at 1 Hz) are not read.
 """
 
 from __future__ import annotations
@@ -32,9 +38,10 @@ import random
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkDirectResult, MavlinkMessage
 
+from foundation import dialect
 from foundation import protocol as P
 from foundation.errors import MorphoGearError
-from foundation.protocol import MavResult, SupervisorState
+from foundation.protocol import CompanionStatus, MavResult, SupervisorState
 
 REASON_WAIT_S = 0.5      # how long to wait for the STATUSTEXT reason after a refusal
 
@@ -71,6 +78,17 @@ class CompanionTimeout(CompanionCommandError):
     """No final ack arrived (the companion is not there, or stopped answering)."""
 
 
+def dialect_messages_xml() -> str:
+    """The dialect's own definitions (enums and MORPHOGEAR_STATUS) without its ``<include>``:
+    MAVSDK already knows the standard messages, and ``load_custom_xml`` takes the text, not a
+    folder where the included files could be found."""
+    text = dialect.xml_text()
+    tag = f"<include>{dialect.INCLUDE}</include>"
+    if tag not in text:
+        raise MorphoGearError(f"{dialect.XML_PATH}: expected {tag}")
+    return text.replace(tag, "")
+
+
 _ERRORS = {MavResult.DENIED: CommandDenied, MavResult.TEMPORARILY_REJECTED: CommandDenied,
            MavResult.FAILED: CommandFailed, MavResult.CANCELLED: CommandCancelled,
            MavResult.UNSUPPORTED: CommandUnsupported}
@@ -93,7 +111,8 @@ class MorphoGearClient:
         self.compid = compid
         self._direct: MavlinkDirectAsync | None = None
         self._tasks: list[asyncio.Task] = []
-        self.values: dict[str, float] = {}        # latest NAMED_VALUE_FLOAT of the companion
+        self.status: CompanionStatus | None = None   # the companion's latest MORPHOGEAR_STATUS
+        self.statuses_received = 0
         self.texts: list[str] = []                # STATUSTEXTs of the companion, reassembled
         self._texts = P.StatusTextAssembler()
         self._changed: asyncio.Condition | None = None
@@ -103,7 +122,11 @@ class MorphoGearClient:
     async def __aenter__(self) -> MorphoGearClient:
         self._direct = MavlinkDirectAsync(self._system)
         self._changed = asyncio.Condition()
-        for name in ("STATUSTEXT", "NAMED_VALUE_FLOAT"):
+        try:
+            await self._direct.load_custom_xml(dialect_messages_xml())
+        except MavlinkDirectError as exc:
+            raise MorphoGearError(f"MAVSDK did not take the morphogear dialect: {exc}") from exc
+        for name in ("STATUSTEXT", "MORPHOGEAR_STATUS"):
             self._tasks.append(asyncio.create_task(self._listen(name)))
         await asyncio.sleep(0)
         return self
@@ -131,7 +154,8 @@ class MorphoGearClient:
                 self.texts.append(text)
                 del self.texts[:-200]
             else:
-                self.values[fields["name"].rstrip("\0")] = float(fields["value"])
+                self.status = CompanionStatus.from_fields(fields)
+                self.statuses_received += 1
             async with self._changed:
                 self._changed.notify_all()
 
@@ -140,9 +164,8 @@ class MorphoGearClient:
 
     @property
     def state(self) -> SupervisorState | None:
-        """The companion's supervisor state from its latest ``mg_state`` (None before one)."""
-        v = self.values.get(P.NV_STATE)
-        return SupervisorState(int(v)) if v is not None else None
+        """The companion's supervisor state from its latest MORPHOGEAR_STATUS (None before one)."""
+        return self.status.state if self.status is not None else None
 
     async def wait_for_state(self, state: SupervisorState, timeout_s: float = 10.0) -> None:
         """Wait until the companion reports ``state``. Raises TimeoutError."""
@@ -172,14 +195,13 @@ class MorphoGearClient:
 
     async def ground_pose(self, timeout_s: float = 5.0) -> tuple[float, float, float]:
         """(north m, east m, yaw rad), local NED, from the companion's ground estimate (its
-        ``mg_pos_n``/``mg_pos_e``/``mg_pos_yaw`` values). Raises TimeoutError before the first."""
-        names = ("mg_pos_n", "mg_pos_e", "mg_pos_yaw")
-
+        MORPHOGEAR_STATUS). Raises TimeoutError while no status carries one."""
         async def known():
             async with self._changed:
-                await self._changed.wait_for(lambda: all(n in self.values for n in names))
+                await self._changed.wait_for(lambda: self.status is not None and self.status.ground is not None)
         await asyncio.wait_for(known(), timeout_s)
-        return tuple(self.values[n] for n in names)
+        g = self.status.ground
+        return g.north_m, g.east_m, g.yaw_rad
 
     async def walk_to(self, north_m: float, east_m: float, gait: str = "trot", speed_fraction: float = 1.0,
                       accept_m: float = P.WALK_TO_ACCEPT_M, as_asked: bool = False) -> None:

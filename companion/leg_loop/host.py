@@ -108,6 +108,7 @@ class LoopHost:
         body.joint_listeners.append(lambda t, legs, contacts: self._samples.append((t, legs.copy(), contacts.copy())))
         body.tick_listeners.append(self._after_tick)
         self._last_feedback = None
+        self._health_sent: dict = {}            # servo id -> the ServoHealth last sent
         self._pct = None
         self._last_heard = clock()
         self._silent = False                    # the watchdog has the legs in stance
@@ -204,10 +205,12 @@ class LoopHost:
                                   lateness_p99_ms=p99, lateness_max_ms=mx, lateness_samples=n,
                                   duration_p50_ms=d50, duration_p99_ms=d99, duration_max_ms=dmx)
         progress, self.reporter.progress_now = self.reporter.progress_now, None
+        health = tuple(h for sid, h in body._health_latest.items() if self._health_sent.get(sid) is not h)
+        self._health_sent.update((h.servo_id, h) for h in health)
         self._send(M.Tick(time_s=self.clock(), engine=eng.status, trim=eng.trim_status,
                           walk_direction_rad=eng.walk_direction_rad, limb_leg=eng.limb_leg, feedback=fresh,
                           joint_samples=samples, progress=progress, routine_clock=body.routine_clock,
-                          counters=counters))
+                          counters=counters, health=health))
         self.sent_ticks += 1
         self._watchdog()
 

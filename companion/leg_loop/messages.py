@@ -130,6 +130,7 @@ class Tick:
     progress: tuple[int, float] | None = None   # (token, fraction) of the running motion
     routine_clock: tuple[int, float] | None = None
     counters: LoopCounters = field(default_factory=LoopCounters)
+    health: tuple = ()                      # ServoHealth read since the last Tick (one servo per health read)
 
 
 @dataclass(frozen=True)

@@ -127,6 +127,7 @@ class BodyProxy:
         self._feedback = None
         self.routine_clock: tuple[int, float] | None = None
         self.stats = LoopStats()
+        self.health: dict = {}          # servo id -> its latest ServoHealth (voltage, temperature, load)
         self.startup_note = ""
         self.startup_offset_m = 0.0
         self.started: M.Started | None = None
@@ -265,6 +266,8 @@ class BodyProxy:
                 self._feedback = msg.feedback
             self.routine_clock = msg.routine_clock
             self.stats = LoopStats(**msg.counters.__dict__)
+            for h in msg.health:
+                self.health[h.servo_id] = h
             for sample in msg.joint_samples:
                 for listener in self.joint_listeners:
                     listener(*sample)

@@ -147,7 +147,7 @@ async def calibrate_attempts(mg, args, t0: float) -> list[str] | None:
     import asyncio
     import time
 
-    from foundation.protocol import CALIBRATION_RETRYABLE, NV_PROGRESS
+    from foundation.protocol import CALIBRATION_RETRYABLE
     from morphogear.client import CompanionCommandError
 
     for attempt in range(args.retries + 1):
@@ -158,7 +158,7 @@ async def calibrate_attempts(mg, args, t0: float) -> list[str] | None:
         last = -1
         while not task.done():
             await asyncio.wait({task}, timeout=2.0)
-            pct = int(mg.values.get(NV_PROGRESS, 0))
+            pct = mg.status.progress_pct if mg.status is not None else 0
             if not task.done() and pct != last:
                 print(f"  {time.monotonic() - t0:5.1f} s  {pct:3d} %", flush=True)
                 last = pct

@@ -53,12 +53,12 @@ async def watch(telemetry, samples: list, stop: asyncio.Event) -> None:
 
 async def attitude(telemetry, legs, out: list, stop: asyncio.Event) -> None:
     """Roll and pitch (deg) from the FC's ATTITUDE stream while the legs are under way
-    (the companion's ``mg_walked`` above 1 cm: the spin-up and the last stand are left out)."""
+    (the companion's walked distance above 1 cm: the spin-up and the last stand are left out)."""
     async for a in telemetry.subscribe_attitude_euler():
         if stop.is_set():
             break
-        walked = legs.values.get("mg_walked", 0.0)
-        if 0.01 < walked and legs.values.get("mg_prog", 0.0) < 100:
+        st = legs.status
+        if st is not None and 0.01 < st.walked_m and st.progress_pct < 100:
             out.append((a.roll_deg, a.pitch_deg))
 
 
@@ -77,8 +77,8 @@ async def track(telemetry, legs, out: list, stop: asyncio.Event) -> None:
         async for pv in telemetry.subscribe_position_velocity_ned():
             if stop.is_set():
                 break
-            walked = legs.values.get("mg_walked", 0.0)
-            if 0.01 < walked and legs.values.get("mg_prog", 0.0) < 100 and heading["deg"] is not None:
+            st = legs.status
+            if st is not None and 0.01 < st.walked_m and st.progress_pct < 100 and heading["deg"] is not None:
                 out.append((pv.position.north_m, pv.position.east_m, heading["deg"]))
     finally:
         task.cancel()
@@ -154,7 +154,7 @@ async def run(connection: str, assist: float, distance_m: float, plan: str = "au
             peak_a = max((s[2] for s in samples if s[2] == s[2]), default=float("nan"))
             modes = sorted({s[1] for s in armed})
             say(f"walk {'completed' if ok else 'FAILED'} in {walk_s:.1f} s; walked "
-                f"{legs.values.get('mg_walked', float('nan')):.2f} m (companion's count)")
+                f"{legs.status.walked_m if legs.status else float('nan'):.2f} m (companion's count)")
             say(f"FC armed in {len(armed)} of {len(samples)} samples, flight modes while armed: {modes} "
                 "(MAVSDK has no name for ArduPilot's GUIDED_NOGPS); "
                 f"peak battery current {peak_a:.1f} A (idle 1 A, hover 34 A)")

@@ -1,4 +1,4 @@
-"""CALIBRATE (31015): decoding, the supervisor's guards and aborts, the component's external-pose
+"""CALIBRATE (61005; 31015 before the dialect): decoding, the supervisor's guards and aborts, the component's external-pose
 refusal, the body's routine and the onboard calibrator's failures (nothing written).
 
 The whole path on real processes is tests/e2e/test_calibrate_robot.py.

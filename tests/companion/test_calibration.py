@@ -208,11 +208,11 @@ def test_params_show_includes_the_calibration_and_the_estimator():
 
 
 class _FakeCalibrator:
-    """A MorphoGearClient's calibrate/values, answering from a script of outcomes."""
+    """A MorphoGearClient's calibrate/status, answering from a script of outcomes."""
 
     def __init__(self, outcomes):
         self.outcomes = list(outcomes)
-        self.values = {}
+        self.status = None
         self.calls = []
 
     async def calibrate(self, **kw):

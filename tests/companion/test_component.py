@@ -122,7 +122,7 @@ def rig(tmp_path):
     router = Router()
     tlog = TlogWriter(tmp_path / "session.tlog", flush_every=1)
     comp = CompanionComponent(Supervisor(SupervisorConfig()), executor, fc_timeout_s=0.5,
-                              telemetry_rate_hz=10)
+                              named_values_rate_hz=10)
     try:
         fc.start()
         router.add_endpoint("fc", f"tcp:127.0.0.1:{fc.port}")

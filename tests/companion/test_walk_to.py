@@ -1,4 +1,4 @@
-"""WALK_TO (31016): decoding, and the supervisor's legs toward a point on the ground."""
+"""WALK_TO (61006; 31016 before the dialect): decoding, and the supervisor's legs toward a point on the ground."""
 
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ def gaits(acts):
 def test_walk_to_round_trips_and_defaults():
     req = WalkToRequest(1.5, -0.25, "gallop", 0.8, 0.03, P.PLAN_AS_ASKED)
     cmd, params = P.encode_request(req)
-    assert cmd == P.CMD_WALK_TO == 31016
+    assert cmd == P.CMD_WALK_TO == 61006
     assert P.decode_command(cmd, params) == req
     d = P.decode_command(P.CMD_WALK_TO, (1.0, 2.0, 0.0, math.nan, math.nan, math.nan, 0.0))
     assert (d.accept_m, d.speed_fraction, d.gait, d.plan) == (P.WALK_TO_ACCEPT_M, 1.0, "trot", P.PLAN_AUTO)

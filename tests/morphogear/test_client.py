@@ -20,6 +20,7 @@ from mavsdk.asyncio.plugins.gripper import GripperAsync, GripperError
 from companion.component import CompanionComponent
 from companion.router import Router
 from companion.supervisor import MoveLimb, SetGripper, StartGait, StartTurn, StopGait, Supervisor
+from foundation import protocol as P
 from foundation.protocol import MavResult, SupervisorState
 from morphogear.client import CommandCancelled, CommandDenied, CommandFailed, MorphoGearClient
 from tests.companion.fake_fc import FakeFc
@@ -68,7 +69,7 @@ def free_udp_port() -> int:
 def vehicle():
     fc, executor, router = FakeFc(ack_commands=True), AutoExecutor(), Router()
     fc.custom_mode = 4                                # GUIDED
-    comp = CompanionComponent(Supervisor(), executor, telemetry_rate_hz=10)
+    comp = CompanionComponent(Supervisor(), executor, named_values_rate_hz=10)
     executor.comp = comp
     port = free_udp_port()
     try:
@@ -123,7 +124,7 @@ def test_each_command_carries_its_own_request_id(vehicle):
 
     def capture(frame):
         for m in parser.parse_buffer(frame) or []:
-            if m.get_type() == "COMMAND_LONG" and m.command == 31010:
+            if m.get_type() == "COMMAND_LONG" and m.command == P.CMD_WALK:
                 walks.append(m.param7)
     comp.router.frame_hooks.append(capture)
 
@@ -228,7 +229,7 @@ def test_flight_through_the_companion_with_the_fc_stub():
     server = RealTimeServer(SimLoop(FlightController(veh, FcParams.load(), robot=robot), veh),
                             ["tcp:127.0.0.1:0"])
     router = Router()
-    comp = CompanionComponent(Supervisor(), telemetry_rate_hz=10)
+    comp = CompanionComponent(Supervisor(), named_values_rate_hz=10)
     port = free_udp_port()
     try:
         server.start()
