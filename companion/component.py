@@ -236,6 +236,7 @@ class CompanionComponent:
         # that ends each of its legs (MotionDone.pose); None: WALK_TO is refused (no estimator)
         self.ground_pose: Callable[[], tuple[P.GroundPose | None, str | None]] | None = None
         self.sent_statustexts: list[str] = []     # last few, for diagnostics
+        self.text_listeners: list[Callable[[str, int], None]] = []   # (text, severity) of every STATUSTEXT sent
         self._refusal_text_s: dict[tuple[str, str], float] = {}
         self.refusals_unreported = 0
         # SETUP_SIGNING to 1/191 sets this endpoint's key, once, if it comes from one of these
@@ -634,6 +635,8 @@ class CompanionComponent:
     def statustext(self, text: str, severity: int = 6) -> None:
         """Send ``text`` as STATUSTEXT; longer than 50 characters goes in chunks (MAVLink 2 id)."""
         self.sent_statustexts = (self.sent_statustexts + [text])[-20:]
+        for listener in self.text_listeners:
+            listener(text, severity)
         raw = text.encode("utf-8")
         if len(raw) <= STATUSTEXT_CHUNK:
             msg = self.mav.statustext_encode(severity, raw, 0, 0)

@@ -65,14 +65,15 @@ class TlogWriter:
         self.close()
 
 
-def read_tlog(path: str | os.PathLike[str]) -> Iterator[tuple[float, object]]:
-    """Yield (time_s, message) for every frame of a ``.tlog`` (our own reader, for checks).
+def read_tlog(path: str | os.PathLike[str], dialect=mavlink) -> Iterator[tuple[float, object]]:
+    """Yield (time_s, message) for every frame of a ``.tlog`` (our own reader, for checks),
+    decoded with ``dialect`` (a generated pymavlink module; ardupilotmega by default).
 
     Raises:
         ValueError: the file is truncated or a frame does not parse.
     """
     data = Path(path).read_bytes()
-    parser = mavlink.MAVLink(None)
+    parser = dialect.MAVLink(None)
     parser.robust_parsing = True
     i = 0
     while i < len(data):

@@ -32,10 +32,12 @@ COMMAND_MODULES = (
     "morphogear.commands.calibrate_cmd",
     "morphogear.commands.examples_cmd",
     "morphogear.commands.results_cmd",
+    "morphogear.commands.log_cmd",
+    "morphogear.commands.dialect_cmd",
 )
 
-# Modules that only the [sim] extra installs: the MuJoCo world, the plots, the GIF writer.
-EXTRA_OF_MODULE = {"mujoco": "sim", "matplotlib": "sim", "PIL": "sim"}
+# Modules that only an extra installs: [sim] the MuJoCo world, the plots, the GIF writer; [foxglove] the view.
+EXTRA_OF_MODULE = {"mujoco": "sim", "matplotlib": "sim", "PIL": "sim", "foxglove": "foxglove"}
 
 
 def package_version() -> str:

@@ -77,6 +77,9 @@ def test_the_wheel_carries_the_params_the_examples_and_the_extras(wheel):
     assert {"robot.toml", "gait.toml", "fc_defaults.parm"} <= set(params)
     assert not [n for n in params if f"foundation/params_data/{n}" not in names]
     assert not [p.name for p in example_files() if f"morphogear/examples/{p.name}" not in names]
+    assert {"foundation/dialect/morphogear.xml", "companion/foxglove_layout.json"} <= names
+    assert not [n for n in names if n.startswith("foundation/dialect/") and n.endswith(".py")
+                and not n.endswith("__init__.py")]                    # generated on first use, not shipped
     assert "morphogear = morphogear.cli:main" in entry_points
     assert meta["Version"] == version
     assert sorted(meta.get_all("Provides-Extra")) == sorted(EXTRAS)
@@ -91,6 +94,7 @@ def test_the_wheel_carries_the_params_the_examples_and_the_extras(wheel):
     assert not core & {"mujoco", "matplotlib", "pillow", "mavproxy", "pytest"}
     assert {"mujoco", "matplotlib", "pillow"} <= names_for("sim")
     assert names_for("mavproxy") == {"mavproxy"}
+    assert names_for("foxglove") == {"foxglove-sdk"} and "foxglove-sdk" not in core
     assert "mavproxy" not in names_for("test")
 
 
@@ -131,6 +135,20 @@ def test_the_installed_wheel_runs_from_another_folder(robot_install):
     assert r.returncode == 0 and str(robot_install["venv"].resolve()) in r.stdout, r.stdout + r.stderr
     r = _run(robot_install, "python", "-m", "morphogear.examples.land_and_walk", "--help")
     assert r.returncode == 0 and "--connection" in r.stdout, r.stderr
+
+
+def test_the_installed_wheel_generates_its_dialect(robot_install, tmp_path):
+    """The dialect's library is made from the installed XML on first use, into the cache."""
+    cache = tmp_path / "cache"
+    probe = ("from foundation import dialect; m = dialect.module(); "
+             "print(dialect.XML_PATH); print(m.__file__); print(m.MAVLINK_MSG_ID_MORPHOGEAR_STATUS)")
+    bin_dir = robot_install["venv"] / "bin"
+    r = subprocess.run([str(bin_dir / "python"), "-c", probe], cwd=robot_install["cwd"], capture_output=True,
+                       text=True, timeout=120, env=_clean_env(MORPHOGEAR_CACHE_DIR=str(cache)))
+    assert r.returncode == 0, r.stderr
+    xml, lib, msg_id = r.stdout.split()
+    assert Path(xml).is_relative_to(robot_install["venv"].resolve()) and Path(lib).parent == cache
+    assert msg_id == "61000"
 
 
 def test_the_robot_install_has_no_simulation_modules_and_runs_the_companion(robot_install):
@@ -222,7 +240,8 @@ ALLOWED = {
     "foundation": ("core",),
     "modes": ("core",),
     "companion": ("core",),
-    "morphogear": ("core", "sim"),            # the CLI's simulation commands; the blocker test checks the rest
+    "companion/foxglove_view.py": ("core", "foxglove"),   # --foxglove / --mcap, imported only then
+    "morphogear": ("core", "sim", "foxglove"),  # the CLI's simulation and Foxglove commands; the blocker test checks the rest
     "morphogear/client.py": ("core",),        # the off-board helpers a mission script imports
     "morphogear/mission.py": ("core",),
     "morphogear/examples": ("core",),

@@ -6,7 +6,9 @@ import argparse
 import signal
 import threading
 import time
+from pathlib import Path
 
+from foundation import protocol as P
 from morphogear.commands.common import add_params_option, params_dir_of
 
 
@@ -84,7 +86,43 @@ def register(sub) -> None:
                         "the body's own tick)")
     p.add_argument("--leg-loop-cpu", type=int, metavar="N", default=None,
                    help="pin the leg loop's process to CPU N (default: the OS decides)")
+    p.add_argument("--status-rate", type=_rate(False), metavar="HZ", default=P.STATUS_RATE_HZ,
+                   help="MORPHOGEAR_STATUS (the morphogear dialect's status message: docs/dialect.md) per second")
+    p.add_argument("--named-values", type=_rate(True), metavar="RATE", default=P.NAMED_VALUES_RATE_HZ,
+                   help="the NAMED_VALUE_FLOATs mg_state, mg_q1y, mg_pos_n ... per second, for ground stations "
+                        "without the dialect (QGroundControl shows them); 0: none")
+    p.add_argument("--foxglove", type=_port, nargs="?", const=DEFAULT_FOXGLOVE_PORT, metavar="PORT", default=None,
+                   help=f"serve a live Foxglove view on ws://HOST:PORT (PORT {DEFAULT_FOXGLOVE_PORT} if not given; 0: a "
+                        "free one): the body and legs in 3D, joints, feet, gait, state, battery, faults "
+                        "(docs/foxglove.md); needs the [foxglove] extra (default: no view)")
+    p.add_argument("--foxglove-host", metavar="HOST", default="127.0.0.1",
+                   help="the address the Foxglove view binds (0.0.0.0: every interface)")
+    p.add_argument("--mcap", metavar="FILE", default=None,
+                   help="record the Foxglove view's channels into this new MCAP file (default: no recording)")
+    p.add_argument("--view-rate", type=float, metavar="HZ", default=20.0,
+                   help="frames per second of the Foxglove view and the MCAP recording")
     p.set_defaults(func=run)
+
+
+DEFAULT_FOXGLOVE_PORT = 8765    # companion.foxglove_view.DEFAULT_PORT (that module needs the extra), Foxglove's own
+
+
+def _rate(zero_ok: bool):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (v >= 0 if zero_ok else v > 0) or v > 200 or v != v:
+            raise argparse.ArgumentTypeError(f"{text} Hz is outside {'0' if zero_ok else '(0'}..200]")
+        return v
+    return parse
+
+
+def _port(text: str) -> int:
+    if not text.isdigit() or not 0 <= int(text) < 65536:
+        raise argparse.ArgumentTypeError(f"not a port number (0..65535): {text!r}")
+    return int(text)
 
 
 def _spin_us(text: str) -> float:
@@ -112,14 +150,50 @@ def loop_report(app) -> str:
             f"tick p50 {st.duration_p50_ms:.2f} ms p99 {st.duration_p99_ms:.2f} ms")
 
 
+def view_layout_path():
+    from companion.foxglove_view import LAYOUT_PATH
+
+    return LAYOUT_PATH
+
+
+class _view:
+    """The Foxglove view of an open app, if asked for (closed before the app: the recording ends
+    whole while the router still runs)."""
+
+    def __init__(self, app, args):
+        self.app, self.args, self.view = app, args, None
+
+    def __enter__(self):
+        a = self.args
+        self.app.component.set_publication_rates(a.status_rate, a.named_values)
+        if a.foxglove is None and a.mcap is None:
+            return None
+        from companion.foxglove_view import FoxgloveView
+
+        self.view = FoxgloveView(self.app.component, self.app.router, self.app.robot, port=a.foxglove,
+                                 host=a.foxglove_host, mcap_path=Path(a.mcap) if a.mcap else None,
+                                 rate_hz=a.view_rate, loop_stats=lambda: self.app.body.stats.deadline_misses)
+        return self.view
+
+    def __exit__(self, *exc):
+        if self.view is not None:
+            self.view.close()
+
+
 def _opt(v: str | None) -> str | None:
     return None if v is None or v.lower() == "none" else v
 
 
 def run(args) -> int:
-    from pathlib import Path
-
     from companion.app import CompanionApp, CompanionConfig
+    from morphogear.commands.common import require_modules
+
+    view_wanted = args.foxglove is not None or args.mcap is not None
+    if view_wanted:
+        require_modules("foxglove")          # the [foxglove] extra, before anything opens
+        if args.mcap is not None and Path(args.mcap).exists():
+            from companion.foxglove_view import ViewError
+            raise ViewError(f"{args.mcap}: exists (an MCAP recording is never overwritten)")
 
     latency = args.servo_latency_ms
     if latency is None:
@@ -142,8 +216,15 @@ def run(args) -> int:
                           leg_loop=args.leg_loop, leg_loop_cpu=args.leg_loop_cpu)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with CompanionApp(cfg) as app:
+    with CompanionApp(cfg) as app, _view(app, args) as view:
         print(f"companion 1/191 up: FC {cfg.fc}, servos {cfg.servos} ({app.startup_note})", flush=True)
+        print(f"  MORPHOGEAR_STATUS at {args.status_rate:g} Hz, NAMED_VALUE_FLOAT "
+              f"{f'at {args.named_values:g} Hz' if args.named_values else 'off'}", flush=True)
+        if view is not None:
+            if view.port is not None:
+                print(f"  foxglove: ws://{args.foxglove_host}:{view.port} (layout {view_layout_path()})", flush=True)
+            if view.mcap_path is not None:
+                print(f"  recording the view into {view.mcap_path}", flush=True)
         print(f"  leg loop: {'process' if cfg.leg_loop == 'process' else 'thread of process'} {app.legs.pid}", flush=True)
         for name in ("scripts", "gcs"):
             if getattr(cfg, name):

@@ -4,7 +4,9 @@ Starts ``morphogear sim`` (FC stub + MuJoCo world + Dynamixel bus on a pty) and
 ``morphogear companion`` as real processes on free loopback ports, runs the land-and-walk
 mission (``land_and_walk.toml`` of the shipped examples) through MAVSDK in real time with
 progress output, and ends with a summary (each step, pass/fail, time, where the robot ended)
-and a PNG of the path: the flight from the side, the walk from above.
+and a PNG of the path: the flight from the side, the walk from above. Beside the companion's
+tlog and joint CSV (``logs/``) it records the Foxglove view (``logs/session.mcap``:
+docs/foxglove.md) when the ``[foxglove]`` extra is installed.
 
 It needs the ``[sim]`` extra (MuJoCo for the world, matplotlib for the plot).
 """
@@ -66,9 +68,10 @@ def wait_line(proc: subprocess.Popen, log_path: Path, pattern: str, timeout_s: f
 
 
 def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[str, ...] = (),
-                  params: Path | None = None) -> tuple[list, str]:
+                  params: Path | None = None, companion_args: tuple[str, ...] = ()) -> tuple[list, str]:
     """Start sim + companion; return the processes and the MAVSDK connection string.
     ``sim_args``: more arguments for ``morphogear sim`` (e.g. ``--param NAME=VALUE``);
+    ``companion_args``: more for ``morphogear companion`` (e.g. ``--mcap FILE``);
     ``params``: the params folder both read (None: their default). Both run in ``out``, so
     nothing of the caller's current folder shadows the installed packages."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -84,7 +87,7 @@ def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[st
     comp_log = out / "companion.log"
     comp = subprocess.Popen(py + ["companion", "--fc", f"tcp:127.0.0.1:{fc_port}", "--servos", servos,
                                   "--scripts", f"udpout:127.0.0.1:{scripts_port}", "--gcs", "none",
-                                  "--log-dir", str(out / "logs"), *with_params],
+                                  "--log-dir", str(out / "logs"), *with_params, *companion_args],
                             stdout=comp_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=out)
     procs.append(comp)
     wait_line(comp, comp_log, r"companion 1/191 up", 60.0)
@@ -165,9 +168,15 @@ def run(args) -> int:
     out = Path(args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")).resolve()
     out.mkdir(parents=True, exist_ok=True)
     print(f"morphogear demo: starting the simulated vehicle and the companion (logs in {out}/)", flush=True)
+    from importlib.util import find_spec
+
+    mcap = out / "logs" / "session.mcap" if find_spec("foxglove") is not None else None
+    if mcap is None:
+        print("  (no Foxglove recording: pip install 'morphogear[foxglove]' adds logs/session.mcap)", flush=True)
     procs = []
     try:
-        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM), params=params)
+        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM), params=params,
+                                          companion_args=("--mcap", str(mcap)) if mcap else ())
         print(f"running {len(steps)} steps of {mission}", flush=True)
         report = asyncio.run(run_mission(steps, connection))
     finally:
@@ -176,5 +185,9 @@ def run(args) -> int:
     png = out / "path.png"
     plot_path(report, png)
     print(f"path plot: {png}")
+    if mcap is not None and mcap.exists():
+        from companion.foxglove_view import LAYOUT_PATH
+
+        print(f"Foxglove recording: {mcap} (open it with the layout {LAYOUT_PATH})")
     print("demo " + ("PASSED" if report.ok else "FAILED"))
     return 0 if report.ok else 1
