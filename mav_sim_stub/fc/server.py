@@ -45,17 +45,33 @@ class Endpoint:
 
     @classmethod
     def parse(cls, address: str) -> Endpoint:
-        """``tcp:127.0.0.1:5760`` and friends. Raises EndpointError."""
-        parts = address.split(":")
-        if len(parts) != 3 or parts[0] not in ("tcp", "udpin", "udpout"):
-            raise EndpointError(f"endpoint {address!r}: expected tcp|udpin|udpout:HOST:PORT")
+        """An endpoint in either address form the companion takes (``companion.links``):
+        ``tcp:HOST:PORT`` or ``tcpin://HOST:PORT`` (the stub serves TCP, as SITL does),
+        ``udpin[://]HOST:PORT``, ``udpout[://]HOST:PORT``. Raises EndpointError, saying what to
+        type for a client-side TCP address or a serial port."""
+        from companion.links import LinkError, parse_address
+
+        scheme, sep, rest = address.partition(":")
+        scheme = scheme.lower()
+        if sep and scheme == "tcpout":
+            raise EndpointError(f"endpoint {address!r}: the simulated vehicle serves TCP (as SITL does): "
+                                "tcp:HOST:PORT or tcpin://HOST:PORT")
+        if sep and scheme == "tcp" and rest.startswith("//"):
+            raise EndpointError(f"endpoint {address!r}: tcp:// is MAVSDK's client form; the simulated vehicle "
+                                "serves TCP: tcp:HOST:PORT or tcpin://HOST:PORT")
+        server = sep and scheme in ("tcp", "tcpin")
+        # a server binds: its HOST:PORT is checked as a bound UDP one's is (port 0: a free one)
+        checked = f"udpin:{rest.removeprefix('//')}" if server else address
         try:
-            port = int(parts[2])
-        except ValueError:
-            raise EndpointError(f"endpoint {address!r}: port is not a number") from None
-        if not 0 <= port <= 65535:
-            raise EndpointError(f"endpoint {address!r}: port outside 0..65535")
-        return cls(parts[0], parts[1] or "127.0.0.1", port)
+            a = parse_address(checked)
+        except LinkError as exc:
+            raise EndpointError(str(exc).replace(repr(checked), repr(address))) from None
+        if server:
+            return cls("tcp", a.host, a.port)
+        if a.kind not in ("tcp", "udpin", "udpout"):
+            raise EndpointError(f"endpoint {address!r}: the simulated vehicle serves tcp, udpin or udpout "
+                                "endpoints, not a serial port")
+        return cls(a.kind, a.host, a.port)
 
     def __str__(self) -> str:
         return f"{self.kind}:{self.host}:{self.port}"

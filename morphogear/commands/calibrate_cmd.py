@@ -29,6 +29,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from morphogear.commands.common import add_json_option, note, print_json
+
 
 def sim_calibration_name(seed: int) -> str:
     """The simulated robot's calibration file (never the robot's calibration.toml, which the
@@ -46,8 +48,8 @@ def register(sub) -> None:
                        help="calibrate the robot the running companion drives (its CALIBRATE command; needs "
                             "four feet on the ground, disarmed, a fresh external pose and 7 cm of room)")
     p.add_argument("--connect", "--connection", dest="connect", default="udpin://0.0.0.0:14540",
-                   help="--robot: MAVSDK connection to the companion's scripts endpoint, as morphogear "
-                        "mission run (default udpin://0.0.0.0:14540)")
+                   help="--robot: the companion's scripts endpoint, in either address form (udpin:0.0.0.0:14540 "
+                        "or udpin://0.0.0.0:14540), as morphogear mission run (default udpin://0.0.0.0:14540)")
     p.add_argument("--hold-s", type=float, default=0.8, help="hold time per pose, s (default 0.8)")
     p.add_argument("--move-s", type=float, default=1.2, help="move time per pose, s (default 1.2)")
     p.add_argument("--timeout-s", type=float, default=30.0, help="--robot: time to find the vehicle (default 30 s)")
@@ -66,6 +68,7 @@ def register(sub) -> None:
                         "as ArduPilot's compass calibration retries only a failed fit")
     p.add_argument("--dry-run", action="store_true", help="fit and print, write nothing (--robot: the companion "
                    "fits and reports, writes nothing)")
+    add_json_option(p, "the result (per leg: current, correction, standard error, new; what was written)")
     p.set_defaults(func=run)
 
 
@@ -106,36 +109,48 @@ def run(args) -> int:
 
     from mav_sim_stub.experiments.calibration import hip_yaw_error_deg, run_calibration
 
-    print(f"morphogear calibrate: {source}: the companion's CALIBRATE on the lockstep robot, starting from "
-          f"{path if current is not None else 'no calibration'}", flush=True)
+    note(args, f"morphogear calibrate: {source}: the companion's CALIBRATE on the lockstep robot, starting from "
+               f"{path if current is not None else 'no calibration'}")
     res = run_calibration(args.seed, current, save_to=None if args.dry_run else path, source=source, robot=robot,
                           gait_params=gait, estimator_params=est_params, hold_s=args.hold_s, move_s=args.move_s,
                           max_sigma_deg=args.max_sigma_deg)
     for line in res.lines:
-        print(f"  companion: {line}")
+        note(args, f"  companion: {line}")
     if not res.ok:
+        if args.json:
+            print_json({"mode": "sim", "seed": args.seed, "ok": False, "reason": res.reason, "lines": list(res.lines)})
         raise CalibrationError(f"the companion's calibration did not succeed: {res.reason}")
     r = res.result
     c = res.estimator_counters
     if c:
-        print(f"estimator fused {c['mocap'].accepted} mocap poses, {c['odometry'].accepted} odometry increments "
-              f"({res.sim_time_s:.0f} s simulated)")
+        note(args, f"estimator fused {c['mocap'].accepted} mocap poses, {c['odometry'].accepted} odometry increments "
+                   f"({res.sim_time_s:.0f} s simulated)")
     truth = res.true_offsets_rad[:, 0]
-    print("hip yaw, deg       current  correction +- sigma      new   | sim truth  error before  after")
+    note(args, "hip yaw, deg       current  correction +- sigma      new   | sim truth  error before  after")
+    legs = {}
     for i, name in enumerate(names):
         corr, sig = r["correction_deg"][i], r["sigma_deg"][i]
         cur, new = r["current_hip_yaw_deg"][i], r["new_hip_yaw_deg"][i]
-        print(f"  {name:<14} {cur:+8.3f}  {corr:+8.3f} +- {sig:.3f} ({abs(corr) / sig:3.1f} sigma) {new:+8.3f}   | "
-              f"{math.degrees(truth[i]):+7.3f}  {math.degrees(truth[i]) - cur:+7.3f}  {math.degrees(truth[i]) - new:+7.3f}")
-    print(f"hip-yaw zero error (sim truth, RMS over the legs): {hip_yaw_error_deg(res.true_offsets_rad, r['current_hip_yaw_deg']):.3f} "
-          f"deg before, {hip_yaw_error_deg(res.true_offsets_rad, r['new_hip_yaw_deg']):.3f} deg after")
+        legs[name] = {"current_deg": float(cur), "correction_deg": float(corr), "sigma_deg": float(sig),
+                      "new_deg": float(new), "sim_truth_deg": float(math.degrees(truth[i]))}
+        note(args, f"  {name:<14} {cur:+8.3f}  {corr:+8.3f} +- {sig:.3f} ({abs(corr) / sig:3.1f} sigma) {new:+8.3f}   | "
+                   f"{math.degrees(truth[i]):+7.3f}  {math.degrees(truth[i]) - cur:+7.3f}  {math.degrees(truth[i]) - new:+7.3f}")
+    before = hip_yaw_error_deg(res.true_offsets_rad, r["current_hip_yaw_deg"])
+    after = hip_yaw_error_deg(res.true_offsets_rad, r["new_hip_yaw_deg"])
+    note(args, f"hip-yaw zero error (sim truth, RMS over the legs): {before:.3f} deg before, {after:.3f} deg after")
     significant = [n for n, corr, sig in zip(names, r["correction_deg"], r["sigma_deg"], strict=True) if abs(corr) > 3.0 * sig]
-    print("corrections larger than 3 sigma: " + (", ".join(significant)
-                                                 or "none (converged: what is left is inside the noise)"))
+    note(args, "corrections larger than 3 sigma: " + (", ".join(significant)
+                                                      or "none (converged: what is left is inside the noise)"))
+    saved = None if args.dry_run else r.get("saved")
     if args.dry_run:
-        print("dry run: nothing written")
-    elif r.get("saved"):
-        print(f"wrote {r['saved']}")
+        note(args, "dry run: nothing written")
+    elif saved:
+        note(args, f"wrote {saved}")
+    if args.json:
+        print_json({"mode": "sim", "seed": args.seed, "ok": True, "source": source, "file": str(path),
+                    "dry_run": bool(args.dry_run), "saved": str(saved) if saved else None, "legs": legs,
+                    "hip_yaw_error_rms_deg": {"before": float(before), "after": float(after)},
+                    "significant": significant, "lines": list(res.lines)})
     return 0
 
 
@@ -150,9 +165,11 @@ async def calibrate_attempts(mg, args, t0: float) -> list[str] | None:
     from foundation.protocol import CALIBRATION_RETRYABLE
     from morphogear.client import CompanionCommandError
 
+    args.attempts, args.refusal = 0, None
     for attempt in range(args.retries + 1):
+        args.attempts = attempt + 1
         if attempt:
-            print(f"attempt {attempt + 1} of {args.retries + 1}: the routine again", flush=True)
+            note(args, f"attempt {attempt + 1} of {args.retries + 1}: the routine again")
         task = asyncio.create_task(mg.calibrate(save=not args.dry_run, hold_s=args.hold_s,
                                                 move_s=args.move_s, max_sigma_deg=args.max_sigma_deg))
         last = -1
@@ -160,12 +177,13 @@ async def calibrate_attempts(mg, args, t0: float) -> list[str] | None:
             await asyncio.wait({task}, timeout=2.0)
             pct = mg.status.progress_pct if mg.status is not None else 0
             if not task.done() and pct != last:
-                print(f"  {time.monotonic() - t0:5.1f} s  {pct:3d} %", flush=True)
+                note(args, f"  {time.monotonic() - t0:5.1f} s  {pct:3d} %")
                 last = pct
         try:
             return task.result()
         except CompanionCommandError as exc:
-            print(f"calibration {exc.result.name if exc.result else 'no answer'}: {exc.reason}", flush=True)
+            args.refusal = f"{exc.result.name if exc.result else 'no answer'}: {exc.reason}"
+            note(args, f"calibration {args.refusal}")
             if CALIBRATION_RETRYABLE not in exc.reason:
                 return None
     return None
@@ -178,7 +196,17 @@ def run_robot(args) -> int:
 
     from companion.calibration import CalibrationError
     from morphogear.client import MorphoGearClient
+    from morphogear.commands.mission_cmd import mavsdk_url
     from morphogear.mission import route_mavsdk_log
+
+    url = mavsdk_url(args.connect)
+
+    def result(ok: bool, lines, t0: float | None) -> None:
+        if args.json:
+            print_json({"mode": "robot", "connection": url, "ok": ok, "dry_run": bool(args.dry_run),
+                        "attempts": getattr(args, "attempts", 0), "refusal": getattr(args, "refusal", None),
+                        "duration_s": None if t0 is None else round(time.monotonic() - t0, 2),
+                        "lines": list(lines or [])})
 
     async def go() -> int:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -186,20 +214,21 @@ def run_robot(args) -> int:
         route_mavsdk_log(lambda *a, **k: None)     # the result lines are printed below
         m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
-            await m.add_any_connection(args.connect)
+            await m.add_any_connection(url)
             system = await m.first_autopilot(timeout_s=args.timeout_s)
             if system is None:
-                raise CalibrationError(f"no autopilot on {args.connect} within {args.timeout_s:g} s")
+                raise CalibrationError(f"no autopilot on {url} within {args.timeout_s:g} s")
             async with MorphoGearClient(system) as mg:
-                print(f"morphogear calibrate: robot via {args.connect}: body-shift routine "
-                      f"({'dry run' if args.dry_run else 'saving to the companion calibration.toml'})", flush=True)
+                note(args, f"morphogear calibrate: robot via {url}: body-shift routine "
+                           f"({'dry run' if args.dry_run else 'saving to the companion calibration.toml'})")
                 t0 = time.monotonic()
                 lines = await calibrate_attempts(mg, args, t0)
+                result(lines is not None, lines, t0)
                 if lines is None:
                     return 1
-                print(f"done in {time.monotonic() - t0:.1f} s")
+                note(args, f"done in {time.monotonic() - t0:.1f} s")
                 for line in lines:
-                    print(f"  {line}")
+                    note(args, f"  {line}")
                 return 0
         finally:
             m.destroy()

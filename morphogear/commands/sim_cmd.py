@@ -21,9 +21,9 @@ def register(sub) -> None:
                        description="Start the ArduCopter-compatible FC stub on the simulated MorphoGear "
                                    "and serve MAVLink on its endpoints until Ctrl-C.")
     p.add_argument("--master", default="tcp:127.0.0.1:5760",
-                   help="first endpoint, tcp|udpin|udpout:HOST:PORT (default tcp:127.0.0.1:5760, as SITL)")
+                   help="first endpoint, tcp:HOST:PORT or tcpin://HOST:PORT (a TCP server, as SITL), udpin[://] or udpout[://]HOST:PORT (default tcp:127.0.0.1:5760)")
     p.add_argument("--out", action="append", default=[], metavar="ENDPOINT",
-                   help="additional endpoint, e.g. udpout:127.0.0.1:14550 (repeatable)")
+                   help="additional endpoint, in the forms of --master, e.g. udpout:127.0.0.1:14550 or udpout://127.0.0.1:14550 (repeatable)")
     p.add_argument("--vehicle", choices=("mujoco", "rigid"), default="mujoco",
                    help="physics behind the FC (default: the MuJoCo world)")
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
