@@ -241,6 +241,7 @@ ALLOWED = {
     "modes": ("core",),
     "companion": ("core",),
     "companion/foxglove_view.py": ("core", "foxglove"),   # --foxglove / --mcap, imported only then
+    "companion/foxglove_export.py": ("core", "foxglove"),  # morphogear log export, imported only then
     "morphogear": ("core", "sim", "foxglove"),  # the CLI's simulation and Foxglove commands; the blocker test checks the rest
     "morphogear/client.py": ("core",),        # the off-board helpers a mission script imports
     "morphogear/mission.py": ("core",),
