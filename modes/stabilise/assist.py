@@ -18,10 +18,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from foundation.ardupilot import GUID_OPTIONS_THRUST_AS_THRUST
 from foundation.errors import MorphoGearError
 from foundation.units import GRAVITY_M_S2  # noqa: F401 (re-exported)
 
-GUID_OPTIONS_DIRECT_THRUST = 8      # ArduPilot GUID_OPTIONS bit 3: thrust field is thrust, not climb rate
+GUID_OPTIONS_DIRECT_THRUST = GUID_OPTIONS_THRUST_AS_THRUST   # thrust field is thrust, not climb rate
 
 
 class AssistError(MorphoGearError, ValueError):

@@ -99,8 +99,11 @@ def register(sub) -> None:
                    help="the address the Foxglove view binds (0.0.0.0: every interface)")
     p.add_argument("--mcap", metavar="FILE", default=None,
                    help="record the Foxglove view's channels into this new MCAP file (default: no recording)")
-    p.add_argument("--view-rate", type=float, metavar="HZ", default=20.0,
+    p.add_argument("--view-rate", type=_rate(False), metavar="HZ", default=20.0,
                    help="frames per second of the Foxglove view and the MCAP recording")
+    p.add_argument("--loop-report-s", type=_report_period, default=LOOP_REPORT_S, metavar="S",
+                   help="print the leg loop's counters and the router's per-endpoint counters every S "
+                        "seconds (0.5..3600)")
     p.set_defaults(func=run)
 
 
@@ -125,6 +128,13 @@ def _port(text: str) -> int:
     return int(text)
 
 
+def _report_period(text: str) -> float:
+    v = float(text)
+    if not 0.5 <= v <= 3600.0:
+        raise argparse.ArgumentTypeError(f"{v:g} s is outside 0.5..3600")
+    return v
+
+
 def _spin_us(text: str) -> float:
     try:
         v = float(text)
@@ -142,12 +152,25 @@ def loop_report(app) -> str:
     """One line on the 200 Hz loop and the servo bus since start (``bench/soak.py`` reads it):
     ticks, deadline misses (a tick that ended after the next one was due), servo read/write
     errors (each already retried by the driver), driver retries, tick start lateness p99/max,
-    as the leg loop's last tick reported them."""
+    tick duration, and the split reads missed (replies late or corrupt: not read again inside
+    the tick, asked again at the next), as the leg loop's last tick reported them."""
     st = app.body.stats
     return (f"loop: ticks {st.ticks}, deadline misses {st.deadline_misses}, servo errors {st.servo_errors}, "
             f"bus retries {st.bus_retries}, "
             f"lateness p99 {st.lateness_p99_ms:.2f} ms max {st.lateness_max_ms:.2f} ms (last {st.lateness_samples} ticks), "
-            f"tick p50 {st.duration_p50_ms:.2f} ms p99 {st.duration_p99_ms:.2f} ms")
+            f"tick p50 {st.duration_p50_ms:.2f} ms p99 {st.duration_p99_ms:.2f} ms, "
+            f"bus reads missed {st.bus_reads_missed}")
+
+
+def router_report(app) -> str:
+    """One line per report on what each endpoint received and what it dropped, by reason, since
+    start (only the reasons that happened): a flood shows here as drops, never as a queue."""
+    parts = []
+    for name, st in app.router.stats().items():
+        drops = ", ".join(f"{k} {v}" for k, v in st.drops().items() if v)
+        parts.append(f"{name} rx {st.rx_frames} tx {st.tx_frames}" + (f" dropped ({drops})" if drops else "")
+                     + (f", {st.rate_pauses} rate pauses" if st.rate_pauses else ""))
+    return "router: " + "; ".join(parts)
 
 
 def view_layout_path():
@@ -236,11 +259,13 @@ def run(args) -> int:
         last = time.monotonic()
         try:
             while not stop.wait(0.5):
-                if time.monotonic() - last >= LOOP_REPORT_S:
+                if time.monotonic() - last >= args.loop_report_s:
                     last = time.monotonic()
                     print(loop_report(app), flush=True)
+                    print(router_report(app), flush=True)
         except KeyboardInterrupt:
             pass
         print(loop_report(app), flush=True)
+        print(router_report(app), flush=True)
         print("companion: shutting down", flush=True)
     return 0

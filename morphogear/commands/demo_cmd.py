@@ -71,7 +71,8 @@ def start_vehicle(out: Path, fc_port: int, scripts_port: int, sim_args: tuple[st
                   params: Path | None = None, companion_args: tuple[str, ...] = ()) -> tuple[list, str]:
     """Start sim + companion; return the processes and the MAVSDK connection string.
     ``sim_args``: more arguments for ``morphogear sim`` (e.g. ``--param NAME=VALUE``);
-    ``companion_args``: more for ``morphogear companion`` (e.g. ``--mcap FILE``);
+    ``companion_args``: more for ``morphogear companion`` (a later option wins, e.g. ``--gcs``;
+    or ``--mcap FILE``);
     ``params``: the params folder both read (None: their default). Both run in ``out``, so
     nothing of the caller's current folder shadows the installed packages."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
