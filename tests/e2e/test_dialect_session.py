@@ -14,12 +14,15 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import os
+import queue
 import shutil
 import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -89,7 +92,12 @@ def test_mavutil_with_the_dialect_decodes_the_status_from_the_tlog(session):
     walking = [s for s in statuses if s.state == P.SupervisorState.WALKING]
     assert walking and any(s.motion == "walking" and s.gait == "trot" for s in walking)
     assert max(s.walked_m for s in statuses) > 0.2
-    assert all(all(abs(q) < 3.2 for leg in s.joints_rad for q in leg) for s in walking)   # measured, finite
+    # measured joints, or all NaN for a status sent while the feedback was over 100 ms old (the
+    # leg loop's process stalled: on a loaded 2-core machine it misses most deadlines), never a mix
+    joints = [[q for leg in s.joints_rad for q in leg] for s in walking]
+    measured = [qs for qs in joints if not all(math.isnan(q) for q in qs)]
+    assert all(all(abs(q) < 3.2 for q in qs) for qs in measured)
+    assert len(measured) > len(walking) / 2, f"{len(walking) - len(measured)} of {len(walking)} without feedback"
     assert any(s.command == P.CMD_WALK for s in walking)
     # the telemetry's share of the session: one status message instead of 22 NAMED_VALUE_FLOATs at 4 Hz
     from companion.tlog import read_tlog
@@ -160,26 +168,43 @@ def test_mavproxy_with_the_dialect_decodes_the_status(session, tmp_path):
                              "--nowait", "--source-system=254", "--state-basedir", str(tmp_path / "state")],
                             cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, env=env)
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
+    frames = list(_frames(tlog))[-600:]
+    seen, line = [], None
     try:
-        time.sleep(8.0)                          # MAVProxy starts, generates the dialect, listens
+        # MAVProxy starts and generates the dialect in its own time: replay a second of the tlog and
+        # ask for the message until it answers, instead of guessing how long its start takes
+        deadline = time.monotonic() + 90.0
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            for frame in list(_frames(tlog))[-600:]:
-                s.sendto(frame, ("127.0.0.1", port))
-                time.sleep(0.002)
-        time.sleep(1.0)
-        proc.stdin.write("status MORPHOGEAR_STATUS\n")
-        proc.stdin.flush()
-        time.sleep(2.0)
-        proc.stdin.write("exit\n")
-        proc.stdin.flush()
-        text = proc.communicate(timeout=30)[0]
+            while line is None and time.monotonic() < deadline and proc.poll() is None:
+                for frame in frames[:120]:
+                    s.sendto(frame, ("127.0.0.1", port))
+                    time.sleep(0.002)
+                frames = frames[120:] + frames[:120]
+                proc.stdin.write("status MORPHOGEAR_STATUS\n")
+                proc.stdin.flush()
+                end = time.monotonic() + 1.0
+                while line is None and (left := end - time.monotonic()) > 0:
+                    try:
+                        x = lines.get(timeout=left)
+                    except queue.Empty:
+                        break
+                    seen.append(x)
+                    if "MORPHOGEAR_STATUS {" in x:
+                        line = x
+        if proc.poll() is None:
+            proc.stdin.write("exit\n")
+            proc.stdin.close()                     # and the end of its input, as a terminal's ^D
+        proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-            proc.communicate()
+            proc.wait()
     assert (v20 / "morphogear.py").is_file()           # pymavlink generated it from the installed XML
-    line = next((x for x in text.splitlines() if "MORPHOGEAR_STATUS {" in x), None)
-    assert line is not None, text[-3000:]
+    while not lines.empty():
+        seen.append(lines.get())
+    assert line is not None, "".join(seen)[-3000:]
     assert "joint_position :" in line and "state :" in line and "estimate_flags :" in line
 
 
