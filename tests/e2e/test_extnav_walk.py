@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from foundation import protocol as P
 from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
 
 pytestmark = pytest.mark.timeout(240)
@@ -97,12 +98,12 @@ def walk(tmp_path_factory):
                and "mg_pos_n" in s.named, 30.0, "FC position and the companion's estimate")
         before = s.positions(1.5)
         sent = time.monotonic()
-        cmd = s.conn.mav.command_long_encode(1, 191, 31010, 0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+        cmd = s.conn.mav.command_long_encode(1, 191, P.CMD_WALK, 0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
         while not s.acks and time.monotonic() - sent < 3.0:     # resend until acknowledged
             s.conn.mav.send(cmd)
             s.pump(0.5)
-        s.wait(lambda: any(a.command == 31010 and a.result != 5 for a in s.acks), 60.0, "the walk's final ack")
-        final = [a for a in s.acks if a.command == 31010 and a.result != 5][-1]
+        s.wait(lambda: any(a.command == P.CMD_WALK and a.result != 5 for a in s.acks), 60.0, "the walk's final ack")
+        final = [a for a in s.acks if a.command == P.CMD_WALK and a.result != 5][-1]
         s.pump(1.0)
         after = s.positions(1.5)
         return before, after, final, out
