@@ -135,6 +135,13 @@ def test_the_status_survives_the_wire():
     assert back.ground.north_m == pytest.approx(1.5) and back.ground.sigma_m == pytest.approx(0.02)
 
 
+def test_the_status_is_the_size_docs_dialect_md_says():
+    mod = dialect.module()
+    assert mod.MAVLink_morphogear_status_message.unpacker.size == 135          # payload bytes
+    frame = mod.MAVLink_morphogear_status_message(**_status().fields()).pack(mod.MAVLink(None, 1, 191))
+    assert len(frame) == 135 + 12      # MAVLink 2's 10-byte header and 2-byte checksum, unsigned
+
+
 def test_no_estimate_no_gait_and_an_unnamed_motion_travel_as_the_dialects_invalid_values():
     back = _round_trip(_status(ground=None, gait=None, motion="cartwheel", external_pose_fresh=False))
     assert back.ground is None and back.gait is None and back.motion is None
