@@ -276,7 +276,7 @@ def test_stop_and_stand_cancels_a_running_walk(vehicle):
         await mg.stop_and_stand()                      # two commands to 1/191 at once
         with pytest.raises(CommandCancelled) as cancelled:
             await walk
-        await mg.wait_for_state(SupervisorState.ON_GROUND, 2.0)   # mg_state comes at 10 Hz
+        await mg.wait_for_state(SupervisorState.ON_GROUND, 2.0)   # MORPHOGEAR_STATUS comes at 5 Hz
         return cancelled.value
 
     cancelled = run_script(port, body)
