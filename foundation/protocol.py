@@ -165,7 +165,7 @@ class MavResult(IntEnum):
 
 
 class SupervisorState(IntEnum):
-    """The mode state machine's states; the number travels in the ``mg_state`` NAMED_VALUE_FLOAT."""
+    """The mode state machine's states; the number travels in MORPHOGEAR_STATUS's ``state`` (and the ``mg_state`` NAMED_VALUE_FLOAT)."""
 
     ON_GROUND = 1          # idle, standing, motors disarmed
     ARMING = 2             # motors armed on the ground (before takeoff)

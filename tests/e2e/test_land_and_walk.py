@@ -9,6 +9,7 @@ companion's STATUSTEXTs) and its joint CSV (the servos' measured angles).
 from __future__ import annotations
 
 import csv
+import importlib.util
 import math
 import socket
 import subprocess
@@ -24,6 +25,8 @@ from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
 from tests import REPO
 
 pytestmark = pytest.mark.timeout(420)
+# the companion records the Foxglove view as the demo does (needs [foxglove], and [test]'s reader)
+HAS_FOXGLOVE = importlib.util.find_spec("foxglove") is not None and importlib.util.find_spec("mcap_protobuf") is not None
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +34,8 @@ def mission_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("land_and_walk")
     procs = []
     try:
-        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM))
+        mcap = ("--mcap", str(out / "logs" / "session.mcap")) if HAS_FOXGLOVE else ()
+        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM), companion_args=mcap)
         script = subprocess.run([sys.executable, str(REPO / "morphogear" / "examples" / "land_and_walk.py"),
                                  "--connection", connection],
                                 capture_output=True, text=True, timeout=360, cwd=REPO)
@@ -117,3 +121,27 @@ def test_gripper_servo_moved_and_landing_disarmed(mission_run):
     assert any(armed)                     # it flew
     assert not armed[-1]                  # and the last landing ended disarmed
     assert sum(1 for a, b in zip(armed, armed[1:], strict=False) if a and not b) >= 2   # two landings
+
+
+@pytest.mark.skipif(not HAS_FOXGLOVE, reason="the recording needs the [foxglove] extra and the [test] extra's mcap reader")
+def test_the_missions_mcap_holds_the_flight_the_walks_and_the_gripper(mission_run):
+    """The companion's recording of the mission (``--mcap``, as ``morphogear demo`` records it):
+    every channel of the view, the supervisor's states through the flight and the walks, the body
+    about 3 m up (NED: z near -3) during the flight, the gripper told to close, the log's state
+    changes in order."""
+    from companion import foxglove_view as fv
+    from tests.mcap_reading import read_mcap
+
+    out, _ = mission_run
+    channels, msgs = read_mcap(out / "logs" / "session.mcap")
+    assert set(channels) == set(fv.TOPICS)
+    states = [m["state"] for _, m in msgs[fv.TOPIC_STATUS]]
+    assert {"ON_GROUND", "ARMING", "IN_FLIGHT", "LANDING", "WALKING", "GRASPING"} <= set(states), sorted(set(states))
+    assert any(m["grippers"][0] == "CLOSING" for _, m in msgs[fv.TOPIC_STATUS])
+    body_z = [t.translation.z for _, m in msgs[fv.TOPIC_TF] for t in m.transforms if t.child_frame_id == "body"]
+    assert min(body_z) < -2.5 and abs(body_z[-1]) < 0.5, (min(body_z), body_z[-1])
+    logged = [m.message for _, m in msgs[fv.TOPIC_LOG] if m.message.startswith("state ")]
+    flight, walk = logged.index("state IN_FLIGHT"), logged.index("state WALKING")
+    assert flight < walk, logged
+    times = [t for _, m in msgs.items() for t, _ in m]
+    assert max(times) - min(times) > 30e9          # the whole mission, not its start
