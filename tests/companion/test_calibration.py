@@ -3,6 +3,7 @@ hip-yaw fit on exact geometry, and ``morphogear calibrate --sim`` on the MuJoCo 
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -182,9 +183,14 @@ def test_calibrate_sim_twice_improves_then_converges(tmp_path):
     before, after = (float(v) for v in line.split(":")[1].replace("deg before,", "").replace("deg after", "").split())
     assert after < 0.5 * before                                     # the sim knows the truth
     assert (d / "calibration.toml").read_text() == (default_params_dir() / "calibration.toml").read_text()
-    second = _cli("--sim", "--seed", "0", "--dir", str(d))
+    # again, as --json: the whole of stdout is one document, the progress goes to stderr
+    second = _cli("--sim", "--seed", "0", "--dir", str(d), "--json")
     assert second.returncode == 0, second.stdout + second.stderr
-    assert "converged" in second.stdout
+    data = json.loads(second.stdout)
+    assert data["mode"] == "sim" and data["ok"] and not data["dry_run"] and data["saved"] == str(path)
+    assert data["significant"] == [] and "converged" in second.stderr       # nothing left above 3 sigma
+    assert set(data["legs"]) == set(NAMES) and all(leg["sigma_deg"] > 0 for leg in data["legs"].values())
+    assert data["hip_yaw_error_rms_deg"]["after"] < 0.5 * before and "hip yaw, deg" in second.stderr
     assert list(d.glob("calibration_sim_seed0.toml.bak-*"))          # the first run's file kept
     # another robot's file is not silently built upon; a corrupt one stops before anything runs
     other = _cli("--sim", "--seed", "1", "--dir", str(d), "--file", str(path), "--dry-run")

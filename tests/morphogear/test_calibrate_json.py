@@ -1,39 +1,12 @@
-"""``morphogear calibrate --json``: one JSON document on stdout, the progress on stderr."""
+"""``morphogear calibrate --json`` on the robot: the progress goes to stderr (the sim's --json
+document is checked by tests/companion/test_calibration.py, in the sim run it already makes)."""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
-import json
-import subprocess
-import sys
-
-import pytest
 
 from foundation import protocol as P
-from foundation.params import default_params_dir
-from tests import REPO
-
-pytestmark = pytest.mark.timeout(240)
-
-
-def test_calibrate_sim_json_is_the_result_and_nothing_else(tmp_path):
-    pytest.importorskip("mujoco")
-    d = tmp_path / "params"
-    d.mkdir()
-    for f in default_params_dir().iterdir():
-        if f.suffix in (".toml", ".parm") and not f.name.startswith("calibration_sim"):
-            (d / f.name).write_text(f.read_text())
-    r = subprocess.run([sys.executable, "-m", "morphogear.cli", "calibrate", "--sim", "--seed", "0", "--dir", str(d),
-                        "--dry-run", "--json"], capture_output=True, text=True, timeout=200, cwd=REPO)
-    assert r.returncode == 0, r.stderr
-    data = json.loads(r.stdout)                      # the whole of stdout is one document
-    assert data["mode"] == "sim" and data["ok"] and data["dry_run"] and data["saved"] is None
-    assert set(data["legs"]) == {"right_front", "right_hind", "left_hind", "left_front"}
-    leg = data["legs"]["right_front"]
-    assert leg["sigma_deg"] > 0 and leg["new_deg"] != leg["current_deg"]         # a correction was fitted
-    assert data["hip_yaw_error_rms_deg"]["after"] < data["hip_yaw_error_rms_deg"]["before"]
-    assert "hip yaw, deg" in r.stderr and not (d / "calibration_sim_seed0.toml").exists()
 
 
 class _Fake:
