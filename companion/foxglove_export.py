@@ -31,6 +31,7 @@ from foundation import protocol as P
 from foundation.params import LEG_JOINTS, RobotParams
 
 _WRAP_MS = 1 << 32
+_EDGE_NS = 1_000_000         # 1 ms: how early a CSV row may be and still count as on its frame's time
 
 
 @dataclass(frozen=True)
@@ -142,7 +143,7 @@ def _csv_frames(path: Path, robot: RobotParams, statuses: list[ViewFrame], offse
     times = [f.time_ns for f in statuses]
     period_ns = int(1e9 / rate_hz)
     out: list[ViewFrame] = []
-    last = None
+    due = None          # the next frame's time on a grid of the period: the rate kept on average
     try:
         with open(path, newline="") as fh:
             reader = csv.DictReader(fh)
@@ -151,12 +152,14 @@ def _csv_frames(path: Path, robot: RobotParams, statuses: list[ViewFrame], offse
                 raise ViewError(f"{path}: not the leg loop's joint CSV (no column {missing[0]})")
             for row in reader:
                 t_ns = int(round((float(row["time_s"]) + offset_s) * 1e9))
-                if last is not None and t_ns - last < period_ns:
+                # (the CSV's and the tlog's microseconds round a row on the period's edge either
+                # way: one that is early by less than the tolerance is on time)
+                if due is not None and t_ns < due - _EDGE_NS:
                     continue
-                i = bisect.bisect_right(times, t_ns) - 1
+                i = bisect.bisect_right(times, t_ns + _EDGE_NS) - 1
                 if i < 0:
                     continue                 # before the first status: nothing to say about the rest
-                last = t_ns
+                due = t_ns + period_ns if due is None or t_ns >= due + period_ns else due + period_ns
                 q = [float(row[c]) for c in joint_cols]
                 goals = [float(row[c]) for c in goal_cols] if all(row.get(c) for c in goal_cols) else None
                 base = statuses[i]
