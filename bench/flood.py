@@ -304,7 +304,8 @@ class LoopLog:
         self._thread.join(2.0)
 
 
-def start_stack(out: Path, tag: str, gcs_port: int, scripts_port: int) -> tuple[list, Path]:
+def start_stack(out: Path, tag: str, gcs_port: int, scripts_port: int,
+                companion_args: tuple[str, ...] = ()) -> tuple[list, Path]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     py = [sys.executable, "-m", "morphogear.cli"]
     fc_port = free_port()
@@ -317,7 +318,8 @@ def start_stack(out: Path, tag: str, gcs_port: int, scripts_port: int) -> tuple[
         servos = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
         comp = subprocess.Popen(py + ["companion", "--fc", f"tcp:127.0.0.1:{fc_port}", "--servos", servos,
                                       "--scripts", f"udpout:127.0.0.1:{scripts_port}",
-                                      "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--log-dir", "none"],
+                                      "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--log-dir", "none",
+                                      *companion_args],
                                 stdout=comp_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
         procs.append(comp)
         wait_line(comp, comp_log, r"companion 1/191 up", 60.0)
@@ -339,7 +341,8 @@ def run_case(case: str, args, out: Path) -> dict:
         flood = Flood(gcs_port, malformed_burst(args.malformed), args.malformed / 1.0, 1.0)
     elif case in ("b", "c"):
         flood = Flood(gcs_port if case == "b" else scripts_port, valid_flood(), args.flood_hz, args.flood_s)
-    procs, comp_log = start_stack(out, case, gcs_port, scripts_port)
+    extra = ("--loop-slice-us", f"{args.loop_slice_us:g}") if args.loop_slice_us else ()
+    procs, comp_log = start_stack(out, case, gcs_port, scripts_port, extra)
     loop = LoopLog(comp_log)
     peer = Peer(scripts_port if measure_at == "scripts" else gcs_port, sysid=245 if measure_at == "scripts" else 255)
     hogs: list[subprocess.Popen] = []
@@ -427,14 +430,18 @@ def main() -> None:
     ap.add_argument("--probe-hz", type=float, default=5.0, help="REQUEST_MESSAGEs per second to each target (default 5)")
     ap.add_argument("--ack-timeout-s", type=float, default=2.0, help="a probe unanswered this long is lost (default 2)")
     ap.add_argument("--after-s", type=float, default=10.0, help="measured after the disturbance, s (default 10)")
+    ap.add_argument("--loop-slice-us", type=float, default=None,
+                    help="run the companion with --loop-slice-us US (the leg loop's EEVDF slice at normal "
+                         "priority; default: the kernel's)")
     args = ap.parse_args()
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     bad = [c for c in cases if c not in CASES]
     if bad:
         ap.error(f"unknown case(s) {bad}: use {','.join(CASES)}")
     out = Path(tempfile.mkdtemp(prefix="flood-"))
+    slice_note = f"leg loop slice {args.loop_slice_us:g} us" if args.loop_slice_us else "the kernel's slice"
     print(f"flood bench: {args.distance:g} m trot per case, cases {','.join(cases)} ({os.cpu_count()} CPUs; "
-          f"logs in {out})", flush=True)
+          f"{slice_note}; logs in {out})", flush=True)
     for case in cases:
         print(f"\ncase {case}: {CASES[case]} (starting)", flush=True)
         row = run_case(case, args, out)

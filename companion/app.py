@@ -55,6 +55,7 @@ class CompanionConfig:
     #                                      "ticks" (those + the body trim), "trim" (the trim alone)
     leg_loop: str = "process"            # "process": its own; "thread": in this process (benches)
     leg_loop_cpu: int | None = None      # pin the leg loop's process to this CPU
+    leg_loop_slice_us: float | None = None   # the leg loop's EEVDF time slice at normal priority (Linux 6.12+)
 
     def program(self) -> ProgramConfig:
         """The options that decide what the program does (the rest say where it runs)."""
@@ -134,7 +135,8 @@ class CompanionApp:
         program = c.program()
         self.legs = ProcessLegs(program.body_spec(self.params, csv_path, c.spin_us),
                                 BusSpec(c.servos, c.servo_latency_ms, c.torque_on_exit),
-                                rt_priority=c.rt_priority, cpu=c.leg_loop_cpu, thread=c.leg_loop == "thread")
+                                rt_priority=c.rt_priority, cpu=c.leg_loop_cpu, slice_us=c.leg_loop_slice_us,
+                                thread=c.leg_loop == "thread")
         self.program = CompanionProgram(self.params, program, self.legs, self.router)
         self.startup_note = self.program.startup_note
         self.router.start()

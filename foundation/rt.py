@@ -7,14 +7,25 @@ cap_sys_nice+ep`` on the interpreter, or an ``rtprio`` limit in /etc/security/li
 Linux's RT throttling (``kernel.sched_rt_runtime_us``, 95% by default) keeps a runaway thread
 from locking the machine.
 
+At normal priority there is a lighter lever: Linux 6.12's EEVDF scheduler lets a SCHED_OTHER
+thread ask for a shorter time slice (``sched_setattr``'s ``sched_runtime``, 0.1-100 ms; the
+default is the kernel's base slice, a few milliseconds). A thread with a short slice gets an
+earlier virtual deadline when it wakes, so it preempts a busy process sooner; it gets no more
+CPU than its fair share, and no privilege is needed. :func:`set_slice` asks for one for the
+calling thread and the threads it starts later (they inherit it), or for a whole process.
+
 A refused request is an error, never a silent fall-back: whoever asked for real time must know
 they did not get it.
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
+import platform
 import queue
+import struct
+import sys
 import threading
 from collections.abc import Callable
 
@@ -44,6 +55,58 @@ def make_this_thread_fifo(priority: int, what: str) -> None:
     except OSError as exc:
         raise RealTimeError(f"cannot run {what} at SCHED_FIFO priority {priority}: {exc.strerror} "
                             "(needs CAP_SYS_NICE or an rtprio limit)") from None
+
+
+SLICE_MIN_US, SLICE_MAX_US = 100.0, 100_000.0        # what the kernel accepts for a fair thread
+_SCHED_SETATTR = {"x86_64": 314, "aarch64": 274, "armv7l": 380, "armv6l": 380}   # syscall numbers
+
+
+def _thread_slice_ns(tid: int | None = None) -> int | None:
+    """A thread's EEVDF slice (``se.slice`` in /proc; this thread's by default), or None where
+    the kernel shows none."""
+    tid = threading.get_native_id() if tid is None else tid
+    try:
+        with open(f"/proc/self/task/{tid}/sched") as f:
+            for line in f:
+                if line.startswith("se.slice"):
+                    return int(line.split(":")[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def set_slice(slice_us: float, what: str, whole_process: bool = False) -> None:
+    """Give the calling thread (and the threads it starts later) a custom EEVDF time slice of
+    ``slice_us`` microseconds at normal priority (module doc); with ``whole_process`` every
+    thread the process has now too (a library's worker threads started at import). Nice
+    values are kept.
+
+    Raises:
+        RealTimeError: the slice is outside 100-100,000 us, the OS is not Linux on a known
+            architecture, the call failed, or the kernel ignored it (before Linux 6.12 a fair
+            thread's ``sched_runtime`` is not used: checked in /proc).
+    """
+    if not SLICE_MIN_US <= slice_us <= SLICE_MAX_US:
+        raise RealTimeError(f"time slice {slice_us:g} us for {what} outside {SLICE_MIN_US:g}-{SLICE_MAX_US:g} us")
+    nr = _SCHED_SETATTR.get(platform.machine())
+    if not sys.platform.startswith("linux") or nr is None:
+        raise RealTimeError(f"cannot give {what} a time slice: sched_setattr is known here only on Linux "
+                            f"({', '.join(_SCHED_SETATTR)}), not {sys.platform} {platform.machine()}")
+    libc = ctypes.CDLL(None, use_errno=True)
+    me = threading.get_native_id()
+    tids = sorted(int(t) for t in os.listdir("/proc/self/task")) if whole_process else [me]
+    for tid in tids:
+        nice = os.getpriority(os.PRIO_PROCESS, tid)
+        # struct sched_attr (version 0, 48 bytes): size, policy (SCHED_OTHER), flags, nice,
+        # priority, runtime (the slice, ns), deadline, period
+        attr = ctypes.create_string_buffer(struct.pack("=IIQiIQQQ", 48, 0, 0, nice, 0, int(slice_us * 1000), 0, 0))
+        if libc.syscall(nr, 0 if tid == me else tid, attr, 0) != 0:
+            err = ctypes.get_errno()
+            raise RealTimeError(f"cannot give {what} a {slice_us:g} us time slice: {os.strerror(err)}")
+    got = _thread_slice_ns()
+    if got is None or abs(got - slice_us * 1000) > 1000:
+        raise RealTimeError(f"the kernel ignored the {slice_us:g} us time slice for {what} (se.slice "
+                            f"{got} ns; custom slices need Linux 6.12 or later)")
 
 
 def start_thread(target: Callable[[], None], name: str, priority: int | None,

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.leg_loop.body import Body
+from foundation import rt
 from foundation.params import GaitParams, RobotParams
 
 from . import messages as M
@@ -97,9 +98,11 @@ def _no_sleep(_s: float) -> None:
     raise RuntimeError("the lockstep runner ticks the body itself; its real-time loop must not run")
 
 
-def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | None, cpu: int | None) -> None:
+def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | None, cpu: int | None,
+             slice_us: float | None = None) -> None:
     """The leg loop process's main: open the bus, start the body, run until told to stop (or the
-    supervisor side's end of the pipe closes). Every start-up error goes back as StartFailed."""
+    supervisor side's end of the pipe closes). Every start-up error goes back as StartFailed.
+    ``slice_us``: the process's threads get that EEVDF time slice (:func:`foundation.rt.set_slice`)."""
     from companion.servo.driver import DynamixelBus
 
     logging.basicConfig(level=logging.WARNING, format="leg loop: %(levelname)s %(message)s", stream=sys.stderr)
@@ -109,6 +112,13 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {cpu})
     channel = PipeEnd(conn)
+    if slice_us is not None:
+        try:
+            # this process's threads now and those it starts (the 200 Hz loop's among them)
+            rt.set_slice(slice_us, "the leg loop", whole_process=True)
+        except rt.RealTimeError as exc:
+            channel.send(M.StartFailed.of(exc))
+            return
     bus = DynamixelBus(body_spec.robot, bus_spec.port, latency_timer_ms=bus_spec.latency_timer_ms,
                        torque_on_close=bus_spec.torque_on_exit, torque_on_error=bus_spec.torque_on_exit,
                        collect_fallback=not body_spec.split_reads)
@@ -141,13 +151,15 @@ class ProcessLegs:
         clock: the supervisor side's clock.
         rt_priority: SCHED_FIFO priority of the 200 Hz loop thread (None: normal scheduling).
         cpu: pin the process to this CPU (None: the OS decides).
+        slice_us: the leg loop's EEVDF time slice at normal priority (None: the kernel's default).
         thread: run the host in this process, in threads (same messages, same pipe).
     """
 
     def __init__(self, body_spec: BodySpec, bus_spec: BusSpec, *, clock: Callable[[], float] = time.monotonic,
-                 rt_priority: int | None = None, cpu: int | None = None, thread: bool = False):
+                 rt_priority: int | None = None, cpu: int | None = None, slice_us: float | None = None,
+                 thread: bool = False):
         self.body_spec, self.bus_spec = body_spec, bus_spec
-        self.rt_priority, self.cpu, self.thread = rt_priority, cpu, thread
+        self.rt_priority, self.cpu, self.slice_us, self.thread = rt_priority, cpu, slice_us, thread
         self.proxy = BodyProxy(body_spec.robot, body_spec.gait, None, clock=clock,
                                min_assist_fraction=body_spec.min_assist_fraction)
         self.proxy.on_silent = self._on_silent
@@ -162,7 +174,7 @@ class ProcessLegs:
     def _spawn(self) -> None:
         ctx = multiprocessing.get_context("spawn")
         mine, theirs = ctx.Pipe(duplex=True)
-        args = (self.body_spec, self.bus_spec, theirs, self.rt_priority, self.cpu)
+        args = (self.body_spec, self.bus_spec, theirs, self.rt_priority, self.cpu, self.slice_us)
         if self.thread:
             self.process = threading.Thread(target=run_host, args=args, name="leg-loop", daemon=True)
         else:

@@ -86,6 +86,11 @@ def register(sub) -> None:
                         "the body's own tick)")
     p.add_argument("--leg-loop-cpu", type=int, metavar="N", default=None,
                    help="pin the leg loop's process to CPU N (default: the OS decides)")
+    p.add_argument("--loop-slice-us", type=float, metavar="US", default=None,
+                   help="at normal priority, give the leg loop's threads a short time slice (Linux 6.12+ "
+                        "EEVDF, 100-100000 us, no privilege needed), so that a busy process delays its "
+                        "wake-ups less; refused with exit 2 where the kernel ignores it (default: the "
+                        "kernel's slice)")
     p.add_argument("--status-rate", type=_rate(False), metavar="HZ", default=P.STATUS_RATE_HZ,
                    help="MORPHOGEAR_STATUS (the morphogear dialect's status message: docs/dialect.md) per second")
     p.add_argument("--named-values", type=_rate(True), metavar="RATE", default=P.NAMED_VALUES_RATE_HZ,
@@ -236,7 +241,8 @@ def run(args) -> int:
                           rt_priority=args.rt_priority, feedback_every=args.feedback_every,
                           split_reads=not args.blocking_reads, spin_us=args.spin_us,
                           body_trim_hz=args.body_trim_hz, line_keeping=args.line_keeping,
-                          leg_loop=args.leg_loop, leg_loop_cpu=args.leg_loop_cpu)
+                          leg_loop=args.leg_loop, leg_loop_cpu=args.leg_loop_cpu,
+                          leg_loop_slice_us=args.loop_slice_us)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with CompanionApp(cfg) as app, _view(app, args) as view:

@@ -257,3 +257,39 @@ def test_unpickling_a_message_in_the_leg_loop_imports_nothing_new():
     p = subprocess.run([sys.executable, "-c", code], input=b"\0SEP\0".join(blobs), capture_output=True, timeout=60)
     assert p.returncode == 0, p.stderr.decode()[-2000:]
     assert p.stdout.decode().strip() == "[]", p.stdout.decode()
+
+
+def test_the_leg_loop_process_runs_its_threads_with_the_slice_asked_for(robot, gait_params):
+    """--loop-slice-us: every thread of the leg loop's process (the 200 Hz loop among them) has
+    the slice; one the kernel does not accept fails the start-up with the reason."""
+    from companion.leg_loop.legs import BusSpec, ProcessLegs
+    from foundation import rt
+    from foundation.rt import RealTimeError
+    from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
+
+    if rt._thread_slice_ns() is None:
+        pytest.skip("this kernel shows no EEVDF slice in /proc (custom slices need Linux 6.12+)")
+    emu = DynamixelBusEmulator.from_robot(robot, wire_time=False)
+    path = emu.start()
+    try:
+        refused = ProcessLegs(BodySpec(robot, gait_params), BusSpec(path), slice_us=20.0)
+        with pytest.raises(RealTimeError, match="outside 100-100000 us"):
+            refused.start()
+        refused.close()
+        legs = ProcessLegs(BodySpec(robot, gait_params), BusSpec(path), slice_us=300.0)
+        try:
+            legs.start()
+            import os
+            from pathlib import Path
+
+            tasks = Path(f"/proc/{legs.pid}/task")
+            slices = {}
+            for task in os.listdir(tasks):
+                for line in (tasks / task / "sched").read_text().splitlines():
+                    if line.startswith("se.slice"):
+                        slices[task] = int(line.split(":")[1])
+            assert len(slices) >= 2 and set(slices.values()) == {300_000}, slices
+        finally:
+            legs.close()
+    finally:
+        emu.stop()

@@ -1,0 +1,52 @@
+"""foundation.rt's time slice at normal priority: asked, inherited, refused with the reason."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from foundation import rt
+
+
+def _in_a_thread(fn):
+    """Run fn in a fresh thread (a slice stays with the thread that asked) and return its result
+    or raise its exception."""
+    out: dict = {}
+
+    def body():
+        try:
+            out["value"] = fn()
+        except BaseException as exc:        # handed back to the test's thread
+            out["error"] = exc
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join(5.0)
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
+def test_a_slice_outside_what_the_kernel_accepts_is_refused_before_any_call():
+    for bad in (50.0, 0.0, 200_000.0):
+        with pytest.raises(rt.RealTimeError, match=r"outside 100-100000 us"):
+            rt.set_slice(bad, "the test")
+
+
+def test_a_slice_is_taken_by_the_thread_and_inherited_by_the_threads_it_starts():
+    if _in_a_thread(rt._thread_slice_ns) is None:
+        pytest.skip("this kernel shows no EEVDF slice in /proc (custom slices need Linux 6.12+)")
+
+    def ask_then_start_one():
+        before = rt._thread_slice_ns()
+        rt.set_slice(250.0, "the test")
+        child: list = []
+        t = threading.Thread(target=lambda: child.append(rt._thread_slice_ns()))
+        t.start()
+        t.join(5.0)
+        return before, rt._thread_slice_ns(), child[0]
+
+    before, mine, child = _in_a_thread(ask_then_start_one)
+    assert before != 250_000 and mine == 250_000 and child == 250_000
+    assert _in_a_thread(rt._thread_slice_ns) == before          # other threads keep the default
