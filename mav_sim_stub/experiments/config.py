@@ -17,19 +17,38 @@ What varies between trials, and why: the robot is the same one in every trial (i
 errors and backlash are drawn once from ``seed``, as one physical robot has one calibration);
 each trial draws its placement on the floor (position sigma 3 mm, heading sigma 0.5 deg, the
 paper reports <= 0.48 cm initial spread), where in its play each joint starts, the floor's
-friction under the feet (0.7-0.9) and the mocap noise.
+friction under the feet and the mocap noise.
+
+The simulated robot's uncertain physics (the spreads its joint errors are drawn from, the
+servos' stiffness and damping, the frame's mass split, the floor's friction range, the mocap's
+noise) default to ``params_data/sim_robot.toml`` (:func:`default_sim_robot`), which
+``morphogear identify`` fits to the paper's tables; a field given explicitly overrides the
+file, and :meth:`ExperimentConfig.sim_robot_label` says which robot a configuration simulates.
 """
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from foundation import protocol as P
 from foundation.errors import MorphoGearError
-from foundation.params import GaitParams, RobotParams, load_gait, load_robot, with_overrides
+from foundation.params import (
+    LEG_JOINTS,
+    SIM_ROBOT_FILE,
+    GaitParams,
+    ParamsError,
+    RobotParams,
+    SimRobotParams,
+    default_params_dir,
+    load_gait,
+    load_robot,
+    load_sim_robot,
+    with_overrides,
+)
 from modes.walk.path import Polyline
 
 # Gait variants the experiment runs beside a gait: (variant, the gait whose seeds it shares).
@@ -67,6 +86,62 @@ class ExperimentError(MorphoGearError, ValueError):
     """A bad experiment configuration (unknown gait or path, non-positive counts)."""
 
 
+@functools.lru_cache(maxsize=16)
+def _load_sim_robot_cached(path: str, mtime_ns: int) -> SimRobotParams:
+    return load_sim_robot(path)
+
+
+def sim_robot_at(path) -> SimRobotParams:
+    """``load_sim_robot(path)``, read again only when the file changes.
+
+    Raises:
+        foundation.params.ParamsError: the file is missing or invalid (naming the file and key).
+    """
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        mtime = p.stat().st_mtime_ns
+    except OSError:
+        mtime = -1
+    return _load_sim_robot_cached(str(p), mtime)
+
+
+def default_sim_robot() -> SimRobotParams:
+    """The experiments' default robot: ``sim_robot.toml`` of the params folder
+    (``$MORPHOGEAR_PARAMS``, else the bundled params).
+
+    Raises:
+        foundation.params.ParamsError: the file is missing or invalid.
+    """
+    return sim_robot_at(default_params_dir() / SIM_ROBOT_FILE)
+
+
+# ExperimentConfig's fields that sim_robot.toml gives, as the config spells them (degrees)
+SIM_ROBOT_FIELDS = ("hip_yaw_zero_sigma_deg", "pitch_knee_zero_sigma_deg", "backlash_deg", "backlash_spread",
+                    "backlash_joints", "servo_saturation_error_deg", "servo_damping_ratio", "frame_mass_share",
+                    "friction_range", "mocap_position_sigma_m")
+
+
+def sim_robot_fields(sr: SimRobotParams) -> dict:
+    """The values of :data:`SIM_ROBOT_FIELDS` that ``sr`` gives (degrees, as the config has them)."""
+    def deg(rad: float) -> float:
+        return round(math.degrees(rad), 9)
+
+    return {"hip_yaw_zero_sigma_deg": deg(sr.hip_yaw_zero_sigma_rad),
+            "pitch_knee_zero_sigma_deg": deg(sr.pitch_knee_zero_sigma_rad),
+            "backlash_deg": deg(sr.backlash_rad), "backlash_spread": sr.backlash_spread,
+            "backlash_joints": tuple(sr.backlash_joints),
+            "servo_saturation_error_deg": deg(sr.servo_saturation_error_rad),
+            "servo_damping_ratio": sr.servo_damping_ratio, "frame_mass_share": tuple(sr.frame_mass_share),
+            "friction_range": (sr.friction_min, sr.friction_max),
+            "mocap_position_sigma_m": sr.mocap_position_sigma_m}
+
+
+def _sim(name: str):
+    return field(default_factory=lambda: sim_robot_fields(default_sim_robot())[name])
+
+
 @dataclass(frozen=True)
 class ExperimentConfig:
     """One experiment: which gaits on which path, how many trials, the seed and the models."""
@@ -78,13 +153,23 @@ class ExperimentConfig:
     distance_m: float = 1.0                 # straight line length
     right_angle_steps: int = 4              # per leg of the right angle
     theta1_init_deg: float = 30.0
-    hip_yaw_zero_sigma_deg: float = 1.0
-    pitch_knee_zero_sigma_deg: float = 0.5
-    backlash_deg: float = 0.5
-    backlash_joints: tuple[str, ...] = ("hip_yaw",)
+    # the simulated robot (SIM_ROBOT_FIELDS): by default params_data/sim_robot.toml's values
+    hip_yaw_zero_sigma_deg: float = _sim("hip_yaw_zero_sigma_deg")
+    pitch_knee_zero_sigma_deg: float = _sim("pitch_knee_zero_sigma_deg")
+    backlash_deg: float = _sim("backlash_deg")
+    backlash_spread: float = _sim("backlash_spread")      # each joint's play in backlash * [1 -+ spread]
+    backlash_joints: tuple[str, ...] = _sim("backlash_joints")
+    # the servos' stiffness: the position error at which their torque saturates (kp = stall / it)
+    servo_saturation_error_deg: float = _sim("servo_saturation_error_deg")
+    servo_damping_ratio: float = _sim("servo_damping_ratio")
+    # (motors, arms, battery) shares of the frame's mass (the body less the legs); the plate the rest
+    frame_mass_share: tuple[float, float, float] = _sim("frame_mass_share")
+    friction_range: tuple[float, float] = _sim("friction_range")
+    mocap_position_sigma_m: float = _sim("mocap_position_sigma_m")
+    # the sim_robot.toml the defaults above came from (a label: the values are the fields')
+    sim_robot_path: str = field(default_factory=lambda: default_sim_robot().path)
     placement_sigma_m: float = 0.003
     placement_yaw_sigma_deg: float = 0.5
-    friction_range: tuple[float, float] = (0.7, 0.9)
     settle_s: float = 0.5
     hip_yaw_servo: str | None = None        # what-if: another MX model on the hip yaws
     closed_loop: bool = False               # the companion keeps the line (its LineKeeper) or WALK_TOs
@@ -159,7 +244,27 @@ class ExperimentConfig:
                              line_keeping="ticks" if keep and self.closed_loop_mode == "ticks" else "cycles",
                              line_keeping_overrides=tuple(self.trim_gains))
 
+    @classmethod
+    def for_sim_robot(cls, sim_robot: SimRobotParams, **kw) -> ExperimentConfig:
+        """A configuration whose robot is ``sim_robot`` (another params folder's, a fit's)."""
+        return cls(**{**sim_robot_fields(sim_robot), "sim_robot_path": sim_robot.path, **kw})
+
+    def sim_robot_label(self) -> str:
+        """Which robot this simulates: the sim_robot.toml its values come from and where that
+        file's values came from, and every value set here that differs from the file's."""
+        try:
+            sr = sim_robot_at(self.sim_robot_path)
+        except ParamsError:
+            return f"a simulated robot of explicit values ({self.sim_robot_path} not readable)"
+        diffs = [f"{k} {_plain(getattr(self, k))} (file: {_plain(v)})" for k, v in sim_robot_fields(sr).items()
+                 if _plain(getattr(self, k)) != _plain(v)]
+        return sr.source + ("; changed here: " + ", ".join(diffs) if diffs else "")
+
     def __post_init__(self):
+        for name in ("backlash_joints", "friction_range", "frame_mass_share", "gaits"):
+            v = getattr(self, name)
+            if isinstance(v, list):            # a spec file's list: the frozen value keeps a tuple
+                object.__setattr__(self, name, tuple(v))
         for g in self.gaits:
             if g not in GAITS:
                 raise ExperimentError(f"unknown gait {g!r} (choose from {', '.join(GAITS)})")
@@ -213,9 +318,28 @@ class ExperimentConfig:
                 raise ExperimentError(f"physics_hz: {exc}") from None
         if self.path == "right-angle" and self.closed_loop_mode == "walk-to" and not self.closed_loop:
             raise ExperimentError("closed_loop_mode walk-to needs closed_loop")
+        if len(self.friction_range) != 2:
+            raise ExperimentError(f"friction_range must be (lo, hi), got {self.friction_range!r}")
         lo, hi = self.friction_range
         if not (0 < lo <= hi):
             raise ExperimentError(f"friction range must satisfy 0 < lo <= hi, got {self.friction_range}")
+        bad = [j for j in self.backlash_joints if j not in LEG_JOINTS]
+        if bad or not self.backlash_joints:
+            raise ExperimentError(f"backlash_joints must be leg joints from {', '.join(LEG_JOINTS)}, "
+                                  f"got {self.backlash_joints!r}")
+        if not (math.isfinite(self.backlash_spread) and 0.0 <= self.backlash_spread < 1.0):
+            raise ExperimentError(f"backlash_spread must be in [0, 1), got {self.backlash_spread!r}")
+        for name in ("servo_saturation_error_deg", "servo_damping_ratio"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ExperimentError(f"{name} must be > 0, got {v!r}")
+        if not (math.isfinite(self.mocap_position_sigma_m) and self.mocap_position_sigma_m >= 0):
+            raise ExperimentError(f"mocap_position_sigma_m must be >= 0, got {self.mocap_position_sigma_m!r}")
+        fms = self.frame_mass_share
+        if not (len(fms) == 3 and all(isinstance(x, (int, float)) and math.isfinite(x) and x >= 0 for x in fms)
+                and sum(fms) < 1.0):
+            raise ExperimentError(f"frame_mass_share (motors, arms, battery) must be 3 shares >= 0 summing "
+                                  f"below 1 (the plate gets the rest), got {fms!r}")
 
     def robot(self, base: RobotParams | None = None) -> RobotParams:
         """The robot of the experiment: params as loaded, with the hip-yaw servo swapped if asked."""
@@ -234,7 +358,20 @@ class ExperimentConfig:
         return ErrorModel(zero_sigma_rad=(math.radians(self.hip_yaw_zero_sigma_deg),
                                           math.radians(self.pitch_knee_zero_sigma_deg),
                                           math.radians(self.pitch_knee_zero_sigma_deg)),
-                          play_rad=math.radians(self.backlash_deg), play_joints=tuple(self.backlash_joints))
+                          play_rad=math.radians(self.backlash_deg), play_spread=float(self.backlash_spread),
+                          play_joints=tuple(self.backlash_joints),
+                          saturation_error_rad=math.radians(self.servo_saturation_error_deg),
+                          damping_ratio=float(self.servo_damping_ratio),
+                          frame_mass_share=tuple(float(x) for x in self.frame_mass_share))
+
+
+def _plain(v):
+    """A field's value as it compares and prints (tuples of floats rounded, lists as tuples)."""
+    if isinstance(v, (list, tuple)):
+        return tuple(_plain(x) for x in v)
+    if isinstance(v, float):
+        return round(v, 9)
+    return v
 
 
 def reference_path(path: str, distance_m: float, leg_m: float) -> Polyline:

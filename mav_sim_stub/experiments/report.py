@@ -300,14 +300,16 @@ def results_markdown(results: dict) -> str:
                 if cfg.get("closed_loop") else ". Open loop: the gait engine never sees the mocap."), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
              + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params_data/robot.toml)") + ".", "",
+             f"Robot: {results.get('robot', 'the configuration given')} (docs/identification.md).", "",
              "Model imperfections (one robot for all trials, drawn from the seed): hip-yaw zero error "
              f"sigma {cfg['hip_yaw_zero_sigma_deg']:g} deg, hip-pitch/knee {cfg['pitch_knee_zero_sigma_deg']:g} deg; "
-             f"backlash {cfg['backlash_deg']:g} deg (+-40 %) on {', '.join(cfg['backlash_joints'])}. Why these magnitudes: the MX "
-             "datasheets give 20 arcmin (0.33 deg) gear backlash, and the printed-PLA brackets and horn "
-             "screws add a fraction of a degree; a horn on its spline can only be seated in 14.4 deg "
-             "steps, so joint zeros are set by eye against the brackets, 1 deg being a careful job. "
+             f"backlash {cfg['backlash_deg']:g} deg (+-{100 * cfg.get('backlash_spread', 0.4):.0f} %) on "
+             f"{', '.join(cfg['backlash_joints'])}; servos saturating at "
+             f"{cfg.get('servo_saturation_error_deg', 4.0):g} deg of error, damping ratio {cfg.get('servo_damping_ratio', 0.7):g}; "
+             f"frame mass shares (motors, arms, battery) {list(cfg.get('frame_mass_share', (0.25, 0.07, 0.17)))}. "
              "Per trial: placement (3 mm, 0.5 deg), start within the play, floor friction "
-             f"{cfg['friction_range'][0]:g}-{cfg['friction_range'][1]:g}, mocap noise 0.3 mm.", "",
+             f"{cfg['friction_range'][0]:g}-{cfg['friction_range'][1]:g}, mocap noise "
+             f"{1000 * cfg.get('mocap_position_sigma_m', 0.0003):g} mm.", "",
              "Drawn zero offsets, deg (rows: " + ", ".join(results["robot_errors_deg"]["legs"])
              + "; columns hip yaw, hip pitch, knee): `" + json.dumps(results["robot_errors_deg"]["zero_offset"]) + "`", ""]
     lines += assist_markdown(results)

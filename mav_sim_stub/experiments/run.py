@@ -47,9 +47,12 @@ def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[
     gp = experiment_gait_params(cfg.theta1_init_deg)
     errors = cfg.error_model().draw(cfg.seed)
     servo_map = {j: robot.servo(robot.legs[0].name, j).model for j in ("hip_yaw", "hip_pitch", "knee")}
+    label = cfg.sim_robot_label()
+    log(f"robot: {label}")
     log(f"servos: {servo_map}; errors: hip-yaw zero sigma {cfg.hip_yaw_zero_sigma_deg:g} deg, "
-        f"pitch/knee {cfg.pitch_knee_zero_sigma_deg:g} deg, backlash {cfg.backlash_deg:g} deg on {', '.join(cfg.backlash_joints)}")
-    results: dict = {"servos": servo_map, "config": config_json(cfg), "robot_errors_deg": {
+        f"pitch/knee {cfg.pitch_knee_zero_sigma_deg:g} deg, backlash {cfg.backlash_deg:g} deg on {', '.join(cfg.backlash_joints)}; "
+        f"servo saturation at {cfg.servo_saturation_error_deg:g} deg, damping ratio {cfg.servo_damping_ratio:g}")
+    results: dict = {"servos": servo_map, "robot": label, "config": config_json(cfg), "robot_errors_deg": {
         "legs": list(robot.leg_names),
         "zero_offset": np.degrees(errors.zero_offset_rad).round(3).tolist(),
         "backlash": np.degrees(errors.play_rad).round(3).tolist()}, "runs": []}

@@ -143,7 +143,8 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
                             terrain=Terrain(kind=cfg.terrain, friction=friction, seed=cfg.seed, size_m=2.5,
                                             clear_radius_m=0.45),
                             errors=errors, play_seed=play_seed, live_grippers=False)
-    mocap = MocapConfig(rate_hz=MOCAP_HZ, to_companion=cfg.pose_source != "odometry",
+    mocap = MocapConfig(rate_hz=MOCAP_HZ, position_sigma_m=cfg.mocap_position_sigma_m,
+                        to_companion=cfg.pose_source != "odometry",
                         send_rate_hz=MOCAP_TO_COMPANION_HZ, delay_s=cfg.pose_delay_s, seed=mocap_seed)
     requests = _requests(cfg, gait, ref, leg_m, ra)
     budget = _budget(cfg, requests, robot, gp, gait)

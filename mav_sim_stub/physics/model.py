@@ -31,7 +31,7 @@ import numpy as np
 from foundation.params import LEG_JOINTS, RobotParams
 
 from .frames import flip_vec
-from .servo import JointErrors, ServoGains, servo_gains
+from .servo import JointErrors, ServoGains, check_mass_share, servo_gains
 from .terrain import Terrain
 
 FRAME_MASS_SHARE = {"motors": 0.25, "arms": 0.07, "battery": 0.17}   # plate gets the rest
@@ -69,15 +69,16 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
         robot: validated robot params (``foundation.params.load_robot()``).
         timestep_s: physics step (``1 / rates.PHYSICS_HZ``).
         terrain: ground (default a plane).
-        errors: calibration / backlash per joint; only ``play_rad`` matters here (the zero
-            offsets act on the servo goals at run time). None or all-zero play = no play joints.
+        errors: calibration / backlash per joint; ``play_rad`` (the zero offsets act on the
+            servo goals at run time; None or all-zero play = no play joints) and
+            ``frame_mass_share`` (None: :data:`FRAME_MASS_SHARE`) matter here.
         gains: servo constants (default from the servo map).
         welded_grippers_rad: None = live fingers (two hinges and two position actuators per
             gripper); else (4,) gripper angles at which the fingers are welded to the tibia:
             8 DoF fewer, ~17 % less physics time per step, for runs that never grip (walking).
 
     Raises:
-        ValueError: a non-positive timestep or play.
+        ValueError: a non-positive timestep or play, or a mass split that leaves the plate nothing.
     """
     if not (math.isfinite(timestep_s) and timestep_s > 0):
         raise ValueError(f"timestep must be positive, got {timestep_s!r}")
@@ -94,9 +95,11 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
     rot = robot.rotors
 
     frame_kg = robot.frame_mass_kg
-    motor_kg = frame_kg * FRAME_MASS_SHARE["motors"] / rot.count
-    arm_kg = frame_kg * FRAME_MASS_SHARE["arms"] / rot.count
-    battery_kg = frame_kg * FRAME_MASS_SHARE["battery"]
+    share = FRAME_MASS_SHARE if errors is None or errors.frame_mass_share is None else dict(
+        zip(("motors", "arms", "battery"), check_mass_share(errors.frame_mass_share), strict=True))
+    motor_kg = frame_kg * share["motors"] / rot.count
+    arm_kg = frame_kg * share["arms"] / rot.count
+    battery_kg = frame_kg * share["battery"]
     plate_kg = frame_kg - rot.count * (motor_kg + arm_kg) - battery_kg
 
     out: list[str] = []

@@ -21,7 +21,12 @@ the commanded angle. Backlash: play between the servo horn and the link (after t
 modelled as a second hinge in series, limited to +-play/2 with a little viscous friction; the servo
 cannot see or correct it.
 
-Magnitudes (defaults; docs/physics.md):
+The experiments take these magnitudes, the servos' stiffness (:data:`SATURATION_ERROR_RAD`)
+and damping (:data:`DAMPING_RATIO`) and the frame's mass split from ``params_data/sim_robot.toml``
+(``foundation.params.load_sim_robot``), which ``morphogear identify`` fits to the paper's tables
+(docs/identification.md); the constants here are the nominal values the file started from.
+
+Magnitudes (nominal; docs/physics.md):
   * hip-yaw zero error sigma 1.0 deg, hip pitch / knee 0.5 deg: a horn on a 25-tooth spline
     can only be seated in 14.4 deg steps, so zeros are set by eye against printed brackets;
     1 deg at the hip yaw is a 4 mm foot error at the MorphoGear's 0.26 m reach;
@@ -67,30 +72,35 @@ class ServoGains:
     gripper_armature_kg_m2: np.ndarray
 
 
-def _constants(model_name: str, robot: RobotParams) -> tuple[float, float, float, float, float]:
+def _constants(model_name: str, robot: RobotParams, saturation_error_rad: float,
+               damping_ratio: float) -> tuple[float, float, float, float, float]:
     m = robot.servo_models[model_name]
     if model_name not in GEAR_RATIO:
         raise ValueError(f"no gear ratio / rotor inertia known for servo model {model_name!r}")
     stall = m.stall_torque_nm
     back_emf = stall / m.max_speed_rad_s
     armature = GEAR_RATIO[model_name] ** 2 * ROTOR_INERTIA_KG_M2[model_name]
-    kp = stall / SATURATION_ERROR_RAD
-    kv = max(0.0, 2.0 * DAMPING_RATIO * math.sqrt(kp * armature) - back_emf)
+    kp = stall / saturation_error_rad
+    kv = max(0.0, 2.0 * damping_ratio * math.sqrt(kp * armature) - back_emf)
     return kp, kv, stall, back_emf, armature
 
 
-def servo_gains(robot: RobotParams) -> ServoGains:
-    """Gains and limits for every joint from the servo map and ``servo_models.toml``.
+def servo_gains(robot: RobotParams, errors: JointErrors | None = None) -> ServoGains:
+    """Gains and limits for every joint from the servo map and ``servo_models.toml``, with the
+    stiffness and damping of ``errors`` (default: the nominal :data:`SATURATION_ERROR_RAD` and
+    :data:`DAMPING_RATIO`).
 
     Raises:
         ValueError: a servo model without gear data.
     """
+    sat = SATURATION_ERROR_RAD if errors is None else errors.saturation_error_rad
+    zeta = DAMPING_RATIO if errors is None else errors.damping_ratio
     legs = np.zeros((5, len(robot.legs), 3))
     grip = np.zeros((5, len(robot.legs)))
     for i, leg in enumerate(robot.legs):
         for j, joint in enumerate(LEG_JOINTS):
-            legs[:, i, j] = _constants(robot.servo(leg.name, joint).model, robot)
-        grip[:, i] = _constants(robot.servo(leg.name, "gripper").model, robot)
+            legs[:, i, j] = _constants(robot.servo(leg.name, joint).model, robot, sat, zeta)
+        grip[:, i] = _constants(robot.servo(leg.name, "gripper").model, robot, sat, zeta)
     for a in (*legs, *grip):
         a.setflags(write=False)
     return ServoGains(*legs, *grip)
@@ -98,10 +108,17 @@ def servo_gains(robot: RobotParams) -> ServoGains:
 
 @dataclass(frozen=True)
 class JointErrors:
-    """Per-joint imperfections of one physical robot (radians, (4, 3) arrays, legs order)."""
+    """One physical robot as the world builds it: its joints' imperfections (radians, (4, 3)
+    arrays, legs order; drawn per seed) and the constants of its servos and frame that are not
+    drawn (the same for every robot of one :class:`ErrorModel`)."""
 
     zero_offset_rad: np.ndarray   # physical joint = commanded + offset
     play_rad: np.ndarray          # total backlash (the link moves +-play/2 about the horn)
+    # the servos' stiffness: the position error at which a servo's torque saturates (kp = stall / it)
+    saturation_error_rad: float = SATURATION_ERROR_RAD
+    damping_ratio: float = DAMPING_RATIO          # the servos' kv, with the armature alone
+    # (motors, arms, battery) shares of the frame's mass; None: model.FRAME_MASS_SHARE
+    frame_mass_share: tuple[float, float, float] | None = None
 
     @classmethod
     def none(cls, n_legs: int = 4) -> JointErrors:
@@ -110,12 +127,22 @@ class JointErrors:
 
 @dataclass(frozen=True)
 class ErrorModel:
-    """Magnitudes of the seeded calibration / backlash draws (radians)."""
+    """Magnitudes of the seeded calibration / backlash draws (radians), and the servo and frame
+    constants every robot drawn from it shares.
+
+    Raises (on construction):
+        ValueError: a negative or non-finite magnitude, a spread outside [0, 1), a joint name
+            that is not a leg joint, a non-positive stiffness or damping, mass shares that
+            are negative or leave the plate nothing.
+    """
 
     zero_sigma_rad: tuple[float, float, float] = (math.radians(1.0), math.radians(0.5), math.radians(0.5))
     play_rad: float = math.radians(0.5)
     play_spread: float = 0.4      # each joint's play uniform in play * [1 - s, 1 + s]
     play_joints: tuple[str, ...] = ("hip_yaw",)
+    saturation_error_rad: float = SATURATION_ERROR_RAD
+    damping_ratio: float = DAMPING_RATIO
+    frame_mass_share: tuple[float, float, float] | None = None
 
     def __post_init__(self):
         for name, v in (("zero_sigma_rad", self.zero_sigma_rad), ("play_rad", (self.play_rad,))):
@@ -126,6 +153,12 @@ class ErrorModel:
         bad = [j for j in self.play_joints if j not in LEG_JOINTS]
         if bad:
             raise ValueError(f"play_joints {bad} are not leg joints {LEG_JOINTS}")
+        for name in ("saturation_error_rad", "damping_ratio"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if self.frame_mass_share is not None:
+            check_mass_share(self.frame_mass_share)
 
     def draw(self, seed: int, n_legs: int = 4) -> JointErrors:
         """One robot's joint errors, deterministic for ``seed``."""
@@ -133,5 +166,19 @@ class ErrorModel:
         offset = rng.normal(0.0, 1.0, (n_legs, 3)) * np.asarray(self.zero_sigma_rad)
         play = self.play_rad * rng.uniform(1.0 - self.play_spread, 1.0 + self.play_spread, (n_legs, 3))
         play[:, [j not in self.play_joints for j in LEG_JOINTS]] = 0.0
-        return JointErrors(offset, play)
+        return JointErrors(offset, play, saturation_error_rad=self.saturation_error_rad,
+                           damping_ratio=self.damping_ratio,
+                           frame_mass_share=None if self.frame_mass_share is None else tuple(self.frame_mass_share))
+
+
+def check_mass_share(share) -> tuple[float, float, float]:
+    """``(motors, arms, battery)`` shares of the frame's mass, checked.
+
+    Raises:
+        ValueError: not three finite shares >= 0, or a sum of 1 or more (the plate gets the rest).
+    """
+    s = tuple(float(x) for x in share)
+    if len(s) != 3 or any(not math.isfinite(x) or x < 0 for x in s) or sum(s) >= 1.0:
+        raise ValueError(f"frame mass share (motors, arms, battery) must be 3 shares >= 0 summing below 1, got {share!r}")
+    return s
 

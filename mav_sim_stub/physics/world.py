@@ -120,7 +120,7 @@ class MujocoVehicle:
         self.terrain = terrain or Terrain()
         self.errors = errors or JointErrors.none(len(robot.legs))
         self.kin = LegKinematics.from_params(robot)
-        self.gains = servo_gains(robot)
+        self.gains = servo_gains(robot, self.errors)
         self.rotor_count = robot.rotors.count
         self._welded = None if live_grippers else np.asarray(start.grippers_rad, dtype=float).copy()
         self.spec = build_mjcf(robot, timestep_s=self.rates.physics_dt_s, terrain=self.terrain,

@@ -18,7 +18,9 @@ def register(sub) -> None:
         "steps forward then 4 to the right) and report the cross-track errors. Each trial runs the "
         "companion's own program (supervisor, gait engine, estimator, line keeping, rotor assist) on the "
         "simulated clock against the FC stub and the MuJoCo world; the protocol reaches it as WALK, "
-        "WALK_TO and ROTOR_ASSIST commands from a client script, as on the robot.")
+        "WALK_TO and ROTOR_ASSIST commands from a client script, as on the robot. The simulated robot (its "
+        "joint-error spreads, servo stiffness and damping, mass split, floor friction, mocap noise) is "
+        "params_data/sim_robot.toml's, identified by 'morphogear identify'; the run prints which robot it simulates.")
     p.add_argument("--gait", default="all", choices=("trot", "canter", "gallop", "all"), help="the gait(s) to walk")
     p.add_argument("--path", default="straight", choices=("straight", "right-angle"), help="the paper's straight line or its right angle")
     p.add_argument("--trials", type=int, default=7, help="trials per gait (paper: 7)")
@@ -27,11 +29,15 @@ def register(sub) -> None:
     p.add_argument("--distance", type=float, default=1.0, help="straight-line length, m (paper: 1)")
     p.add_argument("--steps", type=int, default=4, help="right-angle: steps per leg (paper: 4)")
     p.add_argument("--theta1-init-deg", type=float, default=30.0, help="standing femur angle (paper: 30)")
-    p.add_argument("--hip-yaw-zero-sigma-deg", type=float, default=1.0, help="calibration error, hip yaw")
-    p.add_argument("--zero-sigma-deg", type=float, default=0.5, help="calibration error, hip pitch and knee")
-    p.add_argument("--backlash-deg", type=float, default=0.5, help="backlash per joint (0 = none)")
-    p.add_argument("--backlash-joints", default="hip_yaw", choices=("hip_yaw", "all"),
-                   help="joints with live backlash (all = 12 joints, ~25%% slower physics)")
+    p.add_argument("--hip-yaw-zero-sigma-deg", type=float, default=None,
+                   help="calibration error, hip yaw (default: the simulated robot's, params_data/sim_robot.toml)")
+    p.add_argument("--zero-sigma-deg", type=float, default=None,
+                   help="calibration error, hip pitch and knee (default: the simulated robot's)")
+    p.add_argument("--backlash-deg", type=float, default=None,
+                   help="backlash per joint, 0 = none (default: the simulated robot's)")
+    p.add_argument("--backlash-joints", default=None, choices=("hip_yaw", "all"),
+                   help="joints with live backlash, all = 12 joints, ~25%% slower physics (default: the simulated "
+                        "robot's)")
     p.add_argument("--hip-yaw-servo", choices=("MX-28", "MX-64", "MX-106"), default=None,
                    help="what-if: put this MX model on every hip yaw (default: the servo map in params)")
     p.add_argument("--closed-loop", nargs="?", const="cycles", choices=("cycles", "ticks", "walk-to"), default=None,
@@ -161,13 +167,15 @@ def _calibration(args, required: bool = False):
 
 
 def _config(args, gaits, ExperimentConfig):
+    # the simulated robot's values (params_data/sim_robot.toml) unless an option sets one
+    robot = {k: v for k, v in (("hip_yaw_zero_sigma_deg", args.hip_yaw_zero_sigma_deg),
+                               ("pitch_knee_zero_sigma_deg", args.zero_sigma_deg),
+                               ("backlash_deg", args.backlash_deg)) if v is not None}
+    if args.backlash_joints is not None:
+        robot["backlash_joints"] = ("hip_yaw", "hip_pitch", "knee") if args.backlash_joints == "all" else ("hip_yaw",)
     return ExperimentConfig(gaits=gaits, path=args.path, trials=args.trials, seed=args.seed,
                            distance_m=args.distance, right_angle_steps=args.steps,
-                           theta1_init_deg=args.theta1_init_deg,
-                           hip_yaw_zero_sigma_deg=args.hip_yaw_zero_sigma_deg,
-                           pitch_knee_zero_sigma_deg=args.zero_sigma_deg,
-                           backlash_deg=args.backlash_deg,
-                           backlash_joints=("hip_yaw", "hip_pitch", "knee") if args.backlash_joints == "all" else ("hip_yaw",),
+                           theta1_init_deg=args.theta1_init_deg, **robot,
                            hip_yaw_servo=args.hip_yaw_servo, closed_loop=args.closed_loop is not None,
                            closed_loop_mode=args.closed_loop or "cycles",
                            terrain=args.terrain, pose_source=args.pose_source,
