@@ -32,10 +32,12 @@ COMMAND_MODULES = (
     "morphogear.commands.calibrate_cmd",
     "morphogear.commands.examples_cmd",
     "morphogear.commands.results_cmd",
+    "morphogear.commands.sweep_cmd",
 )
 
-# Modules that only the [sim] extra installs: the MuJoCo world, the plots, the GIF writer.
-EXTRA_OF_MODULE = {"mujoco": "sim", "matplotlib": "sim", "PIL": "sim"}
+# Modules that only an extra installs: [sim] the MuJoCo world, the plots, the GIF writer, the sweeps'
+# progress bar and the identification's optimiser; [ray] the sweeps on Ray.
+EXTRA_OF_MODULE = {"mujoco": "sim", "matplotlib": "sim", "PIL": "sim", "tqdm": "sim", "optuna": "sim", "ray": "ray"}
 
 
 def package_version() -> str:
