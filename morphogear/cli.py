@@ -33,6 +33,7 @@ COMMAND_MODULES = (
     "morphogear.commands.examples_cmd",
     "morphogear.commands.results_cmd",
     "morphogear.commands.sweep_cmd",
+    "morphogear.commands.identify_cmd",
 )
 
 # Modules that only an extra installs: [sim] the MuJoCo world, the plots, the GIF writer, the sweeps'

@@ -1,0 +1,479 @@
+"""System identification: the simulated robot's uncertain physics fitted to the paper's Tables I
+and II, then Tables III and IV predicted as held-out data (docs/identification.md).
+
+**What is fitted** (:data:`PARAMETERS`, each within a physical range): the spread of the joint
+zero errors (hip yaw; hip pitch and knee), the hip yaws' backlash, the servos' stiffness (the
+position error at which their torque saturates) and damping ratio, the floor's friction, the
+battery's share of the frame's mass and the mocap's noise. ``fit`` picks which of them the
+optimiser moves; the others keep the starting robot's values (``sim_robot.toml``).
+
+**What a seed is.** The paper's seven trials per table are seven walks of one robot, which
+differ by where it was placed and by noise. Here a seed is one robot: its joint zero errors and
+its play drawn from the spreads being fitted; its seven trials draw their placement, floor
+friction, start within the play and mocap noise. A candidate is scored on every fit seed, so
+the fitted spreads describe robots like the paper's rather than one lucky draw.
+
+**The score** of a candidate on one seed and one table: the squared distance between the
+logarithms of the sorted per-trial RMSEs, simulated and the paper's (the 2-Wasserstein distance
+of their log distributions), plus the same for the per-trial maxima; the objective is its mean
+over the fit tables and seeds. A trial without figures (it fell, was refused) counts as 100 cm.
+
+**How.** Optuna's TPE sampler (seeded) proposes candidates one at a time (ask/tell); each
+candidate's trials are a sweep's tasks (:mod:`.sweep`: one result file per trial, on the local
+pool or Ray), so an interrupted fit resumes where it stopped: the sampler, given the same
+scores, proposes the same candidates, whose trials are then on file. The fit may run the
+physics at a lower rate (``fit_physics_hz``); the best candidate's fit tables are then rerun at
+the held-out rate and both printed, the check that the rate does not move the fitted figures.
+
+**The held-out test**: the best candidate walks Tables III (gallop) and IV (right angle), and
+I-II again, on ``predict_seeds`` robots at ``predict_physics_hz`` (the default 1200 Hz):
+per table the Overall RMSE and max as the paper computes them, their mean over the robots,
+the robots' spread and a bootstrap interval (robots, then trials within each, resampled),
+against the paper's; the target is each held-out Overall figure within 25 % of the paper's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from foundation.params import SimRobotParams, load_gait
+
+from .config import (
+    PAPER,
+    ExperimentConfig,
+    ExperimentError,
+    experiment_gait_params,
+    sim_robot_fields,
+)
+from .sweep import RunReport, point_figures, point_for, run_tasks
+
+FIT_TABLES = (("straight", "trot"), ("straight", "canter"))                 # Tables I, II
+HELD_OUT_TABLES = (("straight", "gallop"), ("right-angle", "trot"))         # Tables III, IV
+MISSING_CM = 100.0            # a trial without figures, in the score
+TARGET_FRACTION = 0.25        # held-out Overall figures within 25 % of the paper's
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One fitted quantity: its range, whether it is searched on a log scale, its unit, and
+    how it sets an :class:`ExperimentConfig`."""
+
+    name: str
+    low: float
+    high: float
+    log: bool
+    unit: str
+    why: str
+
+    def apply(self, cfg_kw: dict, value: float) -> None:
+        """Set ``value`` into the keyword arguments of an ExperimentConfig (in place)."""
+        if self.name == "friction_mid":
+            cfg_kw["friction_range"] = (round(value - FRICTION_HALF_WIDTH, 6), round(value + FRICTION_HALF_WIDTH, 6))
+        elif self.name == "battery_share":
+            m, a, _ = cfg_kw["frame_mass_share"]
+            cfg_kw["frame_mass_share"] = (m, a, value)
+        else:
+            cfg_kw[self.name] = value
+
+    def read(self, cfg: ExperimentConfig) -> float:
+        """This quantity's value in ``cfg``."""
+        if self.name == "friction_mid":
+            return 0.5 * (cfg.friction_range[0] + cfg.friction_range[1])
+        if self.name == "battery_share":
+            return cfg.frame_mass_share[2]
+        return float(getattr(cfg, self.name))
+
+
+FRICTION_HALF_WIDTH = 0.1     # each trial's floor friction is drawn within friction_mid +- this
+PARAMETERS = {p.name: p for p in (
+    Parameter("servo_saturation_error_deg", 1.0, 8.0, True, "deg",
+              "the servos' stiffness: the position error at which the torque saturates (kp = stall / it); "
+              "an MX's factory P gain reaches full PWM within a few degrees"),
+    Parameter("servo_damping_ratio", 0.3, 1.5, False, "",
+              "the servos' damping ratio with the armature alone (their D term and friction)"),
+    Parameter("hip_yaw_zero_sigma_deg", 0.0, 3.0, False, "deg",
+              "spread of the hip-yaw zero errors (horns set by eye on a 14.4 deg spline)"),
+    Parameter("pitch_knee_zero_sigma_deg", 0.0, 1.5, False, "deg", "spread of the hip-pitch and knee zero errors"),
+    Parameter("backlash_deg", 0.0, 2.0, False, "deg",
+              "play per hip yaw (the MX gear train's 0.33 deg plus the printed brackets')"),
+    Parameter("friction_mid", 0.4, 1.2, False, "",
+              f"the floor's friction under the feet (each trial within +-{FRICTION_HALF_WIDTH:g} of it)"),
+    Parameter("battery_share", 0.10, 0.25, False, "",
+              "the 8000 mAh battery's share of the frame's mass (0.7-1.8 kg of its 7.2 kg)"),
+    Parameter("mocap_position_sigma_m", 0.0001, 0.002, True, "m", "the mocap's position noise per axis"),
+)}
+DEFAULT_FIT = ("servo_saturation_error_deg", "servo_damping_ratio", "hip_yaw_zero_sigma_deg", "backlash_deg",
+               "friction_mid")
+
+
+@dataclass(frozen=True)
+class IdentifyConfig:
+    """One identification run (the defaults are ``morphogear identify``'s)."""
+
+    fit: tuple[str, ...] = DEFAULT_FIT
+    candidates: int = 16
+    startup: int = 6              # random candidates before TPE models the scores
+    fit_seeds: tuple[int, ...] = (0, 1)
+    predict_seeds: tuple[int, ...] = (0, 1, 2, 3)
+    trials: int = 7
+    distance_m: float = 1.0       # the straight line (the paper's 1 m; shorter only for smoke runs)
+    right_angle_steps: int = 4
+    fit_physics_hz: float | None = 400.0
+    predict_physics_hz: float | None = None      # None: the default rate (foundation.rates)
+    sampler_seed: int = 0
+    bootstrap: int = 2000
+
+    def __post_init__(self):
+        bad = [p for p in self.fit if p not in PARAMETERS]
+        if bad or not self.fit or len(set(self.fit)) != len(self.fit):
+            raise ExperimentError(f"fit: expected distinct names from {', '.join(PARAMETERS)}, got {list(self.fit)}")
+        for name in ("candidates", "trials", "bootstrap"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ExperimentError(f"{name} must be a whole number >= 1, got {v!r}")
+        if not (isinstance(self.startup, int) and 1 <= self.startup <= self.candidates):
+            raise ExperimentError(f"startup must be in [1, candidates], got {self.startup!r}")
+        for name in ("fit_seeds", "predict_seeds"):
+            v = getattr(self, name)
+            if not v or len(set(v)) != len(v):
+                raise ExperimentError(f"{name} must be distinct seeds, at least one, got {list(v)}")
+
+
+def table_score(sim: list[tuple[float | None, float | None]], paper: list[tuple[float, float]]) -> float:
+    """The squared log-quantile distance of per-trial (RMSE, max) pairs (see the module doc).
+
+    ``sim`` may hold another number of trials than ``paper``: its quantiles are interpolated
+    at the paper's plotting positions.
+    """
+    def col(pairs, i):
+        return np.sort([MISSING_CM if p[i] is None else max(float(p[i]), 1e-3) for p in pairs])
+
+    total = 0.0
+    for i in (0, 1):
+        s, p = np.log(col(sim, i)), np.log(col(paper, i))
+        if len(s) != len(p):
+            q = (np.arange(len(p)) + 0.5) / len(p)
+            s = np.quantile(s, q)
+        total += float(np.mean((s - p) ** 2))
+    return total
+
+
+def _paper_pairs(table) -> list[tuple[float, float]]:
+    return [tuple(x) for x in PAPER[table]["trials"]]
+
+
+def _table_config(base_kw: dict, table: tuple[str, str], seed: int, trials: int, physics_hz) -> ExperimentConfig:
+    path, gait = table
+    return ExperimentConfig(**{**base_kw, "gaits": (gait,), "path": path, "seed": seed, "trials": trials,
+                               "physics_hz": physics_hz})
+
+
+def _protocol(icfg: IdentifyConfig) -> dict:
+    return {"distance_m": icfg.distance_m, "right_angle_steps": icfg.right_angle_steps}
+
+
+def candidate_kw(start: Mapping, values: Mapping[str, float]) -> dict:
+    """ExperimentConfig keyword arguments of the starting robot with a candidate's values set."""
+    kw = dict(start)
+    for name, v in values.items():
+        PARAMETERS[name].apply(kw, float(v))
+    return kw
+
+
+def evaluate(kw: dict, tables, seeds, trials: int, physics_hz, out: Path, pool, *, log, progress: bool,
+             desc: str) -> tuple[dict, RunReport]:
+    """Run ``tables`` x ``seeds`` for one robot (``kw``); per (table, seed): the paper's figures."""
+    gp0 = load_gait()
+    points = {}
+    for table in tables:
+        for s in seeds:
+            cfg = _table_config(kw, table, s, trials, physics_hz)
+            points[(table, s)] = point_for(cfg, experiment_gait_params(cfg.theta1_init_deg, gp0),
+                                           {"table": "/".join(table), "seed": s})
+    rep = run_tasks([t for p in points.values() for t in p.tasks()], out, pool, progress=progress, desc=desc, log=log)
+    figs = {key: point_figures(p, rep.records)[0] for key, p in points.items()}
+    return figs, rep
+
+
+def score(figs: Mapping, tables, seeds) -> tuple[float, dict]:
+    """The objective (mean over tables and seeds) and its parts by table and seed."""
+    parts = {f"{t[0]}/{t[1]}/{s}": table_score(figs[(t, s)]["per_trial"], _paper_pairs(t)) for t in tables for s in seeds}
+    return float(np.mean(list(parts.values()))), parts
+
+
+def _overall_over_seeds(figs: Mapping, table, seeds, rng, n_boot: int) -> dict:
+    """A table's Overall figures per robot, their mean, spread and a bootstrap interval."""
+    per = []
+    for s in seeds:
+        ov = figs[(table, s)]["overall"]
+        per.append({"seed": s, "rmse_cm": ov["rmse_cm"] if ov else None, "max_error_cm": ov["max_error_cm"] if ov else None,
+                    "mean_max_error_cm": ov["mean_max_error_cm"] if ov else None,
+                    "completed": ov["completed"] if ov else 0, "per_trial": figs[(table, s)]["per_trial"]})
+    out = {"per_seed": per}
+    for m in ("rmse_cm", "max_error_cm", "mean_max_error_cm"):
+        v = [p[m] for p in per if p[m] is not None]
+        out[m] = {"mean": float(np.mean(v)), "std": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0,
+                  "min": float(min(v)), "max": float(max(v))} if v else None
+    # bootstrap: robots resampled, then each robot's trials; the statistic is the mean over robots
+    trials = [[t for t in p["per_trial"] if t[0] is not None] for p in per]
+    trials = [t for t in trials if t]
+    if trials:
+        boot = np.zeros((n_boot, 2))
+        for b in range(n_boot):
+            rs, ms = [], []
+            for i in rng.integers(0, len(trials), len(trials)):
+                tt = trials[i]
+                pick = [tt[j] for j in rng.integers(0, len(tt), len(tt))]
+                rs.append(np.mean([x[0] for x in pick]))
+                ms.append(max(x[1] for x in pick))
+            boot[b] = (np.mean(rs), np.mean(ms))
+        lo, hi = np.percentile(boot, [2.5, 97.5], axis=0)
+        out["bootstrap95"] = {"rmse_cm": [float(lo[0]), float(hi[0])], "max_error_cm": [float(lo[1]), float(hi[1])]}
+    paper = PAPER[table]["overall"]
+    out["paper"] = {"rmse_cm": paper[0], "max_error_cm": paper[1],
+                    "mean_max_error_cm": float(np.mean([t[1] for t in PAPER[table]["trials"]]))}
+    out["relative_error"] = {m: (out[m]["mean"] - out["paper"][m]) / out["paper"][m] if out[m] else None
+                             for m in ("rmse_cm", "max_error_cm")}
+    out["within_target"] = all(r is not None and abs(r) <= TARGET_FRACTION for r in out["relative_error"].values())
+    return out
+
+
+def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, log: Callable[[str], None] = print,
+                 progress: bool = True) -> dict:
+    """Fit, check the rate, predict the held-out tables; write ``results.json``, ``results.md``,
+    ``identify.png`` and ``sim_robot.toml`` (the fitted robot) into ``out_dir``; return the results.
+
+    ``start``: the robot the fit starts from (its values are the first candidate, and the
+    values not fitted stay its).
+    """
+    import optuna
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_all = time.perf_counter()
+    start_kw = {**sim_robot_fields(start), "sim_robot_path": start.path, **_protocol(icfg)}
+    base_cfg = ExperimentConfig(**start_kw)
+    log(f"identify: fit {', '.join(icfg.fit)} to Tables I-II on seeds {list(icfg.fit_seeds)} "
+        f"({icfg.trials} trials each, physics {_hz(icfg.fit_physics_hz)}), {icfg.candidates} candidates "
+        f"on {pool.description}; starting robot {start.source}")
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sampler = optuna.samplers.TPESampler(seed=icfg.sampler_seed, n_startup_trials=icfg.startup, multivariate=True)
+    study = optuna.create_study(direction="minimize", sampler=sampler)
+    dists = {n: optuna.distributions.FloatDistribution(PARAMETERS[n].low, PARAMETERS[n].high, log=PARAMETERS[n].log)
+             for n in icfg.fit}
+    first = {n: min(max(PARAMETERS[n].read(base_cfg), PARAMETERS[n].low), PARAMETERS[n].high) for n in icfg.fit}
+    study.enqueue_trial(first)
+    fit_dir = out / "fit"
+    cands = []
+    for i in range(icfg.candidates):
+        trial = study.ask(dists)
+        values = {n: float(trial.params[n]) for n in icfg.fit}
+        kw = candidate_kw(start_kw, values)
+        figs, rep = evaluate(kw, FIT_TABLES, icfg.fit_seeds, icfg.trials, icfg.fit_physics_hz, fit_dir, pool,
+                             log=lambda s: None, progress=progress, desc=f"candidate {i + 1}/{icfg.candidates}")
+        if rep.failed:
+            raise RuntimeError(f"candidate {i + 1}: {len(rep.failed)} trials raised, e.g. {rep.failed[0].error}")
+        loss, parts = score(figs, FIT_TABLES, icfg.fit_seeds)
+        study.tell(trial, loss)
+        tabs = {f"{t[0]}/{t[1]}": [figs[(t, s)]["overall"] for s in icfg.fit_seeds] for t in FIT_TABLES}
+        cands.append({"index": i + 1, "values": values, "score": loss, "score_parts": parts,
+                      "ran": rep.ran, "skipped": rep.skipped,
+                      "figures": {k: [{"rmse_cm": o["rmse_cm"], "max_error_cm": o["max_error_cm"]} for o in v]
+                                  for k, v in tabs.items()}})
+        best = min(cands, key=lambda c: c["score"])
+        log(f"candidate {i + 1}/{icfg.candidates}: score {loss:.3f} (best {best['score']:.3f} at {best['index']}); "
+            + ", ".join(f"{n} {v:.4g}" for n, v in values.items()) + "; "
+            + "; ".join(f"{k.split('/')[1]} " + ", ".join(f"{o['rmse_cm']:.1f}/{o['max_error_cm']:.1f}" for o in v)
+                        for k, v in cands[-1]["figures"].items())
+            + f" cm ({rep.ran} run, {rep.skipped} on file)")
+    best = min(cands, key=lambda c: c["score"])
+    # the spread of the fitted values: the candidates whose score is within one standard error
+    # (over the fit's tables and seeds) of the best's
+    se = float(np.std(list(best["score_parts"].values()), ddof=1) / math.sqrt(len(best["score_parts"])))
+    near = [c for c in cands if c["score"] <= best["score"] + se]
+    spread = {n: {"min": min(c["values"][n] for c in near), "max": max(c["values"][n] for c in near)} for n in icfg.fit}
+    fitted_kw = candidate_kw(start_kw, best["values"])
+    log(f"best: candidate {best['index']}, score {best['score']:.3f} (+- {se:.3f}); {len(near)} candidates within "
+        "one standard error give the spread: " + ", ".join(
+            f"{n} {best['values'][n]:.4g} [{spread[n]['min']:.4g}, {spread[n]['max']:.4g}]" for n in icfg.fit))
+
+    # the rate check and the prediction, at the held-out rate, on the prediction seeds
+    pred_dir = out / "predict"
+    rate_check = None
+    if icfg.fit_physics_hz != icfg.predict_physics_hz:
+        figs_hi, _ = evaluate(fitted_kw, FIT_TABLES, icfg.fit_seeds, icfg.trials, icfg.predict_physics_hz, pred_dir,
+                              pool, log=log, progress=progress, desc="rate check")
+        figs_lo, _ = evaluate(fitted_kw, FIT_TABLES, icfg.fit_seeds, icfg.trials, icfg.fit_physics_hz, fit_dir, pool,
+                              log=lambda s: None, progress=False, desc="rate check")
+        rate_check = []
+        for t in FIT_TABLES:
+            for s in icfg.fit_seeds:
+                lo, hi = figs_lo[(t, s)]["overall"], figs_hi[(t, s)]["overall"]
+                rate_check.append({"table": "/".join(t), "seed": s,
+                                   "fit_rate": {"rmse_cm": lo["rmse_cm"], "max_error_cm": lo["max_error_cm"]},
+                                   "predict_rate": {"rmse_cm": hi["rmse_cm"], "max_error_cm": hi["max_error_cm"]}})
+        s_lo = score(figs_lo, FIT_TABLES, icfg.fit_seeds)[0]
+        s_hi = score(figs_hi, FIT_TABLES, icfg.fit_seeds)[0]
+        rate_check = {"rows": rate_check, "score_fit_rate": s_lo, "score_predict_rate": s_hi}
+        log(f"rate check (best candidate, fit seeds): score {s_lo:.3f} at {icfg.fit_physics_hz:g} Hz, "
+            f"{s_hi:.3f} at {_hz(icfg.predict_physics_hz)}; " + "; ".join(
+                f"{r['table']} seed {r['seed']}: {r['fit_rate']['rmse_cm']:.2f}/{r['fit_rate']['max_error_cm']:.2f} -> "
+                f"{r['predict_rate']['rmse_cm']:.2f}/{r['predict_rate']['max_error_cm']:.2f} cm" for r in rate_check["rows"]))
+    tables = FIT_TABLES + HELD_OUT_TABLES
+    figs, rep = evaluate(fitted_kw, tables, icfg.predict_seeds, icfg.trials, icfg.predict_physics_hz, pred_dir, pool,
+                         log=log, progress=progress, desc="prediction")
+    rng = np.random.default_rng(np.random.SeedSequence([icfg.sampler_seed, 0xB007]))
+    pred = {"/".join(t): {**_overall_over_seeds(figs, t, icfg.predict_seeds, rng, icfg.bootstrap),
+                          "held_out": t in HELD_OUT_TABLES, "table": PAPER[t]["table"]} for t in tables}
+    for key, p in pred.items():
+        log(f"{'held out' if p['held_out'] else 'fitted'} Table {p['table']} ({key}): Overall RMSE "
+            f"{p['rmse_cm']['mean']:.2f} +- {p['rmse_cm']['std']:.2f} cm (paper {p['paper']['rmse_cm']:g}, "
+            f"{100 * p['relative_error']['rmse_cm']:+.0f} %), max {p['max_error_cm']['mean']:.2f} +- "
+            f"{p['max_error_cm']['std']:.2f} cm (paper {p['paper']['max_error_cm']:g}, "
+            f"{100 * p['relative_error']['max_error_cm']:+.0f} %)"
+            + (f": {'within' if p['within_target'] else 'NOT within'} {100 * TARGET_FRACTION:.0f} %" if p["held_out"] else ""))
+    fitted = ExperimentConfig(**fitted_kw)
+    res = {"config": dataclasses.asdict(icfg), "start": {"path": start.path, "source": start.source},
+           "parameters": {n: dataclasses.asdict(PARAMETERS[n]) for n in icfg.fit},
+           "candidates": cands, "best": best, "standard_error": se, "near_best": [c["index"] for c in near],
+           "spread": spread, "fitted": {f: _jsonable(getattr(fitted, f)) for f in sim_robot_fields(start)},
+           "sim_robot_label": fitted.sim_robot_label(),
+           "rate_check": rate_check, "prediction": pred,
+           "target_met": all(p["within_target"] for p in pred.values() if p["held_out"]),
+           "wall_s": time.perf_counter() - t_all, "pool": pool.description}
+    return res
+
+
+def _hz(v) -> str:
+    from foundation.rates import PHYSICS_HZ
+
+    return f"{v:g} Hz" if v is not None else f"{PHYSICS_HZ:g} Hz (the default)"
+
+
+def _seeds(v) -> str:
+    return ", ".join(str(s) for s in v)
+
+
+def _jsonable(v):
+    return list(v) if isinstance(v, tuple) else v
+
+
+def sim_robot_values(fitted: Mapping) -> dict:
+    """``sim_robot.toml``'s sections from an identification's ``fitted`` fields (degrees, SI)."""
+    return {"joints": {"hip_yaw_zero_sigma_deg": fitted["hip_yaw_zero_sigma_deg"],
+                       "pitch_knee_zero_sigma_deg": fitted["pitch_knee_zero_sigma_deg"],
+                       "backlash_deg": fitted["backlash_deg"], "backlash_spread": fitted["backlash_spread"],
+                       "backlash_joints": list(fitted["backlash_joints"])},
+            "servos": {"saturation_error_deg": fitted["servo_saturation_error_deg"],
+                       "damping_ratio": fitted["servo_damping_ratio"]},
+            "mass": dict(zip(("motors_share", "arms_share", "battery_share"), fitted["frame_mass_share"], strict=True)),
+            "floor": {"friction_min": fitted["friction_range"][0], "friction_max": fitted["friction_range"][1]},
+            "mocap": {"position_sigma_m": fitted["mocap_position_sigma_m"]}}
+
+
+def identify_markdown(res: dict, command: str) -> str:
+    """``results.md``: what was fitted to what, the fitted values and their spread, the rate
+    check, the held-out comparison, and the command that reproduces it."""
+    c = res["config"]
+    best = res["best"]
+    lines = ["# The simulated robot identified against the paper's Tables I and II", "",
+             f"`{command}`", "",
+             f"Fitted to Tables I (straight trot) and II (straight canter): {len(c['fit'])} parameters, "
+             f"{c['candidates']} candidates (Optuna TPE, seed {c['sampler_seed']}, {c['startup']} random first; the first "
+             f"candidate is the starting robot), each walked on seeds {_seeds(c['fit_seeds'])} ({c['trials']} trials per table "
+             f"and seed) with the physics at {c['fit_physics_hz'] or 'the default rate'} Hz. A seed is one robot (its "
+             "joint zero errors and play drawn from the spreads); its trials differ by placement, floor friction, start "
+             "within the play and mocap noise, as the paper's seven walks of its one robot. Score: the squared distance "
+             "of the log sorted per-trial RMSEs and maxima to the paper's, averaged over tables and seeds "
+             "(docs/identification.md).", "",
+             f"Starting robot: {res['start']['source']}. Pool: {res['pool']}. Wall time {res['wall_s'] / 60:.0f} min.", "",
+             "## Fitted values", "",
+             f"Best: candidate {best['index']}, score {best['score']:.3f} (one standard error {res['standard_error']:.3f}); "
+             f"the spread is the range over the {len(res['near_best'])} candidates within one standard error of it.", "",
+             "| parameter | range searched | start | fitted | spread | what it is |", "|---|---|---|---|---|---|"]
+    first = res["candidates"][0]["values"]
+    for n, p in res["parameters"].items():
+        rng = f"{p['low']:g}-{p['high']:g}{' (log)' if p['log'] else ''} {p['unit']}".strip()
+        lines.append(f"| `{n}` | {rng} | {first[n]:.4g} | **{best['values'][n]:.4g}** | "
+                     f"{res['spread'][n]['min']:.4g}-{res['spread'][n]['max']:.4g} | {p['why']} |")
+    lines += ["", "Every value of the identified robot (`sim_robot.toml`, the experiments' default robot): `"
+              + json.dumps(res["fitted"]) + "`", ""]
+    lines += ["## Candidates", "", "| # | score | " + " | ".join(f"`{n}`" for n in c["fit"])
+              + " | trot RMSE / max by seed, cm | canter RMSE / max by seed, cm |", "|" + "---|" * (len(c["fit"]) + 4)]
+    for cd in res["candidates"]:
+        f = cd["figures"]
+        lines.append(f"| {cd['index']} | {cd['score']:.3f} | " + " | ".join(f"{cd['values'][n]:.4g}" for n in c["fit"])
+                     + " | " + " | ".join(", ".join(f"{o['rmse_cm']:.1f} / {o['max_error_cm']:.1f}" for o in f[k])
+                                          for k in ("straight/trot", "straight/canter")) + " |")
+    rc = res.get("rate_check")
+    if rc:
+        lines += ["", "## The physics rate", "",
+                  f"The best candidate's fit tables at the fit's {c['fit_physics_hz']:g} Hz and at the held-out rate "
+                  f"({_hz(c['predict_physics_hz'])}), the same seeds and trials: score "
+                  f"{rc['score_fit_rate']:.3f} and {rc['score_predict_rate']:.3f}.", "",
+                  "| table | seed | RMSE / max at the fit's rate, cm | at the held-out rate, cm |", "|---|---|---|---|"]
+        for r in rc["rows"]:
+            lines.append(f"| {r['table']} | {r['seed']} | {r['fit_rate']['rmse_cm']:.2f} / {r['fit_rate']['max_error_cm']:.2f} | "
+                         f"{r['predict_rate']['rmse_cm']:.2f} / {r['predict_rate']['max_error_cm']:.2f} |")
+    lines += ["", "## Predicted against measured", "",
+              f"The fitted robot on seeds {_seeds(c['predict_seeds'])} ({c['trials']} trials each) at "
+              f"{_hz(c['predict_physics_hz'])}. Overall figures as the paper computes them (RMSE: mean of "
+              "the per-trial RMSEs; max: the largest trial maximum), mean over the robots +- their standard deviation "
+              f"(min-max), and a bootstrap 95 % interval of that mean ({c['bootstrap']} resamples of robots, then of "
+              f"trials). Target for the held-out tables: within {100 * TARGET_FRACTION:.0f} % of the paper's.", "",
+              "| table | | Overall RMSE, cm | paper | error | Overall max, cm | paper | error | mean of maxima, cm (paper) | target |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for key, p in res["prediction"].items():
+        b = p.get("bootstrap95", {})
+
+        def cell(m, p=p, b=b):
+            x = p[m]
+            ci = f"; {b[m][0]:.1f}-{b[m][1]:.1f}" if m in b else ""
+            return f"{x['mean']:.2f} +- {x['std']:.2f} ({x['min']:.1f}-{x['max']:.1f}{ci})"
+        verdict = ("within" if p["within_target"] else "**missed**") if p["held_out"] else "(fitted)"
+        lines.append(f"| {p['table']}: {key} | {'held out' if p['held_out'] else 'fitted'} | {cell('rmse_cm')} | "
+                     f"{p['paper']['rmse_cm']:g} | {100 * p['relative_error']['rmse_cm']:+.0f} % | {cell('max_error_cm')} | "
+                     f"{p['paper']['max_error_cm']:g} | {100 * p['relative_error']['max_error_cm']:+.0f} % | "
+                     f"{p['mean_max_error_cm']['mean']:.1f} ({p['paper']['mean_max_error_cm']:.1f}) | {verdict} |")
+    lines += ["", "Per robot (seed): Overall RMSE / max, cm", ""]
+    for key, p in res["prediction"].items():
+        lines.append(f"- Table {p['table']} ({key}): " + "; ".join(
+            f"seed {q['seed']} {q['rmse_cm']:.2f} / {q['max_error_cm']:.2f}" if q["rmse_cm"] is not None
+            else f"seed {q['seed']} no figures" for q in p["per_seed"]))
+    lines += ["", "**The held-out target is " + ("met" if res["target_met"] else "not met") + ".**", "",
+              "![per-trial figures, simulated and the paper's](identify.png)", ""]
+    return "\n".join(lines)
+
+
+def plot_identify(res: dict, path: Path) -> Path:
+    """Per table: every simulated trial's (RMSE, max) by robot, and the paper's seven."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    preds = res["prediction"]
+    fig, axes = plt.subplots(1, len(preds), figsize=(4.0 * len(preds), 3.8), squeeze=False)
+    for ax, (key, p) in zip(axes[0], preds.items(), strict=True):
+        for q in p["per_seed"]:
+            pts = np.array([t for t in q["per_trial"] if t[0] is not None], dtype=float).reshape(-1, 2)
+            ax.plot(pts[:, 0], pts[:, 1], "o", ms=4, alpha=0.7, label=f"sim seed {q['seed']}")
+        paper = np.array(PAPER[tuple(key.split("/"))]["trials"], dtype=float)
+        ax.plot(paper[:, 0], paper[:, 1], "kx", ms=7, mew=2, label="paper")
+        ax.set_title(f"Table {p['table']}: {key}{' (held out)' if p['held_out'] else ''}", fontsize=9)
+        ax.set_xlabel("trial RMSE, cm")
+        ax.set_ylabel("trial max error, cm")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,124 @@
+"""System identification: the score, the candidates' configurations, a small fit that runs the
+whole way (fit, rate check, held-out prediction, report, params file) and resumes from its files."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import pytest
+
+from foundation.params import load_sim_robot
+from mav_sim_stub.experiments import PAPER, ExperimentConfig, ExperimentError
+from mav_sim_stub.experiments.identify import (
+    FRICTION_HALF_WIDTH,
+    MISSING_CM,
+    PARAMETERS,
+    IdentifyConfig,
+    candidate_kw,
+    table_score,
+)
+
+TROT = [tuple(x) for x in PAPER[("straight", "trot")]["trials"]]
+
+
+def test_the_score_is_zero_on_the_papers_trials_in_any_order_and_grows_with_the_mismatch():
+    assert table_score(TROT, TROT) == 0.0
+    assert table_score(list(reversed(TROT)), TROT) == 0.0                 # distributions, not trial by trial
+    doubled = [(r * 2, m * 2) for r, m in TROT]
+    # every quantile off by a factor 2 in both columns: 2 * ln(2)^2
+    assert table_score(doubled, TROT) == pytest.approx(2 * math.log(2) ** 2)
+    assert table_score([(r * 3, m) for r, m in TROT], TROT) > table_score([(r * 1.5, m) for r, m in TROT], TROT) > 0
+    # a trial without figures counts as MISSING_CM in both columns
+    with_miss = TROT[:-1] + [(None, None)]
+    assert table_score(with_miss, TROT) > table_score(TROT[:-1] + [(30.0, 30.0)], TROT)
+    assert MISSING_CM == 100.0
+    # another number of trials: compared at the paper's quantiles
+    assert table_score(TROT + TROT, TROT) == pytest.approx(0.0, abs=1e-2)
+
+
+def test_candidates_set_the_config_fields_the_parameters_name():
+    start = ExperimentConfig()
+    kw = candidate_kw({"friction_range": start.friction_range, "frame_mass_share": (0.25, 0.07, 0.17)},
+                      {"friction_mid": 0.55, "battery_share": 0.2, "servo_saturation_error_deg": 2.5})
+    assert kw["friction_range"] == pytest.approx((0.55 - FRICTION_HALF_WIDTH, 0.55 + FRICTION_HALF_WIDTH))
+    assert kw["frame_mass_share"] == (0.25, 0.07, 0.2)
+    cfg = ExperimentConfig(**kw)
+    assert cfg.servo_saturation_error_deg == 2.5
+    assert PARAMETERS["friction_mid"].read(cfg) == pytest.approx(0.55)
+    assert PARAMETERS["battery_share"].read(cfg) == 0.2
+    for p in PARAMETERS.values():
+        assert p.low < p.high and p.why
+
+
+@pytest.mark.parametrize("kw, words", [
+    ({"fit": ("servo_stiffness",)}, "fit: expected distinct names"),
+    ({"fit": ("backlash_deg", "backlash_deg")}, "distinct"),
+    ({"candidates": 0}, "candidates"),
+    ({"candidates": 3, "startup": 4}, "startup"),
+    ({"fit_seeds": ()}, "fit_seeds"),
+])
+def test_bad_identify_settings_are_refused(kw, words):
+    with pytest.raises(ExperimentError, match=words):
+        IdentifyConfig(**kw)
+
+
+@pytest.fixture(scope="module")
+def small_fit(tmp_path_factory):
+    from morphogear.commands import identify_cmd
+
+    out = tmp_path_factory.mktemp("identify")
+    p = argparse.ArgumentParser()
+    identify_cmd.register(p.add_subparsers())
+    argv = ["identify", "--out", str(out), "--candidates", "2", "--startup", "1", "--trials", "1",
+            "--distance", "0.42", "--steps", "1", "--fit-seeds", "0", "--predict-seeds", "0,1",
+            "--fit", "servo_saturation_error_deg,friction_mid", "--bootstrap", "20", "--workers", "2",
+            "--no-progress"]
+    args = p.parse_args(argv)
+    assert args.func(args) == 0
+    return out, p, argv
+
+
+def test_a_small_fit_runs_the_whole_way(small_fit):
+    out, _, _ = small_fit
+    res = json.loads((out / "results.json").read_text())
+    assert [c["index"] for c in res["candidates"]] == [1, 2]
+    # the first candidate is the starting robot
+    start = load_sim_robot()
+    assert res["candidates"][0]["values"]["servo_saturation_error_deg"] == pytest.approx(
+        math.degrees(start.servo_saturation_error_rad))
+    assert res["best"]["score"] == min(c["score"] for c in res["candidates"])
+    assert set(res["prediction"]) == {"straight/trot", "straight/canter", "straight/gallop", "right-angle/trot"}
+    held = {k for k, v in res["prediction"].items() if v["held_out"]}
+    assert held == {"straight/gallop", "right-angle/trot"}
+    for p in res["prediction"].values():
+        assert [q["seed"] for q in p["per_seed"]] == [0, 1]
+        lo, hi = p["bootstrap95"]["rmse_cm"]
+        assert lo <= p["rmse_cm"]["mean"] <= hi
+        assert p["within_target"] == all(abs(r) <= 0.25 for r in p["relative_error"].values())
+    rc = res["rate_check"]["rows"]
+    assert {r["table"] for r in rc} == {"straight/trot", "straight/canter"}
+    # the fitted robot is written as params, with where it came from, and reads back
+    sr = load_sim_robot(out / "sim_robot.toml")
+    prov = dict(sr.provenance)
+    assert prov["command"].startswith("morphogear identify --fit servo_saturation_error_deg,friction_mid")
+    assert prov["commit"] and prov["date_utc"].endswith("Z") and "identified" in prov["source"]
+    best = res["best"]["values"]
+    assert math.degrees(sr.servo_saturation_error_rad) == pytest.approx(best["servo_saturation_error_deg"], rel=1e-5)
+    assert 0.5 * (sr.friction_min + sr.friction_max) == pytest.approx(best["friction_mid"], rel=1e-5)
+    md = (out / "results.md").read_text()
+    assert prov["command"] in md and "Predicted against measured" in md and "held out" in md
+    assert (out / "identify.png").stat().st_size > 5_000
+
+
+def test_a_rerun_resumes_from_the_trial_files(small_fit, capsys):
+    out, p, argv = small_fit
+    before = json.loads((out / "results.json").read_text())
+    args = p.parse_args(argv)
+    assert args.func(args) == 0
+    printed = capsys.readouterr().out
+    after = json.loads((out / "results.json").read_text())
+    assert "(0 run, 2 on file)" in printed               # every candidate's trials were on file
+    assert [c["values"] for c in after["candidates"]] == [c["values"] for c in before["candidates"]]
+    assert after["best"]["score"] == before["best"]["score"]
