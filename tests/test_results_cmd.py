@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -42,3 +43,47 @@ def test_quick_paper_part_runs_the_experiments(tmp_path):
     index = (tmp_path / "index.md").read_text()
     assert "Smoke run" in index
     assert "morphogear experiment --gait trot --path right-angle --trials 1" in index
+
+
+def test_identify_and_sweep_parts_copy_the_reports_and_keep_the_trial_files_in_the_cache(tmp_path, monkeypatch):
+    # the fit and the sweep themselves are tested in tests/mav_sim_stub/experiments: here they are
+    # faked, and what is checked is what the parts ask of them and what they copy
+    from morphogear.commands import identify_cmd
+
+    monkeypatch.chdir(tmp_path)
+    seen = {}
+
+    def fake_identify(args):
+        seen["identify"] = args
+        out = Path(args.out)
+        (out / "fit" / "trials").mkdir(parents=True)
+        for name in ("results.md", "results.json", "identify.png", "sim_robot.toml"):
+            (out / name).write_text(f"{name} of the fit")
+        return 0
+
+    def fake_sweep(spec, out_dir, pool, *, progress, log):
+        seen["sweep"] = (spec, Path(out_dir), pool.description)
+        (Path(out_dir) / "trials").mkdir(parents=True)
+        for name in ("summary.md", "summary.json", "summary.png"):
+            (Path(out_dir) / name).write_text(f"{name} of the sweep")
+
+    monkeypatch.setattr(identify_cmd, "run", fake_identify)
+    monkeypatch.setattr("mav_sim_stub.experiments.sweep.run_sweep", fake_sweep)
+    args = SimpleNamespace(out="results", only="identify,sweep", trials=7, seed=0, quick=True, demo=False, workers=1)
+    assert results_cmd.run(args) == 0
+    ia = seen["identify"]
+    assert (ia.candidates, ia.trials, ia.distance, ia.fit_seeds, ia.workers) == (2, 1, 0.42, (0,), 1)
+    assert ia.out == str(Path("runs") / "results-cache" / "identify-quick")
+    for name in ("results.md", "results.json", "identify.png", "sim_robot.toml"):
+        assert (tmp_path / "results" / "identify" / name).read_text() == f"{name} of the fit"
+    spec, sweep_out, pool = seen["sweep"]
+    fixed = dict(spec.fixed)
+    assert (fixed["experiment.trials"], fixed["experiment.distance_m"]) == (1, 0.42)
+    assert spec.name == "servo-stiffness" and "1 worker" in pool
+    assert sweep_out == Path("runs") / "results-cache" / "sweep-quick"
+    assert (tmp_path / "results" / "sweep_example" / "results.md").read_text() == "summary.md of the sweep"
+    # the trial files stay in the cache, out of the results folder
+    assert not (tmp_path / "results" / "sweep_example" / "trials").exists()
+    assert not (tmp_path / "results" / "identify" / "fit").exists()
+    index = (tmp_path / "results" / "index.md").read_text()
+    assert "morphogear identify --fit" in index and "morphogear sweep morphogear/examples/sweeps/servo_stiffness.toml" in index

@@ -586,7 +586,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike[str], pool, *, progres
     if rep.failed:
         header += ["", f"**{len(rep.failed)} trials raised** (rerun the sweep to retry them): "
                    + "; ".join(f"{f.task.point_id}/{f.task.file_name}: {f.error}" for f in rep.failed)]
-    (out / "summary.md").write_text(summary_markdown(summary, f"Sweep {spec.name}", header))
+    (out / "summary.md").write_text(summary_markdown(summary, f"Sweep {spec.name}", header)
+                                    + "\n![each point's figures against the varied keys](summary.png)\n")
     plot_summary(summary, out / "summary.png", f"sweep {spec.name}")
     log(f"wrote {out / 'summary.md'}, summary.json, summary.png ({rep.ran} trials run, {rep.skipped} skipped, "
         f"{len(rep.failed)} raised, {rep.wall_s:.0f} s)")

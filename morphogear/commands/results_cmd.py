@@ -2,12 +2,13 @@
 
 Every figure the documentation points at comes from here, never typed by hand: the paper's
 protocol (Tables I-IV, the companion with line keeping off), line keeping and calibration side
-by side, the rotor-assisted canter, the calibration in simulation, the lockstep runner's speed
-and, with ``--demo``, the demo's path picture. Each part writes its own folder (its
+by side, the rotor-assisted canter, the calibration in simulation, the lockstep runner's speed,
+the identification of the simulated robot against the paper's tables (its held-out
+comparison), a sweep example and, with ``--demo``, the demo's path picture. Each part writes its own folder (its
 ``results.md``, ``results.json`` and plots, as ``morphogear experiment`` writes them), and
 ``index.md`` lists them with the command that made each, the date and the commit.
 
-    morphogear results [--out docs/results] [--only paper,compare,assist,calibration,speed] [--demo]
+    morphogear results [--out docs/results] [--only paper,compare,assist,calibration,speed,identify,sweep] [--demo]
     make results
 """
 
@@ -20,7 +21,11 @@ import sys
 import time
 from pathlib import Path
 
-PARTS = ("paper", "compare", "assist", "calibration", "speed")
+PARTS = ("paper", "compare", "assist", "calibration", "speed", "identify", "sweep")
+# the trial files of the identification and the sweep example (hundreds of small JSON files,
+# resumable) stay out of docs/: only their reports are copied there
+CACHE = Path("runs") / "results-cache"
+SWEEP_EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "servo_stiffness.toml"
 
 
 def register(sub) -> None:
@@ -38,10 +43,13 @@ def register(sub) -> None:
                    help="a smoke run: 1 trial of 0.42 m per setting (the figures mean nothing)")
     p.add_argument("--demo", action="store_true",
                    help="also run 'morphogear demo' (real time, about 2 min) for its path picture")
+    p.add_argument("--workers", type=int, default=2, help="local processes for the identify and sweep parts")
     p.set_defaults(func=run)
 
 
-def _commit() -> str:
+def commit_label() -> str:
+    """The checkout's commit (short), marked when the tree has uncommitted changes; an installed
+    package's version when there is no git."""
     here = Path(__file__).resolve().parent
     try:
         sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
@@ -125,12 +133,73 @@ def run(args) -> int:
         _speed(out / "speed", args.quick, log)
         done("The lockstep runner's speed", "speed",
              f"python bench/sim_rtf.py{' --distance 0.42' if args.quick else ''}")
+    if "identify" in parts:
+        command = _identify(out / "identify", args.quick, getattr(args, "workers", 2), log)
+        done("The simulated robot identified against Tables I-II, Tables III-IV held out", "identify", command)
+    if "sweep" in parts:
+        command = _sweep(out / "sweep_example", args.quick, getattr(args, "workers", 2), log)
+        done("A sweep: the servos' stiffness and the trot's and gallop's path error", "sweep_example", command)
     if args.demo:
         _demo(out, log)
         done("The demo mission", "demo", "morphogear demo")
     _index(out, rows, args)
     print(f"wrote {out / 'index.md'} ({time.monotonic() - t_all:.0f} s)")
     return 0
+
+
+def _identify(folder: Path, quick: bool, workers: int, log) -> str:
+    """``morphogear identify`` (its defaults; --quick: a two-candidate smoke run) with its trial
+    files in the cache, its report copied into ``folder``; returns the command."""
+    import argparse
+    import shutil
+
+    from morphogear.commands import identify_cmd
+
+    p = argparse.ArgumentParser()
+    identify_cmd.register(p.add_subparsers())
+    cache = CACHE / ("identify-quick" if quick else "identify")
+    argv = ["identify", "--out", str(cache), "--workers", str(workers), "--no-progress"]
+    if quick:
+        argv += ["--candidates", "2", "--startup", "1", "--trials", "1", "--distance", "0.42", "--steps", "1",
+                 "--fit-seeds", "0", "--predict-seeds", "0", "--bootstrap", "20"]
+    args = p.parse_args(argv)
+    args.report_path = str(folder / "results.md")
+    if args.func(args) != 0:
+        raise RuntimeError("morphogear identify failed")
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in ("results.md", "results.json", "identify.png", "sim_robot.toml"):
+        shutil.copyfile(cache / name, folder / name)
+    log((folder / "results.md").read_text()[-3000:])
+    return identify_cmd.command_line(args)
+
+
+def _sweep(folder: Path, quick: bool, workers: int, log) -> str:
+    """``morphogear sweep`` of the example spec (--quick: one short trial per point), its trial
+    files in the cache, its summary copied into ``folder``; returns the command."""
+    import shutil
+
+    from mav_sim_stub.experiments.pool import LocalPool
+    from mav_sim_stub.experiments.sweep import SweepSpec, run_sweep
+
+    try:
+        example = SWEEP_EXAMPLE.relative_to(Path.cwd())      # the path a reader of the docs types
+    except ValueError:
+        example = SWEEP_EXAMPLE
+    spec = SweepSpec.load(example)
+    if quick:
+        import dataclasses
+
+        spec = dataclasses.replace(spec, fixed=tuple({**dict(spec.fixed), "experiment.trials": 1,
+                                                      "experiment.distance_m": 0.42}.items()))
+    cache = CACHE / ("sweep-quick" if quick else "sweep")
+    with LocalPool(workers) as pool:
+        run_sweep(spec, cache, pool, progress=False, log=log)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in ("summary.md", "summary.json", "summary.png"):
+        shutil.copyfile(cache / name, folder / name)
+    shutil.copyfile(folder / "summary.md", folder / "results.md")
+    rel = "morphogear/examples/sweeps/servo_stiffness.toml"
+    return f"morphogear sweep {rel} --workers {workers}" + (" (--quick: 1 trial of 0.42 m per point)" if quick else "")
 
 
 def _calibrate(folder: Path, cal_file: Path, seed: int, log) -> None:
@@ -195,11 +264,11 @@ def _index(out: Path, rows: list[dict], args) -> None:
     old = out / "index.json"
     kept = json.loads(old.read_text()) if old.exists() else []
     mine = {r["folder"] for r in rows}
-    commit = _commit()
+    commit = commit_label()
     rows = [dict(r, commit=commit) for r in rows]
     allrows = [r for r in kept if r["folder"] not in mine] + rows
-    order = ["paper_straight", "paper_right_angle", "calibration", "compare_straight", "compare_right_angle",
-             "assist_canter", "speed", "demo"]
+    order = ["paper_straight", "paper_right_angle", "identify", "calibration", "compare_straight",
+             "compare_right_angle", "assist_canter", "sweep_example", "speed", "demo"]
     allrows.sort(key=lambda r: order.index(r["folder"]) if r["folder"] in order else 99)
     old.write_text(json.dumps(allrows, indent=2))
     lines = ["# Results", "",
