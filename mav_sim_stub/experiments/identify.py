@@ -119,10 +119,10 @@ class IdentifyConfig:
     """One identification run (the defaults are ``morphogear identify``'s)."""
 
     fit: tuple[str, ...] = DEFAULT_FIT
-    candidates: int = 16
+    candidates: int = 12
     startup: int = 6              # random candidates before TPE models the scores
     fit_seeds: tuple[int, ...] = (0, 1)
-    predict_seeds: tuple[int, ...] = (0, 1, 2, 3)
+    predict_seeds: tuple[int, ...] = (0, 1, 2)
     trials: int = 7
     distance_m: float = 1.0       # the straight line (the paper's 1 m; shorter only for smoke runs)
     right_angle_steps: int = 4

@@ -43,12 +43,12 @@ def register(sub) -> None:
     p.add_argument("--fit", type=_names, default=DEFAULT_FIT, metavar="LIST",
                    help=f"the parameters to fit, comma-separated from {', '.join(PARAMETERS)} (default: "
                         f"{','.join(DEFAULT_FIT)}); the others keep the starting robot's values")
-    p.add_argument("--candidates", type=int, default=16, help="candidates the optimiser tries")
+    p.add_argument("--candidates", type=int, default=12, help="candidates the optimiser tries")
     p.add_argument("--startup", type=int, default=6, help="random candidates before TPE models the scores")
     p.add_argument("--fit-seeds", type=_ints, default=(0, 1), metavar="LIST",
                    help="the robots each candidate walks (default: 0,1)")
-    p.add_argument("--predict-seeds", type=_ints, default=(0, 1, 2, 3), metavar="LIST",
-                   help="the robots of the prediction (default: 0,1,2,3)")
+    p.add_argument("--predict-seeds", type=_ints, default=(0, 1, 2), metavar="LIST",
+                   help="the robots of the prediction (default: 0,1,2)")
     p.add_argument("--trials", type=int, default=7, help="trials per table and robot (the paper's 7)")
     p.add_argument("--distance", type=float, default=1.0, help="straight-line length, m (the paper's 1)")
     p.add_argument("--steps", type=int, default=4, help="right angle: steps per leg (the paper's 4)")
