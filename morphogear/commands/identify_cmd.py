@@ -59,6 +59,9 @@ def register(sub) -> None:
     p.add_argument("--sampler-seed", type=int, default=0, help="the optimiser's seed")
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples of the held-out spread")
     add_params_option(p)
+    p.add_argument("--start", metavar="FILE", default=None,
+                   help="the sim_robot.toml the fit starts from (its values are the first candidate; the values "
+                        "not fitted stay its); default: the params folder's, the experiments' default robot")
     p.add_argument("--save", action="store_true",
                    help="also write the fitted sim_robot.toml into the params folder (--params, else "
                         "$MORPHOGEAR_PARAMS, else a source checkout's bundled params): the experiments' default robot")
@@ -80,6 +83,8 @@ def command_line(args) -> str:
         parts += ["--distance", f"{args.distance:g}", "--steps", str(args.steps)]
     if args.predict_physics_hz is not None:
         parts += ["--predict-physics-hz", f"{args.predict_physics_hz:g}"]
+    if getattr(args, "start", None):
+        parts += ["--start", str(args.start)]
     return shlex.join(parts)
 
 
@@ -90,6 +95,7 @@ def run(args) -> int:
 
     from foundation.params import (
         SIM_ROBOT_FILE,
+        ParamsError,
         check_params_writable,
         load_sim_robot,
         sim_robot_toml,
@@ -116,7 +122,11 @@ def run(args) -> int:
         print(f"morphogear identify: {exc}", file=sys.stderr)
         return 2
     params = params_dir_of(args)
-    start = load_sim_robot(params / SIM_ROBOT_FILE)
+    try:
+        start = load_sim_robot(args.start or params / SIM_ROBOT_FILE)
+    except ParamsError as exc:
+        print(f"morphogear identify: {exc}", file=sys.stderr)
+        return 2
     if args.save:
         check_params_writable(params)
     out = Path(args.out)

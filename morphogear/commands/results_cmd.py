@@ -26,6 +26,17 @@ PARTS = ("paper", "compare", "assist", "calibration", "speed", "identify", "swee
 # resumable) stay out of docs/: only their reports are copied there
 CACHE = Path("runs") / "results-cache"
 SWEEP_EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "servo_stiffness.toml"
+# the robot the identification starts from: the hand-set one, whatever the params folder holds
+# now (after --save it holds the identified robot, and a fit from there would be another fit)
+HAND_SET_ROBOT = Path(__file__).resolve().parents[1] / "examples" / "sim_robots" / "hand_set.toml"
+
+
+def _as_typed(path: Path) -> Path:
+    """``path`` relative to the working folder when it is under it (the path a reader types)."""
+    try:
+        return path.relative_to(Path.cwd())
+    except ValueError:
+        return path
 
 
 def register(sub) -> None:
@@ -158,7 +169,8 @@ def _identify(folder: Path, quick: bool, workers: int, log) -> str:
     p = argparse.ArgumentParser()
     identify_cmd.register(p.add_subparsers())
     cache = CACHE / ("identify-quick" if quick else "identify")
-    argv = ["identify", "--out", str(cache), "--workers", str(workers), "--no-progress"]
+    argv = ["identify", "--out", str(cache), "--workers", str(workers), "--no-progress",
+            "--start", str(_as_typed(HAND_SET_ROBOT))]
     if quick:
         argv += ["--candidates", "2", "--startup", "1", "--trials", "1", "--distance", "0.42", "--steps", "1",
                  "--fit-seeds", "0", "--predict-seeds", "0", "--bootstrap", "20"]
@@ -181,11 +193,7 @@ def _sweep(folder: Path, quick: bool, workers: int, log) -> str:
     from mav_sim_stub.experiments.pool import LocalPool
     from mav_sim_stub.experiments.sweep import SweepSpec, run_sweep
 
-    try:
-        example = SWEEP_EXAMPLE.relative_to(Path.cwd())      # the path a reader of the docs types
-    except ValueError:
-        example = SWEEP_EXAMPLE
-    spec = SweepSpec.load(example)
+    spec = SweepSpec.load(_as_typed(SWEEP_EXAMPLE))
     if quick:
         import dataclasses
 

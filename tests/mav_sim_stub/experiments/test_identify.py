@@ -122,3 +122,18 @@ def test_a_rerun_resumes_from_the_trial_files(small_fit, capsys):
     assert "(0 run, 2 on file)" in printed               # every candidate's trials were on file
     assert [c["values"] for c in after["candidates"]] == [c["values"] for c in before["candidates"]]
     assert after["best"]["score"] == before["best"]["score"]
+
+
+def test_the_start_robot_is_read_from_start_and_a_bad_one_is_refused(tmp_path, capsys):
+    from morphogear.commands import identify_cmd
+
+    p = argparse.ArgumentParser()
+    identify_cmd.register(p.add_subparsers())
+    bad = tmp_path / "robot.toml"
+    bad.write_text("version = 1\n[joints]\nbacklash_deg = -1.0\n")
+    args = p.parse_args(["identify", "--out", str(tmp_path / "out"), "--start", str(bad)])
+    assert args.func(args) == 2
+    err = capsys.readouterr().err
+    assert "robot.toml" in err
+    assert not (tmp_path / "out").exists()              # refused before anything ran
+    assert identify_cmd.command_line(args).endswith(f"--start {bad}")
