@@ -273,12 +273,18 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
     study.enqueue_trial(first)
     fit_dir = out / "fit"
     cands = []
+    counts = {"ran": 0, "on_file": 0}          # trials run by this invocation, and found on file
+
+    def count(rep: RunReport) -> None:
+        counts["ran"] += rep.ran
+        counts["on_file"] += rep.skipped
     for i in range(icfg.candidates):
         trial = study.ask(dists)
         values = {n: float(trial.params[n]) for n in icfg.fit}
         kw = candidate_kw(start_kw, values)
         figs, rep = evaluate(kw, FIT_TABLES, icfg.fit_seeds, icfg.trials, icfg.fit_physics_hz, fit_dir, pool,
                              log=lambda s: None, progress=progress, desc=f"candidate {i + 1}/{icfg.candidates}")
+        count(rep)
         if rep.failed:
             raise RuntimeError(f"candidate {i + 1}: {len(rep.failed)} trials raised, e.g. {rep.failed[0].error}")
         loss, parts = score(figs, FIT_TABLES, icfg.fit_seeds)
@@ -309,8 +315,9 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
     pred_dir = out / "predict"
     rate_check = None
     if icfg.fit_physics_hz != icfg.predict_physics_hz:
-        figs_hi, _ = evaluate(fitted_kw, FIT_TABLES, icfg.fit_seeds, icfg.trials, icfg.predict_physics_hz, pred_dir,
-                              pool, log=log, progress=progress, desc="rate check")
+        figs_hi, rep_hi = evaluate(fitted_kw, FIT_TABLES, icfg.fit_seeds, icfg.trials, icfg.predict_physics_hz,
+                                   pred_dir, pool, log=log, progress=progress, desc="rate check")
+        count(rep_hi)
         figs_lo, _ = evaluate(fitted_kw, FIT_TABLES, icfg.fit_seeds, icfg.trials, icfg.fit_physics_hz, fit_dir, pool,
                               log=lambda s: None, progress=False, desc="rate check")
         rate_check = []
@@ -330,6 +337,7 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
     tables = FIT_TABLES + HELD_OUT_TABLES
     figs, rep = evaluate(fitted_kw, tables, icfg.predict_seeds, icfg.trials, icfg.predict_physics_hz, pred_dir, pool,
                          log=log, progress=progress, desc="prediction")
+    count(rep)
     rng = np.random.default_rng(np.random.SeedSequence([icfg.sampler_seed, 0xB007]))
     pred = {"/".join(t): {**_overall_over_seeds(figs, t, icfg.predict_seeds, rng, icfg.bootstrap),
                           "held_out": t in HELD_OUT_TABLES, "table": PAPER[t]["table"]} for t in tables}
@@ -348,7 +356,8 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
            "sim_robot_label": fitted.sim_robot_label(),
            "rate_check": rate_check, "prediction": pred,
            "target_met": all(p["within_target"] for p in pred.values() if p["held_out"]),
-           "wall_s": time.perf_counter() - t_all, "pool": pool.description}
+           "wall_s": time.perf_counter() - t_all, "trials_run": counts["ran"], "trials_on_file": counts["on_file"],
+           "pool": pool.description}
     return res
 
 
@@ -394,7 +403,9 @@ def identify_markdown(res: dict, command: str) -> str:
              "within the play and mocap noise, as the paper's seven walks of its one robot. Score: the squared distance "
              "of the log sorted per-trial RMSEs and maxima to the paper's, averaged over tables and seeds "
              "(docs/identification.md).", "",
-             f"Starting robot: {res['start']['source']}. Pool: {res['pool']}. Wall time {res['wall_s'] / 60:.0f} min.", "",
+             f"Starting robot: {res['start']['source']}. Pool: {res['pool']}. This invocation: {res['wall_s'] / 60:.1f} min, "
+             f"{res.get('trials_run', '?')} trials run, {res.get('trials_on_file', '?')} found on file (run by an earlier, "
+             "interrupted or identical invocation of the same command).", "",
              "## Fitted values", "",
              f"Best: candidate {best['index']}, score {best['score']:.3f} (one standard error {res['standard_error']:.3f}); "
              f"the spread is the range over the {len(res['near_best'])} candidates within one standard error of it.", "",

@@ -122,6 +122,7 @@ def test_a_rerun_resumes_from_the_trial_files(small_fit, capsys):
     assert "(0 run, 2 on file)" in printed               # every candidate's trials were on file
     assert [c["values"] for c in after["candidates"]] == [c["values"] for c in before["candidates"]]
     assert after["best"]["score"] == before["best"]["score"]
+    assert (after["trials_run"], after["trials_on_file"]) == (0, before["trials_run"] + before["trials_on_file"])
 
 
 def test_the_start_robot_is_read_from_start_and_a_bad_one_is_refused(tmp_path, capsys):
