@@ -24,6 +24,7 @@ from foundation.params import (
     Calibration,
     GaitParams,
     RobotParams,
+    SimRobotParams,
     apply_calibration,
     default_params_dir,
 )
@@ -49,9 +50,12 @@ class SimCalibration:
 def run_calibration(seed: int, calibration: Calibration | None, *, save_to: Path | None, source: str,
                     robot: RobotParams | None = None, gait_params: GaitParams | None = None,
                     estimator_params: EstimatorParams | None = None, hold_s: float = 0.8, move_s: float = 1.2,
-                    max_sigma_deg: float = 0.5, friction: float = 0.8) -> SimCalibration:
+                    max_sigma_deg: float = 0.5, friction: float = 0.8,
+                    sim_robot: SimRobotParams | None = None) -> SimCalibration:
     """CALIBRATE on the simulated robot of ``seed``, the companion running with ``calibration``
-    (None: none); with ``save_to`` it writes that file (``source`` in it), else a dry run."""
+    (None: none); with ``save_to`` it writes that file (``source`` in it), else a dry run.
+    ``sim_robot``: the simulated robot whose spreads the seed draws from (None: the bundled
+    ``sim_robot.toml``, the experiments' default)."""
     from foundation.params import load_robot
     from mav_sim_stub.fc.params_store import FcParams
     from mav_sim_stub.lockstep import LockstepCommandError, LockstepSim, MocapConfig, RunEnded
@@ -59,7 +63,7 @@ def run_calibration(seed: int, calibration: Calibration | None, *, save_to: Path
 
     from .trial import _tick_angle
 
-    cfg = ExperimentConfig(seed=seed)
+    cfg = ExperimentConfig.for_sim_robot(sim_robot, seed=seed) if sim_robot else ExperimentConfig(seed=seed)
     robot = robot or load_robot()
     gp = experiment_gait_params(cfg.theta1_init_deg, gait_params)
     errors = cfg.error_model().draw(cfg.seed)

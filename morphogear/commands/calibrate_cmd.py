@@ -104,13 +104,14 @@ def run(args) -> int:
             raise CalibrationError(f"{path} is a calibration of {current.source!r}, not {source!r}; "
                                    "pass --from-zero to start again for this robot")
 
+    from foundation.params import load_sim_robot
     from mav_sim_stub.experiments.calibration import hip_yaw_error_deg, run_calibration
 
     print(f"morphogear calibrate: {source}: the companion's CALIBRATE on the lockstep robot, starting from "
           f"{path if current is not None else 'no calibration'}", flush=True)
     res = run_calibration(args.seed, current, save_to=None if args.dry_run else path, source=source, robot=robot,
                           gait_params=gait, estimator_params=est_params, hold_s=args.hold_s, move_s=args.move_s,
-                          max_sigma_deg=args.max_sigma_deg)
+                          max_sigma_deg=args.max_sigma_deg, sim_robot=load_sim_robot(d / "sim_robot.toml"))
     for line in res.lines:
         print(f"  companion: {line}")
     if not res.ok:
