@@ -6,10 +6,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from foundation.params import load_sim_robot
 from mav_sim_stub.experiments import ExperimentConfig, run_comparison, run_experiment, run_trial
 
 
@@ -58,10 +60,14 @@ def test_command_line_runs_the_protocol(tmp_path, capsys):
 
 
 def test_line_keeping_corrects_every_cycle_and_the_trim_within_them():
+    # on the hand-set simulated robot, where the figures below were measured (on the identified
+    # robot the trim takes seed 4's gallop from 1.89 to 1.52 cm with line keeping, a 19.5 % gain)
+    hand_set = load_sim_robot(Path(__file__).resolve().parents[3] / "morphogear/examples/sim_robots/hand_set.toml")
     kw = dict(gaits=("gallop",), trials=1, seed=4, distance_m=0.63)
-    open_ = run_trial(ExperimentConfig(**kw), "gallop", 1)
-    cycles = run_trial(ExperimentConfig(**kw, closed_loop=True), "gallop", 1)
-    ticks = run_trial(ExperimentConfig(**kw, closed_loop=True, closed_loop_mode="ticks"), "gallop", 1)
+    open_ = run_trial(ExperimentConfig.for_sim_robot(hand_set, **kw), "gallop", 1)
+    cycles = run_trial(ExperimentConfig.for_sim_robot(hand_set, **kw, closed_loop=True), "gallop", 1)
+    ticks = run_trial(ExperimentConfig.for_sim_robot(hand_set, **kw, closed_loop=True, closed_loop_mode="ticks"),
+                      "gallop", 1)
     assert open_.status == cycles.status == ticks.status == "completed"
     assert open_.corrections == 0 and cycles.corrections >= 2 and cycles.trims == 0
     assert abs(cycles.end_east_m) < abs(open_.end_east_m) and cycles.rmse_cm < open_.rmse_cm
