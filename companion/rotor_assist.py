@@ -30,6 +30,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from foundation.ardupilot import CopterMode
 from foundation.assist_params import AssistParams
 from modes.stabilise.assist import (
     GRAVITY_M_S2,
@@ -41,7 +42,7 @@ from modes.stabilise.assist import (
 
 log = logging.getLogger(__name__)
 
-MODE_GUIDED_NOGPS = 20
+MODE_GUIDED_NOGPS = int(CopterMode.GUIDED_NOGPS)
 RETRY_S = 0.5
 
 

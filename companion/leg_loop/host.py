@@ -11,7 +11,10 @@ thread and reads the channel in another (:meth:`start`); the lockstep runner cal
 Watchdog: the supervisor side sends a :class:`.messages.Heartbeat` 20 times a second; when none
 has come for ``watchdog_s``, the host halts whatever moves and sends the legs to the safe stance
 from where they are, and reports it (:class:`.messages.Fault`); once heartbeats come again for
-a second, it reports the fault cleared (unless the body has a fault of its own).
+a second, it reports the fault cleared (unless the body has a fault of its own). The watchdog
+is armed by the first heartbeat (the supervisor side's router sends them): before it, the supervisor side is still
+starting (its router starts after the leg loop has taken its stance, which takes longer on a busy
+computer) and nothing commands the legs, which hold the start-up stance.
 """
 
 from __future__ import annotations
@@ -108,8 +111,9 @@ class LoopHost:
         body.joint_listeners.append(lambda t, legs, contacts: self._samples.append((t, legs.copy(), contacts.copy())))
         body.tick_listeners.append(self._after_tick)
         self._last_feedback = None
+        self._health_sent: dict = {}            # servo id -> the ServoHealth last sent
         self._pct = None
-        self._last_heard = clock()
+        self._last_heard: float | None = None   # armed by the first heartbeat
         self._silent = False                    # the watchdog has the legs in stance
         self._heard_again: float | None = None
         self._routines: set[int] = set()
@@ -132,10 +136,12 @@ class LoopHost:
 
     def handle(self, msg) -> None:
         """One message from the supervisor side (any thread but the loop's)."""
-        self._last_heard = self.clock()
         body = self.body
         if isinstance(msg, M.Heartbeat):
+            self._last_heard = self.clock()
             return
+        if self._last_heard is not None:
+            self._last_heard = self.clock()
         if isinstance(msg, M.Execute):
             try:
                 body.execute(msg.action)
@@ -201,18 +207,23 @@ class LoopHost:
                                   trims=st.trims, trims_saturated=st.trims_saturated, trims_refused=st.trims_refused,
                                   corrections=st.corrections, corrections_refused=st.corrections_refused,
                                   bus_retries=int(bus_stats.get("retries", 0)),
+                                  bus_reads_missed=int(bus_stats.get("missed", 0)),
                                   lateness_p99_ms=p99, lateness_max_ms=mx, lateness_samples=n,
                                   duration_p50_ms=d50, duration_p99_ms=d99, duration_max_ms=dmx)
         progress, self.reporter.progress_now = self.reporter.progress_now, None
+        health = tuple(h for sid, h in body._health_latest.items() if self._health_sent.get(sid) is not h)
+        self._health_sent.update((h.servo_id, h) for h in health)
         self._send(M.Tick(time_s=self.clock(), engine=eng.status, trim=eng.trim_status,
                           walk_direction_rad=eng.walk_direction_rad, limb_leg=eng.limb_leg, feedback=fresh,
                           joint_samples=samples, progress=progress, routine_clock=body.routine_clock,
-                          counters=counters))
+                          counters=counters, health=health))
         self.sent_ticks += 1
         self._watchdog()
 
     def _watchdog(self) -> None:
         now = self.clock()
+        if self._last_heard is None:
+            return
         if not self._silent and now - self._last_heard > self.watchdog_s:
             self._silent = True
             self._heard_again = None

@@ -20,6 +20,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+# The types the messages carry are imported here, with the messages: the leg loop imports this
+# module before it ticks, so unpickling a message never imports a module mid-run (an import
+# holds the interpreter: a first PlayRoutine once stalled the loop and its heartbeat reader
+# for over a second while it imported the calibration's optimiser on a busy computer).
+from modes.calibrate.routine import RoutinePlan
+
 # ---- supervisor side -> leg loop -------------------------------------------------------------
 
 
@@ -56,7 +62,7 @@ class AssistState:
 @dataclass(frozen=True)
 class PlayRoutine:
     token: int
-    plan: object            # companion.calibration.RoutinePlan
+    plan: RoutinePlan
 
 
 @dataclass(frozen=True)
@@ -108,6 +114,7 @@ class LoopCounters:
     corrections: int = 0
     corrections_refused: int = 0
     bus_retries: int = 0
+    bus_reads_missed: int = 0       # split reads whose replies were late or corrupt (asked again next tick)
     lateness_p99_ms: float = 0.0
     lateness_max_ms: float = 0.0
     lateness_samples: int = 0
@@ -130,6 +137,7 @@ class Tick:
     progress: tuple[int, float] | None = None   # (token, fraction) of the running motion
     routine_clock: tuple[int, float] | None = None
     counters: LoopCounters = field(default_factory=LoopCounters)
+    health: tuple = ()                      # ServoHealth read since the last Tick (one servo per health read)
 
 
 @dataclass(frozen=True)
