@@ -247,6 +247,7 @@ ALLOWED = {
     "morphogear/mission.py": ("core",),
     "morphogear/examples": ("core",),
     "mav_sim_stub": ("core", "sim"),
+    "mav_sim_stub/experiments/pool.py": ("core", "sim", "ray"),  # --ray: imported only then
     "tests": ("core", *EXTRAS),
     "bench": ("core", *EXTRAS),
 }
