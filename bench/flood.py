@@ -305,14 +305,14 @@ class LoopLog:
 
 
 def start_stack(out: Path, tag: str, gcs_port: int, scripts_port: int,
-                companion_args: tuple[str, ...] = ()) -> tuple[list, Path]:
+                companion_args: tuple[str, ...] = (), sim_args: tuple[str, ...] = ()) -> tuple[list, Path]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     py = [sys.executable, "-m", "morphogear.cli"]
     fc_port = free_port()
     sim_log, comp_log = out / f"sim-{tag}.log", out / f"companion-{tag}.log"
     procs = []
     try:
-        sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}"],
+        sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *sim_args],
                                stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
         procs.append(sim)
         servos = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
@@ -342,7 +342,8 @@ def run_case(case: str, args, out: Path) -> dict:
     elif case in ("b", "c"):
         flood = Flood(gcs_port if case == "b" else scripts_port, valid_flood(), args.flood_hz, args.flood_s)
     extra = ("--loop-slice-us", f"{args.loop_slice_us:g}") if args.loop_slice_us else ()
-    procs, comp_log = start_stack(out, case, gcs_port, scripts_port, extra)
+    sim_extra = ("--servo-rt-priority", str(args.servo_rt_priority)) if args.servo_rt_priority else ()
+    procs, comp_log = start_stack(out, case, gcs_port, scripts_port, extra, sim_extra)
     loop = LoopLog(comp_log)
     peer = Peer(scripts_port if measure_at == "scripts" else gcs_port, sysid=245 if measure_at == "scripts" else 255)
     hogs: list[subprocess.Popen] = []
@@ -433,6 +434,10 @@ def main() -> None:
     ap.add_argument("--loop-slice-us", type=float, default=None,
                     help="run the companion with --loop-slice-us US (the leg loop's EEVDF slice at normal "
                          "priority; default: the kernel's)")
+    ap.add_argument("--servo-rt-priority", type=int, default=None, metavar="N",
+                    help="serve the sim's emulated servos from a SCHED_FIFO thread at priority N, as real "
+                         "servos answer from their own chips whatever the computer's load (needs "
+                         "CAP_SYS_NICE; default: normal scheduling, so a hog slows the servos too)")
     args = ap.parse_args()
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     bad = [c for c in cases if c not in CASES]
@@ -440,6 +445,8 @@ def main() -> None:
         ap.error(f"unknown case(s) {bad}: use {','.join(CASES)}")
     out = Path(tempfile.mkdtemp(prefix="flood-"))
     slice_note = f"leg loop slice {args.loop_slice_us:g} us" if args.loop_slice_us else "the kernel's slice"
+    if args.servo_rt_priority:
+        slice_note += f", emulated servos at SCHED_FIFO {args.servo_rt_priority}"
     print(f"flood bench: {args.distance:g} m trot per case, cases {','.join(cases)} ({os.cpu_count()} CPUs; "
           f"{slice_note}; logs in {out})", flush=True)
     for case in cases:
