@@ -18,7 +18,8 @@ def gait_params():
 # ``make test`` runs the suite on two workers (pytest-xdist, ``--dist loadgroup``). The tests
 # that keep real time (real processes and sockets, the 200 Hz loop on the emulator, MAVSDK and
 # MAVProxy against the served stub) share one group, so they run one after another on one
-# worker, as they would alone, while the other worker takes the computations.
+# worker, as they would alone, while the other worker takes the computations. The sweeps on a
+# process pool and on a local Ray, which take both cores while they run, join that group too.
 REAL_TIME = (
     "tests/e2e/",
     "tests/companion/test_body.py",
@@ -27,6 +28,8 @@ REAL_TIME = (
     "tests/mav_sim_stub/dynamixel/",
     "tests/mav_sim_stub/fc/test_mavsdk.py",
     "tests/mav_sim_stub/fc/test_mavproxy.py",
+    "tests/mav_sim_stub/experiments/test_sweep_runs.py",
+    "tests/mav_sim_stub/experiments/test_identify.py",
 )
 
 
