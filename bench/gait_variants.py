@@ -36,6 +36,7 @@ from foundation.params import load_gait, load_robot, with_overrides  # noqa: E40
 from mav_sim_stub.experiments import ExperimentConfig, experiment_gait_params, overall, run_trial  # noqa: E402
 from modes.walk.engine import GaitEngine, WalkCommand  # noqa: E402
 from modes.walk.equations import canter_height_m, canter_segment_start_m  # noqa: E402
+from morphogear.commands.results_cmd import commit_label  # noqa: E402
 
 READINGS = {
     "canter": ("canter", "ground_segment", ("paper", "centred")),
@@ -53,9 +54,7 @@ def main() -> int:
     args = ap.parse_args()
     lines: list[str] = []
     if args.out is not None:
-        from morphogear.commands.results_cmd import _commit
-
-        commit = _commit()          # the code that runs, not what the tree holds when the run ends
+        commit = commit_label()     # the code that runs, not what the tree holds when the run ends
 
     def say(line: str) -> None:
         print(line, flush=True)
