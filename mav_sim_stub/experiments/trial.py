@@ -143,6 +143,8 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
                             terrain=Terrain(kind=cfg.terrain, friction=friction, seed=cfg.seed, size_m=2.5,
                                             clear_radius_m=0.45),
                             errors=errors, play_seed=play_seed, live_grippers=False)
+    if calibration is not None:
+        vehicle.goal_limit_shift_rad = calibrated_goal_limit_shift_rad(calibration)
     mocap = MocapConfig(rate_hz=MOCAP_HZ, position_sigma_m=cfg.mocap_position_sigma_m,
                         to_companion=cfg.pose_source != "odometry",
                         send_rate_hz=MOCAP_TO_COMPANION_HZ, delay_s=cfg.pose_delay_s, seed=mocap_seed)
@@ -271,6 +273,15 @@ def _budget(cfg: ExperimentConfig, requests: list, robot, gp, gait: str) -> floa
             worst = max(worst, 30.0)      # the companion refuses it: the trial ends refused with its reason
     legs = P.WALK_TO_MAX_LEGS if cfg.closed_loop_mode == "walk-to" and cfg.closed_loop else 1
     return legs * (2.0 * worst + 5.0) + 10.0
+
+
+def calibrated_goal_limit_shift_rad(calibration: Calibration) -> np.ndarray:
+    """Where the servos' position limits move, in the world's goal convention, when the
+    companion drives through ``calibration`` (4 legs x 3 joints, rad): its driver writes the
+    limits through the calibrated servo map (zero - direction * c), so a joint at its limit in
+    the companion's frame is the world's goal limit - c. Without the shift the world refuses a
+    goal the real servo takes (a calibrated walk near a hip-yaw limit failed as a servo fault)."""
+    return -np.asarray(calibration.offsets_rad, dtype=float)
 
 
 def _video(vehicle, path: Path, log):
