@@ -58,15 +58,20 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+CODE_PATHS = tuple(f":/{p}" for p in ("foundation", "modes", "companion", "mav_sim_stub", "morphogear", "bench",
+                                         "pyproject.toml"))
+
+
 def commit_label() -> str:
-    """The checkout's commit (short), marked when the tree has uncommitted changes; an installed
+    """The checkout's commit (short), marked when the code has uncommitted changes (the
+    packages, the params and the benches: not the results a run is writing); an installed
     package's version when there is no git."""
     here = Path(__file__).resolve().parent
     try:
         sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
                              timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS],
+                               cwd=here, capture_output=True, text=True, timeout=5).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         sha, dirty = "", ""
     if not sha:
