@@ -8,7 +8,11 @@ the model follows. The tree (MuJoCo is z-up: world NWU, base FLU; see ``frames``
         <leg>_femur  hinge <leg>_hip_pitch (axis -y: positive raises the femur)
           <leg>_tibia hinge <leg>_knee     (axis -y, relative to the femur)
             foot sphere + <leg>_foot site at the tibia's end (= the kinematics' foot point)
-            <leg>_finger_a / _b            the two-finger gripper (hinges about the tibia's z)
+            <leg>_finger_a / _b            the two-finger gripper: hinges at the foot's centre,
+                                           ``finger_pivot_m`` either side of the tibia, about
+                                           the tibia's z; open square to the tibia, closed
+                                           tips together beyond the foot (robot.toml [gripper])
+    obj_<name>   (free joint)  each object of the scene (:mod:`.scene`)
 
 With backlash on, every leg joint gets a passive twin hinge ``<joint>_play`` on the same axis
 in the same body, limited to +-play/2 (see ``servo``). Mass: the legs carry the masses in
@@ -16,9 +20,16 @@ in the same body, limited to +-play/2 (see ``servo``). Mass: the legs carry the 
 :data:`FRAME_MASS_SHARE` (motors with props and ESCs, arms, the 8000 mAh battery below the
 plate, the plate with electronics), so the total is exactly ``body.mass_kg``.
 
-Collision bits: the robot's geoms have contype 1 / conaffinity 0 and the ground contype 0 /
-conaffinity 1, so the robot touches the ground but not itself; fingers have contype 2 so they
-only touch objects that other code adds with conaffinity 2 (a grasp target).
+Collision bits: the robot's geoms have contype 1 / conaffinity 0 and the ground (and each
+terrain block) contype 0 / conaffinity 1, so the robot touches the ground but not itself;
+fingers have contype 2, so they touch only what has conaffinity 2: the objects, which have
+contype 1 / conaffinity 3 and so touch the ground, the robot, the fingers and each other. An
+object's geom has priority 2 (the ground 1, the robot 0): its own friction decides every contact
+it has, with the fingers and the ground alike, so the scene's friction is the object's surface.
+
+The fingers: each is driven by its own position actuator carrying its share of the gripper
+servo through the linkage (:func:`.servo.finger_gains`: stall torque over twice the ratio),
+so an MX-28 gripper squeezes with its datasheet stall torque and no more.
 """
 
 from __future__ import annotations
@@ -31,12 +42,14 @@ import numpy as np
 from foundation.params import LEG_JOINTS, RobotParams
 
 from .frames import flip_vec
-from .servo import JointErrors, ServoGains, servo_gains
+from .scene import SceneObject
+from .servo import JointErrors, ServoGains, finger_gains, servo_gains
 from .terrain import Terrain
 
 FRAME_MASS_SHARE = {"motors": 0.25, "arms": 0.07, "battery": 0.17}   # plate gets the rest
 FOOT_MASS_KG = 0.02
-FINGER_LENGTH_M = 0.05
+FINGER_HALF_THICKNESS_M = 0.004   # in the plane the fingers close in
+FINGER_HALF_HEIGHT_M = 0.01       # across it
 PLAY_DAMPING_NM_S_RAD = 0.05     # viscous friction in a bracket's play (damping is implicit: free)
 PLAY_ARMATURE_KG_M2 = 2e-4
 PLAY_SOLREF = "0.004 1"           # stiff stops at the ends of the play
@@ -62,7 +75,8 @@ def _f(v) -> str:
 
 def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None = None,
                errors: JointErrors | None = None, gains: ServoGains | None = None,
-               welded_grippers_rad: np.ndarray | None = None) -> ModelSpec:
+               welded_grippers_rad: np.ndarray | None = None,
+               objects: tuple[SceneObject, ...] = ()) -> ModelSpec:
     """Generate the MorphoGear MJCF.
 
     Args:
@@ -75,6 +89,8 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
         welded_grippers_rad: None = live fingers (two hinges and two position actuators per
             gripper); else (4,) gripper angles at which the fingers are welded to the tibia:
             8 DoF fewer, ~17 % less physics time per step, for runs that never grip (walking).
+        objects: loose objects (:class:`.scene.SceneObject`), each resting on the terrain
+            under its centre (raised by its ``lift_m``).
 
     Raises:
         ValueError: a non-positive timestep or play.
@@ -90,6 +106,7 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
         play = None
     g = robot.leg_geometry
     gr = robot.gripper
+    fingers = finger_gains(gains, gr.finger_ratio)
     b = robot.body
     rot = robot.rotors
 
@@ -104,12 +121,13 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
     w('<mujoco model="morphogear">')
     w('<compiler angle="radian" autolimits="true"/>')
     w(f'<option timestep="{timestep_s:.9g}" integrator="implicitfast" cone="elliptic" impratio="{IMPRATIO:g}"/>')
-    w('<visual><global offwidth="640" offheight="480"/><quality shadowsize="1024"/></visual>')
+    w('<visual><global offwidth="1280" offheight="960"/><quality shadowsize="1024"/></visual>')
     w('<asset>')
     w('<texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.82 0.80" rgb2="0.68 0.70 0.72" width="256" height="256"/>')
     w('<material name="ground" texture="grid" texrepeat="12 12" texuniform="true"/>')
     w('<material name="carbon" rgba="0.15 0.15 0.17 1"/>')
     w('<material name="pla" rgba="0.95 0.55 0.10 1"/>')
+    w('<material name="block" texture="grid" texrepeat="8 8" texuniform="true" rgba="0.85 0.75 0.6 1"/>')
     w('<material name="servo" rgba="0.25 0.25 0.28 1"/>')
     w(terrain.mjcf_asset())
     w('</asset>')
@@ -157,21 +175,22 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
         w(f'<geom name="{n}_foot" type="sphere" pos="{g.tibia_m - r:.9g} 0 0" size="{r:.6g}" '
           f'mass="{FOOT_MASS_KG:.9g}" material="pla"/>')
         w(f'<site name="{n}_foot" pos="{g.tibia_m:.9g} 0 0" size="0.005"/>')
-        half_rest = 0.5 * (gr.closed_rad - gr.open_rad)
         for side, sgn in (("a", 1.0), ("b", -1.0)):
-            weld = 0.0 if welded_grippers_rad is None else 0.5 * (float(welded_grippers_rad[li]) - gr.open_rad)
-            w(f'<body name="{n}_finger_{side}" pos="{g.tibia_m - FINGER_LENGTH_M - r:.6g} {sgn * 0.012:.6g} 0" '
-              f'euler="0 0 {sgn * (half_rest - weld):.9g}">')
+            # the finger's angle out from the tibia's axis: finger_open at joint 0, less the joint
+            turned = 0.0 if welded_grippers_rad is None else fingers.ratio * (float(welded_grippers_rad[li]) - gr.open_rad)
+            w(f'<body name="{n}_finger_{side}" pos="{g.tibia_m - r:.9g} {sgn * gr.finger_pivot_m:.9g} 0" '
+              f'euler="0 0 {sgn * (gr.finger_open_rad - turned):.9g}">')
             if welded_grippers_rad is None:
                 w(f'<joint name="{n}_finger_{side}" type="hinge" axis="0 0 {-sgn:g}" '
-                  f'damping="{gains.gripper_back_emf_nm_s_rad[li] / 2:.6g}" '
-                  f'armature="{gains.gripper_armature_kg_m2[li] / 2:.6g}"/>')
-            w(f'<geom name="{n}_finger_{side}" type="box" pos="{FINGER_LENGTH_M / 2:.6g} 0 0" '
-              f'size="{FINGER_LENGTH_M / 2:.6g} 0.004 0.008" contype="2" conaffinity="0" '
-              f'mass="{gr.finger_mass_kg:.9g}" material="pla"/>')
+                  f'damping="{fingers.back_emf_nm_s_rad[li]:.6g}" armature="{fingers.armature_kg_m2[li]:.6g}"/>')
+            w(f'<geom name="{n}_finger_{side}" type="box" pos="{gr.finger_length_m / 2:.6g} 0 0" '
+              f'size="{gr.finger_length_m / 2:.6g} {FINGER_HALF_THICKNESS_M:.6g} {FINGER_HALF_HEIGHT_M:.6g}" '
+              f'contype="2" conaffinity="0" mass="{gr.finger_mass_kg:.9g}" material="pla"/>')
             w('</body>')
         w('</body></body></body>')
     w('</body>')
+    for o in objects:
+        w(_object_body(o, terrain))
     w('</worldbody>')
     w('<actuator>')
     for i, spin in enumerate(rot.spin):
@@ -186,14 +205,30 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
               f'kp="{gains.kp_nm_rad[li, j]:.9g}" kv="{gains.kv_nm_s_rad[li, j]:.9g}" '
               f'forcerange="{-s:.9g} {s:.9g}"/>')
         for side in ("a", "b") if welded_grippers_rad is None else ():
-            s = gains.gripper_stall_nm[li] / 2
+            s = fingers.stall_nm[li]
             w(f'<position name="{leg.name}_finger_{side}" joint="{leg.name}_finger_{side}" '
-              f'kp="{gains.gripper_kp_nm_rad[li] / 2:.9g}" kv="{gains.gripper_kv_nm_s_rad[li] / 2:.9g}" '
+              f'kp="{fingers.kp_nm_rad[li]:.9g}" kv="{fingers.kv_nm_s_rad[li]:.9g}" '
               f'forcerange="{-s:.9g} {s:.9g}"/>')
     w('</actuator>')
     w('</mujoco>')
     return ModelSpec(xml="\n".join(x for x in out if x), timestep_s=timestep_s, backlash=play is not None,
                      live_grippers=welded_grippers_rad is None)
+
+
+OBJECT_RGBA = {"box": "0.20 0.55 0.85 1", "bar": "0.75 0.25 0.25 1", "cylinder": "0.30 0.70 0.35 1"}
+
+
+def _object_body(o: SceneObject, terrain: Terrain) -> str:
+    hx, hy, hz = o.half_extents_m
+    z = terrain.height_at_m(o.north_m, -o.east_m) + o.lift_m + hz
+    if o.kind == "cylinder":
+        shape = f'type="cylinder" size="{hx:.6g} {hz:.6g}"'
+    else:
+        shape = f'type="box" size="{hx:.6g} {hy:.6g} {hz:.6g}"'
+    return (f'<body name="obj_{o.name}" pos="{o.north_m:.9g} {-o.east_m:.9g} {z:.9g}" euler="0 0 {-o.yaw_rad:.9g}">'
+            f'<freejoint name="obj_{o.name}"/>'
+            f'<geom name="obj_{o.name}" {shape} mass="{o.mass_kg:.9g}" contype="1" conaffinity="3" condim="4" '
+            f'priority="2" friction="{o.friction:.6g} 0.01 0.0001" rgba="{OBJECT_RGBA[o.kind]}"/></body>')
 
 
 def _joints(w, robot: RobotParams, leg: str, li: int, j: int, axis: str, gains: ServoGains,

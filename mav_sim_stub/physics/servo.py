@@ -97,6 +97,42 @@ def servo_gains(robot: RobotParams) -> ServoGains:
 
 
 @dataclass(frozen=True)
+class FingerGains:
+    """One finger's share of a gripper servo, (4,) arrays (leg order), in finger units.
+
+    The servo drives both fingers through a linkage of ``ratio`` finger radians per servo
+    radian (``RobotParams.gripper.finger_ratio``). Power through the linkage is conserved, so a
+    servo torque ``T`` at servo speed ``w`` is two fingers of torque ``T / (2 ratio)`` at speed
+    ``ratio w``: each finger's stall torque is ``stall / (2 ratio)``, and its stiffness, damping,
+    back-EMF and reflected inertia are the servo's over ``2 ratio^2``. The servo's present load
+    is then ``ratio * (finger_a + finger_b) / stall`` of its own stall torque.
+    """
+
+    ratio: float
+    kp_nm_rad: np.ndarray
+    kv_nm_s_rad: np.ndarray
+    stall_nm: np.ndarray
+    back_emf_nm_s_rad: np.ndarray
+    armature_kg_m2: np.ndarray
+
+
+def finger_gains(gains: ServoGains, ratio: float) -> FingerGains:
+    """Each finger's actuator constants from the gripper servo's (see :class:`FingerGains`).
+
+    Raises:
+        ValueError: a ratio that is not positive and finite.
+    """
+    if not (math.isfinite(ratio) and ratio > 0):
+        raise ValueError(f"finger linkage ratio must be positive, got {ratio!r}")
+    s = 1.0 / (2.0 * ratio * ratio)
+    out = (gains.gripper_kp_nm_rad * s, gains.gripper_kv_nm_s_rad * s, gains.gripper_stall_nm / (2.0 * ratio),
+           gains.gripper_back_emf_nm_s_rad * s, gains.gripper_armature_kg_m2 * s)
+    for a in out:
+        a.setflags(write=False)
+    return FingerGains(ratio, *out)
+
+
+@dataclass(frozen=True)
 class JointErrors:
     """Per-joint imperfections of one physical robot (radians, (4, 3) arrays, legs order)."""
 

@@ -1,8 +1,14 @@
-"""Ground for the MuJoCo world: a flat plane (default) or a seeded heightfield with bumps.
+"""Ground for the MuJoCo world: a flat plane (default) or a seeded heightfield with bumps, and
+raised blocks on it.
 
-The heightfield is what the landing mission meets on uneven ground: smooth Gaussian bumps of a
-chosen height scattered over a square patch, with a flat pad of ``clear_radius_m`` around the
+The heightfield is what the walking experiments meet on uneven ground: smooth Gaussian bumps of
+a chosen height scattered over a square patch, with a flat pad of ``clear_radius_m`` around the
 origin so that a robot spawned standing there starts on level ground.
+
+A :class:`Block` is a box whose top face is ground: a step (a platform ``height_m`` high), or a
+ramp (its top tilted ``slope_rad`` about its length axis). Blocks collide as the ground does
+(contype 0 / conaffinity 1, the ground's friction), and the world counts a foot on a block as a
+foot on the ground.
 """
 
 from __future__ import annotations
@@ -11,6 +17,71 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class Block:
+    """A raised piece of ground: a box whose top face is ground. Positions in the world's NED.
+
+    ``north_m``/``east_m``/``height_m`` place the centre of the top face (``height_m`` above the
+    ground plane); the face is ``length_m`` along ``yaw_rad`` (0: north) by ``width_m`` across;
+    ``slope_rad`` tilts it about its length axis, rising toward its right (east at yaw 0). The
+    box reaches down below the ground plane, so a ramp has no gap under its low edge.
+
+    Raises (on construction):
+        ValueError: a non-finite value, a non-positive size or height, a slope of 45 deg or more.
+    """
+
+    name: str
+    north_m: float
+    east_m: float
+    length_m: float
+    width_m: float
+    height_m: float
+    slope_rad: float = 0.0
+    yaw_rad: float = 0.0
+
+    def __post_init__(self):
+        for k in ("north_m", "east_m", "slope_rad", "yaw_rad"):
+            if not math.isfinite(getattr(self, k)):
+                raise ValueError(f"block {self.name!r}: {k} must be finite, got {getattr(self, k)!r}")
+        for k in ("length_m", "width_m", "height_m"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"block {self.name!r}: {k} must be positive, got {v!r}")
+        if abs(self.slope_rad) >= math.radians(45.0):
+            raise ValueError(f"block {self.name!r}: slope {math.degrees(self.slope_rad):.1f} deg must be under 45 deg")
+
+    def rotation_nwu(self) -> np.ndarray:
+        """Box frame -> MuJoCo world (NWU): yaw about up, then the slope about the length axis."""
+        cy, sy = math.cos(-self.yaw_rad), math.sin(-self.yaw_rad)
+        rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        # the box's +y is west-ish (NWU); rising to the right (east) is a negative turn about x
+        cs, ss = math.cos(-self.slope_rad), math.sin(-self.slope_rad)
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, cs, -ss], [0.0, ss, cs]])
+        return rz @ rx
+
+    @property
+    def half_thickness_m(self) -> float:
+        """Half the box's depth: down from the top face to below the ground under its low edge."""
+        return 0.5 * (self.height_m + 0.5 * self.width_m * math.sin(abs(self.slope_rad)) + 0.1)
+
+    def top_centre_nwu(self) -> np.ndarray:
+        return np.array([self.north_m, -self.east_m, self.height_m])
+
+    def centre_nwu(self) -> np.ndarray:
+        return self.top_centre_nwu() - self.rotation_nwu() @ np.array([0.0, 0.0, self.half_thickness_m])
+
+    def top_height_at_m(self, x_m: float, y_m: float) -> float | None:
+        """Height (z up) of the top face over a MuJoCo-world point, or None off the face."""
+        r = self.rotation_nwu()
+        n = r[:, 2]
+        c = self.top_centre_nwu()
+        z = c[2] - (n[0] * (x_m - c[0]) + n[1] * (y_m - c[1])) / n[2]
+        u = r.T @ (np.array([x_m, y_m, z]) - c)
+        if abs(u[0]) <= 0.5 * self.length_m and abs(u[1]) <= 0.5 * self.width_m:
+            return float(z)
+        return None
 
 
 @dataclass(frozen=True)
@@ -30,6 +101,7 @@ class Terrain:
     clear_radius_m: float = 0.5
     resolution_m: float = 0.02
     seed: int = 0
+    blocks: tuple[Block, ...] = ()
 
     def __post_init__(self):
         if self.kind not in ("plane", "bumps"):
@@ -44,6 +116,9 @@ class Terrain:
                 raise ValueError(f"terrain {name} must be >= 0 and finite, got {v!r}")
         if self.bump_count < 0:
             raise ValueError(f"bump_count must be >= 0, got {self.bump_count}")
+        names = [b.name for b in self.blocks]
+        if len(set(names)) != len(names):
+            raise ValueError(f"block names must be distinct, got {names}")
 
     @property
     def grid_n(self) -> int:
@@ -67,7 +142,17 @@ class Terrain:
         return h
 
     def height_at_m(self, x_m: float, y_m: float) -> float:
-        """Ground height (z up) at a world point (MuJoCo frame), bilinear in the grid."""
+        """Ground height (z up) at a world point (MuJoCo frame): the heightfield (bilinear in
+        the grid) or a block's top face, whichever is higher.
+
+        Raises:
+            ValueError: a point outside the heightfield's patch.
+        """
+        base = self._base_height_m(x_m, y_m)
+        tops = [h for b in self.blocks if (h := b.top_height_at_m(x_m, y_m)) is not None]
+        return max([base, *tops])
+
+    def _base_height_m(self, x_m: float, y_m: float) -> float:
         if self.kind == "plane":
             return 0.0
         h = self._cached()
@@ -102,8 +187,23 @@ class Terrain:
         common = (f'contype="0" conaffinity="1" condim="3" priority="1" friction="{self.friction} 0.005 0.0001" '
                   'material="ground"')
         if self.kind == "plane":
-            return f'<geom name="ground" type="plane" size="0 0 0.05" {common}/>'
-        return f'<geom name="ground" type="hfield" hfield="terrain" {common}/>'
+            ground = f'<geom name="ground" type="plane" size="0 0 0.05" {common}/>'
+        else:
+            ground = f'<geom name="ground" type="hfield" hfield="terrain" {common}/>'
+        block = common.replace('material="ground"', 'material="block"')
+        return "\n".join([ground, *(self._block_geom(b, block) for b in self.blocks)])
+
+    @staticmethod
+    def _block_geom(b: Block, common: str) -> str:
+        q = _quat_wxyz(b.rotation_nwu())
+        c = b.centre_nwu()
+        return (f'<geom name="block_{b.name}" type="box" pos="{c[0]:.6g} {c[1]:.6g} {c[2]:.6g}" '
+                f'quat="{q[0]:.9g} {q[1]:.9g} {q[2]:.9g} {q[3]:.9g}" '
+                f'size="{b.length_m / 2:.6g} {b.width_m / 2:.6g} {b.half_thickness_m:.6g}" {common}/>')
+
+    def ground_geom_names(self) -> tuple[str, ...]:
+        """The MJCF geoms that are ground: the plane or heightfield, and each block."""
+        return ("ground", *(f"block_{b.name}" for b in self.blocks))
 
     def fill_model(self, model) -> None:
         """Copy the heights into a compiled model's hfield data (normalised 0..1, as MuJoCo wants)."""
@@ -112,3 +212,13 @@ class Terrain:
         h = self._cached()
         top = model.hfield_size[0, 2]
         model.hfield_data[:] = (h / top).ravel()
+
+
+
+def _quat_wxyz(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix (MuJoCo's own conversion)."""
+    import mujoco
+
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r, dtype=float).ravel())
+    return q

@@ -26,6 +26,7 @@ from modes.walk.kinematics import LegKinematics
 
 from .frames import flip_quat, flip_vec, quat_to_mat, yaw_quat_nwu
 from .model import build_mjcf
+from .scene import Scene
 from .servo import JointErrors, servo_gains
 from .terrain import Terrain
 
@@ -87,6 +88,11 @@ class _Index:
     rotor_act: np.ndarray = field(default_factory=lambda: np.zeros(6, int))
     rotor_state: np.ndarray = field(default_factory=lambda: np.zeros(6, int))
     foot_geom: np.ndarray = field(default_factory=lambda: np.zeros(4, int))
+    finger_geom: np.ndarray = field(default_factory=lambda: np.zeros((4, 2), int))
+    object_body: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    object_geom: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    object_qpos: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    ground_geoms: np.ndarray = field(default_factory=lambda: np.zeros(1, int))
     foot_site: np.ndarray = field(default_factory=lambda: np.zeros(4, int))
     base_geoms: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     ground_geom: int = 0
@@ -98,7 +104,7 @@ class MujocoVehicle:
 
     def __init__(self, robot: RobotParams, start: StartPose, *, rates: Rates | None = None,
                  terrain: Terrain | None = None, errors: JointErrors | None = None,
-                 play_seed: int | None = None, live_grippers: bool = True):
+                 play_seed: int | None = None, live_grippers: bool = True, scene: Scene | None = None):
         """Build the model from params and place the robot.
 
         Args:
@@ -111,20 +117,28 @@ class MujocoVehicle:
             live_grippers: False welds the fingers at the start pose's gripper angles (8 DoF
                 fewer, ~17 % faster physics; for walking runs). A goal that would move a welded
                 gripper then raises VehicleInputError.
+            scene: the ground and loose objects (:mod:`.scene`); its terrain replaces
+                ``terrain`` (give one or the other).
 
         Raises:
             VehicleInputError: a start pose with bad shapes or joint angles.
+            ValueError: both a terrain and a scene.
         """
+        if scene is not None and terrain is not None:
+            raise ValueError("give the terrain or a scene (which has its terrain), not both")
         self.robot = robot
         self.rates = rates or Rates.checked()
-        self.terrain = terrain or Terrain()
+        self.scene = scene or Scene(terrain=terrain or Terrain())
+        self.terrain = self.scene.terrain
+        self._ratio = robot.gripper.finger_ratio
         self.errors = errors or JointErrors.none(len(robot.legs))
         self.kin = LegKinematics.from_params(robot)
         self.gains = servo_gains(robot)
         self.rotor_count = robot.rotors.count
         self._welded = None if live_grippers else np.asarray(start.grippers_rad, dtype=float).copy()
         self.spec = build_mjcf(robot, timestep_s=self.rates.physics_dt_s, terrain=self.terrain,
-                               errors=self.errors, gains=self.gains, welded_grippers_rad=self._welded)
+                               errors=self.errors, gains=self.gains, welded_grippers_rad=self._welded,
+                               objects=self.scene.objects)
         self.model = mujoco.MjModel.from_xml_string(self.spec.xml)
         self.terrain.fill_model(self.model)
         self.data = mujoco.MjData(self.model)
@@ -163,12 +177,23 @@ class MujocoVehicle:
                 ix.finger_q[li, k] = m.joint(f"{leg.name}_finger_{side}").qposadr[0]
                 ix.finger_act[li, k] = m.actuator(f"{leg.name}_finger_{side}").id
             ix.foot_geom[li] = m.geom(f"{leg.name}_foot").id
+            ix.finger_geom[li] = [m.geom(f"{leg.name}_finger_{side}").id for side in ("a", "b")]
             ix.foot_site[li] = m.site(f"{leg.name}_foot").id
         ix.rotor_act = np.array([m.actuator(f"rotor{i + 1}").id for i in range(self.rotor_count)])
         ix.rotor_state = m.actuator_actadr[ix.rotor_act]
         ix.base_body = m.body("base").id
         ix.base_geoms = np.flatnonzero(m.geom_bodyid == ix.base_body)
         ix.ground_geom = m.geom("ground").id
+        ix.ground_geoms = np.array([m.geom(g).id for g in self.terrain.ground_geom_names()])
+        ix.object_body = np.array([m.body(f"obj_{o.name}").id for o in self.scene.objects], dtype=int)
+        ix.object_geom = np.array([m.geom(f"obj_{o.name}").id for o in self.scene.objects], dtype=int)
+        ix.object_qpos = np.array([m.joint(f"obj_{o.name}").qposadr[0] for o in self.scene.objects], dtype=int)
+        self._is_ground = np.zeros(m.ngeom, bool)
+        self._is_ground[ix.ground_geoms] = True
+        self._object_of_geom = np.full(m.ngeom, -1)
+        self._object_of_geom[ix.object_geom] = np.arange(len(ix.object_geom))
+        self._finger_leg = np.full(m.ngeom, -1)
+        self._finger_leg[ix.finger_geom.ravel()] = np.repeat(np.arange(4), 2)
         self._imu_flu = flip_vec(self.robot.body.imu_position_m)
         self._imu_flu_t = tuple(float(v) for v in self._imu_flu)
         self._gravity = np.asarray(m.opt.gravity, dtype=float).copy()
@@ -216,7 +241,7 @@ class MujocoVehicle:
         mujoco.mj_forward(m, d)
 
     def _ground_under(self, xy_nwu: np.ndarray, yaw_rad: float, feet_frd: np.ndarray) -> float:
-        if self.terrain.kind == "plane":
+        if self.terrain.kind == "plane" and not self.terrain.blocks:
             return 0.0
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
         hs = []
@@ -227,9 +252,9 @@ class MujocoVehicle:
         return max(hs)
 
     def _finger_angles(self, grips: np.ndarray) -> np.ndarray:
-        # Each finger turns by half the gripper angle from the open pose.
-        half = 0.5 * (grips - self.robot.gripper.open_rad)
-        return np.stack([half, half], axis=-1)
+        # Each finger's joint turns ratio x the gripper servo's angle from open (the linkage).
+        turned = self._ratio * (grips - self.robot.gripper.open_rad)
+        return np.stack([turned, turned], axis=-1)
 
     # ---- Vehicle protocol -------------------------------------------------------------------
 
@@ -281,29 +306,30 @@ class MujocoVehicle:
                 raise VehicleInputError(f"grippers are welded at {np.degrees(self._welded).round(1).tolist()} deg "
                                         "in this world (live_grippers=False); cannot move them")
         else:
-            half = 0.5 * (grips - self.robot.gripper.open_rad)
-            ctrl[self._finger_act_flat] = np.repeat(half, 2)
+            ctrl[self._finger_act_flat] = np.repeat(self._ratio * (grips - self.robot.gripper.open_rad), 2)
         ctrl[self._servo_act_flat] = (legs + self._offset).ravel()
 
     def joint_positions(self) -> tuple[np.ndarray, np.ndarray]:
-        """What the servos' encoders report, in the (miscalibrated) joint convention (rad)."""
+        """What the servos' encoders report, in the (miscalibrated) joint convention (rad); a
+        gripper's angle is its two fingers' mean through the linkage."""
         d, ix = self.data, self._ix
         legs = d.qpos[ix.servo_q] - self._offset
         if not self.spec.live_grippers:
             return legs, self._welded.copy()
-        grips = self.robot.gripper.open_rad + d.qpos[ix.finger_q].sum(axis=1)
+        grips = self.robot.gripper.open_rad + d.qpos[ix.finger_q].mean(axis=1) / self._ratio
         return legs, grips
 
     def joint_loads(self) -> tuple[np.ndarray, np.ndarray]:
         """What the servos' load (P1) / current (P2) registers read, as a signed fraction of the
-        stall torque: legs (4, 3), grippers (4,) (the two fingers' mean; 0 when welded). The
-        actuator force is the servo's output torque, limited at the stall torque, so a servo
-        holding up the body reads its share of the weight, a free one nearly nothing."""
+        stall torque: legs (4, 3), grippers (4,) (0 when welded). The actuator force is the
+        servo's output torque, limited at the stall torque, so a servo holding up the body reads
+        its share of the weight, a free one nearly nothing; a gripper servo's torque is its two
+        fingers' through the linkage (``ratio * (a + b)``), so squeezing at stall reads 1."""
         f = self.data.actuator_force
         legs = f[self._ix.servo_act] / self.gains.stall_nm
         if not self.spec.live_grippers:
             return legs, np.zeros(len(self.robot.legs))
-        grips = f[self._ix.finger_act].mean(axis=1) / self.gains.gripper_stall_nm
+        grips = self._ratio * f[self._ix.finger_act].sum(axis=1) / self.gains.gripper_stall_nm
         return legs, grips
 
     def set_torque(self, enabled: bool) -> None:
@@ -405,12 +431,12 @@ class MujocoVehicle:
         other = False
         n = d.ncon
         if n:
-            ground = self._ix.ground_geom
+            is_ground = self._is_ground
             foot_leg = self._foot_leg
             for a, b in d.contact.geom[:n].tolist():      # a handful of contacts: a plain loop
-                if a == ground:
+                if is_ground[a]:
                     leg = foot_leg[b]
-                elif b == ground:
+                elif is_ground[b]:
                     leg = foot_leg[a]
                 else:
                     continue
@@ -426,9 +452,44 @@ class MujocoVehicle:
         if not d.ncon:
             return False
         g = d.contact.geom[: d.ncon]
-        ground = self._ix.ground_geom
-        hit = ((g[:, 0] == ground) & self._is_base[g[:, 1]]) | ((g[:, 1] == ground) & self._is_base[g[:, 0]])
+        ground = self._is_ground
+        hit = (ground[g[:, 0]] & self._is_base[g[:, 1]]) | (ground[g[:, 1]] & self._is_base[g[:, 0]])
         return bool(np.any(hit))
+
+    # ---- the scene's truth (tests, the sim's truth stream, the snapshot) ---------------------
+
+    def object_poses_ned(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Each object's centre (NED, m) and orientation (quaternion, its frame -> NED)."""
+        q = self.data.qpos
+        out = {}
+        for o, a in zip(self.scene.objects, self._ix.object_qpos.tolist(), strict=True):
+            out[o.name] = (flip_vec(q[a:a + 3]), flip_quat(q[a + 3:a + 7]))
+        return out
+
+    def gripper_contacts(self) -> list[set[str]]:
+        """Per leg, the objects its fingers touch now (truth: what a gripper holds)."""
+        d = self.data
+        out: list[set[str]] = [set() for _ in self.robot.legs]
+        names = [o.name for o in self.scene.objects]
+        for a, b in d.contact.geom[: d.ncon].tolist():
+            for f, o in ((a, b), (b, a)):
+                leg, obj = self._finger_leg[f], self._object_of_geom[o]
+                if leg >= 0 and obj >= 0:
+                    out[leg].add(names[obj])
+        return out
+
+    def foot_forces_n(self) -> np.ndarray:
+        """Normal force (N) on each foot from the ground and blocks (truth: weight carried)."""
+        m, d = self.model, self.data
+        out = np.zeros(len(self.robot.legs))
+        f6 = np.zeros(6)
+        for i in range(d.ncon):
+            a, b = d.contact.geom[i]
+            leg = self._foot_leg[b] if self._is_ground[a] else self._foot_leg[a] if self._is_ground[b] else -1
+            if leg >= 0:
+                mujoco.mj_contactForce(m, d, i, f6)
+                out[leg] += abs(f6[0])
+        return out
 
     def pose_ned(self) -> tuple[np.ndarray, np.ndarray]:
         """Body origin (NED, m) and quaternion FRD -> NED, without the contact scan."""

@@ -4,6 +4,12 @@ Serves MAVLink like ArduPilot SITL (TCP 5760 by default, more endpoints with ``-
 prints the endpoints it listens on, then runs until interrupted (or for ``--duration`` seconds).
 The physics is the MuJoCo world by default (``--vehicle mujoco``); ``--vehicle rigid`` flies
 the plain rigid body the FC's controllers were first built against.
+
+The world holds a scene (``--scene NAME|FILE``: the ground, raised blocks, loose objects;
+``mav_sim_stub.physics.scene``) and ``--object`` adds objects to it. ``--snapshot FILE.png``
+writes a picture of the world as it starts and exits without serving anything; ``--truth
+udpout:HOST:PORT`` streams the world's truth (body, feet, objects, what the fingers touch) as
+JSON datagrams for tests and tools.
 """
 
 from __future__ import annotations
@@ -52,7 +58,53 @@ def register(sub) -> None:
                    help="send the body's truth pose (0.3 mm noise) as ATT_POS_MOCAP to this UDP address, "
                         "a motion-capture stand-in (e.g. the companion's --gcs udpin port; default: no mocap)")
     p.add_argument("--mocap-hz", type=float, default=50.0, help="rate of --mocap (default 50 Hz)")
+    p.add_argument("--scene", metavar="NAME|FILE", default=None,
+                   help="the world's ground and objects: a scene TOML file, or a shipped scene by name ("
+                        + ", ".join(_shipped()) + "; default: flat ground, nothing on it)")
+    p.add_argument("--object", action="append", default=[], metavar="KEY=VALUE,...",
+                   help="add an object, the keys of a scene's [[object]] table, e.g. "
+                        "kind=box,size_m=0.05x0.05x0.05,mass_kg=0.3,friction=0.8,north_m=0.36,east_m=0.36,yaw_deg=45 "
+                        "(kind box|bar|cylinder; bar: length_m, width_m; cylinder: diameter_m, height_m; repeatable)")
+    p.add_argument("--snapshot", metavar="FILE.png", default=None,
+                   help="write a picture of the world as it starts (MuJoCo's offscreen render with OSMesa, "
+                        "else a top-down drawing) and exit (default: no picture, serve the vehicle)")
+    p.add_argument("--truth", metavar="udpout:HOST:PORT", default=None,
+                   help="stream the world's truth (body pose, foot forces, object poses, what each gripper "
+                        "touches) as JSON datagrams to this UDP address, for tests and tools (default: none)")
+    p.add_argument("--truth-hz", type=float, default=20.0, help="rate of --truth (default 20 Hz)")
     p.set_defaults(func=run)
+
+
+def _shipped() -> list[str]:
+    """The shipped scenes' names, found without importing the simulator (and MuJoCo with it)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.find_spec("mav_sim_stub")
+    if spec is None or not spec.submodule_search_locations:
+        return []
+    folder = Path(next(iter(spec.submodule_search_locations))) / "physics" / "scenes"
+    return sorted(p.stem for p in folder.glob("*.toml"))
+
+
+def scene_of(args):
+    """The scene of ``--scene`` and ``--object`` (None: neither given).
+
+    Raises:
+        SceneError: a scene file or object option that cannot be used (file, option and key named).
+    """
+    if args.scene is None and not args.object:
+        return None
+    from mav_sim_stub.physics.scene import Scene, load_scene, parse_object_option
+
+    scene = load_scene(args.scene) if args.scene is not None else Scene(name="objects from the command line")
+    extra = [parse_object_option(text, i + 1) for i, text in enumerate(args.object)]
+    try:
+        return scene.with_objects(*extra)
+    except ValueError as exc:
+        from mav_sim_stub.physics.scene import SceneError
+
+        raise SceneError("--object", None, str(exc)) from None
 
 
 def joint_errors(robot, seed: int | None, hip_yaw_deg: str | None):
@@ -117,11 +169,12 @@ def _bus_report(link, injector, last: str | None) -> str | None:
     return line
 
 
-def build_vehicle(kind: str, robot, physics_hz: float, gait=None, errors=None):
+def build_vehicle(kind: str, robot, physics_hz: float, gait=None, errors=None, scene=None):
     """The Vehicle the FC flies: the MuJoCo world on its landing gear, or the rigid body.
 
     ``gait``: the gait params whose standing pose the legs start in (default: the params folder's gait.toml);
-    ``errors``: the MuJoCo robot's joint zero errors and backlash (None: a perfect robot).
+    ``errors``: the MuJoCo robot's joint zero errors and backlash (None: a perfect robot);
+    ``scene``: the MuJoCo world's ground and objects (None: flat ground, nothing on it).
     """
     if kind == "rigid":
         from mav_sim_stub.rigid_body import RigidBodyVehicle
@@ -137,10 +190,16 @@ def build_vehicle(kind: str, robot, physics_hz: float, gait=None, errors=None):
     stance = StartPose.standing(robot, gait.common.theta1_init_rad)
     stance = StartPose(legs_rad=stance.legs_rad, grippers_rad=np.full(4, robot.gripper.open_rad),
                        label="stance")
-    return MujocoVehicle(robot, stance, rates=Rates.checked(physics_hz=physics_hz), errors=errors)
+    return MujocoVehicle(robot, stance, rates=Rates.checked(physics_hz=physics_hz), errors=errors, scene=scene)
 
 
 def run(args) -> int:
+    if args.snapshot:
+        import os
+
+        os.environ.setdefault("MUJOCO_GL", "osmesa")      # before MuJoCo is imported
+        if os.environ["MUJOCO_GL"] == "osmesa":
+            os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     from foundation.params import ParamsError, load_gait, load_robot
     from mav_sim_stub.fc.firmware import FlightController
     from mav_sim_stub.fc.params_store import SPECS, FcParams
@@ -156,9 +215,18 @@ def run(args) -> int:
             raise ParamsError("--param", name, "unknown FC parameter")
     params = FcParams.load(args.defaults or d / "fc_defaults.parm", **overrides)
     errors = joint_errors(robot, args.joint_errors_seed, args.hip_yaw_zero_deg)
-    if (errors is not None or args.mocap) and args.vehicle != "mujoco":
-        raise ParamsError("--vehicle", args.vehicle, "joint errors and --mocap need the MuJoCo vehicle")
-    vehicle = build_vehicle(args.vehicle, robot, PHYSICS_HZ, gait=gait, errors=errors)
+    wants_world = errors is not None or args.mocap or args.scene or args.object or args.snapshot or args.truth
+    if wants_world and args.vehicle != "mujoco":
+        raise ParamsError("--vehicle", args.vehicle, "joint errors, --mocap, --scene, --object, --snapshot and "
+                          "--truth need the MuJoCo vehicle")
+    scene = scene_of(args)
+    vehicle = build_vehicle(args.vehicle, robot, PHYSICS_HZ, gait=gait, errors=errors, scene=scene)
+    if args.snapshot:
+        from mav_sim_stub.physics.snapshot import render_png
+
+        how = render_png(vehicle, args.snapshot)
+        print(f"snapshot of scene {vehicle.scene.name}: {args.snapshot} ({how})")
+        return 0
     fc = FlightController(vehicle, params, robot=robot)
     loop = SimLoop(fc, vehicle, physics_hz=PHYSICS_HZ)
     mocap = None
@@ -170,6 +238,15 @@ def run(args) -> int:
         except (ValueError, OSError) as exc:
             raise ParamsError("--mocap", args.mocap, str(exc)) from None
         loop.add_hook(mocap)
+    truth = None
+    if args.truth:
+        from mav_sim_stub.physics.truth import TruthStream
+
+        try:
+            truth = TruthStream(vehicle, args.truth, rate_hz=args.truth_hz)
+        except (ValueError, OSError) as exc:
+            raise ParamsError("--truth", args.truth, str(exc)) from None
+        loop.add_hook(truth)
     link = injector = None
     if not args.no_servos and args.vehicle == "mujoco":
         from mav_sim_stub.fault_injection import ServoFaultInjector
@@ -190,6 +267,12 @@ def run(args) -> int:
                                   for n, row in zip(robot.leg_names, errors.zero_offset_rad, strict=True)))
             if mocap is not None:
                 print(f"mocap: ATT_POS_MOCAP at {args.mocap_hz:g} Hz to {args.mocap}")
+            if scene is not None:
+                print(f"scene {vehicle.scene.name}: {len(vehicle.terrain.blocks)} blocks, objects "
+                      + (", ".join(f"{o.name} ({o.kind}, {o.mass_kg:g} kg at {o.north_m:.2f} N {o.east_m:.2f} E)"
+                                   for o in vehicle.scene.objects) or "none"))
+            if truth is not None:
+                print(f"truth: JSON at {args.truth_hz:g} Hz to {args.truth}")
             if link is not None:
                 print(f"servo bus: {servo_path} ({len(robot.servos)} Dynamixel servos, protocol "
                       f"{robot.bus.protocol}, {robot.bus.baud} baud)")
@@ -216,6 +299,8 @@ def run(args) -> int:
             _bus_report(link, injector, None)
         if mocap is not None:
             mocap.close()
+        if truth is not None:
+            truth.close()
     print(f"morphogear sim: stopped after {loop.time_s:.1f} s simulated; "
           f"dropped frames {server.bad_frames}, unhandled {sum(fc.dropped.values())}", file=sys.stderr)
     return 0
