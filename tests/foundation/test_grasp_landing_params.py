@@ -32,7 +32,7 @@ def test_the_bundled_files_load_with_their_units_turned_to_si():
     assert g.squeeze_rad < g.detect.min_short_rad
     assert g.max_payload_kg == 0.5 and g.max_hover_throttle == 0.6875
     land = load_landing()
-    assert land.foot_drop_m == (0.05, 0.05, 0.05, 0.05) and land.confirm_reads == 2
+    assert land.foot_drop_m == (0.02, 0.02, 0.02, 0.02) and land.confirm_reads == 3
     grip = load_robot().gripper
     # the fingertips meet at closed: pivot offset less half a finger = length * sin(-closed)
     assert grip.finger_length_m * math.sin(-grip.finger_closed_rad) == pytest.approx(grip.finger_pivot_m - 0.004, abs=1e-4)
@@ -57,11 +57,11 @@ def test_a_bad_grasp_file_names_the_file_and_the_key(params_copy, old, new, key,
 
 
 @pytest.mark.parametrize("old,new,key,words", [
-    ("foot_drop_m = [0.05, 0.05, 0.05, 0.05]", "foot_drop_m = [0.05, 0.05, 0.05]", "preshape.foot_drop_m",
+    ("foot_drop_m = [0.02, 0.02, 0.02, 0.02]", "foot_drop_m = [0.02, 0.02, 0.02]", "preshape.foot_drop_m",
      "list of 4"),
-    ("foot_drop_m = [0.05, 0.05, 0.05, 0.05]", "foot_drop_m = [0.05, 0.05, 0.5, 0.05]", "preshape.foot_drop_m[2]",
+    ("foot_drop_m = [0.02, 0.02, 0.02, 0.02]", "foot_drop_m = [0.02, 0.02, 0.5, 0.02]", "preshape.foot_drop_m[2]",
      "outside"),
-    ("confirm_reads = 2", "confirm_reads = 1.5", "touchdown.confirm_reads", "whole number"),
+    ("confirm_reads = 3", "confirm_reads = 1.5", "touchdown.confirm_reads", "whole number"),
     ("passes = 2", "# passes = 2", "level.passes", "missing key"),
 ])
 def test_a_bad_landing_file_names_the_file_and_the_key(params_copy, old, new, key, words):

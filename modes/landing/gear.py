@@ -1,0 +1,360 @@
+"""The legs as landing gear on uneven ground: pre-shape, touchdown per leg, yield, level.
+
+:class:`LandingGear` runs one landing at the control rate, from the pose the legs hold when it
+begins (the stance, or a limb's hold while it carries an object: that leg keeps its joints):
+
+1. ``preshape``: every landing leg moves (joint space, cosine profile, within the servos'
+   speeds) to its landing pose: its stance foot ``foot_drop_m`` lower (per leg, params), so a
+   foot over lower ground still reaches it;
+2. ``descend``: from ``settle_s`` after the pose is reached, each leg's touchdown is judged from
+   its own servos: the measured joints put its foot ``touch_lift_m`` above (body frame) where
+   it hung during the settle (its goal less the sag of its own weight), on ``confirm_reads``
+   position reads in a row. A leg that touches stops reaching: its goal follows its measured foot, ``press_m``
+   below it (led by its speed over ``lead_s``, the servo's lag), so it keeps a light contact and
+   yields as the body comes down onto the others, no higher than ``max_retract_m`` above its
+   stance foot (there it holds and says so); once one leg has touched, those that have not
+   reach on at ``extend_m_s`` as far as their joints go, for lower ground: the time the body
+   spends on some legs only, which tilts it, is short. A reaching leg's servo lags its goal,
+   so its touch is its foot stopping (body frame: moving down at ``stop_speed_m_s`` or less)
+   while its goal still goes down;
+3. ``level``: once every landing leg touches, or the flight controller says landed
+   (:meth:`touchdown`), the feet move together in the body frame so that the body ends level
+   (the FC's roll and pitch) at its standing height over them, in up to ``passes`` passes until
+   the tilt is under ``tolerance``; a foot the levelled pose cannot reach scales the correction
+   down, and says how much tilt is left;
+4. ``stand``: feet all within ``flat_m`` of their stance positions (flat ground) end on the
+   stance pose itself; otherwise the levelled pose is held (:attr:`hold_joints`) until the next
+   motion.
+
+What the landing found goes out as :attr:`reports` ((severity, text), MAV_SEVERITY numbers),
+never silently: a leg that found no ground within its landing pose, ground beyond a leg's
+retraction, a tilt the legs cannot take out. Pure: measured joints and attitude in, goals out,
+the time given. Body frame FRD, metres, radians.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from foundation.params import LandingParams
+
+INFO, NOTICE, WARNING = 6, 5, 4
+LEVEL_SETTLE_S = 0.4            # after a levelling move, before the attitude is read again
+LEVEL_SCALES = (1.0, 0.75, 0.5, 0.25, 0.0)
+
+
+@dataclass(frozen=True)
+class LandingResult:
+    """How the landing ended: level or not, the tilt left (rad, from the last attitude), flat
+    ground (ended on the stance) or not, and which legs found ground."""
+
+    level: bool
+    tilt_rad: float
+    flat: bool
+    touched: tuple[bool, bool, bool, bool]
+    text: str
+
+
+def _blend(q_from: np.ndarray, q_to: np.ndarray, n: int) -> Callable[[int], np.ndarray]:
+    def at(k: int) -> np.ndarray:
+        s = min(1.0, (k + 1) / n)
+        return q_from + (q_to - q_from) * (0.5 - 0.5 * math.cos(math.pi * s))
+    return at
+
+
+def tilt_of(roll_rad: float, pitch_rad: float) -> float:
+    """Angle between the body's down axis and the vertical (rad)."""
+    c = math.cos(roll_rad) * math.cos(pitch_rad)
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+def _rot_rp(roll_rad: float, pitch_rad: float) -> np.ndarray:
+    """Body -> level frame (yaw left out): R = Ry(pitch) Rx(roll), FRD."""
+    cr, sr, cp, sp = math.cos(roll_rad), math.sin(roll_rad), math.cos(pitch_rad), math.sin(pitch_rad)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    return ry @ rx
+
+
+class LandingGear:
+    """One landing (see the module doc).
+
+    Args:
+        kin: the legs' kinematics (``modes.walk.kinematics.LegKinematics``: ``fk``, ``ik``).
+        params: ``foundation.params.load_landing()``.
+        dt_s: the control period.
+        max_speed_rad_s: (4, 3) the joint speeds a move may use.
+        start_joints: (4, 3) the goals the legs have as the landing begins.
+        base_joints: (4, 3) the pose to stand in at the end on flat ground (the stance, or the
+            limb's hold while carrying).
+        held_leg: a leg holding an object (it keeps ``base_joints`` throughout), or None.
+
+    Raises:
+        KinematicsError: a landing pose out of the legs' reach or limits (a params problem).
+    """
+
+    def __init__(self, kin, params: LandingParams, dt_s: float, max_speed_rad_s: np.ndarray,
+                 start_joints: np.ndarray, base_joints: np.ndarray, held_leg: int | None = None):
+        self.kin, self.p, self.dt_s = kin, params, dt_s
+        self.max_speed = np.asarray(max_speed_rad_s, dtype=float)
+        self.base_q = np.asarray(base_joints, dtype=float).copy()
+        self.base_feet = kin.fk(self.base_q)
+        self.held_leg = held_leg
+        self.landing = np.array([i != held_leg for i in range(4)])
+        feet = self.base_feet.copy()
+        feet[self.landing, 2] += np.asarray(params.foot_drop_m)[self.landing]
+        self.landing_q = kin.ik(feet)
+        self.landing_q[~self.landing] = self.base_q[~self.landing]
+        self.landing_feet = kin.fk(self.landing_q)
+        self.goals = np.asarray(start_joints, dtype=float).copy()
+        self.touched = np.zeros(4, bool)
+        self._streak = np.zeros(4, int)
+        self._at_limit = np.zeros(4, bool)
+        self.phase = "preshape"
+        self._move = self._joint_move(self.goals, self.landing_q, params.preshape_s)
+        self._k = 0
+        self._since: float | None = None        # when the current wait began
+        self._pass = 0
+        self._level_target: np.ndarray | None = None
+        self.hold_joints: np.ndarray | None = None
+        self.result: LandingResult | None = None
+        self.reports: list[tuple[int, str]] = []
+        self._attitude: tuple[float, float] | None = None
+        self._first_tilt: float | None = None
+        self._baseline: list[np.ndarray] = []
+        self._sag = np.zeros(4)
+        self._prev: tuple[float, np.ndarray] | None = None     # the last reading's time and feet z
+        self._at_reach = np.zeros(4, bool)       # reached as far as its joints go
+        self._reaching = np.zeros(4, bool)       # reaching on (another leg touched first)
+        self._reach_reads = np.zeros(4, int)
+        self._reach_t = np.zeros(4)              # when it reached as far as it goes
+
+    # ---- moves ---------------------------------------------------------------------------
+
+    def _joint_move(self, q_from: np.ndarray, q_to: np.ndarray, at_least_s: float) -> tuple[int, Callable]:
+        need_s = float(np.max(np.abs(q_to - q_from) * (math.pi / 2) / self.max_speed))
+        n = max(2, math.ceil(max(at_least_s, need_s) / self.dt_s))
+        return n, _blend(q_from.copy(), q_to.copy(), n)
+
+    def _step_move(self) -> bool:
+        """Advance the running move one tick; True when it has ended."""
+        n, fn = self._move
+        self.goals = fn(self._k)
+        self._k += 1
+        return self._k >= n
+
+    def _start_move(self, q_to: np.ndarray, at_least_s: float) -> None:
+        self._move = self._joint_move(self.goals, q_to, at_least_s)
+        self._k = 0
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "done"
+
+    @property
+    def legs_name(self):
+        return self.kin.names
+
+    def _say(self, severity: int, text: str) -> None:
+        self.reports.append((severity, text))
+
+    # ---- the flight controller's word ----------------------------------------------------
+
+    def touchdown(self, t_s: float, measured_rad: np.ndarray | None) -> None:
+        """The FC (or the loaded feet) says landed: level now with the legs that touched; a leg
+        that has not touched is checked once more, and reported if it found no ground."""
+        if self.phase in ("level", "stand", "done"):
+            return
+        if measured_rad is not None:
+            lift = self._lift_m(np.asarray(measured_rad, dtype=float))
+            self.touched |= self.landing & (lift >= 0.5 * self.p.touch_lift_m)
+        self._begin_level(t_s, measured_rad)
+
+    # ---- the tick --------------------------------------------------------------------------
+
+    def _lift_m(self, measured: np.ndarray) -> np.ndarray:
+        """(4,) how far each measured foot is above (body frame) where its goal puts it."""
+        return self.kin.fk(self.goals)[:, 2] - self.kin.fk(measured)[:, 2]
+
+    def tick(self, t_s: float, measured_rad: np.ndarray | None, attitude: tuple[float, float] | None) -> np.ndarray:
+        """One control period: the goals (4, 3). ``measured_rad``: this tick's fresh joint
+        reading or None; ``attitude``: the latest (roll, pitch) from the FC, or None."""
+        if attitude is not None:
+            self._attitude = attitude
+        meas = None if measured_rad is None else np.asarray(measured_rad, dtype=float)
+        if self.phase == "preshape":
+            if self._step_move():
+                self.phase, self._since = "settle", t_s
+        elif self.phase == "settle":
+            if meas is not None:
+                self._baseline.append(self._lift_m(meas))
+            if t_s - self._since >= self.p.settle_s:
+                if self._baseline:
+                    # hanging free each foot sags a little below its goal: touchdown is a lift above that
+                    self._sag = np.mean(self._baseline, axis=0)
+                self.phase = "descend"
+                self._say(INFO, "landing: legs pre-shaped, feet "
+                          + ", ".join(f"{d * 100:.0f}" for d in self.p.foot_drop_m) + " cm below stance")
+        elif self.phase == "descend":
+            self._descend(t_s, meas)
+            if meas is not None and np.all(self.touched[self.landing]):
+                self._begin_level(t_s, meas)
+        elif self.phase == "level":
+            if self._step_move():
+                self.phase, self._since = "level_settle", t_s
+        elif self.phase == "level_settle":
+            if t_s - self._since >= LEVEL_SETTLE_S and meas is not None:
+                self._after_pass(t_s, meas)
+        elif self.phase == "stand":
+            if self._step_move():
+                self.phase = "done"
+        return self.goals
+
+    def _descend(self, t_s: float, meas: np.ndarray | None) -> None:
+        """Touchdown and yield on a fresh reading; the others reaching on, every tick."""
+        feet_goal = self.kin.fk(self.goals)
+        if meas is not None:
+            lift = self._lift_m(meas) - self._sag
+            feet_meas = self.kin.fk(meas)
+            dt = None if self._prev is None else t_s - self._prev[0]
+            down_m_s = (np.zeros(4) if not dt or dt <= 0 else (feet_meas[:, 2] - self._prev[1]) / dt)
+            self._prev = (t_s, feet_meas[:, 2].copy())
+            for i in np.flatnonzero(self.landing & ~self.touched):
+                if self._at_reach[i]:
+                    # at the end of its reach the goal stands still, so the foot stopping says
+                    # nothing: once it has caught up (settle_s), a touch is its foot pushed up
+                    hit = (t_s - self._reach_t[i] >= self.p.settle_s
+                           and lift[i] >= self.p.touch_lift_m)
+                elif self._reaching[i]:
+                    # reaching on, the servo lags its goal: a touch is the foot stopping (or
+                    # pushed up) while its goal still goes down
+                    hit = self._reach_reads[i] >= 2 and down_m_s[i] <= self.p.stop_speed_m_s
+                    self._reach_reads[i] += 1
+                else:
+                    hit = lift[i] >= self.p.touch_lift_m
+                self._streak[i] = self._streak[i] + 1 if hit else 0
+                if self._streak[i] >= self.p.confirm_reads:
+                    self.touched[i] = True
+                    self._say(INFO, f"landing: leg {i + 1} ({self.kin.names[i]}) touched "
+                              + (f"({-(feet_goal[i, 2] - self.landing_feet[i, 2]) * -100:.1f} cm further down)"
+                                 if self._reaching[i] else f"({lift[i] * 1000:.1f} mm pushed up)"))
+                    feet_goal[i, 2] = feet_meas[i, 2] + self.p.press_m
+            for i in np.flatnonzero(self.landing & self.touched):
+                # yield: the goal rides with the measured foot as the body comes down onto it
+                # (led by its speed, the servo's lag), pressing lightly
+                z = feet_meas[i, 2] + self.p.press_m + min(0.0, down_m_s[i]) * self.p.lead_s
+                top = self.base_feet[i, 2] - self.p.max_retract_m
+                if z < top:
+                    z = top
+                    if not self._at_limit[i]:
+                        self._at_limit[i] = True
+                        self._say(WARNING, f"landing: leg {i + 1} ({self.kin.names[i]}) has retracted "
+                                  f"{self.p.max_retract_m * 100:.0f} cm above its stance: ground beyond its "
+                                  "reach, holding there")
+                feet_goal[i, 2] = z
+        if self.touched.any():
+            # the legs that have not touched reach on for lower ground, as far as they can
+            step = self.p.extend_m_s * self.dt_s
+            for i in np.flatnonzero(self.landing & ~self.touched & ~self._at_reach):
+                trial = feet_goal.copy()
+                trial[i, 2] += step
+                try:
+                    self.kin.ik(trial)
+                except ValueError:
+                    self._at_reach[i] = True
+                    self._reach_t[i] = t_s
+                    continue
+                feet_goal = trial
+                self._reaching[i] = True
+        try:
+            q = self.kin.ik(feet_goal)
+        except ValueError:
+            return                  # keep the last goals (a foot at the edge of its reach)
+        q[~self.landing] = self.base_q[~self.landing]
+        self.goals = q
+
+    # ---- levelling ---------------------------------------------------------------------------
+
+    def _begin_level(self, t_s: float, meas: np.ndarray | None) -> None:
+        untouched = [i for i in np.flatnonzero(self.landing) if not self.touched[i]]
+        for i in untouched:
+            self._say(WARNING, f"landing: leg {i + 1} ({self.kin.names[i]}) found no ground within its "
+                      f"landing pose ({self.p.foot_drop_m[i] * 100:.0f} cm below stance)")
+        if self._attitude is not None and self._first_tilt is None:
+            self._first_tilt = tilt_of(*self._attitude)
+        self._level_pass(t_s, meas)
+
+    def _level_pass(self, t_s: float, meas: np.ndarray | None) -> None:
+        self._pass += 1
+        support = self.landing & self.touched
+        if meas is None or not support.any():
+            # no ground found under any leg to level on: the legs that found none go back to
+            # their stance (as in _levelled), the rest keep their goals
+            target = self.goals.copy()
+            back = self.landing & ~self.touched
+            target[back] = self.base_q[back]
+        else:
+            target = self._levelled(meas, support)
+        self._level_target = target
+        self._start_move(target, self.p.level_s)
+        self.phase = "level"
+
+    def _levelled(self, meas: np.ndarray, support: np.ndarray) -> np.ndarray:
+        """Joints that keep the support feet where they are on the ground and put the body level
+        at its standing height over them; the correction scaled down until every foot can."""
+        roll, pitch = self._attitude if self._attitude is not None else (0.0, 0.0)
+        feet = self.kin.fk(meas)
+        r = _rot_rp(roll, pitch)
+        w = feet @ r.T                                  # each foot relative to the body, level frame
+        base = self.base_feet
+        shift = np.zeros(3)
+        shift[:2] = (w[support, :2] - base[support, :2]).mean(axis=0)
+        shift[2] = (w[support, 2] - base[support, 2]).mean()
+        full = w - shift                                # levelled feet, body frame
+        for scale in LEVEL_SCALES:
+            goal_feet = feet + (full - feet) * scale
+            goal_feet[~support] = base[~support]        # legs with no ground: back to their stance
+            if self.held_leg is not None:
+                goal_feet[self.held_leg] = base[self.held_leg]
+            try:
+                q = self.kin.ik(goal_feet)
+            except ValueError:
+                continue
+            if scale < 1.0:
+                left = tilt_of(roll, pitch) * (1.0 - scale)
+                self._say(WARNING, f"landing: the ground is beyond the legs' reach to level the body: "
+                          f"levelled {scale * 100:.0f} %, about {math.degrees(left):.1f} deg of tilt left")
+            if self.held_leg is not None:
+                q[self.held_leg] = self.base_q[self.held_leg]
+            return q
+        return self.goals.copy()        # scale 0 always solves (the feet where they are)
+
+    def _after_pass(self, t_s: float, meas: np.ndarray) -> None:
+        tilt = tilt_of(*self._attitude) if self._attitude is not None else 0.0
+        support = self.landing & self.touched
+        if tilt > self.p.level_tolerance_rad and self._pass < self.p.level_passes and support.any():
+            self._level_pass(t_s, meas)
+            return
+        feet = self.kin.fk(self._level_target if self._level_target is not None else self.goals)
+        off = feet[:, 2] - self.base_feet[:, 2]
+        flat = bool(np.all(np.linalg.norm(feet - self.base_feet, axis=1)[self.landing] <= self.p.flat_m))
+        level = tilt <= self.p.level_tolerance_rad
+        heights = ", ".join("held" if not self.landing[i] else f"{-off[i] * 100:+.1f}" for i in range(4))
+        before = f" (from {math.degrees(self._first_tilt):.1f} deg)" if self._first_tilt is not None else ""
+        if flat:
+            text = f"landed: level on flat ground, tilt {math.degrees(tilt):.1f} deg{before}; standing"
+            self._start_move(self.base_q, self.p.level_s)
+            self.phase = "stand"
+        else:
+            text = (f"landed: levelled on uneven ground, tilt {math.degrees(tilt):.1f} deg{before}; "
+                    f"feet {heights} cm above their stance height (legs in params order); holding this pose")
+            self.hold_joints = self.goals.copy()
+            self.phase = "done"
+        if not level:
+            text = text.replace("landed: ", f"landed NOT level (over {math.degrees(self.p.level_tolerance_rad):.1f} deg): ", 1)
+        self._say(INFO if level else WARNING, text)
+        self.result = LandingResult(level, tilt, flat, tuple(bool(x) for x in self.touched), text)

@@ -1,0 +1,145 @@
+"""The landing gear on its own: the pre-shape is a pose of its own, each leg's touchdown comes
+from its measured joints, a touching leg stops extending while the others reach on, the body
+is levelled, ground out of reach is reported.
+
+The "servos" here are kinematic: each measured foot follows its goal with a first-order lag
+(SERVO_LAG_S, as a position-controlled servo does) and is held no lower (body frame, z down) than
+the ground under it, which rises toward the body as the robot descends.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from foundation.params import load_gait, load_landing
+from modes.landing.gear import LandingGear, tilt_of
+from modes.walk.engine import GaitEngine
+
+DT = 0.005
+DESCENT_M_S = 0.3
+SERVO_LAG_S = 0.04
+
+
+@pytest.fixture(scope="module")
+def engine(robot):
+    return GaitEngine(robot, load_gait())
+
+
+def gear_for(engine, **over):
+    p = load_landing()
+    if over:
+        from dataclasses import replace
+        p = replace(p, **over)
+    q = engine.standing_joints()
+    return LandingGear(engine.kin, p, DT, engine.max_speed_rad_s, q, q), p
+
+
+class Servos:
+    """The measured feet: lagging their goals, stopped by the ground."""
+
+    def __init__(self, kin, q):
+        self.kin, self.feet = kin, kin.fk(q)
+
+    def read(self, goals, ground_z):
+        self.feet += (self.kin.fk(goals) - self.feet) * min(1.0, DT / SERVO_LAG_S)
+        self.feet[:, 2] = np.minimum(self.feet[:, 2], ground_z)
+        return self.kin.ik(self.feet, check_limits=False)
+
+
+def fly_down(gear, kin, ground_m, attitude=(0.0, 0.0), max_s=6.0, gap_m=0.04):
+    """Run until done (or max_s). ground_m (4,): the ground's profile under the feet (body
+    frame z, relative); once the gear descends, the ground comes up toward the feet at
+    DESCENT_M_S, its highest point from gap_m below the landing pose's lowest foot, until the gear stops
+    descending (the body rests on its legs). Returns the goals at each tick and the tick each
+    leg first counted as touched."""
+    profile = np.asarray(ground_m, dtype=float)
+    start = kin.fk(gear.landing_q)[:, 2].max() + gap_m - profile.min()
+    offset, history, first_touch, t = 1.0, [], [None] * 4, 0.0
+    servos = Servos(kin, gear.goals)
+    while not gear.done and t < max_s:
+        resting = any("has retracted" in text for _, text in gear.reports)   # on legs at their limit
+        if gear.phase == "descend" and not resting:
+            offset = min(offset, start) - DESCENT_M_S * DT
+        goals = gear.tick(t, servos.read(gear.goals, profile + offset), attitude)
+        history.append(goals.copy())
+        for i in range(4):
+            if gear.touched[i] and first_touch[i] is None:
+                first_touch[i] = len(history)
+        t += DT
+    return np.array(history), first_touch
+
+
+def test_the_pre_shape_is_a_pose_of_its_own_each_foot_dropped_by_its_params(engine):
+    gear, p = gear_for(engine, foot_drop_m=(0.02, 0.03, 0.02, 0.04))
+    kin = engine.kin
+    stance = kin.fk(engine.standing_joints())
+    t = 0.0
+    while gear.phase == "preshape":
+        gear.tick(t, None, None)
+        t += DT
+    assert t == pytest.approx(p.preshape_s, abs=2 * DT)
+    feet = kin.fk(gear.goals)
+    assert np.allclose(feet[:, 2] - stance[:, 2], [0.02, 0.03, 0.02, 0.04], atol=1e-6)
+    assert np.allclose(feet[:, :2], stance[:, :2], atol=1e-6)
+    assert np.max(np.abs(gear.goals - engine.standing_joints())) > math.radians(2)
+
+
+def test_flat_ground_touches_all_four_levels_and_ends_on_the_stance(engine):
+    gear, _ = gear_for(engine)
+    hist, touch = fly_down(gear, engine.kin, [0.0] * 4)
+    assert gear.done and gear.result.flat and gear.result.level and all(gear.result.touched)
+    assert np.allclose(gear.goals, engine.standing_joints(), atol=1e-9)
+    assert gear.result.text.startswith("landed: level on flat ground")
+    assert any("legs pre-shaped" in text for _, text in gear.reports)
+
+
+def test_on_a_step_the_high_legs_touch_first_and_yield_while_the_low_ones_reach_on(engine):
+    kin = engine.kin
+    gear, p = gear_for(engine)
+    # legs 1 and 4 (right_front, left_front) over a step 5 cm higher than under legs 2 and 3
+    hist, touch = fly_down(gear, kin, [0.0, 0.05, 0.05, 0.0])
+    assert touch[0] is not None and touch[3] is not None and touch[1] is not None and touch[2] is not None
+    assert max(touch[0], touch[3]) < min(touch[1], touch[2])
+    feet = np.array([kin.fk(q)[:, 2] for q in hist])
+    k = max(touch[0], touch[3])
+    landing_z = kin.fk(gear.landing_q)[:, 2]
+    # after the front legs touched, the hind legs' goals went on down past their landing pose
+    assert feet[k:touch[1], 1].max() > landing_z[1] + 0.01 and feet[k:touch[2], 2].max() > landing_z[2] + 0.01
+    # ... while the front legs' goals stopped extending (they rode up with the ground)
+    assert feet[k:touch[1], 0].max() <= feet[k - 1, 0] + p.press_m + 1e-3
+    assert gear.done and not gear.result.flat
+    assert "levelled on uneven ground" in gear.result.text and gear.hold_joints is not None
+    held = kin.fk(gear.hold_joints)[:, 2]
+    assert held[1] - held[0] == pytest.approx(0.05, abs=0.01)     # the step, taken by the legs
+
+
+def test_ground_beyond_a_legs_reach_is_reported_never_pretended(engine):
+    gear, _ = gear_for(engine)
+    # legs 2 and 3 over a hole 20 cm deeper: the legs cannot reach it
+    fly_down(gear, engine.kin, [0.0, 0.2, 0.2, 0.0], max_s=3.0)
+    gear.touchdown(10.0, None)          # the FC says landed (on the front legs and the body)
+    t = 10.0
+    while not gear.done and t < 16.0:
+        gear.tick(t, gear.goals, (0.0, 0.0))
+        t += DT
+    texts = [text for _, text in gear.reports]
+    assert gear.done and not all(gear.result.touched)
+    assert any("leg 2 (right_hind) found no ground" in x for x in texts)
+    assert any("leg 3 (left_hind) found no ground" in x for x in texts)
+
+
+def test_a_tilted_body_is_levelled_within_the_legs_reach_and_the_rest_is_said(engine):
+    gear, _ = gear_for(engine)
+    # the FC reports 8 deg of pitch that the levelling cannot change (it is not simulated here):
+    # the gear tries its passes and ends NOT level, saying so
+    fly_down(gear, engine.kin, [0.0] * 4, attitude=(0.0, math.radians(8.0)))
+    assert gear.done and not gear.result.level
+    assert gear.result.tilt_rad == pytest.approx(math.radians(8.0))
+    assert "NOT level" in gear.result.text
+
+
+def test_tilt_of_combines_roll_and_pitch():
+    assert tilt_of(0.0, 0.0) == 0.0
+    assert tilt_of(math.radians(3), 0.0) == pytest.approx(math.radians(3))
+    assert tilt_of(math.radians(3), math.radians(4)) == pytest.approx(math.radians(5), abs=math.radians(0.02))
