@@ -232,6 +232,11 @@ class CompanionComponent:
     def feet_loaded(self, count: int) -> None:
         self._soon(FeetLoaded(count))
 
+    def leg_event(self, event: Event) -> None:
+        """An event the leg loop raises itself (a gripper's new state, what a landing found):
+        to the supervisor, like the other callbacks (any thread)."""
+        self._soon(event)
+
     def startup_return(self) -> None:
         """The body is bringing the legs back to stance from where it found them at start-up."""
         self._soon(StartupReturn())

@@ -43,10 +43,14 @@ from foundation.estimator_params import EstimatorParams, load_estimator
 from foundation.params import (
     Calibration,
     GaitParams,
+    GraspParams,
+    LandingParams,
     RobotParams,
     apply_calibration,
     load_calibration,
     load_gait,
+    load_grasp,
+    load_landing,
     load_robot,
 )
 
@@ -69,6 +73,8 @@ class CompanionParams:
     estimator: EstimatorParams
     calibration: Calibration | None
     params_dir: Path
+    grasp: GraspParams | None = None        # None: the bundled grasp.toml (CompanionParams.load reads the folder's)
+    landing: LandingParams | None = None
 
     @classmethod
     def load(cls, params_dir: Path, calibration_file: Path | None = None) -> CompanionParams:
@@ -85,7 +91,8 @@ class CompanionParams:
         if calibration is not None:
             robot = apply_calibration(robot, calibration)
         return cls(robot=robot, gait=load_gait(d / "gait.toml"), assist=load_assist(d / "assist.toml"),
-                   estimator=load_estimator(d / "estimator.toml"), calibration=calibration, params_dir=d)
+                   estimator=load_estimator(d / "estimator.toml"), calibration=calibration, params_dir=d,
+                   grasp=load_grasp(d / "grasp.toml"), landing=load_landing(d / "landing.toml"))
 
 
 @dataclass(frozen=True)
@@ -111,7 +118,7 @@ class ProgramConfig:
         return BodySpec(robot=params.robot, gait=params.gait, fault_after_ticks=self.servo_fault_ticks,
                         feedback_every=self.feedback_every, split_reads=self.split_reads,
                         min_assist_fraction=params.assist.straight_canter_min_weight_fraction,
-                        spin_us=spin_us, log_path=log_path)
+                        spin_us=spin_us, log_path=log_path, grasp=params.grasp, landing=params.landing)
 
     def check(self, control_rate_hz: float) -> None:
         """Raises ValueError for an option out of its range."""
@@ -120,6 +127,14 @@ class ProgramConfig:
         hz = self.body_trim_hz
         if not (isinstance(hz, (int, float)) and 0.0 <= hz <= control_rate_hz):
             raise ValueError(f"body_trim_hz {hz!r} must be in [0, {control_rate_hz:g}] (0 = off)")
+
+
+def payload_limits(params: CompanionParams) -> dict:
+    """The supervisor's carry limits: grasp.toml's, and the robot's mass and full thrust."""
+    g = params.grasp if params.grasp is not None else load_grasp()
+    r = params.robot
+    return {"max_payload_kg": g.max_payload_kg, "max_hover_throttle": g.max_hover_throttle,
+            "robot_mass_kg": r.body.mass_kg, "full_thrust_n": r.rotors.count * r.rotors.max_thrust_n}
 
 
 class CompanionProgram:
@@ -156,7 +171,8 @@ class CompanionProgram:
             on_gcs_loss=config.on_gcs_loss, max_rotor_assist=assist.max_weight_fraction,
             default_rotor_assist=assist.default_weight_fraction,
             straight_canter_min_assist=assist.straight_canter_min_weight_fraction,
-            straight_canter_when_assisted=assist.straight_canter_when_assisted)), clock=clock)
+            straight_canter_when_assisted=assist.straight_canter_when_assisted,
+            **payload_limits(params))), clock=clock)
         comp.signing_setup_sources = config.signing_setup_sources
         body.attach(comp)
         comp.attach(router)

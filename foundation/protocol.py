@@ -20,7 +20,12 @@ id     name             params
 31013  ROTOR_ASSIST     p1 weight fraction carried by the rotors (NaN: the default of
                         params_data/assist.toml), p2 enable (0/1); applies from the next WALK
 31014  LIMB_MOVE        p1 leg 1..4, p2 x_m, p3 y_m, p4 z_m (body frame FRD, foot target),
-                        p5 0 = return the leg to stance (p2..p4 ignored), 1 = move
+                        p5 0 = return the leg to stance (p2..p4 ignored), 1 = move,
+                        p6 grasp (0/NaN: none): > 0 is the declared mass (kg) of an object
+                        the centre of whose top face p2..p4 give (body frame as the robot
+                        stands): the leg puts its gripper on it and closes; ACCEPTED once the
+                        gripper holds, FAILED if it closed on nothing (the leg stays at the
+                        target, the gripper open again)
 31015  CALIBRATE        hip-yaw zero calibration on four feet (the body-shift routine of
                         companion.calibration.ROUTINE_POSES, then the fit): p1 save (0 dry
                         run: fit and report only, 1 write the params folder's calibration.toml
@@ -247,10 +252,14 @@ class RotorAssistRequest:
     enabled: bool
 
 
+MAX_DECLARED_PAYLOAD_KG = 20.0   # LIMB_MOVE p6's range; the supervisor holds it to what the robot may lift
+
+
 @dataclass(frozen=True)
 class LimbMoveRequest:
     leg_index: int                                    # 0..3, params leg order
     target_body_m: tuple[float, float, float] | None  # None: return the leg to stance
+    payload_kg: float = 0.0         # > 0: grasp, at the target, an object declared this heavy
 
 
 @dataclass(frozen=True)
@@ -383,7 +392,11 @@ def decode_command(command: int, params: tuple[float, ...]) -> Request:
         if any(abs(v) > MAX_LIMB_REACH_M for v in xyz):
             raise ProtocolError(MavResult.DENIED,
                                 f"limb target {xyz} m outside the +-{MAX_LIMB_REACH_M:g} m box")
-        return LimbMoveRequest(leg_index=leg, target_body_m=xyz)
+        payload = 0.0 if math.isnan(_p6) else _finite("grasp payload (param6)", _p6)
+        if not 0.0 <= payload <= MAX_DECLARED_PAYLOAD_KG:
+            raise ProtocolError(MavResult.DENIED, f"grasp payload (param6) {payload:g} kg outside "
+                                                  f"[0, {MAX_DECLARED_PAYLOAD_KG:g}] (0: no grasp)")
+        return LimbMoveRequest(leg_index=leg, target_body_m=xyz, payload_kg=payload)
     if command == CMD_CALIBRATE:
         d = CalibrateRequest()
         vals = []
@@ -431,7 +444,7 @@ def encode_request(req: Request) -> tuple[int, tuple[float, ...]]:
         if req.target_body_m is None:
             return CMD_LIMB_MOVE, (req.leg_index + 1.0, 0, 0, 0, 0.0, 0, 0)
         x, y, z = req.target_body_m
-        return CMD_LIMB_MOVE, (req.leg_index + 1.0, x, y, z, 1.0, 0, 0)
+        return CMD_LIMB_MOVE, (req.leg_index + 1.0, x, y, z, 1.0, req.payload_kg, 0)
     if isinstance(req, CalibrateRequest):
         return CMD_CALIBRATE, (1.0 if req.save else 0.0, req.hold_s, req.move_s, req.max_sigma_deg, 0, 0, 0)
     if isinstance(req, GripperRequest):

@@ -59,10 +59,12 @@ import numpy as np
 from companion.leg_loop.joint_log import JointCsvLogger
 from companion.servo.interfaces import JointFeedback, ServoBus, SplitReads
 from companion.supervisor import (
+    GRASP_MISSED,
     Action,
     HaltAndStand,
     MoveLimb,
     MoveToPose,
+    Pose,
     RebootServo,
     SetGripper,
     SetRotorAssist,
@@ -73,7 +75,18 @@ from companion.supervisor import (
 )
 from foundation import rt
 from foundation.errors import MorphoGearError
-from foundation.params import GaitParams, RobotParams
+from foundation.params import (
+    GaitParams,
+    GraspParams,
+    LandingParams,
+    RobotParams,
+    load_grasp,
+    load_landing,
+)
+from foundation.protocol import GripperState
+from modes.grasp.detect import GripperChange, GripperJudge
+from modes.grasp.reach import foot_for_grasp, limb_shift_m
+from modes.landing.gear import LandingGear
 from modes.walk.engine import GaitEngine, GaitError, LimbCommand, TurnCommand, WalkCommand
 from modes.walk.follow import TRIM_FALLBACK_SHARES, trim_request
 from modes.walk.schedule import GAITS as GAIT_SPECS
@@ -150,6 +163,8 @@ class Body:
             ``collect_feedback``), so the read's wire time (2.1 ms at 1 Mbps) passes while the
             loop sleeps instead of inside the tick; the positions are then as old as they are
             with a blocking read at the end of the last tick, and stamped with the request time.
+        grasp, landing: ``params_data/grasp.toml`` and ``landing.toml`` (default: the bundled
+            ones): the grippers' judges and the landing gear.
     """
 
     def __init__(self, robot: RobotParams, gait: GaitParams, bus: ServoBus, *,
@@ -159,7 +174,8 @@ class Body:
                  log_path: str | Path | None = None, log_every: int = 4,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep,
-                 min_assist_fraction: float | None = None, split_reads: bool = False):
+                 min_assist_fraction: float | None = None, split_reads: bool = False,
+                 grasp: GraspParams | None = None, landing: LandingParams | None = None):
         self.robot = robot
         self.engine = GaitEngine(robot, gait, min_assist_fraction=min_assist_fraction)
         self.bus = bus
@@ -227,13 +243,33 @@ class Body:
                              f"{type(bus).__name__} has none")
         self.split_reads = split_reads
         self.spin_s = 0.0           # run(): wake this early and spin to the deadline (0: just sleep)
-        self._requested: tuple[str, float] | None = None   # a split read's kind and time, until taken
+        self._requested: tuple[str, float, bool] | None = None   # a split read's kind, time, grippers in it
         self.calibrator = None      # a companion.onboard_calibration.OnboardCalibration, or None
         # the routine being played: (token, start time on self.clock, plan, on_done); replaced,
         # never mutated, so the router thread may read it (routine_clock)
         self._routine = None
         self._routine_abort: tuple[int, Callable, str] | None = None   # aborted, returning to stance
         self._routine_wait = None   # (routine item, deadline): waiting for the legs to stand
+        # ---- grippers: each judged from its servo (modes.grasp.detect) -----------------------
+        self.grasp = grasp if grasp is not None else load_grasp()
+        self.landing_params = landing if landing is not None else load_landing()
+        gr = robot.gripper
+        self.judges = [GripperJudge(i, self.grasp.detect, gr.open_rad, gr.closed_rad, self.grasp.squeeze_rad)
+                       for i in range(len(robot.legs))]
+        self._grip_ids = [robot.servo(leg, "gripper").id for leg in robot.leg_names]
+        self._grip_leg = {sid: i for i, sid in enumerate(self._grip_ids)}
+        self._grip_health_turn = False      # health reads alternate with a closing/holding gripper's
+        self._grip_health_next = 0
+        # a LIMB_MOVE grasp: (token, leg, "above" | "reach" | "close", the grasp pose's foot target)
+        self._grasping: tuple | None = None
+        # ---- landing: the gear (modes.landing.gear), then a levelled pose held on uneven ground
+        self._landing: LandingGear | None = None
+        self._landing_token: int | None = None
+        self.terrain_hold: np.ndarray | None = None   # levelled joints held until the next motion
+        self._blend_back = None     # (item, ticks, fn, k): from the levelled pose to stance first
+        self._after_landing = None  # an action that came while the landing levelled: run at its end
+        self.attitude: tuple[float, float] | None = None   # the FC's latest roll, pitch (rad)
+        self._last_goals = self.engine.standing_joints()
 
     def request_trim(self, total_lateral_m: float, total_yaw_rad: float) -> None:
         """Ask for a body offset across the walking direction (m, right) and in yaw (rad) since
@@ -309,13 +345,15 @@ class Body:
         elif isinstance(action, HaltAndStand):
             self._actions.put(("halt", action.token))
         elif isinstance(action, MoveToPose):
-            self._actions.put(("stand", action.token))
+            self._actions.put(("preshape" if action.pose == Pose.PRESHAPED else "stand", action.token))
         elif isinstance(action, MoveLimb):
-            self._actions.put(("limb", action.token, action.leg_index, action.target_body_m))
+            if action.grasp_kg > 0 and action.target_body_m is None:
+                raise BodyError("a grasp needs a target")
+            self._actions.put(("limb", action.token, action.leg_index, action.target_body_m, action.grasp_kg))
         elif isinstance(action, SetGripper):
             if not 0 <= action.leg_index < 4:
                 raise BodyError(f"no gripper {action.leg_index + 1}")
-            self._grip_goal[action.leg_index] = self._g_closed if action.grab else self._g_open
+            self._actions.put(("grip", None, action.leg_index, action.grab))
         elif isinstance(action, RebootServo):
             self._check_reboot(action.servo_id)
             self._actions.put(("reboot", action.token, action.servo_id))
@@ -384,8 +422,37 @@ class Body:
 
     # ---- control loop (control thread) ----------------------------------------------------
 
+    def set_attitude(self, roll_rad: float, pitch_rad: float) -> None:
+        """The FC's latest roll and pitch (rad), which the landing levels by (any thread)."""
+        self.attitude = (float(roll_rad), float(pitch_rad))
+
     def _apply(self, item) -> None:
         kind = item[0]
+        if kind == "grip":
+            self._grip(item[2], item[3])
+            return
+        if kind == "preshape":
+            self._begin_landing(item[1])
+            return
+        if kind == "stand" and self._landing is not None:
+            # touchdown: the landing levels the body and stands (or holds the levelled pose)
+            self._landing.touchdown(self.clock(), self.feedback.legs_rad if self.feedback is not None else None)
+            if item[1] is not None:
+                self._landing_token = item[1]
+            return
+        if kind == "halt":
+            self._abort_landing("halted")
+            self.terrain_hold = None
+            self._blend_back = None
+        elif self._landing is not None and kind in ("plan", "limb", "routine", "stop"):
+            # after touchdown the landing levels the body first; then this (the latest) runs
+            if self._after_landing is not None:
+                self._done(self._after_landing[1], False, "superseded while the legs were landing")
+            self._after_landing = item
+            return
+        if self.terrain_hold is not None and kind in ("plan", "limb", "routine", "stand"):
+            self._start_blend_back(item)
+            return
         try:
             if kind in ("stop", "halt", "stand") and self._routine_abort is not None:
                 (token, on_done, reason), self._routine_abort = self._routine_abort, None
@@ -457,9 +524,15 @@ class Body:
                 self.engine.stand()
                 self._begin(item[1], "stand")
             elif kind == "limb":
-                _, token, leg, target = item
+                _, token, leg, target, grasp_kg = item
+                grasp = None
+                if grasp_kg > 0:
+                    # above the grasp pose first, then straight down onto the object
+                    grasp = self._grasp_foot(leg, target)
+                    target = (grasp[0], grasp[1], grasp[2] - self.grasp.approach_m)
                 self.engine.limb(LimbCommand(leg, target))
                 self._begin(token, "limb")
+                self._grasping = (token, leg, "above", grasp) if grasp is not None else None
             elif kind == "reboot":
                 _, token, sid = item
                 self.bus.reboot(sid)
@@ -467,6 +540,137 @@ class Body:
         except Exception as exc:   # typed gait errors: the command fails with the reason
             token = item[1] if len(item) > 1 else None
             self._done(token, False, str(exc))
+
+    # ---- grippers ----------------------------------------------------------------------------
+
+    def _grasp_foot(self, leg: int, top) -> tuple[float, float, float]:
+        """The foot target that puts leg's grasp centre ``grasp_depth_m`` below ``top``, the
+        centre of the object's top face (body frame as the body stands now; the limb move's
+        shift away from the limb is added when the limb is not away yet).
+
+        Raises:
+            KinematicsError: a point beyond the gripper's reach.
+        """
+        p = np.asarray(top, dtype=float).copy()
+        p[2] += self.grasp.grasp_depth_m
+        if self.engine.limb_leg is None:
+            p[:2] += limb_shift_m(float(self.engine.kin.mount_rad[leg]), LimbCommand(leg, None).shift_m)
+        return foot_for_grasp(self.engine.kin, leg, p, self.grasp.grasp_beyond_foot_m, self._last_goals)
+
+    def _grip(self, leg: int, grab: bool) -> None:
+        j = self.judges[leg]
+        change = j.grab(self.clock()) if grab else j.release()
+        if not grab and self._grasping is not None and self._grasping[1] == leg:
+            token, self._grasping = self._grasping[0], None
+            self._done(token, False, f"{GRASP_MISSED}gripper {leg + 1} released before it held")
+        self._gripper_changed(change)
+
+    def _gripper_changed(self, change: GripperChange | None) -> None:
+        if change is None:
+            return
+        c = self.component
+        if c is not None and hasattr(c, "gripper_changed"):
+            c.gripper_changed(change.leg_index, change.state, change.reason)
+        g = self._grasping
+        if g is None or g[1] != change.leg_index or g[2] != "close":
+            return
+        token, leg = g[0], g[1]
+        if change.state == GripperState.HOLDING:
+            self._grasping = None
+            self._done(token, True, f"gripper {leg + 1} {change.reason}")
+        elif change.state in (GripperState.EMPTY, GripperState.SLIPPED, GripperState.UNKNOWN):
+            self._grasping = None
+            opened = self.judges[leg].release()
+            self._done(token, False, f"{GRASP_MISSED}gripper {leg + 1} {change.reason}; opened again, "
+                                     "the leg stays at the target")
+            self._gripper_changed(opened)
+
+    def _judge_positions(self, t: float) -> None:
+        fb = self.feedback
+        for i, j in enumerate(self.judges):
+            self._gripper_changed(j.on_position(t, float(fb.grippers_rad[i])))
+
+    @property
+    def grippers_active(self) -> bool:
+        """A gripper is closing or holding: its position and load are read often."""
+        return any(j.wants_readings for j in self.judges)
+
+    # ---- landing -----------------------------------------------------------------------------
+
+    def _begin_landing(self, token: int | None) -> None:
+        """Pre-shape for touchdown from the pose the legs hold now (a limb holding an object
+        keeps it); the landing gear then takes the legs until it has stood or levelled."""
+        if self._landing is not None:
+            return
+        self.terrain_hold, self._blend_back = None, None
+        held = self.engine.limb_leg
+        base = self.engine.status.joints_rad.copy()
+        try:
+            self._landing = LandingGear(self.engine.kin, self.landing_params, self.period_s,
+                                        self.engine.max_speed_rad_s, self._last_goals, base, held_leg=held)
+        except Exception as exc:        # a landing pose out of reach: a params problem, said once
+            self._report(4, f"landing: cannot pre-shape the legs ({exc}); they keep their pose")
+            return
+        self._landing_token = token
+
+    def _abort_landing(self, why: str) -> None:
+        if self._landing is None:
+            return
+        self._landing = None
+        token, self._landing_token = self._landing_token, None
+        if token is not None:
+            self._done(token, False, why)
+        item, self._after_landing = self._after_landing, None
+        if item is not None and item[1] is not None:
+            self._done(item[1], False, why)
+
+    def _tick_landing(self, fresh: bool) -> np.ndarray:
+        gear = self._landing
+        goals = gear.tick(self.clock(), self.feedback.legs_rad if fresh else None, self.attitude)
+        for severity, text in gear.reports:
+            self._report(severity, text)
+        gear.reports.clear()
+        if gear.done:
+            self._landing = None
+            self.terrain_hold = gear.hold_joints
+            token, self._landing_token = self._landing_token, None
+            if token is not None:
+                self._done(token, True, gear.result.text if gear.result is not None else "")
+            item, self._after_landing = self._after_landing, None
+            if item is not None:
+                self._apply(item)
+        return goals
+
+    def _report(self, severity: int, text: str) -> None:
+        c = self.component
+        if c is not None and hasattr(c, "legs_report"):
+            c.legs_report(text, severity)
+        else:
+            log.info("%s", text)
+
+    def _start_blend_back(self, item) -> None:
+        """Leave the levelled pose for the stance (all feet moving together: the body takes the
+        ground's tilt), then carry out ``item``."""
+        q_from, q_to = self.terrain_hold, self.engine.standing_joints()
+        need = float(np.max(np.abs(q_to - q_from) * (np.pi / 2) / self.engine.max_speed_rad_s))
+        n = max(2, int(np.ceil(max(self.landing_params.level_s, need) / self.period_s)))
+
+        def at(k: int) -> np.ndarray:
+            w = 0.5 - 0.5 * np.cos(np.pi * min(1.0, (k + 1) / n))
+            return q_from + (q_to - q_from) * w
+
+        self._blend_back = (item, n, at, 0)
+        self._report(6, "leaving the levelled pose for the stance (the body takes the ground's tilt)")
+
+    def _tick_blend_back(self) -> np.ndarray:
+        item, n, at, k = self._blend_back
+        goals = at(k)
+        if k + 1 >= n:
+            self._blend_back, self.terrain_hold = None, None
+            self._apply(item)
+        else:
+            self._blend_back = (item, n, at, k + 1)
+        return goals
 
     def _check_assist_for_gait(self) -> None:
         """A walk whose gait needs rotor assist (canter_assisted) must not go on without it: if
@@ -496,6 +700,8 @@ class Body:
     def _done(self, token: int | None, ok: bool, reason: str) -> None:
         if token is None:
             return
+        if self._grasping is not None and self._grasping[0] == token:
+            self._grasping = None
         if token == self._token:
             self._token, self._kind = None, None
         if self.component is not None:
@@ -509,9 +715,10 @@ class Body:
         return not (self._read_failures >= self.fault_after_ticks and n % self.fault_probe_every)
 
     def _grips_on(self, n: int) -> bool:
-        # the grippers ride along half a health period away from the health reads
+        # the grippers ride along half a health period away from the health reads; with every
+        # position read while one is closing or holding (its judge needs them)
         g = self.gripper_feedback_every
-        return n % g == (self.health_every // 2) % g
+        return n % g == (self.health_every // 2) % g or self.grippers_active
 
     def _take_feedback(self, read: Callable[[], JointFeedback]) -> bool:
         """One position read's bookkeeping; True when it gave fresh feedback."""
@@ -567,16 +774,20 @@ class Body:
         n = self.stats.ticks
         fresh = False
         sampled = self.clock()
+        grips = False
         if self.split_reads:
             if self._requested is not None:         # asked at the end of the last tick
-                (kind, t), self._requested = self._requested, None
+                (kind, t, grips), self._requested = self._requested, None
                 if kind == "positions":
                     sampled = t
                     fresh = self._take_feedback(self.bus.collect_feedback)
                 else:
                     self._health(self.bus.collect_health)
         elif self._reads_on(n):
-            fresh = self._take_feedback(lambda: self.bus.read_feedback(include_grippers=self._grips_on(n)))
+            grips = self._grips_on(n)
+            fresh = self._take_feedback(lambda: self.bus.read_feedback(include_grippers=grips))
+        if fresh and grips:
+            self._judge_positions(sampled)
         if fresh:
             # the contacts the engine planned for the goals these joints were moving to
             contacts = self.engine.status.contacts
@@ -626,6 +837,15 @@ class Body:
                 goals = r[2].joints_at(t)
                 if self.component is not None:
                     self.component.progress(r[0], 0.95 * t / r[2].duration_s)
+        if self._landing is not None:
+            goals = self._tick_landing(fresh)
+        elif self._blend_back is not None:
+            goals = self._tick_blend_back()
+        elif self.terrain_hold is not None:
+            goals = self.terrain_hold
+        self._last_goals = goals
+        for i, j in enumerate(self.judges):
+            self._grip_goal[i] = j.goal_rad
         step = np.clip(self._grip_goal - self._grip_cmd, -self._grip_step, self._grip_step)
         self._grip_cmd = self._grip_cmd + step
         try:
@@ -640,7 +860,7 @@ class Body:
             self._request_next(n + 1)
         self._progress(out)
         if self._csv is not None and self.stats.ticks % self._log_every == 0:
-            self._log_row(out)
+            self._log_row(out, goals)
         for listener in self.tick_listeners:
             listener()
 
@@ -669,6 +889,21 @@ class Body:
         if c is not None and out.distance_total_m > 0 and self._kind == "walk":
             c.progress(self._token, min(out.distance_done_m / out.distance_total_m, 0.99))
         idle = out.state == "standing" or (out.state == "limb" and self._kind == "limb")
+        g = self._grasping
+        if g is not None and g[0] == self._token:
+            if idle and self._started and g[2] == "above":
+                self._grasping = (g[0], g[1], "reach", g[3])
+                try:
+                    self.engine.limb(LimbCommand(g[1], g[3]))
+                except Exception as exc:      # typed gait errors: the command fails with the reason
+                    self._done(g[0], False, f"{GRASP_MISSED}cannot come down on the object: {exc}")
+                    return
+                self._started = False
+            elif idle and self._started and g[2] == "reach":
+                # at the target: close; the gripper's judge ends the command (_gripper_changed)
+                self._grasping = (g[0], g[1], "close", g[3])
+                self._gripper_changed(self.judges[g[1]].grab(self.clock()))
+            return
         # stop, stand and halt are applied before this tick: standing now means done (a halt
         # whose stand had nothing to do, e.g. a fault while standing, ends here too)
         if idle and (self._started or self._kind in ("stop", "stand", "halt")):
@@ -681,10 +916,11 @@ class Body:
         try:
             if self._health_tick(n):
                 self.bus.request_health([self._next_health_id()])
-                self._requested = ("health", t)
+                self._requested = ("health", t, False)
             elif self._reads_on(n):
-                self.bus.request_feedback(include_grippers=self._grips_on(n))
-                self._requested = ("positions", t)
+                grips = self._grips_on(n)
+                self.bus.request_feedback(include_grippers=grips)
+                self._requested = ("positions", t, grips)
         except MorphoGearError as exc:
             if self._health_tick(n):
                 self._health_failed(exc)
@@ -692,6 +928,13 @@ class Body:
                 self._read_failed(exc)
 
     def _next_health_id(self) -> int:
+        active = [i for i, j in enumerate(self.judges) if j.wants_readings]
+        if active:
+            # every other health read is a closing or holding gripper's load (each in turn)
+            self._grip_health_turn = not self._grip_health_turn
+            if self._grip_health_turn:
+                self._grip_health_next = (self._grip_health_next + 1) % len(active)
+                return self._grip_ids[active[self._grip_health_next]]
         sid = self._health_ids[self._health_next]
         self._health_next = (self._health_next + 1) % len(self._health_ids)
         return sid
@@ -716,8 +959,12 @@ class Body:
                 bits = [name for b, name in HW_ERROR_NAMES.items() if h.hardware_error >> b & 1]
                 self._report_fault(f"hardware error on servo {h.servo_id}: {', '.join(bits) or h.hardware_error}")
                 return
+        now = self.clock()
         for h in health:
             self._health_latest[h.servo_id] = h
+            leg = self._grip_leg.get(h.servo_id)
+            if leg is not None:
+                self._gripper_changed(self.judges[leg].on_load(now, h.load_fraction))
         if self._health_next != 0:           # a whole round of the bus every 16 reads
             return
         loaded = sum(1 for i, h in self._health_latest.items()
@@ -735,10 +982,10 @@ class Body:
         if self.component is not None:
             self.component.servo_fault(reason)
 
-    def _log_row(self, out) -> None:
+    def _log_row(self, out, goals: np.ndarray) -> None:
         fb = self.feedback
         if fb is not None:
-            self._csv.row(self.clock(), out.state, fb.legs_rad, fb.grippers_rad, goals_rad=out.joints_rad)
+            self._csv.row(self.clock(), out.state, fb.legs_rad, fb.grippers_rad, goals_rad=goals)
 
     def startup(self, tolerance_rad: float = 0.02) -> str:
         """Read where the legs are and, unless they already stand, return them to the standing
@@ -750,8 +997,9 @@ class Body:
         fb = self.bus.read_feedback()
         self.feedback = fb
         self._grip_cmd = np.array(fb.grippers_rad, dtype=float)
-        lo, hi = self._g_open, self._g_closed
-        self._grip_goal = np.full(4, lo) if lo <= hi else np.full(4, hi)
+        for j in self.judges:              # the grippers open at start-up (the feet)
+            j.start_open()
+        self._grip_goal = np.array([j.goal_rad for j in self.judges])
         feet = self.engine.kin.fk(np.asarray(fb.legs_rad, dtype=float))
         self.startup_offset_m = float(np.linalg.norm(feet - self.engine.standing_feet(), axis=1).max())
         if np.max(np.abs(fb.legs_rad - self.engine.standing_joints())) <= tolerance_rad:

@@ -78,6 +78,12 @@ class _Reporter:
     def feet_loaded(self, count: int) -> None:
         self.send(M.FeetLoaded(count))
 
+    def gripper_changed(self, leg_index: int, state, reason: str) -> None:
+        self.send(M.GripperChanged(int(leg_index), int(state), reason))
+
+    def legs_report(self, text: str, severity: int = 6) -> None:
+        self.send(M.LegsReport(text, int(severity)))
+
     def set_gait_status(self, phase: float, walked_m: float) -> None:
         pass            # the Tick carries the engine's whole status
 
@@ -149,6 +155,8 @@ class LoopHost:
             body.request_correction(msg.lateral_m, msg.heading_rad)
         elif isinstance(msg, M.AssistState):
             self.assist.state = msg
+        elif isinstance(msg, M.Attitude):
+            body.set_attitude(msg.roll_rad, msg.pitch_rad)
         elif isinstance(msg, M.PlayRoutine):
             self._routines.add(msg.token)
             body.play_routine(msg.token, msg.plan, self._routine_done)

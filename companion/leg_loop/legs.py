@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.leg_loop.body import Body
-from foundation.params import GaitParams, RobotParams
+from foundation.params import GaitParams, GraspParams, LandingParams, RobotParams
 
 from . import messages as M
 from .channel import PipeEnd, local_pair
@@ -52,11 +52,13 @@ class BodySpec:
     min_assist_fraction: float | None = None
     spin_us: float = 500.0
     log_path: Path | None = None
+    grasp: GraspParams | None = None        # None: the bundled grasp.toml
+    landing: LandingParams | None = None    # None: the bundled landing.toml
 
     def body(self, bus, clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> Body:
         b = Body(self.robot, self.gait, bus, log_path=self.log_path, fault_after_ticks=self.fault_after_ticks,
                  feedback_every=self.feedback_every, split_reads=self.split_reads, clock=clock, sleep=sleep,
-                 min_assist_fraction=self.min_assist_fraction)
+                 min_assist_fraction=self.min_assist_fraction, grasp=self.grasp, landing=self.landing)
         b.spin_s = self.spin_us * 1e-6
         return b
 

@@ -7,13 +7,14 @@ between two processes on the robot, or in process in the lockstep runner (:mod:`
 
 Supervisor side -> leg loop: :class:`Execute` (a motion action of the supervisor),
 :class:`Trim`, :class:`Correct` (line keeping), :class:`AssistState` (what rotor assist is
-doing), :class:`PlayRoutine` / :class:`AbortRoutine` (calibration), :class:`Heartbeat`,
-:class:`Stop`.
+doing), :class:`PlayRoutine` / :class:`AbortRoutine` (calibration), :class:`Attitude` (the FC's
+roll and pitch, which a landing levels by), :class:`Heartbeat`, :class:`Stop`.
 
 Leg loop -> supervisor side: :class:`Started` / :class:`StartFailed` (once), :class:`Tick`
 (every control tick: the engine's state, fresh feedback, the loop's counters), and the events:
 :class:`Done`, :class:`RoutineDone`, :class:`Fault`, :class:`FaultCleared`,
-:class:`FeetLoaded`.
+:class:`FeetLoaded`, :class:`GripperChanged` (a gripper's state as judged from its servo),
+:class:`LegsReport` (what a landing found, for the operator).
 """
 
 from __future__ import annotations
@@ -63,6 +64,14 @@ class PlayRoutine:
 class AbortRoutine:
     token: int
     reason: str
+
+
+@dataclass(frozen=True)
+class Attitude:
+    """The FC's latest roll and pitch (rad, ATTITUDE)."""
+
+    roll_rad: float
+    pitch_rad: float
 
 
 @dataclass(frozen=True)
@@ -161,6 +170,19 @@ class FeetLoaded:
     count: int
 
 
+@dataclass(frozen=True)
+class GripperChanged:
+    leg_index: int
+    state: int                  # foundation.protocol.GripperState
+    reason: str
+
+
+@dataclass(frozen=True)
+class LegsReport:
+    text: str
+    severity: int = 6           # MAV_SEVERITY
+
+
 def percentiles_ms(values_s: list[float], window: int = 2000) -> tuple[float, float, float, int]:
     """(p50, p99, max) in ms and the count, of the last ``window`` values (s)."""
     v = sorted(values_s[-window:]) or [0.0]
@@ -169,6 +191,6 @@ def percentiles_ms(values_s: list[float], window: int = 2000) -> tuple[float, fl
     return q(0.5), q(0.99), float(v[-1] * 1e3), len(values_s[-window:])
 
 
-__all__ = ["AbortRoutine", "AssistState", "Correct", "Done", "Execute", "Fault", "FaultCleared", "FeetLoaded",
-           "Heartbeat", "LoopCounters", "PlayRoutine", "RoutineDone", "StartFailed", "Started", "Stop", "Tick",
-           "Trim", "percentiles_ms"]
+__all__ = ["AbortRoutine", "AssistState", "Attitude", "Correct", "Done", "Execute", "Fault", "FaultCleared",
+           "FeetLoaded", "GripperChanged", "Heartbeat", "LegsReport", "LoopCounters", "PlayRoutine", "RoutineDone",
+           "StartFailed", "Started", "Stop", "Tick", "Trim", "percentiles_ms"]

@@ -9,6 +9,10 @@ becomes the component's callbacks (motion done, faults, loaded feet, progress), 
 estimator's joint samples and the latest tick's state. Rotor assist and CALIBRATE's bookkeeping
 stay on this side: ``SetRotorAssist`` goes to the assist controller, ``StartCalibration`` to
 the calibrator, and what the body needs of them travels as :class:`.messages.AssistState`.
+A gripper's new state and what a landing found become the supervisor's events
+(:class:`companion.supervisor.GripperChanged`, :class:`companion.supervisor.LegsReport`, through
+the component's ``leg_event``); the FC's ATTITUDE (roll, pitch) goes to the leg loop, which a
+landing levels by; each gripper's state is published as NAMED_VALUE_FLOAT ``mg_grip1..4``.
 
 :meth:`pump` hands over what arrived (the lockstep runner calls it every period; on the robot a
 reader thread does, :meth:`start_reader`). :meth:`watch` (a router timer) sends the heartbeat,
@@ -25,8 +29,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from companion.leg_loop.body import BodyError
-from companion.supervisor import SetGripper, SetRotorAssist, StartCalibration, StartGait
+from companion.supervisor import (
+    GripperChanged,
+    LegsReport,
+    SetGripper,
+    SetRotorAssist,
+    StartCalibration,
+    StartGait,
+)
 from foundation.params import GaitParams, RobotParams
+from foundation.protocol import GripperState
 from modes.walk.engine import GaitEngine
 
 from . import messages as M
@@ -35,6 +47,8 @@ from .channel import ChannelClosed
 log = logging.getLogger(__name__)
 
 SILENT_AFTER_S = 1.0            # no tick for this long (s): the leg loop has stopped
+ATTITUDE_PERIOD_S = 0.05        # the FC's roll and pitch go to the leg loop at most this often (20 Hz)
+NV_GRIPPER = "mg_grip"          # + leg number: the gripper's GripperState, a NAMED_VALUE_FLOAT each
 # the measured joints are given out only this fresh (s): a read that failed leaves no old angles
 # standing in for new ones (positions come every other tick, 10 ms; a few lost reads are fine)
 FEEDBACK_MAX_AGE_S = 0.1
@@ -137,6 +151,7 @@ class BodyProxy:
         self._reader: threading.Thread | None = None
         self._closing = False
         self.on_silent: Callable[[str], None] | None = None   # the process supervisor's hook (restart)
+        self._attitude_sent_s = -1e9
 
     @property
     def feedback(self):
@@ -148,9 +163,33 @@ class BodyProxy:
         return fb
 
     def attach(self, component) -> BodyProxy:
+        """Report to ``component`` (a :class:`companion.component.CompanionComponent`), take the
+        FC's attitude from its FC messages, publish the grippers' states in its telemetry."""
         self.component = component
         component.executor = self
+        if hasattr(component, "fc_listeners"):
+            component.fc_listeners.append(self.on_fc_message)
+        if hasattr(component, "telemetry_sources"):
+            component.telemetry_sources.append(self.gripper_values)
         return self
+
+    def on_fc_message(self, msg) -> None:
+        """The FC's ATTITUDE: roll and pitch to the leg loop (at most every ATTITUDE_PERIOD_S)."""
+        if msg.get_type() != "ATTITUDE":
+            return
+        now = self.clock()
+        if now - self._attitude_sent_s < ATTITUDE_PERIOD_S:
+            return
+        self._attitude_sent_s = now
+        self._send(M.Attitude(float(msg.roll), float(msg.pitch)))
+
+    def gripper_values(self) -> list[tuple[str, float]]:
+        """``mg_grip<leg>``: each gripper's state (GripperState number) as the supervisor has it."""
+        c = self.component
+        states = getattr(getattr(getattr(c, "supervisor", None), "status", None), "grippers", None)
+        if states is None:
+            return []
+        return [(f"{NV_GRIPPER}{i + 1}", float(int(st))) for i, st in enumerate(states)]
 
     # ---- start-up ------------------------------------------------------------------------
 
@@ -296,6 +335,12 @@ class BodyProxy:
         elif isinstance(msg, M.FeetLoaded):
             if c is not None:
                 c.feet_loaded(msg.count)
+        elif isinstance(msg, M.GripperChanged):
+            if c is not None:
+                c.leg_event(GripperChanged(msg.leg_index, GripperState(msg.state), msg.reason))
+        elif isinstance(msg, M.LegsReport):
+            if c is not None:
+                c.leg_event(LegsReport(msg.text, msg.severity))
         elif isinstance(msg, M.Started):
             self.started = msg
             self.startup_note, self.startup_offset_m = msg.note, msg.offset_m

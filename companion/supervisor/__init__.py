@@ -28,6 +28,18 @@ grippers are the feet). A new WALK or TURN while walking is handed to the gait e
 starts it only at its next safe hand-over point (all feet down); the old command ends
 CANCELLED.
 
+Grasping: a gripper's state is what the leg loop judges from its servo (``GripperChanged``,
+kept in ``SupervisorStatus.grippers``, each verdict reported); LIMB_MOVE with param6 (the
+object's declared mass) reaches, closes and ends ACCEPTED only if the gripper holds. A leg
+holding a declared object within the payload limits, every other gripper open, may arm and
+take off: it stays in manipulation through the flight and the landing (on the other three
+legs), and the object's grip is watched in flight (a slip is a critical report).
+
+Landing: LANDING pre-shapes the legs for touchdown (``MoveToPose(PRESHAPED)``: the leg loop's
+landing gear extends them, finds each leg's touchdown from its servos and levels the body);
+touchdown hands them back (``MoveToPose(STANCE)``: level, then stand); what the landing found
+comes back as ``LegsReport``.
+
 CALIBRATE (``StartCalibration``: the executor plays the body-shift routine, fits and saves, and
 reports ``MotionDone`` once the legs stand again) is refused unless the robot stands idle on the
 ground (FC says landed, disarmed, no gait, no limb in manipulation, no gripper closed, no fault,
@@ -73,6 +85,7 @@ from .machine import Supervisor, step  # noqa: F401 (the state machine)
 from .vocabulary import (  # noqa: F401 (the supervisor's vocabulary, re-exported)
     COPTER_MODE_LAND,
     GAIT_STATES,
+    GRASP_MISSED,
     GROUND_IDLE,
     GUARDED_FLIGHT_COMMANDS,
     IN_AIR,
@@ -84,6 +97,7 @@ from .vocabulary import (  # noqa: F401 (the supervisor's vocabulary, re-exporte
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_NAV_LAND,
     MAV_CMD_NAV_TAKEOFF,
+    NO_GRIPPERS,
     STRIDE_LEARN_MIN_M,
     STRIDE_RATIO_RANGE,
     Ack,
@@ -97,7 +111,9 @@ from .vocabulary import (  # noqa: F401 (the supervisor's vocabulary, re-exporte
     FeetLoaded,
     FlightCommand,
     ForwardToFc,
+    GripperChanged,
     HaltAndStand,
+    LegsReport,
     LinkChanged,
     Motion,
     MotionDone,

@@ -19,6 +19,7 @@ from .common import (
     _failsafe_stop,
     _starting_up,
 )
+from .grasp import after_disarm_state, carry_problem, carrying, landing_pose_of
 from .vocabulary import (
     COPTER_MODE_LAND,
     GAIT_STATES,
@@ -53,8 +54,8 @@ def _flight_command(s: SupervisorStatus, ev: FlightCommand) -> Decision:
     reason = None
     if s.state in GAIT_STATES and not (arming and s.rotor_assist > 0 and s.state == S.ROTOR_WALKING):
         reason = f"{what} refused: legs in a gait (STOP_AND_STAND with param1=1 first)"
-    elif s.state == S.GRASPING:
-        reason = f"{what} refused: leg {s.manip_leg + 1} is in manipulation"
+    elif s.state == S.GRASPING and (why := carry_problem(s)) is not None:
+        reason = f"{what} refused: {why}"
     elif s.state == S.CALIBRATING:
         reason = f"{what} refused: calibrating (STOP_AND_STAND aborts it)"
     elif s.state == S.PREPARING_TAKEOFF:
@@ -129,13 +130,18 @@ def _fc_transition(s: SupervisorStatus, fc: FcTelemetry) -> tuple[SupervisorStat
     if state in (S.ON_GROUND, S.ARMING, S.LANDED, S.PREPARING_TAKEOFF) and in_air:
         s = replace(s, state=S.IN_FLIGHT, legs_pose=Pose.STANCE)
         acts.append(Report("in flight"))
+    elif state == S.GRASPING and in_air and carrying(s) and s.motion is None:
+        # took off holding an object: the leg keeps it where it is, the other three are the gear
+        s = replace(s, state=S.IN_FLIGHT, legs_pose=Pose.LIMB)
+        acts.append(Report(f"in flight carrying {s.payload_kg:.2f} kg in gripper {s.manip_leg + 1}"))
     elif state in (S.WALKING, S.ROTOR_WALKING, S.GRASPING, S.CALIBRATING) and in_air:
         acts += [*_cancel_active(s, MavResult.FAILED, "lifted off"), MoveToPose(None, Pose.STANCE),
                  Report("lifted off while on the legs: gait stopped, landing-gear pose", 2)]
         s = replace(s, state=S.IN_FLIGHT, legs_pose=Pose.STANCE, motion=None, manip_leg=None)
     elif state == S.IN_FLIGHT and (fc.landed_state == LANDED_LANDING or fc.custom_mode == COPTER_MODE_LAND):
         s = replace(s, state=S.LANDING, legs_pose=Pose.PRESHAPED)
-        acts += [MoveToPose(None, Pose.PRESHAPED), Report("landing: legs pre-shaped")]
+        held = f", leg {s.manip_leg + 1} keeps its object" if s.manip_leg is not None else ""
+        acts += [MoveToPose(None, Pose.PRESHAPED), Report(f"landing: pre-shaping the legs for touchdown{held}")]
     elif state in IN_AIR and fc.landed_state == LANDED_ON_GROUND:
         d = _touchdown(s, "touchdown")
         s, acts = d.status, acts + list(d.actions)
@@ -143,14 +149,17 @@ def _fc_transition(s: SupervisorStatus, fc: FcTelemetry) -> tuple[SupervisorStat
         s = replace(s, state=S.ARMING)
         acts.append(Report("armed"))
     elif state in (S.ARMING, S.LANDED) and not fc.armed:
-        s = replace(s, state=S.ON_GROUND)
-        acts.append(Report("disarmed: on ground"))
+        s = replace(s, state=after_disarm_state(s))
+        acts.append(Report("disarmed: on ground" if s.state == S.ON_GROUND
+                           else f"disarmed: on ground, leg {s.manip_leg + 1} in manipulation"))
     return s, acts
 
 
 def _touchdown(s: SupervisorStatus, text: str) -> Decision:
-    # the legs go from the pre-shape to stance under load; no completion is awaited
-    return Decision(replace(s, state=S.LANDED, legs_pose=Pose.STANCE),
+    # the legs go from the pre-shape to stance (the landing gear levels the body first, and says
+    # what it found: LegsReport); no completion is awaited. A leg that carried an object down
+    # stays in manipulation.
+    return Decision(replace(s, state=S.LANDED, legs_pose=landing_pose_of(s)),
                     (MoveToPose(None, Pose.STANCE), Report(text)))
 
 

@@ -297,9 +297,10 @@ def _stop_and_stand(s: SupervisorStatus, token: int, req: StopAndStandRequest) -
 def _prepare_takeoff(s: SupervisorStatus, token: int, command_token: int | None) -> Decision:
     acts: list[Action] = [Ack(command_token, MavResult.IN_PROGRESS)] if command_token is not None else []
     acts += [SetGripper(i, False) for i, c in enumerate(s.grippers_closed) if c]
+    acts += [Ack(t, MavResult.CANCELLED, "grippers opened for takeoff") for t in s.gripper_tokens if t is not None]
     acts += [MoveToPose(token, Pose.STANCE), Report("preparing takeoff: stance, grippers open")]
     return Decision(replace(s, state=S.PREPARING_TAKEOFF, legs_pose=Pose.MOVING,
-                            grippers_closed=(False, False, False, False),
+                            grippers_closed=(False, False, False, False), gripper_tokens=(None,) * 4,
                             motion=Motion(token, "pose", command_token)), tuple(acts))
 
 
@@ -338,6 +339,9 @@ def _rotor_assist(s: SupervisorStatus, token: int, req: RotorAssistRequest) -> D
 def _limb_move(s: SupervisorStatus, token: int, req: LimbMoveRequest) -> Decision:
     leg = req.leg_index
     if req.target_body_m is None:
+        if s.state == S.GRASPING and s.manip_leg == leg and s.payload_kg > 0:
+            return _deny(s, token, f"limb return refused: gripper {leg + 1} holds its {s.payload_kg:.2f} kg "
+                                   "object (put it down and release it first: DO_GRIPPER release)")
         if s.state == S.GRASPING and s.manip_leg == leg:
             acts = (*_cancel_active(s, MavResult.CANCELLED, "limb returned to stance"),
                     Ack(token, MavResult.IN_PROGRESS), MoveLimb(token, leg, None))
@@ -354,14 +358,22 @@ def _limb_move(s: SupervisorStatus, token: int, req: LimbMoveRequest) -> Decisio
         reason = f"limb move refused: leg {s.manip_leg + 1} is already in manipulation"
     if reason is None and s.fc.armed:
         reason = "limb move refused: motors armed"
+    grasp = req.payload_kg > 0
+    if reason is None and grasp and req.payload_kg > s.config.max_payload_kg:
+        reason = (f"grasp refused: the declared {req.payload_kg:.2f} kg is over the {s.config.max_payload_kg:.2f} kg "
+                  "one leg may lift (a heavier object tips the robot over the feet beside it)")
+    if reason is None and grasp and s.grippers_closed[leg]:
+        reason = f"grasp refused: gripper {leg + 1} is closed (release it first)"
     if reason is not None:
         return _deny(s, token, reason)
     x, y, z = req.target_body_m
+    what = (f"leg {leg + 1} ({LEG_NAMES[leg]}) to grasp a {req.payload_kg:.2f} kg object at "
+            if grasp else f"leg {leg + 1} ({LEG_NAMES[leg]}) to ")
     acts = (*_cancel_active(s, MavResult.CANCELLED, "superseded by a new limb move"),
-            Ack(token, MavResult.IN_PROGRESS), MoveLimb(token, leg, req.target_body_m),
-            Report(f"leg {leg + 1} ({LEG_NAMES[leg]}) to ({x:.3f}, {y:.3f}, {z:.3f}) m body"))
+            Ack(token, MavResult.IN_PROGRESS), MoveLimb(token, leg, req.target_body_m, grasp_kg=req.payload_kg),
+            Report(f"{what}({x:.3f}, {y:.3f}, {z:.3f}) m body"))
     return Decision(replace(s, state=S.GRASPING, manip_leg=leg, legs_pose=Pose.LIMB,
-                            motion=Motion(token, "limb", token)), acts)
+                            motion=Motion(token, "limb", token, payload_kg=req.payload_kg)), acts)
 
 
 def _gripper(s: SupervisorStatus, token: int, req: GripperRequest) -> Decision:
@@ -373,11 +385,26 @@ def _gripper(s: SupervisorStatus, token: int, req: GripperRequest) -> Decision:
         return _deny(s, token, "gripper grab refused: preparing takeoff")
     if s.faults & Faults.SERVO_FAULT:
         return _deny(s, token, "gripper refused: servo fault")
+    leg = req.leg_index
     closed = list(s.grippers_closed)
-    closed[req.leg_index] = req.grab
-    text = f"gripper {req.leg_index + 1} {'grab' if req.grab else 'release'}"
-    return Decision(replace(s, grippers_closed=tuple(closed)),
-                    (Ack(token, MavResult.ACCEPTED), SetGripper(req.leg_index, req.grab), Report(text)))
+    closed[leg] = req.grab
+    text = f"gripper {leg + 1} {'grab' if req.grab else 'release'}"
+    payload = s.payload_kg
+    if not req.grab and leg == s.manip_leg and payload > 0:
+        text += f" (lets go of the {payload:.2f} kg object{' in flight' if s.state in IN_AIR else ''})"
+        payload = 0.0
+    acts: list[Action] = []
+    pending = list(s.gripper_tokens)
+    if pending[leg] is not None:
+        acts.append(Ack(pending[leg], MavResult.CANCELLED, f"superseded by gripper {leg + 1} "
+                                                          f"{'grab' if req.grab else 'release'}"))
+    # a grab ends when the servo shows what it closed on (grasp.gripper_changed: ACCEPTED
+    # holding, FAILED closed on nothing); a release is done as commanded (the gripper opens)
+    pending[leg] = token if req.grab else None
+    acts += [Ack(token, MavResult.IN_PROGRESS if req.grab else MavResult.ACCEPTED),
+             SetGripper(leg, req.grab), Report(text)]
+    return Decision(replace(s, grippers_closed=tuple(closed), payload_kg=payload, gripper_tokens=tuple(pending)),
+                    tuple(acts))
 
 
 

@@ -32,6 +32,7 @@ from .flight import (
     _flight_command,
     _touchdown,
 )
+from .grasp import gripper_changed
 from .ground import (
     _calibrate,
     _gripper,
@@ -45,6 +46,7 @@ from .ground import (
     _walk_to_leg_done,
 )
 from .vocabulary import (
+    GRASP_MISSED,
     IN_AIR,
     Ack,
     Action,
@@ -54,6 +56,8 @@ from .vocabulary import (
     FcUpdate,
     FeetLoaded,
     FlightCommand,
+    GripperChanged,
+    LegsReport,
     LinkChanged,
     Motion,
     MotionDone,
@@ -100,6 +104,10 @@ def step(s: SupervisorStatus, event: Event) -> Decision:
         return Decision(s)
     if isinstance(event, MotionDone):
         return _motion_done(s, event)
+    if isinstance(event, GripperChanged):
+        return gripper_changed(s, event)
+    if isinstance(event, LegsReport):
+        return Decision(s, (Report(event.text, event.severity),))
     if isinstance(event, StartupReturn):
         tok, s = _new_token(s)
         return Decision(replace(s, legs_pose=Pose.MOVING, motion=Motion(tok, "startup")),
@@ -190,10 +198,15 @@ def _motion_done(s: SupervisorStatus, ev: MotionDone) -> Decision:
             acts.append(Ack(m.command_token, MavResult.FAILED, ev.reason))
         acts.append(Report(f"{m.kind} failed: {ev.reason}", 4))
         if m.kind == "limb":
-            # the grasp mode refuses before moving: the leg is where it was
-            back = s.manip_away
+            # the grasp mode refuses before moving: the leg is where it was; a grasp that
+            # reached its target but did not take hold leaves the leg there, its gripper open
+            back = s.manip_away or ev.reason.startswith(GRASP_MISSED)
+            closed = s.grippers_closed
+            if m.payload_kg > 0 and s.manip_leg is not None:
+                closed = tuple(c and i != s.manip_leg for i, c in enumerate(closed))
             return Decision(replace(s, motion=None, state=S.GRASPING if back else _ground_state(s),
-                                    manip_leg=s.manip_leg if back else None,
+                                    manip_leg=s.manip_leg if back else None, manip_away=back,
+                                    grippers_closed=closed,
                                     legs_pose=Pose.LIMB if back else Pose.STANCE), tuple(acts))
         return Decision(replace(s, motion=None, state=_ground_state(s), legs_pose=Pose.MOVING,
                                 manip_leg=None), tuple(acts))
@@ -201,6 +214,12 @@ def _motion_done(s: SupervisorStatus, ev: MotionDone) -> Decision:
         return _walk_to_leg_done(s, m, ev)
     if m.kind == "limb":
         acts.append(Ack(m.command_token, MavResult.ACCEPTED))
+        if m.payload_kg > 0 and s.manip_leg is not None:
+            leg = s.manip_leg
+            closed = tuple(c or i == leg for i, c in enumerate(s.grippers_closed))
+            acts.append(Report(f"leg {leg + 1} grasped its object ({m.payload_kg:.2f} kg declared): {ev.reason}"))
+            return Decision(replace(s, motion=None, manip_away=True, grippers_closed=closed,
+                                    payload_kg=m.payload_kg), tuple(acts))
         acts.append(Report(f"leg {s.manip_leg + 1} at target"))
         return Decision(replace(s, motion=None, manip_away=True), tuple(acts))
     # walk, turn, stop, pose, limb_return, halt: the legs are now in stance

@@ -3,12 +3,14 @@ actions it returns (frozen dataclasses, no logic), and the constants its guards 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import Enum
 
 from foundation.protocol import (
     CalibrateRequest,
     Faults,
+    GripperState,
     GroundPose,
     MavResult,
     Request,
@@ -28,6 +30,11 @@ COPTER_MODE_LAND = 9
 GROUND_IDLE = frozenset({S.ON_GROUND, S.ARMING, S.LANDED})
 IN_AIR = frozenset({S.IN_FLIGHT, S.LANDING})
 GAIT_STATES = frozenset({S.WALKING, S.ROTOR_WALKING})
+
+# A LIMB_MOVE with a grasp whose leg reached its target but whose gripper did not take hold
+# ends FAILED with a reason that begins with this (the leg is then away at the target)
+GRASP_MISSED = "grasp: "
+NO_GRIPPERS = (GripperState.UNKNOWN,) * 4
 
 
 class Pose(Enum):
@@ -53,6 +60,13 @@ class SupervisorConfig:
     straight_canter_when_assisted: bool = True  # WALK canter (p6 auto) with enough assist -> canter_assisted
     on_gcs_loss: str = "continue"       # "continue" or "stand"
     touchdown_feet: int = 3             # feet loaded (servo feedback) that confirm touchdown
+    # a held object may be carried into the air up to this declared mass (params_data/grasp.toml)
+    max_payload_kg: float = 0.5
+    # ... and while the hover thrust with it stays at or under this share of the rotors' full
+    # thrust (ArduCopter's MOT_THST_HOVER upper bound); the robot's own mass and full thrust
+    max_hover_throttle: float = 0.6875
+    robot_mass_kg: float = 10.4
+    full_thrust_n: float = 252.0
 
     def __post_init__(self):
         if self.on_gcs_loss not in ("continue", "stand"):
@@ -65,6 +79,18 @@ class SupervisorConfig:
             raise ValueError(f"straight_canter_min_assist must be in (0, 1), got {self.straight_canter_min_assist!r}")
         if not 1 <= self.touchdown_feet <= 4:
             raise ValueError(f"touchdown_feet must be 1..4, got {self.touchdown_feet!r}")
+        for name in ("max_payload_kg", "robot_mass_kg", "full_thrust_n"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v >= 0 and v == v):
+                raise ValueError(f"{name} must be a number >= 0, got {v!r}")
+        if not 0.0 < self.max_hover_throttle <= 1.0:
+            raise ValueError(f"max_hover_throttle must be in (0, 1], got {self.max_hover_throttle!r}")
+
+    def hover_throttle(self, payload_kg: float) -> float:
+        """The rotors' share of full thrust that hovers the robot with ``payload_kg`` more."""
+        if self.full_thrust_n <= 0:
+            return math.inf
+        return (self.robot_mass_kg + payload_kg) * 9.80665 / self.full_thrust_n
 
 
 @dataclass(frozen=True)
@@ -110,6 +136,7 @@ class Motion:
     token: int
     kind: str                    # walk | turn | stop | pose | limb | limb_return | halt | startup | calibrate
     command_token: int | None = None   # the companion command awaiting its final ack, if any
+    payload_kg: float = 0.0            # limb: a grasp at the target of an object declared this heavy
     then_takeoff_pose: bool = False
     gait: str | None = None            # walk: the gait the executor was given
     goal: WalkGoal | None = None       # walk: a WALK_TO's target
@@ -121,7 +148,11 @@ class SupervisorStatus:
     faults: Faults = Faults.NONE
     fc: FcTelemetry | None = None
     legs_pose: Pose = Pose.STANCE
-    grippers_closed: tuple[bool, bool, bool, bool] = (False, False, False, False)
+    grippers_closed: tuple[bool, bool, bool, bool] = (False, False, False, False)   # commanded
+    grippers: tuple[GripperState, ...] = NO_GRIPPERS   # as the leg loop judges them from the servos
+    # per gripper: the DO_GRIPPER grab awaiting the servo's verdict (its final ack), or None
+    gripper_tokens: tuple[int | None, ...] = (None, None, None, None)
+    payload_kg: float = 0.0        # declared mass of the object the manipulating leg holds
     rotor_assist: float = 0.0
     manip_leg: int | None = None
     manip_away: bool = False
@@ -192,8 +223,25 @@ class FlightCommand:
     params: tuple[float, ...]
 
 
+@dataclass(frozen=True)
+class GripperChanged:
+    """The leg loop's judgement of a gripper changed (from its servo's position and load)."""
+
+    leg_index: int
+    state: GripperState
+    reason: str
+
+
+@dataclass(frozen=True)
+class LegsReport:
+    """Something the leg loop found that the operator must hear (what a landing found)."""
+
+    text: str
+    severity: int = 6
+
+
 Event = (FcUpdate | LinkChanged | ServoFault | ServoFaultCleared | FeetLoaded | MotionDone
-         | CommandReceived | FlightCommand | StartupReturn)
+         | CommandReceived | FlightCommand | StartupReturn | GripperChanged | LegsReport)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -261,9 +309,15 @@ class SetGripper:
 
 @dataclass(frozen=True)
 class MoveLimb:
+    """Move one limb's foot to ``target_body_m`` (body frame), or back to stance (None). With
+    ``grasp_kg`` > 0 the target is an object's centre in the body frame as it stands: the leg
+    puts its gripper's grasp centre there, closes, and ends with MotionDone ok only if the
+    gripper holds (a miss: ok False, reason beginning with :data:`GRASP_MISSED`)."""
+
     token: int
     leg_index: int
     target_body_m: tuple[float, float, float] | None   # None: back to stance
+    grasp_kg: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from companion.component import CompanionComponent
 from companion.leg_loop.joint_log import JointCsvLogger
 from companion.router import Router
 from companion.supervisor import (
+    GripperChanged,
     HaltAndStand,
     SetGripper,
     StartGait,
@@ -29,7 +30,7 @@ from companion.supervisor import (
 )
 from companion.tlog import TlogWriter, read_tlog
 from foundation import protocol as P
-from foundation.protocol import MavResult
+from foundation.protocol import GripperState, MavResult
 from tests.companion.fake_fc import FakeFc, parse_all
 
 pytestmark = pytest.mark.timeout(60)
@@ -270,8 +271,12 @@ def test_walk_in_the_air_is_denied(rig):
 def test_gripper_command_for_component_zero_is_answered_by_the_companion(rig):
     fc, script, comp, executor, *_ = rig
     script.command(P.CMD_DO_GRIPPER, 2, 1, target=(1, 0))
-    script.ack(P.CMD_DO_GRIPPER, MavResult.ACCEPTED)
+    script.ack(P.CMD_DO_GRIPPER, MavResult.IN_PROGRESS)
     assert wait_until(lambda: executor.of(SetGripper) == [SetGripper(1, True)])
+    # the grab ends on what the gripper's servo shows (the leg loop's judgement)
+    comp.leg_event(GripperChanged(1, GripperState.HOLDING, "holding: stopped 12.0 deg short of closed"))
+    script.ack(P.CMD_DO_GRIPPER, MavResult.ACCEPTED)
+    assert "12.0 deg short" in script.text("gripper 2: holding").text
     time.sleep(0.2)
     assert all(c.command != P.CMD_DO_GRIPPER for c in fc.commands())
 
@@ -474,9 +479,14 @@ def test_grab_release_grab_runs_three_times_but_a_retry_once(rig):
     fc, script, comp, executor, *_ = rig
     for action in (1, 0, 1):
         script.command(P.CMD_DO_GRIPPER, 4, action, target=(1, 0))
-        script.ack(P.CMD_DO_GRIPPER, MavResult.ACCEPTED)
+        if action:
+            script.ack(P.CMD_DO_GRIPPER, MavResult.IN_PROGRESS)
+            comp.leg_event(GripperChanged(3, GripperState.EMPTY, "closed on nothing"))
+            script.ack(P.CMD_DO_GRIPPER, MavResult.FAILED)
+        else:
+            script.ack(P.CMD_DO_GRIPPER, MavResult.ACCEPTED)
     script.command(P.CMD_DO_GRIPPER, 4, 1, target=(1, 0))   # a retry of the last grab
-    script.ack(P.CMD_DO_GRIPPER, MavResult.ACCEPTED)
+    script.ack(P.CMD_DO_GRIPPER, MavResult.FAILED)           # its result again, no new grab
     time.sleep(0.1)
     assert executor.of(SetGripper) == [SetGripper(3, True), SetGripper(3, False), SetGripper(3, True)]
 

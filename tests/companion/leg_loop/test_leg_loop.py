@@ -60,7 +60,7 @@ class Recorder:
     executor = None
 
     def __init__(self):
-        self.done, self.faults, self.cleared, self.progressed = [], [], 0, []
+        self.done, self.faults, self.cleared, self.progressed, self.events = [], [], 0, [], []
 
     def motion_done(self, token, ok=True, reason=""):
         self.done.append((token, ok, reason))
@@ -76,6 +76,9 @@ class Recorder:
 
     def feet_loaded(self, count):
         pass
+
+    def leg_event(self, event):
+        self.events.append(event)
 
     def set_gait_status(self, phase, walked_m):
         pass
