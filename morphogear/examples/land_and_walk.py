@@ -22,7 +22,7 @@ import time
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.gripper import GripperAsync
+from mavsdk.asyncio.plugins.gripper import GripperAsync, GripperError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from morphogear.client import MorphoGearClient
@@ -86,10 +86,14 @@ async def mission(connection: str) -> int:
                                                                         f"({ne[0]:.2f}, {ne[1]:.2f}) m NED"))
             say(f"path walked from ({origin[0]:.2f}, {origin[1]:.2f}) m NED")
 
-            say("grasp with limb 1 and release")
+            say("close gripper 1 in the air beside the robot and open it again")
             await legs.limb_move(1, 0.36, 0.36, 0.30)
-            await gripper.grab(1)
-            await asyncio.sleep(1.0)
+            try:
+                # the companion answers the grab with what the servo shows: on nothing, FAILED
+                await gripper.grab(1)
+                say("gripper 1 holds something")
+            except GripperError as exc:
+                say(f"gripper 1: {exc}")
             await gripper.release(1)
             await asyncio.sleep(1.0)
             await legs.limb_return(1)
