@@ -674,6 +674,7 @@ class GraspDetect:
     min_short_rad: float
     hold_load_fraction: float
     slip_rad: float
+    hold_settle_s: float
     release_load_fraction: float
     release_s: float
     timeout_s: float
@@ -697,8 +698,8 @@ _GRASP_DETECT = {
     "still_deg": _Num(0.05, 10.0), "judge_after_deg": _Num(0.0, 90.0),
     "closed_tolerance_deg": _Num(0.1, 30.0), "empty_load_fraction": _Num(0.0, 1.0),
     "min_short_deg": _Num(0.1, 90.0), "hold_load_fraction": _Num(0.0, 1.0),
-    "slip_deg": _Num(0.1, 30.0), "release_load_fraction": _Num(0.0, 1.0), "release_s": _Num(0.0, 5.0),
-    "timeout_s": _Num(0.1, 30.0),
+    "slip_deg": _Num(0.1, 30.0), "hold_settle_s": _Num(0.0, 5.0), "release_load_fraction": _Num(0.0, 1.0),
+    "release_s": _Num(0.0, 5.0), "timeout_s": _Num(0.1, 30.0),
 }
 _GRASP_HOLD = {"squeeze_deg": _Num(0.0, 20.0)}
 _GRASP_REACH = {"grasp_beyond_foot_m": _Num(0.0, 0.3), "grasp_depth_m": _Num(0.0, 0.3),

@@ -11,7 +11,8 @@ gripper is doing as a :class:`foundation.protocol.GripperState`:
   closed with a load of ``hold_load`` or more is ``HOLDING`` (something keeps the fingers apart
   and the servo pushes on it). Holding, the goal moves to where the servo stopped plus the
   squeeze, so the servo presses with part of its stall torque instead of stalling;
-* holding, a servo that turns ``slip`` further toward closed, or whose load stays under
+* holding, a servo that turns ``slip`` further toward closed than where the object settled
+  (the furthest it got in the first ``hold_settle_s``), or whose load stays under
   ``release_load`` for ``release_s``, has lost its object: ``SLIPPED``;
 * a release is ``OPEN`` (opening or open).
 
@@ -74,6 +75,7 @@ class GripperJudge:
         self._last: float | None = None         # the last position read
         self._load: float | None = None         # the last load read (|fraction|) since the grab
         self._hold_at: float | None = None      # where the servo stopped on the object
+        self._held_t: float | None = None       # when the hold was judged
         self._low_since: float | None = None    # holding: since when the load has been low
         self.position_rad: float | None = None
 
@@ -145,13 +147,19 @@ class GripperJudge:
             travelled = self._toward_closed(self._start, pos)
             started_near = self._short_rad(self._start) < self.p.judge_after_rad
             if still and (travelled >= self.p.judge_after_rad or started_near):
-                verdict = self._judge(pos, final=False)
+                verdict = self._judge(t_s, pos, final=False)
                 if verdict is not None:
                     return verdict
             if self._t0 is not None and t_s - self._t0 >= self.p.timeout_s:
-                return self._judge(pos, final=True)
+                return self._judge(t_s, pos, final=True)
             return None
         if st == GripperState.HOLDING and self._hold_at is not None:
+            if self._held_t is not None and t_s - self._held_t < self.p.hold_settle_s:
+                # settling between the fingers: the hold is where the servo has got to
+                if self._toward_closed(self._hold_at, pos) > 0.0:
+                    self._hold_at = pos
+                    self.goal_rad = pos + self._sense * self.squeeze_rad
+                return None
             further = self._toward_closed(self._hold_at, pos)
             if further >= self.p.slip_rad:
                 return self._change(GripperState.SLIPPED,
@@ -176,7 +184,7 @@ class GripperJudge:
 
     # ---- the verdict --------------------------------------------------------------------------
 
-    def _judge(self, pos: float, final: bool) -> GripperChange | None:
+    def _judge(self, t_s: float, pos: float, final: bool) -> GripperChange | None:
         short = self._short_rad(pos)
         load = self._load
         short_deg = math.degrees(short)
@@ -188,10 +196,10 @@ class GripperJudge:
                                 + (f", load {load:.2f}" if load is not None else ""))
         if short >= self.p.min_short_rad:
             if load is not None and load >= self.p.hold_load_fraction:
-                return self._hold(pos, f"holding: stopped {short_deg:.1f} deg short of closed, load {load:.2f}")
+                return self._hold(pos, f"holding: stopped {short_deg:.1f} deg short of closed, load {load:.2f}", t_s)
             if final:
                 return self._hold(pos, f"holding: stopped {short_deg:.1f} deg short of closed"
-                                  + (f" (load only {load:.2f})" if load is not None else " (no load read)"))
+                                  + (f" (load only {load:.2f})" if load is not None else " (no load read)"), t_s)
             return None             # stopped short: wait for its load
         if final:
             return self._change(GripperState.EMPTY,
@@ -200,8 +208,9 @@ class GripperJudge:
                                 f"{math.degrees(self.p.min_short_rad):.1f} deg")
         return None
 
-    def _hold(self, pos: float, reason: str) -> GripperChange:
+    def _hold(self, pos: float, reason: str, t_s: float | None = None) -> GripperChange:
         self._hold_at = pos
+        self._held_t = t_s
         self._low_since = None
         # the squeeze is less than the shortfall that makes a hold (foundation.params.load_grasp
         # checks it), so this goal lies between open and closed

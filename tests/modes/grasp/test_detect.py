@@ -91,9 +91,24 @@ def test_pressed_at_closed_with_a_high_load_waits_for_it_to_settle(judge):
 def test_holding_then_turning_further_toward_closed_is_a_slip(judge):
     stop = CLOSED - math.radians(12.0)
     _, t = close_to(judge, stop, load=0.95)
+    t += judge.p.hold_settle_s
     assert judge.on_position(t + 0.01, stop + math.radians(1.0)) is None     # squeezing in: still held
     c = judge.on_position(t + 0.02, stop + math.radians(2.5))
     assert c is not None and c.state == G.SLIPPED and "2.5 deg further" in c.reason
+
+
+def test_an_object_settling_between_the_fingers_is_not_a_slip_and_the_squeeze_follows_it(judge):
+    stop = CLOSED - math.radians(25.0)          # a box taken across its corners
+    _, t = close_to(judge, stop, load=1.0)
+    settled = stop + math.radians(3.0)          # it turns square to the fingers, which close on its faces
+    for k in range(10):
+        assert judge.on_position(t + 0.02 * (k + 1), stop + (settled - stop) * (k + 1) / 10) is None
+    assert judge.state == G.HOLDING
+    assert judge.goal_rad == pytest.approx(settled + math.radians(3.0))
+    later = t + judge.p.hold_settle_s + 0.1
+    assert judge.on_position(later, settled + math.radians(1.5)) is None     # from the settled angle
+    c = judge.on_position(later + 0.01, settled + math.radians(2.2))
+    assert c is not None and c.state == G.SLIPPED
 
 
 def test_holding_then_the_load_staying_low_is_a_slip_a_short_dip_is_not(judge):
