@@ -232,6 +232,22 @@ class MorphoGearClient:
         """Hand leg 1..4 to manipulation and move its foot to (x, y, z) m, body frame FRD."""
         await self.send(P.LimbMoveRequest(self._leg(leg), (x_m, y_m, z_m)))
 
+    async def grasp_object(self, leg: int, x_m: float, y_m: float, z_m: float, mass_kg: float) -> None:
+        """Grasp with leg 1..4 the object whose top face is centred at (x, y, z) m, body frame
+        FRD as the robot stands now, declared ``mass_kg`` heavy (LIMB_MOVE param6): the leg comes
+        down on it from above and closes. Returns once the gripper's servo shows it holds (the
+        robot may then take off with it, within the companion's payload limits).
+
+        Raises:
+            ValueError: a mass that is not a positive number.
+            CommandFailed: the gripper closed on nothing (the leg stays at the target, the
+                gripper open again), or the target is out of reach; CommandDenied: refused
+                (too heavy, another leg in manipulation, armed ...), with the companion's reason.
+        """
+        if not (isinstance(mass_kg, (int, float)) and math.isfinite(mass_kg) and mass_kg > 0):
+            raise ValueError(f"the object's mass must be a positive number of kg, got {mass_kg!r}")
+        await self.send(P.LimbMoveRequest(self._leg(leg), (x_m, y_m, z_m), payload_kg=float(mass_kg)))
+
     async def limb_return(self, leg: int) -> None:
         """Bring leg 1..4 back from manipulation to the stance."""
         await self.send(P.LimbMoveRequest(self._leg(leg), None))

@@ -22,7 +22,9 @@ Step kinds (TOML ``[[step]]`` tables, ``kind = "..."`` plus the keys shown)::
     walk_path     waypoints=[[1, 0], [1, 1]] gait="trot" accept_m=0.05   (m north/east of where
                   the robot stands as the step starts, by the companion's ground estimate;
                   one WALK_TO each, so the corners stay on the path)
-    limb          leg=1 x_m y_m z_m        limb_return  leg=1       grasp / release  leg=1
+    limb          leg=1 x_m y_m z_m        limb_return  leg=1       release  leg=1
+    grasp         leg=1 must_hold=true     (the step fails if the gripper's servo shows it closed
+                  on nothing; must_hold=false: closing is enough)
     prepare_takeoff                        disarm                   sleep    seconds=1
 """
 
@@ -76,7 +78,7 @@ STEP_SCHEMA: dict[str, dict[str, tuple[type, bool, float | None, float | None]]]
     "limb": {"leg": (int, True, 1, 4), "x_m": (float, True, -1.0, 1.0), "y_m": (float, True, -1.0, 1.0),
              "z_m": (float, True, -1.0, 1.0)},
     "limb_return": {"leg": (int, True, 1, 4)},
-    "grasp": {"leg": (int, True, 1, 4)},
+    "grasp": {"leg": (int, True, 1, 4), "must_hold": (bool, False, None, None)},
     "release": {"leg": (int, True, 1, 4)},
     "prepare_takeoff": {},
     "sleep": {"seconds": (float, True, 0.0, 600.0)},
@@ -113,6 +115,9 @@ def check_step(step: Step, where: str = "") -> Step:
                     raise MissionError(f"{at}{step.kind}.{key}[{j}]: {pt} is outside [{lo}, {hi}] m")
                 pts.append((float(pt[0]), float(pt[1])))
             v = pts
+        elif typ is bool:
+            if not isinstance(v, bool):
+                raise MissionError(f"{at}{step.kind}.{key}: expected true or false, got {v!r}")
         elif typ is str:
             if not isinstance(v, str):
                 raise MissionError(f"{at}{step.kind}.{key}: expected a string, got {v!r}")
@@ -458,8 +463,18 @@ class MissionContext:
         elif k == "limb_return":
             await self.mg.limb_return(a["leg"])
         elif k == "grasp":
-            await self.gripper.grab(a["leg"])
-            await asyncio.sleep(1.0)      # the fingers close (the ack comes at once)
+            from mavsdk.asyncio.plugins.gripper import GripperError
+
+            # the companion acks the grab with what the servo shows: ACCEPTED holding, FAILED
+            # closed on nothing (its STATUSTEXT says how far from closed the servo stopped)
+            try:
+                await self.gripper.grab(a["leg"])
+                self.log(f"        gripper {a['leg']} holds", flush=True)
+            except GripperError as exc:
+                if a.get("must_hold", True):
+                    raise MissionError(f"gripper {a['leg']} does not hold: {exc}") from None
+                self.log(f"        gripper {a['leg']} closed, holding nothing ({exc}; must_hold = false)",
+                         flush=True)
         elif k == "release":
             await self.gripper.release(a["leg"])
             await asyncio.sleep(1.0)

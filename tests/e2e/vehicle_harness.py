@@ -14,6 +14,7 @@ servo emulator on its pty.
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import socket
@@ -349,6 +350,56 @@ class MocapTruth:
         if len(s) < 5:
             raise AssertionError(f"only {len(s)} truth samples between {t0:.1f} and {t1:.1f}")
         return math.hypot(s[-1][1] - s[0][1], s[-1][2] - s[0][2])
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sock.close()
+
+
+class WorldTruth:
+    """The sim's world truth (``morphogear sim --truth udpout:...``, JSON datagrams of
+    :mod:`mav_sim_stub.physics.truth`) on a UDP port of the test's own: the body, the feet's
+    loads, every object's pose and what each gripper's fingers touch, straight from the physics."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.samples: list[tuple[float, dict]] = []       # (monotonic time, the datagram)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, name="world-truth", daemon=True)
+        self._thread.start()
+
+    @property
+    def sim_args(self) -> tuple[str, ...]:
+        return ("--truth", f"udpout:127.0.0.1:{self.port}")
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65536)
+            except (TimeoutError, OSError):
+                continue
+            self.samples.append((time.monotonic(), json.loads(data)))
+
+    def latest(self, timeout_s: float = 10.0) -> dict:
+        """The newest sample. AssertionError if none came within ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while not self.samples and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not self.samples:
+            raise AssertionError("no world truth from the sim (--truth)")
+        return self.samples[-1][1]
+
+    def object_track(self, name: str) -> list[tuple[float, float, float, float]]:
+        """(sim time s, north, east, down) of object ``name`` in every sample."""
+        return [(d["t"], *d["objects"][name][:3]) for _, d in list(self.samples) if name in d["objects"]]
+
+    def held_by(self, name: str) -> list[tuple[float, tuple[int, ...]]]:
+        """(sim time s, the legs (1..4) whose fingers touch object ``name``) in every sample."""
+        return [(d["t"], tuple(i + 1 for i, h in enumerate(d["held"]) if name in h)) for _, d in list(self.samples)]
 
     def close(self) -> None:
         self._stop.set()

@@ -28,6 +28,7 @@ def test_example_mission_loads():
     ('[[step]]\nkind = "walk"\ndistance_m = 1\ngait = "pace"\n', "'pace' is not one of trot"),
     ('[[step]]\nkind = "grasp"\nleg = 5\n', "grasp.leg: 5 is outside [1, 4]"),
     ('[[step]]\nkind = "grasp"\nleg = 1.5\n', "expected a whole number"),
+    ('[[step]]\nkind = "grasp"\nleg = 1\nmust_hold = 1\n', "grasp.must_hold: expected true or false"),
     ('[[step\nkind = "arm"\n', "line 2"),
     ('[[step]]\nkind = "walk_path"\nwaypoints = []\n', "walk_path.waypoints: expected a list of 1..50"),
     ('[[step]]\nkind = "walk_path"\nwaypoints = [[1, 0], [2]]\n', "walk_path.waypoints[1]: expected [north_m, east_m]"),
