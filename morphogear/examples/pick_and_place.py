@@ -42,7 +42,7 @@ from morphogear.mission import MissionContext, Step
 
 GRASP_POINT_BODY_M = (0.36, 0.36)   # leg 1 (right front) grasps here: x forward, y right of the body (m)
 WALK_MAX_M = 1.5                    # the object nearer than this: walk to it, else fly
-PLACE_TOLERANCE_M = 0.02            # how near the grasp point the object must be before the grasp
+PLACE_TOLERANCE_M = 0.03            # how near the grasp point the object must be before the grasp
 PLACE_TRIES = 4
 ALTITUDE_M = 2.0
 
@@ -115,7 +115,7 @@ async def mission(args) -> int:
             goal = stand_at(obj, yaw)
             say(f"the object is {math.hypot(*off) * 100:.1f} cm from leg 1's grasp point: walk "
                 f"({goal[0] - here[0]:+.3f}, {goal[1] - here[1]:+.3f}) m north, east")
-            await legs.walk_to(goal[0], goal[1], accept_m=0.01)
+            await legs.walk_to(goal[0], goal[1], accept_m=PLACE_TOLERANCE_M / 2)
         else:
             say(f"could not place the object within {PLACE_TOLERANCE_M * 100:.1f} cm of the grasp point")
             return 1

@@ -42,7 +42,7 @@ def carried(tmp_path_factory):
         start = truth.latest()
         script = subprocess.run([sys.executable, str(REPO / "morphogear" / "examples" / "pick_and_place.py"),
                                  "--connection", connection, "--object-ne", "0.36", "0.36",
-                                 "--carry-ne", "0", str(CARRY_EAST_M)],
+                                 "--carry-ne", "0", str(CARRY_EAST_M), "--walk-away-m", "0.21"],
                                 capture_output=True, text=True, timeout=200, cwd=REPO)
     finally:
         stop_all(procs)
