@@ -25,6 +25,11 @@ Step kinds (TOML ``[[step]]`` tables, ``kind = "..."`` plus the keys shown)::
     limb          leg=1 x_m y_m z_m        limb_return  leg=1       release  leg=1
     grasp         leg=1 must_hold=true     (the step fails if the gripper's servo shows it closed
                   on nothing; must_hold=false: closing is enough)
+    pick          leg=1 north_m east_m height_m kg   an object standing at (north, east) m, local
+                  NED (the FC's frame: where the robot started), height_m tall, kg heavy: fly
+                  beside it if farther than PICK_WALK_MAX_M (arm, takeoff, fly, land), walk the
+                  last centimetres until it is at the leg's grasp point, grasp it (LIMB_MOVE
+                  with its kg: done once the gripper's servo shows it holds)
     prepare_takeoff                        disarm                   sleep    seconds=1
 """
 
@@ -80,6 +85,9 @@ STEP_SCHEMA: dict[str, dict[str, tuple[type, bool, float | None, float | None]]]
     "limb_return": {"leg": (int, True, 1, 4)},
     "grasp": {"leg": (int, True, 1, 4), "must_hold": (bool, False, None, None)},
     "release": {"leg": (int, True, 1, 4)},
+    "pick": {"leg": (int, True, 1, 4), "north_m": (float, True, -1000.0, 1000.0),
+             "east_m": (float, True, -1000.0, 1000.0), "height_m": (float, True, 0.005, 0.3),
+             "kg": (float, True, 0.001, 20.0)},
     "prepare_takeoff": {},
     "sleep": {"seconds": (float, True, 0.0, 600.0)},
 }
@@ -322,6 +330,54 @@ async def command_until(what: str, call, done, telemetry, *, tries: int = COMMAN
     raise MissionError(f"{what}: not in effect after {tries} tries ({last}); vehicle {await flight_state(telemetry)}")
 
 
+# ---- picking an object up -------------------------------------------------------------------
+
+PICK_REACH_M = 0.509            # a leg's grasp point: this far out on its mount line (0.36, 0.36 for leg 1)
+PICK_WALK_MAX_M = 1.5           # an object nearer than this: walk to it, else fly beside it
+PICK_PLACE_M = 0.03             # how near the grasp point the object must be before the grasp
+PICK_PLACE_TRIES = 4
+PICK_ALTITUDE_M = 2.0
+
+
+def grasp_point_body(leg: int) -> tuple[float, float]:
+    """Leg 1..4's grasp point beside the body (x forward, y right, m): on its mount line
+    (robot.toml's mount angles), PICK_REACH_M out."""
+    from foundation.params import load_robot
+
+    a = load_robot().legs[leg - 1].mount_angle_rad
+    return PICK_REACH_M * math.cos(a), PICK_REACH_M * math.sin(a)
+
+
+def stand_at(object_ne, yaw_rad: float, grasp_xy) -> tuple[float, float]:
+    """Where the body must stand (NE, m) for a ground point at ``object_ne`` to be at the body
+    frame point ``grasp_xy`` (x forward, y right) with the body heading ``yaw_rad``."""
+    x, y = grasp_xy
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return object_ne[0] - (c * x - s * y), object_ne[1] - (s * x + c * y)
+
+
+def in_body(point_ne, body_ne, yaw_rad: float) -> tuple[float, float]:
+    """A ground point (NE, m) in the body frame (x forward, y right) of a body at ``body_ne``."""
+    dn, de = point_ne[0] - body_ne[0], point_ne[1] - body_ne[1]
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return c * dn + s * de, -s * dn + c * de
+
+
+async def still_pose(telemetry, seconds: float = 1.0) -> tuple[tuple[float, float], float]:
+    """The FC's position (NE, m) and heading (rad), averaged over ``seconds`` (its noise)."""
+    ns, es, ss, cs = [], [], [], []
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end or len(ns) < 5:
+        pv = await telemetry.position_velocity_ned()
+        hdg = math.radians((await telemetry.heading()).heading_deg)
+        ns.append(pv.position.north_m)
+        es.append(pv.position.east_m)
+        ss.append(math.sin(hdg))
+        cs.append(math.cos(hdg))
+        await asyncio.sleep(0.05)
+    return (sum(ns) / len(ns), sum(es) / len(es)), math.atan2(sum(ss), sum(cs))
+
+
 class MissionContext:
     """MAVSDK plugins and the companion client for one connected system."""
 
@@ -391,6 +447,45 @@ class MissionContext:
             dist, _, speed = await offset()
             raise MissionError(f"did not arrive {north_m} m north, {east_m} m east within {FLY_TIMEOUT_S:g} s: "
                                f"{dist:.2f} m off at {speed:.2f} m/s")
+
+    async def pick(self, leg: int, object_ne, height_m: float, kg: float) -> None:
+        """Go beside the object standing at ``object_ne`` (local NED, m) and grasp it with leg
+        1..4 (the ``pick`` step; see the module doc).
+
+        Raises:
+            MissionError: the object could not be brought within PICK_PLACE_M of the grasp point.
+            CompanionCommandError: the grasp refused or closed on nothing (its reason).
+        """
+        from foundation.params import load_gait, load_robot
+        from modes.walk.engine import GaitEngine
+
+        grasp_xy = grasp_point_body(leg)
+        ground_z = float(GaitEngine(load_robot(), load_gait()).standing_feet()[:, 2].mean())
+        here, yaw = await still_pose(self.telemetry)
+        spot = stand_at(object_ne, yaw, grasp_xy)
+        far = math.dist(here, spot)
+        if far > PICK_WALK_MAX_M:
+            self.log(f"        the object is {far:.1f} m away (over {PICK_WALK_MAX_M} m): fly beside it", flush=True)
+            for step in (Step("arm"), Step("takeoff", {"altitude_m": PICK_ALTITUDE_M}),
+                         Step("fly", {"north_m": spot[0] - here[0], "east_m": spot[1] - here[1]}), Step("land")):
+                await self.run_step(step)
+        for _ in range(PICK_PLACE_TRIES):
+            here, yaw = await still_pose(self.telemetry)
+            x, y = in_body(object_ne, here, yaw)
+            off = math.hypot(x - grasp_xy[0], y - grasp_xy[1])
+            if off <= PICK_PLACE_M:
+                break
+            goal = stand_at(object_ne, yaw, grasp_xy)
+            self.log(f"        the object is {off * 100:.1f} cm from leg {leg}'s grasp point: walk "
+                     f"({goal[0] - here[0]:+.3f}, {goal[1] - here[1]:+.3f}) m north, east", flush=True)
+            await self.mg.walk_to(goal[0], goal[1], accept_m=PICK_PLACE_M / 2)
+        else:
+            raise MissionError(f"could not bring the object within {PICK_PLACE_M * 100:.0f} cm of leg {leg}'s "
+                               f"grasp point ({off * 100:.1f} cm off after {PICK_PLACE_TRIES} walks)")
+        top = (x, y, ground_z - height_m)
+        self.log(f"        grasp the {kg:g} kg object with leg {leg} at ({top[0]:.3f}, {top[1]:.3f}, "
+                 f"{top[2]:.3f}) m body", flush=True)
+        await self.mg.grasp_object(leg, *top, mass_kg=kg)
 
     async def run_step(self, step: Step) -> None:
         from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
@@ -478,6 +573,8 @@ class MissionContext:
         elif k == "release":
             await self.gripper.release(a["leg"])
             await asyncio.sleep(1.0)
+        elif k == "pick":
+            await self.pick(a["leg"], (a["north_m"], a["east_m"]), a["height_m"], a["kg"])
         elif k == "prepare_takeoff":
             await self.mg.prepare_takeoff()
         elif k == "sleep":

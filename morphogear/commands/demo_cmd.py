@@ -30,8 +30,11 @@ def register(sub) -> None:
                        "summary (each step, pass/fail, time, where the robot ended) and write a PNG of the "
                        "path. Needs the [sim] extra.")
     p.add_argument("--mission", default=None,
-                   help="mission file (default: the shipped land_and_walk.toml, 'morphogear examples' "
-                        "prints its path)")
+                   help="mission file, or the name of a shipped one (land_and_walk, pick_and_place; "
+                        "default: land_and_walk; 'morphogear examples' prints their paths)")
+    p.add_argument("--scene", default=None, metavar="NAME|FILE",
+                   help="the sim's scene ('morphogear sim --scene'; default: the shipped scene named as "
+                        "a shipped mission, e.g. pick_and_place, else flat ground)")
     p.add_argument("--out", default=None,
                    help="output folder for the logs, the tlog and the plot (default runs/demo-<time> "
                         "under the current folder)")
@@ -105,7 +108,7 @@ def stop_all(procs) -> None:
             p.wait(5)
 
 
-def plot_path(report, path: Path) -> None:
+def plot_path(report, path: Path, title: str = "land and walk") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -145,7 +148,7 @@ def plot_path(report, path: Path) -> None:
         top.set_title("walk, top view")
         top.set_aspect("equal", adjustable="datalim")
         top.grid(True, alpha=0.3)
-    fig.suptitle("MorphoGear demo: land and walk" + ("" if report.ok else " (FAILED)"))
+    fig.suptitle(f"MorphoGear demo: {title}" + ("" if report.ok else " (FAILED)"))
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -160,7 +163,14 @@ def run(args) -> int:
     from morphogear.mission import load_mission, run_mission
 
     require_modules("mujoco", "matplotlib")     # the [sim] extra, before anything starts
-    mission = args.mission or str(example_path("land_and_walk.toml"))
+    from morphogear.commands.sim_cmd import shipped_scene_names
+
+    mission = args.mission or "land_and_walk"
+    scene = args.scene
+    if not Path(mission).suffix and not Path(mission).exists():     # a shipped mission's name
+        if scene is None and mission in shipped_scene_names():
+            scene = mission
+        mission = str(example_path(mission + ".toml"))
     params = params_dir_of(args) if args.params else None
     steps = load_mission(mission)
     out = Path(args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")).resolve()
@@ -168,14 +178,16 @@ def run(args) -> int:
     print(f"morphogear demo: starting the simulated vehicle and the companion (logs in {out}/)", flush=True)
     procs = []
     try:
-        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM), params=params)
-        print(f"running {len(steps)} steps of {mission}", flush=True)
+        sim_args = ("--scene", scene) if scene is not None else ()
+        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM), params=params,
+                                          sim_args=sim_args)
+        print(f"running {len(steps)} steps of {mission}" + (f" in scene {scene}" if scene else ""), flush=True)
         report = asyncio.run(run_mission(steps, connection))
     finally:
         stop_all(procs)
     print_summary(report)
     png = out / "path.png"
-    plot_path(report, png)
+    plot_path(report, png, Path(mission).stem.replace("_", " "))
     print(f"path plot: {png}")
     print("demo " + ("PASSED" if report.ok else "FAILED"))
     return 0 if report.ok else 1

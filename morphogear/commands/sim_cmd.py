@@ -60,7 +60,7 @@ def register(sub) -> None:
     p.add_argument("--mocap-hz", type=float, default=50.0, help="rate of --mocap (default 50 Hz)")
     p.add_argument("--scene", metavar="NAME|FILE", default=None,
                    help="the world's ground and objects: a scene TOML file, or a shipped scene by name ("
-                        + ", ".join(_shipped()) + "; default: flat ground, nothing on it)")
+                        + ", ".join(shipped_scene_names()) + "; default: flat ground, nothing on it)")
     p.add_argument("--object", action="append", default=[], metavar="KEY=VALUE,...",
                    help="add an object, the keys of a scene's [[object]] table, e.g. "
                         "kind=box,size_m=0.05x0.05x0.05,mass_kg=0.3,friction=0.8,north_m=0.36,east_m=0.36,yaw_deg=45 "
@@ -75,7 +75,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _shipped() -> list[str]:
+def shipped_scene_names() -> list[str]:
     """The shipped scenes' names, found without importing the simulator (and MuJoCo with it)."""
     import importlib.util
     from pathlib import Path

@@ -4,6 +4,10 @@
   (``python -m morphogear.examples.land_and_walk``);
 * ``land_and_walk.toml``: the same mission as data, for ``morphogear mission run`` (and the
   mission ``morphogear demo`` runs);
+* ``pick_and_place.py``: go beside an object, grasp it, fly it 5 m, land, let go, walk away
+  (``python -m morphogear.examples.pick_and_place``, against ``morphogear sim --scene
+  pick_and_place``); ``pick_and_place.toml``: the same as data (``morphogear demo --mission
+  pick_and_place``);
 * ``rotor_assisted_canter.py``: the canter with the rotors carrying part of the weight
   (``python -m morphogear.examples.rotor_assisted_canter``).
 

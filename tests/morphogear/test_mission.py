@@ -260,3 +260,32 @@ def test_a_refusal_with_a_passing_cause_is_tried_again_and_one_without_is_not():
     with pytest.raises(MissionError, match=r"takeoff refused \(FAILED"):
         asyncio.run(command_until("takeoff", take_off, flying, _Vehicle(), confirm_s=0.2, log=lambda *a, **k: None))
     assert state["sends"] == 1
+
+
+# ---- the pick step's geometry (pure) ----------------------------------------------------------
+
+def test_the_pick_and_place_mission_loads_and_its_pick_step_is_checked(tmp_path):
+    from morphogear.examples import example_path
+
+    steps = load_mission(example_path("pick_and_place.toml"))
+    pick = next(s for s in steps if s.kind == "pick")
+    assert pick.args == {"leg": 1, "north_m": 3.3, "east_m": 0.4, "height_m": 0.05, "kg": 0.3}
+    bad = tmp_path / "bad.toml"
+    bad.write_text('version = 1\n[[step]]\nkind = "pick"\nleg = 1\nnorth_m = 1\neast_m = 0\nheight_m = 0.05\n')
+    with pytest.raises(MissionError, match="pick: missing key 'kg'"):
+        load_mission(bad)
+
+
+def test_a_legs_grasp_point_lies_on_its_mount_line_and_stand_at_puts_the_object_there():
+    import math
+
+    from morphogear.mission import grasp_point_body, in_body, stand_at
+
+    assert grasp_point_body(1) == pytest.approx((0.36, 0.36), abs=1e-3)      # right front
+    assert grasp_point_body(3) == pytest.approx((-0.36, -0.36), abs=1e-3)    # left hind
+    obj = (3.3, 0.4)
+    for yaw in (0.0, math.radians(30.0), math.radians(-100.0)):
+        body = stand_at(obj, yaw, grasp_point_body(1))
+        assert in_body(obj, body, yaw) == pytest.approx(grasp_point_body(1), abs=1e-9)
+    # facing east, a point 1 m north of the body is 1 m to its left
+    assert in_body((1.0, 0.0), (0.0, 0.0), math.radians(90.0)) == pytest.approx((0.0, -1.0), abs=1e-9)
