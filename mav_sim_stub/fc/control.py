@@ -249,6 +249,9 @@ class CascadeController:
         self.gains = gains
         self.mixer = Mixer(airframe)
         self._m = _Memory()
+        # the mass the vertical loop feeds forward (kg): the airframe's, or what the learnt hover
+        # throttle implies (FlightController, MOT_HOVER_LEARN)
+        self.mass_kg = airframe.mass_kg
 
     def reset(self) -> None:
         """Zero the integrators (on the ground, on arming, on a mode change that needs it)."""
@@ -258,7 +261,7 @@ class CascadeController:
         g = self.gains
         af = self.airframe
         m = self._m
-        mass = af.mass_kg
+        mass = self.mass_kg
         G = GRAVITY_M_S2
         qw, qx, qy, qz = est.quaternion_wxyz.tolist()
         vn, ve, vd = est.velocity_ned_m_s.tolist()

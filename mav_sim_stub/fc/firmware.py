@@ -41,6 +41,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from foundation.ardupilot import LandedState
 from foundation.quat import euler_frd
 from foundation.units import GRAVITY_M_S2
+from mav_sim_stub.fc import hover_learn
 from mav_sim_stub.fc.arming import Arming
 from mav_sim_stub.fc.battery import BatteryModel
 from mav_sim_stub.fc.control import Airframe, CascadeController, Gains
@@ -113,6 +114,8 @@ class FlightController:
         self.compid = 1
         self.airframe = Airframe.from_robot(robot)
         self.controller = CascadeController(self.airframe, Gains.from_params(p))
+        if p.int("MOT_HOVER_LEARN") != hover_learn.LEARN_OFF:
+            self.controller.mass_kg = self._hover_mass_kg()     # what the learnt hover throttle says
         self.origin = GeoOrigin(p["SIM_OPOS_LAT"], p["SIM_OPOS_LNG"], p["SIM_OPOS_ALT"])
         self.sensors = Sensors(p["SIM_POS_NOISE"], p["SIM_VEL_NOISE"], p["SIM_ATT_NOISE"],
                                p["SIM_GYR_NOISE"], p.int("SIM_GPS_NUMSATS"), p.int("SIM_SEED"))
@@ -277,7 +280,30 @@ class FlightController:
         cmd = self.controller.step(est, sp, dt_s)
         self.collective_n = cmd.collective_n
         self.thrust_direct = sp.thrust_fraction is not None
+        self._learn_hover(est, sp, dt_s)
         return cmd.throttle            # within MOT_SPIN_MIN..1: the mixer keeps it there
+
+    # ------------------------------------------------------------------ hover throttle
+    def _hover_mass_kg(self) -> float:
+        """The mass MOT_THST_HOVER implies (kg): hover thrust fraction x all rotors' thrust / g."""
+        af = self.airframe
+        return self.params["MOT_THST_HOVER"] * af.rotor_count * af.max_thrust_n / GRAVITY_M_S2
+
+    def _learn_hover(self, est: Estimate, sp, dt_s: float) -> None:
+        """MOT_HOVER_LEARN: the hover throttle follows the throttle flown in a steady hover
+        (:mod:`mav_sim_stub.fc.hover_learn`), and the cascade's mass with it."""
+        if self.params.int("MOT_HOVER_LEARN") == hover_learn.LEARN_OFF:
+            return
+        roll, pitch, _ = euler_frd(est.quaternion_wxyz)
+        asked = sp.climb_rate_m_s if sp.climb_rate_m_s is not None else (
+            -float(sp.velocity_ned_m_s[2]) if sp.velocity_ned_m_s is not None else 0.0)
+        if not hover_learn.hovering(self.armed, self.land_complete, sp.thrust_fraction is not None, asked,
+                                    -float(est.velocity_ned_m_s[2]), roll, pitch):
+            return
+        af = self.airframe
+        throttle = self.collective_n / (af.rotor_count * af.max_thrust_n)
+        self.params.set("MOT_THST_HOVER", hover_learn.learn(self.params["MOT_THST_HOVER"], throttle, dt_s))
+        self.controller.mass_kg = self._hover_mass_kg()
 
     # ------------------------------------------------------------------ position source
     @property

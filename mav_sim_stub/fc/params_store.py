@@ -77,6 +77,7 @@ def _specs() -> dict[str, ParamSpec]:
         ("MOT_SPIN_ARM", REAL32, 0, 0.2, "throttle when armed and idle"),
         ("MOT_SPIN_MIN", REAL32, 0, 0.3, "lowest throttle in flight"),
         ("MOT_THST_HOVER", REAL32, 0.125, 0.6875, "hover throttle estimate"),
+        ("MOT_HOVER_LEARN", INT8, 0, 2, "learn MOT_THST_HOVER in a steady hover: 0 no, 1 learn, 2 learn and save"),
         # attitude controller (SI gains)
         ("ATC_ANG_RLL_P", REAL32, 0, 20, "1/s"),
         ("ATC_ANG_PIT_P", REAL32, 0, 20, "1/s"),
