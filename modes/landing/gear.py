@@ -10,7 +10,7 @@ begins (the stance, or a limb's hold while it carries an object: that leg keeps 
    its own servos: the measured joints put its foot ``touch_lift_m`` above (body frame) where
    it hung during the settle (its goal less the sag of its own weight), on ``confirm_reads``
    position reads in a row. A leg that touches stops reaching: its goal follows its measured foot, ``press_m``
-   below it (led by its speed over ``lead_s``, the servo's lag), so it keeps a light contact and
+   below it (led by its speed over ``lead_s``, part of the servo's lag), so it keeps a light contact and
    yields as the body comes down onto the others, no higher than ``max_retract_m`` above its
    stance foot (there it holds and says so); once one leg has touched, those that have not
    reach on at ``extend_m_s`` as far as their joints go, for lower ground: the time the body
@@ -132,6 +132,7 @@ class LandingGear:
         self._reaching = np.zeros(4, bool)       # reaching on (another leg touched first)
         self._reach_reads = np.zeros(4, int)
         self._reach_t = np.zeros(4)              # when it reached as far as it goes
+        self._reach_hang = np.full(4, np.nan)    # where its foot hung then (body z)
 
     # ---- moves ---------------------------------------------------------------------------
 
@@ -226,9 +227,14 @@ class LandingGear:
             for i in np.flatnonzero(self.landing & ~self.touched):
                 if self._at_reach[i]:
                     # at the end of its reach the goal stands still, so the foot stopping says
-                    # nothing: once it has caught up (settle_s), a touch is its foot pushed up
-                    hit = (t_s - self._reach_t[i] >= self.p.settle_s
-                           and lift[i] >= self.p.touch_lift_m)
+                    # nothing, and the stretched leg sags otherwise than in the landing pose:
+                    # once it has caught up (settle_s), a touch is its foot pushed up from where
+                    # it then hangs
+                    hit = False
+                    if t_s - self._reach_t[i] >= self.p.settle_s:
+                        if np.isnan(self._reach_hang[i]):
+                            self._reach_hang[i] = feet_meas[i, 2]
+                        hit = self._reach_hang[i] - feet_meas[i, 2] >= self.p.touch_lift_m
                 elif self._reaching[i]:
                     # reaching on, the servo lags its goal: a touch is the foot stopping (or
                     # pushed up) while its goal still goes down
@@ -305,33 +311,46 @@ class LandingGear:
 
     def _levelled(self, meas: np.ndarray, support: np.ndarray) -> np.ndarray:
         """Joints that keep the support feet where they are on the ground and put the body level
-        at its standing height over them; the correction scaled down until every foot can."""
+        over them, midway between the highest and the lowest (the legs' travel shared); a leg
+        that found no ground goes to the lowest support foot's height. Each leg whose levelled
+        foot is out of its reach takes as much of its correction as it can (and the tilt left is
+        said)."""
         roll, pitch = self._attitude if self._attitude is not None else (0.0, 0.0)
         feet = self.kin.fk(meas)
         r = _rot_rp(roll, pitch)
         w = feet @ r.T                                  # each foot relative to the body, level frame
         base = self.base_feet
+        d = w - base
         shift = np.zeros(3)
-        shift[:2] = (w[support, :2] - base[support, :2]).mean(axis=0)
-        shift[2] = (w[support, 2] - base[support, 2]).mean()
+        shift[:2] = d[support, :2].mean(axis=0)
+        shift[2] = 0.5 * (d[support, 2].max() + d[support, 2].min())
         full = w - shift                                # levelled feet, body frame
-        for scale in LEVEL_SCALES:
-            goal_feet = feet + (full - feet) * scale
-            goal_feet[~support] = base[~support]        # legs with no ground: back to their stance
-            if self.held_leg is not None:
-                goal_feet[self.held_leg] = base[self.held_leg]
-            try:
-                q = self.kin.ik(goal_feet)
-            except ValueError:
-                continue
-            if scale < 1.0:
-                left = tilt_of(roll, pitch) * (1.0 - scale)
-                self._say(WARNING, f"landing: the ground is beyond the legs' reach to level the body: "
-                          f"levelled {scale * 100:.0f} %, about {math.degrees(left):.1f} deg of tilt left")
-            if self.held_leg is not None:
-                q[self.held_leg] = self.base_q[self.held_leg]
-            return q
-        return self.goals.copy()        # scale 0 always solves (the feet where they are)
+        lowest = float(d[support, 2].max() - shift[2])
+        for i in np.flatnonzero(self.landing & ~support):
+            # no ground within its landing pose: down to the lowest ground found
+            full[i] = base[i] + np.array([0.0, 0.0, max(lowest, 0.0)])
+        goal_q = self.goals.copy()
+        short = []
+        for i in np.flatnonzero(self.landing):
+            start_foot = feet[i] if support[i] else self.kin.fk(self.goals)[i]
+            for scale in LEVEL_SCALES:
+                trial = self.kin.fk(self.goals)
+                trial[i] = start_foot + (full[i] - start_foot) * scale
+                try:
+                    goal_q[i] = self.kin.ik(trial)[i]
+                except ValueError:
+                    continue
+                if scale < 1.0:
+                    short.append((i, scale))
+                break
+        if short:
+            left = tilt_of(roll, pitch) * (1.0 - min(sc for _, sc in short))
+            self._say(WARNING, "landing: the ground is beyond the legs' reach to level the body: "
+                      + ", ".join(f"leg {i + 1} levelled {sc * 100:.0f} %" for i, sc in short)
+                      + f"; up to about {math.degrees(left):.1f} deg of tilt left")
+        if self.held_leg is not None:
+            goal_q[self.held_leg] = self.base_q[self.held_leg]
+        return goal_q
 
     def _after_pass(self, t_s: float, meas: np.ndarray) -> None:
         tilt = tilt_of(*self._attitude) if self._attitude is not None else 0.0
