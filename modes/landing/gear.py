@@ -17,8 +17,9 @@ begins (the stance, or a limb's hold while it carries an object: that leg keeps 
    spends on some legs only, which tilts it, is short. A reaching leg's servo lags its goal,
    so its touch is its foot stopping (body frame: moving down at ``stop_speed_m_s`` or less)
    while its goal still goes down;
-3. ``level``: once every landing leg touches, or the flight controller says landed
-   (:meth:`touchdown`), the feet move together in the body frame so that the body ends level
+3. ``level``: once every landing leg touches, or ``after_landed_s`` after the flight
+   controller says landed (:meth:`touchdown`: the body settles onto its feet meanwhile, and
+   then every leg not stretched to the end of its reach counts as standing), the feet move together in the body frame so that the body ends level
    (the FC's roll and pitch) at its standing height over them, in up to ``passes`` passes until
    the tilt is under ``tolerance``; a foot the levelled pose cannot reach scales the correction
    down, and says how much tilt is left;
@@ -45,6 +46,7 @@ from foundation.params import LandingParams
 INFO, NOTICE, WARNING = 6, 5, 4
 LEVEL_SETTLE_S = 0.4            # after a levelling move, before the attitude is read again
 LEVEL_SCALES = (1.0, 0.75, 0.5, 0.25, 0.0)
+STOPPED_SHORT = 3.0             # a stretched leg's foot this many touch lifts short of its goal: on the ground
 
 
 @dataclass(frozen=True)
@@ -133,6 +135,10 @@ class LandingGear:
         self._reach_reads = np.zeros(4, int)
         self._reach_t = np.zeros(4)              # when it reached as far as it goes
         self._reach_hang = np.full(4, np.nan)    # where its foot hung then (body z)
+        self._landed_at: float | None = None     # when the FC said landed, while descending
+        # which feet carry weight by their knee servos' load (the caller keeps it; the body's
+        # health reads see each knee every 80 ms or so)
+        self.loaded = np.zeros(4, bool)
 
     # ---- moves ---------------------------------------------------------------------------
 
@@ -166,9 +172,16 @@ class LandingGear:
     # ---- the flight controller's word ----------------------------------------------------
 
     def touchdown(self, t_s: float, measured_rad: np.ndarray | None) -> None:
-        """The FC (or the loaded feet) says landed: level now with the legs that touched; a leg
-        that has not touched is checked once more, and reported if it found no ground."""
-        if self.phase in ("level", "stand", "done"):
+        """The FC (or the loaded feet) says landed. Descending, the body settles onto its feet
+        for ``after_landed_s`` (no leg reaches on: the body rests on them now); then every leg
+        not stretched to the end of its reach is taken to stand where it is, and the body is
+        levelled on them. Before the descent (still pre-shaping) a leg is checked once more and
+        the body levelled at once. A leg that found no ground is reported."""
+        if self.phase in ("level", "level_settle", "stand", "done"):
+            return
+        if self.phase == "descend" and self.p.after_landed_s > 0:
+            if self._landed_at is None:
+                self._landed_at = t_s
             return
         if measured_rad is not None:
             lift = self._lift_m(np.asarray(measured_rad, dtype=float))
@@ -202,7 +215,8 @@ class LandingGear:
                           + ", ".join(f"{d * 100:.0f}" for d in self.p.foot_drop_m) + " cm below stance")
         elif self.phase == "descend":
             self._descend(t_s, meas)
-            if meas is not None and np.all(self.touched[self.landing]):
+            waited = self._landed_at is not None and t_s - self._landed_at >= self.p.after_landed_s
+            if meas is not None and (np.all(self.touched[self.landing]) or waited):
                 self._begin_level(t_s, meas)
         elif self.phase == "level":
             if self._step_move():
@@ -230,11 +244,13 @@ class LandingGear:
                     # nothing, and the stretched leg sags otherwise than in the landing pose:
                     # once it has caught up (settle_s), a touch is its foot pushed up from where
                     # it then hangs
+                    # (or, caught up, it is still well short of its goal: the ground stopped it)
                     hit = False
                     if t_s - self._reach_t[i] >= self.p.settle_s:
                         if np.isnan(self._reach_hang[i]):
                             self._reach_hang[i] = feet_meas[i, 2]
-                        hit = self._reach_hang[i] - feet_meas[i, 2] >= self.p.touch_lift_m
+                        hit = (self._reach_hang[i] - feet_meas[i, 2] >= self.p.touch_lift_m
+                               or lift[i] >= STOPPED_SHORT * self.p.touch_lift_m)
                 elif self._reaching[i]:
                     # reaching on, the servo lags its goal: a touch is the foot stopping (or
                     # pushed up) while its goal still goes down
@@ -262,7 +278,7 @@ class LandingGear:
                                   f"{self.p.max_retract_m * 100:.0f} cm above its stance: ground beyond its "
                                   "reach, holding there")
                 feet_goal[i, 2] = z
-        if self.touched.any():
+        if self.touched.any() and self._landed_at is None:
             # the legs that have not touched reach on for lower ground, as far as they can
             step = self.p.extend_m_s * self.dt_s
             for i in np.flatnonzero(self.landing & ~self.touched & ~self._at_reach):
@@ -286,6 +302,10 @@ class LandingGear:
     # ---- levelling ---------------------------------------------------------------------------
 
     def _begin_level(self, t_s: float, meas: np.ndarray | None) -> None:
+        if self._landed_at is not None:
+            # landed and settled: a leg still within its reach stands where it is, and so does
+            # one stretched to its end whose knee carries weight (the body tipped onto it)
+            self.touched |= self.landing & (~self._at_reach | self.loaded)
         untouched = [i for i in np.flatnonzero(self.landing) if not self.touched[i]]
         for i in untouched:
             self._say(WARNING, f"landing: leg {i + 1} ({self.kin.names[i]}) found no ground within its "

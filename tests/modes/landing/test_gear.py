@@ -47,7 +47,7 @@ class Servos:
         return self.kin.ik(self.feet, check_limits=False)
 
 
-def fly_down(gear, kin, ground_m, attitude=(0.0, 0.0), max_s=6.0, gap_m=0.04):
+def fly_down(gear, kin, ground_m, attitude=(0.0, 0.0), max_s=6.0, gap_m=0.04, fc_lands_on_first_touch=False):
     """Run until done (or max_s). ground_m (4,): the ground's profile under the feet (body
     frame z, relative); once the gear descends, the ground comes up toward the feet at
     DESCENT_M_S, its highest point from gap_m below the landing pose's lowest foot, until the gear stops
@@ -57,12 +57,17 @@ def fly_down(gear, kin, ground_m, attitude=(0.0, 0.0), max_s=6.0, gap_m=0.04):
     start = kin.fk(gear.landing_q)[:, 2].max() + gap_m - profile.min()
     offset, history, first_touch, t = 1.0, [], [None] * 4, 0.0
     servos = Servos(kin, gear.goals)
+    landed = False
     while not gear.done and t < max_s:
         resting = any("has retracted" in text for _, text in gear.reports)   # on legs at their limit
-        if gear.phase == "descend" and not resting:
+        if gear.phase == "descend" and not resting and not landed:
             offset = min(offset, start) - DESCENT_M_S * DT
-        goals = gear.tick(t, servos.read(gear.goals, profile + offset), attitude)
+        meas = servos.read(gear.goals, profile + offset)
+        goals = gear.tick(t, meas, attitude)
         history.append(goals.copy())
+        if fc_lands_on_first_touch and gear.touched.any() and not landed:
+            gear.touchdown(t, meas)         # the FC's land detector, on the first legs down:
+            landed = True                   # the body rests there
         for i in range(4):
             if gear.touched[i] and first_touch[i] is None:
                 first_touch[i] = len(history)
@@ -143,3 +148,15 @@ def test_tilt_of_combines_roll_and_pitch():
     assert tilt_of(0.0, 0.0) == 0.0
     assert tilt_of(math.radians(3), 0.0) == pytest.approx(math.radians(3))
     assert tilt_of(math.radians(3), math.radians(4)) == pytest.approx(math.radians(5), abs=math.radians(0.02))
+
+
+def test_when_the_fc_says_landed_on_the_first_legs_down_the_others_count_as_standing(engine):
+    gear, p = gear_for(engine)
+    # ground sloping across the body, the left feet's 4 cm lower than the right feet's; the FC
+    # says landed on the right legs; these kinematic servos do not let the body tip, so the
+    # left legs hang in the air: taken as standing, the levelled pose keeps them where they are
+    fly_down(gear, engine.kin, [0.0, 0.0, 0.04, 0.04], fc_lands_on_first_touch=True)
+    assert gear.done and all(gear.result.touched)
+    assert not gear._at_reach.any()                 # none reached on after the FC said landed
+    texts = [text for _, text in gear.reports]
+    assert not any("found no ground" in x for x in texts)
