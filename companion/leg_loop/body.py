@@ -643,9 +643,12 @@ class Body:
     def _tick_landing(self, fresh: bool) -> np.ndarray:
         gear = self._landing
         # which feet carry weight, by their knee servo's latest load (the health reads)
+        known = True
         for i, leg in enumerate(self.robot.leg_names):
             h = self._health_latest.get(self.robot.servo(leg, "knee").id)
+            known = known and h is not None
             gear.loaded[i] = h is not None and abs(h.load_fraction) > self.load_threshold
+        gear.loads_known = known
         goals = gear.tick(self.clock(), self.feedback.legs_rad if fresh else None, self.attitude)
         for severity, text in gear.reports:
             self._report(severity, text)

@@ -46,6 +46,9 @@ from foundation.params import LandingParams
 INFO, NOTICE, WARNING = 6, 5, 4
 LEVEL_SETTLE_S = 0.4            # after a levelling move, before the attitude is read again
 LEVEL_SCALES = (1.0, 0.75, 0.5, 0.25, 0.0)
+PRESS_PERIOD_S = 0.25           # unloaded feet pressed down this often (the knees' loads come every ~0.16 s)
+PRESS_STEP_M = 0.003
+PRESS_MAX_M = 0.03
 STOPPED_SHORT = 3.0             # a stretched leg's foot this many touch lifts short of its goal: on the ground
 
 
@@ -66,6 +69,18 @@ def _blend(q_from: np.ndarray, q_to: np.ndarray, n: int) -> Callable[[int], np.n
         s = min(1.0, (k + 1) / n)
         return q_from + (q_to - q_from) * (0.5 - 0.5 * math.cos(math.pi * s))
     return at
+
+
+def _surrounds(points_xy: np.ndarray, centre=(0.0, 0.0)) -> bool:
+    """Whether the feet ``points_xy`` (n, 2) surround ``centre``: it lies inside (or on) their
+    convex hull; never for fewer than three."""
+    pts = np.asarray(points_xy, dtype=float)
+    if len(pts) < 3:
+        return False
+    c = np.asarray(centre, dtype=float)
+    ang = np.arctan2(pts[:, 1] - c[1], pts[:, 0] - c[0])
+    gaps = np.diff(np.sort(np.concatenate([ang, [ang.min() + 2 * math.pi]])))
+    return bool(gaps.max() <= math.pi + 1e-9)       # no half-plane through the centre is empty of feet
 
 
 def tilt_of(roll_rad: float, pitch_rad: float) -> float:
@@ -139,6 +154,12 @@ class LandingGear:
         # which feet carry weight by their knee servos' load (the caller keeps it; the body's
         # health reads see each knee every 80 ms or so)
         self.loaded = np.zeros(4, bool)
+        self.loads_known = False                 # the caller sets it once every knee has been read
+        self._press_start: float | None = None
+        self._press_next = 0.0
+        self._pressed = np.zeros(4)
+        self._press_text = None
+        self._lowered = 0.0
 
     # ---- moves ---------------------------------------------------------------------------
 
@@ -174,8 +195,8 @@ class LandingGear:
     def touchdown(self, t_s: float, measured_rad: np.ndarray | None) -> None:
         """The FC (or the loaded feet) says landed. Descending, the body settles onto its feet
         for ``after_landed_s`` (no leg reaches on: the body rests on them now); then every leg
-        not stretched to the end of its reach is taken to stand where it is, and the body is
-        levelled on them. Before the descent (still pre-shaping) a leg is checked once more and
+        whose knee carries weight (:attr:`loaded`; without loads, every leg not stretched to the
+        end of its reach) is taken to stand where it is, and the body is levelled on them. Before the descent (still pre-shaping) a leg is checked once more and
         the body levelled at once. A leg that found no ground is reported."""
         if self.phase in ("level", "level_settle", "stand", "done"):
             return
@@ -227,7 +248,62 @@ class LandingGear:
         elif self.phase == "stand":
             if self._step_move():
                 self.phase = "done"
+        elif self.phase == "press":
+            self._press(t_s)
         return self.goals
+
+    def _press(self, t_s: float) -> None:
+        """Every PRESS_PERIOD_S (a round of the knees' load reads), each landing leg whose knee
+        carries nothing goes PRESS_STEP_M further down, at most PRESS_MAX_M; one at the end of
+        its reach has the carrying legs draw up instead (the body comes down to it). Done when
+        every landing leg carries (or none can go further), said either way."""
+        if t_s < self._press_next:
+            return
+        self._press_next = t_s + PRESS_PERIOD_S
+        idle = [i for i in np.flatnonzero(self.landing) if not self.loaded[i]]
+        movable = [i for i in idle if self._pressed[i] < PRESS_MAX_M - 1e-9]
+        if not movable:
+            text, level, tilt = self._press_text
+            if idle:
+                text += "; " + ", ".join(f"leg {i + 1} ({self.kin.names[i]})" for i in idle) + \
+                        f" carries no weight {PRESS_MAX_M * 100:.0f} cm further down"
+            elif self._pressed.any():
+                text += "; every foot carries weight (" + ", ".join(
+                    f"leg {i + 1} pressed {self._pressed[i] * 1000:.0f} mm" for i in np.flatnonzero(self._pressed)) + \
+                    (f", the body {self._lowered * 1000:.0f} mm lower" if self._lowered else "") + ")"
+            if idle:
+                text += (f" (the body {self._lowered * 1000:.0f} mm lower)" if self._lowered else "")
+            self.hold_joints = self.goals.copy()
+            self.phase = "done"
+            self._say(INFO if level and not idle else WARNING, text)
+            self.result = LandingResult(level, tilt, False, tuple(bool(x) for x in self.touched), text)
+            return
+        feet = self.kin.fk(self.goals)
+        lower = False
+        for i in movable:
+            trial = feet.copy()
+            trial[i, 2] += PRESS_STEP_M
+            try:
+                self.goals[i] = self.kin.ik(trial)[i]
+            except ValueError:
+                lower = True                            # at its reach: bring the body down to it
+                continue
+            self._pressed[i] += PRESS_STEP_M
+        if lower:
+            # the legs that carry draw up a step, so the body comes down toward the ground under
+            # a leg that has reached its end; every idle leg's press budget is spent by as much
+            carrying = [j for j in np.flatnonzero(self.landing) if self.loaded[j]]
+            trial = feet.copy()
+            trial[carrying, 2] -= PRESS_STEP_M
+            try:
+                q = self.kin.ik(trial)
+            except ValueError:
+                q = None
+            for i in movable:
+                self._pressed[i] += PRESS_STEP_M
+            if q is not None and carrying:
+                self.goals[carrying] = q[carrying]
+                self._lowered += PRESS_STEP_M
 
     def _descend(self, t_s: float, meas: np.ndarray | None) -> None:
         """Touchdown and yield on a fresh reading; the others reaching on, every tick."""
@@ -303,9 +379,15 @@ class LandingGear:
 
     def _begin_level(self, t_s: float, meas: np.ndarray | None) -> None:
         if self._landed_at is not None:
-            # landed and settled: a leg still within its reach stands where it is, and so does
-            # one stretched to its end whose knee carries weight (the body tipped onto it)
-            self.touched |= self.landing & (~self._at_reach | self.loaded)
+            # landed and settled: a leg whose knee carries weight stands where it is (the body
+            # may have tipped onto it); with no loads to go by, a leg still within its reach
+            standing = self.landing & (self.touched | (self.loaded if self.loads_known else ~self._at_reach))
+            feet = self.kin.fk(self.goals)
+            if not _surrounds(feet[standing, :2]):
+                # a body at rest over its standing feet only if they surround its centre: on
+                # fewer it has tipped onto the others (a stretched leg's knee carries little)
+                standing = standing | self.landing
+            self.touched |= standing
         untouched = [i for i in np.flatnonzero(self.landing) if not self.touched[i]]
         for i in untouched:
             self._say(WARNING, f"landing: leg {i + 1} ({self.kin.names[i]}) found no ground within its "
@@ -391,9 +473,19 @@ class LandingGear:
         else:
             text = (f"landed: levelled on uneven ground, tilt {math.degrees(tilt):.1f} deg{before}; "
                     f"feet {heights} cm above their stance height (legs in params order); holding this pose")
-            self.hold_joints = self.goals.copy()
-            self.phase = "done"
+            if self.loads_known and self._press_start is None:
+                # four position-held feet on uneven ground: the body may rest on a diagonal pair,
+                # the other two just off the ground; press those down until their knees carry
+                self._press_start, self._press_next = t_s, t_s
+                self._pressed = np.zeros(4)
+                self.phase = "press"
+            else:
+                self.hold_joints = self.goals.copy()
+                self.phase = "done"
         if not level:
             text = text.replace("landed: ", f"landed NOT level (over {math.degrees(self.p.level_tolerance_rad):.1f} deg): ", 1)
+        if self.phase == "press":
+            self._press_text = (text, level, tilt)
+            return
         self._say(INFO if level else WARNING, text)
         self.result = LandingResult(level, tilt, flat, tuple(bool(x) for x in self.touched), text)

@@ -62,7 +62,7 @@ def test_a_bad_grasp_file_names_the_file_and_the_key(params_copy, old, new, key,
     ("foot_drop_m = [0.02, 0.02, 0.02, 0.02]", "foot_drop_m = [0.02, 0.02, 0.5, 0.02]", "preshape.foot_drop_m[2]",
      "outside"),
     ("confirm_reads = 3", "confirm_reads = 1.5", "touchdown.confirm_reads", "whole number"),
-    ("passes = 2", "# passes = 2", "level.passes", "missing key"),
+    ("passes = 3", "# passes = 3", "level.passes", "missing key"),
 ])
 def test_a_bad_landing_file_names_the_file_and_the_key(params_copy, old, new, key, words):
     path = params_copy / "landing.toml"

@@ -121,24 +121,33 @@ def test_on_a_step_the_high_legs_touch_first_and_yield_while_the_low_ones_reach_
 
 def test_ground_beyond_a_legs_reach_is_reported_never_pretended(engine):
     gear, _ = gear_for(engine)
-    # legs 2 and 3 over a hole 20 cm deeper: the legs cannot reach it
-    fly_down(gear, engine.kin, [0.0, 0.2, 0.2, 0.0], max_s=3.0)
-    gear.touchdown(10.0, None)          # the FC says landed (on the front legs and the body)
+    # leg 2 over a hole 20 cm deep: it cannot reach the bottom; the other three stand around
+    # the body's centre, so the body rests on them
+    fly_down(gear, engine.kin, [0.0, 0.2, 0.0, 0.0], max_s=3.0)
+    gear.touchdown(10.0, None)          # the FC says landed
     t = 10.0
     while not gear.done and t < 16.0:
         gear.tick(t, gear.goals, (0.0, 0.0))
         t += DT
     texts = [text for _, text in gear.reports]
-    assert gear.done and not all(gear.result.touched)
+    assert gear.done and gear.result.touched == (True, False, True, True)
     assert any("leg 2 (right_hind) found no ground" in x for x in texts)
-    assert any("leg 3 (left_hind) found no ground" in x for x in texts)
+
+
+def test_feet_that_cannot_hold_the_body_up_alone_mean_it_rests_on_the_others_too():
+    from modes.landing.gear import _surrounds
+
+    square = np.array([[0.28, 0.28], [-0.28, 0.28], [-0.28, -0.28], [0.28, -0.28]])
+    assert _surrounds(square) and _surrounds(square[[0, 1, 3]])
+    assert not _surrounds(square[[0, 1]])             # one side only: it tips onto the others
+    assert not _surrounds(square[[0, 1]] + [0.0, 0.0]) and not _surrounds(square[:1])
 
 
 def test_a_tilted_body_is_levelled_within_the_legs_reach_and_the_rest_is_said(engine):
     gear, _ = gear_for(engine)
     # the FC reports 8 deg of pitch that the levelling cannot change (it is not simulated here):
     # the gear tries its passes and ends NOT level, saying so
-    fly_down(gear, engine.kin, [0.0] * 4, attitude=(0.0, math.radians(8.0)))
+    fly_down(gear, engine.kin, [0.0] * 4, attitude=(0.0, math.radians(8.0)), max_s=12.0)
     assert gear.done and not gear.result.level
     assert gear.result.tilt_rad == pytest.approx(math.radians(8.0))
     assert "NOT level" in gear.result.text
@@ -160,3 +169,22 @@ def test_when_the_fc_says_landed_on_the_first_legs_down_the_others_count_as_stan
     assert not gear._at_reach.any()                 # none reached on after the FC said landed
     texts = [text for _, text in gear.reports]
     assert not any("found no ground" in x for x in texts)
+
+
+def test_a_foot_off_the_ground_after_levelling_is_pressed_down_until_it_carries(engine):
+    kin = engine.kin
+    gear, p = gear_for(engine)
+    fly_down(gear, kin, [0.0, 0.05, 0.05, 0.0])          # levelled on the step, loads unknown
+    assert gear.done and gear._press_start is None      # no loads: nothing to press by
+    # the same end with loads known: leg 3's knee carries nothing, the others do
+    gear.phase, gear.loads_known = "press", True
+    gear._press_start, gear._press_next, gear._pressed = 0.0, 0.0, np.zeros(4)
+    gear._press_text = ("landed: levelled", True, 0.0)
+    gear.loaded[:] = [True, True, False, True]
+    before = kin.fk(gear.goals)[:, 2].copy()
+    for k in range(3):
+        gear.tick(0.25 * k, None, None)
+    gear.loaded[2] = True                               # its foot is down now
+    gear.tick(0.75, None, None)
+    assert gear.done and gear.result.text == "landed: levelled; every foot carries weight (leg 3 pressed 9 mm)"
+    assert kin.fk(gear.goals)[:, 2] - before == pytest.approx([0.0, 0.0, 0.009, 0.0], abs=1e-6)
