@@ -3,9 +3,10 @@
 The leg loop judges each gripper from its servo (:mod:`modes.grasp.detect`) and reports every
 change (:class:`GripperChanged`); the supervisor keeps them in ``SupervisorStatus.grippers``
 (what the component's telemetry publishes) and says each verdict by STATUSTEXT: holding,
-closed on nothing, slipped. A DO_GRIPPER grab is acknowledged IN_PROGRESS and ends on the
-servo's verdict: ACCEPTED holding, FAILED closed on nothing (or slipped, or the servo unread),
-CANCELLED if the gripper is opened first. In the air, the carrying leg's gripper losing its object is a
+closed on nothing, slipped. A DO_GRIPPER grab is answered by the servo's verdict (no
+IN_PROGRESS first: MAVSDK's gripper plugin takes the first ack for the answer): ACCEPTED
+holding, FAILED closed on nothing (or slipped, or the servo unread), CANCELLED if the gripper
+is opened first. In the air, the carrying leg's gripper losing its object is a
 critical report (the supervisor cannot catch it: the legs stay as they are).
 
 Carrying: a leg in manipulation whose gripper holds an object declared with the grasp

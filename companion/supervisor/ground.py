@@ -398,11 +398,12 @@ def _gripper(s: SupervisorStatus, token: int, req: GripperRequest) -> Decision:
     if pending[leg] is not None:
         acts.append(Ack(pending[leg], MavResult.CANCELLED, f"superseded by gripper {leg + 1} "
                                                           f"{'grab' if req.grab else 'release'}"))
-    # a grab ends when the servo shows what it closed on (grasp.gripper_changed: ACCEPTED
-    # holding, FAILED closed on nothing); a release is done as commanded (the gripper opens)
+    # a grab is answered once the servo shows what it closed on (grasp.gripper_changed: ACCEPTED
+    # holding, FAILED closed on nothing), with no IN_PROGRESS first: MAVSDK's gripper plugin
+    # takes the first ack for the answer, and the verdict comes within its retries (the servo
+    # closes in about 0.3 s); a release is done as commanded (the gripper opens)
     pending[leg] = token if req.grab else None
-    acts += [Ack(token, MavResult.IN_PROGRESS if req.grab else MavResult.ACCEPTED),
-             SetGripper(leg, req.grab), Report(text)]
+    acts += ([] if req.grab else [Ack(token, MavResult.ACCEPTED)]) + [SetGripper(leg, req.grab), Report(text)]
     return Decision(replace(s, grippers_closed=tuple(closed), payload_kg=payload, gripper_tokens=tuple(pending)),
                     tuple(acts))
 

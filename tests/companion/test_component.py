@@ -271,7 +271,6 @@ def test_walk_in_the_air_is_denied(rig):
 def test_gripper_command_for_component_zero_is_answered_by_the_companion(rig):
     fc, script, comp, executor, *_ = rig
     script.command(P.CMD_DO_GRIPPER, 2, 1, target=(1, 0))
-    script.ack(P.CMD_DO_GRIPPER, MavResult.IN_PROGRESS)
     assert wait_until(lambda: executor.of(SetGripper) == [SetGripper(1, True)])
     # the grab ends on what the gripper's servo shows (the leg loop's judgement)
     comp.leg_event(GripperChanged(1, GripperState.HOLDING, "holding: stopped 12.0 deg short of closed"))
@@ -480,7 +479,7 @@ def test_grab_release_grab_runs_three_times_but_a_retry_once(rig):
     for action in (1, 0, 1):
         script.command(P.CMD_DO_GRIPPER, 4, action, target=(1, 0))
         if action:
-            script.ack(P.CMD_DO_GRIPPER, MavResult.IN_PROGRESS)
+            assert wait_until(lambda: executor.of(SetGripper)[-1:] == [SetGripper(3, True)])
             comp.leg_event(GripperChanged(3, GripperState.EMPTY, "closed on nothing"))
             script.ack(P.CMD_DO_GRIPPER, MavResult.FAILED)
         else:

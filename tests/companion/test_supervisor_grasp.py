@@ -72,9 +72,9 @@ def holding(s, leg=0, kg=0.3, token=1):
 # ---- DO_GRIPPER: the ack is what the servo showed ------------------------------------------
 
 
-def test_a_grab_is_in_progress_until_the_servo_shows_it_holds():
+def test_a_grab_is_answered_only_once_the_servo_shows_it_holds():
     s, acts = run(on_ground(), CommandReceived(1, GripperRequest(2, True)))
-    assert acks(acts, 1) == [Ack(1, MavResult.IN_PROGRESS)]
+    assert acks(acts, 1) == []          # no IN_PROGRESS: MAVSDK's gripper plugin would take it for the answer
     s, acts = run(s, GripperChanged(2, GripperState.CLOSING, "closing"))
     assert acks(acts, 1) == [] and s.grippers[2] == GripperState.CLOSING
     s, acts = run(s, GripperChanged(2, GripperState.HOLDING, "holding: stopped 5.0 deg short of closed"))

@@ -28,7 +28,9 @@ pytestmark = pytest.mark.timeout(240)
 
 BOX = "name=box,kind=box,size_m=0.05x0.05x0.05,mass_kg=0.3,friction=0.8,north_m=0.36,east_m=0.36,yaw_deg=45"
 CARRY_EAST_M = 5.0
-PLACE_LIMIT_M = 0.4         # the landing's miss (tests/e2e/test_land_on_spot.py: 0.3 m) and the reach
+# the landing's miss (tests/e2e/test_land_on_spot.py: 0.3 m) and the heading's turn in flight
+# swinging the box on its 0.51 m lever (the grasp point beside the body)
+PLACE_LIMIT_M = 0.6
 
 
 @pytest.fixture(scope="module")
