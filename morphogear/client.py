@@ -28,6 +28,7 @@ import contextlib
 import json
 import math
 import random
+from dataclasses import dataclass
 
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkDirectResult, MavlinkMessage
@@ -74,6 +75,81 @@ class CompanionTimeout(CompanionCommandError):
 _ERRORS = {MavResult.DENIED: CommandDenied, MavResult.TEMPORARILY_REJECTED: CommandDenied,
            MavResult.FAILED: CommandFailed, MavResult.CANCELLED: CommandCancelled,
            MavResult.UNSUPPORTED: CommandUnsupported}
+
+
+# ---- walk or fly to a ground point (the mission step goto) ------------------------------------
+
+FLY_IF_HIGHER_M = 0.4       # the paper's authors' fly-or-walk node: a target this much higher is flown to
+
+
+@dataclass(frozen=True)
+class GotoCosts:
+    """What a walk and a hop flight cost, from the FC's battery model and speeds.
+
+    walk_speed_m_s: the gait's speed (step length / cycle); walk_extra_s: its start and stop
+    transitions; walk_current_a: the current drawn while walking (the battery model's
+    SIM_BATT_IDLE_A: avionics and servos); hover_current_a: at hover (SIM_BATT_HOVER_A);
+    climb_m_s, cruise_m_s, descent_m_s: WPNAV_SPEED_UP, WPNAV_SPEED, LAND_SPEED (m/s);
+    hop_altitude_m: the hop's height above the start; flight_extra_s: arming, spooling and
+    settling before and after.
+    """
+
+    walk_speed_m_s: float
+    walk_extra_s: float
+    walk_current_a: float
+    hover_current_a: float
+    climb_m_s: float
+    cruise_m_s: float
+    descent_m_s: float
+    hop_altitude_m: float = 2.0
+    flight_extra_s: float = 6.0
+
+
+@dataclass(frozen=True)
+class GotoChoice:
+    """Walk or fly, why, and the times (s) and charges (mAh) of both."""
+
+    mode: str                   # "walk" | "fly"
+    why: str
+    walk_s: float
+    fly_s: float
+    walk_mah: float
+    fly_mah: float
+
+
+def choose_goto(distance_m: float, up_m: float, costs: GotoCosts) -> GotoChoice:
+    """Walk or hop-fly to a ground point ``distance_m`` away and ``up_m`` higher (m): fly when
+    the target is more than FLY_IF_HIGHER_M higher (the legs do not climb it), else whichever
+    the battery model says costs less charge.
+
+    Raises:
+        ValueError: a negative or non-finite distance, a non-finite height, a cost that is not
+            positive (a speed) or negative (a current).
+    """
+    if not (math.isfinite(distance_m) and distance_m >= 0):
+        raise ValueError(f"distance must be a number of m >= 0, got {distance_m!r}")
+    if not math.isfinite(up_m):
+        raise ValueError(f"height difference must be a number of m, got {up_m!r}")
+    c = costs
+    for name in ("walk_speed_m_s", "climb_m_s", "cruise_m_s", "descent_m_s"):
+        if not getattr(c, name) > 0:
+            raise ValueError(f"{name} must be > 0, got {getattr(c, name)!r}")
+    for name in ("walk_current_a", "hover_current_a", "walk_extra_s", "flight_extra_s", "hop_altitude_m"):
+        if not getattr(c, name) >= 0:
+            raise ValueError(f"{name} must be >= 0, got {getattr(c, name)!r}")
+    walk_s = distance_m / c.walk_speed_m_s + c.walk_extra_s
+    climb = c.hop_altitude_m + max(up_m, 0.0)
+    fly_s = climb / c.climb_m_s + distance_m / c.cruise_m_s + (climb - up_m) / c.descent_m_s + c.flight_extra_s
+    walk_mah = c.walk_current_a * walk_s / 3.6
+    fly_mah = c.hover_current_a * fly_s / 3.6
+    costs_text = (f"walking {walk_s:.0f} s, {walk_mah:.0f} mAh; flying {fly_s:.0f} s, {fly_mah:.0f} mAh "
+                  "(the battery model)")
+    if up_m > FLY_IF_HIGHER_M:
+        return GotoChoice("fly", f"the target is {up_m:.2f} m higher, over the {FLY_IF_HIGHER_M} m the legs "
+                                 f"step up; {costs_text}", walk_s, fly_s, walk_mah, fly_mah)
+    if fly_mah < walk_mah:
+        return GotoChoice("fly", f"flying costs less: {costs_text}", walk_s, fly_s, walk_mah, fly_mah)
+    return GotoChoice("walk", f"walking costs less: {costs_text}", walk_s, fly_s, walk_mah, fly_mah)
 
 
 class MorphoGearClient:

@@ -30,6 +30,10 @@ Step kinds (TOML ``[[step]]`` tables, ``kind = "..."`` plus the keys shown)::
                   beside it if farther than PICK_WALK_MAX_M (arm, takeoff, fly, land), walk the
                   last centimetres until it is at the leg's grasp point, grasp it (LIMB_MOVE
                   with its kg: done once the gripper's servo shows it holds)
+    goto          north_m east_m up_m=0 gait="trot"   a ground point (local NED), up_m higher
+                  than where the robot stands: walk there (WALK_TO) or hop-fly (arm, takeoff,
+                  fly, land), by morphogear.client.choose_goto (fly when more than 0.4 m
+                  higher, else the cheaper by the FC's battery model); says which and why
     prepare_takeoff                        disarm                   sleep    seconds=1
 """
 
@@ -88,6 +92,8 @@ STEP_SCHEMA: dict[str, dict[str, tuple[type, bool, float | None, float | None]]]
     "pick": {"leg": (int, True, 1, 4), "north_m": (float, True, -1000.0, 1000.0),
              "east_m": (float, True, -1000.0, 1000.0), "height_m": (float, True, 0.005, 0.3),
              "kg": (float, True, 0.001, 20.0)},
+    "goto": {"north_m": (float, True, -1000.0, 1000.0), "east_m": (float, True, -1000.0, 1000.0),
+             "up_m": (float, False, -20.0, 20.0), "gait": (str, False, None, None)},
     "prepare_takeoff": {},
     "sleep": {"seconds": (float, True, 0.0, 600.0)},
 }
@@ -487,6 +493,53 @@ class MissionContext:
                  f"{top[2]:.3f}) m body", flush=True)
         await self.mg.grasp_object(leg, *top, mass_kg=kg)
 
+    async def goto_costs(self, gait: str):
+        """What walking with ``gait`` and a hop flight cost, from the FC's params (its battery
+        model's currents, its speeds) and gait.toml.
+
+        Raises:
+            MissionError: the FC has no such param (a real ArduCopter has no battery model).
+        """
+        from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
+
+        from foundation.params import load_gait
+        from morphogear.client import GotoCosts
+
+        param = ParamAsync(self.system)
+        values = {}
+        for name in ("SIM_BATT_HOVER_A", "SIM_BATT_IDLE_A", "WPNAV_SPEED", "WPNAV_SPEED_UP", "LAND_SPEED"):
+            try:
+                values[name] = float(await param.get_param_float(name))
+            except ParamError as exc:
+                raise MissionError(f"goto: the FC has no {name} ({exc}): no battery model to weigh walking "
+                                   "against flying") from None
+        g = load_gait()
+        spec = getattr(g, "canter" if gait == "canter_assisted" else gait)
+        return GotoCosts(walk_speed_m_s=g.common.step_length_m / spec.cycle_s, walk_extra_s=2 * g.common.transition_s,
+                         walk_current_a=values["SIM_BATT_IDLE_A"], hover_current_a=values["SIM_BATT_HOVER_A"],
+                         climb_m_s=values["WPNAV_SPEED_UP"] / 100.0, cruise_m_s=values["WPNAV_SPEED"] / 100.0,
+                         descent_m_s=values["LAND_SPEED"] / 100.0)
+
+    async def goto(self, north_m: float, east_m: float, up_m: float = 0.0, gait: str = "trot"):
+        """Walk or hop-fly to (north, east) m local NED, ``up_m`` higher (the ``goto`` step):
+        chooses by :func:`morphogear.client.choose_goto`, says which and why, runs it; returns
+        the :class:`morphogear.client.GotoChoice`."""
+        from morphogear.client import GotoCosts, choose_goto
+
+        here = await self.ned()
+        dn, de = north_m - here[0], east_m - here[1]
+        choice = choose_goto(math.hypot(dn, de), up_m, await self.goto_costs(gait))
+        self.log(f"        goto ({north_m:g}, {east_m:g}) m, {math.hypot(dn, de):.2f} m away, {up_m:+.2f} m: "
+                 f"{choice.mode}, {choice.why}", flush=True)
+        if choice.mode == "walk":
+            await self.mg.walk_to(north_m, east_m, gait)
+        else:
+            hop = GotoCosts.__dataclass_fields__["hop_altitude_m"].default + max(up_m, 0.0)
+            for step in (Step("arm"), Step("takeoff", {"altitude_m": hop}),
+                         Step("fly", {"north_m": dn, "east_m": de}), Step("land")):
+                await self.run_step(step)
+        return choice
+
     async def run_step(self, step: Step) -> None:
         from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
 
@@ -573,6 +626,8 @@ class MissionContext:
         elif k == "release":
             await self.gripper.release(a["leg"])
             await asyncio.sleep(1.0)
+        elif k == "goto":
+            await self.goto(a["north_m"], a["east_m"], a.get("up_m", 0.0), a.get("gait", "trot"))
         elif k == "pick":
             await self.pick(a["leg"], (a["north_m"], a["east_m"]), a["height_m"], a["kg"])
         elif k == "prepare_takeoff":

@@ -289,3 +289,46 @@ def test_a_legs_grasp_point_lies_on_its_mount_line_and_stand_at_puts_the_object_
         assert in_body(obj, body, yaw) == pytest.approx(grasp_point_body(1), abs=1e-9)
     # facing east, a point 1 m north of the body is 1 m to its left
     assert in_body((1.0, 0.0), (0.0, 0.0), math.radians(90.0)) == pytest.approx((0.0, -1.0), abs=1e-9)
+
+
+# ---- goto: walk or fly (pure) -------------------------------------------------------------------
+
+def _costs(**over):
+    from morphogear.client import GotoCosts
+
+    # the FC stub's battery model and speeds (fc_defaults.parm), the trot (gait.toml)
+    base = dict(walk_speed_m_s=0.21 / 2.4, walk_extra_s=2.0, walk_current_a=1.0, hover_current_a=34.0,
+                climb_m_s=2.5, cruise_m_s=5.0, descent_m_s=0.5)
+    return GotoCosts(**(base | over))
+
+
+def test_goto_flies_to_a_point_more_than_0_4_m_higher_whatever_the_cost():
+    from morphogear.client import choose_goto
+
+    c = choose_goto(1.0, 0.5, _costs())
+    assert c.mode == "fly" and "0.50 m higher, over the 0.4 m" in c.why and c.walk_mah < c.fly_mah
+    assert choose_goto(1.0, 0.4, _costs()).mode == "walk"
+
+
+def test_goto_walks_or_flies_by_the_battery_models_charge():
+    from morphogear.client import choose_goto
+
+    near = choose_goto(5.0, 0.0, _costs())
+    assert near.mode == "walk" and "walking costs less" in near.why
+    assert near.walk_s == pytest.approx(5.0 / (0.21 / 2.4) + 2.0)
+    assert near.walk_mah == pytest.approx(1.0 * near.walk_s / 3.6)
+    # a hop: 2 m up at 2.5 m/s, the distance at 5 m/s, 2 m down at 0.5 m/s, 6 s more
+    assert near.fly_s == pytest.approx(2 / 2.5 + 5 / 5.0 + 2 / 0.5 + 6.0)
+    far = choose_goto(100.0, 0.0, _costs())
+    assert far.mode == "fly" and "flying costs less" in far.why and far.fly_mah < far.walk_mah
+    with pytest.raises(ValueError, match="distance"):
+        choose_goto(-1.0, 0.0, _costs())
+    with pytest.raises(ValueError, match="walk_speed_m_s"):
+        choose_goto(1.0, 0.0, _costs(walk_speed_m_s=0.0))
+
+
+def test_a_goto_step_is_checked():
+    step = check_step(Step("goto", {"north_m": 3.0, "east_m": 1, "up_m": 0.2}))
+    assert step.args == {"north_m": 3.0, "east_m": 1.0, "up_m": 0.2}
+    with pytest.raises(MissionError, match="goto: missing key 'east_m'"):
+        check_step(Step("goto", {"north_m": 3.0}))
