@@ -26,7 +26,8 @@ Step kinds (TOML ``[[step]]`` tables, ``kind = "..."`` plus the keys shown)::
     grasp         leg=1 must_hold=true     (the step fails if the gripper's servo shows it closed
                   on nothing; must_hold=false: closing is enough)
     pick          leg=1 north_m east_m height_m kg   an object standing at (north, east) m, local
-                  NED (the FC's frame: where the robot started), height_m tall, kg heavy: fly
+                  NED (the FC's frame: where the robot started; its ground at the height of
+                  that origin), height_m tall, kg heavy: fly
                   beside it if farther than PICK_WALK_MAX_M (arm, takeoff, fly, land), walk the
                   last centimetres until it is at the leg's grasp point, grasp it (LIMB_MOVE
                   with its kg: done once the gripper's servo shows it holds)
@@ -462,11 +463,7 @@ class MissionContext:
             MissionError: the object could not be brought within PICK_PLACE_M of the grasp point.
             CompanionCommandError: the grasp refused or closed on nothing (its reason).
         """
-        from foundation.params import load_gait, load_robot
-        from modes.walk.engine import GaitEngine
-
         grasp_xy = grasp_point_body(leg)
-        ground_z = float(GaitEngine(load_robot(), load_gait()).standing_feet()[:, 2].mean())
         here, yaw = await still_pose(self.telemetry)
         spot = stand_at(object_ne, yaw, grasp_xy)
         far = math.dist(here, spot)
@@ -488,7 +485,13 @@ class MissionContext:
         else:
             raise MissionError(f"could not bring the object within {PICK_PLACE_M * 100:.0f} cm of leg {leg}'s "
                                f"grasp point ({off * 100:.1f} cm off after {PICK_PLACE_TRIES} walks)")
-        top = (x, y, ground_z - height_m)
+        # the ground under the object is taken to be at the height of the FC's local origin
+        # (where the robot started): the body stands -down above it (FRD: the ground at +that)
+        downs = []
+        for _ in range(10):                     # averaged over half a second: the FC's noise
+            downs.append((await self.ned())[2])
+            await asyncio.sleep(0.05)
+        top = (x, y, -sum(downs) / len(downs) - height_m)
         self.log(f"        grasp the {kg:g} kg object with leg {leg} at ({top[0]:.3f}, {top[1]:.3f}, "
                  f"{top[2]:.3f}) m body", flush=True)
         await self.mg.grasp_object(leg, *top, mass_kg=kg)
