@@ -383,9 +383,9 @@ class LandingGear:
             # may have tipped onto it); with no loads to go by, a leg still within its reach
             standing = self.landing & (self.touched | (self.loaded if self.loads_known else ~self._at_reach))
             feet = self.kin.fk(self.goals)
-            if not _surrounds(feet[standing, :2]):
-                # a body at rest over its standing feet only if they surround its centre: on
-                # fewer it has tipped onto the others (a stretched leg's knee carries little)
+            if standing.any() and not _surrounds(feet[standing, :2]):
+                # a body at rest on some feet only if they surround its centre: on fewer it has
+                # tipped onto the others (a stretched leg's knee carries little load)
                 standing = standing | self.landing
             self.touched |= standing
         untouched = [i for i in np.flatnonzero(self.landing) if not self.touched[i]]

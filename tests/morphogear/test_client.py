@@ -19,8 +19,16 @@ from mavsdk.asyncio.plugins.gripper import GripperAsync, GripperError
 
 from companion.component import CompanionComponent
 from companion.router import Router
-from companion.supervisor import MoveLimb, SetGripper, StartGait, StartTurn, StopGait, Supervisor
-from foundation.protocol import MavResult, SupervisorState
+from companion.supervisor import (
+    GripperChanged,
+    MoveLimb,
+    SetGripper,
+    StartGait,
+    StartTurn,
+    StopGait,
+    Supervisor,
+)
+from foundation.protocol import GripperState, MavResult, SupervisorState
 from morphogear.client import CommandCancelled, CommandDenied, CommandFailed, MorphoGearClient
 from tests.companion.fake_fc import FakeFc
 
@@ -40,6 +48,13 @@ class AutoExecutor:
         self.actions.append(action)
         if isinstance(action, MoveLimb) and action.target_body_m and max(map(abs, action.target_body_m)) > 0.6:
             raise ValueError("foot target out of reach")
+        if isinstance(action, SetGripper) and action.grab:
+            # the leg loop's judge after the servo has closed: on nothing here
+            t = threading.Timer(0.3, lambda: self.comp.leg_event(
+                GripperChanged(action.leg_index, GripperState.EMPTY, "closed on nothing: stopped 0.2 deg from closed")))
+            t.daemon = True
+            self._timers.append(t)
+            t.start()
         token = getattr(action, "token", None)
         if token is None:
             return
@@ -162,7 +177,8 @@ def test_mavsdk_gripper_plugin_drives_the_leg_grippers_and_guards_walking(vehicl
     fc, executor, comp, port = vehicle
 
     async def body(system, mg):
-        await GripperAsync(system).grab(3)
+        with pytest.raises(GripperError):       # the servo shows it closed on nothing: FAILED
+            await GripperAsync(system).grab(3)
         with pytest.raises(CommandDenied) as closed:
             await mg.walk(0.5)
         await mg.gripper(3, grab=False)
