@@ -29,7 +29,7 @@ Step kinds (TOML ``[[step]]`` tables, ``kind = "..."`` plus the keys shown)::
                   NED (the FC's frame: where the robot started; its ground at the height of
                   that origin), height_m tall, kg heavy: fly
                   beside it if farther than PICK_WALK_MAX_M (arm, takeoff, fly, land), walk the
-                  last centimetres until it is at the leg's grasp point, grasp it (LIMB_MOVE
+                  last centimetres (WALK, body frame) until it is at the leg's grasp point, grasp it (LIMB_MOVE
                   with its kg: done once the gripper's servo shows it holds)
     goto          north_m east_m up_m=0 gait="trot"   a ground point (local NED), up_m higher
                   than where the robot stands: walk there (WALK_TO) or hop-fly (arm, takeoff,
@@ -344,6 +344,7 @@ PICK_WALK_MAX_M = 1.5           # an object nearer than this: walk to it, else f
 PICK_PLACE_M = 0.03             # how near the grasp point the object must be before the grasp
 PICK_PLACE_TRIES = 4
 PICK_ALTITUDE_M = 2.0
+PICK_GEAR_WAIT_S = 20.0         # after the landing, for the landing gear's "landed ..." report
 
 
 def grasp_point_body(leg: int) -> tuple[float, float]:
@@ -469,19 +470,29 @@ class MissionContext:
         far = math.dist(here, spot)
         if far > PICK_WALK_MAX_M:
             self.log(f"        the object is {far:.1f} m away (over {PICK_WALK_MAX_M} m): fly beside it", flush=True)
+            seen = len(self.mg.texts)
             for step in (Step("arm"), Step("takeoff", {"altitude_m": PICK_ALTITUDE_M}),
                          Step("fly", {"north_m": spot[0] - here[0], "east_m": spot[1] - here[1]}), Step("land")):
                 await self.run_step(step)
+
+            async def gear_done():
+                return any(t.startswith("landed") for t in self.mg.texts[seen:])
+            # the FC disarms before the landing gear has levelled and stood: measure after it
+            if not await wait_for(gear_done, PICK_GEAR_WAIT_S):
+                raise MissionError(f"the landing gear did not say how it landed within {PICK_GEAR_WAIT_S:g} s")
         for _ in range(PICK_PLACE_TRIES):
             here, yaw = await still_pose(self.telemetry)
             x, y = in_body(object_ne, here, yaw)
             off = math.hypot(x - grasp_xy[0], y - grasp_xy[1])
             if off <= PICK_PLACE_M:
                 break
-            goal = stand_at(object_ne, yaw, grasp_xy)
+            # walk the offset in the body frame (a WALK, not a WALK_TO: the companion's ground
+            # estimate may sit a few cm off the FC's position this is measured by)
+            dx, dy = x - grasp_xy[0], y - grasp_xy[1]
+            direction = math.degrees(math.atan2(dy, dx))
             self.log(f"        the object is {off * 100:.1f} cm from leg {leg}'s grasp point: walk "
-                     f"({goal[0] - here[0]:+.3f}, {goal[1] - here[1]:+.3f}) m north, east", flush=True)
-            await self.mg.walk_to(goal[0], goal[1], accept_m=PICK_PLACE_M / 2)
+                     f"{off * 100:.1f} cm at {direction:.0f} deg (body)", flush=True)
+            await self.mg.walk(off, direction, "trot")
         else:
             raise MissionError(f"could not bring the object within {PICK_PLACE_M * 100:.0f} cm of leg {leg}'s "
                                f"grasp point ({off * 100:.1f} cm off after {PICK_PLACE_TRIES} walks)")

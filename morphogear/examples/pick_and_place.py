@@ -14,8 +14,8 @@ The steps:
    beside the body, ``morphogear.mission.grasp_point_body``); farther than
    ``morphogear.mission.PICK_WALK_MAX_M``: take off, fly there and land (the landing gear
    pre-shapes the legs and levels the body); nearer: walk;
-2. walk the last centimetres (WALK_TO) until the object is within ``PICK_PLACE_M`` of the grasp
-   point, by the FC's position and heading averaged over a second;
+2. walk the last centimetres (a body-frame WALK) until the object is within ``PICK_PLACE_M`` of
+   the grasp point, by the FC's position and heading averaged over a second;
 3. grasp (LIMB_MOVE with the object's declared mass: ``MorphoGearClient.grasp_object``): the
    leg comes down on the object from above and closes; the command ends only once the gripper's
    servo shows it holds (steps 1-3 are the mission step ``pick``: ``MissionContext.pick``);
