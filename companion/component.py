@@ -96,21 +96,6 @@ WANTED_BROADCASTS = frozenset({
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_PARAM_VALUE}) | EXTERNAL_POSE_IDS
 
 
-def judge_grippers(closed: tuple[bool, ...], feedback_fresh: bool) -> tuple[GripperState, ...]:
-    """What each gripper is doing, from what the supervisor side knows: the command it last
-    gave each one (``closed``) and whether the servos answer (``feedback_fresh``).
-
-    Until grasp detection judges them from the gripper servos' position and load, a gripper
-    told to close is CLOSING (closed or closing, not judged: the supervisor does not know whether
-    it holds anything), one told to open is OPEN, and every one is UNKNOWN while the servos give
-    no fresh feedback. The component calls it through ``CompanionComponent.judge_grippers``; grasp
-    detection replaces this function.
-    """
-    if not feedback_fresh:
-        return tuple(GripperState.UNKNOWN for _ in closed)
-    return tuple(GripperState.CLOSING if c else GripperState.OPEN for c in closed)
-
-
 def _command_name(command: int, params: tuple[float, ...] = ()) -> str:
     if command == 400:
         return "ARM" if params and params[0] == 1.0 else "DISARM"
@@ -207,7 +192,6 @@ class CompanionComponent:
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.dialect = dialect.module()           # MORPHOGEAR_STATUS's encoder
         self.wanted_ids: frozenset[int] = WANTED_BROADCASTS
-        self.judge_grippers = judge_grippers
         self.deprecated_uses: dict[int, int] = {}   # deprecated command id -> how often it came
         self.status_sent = 0
         self._fc_proxy = mavlink.MAVLink(None, srcSystem=self.fc.fc_sysid, srcComponent=self.fc.fc_compid)
@@ -698,7 +682,8 @@ class CompanionComponent:
     def status(self) -> P.CompanionStatus:
         """What MORPHOGEAR_STATUS says now (router thread): the supervisor's state and faults,
         the gait engine's latest tick, the measured joints and grippers while fresh, the servos'
-        latest loads, the grippers as :attr:`judge_grippers` judges them, the ground estimate."""
+        latest loads, the grippers as the leg loop judges them (UNKNOWN without fresh feedback), the
+        ground estimate."""
         self._take_progress()
         st = self.supervisor.status
         body = self.executor
@@ -734,7 +719,7 @@ class CompanionComponent:
             walked_m=self.walked_m, command=active[0].command if active else 0,
             progress_pct=active[0].progress if active else 0,
             joints_rad=joints, joint_loads=tuple(tuple(r) for r in loads), grippers_rad=grippers_rad,
-            grippers=tuple(self.judge_grippers(st.grippers_closed, fb is not None)),
+            grippers=tuple(st.grippers) if fb is not None else (GripperState.UNKNOWN,) * len(st.grippers),
             feet_in_contact=contacts, feet_loaded=tuple(knee_loaded), ground=pose, external_pose_fresh=fresh)
 
     def _send_status(self) -> None:

@@ -11,9 +11,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from companion.component import WANTED_BROADCASTS, judge_grippers
+from companion.component import WANTED_BROADCASTS
 from companion.servo.interfaces import JointFeedback, ServoHealth
-from companion.supervisor import StartGait
+from companion.supervisor import GripperChanged, SetGripper, StartGait
 from foundation import dialect
 from foundation import protocol as P
 from foundation.params import load_robot
@@ -86,6 +86,8 @@ def test_the_status_carries_the_leg_loops_side_and_the_supervisors(rig):
     comp.executor = body
     comp.ground_pose = lambda: (P.GroundPose(2.0, -1.0, 0.5, 0.03), None)
     comp.calibration_pose_check = lambda: None
+    for leg in range(4):              # the leg loop's first judgement of each gripper
+        comp.leg_event(GripperChanged(leg, GripperState.OPEN, "open"))
     st = _status(script)
     while st.motion is None:                  # one sent before the fake body was in place
         st = _status(script)
@@ -102,8 +104,10 @@ def test_the_status_carries_the_leg_loops_side_and_the_supervisors(rig):
     assert st.ground == P.GroundPose(pytest.approx(2.0), pytest.approx(-1.0), pytest.approx(0.5),
                                      pytest.approx(0.03))
     assert st.external_pose_fresh
-    # a running command and a closed gripper show; stale feedback is NaN, not the last angles
+    # a gripper the leg loop judges holding shows so; stale feedback is NaN, not the last angles
     script.command(P.CMD_DO_GRIPPER, 2, 1)
+    assert wait_until(lambda: body.of(SetGripper) == [SetGripper(1, True)])
+    comp.leg_event(GripperChanged(1, GripperState.HOLDING, "holding: stopped 12.0 deg short of closed"))
     script.ack(P.CMD_DO_GRIPPER, MavResult.ACCEPTED)
     body.feedback = None
     comp.calibration_pose_check = lambda: "no fresh external pose"
@@ -116,13 +120,7 @@ def test_the_status_carries_the_leg_loops_side_and_the_supervisors(rig):
     st = _status(script)
     while st.grippers[0] == GripperState.UNKNOWN:
         st = _status(script)
-    assert st.grippers == (GripperState.OPEN, GripperState.CLOSING, GripperState.OPEN, GripperState.OPEN)
-
-
-def test_the_grippers_judged_from_commands_until_grasp_detection_does():
-    assert judge_grippers((False, True, False, True), True) == (
-        GripperState.OPEN, GripperState.CLOSING, GripperState.OPEN, GripperState.CLOSING)
-    assert judge_grippers((False, True, False, True), False) == (GripperState.UNKNOWN,) * 4
+    assert st.grippers == (GripperState.OPEN, GripperState.HOLDING, GripperState.OPEN, GripperState.OPEN)
 
 
 def test_named_values_are_an_option_the_status_is_not(rig):
