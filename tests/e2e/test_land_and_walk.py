@@ -136,7 +136,9 @@ def test_the_missions_mcap_holds_the_flight_the_walks_and_the_gripper(mission_ru
     channels, msgs = read_mcap(out / "logs" / "session.mcap")
     assert set(channels) == set(fv.TOPICS)
     states = [m["state"] for _, m in msgs[fv.TOPIC_STATUS]]
-    assert {"ON_GROUND", "ARMING", "IN_FLIGHT", "LANDING", "WALKING", "GRASPING"} <= set(states), sorted(set(states))
+    # ARMING may last less than one of the view's 20 Hz samples, or be skipped (the FC's armed and
+    # in-air states can arrive in one telemetry update): the states that last are all there
+    assert {"ON_GROUND", "IN_FLIGHT", "LANDING", "WALKING", "GRASPING"} <= set(states), sorted(set(states))
     assert any(m["grippers"][0] == "CLOSING" for _, m in msgs[fv.TOPIC_STATUS])
     body_z = [t.translation.z for _, m in msgs[fv.TOPIC_TF] for t in m.transforms if t.child_frame_id == "body"]
     assert min(body_z) < -2.5 and abs(body_z[-1]) < 0.5, (min(body_z), body_z[-1])
