@@ -114,6 +114,9 @@ class StartFailed:
 
 @dataclass(frozen=True)
 class LoopCounters:
+    """The leg loop's counters since its start, as each tick reports them (the supervisor side
+    keeps the latest as ``BodyProxy.stats``; ``morphogear companion`` prints them)."""
+
     ticks: int = 0
     deadline_misses: int = 0
     servo_errors: int = 0

@@ -26,7 +26,6 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from companion.leg_loop.body import BodyError
 from companion.supervisor import (
@@ -52,28 +51,6 @@ NV_GRIPPER = "mg_grip"          # + leg number: the gripper's GripperState, a NA
 # the measured joints are given out only this fresh (s): a read that failed leaves no old angles
 # standing in for new ones (positions come every other tick, 10 ms; a few lost reads are fine)
 FEEDBACK_MAX_AGE_S = 0.1
-
-
-@dataclass
-class LoopStats:
-    """The leg loop's counters as its last tick reported them (``morphogear companion`` prints them)."""
-
-    ticks: int = 0
-    deadline_misses: int = 0
-    servo_errors: int = 0
-    trims: int = 0
-    trims_saturated: int = 0
-    trims_refused: int = 0
-    corrections: int = 0
-    corrections_refused: int = 0
-    bus_retries: int = 0
-    bus_reads_missed: int = 0       # split reads whose replies were late or corrupt (asked again next tick)
-    lateness_p99_ms: float = 0.0
-    lateness_max_ms: float = 0.0
-    lateness_samples: int = 0
-    duration_p50_ms: float = 0.0
-    duration_p99_ms: float = 0.0
-    duration_max_ms: float = 0.0
 
 
 class EngineView:
@@ -141,7 +118,7 @@ class BodyProxy:
         self.walk_line = None           # the running WALK_TO leg's line, from its StartGait
         self._feedback = None
         self.routine_clock: tuple[int, float] | None = None
-        self.stats = LoopStats()
+        self.stats = M.LoopCounters()      # the leg loop's counters as its last tick reported them
         self.health: dict = {}          # servo id -> its latest ServoHealth (voltage, temperature, load)
         self.startup_note = ""
         self.startup_offset_m = 0.0
@@ -305,7 +282,7 @@ class BodyProxy:
             if msg.feedback is not None:
                 self._feedback = msg.feedback
             self.routine_clock = msg.routine_clock
-            self.stats = LoopStats(**msg.counters.__dict__)
+            self.stats = msg.counters
             for h in msg.health:
                 self.health[h.servo_id] = h
             for sample in msg.joint_samples:
