@@ -18,7 +18,8 @@ import math
 
 import numpy as np
 
-from foundation.params import load_gait, load_grasp, load_robot
+from foundation.grasp_params import load_grasp
+from foundation.params import load_gait, load_robot
 from mav_sim_stub.physics import MujocoVehicle, StartPose
 from mav_sim_stub.physics.scene import Scene, load_scene
 from modes.grasp.detect import GripperJudge

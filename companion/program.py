@@ -40,17 +40,14 @@ from companion.router import Router
 from companion.supervisor import Supervisor, SupervisorConfig
 from foundation.assist_params import AssistParams, load_assist
 from foundation.estimator_params import EstimatorParams, load_estimator
+from foundation.grasp_params import GraspParams, LandingParams, load_grasp, load_landing
 from foundation.params import (
     Calibration,
     GaitParams,
-    GraspParams,
-    LandingParams,
     RobotParams,
     apply_calibration,
     load_calibration,
     load_gait,
-    load_grasp,
-    load_landing,
     load_robot,
 )
 

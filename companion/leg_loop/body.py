@@ -75,14 +75,8 @@ from companion.supervisor import (
 )
 from foundation import rt
 from foundation.errors import MorphoGearError
-from foundation.params import (
-    GaitParams,
-    GraspParams,
-    LandingParams,
-    RobotParams,
-    load_grasp,
-    load_landing,
-)
+from foundation.grasp_params import GraspParams, LandingParams, load_grasp, load_landing
+from foundation.params import GaitParams, RobotParams
 from foundation.protocol import GripperState
 from modes.grasp.detect import GripperChange, GripperJudge
 from modes.grasp.reach import foot_for_grasp, limb_shift_m

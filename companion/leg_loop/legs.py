@@ -28,7 +28,8 @@ from pathlib import Path
 
 from companion.leg_loop.body import Body
 from foundation import rt
-from foundation.params import GaitParams, GraspParams, LandingParams, RobotParams
+from foundation.grasp_params import GraspParams, LandingParams
+from foundation.params import GaitParams, RobotParams
 
 from . import messages as M
 from .channel import PipeEnd, local_pair

@@ -24,10 +24,10 @@ from foundation.params import (
     Calibration,
     GaitParams,
     RobotParams,
-    SimRobotParams,
     apply_calibration,
     default_params_dir,
 )
+from foundation.sim_robot_params import SimRobotParams
 
 from .config import MOCAP_HZ, MOCAP_TO_COMPANION_HZ, ExperimentConfig, experiment_gait_params
 

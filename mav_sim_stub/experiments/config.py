@@ -38,17 +38,15 @@ from foundation import protocol as P
 from foundation.errors import MorphoGearError
 from foundation.params import (
     LEG_JOINTS,
-    SIM_ROBOT_FILE,
     GaitParams,
     ParamsError,
     RobotParams,
-    SimRobotParams,
     default_params_dir,
     load_gait,
     load_robot,
-    load_sim_robot,
     with_overrides,
 )
+from foundation.sim_robot_params import SIM_ROBOT_FILE, SimRobotParams, load_sim_robot
 from modes.walk.path import Polyline
 
 # Gait variants the experiment runs beside a gait: (variant, the gait whose seeds it shares).

@@ -44,7 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
-from foundation.params import SimRobotParams, load_gait
+from foundation.params import load_gait
+from foundation.sim_robot_params import SimRobotParams
 
 from .config import (
     PAPER,

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from foundation.params import GraspDetect
+from foundation.grasp_params import GraspDetect
 from foundation.protocol import GripperState
 
 
@@ -212,7 +212,7 @@ class GripperJudge:
         self._hold_at = pos
         self._held_t = t_s
         self._low_since = None
-        # the squeeze is less than the shortfall that makes a hold (foundation.params.load_grasp
+        # the squeeze is less than the shortfall that makes a hold (foundation.grasp_params.load_grasp
         # checks it), so this goal lies between open and closed
         self.goal_rad = pos + self._sense * self.squeeze_rad
         return self._change(GripperState.HOLDING, reason)

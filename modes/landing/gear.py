@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from foundation.params import LandingParams
+from foundation.grasp_params import LandingParams
 
 INFO, NOTICE, WARNING = 6, 5, 4
 LEVEL_SETTLE_S = 0.4            # after a levelling move, before the attitude is read again
@@ -102,7 +102,7 @@ class LandingGear:
 
     Args:
         kin: the legs' kinematics (``modes.walk.kinematics.LegKinematics``: ``fk``, ``ik``).
-        params: ``foundation.params.load_landing()``.
+        params: ``foundation.grasp_params.load_landing()``.
         dt_s: the control period.
         max_speed_rad_s: (4, 3) the joint speeds a move may use.
         start_joints: (4, 3) the goals the legs have as the landing begins.

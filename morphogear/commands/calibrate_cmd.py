@@ -107,7 +107,7 @@ def run(args) -> int:
             raise CalibrationError(f"{path} is a calibration of {current.source!r}, not {source!r}; "
                                    "pass --from-zero to start again for this robot")
 
-    from foundation.params import load_sim_robot
+    from foundation.sim_robot_params import load_sim_robot
     from mav_sim_stub.experiments.calibration import hip_yaw_error_deg, run_calibration
 
     note(args, f"morphogear calibrate: {source}: the companion's CALIBRATE on the lockstep robot, starting from "

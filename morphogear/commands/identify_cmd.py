@@ -93,13 +93,8 @@ def run(args) -> int:
     import time
     from pathlib import Path
 
-    from foundation.params import (
-        SIM_ROBOT_FILE,
-        ParamsError,
-        check_params_writable,
-        load_sim_robot,
-        sim_robot_toml,
-    )
+    from foundation.params import ParamsError, check_params_writable
+    from foundation.sim_robot_params import SIM_ROBOT_FILE, load_sim_robot, sim_robot_toml
     from mav_sim_stub.experiments import ExperimentError
     from mav_sim_stub.experiments.identify import (
         IdentifyConfig,

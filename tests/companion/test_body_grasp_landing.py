@@ -10,7 +10,7 @@ import pytest
 from companion.leg_loop.body import Body
 from companion.servo.driver import DynamixelBus
 from companion.supervisor import GRASP_MISSED, MoveLimb, MoveToPose, Pose, SetGripper
-from foundation.params import load_landing
+from foundation.grasp_params import load_landing
 from foundation.protocol import GripperState as G
 from mav_sim_stub.dynamixel.emulator import DynamixelBusEmulator
 

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from foundation.params import ParamsError, default_params_dir, load_grasp, load_landing, load_robot
+from foundation.grasp_params import load_grasp, load_landing
+from foundation.params import ParamsError, default_params_dir, load_robot
 
 
 @pytest.fixture

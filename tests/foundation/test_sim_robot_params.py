@@ -7,14 +7,8 @@ import math
 
 import pytest
 
-from foundation.params import (
-    ParamsError,
-    bundled_params_dir,
-    gait_with_overrides,
-    load_gait,
-    load_sim_robot,
-    sim_robot_toml,
-)
+from foundation.params import ParamsError, bundled_params_dir, gait_with_overrides, load_gait
+from foundation.sim_robot_params import load_sim_robot, sim_robot_toml
 
 BUNDLED = bundled_params_dir() / "sim_robot.toml"
 

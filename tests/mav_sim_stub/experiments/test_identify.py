@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-from foundation.params import load_sim_robot
+from foundation.sim_robot_params import load_sim_robot
 from mav_sim_stub.experiments import PAPER, ExperimentConfig, ExperimentError
 from mav_sim_stub.experiments.identify import (
     FRICTION_HALF_WIDTH,

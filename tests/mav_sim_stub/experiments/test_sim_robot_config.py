@@ -10,7 +10,8 @@ import shutil
 
 import pytest
 
-from foundation.params import bundled_params_dir, load_sim_robot
+from foundation.params import bundled_params_dir
+from foundation.sim_robot_params import load_sim_robot
 from mav_sim_stub.experiments import ExperimentConfig, ExperimentError
 from mav_sim_stub.experiments.config import sim_robot_fields
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from foundation.params import load_sim_robot
+from foundation.sim_robot_params import load_sim_robot
 from mav_sim_stub.experiments import ExperimentConfig, run_comparison, run_experiment, run_trial
 
 

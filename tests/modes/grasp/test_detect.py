@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from foundation.params import load_grasp
+from foundation.grasp_params import load_grasp
 from foundation.protocol import GripperState as G
 from modes.grasp.detect import GripperJudge
 

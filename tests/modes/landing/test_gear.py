@@ -12,7 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from foundation.params import load_gait, load_landing
+from foundation.grasp_params import load_landing
+from foundation.params import load_gait
 from modes.landing.gear import LandingGear, tilt_of
 from modes.walk.engine import GaitEngine
 
