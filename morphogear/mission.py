@@ -22,7 +22,19 @@ Step kinds (TOML ``[[step]]`` tables, ``kind = "..."`` plus the keys shown)::
     walk_path     waypoints=[[1, 0], [1, 1]] gait="trot" accept_m=0.05   (m north/east of where
                   the robot stands as the step starts, by the companion's ground estimate;
                   one WALK_TO each, so the corners stay on the path)
-    limb          leg=1 x_m y_m z_m        limb_return  leg=1       grasp / release  leg=1
+    limb          leg=1 x_m y_m z_m        limb_return  leg=1       release  leg=1
+    grasp         leg=1 must_hold=true     (the step fails if the gripper's servo shows it closed
+                  on nothing; must_hold=false: closing is enough)
+    pick          leg=1 north_m east_m height_m kg   an object standing at (north, east) m, local
+                  NED (the FC's frame: where the robot started; its ground at the height of
+                  that origin), height_m tall, kg heavy: fly
+                  beside it if farther than PICK_WALK_MAX_M (arm, takeoff, fly, land), walk the
+                  last centimetres (WALK, body frame) until it is at the leg's grasp point, grasp it (LIMB_MOVE
+                  with its kg: done once the gripper's servo shows it holds)
+    goto          north_m east_m up_m=0 gait="trot"   a ground point (local NED), up_m higher
+                  than where the robot stands: walk there (WALK_TO) or hop-fly (arm, takeoff,
+                  fly, land), by morphogear.client.choose_goto (fly when more than 0.4 m
+                  higher, else the cheaper by the FC's battery model); says which and why
     prepare_takeoff                        disarm                   sleep    seconds=1
 """
 
@@ -76,8 +88,13 @@ STEP_SCHEMA: dict[str, dict[str, tuple[type, bool, float | None, float | None]]]
     "limb": {"leg": (int, True, 1, 4), "x_m": (float, True, -1.0, 1.0), "y_m": (float, True, -1.0, 1.0),
              "z_m": (float, True, -1.0, 1.0)},
     "limb_return": {"leg": (int, True, 1, 4)},
-    "grasp": {"leg": (int, True, 1, 4)},
+    "grasp": {"leg": (int, True, 1, 4), "must_hold": (bool, False, None, None)},
     "release": {"leg": (int, True, 1, 4)},
+    "pick": {"leg": (int, True, 1, 4), "north_m": (float, True, -1000.0, 1000.0),
+             "east_m": (float, True, -1000.0, 1000.0), "height_m": (float, True, 0.005, 0.3),
+             "kg": (float, True, 0.001, 20.0)},
+    "goto": {"north_m": (float, True, -1000.0, 1000.0), "east_m": (float, True, -1000.0, 1000.0),
+             "up_m": (float, False, -20.0, 20.0), "gait": (str, False, None, None)},
     "prepare_takeoff": {},
     "sleep": {"seconds": (float, True, 0.0, 600.0)},
 }
@@ -113,6 +130,9 @@ def check_step(step: Step, where: str = "") -> Step:
                     raise MissionError(f"{at}{step.kind}.{key}[{j}]: {pt} is outside [{lo}, {hi}] m")
                 pts.append((float(pt[0]), float(pt[1])))
             v = pts
+        elif typ is bool:
+            if not isinstance(v, bool):
+                raise MissionError(f"{at}{step.kind}.{key}: expected true or false, got {v!r}")
         elif typ is str:
             if not isinstance(v, str):
                 raise MissionError(f"{at}{step.kind}.{key}: expected a string, got {v!r}")
@@ -317,6 +337,55 @@ async def command_until(what: str, call, done, telemetry, *, tries: int = COMMAN
     raise MissionError(f"{what}: not in effect after {tries} tries ({last}); vehicle {await flight_state(telemetry)}")
 
 
+# ---- picking an object up -------------------------------------------------------------------
+
+PICK_REACH_M = 0.509            # a leg's grasp point: this far out on its mount line (0.36, 0.36 for leg 1)
+PICK_WALK_MAX_M = 1.5           # an object nearer than this: walk to it, else fly beside it
+PICK_PLACE_M = 0.03             # how near the grasp point the object must be before the grasp
+PICK_PLACE_TRIES = 4
+PICK_ALTITUDE_M = 2.0
+PICK_GEAR_WAIT_S = 20.0         # after the landing, for the landing gear's "landed ..." report
+
+
+def grasp_point_body(leg: int) -> tuple[float, float]:
+    """Leg 1..4's grasp point beside the body (x forward, y right, m): on its mount line
+    (robot.toml's mount angles), PICK_REACH_M out."""
+    from foundation.params import load_robot
+
+    a = load_robot().legs[leg - 1].mount_angle_rad
+    return PICK_REACH_M * math.cos(a), PICK_REACH_M * math.sin(a)
+
+
+def stand_at(object_ne, yaw_rad: float, grasp_xy) -> tuple[float, float]:
+    """Where the body must stand (NE, m) for a ground point at ``object_ne`` to be at the body
+    frame point ``grasp_xy`` (x forward, y right) with the body heading ``yaw_rad``."""
+    x, y = grasp_xy
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return object_ne[0] - (c * x - s * y), object_ne[1] - (s * x + c * y)
+
+
+def in_body(point_ne, body_ne, yaw_rad: float) -> tuple[float, float]:
+    """A ground point (NE, m) in the body frame (x forward, y right) of a body at ``body_ne``."""
+    dn, de = point_ne[0] - body_ne[0], point_ne[1] - body_ne[1]
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return c * dn + s * de, -s * dn + c * de
+
+
+async def still_pose(telemetry, seconds: float = 1.0) -> tuple[tuple[float, float], float]:
+    """The FC's position (NE, m) and heading (rad), averaged over ``seconds`` (its noise)."""
+    ns, es, ss, cs = [], [], [], []
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end or len(ns) < 5:
+        pv = await telemetry.position_velocity_ned()
+        hdg = math.radians((await telemetry.heading()).heading_deg)
+        ns.append(pv.position.north_m)
+        es.append(pv.position.east_m)
+        ss.append(math.sin(hdg))
+        cs.append(math.cos(hdg))
+        await asyncio.sleep(0.05)
+    return (sum(ns) / len(ns), sum(es) / len(es)), math.atan2(sum(ss), sum(cs))
+
+
 class MissionContext:
     """MAVSDK plugins and the companion client for one connected system."""
 
@@ -386,6 +455,104 @@ class MissionContext:
             dist, _, speed = await offset()
             raise MissionError(f"did not arrive {north_m} m north, {east_m} m east within {FLY_TIMEOUT_S:g} s: "
                                f"{dist:.2f} m off at {speed:.2f} m/s")
+
+    async def pick(self, leg: int, object_ne, height_m: float, kg: float) -> None:
+        """Go beside the object standing at ``object_ne`` (local NED, m) and grasp it with leg
+        1..4 (the ``pick`` step; see the module doc).
+
+        Raises:
+            MissionError: the object could not be brought within PICK_PLACE_M of the grasp point.
+            CompanionCommandError: the grasp refused or closed on nothing (its reason).
+        """
+        grasp_xy = grasp_point_body(leg)
+        here, yaw = await still_pose(self.telemetry)
+        spot = stand_at(object_ne, yaw, grasp_xy)
+        far = math.dist(here, spot)
+        if far > PICK_WALK_MAX_M:
+            self.log(f"        the object is {far:.1f} m away (over {PICK_WALK_MAX_M} m): fly beside it", flush=True)
+            seen = len(self.mg.texts)
+            for step in (Step("arm"), Step("takeoff", {"altitude_m": PICK_ALTITUDE_M}),
+                         Step("fly", {"north_m": spot[0] - here[0], "east_m": spot[1] - here[1]}), Step("land")):
+                await self.run_step(step)
+
+            async def gear_done():
+                return any(t.startswith("landed") for t in self.mg.texts[seen:])
+            # the FC disarms before the landing gear has levelled and stood: measure after it
+            if not await wait_for(gear_done, PICK_GEAR_WAIT_S):
+                raise MissionError(f"the landing gear did not say how it landed within {PICK_GEAR_WAIT_S:g} s")
+        for _ in range(PICK_PLACE_TRIES):
+            here, yaw = await still_pose(self.telemetry)
+            x, y = in_body(object_ne, here, yaw)
+            off = math.hypot(x - grasp_xy[0], y - grasp_xy[1])
+            if off <= PICK_PLACE_M:
+                break
+            # walk the offset in the body frame (a WALK, not a WALK_TO: the companion's ground
+            # estimate may sit a few cm off the FC's position this is measured by)
+            dx, dy = x - grasp_xy[0], y - grasp_xy[1]
+            direction = math.degrees(math.atan2(dy, dx))
+            self.log(f"        the object is {off * 100:.1f} cm from leg {leg}'s grasp point: walk "
+                     f"{off * 100:.1f} cm at {direction:.0f} deg (body)", flush=True)
+            await self.mg.walk(off, direction, "trot")
+        else:
+            raise MissionError(f"could not bring the object within {PICK_PLACE_M * 100:.0f} cm of leg {leg}'s "
+                               f"grasp point ({off * 100:.1f} cm off after {PICK_PLACE_TRIES} walks)")
+        # the ground under the object is taken to be at the height of the FC's local origin
+        # (where the robot started): the body stands -down above it (FRD: the ground at +that)
+        downs = []
+        for _ in range(10):                     # averaged over half a second: the FC's noise
+            downs.append((await self.ned())[2])
+            await asyncio.sleep(0.05)
+        top = (x, y, -sum(downs) / len(downs) - height_m)
+        self.log(f"        grasp the {kg:g} kg object with leg {leg} at ({top[0]:.3f}, {top[1]:.3f}, "
+                 f"{top[2]:.3f}) m body", flush=True)
+        await self.mg.grasp_object(leg, *top, mass_kg=kg)
+
+    async def goto_costs(self, gait: str):
+        """What walking with ``gait`` and a hop flight cost, from the FC's params (its battery
+        model's currents, its speeds) and gait.toml.
+
+        Raises:
+            MissionError: the FC has no such param (a real ArduCopter has no battery model).
+        """
+        from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
+
+        from foundation.params import load_gait
+        from morphogear.client import GotoCosts
+
+        param = ParamAsync(self.system)
+        values = {}
+        for name in ("SIM_BATT_HOVER_A", "SIM_BATT_IDLE_A", "WPNAV_SPEED", "WPNAV_SPEED_UP", "LAND_SPEED"):
+            try:
+                values[name] = float(await param.get_param_float(name))
+            except ParamError as exc:
+                raise MissionError(f"goto: the FC has no {name} ({exc}): no battery model to weigh walking "
+                                   "against flying") from None
+        g = load_gait()
+        spec = getattr(g, "canter" if gait == "canter_assisted" else gait)
+        return GotoCosts(walk_speed_m_s=g.common.step_length_m / spec.cycle_s, walk_extra_s=2 * g.common.transition_s,
+                         walk_current_a=values["SIM_BATT_IDLE_A"], hover_current_a=values["SIM_BATT_HOVER_A"],
+                         climb_m_s=values["WPNAV_SPEED_UP"] / 100.0, cruise_m_s=values["WPNAV_SPEED"] / 100.0,
+                         descent_m_s=values["LAND_SPEED"] / 100.0)
+
+    async def goto(self, north_m: float, east_m: float, up_m: float = 0.0, gait: str = "trot"):
+        """Walk or hop-fly to (north, east) m local NED, ``up_m`` higher (the ``goto`` step):
+        chooses by :func:`morphogear.client.choose_goto`, says which and why, runs it; returns
+        the :class:`morphogear.client.GotoChoice`."""
+        from morphogear.client import GotoCosts, choose_goto
+
+        here = await self.ned()
+        dn, de = north_m - here[0], east_m - here[1]
+        choice = choose_goto(math.hypot(dn, de), up_m, await self.goto_costs(gait))
+        self.log(f"        goto ({north_m:g}, {east_m:g}) m, {math.hypot(dn, de):.2f} m away, {up_m:+.2f} m: "
+                 f"{choice.mode}, {choice.why}", flush=True)
+        if choice.mode == "walk":
+            await self.mg.walk_to(north_m, east_m, gait)
+        else:
+            hop = GotoCosts.__dataclass_fields__["hop_altitude_m"].default + max(up_m, 0.0)
+            for step in (Step("arm"), Step("takeoff", {"altitude_m": hop}),
+                         Step("fly", {"north_m": dn, "east_m": de}), Step("land")):
+                await self.run_step(step)
+        return choice
 
     async def run_step(self, step: Step) -> None:
         from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
@@ -458,11 +625,25 @@ class MissionContext:
         elif k == "limb_return":
             await self.mg.limb_return(a["leg"])
         elif k == "grasp":
-            await self.gripper.grab(a["leg"])
-            await asyncio.sleep(1.0)      # the fingers close (the ack comes at once)
+            from mavsdk.asyncio.plugins.gripper import GripperError
+
+            # the companion acks the grab with what the servo shows: ACCEPTED holding, FAILED
+            # closed on nothing (its STATUSTEXT says how far from closed the servo stopped)
+            try:
+                await self.gripper.grab(a["leg"])
+                self.log(f"        gripper {a['leg']} holds", flush=True)
+            except GripperError as exc:
+                if a.get("must_hold", True):
+                    raise MissionError(f"gripper {a['leg']} does not hold: {exc}") from None
+                self.log(f"        gripper {a['leg']} closed, holding nothing ({exc}; must_hold = false)",
+                         flush=True)
         elif k == "release":
             await self.gripper.release(a["leg"])
             await asyncio.sleep(1.0)
+        elif k == "goto":
+            await self.goto(a["north_m"], a["east_m"], a.get("up_m", 0.0), a.get("gait", "trot"))
+        elif k == "pick":
+            await self.pick(a["leg"], (a["north_m"], a["east_m"]), a["height_m"], a["kg"])
         elif k == "prepare_takeoff":
             await self.mg.prepare_takeoff()
         elif k == "sleep":

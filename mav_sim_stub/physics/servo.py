@@ -23,7 +23,7 @@ cannot see or correct it.
 
 The experiments take these magnitudes, the servos' stiffness (:data:`SATURATION_ERROR_RAD`)
 and damping (:data:`DAMPING_RATIO`) and the frame's mass split from ``params_data/sim_robot.toml``
-(``foundation.params.load_sim_robot``), which ``morphogear identify`` fits to the paper's tables
+(``foundation.sim_robot_params.load_sim_robot``), which ``morphogear identify`` fits to the paper's tables
 (docs/identification.md); the constants here are the nominal values the file started from.
 
 Magnitudes (nominal; docs/physics.md):
@@ -104,6 +104,42 @@ def servo_gains(robot: RobotParams, errors: JointErrors | None = None) -> ServoG
     for a in (*legs, *grip):
         a.setflags(write=False)
     return ServoGains(*legs, *grip)
+
+
+@dataclass(frozen=True)
+class FingerGains:
+    """One finger's share of a gripper servo, (4,) arrays (leg order), in finger units.
+
+    The servo drives both fingers through a linkage of ``ratio`` finger radians per servo
+    radian (``RobotParams.gripper.finger_ratio``). Power through the linkage is conserved, so a
+    servo torque ``T`` at servo speed ``w`` is two fingers of torque ``T / (2 ratio)`` at speed
+    ``ratio w``: each finger's stall torque is ``stall / (2 ratio)``, and its stiffness, damping,
+    back-EMF and reflected inertia are the servo's over ``2 ratio^2``. The servo's present load
+    is then ``ratio * (finger_a + finger_b) / stall`` of its own stall torque.
+    """
+
+    ratio: float
+    kp_nm_rad: np.ndarray
+    kv_nm_s_rad: np.ndarray
+    stall_nm: np.ndarray
+    back_emf_nm_s_rad: np.ndarray
+    armature_kg_m2: np.ndarray
+
+
+def finger_gains(gains: ServoGains, ratio: float) -> FingerGains:
+    """Each finger's actuator constants from the gripper servo's (see :class:`FingerGains`).
+
+    Raises:
+        ValueError: a ratio that is not positive and finite.
+    """
+    if not (math.isfinite(ratio) and ratio > 0):
+        raise ValueError(f"finger linkage ratio must be positive, got {ratio!r}")
+    s = 1.0 / (2.0 * ratio * ratio)
+    out = (gains.gripper_kp_nm_rad * s, gains.gripper_kv_nm_s_rad * s, gains.gripper_stall_nm / (2.0 * ratio),
+           gains.gripper_back_emf_nm_s_rad * s, gains.gripper_armature_kg_m2 * s)
+    for a in out:
+        a.setflags(write=False)
+    return FingerGains(ratio, *out)
 
 
 @dataclass(frozen=True)

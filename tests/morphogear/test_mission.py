@@ -28,6 +28,7 @@ def test_example_mission_loads():
     ('[[step]]\nkind = "walk"\ndistance_m = 1\ngait = "pace"\n', "'pace' is not one of trot"),
     ('[[step]]\nkind = "grasp"\nleg = 5\n', "grasp.leg: 5 is outside [1, 4]"),
     ('[[step]]\nkind = "grasp"\nleg = 1.5\n', "expected a whole number"),
+    ('[[step]]\nkind = "grasp"\nleg = 1\nmust_hold = 1\n', "grasp.must_hold: expected true or false"),
     ('[[step\nkind = "arm"\n', "line 2"),
     ('[[step]]\nkind = "walk_path"\nwaypoints = []\n', "walk_path.waypoints: expected a list of 1..50"),
     ('[[step]]\nkind = "walk_path"\nwaypoints = [[1, 0], [2]]\n', "walk_path.waypoints[1]: expected [north_m, east_m]"),
@@ -259,3 +260,75 @@ def test_a_refusal_with_a_passing_cause_is_tried_again_and_one_without_is_not():
     with pytest.raises(MissionError, match=r"takeoff refused \(FAILED"):
         asyncio.run(command_until("takeoff", take_off, flying, _Vehicle(), confirm_s=0.2, log=lambda *a, **k: None))
     assert state["sends"] == 1
+
+
+# ---- the pick step's geometry (pure) ----------------------------------------------------------
+
+def test_the_pick_and_place_mission_loads_and_its_pick_step_is_checked(tmp_path):
+    from morphogear.examples import example_path
+
+    steps = load_mission(example_path("pick_and_place.toml"))
+    pick = next(s for s in steps if s.kind == "pick")
+    assert pick.args == {"leg": 1, "north_m": 3.3, "east_m": 0.4, "height_m": 0.05, "kg": 0.3}
+    bad = tmp_path / "bad.toml"
+    bad.write_text('version = 1\n[[step]]\nkind = "pick"\nleg = 1\nnorth_m = 1\neast_m = 0\nheight_m = 0.05\n')
+    with pytest.raises(MissionError, match="pick: missing key 'kg'"):
+        load_mission(bad)
+
+
+def test_a_legs_grasp_point_lies_on_its_mount_line_and_stand_at_puts_the_object_there():
+    import math
+
+    from morphogear.mission import grasp_point_body, in_body, stand_at
+
+    assert grasp_point_body(1) == pytest.approx((0.36, 0.36), abs=1e-3)      # right front
+    assert grasp_point_body(3) == pytest.approx((-0.36, -0.36), abs=1e-3)    # left hind
+    obj = (3.3, 0.4)
+    for yaw in (0.0, math.radians(30.0), math.radians(-100.0)):
+        body = stand_at(obj, yaw, grasp_point_body(1))
+        assert in_body(obj, body, yaw) == pytest.approx(grasp_point_body(1), abs=1e-9)
+    # facing east, a point 1 m north of the body is 1 m to its left
+    assert in_body((1.0, 0.0), (0.0, 0.0), math.radians(90.0)) == pytest.approx((0.0, -1.0), abs=1e-9)
+
+
+# ---- goto: walk or fly (pure) -------------------------------------------------------------------
+
+def _costs(**over):
+    from morphogear.client import GotoCosts
+
+    # the FC stub's battery model and speeds (fc_defaults.parm), the trot (gait.toml)
+    base = dict(walk_speed_m_s=0.21 / 2.4, walk_extra_s=2.0, walk_current_a=1.0, hover_current_a=34.0,
+                climb_m_s=2.5, cruise_m_s=5.0, descent_m_s=0.5)
+    return GotoCosts(**(base | over))
+
+
+def test_goto_flies_to_a_point_more_than_0_4_m_higher_whatever_the_cost():
+    from morphogear.client import choose_goto
+
+    c = choose_goto(1.0, 0.5, _costs())
+    assert c.mode == "fly" and "0.50 m higher, over the 0.4 m" in c.why and c.walk_mah < c.fly_mah
+    assert choose_goto(1.0, 0.4, _costs()).mode == "walk"
+
+
+def test_goto_walks_or_flies_by_the_battery_models_charge():
+    from morphogear.client import choose_goto
+
+    near = choose_goto(5.0, 0.0, _costs())
+    assert near.mode == "walk" and "walking costs less" in near.why
+    assert near.walk_s == pytest.approx(5.0 / (0.21 / 2.4) + 2.0)
+    assert near.walk_mah == pytest.approx(1.0 * near.walk_s / 3.6)
+    # a hop: 2 m up at 2.5 m/s, the distance at 5 m/s, 2 m down at 0.5 m/s, 6 s more
+    assert near.fly_s == pytest.approx(2 / 2.5 + 5 / 5.0 + 2 / 0.5 + 6.0)
+    far = choose_goto(100.0, 0.0, _costs())
+    assert far.mode == "fly" and "flying costs less" in far.why and far.fly_mah < far.walk_mah
+    with pytest.raises(ValueError, match="distance"):
+        choose_goto(-1.0, 0.0, _costs())
+    with pytest.raises(ValueError, match="walk_speed_m_s"):
+        choose_goto(1.0, 0.0, _costs(walk_speed_m_s=0.0))
+
+
+def test_a_goto_step_is_checked():
+    step = check_step(Step("goto", {"north_m": 3.0, "east_m": 1, "up_m": 0.2}))
+    assert step.args == {"north_m": 3.0, "east_m": 1.0, "up_m": 0.2}
+    with pytest.raises(MissionError, match="goto: missing key 'east_m'"):
+        check_step(Step("goto", {"north_m": 3.0}))
