@@ -35,6 +35,11 @@ It
 Threading: everything here runs in the router's loop thread. The executor's callbacks
 (:meth:`motion_done`, :meth:`progress`, :meth:`servo_fault`, :meth:`feet_loaded`,
 :meth:`set_gait_status`, :meth:`set_joints`) are safe from any thread.
+
+Size: about 750 lines, because the command table (decode, guard, retry detection, acks and
+long-running progress) and the telemetry (MORPHOGEAR_STATUS, the named values, the heartbeat)
+are one MAVLink component's state; the decoding and bounds are :mod:`foundation.protocol`,
+the decisions :mod:`companion.supervisor`.
 """
 
 from __future__ import annotations

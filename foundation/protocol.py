@@ -65,9 +65,12 @@ companion answers it as 1/191, which MAVSDK accepts for a component-0 command.
 Motion commands (WALK, WALK_TO, STOP_AND_STAND, TURN, LIMB_MOVE, CALIBRATE) follow MAVLink's long-running command
 protocol: ``IN_PROGRESS`` acks with a progress percentage (at least every 0.5 s, which keeps
 MAVSDK waiting), then one final ``ACCEPTED`` (done), ``FAILED`` (aborted, with a STATUSTEXT
-reason) or ``CANCELLED`` (superseded or stopped). ROTOR_ASSIST and DO_GRIPPER are answered at
-once. Bad parameters get ``DENIED``, unknown ids ``UNSUPPORTED``; each refusal comes with a
+reason) or ``CANCELLED`` (superseded or stopped). ROTOR_ASSIST is answered at once, DO_GRIPPER
+when the gripper's servo shows the result (holding, or closed on nothing). Bad parameters get ``DENIED``, unknown ids ``UNSUPPORTED``; each refusal comes with a
 STATUSTEXT giving the reason.
+
+Size: a little over 600 lines: the ids, every command's decoder with its bounds, and the
+status message, which the component, the client helpers and the dialect share.
 """
 
 from __future__ import annotations

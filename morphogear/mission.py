@@ -36,6 +36,11 @@ Step kinds (TOML ``[[step]]`` tables, ``kind = "..."`` plus the keys shown)::
                   fly, land), by morphogear.client.choose_goto (fly when more than 0.4 m
                   higher, else the cheaper by the FC's battery model); says which and why
     prepare_takeoff                        disarm                   sleep    seconds=1
+
+Size: about 720 lines: the steps' schema and checks, the flight commands judged by the
+vehicle's state (:class:`FlightState`), the pick step's geometry, and :class:`MissionContext`,
+which runs every step kind on one MAVSDK connection's state. The step kinds are the next to
+move into a module each if more come.
 """
 
 from __future__ import annotations

@@ -42,6 +42,11 @@ thread. A plan the engine refuses raises at once, so the command ends FAILED wit
 deadline, never a chain of relative sleeps); it counts deadline misses and records each tick's
 start lateness, which ``bench/companion_loop.py`` reports. :meth:`tick` is the same cycle
 without timing, for a lockstep runner.
+
+Size: about 1,100 lines, more than a room should hold: the tick, the servo health reads, the
+grippers' judges and grasp commands and the landing gear's tick all work on the control
+thread's state (goals, feedback, the action queue). The grippers and the landing are the next
+to move into objects of their own that the tick calls.
 """
 
 from __future__ import annotations
