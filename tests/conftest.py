@@ -39,3 +39,19 @@ def pytest_collection_modifyitems(config, items):
         rel = item.path.relative_to(root).as_posix()
         if rel.startswith(REAL_TIME):
             item.add_marker(pytest.mark.xdist_group("real_time"))
+
+
+def _plain(value):
+    """A property value as a plain Python value (pytest-xdist sends reports between processes
+    with execnet, which refuses numpy scalars)."""
+    if isinstance(value, (str, int, float, bool)) or value is None:
+        return value
+    item = getattr(value, "item", None)
+    return item() if callable(item) else str(value)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    report.user_properties = [(str(k), _plain(v)) for k, v in report.user_properties]

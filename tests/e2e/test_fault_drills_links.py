@@ -52,7 +52,7 @@ ACCEPTED, DENIED, FAILED, IN_PROGRESS = 0, 2, 4, 5
 
 def _figure(record_property, name: str, value: float, unit: str = "s") -> None:
     print(f"drill figure: {name} = {value:.2f} {unit}", flush=True)
-    record_property(name, round(value, 3))
+    record_property(name, round(float(value), 3))
 
 
 ENGINE = GaitEngine(ROBOT, GAIT)          # only for the standing pose the body returns to

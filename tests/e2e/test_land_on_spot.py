@@ -112,7 +112,7 @@ def test_fly_5_m_and_land_on_the_marked_spot(tmp_path, record_property):
     for name, value in (("miss_m", miss), ("swing_back_m", swing_back), ("fly_end_off_spot_m", fly_off),
                         ("landed_north_m", final[0] - home[0]), ("landed_east_m", final[1] - home[1])):
         print(f"land on spot: {name} = {value:.3f}")
-        record_property(name, round(value, 4))
+        record_property(name, round(float(value), 4))
     assert abs(track[-1, 3] - ground_down) < 0.05, "not back on the ground at the end"
     assert miss < MISS_LIMIT_M, f"landed {miss:.2f} m from the spot ({final - home} m from home)"
     assert swing_back < SWING_BACK_LIMIT_M, f"went {swing_back:.2f} m past where it landed and came back"
