@@ -226,7 +226,7 @@ def test_battery_failsafe_in_flight_lands_legs_in_landing_pose_then_refuses_take
                body_standing=t_stand - t0)
     tlog = v.tlog_texts()          # after the companion closed it
     assert any(x.startswith("battery low (FC battery failsafe") for x in tlog)
-    assert "landing: legs pre-shaped" in tlog and "state LANDED" in tlog
+    assert any(x.startswith("landing: legs pre-shaped, feet ") for x in tlog) and "state LANDED" in tlog
 
 
 def test_battery_failsafe_while_walking_stops_the_gait_and_refuses_takeoff(tmp_path):

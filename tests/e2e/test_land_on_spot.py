@@ -74,6 +74,18 @@ def _step_end(stamped: list[tuple[float, str]], step: Step) -> float:
     return next(t for t, text in stamped[begun:] if "ok in" in text or "FAILED" in text)
 
 
+def _wait_settled(truth: TruthTrack, still_m: float = 0.002, still_s: float = 1.0, timeout_s: float = 20.0) -> None:
+    """After the land step (it ends when the FC disarms), the landing gear still levels the body
+    and stands it: wait until the body's height has held within ``still_m`` for ``still_s``."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        time.sleep(0.2)
+        track = truth.array()
+        recent = track[track[:, 0] >= track[-1, 0] - still_s] if len(track) else track
+        if len(track) and track[-1, 0] - track[0, 0] > still_s and np.ptp(recent[:, 3]) < still_m:
+            return
+
+
 def test_fly_5_m_and_land_on_the_marked_spot(tmp_path, record_property):
     mocap_port = free_port(socket.SOCK_DGRAM)
     truth = TruthTrack(mocap_port)
@@ -94,7 +106,7 @@ def test_fly_5_m_and_land_on_the_marked_spot(tmp_path, record_property):
         report = asyncio.run(asyncio.wait_for(run_mission(
             steps, connection, discover_timeout_s=60.0,
             log=lambda *a, **k: stamped.append((time.monotonic(), " ".join(map(str, a))))), 240.0))
-        time.sleep(1.0)
+        _wait_settled(truth)
     finally:
         stop_all(procs)
         truth.close()
