@@ -117,8 +117,9 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
     channel = PipeEnd(conn)
     if slice_us is not None:
         try:
-            # this process's threads now and those it starts (the 200 Hz loop's among them)
-            rt.set_slice(slice_us, "the leg loop", whole_process=True)
+            # in its own process: every thread now and those it starts (the 200 Hz loop's among
+            # them); run as a thread of the companion (--leg-loop thread): this thread and its own
+            rt.set_slice(slice_us, "the leg loop", whole_process=multiprocessing.parent_process() is not None)
         except rt.RealTimeError as exc:
             channel.send(M.StartFailed.of(exc))
             return
