@@ -361,15 +361,22 @@ def test_companion_killed_mid_walk_restarts_from_the_measured_pose_without_a_jum
         assert arm is not None and arm.msg.result == DENIED, arm and arm.msg
         assert client.wait(text_is("ARM DENIED: arm refused: legs returning to stance"),   # 1st chunk
                            5.0, t_arm) is not None
-        # the restarted companion reaches the stance (its own measured-joint telemetry)
-        deadline = time.monotonic() + 40.0
+        # the restarted companion says it reached the stance, and its measured-joint telemetry
+        # agrees: every foot within 2 cm of its stance depth. (Joint angles alone are not the
+        # test: under the body's weight the hip-pitch servos give a few degrees.)
+        assert client.wait(text_is("safe stance reached after start-up"), 40.0, t_up) is not None, \
+            "no 'safe stance reached' 40 s after the restart"
+        deadline = time.monotonic() + 10.0
+        depth_off = None
         while time.monotonic() < deadline:
-            q = _measured_joints(client, t_up)
-            if q is not None and np.abs(q - STAND_Q).max() < math.radians(4.0):
-                break
+            q = _measured_joints(client, time.time() - 1.5)
+            if q is not None:
+                depth_off = float(np.abs(KIN.fk(q)[:, 2] - STAND_FEET_Z).max())
+                if depth_off < 0.02:
+                    break
             time.sleep(0.2)
         else:
-            pytest.fail(f"not back in stance 40 s after the restart: {q}")
+            pytest.fail(f"stance reported, but a foot is {depth_off} m off its stance depth: {q}")
         time.sleep(1.0)
         # and it takes commands: a short walk completes
         t_cmd = client.command_long((1, 191), P.CMD_WALK, 0.2, 0, 0)
