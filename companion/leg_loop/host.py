@@ -219,7 +219,7 @@ class LoopHost:
                                   lateness_p99_ms=p99, lateness_max_ms=mx, lateness_samples=n,
                                   duration_p50_ms=d50, duration_p99_ms=d99, duration_max_ms=dmx)
         progress, self.reporter.progress_now = self.reporter.progress_now, None
-        health = tuple(h for sid, h in body._health_latest.items() if self._health_sent.get(sid) is not h)
+        health = tuple(h for sid, h in body.watch.latest.items() if self._health_sent.get(sid) is not h)
         self._health_sent.update((h.servo_id, h) for h in health)
         self._send(M.Tick(time_s=self.clock(), engine=eng.status, trim=eng.trim_status,
                           walk_direction_rad=eng.walk_direction_rad, limb_leg=eng.limb_leg, feedback=fresh,
@@ -244,7 +244,7 @@ class LoopHost:
                 self._heard_again = now
             elif now - self._heard_again >= RECOVERED_S:
                 self._silent = False
-                if self.body._fault is None:
+                if self.body.watch.fault is None:
                     self._send(M.FaultCleared())
 
     # ---- running -------------------------------------------------------------------------

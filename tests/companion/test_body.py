@@ -272,7 +272,7 @@ def test_no_tick_does_two_bus_reads_and_every_servo_is_still_read(rig):
     that do no health read."""
     emu, bus, body, rec = rig
     reads = _record_reads(bus, body)
-    for _ in range(16 * body.health_every):
+    for _ in range(16 * body.watch.health_every):
         body.tick()
     per_tick: dict[int, list[str]] = {}
     for tick, what in reads:
@@ -281,7 +281,7 @@ def test_no_tick_does_two_bus_reads_and_every_servo_is_still_read(rig):
     kinds = [v[0] for v in per_tick.values()]
     assert kinds.count("grippers") == 16
     assert {k for k in kinds if k.startswith("health")} == {f"health {s.id}" for s in body.robot.servos}
-    assert kinds.count("legs") == 16 * body.health_every - 32
+    assert kinds.count("legs") == 16 * body.watch.health_every - 32
 
 
 def test_health_every_below_two_is_refused(robot, gait_params):
@@ -415,27 +415,27 @@ def test_a_fault_clears_only_after_a_run_of_good_reads(rig, robot):
     body.startup()
     sid = robot.servo("right_front", "knee").id
     emu.silence(sid)
-    for _ in range(body.fault_after_ticks):
+    for _ in range(body.watch.fault_after_ticks):
         body.tick()
     assert any(f"servo {sid}:" in f for f in rec.faults)
     # intermittent: one good read now and then is not a recovery
     for _ in range(6):
         emu.silence(sid, False)
-        while body.stats.ticks % body.fault_probe_every:      # to the next probe
+        while body.stats.ticks % body.watch.fault_probe_every:      # to the next probe
             body.tick()
         body.tick()
         emu.silence(sid)
-        for _ in range(body.fault_after_ticks):
+        for _ in range(body.watch.fault_after_ticks):
             body.tick()
     assert "cleared" not in rec.faults
     emu.silence(sid, False)
     for _ in range(200):
-        before = body._good_reads
+        before = body.watch.good_reads
         body.tick()
         if "cleared" in rec.faults:
             break
     assert rec.faults[-1] == "cleared"
-    assert before == body.clear_after_reads - 1       # not one good read earlier
+    assert before == body.watch.clear_after_reads - 1       # not one good read earlier
 
 
 def test_a_halt_after_the_bus_went_quiet_starts_from_the_last_goals_not_a_stale_reading(rig, robot):
@@ -444,7 +444,7 @@ def test_a_halt_after_the_bus_went_quiet_starts_from_the_last_goals_not_a_stale_
     fault_after_ticks or more old, so every goal jumped back to where the joints had been
     before the fault. With no fresh reading it now starts from the last goals."""
     emu, bus, body, rec = rig
-    body.fault_after_ticks = 10
+    body.watch.fault_after_ticks = 10
     body.startup()
     ticks_until(body, lambda: body.engine.state == "standing", 3000)
     body.execute(StartGait(5, "gallop", 0.0, 1.0, 1.0))
@@ -466,9 +466,9 @@ def test_a_halt_after_the_bus_went_quiet_starts_from_the_last_goals_not_a_stale_
 
 def test_positions_every_second_tick_leave_the_health_reads_the_ticks_between(rig):
     emu, bus, body, rec = rig
-    body.feedback_every = 2
+    body.watch.feedback_every = 2
     reads = _record_reads(bus, body)
-    n = 16 * body.health_every
+    n = 16 * body.watch.health_every
     for _ in range(n):
         body.tick()
     reads = [(t, "health" if w.startswith("health") else w) for t, w in reads]
@@ -505,13 +505,13 @@ def test_split_reads_are_sent_at_a_tick_end_and_taken_at_the_next_start(rig, fee
     """Split reads: no tick waits for a reply; each tick takes what the tick before it asked
     for, first thing, and asks for the next tick's read last, after its goals went out."""
     emu, bus, body, rec = rig
-    body.feedback_every = feedback_every
+    body.watch.feedback_every = feedback_every
     body.clock = lambda: float(body.stats.ticks)        # a tick's own number as its time
     stamps = []
     body.joint_listeners.append(lambda t, legs, contacts: stamps.append((body.stats.ticks, t)))
     calls = _record_bus_calls(bus, body)
     retries = bus.stats["retries"]
-    n = 16 * body.health_every
+    n = 16 * body.watch.health_every
     for _ in range(n):
         body.tick()
     # nothing blocking, but for a collect's own fallback: a reply not all in within a fresh
@@ -530,13 +530,13 @@ def test_split_reads_are_sent_at_a_tick_end_and_taken_at_the_next_start(rig, fee
         # what the last tick asked for is taken first, then the goals, then the next request
         assert [w.split()[0].replace("request_", "collect_") for w in asked] == taken, (tick, seq)
         assert seq[len(taken)] == "write_goals", (tick, seq)
-        reads_next = body._health_tick(tick + 1) or body._reads_on(tick + 1)
+        reads_next = body.watch.health_tick(tick + 1) or body.watch.reads_on(tick + 1)
         assert [w.startswith("request_") for w in seq[len(taken) + 1:]] == ([True] if reads_next else []), (tick, seq)
     requests = [(t + 1, w) for t, w in calls if w.startswith("request_")]
     health = {w.split()[1] for _, w in requests if "health" in w}
     assert health == {str(s.id) for s in body.robot.servos}          # every servo's health, in 16 reads
     positions = [t for t, w in requests if "feedback" in w]
-    expected = [t for t in range(2, n + 2) if t % feedback_every == 0 and not body._health_tick(t)]
+    expected = [t for t in range(2, n + 2) if t % feedback_every == 0 and not body.watch.health_tick(t)]
     assert positions == expected
     assert sum("+grippers" in w for _, w in requests) == 16
     # the feedback reaches the estimator stamped with the time it was asked for (the tick before)
@@ -627,7 +627,7 @@ def test_a_gripper_servo_rebooted_clears_its_latched_error_and_a_loaded_knee_is_
 
     from companion.servo.interfaces import ServoHealth
 
-    body._health_latest[knee] = ServoHealth(knee, 12.0, 35.0, 0.0, 0)
+    body.watch.latest[knee] = ServoHealth(knee, 12.0, 35.0, 0.0, 0)
     real_read = bus.read_health
     bus.read_health = lambda ids=None: [_replace(h, load_fraction=0.21) if h.servo_id == knee else h
                                         for h in real_read(ids)]
@@ -642,5 +642,5 @@ def test_a_gripper_servo_rebooted_clears_its_latched_error_and_a_loaded_knee_is_
     body.execute(RebootServo(33, grip))
     ticks_until(body, lambda: any(d[0] == 33 for d in rec.done), 400)
     assert (33, True, f"servo {grip} ({robot.leg_names[0]}.gripper) rebooted, torque on") in rec.done
-    assert rec.faults[-1] == "cleared" and body._fault is None
+    assert rec.faults[-1] == "cleared" and body.watch.fault is None
     assert bus.torque_enabled()[grip]

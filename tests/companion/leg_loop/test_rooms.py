@@ -1,0 +1,204 @@
+"""The body's rooms on their own: the servo watch's read schedule and fault rules, the routine
+player's ends, the trim gate's counts, the fixed-rate loop's deadlines."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.leg_loop.errors import BodyError
+from companion.leg_loop.rate_loop import FixedRateLoop, LoopStats
+from companion.leg_loop.routines import RoutinePlayer
+from companion.leg_loop.servo_watch import ServoWatch
+from companion.servo.interfaces import ServoHealth
+from foundation.errors import MorphoGearError
+
+
+class Told:
+    """The component's callbacks, recorded."""
+
+    def __init__(self):
+        self.said = []
+
+    def servo_fault(self, reason):
+        self.said.append(("fault", reason))
+
+    def servo_fault_cleared(self):
+        self.said.append(("cleared",))
+
+    def feet_loaded(self, n):
+        self.said.append(("loaded", n))
+
+
+def _watch(robot, **kw):
+    told = Told()
+    t = [0.0]
+    return ServoWatch(robot, clock=lambda: t[0], component=lambda: told, **kw), told, t
+
+
+def test_a_fault_is_reported_once_after_n_failures_and_clears_after_m_good_reads(robot):
+    w, told, _ = _watch(robot, fault_after_ticks=3, clear_after_reads=5)
+    for _ in range(2):
+        w.read_failed(MorphoGearError("timeout"))
+    assert told.said == []                                   # two lost replies are bus life
+    for _ in range(4):
+        w.read_failed(MorphoGearError("timeout"))
+    assert told.said == [("fault", "timeout")]               # once, not on every failure
+    for tick in range(4):
+        w.took_positions(tick)
+    assert w.fault == "timeout"                              # four good reads are not enough
+    w.took_positions(4)
+    assert w.fault is None and told.said[-1] == ("cleared",)
+
+
+def test_while_faulted_the_positions_are_only_probed(robot):
+    w, _, _ = _watch(robot, fault_after_ticks=3, fault_probe_every=20, health_every=8)
+    reads = [n for n in range(1, 101) if w.reads_on(n)]
+    assert len(reads) == 100 - 100 // 8                       # every tick but the health ticks
+    for _ in range(3):
+        w.read_failed(MorphoGearError("timeout"))
+    probes = [n for n in range(1, 101) if w.reads_on(n)]
+    assert probes == [20, 60, 100]                            # every 20th tick, not a health tick
+
+
+def test_a_hardware_error_is_a_fault_that_only_a_reboot_clears(robot):
+    w, told, t = _watch(robot, clear_after_reads=2)
+    sid = robot.servo(robot.leg_names[0], "hip_pitch").id
+    assert not w.took_health([ServoHealth(sid, 12.0, 80.0, 0.0, 1 << 2)])
+    assert told.said[-1] == ("fault", f"hardware error on servo {sid}: overheating")
+    for tick in range(10):
+        w.took_positions(tick)
+    assert w.fault is not None                                # good reads do not clear it
+
+    class Bus:
+        def read_health(self, ids):
+            return [ServoHealth(ids[0], 12.0, 35.0, 0.0, 0)]   # the knee: unloaded (in the air)
+
+        def reboot(self, s):
+            self.rebooted = s
+
+        def torque_on(self, s):
+            self.torque = s
+
+    bus = Bus()
+    w.reboot(7, sid, bus)
+    with pytest.raises(BodyError, match="is rebooting"):
+        w.check_reboot(sid)
+    assert w.reboot_tick(bus) is None                         # still booting
+    t[0] = 1.0
+    token, ok, why = w.reboot_tick(bus)
+    assert (token, ok, bus.torque) == (7, True, sid) and "rebooted, torque on" in why
+    assert w.fault is None and told.said[-1] == ("cleared",)
+
+
+def test_a_reboot_of_a_loaded_leg_is_refused_with_its_load(robot):
+    w, _, _ = _watch(robot, load_threshold=0.08)
+    sid = robot.servo(robot.leg_names[1], "hip_yaw").id
+
+    class Bus:
+        def read_health(self, ids):
+            return [ServoHealth(ids[0], 12.0, 35.0, -0.3, 0)]
+
+    with pytest.raises(BodyError, match=r"carries weight \(knee load 0.30 > 0.08\)"):
+        w.reboot(1, sid, Bus())
+    with pytest.raises(BodyError, match="no servo 99"):
+        w.check_reboot(99)
+
+
+def test_health_reads_alternate_with_an_active_grippers(robot):
+    w, _, _ = _watch(robot)
+    grip = robot.servo(robot.leg_names[2], "gripper").id
+    ids = [w.next_health_id([grip]) for _ in range(8)]
+    assert ids[0::2] == [grip] * 4 and grip not in ids[1::2]
+    assert len({w.next_health_id([]) for _ in range(16)}) == 16   # the round-robin covers the bus
+
+
+def test_feet_loaded_is_said_when_the_count_changes_after_a_round(robot):
+    w, told, _ = _watch(robot, load_threshold=0.08)
+    knees = set(w.knee_ids)
+    for _ in range(2):
+        for _ in range(len(robot.servos)):
+            sid = w.next_health_id([])
+            w.took_health([ServoHealth(sid, 12.0, 35.0, 0.2 if sid in knees else 0.0, 0)])
+    assert told.said == [("loaded", 4)]                       # once: the count did not change
+    assert w.knees_loaded() == ([True] * 4, True)
+
+
+class Plan:
+    duration_s = 1.0
+
+    def joints_at(self, t):
+        return np.full((4, 3), t)
+
+
+def test_a_routine_ends_on_time_and_an_interrupt_says_where_it_had_the_legs():
+    t = [0.0]
+    released, ends, progress = [], [], []
+    p = RoutinePlayer(lambda: t[0], released.append, lambda tok, f: progress.append(f))
+    assert not p.start(("routine", 1, Plan(), lambda *a: ends.append(a)), "walking")
+    assert ends[-1] == (1, False, "the body is not standing still (walking)")
+    assert p.start(("routine", 2, Plan(), lambda *a: ends.append(a)), "standing")
+    t[0] = 0.4
+    np.testing.assert_allclose(p.goals(), 0.4)
+    assert progress[-1] == pytest.approx(0.38)
+    t[0] = 0.5
+    np.testing.assert_allclose(p.interrupt("stop"), 0.5)      # the stand starts from here
+    assert ends[-1] == (2, False, "stopped") and released == [2]
+    assert p.goals() is None and p.clock_pair is None
+    assert p.start(("routine", 3, Plan(), lambda *a: ends.append(a)), "standing")
+    t[0] = 1.6
+    assert p.goals() is None and ends[-1] == (3, True, "")
+
+
+def test_a_routine_waits_for_the_stance_and_fails_if_it_never_comes():
+    t = [0.0]
+    ends = []
+    p = RoutinePlayer(lambda: t[0], lambda tok: None, lambda tok, f: None)
+    item = ("routine", 4, Plan(), lambda *a: ends.append(a))
+    assert not p.start(item, "moving")
+    assert p.waiting_tick("moving") is None and ends == []
+    assert p.waiting_tick("standing") is item                 # stood: it starts now
+    assert not p.start(item, "moving")
+    t[0] = 11.0
+    assert p.waiting_tick("moving") is None
+    assert ends[-1] == (4, False, "the legs did not settle into stance (moving)")
+
+
+def test_the_loop_counts_a_late_tick_and_skips_ahead_instead_of_bursting():
+    t = [0.0]
+    starts = []
+    stats = LoopStats()
+    loop = FixedRateLoop(None, 0.005, stats, clock=lambda: t[0], sleep=lambda s: t.__setitem__(0, t[0] + s),
+                         on_error=lambda text: None)
+
+    def tick():
+        starts.append(t[0])
+        t[0] += 0.02 if len(starts) == 3 else 0.001             # the third tick takes 4 periods
+        if len(starts) == 8:
+            loop._stop.set()
+
+    loop.tick = tick
+    loop.run()
+    assert stats.deadline_misses == 1
+    gaps = np.diff(starts)
+    assert gaps[2] == pytest.approx(0.02)                       # no burst of catch-up ticks after it
+    assert np.all(gaps[3:] == pytest.approx(0.005))
+
+
+def test_a_tick_that_raises_is_reported_and_the_loop_goes_on():
+    t = [0.0]
+    errors, n = [], [0]
+    stats = LoopStats()
+    loop = FixedRateLoop(None, 0.005, stats, clock=lambda: t[0], sleep=lambda s: t.__setitem__(0, t[0] + s),
+                         on_error=errors.append)
+
+    def tick():
+        n[0] += 1
+        if n[0] == 2:
+            raise RuntimeError("a bug")
+        if n[0] == 4:
+            loop._stop.set()
+
+    loop.tick = tick
+    loop.run()
+    assert errors == ["control loop error: a bug"] and n[0] == 4
