@@ -43,14 +43,13 @@ from collections.abc import Callable
 
 import numpy as np
 
-from companion.estimator import (
-    EstimatorError,
-    GroundEstimator,
+from companion.estimator import EstimatorError, GroundEstimator
+from companion.odometry import LegOdometry
+from companion.pose_messages import (
     encode_odometry,
     encode_vision_position_estimate,
     external_pose_from_mavlink,
 )
-from companion.odometry import LegOdometry
 from foundation.errors import MorphoGearError
 from foundation.estimator_params import EstimatorParams
 from foundation.protocol import GroundPose

@@ -19,19 +19,16 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from scipy.stats import chi2
 
-from companion.estimator import (
-    EstimatorError,
-    GroundEstimator,
-    PoseEstimate,
+from companion.estimator import EstimatorError, GroundEstimator, PoseEstimate, wrap_angle_rad
+from companion.odometry import LegOdometry, OdometryIncrement
+from companion.pose_messages import (
     attitude_from_mavlink,
     encode_odometry,
     encode_vision_position_estimate,
     external_pose_from_mavlink,
     to_odometry,
     to_vision_position_estimate,
-    wrap_angle_rad,
 )
-from companion.odometry import LegOdometry, OdometryIncrement
 from foundation.estimator_params import load_estimator
 from foundation.params import ParamsError, default_params_dir, load_gait, load_robot
 from modes.walk.engine import GaitEngine, WalkCommand
