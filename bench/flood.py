@@ -36,9 +36,10 @@ loop report before it to the first after the disturbance and the walk ended) and
     .venv/bin/python bench/flood.py [--cases a,b,c,d,e] [--distance 1.0] [--flood-hz 20000]
         [--flood-s 30] [--malformed 5000] [--probe-hz 5] [--after-s 10]
 
-Nothing is asserted. The leg loop shares an interpreter with the router, so its figures show
-what a flood costs it on this machine; the flooder runs on the same cores (on the robot it
-would not: its CPU share is printed), and the load average is printed with each case.
+Nothing is asserted. The leg loop runs in its own process (the companion's default), so its
+figures show what a flood on the router's process costs it through the shared cores on this
+machine; the flooder and the simulator run on the same cores (on the robot they would not: the
+flooder's CPU share is printed), and the load average is printed with each case.
 """
 
 from __future__ import annotations
