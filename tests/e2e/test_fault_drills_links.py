@@ -354,10 +354,15 @@ def test_companion_killed_mid_walk_restarts_from_the_measured_pose_without_a_jum
         mono_up = time.monotonic()
         t_up = time.time()
         startup_note = (tmp_path / "companion-b.log").read_text()
-        # while it brings the legs back, arming is refused (on the FC's behalf) with the reason
-        assert client.wait(lambda m: is_from(m, 1, 191, "HEARTBEAT"), 10.0, t_up) is not None
-        t_arm = client.command_long((1, 1), MAV_CMD_ARM, 1)
-        arm = _fc_ack(client, MAV_CMD_ARM, t_arm, 5.0)
+        # while it brings the legs back (about 1.2 s from "up"), arming is refused on the FC's
+        # behalf with the reason. The client learns the new process's address from its first
+        # message (MORPHOGEAR_STATUS comes at 5 Hz, the heartbeat only at 1 Hz), then asks at
+        # once, again every 0.1 s until an answer comes
+        assert client.wait(lambda m: is_from(m, 1, 191), 10.0, t_up) is not None
+        arm, give_up = None, time.monotonic() + 5.0
+        while arm is None and time.monotonic() < give_up:
+            t_arm = client.command_long((1, 1), MAV_CMD_ARM, 1)
+            arm = _fc_ack(client, MAV_CMD_ARM, t_arm, 0.1)
         assert arm is not None and arm.msg.result == DENIED, arm and arm.msg
         assert client.wait(text_is("ARM DENIED: arm refused: legs returning to stance"),   # 1st chunk
                            5.0, t_arm) is not None

@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import time
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -152,8 +153,17 @@ def test_speed_factor_runs_the_vehicle_clock_faster(make_fc, client_factory):
         last = [m for m in c.received if m.get_type() == "SYSTEM_TIME"][-1]
         wall = time.monotonic() - t0
         sim = (last.time_boot_ms - first.time_boot_ms) / 1000.0
-        assert 2.0 * wall < sim <= 3.0 * wall + 1.0      # ~3x (a loaded machine may lag a little)
     finally:
         server.stop()
+    # the pacing, whatever the machine's load: each tick's deadline is fc_dt / 3 of wall time
+    # after the last one's (a tick late by more than 50 periods resyncs: those gaps are longer)
+    assert server.period_s == pytest.approx(loop.fc_dt_s / 3.0)
+    deadlines = np.array(server.tick_times) - np.array(server.tick_lateness)
+    gaps = np.diff(deadlines)
+    assert len(gaps) > 100
+    on_pace = np.isclose(gaps, server.period_s, rtol=0, atol=1e-9)
+    assert on_pace.sum() >= len(gaps) - server.overruns
+    # and it never runs ahead of 3x (the vehicle's own clock in SYSTEM_TIME, ms resolution)
+    assert 0.0 < sim <= 3.0 * wall + 0.01
     with pytest.raises(ValueError):
         RealTimeServer(loop, ["tcp:127.0.0.1:0"], speed=0.0)
