@@ -46,9 +46,23 @@ from foundation.grasp_params import LandingParams
 INFO, NOTICE, WARNING = 6, 5, 4
 LEVEL_SETTLE_S = 0.4            # after a levelling move, before the attitude is read again
 LEVEL_SCALES = (1.0, 0.75, 0.5, 0.25, 0.0)
-PRESS_PERIOD_S = 0.25           # unloaded feet pressed down this often (the knees' loads come every ~0.16 s)
-PRESS_STEP_M = 0.003
-PRESS_MAX_M = 0.03
+# the servos' sag under load (modes.landing.gear.LandingGear.foot_loads_n): the MX series'
+# factory P gain reaches the stall torque at about 4 deg of position error; hip yaw and hip
+# pitch MX-106, knee MX-64 (params_data/robot.toml, servo_models.toml)
+SERVO_SAG_RAD = math.radians(4.0)
+JOINT_STALL_NM = (8.4, 8.4, 6.0)
+# the load balance on uneven ground (LandingGear._balance)
+BALANCE_SETTLE_S = 0.5          # after a twist, before the loads are judged
+BALANCE_READ_S = 0.2            # the position reads averaged for it
+BALANCE_MOVE_S = 0.2
+BALANCE_TOLERANCE = 0.2         # one diagonal pair's loads over the other's, of the weight
+BALANCE_GAIN_M = 0.002          # twist per unit of that imbalance (4 mm moves the whole weight
+                                # from one diagonal pair to the other in the simulation); each
+                                # round after the first takes the stiffness the last one measured
+BALANCE_STEP_M = 0.003
+BALANCE_ROUNDS = 10
+MIN_FOOT_SHARE = 0.3            # of a quarter of the loads' sum: a foot under it is said to carry little
+RELEVELS = 1                    # levelling again on four carrying feet, when still tilted
 STOPPED_SHORT = 3.0             # a stretched leg's foot this many touch lifts short of its goal: on the ground
 
 
@@ -155,11 +169,14 @@ class LandingGear:
         # health reads see each knee every 80 ms or so)
         self.loaded = np.zeros(4, bool)
         self.loads_known = False                 # the caller sets it once every knee has been read
-        self._press_start: float | None = None
-        self._press_next = 0.0
-        self._pressed = np.zeros(4)
-        self._press_text = None
-        self._lowered = 0.0
+        self._balanced = False
+        self._relevels = 0
+        self._round = 0
+        self._twist = 0.0
+        self._last_share: tuple[float, float] | None = None
+        self._history: list[tuple[float, float]] = []
+        self._reads: list[np.ndarray] = []
+        self._end_text = None
 
     # ---- moves ---------------------------------------------------------------------------
 
@@ -248,62 +265,114 @@ class LandingGear:
         elif self.phase == "stand":
             if self._step_move():
                 self.phase = "done"
-        elif self.phase == "press":
-            self._press(t_s)
+        elif self.phase in ("balance", "balance_move"):
+            self._balance(t_s, meas)
         return self.goals
 
-    def _press(self, t_s: float) -> None:
-        """Every PRESS_PERIOD_S (a round of the knees' load reads), each landing leg whose knee
-        carries nothing goes PRESS_STEP_M further down, at most PRESS_MAX_M; one at the end of
-        its reach has the carrying legs draw up instead (the body comes down to it). Done when
-        every landing leg carries (or none can go further), said either way."""
-        if t_s < self._press_next:
+    def foot_loads_n(self, measured_rad: np.ndarray, goals_rad: np.ndarray | None = None) -> np.ndarray:
+        """(4,) each foot's load (N, the ground pushing it up, body frame) judged from its own
+        servos' position errors: a Dynamixel position servo turns its error into torque (its
+        P gain reaches the stall torque at about SERVO_SAG_RAD, MX series), so the hip-yaw,
+        hip-pitch and knee errors together are the joint torques, and the leg's Jacobian turns
+        them into the force at its foot (J^T f = tau). Both the hip pitch and the knee count: a
+        stretched leg carries its load along its links, and its knee alone sees little of it."""
+        q = np.asarray(measured_rad, dtype=float)
+        goals = self.goals if goals_rad is None else np.asarray(goals_rad, dtype=float)
+        err = np.clip(q - goals, -SERVO_SAG_RAD, SERVO_SAG_RAD)
+        tau = err * (np.asarray(JOINT_STALL_NM) / SERVO_SAG_RAD)
+        f0 = self.kin.fk(q)
+        jac = np.zeros((4, 3, 3))
+        for j in range(3):
+            dq = q.copy()
+            dq[:, j] += 1e-6
+            jac[:, :, j] = (self.kin.fk(dq) - f0) / 1e-6
+        loads = np.zeros(4)
+        for i in range(4):
+            f = np.linalg.lstsq(jac[i].T, tau[i], rcond=1e-3)[0]
+            loads[i] = -f[2]
+        return loads
+
+    def _balance(self, t_s: float, meas: np.ndarray | None) -> None:
+        """Four position-held feet on uneven ground: the body may rest on a diagonal pair, the
+        other two just off the ground or barely carrying (which pair carries is the one thing
+        the body's pose does not fix). Each round, the feet's loads are judged from the servos
+        (:meth:`foot_loads_n`, averaged over BALANCE_READ_S after the move has settled); while
+        one diagonal pair carries more than BALANCE_TOLERANCE of the weight beyond the other's,
+        that pair's feet draw up and the other pair's reach down by as much (the twist: the
+        body's height and tilt stay), up to BALANCE_ROUNDS rounds. Said either way, with the
+        loads."""
+        if self.phase == "balance_move":
+            if self._step_move():
+                self.phase, self._since, self._reads = "balance", t_s, []
             return
-        self._press_next = t_s + PRESS_PERIOD_S
-        idle = [i for i in np.flatnonzero(self.landing) if not self.loaded[i]]
-        movable = [i for i in idle if self._pressed[i] < PRESS_MAX_M - 1e-9]
-        if not movable:
-            text, level, tilt = self._press_text
-            if idle:
-                text += "; " + ", ".join(f"leg {i + 1} ({self.kin.names[i]})" for i in idle) + \
-                        f" carries no weight {PRESS_MAX_M * 100:.0f} cm further down"
-            elif self._pressed.any():
-                text += "; every foot carries weight (" + ", ".join(
-                    f"leg {i + 1} pressed {self._pressed[i] * 1000:.0f} mm" for i in np.flatnonzero(self._pressed)) + \
-                    (f", the body {self._lowered * 1000:.0f} mm lower" if self._lowered else "") + ")"
-            if idle:
-                text += (f" (the body {self._lowered * 1000:.0f} mm lower)" if self._lowered else "")
+        if meas is not None and t_s - self._since >= BALANCE_SETTLE_S - BALANCE_READ_S:
+            self._reads.append(meas)
+        if t_s - self._since < BALANCE_SETTLE_S or not self._reads:
+            return
+        loads = self.foot_loads_n(np.mean(self._reads, axis=0))
+        total = float(loads.sum())
+        diag = (loads[0] + loads[2]) - (loads[1] + loads[3])
+        share = diag / total if total > 1e-6 else 0.0
+        said = ", ".join(f"{x:.0f}" for x in loads)
+        text, level, tilt = self._end_text
+        if abs(share) <= BALANCE_TOLERANCE or self._round >= BALANCE_ROUNDS or total <= 1e-6:
+            even = abs(share) <= BALANCE_TOLERANCE and total > 1e-6
+            light = [i for i in np.flatnonzero(self.landing) if loads[i] < MIN_FOOT_SHARE * total / 4]
+            now = tilt_of(*self._attitude) if self._attitude is not None else 0.0
+            if even and now > self.p.level_tolerance_rad and self._relevels < RELEVELS:
+                # on four carrying feet now, the body still tilted (it rested on a diagonal pair
+                # while it was levelled): level it again on all four, then balance again
+                self._relevels += 1
+                self.touched |= self.landing
+                self._pass, self._balanced = 0, False
+                self._level_pass(t_s, meas if meas is not None else self._reads[-1])
+                return
+            if total <= 1e-6:
+                text += "; the servos show no load on the feet ("
+            elif even and not light:
+                text += f"; every foot carries weight (by its servos {said} N"
+            elif even:
+                text += ("; " + ", ".join(f"leg {i + 1} ({self.kin.names[i]})" for i in light)
+                         + f" carries under {MIN_FOOT_SHARE * 100:.0f} % of a foot's share (by the servos {said} N")
+            else:
+                text += (f"; the feet's loads stay uneven after {self._round} rounds (by their servos "
+                         f"{said} N, one diagonal pair {abs(share) * 100:.0f} % of the weight over the other; "
+                         "twist mm: pair-1-3 excess % " + " ".join(f"{tw * 1000:+.1f}:{sh * 100:+.0f}"
+                                                                 for tw, sh in self._history) + ""
+                         )
+            text += (f", twisted {self._twist * 1000:+.0f} mm)" if self._round else ")").replace("(, ", "(").replace("()", "")
             self.hold_joints = self.goals.copy()
             self.phase = "done"
-            self._say(INFO if level and not idle else WARNING, text)
+            self._say(INFO if level and even and not light and total > 1e-6 else WARNING, text)
             self.result = LandingResult(level, tilt, False, tuple(bool(x) for x in self.touched), text)
             return
+        self._round += 1
+        gain = BALANCE_GAIN_M
+        if self._last_share is not None and abs(self._twist - self._last_share[0]) > 1e-5:
+            # the twist's stiffness as measured by the last round (secant), within bounds
+            slope = (share - self._last_share[1]) / (self._twist - self._last_share[0])
+            gain = float(np.clip(-1.0 / slope, 0.25 * BALANCE_GAIN_M, 4.0 * BALANCE_GAIN_M)) if slope < 0 else gain
+        self._last_share = (self._twist, share)
+        self._history.append((self._twist, share))
+        step = float(np.clip(gain * share, -BALANCE_STEP_M, BALANCE_STEP_M))
         feet = self.kin.fk(self.goals)
-        lower = False
-        for i in movable:
+        # the twist: the heavier pair up, the lighter down, by as much; a leg at the end of its
+        # reach cannot go down, so the heavier pair goes up by both (the body comes down
+        # toward the lighter pair's feet), or the lighter down by both
+        for up, down in ((1.0, 1.0), (2.0, 0.0), (0.0, 2.0), (0.5, 0.5), (1.0, 0.0), (0.0, 1.0)):
             trial = feet.copy()
-            trial[i, 2] += PRESS_STEP_M
-            try:
-                self.goals[i] = self.kin.ik(trial)[i]
-            except ValueError:
-                lower = True                            # at its reach: bring the body down to it
-                continue
-            self._pressed[i] += PRESS_STEP_M
-        if lower:
-            # the legs that carry draw up a step, so the body comes down toward the ground under
-            # a leg that has reached its end; every idle leg's press budget is spent by as much
-            carrying = [j for j in np.flatnonzero(self.landing) if self.loaded[j]]
-            trial = feet.copy()
-            trial[carrying, 2] -= PRESS_STEP_M
+            trial[[0, 2], 2] -= step * up             # share > 0: legs 1 and 3 the heavier
+            trial[[1, 3], 2] += step * down
             try:
                 q = self.kin.ik(trial)
             except ValueError:
-                q = None
-            for i in movable:
-                self._pressed[i] += PRESS_STEP_M
-            if q is not None and carrying:
-                self.goals[carrying] = q[carrying]
-                self._lowered += PRESS_STEP_M
+                continue
+            self._twist += step * 0.5 * (up + down)
+            self._start_move(q, BALANCE_MOVE_S)
+            self.phase = "balance_move"
+            return
+        self._round = BALANCE_ROUNDS                 # no reach left to twist: say so next round
+        self._since = t_s
 
     def _descend(self, t_s: float, meas: np.ndarray | None) -> None:
         """Touchdown and yield on a fresh reading; the others reaching on, every tick."""
@@ -473,19 +542,20 @@ class LandingGear:
         else:
             text = (f"landed: levelled on uneven ground, tilt {math.degrees(tilt):.1f} deg{before}; "
                     f"feet {heights} cm above their stance height (legs in params order); holding this pose")
-            if self.loads_known and self._press_start is None:
-                # four position-held feet on uneven ground: the body may rest on a diagonal pair,
-                # the other two just off the ground; press those down until their knees carry
-                self._press_start, self._press_next = t_s, t_s
-                self._pressed = np.zeros(4)
-                self.phase = "press"
+            if self.held_leg is None and not self._balanced:
+                # four position-held feet on uneven ground: the body may rest on a diagonal
+                # pair, the other two just off the ground; balance their loads by the servos
+                self._balanced = True
+                self._since, self._reads, self._round, self._twist = t_s, [], 0, 0.0
+                self._last_share, self._history = None, []
+                self.phase = "balance"
             else:
                 self.hold_joints = self.goals.copy()
                 self.phase = "done"
         if not level:
             text = text.replace("landed: ", f"landed NOT level (over {math.degrees(self.p.level_tolerance_rad):.1f} deg): ", 1)
-        if self.phase == "press":
-            self._press_text = (text, level, tilt)
+        if self.phase == "balance":
+            self._end_text = (text, level, tilt)
             return
         self._say(INFO if level else WARNING, text)
         self.result = LandingResult(level, tilt, flat, tuple(bool(x) for x in self.touched), text)

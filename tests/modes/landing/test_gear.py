@@ -14,7 +14,7 @@ import pytest
 
 from foundation.grasp_params import load_landing
 from foundation.params import load_gait
-from modes.landing.gear import LandingGear, tilt_of
+from modes.landing.gear import JOINT_STALL_NM, SERVO_SAG_RAD, LandingGear, tilt_of
 from modes.walk.engine import GaitEngine
 
 DT = 0.005
@@ -148,7 +148,7 @@ def test_a_tilted_body_is_levelled_within_the_legs_reach_and_the_rest_is_said(en
     gear, _ = gear_for(engine)
     # the FC reports 8 deg of pitch that the levelling cannot change (it is not simulated here):
     # the gear tries its passes and ends NOT level, saying so
-    fly_down(gear, engine.kin, [0.0] * 4, attitude=(0.0, math.radians(8.0)), max_s=12.0)
+    fly_down(gear, engine.kin, [0.0] * 4, attitude=(0.0, math.radians(8.0)), max_s=20.0)
     assert gear.done and not gear.result.level
     assert gear.result.tilt_rad == pytest.approx(math.radians(8.0))
     assert "NOT level" in gear.result.text
@@ -172,20 +172,54 @@ def test_when_the_fc_says_landed_on_the_first_legs_down_the_others_count_as_stan
     assert not any("found no ground" in x for x in texts)
 
 
-def test_a_foot_off_the_ground_after_levelling_is_pressed_down_until_it_carries(engine):
+def _compliant_reading(kin, goals, loads_n):
+    """Measured joints for feet pushed up by ``loads_n`` (N each): each servo sags by its torque
+    over its stiffness (the stall torque at SERVO_SAG_RAD), J^T f = tau."""
+    q = np.asarray(goals, dtype=float)
+    f0 = kin.fk(q)
+    meas = q.copy()
+    for i in range(4):
+        jac = np.zeros((3, 3))
+        for j in range(3):
+            dq = q.copy()
+            dq[i, j] += 1e-6
+            jac[:, j] = (kin.fk(dq)[i] - f0[i]) / 1e-6
+        tau = jac.T @ np.array([0.0, 0.0, -loads_n[i]])
+        meas[i] += tau * SERVO_SAG_RAD / np.asarray(JOINT_STALL_NM)
+    return meas
+
+
+def test_a_feet_load_is_judged_from_its_hip_pitch_and_knee_servos(engine):
+    gear, _ = gear_for(engine)
+    q = engine.standing_joints()
+    meas = _compliant_reading(engine.kin, q, [25.0, 10.0, 40.0, 0.0])
+    assert gear.foot_loads_n(meas, q) == pytest.approx([25.0, 10.0, 40.0, 0.0], abs=0.5)
+    # a stretched leg (its foot 6 cm below stance) still shows its load, mostly at the hip pitch
+    feet = engine.kin.fk(q)
+    feet[:, 2] += 0.06
+    q2 = engine.kin.ik(feet)
+    # (within 1.5 N: its sag is larger, so its Jacobian at the measured joints is not the goal's)
+    assert gear.foot_loads_n(_compliant_reading(engine.kin, q2, [25.0] * 4), q2) == pytest.approx([25.0] * 4, abs=1.5)
+
+
+def test_a_body_on_a_diagonal_pair_is_twisted_until_all_four_feet_carry(engine):
     kin = engine.kin
     gear, p = gear_for(engine)
-    fly_down(gear, kin, [0.0, 0.05, 0.05, 0.0])          # levelled on the step, loads unknown
-    assert gear.done and gear._press_start is None      # no loads: nothing to press by
-    # the same end with loads known: leg 3's knee carries nothing, the others do
-    gear.phase, gear.loads_known = "press", True
-    gear._press_start, gear._press_next, gear._pressed = 0.0, 0.0, np.zeros(4)
-    gear._press_text = ("landed: levelled", True, 0.0)
-    gear.loaded[:] = [True, True, False, True]
-    before = kin.fk(gear.goals)[:, 2].copy()
-    for k in range(3):
-        gear.tick(0.25 * k, None, None)
-    gear.loaded[2] = True                               # its foot is down now
-    gear.tick(0.75, None, None)
-    assert gear.done and gear.result.text == "landed: levelled; every foot carries weight (leg 3 pressed 9 mm)"
-    assert kin.fk(gear.goals)[:, 2] - before == pytest.approx([0.0, 0.0, 0.009, 0.0], abs=1e-6)
+    fly_down(gear, kin, [0.0, 0.05, 0.05, 0.0])          # levelled on the step (no weight on these servos)
+    assert gear.done and "the servos show no load on the feet" in gear.result.text
+    # the same end, the body resting on legs 1 and 3: their feet 3 mm too low (a twist of the
+    # ground the levelling does not see); 4 mm of twist moves the whole weight (100 N)
+    gear.phase, gear._since, gear._reads, gear._round, gear._twist = "balance", 0.0, [], 0, 0.0
+    gear._last_share, gear._history = None, []
+    gear._end_text = ("landed: levelled", True, 0.0)
+    start = kin.fk(gear.goals)[:, 2].copy()
+    t = 0.0
+    while not gear.done and t < 20.0:
+        twist = (kin.fk(gear.goals)[:, 2] - start) @ np.array([1.0, -1.0, 1.0, -1.0]) / 4
+        f = 25.0 + 12.5e3 * (0.003 + twist) * np.array([1.0, -1.0, 1.0, -1.0])
+        f = np.clip(f, 0.0, None) * 100.0 / np.clip(f, 0.0, None).sum()
+        gear.tick(t, _compliant_reading(kin, gear.goals, f), (0.0, 0.0))
+        t += DT
+    assert gear.done and "every foot carries weight" in gear.result.text, gear.result.text
+    twist = (kin.fk(gear.goals)[:, 2] - start) @ np.array([1.0, -1.0, 1.0, -1.0]) / 4
+    assert twist == pytest.approx(-0.003, abs=0.0006)       # legs 1 and 3 drew up 3 mm, 2 and 4 reached down
