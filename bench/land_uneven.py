@@ -32,7 +32,7 @@ def one_landing(scene: str, out: Path) -> str:
     truth = WorldTruth()
     stamped: list[tuple[float, str]] = []
     steps = [Step("wait_healthy", {"timeout_s": 60.0}), Step("arm"), Step("takeoff", {"altitude_m": 2.0}),
-             Step("fly", {"north_m": 5.0, "east_m": 0.0}), Step("land"), Step("sleep", {"seconds": 8.0})]
+             Step("fly", {"north_m": 5.0, "east_m": 0.0}), Step("land"), Step("sleep", {"seconds": 15.0})]
     procs = []
     try:
         procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM),
