@@ -33,11 +33,11 @@ def one_landing(scene: str, out: Path) -> str:
     stamped: list[tuple[float, str]] = []
     steps = [Step("wait_healthy", {"timeout_s": 60.0}), Step("arm"), Step("takeoff", {"altitude_m": 2.0}),
              Step("fly", {"north_m": 5.0, "east_m": 0.0}), Step("land"), Step("sleep", {"seconds": 15.0})]
-    procs = []
+    procs, report = [], None
     try:
         procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM),
                                           sim_args=("--scene", scene, *truth.sim_args))
-        asyncio.run(asyncio.wait_for(run_mission(
+        report = asyncio.run(asyncio.wait_for(run_mission(
             steps, connection, discover_timeout_s=60.0,
             log=lambda *a, **k: stamped.append((time.monotonic(), " ".join(map(str, a))))), 200.0))
     finally:
@@ -45,7 +45,10 @@ def one_landing(scene: str, out: Path) -> str:
         truth.close()
     said = [(t, text) for t, text in stamped if re.search(r"> \w+: landed", text)]
     if not said:
-        return "the landing gear never said how it landed"
+        failed = [f"{r.step.kind}: {r.error}" for r in report.results if not r.ok]
+        gear = [text.strip().removeprefix("> ") for _, text in stamped if "landing" in text or "landed" in text]
+        return ("the landing gear never said how it landed" + (f" (failed: {'; '.join(failed)})" if failed else "")
+                + "".join(f"\n    gear: {x}" for x in gear[-4:]))
     t_said, text = said[0]
     window = [d for t, d in truth.samples if t_said - 0.4 <= t <= t_said]
     if not window:
