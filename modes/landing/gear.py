@@ -25,11 +25,16 @@ begins (the stance, or a limb's hold while it carries an object: that leg keeps 
    down, and says how much tilt is left;
 4. ``stand``: feet all within ``flat_m`` of their stance positions (flat ground) end on the
    stance pose itself; otherwise the levelled pose is held (:attr:`hold_joints`) until the next
-   motion.
+   motion;
+5. ``balance`` (uneven ground, no leg holding an object): before the levelled pose is held,
+   the feet's loads, judged from each leg's servo position errors (:meth:`foot_loads_n`), are
+   evened between the two diagonal pairs by a twist (one pair up, the other down), which the
+   body's height and tilt leave open; still tilted on four carrying feet, the body is levelled
+   once more (:meth:`_balance`).
 
 What the landing found goes out as :attr:`reports` ((severity, text), MAV_SEVERITY numbers),
 never silently: a leg that found no ground within its landing pose, ground beyond a leg's
-retraction, a tilt the legs cannot take out. Pure: measured joints and attitude in, goals out,
+retraction, a tilt the legs cannot take out, feet whose loads stay uneven. Pure: measured joints and attitude in, goals out,
 the time given. Body frame FRD, metres, radians.
 """
 
