@@ -177,7 +177,10 @@ class Body:
         self.grippers = Grippers(robot, gait, grasp if grasp is not None else load_grasp(), self.period_s,
                                  clock=clock, done=self._done, component=lambda: self.component)
         # the landing gear (modes.landing.gear), then a levelled pose held on uneven ground
-        self.landing = LandingDriver(landing if landing is not None else load_landing(), self.period_s,
+        leg0 = robot.leg_names[0]
+        stall = [robot.servo_models[robot.servo(leg0, j).model].stall_torque_nm
+                 for j in ("hip_yaw", "hip_pitch", "knee")]
+        self.landing = LandingDriver(landing if landing is not None else load_landing(), self.period_s, stall,
                                      clock=clock, apply=self._apply, done=self._done, report=self._report)
         self._last_goals = self.engine.standing_joints()
 

@@ -35,6 +35,7 @@ class LandingDriver:
 
     Args:
         params: ``landing.toml``.
+        joint_stall_nm: (3,) the hip-yaw, hip-pitch and knee servos' stall torques (N m).
         period_s: the control period.
         clock: monotonic seconds.
         apply: ``apply(item)``: carry out a body action item (one that waited for the landing).
@@ -42,10 +43,11 @@ class LandingDriver:
         report: ``report(severity, text)``: a STATUSTEXT of the legs.
     """
 
-    def __init__(self, params: LandingParams, period_s: float, *, clock: Callable[[], float],
+    def __init__(self, params: LandingParams, period_s: float, joint_stall_nm, *, clock: Callable[[], float],
                  apply: Callable, done: Callable[[int | None, bool, str], None],
                  report: Callable[[int, str], None]):
         self.params, self.period_s, self.clock = params, period_s, clock
+        self.joint_stall_nm = tuple(float(v) for v in joint_stall_nm)
         self._apply, self._done, self._report = apply, done, report
         self.gear: LandingGear | None = None
         self._token: int | None = None
@@ -96,7 +98,8 @@ class LandingDriver:
         self.terrain_hold, self._blend_back = None, None
         try:
             self.gear = LandingGear(engine.kin, self.params, self.period_s, engine.max_speed_rad_s,
-                                    last_goals, engine.status.joints_rad.copy(), held_leg=engine.limb_leg)
+                                    last_goals, engine.status.joints_rad.copy(), held_leg=engine.limb_leg,
+                                    joint_stall_nm=self.joint_stall_nm)
         except Exception as exc:        # a landing pose out of reach: a params problem, said once
             self._report(WARNING, f"landing: cannot pre-shape the legs ({exc}); they keep their pose")
             return

@@ -51,11 +51,11 @@ from foundation.grasp_params import LandingParams
 INFO, NOTICE, WARNING = 6, 5, 4
 LEVEL_SETTLE_S = 0.4            # after a levelling move, before the attitude is read again
 LEVEL_SCALES = (1.0, 0.75, 0.5, 0.25, 0.0)
-# the servos' sag under load (modes.landing.gear.LandingGear.foot_loads_n): the MX series'
-# factory P gain reaches the stall torque at about 4 deg of position error; hip yaw and hip
-# pitch MX-106, knee MX-64 (params_data/robot.toml, servo_models.toml)
+# the servos' sag under load (LandingGear.foot_loads_n): a position servo's torque grows with
+# its position error and reaches the stall torque at about this error (the simulated MX servos
+# saturate at 3.1 deg, foundation/params_data/sim_robot.toml); the stall torques are the
+# joints' servo models' (robot.toml, servo_models.toml)
 SERVO_SAG_RAD = math.radians(4.0)
-JOINT_STALL_NM = (8.4, 8.4, 6.0)
 # the load balance on uneven ground (LandingGear._balance)
 BALANCE_SETTLE_S = 0.5          # after a twist, before the loads are judged
 BALANCE_READ_S = 0.2            # the position reads averaged for it
@@ -128,14 +128,18 @@ class LandingGear:
         base_joints: (4, 3) the pose to stand in at the end on flat ground (the stance, or the
             limb's hold while carrying).
         held_leg: a leg holding an object (it keeps ``base_joints`` throughout), or None.
+        joint_stall_nm: (3,) the stall torque of the hip-yaw, hip-pitch and knee servos (N m),
+            which the feet's loads are judged by.
 
     Raises:
         KinematicsError: a landing pose out of the legs' reach or limits (a params problem).
     """
 
     def __init__(self, kin, params: LandingParams, dt_s: float, max_speed_rad_s: np.ndarray,
-                 start_joints: np.ndarray, base_joints: np.ndarray, held_leg: int | None = None):
+                 start_joints: np.ndarray, base_joints: np.ndarray, held_leg: int | None = None, *,
+                 joint_stall_nm: tuple[float, float, float]):
         self.kin, self.p, self.dt_s = kin, params, dt_s
+        self.joint_stall_nm = np.asarray(joint_stall_nm, dtype=float)
         self.max_speed = np.asarray(max_speed_rad_s, dtype=float)
         self.base_q = np.asarray(base_joints, dtype=float).copy()
         self.base_feet = kin.fk(self.base_q)
@@ -284,7 +288,7 @@ class LandingGear:
         q = np.asarray(measured_rad, dtype=float)
         goals = self.goals if goals_rad is None else np.asarray(goals_rad, dtype=float)
         err = np.clip(q - goals, -SERVO_SAG_RAD, SERVO_SAG_RAD)
-        tau = err * (np.asarray(JOINT_STALL_NM) / SERVO_SAG_RAD)
+        tau = err * (self.joint_stall_nm / SERVO_SAG_RAD)
         f0 = self.kin.fk(q)
         jac = np.zeros((4, 3, 3))
         for j in range(3):

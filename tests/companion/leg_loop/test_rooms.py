@@ -202,3 +202,13 @@ def test_a_tick_that_raises_is_reported_and_the_loop_goes_on():
     loop.tick = tick
     loop.run()
     assert errors == ["control loop error: a bug"] and n[0] == 4
+
+
+def test_the_landing_judges_foot_loads_by_the_robots_own_servo_models(robot, gait_params):
+    from companion.leg_loop.body import Body
+
+    body = Body(robot, gait_params, bus=None)
+    leg = robot.leg_names[0]
+    expected = tuple(robot.servo_models[robot.servo(leg, j).model].stall_torque_nm
+                     for j in ("hip_yaw", "hip_pitch", "knee"))
+    assert body.landing.joint_stall_nm == expected

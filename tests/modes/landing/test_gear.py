@@ -14,10 +14,11 @@ import pytest
 
 from foundation.grasp_params import load_landing
 from foundation.params import load_gait
-from modes.landing.gear import JOINT_STALL_NM, SERVO_SAG_RAD, LandingGear, tilt_of
+from modes.landing.gear import SERVO_SAG_RAD, LandingGear, tilt_of
 from modes.walk.engine import GaitEngine
 
 DT = 0.005
+JOINT_STALL_NM = (8.4, 8.4, 6.0)     # MX-106 hips, MX-64 knee
 DESCENT_M_S = 0.3
 SERVO_LAG_S = 0.04
 
@@ -33,7 +34,7 @@ def gear_for(engine, **over):
         from dataclasses import replace
         p = replace(p, **over)
     q = engine.standing_joints()
-    return LandingGear(engine.kin, p, DT, engine.max_speed_rad_s, q, q), p
+    return LandingGear(engine.kin, p, DT, engine.max_speed_rad_s, q, q, joint_stall_nm=JOINT_STALL_NM), p
 
 
 class Servos:
