@@ -66,6 +66,9 @@ BALANCE_GAIN_M = 0.002          # twist per unit of that imbalance (4 mm moves t
                                 # round after the first takes the stiffness the last one measured
 BALANCE_STEP_M = 0.003
 BALANCE_ROUNDS = 10
+# the longest a landing goes on after the FC said landed: two levelling passes and a full
+# balance take about 25 s; past this the gear says where it is stuck and holds the legs there
+FINISH_WITHIN_S = 40.0
 MIN_FOOT_SHARE = 0.3            # of a quarter of the loads' sum: a foot under it is said to carry little
 RELEVELS = 1                    # levelling again on four carrying feet, when still tilted
 STOPPED_SHORT = 3.0             # a stretched leg's foot this many touch lifts short of its goal: on the ground
@@ -174,6 +177,7 @@ class LandingGear:
         self._reach_t = np.zeros(4)              # when it reached as far as it goes
         self._reach_hang = np.full(4, np.nan)    # where its foot hung then (body z)
         self._landed_at: float | None = None     # when the FC said landed, while descending
+        self._told_landed_at: float | None = None   # when the FC first said landed (any phase)
         # which feet carry weight by their knee servos' load (the caller keeps it; the body's
         # health reads see each knee every 80 ms or so)
         self.loaded = np.zeros(4, bool)
@@ -224,6 +228,8 @@ class LandingGear:
         whose knee carries weight (:attr:`loaded`; without loads, every leg not stretched to the
         end of its reach) is taken to stand where it is, and the body is levelled on them. Before the descent (still pre-shaping) a leg is checked once more and
         the body levelled at once. A leg that found no ground is reported."""
+        if self._told_landed_at is None:
+            self._told_landed_at = t_s
         if self.phase in ("level", "level_settle", "stand", "done"):
             return
         if self.phase == "descend" and self.p.after_landed_s > 0:
@@ -247,6 +253,10 @@ class LandingGear:
         if attitude is not None:
             self._attitude = attitude
         meas = None if measured_rad is None else np.asarray(measured_rad, dtype=float)
+        if self._told_landed_at is not None and self.phase != "done" \
+                and t_s - self._told_landed_at > FINISH_WITHIN_S:
+            self._give_up()
+            return self.goals
         if self.phase == "preshape":
             if self._step_move():
                 self.phase, self._since = "settle", t_s
@@ -277,6 +287,19 @@ class LandingGear:
         elif self.phase in ("balance", "balance_move"):
             self._balance(t_s, meas)
         return self.goals
+
+    def _give_up(self) -> None:
+        """The landing has not finished FINISH_WITHIN_S after the FC said landed: said, with
+        the phase it is stuck in, and the legs held where their goals are."""
+        tilt = tilt_of(*self._attitude) if self._attitude is not None else 0.0
+        text = (f"landed, but the landing gear did not finish within {FINISH_WITHIN_S:.0f} s of touchdown "
+                f"(stuck in {self.phase}: no fresh joint readings, or a move that does not end); "
+                f"holding the legs where they are, tilt {math.degrees(tilt):.1f} deg")
+        self._say(WARNING, text)
+        self.hold_joints = self.goals.copy()
+        self.result = LandingResult(tilt <= self.p.level_tolerance_rad, tilt, False,
+                                    tuple(bool(x) for x in self.touched), text)
+        self.phase = "done"
 
     def foot_loads_n(self, measured_rad: np.ndarray, goals_rad: np.ndarray | None = None) -> np.ndarray:
         """(4,) each foot's load (N, the ground pushing it up, body frame) judged from its own

@@ -224,3 +224,24 @@ def test_a_body_on_a_diagonal_pair_is_twisted_until_all_four_feet_carry(engine):
     assert gear.done and "every foot carries weight" in gear.result.text, gear.result.text
     twist = (kin.fk(gear.goals)[:, 2] - start) @ np.array([1.0, -1.0, 1.0, -1.0]) / 4
     assert twist == pytest.approx(-0.003, abs=0.0006)       # legs 1 and 3 drew up 3 mm, 2 and 4 reached down
+
+
+def test_a_landing_that_cannot_finish_says_where_it_is_stuck_and_holds_the_legs(engine):
+    """The bus stops answering as the FC says landed: without fresh joints the gear can judge
+    no leg; it must not wait forever in silence."""
+    from modes.landing.gear import FINISH_WITHIN_S
+
+    gear, _ = gear_for(engine)
+    t = 0.0
+    while gear.phase != "descend":
+        gear.tick(t, engine.standing_joints(), (0.0, 0.0))
+        t += DT
+    gear.touchdown(t, None)
+    t_landed = t
+    while not gear.done and t < t_landed + FINISH_WITHIN_S + 1.0:
+        gear.tick(t, None, (0.0, 0.0))
+        t += DT
+    assert gear.done and t - t_landed == pytest.approx(FINISH_WITHIN_S, abs=2 * DT)
+    assert "did not finish within 40 s of touchdown (stuck in descend" in gear.result.text
+    assert gear.reports[-1] == (4, gear.result.text)
+    np.testing.assert_allclose(gear.hold_joints, gear.goals)
