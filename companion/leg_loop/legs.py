@@ -65,6 +65,10 @@ class BodySpec:
         return b
 
 
+# the share of a control period a split read's collect may wait for its replies
+COLLECT_WAIT_SHARE = 0.6
+
+
 @dataclass(frozen=True)
 class BusSpec:
     """How the leg loop opens the servo bus (the Dynamixel driver)."""
@@ -123,9 +127,14 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
         except rt.RealTimeError as exc:
             channel.send(M.StartFailed.of(exc))
             return
+    # with split reads a collect waits at most COLLECT_WAIT_SHARE of a period for replies still
+    # missing (the tick's own work and its start's lateness take the rest): a reply that is
+    # late or corrupt costs that read, counted and flagged, never the tick's deadline
+    wait_ms = COLLECT_WAIT_SHARE * 1000.0 / body_spec.gait.common.control_rate_hz
     bus = DynamixelBus(body_spec.robot, bus_spec.port, latency_timer_ms=bus_spec.latency_timer_ms,
                        torque_on_close=bus_spec.torque_on_exit, torque_on_error=bus_spec.torque_on_exit,
-                       collect_fallback=not body_spec.split_reads)
+                       collect_fallback=not body_spec.split_reads,
+                       collect_wait_ms=wait_ms if body_spec.split_reads else None)
     try:
         bus.open()
     except Exception as exc:

@@ -28,6 +28,7 @@ the tick's split reads and writes, health reads and shutdown share; the conversi
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -112,6 +113,11 @@ class DynamixelBus:
         collect_fallback: a split read whose replies are not all there (or corrupt) is read
             again the blocking way, with its retries (True), or fails at once (False: the leg
             loop's choice, whose next tick asks again; a retry inside a tick costs its deadline).
+        collect_wait_ms: without the fallback, the longest a collect waits for replies still
+            missing (the leg loop: what is left of its tick's budget; None: the SDK's packet
+            timeout, twice the latency timer and more). A reply still not there, or corrupt,
+            fails the collect at once; what came of it is dropped without waiting for the line
+            to go quiet (the next transmission clears the input anyway).
 
     Raises:
         ValueError: for a bad option.
@@ -122,7 +128,7 @@ class DynamixelBus:
                  status_return_level: int = 2, torque_on_close: str = "hold",
                  torque_on_error: str = "hold", latency_timer_ms: float = 16.0, retries: int = 2,
                  rates: BusRates | None = None, clock: Callable[[], float] | None = None,
-                 collect_fallback: bool = True):
+                 collect_fallback: bool = True, collect_wait_ms: float | None = None):
         self.protocol = robot.bus.protocol if protocol is None else protocol
         if self.protocol not in (1, 2):
             raise ValueError(f"protocol must be 1 or 2, got {self.protocol!r}")
@@ -138,6 +144,8 @@ class DynamixelBus:
                 raise ValueError(f"{name} must be one of {TORQUE_POLICIES}, got {pol!r}")
         if retries < 0:
             raise ValueError(f"retries must be >= 0, got {retries}")
+        if collect_wait_ms is not None and not (math.isfinite(collect_wait_ms) and 0.0 < collect_wait_ms <= 100.0):
+            raise ValueError(f"collect_wait_ms must be in (0, 100], got {collect_wait_ms!r}")
         self.robot = robot
         self.port_path = port
         self.status_return_level = status_return_level
@@ -145,6 +153,7 @@ class DynamixelBus:
         self.torque_on_error = torque_on_error
         self.latency_timer_ms = latency_timer_ms
         self.retries = retries
+        self.collect_wait_ms = collect_wait_ms
         self.rates = rates or BusRates()
         self._clock = clock or time.monotonic
         self.joints: tuple[JointServo, ...] = build_joint_map(robot, self.protocol)
@@ -549,13 +558,16 @@ class DynamixelBus:
         # the SDK's packet timeout ran from the request; the wait for what is still missing
         # starts now (usually every byte is already in)
         port.setPacketTimeout(((11 if self.protocol == 2 else 6) + size) * len(ids))
+        if not self.collect_fallback and self.collect_wait_ms is not None:
+            port.packet_timeout = min(port.packet_timeout, self.collect_wait_ms)
         try:
             replies = self._group_rx(size, ids, f"read {kind}")
         except (ServoTimeout, ServoCorruptReply):
-            port.drain()
             if not self.collect_fallback:
+                port.drain(quiet_s=0.0)         # what is there; the next transmission clears the rest
                 self.stats["missed"] = self.stats.get("missed", 0) + 1
                 raise
+            port.drain()
             self.stats["retries"] += 1
             return fallback()
         return finish(replies, t)

@@ -46,7 +46,7 @@ def register(sub) -> None:
                    help="adapter latency the servo timeouts allow for (default 8 for a pty, which shares the CPU with the simulator; 16 for a USB adapter at its factory latency timer)")
     p.add_argument("--servo-fault-ticks", type=int, default=None,
                    help="consecutive failed feedback reads (one per 200 Hz tick) before it is a servo fault "
-                        "(default 10 on a pty, which shares the CPU with the simulator; 3 on a USB adapter)")
+                        "(default 25 on a pty, whose emulated servos share the CPU with the simulator; 3 on a USB adapter)")
     p.add_argument("--on-gcs-loss", choices=("continue", "stand"), default="continue",
                    help="what to do when scripts/ground station stop sending heartbeats (default continue)")
     p.add_argument("--torque-on-exit", choices=("hold", "release"), default="hold",
@@ -228,7 +228,7 @@ def run(args) -> int:
         latency = 8.0 if "/pts/" in args.servos else 16.0
     fault_ticks = args.servo_fault_ticks
     if fault_ticks is None:
-        fault_ticks = 10 if "/pts/" in args.servos else 3
+        fault_ticks = 25 if "/pts/" in args.servos else 3
     cfg = CompanionConfig(fc=args.fc, servos=args.servos, scripts=_opt(args.scripts), gcs=_opt(args.gcs),
                           params_dir=params_dir_of(args),
                           log_dir=Path(args.log_dir) if _opt(args.log_dir) else None,

@@ -400,3 +400,32 @@ def test_split_read_of_a_silent_servo_is_a_timeout_naming_it(robot, emulator_fac
         emu.silence(9, False)
         bus.request_feedback()
         bus.collect_feedback()
+
+
+def test_a_bounded_collect_gives_up_on_a_silent_servo_within_its_wait_and_the_next_read_is_clean(
+        robot, emulator_factory):
+    """The leg loop's split reads: no fallback, the collect waits at most collect_wait_ms for
+    what is missing (the SDK's own timeout is twice the latency timer and more: a blown tick)."""
+    emu = emulator_factory(backend=JointStateBackend([s.id for s in robot.servos]))
+    with _bus(robot, emu, latency_timer_ms=8.0, collect_fallback=False, collect_wait_ms=3.0) as bus:
+        bus.request_feedback()
+        bus.collect_feedback()
+        emu.silence(9)
+        bus.request_feedback()
+        port, timeouts = bus._port, []
+        read = port.readPort
+        port.readPort = lambda n: (timeouts.append(port.packet_timeout), read(n))[1]
+        with pytest.raises(ServoTimeout) as info:
+            bus.collect_feedback()
+        port.readPort = read
+        assert info.value.servo_id == 9 and bus.stats["missed"] == 1
+        assert timeouts and max(timeouts) == 3.0    # the SDK's own here: 18 ms and more
+        emu.silence(9, False)
+        js = next(j for j in bus.joints if j.servo_id == 9)
+        emu.set_present_ticks(9, 1700)
+        bus.request_feedback()
+        fb = bus.collect_feedback()                # nothing of the failed read is left on the line
+        q = fb.legs_rad[js.leg_index, js.joint_index] if js.joint_index < 3 else fb.grippers_rad[js.leg_index]
+        assert q == pytest.approx(js.to_joint_rad(1700))
+    with pytest.raises(ValueError, match="collect_wait_ms"):
+        DynamixelBus(robot, "/dev/null", collect_wait_ms=0.0)
