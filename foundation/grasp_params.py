@@ -107,6 +107,7 @@ class LandingParams:
     lead_s: float
     max_retract_m: float
     extend_m_s: float
+    reach_after_s: float
     stop_speed_m_s: float
     level_s: float
     level_tolerance_rad: float
@@ -118,7 +119,8 @@ _PRESHAPE = {"foot_drop_m": _Vec(4, 0.0, 0.15), "move_s": _Num(0.1, 10.0), "sett
 _TOUCHDOWN = {"foot_lift_m": _Num(0.001, 0.05), "confirm_reads": _Num(1, 20, integer=True),
               "after_landed_s": _Num(0.0, 5.0)}
 _COMPLY = {"press_m": _Num(0.0, 0.03), "lead_s": _Num(0.0, 0.5), "max_retract_m": _Num(0.0, 0.2),
-           "extend_m_s": _Num(0.0, 2.0), "stop_speed_m_s": _Num(0.0, 2.0)}
+           "extend_m_s": _Num(0.0, 2.0), "stop_speed_m_s": _Num(0.0, 2.0),
+           "reach_after_s": _Num(0.0, 2.0)}
 _LEVEL = {"move_s": _Num(0.1, 10.0), "tolerance_deg": _Num(0.1, 10.0), "passes": _Num(1, 5, integer=True),
           "flat_m": _Num(0.0, 0.1)}
 
@@ -140,5 +142,6 @@ def load_landing(path: str | os.PathLike[str] | None = None) -> LandingParams:
                          settle_s=p["settle_s"], touch_lift_m=t["foot_lift_m"], confirm_reads=t["confirm_reads"],
                          after_landed_s=t["after_landed_s"],
                          press_m=c["press_m"], lead_s=c["lead_s"], max_retract_m=c["max_retract_m"],
-                         extend_m_s=c["extend_m_s"], stop_speed_m_s=c["stop_speed_m_s"], level_s=lv["move_s"],
+                         extend_m_s=c["extend_m_s"], stop_speed_m_s=c["stop_speed_m_s"],
+                         reach_after_s=c["reach_after_s"], level_s=lv["move_s"],
                          level_tolerance_rad=lv["tolerance_rad"], level_passes=lv["passes"], flat_m=lv["flat_m"])

@@ -178,6 +178,7 @@ class LandingGear:
         self._reach_hang = np.full(4, np.nan)    # where its foot hung then (body z)
         self._landed_at: float | None = None     # when the FC said landed, while descending
         self._told_landed_at: float | None = None   # when the FC first said landed (any phase)
+        self._first_touch_t: float | None = None    # when the first leg touched
         # which feet carry weight by their knee servos' load (the caller keeps it; the body's
         # health reads see each knee every 80 ms or so)
         self.loaded = np.zeros(4, bool)
@@ -455,8 +456,11 @@ class LandingGear:
                                   f"{self.p.max_retract_m * 100:.0f} cm above its stance: ground beyond its "
                                   "reach, holding there")
                 feet_goal[i, 2] = z
-        if self.touched.any() and self._landed_at is None:
+        if self.touched.any() and self._first_touch_t is None:
+            self._first_touch_t = t_s
+        if self.touched.any() and self._landed_at is None and t_s - self._first_touch_t >= self.p.reach_after_s:
             # the legs that have not touched reach on for lower ground, as far as they can
+            # (not at once: on flat ground the others touch as the body comes down)
             step = self.p.extend_m_s * self.dt_s
             for i in np.flatnonzero(self.landing & ~self.touched & ~self._at_reach):
                 trial = feet_goal.copy()

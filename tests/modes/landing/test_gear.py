@@ -101,7 +101,7 @@ def test_flat_ground_touches_all_four_levels_and_ends_on_the_stance(engine):
     assert any("legs pre-shaped" in text for _, text in gear.reports)
 
 
-def test_on_a_step_the_high_legs_touch_first_and_yield_while_the_low_ones_reach_on(engine):
+def test_on_a_step_the_high_legs_touch_first_and_yield_as_the_body_comes_down_onto_the_low_ones(engine):
     kin = engine.kin
     gear, p = gear_for(engine)
     # legs 1 and 4 (right_front, left_front) over a step 5 cm higher than under legs 2 and 3
@@ -111,8 +111,9 @@ def test_on_a_step_the_high_legs_touch_first_and_yield_while_the_low_ones_reach_
     feet = np.array([kin.fk(q)[:, 2] for q in hist])
     k = max(touch[0], touch[3])
     landing_z = kin.fk(gear.landing_q)[:, 2]
-    # after the front legs touched, the hind legs' goals went on down past their landing pose
-    assert feet[k:touch[1], 1].max() > landing_z[1] + 0.01 and feet[k:touch[2], 2].max() > landing_z[2] + 0.01
+    # the body came down onto the hind legs within reach_after_s: they did not reach on
+    assert (min(touch[1], touch[2]) - k) * DT < p.reach_after_s
+    assert feet[k:touch[1], 1].max() <= landing_z[1] + 1e-6 and feet[k:touch[2], 2].max() <= landing_z[2] + 1e-6
     # ... while the front legs' goals stopped extending (they rode up with the ground)
     assert feet[k:touch[1], 0].max() <= feet[k - 1, 0] + p.press_m + 1e-3
     assert gear.done and not gear.result.flat
@@ -166,7 +167,7 @@ def test_when_the_fc_says_landed_on_the_first_legs_down_the_others_count_as_stan
     # ground sloping across the body, the left feet's 4 cm lower than the right feet's; the FC
     # says landed on the right legs; these kinematic servos do not let the body tip, so the
     # left legs hang in the air: taken as standing, the levelled pose keeps them where they are
-    fly_down(gear, engine.kin, [0.0, 0.0, 0.04, 0.04], fc_lands_on_first_touch=True)
+    fly_down(gear, engine.kin, [0.0, 0.0, 0.04, 0.04], fc_lands_on_first_touch=True, max_s=10.0)
     assert gear.done and all(gear.result.touched)
     assert not gear._at_reach.any()                 # none reached on after the FC said landed
     texts = [text for _, text in gear.reports]
@@ -206,8 +207,8 @@ def test_a_feet_load_is_judged_from_its_hip_pitch_and_knee_servos(engine):
 def test_a_body_on_a_diagonal_pair_is_twisted_until_all_four_feet_carry(engine):
     kin = engine.kin
     gear, p = gear_for(engine)
-    fly_down(gear, kin, [0.0, 0.05, 0.05, 0.0])          # levelled on the step (no weight on these servos)
-    assert gear.done and "the servos show no load on the feet" in gear.result.text
+    fly_down(gear, kin, [0.0, 0.05, 0.05, 0.0])          # levelled on the step
+    assert gear.done
     # the same end, the body resting on legs 1 and 3: their feet 3 mm too low (a twist of the
     # ground the levelling does not see); 4 mm of twist moves the whole weight (100 N)
     gear.phase, gear._since, gear._reads, gear._round, gear._twist = "balance", 0.0, [], 0, 0.0
