@@ -13,36 +13,21 @@ and where the body landed. The target: tilt under 3 deg with every foot carrying
 from __future__ import annotations
 
 import argparse
-import asyncio
 import re
-import socket
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all  # noqa: E402
-from morphogear.mission import Step, run_mission  # noqa: E402
-from tests.e2e.vehicle_harness import WorldTruth  # noqa: E402
+from morphogear.mission import Step  # noqa: E402
+from tests.e2e.vehicle_harness import fly_scene_mission  # noqa: E402
 
 
 def one_landing(scene: str, out: Path) -> str:
-    truth = WorldTruth()
-    stamped: list[tuple[float, str]] = []
     steps = [Step("wait_healthy", {"timeout_s": 60.0}), Step("arm"), Step("takeoff", {"altitude_m": 2.0}),
              Step("fly", {"north_m": 5.0, "east_m": 0.0}), Step("land"), Step("sleep", {"seconds": 15.0})]
-    procs, report = [], None
-    try:
-        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM),
-                                          sim_args=("--scene", scene, *truth.sim_args))
-        report = asyncio.run(asyncio.wait_for(run_mission(
-            steps, connection, discover_timeout_s=60.0,
-            log=lambda *a, **k: stamped.append((time.monotonic(), " ".join(map(str, a))))), 200.0))
-    finally:
-        stop_all(procs)
-        truth.close()
+    report, stamped, truth = fly_scene_mission(scene, steps, out, 200.0)
     said = [(t, text) for t, text in stamped if re.search(r"> \w+: landed", text)]
     if not said:
         failed = [f"{r.step.kind}: {r.error}" for r in report.results if not r.ok]

@@ -21,20 +21,16 @@ One landing per scene; each takes about 50 s of wall time.
 
 from __future__ import annotations
 
-import asyncio
 import math
 import re
-import socket
-import time
 
 import pytest
 
 from foundation.params import load_gait, load_robot
 from mav_sim_stub.physics.scene import load_scene
 from modes.walk.engine import GaitEngine
-from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
-from morphogear.mission import Step, run_mission
-from tests.e2e.vehicle_harness import WorldTruth
+from morphogear.mission import Step
+from tests.e2e.vehicle_harness import WorldTruth, fly_scene_mission
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -53,22 +49,10 @@ def _feet_east(body) -> list[float]:
 
 
 def _land_and_walk(scene: str, out) -> tuple[object, list[tuple[float, str]], WorldTruth]:
-    truth = WorldTruth()
-    stamped: list[tuple[float, str]] = []
     steps = [Step("wait_healthy", {"timeout_s": 60.0}), Step("arm"), Step("takeoff", {"altitude_m": 2.0}),
              Step("fly", {"north_m": 5.0, "east_m": 0.0}), Step("land"),
              Step("walk", {"distance_m": 0.3, "direction_deg": 0.0, "gait": "trot"})]
-    procs = []
-    try:
-        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM),
-                                          sim_args=("--scene", scene, *truth.sim_args))
-        report = asyncio.run(asyncio.wait_for(run_mission(
-            steps, connection, discover_timeout_s=60.0,
-            log=lambda *a, **k: stamped.append((time.monotonic(), " ".join(map(str, a))))), 180.0))
-    finally:
-        stop_all(procs)
-        truth.close()
-    return report, stamped, truth
+    return fly_scene_mission(scene, steps, out, 180.0)
 
 
 @pytest.mark.parametrize("scene", ["step", "slope"])

@@ -407,6 +407,31 @@ class WorldTruth:
         self.sock.close()
 
 
+def fly_scene_mission(scene: str, steps: list, out: Path, timeout_s: float):
+    """Start ``morphogear sim --scene SCENE`` with its world truth and ``morphogear companion``,
+    fly the mission ``steps`` (:class:`morphogear.mission.Step`) with MAVSDK, stop both.
+
+    Returns (the mission report, its log lines (monotonic time, text), the truth received).
+    """
+    import asyncio
+
+    from morphogear.mission import run_mission
+
+    truth = WorldTruth()
+    stamped: list[tuple[float, str]] = []
+    procs, report = [], None
+    try:
+        procs, connection = start_vehicle(out, free_port(), free_port(socket.SOCK_DGRAM),
+                                          sim_args=("--scene", scene, *truth.sim_args))
+        report = asyncio.run(asyncio.wait_for(run_mission(
+            steps, connection, discover_timeout_s=60.0,
+            log=lambda *a, **k: stamped.append((time.monotonic(), " ".join(map(str, a))))), timeout_s))
+    finally:
+        stop_all(procs)
+        truth.close()
+    return report, stamped, truth
+
+
 class FcTruth:
     """The FC stub's LOCAL_POSITION_NED and ATTITUDE, read on a TCP link of its own."""
 
