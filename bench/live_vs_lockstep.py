@@ -107,7 +107,7 @@ def live_run(scenario: str, seed: int, out: Path, k: int) -> dict:
         relay.close()
 
 
-def lockstep_run(scenario: str, seed: int, k: int, physics_hz: float) -> dict:
+def lockstep_run(scenario: str, seed: int, k: int, physics_hz: float, mocap_delay_s: float = 0.0) -> dict:
     from companion.app import CompanionConfig
     from companion.program import CompanionParams
     from foundation.params import default_params_dir, load_gait, load_robot
@@ -117,7 +117,7 @@ def lockstep_run(scenario: str, seed: int, k: int, physics_hz: float) -> dict:
 
     robot, gait = load_robot(), load_gait()
     vehicle = build_vehicle("mujoco", robot, physics_hz, gait=gait, errors=joint_errors(robot, seed, None))
-    mocap = MocapConfig(rate_hz=50.0, seed=1000 + k)
+    mocap = MocapConfig(rate_hz=50.0, seed=1000 + k, delay_s=mocap_delay_s)
     t_wall = time.perf_counter()
     with LockstepSim(CompanionParams.load(default_params_dir()), CompanionConfig().program(), vehicle,
                      world_robot=robot, fc_params=FcParams.load(), mocap=mocap) as sim:
@@ -145,18 +145,25 @@ def main(argv=None) -> dict:
     ap.add_argument("--physics-hz", type=float, default=1200.0,
                     help="the lockstep world's physics rate (default 1200, the real-time sim's)")
     ap.add_argument("--sides", default="live,lockstep", help="live, lockstep or both (default both)")
+    ap.add_argument("--lockstep-delays-ms", default="0",
+                    help="the mocap's delay to the companion in lockstep, ms, comma-separated: run k takes the "
+                         "k-th (in turn); live, the pose comes through real sockets and scheduling (default 0)")
     args = ap.parse_args(argv)
     out = Path(tempfile.mkdtemp(prefix="live_vs_lockstep-"))
     sides = args.sides.split(",")
+    delays_s = [float(x) / 1000.0 for x in args.lockstep_delays_ms.split(",")]
     print(f"live vs lockstep: robot errors of seed {args.seed}, {args.runs} run(s) a side, lockstep physics "
           f"{args.physics_hz:g} Hz (live logs in {out})", flush=True)
     table: dict = {}
     for sc in args.scenarios.split(","):
         for side in sides:
             for k in range(args.runs):
-                r = live_run(sc, args.seed, out, k) if side == "live" else lockstep_run(sc, args.seed, k, args.physics_hz)
+                delay = delays_s[k % len(delays_s)]
+                r = (live_run(sc, args.seed, out, k) if side == "live"
+                     else lockstep_run(sc, args.seed, k, args.physics_hz, delay))
                 table.setdefault(sc, {}).setdefault(side, []).append(r)
-                print(f"  {sc:>11} {side:>8} run {k + 1}: RMSE {r['rmse_cm']:5.2f} cm, max {r['max_cm']:5.2f} cm, "
+                what = "" if side == "live" else f" (mocap delay {delay * 1000:g} ms)"
+                print(f"  {sc:>11} {side:>8} run {k + 1}{what}: RMSE {r['rmse_cm']:5.2f} cm, max {r['max_cm']:5.2f} cm, "
                       f"walked {r['walked_m']:.2f} m, end {r['end_off_cm']:5.1f} cm off the path's end, "
                       f"{r['seconds']:.1f} s", flush=True)
     print("\n| scenario | side | RMSE, cm (runs) | max, cm (runs) | walked, m | end off, cm |")
