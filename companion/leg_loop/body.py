@@ -141,12 +141,12 @@ class Body:
         self.period_s = 1.0 / self.rate_hz
         self.clock, self.sleep = clock, sleep
         self.component = None
-        # the read schedule and the servos' health and faults
-        self.watch = ServoWatch(robot, health_every=health_every, feedback_every=feedback_every,
+        self.stats = LoopStats()
+        # the read schedule and the servos' health and faults (failed reads counted in stats)
+        self.watch = ServoWatch(robot, self.stats, health_every=health_every, feedback_every=feedback_every,
                                 gripper_feedback_every=gripper_feedback_every, load_threshold=load_threshold,
                                 fault_after_ticks=fault_after_ticks, fault_probe_every=fault_probe_every,
                                 clear_after_reads=clear_after_reads, clock=clock, component=lambda: self.component)
-        self.stats = LoopStats()
         self.loop = FixedRateLoop(self.tick, self.period_s, self.stats, clock=clock, sleep=lambda s: self.sleep(s),
                                   on_error=lambda text: self.watch.report_fault(text))
         self._actions: queue.SimpleQueue = queue.SimpleQueue()
@@ -397,7 +397,6 @@ class Body:
         try:
             self.feedback = read()
         except MorphoGearError as exc:
-            self.stats.servo_errors += 1
             self.watch.read_failed(exc)
             return False
         self.watch.took_positions(self.stats.ticks)
@@ -519,7 +518,6 @@ class Body:
                 self.bus.request_feedback(include_grippers=grips)
                 self._requested = ("positions", t, grips)
         except MorphoGearError as exc:
-            self.stats.servo_errors += 1
             if self.watch.health_tick(n):
                 self.watch.health_failed(exc)
             else:
@@ -529,7 +527,6 @@ class Body:
         try:
             health = read()
         except MorphoGearError as exc:
-            self.stats.servo_errors += 1
             self.watch.health_failed(exc)
             return
         if self.watch.took_health(health):

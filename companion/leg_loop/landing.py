@@ -25,9 +25,7 @@ from collections.abc import Callable
 import numpy as np
 
 from foundation.grasp_params import LandingParams
-from modes.landing.gear import LandingGear
-
-WARNING, INFO = 4, 6
+from modes.landing.gear import INFO, WARNING, LandingGear
 
 
 class LandingDriver:

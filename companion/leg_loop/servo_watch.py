@@ -29,6 +29,7 @@ import logging
 from collections.abc import Callable
 
 from companion.leg_loop.errors import BodyError
+from companion.leg_loop.rate_loop import LoopStats
 from foundation.errors import MorphoGearError
 from foundation.params import RobotParams
 
@@ -47,6 +48,7 @@ class ServoWatch:
 
     Args:
         robot: validated params (the servos, which are knees and grippers).
+        stats: the loop's counts; every failed read adds to ``servo_errors``.
         health_every: ticks between health reads of one servo (>= 2: a health tick takes the
             place of a position read).
         feedback_every, gripper_feedback_every: ticks between position reads, and position
@@ -57,7 +59,7 @@ class ServoWatch:
         component: returns the component to report to, or None.
     """
 
-    def __init__(self, robot: RobotParams, *, health_every: int = 8, feedback_every: int = 1,
+    def __init__(self, robot: RobotParams, stats: LoopStats, *, health_every: int = 8, feedback_every: int = 1,
                  gripper_feedback_every: int = 8, load_threshold: float = 0.08,
                  fault_after_ticks: int = 3, fault_probe_every: int = 20, clear_after_reads: int = 40,
                  clock: Callable[[], float], component: Callable[[], object | None] = lambda: None):
@@ -73,7 +75,7 @@ class ServoWatch:
         self.load_threshold = load_threshold
         self.fault_after_ticks, self.fault_probe_every = fault_after_ticks, fault_probe_every
         self.clear_after_reads = clear_after_reads
-        self.clock, self.component = clock, component
+        self.stats, self.clock, self.component = stats, clock, component
         self._ids = [s.id for s in robot.servos]
         self._next = 0
         self.latest: dict = {}                  # servo id -> its latest ServoHealth
@@ -139,6 +141,7 @@ class ServoWatch:
 
     def read_failed(self, exc: MorphoGearError) -> None:
         """A position read failed (the driver has retried already)."""
+        self.stats.servo_errors += 1
         self.good_reads = 0
         if self.rebooting is not None:
             return          # a booting servo does not answer: not a fault while it boots
@@ -147,6 +150,7 @@ class ServoWatch:
             self.report_fault(str(exc))
 
     def health_failed(self, exc: MorphoGearError) -> None:
+        self.stats.servo_errors += 1
         if self.rebooting is not None:
             return
         self.health_failures += 1

@@ -33,14 +33,14 @@ class Told:
 def _watch(robot, **kw):
     told = Told()
     t = [0.0]
-    return ServoWatch(robot, clock=lambda: t[0], component=lambda: told, **kw), told, t
+    return ServoWatch(robot, LoopStats(), clock=lambda: t[0], component=lambda: told, **kw), told, t
 
 
 def test_a_fault_is_reported_once_after_n_failures_and_clears_after_m_good_reads(robot):
     w, told, _ = _watch(robot, fault_after_ticks=3, clear_after_reads=5)
     for _ in range(2):
         w.read_failed(MorphoGearError("timeout"))
-    assert told.said == []                                   # two lost replies are bus life
+    assert told.said == [] and w.stats.servo_errors == 2     # two lost replies are bus life (counted)
     for _ in range(4):
         w.read_failed(MorphoGearError("timeout"))
     assert told.said == [("fault", "timeout")]               # once, not on every failure
