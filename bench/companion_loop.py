@@ -28,6 +28,7 @@ from pymavlink import mavutil
 
 from companion.app import CompanionApp, CompanionConfig
 from foundation.protocol import CMD_WALK
+from mav_sim_stub.disturbances import CpuHogs
 from morphogear.commands.demo_cmd import free_port, stop_all, wait_line
 
 
@@ -74,7 +75,7 @@ def main() -> None:
                                stdout=bus_log.open("w"), stderr=subprocess.STDOUT, env=env)
     sim = subprocess.Popen([sys.executable, "-m", "morphogear.cli", "sim", "--master", f"tcp:127.0.0.1:{fc_port}", *extra],
                            stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env)
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
+    hogs = CpuHogs(args.hogs).start()
     try:
         if bus is None:
             pty = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
@@ -125,7 +126,8 @@ def main() -> None:
         if not math.isfinite(rate):
             raise SystemExit(1)
     finally:
-        stop_all([p for p in (sim, bus, *hogs) if p is not None])
+        hogs.stop()
+        stop_all([p for p in (sim, bus) if p is not None])
 
 
 if __name__ == "__main__":

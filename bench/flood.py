@@ -35,6 +35,7 @@ loop report before it to the first after the disturbance and the walk ended) and
 
     .venv/bin/python bench/flood.py [--cases a,b,c,d,e] [--distance 1.0] [--flood-hz 20000]
         [--flood-s 30] [--malformed 5000] [--probe-hz 5] [--after-s 10]
+        [--loop-slice-us US] [--rt-priority N] [--servo-rt-priority N] [--sim-nice N]
 
 Nothing is asserted. The leg loop runs in its own process (the companion's default), so its
 figures show what a flood on the router's process costs it through the shared cores on this
@@ -60,7 +61,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.mavparse import FrameScanner  # noqa: E402
 from foundation.protocol import CMD_WALK, GAITS  # noqa: E402
-from mav_sim_stub.disturbances import FLOOD_SYSID, Flood, malformed_burst, valid_flood  # noqa: E402
+from mav_sim_stub.disturbances import FLOOD_SYSID, CpuHogs, Flood, malformed_burst, valid_flood  # noqa: E402
 from morphogear.commands.demo_cmd import free_port, stop_all, wait_line  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -306,14 +307,16 @@ class LoopLog:
 
 
 def start_stack(out: Path, tag: str, gcs_port: int, scripts_port: int,
-                companion_args: tuple[str, ...] = (), sim_args: tuple[str, ...] = ()) -> tuple[list, Path]:
+                companion_args: tuple[str, ...] = (), sim_args: tuple[str, ...] = (),
+                sim_nice: int | None = None) -> tuple[list, Path]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     py = [sys.executable, "-m", "morphogear.cli"]
     fc_port = free_port()
     sim_log, comp_log = out / f"sim-{tag}.log", out / f"companion-{tag}.log"
     procs = []
     try:
-        sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *sim_args],
+        prefix = ["nice", "-n", str(sim_nice)] if sim_nice is not None else []
+        sim = subprocess.Popen(prefix + py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *sim_args],
                                stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
         procs.append(sim)
         servos = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
@@ -343,11 +346,13 @@ def run_case(case: str, args, out: Path) -> dict:
     elif case in ("b", "c"):
         flood = Flood(gcs_port if case == "b" else scripts_port, valid_flood(), args.flood_hz, args.flood_s)
     extra = ("--loop-slice-us", f"{args.loop_slice_us:g}") if args.loop_slice_us else ()
+    if args.rt_priority:
+        extra += ("--rt-priority", str(args.rt_priority))
     sim_extra = ("--servo-rt-priority", str(args.servo_rt_priority)) if args.servo_rt_priority else ()
-    procs, comp_log = start_stack(out, case, gcs_port, scripts_port, extra, sim_extra)
+    procs, comp_log = start_stack(out, case, gcs_port, scripts_port, extra, sim_extra, args.sim_nice)
     loop = LoopLog(comp_log)
     peer = Peer(scripts_port if measure_at == "scripts" else gcs_port, sysid=245 if measure_at == "scripts" else 255)
-    hogs: list[subprocess.Popen] = []
+    hogs = CpuHogs()
     try:
         peer.wait_companion(20.0)
         time.sleep(3.0)                             # the body settles into its stance
@@ -364,7 +369,7 @@ def run_case(case: str, args, out: Path) -> dict:
         if flood is not None:
             flood.start()
         if case == "d":
-            hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
+            hogs.start()
         walk_deadline = t_walk + 30.0 + args.distance / 0.03
         dist_s = {"a": 1.0, "b": args.flood_s, "c": args.flood_s}.get(case, 0.0)
         result = None
@@ -373,10 +378,7 @@ def run_case(case: str, args, out: Path) -> dict:
             if result is not None and time.monotonic() >= t_dist + dist_s:
                 break
             time.sleep(0.1)
-        for h in hogs:
-            h.kill()
-            h.wait()
-        hogs = []
+        hogs.stop()
         sent = took = flood_cpu = None
         if flood is not None:
             sent, took, flood_cpu = flood.join(30.0)
@@ -413,8 +415,7 @@ def run_case(case: str, args, out: Path) -> dict:
                             f"frames/s of it reached {measure_at}")
         return row
     finally:
-        for h in hogs:
-            h.kill()
+        hogs.stop()
         peer.close()
         loop.close()
         stop_all(procs)
@@ -435,10 +436,18 @@ def main() -> None:
     ap.add_argument("--loop-slice-us", type=float, default=None,
                     help="run the companion with --loop-slice-us US (the leg loop's EEVDF slice at normal "
                          "priority; default: the kernel's)")
+    ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                    help="run the companion with --rt-priority N (the leg loop under SCHED_FIFO; needs "
+                         "CAP_SYS_NICE; default: normal priority, the figures the targets are about)")
     ap.add_argument("--servo-rt-priority", type=int, default=None, metavar="N",
                     help="serve the sim's emulated servos from a SCHED_FIFO thread at priority N, as real "
                          "servos answer from their own chips whatever the computer's load (needs "
                          "CAP_SYS_NICE; default: normal scheduling, so a hog slows the servos too)")
+    ap.add_argument("--sim-nice", type=int, default=None, metavar="N",
+                    help="run the simulator under nice -n N: with N < 0 (needs CAP_SYS_NICE) the emulated "
+                         "servos and the FC, which on the robot have chips of their own, keep up while the "
+                         "companion, at normal priority, shares the cores with the disturbance (default: "
+                         "the simulator at normal priority too)")
     args = ap.parse_args()
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     bad = [c for c in cases if c not in CASES]
@@ -446,6 +455,10 @@ def main() -> None:
         ap.error(f"unknown case(s) {bad}: use {','.join(CASES)}")
     out = Path(tempfile.mkdtemp(prefix="flood-"))
     slice_note = f"leg loop slice {args.loop_slice_us:g} us" if args.loop_slice_us else "the kernel's slice"
+    if args.rt_priority:
+        slice_note += f", leg loop at SCHED_FIFO {args.rt_priority}"
+    if args.sim_nice is not None:
+        slice_note += f", the simulator at nice {args.sim_nice}"
     if args.servo_rt_priority:
         slice_note += f", emulated servos at SCHED_FIFO {args.servo_rt_priority}"
     print(f"flood bench: {args.distance:g} m trot per case, cases {','.join(cases)} ({os.cpu_count()} CPUs; "

@@ -8,17 +8,23 @@
   system :data:`FLOOD_SYSID`, one frame per datagram;
 * :class:`Flood`: a process of its own (so the caller's interpreter stays out of its way) bound
   to the peer's side of a UDP endpoint, which learns the companion's address from the first
-  datagram the companion sends there and then sends datagrams cyclically at a rate.
+  datagram the companion sends there and then sends datagrams cyclically at a rate;
+* :class:`CpuHogs`: busy processes at normal priority, one per core by default: a computer
+  whose cores all have other work.
 
-``bench/flood.py`` and ``bench/router_throughput.py`` measure with them and
+``bench/flood.py``, ``bench/router_throughput.py``, ``bench/companion_loop.py`` and
+``bench/pty_latency.py`` measure with them and
 ``tests/e2e/test_flood_during_walk.py`` asserts the walk survives them.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import random
 import socket
+import subprocess
+import sys
 import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -152,3 +158,31 @@ class Flood:
         if self.proc.is_alive():
             self.proc.terminate()
             self.proc.join(5)
+
+
+class CpuHogs:
+    """``n`` busy Python processes at normal priority (default: one per core).
+
+    :meth:`start` starts them, :meth:`stop` kills and reaps them (again a no-op); as a context
+    manager, both.
+    """
+
+    def __init__(self, n: int | None = None):
+        self.n = (os.cpu_count() or 2) if n is None else n
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self) -> CpuHogs:
+        self.procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(self.n)]
+        return self
+
+    def stop(self) -> None:
+        for p in self.procs:
+            p.kill()
+            p.wait()
+        self.procs = []
+
+    def __enter__(self) -> CpuHogs:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
