@@ -52,10 +52,12 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return s.getsockname()[1]
 
 
-def start_sim(out: Path, fc_port: int, params: dict[str, float] | None = None) -> tuple[subprocess.Popen, str]:
-    """``morphogear sim`` serving MAVLink on ``tcp:127.0.0.1:fc_port``; returns (process, servo pty)."""
+def start_sim(out: Path, fc_port: int, params: dict[str, float] | None = None,
+              extra_args: tuple[str, ...] = ()) -> tuple[subprocess.Popen, str]:
+    """``morphogear sim`` serving MAVLink on ``tcp:127.0.0.1:fc_port`` (and ``extra_args``, e.g.
+    a world truth's ``--truth``); returns (process, servo pty)."""
     log_path = out / "sim.log"
-    args = PY + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}"]
+    args = PY + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *extra_args]
     for name, value in (params or {}).items():
         args += ["--param", f"{name}={value:g}"]
     sim = subprocess.Popen(args, stdout=log_path.open("w"), stderr=subprocess.STDOUT, env=ENV, cwd=REPO)

@@ -59,6 +59,14 @@ ENGINE = GaitEngine(ROBOT, GAIT)          # only for the standing pose the body 
 KIN = LegKinematics.from_params(ROBOT)
 STAND_Q = ENGINE.standing_joints()
 STAND_FEET_Z = KIN.fk(STAND_Q)[:, 2]
+# After a restart mid-walk the legs come back one after another, and the body can end up
+# carried mostly by one diagonal pair: those legs' servos, past their saturation error, give up
+# to ~7 deg at the hip pitch (feet 2.1 cm above their stance depth in CI, 0.1-2.9 cm in four
+# runs here). A leg whose goal is the stance and that carries nothing sits at its stance depth;
+# so the test asserts the goals are the stance (the companion's CSV), every foot is on the
+# ground (the sim's world truth), and every measured foot within this of its stance depth.
+RESTART_DEPTH_TOL_M = 0.04
+FOOT_DOWN_N = 5.0           # a foot on the ground carries at least this (the robot weighs 102 N)
 
 
 def _state_value(client: MavPeer, since: float, value: int, timeout_s: float):
@@ -328,11 +336,14 @@ def _measured_joints(client: MavPeer, since: float) -> np.ndarray | None:
 def test_companion_killed_mid_walk_restarts_from_the_measured_pose_without_a_jump(tmp_path, record_property):
     import signal
 
+    from tests.e2e.vehicle_harness import WorldTruth
+
     fc_port, scripts_port = free_port(), free_port(socket.SOCK_DGRAM)
     sim = comp_a = comp_b = None
     client = observer = None
+    truth = WorldTruth()
     try:
-        sim, servos = start_sim(tmp_path, fc_port)
+        sim, servos = start_sim(tmp_path, fc_port, extra_args=truth.sim_args)
         comp_a = start_companion(tmp_path, f"tcp:127.0.0.1:{fc_port}", servos, scripts_port, log_name="companion-a")
         client = MavPeer(f"udpin:127.0.0.1:{scripts_port}", source_system=255)
         observer = MavPeer(f"tcp:127.0.0.1:{fc_port}", heartbeat=False)
@@ -366,22 +377,25 @@ def test_companion_killed_mid_walk_restarts_from_the_measured_pose_without_a_jum
         assert arm is not None and arm.msg.result == DENIED, arm and arm.msg
         assert client.wait(text_is("ARM DENIED: arm refused: legs returning to stance"),   # 1st chunk
                            5.0, t_arm) is not None
-        # the restarted companion says it reached the stance, and its measured-joint telemetry
-        # agrees: every foot within 2 cm of its stance depth. (Joint angles alone are not the
-        # test: under the body's weight the hip-pitch servos give a few degrees.)
+        # the restarted companion says it reached the stance, and the world agrees: every foot
+        # on the ground (the sim's truth), and the measured-joint telemetry puts every foot
+        # within RESTART_DEPTH_TOL_M of its stance depth (a loaded leg's servos give, above)
         assert client.wait(text_is("safe stance reached after start-up"), 40.0, t_up) is not None, \
             "no 'safe stance reached' 40 s after the restart"
         deadline = time.monotonic() + 10.0
-        depth_off = None
+        depth_off = feet_n = None
         while time.monotonic() < deadline:
             q = _measured_joints(client, time.time() - 1.5)
+            feet_n = truth.latest()["feet_n"]
             if q is not None:
                 depth_off = float(np.abs(KIN.fk(q)[:, 2] - STAND_FEET_Z).max())
-                if depth_off < 0.02:
+                if depth_off < RESTART_DEPTH_TOL_M and min(feet_n) > FOOT_DOWN_N:
                     break
             time.sleep(0.2)
         else:
-            pytest.fail(f"stance reported, but a foot is {depth_off} m off its stance depth: {q}")
+            pytest.fail(f"stance reported, but a foot is {depth_off} m off its stance depth (joints {q}) "
+                        f"or off the ground (feet carry {feet_n} N)")
+        _figure(record_property, "restart_min_foot_load", min(feet_n), "N")
         time.sleep(1.0)
         # and it takes commands: a short walk completes
         t_cmd = client.command_long((1, 191), P.CMD_WALK, 0.2, 0, 0)
@@ -395,6 +409,7 @@ def test_companion_killed_mid_walk_restarts_from_the_measured_pose_without_a_jum
         for peer in (client, observer):
             if peer is not None:
                 peer.close()
+        truth.close()
         stop(sim, comp_a, comp_b)
 
     assert "returning to stance from the measured pose" in startup_note, startup_note[-500:]
@@ -430,7 +445,7 @@ def test_companion_killed_mid_walk_restarts_from_the_measured_pose_without_a_jum
     held = rows[i_stand + 20:i_end]
     assert len(held) >= 20, (i_stand, i_end)
     off = np.abs(KIN.fk(csv_array(held, ROBOT.leg_names))[..., 2] - STAND_FEET_Z).max()
-    assert off < 0.02, f"a foot {off:.3f} m off its stance depth once standing"
+    assert off < RESTART_DEPTH_TOL_M, f"a foot {off:.3f} m off its stance depth once standing"
     _figure(record_property, "restart_max_foot_off_stance_depth_standing", off * 100, "cm")
     # bound: four legs one after another, each well under 2 s at the servos' speed, doubled
     assert t[i_stand] - mono_up < 16.0
