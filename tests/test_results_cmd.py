@@ -88,3 +88,35 @@ def test_identify_and_sweep_parts_copy_the_reports_and_keep_the_trial_files_in_t
     assert not (tmp_path / "results" / "identify" / "fit").exists()
     index = (tmp_path / "results" / "index.md").read_text()
     assert "morphogear identify --fit" in index and "morphogear sweep morphogear/examples/sweeps/servo_stiffness.toml" in index
+
+
+def test_demo_part_keeps_its_printout_and_picture_and_leaves_the_logs_in_the_cache(tmp_path, monkeypatch):
+    # the demo itself is tested in tests/e2e: here the subprocess is faked, and what is checked
+    # is that megabytes of logs do not land in the docs and the README's picture does
+    monkeypatch.chdir(tmp_path)
+    cache = Path("runs") / "results-cache" / "demo"
+    real_run = subprocess.run
+
+    def fake_run(cmd, **kw):
+        if "demo" not in cmd:              # git, for the index's commit
+            return real_run(cmd, **kw)
+        out = Path(cmd[cmd.index("--out") + 1])
+        assert out == cache
+        (out / "logs").mkdir(parents=True)
+        (out / "logs" / "session.mcap").write_bytes(b"\0" * 1000)
+        (out / "path.png").write_bytes(b"png of the path")
+        repo = str(Path(results_cmd.__file__).resolve().parents[2])
+        text = (f"running 15 steps of {repo}/morphogear/examples/land_and_walk.toml\n"
+                f"Foxglove recording: {out.resolve()}/logs/session.mcap\ndemo PASSED\n")
+        return SimpleNamespace(stdout=text, stderr="", returncode=0)
+
+    monkeypatch.setattr(results_cmd.subprocess, "run", fake_run)
+    args = SimpleNamespace(out="results", only="", trials=7, seed=0, quick=False, demo=True, workers=1)
+    assert results_cmd.run(args) == 0
+    docs = tmp_path / "results"
+    assert sorted(p.name for p in (docs / "demo").iterdir()) == ["path.png", "results.md"]
+    assert (docs / "demo_path.png").read_bytes() == b"png of the path"
+    text = (docs / "demo" / "results.md").read_text()
+    assert "demo PASSED" in text and f"{cache}/logs/session.mcap" in text
+    assert "running 15 steps of morphogear/examples/land_and_walk.toml" in text
+    assert "`morphogear demo`" in (docs / "index.md").read_text()

@@ -25,6 +25,7 @@ PARTS = ("paper", "compare", "assist", "calibration", "speed", "identify", "swee
 # the trial files of the identification and the sweep example (hundreds of small JSON files,
 # resumable) stay out of docs/: only their reports are copied there
 CACHE = Path("runs") / "results-cache"
+REPO = Path(__file__).resolve().parents[2]      # a source checkout's root (bench/ is there)
 SWEEP_EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "servo_stiffness.toml"
 # the robot the identification starts from: the hand-set one, whatever the params folder holds
 # now (after --save it holds the identified robot, and a fit from there would be another fit)
@@ -249,7 +250,7 @@ def _calibrate(folder: Path, cal_file: Path, seed: int, log) -> None:
 
 def _speed(folder: Path, quick: bool, log) -> None:
     folder.mkdir(parents=True, exist_ok=True)
-    bench = Path(__file__).resolve().parents[2] / "bench" / "sim_rtf.py"
+    bench = REPO / "bench" / "sim_rtf.py"
     if not bench.exists():
         (folder / "results.md").write_text("bench/sim_rtf.py is not in this install (a source checkout has it).\n")
         return
@@ -262,13 +263,21 @@ def _speed(folder: Path, quick: bool, log) -> None:
 
 
 def _demo(out: Path, log) -> None:
-    folder = out / "demo"
-    p = subprocess.run([sys.executable, "-m", "morphogear.cli", "demo", "--out", str(folder)], capture_output=True,
+    """``morphogear demo`` with its logs (joint CSV, tlog, MCAP: megabytes) in the cache; the
+    docs keep its printout and its path picture."""
+    import shutil
+
+    folder, cache = out / "demo", CACHE / "demo"
+    shutil.rmtree(cache, ignore_errors=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    p = subprocess.run([sys.executable, "-m", "morphogear.cli", "demo", "--out", str(cache)], capture_output=True,
                        text=True, timeout=900)
-    (folder / "results.md").write_text(f"# The demo mission\n\n`morphogear demo` printed:\n\n```\n{p.stdout[-6000:]}```\n\n"
-                                       "![the demo's path](path.png)\n")
-    if (folder / "path.png").exists():
-        (out / "demo_path.png").write_bytes((folder / "path.png").read_bytes())
+    printed = p.stdout[-6000:].replace(str(cache.resolve()), str(cache)).replace(f"{REPO}/", "")
+    (folder / "results.md").write_text(f"# The demo mission\n\n`morphogear demo` printed (its logs stay in "
+                                       f"`{cache}`):\n\n```\n{printed}```\n\n![the demo's path](path.png)\n")
+    if (cache / "path.png").exists():
+        shutil.copyfile(cache / "path.png", folder / "path.png")
+        shutil.copyfile(cache / "path.png", out / "demo_path.png")
     log(p.stdout[-2000:])
 
 
