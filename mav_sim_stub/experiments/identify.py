@@ -1,5 +1,7 @@
 """System identification: the simulated robot's uncertain physics fitted to the paper's Tables I
 and II, then Tables III and IV predicted as held-out data (docs/identification.md).
+``fit_tables`` fits other tables (by their numerals) and holds out the rest; fitting I, II and
+IV asks whether one robot of the model reaches all three.
 
 **What is fitted** (:data:`PARAMETERS`, each within a physical range): the spread of the joint
 zero errors (hip yaw; hip pitch and knee), the hip yaws' backlash, the servos' stiffness (the
@@ -25,8 +27,8 @@ scores, proposes the same candidates, whose trials are then on file. The fit may
 physics at a lower rate (``fit_physics_hz``); the best candidate's fit tables are then rerun at
 the held-out rate and both printed, the check that the rate does not move the fitted figures.
 
-**The held-out test**: the best candidate walks Tables III (gallop) and IV (right angle), and
-I-II again, on ``predict_seeds`` robots at ``predict_physics_hz`` (the default 1200 Hz):
+**The held-out test**: the best candidate walks the held-out tables (by default III, the gallop,
+and IV, the right angle), and the fitted ones again, on ``predict_seeds`` robots at ``predict_physics_hz`` (the default 1200 Hz):
 per table the Overall RMSE and max as the paper computes them, their mean over the robots,
 the robots' spread and a bootstrap interval (robots, then trials within each, resampled),
 against the paper's; the target is each held-out Overall figure within 25 % of the paper's.
@@ -56,8 +58,10 @@ from .config import (
 )
 from .sweep import RunReport, point_figures, point_for, run_tasks
 
-FIT_TABLES = (("straight", "trot"), ("straight", "canter"))                 # Tables I, II
-HELD_OUT_TABLES = (("straight", "gallop"), ("right-angle", "trot"))         # Tables III, IV
+# the paper's tables by their numerals, in the paper's order
+TABLES = {PAPER[t]["table"]: t for t in (("straight", "trot"), ("straight", "canter"), ("straight", "gallop"),
+                                         ("right-angle", "trot"))}
+DEFAULT_FIT_TABLES = ("I", "II")      # the straight trot and canter; the gallop and the right angle held out
 MISSING_CM = 100.0            # a trial without figures, in the score
 TARGET_FRACTION = 0.25        # held-out Overall figures within 25 % of the paper's
 
@@ -131,8 +135,16 @@ class IdentifyConfig:
     predict_physics_hz: float | None = None      # None: the default rate (foundation.rates)
     sampler_seed: int = 0
     bootstrap: int = 2000
+    fit_tables: tuple[str, ...] = DEFAULT_FIT_TABLES      # the paper's tables fitted (numerals); the rest held out
 
     def __post_init__(self):
+        bad_t = [t for t in self.fit_tables if t not in TABLES]
+        if bad_t or not self.fit_tables or len(set(self.fit_tables)) != len(self.fit_tables):
+            raise ExperimentError(f"fit_tables: expected distinct numerals from {', '.join(TABLES)}, got "
+                                  f"{list(self.fit_tables)}")
+        if len(self.fit_tables) == len(TABLES):
+            raise ExperimentError("fit_tables: every table fitted leaves nothing to predict; hold out at least one "
+                                  f"of {', '.join(TABLES)}")
         bad = [p for p in self.fit if p not in PARAMETERS]
         if bad or not self.fit or len(set(self.fit)) != len(self.fit):
             raise ExperimentError(f"fit: expected distinct names from {', '.join(PARAMETERS)}, got {list(self.fit)}")
@@ -146,6 +158,23 @@ class IdentifyConfig:
             v = getattr(self, name)
             if not v or len(set(v)) != len(v):
                 raise ExperimentError(f"{name} must be distinct seeds, at least one, got {list(v)}")
+
+    @property
+    def fitted_tables(self) -> tuple[tuple[str, str], ...]:
+        """The fitted tables as (path, gait), in the paper's order."""
+        return tuple(t for n, t in TABLES.items() if n in self.fit_tables)
+
+    @property
+    def held_out_tables(self) -> tuple[tuple[str, str], ...]:
+        return tuple(t for n, t in TABLES.items() if n not in self.fit_tables)
+
+
+def tables_label(tables) -> str:
+    """'Tables I and II', 'Table IV', 'Tables I, II and IV'."""
+    names = [PAPER[t]["table"] for t in tables]
+    if len(names) == 1:
+        return f"Table {names[0]}"
+    return f"Tables {', '.join(names[:-1])} and {names[-1]}"
 
 
 def table_score(sim: list[tuple[float | None, float | None]], paper: list[tuple[float, float]]) -> float:
@@ -259,10 +288,11 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    fit_tables, held_tables = icfg.fitted_tables, icfg.held_out_tables
     t_all = time.perf_counter()
     start_kw = {**sim_robot_fields(start), "sim_robot_path": start.path, **_protocol(icfg)}
     base_cfg = ExperimentConfig(**start_kw)
-    log(f"identify: fit {', '.join(icfg.fit)} to Tables I-II on seeds {list(icfg.fit_seeds)} "
+    log(f"identify: fit {', '.join(icfg.fit)} to {tables_label(fit_tables)} on seeds {list(icfg.fit_seeds)} "
         f"({icfg.trials} trials each, physics {_hz(icfg.fit_physics_hz)}), {icfg.candidates} candidates "
         f"on {pool.description}; starting robot {start.source}")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -283,14 +313,14 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
         trial = study.ask(dists)
         values = {n: float(trial.params[n]) for n in icfg.fit}
         kw = candidate_kw(start_kw, values)
-        figs, rep = evaluate(kw, FIT_TABLES, icfg.fit_seeds, icfg.trials, icfg.fit_physics_hz, fit_dir, pool,
+        figs, rep = evaluate(kw, fit_tables, icfg.fit_seeds, icfg.trials, icfg.fit_physics_hz, fit_dir, pool,
                              log=lambda s: None, progress=progress, desc=f"candidate {i + 1}/{icfg.candidates}")
         count(rep)
         if rep.failed:
             raise RuntimeError(f"candidate {i + 1}: {len(rep.failed)} trials raised, e.g. {rep.failed[0].error}")
-        loss, parts = score(figs, FIT_TABLES, icfg.fit_seeds)
+        loss, parts = score(figs, fit_tables, icfg.fit_seeds)
         study.tell(trial, loss)
-        tabs = {f"{t[0]}/{t[1]}": [figs[(t, s)]["overall"] for s in icfg.fit_seeds] for t in FIT_TABLES}
+        tabs = {f"{t[0]}/{t[1]}": [figs[(t, s)]["overall"] for s in icfg.fit_seeds] for t in fit_tables}
         cands.append({"index": i + 1, "values": values, "score": loss, "score_parts": parts,
                       "ran": rep.ran, "skipped": rep.skipped,
                       "figures": {k: [{"rmse_cm": o["rmse_cm"], "max_error_cm": o["max_error_cm"]} for o in v]
@@ -316,32 +346,32 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
     pred_dir = out / "predict"
     rate_check = None
     if icfg.fit_physics_hz != icfg.predict_physics_hz:
-        figs_hi, rep_hi = evaluate(fitted_kw, FIT_TABLES, icfg.fit_seeds, icfg.trials, icfg.predict_physics_hz,
+        figs_hi, rep_hi = evaluate(fitted_kw, fit_tables, icfg.fit_seeds, icfg.trials, icfg.predict_physics_hz,
                                    pred_dir, pool, log=log, progress=progress, desc="rate check")
         count(rep_hi)
-        figs_lo, _ = evaluate(fitted_kw, FIT_TABLES, icfg.fit_seeds, icfg.trials, icfg.fit_physics_hz, fit_dir, pool,
+        figs_lo, _ = evaluate(fitted_kw, fit_tables, icfg.fit_seeds, icfg.trials, icfg.fit_physics_hz, fit_dir, pool,
                               log=lambda s: None, progress=False, desc="rate check")
         rate_check = []
-        for t in FIT_TABLES:
+        for t in fit_tables:
             for s in icfg.fit_seeds:
                 lo, hi = figs_lo[(t, s)]["overall"], figs_hi[(t, s)]["overall"]
                 rate_check.append({"table": "/".join(t), "seed": s,
                                    "fit_rate": {"rmse_cm": lo["rmse_cm"], "max_error_cm": lo["max_error_cm"]},
                                    "predict_rate": {"rmse_cm": hi["rmse_cm"], "max_error_cm": hi["max_error_cm"]}})
-        s_lo = score(figs_lo, FIT_TABLES, icfg.fit_seeds)[0]
-        s_hi = score(figs_hi, FIT_TABLES, icfg.fit_seeds)[0]
+        s_lo = score(figs_lo, fit_tables, icfg.fit_seeds)[0]
+        s_hi = score(figs_hi, fit_tables, icfg.fit_seeds)[0]
         rate_check = {"rows": rate_check, "score_fit_rate": s_lo, "score_predict_rate": s_hi}
         log(f"rate check (best candidate, fit seeds): score {s_lo:.3f} at {icfg.fit_physics_hz:g} Hz, "
             f"{s_hi:.3f} at {_hz(icfg.predict_physics_hz)}; " + "; ".join(
                 f"{r['table']} seed {r['seed']}: {r['fit_rate']['rmse_cm']:.2f}/{r['fit_rate']['max_error_cm']:.2f} -> "
                 f"{r['predict_rate']['rmse_cm']:.2f}/{r['predict_rate']['max_error_cm']:.2f} cm" for r in rate_check["rows"]))
-    tables = FIT_TABLES + HELD_OUT_TABLES
+    tables = tuple(TABLES.values())
     figs, rep = evaluate(fitted_kw, tables, icfg.predict_seeds, icfg.trials, icfg.predict_physics_hz, pred_dir, pool,
                          log=log, progress=progress, desc="prediction")
     count(rep)
     rng = np.random.default_rng(np.random.SeedSequence([icfg.sampler_seed, 0xB007]))
     pred = {"/".join(t): {**_overall_over_seeds(figs, t, icfg.predict_seeds, rng, icfg.bootstrap),
-                          "held_out": t in HELD_OUT_TABLES, "table": PAPER[t]["table"]} for t in tables}
+                          "held_out": t in held_tables, "table": PAPER[t]["table"]} for t in tables}
     for key, p in pred.items():
         log(f"{'held out' if p['held_out'] else 'fitted'} Table {p['table']} ({key}): Overall RMSE "
             f"{p['rmse_cm']['mean']:.2f} +- {p['rmse_cm']['std']:.2f} cm (paper {p['paper']['rmse_cm']:g}, "
@@ -394,9 +424,11 @@ def identify_markdown(res: dict, command: str) -> str:
     check, the held-out comparison, and the command that reproduces it."""
     c = res["config"]
     best = res["best"]
-    lines = ["# The simulated robot identified against the paper's Tables I and II", "",
+    fit_tables = [TABLES[n] for n in TABLES if n in c.get("fit_tables", DEFAULT_FIT_TABLES)]
+    fitted_what = ", ".join(f"{PAPER[t]['table']} ({t[0]} {t[1]})" for t in fit_tables)
+    lines = [f"# The simulated robot identified against the paper's {tables_label(fit_tables)}", "",
              f"`{command}`", "",
-             f"Fitted to Tables I (straight trot) and II (straight canter): {len(c['fit'])} parameters, "
+             f"Fitted to Tables {fitted_what}: {len(c['fit'])} parameters, "
              f"{c['candidates']} candidates (Optuna TPE, seed {c['sampler_seed']}, {c['startup']} random first; the first "
              f"candidate is the starting robot), each walked on seeds {_seeds(c['fit_seeds'])} ({c['trials']} trials per table "
              f"and seed) with the physics at {c['fit_physics_hz'] or 'the default rate'} Hz. A seed is one robot (its "
@@ -419,12 +451,13 @@ def identify_markdown(res: dict, command: str) -> str:
     lines += ["", "Every value of the identified robot (`sim_robot.toml`, the experiments' default robot): `"
               + json.dumps(res["fitted"]) + "`", ""]
     lines += ["## Candidates", "", "| # | score | " + " | ".join(f"`{n}`" for n in c["fit"])
-              + " | trot RMSE / max by seed, cm | canter RMSE / max by seed, cm |", "|" + "---|" * (len(c["fit"]) + 4)]
+              + " | " + " | ".join(f"{t[0]} {t[1]} RMSE / max by seed, cm" for t in fit_tables) + " |",
+              "|" + "---|" * (len(c["fit"]) + 2 + len(fit_tables))]
     for cd in res["candidates"]:
         f = cd["figures"]
         lines.append(f"| {cd['index']} | {cd['score']:.3f} | " + " | ".join(f"{cd['values'][n]:.4g}" for n in c["fit"])
                      + " | " + " | ".join(", ".join(f"{o['rmse_cm']:.1f} / {o['max_error_cm']:.1f}" for o in f[k])
-                                          for k in ("straight/trot", "straight/canter")) + " |")
+                                          for k in ("/".join(t) for t in fit_tables)) + " |")
     rc = res.get("rate_check")
     if rc:
         lines += ["", "## The physics rate", "",

@@ -20,6 +20,10 @@ def _names(text: str) -> tuple[str, ...]:
     return tuple(x.strip() for x in text.split(",") if x.strip())
 
 
+def _numerals(text: str) -> tuple[str, ...]:
+    return tuple(t.strip().upper() for t in text.split(",") if t.strip())
+
+
 def _ints(text: str) -> tuple[int, ...]:
     import argparse
 
@@ -30,19 +34,29 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def register(sub) -> None:
-    from mav_sim_stub.experiments.identify import DEFAULT_FIT, PARAMETERS
+    from mav_sim_stub.experiments.identify import (
+        DEFAULT_FIT,
+        DEFAULT_FIT_TABLES,
+        PARAMETERS,
+        TABLES,
+    )
 
     p = sub.add_parser("identify", help="fit the simulated robot to the paper's Tables I-II, predict III-IV",
                        description="System identification: Optuna's TPE proposes values of the simulated robot's "
                                    "uncertain physics, each candidate walks the paper's straight trot and canter "
-                                   "(Tables I-II) on every fit seed (one robot per seed), and its score is the "
-                                   "distance of the per-trial RMSEs and maxima to the paper's. The best candidate "
-                                   "then predicts the gallop and the right angle (Tables III-IV, held out) at the "
-                                   "default physics rate. One result file per trial: a rerun resumes.")
+                                   "(Tables I-II; --fit-tables picks others) on every fit seed (one robot per "
+                                   "seed), and its score is the distance of the per-trial RMSEs and maxima to the "
+                                   "paper's. The best candidate then predicts the gallop and the right angle "
+                                   "(Tables III-IV, held out) at the default physics rate. One result file per "
+                                   "trial: a rerun resumes.")
     p.add_argument("--out", default="runs/identify", help="output folder (the report, the trial files)")
     p.add_argument("--fit", type=_names, default=DEFAULT_FIT, metavar="LIST",
                    help=f"the parameters to fit, comma-separated from {', '.join(PARAMETERS)} (default: "
                         f"{','.join(DEFAULT_FIT)}); the others keep the starting robot's values")
+    p.add_argument("--fit-tables", type=_numerals, default=DEFAULT_FIT_TABLES, metavar="LIST",
+                   help=f"the paper's tables the score fits, comma-separated numerals from {', '.join(TABLES)} "
+                        f"(default: {','.join(DEFAULT_FIT_TABLES)}); the others are held out and predicted. "
+                        "I,II,IV asks whether one robot of the model reaches the right angle's errors as well")
     p.add_argument("--candidates", type=int, default=12, help="candidates the optimiser tries")
     p.add_argument("--startup", type=int, default=6, help="random candidates before TPE models the scores")
     p.add_argument("--fit-seeds", type=_ints, default=(0, 1), metavar="LIST",
@@ -74,7 +88,12 @@ def command_line(args) -> str:
     """The command that reproduces this run, every setting spelled out."""
     import shlex
 
-    parts = ["morphogear", "identify", "--fit", ",".join(args.fit), "--candidates", str(args.candidates),
+    from mav_sim_stub.experiments.identify import DEFAULT_FIT_TABLES
+
+    parts = ["morphogear", "identify", "--fit", ",".join(args.fit)]
+    if tuple(args.fit_tables) != DEFAULT_FIT_TABLES:
+        parts += ["--fit-tables", ",".join(args.fit_tables)]
+    parts += ["--candidates", str(args.candidates),
              "--startup", str(args.startup), "--fit-seeds", ",".join(map(str, args.fit_seeds)),
              "--predict-seeds", ",".join(map(str, args.predict_seeds)), "--trials", str(args.trials),
              "--fit-physics-hz", f"{args.fit_physics_hz:g}", "--sampler-seed", str(args.sampler_seed),
@@ -95,7 +114,7 @@ def run(args) -> int:
 
     from foundation.params import ParamsError, check_params_writable
     from foundation.sim_robot_params import SIM_ROBOT_FILE, load_sim_robot, sim_robot_toml
-    from mav_sim_stub.experiments import ExperimentError
+    from mav_sim_stub.experiments import PAPER, ExperimentError
     from mav_sim_stub.experiments.identify import (
         IdentifyConfig,
         identify_markdown,
@@ -112,7 +131,7 @@ def run(args) -> int:
                               fit_seeds=args.fit_seeds, predict_seeds=args.predict_seeds, trials=args.trials,
                               distance_m=args.distance, right_angle_steps=args.steps,
                               fit_physics_hz=args.fit_physics_hz, predict_physics_hz=args.predict_physics_hz,
-                              sampler_seed=args.sampler_seed, bootstrap=args.bootstrap)
+                              sampler_seed=args.sampler_seed, bootstrap=args.bootstrap, fit_tables=args.fit_tables)
     except ExperimentError as exc:
         print(f"morphogear identify: {exc}", file=sys.stderr)
         return 2
@@ -142,7 +161,10 @@ def run(args) -> int:
     plot_identify(res, out / "identify.png")
     held = [f"Table {p['table']} {p['rmse_cm']['mean']:.1f}/{p['max_error_cm']['mean']:.1f} cm (paper "
             f"{p['paper']['rmse_cm']:g}/{p['paper']['max_error_cm']:g})" for p in res["prediction"].values() if p["held_out"]]
-    prov = {"source": "identified by morphogear identify (Tables I-II fitted, III-IV held out)", "command": command,
+    fitted_names = [PAPER[t]["table"] for t in icfg.fitted_tables]
+    held_names = [PAPER[t]["table"] for t in icfg.held_out_tables]
+    prov = {"source": f"identified by morphogear identify (Tables {', '.join(fitted_names)} fitted, "
+                      f"{', '.join(held_names)} held out)", "command": command,
             "commit": res["commit"], "date_utc": res["date_utc"], "report": getattr(args, "report_path", None) or str(out / "results.md"),
             "note": f"score {res['best']['score']:.3f}; held out: {'; '.join(held)}; target "
                     f"{'met' if res['target_met'] else 'not met'}"}

@@ -58,10 +58,23 @@ def test_candidates_set_the_config_fields_the_parameters_name():
     ({"candidates": 0}, "candidates"),
     ({"candidates": 3, "startup": 4}, "startup"),
     ({"fit_seeds": ()}, "fit_seeds"),
+    ({"fit_tables": ("I", "V")}, "fit_tables: expected distinct numerals"),
+    ({"fit_tables": ()}, "fit_tables"),
+    ({"fit_tables": ("I", "I")}, "fit_tables"),
+    ({"fit_tables": ("I", "II", "III", "IV")}, "hold out at least one"),
 ])
 def test_bad_identify_settings_are_refused(kw, words):
     with pytest.raises(ExperimentError, match=words):
         IdentifyConfig(**kw)
+
+
+def test_the_fitted_tables_are_the_numerals_given_and_the_rest_are_held_out_in_the_papers_order():
+    default = IdentifyConfig()
+    assert default.fitted_tables == (("straight", "trot"), ("straight", "canter"))
+    assert default.held_out_tables == (("straight", "gallop"), ("right-angle", "trot"))
+    c = IdentifyConfig(fit_tables=("IV", "I"))
+    assert c.fitted_tables == (("straight", "trot"), ("right-angle", "trot"))
+    assert c.held_out_tables == (("straight", "canter"), ("straight", "gallop"))
 
 
 @pytest.fixture(scope="module")
@@ -73,8 +86,8 @@ def small_fit(tmp_path_factory):
     identify_cmd.register(p.add_subparsers())
     argv = ["identify", "--out", str(out), "--candidates", "2", "--startup", "1", "--trials", "1",
             "--distance", "0.42", "--steps", "1", "--fit-seeds", "0", "--predict-seeds", "0,1",
-            "--fit", "servo_saturation_error_deg,friction_mid", "--bootstrap", "20", "--workers", "2",
-            "--no-progress"]
+            "--fit", "servo_saturation_error_deg,friction_mid", "--fit-tables", "i,IV", "--bootstrap", "20",
+            "--workers", "2", "--no-progress"]
     args = p.parse_args(argv)
     assert args.func(args) == 0
     return out, p, argv
@@ -91,24 +104,29 @@ def test_a_small_fit_runs_the_whole_way(small_fit):
     assert res["best"]["score"] == min(c["score"] for c in res["candidates"])
     assert set(res["prediction"]) == {"straight/trot", "straight/canter", "straight/gallop", "right-angle/trot"}
     held = {k for k, v in res["prediction"].items() if v["held_out"]}
-    assert held == {"straight/gallop", "right-angle/trot"}
+    assert held == {"straight/canter", "straight/gallop"}        # --fit-tables i,IV
     for p in res["prediction"].values():
         assert [q["seed"] for q in p["per_seed"]] == [0, 1]
         lo, hi = p["bootstrap95"]["rmse_cm"]
         assert lo <= p["rmse_cm"]["mean"] <= hi
         assert p["within_target"] == all(abs(r) <= 0.25 for r in p["relative_error"].values())
     rc = res["rate_check"]["rows"]
-    assert {r["table"] for r in rc} == {"straight/trot", "straight/canter"}
+    assert {r["table"] for r in rc} == {"straight/trot", "right-angle/trot"}
+    assert all(set(c["figures"]) == {"straight/trot", "right-angle/trot"} for c in res["candidates"])
     # the fitted robot is written as params, with where it came from, and reads back
     sr = load_sim_robot(out / "sim_robot.toml")
     prov = dict(sr.provenance)
-    assert prov["command"].startswith("morphogear identify --fit servo_saturation_error_deg,friction_mid")
+    assert prov["command"].startswith("morphogear identify --fit servo_saturation_error_deg,friction_mid "
+                                      "--fit-tables I,IV ")
+    assert "Tables I, IV fitted, II, III held out" in prov["source"]
     assert prov["commit"] and prov["date_utc"].endswith("Z") and "identified" in prov["source"]
     best = res["best"]["values"]
     assert math.degrees(sr.servo_saturation_error_rad) == pytest.approx(best["servo_saturation_error_deg"], rel=1e-5)
     assert 0.5 * (sr.friction_min + sr.friction_max) == pytest.approx(best["friction_mid"], rel=1e-5)
     md = (out / "results.md").read_text()
     assert prov["command"] in md and "Predicted against measured" in md and "held out" in md
+    assert md.startswith("# The simulated robot identified against the paper's Tables I and IV")
+    assert "right-angle trot RMSE / max by seed" in md and "canter RMSE / max by seed" not in md
     assert (out / "identify.png").stat().st_size > 5_000
 
 
