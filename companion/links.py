@@ -157,6 +157,25 @@ def parse_address(address: str) -> LinkAddress:
     return LinkAddress(kind=kind, host=host, port=port)
 
 
+def mavsdk_url(address: str) -> str:
+    """The MAVSDK connection URL of a link address in either form (``udpin:0.0.0.0:14540`` or
+    ``udpin://0.0.0.0:14540``, ``tcp:H:P`` or ``tcpout://H:P``, ``serial:/dev/ttyUSB0:57600``),
+    checked by the companion's own address parser; ``tcpin:H:P`` / ``tcpin://H:P`` (MAVSDK
+    serves TCP) passes too.
+
+    Raises:
+        LinkError: a malformed or ambiguous address, with what to type instead.
+    """
+    scheme, sep, rest = address.partition(":")
+    if sep and scheme.lower() == "tcpin":
+        a = parse_address("tcp:" + rest.removeprefix("//"))
+        return f"tcpin://{a.host}:{a.port}"
+    try:
+        return parse_address(address).url
+    except LinkError as exc:
+        raise LinkError(f"{exc} (MAVSDK also takes tcpin://HOST:PORT to serve TCP)") from None
+
+
 def _serial(address: str, rest: str) -> LinkAddress:
     device, baud = rest, DEFAULT_SERIAL_BAUD
     head, sep, tail = rest.rpartition(":")

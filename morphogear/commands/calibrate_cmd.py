@@ -48,8 +48,9 @@ def register(sub) -> None:
                        help="calibrate the robot the running companion drives (its CALIBRATE command; needs "
                             "four feet on the ground, disarmed, a fresh external pose and 7 cm of room)")
     p.add_argument("--connect", "--connection", dest="connect", default="udpin://0.0.0.0:14540",
-                   help="--robot: the companion's scripts endpoint, in either address form (udpin:0.0.0.0:14540 "
-                        "or udpin://0.0.0.0:14540), as morphogear mission run (default udpin://0.0.0.0:14540)")
+                   help="--robot: the companion's scripts endpoint, in either address form (udpin:HOST:PORT or "
+                        "udpin://HOST:PORT, tcp:HOST:PORT or tcpout://HOST:PORT), as morphogear mission run "
+                        "(default udpin://0.0.0.0:14540)")
     p.add_argument("--hold-s", type=float, default=0.8, help="hold time per pose, s (default 0.8)")
     p.add_argument("--move-s", type=float, default=1.2, help="move time per pose, s (default 1.2)")
     p.add_argument("--timeout-s", type=float, default=30.0, help="--robot: time to find the vehicle (default 30 s)")
@@ -196,8 +197,8 @@ def run_robot(args) -> int:
     import time
 
     from companion.calibration import CalibrationError
+    from companion.links import mavsdk_url
     from morphogear.client import MorphoGearClient
-    from morphogear.commands.mission_cmd import mavsdk_url
     from morphogear.mission import route_mavsdk_log
 
     url = mavsdk_url(args.connect)

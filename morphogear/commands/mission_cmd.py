@@ -81,28 +81,6 @@ def report_json(path: str, steps, report) -> dict:
     return {"file": path, "ok": report.ok, "steps": rows, "final_ned_m": final, "final_armed": report.final_armed}
 
 
-def mavsdk_url(address: str) -> str:
-    """The MAVSDK connection URL of a link address in either form (``udpin:0.0.0.0:14540`` or
-    ``udpin://0.0.0.0:14540``, ``tcp:H:P`` or ``tcpout://H:P``, ``serial:/dev/ttyUSB0:57600``),
-    checked by the companion's own address parser; ``tcpin:H:P`` / ``tcpin://H:P`` (MAVSDK
-    serves TCP) passes too.
-
-    Raises:
-        LinkError: a malformed or ambiguous address, with what to type instead.
-    """
-    from companion.links import LinkError, parse_address
-
-    scheme, sep, rest = address.partition(":")
-    if sep and scheme.lower() == "tcpin":
-        a = parse_address("tcp:" + rest.removeprefix("//"))
-        return f"tcpin://{a.host}:{a.port}"
-    try:
-        return parse_address(address).url
-    except LinkError as exc:
-        raise LinkError(f"{exc} (MAVSDK also takes tcpin://HOST:PORT to serve TCP)") from None
-
-
-
 def run_cmd(args) -> int:
     import asyncio
 
@@ -117,6 +95,8 @@ def run_cmd(args) -> int:
         return 0
     note(args, f"{args.file}: {len(steps)} steps ok")
     log = (lambda *a, **k: print(*a, **{**k, "file": sys.stderr})) if args.json else print
+    from companion.links import mavsdk_url
+
     report = asyncio.run(run_mission(steps, mavsdk_url(args.connection), log=log))
     if args.json:
         print_json(report_json(args.file, steps, report))

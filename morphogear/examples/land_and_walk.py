@@ -26,6 +26,7 @@ from mavsdk.asyncio.plugins.gripper import GripperAsync, GripperError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from morphogear.client import MorphoGearClient
+from morphogear.commands.common import mavsdk_connection
 from morphogear.mission import M_PER_DEG_LAT, arm_from_ground, wait_for
 
 
@@ -115,8 +116,9 @@ async def mission(connection: str) -> int:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--connection", default="udpin://0.0.0.0:14540",
-                    help="MAVSDK connection string (default udpin://0.0.0.0:14540, the companion's script endpoint)")
+    ap.add_argument("--connection", default="udpin://0.0.0.0:14540", type=mavsdk_connection,
+                    help="the companion's script endpoint for MAVSDK, udpin:HOST:PORT or udpin://HOST:PORT, "
+                         "tcp:HOST:PORT or tcpout://HOST:PORT (default udpin://0.0.0.0:14540)")
     args = ap.parse_args()
     return asyncio.run(mission(args.connection))
 

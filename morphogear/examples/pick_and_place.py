@@ -37,6 +37,7 @@ import time
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
+from morphogear.commands.common import mavsdk_connection
 from morphogear.mission import MissionContext, Step, still_pose
 
 ALTITUDE_M = 2.0
@@ -81,7 +82,9 @@ async def mission(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--connection", default="udpin://0.0.0.0:14540", help="MAVSDK connection (default %(default)s)")
+    ap.add_argument("--connection", default="udpin://0.0.0.0:14540", type=mavsdk_connection,
+                    help="MAVSDK connection, udpin:HOST:PORT or udpin://HOST:PORT, tcp:HOST:PORT or "
+                         "tcpout://HOST:PORT (default %(default)s)")
     ap.add_argument("--object-ne", type=float, nargs=2, default=(3.3, 0.4), metavar=("N", "E"),
                     help="the object's centre, m north and east of where the robot starts (default 3.3 0.4: "
                          "the pick_and_place scene's box)")

@@ -31,6 +31,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from morphogear.client import CommandDenied, CommandFailed, MorphoGearClient
+from morphogear.commands.common import mavsdk_connection
 from morphogear.mission import wait_for
 
 
@@ -175,8 +176,9 @@ async def _not(pred) -> bool:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--connection", default="udpin://0.0.0.0:14540",
-                    help="MAVSDK connection string (default: the companion's script endpoint)")
+    ap.add_argument("--connection", default="udpin://0.0.0.0:14540", type=mavsdk_connection,
+                    help="the companion's script endpoint for MAVSDK, udpin:HOST:PORT or udpin://HOST:PORT, "
+                         "tcp:HOST:PORT or tcpout://HOST:PORT (default udpin://0.0.0.0:14540)")
     ap.add_argument("--assist", type=float, default=0.4, help="weight fraction the rotors carry (default 0.4)")
     ap.add_argument("--distance", type=float, default=1.0, help="canter distance, m (default 1)")
     ap.add_argument("--plan", choices=("auto", "paper"), default="auto",

@@ -6,9 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from companion.links import LinkError
+from companion.links import LinkError, mavsdk_url
 from mav_sim_stub.fc.server import Endpoint, EndpointError
-from morphogear.commands.mission_cmd import mavsdk_url
 
 
 @pytest.mark.parametrize("typed, url", [
@@ -52,3 +51,24 @@ def test_the_sims_endpoints_take_both_forms(typed, endpoint):
 def test_the_sim_refuses_what_it_cannot_serve(typed, says):
     with pytest.raises(EndpointError, match=says):
         Endpoint.parse(typed)
+
+
+@pytest.mark.parametrize("example", ["land_and_walk", "pick_and_place", "rotor_assisted_canter"])
+def test_the_example_scripts_take_either_form_and_refuse_a_bad_one(example, monkeypatch, capsys):
+    # each example hands MAVSDK the URL form whichever the user typed; its mission is not run
+    import importlib
+
+    mod = importlib.import_module(f"morphogear.examples.{example}")
+    seen = []
+    monkeypatch.setattr(mod.asyncio, "run", lambda coro: (seen.append(coro.cr_frame.f_locals), coro.close(), 0)[2])
+    extra: list[str] = []
+    for typed, url in (("udpin:127.0.0.1:14600", "udpin://127.0.0.1:14600"), ("tcp:127.0.0.1:5760", "tcpout://127.0.0.1:5760")):
+        monkeypatch.setattr("sys.argv", [example, "--connection", typed, *extra])
+        mod.main()
+        args = seen[-1]
+        got = args["args"].connection if "args" in args else args["connection"]
+        assert got == url
+    monkeypatch.setattr("sys.argv", [example, "--connection", "udp://:14540", *extra])
+    with pytest.raises(SystemExit) as exc:
+        mod.main()
+    assert exc.value.code == 2 and "ambiguous" in capsys.readouterr().err
