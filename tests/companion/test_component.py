@@ -32,6 +32,7 @@ from companion.tlog import TlogWriter, read_tlog
 from foundation import protocol as P
 from foundation.protocol import GripperState, MavResult
 from tests.companion.fake_fc import FakeFc, parse_all
+from tests.mavproxy_exe import MAVPROXY, needs_mavproxy
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -390,11 +391,11 @@ def test_joint_csv_logger(tmp_path):
     assert second[header.index("rf_hip_pitch_goal_rad")] == "-0.500000"
 
 
+@needs_mavproxy
 def test_mavproxy_sees_the_vehicle_through_the_companion_and_gets_its_refusals(tmp_path):
     """MAVProxy (the real ground station, a subprocess) on the companion's GCS endpoint, the
     FC stub behind it: MAVProxy detects 1:1 and 1:191, changes mode, is refused arming while a
     script's walk runs, and arms once the walk is done."""
-    import shutil
     import subprocess
     import sys
 
@@ -405,8 +406,7 @@ def test_mavproxy_sees_the_vehicle_through_the_companion_and_gets_its_refusals(t
     from mav_sim_stub.fc.server import RealTimeServer
     from mav_sim_stub.rigid_body import RigidBodyVehicle
 
-    exe = shutil.which("mavproxy.py", path=str(sys.executable.rsplit("/", 1)[0])) or shutil.which("mavproxy.py")
-    assert exe, "mavproxy.py not installed (it is in the test extra)"
+    exe = MAVPROXY
     robot = load_robot()
     veh = RigidBodyVehicle(robot)
     server = RealTimeServer(SimLoop(FlightController(veh, FcParams.load(), robot=robot), veh),

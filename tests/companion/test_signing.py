@@ -29,6 +29,7 @@ from companion.signing import (
     now_timestamp_10us,
 )
 from tests.companion.test_router import FakeFc, encoder, frame, parse
+from tests.mavproxy_exe import MAVPROXY, needs_mavproxy
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -371,19 +372,16 @@ def test_signed_fc_link_signs_what_scripts_send_and_requires_signed_fc_frames():
         script.close()
 
 
+@needs_mavproxy
 @pytest.mark.parametrize("with_key", [True, False], ids=["mavproxy-signed", "mavproxy-unsigned"])
 def test_mavproxy_commands_through_the_signed_endpoint_only_with_the_key(tmp_path, with_key):
     """The real ground station: MAVProxy ``signing key PASSPHRASE`` (it then rejects unsigned
     frames, so seeing the vehicle proves the companion signs what it sends) repeats a
     DO_SET_MODE; with the key it reaches the FC signed, without it it is refused and counted."""
-    import shutil
     import subprocess
     import sys
-    from pathlib import Path
 
-    exe = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
-    if not Path(exe).exists():
-        pytest.fail("mavproxy.py not installed (pip install mavproxy; it is in the test extra)")
+    exe = MAVPROXY
     fc = FakeFc()
     port = _free_udp_port()
     router = Router()

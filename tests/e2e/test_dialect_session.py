@@ -34,6 +34,7 @@ from foundation.protocol import MavResult
 from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
 from tests import REPO
 from tests.e2e.vehicle_harness import VehicleLink, report
+from tests.mavproxy_exe import MAVPROXY, needs_mavproxy
 
 pytestmark = pytest.mark.timeout(300)
 HAS_FOXGLOVE = importlib.util.find_spec("foxglove") is not None and importlib.util.find_spec("mcap_protobuf") is not None
@@ -138,13 +139,6 @@ def _pymavlink_of_our_own(root: Path) -> Path:
     return ov / "dialects" / "v20"
 
 
-def _mavproxy() -> str | None:
-    if importlib.util.find_spec("MAVProxy") is None:
-        return None
-    exe = Path(sys.executable).parent / "mavproxy.py"
-    return str(exe) if exe.exists() else shutil.which("mavproxy.py")
-
-
 def _frames(tlog: Path):
     data = tlog.read_bytes()
     i = 0
@@ -155,7 +149,7 @@ def _frames(tlog: Path):
         i += n
 
 
-@pytest.mark.skipif(_mavproxy() is None, reason="MAVProxy is not installed: pip install 'morphogear[mavproxy]'")
+@needs_mavproxy
 def test_mavproxy_with_the_dialect_decodes_the_status(session, tmp_path):
     out, tlog, *_ = session
     v20 = _pymavlink_of_our_own(tmp_path / "site")
@@ -164,7 +158,7 @@ def test_mavproxy_with_the_dialect_decodes_the_status(session, tmp_path):
     assert r.returncode == 0 and (v20 / "morphogear.xml").is_file(), r.stderr
     port = free_port(socket.SOCK_DGRAM)
     env = dict(os.environ, PYTHONPATH=str(tmp_path / "site"))
-    proc = subprocess.Popen([sys.executable, _mavproxy(), f"--master=udpin:127.0.0.1:{port}", "--dialect=morphogear",
+    proc = subprocess.Popen([sys.executable, MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--dialect=morphogear",
                              "--nowait", "--source-system=254", "--state-basedir", str(tmp_path / "state")],
                             cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, env=env)
@@ -216,8 +210,18 @@ def test_the_sessions_mcap_holds_the_views_channels(session):
     out, tlog, joints, mcap = session
     channels, msgs = read_mcap(mcap)
     assert set(channels) == set(fv.TOPICS)
-    states = {m["state"] for _, m in msgs[fv.TOPIC_STATUS]}
+    status = [m for _, m in msgs[fv.TOPIC_STATUS]]
+    states = {m["state"] for m in status}
     assert {"ON_GROUND", "WALKING"} <= states
+    # the walk's gait phase runs through its cycle, the feet lift and set down by turns, and
+    # the FC's battery comes through
+    walking = [m for m in status if m["state"] == "WALKING"]
+    phases = [m["phase"] for m in walking]
+    assert min(phases) < 0.25 and max(phases) > 0.5, phases
+    patterns = {tuple(m["feet_in_contact"]) for m in walking}
+    assert (True,) * 4 in patterns and any(sum(p) == 2 for p in patterns), patterns
+    battery = [m["battery_pct"] for m in status if m["battery_pct"] is not None]
+    assert battery and all(0.0 < b <= 100.0 for b in battery)
     (_, scene) = msgs[fv.TOPIC_LEGS][-1]
     assert len(scene.entities[0].lines) == 4 and len(scene.entities[0].spheres) == 4
     body_tf = [t for _, m in msgs[fv.TOPIC_TF] for t in m.transforms if t.child_frame_id == "body"]

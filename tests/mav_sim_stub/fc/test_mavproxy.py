@@ -2,29 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
-import shutil
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from tests.mavproxy_exe import MAVPROXY, needs_mavproxy
 
-def _mavproxy_script() -> str | None:
-    """The mavproxy.py of this interpreter's environment (else one on PATH); None without MAVProxy."""
-    if importlib.util.find_spec("MAVProxy") is None:
-        return None
-    exe = Path(sys.executable).parent / "mavproxy.py"
-    return str(exe) if exe.exists() else shutil.which("mavproxy.py")
-
-
-MAVPROXY = _mavproxy_script()
-pytestmark = [pytest.mark.timeout(90),
-              pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed: pip install "
-                                 "'morphogear[mavproxy]' (make test installs it; it brings vtk and OpenCV)")]
+pytestmark = [pytest.mark.timeout(90), needs_mavproxy]
 
 
 def _mavproxy() -> list[str]:
