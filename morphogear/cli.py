@@ -10,7 +10,7 @@ Conventions every command shares (``docs/install.md``, tests/morphogear/test_cli
 * a typed error (bad params, an unreachable target, a port that does not open) ends the
   command with one line on stderr and exit 2, never a traceback; so does a simulation command
   on a robot install without the ``[sim]`` extra (:func:`missing_extra`);
-* ``--json`` (``params show``, ``servos scan``, ``mission run``) prints one JSON document on
+* ``--json`` (``params show``, ``servos scan``, ``mission run``, ``calibrate``, ``log export``) prints one JSON document on
   stdout and nothing else there; progress goes to stderr.
 """
 

@@ -103,11 +103,11 @@ def test_demo_part_keeps_its_printout_and_picture_and_leaves_the_logs_in_the_cac
         out = Path(cmd[cmd.index("--out") + 1])
         assert out == cache
         (out / "logs").mkdir(parents=True)
-        (out / "logs" / "session.mcap").write_bytes(b"\0" * 1000)
+        (out / "logs" / "session-20261222-101500.mcap").write_bytes(b"\0" * 1000)
         (out / "path.png").write_bytes(b"png of the path")
         repo = str(Path(results_cmd.__file__).resolve().parents[2])
         text = (f"running 15 steps of {repo}/morphogear/examples/land_and_walk.toml\n"
-                f"Foxglove recording: {out.resolve()}/logs/session.mcap\ndemo PASSED\n")
+                f"Foxglove recording: {out.resolve()}/logs/session-20261222-101500.mcap\ndemo PASSED\n")
         return SimpleNamespace(stdout=text, stderr="", returncode=0)
 
     monkeypatch.setattr(results_cmd.subprocess, "run", fake_run)
@@ -117,6 +117,6 @@ def test_demo_part_keeps_its_printout_and_picture_and_leaves_the_logs_in_the_cac
     assert sorted(p.name for p in (docs / "demo").iterdir()) == ["path.png", "results.md"]
     assert (docs / "demo_path.png").read_bytes() == b"png of the path"
     text = (docs / "demo" / "results.md").read_text()
-    assert "demo PASSED" in text and f"{cache}/logs/session.mcap" in text
+    assert "demo PASSED" in text and f"{cache}/logs/session-20261222-101500.mcap" in text
     assert "running 15 steps of morphogear/examples/land_and_walk.toml" in text
     assert "`morphogear demo`" in (docs / "index.md").read_text()

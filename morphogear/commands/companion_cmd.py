@@ -22,7 +22,8 @@ def register(sub) -> None:
         "(--fc serial:/dev/ttyAMA0:921600 --servos /dev/ttyUSB0) and the simulated vehicle "
         "(--fc tcp:127.0.0.1:5760 --servos /dev/pts/N as printed by 'morphogear sim').")
     p.add_argument("--fc", default="tcp:127.0.0.1:5760",
-                   help="flight controller: tcp:HOST:PORT, serial:DEVICE:BAUD, udpin:/udpout:HOST:PORT (default tcp:127.0.0.1:5760)")
+                   help="flight controller: tcp:HOST:PORT or tcpout://HOST:PORT, serial:DEVICE:BAUD, udpin:/udpout:HOST:PORT or "
+                        "udpin://HOST:PORT (default tcp:127.0.0.1:5760)")
     p.add_argument("--servos", required=True, help="servo bus port: a USB adapter (/dev/ttyUSB0) or a pty path")
     p.add_argument("--scripts", default="udpout:127.0.0.1:14540",
                    help="endpoint for MAVSDK scripts (default udpout:127.0.0.1:14540; 'none' to disable)")

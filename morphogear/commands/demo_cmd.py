@@ -5,7 +5,7 @@ Starts ``morphogear sim`` (FC stub + MuJoCo world + Dynamixel bus on a pty) and
 mission (``land_and_walk.toml`` of the shipped examples) through MAVSDK in real time with
 progress output, and ends with a summary (each step, pass/fail, time, where the robot ended)
 and a PNG of the path: the flight from the side, the walk from above. Beside the companion's
-tlog and joint CSV (``logs/``) it records the Foxglove view (``logs/session.mcap``:
+tlog and joint CSV (``logs/``) it records the Foxglove view (``logs/session-TIME.mcap``:
 docs/foxglove.md) when the ``[foxglove]`` extra is installed.
 
 It needs the ``[sim]`` extra (MuJoCo for the world, matplotlib for the plot).
@@ -181,9 +181,10 @@ def run(args) -> int:
     print(f"morphogear demo: starting the simulated vehicle and the companion (logs in {out}/)", flush=True)
     from importlib.util import find_spec
 
-    mcap = out / "logs" / "session.mcap" if find_spec("foxglove") is not None else None
+    # named by the start time as the tlog is, so a second demo into the same --out keeps the first's
+    mcap = out / "logs" / time.strftime("session-%Y%m%d-%H%M%S.mcap") if find_spec("foxglove") is not None else None
     if mcap is None:
-        print("  (no Foxglove recording: pip install 'morphogear[foxglove]' adds logs/session.mcap)", flush=True)
+        print("  (no Foxglove recording: pip install 'morphogear[foxglove]' adds logs/session-TIME.mcap)", flush=True)
     procs = []
     try:
         sim_args = ("--scene", scene) if scene is not None else ()
