@@ -328,7 +328,7 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
         best = min(cands, key=lambda c: c["score"])
         log(f"candidate {i + 1}/{icfg.candidates}: score {loss:.3f} (best {best['score']:.3f} at {best['index']}); "
             + ", ".join(f"{n} {v:.4g}" for n, v in values.items()) + "; "
-            + "; ".join(f"{k.split('/')[1]} " + ", ".join(f"{o['rmse_cm']:.1f}/{o['max_error_cm']:.1f}" for o in v)
+            + "; ".join(f"{k.split('/')[1] if k.startswith('straight/') else k} " + ", ".join(f"{o['rmse_cm']:.1f}/{o['max_error_cm']:.1f}" for o in v)
                         for k, v in cands[-1]["figures"].items())
             + f" cm ({rep.ran} run, {rep.skipped} on file)")
     best = min(cands, key=lambda c: c["score"])
