@@ -56,6 +56,7 @@ class CompanionConfig:
     leg_loop: str = "process"            # "process": its own; "thread": in this process (benches)
     leg_loop_cpu: int | None = None      # pin the leg loop's process to this CPU
     leg_loop_slice_us: float | None = None   # the leg loop's EEVDF time slice at normal priority (Linux 6.12+)
+    servo_io: str = "tick"               # "tick": the bus's calls on the loop's thread; "thread": an I/O thread
 
     def program(self) -> ProgramConfig:
         """The options that decide what the program does (the rest say where it runs)."""
@@ -134,7 +135,7 @@ class CompanionApp:
         csv_path = Path(c.log_dir) / f"joints-{stamp}.csv" if c.log_dir is not None else None
         program = c.program()
         self.legs = ProcessLegs(program.body_spec(self.params, csv_path, c.spin_us),
-                                BusSpec(c.servos, c.servo_latency_ms, c.torque_on_exit),
+                                BusSpec(c.servos, c.servo_latency_ms, c.torque_on_exit, io_thread=c.servo_io == "thread"),
                                 rt_priority=c.rt_priority, cpu=c.leg_loop_cpu, slice_us=c.leg_loop_slice_us,
                                 thread=c.leg_loop == "thread")
         self.program = CompanionProgram(self.params, program, self.legs, self.router)

@@ -215,7 +215,8 @@ class LoopHost:
                                   trims=st.trims, trims_saturated=st.trims_saturated, trims_refused=st.trims_refused,
                                   corrections=st.corrections, corrections_refused=st.corrections_refused,
                                   bus_retries=int(bus_stats.get("retries", 0)),
-                                  bus_reads_missed=int(bus_stats.get("missed", 0)),
+                                  bus_reads_missed=int(bus_stats.get("missed", 0)) + int(bus_stats.get("late_collects", 0)),
+                                  bus_io_lag_p99_ms=float(bus_stats.get("io_lag_ms", (0.0, 0.0, 0.0))[1]),
                                   lateness_p99_ms=p99, lateness_max_ms=mx, lateness_samples=n,
                                   duration_p50_ms=d50, duration_p99_ms=d99, duration_max_ms=dmx)
         progress, self.reporter.progress_now = self.reporter.progress_now, None

@@ -67,6 +67,9 @@ class BodySpec:
 
 # the share of a control period a split read's collect may wait for its replies
 COLLECT_WAIT_SHARE = 0.6
+# with the bus on an I/O thread, the share of a period the tick waits for replies that thread is
+# still waiting for (it asked at the end of the last tick, so they are usually in already)
+IO_COLLECT_WAIT_SHARE = 0.2
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,7 @@ class BusSpec:
     port: str
     latency_timer_ms: float = 16.0
     torque_on_exit: str = "hold"
+    io_thread: bool = False         # the bus's transactions on an I/O thread (companion.servo.worker)
 
 
 class InProcessLegs:
@@ -111,6 +115,7 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
     supervisor side's end of the pipe closes). Every start-up error goes back as StartFailed.
     ``slice_us``: the process's threads get that EEVDF time slice (:func:`foundation.rt.set_slice`)."""
     from companion.servo.driver import DynamixelBus
+    from companion.servo.worker import BusWorker
 
     logging.basicConfig(level=logging.WARNING, format="leg loop: %(levelname)s %(message)s", stream=sys.stderr)
     # alone in its interpreter but for its reader and sender threads: a short switch interval
@@ -131,6 +136,11 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
     # missing (the tick's own work and its start's lateness take the rest): a reply that is
     # late or corrupt costs that read, counted and flagged, never the tick's deadline
     wait_ms = COLLECT_WAIT_SHARE * 1000.0 / body_spec.gait.common.control_rate_hz
+    if bus_spec.io_thread:
+        # the I/O thread collects right after its request (at the end of a tick) and gives up
+        # 1.4 periods later, before the next tick (which waits IO_COLLECT_WAIT_SHARE for it)
+        # gives up on it: the replies get about the time they get when the tick collects
+        wait_ms = 1.4 * 1000.0 / body_spec.gait.common.control_rate_hz
     bus = DynamixelBus(body_spec.robot, bus_spec.port, latency_timer_ms=bus_spec.latency_timer_ms,
                        torque_on_close=bus_spec.torque_on_exit, torque_on_error=bus_spec.torque_on_exit,
                        collect_fallback=not body_spec.split_reads,
@@ -140,6 +150,16 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
     except Exception as exc:
         channel.send(M.StartFailed.of(exc))
         return
+    if bus_spec.io_thread:
+        # the tick then makes no system call on the port; it waits at most IO_COLLECT_WAIT_SHARE
+        # of a period for replies the I/O thread is still waiting for
+        try:
+            bus = BusWorker(bus, collect_wait_s=IO_COLLECT_WAIT_SHARE / body_spec.gait.common.control_rate_hz
+                            ).start(rt_priority)
+        except Exception as exc:
+            channel.send(M.StartFailed.of(exc))
+            bus.close()
+            return
     host = None
     try:
         host = LoopHost(body_spec.body(bus), channel, watchdog_s=WATCHDOG_S)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -87,6 +88,11 @@ def register(sub) -> None:
                         "the body's own tick)")
     p.add_argument("--leg-loop-cpu", type=int, metavar="N", default=None,
                    help="pin the leg loop's process to CPU N (default: the OS decides)")
+    p.add_argument("--servo-io", choices=("tick", "thread"), default="tick",
+                   help="where the leg loop's servo bus transactions run: on the 200 Hz loop's thread "
+                        "(tick, the default), or on an I/O thread of their own (thread), so that the tick "
+                        "makes no system call on the port and a write the kernel holds up on a busy computer "
+                        "delays the goals, not the loop (docs/companion.md)")
     p.add_argument("--loop-slice-us", type=float, metavar="US", default=None,
                    help="at normal priority, give the leg loop's threads a short time slice (Linux 6.12+ "
                         "EEVDF, 100-100000 us, no privilege needed), so that a busy process delays its "
@@ -159,13 +165,15 @@ def loop_report(app) -> str:
     ticks, deadline misses (a tick that ended after the next one was due), servo read/write
     errors (each already retried by the driver), driver retries, tick start lateness p99/max,
     tick duration, and the split reads missed (replies late or corrupt: not read again inside
-    the tick, asked again at the next), as the leg loop's last tick reported them."""
+    the tick, asked again at the next), as the leg loop's last tick reported them; with
+    ``--servo-io thread``, how long a tick's goals took to reach the bus (p99)."""
     st = app.body.stats
     return (f"loop: ticks {st.ticks}, deadline misses {st.deadline_misses}, servo errors {st.servo_errors}, "
             f"bus retries {st.bus_retries}, "
             f"lateness p99 {st.lateness_p99_ms:.2f} ms max {st.lateness_max_ms:.2f} ms (last {st.lateness_samples} ticks), "
             f"tick p50 {st.duration_p50_ms:.2f} ms p99 {st.duration_p99_ms:.2f} ms, "
-            f"bus reads missed {st.bus_reads_missed}")
+            f"bus reads missed {st.bus_reads_missed}"
+            + (f", goals to the bus p99 {st.bus_io_lag_p99_ms:.2f} ms" if st.bus_io_lag_p99_ms else ""))
 
 
 def router_report(app) -> str:
@@ -217,6 +225,10 @@ def run(args) -> int:
     from companion.app import CompanionApp, CompanionConfig
     from morphogear.commands.common import require_modules
 
+    if args.servo_io == "thread" and args.blocking_reads:
+        print("morphogear companion: --servo-io thread needs split reads (drop --blocking-reads): a blocking "
+              "read through the I/O thread would still be waited for in the tick", file=sys.stderr)
+        return 2
     view_wanted = args.foxglove is not None or args.mcap is not None
     if view_wanted:
         require_modules("foxglove")          # the [foxglove] extra, before anything opens
@@ -243,7 +255,7 @@ def run(args) -> int:
                           split_reads=not args.blocking_reads, spin_us=args.spin_us,
                           body_trim_hz=args.body_trim_hz, line_keeping=args.line_keeping,
                           leg_loop=args.leg_loop, leg_loop_cpu=args.leg_loop_cpu,
-                          leg_loop_slice_us=args.loop_slice_us)
+                          leg_loop_slice_us=args.loop_slice_us, servo_io=args.servo_io)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with CompanionApp(cfg) as app, _view(app, args) as view:
@@ -255,7 +267,8 @@ def run(args) -> int:
                 print(f"  foxglove: ws://{args.foxglove_host}:{view.port} (layout {view_layout_path()})", flush=True)
             if view.mcap_path is not None:
                 print(f"  recording the view into {view.mcap_path}", flush=True)
-        print(f"  leg loop: {'process' if cfg.leg_loop == 'process' else 'thread of process'} {app.legs.pid}", flush=True)
+        print(f"  leg loop: {'process' if cfg.leg_loop == 'process' else 'thread of process'} {app.legs.pid}"
+              + (", servo bus on an I/O thread" if cfg.servo_io == "thread" else ""), flush=True)
         for name in ("scripts", "gcs"):
             if getattr(cfg, name):
                 note = {"scripts": " (loopback peers only)" if not cfg.scripts_allow_remote else

@@ -151,3 +151,9 @@ def test_mission_report_json_marks_failed_and_not_run():
     assert [s["result"] for s in data["steps"]] == ["ok", "failed", "not run"]
     assert data["steps"][1]["error"] == "ActionError: no" and data["steps"][0]["error"] is None
     assert data["final_ned_m"] == {"north_m": 1.0, "east_m": 2.0, "down_m": -0.5}
+
+
+def test_the_servo_io_thread_with_blocking_reads_is_refused_before_anything_opens(capsys):
+    assert main(["companion", "--servos", "/dev/does-not-exist", "--servo-io", "thread", "--blocking-reads"]) == 2
+    err = capsys.readouterr().err
+    assert "--servo-io thread needs split reads" in err and "does-not-exist" not in err
