@@ -36,6 +36,7 @@ loop report before it to the first after the disturbance and the walk ended) and
     .venv/bin/python bench/flood.py [--cases a,b,c,d,e] [--distance 1.0] [--flood-hz 20000]
         [--flood-s 30] [--malformed 5000] [--probe-hz 5] [--after-s 10]
         [--loop-slice-us US] [--rt-priority N] [--servo-rt-priority N] [--sim-nice N]
+        [--servo-io tick|thread]
 
 Nothing is asserted. The leg loop runs in its own process (the companion's default), so its
 figures show what a flood on the router's process costs it through the shared cores on this
@@ -67,7 +68,7 @@ from morphogear.commands.demo_cmd import free_port, stop_all, wait_line  # noqa:
 REPO = Path(__file__).resolve().parents[1]
 
 LOOP_RE = re.compile(r"loop: ticks (\d+), deadline misses (\d+), servo errors (\d+), bus retries (\d+), "
-                     r"lateness p99 ([\d.]+) ms max ([\d.]+) ms")
+                     r"lateness p99 ([\d.]+) ms max ([\d.]+) ms[^\n]*?(?:goals to the bus p99 ([\d.]+) ms)?$", re.M)
 REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE
 CASES = {"0": "the walk alone (a baseline in the same conditions)", "a": "5,000 malformed in 1 s at gcs",
          "b": "valid flood at gcs", "c": "valid flood at scripts", "d": "CPU hog on both cores",
@@ -272,7 +273,8 @@ class LoopLog:
             now = time.monotonic()
             for m in LOOP_RE.finditer(text):
                 ticks, misses, errors, retries = map(int, m.groups()[:4])
-                self.lines.append((now, (ticks, misses, errors, retries, float(m.group(5)), float(m.group(6)))))
+                lag = float(m.group(7)) if m.group(7) else None
+                self.lines.append((now, (ticks, misses, errors, retries, float(m.group(5)), float(m.group(6)), lag)))
             self._stop.wait(0.1)
 
     def last_before(self, t: float):
@@ -298,8 +300,10 @@ class LoopLog:
         mx = max(x[1][5] for x in covered)
         ticks = ticks_b - ticks_a
         misses = miss_b - miss_a
+        lags = [x[1][6] for x in covered if x[1][6] is not None]
         return (f"{ticks / (tb - ta):6.1f} Hz, lateness p99 {p99:5.2f} ms max {mx:6.2f} ms, misses {misses} "
-                f"({misses / max(ticks, 1):.2%}) over {tb - ta:4.1f} s, servo errors {err_b - err_a}")
+                f"({misses / max(ticks, 1):.2%}) over {tb - ta:4.1f} s, servo errors {err_b - err_a}"
+                + (f", goals to the bus p99 {max(lags):.2f} ms" if lags else ""))
 
     def close(self) -> None:
         self._stop.set()
@@ -348,6 +352,8 @@ def run_case(case: str, args, out: Path) -> dict:
     extra = ("--loop-slice-us", f"{args.loop_slice_us:g}") if args.loop_slice_us else ()
     if args.rt_priority:
         extra += ("--rt-priority", str(args.rt_priority))
+    if args.servo_io != "tick":
+        extra += ("--servo-io", args.servo_io)
     sim_extra = ("--servo-rt-priority", str(args.servo_rt_priority)) if args.servo_rt_priority else ()
     procs, comp_log = start_stack(out, case, gcs_port, scripts_port, extra, sim_extra, args.sim_nice)
     loop = LoopLog(comp_log)
@@ -439,6 +445,9 @@ def main() -> None:
     ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
                     help="run the companion with --rt-priority N (the leg loop under SCHED_FIFO; needs "
                          "CAP_SYS_NICE; default: normal priority, the figures the targets are about)")
+    ap.add_argument("--servo-io", choices=("tick", "thread"), default="tick",
+                    help="run the companion with --servo-io (the servo bus's calls on the loop's thread, or "
+                         "on an I/O thread; default: tick, the companion's default)")
     ap.add_argument("--servo-rt-priority", type=int, default=None, metavar="N",
                     help="serve the sim's emulated servos from a SCHED_FIFO thread at priority N, as real "
                          "servos answer from their own chips whatever the computer's load (needs "
@@ -457,6 +466,8 @@ def main() -> None:
     slice_note = f"leg loop slice {args.loop_slice_us:g} us" if args.loop_slice_us else "the kernel's slice"
     if args.rt_priority:
         slice_note += f", leg loop at SCHED_FIFO {args.rt_priority}"
+    if args.servo_io != "tick":
+        slice_note += ", servo bus on an I/O thread"
     if args.sim_nice is not None:
         slice_note += f", the simulator at nice {args.sim_nice}"
     if args.servo_rt_priority:

@@ -8,6 +8,8 @@ companion's: the leg loop's own ``FixedRateLoop`` at 200 Hz, ticking nothing but
 * ``pty``: each tick also writes a 20-byte request to a raw pty and waits for an 80-byte reply
   from a child process that echoes every request four times (standing in for the servos, with
   no physics and no interpreter lock to share);
+* ``pty-thread``: the same round trip, done by an I/O thread that each tick wakes: the tick
+  itself makes no system call on the pty;
 
 each without and with a CPU hog (a busy process on every core, ``--hog``), and with the
 loop's (and the echo's) EEVDF time slice of ``--slice-us`` (Linux 6.12+, at normal priority;
@@ -28,6 +30,7 @@ import os
 import resource
 import select
 import sys
+import threading
 import time
 import tty
 from pathlib import Path
@@ -61,7 +64,7 @@ def _spin(seconds_of_work: float) -> None:
         x += 1
 
 
-def run_case(use_pty: bool, ticks: int, work_s: float, slice_us: float | None) -> dict:
+def run_case(use_pty: bool, ticks: int, work_s: float, slice_us: float | None, io_thread: bool = False) -> dict:
     master = slave = pid = None
     if use_pty:
         master, slave = os.openpty()
@@ -77,20 +80,36 @@ def run_case(use_pty: bool, ticks: int, work_s: float, slice_us: float | None) -
         os.close(master)
     stats, writes, trips = LoopStats(), [], []
 
+    def round_trip() -> None:
+        t0 = time.monotonic()
+        os.write(slave, REQUEST)
+        writes.append(time.monotonic() - t0)
+        want, got = len(REQUEST) * REPLY_FACTOR, 0
+        while got < want:
+            ready, _, _ = select.select([slave], [], [], 0.05)
+            if not ready:
+                break                 # counted as a 50 ms round trip
+            got += len(os.read(slave, 4096))
+        trips.append(time.monotonic() - t0)
+
+    go, io = threading.Event(), None
+    if use_pty and io_thread:
+        def io_loop() -> None:
+            while go.wait() and not stop_io.is_set():
+                go.clear()
+                round_trip()
+        stop_io = threading.Event()
+        io = threading.Thread(target=io_loop, daemon=True)
+        io.start()
+
     def tick() -> None:
         stats.ticks += 1
         _spin(work_s)
         if use_pty:
-            t0 = time.monotonic()
-            os.write(slave, REQUEST)
-            writes.append(time.monotonic() - t0)
-            want, got = len(REQUEST) * REPLY_FACTOR, 0
-            while got < want:
-                ready, _, _ = select.select([slave], [], [], 0.05)
-                if not ready:
-                    break                 # counted as a 50 ms round trip
-                got += len(os.read(slave, 4096))
-            trips.append(time.monotonic() - t0)
+            if io is not None:
+                go.set()              # the I/O thread writes and waits; the tick does not
+            else:
+                round_trip()
         if stats.ticks >= ticks:
             loop.stop()
 
@@ -102,6 +121,10 @@ def run_case(use_pty: bool, ticks: int, work_s: float, slice_us: float | None) -
     try:
         loop.run()
     finally:
+        if io is not None:
+            stop_io.set()
+            go.set()
+            io.join(1.0)
         if pid:
             os.kill(pid, 9)
             os.waitpid(pid, 0)
@@ -130,19 +153,19 @@ def main() -> None:
         rt.set_slice(slice_us, "the bench loop")
     print(f"200 Hz loop, {args.work_us:g} us of work per tick, {args.ticks} ticks per case, "
           f"slice {f'{slice_us:g} us' if slice_us else 'the kernel default'}, {os.cpu_count()} CPUs", flush=True)
-    print(f"{'case':<12} {'lateness p50/p99/max ms':>24} {'>1 ms':>6} {'write p99/max ms':>17} "
+    print(f"{'case':<17} {'lateness p50/p99/max ms':>24} {'>1 ms':>6} {'write p99/max ms':>17} "
           f"{'round trip p99/max ms':>22} {'invol. switches':>16}")
     for hog in ((False,) if args.no_hog else (False, True)):
         with CpuHogs(None if hog else 0):
             if hog:
                 time.sleep(0.5)
-            for use_pty in (False, True):
-                row = run_case(use_pty, args.ticks, args.work_us * 1e-6, slice_us)
-                name = ("pty" if use_pty else "alone") + (" + hog" if hog else "")
+            for use_pty, io_thread in ((False, False), (True, False), (True, True)):
+                row = run_case(use_pty, args.ticks, args.work_us * 1e-6, slice_us, io_thread)
+                name = ("pty-thread" if io_thread else "pty" if use_pty else "alone") + (" + hog" if hog else "")
                 lat = "{:.2f} / {:.2f} / {:.2f}".format(*row["late"])
                 wr = "{:.2f} / {:.2f}".format(*row["write"]) if "write" in row else "-"
                 tr = "{:.2f} / {:.2f}".format(*row["trip"]) if "trip" in row else "-"
-                print(f"{name:<12} {lat:>24} {row['over_1ms']:>6} {wr:>17} {tr:>22} {row['invol']:>16}", flush=True)
+                print(f"{name:<17} {lat:>24} {row['over_1ms']:>6} {wr:>17} {tr:>22} {row['invol']:>16}", flush=True)
 
 
 if __name__ == "__main__":
