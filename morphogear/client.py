@@ -441,3 +441,17 @@ class MorphoGearClient:
             with contextlib.suppress(TimeoutError):
                 async with self._changed:
                     await asyncio.wait_for(self._changed.wait(), left)
+
+
+def mavsdk_connection(text: str) -> str:
+    """An argparse ``type``: a link address in either form (``udpin:H:P`` or ``udpin://H:P``,
+    ``tcp:H:P`` or ``tcpout://H:P``, ``serial:DEV:BAUD``) as MAVSDK's URL
+    (:func:`foundation.addresses.mavsdk_url`); a bad one is a usage error saying what to type."""
+    import argparse
+
+    from foundation.addresses import LinkError, mavsdk_url
+
+    try:
+        return mavsdk_url(text)
+    except LinkError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

@@ -197,7 +197,7 @@ def run_robot(args) -> int:
     import time
 
     from companion.calibration import CalibrationError
-    from companion.links import mavsdk_url
+    from foundation.addresses import mavsdk_url
     from morphogear.client import MorphoGearClient
     from morphogear.mission import route_mavsdk_log
 

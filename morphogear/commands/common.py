@@ -58,17 +58,3 @@ def note(args, *parts, **kwargs) -> None:
     """Human-readable progress: stdout normally, stderr under ``--json`` (stdout holds the JSON)."""
     kwargs.setdefault("flush", True)
     print(*parts, file=sys.stderr if getattr(args, "json", False) else sys.stdout, **kwargs)
-
-
-def mavsdk_connection(text: str) -> str:
-    """An argparse ``type``: a link address in either form (``udpin:H:P`` or ``udpin://H:P``,
-    ``tcp:H:P`` or ``tcpout://H:P``, ``serial:DEV:BAUD``) as MAVSDK's URL
-    (:func:`companion.links.mavsdk_url`); a bad one is a usage error saying what to type."""
-    import argparse
-
-    from companion.links import LinkError, mavsdk_url
-
-    try:
-        return mavsdk_url(text)
-    except LinkError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None

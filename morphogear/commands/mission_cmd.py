@@ -95,7 +95,7 @@ def run_cmd(args) -> int:
         return 0
     note(args, f"{args.file}: {len(steps)} steps ok")
     log = (lambda *a, **k: print(*a, **{**k, "file": sys.stderr})) if args.json else print
-    from companion.links import mavsdk_url
+    from foundation.addresses import mavsdk_url
 
     report = asyncio.run(run_mission(steps, mavsdk_url(args.connection), log=log))
     if args.json:

@@ -25,8 +25,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.gripper import GripperAsync, GripperError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from morphogear.client import MorphoGearClient
-from morphogear.commands.common import mavsdk_connection
+from morphogear.client import MorphoGearClient, mavsdk_connection
 from morphogear.mission import M_PER_DEG_LAT, arm_from_ground, wait_for
 
 

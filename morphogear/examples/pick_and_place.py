@@ -37,7 +37,7 @@ import time
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
-from morphogear.commands.common import mavsdk_connection
+from morphogear.client import mavsdk_connection
 from morphogear.mission import MissionContext, Step, still_pose
 
 ALTITUDE_M = 2.0

@@ -30,8 +30,7 @@ import time
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from morphogear.client import CommandDenied, CommandFailed, MorphoGearClient
-from morphogear.commands.common import mavsdk_connection
+from morphogear.client import CommandDenied, CommandFailed, MorphoGearClient, mavsdk_connection
 from morphogear.mission import wait_for
 
 
