@@ -313,8 +313,12 @@ class RealTimeServer:
                 if time.monotonic() - next_t > 50 * period:   # hopelessly behind: resync
                     self.overruns += 1
                     next_t = time.monotonic() + period
-                continue
-            timeout = next_t - now
+                # behind or not, the sockets are served between two ticks (at once when
+                # behind): a loop catching up on a busy machine must not leave a command
+                # unread, or its ack unsent, until it has caught up
+                timeout = max(0.0, next_t - time.monotonic())
+            else:
+                timeout = next_t - now
             for key, mask in self._sel.select(timeout):
                 kind, obj = key.data
                 if kind == "wake":

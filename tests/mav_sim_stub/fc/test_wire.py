@@ -167,3 +167,35 @@ def test_speed_factor_runs_the_vehicle_clock_faster(make_fc, client_factory):
     assert 0.0 < sim <= 3.0 * wall + 0.01
     with pytest.raises(ValueError):
         RealTimeServer(loop, ["tcp:127.0.0.1:0"], speed=0.0)
+
+
+def test_a_loop_that_cannot_keep_up_still_answers_commands_between_two_ticks(make_fc, client_factory):
+    # every tick made to cost twice its period: the loop is behind for good, and catches up by
+    # resyncing every 50 periods; a command must still be read and acked right after the tick
+    # it arrived in, not when the loop next resyncs
+    fc, veh, loop = make_fc()
+    real_tick = loop.tick
+
+    def slow_tick():
+        time.sleep(2.0 * loop.fc_dt_s)
+        real_tick()
+    loop.tick = slow_tick
+    server = RealTimeServer(loop, ["tcp:127.0.0.1:0"])
+    server.start()
+    try:
+        c = client_factory(server.endpoints[0].port)
+        c.recv_match("HEARTBEAT", 5.0)
+        ticks = []
+        for _ in range(7):
+            t0 = fc.time_s
+            ack = c.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                 timeout=5.0)
+            assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+            ticks.append(round((fc.time_s - t0) / loop.fc_dt_s))
+            time.sleep(0.05 * (1 + len(ticks)))     # at another point of the resync cycle each time
+    finally:
+        server.stop()
+    assert server.overruns > 0                      # it was behind for good
+    # a few ticks pass between sending and reading the ack (the client's own wake-ups), not the
+    # dozens before the next resync (before the fix: a median of 20 here)
+    assert sorted(ticks)[len(ticks) // 2] <= 4, ticks
