@@ -135,12 +135,10 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
     # with split reads a collect waits at most COLLECT_WAIT_SHARE of a period for replies still
     # missing (the tick's own work and its start's lateness take the rest): a reply that is
     # late or corrupt costs that read, counted and flagged, never the tick's deadline
-    wait_ms = COLLECT_WAIT_SHARE * 1000.0 / body_spec.gait.common.control_rate_hz
-    if bus_spec.io_thread:
-        # the I/O thread collects right after its request (at the end of a tick) and gives up
-        # 1.4 periods later, before the next tick (which waits IO_COLLECT_WAIT_SHARE for it)
-        # gives up on it: the replies get about the time they get when the tick collects
-        wait_ms = 1.4 * 1000.0 / body_spec.gait.common.control_rate_hz
+    # With the bus on an I/O thread, that thread collects right after its request (at the end of
+    # a tick) and gives up 1.4 periods later, about the time the replies get when the tick
+    # collects; the next tick waits IO_COLLECT_WAIT_SHARE of a period for it.
+    wait_ms = (1.4 if bus_spec.io_thread else COLLECT_WAIT_SHARE) * 1000.0 / body_spec.gait.common.control_rate_hz
     bus = DynamixelBus(body_spec.robot, bus_spec.port, latency_timer_ms=bus_spec.latency_timer_ms,
                        torque_on_close=bus_spec.torque_on_exit, torque_on_error=bus_spec.torque_on_exit,
                        collect_fallback=not body_spec.split_reads,

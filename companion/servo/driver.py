@@ -468,7 +468,15 @@ class DynamixelBus:
             ValueError, ServoLimitError: see :meth:`goals_to_ticks` (nothing is sent).
             ServoFault: the port failed to transmit.
         """
-        ticks = self.goals_to_ticks(legs_rad, grippers_rad)
+        self.write_ticks(self.goals_to_ticks(legs_rad, grippers_rad))
+
+    def write_ticks(self, ticks: dict[int, int]) -> None:
+        """The SyncWrite of :meth:`write_goals`, of goals already checked and converted by
+        :meth:`goals_to_ticks` (the I/O thread's half: companion.servo.worker).
+
+        Raises:
+            ServoFault: the port failed to transmit.
+        """
         self._settle_pending()
         port = self._need_port()
         sw = self._sync_write

@@ -148,13 +148,13 @@ class BusWorker:
     def write_goals(self, legs_rad, grippers_rad) -> None:
         """Check the goals now (ValueError, ServoLimitError: nothing is sent) and queue the
         SyncWrite. Raises the previous write's transmit failure (ServoFault), if any."""
-        self.bus.goals_to_ticks(legs_rad, grippers_rad)
+        ticks = self.bus.goals_to_ticks(legs_rad, grippers_rad)
         with self._lock:
             failed, self._write_error = self._write_error, None
         if self._thread is None:
-            self.bus.write_goals(legs_rad, grippers_rad)
+            self.bus.write_ticks(ticks)
         else:
-            legs, grips, queued = np.array(legs_rad, dtype=float), np.array(grippers_rad, dtype=float), self._clock()
+            queued = self._clock()
             self._write_seq += 1
             seq = self._write_seq
 
@@ -163,7 +163,7 @@ class BusWorker:
                     self._superseded += 1
                     return
                 try:
-                    self.bus.write_goals(legs, grips)
+                    self.bus.write_ticks(ticks)
                 except Exception as exc:        # noqa: BLE001 (raised by the next write_goals)
                     with self._lock:
                         self._write_error = exc

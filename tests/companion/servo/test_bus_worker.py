@@ -32,10 +32,10 @@ class FakeBus:
     def goals_to_ticks(self, legs, grips):
         if np.max(np.abs(legs)) > 3.0:
             raise ServoLimitError(11, "hip_yaw", float(np.max(legs)), -1.0, 1.0)
-        return {}
+        return {11: float(legs[0, 0])}          # (a stand-in for the ticks: the first goal)
 
-    def write_goals(self, legs, grips):
-        self._log(f"write {legs[0, 0]:g}")
+    def write_ticks(self, ticks):
+        self._log(f"write {ticks[11]:g}")
         if self.fail_next_write:
             self.fail_next_write = False
             raise ServoPortError("write failed")
@@ -211,7 +211,7 @@ def test_a_blocking_call_drops_a_pending_read_unsent_and_a_write_that_raises_any
         assert w.stats["reads_skipped"] == 1
         # an error that is not a ServoFault (a USB adapter unplugged: SerialException) does not
         # kill the thread; the next write raises it
-        fake.write_goals = lambda *a: (_ for _ in ()).throw(OSError("device disconnected"))
+        fake.write_ticks = lambda *a: (_ for _ in ()).throw(OSError("device disconnected"))
         w.write_goals(goals(0.2), np.zeros(4))
         w.reboot(3)
         with pytest.raises(OSError, match="disconnected"):
