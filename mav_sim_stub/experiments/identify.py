@@ -162,11 +162,17 @@ class IdentifyConfig:
     @property
     def fitted_tables(self) -> tuple[tuple[str, str], ...]:
         """The fitted tables as (path, gait), in the paper's order."""
-        return tuple(t for n, t in TABLES.items() if n in self.fit_tables)
+        return tables_of(self.fit_tables)
 
     @property
     def held_out_tables(self) -> tuple[tuple[str, str], ...]:
-        return tuple(t for n, t in TABLES.items() if n not in self.fit_tables)
+        return tables_of(self.fit_tables, held_out=True)
+
+
+def tables_of(numerals, held_out: bool = False) -> tuple[tuple[str, str], ...]:
+    """The tables named by ``numerals`` (or, ``held_out``, the others) as (path, gait), in the
+    paper's order."""
+    return tuple(t for n, t in TABLES.items() if (n in numerals) != held_out)
 
 
 def tables_label(tables) -> str:
@@ -424,7 +430,7 @@ def identify_markdown(res: dict, command: str) -> str:
     check, the held-out comparison, and the command that reproduces it."""
     c = res["config"]
     best = res["best"]
-    fit_tables = [TABLES[n] for n in TABLES if n in c.get("fit_tables", DEFAULT_FIT_TABLES)]
+    fit_tables = tables_of(c.get("fit_tables", DEFAULT_FIT_TABLES))
     fitted_what = ", ".join(f"{PAPER[t]['table']} ({t[0]} {t[1]})" for t in fit_tables)
     lines = [f"# The simulated robot identified against the paper's {tables_label(fit_tables)}", "",
              f"`{command}`", "",
