@@ -75,6 +75,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.links import Link, LinkBusy, LinkClosed, LinkError, open_link, parse_address
 from companion.mavparse import MAX_FRAME_BYTES, SIGNATURE_BYTES, Frame, FrameScanner
 from companion.signing import EndpointSigning
+from foundation import rt
 from foundation.errors import MorphoGearError
 
 log = logging.getLogger(__name__)
@@ -473,6 +474,8 @@ class Router:
     def run(self) -> None:
         """Run the loop in the calling thread until :meth:`stop`."""
         self._loop_ident = threading.get_ident()
+        if threading.current_thread() is self._thread:
+            rt.name_os_thread("mavlink-router")
         try:
             while not self._stopping.is_set():
                 self.run_once(1.0)

@@ -109,9 +109,29 @@ def set_slice(slice_us: float, what: str, whole_process: bool = False) -> None:
                             f"{got} ns; custom slices need Linux 6.12 or later)")
 
 
+_PR_SET_NAME = 15
+_OS_NAME_MAX = 15           # bytes of a Linux thread name (TASK_COMM_LEN 16, with the NUL)
+
+
+def name_os_thread(name: str) -> bool:
+    """Give the calling thread ``name`` (its first 15 bytes) where the OS shows it: ``top -H``,
+    ``ps -L``, ``perf sched``, /proc/PID/task/TID/comm. Python 3.11 names its threads only for
+    itself. True if the OS took the name; False off Linux or if prctl refused (the name is a
+    help for whoever watches the process, never needed to run)."""
+    if sys.platform != "linux":
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        raw = name.encode("utf-8", "replace")[:_OS_NAME_MAX]
+        return libc.prctl(_PR_SET_NAME, ctypes.c_char_p(raw), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 def start_thread(target: Callable[[], None], name: str, priority: int | None,
                  what: str) -> threading.Thread:
-    """Start a daemon thread running ``target``, first under SCHED_FIFO ``priority`` if given.
+    """Start a daemon thread named ``name`` (for the OS too: :func:`name_os_thread`) running
+    ``target``, first under SCHED_FIFO ``priority`` if given.
 
     Returns once the thread has its priority (or runs without one).
 
@@ -123,6 +143,7 @@ def start_thread(target: Callable[[], None], name: str, priority: int | None,
     outcome: queue.SimpleQueue = queue.SimpleQueue()
 
     def body() -> None:
+        name_os_thread(name)
         if priority is not None:
             try:
                 make_this_thread_fifo(priority, what)

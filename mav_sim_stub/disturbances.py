@@ -160,8 +160,17 @@ class Flood:
             self.proc.join(5)
 
 
+# a busy loop, named "cpu-hog" for the OS (ps, perf sched) where prctl is there to do it
+_HOG = ("import ctypes, sys\n"
+        "if sys.platform == 'linux':\n"
+        "    ctypes.CDLL(None).prctl(15, b'cpu-hog', 0, 0, 0)\n"
+        "while True:\n"
+        "    pass\n")
+
+
 class CpuHogs:
-    """``n`` busy Python processes at normal priority (default: one per core).
+    """``n`` busy Python processes at normal priority (default: one per core), each named
+    ``cpu-hog`` for the OS.
 
     :meth:`start` starts them, :meth:`stop` kills and reaps them (again a no-op); as a context
     manager, both.
@@ -172,7 +181,7 @@ class CpuHogs:
         self.procs: list[subprocess.Popen] = []
 
     def start(self) -> CpuHogs:
-        self.procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(self.n)]
+        self.procs = [subprocess.Popen([sys.executable, "-c", _HOG]) for _ in range(self.n)]
         return self
 
     def stop(self) -> None:

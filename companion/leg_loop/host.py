@@ -27,6 +27,7 @@ from collections.abc import Callable
 
 from companion.leg_loop.body import Body
 from companion.supervisor import HaltAndStand
+from foundation import rt
 
 from . import messages as M
 from .channel import ChannelClosed
@@ -264,8 +265,7 @@ class LoopHost:
         written in a third (so a tick never waits for a message to be pickled and sent)."""
         self._outq = queue.SimpleQueue()
         for target, name in ((self._read, "leg-loop-rx"), (self._sender, "leg-loop-tx")):
-            t = threading.Thread(target=target, name=name, daemon=True)
-            t.start()
+            t = rt.start_thread(target, name, None, name)
             self._threads.append(t)
         self.body.start(rt_priority=rt_priority)
         return self

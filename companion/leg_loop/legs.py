@@ -121,6 +121,8 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
     # alone in its interpreter but for its reader and sender threads: a short switch interval
     # lets a servo reply through at once
     sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
+    if multiprocessing.parent_process() is not None:
+        rt.name_os_thread("leg-loop")
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {cpu})
     channel = PipeEnd(conn)

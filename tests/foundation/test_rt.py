@@ -50,3 +50,18 @@ def test_a_slice_is_taken_by_the_thread_and_inherited_by_the_threads_it_starts()
     before, mine, child = _in_a_thread(ask_then_start_one)
     assert before != 250_000 and mine == 250_000 and child == 250_000
     assert _in_a_thread(rt._thread_slice_ns) == before          # other threads keep the default
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="thread names in /proc are Linux's")
+def test_start_thread_names_the_thread_for_the_os_cut_to_15_bytes():
+    seen: dict = {}
+    done = threading.Event()
+
+    def body():
+        with open(f"/proc/self/task/{threading.get_native_id()}/comm") as f:
+            seen["comm"] = f.read().strip()
+        done.set()
+
+    rt.start_thread(body, "servo-io-a-very-long-name", None, "a test thread")
+    assert done.wait(5.0)
+    assert seen["comm"] == "servo-io-a-very"
