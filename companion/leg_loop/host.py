@@ -127,6 +127,8 @@ class LoopHost:
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._outq: queue.SimpleQueue | None = None     # real time: a sender thread pickles off the tick
+        self._held: list = []                           # the tick's messages, sent at its end
+        self._loop_ident: int | None = None
         self.closed = False
         self.sent_ticks = 0
 
@@ -182,7 +184,10 @@ class LoopHost:
 
     def _send(self, msg) -> None:
         if self._outq is not None:
-            self._outq.put(msg)
+            if self._loop_ident is not None and threading.get_ident() == self._loop_ident:
+                self._held.append(msg)      # the tick's: handed to the sender at its end
+            else:
+                self._outq.put(msg)
             return
         try:
             self.channel.send(msg)
@@ -229,6 +234,20 @@ class LoopHost:
                           counters=counters, health=health))
         self.sent_ticks += 1
         self._watchdog()
+        self._release()
+
+    def _release(self) -> None:
+        """The tick's work is done: now wake the threads it has work for (the servo bus's I/O
+        thread, the sender). Woken earlier, either could take the CPU from the tick with its
+        work half done, and a busy process could then keep it from the tick for a scheduler
+        tick (``bench/loop_sched.py`` shows it)."""
+        release = getattr(self.body.bus, "release", None)
+        if release is not None:
+            release()
+        if self._held:
+            held, self._held = self._held, []
+            for msg in held:
+                self._outq.put(msg)
 
     def _watchdog(self) -> None:
         now = self.clock()
@@ -267,7 +286,11 @@ class LoopHost:
         for target, name in ((self._read, "leg-loop-rx"), (self._sender, "leg-loop-tx")):
             t = rt.start_thread(target, name, None, name)
             self._threads.append(t)
+        hold = getattr(self.body.bus, "hold", None)
+        if hold is not None:
+            hold()
         self.body.start(rt_priority=rt_priority)
+        self._loop_ident = self.body.loop.thread.ident
         return self
 
     def _read(self) -> None:
@@ -287,6 +310,9 @@ class LoopHost:
     def close(self) -> None:
         self._stop.set()
         if self._outq is not None:
+            for msg in self._held:
+                self._outq.put(msg)
+            self._held = []
             self._outq.put(None)
         self.body.close()
         for t in self._threads:

@@ -22,6 +22,12 @@ half-duplex line stays in order):
 * every other call (a blocking read, a reboot, torque) is queued too and waited for, with its
   error raised in the caller.
 
+Waking the I/O thread lets it take the CPU from the tick: on a busy computer the tick may then
+wait behind it and behind a busy process for a scheduler tick, with its work half done. The
+leg loop therefore holds a tick's writes and requests (:meth:`hold`) and hands them over
+together when the tick's work is done (:meth:`release`, at the end of its report); a blocking
+call releases what is held first, so the line's order stays the tick's.
+
 ``stats`` holds the driver's counts and the I/O thread's: ``io_lag_ms`` (p50 / p99 / max of the
 time from a write's queueing to its transmission over the last ``LAG_WINDOW`` writes: how late
 goals reach the bus), ``late_collects`` (reads failed because the replies were not in).
@@ -86,6 +92,8 @@ class BusWorker:
         self._missed_abandoned = 0
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
+        self._holding = False
+        self._held: list[Callable[[], None]] = []
 
     # ---- the thread ------------------------------------------------------------------------
 
@@ -112,6 +120,7 @@ class BusWorker:
     def close(self) -> None:
         """Finish what is queued, stop the thread, then close the bus (its shutdown policy)."""
         if self._thread is not None:
+            self.release()
             self._jobs.put(_STOP)
             self._thread.join(CALL_TIMEOUT_S)
             if self._thread.is_alive():
@@ -135,6 +144,7 @@ class BusWorker:
                 except BaseException as exc:    # noqa: BLE001 (re-raised in the caller)
                     box.error = exc
             box.done.set()
+        self.release()
         self._jobs.put(job)
         if not box.done.wait(CALL_TIMEOUT_S):
             box.abandoned = True
@@ -144,6 +154,25 @@ class BusWorker:
         return box.value
 
     # ---- the tick's calls ------------------------------------------------------------------
+
+    def hold(self, holding: bool = True) -> None:
+        """From now on keep the tick's writes and read requests until the next :meth:`release`
+        (the leg loop releases them at the end of each tick, see the module doc)."""
+        self._holding = holding
+        if not holding:
+            self.release()
+
+    def release(self) -> None:
+        """Hand what is held to the I/O thread, in order."""
+        held, self._held = self._held, []
+        for job in held:
+            self._jobs.put(job)
+
+    def _submit(self, job: Callable[[], None]) -> None:
+        if self._holding:
+            self._held.append(job)
+        else:
+            self._jobs.put(job)
 
     def write_goals(self, legs_rad, grippers_rad) -> None:
         """Check the goals now (ValueError, ServoLimitError: nothing is sent) and queue the
@@ -169,7 +198,7 @@ class BusWorker:
                         self._write_error = exc
                 self._lags.append(self._clock() - queued)
                 self._writes += 1
-            self._jobs.put(job)
+            self._submit(job)
         if failed is not None:
             raise failed
 
@@ -197,7 +226,7 @@ class BusWorker:
             if box.abandoned and self.bus.stats.get("missed", 0) > missed:
                 self._missed_abandoned += 1     # already counted as a late collect
             box.done.set()
-        self._jobs.put(job)
+        self._submit(job)
 
     def _collect(self, kind: str):
         box, self._pending = self._pending, None

@@ -95,6 +95,24 @@ def test_transactions_run_in_order_on_the_io_thread(bus):
     assert w.last_goals_ticks == {11: 2048}           # the driver's attributes read through
 
 
+def test_held_writes_and_requests_wait_for_the_release_and_keep_their_order(bus):
+    fake, w = bus
+    w.hold()
+    w.write_goals(goals(0.1), np.zeros(4))
+    w.request_feedback()
+    time.sleep(0.05)
+    assert fake.calls == []                             # the I/O thread was not woken
+    w.release()                                         # the tick's work is done
+    assert w.collect_feedback() == "feedback 1"
+    w.write_goals(goals(0.2), np.zeros(4))              # still holding: held again
+    w.reboot(12)                                        # a blocking call sends what is held first
+    assert [c for _, c in fake.calls] == ["write 0.1", "request 1", "collect 1", "write 0.2", "reboot 12"]
+    w.hold(False)
+    w.write_goals(goals(0.3), np.zeros(4))
+    w.reboot(13)
+    assert [c for _, c in fake.calls][-2:] == ["write 0.3", "reboot 13"]
+
+
 def test_a_goal_out_of_limits_raises_in_the_tick_and_nothing_is_sent(bus):
     fake, w = bus
     with pytest.raises(ServoLimitError):
