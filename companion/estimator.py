@@ -90,7 +90,7 @@ from __future__ import annotations
 import functools
 import math
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
@@ -105,6 +105,8 @@ __all__ = ["KINDS", "EstimatorError", "GroundEstimator", "PoseEstimate", "Source
            "UpdateResult", "euler_yaw_rate", "wrap_angle_rad"]
 
 STATE = ("north_m", "east_m", "yaw_rad", "v_north_m_s", "v_east_m_s", "yaw_rate_rad_s")
+# time constant of the recent odometry speed that scales the odometry's distance noise
+_ODO_SPEED_TAU_S = 0.1
 KINDS = ("odometry", "yaw", "yaw_rate", "mocap", "vision", "external_odometry")
 _EXTERNAL = ("mocap", "vision", "external_odometry")
 
@@ -261,6 +263,7 @@ class GroundEstimator:
         self._ekf.P = np.diag([sxy ** 2, sxy ** 2, syaw ** 2, ini.velocity_sigma_m_s ** 2,
                                ini.velocity_sigma_m_s ** 2, ini.yaw_rate_sigma_rad_s ** 2])
         self.time_s = float(time_s)
+        self._odo_speed = 0.0
         for k in KINDS:
             self._rejected[k].clear()
         if count:
@@ -398,6 +401,21 @@ class GroundEstimator:
             raise EstimatorError(f"odometry covariance must be a finite symmetric (3, 3), got {cov!r}")
         if (np.diag(cov) < 0.0).any():
             raise EstimatorError(f"odometry covariance has a negative variance: {np.diag(cov)!r}")
+        per_m = np.asarray(inc.per_metre_var, dtype=float)
+        own = math.hypot(inc.dx_m, inc.dy_m)
+        if per_m.any() and np.isfinite(per_m).all() and math.isfinite(own):
+            # The random walk in distance is scaled by the recent odometry speed (an average
+            # over the increments before this one), not by this increment's own length: a
+            # variance that grows with the measured value trusts a short increment more than a
+            # long one, and the noisy 20 ms increments of a trot (forward and back) then add
+            # up short (lockstep 1 m trot: the filter 10-13 % short, the odometry 5-8 %).
+            recent = self._odo_speed * inc.duration_s
+            cov = cov + np.diag(per_m * (recent - own))
+            cov[np.diag_indices(3)] = np.maximum(np.diag(cov), 0.0)
+            inc = replace(inc, covariance=cov)
+            if inc.duration_s >= 1e-3:
+                a = 1.0 - math.exp(-inc.duration_s / _ODO_SPEED_TAU_S)
+                self._odo_speed += a * (own / inc.duration_s - self._odo_speed)
         with np.errstate(over="ignore", invalid="ignore"):
             z, R = inc.body_twist()      # a microsecond interval can overflow: counted invalid
 

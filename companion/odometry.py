@@ -23,7 +23,10 @@ Noise model (tuning in ``params_data/estimator.toml``, section ``[odometry]``):
   errors that grow with the distance walked (hip-yaw calibration, backlash, slip: the paper's
   sideways drift) modelled as a random walk in distance: ``xy_sigma_m_per_rt_m^2 * |d|`` and
   ``yaw_sigma_deg_per_rt_m^2 * |d|`` per increment of length ``|d|``, so that the variance
-  summed over a walk grows with its length however finely it is cut into increments;
+  summed over a walk grows with its length however finely it is cut into increments (the
+  increment carries these per-metre variances in ``per_metre_var``: the estimator scales them
+  by the recent odometry speed instead of the increment's own length, which would weight a
+  short increment over a long one and bias the walked distance short);
 * with three or more stance feet, a foot whose residual exceeds ``slip_gate_sigma`` times its
   expected spread is dropped as slipping and the fit is repeated (counted in ``slipped_feet``).
 
@@ -72,6 +75,10 @@ class OdometryIncrement:
     stance: tuple[bool, ...]        # feet used in the fit (after slip rejection)
     residual_rms_m: float           # rms horizontal residual of the used feet
     slipped_feet: tuple[int, ...] = ()
+    # the variances per metre walked (dx, dy, dyaw) that ``covariance`` includes times the
+    # increment's own length hypot(dx, dy) (the noise model's random walk in distance); the
+    # estimator swaps that length for the recent odometry speed (GroundEstimator.update_odometry)
+    per_metre_var: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def duration_s(self) -> float:
@@ -185,16 +192,17 @@ def fit_stance_motion(feet_prev_m: np.ndarray, feet_now_m: np.ndarray, stance: n
     JtJ[2, 2] = float(np.sum(g * g))
     cov = sigma2 * np.linalg.inv(JtJ)
     dist = math.hypot(float(t[0]), float(t[1]))
-    cov[0, 0] += noise.xy_sigma_m_per_rt_m ** 2 * dist
-    cov[1, 1] += noise.xy_sigma_m_per_rt_m ** 2 * dist
-    cov[2, 2] += noise.yaw_sigma_rad_per_rt_m ** 2 * dist
+    per_m = (noise.xy_sigma_m_per_rt_m ** 2, noise.xy_sigma_m_per_rt_m ** 2, noise.yaw_sigma_rad_per_rt_m ** 2)
+    cov[0, 0] += per_m[0] * dist
+    cov[1, 1] += per_m[1] * dist
+    cov[2, 2] += per_m[2] * dist
     cov = 0.5 * (cov + cov.T)
     cov.setflags(write=False)
     return OdometryIncrement(t0_s=float(t0_s), t1_s=float(t1_s), dx_m=float(t[0]),
                              dy_m=float(t[1]), dyaw_rad=float(theta), covariance=cov,
                              stance=tuple(bool(v) for v in use),
                              residual_rms_m=math.sqrt(float(np.sum(res * res)) / n),
-                             slipped_feet=tuple(slipped))
+                             slipped_feet=tuple(slipped), per_metre_var=per_m)
 
 
 def level_rotation(roll_rad: float, pitch_rad: float) -> np.ndarray:

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from scipy.stats import chi2
 
 from companion.estimator import EstimatorError, GroundEstimator, PoseEstimate, wrap_angle_rad
-from companion.odometry import LegOdometry, OdometryIncrement
+from companion.odometry import LegOdometry, OdometryIncrement, fit_stance_motion
 from companion.pose_messages import (
     attitude_from_mavlink,
     encode_odometry,
@@ -381,6 +381,29 @@ def test_walking_with_noisy_servos_and_fc_yaw_only_tracks_the_planned_path():
     assert np.linalg.norm(err) < 0.01
     assert err @ np.linalg.solve(e.covariance[:2, :2], err) < chi2.ppf(0.997, 2)
     assert math.hypot(e.v_north_m_s, e.v_east_m_s) < 0.02     # standing again
+
+
+def test_the_distance_noise_does_not_weight_an_increment_by_its_own_length():
+    """The odometry's random walk in distance (``xy_sigma_m_per_rt_m``) must not give an
+    increment a variance from its own length: a long one would then count less than a short
+    one, and the noisy increments of a real walk (lockstep trot: 1.4 m forward and 0.4 m back
+    in 20 ms increments for 1 m walked) come out short -- the filter 10-13 % short of the
+    odometry it was fed. Here exact increments alternate 3 mm and 1 mm (0.1 m/s, 1 m in
+    10 s): the filter must move by their sum (weighting each by its own length: 0.83 m)."""
+    noise = PARAMS.odometry
+    assert noise.xy_sigma_m_per_rt_m > 0.0
+    feet = np.array([[0.3, 0.3], [-0.3, 0.3], [-0.3, -0.3], [0.3, -0.3]])
+    est = GroundEstimator(PARAMS, 0.0, 0.0, 0.0, 0.0, xy_sigma_m=0.001, yaw_sigma_rad=0.001)
+    dt, t, x = 0.02, 0.0, 0.0
+    for k in range(550):                    # 10 s walking, 1 s standing
+        d = (0.003 if k % 2 else 0.001) if k < 500 else 0.0
+        inc = fit_stance_motion(feet - [x, 0.0], feet - [x + d, 0.0], np.ones(4, bool), noise, t, t + dt)
+        assert est.update_odometry(inc).accepted
+        if k % 5 == 0:
+            est.update_yaw(t + dt, 0.0)
+        t, x = t + dt, x + d
+    assert x == pytest.approx(1.0)
+    assert est.estimate.north_m == pytest.approx(x, rel=0.02)
 
 
 # ---- the tuning file ----------------------------------------------------------------------------
