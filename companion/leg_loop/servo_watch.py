@@ -12,7 +12,12 @@ owns that schedule and the bookkeeping of its results, on the control thread:
   failed reads in a row are a fault, reported once; after that the positions are probed only
   every ``fault_probe_every`` ticks (each failed read waits out the driver's timeouts), and the
   fault clears after ``clear_after_reads`` good reads in a row (a bad but not dead bus would
-  otherwise flap). A servo's hardware error bits are a fault that only a reboot clears;
+  otherwise flap). A read whose replies were late (:class:`ServoReplyLate`: the bus's I/O
+  thread still waited for them when the tick looked) is stale feedback, not a sign the servos
+  are gone: it counts in ``servo_errors`` and in its own run, and only
+  ``LATE_FAULT_FACTOR * fault_after_ticks`` of them in a row are a fault (an I/O thread that
+  never gets its replies in); a read that then fails on the line comes back as that failure.
+  A servo's hardware error bits are a fault that only a reboot clears;
 - **loads**: the latest health reading of every servo (:attr:`latest`); which feet carry weight
   (a knee servo's load above ``load_threshold``), reported when the count changes;
 - **reboots** (``RebootServo``): refused at once for no such servo or a reboot under way, and
@@ -30,6 +35,7 @@ from collections.abc import Callable
 
 from companion.leg_loop.errors import BodyError
 from companion.leg_loop.rate_loop import LoopStats
+from companion.servo.faults import ServoReplyLate
 from foundation.errors import MorphoGearError
 from foundation.params import RobotParams
 
@@ -38,6 +44,7 @@ log = logging.getLogger(__name__)
 # a rebooted servo answers again, with its RAM at the defaults, within this (an MX boots in tens
 # of ms); its torque is switched back on after it
 REBOOT_BOOT_S = 0.5
+LATE_FAULT_FACTOR = 4       # late reads in a row that are a fault, in units of fault_after_ticks
 
 HW_ERROR_NAMES = {0: "input voltage", 2: "overheating", 3: "motor encoder", 4: "electrical shock",
                   5: "overload"}
@@ -87,6 +94,7 @@ class ServoWatch:
         self.good_reads = 0
         self.read_failures = 0
         self.health_failures = 0
+        self.late_reads = 0                    # reads in a row whose replies were late (ServoReplyLate)
         self.feedback_tick = 0                 # tick of the last good position read
         self._loaded = -1
         self._grip_turn = False                # health reads alternate with an active gripper's
@@ -131,6 +139,7 @@ class ServoWatch:
         """A good position read at ``tick``; a reported fault clears after enough of them."""
         self.feedback_tick = tick
         self.read_failures = 0
+        self.late_reads = 0
         self.good_reads += 1
         if self.fault is not None and not self.fault.startswith("hardware") \
                 and self.good_reads >= self.clear_after_reads:
@@ -139,12 +148,20 @@ class ServoWatch:
             if c is not None:
                 c.servo_fault_cleared()
 
+    def _late(self, exc: ServoReplyLate) -> None:
+        self.late_reads += 1
+        if self.late_reads >= LATE_FAULT_FACTOR * self.fault_after_ticks:
+            self.report_fault(f"{exc} ({self.late_reads} reads in a row)")
+
     def read_failed(self, exc: MorphoGearError) -> None:
-        """A position read failed (the driver has retried already)."""
+        """A position read failed (the driver has retried already), or came late."""
         self.stats.servo_errors += 1
         self.good_reads = 0
         if self.rebooting is not None:
             return          # a booting servo does not answer: not a fault while it boots
+        if isinstance(exc, ServoReplyLate):
+            self._late(exc)
+            return
         self.read_failures += 1
         if self.read_failures >= self.fault_after_ticks:
             self.report_fault(str(exc))
@@ -153,6 +170,9 @@ class ServoWatch:
         self.stats.servo_errors += 1
         if self.rebooting is not None:
             return
+        if isinstance(exc, ServoReplyLate):
+            self._late(exc)
+            return
         self.health_failures += 1
         if self.health_failures >= self.fault_after_ticks:
             self.report_fault(str(exc))
@@ -160,6 +180,7 @@ class ServoWatch:
     def took_health(self, health: list) -> bool:
         """Health readings in; False (and a fault) when one shows hardware error bits."""
         self.health_failures = 0
+        self.late_reads = 0
         for h in health:
             if h.hardware_error:
                 bits = [name for b, name in HW_ERROR_NAMES.items() if h.hardware_error >> b & 1]

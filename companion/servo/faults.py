@@ -39,6 +39,12 @@ class ServoTimeout(ServoFault):
         super().__init__(servo_id, "timeout", detail)
 
 
+class ServoReplyLate(ServoTimeout):
+    """A split read's replies were not in when the tick looked for them while the bus's I/O
+    thread still waited for them (companion.servo.worker): that tick's feedback is stale, and
+    nothing says yet that the servos are gone (the read may still come back good)."""
+
+
 class ServoCorruptReply(ServoFault):
     """A status packet failed its checksum/CRC, or the servo reported a checksum/CRC error."""
 

@@ -16,9 +16,11 @@ half-duplex line stays in order):
   and waits for its replies (the driver's own bound, which the caller sets within a period so
   the thread is free for the next tick's); :meth:`collect_feedback` / :meth:`collect_health`
   take them, waiting at most ``collect_wait_s`` for replies still on their way, and otherwise
-  fail that read with :class:`ServoTimeout` (the next tick asks again; a read given up on is
-  not sent if it has not been, ``reads_skipped``, and replies that come later are dropped,
-  never taken for a newer read's);
+  fail that read with :class:`~companion.servo.faults.ServoReplyLate` (the next tick asks
+  again; a read given up on is not sent if it has not been, ``reads_skipped``, and replies that
+  come later are dropped, never taken for a newer read's). A read given up on that then fails
+  on the line (the driver's timeout, a corrupt reply) is not lost: the next late collect raises
+  that error instead, so a dead bus reads as failures, not as lateness;
 * every other call (a blocking read, a reboot, torque) is queued too and waited for, with its
   error raised in the caller.
 
@@ -44,7 +46,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from companion.servo.faults import ServoPortError, ServoTimeout
+from companion.servo.faults import ServoPortError, ServoReplyLate
 from foundation import rt
 
 log = logging.getLogger(__name__)
@@ -90,6 +92,7 @@ class BusWorker:
         self._superseded = 0
         self._skipped_reads = 0
         self._missed_abandoned = 0
+        self._abandoned_error: BaseException | None = None
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._holding = False
@@ -225,6 +228,8 @@ class BusWorker:
                 box.error = exc
             if box.abandoned and self.bus.stats.get("missed", 0) > missed:
                 self._missed_abandoned += 1     # already counted as a late collect
+            if box.abandoned and box.error is not None:
+                self._abandoned_error = box.error   # the line failed: said by the next late collect
             box.done.set()
         self._submit(job)
 
@@ -237,8 +242,12 @@ class BusWorker:
         if not box.done.wait(self.collect_wait_s):
             box.abandoned = True
             self._late += 1
-            raise ServoTimeout(None, f"{kind} replies not in {1e3 * self.collect_wait_s:g} ms after the tick "
-                                     "asked for them (the I/O thread is still waiting for them)")
+            failed, self._abandoned_error = self._abandoned_error, None
+            if failed is not None:          # an earlier read given up on failed on the line
+                raise failed
+            raise ServoReplyLate(None, f"{kind} replies not in {1e3 * self.collect_wait_s:g} ms after the tick "
+                                       "asked for them (the I/O thread is still waiting for them)")
+        self._abandoned_error = None        # this read's outcome is the line's news
         if box.error is not None:
             raise box.error
         return box.value

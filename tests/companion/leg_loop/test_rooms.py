@@ -51,6 +51,29 @@ def test_a_fault_is_reported_once_after_n_failures_and_clears_after_m_good_reads
     assert w.fault is None and told.said[-1] == ("cleared",)
 
 
+def test_late_replies_are_stale_feedback_and_a_fault_only_after_four_times_as_many_in_a_row(robot):
+    from companion.leg_loop.servo_watch import LATE_FAULT_FACTOR
+    from companion.servo.faults import ServoReplyLate
+
+    w, told, _ = _watch(robot, fault_after_ticks=3)
+    late = ServoReplyLate(None, "positions replies not in 1 ms")
+    for _ in range(LATE_FAULT_FACTOR * 3 - 2):
+        w.read_failed(late)
+    w.health_failed(late)
+    assert told.said == [] and w.stats.servo_errors == 11          # counted, no fault yet...
+    assert w.read_failures == 0 and w.reads_on(20)                  # ...and no probing either
+    w.took_positions(20)                                            # one good read ends the run
+    for _ in range(LATE_FAULT_FACTOR * 3 - 1):
+        w.read_failed(late)
+    assert told.said == []
+    w.read_failed(late)
+    assert told.said and told.said[0][0] == "fault" and "12 reads in a row" in told.said[0][1]
+    w2, told2, _ = _watch(robot, fault_after_ticks=3)
+    for _ in range(3):                                              # a failure on the line: as before
+        w2.read_failed(MorphoGearError("timeout"))
+    assert told2.said == [("fault", "timeout")]
+
+
 def test_while_faulted_the_positions_are_only_probed(robot):
     w, _, _ = _watch(robot, fault_after_ticks=3, fault_probe_every=20, health_every=8)
     reads = [n for n in range(1, 101) if w.reads_on(n)]

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from companion.servo.faults import ServoLimitError, ServoPortError, ServoTimeout
+from companion.servo.faults import ServoLimitError, ServoPortError, ServoReplyLate, ServoTimeout
 from companion.servo.worker import BusWorker
 
 
@@ -22,6 +22,7 @@ class FakeBus:
         self.gate.set()
         self.fail_next_write = False
         self.fail_health = False
+        self.fail_feedback = False
         self.closed_after: list[str] | None = None
         self.reading = 0
         self.last_goals_ticks = {11: 2048}
@@ -47,6 +48,8 @@ class FakeBus:
     def collect_feedback(self):
         self.gate.wait(5.0)
         self._log(f"collect {self.reading}")
+        if self.fail_feedback:
+            raise ServoTimeout(14, "no status packet")
         return f"feedback {self.reading}"
 
     def request_health(self, ids=None):
@@ -145,6 +148,26 @@ def test_replies_not_in_fail_that_read_and_are_never_taken_for_the_next(bus):
     w.request_feedback()                                # the next tick asks again
     fake.gate.set()
     assert w.collect_feedback() == "feedback 2"        # its own replies, not the late first ones
+
+
+def test_a_late_read_is_a_reply_late_and_one_that_then_fails_on_the_line_is_said_next(bus):
+    fake, w = bus
+    fake.gate.clear()
+    fake.fail_feedback = True
+    w.request_feedback()
+    with pytest.raises(ServoReplyLate):                 # not in yet: late, nothing known of the line
+        w.collect_feedback()
+    fake.gate.set()                                     # the late read now fails on the line: servo 14
+    time.sleep(0.05)
+    fake.gate.clear()
+    fake.fail_feedback = False
+    w.request_feedback()
+    with pytest.raises(ServoTimeout, match="servo 14") as info:   # late again: the line's failure is said
+        w.collect_feedback()
+    assert not isinstance(info.value, ServoReplyLate)
+    fake.gate.set()
+    w.request_feedback()
+    assert w.collect_feedback() == "feedback 3"         # the line works: no old failure raised
 
 
 def test_a_failed_read_and_a_failed_blocking_call_raise_in_the_caller(bus):
