@@ -244,10 +244,13 @@ class LoopHost:
         release = getattr(self.body.bus, "release", None)
         if release is not None:
             release()
-        if self._held:
-            held, self._held = self._held, []
-            for msg in held:
-                self._outq.put(msg)
+        self._hand_over()
+
+    def _hand_over(self) -> None:
+        """The held messages to the sender, in order."""
+        held, self._held = self._held, []
+        for msg in held:
+            self._outq.put(msg)
 
     def _watchdog(self) -> None:
         now = self.clock()
@@ -309,12 +312,11 @@ class LoopHost:
 
     def close(self) -> None:
         self._stop.set()
-        if self._outq is not None:
-            for msg in self._held:
-                self._outq.put(msg)
-            self._held = []
-            self._outq.put(None)
         self.body.close()
+        if self._outq is not None:
+            # the loop has stopped: what its last ticks held goes out before the sender stops
+            self._hand_over()
+            self._outq.put(None)
         for t in self._threads:
             t.join(1.0)
         self.closed = True
