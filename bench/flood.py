@@ -35,8 +35,11 @@ loop report before it to the first after the disturbance and the walk ended) and
 
     .venv/bin/python bench/flood.py [--cases a,b,c,d,e] [--distance 1.0] [--flood-hz 20000]
         [--flood-s 30] [--malformed 5000] [--probe-hz 5] [--after-s 10]
-        [--loop-slice-us US] [--rt-priority N] [--servo-rt-priority N] [--sim-nice N]
-        [--servo-io tick|thread]
+        [--loop-slice-us US|kernel] [--rt-priority N] [--servo-rt-priority N] [--sim-nice N]
+        [--servo-io tick|thread] [--spin-us US]
+
+The companion's options before its defaults changed to the I/O thread, the 100 us slice and no
+spin: ``--servo-io tick --loop-slice-us kernel --spin-us 500``.
 
 Nothing is asserted. The leg loop runs in its own process (the companion's default), so its
 figures show what a flood on the router's process costs it through the shared cores on this
@@ -349,11 +352,13 @@ def run_case(case: str, args, out: Path) -> dict:
         flood = Flood(gcs_port, malformed_burst(args.malformed), args.malformed / 1.0, 1.0)
     elif case in ("b", "c"):
         flood = Flood(gcs_port if case == "b" else scripts_port, valid_flood(), args.flood_hz, args.flood_s)
-    extra = ("--loop-slice-us", f"{args.loop_slice_us:g}") if args.loop_slice_us else ()
+    extra = ("--loop-slice-us", args.loop_slice_us) if args.loop_slice_us else ()
     if args.rt_priority:
         extra += ("--rt-priority", str(args.rt_priority))
-    if args.servo_io != "tick":
+    if args.servo_io is not None:
         extra += ("--servo-io", args.servo_io)
+    if args.spin_us is not None:
+        extra += ("--spin-us", f"{args.spin_us:g}")
     sim_extra = ("--servo-rt-priority", str(args.servo_rt_priority)) if args.servo_rt_priority else ()
     procs, comp_log = start_stack(out, case, gcs_port, scripts_port, extra, sim_extra, args.sim_nice)
     loop = LoopLog(comp_log)
@@ -439,15 +444,18 @@ def main() -> None:
     ap.add_argument("--probe-hz", type=float, default=5.0, help="REQUEST_MESSAGEs per second to each target (default 5)")
     ap.add_argument("--ack-timeout-s", type=float, default=2.0, help="a probe unanswered this long is lost (default 2)")
     ap.add_argument("--after-s", type=float, default=10.0, help="measured after the disturbance, s (default 10)")
-    ap.add_argument("--loop-slice-us", type=float, default=None,
-                    help="run the companion with --loop-slice-us US (the leg loop's EEVDF slice at normal "
-                         "priority; default: the kernel's)")
+    ap.add_argument("--loop-slice-us", default=None, metavar="US|kernel",
+                    help="run the companion with --loop-slice-us (the leg loop's EEVDF slice at normal "
+                         "priority; default: the companion's, 100 us where the kernel takes it)")
     ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
                     help="run the companion with --rt-priority N (the leg loop under SCHED_FIFO; needs "
                          "CAP_SYS_NICE; default: normal priority, the figures the targets are about)")
-    ap.add_argument("--servo-io", choices=("tick", "thread"), default="tick",
-                    help="run the companion with --servo-io (the servo bus's calls on the loop's thread, or "
-                         "on an I/O thread; default: tick, the companion's default)")
+    ap.add_argument("--servo-io", choices=("tick", "thread"), default=None,
+                    help="run the companion with --servo-io (the servo bus's calls on an I/O thread, or on "
+                         "the loop's thread; default: the companion's, thread)")
+    ap.add_argument("--spin-us", type=float, default=None, metavar="US",
+                    help="run the companion with --spin-us US (the leg loop wakes that early and spins to "
+                         "each deadline; 0: it sleeps to the deadline; default: the companion's)")
     ap.add_argument("--servo-rt-priority", type=int, default=None, metavar="N",
                     help="serve the sim's emulated servos from a SCHED_FIFO thread at priority N, as real "
                          "servos answer from their own chips whatever the computer's load (needs "
@@ -463,11 +471,13 @@ def main() -> None:
     if bad:
         ap.error(f"unknown case(s) {bad}: use {','.join(CASES)}")
     out = Path(tempfile.mkdtemp(prefix="flood-"))
-    slice_note = f"leg loop slice {args.loop_slice_us:g} us" if args.loop_slice_us else "the kernel's slice"
+    slice_note = f"leg loop slice {args.loop_slice_us}" if args.loop_slice_us else "the companion's defaults"
     if args.rt_priority:
         slice_note += f", leg loop at SCHED_FIFO {args.rt_priority}"
-    if args.servo_io != "tick":
-        slice_note += ", servo bus on an I/O thread"
+    if args.servo_io is not None:
+        slice_note += f", --servo-io {args.servo_io}"
+    if args.spin_us is not None:
+        slice_note += f", spin {args.spin_us:g} us"
     if args.sim_nice is not None:
         slice_note += f", the simulator at nice {args.sim_nice}"
     if args.servo_rt_priority:

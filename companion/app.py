@@ -24,9 +24,14 @@ from companion.program import CompanionParams, CompanionProgram, ProgramConfig
 from companion.router import Router
 from companion.signing import EndpointSigning, load_key
 from companion.tlog import TlogWriter
+from foundation import rt
 from foundation.params import default_params_dir
 
 log = logging.getLogger(__name__)
+
+# The leg loop's default EEVDF time slice, the kernel's shortest: at normal priority a tick that
+# wakes with it preempts a busy process at once (docs/companion.md, "Keeping time").
+LOOP_SLICE_US = rt.SLICE_MIN_US
 
 
 @dataclass(frozen=True)
@@ -49,14 +54,17 @@ class CompanionConfig:
     rt_priority: int | None = None       # SCHED_FIFO priority of the 200 Hz loop thread, or None
     feedback_every: int = 2              # read the legs' positions every N ticks (goals: every tick)
     split_reads: bool = True             # request positions at a tick's end, take them at the next start
-    spin_us: float = 500.0               # the loop wakes this early and spins to each deadline (0: sleep only)
+    spin_us: float = 0.0                 # the loop wakes this early and spins to each deadline (0: sleep only)
     body_trim_hz: float = 50.0           # line keeping (LineKeeper) at this rate, 0 = off
     line_keeping: str = "cycles"         # with body_trim_hz: "cycles" (per-cycle corrections),
     #                                      "ticks" (those + the body trim), "trim" (the trim alone)
     leg_loop: str = "process"            # "process": its own; "thread": in this process (benches)
     leg_loop_cpu: int | None = None      # pin the leg loop's process to this CPU
-    leg_loop_slice_us: float | None = None   # the leg loop's EEVDF time slice at normal priority (Linux 6.12+)
-    servo_io: str = "tick"               # "tick": the bus's calls on the loop's thread; "thread": an I/O thread
+    leg_loop_slice_us: float | None = LOOP_SLICE_US  # the leg loop's EEVDF time slice at normal priority
+    #                                      (Linux 6.12+; None: the kernel's)
+    leg_loop_slice_required: bool = False  # True: a kernel that ignores the slice is an error; False:
+    #                                      the kernel's slice then, said in startup_note
+    servo_io: str = "thread"             # "thread": the bus's calls on an I/O thread; "tick": the loop's thread
 
     def program(self) -> ProgramConfig:
         """The options that decide what the program does (the rest say where it runs)."""
@@ -92,6 +100,7 @@ class CompanionApp:
         self.program: CompanionProgram | None = None
         self.tlog: TlogWriter | None = None
         self.startup_note = ""
+        self.loop_slice_us: float | None = None     # the slice the leg loop got (None: the kernel's)
 
     @property
     def body(self):
@@ -134,12 +143,19 @@ class CompanionApp:
             self.router.frame_hooks.append(self.tlog.write)
         csv_path = Path(c.log_dir) / f"joints-{stamp}.csv" if c.log_dir is not None else None
         program = c.program()
+        slice_us, slice_note = c.leg_loop_slice_us, ""
+        if slice_us is not None and not c.leg_loop_slice_required:
+            refused = rt.slice_refusal(slice_us)
+            if refused is not None:
+                log.warning("the leg loop runs with the kernel's time slice: %s", refused)
+                slice_us, slice_note = None, f"; the kernel's time slice for the leg loop: {refused}"
         self.legs = ProcessLegs(program.body_spec(self.params, csv_path, c.spin_us),
                                 BusSpec(c.servos, c.servo_latency_ms, c.torque_on_exit, io_thread=c.servo_io == "thread"),
-                                rt_priority=c.rt_priority, cpu=c.leg_loop_cpu, slice_us=c.leg_loop_slice_us,
+                                rt_priority=c.rt_priority, cpu=c.leg_loop_cpu, slice_us=slice_us,
                                 thread=c.leg_loop == "thread")
         self.program = CompanionProgram(self.params, program, self.legs, self.router)
-        self.startup_note = self.program.startup_note
+        self.startup_note = self.program.startup_note + slice_note
+        self.loop_slice_us = slice_us
         self.router.start()
 
     def close(self) -> None:

@@ -15,7 +15,8 @@ CPU than its fair share, and no privilege is needed. :func:`set_slice` asks for 
 calling thread and the threads it starts later (they inherit it), or for a whole process.
 
 A refused request is an error, never a silent fall-back: whoever asked for real time must know
-they did not get it.
+they did not get it. :func:`slice_refusal` asks the kernel beforehand, for a caller that uses a
+slice where the kernel takes one and says so where it does not.
 """
 
 from __future__ import annotations
@@ -107,6 +108,23 @@ def set_slice(slice_us: float, what: str, whole_process: bool = False) -> None:
     if got is None or abs(got - slice_us * 1000) > 1000:
         raise RealTimeError(f"the kernel ignored the {slice_us:g} us time slice for {what} (se.slice "
                             f"{got} ns; custom slices need Linux 6.12 or later)")
+
+
+def slice_refusal(slice_us: float) -> str | None:
+    """None if this kernel gives a thread a ``slice_us`` time slice, else why not (the
+    :class:`RealTimeError`'s text). Asked from a short-lived thread: this one's slice stays."""
+    result: list[str | None] = []
+
+    def probe() -> None:
+        try:
+            set_slice(slice_us, "a probe thread")
+            result.append(None)
+        except RealTimeError as exc:
+            result.append(str(exc))
+    t = threading.Thread(target=probe, name="slice-probe")
+    t.start()
+    t.join()
+    return result[0]
 
 
 _PR_SET_NAME = 15

@@ -71,11 +71,12 @@ def register(sub) -> None:
                    help="read positions inside the tick and wait for the replies (the old way). By default a "
                         "tick sends the next tick's position read at its end and takes the replies at the next "
                         "start, so the 2.1 ms of wire pass while the loop sleeps")
-    p.add_argument("--spin-us", type=_spin_us, metavar="US", default=500.0,
-                   help="wake up this many microseconds before each 5 ms deadline and spin to it (default 500; "
-                        "0: sleep only). The OS wake-up and the wait for Python's interpreter lock then fall "
-                        "inside the margin instead of making the tick late (p99 lateness about 1 ms -> well under "
-                        "on a quiet 2-core machine, bench/companion_loop.py), for about 10%% of one core")
+    p.add_argument("--spin-us", type=_spin_us, metavar="US", default=0.0,
+                   help="wake up this many microseconds before each 5 ms deadline and spin to it (default 0: "
+                        "sleep to the deadline). A spin costs its share of a core and, on a computer whose "
+                        "cores are busy, makes the tick start having just used the CPU, so the scheduler "
+                        "preempts it sooner (bench/flood.py case d: p99 lateness 1.4-3.9 ms with 500, "
+                        "0.7-1.2 ms with 0; docs/companion.md)")
     p.add_argument("--rt-priority", type=int, metavar="N", default=None,
                    help="run the 200 Hz leg loop under Linux SCHED_FIFO at priority N (1-99), so no other "
                         "process delays a tick; needs CAP_SYS_NICE (root, setcap or an rtprio limit). "
@@ -88,16 +89,17 @@ def register(sub) -> None:
                         "the body's own tick)")
     p.add_argument("--leg-loop-cpu", type=int, metavar="N", default=None,
                    help="pin the leg loop's process to CPU N (default: the OS decides)")
-    p.add_argument("--servo-io", choices=("tick", "thread"), default="tick",
-                   help="where the leg loop's servo bus transactions run: on the 200 Hz loop's thread "
-                        "(tick, the default), or on an I/O thread of their own (thread), so that the tick "
-                        "makes no system call on the port and a write the kernel holds up on a busy computer "
-                        "delays the goals, not the loop (docs/companion.md)")
-    p.add_argument("--loop-slice-us", type=float, metavar="US", default=None,
-                   help="at normal priority, give the leg loop's threads a short time slice (Linux 6.12+ "
-                        "EEVDF, 100-100000 us, no privilege needed), so that a busy process delays its "
-                        "wake-ups less; refused with exit 2 where the kernel ignores it (default: the "
-                        "kernel's slice)")
+    p.add_argument("--servo-io", choices=("tick", "thread"), default=None,
+                   help="where the leg loop's servo bus transactions run: on an I/O thread of their own "
+                        "(thread, the default), so that the tick makes no system call on the port and a "
+                        "write the kernel holds up on a busy computer delays the goals, not the loop; or on "
+                        "the 200 Hz loop's thread (tick; the default with --blocking-reads). docs/companion.md")
+    p.add_argument("--loop-slice-us", type=_slice_us, metavar="US|kernel", default=None,
+                   help="at normal priority, the leg loop's threads' EEVDF time slice (Linux 6.12+, "
+                        "100-100000 us, no privilege needed): a short one lets a tick preempt a busy process "
+                        "when it wakes. Default: 100 where the kernel takes it, else the kernel's slice (said "
+                        "at start-up); a value given here is refused with exit 2 where the kernel ignores it; "
+                        "'kernel': the kernel's slice")
     p.add_argument("--status-rate", type=_rate(False), metavar="HZ", default=P.STATUS_RATE_HZ,
                    help="MORPHOGEAR_STATUS (the morphogear dialect's status message: docs/dialect.md) per second")
     p.add_argument("--named-values", type=_rate(True), metavar="RATE", default=P.NAMED_VALUES_RATE_HZ,
@@ -147,6 +149,15 @@ def _report_period(text: str) -> float:
     return v
 
 
+def _slice_us(text: str) -> float | str:
+    if text == "kernel":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of microseconds or 'kernel': {text!r}") from None
+
+
 def _spin_us(text: str) -> float:
     try:
         v = float(text)
@@ -155,6 +166,14 @@ def _spin_us(text: str) -> float:
     if not 0.0 <= v <= 2000.0:
         raise argparse.ArgumentTypeError(f"{v:g} us is outside 0..2000 (the tick is 5000 us)")
     return v
+
+
+def _slice_of(arg: float | str | None) -> float | None:
+    """--loop-slice-us: a value, 'kernel' (None), or not given (the companion's default)."""
+    from companion.app import LOOP_SLICE_US
+    if arg is None:
+        return LOOP_SLICE_US
+    return None if arg == "kernel" else float(arg)
 
 
 LOOP_REPORT_S = 10.0
@@ -225,6 +244,8 @@ def run(args) -> int:
     from companion.app import CompanionApp, CompanionConfig
     from morphogear.commands.common import require_modules
 
+    if args.servo_io is None:
+        args.servo_io = "tick" if args.blocking_reads else "thread"
     if args.servo_io == "thread" and args.blocking_reads:
         print("morphogear companion: --servo-io thread needs split reads (drop --blocking-reads): a blocking "
               "read through the I/O thread would still be waited for in the tick", file=sys.stderr)
@@ -255,7 +276,8 @@ def run(args) -> int:
                           split_reads=not args.blocking_reads, spin_us=args.spin_us,
                           body_trim_hz=args.body_trim_hz, line_keeping=args.line_keeping,
                           leg_loop=args.leg_loop, leg_loop_cpu=args.leg_loop_cpu,
-                          leg_loop_slice_us=args.loop_slice_us, servo_io=args.servo_io)
+                          leg_loop_slice_us=_slice_of(args.loop_slice_us),
+                          leg_loop_slice_required=isinstance(args.loop_slice_us, float), servo_io=args.servo_io)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with CompanionApp(cfg) as app, _view(app, args) as view:
@@ -267,8 +289,11 @@ def run(args) -> int:
                 print(f"  foxglove: ws://{args.foxglove_host}:{view.port} (layout {view_layout_path()})", flush=True)
             if view.mcap_path is not None:
                 print(f"  recording the view into {view.mcap_path}", flush=True)
+        slice_text = (f", time slice {app.loop_slice_us:g} us" if app.loop_slice_us is not None
+                      else ", the kernel's time slice")
         print(f"  leg loop: {'process' if cfg.leg_loop == 'process' else 'thread of process'} {app.legs.pid}"
-              + (", servo bus on an I/O thread" if cfg.servo_io == "thread" else ""), flush=True)
+              + (", servo bus on an I/O thread" if cfg.servo_io == "thread" else ", servo bus on the tick's thread")
+              + slice_text, flush=True)
         for name in ("scripts", "gcs"):
             if getattr(cfg, name):
                 note = {"scripts": " (loopback peers only)" if not cfg.scripts_allow_remote else

@@ -52,6 +52,15 @@ def test_a_slice_is_taken_by_the_thread_and_inherited_by_the_threads_it_starts()
     assert _in_a_thread(rt._thread_slice_ns) == before          # other threads keep the default
 
 
+def test_slice_refusal_asks_from_a_thread_of_its_own_and_gives_the_reason():
+    assert rt.slice_refusal(50.0) == "time slice 50 us for a probe thread outside 100-100000 us"
+    refused = rt.slice_refusal(100.0)
+    if refused is not None:                 # an older kernel, or not Linux: the set_slice error
+        assert "slice" in refused
+        return
+    assert rt._thread_slice_ns() != 100_000     # the caller's own slice is left as it was
+
+
 @pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="thread names in /proc are Linux's")
 def test_start_thread_names_the_thread_for_the_os_cut_to_15_bytes():
     seen: dict = {}

@@ -153,6 +153,15 @@ def test_mission_report_json_marks_failed_and_not_run():
     assert data["final_ned_m"] == {"north_m": 1.0, "east_m": 2.0, "down_m": -0.5}
 
 
+def test_the_leg_loop_slice_option_defaults_to_the_companions_and_kernel_keeps_the_kernels():
+    from companion.app import LOOP_SLICE_US
+    from morphogear.commands.companion_cmd import _slice_of, _slice_us
+    assert _slice_of(None) == LOOP_SLICE_US == 100.0
+    assert _slice_of(_slice_us("kernel")) is None and _slice_of(_slice_us("250")) == 250.0
+    with pytest.raises(argparse.ArgumentTypeError, match="'kernel'"):
+        _slice_us("short")
+
+
 def test_the_servo_io_thread_with_blocking_reads_is_refused_before_anything_opens(capsys):
     assert main(["companion", "--servos", "/dev/does-not-exist", "--servo-io", "thread", "--blocking-reads"]) == 2
     err = capsys.readouterr().err
