@@ -109,6 +109,20 @@ def _no_sleep(_s: float) -> None:
     raise RuntimeError("the lockstep runner ticks the body itself; its real-time loop must not run")
 
 
+def _own_session() -> None:
+    """Start a session of this process's own. Linux's autogroup then schedules it as a group of
+    its own, with a share of each core as large as that of everything else started from the
+    companion's session, not one thread's share among all of that session's busy threads; and a
+    Ctrl-C at the companion's terminal reaches only the supervisor side, which stops the leg
+    loop in order (a Stop message) rather than both at once."""
+    if not hasattr(os, "setsid"):
+        return
+    try:
+        os.setsid()
+    except OSError as exc:          # a process-group leader cannot; a spawned child is none
+        log.warning("the leg loop stays in the companion's session: setsid failed: %s", exc)
+
+
 def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | None, cpu: int | None,
              slice_us: float | None = None) -> None:
     """The leg loop process's main: open the bus, start the body, run until told to stop (or the
@@ -123,6 +137,7 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
     sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
     if multiprocessing.parent_process() is not None:
         rt.name_os_thread("leg-loop")
+        _own_session()
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {cpu})
     channel = PipeEnd(conn)

@@ -27,6 +27,8 @@ def test_the_leg_loop_process_killed_mid_walk_is_reported_and_started_again(tmp_
     with Vehicle(tmp_path) as v:
         (first,) = v.leg_loop_pids()
         assert first != v.companion.pid
+        # a session of its own (its own autogroup; a Ctrl-C reaches the supervisor side only)
+        assert os.getsid(first) == first != os.getsid(v.companion.pid)
         truth = v.fc_truth()
         try:
             t_walk = v.link.walk(1.0)
@@ -38,6 +40,7 @@ def test_the_leg_loop_process_killed_mid_walk_is_reported_and_started_again(tmp_
             t_back, _ = v.link.wait_text(r"servo fault cleared", t_fault, 60.0)
             pids = v.leg_loop_pids()
             assert len(pids) == 2 and pids[1] != first, pids
+            assert os.getsid(pids[1]) == pids[1]
             # the legs held their last goals while no process drove them: the body did not fall
             held = truth.between(t_kill, t_back)
             assert held and max(max(abs(r), abs(p)) for *_, r, p in held) < math.radians(15)
