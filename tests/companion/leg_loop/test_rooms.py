@@ -74,6 +74,24 @@ def test_late_replies_are_stale_feedback_and_a_fault_only_after_four_times_as_ma
     assert told2.said == [("fault", "timeout")]
 
 
+def test_a_late_read_between_good_ones_does_not_restart_the_run_that_clears_a_fault(robot):
+    from companion.servo.faults import ServoReplyLate
+
+    w, told, _ = _watch(robot, fault_after_ticks=3, clear_after_reads=5)
+    for _ in range(3):
+        w.read_failed(MorphoGearError("timeout"))
+    assert told.said == [("fault", "timeout")]
+    late = ServoReplyLate(None, "positions replies not in 1 ms")
+    for tick in range(4):                   # a loaded computer: every other read comes in late
+        w.took_positions(tick)
+        w.read_failed(late)
+    assert w.fault == "timeout"
+    w.took_positions(4)                     # the fifth good read since the servo answered again
+    assert w.fault is None and told.said[-1] == ("cleared",)
+    w.read_failed(MorphoGearError("timeout"))   # a failure on the line does restart it
+    assert w.good_reads == 0
+
+
 def test_while_faulted_the_positions_are_only_probed(robot):
     w, _, _ = _watch(robot, fault_after_ticks=3, fault_probe_every=20, health_every=8)
     reads = [n for n in range(1, 101) if w.reads_on(n)]
