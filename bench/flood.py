@@ -38,8 +38,9 @@ loop report before it to the first after the disturbance and the walk ended) and
         [--loop-slice-us US|kernel] [--rt-priority N] [--servo-rt-priority N] [--sim-nice N]
         [--servo-io tick|thread] [--spin-us US]
 
-The companion's options before its defaults changed to the I/O thread, the 100 us slice and no
-spin: ``--servo-io tick --loop-slice-us kernel --spin-us 500``.
+The leg loop without the I/O thread, the 100 us slice and the sleep to the deadline that it has
+by default (docs/decisions.md, "Keeping time under a busy computer"): ``--servo-io tick
+--loop-slice-us kernel --spin-us 500``.
 
 Nothing is asserted. The leg loop runs in its own process (the companion's default), so its
 figures show what a flood on the router's process costs it through the shared cores on this

@@ -30,7 +30,7 @@ from foundation.params import default_params_dir
 log = logging.getLogger(__name__)
 
 # The leg loop's default EEVDF time slice, the kernel's shortest: at normal priority a tick that
-# wakes with it preempts a busy process at once (docs/companion.md, "Keeping time").
+# wakes with it preempts a busy process at once (docs/decisions.md, "Keeping time under a busy computer").
 LOOP_SLICE_US = rt.SLICE_MIN_US
 
 

@@ -156,15 +156,16 @@ class ServoWatch:
     def read_failed(self, exc: MorphoGearError) -> None:
         """A position read failed (the driver has retried already), or came late."""
         self.stats.servo_errors += 1
-        if isinstance(exc, ServoReplyLate) and self.rebooting is None:
+        if self.rebooting is not None:
+            self.good_reads = 0
+            return          # a booting servo does not answer: not a fault while it boots
+        if isinstance(exc, ServoReplyLate):
             # stale feedback, not news of the servos: the good reads in a row that clear a
             # fault go on counting (a late read that then fails on the line comes back as
             # that failure, which does reset them)
             self._late(exc)
             return
         self.good_reads = 0
-        if self.rebooting is not None:
-            return          # a booting servo does not answer: not a fault while it boots
         self.read_failures += 1
         if self.read_failures >= self.fault_after_ticks:
             self.report_fault(str(exc))
