@@ -20,6 +20,7 @@ from foundation.params import (
     _read_toml,
     _section,
     _top,
+    _Vec,
     default_params_dir,
 )
 
@@ -58,6 +59,8 @@ class SimRobotParams:
 
     ``frame_mass_share``: (motors with props and ESCs, arms, battery) as shares of the frame's
     mass (the body's mass less the legs'); the plate with the electronics gets the rest.
+    ``com_offset_m``: the whole robot's centre of mass off the hips' centre, (forward, right)
+    in the body frame, m (the model moves the battery to put it there).
     ``provenance``: where the values came from (``source``, ``command``, ``commit``,
     ``date_utc``, ``report``, ``note``), as the file states it.
     """
@@ -71,6 +74,7 @@ class SimRobotParams:
     servo_saturation_error_rad: float
     servo_damping_ratio: float
     frame_mass_share: tuple[float, float, float]
+    com_offset_m: tuple[float, float]
     friction_min: float
     friction_max: float
     mocap_position_sigma_m: float
@@ -96,7 +100,9 @@ _SIM_JOINTS = {
     "backlash_joints": _Strings(LEG_JOINTS),
 }
 _SIM_SERVOS = {"saturation_error_deg": _Num(0.5, 20.0), "damping_ratio": _Num(0.05, 3.0)}
-_SIM_MASS = {"motors_share": _Num(0.0, 0.6), "arms_share": _Num(0.0, 0.3), "battery_share": _Num(0.0, 0.5)}
+# com_offset_m: the whole robot's centre of mass off the hips' centre, (forward, right), m
+_SIM_MASS = {"motors_share": _Num(0.0, 0.6), "arms_share": _Num(0.0, 0.3), "battery_share": _Num(0.0, 0.5),
+             "com_offset_m": _Vec(2, -0.1, 0.1)}
 _SIM_FLOOR = {"friction_min": _Num(0.05, 3.0), "friction_max": _Num(0.05, 3.0)}
 # the metrics read the mocap's position (its noise per axis); what reaches the companion is the same samples
 _SIM_MOCAP = {"position_sigma_m": _Num(0.0, 0.02)}
@@ -110,7 +116,8 @@ def load_sim_robot(path: str | os.PathLike[str] | None = None) -> SimRobotParams
     Raises:
         ParamsError: naming the file and the key: an unknown, missing or out-of-range key, a
             friction range with its minimum above its maximum, mass shares that leave the
-            plate nothing (they must sum below 1), a provenance value that is not a string.
+            plate nothing (they must sum below 1), a centre-of-mass offset with no battery to
+            carry it, a provenance value that is not a string.
     """
     path = Path(path) if path else default_params_dir() / SIM_ROBOT_FILE
     data = _read_toml(path)
@@ -131,13 +138,15 @@ def load_sim_robot(path: str | os.PathLike[str] | None = None) -> SimRobotParams
     share = (m["motors_share"], m["arms_share"], m["battery_share"])
     if sum(share) >= 1.0:
         raise ParamsError(path, "mass", f"the shares sum to {sum(share):g}: the plate must keep some mass (< 1)")
+    if any(m["com_offset_m"]) and share[2] <= 0:
+        raise ParamsError(path, "mass.com_offset_m", "an offset needs a battery to carry it (battery_share is 0)")
     j, sv, mo = s["joints"], s["servos"], s["mocap"]
     return SimRobotParams(
         path=str(path), hip_yaw_zero_sigma_rad=j["hip_yaw_zero_sigma_rad"],
         pitch_knee_zero_sigma_rad=j["pitch_knee_zero_sigma_rad"], backlash_rad=j["backlash_rad"],
         backlash_spread=j["backlash_spread"], backlash_joints=j["backlash_joints"],
         servo_saturation_error_rad=sv["saturation_error_rad"], servo_damping_ratio=sv["damping_ratio"],
-        frame_mass_share=share, friction_min=s["floor"]["friction_min"], friction_max=s["floor"]["friction_max"],
+        frame_mass_share=share, com_offset_m=tuple(m["com_offset_m"]), friction_min=s["floor"]["friction_min"], friction_max=s["floor"]["friction_max"],
         mocap_position_sigma_m=mo["position_sigma_m"],
         provenance=tuple((k, str(v)) for k, v in prov.items()))
 
@@ -174,7 +183,10 @@ def sim_robot_toml(values: Mapping[str, Mapping[str, Any]], provenance: Mapping[
             if key not in given:
                 raise ParamsError(SIM_ROBOT_FILE, f"{section}.{key}", "missing key")
             v = given[key]
-            text = ("[" + ", ".join(q(x) for x in v) + "]") if isinstance(v, (list, tuple)) else f"{float(v):.6g}"
+            if isinstance(v, (list, tuple)):
+                text = "[" + ", ".join(q(x) if isinstance(x, str) else f"{float(x):.6g}" for x in v) + "]"
+            else:
+                text = f"{float(v):.6g}"
             note = comments.get(f"{section}.{key}")
             lines.append(f"{key} = {text}" + (f"   # {note}" if note else ""))
     return "\n".join(lines) + "\n"

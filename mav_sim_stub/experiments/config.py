@@ -105,6 +105,9 @@ def sim_robot_at(path) -> SimRobotParams:
     return _load_sim_robot_cached(str(p), mtime)
 
 
+COM_OFFSET_MAX_M = 0.1        # |forward|, |right| of com_offset_m, as sim_robot.toml's range
+
+
 def default_sim_robot() -> SimRobotParams:
     """The experiments' default robot: ``sim_robot.toml`` of the params folder
     (``$MORPHOGEAR_PARAMS``, else the bundled params).
@@ -118,7 +121,7 @@ def default_sim_robot() -> SimRobotParams:
 # ExperimentConfig's fields that sim_robot.toml gives, as the config spells them (degrees)
 SIM_ROBOT_FIELDS = ("hip_yaw_zero_sigma_deg", "pitch_knee_zero_sigma_deg", "backlash_deg", "backlash_spread",
                     "backlash_joints", "servo_saturation_error_deg", "servo_damping_ratio", "frame_mass_share",
-                    "friction_range", "mocap_position_sigma_m")
+                    "com_offset_m", "friction_range", "mocap_position_sigma_m")
 
 
 def sim_robot_fields(sr: SimRobotParams) -> dict:
@@ -132,7 +135,7 @@ def sim_robot_fields(sr: SimRobotParams) -> dict:
             "backlash_joints": tuple(sr.backlash_joints),
             "servo_saturation_error_deg": deg(sr.servo_saturation_error_rad),
             "servo_damping_ratio": sr.servo_damping_ratio, "frame_mass_share": tuple(sr.frame_mass_share),
-            "friction_range": (sr.friction_min, sr.friction_max),
+            "com_offset_m": tuple(sr.com_offset_m), "friction_range": (sr.friction_min, sr.friction_max),
             "mocap_position_sigma_m": sr.mocap_position_sigma_m}
 
 
@@ -162,6 +165,8 @@ class ExperimentConfig:
     servo_damping_ratio: float = _sim("servo_damping_ratio")
     # (motors, arms, battery) shares of the frame's mass (the body less the legs); the plate the rest
     frame_mass_share: tuple[float, float, float] = _sim("frame_mass_share")
+    # the robot's centre of mass off the hips' centre, (forward, right), m (the battery carries it)
+    com_offset_m: tuple[float, float] = _sim("com_offset_m")
     friction_range: tuple[float, float] = _sim("friction_range")
     mocap_position_sigma_m: float = _sim("mocap_position_sigma_m")
     # the sim_robot.toml the defaults above came from (a label: the values are the fields')
@@ -259,7 +264,7 @@ class ExperimentConfig:
         return sr.source + ("; changed here: " + ", ".join(diffs) if diffs else "")
 
     def __post_init__(self):
-        for name in ("backlash_joints", "friction_range", "frame_mass_share", "gaits"):
+        for name in ("backlash_joints", "friction_range", "frame_mass_share", "com_offset_m", "gaits"):
             v = getattr(self, name)
             if isinstance(v, list):            # a spec file's list: the frozen value keeps a tuple
                 object.__setattr__(self, name, tuple(v))
@@ -338,6 +343,13 @@ class ExperimentConfig:
                 and sum(fms) < 1.0):
             raise ExperimentError(f"frame_mass_share (motors, arms, battery) must be 3 shares >= 0 summing "
                                   f"below 1 (the plate gets the rest), got {fms!r}")
+        com = self.com_offset_m
+        if not (len(com) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                                      and abs(x) <= COM_OFFSET_MAX_M for x in com)):
+            raise ExperimentError(f"com_offset_m (forward, right) must be 2 numbers within +-{COM_OFFSET_MAX_M:g} m, "
+                                  f"got {com!r}")
+        if any(com) and fms[2] <= 0:
+            raise ExperimentError(f"com_offset_m {com!r} needs a battery to carry it (frame_mass_share's battery is 0)")
 
     def robot(self, base: RobotParams | None = None) -> RobotParams:
         """The robot of the experiment: params as loaded, with the hip-yaw servo swapped if asked."""
@@ -360,7 +372,8 @@ class ExperimentConfig:
                           play_joints=tuple(self.backlash_joints),
                           saturation_error_rad=math.radians(self.servo_saturation_error_deg),
                           damping_ratio=float(self.servo_damping_ratio),
-                          frame_mass_share=tuple(float(x) for x in self.frame_mass_share))
+                          frame_mass_share=tuple(float(x) for x in self.frame_mass_share),
+                          com_offset_m=tuple(float(x) for x in self.com_offset_m))
 
 
 def _plain(v):

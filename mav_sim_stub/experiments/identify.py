@@ -85,6 +85,10 @@ class Parameter:
         elif self.name == "battery_share":
             m, a, _ = cfg_kw["frame_mass_share"]
             cfg_kw["frame_mass_share"] = (m, a, value)
+        elif self.name in COM_AXES:
+            com = list(cfg_kw["com_offset_m"])
+            com[COM_AXES[self.name]] = value
+            cfg_kw["com_offset_m"] = tuple(com)
         else:
             cfg_kw[self.name] = value
 
@@ -94,10 +98,13 @@ class Parameter:
             return 0.5 * (cfg.friction_range[0] + cfg.friction_range[1])
         if self.name == "battery_share":
             return cfg.frame_mass_share[2]
+        if self.name in COM_AXES:
+            return float(cfg.com_offset_m[COM_AXES[self.name]])
         return float(getattr(cfg, self.name))
 
 
 FRICTION_HALF_WIDTH = 0.1     # each trial's floor friction is drawn within friction_mid +- this
+COM_AXES = {"com_forward_m": 0, "com_right_m": 1}    # the fitted parts of ExperimentConfig.com_offset_m
 PARAMETERS = {p.name: p for p in (
     Parameter("servo_saturation_error_deg", 1.0, 8.0, True, "deg",
               "the servos' stiffness: the position error at which the torque saturates (kp = stall / it); "
@@ -114,6 +121,9 @@ PARAMETERS = {p.name: p for p in (
     Parameter("battery_share", 0.10, 0.25, False, "",
               "the 8000 mAh battery's share of the frame's mass (0.7-1.8 kg of its 7.2 kg)"),
     Parameter("mocap_position_sigma_m", 0.0001, 0.002, True, "m", "the mocap's position noise per axis"),
+    Parameter("com_forward_m", -0.04, 0.04, False, "m",
+              "the robot's centre of mass ahead of the hips' centre (the battery's mount, the payload)"),
+    Parameter("com_right_m", -0.04, 0.04, False, "m", "the robot's centre of mass right of the hips' centre"),
 )}
 DEFAULT_FIT = ("servo_saturation_error_deg", "servo_damping_ratio", "hip_yaw_zero_sigma_deg", "backlash_deg",
                "friction_mid")
@@ -420,7 +430,8 @@ def sim_robot_values(fitted: Mapping) -> dict:
                        "backlash_joints": list(fitted["backlash_joints"])},
             "servos": {"saturation_error_deg": fitted["servo_saturation_error_deg"],
                        "damping_ratio": fitted["servo_damping_ratio"]},
-            "mass": dict(zip(("motors_share", "arms_share", "battery_share"), fitted["frame_mass_share"], strict=True)),
+            "mass": {**dict(zip(("motors_share", "arms_share", "battery_share"), fitted["frame_mass_share"], strict=True)),
+                     "com_offset_m": list(fitted["com_offset_m"])},
             "floor": {"friction_min": fitted["friction_range"][0], "friction_max": fitted["friction_range"][1]},
             "mocap": {"position_sigma_m": fitted["mocap_position_sigma_m"]}}
 

@@ -306,7 +306,9 @@ def results_markdown(results: dict) -> str:
              f"backlash {cfg['backlash_deg']:g} deg (+-{100 * cfg.get('backlash_spread', 0.4):.0f} %) on "
              f"{', '.join(cfg['backlash_joints'])}; servos saturating at "
              f"{cfg.get('servo_saturation_error_deg', 4.0):g} deg of error, damping ratio {cfg.get('servo_damping_ratio', 0.7):g}; "
-             f"frame mass shares (motors, arms, battery) {list(cfg.get('frame_mass_share', (0.25, 0.07, 0.17)))}. "
+             f"frame mass shares (motors, arms, battery) {list(cfg.get('frame_mass_share', (0.25, 0.07, 0.17)))}; "
+             "centre of mass {:g} mm forward, {:g} mm right of the hips' centre. ".format(
+                 *(1000 * x for x in cfg.get('com_offset_m', (0.0, 0.0)))) +
              "Per trial: placement (3 mm, 0.5 deg), start within the play, floor friction "
              f"{cfg['friction_range'][0]:g}-{cfg['friction_range'][1]:g}, mocap noise "
              f"{1000 * cfg.get('mocap_position_sigma_m', 0.0003):g} mm.", "",

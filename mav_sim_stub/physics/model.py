@@ -43,7 +43,14 @@ from foundation.params import LEG_JOINTS, RobotParams
 
 from .frames import flip_vec
 from .scene import SceneObject
-from .servo import JointErrors, ServoGains, check_mass_share, finger_gains, servo_gains
+from .servo import (
+    JointErrors,
+    ServoGains,
+    check_com_offset,
+    check_mass_share,
+    finger_gains,
+    servo_gains,
+)
 from .terrain import Terrain
 
 FRAME_MASS_SHARE = {"motors": 0.25, "arms": 0.07, "battery": 0.17}   # plate gets the rest
@@ -85,7 +92,9 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
         terrain: ground (default a plane).
         errors: calibration / backlash per joint; ``play_rad`` (the zero offsets act on the
             servo goals at run time; None or all-zero play = no play joints) and
-            ``frame_mass_share`` (None: :data:`FRAME_MASS_SHARE`) matter here.
+            ``frame_mass_share`` (None: :data:`FRAME_MASS_SHARE`) and ``com_offset_m`` (the
+            battery moved so that the robot's centre of mass sits that far forward and right
+            of the hips' centre) matter here.
         gains: servo constants (default from the servo map).
         welded_grippers_rad: None = live fingers (two hinges and two position actuators per
             gripper); else (4,) gripper angles at which the fingers are welded to the tibia:
@@ -94,7 +103,8 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
             under its centre (raised by its ``lift_m``).
 
     Raises:
-        ValueError: a non-positive timestep or play, or a mass split that leaves the plate nothing.
+        ValueError: a non-positive timestep or play, a mass split that leaves the plate nothing, or
+            a centre-of-mass offset without a battery to carry it.
     """
     if not (math.isfinite(timestep_s) and timestep_s > 0):
         raise ValueError(f"timestep must be positive, got {timestep_s!r}")
@@ -118,6 +128,12 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
     arm_kg = frame_kg * share["arms"] / rot.count
     battery_kg = frame_kg * share["battery"]
     plate_kg = frame_kg - rot.count * (motor_kg + arm_kg) - battery_kg
+    # the battery carries the robot's centre-of-mass offset: moved by it times the robot's mass
+    # over its own (every other part is symmetric about the hips' centre)
+    com = (0.0, 0.0) if errors is None else check_com_offset(errors.com_offset_m)
+    if any(com) and battery_kg <= 0:
+        raise ValueError(f"a centre-of-mass offset {com} needs a battery to carry it (its share is 0)")
+    battery_xy = (0.0, 0.0) if not any(com) else tuple(c * b.mass_kg / battery_kg for c in com)
 
     out: list[str] = []
     w = out.append
@@ -146,7 +162,8 @@ def build_mjcf(robot: RobotParams, *, timestep_s: float, terrain: Terrain | None
     w(f'<site name="imu" pos="{_f(flip_vec(b.imu_position_m))}" size="0.01"/>')
     w(f'<geom name="plate" type="cylinder" size="{b.frame_radius_m:.6g} {b.frame_thickness_m / 2:.6g}" '
       f'mass="{plate_kg:.9g}" material="carbon"/>')
-    w(f'<geom name="battery" type="box" pos="0 0 {-(b.frame_thickness_m / 2 + 0.03):.6g}" '
+    batt = flip_vec(np.array([battery_xy[0], battery_xy[1], b.frame_thickness_m / 2 + 0.03]))
+    w(f'<geom name="battery" type="box" pos="{_f(batt)}" '
       f'size="0.08 0.05 0.03" mass="{battery_kg:.9g}" rgba="0.2 0.3 0.6 1"/>')
     for i, p in enumerate(rot.positions_m()):
         pf = flip_vec(p)

@@ -155,6 +155,9 @@ class JointErrors:
     damping_ratio: float = DAMPING_RATIO          # the servos' kv, with the armature alone
     # (motors, arms, battery) shares of the frame's mass; None: model.FRAME_MASS_SHARE
     frame_mass_share: tuple[float, float, float] | None = None
+    # the whole robot's centre of mass off the hips' centre, (forward, right) in the body
+    # frame, m: the model moves the battery by this times the robot's mass over the battery's
+    com_offset_m: tuple[float, float] = (0.0, 0.0)
 
     @classmethod
     def none(cls, n_legs: int = 4) -> JointErrors:
@@ -169,7 +172,8 @@ class ErrorModel:
     Raises (on construction):
         ValueError: a negative or non-finite magnitude, a spread outside [0, 1), a joint name
             that is not a leg joint, a non-positive stiffness or damping, mass shares that
-            are negative or leave the plate nothing.
+            are negative or leave the plate nothing, a centre-of-mass offset that is not two
+            finite numbers.
     """
 
     zero_sigma_rad: tuple[float, float, float] = (math.radians(1.0), math.radians(0.5), math.radians(0.5))
@@ -179,6 +183,7 @@ class ErrorModel:
     saturation_error_rad: float = SATURATION_ERROR_RAD
     damping_ratio: float = DAMPING_RATIO
     frame_mass_share: tuple[float, float, float] | None = None
+    com_offset_m: tuple[float, float] = (0.0, 0.0)   # as JointErrors'
 
     def __post_init__(self):
         for name, v in (("zero_sigma_rad", self.zero_sigma_rad), ("play_rad", (self.play_rad,))):
@@ -195,6 +200,7 @@ class ErrorModel:
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
         if self.frame_mass_share is not None:
             check_mass_share(self.frame_mass_share)
+        check_com_offset(self.com_offset_m)
 
     def draw(self, seed: int, n_legs: int = 4) -> JointErrors:
         """One robot's joint errors, deterministic for ``seed``."""
@@ -204,7 +210,23 @@ class ErrorModel:
         play[:, [j not in self.play_joints for j in LEG_JOINTS]] = 0.0
         return JointErrors(offset, play, saturation_error_rad=self.saturation_error_rad,
                            damping_ratio=self.damping_ratio,
-                           frame_mass_share=None if self.frame_mass_share is None else tuple(self.frame_mass_share))
+                           frame_mass_share=None if self.frame_mass_share is None else tuple(self.frame_mass_share),
+                           com_offset_m=tuple(self.com_offset_m))
+
+
+def check_com_offset(offset) -> tuple[float, float]:
+    """``(forward, right)`` offset of the robot's centre of mass, m, checked.
+
+    Raises:
+        ValueError: not two finite numbers.
+    """
+    try:
+        out = tuple(float(x) for x in offset)
+    except (TypeError, ValueError):
+        raise ValueError(f"com_offset_m must be (forward, right) in m, got {offset!r}") from None
+    if len(out) != 2 or not all(math.isfinite(x) for x in out):
+        raise ValueError(f"com_offset_m must be two finite numbers (forward, right) in m, got {offset!r}")
+    return out
 
 
 def check_mass_share(share) -> tuple[float, float, float]:

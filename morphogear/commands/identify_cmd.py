@@ -175,6 +175,9 @@ def run(args) -> int:
                        ("mass.battery_share", "battery_share"), ("floor.friction_min", "friction_mid"),
                        ("floor.friction_max", "friction_mid"), ("mocap.position_sigma_m", "mocap_position_sigma_m")):
         comments[key] = "fitted" if field in icfg.fit else "not fitted"
+    comments["mass.com_offset_m"] = ("fitted" if {"com_forward_m", "com_right_m"} <= set(icfg.fit) else
+                                     "forward fitted" if "com_forward_m" in icfg.fit else
+                                     "right fitted" if "com_right_m" in icfg.fit else "not fitted")
     text = sim_robot_toml(sim_robot_values(res["fitted"]), prov, comments)
     (out / SIM_ROBOT_FILE).write_text(text)
     load_sim_robot(out / SIM_ROBOT_FILE)            # what was written reads back

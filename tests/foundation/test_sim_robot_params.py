@@ -29,6 +29,8 @@ def test_the_bundled_sim_robot_loads_with_its_provenance():
     (('backlash_joints = ["hip_yaw"]', 'backlash_joints = ["elbow"]'), "joints.backlash_joints[0]", "not one of"),
     (('backlash_joints = ["hip_yaw"]', 'backlash_joints = []'), "joints.backlash_joints", "non-empty"),
     (("[provenance]", "[provenance]\nwho = 'me'"), "provenance.who", "unknown key"),
+    (("com_offset_m = [0, 0]", "com_offset_m = [0]"), "mass.com_offset_m", "a list of 2 numbers"),
+    (("com_offset_m = [0, 0]", ""), "mass.com_offset_m", "missing key"),
 ])
 def test_bad_sim_robot_files_name_the_file_and_the_key(tmp_path, edit, key, words):
     text = BUNDLED.read_text()
@@ -45,7 +47,7 @@ def _values(**over):
     v = {"joints": {"hip_yaw_zero_sigma_deg": 1.25, "pitch_knee_zero_sigma_deg": 0.5, "backlash_deg": 0.75,
                     "backlash_spread": 0.4, "backlash_joints": ["hip_yaw", "knee"]},
          "servos": {"saturation_error_deg": 2.5, "damping_ratio": 0.9},
-         "mass": {"motors_share": 0.25, "arms_share": 0.07, "battery_share": 0.2},
+         "mass": {"motors_share": 0.25, "arms_share": 0.07, "battery_share": 0.2, "com_offset_m": [0.004, -0.012]},
          "floor": {"friction_min": 0.5, "friction_max": 0.7}, "mocap": {"position_sigma_m": 0.0005}}
     for k, val in over.items():
         section, _, key = k.partition("__")
@@ -60,10 +62,13 @@ def test_the_writer_round_trips_and_refuses_what_the_loader_would(tmp_path):
     sr = load_sim_robot(p)
     assert math.degrees(sr.servo_saturation_error_rad) == pytest.approx(2.5)
     assert sr.backlash_joints == ("hip_yaw", "knee") and sr.frame_mass_share == (0.25, 0.07, 0.2)
+    assert sr.com_offset_m == (0.004, -0.012)
     assert dict(sr.provenance)["command"] == 'morphogear identify --x "y"'
     assert "# fitted" in p.read_text()
     for over, key in (({"floor__friction_min": 0.9}, "floor.friction_min"),
-                      ({"mass__motors_share": 0.6, "mass__arms_share": 0.3}, "mass")):
+                      ({"mass__motors_share": 0.6, "mass__arms_share": 0.3}, "mass"),
+                      ({"mass__battery_share": 0.0}, "mass.com_offset_m"),
+                      ({"mass__com_offset_m": [0.2, 0.0]}, "mass.com_offset_m[0]")):
         p.write_text(sim_robot_toml(_values(**over), {"source": "x"}))
         with pytest.raises(ParamsError) as exc:
             load_sim_robot(p)

@@ -40,14 +40,18 @@ def test_the_score_is_zero_on_the_papers_trials_in_any_order_and_grows_with_the_
 
 def test_candidates_set_the_config_fields_the_parameters_name():
     start = ExperimentConfig()
-    kw = candidate_kw({"friction_range": start.friction_range, "frame_mass_share": (0.25, 0.07, 0.17)},
-                      {"friction_mid": 0.55, "battery_share": 0.2, "servo_saturation_error_deg": 2.5})
+    kw = candidate_kw({"friction_range": start.friction_range, "frame_mass_share": (0.25, 0.07, 0.17),
+                       "com_offset_m": (0.0, 0.0)},
+                      {"friction_mid": 0.55, "battery_share": 0.2, "servo_saturation_error_deg": 2.5,
+                       "com_right_m": 0.025})
     assert kw["friction_range"] == pytest.approx((0.55 - FRICTION_HALF_WIDTH, 0.55 + FRICTION_HALF_WIDTH))
     assert kw["frame_mass_share"] == (0.25, 0.07, 0.2)
     cfg = ExperimentConfig(**kw)
     assert cfg.servo_saturation_error_deg == 2.5
     assert PARAMETERS["friction_mid"].read(cfg) == pytest.approx(0.55)
     assert PARAMETERS["battery_share"].read(cfg) == 0.2
+    assert kw["com_offset_m"] == (0.0, 0.025) and PARAMETERS["com_right_m"].read(cfg) == 0.025
+    assert PARAMETERS["com_forward_m"].read(cfg) == 0.0
     for p in PARAMETERS.values():
         assert p.low < p.high and p.why
 

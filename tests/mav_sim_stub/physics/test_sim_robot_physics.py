@@ -1,5 +1,5 @@
 """The simulated robot's identified constants reach the physics: the servos' stiffness and
-damping, the frame's mass split (the total stays the robot's)."""
+damping, the frame's mass split (the total stays the robot's), the centre-of-mass offset."""
 
 from __future__ import annotations
 
@@ -46,3 +46,25 @@ def test_the_mass_split_moves_mass_and_keeps_the_total(robot):
     assert battery1 == pytest.approx(robot.frame_mass_kg * 0.25)
     with pytest.raises(ValueError, match="summing below 1"):
         ErrorModel(frame_mass_share=(0.5, 0.3, 0.3))
+
+
+def test_the_com_offset_moves_the_robots_centre_of_mass_by_the_battery(robot):
+    def com_flu(offset):
+        errs = ErrorModel(com_offset_m=offset).draw(1) if offset else None
+        m = mujoco.MjModel.from_xml_string(build_mjcf(robot, timestep_s=1 / 1200, errors=errs).xml)
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        base = m.body("base").id
+        return d.subtree_com[base] - d.xpos[base], float(m.body_subtreemass[base])
+
+    com0, mass0 = com_flu(None)
+    com1, mass1 = com_flu((0.02, -0.015))            # 20 mm forward, 15 mm left (FRD right = -15 mm)
+    assert mass1 == pytest.approx(mass0)
+    # MuJoCo's base frame is FLU: forward is +x, right is -y; height is untouched
+    assert com1 - com0 == pytest.approx(np.array([0.02, 0.015, 0.0]), abs=1e-9)
+    for bad in ((0.01,), (float("nan"), 0.0), "ab"):
+        with pytest.raises(ValueError, match="com_offset_m"):
+            ErrorModel(com_offset_m=bad)
+    no_battery = ErrorModel(frame_mass_share=(0.25, 0.07, 0.0), com_offset_m=(0.01, 0.0)).draw(0)
+    with pytest.raises(ValueError, match="needs a battery"):
+        build_mjcf(robot, timestep_s=1 / 1200, errors=no_battery)
