@@ -74,7 +74,8 @@ def test_identify_and_sweep_parts_copy_the_reports_and_keep_the_trial_files_in_t
     ia = seen["identify"]
     assert (ia.candidates, ia.trials, ia.distance, ia.fit_seeds, ia.workers) == (2, 1, 0.42, (0,), 1)
     assert ia.out == str(Path("runs") / "results-cache" / "identify-quick")
-    assert Path(ia.start).name == "hand_set.toml" and Path(ia.start).is_file()
+    assert Path(ia.start).name == "com_sweep_best.toml" and Path(ia.start).is_file()
+    assert "com_right_m" in ia.fit and ia.startup == 1          # the bundled fit's parameters, the smoke run's size
     for name in ("results.md", "results.json", "identify.png", "sim_robot.toml"):
         assert (tmp_path / "results" / "identify" / name).read_text() == f"{name} of the fit"
     spec, sweep_out, pool = seen["sweep"]

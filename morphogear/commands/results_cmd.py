@@ -27,9 +27,12 @@ PARTS = ("paper", "compare", "assist", "calibration", "speed", "identify", "swee
 CACHE = Path("runs") / "results-cache"
 REPO = Path(__file__).resolve().parents[2]      # a source checkout's root (bench/ is there)
 SWEEP_EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "servo_stiffness.toml"
-# the robot the identification starts from: the hand-set one, whatever the params folder holds
-# now (after --save it holds the identified robot, and a fit from there would be another fit)
-HAND_SET_ROBOT = Path(__file__).resolve().parents[1] / "examples" / "sim_robots" / "hand_set.toml"
+# the identification behind the bundled robot: it starts from the best point of the sweep
+# examples/sweeps/com_offset.toml (the earlier, centred fit's robot with the servos' stiffness and
+# its centre of mass's offset swept on Tables I-II), whatever the params folder holds now
+IDENTIFY_START = Path(__file__).resolve().parents[1] / "examples" / "sim_robots" / "com_sweep_best.toml"
+IDENTIFY_ARGS = ("--fit", "servo_saturation_error_deg,hip_yaw_zero_sigma_deg,backlash_deg,com_forward_m,com_right_m",
+                 "--candidates", "12", "--startup", "4")
 
 
 def _as_typed(path: Path) -> Path:
@@ -176,7 +179,7 @@ def _identify(folder: Path, quick: bool, workers: int, log) -> str:
     identify_cmd.register(p.add_subparsers())
     cache = CACHE / ("identify-quick" if quick else "identify")
     argv = ["identify", "--out", str(cache), "--workers", str(workers), "--no-progress",
-            "--start", str(_as_typed(HAND_SET_ROBOT))]
+            "--start", str(_as_typed(IDENTIFY_START)), *IDENTIFY_ARGS]
     if quick:
         argv += ["--candidates", "2", "--startup", "1", "--trials", "1", "--distance", "0.42", "--steps", "1",
                  "--fit-seeds", "0", "--predict-seeds", "0", "--bootstrap", "20"]
