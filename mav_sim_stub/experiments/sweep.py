@@ -40,7 +40,7 @@ import numpy as np
 from foundation.errors import MorphoGearError
 from foundation.params import GaitParams, ParamsError, gait_with_overrides, load_gait
 
-from .config import PAPER, ExperimentConfig, ExperimentError, experiment_gait_params
+from .config import PAPER, ExperimentConfig, ExperimentError, experiment_gait_params, sim_robot_at
 from .metrics import overall
 from .pool import TaskFailed
 
@@ -74,6 +74,7 @@ class SweepSpec:
     random: tuple[tuple[str, tuple[str, Any]], ...] = ()
     samples: int = 0
     sampler_seed: int = 0
+    robot: str | None = None      # a sim_robot.toml the points start from (None: the params folder's)
 
     @property
     def mode(self) -> str:
@@ -108,13 +109,22 @@ class SweepSpec:
         if data.get("version") != SPEC_VERSION:
             raise SweepError(path, "version", f"expected version = {SPEC_VERSION}, got {data.get('version')!r}")
         for key in data:
-            if key not in ("version", "name", "fixed", "grid", "random"):
-                raise SweepError(path, key, "unknown table (allowed: name, fixed, grid, random)")
+            if key not in ("version", "name", "robot", "fixed", "grid", "random"):
+                raise SweepError(path, key, "unknown table (allowed: name, robot, fixed, grid, random)")
         if ("grid" in data) == ("random" in data):
             raise SweepError(path, None, "give exactly one of [grid] and [random]")
         name = data.get("name", Path(str(path)).stem)
         if not isinstance(name, str):
             raise SweepError(path, "name", f"expected a string, got {name!r}")
+        robot = data.get("robot")
+        if robot is not None:
+            if not isinstance(robot, str) or not robot:
+                raise SweepError(path, "robot", f"expected the path of a sim_robot.toml, got {robot!r}")
+            robot = str(Path(str(path)).parent / robot) if not Path(robot).is_absolute() else robot
+            try:
+                sim_robot_at(robot)
+            except ParamsError as exc:
+                raise SweepError(path, "robot", str(exc)) from None
         fixed = _flatten(path, "fixed", data.get("fixed", {}), leaf=lambda v: not isinstance(v, dict))
         for k, _ in fixed:
             _check_key(path, f"fixed.{k}", k)
@@ -145,7 +155,7 @@ class SweepSpec:
         if dup:
             raise SweepError(path, sorted(dup)[0], "both fixed and varied")
         spec = cls(path=str(path), name=name, fixed=tuple(fixed), grid=tuple(grid), random=tuple(random),
-                   samples=samples, sampler_seed=seed)
+                   samples=samples, sampler_seed=seed, robot=robot)
         spec.points()          # every point builds and checks its configuration now
         return spec
 
@@ -162,7 +172,11 @@ class SweepSpec:
 
     def points(self) -> list[Point]:
         """Every point, its configuration resolved and checked. Raises: SweepError."""
-        return [make_point(dict(self.fixed), a, source=self.path) for a in self.assignments()]
+        return [make_point(dict(self.fixed), a, source=self.path, robot=self.robot) for a in self.assignments()]
+
+    def base_point(self) -> Point:
+        """The fixed values alone on the spec's robot: what every point changes further."""
+        return make_point(dict(self.fixed), {}, source=self.path, robot=self.robot)
 
 
 def _flatten(path, table: str, raw, leaf: Callable[[Any], bool], prefix: str = "") -> list[tuple[str, Any]]:
@@ -261,8 +275,9 @@ class TrialTask:
 
 
 def make_point(fixed: Mapping[str, Any], varied: Mapping[str, Any], *, source="<spec>",
-               base_gait: GaitParams | None = None) -> Point:
-    """A point from dotted keys (``fixed`` and ``varied`` together; ``varied`` names the point).
+               base_gait: GaitParams | None = None, robot: str | None = None) -> Point:
+    """A point from dotted keys (``fixed`` and ``varied`` together; ``varied`` names the point),
+    on the robot of the ``sim_robot.toml`` at ``robot`` (None: the params folder's).
 
     Raises:
         SweepError: ExperimentConfig or the gait params refuse a value (naming the keys).
@@ -272,7 +287,7 @@ def make_point(fixed: Mapping[str, Any], varied: Mapping[str, Any], *, source="<
     gait = {k.partition(".")[2]: v for k, v in values.items() if k.startswith("gait.")}
     names = ", ".join(f"{k} = {v!r}" for k, v in varied.items()) or "the fixed values"
     try:
-        cfg = ExperimentConfig(**exp)
+        cfg = ExperimentConfig.for_sim_robot(sim_robot_at(robot), **exp) if robot else ExperimentConfig(**exp)
     except (ExperimentError, TypeError, ValueError) as exc:
         raise SweepError(source, ", ".join(k for k in values if k.startswith("experiment.")) or None,
                          f"at {names}: {exc}") from None
@@ -577,7 +592,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike[str], pool, *, progres
                     "trials": len(tasks), "skipped": rep.skipped, "ran": rep.ran, "redone": rep.redone,
                     "failed": [{"point": f.task.point_id, "trial": f.task.file_name, "error": f.error} for f in rep.failed],
                     "wall_s": rep.wall_s, "fixed": {k: v for k, v in spec.fixed},
-                    "robot": make_point(dict(spec.fixed), {}, source=spec.path).config.sim_robot_label()})
+                    "robot": spec.base_point().config.sim_robot_label()})
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     header = [f"`morphogear sweep {spec.path}`: {spec.mode}, {len(points)} points, {len(tasks)} trials "
               f"({rep.ran} run, {rep.skipped} done already) on {pool.description}, {rep.wall_s:.0f} s.",

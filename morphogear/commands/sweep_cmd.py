@@ -49,11 +49,9 @@ def run(args) -> int:
         return 2
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.spec).stem}"
     if args.check:
-        from mav_sim_stub.experiments.sweep import make_point
-
         points = spec.points()
         trials = sum(len(p.tasks()) for p in points)
-        robot = make_point(dict(spec.fixed), {}, source=spec.path).config.sim_robot_label()
+        robot = spec.base_point().config.sim_robot_label()
         print(f"{spec.path}: {spec.mode}, {len(points)} points, {trials} trials; robot: {robot}")
         for p in points:
             print(f"  {p.id}: " + (", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v!r}"

@@ -61,6 +61,38 @@ experiment.terrain = {choice = ["plane", "bumps"]}
     assert other != a
 
 
+def test_a_spec_names_its_robot_relative_to_itself_and_the_varied_keys_change_it(tmp_path):
+    from pathlib import Path
+
+    from foundation.params import bundled_params_dir
+
+    (tmp_path / "robots").mkdir()
+    text = (bundled_params_dir() / "sim_robot.toml").read_text()
+    (tmp_path / "robots" / "mine.toml").write_text(text.replace("saturation_error_deg = ", "saturation_error_deg = 7.5 #", 1))
+    spec = SweepSpec.load(_spec(tmp_path, """
+version = 1
+robot = "robots/mine.toml"
+[fixed]
+experiment.trials = 1
+[grid]
+experiment.seed = [0]
+experiment.backlash_deg = [0.0, 0.5]
+"""))
+    points = spec.points()
+    assert Path(spec.robot) == tmp_path / "robots" / "mine.toml"
+    assert all(pt.config.servo_saturation_error_deg == pytest.approx(7.5) for pt in points)
+    assert [pt.config.backlash_deg for pt in points] == [0.0, 0.5]
+    assert "mine.toml" in spec.base_point().config.sim_robot_label()
+    # the same experiment on the params folder's robot is another point
+    plain = SweepSpec.load(_spec(tmp_path, "version = 1\n[grid]\nexperiment.seed = [0]\n", "p.toml")).points()[0]
+    assert plain.id != spec.base_point().id
+    for bad, words in (('robot = "robots/none.toml"', "file not found"), ("robot = 3", "expected the path"),
+                       ('robot = "s.toml"', "unknown section")):
+        with pytest.raises(SweepError) as exc:
+            SweepSpec.load(_spec(tmp_path, f"version = 1\n{bad}\n[grid]\nexperiment.seed = [0]\n", "b.toml"))
+        assert "robot" in str(exc.value) and words in str(exc.value)
+
+
 @pytest.mark.parametrize("text, key, words", [
     ("[grid]\nexperiment.bogus = [1]", "grid.experiment.bogus", "unknown experiment field"),
     ("[grid]\ngait.trot.cycle_ms = [1.0]", "gait.trot.cycle_ms", "wrong unit"),
