@@ -51,7 +51,8 @@ def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[
     log(f"robot: {label}")
     log(f"servos: {servo_map}; errors: hip-yaw zero sigma {cfg.hip_yaw_zero_sigma_deg:g} deg, "
         f"pitch/knee {cfg.pitch_knee_zero_sigma_deg:g} deg, backlash {cfg.backlash_deg:g} deg on {', '.join(cfg.backlash_joints)}; "
-        f"servo saturation at {cfg.servo_saturation_error_deg:g} deg, damping ratio {cfg.servo_damping_ratio:g}")
+        f"servo saturation at {cfg.servo_saturation_error_deg:g} deg, damping ratio {cfg.servo_damping_ratio:g}; "
+        f"centre of mass {1000 * cfg.com_offset_m[0]:g} mm forward, {1000 * cfg.com_offset_m[1]:g} mm right")
     results: dict = {"servos": servo_map, "robot": label, "config": config_json(cfg), "robot_errors_deg": {
         "legs": list(robot.leg_names),
         "zero_offset": np.degrees(errors.zero_offset_rad).round(3).tolist(),
