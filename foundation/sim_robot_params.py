@@ -1,6 +1,6 @@
 """The simulated robot's uncertain physics (``params_data/sim_robot.toml``, written by
 ``morphogear identify``): joint-zero spreads, backlash, the servos' stiffness and damping, the
-frame's mass split, the floor's friction, the mocap's noise, and where the values came from.
+frame's mass split and centre of mass, the floor's friction, the mocap's noise, and where the values came from.
 Loaded and checked as every params file is (:mod:`foundation.params`).
 """
 
@@ -165,7 +165,7 @@ def sim_robot_toml(values: Mapping[str, Mapping[str, Any]], provenance: Mapping[
 
     comments = comments or {}
     lines = ["# The simulated robot's uncertain physics: the build tolerances each seed's robot is drawn from,",
-             "# the servos' tuning, the frame's mass split, the floor, the mocap. Read by",
+             "# the servos' tuning, the frame's mass split and centre of mass, the floor, the mocap. Read by",
              "# foundation.sim_robot_params.load_sim_robot; the experiments' defaults (mav_sim_stub.experiments).",
              "# docs/identification.md says what each value is and how 'morphogear identify' fits them.",
              f"version = {SUPPORTED_VERSION}", "", "[provenance]"]

@@ -20,7 +20,7 @@ paper reports <= 0.48 cm initial spread), where in its play each joint starts, t
 friction under the feet and the mocap noise.
 
 The simulated robot's uncertain physics (the spreads its joint errors are drawn from, the
-servos' stiffness and damping, the frame's mass split, the floor's friction range, the mocap's
+servos' stiffness and damping, the frame's mass split and centre of mass, the floor's friction range, the mocap's
 noise) default to ``params_data/sim_robot.toml`` (:func:`default_sim_robot`), which
 ``morphogear identify`` fits to the paper's tables; a field given explicitly overrides the
 file, and :meth:`ExperimentConfig.sim_robot_label` says which robot a configuration simulates.

@@ -22,7 +22,7 @@ modelled as a second hinge in series, limited to +-play/2 with a little viscous 
 cannot see or correct it.
 
 The experiments take these magnitudes, the servos' stiffness (:data:`SATURATION_ERROR_RAD`)
-and damping (:data:`DAMPING_RATIO`) and the frame's mass split from ``params_data/sim_robot.toml``
+and damping (:data:`DAMPING_RATIO`) and the frame's mass split and centre of mass from ``params_data/sim_robot.toml``
 (``foundation.sim_robot_params.load_sim_robot``), which ``morphogear identify`` fits to the paper's tables
 (docs/identification.md); the constants here are the nominal values the file started from.
 

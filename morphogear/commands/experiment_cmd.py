@@ -19,7 +19,7 @@ def register(sub) -> None:
         "companion's own program (supervisor, gait engine, estimator, line keeping, rotor assist) on the "
         "simulated clock against the FC stub and the MuJoCo world; the protocol reaches it as WALK, "
         "WALK_TO and ROTOR_ASSIST commands from a client script, as on the robot. The simulated robot (its "
-        "joint-error spreads, servo stiffness and damping, mass split, floor friction, mocap noise) is "
+        "joint-error spreads, servo stiffness and damping, mass split and centre of mass, floor friction, mocap noise) is "
         "params_data/sim_robot.toml's, identified by 'morphogear identify'; the run prints which robot it simulates.")
     p.add_argument("--gait", default="all", choices=("trot", "canter", "gallop", "all"), help="the gait(s) to walk")
     p.add_argument("--path", default="straight", choices=("straight", "right-angle"), help="the paper's straight line or its right angle")
