@@ -29,8 +29,8 @@ def test_the_bundled_sim_robot_loads_with_its_provenance():
     (('backlash_joints = ["hip_yaw"]', 'backlash_joints = ["elbow"]'), "joints.backlash_joints[0]", "not one of"),
     (('backlash_joints = ["hip_yaw"]', 'backlash_joints = []'), "joints.backlash_joints", "non-empty"),
     (("[provenance]", "[provenance]\nwho = 'me'"), "provenance.who", "unknown key"),
-    (("com_offset_m = [0, 0]", "com_offset_m = [0]"), "mass.com_offset_m", "a list of 2 numbers"),
-    (("com_offset_m = [0, 0]", ""), "mass.com_offset_m", "missing key"),
+    (("com_offset_m = [", "com_offset_m = [7, "), "mass.com_offset_m", "a list of 2 numbers"),
+    (("com_offset_m = [", "# com_offset_m = ["), "mass.com_offset_m", "missing key"),
 ])
 def test_bad_sim_robot_files_name_the_file_and_the_key(tmp_path, edit, key, words):
     text = BUNDLED.read_text()
