@@ -32,7 +32,7 @@ SWEEP_EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "s
 # its centre of mass's offset swept on Tables I-II), whatever the params folder holds now
 IDENTIFY_START = Path(__file__).resolve().parents[1] / "examples" / "sim_robots" / "com_sweep_best.toml"
 IDENTIFY_ARGS = ("--fit", "servo_saturation_error_deg,hip_yaw_zero_sigma_deg,backlash_deg,com_forward_m,com_right_m",
-                 "--candidates", "12", "--startup", "4")
+                 "--candidates", "24", "--startup", "4")
 
 
 def _as_typed(path: Path) -> Path:
