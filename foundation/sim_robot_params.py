@@ -101,8 +101,9 @@ _SIM_JOINTS = {
 }
 _SIM_SERVOS = {"saturation_error_deg": _Num(0.5, 20.0), "damping_ratio": _Num(0.05, 3.0)}
 # com_offset_m: the whole robot's centre of mass off the hips' centre, (forward, right), m
+COM_OFFSET_MAX_M = 0.1        # each of its two parts within +- this
 _SIM_MASS = {"motors_share": _Num(0.0, 0.6), "arms_share": _Num(0.0, 0.3), "battery_share": _Num(0.0, 0.5),
-             "com_offset_m": _Vec(2, -0.1, 0.1)}
+             "com_offset_m": _Vec(2, -COM_OFFSET_MAX_M, COM_OFFSET_MAX_M)}
 _SIM_FLOOR = {"friction_min": _Num(0.05, 3.0), "friction_max": _Num(0.05, 3.0)}
 # the metrics read the mocap's position (its noise per axis); what reaches the companion is the same samples
 _SIM_MOCAP = {"position_sigma_m": _Num(0.0, 0.02)}

@@ -46,7 +46,12 @@ from foundation.params import (
     load_robot,
     with_overrides,
 )
-from foundation.sim_robot_params import SIM_ROBOT_FILE, SimRobotParams, load_sim_robot
+from foundation.sim_robot_params import (
+    COM_OFFSET_MAX_M,
+    SIM_ROBOT_FILE,
+    SimRobotParams,
+    load_sim_robot,
+)
 from modes.walk.path import Polyline
 
 # Gait variants the experiment runs beside a gait: (variant, the gait whose seeds it shares).
@@ -103,9 +108,6 @@ def sim_robot_at(path) -> SimRobotParams:
     except OSError:
         mtime = -1
     return _load_sim_robot_cached(str(p), mtime)
-
-
-COM_OFFSET_MAX_M = 0.1        # |forward|, |right| of com_offset_m, as sim_robot.toml's range
 
 
 def default_sim_robot() -> SimRobotParams:

@@ -120,7 +120,7 @@ class SweepSpec:
         if robot is not None:
             if not isinstance(robot, str) or not robot:
                 raise SweepError(path, "robot", f"expected the path of a sim_robot.toml, got {robot!r}")
-            robot = str(Path(str(path)).parent / robot) if not Path(robot).is_absolute() else robot
+            robot = str(Path(str(path)).parent / robot)       # an absolute path stays itself
             try:
                 sim_robot_at(robot)
             except ParamsError as exc:
