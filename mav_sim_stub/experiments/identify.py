@@ -63,6 +63,7 @@ TABLES = {PAPER[t]["table"]: t for t in (("straight", "trot"), ("straight", "can
                                          ("right-angle", "trot"))}
 DEFAULT_FIT_TABLES = ("I", "II")      # the straight trot and canter; the gallop and the right angle held out
 MISSING_CM = 100.0            # a trial without figures, in the score
+MISSING_DISTANCE_FRACTION = 0.1   # ... and its distance walked, as a fraction of the commanded
 TARGET_FRACTION = 0.25        # held-out Overall figures within 25 % of the paper's
 
 
@@ -146,6 +147,7 @@ class IdentifyConfig:
     sampler_seed: int = 0
     bootstrap: int = 2000
     fit_tables: tuple[str, ...] = DEFAULT_FIT_TABLES      # the paper's tables fitted (numerals); the rest held out
+    distance_weight: float = 0.0  # the weight of the distance walked in the score (distance_score); 0: errors only
 
     def __post_init__(self):
         bad_t = [t for t in self.fit_tables if t not in TABLES]
@@ -164,6 +166,9 @@ class IdentifyConfig:
                 raise ExperimentError(f"{name} must be a whole number >= 1, got {v!r}")
         if not (isinstance(self.startup, int) and 1 <= self.startup <= self.candidates):
             raise ExperimentError(f"startup must be in [1, candidates], got {self.startup!r}")
+        if not (isinstance(self.distance_weight, (int, float)) and math.isfinite(self.distance_weight)
+                and self.distance_weight >= 0):
+            raise ExperimentError(f"distance_weight must be a finite number >= 0, got {self.distance_weight!r}")
         for name in ("fit_seeds", "predict_seeds"):
             v = getattr(self, name)
             if not v or len(set(v)) != len(v):
@@ -249,9 +254,35 @@ def evaluate(kw: dict, tables, seeds, trials: int, physics_hz, out: Path, pool, 
     return figs, rep
 
 
-def score(figs: Mapping, tables, seeds) -> tuple[float, dict]:
-    """The objective (mean over tables and seeds) and its parts by table and seed."""
-    parts = {f"{t[0]}/{t[1]}/{s}": table_score(figs[(t, s)]["per_trial"], _paper_pairs(t)) for t in tables for s in seeds}
+def distance_score(fig: Mapping) -> float:
+    """The mean squared logarithm of each trial's distance walked over the distance commanded
+    (the paper's walks covered their metre: a robot that slips short of it is unlike the
+    paper's). A trial without figures counts as :data:`MISSING_DISTANCE_FRACTION` of it."""
+    terms = []
+    for (rmse, _), walked, commanded in zip(fig["per_trial"], fig["progress_m"], fig["commanded_m"], strict=True):
+        ok = rmse is not None and commanded and commanded > 0
+        frac = max(walked / commanded, MISSING_DISTANCE_FRACTION) if ok else MISSING_DISTANCE_FRACTION
+        terms.append(math.log(frac) ** 2)
+    return float(np.mean(terms)) if terms else math.log(MISSING_DISTANCE_FRACTION) ** 2
+
+
+def _walked_fraction(fig: Mapping) -> float:
+    """The mean over a table's completed trials of distance walked over distance commanded."""
+    v = [w / c for (r, _), w, c in zip(fig["per_trial"], fig["progress_m"], fig["commanded_m"], strict=True)
+         if r is not None and c]
+    return float(np.mean(v)) if v else 0.0
+
+
+def score(figs: Mapping, tables, seeds, distance_weight: float = 0.0) -> tuple[float, dict]:
+    """The objective (mean over tables and seeds) and its parts by table and seed: the errors'
+    :func:`table_score`, plus ``distance_weight`` times :func:`distance_score`."""
+    parts = {}
+    for t in tables:
+        for s in seeds:
+            part = table_score(figs[(t, s)]["per_trial"], _paper_pairs(t))
+            if distance_weight:
+                part += distance_weight * distance_score(figs[(t, s)])
+            parts[f"{t[0]}/{t[1]}/{s}"] = part
     return float(np.mean(list(parts.values()))), parts
 
 
@@ -334,19 +365,22 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
         count(rep)
         if rep.failed:
             raise RuntimeError(f"candidate {i + 1}: {len(rep.failed)} trials raised, e.g. {rep.failed[0].error}")
-        loss, parts = score(figs, fit_tables, icfg.fit_seeds)
+        loss, parts = score(figs, fit_tables, icfg.fit_seeds, icfg.distance_weight)
         study.tell(trial, loss)
         tabs = {f"{t[0]}/{t[1]}": [figs[(t, s)]["overall"] for s in icfg.fit_seeds] for t in fit_tables}
         cands.append({"index": i + 1, "values": values, "score": loss, "score_parts": parts,
                       "ran": rep.ran, "skipped": rep.skipped,
                       "figures": {k: [{"rmse_cm": o["rmse_cm"], "max_error_cm": o["max_error_cm"]} for o in v]
-                                  for k, v in tabs.items()}})
+                                  for k, v in tabs.items()},
+                      "walked_fraction": {"/".join(t): [_walked_fraction(figs[(t, s)]) for s in icfg.fit_seeds]
+                                          for t in fit_tables}})
         best = min(cands, key=lambda c: c["score"])
         log(f"candidate {i + 1}/{icfg.candidates}: score {loss:.3f} (best {best['score']:.3f} at {best['index']}); "
             + ", ".join(f"{n} {v:.4g}" for n, v in values.items()) + "; "
             + "; ".join(f"{k.split('/')[1] if k.startswith('straight/') else k} " + ", ".join(f"{o['rmse_cm']:.1f}/{o['max_error_cm']:.1f}" for o in v)
                         for k, v in cands[-1]["figures"].items())
-            + f" cm ({rep.ran} run, {rep.skipped} on file)")
+            + " cm; walked " + ", ".join(f"{x:.2f}" for v in cands[-1]["walked_fraction"].values() for x in v)
+            + f" of the distance ({rep.ran} run, {rep.skipped} on file)")
     best = min(cands, key=lambda c: c["score"])
     # the spread of the fitted values: the candidates whose score is within one standard error
     # (over the fit's tables and seeds) of the best's
@@ -374,8 +408,8 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
                 rate_check.append({"table": "/".join(t), "seed": s,
                                    "fit_rate": {"rmse_cm": lo["rmse_cm"], "max_error_cm": lo["max_error_cm"]},
                                    "predict_rate": {"rmse_cm": hi["rmse_cm"], "max_error_cm": hi["max_error_cm"]}})
-        s_lo = score(figs_lo, fit_tables, icfg.fit_seeds)[0]
-        s_hi = score(figs_hi, fit_tables, icfg.fit_seeds)[0]
+        s_lo = score(figs_lo, fit_tables, icfg.fit_seeds, icfg.distance_weight)[0]
+        s_hi = score(figs_hi, fit_tables, icfg.fit_seeds, icfg.distance_weight)[0]
         rate_check = {"rows": rate_check, "score_fit_rate": s_lo, "score_predict_rate": s_hi}
         log(f"rate check (best candidate, fit seeds): score {s_lo:.3f} at {icfg.fit_physics_hz:g} Hz, "
             f"{s_hi:.3f} at {_hz(icfg.predict_physics_hz)}; " + "; ".join(
@@ -451,8 +485,10 @@ def identify_markdown(res: dict, command: str) -> str:
              f"and seed) with the physics at {c['fit_physics_hz'] or 'the default rate'} Hz. A seed is one robot (its "
              "joint zero errors and play drawn from the spreads); its trials differ by placement, floor friction, start "
              "within the play and mocap noise, as the paper's seven walks of its one robot. Score: the squared distance "
-             "of the log sorted per-trial RMSEs and maxima to the paper's, averaged over tables and seeds "
-             "(docs/identification.md).", "",
+             "of the log sorted per-trial RMSEs and maxima to the paper's"
+             + (f", plus {c['distance_weight']:g} x the mean squared log of each trial's distance walked over the "
+                "distance commanded" if c.get("distance_weight") else "")
+             + ", averaged over tables and seeds (docs/identification.md).", "",
              f"Starting robot: {res['start']['source']}. Pool: {res['pool']}. This invocation: {res['wall_s'] / 60:.1f} min, "
              f"{res.get('trials_run', '?')} trials run, {res.get('trials_on_file', '?')} found on file (run by an earlier, "
              "interrupted or identical invocation of the same command).", "",
@@ -468,13 +504,16 @@ def identify_markdown(res: dict, command: str) -> str:
     lines += ["", "Every value of the identified robot (`sim_robot.toml`, the experiments' default robot): `"
               + json.dumps(res["fitted"]) + "`", ""]
     lines += ["## Candidates", "", "| # | score | " + " | ".join(f"`{n}`" for n in c["fit"])
-              + " | " + " | ".join(f"{t[0]} {t[1]} RMSE / max by seed, cm" for t in fit_tables) + " |",
-              "|" + "---|" * (len(c["fit"]) + 2 + len(fit_tables))]
+              + " | " + " | ".join(f"{t[0]} {t[1]} RMSE / max by seed, cm" for t in fit_tables)
+              + " | distance walked / commanded by table and seed |",
+              "|" + "---|" * (len(c["fit"]) + 3 + len(fit_tables))]
     for cd in res["candidates"]:
         f = cd["figures"]
         lines.append(f"| {cd['index']} | {cd['score']:.3f} | " + " | ".join(f"{cd['values'][n]:.4g}" for n in c["fit"])
                      + " | " + " | ".join(", ".join(f"{o['rmse_cm']:.1f} / {o['max_error_cm']:.1f}" for o in f[k])
-                                          for k in ("/".join(t) for t in fit_tables)) + " |")
+                                          for k in ("/".join(t) for t in fit_tables))
+                     + " | " + "; ".join(", ".join(f"{x:.2f}" for x in v) for v in cd.get("walked_fraction", {}).values())
+                     + " |")
     rc = res.get("rate_check")
     if rc:
         lines += ["", "## The physics rate", "",

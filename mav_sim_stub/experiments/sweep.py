@@ -436,6 +436,7 @@ def _trial_view(rec: dict) -> SimpleNamespace:
     r = rec["result"]
     return SimpleNamespace(rmse_cm=r["rmse_cm"], max_error_cm=r["max_error_cm"], mean_lateral_cm=r["mean_lateral_cm"],
                            fell=r["fell"], short=r.get("short", False), progress_m=r["progress_m"],
+                           commanded_m=r.get("commanded_m"),
                            cross_track_m=r["cross_track_m"], status=r["status"], reason=r["reason"])
 
 
@@ -450,6 +451,7 @@ def point_figures(point: Point, records: Mapping[tuple[str, str, int], dict]) ->
         out.append({"path": point.config.path, "gait": g, "trials_expected": point.config.trials,
                     "trials_recorded": len(have), "overall": ov,
                     "per_trial": [(v.rmse_cm, v.max_error_cm) for v in views],
+                    "progress_m": [v.progress_m for v in views], "commanded_m": [v.commanded_m for v in views],
                     "statuses": [v.status for v in views]})
     return out
 

@@ -57,6 +57,10 @@ def register(sub) -> None:
                    help=f"the paper's tables the score fits, comma-separated numerals from {', '.join(TABLES)} "
                         f"(default: {','.join(DEFAULT_FIT_TABLES)}); the others are held out and predicted. "
                         "I,II,IV asks whether one robot of the model reaches the right angle's errors as well")
+    p.add_argument("--distance-weight", type=float, default=0.0, metavar="W",
+                   help="add W times the distance term to the score: the mean squared log of each fit trial's "
+                        "distance walked over the distance commanded (the paper's walks covered their metre; "
+                        "a robot that slips short of it is unlike the paper's); 0: the errors only")
     p.add_argument("--candidates", type=int, default=12, help="candidates the optimiser tries")
     p.add_argument("--startup", type=int, default=6, help="random candidates before TPE models the scores")
     p.add_argument("--fit-seeds", type=_ints, default=(0, 1), metavar="LIST",
@@ -93,6 +97,8 @@ def command_line(args) -> str:
     parts = ["morphogear", "identify", "--fit", ",".join(args.fit)]
     if tuple(args.fit_tables) != DEFAULT_FIT_TABLES:
         parts += ["--fit-tables", ",".join(args.fit_tables)]
+    if args.distance_weight:
+        parts += ["--distance-weight", f"{args.distance_weight:g}"]
     parts += ["--candidates", str(args.candidates),
              "--startup", str(args.startup), "--fit-seeds", ",".join(map(str, args.fit_seeds)),
              "--predict-seeds", ",".join(map(str, args.predict_seeds)), "--trials", str(args.trials),
@@ -131,7 +137,8 @@ def run(args) -> int:
                               fit_seeds=args.fit_seeds, predict_seeds=args.predict_seeds, trials=args.trials,
                               distance_m=args.distance, right_angle_steps=args.steps,
                               fit_physics_hz=args.fit_physics_hz, predict_physics_hz=args.predict_physics_hz,
-                              sampler_seed=args.sampler_seed, bootstrap=args.bootstrap, fit_tables=args.fit_tables)
+                              sampler_seed=args.sampler_seed, bootstrap=args.bootstrap, fit_tables=args.fit_tables,
+                              distance_weight=args.distance_weight)
     except ExperimentError as exc:
         print(f"morphogear identify: {exc}", file=sys.stderr)
         return 2

@@ -14,9 +14,12 @@ from mav_sim_stub.experiments import PAPER, ExperimentConfig, ExperimentError
 from mav_sim_stub.experiments.identify import (
     FRICTION_HALF_WIDTH,
     MISSING_CM,
+    MISSING_DISTANCE_FRACTION,
     PARAMETERS,
     IdentifyConfig,
     candidate_kw,
+    distance_score,
+    score,
     table_score,
 )
 
@@ -36,6 +39,34 @@ def test_the_score_is_zero_on_the_papers_trials_in_any_order_and_grows_with_the_
     assert MISSING_CM == 100.0
     # another number of trials: compared at the paper's quantiles
     assert table_score(TROT + TROT, TROT) == pytest.approx(0.0, abs=1e-2)
+
+
+def _fig(walked, commanded=1.0, pairs=None):
+    pairs = pairs or TROT[:len(walked)]
+    return {"per_trial": pairs, "progress_m": list(walked), "commanded_m": [commanded] * len(walked)}
+
+
+def test_the_distance_term_is_zero_on_full_walks_and_grows_with_the_shortfall():
+    assert distance_score(_fig([1.0] * 7)) == 0.0
+    assert distance_score(_fig([0.5] * 7)) == pytest.approx(math.log(0.5) ** 2)
+    assert distance_score(_fig([0.9] * 7)) < distance_score(_fig([0.7] * 7)) < distance_score(_fig([0.5] * 7))
+    assert distance_score(_fig([0.21] * 3, commanded=0.42)) == pytest.approx(math.log(0.5) ** 2)
+    # a trial without figures (fell, refused: no distance commanded on record) counts as a tenth of it
+    missing = {"per_trial": TROT[:6] + [(None, None)], "progress_m": [1.0] * 6 + [0.0], "commanded_m": [1.0] * 6 + [0.0]}
+    assert distance_score(missing) == pytest.approx(math.log(MISSING_DISTANCE_FRACTION) ** 2 / 7)
+    # walking backwards is no better than the missing floor
+    assert distance_score(_fig([-0.3] * 7)) == pytest.approx(math.log(MISSING_DISTANCE_FRACTION) ** 2)
+
+
+def test_the_score_adds_the_distance_term_by_its_weight():
+    table = ("straight", "trot")
+    figs = {(table, 0): _fig([0.5] * 7, pairs=[(r * 2, m * 2) for r, m in TROT])}
+    errors_only, _ = score(figs, [table], [0])
+    assert errors_only == pytest.approx(2 * math.log(2) ** 2)
+    assert score(figs, [table], [0], 0.0)[0] == errors_only
+    weighted, parts = score(figs, [table], [0], 2.0)
+    assert weighted == pytest.approx(errors_only + 2.0 * math.log(0.5) ** 2)
+    assert parts == {"straight/trot/0": weighted}
 
 
 def test_candidates_set_the_config_fields_the_parameters_name():
@@ -66,6 +97,8 @@ def test_candidates_set_the_config_fields_the_parameters_name():
     ({"fit_tables": ()}, "fit_tables"),
     ({"fit_tables": ("I", "I")}, "fit_tables"),
     ({"fit_tables": ("I", "II", "III", "IV")}, "hold out at least one"),
+    ({"distance_weight": -1.0}, "distance_weight"),
+    ({"distance_weight": float("nan")}, "distance_weight"),
 ])
 def test_bad_identify_settings_are_refused(kw, words):
     with pytest.raises(ExperimentError, match=words):
@@ -91,7 +124,7 @@ def small_fit(tmp_path_factory):
     argv = ["identify", "--out", str(out), "--candidates", "2", "--startup", "1", "--trials", "1",
             "--distance", "0.42", "--steps", "1", "--fit-seeds", "0", "--predict-seeds", "0,1",
             "--fit", "servo_saturation_error_deg,friction_mid", "--fit-tables", "i,IV", "--bootstrap", "20",
-            "--workers", "2", "--no-progress"]
+            "--distance-weight", "0.5", "--workers", "2", "--no-progress"]
     args = p.parse_args(argv)
     assert args.func(args) == 0
     return out, p, argv
@@ -117,11 +150,16 @@ def test_a_small_fit_runs_the_whole_way(small_fit):
     rc = res["rate_check"]["rows"]
     assert {r["table"] for r in rc} == {"straight/trot", "right-angle/trot"}
     assert all(set(c["figures"]) == {"straight/trot", "right-angle/trot"} for c in res["candidates"])
+    # the distance walked is on record by table and seed, and the score is weighted with it
+    for c in res["candidates"]:
+        assert set(c["walked_fraction"]) == {"straight/trot", "right-angle/trot"}
+        assert all(0.3 < x < 1.3 for v in c["walked_fraction"].values() for x in v)
+    assert res["config"]["distance_weight"] == 0.5
     # the fitted robot is written as params, with where it came from, and reads back
     sr = load_sim_robot(out / "sim_robot.toml")
     prov = dict(sr.provenance)
     assert prov["command"].startswith("morphogear identify --fit servo_saturation_error_deg,friction_mid "
-                                      "--fit-tables I,IV ")
+                                      "--fit-tables I,IV --distance-weight 0.5 ")
     assert "Tables I, IV fitted, II, III held out" in prov["source"]
     assert prov["commit"] and prov["date_utc"].endswith("Z") and "identified" in prov["source"]
     best = res["best"]["values"]
@@ -129,6 +167,7 @@ def test_a_small_fit_runs_the_whole_way(small_fit):
     assert 0.5 * (sr.friction_min + sr.friction_max) == pytest.approx(best["friction_mid"], rel=1e-5)
     md = (out / "results.md").read_text()
     assert prov["command"] in md and "Predicted against measured" in md and "held out" in md
+    assert "plus 0.5 x the mean squared log of each trial's distance walked" in md
     assert md.startswith("# The simulated robot identified against the paper's Tables I and IV")
     assert "right-angle trot RMSE / max by seed" in md and "canter RMSE / max by seed" not in md
     assert (out / "identify.png").stat().st_size > 5_000
