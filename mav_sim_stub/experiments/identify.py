@@ -258,18 +258,21 @@ def distance_score(fig: Mapping) -> float:
     """The mean squared logarithm of each trial's distance walked over the distance commanded
     (the paper's walks covered their metre: a robot that slips short of it is unlike the
     paper's). A trial without figures counts as :data:`MISSING_DISTANCE_FRACTION` of it."""
-    terms = []
-    for (rmse, _), walked, commanded in zip(fig["per_trial"], fig["progress_m"], fig["commanded_m"], strict=True):
-        ok = rmse is not None and commanded and commanded > 0
-        frac = max(walked / commanded, MISSING_DISTANCE_FRACTION) if ok else MISSING_DISTANCE_FRACTION
-        terms.append(math.log(frac) ** 2)
+    terms = [math.log(MISSING_DISTANCE_FRACTION if f is None else max(f, MISSING_DISTANCE_FRACTION)) ** 2
+             for f in _walked_fractions(fig)]
     return float(np.mean(terms)) if terms else math.log(MISSING_DISTANCE_FRACTION) ** 2
+
+
+def _walked_fractions(fig: Mapping) -> list[float | None]:
+    """Each trial's distance walked over distance commanded; None for a trial without figures
+    (or without a commanded distance on record)."""
+    return [w / c if r is not None and c is not None and c > 0 else None
+            for (r, _), w, c in zip(fig["per_trial"], fig["progress_m"], fig["commanded_m"], strict=True)]
 
 
 def _walked_fraction(fig: Mapping) -> float:
     """The mean over a table's completed trials of distance walked over distance commanded."""
-    v = [w / c for (r, _), w, c in zip(fig["per_trial"], fig["progress_m"], fig["commanded_m"], strict=True)
-         if r is not None and c]
+    v = [f for f in _walked_fractions(fig) if f is not None]
     return float(np.mean(v)) if v else 0.0
 
 
