@@ -79,6 +79,7 @@ class SimRobotParams:
     friction_max: float
     mocap_position_sigma_m: float
     provenance: tuple[tuple[str, str], ...]
+    friction_patch_sigma: float = 0.0
 
     @property
     def source(self) -> str:
@@ -105,6 +106,9 @@ COM_OFFSET_MAX_M = 0.1        # each of its two parts within +- this
 _SIM_MASS = {"motors_share": _Num(0.0, 0.6), "arms_share": _Num(0.0, 0.3), "battery_share": _Num(0.0, 0.5),
              "com_offset_m": _Vec(2, -COM_OFFSET_MAX_M, COM_OFFSET_MAX_M)}
 _SIM_FLOOR = {"friction_min": _Num(0.05, 3.0), "friction_max": _Num(0.05, 3.0)}
+# floor.friction_patch_sigma, optional (0 when absent: one grip over the whole floor): the
+# log-normal spread of the grip from one floor tile to the next (the simulator's patchy grip)
+_SIM_FLOOR_PATCH = _Num(0.0, 2.0)
 # the metrics read the mocap's position (its noise per axis); what reaches the companion is the same samples
 _SIM_MOCAP = {"position_sigma_m": _Num(0.0, 0.02)}
 SIM_ROBOT_SCHEMA = {"joints": _SIM_JOINTS, "servos": _SIM_SERVOS, "mass": _SIM_MASS, "floor": _SIM_FLOOR,
@@ -132,7 +136,13 @@ def load_sim_robot(path: str | os.PathLike[str] | None = None) -> SimRobotParams
         _SIM_PROVENANCE[key].check(path, f"provenance.{key}", value)
     if "source" not in prov:
         raise ParamsError(path, "provenance.source", "missing key")
-    s = {name: _section(path, name, data[name], schema) for name, schema in SIM_ROBOT_SCHEMA.items()}
+    sections = dict(data)
+    patch_sigma = 0.0
+    if isinstance(data.get("floor"), dict) and "friction_patch_sigma" in data["floor"]:
+        sections["floor"] = dict(data["floor"])
+        patch_sigma = _SIM_FLOOR_PATCH.check(path, "floor.friction_patch_sigma",
+                                             sections["floor"].pop("friction_patch_sigma"))
+    s = {name: _section(path, name, sections[name], schema) for name, schema in SIM_ROBOT_SCHEMA.items()}
     if s["floor"]["friction_min"] > s["floor"]["friction_max"]:
         raise ParamsError(path, "floor.friction_min", "above floor.friction_max")
     m = s["mass"]
@@ -149,7 +159,7 @@ def load_sim_robot(path: str | os.PathLike[str] | None = None) -> SimRobotParams
         servo_saturation_error_rad=sv["saturation_error_rad"], servo_damping_ratio=sv["damping_ratio"],
         frame_mass_share=share, com_offset_m=tuple(m["com_offset_m"]), friction_min=s["floor"]["friction_min"], friction_max=s["floor"]["friction_max"],
         mocap_position_sigma_m=mo["position_sigma_m"],
-        provenance=tuple((k, str(v)) for k, v in prov.items()))
+        provenance=tuple((k, str(v)) for k, v in prov.items()), friction_patch_sigma=patch_sigma)
 
 
 def sim_robot_toml(values: Mapping[str, Mapping[str, Any]], provenance: Mapping[str, str],

@@ -123,7 +123,7 @@ def default_sim_robot() -> SimRobotParams:
 # ExperimentConfig's fields that sim_robot.toml gives, as the config spells them (degrees)
 SIM_ROBOT_FIELDS = ("hip_yaw_zero_sigma_deg", "pitch_knee_zero_sigma_deg", "backlash_deg", "backlash_spread",
                     "backlash_joints", "servo_saturation_error_deg", "servo_damping_ratio", "frame_mass_share",
-                    "com_offset_m", "friction_range", "mocap_position_sigma_m")
+                    "com_offset_m", "friction_range", "friction_patch_sigma", "mocap_position_sigma_m")
 
 
 def sim_robot_fields(sr: SimRobotParams) -> dict:
@@ -138,6 +138,7 @@ def sim_robot_fields(sr: SimRobotParams) -> dict:
             "servo_saturation_error_deg": deg(sr.servo_saturation_error_rad),
             "servo_damping_ratio": sr.servo_damping_ratio, "frame_mass_share": tuple(sr.frame_mass_share),
             "com_offset_m": tuple(sr.com_offset_m), "friction_range": (sr.friction_min, sr.friction_max),
+            "friction_patch_sigma": sr.friction_patch_sigma,
             "mocap_position_sigma_m": sr.mocap_position_sigma_m}
 
 
@@ -170,6 +171,8 @@ class ExperimentConfig:
     # the robot's centre of mass off the hips' centre, (forward, right), m (the battery carries it)
     com_offset_m: tuple[float, float] = _sim("com_offset_m")
     friction_range: tuple[float, float] = _sim("friction_range")
+    # the grip's log-normal spread from one floor tile to the next (0: one grip per trial)
+    friction_patch_sigma: float = _sim("friction_patch_sigma")
     mocap_position_sigma_m: float = _sim("mocap_position_sigma_m")
     # the sim_robot.toml the defaults above came from (a label: the values are the fields')
     sim_robot_path: str = field(default_factory=lambda: default_sim_robot().path)
@@ -328,6 +331,9 @@ class ExperimentConfig:
         lo, hi = self.friction_range
         if not (0 < lo <= hi):
             raise ExperimentError(f"friction range must satisfy 0 < lo <= hi, got {self.friction_range}")
+        if not (isinstance(self.friction_patch_sigma, (int, float)) and math.isfinite(self.friction_patch_sigma)
+                and 0.0 <= self.friction_patch_sigma <= 2.0):
+            raise ExperimentError(f"friction_patch_sigma must be in [0, 2], got {self.friction_patch_sigma!r}")
         bad = [j for j in self.backlash_joints if j not in LEG_JOINTS]
         if bad or not self.backlash_joints:
             raise ExperimentError(f"backlash_joints must be leg joints from {', '.join(LEG_JOINTS)}, "

@@ -119,6 +119,9 @@ PARAMETERS = {p.name: p for p in (
               "play per hip yaw (the MX gear train's 0.33 deg plus the printed brackets')"),
     Parameter("friction_mid", 0.4, 1.2, False, "",
               f"the floor's friction under the feet (each trial within +-{FRICTION_HALF_WIDTH:g} of it)"),
+    Parameter("friction_patch_sigma", 0.0, 0.6, False, "",
+              "the grip's log-normal spread from one 0.1 m floor tile to the next (dust, the floor, the "
+              "rubber tips): each footfall meets a grip of its own"),
     Parameter("battery_share", 0.10, 0.25, False, "",
               "the 8000 mAh battery's share of the frame's mass (0.7-1.8 kg of its 7.2 kg)"),
     Parameter("mocap_position_sigma_m", 0.0001, 0.002, True, "m", "the mocap's position noise per axis"),
@@ -469,7 +472,9 @@ def sim_robot_values(fitted: Mapping) -> dict:
                        "damping_ratio": fitted["servo_damping_ratio"]},
             "mass": {**dict(zip(("motors_share", "arms_share", "battery_share"), fitted["frame_mass_share"], strict=True)),
                      "com_offset_m": list(fitted["com_offset_m"])},
-            "floor": {"friction_min": fitted["friction_range"][0], "friction_max": fitted["friction_range"][1]},
+            "floor": {"friction_min": fitted["friction_range"][0], "friction_max": fitted["friction_range"][1],
+                      **({"friction_patch_sigma": fitted["friction_patch_sigma"]}
+                         if fitted.get("friction_patch_sigma") else {})},
             "mocap": {"position_sigma_m": fitted["mocap_position_sigma_m"]}}
 
 

@@ -224,6 +224,11 @@ def _side_by_side(runs: list[dict], baseline: dict) -> list[str]:
     return lines
 
 
+def _patch_text(cfg: dict) -> str:
+    sigma = cfg.get("friction_patch_sigma", 0.0)
+    return f" (the grip varying by a log-normal spread of {sigma:g} from one floor tile to the next)" if sigma else ""
+
+
 def config_json(cfg: ExperimentConfig) -> dict:
     d = asdict(cfg)
     d["assist"] = list(cfg.assist)
@@ -310,7 +315,7 @@ def results_markdown(results: dict) -> str:
              "centre of mass {:g} mm forward, {:g} mm right of the hips' centre. ".format(
                  *(1000 * x for x in cfg.get('com_offset_m', (0.0, 0.0)))) +
              "Per trial: placement (3 mm, 0.5 deg), start within the play, floor friction "
-             f"{cfg['friction_range'][0]:g}-{cfg['friction_range'][1]:g}, mocap noise "
+             f"{cfg['friction_range'][0]:g}-{cfg['friction_range'][1]:g}{_patch_text(cfg)}, mocap noise "
              f"{1000 * cfg.get('mocap_position_sigma_m', 0.0003):g} mm.", "",
              "Drawn zero offsets, deg (rows: " + ", ".join(results["robot_errors_deg"]["legs"])
              + "; columns hip yaw, hip pitch, knee): `" + json.dumps(results["robot_errors_deg"]["zero_offset"]) + "`", ""]

@@ -121,6 +121,7 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     yaw0 = math.radians(rng.normal(0.0, cfg.placement_yaw_sigma_deg))
     friction = float(rng.uniform(*cfg.friction_range))
     play_seed, mocap_seed = (int(x) for x in rng.integers(0, 2**31, 2))
+    patch_seed = int(rng.integers(0, 2**31))     # drawn last: the draws above keep their values
 
     step_m = gp.common.step_length_m
     leg_m = cfg.right_angle_steps * step_m
@@ -141,7 +142,8 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
                                              north_m=n0, east_m=e0, yaw_rad=yaw0),
                             rates=cfg.rates(),
                             terrain=Terrain(kind=cfg.terrain, friction=friction, seed=cfg.seed, size_m=2.5,
-                                            clear_radius_m=0.45),
+                                            clear_radius_m=0.45, friction_patch_sigma=cfg.friction_patch_sigma,
+                                            friction_patch_seed=patch_seed),
                             errors=errors, play_seed=play_seed, live_grippers=False)
     if calibration is not None:
         vehicle.goal_limit_shift_rad = calibrated_goal_limit_shift_rad(calibration)

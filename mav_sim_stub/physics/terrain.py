@@ -9,6 +9,13 @@ A :class:`Block` is a box whose top face is ground: a step (a platform ``height_
 ramp (its top tilted ``slope_rad`` about its length axis). Blocks collide as the ground does
 (contype 0 / conaffinity 1, the ground's friction), and the world counts a foot on a block as a
 foot on the ground.
+
+**Patchy grip** (``friction_patch_sigma`` > 0): the grip a foot finds varies over the floor
+(dust, the floor's texture, the state of the rubber tip where it lands). The friction under a
+foot is then ``friction * exp(friction_patch_sigma * z(x, y))``, with ``z`` a seeded field of
+independent standard normals, one per square tile of ``friction_patch_m`` a side; the world sets each foot's friction from the point under it before every
+step (:meth:`Terrain.friction_at`). A foot's stance stays on one point, so each footfall meets
+a grip of its own, and a step of 0.21 m lands on a tile other than the last.
 """
 
 from __future__ import annotations
@@ -102,6 +109,9 @@ class Terrain:
     resolution_m: float = 0.02
     seed: int = 0
     blocks: tuple[Block, ...] = ()
+    friction_patch_sigma: float = 0.0    # log-normal spread of the grip over the floor (0: uniform)
+    friction_patch_m: float = 0.1        # the spacing of its grid
+    friction_patch_seed: int = 0
 
     def __post_init__(self):
         if self.kind not in ("plane", "bumps"):
@@ -116,6 +126,10 @@ class Terrain:
                 raise ValueError(f"terrain {name} must be >= 0 and finite, got {v!r}")
         if self.bump_count < 0:
             raise ValueError(f"bump_count must be >= 0, got {self.bump_count}")
+        if not (math.isfinite(self.friction_patch_sigma) and 0.0 <= self.friction_patch_sigma <= 2.0):
+            raise ValueError(f"terrain friction_patch_sigma must be in [0, 2], got {self.friction_patch_sigma!r}")
+        if not (math.isfinite(self.friction_patch_m) and 0.005 <= self.friction_patch_m <= self.size_m):
+            raise ValueError(f"terrain friction_patch_m must be in [0.005, size_m], got {self.friction_patch_m!r}")
         names = [b.name for b in self.blocks]
         if len(set(names)) != len(names):
             raise ValueError(f"block names must be distinct, got {names}")
@@ -165,6 +179,30 @@ class Terrain:
         ty, tx = fy - i0, fx - j0
         return float((1 - ty) * ((1 - tx) * h[i0, j0] + tx * h[i0, j0 + 1])
                      + ty * ((1 - tx) * h[i0 + 1, j0] + tx * h[i0 + 1, j0 + 1]))
+
+    @property
+    def patchy(self) -> bool:
+        """Whether the grip varies over the floor (``friction_patch_sigma`` > 0)."""
+        return self.friction_patch_sigma > 0.0
+
+    def friction_at(self, xy_m: np.ndarray) -> np.ndarray:
+        """The sliding friction at MuJoCo-world points ``xy_m`` (k, 2): the floor's ``friction``,
+        times the patch field's log-normal factor when the grip is patchy. The tiles cover the
+        ``size_m`` patch; a point beyond it takes its edge tile's grip.
+        """
+        xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
+        if not self.patchy:
+            return np.full(len(xy), self.friction)
+        z = self.__dict__.get("_z")
+        if z is None:
+            n = int(math.ceil(2 * self.size_m / self.friction_patch_m))
+            rng = np.random.default_rng(np.random.SeedSequence([int(self.friction_patch_seed), 0xF41C]))
+            z = rng.standard_normal((n, n))
+            object.__setattr__(self, "_z", z)
+        n = z.shape[0]
+        ij = np.clip(((xy + self.size_m) / self.friction_patch_m).astype(int), 0, n - 1)
+        zz = z[ij[:, 0], ij[:, 1]]
+        return self.friction * np.exp(self.friction_patch_sigma * zz)
 
     def _cached(self) -> np.ndarray:
         cache = self.__dict__.get("_h")

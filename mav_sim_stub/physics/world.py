@@ -155,6 +155,11 @@ class MujocoVehicle:
         self._torque_on = True
         self._last_time = 0.0
         self._nsteps: dict[float, int] = {}
+        self._patchy = self.terrain.patchy
+        if self._patchy:
+            # the feet outrank the ground (priority 1), so their friction, set from the point
+            # under each before every step, decides their contacts with it
+            self.model.geom_priority[self._ix.foot_geom] = 2
         self._place(start, play_seed)
 
     # ---- construction -----------------------------------------------------------------------
@@ -360,6 +365,9 @@ class MujocoVehicle:
                 raise ValueError(f"step dt must be positive, got {dt_s!r}")
             n = ratio(self.rates.physics_hz, 1.0 / dt_s, "physics", "step")
             self._nsteps[dt_s] = n
+        if self._patchy:
+            self.model.geom_friction[self._ix.foot_geom, 0] = self.terrain.friction_at(
+                self.data.site_xpos[self._ix.foot_site, :2])
         mujoco.mj_step(self.model, self.data, n)
         self._check_health()
 

@@ -180,7 +180,8 @@ def run(args) -> int:
                        ("joints.pitch_knee_zero_sigma_deg", "pitch_knee_zero_sigma_deg"),
                        ("joints.backlash_deg", "backlash_deg"), ("servos.damping_ratio", "servo_damping_ratio"),
                        ("mass.battery_share", "battery_share"), ("floor.friction_min", "friction_mid"),
-                       ("floor.friction_max", "friction_mid"), ("mocap.position_sigma_m", "mocap_position_sigma_m")):
+                       ("floor.friction_max", "friction_mid"), ("floor.friction_patch_sigma", "friction_patch_sigma"),
+                       ("mocap.position_sigma_m", "mocap_position_sigma_m")):
         comments[key] = "fitted" if field in icfg.fit else "not fitted"
     comments["mass.com_offset_m"] = ("fitted" if {"com_forward_m", "com_right_m"} <= set(icfg.fit) else
                                      "forward fitted" if "com_forward_m" in icfg.fit else
