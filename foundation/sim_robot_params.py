@@ -63,6 +63,8 @@ class SimRobotParams:
     in the body frame, m (the model moves the battery to put it there).
     ``provenance``: where the values came from (``source``, ``command``, ``commit``,
     ``date_utc``, ``report``, ``note``), as the file states it.
+    ``friction_patch_sigma``: the log-normal spread of the floor's grip from one tile to the
+    next (``floor.friction_patch_sigma``, optional: 0, one grip per trial, when absent).
     """
 
     path: str
@@ -106,9 +108,10 @@ COM_OFFSET_MAX_M = 0.1        # each of its two parts within +- this
 _SIM_MASS = {"motors_share": _Num(0.0, 0.6), "arms_share": _Num(0.0, 0.3), "battery_share": _Num(0.0, 0.5),
              "com_offset_m": _Vec(2, -COM_OFFSET_MAX_M, COM_OFFSET_MAX_M)}
 _SIM_FLOOR = {"friction_min": _Num(0.05, 3.0), "friction_max": _Num(0.05, 3.0)}
-# floor.friction_patch_sigma, optional (0 when absent: one grip over the whole floor): the
-# log-normal spread of the grip from one floor tile to the next (the simulator's patchy grip)
-_SIM_FLOOR_PATCH = _Num(0.0, 2.0)
+# keys a file may leave out, with the value they then take. floor.friction_patch_sigma: the
+# log-normal spread of the grip from one floor tile to the next (the simulator's patchy grip;
+# 0: one grip over the whole floor)
+SIM_ROBOT_OPTIONAL = {"floor": {"friction_patch_sigma": (_Num(0.0, 2.0), 0.0)}}
 # the metrics read the mocap's position (its noise per axis); what reaches the companion is the same samples
 _SIM_MOCAP = {"position_sigma_m": _Num(0.0, 0.02)}
 SIM_ROBOT_SCHEMA = {"joints": _SIM_JOINTS, "servos": _SIM_SERVOS, "mass": _SIM_MASS, "floor": _SIM_FLOOR,
@@ -137,11 +140,14 @@ def load_sim_robot(path: str | os.PathLike[str] | None = None) -> SimRobotParams
     if "source" not in prov:
         raise ParamsError(path, "provenance.source", "missing key")
     sections = dict(data)
-    patch_sigma = 0.0
-    if isinstance(data.get("floor"), dict) and "friction_patch_sigma" in data["floor"]:
-        sections["floor"] = dict(data["floor"])
-        patch_sigma = _SIM_FLOOR_PATCH.check(path, "floor.friction_patch_sigma",
-                                             sections["floor"].pop("friction_patch_sigma"))
+    optional: dict[str, Any] = {}
+    for name, keys in SIM_ROBOT_OPTIONAL.items():
+        raw = data.get(name)
+        for key, (check, default) in keys.items():
+            optional[key] = default
+            if isinstance(raw, dict) and key in raw:
+                sections[name] = raw = {k: v for k, v in raw.items() if k != key}
+                optional[key] = check.check(path, f"{name}.{key}", data[name][key])
     s = {name: _section(path, name, sections[name], schema) for name, schema in SIM_ROBOT_SCHEMA.items()}
     if s["floor"]["friction_min"] > s["floor"]["friction_max"]:
         raise ParamsError(path, "floor.friction_min", "above floor.friction_max")
@@ -159,7 +165,7 @@ def load_sim_robot(path: str | os.PathLike[str] | None = None) -> SimRobotParams
         servo_saturation_error_rad=sv["saturation_error_rad"], servo_damping_ratio=sv["damping_ratio"],
         frame_mass_share=share, com_offset_m=tuple(m["com_offset_m"]), friction_min=s["floor"]["friction_min"], friction_max=s["floor"]["friction_max"],
         mocap_position_sigma_m=mo["position_sigma_m"],
-        provenance=tuple((k, str(v)) for k, v in prov.items()), friction_patch_sigma=patch_sigma)
+        provenance=tuple((k, str(v)) for k, v in prov.items()), friction_patch_sigma=optional["friction_patch_sigma"])
 
 
 def sim_robot_toml(values: Mapping[str, Mapping[str, Any]], provenance: Mapping[str, str],
@@ -187,10 +193,11 @@ def sim_robot_toml(values: Mapping[str, Mapping[str, Any]], provenance: Mapping[
     for section, schema in SIM_ROBOT_SCHEMA.items():
         lines += ["", f"[{section}]"]
         given = values.get(section, {})
+        optional = SIM_ROBOT_OPTIONAL.get(section, {})
         for key in given:
-            if key not in schema:
+            if key not in schema and key not in optional:
                 raise ParamsError(SIM_ROBOT_FILE, f"{section}.{key}", "unknown key")
-        for key in schema:
+        for key in (*schema, *(k for k in optional if k in given)):
             if key not in given:
                 raise ParamsError(SIM_ROBOT_FILE, f"{section}.{key}", "missing key")
             v = given[key]

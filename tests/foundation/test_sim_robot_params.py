@@ -77,6 +77,18 @@ def test_the_writer_round_trips_and_refuses_what_the_loader_would(tmp_path):
         sim_robot_toml(_values(servos__stiffness=1.0), {"source": "x"})
 
 
+def test_the_patchy_grip_is_optional_and_checked(tmp_path):
+    p = tmp_path / "sim_robot.toml"
+    p.write_text(sim_robot_toml(_values(), {"source": "x"}))
+    assert "friction_patch_sigma" not in p.read_text() and load_sim_robot(p).friction_patch_sigma == 0.0
+    p.write_text(sim_robot_toml(_values(floor__friction_patch_sigma=0.25), {"source": "x"}))
+    assert load_sim_robot(p).friction_patch_sigma == 0.25
+    p.write_text(sim_robot_toml(_values(floor__friction_patch_sigma=3.0), {"source": "x"}))
+    with pytest.raises(ParamsError) as exc:
+        load_sim_robot(p)
+    assert exc.value.key == "floor.friction_patch_sigma" and "outside the allowed range" in str(exc.value)
+
+
 def test_gait_overrides_are_checked_like_the_file():
     gp = load_gait()
     out = gait_with_overrides(gp, {"trot.cycle_s": 3.0, "common.stop_lift_m": 0.03}, "spec.toml")

@@ -9,8 +9,9 @@ import math
 
 import pytest
 
-from foundation.sim_robot_params import load_sim_robot
+from foundation.sim_robot_params import load_sim_robot, sim_robot_toml
 from mav_sim_stub.experiments import PAPER, ExperimentConfig, ExperimentError
+from mav_sim_stub.experiments.config import sim_robot_fields
 from mav_sim_stub.experiments.identify import (
     FRICTION_HALF_WIDTH,
     MISSING_CM,
@@ -20,6 +21,7 @@ from mav_sim_stub.experiments.identify import (
     candidate_kw,
     distance_score,
     score,
+    sim_robot_values,
     table_score,
 )
 
@@ -83,6 +85,8 @@ def test_candidates_set_the_config_fields_the_parameters_name():
     assert PARAMETERS["battery_share"].read(cfg) == 0.2
     assert kw["com_offset_m"] == (0.0, 0.025) and PARAMETERS["com_right_m"].read(cfg) == 0.025
     assert PARAMETERS["com_forward_m"].read(cfg) == 0.0
+    patchy = ExperimentConfig(**candidate_kw({}, {"friction_patch_sigma": 0.2}))
+    assert patchy.friction_patch_sigma == 0.2 and PARAMETERS["friction_patch_sigma"].read(patchy) == 0.2
     for p in PARAMETERS.values():
         assert p.low < p.high and p.why
 
@@ -199,3 +203,12 @@ def test_the_start_robot_is_read_from_start_and_a_bad_one_is_refused(tmp_path, c
     assert "robot.toml" in err
     assert not (tmp_path / "out").exists()              # refused before anything ran
     assert identify_cmd.command_line(args).endswith(f"--start {bad}")
+
+
+def test_the_identified_robots_file_carries_the_patchy_grip_when_there_is_one(tmp_path):
+    fields = sim_robot_fields(load_sim_robot())
+    p = tmp_path / "sim_robot.toml"
+    for sigma in (0.0, 0.35):
+        p.write_text(sim_robot_toml(sim_robot_values({**fields, "friction_patch_sigma": sigma}), {"source": "a test"}))
+        assert ("friction_patch_sigma" in p.read_text()) == (sigma > 0)
+        assert sim_robot_fields(load_sim_robot(p))["friction_patch_sigma"] == sigma

@@ -46,6 +46,8 @@ def test_defaults_come_from_the_params_folders_sim_robot(tmp_path, monkeypatch):
     ({"backlash_spread": 1.0}, "backlash_spread"),
     ({"mocap_position_sigma_m": -0.001}, "mocap_position_sigma_m"),
     ({"friction_range": (0.9,)}, "friction_range"),
+    ({"friction_patch_sigma": -0.1}, "friction_patch_sigma"),
+    ({"friction_patch_sigma": float("nan")}, "friction_patch_sigma"),
     ({"com_offset_m": (0.01,)}, "com_offset_m"),
     ({"com_offset_m": (0.0, 0.2)}, "within"),
     ({"com_offset_m": (0.01, 0.0), "frame_mass_share": (0.25, 0.07, 0.0)}, "needs a battery"),
