@@ -557,9 +557,31 @@ def identify_markdown(res: dict, command: str) -> str:
         lines.append(f"- Table {p['table']} ({key}): " + "; ".join(
             f"seed {q['seed']} {q['rmse_cm']:.2f} / {q['max_error_cm']:.2f}" if q["rmse_cm"] is not None
             else f"seed {q['seed']} no figures" for q in p["per_seed"]))
+    lines += ["", "## The error's shape within a trial", "",
+              "Each trial's max over its RMSE: near 1.7 for an error that grows steadily from the start, near 2 "
+              "for one that swings each cycle, higher for one that comes late or in a few events. Median "
+              "(min-max) over the paper's seven trials and over the simulated trials of every robot.", "",
+              "| table | paper | simulated |", "|---|---|---|"]
+    for key, p in res["prediction"].items():
+        sim, paper = max_over_rmse(p, key)
+        lines.append(f"| {p['table']}: {key} | {_ratio_cell(paper)} | {_ratio_cell(sim)} |")
     lines += ["", "**The held-out target is " + ("met" if res["target_met"] else "not met") + ".**", "",
               "![per-trial figures, simulated and the paper's](identify.png)", ""]
     return "\n".join(lines)
+
+
+def max_over_rmse(pred: Mapping, key: str) -> tuple[list[float], list[float]]:
+    """Each trial's max error over its RMSE: the simulated trials of a prediction's every robot,
+    and the paper's seven of its table (``key``: "path/gait")."""
+    sim = [m / r for q in pred["per_seed"] for r, m in q["per_trial"] if r]
+    paper = [m / r for r, m in PAPER[tuple(key.split("/"))]["trials"]]
+    return sim, paper
+
+
+def _ratio_cell(v: list[float]) -> str:
+    if not v:
+        return "no trials"
+    return f"{float(np.median(v)):.1f} ({min(v):.1f}-{max(v):.1f})"
 
 
 def plot_identify(res: dict, path: Path) -> Path:

@@ -20,6 +20,7 @@ from mav_sim_stub.experiments.identify import (
     IdentifyConfig,
     candidate_kw,
     distance_score,
+    max_over_rmse,
     score,
     sim_robot_values,
     table_score,
@@ -212,3 +213,10 @@ def test_the_identified_robots_file_carries_the_patchy_grip_when_there_is_one(tm
         p.write_text(sim_robot_toml(sim_robot_values({**fields, "friction_patch_sigma": sigma}), {"source": "a test"}))
         assert ("friction_patch_sigma" in p.read_text()) == (sigma > 0)
         assert sim_robot_fields(load_sim_robot(p))["friction_patch_sigma"] == sigma
+
+
+def test_the_error_shape_is_each_trials_max_over_its_rmse():
+    pred = {"per_seed": [{"per_trial": [[2.0, 4.0], [None, None], [1.0, 3.5]]}, {"per_trial": [[4.0, 8.8]]}]}
+    sim, paper = max_over_rmse(pred, "straight/trot")
+    assert sim == pytest.approx([2.0, 3.5, 2.2])
+    assert paper == pytest.approx([m / r for r, m in TROT])
