@@ -1,9 +1,9 @@
 """The error's shape within a trial: how much of a straight walk's cross-track error is the body's
 swing each cycle and how much is drift, simulated against what the paper's tables imply.
 
-A trial's max over its RMSE tells the shape apart without the trace: about 1.7 for an error that
-grows steadily from the start, about 2 for one that swings each cycle, more for one that comes
-late or in a few events. The paper gives each trial's RMSE and max (Tables I-IV), so its ratios
+A trial's max over its RMSE tells the shape apart without the trace: 1.4 for an even swing, 1.7
+for an error that grows in proportion to the distance walked, 2.2 for one that grows with its
+square, more for one that comes late or in a few events. The paper gives each trial's RMSE and max (Tables I-IV), so its ratios
 are known; the traces are not.
 
 Part 1 (always): the ratio per table, the paper's seven trials against the simulated trials of

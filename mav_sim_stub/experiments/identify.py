@@ -558,9 +558,10 @@ def identify_markdown(res: dict, command: str) -> str:
             f"seed {q['seed']} {q['rmse_cm']:.2f} / {q['max_error_cm']:.2f}" if q["rmse_cm"] is not None
             else f"seed {q['seed']} no figures" for q in p["per_seed"]))
     lines += ["", "## The error's shape within a trial", "",
-              "Each trial's max over its RMSE: near 1.7 for an error that grows steadily from the start, near 2 "
-              "for one that swings each cycle, higher for one that comes late or in a few events. Median "
-              "(min-max) over the paper's seven trials and over the simulated trials of every robot.", "",
+              "Each trial's max over its RMSE: 1.4 for an even swing, 1.7 for an error that grows in "
+              "proportion to the distance walked, 2.2 for one that grows with its square, more for one that "
+              "comes late or in a few events. Median (min-max) over the paper's seven trials and over the "
+              "simulated trials of every robot.", "",
               "| table | paper | simulated |", "|---|---|---|"]
     for key, p in res["prediction"].items():
         sim, paper = max_over_rmse(p, key)
