@@ -69,6 +69,17 @@ POSE_SOURCES = ("mocap", "estimator", "odometry")
 # (those plus the within-cycle body trim, GaitEngine.trim); "walk-to": every leg of the path a
 # WALK_TO (the companion keeps the line and walks on until it is there)
 CLOSED_LOOP_MODES = ("cycles", "ticks", "walk-to")
+# Which way a gait walks in the body frame (ExperimentConfig.walk_axis):
+#   "between-legs": every gait forward, between the legs (direction 0);
+#   "paper": the trot and the gallop along a leg's axis (45 deg, the right front leg's), the
+#            canter between the legs. The paper's trot moves the body by sweeping the support
+#            pair's hip yaws about its fixed feet (eq. 1), which carries the body straight across
+#            the support pair's axis, with "the limbs located in front and behind" raised; the
+#            gallop is that trot with the front and rear limbs cantering; the canter's limbs are
+#            front left, front right and hind.
+WALK_AXES = ("between-legs", "paper")
+ALONG_LEG_GAITS = ("trot", "gallop")
+ALONG_LEG_RAD = math.pi / 4
 LOOP_LABELS = {"cycles": "closed loop (line keeping: per-cycle corrections)",
                "ticks": "closed loop (line keeping: per-cycle corrections + body trim)",
                "walk-to": "closed loop (WALK_TO each leg)"}
@@ -182,6 +193,7 @@ class ExperimentConfig:
     hip_yaw_servo: str | None = None        # what-if: another MX model on the hip yaws
     closed_loop: bool = False               # the companion keeps the line (its LineKeeper) or WALK_TOs
     closed_loop_mode: str = "cycles"        # one of CLOSED_LOOP_MODES
+    walk_axis: str = "between-legs"         # one of WALK_AXES: which way each gait walks
     # research overrides of the line keeper's gains ("gain", "integral_gain" of the per-cycle
     # law; BodyTrimController's "k_cross", "k_rate", "k_heading")
     trim_gains: tuple[tuple[str, float], ...] = ()
@@ -211,6 +223,12 @@ class ExperimentConfig:
     # the world's physics rate (Hz; foundation.rates.PHYSICS_HZ by default); it must be a whole
     # multiple of the FC loop (400 Hz)
     physics_hz: float | None = None
+
+    def walk_direction_rad(self, gait: str) -> float:
+        """The body-frame direction ``gait`` walks the path's first leg in (:data:`WALK_AXES`):
+        0 between the legs, or along the right front leg's axis."""
+        along = self.walk_axis == "paper" and VARIANT_OF.get(gait, gait) in ALONG_LEG_GAITS
+        return ALONG_LEG_RAD if along else 0.0
 
     @property
     def straight_canter_min(self) -> float:
@@ -298,6 +316,8 @@ class ExperimentConfig:
                                   f"got {self.closed_loop_mode!r}")
         if not (math.isfinite(self.pose_delay_s) and 0.0 <= self.pose_delay_s <= 0.5):
             raise ExperimentError(f"pose_delay_s must be in [0, 0.5] s, got {self.pose_delay_s!r}")
+        if self.walk_axis not in WALK_AXES:
+            raise ExperimentError(f"walk_axis must be one of {', '.join(WALK_AXES)}, got {self.walk_axis!r}")
         if self.pose_source not in POSE_SOURCES:
             raise ExperimentError(f"pose_source must be one of {', '.join(POSE_SOURCES)}, got {self.pose_source!r}")
         if self.calibration_rad is not None:

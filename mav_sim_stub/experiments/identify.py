@@ -51,6 +51,7 @@ from foundation.sim_robot_params import SimRobotParams
 
 from .config import (
     PAPER,
+    WALK_AXES,
     ExperimentConfig,
     ExperimentError,
     experiment_gait_params,
@@ -151,6 +152,7 @@ class IdentifyConfig:
     bootstrap: int = 2000
     fit_tables: tuple[str, ...] = DEFAULT_FIT_TABLES      # the paper's tables fitted (numerals); the rest held out
     distance_weight: float = 0.0  # the weight of the distance walked in the score (distance_score); 0: errors only
+    walk_axis: str = "between-legs"   # which way each gait walks (config.WALK_AXES)
 
     def __post_init__(self):
         bad_t = [t for t in self.fit_tables if t not in TABLES]
@@ -172,6 +174,8 @@ class IdentifyConfig:
         if not (isinstance(self.distance_weight, (int, float)) and math.isfinite(self.distance_weight)
                 and self.distance_weight >= 0):
             raise ExperimentError(f"distance_weight must be a finite number >= 0, got {self.distance_weight!r}")
+        if self.walk_axis not in WALK_AXES:
+            raise ExperimentError(f"walk_axis must be one of {', '.join(WALK_AXES)}, got {self.walk_axis!r}")
         for name in ("fit_seeds", "predict_seeds"):
             v = getattr(self, name)
             if not v or len(set(v)) != len(v):
@@ -231,7 +235,7 @@ def _table_config(base_kw: dict, table: tuple[str, str], seed: int, trials: int,
 
 
 def _protocol(icfg: IdentifyConfig) -> dict:
-    return {"distance_m": icfg.distance_m, "right_angle_steps": icfg.right_angle_steps}
+    return {"distance_m": icfg.distance_m, "right_angle_steps": icfg.right_angle_steps, "walk_axis": icfg.walk_axis}
 
 
 def candidate_kw(start: Mapping, values: Mapping[str, float]) -> dict:
@@ -496,7 +500,9 @@ def identify_markdown(res: dict, command: str) -> str:
              "of the log sorted per-trial RMSEs and maxima to the paper's"
              + (f", plus {c['distance_weight']:g} x the mean squared log of each trial's distance walked over the "
                 "distance commanded" if c.get("distance_weight") else "")
-             + ", averaged over tables and seeds (docs/identification.md).", "",
+             + ", averaged over tables and seeds (docs/identification.md)."
+             + (" The trot and the gallop walk along a leg's axis, the canter between the legs (`--walk-axis paper`)."
+                if c.get("walk_axis") == "paper" else ""), "",
              f"Starting robot: {res['start']['source']}. Pool: {res['pool']}. This invocation: {res['wall_s'] / 60:.1f} min, "
              f"{res.get('trials_run', '?')} trials run, {res.get('trials_on_file', '?')} found on file (run by an earlier, "
              "interrupted or identical invocation of the same command).", "",

@@ -302,7 +302,9 @@ def results_markdown(results: dict) -> str:
                           "handed over into the next cycle's plan at its boundary).",
                  "walk-to": ". Closed loop: every leg of the path a WALK_TO (the companion keeps the line and walks on "
                             "until it is there)."}[cfg.get("closed_loop_mode", "cycles")]
-                if cfg.get("closed_loop") else ". Open loop: the gait engine never sees the mocap."), "",
+                if cfg.get("closed_loop") else ". Open loop: the gait engine never sees the mocap.")
+             + (" The trot and the gallop walk along a leg's axis (the robot placed turned 45 deg left), the canter "
+                "between the legs (`--walk-axis paper`)." if cfg.get("walk_axis") == "paper" else ""), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
              + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params_data/robot.toml)") + ".", "",
              f"Robot: {results.get('robot', 'the configuration given')} (docs/identification.md).", "",

@@ -118,7 +118,9 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     ss = np.random.SeedSequence([int(cfg.seed), GAITS.index(VARIANT_OF.get(gait, gait)), PATHS.index(cfg.path), int(trial)])
     rng = np.random.default_rng(ss)
     n0, e0 = rng.normal(0.0, cfg.placement_sigma_m, 2)
-    yaw0 = math.radians(rng.normal(0.0, cfg.placement_yaw_sigma_deg))
+    # the robot is placed so that the gait's walking direction (cfg.walk_axis) is the path's
+    heading = cfg.walk_direction_rad(gait)
+    yaw0 = math.radians(rng.normal(0.0, cfg.placement_yaw_sigma_deg)) - heading
     friction = float(rng.uniform(*cfg.friction_range))
     play_seed, mocap_seed = (int(x) for x in rng.integers(0, 2**31, 2))
     patch_seed = int(rng.integers(0, 2**31))     # drawn last: the draws above keep their values
@@ -150,7 +152,7 @@ def run_trial(cfg: ExperimentConfig, gait: str, trial: int, *, robot: RobotParam
     mocap = MocapConfig(rate_hz=MOCAP_HZ, position_sigma_m=cfg.mocap_position_sigma_m,
                         to_companion=cfg.pose_source != "odometry",
                         send_rate_hz=MOCAP_TO_COMPANION_HZ, delay_s=cfg.pose_delay_s, seed=mocap_seed)
-    requests = _requests(cfg, gait, ref, leg_m, ra)
+    requests = _requests(cfg, gait, ref, leg_m, ra, heading)
     budget = _budget(cfg, requests, robot, gp, gait)
     status, reason = "completed", ""
     walk = _WalkWindow()
@@ -248,15 +250,16 @@ def _tick_angle(robot: RobotParams, joint_rad: float) -> float:
     return js.to_joint_rad(js.to_ticks(joint_rad))
 
 
-def _requests(cfg: ExperimentConfig, gait: str, ref, leg_m: float, assist: float) -> list:
-    """The commands the protocol sends, in order (body frame: 0 forward, 90 deg right)."""
+def _requests(cfg: ExperimentConfig, gait: str, ref, leg_m: float, assist: float, heading: float = 0.0) -> list:
+    """The commands the protocol sends, in order (body frame: 0 forward, 90 deg right; the first
+    leg of the path ``heading`` right of forward, the robot placed turned left by as much)."""
     plan = P.PLAN_AS_ASKED
     if cfg.path == "straight":
-        return [P.WalkRequest(cfg.distance_m, 0.0, gait, 1.0, P.FRAME_BODY, plan)]
+        return [P.WalkRequest(cfg.distance_m, heading, gait, 1.0, P.FRAME_BODY, plan)]
     if cfg.closed_loop and cfg.closed_loop_mode == "walk-to":
         return [P.WalkToRequest(float(n), float(e), gait, 1.0, P.WALK_TO_ACCEPT_M, plan) for n, e in ref.points[1:]]
-    return [P.WalkRequest(leg_m, 0.0, gait, 1.0, P.FRAME_BODY, plan),
-            P.WalkRequest(leg_m, math.pi / 2, gait, 1.0, P.FRAME_BODY, plan)]
+    return [P.WalkRequest(leg_m, heading, gait, 1.0, P.FRAME_BODY, plan),
+            P.WalkRequest(leg_m, heading + math.pi / 2, gait, 1.0, P.FRAME_BODY, plan)]
 
 
 def _budget(cfg: ExperimentConfig, requests: list, robot, gp, gait: str) -> float:

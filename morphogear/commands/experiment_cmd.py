@@ -46,6 +46,10 @@ def register(sub) -> None:
                    "default), those plus the body trim within each cycle (ticks); or each leg of the path is a "
                    "WALK_TO, which also walks on until there (walk-to; it replaces the former 'steps', a "
                    "command re-aimed every step)")
+    p.add_argument("--walk-axis", choices=("between-legs", "paper"), default="between-legs",
+                   help="which way each gait walks: between-legs, every gait forward between the legs; paper, the "
+                   "trot and the gallop along a leg's axis (across their support pair, as eq. 1's sweep carries "
+                   "the body; the robot placed turned 45 deg left) and the canter between the legs")
     p.add_argument("--terrain", choices=("plane", "bumps"), default="plane",
                    help="floor: flat (the paper's lab) or a seeded heightfield with bumps")
     p.add_argument("--assist", type=_fractions, default=(), metavar="LIST",
@@ -177,7 +181,7 @@ def _config(args, gaits, ExperimentConfig):
                            distance_m=args.distance, right_angle_steps=args.steps,
                            theta1_init_deg=args.theta1_init_deg, **robot,
                            hip_yaw_servo=args.hip_yaw_servo, closed_loop=args.closed_loop is not None,
-                           closed_loop_mode=args.closed_loop or "cycles",
+                           closed_loop_mode=args.closed_loop or "cycles", walk_axis=args.walk_axis,
                            terrain=args.terrain, pose_source=args.pose_source,
                            pose_delay_s=args.pose_delay_ms / 1000.0, physics_hz=args.physics_hz,
                            video=args.video, assist=args.assist)

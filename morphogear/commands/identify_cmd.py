@@ -68,6 +68,10 @@ def register(sub) -> None:
     p.add_argument("--predict-seeds", type=_ints, default=(0, 1, 2), metavar="LIST",
                    help="the robots of the prediction (default: 0,1,2)")
     p.add_argument("--trials", type=int, default=7, help="trials per table and robot (the paper's 7)")
+    p.add_argument("--walk-axis", choices=("between-legs", "paper"), default="between-legs",
+                   help="which way each gait walks: between-legs, every gait forward between the legs; paper, the "
+                        "trot and the gallop along a leg's axis (across their support pair, as eq. 1's sweep "
+                        "carries the body) and the canter between the legs (default: %(default)s)")
     p.add_argument("--distance", type=float, default=1.0, help="straight-line length, m (the paper's 1)")
     p.add_argument("--steps", type=int, default=4, help="right angle: steps per leg (the paper's 4)")
     p.add_argument("--fit-physics-hz", type=float, default=400.0,
@@ -99,6 +103,8 @@ def command_line(args) -> str:
         parts += ["--fit-tables", ",".join(args.fit_tables)]
     if args.distance_weight:
         parts += ["--distance-weight", f"{args.distance_weight:g}"]
+    if getattr(args, "walk_axis", "between-legs") != "between-legs":
+        parts += ["--walk-axis", args.walk_axis]
     parts += ["--candidates", str(args.candidates),
              "--startup", str(args.startup), "--fit-seeds", ",".join(map(str, args.fit_seeds)),
              "--predict-seeds", ",".join(map(str, args.predict_seeds)), "--trials", str(args.trials),
@@ -138,7 +144,7 @@ def run(args) -> int:
                               distance_m=args.distance, right_angle_steps=args.steps,
                               fit_physics_hz=args.fit_physics_hz, predict_physics_hz=args.predict_physics_hz,
                               sampler_seed=args.sampler_seed, bootstrap=args.bootstrap, fit_tables=args.fit_tables,
-                              distance_weight=args.distance_weight)
+                              distance_weight=args.distance_weight, walk_axis=args.walk_axis)
     except ExperimentError as exc:
         print(f"morphogear identify: {exc}", file=sys.stderr)
         return 2
