@@ -103,6 +103,7 @@ def test_candidates_set_the_config_fields_the_parameters_name():
     ({"fit_tables": ("I", "I")}, "fit_tables"),
     ({"fit_tables": ("I", "II", "III", "IV")}, "hold out at least one"),
     ({"distance_weight": -1.0}, "distance_weight"),
+    ({"walk_axis": "sideways"}, "walk_axis"),
     ({"distance_weight": float("nan")}, "distance_weight"),
 ])
 def test_bad_identify_settings_are_refused(kw, words):
@@ -129,7 +130,7 @@ def small_fit(tmp_path_factory):
     argv = ["identify", "--out", str(out), "--candidates", "2", "--startup", "1", "--trials", "1",
             "--distance", "0.42", "--steps", "1", "--fit-seeds", "0", "--predict-seeds", "0,1",
             "--fit", "servo_saturation_error_deg,friction_mid", "--fit-tables", "i,IV", "--bootstrap", "20",
-            "--distance-weight", "0.5", "--workers", "2", "--no-progress"]
+            "--distance-weight", "0.5", "--walk-axis", "paper", "--workers", "2", "--no-progress"]
     args = p.parse_args(argv)
     assert args.func(args) == 0
     return out, p, argv
@@ -159,12 +160,12 @@ def test_a_small_fit_runs_the_whole_way(small_fit):
     for c in res["candidates"]:
         assert set(c["walked_fraction"]) == {"straight/trot", "right-angle/trot"}
         assert all(0.3 < x < 1.3 for v in c["walked_fraction"].values() for x in v)
-    assert res["config"]["distance_weight"] == 0.5
+    assert res["config"]["distance_weight"] == 0.5 and res["config"]["walk_axis"] == "paper"
     # the fitted robot is written as params, with where it came from, and reads back
     sr = load_sim_robot(out / "sim_robot.toml")
     prov = dict(sr.provenance)
     assert prov["command"].startswith("morphogear identify --fit servo_saturation_error_deg,friction_mid "
-                                      "--fit-tables I,IV --distance-weight 0.5 ")
+                                      "--fit-tables I,IV --distance-weight 0.5 --walk-axis paper ")
     assert "Tables I, IV fitted, II, III held out" in prov["source"]
     assert prov["commit"] and prov["date_utc"].endswith("Z") and "identified" in prov["source"]
     best = res["best"]["values"]
@@ -173,6 +174,7 @@ def test_a_small_fit_runs_the_whole_way(small_fit):
     md = (out / "results.md").read_text()
     assert prov["command"] in md and "Predicted against measured" in md and "held out" in md
     assert "plus 0.5 x the mean squared log of each trial's distance walked" in md
+    assert "The trot and the gallop walk along a leg's axis" in md
     assert md.startswith("# The simulated robot identified against the paper's Tables I and IV")
     assert "right-angle trot RMSE / max by seed" in md and "canter RMSE / max by seed" not in md
     assert (out / "identify.png").stat().st_size > 5_000

@@ -12,7 +12,13 @@ import numpy as np
 import pytest
 
 from foundation.sim_robot_params import load_sim_robot
-from mav_sim_stub.experiments import ExperimentConfig, run_comparison, run_experiment, run_trial
+from mav_sim_stub.experiments import (
+    ExperimentConfig,
+    ExperimentError,
+    run_comparison,
+    run_experiment,
+    run_trial,
+)
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +63,25 @@ def test_command_line_runs_the_protocol(tmp_path, capsys):
     assert t["status"] == "completed", t["reason"]
     # the second WALK went right: the body ended east of the corner
     assert t["end_east_m"] > 0.1 and t["end_north_m"] == pytest.approx(0.21, abs=0.08)
+
+
+def test_the_papers_walk_axis_walks_the_trot_along_a_leg_and_the_canter_between_them():
+    from mav_sim_stub.experiments.trial import _requests
+
+    cfg = ExperimentConfig(gaits=("trot",), path="right-angle", trials=1, seed=5, right_angle_steps=1,
+                           walk_axis="paper")
+    assert cfg.walk_direction_rad("trot") == cfg.walk_direction_rad("gallop") == pytest.approx(math.pi / 4)
+    assert cfg.walk_direction_rad("canter") == 0.0
+    assert ExperimentConfig().walk_direction_rad("trot") == 0.0
+    reqs = _requests(cfg, "trot", None, 0.21, 0.0, cfg.walk_direction_rad("trot"))
+    assert [r.direction_rad for r in reqs] == pytest.approx([math.pi / 4, 3 * math.pi / 4])
+    t = run_trial(cfg, "trot", 1)
+    assert t.status == "completed", t.reason
+    # placed turned 45 deg left, so the walks along the legs go north, then east: the path's way
+    assert t.start_yaw_deg == pytest.approx(-45.0, abs=2.0)
+    assert t.end_east_m > 0.1 and t.end_north_m == pytest.approx(0.21, abs=0.08)
+    with pytest.raises(ExperimentError, match="walk_axis"):
+        ExperimentConfig(walk_axis="sideways")
 
 
 def test_line_keeping_corrects_every_cycle_and_the_trim_within_them():
