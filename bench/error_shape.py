@@ -21,7 +21,7 @@ touch the ground.
 
     .venv/bin/python bench/error_shape.py [--reports A.json,B.json] [--walk] [--gaits trot,gallop]
         [--trials 3] [--seed 0] [--set servo_saturation_error_deg=1.0 --set com_offset_m=0,0]
-        [--gait-set trot.lift_height_m=0.02]
+        [--gait-set trot.lift_height_m=0.02] [--set walk_axis=paper]
 """
 
 from __future__ import annotations
@@ -45,8 +45,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _value(text: str):
+    """A --set value: a number, numbers (``0,0``) or a word (``paper``)."""
     parts = [p for p in text.split(",") if p]
-    nums = [float(p) for p in parts]
+    try:
+        nums = [float(p) for p in parts]
+    except ValueError:
+        return text
     return tuple(nums) if len(nums) > 1 or text.endswith(",") else nums[0]
 
 
