@@ -77,6 +77,13 @@ def test_the_writer_round_trips_and_refuses_what_the_loader_would(tmp_path):
         sim_robot_toml(_values(servos__stiffness=1.0), {"source": "x"})
 
 
+@pytest.mark.parametrize("path", sorted((BUNDLED.parents[2] / "morphogear/examples/sim_robots").glob("*.toml")),
+                         ids=lambda p: p.name)
+def test_every_example_robot_loads_and_names_where_it_came_from(path):
+    sr = load_sim_robot(path)
+    assert dict(sr.provenance)["source"]
+
+
 def test_the_patchy_grip_is_optional_and_checked(tmp_path):
     p = tmp_path / "sim_robot.toml"
     p.write_text(sim_robot_toml(_values(), {"source": "x"}))
