@@ -111,7 +111,8 @@ _SIM_FLOOR = {"friction_min": _Num(0.05, 3.0), "friction_max": _Num(0.05, 3.0)}
 # keys a file may leave out, with the value they then take. floor.friction_patch_sigma: the
 # log-normal spread of the grip from one floor tile to the next (the simulator's patchy grip;
 # 0: one grip over the whole floor)
-SIM_ROBOT_OPTIONAL = {"floor": {"friction_patch_sigma": (_Num(0.0, 2.0), 0.0)}}
+FRICTION_PATCH_SIGMA_MAX = 2.0
+SIM_ROBOT_OPTIONAL = {"floor": {"friction_patch_sigma": (_Num(0.0, FRICTION_PATCH_SIGMA_MAX), 0.0)}}
 # the metrics read the mocap's position (its noise per axis); what reaches the companion is the same samples
 _SIM_MOCAP = {"position_sigma_m": _Num(0.0, 0.02)}
 SIM_ROBOT_SCHEMA = {"joints": _SIM_JOINTS, "servos": _SIM_SERVOS, "mass": _SIM_MASS, "floor": _SIM_FLOOR,

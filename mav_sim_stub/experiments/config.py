@@ -48,6 +48,7 @@ from foundation.params import (
 )
 from foundation.sim_robot_params import (
     COM_OFFSET_MAX_M,
+    FRICTION_PATCH_SIGMA_MAX,
     SIM_ROBOT_FILE,
     SimRobotParams,
     load_sim_robot,
@@ -80,6 +81,10 @@ CLOSED_LOOP_MODES = ("cycles", "ticks", "walk-to")
 WALK_AXES = ("between-legs", "paper")
 ALONG_LEG_GAITS = ("trot", "gallop")
 ALONG_LEG_RAD = math.pi / 4
+# what the reports say of a run with walk_axis "paper"
+WALK_AXIS_PAPER_TEXT = ("The trot and the gallop walk along a leg's axis (the robot placed turned 45 deg left), "
+                        "the canter between the legs (`--walk-axis paper`).")
+
 LOOP_LABELS = {"cycles": "closed loop (line keeping: per-cycle corrections)",
                "ticks": "closed loop (line keeping: per-cycle corrections + body trim)",
                "walk-to": "closed loop (WALK_TO each leg)"}
@@ -98,6 +103,12 @@ PAPER = {
 
 class ExperimentError(MorphoGearError, ValueError):
     """A bad experiment configuration (unknown gait or path, non-positive counts)."""
+
+
+def check_walk_axis(value) -> None:
+    """Raises ExperimentError unless ``value`` is one of :data:`WALK_AXES`."""
+    if value not in WALK_AXES:
+        raise ExperimentError(f"walk_axis must be one of {', '.join(WALK_AXES)}, got {value!r}")
 
 
 @functools.lru_cache(maxsize=16)
@@ -316,8 +327,7 @@ class ExperimentConfig:
                                   f"got {self.closed_loop_mode!r}")
         if not (math.isfinite(self.pose_delay_s) and 0.0 <= self.pose_delay_s <= 0.5):
             raise ExperimentError(f"pose_delay_s must be in [0, 0.5] s, got {self.pose_delay_s!r}")
-        if self.walk_axis not in WALK_AXES:
-            raise ExperimentError(f"walk_axis must be one of {', '.join(WALK_AXES)}, got {self.walk_axis!r}")
+        check_walk_axis(self.walk_axis)
         if self.pose_source not in POSE_SOURCES:
             raise ExperimentError(f"pose_source must be one of {', '.join(POSE_SOURCES)}, got {self.pose_source!r}")
         if self.calibration_rad is not None:
@@ -352,8 +362,9 @@ class ExperimentConfig:
         if not (0 < lo <= hi):
             raise ExperimentError(f"friction range must satisfy 0 < lo <= hi, got {self.friction_range}")
         if not (isinstance(self.friction_patch_sigma, (int, float)) and math.isfinite(self.friction_patch_sigma)
-                and 0.0 <= self.friction_patch_sigma <= 2.0):
-            raise ExperimentError(f"friction_patch_sigma must be in [0, 2], got {self.friction_patch_sigma!r}")
+                and 0.0 <= self.friction_patch_sigma <= FRICTION_PATCH_SIGMA_MAX):
+            raise ExperimentError(f"friction_patch_sigma must be in [0, {FRICTION_PATCH_SIGMA_MAX:g}], "
+                                  f"got {self.friction_patch_sigma!r}")
         bad = [j for j in self.backlash_joints if j not in LEG_JOINTS]
         if bad or not self.backlash_joints:
             raise ExperimentError(f"backlash_joints must be leg joints from {', '.join(LEG_JOINTS)}, "

@@ -51,9 +51,10 @@ from foundation.sim_robot_params import SimRobotParams
 
 from .config import (
     PAPER,
-    WALK_AXES,
+    WALK_AXIS_PAPER_TEXT,
     ExperimentConfig,
     ExperimentError,
+    check_walk_axis,
     experiment_gait_params,
     sim_robot_fields,
 )
@@ -174,8 +175,7 @@ class IdentifyConfig:
         if not (isinstance(self.distance_weight, (int, float)) and math.isfinite(self.distance_weight)
                 and self.distance_weight >= 0):
             raise ExperimentError(f"distance_weight must be a finite number >= 0, got {self.distance_weight!r}")
-        if self.walk_axis not in WALK_AXES:
-            raise ExperimentError(f"walk_axis must be one of {', '.join(WALK_AXES)}, got {self.walk_axis!r}")
+        check_walk_axis(self.walk_axis)
         for name in ("fit_seeds", "predict_seeds"):
             v = getattr(self, name)
             if not v or len(set(v)) != len(v):
@@ -501,8 +501,7 @@ def identify_markdown(res: dict, command: str) -> str:
              + (f", plus {c['distance_weight']:g} x the mean squared log of each trial's distance walked over the "
                 "distance commanded" if c.get("distance_weight") else "")
              + ", averaged over tables and seeds (docs/identification.md)."
-             + (" The trot and the gallop walk along a leg's axis, the canter between the legs (`--walk-axis paper`)."
-                if c.get("walk_axis") == "paper" else ""), "",
+             + (" " + WALK_AXIS_PAPER_TEXT if c.get("walk_axis") == "paper" else ""), "",
              f"Starting robot: {res['start']['source']}. Pool: {res['pool']}. This invocation: {res['wall_s'] / 60:.1f} min, "
              f"{res.get('trials_run', '?')} trials run, {res.get('trials_on_file', '?')} found on file (run by an earlier, "
              "interrupted or identical invocation of the same command).", "",

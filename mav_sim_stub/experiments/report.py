@@ -11,7 +11,15 @@ import numpy as np
 
 from foundation.params import GaitParams
 
-from .config import LOOP_LABELS, PAPER, TARGETS, VARIANT_OF, ExperimentConfig, reference_path
+from .config import (
+    LOOP_LABELS,
+    PAPER,
+    TARGETS,
+    VARIANT_OF,
+    WALK_AXIS_PAPER_TEXT,
+    ExperimentConfig,
+    reference_path,
+)
 from .trial import TrialResult
 
 
@@ -303,8 +311,7 @@ def results_markdown(results: dict) -> str:
                  "walk-to": ". Closed loop: every leg of the path a WALK_TO (the companion keeps the line and walks on "
                             "until it is there)."}[cfg.get("closed_loop_mode", "cycles")]
                 if cfg.get("closed_loop") else ". Open loop: the gait engine never sees the mocap.")
-             + (" The trot and the gallop walk along a leg's axis (the robot placed turned 45 deg left), the canter "
-                "between the legs (`--walk-axis paper`)." if cfg.get("walk_axis") == "paper" else ""), "",
+             + (" " + WALK_AXIS_PAPER_TEXT if cfg.get("walk_axis") == "paper" else ""), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
              + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params_data/robot.toml)") + ".", "",
              f"Robot: {results.get('robot', 'the configuration given')} (docs/identification.md).", "",

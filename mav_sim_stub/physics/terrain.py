@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from foundation.sim_robot_params import FRICTION_PATCH_SIGMA_MAX
+
 
 @dataclass(frozen=True)
 class Block:
@@ -126,8 +128,9 @@ class Terrain:
                 raise ValueError(f"terrain {name} must be >= 0 and finite, got {v!r}")
         if self.bump_count < 0:
             raise ValueError(f"bump_count must be >= 0, got {self.bump_count}")
-        if not (math.isfinite(self.friction_patch_sigma) and 0.0 <= self.friction_patch_sigma <= 2.0):
-            raise ValueError(f"terrain friction_patch_sigma must be in [0, 2], got {self.friction_patch_sigma!r}")
+        if not (math.isfinite(self.friction_patch_sigma) and 0.0 <= self.friction_patch_sigma <= FRICTION_PATCH_SIGMA_MAX):
+            raise ValueError(f"terrain friction_patch_sigma must be in [0, {FRICTION_PATCH_SIGMA_MAX:g}], "
+                             f"got {self.friction_patch_sigma!r}")
         if not (math.isfinite(self.friction_patch_m) and 0.005 <= self.friction_patch_m <= self.size_m):
             raise ValueError(f"terrain friction_patch_m must be in [0.005, size_m], got {self.friction_patch_m!r}")
         names = [b.name for b in self.blocks]

@@ -41,6 +41,20 @@ def require_modules(*names: str) -> None:
             raise ModuleNotFoundError(f"No module named {name!r}", name=name)
 
 
+# ExperimentConfig.walk_axis's readings (mav_sim_stub.experiments.config.WALK_AXES; spelled out
+# here so that building the command line imports no simulator)
+WALK_AXIS_CHOICES = ("between-legs", "paper")
+
+
+def add_walk_axis_option(parser) -> None:
+    """``--walk-axis``: which way each gait walks in an experiment (docs/simulation.md)."""
+    parser.add_argument("--walk-axis", choices=WALK_AXIS_CHOICES, default=WALK_AXIS_CHOICES[0],
+                        help="which way each gait walks: between-legs, every gait forward between the legs; "
+                             "paper, the trot and the gallop along a leg's axis (across their support pair, as "
+                             "eq. 1's sweep carries the body; the robot placed turned 45 deg left) and the "
+                             "canter between the legs (default: %(default)s)")
+
+
 def add_json_option(parser, what: str) -> None:
     """``--json``: ``what`` as one JSON document on stdout; progress and notes go to stderr."""
     parser.add_argument("--json", action="store_true",

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import sys
 
+from morphogear.commands.common import add_walk_axis_option
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -46,10 +48,7 @@ def register(sub) -> None:
                    "default), those plus the body trim within each cycle (ticks); or each leg of the path is a "
                    "WALK_TO, which also walks on until there (walk-to; it replaces the former 'steps', a "
                    "command re-aimed every step)")
-    p.add_argument("--walk-axis", choices=("between-legs", "paper"), default="between-legs",
-                   help="which way each gait walks: between-legs, every gait forward between the legs; paper, the "
-                   "trot and the gallop along a leg's axis (across their support pair, as eq. 1's sweep carries "
-                   "the body; the robot placed turned 45 deg left) and the canter between the legs")
+    add_walk_axis_option(p)
     p.add_argument("--terrain", choices=("plane", "bumps"), default="plane",
                    help="floor: flat (the paper's lab) or a seeded heightfield with bumps")
     p.add_argument("--assist", type=_fractions, default=(), metavar="LIST",

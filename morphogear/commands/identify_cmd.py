@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import sys
 
-from morphogear.commands.common import add_params_option
+from morphogear.commands.common import WALK_AXIS_CHOICES, add_params_option, add_walk_axis_option
 from morphogear.commands.sweep_cmd import add_pool_options
 
 
@@ -68,10 +68,7 @@ def register(sub) -> None:
     p.add_argument("--predict-seeds", type=_ints, default=(0, 1, 2), metavar="LIST",
                    help="the robots of the prediction (default: 0,1,2)")
     p.add_argument("--trials", type=int, default=7, help="trials per table and robot (the paper's 7)")
-    p.add_argument("--walk-axis", choices=("between-legs", "paper"), default="between-legs",
-                   help="which way each gait walks: between-legs, every gait forward between the legs; paper, the "
-                        "trot and the gallop along a leg's axis (across their support pair, as eq. 1's sweep "
-                        "carries the body) and the canter between the legs (default: %(default)s)")
+    add_walk_axis_option(p)
     p.add_argument("--distance", type=float, default=1.0, help="straight-line length, m (the paper's 1)")
     p.add_argument("--steps", type=int, default=4, help="right angle: steps per leg (the paper's 4)")
     p.add_argument("--fit-physics-hz", type=float, default=400.0,
@@ -103,7 +100,7 @@ def command_line(args) -> str:
         parts += ["--fit-tables", ",".join(args.fit_tables)]
     if args.distance_weight:
         parts += ["--distance-weight", f"{args.distance_weight:g}"]
-    if getattr(args, "walk_axis", "between-legs") != "between-legs":
+    if args.walk_axis != WALK_AXIS_CHOICES[0]:
         parts += ["--walk-axis", args.walk_axis]
     parts += ["--candidates", str(args.candidates),
              "--startup", str(args.startup), "--fit-seeds", ",".join(map(str, args.fit_seeds)),

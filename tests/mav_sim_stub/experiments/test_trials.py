@@ -82,6 +82,11 @@ def test_the_papers_walk_axis_walks_the_trot_along_a_leg_and_the_canter_between_
     assert t.end_east_m > 0.1 and t.end_north_m == pytest.approx(0.21, abs=0.08)
     with pytest.raises(ExperimentError, match="walk_axis"):
         ExperimentConfig(walk_axis="sideways")
+    # the command line offers the readings the config knows (spelled out there to import no simulator)
+    from mav_sim_stub.experiments.config import WALK_AXES
+    from morphogear.commands.common import WALK_AXIS_CHOICES
+
+    assert WALK_AXIS_CHOICES == WALK_AXES
 
 
 def test_line_keeping_corrects_every_cycle_and_the_trim_within_them():
