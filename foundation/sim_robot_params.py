@@ -6,6 +6,7 @@ Loaded and checked as every params file is (:mod:`foundation.params`).
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -25,6 +26,8 @@ from foundation.params import (
 )
 
 SIM_ROBOT_FILE = "sim_robot.toml"
+# the spread of each trial's starting heading when a file does not give one, deg
+PLACEMENT_YAW_SIGMA_DEG = 0.5
 
 
 class _Strings:
@@ -65,6 +68,8 @@ class SimRobotParams:
     ``date_utc``, ``report``, ``note``), as the file states it.
     ``friction_patch_sigma``: the log-normal spread of the floor's grip from one tile to the
     next (``floor.friction_patch_sigma``, optional: 0, one grip per trial, when absent).
+    ``placement_yaw_sigma_rad``: the spread of the heading each trial starts with, the robot
+    set down by hand (``placement.yaw_sigma_deg``, optional: 0.5 deg when absent).
     """
 
     path: str
@@ -82,6 +87,7 @@ class SimRobotParams:
     mocap_position_sigma_m: float
     provenance: tuple[tuple[str, str], ...]
     friction_patch_sigma: float = 0.0
+    placement_yaw_sigma_rad: float = math.radians(PLACEMENT_YAW_SIGMA_DEG)
 
     @property
     def source(self) -> str:
@@ -112,7 +118,11 @@ _SIM_FLOOR = {"friction_min": _Num(0.05, 3.0), "friction_max": _Num(0.05, 3.0)}
 # log-normal spread of the grip from one floor tile to the next (the simulator's patchy grip;
 # 0: one grip over the whole floor)
 FRICTION_PATCH_SIGMA_MAX = 2.0
-SIM_ROBOT_OPTIONAL = {"floor": {"friction_patch_sigma": (_Num(0.0, FRICTION_PATCH_SIGMA_MAX), 0.0)}}
+# placement.yaw_sigma_deg: the spread of each trial's starting heading (a robot set down by hand;
+# the paper states its start position's spread, 0.48 cm, not its heading's)
+PLACEMENT_YAW_SIGMA_MAX_DEG = 10.0
+SIM_ROBOT_OPTIONAL = {"floor": {"friction_patch_sigma": (_Num(0.0, FRICTION_PATCH_SIGMA_MAX), 0.0)},
+                      "placement": {"yaw_sigma_deg": (_Num(0.0, PLACEMENT_YAW_SIGMA_MAX_DEG), PLACEMENT_YAW_SIGMA_DEG)}}
 # the metrics read the mocap's position (its noise per axis); what reaches the companion is the same samples
 _SIM_MOCAP = {"position_sigma_m": _Num(0.0, 0.02)}
 SIM_ROBOT_SCHEMA = {"joints": _SIM_JOINTS, "servos": _SIM_SERVOS, "mass": _SIM_MASS, "floor": _SIM_FLOOR,
@@ -130,7 +140,9 @@ def load_sim_robot(path: str | os.PathLike[str] | None = None) -> SimRobotParams
     """
     path = Path(path) if path else default_params_dir() / SIM_ROBOT_FILE
     data = _read_toml(path)
-    _top(path, data, ("provenance", *SIM_ROBOT_SCHEMA))
+    # a section of optional keys alone may be left out whole
+    only_optional = [n for n in SIM_ROBOT_OPTIONAL if n not in SIM_ROBOT_SCHEMA]
+    _top(path, {k: v for k, v in data.items() if k not in only_optional}, ("provenance", *SIM_ROBOT_SCHEMA))
     prov = data["provenance"]
     if not isinstance(prov, dict):
         raise ParamsError(path, "provenance", "expected a table")
@@ -144,11 +156,17 @@ def load_sim_robot(path: str | os.PathLike[str] | None = None) -> SimRobotParams
     optional: dict[str, Any] = {}
     for name, keys in SIM_ROBOT_OPTIONAL.items():
         raw = data.get(name)
+        if name not in SIM_ROBOT_SCHEMA and name in data:
+            if not isinstance(raw, dict):
+                raise ParamsError(path, name, f"expected a table, got {type(raw).__name__}")
+            extra = [k for k in raw if k not in keys]
+            if extra:
+                raise ParamsError(path, f"{name}.{extra[0]}", f"unknown key (allowed: {', '.join(keys)})")
         for key, (check, default) in keys.items():
-            optional[key] = default
+            optional[f"{name}.{key}"] = default
             if isinstance(raw, dict) and key in raw:
                 sections[name] = raw = {k: v for k, v in raw.items() if k != key}
-                optional[key] = check.check(path, f"{name}.{key}", data[name][key])
+                optional[f"{name}.{key}"] = check.check(path, f"{name}.{key}", data[name][key])
     s = {name: _section(path, name, sections[name], schema) for name, schema in SIM_ROBOT_SCHEMA.items()}
     if s["floor"]["friction_min"] > s["floor"]["friction_max"]:
         raise ParamsError(path, "floor.friction_min", "above floor.friction_max")
@@ -166,7 +184,8 @@ def load_sim_robot(path: str | os.PathLike[str] | None = None) -> SimRobotParams
         servo_saturation_error_rad=sv["saturation_error_rad"], servo_damping_ratio=sv["damping_ratio"],
         frame_mass_share=share, com_offset_m=tuple(m["com_offset_m"]), friction_min=s["floor"]["friction_min"], friction_max=s["floor"]["friction_max"],
         mocap_position_sigma_m=mo["position_sigma_m"],
-        provenance=tuple((k, str(v)) for k, v in prov.items()), friction_patch_sigma=optional["friction_patch_sigma"])
+        provenance=tuple((k, str(v)) for k, v in prov.items()), friction_patch_sigma=optional["floor.friction_patch_sigma"],
+        placement_yaw_sigma_rad=math.radians(optional["placement.yaw_sigma_deg"]))
 
 
 def sim_robot_toml(values: Mapping[str, Mapping[str, Any]], provenance: Mapping[str, str],
@@ -191,7 +210,12 @@ def sim_robot_toml(values: Mapping[str, Mapping[str, Any]], provenance: Mapping[
         if key not in _SIM_PROVENANCE:
             raise ParamsError(SIM_ROBOT_FILE, f"provenance.{key}", "unknown key")
         lines.append(f"{key} = {q(str(value))}")
-    for section, schema in SIM_ROBOT_SCHEMA.items():
+    for section in values:
+        if section not in SIM_ROBOT_SCHEMA and section not in SIM_ROBOT_OPTIONAL:
+            raise ParamsError(SIM_ROBOT_FILE, section, "unknown section")
+    # the sections of optional keys alone are written when given
+    extra = {n: {} for n in SIM_ROBOT_OPTIONAL if n not in SIM_ROBOT_SCHEMA and values.get(n)}
+    for section, schema in {**SIM_ROBOT_SCHEMA, **extra}.items():
         lines += ["", f"[{section}]"]
         given = values.get(section, {})
         optional = SIM_ROBOT_OPTIONAL.get(section, {})

@@ -49,6 +49,7 @@ from foundation.params import (
 from foundation.sim_robot_params import (
     COM_OFFSET_MAX_M,
     FRICTION_PATCH_SIGMA_MAX,
+    PLACEMENT_YAW_SIGMA_MAX_DEG,
     SIM_ROBOT_FILE,
     SimRobotParams,
     load_sim_robot,
@@ -145,7 +146,8 @@ def default_sim_robot() -> SimRobotParams:
 # ExperimentConfig's fields that sim_robot.toml gives, as the config spells them (degrees)
 SIM_ROBOT_FIELDS = ("hip_yaw_zero_sigma_deg", "pitch_knee_zero_sigma_deg", "backlash_deg", "backlash_spread",
                     "backlash_joints", "servo_saturation_error_deg", "servo_damping_ratio", "frame_mass_share",
-                    "com_offset_m", "friction_range", "friction_patch_sigma", "mocap_position_sigma_m")
+                    "com_offset_m", "friction_range", "friction_patch_sigma", "mocap_position_sigma_m",
+                    "placement_yaw_sigma_deg")
 
 
 def sim_robot_fields(sr: SimRobotParams) -> dict:
@@ -161,7 +163,8 @@ def sim_robot_fields(sr: SimRobotParams) -> dict:
             "servo_damping_ratio": sr.servo_damping_ratio, "frame_mass_share": tuple(sr.frame_mass_share),
             "com_offset_m": tuple(sr.com_offset_m), "friction_range": (sr.friction_min, sr.friction_max),
             "friction_patch_sigma": sr.friction_patch_sigma,
-            "mocap_position_sigma_m": sr.mocap_position_sigma_m}
+            "mocap_position_sigma_m": sr.mocap_position_sigma_m,
+            "placement_yaw_sigma_deg": deg(sr.placement_yaw_sigma_rad)}
 
 
 def _sim(name: str):
@@ -199,7 +202,8 @@ class ExperimentConfig:
     # the sim_robot.toml the defaults above came from (a label: the values are the fields')
     sim_robot_path: str = field(default_factory=lambda: default_sim_robot().path)
     placement_sigma_m: float = 0.003
-    placement_yaw_sigma_deg: float = 0.5
+    # the spread of each trial's starting heading (the robot set down by hand)
+    placement_yaw_sigma_deg: float = _sim("placement_yaw_sigma_deg")
     settle_s: float = 0.5
     hip_yaw_servo: str | None = None        # what-if: another MX model on the hip yaws
     closed_loop: bool = False               # the companion keeps the line (its LineKeeper) or WALK_TOs
@@ -322,6 +326,9 @@ class ExperimentConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ExperimentError(f"{name} must be >= 0, got {v!r}")
+        if self.placement_yaw_sigma_deg > PLACEMENT_YAW_SIGMA_MAX_DEG:
+            raise ExperimentError(f"placement_yaw_sigma_deg must be in [0, {PLACEMENT_YAW_SIGMA_MAX_DEG:g}], "
+                                  f"got {self.placement_yaw_sigma_deg!r}")
         if self.closed_loop_mode not in CLOSED_LOOP_MODES:
             raise ExperimentError(f"closed_loop_mode must be one of {', '.join(CLOSED_LOOP_MODES)}, "
                                   f"got {self.closed_loop_mode!r}")

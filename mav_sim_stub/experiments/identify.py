@@ -130,6 +130,9 @@ PARAMETERS = {p.name: p for p in (
     Parameter("com_forward_m", -0.04, 0.04, False, "m",
               "the robot's centre of mass ahead of the hips' centre (the battery's mount, the payload)"),
     Parameter("com_right_m", -0.04, 0.04, False, "m", "the robot's centre of mass right of the hips' centre"),
+    Parameter("placement_yaw_sigma_deg", 0.0, 3.0, False, "deg",
+              "the spread of each trial's starting heading (the robot set down by hand; the paper gives "
+              "its start position's spread, not its heading's)"),
 )}
 DEFAULT_FIT = ("servo_saturation_error_deg", "servo_damping_ratio", "hip_yaw_zero_sigma_deg", "backlash_deg",
                "friction_mid")
@@ -479,7 +482,9 @@ def sim_robot_values(fitted: Mapping) -> dict:
             "floor": {"friction_min": fitted["friction_range"][0], "friction_max": fitted["friction_range"][1],
                       **({"friction_patch_sigma": fitted["friction_patch_sigma"]}
                          if fitted.get("friction_patch_sigma") else {})},
-            "mocap": {"position_sigma_m": fitted["mocap_position_sigma_m"]}}
+            "mocap": {"position_sigma_m": fitted["mocap_position_sigma_m"]},
+            **({"placement": {"yaw_sigma_deg": fitted["placement_yaw_sigma_deg"]}}
+               if "placement_yaw_sigma_deg" in fitted else {})}
 
 
 def identify_markdown(res: dict, command: str) -> str:

@@ -323,7 +323,8 @@ def results_markdown(results: dict) -> str:
              f"frame mass shares (motors, arms, battery) {list(cfg.get('frame_mass_share', (0.25, 0.07, 0.17)))}; "
              "centre of mass {:g} mm forward, {:g} mm right of the hips' centre. ".format(
                  *(1000 * x for x in cfg.get('com_offset_m', (0.0, 0.0)))) +
-             "Per trial: placement (3 mm, 0.5 deg), start within the play, floor friction "
+             f"Per trial: placement ({1000 * cfg.get('placement_sigma_m', 0.003):g} mm, "
+             f"{cfg.get('placement_yaw_sigma_deg', 0.5):g} deg), start within the play, floor friction "
              f"{cfg['friction_range'][0]:g}-{cfg['friction_range'][1]:g}{_patch_text(cfg)}, mocap noise "
              f"{1000 * cfg.get('mocap_position_sigma_m', 0.0003):g} mm.", "",
              "Drawn zero offsets, deg (rows: " + ", ".join(results["robot_errors_deg"]["legs"])

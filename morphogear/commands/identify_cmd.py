@@ -184,7 +184,8 @@ def run(args) -> int:
                        ("joints.backlash_deg", "backlash_deg"), ("servos.damping_ratio", "servo_damping_ratio"),
                        ("mass.battery_share", "battery_share"), ("floor.friction_min", "friction_mid"),
                        ("floor.friction_max", "friction_mid"), ("floor.friction_patch_sigma", "friction_patch_sigma"),
-                       ("mocap.position_sigma_m", "mocap_position_sigma_m")):
+                       ("mocap.position_sigma_m", "mocap_position_sigma_m"),
+                       ("placement.yaw_sigma_deg", "placement_yaw_sigma_deg")):
         comments[key] = "fitted" if field in icfg.fit else "not fitted"
     comments["mass.com_offset_m"] = ("fitted" if {"com_forward_m", "com_right_m"} <= set(icfg.fit) else
                                      "forward fitted" if "com_forward_m" in icfg.fit else

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from foundation.params import ParamsError, bundled_params_dir, gait_with_overrides, load_gait
-from foundation.sim_robot_params import load_sim_robot, sim_robot_toml
+from foundation.sim_robot_params import PLACEMENT_YAW_SIGMA_DEG, load_sim_robot, sim_robot_toml
 
 BUNDLED = bundled_params_dir() / "sim_robot.toml"
 
@@ -51,7 +51,7 @@ def _values(**over):
          "floor": {"friction_min": 0.5, "friction_max": 0.7}, "mocap": {"position_sigma_m": 0.0005}}
     for k, val in over.items():
         section, _, key = k.partition("__")
-        v[section][key] = val
+        v.setdefault(section, {})[key] = val
     return v
 
 
@@ -94,6 +94,31 @@ def test_the_patchy_grip_is_optional_and_checked(tmp_path):
     with pytest.raises(ParamsError) as exc:
         load_sim_robot(p)
     assert exc.value.key == "floor.friction_patch_sigma" and "outside the allowed range" in str(exc.value)
+
+
+def test_the_placement_heading_spread_is_optional_and_checked(tmp_path):
+    p = tmp_path / "sim_robot.toml"
+    p.write_text(sim_robot_toml(_values(), {"source": "x"}))
+    assert "[placement]" not in p.read_text()
+    assert math.degrees(load_sim_robot(p).placement_yaw_sigma_rad) == pytest.approx(PLACEMENT_YAW_SIGMA_DEG)
+    p.write_text(sim_robot_toml(_values(placement__yaw_sigma_deg=1.75), {"source": "x"}))
+    assert "[placement]" in p.read_text()
+    assert math.degrees(load_sim_robot(p).placement_yaw_sigma_rad) == pytest.approx(1.75)
+    for text, key, why in (("[placement]\nyaw_sigma_deg = 12.0\n", "placement.yaw_sigma_deg", "outside the allowed range"),
+                           ("[placement]\nyaw_sigma_deg = 1.0\nnorth_sigma_m = 0.003\n", "placement.north_sigma_m",
+                            "unknown key"),
+                           ("[placements]\nyaw_sigma_deg = 1.0\n", "placements", "unknown section")):
+        p.write_text(sim_robot_toml(_values(), {"source": "x"}) + text)
+        with pytest.raises(ParamsError) as exc:
+            load_sim_robot(p)
+        assert exc.value.key == key and why in str(exc.value), (text, exc.value)
+    p.write_text("placement = 2.0\n" + sim_robot_toml(_values(), {"source": "x"}))    # a key, not a table
+    with pytest.raises(ParamsError) as exc:
+        load_sim_robot(p)
+    assert exc.value.key == "placement" and "expected a table" in str(exc.value)
+    with pytest.raises(ParamsError) as exc:
+        sim_robot_toml({**_values(), "placements": {"yaw_sigma_deg": 1.0}}, {"source": "x"})
+    assert exc.value.key == "placements"
 
 
 def test_gait_overrides_are_checked_like_the_file():

@@ -88,6 +88,8 @@ def test_candidates_set_the_config_fields_the_parameters_name():
     assert PARAMETERS["com_forward_m"].read(cfg) == 0.0
     patchy = ExperimentConfig(**candidate_kw({}, {"friction_patch_sigma": 0.2}))
     assert patchy.friction_patch_sigma == 0.2 and PARAMETERS["friction_patch_sigma"].read(patchy) == 0.2
+    turned = ExperimentConfig(**candidate_kw({}, {"placement_yaw_sigma_deg": 1.5}))
+    assert turned.placement_yaw_sigma_deg == 1.5 and PARAMETERS["placement_yaw_sigma_deg"].read(turned) == 1.5
     for p in PARAMETERS.values():
         assert p.low < p.high and p.why
 
@@ -215,6 +217,8 @@ def test_the_identified_robots_file_carries_the_patchy_grip_when_there_is_one(tm
         p.write_text(sim_robot_toml(sim_robot_values({**fields, "friction_patch_sigma": sigma}), {"source": "a test"}))
         assert ("friction_patch_sigma" in p.read_text()) == (sigma > 0)
         assert sim_robot_fields(load_sim_robot(p))["friction_patch_sigma"] == sigma
+    p.write_text(sim_robot_toml(sim_robot_values({**fields, "placement_yaw_sigma_deg": 1.25}), {"source": "a test"}))
+    assert sim_robot_fields(load_sim_robot(p))["placement_yaw_sigma_deg"] == 1.25
 
 
 def test_the_error_shape_is_each_trials_max_over_its_rmse():

@@ -48,6 +48,8 @@ def test_defaults_come_from_the_params_folders_sim_robot(tmp_path, monkeypatch):
     ({"friction_range": (0.9,)}, "friction_range"),
     ({"friction_patch_sigma": -0.1}, "friction_patch_sigma"),
     ({"friction_patch_sigma": float("nan")}, "friction_patch_sigma"),
+    ({"placement_yaw_sigma_deg": -0.5}, "placement_yaw_sigma_deg"),
+    ({"placement_yaw_sigma_deg": 11.0}, "placement_yaw_sigma_deg"),
     ({"com_offset_m": (0.01,)}, "com_offset_m"),
     ({"com_offset_m": (0.0, 0.2)}, "within"),
     ({"com_offset_m": (0.01, 0.0), "frame_mass_share": (0.25, 0.07, 0.0)}, "needs a battery"),

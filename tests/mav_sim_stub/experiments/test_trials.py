@@ -89,6 +89,14 @@ def test_the_papers_walk_axis_walks_the_trot_along_a_leg_and_the_canter_between_
     assert WALK_AXIS_CHOICES == WALK_AXES
 
 
+def test_each_trial_starts_turned_by_its_draw_of_the_placement_heading_spread():
+    # the heading is one normal draw scaled by the spread: the trial's other draws keep their values
+    yaw = {s: run_trial(ExperimentConfig(gaits=("trot",), trials=1, seed=3, distance_m=0.21,
+                                         placement_yaw_sigma_deg=s), "trot", 1).start_yaw_deg for s in (0.0, 0.5, 3.0)}
+    assert yaw[0.0] == 0.0 and abs(yaw[0.5]) > 0.05
+    assert yaw[3.0] == pytest.approx(6.0 * yaw[0.5], rel=1e-6)
+
+
 def test_line_keeping_corrects_every_cycle_and_the_trim_within_them():
     # on the hand-set simulated robot, where the figures below were measured (on the identified
     # robot the trim takes seed 4's gallop from 1.89 to 1.52 cm with line keeping, a 19.5 % gain)
