@@ -202,7 +202,7 @@ def sim_robot_toml(values: Mapping[str, Mapping[str, Any]], provenance: Mapping[
 
     comments = comments or {}
     lines = ["# The simulated robot's uncertain physics: the build tolerances each seed's robot is drawn from,",
-             "# the servos' tuning, the frame's mass split and centre of mass, the floor, the mocap. Read by",
+             "# the servos' tuning, the frame's mass split and centre of mass, the floor, the mocap, the placement. Read by",
              "# foundation.sim_robot_params.load_sim_robot; the experiments' defaults (mav_sim_stub.experiments).",
              "# docs/identification.md says what each value is and how 'morphogear identify' fits them.",
              f"version = {SUPPORTED_VERSION}", "", "[provenance]"]
