@@ -30,6 +30,11 @@ def test_index_keeps_the_other_parts_and_replaces_a_rerun_part(tmp_path):
     assert [(r["folder"], r["command"]) for r in rows] == [("paper_straight", "cmd three"), ("speed", "cmd two")]
     text = (tmp_path / "index.md").read_text()
     assert "`cmd three`" in text and "`cmd two`" in text and "cmd one" not in text
+    # a run names the commit it started at, not the one checked out when it ends
+    results_cmd._index(tmp_path, [dict(row, folder="speed")], args, "abc1234")
+    rows = json.loads((tmp_path / "index.json").read_text())
+    assert [r["commit"] for r in rows if r["folder"] == "speed"] == ["abc1234"]
+    assert [r["commit"] for r in rows if r["folder"] == "paper_straight"] == [results_cmd.commit_label()]
 
 
 def test_quick_paper_part_runs_the_experiments(tmp_path):

@@ -155,6 +155,7 @@ def run(args) -> int:
         check_params_writable(params)
     out = Path(args.out)
     command = command_line(args)
+    commit = commit_label()         # the code that runs: read at the start, not after a long run
     try:
         pool = make_pool(args.workers, ray=args.ray is not None, address=args.ray or None)
     except PoolError as exc:
@@ -164,7 +165,7 @@ def run(args) -> int:
         res = run_identify(icfg, out, pool, start=start, log=lambda s: print(s, flush=True),
                            progress=not args.no_progress)
     res["command"] = command
-    res["commit"] = commit_label()
+    res["commit"] = commit
     res["date_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     (out / "results.json").write_text(json.dumps(res, indent=2))
     (out / "results.md").write_text(identify_markdown(res, command))

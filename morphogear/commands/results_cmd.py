@@ -90,6 +90,7 @@ def run(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    commit = commit_label()          # the code that runs: read at the start, not after the runs
     parts = [x.strip() for x in args.only.split(",") if x.strip()]
     bad = [x for x in parts if x not in PARTS]
     if bad:
@@ -162,7 +163,7 @@ def run(args) -> int:
     if args.demo:
         _demo(out, log)
         done("The demo mission", "demo", "morphogear demo")
-    _index(out, rows, args)
+    _index(out, rows, args, commit)
     print(f"wrote {out / 'index.md'} ({time.monotonic() - t_all:.0f} s)")
     return 0
 
@@ -284,12 +285,13 @@ def _demo(out: Path, log) -> None:
     log(p.stdout[-2000:])
 
 
-def _index(out: Path, rows: list[dict], args) -> None:
-    """index.md: what each part is, the command that made it, when, at which commit."""
+def _index(out: Path, rows: list[dict], args, commit: str | None = None) -> None:
+    """index.md: what each part is, the command that made it, when, at which commit (``commit``,
+    default the checkout's now)."""
     old = out / "index.json"
     kept = json.loads(old.read_text()) if old.exists() else []
     mine = {r["folder"] for r in rows}
-    commit = commit_label()
+    commit = commit or commit_label()
     rows = [dict(r, commit=commit) for r in rows]
     allrows = [r for r in kept if r["folder"] not in mine] + rows
     order = ["paper_straight", "paper_right_angle", "identify", "calibration", "compare_straight",
