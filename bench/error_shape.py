@@ -12,7 +12,8 @@ every prediction robot of each identification report named (default: every
 
 Part 2 (``--walk``): straight walks of the experiments' default robot (``sim_robot.toml``) or
 of it with ``--set`` values (fields of ``ExperimentConfig``), the gait file's values or
-``--gait-set`` ones (``trot.lift_height_m=0.02``), ``--trials`` trials on ``--seed``,
+``--gait-set`` ones (``trot.lift_height_m=0.02``), or of ``--sim-robot FILE`` (a fit's robot),
+``--trials`` trials on ``--seed``,
 in lockstep (``mav_sim_stub.experiments.run_trial``, as ``morphogear experiment`` runs them,
 open loop, 1 m). Per trial: RMSE, max and their ratio; the **swing**, the RMS of the sideways
 offset about its mean over one gait cycle; the **drift**, the largest magnitude of that
@@ -22,6 +23,7 @@ touch the ground.
     .venv/bin/python bench/error_shape.py [--reports A.json,B.json] [--walk] [--gaits trot,gallop]
         [--trials 3] [--seed 0] [--set servo_saturation_error_deg=1.0 --set com_offset_m=0,0]
         [--gait-set trot.lift_height_m=0.02] [--set walk_axis=paper]
+        [--sim-robot docs/results/identify_walk_axis_placement/sim_robot.toml]
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from foundation.params import load_gait, with_overrides  # noqa: E402
+from foundation.sim_robot_params import load_sim_robot  # noqa: E402
 from mav_sim_stub.experiments import ExperimentConfig, run_trial  # noqa: E402
 from mav_sim_stub.experiments.config import MOCAP_HZ, experiment_gait_params  # noqa: E402
 from mav_sim_stub.experiments.identify import _ratio_cell, max_over_rmse  # noqa: E402
@@ -77,6 +80,8 @@ def main() -> int:
     ap.add_argument("--gaits", default="trot,canter,gallop", help="the gaits --walk walks (default: %(default)s)")
     ap.add_argument("--trials", type=int, default=3, help="trials per gait (default: %(default)s)")
     ap.add_argument("--seed", type=int, default=0, help="the robot (default: %(default)s)")
+    ap.add_argument("--sim-robot", metavar="FILE",
+                    help="the sim_robot.toml --walk simulates (a fit's; default: the experiments' default robot)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="an ExperimentConfig field for --walk (a vector as 0,0); repeatable")
     ap.add_argument("--gait-set", action="append", default=[], metavar="GAIT.KEY=VALUE",
@@ -103,13 +108,16 @@ def main() -> int:
         name, _, text = item.partition("=")
         section, _, key = name.partition(".")
         gp = with_overrides(gp, **{section: with_overrides(getattr(gp, section), **{key: float(text)})})
+    robot = load_sim_robot(args.sim_robot) if args.sim_robot else None
     print(f"\nstraight 1 m, open loop, seed {args.seed}, {args.trials} trials, "
-          + (f"with {over}" if over else "the default robot")
+          + (f"robot {args.sim_robot}, " if robot else "the default robot, ")
+          + (f"with {over}" if over else "as it is")
           + (f", gait {', '.join(args.gait_set)}" if args.gait_set else ", the gait file's values"))
     print(f"{'gait':7s} {'trial':>5s} {'RMSE':>6s} {'max':>6s} {'ratio':>6s} {'swing':>6s} {'drift':>6s} "
           f"{'tilt':>6s} {'touch':>6s}   (cm; tilt deg; touch: swing feet on the ground)")
     for gait in args.gaits.split(","):
-        cfg = ExperimentConfig(gaits=(gait,), trials=args.trials, seed=args.seed, **over)
+        kw = dict(gaits=(gait,), trials=args.trials, seed=args.seed, **over)
+        cfg = ExperimentConfig.for_sim_robot(robot, **kw) if robot else ExperimentConfig(**kw)
         cycle_s = getattr(experiment_gait_params(cfg.theta1_init_deg, gp), gait).cycle_s
         rows = []
         for k in range(args.trials):
