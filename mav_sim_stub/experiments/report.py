@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from foundation.params import GaitParams
+from foundation.sim_robot_params import PLACEMENT_YAW_SIGMA_DEG
 
 from .config import (
     LOOP_LABELS,
@@ -324,7 +325,7 @@ def results_markdown(results: dict) -> str:
              "centre of mass {:g} mm forward, {:g} mm right of the hips' centre. ".format(
                  *(1000 * x for x in cfg.get('com_offset_m', (0.0, 0.0)))) +
              f"Per trial: placement ({1000 * cfg.get('placement_sigma_m', 0.003):g} mm, "
-             f"{cfg.get('placement_yaw_sigma_deg', 0.5):g} deg), start within the play, floor friction "
+             f"{cfg.get('placement_yaw_sigma_deg', PLACEMENT_YAW_SIGMA_DEG):g} deg), start within the play, floor friction "
              f"{cfg['friction_range'][0]:g}-{cfg['friction_range'][1]:g}{_patch_text(cfg)}, mocap noise "
              f"{1000 * cfg.get('mocap_position_sigma_m', 0.0003):g} mm.", "",
              "Drawn zero offsets, deg (rows: " + ", ".join(results["robot_errors_deg"]["legs"])
