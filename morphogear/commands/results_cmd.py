@@ -90,12 +90,12 @@ def run(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    commit = commit_label()          # the code that runs: read at the start, not after the runs
     parts = [x.strip() for x in args.only.split(",") if x.strip()]
     bad = [x for x in parts if x not in PARTS]
     if bad:
         print(f"morphogear results: unknown part(s) {bad}: choose from {', '.join(PARTS)}", file=sys.stderr)
         return 2
+    commit = commit_label()          # the code that runs: read at the start, not after the runs
     trials = 1 if args.quick else args.trials
     dist = {"distance_m": 0.42} if args.quick else {}
     steps = {"right_angle_steps": 1} if args.quick else {}
