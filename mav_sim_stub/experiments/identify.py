@@ -83,8 +83,14 @@ class Parameter:
 
     def apply(self, cfg_kw: dict, value: float) -> None:
         """Set ``value`` into the keyword arguments of an ExperimentConfig (in place)."""
-        if self.name == "friction_mid":
-            cfg_kw["friction_range"] = (round(value - FRICTION_HALF_WIDTH, 6), round(value + FRICTION_HALF_WIDTH, 6))
+        if self.name == "friction_mid":        # the trials' spread about it kept, in friction units
+            lo, hi = _friction_range(cfg_kw)
+            half = round(0.5 * (hi - lo), 6)
+            cfg_kw["friction_range"] = (round(value - half, 6), round(value + half, 6))
+        elif self.name == "friction_trial_spread":     # the middle kept
+            lo, hi = _friction_range(cfg_kw)
+            mid = 0.5 * (lo + hi)
+            cfg_kw["friction_range"] = (round(mid * (1.0 - value), 6), round(mid * (1.0 + value), 6))
         elif self.name == "battery_share":
             m, a, _ = cfg_kw["frame_mass_share"]
             cfg_kw["frame_mass_share"] = (m, a, value)
@@ -99,6 +105,9 @@ class Parameter:
         """This quantity's value in ``cfg``."""
         if self.name == "friction_mid":
             return 0.5 * (cfg.friction_range[0] + cfg.friction_range[1])
+        if self.name == "friction_trial_spread":
+            lo, hi = cfg.friction_range
+            return (hi - lo) / (hi + lo)
         if self.name == "battery_share":
             return cfg.frame_mass_share[2]
         if self.name in COM_AXES:
@@ -106,7 +115,11 @@ class Parameter:
         return float(getattr(cfg, self.name))
 
 
-FRICTION_HALF_WIDTH = 0.1     # each trial's floor friction is drawn within friction_mid +- this
+def _friction_range(cfg_kw: dict) -> tuple[float, float]:
+    """The trials' floor-friction range in ``cfg_kw``, else the experiments' default robot's."""
+    return tuple(cfg_kw["friction_range"]) if "friction_range" in cfg_kw else ExperimentConfig().friction_range
+
+
 COM_AXES = {"com_forward_m": 0, "com_right_m": 1}    # the fitted parts of ExperimentConfig.com_offset_m
 PARAMETERS = {p.name: p for p in (
     Parameter("servo_saturation_error_deg", 1.0, 8.0, True, "deg",
@@ -120,7 +133,12 @@ PARAMETERS = {p.name: p for p in (
     Parameter("backlash_deg", 0.0, 2.0, False, "deg",
               "play per hip yaw (the MX gear train's 0.33 deg plus the printed brackets')"),
     Parameter("friction_mid", 0.4, 1.2, False, "",
-              f"the floor's friction under the feet (each trial within +-{FRICTION_HALF_WIDTH:g} of it)"),
+              "the floor's friction under the feet, the middle of the trials' draws (their spread about it "
+              "kept: +-0.1 on the bundled robots)"),
+    Parameter("friction_trial_spread", 0.0, 0.6, False, "",
+              "how far one trial's floor friction strays from the next: each trial draws it uniformly within "
+              "friction_mid x (1 +- this) (the floor swept or not, the rubber tips worn or dusty; the paper "
+              "states neither)"),
     Parameter("friction_patch_sigma", 0.0, 0.6, False, "",
               "the grip's log-normal spread from one 0.1 m floor tile to the next (dust, the floor, the "
               "rubber tips): each footfall meets a grip of its own"),
@@ -244,7 +262,8 @@ def _protocol(icfg: IdentifyConfig) -> dict:
 def candidate_kw(start: Mapping, values: Mapping[str, float]) -> dict:
     """ExperimentConfig keyword arguments of the starting robot with a candidate's values set."""
     kw = dict(start)
-    for name, v in values.items():
+    order = list(PARAMETERS)       # friction_mid before friction_trial_spread, whatever the fit's order
+    for name, v in sorted(values.items(), key=lambda item: order.index(item[0])):
         PARAMETERS[name].apply(kw, float(v))
     return kw
 

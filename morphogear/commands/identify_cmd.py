@@ -183,11 +183,14 @@ def run(args) -> int:
     for key, field in (("joints.hip_yaw_zero_sigma_deg", "hip_yaw_zero_sigma_deg"),
                        ("joints.pitch_knee_zero_sigma_deg", "pitch_knee_zero_sigma_deg"),
                        ("joints.backlash_deg", "backlash_deg"), ("servos.damping_ratio", "servo_damping_ratio"),
-                       ("mass.battery_share", "battery_share"), ("floor.friction_min", "friction_mid"),
-                       ("floor.friction_max", "friction_mid"), ("floor.friction_patch_sigma", "friction_patch_sigma"),
+                       ("mass.battery_share", "battery_share"), ("floor.friction_patch_sigma", "friction_patch_sigma"),
                        ("mocap.position_sigma_m", "mocap_position_sigma_m"),
                        ("placement.yaw_sigma_deg", "placement_yaw_sigma_deg")):
         comments[key] = "fitted" if field in icfg.fit else "not fitted"
+    friction = {"friction_mid", "friction_trial_spread"} & set(icfg.fit)
+    comments["floor.friction_min"] = comments["floor.friction_max"] = (
+        "fitted" if len(friction) == 2 else "middle fitted" if "friction_mid" in friction else
+        "spread fitted" if friction else "not fitted")
     comments["mass.com_offset_m"] = ("fitted" if {"com_forward_m", "com_right_m"} <= set(icfg.fit) else
                                      "forward fitted" if "com_forward_m" in icfg.fit else
                                      "right fitted" if "com_right_m" in icfg.fit else "not fitted")

@@ -13,7 +13,6 @@ from foundation.sim_robot_params import load_sim_robot, sim_robot_toml
 from mav_sim_stub.experiments import PAPER, ExperimentConfig, ExperimentError
 from mav_sim_stub.experiments.config import sim_robot_fields
 from mav_sim_stub.experiments.identify import (
-    FRICTION_HALF_WIDTH,
     MISSING_CM,
     MISSING_DISTANCE_FRACTION,
     PARAMETERS,
@@ -78,7 +77,8 @@ def test_candidates_set_the_config_fields_the_parameters_name():
                        "com_offset_m": (0.0, 0.0)},
                       {"friction_mid": 0.55, "battery_share": 0.2, "servo_saturation_error_deg": 2.5,
                        "com_right_m": 0.025})
-    assert kw["friction_range"] == pytest.approx((0.55 - FRICTION_HALF_WIDTH, 0.55 + FRICTION_HALF_WIDTH))
+    half = 0.5 * (start.friction_range[1] - start.friction_range[0])
+    assert kw["friction_range"] == pytest.approx((0.55 - half, 0.55 + half))
     assert kw["frame_mass_share"] == (0.25, 0.07, 0.2)
     cfg = ExperimentConfig(**kw)
     assert cfg.servo_saturation_error_deg == 2.5
@@ -92,6 +92,29 @@ def test_candidates_set_the_config_fields_the_parameters_name():
     assert turned.placement_yaw_sigma_deg == 1.5 and PARAMETERS["placement_yaw_sigma_deg"].read(turned) == 1.5
     for p in PARAMETERS.values():
         assert p.low < p.high and p.why
+
+
+def test_the_trials_friction_spread_is_fitted_about_the_middle_in_either_order():
+    start = {"friction_range": (1.0, 1.3)}
+    # the middle alone keeps the start's spread in friction units
+    assert candidate_kw(start, {"friction_mid": 0.6})["friction_range"] == pytest.approx((0.45, 0.75))
+    # the spread alone keeps the start's middle
+    assert candidate_kw(start, {"friction_trial_spread": 0.4})["friction_range"] == pytest.approx((0.69, 1.61))
+    # both: the middle and the spread are the candidate's, whichever the fit names first
+    a = candidate_kw(start, {"friction_trial_spread": 0.5, "friction_mid": 0.8})["friction_range"]
+    b = candidate_kw(start, {"friction_mid": 0.8, "friction_trial_spread": 0.5})["friction_range"]
+    assert a == b == pytest.approx((0.4, 1.2))
+    cfg = ExperimentConfig(**candidate_kw(start, {"friction_mid": 0.8, "friction_trial_spread": 0.5}))
+    assert PARAMETERS["friction_trial_spread"].read(cfg) == pytest.approx(0.5)
+    assert PARAMETERS["friction_mid"].read(cfg) == pytest.approx(0.8)
+    # with no range given, the default robot's middle
+    default = ExperimentConfig().friction_range
+    assert ExperimentConfig(**candidate_kw({}, {"friction_trial_spread": 0.3})).friction_range == pytest.approx(
+        (0.5 * sum(default) * 0.7, 0.5 * sum(default) * 1.3))
+    # the widest spread at the lowest middle still draws a positive friction
+    lo, _ = candidate_kw(start, {"friction_mid": PARAMETERS["friction_mid"].low,
+                                 "friction_trial_spread": PARAMETERS["friction_trial_spread"].high})["friction_range"]
+    assert lo > 0
 
 
 @pytest.mark.parametrize("kw, words", [
