@@ -175,6 +175,7 @@ class IdentifyConfig:
     fit_tables: tuple[str, ...] = DEFAULT_FIT_TABLES      # the paper's tables fitted (numerals); the rest held out
     distance_weight: float = 0.0  # the weight of the distance walked in the score (distance_score); 0: errors only
     walk_axis: str = "between-legs"   # which way each gait walks (config.WALK_AXES)
+    recheck: int = 0              # the K best at the fit's rate walked again at the prediction's; the best there wins
 
     def __post_init__(self):
         bad_t = [t for t in self.fit_tables if t not in TABLES]
@@ -197,6 +198,11 @@ class IdentifyConfig:
                 and self.distance_weight >= 0):
             raise ExperimentError(f"distance_weight must be a finite number >= 0, got {self.distance_weight!r}")
         check_walk_axis(self.walk_axis)
+        if not (isinstance(self.recheck, int) and 0 <= self.recheck <= self.candidates):
+            raise ExperimentError(f"recheck must be a whole number in [0, candidates], got {self.recheck!r}")
+        if self.recheck and self.fit_physics_hz == self.predict_physics_hz:
+            raise ExperimentError("recheck walks the best candidates again at the prediction's physics rate; "
+                                  "the fit already runs at it")
         for name in ("fit_seeds", "predict_seeds"):
             v = getattr(self, name)
             if not v or len(set(v)) != len(v):
@@ -414,6 +420,27 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
             + " cm; walked " + ", ".join(f"{x:.2f}" for v in cands[-1]["walked_fraction"].values() for x in v)
             + f" of the distance ({rep.ran} run, {rep.skipped} on file)")
     best = min(cands, key=lambda c: c["score"])
+    pred_dir = out / "predict"
+    recheck = None
+    if icfg.recheck:
+        # the fit's rate ranks near candidates differently from the prediction's: walk the K best
+        # again on the fit tables and seeds at the prediction's rate, and keep the best there
+        recheck = []
+        for c in sorted(cands, key=lambda c: c["score"])[:icfg.recheck]:
+            figs_hi, rep_hi = evaluate(candidate_kw(start_kw, c["values"]), fit_tables, icfg.fit_seeds, icfg.trials,
+                                       icfg.predict_physics_hz, pred_dir, pool, log=lambda s: None,
+                                       progress=progress, desc=f"recheck candidate {c['index']}")
+            count(rep_hi)
+            if rep_hi.failed:
+                raise RuntimeError(f"recheck of candidate {c['index']}: {len(rep_hi.failed)} trials raised, e.g. "
+                                   f"{rep_hi.failed[0].error}")
+            s_hi = score(figs_hi, fit_tables, icfg.fit_seeds, icfg.distance_weight)[0]
+            recheck.append({"index": c["index"], "score": c["score"], "score_predict_rate": s_hi})
+            log(f"recheck at {_hz(icfg.predict_physics_hz)}: candidate {c['index']} scores {s_hi:.3f} "
+                f"({c['score']:.3f} at {icfg.fit_physics_hz:g} Hz)")
+        chosen = min(recheck, key=lambda r: r["score_predict_rate"])["index"]
+        best = next(c for c in cands if c["index"] == chosen)
+        log(f"recheck: candidate {chosen} is the best of the {len(recheck)} at {_hz(icfg.predict_physics_hz)}")
     # the spread of the fitted values: the candidates whose score is within one standard error
     # (over the fit's tables and seeds) of the best's
     se = float(np.std(list(best["score_parts"].values()), ddof=1) / math.sqrt(len(best["score_parts"])))
@@ -425,7 +452,6 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
             f"{n} {best['values'][n]:.4g} [{spread[n]['min']:.4g}, {spread[n]['max']:.4g}]" for n in icfg.fit))
 
     # the rate check and the prediction, at the held-out rate, on the prediction seeds
-    pred_dir = out / "predict"
     rate_check = None
     if icfg.fit_physics_hz != icfg.predict_physics_hz:
         figs_hi, rep_hi = evaluate(fitted_kw, fit_tables, icfg.fit_seeds, icfg.trials, icfg.predict_physics_hz,
@@ -467,7 +493,7 @@ def run_identify(icfg: IdentifyConfig, out_dir, pool, *, start: SimRobotParams, 
            "candidates": cands, "best": best, "standard_error": se, "near_best": [c["index"] for c in near],
            "spread": spread, "fitted": {f: _jsonable(getattr(fitted, f)) for f in sim_robot_fields(start)},
            "sim_robot_label": fitted.sim_robot_label(),
-           "rate_check": rate_check, "prediction": pred,
+           "rate_check": rate_check, "recheck": recheck, "prediction": pred,
            "target_met": all(p["within_target"] for p in pred.values() if p["held_out"]),
            "wall_s": time.perf_counter() - t_all, "trials_run": counts["ran"], "trials_on_file": counts["on_file"],
            "pool": pool.description}
@@ -551,6 +577,14 @@ def identify_markdown(res: dict, command: str) -> str:
                                           for k in ("/".join(t) for t in fit_tables))
                      + " | " + "; ".join(", ".join(f"{x:.2f}" for x in v) for v in cd.get("walked_fraction", {}).values())
                      + " |")
+    if res.get("recheck"):
+        lines += ["", "## The recheck at the prediction's rate", "",
+                  f"The {len(res['recheck'])} best candidates at the fit's {c['fit_physics_hz']:g} Hz walked the fit "
+                  f"tables again on the fit seeds at {_hz(c['predict_physics_hz'])} (`--recheck`); the best there is the "
+                  f"fitted robot: candidate {best['index']}.", "",
+                  f"| candidate | score at {c['fit_physics_hz']:g} Hz | at the prediction's rate |", "|---|---|---|"]
+        for r in res["recheck"]:
+            lines.append(f"| {r['index']} | {r['score']:.3f} | {r['score_predict_rate']:.3f} |")
     rc = res.get("rate_check")
     if rc:
         lines += ["", "## The physics rate", "",

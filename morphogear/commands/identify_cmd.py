@@ -62,6 +62,10 @@ def register(sub) -> None:
                         "distance walked over the distance commanded (the paper's walks covered their metre; "
                         "a robot that slips short of it is unlike the paper's); 0: the errors only")
     p.add_argument("--candidates", type=int, default=12, help="candidates the optimiser tries")
+    p.add_argument("--recheck", type=int, default=0, metavar="K",
+                   help="walk the K best candidates again on the fit tables and seeds at the prediction's physics "
+                        "rate and keep the best there (the fit's faster rate ranks near candidates differently); "
+                        "0: the best at the fit's rate")
     p.add_argument("--startup", type=int, default=6, help="random candidates before TPE models the scores")
     p.add_argument("--fit-seeds", type=_ints, default=(0, 1), metavar="LIST",
                    help="the robots each candidate walks (default: 0,1)")
@@ -102,6 +106,8 @@ def command_line(args) -> str:
         parts += ["--distance-weight", f"{args.distance_weight:g}"]
     if args.walk_axis != WALK_AXIS_CHOICES[0]:
         parts += ["--walk-axis", args.walk_axis]
+    if args.recheck:
+        parts += ["--recheck", str(args.recheck)]
     parts += ["--candidates", str(args.candidates),
              "--startup", str(args.startup), "--fit-seeds", ",".join(map(str, args.fit_seeds)),
              "--predict-seeds", ",".join(map(str, args.predict_seeds)), "--trials", str(args.trials),
@@ -141,7 +147,8 @@ def run(args) -> int:
                               distance_m=args.distance, right_angle_steps=args.steps,
                               fit_physics_hz=args.fit_physics_hz, predict_physics_hz=args.predict_physics_hz,
                               sampler_seed=args.sampler_seed, bootstrap=args.bootstrap, fit_tables=args.fit_tables,
-                              distance_weight=args.distance_weight, walk_axis=args.walk_axis)
+                              distance_weight=args.distance_weight, walk_axis=args.walk_axis,
+                              recheck=args.recheck)
     except ExperimentError as exc:
         print(f"morphogear identify: {exc}", file=sys.stderr)
         return 2

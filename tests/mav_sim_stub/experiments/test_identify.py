@@ -130,6 +130,9 @@ def test_the_trials_friction_spread_is_fitted_about_the_middle_in_either_order()
     ({"distance_weight": -1.0}, "distance_weight"),
     ({"walk_axis": "sideways"}, "walk_axis"),
     ({"distance_weight": float("nan")}, "distance_weight"),
+    ({"recheck": -1}, "recheck"),
+    ({"candidates": 2, "startup": 1, "recheck": 3}, "recheck"),
+    ({"recheck": 2, "fit_physics_hz": None}, "already runs at it"),
 ])
 def test_bad_identify_settings_are_refused(kw, words):
     with pytest.raises(ExperimentError, match=words):
@@ -155,7 +158,7 @@ def small_fit(tmp_path_factory):
     argv = ["identify", "--out", str(out), "--candidates", "2", "--startup", "1", "--trials", "1",
             "--distance", "0.42", "--steps", "1", "--fit-seeds", "0", "--predict-seeds", "0,1",
             "--fit", "servo_saturation_error_deg,friction_mid", "--fit-tables", "i,IV", "--bootstrap", "20",
-            "--distance-weight", "0.5", "--walk-axis", "paper", "--workers", "2", "--no-progress"]
+            "--distance-weight", "0.5", "--walk-axis", "paper", "--recheck", "2", "--workers", "2", "--no-progress"]
     args = p.parse_args(argv)
     assert args.func(args) == 0
     return out, p, argv
@@ -169,7 +172,13 @@ def test_a_small_fit_runs_the_whole_way(small_fit):
     start = load_sim_robot()
     assert res["candidates"][0]["values"]["servo_saturation_error_deg"] == pytest.approx(
         math.degrees(start.servo_saturation_error_rad))
-    assert res["best"]["score"] == min(c["score"] for c in res["candidates"])
+    # --recheck 2: both candidates walked again at the prediction's rate; the best there is the fit's
+    rechecked = {r["index"]: r for r in res["recheck"]}
+    assert set(rechecked) == {1, 2}
+    assert all(r["score"] == res["candidates"][r["index"] - 1]["score"] for r in res["recheck"])
+    chosen = min(res["recheck"], key=lambda r: r["score_predict_rate"])
+    assert res["best"]["index"] == chosen["index"]
+    assert res["rate_check"]["score_predict_rate"] == chosen["score_predict_rate"]     # the same trials
     assert set(res["prediction"]) == {"straight/trot", "straight/canter", "straight/gallop", "right-angle/trot"}
     held = {k for k, v in res["prediction"].items() if v["held_out"]}
     assert held == {"straight/canter", "straight/gallop"}        # --fit-tables i,IV
@@ -190,7 +199,7 @@ def test_a_small_fit_runs_the_whole_way(small_fit):
     sr = load_sim_robot(out / "sim_robot.toml")
     prov = dict(sr.provenance)
     assert prov["command"].startswith("morphogear identify --fit servo_saturation_error_deg,friction_mid "
-                                      "--fit-tables I,IV --distance-weight 0.5 --walk-axis paper ")
+                                      "--fit-tables I,IV --distance-weight 0.5 --walk-axis paper --recheck 2 ")
     assert "Tables I, IV fitted, II, III held out" in prov["source"]
     assert prov["commit"] and prov["date_utc"].endswith("Z") and "identified" in prov["source"]
     best = res["best"]["values"]
@@ -198,6 +207,7 @@ def test_a_small_fit_runs_the_whole_way(small_fit):
     assert 0.5 * (sr.friction_min + sr.friction_max) == pytest.approx(best["friction_mid"], rel=1e-5)
     md = (out / "results.md").read_text()
     assert prov["command"] in md and "Predicted against measured" in md and "held out" in md
+    assert "The recheck at the prediction's rate" in md
     assert "plus 0.5 x the mean squared log of each trial's distance walked" in md
     assert "The trot and the gallop walk along a leg's axis" in md
     assert md.startswith("# The simulated robot identified against the paper's Tables I and IV")
