@@ -47,8 +47,9 @@ id     name             params
                         estimate (the FC says landed)
 61007  SERVO_REBOOT     p1 servo id: reboot that servo (it clears a latched hardware error; its
                         torque comes back on after the boot), refused while a motion runs or
-                        that servo's leg carries weight (its knee's load): in the air, or the
-                        leg handed to manipulation, or a gripper
+                        that servo's leg carries weight: its knee loaded, or the body resting on
+                        the other knees and this leg not the one handed to manipulation
+                        (allowed in the air, for that leg, or for a gripper)
 211    DO_GRIPPER       p1 gripper instance 1..4 (= leg), p2 action 0 release, 1 grab
 =====  ===============  ==================================================================
 

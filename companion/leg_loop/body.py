@@ -344,7 +344,9 @@ class Body:
             elif kind == "reboot":
                 _, token, sid = item
                 try:
-                    self.watch.reboot(token, sid, self.bus)
+                    limb = self.engine.limb_leg
+                    self.watch.reboot(token, sid, self.bus,
+                                      lifted_leg=None if limb is None else self.robot.leg_names[limb])
                 finally:
                     self._requested = None          # its blocking read dropped a pending split read
         except Exception as exc:   # typed gait errors: the command fails with the reason

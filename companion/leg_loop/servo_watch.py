@@ -231,35 +231,55 @@ class ServoWatch:
         if self.rebooting is not None:
             raise BodyError(f"servo {self.rebooting[1]} is rebooting")
 
-    def refuse_loaded_leg(self, servo_id: int, bus) -> None:
+    def refuse_loaded_leg(self, servo_id: int, bus, lifted_leg: str | None = None) -> None:
         """A reboot turns the servo's torque off while it boots: refuse it for a servo whose
-        leg's knee is loaded, read now (a blocking health read), not taken from the
-        round-robin's last reading, which may date from before the legs stood.
+        leg bears the body. Every knee's load is read now (one blocking health read), not taken
+        from the round-robin's last readings, which may date from before the legs stood.
+
+        A leg bears the body when its knee is loaded, or when the body rests on the other legs
+        (any of their knees loaded) and this leg is not the one lifted for manipulation
+        (``lifted_leg``): four feet on the ground share the weight unevenly, and one of them
+        can carry almost none of it at a given moment (its knee reads little) and all of it
+        once a neighbour's torque goes. In the air no knee is loaded.
 
         Raises:
-            BodyError: the knee is loaded (the reason gives its load), or its read failed.
+            BodyError: the leg bears the body (the reason gives the loads), or the read failed.
         """
         leg, joint, knee = self._servo_of[servo_id]
         if joint == "gripper":
             return
         try:
-            (h,) = bus.read_health([knee])
+            healths = bus.read_health(list(self.knee_ids))
         except MorphoGearError as exc:
             raise BodyError(f"servo {servo_id} ({leg}.{joint}): its leg's load could not be read: {exc}") from exc
-        self.latest[knee] = h
-        if abs(h.load_fraction) > self.load_threshold:
+        loads = {}
+        for h in healths:
+            self.latest[h.servo_id] = h
+            loads[h.servo_id] = abs(h.load_fraction)
+        if set(loads) != set(self.knee_ids):
+            raise BodyError(f"servo {servo_id} ({leg}.{joint}): the knees' loads could not all be read "
+                            f"(read {sorted(loads)} of {sorted(self.knee_ids)})")
+        if loads[knee] > self.load_threshold:
             raise BodyError(f"servo {servo_id} ({leg}.{joint}): its leg carries weight (knee load "
-                                f"{abs(h.load_fraction):.2f} > {self.load_threshold:g}); lift it first "
-                                "(in the air, or the leg handed to manipulation)")
+                            f"{loads[knee]:.2f} > {self.load_threshold:g}); lift it first "
+                            "(in the air, or the leg handed to manipulation)")
+        others = {k: v for k, v in loads.items() if k != knee and v > self.load_threshold}
+        if others and leg != lifted_leg:
+            said = ", ".join(f"servo {k} {v:.2f}" for k, v in others.items())
+            raise BodyError(f"servo {servo_id} ({leg}.{joint}): its leg carries weight: it stands under the body "
+                            f"with the others (knee load {loads[knee]:.2f}; loaded knees {said} > "
+                            f"{self.load_threshold:g}); lift it first (in the air, or the leg handed to "
+                            "manipulation)")
 
-    def reboot(self, token: int, servo_id: int, bus) -> None:
-        """Check, then reboot ``servo_id``; :meth:`reboot_tick` finishes it.
+    def reboot(self, token: int, servo_id: int, bus, lifted_leg: str | None = None) -> None:
+        """Check, then reboot ``servo_id``; :meth:`reboot_tick` finishes it. ``lifted_leg``:
+        the leg handed to manipulation, if any (see :meth:`refuse_loaded_leg`).
 
         Raises:
             BodyError: see :meth:`check_reboot` and :meth:`refuse_loaded_leg`.
         """
         self.check_reboot(servo_id)
-        self.refuse_loaded_leg(servo_id, bus)
+        self.refuse_loaded_leg(servo_id, bus, lifted_leg)
         bus.reboot(servo_id)
         self.rebooting = (token, servo_id, self.clock() + REBOOT_BOOT_S)
 

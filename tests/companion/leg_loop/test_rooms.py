@@ -113,7 +113,7 @@ def test_a_hardware_error_is_a_fault_that_only_a_reboot_clears(robot):
 
     class Bus:
         def read_health(self, ids):
-            return [ServoHealth(ids[0], 12.0, 35.0, 0.0, 0)]   # the knee: unloaded (in the air)
+            return [ServoHealth(i, 12.0, 35.0, 0.0, 0) for i in ids]   # the knees: unloaded (in the air)
 
         def reboot(self, s):
             self.rebooted = s
@@ -138,12 +138,50 @@ def test_a_reboot_of_a_loaded_leg_is_refused_with_its_load(robot):
 
     class Bus:
         def read_health(self, ids):
-            return [ServoHealth(ids[0], 12.0, 35.0, -0.3, 0)]
+            return [ServoHealth(i, 12.0, 35.0, -0.3, 0) for i in ids]
 
     with pytest.raises(BodyError, match=r"carries weight \(knee load 0.30 > 0.08\)"):
         w.reboot(1, sid, Bus())
     with pytest.raises(BodyError, match="no servo 99"):
         w.check_reboot(99)
+
+
+def test_a_reboot_of_a_light_leg_the_body_stands_on_is_refused_unless_that_leg_is_lifted(robot):
+    """Four feet share the weight unevenly: a stance leg's knee can read almost no load while
+    the others carry the body; its torque off would hand it the weight it was sharing."""
+    w, _, _ = _watch(robot, load_threshold=0.08)
+    leg = robot.leg_names[1]
+    sid = knee = robot.servo(leg, "knee").id
+
+    class Bus:
+        def __init__(self, loads, drop=None):
+            self.loads, self.drop, self.rebooted = loads, drop, None
+
+        def read_health(self, ids):
+            return [ServoHealth(i, 12.0, 35.0, self.loads(i), 0) for i in ids if i != self.drop]
+
+        def reboot(self, s):
+            self.rebooted = s
+
+    standing = Bus(lambda i: 0.02 if i == knee else 0.25)
+    with pytest.raises(BodyError, match=r"stands under the body with the others \(knee load 0.02; loaded knees"):
+        w.reboot(1, sid, standing)
+    assert standing.rebooted is None
+    lifted = Bus(lambda i: 0.02 if i == knee else 0.25)      # the same loads, the leg handed to manipulation
+    w.reboot(2, sid, lifted, lifted_leg=leg)
+    assert lifted.rebooted == sid
+    w.rebooting = None
+    other = Bus(lambda i: 0.02 if i == knee else 0.25)       # another leg lifted: this one still stands
+    with pytest.raises(BodyError, match="stands under the body"):
+        w.reboot(3, sid, other, lifted_leg=robot.leg_names[0])
+    flying = Bus(lambda i: 0.01)                              # in the air: no knee loaded
+    w.reboot(4, sid, flying)
+    assert flying.rebooted == sid
+    w.rebooting = None
+    partial = Bus(lambda i: 0.01, drop=robot.servo(robot.leg_names[3], "knee").id)
+    with pytest.raises(BodyError, match="could not all be read"):
+        w.reboot(5, sid, partial)
+    assert partial.rebooted is None
 
 
 def test_health_reads_alternate_with_an_active_grippers(robot):
