@@ -96,7 +96,8 @@ def test_servo_stops_answering_mid_gait_safe_stance_refusal_and_recovery(tmp_pat
         report("servo silent mid-gait", servo=sid, detected=t_fault - t0, safe_stance=t_safe - t0,
                body_standing=t_stand - t0, cleared_after_recovery=t_clear - t1)
     tlog = v.tlog_texts()          # after the companion closed it
-    assert any(re.search(rf"servo fault: .*servo {sid}\b.*safe stance", x) for x in tlog)
+    assert any(re.search(rf"servo fault: .*servo {sid}\b.*safe stance", x) for x in tlog), \
+        [x for x in tlog if "servo" in x]        # which fault texts the tlog holds, if not this one
     assert "safe stance reached" in tlog and refused in tlog and "servo fault cleared" in tlog
     assert f"fault injection: servo {sid} stops answering" in v.sim_log()
 

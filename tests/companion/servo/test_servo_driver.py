@@ -407,8 +407,11 @@ def test_a_bounded_collect_gives_up_on_a_silent_servo_within_its_wait_and_the_ne
     """The leg loop's split reads: no fallback, the collect waits at most collect_wait_ms for
     what is missing (the SDK's own timeout is twice the latency timer and more: a blown tick)."""
     emu = emulator_factory(backend=JointStateBackend([s.id for s in robot.servos]))
+    # the leg loop collects a tick (5 ms) after its request; the reads that must succeed here
+    # give the emulator's replies that long and more (a loaded CI machine delays its thread)
     with _bus(robot, emu, latency_timer_ms=8.0, collect_fallback=False, collect_wait_ms=3.0) as bus:
         bus.request_feedback()
+        time.sleep(0.1)
         bus.collect_feedback()
         emu.silence(9)
         bus.request_feedback()
@@ -424,6 +427,7 @@ def test_a_bounded_collect_gives_up_on_a_silent_servo_within_its_wait_and_the_ne
         js = next(j for j in bus.joints if j.servo_id == 9)
         emu.set_present_ticks(9, 1700)
         bus.request_feedback()
+        time.sleep(0.1)
         fb = bus.collect_feedback()                # nothing of the failed read is left on the line
         q = fb.legs_rad[js.leg_index, js.joint_index] if js.joint_index < 3 else fb.grippers_rad[js.leg_index]
         assert q == pytest.approx(js.to_joint_rad(1700))
