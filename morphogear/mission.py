@@ -296,6 +296,17 @@ async def flight_state(telemetry) -> FlightState:
                        float((await telemetry.position()).relative_altitude_m))
 
 
+async def left_ground(telemetry) -> bool:
+    """Whether a takeoff is under way: the landed state says so, or the position is already
+    LEFT_GROUND_M above home. The landed state comes in its own message (EXTENDED_SYS_STATE),
+    which a lossy link can hold back while the position shows the vehicle climbing."""
+    from mavsdk.asyncio.plugins.telemetry import LandedState
+
+    if await telemetry.landed_state() in (LandedState.TAKING_OFF, LandedState.IN_AIR):
+        return True
+    return (await telemetry.position()).relative_altitude_m > LEFT_GROUND_M
+
+
 async def command_until(what: str, call, done, telemetry, *, tries: int = COMMAND_TRIES,
                         confirm_s: float = CONFIRM_S, transient=None, log=print) -> None:
     """Send an idempotent flight command (arm, takeoff, land, a mode, a goto) until the
@@ -344,6 +355,7 @@ async def command_until(what: str, call, done, telemetry, *, tries: int = COMMAN
 
 # ---- picking an object up -------------------------------------------------------------------
 
+LEFT_GROUND_M = 0.5             # a takeoff is under way once the vehicle is this far above home
 PICK_REACH_M = 0.509            # a leg's grasp point: this far out on its mount line (0.36, 0.36 for leg 1)
 PICK_WALK_MAX_M = 1.5           # an object nearer than this: walk to it, else fly beside it
 PICK_PLACE_M = 0.03             # how near the grasp point the object must be before the grasp
@@ -560,7 +572,7 @@ class MissionContext:
         return choice
 
     async def run_step(self, step: Step) -> None:
-        from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
+        from mavsdk.asyncio.plugins.telemetry import FlightMode
 
         a, t = step.args, self.telemetry
         k = step.kind
@@ -583,7 +595,7 @@ class MissionContext:
             await self.action.set_takeoff_altitude(alt)        # kept by MAVSDK for ArduPilot: no message
 
             async def leaving_ground():
-                return await t.landed_state() in (LandedState.TAKING_OFF, LandedState.IN_AIR)
+                return await left_ground(t)
 
             async def take_off():
                 # ArduCopter disarms by itself DISARM_DELAY s after arming on the ground: takeoffs

@@ -332,3 +332,33 @@ def test_a_goto_step_is_checked():
     assert step.args == {"north_m": 3.0, "east_m": 1.0, "up_m": 0.2}
     with pytest.raises(MissionError, match="goto: missing key 'east_m'"):
         check_step(Step("goto", {"north_m": 3.0}))
+
+
+def test_a_takeoff_is_under_way_by_the_landed_state_or_by_the_height_when_that_state_is_late():
+    import asyncio
+
+    from mavsdk.asyncio.plugins.telemetry import LandedState
+
+    from morphogear.mission import LEFT_GROUND_M, left_ground
+
+    class At(_Vehicle):
+        def __init__(self, landed, alt):
+            super().__init__()
+            self.landed, self.alt = landed, alt
+
+        async def landed_state(self):
+            return self.landed
+
+        async def position(self):
+            alt = self.alt
+
+            class P:
+                relative_altitude_m = alt
+            return P()
+
+    assert asyncio.run(left_ground(At(LandedState.TAKING_OFF, 0.0)))
+    assert asyncio.run(left_ground(At(LandedState.IN_AIR, 0.0)))
+    assert not asyncio.run(left_ground(At(LandedState.ON_GROUND, 0.1)))
+    # the landed state held back on a lossy link while the vehicle is 1.5 m up (a CI run's failure)
+    assert asyncio.run(left_ground(At(LandedState.ON_GROUND, 1.5)))
+    assert not asyncio.run(left_ground(At(LandedState.ON_GROUND, LEFT_GROUND_M - 0.01)))
