@@ -296,6 +296,9 @@ async def flight_state(telemetry) -> FlightState:
                        float((await telemetry.position()).relative_altitude_m))
 
 
+LEFT_GROUND_M = 0.5             # a takeoff is under way once the vehicle is this far above home
+
+
 async def left_ground(telemetry) -> bool:
     """Whether a takeoff is under way: the landed state says so, or the position is already
     LEFT_GROUND_M above home. The landed state comes in its own message (EXTENDED_SYS_STATE),
@@ -355,7 +358,6 @@ async def command_until(what: str, call, done, telemetry, *, tries: int = COMMAN
 
 # ---- picking an object up -------------------------------------------------------------------
 
-LEFT_GROUND_M = 0.5             # a takeoff is under way once the vehicle is this far above home
 PICK_REACH_M = 0.509            # a leg's grasp point: this far out on its mount line (0.36, 0.36 for leg 1)
 PICK_WALK_MAX_M = 1.5           # an object nearer than this: walk to it, else fly beside it
 PICK_PLACE_M = 0.03             # how near the grasp point the object must be before the grasp
@@ -594,9 +596,6 @@ class MissionContext:
             alt = a["altitude_m"]
             await self.action.set_takeoff_altitude(alt)        # kept by MAVSDK for ArduPilot: no message
 
-            async def leaving_ground():
-                return await left_ground(t)
-
             async def take_off():
                 # ArduCopter disarms by itself DISARM_DELAY s after arming on the ground: takeoffs
                 # lost on a lossy link can outlast it, so arm again first when that happened
@@ -604,7 +603,7 @@ class MissionContext:
                     self.log("        takeoff: the vehicle is disarmed; arming again", flush=True)
                     await self.until("arm", lambda: arm_from_ground(self.action, t), armed)
                 await self.action.takeoff()
-            await command_until("takeoff", take_off, leaving_ground, t, tries=TAKEOFF_TRIES, transient=disarmed,
+            await command_until("takeoff", take_off, lambda: left_ground(t), t, tries=TAKEOFF_TRIES, transient=disarmed,
                                 log=self.log)
 
             async def at_alt():
