@@ -36,11 +36,11 @@ loop report before it to the first after the disturbance and the walk ended) and
     .venv/bin/python bench/flood.py [--cases a,b,c,d,e] [--distance 1.0] [--flood-hz 20000]
         [--flood-s 30] [--malformed 5000] [--probe-hz 5] [--after-s 10]
         [--loop-slice-us US|kernel] [--rt-priority N] [--servo-rt-priority N] [--sim-nice N]
-        [--servo-io tick|thread] [--spin-us US]
+        [--servo-io tick|thread] [--spin-us US] [--quiet-us US] [--switch-us US]
 
-The leg loop without the I/O thread, the 100 us slice and the sleep to the deadline that it has
-by default (docs/decisions.md, "Keeping time under a busy computer"): ``--servo-io tick
---loop-slice-us kernel --spin-us 500``.
+The leg loop without the I/O thread, the 100 us slice, the sleep to the deadline and the quiet
+window that it has by default (docs/decisions.md, "Keeping time under a busy computer"):
+``--servo-io tick --loop-slice-us kernel --spin-us 500 --quiet-us 0 --switch-us 500``.
 
 Nothing is asserted. The leg loop runs in its own process (the companion's default), so its
 figures show what a flood on the router's process costs it through the shared cores on this
@@ -360,6 +360,10 @@ def run_case(case: str, args, out: Path) -> dict:
         extra += ("--servo-io", args.servo_io)
     if args.spin_us is not None:
         extra += ("--spin-us", f"{args.spin_us:g}")
+    if args.quiet_us is not None:
+        extra += ("--loop-quiet-us", f"{args.quiet_us:g}")
+    if args.switch_us is not None:
+        extra += ("--loop-switch-us", f"{args.switch_us:g}")
     sim_extra = ("--servo-rt-priority", str(args.servo_rt_priority)) if args.servo_rt_priority else ()
     procs, comp_log = start_stack(out, case, gcs_port, scripts_port, extra, sim_extra, args.sim_nice)
     loop = LoopLog(comp_log)
@@ -457,6 +461,13 @@ def main() -> None:
     ap.add_argument("--spin-us", type=float, default=None, metavar="US",
                     help="run the companion with --spin-us US (the leg loop wakes that early and spins to "
                          "each deadline; 0: it sleeps to the deadline; default: the companion's)")
+    ap.add_argument("--quiet-us", type=float, default=None, metavar="US",
+                    help="run the companion with --loop-quiet-us US (the leg loop's other threads keep out "
+                         "of the interpreter that long before each deadline; 0: no window; default: the "
+                         "companion's)")
+    ap.add_argument("--switch-us", type=float, default=None, metavar="US",
+                    help="run the companion with --loop-switch-us US (the leg loop process's interpreter "
+                         "switch interval; default: the companion's)")
     ap.add_argument("--servo-rt-priority", type=int, default=None, metavar="N",
                     help="serve the sim's emulated servos from a SCHED_FIFO thread at priority N, as real "
                          "servos answer from their own chips whatever the computer's load (needs "
@@ -479,6 +490,10 @@ def main() -> None:
         slice_note += f", --servo-io {args.servo_io}"
     if args.spin_us is not None:
         slice_note += f", spin {args.spin_us:g} us"
+    if args.quiet_us is not None:
+        slice_note += f", quiet window {args.quiet_us:g} us"
+    if args.switch_us is not None:
+        slice_note += f", switch interval {args.switch_us:g} us"
     if args.sim_nice is not None:
         slice_note += f", the simulator at nice {args.sim_nice}"
     if args.servo_rt_priority:

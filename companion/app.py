@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.leg_loop.legs import BusSpec, ProcessLegs
+from companion.leg_loop.legs import QUIET_US, SWITCH_US, BusSpec, ProcessLegs
 from companion.program import CompanionParams, CompanionProgram, ProgramConfig
 from companion.router import Router
 from companion.signing import EndpointSigning, load_key
@@ -55,6 +55,8 @@ class CompanionConfig:
     feedback_every: int = 2              # read the legs' positions every N ticks (goals: every tick)
     split_reads: bool = True             # request positions at a tick's end, take them at the next start
     spin_us: float = 0.0                 # the loop wakes this early and spins to each deadline (0: sleep only)
+    quiet_us: float = QUIET_US           # the leg loop's other threads keep out of this much before each deadline
+    switch_us: float = SWITCH_US         # the leg loop process's interpreter switch interval
     body_trim_hz: float = 50.0           # line keeping (LineKeeper) at this rate, 0 = off
     line_keeping: str = "cycles"         # with body_trim_hz: "cycles" (per-cycle corrections),
     #                                      "ticks" (those + the body trim), "trim" (the trim alone)
@@ -85,6 +87,10 @@ class CompanionApp:
     def __init__(self, config: CompanionConfig):
         if not 0.0 <= config.spin_us <= 2000.0:
             raise ValueError(f"spin_us must be in 0..2000 (of a 5000 us tick), got {config.spin_us!r}")
+        if not 0.0 <= config.quiet_us <= 4000.0:
+            raise ValueError(f"quiet_us must be in 0..4000 (of a 5000 us tick), got {config.quiet_us!r}")
+        if not 50.0 <= config.switch_us <= 5000.0:
+            raise ValueError(f"switch_us must be in 50..5000, got {config.switch_us!r}")
         if config.leg_loop not in ("process", "thread"):
             raise ValueError(f"leg_loop must be 'process' or 'thread', got {config.leg_loop!r}")
         self.config = config
@@ -149,7 +155,7 @@ class CompanionApp:
             if refused is not None:
                 log.warning("the leg loop runs with the kernel's time slice: %s", refused)
                 slice_us, slice_note = None, f"; the kernel's time slice for the leg loop: {refused}"
-        self.legs = ProcessLegs(program.body_spec(self.params, csv_path, c.spin_us),
+        self.legs = ProcessLegs(program.body_spec(self.params, csv_path, c.spin_us, c.quiet_us, c.switch_us),
                                 BusSpec(c.servos, c.servo_latency_ms, c.torque_on_exit, io_thread=c.servo_io == "thread"),
                                 rt_priority=c.rt_priority, cpu=c.leg_loop_cpu, slice_us=slice_us,
                                 thread=c.leg_loop == "thread")

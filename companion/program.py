@@ -32,7 +32,7 @@ from pathlib import Path
 from companion.component import CompanionComponent
 from companion.ground_nav import GroundNav
 from companion.leg_loop.body import STARTUP_GUARD_FOOT_M
-from companion.leg_loop.legs import BodySpec
+from companion.leg_loop.legs import QUIET_US, SWITCH_US, BodySpec
 from companion.line_keeping import LineKeeper
 from companion.onboard_calibration import OnboardCalibration
 from companion.rotor_assist import RotorAssistController
@@ -110,12 +110,13 @@ class ProgramConfig:
     calibration_path: Path | None = None    # where CALIBRATE writes (default: params folder's calibration.toml)
     calibration_source: str = "robot"       # the written file's ``source``
 
-    def body_spec(self, params: CompanionParams, log_path: Path | None = None, spin_us: float = 500.0) -> BodySpec:
+    def body_spec(self, params: CompanionParams, log_path: Path | None = None, spin_us: float = 500.0,
+                  quiet_us: float = QUIET_US, switch_us: float = SWITCH_US) -> BodySpec:
         """What the leg loop needs to build the body with these options."""
         return BodySpec(robot=params.robot, gait=params.gait, fault_after_ticks=self.servo_fault_ticks,
                         feedback_every=self.feedback_every, split_reads=self.split_reads,
                         min_assist_fraction=params.assist.straight_canter_min_weight_fraction,
-                        spin_us=spin_us, log_path=log_path, grasp=params.grasp, landing=params.landing)
+                        spin_us=spin_us, quiet_us=quiet_us, switch_us=switch_us, log_path=log_path, grasp=params.grasp, landing=params.landing)
 
     def check(self, control_rate_hz: float) -> None:
         """Raises ValueError for an option out of its range."""

@@ -195,10 +195,12 @@ class LoopHost:
             self._stop.set()
 
     def _sender(self) -> None:
+        quiet = self.body.loop.quiet
         while not self._stop.is_set():
             msg = self._outq.get()
             if msg is None:
                 return
+            quiet.wait_out()
             try:
                 self.channel.send(msg)
             except ChannelClosed:
@@ -284,8 +286,13 @@ class LoopHost:
 
     def start(self, rt_priority: int | None = None) -> LoopHost:
         """Real time: the body's fixed-rate loop in its thread, the channel read in another and
-        written in a third (so a tick never waits for a message to be pickled and sent)."""
+        written in a third (so a tick never waits for a message to be pickled and sent). Those
+        two threads and the servo bus's I/O thread keep out of the loop's quiet window
+        (:class:`.rate_loop.QuietWindow`)."""
         self._outq = queue.SimpleQueue()
+        set_pause = getattr(self.body.bus, "set_pause", None)
+        if set_pause is not None:
+            set_pause(self.body.loop.quiet.wait_out)
         for target, name in ((self._read, "leg-loop-rx"), (self._sender, "leg-loop-tx")):
             t = rt.start_thread(target, name, None, name)
             self._threads.append(t)
@@ -297,6 +304,7 @@ class LoopHost:
         return self
 
     def _read(self) -> None:
+        quiet = self.body.loop.quiet
         while not self._stop.is_set():
             try:
                 msg = self.channel.receive(0.1)
@@ -304,6 +312,7 @@ class LoopHost:
                 self._stop.set()
                 return
             if msg is not None:
+                quiet.wait_out()
                 self.handle(msg)
 
     def wait(self, timeout_s: float | None = None) -> bool:

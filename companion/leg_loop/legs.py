@@ -42,6 +42,10 @@ START_TIMEOUT_S = 60.0          # opening the bus (ping, model checks, limits, t
 STOP_TIMEOUT_S = 3.0
 
 
+SWITCH_US = 100.0   # the leg loop process's interpreter switch interval (Python's: 5,000 us)
+QUIET_US = 1500.0    # the other threads of the leg loop's process keep out of this much of each sleep
+
+
 @dataclass(frozen=True)
 class BodySpec:
     """What the body needs besides its bus: the params and the loop's options."""
@@ -53,6 +57,8 @@ class BodySpec:
     split_reads: bool = True
     min_assist_fraction: float | None = None
     spin_us: float = 500.0
+    quiet_us: float = QUIET_US      # the leg loop's quiet window before each deadline (rate_loop.QuietWindow)
+    switch_us: float = SWITCH_US    # the leg loop process's interpreter switch interval
     log_path: Path | None = None
     grasp: GraspParams | None = None        # None: the bundled grasp.toml
     landing: LandingParams | None = None    # None: the bundled landing.toml
@@ -62,6 +68,7 @@ class BodySpec:
                  feedback_every=self.feedback_every, split_reads=self.split_reads, clock=clock, sleep=sleep,
                  min_assist_fraction=self.min_assist_fraction, grasp=self.grasp, landing=self.landing)
         b.spin_s = self.spin_us * 1e-6
+        b.loop.quiet.quiet_s = self.quiet_us * 1e-6
         return b
 
 
@@ -132,9 +139,10 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
     from companion.servo.worker import BusWorker
 
     logging.basicConfig(level=logging.WARNING, format="leg loop: %(levelname)s %(message)s", stream=sys.stderr)
-    # alone in its interpreter but for its reader and sender threads: a short switch interval
-    # lets a servo reply through at once
-    sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
+    # alone in its interpreter but for its reader, sender and servo I/O threads: a tick that wakes
+    # while one of them runs Python code waits for the interpreter lock up to the switch interval
+    # (docs/decisions.md, "Keeping time under a busy computer")
+    sys.setswitchinterval(body_spec.switch_us * 1e-6)
     if multiprocessing.parent_process() is not None:
         rt.name_os_thread("leg-loop")
         _own_session()

@@ -8,6 +8,14 @@ misses; a tick that falls more than a period behind skips ahead instead of burst
 the interpreter lock fall inside the margin. With a real-time priority its thread runs under
 Linux SCHED_FIFO (:mod:`foundation.rt`).
 
+:class:`QuietWindow` keeps the threads that share the loop's interpreter (the servo bus's I/O
+thread, the channel's reader and sender) out of the last ``quiet_s`` before each deadline: a
+thread that wakes then waits until the tick has started before it runs Python code. A tick
+that wakes while another thread holds the interpreter lock waits for that thread, and on a
+busy computer that thread may itself be waiting for a core, behind a busy process, for up to a
+scheduler tick (4 ms at the kernel's 250 Hz): the window makes it likely that nobody holds the
+lock when the deadline comes.
+
 A tick that raises is a bug, not a reason to stop the legs' loop: it is logged and reported
 (``on_error``), the loop goes on.
 """
@@ -15,6 +23,7 @@ A tick that raises is a bug, not a reason to stop the legs' loop: it is logged a
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -58,6 +67,47 @@ def _keep(samples: list[float], value: float) -> None:
         del samples[:KEEP_SAMPLES // 2]
 
 
+class QuietWindow:
+    """The last ``quiet_s`` before each of the loop's deadlines, kept free of other threads'
+    Python work (module doc). The loop calls :meth:`arm` with its next deadline after a tick and
+    :meth:`opened` when a tick starts; the other threads call :meth:`wait_out` where they wake.
+
+    Args:
+        quiet_s: the window (0: none; at most a period).
+        clock: the loop's clock.
+    """
+
+    def __init__(self, quiet_s: float = 0.0, clock: Callable[[], float] | None = None):
+        import time
+        self.quiet_s = float(quiet_s)
+        self.clock = clock or time.monotonic
+        self._start_by = math.inf   # the window's end: the next deadline (inf: no tick to wait for)
+        self._started = threading.Event()
+        self._started.set()
+        self.waits = 0              # times a thread waited for a tick to start
+
+    def arm(self, deadline: float) -> None:
+        """The loop's next tick is due at ``deadline`` (the loop's thread, after a tick)."""
+        self._started.clear()
+        self._start_by = deadline
+
+    def opened(self) -> None:
+        """A tick has started: whoever waits goes on (the loop's thread)."""
+        self._start_by = math.inf
+        self._started.set()
+
+    def wait_out(self) -> None:
+        """If the next tick is due within the window, wait until it starts, and at most the
+        window and a millisecond past its deadline (a stalled loop does not stall the caller)."""
+        if self.quiet_s <= 0.0:
+            return
+        left = self._start_by - self.clock()
+        if left > self.quiet_s or left < -self.quiet_s or self._started.is_set():
+            return                  # not in the window, or the tick is far behind: no wait
+        self.waits += 1
+        self._started.wait(max(0.0, left) + 0.001)
+
+
 class FixedRateLoop:
     """Run ``tick`` every ``period_s`` (see the module doc).
 
@@ -76,14 +126,23 @@ class FixedRateLoop:
         self.tick, self.period_s, self.stats = tick, period_s, stats
         self.clock, self.sleep, self.on_error, self.name = clock, sleep, on_error, name
         self.spin_s = 0.0           # wake this early and spin to the deadline (0: just sleep)
+        self.quiet = QuietWindow(0.0, clock)    # other threads keep out of the last part of each sleep
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
 
     def run(self) -> None:
         """Tick until :meth:`stop`, one absolute deadline per tick (this thread)."""
+        quiet = self.quiet
+        try:
+            self._ticks(quiet)
+        finally:
+            quiet.opened()
+
+    def _ticks(self, quiet: QuietWindow) -> None:
         deadline = self.clock()
         while not self._stop.is_set():
             start = self.clock()
+            quiet.opened()
             _keep(self.stats.lateness_s, start - deadline)
             try:
                 self.tick()
@@ -98,6 +157,7 @@ class FixedRateLoop:
                 if now - deadline > self.period_s:       # far behind: skip, don't burst
                     deadline = now
                 continue
+            quiet.arm(deadline)
             if self.spin_s > 0.0 and deadline - now > self.spin_s:
                 self.sleep(deadline - now - self.spin_s)
                 while self.clock() < deadline:
@@ -121,6 +181,7 @@ class FixedRateLoop:
 
     def stop(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
+        self.quiet.opened()
         if self._thread is not None:
             self._thread.join(timeout_s)
             self._thread = None

@@ -173,8 +173,16 @@ class DynamixelBus:
         self._write_acks = True
         self._pending = None        # (kind, size, ids, request time, finish, fallback) of a split read
         self.collect_fallback = collect_fallback
+        self._pause: Callable[[], None] | None = None
 
     # ------------------------------------------------------------------ helpers
+
+    def set_pause(self, pause: Callable[[], None] | None) -> None:
+        """Call ``pause()`` each time reply bytes come in, before they are read and parsed (the
+        leg loop's quiet window, :class:`companion.leg_loop.rate_loop.QuietWindow`); None: never."""
+        self._pause = pause
+        if self._port is not None:
+            self._port.pause = pause
 
     def _addr(self, name: str) -> tuple[int, int]:
         """(address, size) of an item, the same for every servo of the map (checked)."""
@@ -342,6 +350,7 @@ class DynamixelBus:
         if self._port is not None:
             raise ServoPortError("bus already open")
         self._port = open_port(self.port_path, self.baud, self.latency_timer_ms)
+        self._port.pause = self._pause
         try:
             self._configure()
         except BaseException:

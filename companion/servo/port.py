@@ -5,12 +5,15 @@ The SDK's ``PortHandler`` reads with a zero timeout and spins until its packet t
 starves other threads. :class:`WaitingPortHandler` keeps the SDK's logic and timeout formula
 but blocks in ``select`` until the bytes the SDK asked for have arrived or the packet
 timeout ends. The SDK's timeout adds twice the USB adapter's latency timer (16 ms by default); it is a
-parameter here (set 1 ms on a pty or an adapter whose latency timer was lowered).
+parameter here (set 1 ms on a pty or an adapter whose latency timer was lowered). ``pause``, if
+set, is called each time bytes come in, before the thread reads and parses them (the leg loop's
+quiet window: :class:`companion.leg_loop.rate_loop.QuietWindow`).
 """
 
 from __future__ import annotations
 
 import select
+from collections.abc import Callable
 
 import serial
 from dynamixel_sdk import PortHandler
@@ -33,6 +36,7 @@ class WaitingPortHandler(PortHandler):
             raise ValueError(f"latency_timer_ms must be in 0..100, got {latency_timer_ms!r}")
         super().__init__(port_name)
         self.latency_timer_ms = latency_timer_ms
+        self.pause: Callable[[], None] | None = None    # called when bytes come in, before they are read
 
     def setPacketTimeout(self, packet_length):  # noqa: N802 (SDK name)
         self.packet_start_time = self.getCurrentTime()
@@ -49,6 +53,8 @@ class WaitingPortHandler(PortHandler):
                 break
             ready, _, _ = select.select([fd], [], [], min(remaining_ms / 1000.0, MAX_WAIT_S))
             if ready:
+                if self.pause is not None:
+                    self.pause()
                 data += self.ser.read(length - len(data))
         return data
 

@@ -97,6 +97,7 @@ class BusWorker:
         self._lock = threading.Lock()
         self._holding = False
         self._held: list[Callable[[], None]] = []
+        self._pause: Callable[[], None] | None = None
 
     # ---- the thread ------------------------------------------------------------------------
 
@@ -109,11 +110,22 @@ class BusWorker:
         self._thread = rt.start_thread(self._run, "servo-io", rt_priority, "the servo bus's I/O thread")
         return self
 
+    def set_pause(self, pause: Callable[[], None] | None) -> None:
+        """Call ``pause()`` before each transaction and, in the driver, each time reply bytes
+        come in (the leg loop's quiet window: the thread keeps out of the interpreter just before
+        a tick); None: never."""
+        self._pause = pause
+        bus_pause = getattr(self.bus, "set_pause", None)
+        if bus_pause is not None:
+            bus_pause(pause)
+
     def _run(self) -> None:
         while True:
             job = self._jobs.get()
             if job is _STOP:
                 return
+            if self._pause is not None:
+                self._pause()
             try:
                 job()
             except Exception as exc:            # noqa: BLE001 (a job's own errors are caught: a bug)

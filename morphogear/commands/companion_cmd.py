@@ -77,6 +77,16 @@ def register(sub) -> None:
                         "cores are busy, makes the tick start having just used the CPU, so the scheduler "
                         "preempts it sooner (bench/flood.py case d: p99 lateness 1.4-3.9 ms with 500, "
                         "0.7-1.2 ms with 0; docs/companion.md)")
+    p.add_argument("--loop-quiet-us", type=_quiet_us, metavar="US", default=None,
+                   help="the leg loop's other threads (the servo bus's I/O thread, the pipe's reader and "
+                        "sender) keep out of the interpreter for this many microseconds before each 5 ms "
+                        "deadline: one that wakes then waits for the tick to start, so the tick does not wait "
+                        "for the interpreter lock held by a thread that a busy process keeps off the CPU "
+                        "(default 1500; 0: no window; docs/decisions.md)")
+    p.add_argument("--loop-switch-us", type=_switch_us, metavar="US", default=None,
+                   help="Python's switch interval in the leg loop's process: how long a waking tick may wait "
+                        "for the interpreter lock while another of its threads runs Python code (default 100, "
+                        "50..5000; Python's own is 5000; docs/decisions.md)")
     p.add_argument("--rt-priority", type=int, metavar="N", default=None,
                    help="run the 200 Hz leg loop under Linux SCHED_FIFO at priority N (1-99), so no other "
                         "process delays a tick; needs CAP_SYS_NICE (root, setcap or an rtprio limit). "
@@ -165,6 +175,26 @@ def _spin_us(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not 0.0 <= v <= 2000.0:
         raise argparse.ArgumentTypeError(f"{v:g} us is outside 0..2000 (the tick is 5000 us)")
+    return v
+
+
+def _quiet_us(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v <= 4000.0:
+        raise argparse.ArgumentTypeError(f"{v:g} us is outside 0..4000 (the tick is 5000 us)")
+    return v
+
+
+def _switch_us(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 50.0 <= v <= 5000.0:
+        raise argparse.ArgumentTypeError(f"{v:g} us is outside 50..5000")
     return v
 
 
@@ -274,6 +304,8 @@ def run(args) -> int:
                           scripts_allow_remote=args.scripts_allow_remote,
                           rt_priority=args.rt_priority, feedback_every=args.feedback_every,
                           split_reads=not args.blocking_reads, spin_us=args.spin_us,
+                          **({} if args.loop_quiet_us is None else {"quiet_us": args.loop_quiet_us}),
+                          **({} if args.loop_switch_us is None else {"switch_us": args.loop_switch_us}),
                           body_trim_hz=args.body_trim_hz, line_keeping=args.line_keeping,
                           leg_loop=args.leg_loop, leg_loop_cpu=args.leg_loop_cpu,
                           leg_loop_slice_us=_slice_of(args.loop_slice_us),

@@ -291,3 +291,81 @@ def test_the_landing_judges_foot_loads_by_the_robots_own_servo_models(robot, gai
     expected = tuple(robot.servo_models[robot.servo(leg, j).model].stall_torque_nm
                      for j in ("hip_yaw", "hip_pitch", "knee"))
     assert body.landing.joint_stall_nm == expected
+
+
+def test_the_quiet_window_holds_a_thread_until_the_tick_starts_and_only_inside_the_window():
+    import threading
+    import time
+
+    from companion.leg_loop.rate_loop import QuietWindow
+
+    t = [10.0]
+    q = QuietWindow(0.0015, clock=lambda: t[0])
+    q.arm(10.005)                                   # the next tick is due in 5 ms
+    q.wait_out()                                    # outside the window: no wait
+    assert q.waits == 0
+    t[0] = 10.004                                   # 1 ms before the deadline: inside it
+    released = []
+
+    def helper():
+        q.wait_out()
+        released.append(time.monotonic())
+
+    th = threading.Thread(target=helper)
+    th.start()
+    time.sleep(0.0005)
+    assert not released                             # still held: the tick has not started
+    opened_at = time.monotonic()
+    q.opened()
+    th.join(1.0)
+    assert released and released[0] >= opened_at and q.waits == 1
+    q.wait_out()                                    # the tick has started: no wait
+    assert q.waits == 1
+    q.arm(10.005)
+    t[0] = 10.0075                                  # the tick is 2.5 ms late, beyond the window
+    q.wait_out()
+    assert q.waits == 1
+    q.quiet_s = 0.0                                 # no window
+    t[0] = 10.0045
+    q.wait_out()
+    assert q.waits == 1
+
+
+def test_the_quiet_window_wait_is_bounded_when_the_loop_stalls():
+    import time
+
+    from companion.leg_loop.rate_loop import QuietWindow
+
+    q = QuietWindow(0.002)
+    q.arm(time.monotonic() + 0.001)                 # due in 1 ms, and no tick ever starts
+    t0 = time.monotonic()
+    q.wait_out()
+    waited = time.monotonic() - t0
+    assert q.waits == 1 and 0.0015 < waited < 0.5   # the deadline and a millisecond, not forever
+
+
+def test_the_loop_arms_the_quiet_window_before_each_sleep_and_opens_it_at_each_tick():
+    t = [0.0]
+    seen = []
+    stats = LoopStats()
+    loop = FixedRateLoop(None, 0.005, stats, clock=lambda: t[0], sleep=lambda s: t.__setitem__(0, t[0] + s),
+                         on_error=lambda text: None)
+    loop.quiet.quiet_s = 0.001
+
+    def tick():
+        seen.append((loop.quiet._start_by, loop.quiet._started.is_set()))
+        t[0] += 0.001
+        if len(seen) == 2:
+            t[0] += 0.01                            # the second tick overruns: the next starts at once
+        if len(seen) == 4:
+            loop._stop.set()
+
+    loop.tick = tick
+    armed = []
+    real_arm = loop.quiet.arm
+    loop.quiet.arm = lambda d: (armed.append(d), real_arm(d))
+    loop.run()
+    assert all(s == (float("inf"), True) for s in seen)     # open while a tick runs
+    # none after the overrun (no sleep there): its next tick ran at once
+    assert armed == [pytest.approx(0.005), pytest.approx(0.021), pytest.approx(0.026)]
+    assert loop.quiet._started.is_set()             # and open once the loop has stopped

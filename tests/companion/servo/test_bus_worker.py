@@ -261,3 +261,22 @@ def test_a_blocking_call_drops_a_pending_read_unsent_and_a_write_that_raises_any
         assert [c for _, c in fake.calls][-1] == "reboot 4"
     finally:
         w.close()
+
+
+def test_the_pause_runs_before_each_transaction_on_the_io_thread_and_reaches_the_driver():
+    fake = FakeBus()
+    handed = []
+    fake.set_pause = handed.append
+    paused = []
+    w = BusWorker(fake, collect_wait_s=0.05).start()
+    try:
+        pause = lambda: paused.append(threading.current_thread().name)  # noqa: E731
+        w.set_pause(pause)
+        assert handed == [pause]                    # the driver calls it when reply bytes come in
+        w.write_goals(goals(0.1), np.zeros(4))
+        w.request_feedback()
+        assert w.collect_feedback() == "feedback 1"
+        w.reboot(12)
+        assert paused == ["servo-io"] * 3           # the write, the read, the reboot
+    finally:
+        w.close()

@@ -433,3 +433,19 @@ def test_a_bounded_collect_gives_up_on_a_silent_servo_within_its_wait_and_the_ne
         assert q == pytest.approx(js.to_joint_rad(1700))
     with pytest.raises(ValueError, match="collect_wait_ms"):
         DynamixelBus(robot, "/dev/null", collect_wait_ms=0.0)
+
+
+def test_the_pause_is_called_as_reply_bytes_come_in_before_they_are_read(robot, emulator_factory):
+    backend = JointStateBackend([s.id for s in robot.servos])
+    emu = emulator_factory(2, backend=backend)
+    with _bus(robot, emu) as bus:
+        pauses = []
+        bus.set_pause(lambda: pauses.append(time.monotonic()))
+        emu.set_present_ticks(6, 2048 - 512)
+        fb = bus.read_feedback()
+        assert fb.legs_rad[1, 1] == pytest.approx(math.radians(-45.0))   # the read is unchanged
+        assert pauses                                   # and the pause ran as the bytes came in
+        n = len(pauses)
+        bus.set_pause(None)
+        bus.read_feedback()
+        assert len(pauses) == n
