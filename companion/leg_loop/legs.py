@@ -16,6 +16,7 @@ differ.
 
 from __future__ import annotations
 
+import gc
 import logging
 import multiprocessing
 import os
@@ -187,6 +188,11 @@ def run_host(body_spec: BodySpec, bus_spec: BusSpec, conn, rt_priority: int | No
     try:
         host = LoopHost(body_spec.body(bus), channel, watchdog_s=WATCHDOG_S)
         host.startup()
+        # what start-up built lives as long as the process: out of the collector's way, so that a
+        # full collection (on whichever of the process's threads it falls) walks only what the
+        # running loop allocates
+        gc.collect()
+        gc.freeze()
         host.start(rt_priority=rt_priority)
     except Exception as exc:
         channel.send(M.StartFailed.of(exc))
