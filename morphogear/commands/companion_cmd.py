@@ -168,34 +168,22 @@ def _slice_us(text: str) -> float | str:
         raise argparse.ArgumentTypeError(f"not a number of microseconds or 'kernel': {text!r}") from None
 
 
-def _spin_us(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 <= v <= 2000.0:
-        raise argparse.ArgumentTypeError(f"{v:g} us is outside 0..2000 (the tick is 5000 us)")
-    return v
+def _us_within(lo: float, hi: float, why: str = ""):
+    """An argparse type: microseconds within lo..hi (``why`` said when out of range)."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{v:g} us is outside {lo:g}..{hi:g}{why}")
+        return v
+    return parse
 
 
-def _quiet_us(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 <= v <= 4000.0:
-        raise argparse.ArgumentTypeError(f"{v:g} us is outside 0..4000 (the tick is 5000 us)")
-    return v
-
-
-def _switch_us(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 50.0 <= v <= 5000.0:
-        raise argparse.ArgumentTypeError(f"{v:g} us is outside 50..5000")
-    return v
+_spin_us = _us_within(0.0, 2000.0, " (the tick is 5000 us)")
+_quiet_us = _us_within(0.0, 4000.0, " (the tick is 5000 us)")
+_switch_us = _us_within(50.0, 5000.0)
 
 
 def _slice_of(arg: float | str | None) -> float | None:
