@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -78,10 +79,9 @@ class QuietWindow:
     """
 
     def __init__(self, quiet_s: float = 0.0, clock: Callable[[], float] | None = None):
-        import time
         self.quiet_s = float(quiet_s)
         self.clock = clock or time.monotonic
-        self._start_by = math.inf   # the window's end: the next deadline (inf: no tick to wait for)
+        self._start_by = math.inf   # the window's end: the next deadline (inf: a tick runs, no wait)
         self._started = threading.Event()
         self._started.set()
         self.waits = 0              # times a thread waited for a tick to start
@@ -102,8 +102,8 @@ class QuietWindow:
         if self.quiet_s <= 0.0:
             return
         left = self._start_by - self.clock()
-        if left > self.quiet_s or left < -self.quiet_s or self._started.is_set():
-            return                  # not in the window, or the tick is far behind: no wait
+        if not -self.quiet_s <= left <= self.quiet_s:
+            return                  # not in the window (or a tick runs), or the tick is far behind
         self.waits += 1
         self._started.wait(max(0.0, left) + 0.001)
 
@@ -132,13 +132,13 @@ class FixedRateLoop:
 
     def run(self) -> None:
         """Tick until :meth:`stop`, one absolute deadline per tick (this thread)."""
-        quiet = self.quiet
         try:
-            self._ticks(quiet)
+            self._ticks()
         finally:
-            quiet.opened()
+            self.quiet.opened()
 
-    def _ticks(self, quiet: QuietWindow) -> None:
+    def _ticks(self) -> None:
+        quiet = self.quiet
         deadline = self.clock()
         while not self._stop.is_set():
             start = self.clock()
