@@ -72,19 +72,26 @@ POSE_SOURCES = ("mocap", "estimator", "odometry")
 # WALK_TO (the companion keeps the line and walks on until it is there)
 CLOSED_LOOP_MODES = ("cycles", "ticks", "walk-to")
 # Which way a gait walks in the body frame (ExperimentConfig.walk_axis):
-#   "between-legs": every gait forward, between the legs (direction 0);
-#   "paper": the trot and the gallop along a leg's axis (45 deg, the right front leg's), the
-#            canter between the legs. The paper's trot moves the body by sweeping the support
-#            pair's hip yaws about its fixed feet (eq. 1), which carries the body straight across
-#            the support pair's axis, with "the limbs located in front and behind" raised; the
-#            gallop is that trot with the front and rear limbs cantering; the canter's limbs are
-#            front left, front right and hind.
-WALK_AXES = ("between-legs", "paper")
+#   "paper" (the default): the trot and the gallop along a leg's axis (45 deg, the right front
+#            leg's), the canter between the legs. The paper's trot moves the body by sweeping the
+#            support pair's hip yaws about its fixed feet (eq. 1), which carries the body straight
+#            across the support pair's axis, with "the limbs located in front and behind" raised;
+#            the gallop is that trot with the front and rear limbs cantering; the canter's limbs
+#            are front left, front right and hind;
+#   "between-legs": every gait forward, between the legs (direction 0).
+WALK_AXES = ("paper", "between-legs")
 ALONG_LEG_GAITS = ("trot", "gallop")
 ALONG_LEG_RAD = math.pi / 4
 # what the reports say of a run with walk_axis "paper"
 WALK_AXIS_PAPER_TEXT = ("The trot and the gallop walk along a leg's axis (the robot placed turned 45 deg left), "
                         "the canter between the legs (`--walk-axis paper`).")
+WALK_AXIS_BETWEEN_TEXT = "Every gait walks forward between the legs (`--walk-axis between-legs`)."
+
+
+def walk_axis_text(walk_axis) -> str:
+    """What a report says of its walking direction (a report made before the key existed walked
+    between the legs)."""
+    return WALK_AXIS_PAPER_TEXT if walk_axis == "paper" else WALK_AXIS_BETWEEN_TEXT
 
 LOOP_LABELS = {"cycles": "closed loop (line keeping: per-cycle corrections)",
                "ticks": "closed loop (line keeping: per-cycle corrections + body trim)",
@@ -208,7 +215,7 @@ class ExperimentConfig:
     hip_yaw_servo: str | None = None        # what-if: another MX model on the hip yaws
     closed_loop: bool = False               # the companion keeps the line (its LineKeeper) or WALK_TOs
     closed_loop_mode: str = "cycles"        # one of CLOSED_LOOP_MODES
-    walk_axis: str = "between-legs"         # one of WALK_AXES: which way each gait walks
+    walk_axis: str = "paper"                # one of WALK_AXES: which way each gait walks
     # research overrides of the line keeper's gains ("gain", "integral_gain" of the per-cycle
     # law; BodyTrimController's "k_cross", "k_rate", "k_heading")
     trim_gains: tuple[tuple[str, float], ...] = ()

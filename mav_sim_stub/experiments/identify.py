@@ -51,12 +51,12 @@ from foundation.sim_robot_params import SimRobotParams
 
 from .config import (
     PAPER,
-    WALK_AXIS_PAPER_TEXT,
     ExperimentConfig,
     ExperimentError,
     check_walk_axis,
     experiment_gait_params,
     sim_robot_fields,
+    walk_axis_text,
 )
 from .sweep import RunReport, point_figures, point_for, run_tasks
 
@@ -174,7 +174,7 @@ class IdentifyConfig:
     bootstrap: int = 2000
     fit_tables: tuple[str, ...] = DEFAULT_FIT_TABLES      # the paper's tables fitted (numerals); the rest held out
     distance_weight: float = 0.0  # the weight of the distance walked in the score (distance_score); 0: errors only
-    walk_axis: str = "between-legs"   # which way each gait walks (config.WALK_AXES)
+    walk_axis: str = "paper"          # which way each gait walks (config.WALK_AXES)
     recheck: int = 0              # the K best at the fit's rate walked again at the prediction's; the best there wins
 
     def __post_init__(self):
@@ -551,7 +551,7 @@ def identify_markdown(res: dict, command: str) -> str:
              + (f", plus {c['distance_weight']:g} x the mean squared log of each trial's distance walked over the "
                 "distance commanded" if c.get("distance_weight") else "")
              + ", averaged over tables and seeds (docs/identification.md)."
-             + (" " + WALK_AXIS_PAPER_TEXT if c.get("walk_axis") == "paper" else ""), "",
+             + " " + walk_axis_text(c.get("walk_axis")), "",
              f"Starting robot: {res['start']['source']}. Pool: {res['pool']}. This invocation: {res['wall_s'] / 60:.1f} min, "
              f"{res.get('trials_run', '?')} trials run, {res.get('trials_on_file', '?')} found on file (run by an earlier, "
              "interrupted or identical invocation of the same command).", "",

@@ -17,9 +17,9 @@ from .config import (
     PAPER,
     TARGETS,
     VARIANT_OF,
-    WALK_AXIS_PAPER_TEXT,
     ExperimentConfig,
     reference_path,
+    walk_axis_text,
 )
 from .trial import TrialResult
 
@@ -312,7 +312,7 @@ def results_markdown(results: dict) -> str:
                  "walk-to": ". Closed loop: every leg of the path a WALK_TO (the companion keeps the line and walks on "
                             "until it is there)."}[cfg.get("closed_loop_mode", "cycles")]
                 if cfg.get("closed_loop") else ". Open loop: the gait engine never sees the mocap.")
-             + (" " + WALK_AXIS_PAPER_TEXT if cfg.get("walk_axis") == "paper" else ""), "",
+             + " " + walk_axis_text(cfg.get("walk_axis")), "",
              "Servos: " + ", ".join(f"{j} {m}" for j, m in results.get("servos", {}).items())
              + (" (hip yaw swapped for this what-if run)" if cfg.get("hip_yaw_servo") else " (params_data/robot.toml)") + ".", "",
              f"Robot: {results.get('robot', 'the configuration given')} (docs/identification.md).", "",

@@ -43,16 +43,16 @@ def require_modules(*names: str) -> None:
 
 # ExperimentConfig.walk_axis's readings (mav_sim_stub.experiments.config.WALK_AXES; spelled out
 # here so that building the command line imports no simulator)
-WALK_AXIS_CHOICES = ("between-legs", "paper")
+WALK_AXIS_CHOICES = ("paper", "between-legs")
 
 
 def add_walk_axis_option(parser) -> None:
     """``--walk-axis``: which way each gait walks in an experiment (docs/simulation.md)."""
     parser.add_argument("--walk-axis", choices=WALK_AXIS_CHOICES, default=WALK_AXIS_CHOICES[0],
-                        help="which way each gait walks: between-legs, every gait forward between the legs; "
-                             "paper, the trot and the gallop along a leg's axis (across their support pair, as "
-                             "eq. 1's sweep carries the body; the robot placed turned 45 deg left) and the "
-                             "canter between the legs (default: %(default)s)")
+                        help="which way each gait walks: paper, the trot and the gallop along a leg's axis (across "
+                             "their support pair, as eq. 1's sweep carries the body; the robot placed turned 45 deg "
+                             "left) and the canter between the legs; between-legs, every gait forward between the "
+                             "legs (default: %(default)s)")
 
 
 def add_json_option(parser, what: str) -> None:

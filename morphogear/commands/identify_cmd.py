@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import sys
 
-from morphogear.commands.common import WALK_AXIS_CHOICES, add_params_option, add_walk_axis_option
+from morphogear.commands.common import add_params_option, add_walk_axis_option
 from morphogear.commands.sweep_cmd import add_pool_options
 
 
@@ -104,8 +104,7 @@ def command_line(args) -> str:
         parts += ["--fit-tables", ",".join(args.fit_tables)]
     if args.distance_weight:
         parts += ["--distance-weight", f"{args.distance_weight:g}"]
-    if args.walk_axis != WALK_AXIS_CHOICES[0]:
-        parts += ["--walk-axis", args.walk_axis]
+    parts += ["--walk-axis", args.walk_axis]     # spelled out whatever the default
     if args.recheck:
         parts += ["--recheck", str(args.recheck)]
     parts += ["--candidates", str(args.candidates),

@@ -72,7 +72,9 @@ def test_the_papers_walk_axis_walks_the_trot_along_a_leg_and_the_canter_between_
                            walk_axis="paper")
     assert cfg.walk_direction_rad("trot") == cfg.walk_direction_rad("gallop") == pytest.approx(math.pi / 4)
     assert cfg.walk_direction_rad("canter") == 0.0
-    assert ExperimentConfig().walk_direction_rad("trot") == 0.0
+    # the paper's reading is the default; between the legs every gait walks forward
+    assert ExperimentConfig().walk_direction_rad("trot") == pytest.approx(math.pi / 4)
+    assert ExperimentConfig(walk_axis="between-legs").walk_direction_rad("trot") == 0.0
     reqs = _requests(cfg, "trot", None, 0.21, 0.0, cfg.walk_direction_rad("trot"))
     assert [r.direction_rad for r in reqs] == pytest.approx([math.pi / 4, 3 * math.pi / 4])
     t = run_trial(cfg, "trot", 1)
@@ -91,7 +93,7 @@ def test_the_papers_walk_axis_walks_the_trot_along_a_leg_and_the_canter_between_
 
 def test_each_trial_starts_turned_by_its_draw_of_the_placement_heading_spread():
     # the heading is one normal draw scaled by the spread: the trial's other draws keep their values
-    yaw = {s: run_trial(ExperimentConfig(gaits=("trot",), trials=1, seed=3, distance_m=0.21,
+    yaw = {s: run_trial(ExperimentConfig(gaits=("trot",), trials=1, seed=3, distance_m=0.21, walk_axis="between-legs",
                                          placement_yaw_sigma_deg=s), "trot", 1).start_yaw_deg for s in (0.0, 0.5, 3.0)}
     assert yaw[0.0] == 0.0 and abs(yaw[0.5]) > 0.05
     assert yaw[3.0] == pytest.approx(6.0 * yaw[0.5], rel=1e-6)
