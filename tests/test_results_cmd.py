@@ -79,8 +79,10 @@ def test_identify_and_sweep_parts_copy_the_reports_and_keep_the_trial_files_in_t
     ia = seen["identify"]
     assert (ia.candidates, ia.trials, ia.distance, ia.fit_seeds, ia.workers) == (2, 1, 0.42, (0,), 1)
     assert ia.out == str(Path("runs") / "results-cache" / "identify-quick")
-    assert Path(ia.start).name == "com_sweep_best.toml" and Path(ia.start).is_file()
-    assert "com_right_m" in ia.fit and ia.startup == 1          # the bundled fit's parameters, the smoke run's size
+    assert Path(ia.start).name == "walk_axis_fit_1200.toml" and Path(ia.start).is_file()
+    # the bundled fit's parameters, walking direction and physics rate; the smoke run's size
+    assert "friction_patch_sigma" in ia.fit and ia.walk_axis == "paper" and ia.fit_physics_hz == 1200.0
+    assert ia.startup == 1
     for name in ("results.md", "results.json", "identify.png", "sim_robot.toml"):
         assert (tmp_path / "results" / "identify" / name).read_text() == f"{name} of the fit"
     spec, sweep_out, pool = seen["sweep"]

@@ -27,12 +27,15 @@ PARTS = ("paper", "compare", "assist", "calibration", "speed", "identify", "swee
 CACHE = Path("runs") / "results-cache"
 REPO = Path(__file__).resolve().parents[2]      # a source checkout's root (bench/ is there)
 SWEEP_EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "servo_stiffness.toml"
-# the identification behind the bundled robot: it starts from the best point of the sweep
-# examples/sweeps/com_offset.toml (the earlier, centred fit's robot with the servos' stiffness and
-# its centre of mass's offset swept on Tables I-II), whatever the params folder holds now
-IDENTIFY_START = Path(__file__).resolve().parents[1] / "examples" / "sim_robots" / "com_sweep_best.toml"
-IDENTIFY_ARGS = ("--fit", "servo_saturation_error_deg,hip_yaw_zero_sigma_deg,backlash_deg,com_forward_m,com_right_m",
-                 "--candidates", "24", "--startup", "4")
+# the identification behind the bundled robot: it starts from the 1200 Hz friction-spread fit's
+# robot (docs/results/identify_walk_axis_fit_1200/, copied into the examples so that the run does
+# not depend on what docs/results/ holds) and fits ten values at the prediction's physics rate,
+# the trot and the gallop walking along a leg's axis
+IDENTIFY_START = Path(__file__).resolve().parents[1] / "examples" / "sim_robots" / "walk_axis_fit_1200.toml"
+IDENTIFY_ARGS = ("--fit", "servo_saturation_error_deg,servo_damping_ratio,hip_yaw_zero_sigma_deg,backlash_deg,"
+                          "com_forward_m,com_right_m,friction_mid,placement_yaw_sigma_deg,friction_trial_spread,"
+                          "friction_patch_sigma",
+                 "--walk-axis", "paper", "--candidates", "24", "--startup", "4", "--fit-physics-hz", "1200")
 
 
 def _as_typed(path: Path) -> Path:

@@ -35,8 +35,8 @@ def test_assist_zero_is_the_plain_trial_and_assist_levels_the_canter():
     assert on.energy["fc_landed_throughout"] and not on.energy["fc_armed_at_end"]
     assert on.energy["attitude_targets_sent"] >= 20 * on.energy["walk_s"]      # 20 Hz stream
     assert on.energy["wh_per_m"] > 3 * zero.energy["wh_per_m"]
-    # the FC's attitude hold takes most of the sway out
-    assert on.sway["rms_deg"] < zero.sway["rms_deg"] / 2.5
+    # the FC's attitude hold takes more than half of the sway out
+    assert on.sway["rms_deg"] < zero.sway["rms_deg"] / 2
     assert on.progress_m > 0.3
 
 

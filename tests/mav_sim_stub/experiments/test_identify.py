@@ -78,7 +78,7 @@ def test_candidates_set_the_config_fields_the_parameters_name():
                       {"friction_mid": 0.55, "battery_share": 0.2, "servo_saturation_error_deg": 2.5,
                        "com_right_m": 0.025})
     half = 0.5 * (start.friction_range[1] - start.friction_range[0])
-    assert kw["friction_range"] == pytest.approx((0.55 - half, 0.55 + half))
+    assert kw["friction_range"] == pytest.approx((0.55 - half, 0.55 + half), abs=1e-6)   # written to 6 digits
     assert kw["frame_mass_share"] == (0.25, 0.07, 0.2)
     cfg = ExperimentConfig(**kw)
     assert cfg.servo_saturation_error_deg == 2.5
