@@ -21,7 +21,21 @@ from .config import (
     reference_path,
     walk_axis_text,
 )
-from .trial import TrialResult
+from .trial import SHORT_FRACTION, TrialResult
+
+
+def _short_text(ov: dict) -> str:
+    """' (N short)' when N completed trials walked less than SHORT_FRACTION of the path, else ''."""
+    return f" ({ov['short']} short)" if ov.get("short") else ""
+
+
+def _outcome(t: dict) -> str:
+    """A trial's outcome cell: completed (short: the share of the path it walked), or why not."""
+    if t["status"] != "completed":
+        return f"{t['status']}: {t['reason']}"
+    if t.get("short") and t.get("commanded_m"):
+        return f"completed, short ({100 * t['progress_m'] / t['commanded_m']:.0f} % of the {t['commanded_m']:.2f} m)"
+    return "completed"
 
 
 def _fmt_pe(pe: dict | None) -> str:
@@ -77,7 +91,7 @@ def comparison_markdown(comp: dict) -> str:
                 dist = "-" if ov.get("mean_progress_m") is None else f"{ov['mean_progress_m']:.2f}"
                 more = (f" {_fmt(ov.get('sway_rms_deg'), 2)} | {_fmt(ov.get('wh_per_m'), 3)} |" if assisted else "")
                 lines.append(f"| {row['label']} | {_fmt(ov['rmse_cm'])} | {_fmt(ov['max_error_cm'])} | {dist} | "
-                             f"{ov['completed']}/{n} | {_fmt_pe(pe)} |" + more)
+                             f"{ov['completed']}/{n}{_short_text(ov)} | {_fmt_pe(pe)} |" + more)
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -340,15 +354,18 @@ def results_markdown(results: dict) -> str:
                   "|---|---|---|---|---|---|---|"]
         for t in run["trials"]:
             p = paper["trials"][t["trial"] - 1] if paper and t["trial"] <= len(paper["trials"]) else (None, None)
-            outcome = "completed" if t["status"] == "completed" else f"{t['status']}: {t['reason']}"
+            outcome = _outcome(t)
             lines.append(f"| Trial {t['trial']} | {_fmt(t['rmse_cm'])} | {_fmt(t['max_error_cm'])} | "
                          f"{_fmt(p[0])} | {_fmt(p[1])} | {t['progress_m']:.2f} | {outcome} |")
         ov = run["overall"]
         po = paper["overall"] if paper else (None, None)
         dist = "-" if ov.get("mean_progress_m") is None else f"{ov['mean_progress_m']:.2f} (mean)"
         lines.append(f"| Overall | {_fmt(ov['rmse_cm'])} | {_fmt(ov['max_error_cm'])} | {_fmt(po[0])} | {_fmt(po[1])} | "
-                     f"{dist} | {ov['completed']}/{len(run['trials'])} completed, {ov['fell']} fell |")
+                     f"{dist} | {ov['completed']}/{len(run['trials'])} completed{_short_text(ov)}, {ov['fell']} fell |")
         lines.append("")
+        if ov.get("short"):
+            lines.append(f"Short: a completed trial that walked less than {100 * SHORT_FRACTION:.0f} % of the distance "
+                         "commanded; its errors are over the shorter walk.")
         if ov.get("mean_progress_m") is not None:
             lines.append(f"Mean distance covered {ov['mean_progress_m']:.2f} m; mean sideways offset "
                          f"{ov['mean_lateral_cm']:+.1f} cm (+ = right of the line).")

@@ -47,6 +47,27 @@ def test_short_run_writes_results_and_walks_forward(short_canter):
     assert (out / "trajectories_straight_canter.png").stat().st_size > 10_000
 
 
+def test_a_trial_that_walks_short_is_marked_so_in_its_row_and_the_overall(short_canter):
+    from mav_sim_stub.experiments.report import results_markdown
+    from mav_sim_stub.experiments.trial import SHORT_FRACTION
+
+    _, out, _ = short_canter
+    data = json.loads((out / "results.json").read_text())
+    t = data["runs"][0]["trials"][0]
+    assert t["short"] == (t["progress_m"] < SHORT_FRACTION * t["commanded_m"])
+    # the same trial as though it had stopped at half the path, and as though it had walked all of it
+    run = data["runs"][0]
+    t.update(progress_m=0.5 * t["commanded_m"], short=True)
+    run["overall"]["short"] = 1
+    md = results_markdown(data)
+    assert "| completed, short (50 % of the 0.42 m) |" in md and "1/1 completed (1 short), 0 fell" in md
+    assert f"less than {100 * SHORT_FRACTION:.0f} % of the distance commanded" in md
+    t.update(progress_m=t["commanded_m"], short=False)
+    run["overall"]["short"] = 0
+    md = results_markdown(data)
+    assert "short" not in md.split("## Straight line")[1].lower() and "| completed |" in md
+
+
 def test_command_line_runs_the_protocol(tmp_path, capsys):
     from morphogear import cli
     from morphogear.commands import experiment_cmd
