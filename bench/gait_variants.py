@@ -2,7 +2,8 @@
 
 Runs the lockstep experiment's trials (``mav_sim_stub.experiments.run_trial``: the companion's program on the simulated clock, the same seeds,
 robot errors, placements and floors as ``morphogear experiment --gait G --trials N --seed S``,
-open loop, 1 m straight line, theta1_init 30 deg) once per reading of the paper that
+open loop, 1 m straight line, theta1_init 30 deg, the experiments' default walk axis and
+simulated robot) once per reading of the paper that
 ``params_data/gait.toml`` can select, everything else the file's:
 
 * canter ``ground_segment``: ``paper`` (eq. 6) and ``centred``;
@@ -65,8 +66,9 @@ def main() -> int:
     g, t1 = robot.leg_geometry, math.radians(30.0)
     say(f"theta1_init 30 deg: eq. 5 H = {canter_height_m(t1, g.femur_m, g.tibia_m) * 1000:.1f} mm, "
         f"eq. 6 x0 = {canter_segment_start_m(t1, g.femur_m, g.tibia_m) * 1000:.1f} mm")
-    say(f"lockstep, open loop, 1 m straight, {args.trials} trials per seed; RMSE (mean of the trials') and "
-        "max as morphogear experiment prints them, and the RMSE pooled over all samples")
+    say(f"lockstep, open loop, 1 m straight, walk axis {ExperimentConfig().walk_axis}, {args.trials} trials per "
+        "seed; RMSE (mean of the trials') and max as morphogear experiment prints them, and the RMSE pooled over "
+        "all samples")
     say(f"{'gait':7s} {'reading':22s} {'seed':>4s} {'RMSE cm':>8s} {'max cm':>7s} {'pooled':>9s} "
         f"{'covered m':>11s}  plan")
     for gait in args.gaits.split(","):

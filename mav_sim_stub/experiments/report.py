@@ -200,7 +200,8 @@ def assist_markdown(results: dict) -> list[str]:
                 f"| {label} | {_fmt(s['rmse_cm'])} | {_fmt(s['max_error_cm'])} | {s['mean_progress_m']:.2f} | "
                 f"{s['roll_rms_deg']:.2f} / {s['pitch_rms_deg']:.2f} | {s['roll_p2p_deg']:.1f} / {s['pitch_p2p_deg']:.1f} | "
                 f"{'-' if red is None else ('baseline' if is_base else f'{red:.1f}x lower')} | {s['wh_per_m']:.3f} | {s['mean_power_w']:.0f} | "
-                f"{'-' if mt is None else f'{mt:.2f}'} / {s['peak_thrust_weight_fraction']:.2f} | {s['completed']}/{len(row['trials'])} |")
+                f"{'-' if mt is None else f'{mt:.2f}'} / {s['peak_thrust_weight_fraction']:.2f} | "
+                f"{s['completed']}/{len(row['trials'])}{_short_text(s)} |")
         pl = run.get("planned")
         if pl and pl.get("rmse_cm") is not None:
             lines.append(f"| gait engine's planned path (no physics) | {pl['rmse_cm']:.1f} | {pl['max_error_cm']:.1f} "
