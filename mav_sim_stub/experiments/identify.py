@@ -134,7 +134,7 @@ PARAMETERS = {p.name: p for p in (
               "play per hip yaw (the MX gear train's 0.33 deg plus the printed brackets')"),
     Parameter("friction_mid", 0.4, 1.2, False, "",
               "the floor's friction under the feet, the middle of the trials' draws (their spread about it "
-              "kept: +-0.1 on the bundled robots)"),
+              "kept unless friction_trial_spread is fitted too)"),
     Parameter("friction_trial_spread", 0.0, 0.6, False, "",
               "how far one trial's floor friction strays from the next: each trial draws it uniformly within "
               "friction_mid x (1 +- this) (the floor swept or not, the rubber tips worn or dusty; the paper "

@@ -174,8 +174,8 @@ def test_calibrate_sim_twice_improves_then_converges(tmp_path):
     for f in default_params_dir().iterdir():
         if f.suffix in (".toml", ".parm") and not f.name.startswith("calibration_sim"):
             (d / f.name).write_text(f.read_text())
-    # the hand-set simulated robot, where the gate below was measured (on the identified robot,
-    # 1.1 deg of hip-yaw play, seed 0's second pass is refused as noisy: 0.64 deg > 0.5 deg)
+    # the hand-set simulated robot, where the gate below was measured (a robot with 1.1 deg of
+    # hip-yaw play has seed 0's second pass refused as noisy: 0.64 deg > 0.5 deg)
     (d / "sim_robot.toml").write_text((REPO / "morphogear/examples/sim_robots/hand_set.toml").read_text())
     first = _cli("--sim", "--seed", "0", "--dir", str(d))
     assert first.returncode == 0, first.stdout + first.stderr

@@ -121,8 +121,7 @@ def test_each_trial_starts_turned_by_its_draw_of_the_placement_heading_spread():
 
 
 def test_line_keeping_corrects_every_cycle_and_the_trim_within_them():
-    # on the hand-set simulated robot, where the figures below were measured (on the identified
-    # robot the trim takes seed 4's gallop from 1.89 to 1.52 cm with line keeping, a 19.5 % gain)
+    # on the hand-set simulated robot, where the figures below were measured
     hand_set = load_sim_robot(Path(__file__).resolve().parents[3] / "morphogear/examples/sim_robots/hand_set.toml")
     kw = dict(gaits=("gallop",), trials=1, seed=4, distance_m=0.63)
     open_ = run_trial(ExperimentConfig.for_sim_robot(hand_set, **kw), "gallop", 1)
