@@ -146,6 +146,61 @@ def name_os_thread(name: str) -> bool:
         return False
 
 
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+_CLOCK_MONOTONIC = 1
+_TIMER_ABSTIME = 1
+_EINTR = 4
+
+
+def _absolute_sleeper() -> Callable[[float], None] | None:
+    """libc's clock_nanosleep on CLOCK_MONOTONIC with TIMER_ABSTIME, as ``f(deadline_s)``, or
+    None where there is none (not Linux, or ``time.monotonic`` reads another clock)."""
+    import time
+
+    if sys.platform != "linux" or "CLOCK_MONOTONIC)" not in time.get_clock_info("monotonic").implementation:
+        return None
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).clock_nanosleep
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = (ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.c_void_p)
+    fn.restype = ctypes.c_int
+
+    def sleep_until(deadline_s: float) -> None:
+        sec = int(deadline_s // 1)
+        ts = _Timespec(sec, min(999_999_999, int((deadline_s - sec) * 1e9)))
+        # ctypes releases the interpreter lock for the call; EINTR (a signal) sleeps on
+        while fn(_CLOCK_MONOTONIC, _TIMER_ABSTIME, ctypes.byref(ts), None) == _EINTR:
+            pass
+
+    return sleep_until
+
+
+def _relative_sleep_until(deadline_s: float) -> None:
+    import time
+
+    left = deadline_s - time.monotonic()
+    if left > 0.0:
+        time.sleep(left)
+
+
+_SLEEP_UNTIL = _absolute_sleeper() or _relative_sleep_until
+
+
+def sleep_until(deadline_s: float) -> None:
+    """Sleep until ``time.monotonic()`` reaches ``deadline_s``; return at once if it has.
+
+    On Linux the wake-up time is absolute (``clock_nanosleep`` with ``TIMER_ABSTIME``), so
+    whatever delays the caller between reading the clock and going to sleep (waiting for the
+    interpreter lock that another thread took at a switch, or for a core) does not move the
+    wake-up; a relative sleep computed before such a delay wakes that much late. Elsewhere the
+    time left is read just before a relative sleep."""
+    _SLEEP_UNTIL(deadline_s)
+
+
 def start_thread(target: Callable[[], None], name: str, priority: int | None,
                  what: str) -> threading.Thread:
     """Start a daemon thread named ``name`` (for the OS too: :func:`name_os_thread`) running

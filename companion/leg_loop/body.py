@@ -78,6 +78,7 @@ from companion.supervisor import (
     StartTurn,
     StopGait,
 )
+from foundation import rt
 from foundation.errors import MorphoGearError
 from foundation.grasp_params import GraspParams, LandingParams, load_grasp, load_landing
 from foundation.params import GaitParams, RobotParams
@@ -147,8 +148,10 @@ class Body:
                                 gripper_feedback_every=gripper_feedback_every, load_threshold=load_threshold,
                                 fault_after_ticks=fault_after_ticks, fault_probe_every=fault_probe_every,
                                 clear_after_reads=clear_after_reads, clock=clock, component=lambda: self.component)
+        # the real-time clock and sleep: sleep to each absolute deadline (rt.sleep_until)
+        until = rt.sleep_until if (clock is time.monotonic and sleep is time.sleep) else None
         self.loop = FixedRateLoop(self.tick, self.period_s, self.stats, clock=clock, sleep=lambda s: self.sleep(s),
-                                  on_error=lambda text: self.watch.report_fault(text))
+                                  on_error=lambda text: self.watch.report_fault(text), sleep_until=until)
         self._actions: queue.SimpleQueue = queue.SimpleQueue()
         self._token: int | None = None
         self._kind: str | None = None

@@ -1,7 +1,10 @@
 """The fixed-rate loop the leg control runs in, and the counts it keeps.
 
 :class:`FixedRateLoop` calls a tick at a fixed rate with one absolute deadline per tick (one sleep
-to the next deadline, never a chain of relative sleeps, so lateness does not accumulate). It
+to the next deadline, never a chain of relative sleeps, so lateness does not accumulate). Given
+``sleep_until`` (in real time, :func:`foundation.rt.sleep_until`) the sleep itself is to that
+absolute time, so a delay between the end of a tick and the sleep (the interpreter lock handed
+to a thread the tick woke, which then waits for a core) does not move the wake-up. It
 records each tick's start lateness and duration in :class:`LoopStats` and counts deadline
 misses; a tick that falls more than a period behind skips ahead instead of bursting. With
 ``spin_s`` it wakes that early and spins to the deadline, so the OS wake-up and the wait for
@@ -116,15 +119,19 @@ class FixedRateLoop:
         period_s: the period.
         stats: where lateness, durations and misses go.
         clock, sleep: monotonic seconds and a sleep.
+        sleep_until: ``sleep_until(t)`` sleeps until ``clock()`` reaches ``t`` (None: ``sleep``
+            of what is left, read just before it).
         on_error: ``on_error(text)``: a tick raised.
         name: the thread's name.
     """
 
     def __init__(self, tick: Callable[[], None], period_s: float, stats: LoopStats, *,
                  clock: Callable[[], float], sleep: Callable[[float], None],
-                 on_error: Callable[[str], None], name: str = "body-200Hz"):
+                 on_error: Callable[[str], None], name: str = "body-200Hz",
+                 sleep_until: Callable[[float], None] | None = None):
         self.tick, self.period_s, self.stats = tick, period_s, stats
         self.clock, self.sleep, self.on_error, self.name = clock, sleep, on_error, name
+        self.sleep_until = sleep_until or self._sleep_left
         self.spin_s = 0.0           # wake this early and spin to the deadline (0: just sleep)
         self.quiet = QuietWindow(0.0, clock)    # other threads keep out of the last part of each sleep
         self._thread: threading.Thread | None = None
@@ -159,11 +166,16 @@ class FixedRateLoop:
                 continue
             quiet.arm(deadline)
             if self.spin_s > 0.0 and deadline - now > self.spin_s:
-                self.sleep(deadline - now - self.spin_s)
+                self.sleep_until(deadline - self.spin_s)
                 while self.clock() < deadline:
                     pass
             else:
-                self.sleep(deadline - now)
+                self.sleep_until(deadline)
+
+    def _sleep_left(self, until: float) -> None:
+        left = until - self.clock()
+        if left > 0.0:
+            self.sleep(left)
 
     def start(self, rt_priority: int | None = None, what: str = "the 200 Hz control loop") -> None:
         """Run in a thread of its own, under SCHED_FIFO at ``rt_priority`` if given.

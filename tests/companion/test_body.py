@@ -570,14 +570,14 @@ def test_split_reads_need_a_bus_that_can_split(robot, gait_params):
 def test_spin_wakes_early_but_never_starts_a_tick_early(rig):
     emu, bus, body, rec = rig
     body.spin_s = 0.001
-    slept = []
-    real_sleep = body.sleep
-    body.sleep = lambda s: (slept.append(s), real_sleep(s))
+    left = []                                                        # time left when the loop slept
+    real_sleep_until = body.loop.sleep_until
+    body.loop.sleep_until = lambda until: (left.append(until - body.clock()), real_sleep_until(until))
     body.start()
     time.sleep(0.3)
     body.stop_loop()
-    assert len(slept) > 20
-    assert max(slept) <= body.period_s - body.spin_s + 1e-6         # woke a spin early every time
+    assert len(left) > 20
+    assert max(left) <= body.period_s - body.spin_s + 1e-6           # woke a spin early every time
     assert min(body.stats.lateness_s) >= 0.0                         # and spun to the deadline
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import threading
 
 import pytest
@@ -74,3 +75,17 @@ def test_start_thread_names_the_thread_for_the_os_cut_to_15_bytes():
     rt.start_thread(body, "servo-io-a-very-long-name", None, "a test thread")
     assert done.wait(5.0)
     assert seen["comm"] == "servo-io-a-very"
+
+
+def test_sleep_until_wakes_at_an_absolute_deadline_and_not_before():
+    import time
+
+    for _ in range(5):
+        deadline = time.monotonic() + 0.003
+        rt.sleep_until(deadline)
+        assert time.monotonic() >= deadline
+    before = time.monotonic()
+    rt.sleep_until(before - 1.0)                                     # already past: returns at once
+    assert time.monotonic() - before < 0.05
+    if sys.platform == "linux":
+        assert rt._SLEEP_UNTIL is not rt._relative_sleep_until       # clock_nanosleep, TIMER_ABSTIME

@@ -264,6 +264,52 @@ def test_the_loop_counts_a_late_tick_and_skips_ahead_instead_of_bursting():
     assert np.all(gaps[3:] == pytest.approx(0.005))
 
 
+def test_the_loop_sleeps_to_each_absolute_deadline_whatever_delays_it_before_the_sleep():
+    # a delay between the tick's end and the sleep (the interpreter lock handed to a thread the
+    # tick woke) must not move the wake-up: the loop asks for the deadline, not for a duration
+    t = [0.0]
+    asked, starts = [], []
+    stats = LoopStats()
+
+    def sleep_until(until):
+        t[0] += 0.0015                       # taken from the loop before it gets to sleep
+        asked.append(until)
+        t[0] = max(t[0], until)
+
+    loop = FixedRateLoop(None, 0.005, stats, clock=lambda: t[0], sleep=None, on_error=lambda text: None,
+                         sleep_until=sleep_until)
+
+    def tick():
+        starts.append(t[0])
+        t[0] += 0.001
+        if len(starts) == 6:
+            loop._stop.set()
+
+    loop.tick = tick
+    loop.run()
+    assert asked == pytest.approx([0.005 * k for k in range(1, 7)])
+    assert starts == pytest.approx([0.005 * k for k in range(6)])       # no tick late by the delay
+    assert max(stats.lateness_s) == pytest.approx(0.0)
+    # without one, the sleep is of what is left, read just before it (not at the tick's end)
+    t[0], slept = 0.0, []
+    loop2 = FixedRateLoop(None, 0.005, LoopStats(), clock=lambda: t[0],
+                          sleep=lambda s: (slept.append(s), t.__setitem__(0, t[0] + s)), on_error=lambda text: None)
+    t[0] = 0.0032
+    loop2.sleep_until(0.005)
+    assert slept == [pytest.approx(0.0018)] and t[0] == pytest.approx(0.005)
+    loop2.sleep_until(0.004)                                           # already past: no sleep
+    assert len(slept) == 1
+
+
+def test_the_real_time_body_sleeps_with_the_absolute_sleep(robot, gait_params):
+    from companion.leg_loop.body import Body
+    from foundation import rt
+
+    assert Body(robot, gait_params, bus=None).loop.sleep_until is rt.sleep_until
+    fake = Body(robot, gait_params, bus=None, clock=lambda: 0.0, sleep=lambda s: None)
+    assert fake.loop.sleep_until == fake.loop._sleep_left            # a simulated clock: its own sleep
+
+
 def test_a_tick_that_raises_is_reported_and_the_loop_goes_on():
     t = [0.0]
     errors, n = [], [0]
