@@ -435,17 +435,68 @@ def test_a_bounded_collect_gives_up_on_a_silent_servo_within_its_wait_and_the_ne
         DynamixelBus(robot, "/dev/null", collect_wait_ms=0.0)
 
 
-def test_the_pause_is_called_as_reply_bytes_come_in_before_they_are_read(robot, emulator_factory):
+def test_the_bus_hands_its_pause_to_the_port_and_reads_as_before(robot, emulator_factory):
     backend = JointStateBackend([s.id for s in robot.servos])
     emu = emulator_factory(2, backend=backend)
     with _bus(robot, emu) as bus:
         pauses = []
-        bus.set_pause(lambda: pauses.append(time.monotonic()))
+        pause = lambda: pauses.append(time.monotonic())      # noqa: E731
+        bus.set_pause(pause)
+        assert bus._port.pause is pause
         emu.set_present_ticks(6, 2048 - 512)
         fb = bus.read_feedback()
         assert fb.legs_rad[1, 1] == pytest.approx(math.radians(-45.0))   # the read is unchanged
-        assert pauses                                   # and the pause ran as the bytes came in
-        n = len(pauses)
         bus.set_pause(None)
+        assert bus._port.pause is None
+        n = len(pauses)
         bus.read_feedback()
         assert len(pauses) == n
+
+
+def test_the_port_pauses_when_reply_bytes_come_in_after_it_began_to_wait():
+    # over a pty: the reply's bytes are written only once the port's first read has come back
+    # short, so the port must wait for them in select; the pause runs when they come in, before
+    # they are read (bytes already waiting when the read starts need no wake-up, and no pause)
+    import os
+    import threading
+
+    from companion.servo.port import WaitingPortHandler
+
+    master, slave = os.openpty()
+    port = WaitingPortHandler(os.ttyname(slave))
+    assert port.openPort() and port.setBaudRate(1_000_000)
+    try:
+        first_read = threading.Event()
+        real_read = port.ser.read
+
+        def read(n):
+            data = real_read(n)
+            first_read.set()
+            return data
+
+        port.ser.read = read
+        events = []
+        port.pause = lambda: events.append("pause")
+
+        def reply():
+            first_read.wait(2.0)
+            events.append("written")
+            os.write(master, b"\x01\x02\x03\x04")
+
+        writer = threading.Thread(target=reply)
+        writer.start()
+        port.setPacketTimeout(4)
+        data = port.readPort(4)
+        writer.join(2.0)
+        assert data == b"\x01\x02\x03\x04"
+        assert events[:2] == ["written", "pause"]
+        # with nothing to wait for, no pause
+        events.clear()
+        os.write(master, b"\x05\x06")
+        time.sleep(0.05)
+        port.setPacketTimeout(2)
+        assert port.readPort(2) == b"\x05\x06" and events == []
+    finally:
+        port.closePort()
+        os.close(master)
+        os.close(slave)
