@@ -28,6 +28,7 @@ import queue
 import struct
 import sys
 import threading
+import time
 from collections.abc import Callable
 
 from foundation.errors import MorphoGearError
@@ -158,8 +159,6 @@ _EINTR = 4
 def _absolute_sleeper() -> Callable[[float], None] | None:
     """libc's clock_nanosleep on CLOCK_MONOTONIC with TIMER_ABSTIME, as ``f(deadline_s)``, or
     None where there is none (not Linux, or ``time.monotonic`` reads another clock)."""
-    import time
-
     if sys.platform != "linux" or "CLOCK_MONOTONIC)" not in time.get_clock_info("monotonic").implementation:
         return None
     try:
@@ -179,26 +178,13 @@ def _absolute_sleeper() -> Callable[[float], None] | None:
     return sleep_until
 
 
-def _relative_sleep_until(deadline_s: float) -> None:
-    import time
-
-    left = deadline_s - time.monotonic()
-    if left > 0.0:
-        time.sleep(left)
-
-
-_SLEEP_UNTIL = _absolute_sleeper() or _relative_sleep_until
-
-
-def sleep_until(deadline_s: float) -> None:
-    """Sleep until ``time.monotonic()`` reaches ``deadline_s``; return at once if it has.
-
-    On Linux the wake-up time is absolute (``clock_nanosleep`` with ``TIMER_ABSTIME``), so
-    whatever delays the caller between reading the clock and going to sleep (waiting for the
-    interpreter lock that another thread took at a switch, or for a core) does not move the
-    wake-up; a relative sleep computed before such a delay wakes that much late. Elsewhere the
-    time left is read just before a relative sleep."""
-    _SLEEP_UNTIL(deadline_s)
+# ``absolute_sleep_until(t)`` sleeps until ``time.monotonic()`` reaches ``t`` and returns at once
+# if it has; None where the OS has no absolute sleep (a caller then sleeps what is left, read
+# just before the sleep). The wake-up time is absolute, so whatever delays the caller between
+# reading the clock and going to sleep (waiting for the interpreter lock that another thread
+# took at a switch, or for a core) does not move it; a relative sleep computed before such a
+# delay wakes that much late.
+absolute_sleep_until: Callable[[float], None] | None = _absolute_sleeper()
 
 
 def start_thread(target: Callable[[], None], name: str, priority: int | None,

@@ -148,8 +148,8 @@ class Body:
                                 gripper_feedback_every=gripper_feedback_every, load_threshold=load_threshold,
                                 fault_after_ticks=fault_after_ticks, fault_probe_every=fault_probe_every,
                                 clear_after_reads=clear_after_reads, clock=clock, component=lambda: self.component)
-        # the real-time clock and sleep: sleep to each absolute deadline (rt.sleep_until)
-        until = rt.sleep_until if (clock is time.monotonic and sleep is time.sleep) else None
+        # the real-time clock and sleep: sleep to each absolute deadline where the OS can
+        until = rt.absolute_sleep_until if (clock is time.monotonic and sleep is time.sleep) else None
         self.loop = FixedRateLoop(self.tick, self.period_s, self.stats, clock=clock, sleep=lambda s: self.sleep(s),
                                   on_error=lambda text: self.watch.report_fault(text), sleep_until=until)
         self._actions: queue.SimpleQueue = queue.SimpleQueue()

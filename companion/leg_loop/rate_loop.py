@@ -2,7 +2,7 @@
 
 :class:`FixedRateLoop` calls a tick at a fixed rate with one absolute deadline per tick (one sleep
 to the next deadline, never a chain of relative sleeps, so lateness does not accumulate). Given
-``sleep_until`` (in real time, :func:`foundation.rt.sleep_until`) the sleep itself is to that
+``sleep_until`` (in real time, :func:`foundation.rt.absolute_sleep_until`) the sleep itself is to that
 absolute time, so a delay between the end of a tick and the sleep (the interpreter lock handed
 to a thread the tick woke, which then waits for a core) does not move the wake-up. It
 records each tick's start lateness and duration in :class:`LoopStats` and counts deadline

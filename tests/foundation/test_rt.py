@@ -77,15 +77,15 @@ def test_start_thread_names_the_thread_for_the_os_cut_to_15_bytes():
     assert seen["comm"] == "servo-io-a-very"
 
 
-def test_sleep_until_wakes_at_an_absolute_deadline_and_not_before():
+@pytest.mark.skipif(sys.platform != "linux", reason="clock_nanosleep with TIMER_ABSTIME is Linux's")
+def test_the_absolute_sleep_wakes_at_its_deadline_and_not_before():
     import time
 
+    assert rt.absolute_sleep_until is not None                      # clock_nanosleep, TIMER_ABSTIME
     for _ in range(5):
         deadline = time.monotonic() + 0.003
-        rt.sleep_until(deadline)
+        rt.absolute_sleep_until(deadline)
         assert time.monotonic() >= deadline
     before = time.monotonic()
-    rt.sleep_until(before - 1.0)                                     # already past: returns at once
+    rt.absolute_sleep_until(before - 1.0)                            # already past: returns at once
     assert time.monotonic() - before < 0.05
-    if sys.platform == "linux":
-        assert rt._SLEEP_UNTIL is not rt._relative_sleep_until       # clock_nanosleep, TIMER_ABSTIME

@@ -305,7 +305,9 @@ def test_the_real_time_body_sleeps_with_the_absolute_sleep(robot, gait_params):
     from companion.leg_loop.body import Body
     from foundation import rt
 
-    assert Body(robot, gait_params, bus=None).loop.sleep_until is rt.sleep_until
+    real = Body(robot, gait_params, bus=None)
+    # the OS's absolute sleep where it has one (Linux), else what is left, read just before the sleep
+    assert real.loop.sleep_until == (rt.absolute_sleep_until or real.loop._sleep_left)
     fake = Body(robot, gait_params, bus=None, clock=lambda: 0.0, sleep=lambda s: None)
     assert fake.loop.sleep_until == fake.loop._sleep_left            # a simulated clock: its own sleep
 
