@@ -215,7 +215,7 @@ class ExperimentConfig:
     hip_yaw_servo: str | None = None        # what-if: another MX model on the hip yaws
     closed_loop: bool = False               # the companion keeps the line (its LineKeeper) or WALK_TOs
     closed_loop_mode: str = "cycles"        # one of CLOSED_LOOP_MODES
-    walk_axis: str = "paper"                # one of WALK_AXES: which way each gait walks
+    walk_axis: str = WALK_AXES[0]           # one of WALK_AXES (the first, "paper", by default)
     # research overrides of the line keeper's gains ("gain", "integral_gain" of the per-cycle
     # law; BodyTrimController's "k_cross", "k_rate", "k_heading")
     trim_gains: tuple[tuple[str, float], ...] = ()

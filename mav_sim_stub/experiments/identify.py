@@ -51,6 +51,7 @@ from foundation.sim_robot_params import SimRobotParams
 
 from .config import (
     PAPER,
+    WALK_AXES,
     ExperimentConfig,
     ExperimentError,
     check_walk_axis,
@@ -174,7 +175,7 @@ class IdentifyConfig:
     bootstrap: int = 2000
     fit_tables: tuple[str, ...] = DEFAULT_FIT_TABLES      # the paper's tables fitted (numerals); the rest held out
     distance_weight: float = 0.0  # the weight of the distance walked in the score (distance_score); 0: errors only
-    walk_axis: str = "paper"          # which way each gait walks (config.WALK_AXES)
+    walk_axis: str = WALK_AXES[0]     # which way each gait walks (config.WALK_AXES; "paper")
     recheck: int = 0              # the K best at the fit's rate walked again at the prediction's; the best there wins
 
     def __post_init__(self):
