@@ -36,7 +36,7 @@ loop report before it to the first after the disturbance and the walk ended) and
     .venv/bin/python bench/flood.py [--cases a,b,c,d,e] [--distance 1.0] [--flood-hz 20000]
         [--flood-s 30] [--malformed 5000] [--probe-hz 5] [--after-s 10]
         [--loop-slice-us US|kernel] [--rt-priority N] [--servo-rt-priority N] [--sim-nice N]
-        [--servo-io tick|thread] [--spin-us US] [--quiet-us US] [--switch-us US]
+        [--servo-io tick|thread] [--spin-us US] [--quiet-us US] [--switch-us US] [--leg-loop-cpu N]
 
 The leg loop without the I/O thread, the 100 us slice, the sleep to the deadline and the quiet
 window that it has by default (docs/decisions.md, "Keeping time under a busy computer"):
@@ -364,6 +364,8 @@ def run_case(case: str, args, out: Path) -> dict:
         extra += ("--loop-quiet-us", f"{args.quiet_us:g}")
     if args.switch_us is not None:
         extra += ("--loop-switch-us", f"{args.switch_us:g}")
+    if args.leg_loop_cpu is not None:
+        extra += ("--leg-loop-cpu", str(args.leg_loop_cpu))
     sim_extra = ("--servo-rt-priority", str(args.servo_rt_priority)) if args.servo_rt_priority else ()
     procs, comp_log = start_stack(out, case, gcs_port, scripts_port, extra, sim_extra, args.sim_nice)
     loop = LoopLog(comp_log)
@@ -468,6 +470,9 @@ def main() -> None:
     ap.add_argument("--switch-us", type=float, default=None, metavar="US",
                     help="run the companion with --loop-switch-us US (the leg loop process's interpreter "
                          "switch interval; default: the companion's)")
+    ap.add_argument("--leg-loop-cpu", type=int, default=None, metavar="N",
+                    help="run the companion with --leg-loop-cpu N (the leg loop's process pinned to CPU N; "
+                         "default: the OS decides)")
     ap.add_argument("--servo-rt-priority", type=int, default=None, metavar="N",
                     help="serve the sim's emulated servos from a SCHED_FIFO thread at priority N, as real "
                          "servos answer from their own chips whatever the computer's load (needs "
@@ -494,6 +499,8 @@ def main() -> None:
         slice_note += f", quiet window {args.quiet_us:g} us"
     if args.switch_us is not None:
         slice_note += f", switch interval {args.switch_us:g} us"
+    if args.leg_loop_cpu is not None:
+        slice_note += f", leg loop on CPU {args.leg_loop_cpu}"
     if args.sim_nice is not None:
         slice_note += f", the simulator at nice {args.sim_nice}"
     if args.servo_rt_priority:
