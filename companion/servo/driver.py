@@ -302,10 +302,6 @@ class DynamixelBus:
                 param += [size, sid, address]
             result = ph.bulkReadTx(port, param, len(param))
         _raise_comm(result, None, what, ph)
-        # one status packet per servo: 11 + size bytes in Protocol 2, 6 + size in Protocol 1
-        expect = getattr(port, "expect", None)
-        if expect is not None:
-            expect(((11 if self.protocol == 2 else 6) + size) * len(ids))
 
     def _group_rx(self, size: int, ids: list[int], what: str) -> dict[int, tuple[bytes, int]]:
         """Take the replies of :meth:`_group_tx`, one per servo, in order."""

@@ -467,13 +467,14 @@ def test_the_port_pauses_when_reply_bytes_come_in_after_it_began_to_wait():
     assert port.openPort() and port.setBaudRate(1_000_000)
     try:
         first_read = threading.Event()
-        real_fill = port._fill
+        real_read = port.ser.read
 
-        def fill():
-            real_fill()
+        def read(n):
+            data = real_read(n)
             first_read.set()
+            return data
 
-        port._fill = fill
+        port.ser.read = read
         events = []
         port.pause = lambda: events.append("pause")
 
@@ -499,74 +500,3 @@ def test_the_port_pauses_when_reply_bytes_come_in_after_it_began_to_wait():
         port.closePort()
         os.close(master)
         os.close(slave)
-
-
-def test_a_reply_train_the_port_expects_costs_one_wake_up_and_the_tty_is_left_as_pyserial_set_it():
-    # twelve 15-byte status packets written one by one, 2 ms apart, as servos answer in turn: the
-    # port told to expect all 180 bytes wakes once (one pause; none if all came before it read),
-    # then serves the SDK's small reads; without it, it wakes about once per packet
-    import os
-    import termios
-    import threading
-
-    from companion.servo.port import WaitingPortHandler
-
-    master, slave = os.openpty()
-    port = WaitingPortHandler(os.ttyname(slave), latency_timer_ms=40.0)    # an 84 ms packet timeout
-    assert port.openPort() and port.setBaudRate(1_000_000)
-    packets = [bytes([i] * 15) for i in range(12)]
-    try:
-        for expect, wakes in ((True, (0, 1)), (False, (4, 12))):
-            pauses = []
-            port.pause = lambda: pauses.append(1)       # noqa: B023 (this round's list)
-            port.clearPort()
-            started = threading.Event()
-
-            def servos(started=started):
-                started.wait(2.0)
-                for p in packets:
-                    time.sleep(0.002)
-                    os.write(master, p)
-
-            writer = threading.Thread(target=servos)
-            writer.start()
-            port.setPacketTimeout(180)
-            if expect:
-                port.expect(180)
-            started.set()
-            got = [port.readPort(6) + port.readPort(9) for _ in packets]   # a header, then the rest
-            writer.join(2.0)
-            assert got == packets
-            assert wakes[0] <= len(pauses) <= wakes[1]  # one wake-up, or about one per packet
-            assert termios.tcgetattr(port.ser.fileno())[6][termios.VMIN] == 0
-    finally:
-        port.closePort()
-        os.close(master)
-
-
-def test_a_train_that_comes_short_is_read_at_the_timeout_for_the_sdk_to_judge():
-    import os
-
-    from companion.servo.port import WaitingPortHandler
-
-    master, slave = os.openpty()
-    port = WaitingPortHandler(os.ttyname(slave), latency_timer_ms=1.0)
-    assert port.openPort() and port.setBaudRate(1_000_000)
-    try:
-        port.clearPort()
-        port.setPacketTimeout(30)
-        port.expect(30)                                 # two servos; only the first answers
-        os.write(master, bytes(range(15)))
-        t0 = time.monotonic()
-        assert port.readPort(15) == bytes(range(15))    # at once: what the read asks is there...
-        assert time.monotonic() - t0 < port.packet_timeout / 1000.0
-        assert port.readPort(15) == b""                 # ...and the silent one's, at the timeout
-        assert time.monotonic() - t0 >= port.packet_timeout / 1000.0 * 0.9
-        port.clearPort()
-        port.setPacketTimeout(4)                        # the next exchange starts afresh
-        os.write(master, b"\x01\x02\x03\x04")
-        time.sleep(0.01)
-        assert port.readPort(4) == b"\x01\x02\x03\x04"
-    finally:
-        port.closePort()
-        os.close(master)
