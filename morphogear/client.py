@@ -42,7 +42,7 @@ from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkDirectResul
 from foundation import dialect
 from foundation import protocol as P
 from foundation.errors import MorphoGearError
-from foundation.protocol import CompanionStatus, MavResult, SupervisorState
+from foundation.protocol import CompanionStatus, Faults, MavResult, SupervisorState
 
 REASON_WAIT_S = 0.5      # how long to wait for the STATUSTEXT reason after a refusal
 
@@ -89,6 +89,8 @@ def dialect_messages_xml() -> str:
         raise MorphoGearError(f"{dialect.XML_PATH}: expected {tag}")
     return text.replace(tag, "")
 
+
+GROUND_MOTIONS = (P.WalkRequest, P.WalkToRequest, P.TurnRequest, P.LimbMoveRequest)
 
 _ERRORS = {MavResult.DENIED: CommandDenied, MavResult.TEMPORARILY_REJECTED: CommandDenied,
            MavResult.FAILED: CommandFailed, MavResult.CANCELLED: CommandCancelled,
@@ -178,10 +180,13 @@ class MorphoGearClient:
         sysid, compid: the companion's MAVLink id (1/191).
         timeout_retries: how often a command whose final ack never came (MAVSDK TIMEOUT) is
             sent again, with the same request id (param7), before CompanionTimeout.
+        ready_wait_s: how long a ground motion waits for the companion to be ready, and is
+            asked again after a refusal that passes by itself (see :meth:`send`); 0: sent once.
+        log: ``log(text, flush=True)`` for those new tries (default: silent).
     """
 
     def __init__(self, system, sysid: int = P.COMPANION_SYSID, compid: int = P.COMPANION_COMPID,
-                 timeout_retries: int = 2):
+                 timeout_retries: int = 2, ready_wait_s: float = 0.0, log=None):
         self._system = system
         self.sysid = sysid
         self.compid = compid
@@ -189,11 +194,14 @@ class MorphoGearClient:
         self._tasks: list[asyncio.Task] = []
         self.status: CompanionStatus | None = None   # the companion's latest MORPHOGEAR_STATUS
         self.statuses_received = 0
+        self.last_fault_status = 0                # the index of the latest status showing a servo fault
         self.texts: list[str] = []                # STATUSTEXTs of the companion, reassembled
         self._texts = P.StatusTextAssembler()
         self._changed: asyncio.Condition | None = None
         self._request_id = random.randrange(P.MAX_REQUEST_ID - 1)   # last request id used
         self.timeout_retries = timeout_retries
+        self.ready_wait_s = ready_wait_s
+        self.log = log if log is not None else (lambda *a, **k: None)
 
     async def __aenter__(self) -> MorphoGearClient:
         self._direct = MavlinkDirectAsync(self._system)
@@ -229,11 +237,18 @@ class MorphoGearClient:
                     continue
                 self.texts.append(text)
                 del self.texts[:-200]
+                async with self._changed:
+                    self._changed.notify_all()
             else:
-                self.status = CompanionStatus.from_fields(fields)
-                self.statuses_received += 1
-            async with self._changed:
-                self._changed.notify_all()
+                await self._take_status(CompanionStatus.from_fields(fields))
+
+    async def _take_status(self, status: CompanionStatus) -> None:
+        self.status = status
+        self.statuses_received += 1
+        if status.faults & Faults.SERVO_FAULT:
+            self.last_fault_status = self.statuses_received
+        async with self._changed:
+            self._changed.notify_all()
 
     def _assemble(self, fields: dict) -> str | None:
         return self._texts.add(fields.get("text", ""), int(fields.get("id", 0)))
@@ -249,6 +264,27 @@ class MorphoGearClient:
             async with self._changed:
                 await self._changed.wait_for(lambda: self.state == state)
         await asyncio.wait_for(reached(), timeout_s)
+
+    async def wait_ground_ready(self, timeout_s: float, after: int = 0) -> CompanionStatus:
+        """Wait for a MORPHOGEAR_STATUS, the ``after``-th received or a later one, that shows
+        neither a servo fault nor a lost FC link (the faults a ground motion is refused for);
+        return it. ``after=0`` takes the latest already there. Raises TimeoutError naming the
+        faults the last status showed."""
+        bad = Faults.SERVO_FAULT | Faults.FC_LINK_LOST
+
+        def ready() -> bool:
+            return (self.status is not None and self.statuses_received >= after
+                    and not self.status.faults & bad)
+
+        try:
+            async with self._changed:
+                await asyncio.wait_for(self._changed.wait_for(ready), timeout_s)
+        except TimeoutError:
+            seen = ("no MORPHOGEAR_STATUS" if self.status is None
+                    else f"faults {self.status.faults!r}" if self.status.faults & bad
+                    else f"no new MORPHOGEAR_STATUS after the {after}th")
+            raise TimeoutError(f"companion not ready for a ground motion within {timeout_s:g} s: {seen}") from None
+        return self.status
 
     # -----------------------------------------------------------------------------------------
     # Commands
@@ -384,9 +420,40 @@ class MorphoGearClient:
         return leg - 1
 
     async def send(self, request: P.Request) -> None:
-        """Send any companion request and wait for its final ack (see the module docstring)."""
+        """Send any companion request and wait for its final ack (see the module docstring).
+
+        With ``ready_wait_s`` > 0, a ground motion (walk, walk to, turn, limb move) first waits
+        up to that long for the companion's status to show it free of the faults such a motion
+        is refused for (then goes out whatever the status shows, so a refusal names its
+        reason), and one refused for a reason that passes by itself (``P.PASSING_REFUSALS``: a
+        servo fault the leg loop clears once feedback is back, the legs still returning to
+        stance after start-up; or a refusal whose reason text was lost while the status showed
+        a servo fault) is sent again, as a new request, once a later status shows the fault
+        gone, until that bound. Each new try is logged."""
         command, params = P.encode_request(request)
-        await self.command(command, params)
+        if self.ready_wait_s <= 0 or not isinstance(request, GROUND_MOTIONS):
+            await self.command(command, params)
+            return
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.ready_wait_s
+        with contextlib.suppress(TimeoutError):
+            await self.wait_ground_ready(self.ready_wait_s)
+        while True:
+            before = self.statuses_received
+            try:
+                await self.command(command, params)
+                return
+            except CommandDenied as exc:
+                passing = (exc.reason.endswith(P.PASSING_REFUSALS)
+                           or (not exc.reason and self.last_fault_status > before))
+                left = deadline - loop.time()
+                if not passing or left <= 0:
+                    raise
+                self.log(f"        {P.COMMAND_NAMES.get(command, command)} refused for now "
+                         f"({exc.reason or 'reason lost; the status showed a servo fault'}): asking again once "
+                         f"the status shows it clear (within {left:.1f} s)", flush=True)
+                with contextlib.suppress(TimeoutError):
+                    await self.wait_ground_ready(left, after=self.statuses_received + 1)
 
     async def command(self, command: int, params: tuple[float, ...]) -> int:
         """Send COMMAND_LONG ``command`` to the companion; return the final ack's progress.

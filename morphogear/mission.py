@@ -59,6 +59,10 @@ from foundation.protocol import GAITS, WALK_TO_ACCEPT_M
 M_PER_DEG_LAT = math.radians(1.0) * 6_378_137.0   # spherical Earth of WGS-84's radius, as the FC stub's
 MAX_WAYPOINTS = 50
 MODE_KNOWN_TIMEOUT_S = 3.0
+# a ground motion step waits this long for the companion to be free of a servo fault (one
+# that passes as the feedback comes back, e.g. right after a landing) and is asked again
+# after such a refusal (MorphoGearClient.send)
+GROUND_READY_S = 20.0
 
 
 class MissionError(MorphoGearError):
@@ -420,7 +424,7 @@ class MissionContext:
         self.action = ActionAsync(system)
         self.telemetry = TelemetryAsync(system)
         self.gripper = GripperAsync(system)
-        self.mg = MorphoGearClient(system)
+        self.mg = MorphoGearClient(system, ready_wait_s=GROUND_READY_S, log=log)
 
     async def ned(self) -> tuple[float, float, float]:
         pv = await self.telemetry.position_velocity_ned()

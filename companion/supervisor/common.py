@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import replace
 
 from foundation.protocol import (
+    REFUSAL_SERVO_FAULT,
+    REFUSAL_STARTING_UP,
     Faults,
     MavResult,
 )
@@ -57,9 +59,9 @@ def _starting_up(s: SupervisorStatus) -> bool:
 def _motion_guard(s: SupervisorStatus, what: str) -> str | None:
     """Why a ground motion (walk, turn, limb move) may not start now, or None."""
     if _starting_up(s):
-        return f"{what} refused: legs returning to stance after start-up"
+        return f"{what} refused: {REFUSAL_STARTING_UP}"
     if s.faults & Faults.SERVO_FAULT:
-        return f"{what} refused: servo fault (clear it first)"
+        return f"{what} refused: {REFUSAL_SERVO_FAULT}"
     if s.faults & Faults.FC_LINK_LOST:
         return f"{what} refused: FC link lost, cannot confirm the robot is on the ground"
     if s.fc is None:

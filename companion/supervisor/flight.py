@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from foundation.protocol import (
+    REFUSAL_STARTING_UP,
     Faults,
     MavResult,
 )
@@ -61,7 +62,7 @@ def _flight_command(s: SupervisorStatus, ev: FlightCommand) -> Decision:
     elif s.state == S.PREPARING_TAKEOFF:
         reason = f"{what} refused: still preparing takeoff"
     elif _starting_up(s):
-        reason = f"{what} refused: legs returning to stance after start-up"
+        reason = f"{what} refused: {REFUSAL_STARTING_UP}"
     elif s.faults & Faults.SERVO_FAULT:
         reason = f"{what} refused: servo fault"
     elif s.faults & Faults.BATTERY_LOW:

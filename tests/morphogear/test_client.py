@@ -298,3 +298,120 @@ def test_stop_and_stand_cancels_a_running_walk(vehicle):
     cancelled = run_script(port, body)
     assert cancelled.result == MavResult.CANCELLED and "STOP_AND_STAND" in cancelled.reason
     assert any(isinstance(a, StopGait) for a in executor.actions)
+
+
+
+async def _until_status_shows(mg, fault: bool, timeout_s: float = 5.0) -> None:
+    async with mg._changed:
+        await asyncio.wait_for(mg._changed.wait_for(
+            lambda: mg.status is not None and bool(mg.status.faults & P.Faults.SERVO_FAULT) == fault), timeout_s)
+
+
+def test_a_walk_waits_for_a_servo_fault_to_clear_when_asked_to(vehicle):
+    """A servo fault that passes (feedback missing for a few ticks, e.g. right after a landing
+    on a loaded computer): sent once, the walk is refused with the reason; with ready_wait_s,
+    it waits for a status that shows the fault gone and then walks, once."""
+    fc, executor, comp, port = vehicle
+
+    async def body(system, mg):
+        comp.servo_fault("servo 12: 25 ticks without feedback")
+        await _until_status_shows(mg, True)
+        with pytest.raises(CommandDenied) as once:
+            await mg.walk(0.1)
+        mg.ready_wait_s = 5.0
+        clear = threading.Timer(1.0, comp.servo_fault_cleared)
+        clear.start()
+        t0 = time.monotonic()
+        await mg.walk(0.1)
+        return once.value, time.monotonic() - t0
+
+    once, elapsed = run_script(port, body)
+    assert once.result == MavResult.DENIED and once.reason.endswith(P.REFUSAL_SERVO_FAULT)
+    assert len([a for a in executor.actions if isinstance(a, StartGait)]) == 1     # the second walk only
+    assert elapsed >= 0.9                             # it waited for the fault to clear
+
+
+def test_a_fault_that_stays_ends_the_wait_with_the_refusal_and_its_reason(vehicle):
+    fc, executor, comp, port = vehicle
+
+    async def body(system, mg):
+        mg.ready_wait_s = 1.5
+        comp.servo_fault("servo 12: hardware error")
+        await _until_status_shows(mg, True)
+        t0 = time.monotonic()
+        with pytest.raises(CommandDenied) as stays:
+            await mg.walk(0.1)
+        return stays.value, time.monotonic() - t0
+
+    stays, elapsed = run_script(port, body)
+    assert stays.reason.endswith(P.REFUSAL_SERVO_FAULT)
+    assert 1.4 <= elapsed < 6.0                       # the bound, then the refusal with its reason
+    assert not any(isinstance(a, StartGait) for a in executor.actions)
+
+
+class _Refusals:
+    """A client's ``command`` faked: refuses with the queued reasons (None: accepts), and a
+    status source: after each refusal, one status with the fault still on, then one clear."""
+
+    def __init__(self, mg, reasons, fault_after_refusal=True):
+        self.mg, self.reasons, self.ids, self.fault = mg, list(reasons), [], fault_after_refusal
+
+    async def command(self, command, params):
+        self.ids.append(params[6])            # 0: command() gives it a fresh request id
+        reason = self.reasons.pop(0)
+        if reason is None:
+            return 0
+        if self.fault:
+            await self.mg._take_status(_status(P.Faults.SERVO_FAULT))
+
+        async def later():
+            await asyncio.sleep(0.05)
+            await self.mg._take_status(_status(P.Faults.NONE))
+        asyncio.get_running_loop().create_task(later())
+        raise CommandDenied(command, MavResult.DENIED, reason)
+
+
+def _status(faults):
+    return P.CompanionStatus(
+        time_s=1.0, state=SupervisorState.ON_GROUND, faults=faults, motion="standing", gait=None, phase=0.0,
+        cycle=0, cycles_total=0, walked_m=0.0, command=0, progress_pct=0, joints_rad=((0.0, 0.0, 0.0),) * 4,
+        joint_loads=((0.0, 0.0, 0.0),) * 4, grippers_rad=(0.0,) * 4, grippers=(GripperState.OPEN,) * 4,
+        feet_in_contact=(True,) * 4, feet_loaded=(True,) * 4, ground=None, external_pose_fresh=False)
+
+
+@pytest.mark.parametrize("reasons,tries,raises", [
+    ([f"walk refused: {P.REFUSAL_SERVO_FAULT}", None], 2, False),
+    ([f"walk refused: {P.REFUSAL_STARTING_UP}", f"walk refused: {P.REFUSAL_STARTING_UP}", None], 3, False),
+    (["", None], 2, False),                                        # reason lost, the status showed the fault
+    (["walk refused: in the air", None], 1, True),                 # does not pass by itself
+])
+def test_which_refusals_are_asked_again_each_as_a_new_request(reasons, tries, raises):
+    """Each new try goes out without a request id, so command() gives it a fresh one: the
+    companion's window would answer the old id with the same refusal."""
+    async def main():
+        mg = MorphoGearClient(None, ready_wait_s=3.0)
+        mg._changed = asyncio.Condition()
+        await mg._take_status(_status(P.Faults.NONE))
+        fake = _Refusals(mg, reasons)
+        mg.command = fake.command
+        if raises:
+            with pytest.raises(CommandDenied):
+                await mg.walk(0.1)
+        else:
+            await mg.walk(0.1)
+        return fake.ids
+    ids = asyncio.run(asyncio.wait_for(main(), 10.0))
+    assert ids == [0.0] * tries
+
+
+def test_a_lost_reason_without_a_fault_in_the_status_is_not_asked_again():
+    async def main():
+        mg = MorphoGearClient(None, ready_wait_s=3.0)
+        mg._changed = asyncio.Condition()
+        await mg._take_status(_status(P.Faults.NONE))
+        fake = _Refusals(mg, ["", None], fault_after_refusal=False)
+        mg.command = fake.command
+        with pytest.raises(CommandDenied):
+            await mg.walk(0.1)
+        return fake.ids
+    assert len(asyncio.run(asyncio.wait_for(main(), 10.0))) == 1
