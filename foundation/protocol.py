@@ -133,8 +133,9 @@ WALK_TO_JOIN_M = 0.25            # a WALK_TO starts from the last one's target w
 # words them so): a servo fault the leg loop clears once feedback is back, the legs still
 # returning to stance after start-up. A client may wait for the status and ask again.
 REFUSAL_SERVO_FAULT = "servo fault (clear it first)"
+REFUSAL_SERVO_FAULT_HOLDING = "servo fault (already holding safe stance)"   # a STOP_AND_STAND's
 REFUSAL_STARTING_UP = "legs returning to stance after start-up"
-PASSING_REFUSALS = (REFUSAL_SERVO_FAULT, REFUSAL_STARTING_UP)
+PASSING_REFUSALS = (REFUSAL_SERVO_FAULT, REFUSAL_SERVO_FAULT_HOLDING, REFUSAL_STARTING_UP)
 WALK_TO_MAX_LEGS = 3             # the walk, then at most two short ones for what is left
 # the short legs for what is left walk the trot, whatever the first leg's gait: the steadiest
 # for a step or less (live, a one-cycle canter of 8 cm ended 2.5 cm *behind* where it began:

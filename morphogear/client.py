@@ -422,7 +422,8 @@ class MorphoGearClient:
     async def send(self, request: P.Request) -> None:
         """Send any companion request and wait for its final ack (see the module docstring).
 
-        With ``ready_wait_s`` > 0, a ground motion (walk, walk to, turn, limb move) first waits
+        With ``ready_wait_s`` > 0, a ground motion (walk, walk to, turn, limb move, prepare
+        takeoff; not a plain stop, which a servo fault has already done) first waits
         up to that long for the companion's status to show it free of the faults such a motion
         is refused for (then goes out whatever the status shows, so a refusal names its
         reason), and one refused for a reason that passes by itself (``P.PASSING_REFUSALS``: a
@@ -431,7 +432,9 @@ class MorphoGearClient:
         a servo fault) is sent again, as a new request, once a later status shows the fault
         gone, until that bound. Each new try is logged."""
         command, params = P.encode_request(request)
-        if self.ready_wait_s <= 0 or not isinstance(request, GROUND_MOTIONS):
+        moves = isinstance(request, GROUND_MOTIONS) or (isinstance(request, P.StopAndStandRequest)
+                                                        and request.takeoff_pose)
+        if self.ready_wait_s <= 0 or not moves:
             await self.command(command, params)
             return
         loop = asyncio.get_running_loop()

@@ -11,6 +11,7 @@ from foundation.protocol import (
     LEG_NAMES,
     MAX_WALK_DISTANCE_M,
     PLAN_AUTO,
+    REFUSAL_SERVO_FAULT_HOLDING,
     WALK_TO_APPROACH_GAIT,
     WALK_TO_JOIN_M,
     WALK_TO_MAX_LEGS,
@@ -261,7 +262,7 @@ def _stop_and_stand(s: SupervisorStatus, token: int, req: StopAndStandRequest) -
     if s.state in IN_AIR:
         return _deny(s, token, "stop and stand refused: in the air (legs stay in landing-gear pose)")
     if s.faults & Faults.SERVO_FAULT:
-        return _deny(s, token, "stop and stand refused: servo fault (already holding safe stance)")
+        return _deny(s, token, f"stop and stand refused: {REFUSAL_SERVO_FAULT_HOLDING}")
     if req.takeoff_pose and s.faults & Faults.BATTERY_LOW:
         return _deny(s, token, "prepare takeoff refused: battery low")
     if s.motion is not None and s.motion.kind in ("stop", "pose", "halt", "limb_return", "startup"):

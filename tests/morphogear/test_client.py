@@ -415,3 +415,23 @@ def test_a_lost_reason_without_a_fault_in_the_status_is_not_asked_again():
             await mg.walk(0.1)
         return fake.ids
     assert len(asyncio.run(asyncio.wait_for(main(), 10.0))) == 1
+
+
+@pytest.mark.parametrize("takeoff_pose,tries", [(True, 2), (False, 1)])
+def test_prepare_takeoff_waits_out_a_servo_fault_and_a_plain_stop_does_not(takeoff_pose, tries):
+    """A servo fault already holds the safe stance, so a plain STOP_AND_STAND refused for it
+    has nothing left to do; a prepare takeoff (takeoff pose, grippers open) still has."""
+    async def main():
+        mg = MorphoGearClient(None, ready_wait_s=3.0)
+        mg._changed = asyncio.Condition()
+        await mg._take_status(_status(P.Faults.NONE))
+        fake = _Refusals(mg, [f"stop and stand refused: {P.REFUSAL_SERVO_FAULT_HOLDING}", None])
+        mg.command = fake.command
+        call = mg.prepare_takeoff if takeoff_pose else mg.stop_and_stand
+        if tries == 1:
+            with pytest.raises(CommandDenied):
+                await call()
+        else:
+            await call()
+        return fake.ids
+    assert len(asyncio.run(asyncio.wait_for(main(), 10.0))) == tries
