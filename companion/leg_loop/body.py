@@ -542,9 +542,15 @@ class Body:
         if fb is not None:
             self._csv.row(self.clock(), out.state, fb.legs_rad, fb.grippers_rad, goals_rad=goals)
 
-    def startup(self, tolerance_rad: float = 0.02) -> str:
+    def startup(self, tolerance_rad: float = 0.02, hold_out_of_stance: bool = False) -> str:
         """Read where the legs are and, unless they already stand, return them to the standing
         pose leg by leg from there (never a jump from an assumed pose). Returns what it did.
+
+        With ``hold_out_of_stance`` (the companion's leg loop), legs that are out of stance
+        (some foot more than STARTUP_GUARD_FOOT_M from its stance position: a restart mid-walk)
+        hold the measured pose instead, until a MoveToPose(STANCE) (the supervisor's, once it is
+        up and guards the return: arming is refused until the legs stand) or the loop's
+        watchdog sends them back; less than that (the stance settling) returns at once.
 
         Raises:
             ServoFault: the bus cannot be read; GaitReachError: the measured pose is unsolvable.
@@ -556,6 +562,10 @@ class Body:
         self.startup_offset_m = float(np.linalg.norm(feet - self.engine.standing_feet(), axis=1).max())
         if np.max(np.abs(fb.legs_rad - self.engine.standing_joints())) <= tolerance_rad:
             return "standing"
+        if hold_out_of_stance and self.startup_offset_m > STARTUP_GUARD_FOOT_M:
+            self.engine.hold(fb.legs_rad)
+            return ("out of stance: returning to stance from the measured pose once the supervisor side is "
+                    "up (held until then)")
         self.engine.stand(from_joints=fb.legs_rad)
         return "returning to stance from the measured pose"
 

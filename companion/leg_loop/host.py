@@ -135,8 +135,10 @@ class LoopHost:
     # ---- start-up ------------------------------------------------------------------------
 
     def startup(self) -> M.Started:
-        """The body's start-up (read the legs, plan the return to stance), reported."""
-        note = self.body.startup()
+        """The body's start-up, reported: read the legs; standing, or near it, settle at once;
+        out of stance, hold the measured pose until the supervisor side, once up, sends them to
+        stance (so its guard covers the whole return, however long its own start takes)."""
+        note = self.body.startup(hold_out_of_stance=True)
         started = M.Started(note=note, offset_m=self.body.startup_offset_m, standing=self.body.engine.is_standing)
         self._send(started)
         return started

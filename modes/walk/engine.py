@@ -356,6 +356,15 @@ class GaitEngine:
         self._segments.clear()
         self._pending = None
 
+    def hold(self, joints: np.ndarray) -> None:
+        """Hold the measured joints (4, 3) where they are, halted until :meth:`stand` (a
+        start-up out of stance that waits for the supervisor to send the legs back)."""
+        q = np.asarray(joints, dtype=float).reshape(4, 3)
+        self._q, self._feet = q.copy(), self.kin.fk(q)
+        self._limb_hold = None
+        self.halt()
+        self._last = self._output("halted", None, 0.0, self._last.cycle)
+
     def stand(self, from_joints: np.ndarray | None = None) -> None:
         """Return to the standing pose leg by leg, from now or from measured joints (4, 3).
 

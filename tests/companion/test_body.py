@@ -1,5 +1,6 @@
 """The body: supervisor actions -> gait engine -> the real Dynamixel driver -> emulator on a pty."""
 
+import dataclasses
 import math
 import os
 import time
@@ -116,6 +117,52 @@ def test_stand_during_the_startup_return_adopts_it_and_reports_its_end(rig, robo
         assert body.engine.state == "moving" and body.engine._segments[0] is plan and plan.k > 20
         ticks_until(body, lambda: (-1, True, "") in rec.done, 3000)
         assert body.engine.state == "standing"
+    finally:
+        body.stop_loop()
+
+
+def test_out_of_stance_the_companions_start_up_holds_the_measured_pose_until_sent_to_stance(rig, robot):
+    """The leg loop's start-up (hold_out_of_stance): legs far from stance stay where they were
+    measured, however long the supervisor side takes to come up, so the supervisor's guard
+    (arming refused while the legs return) covers the whole return; its MoveToPose(STANCE)
+    then brings them back leg by leg and is done when they stand."""
+    emu, bus, body, rec = rig
+    what = body.startup(hold_out_of_stance=True)
+    assert what.startswith("out of stance") and "returning to stance from the measured pose" in what
+    ids = [sv.id for sv in robot.servos]                 # the 12 joints (the grippers have their own)
+    before = {i: emu.read_register(i, "present_position") for i in ids}
+    body.start()
+    try:
+        time.sleep(0.5)                                   # 100 ticks: nothing moves
+        assert body.engine.state == "halted" and not rec.done
+        after = {i: emu.read_register(i, "present_position") for i in ids}
+        assert max(abs(after[i] - before[i]) for i in ids) <= 3, (before, after)
+        body.execute(MoveToPose(-1, Pose.STANCE))
+        time.sleep(0.2)
+        assert body.engine.state == "moving"
+        ticks_until(body, lambda: (-1, True, "") in rec.done, 3000)
+        assert body.engine.state == "standing"
+    finally:
+        body.stop_loop()
+    time.sleep(0.5)       # the servos catch up with the last goals
+    assert np.allclose(bus.read_feedback().legs_rad, body.engine.standing_joints(), atol=math.radians(0.5))
+
+
+def test_near_stance_the_companions_start_up_settles_at_once(rig, robot, monkeypatch):
+    """Within STARTUP_GUARD_FOOT_M of stance (servo sag under load), the start-up does not wait
+    for the supervisor (which guards only a real motion): it settles the legs at once."""
+    emu, bus, body, rec = rig
+    fb = bus.read_feedback()
+    legs = body.engine.standing_joints().copy()
+    legs[0, 0] += math.radians(1.3)          # one hip yaw, past the joint tolerance, the foot under 1 cm
+    sag = dataclasses.replace(fb, legs_rad=legs)
+    monkeypatch.setattr(bus, "read_feedback", lambda *a, **k: sag)
+    what = body.startup(hold_out_of_stance=True)
+    assert 0 < body.startup_offset_m <= STARTUP_GUARD_FOOT_M
+    assert what == "returning to stance from the measured pose"
+    body.start()
+    try:
+        ticks_until(body, lambda: body.engine.state == "standing", 1000)    # nobody sent it: by itself
     finally:
         body.stop_loop()
 
