@@ -365,8 +365,8 @@ def test_companion_killed_mid_walk_restarts_from_the_measured_pose_without_a_jum
         mono_up = time.monotonic()
         t_up = time.time()
         startup_note = (tmp_path / "companion-b.log").read_text()
-        # while it brings the legs back (about 1.2 s from "up"), arming is refused on the FC's
-        # behalf with the reason. The client learns the new process's address from its first
+        # while it brings the legs back (held until its router starts, then about 1.2 s),
+        # arming is refused on the FC's behalf with the reason. The client learns the new process's address from its first
         # message (MORPHOGEAR_STATUS comes at 5 Hz, the heartbeat only at 1 Hz), then asks at
         # once, again every 0.1 s until an answer comes
         assert client.wait(lambda m: is_from(m, 1, 191), 10.0, t_up) is not None
@@ -437,7 +437,14 @@ def test_companion_killed_mid_walk_restarts_from_the_measured_pose_without_a_jum
     # the time to the safe stance, from the log: the first 'standing' row after the return
     t = np.array([float(r["time_s"]) for r in rows])
     states = [r["state"] for r in rows]
-    assert states[0] == "moving", states[:5]
+    # the leg loop holds the measured pose (halted) until the supervisor side is up and sends
+    # the legs to stance: the goals do not move before that, then the return ("moving")
+    i_move = states.index("moving")
+    assert set(states[:i_move]) <= {"halted"}, states[:i_move + 1]
+    if i_move:
+        hold_goals = csv_array(rows[:i_move], ROBOT.leg_names, "goal_rad")
+        assert np.ptp(hold_goals, axis=0).max() < 1e-9, "the goals moved before the supervisor sent the legs back"
+    _figure(record_property, "restart_held_before_return", float(rows[i_move]["time_s"]) - float(rows[0]["time_s"]))
     i_stand = states.index("standing")
     assert np.allclose(csv_array(rows[i_stand:i_stand + 1], ROBOT.leg_names, "goal_rad")[0], STAND_Q, atol=1e-6)
     # measured, once the servos caught up (0.1 s) and until the next walk: all feet down
