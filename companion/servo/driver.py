@@ -303,12 +303,33 @@ class DynamixelBus:
             result = ph.bulkReadTx(port, param, len(param))
         _raise_comm(result, None, what, ph)
 
+    def _status(self, port, sid: int, size: int) -> tuple[list[int], int, int]:
+        """The next status packet of servo ``sid`` that carries ``size`` data bytes, as the
+        SDK's ``readRx`` returns it: (data, result, error). Like ``readRx`` it reads past the
+        packets of other servos; unlike it, also past a packet of this servo with another length:
+        a late reply to an earlier read of another block (a health read's 21 bytes, whose first
+        four would pass for a position), which can land after the next transmission cleared the
+        input. Every packet read past is counted (``stats["stale_replies"]``). A packet without data (an error
+        status) is returned as it is, for the caller to judge by its error byte."""
+        ph, p2 = self._ph, self.protocol == 2
+        while True:
+            rx, result = ph.rxPacket(port, False) if p2 else ph.rxPacket(port)
+            if result != COMM_SUCCESS:
+                return [], result, 0
+            # Protocol 2: LEN = instruction + error + data + CRC (2); Protocol 1: error + data + checksum
+            rid, n, error, start = ((rx[4], (rx[5] | rx[6] << 8) - 4, rx[8], 9) if p2
+                                    else (rx[2], rx[3] - 2, rx[4], 5))
+            if rid == sid and (n == size or n == 0):
+                return list(rx[start:start + n]), result, error
+            self.stats["stale_replies"] = self.stats.get("stale_replies", 0) + 1
+
     def _group_rx(self, size: int, ids: list[int], what: str) -> dict[int, tuple[bytes, int]]:
-        """Take the replies of :meth:`_group_tx`, one per servo, in order."""
-        port, ph = self._need_port(), self._ph
+        """Take the replies of :meth:`_group_tx`, one per servo, in order (:meth:`_status`)."""
+        port = self._need_port()
+        ph = self._ph
         out = {}
         for sid in ids:
-            data, result, error = ph.readRx(port, sid, size)
+            data, result, error = self._status(port, sid, size)
             if result != COMM_SUCCESS:
                 port.is_using = False
                 _raise_comm(result, sid, what, ph)

@@ -500,3 +500,25 @@ def test_the_port_pauses_when_reply_bytes_come_in_after_it_began_to_wait():
         port.closePort()
         os.close(master)
         os.close(slave)
+
+
+@pytest.mark.parametrize("protocol", [1, 2])
+def test_a_late_health_reply_is_not_taken_for_a_position(robot, emulator_factory, monkeypatch, protocol):
+    """A health read's replies that land after the next transmission cleared the input (its
+    collect gave up under load): servo 1's health status packet then comes first, with the
+    right id and a valid CRC, and the first bytes of its data (load, velocity or voltage) would
+    pass for a position. The driver reads past a packet whose length is not this read's."""
+    emu = emulator_factory(protocol)
+    with _bus(robot, emu) as bus:
+        truth = bus.read_feedback()
+        first = bus.joints[0].servo_id
+        bus.request_health([first])
+        port = bus._port
+        bus._pending, port.is_using = None, False   # its collect gave up, and nothing had come yet
+        time.sleep(0.1)                      # ... then the reply came
+        monkeypatch.setattr(port, "clearPort", lambda: None)   # it came after the next clear
+        before = bus.stats.get("stale_replies", 0)
+        fb = bus.read_feedback()
+        assert np.allclose(fb.legs_rad, truth.legs_rad, atol=math.radians(0.2)), \
+            np.degrees(fb.legs_rad - truth.legs_rad).round(1)
+        assert bus.stats.get("stale_replies", 0) == before + 1
