@@ -31,7 +31,6 @@ from pathlib import Path
 
 from companion.component import CompanionComponent
 from companion.ground_nav import GroundNav
-from companion.leg_loop.body import STARTUP_GUARD_FOOT_M
 from companion.leg_loop.legs import QUIET_US, SWITCH_US, BodySpec
 from companion.line_keeping import LineKeeper
 from companion.onboard_calibration import OnboardCalibration
@@ -209,5 +208,8 @@ class CompanionProgram:
         router.call_every(CALIBRATION_SAMPLE_S, self.calibrator.sample)
         # the leg loop's heartbeat, the assist's state for the gait's hand-over, its watchdog
         router.call_every(LEG_LOOP_WATCH_S, body.watch)
-        if not body.started.standing and body.startup_offset_m > STARTUP_GUARD_FOOT_M:
-            comp.startup_return()                # restarted mid-motion: the supervisor must know
+        if body.started.holding:
+            # restarted mid-motion: the legs hold the measured pose until the supervisor sends
+            # them to stance (queued before the router's first message; a leg loop started
+            # again later reports it through the proxy)
+            comp.startup_return()

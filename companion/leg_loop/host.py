@@ -139,7 +139,8 @@ class LoopHost:
         out of stance, hold the measured pose until the supervisor side, once up, sends them to
         stance (so its guard covers the whole return, however long its own start takes)."""
         note = self.body.startup(hold_out_of_stance=True)
-        started = M.Started(note=note, offset_m=self.body.startup_offset_m, standing=self.body.engine.is_standing)
+        started = M.Started(note=note, offset_m=self.body.startup_offset_m, standing=self.body.engine.is_standing,
+                            holding=self.body.engine.state == "halted")
         self._send(started)
         return started
 

@@ -98,6 +98,7 @@ class Started:
     note: str                   # what the start-up did ("standing", "returning to stance ...")
     offset_m: float             # farthest foot from its stance position at start-up
     standing: bool              # the engine stands (no return under way)
+    holding: bool = False       # out of stance, holding the measured pose until a MoveToPose(STANCE)
 
 
 @dataclass(frozen=True)

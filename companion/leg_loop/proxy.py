@@ -325,6 +325,10 @@ class BodyProxy:
         elif isinstance(msg, M.Started):
             self.started = msg
             self.startup_note, self.startup_offset_m = msg.note, msg.offset_m
+            if c is not None and msg.holding:
+                # a leg loop started again (its process had ended) found the legs out of stance
+                # and holds them there: the supervisor sends them back and guards the return
+                c.startup_return()
         elif isinstance(msg, M.StartFailed):
             self.started_error = msg
             raise _start_error(msg)

@@ -44,7 +44,11 @@ def test_the_leg_loop_process_killed_mid_walk_is_reported_and_started_again(tmp_
             # the legs held their last goals while no process drove them: the body did not fall
             held = truth.between(t_kill, t_back)
             assert held and max(max(abs(r), abs(p)) for *_, r, p in held) < math.radians(15)
-            # and the robot walks again
+            # the new process found the legs out of stance (killed mid-gait) and held them there
+            # until the supervisor sent them back, reported and guarded as after a restart of
+            # the whole companion; then the robot walks again
+            v.link.wait_text(r"start-up: legs out of stance, returning from the measured pose", t_fault, 30.0)
+            v.link.wait_text(r"safe stance reached after start-up", t_fault, 60.0)
             t2 = v.link.walk(0.21)
             assert v.link.wait_ack(P.CMD_WALK, t2, 60.0)[1] == MavResult.ACCEPTED
             report("leg loop killed", reported_after=t_fault - t_kill, back_after=t_back - t_kill)

@@ -80,6 +80,9 @@ class Recorder:
     def leg_event(self, event):
         self.events.append(event)
 
+    def startup_return(self):
+        self.events.append("startup_return")
+
     def set_gait_status(self, phase, walked_m):
         pass
 
@@ -296,3 +299,15 @@ def test_the_leg_loop_process_runs_its_threads_with_the_slice_asked_for(robot, g
             legs.close()
     finally:
         emu.stop()
+
+
+def test_a_leg_loop_started_again_out_of_stance_has_the_supervisor_send_the_legs_back(rig):
+    """A new leg loop process (the old one ended) reports that it holds the measured pose: the
+    proxy tells the supervisor side, which sends the legs to stance and guards the return, as
+    at the companion's own start. One that starts standing, or settling near stance, does not."""
+    host, proxy, rec, step, _ = rig
+    proxy.take(M.Started(note="standing", offset_m=0.0, standing=True))
+    proxy.take(M.Started(note="returning to stance from the measured pose", offset_m=0.004, standing=False))
+    assert "startup_return" not in rec.events
+    proxy.take(M.Started(note="out of stance: ...", offset_m=0.08, standing=False, holding=True))
+    assert rec.events.count("startup_return") == 1
