@@ -27,6 +27,7 @@ REAL_TIME = (
     "tests/companion/servo/test_servo_driver.py",
     "tests/mav_sim_stub/dynamixel/",
     "tests/mav_sim_stub/fc/test_mavsdk.py",
+    "tests/morphogear/test_client.py",          # MAVSDK against the router and the real-time FC stub
     "tests/mav_sim_stub/fc/test_mavproxy.py",
     "tests/mav_sim_stub/experiments/test_sweep_runs.py",
     "tests/mav_sim_stub/experiments/test_identify.py",
