@@ -227,6 +227,7 @@ class LoopHost:
                                   corrections=st.corrections, corrections_refused=st.corrections_refused,
                                   bus_retries=int(bus_stats.get("retries", 0)),
                                   bus_reads_missed=int(bus_stats.get("missed", 0)) + int(bus_stats.get("late_collects", 0)),
+                                  bus_stale_replies=int(bus_stats.get("stale_replies", 0)),
                                   bus_io_lag_p99_ms=float(bus_stats.get("io_lag_ms", (0.0, 0.0, 0.0))[1]),
                                   lateness_p99_ms=p99, lateness_max_ms=mx, lateness_samples=n,
                                   duration_p50_ms=d50, duration_p99_ms=d99, duration_max_ms=dmx)

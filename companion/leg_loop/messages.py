@@ -128,6 +128,7 @@ class LoopCounters:
     corrections_refused: int = 0
     bus_retries: int = 0
     bus_reads_missed: int = 0       # split reads whose replies were late or corrupt (asked again next tick)
+    bus_stale_replies: int = 0      # status packets read past: another servo's, or a late reply to an earlier read
     bus_io_lag_p99_ms: float = 0.0  # with the bus on an I/O thread: a tick's goals to the wire, p99 (0: no thread)
     lateness_p99_ms: float = 0.0
     lateness_max_ms: float = 0.0

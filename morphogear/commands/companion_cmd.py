@@ -202,14 +202,15 @@ def loop_report(app) -> str:
     ticks, deadline misses (a tick that ended after the next one was due), servo read/write
     errors (each already retried by the driver), driver retries, tick start lateness p99/max,
     tick duration, and the split reads missed (replies late or corrupt: not read again inside
-    the tick, asked again at the next), as the leg loop's last tick reported them; with
+    the tick, asked again at the next) and the status packets read past (another servo's, or a
+    late reply to an earlier read), as the leg loop's last tick reported them; with
     ``--servo-io thread``, how long a tick's goals took to reach the bus (p99)."""
     st = app.body.stats
     return (f"loop: ticks {st.ticks}, deadline misses {st.deadline_misses}, servo errors {st.servo_errors}, "
             f"bus retries {st.bus_retries}, "
             f"lateness p99 {st.lateness_p99_ms:.2f} ms max {st.lateness_max_ms:.2f} ms (last {st.lateness_samples} ticks), "
             f"tick p50 {st.duration_p50_ms:.2f} ms p99 {st.duration_p99_ms:.2f} ms, "
-            f"bus reads missed {st.bus_reads_missed}"
+            f"bus reads missed {st.bus_reads_missed}, stale replies {st.bus_stale_replies}"
             + (f", goals to the bus p99 {st.bus_io_lag_p99_ms:.2f} ms" if st.bus_io_lag_p99_ms else ""))
 
 

@@ -311,3 +311,10 @@ def test_a_leg_loop_started_again_out_of_stance_has_the_supervisor_send_the_legs
     assert "startup_return" not in rec.events
     proxy.take(M.Started(note="out of stance: ...", offset_m=0.08, standing=False, holding=True))
     assert rec.events.count("startup_return") == 1
+
+
+def test_the_ticks_carry_the_drivers_count_of_stale_replies(rig):
+    host, proxy, rec, step, _ = rig
+    host.body.bus.stats = {"retries": 1, "stale_replies": 3}
+    step(2)
+    assert proxy.stats.bus_stale_replies == 3 and proxy.stats.bus_retries == 1
