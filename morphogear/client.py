@@ -451,6 +451,9 @@ class MorphoGearClient:
                            or (not exc.reason and self.last_fault_status > before))
                 left = deadline - loop.time()
                 if not passing or left <= 0:
+                    if passing and not exc.reason:        # its STATUSTEXT lost: say what the status showed
+                        raise CommandDenied(command, exc.result, "reason lost; the companion's status showed a "
+                                            f"servo fault for {self.ready_wait_s:g} s") from exc
                     raise
                 self.log(f"        {P.COMMAND_NAMES.get(command, command)} refused for now "
                          f"({exc.reason or 'reason lost; the status showed a servo fault'}): asking again once "

@@ -435,3 +435,26 @@ def test_prepare_takeoff_waits_out_a_servo_fault_and_a_plain_stop_does_not(takeo
             await call()
         return fake.ids
     assert len(asyncio.run(asyncio.wait_for(main(), 10.0))) == tries
+
+
+def test_a_lost_reason_after_the_wait_says_what_the_status_showed():
+    """A refusal whose STATUSTEXT was lost, with the servo fault still on when the wait ends,
+    names what the status showed rather than an empty reason."""
+    async def main():
+        mg = MorphoGearClient(None, ready_wait_s=0.3)
+        mg._changed = asyncio.Condition()
+        await mg._take_status(_status(P.Faults.NONE))
+        fake = _Refusals(mg, [""] * 50)
+        fake_later = fake.command
+
+        async def command(c, params):       # the fault stays: every later status shows it
+            try:
+                return await fake_later(c, params)
+            finally:
+                await mg._take_status(_status(P.Faults.SERVO_FAULT))
+        mg.command = command
+        with pytest.raises(CommandDenied) as denied:
+            await mg.walk(0.1)
+        return denied.value
+    denied = asyncio.run(asyncio.wait_for(main(), 10.0))
+    assert "reason lost" in denied.reason and "servo fault" in denied.reason
