@@ -376,7 +376,7 @@ class _EnergyMeter:
         r = fc.battery.reading()
         e = r.voltage_v * r.current_a * dt_s / 3600.0
         self.total_wh += e
-        thrust = float(np.sum(fc.vehicle.rotor_thrust_n()))
+        thrust = sum(fc.vehicle.rotor_thrust_n().tolist())     # six rotors: numpy's sum of six, in order
         if self.walk.walking:
             self.walk_wh += e
             self.walk_s += dt_s

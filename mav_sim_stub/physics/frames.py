@@ -14,6 +14,7 @@ import numpy as np
 from foundation.quat import euler_frd, quat_to_rotmat  # noqa: F401 (euler_frd re-exported)
 
 _FLIP = np.array([1.0, -1.0, -1.0])
+_QFLIP = np.array([1.0, 1.0, -1.0, -1.0])
 
 
 def flip_vec(v) -> np.ndarray:
@@ -23,8 +24,7 @@ def flip_vec(v) -> np.ndarray:
 
 def flip_quat(q_wxyz) -> np.ndarray:
     """Quaternion R(NWU <- FLU) <-> R(NED <- FRD)."""
-    q = np.asarray(q_wxyz, dtype=float)
-    return q * np.array([1.0, 1.0, -1.0, -1.0])
+    return np.asarray(q_wxyz, dtype=float) * _QFLIP
 
 
 def quat_to_mat(q_wxyz) -> np.ndarray:

@@ -207,6 +207,15 @@ class Terrain:
         zz = z[ij[:, 0], ij[:, 1]]
         return self.friction * np.exp(self.friction_patch_sigma * zz)
 
+    def patch_tiles(self, xy_m: np.ndarray) -> tuple:
+        """The grip tile under each point of ``xy_m`` (k, 2), as :meth:`friction_at` finds it:
+        a tuple of (i, j). Points on the same tiles meet the same grip, so a caller that keeps the
+        last tuple asks :meth:`friction_at` again only when a point crosses onto another tile."""
+        n = int(math.ceil(2 * self.size_m / self.friction_patch_m))
+        size, tile = self.size_m, self.friction_patch_m
+        return tuple(min(max(int((v + size) / tile), 0), n - 1)
+                     for v in np.asarray(xy_m, dtype=float).ravel().tolist())
+
     def _cached(self) -> np.ndarray:
         cache = self.__dict__.get("_h")
         if cache is None:

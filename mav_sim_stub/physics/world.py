@@ -156,6 +156,9 @@ class MujocoVehicle:
         self._last_time = 0.0
         self._nsteps: dict[float, int] = {}
         self._patchy = self.terrain.patchy
+        self._foot_tiles: tuple | None = None       # the grip tiles the feet's friction was set for
+        self._thrust_at: float | None = None          # the simulated time rotor_thrust_n was read at
+        self._thrust = np.zeros(0)
         if self._patchy:
             # the feet outrank the ground (priority 1), so their friction, set from the point
             # under each before every step, decides their contacts with it
@@ -268,13 +271,19 @@ class MujocoVehicle:
         t = np.asarray(throttle, dtype=float)
         if t.shape != (self.rotor_count,):
             raise VehicleInputError(f"expected {self.rotor_count} throttles, got shape {t.shape}")
-        if not np.all(np.isfinite(t)) or np.any(t < 0) or np.any(t > 1):
+        if not all(0.0 <= x <= 1.0 for x in t.tolist()):      # NaN fails both: a handful of floats
             raise VehicleInputError(f"throttles must be finite and within 0..1, got {t.tolist()}")
         self.data.ctrl[self._ix.rotor_act] = t
 
     def rotor_thrust_n(self) -> np.ndarray:
-        """Thrust of each rotor after the motor lag (N)."""
-        return self.data.act[self._ix.rotor_state] * self.robot.rotors.max_thrust_n
+        """Thrust of each rotor after the motor lag (N). The rotors' state changes only with a
+        physics step, so the array is the same object until the next one: read it, do not change
+        it (the FC's battery and an experiment's energy meter both ask for it every FC step)."""
+        t = self.data.time
+        if self._thrust_at != t:
+            self._thrust = self.data.act[self._ix.rotor_state] * self.robot.rotors.max_thrust_n
+            self._thrust_at = t
+        return self._thrust
 
     def _check_goals(self, legs_rad, grippers_rad) -> tuple[np.ndarray, np.ndarray]:
         legs = np.asarray(legs_rad, dtype=float)
@@ -366,8 +375,12 @@ class MujocoVehicle:
             n = ratio(self.rates.physics_hz, 1.0 / dt_s, "physics", "step")
             self._nsteps[dt_s] = n
         if self._patchy:
-            self.model.geom_friction[self._ix.foot_geom, 0] = self.terrain.friction_at(
-                self.data.site_xpos[self._ix.foot_site, :2])
+            # a foot's grip changes only where it crosses onto another tile of the patch field
+            xy = self.data.site_xpos[self._ix.foot_site, :2]
+            tiles = self.terrain.patch_tiles(xy)
+            if tiles != self._foot_tiles:
+                self.model.geom_friction[self._ix.foot_geom, 0] = self.terrain.friction_at(xy)
+                self._foot_tiles = tiles
         mujoco.mj_step(self.model, self.data, n)
         self._check_health()
 
@@ -379,9 +392,9 @@ class MujocoVehicle:
             what = ("position" if counts[_WARN_POS] else "velocity" if counts[_WARN_VEL] else "acceleration")
             raise SimulationDiverged(f"non-finite or huge {what} (MuJoCo reset the simulation; "
                                      f"physics unstable) near t = {self._last_time:.4f} s")
-        qv = d.qvel
-        v2 = qv[0] * qv[0] + qv[1] * qv[1] + qv[2] * qv[2]
-        w2 = qv[3] * qv[3] + qv[4] * qv[4] + qv[5] * qv[5]
+        vx, vy, vz, wx, wy, wz = d.qvel[0:6].tolist()     # floats: numpy scalars cost more per use
+        v2 = vx * vx + vy * vy + vz * vz
+        w2 = wx * wx + wy * wy + wz * wz
         if not (v2 <= MAX_SPEED_M_S ** 2 and w2 <= MAX_RATE_RAD_S ** 2):   # also catches NaN
             if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
                 raise SimulationDiverged(f"non-finite state at t = {d.time:.4f} s")
@@ -400,7 +413,7 @@ class MujocoVehicle:
             quaternion_wxyz=flip_quat(d.qpos[3:7]),
             angular_velocity_frd_rad_s=flip_vec(d.qvel[3:6]),
             specific_force_frd_m_s2=flip_vec(self._specific_force_flu()),
-            feet_in_contact=tuple(bool(x) for x in feet),
+            feet_in_contact=tuple(feet.tolist()),
             body_in_contact=body,
         )
 

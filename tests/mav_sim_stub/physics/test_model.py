@@ -141,8 +141,12 @@ def test_bad_goals_raise_with_a_reason(robot):
         v.set_joint_targets(bad, np.zeros(4))
     with pytest.raises(VehicleInputError, match="finite"):
         v.set_joint_targets(np.full((4, 3), np.nan), np.zeros(4))
-    with pytest.raises(VehicleInputError, match="0..1"):
-        v.set_motor_throttle(np.full(6, 1.2))
+    for bad_throttle in (1.2, -0.01, math.nan, math.inf):
+        t = np.full(6, 0.5)
+        t[3] = bad_throttle
+        with pytest.raises(VehicleInputError, match="0..1"):
+            v.set_motor_throttle(t)
+    assert np.all(v.data.ctrl[v._ix.rotor_act] == 0.0)     # nothing of a refused demand reached the rotors
     with pytest.raises(ValueError, match="does not divide"):
         v.step(0.0013)
 

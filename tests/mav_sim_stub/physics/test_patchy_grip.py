@@ -70,3 +70,31 @@ def test_each_foot_gets_the_grip_of_the_tile_under_it():
     plain = MujocoVehicle(robot, StartPose.standing(robot, THETA1), terrain=Terrain(friction=0.8))
     plain.step(0.01)
     assert np.all(plain.model.geom_priority[feet] < plain.model.geom_priority[ground])
+
+
+def test_the_tiles_under_points_are_the_ones_their_grip_comes_from():
+    t = Terrain(friction=0.8, size_m=2.5, friction_patch_sigma=0.5, friction_patch_seed=3)
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-3.0, 3.0, size=(400, 2))            # some beyond the patch: its edge tiles
+    tiles = t.patch_tiles(pts)
+    mu = t.friction_at(pts)
+    by_tile: dict = {}
+    for k in range(len(pts)):
+        by_tile.setdefault(tiles[2 * k:2 * k + 2], set()).add(float(mu[k]))
+    assert all(len(v) == 1 for v in by_tile.values())     # one grip per tile
+    assert len({next(iter(v)) for v in by_tile.values()}) == len(by_tile)   # another on each other tile
+
+
+def test_a_foot_moved_onto_another_tile_gets_that_tiles_grip():
+    robot = load_robot()
+    t = Terrain(friction=0.8, size_m=2.5, friction_patch_sigma=0.5, friction_patch_seed=2)
+    v = MujocoVehicle(robot, StartPose.standing(robot, THETA1), terrain=t)
+    feet = v._ix.foot_geom
+    v.step(0.01)
+    before = v.model.geom_friction[feet, 0].copy()
+    v.data.qpos[0] += 3 * t.friction_patch_m                # the robot three tiles on (north)
+    v.step(0.01)        # (a step sets the grip from where its start finds the feet: the last step's end)
+    under = t.friction_at(v.data.site_xpos[v._ix.foot_site, :2])
+    v.step(0.01)
+    assert np.array_equal(v.model.geom_friction[feet, 0], under)
+    assert not np.array_equal(under, before)
