@@ -6,9 +6,11 @@ backlash on, as in the experiments): the trot, the canter and the gallop with li
 the FC stub armed in GUIDED_NOGPS, SET_ATTITUDE_TARGET at 20 Hz). Each trial is the whole
 program on the simulated clock: the supervisor, the body and gait engine on the in-process
 servo bus, the router with its MAVLink pipes, the estimator and line keeping, rotor assist, the
-FC stub at 400 Hz, the world. Prints per case: simulated time, wall time, their ratio (the
-real-time factor) and the same against the process's CPU time (which the machine's other load
-does not inflate); then where one control period's wall time goes (the body's tick, the
+FC stub at 400 Hz, the world. The imports a process pays once (and the dialect's library) come
+first and are not timed. Prints per case: simulated time, wall time, the trial's set-up (the
+world's model, the companion's objects, the gait's plans: wall time to the end of the first
+control period), the real-time factor (simulated over wall time, set-up included) and the same
+against the process's CPU time (which the machine's other load does not inflate); then where one control period's wall time goes (the body's tick, the
 router's pass, the FC stub's steps, the physics, the FC link's pipe, the client and mocap),
 best of ``--repeat`` runs.
 
@@ -53,13 +55,15 @@ class _Timed:
 
 
 def _instrument(totals: dict):
-    """An observer that, on its first call, wraps the sim's parts with timers."""
+    """An observer that, on its first call, wraps the sim's parts with timers (and notes when
+    the first control period ended: what came before it is the trial's set-up)."""
     done = []
 
     def tap(sim):
         if done:
             return
         done.append(sim)
+        totals["first period at"] = time.perf_counter()
         sim.legs.host.step = _Timed(sim.legs.host.step, totals, "leg loop")
         sim.legs.proxy.pump = _Timed(sim.legs.proxy.pump, totals, "proxy")
         sim.router.run_once = _Timed(sim.router.run_once, totals, "router")
@@ -86,8 +90,9 @@ def run_case(name: str, distance_m: float, physics_hz: float | None) -> dict:
     r = run_trial(cfg, c["gait"], 1, assist=c["assist"], observe=[_instrument(totals)])
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     periods = r.sim_time_s / (1.0 / rates.CONTROL_HZ)
+    setup = totals.pop("first period at", wall0) - wall0
     return {"case": name, "status": r.status, "reason": r.reason, "sim_s": r.sim_time_s, "wall_s": wall,
-            "cpu_s": cpu, "rtf": r.sim_time_s / wall, "rtf_cpu": r.sim_time_s / cpu,
+            "cpu_s": cpu, "setup_s": setup, "rtf": r.sim_time_s / wall, "rtf_cpu": r.sim_time_s / cpu,
             "per_period_us": {k: 1e6 * v / periods for k, v in totals.items()},
             "period_us": 1e6 * wall / periods}
 
@@ -104,7 +109,14 @@ def main(argv=None) -> list[dict]:
     hz = args.physics_hz or rates.PHYSICS_HZ
     print(f"physics {hz:g} Hz, FC loop {rates.FC_LOOP_HZ:g} Hz, control {rates.CONTROL_HZ:g} Hz, "
           f"mocap {rates.MOCAP_HZ:g} Hz; {args.distance:g} m straight, best of {args.repeat}")
-    print(f"{'case':<10} {'status':<10} {'simulated s':>11} {'wall s':>8} {'RTF':>6} {'RTF (CPU)':>10}")
+    # what any first trial of a process pays once (imports, the dialect's library), not timed
+    t = time.perf_counter()
+    import mav_sim_stub.experiments  # noqa: F401
+    from foundation import dialect
+    dialect.module()
+    print(f"(imports, not in the figures: {time.perf_counter() - t:.2f} s)")
+    print(f"{'case':<10} {'status':<10} {'simulated s':>11} {'wall s':>8} {'set-up s':>9} {'RTF':>6} "
+          f"{'RTF (CPU)':>10}")
     rows = []
     for name in args.cases.split(","):
         best = None
@@ -113,7 +125,8 @@ def main(argv=None) -> list[dict]:
             if best is None or r["wall_s"] < best["wall_s"]:
                 best = r
         rows.append(best)
-        print(f"{name:<10} {best['status']:<10} {best['sim_s']:11.2f} {best['wall_s']:8.2f} {best['rtf']:6.1f} "
+        print(f"{name:<10} {best['status']:<10} {best['sim_s']:11.2f} {best['wall_s']:8.2f} {best['setup_s']:9.2f} "
+              f"{best['rtf']:6.1f} "
               f"{best['rtf_cpu']:10.1f}" + (f"  ({best['reason'][:60]})" if best["status"] != "completed" else ""),
               flush=True)
     print("\nper control period (5000 us simulated), wall us:")
