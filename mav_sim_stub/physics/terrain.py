@@ -209,8 +209,9 @@ class Terrain:
 
     def patch_tiles(self, xy_m: np.ndarray) -> tuple:
         """The grip tile under each point of ``xy_m`` (k, 2), as :meth:`friction_at` finds it:
-        a tuple of (i, j). Points on the same tiles meet the same grip, so a caller that keeps the
-        last tuple asks :meth:`friction_at` again only when a point crosses onto another tile."""
+        one flat tuple (i0, j0, i1, j1, ...). Points on the same tiles meet the same grip, so a
+        caller that keeps the last tuple asks :meth:`friction_at` again only when a point crosses
+        onto another tile."""
         n = int(math.ceil(2 * self.size_m / self.friction_patch_m))
         size, tile = self.size_m, self.friction_patch_m
         return tuple(min(max(int((v + size) / tile), 0), n - 1)

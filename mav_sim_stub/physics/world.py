@@ -277,12 +277,13 @@ class MujocoVehicle:
 
     def rotor_thrust_n(self) -> np.ndarray:
         """Thrust of each rotor after the motor lag (N). The rotors' state changes only with a
-        physics step, so the array is the same object until the next one: read it, do not change
-        it (the FC's battery and an experiment's energy meter both ask for it every FC step)."""
+        physics step, so the array is the same object until the next one, and read-only (the
+        FC's battery and an experiment's energy meter both ask for it every FC step)."""
         t = self.data.time
         if self._thrust_at != t:
-            self._thrust = self.data.act[self._ix.rotor_state] * self.robot.rotors.max_thrust_n
-            self._thrust_at = t
+            thrust = self.data.act[self._ix.rotor_state] * self.robot.rotors.max_thrust_n
+            thrust.setflags(write=False)
+            self._thrust, self._thrust_at = thrust, t
         return self._thrust
 
     def _check_goals(self, legs_rad, grippers_rad) -> tuple[np.ndarray, np.ndarray]:

@@ -63,6 +63,11 @@ def test_rotor_thrust_lags_with_the_motor_time_constant(robot):
         v.step(0.005)
     frac = v.rotor_thrust_n() / (0.5 * robot.rotors.max_thrust_n)
     np.testing.assert_allclose(frac, 1 - math.exp(-1), atol=0.05)
+    # read once per physics step: the same values until the next step, then the new ones
+    before = v.rotor_thrust_n()
+    assert v.rotor_thrust_n() is before and not before.flags.writeable
+    v.step(0.005)
+    assert np.all(v.rotor_thrust_n() > before)          # still spinning up
 
 
 def test_full_throttle_lifts_the_robot_and_spin_makes_yaw(robot):
