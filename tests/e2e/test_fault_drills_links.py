@@ -104,7 +104,10 @@ def test_fc_link_cut_mid_walk_stops_the_gait_holds_stance_and_recovers(tmp_path,
             t_cut = relay.blackhole() if kind == "blackhole" else relay.disconnect()
             mono_cut = relay.cut_mono
             ack = client.wait(final_ack(P.CMD_WALK), 15.0, t_cut)
-            assert ack is not None and ack.msg.result == FAILED, f"{kind}: walk not FAILED: {ack and ack.msg}"
+            # (what the companion said since the walk began: a walk that ended before the cut,
+            # on a servo fault under load, leaves no ack after it)
+            assert ack is not None and ack.msg.result == FAILED, \
+                f"{kind}: walk not FAILED: {ack and ack.msg}; since the walk: {client.texts(since=t_cmd)}"
             lost = client.wait(text_is("FC link lost: gait stopped, holding stance"), 15.0, t_cut)
             stood = client.wait(text_is("stopped: standing"), 20.0, t_cut)
             assert lost is not None and stood is not None, client.texts(since=t_cut)
