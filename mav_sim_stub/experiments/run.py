@@ -27,6 +27,7 @@ from .config import (
     variant_label,
 )
 from .metrics import assist_summary, overall, planned_path_error, pose_error_summary
+from .pool import TaskFailed
 from .report import (
     comparison_markdown,
     config_json,
@@ -35,12 +36,60 @@ from .report import (
     results_markdown,
     trial_json,
 )
-from .trial import run_trial
+from .trial import TrialResult, run_trial
+
+
+def _trial_task(task: tuple) -> TrialResult:
+    """One trial in a pool's worker: ``(index, (cfg, gait, trial, robot, gait params, video, assist))``."""
+    cfg, gait, k, robot, gp, video, assist = task[1]
+    return run_trial(cfg, gait, k, robot=robot, gait_params=gp, video_path=video, assist=assist,
+                     log=lambda s: print(s, flush=True))
+
+
+class _Trials:
+    """Runs a batch of trials one after the other, or on ``pool`` (a :mod:`.pool` pool: local
+    processes or Ray). Each trial draws its own seeds from (seed, gait, path, trial), so the
+    results are the same either way; they come back in the batch's order, and ``done(job,
+    result)`` is called as each finishes (in the order they finish on a pool).
+
+    Raises (from :meth:`run`): ExperimentError: a trial raised on the pool (a bug: the trial
+    runner never raises for what happens in the world), with the trial and the traceback.
+    """
+
+    def __init__(self, pool, log: Callable[[str], None]):
+        self.pool, self.log = pool, log
+
+    def run(self, jobs: list[tuple], done: Callable[[tuple, TrialResult], None]) -> list[TrialResult]:
+        if self.pool is None or len(jobs) < 2:
+            out = []
+            for job in jobs:
+                cfg, gait, k, robot, gp, video, assist = job
+                r = run_trial(cfg, gait, k, robot=robot, gait_params=gp, video_path=video, log=self.log,
+                              assist=assist)
+                done(job, r)
+                out.append(r)
+            return out
+        got: dict[int, TrialResult] = {}
+        for (i, job), outcome in self.pool.run(_trial_task, list(enumerate(jobs))):
+            if isinstance(outcome, TaskFailed):
+                raise ExperimentError(f"trial {job[2]} of {job[1]} raised on the pool: {outcome.error}\n"
+                                      f"{outcome.traceback}")
+            got[i] = outcome
+            done(job, outcome)
+        return [got[i] for i in range(len(jobs))]
 
 
 def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[[str], None] = print,
-                   robot: RobotParams | None = None) -> dict:
-    """Run every trial, write results.json, results.md and the PNG plots; return the results."""
+                   robot: RobotParams | None = None, pool=None) -> dict:
+    """Run every trial, write results.json, results.md and the PNG plots; return the results.
+
+    ``pool``: run each gait's trials on it (:func:`.pool.make_pool`: local processes or Ray; the
+    caller closes it); the results are the same as one after the other (None)."""
+    return _run_experiment(cfg, out_dir, log, robot, _Trials(pool, log))
+
+
+def _run_experiment(cfg: ExperimentConfig, out_dir: str | Path, log: Callable[[str], None],
+                    robot: RobotParams | None, runner: _Trials) -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     robot = cfg.robot(robot)
@@ -60,21 +109,22 @@ def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[
     t_all = time.perf_counter()
     sim_all = 0.0
     if cfg.assist:
-        return _run_assist(cfg, out, results, robot, gp, log, t_all)
+        return _run_assist(cfg, out, results, robot, gp, log, t_all, runner)
+
+    def done(job, r):
+        gait, k = job[1], job[2]
+        m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, progress {r.progress_m:5.2f} m"
+             if r.rmse_cm is not None else f"NO METRICS: {r.reason}")
+        if r.rmse_cm is not None and r.sway.get("rms_deg") is not None:
+            m += f", sway {r.sway['rms_deg']:.2f} deg rms, {r.energy['wh_per_m']:.3f} Wh/m"
+        log(f"[{cfg.path} {gait}] trial {k}/{cfg.trials}: {m}  "
+            f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s, {r.real_time_factor:.0f}x)")
+
     for gait in cfg.gaits:
-        trials = []
-        for k in range(1, cfg.trials + 1):
-            video = out / f"video_{cfg.path}_{gait}.gif" if (cfg.video and k == 1) else None
-            r = run_trial(cfg, gait, k, robot=robot, gait_params=gp, video_path=video, log=log,
-                          assist=cfg.walk_assist)
-            trials.append(r)
-            sim_all += r.sim_time_s
-            m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, progress {r.progress_m:5.2f} m"
-                 if r.rmse_cm is not None else f"NO METRICS: {r.reason}")
-            if r.rmse_cm is not None and r.sway.get("rms_deg") is not None:
-                m += f", sway {r.sway['rms_deg']:.2f} deg rms, {r.energy['wh_per_m']:.3f} Wh/m"
-            log(f"[{cfg.path} {gait}] trial {k}/{cfg.trials}: {m}  "
-                f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s, {r.real_time_factor:.0f}x)")
+        jobs = [(cfg, gait, k, robot, gp, out / f"video_{cfg.path}_{gait}.gif" if (cfg.video and k == 1) else None,
+                 cfg.walk_assist) for k in range(1, cfg.trials + 1)]
+        trials = runner.run(jobs, done)
+        sim_all += sum(r.sim_time_s for r in trials)
         ov = overall(trials) if cfg.walk_assist is None else assist_summary(trials)
         log(f"[{cfg.path} {gait}] overall: " + (f"RMSE {ov['rmse_cm']:.1f} cm, max {ov['max_error_cm']:.1f} cm"
                                                  if ov["rmse_cm"] is not None else "no completed trial")
@@ -92,9 +142,10 @@ def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[
 
 def run_comparison(cfg: ExperimentConfig, out_dir: str | Path, variants=DEFAULT_VARIANTS, *,
                    calibration_rad=None, calibration_source: str = "",
-                   log: Callable[[str], None] = print) -> dict:
+                   log: Callable[[str], None] = print, pool=None) -> dict:
     """Run every variant on the same seeds (each into ``out_dir/<variant>/``) and write one
-    ``results.md`` / ``results.json`` with them side by side, the paper and the targets."""
+    ``results.md`` / ``results.json`` with them side by side, the paper and the targets.
+    ``pool``: as :func:`run_experiment`'s."""
     if cfg.assist:
         raise ExperimentError("--compare has no assist sweep: name the assisted variants in the list instead "
                               f"(e.g. closed{ASSIST_SUFFIX}0.4), or sweep one variant with --assist and "
@@ -111,7 +162,7 @@ def run_comparison(cfg: ExperimentConfig, out_dir: str | Path, variants=DEFAULT_
     rows = []
     for v, c in cfgs:
         log(f"=== variant {v}: {variant_label(v)}")
-        res = run_experiment(c, out / v, log=log)
+        res = _run_experiment(c, out / v, log, None, _Trials(pool, log))
         rows.append({"variant": v, "label": variant_label(v), "walk_assist": c.walk_assist, "runs": [
             {k: r[k] for k in ("path", "gait", "overall", "plot")} | {
                 "pose_error_cm": pose_error_summary(r["trials"])} for r in res["runs"]]})
@@ -124,7 +175,8 @@ def run_comparison(cfg: ExperimentConfig, out_dir: str | Path, variants=DEFAULT_
     return comp
 
 
-def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log, t_all: float) -> dict:
+def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log, t_all: float,
+                runner: _Trials) -> dict:
     """The rotor-assist sweep: every level of ``cfg.assist`` for every gait, the same trials
     (seeds, robot errors, placement, friction) at each level; 0 is the unassisted baseline (the
     FC rides along disarmed: the trial is the paper protocol's, bit for bit). A gait with an
@@ -139,21 +191,22 @@ def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log,
                                 "straight_canter_min_weight_fraction": cfg.straight_canter_min}
     results["assist"] = []
     sim_all = 0.0
+
+    def done_assisted(job, r):
+        plan, k, a = job[1], job[2], job[6]
+        m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, sway {r.sway['rms_deg']:.2f} deg rms, "
+             f"{r.energy['wh_per_m']:.3f} Wh/m" if r.rmse_cm is not None and r.sway.get("rms_deg") is not None
+             else f"NO METRICS: {r.status}: {r.reason}")
+        log(f"[{plan} assist {a:.2f}] trial {k}/{cfg.trials}: {m}  "
+            f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s)")
     for gait in cfg.gaits:
         runs = []
         for plan in (gait, *ASSIST_VARIANTS.get(gait, ())):
             rows = []
             for a in levels:
-                trials = []
-                for k in range(1, cfg.trials + 1):
-                    r = run_trial(cfg, plan, k, robot=robot, gait_params=gp, log=log, assist=a)
-                    trials.append(r)
-                    sim_all += r.sim_time_s
-                    m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, sway {r.sway['rms_deg']:.2f} deg rms, "
-                         f"{r.energy['wh_per_m']:.3f} Wh/m" if r.rmse_cm is not None and r.sway.get("rms_deg") is not None
-                         else f"NO METRICS: {r.status}: {r.reason}")
-                    log(f"[{plan} assist {a:.2f}] trial {k}/{cfg.trials}: {m}  "
-                        f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s)")
+                jobs = [(cfg, plan, k, robot, gp, None, a) for k in range(1, cfg.trials + 1)]
+                trials = runner.run(jobs, done_assisted)
+                sim_all += sum(r.sim_time_s for r in trials)
                 summ = assist_summary(trials)
                 summ["refused"] = sum(t.status == "refused" for t in trials)
                 summ["refused_reason"] = next((t.reason for t in trials if t.status == "refused"), "")

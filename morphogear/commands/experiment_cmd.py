@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 
 from morphogear.commands.common import add_walk_axis_option
+from morphogear.commands.sweep_cmd import add_pool_options
 
 
 def register(sub) -> None:
@@ -80,6 +81,10 @@ def register(sub) -> None:
                    "the rotors carrying F of the weight, e.g. closed-assist0.4; the table then has sway and "
                    "energy) (default: open, closed, calibrated, calibrated-closed, calibrated-closed-odometry)")
     p.add_argument("--video", action="store_true", help="render trial 1 of each gait to a GIF (needs libosmesa6)")
+    add_pool_options(p, default_workers=1)
+    p.epilog = ((p.epilog or "") + "With --workers N (N > 1) or --ray, each gait's trials run side by side on that pool: "
+                "the results are the same as one after the other (every trial draws its own seeds), and the "
+                "trials' lines come as they finish.")
     p.set_defaults(func=run)
 
 
@@ -117,6 +122,7 @@ def run(args) -> int:
                   file=sys.stderr)
             args.video = False
     from mav_sim_stub.experiments import GAITS, ExperimentConfig, ExperimentError, run_experiment
+    from mav_sim_stub.experiments.pool import PoolError
 
     gaits = GAITS if args.gait == "all" else (args.gait,)
     if args.path == "right-angle" and args.gait == "all":
@@ -133,18 +139,37 @@ def run(args) -> int:
                 v.strip() for v in args.compare.split(",") if v.strip())
             if cal is None and any(v.startswith("calibrated") for v in variants):
                 cal, source = _calibration(args, required=True)
-            log = lambda s: print(s, flush=True)      # noqa: E731
-            run_comparison(cfg, args.out, variants, calibration_rad=cal, calibration_source=source, log=log)
-            return 0
-        if cal is not None:
+        if cal is not None and args.compare is None:
             import dataclasses
 
             cfg = dataclasses.replace(cfg, calibration_rad=cal, calibration_source=source)
+        pool = _pool(args)
+    except (ExperimentError, PoolError) as exc:
+        print(f"morphogear experiment: {exc}", file=sys.stderr)
+        return 2
+    log = lambda s: print(s, flush=True)      # noqa: E731
+    try:
+        if args.compare is not None:
+            run_comparison(cfg, args.out, variants, calibration_rad=cal, calibration_source=source, log=log,
+                           pool=pool)
+        else:
+            run_experiment(cfg, args.out, log=log, pool=pool)
     except ExperimentError as exc:
         print(f"morphogear experiment: {exc}", file=sys.stderr)
         return 2
-    run_experiment(cfg, args.out, log=lambda s: print(s, flush=True))
+    finally:
+        if pool is not None:
+            pool.close()
     return 0
+
+
+def _pool(args):
+    """The pool --workers / --ray ask for, or None: one trial after the other."""
+    from mav_sim_stub.experiments.pool import make_pool
+
+    if args.ray is None and args.workers == 1:
+        return None
+    return make_pool(args.workers, ray=args.ray is not None, address=args.ray or None)
 
 
 def _calibration(args, required: bool = False):

@@ -61,7 +61,9 @@ def register(sub) -> None:
                    help="a smoke run: 1 trial of 0.42 m per setting (the figures mean nothing)")
     p.add_argument("--demo", action="store_true",
                    help="also run 'morphogear demo' (real time, about 2 min) for its path picture")
-    p.add_argument("--workers", type=int, default=2, help="local processes for the identify and sweep parts")
+    p.add_argument("--workers", type=int, default=2,
+                   help="local processes for the trials of the experiments, identify and the sweep (1: the "
+                        "experiments' trials one after the other; their results are the same either way)")
     p.set_defaults(func=run)
 
 
@@ -89,8 +91,25 @@ def commit_label() -> str:
 
 
 def run(args) -> int:
+    from mav_sim_stub.experiments.pool import LocalPool, PoolError
+
+    workers = getattr(args, "workers", 2)
+    try:
+        pool = LocalPool(workers) if workers > 1 else None
+    except PoolError as exc:
+        print(f"morphogear results: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return _run(args, pool)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def _run(args, pool) -> int:
     from mav_sim_stub.experiments import ExperimentConfig, run_comparison, run_experiment
 
+    wflag = f" --workers {pool.workers}" if pool is not None else ""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     parts = [x.strip() for x in args.only.split(",") if x.strip()]
@@ -116,14 +135,14 @@ def run(args) -> int:
         print(f"== {title}: {out / folder} ({time.monotonic() - t_all:.0f} s so far)", flush=True)
 
     if "paper" in parts:
-        run_experiment(ExperimentConfig(trials=trials, seed=seed, **dist), out / "paper_straight", log=log)
+        run_experiment(ExperimentConfig(trials=trials, seed=seed, **dist), out / "paper_straight", log=log, pool=pool)
         done("The paper's protocol, straight line (Tables I-III)", "paper_straight",
-             f"morphogear experiment --gait all --trials {trials} --seed {seed}{quick} --out {out / 'paper_straight'}")
+             f"morphogear experiment --gait all --trials {trials} --seed {seed}{quick}{wflag} --out {out / 'paper_straight'}")
         run_experiment(ExperimentConfig(gaits=("trot",), path="right-angle", trials=trials, seed=seed, **steps),
-                       out / "paper_right_angle", log=log)
+                       out / "paper_right_angle", log=log, pool=pool)
         done("The paper's protocol, right angle (Table IV)", "paper_right_angle",
              f"morphogear experiment --gait trot --path right-angle --trials {trials} --seed {seed}"
-             f"{' --steps 1' if args.quick else ''} --out {out / 'paper_right_angle'}")
+             f"{' --steps 1' if args.quick else ''}{wflag} --out {out / 'paper_right_angle'}")
     cal_file = out / "calibration" / f"calibration_sim_seed{seed}.toml"
     if "calibration" in parts or "compare" in parts:
         _calibrate(out / "calibration", cal_file, seed, log)
@@ -136,22 +155,23 @@ def run(args) -> int:
         offsets = tuple(tuple(float(v) for v in row) for row in cal.offsets_rad)
         variants = ("open", "closed", "closed-ticks", "calibrated", "calibrated-closed", "calibrated-closed-odometry")
         run_comparison(ExperimentConfig(trials=trials, seed=seed, **dist), out / "compare_straight", variants,
-                       calibration_rad=offsets, calibration_source=f"{cal.source}, {cal_file.name}", log=log)
+                       calibration_rad=offsets, calibration_source=f"{cal.source}, {cal_file.name}", log=log,
+                       pool=pool)
         done("Line keeping and calibration side by side, straight line", "compare_straight",
-             f"morphogear experiment --gait all --trials {trials} --seed {seed}{quick} --compare {','.join(variants)} "
+             f"morphogear experiment --gait all --trials {trials} --seed {seed}{quick}{wflag} --compare {','.join(variants)} "
              f"--calibrated {cal_file} --out {out / 'compare_straight'}")
         ra = ("open", "closed", "closed-ticks", "calibrated-closed")
         run_comparison(ExperimentConfig(gaits=("trot",), path="right-angle", trials=trials, seed=seed, **steps),
                        out / "compare_right_angle", ra, calibration_rad=offsets,
-                       calibration_source=f"{cal.source}, {cal_file.name}", log=log)
+                       calibration_source=f"{cal.source}, {cal_file.name}", log=log, pool=pool)
         done("Line keeping and calibration side by side, right angle", "compare_right_angle",
-             f"morphogear experiment --gait trot --path right-angle --trials {trials} --seed {seed} --compare "
+             f"morphogear experiment --gait trot --path right-angle --trials {trials} --seed {seed}{wflag} --compare "
              f"{','.join(ra)} --calibrated {cal_file} --out {out / 'compare_right_angle'}")
     if "assist" in parts:
         run_experiment(ExperimentConfig(gaits=("canter",), trials=trials, seed=seed, assist=(0.0, 0.2, 0.4), **dist),
-                       out / "assist_canter", log=log)
+                       out / "assist_canter", log=log, pool=pool)
         done("The rotor-assisted canter", "assist_canter",
-             f"morphogear experiment --gait canter --assist 0,0.2,0.4 --trials {trials} --seed {seed}{quick} "
+             f"morphogear experiment --gait canter --assist 0,0.2,0.4 --trials {trials} --seed {seed}{quick}{wflag} "
              f"--out {out / 'assist_canter'}")
     if "speed" in parts:
         _speed(out / "speed", args.quick, log)

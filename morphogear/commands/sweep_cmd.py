@@ -11,10 +11,11 @@ from __future__ import annotations
 import sys
 
 
-def add_pool_options(p) -> None:
-    """``--workers N`` and ``--ray [ADDRESS]``, as sweep and identify spell them."""
-    p.add_argument("--workers", type=int, default=2,
-                   help="processes of the local pool, or CPUs of the local Ray that --ray starts")
+def add_pool_options(p, default_workers: int = 2) -> None:
+    """``--workers N`` and ``--ray [ADDRESS]``, as sweep, identify and experiment spell them."""
+    p.add_argument("--workers", type=int, default=default_workers,
+                   help="processes of the local pool, or CPUs of the local Ray that --ray starts "
+                        f"(default {default_workers})")
     p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
                    help="run the trials on Ray: without ADDRESS a local Ray of --workers CPUs started (and stopped) "
                         "by the command, with one an existing cluster ('auto', 'ray://HOST:10001'); by default "
