@@ -166,3 +166,24 @@ def test_the_servo_io_thread_with_blocking_reads_is_refused_before_anything_open
     assert main(["companion", "--servos", "/dev/does-not-exist", "--servo-io", "thread", "--blocking-reads"]) == 2
     err = capsys.readouterr().err
     assert "--servo-io thread needs split reads" in err and "does-not-exist" not in err
+
+
+def test_the_service_unit_in_the_install_guide_starts_a_companion_the_cli_accepts():
+    """docs/install.md's systemd unit and udev rule: its command line parses, asks for the real
+    time its LimitRTPRIO allows, and allows for the latency timer the rule sets."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "install.md").read_text()
+    unit = re.search(r"```ini\n(.*?)```", text, re.S).group(1)
+    fields = dict(line.split("=", 1) for line in unit.splitlines() if "=" in line and not line.startswith("#"))
+    argv = shlex.split(fields["ExecStart"])
+    assert argv[0].endswith("/bin/morphogear") and argv[1] == "companion"
+    args = build_parser().parse_args(argv[1:])
+    assert args.func.__module__ == "morphogear.commands.companion_cmd"
+    assert args.fc.startswith("serial:") and args.servos.startswith("/dev/ttyUSB")
+    assert args.rt_priority is not None and args.rt_priority <= int(fields["LimitRTPRIO"])
+    rule = re.search(r'ATTR\{latency_timer\}="(\d+)"', text)
+    assert rule is not None and args.servo_latency_ms == float(rule.group(1))
+    assert fields["Environment"].startswith(f"{PARAMS_ENV}=")
