@@ -31,6 +31,7 @@ REAL_TIME = (
     "tests/mav_sim_stub/fc/test_mavproxy.py",
     "tests/mav_sim_stub/experiments/test_sweep_runs.py",
     "tests/mav_sim_stub/experiments/test_identify.py",
+    "tests/mav_sim_stub/experiments/test_trials_pool.py",   # a two-process pool, as the sweeps'
 )
 
 

@@ -193,29 +193,6 @@ def test_command_line_calibrated_needs_this_seeds_calibration(tmp_path, capsys):
     assert "morphogear calibrate --sim --seed 5" in capsys.readouterr().err
 
 
-def _without_timing(d):
-    if isinstance(d, dict):
-        return {k: _without_timing(v) for k, v in d.items() if k not in ("wall_time_s", "real_time_factor", "timing")}
-    if isinstance(d, list):
-        return [_without_timing(v) for v in d]
-    return d
-
-
-def test_trials_on_a_process_pool_give_the_same_results_as_one_after_the_other(tmp_path):
-    from mav_sim_stub.experiments.pool import LocalPool
-
-    cfg = ExperimentConfig(gaits=("trot",), trials=3, seed=5, distance_m=0.21)
-    lines: list[str] = []
-    serial = run_experiment(cfg, tmp_path / "serial", log=lambda s: None)
-    with LocalPool(2) as pool:
-        pooled = run_experiment(cfg, tmp_path / "pool", log=lines.append, pool=pool)
-    assert _without_timing(pooled) == _without_timing(serial)
-    a, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("serial", "pool"))
-    assert _without_timing(a) == _without_timing(b)
-    assert sorted(s.split("]")[1].split(":")[0] for s in lines if "trial " in s and "/3:" in s) == \
-        [" trial 1/3", " trial 2/3", " trial 3/3"]          # each trial reported once, as it finished
-
-
 def test_a_trial_that_raises_on_the_pool_stops_the_experiment_with_its_traceback(tmp_path):
     from mav_sim_stub.experiments.pool import TaskFailed
 
