@@ -129,6 +129,12 @@ MAX_WALK_DISTANCE_M = 50.0
 WALK_TO_ACCEPT_M = 0.05          # WALK_TO's default acceptance radius
 WALK_TO_ACCEPT_RANGE_M = (0.01, 1.0)
 WALK_TO_JOIN_M = 0.25            # a WALK_TO starts from the last one's target within this of it
+WALK_TO_MAX_LEGS = 3             # the walk, then at most two short ones for what is left
+# the short legs for what is left walk the trot, whatever the first leg's gait: the steadiest
+# for a step or less (live, a one-cycle canter of 8 cm ended 2.5 cm *behind* where it began:
+# its start and stop transitions on two feet outweigh so short a step)
+WALK_TO_APPROACH_GAIT = "trot"
+
 # refusals of a ground motion that pass by themselves (the reason's ending; the supervisor
 # words them so): a servo fault the leg loop clears once feedback is back, the legs still
 # returning to stance after start-up. A client may wait for the status and ask again.
@@ -136,11 +142,7 @@ REFUSAL_SERVO_FAULT = "servo fault (clear it first)"
 REFUSAL_SERVO_FAULT_HOLDING = "servo fault (already holding safe stance)"   # a STOP_AND_STAND's
 REFUSAL_STARTING_UP = "legs returning to stance after start-up"
 PASSING_REFUSALS = (REFUSAL_SERVO_FAULT, REFUSAL_SERVO_FAULT_HOLDING, REFUSAL_STARTING_UP)
-WALK_TO_MAX_LEGS = 3             # the walk, then at most two short ones for what is left
-# the short legs for what is left walk the trot, whatever the first leg's gait: the steadiest
-# for a step or less (live, a one-cycle canter of 8 cm ended 2.5 cm *behind* where it began:
-# its start and stop transitions on two feet outweigh so short a step)
-WALK_TO_APPROACH_GAIT = "trot"
+
 MAX_SPEED_FRACTION = 2.0
 MAX_LIMB_REACH_M = 1.0       # coarse box check here; the grasp mode checks real reachability
 PROGRESS_PERIOD_S = 0.5      # IN_PROGRESS keep-alive period (MAVSDK waits ~1.5 s per update)
