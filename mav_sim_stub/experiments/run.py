@@ -78,6 +78,26 @@ class _Trials:
             done(job, outcome)
         return [got[i] for i in range(len(jobs))]
 
+    def batched(self, keys: list, jobs_of: Callable[[object], list[tuple]],
+                done: Callable[[tuple, TrialResult], None]) -> Callable[[object], list[TrialResult]]:
+        """The trials of every key, for the caller to take key by key: ``get(key)`` runs that
+        key's trials when asked, one after the other (so the lines of a key's trials come just
+        before its summary); on a pool every key's trials go at once, when the first is asked
+        for, so the workers stay busy across keys."""
+        if self.pool is None:
+            return lambda key: self.run(jobs_of(key), done)
+        cache: dict = {}
+
+        def get(key):
+            if not cache:
+                jobs = [(key_, job) for key_ in keys for job in jobs_of(key_)]
+                results = self.run([job for _, job in jobs], done)
+                for (key_, _), r in zip(jobs, results, strict=True):
+                    cache.setdefault(key_, []).append(r)
+            return cache[key]
+
+        return get
+
 
 def run_experiment(cfg: ExperimentConfig, out_dir: str | Path, *, log: Callable[[str], None] = print,
                    robot: RobotParams | None = None, pool=None) -> dict:
@@ -120,10 +140,13 @@ def _run_experiment(cfg: ExperimentConfig, out_dir: str | Path, log: Callable[[s
         log(f"[{cfg.path} {gait}] trial {k}/{cfg.trials}: {m}  "
             f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s, {r.real_time_factor:.0f}x)")
 
-    for gait in cfg.gaits:
-        jobs = [(cfg, gait, k, robot, gp, out / f"video_{cfg.path}_{gait}.gif" if (cfg.video and k == 1) else None,
+    def jobs_of(gait):
+        return [(cfg, gait, k, robot, gp, out / f"video_{cfg.path}_{gait}.gif" if (cfg.video and k == 1) else None,
                  cfg.walk_assist) for k in range(1, cfg.trials + 1)]
-        trials = runner.run(jobs, done)
+
+    by_gait = runner.batched(list(cfg.gaits), jobs_of, done)
+    for gait in cfg.gaits:
+        trials = by_gait(gait)
         sim_all += sum(r.sim_time_s for r in trials)
         ov = overall(trials) if cfg.walk_assist is None else assist_summary(trials)
         log(f"[{cfg.path} {gait}] overall: " + (f"RMSE {ov['rmse_cm']:.1f} cm, max {ov['max_error_cm']:.1f} cm"
@@ -199,13 +222,16 @@ def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log,
              else f"NO METRICS: {r.status}: {r.reason}")
         log(f"[{plan} assist {a:.2f}] trial {k}/{cfg.trials}: {m}  "
             f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s)")
+
+    rows_all = [(plan, a) for gait in cfg.gaits for plan in (gait, *ASSIST_VARIANTS.get(gait, ())) for a in levels]
+    by_row = runner.batched(rows_all, lambda row: [(cfg, row[0], k, robot, gp, None, row[1])
+                                                   for k in range(1, cfg.trials + 1)], done_assisted)
     for gait in cfg.gaits:
         runs = []
         for plan in (gait, *ASSIST_VARIANTS.get(gait, ())):
             rows = []
             for a in levels:
-                jobs = [(cfg, plan, k, robot, gp, None, a) for k in range(1, cfg.trials + 1)]
-                trials = runner.run(jobs, done_assisted)
+                trials = by_row((plan, a))
                 sim_all += sum(r.sim_time_s for r in trials)
                 summ = assist_summary(trials)
                 summ["refused"] = sum(t.status == "refused" for t in trials)
