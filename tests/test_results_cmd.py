@@ -20,6 +20,13 @@ def test_unknown_part_is_refused(tmp_path, capsys):
     assert not (tmp_path / "index.md").exists()
 
 
+def test_a_pool_of_no_workers_is_refused_before_anything_runs(tmp_path, capsys):
+    args = SimpleNamespace(out=str(tmp_path), only="paper", trials=1, seed=0, quick=True, demo=False, workers=0)
+    assert results_cmd.run(args) == 2
+    assert "workers must be a whole number >= 1" in capsys.readouterr().err
+    assert not (tmp_path / "index.md").exists() and not (tmp_path / "paper_straight").exists()
+
+
 def test_index_keeps_the_other_parts_and_replaces_a_rerun_part(tmp_path):
     args = SimpleNamespace(quick=False)
     row = {"title": "T", "folder": "paper_straight", "command": "cmd one", "note": "", "finished": "then"}

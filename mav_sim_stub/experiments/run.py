@@ -40,17 +40,18 @@ from .trial import TrialResult, run_trial
 
 
 def _trial_task(task: tuple) -> TrialResult:
-    """One trial in a pool's worker: ``(index, (cfg, gait, trial, robot, gait params, video, assist))``."""
-    cfg, gait, k, robot, gp, video, assist = task[1]
-    return run_trial(cfg, gait, k, robot=robot, gait_params=gp, video_path=video, assist=assist,
-                     log=lambda s: print(s, flush=True))
+    """One trial in a pool's worker: ``(index, (cfg, gait, trial, robot, gait params, None, assist))``
+    (a trial with a video runs in the caller's process: :meth:`_Trials.run`)."""
+    cfg, gait, k, robot, gp, _, assist = task[1]
+    return run_trial(cfg, gait, k, robot=robot, gait_params=gp, assist=assist)
 
 
 class _Trials:
     """Runs a batch of trials one after the other, or on ``pool`` (a :mod:`.pool` pool: local
     processes or Ray). Each trial draws its own seeds from (seed, gait, path, trial), so the
     results are the same either way; they come back in the batch's order, and ``done(job,
-    result)`` is called as each finishes (in the order they finish on a pool).
+    result)`` is called as each finishes (in the order they finish on a pool). A trial that
+    renders a video runs in this process either way.
 
     Raises (from :meth:`run`): ExperimentError: a trial raised on the pool (a bug: the trial
     runner never raises for what happens in the world), with the trial and the traceback.
@@ -70,7 +71,16 @@ class _Trials:
                 out.append(r)
             return out
         got: dict[int, TrialResult] = {}
-        for (i, job), outcome in self.pool.run(_trial_task, list(enumerate(jobs))):
+        # a trial that renders a video runs here: its GIF lands in this machine's output folder
+        # (a Ray worker may be another machine) and its lines reach this log
+        for i, job in enumerate(jobs):
+            if job[5] is not None:
+                cfg, gait, k, robot, gp, video, assist = job
+                got[i] = run_trial(cfg, gait, k, robot=robot, gait_params=gp, video_path=video, log=self.log,
+                                   assist=assist)
+                done(job, got[i])
+        rest = [(i, job) for i, job in enumerate(jobs) if i not in got]
+        for (i, job), outcome in self.pool.run(_trial_task, rest):
             if isinstance(outcome, TaskFailed):
                 raise ExperimentError(f"trial {job[2]} of {job[1]} raised on the pool: {outcome.error}\n"
                                       f"{outcome.traceback}")
@@ -84,6 +94,8 @@ class _Trials:
         key's trials when asked, one after the other (so the lines of a key's trials come just
         before its summary); on a pool every key's trials go at once, when the first is asked
         for, so the workers stay busy across keys."""
+        if len(set(keys)) != len(keys):
+            raise ExperimentError(f"listed twice: {sorted({k for k in keys if keys.count(k) > 1}, key=str)}")
         if self.pool is None:
             return lambda key: self.run(jobs_of(key), done)
         cache: dict = {}
@@ -147,7 +159,8 @@ def _run_experiment(cfg: ExperimentConfig, out_dir: str | Path, log: Callable[[s
     by_gait = runner.batched(list(cfg.gaits), jobs_of, done)
     for gait in cfg.gaits:
         trials = by_gait(gait)
-        sim_all += sum(r.sim_time_s for r in trials)
+        for r in trials:                      # trial by trial, in order: the total's rounding as ever
+            sim_all += r.sim_time_s
         ov = overall(trials) if cfg.walk_assist is None else assist_summary(trials)
         log(f"[{cfg.path} {gait}] overall: " + (f"RMSE {ov['rmse_cm']:.1f} cm, max {ov['max_error_cm']:.1f} cm"
                                                  if ov["rmse_cm"] is not None else "no completed trial")
@@ -232,7 +245,8 @@ def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log,
             rows = []
             for a in levels:
                 trials = by_row((plan, a))
-                sim_all += sum(r.sim_time_s for r in trials)
+                for r in trials:
+                    sim_all += r.sim_time_s
                 summ = assist_summary(trials)
                 summ["refused"] = sum(t.status == "refused" for t in trials)
                 summ["refused_reason"] = next((t.reason for t in trials if t.status == "refused"), "")

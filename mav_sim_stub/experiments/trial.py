@@ -376,7 +376,9 @@ class _EnergyMeter:
         r = fc.battery.reading()
         e = r.voltage_v * r.current_a * dt_s / 3600.0
         self.total_wh += e
-        thrust = sum(fc.vehicle.rotor_thrust_n().tolist())     # six rotors: numpy's sum of six, in order
+        thrust = 0.0
+        for t in fc.vehicle.rotor_thrust_n().tolist():      # six rotors: numpy's sum of six, in order
+            thrust += t                                      # (not sum(): 3.12's compensates)
         if self.walk.walking:
             self.walk_wh += e
             self.walk_s += dt_s

@@ -95,7 +95,9 @@ def run(args) -> int:
 
     workers = getattr(args, "workers", 2)
     try:
-        pool = LocalPool(workers) if workers > 1 else None
+        pool = LocalPool(workers)         # refuses a count below 1; spawns nothing until used
+        if workers == 1:
+            pool = None                   # the experiments' trials one after the other
     except PoolError as exc:
         print(f"morphogear results: {exc}", file=sys.stderr)
         return 2

@@ -187,3 +187,4 @@ def test_the_service_unit_in_the_install_guide_starts_a_companion_the_cli_accept
     rule = re.search(r'ATTR\{latency_timer\}="(\d+)"', text)
     assert rule is not None and args.servo_latency_ms == float(rule.group(1))
     assert fields["Environment"].startswith(f"{PARAMS_ENV}=")
+    assert fields["KillMode"] == "mixed"       # SIGTERM to the companion alone: it stops the leg loop in order

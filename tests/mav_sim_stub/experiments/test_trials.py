@@ -217,3 +217,33 @@ def test_command_line_refuses_a_pool_of_no_workers(tmp_path, capsys):
     assert args.func(args) == 2
     assert "workers must be a whole number >= 1" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_gait_listed_twice_is_refused(tmp_path):
+    cfg = ExperimentConfig(gaits=("trot", "trot"), trials=1, seed=5, distance_m=0.21)
+    with pytest.raises(ExperimentError, match="listed twice"):
+        run_experiment(cfg, tmp_path, log=lambda s: None)
+
+
+def test_on_a_pool_the_trial_with_the_video_runs_in_this_process(tmp_path, monkeypatch):
+    from mav_sim_stub.experiments import run as run_mod
+
+    here = []
+    real = run_mod.run_trial
+
+    def recording(cfg, gait, k, **kw):                # the trials run in this process
+        here.append((gait, k, kw.get("video_path")))
+        return real(cfg, gait, k, **{**kw, "video_path": None})
+
+    class Pool:                                        # a pool that runs its tasks right here
+        def run(self, fn, tasks):
+            for t in tasks:
+                yield t, fn(t)
+
+    monkeypatch.setattr(run_mod, "run_trial", recording)
+    cfg = ExperimentConfig(gaits=("trot",), trials=2, seed=5, distance_m=0.21, video=True)
+    res = run_experiment(cfg, tmp_path, log=lambda s: None, pool=Pool())
+    assert [t["trial"] for t in res["runs"][0]["trials"]] == [1, 2]
+    # trial 1, the one with the video, ran in the caller first; trial 2 went to the pool's task,
+    # which never carries a video path
+    assert here == [("trot", 1, tmp_path / "video_straight_trot.gif"), ("trot", 2, None)]
