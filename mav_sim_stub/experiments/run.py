@@ -7,10 +7,11 @@ import json
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from foundation.params import RobotParams
+from foundation.params import GaitParams, RobotParams
 
 from .config import (
     ASSIST_SUFFIX,
@@ -39,11 +40,27 @@ from .report import (
 from .trial import TrialResult, run_trial
 
 
-def _trial_task(task: tuple) -> TrialResult:
-    """One trial in a pool's worker: ``(index, (cfg, gait, trial, robot, gait params, None, assist))``
-    (a trial with a video runs in the caller's process: :meth:`_Trials.run`)."""
-    cfg, gait, k, robot, gp, _, assist = task[1]
-    return run_trial(cfg, gait, k, robot=robot, gait_params=gp, assist=assist)
+class _Job(NamedTuple):
+    """One trial to run: what :func:`.trial.run_trial` takes (``video``: the GIF to render, or None)."""
+
+    cfg: ExperimentConfig
+    gait: str
+    trial: int
+    robot: RobotParams
+    gait_params: GaitParams
+    video: Path | None
+    assist: float | None
+
+
+def _run_job(job: _Job, log: Callable[[str], None] | None = None) -> TrialResult:
+    return run_trial(job.cfg, job.gait, job.trial, robot=job.robot, gait_params=job.gait_params,
+                     video_path=job.video, log=log, assist=job.assist)
+
+
+def _trial_task(task: tuple[int, _Job]) -> TrialResult:
+    """One trial in a pool's worker: ``(index, job)``, a job without a video (a trial with one
+    runs in the caller's process: :meth:`_Trials.run`)."""
+    return _run_job(task[1])
 
 
 class _Trials:
@@ -60,36 +77,28 @@ class _Trials:
     def __init__(self, pool, log: Callable[[str], None]):
         self.pool, self.log = pool, log
 
-    def run(self, jobs: list[tuple], done: Callable[[tuple, TrialResult], None]) -> list[TrialResult]:
-        if self.pool is None or len(jobs) < 2:
-            out = []
-            for job in jobs:
-                cfg, gait, k, robot, gp, video, assist = job
-                r = run_trial(cfg, gait, k, robot=robot, gait_params=gp, video_path=video, log=self.log,
-                              assist=assist)
-                done(job, r)
-                out.append(r)
-            return out
+    def run(self, jobs: list[_Job], done: Callable[[_Job, TrialResult], None]) -> list[TrialResult]:
         got: dict[int, TrialResult] = {}
-        # a trial that renders a video runs here: its GIF lands in this machine's output folder
-        # (a Ray worker may be another machine) and its lines reach this log
+        # here: every trial without a pool (or with a single one), else those that render a
+        # video (its GIF lands in this machine's output folder, a Ray worker may be another
+        # machine, and its lines reach this log)
+        on_pool = self.pool is not None and len(jobs) > 1
         for i, job in enumerate(jobs):
-            if job[5] is not None:
-                cfg, gait, k, robot, gp, video, assist = job
-                got[i] = run_trial(cfg, gait, k, robot=robot, gait_params=gp, video_path=video, log=self.log,
-                                   assist=assist)
+            if not on_pool or job.video is not None:
+                got[i] = _run_job(job, self.log)
                 done(job, got[i])
         rest = [(i, job) for i, job in enumerate(jobs) if i not in got]
-        for (i, job), outcome in self.pool.run(_trial_task, rest):
-            if isinstance(outcome, TaskFailed):
-                raise ExperimentError(f"trial {job[2]} of {job[1]} raised on the pool: {outcome.error}\n"
-                                      f"{outcome.traceback}")
-            got[i] = outcome
-            done(job, outcome)
+        if rest:
+            for (i, job), outcome in self.pool.run(_trial_task, rest):
+                if isinstance(outcome, TaskFailed):
+                    raise ExperimentError(f"trial {job.trial} of {job.gait} raised on the pool: {outcome.error}\n"
+                                          f"{outcome.traceback}")
+                got[i] = outcome
+                done(job, outcome)
         return [got[i] for i in range(len(jobs))]
 
-    def batched(self, keys: list, jobs_of: Callable[[object], list[tuple]],
-                done: Callable[[tuple, TrialResult], None]) -> Callable[[object], list[TrialResult]]:
+    def batched(self, keys: list, jobs_of: Callable[[object], list[_Job]],
+                done: Callable[[_Job, TrialResult], None]) -> Callable[[object], list[TrialResult]]:
         """The trials of every key, for the caller to take key by key: ``get(key)`` runs that
         key's trials when asked, one after the other (so the lines of a key's trials come just
         before its summary); on a pool every key's trials go at once, when the first is asked
@@ -144,7 +153,7 @@ def _run_experiment(cfg: ExperimentConfig, out_dir: str | Path, log: Callable[[s
         return _run_assist(cfg, out, results, robot, gp, log, t_all, runner)
 
     def done(job, r):
-        gait, k = job[1], job[2]
+        gait, k = job.gait, job.trial
         m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, progress {r.progress_m:5.2f} m"
              if r.rmse_cm is not None else f"NO METRICS: {r.reason}")
         if r.rmse_cm is not None and r.sway.get("rms_deg") is not None:
@@ -153,8 +162,8 @@ def _run_experiment(cfg: ExperimentConfig, out_dir: str | Path, log: Callable[[s
             f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s, {r.real_time_factor:.0f}x)")
 
     def jobs_of(gait):
-        return [(cfg, gait, k, robot, gp, out / f"video_{cfg.path}_{gait}.gif" if (cfg.video and k == 1) else None,
-                 cfg.walk_assist) for k in range(1, cfg.trials + 1)]
+        return [_Job(cfg, gait, k, robot, gp, out / f"video_{cfg.path}_{gait}.gif" if (cfg.video and k == 1) else None,
+                     cfg.walk_assist) for k in range(1, cfg.trials + 1)]
 
     by_gait = runner.batched(list(cfg.gaits), jobs_of, done)
     for gait in cfg.gaits:
@@ -229,7 +238,7 @@ def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log,
     sim_all = 0.0
 
     def done_assisted(job, r):
-        plan, k, a = job[1], job[2], job[6]
+        plan, k, a = job.gait, job.trial, job.assist
         m = (f"RMSE {r.rmse_cm:5.1f} cm, max {r.max_error_cm:5.1f} cm, sway {r.sway['rms_deg']:.2f} deg rms, "
              f"{r.energy['wh_per_m']:.3f} Wh/m" if r.rmse_cm is not None and r.sway.get("rms_deg") is not None
              else f"NO METRICS: {r.status}: {r.reason}")
@@ -237,7 +246,7 @@ def _run_assist(cfg: ExperimentConfig, out: Path, results: dict, robot, gp, log,
             f"({r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s)")
 
     rows_all = [(plan, a) for gait in cfg.gaits for plan in (gait, *ASSIST_VARIANTS.get(gait, ())) for a in levels]
-    by_row = runner.batched(rows_all, lambda row: [(cfg, row[0], k, robot, gp, None, row[1])
+    by_row = runner.batched(rows_all, lambda row: [_Job(cfg, row[0], k, robot, gp, None, row[1])
                                                    for k in range(1, cfg.trials + 1)], done_assisted)
     for gait in cfg.gaits:
         runs = []

@@ -188,6 +188,11 @@ class Terrain:
         """Whether the grip varies over the floor (``friction_patch_sigma`` > 0)."""
         return self.friction_patch_sigma > 0.0
 
+    @property
+    def _patch_count(self) -> int:
+        """Tiles along each side of the patch field."""
+        return int(math.ceil(2 * self.size_m / self.friction_patch_m))
+
     def friction_at(self, xy_m: np.ndarray) -> np.ndarray:
         """The sliding friction at MuJoCo-world points ``xy_m`` (k, 2): the floor's ``friction``,
         times the patch field's log-normal factor when the grip is patchy. The tiles cover the
@@ -198,7 +203,7 @@ class Terrain:
             return np.full(len(xy), self.friction)
         z = self.__dict__.get("_z")
         if z is None:
-            n = int(math.ceil(2 * self.size_m / self.friction_patch_m))
+            n = self._patch_count
             rng = np.random.default_rng(np.random.SeedSequence([int(self.friction_patch_seed), 0xF41C]))
             z = rng.standard_normal((n, n))
             object.__setattr__(self, "_z", z)
@@ -212,7 +217,7 @@ class Terrain:
         one flat tuple (i0, j0, i1, j1, ...). Points on the same tiles meet the same grip, so a
         caller that keeps the last tuple asks :meth:`friction_at` again only when a point crosses
         onto another tile."""
-        n = int(math.ceil(2 * self.size_m / self.friction_patch_m))
+        n = self._patch_count
         size, tile = self.size_m, self.friction_patch_m
         return tuple(min(max(int((v + size) / tile), 0), n - 1)
                      for v in np.asarray(xy_m, dtype=float).ravel().tolist())
