@@ -12,8 +12,9 @@ from mav_sim_stub.experiments.pool import LocalPool
 
 
 def _without_timing(d):
+    """``d`` without its wall times (the simulated times stay: their totals' rounding is compared too)."""
     if isinstance(d, dict):
-        return {k: _without_timing(v) for k, v in d.items() if k not in ("wall_time_s", "real_time_factor", "timing")}
+        return {k: _without_timing(v) for k, v in d.items() if k not in ("wall_time_s", "wall_s", "real_time_factor")}
     if isinstance(d, list):
         return [_without_timing(v) for v in d]
     return d
