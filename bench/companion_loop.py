@@ -7,7 +7,8 @@ process of its own (``--leg-loop process``, the default) or a thread of this one
 and a MAVLink client asks it, over the script endpoint, to trot for ``--seconds``. Prints the
 loop's achieved rate, the lateness of each tick's start against its deadline (p99 / max over the
 last 2,000 ticks, i.e. jitter), how long a tick takes, deadline misses, lost servo replies, and
-the load average, as the leg loop reports them.
+the load average, as the leg loop reports them; with the leg loop in its own process, that
+process's CPU time per tick, by thread (Linux).
 
     python bench/companion_loop.py [--seconds 20] [--leg-loop thread] [--rt-priority 50 --servo-rt-priority 60] [--hogs 2]
 
@@ -30,6 +31,26 @@ from companion.app import CompanionApp, CompanionConfig
 from foundation.protocol import CMD_WALK
 from mav_sim_stub.disturbances import CpuHogs
 from morphogear.commands.demo_cmd import free_port, stop_all, wait_line
+
+
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds so far of each thread of process ``pid``, by thread name (Linux: the first
+    field of ``/proc/PID/task/TID/schedstat``, in ns); {} where there is no such file."""
+    out: dict[str, float] = {}
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/comm") as f:
+                name = f.read().strip()
+            with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                ns = int(f.read().split()[0])
+        except (OSError, ValueError, IndexError):
+            continue
+        out[name] = out.get(name, 0.0) + ns * 1e-9
+    return out
 
 
 def main() -> None:
@@ -97,10 +118,13 @@ def main() -> None:
             while time.monotonic() < t_end and app.body.engine.state != "walking":
                 time.sleep(0.05)
             s0 = app.body.stats
+            loop_pid = app.legs.pid if args.leg_loop == "process" else None
             t0, cpu0 = time.monotonic(), time.process_time()
+            threads0 = thread_cpu_s(loop_pid) if loop_pid else {}
             time.sleep(args.seconds)
             dt = time.monotonic() - t0
             cpu = (time.process_time() - cpu0) / dt
+            threads1 = thread_cpu_s(loop_pid) if loop_pid else {}
             s1 = app.body.stats
             state = app.body.engine.state
         ticks = s1.ticks - s0.ticks
@@ -117,6 +141,11 @@ def main() -> None:
               f"max {s1.duration_max_ms:6.3f} ms")
         print(f"companion CPU         {cpu:.0%} of one core (router, component, estimator"
               f"{', and the leg loop' if args.leg_loop == 'thread' else '; the leg loop is another process'})")
+        if threads1:
+            per_tick = {name: (threads1[name] - threads0.get(name, 0.0)) / max(ticks, 1) * 1e6 for name in threads1}
+            busy = {name: us for name, us in sorted(per_tick.items(), key=lambda kv: -kv[1]) if us >= 1.0}
+            print(f"leg loop CPU per tick {sum(per_tick.values()):6.0f} us of the {1e6 / 200:.0f} us period  ("
+                  + ", ".join(f"{name} {us:.0f}" for name, us in busy.items()) + ")")
         print(f"deadline misses       {misses} ({misses / max(ticks, 1):.2%} of ticks)")
         print(f"lost servo replies    {errors} ticks with a failed read/write, {s1.bus_retries} bus retries")
         print(f"load average          {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores; the sim shares them"
