@@ -323,8 +323,8 @@ def start_stack(out: Path, tag: str, gcs_port: int, scripts_port: int,
     sim_log, comp_log = out / f"sim-{tag}.log", out / f"companion-{tag}.log"
     procs = []
     try:
-        prefix = ["nice", "-n", str(sim_nice)] if sim_nice is not None else []
-        sim = subprocess.Popen(prefix + py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *sim_args],
+        nice = ["--nice", str(sim_nice)] if sim_nice is not None else []
+        sim = subprocess.Popen(py + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *nice, *sim_args],
                                stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
         procs.append(sim)
         servos = wait_line(sim, sim_log, r"servo bus: (\S+)", 60.0).group(1)
@@ -478,7 +478,7 @@ def main() -> None:
                          "servos answer from their own chips whatever the computer's load (needs "
                          "CAP_SYS_NICE; default: normal scheduling, so a hog slows the servos too)")
     ap.add_argument("--sim-nice", type=int, default=None, metavar="N",
-                    help="run the simulator under nice -n N: with N < 0 (needs CAP_SYS_NICE) the emulated "
+                    help="run the simulator at nice N (its --nice): with N < 0 (needs CAP_SYS_NICE) the emulated "
                          "servos and the FC, which on the robot have chips of their own, keep up while the "
                          "companion, at normal priority, shares the cores with the disturbance (default: "
                          "the simulator at normal priority too)")

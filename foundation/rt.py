@@ -59,6 +59,32 @@ def make_this_thread_fifo(priority: int, what: str) -> None:
                             "(needs CAP_SYS_NICE or an rtprio limit)") from None
 
 
+def set_nice(nice: int, what: str) -> None:
+    """Run the whole process at ``nice`` (-20..19): on Linux the nice value is per thread and
+    a new thread takes its creator's, so every thread there is now (the calling one, and those
+    a library started at import, such as a BLAS pool) gets it, and every thread started after.
+
+    Raises:
+        RealTimeError: out of range, or refused by the OS (a lower nice than now needs
+            CAP_SYS_NICE or an RLIMIT_NICE that allows it).
+    """
+    if not -20 <= nice <= 19:
+        raise RealTimeError(f"nice {nice} outside -20..19")
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]                  # no /proc: the calling thread (the process, elsewhere)
+    try:
+        for tid in tids:
+            try:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+            except ProcessLookupError:
+                pass                # a thread that has just ended
+    except OSError as exc:
+        raise RealTimeError(f"cannot run {what} at nice {nice}: {exc.strerror} "
+                            "(a lower nice needs CAP_SYS_NICE or an RLIMIT_NICE that allows it)") from None
+
+
 SLICE_MIN_US, SLICE_MAX_US = 100.0, 100_000.0        # what the kernel accepts for a fair thread
 _SCHED_SETATTR = {"x86_64": 314, "aarch64": 274, "armv7l": 380, "armv6l": 380}   # syscall numbers
 

@@ -47,6 +47,12 @@ def register(sub) -> None:
                         "real servos answer from their own chips, never waiting for a CPU, and this keeps "
                         "the emulator's reply times theirs on a loaded computer. Needs CAP_SYS_NICE; "
                         "refused with exit 2 otherwise (default: normal scheduling)")
+    p.add_argument("--nice", type=int, metavar="N", default=None,
+                   help="run the whole simulated vehicle (physics, FC stub, servo bus) at nice N (-20..19): "
+                        "a negative N gives it a larger share of a busy computer, as the hardware it stands "
+                        "in for has chips of its own (the test harness asks for -5 where the OS allows it). "
+                        "A negative N needs CAP_SYS_NICE or an RLIMIT_NICE that allows it; refused with exit 2 "
+                        "otherwise (default: as started)")
     p.add_argument("--joint-errors-seed", type=int, metavar="N", default=None,
                    help="give the robot the joint zero errors and backlash of the experiments' robot N (as "
                         "morphogear experiment/calibrate --sim --seed N; default: a perfect robot)")
@@ -194,6 +200,10 @@ def build_vehicle(kind: str, robot, physics_hz: float, gait=None, errors=None, s
 
 
 def run(args) -> int:
+    if args.nice is not None:
+        from foundation import rt
+
+        rt.set_nice(args.nice, "the simulated vehicle")      # before any thread starts: they inherit it
     if args.snapshot:
         import os
 

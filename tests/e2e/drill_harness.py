@@ -40,6 +40,7 @@ from pymavlink import mavutil
 
 from companion.tlog import read_tlog
 from morphogear.commands.demo_cmd import wait_line
+from tests.e2e.vehicle_priority import vehicle_args
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO))
@@ -57,7 +58,7 @@ def start_sim(out: Path, fc_port: int, params: dict[str, float] | None = None,
     """``morphogear sim`` serving MAVLink on ``tcp:127.0.0.1:fc_port`` (and ``extra_args``, e.g.
     a world truth's ``--truth``); returns (process, servo pty)."""
     log_path = out / "sim.log"
-    args = PY + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *extra_args]
+    args = PY + ["sim", "--master", f"tcp:127.0.0.1:{fc_port}", *vehicle_args(), *extra_args]
     for name, value in (params or {}).items():
         args += ["--param", f"{name}={value:g}"]
     sim = subprocess.Popen(args, stdout=log_path.open("w"), stderr=subprocess.STDOUT, env=ENV, cwd=REPO)

@@ -39,6 +39,7 @@ import pytest
 from foundation.params import load_calibration, load_robot
 from morphogear.commands.demo_cmd import free_port, stop_all, wait_line
 from tests import REPO
+from tests.e2e.vehicle_priority import vehicle_args
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -78,6 +79,7 @@ def calibrated(tmp_path_factory):
     procs = []
     try:
         sim = subprocess.Popen([sys.executable, "-m", "morphogear.cli", "sim", "--master", f"tcp:127.0.0.1:{fc_port}",
+                                *vehicle_args(),
                                 "--hip-yaw-zero-deg", ",".join(str(v) for v in INJECTED_DEG),
                                 "--mocap", f"udpout:127.0.0.1:{gcs_port}", "--mocap-hz", "50"],
                                stdout=sim_log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=REPO)

@@ -31,9 +31,10 @@ import pytest
 from foundation import dialect
 from foundation import protocol as P
 from foundation.protocol import MavResult
-from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
+from morphogear.commands.demo_cmd import free_port, stop_all
 from tests import REPO
 from tests.e2e.vehicle_harness import VehicleLink, report
+from tests.e2e.vehicle_priority import start_vehicle
 from tests.mavproxy_exe import MAVPROXY, needs_mavproxy
 
 pytestmark = pytest.mark.timeout(300)

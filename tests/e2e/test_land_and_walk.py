@@ -21,8 +21,9 @@ import pytest
 from pymavlink import mavutil
 
 from foundation.params import load_robot
-from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
+from morphogear.commands.demo_cmd import free_port, stop_all
 from tests import REPO
+from tests.e2e.vehicle_priority import start_vehicle
 
 pytestmark = pytest.mark.timeout(420)
 # the companion records the Foxglove view as the demo does (needs [foxglove], and [test]'s reader)

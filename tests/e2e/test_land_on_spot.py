@@ -26,8 +26,9 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
+from morphogear.commands.demo_cmd import free_port, stop_all
 from morphogear.mission import Step, run_mission
+from tests.e2e.vehicle_priority import start_vehicle
 
 pytestmark = pytest.mark.timeout(300)
 

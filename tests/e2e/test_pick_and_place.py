@@ -20,9 +20,10 @@ import sys
 
 import pytest
 
-from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
+from morphogear.commands.demo_cmd import free_port, stop_all
 from tests import REPO
 from tests.e2e.vehicle_harness import WorldTruth
+from tests.e2e.vehicle_priority import start_vehicle
 
 pytestmark = pytest.mark.timeout(240)
 

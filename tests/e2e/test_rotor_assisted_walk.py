@@ -21,7 +21,8 @@ import pytest
 from pymavlink import mavutil
 
 from foundation import protocol as P
-from morphogear.commands.demo_cmd import free_port, start_vehicle, stop_all
+from morphogear.commands.demo_cmd import free_port, stop_all
+from tests.e2e.vehicle_priority import start_vehicle
 
 pytestmark = pytest.mark.timeout(300)
 

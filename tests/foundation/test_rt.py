@@ -89,3 +89,17 @@ def test_the_absolute_sleep_wakes_at_its_deadline_and_not_before():
     before = time.monotonic()
     rt.absolute_sleep_until(before - 1.0)                            # already past: returns at once
     assert time.monotonic() - before < 0.05
+
+
+def test_a_nice_the_os_refuses_is_a_typed_error_naming_the_privilege(monkeypatch):
+    import errno
+    import os
+
+    def refuse(which, who, value):
+        raise PermissionError(errno.EPERM, "Operation not permitted")
+
+    monkeypatch.setattr(os, "setpriority", refuse)
+    with pytest.raises(rt.RealTimeError, match=r"cannot run the vehicle at nice -5: .*CAP_SYS_NICE"):
+        rt.set_nice(-5, "the vehicle")
+    with pytest.raises(rt.RealTimeError, match="outside -20..19"):
+        rt.set_nice(20, "the vehicle")

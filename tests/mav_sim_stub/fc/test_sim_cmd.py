@@ -51,3 +51,38 @@ def test_sim_rejects_an_unknown_param_with_exit_2():
     r = subprocess.run([sys.executable, "-m", "morphogear.cli", "sim", "--param", "NOPE_PARAM=1", "--duration", "1"],
                        cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "unknown FC parameter" in r.stderr
+
+
+def test_sim_runs_every_thread_of_the_vehicle_at_its_nice():
+    # a higher nice is always allowed: every thread of the vehicle (the FC stub's loop, the
+    # servo bus's emulator) has it, since they start after it is set
+    proc = subprocess.Popen([sys.executable, "-m", "morphogear.cli", "sim", "--master", "tcp:127.0.0.1:0",
+                             "--nice", "7", "--duration", "20"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if line.startswith("ready"):
+                break
+        assert lines and lines[-1].startswith("ready"), lines
+        task = Path(f"/proc/{proc.pid}/task")
+        nices = {}
+        for t in task.iterdir():
+            stat = (t / "stat").read_text()
+            nices[(t.name, (t / "comm").read_text().strip())] = int(stat[stat.rindex(")") + 2:].split()[16])
+        assert len(nices) >= 3 and set(nices.values()) == {7}, nices
+    finally:
+        proc.kill()
+        proc.communicate()
+
+
+@pytest.mark.parametrize("nice", ["25", "-21"])
+def test_sim_refuses_a_nice_out_of_range_with_exit_2(nice):
+    r = subprocess.run([sys.executable, "-m", "morphogear.cli", "sim", "--nice", nice, "--duration", "1"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and f"nice {nice} outside -20..19" in r.stderr
