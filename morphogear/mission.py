@@ -226,6 +226,20 @@ async def wait_for(pred, timeout_s: float, period_s: float = 0.1) -> bool:
     return False
 
 
+async def vehicle_ready(telemetry) -> bool:
+    """The vehicle reports itself healthy, and MAVSDK has read the autopilot's own heartbeat.
+
+    MAVSDK learns the autopilot's kind (ArduPilot or PX4) from the heartbeat's ``autopilot``
+    field, and until then takes PX4's way: its takeoff is then a bare NAV_TAKEOFF, without
+    ArduPilot's switch to GUIDED first, which the FC refuses ("Takeoff: not in GUIDED"). It can
+    find the autopilot from its telemetry before that heartbeat comes (ArduPilot sends one a
+    second), and SYS_STATUS may already say healthy. The flight mode comes from the same
+    heartbeat, so a known one means the kind is known too."""
+    from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+    return bool(await telemetry.health_all_ok()) and await telemetry.flight_mode() != FlightMode.UNKNOWN
+
+
 async def arm_from_ground(action, telemetry) -> None:
     """Arm; on ArduPilot a landed vehicle sits in LAND (or RTL), which is not armable: MAVSDK
     normally switches to hold first, but if its view of the mode lags the arm is refused, so
@@ -590,8 +604,9 @@ class MissionContext:
             return not await t.armed()
 
         if k == "wait_healthy":
-            if not await wait_for(t.health_all_ok, a.get("timeout_s", 30.0)):
-                raise MissionError(f"vehicle not healthy: {await t.health()}")
+            if not await wait_for(lambda: vehicle_ready(t), a.get("timeout_s", 30.0)):
+                raise MissionError(f"vehicle not healthy: {await t.health()} (flight mode "
+                                   f"{FlightMode(await t.flight_mode()).name})")
         elif k == "arm":
             await self.until("arm", lambda: arm_from_ground(self.action, t), armed)
         elif k == "disarm":

@@ -26,7 +26,7 @@ from mavsdk.asyncio.plugins.gripper import GripperAsync, GripperError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from morphogear.client import MorphoGearClient, mavsdk_connection
-from morphogear.mission import M_PER_DEG_LAT, arm_from_ground, wait_for
+from morphogear.mission import M_PER_DEG_LAT, arm_from_ground, vehicle_ready, wait_for
 
 
 def say(text: str) -> None:
@@ -44,7 +44,7 @@ async def mission(connection: str) -> int:
     try:
         async with MorphoGearClient(drone) as legs:
             say("waiting for a healthy vehicle")
-            if not await wait_for(telemetry.health_all_ok, 60.0):
+            if not await wait_for(lambda: vehicle_ready(telemetry), 60.0):
                 say(f"not healthy: {await telemetry.health()}")
                 return 1
 

@@ -31,7 +31,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from morphogear.client import CommandDenied, CommandFailed, MorphoGearClient, mavsdk_connection
-from morphogear.mission import wait_for
+from morphogear.mission import vehicle_ready, wait_for
 
 
 def say(text: str) -> None:
@@ -116,7 +116,7 @@ async def run(connection: str, assist: float, distance_m: float, plan: str = "au
     try:
         async with MorphoGearClient(drone) as legs:
             say("waiting for a healthy vehicle")
-            if not await wait_for(telemetry.health_all_ok, 60.0):
+            if not await wait_for(lambda: vehicle_ready(telemetry), 60.0):
                 say(f"not healthy: {await telemetry.health()}")
                 return 1
             say(f"rotor assist {assist:.2f} of the weight (spins up with the next walk)" if assist > 0

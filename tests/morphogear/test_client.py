@@ -31,6 +31,7 @@ from companion.supervisor import (
 from foundation import protocol as P
 from foundation.protocol import GripperState, MavResult, SupervisorState
 from morphogear.client import CommandCancelled, CommandDenied, CommandFailed, MorphoGearClient
+from morphogear.mission import vehicle_ready
 from tests.companion.fake_fc import FakeFc
 
 pytestmark = pytest.mark.timeout(90)
@@ -257,7 +258,7 @@ def test_flight_through_the_companion_with_the_fc_stub():
         async def body(system, mg):
             tel, act = TelemetryAsync(system), ActionAsync(system)
             for _ in range(100):
-                if await tel.health_all_ok():
+                if await vehicle_ready(tel):        # healthy, and MAVSDK knows it is ArduPilot
                     break
                 await asyncio.sleep(0.1)
             await act.arm()

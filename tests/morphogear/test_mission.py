@@ -106,6 +106,28 @@ def test_arm_waits_for_the_mode_to_be_known_before_the_rtl_fallback():
     assert action.calls == ["arm", "hold", "arm"]
 
 
+@pytest.mark.parametrize("healthy,mode,ready", [(True, "UNKNOWN", False), (True, "STABILIZED", True),
+                                                 (False, "STABILIZED", False)])
+def test_a_vehicle_is_ready_once_healthy_and_its_autopilots_heartbeat_was_read(healthy, mode, ready):
+    """Regression (CI): MAVSDK found the autopilot from its telemetry and took the vehicle for
+    healthy before the FC's first heartbeat (one a second) had told it the autopilot was
+    ArduPilot, and its takeoff then went PX4's way, without the switch to GUIDED: refused."""
+    import asyncio
+
+    from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+    from morphogear.mission import vehicle_ready
+
+    class Telemetry:
+        async def health_all_ok(self):
+            return healthy
+
+        async def flight_mode(self):
+            return FlightMode[mode]
+
+    assert asyncio.run(vehicle_ready(Telemetry())) is ready
+
+
 # ---------------------------------------------------------------------------------------------
 # Flight commands judged by the vehicle's state (a lossy link loses acks as often as commands)
 

@@ -19,6 +19,8 @@ from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+from morphogear.mission import vehicle_ready
+
 pytestmark = pytest.mark.timeout(150)
 
 STUB_SPEED = 2.5     # the stub fixture's clock runs this much faster than the wall: the flights are
@@ -66,7 +68,7 @@ def test_discover_arm_takeoff_goto_land_autodisarm(stub):
         m, system = await _connect(stub.port)
         try:
             tel, act = TelemetryAsync(system), ActionAsync(system)
-            assert await _wait(tel.health_all_ok, 10.0), await tel.health()
+            assert await _wait(lambda: vehicle_ready(tel), 10.0), await tel.health()
             home = await tel.home()
             await act.arm()
             assert await _wait(tel.armed, 3.0)
@@ -122,7 +124,7 @@ def test_goto_5_m_at_3_m_arrives_without_overshoot(stub):
         m, system = await _connect(stub.port)
         try:
             tel, act = TelemetryAsync(system), ActionAsync(system)
-            assert await _wait(tel.health_all_ok, 10.0), await tel.health()
+            assert await _wait(lambda: vehicle_ready(tel), 10.0), await tel.health()
             await act.arm()
             await act.set_takeoff_altitude(3.0)
             await act.takeoff()
@@ -168,7 +170,7 @@ def test_mission_raw_upload_download_and_fly(stub):
         m, system = await _connect(stub.port)
         try:
             tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionRawAsync(system)
-            assert await _wait(tel.health_all_ok, 10.0)
+            assert await _wait(lambda: vehicle_ready(tel), 10.0)
             await mis.upload_mission(items)
             down = await mis.download_mission()
             assert [(i.seq, i.command, i.x, i.y) for i in down] == [(i.seq, i.command, i.x, i.y) for i in items]
@@ -243,7 +245,7 @@ def test_offboard_velocity_then_stop_brakes(stub):
         m, system = await _connect(stub.port)
         try:
             act, off, tel = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
-            assert await _wait(tel.health_all_ok, 10.0)
+            assert await _wait(lambda: vehicle_ready(tel), 10.0)
             await act.arm()
             await act.set_takeoff_altitude(3.0)
             await act.takeoff()
