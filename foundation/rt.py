@@ -71,18 +71,22 @@ def set_nice(nice: int, what: str) -> None:
     if not -20 <= nice <= 19:
         raise RealTimeError(f"nice {nice} outside -20..19")
     try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
+        tids = _process_threads()
     except OSError:
         tids = [0]                  # no /proc: the calling thread (the process, elsewhere)
-    try:
-        for tid in tids:
-            try:
-                os.setpriority(os.PRIO_PROCESS, tid, nice)
-            except ProcessLookupError:
-                pass                # a thread that has just ended
-    except OSError as exc:
-        raise RealTimeError(f"cannot run {what} at nice {nice}: {exc.strerror} "
-                            "(a lower nice needs CAP_SYS_NICE or an RLIMIT_NICE that allows it)") from None
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except ProcessLookupError:
+            pass                    # a thread that has just ended
+        except OSError as exc:
+            raise RealTimeError(f"cannot run {what} at nice {nice}: {exc.strerror} (a lower nice "
+                                "needs CAP_SYS_NICE or an RLIMIT_NICE that allows it)") from None
+
+
+def _process_threads() -> list[int]:
+    """The OS ids of every thread this process has now (Linux: /proc/self/task; OSError elsewhere)."""
+    return sorted(int(t) for t in os.listdir("/proc/self/task"))
 
 
 SLICE_MIN_US, SLICE_MAX_US = 100.0, 100_000.0        # what the kernel accepts for a fair thread
@@ -122,7 +126,7 @@ def set_slice(slice_us: float, what: str, whole_process: bool = False) -> None:
                             f"({', '.join(_SCHED_SETATTR)}), not {sys.platform} {platform.machine()}")
     libc = ctypes.CDLL(None, use_errno=True)
     me = threading.get_native_id()
-    tids = sorted(int(t) for t in os.listdir("/proc/self/task")) if whole_process else [me]
+    tids = _process_threads() if whole_process else [me]
     for tid in tids:
         nice = os.getpriority(os.PRIO_PROCESS, tid)
         # struct sched_attr (version 0, 48 bytes): size, policy (SCHED_OTHER), flags, nice,
