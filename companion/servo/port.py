@@ -26,6 +26,7 @@ import serial
 from dynamixel_sdk import PortHandler
 
 from companion.servo.faults import ServoPortError
+from foundation.usb_serial import latency_timer_refusal
 
 MAX_WAIT_S = 0.05
 SYSFS = Path("/sys")
@@ -153,8 +154,9 @@ def set_adapter_latency_timer_ms(path: str, value_ms: int, sysfs: Path | None = 
         ServoPortError: a value outside 1-255 ms, no adapter timer there, the OS refused the
             write (the message names the privilege and the udev rule), or it did not hold.
     """
-    if not 1 <= value_ms <= 255:
-        raise ServoPortError(f"an FTDI latency timer is 1-255 ms, got {value_ms}")
+    refused = latency_timer_refusal(value_ms)
+    if refused is not None:
+        raise ServoPortError(refused)
     where = _latency_file(path, sysfs)
     if adapter_latency_timer_ms(path, sysfs) is None:
         raise ServoPortError(f"{path}: no USB-serial latency timer in sysfs ({where}): not an FTDI-style "

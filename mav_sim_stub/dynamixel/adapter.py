@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import math
 
+from foundation.usb_serial import latency_timer_refusal
+
 PACKET_DATA_BYTES = 62       # a full-speed USB bulk packet of 64 bytes, less the FTDI's 2 status bytes
 
 
@@ -33,8 +35,9 @@ class UsbAdapter:
     """
 
     def __init__(self, latency_ms: float, packet_bytes: int = PACKET_DATA_BYTES):
-        if not 1.0 <= latency_ms <= 255.0:
-            raise ValueError(f"an FTDI latency timer is 1-255 ms, got {latency_ms!r}")
+        refused = latency_timer_refusal(latency_ms)
+        if refused is not None:
+            raise ValueError(refused)
         if packet_bytes < 1:
             raise ValueError(f"packet_bytes must be at least 1, got {packet_bytes!r}")
         self.latency_s = latency_ms / 1000.0

@@ -93,5 +93,13 @@ def servo_firmware(text: str) -> int:
 
 
 def adapter_latency_ms(text: str) -> float:
-    """argparse type: an FTDI adapter's latency timer, 1-255 ms."""
-    return _bounded(text, float, 1.0, 255.0, "an FTDI latency timer is 1-255 ms, got {:g}")
+    """argparse type: an FTDI adapter's latency timer (:mod:`foundation.usb_serial`)."""
+    from foundation.usb_serial import latency_timer_refusal
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    refused = latency_timer_refusal(value)
+    if refused is not None:
+        raise argparse.ArgumentTypeError(refused)
+    return value
