@@ -28,6 +28,7 @@ from pathlib import Path
 from pymavlink import mavutil
 
 from companion.app import CompanionApp, CompanionConfig
+from companion.servo.driver import FAST_SYNC_READ_CHOICES
 from foundation.protocol import CMD_WALK
 from mav_sim_stub.disturbances import CpuHogs
 from morphogear.commands.demo_cmd import free_port, stop_all, wait_line
@@ -73,7 +74,7 @@ def main() -> None:
     ap.add_argument("--adapter-latency-ms", type=float, default=None, metavar="MS",
                     help="the sim's emulated servos behind a USB adapter with this latency timer, as "
                          "`morphogear sim --servo-adapter-latency-ms` (default: none; with --bus sim only)")
-    ap.add_argument("--servo-fast-read", choices=("auto", "on", "off"), default="auto",
+    ap.add_argument("--servo-fast-read", choices=FAST_SYNC_READ_CHOICES, default="auto",
                     help="the companion's group reads (`morphogear companion --servo-fast-read`; default auto: "
                          "Fast Sync Read where the servos have it)")
     ap.add_argument("--bus", choices=("sim", "standalone"), default="sim",

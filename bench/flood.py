@@ -66,6 +66,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.mavparse import FrameScanner  # noqa: E402
+from companion.servo.driver import FAST_SYNC_READ_CHOICES  # noqa: E402
 from foundation.protocol import CMD_WALK, GAITS  # noqa: E402
 from mav_sim_stub.disturbances import FLOOD_SYSID, CpuHogs, Flood, malformed_burst, valid_flood  # noqa: E402
 from morphogear.commands.demo_cmd import free_port, stop_all, wait_line  # noqa: E402
@@ -465,7 +466,7 @@ def main() -> None:
     ap.add_argument("--servo-io", choices=("tick", "thread"), default=None,
                     help="run the companion with --servo-io (the servo bus's calls on an I/O thread, or on "
                          "the loop's thread; default: the companion's, thread)")
-    ap.add_argument("--servo-fast-read", choices=("auto", "on", "off"), default=None,
+    ap.add_argument("--servo-fast-read", choices=FAST_SYNC_READ_CHOICES, default=None,
                     help="run the companion with --servo-fast-read (off: the servos read with SyncRead, one "
                          "status packet each, instead of one Fast Sync Read packet for all; default: the "
                          "companion's, auto)")

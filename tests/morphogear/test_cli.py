@@ -162,6 +162,14 @@ def test_the_leg_loop_slice_option_defaults_to_the_companions_and_kernel_keeps_t
         _slice_us("short")
 
 
+def test_the_companions_fast_read_choices_are_the_drivers():
+    # the command line spells them out so that --help imports no driver; they must not drift
+    from companion.servo.driver import FAST_SYNC_READ_CHOICES
+    parsers = dict(_parsers(build_parser()))
+    option = next(a for a in parsers["morphogear companion"]._actions if "--servo-fast-read" in a.option_strings)
+    assert tuple(option.choices) == FAST_SYNC_READ_CHOICES
+
+
 def test_the_servo_io_thread_with_blocking_reads_is_refused_before_anything_opens(capsys):
     assert main(["companion", "--servos", "/dev/does-not-exist", "--servo-io", "thread", "--blocking-reads"]) == 2
     err = capsys.readouterr().err
