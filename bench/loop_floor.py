@@ -111,7 +111,7 @@ def main() -> None:
 
     def name(w, s, ph) -> str:
         return (f"{w:>7g} us {('default' if s is None else f'{s:g} us'):>8}"
-                + ("" if a.phases is None else f" {'free' if ph is None else f'{ph:g} ms':>7}"))
+                + ("" if ph is None else f" {f'{ph:g} ms':>7}"))
 
     with CpuHogs(a.hogs):
         time.sleep(1.0)
