@@ -73,10 +73,12 @@ def test_the_sdk_reads_through_the_adapter_and_the_pieces_are_the_adapters():
         assert sr.txRxPacket() == COMM_SUCCESS            # SyncRead: 12 packets of 15 bytes
         log = list(emu.adapter_log)
         sync = log[2:]
-        assert sum(n for _, n in sync) == 180 and len([n for _, n in sync if n == 62]) >= 2
-        # where the timer's grid falls in the reply is chance, so each piece is checked against
-        # the rule: a full packet goes as it fills and restarts the timer; a shorter piece goes
-        # when the timer runs out, a whole number of periods after its last start
+        assert sum(n for _, n in sync) == 180
+        # where the timer's grid falls in the reply is chance, and so is how many full packets
+        # it holds (a loaded machine spreads the replies over more timer periods: one full packet
+        # in a CI run, two or more when idle), so each piece is checked against the rule: a full
+        # packet goes as it fills and restarts the timer (the Fast Sync Read above has one); a
+        # shorter piece goes when the timer runs out, a whole number of periods after its last start
         for (t0, _), (t1, n) in zip(log[1:-1], sync, strict=True):
             assert n <= 62
             if n < 62:
