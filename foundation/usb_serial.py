@@ -10,7 +10,6 @@ from __future__ import annotations
 
 LATENCY_TIMER_MIN_MS = 1
 LATENCY_TIMER_MAX_MS = 255
-LATENCY_TIMER_SHIPPED_MS = 16
 
 
 def latency_timer_refusal(value_ms: float) -> str | None:
