@@ -51,14 +51,18 @@ def _run(work_us: float, slice_us: float | None, seconds: float, out, phase_ms: 
         rt.set_slice(slice_us, "the bare loop")
     work_s = work_us * 1e-6
     lateness, misses, ticks = [], 0, 0
-    sleep_until = rt.absolute_sleep_until
+    absolute = rt.absolute_sleep_until
+
+    def sleep_until(t: float) -> None:
+        if absolute is not None:
+            absolute(t)
+        else:
+            time.sleep(max(0.0, t - time.monotonic()))
+
     deadline = time.monotonic()
     if phase_ms is not None:        # the next tick but one, then the phase after it
         deadline = (math.floor(deadline * 1e3 / tick_ms) + 2) * tick_ms * 1e-3 + phase_ms * 1e-3
-        if sleep_until is not None:
-            sleep_until(deadline)
-        else:
-            time.sleep(max(0.0, deadline - time.monotonic()))
+        sleep_until(deadline)
     end = deadline + seconds
     while deadline < end:
         start = time.monotonic()
@@ -73,10 +77,7 @@ def _run(work_us: float, slice_us: float | None, seconds: float, out, phase_ms: 
             if now - deadline > PERIOD_S:
                 deadline = now
             continue
-        if sleep_until is not None:
-            sleep_until(deadline)
-        else:
-            time.sleep(deadline - now)
+        sleep_until(deadline)
     late = np.array(lateness) * 1e3
     over = late[late > 1.0]
     out.send((ticks, misses, float(np.percentile(late, 50)), float(np.percentile(late, 99)), float(late.max()),
